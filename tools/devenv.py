@@ -1,0 +1,33 @@
+"""Development-time access to the extension from the `bpy` module (tests, CLI, bench).
+
+The repository root is the extension root; outside Blender's extension system it is
+imported under the package name it has when installed, so relative imports work.
+"""
+import importlib.util
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGE = "vpl_render"
+
+
+def load_addon(register=True):
+    """Import the repo as package `vpl_render` (once) and register it (idempotent)."""
+    module = sys.modules.get(PACKAGE)
+    if module is None:
+        spec = importlib.util.spec_from_file_location(
+            PACKAGE, REPO / "__init__.py", submodule_search_locations=[str(REPO)])
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[PACKAGE] = module
+        spec.loader.exec_module(module)
+    if register and not getattr(module, "_registered", False):
+        module.register()
+        module._registered = True
+    return module
+
+
+def unload_addon():
+    module = sys.modules.get(PACKAGE)
+    if module is not None and getattr(module, "_registered", False):
+        module.unregister()
+        module._registered = False

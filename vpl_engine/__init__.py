@@ -1,0 +1,8 @@
+"""VPL Render core: many-light global illumination with NumPy + Embree. Never imports bpy."""
+from .settings import Settings, SettingsError, FIELDS
+from .scene import Scene, SceneError, Materials, Lights, Camera, Texture
+from .passes import PASSES
+from .pipeline import render
+
+__all__ = ["render", "Settings", "SettingsError", "FIELDS", "Scene", "SceneError", "Materials", "Lights",
+           "Camera", "Texture", "PASSES"]

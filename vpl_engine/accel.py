@@ -1,0 +1,123 @@
+"""Embree ray queries, batched and split across threads (embreex releases the GIL).
+
+The only module that talks to Embree. Rays are (N,3) float32 arrays; each query
+returns arrays. embreex has no tnear, so `tmin` is applied by moving the origin.
+"""
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+import numpy as np
+from embreex import rtcore_scene, mesh_construction
+from embreex.rtcore import EmbreeDevice
+
+# Below this many rays a batch is not worth splitting across threads.
+MIN_RAYS_PER_THREAD = 4096
+INFINITY = np.float32(1e37)
+
+
+@dataclass
+class Hits:
+    """Closest hits: t (N,) float32 (inf on a miss), prim (N,) int32 (-1 on a miss), u, v."""
+    t: np.ndarray
+    prim: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+
+    @property
+    def hit(self):
+        return self.prim >= 0
+
+
+class Accel:
+    def __init__(self, vertices, triangles, threads=1):
+        self.threads = max(1, int(threads))
+        self.num_triangles = len(triangles)
+        self._device = EmbreeDevice()
+        self._scene = None
+        if self.num_triangles:
+            self._scene = rtcore_scene.EmbreeScene(self._device)
+            mesh_construction.TriangleMesh(self._scene, np.ascontiguousarray(vertices, np.float32),
+                                           np.ascontiguousarray(triangles, np.int32))
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        self.rays_traced = 0
+
+    def close(self):
+        """Free Embree and the thread pool now, not whenever the GC gets to it."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        self._scene = None
+        self._device = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _split(self, n):
+        parts = min(self.threads, max(1, n // MIN_RAYS_PER_THREAD))
+        bounds = np.linspace(0, n, parts + 1).astype(np.int64)
+        return list(zip(bounds[:-1], bounds[1:]))
+
+    def _run(self, fn, n):
+        chunks = self._split(n)
+        self.rays_traced += n
+        if self._pool is None or len(chunks) == 1:
+            for a, b in chunks:
+                fn(a, b)
+        else:
+            list(self._pool.map(lambda ab: fn(*ab), chunks))
+
+    @staticmethod
+    def _prepare(origins, directions, tmin, tmax):
+        o = np.asarray(origins, np.float32)
+        d = np.asarray(directions, np.float32)
+        n = len(o)
+        tmin = np.broadcast_to(np.asarray(tmin, np.float32), (n,))
+        tmax = np.broadcast_to(np.asarray(tmax, np.float32), (n,))
+        o = np.ascontiguousarray(o + d * tmin[:, None])
+        far = np.ascontiguousarray(np.minimum(tmax - tmin, INFINITY), np.float32)
+        return o, np.ascontiguousarray(d), far, tmin
+
+    def intersect(self, origins, directions, tmin=0.0, tmax=np.inf) -> Hits:
+        n = len(origins)
+        t = np.full(n, np.inf, np.float32)
+        prim = np.full(n, -1, np.int32)
+        u = np.zeros(n, np.float32)
+        v = np.zeros(n, np.float32)
+        if n == 0 or self._scene is None:
+            return Hits(t, prim, u, v)
+        o, d, far, tmin = self._prepare(origins, directions, tmin, tmax)
+        valid = far > 0
+
+        def work(a, b):
+            r = self._scene.run(o[a:b], d[a:b], dists=far[a:b], query="INTERSECT", output=1)
+            p = np.where(valid[a:b], r["primID"], -1)
+            prim[a:b] = p
+            t[a:b] = np.where(p >= 0, r["tfar"] + tmin[a:b], np.inf)
+            u[a:b] = r["u"]
+            v[a:b] = r["v"]
+        self._run(work, n)
+        return Hits(t, prim, u, v)
+
+    def occluded(self, origins, directions, tmin=0.0, tmax=np.inf) -> np.ndarray:
+        """True where something blocks the segment (tmin, tmax)."""
+        n = len(origins)
+        blocked = np.zeros(n, bool)
+        if n == 0 or self._scene is None:
+            return blocked
+        o, d, far, _ = self._prepare(origins, directions, tmin, tmax)
+        valid = far > 0
+
+        def work(a, b):
+            r = self._scene.run(o[a:b], d[a:b], dists=far[a:b], query="OCCLUDED")
+            blocked[a:b] = (r != -1) & valid[a:b]
+        self._run(work, n)
+        return blocked
+
+    def occluded_between(self, p, q, eps):
+        """Visibility of point pairs p -> q, offset by eps at both ends."""
+        d = q - p
+        dist = np.linalg.norm(d, axis=1)
+        dirs = d / np.maximum(dist, 1e-30)[:, None]
+        return self.occluded(p, dirs, eps, dist - eps)

@@ -1,0 +1,113 @@
+"""Render settings of the core: one dataclass, its defaults and its validation.
+
+`properties.py` builds it from `scene.vpl`, the CLI from `--` flags; both read the
+defaults, limits and descriptions from FIELDS so there is one place for each fact.
+"""
+from dataclasses import dataclass, fields
+import os
+
+
+class SettingsError(ValueError):
+    """A setting is out of range; the message names it."""
+
+
+DISTRIBUTIONS = ("LIGHT_TRACING", "REJECTION", "METROPOLIS")
+LOCAL_METHODS = ("TILES", "KOLLIG_KELLER")
+
+
+@dataclass(frozen=True)
+class Field:
+    default: object
+    minimum: object = None
+    maximum: object = None
+    description: str = ""
+    choices: tuple = ()
+
+
+# name -> Field. Order is the UI order.
+FIELDS = {
+    "aa_samples": Field(4, 1, 4096, "Jittered camera samples per pixel"),
+    "direct_samples": Field(1, 1, 1024, "Light samples per camera sample for direct light (multiple importance sampled with BSDF sampling)"),
+    "max_bounces": Field(4, 0, 64, "Maximum number of diffuse/glossy bounces, as Cycles' Max Bounces: 0 renders direct light only"),
+    "max_specular_depth": Field(8, 0, 64, "Mirror and glass bounces followed from the camera before a path is shaded"),
+    "distribution": Field("LIGHT_TRACING", description="How VPLs are placed: light tracing, rejection sampling towards the camera, or Metropolis Instant Radiosity", choices=DISTRIBUTIONS),
+    "num_vpls": Field(1024, 0, 10_000_000, "Number of light paths traced to create VPLs (global component)"),
+    "vpl_passes": Field(4, 1, 4096, "VPL sets rendered one after another; the image refines after each"),
+    "clamp": Field(0.1, 0.0, 100.0, "Scale-free clamp: the geometry term is capped at 1/(clamp * scene radius)^2. 0 disables clamping, larger values clamp more"),
+    "progressive_clamp": Field(False, description="Relax the clamp over VPL passes (bound grows as pass^0.66) so the image converges to the unclamped one"),
+    "use_vsl": Field(False, description="Shade with virtual spherical lights instead of clamping, for glossy scenes"),
+    "vsl_radius": Field(0.05, 0.0001, 1.0, "Virtual spherical light radius as a fraction of the scene radius"),
+    "use_local": Field(False, description="Add local VPLs traced from the camera that restore the light removed by clamping"),
+    "local_method": Field("TILES", description="Local VPLs over jittered pixel tiles (Davidovic 2010) or per-pixel compensation paths (Kollig & Keller 2004)", choices=LOCAL_METHODS),
+    "local_per_pixel": Field(1, 1, 1024, "Local VPLs (or compensation paths) per pixel"),
+    "local_tile_size": Field(16, 1, 256, "Side of the pixel tile a local VPL is shared over"),
+    "seed": Field(0, 0, 2**31 - 1, "Random seed: the same seed gives the same image bit for bit"),
+    "threads": Field(0, 0, 1024, "Worker threads for ray queries; 0 uses all cores"),
+    "memory_budget_mb": Field(2048, 64, 1 << 20, "Upper bound for the renderer's working memory; work is chunked to stay under it"),
+}
+
+
+@dataclass(frozen=True)
+class Settings:
+    aa_samples: int = FIELDS["aa_samples"].default
+    direct_samples: int = FIELDS["direct_samples"].default
+    max_bounces: int = FIELDS["max_bounces"].default
+    max_specular_depth: int = FIELDS["max_specular_depth"].default
+    distribution: str = FIELDS["distribution"].default
+    num_vpls: int = FIELDS["num_vpls"].default
+    vpl_passes: int = FIELDS["vpl_passes"].default
+    clamp: float = FIELDS["clamp"].default
+    progressive_clamp: bool = FIELDS["progressive_clamp"].default
+    use_vsl: bool = FIELDS["use_vsl"].default
+    vsl_radius: float = FIELDS["vsl_radius"].default
+    use_local: bool = FIELDS["use_local"].default
+    local_method: str = FIELDS["local_method"].default
+    local_per_pixel: int = FIELDS["local_per_pixel"].default
+    local_tile_size: int = FIELDS["local_tile_size"].default
+    seed: int = FIELDS["seed"].default
+    threads: int = FIELDS["threads"].default
+    memory_budget_mb: int = FIELDS["memory_budget_mb"].default
+
+    def __post_init__(self):
+        for f in fields(self):
+            spec = FIELDS[f.name]
+            value = getattr(self, f.name)
+            kind = type(spec.default)
+            if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                object.__setattr__(self, f.name, float(value))
+                value = float(value)
+            if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+                raise SettingsError(f"setting '{f.name}' must be {kind.__name__}, got {value!r}")
+            if spec.choices and value not in spec.choices:
+                raise SettingsError(f"setting '{f.name}' must be one of {', '.join(spec.choices)}, got {value!r}")
+            if spec.minimum is not None and value < spec.minimum:
+                raise SettingsError(f"setting '{f.name}' must be >= {spec.minimum}, got {value!r}")
+            if spec.maximum is not None and value > spec.maximum:
+                raise SettingsError(f"setting '{f.name}' must be <= {spec.maximum}, got {value!r}")
+
+    @property
+    def thread_count(self) -> int:
+        return self.threads or os.cpu_count() or 1
+
+    @classmethod
+    def from_strings(cls, pairs):
+        """Settings from `name=value` strings (the CLI's `--` flags)."""
+        values = {}
+        for pair in pairs:
+            name, sep, text = pair.partition("=")
+            name = name.strip().lstrip("-").replace("-", "_")
+            if not sep or name not in FIELDS:
+                raise SettingsError(f"unknown setting '{pair}' (known: {', '.join(FIELDS)})")
+            kind = type(FIELDS[name].default)
+            try:
+                if kind is bool:
+                    if text.lower() not in ("1", "0", "true", "false", "on", "off", "yes", "no"):
+                        raise ValueError
+                    values[name] = text.lower() in ("1", "true", "on", "yes")
+                elif kind is str:
+                    values[name] = text.upper()
+                else:
+                    values[name] = kind(text)
+            except ValueError:
+                raise SettingsError(f"setting '{name}' expects a {kind.__name__}, got '{text}'") from None
+        return cls(**values)
