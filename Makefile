@@ -4,7 +4,15 @@ PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.requirements-installed
 
-.PHONY: setup test render extension bench bench-quick clean
+# Blender's extension tool, shipped inside the bpy module.
+BLENDER_EXT := $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
+# The wheels the manifest lists, for Blender's Python 3.11 (4.2-5.0) and 3.13 (5.1+).
+WHEELS := $(shell sed -n 's|^ *"\./\(wheels/[^"]*\.whl\)".*|\1|p' blender_manifest.toml)
+EMBREEX := embreex==4.4.0.post1
+WHEEL_PYTHONS := 3.11 3.13
+WHEEL_PLATFORMS := manylinux_2_28_x86_64 win_amd64 macosx_13_0_arm64 macosx_13_0_x86_64
+
+.PHONY: setup test render wheels extension bench bench-quick clean
 
 setup: $(STAMP)
 
@@ -19,5 +27,28 @@ test: setup
 render: setup
 	./vpl-render
 
+# Downloads only when a wheel the manifest lists is missing.
+wheels: setup
+	@for wheel in $(WHEELS); do [ -f "$$wheel" ] && continue; \
+	  for py in $(WHEEL_PYTHONS); do for platform in $(WHEEL_PLATFORMS); do \
+	    $(VENV)/bin/pip download --disable-pip-version-check -q --no-deps --only-binary=:all: \
+	      --python-version $$py --platform $$platform -d wheels $(EMBREEX) || exit 1; \
+	  done; done; break; done
+	@for wheel in $(WHEELS); do [ -f "$$wheel" ] || { echo "missing $$wheel (update blender_manifest.toml)"; exit 1; }; done
+
+# One zip per platform in dist/, built by Blender's own extension tool.
+extension: wheels
+	$(VENV)/bin/python $(BLENDER_EXT) validate .
+	mkdir -p dist
+	$(VENV)/bin/python $(BLENDER_EXT) build --split-platforms --source-dir . --output-dir dist
+
 clean:
 	rm -rf out dist build
+
+# Benchmarks against Cycles (bench/run.py; results in bench/results/README.md).
+# Pass other scenes with SCENES="a.blend examples/b.py@320x240".
+bench: setup
+	$(VENV)/bin/python bench/run.py $(SCENES)
+
+bench-quick: setup
+	$(VENV)/bin/python bench/run.py --quick $(SCENES)

@@ -27,7 +27,8 @@ def read_exr(path):
         sub = 0
         while inp.seek_subimage(sub, 0):
             spec = inp.spec()
-            pixels = inp.read_image(0, spec.nchannels, "float")
+            # Explicit subimage: the (chbegin, chend) overload crashes on multi-part files.
+            pixels = inp.read_image(sub, 0, 0, spec.nchannels, "float")
             for c, name in enumerate(spec.channelnames):
                 prefix, _, chan = name.rpartition(".")
                 groups.setdefault(prefix, {})[chan] = pixels[:, :, c]
@@ -155,3 +156,26 @@ def set_world_color(scene, color, strength=1.0):
     if not out.inputs["Surface"].is_linked:
         world.node_tree.links.new(bg.outputs["Background"], out.inputs["Surface"])
     return world
+
+
+def write_exr(path, image):
+    """Write a float (H, W, C) top-down array as a single-part float EXR (RGB or RGBA)."""
+    image = np.ascontiguousarray(image, np.float32)
+    height, width, channels = image.shape
+    spec = oiio.ImageSpec(width, height, channels, "float")
+    spec.channelnames = ("R", "G", "B", "A")[:channels]
+    spec.attribute("compression", "zip")
+    out = oiio.ImageOutput.create(str(path))
+    if out is None or not out.open(str(path), spec):
+        raise OSError(f"cannot write {path}: {oiio.geterror()}")
+    try:
+        out.write_image(image)
+    finally:
+        out.close()
+
+
+def export_scene(cancel=None):
+    """The extension's export of the current scene (vpl_engine.Scene), as the engine builds it."""
+    import sys
+    load_addon()
+    return sys.modules["vpl_render"].export.build_scene(bpy.context.evaluated_depsgraph_get(), cancel=cancel)

@@ -6,7 +6,8 @@ its own reproducible numbers regardless of how work is split over threads or chu
 import numpy as np
 
 # Purposes of the random streams; a new purpose gets a new number here.
-STREAM_CAMERA, STREAM_DIRECT, STREAM_LIGHT_PATHS, STREAM_LOCAL, STREAM_DISTRIBUTION, STREAM_PREVIEW = range(6)
+STREAM_CAMERA, STREAM_DIRECT, STREAM_LIGHT_PATHS, STREAM_LOCAL, STREAM_DISTRIBUTION, STREAM_PREVIEW, \
+    STREAM_VSL = range(7)
 
 
 def rng(seed, purpose, *index):

@@ -1,0 +1,218 @@
+"""Throughput of the global gather against the raw Embree occlusion rate on the same rays.
+
+    .venv/bin/python bench/gather_throughput.py [--quick]
+
+For a Cornell box built here (no bpy): trace VPLs, shoot a G-buffer, run the gather with a
+recording accel, then replay exactly the recorded shadow-ray batches through the same
+`accel.occluded` and time them alone. The ratio gather rays/s : raw rays/s says how close
+the NumPy shading around the shadow rays comes to the Embree floor (target >= 70%).
+Measured for pure Lambert materials (the matrix-product path) and for Lambert + GGX
+(both BSDFs evaluated per pair), on 1 and 2 threads.
+
+Then the peak memory of a 1920x1080 G-buffer with 10,000 VPLs: the real gather is run and
+cancelled after a few blocks. Its memory does not grow with the number of blocks done
+(the accumulators are allocated up front, blocks in flight are bounded), so the peak of
+the partial run is the peak of the full run; the full run's time is extrapolated from
+the measured pair rate.
+"""
+import argparse
+from pathlib import Path
+import resource
+import sys
+import time
+import tracemalloc
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from vpl_engine.settings import Settings  # noqa: E402
+from vpl_engine.scene import Scene, Materials, Lights, Camera  # noqa: E402
+from vpl_engine.accel import Accel  # noqa: E402
+from vpl_engine.camera import primary_rays  # noqa: E402
+from vpl_engine.distribute import make_vpls  # noqa: E402
+from vpl_engine.gather import gather  # noqa: E402
+from vpl_engine.lights import LightSampler  # noqa: E402
+from vpl_engine.surface import interaction, take_hits  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results" / "gather_throughput.md"
+
+
+def quad(corner, edge_u, edge_v):
+    c = np.asarray(corner, float)
+    u, v = np.asarray(edge_u, float), np.asarray(edge_v, float)
+    return np.array([c, c + u, c + u + v, c + v]), np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def box(lo, hi, angle):
+    """Axis-aligned box rotated about its vertical axis: 6 outward quads."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    x0, y0, z0 = lo
+    x1, y1, z1 = hi
+    faces = [quad((x0, y0, z0), (0, y1 - y0, 0), (x1 - x0, 0, 0)),      # bottom
+             quad((x0, y0, z1), (x1 - x0, 0, 0), (0, y1 - y0, 0)),      # top
+             quad((x0, y0, z0), (x1 - x0, 0, 0), (0, 0, z1 - z0)),      # front
+             quad((x0, y1, z0), (0, 0, z1 - z0), (x1 - x0, 0, 0)),      # back
+             quad((x0, y0, z0), (0, 0, z1 - z0), (0, y1 - y0, 0)),      # left
+             quad((x1, y0, z0), (0, y1 - y0, 0), (0, 0, z1 - z0))]      # right
+    centre = 0.5 * (lo + hi)
+    c, s = np.cos(angle), np.sin(angle)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    return [((v - centre) @ rot.T + centre, t) for v, t in faces]
+
+
+def perspective(fov_y, aspect, near, far):
+    f = 1.0 / np.tan(fov_y / 2)
+    return np.array([[f / aspect, 0, 0, 0], [0, f, 0, 0],
+                     [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)], [0, 0, -1, 0]])
+
+
+def cornell_box(width, height, glossy):
+    """The classic box (5.5 m, z up) with two blocks and a ceiling light, camera at the
+    open front. glossy=False: pure Lambert; True: Lambert + GGX (f0 0.04, roughness 0.4)."""
+    size = 5.5
+    parts = [(quad((0, 0, 0), (0, size, 0), (size, 0, 0)), 0),                 # floor
+             (quad((0, 0, size), (size, 0, 0), (0, size, 0)), 0),              # ceiling
+             (quad((0, size, 0), (0, 0, size), (size, 0, 0)), 0),              # back
+             (quad((0, 0, 0), (0, 0, size), (0, size, 0)), 1),                 # left, red
+             (quad((size, 0, 0), (0, size, 0), (0, 0, size)), 2),              # right, green
+             (quad((2.1, 2.1, size - 1e-3), (1.3, 0, 0), (0, 1.05, 0)), 3)]   # light, facing down
+    parts += [(f, 0) for f in box((1.0, 0.8, 0), (2.65, 2.45, 1.65), -0.29)]
+    parts += [(f, 0) for f in box((3.0, 2.6, 0), (4.65, 4.25, 3.3), 0.29)]
+    vertices, triangles, material = [], [], []
+    for (v, t), m in parts:
+        triangles.append(t + sum(len(x) for x in vertices))
+        vertices.append(v)
+        material += [m] * len(t)
+    spec = dict(specular_tint=(1, 1, 1), specular_f0=(0.04,) * 3, roughness=0.4) if glossy else \
+        dict(specular_tint=(0, 0, 0))
+    materials = Materials.build([dict(name="white", diffuse=(0.73, 0.73, 0.73), **spec),
+                                 dict(name="red", diffuse=(0.63, 0.065, 0.05), **spec),
+                                 dict(name="green", diffuse=(0.14, 0.45, 0.09), **spec),
+                                 dict(name="light", diffuse=(0.78, 0.78, 0.78), emission=(17, 12, 4),
+                                      specular_tint=(0, 0, 0))])
+    # Camera x = world x, camera y = world z (up), looking down camera -z = world +y.
+    world_from_camera = np.array([[1, 0, 0, size / 2], [0, 0, -1, -10.0], [0, 1, 0, size / 2], [0, 0, 0, 1]])
+    camera = Camera(world_from_camera, perspective(np.radians(37), width / height, 0.1, 100), width, height)
+    return Scene(np.concatenate(vertices), np.concatenate(triangles), materials, Lights(), camera,
+                 triangle_material=np.array(material))
+
+
+def gbuffer(scene, accel):
+    cam = scene.camera
+    ys, xs = np.mgrid[0:cam.height, 0:cam.width]
+    origins, directions = primary_rays(cam, xs.ravel() + 0.5, ys.ravel() + 0.5)
+    hits = accel.intersect(origins, directions)
+    hit = hits.hit
+    return interaction(scene, take_hits(hits, hit), origins[hit], directions[hit],
+                       pixel=np.flatnonzero(hit))
+
+
+class RecordingAccel:
+    """Forwards occlusion queries to an Accel and keeps the batches for the replay."""
+    def __init__(self, accel):
+        self.accel = accel
+        self.num_triangles = accel.num_triangles
+        self.batches = []
+
+    def occluded(self, origins, directions, tmin=0.0, tmax=np.inf):
+        n = len(origins)
+        self.batches.append((np.array(origins), np.array(directions), np.broadcast_to(tmin, (n,)).copy(),
+                             np.broadcast_to(tmax, (n,)).copy()))
+        return self.accel.occluded(origins, directions, tmin, tmax)
+
+
+def throughput(glossy, threads, width, height, num_vpls, repeats):
+    scene = cornell_box(width, height, glossy)
+    settings = Settings(num_vpls=num_vpls, vpl_passes=1, max_bounces=4, clamp=0.1, threads=threads)
+    with Accel(scene.vertices, scene.triangles, threads) as accel:
+        vpls = make_vpls(scene, accel, LightSampler(scene), settings, 0)
+        points = gbuffer(scene, accel)
+        recorder = RecordingAccel(accel)
+        gather(recorder, vpls, points, settings, scene.radius, 0)      # warm-up, records the rays
+        batches = recorder.batches
+        best_gather = best_raw = np.inf
+        for _ in range(repeats):
+            stats = {}
+            start = time.perf_counter()
+            gather(accel, vpls, points, settings, scene.radius, 0, stats=stats)
+            best_gather = min(best_gather, time.perf_counter() - start)
+            start = time.perf_counter()
+            for batch in batches:
+                accel.occluded(*batch)
+            best_raw = min(best_raw, time.perf_counter() - start)
+    rays = sum(len(b[0]) for b in batches)
+    assert rays == stats["shadow_rays"]
+    return dict(materials="Lambert + GGX" if glossy else "Lambert", threads=threads, points=len(points),
+                vpls=len(vpls), pairs=stats["pairs"], rays=rays, pairs_per_s=stats["pairs"] / best_gather,
+                gather_rays_per_s=rays / best_gather, raw_rays_per_s=rays / best_raw, ratio=best_raw / best_gather)
+
+
+def peak_memory(num_vpls, max_blocks):
+    """Peak Python-heap memory (tracemalloc, NumPy arrays included) of a 1920x1080
+    gather of `num_vpls` VPLs, stopped after `max_blocks` blocks, and the process RSS."""
+    scene = cornell_box(1920, 1080, glossy=True)
+    settings = Settings(num_vpls=num_vpls, vpl_passes=1, max_bounces=4, clamp=0.1, threads=2)
+    with Accel(scene.vertices, scene.triangles, 2) as accel:
+        vpls = make_vpls(scene, accel, LightSampler(scene), settings, 0)
+        # Light paths leave fewer VPLs than paths: top up to num_vpls with more passes' sets.
+        index = 1
+        while len(vpls) < num_vpls:
+            vpls = type(vpls).concatenate([vpls, make_vpls(scene, accel, LightSampler(scene), settings, index)])
+            index += 1
+        vpls = vpls.take(np.arange(num_vpls))
+        points = gbuffer(scene, accel)
+        polls = []
+
+        def cancel():       # polled once before each block
+            polls.append(1)
+            return len(polls) > max_blocks
+        tracemalloc.start()
+        base, _ = tracemalloc.get_traced_memory()
+        stats = {}
+        start = time.perf_counter()
+        gather(accel, vpls, points, settings, scene.radius, 0, cancel=cancel, stats=stats)
+        elapsed = time.perf_counter() - start
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    gbuffer_mb = sum(a.nbytes for a in (points.position, points.normal, points.geo_normal, points.wo,
+                                        points.pixel, points.throughput, points.material)) / 2**20
+    full_pairs = len(points) * num_vpls
+    return dict(points=len(points), vpls=num_vpls, blocks=max_blocks, pairs=stats["pairs"],
+                gather_peak_mb=(peak - base) / 2**20, rss_peak_mb=rss, gbuffer_mb=gbuffer_mb,
+                full_run_hours=full_pairs / (stats["pairs"] / elapsed) / 3600)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="small image, one repeat, no write-up")
+    args = parser.parse_args(argv)
+    width, height, num_vpls, repeats = (64, 48, 256, 1) if args.quick else (160, 120, 1024, 3)
+    rows = [throughput(glossy, threads, width, height, num_vpls, repeats)
+            for glossy in (False, True) for threads in (1, 2)]
+    lines = ["| materials | threads | points x VPLs | VPL-pixel pairs/s | gather shadow rays/s | raw accel rays/s | gather / raw |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['materials']} | {r['threads']} | {r['points']} x {r['vpls']} | {r['pairs_per_s'] / 1e6:.2f} M "
+                     f"| {r['gather_rays_per_s'] / 1e6:.2f} M | {r['raw_rays_per_s'] / 1e6:.2f} M | {100 * r['ratio']:.0f}% |")
+    table = "\n".join(lines)
+    print(table)
+    mem = peak_memory(10_000, 6 if args.quick else 24)
+    memory = (f"1920x1080 G-buffer ({mem['points']:,} points, {mem['gbuffer_mb']:.0f} MB of surface arrays) x "
+              f"{mem['vpls']:,} VPLs: gather stopped after {mem['blocks']} blocks ({mem['pairs']:,} pairs). "
+              f"Peak gather heap (tracemalloc, above the G-buffer) {mem['gather_peak_mb']:.0f} MB; "
+              f"peak process RSS {mem['rss_peak_mb']:.0f} MB (everything: bpy-free core, scene, G-buffer, VPLs). "
+              f"A full run would take ~{mem['full_run_hours']:.1f} h at this rate on this machine.")
+    print(memory)
+    if not args.quick:
+        RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        RESULTS.write_text(
+            "# Gather throughput\n\n"
+            "`bench/gather_throughput.py`: the global gather on a Cornell box (clamp 0.1, VPLs from light tracing, "
+            "max bounces 4), against the same shadow rays replayed alone through `accel.occluded` in the same run. "
+            "Best of 3. Machine: 2 cores shared with other jobs, so absolute rates are indicative.\n\n"
+            + table + "\n\n## Memory\n\n" + memory + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,62 @@
+"""One benchmark render in a fresh process: `python bench/job.py JOB.json`.
+
+The job names a scene, a resolution, an engine ('cycles' or 'vpl') and its settings, and
+an output EXR. The process loads the scene, renders once, writes the Combined pass (and,
+for our engine, the component passes) to the EXR, and a JSON next to it with the wall
+time of the render call and the process's resident memory before and after.
+The parent (run.py) reads the process's own peak RSS from os.wait4 as well.
+"""
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(REPO), str(REPO / "tests"), str(REPO / "bench")]
+
+# Our camera jitters samples uniformly inside the pixel (a box filter one pixel wide), so
+# every Cycles render of the suite (references included) uses the same filter.
+CYCLES_PIXEL_FILTER = ("BOX", 1.0)
+
+
+def configure(scene, job):
+    from blender_util import configure_cycles, configure_vpl
+
+    if job["engine"] == "cycles":
+        configure_cycles(scene, job["samples"], job["bounces"], threads=job["threads"], seed=job["seed"])
+        scene.cycles.pixel_filter_type, scene.cycles.filter_width = CYCLES_PIXEL_FILTER
+        if job.get("denoise"):
+            scene.cycles.use_denoising = True
+            scene.cycles.denoiser = "OPENIMAGEDENOISE"
+            scene.cycles.denoising_input_passes = "RGB_ALBEDO_NORMAL"
+            scene.cycles.denoising_prefilter = "ACCURATE"
+    elif job["engine"] == "vpl":
+        configure_vpl(scene, max_bounces=job["bounces"], threads=job["threads"], **job["settings"])
+    else:
+        raise ValueError(f"unknown engine {job['engine']!r}")
+
+
+def main(job_path):
+    job = json.loads(Path(job_path).read_text())
+    import bpy
+    import scenes
+    from blender_util import render_to_exr
+
+    scene = scenes.load(job["scene"], job["width"], job["height"])
+    configure(scene, job)
+    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    start = time.perf_counter()
+    passes = render_to_exr(scene, job["output"], multilayer=True)
+    seconds = time.perf_counter() - start
+    rss_after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    if "Combined" not in passes:
+        raise RuntimeError(f"render wrote no Combined pass (got {sorted(passes)})")
+    stats = {"render_seconds": seconds, "rss_before_mb": rss_before / 1024, "rss_peak_mb": rss_after / 1024,
+             "width": scene.render.resolution_x, "height": scene.render.resolution_y,
+             "blender": bpy.app.version_string}
+    Path(job["output"]).with_suffix(".json").write_text(json.dumps(stats, indent=1))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])

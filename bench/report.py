@@ -1,0 +1,291 @@
+"""bench/results/: README.md (tables and an honest summary), error-vs-time plots, scaling plot
+and side-by-side crops, all from the results dict run.py builds (also saved as results.json).
+
+    .venv/bin/python bench/report.py [bench/results]    # re-render the report from results.json
+"""
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import matplotlib
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+BENCH = Path(__file__).resolve().parent
+sys.path[:0] = [str(BENCH.parent), str(BENCH.parent / "tests"), str(BENCH)]
+
+import metrics  # noqa: E402
+from run import GOAL_FROM_BUDGET, GOAL_RATIO, GOAL_SCENES  # noqa: E402
+
+VARIANTS = {"ours": ("ours (Combined)", "C3"), "cycles": ("Cycles", "C0"), "cycles_oidn": ("Cycles + OIDN", "C2")}
+CROP_BUDGET = 10.0
+
+
+def runs_of(scene, variant):
+    return sorted((r for r in scene["runs"] if r["variant"] == variant), key=lambda r: r["budget"])
+
+
+def fmt(x, digits=4):
+    return "-" if x is None else f"{x:.{digits}g}"
+
+
+# ---------------------------------------------------------------------------------------
+# Plots
+
+def plot_errors(results, out, key, label, filename):
+    scenes = results["scenes"]
+    cols = min(3, len(scenes))
+    rows = (len(scenes) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
+    for ax, scene in zip(axes.flat, scenes):
+        for variant, (name, color) in VARIANTS.items():
+            runs = runs_of(scene, variant)
+            ax.loglog([r["seconds"] for r in runs], [r[key] for r in runs], "o-", color=color, label=name)
+        if key == "rel_mse":
+            ax.axhline(scene["reference"]["rel_mse_self"], color="0.6", ls=":", label="reference's own")
+        ax.set_title(f"{scene['name']} {scene['width']}x{scene['height']}", fontsize=9)
+        ax.set_xlabel("render wall time [s]")
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+    for ax in axes.flat[len(scenes):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / filename, dpi=110)
+    plt.close(fig)
+
+
+def plot_scaling(scaling, out):
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    for ax, rows, key, xlabel in ((axes[0], scaling["resolution"], "pixels", "pixels"),
+                                  (axes[1], scaling["vpls"], "num_vpls", "VPLs (light paths)")):
+        x = np.array([r[key] for r in rows], float)
+        t = np.array([r["seconds"] for r in rows], float)
+        ax.loglog(x, t, "o-", color="C3", label="ours")
+        ax.loglog(x, t[-1] * x / x[-1], "--", color="0.6", label="linear")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("render wall time [s]")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_title(f"{scaling['plan']['resolution_vpls']} VPLs", fontsize=9)
+    axes[1].set_title(f"{scaling['plan']['vpl_resolution']}^2 pixels", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "scaling.png", dpi=110)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------
+# Crops
+
+def display(image, scale):
+    """Linear RGB -> 8-bit sRGB for viewing only (fixed exposure, clipped)."""
+    x = np.clip(np.asarray(image, np.float64)[..., :3] * scale, 0, 1)
+    x = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+    return (x * 255 + 0.5).astype(np.uint8)
+
+
+def crop_window(error, size):
+    """The (row, col) of the size x size window with the largest summed error."""
+    h, w = error.shape
+    integral = np.pad(error, ((1, 0), (1, 0))).cumsum(0).cumsum(1)
+    sums = integral[size:, size:] - integral[:-size, size:] - integral[size:, :-size] + integral[:-size, :-size]
+    r, c = np.unravel_index(np.argmax(sums), sums.shape)
+    return r, c
+
+
+def write_crops(scene, out):
+    """ours | Cycles | Cycles+OIDN | reference | FLIP ours | FLIP Cycles at the budget nearest
+    CROP_BUDGET: full frames on top, below them the window where the two FLIP maps sum
+    highest, enlarged."""
+    from blender_util import read_exr
+    import matplotlib.cm as cm
+
+    budget = min({r["budget"] for r in scene["runs"]}, key=lambda b: abs(b - CROP_BUDGET))
+    runs = {r["variant"]: r for r in scene["runs"] if r["budget"] == budget}
+    ref = read_exr(scene["reference_exr"])[""]
+    images = {v: next(im for k, im in read_exr(runs[v]["exr"]).items() if k.endswith("Combined")) for v in runs}
+    lum = ref[..., :3] @ np.array([0.2126, 0.7152, 0.0722])
+    scale = 1.0 / max(np.percentile(lum, 99), 1e-6)
+    flips = {v: metrics.flip(images[v], ref)[1] for v in ("ours", "cycles")}
+    panels = [("ours", display(images["ours"], scale)), ("Cycles", display(images["cycles"], scale)),
+              ("Cycles + OIDN", display(images["cycles_oidn"], scale)), ("reference", display(ref, scale))]
+    panels += [(f"FLIP {name}", (cm.magma(np.clip(flips[v], 0, 1))[..., :3] * 255).astype(np.uint8))
+               for v, name in (("ours", "ours"), ("cycles", "Cycles"))]
+    h, w = lum.shape
+    size = max(8, min(h, w) // 3)
+    r, c = crop_window(flips["ours"] + flips["cycles"], size)
+    fig, axes = plt.subplots(2, len(panels), figsize=(2.1 * len(panels), 2.1 * (1 + 1) * 1.05))
+    for k, (title, image) in enumerate(panels):
+        axes[0, k].imshow(image, interpolation="nearest")
+        axes[0, k].add_patch(plt.Rectangle((c - 0.5, r - 0.5), size, size, fill=False, color="cyan", lw=0.8))
+        axes[0, k].set_title(title, fontsize=8)
+        axes[1, k].imshow(image[r:r + size, c:c + size], interpolation="nearest")
+        for ax in axes[:, k]:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.suptitle(f"{scene['name']} at a {budget:g} s budget (exposure: reference 99th percentile = 1)", fontsize=9)
+    fig.tight_layout()
+    name = f"crops_{scene['name']}.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name, budget
+
+
+# ---------------------------------------------------------------------------------------
+# Tables and text
+
+def scene_table(scene):
+    lines = ["| budget [s] | ours: settings | ours: time [s] | ours rel-MSE | ours FLIP | Cycles spp | Cycles time [s] "
+             "| Cycles rel-MSE | Cycles FLIP | ours / Cycles at equal time | OIDN spp | OIDN time [s] | OIDN rel-MSE "
+             "| OIDN FLIP | peak RSS ours / Cycles [MB] |",
+             "|" + "---|" * 15]
+    cycles, oidn = {r["budget"]: r for r in runs_of(scene, "cycles")}, {r["budget"]: r for r in runs_of(scene, "cycles_oidn")}
+    for ours in runs_of(scene, "ours"):
+        b, s = ours["budget"], ours["settings"]
+        cy, dn = cycles[b], oidn[b]
+        lines.append(
+            f"| {b:g} | aa {s['aa_samples']}, direct {s['direct_samples']}, {s['num_vpls']} VPLs, local {s['local_per_pixel']}/px "
+            f"| {ours['seconds']:.2f} | {fmt(ours['rel_mse'])} | {ours['flip']:.4f} | {cy['samples']} | {cy['seconds']:.2f} "
+            f"| {fmt(cy['rel_mse'])} | {cy['flip']:.4f} | **{ours['ratio']:.2f}** | {dn['samples']} | {dn['seconds']:.2f} "
+            f"| {fmt(dn['rel_mse'])} | {dn['flip']:.4f} | {ours['peak_rss_mb']:.0f} / {cy['peak_rss_mb']:.0f} |")
+    return "\n".join(lines)
+
+
+def goal_rows(results):
+    rows = []
+    for scene in results["scenes"]:
+        for ours in runs_of(scene, "ours"):
+            in_goal = scene["name"] in GOAL_SCENES and ours["budget"] >= GOAL_FROM_BUDGET
+            rows.append((scene["name"], ours, in_goal, ours["ratio"] <= GOAL_RATIO))
+    return rows
+
+
+def summary_paragraph(results):
+    """Where we win and lose, stated from the numbers (regenerated with them)."""
+    rows = goal_rows(results)
+    if not rows:
+        return "No quality runs."
+    wins = [f"{n} at {o['budget']:g} s ({o['ratio']:.2f}x)" for n, o, _, _ in rows if o["ratio"] < 1]
+    losses = [f"{n} at {o['budget']:g} s ({o['ratio']:.2f}x)" for n, o, _, _ in rows if o["ratio"] >= 1]
+    goal = [(n, o, met) for n, o, g, met in rows if g]
+    text = []
+    text.append("Lower rel-MSE than undenoised Cycles at equal wall time (ours / Cycles): "
+                + (", ".join(wins) if wins else "nowhere") + ". ")
+    text.append("Equal or higher: " + (", ".join(losses) if losses else "nowhere") + ". ")
+    if goal:
+        met = sum(m for _, _, m in goal)
+        text.append(f"The goal (ratio <= {GOAL_RATIO} on the Cornell boxes and the far-light scene from "
+                    f"{GOAL_FROM_BUDGET:g} s up) is met in {met} of {len(goal)} measured cases. ")
+    else:
+        text.append(f"No run in this report falls under the goal (Cornell boxes and door_ajar, budgets >= {GOAL_FROM_BUDGET:g} s). ")
+    beaten_by_oidn = []
+    for scene in results["scenes"]:
+        oidn = {r["budget"]: r for r in runs_of(scene, "cycles_oidn")}
+        for ours in runs_of(scene, "ours"):
+            if oidn[ours["budget"]]["flip"] < ours["flip"]:
+                beaten_by_oidn.append(f"{scene['name']} {ours['budget']:g} s")
+    text.append("Against Cycles with OpenImageDenoise, judged by FLIP (rel-MSE favours the denoiser's smooth "
+                "bias less than FLIP does), the denoiser is better in: "
+                + (", ".join(beaten_by_oidn) if beaten_by_oidn else "no case") + ". ")
+    mem = [(o["peak_rss_mb"], next(r for r in s["runs"] if r["variant"] == "cycles" and r["budget"] == o["budget"])["peak_rss_mb"])
+           for s in results["scenes"] for o in runs_of(s, "ours")]
+    ratio = np.median([a / b for a, b in mem])
+    text.append(f"Peak process memory (bpy included) is {ratio:.2f}x Cycles' in the median run. ")
+    over = [f"{n} {o['budget']:g} s ({o['seconds']:.1f} s)" for n, o, _, _ in rows if o["seconds"] > 1.25 * o["budget"]]
+    if over:
+        text.append("Our calibration overshot the budget by more than 25% in: " + ", ".join(over)
+                    + " (the ratio column compares at the measured time, so this does not favour us). ")
+    text.append("Our image is biased (clamped global VPLs; local VPLs restore the clamped energy only "
+                "statistically), so our error curve flattens where Cycles' keeps falling as 1/time: "
+                "the longer the budget, the less we gain.")
+    return "".join(text)
+
+
+def scaling_section(scaling, out):
+    if scaling is None:
+        return ""
+    plot_scaling(scaling, out)
+    lines = ["## Throughput and scaling", "",
+             f"Our engine on {scaling['scene']} with the suite's settings at 1 camera sample per pixel "
+             "(`aa_samples=1, direct_samples=1`, local VPLs on). Each row is a fresh process; time is the "
+             "render call (export, BVH, VPLs, gather, local).", "",
+             f"### Time vs resolution ({scaling['plan']['resolution_vpls']} VPLs)", "",
+             "| resolution | time [s] | peak RSS [MB] | render RSS [MB] |", "|---|---|---|---|"]
+    lines += [f"| {r['size']}^2 | {r['seconds']:.2f} | {r['peak_rss_mb']:.0f} | {r['render_rss_mb']:.0f} |"
+              for r in scaling["resolution"]]
+    lines += ["", f"log-log slope: {scaling['loglog_slope_resolution']:.2f} (1 = linear in pixels)", "",
+              f"### Time vs VPL count ({scaling['plan']['vpl_resolution']}^2 pixels)", "",
+              "| VPLs | time [s] | pixel-VPL connections / s | peak RSS [MB] |", "|---|---|---|---|"]
+    lines += [f"| {r['num_vpls']} | {r['seconds']:.2f} | {r['pixels'] * r['num_vpls'] / r['seconds']:.3g} | {r['peak_rss_mb']:.0f} |"
+              for r in scaling["vpls"]]
+    lines += ["", f"log-log slope: {scaling['loglog_slope_vpls']:.2f}. Marginal rate between the two largest "
+              f"counts (fixed costs cancel): **{scaling['connections_per_second']:.3g} connections/s** "
+              "(one connection = shading + one shadow ray).", "", "![scaling](scaling.png)", "",
+              "### Gather vs raw Embree (bench/gather_throughput.py)", ""]
+    gt = scaling["gather_throughput"]
+    if "json" in gt:
+        lines += ["```json", json.dumps(gt["json"], indent=1), "```"]
+    elif "text" in gt:
+        lines.append(gt["text"])        # its own markdown table and memory line
+    else:
+        lines.append(f"not measured: {gt['error']}")
+    return "\n".join(lines) + "\n"
+
+
+def write(results, out):
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = results["meta"]
+    parts = ["# Benchmark: VPL Render vs Cycles", "",
+             f"Generated by `{'make bench-quick' if meta['quick'] else 'make bench'}` (bench/run.py) on {meta['date']}, "
+             f"{meta['machine']}, load average {meta['load_average']:.2f} at the start, {meta['seconds'] / 60:.1f} min in all. "
+             "This machine was shared with other jobs while measuring: single timings can be off by tens of percent.", ""]
+    if results["scenes"]:
+        parts += ["## Method", "",
+                  f"- Same scene, resolution, {meta['threads']} threads, max bounces {meta['bounces']} for both. Cycles: CPU, "
+                  "no adaptive sampling, no clamping, no glossy blur, light threshold 0, pixel filter "
+                  f"{meta['cycles_pixel_filter'][0].lower()} {meta['cycles_pixel_filter'][1]} px (our camera jitters in "
+                  "the pixel: the same filter), denoiser off except in the OIDN column "
+                  "(OpenImageDenoise, albedo + normal, accurate prefilter).",
+                  f"- Reference: Cycles, {meta['ref_spp']} spp as two independent halves (seeds 1001, 1002) averaged; "
+                  "its own rel-MSE (a quarter of the halves' difference) is listed per scene. "
+                  "Cached in bench/refs/ by scene file hash, resolution, bounces, samples, filter and Blender version.",
+                  "- Each render is a fresh `.venv/bin/python bench/job.py` process; *time* is the wall time of the "
+                  "render call (scene export / sync, BVH, rendering, EXR write), *peak RSS* the process's maximum "
+                  "resident memory (bpy itself is ~250 MB of it).",
+                  "- Budgets are filled by calibration, not by a time limit: Cycles time = a + b x spp, ours = "
+                  "a + aa x (b + c x VPLs), fitted by least squares to pilot renders and refitted after every budget. "
+                  "The *ours / Cycles at equal time* column divides our rel-MSE by Cycles' interpolated (log-log) "
+                  "to our measured time.",
+                  f"- Our settings: {', '.join(f'{k}={v}' for k, v in meta['ours_base'].items())}; per budget aa_samples, "
+                  "direct_samples and num_vpls as listed.",
+                  "- rel-MSE = mean over pixels and RGB channels of (x - ref)^2 / (ref^2 + 0.01). "
+                  "FLIP = HDR-FLIP (flip-evaluator, 'HDR' mode, exposure range from the reference, 67 ppd). "
+                  "Both in bench/metrics.py.", "",
+                  "## Summary", "", summary_paragraph(results), "",
+                  f"| scene | budget [s] | ours rel-MSE | Cycles rel-MSE at our time | ratio | goal (<= {GOAL_RATIO}) |",
+                  "|---|---|---|---|---|---|"]
+        for name, ours, in_goal, met in goal_rows(results):
+            verdict = ("met" if met else "**missed**") if in_goal else "n/a"
+            parts.append(f"| {name} | {ours['budget']:g} | {fmt(ours['rel_mse'])} | {fmt(ours['cycles_rel_mse_at_time'])} "
+                         f"| {ours['ratio']:.2f} | {verdict} |")
+        plot_errors(results, out, "rel_mse", "relative MSE", "error_vs_time.png")
+        plot_errors(results, out, "flip", "HDR-FLIP", "flip_vs_time.png")
+        parts += ["", "![relative MSE vs time](error_vs_time.png)", "", "![FLIP vs time](flip_vs_time.png)", ""]
+        for scene in results["scenes"]:
+            crops, budget = write_crops(scene, out)
+            ref = scene["reference"]
+            parts += [f"## {scene['name']} ({scene['width']}x{scene['height']})", "",
+                      f"Reference: {ref['samples']} spp, {ref['render_seconds']:.0f} s, own rel-MSE {ref['rel_mse_self']:.2g}.", "",
+                      scene_table(scene), "",
+                      f"![crops {scene['name']}]({crops})", "",
+                      f"ours | Cycles | Cycles + OIDN | reference | FLIP maps at {budget:g} s; bottom row: the window "
+                      "where the two FLIP maps sum highest.", ""]
+    parts.append(scaling_section(results.get("scaling"), out))
+    (out / "README.md").write_text("\n".join(parts))
+
+
+if __name__ == "__main__":
+    directory = Path(sys.argv[1]) if len(sys.argv) > 1 else BENCH / "results"
+    write(json.loads((directory / "results.json").read_text()), directory)

@@ -1,0 +1,312 @@
+"""The benchmark suite: our engine against Cycles at equal wall time.
+
+    .venv/bin/python bench/run.py [SCENE[@WxH] ...] [--quick] [--budgets 2 5 10 30 60] [--out DIR]
+
+For every scene: a cached high-sample Cycles reference (bench/refs/), then for each time
+budget one render with our engine, one with Cycles and one with Cycles + OpenImageDenoise,
+each in its own subprocess (fresh bpy state; wall time of the render call, peak RSS), all
+measured against the reference (relative MSE, HDR-FLIP; bench/metrics.py). Then the
+scaling measurements (bench/scaling.py) and the report (bench/report.py).
+
+How each renderer fills a budget (calibration, not a time limit):
+- Cycles: wall time is modelled as t = a + b * samples, fitted by least squares to two
+  pilot renders (1 and ~1 s worth of samples) and refitted after each budget with every
+  render measured so far; the sample count for a budget is (budget - a) / b. Separately
+  for the denoised variant, whose fixed cost a includes the denoiser.
+- Ours: t = a + aa * (b + c * num_vpls) (camera samples x VPLs, plus per-sample work that
+  does not scale with VPLs: direct light, local VPLs), fitted to three pilots and refitted
+  likewise; per budget `our_settings()` picks aa_samples / direct_samples, and num_vpls
+  fills the rest of the budget.
+The table reports the times actually measured, and compares ours against Cycles
+interpolated (log-log) to our measured time.
+"""
+import argparse
+import datetime
+import hashlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+BENCH = Path(__file__).resolve().parent
+REPO = BENCH.parent
+sys.path[:0] = [str(REPO), str(REPO / "tests"), str(BENCH)]
+
+import metrics  # noqa: E402
+import scenes  # noqa: E402
+from job import CYCLES_PIXEL_FILTER  # noqa: E402
+
+PYTHON = REPO / ".venv" / "bin" / "python"
+REFS = BENCH / "refs"
+FULL_BUDGETS = (2.0, 5.0, 10.0, 30.0, 60.0)
+QUICK_BUDGETS = (2.0, 5.0)
+QUICK_SCALE = 0.5                       # quick mode renders at half the scene's size (128^2 Cornell)
+GOAL_SCENES = ("CornellBox-Original", "CornellBox-Glossy-Floor", "CornellBox-Sphere", "door_ajar")
+GOAL_RATIO, GOAL_FROM_BUDGET = 0.5, 5.0
+
+# Our settings that do not change with the budget: clamped global VPLs plus local VPLs.
+OURS_BASE = {"distribution": "LIGHT_TRACING", "clamp": 0.1, "use_local": True, "local_per_pixel": 1,
+             "local_tile_size": 16, "vpl_passes": 1, "seed": 7}
+MIN_VPLS = 64
+
+
+def log(text):
+    print(text, flush=True)
+
+
+# ---------------------------------------------------------------------------------------
+# Subprocess renders
+
+def run_job(job, workdir, tag):
+    """Render one job in a fresh `.venv/bin/python bench/job.py`; returns its stats with the
+    child's peak RSS (os.wait4) and total process time, plus the loaded image."""
+    from blender_util import read_exr
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    job = dict(job, output=str(workdir / f"{tag}.exr"))
+    job_path = workdir / f"{tag}.job.json"
+    job_path.write_text(json.dumps(job, indent=1))
+    log_path = workdir / f"{tag}.log"
+    start = time.perf_counter()
+    with open(log_path, "w") as log_file:
+        proc = subprocess.Popen([str(PYTHON), str(BENCH / "job.py"), str(job_path)], cwd=REPO,
+                                stdout=log_file, stderr=subprocess.STDOUT)
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+    process_seconds = time.perf_counter() - start
+    stats_path = Path(job["output"]).with_suffix(".json")
+    if proc.returncode != 0 or not stats_path.exists():
+        tail = "".join(log_path.read_text(errors="replace").splitlines(True)[-25:])
+        raise RuntimeError(f"render '{tag}' failed (exit {proc.returncode}); log {log_path}:\n{tail}")
+    stats = json.loads(stats_path.read_text())
+    stats["peak_rss_mb"] = usage.ru_maxrss / 1024
+    stats["process_seconds"] = process_seconds
+    passes = read_exr(job["output"])
+    combined = next(v for k, v in passes.items() if k.endswith("Combined"))
+    return stats, combined, job["output"]
+
+
+def base_job(spec, args, engine, **extra):
+    return dict(scene=str(spec.path), width=spec.width, height=spec.height, engine=engine,
+                bounces=args.bounces, threads=args.threads, **extra)
+
+
+# ---------------------------------------------------------------------------------------
+# References
+
+def reference(spec, args, workdir):
+    """The cached Cycles reference of a scene: (RGBA image, metadata). Two independent
+    half-sample renders, averaged; their difference gives the reference's own rel-MSE."""
+    from blender_util import read_exr, write_exr
+    import bpy
+
+    key_text = json.dumps([spec.file_hash(), spec.width, spec.height, args.bounces, args.ref_spp,
+                           CYCLES_PIXEL_FILTER, bpy.app.version_string])
+    key = hashlib.sha256(key_text.encode()).hexdigest()[:12]
+    path = REFS / f"{spec.name}_{spec.width}x{spec.height}_{key}.exr"
+    meta_path = path.with_suffix(".json")
+    if path.exists() and meta_path.exists():
+        return read_exr(path)[""], json.loads(meta_path.read_text()), path
+    log(f"  reference: {args.ref_spp} spp at {spec.width}x{spec.height} (two halves)")
+    halves, seconds = [], 0.0
+    for seed in (1001, 1002):
+        job = base_job(spec, args, "cycles", samples=args.ref_spp // 2, seed=seed)
+        stats, image, _ = run_job(job, workdir, f"{spec.name}_ref_{seed}")
+        halves.append(image)
+        seconds += stats["render_seconds"]
+    image = (halves[0] + halves[1]) / 2
+    REFS.mkdir(parents=True, exist_ok=True)
+    write_exr(path, image)
+    meta = {"samples": args.ref_spp, "render_seconds": seconds, "key": key_text,
+            "rel_mse_self": metrics.reference_rel_mse(halves[0], halves[1], image)}
+    meta_path.write_text(json.dumps(meta, indent=1))
+    return image, meta, path
+
+
+# ---------------------------------------------------------------------------------------
+# Calibration
+
+class LinearTimeModel:
+    """Wall time as a linear function of features, least squares over all measurements."""
+
+    def __init__(self, features):
+        self.features = features
+        self.rows, self.times = [], []
+
+    def add(self, params, seconds):
+        self.rows.append(self.features(params))
+        self.times.append(seconds)
+
+    def coefficients(self):
+        coef, *_ = np.linalg.lstsq(np.array(self.rows, float), np.array(self.times, float), rcond=None)
+        return np.maximum(coef, [0.0] + [1e-9] * (len(coef) - 1))   # costs are not negative
+
+    def predict(self, params):
+        return float(np.dot(self.coefficients(), self.features(params)))
+
+
+def cycles_samples(model, budget):
+    a, b = model.coefficients()
+    return int(max(1, (budget - a) / b))
+
+
+def our_settings(model, budget):
+    """Settings for a budget: aa grows slowly with the budget (anti-aliasing, direct and local
+    noise), direct samples keep ~8 light samples per pixel, the VPL count takes the rest."""
+    aa = max(1, int(round(np.sqrt(budget / 2.0))))
+    direct = max(1, 8 // aa)
+    a, b, c = model.coefficients()
+    vpls = int((budget - a - aa * b) / (aa * c))
+    while vpls < MIN_VPLS and aa > 1:
+        aa -= 1
+        vpls = int((budget - a - aa * b) / (aa * c))
+    return dict(OURS_BASE, aa_samples=aa, direct_samples=direct, num_vpls=max(MIN_VPLS, vpls))
+
+
+def our_features(settings):
+    aa = settings["aa_samples"]
+    return [1.0, aa, aa * settings["num_vpls"]]
+
+
+# ---------------------------------------------------------------------------------------
+# The quality benchmark of one scene
+
+def interpolate_loglog(times, errors, t):
+    """Error at time t from (time, error) points, log-log linear between neighbours and
+    extrapolated with the slope of the nearest two at the ends."""
+    order = np.argsort(times)
+    lt, le = np.log(np.asarray(times, float)[order]), np.log(np.asarray(errors, float)[order])
+    if len(lt) == 1:
+        return float(np.exp(le[0]) * times[0] / t)
+    x = np.log(t)
+    i = int(np.clip(np.searchsorted(lt, x) - 1, 0, len(lt) - 2))
+    slope = (le[i + 1] - le[i]) / max(lt[i + 1] - lt[i], 1e-9)
+    return float(np.exp(le[i] + slope * (x - lt[i])))
+
+
+def bench_scene(spec, args, workdir):
+    log(f"scene {spec.name} {spec.width}x{spec.height}")
+    ref_image, ref_meta, ref_path = reference(spec, args, workdir)
+    result = {"name": spec.name, "path": str(spec.path), "width": spec.width, "height": spec.height,
+              "reference": ref_meta, "reference_exr": str(ref_path), "runs": []}
+
+    def measure(variant, budget, stats, image, exr, **params):
+        values, _ = metrics.evaluate(image, ref_image)
+        run = dict(variant=variant, budget=budget, seconds=stats["render_seconds"],
+                   process_seconds=stats["process_seconds"], peak_rss_mb=stats["peak_rss_mb"],
+                   render_rss_mb=stats["peak_rss_mb"] - stats["rss_before_mb"], exr=exr, **params, **values)
+        result["runs"].append(run)
+        log(f"  {variant:12s} budget {budget:5.1f}s  took {run['seconds']:6.2f}s  relMSE {run['rel_mse']:.5f}"
+            f"  FLIP {run['flip']:.4f}  {params}")
+        return run
+
+    # Pilots.
+    # Pilots: Cycles at 1 spp and at about one second's worth (guessed from the first,
+    # whose time is mostly per-sample work at 1 spp); the denoised variant at the same counts.
+    cycles_models, pilot_spp = {}, [1]
+    for variant, denoise in (("cycles", False), ("cycles_oidn", True)):
+        model = cycles_models[variant] = LinearTimeModel(lambda spp: [1.0, spp])
+        for pilot in range(2):
+            if len(pilot_spp) == pilot:
+                pilot_spp.append(max(4, int(1.0 / max(model.times[0], 0.01))))
+            job = base_job(spec, args, "cycles", samples=pilot_spp[pilot], seed=0, denoise=denoise)
+            stats, _, _ = run_job(job, workdir, f"{spec.name}_{variant}_pilot{pilot}")
+            model.add(pilot_spp[pilot], stats["render_seconds"])
+    ours_model = LinearTimeModel(our_features)
+    for pilot, (aa, vpls) in enumerate(((1, 64), (1, 512), (2, 64))):
+        settings = dict(OURS_BASE, aa_samples=aa, direct_samples=1, num_vpls=vpls)
+        stats, _, _ = run_job(base_job(spec, args, "vpl", settings=settings), workdir,
+                              f"{spec.name}_ours_pilot{pilot}")
+        ours_model.add(settings, stats["render_seconds"])
+
+    for budget in args.budgets:
+        tag = f"{spec.name}_{budget:g}s"
+        settings = our_settings(ours_model, budget)
+        stats, image, exr = run_job(base_job(spec, args, "vpl", settings=settings), workdir, f"{tag}_ours")
+        ours_model.add(settings, stats["render_seconds"])
+        measure("ours", budget, stats, image, exr, settings={k: settings[k] for k in
+                ("aa_samples", "direct_samples", "num_vpls", "local_per_pixel", "clamp")})
+        for variant, denoise in (("cycles", False), ("cycles_oidn", True)):
+            spp = cycles_samples(cycles_models[variant], budget)
+            job = base_job(spec, args, "cycles", samples=spp, seed=0, denoise=denoise)
+            stats, image, exr = run_job(job, workdir, f"{tag}_{variant}")
+            cycles_models[variant].add(spp, stats["render_seconds"])
+            measure(variant, budget, stats, image, exr, samples=spp)
+
+    cycles_runs = [r for r in result["runs"] if r["variant"] == "cycles"]
+    for run in result["runs"]:
+        if run["variant"] == "ours":
+            run["cycles_rel_mse_at_time"] = interpolate_loglog(
+                [r["seconds"] for r in cycles_runs], [r["rel_mse"] for r in cycles_runs], run["seconds"])
+            run["ratio"] = run["rel_mse"] / run["cycles_rel_mse_at_time"]
+    return result
+
+
+# ---------------------------------------------------------------------------------------
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scenes", nargs="*", help="scene files (.blend or examples/*.py), optionally @WxH")
+    parser.add_argument("--quick", action="store_true", help="two scenes at half size, budgets 2 and 5 s, short scaling sweeps")
+    parser.add_argument("--budgets", type=float, nargs="+", help="time budgets in seconds")
+    parser.add_argument("--out", type=Path, default=BENCH / "results", help="report directory")
+    parser.add_argument("--work", type=Path, default=BENCH / "work", help="directory for the renders (EXR, logs)")
+    parser.add_argument("--bounces", type=int, default=4, help="max bounces for both renderers")
+    parser.add_argument("--threads", type=int, default=2, help="render threads for both renderers")
+    parser.add_argument("--ref-spp", type=int, default=4096, help="reference samples per pixel")
+    parser.add_argument("--scale", type=float, help="resolution factor (quick: 0.5)")
+    parser.add_argument("--skip-scaling", action="store_true", help="only the quality benchmark")
+    parser.add_argument("--skip-quality", action="store_true", help="only the scaling measurements")
+    parser.add_argument("--refs-only", action="store_true", help="only make (and cache) the references")
+    args = parser.parse_args(argv)
+    args.budgets = sorted(args.budgets or (QUICK_BUDGETS if args.quick else FULL_BUDGETS))
+    if args.scale is None:
+        args.scale = QUICK_SCALE if args.quick else 1.0
+    texts = args.scenes or (scenes.QUICK_SCENES if args.quick else scenes.DEFAULT_SCENES)
+    args.specs = [scenes.parse_spec(t).scaled(args.scale) if "@" in t else scenes.parse_spec(t, round(256 * args.scale))
+                  for t in texts]
+    return args
+
+
+def main(argv=None):
+    import report
+    import scaling
+
+    args = parse_args(argv)
+    if args.work.exists():
+        shutil.rmtree(args.work)
+    if args.refs_only:
+        for spec in args.specs:
+            _, meta, path = reference(spec, args, args.work / spec.name)
+            log(f"{path.name}: {meta['samples']} spp, own rel-MSE {meta['rel_mse_self']:.3g}")
+        return
+    started = time.time()
+    results = {"meta": {"date": datetime.datetime.now().isoformat(timespec="seconds"),
+                        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+                        "quick": args.quick, "budgets": args.budgets, "bounces": args.bounces,
+                        "threads": args.threads, "ref_spp": args.ref_spp, "ours_base": OURS_BASE,
+                        "cycles_pixel_filter": CYCLES_PIXEL_FILTER,
+                        "load_average": os.getloadavg()[0]},
+               "scenes": [], "scaling": None}
+    if not args.skip_quality:
+        for spec in args.specs:
+            results["scenes"].append(bench_scene(spec, args, args.work / spec.name))
+    if not args.skip_scaling:
+        results["scaling"] = scaling.run(quick=args.quick, threads=args.threads, bounces=args.bounces,
+                                         workdir=args.work / "scaling", run_job=run_job)
+    results["meta"]["seconds"] = time.time() - started
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(results, indent=1))
+    report.write(results, args.out)
+    log(f"done in {results['meta']['seconds']:.0f} s: {args.out / 'README.md'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,85 @@
+"""Benchmark scenes: a spec names a .blend or an examples/*.py build script, optionally with
+a resolution (`path@WxH`); `load()` turns it into a fresh bpy scene.
+
+Importing this module does not import bpy: the orchestrator (run.py) only needs specs and
+hashes, the render subprocess (job.py) calls load().
+"""
+from dataclasses import dataclass
+import hashlib
+import importlib.util
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_SCENES = REPO.parent / "shared" / "scenes"
+
+CORNELL = [f"{SHARED_SCENES}/mcguire_cornellbox/CornellBox-{name}_setup.blend@256x256"
+           for name in ("Original", "Glossy-Floor", "Sphere")]
+DEFAULT_SCENES = CORNELL + [
+    f"{SHARED_SCENES}/bitterli_veach_mi/scene.blend@288x192",
+    f"{REPO}/examples/door_ajar.py@320x240",
+    f"{REPO}/examples/glossy_kitchen.py@320x240",
+]
+QUICK_SCENES = [CORNELL[0], f"{REPO}/examples/door_ajar.py@320x240"]
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    path: Path
+    width: int
+    height: int
+
+    @property
+    def name(self):
+        stem = self.path.stem.replace("_setup", "")
+        return self.path.parent.name if stem == "scene" else stem
+
+    def scaled(self, factor):
+        return SceneSpec(self.path, max(8, round(self.width * factor)), max(8, round(self.height * factor)))
+
+    def file_hash(self):
+        """Content hash of the scene file: references are cached under it."""
+        return hashlib.sha256(self.path.read_bytes()).hexdigest()[:16]
+
+
+def parse_spec(text, default_width=256):
+    """'path[@WxH]' -> SceneSpec. Without a size the width is `default_width` and the height
+    follows the scene's own aspect ratio, known only after loading: height 0 means that."""
+    path, _, size = text.partition("@")
+    path = Path(path).expanduser()
+    if not path.is_absolute():
+        path = (Path.cwd() / path).resolve()
+    if not path.is_file() or path.suffix not in (".blend", ".py"):
+        raise ValueError(f"scene '{text}': expected an existing .blend or .py build script")
+    if size:
+        width, _, height = size.lower().partition("x")
+        return SceneSpec(path, int(width), int(height))
+    return SceneSpec(path, default_width, 0)
+
+
+def load(path, width, height):
+    """Open `path` into a fresh Blender state (a .blend as is; a .py by calling its
+    build(scene) on an empty factory scene), register the extension, set the resolution
+    (height 0 keeps the file's aspect ratio). Returns the scene."""
+    import bpy
+    from tools.devenv import load_addon
+
+    path = Path(path)
+    if path.suffix == ".blend":
+        bpy.ops.wm.open_mainfile(filepath=str(path))
+        scene = bpy.context.scene
+    else:
+        bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+        spec = importlib.util.spec_from_file_location(f"bench_scene_{path.stem}", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        scene = bpy.context.scene
+        module.build(scene)
+    load_addon()
+    render = scene.render
+    if height == 0:
+        height = max(1, round(width * render.resolution_y / render.resolution_x))
+    render.resolution_x, render.resolution_y = width, height
+    render.resolution_percentage = 100
+    render.pixel_aspect_x = render.pixel_aspect_y = 1
+    render.use_border = False
+    return scene

@@ -1,0 +1,342 @@
+"""Blender materials -> vpl_engine.scene.Materials entries.
+
+The surface shader reached from the active Material Output (target All or Cycles) is
+reduced to the core's BSDF (vpl_engine/bsdf.py): Lambert diffuse + one GGX lobe
+(tint x Schlick(f0)) + a smooth dielectric lobe weighted by tint x transmission (it
+holds its own Fresnel reflection) + emission.
+
+Supported closures: Principled BSDF, Diffuse BSDF, Glossy BSDF (Cycles' Glossy is GGX with
+a colour tint and no Fresnel: tint = colour, f0 = 1), Glass BSDF (tint = colour, f0 = 0,
+transmission 1), Emission, and Mix Shader (constant factor) / Add Shader of those,
+through reroutes and muted nodes. Inputs may be constant, an RGB / Value node, or an
+Image Texture through the UVs (Base Color / Color, Roughness, Metallic per texel;
+elsewhere its average).
+
+Principled: diffuse = base (1 - metallic)(1 - transmission); dielectric F0 =
+((ior - 1)/(ior + 1))^2 * 2 * Specular IOR Level * Specular Tint (level 0.5 = the IOR's
+own F0) on the non-transmissive part (the glass part reflects through its own Fresnel);
+f0 = lerp(dielectric F0, base, metallic), tint 1; transmission = (1 - metallic) *
+Transmission Weight. `diffuse_scale` = 1 - transmission weight (the core multiplies
+(1 - metallic) itself when it re-evaluates a textured material per texel).
+
+Combining closures is linear in the lobe weights. Diffuse albedo, emission and the
+glass weight add exactly. Two GGX lobes with the same roughness also add exactly:
+sum_i w_i tint_i Schlick(f0_i) = tint Schlick(f0) with tint = sum_i w_i tint_i and
+tint f0 = sum_i w_i tint_i f0_i. Different roughnesses cannot be one GGX lobe: the
+roughness is averaged with the lobe weights (luminance of w_i tint_i), which keeps the
+reflected energy but not the highlight shape. The glass lobe shares the tint, so the
+transmission is set to lum(sum of glass weights) / lum(tint).
+
+Anything else renders as a neutral diffuse 0.8 (an unsupported closure) or as 0.8 grey /
+the socket's own value (an input linked to an unsupported node), and is named once in a
+warning.
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..vpl_engine import scene as vscene
+from .textures import LUMINANCE, TextureTable
+
+NEUTRAL = (0.8, 0.8, 0.8)
+# Cycles' surface for objects without a material: diffuse 0.8 (no specular lobe).
+DEFAULT_MATERIAL = dict(name="(no material)", diffuse=NEUTRAL, specular_tint=(0, 0, 0), diffuse_scale=1.0)
+_EPS = 1e-8
+
+
+def luminance(c):
+    return float(np.dot(np.asarray(c, np.float32), LUMINANCE))
+
+
+@dataclass
+class Closure:
+    """Lobe weights of a (partial) shader tree; every field adds linearly under Mix / Add."""
+    diffuse: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    spec_tint: np.ndarray = field(default_factory=lambda: np.zeros(3))        # sum w tint
+    spec_tint_f0: np.ndarray = field(default_factory=lambda: np.zeros(3))     # sum w tint f0
+    rough_sum: float = 0.0       # sum (lobe weight * roughness) over glossy and glass lobes
+    rough_weight: float = 0.0
+    glass: np.ndarray = field(default_factory=lambda: np.zeros(3))            # sum w colour transmission
+    ior_sum: float = 0.0         # sum (weight * ior) over closures with an IOR
+    ior_weight: float = 0.0
+    emission: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # Principled parameters kept for per-texel re-evaluation of a base colour texture.
+    metallic: float = 0.0
+    dielectric_f0: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    diffuse_scale: float = 0.0
+    textures: dict = field(default_factory=dict)   # kind -> (texture index, weight)
+
+    def scaled(self, w):
+        out = Closure()
+        for name in _LINEAR:
+            setattr(out, name, getattr(self, name) * w)
+        out.textures = {k: (i, wt * w) for k, (i, wt) in self.textures.items()}
+        return out
+
+    def __add__(self, other):
+        out = Closure()
+        for name in _LINEAR:
+            setattr(out, name, getattr(self, name) + getattr(other, name))
+        out.textures = dict(self.textures)
+        for kind, (index, weight) in other.textures.items():
+            if kind not in out.textures or weight > out.textures[kind][1]:
+                out.textures[kind] = (index, weight)
+        return out
+
+    def entry(self, name):
+        """The Materials.build dict of this closure."""
+        tint = self.spec_tint
+        f0 = np.where(tint > _EPS, self.spec_tint_f0 / np.maximum(tint, _EPS), 0.0)
+        entry = dict(
+            name=name, diffuse=tuple(self.diffuse), specular_tint=tuple(tint), specular_f0=tuple(f0),
+            roughness=self.rough_sum / self.rough_weight if self.rough_weight > _EPS else 0.5,
+            transmission=min(luminance(self.glass) / luminance(tint), 1.0) if luminance(tint) > _EPS else 0.0,
+            ior=self.ior_sum / self.ior_weight if self.ior_weight > _EPS else 1.5,
+            emission=tuple(self.emission), metallic=self.metallic, dielectric_f0=tuple(self.dielectric_f0),
+            diffuse_scale=self.diffuse_scale)
+        for kind, (index, _) in self.textures.items():
+            entry[f"{kind}_texture"] = index
+        return entry
+
+
+_LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass", "ior_sum",
+           "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale")
+
+
+def neutral_closure():
+    return Closure(diffuse=np.array(NEUTRAL), diffuse_scale=1.0)
+
+
+class MaterialTable:
+    """Global material slots of one export: `index(material)` -> row of `build()`.
+
+    Materials are keyed by their original datablock, so every object using one shares a row.
+    None (empty slot or no material) is Cycles' default surface: diffuse 0.8.
+    """
+
+    def __init__(self, warnings):
+        self.warnings = warnings
+        self.textures = TextureTable(warnings)
+        self._entries = []
+        self._index = {}
+        self._unsupported = {}    # node label -> material names
+        self._ignored = {}        # "feature" -> material names
+        self._approximated = {}   # "what" -> material names
+
+    def index(self, material):
+        key = 0 if material is None else (material.original or material).as_pointer()
+        if key not in self._index:
+            self._index[key] = len(self._entries)
+            self._entries.append(DEFAULT_MATERIAL if material is None else self._convert(material))
+        return self._index[key]
+
+    def build(self):
+        for what, table in (("unsupported shader nodes rendered as neutral diffuse 0.8", self._unsupported),
+                            ("ignored material features", self._ignored),
+                            ("approximated", self._approximated)):
+            if table:
+                parts = [f"{k} (in {', '.join(repr(n) for n in sorted(v))})" for k, v in sorted(table.items())]
+                self.warnings.append(f"{what}: {'; '.join(parts)}")
+        return vscene.Materials.build(self._entries, self.textures.textures)
+
+    # -- conversion --------------------------------------------------------------------
+
+    def _note(self, table, key, material):
+        table.setdefault(key, set()).add(material.name)
+
+    def _convert(self, material):
+        tree = material.node_tree
+        if tree is None:
+            c = material.diffuse_color
+            return dict(DEFAULT_MATERIAL, name=material.name, diffuse=(c[0], c[1], c[2]))
+        output = tree.get_output_node("CYCLES")
+        if output is None or not output.inputs["Surface"].is_linked:
+            # Cycles renders a material without a surface shader black.
+            return dict(DEFAULT_MATERIAL, name=material.name, diffuse=(0, 0, 0))
+        if output.inputs["Displacement"].is_linked:
+            self._note(self._ignored, "displacement", material)
+        closure = self._shader(linked_source(output.inputs["Surface"]), material, depth=0)
+        return closure.entry(material.name)
+
+    def _shader(self, source, material, depth):
+        """The Closure produced by output socket `source` (None = no shader: black)."""
+        if source is None:
+            return Closure()
+        node = source.node
+        if depth > 64:
+            self._note(self._unsupported, "shader tree nested too deep", material)
+            return neutral_closure()
+        kind = node.bl_idname
+        if kind == "ShaderNodeMixShader":
+            fac = float(np.clip(self._scalar(node.inputs[0], material), 0.0, 1.0))
+            a = self._shader(linked_source(node.inputs[1]), material, depth + 1)
+            b = self._shader(linked_source(node.inputs[2]), material, depth + 1)
+            return a.scaled(1.0 - fac) + b.scaled(fac)
+        if kind == "ShaderNodeAddShader":
+            return (self._shader(linked_source(node.inputs[0]), material, depth + 1)
+                    + self._shader(linked_source(node.inputs[1]), material, depth + 1))
+        if kind == "ShaderNodeBsdfPrincipled":
+            return self._principled(node, material)
+        if kind == "ShaderNodeBsdfDiffuse":
+            color, tex = self._color(node.inputs["Color"], material, texel_use="base")
+            if self._scalar(node.inputs["Roughness"], material) > 0:
+                self._note(self._ignored, "Diffuse BSDF roughness (rendered Lambertian)", material)
+            closure = Closure(diffuse=color, diffuse_scale=1.0)
+            if tex is not None:
+                closure.textures["base"] = (tex, 1.0)
+            return closure
+        if kind == "ShaderNodeBsdfGlossy":
+            color, _ = self._color(node.inputs["Color"], material)
+            rough = self._scalar(node.inputs["Roughness"], material)
+            self._check_anisotropy(node, "Anisotropy", material)
+            weight = luminance(color)
+            return Closure(spec_tint=color, spec_tint_f0=color, rough_sum=weight * rough, rough_weight=weight)
+        if kind == "ShaderNodeBsdfGlass":
+            color, _ = self._color(node.inputs["Color"], material)
+            rough = self._scalar(node.inputs["Roughness"], material)
+            if rough > 0:
+                self._note(self._approximated, "rough glass (rendered smooth)", material)
+            ior = self._scalar(node.inputs["IOR"], material)
+            weight = luminance(color)
+            return Closure(spec_tint=color, glass=color, rough_sum=weight * rough, rough_weight=weight,
+                           ior_sum=ior, ior_weight=1.0)
+        if kind == "ShaderNodeEmission":
+            color, _ = self._color(node.inputs["Color"], material)
+            return Closure(emission=color * self._scalar(node.inputs["Strength"], material))
+        self._note(self._unsupported, node.bl_label, material)
+        return neutral_closure()
+
+    def _principled(self, node, material):
+        inputs = node.inputs
+        base, base_tex = self._color(inputs["Base Color"], material, texel_use="base")
+        metallic, metallic_tex = self._scalar_tex(inputs["Metallic"], material)
+        rough, rough_tex = self._scalar_tex(inputs["Roughness"], material)
+        ior = max(self._scalar(inputs["IOR"], material), 1.0)
+        level = self._scalar(inputs["Specular IOR Level"], material)
+        spec_tint, _ = self._color(inputs["Specular Tint"], material)
+        transmission = float(np.clip(self._scalar(inputs["Transmission Weight"], material), 0, 1))
+        metallic = float(np.clip(metallic, 0, 1))
+        emission, _ = self._color(inputs["Emission Color"], material)
+        emission = emission * self._scalar(inputs["Emission Strength"], material)
+        for name, label in (("Coat Weight", "Principled coat"), ("Sheen Weight", "Principled sheen"),
+                            ("Subsurface Weight", "Principled subsurface (rendered diffuse)"),
+                            ("Thin Film Thickness", "Principled thin film")):
+            if self._scalar(inputs[name], material) > 0:
+                self._note(self._ignored, label, material)
+        if self._scalar(inputs["Alpha"], material) < 1:
+            self._note(self._ignored, "alpha (rendered opaque)", material)
+        if "Diffuse Roughness" in inputs and self._scalar(inputs["Diffuse Roughness"], material) > 0:
+            self._note(self._ignored, "Principled diffuse roughness (rendered Lambertian)", material)
+        self._check_anisotropy(node, "Anisotropic", material)
+        for name in ("Normal", "Coat Normal"):
+            if inputs[name].is_linked:
+                self._note(self._ignored, "normal / bump maps", material)
+        if transmission > 0 and rough > 0:
+            self._note(self._approximated, "rough glass (rendered smooth)", material)
+        # Blender's Specular IOR Level 0.5 leaves the IOR's F0 unchanged; the glass part
+        # reflects through the dielectric lobe's own Fresnel.
+        dielectric_f0 = ((ior - 1) / (ior + 1)) ** 2 * 2 * max(level, 0.0) * spec_tint * (1 - transmission)
+        diffuse_scale = 1 - transmission
+        closure = Closure(
+            diffuse=base * (1 - metallic) * diffuse_scale, spec_tint=np.ones(3),
+            spec_tint_f0=dielectric_f0 * (1 - metallic) + base * metallic,
+            rough_sum=rough, rough_weight=1.0, glass=np.full(3, (1 - metallic) * transmission),
+            ior_sum=ior, ior_weight=1.0, emission=emission, metallic=metallic, dielectric_f0=dielectric_f0,
+            diffuse_scale=diffuse_scale)
+        for kind, tex in (("base", base_tex), ("metallic", metallic_tex), ("roughness", rough_tex)):
+            if tex is not None:
+                closure.textures[kind] = (tex, 1.0)
+        return closure
+
+    def _check_anisotropy(self, node, name, material):
+        if self._scalar(node.inputs[name], material) != 0:
+            self._note(self._ignored, "anisotropy", material)
+
+    # -- inputs ------------------------------------------------------------------------
+
+    def _color(self, socket, material, texel_use=None):
+        """(rgb (3,), texture index or None). A texture is returned only for `texel_use`
+        inputs; elsewhere its average stands in."""
+        value = self._value(socket, material, want="color", texel=texel_use is not None)
+        if isinstance(value, _Tex):
+            return self.textures.mean(value.index)[:3].astype(np.float64), value.index
+        return value, None
+
+    def _scalar(self, socket, material):
+        value = self._value(socket, material, want="value", texel=False)
+        return float(value)
+
+    def _scalar_tex(self, socket, material):
+        value = self._value(socket, material, want="value", texel=True)
+        if isinstance(value, _Tex):
+            return float(self.textures.mean(value.index)[0]), value.index
+        return float(value), None
+
+    def _value(self, socket, material, want, texel):
+        """Constant (rgb array for want='color', float for 'value') or a _Tex."""
+        source = linked_source(socket)
+        if source is None:
+            return convert_value(socket_default(socket), want)
+        node = source.node
+        kind = node.bl_idname
+        if kind in {"ShaderNodeRGB", "ShaderNodeValue"}:
+            return convert_value(socket_default(source), want)
+        if kind == "ShaderNodeTexImage":
+            vector = linked_source(node.inputs["Vector"])
+            if vector is not None and not _is_uv_source(vector):
+                self._note(self._approximated, f"texture coordinates from {vector.node.bl_label} (UVs used)", material)
+            use = "alpha" if source.name == "Alpha" else ("color" if want == "color" else "value")
+            index = self.textures.index(node.image, use)
+            if texel:
+                return _Tex(index)
+            self._note(self._approximated, "image texture on an input without per-texel support (average used)",
+                       material)
+            return convert_value(self.textures.mean(index), want)
+        self._note(self._unsupported, node.bl_label, material)
+        return np.array(NEUTRAL) if want == "color" else float(convert_value(socket_default(socket), want))
+
+
+@dataclass
+class _Tex:
+    index: int
+
+
+def linked_source(socket):
+    """The output socket feeding `socket`, through reroutes and muted nodes (None if unlinked)."""
+    seen = 0
+    while socket.is_linked and seen < 256:
+        link = socket.links[0]
+        if link.is_muted or not link.is_valid:
+            return None
+        out = link.from_socket
+        node = out.node
+        if node.bl_idname == "NodeReroute":
+            socket = node.inputs[0]
+        elif node.mute:
+            passthrough = [l.from_socket for l in node.internal_links if l.to_socket == out]
+            if not passthrough:
+                return None
+            socket = passthrough[0]
+        else:
+            return out
+        seen += 1
+    return None
+
+
+def _is_uv_source(out):
+    node = out.node
+    return ((node.bl_idname == "ShaderNodeTexCoord" and out.name == "UV")
+            or (node.bl_idname == "ShaderNodeUVMap" and not node.uv_map))
+
+
+def socket_default(socket):
+    value = getattr(socket, "default_value", 0.0)
+    return np.array(value[:3] if len(value) >= 3 else value, np.float64) if hasattr(value, "__len__") else float(value)
+
+
+def convert_value(value, want):
+    """Blender's implicit socket conversions: float <-> colour (luminance)."""
+    value = np.asarray(value, np.float64)
+    if want == "color":
+        return np.full(3, float(value)) if value.ndim == 0 else value[:3].copy()
+    return float(value) if value.ndim == 0 else float(np.dot(value[:3], LUMINANCE))

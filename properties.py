@@ -1,0 +1,89 @@
+"""`scene.vpl`: the render settings as Blender properties, generated from vpl_engine FIELDS.
+
+Defaults, limits and tooltips live in `vpl_engine.settings.FIELDS` only; this module
+turns each entry into a property and `to_settings()` turns the group back into the
+core's `Settings`.
+"""
+import math
+
+import bpy
+
+from .vpl_engine.settings import FIELDS, Settings
+
+# Words that title case gets wrong in generated labels.
+_WORDS = {"aa": "AA", "vpl": "VPL", "vpls": "VPLs", "vsl": "VSL", "mb": "(MB)"}
+_LABELS = {"num_vpls": "VPLs", "use_vsl": "Virtual Spherical Lights", "use_local": "Local VPLs",
+           "local_method": "Method", "local_per_pixel": "Per Pixel", "local_tile_size": "Tile Size"}
+_CHOICES = {
+    "LIGHT_TRACING": ("Light Tracing", "VPLs where paths traced from the lights hit surfaces (Instant Radiosity)"),
+    "REJECTION": ("Rejection", "Light tracing that keeps VPLs in proportion to their contribution to the "
+                               "camera (Georgiev & Slusallek 2010)"),
+    "METROPOLIS": ("Metropolis", "VPL paths sampled by Metropolis-Hastings towards the camera "
+                                 "(Segovia et al. 2007)"),
+    "TILES": ("Tiles", "Local VPLs traced from jittered pixels, shared over a tile (Davidovic et al. 2010)"),
+    "KOLLIG_KELLER": ("Kollig & Keller", "A compensation path per pixel restores the clamped energy "
+                                         "(Kollig & Keller 2004)"),
+}
+
+
+def label(name):
+    if name in _LABELS:
+        return _LABELS[name]
+    return " ".join(_WORDS.get(w, w.capitalize()) for w in name.split("_"))
+
+
+def _float_precision(field):
+    """Enough digits to show the default and the smallest step the limits allow."""
+    smallest = min((abs(v) for v in (field.default, field.minimum) if v), default=1.0)
+    return min(6, max(3, -math.floor(math.log10(smallest))))
+
+
+def _property(name, field):
+    common = dict(name=label(name), description=field.description, default=field.default)
+    if field.choices:
+        items = [(c, *_CHOICES.get(c, (c.replace("_", " ").title(), field.description))) for c in field.choices]
+        return bpy.props.EnumProperty(items=items, **common)
+    if isinstance(field.default, bool):
+        return bpy.props.BoolProperty(**common)
+    limits = {}
+    if field.minimum is not None:
+        limits.update(min=field.minimum, soft_min=field.minimum)
+    if field.maximum is not None:
+        limits.update(max=field.maximum, soft_max=field.maximum)
+    if isinstance(field.default, int):
+        return bpy.props.IntProperty(**common, **limits)
+    return bpy.props.FloatProperty(precision=_float_precision(field), **common, **limits)
+
+
+VPLSettings = type("VPLSettings", (bpy.types.PropertyGroup,), {
+    "__doc__": "VPL Render settings of a scene (scene.vpl)",
+    "__annotations__": {name: _property(name, field) for name, field in FIELDS.items()},
+})
+
+
+def _value(props, name):
+    value = getattr(props, name)
+    # Blender stores floats in single precision: give the core the decimal the user typed.
+    return float(f"{value:.7g}") if isinstance(value, float) else value
+
+
+def to_settings(vpl_props) -> Settings:
+    """The core's Settings from a scene's `scene.vpl` group (raises SettingsError)."""
+    return Settings(**{name: _value(vpl_props, name) for name in FIELDS})
+
+
+def apply_settings(vpl_props, values):
+    """Write {name: value} (e.g. from Settings) into `scene.vpl`."""
+    for name, value in values.items():
+        setattr(vpl_props, name, value)
+
+
+def register():
+    bpy.utils.register_class(VPLSettings)
+    bpy.types.Scene.vpl = bpy.props.PointerProperty(type=VPLSettings, name="VPL Render",
+                                                    description="VPL Render settings")
+
+
+def unregister():
+    del bpy.types.Scene.vpl
+    bpy.utils.unregister_class(VPLSettings)

@@ -1,0 +1,127 @@
+"""Every light type exported in Cycles' units: a white diffuse plane lit directly
+(max_bounces = 0), rendered by Cycles and by this engine, agrees in the image mean (2%)
+and per pixel within the noise of the two renders.
+
+The orthographic camera looks straight down at the middle of a large plane; every light
+sits outside the camera's view column, so only the lit plane is seen.
+"""
+import math
+
+import bpy
+import numpy as np
+import pytest
+
+from blender_util import (add_camera, add_plane, configure_cycles, configure_vpl, diffuse_material,
+                          render_to_exr, reset_blender, set_resolution, set_world_color)
+
+SIZE = 32
+
+
+def add_light(scene, kind, location, rotation=(0, 0, 0), scale=(1, 1, 1), **props):
+    data = bpy.data.lights.new(kind.title(), kind)
+    for name, value in props.items():
+        setattr(data, name, value)
+    obj = bpy.data.objects.new(kind.title(), data)
+    obj.location, obj.rotation_euler, obj.scale = location, rotation, scale
+    scene.collection.objects.link(obj)
+    return obj
+
+
+def facing_origin(location):
+    """Euler rotation about Y that points a light's -Z axis from `location` (y = 0) at the origin."""
+    x, _, z = location
+    return (0, math.atan2(x, z), 0)
+
+
+AREA_AT = (1.6, 0, 1.0)
+
+
+def emissive_quad(scene):
+    mat = bpy.data.materials.new("Glow")
+    nodes = mat.node_tree.nodes
+    nodes.clear()
+    emission = nodes.new("ShaderNodeEmission")
+    emission.inputs["Color"].default_value = (1.0, 0.7, 0.4, 1)
+    emission.inputs["Strength"].default_value = 6.0
+    mat.node_tree.links.new(emission.outputs[0], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    quad = add_plane(scene, size=0.8, location=(1.7, 0, 0.8), material=mat, name="Glow")
+    quad.rotation_euler = (0, math.radians(120), 0)   # its front faces away from the view: both sides emit
+    return quad
+
+
+LIGHTS = {
+    "point": lambda s: add_light(s, "POINT", (1.5, 0, 1.0), energy=100, shadow_soft_size=0),
+    "point_radius": lambda s: add_light(s, "POINT", (1.5, 0.2, 1.2), energy=100, shadow_soft_size=0.3,
+                                        color=(1, 0.5, 0.25)),
+    "spot_blend": lambda s: add_light(s, "SPOT", (1.6, 0, 1.5), rotation=(0, math.radians(40), 0), energy=300,
+                                      shadow_soft_size=0, spot_size=math.radians(50), spot_blend=0.6),
+    "area_square": lambda s: add_light(s, "AREA", AREA_AT, facing_origin(AREA_AT), energy=50, size=0.8),
+    "area_disk": lambda s: add_light(s, "AREA", AREA_AT, facing_origin(AREA_AT), energy=50, shape="DISK", size=0.9),
+    "area_rectangle_scaled": lambda s: add_light(s, "AREA", AREA_AT, facing_origin(AREA_AT), scale=(0.5, 1.5, 1),
+                                                 energy=50, shape="RECTANGLE", size=1.2, size_y=0.5),
+    "sun_angle": lambda s: add_light(s, "SUN", (0, 0, 5), rotation=(math.radians(30), 0, 0), energy=3,
+                                     angle=math.radians(10)),
+    "emissive_mesh": emissive_quad,
+    "world": lambda s: set_world_color(s, (0.2, 0.3, 0.5), 1.5),
+}
+
+
+def lit_plane(name):
+    scene = reset_blender()
+    set_resolution(scene, SIZE, SIZE)
+    add_camera(scene, (0, 0, 3), (0, 0, 0), ortho_scale=2.0)
+    add_plane(scene, size=12, material=diffuse_material((1, 1, 1), name="White"))
+    set_world_color(scene, (0, 0, 0))
+    LIGHTS[name](scene)
+    return scene
+
+
+def two_renders(scene, tmp_path, configure, label):
+    images = []
+    for seed in (0, 1):
+        configure(seed)
+        images.append(render_to_exr(scene, tmp_path / f"{label}_{seed}.exr")["Combined"][..., :3].astype(np.float64))
+    return images
+
+
+def cycles(scene, seed):
+    configure_cycles(scene, samples=128, max_bounces=0, seed=seed)
+    scene.cycles.pixel_filter_type = "BOX"   # the engine averages box-filtered pixels
+    scene.cycles.filter_width = 1.0
+
+
+def assert_agree(ours, ref):
+    """Image means within 2%; per-pixel squared difference of the seed averages within
+    1.5x its expected value from the seed-to-seed noise of both renderers (+1% bias)."""
+    mean_ours, mean_ref = float(np.mean(ours)), float(np.mean(ref))
+    assert mean_ref > 1e-3
+    assert abs(mean_ours / mean_ref - 1) < 0.02, f"mean: ours {mean_ours:.5f} vs Cycles {mean_ref:.5f}"
+    avg_ours, avg_ref = (ours[0] + ours[1]) / 2, (ref[0] + ref[1]) / 2
+    noise = np.mean(((ours[0] - ours[1]) ** 2 + (ref[0] - ref[1]) ** 2) / 4)
+    mse = np.mean((avg_ours - avg_ref) ** 2)
+    allowed = 1.5 * noise + (0.01 * mean_ref) ** 2
+    print(f"mean ours {mean_ours:.5f} Cycles {mean_ref:.5f}; rms diff {mse ** 0.5:.5f}, "
+          f"noise {noise ** 0.5:.5f}, allowed {allowed ** 0.5:.5f}")
+    assert mse < allowed, f"per-pixel rms {mse ** 0.5:.5f} > allowed {allowed ** 0.5:.5f}"
+
+
+@pytest.mark.parametrize("name", list(LIGHTS))
+def test_light_matches_cycles(name, tmp_path):
+    scene = lit_plane(name)
+    ref = two_renders(scene, tmp_path, lambda seed: cycles(scene, seed), "cycles")
+    ours = two_renders(scene, tmp_path, lambda seed: configure_vpl(
+        scene, aa_samples=16, direct_samples=4, max_bounces=0, seed=seed), "vpl")
+    print(f"\n{name}: ", end="")
+    assert_agree(ours, ref)
+
+
+def test_area_light_without_normalize(tmp_path):
+    """Cycles does not divide by the area when `normalize` is off: radiance P / pi."""
+    scene = lit_plane("area_square")
+    light = bpy.data.lights["Area"]
+    light.normalize = False
+    light.size = 0.5
+    ref = two_renders(scene, tmp_path, lambda seed: cycles(scene, seed), "cycles")
+    ours = two_renders(scene, tmp_path, lambda seed: configure_vpl(
+        scene, aa_samples=16, direct_samples=4, max_bounces=0, seed=seed), "vpl")
+    assert_agree(ours, ref)

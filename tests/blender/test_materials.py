@@ -1,0 +1,270 @@
+"""Shader trees map to the expected Materials numbers; image textures read through the
+UVs in the right colour space; problems become warnings; a GGX metal agrees with Cycles."""
+import math
+import sys
+
+import bpy
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+from blender_util import (add_camera, add_plane, configure_cycles, configure_vpl, export_scene, render_to_exr,
+                          reset_blender, set_resolution, set_world_color)
+
+
+def node_material(name, build):
+    """A material whose surface is `build(nodes, links)` -> output socket."""
+    mat = bpy.data.materials.new(name)
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    output = nodes.new("ShaderNodeOutputMaterial")
+    links.new(build(nodes, links), output.inputs["Surface"])
+    return mat
+
+
+def shader(nodes, kind, **inputs):
+    node = nodes.new(kind)
+    for name, value in inputs.items():
+        node.inputs[name.replace("_", " ")].default_value = (*value, 1.0) if isinstance(value, tuple) else value
+    return node
+
+
+@pytest.fixture(autouse=True)
+def fresh_blender():
+    reset_blender()
+
+
+def uv_plane(scene, **kwargs):
+    """blender_util.add_plane with a UV map covering [0, 1]^2 (v up, as Blender's plane)."""
+    obj = add_plane(scene, **kwargs)
+    obj.data.uv_layers.new(name="UVMap").uv.foreach_set("vector", [0, 0, 1, 0, 1, 1, 0, 1])
+    return obj
+
+
+def exported(*materials):
+    """Export one plane per material; -> (scene, {material name: row})."""
+    scene = bpy.context.scene
+    add_camera(scene, (0, 0, 10), (0, 0, 0))
+    for i, mat in enumerate(materials):
+        uv_plane(scene, location=(3 * i, 0, 0), material=mat, name=f"Plane{i}")
+    s = export_scene()
+    return s, {name: i for i, name in enumerate(s.materials.names)}
+
+
+def row(s, index):
+    m = s.materials
+    return {k: getattr(m, k)[index] for k in ("diffuse", "specular_tint", "specular_f0", "roughness",
+                                             "transmission", "ior", "emission", "metallic", "dielectric_f0",
+                                             "diffuse_scale", "base_texture", "roughness_texture",
+                                             "metallic_texture")}
+
+
+def assert_row(actual, **expected):
+    for key, value in expected.items():
+        np.testing.assert_allclose(actual[key], value, atol=1e-5, err_msg=key)
+
+
+def test_principled_mapping():
+    base, metallic, ior, level, transmission = np.array([0.6, 0.4, 0.2]), 0.3, 1.45, 0.7, 0.2
+    mat = node_material("Principled", lambda n, l: shader(
+        n, "ShaderNodeBsdfPrincipled", Base_Color=tuple(base), Metallic=metallic, Roughness=0.35, IOR=ior,
+        Specular_IOR_Level=level, Transmission_Weight=transmission, Emission_Color=(1.0, 0.5, 0.0),
+        Emission_Strength=2.0).outputs[0])
+    s, rows = exported(mat)
+    dielectric = ((ior - 1) / (ior + 1)) ** 2 * 2 * level * (1 - transmission)
+    assert_row(row(s, rows["Principled"]),
+               diffuse=base * (1 - metallic) * (1 - transmission), specular_tint=1.0,
+               specular_f0=dielectric * (1 - metallic) + base * metallic, roughness=0.35,
+               transmission=(1 - metallic) * transmission, ior=ior, emission=(2.0, 1.0, 0.0), metallic=metallic,
+               dielectric_f0=dielectric, diffuse_scale=1 - transmission, base_texture=-1)
+    # Specular IOR Level 0.5 leaves the IOR's own F0: 0.04 for IOR 1.5.
+    plain = node_material("Plain", lambda n, l: shader(n, "ShaderNodeBsdfPrincipled").outputs[0])
+    s, rows = exported(plain)
+    assert_row(row(s, rows["Plain"]), specular_f0=0.04, diffuse=0.8, roughness=0.5, emission=0.0)
+    assert s.warnings == []
+
+
+def test_diffuse_glossy_glass_emission():
+    mats = [
+        node_material("Diffuse", lambda n, l: shader(n, "ShaderNodeBsdfDiffuse", Color=(0.2, 0.5, 0.7)).outputs[0]),
+        node_material("Glossy", lambda n, l: shader(n, "ShaderNodeBsdfGlossy", Color=(0.9, 0.8, 0.1),
+                                                    Roughness=0.3).outputs[0]),
+        node_material("Glass", lambda n, l: shader(n, "ShaderNodeBsdfGlass", Color=(1.0, 1.0, 1.0), Roughness=0.0,
+                                                   IOR=1.33).outputs[0]),
+        node_material("Emission", lambda n, l: shader(n, "ShaderNodeEmission", Color=(1.0, 0.5, 0.25),
+                                                      Strength=4.0).outputs[0]),
+    ]
+    s, rows = exported(*mats)
+    assert_row(row(s, rows["Diffuse"]), diffuse=(0.2, 0.5, 0.7), specular_tint=0.0, transmission=0.0, emission=0.0,
+               diffuse_scale=1.0, metallic=0.0)
+    # Cycles' Glossy: GGX tinted by its colour, no Fresnel.
+    assert_row(row(s, rows["Glossy"]), diffuse=0.0, specular_tint=(0.9, 0.8, 0.1), specular_f0=1.0, roughness=0.3)
+    # Glass: the dielectric lobe (its own Fresnel) weighted by the colour, no Schlick F0.
+    assert_row(row(s, rows["Glass"]), diffuse=0.0, specular_tint=1.0, specular_f0=0.0, transmission=1.0, ior=1.33)
+    assert_row(row(s, rows["Emission"]), diffuse=0.0, specular_tint=0.0, emission=(4.0, 2.0, 1.0))
+    assert len(s.emissive_triangles) == 2
+
+
+def test_mix_and_add_combine_lobes_linearly():
+    def mix(n, l):
+        node = n.new("ShaderNodeMixShader")
+        node.inputs[0].default_value = 0.25
+        reroute = n.new("NodeReroute")
+        l.new(shader(n, "ShaderNodeBsdfDiffuse", Color=(0.8, 0.4, 0.2)).outputs[0], reroute.inputs[0])
+        l.new(reroute.outputs[0], node.inputs[1])
+        l.new(shader(n, "ShaderNodeBsdfGlossy", Color=(1.0, 1.0, 0.5), Roughness=0.2).outputs[0], node.inputs[2])
+        return node.outputs[0]
+
+    def add(n, l):
+        node = n.new("ShaderNodeAddShader")
+        l.new(shader(n, "ShaderNodeBsdfPrincipled", Roughness=0.2).outputs[0], node.inputs[0])
+        l.new(shader(n, "ShaderNodeBsdfGlossy", Color=(0.5, 0.5, 0.5), Roughness=0.2).outputs[0], node.inputs[1])
+        return node.outputs[0]
+
+    def muted(n, l):
+        node = n.new("ShaderNodeMixShader")   # muted: passes its first shader through
+        node.mute = True
+        l.new(shader(n, "ShaderNodeBsdfDiffuse", Color=(0.1, 0.2, 0.3)).outputs[0], node.inputs[1])
+        l.new(shader(n, "ShaderNodeEmission").outputs[0], node.inputs[2])
+        return node.outputs[0]
+
+    s, rows = exported(node_material("Mix", mix), node_material("Add", add), node_material("Muted", muted))
+    assert_row(row(s, rows["Mix"]), diffuse=(0.6, 0.3, 0.15), specular_tint=(0.25, 0.25, 0.125), specular_f0=1.0,
+               roughness=0.2)
+    # Principled (tint 1, F0 0.04) + Glossy (tint 0.5, F0 1), same roughness: exact sum of Schlick lobes.
+    assert_row(row(s, rows["Add"]), diffuse=0.8, specular_tint=1.5, specular_f0=(0.04 + 0.5) / 1.5, roughness=0.2)
+    assert_row(row(s, rows["Muted"]), diffuse=(0.1, 0.2, 0.3), emission=0.0)
+    assert s.warnings == []
+
+
+def write_png(path, pixels8):
+    out = oiio.ImageOutput.create(str(path))
+    out.open(str(path), oiio.ImageSpec(pixels8.shape[1], pixels8.shape[0], pixels8.shape[2], "uint8"))
+    out.write_image(pixels8)
+    out.close()
+
+
+TEXELS = np.array([[[255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 255]],
+                   [[128, 128, 128], [64, 32, 16], [200, 100, 50], [0, 0, 0]]], np.uint8)   # top row first
+
+
+def textured_material(path, colorspace, name, principled=True):
+    """Principled (texture on Base Color, its alpha on Roughness) or Diffuse BSDF."""
+    def build(n, l):
+        bsdf = shader(n, "ShaderNodeBsdfPrincipled" if principled else "ShaderNodeBsdfDiffuse")
+        tex = n.new("ShaderNodeTexImage")
+        tex.image = bpy.data.images.load(str(path))
+        tex.image.colorspace_settings.name = colorspace
+        l.new(tex.outputs["Color"], bsdf.inputs[0])
+        if principled:
+            l.new(tex.outputs["Alpha"], bsdf.inputs["Roughness"])
+        return bsdf.outputs[0]
+    return node_material(name, build)
+
+
+@pytest.mark.parametrize("colorspace", ["sRGB", "Non-Color"])
+def test_image_texture_through_uvs(colorspace, tmp_path):
+    path = tmp_path / "texels.png"
+    write_png(path, TEXELS)
+    s, rows = exported(textured_material(path, colorspace, "Textured"))
+    m = row(s, rows["Textured"])
+    texture = s.materials.textures[m["base_texture"]]
+    encoded = TEXELS / 255.0
+    srgb = np.where(encoded <= 0.04045, encoded / 12.92, ((encoded + 0.055) / 1.055) ** 2.4)
+    expected = srgb if colorspace == "sRGB" else encoded
+    np.testing.assert_allclose(texture.pixels, expected, atol=1e-5)
+    assert s.materials.textures[m["roughness_texture"]].pixels.shape == (2, 4, 1)   # alpha: 1
+    # The core's lookup through the plane's UVs (v = 0 at the image bottom) finds each texel.
+    bsdf = sys.modules["vpl_render"].vpl_engine.bsdf
+    tex_u, tex_v = np.meshgrid((np.arange(4) + 0.5) / 4, 1 - (np.arange(2) + 0.5) / 2)
+    uv = np.stack([tex_u.ravel(), tex_v.ravel()], axis=1)
+    params = bsdf.params_at(s.materials, np.full(8, rows["Textured"], np.int32), uv)
+    np.testing.assert_allclose(params.diffuse, expected.reshape(-1, 3), atol=1e-4)
+    # And the plane carries the UVs Blender gave it: the full [0, 1] square.
+    assert s.corner_uvs.min() == pytest.approx(0.0) and s.corner_uvs.max() == pytest.approx(1.0)
+
+
+def test_textured_plane_renders_like_cycles(tmp_path):
+    """Uniform white world, no bounces: each pixel shows the texture's albedo, sRGB decoded."""
+    path = tmp_path / "texels.png"
+    write_png(path, np.repeat(np.repeat(TEXELS, 4, axis=0), 4, axis=1))
+    scene = bpy.context.scene
+    set_resolution(scene, 16, 8)
+    add_camera(scene, (0, 0, 3), (0, 0, 0), ortho_scale=2.0)
+    plane = uv_plane(scene, material=textured_material(path, "sRGB", "Textured", principled=False))
+    plane.scale = (1.0, 0.5, 1.0)
+    set_world_color(scene, (1, 1, 1))
+    configure_cycles(scene, samples=64, max_bounces=0)
+    scene.cycles.pixel_filter_type, scene.cycles.filter_width = "BOX", 1.0
+    ref = render_to_exr(scene, tmp_path / "cycles.exr")["Combined"][..., :3]
+    configure_vpl(scene, aa_samples=16, direct_samples=4, max_bounces=0)
+    ours = render_to_exr(scene, tmp_path / "vpl.exr")["Combined"][..., :3]
+    assert np.abs(ours.mean() / ref.mean() - 1) < 0.02
+    # Texel interiors (away from the bilinear blend at block edges) match.
+    inner = np.array([1, 2])   # the 2x2 inner pixels of each 4x4-pixel texel block
+    interior = np.zeros((8, 16), bool)
+    interior[np.ix_(np.concatenate([inner, inner + 4]), np.concatenate([inner + 4 * k for k in range(4)]))] = True
+    np.testing.assert_allclose(ours[interior], ref[interior], atol=0.03)
+
+
+def test_missing_texture_is_magenta_and_named(tmp_path):
+    missing = tmp_path / "no_such_texture.png"
+
+    def build(n, l):
+        bsdf = shader(n, "ShaderNodeBsdfDiffuse")
+        tex = n.new("ShaderNodeTexImage")
+        tex.image = bpy.data.images.new("Missing", 4, 4)
+        tex.image.source, tex.image.filepath = "FILE", str(missing)
+        l.new(tex.outputs["Color"], bsdf.inputs["Color"])
+        return bsdf.outputs[0]
+
+    s, rows = exported(node_material("Broken", build))
+    m = row(s, rows["Broken"])
+    np.testing.assert_allclose(s.materials.textures[m["base_texture"]].pixels.reshape(-1, 3), [[1, 0, 1]])
+    assert len([w for w in s.warnings if "no_such_texture.png" in w and "magenta" in w]) == 1
+
+
+def test_unsupported_nodes_are_neutral_and_named_once():
+    toon = [node_material(f"Toon{i}", lambda n, l: shader(n, "ShaderNodeBsdfToon").outputs[0]) for i in range(2)]
+
+    def fresnel_mix(n, l):
+        node = n.new("ShaderNodeMixShader")
+        l.new(n.new("ShaderNodeFresnel").outputs[0], node.inputs[0])   # factor: default 0.5 used
+        l.new(shader(n, "ShaderNodeBsdfDiffuse", Color=(1.0, 1.0, 1.0)).outputs[0], node.inputs[1])
+        l.new(shader(n, "ShaderNodeEmission", Color=(1.0, 1.0, 1.0), Strength=2.0).outputs[0], node.inputs[2])
+        return node.outputs[0]
+
+    s, rows = exported(*toon, node_material("FresnelMix", fresnel_mix))
+    for name in ("Toon0", "Toon1"):
+        assert_row(row(s, rows[name]), diffuse=0.8, specular_tint=0.0, emission=0.0)
+    assert_row(row(s, rows["FresnelMix"]), diffuse=0.5, emission=1.0)
+    unsupported = [w for w in s.warnings if "unsupported" in w]
+    assert len(unsupported) == 1
+    assert unsupported[0].count("Toon BSDF") == 1 and "Fresnel" in unsupported[0]
+    assert "'Toon0'" in unsupported[0] and "'Toon1'" in unsupported[0]
+
+
+def test_ggx_metal_under_area_light_matches_cycles(tmp_path):
+    def metal(n, l):
+        bsdf = shader(n, "ShaderNodeBsdfPrincipled", Base_Color=(0.9, 0.6, 0.3), Metallic=1.0, Roughness=0.4)
+        bsdf.distribution = "GGX"   # the core's single-scattering GGX
+        return bsdf.outputs[0]
+
+    scene = bpy.context.scene
+    set_resolution(scene, 32, 24)
+    add_camera(scene, (0, -4, 2.5), (math.radians(58), 0, 0), lens=35)
+    add_plane(scene, size=8, material=node_material("Metal", metal))
+    light = bpy.data.lights.new("Area", "AREA")
+    light.energy, light.size = 150, 1.0
+    obj = bpy.data.objects.new("Area", light)
+    obj.location, obj.rotation_euler = (0, 3, 2.5), (math.radians(-50), 0, 0)   # mirrored towards the camera
+    scene.collection.objects.link(obj)
+    set_world_color(scene, (0, 0, 0))
+    configure_cycles(scene, samples=256, max_bounces=0)
+    scene.cycles.pixel_filter_type, scene.cycles.filter_width = "BOX", 1.0
+    ref = render_to_exr(scene, tmp_path / "cycles.exr")["Combined"][..., :3]
+    configure_vpl(scene, aa_samples=16, direct_samples=8, max_bounces=0)
+    ours = render_to_exr(scene, tmp_path / "vpl.exr")["Combined"][..., :3]
+    print(f"\nGGX metal: mean ours {ours.mean(axis=(0, 1))} Cycles {ref.mean(axis=(0, 1))}")
+    assert ref.mean() > 0.01
+    np.testing.assert_allclose(ours.mean(axis=(0, 1)), ref.mean(axis=(0, 1)), rtol=0.10)

@@ -1,0 +1,193 @@
+"""BSDF sampling vs its pdf and evaluation: normalisation, consistency, chi-square, energy."""
+import numpy as np
+import pytest
+
+from vpl_engine import bsdf
+from vpl_engine.bsdf import BSDFParams
+
+
+def params(n, diffuse=0.0, tint=0.0, f0=0.04, alpha=0.25, transmission=0.0, ior=1.5):
+    full = lambda v, k=3: np.broadcast_to(np.asarray(v, np.float32), (n, k) if k else (n,)).copy()
+    return BSDFParams(diffuse=full(diffuse), spec_tint=full(tint), spec_f0=full(f0), alpha=full(alpha, 0),
+                      transmission=full(transmission, 0), ior=full(ior, 0))
+
+
+MATERIALS = {
+    "diffuse": dict(diffuse=0.8),
+    "glossy a=0.02": dict(tint=1.0, f0=0.9, alpha=0.02),
+    "glossy a=0.2": dict(tint=1.0, f0=0.9, alpha=0.2),
+    "glossy a=0.8": dict(tint=1.0, f0=0.9, alpha=0.8),
+    "plastic": dict(diffuse=(0.6, 0.3, 0.1), tint=1.0, f0=0.04, alpha=0.1),
+    "metal-on-diffuse": dict(diffuse=0.3, tint=(0.9, 0.6, 0.3), f0=(0.95, 0.64, 0.54), alpha=0.3),
+}
+WO_ANGLES = (0.2, 1.0, 1.45)
+NORMAL = np.array([0.0, 0.0, 1.0])
+
+
+def _wo(theta, n):
+    return np.broadcast_to([np.sin(theta), 0.0, np.cos(theta)], (n, 3)).copy()
+
+
+def _sphere_grid(n_theta, n_phi):
+    """Midpoint quadrature over the sphere in (cos theta, phi): directions and weights."""
+    z = -1 + (np.arange(n_theta) + 0.5) * (2 / n_theta)
+    phi = (np.arange(n_phi) + 0.5) * (2 * np.pi / n_phi)
+    z, phi = np.meshgrid(z, phi, indexing="ij")
+    r = np.sqrt(1 - z * z)
+    dirs = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1).reshape(-1, 3)
+    return dirs, (2 / n_theta) * (2 * np.pi / n_phi)
+
+
+def _pdf_on(dirs, material, theta):
+    p = params(len(dirs), **material)
+    n = np.broadcast_to(NORMAL, dirs.shape)
+    return bsdf.pdf(p, n, _wo(theta, len(dirs)), dirs)
+
+
+@pytest.mark.parametrize("name", MATERIALS)
+@pytest.mark.parametrize("theta", WO_ANGLES)
+def test_pdf_integrates_to_one(name, theta):
+    # Integrate over half vectors h (wi = reflect(wo, h), dwi = 4 |wo.h| dh) on a grid in
+    # (theta_h, phi_h) that resolves even the sharpest lobe around n.
+    n_t, n_p = 3000, 300
+    th = (np.arange(n_t) + 0.5) * (np.pi / n_t)
+    ph = (np.arange(n_p) + 0.5) * (2 * np.pi / n_p)
+    th, ph = np.meshgrid(th, ph, indexing="ij")
+    h = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1).reshape(-1, 3)
+    dh = (np.sin(th) * (np.pi / n_t) * (2 * np.pi / n_p)).reshape(-1)
+    wo = _wo(theta, 1)[0]
+    wo_h = h @ wo
+    keep = wo_h > 0
+    h, dh, wo_h = h[keep], dh[keep], wo_h[keep]
+    wi = 2 * wo_h[:, None] * h - wo
+    total = 0.0
+    for part in np.array_split(np.arange(len(wi)), 8):
+        total += np.sum(_pdf_on(wi[part], MATERIALS[name], theta) * 4 * wo_h[part] * dh[part])
+    assert total == pytest.approx(1.0, abs=2e-3)
+
+
+@pytest.mark.parametrize("name", MATERIALS)
+def test_sample_consistent_with_pdf_and_evaluate(name):
+    n_samples = 20000
+    rng = np.random.default_rng(1)
+    for theta in WO_ANGLES:
+        p = params(n_samples, **MATERIALS[name])
+        n = np.broadcast_to(NORMAL, (n_samples, 3))
+        wo = _wo(theta, n_samples)
+        wi, weight, pdf, delta = bsdf.sample(p, n, wo, rng.random((n_samples, 3)))
+        assert not delta.any()
+        np.testing.assert_allclose(np.linalg.norm(wi, axis=1), 1, atol=1e-9)
+        np.testing.assert_allclose(pdf, bsdf.pdf(p, n, wo, wi), rtol=1e-9)
+        cos = np.maximum(wi[:, 2], 0)
+        expected = bsdf.evaluate(p, n, wo, wi) * (cos / np.where(pdf > 0, pdf, 1))[:, None]
+        np.testing.assert_allclose(weight, np.where((pdf > 0)[:, None], expected, 0), rtol=1e-9, atol=1e-12)
+        assert np.all(weight >= 0) and np.all(np.isfinite(weight))
+
+
+def _chi2_quantile(df, z=4.0):
+    """Wilson-Hilferty approximation of the chi-square quantile (z = 4: p ~ 3e-5)."""
+    return df * (1 - 2 / (9 * df) + z * np.sqrt(2 / (9 * df))) ** 3
+
+
+@pytest.mark.parametrize("name", ["diffuse", "glossy a=0.2", "glossy a=0.8", "plastic", "metal-on-diffuse"])
+def test_chi_square_samples_follow_pdf(name):
+    theta = 0.9
+    n_samples = 200_000
+    n_theta, n_phi = 20, 40
+    rng = np.random.default_rng(2)
+    p = params(n_samples, **MATERIALS[name])
+    wi, _, _, _ = bsdf.sample(p, np.broadcast_to(NORMAL, (n_samples, 3)), _wo(theta, n_samples),
+                              rng.random((n_samples, 3)))
+    # Bins uniform in (cos theta, phi) over the sphere.
+    def bin_of(d):
+        bz = np.minimum(((d[:, 2] + 1) / 2 * n_theta).astype(int), n_theta - 1)
+        bp = np.minimum(((np.arctan2(d[:, 1], d[:, 0]) % (2 * np.pi)) / (2 * np.pi) * n_phi).astype(int), n_phi - 1)
+        return bz * n_phi + bp
+    observed = np.bincount(bin_of(wi), minlength=n_theta * n_phi).astype(float)
+    # Expected counts: pdf integrated over each bin with a 20x20 sub-grid.
+    dirs, dw = _sphere_grid(n_theta * 20, n_phi * 20)
+    expected = np.zeros(n_theta * n_phi)
+    for part in np.array_split(np.arange(len(dirs)), 8):
+        np.add.at(expected, bin_of(dirs[part]), _pdf_on(dirs[part], MATERIALS[name], theta) * dw)
+    expected *= n_samples
+    # Pool bins with few expected samples (standard practice, as pbrt's chi2 test).
+    order = np.argsort(expected)
+    small = np.cumsum(expected[order]) < 5 * 4
+    pooled_e = [expected[order][small].sum()] + list(expected[order][~small])
+    pooled_o = [observed[order][small].sum()] + list(observed[order][~small])
+    pooled_e, pooled_o = np.array(pooled_e), np.array(pooled_o)
+    keep = pooled_e > 0
+    assert pooled_o[~keep].sum() == 0
+    chi2 = np.sum((pooled_o[keep] - pooled_e[keep]) ** 2 / pooled_e[keep])
+    df = keep.sum() - 1
+    assert chi2 < _chi2_quantile(df), f"chi2 {chi2:.1f} for {df} degrees of freedom"
+
+
+@pytest.mark.parametrize("alpha", [0.01, 0.1, 0.4, 1.0])
+def test_ggx_furnace_albedo_at_most_one(alpha):
+    n_samples = 100_000
+    rng = np.random.default_rng(3)
+    for theta in (0.0, 0.8, 1.4, 1.55):
+        p = params(n_samples, tint=1.0, f0=1.0, alpha=alpha)
+        _, weight, _, _ = bsdf.sample(p, np.broadcast_to(NORMAL, (n_samples, 3)), _wo(theta, n_samples),
+                                      rng.random((n_samples, 3)))
+        albedo = weight[:, 0].mean()
+        # Single-scattering GGX loses energy only to masking: <= 1, nearly 1 when smooth.
+        assert np.all(weight <= 1 + 1e-9)
+        assert albedo <= 1.0
+        if alpha <= 0.1 and theta <= 0.8:
+            assert albedo > 0.98
+        if alpha == 1.0 and theta == 0.0:
+            # alpha = 1: D = 1/pi, G2 = 2 cos_i / (1 + cos_i) -> E = int_0^1 c/(1+c) dc.
+            assert albedo == pytest.approx(1 - np.log(2), rel=5e-3)
+
+
+def test_lambert_albedo_and_reciprocity():
+    rng = np.random.default_rng(4)
+    n = 50_000
+    p = params(n, diffuse=0.7, tint=1.0, f0=0.04, alpha=0.2)
+    normal = np.broadcast_to(NORMAL, (n, 3))
+    a = rng.normal(size=(n, 3))
+    b = rng.normal(size=(n, 3))
+    a[:, 2] = np.abs(a[:, 2])
+    b[:, 2] = np.abs(b[:, 2])
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    np.testing.assert_allclose(bsdf.evaluate(p, normal, a, b), bsdf.evaluate(p, normal, b, a), rtol=1e-9)
+    pure = params(n, diffuse=0.7)
+    _, weight, _, _ = bsdf.sample(pure, normal, _wo(0.5, n), rng.random((n, 3)))
+    np.testing.assert_allclose(weight, 0.7, rtol=1e-6)
+
+
+def test_delta_lobes():
+    n = 4
+    normal = np.broadcast_to(NORMAL, (n, 3))
+    wo = _wo(0.6, n)
+    mirror = params(n, tint=1.0, f0=0.9, alpha=0.0)
+    assert bsdf.is_delta(mirror).all()
+    wi, weight, _, delta = bsdf.sample(mirror, normal, wo, np.full((n, 3), 0.3))
+    assert delta.all()
+    np.testing.assert_allclose(wi, wo * [-1, -1, 1], atol=1e-12)
+    np.testing.assert_allclose(weight, bsdf.schlick(np.full((n, 3), np.float32(0.9), np.float64), np.cos(np.full(n, 0.6))),
+                               rtol=1e-9)
+    # Smooth glass: reflect + refract weights sum to 1 (energy conserving), Snell's law.
+    glass = params(n, transmission=1.0, alpha=0.0, ior=1.5)
+    assert bsdf.is_delta(glass).all()
+    fresnel, _ = bsdf.fresnel_dielectric(np.cos(np.full(n, 0.6)), np.full(n, 1.5))
+    wi_r, w_r, valid_r = bsdf.sample_delta(glass, normal, wo, np.zeros(n))
+    wi_t, w_t, valid_t = bsdf.sample_delta(glass, normal, wo, np.full(n, 0.999999))
+    assert valid_r.all() and valid_t.all()
+    p_reflect = fresnel
+    np.testing.assert_allclose(p_reflect * w_r[:, 0] + (1 - p_reflect) * w_t[:, 0], 1.0, rtol=1e-9)
+    sin_t = np.hypot(wi_t[:, 0], wi_t[:, 1])
+    np.testing.assert_allclose(sin_t * 1.5, np.sin(0.6), rtol=1e-9)
+    assert np.all(wi_t[:, 2] < 0)
+    # Total internal reflection from inside (relative ior 1/1.5 beyond the critical angle).
+    inside = params(n, transmission=1.0, alpha=0.0, ior=1 / 1.5)
+    wi, w, _ = bsdf.sample_delta(inside, normal, _wo(1.2, n), np.full(n, 0.999999))
+    assert np.all(wi[:, 2] > 0)
+    np.testing.assert_allclose(w, 1.0, rtol=1e-9)
+    # A rough diffuse + delta-mirror coat is not delta: it is shaded and continued.
+    coated = params(n, diffuse=0.5, tint=1.0, f0=0.04, alpha=0.0)
+    assert not bsdf.is_delta(coated).any()
+    assert bsdf.sample_delta(coated, normal, wo, np.zeros(n))[2].all()

@@ -1,0 +1,287 @@
+"""Direct light against analytic values, MIS unbiasedness, and determinism of render()."""
+import numpy as np
+import pytest
+
+from vpl_engine import Camera, Lights, Materials, Scene, Settings, render
+from vpl_engine import sampling
+from vpl_engine.accel import Accel
+from vpl_engine.bsdf import params_at
+from vpl_engine.direct import direct_lighting
+from vpl_engine.lights import LightSampler
+from vpl_engine.surface import SurfacePoints, ray_offset
+
+from test_camera import look_at, look_down, orthographic, perspective
+
+RHO = 0.5
+WHITE = dict(name="white", diffuse=(RHO, RHO, RHO), specular_tint=(0, 0, 0))
+DIRECT = "VPL Direct"
+
+
+def quad(center, u, v):
+    """Two triangles of the parallelogram center +- u +- v, normal along u x v."""
+    c, u, v = (np.asarray(x, np.float64) for x in (center, u, v))
+    return [c - u - v, c + u - v, c + u + v, c - u + v], [(0, 1, 2), (0, 2, 3)]
+
+
+def make_scene(camera, quads, materials=(WHITE,), lights=None, world=None):
+    vertices, triangles, material = [], [], []
+    for q, m in quads:
+        verts, tris = q
+        triangles += [tuple(len(vertices) + i for i in t) for t in tris]
+        vertices += verts
+        material += [m] * len(tris)
+    return Scene(np.array(vertices).reshape(-1, 3), np.array(triangles).reshape(-1, 3), Materials.build(list(materials)),
+                 lights or Lights(), camera, triangle_material=material, world_color=world)
+
+
+def floor(size=100.0, material=0):
+    return quad((0, 0, 0), (size, 0, 0), (0, size, 0)), material
+
+
+def down_camera(height, size, pixels):
+    return Camera(look_down(height), orthographic(pixels, pixels, size, 0.01, 100), pixels, pixels,
+                  orthographic=True, clip_start=0.01, clip_end=100)
+
+
+def floor_reference(size, pixels, radiance_at, sub=8):
+    """Pixel-footprint (box filter) average of radiance_at(x, y) for down_camera's view."""
+    offsets = (np.arange(sub) + 0.5) / sub
+    px = (np.arange(pixels)[:, None] + offsets[None, :]).reshape(-1)
+    coords = (px / pixels - 0.5) * size
+    x, y = np.meshgrid(coords, -coords, indexing="xy")
+    value = radiance_at(x, y)
+    return value.reshape(pixels, sub, pixels, sub).mean(axis=(1, 3))
+
+
+def point_light(position, intensity, radius=0.0, direction=(0, 0, -1), cos_half=-1.0, smooth=0.0):
+    return Lights(point_position=[position], point_intensity=[intensity], point_radius=[radius],
+                  point_direction=[direction], point_cos_half=[cos_half], point_spot_smooth=[smooth])
+
+
+def settings(**kw):
+    return Settings(**dict(dict(max_bounces=0, threads=1, aa_samples=4, direct_samples=1), **kw))
+
+
+@pytest.mark.parametrize("radius", [0.0, 0.3])
+def test_point_and_sphere_light_on_diffuse_plane(radius):
+    h, intensity, size, px = 2.0, 10.0, 2.0, 32
+    scene = make_scene(down_camera(1.0, size, px), [floor()], lights=point_light((0, 0, h), (intensity,) * 3, radius))
+    image = render(scene, settings(aa_samples=16))[DIRECT]
+    # A uniform sphere fully above the horizon gives exactly the irradiance of a point.
+    ref = floor_reference(size, px, lambda x, y: RHO / np.pi * intensity * h / (x * x + y * y + h * h) ** 1.5)
+    np.testing.assert_allclose(image[..., 0], ref, rtol=0.01)
+    np.testing.assert_array_equal(image[..., 0], image[..., 2])
+
+
+def test_spot_light_falloff():
+    h, intensity, size, px = 2.0, 10.0, 3.0, 32
+    cos_half, blend = np.cos(np.radians(30)), 0.3
+    smooth = 1 / ((1 - cos_half) * blend)
+    scene = make_scene(down_camera(1.0, size, px), [floor()],
+                       lights=point_light((0, 0, h), (intensity,) * 3, cos_half=cos_half, smooth=smooth))
+    image = render(scene, settings(aa_samples=16))[DIRECT]
+
+    def radiance(x, y):
+        d2 = x * x + y * y + h * h
+        cos = h / np.sqrt(d2)
+        t = np.clip((cos - cos_half) * smooth, 0, 1)
+        return RHO / np.pi * intensity * t * t * (3 - 2 * t) * cos / d2
+    ref = floor_reference(size, px, radiance)
+    assert ref.max() > 0 and ref.min() == 0
+    np.testing.assert_allclose(image[..., 0], ref, atol=0.01 * ref.max())
+
+
+@pytest.mark.parametrize("half_angle", [0.0, 0.05])
+def test_sun_on_diffuse_plane(half_angle):
+    irradiance, direction = 3.0, np.array([0.3, 0.0, 1.0]) / np.hypot(0.3, 1.0)
+    lights = Lights(sun_direction=[direction], sun_irradiance=[(irradiance,) * 3], sun_half_angle=[half_angle])
+    scene = make_scene(down_camera(1.0, 2.0, 16), [floor()], lights=lights)
+    image = render(scene, settings())[DIRECT]
+    # A finite disk of radiance E / (2 pi (1 - cos)) gives E (1 + cos) / 2 when facing.
+    expected = RHO / np.pi * irradiance * direction[2] * (1 + np.cos(half_angle)) / 2
+    np.testing.assert_allclose(image[..., :3], expected, rtol=1e-5 if half_angle == 0 else 2e-3)
+
+
+def test_world_colour_on_diffuse_plane_and_seen_directly():
+    world = np.array([0.2, 0.5, 1.0])
+    scene = make_scene(down_camera(1.0, 2.0, 32), [floor()], world=world)
+    image = render(scene, settings(direct_samples=4))[DIRECT]
+    np.testing.assert_allclose(image[..., :3].mean(axis=(0, 1)), RHO * world, rtol=0.01)
+    up = Camera(look_at((0, 0, 1), (0, 0, 5), up=(0, 1, 0)), perspective(8, 8, 1.0), 8, 8)
+    sky = render(make_scene(up, [floor()], world=world), settings())[DIRECT]
+    np.testing.assert_array_equal(sky[..., :3], np.broadcast_to(world.astype(np.float32), (8, 8, 3)))
+    np.testing.assert_array_equal(sky[..., 3], 1.0)
+
+
+def test_small_distant_area_light_is_a_point():
+    h, half, radiance, size, px = 5.0, 0.05, 1000.0, 2.0, 16
+    lights = Lights(area_center=[(0, 0, h)], area_u=[(half, 0, 0)], area_v=[(0, half, 0)], area_normal=[(0, 0, -1)],
+                    area_ellipse=[False], area_radiance=[(radiance,) * 3])
+    scene = make_scene(down_camera(1.0, size, px), [floor()], lights=lights)
+    image = render(scene, settings())[DIRECT]
+    intensity = radiance * (2 * half) ** 2   # on axis; times cos_l off axis
+    ref = floor_reference(size, px, lambda x, y: RHO / np.pi * intensity * h * h / (x * x + y * y + h * h) ** 2)
+    np.testing.assert_allclose(image[..., 0], ref, rtol=0.01)
+
+
+def _corner_form_factor(x, y):
+    """Differential area to a parallel rectangle x by y (in units of the distance), the
+    normal through a corner (Howell's catalogue)."""
+    a, b = np.sqrt(1 + x * x), np.sqrt(1 + y * y)
+    return (x / a * np.arctan(y / a) + y / b * np.arctan(x / b)) / (2 * np.pi)
+
+
+@pytest.mark.parametrize("emitter", ["rectangle", "disk", "emissive mesh"])
+def test_large_area_light_form_factor(emitter):
+    h, half, radiance = 1.0, 1.0, 2.0
+    camera = down_camera(0.5, 0.01, 16)   # a tiny footprint below the light's centre
+    quads, materials, lights = [floor()], [WHITE], None
+    if emitter == "emissive mesh":
+        # Winding makes it face up (away from the floor): emission is two-sided.
+        quads.append((quad((0, 0, h), (half, 0, 0), (0, half, 0)), 1))
+        materials.append(dict(name="lamp", diffuse=(0, 0, 0), specular_tint=(0, 0, 0), emission=(radiance,) * 3))
+        form_factor = 4 * _corner_form_factor(half / h, half / h)
+    else:
+        lights = Lights(area_center=[(0, 0, h)], area_u=[(half, 0, 0)], area_v=[(0, half, 0)], area_normal=[(0, 0, -1)],
+                        area_ellipse=[emitter == "disk"], area_radiance=[(radiance,) * 3])
+        form_factor = half * half / (half * half + h * h) if emitter == "disk" else 4 * _corner_form_factor(half / h, half / h)
+    scene = make_scene(camera, quads, materials, lights)
+    image = render(scene, settings(aa_samples=8, direct_samples=8))[DIRECT]
+    assert image[..., 0].mean() == pytest.approx(RHO * radiance * form_factor, rel=0.01)
+
+
+def test_emissive_triangles_seen_directly_from_both_sides():
+    emission = (2.0, 3.0, 4.0)
+    materials = [dict(name="lamp", diffuse=(0.5, 0.5, 0.5), emission=emission)]
+    panel = (quad((0, 0, 0), (10, 0, 0), (0, 10, 0)), 0)
+    for eye in ((0, 0, 1), (0, 0, -1)):
+        camera = Camera(look_at(eye, (0, 0, 0), up=(0, 1, 0)), perspective(8, 8, 1.0), 8, 8)
+        image = render(make_scene(camera, [panel], materials), settings())[DIRECT]
+        np.testing.assert_allclose(image[..., :3], np.broadcast_to(emission, (8, 8, 3)), rtol=1e-6)
+
+
+def test_mirror_shows_the_reflected_emitter():
+    emission = 5.0
+    materials = [dict(name="mirror", diffuse=(0, 0, 0), specular_tint=(1, 1, 1), specular_f0=(0.8, 0.8, 0.8),
+                      roughness=0.0),
+                 dict(name="lamp", diffuse=(0, 0, 0), specular_tint=(0, 0, 0), emission=(emission,) * 3)]
+    # Camera looks down at 45 degrees onto a mirror floor; a vertical emitter wall beyond.
+    camera = Camera(look_at((0, -2, 2), (0, 0, 0)), perspective(8, 8, 0.2), 8, 8)
+    quads = [(quad((0, 0, 0), (5, 0, 0), (0, 5, 0)), 0), (quad((0, 4, 0), (50, 0, 0), (0, 0, 50)), 1)]
+    image = render(make_scene(camera, quads, materials), settings())[DIRECT]
+    f = 0.8 + 0.2 * (1 - np.cos(np.pi / 4)) ** 5
+    np.testing.assert_allclose(image[..., :3], emission * np.float32(f), rtol=1e-4)
+
+
+def test_mis_light_and_bsdf_sampling_agree_in_expectation():
+    """A glossy plane under an area light: each technique alone and their MIS mix are
+    unbiased estimators of the same radiance (checked per point with standard errors)."""
+    lights = Lights(area_center=[(0.3, 0.0, 1.0)], area_u=[(0.4, 0, 0)], area_v=[(0, 0.3, 0)], area_normal=[(0, 0, -1)],
+                    area_ellipse=[False], area_radiance=[(4.0, 4.0, 4.0)])
+    glossy = dict(name="glossy", diffuse=(0.1, 0.1, 0.1), specular_tint=(1, 1, 1), specular_f0=(0.5, 0.5, 0.5),
+                  roughness=0.3)
+    scene = make_scene(down_camera(1.0, 1.0, 4), [floor()], [glossy], lights)
+    rng = np.random.default_rng(7)
+    n_points, reps = 12, 4000
+    xy = rng.uniform(-0.6, 0.6, (n_points, 2))
+    position = np.repeat(np.c_[xy, np.zeros(n_points)], reps, axis=0)
+    eye = np.array([-1.0, 0.2, 1.0])
+    wo = eye - position
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    up = np.broadcast_to([0.0, 0.0, 1.0], position.shape)
+    n = len(position)
+    points = SurfacePoints(position, up, up, wo, params_at(scene.materials, np.zeros(n, np.int32), np.zeros((n, 2))),
+                           np.zeros(n, np.int32), np.full(n, -1, np.int64), np.ones((n, 3)))
+    light_sampler = LightSampler(scene)
+    estimates = {}
+    with Accel(scene.vertices, scene.triangles) as accel:
+        for strategy in ("mis", "light", "bsdf"):
+            u = rng.random((6, n))
+            value = direct_lighting(accel, light_sampler, points, lambda dim: u[dim], 1, ray_offset(scene), strategy)
+            per_point = value[:, 0].reshape(n_points, reps)
+            estimates[strategy] = (per_point.mean(axis=1), per_point.std(axis=1) / np.sqrt(reps))
+    mean_mis, se_mis = estimates["mis"]
+    assert np.all(mean_mis > 0.05)
+    for other in ("light", "bsdf"):
+        mean, se = estimates[other]
+        z = (mean - mean_mis) / np.sqrt(se ** 2 + se_mis ** 2)
+        assert np.all(np.abs(z) < 4.5), f"{other}: z = {z}"
+    # MIS should not be noisier than the worse technique.
+    assert np.all(se_mis <= np.maximum(estimates["light"][1], estimates["bsdf"][1]) * 1.05)
+
+
+def _busy_scene(width, height, window=None):
+    """Floor, glossy box faces, a mirror and a glass pane, all kinds of lights."""
+    materials = [WHITE,
+                 dict(name="red glossy", diffuse=(0.5, 0.1, 0.1), specular_tint=(1, 1, 1), specular_f0=(0.04,) * 3,
+                      roughness=0.3),
+                 dict(name="mirror", diffuse=(0, 0, 0), specular_f0=(0.9, 0.9, 0.9), roughness=0.0),
+                 dict(name="glass", diffuse=(0, 0, 0), specular_tint=(0, 0, 0), transmission=1.0, ior=1.5, roughness=0.0),
+                 dict(name="lamp", diffuse=(0, 0, 0), specular_tint=(0, 0, 0), emission=(3, 2, 1))]
+    quads = [(quad((0, 0, 0), (3, 0, 0), (0, 3, 0)), 0),
+             (quad((0.5, 0.5, 0.4), (0.4, 0, 0), (0, 0.3, 0.1)), 1),
+             (quad((-0.8, 0.3, 0.5), (0, 0.5, 0), (0, 0, 0.5)), 2),
+             (quad((0.2, -0.6, 0.3), (0.4, 0, 0), (0, 0.1, 0.3)), 3),
+             (quad((-0.5, -0.5, 1.5), (0.2, 0, 0), (0, 0.2, 0)), 4)]
+    lights = Lights(point_position=[(1, -1, 2), (-1, 1, 1.5)], point_intensity=[(5, 5, 5), (2, 3, 4)],
+                    point_radius=[0.0, 0.2], point_direction=[(0, 0, -1), (0.3, -0.3, -1)],
+                    point_cos_half=[-1.0, 0.8], point_spot_smooth=[0.0, 10.0],
+                    area_center=[(0, 1, 2)], area_u=[(0.5, 0, 0)], area_v=[(0, 0.3, 0)], area_normal=[(0, 0, -1)],
+                    area_ellipse=[True], area_radiance=[(4, 4, 4)],
+                    sun_direction=[(0.2, 0.3, 0.93)], sun_irradiance=[(1, 1, 1)], sun_half_angle=[0.01])
+    camera = Camera(look_at((0.5, -3, 2.5), (0, 0, 0.3)), perspective(width, height, 0.9), width, height,
+                    window=window)
+    return make_scene(camera, quads, materials, lights, world=(0.05, 0.1, 0.2))
+
+
+def test_same_seed_bit_identical_and_seed_changes_noise():
+    kw = dict(aa_samples=2, direct_samples=2, seed=3)
+    a = render(_busy_scene(24, 20), settings(**kw))
+    b = render(_busy_scene(24, 20), settings(**kw))
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name])
+        assert a[name].dtype == np.float32 and a[name].shape == (20, 24, 4)
+    np.testing.assert_array_equal(a["Combined"][..., :3],
+                                  a["VPL Direct"][..., :3] + a["VPL Global"][..., :3] + a["VPL Local"][..., :3])
+    c = render(_busy_scene(24, 20), settings(**dict(kw, seed=4)))
+    assert not np.array_equal(a["Combined"], c["Combined"])
+    assert np.all(np.isfinite(a["Combined"])) and a["VPL Direct"][..., :3].mean() > 0
+
+
+def test_border_window_equals_region_of_full_frame():
+    kw = settings(aa_samples=2, direct_samples=2, seed=11)
+    full = render(_busy_scene(40, 30), kw)
+    window = (7, 5, 29, 23)
+    part = render(_busy_scene(40, 30, window), kw)
+    for name in full:
+        np.testing.assert_array_equal(part[name], full[name][5:23, 7:29])
+
+
+def test_one_and_two_threads_identical():
+    # 96 x 96 camera rays exceed two of accel's per-thread batches.
+    one = render(_busy_scene(96, 96), settings(aa_samples=1, threads=1))
+    two = render(_busy_scene(96, 96), settings(aa_samples=1, threads=2))
+    for name in one:
+        np.testing.assert_array_equal(one[name], two[name])
+
+
+def test_progress_partials_and_cancel():
+    calls = []
+    info = {}
+    render(_busy_scene(16, 12), settings(aa_samples=3), progress=lambda f, text, partial: calls.append((f, partial)),
+           info=info)
+    fractions = [f for f, _ in calls]
+    assert fractions == sorted(fractions) and fractions[-1] == pytest.approx(1.0)
+    partials = [p for _, p in calls if p is not None]
+    assert len(partials) == 3 and all(p["Combined"].shape == (12, 16, 4) for p in partials)
+    assert info["stage"] == "done" and info["rays"] > 16 * 12 * 3
+    # Cancelled before anything: a valid (black) image comes back at once.
+    out = render(_busy_scene(16, 12), settings(aa_samples=3), cancel=lambda: True)
+    assert all(np.all(v[..., :3] == 0) for v in out.values())
+
+
+def test_samples_are_keyed_by_full_frame_pixel():
+    """pixel_rng depends on the pixel index only, so windows see the full frame's numbers."""
+    draw = sampling.pixel_rng(5, sampling.STREAM_CAMERA, np.arange(100), 0)
+    part = sampling.pixel_rng(5, sampling.STREAM_CAMERA, np.arange(40, 60), 0)
+    np.testing.assert_array_equal(draw(1)[40:60], part(1))

@@ -1,0 +1,10 @@
+"""User interface: render properties panels."""
+from . import panels
+
+
+def register():
+    panels.register()
+
+
+def unregister():
+    panels.unregister()

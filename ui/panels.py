@@ -1,0 +1,107 @@
+"""Render properties panels for the VPL engine, and the standard panels it opts into."""
+import bpy
+
+from ..engine import VPLRenderEngine
+from ..operators import VPL_OT_reset_settings
+
+ENGINE = VPLRenderEngine.bl_idname
+
+# (label, property toggled in the header or None, properties drawn, closed by default)
+LAYOUT = (
+    ("Sampling", None, ("aa_samples", "direct_samples", "seed"), False),
+    ("Light Paths", None, ("max_bounces", "max_specular_depth"), False),
+    ("VPLs", None, ("distribution", "num_vpls", "vpl_passes"), False),
+    ("Clamping", None, ("clamp", "progressive_clamp", "use_vsl", "vsl_radius"), False),
+    ("Local VPLs", "use_local", ("local_method", "local_per_pixel", "local_tile_size"), False),
+    ("Performance", None, ("threads", "memory_budget_mb"), True),
+)
+
+# A property greyed out unless another one has the given value.
+ACTIVE_IF = {
+    "clamp": ("use_vsl", False),
+    "progressive_clamp": ("use_vsl", False),
+    "vsl_radius": ("use_vsl", True),
+    "local_tile_size": ("local_method", "TILES"),
+}
+
+# Standard Blender panels that work for any engine (output, colour management, lights,
+# world and material node surfaces). Missing names (other Blender versions) are skipped.
+STANDARD_PANELS = (
+    "RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_time_stretching", "RENDER_PT_stereoscopy",
+    "RENDER_PT_output", "RENDER_PT_output_views", "RENDER_PT_output_color_management",
+    "RENDER_PT_output_pixel_density", "RENDER_PT_encoding", "RENDER_PT_encoding_video",
+    "RENDER_PT_encoding_audio", "RENDER_PT_post_processing", "RENDER_PT_stamp", "RENDER_PT_stamp_note",
+    "RENDER_PT_stamp_burn", "RENDER_PT_color_management", "RENDER_PT_color_management_curves",
+    "RENDER_PT_color_management_white_balance", "RENDER_PT_color_management_advanced",
+    "RENDER_PT_color_management_working_space",
+    "VIEWLAYER_PT_context_layer", "VIEWLAYER_PT_layer",
+    "DATA_PT_context_light", "DATA_PT_EEVEE_light", "DATA_PT_spot", "DATA_PT_custom_props_light",
+    "WORLD_PT_context_world", "EEVEE_WORLD_PT_surface", "WORLD_PT_custom_props",
+    "EEVEE_MATERIAL_PT_context_material", "EEVEE_MATERIAL_PT_surface", "MATERIAL_PT_custom_props",
+)
+
+
+class VPLPanel:
+    bl_space_type = 'PROPERTIES'
+    bl_region_type = 'WINDOW'
+    bl_context = "render"
+    COMPAT_ENGINES = {ENGINE}
+    header_property = None
+    properties = ()
+
+    @classmethod
+    def poll(cls, context):
+        return context.engine in cls.COMPAT_ENGINES
+
+    def draw_header(self, context):
+        if self.header_property:
+            self.layout.prop(context.scene.vpl, self.header_property, text="")
+
+    def draw(self, context):
+        settings = context.scene.vpl
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = True
+        col = layout.column()
+        col.active = not self.header_property or getattr(settings, self.header_property)
+        for name in self.properties:
+            row = col.row()
+            if name in ACTIVE_IF:
+                other, value = ACTIVE_IF[name]
+                row.active = getattr(settings, other) == value
+            row.prop(settings, name)
+
+
+def _draw_reset_button(self, context):
+    self.layout.operator(VPL_OT_reset_settings.bl_idname, text="", icon='LOOP_BACK', emboss=False)
+
+
+def _panel(index, label, header_property, properties, closed):
+    attrs = dict(bl_label=label, header_property=header_property, properties=properties)
+    if closed:
+        attrs["bl_options"] = {'DEFAULT_CLOSED'}
+    if index == 0:
+        attrs["draw_header_preset"] = _draw_reset_button
+    return type("VPL_PT_" + label.lower().replace(" ", "_"), (VPLPanel, bpy.types.Panel), attrs)
+
+
+CLASSES = tuple(_panel(index, *entry) for index, entry in enumerate(LAYOUT))
+
+
+def standard_panels():
+    return [panel for panel in (getattr(bpy.types, name, None) for name in STANDARD_PANELS)
+            if panel is not None and hasattr(panel, "COMPAT_ENGINES")]
+
+
+def register():
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    for panel in standard_panels():
+        panel.COMPAT_ENGINES.add(ENGINE)
+
+
+def unregister():
+    for panel in standard_panels():
+        panel.COMPAT_ENGINES.discard(ENGINE)
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

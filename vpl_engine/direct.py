@@ -1,0 +1,64 @@
+"""Direct light at surface points: next-event estimation with multiple importance sampling.
+
+Per sample, one light sample (LightSampler.sample_direct, shadow ray through
+accel.occluded) and one BSDF sample (bsdf.sample, closest-hit ray, emission found by
+LightSampler.emitted) are combined with the power heuristic (Veach 1997). Delta emitters
+(point lights, zero-angle suns) take the light sample with weight 1. BSDF samples of
+delta lobes are dropped: the camera path follows those lobes itself (pipeline), so
+their emission is counted there. BSDF samples are skipped when no emitter can be hit.
+"""
+import numpy as np
+
+from . import bsdf
+from . import sampling
+from .surface import spawn
+
+STRATEGIES = ("mis", "light", "bsdf")
+
+
+def _dot(a, b):
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis"):
+    """Reflected direct radiance (N,3) float64 at `points` towards their wo (not
+    multiplied by their throughput). `draw(dim)` returns (N,) uniform numbers for
+    dimension dim (6 per sample). `strategy` "light" or "bsdf" keeps one technique
+    only (unweighted), for validating the MIS combination."""
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    n = len(points)
+    total = np.zeros((n, 3))
+    if n == 0 or not lights.has_emitters:
+        return total
+    position, normal, geo, wo, params = points.position, points.normal, points.geo_normal, points.wo, points.params
+    for j in range(num_samples):
+        u = np.stack([draw(6 * j + k) for k in range(6)], axis=1)
+        if strategy in ("mis", "light"):
+            ls = lights.sample_direct(position, normal, u[:, 0:3])
+            cos = _dot(normal, ls.wi)
+            f = bsdf.evaluate(params, normal, wo, ls.wi)
+            contribution = f * (np.maximum(cos, 0.0))[:, None] * ls.radiance_over_pdf
+            if strategy == "mis":
+                mis = sampling.power_heuristic(ls.pdf_w, bsdf.pdf(params, normal, wo, ls.wi))
+                contribution *= np.where(ls.delta, 1.0, mis)[:, None]
+            rows = np.flatnonzero((cos > 0) & (_dot(geo, ls.wi) > 0) & np.any(contribution > 0, axis=1))
+            if len(rows):
+                wi = ls.wi[rows]
+                origins = spawn(position[rows], geo[rows], wi, eps)
+                tmax = np.where(np.isfinite(ls.distance[rows]), ls.distance[rows] - 2 * eps, np.inf)
+                visible = ~accel.occluded(origins, wi, 0.0, tmax)
+                total[rows] += contribution[rows] * visible[:, None]
+        if strategy in ("mis", "bsdf") and lights.has_area_emitters:
+            wi, weight, pdf_b, delta = bsdf.sample(params, normal, wo, u[:, 3:6])
+            rows = np.flatnonzero(~delta & (_dot(geo, wi) > 0) & (_dot(normal, wi) > 0) & np.any(weight > 0, axis=1))
+            if len(rows):
+                wi = wi[rows]
+                origins = spawn(position[rows], geo[rows], wi, eps)
+                hits = accel.intersect(origins, wi)
+                if strategy == "mis":
+                    le = lights.emitted(origins, wi, hits, mis_pdf=pdf_b[rows], mis_normal=normal[rows])
+                else:
+                    le = lights.emitted(origins, wi, hits)
+                total[rows] += weight[rows] * le
+    return total / num_samples

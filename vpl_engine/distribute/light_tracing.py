@@ -1,0 +1,79 @@
+"""Instant Radiosity VPLs by light tracing (Keller 1997; ALGORITHMS.md 1.1-1.2).
+
+Light paths start on the emitters (the light sampler picks point, spot, area, sun,
+emissive triangles and the world background proportionally to power) and random-walk
+through the scene as one wavefront per bounce. Every surface hit on a non-delta
+material becomes a VPL carrying the path throughput divided by the number of paths
+STARTED over all passes, so missed paths and terminated walks still count.
+"""
+import numpy as np
+
+from .. import bsdf, sampling
+from ..surface import interaction, ray_offset, spawn, take_hits
+from ..vpls import VPLSet
+
+# Russian roulette never continues with more than this probability, so walks end even
+# in a furnace of white walls.
+MAX_CONTINUATION = 0.95
+
+
+def paths_in_set(num_paths, num_sets, index):
+    """Light paths traced by set `index`: num_paths split as evenly as possible."""
+    base, extra = divmod(int(num_paths), int(num_sets))
+    return base + (index < extra)
+
+
+def light_tracing_vpls(scene, accel, light_sampler, settings, pass_index):
+    count = paths_in_set(settings.num_vpls, settings.vpl_passes, pass_index)
+    rng = sampling.rng(settings.seed, sampling.STREAM_LIGHT_PATHS, pass_index)
+    return trace_light_paths(scene, accel, light_sampler, count, settings.num_vpls, settings.max_bounces, rng)
+
+
+def _empty_set(scene):
+    params = bsdf.params_at(scene.materials, np.zeros(0, np.int32), np.zeros((0, 2), np.float32))
+    z3 = np.zeros((0, 3), np.float32)
+    return VPLSet(z3, z3.copy(), z3.copy(), z3.copy(), params, np.zeros(0, np.int32))
+
+
+def trace_light_paths(scene, accel, light_sampler, count, paths_started, max_bounces, rng):
+    """VPLs of `count` light paths, powers divided by `paths_started` (>= count).
+
+    VPL depth k is the k-th surface hit of its path, k <= max_bounces: a VPL at depth k
+    lights camera points with k bounces, so depth max_bounces is the last one stored."""
+    if count == 0 or max_bounces == 0 or not light_sampler.has_emitters or accel.num_triangles == 0:
+        return _empty_set(scene)
+    emitted = light_sampler.sample_emission(rng.random((count, 6)))
+    origin = np.asarray(emitted.origin, np.float64)
+    direction = np.asarray(emitted.direction, np.float64)
+    beta = np.asarray(emitted.weight, np.float64)
+    alive = beta.max(axis=1) > 0
+    origin, direction, beta = origin[alive], direction[alive], beta[alive]
+    eps = ray_offset(scene)
+    tmin = eps      # emitters: step off along the ray; surfaces: spawn() offsets the origin
+    parts = []
+    for depth in range(1, max_bounces + 1):
+        if len(origin) == 0:
+            break
+        hits = accel.intersect(origin, direction, tmin=tmin)
+        hit = hits.hit
+        origin, direction, beta = origin[hit], direction[hit], beta[hit]
+        points = interaction(scene, take_hits(hits, hit), origin, direction)
+        store = ~bsdf.is_delta(points.params)
+        parts.append(VPLSet(points.position[store].astype(np.float32), points.normal[store].astype(np.float32),
+                            points.wo[store].astype(np.float32), (beta[store] / paths_started).astype(np.float32),
+                            points.params.take(store), np.full(int(store.sum()), depth, np.int32)))
+        if depth == max_bounces:
+            break
+        u = rng.random((len(beta), 4))
+        wi, weight, pdf, _ = bsdf.sample(points.params, points.normal, points.wo, u[:, :3])
+        continue_prob = np.minimum(MAX_CONTINUATION, weight.max(axis=1))
+        # Light-leak guard (Mitsuba): shading and geometric normal must agree on the side
+        # the walk leaves to, else it would pass through a smoothly shaded surface.
+        same_side = np.sum(points.geo_normal * wi, axis=1) * np.sum(points.normal * wi, axis=1) > 0
+        survive = same_side & (pdf > 0) & (u[:, 3] < continue_prob)
+        beta = beta[survive] * weight[survive] / continue_prob[survive, None]
+        direction = wi[survive]
+        origin = spawn(points.position[survive], points.geo_normal[survive], direction, eps)
+        tmin = 0.0
+    parts = [p for p in parts if len(p)]
+    return VPLSet.concatenate(parts) if parts else _empty_set(scene)

@@ -1,0 +1,461 @@
+"""Emitters: sampling for next-event estimation and for light tracing, and emission
+found by rays.
+
+Units are Cycles' (docs/BLENDER.md), as stored in scene.Lights:
+- point/spot: intensity I W/sr. Radius r > 0 makes a sphere of uniform radiance
+  I / (pi r^2) (same far field). Spots are not renormalised by their cone; the
+  attenuation is Cycles' smoothstep((cos_theta - cos_half) * spot_smooth) with
+  spot_smooth = 1 / ((1 - cos_half) * spot_blend) (Cycles' light.cpp), a hard edge when
+  spot_smooth is 0 (blend 0); cos_theta is measured between the spot axis and the
+  emission direction (for a sphere spot: the direction of the ray leaving the sphere).
+  Cycles measures it in the light's scaled frame; non-uniform light scale is ignored.
+- area: one-sided Lambertian rectangle or ellipse, radiance L.
+- sun: irradiance E on a facing surface, a disk of angular radius sun_half_angle with
+  radiance E / (2 pi (1 - cos half)) (a delta direction when the angle is 0).
+- emissive triangles: radiance = material emission, both sides (as Cycles).
+- world: constant background radiance.
+
+Lights are transparent to rays, as in Cycles: shadow rays ignore analytic lights, and
+a ray collects the emission of every area / sphere light it passes before its hit.
+Emitters are chosen in proportion to their flux (mean over RGB).
+"""
+from dataclasses import dataclass
+import numpy as np
+
+from . import sampling
+
+KIND_POINT, KIND_AREA, KIND_SUN, KIND_TRIANGLE, KIND_WORLD = range(5)
+
+
+@dataclass
+class DirectSample:
+    wi: np.ndarray                  # (N,3) unit direction towards the emitter
+    distance: np.ndarray            # (N,) to the sampled point, inf for sun / world
+    radiance_over_pdf: np.ndarray   # (N,3) Le / pdf_w, zero if the point is not lit by it
+    pdf_w: np.ndarray               # (N,) solid-angle pdf incl. the emitter choice; 0 for delta emitters
+    delta: np.ndarray               # (N,) bool: point light or zero-angle sun (no MIS)
+
+
+@dataclass
+class EmissionSample:
+    origin: np.ndarray     # (N,3) on the emitter (offset it before tracing), upstream disk for sun/world
+    direction: np.ndarray  # (N,3) unit
+    normal: np.ndarray     # (N,3) emitting-side normal, zero for point/spot/sun/world
+    weight: np.ndarray     # (N,3) Le |cos| / (p_choose p_area p_dir): alpha_0 of ALGORITHMS.md 1.1
+
+
+@dataclass
+class EmitterHit:
+    """What a ray from `position` in direction wi hit, for pdf_direct()."""
+    emitter: np.ndarray    # (N,) index into the emitter table
+    distance: np.ndarray   # (N,) distance to the hit point (area lights, triangles)
+    cos_light: np.ndarray  # (N,) |cos| between wi and the emitter's normal (area lights, triangles)
+    normal: np.ndarray     # (N,3) receiver's normal (world sampling is cosine-weighted about it)
+
+
+def _dot(a, b):
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def _mean(c):
+    return (c[..., 0] + c[..., 1] + c[..., 2]) * (1.0 / 3.0)
+
+
+def _one_minus_cos(half_angle):
+    s = np.sin(0.5 * np.asarray(half_angle, np.float64))
+    return 2.0 * s * s
+
+
+def spot_attenuation(cos_theta, cos_half, smooth):
+    """Cycles' spot falloff; 1 everywhere for point lights (cos_half = -1)."""
+    t = cos_theta - cos_half
+    x = np.clip(t * smooth, 0.0, 1.0)
+    soft = x * x * (3.0 - 2.0 * x)
+    attenuation = np.where(smooth > 0, soft, (t > 0).astype(np.float64))
+    return np.where(cos_half <= -1.0, 1.0, attenuation)
+
+
+def _cone_around(axis, u1, u2, one_minus_cos_max):
+    """Uniform directions in the cone around unit axes; pdf 1 / (2 pi one_minus_cos_max)."""
+    z = 1.0 - u1 * one_minus_cos_max
+    r = np.sqrt(np.maximum(0.0, u1 * one_minus_cos_max * (2.0 - u1 * one_minus_cos_max)))
+    phi = 2.0 * np.pi * u2
+    return sampling.to_world(np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1), axis)
+
+
+class LightSampler:
+    def __init__(self, scene):
+        lights = scene.lights
+        self.scene = scene
+        self.lights = lights
+        lo, hi = scene.bounds
+        self.center = 0.5 * (lo.astype(np.float64) + hi.astype(np.float64))
+        self.radius = scene.radius
+        self.point_radius = lights.point_radius.astype(np.float64)
+        self.area_size = np.linalg.norm(lights.area_u, axis=1) * np.linalg.norm(lights.area_v, axis=1)
+        self.area_area = np.where(lights.area_ellipse, np.pi, 4.0) * self.area_size
+        self.sun_one_minus_cos = _one_minus_cos(lights.sun_half_angle)
+        self.sun_radiance = lights.sun_irradiance / np.where(
+            self.sun_one_minus_cos > 0, 2 * np.pi * self.sun_one_minus_cos, 1.0)[:, None]
+        tris = scene.emissive_triangles.astype(np.int64)
+        self.triangle_radiance = scene.materials.emission[scene.triangle_material[tris]].astype(np.float64)
+        self.world = scene.world_color.astype(np.float64)
+
+        spot_cone = np.where(lights.point_cos_half <= -1, 2.0, 1.0 - lights.point_cos_half)
+        R2 = self.radius ** 2
+        powers = [2 * np.pi * spot_cone[:, None] * lights.point_intensity,
+                  np.pi * self.area_area[:, None] * lights.area_radiance,
+                  np.pi * R2 * lights.sun_irradiance,
+                  2 * np.pi * scene.triangle_area[tris][:, None] * self.triangle_radiance,
+                  4 * np.pi * np.pi * R2 * self.world[None, :] * (np.max(self.world) > 0)]
+        counts = [lights.num_points, lights.num_areas, lights.num_suns, len(tris), int(np.max(self.world) > 0)]
+        self.kind = np.concatenate([np.full(c, k, np.int64) for k, c in enumerate(counts)])
+        self.index = np.concatenate([np.arange(c) for c in counts]).astype(np.int64)
+        self.power = np.concatenate([p.reshape(-1, 3)[:c] for p, c in zip(powers, counts)]).astype(np.float64)
+        areas = [np.zeros(counts[0]), self.area_area, np.zeros(counts[2]), scene.triangle_area[tris], np.zeros(counts[4])]
+        self.emitter_area = np.concatenate(areas).astype(np.float64)
+        self.emitter_delta = np.concatenate([self.point_radius <= 0, np.zeros(counts[1], bool),
+                                             self.sun_one_minus_cos <= 0, np.zeros(counts[3] + counts[4], bool)])
+        self.total_power = self.power.sum(axis=0)
+        # Emitters without flux are never chosen.
+        weight = np.maximum(_mean(self.power), 0.0)
+        total = weight.sum()
+        self.pmf = weight / total if total > 0 else weight
+        self.cdf = np.cumsum(self.pmf)
+        self.triangle_emitter = np.full(len(scene.triangles), -1, np.int64)
+        self.triangle_emitter[tris] = np.flatnonzero(self.kind == KIND_TRIANGLE)
+        self.first = {k: int(np.searchsorted(self.kind, k)) for k in range(5)}
+
+    @property
+    def has_emitters(self):
+        return bool(self.cdf.size) and self.cdf[-1] > 0
+
+    @property
+    def has_area_emitters(self):
+        """Whether a ray can hit an emitter (any besides point lights and zero-angle suns)."""
+        return bool(np.any((self.pmf > 0) & ~self.emitter_delta))
+
+    def _choose(self, u):
+        e = np.searchsorted(self.cdf, u * self.cdf[-1], side="right")
+        return np.minimum(e, len(self.cdf) - 1)
+
+    # ---------------------------------------------------------------- next-event estimation
+    def sample_direct(self, position, normal, u) -> DirectSample:
+        """Choose one emitter (flux-proportional, u[:,0]) and a point / direction on it
+        (u[:,1:3]) as seen from `position`."""
+        x = np.asarray(position, np.float64)
+        normal = np.asarray(normal, np.float64)
+        u = np.asarray(u, np.float64)
+        n = len(x)
+        wi = np.zeros((n, 3))
+        wi[:, 2] = 1.0
+        distance = np.full(n, np.inf)
+        rop = np.zeros((n, 3))
+        pdf_w = np.zeros(n)
+        delta = np.zeros(n, bool)
+        if not self.has_emitters or n == 0:
+            return DirectSample(wi, distance, rop, pdf_w, delta)
+        e = self._choose(u[:, 0])
+        p_choose = self.pmf[e]
+        kind = self.kind[e]
+        L = self.lights
+        u1, u2 = u[:, 1], u[:, 2]
+
+        rows = np.flatnonzero(kind == KIND_POINT)
+        if len(rows):
+            i = self.index[e[rows]]
+            to = L.point_position[i] - x[rows]
+            d = np.linalg.norm(to, axis=1)
+            axis = to / np.maximum(d, 1e-300)[:, None]
+            r = self.point_radius[i]
+            sphere = r > 0
+            outside = d > r
+            # Sphere: uniform cone of directions subtending it.
+            ratio2 = np.minimum((r / np.maximum(d, 1e-300)) ** 2, 1.0)
+            omc = ratio2 / (1.0 + np.sqrt(1.0 - ratio2))
+            cone_dir = _cone_around(axis, u1[rows], u2[rows], omc)
+            cos_t = _dot(cone_dir, axis)
+            t_sphere = d * cos_t - np.sqrt(np.maximum(0.0, r * r - d * d * (1.0 - cos_t * cos_t)))
+            w = np.where(sphere[:, None], cone_dir, axis)
+            cos_spot = -_dot(w, L.point_direction[i].astype(np.float64))
+            att = spot_attenuation(cos_spot, L.point_cos_half[i], L.point_spot_smooth[i])
+            intensity = L.point_intensity[i] * att[:, None]
+            cone_pdf = 1.0 / (2.0 * np.pi * np.where(omc > 0, omc, 1.0))
+            sphere_rop = intensity / (np.pi * r * r + (r == 0))[:, None] / (cone_pdf * p_choose[rows])[:, None]
+            point_rop = intensity / (d * d * p_choose[rows])[:, None]
+            wi[rows] = w
+            distance[rows] = np.where(sphere, t_sphere, d)
+            rop[rows] = np.where(sphere[:, None], np.where(outside[:, None], sphere_rop, 0.0), point_rop)
+            pdf_w[rows] = np.where(sphere & outside, cone_pdf * p_choose[rows], 0.0)
+            delta[rows] = ~sphere
+
+        rows = np.flatnonzero(kind == KIND_AREA)
+        if len(rows):
+            i = self.index[e[rows]]
+            s, t = self._area_coords(i, u1[rows], u2[rows])
+            y = L.area_center[i] + s[:, None] * L.area_u[i] + t[:, None] * L.area_v[i]
+            self._fill_area_sample(rows, x, y, L.area_normal[i].astype(np.float64), self.area_area[i],
+                                   L.area_radiance[i], p_choose, wi, distance, rop, pdf_w, two_sided=False)
+
+        rows = np.flatnonzero(kind == KIND_SUN)
+        if len(rows):
+            i = self.index[e[rows]]
+            omc = self.sun_one_minus_cos[i]
+            sun_dir = L.sun_direction[i].astype(np.float64)
+            wi[rows] = np.where((omc > 0)[:, None], _cone_around(sun_dir, u1[rows], u2[rows], omc), sun_dir)
+            rop[rows] = L.sun_irradiance[i] / p_choose[rows][:, None]
+            pdf_w[rows] = np.where(omc > 0, p_choose[rows] / (2 * np.pi * np.where(omc > 0, omc, 1.0)), 0.0)
+            delta[rows] = omc <= 0
+
+        rows = np.flatnonzero(kind == KIND_TRIANGLE)
+        if len(rows):
+            tri = self.scene.emissive_triangles[self.index[e[rows]]]
+            corners = self.scene.vertices[self.scene.triangles[tri]].astype(np.float64)
+            b = sampling.uniform_triangle(u1[rows], u2[rows])
+            y = b[:, 0:1] * corners[:, 0] + b[:, 1:2] * corners[:, 1] + b[:, 2:3] * corners[:, 2]
+            self._fill_area_sample(rows, x, y, self.scene.face_normals[tri].astype(np.float64),
+                                   self.scene.triangle_area[tri].astype(np.float64),
+                                   self.triangle_radiance[self.index[e[rows]]], p_choose, wi, distance, rop, pdf_w,
+                                   two_sided=True)
+
+        rows = np.flatnonzero(kind == KIND_WORLD)
+        if len(rows):
+            nr = normal[rows]
+            has_normal = _dot(nr, nr) > 0
+            safe_n = np.where(has_normal[:, None], nr, np.array([0.0, 0.0, 1.0]))
+            hemi = sampling.to_world(sampling.cosine_hemisphere(u1[rows], u2[rows]), safe_n)
+            sphere_dir = sampling.uniform_sphere(u1[rows], u2[rows])
+            w = np.where(has_normal[:, None], hemi, sphere_dir)
+            pdf = np.where(has_normal, np.maximum(_dot(w, safe_n), 0.0) / np.pi, 0.25 / np.pi) * p_choose[rows]
+            wi[rows] = w
+            rop[rows] = np.where((pdf > 0)[:, None], self.world / np.where(pdf > 0, pdf, 1.0)[:, None], 0.0)
+            pdf_w[rows] = pdf
+        return DirectSample(wi, distance, rop, pdf_w, delta)
+
+    def _area_coords(self, i, u1, u2):
+        """Sample coordinates (s, t) in [-1,1]^2 (rectangle) or the unit disk (ellipse)."""
+        disk = sampling.concentric_disk(u1, u2)
+        ellipse = self.lights.area_ellipse[i]
+        return np.where(ellipse, disk[:, 0], 2 * u1 - 1), np.where(ellipse, disk[:, 1], 2 * u2 - 1)
+
+    @staticmethod
+    def _fill_area_sample(rows, x, y, light_normal, area, radiance, p_choose, wi, distance, rop, pdf_w, two_sided):
+        to = y - x[rows]
+        d = np.linalg.norm(to, axis=1)
+        w = to / np.maximum(d, 1e-300)[:, None]
+        cos_l = -_dot(w, light_normal)
+        if two_sided:
+            cos_l = np.abs(cos_l)
+        lit = (cos_l > 0) & (d > 0)
+        pdf = np.where(lit, p_choose[rows] * d * d / np.maximum(area * cos_l, 1e-300), 0.0)
+        wi[rows] = w
+        distance[rows] = d
+        rop[rows] = np.where(lit[:, None], radiance / np.where(lit, pdf, 1.0)[:, None], 0.0)
+        pdf_w[rows] = pdf
+
+    def pdf_direct(self, position, wi, emitter_hit: EmitterHit) -> np.ndarray:
+        """Solid-angle pdf with which sample_direct() from `position` picks direction wi
+        on the given emitter (0 for delta emitters)."""
+        x = np.asarray(position, np.float64)
+        wi = np.asarray(wi, np.float64)
+        e = np.asarray(emitter_hit.emitter, np.int64)
+        out = np.zeros(len(e))
+        if not self.has_emitters or len(e) == 0:
+            return out
+        kind = self.kind[e]
+        p_choose = self.pmf[e]
+        i = self.index[e]
+        area_like = (kind == KIND_AREA) | (kind == KIND_TRIANGLE)
+        area = self.emitter_area[e]
+        cos_l = np.asarray(emitter_hit.cos_light, np.float64)
+        dist = np.asarray(emitter_hit.distance, np.float64)
+        out = np.where(area_like & (cos_l > 0), dist * dist / np.maximum(area * cos_l, 1e-300), 0.0)
+        rows = np.flatnonzero(kind == KIND_POINT)
+        if len(rows):
+            r = self.point_radius[i[rows]]
+            d = np.linalg.norm(self.lights.point_position[i[rows]] - x[rows], axis=1)
+            ratio2 = np.minimum((r / np.maximum(d, 1e-300)) ** 2, 1.0)
+            omc = ratio2 / (1.0 + np.sqrt(1.0 - ratio2))
+            out[rows] = np.where((r > 0) & (d > r), 1.0 / (2 * np.pi * np.where(omc > 0, omc, 1.0)), 0.0)
+        rows = np.flatnonzero(kind == KIND_SUN)
+        if len(rows):
+            omc = self.sun_one_minus_cos[i[rows]]
+            out[rows] = np.where(omc > 0, 1.0 / (2 * np.pi * np.where(omc > 0, omc, 1.0)), 0.0)
+        rows = np.flatnonzero(kind == KIND_WORLD)
+        if len(rows):
+            nr = np.asarray(emitter_hit.normal, np.float64)[rows]
+            has_normal = _dot(nr, nr) > 0
+            out[rows] = np.where(has_normal, np.maximum(_dot(wi[rows], nr), 0.0) / np.pi, 0.25 / np.pi)
+        return out * p_choose
+
+    # ---------------------------------------------------------------- emission along rays
+    def emitted(self, origins, directions, hits, tmax=np.inf, mis_pdf=None, mis_normal=None) -> np.ndarray:
+        """Radiance (N,3) arriving at the origins along the rays from emitters: the
+        emissive triangle they hit, area and sphere lights before the hit (and before
+        tmax), and sun disks and the world where they miss. With mis_pdf (the BSDF's
+        solid-angle pdf of each direction) and mis_normal (the receivers' normals) every
+        term is weighted by the power heuristic against pdf_direct()."""
+        o = np.asarray(origins, np.float64)
+        d = np.asarray(directions, np.float64)
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        n = len(o)
+        out = np.zeros((n, 3))
+        if not self.has_emitters or n == 0:
+            return out
+        limit = np.minimum(hits.t.astype(np.float64), tmax)
+        normal = np.zeros((n, 3)) if mis_normal is None else np.asarray(mis_normal, np.float64)
+
+        def add(rows, radiance, emitter, distance, cos_light):
+            if mis_pdf is not None:
+                hit = EmitterHit(emitter, distance, cos_light, normal[rows])
+                light_pdf = self.pdf_direct(o[rows], d[rows], hit)
+                radiance = radiance * sampling.power_heuristic(mis_pdf[rows], light_pdf)[:, None]
+            out[rows] += radiance
+
+        # Emissive triangles hit.
+        rows = np.flatnonzero((hits.prim >= 0) & (hits.t <= tmax))
+        if len(rows) and len(self.scene.emissive_triangles):
+            emitter = self.triangle_emitter[hits.prim[rows]]
+            rows, emitter = rows[emitter >= 0], emitter[emitter >= 0]
+            if len(rows):
+                tri = self.scene.emissive_triangles[self.index[emitter]]
+                cos_l = np.abs(_dot(d[rows], self.scene.face_normals[tri].astype(np.float64)))
+                add(rows, self.triangle_radiance[self.index[emitter]], emitter, hits.t[rows].astype(np.float64), cos_l)
+
+        L = self.lights
+        for k in range(L.num_points):
+            r = self.point_radius[k]
+            if r <= 0:
+                continue
+            oc = o - L.point_position[k]
+            b = _dot(oc, d)
+            c = _dot(oc, oc) - r * r
+            disc = b * b - c
+            t = -b - np.sqrt(np.maximum(disc, 0.0))
+            rows = np.flatnonzero((disc > 0) & (c > 0) & (t > 0) & (t < limit))
+            if len(rows):
+                att = spot_attenuation(-_dot(d[rows], L.point_direction[k].astype(np.float64)),
+                                       L.point_cos_half[k], L.point_spot_smooth[k])
+                radiance = att[:, None] * (L.point_intensity[k] / (np.pi * r * r))
+                add(rows, radiance, np.full(len(rows), self.first[KIND_POINT] + k), t[rows], np.zeros(len(rows)))
+
+        for k in range(L.num_areas):
+            ln = L.area_normal[k].astype(np.float64)
+            facing = -_dot(d, ln)
+            t = _dot(L.area_center[k] - o, ln) / np.where(facing > 0, -facing, -1.0)
+            y = o + d * t[:, None]
+            rel = y - L.area_center[k]
+            su = _dot(rel, L.area_u[k][None, :].astype(np.float64)) / np.dot(L.area_u[k], L.area_u[k])
+            sv = _dot(rel, L.area_v[k][None, :].astype(np.float64)) / np.dot(L.area_v[k], L.area_v[k])
+            inside = (su * su + sv * sv <= 1.0) if L.area_ellipse[k] else ((np.abs(su) <= 1) & (np.abs(sv) <= 1))
+            rows = np.flatnonzero((facing > 0) & (t > 0) & (t < limit) & inside)
+            if len(rows):
+                add(rows, np.broadcast_to(L.area_radiance[k].astype(np.float64), (len(rows), 3)),
+                    np.full(len(rows), self.first[KIND_AREA] + k), t[rows], facing[rows])
+
+        miss = np.flatnonzero(hits.prim < 0)
+        if len(miss):
+            for k in range(L.num_suns):
+                omc = self.sun_one_minus_cos[k]
+                if omc <= 0:
+                    continue
+                cos_sun = _dot(d[miss], L.sun_direction[k][None, :].astype(np.float64))
+                rows = miss[cos_sun >= 1.0 - omc]
+                if len(rows):
+                    add(rows, np.broadcast_to(self.sun_radiance[k], (len(rows), 3)),
+                        np.full(len(rows), self.first[KIND_SUN] + k), np.full(len(rows), np.inf), np.zeros(len(rows)))
+            if np.max(self.world) > 0:
+                add(miss, np.broadcast_to(self.world, (len(miss), 3)), np.full(len(miss), self.first[KIND_WORLD]),
+                    np.full(len(miss), np.inf), np.zeros(len(miss)))
+        return out
+
+    # ---------------------------------------------------------------- light tracing
+    def sample_emission(self, u) -> EmissionSample:
+        """Start light paths: emitter (u[:,0]), point (u[:,1:3]), direction (u[:,3:5]),
+        side of a two-sided triangle (u[:,5]). Sun and world rays start on a disk of
+        radius R (the scene's bounding sphere) upstream of the scene."""
+        u = np.asarray(u, np.float64)
+        n = len(u)
+        origin = np.zeros((n, 3))
+        direction = np.zeros((n, 3))
+        direction[:, 2] = 1.0
+        normal = np.zeros((n, 3))
+        weight = np.zeros((n, 3))
+        if not self.has_emitters or n == 0:
+            return EmissionSample(origin, direction, normal, weight)
+        e = self._choose(u[:, 0])
+        p_choose = self.pmf[e]
+        kind = self.kind[e]
+        L = self.lights
+        u1, u2, u3, u4 = u[:, 1], u[:, 2], u[:, 3], u[:, 4]
+        R = self.radius
+
+        rows = np.flatnonzero(kind == KIND_POINT)
+        if len(rows):
+            i = self.index[e[rows]]
+            r = self.point_radius[i]
+            axis = L.point_direction[i].astype(np.float64)
+            cos_half = L.point_cos_half[i].astype(np.float64)
+            omc = np.where(cos_half <= -1, 2.0, 1.0 - cos_half)
+            # Delta point / spot: uniform over the cone (the whole sphere for point lights).
+            cone_dir = _cone_around(axis, u3[rows], u4[rows], omc)
+            # Sphere light: uniform point on the sphere, cosine direction about its normal.
+            m = sampling.uniform_sphere(u1[rows], u2[rows])
+            cos_dir = sampling.to_world(sampling.cosine_hemisphere(u3[rows], u4[rows]), m)
+            sphere = r > 0
+            w = np.where(sphere[:, None], cos_dir, cone_dir)
+            att = spot_attenuation(_dot(w, axis), cos_half, L.point_spot_smooth[i])
+            intensity = L.point_intensity[i] * att[:, None]
+            origin[rows] = L.point_position[i] + np.where(sphere[:, None], m * r[:, None], 0.0)
+            direction[rows] = w
+            normal[rows] = np.where(sphere[:, None], m, 0.0)
+            # Sphere: L cos / (1/(4 pi r^2) * cos/pi) = 4 pi^2 r^2 L = 4 pi I.
+            weight[rows] = intensity * np.where(sphere, 4 * np.pi, 2 * np.pi * omc)[:, None] / p_choose[rows][:, None]
+
+        rows = np.flatnonzero(kind == KIND_AREA)
+        if len(rows):
+            i = self.index[e[rows]]
+            s, t = self._area_coords(i, u1[rows], u2[rows])
+            ln = L.area_normal[i].astype(np.float64)
+            origin[rows] = L.area_center[i] + s[:, None] * L.area_u[i] + t[:, None] * L.area_v[i]
+            direction[rows] = sampling.to_world(sampling.cosine_hemisphere(u3[rows], u4[rows]), ln)
+            normal[rows] = ln
+            weight[rows] = L.area_radiance[i] * (np.pi * self.area_area[i] / p_choose[rows])[:, None]
+
+        rows = np.flatnonzero(kind == KIND_SUN)
+        if len(rows):
+            i = self.index[e[rows]]
+            omc = self.sun_one_minus_cos[i]
+            sun_dir = L.sun_direction[i].astype(np.float64)
+            towards = np.where((omc > 0)[:, None], _cone_around(sun_dir, u3[rows], u4[rows], omc), sun_dir)
+            origin[rows] = self._upstream_disk(-towards, u1[rows], u2[rows])
+            direction[rows] = -towards
+            weight[rows] = L.sun_irradiance[i] * (np.pi * R * R / p_choose[rows])[:, None]
+
+        rows = np.flatnonzero(kind == KIND_TRIANGLE)
+        if len(rows):
+            tri = self.scene.emissive_triangles[self.index[e[rows]]]
+            corners = self.scene.vertices[self.scene.triangles[tri]].astype(np.float64)
+            b = sampling.uniform_triangle(u1[rows], u2[rows])
+            side = np.where(u[rows, 5] < 0.5, 1.0, -1.0)[:, None]
+            tn = self.scene.face_normals[tri].astype(np.float64) * side
+            origin[rows] = b[:, 0:1] * corners[:, 0] + b[:, 1:2] * corners[:, 1] + b[:, 2:3] * corners[:, 2]
+            direction[rows] = sampling.to_world(sampling.cosine_hemisphere(u3[rows], u4[rows]), tn)
+            normal[rows] = tn
+            area = self.scene.triangle_area[tri].astype(np.float64)
+            weight[rows] = self.triangle_radiance[self.index[e[rows]]] * (2 * np.pi * area / p_choose[rows])[:, None]
+
+        rows = np.flatnonzero(kind == KIND_WORLD)
+        if len(rows):
+            w = sampling.uniform_sphere(u3[rows], u4[rows])
+            origin[rows] = self._upstream_disk(w, u1[rows], u2[rows])
+            direction[rows] = w
+            weight[rows] = self.world * (4 * np.pi * np.pi * R * R / p_choose[rows])[:, None]
+        return EmissionSample(origin, direction, normal, weight)
+
+    def _upstream_disk(self, travel, u1, u2):
+        """Points on a disk of radius R facing `travel`, just outside the bounding sphere."""
+        R = self.radius
+        disk = sampling.concentric_disk(u1, u2) * R
+        t, b = sampling.orthonormal_basis(travel)
+        return self.center - travel * (R * 1.001) + disk[:, 0:1] * t + disk[:, 1:2] * b

@@ -1,0 +1,50 @@
+"""The VPL set: structure of arrays produced by every distribution method, consumed by every gather.
+
+A VPL i is a light-path vertex y_i on a non-delta surface: position, shading normal on the
+side the light arrived from, `incoming` (unit, towards the previous path vertex), `power`
+= path throughput alpha_i already divided by the number of light paths started (so a set
+is a finished estimator: summing the gathers of several sets adds their estimates), the
+BSDF parameters at y_i (the gather evaluates the VPL's own BSDF) and `depth` (k = k-th
+surface hit of the light path).
+"""
+from dataclasses import dataclass, fields
+import numpy as np
+
+from .bsdf import BSDFParams
+
+
+@dataclass
+class VPLSet:
+    position: np.ndarray   # (N,3) float32
+    normal: np.ndarray     # (N,3) float32, unit, on the incoming side
+    incoming: np.ndarray   # (N,3) float32, unit, towards the previous vertex
+    power: np.ndarray      # (N,3) float32, alpha_i / N_p
+    params: BSDFParams     # N entries
+    depth: np.ndarray      # (N,) int32, >= 1
+
+    def __len__(self):
+        return len(self.position)
+
+    def take(self, index):
+        return VPLSet(self.position[index], self.normal[index], self.incoming[index], self.power[index],
+                      self.params.take(index), self.depth[index])
+
+    @staticmethod
+    def concatenate(sets):
+        """One set holding all VPLs of `sets` (a non-empty sequence), in order."""
+        sets = list(sets)
+        return VPLSet(*(np.concatenate([getattr(s, name) for s in sets])
+                        for name in ("position", "normal", "incoming", "power")),
+                      BSDFParams.concatenate([s.params for s in sets]),
+                      np.concatenate([s.depth for s in sets]))
+
+    @property
+    def total_power(self):
+        """(3,) sum of all VPL powers (flux leaving the light-path vertices, before their BSDF)."""
+        return self.power.sum(axis=0, dtype=np.float64)
+
+    def to_dict(self):
+        """Plain arrays (for info / export / debugging), BSDF parameters prefixed with `params_`."""
+        out = {name: getattr(self, name) for name in ("position", "normal", "incoming", "power", "depth")}
+        out.update({f"params_{f.name}": getattr(self.params, f.name) for f in fields(BSDFParams)})
+        return out
