@@ -3,7 +3,7 @@ data, in millimetres), built into a Blender scene: red/green/white Diffuse BSDF 
 two blocks, an area light just under the ceiling, the original camera, 256x256.
 
     ./vpl-render                               # renders this scene to out/
-    ./vpl-render --scene examples/cornell_box.py -o out/box.exr
+    ./vpl-render --scene examples/cornell_box.py -o out/box_# -F OPEN_EXR_MULTILAYER
 """
 import math
 import bpy

@@ -23,7 +23,11 @@ _CANCEL_EVERY = 32
 
 
 def build_scene(depsgraph, cancel=None):
-    """The core's Scene of an evaluated depsgraph; None if `cancel()` returned True."""
+    """The core's Scene of an evaluated depsgraph.
+
+    `cancel()` is polled between objects; once it returns True the export stops and the
+    scene exported so far is returned with a warning saying so (callers poll cancel
+    themselves before rendering it)."""
     scene = depsgraph.scene_eval
     warnings = []
     camera = export_camera(depsgraph, warnings)
@@ -36,7 +40,8 @@ def build_scene(depsgraph, cancel=None):
     skipped = {}
     for count, instance in enumerate(depsgraph.object_instances):
         if cancel is not None and count % _CANCEL_EVERY == 0 and cancel():
-            return None
+            warnings.append("export cancelled: the scene is incomplete")
+            break
         obj = instance.object
         if not instance.show_self or obj.original.hide_render:
             continue
@@ -57,8 +62,6 @@ def build_scene(depsgraph, cancel=None):
             lights.add(obj.data, np.array(instance.matrix_world, np.float64), _display_name(instance, obj))
         elif obj.type in _UNSUPPORTED_TYPES:
             skipped.setdefault(_UNSUPPORTED_TYPES[obj.type], set()).add(obj.name)
-    if cancel is not None and cancel():
-        return None
     for what, names in sorted(skipped.items()):
         warnings.append(f"{what} are not rendered: {', '.join(sorted(names))}")
     arrays = geometry.finish()

@@ -3,6 +3,9 @@
 Emitted colour = light colour x energy x 2^exposure (x blackbody colour when "use
 temperature" is on) x the constant Emission of a light node tree.
 - Point / spot: intensity I = P / (4 pi) W/sr, `shadow_soft_size` = sphere radius.
+  Cycles' "Soft Falloff" (default on) dims a sphere light to I cos / (d^2 + r^2) instead
+  of I cos / d^2 (measured: exact to 0.1%); the core has no such flag and renders the
+  plain sphere, which differs by r^2 / d^2 (small unless lights sit close to surfaces).
   Spot: cos_half = cos(spot_size / 2); Cycles' light.cpp passes
   spot_smooth = 1 / ((1 - cos_half) * spot_blend) to smoothstep((cos - cos_half) * spot_smooth);
   0 stands for blend 0 (hard edge).

@@ -87,12 +87,20 @@ class Closure:
         """The Materials.build dict of this closure."""
         tint = self.spec_tint
         f0 = np.where(tint > _EPS, self.spec_tint_f0 / np.maximum(tint, _EPS), 0.0)
+        # The core re-evaluates textured materials as f0 = lerp(dielectric_f0, base, metallic)
+        # with the untextured base = diffuse / (diffuse_scale (1 - metallic)): pick the
+        # dielectric_f0 that gives back this f0 there, so mixed-in glossy lobes keep theirs.
+        m = self.metallic
+        dielectric_f0 = self.dielectric_f0
+        if m < 1 - _EPS:
+            base = self.diffuse / max(self.diffuse_scale * (1 - m), _EPS)
+            dielectric_f0 = np.clip((f0 - m * base) / (1 - m), 0.0, 1.0)
         entry = dict(
             name=name, diffuse=tuple(self.diffuse), specular_tint=tuple(tint), specular_f0=tuple(f0),
             roughness=self.rough_sum / self.rough_weight if self.rough_weight > _EPS else 0.5,
             transmission=min(luminance(self.glass) / luminance(tint), 1.0) if luminance(tint) > _EPS else 0.0,
             ior=self.ior_sum / self.ior_weight if self.ior_weight > _EPS else 1.5,
-            emission=tuple(self.emission), metallic=self.metallic, dielectric_f0=tuple(self.dielectric_f0),
+            emission=tuple(self.emission), metallic=m, dielectric_f0=tuple(dielectric_f0),
             diffuse_scale=self.diffuse_scale)
         for kind, (index, _) in self.textures.items():
             entry[f"{kind}_texture"] = index
@@ -178,14 +186,14 @@ class MaterialTable:
         if kind == "ShaderNodeBsdfPrincipled":
             return self._principled(node, material)
         if kind == "ShaderNodeBsdfDiffuse":
-            color, tex = self._color(node.inputs["Color"], material, texel_use="base")
+            color, tex = self._color(node.inputs["Color"], material, per_texel=True)
             if self._scalar(node.inputs["Roughness"], material) > 0:
                 self._note(self._ignored, "Diffuse BSDF roughness (rendered Lambertian)", material)
             closure = Closure(diffuse=color, diffuse_scale=1.0)
             if tex is not None:
                 closure.textures["base"] = (tex, 1.0)
             return closure
-        if kind == "ShaderNodeBsdfGlossy":
+        if kind in {"ShaderNodeBsdfGlossy", "ShaderNodeBsdfAnisotropic"}:   # Glossy's idname since 4.0
             color, _ = self._color(node.inputs["Color"], material)
             rough = self._scalar(node.inputs["Roughness"], material)
             self._check_anisotropy(node, "Anisotropy", material)
@@ -208,7 +216,7 @@ class MaterialTable:
 
     def _principled(self, node, material):
         inputs = node.inputs
-        base, base_tex = self._color(inputs["Base Color"], material, texel_use="base")
+        base, base_tex = self._color(inputs["Base Color"], material, per_texel=True)
         metallic, metallic_tex = self._scalar_tex(inputs["Metallic"], material)
         rough, rough_tex = self._scalar_tex(inputs["Roughness"], material)
         ior = max(self._scalar(inputs["IOR"], material), 1.0)
@@ -254,10 +262,10 @@ class MaterialTable:
 
     # -- inputs ------------------------------------------------------------------------
 
-    def _color(self, socket, material, texel_use=None):
-        """(rgb (3,), texture index or None). A texture is returned only for `texel_use`
+    def _color(self, socket, material, per_texel=False):
+        """(rgb (3,), texture index or None). A texture is returned only for `per_texel`
         inputs; elsewhere its average stands in."""
-        value = self._value(socket, material, want="color", texel=texel_use is not None)
+        value = self._value(socket, material, want="color", texel=per_texel)
         if isinstance(value, _Tex):
             return self.textures.mean(value.index)[:3].astype(np.float64), value.index
         return value, None

@@ -117,13 +117,18 @@ def _transform_instances(local, matrices, maps, objects, base):
     V, T = len(local.positions), len(local.triangles)
     per_batch = max(1, _BATCH_VERTICES // max(V, 3 * T, 1))
     positions = local.positions.astype(np.float64)
-    normals = local.corner_normals.astype(np.float64)
+    normals = local.corner_normals.reshape(-1, 3)
+    # Normals transform by inv(L)^T = [c1 x c2, c2 x c0, c0 x c1] / det(L) (columns c_i of L);
+    # the positive factor 1/|det| is dropped (normals are renormalised), its sign kept.
+    c0, c1, c2 = linear[:, :, 0], linear[:, :, 1], linear[:, :, 2]
+    normal_matrix = np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=2) * np.sign(det)[:, None, None]
+    normal_matrix_t = np.ascontiguousarray(normal_matrix.transpose(0, 2, 1)).astype(np.float32)
+    linear_t = np.ascontiguousarray(linear.transpose(0, 2, 1))
     for start in range(0, len(matrices), per_batch):
         sl = slice(start, start + per_batch)
         n = len(matrices[sl])
-        vertices = np.einsum("vj,nij->nvi", positions, linear[sl]) + matrices[sl, None, :3, 3]
-        normal_matrix = np.linalg.inv(linear[sl])   # n' = inv(L)^T n
-        corner_normals = np.einsum("tcj,nji->ntci", normals, normal_matrix)
+        vertices = positions @ linear_t[sl] + matrices[sl, None, :3, 3]
+        corner_normals = (normals @ normal_matrix_t[sl]).reshape(n, T, 3, 3)
         triangles = local.triangles[None] + (base + V * np.arange(n, dtype=np.int64))[:, None, None]
         uvs = np.broadcast_to(local.corner_uvs if local.corner_uvs is not None else
                               np.zeros((T, 3, 2), np.float32), (n, T, 3, 2)).copy()
@@ -133,7 +138,7 @@ def _transform_instances(local, matrices, maps, objects, base):
                 a[mirrored] = a[mirrored][:, :, [0, 2, 1]]
         yield dict(vertices=vertices.reshape(-1, 3).astype(np.float32),
                    triangles=triangles.reshape(-1, 3).astype(np.int32),
-                   corner_normals=corner_normals.reshape(-1, 3, 3).astype(np.float32),
+                   corner_normals=corner_normals.reshape(-1, 3, 3),
                    corner_uvs=uvs.reshape(-1, 3, 2),
                    triangle_material=map_table[rows[sl]][:, local_slot].reshape(-1),
                    triangle_object=np.repeat(objects[sl], T))

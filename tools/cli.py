@@ -13,8 +13,9 @@ opening a blend file, `--resolution` overrides the output size, and `name=value`
 settings after `--` override `scene.vpl` (see vpl_engine.settings.FIELDS).
 
 With neither FILE nor --scene it renders the built-in Cornell box
-(examples/cornell_box.py); a built scene without -o/-F is written to
-out/<script name>.exr (multilayer, every pass) and out/<script name>.png. Every failure prints one `vpl-render: error: ...` line and exits 1;
+(examples/cornell_box.py); a built scene without -o is written to
+out/<script name>.exr (multilayer, every pass) and out/<script name>.png, or with -F
+to out/<script name> in that format. Every failure prints one `vpl-render: error: ...` line and exits 1;
 each output file is written under a temporary name and renamed when complete.
 """
 import argparse
@@ -22,13 +23,15 @@ import importlib.util
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 from tools.devenv import REPO, load_addon
 
 PROG = "vpl-render"
 CORNELL_BOX = REPO / "examples" / "cornell_box.py"
-DEFAULT_OUTPUTS = ((".exr", "OPEN_EXR_MULTILAYER"), (".png", "PNG"))
+# (extension, format, colour depth) of a built scene's outputs: float EXR, 8-bit PNG.
+DEFAULT_OUTPUTS = ((".exr", "OPEN_EXR_MULTILAYER", "32"), (".png", "PNG", "8"))
 
 
 class CLIError(Exception):
@@ -203,27 +206,28 @@ def frames_to_render(scene, args):
 
 
 def outputs_for(scene, args, frames):
-    """{frame: [(final path, file format or None for the scene's own)]}."""
-    if args.file or args.output or args.format:
+    """{frame: [(final path, (format, colour depth) or None for the scene's own)]}."""
+    if args.file or args.output:
         return {frame: [(os.path.abspath(scene.render.frame_path(frame=frame)), None)] for frame in frames}
-    # A built scene without -o/-F: out/<script name>.exr (multilayer) and .png.
+    # A built scene without -o: out/<script name>.exr (multilayer) and .png, or the -F format.
     stem = Path(args.script or CORNELL_BOX).stem
+    outputs = [(scene.render.file_extension, None)] if args.format else \
+        [(ext, (fmt, depth)) for ext, fmt, depth in DEFAULT_OUTPUTS]
     plan = {}
     for frame in frames:
         name = stem if len(frames) == 1 else f"{stem}_{frame:04d}"
-        plan[frame] = [(os.path.abspath(os.path.join("out", name + ext)), fmt) for ext, fmt in DEFAULT_OUTPUTS]
+        plan[frame] = [(os.path.abspath(os.path.join("out", name + ext)), image_format)
+                       for ext, image_format in outputs]
     return plan
 
 
-def save_atomically(bpy, scene, path, file_format):
+def save_atomically(bpy, scene, path, image_format):
     """Write the render result to `path` via a temporary name in the same folder."""
     folder = os.path.dirname(path)
     tmp = os.path.join(folder, f".{os.path.basename(path)}.{os.getpid()}.tmp")
-    image_settings = scene.render.image_settings
-    if file_format:
-        set_format(image_settings, file_format)
-        if file_format.startswith("OPEN_EXR"):
-            image_settings.color_depth = "32"
+    if image_format:
+        set_format(scene.render.image_settings, image_format[0])
+        scene.render.image_settings.color_depth = image_format[1]
     try:
         bpy.data.images["Render Result"].save_render(tmp, scene=scene)
         os.replace(tmp, path)
@@ -239,6 +243,8 @@ def ensure_folders(paths):
         folder = os.path.dirname(path)
         try:
             os.makedirs(folder, exist_ok=True)
+        except FileExistsError:
+            raise CLIError(f"cannot create output folder '{folder}': a file has that name") from None
         except OSError as exc:
             raise CLIError(f"cannot create output folder '{folder}': {exc.strerror}") from None
         if not os.access(folder, os.W_OK):
@@ -265,15 +271,21 @@ def render_frames(bpy, scene, args):
                 bpy.ops.render.render(write_still=False, scene=scene.name)
             except RuntimeError as exc:
                 raise CLIError(f"frame {frame}: {report_text(exc)}") from None
-            for path, file_format in outputs:
-                save_atomically(bpy, scene, path, file_format)
+            for path, image_format in outputs:
+                save_atomically(bpy, scene, path, image_format)
                 print(f"Fra:{frame} | {time.monotonic() - current['start']:6.2f}s | Saved: '{path}'", flush=True)
     finally:
         bpy.app.handlers.render_stats.remove(print_stats)
 
 
+def warning_to_stdout(message, category, filename, lineno, file=None, line=None):
+    """Python warnings are log lines: stderr carries only the one error line."""
+    print(warnings.formatwarning(message, category, filename, lineno, line).rstrip(), flush=True)
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
+    warnings.showwarning = warning_to_stdout
     try:
         flags, setting_pairs = split_settings(argv)
         args = make_parser().parse_args(flags)

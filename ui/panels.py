@@ -10,18 +10,24 @@ ENGINE = VPLRenderEngine.bl_idname
 LAYOUT = (
     ("Sampling", None, ("aa_samples", "direct_samples", "seed"), False),
     ("Light Paths", None, ("max_bounces", "max_specular_depth"), False),
-    ("VPLs", None, ("distribution", "num_vpls", "vpl_passes"), False),
+    ("VPLs", None, ("distribution", "num_vpls", "vpl_passes", "camera_points", "contribution_floor",
+                    "metropolis_large_step", "metropolis_tries", "metropolis_step_size"), False),
     ("Clamping", None, ("clamp", "progressive_clamp", "use_vsl", "vsl_radius"), False),
     ("Local VPLs", "use_local", ("local_method", "local_per_pixel", "local_tile_size"), False),
     ("Performance", None, ("threads", "memory_budget_mb"), True),
 )
 
-# A property greyed out unless another one has the given value.
+# A property greyed out unless another one has one of the given values.
 ACTIVE_IF = {
-    "clamp": ("use_vsl", False),
-    "progressive_clamp": ("use_vsl", False),
-    "vsl_radius": ("use_vsl", True),
-    "local_tile_size": ("local_method", "TILES"),
+    "clamp": ("use_vsl", (False,)),
+    "progressive_clamp": ("use_vsl", (False,)),
+    "vsl_radius": ("use_vsl", (True,)),
+    "local_tile_size": ("local_method", ("TILES",)),
+    "camera_points": ("distribution", ("REJECTION", "METROPOLIS")),
+    "contribution_floor": ("distribution", ("REJECTION", "METROPOLIS")),
+    "metropolis_large_step": ("distribution", ("METROPOLIS",)),
+    "metropolis_tries": ("distribution", ("METROPOLIS",)),
+    "metropolis_step_size": ("distribution", ("METROPOLIS",)),
 }
 
 # Standard Blender panels that work for any engine (output, colour management, lights,
@@ -67,8 +73,8 @@ class VPLPanel:
         for name in self.properties:
             row = col.row()
             if name in ACTIVE_IF:
-                other, value = ACTIVE_IF[name]
-                row.active = getattr(settings, other) == value
+                other, values = ACTIVE_IF[name]
+                row.active = getattr(settings, other) in values
             row.prop(settings, name)
 
 

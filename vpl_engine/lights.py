@@ -334,13 +334,13 @@ class LightSampler:
             t = -b - np.sqrt(np.maximum(disc, 0.0))
             rows = np.flatnonzero((disc > 0) & (c > 0) & (t > 0) & (t < limit))
             if len(rows):
-                att = spot_attenuation(-_dot(d[rows], L.point_direction[k].astype(np.float64)),
+                att = spot_attenuation(-_dot(d[rows], L.point_direction[k][None, :].astype(np.float64)),
                                        L.point_cos_half[k], L.point_spot_smooth[k])
                 radiance = att[:, None] * (L.point_intensity[k] / (np.pi * r * r))
                 add(rows, radiance, np.full(len(rows), self.first[KIND_POINT] + k), t[rows], np.zeros(len(rows)))
 
         for k in range(L.num_areas):
-            ln = L.area_normal[k].astype(np.float64)
+            ln = L.area_normal[k][None, :].astype(np.float64)
             facing = -_dot(d, ln)
             t = _dot(L.area_center[k] - o, ln) / np.where(facing > 0, -facing, -1.0)
             y = o + d * t[:, None]

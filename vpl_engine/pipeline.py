@@ -11,6 +11,10 @@
 3. VPL Local is zero for now. Combined = Direct + Global + Local; alpha is 1 everywhere,
    as Blender's Combined with Film > Transparent off (there is no transparent film yet).
 
+`info` gets: stage ("direct", "global", then "done" or "cancelled"), rays (traced so
+far), vpl_set (the last VPLSet), vpls_total (VPLs in the sets made so far), vpls_done
+(VPLs of the sets fully gathered), warnings (the scene's and the renderer's).
+
 Randomness is keyed by full-frame pixel index (sampling.pixel_rng), so the image does
 not depend on the window, the chunking or the thread count. Work is chunked by pixel so
 the working set stays within settings.memory_budget_mb.
@@ -57,7 +61,8 @@ class _Render:
         self.settings = settings
         self.accel = accel
         self.report = progress
-        self.cancel = cancel or (lambda: False)
+        self.poll_cancel = cancel or (lambda: False)
+        self.cancelled = False
         self.info = info if info is not None else {}
         self.lights = LightSampler(scene)
         self.eps = ray_offset(scene)
@@ -79,6 +84,10 @@ class _Render:
         self.use_global = settings.max_bounces > 0 and settings.num_vpls > 0
         self.units_total = len(self.chunks) * settings.aa_samples * (1 + (settings.vpl_passes if self.use_global else 0))
         self.units_done = 0
+
+    def cancel(self):
+        self.cancelled = self.cancelled or bool(self.poll_cancel())
+        return self.cancelled
 
     # ------------------------------------------------------------------ camera paths
     def camera_paths(self, a, b, sample, with_direct):
@@ -145,18 +154,19 @@ class _Render:
             self.step(f"Direct light, sample {s + 1}/{aa}", partial=True, advance=0)
         if self.use_global:
             self.global_stage(cache)
-        self.info["stage"] = "done"
         return self.finish()
 
     def global_stage(self, cache):
         from .distribute import make_vpls
+        from .distribute.contribution import summary
         from .gather import gather
         settings = self.settings
         self.info["stage"] = "global"
+        distribution_stats = self.info.setdefault("distribution_stats", {})
         for k in range(settings.vpl_passes):
             if self.cancel():
                 return
-            vpl_set = make_vpls(self.scene, self.accel, self.lights, settings, k)
+            vpl_set = make_vpls(self.scene, self.accel, self.lights, settings, k, distribution_stats)
             self.info["vpl_set"] = vpl_set
             self.info["vpls_total"] += len(vpl_set)
             pass_sum = np.zeros_like(self.global_sum)
@@ -167,7 +177,8 @@ class _Render:
                     gbuffer = cache[s, c] if cache is not None else self.camera_paths(a, b, s, with_direct=False)[0]
                     radiance = gather(self.accel, vpl_set, gbuffer, settings, self.scene.radius, k, self.cancel)
                     _accumulate(pass_sum[a:b], gbuffer.pixel - a, gbuffer.throughput * radiance)
-                    self.step(f"VPL pass {k + 1}/{settings.vpl_passes}, {len(vpl_set)} VPLs")
+                    self.step(f"VPL pass {k + 1}/{settings.vpl_passes}, {len(vpl_set)} VPLs"
+                              f"{summary(distribution_stats)}")
             if self.cancel():
                 return
             self.global_sum += pass_sum
@@ -184,6 +195,7 @@ class _Render:
 
     # ------------------------------------------------------------------ output
     def finish(self):
+        self.info["stage"] = "cancelled" if self.cancelled else "done"
         self.info["rays"] = self.accel.rays_traced
         return self.passes(report_problems=True)
 

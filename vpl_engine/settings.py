@@ -33,6 +33,11 @@ FIELDS = {
     "distribution": Field("LIGHT_TRACING", description="How VPLs are placed: light tracing, rejection sampling towards the camera, or Metropolis Instant Radiosity", choices=DISTRIBUTIONS),
     "num_vpls": Field(1024, 0, 10_000_000, "Number of light paths traced to create VPLs (global component)"),
     "vpl_passes": Field(4, 1, 4096, "VPL sets rendered one after another; the image refines after each"),
+    "camera_points": Field(256, 1, 65536, "Rejection and Metropolis: camera points (primary hits of random pixels) at which each VPL's contribution to the image is estimated"),
+    "contribution_floor": Field(0.02, 0.001, 1.0, "Rejection and Metropolis: the least relative weight any VPL keeps (added to the acceptance probability, or to the Metropolis target), so light the camera points miss is still sampled and the image stays unbiased"),
+    "metropolis_large_step": Field(0.3, 0.0, 1.0, "Metropolis: probability that a step proposes new, independent light paths instead of perturbing the current one"),
+    "metropolis_tries": Field(4, 1, 64, "Metropolis: proposals per step (multiple-try Metropolis), traced as one batch"),
+    "metropolis_step_size": Field(0.02, 0.0001, 0.5, "Metropolis: largest perturbation of each random number of the light path in a small step"),
     "clamp": Field(0.1, 0.0, 100.0, "Scale-free clamp: the geometry term is capped at 1/(clamp * scene radius)^2. 0 disables clamping, larger values clamp more"),
     "progressive_clamp": Field(False, description="Relax the clamp over VPL passes (bound grows as pass^0.66) so the image converges to the unclamped one"),
     "use_vsl": Field(False, description="Shade with virtual spherical lights instead of clamping, for glossy scenes"),
@@ -56,6 +61,11 @@ class Settings:
     distribution: str = FIELDS["distribution"].default
     num_vpls: int = FIELDS["num_vpls"].default
     vpl_passes: int = FIELDS["vpl_passes"].default
+    camera_points: int = FIELDS["camera_points"].default
+    contribution_floor: float = FIELDS["contribution_floor"].default
+    metropolis_large_step: float = FIELDS["metropolis_large_step"].default
+    metropolis_tries: int = FIELDS["metropolis_tries"].default
+    metropolis_step_size: float = FIELDS["metropolis_step_size"].default
     clamp: float = FIELDS["clamp"].default
     progressive_clamp: bool = FIELDS["progressive_clamp"].default
     use_vsl: bool = FIELDS["use_vsl"].default

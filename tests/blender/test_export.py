@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from mathutils import Matrix
 
-from blender_util import add_camera, diffuse_material, export_scene, reset_blender
+from blender_util import add_camera, diffuse_material, export_scene, reset_blender, set_world_color
 
 
 def new_scene():
@@ -246,7 +246,8 @@ def test_no_camera_and_cancel():
     with pytest.raises(SceneError, match="no camera"):
         export_scene()
     add_camera(scene, (0, 0, 10), (0, 0, 0))
-    assert export_scene(cancel=lambda: True) is None
+    cancelled = export_scene(cancel=lambda: True)
+    assert len(cancelled.triangles) == 0 and any("cancelled" in w for w in cancelled.warnings)
 
 
 def test_million_triangles_export_in_seconds():
@@ -264,3 +265,30 @@ def test_million_triangles_export_in_seconds():
     np.testing.assert_allclose(lo, (-1, 0, 3), atol=1e-4)
     np.testing.assert_allclose(hi, (3, 4, 3), atol=1e-4)
     np.testing.assert_allclose(s.corner_normals[:, :, 2], 1.0, atol=1e-5)
+
+
+def test_world_color():
+    scene = new_scene()
+    cube("Anything")
+    scene.world = None
+    np.testing.assert_allclose(export_scene().world_color, 0.0)   # no world: black, as Cycles
+    set_world_color(scene, (0.2, 0.4, 0.6), strength=2.5)
+    s = export_scene()
+    np.testing.assert_allclose(s.world_color, (0.5, 1.0, 1.5), rtol=1e-6)
+    assert s.warnings == []
+
+
+def test_world_environment_texture_becomes_its_average(tmp_path):
+    scene = new_scene()
+    world = set_world_color(scene, (0, 0, 0), strength=2.0)
+    # Equirectangular map: bright upper half, dark lower half -> solid-angle mean 0.5 * (3 + 1).
+    image = bpy.data.images.new("Sky", 8, 4, float_buffer=True)
+    pixels = np.ones((4, 8, 4), np.float32)
+    pixels[2:, :, :3] = 3.0   # Blender's rows are bottom-up: rows 2-3 are the upper half
+    image.pixels.foreach_set(pixels.ravel())
+    env = world.node_tree.nodes.new("ShaderNodeTexEnvironment")
+    env.image = image
+    world.node_tree.links.new(env.outputs["Color"], world.node_tree.nodes["Background"].inputs["Color"])
+    s = export_scene()
+    np.testing.assert_allclose(s.world_color, 2.0 * 2.0, rtol=1e-5)
+    assert any("Sky" in w and "average" in w for w in s.warnings)

@@ -3,7 +3,8 @@
 and per pixel within the noise of the two renders.
 
 The orthographic camera looks straight down at the middle of a large plane; every light
-sits outside the camera's view column, so only the lit plane is seen.
+sits outside the camera's view column, so only the lit plane is seen (Blender 5 lights are
+invisible to camera rays by default, the core shows area and sphere lights).
 """
 import math
 
@@ -11,7 +12,7 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_util import (add_camera, add_plane, configure_cycles, configure_vpl, diffuse_material,
+from blender_util import (add_camera, add_plane, configure_cycles, configure_vpl, diffuse_material, export_scene,
                           render_to_exr, reset_blender, set_resolution, set_world_color)
 
 SIZE = 32
@@ -51,8 +52,10 @@ def emissive_quad(scene):
 
 LIGHTS = {
     "point": lambda s: add_light(s, "POINT", (1.5, 0, 1.0), energy=100, shadow_soft_size=0),
+    # Soft Falloff (on by default) dims Cycles' sphere lights to I cos / (d^2 + r^2)
+    # (measured: -3.8% here); the core renders the sphere itself.
     "point_radius": lambda s: add_light(s, "POINT", (1.5, 0.2, 1.2), energy=100, shadow_soft_size=0.3,
-                                        color=(1, 0.5, 0.25)),
+                                        color=(1, 0.5, 0.25), use_soft_falloff=False),
     "spot_blend": lambda s: add_light(s, "SPOT", (1.6, 0, 1.5), rotation=(0, math.radians(40), 0), energy=300,
                                       shadow_soft_size=0, spot_size=math.radians(50), spot_blend=0.6),
     "area_square": lambda s: add_light(s, "AREA", AREA_AT, facing_origin(AREA_AT), energy=50, size=0.8),
@@ -125,3 +128,48 @@ def test_area_light_without_normalize(tmp_path):
     ours = two_renders(scene, tmp_path, lambda seed: configure_vpl(
         scene, aa_samples=16, direct_samples=4, max_bounces=0, seed=seed), "vpl")
     assert_agree(ours, ref)
+
+
+def test_light_arrays():
+    """Units, shapes and frames of the exported lights, including instanced ones."""
+    scene = lit_plane("world")
+    point = add_light(scene, "POINT", (1, 2, 3), energy=100, color=(1, 0.5, 0.25), exposure=1.0, shadow_soft_size=0.1)
+    spot = add_light(scene, "SPOT", (0, 0, 4), rotation=(math.radians(90), 0, 0), energy=10, spot_size=math.radians(60),
+                     spot_blend=0.25, use_square=True)
+    add_light(scene, "SPOT", (0, 0, 5), energy=10, spot_blend=0.0)
+    add_light(scene, "AREA", (0, 0, 2), scale=(2, 3, 1), energy=30, shape="RECTANGLE", size=1.0, size_y=0.5)
+    add_light(scene, "AREA", (0, 0, 2), energy=30, shape="ELLIPSE", size=1.0, size_y=2.0)
+    sun = add_light(scene, "SUN", (0, 0, 9), rotation=(0, math.radians(90), 0), energy=4, angle=math.radians(2))
+    sun.data.use_nodes = True
+    sun.data.node_tree.nodes["Emission"].inputs["Strength"].default_value = 2.0
+    # The point light twice more through collection instances.
+    collection = bpy.data.collections.new("Lamps")
+    lamp = bpy.data.objects.new("Lamp", point.data)
+    collection.objects.link(lamp)
+    for x in (10, 20):
+        empty = bpy.data.objects.new(f"Holder{x}", None)
+        empty.instance_type, empty.instance_collection, empty.location = "COLLECTION", collection, (x, 0, 0)
+        scene.collection.objects.link(empty)
+    s = export_scene()
+    L = s.lights
+    assert (L.num_points, L.num_areas, L.num_suns) == (5, 2, 1)
+    i_point, i_spot, i_hard = (L.names.index(n) for n in ("Point", "Spot", "Spot.001"))
+    instances = [L.names.index(f"Holder{x}/Lamp") for x in (10, 20)]
+    intensity = 2 * 100 / (4 * math.pi) * np.array([1, 0.5, 0.25])
+    np.testing.assert_allclose(L.point_intensity[[i_point] + instances], [intensity] * 3, rtol=1e-6)
+    np.testing.assert_allclose(L.point_position[[i_point] + instances], [(1, 2, 3), (10, 0, 0), (20, 0, 0)], atol=1e-6)
+    np.testing.assert_allclose(L.point_radius[i_point], 0.1, rtol=1e-6)
+    np.testing.assert_allclose(L.point_cos_half[[i_point, i_spot]], [-1, math.cos(math.radians(30))], rtol=1e-6)
+    np.testing.assert_allclose(L.point_direction[i_spot], (0, 1, 0), atol=1e-6)   # -Z rotated 90 degrees about X
+    np.testing.assert_allclose(L.point_spot_smooth[[i_spot, i_hard]], [1 / ((1 - math.cos(math.radians(30))) * 0.25), 0.0],
+                               rtol=1e-5)
+    np.testing.assert_allclose(L.area_u[0], (1, 0, 0), atol=1e-6)       # half of size 1 x scale 2
+    np.testing.assert_allclose(L.area_v[0], (0, 0.75, 0), atol=1e-6)    # half of size_y 0.5 x scale 3
+    np.testing.assert_allclose(L.area_normal[0], (0, 0, -1), atol=1e-6)
+    np.testing.assert_allclose(L.area_radiance[0], 30 / (math.pi * 3.0), rtol=1e-6)
+    np.testing.assert_allclose(L.area_radiance[1], 30 / (math.pi * math.pi / 4 * 2.0), rtol=1e-6)
+    assert list(L.area_ellipse) == [False, True]
+    np.testing.assert_allclose(L.sun_direction[0], (1, 0, 0), atol=1e-6)
+    np.testing.assert_allclose(L.sun_irradiance[0], 8.0, rtol=1e-6)
+    np.testing.assert_allclose(L.sun_half_angle[0], math.radians(1), rtol=1e-6)
+    assert any("square spot" in w and spot.name in w for w in s.warnings)

@@ -77,10 +77,15 @@ def test_principled_mapping():
                specular_f0=dielectric * (1 - metallic) + base * metallic, roughness=0.35,
                transmission=(1 - metallic) * transmission, ior=ior, emission=(2.0, 1.0, 0.0), metallic=metallic,
                dielectric_f0=dielectric, diffuse_scale=1 - transmission, base_texture=-1)
+    assert s.warnings == ["approximated: rough glass (rendered smooth) (in 'Principled')"]
+
+
+def test_principled_defaults():
     # Specular IOR Level 0.5 leaves the IOR's own F0: 0.04 for IOR 1.5.
     plain = node_material("Plain", lambda n, l: shader(n, "ShaderNodeBsdfPrincipled").outputs[0])
     s, rows = exported(plain)
-    assert_row(row(s, rows["Plain"]), specular_f0=0.04, diffuse=0.8, roughness=0.5, emission=0.0)
+    assert_row(row(s, rows["Plain"]), specular_f0=0.04, specular_tint=1.0, diffuse=0.8, roughness=0.5,
+               emission=0.0, transmission=0.0, metallic=0.0, diffuse_scale=1.0)
     assert s.warnings == []
 
 
@@ -115,10 +120,17 @@ def test_mix_and_add_combine_lobes_linearly():
         l.new(shader(n, "ShaderNodeBsdfGlossy", Color=(1.0, 1.0, 0.5), Roughness=0.2).outputs[0], node.inputs[2])
         return node.outputs[0]
 
+    def two_ggx(n, l):
+        node = n.new("ShaderNodeMixShader")
+        node.inputs[0].default_value = 0.5
+        l.new(shader(n, "ShaderNodeBsdfPrincipled", Roughness=0.2).outputs[0], node.inputs[1])
+        l.new(shader(n, "ShaderNodeBsdfGlossy", Color=(0.5, 0.5, 0.5), Roughness=0.2).outputs[0], node.inputs[2])
+        return node.outputs[0]
+
     def add(n, l):
         node = n.new("ShaderNodeAddShader")
-        l.new(shader(n, "ShaderNodeBsdfPrincipled", Roughness=0.2).outputs[0], node.inputs[0])
-        l.new(shader(n, "ShaderNodeBsdfGlossy", Color=(0.5, 0.5, 0.5), Roughness=0.2).outputs[0], node.inputs[1])
+        l.new(shader(n, "ShaderNodeBsdfDiffuse", Color=(0.5, 0.25, 0.5)).outputs[0], node.inputs[0])
+        l.new(shader(n, "ShaderNodeEmission", Color=(1.0, 1.0, 1.0), Strength=3.0).outputs[0], node.inputs[1])
         return node.outputs[0]
 
     def muted(n, l):
@@ -128,11 +140,15 @@ def test_mix_and_add_combine_lobes_linearly():
         l.new(shader(n, "ShaderNodeEmission").outputs[0], node.inputs[2])
         return node.outputs[0]
 
-    s, rows = exported(node_material("Mix", mix), node_material("Add", add), node_material("Muted", muted))
+    s, rows = exported(node_material("Mix", mix), node_material("TwoGGX", two_ggx), node_material("Add", add),
+                       node_material("Muted", muted))
     assert_row(row(s, rows["Mix"]), diffuse=(0.6, 0.3, 0.15), specular_tint=(0.25, 0.25, 0.125), specular_f0=1.0,
                roughness=0.2)
-    # Principled (tint 1, F0 0.04) + Glossy (tint 0.5, F0 1), same roughness: exact sum of Schlick lobes.
-    assert_row(row(s, rows["Add"]), diffuse=0.8, specular_tint=1.5, specular_f0=(0.04 + 0.5) / 1.5, roughness=0.2)
+    # Half Principled (tint 1, F0 0.04) + half Glossy (tint 0.5, F0 1), same roughness: the
+    # exact sum of the two Schlick lobes.
+    assert_row(row(s, rows["TwoGGX"]), diffuse=0.4, specular_tint=0.75, specular_f0=(0.02 + 0.25) / 0.75,
+               roughness=0.2)
+    assert_row(row(s, rows["Add"]), diffuse=(0.5, 0.25, 0.5), specular_tint=0.0, emission=3.0)
     assert_row(row(s, rows["Muted"]), diffuse=(0.1, 0.2, 0.3), emission=0.0)
     assert s.warnings == []
 
@@ -185,7 +201,11 @@ def test_image_texture_through_uvs(colorspace, tmp_path):
 
 
 def test_textured_plane_renders_like_cycles(tmp_path):
-    """Uniform white world, no bounces: each pixel shows the texture's albedo, sRGB decoded."""
+    """Uniform white world, no bounces: each pixel shows the texture's albedo, sRGB decoded.
+
+    Only texel interiors are compared: Cycles interpolates 8-bit sRGB images before
+    decoding them, the core decodes each texel first, so the two differ where the
+    bilinear filter blends neighbouring texels."""
     path = tmp_path / "texels.png"
     write_png(path, np.repeat(np.repeat(TEXELS, 4, axis=0), 4, axis=1))
     scene = bpy.context.scene
@@ -199,11 +219,10 @@ def test_textured_plane_renders_like_cycles(tmp_path):
     ref = render_to_exr(scene, tmp_path / "cycles.exr")["Combined"][..., :3]
     configure_vpl(scene, aa_samples=16, direct_samples=4, max_bounces=0)
     ours = render_to_exr(scene, tmp_path / "vpl.exr")["Combined"][..., :3]
-    assert np.abs(ours.mean() / ref.mean() - 1) < 0.02
-    # Texel interiors (away from the bilinear blend at block edges) match.
     inner = np.array([1, 2])   # the 2x2 inner pixels of each 4x4-pixel texel block
     interior = np.zeros((8, 16), bool)
     interior[np.ix_(np.concatenate([inner, inner + 4]), np.concatenate([inner + 4 * k for k in range(4)]))] = True
+    assert np.abs(ours[interior].mean() / ref[interior].mean() - 1) < 0.02
     np.testing.assert_allclose(ours[interior], ref[interior], atol=0.03)
 
 
@@ -268,3 +287,31 @@ def test_ggx_metal_under_area_light_matches_cycles(tmp_path):
     print(f"\nGGX metal: mean ours {ours.mean(axis=(0, 1))} Cycles {ref.mean(axis=(0, 1))}")
     assert ref.mean() > 0.01
     np.testing.assert_allclose(ours.mean(axis=(0, 1)), ref.mean(axis=(0, 1)), rtol=0.10)
+
+
+def test_textured_diffuse_mixed_with_glossy(tmp_path):
+    """The core re-evaluates a textured material per texel: the mixed-in Glossy lobe keeps
+    its F0 = 1 and the texture its weight."""
+    path = tmp_path / "texels.png"
+    write_png(path, TEXELS)
+
+    def build(n, l):
+        mix = n.new("ShaderNodeMixShader")
+        mix.inputs[0].default_value = 0.5
+        diffuse = shader(n, "ShaderNodeBsdfDiffuse")
+        tex = n.new("ShaderNodeTexImage")
+        tex.image = bpy.data.images.load(str(path))
+        tex.image.colorspace_settings.name = "Non-Color"
+        l.new(tex.outputs["Color"], diffuse.inputs["Color"])
+        l.new(diffuse.outputs[0], mix.inputs[1])
+        l.new(shader(n, "ShaderNodeBsdfGlossy", Color=(0.6, 0.6, 0.6), Roughness=0.3).outputs[0], mix.inputs[2])
+        return mix.outputs[0]
+
+    s, rows = exported(node_material("Varnished", build))
+    bsdf = sys.modules["vpl_render"].vpl_engine.bsdf
+    uv = np.array([[0.125, 0.75], [0.625, 0.25]])   # texels (row 0, col 0) and (row 1, col 2)
+    params = bsdf.params_at(s.materials, np.full(2, rows["Varnished"], np.int32), uv)
+    np.testing.assert_allclose(params.diffuse, 0.5 * TEXELS[[0, 1], [0, 2]] / 255.0, atol=1e-4)
+    np.testing.assert_allclose(params.spec_f0, 1.0, atol=1e-5)
+    np.testing.assert_allclose(params.spec_tint, 0.3, atol=1e-5)
+    np.testing.assert_allclose(params.alpha, 0.3 ** 2, atol=1e-5)

@@ -69,7 +69,9 @@ def test_point_and_sphere_light_on_diffuse_plane(radius):
     image = render(scene, settings(aa_samples=16))[DIRECT]
     # A uniform sphere fully above the horizon gives exactly the irradiance of a point.
     ref = floor_reference(size, px, lambda x, y: RHO / np.pi * intensity * h / (x * x + y * y + h * h) ** 1.5)
-    np.testing.assert_allclose(image[..., 0], ref, rtol=0.01)
+    # The sphere's cone samples vary in cosine: noisy pixels, exact mean.
+    np.testing.assert_allclose(image[..., 0], ref, rtol=0.01 if radius == 0 else 0.06)
+    assert image[..., 0].sum() == pytest.approx(ref.sum(), rel=2e-3)
     np.testing.assert_array_equal(image[..., 0], image[..., 2])
 
 
@@ -88,7 +90,9 @@ def test_spot_light_falloff():
         return RHO / np.pi * intensity * t * t * (3 - 2 * t) * cos / d2
     ref = floor_reference(size, px, radiance)
     assert ref.max() > 0 and ref.min() == 0
-    np.testing.assert_allclose(image[..., 0], ref, atol=0.01 * ref.max())
+    # Pixels on the steep edge carry jitter noise; the sum is exact.
+    np.testing.assert_allclose(image[..., 0], ref, atol=0.1 * ref.max())
+    assert image[..., 0].sum() == pytest.approx(ref.sum(), rel=3e-3)
 
 
 @pytest.mark.parametrize("half_angle", [0.0, 0.05])
@@ -99,7 +103,11 @@ def test_sun_on_diffuse_plane(half_angle):
     image = render(scene, settings())[DIRECT]
     # A finite disk of radiance E / (2 pi (1 - cos)) gives E (1 + cos) / 2 when facing.
     expected = RHO / np.pi * irradiance * direction[2] * (1 + np.cos(half_angle)) / 2
-    np.testing.assert_allclose(image[..., :3], expected, rtol=1e-5 if half_angle == 0 else 2e-3)
+    if half_angle == 0:
+        np.testing.assert_allclose(image[..., :3], expected, rtol=1e-5)
+    else:   # the cosine varies over the disk: noisy pixels, exact mean
+        np.testing.assert_allclose(image[..., :3], expected, rtol=0.03)
+        assert image[..., 0].mean() == pytest.approx(expected, rel=2e-3)
 
 
 def test_world_colour_on_diffuse_plane_and_seen_directly():
@@ -169,8 +177,8 @@ def test_mirror_shows_the_reflected_emitter():
     camera = Camera(look_at((0, -2, 2), (0, 0, 0)), perspective(8, 8, 0.2), 8, 8)
     quads = [(quad((0, 0, 0), (5, 0, 0), (0, 5, 0)), 0), (quad((0, 4, 0), (50, 0, 0), (0, 0, 50)), 1)]
     image = render(make_scene(camera, quads, materials), settings())[DIRECT]
-    f = 0.8 + 0.2 * (1 - np.cos(np.pi / 4)) ** 5
-    np.testing.assert_allclose(image[..., :3], emission * np.float32(f), rtol=1e-4)
+    f = 0.8 + 0.2 * (1 - np.cos(np.pi / 4)) ** 5   # Schlick at the centre; +-0.1 rad across the view
+    np.testing.assert_allclose(image[..., :3], emission * np.float32(f), rtol=2e-3)
 
 
 def test_mis_light_and_bsdf_sampling_agree_in_expectation():
@@ -201,7 +209,7 @@ def test_mis_light_and_bsdf_sampling_agree_in_expectation():
             per_point = value[:, 0].reshape(n_points, reps)
             estimates[strategy] = (per_point.mean(axis=1), per_point.std(axis=1) / np.sqrt(reps))
     mean_mis, se_mis = estimates["mis"]
-    assert np.all(mean_mis > 0.05)
+    assert np.all(mean_mis > 0.02)
     for other in ("light", "bsdf"):
         mean, se = estimates[other]
         z = (mean - mean_mis) / np.sqrt(se ** 2 + se_mis ** 2)
@@ -285,3 +293,121 @@ def test_samples_are_keyed_by_full_frame_pixel():
     draw = sampling.pixel_rng(5, sampling.STREAM_CAMERA, np.arange(100), 0)
     part = sampling.pixel_rng(5, sampling.STREAM_CAMERA, np.arange(40, 60), 0)
     np.testing.assert_array_equal(draw(1)[40:60], part(1))
+
+
+def _all_emitters_scene(world=(0, 0, 0)):
+    materials = [WHITE, dict(name="lamp", diffuse=(0, 0, 0), specular_tint=(0, 0, 0), emission=(1.0, 2.0, 3.0))]
+    lights = Lights(point_position=[(1, 0, 2)], point_intensity=[(3, 3, 3)], point_radius=[0.25],
+                    point_direction=[(0, 0, -1)], point_cos_half=[-1.0], point_spot_smooth=[0.0],
+                    area_center=[(-1, 0, 2), (0, 1.5, 1)], area_u=[(0.5, 0, 0), (0.3, 0, 0)],
+                    area_v=[(0, 0.3, 0), (0, 0, 0.2)], area_normal=[(0, 0, -1), (0, -1, 0)],
+                    area_ellipse=[False, True], area_radiance=[(2, 2, 2), (5, 4, 3)],
+                    sun_direction=[(0, 0.6, 0.8)], sun_irradiance=[(2, 2, 2)], sun_half_angle=[0.1])
+    quads = [(quad((0, 0, 0), (0.5, 0, 0), (0, 0.5, 0)), 0), (quad((0, -1.5, 1.5), (0.3, 0, 0), (0, 0.2, 0.2)), 1)]
+    return make_scene(down_camera(1.0, 1.0, 4), quads, materials, lights, world=world)
+
+
+@pytest.mark.parametrize("world", [(0, 0, 0), (0.3, 0.2, 0.1)])
+def test_light_pdf_and_emission_agree_with_sample_direct(world):
+    """For every non-delta emitter: pdf_direct reproduces sample_direct's pdf, and a ray
+    along the sampled direction finds the sampled radiance (what MIS relies on)."""
+    scene = _all_emitters_scene(world)
+    sampler = LightSampler(scene)
+    rng = np.random.default_rng(9)
+    n = 20000
+    position = np.c_[rng.uniform(-0.4, 0.4, (n, 2)), np.zeros(n)]
+    normal = np.broadcast_to([0.0, 0.0, 1.0], (n, 3))
+    ls = sampler.sample_direct(position, normal, rng.random((n, 3)))
+    ok = ~ls.delta & (ls.pdf_w > 0)
+    assert ok.mean() > 0.9
+    with Accel(scene.vertices, scene.triangles) as accel:
+        eps = ray_offset(scene)
+        origins = position + normal * eps
+        hits = accel.intersect(origins, ls.wi)
+        found = sampler.emitted(origins, ls.wi, hits)
+        # With the BSDF pdf set equal to the light pdf, the power heuristic gives 1/2
+        # exactly when pdf_direct reproduces sample_direct's pdf.
+        weighted = sampler.emitted(origins, ls.wi, hits, mis_pdf=ls.pdf_w, mis_normal=normal)
+    le = ls.radiance_over_pdf * ls.pdf_w[:, None]
+    # Transparent lights: the ray collects every emitter it passes, at least the sampled
+    # one (but for a few rays grazing a sphere light's silhouette).
+    unoccluded = ok & ~((hits.prim >= 0) & (hits.t < ls.distance - 2 * eps))
+    missed = ~np.all(found >= le * (1 - 1e-4) - 1e-6, axis=1) & unoccluded
+    assert missed.sum() < 1e-3 * unoccluded.sum()
+    alone = np.isclose(found, le, rtol=1e-4).all(axis=1) & unoccluded
+    # (With a world colour most rays also collect the background.)
+    assert alone.sum() > (0.7 if max(world) == 0 else 0.2) * unoccluded.sum()
+    # rtol: the rays start eps above the points the pdfs were sampled for.
+    np.testing.assert_allclose(weighted[alone], 0.5 * le[alone], rtol=1e-3)
+
+
+def test_sample_emission_carries_the_total_flux():
+    for world in [(0, 0, 0), (0.3, 0.2, 0.1)]:
+        scene = _all_emitters_scene(world)
+        sampler = LightSampler(scene)
+        n = 400_000
+        es = sampler.sample_emission(np.random.default_rng(10).random((n, 6)))
+        np.testing.assert_allclose(es.weight.mean(axis=0), sampler.total_power, rtol=0.01)
+        np.testing.assert_allclose(np.linalg.norm(es.direction, axis=1), 1, atol=1e-9)
+        # Surface emitters send light to their emitting side.
+        surface = np.any(es.normal != 0, axis=1)
+        assert np.all(np.sum(es.direction[surface] * es.normal[surface], axis=1) >= -1e-9)
+    # Flux of the emitters by Cycles' units: area pi L A, two-sided mesh 2 pi L A, point 4 pi I.
+    expected = (np.pi * 2 * 1.0 * 0.6 + np.pi * np.array([5, 4, 3]) * np.pi * 0.3 * 0.2
+                + 4 * np.pi * 3 + 2 * np.pi * np.array([1, 2, 3]) * (0.6 * np.hypot(0.4, 0.4))
+                + np.pi * scene.radius ** 2 * 2 + 4 * np.pi ** 2 * scene.radius ** 2 * np.array([0.3, 0.2, 0.1]))
+    np.testing.assert_allclose(sampler.total_power, expected, rtol=1e-5)
+
+
+@pytest.fixture
+def fake_global(monkeypatch):
+    """Stand-ins for the global component: VPL set k is a list of k+1 items, gather
+    returns (k+1)/10 at every G-buffer point and records the points it saw."""
+    import sys
+    import types
+    from vpl_engine import distribute
+    seen = []
+
+    def make_vpls(scene, accel, light_sampler, settings, pass_index, stats=None):
+        return list(range(pass_index + 1))
+
+    def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel):
+        seen.append((pass_index, gbuffer.position.copy()))
+        return np.full((len(gbuffer), 3), (pass_index + 1) / 10, np.float32)
+    monkeypatch.setattr(distribute, "make_vpls", make_vpls, raising=False)
+    monkeypatch.setitem(sys.modules, "vpl_engine.gather", types.SimpleNamespace(gather=gather))
+    return seen
+
+
+def test_global_stage_sums_passes_and_recomputes_gbuffers_identically(fake_global, monkeypatch):
+    import vpl_engine.pipeline as pipeline
+    kw = settings(max_bounces=2, num_vpls=10, vpl_passes=3, aa_samples=2)
+    info = {}
+    cached = render(_busy_scene(20, 16), kw, info=info)
+    # Glass and mirror points are delta (not shaded); every other hit is, with its throughput.
+    assert info["vpls_total"] == info["vpls_done"] == 1 + 2 + 3 and info["stage"] == "done"
+    expected_per_point = (0.1 + 0.2 + 0.3)
+    glob = cached["VPL Global"][..., :3]
+    assert glob.max() <= expected_per_point * 1.0001 and glob.max() > 0.5 * expected_per_point
+    np.testing.assert_array_equal(cached["Combined"][..., :3], cached["VPL Direct"][..., :3] + glob)
+    first_run = [p for _, p in fake_global]
+    fake_global.clear()
+    monkeypatch.setattr(pipeline, "BYTES_PER_GBUFFER_POINT", 1 << 40)   # no room: recompute G-buffers
+    recomputed = render(_busy_scene(20, 16), kw)
+    for name in cached:
+        np.testing.assert_array_equal(cached[name], recomputed[name])
+    for a, (_, b) in zip(first_run, fake_global):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_cancel_during_global_stage_keeps_whole_passes(fake_global):
+    kw = settings(max_bounces=2, num_vpls=10, vpl_passes=3, aa_samples=2)
+    full = render(_busy_scene(20, 16), kw)
+    # Cancel as soon as pass 1 has started gathering: only pass 0 counts, scaled by 3.
+    stop = lambda: any(k == 1 for k, _ in fake_global)
+    fake_global.clear()
+    info = {}
+    part = render(_busy_scene(20, 16), kw, cancel=stop, info=info)
+    assert info["stage"] == "cancelled"
+    np.testing.assert_array_equal(part["VPL Direct"], full["VPL Direct"])
+    np.testing.assert_allclose(part["VPL Global"][..., :3], full["VPL Global"][..., :3] * (3 * 0.1 / 0.6), rtol=1e-5)

@@ -2,13 +2,19 @@
 from ..settings import SettingsError
 
 
-def make_vpls(scene, accel, light_sampler, settings, pass_index):
+def make_vpls(scene, accel, light_sampler, settings, pass_index, stats=None):
     """The VPL set of pass `pass_index` (0-based) made by `settings.distribution`.
 
     The sets of passes 0 .. vpl_passes-1 together hold `settings.num_vpls` light paths and
-    their gathers sum to one full estimate."""
+    their gathers sum to one full estimate. `stats`, when a dict, accumulates the method's
+    statistics over the passes (rejection and Metropolis; contribution.record)."""
     if settings.distribution == "LIGHT_TRACING":
         from .light_tracing import light_tracing_vpls
         return light_tracing_vpls(scene, accel, light_sampler, settings, pass_index)
-    raise SettingsError(f"distribution '{settings.distribution}' is not available yet "
-                        f"(available: LIGHT_TRACING)")
+    if settings.distribution == "REJECTION":
+        from .rejection import rejection_vpls
+        return rejection_vpls(scene, accel, light_sampler, settings, pass_index, stats)
+    if settings.distribution == "METROPOLIS":
+        from .metropolis import metropolis_vpls
+        return metropolis_vpls(scene, accel, light_sampler, settings, pass_index, stats)
+    raise SettingsError(f"unknown distribution '{settings.distribution}'")

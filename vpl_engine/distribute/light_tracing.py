@@ -35,19 +35,31 @@ def _empty_set(scene):
     return VPLSet(z3, z3.copy(), z3.copy(), z3.copy(), params, np.zeros(0, np.int32))
 
 
-def trace_light_paths(scene, accel, light_sampler, count, paths_started, max_bounces, rng):
+def trace_light_paths(scene, accel, light_sampler, count, paths_started, max_bounces, rng, select=None):
     """VPLs of `count` light paths, powers divided by `paths_started` (>= count).
 
     VPL depth k is the k-th surface hit of its path, k <= max_bounces: a VPL at depth k
-    lights camera points with k bounces, so depth max_bounces is the last one stored."""
+    lights camera points with k bounces, so depth max_bounces is the last one stored.
+    `select(part, path)`, when given, sees the VPLs of each bounce (`path`: the index of
+    the light path each one belongs to) and returns those to keep; the walk goes on
+    regardless (rejection sampling)."""
+    return walk_light_paths(scene, accel, light_sampler, rng.random((count, 6)),
+                            lambda depth, path: rng.random((len(path), 4)), paths_started, max_bounces, select)
+
+
+def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_started, max_bounces, select=None):
+    """The walk of trace_light_paths driven by given numbers: `emission_u` (count, 6) starts
+    the paths, `bounce_u(depth, path)` -> (len(path), 4) are the numbers of the bounce
+    leaving the depth-th hit of paths `path` (Metropolis passes primary sample space)."""
+    count = len(emission_u)
     if count == 0 or max_bounces == 0 or not light_sampler.has_emitters or accel.num_triangles == 0:
         return _empty_set(scene)
-    emitted = light_sampler.sample_emission(rng.random((count, 6)))
+    emitted = light_sampler.sample_emission(emission_u)
     origin = np.asarray(emitted.origin, np.float64)
     direction = np.asarray(emitted.direction, np.float64)
     beta = np.asarray(emitted.weight, np.float64)
-    alive = beta.max(axis=1) > 0
-    origin, direction, beta = origin[alive], direction[alive], beta[alive]
+    path = np.flatnonzero(beta.max(axis=1) > 0)
+    origin, direction, beta = origin[path], direction[path], beta[path]
     eps = ray_offset(scene)
     tmin = eps      # emitters: step off along the ray; surfaces: spawn() offsets the origin
     parts = []
@@ -56,15 +68,16 @@ def trace_light_paths(scene, accel, light_sampler, count, paths_started, max_bou
             break
         hits = accel.intersect(origin, direction, tmin=tmin)
         hit = hits.hit
-        origin, direction, beta = origin[hit], direction[hit], beta[hit]
+        origin, direction, beta, path = origin[hit], direction[hit], beta[hit], path[hit]
         points = interaction(scene, take_hits(hits, hit), origin, direction)
         store = ~bsdf.is_delta(points.params)
-        parts.append(VPLSet(points.position[store].astype(np.float32), points.normal[store].astype(np.float32),
-                            points.wo[store].astype(np.float32), (beta[store] / paths_started).astype(np.float32),
-                            points.params.take(store), np.full(int(store.sum()), depth, np.int32)))
+        part = VPLSet(points.position[store].astype(np.float32), points.normal[store].astype(np.float32),
+                      points.wo[store].astype(np.float32), (beta[store] / paths_started).astype(np.float32),
+                      points.params.take(store), np.full(int(store.sum()), depth, np.int32))
+        parts.append(part if select is None else select(part, path[store]))
         if depth == max_bounces:
             break
-        u = rng.random((len(beta), 4))
+        u = bounce_u(depth, path)
         wi, weight, pdf, _ = bsdf.sample(points.params, points.normal, points.wo, u[:, :3])
         continue_prob = np.minimum(MAX_CONTINUATION, weight.max(axis=1))
         # Light-leak guard (Mitsuba): shading and geometric normal must agree on the side
@@ -72,6 +85,7 @@ def trace_light_paths(scene, accel, light_sampler, count, paths_started, max_bou
         same_side = np.sum(points.geo_normal * wi, axis=1) * np.sum(points.normal * wi, axis=1) > 0
         survive = same_side & (pdf > 0) & (u[:, 3] < continue_prob)
         beta = beta[survive] * weight[survive] / continue_prob[survive, None]
+        path = path[survive]
         direction = wi[survive]
         origin = spawn(points.position[survive], points.geo_normal[survive], direction, eps)
         tmin = 0.0

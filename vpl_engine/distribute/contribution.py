@@ -1,0 +1,135 @@
+"""The image contribution of VPLs estimated at K camera points (ALGORITHMS.md 3, step 1),
+the pilot that sets the per-VPL target of rejection sampling and Metropolis, and their stats.
+
+Phi_i = (P/K) sum_k lum(f_x f_y min(G, b) V alpha_i) over the primary hits x_k of K random
+pixels of the render window (P pixels), with the clamp of the final gather. The connection
+is symmetric in its two ends, so the gather itself evaluates it with the roles swapped:
+the VPLs are its receivers and the camera points its lights, of unit power. Rays that miss
+or hit a delta surface count among the K with zero contribution. The estimate is rough;
+the methods stay unbiased whatever its accuracy.
+"""
+from dataclasses import dataclass, replace
+import numpy as np
+
+from .. import bsdf, sampling
+from ..camera import camera_rays
+from ..gather import gather
+from ..surface import SurfacePoints, interaction, take_hits
+from ..vpls import VPLSet
+from .light_tracing import trace_light_paths
+
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])     # Rec. 709, scene-linear
+# A VPL is useful when its contribution to the image is above this share of the average.
+USEFUL_SHARE = 0.01
+# The pilot traces this share of num_vpls light paths, within the bounds.
+PILOT_SHARE, MIN_PILOT_PATHS, MAX_PILOT_PATHS = 0.1, 64, 16384
+# Sub-streams of sampling.STREAM_DISTRIBUTION.
+CAMERA_POINTS, PILOT, REJECTION, METROPOLIS_POOL, METROPOLIS_CHAIN = range(5)
+
+
+def luminance(rgb):
+    return np.asarray(rgb, np.float64) @ LUMINANCE
+
+
+@dataclass
+class CameraPoints:
+    lights: VPLSet    # the non-delta primary hits as unit-power lights of the swapped gather
+    pixels: int       # P, pixels of the render window
+    samples: int      # K, camera rays traced
+
+
+def camera_points(scene, accel, settings):
+    """Primary hits of `settings.camera_points` uniformly random points of the render
+    window, from a stream of their own (the same for every pass)."""
+    camera = scene.camera
+    x0, y0, x1, y1 = camera.window
+    u = sampling.rng(settings.seed, sampling.STREAM_DISTRIBUTION, CAMERA_POINTS).random((settings.camera_points, 2))
+    origins, directions, tmax = camera_rays(camera, x0 + u[:, 0] * (x1 - x0), y0 + u[:, 1] * (y1 - y0))
+    hits = accel.intersect(origins, directions, 0.0, tmax)
+    rows = np.flatnonzero(hits.hit)
+    points = interaction(scene, take_hits(hits, rows), origins[rows], directions[rows])
+    points = points.take(np.flatnonzero(~bsdf.is_delta(points.params)))
+    n = len(points)
+    lights = VPLSet(points.position.astype(np.float32), points.normal.astype(np.float32),
+                    points.wo.astype(np.float32), np.ones((n, 3), np.float32), points.params, np.zeros(n, np.int32))
+    return CameraPoints(lights, (x1 - x0) * (y1 - y0), settings.camera_points)
+
+
+def _estimate_settings(settings):
+    """The gather settings of the estimate: those of the render, except that spherical
+    lights are estimated as VPLs clamped at their own scale, 1/r^2 (VSLs stay bounded
+    there, unclamped VPLs would not)."""
+    if settings.use_vsl:
+        return replace(settings, use_vsl=False, clamp=settings.vsl_radius, progressive_clamp=False)
+    return settings
+
+
+def image_contributions(accel, vpls, points, settings, scene_radius, pass_index):
+    """(N,) float64 Phi of each VPL of `vpls`, in the units of its power: the luminance it
+    adds to the sum over the window's pixels."""
+    n = len(vpls)
+    if n == 0 or len(points.lights) == 0:
+        return np.zeros(n)
+    receivers = SurfacePoints(vpls.position, vpls.normal, vpls.normal, vpls.incoming, vpls.params,
+                              np.zeros(n, np.int32), np.full(n, -1, np.int64), np.ones((n, 3)))
+    connection = gather(accel, points.lights, receivers, _estimate_settings(settings), scene_radius, pass_index)
+    return luminance(connection.astype(np.float64) * vpls.power) * (points.pixels / points.samples)
+
+
+@dataclass
+class Pilot:
+    target: float            # Phi_v: mean Phi of the pilot VPLs, each with its path's own throughput
+    vpls_per_path: float     # VPLs a light path leaves on average
+    power_luminance: float   # mean lum(throughput) of the pilot VPLs
+    contributions: np.ndarray
+
+
+def run_pilot(scene, accel, light_sampler, settings, points, pass_index):
+    """A small light-tracing set from its own stream, powers not divided by the path count
+    (so Phi_v is a per-path quantity, comparable across passes and sets of any size)."""
+    paths = int(np.clip(round(PILOT_SHARE * settings.num_vpls), MIN_PILOT_PATHS, MAX_PILOT_PATHS))
+    stream = sampling.rng(settings.seed, sampling.STREAM_DISTRIBUTION, PILOT)
+    vpls = trace_light_paths(scene, accel, light_sampler, paths, 1, settings.max_bounces, stream)
+    phi = image_contributions(accel, vpls, points, settings, scene.radius, pass_index)
+    if len(vpls) == 0:
+        return Pilot(0.0, 0.0, 0.0, phi)
+    return Pilot(float(phi.mean()), len(vpls) / paths, float(luminance(vpls.power).mean()), phi)
+
+
+def useful_count(contributions):
+    """VPLs whose contribution is above USEFUL_SHARE of the average of the set."""
+    contributions = np.asarray(contributions, np.float64)
+    if len(contributions) == 0:
+        return 0
+    return int(np.count_nonzero(contributions > USEFUL_SHARE * contributions.mean()))
+
+
+def record(stats, method, contributions, **counts):
+    """Add one pass to `stats` (a dict, or None): counts are summed over passes, `target`
+    and `b` are averaged, and the rates are derived from the sums."""
+    if stats is None:
+        return
+    stats["method"] = method
+    stats["passes"] = stats.get("passes", 0) + 1
+    counts.update(vpls=len(contributions), useful_vpls=useful_count(contributions))
+    for key, value in counts.items():
+        if key in ("target", "b"):
+            stats[key + "_sum"] = stats.get(key + "_sum", 0.0) + float(value)
+            stats[key] = stats[key + "_sum"] / stats["passes"]
+        else:
+            stats[key] = stats.get(key, 0) + value
+    stats["useful_fraction"] = stats["useful_vpls"] / max(stats["vpls"], 1)
+    if "candidates" in stats:
+        stats["acceptance_rate"] = stats["accepted"] / max(stats["candidates"], 1)
+    if "proposals" in stats:
+        stats["acceptance_ratio"] = stats["accepted_moves"] / max(stats["proposals"], 1)
+
+
+def summary(stats):
+    """The stats line's part for the distribution ('' for light tracing)."""
+    if not stats:
+        return ""
+    useful = f"{100 * stats['useful_fraction']:.0f}% useful"
+    if stats["method"] == "REJECTION":
+        return f", {100 * stats['acceptance_rate']:.1f}% accepted, {useful}"
+    return f", {100 * stats['acceptance_ratio']:.0f}% moves accepted, b {stats['b']:.3g}, {useful}"
