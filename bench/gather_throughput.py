@@ -35,6 +35,8 @@ from vpl_engine.lights import LightSampler  # noqa: E402
 from vpl_engine.surface import interaction, take_hits  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "gather_throughput.md"
+# Recorded shadow-ray batches concatenated per raw accel call (~0.5M rays).
+REPLAY_BATCHES = 128
 
 
 def quad(corner, edge_u, edge_v):
@@ -91,7 +93,7 @@ def cornell_box(width, height, glossy):
                                  dict(name="light", diffuse=(0.78, 0.78, 0.78), emission=(17, 12, 4),
                                       specular_tint=(0, 0, 0))])
     # Camera x = world x, camera y = world z (up), looking down camera -z = world +y.
-    world_from_camera = np.array([[1, 0, 0, size / 2], [0, 0, -1, -10.0], [0, 1, 0, size / 2], [0, 0, 0, 1]])
+    world_from_camera = np.array([[1, 0, 0, size / 2], [0, 0, -1, -7.5], [0, 1, 0, size / 2], [0, 0, 0, 1]])
     camera = Camera(world_from_camera, perspective(np.radians(37), width / height, 0.1, 100), width, height)
     return Scene(np.concatenate(vertices), np.concatenate(triangles), materials, Lights(), camera,
                  triangle_material=np.array(material))
@@ -130,6 +132,10 @@ def throughput(glossy, threads, width, height, num_vpls, repeats):
         recorder = RecordingAccel(accel)
         gather(recorder, vpls, points, settings, scene.radius, 0)      # warm-up, records the rays
         batches = recorder.batches
+        # The raw rate at its best: the same rays in big batches, which accel.py splits
+        # over its threads.
+        replay = [[np.concatenate(column[a:a + REPLAY_BATCHES]) for column in zip(*batches)]
+                  for a in range(0, len(batches), REPLAY_BATCHES)]
         best_gather = best_raw = np.inf
         for _ in range(repeats):
             stats = {}
@@ -137,7 +143,7 @@ def throughput(glossy, threads, width, height, num_vpls, repeats):
             gather(accel, vpls, points, settings, scene.radius, 0, stats=stats)
             best_gather = min(best_gather, time.perf_counter() - start)
             start = time.perf_counter()
-            for batch in batches:
+            for batch in replay:
                 accel.occluded(*batch)
             best_raw = min(best_raw, time.perf_counter() - start)
     rays = sum(len(b[0]) for b in batches)
@@ -147,9 +153,10 @@ def throughput(glossy, threads, width, height, num_vpls, repeats):
                 gather_rays_per_s=rays / best_gather, raw_rays_per_s=rays / best_raw, ratio=best_raw / best_gather)
 
 
-def peak_memory(num_vpls, max_blocks):
+def peak_memory(num_vpls, max_blocks, pairs_per_s):
     """Peak Python-heap memory (tracemalloc, NumPy arrays included) of a 1920x1080
-    gather of `num_vpls` VPLs, stopped after `max_blocks` blocks, and the process RSS."""
+    gather of `num_vpls` VPLs (Lambert + GGX), stopped after `max_blocks` blocks, and the
+    process RSS; the full run's time at `pairs_per_s`."""
     scene = cornell_box(1920, 1080, glossy=True)
     settings = Settings(num_vpls=num_vpls, vpl_passes=1, max_bounces=4, clamp=0.1, threads=2)
     with Accel(scene.vertices, scene.triangles, 2) as accel:
@@ -169,9 +176,7 @@ def peak_memory(num_vpls, max_blocks):
         tracemalloc.start()
         base, _ = tracemalloc.get_traced_memory()
         stats = {}
-        start = time.perf_counter()
         gather(accel, vpls, points, settings, scene.radius, 0, cancel=cancel, stats=stats)
-        elapsed = time.perf_counter() - start
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -180,7 +185,7 @@ def peak_memory(num_vpls, max_blocks):
     full_pairs = len(points) * num_vpls
     return dict(points=len(points), vpls=num_vpls, blocks=max_blocks, pairs=stats["pairs"],
                 gather_peak_mb=(peak - base) / 2**20, rss_peak_mb=rss, gbuffer_mb=gbuffer_mb,
-                full_run_hours=full_pairs / (stats["pairs"] / elapsed) / 3600)
+                full_run_hours=full_pairs / pairs_per_s / 3600)
 
 
 def main(argv=None):
@@ -197,12 +202,13 @@ def main(argv=None):
                      f"| {r['gather_rays_per_s'] / 1e6:.2f} M | {r['raw_rays_per_s'] / 1e6:.2f} M | {100 * r['ratio']:.0f}% |")
     table = "\n".join(lines)
     print(table)
-    mem = peak_memory(10_000, 6 if args.quick else 24)
+    glossy_rate = max(r['pairs_per_s'] for r in rows if r['materials'] != 'Lambert')
+    mem = peak_memory(10_000, 6 if args.quick else 24, glossy_rate)
     memory = (f"1920x1080 G-buffer ({mem['points']:,} points, {mem['gbuffer_mb']:.0f} MB of surface arrays) x "
               f"{mem['vpls']:,} VPLs: gather stopped after {mem['blocks']} blocks ({mem['pairs']:,} pairs). "
               f"Peak gather heap (tracemalloc, above the G-buffer) {mem['gather_peak_mb']:.0f} MB; "
               f"peak process RSS {mem['rss_peak_mb']:.0f} MB (everything: bpy-free core, scene, G-buffer, VPLs). "
-              f"A full run would take ~{mem['full_run_hours']:.1f} h at this rate on this machine.")
+              f"A full run would take ~{mem['full_run_hours']:.1f} h at the Lambert + GGX pair rate above.")
     print(memory)
     if not args.quick:
         RESULTS.parent.mkdir(parents=True, exist_ok=True)

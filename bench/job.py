@@ -54,7 +54,8 @@ def main(job_path):
         raise RuntimeError(f"render wrote no Combined pass (got {sorted(passes)})")
     stats = {"render_seconds": seconds, "rss_before_mb": rss_before / 1024, "rss_peak_mb": rss_after / 1024,
              "width": scene.render.resolution_x, "height": scene.render.resolution_y,
-             "blender": bpy.app.version_string}
+             "blender": bpy.app.version_string,
+             "pass_means": {name: float(image[..., :3].mean()) for name, image in passes.items()}}
     Path(job["output"]).with_suffix(".json").write_text(json.dumps(stats, indent=1))
 
 

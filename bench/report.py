@@ -185,8 +185,7 @@ def summary_paragraph(results):
         for ours in runs_of(scene, "ours"):
             if oidn[ours["budget"]]["flip"] < ours["flip"]:
                 beaten_by_oidn.append(f"{scene['name']} {ours['budget']:g} s")
-    text.append("Against Cycles with OpenImageDenoise, judged by FLIP (rel-MSE favours the denoiser's smooth "
-                "bias less than FLIP does), the denoiser is better in: "
+    text.append("Cycles with OpenImageDenoise has a lower FLIP than ours in: "
                 + (", ".join(beaten_by_oidn) if beaten_by_oidn else "no case") + ". ")
     mem = [(o["peak_rss_mb"], next(r for r in s["runs"] if r["variant"] == "cycles" and r["budget"] == o["budget"])["peak_rss_mb"])
            for s in results["scenes"] for o in runs_of(s, "ours")]
@@ -196,9 +195,19 @@ def summary_paragraph(results):
     if over:
         text.append("Our calibration overshot the budget by more than 25% in: " + ", ".join(over)
                     + " (the ratio column compares at the measured time, so this does not favour us). ")
-    text.append("Our image is biased (clamped global VPLs; local VPLs restore the clamped energy only "
-                "statistically), so our error curve flattens where Cycles' keeps falling as 1/time: "
-                "the longer the budget, the less we gain.")
+    slopes = []
+    for scene in results["scenes"]:
+        ours, cycles = runs_of(scene, "ours"), runs_of(scene, "cycles")
+        if len(ours) > 1 and len(cycles) > 1:
+            slope = lambda runs: np.polyfit(np.log([r["seconds"] for r in runs]), np.log([r["rel_mse"] for r in runs]), 1)[0]
+            slopes.append(f"{scene['name']} {slope(ours):.2f} vs {slope(cycles):.2f}")
+    if slopes:
+        text.append("Log-log slope of rel-MSE over time, ours vs Cycles (-1 for an unbiased estimator whose "
+                    "noise dominates; near 0 when bias dominates): " + ", ".join(slopes) + ". ")
+    local = [o["pass_means"].get("VPL Local", 0.0) for s in results["scenes"] for o in runs_of(s, "ours")]
+    if local and max(local) == 0:
+        text.append("The VPL Local pass was zero in every run: this build has no local VPLs yet, so the energy the "
+                    "clamp removes is missing from our Combined image (a bias that more time does not reduce).")
     return "".join(text)
 
 

@@ -156,17 +156,23 @@ def cycles_samples(model, budget):
     return int(max(1, (budget - a) / b))
 
 
+def direct_for(aa):
+    """Light samples per camera sample: ~16 per pixel whatever aa is (cheap next to the gather)."""
+    return max(2, 16 // aa)
+
+
 def our_settings(model, budget):
-    """Settings for a budget: aa grows slowly with the budget (anti-aliasing, direct and local
-    noise), direct samples keep ~8 light samples per pixel, the VPL count takes the rest."""
-    aa = max(1, int(round(np.sqrt(budget / 2.0))))
-    direct = max(1, 8 // aa)
+    """Settings for a budget. Tuned on the Cornell box at 128^2 and 5 s: the VPL count is the
+    lever (more aa at fewer VPLs lost), so aa grows only slowly with the budget (edges,
+    direct and local noise), ~16 light samples per pixel for direct light, and num_vpls
+    takes the rest of the budget."""
+    aa = max(1, int(round(np.sqrt(budget / 5.0))))
     a, b, c = model.coefficients()
     vpls = int((budget - a - aa * b) / (aa * c))
     while vpls < MIN_VPLS and aa > 1:
         aa -= 1
         vpls = int((budget - a - aa * b) / (aa * c))
-    return dict(OURS_BASE, aa_samples=aa, direct_samples=direct, num_vpls=max(MIN_VPLS, vpls))
+    return dict(OURS_BASE, aa_samples=aa, direct_samples=direct_for(aa), num_vpls=max(MIN_VPLS, vpls))
 
 
 def our_features(settings):
@@ -200,7 +206,8 @@ def bench_scene(spec, args, workdir):
         values, _ = metrics.evaluate(image, ref_image)
         run = dict(variant=variant, budget=budget, seconds=stats["render_seconds"],
                    process_seconds=stats["process_seconds"], peak_rss_mb=stats["peak_rss_mb"],
-                   render_rss_mb=stats["peak_rss_mb"] - stats["rss_before_mb"], exr=exr, **params, **values)
+                   render_rss_mb=stats["peak_rss_mb"] - stats["rss_before_mb"], pass_means=stats["pass_means"],
+                   exr=exr, **params, **values)
         result["runs"].append(run)
         log(f"  {variant:12s} budget {budget:5.1f}s  took {run['seconds']:6.2f}s  relMSE {run['rel_mse']:.5f}"
             f"  FLIP {run['flip']:.4f}  {params}")
@@ -220,7 +227,7 @@ def bench_scene(spec, args, workdir):
             model.add(pilot_spp[pilot], stats["render_seconds"])
     ours_model = LinearTimeModel(our_features)
     for pilot, (aa, vpls) in enumerate(((1, 64), (1, 512), (2, 64))):
-        settings = dict(OURS_BASE, aa_samples=aa, direct_samples=1, num_vpls=vpls)
+        settings = dict(OURS_BASE, aa_samples=aa, direct_samples=direct_for(aa), num_vpls=vpls)
         stats, _, _ = run_job(base_job(spec, args, "vpl", settings=settings), workdir,
                               f"{spec.name}_ours_pilot{pilot}")
         ours_model.add(settings, stats["render_seconds"])

@@ -22,6 +22,8 @@ from ..vpl_engine import scene as vscene
 
 
 class LightList:
+    """Lights of one export: `add()` each light instance, `build()` -> vscene.Lights."""
+
     def __init__(self, warnings):
         self._warnings = warnings
         self._notes = {}   # what -> light names

@@ -48,6 +48,25 @@ def luminance(c):
     return float(np.dot(np.asarray(c, np.float32), LUMINANCE))
 
 
+def schlick_energy_match(f0):
+    """Tint that gives tint * Schlick(f0) the hemispherical reflectance of the exact
+    dielectric Fresnel of the same F0 (Cycles uses the exact one), capped at 1.
+
+    Schlick keeps a (1 - cos)^5 grazing reflection as F0 -> 0, the exact Fresnel vanishes
+    (IOR 1 / Specular IOR Level 0 reflect nothing in Cycles): the tint goes 0 at F0 = 0,
+    0.84 at 0.01 and is 1 from F0 ~ 0.02 on (IOR >= 1.33)."""
+    f0 = np.clip(np.asarray(f0, np.float64), 0.0, 0.999)
+    mu = (np.arange(256) + 0.5) / 256   # cos theta, midpoint rule for the cosine-weighted mean
+    sqrt_f0 = np.sqrt(f0)[..., None]
+    eta = (1 + sqrt_f0) / (1 - sqrt_f0)
+    cos_t = np.sqrt(np.maximum(1 - (1 - mu * mu) / (eta * eta), 0.0))
+    rs = (mu - eta * cos_t) / (mu + eta * cos_t)
+    rp = (eta * mu - cos_t) / (eta * mu + cos_t)
+    exact = np.mean(0.5 * (rs * rs + rp * rp) * 2 * mu, axis=-1)
+    schlick = f0 + (1 - f0) / 21   # cosine-weighted mean of (1 - cos)^5 is 1/21
+    return np.minimum(exact / schlick, 1.0)
+
+
 @dataclass
 class Closure:
     """Lobe weights of a (partial) shader tree; every field adds linearly under Mix / Add."""
@@ -241,16 +260,19 @@ class MaterialTable:
                 self._note(self._ignored, "normal / bump maps", material)
         if transmission > 0 and rough > 0:
             self._note(self._approximated, "rough glass (rendered smooth)", material)
-        # Blender's Specular IOR Level 0.5 leaves the IOR's F0 unchanged; the glass part
-        # reflects through the dielectric lobe's own Fresnel.
-        dielectric_f0 = ((ior - 1) / (ior + 1)) ** 2 * 2 * max(level, 0.0) * spec_tint * (1 - transmission)
-        diffuse_scale = 1 - transmission
+        # Three lobes: metal (weight m, f0 = base), dielectric specular over the diffuse
+        # (weight (1-m)(1-t)) and glass (weight (1-m)t, reflecting through its own Fresnel).
+        # Blender's Specular IOR Level 0.5 leaves the IOR's F0 unchanged.
+        f0 = ((ior - 1) / (ior + 1)) ** 2 * 2 * max(level, 0.0) * spec_tint
+        w_metal, w_dielectric, w_glass = metallic, (1 - metallic) * (1 - transmission), (1 - metallic) * transmission
+        dielectric_tint = schlick_energy_match(f0)
+        dielectric_f0 = f0 * (1 - transmission)   # what lerp(dielectric_f0, base, m) needs
         closure = Closure(
-            diffuse=base * (1 - metallic) * diffuse_scale, spec_tint=np.ones(3),
-            spec_tint_f0=dielectric_f0 * (1 - metallic) + base * metallic,
-            rough_sum=rough, rough_weight=1.0, glass=np.full(3, (1 - metallic) * transmission),
+            diffuse=base * w_dielectric, spec_tint=w_metal + w_dielectric * dielectric_tint + w_glass,
+            spec_tint_f0=w_metal * base + w_dielectric * dielectric_tint * f0,
+            rough_sum=rough, rough_weight=1.0, glass=np.full(3, w_glass),
             ior_sum=ior, ior_weight=1.0, emission=emission, metallic=metallic, dielectric_f0=dielectric_f0,
-            diffuse_scale=diffuse_scale)
+            diffuse_scale=1 - transmission)
         for kind, tex in (("base", base_tex), ("metallic", metallic_tex), ("roughness", rough_tex)):
             if tex is not None:
                 closure.textures[kind] = (tex, 1.0)

@@ -28,8 +28,10 @@ def srgb_to_linear(c):
 
 
 def _blender_ocio_config():
-    path = bpy.utils.system_resource("DATAFILES", path="colormanagement/config.ocio")
-    return path if path and os.path.isfile(path) else os.environ.get("OCIO", "")
+    """Blender's own OCIO config (its colour space names), or $OCIO."""
+    folder = bpy.utils.system_resource("DATAFILES", path="colormanagement")
+    path = os.path.join(folder, "config.ocio") if folder else ""
+    return path if os.path.isfile(path) else os.environ.get("OCIO", "")
 
 
 class TextureTable:

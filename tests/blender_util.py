@@ -1,4 +1,5 @@
 """Helpers for tests that drive Blender (the `bpy` module): scenes, Cycles references, EXR I/O."""
+import sys
 from pathlib import Path
 import numpy as np
 import bpy
@@ -176,6 +177,5 @@ def write_exr(path, image):
 
 def export_scene(cancel=None):
     """The extension's export of the current scene (vpl_engine.Scene), as the engine builds it."""
-    import sys
     load_addon()
     return sys.modules["vpl_render"].export.build_scene(bpy.context.evaluated_depsgraph_get(), cancel=cancel)

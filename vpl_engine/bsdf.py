@@ -58,6 +58,10 @@ def _dot(a, b):
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
+def _f64(*arrays):
+    return tuple(np.asarray(a, np.float64) for a in arrays)
+
+
 def _mean(c):
     return (c[:, 0] + c[:, 1] + c[:, 2]) * (1.0 / 3.0)
 
@@ -106,7 +110,8 @@ def params_at(materials, material_ids, uv) -> BSDFParams:
     scalar ones) replace, as Principled does: roughness, metallic m, and base colour c,
     with diffuse = c * diffuse_scale * (1 - m) and spec_f0 = lerp(dielectric_f0, c, m)
     whenever a base or metallic texture is present (so diffuse_scale excludes the
-    metallic factor; without a base texture c is the untextured diffuse / diffuse_scale).
+    metallic factor; without a base texture c is recovered from the untextured diffuse
+    and spec_f0). Texture lookups are bilinear and wrapped, v = 0 at the image bottom.
     """
     m = materials
     ids = np.asarray(material_ids, np.int64)
@@ -127,8 +132,13 @@ def params_at(materials, material_ids, uv) -> BSDFParams:
         if np.any(metal_tex >= 0):
             rows = metal_tex >= 0
             metallic[rows] = np.clip(_texture_values(m, metal_tex, uv, False)[rows, 0], 0, 1)
-        # Base colour: texture, else the untextured diffuse with its weight divided out.
-        untextured_base = m.diffuse[ids] / np.maximum(scale * (1 - m.metallic[ids]), 1e-12)[:, None]
+        # Base colour: the texture, else recovered from the untextured diffuse (or, for
+        # a mostly metallic material, from its f0).
+        material_metallic = m.metallic[ids].astype(np.float64)[:, None]
+        diffuse_weight = scale[:, None] * (1 - material_metallic)
+        from_diffuse = m.diffuse[ids] / np.maximum(diffuse_weight, 1e-12)
+        from_f0 = (m.specular_f0[ids] - m.dielectric_f0[ids] * (1 - material_metallic)) / np.maximum(material_metallic, 1e-12)
+        untextured_base = np.where(diffuse_weight >= material_metallic, from_diffuse, from_f0)
         base = np.where(base_tex[:, None] >= 0, _texture_values(m, base_tex, uv, True), untextured_base)
         base = np.clip(base, 0, None)
         new_diffuse = base * (scale * (1 - metallic))[:, None]
@@ -181,8 +191,6 @@ def _ggx_d(cos_h, alpha2):
 @dataclass
 class _Lobes:
     """Lobe weights at wo and the probabilities with which sample() picks them."""
-    cos_o: np.ndarray
-    spec_albedo: np.ndarray       # (N,3) spec_tint * F_schlick(n.wo)
     glossy: np.ndarray            # (N,) bool: the GGX lobe is rough (not a mirror)
     reflect: np.ndarray           # (N,3) delta reflection weight (mirror + glass reflection)
     refract: np.ndarray           # (N,3) delta refraction weight
@@ -208,11 +216,12 @@ def _lobes(params, n, wo) -> _Lobes:
     w = np.stack([_mean(diffuse), np.where(glossy, _mean(spec_albedo), 0.0), _mean(reflect), _mean(refract)])
     total = w.sum(axis=0)
     p = w / np.where(total > 0, total, 1.0)
-    return _Lobes(cos_o, spec_albedo, glossy, reflect, refract, cos_t, *p)
+    return _Lobes(glossy, reflect, refract, cos_t, *p)
 
 
 def _glossy_terms(params, n, wo, wi):
     """GGX pieces for directions wi (reflection about the half vector)."""
+    n, wo, wi = _f64(n, wo, wi)
     alpha2 = np.maximum(params.alpha.astype(np.float64), ALPHA_DELTA) ** 2
     cos_o = np.clip(_dot(n, wo), 1e-12, 1.0)
     cos_i = _dot(n, wi)
@@ -227,6 +236,7 @@ def _glossy_terms(params, n, wo, wi):
 
 def evaluate(params, n, wo, wi) -> np.ndarray:
     """f(wo, wi) without the cosine, non-delta lobes only, (N,3) float64."""
+    n, wo, wi = _f64(n, wo, wi)
     cos_o, cos_i, wo_h, d, lambda_o, lambda_i = _glossy_terms(params, n, wo, wi)
     upper = (cos_i > 0) & (_dot(n, wo) > 0)
     f = params.diffuse.astype(np.float64) * (1.0 / np.pi)
@@ -250,6 +260,7 @@ def _pdf(params, lobes, n, wo, wi):
 def pdf(params, n, wo, wi) -> np.ndarray:
     """Solid-angle density with which sample() produces wi through its non-delta lobes
     (integrates to 1 minus the probability of picking a delta lobe)."""
+    n, wo, wi = _f64(n, wo, wi)
     return _pdf(params, _lobes(params, n, wo), n, wo, wi)
 
 
@@ -286,9 +297,7 @@ def sample(params, n, wo, u):
     Non-delta samples use the mixture pdf of all non-delta lobes (= pdf()); delta
     samples return weight = lobe weight / pick probability and pdf = that probability.
     A point with no lobe at all gets weight 0 and pdf 0."""
-    n = np.asarray(n, np.float64)
-    wo = np.asarray(wo, np.float64)
-    u = np.asarray(u, np.float64)
+    n, wo, u = _f64(n, wo, u)
     lobes = _lobes(params, n, wo)
     c1 = lobes.p_diffuse
     c2 = c1 + lobes.p_glossy
@@ -330,8 +339,7 @@ def sample_delta(params, n, wo, u):
     """Sample only the delta lobes (mirror reflection or smooth refraction, chosen by
     their weights with u (N,)). Returns (wi, weight (N,3), valid (N,) bool): the
     camera follows these while the non-delta part is shaded at the same point."""
-    n = np.asarray(n, np.float64)
-    wo = np.asarray(wo, np.float64)
+    n, wo = _f64(n, wo)
     lobes = _lobes(params, n, wo)
     w_reflect = _mean(lobes.reflect)
     w_refract = _mean(lobes.refract)

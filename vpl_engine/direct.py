@@ -54,11 +54,12 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
             rows = np.flatnonzero(~delta & (_dot(geo, wi) > 0) & (_dot(normal, wi) > 0) & np.any(weight > 0, axis=1))
             if len(rows):
                 wi = wi[rows]
-                origins = spawn(position[rows], geo[rows], wi, eps)
-                hits = accel.intersect(origins, wi)
+                hits = accel.intersect(spawn(position[rows], geo[rows], wi, eps), wi)
+                # Emission as seen from the point itself (analytic lights and the MIS pdfs
+                # exact); only the Embree query needs the offset origin.
                 if strategy == "mis":
-                    le = lights.emitted(origins, wi, hits, mis_pdf=pdf_b[rows], mis_normal=normal[rows])
+                    le = lights.emitted(position[rows], wi, hits, mis_pdf=pdf_b[rows], mis_normal=normal[rows])
                 else:
-                    le = lights.emitted(origins, wi, hits)
+                    le = lights.emitted(position[rows], wi, hits)
                 total[rows] += weight[rows] * le
     return total / num_samples

@@ -2,12 +2,13 @@
 
 L(x, wo) = sum_i power_i f_y(w_in,i -> y_i->x) min(G(x, y_i), b) V(x, y_i) f_x(x->y_i -> wo)
 
-Work is a grid of blocks (G-buffer points x VPLs). A block culls back-facing and black
-pairs with dense matrix products, evaluates both BSDFs on the survivors, traces their
-shadow rays as one Embree batch and sums. Pairs where both ends are pure Lambert skip the
-BSDF code: their sum is one matrix product with the VPLs' diffuse radiant intensity.
-Blocks run on `settings.threads` workers (NumPy and Embree release the GIL) and are
-summed in a fixed order, so the image does not depend on the thread count.
+Work is a grid of blocks (G-buffer points x VPLs). A block culls the pairs that face
+away from each other with two dense matrix products, traces the survivors' shadow rays
+(offset at both ends) and sums the visible ones. Pairs where both ends are pure Lambert
+skip the BSDF code: their sum is one matrix product with the VPLs' diffuse radiant
+intensity; the others evaluate both BSDFs. Blocks run on `settings.threads` workers
+(NumPy and Embree release the GIL) and are summed in a fixed order, so the image does
+not depend on the thread count.
 """
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -20,14 +21,16 @@ from .accel import MIN_RAYS_PER_THREAD
 from .surface import ray_offset
 
 PROGRESSIVE_CLAMP_EXPONENT = 0.66
-# A block is (points x VPLs) pairs: small enough that its arrays stay in cache and that
-# its shadow rays (at most one per pair) stay below the size accel.py splits over its
-# own threads, so each worker traces its block itself; the VPL width keeps the dense
-# products efficient.
+# A block is (points x VPLs) pairs: small enough that its arrays stay in cache, big
+# enough to amortise NumPy's per-call overhead in the BSDF code (16k pairs measured best
+# between 8k and 256k). The VPL width keeps the dense products efficient.
 VPLS_PER_BLOCK = 256
-MAX_PAIRS_PER_BLOCK = 2 * MIN_RAYS_PER_THREAD - 1
-# Working memory of one pair in a block, BSDF temporaries included (a block of glossy
-# pairs measured ~0.6 KB per pair); blocks in flight stay within a tenth of the budget.
+PAIRS_PER_BLOCK = 1 << 14
+# Shadow rays go to accel.py in batches it traces in the calling thread (it splits bigger
+# ones over its own pool): the gather's workers are the threads.
+RAY_BATCH = 2 * MIN_RAYS_PER_THREAD - 1
+# Working memory of one pair in a block, BSDF temporaries included (tracemalloc: Lambert
+# ~0.02 KB, glossy ~0.2 KB, VSL ~0.85 KB); blocks in flight stay in a tenth of the budget.
 BYTES_PER_PAIR = 1024
 
 
@@ -103,59 +106,61 @@ class _Gather:
         self.bound, self.eps, self.vsl_radius = bound, eps, vsl_radius
         self.seed, self.pass_index = seed, pass_index
         self.radiant = (power * vpls.lambert_f).astype(np.float32)   # power * f_y of Lambert VPLs
+        self.all_lambert = bool(receivers.lambert.all() and vpls.lambert.all())
 
     def _pairs(self, r0, r1, v0, v1, margin):
         """The block's pairs that face each other (n.(y-x) > -margin at both ends): flat
-        index, receiver row, VPL column, w = y - x, |w|^2 and the two dot products."""
+        index, receiver row, VPL column, x, w = y - x, |w|^2 and the two dot products."""
         rec, vpl = self.rec, self.vpl
         dot_x = rec.normal[r0:r1] @ vpl.position[v0:v1].T - rec.n_dot_p[r0:r1, None]     # n_x . (y - x)
         dot_y = rec.position[r0:r1] @ vpl.normal[v0:v1].T - vpl.n_dot_p[None, v0:v1]     # n_y . (x - y)
         idx = np.flatnonzero((dot_x > -margin) & (dot_y > -margin))
         rows = idx // (v1 - v0)
         cols = idx - rows * (v1 - v0)
-        w = np.take(vpl.position[v0:v1], cols, axis=0) - np.take(rec.position[r0:r1], rows, axis=0)
-        return idx, rows, cols, w, _dot(w, w), np.take(dot_x, idx), np.take(dot_y, idx)
+        x = np.take(rec.position[r0:r1], rows, axis=0)
+        w = np.take(vpl.position[v0:v1], cols, axis=0) - x
+        return idx, rows, cols, x, w, _dot(w, w), np.take(dot_x, idx), np.take(dot_y, idx)
 
-    def _visible(self, r0, rows, directions, dist):
-        origins = np.take(self.rec.position[r0:], rows, axis=0)
-        return ~self.accel.occluded(origins, directions, self.eps, dist - self.eps)
+    def _visible(self, origins, w, inv_d):
+        """Visibility between origins and origins + w: rays along the unnormalised w
+        (t = 1 at the far end), offset by eps at both ends."""
+        tmin = self.eps * inv_d
+        visible = np.empty(len(origins), bool)
+        for a in range(0, len(origins), RAY_BATCH):
+            b = a + RAY_BATCH
+            visible[a:b] = ~self.accel.occluded(origins[a:b], w[a:b], tmin[a:b], 1 - tmin[a:b])
+        return visible
 
     def vpl_block(self, r0, r1, v0, v1):
-        """Summed radiance (r1-r0, 3) of VPLs v0:v1 at receivers r0:r1, and shadow rays traced."""
+        """Summed radiance (r1-r0, 3) of VPLs v0:v1 at receivers r0:r1, and shadow rays traced.
+
+        Pairs facing away are culled first (zero powers and black receivers never reach
+        the blocks). BSDF evaluation costs several shadow rays, so the BSDFs of non-Lambert
+        pairs are evaluated after the shadow rays, for the visible pairs only."""
         rec, vpl = self.rec, self.vpl
         out = np.zeros((r1 - r0, 3))
-        idx, rows, cols, w, d2, dot_x, dot_y = self._pairs(r0, r1, v0, v1, 0.0)
+        idx, rows, cols, x, w, d2, dot_x, dot_y = self._pairs(r0, r1, v0, v1, 0.0)
         if len(idx) == 0:
             return out, 0
         inv_d2 = 1.0 / np.maximum(d2, np.float32(1e-30))
         geometry = np.minimum(dot_x * dot_y * inv_d2 * inv_d2, np.float32(min(self.bound, 3e38)))
         inv_d = np.sqrt(inv_d2)
-        wu = w * inv_d[:, None]
-        dist = d2 * inv_d
-        lambert = np.take(rec.lambert[r0:r1], rows) & np.take(vpl.lambert[v0:v1], cols)
-        if lambert.all():
-            visible = self._visible(r0, rows, wu, dist)
-            weights = np.zeros((r1 - r0) * (v1 - v0), np.float32)
-            weights[idx[visible]] = geometry[visible]
-            out += (weights.reshape(r1 - r0, v1 - v0) @ self.radiant[v0:v1]) * rec.lambert_f[r0:r1]
-            return out, len(idx)
-        # Mixed block: Lambert pairs as above, the rest shaded with both BSDFs.
-        shaded = np.flatnonzero(~lambert)
-        ws = wu[shaded]
-        contribution = rec.bsdf_values(rows[shaded] + r0, ws) * vpl.bsdf_values(cols[shaded] + v0, -ws) * \
-            (np.take(self.power, cols[shaded] + v0, axis=0) * geometry[shaded, None])
-        bright = contribution.max(axis=1) > 0             # cull black pairs before their shadow rays
-        shaded, contribution = shaded[bright], contribution[bright]
-        traced = np.concatenate([np.flatnonzero(lambert), shaded])
-        visible = self._visible(r0, rows[traced], wu[traced], dist[traced])
-        n_lambert = len(traced) - len(shaded)
-        lit = traced[:n_lambert][visible[:n_lambert]]
+        visible = self._visible(x, w, inv_d)
+        if self.all_lambert:
+            lit, shaded = np.flatnonzero(visible), ()
+        else:
+            lambert = np.take(rec.lambert[r0:r1], rows) & np.take(vpl.lambert[v0:v1], cols)
+            lit, shaded = np.flatnonzero(visible & lambert), np.flatnonzero(visible & ~lambert)
         weights = np.zeros((r1 - r0) * (v1 - v0), np.float32)
         weights[idx[lit]] = geometry[lit]
         out += (weights.reshape(r1 - r0, v1 - v0) @ self.radiant[v0:v1]) * rec.lambert_f[r0:r1]
-        keep = visible[n_lambert:]
-        _add_rows(out, rows[shaded[keep]], contribution[keep])
-        return out, len(traced)
+        if len(shaded):
+            ws = w[shaded] * inv_d[shaded, None]
+            rs, vs = rows[shaded], cols[shaded]
+            contribution = rec.bsdf_values(rs + r0, ws) * vpl.bsdf_values(vs + v0, -ws) * \
+                (np.take(self.power, vs + v0, axis=0) * geometry[shaded, None])
+            _add_rows(out, rs, contribution)
+        return out, len(idx)
 
     def vsl_block(self, r0, r1, v0, v1):
         """As vpl_block for virtual spherical lights of radius r (Hasan et al. 2009): the
@@ -166,7 +171,7 @@ class _Gather:
         r = self.vsl_radius
         out = np.zeros((r1 - r0, 3))
         # The cone reaches above a tangent plane iff n . (y - x) > -r.
-        idx, rows, cols, w, d2, _, _ = self._pairs(r0, r1, v0, v1, r)
+        idx, rows, cols, x, w, d2, _, _ = self._pairs(r0, r1, v0, v1, r)
         if len(idx) == 0:
             return out, 0
         rs, vs = rows + r0, cols + v0
@@ -193,7 +198,7 @@ class _Gather:
         contribution += weight * at_vsl(bsdf_dir) * (ratio * ratio / (1.0 + ratio * ratio))[:, None]
         contribution *= np.take(self.power, vs, axis=0) / (np.pi * r * r)
         bright = np.flatnonzero(contribution.max(axis=1) > 0)
-        visible = self._visible(r0, rows[bright], axis[bright].astype(np.float32), dist[bright].astype(np.float32))
+        visible = self._visible(x[bright], w[bright], 1.0 / dist[bright])
         _add_rows(out, rows[bright[visible]], contribution[bright[visible]])
         return out, len(bright)
 
@@ -201,10 +206,10 @@ class _Gather:
         """Counter-based uniforms per (receiver point, VPL, pass), keyed by the point's
         position bits: independent of G-buffer order, blocks and threads."""
         bits = np.take(self.rec.position, receiver, axis=0).view(np.uint32).astype(np.uint64)
-        point_key = (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ \
-            (bits[:, 2] * np.uint64(0x165667B19E3779F9))
-        vpl_key = vpl.astype(np.uint64) | (np.uint64(self.pass_index) << np.uint64(40))
-        return sampling.pixel_rng(self.seed, sampling.STREAM_VSL, point_key, vpl_key)
+        key = (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ \
+            (bits[:, 2] * np.uint64(0x165667B19E3779F9)) ^ (vpl.astype(np.uint64) * np.uint64(0xD1B54A32D192ED03))
+        return sampling.pixel_rng(self.seed, sampling.STREAM_VSL, key, self.pass_index)
+
 
 def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=None, progress=None, stats=None):
     """(N,3) float32 radiance leaving each G-buffer point towards gbuffer.wo, lit by the
@@ -233,7 +238,7 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
     budget_pairs = settings.memory_budget_mb * (1 << 20) // (10 * BYTES_PER_PAIR * (threads + 1))
     num_points, num_vpls = len(rec.position), len(vpl.position)
     width = min(num_vpls, VPLS_PER_BLOCK)
-    height = int(max(1, min(MAX_PAIRS_PER_BLOCK, budget_pairs) // width))
+    height = int(max(1, min(PAIRS_PER_BLOCK, budget_pairs) // width))
     blocks = [(r0, min(r0 + height, num_points), v0, min(v0 + width, num_vpls))
               for v0 in range(0, num_vpls, width) for r0 in range(0, num_points, height)]
     total = np.zeros((num_points, 3))

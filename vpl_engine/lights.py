@@ -92,8 +92,8 @@ class LightSampler:
         self.center = 0.5 * (lo.astype(np.float64) + hi.astype(np.float64))
         self.radius = scene.radius
         self.point_radius = lights.point_radius.astype(np.float64)
-        self.area_size = np.linalg.norm(lights.area_u, axis=1) * np.linalg.norm(lights.area_v, axis=1)
-        self.area_area = np.where(lights.area_ellipse, np.pi, 4.0) * self.area_size
+        half_extents = np.linalg.norm(lights.area_u, axis=1) * np.linalg.norm(lights.area_v, axis=1)
+        self.area_area = np.where(lights.area_ellipse, np.pi, 4.0) * half_extents
         self.sun_one_minus_cos = _one_minus_cos(lights.sun_half_angle)
         self.sun_radiance = lights.sun_irradiance / np.where(
             self.sun_one_minus_cos > 0, 2 * np.pi * self.sun_one_minus_cos, 1.0)[:, None]
@@ -122,6 +122,8 @@ class LightSampler:
         total = weight.sum()
         self.pmf = weight / total if total > 0 else weight
         self.cdf = np.cumsum(self.pmf)
+        # Rounding of u * total near 1 must not pick a trailing emitter without flux.
+        self.last_emitter = int(np.flatnonzero(self.pmf > 0)[-1]) if total > 0 else 0
         self.triangle_emitter = np.full(len(scene.triangles), -1, np.int64)
         self.triangle_emitter[tris] = np.flatnonzero(self.kind == KIND_TRIANGLE)
         self.first = {k: int(np.searchsorted(self.kind, k)) for k in range(5)}
@@ -137,7 +139,7 @@ class LightSampler:
 
     def _choose(self, u):
         e = np.searchsorted(self.cdf, u * self.cdf[-1], side="right")
-        return np.minimum(e, len(self.cdf) - 1)
+        return np.minimum(e, self.last_emitter)
 
     # ---------------------------------------------------------------- next-event estimation
     def sample_direct(self, position, normal, u) -> DirectSample:

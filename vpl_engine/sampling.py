@@ -15,20 +15,27 @@ def rng(seed, purpose, *index):
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), int(purpose), *map(int, index)])))
 
 
+_MASK64 = (1 << 64) - 1
+_GOLDEN = 0x9E3779B97F4A7C15
+
+
+def _mix64(x):
+    """splitmix64 finaliser on a uint64 array (wraps modulo 2^64 by design)."""
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
 def pixel_rng(seed, purpose, pixel_index, sample):
     """Per-pixel uniform numbers independent of the render window: a counter-based hash
     of (seed, purpose, pixel, sample, dimension). Returns a function dim -> (N,) float64
     in [0,1), so border renders and tiles see the same numbers as the full frame."""
-    base = (np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15)) ^ (np.uint64(purpose) << np.uint64(56))
-    key = np.asarray(pixel_index, np.uint64) * np.uint64(0x100000001B3) ^ \
-        (np.uint64(sample) * np.uint64(0xD6E8FEB86659FD93)) ^ base
+    # Scalar parts in Python integers: NumPy warns on scalar uint64 overflow.
+    stream = np.uint64(((int(seed) * _GOLDEN) ^ (int(purpose) << 56) ^ (int(sample) * 0xD6E8FEB86659FD93)) & _MASK64)
+    key = _mix64(_mix64(np.asarray(pixel_index, np.uint64) + stream) + np.uint64(_GOLDEN))
 
     def draw(dim):
-        x = key ^ (np.uint64(dim + 1) * np.uint64(0xBF58476D1CE4E5B9))
-        # splitmix64 finaliser
-        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        x = x ^ (x >> np.uint64(31))
+        x = _mix64(key + np.uint64(((dim + 1) * _GOLDEN) & _MASK64))
         return (x >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
     return draw
 

@@ -38,8 +38,9 @@ def take_hits(hits, index) -> Hits:
 
 
 def ray_offset(scene) -> float:
-    """Scene-scale epsilon for shadow and continuation rays."""
-    return 1e-4 * scene.radius
+    """Scene-scale epsilon for shadow and continuation rays: ~170 float32 ulps of the
+    largest coordinate, small enough not to shift contact shadows or nearby lights."""
+    return 1e-5 * scene.radius
 
 
 def spawn(position, geo_normal, directions, eps):
@@ -50,7 +51,8 @@ def spawn(position, geo_normal, directions, eps):
 
 
 def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -> SurfacePoints:
-    """Surface points at `hits` (all entries must be hits) of rays origins + t directions."""
+    """Surface points at `hits` (all entries must be hits) of rays origins + t directions.
+    Positions come from the barycentrics (more precise than origins + t directions)."""
     prim = hits.prim.astype(np.int64)
     n = len(prim)
     b1 = hits.u.astype(np.float64)[:, None]

@@ -89,6 +89,21 @@ def test_principled_defaults():
     assert s.warnings == []
 
 
+def test_principled_without_specular_has_no_glossy_lobe():
+    """IOR 1 or Specular IOR Level 0 reflect nothing in Cycles (exact Fresnel); Schlick would
+    keep a grazing reflection, so the dielectric lobe's tint is energy-matched to 0."""
+    mats = [node_material("NoLevel", lambda n, l: shader(n, "ShaderNodeBsdfPrincipled",
+                                                         Specular_IOR_Level=0.0).outputs[0]),
+            node_material("IOR1", lambda n, l: shader(n, "ShaderNodeBsdfPrincipled", IOR=1.0).outputs[0]),
+            node_material("Weak", lambda n, l: shader(n, "ShaderNodeBsdfPrincipled", IOR=1.2).outputs[0])]
+    s, rows = exported(*mats)
+    for name in ("NoLevel", "IOR1"):
+        assert_row(row(s, rows[name]), specular_tint=0.0, diffuse=0.8)
+    weak = row(s, rows["Weak"])   # F0 = 0.0083: the exact Fresnel reflects 19% less than Schlick
+    assert 0.75 < weak["specular_tint"][0] < 0.85
+    np.testing.assert_allclose(weak["specular_f0"], (0.2 / 2.2) ** 2, rtol=1e-4)
+
+
 def test_diffuse_glossy_glass_emission():
     mats = [
         node_material("Diffuse", lambda n, l: shader(n, "ShaderNodeBsdfDiffuse", Color=(0.2, 0.5, 0.7)).outputs[0]),
@@ -315,3 +330,25 @@ def test_textured_diffuse_mixed_with_glossy(tmp_path):
     np.testing.assert_allclose(params.spec_f0, 1.0, atol=1e-5)
     np.testing.assert_allclose(params.spec_tint, 0.3, atol=1e-5)
     np.testing.assert_allclose(params.alpha, 0.3 ** 2, atol=1e-5)
+
+
+def test_other_colour_spaces_go_through_blenders_ocio_config(tmp_path):
+    path = tmp_path / "texels.png"
+    write_png(path, TEXELS)
+    s, rows = exported(textured_material(path, "Linear Rec.2020", "Wide"))
+    texture = s.materials.textures[row(s, rows["Wide"])["base_texture"]]
+    rec2020_to_rec709 = np.array([[1.6605, -0.5876, -0.0728], [-0.1246, 1.1329, -0.0083], [-0.0182, -0.1006, 1.1187]])
+    np.testing.assert_allclose(texture.pixels, (TEXELS / 255.0) @ rec2020_to_rec709.T, atol=2e-3)
+    assert s.warnings == []
+
+
+def test_packed_image_is_read_from_its_bytes(tmp_path):
+    path = tmp_path / "packed.png"
+    write_png(path, TEXELS)
+    mat = textured_material(path, "Non-Color", "Packed", principled=False)
+    mat.node_tree.nodes["Image Texture"].image.pack()
+    path.unlink()
+    s, rows = exported(mat)
+    texture = s.materials.textures[row(s, rows["Packed"])["base_texture"]]
+    np.testing.assert_allclose(texture.pixels, TEXELS / 255.0, atol=1e-6)
+    assert s.warnings == []

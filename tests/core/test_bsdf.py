@@ -191,3 +191,33 @@ def test_delta_lobes():
     coated = params(n, diffuse=0.5, tint=1.0, f0=0.04, alpha=0.0)
     assert not bsdf.is_delta(coated).any()
     assert bsdf.sample_delta(coated, normal, wo, np.zeros(n))[2].all()
+
+
+def test_params_at_textures():
+    from vpl_engine import Materials, Texture
+    # 2 x 2 image, rows top-down: red green / blue white.
+    image = Texture("rgb", np.array([[[1, 0, 0], [0, 1, 0]], [[0, 0, 1], [1, 1, 1]]], np.float32))
+    rough = Texture("rough", np.array([[0.2, 0.4], [0.6, 0.8]], np.float32))
+    materials = Materials.build([
+        dict(name="plain", diffuse=(0.3, 0.2, 0.1), roughness=0.5),
+        dict(name="textured", base_texture=0, roughness_texture=1, diffuse_scale=0.5, metallic=0.0,
+             dielectric_f0=(0.04, 0.04, 0.04)),
+        dict(name="metal map", base_texture=0, metallic_texture=1, diffuse_scale=1.0, dielectric_f0=(0.04,) * 3),
+        dict(name="metal, untextured base", metallic_texture=1, metallic=1.0, diffuse=(0, 0, 0),
+             specular_f0=(0.9, 0.6, 0.3), dielectric_f0=(0.04,) * 3)], textures=[image, rough])
+    # Texel centres: (u, v) = (0.25, 0.75) is the top-left texel; u wraps.
+    uv = np.array([[0.25, 0.75], [1.75, 0.25], [0.5, 0.75], [0.25, 0.75]])
+    p = bsdf.params_at(materials, np.array([0, 1, 1, 2]), uv)
+    np.testing.assert_allclose(p.diffuse[0], (0.3, 0.2, 0.1))
+    assert p.alpha[0] == pytest.approx(0.25)
+    np.testing.assert_allclose(p.diffuse[1], (0.5, 0.5, 0.5))            # white texel (bottom right) * 0.5
+    assert p.alpha[1] == pytest.approx(0.8 ** 2)
+    np.testing.assert_allclose(p.diffuse[2], (0.25, 0.25, 0))            # between red and green
+    assert p.alpha[2] == pytest.approx(0.3 ** 2)
+    # Metallic 0.2 from the map: diffuse * 0.8, f0 = lerp(0.04, red, 0.2).
+    np.testing.assert_allclose(p.diffuse[3], (0.8, 0, 0), rtol=1e-6)
+    np.testing.assert_allclose(p.spec_f0[3], (0.04 * 0.8 + 0.2, 0.032, 0.032), rtol=1e-5)
+    assert len(p) == 4 and len(p.take(np.array([True, False, True, False]))) == 2
+    # A metal whose colour lives in f0 keeps it when only metallic is textured.
+    metal = bsdf.params_at(materials, np.array([3]), np.array([[0.75, 0.25]]))   # metallic 0.8
+    np.testing.assert_allclose(metal.spec_f0[0], 0.04 * 0.2 + np.array([0.9, 0.6, 0.3]) * 0.8, rtol=1e-5)

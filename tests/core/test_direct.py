@@ -66,7 +66,7 @@ def settings(**kw):
 def test_point_and_sphere_light_on_diffuse_plane(radius):
     h, intensity, size, px = 2.0, 10.0, 2.0, 32
     scene = make_scene(down_camera(1.0, size, px), [floor()], lights=point_light((0, 0, h), (intensity,) * 3, radius))
-    image = render(scene, settings(aa_samples=16))[DIRECT]
+    image = render(scene, settings(aa_samples=64))[DIRECT]
     # A uniform sphere fully above the horizon gives exactly the irradiance of a point.
     ref = floor_reference(size, px, lambda x, y: RHO / np.pi * intensity * h / (x * x + y * y + h * h) ** 1.5)
     # The sphere's cone samples vary in cosine: noisy pixels, exact mean.
@@ -126,7 +126,7 @@ def test_small_distant_area_light_is_a_point():
     lights = Lights(area_center=[(0, 0, h)], area_u=[(half, 0, 0)], area_v=[(0, half, 0)], area_normal=[(0, 0, -1)],
                     area_ellipse=[False], area_radiance=[(radiance,) * 3])
     scene = make_scene(down_camera(1.0, size, px), [floor()], lights=lights)
-    image = render(scene, settings())[DIRECT]
+    image = render(scene, settings(aa_samples=32))[DIRECT]   # enough jitter for the 2% per-pixel gradient
     intensity = radiance * (2 * half) ** 2   # on axis; times cos_l off axis
     ref = floor_reference(size, px, lambda x, y: RHO / np.pi * intensity * h * h / (x * x + y * y + h * h) ** 2)
     np.testing.assert_allclose(image[..., 0], ref, rtol=0.01)

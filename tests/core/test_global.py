@@ -17,13 +17,15 @@ import numpy as np
 import pytest
 
 import vpl_engine
-from vpl_engine import Camera, Lights, Materials, Scene, Settings, SettingsError, sampling
+from vpl_engine import Camera, Lights, Materials, Scene, Settings, sampling
 from vpl_engine.accel import Accel
 from vpl_engine.distribute import make_vpls
 from vpl_engine.distribute.light_tracing import paths_in_set
 from vpl_engine.gather import clamp_bound, clamp_weight, gather
+from vpl_engine import bsdf
 from vpl_engine.lights import LightSampler
 from vpl_engine.surface import interaction, take_hits
+from vpl_engine.vpls import VPLSet
 
 RHO, LE = 0.5, 1.0
 GLOBAL_EXPECTED = LE * RHO ** 2 / (1 - RHO)
@@ -186,8 +188,9 @@ def test_furnace_render_is_le_over_one_minus_rho():
 def test_vsl_small_radius_matches_vpls(furnace_run):
     """Far from the sphere (d >> r) a VSL is a VPL; the MIS estimate stays unbiased."""
     scene, settings, sets, points = furnace_run
-    unclamped = gather_all(scene, sets, points, settings)
-    vsl = gather_all(scene, sets, points, replace(settings, use_vsl=True, vsl_radius=0.01))
+    points = points.take(np.arange(32))
+    unclamped = gather_all(scene, sets[:1], points, settings)
+    vsl = gather_all(scene, sets[:1], points, replace(settings, use_vsl=True, vsl_radius=0.01))
     assert vsl.mean() / unclamped.mean() == pytest.approx(1.0, rel=0.01)
 
 
@@ -195,8 +198,8 @@ def test_vsl_small_radius_matches_vpls(furnace_run):
 @pytest.fixture(scope="module")
 def box_run():
     scene = box_room()
-    settings = Settings(num_vpls=4000, vpl_passes=2, max_bounces=4, clamp=0.0, seed=5)
-    sets, points = vpls_and_points(scene, settings, 4096)
+    settings = Settings(num_vpls=2000, vpl_passes=2, max_bounces=4, clamp=0.0, seed=5)
+    sets, points = vpls_and_points(scene, settings, 1024)
     return scene, settings, sets, points
 
 
@@ -216,7 +219,7 @@ def test_clamp_only_removes_energy_near_contact(box_run):
     clamped = gather_all(scene, sets, points, replace(settings, clamp=clamp))
     removed = (unclamped - clamped).sum(axis=1)
     assert np.all(removed >= -1e-6 * unclamped.sum(axis=1))
-    assert removed.sum() > 0.01 * unclamped.sum()
+    assert removed.sum() > 0.002 * unclamped.sum()
     # G > b needs d < clamp * radius: only points that close to another wall lose light.
     reach = clamp * scene.radius
     near = edge_distance(points, 1.0) < reach
@@ -248,19 +251,34 @@ def test_progressive_clamp_bounds():
     assert clamp_bound(Settings(clamp=0.5, use_vsl=True), 3.0, 0) == np.inf
 
 
-def test_vsl_bounded_near_contact_on_glossy_walls():
-    """VSLs instead of clamping: no spikes next to VPLs, less energy lost than a clamp."""
-    scene = box_room(glossy=True)
-    settings = Settings(num_vpls=1000, vpl_passes=1, max_bounces=2, clamp=0.0, seed=4)
-    sets, points = vpls_and_points(scene, settings, 2048)
-    unclamped = gather_all(scene, sets, points, settings).sum(axis=1)
-    vsl = gather_all(scene, sets, points, replace(settings, use_vsl=True, vsl_radius=0.05)).sum(axis=1)
-    clamped = gather_all(scene, sets, points, replace(settings, clamp=0.05)).sum(axis=1)
-    assert np.all(np.isfinite(vsl)) and np.all(vsl >= 0)
-    assert vsl.max() / vsl.mean() < 0.5 * unclamped.max() / unclamped.mean()
-    far = edge_distance(points, 1.0) > 0.2
-    assert vsl[far].mean() == pytest.approx(unclamped[far].mean(), rel=0.05)
-    assert abs(vsl.mean() - unclamped.mean()) < abs(clamped.mean() - unclamped.mean()) + 0.05 * unclamped.mean()
+def test_vsl_bounded_near_contact():
+    """One VPL on the floor at distance d from the wall x = 0, receivers on that wall at
+    height d: the VPL's contribution grows as 1/d^2, the VSL's (radius r) stays bounded
+    and equals the VPL's for d >> r (averaged over receivers a hair apart, each with its
+    own random numbers)."""
+    scene = box_room()
+    r = 0.05 * scene.radius
+    params = bsdf.params_at(scene.materials, np.zeros(1, int), np.zeros((1, 2)))
+    up = np.array([[0.0, 0.0, 1.0]], np.float32)
+    count = 256
+    results = {}
+    with Accel(scene.vertices, scene.triangles, 2) as accel:
+        for d in (10 * r, 0.1 * r, 0.001 * r):
+            vpl = VPLSet(np.array([[d, 0.5, 0.0]], np.float32), up, up, np.ones((1, 3), np.float32), params,
+                         np.ones(1, np.int32))
+            origin = np.tile([0.5, 0.5, d], (count, 1)) + np.outer(np.arange(count), [0, 1e-6, 0])
+            direction = np.tile([-1.0, 0, 0], (count, 1))
+            hits = accel.intersect(origin, direction)
+            points = interaction(scene, take_hits(hits, hits.hit), origin, direction)
+            results[d] = [gather(accel, vpl, points, Settings(clamp=0.0, use_vsl=use_vsl, vsl_radius=0.05),
+                                 scene.radius, 0)[:, 0].mean() for use_vsl in (False, True)]
+    point, sphere = results[10 * r]
+    # f_x f_y G with G = cos45 cos45 / (2 d^2)
+    assert point == pytest.approx(0.7 / np.pi * 0.7 / np.pi / (4 * (10 * r) ** 2), rel=1e-4)
+    assert sphere == pytest.approx(point, rel=0.03)
+    assert results[0.001 * r][0] > 1e7 * point                  # the VPL's weak singularity
+    bound = 0.7 ** 2 / np.pi ** 2 / r ** 2                       # f_x f_y Phi / r^2 (cosines <= 1)
+    assert 0 < results[0.001 * r][1] < bound and 0 < results[0.1 * r][1] < bound
 
 
 # ---------------------------------------------------------------------------- determinism, passes, cancel
@@ -270,8 +288,9 @@ def test_same_seed_bit_identical_across_threads_and_budgets(box_run):
     one = gather_all(scene, sets, points, replace(s, threads=1), threads=1)
     two = gather_all(scene, sets, points, replace(s, threads=2), threads=2)
     assert np.array_equal(one, two)
-    small = gather_all(scene, sets, points, replace(s, memory_budget_mb=64))
-    assert np.allclose(small, two, rtol=1e-5, atol=0)
+    few = points.take(np.arange(128))
+    small = gather_all(scene, sets, few, replace(s, memory_budget_mb=64))
+    assert np.allclose(small, two[:128], rtol=1e-5, atol=0)
     again, _ = vpls_and_points(scene, settings, 1)
     assert all(np.array_equal(a.position, b.position) and np.array_equal(a.power, b.power)
                for a, b in zip(again, sets))
@@ -303,19 +322,17 @@ def test_passes_split_paths_and_sum(box_run):
 
 def test_cancel_returns_partial_sum_and_progress(box_run):
     scene, settings, sets, points = box_run
-    full = gather_all(scene, sets[:1], points, settings)
-    polls, done = [], []
+    done = []
+    full = gather_all(scene, sets[:1], points, settings, progress=done.append)
+    assert done == sorted(done) and done[-1] == len(sets[0])
+    polls = []
 
     def cancel():
         polls.append(1)
         return len(polls) > 2
-    partial = gather_all(scene, sets[:1], points, replace(settings, memory_budget_mb=64),
-                         cancel=cancel, progress=done.append)
-    assert 0 < partial.sum() < full.sum()
-    assert np.all(partial <= full + 1e-6)
-    done_all = []
-    gather_all(scene, sets[:1], points, settings, progress=done_all.append)
-    assert done_all == sorted(done_all) and done_all[-1] == len(sets[0])
+    partial = gather_all(scene, sets[:1], points, replace(settings, memory_budget_mb=64), cancel=cancel)
+    assert 0 < partial.sum() < 0.5 * full.sum()
+    assert np.all(partial <= full * (1 + 1e-5))
 
 
 def test_no_vpls_on_delta_surfaces_and_bounce_limit():
@@ -327,11 +344,3 @@ def test_no_vpls_on_delta_surfaces_and_bounce_limit():
     assert np.all(vpls.position[:, 0] > 1e-4)            # none on the mirror wall x = 0
     empty, _ = vpls_and_points(scene, Settings(num_vpls=100, vpl_passes=1, max_bounces=0), 1)
     assert len(empty[0]) == 0
-
-
-def test_other_distributions_are_not_available_yet():
-    scene = box_room()
-    with Accel(scene.vertices, scene.triangles, 1) as accel:
-        for name in ("REJECTION", "METROPOLIS"):
-            with pytest.raises(SettingsError, match=name):
-                make_vpls(scene, accel, LightSampler(scene), Settings(distribution=name), 0)

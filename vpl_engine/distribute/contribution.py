@@ -2,7 +2,7 @@
 the pilot that sets the per-VPL target of rejection sampling and Metropolis, and their stats.
 
 Phi_i = (P/K) sum_k lum(f_x f_y min(G, b) V alpha_i) over the primary hits x_k of K random
-pixels of the render window (P pixels), with the clamp of the final gather. The connection
+pixels of the frame (P pixels), with the clamp of the final gather. The connection
 is symmetric in its two ends, so the gather itself evaluates it with the roles swapped:
 the VPLs are its receivers and the camera points its lights, of unit power. Rays that miss
 or hit a delta surface count among the K with zero contribution. The estimate is rough;
@@ -23,6 +23,8 @@ LUMINANCE = np.array([0.2126, 0.7152, 0.0722])     # Rec. 709, scene-linear
 USEFUL_SHARE = 0.01
 # The pilot traces this share of num_vpls light paths, within the bounds.
 PILOT_SHARE, MIN_PILOT_PATHS, MAX_PILOT_PATHS = 0.1, 64, 16384
+# Estimates of at most this many (VPL, camera point) pairs run on the calling thread.
+SERIAL_PAIRS = 1 << 16
 # Sub-streams of sampling.STREAM_DISTRIBUTION.
 CAMERA_POINTS, PILOT, REJECTION, METROPOLIS_POOL, METROPOLIS_CHAIN = range(5)
 
@@ -34,17 +36,17 @@ def luminance(rgb):
 @dataclass
 class CameraPoints:
     lights: VPLSet    # the non-delta primary hits as unit-power lights of the swapped gather
-    pixels: int       # P, pixels of the render window
+    pixels: int       # P, pixels of the full frame
     samples: int      # K, camera rays traced
 
 
 def camera_points(scene, accel, settings):
-    """Primary hits of `settings.camera_points` uniformly random points of the render
-    window, from a stream of their own (the same for every pass)."""
+    """Primary hits of `settings.camera_points` uniformly random points of the full frame,
+    from a stream of their own (the same for every pass). The full frame, not the render
+    window, so that a border render gets the VPLs of the full frame, as light tracing."""
     camera = scene.camera
-    x0, y0, x1, y1 = camera.window
     u = sampling.rng(settings.seed, sampling.STREAM_DISTRIBUTION, CAMERA_POINTS).random((settings.camera_points, 2))
-    origins, directions, tmax = camera_rays(camera, x0 + u[:, 0] * (x1 - x0), y0 + u[:, 1] * (y1 - y0))
+    origins, directions, tmax = camera_rays(camera, u[:, 0] * camera.width, u[:, 1] * camera.height)
     hits = accel.intersect(origins, directions, 0.0, tmax)
     rows = np.flatnonzero(hits.hit)
     points = interaction(scene, take_hits(hits, rows), origins[rows], directions[rows])
@@ -52,41 +54,45 @@ def camera_points(scene, accel, settings):
     n = len(points)
     lights = VPLSet(points.position.astype(np.float32), points.normal.astype(np.float32),
                     points.wo.astype(np.float32), np.ones((n, 3), np.float32), points.params, np.zeros(n, np.int32))
-    return CameraPoints(lights, (x1 - x0) * (y1 - y0), settings.camera_points)
+    return CameraPoints(lights, camera.width * camera.height, settings.camera_points)
 
 
-def _estimate_settings(settings):
+def _estimate_settings(settings, pairs):
     """The gather settings of the estimate: those of the render, except that spherical
     lights are estimated as VPLs clamped at their own scale, 1/r^2 (VSLs stay bounded
-    there, unclamped VPLs would not)."""
+    there, unclamped VPLs would not), and that few pairs run on the calling thread
+    (starting workers would cost more)."""
     if settings.use_vsl:
-        return replace(settings, use_vsl=False, clamp=settings.vsl_radius, progressive_clamp=False)
+        settings = replace(settings, use_vsl=False, clamp=settings.vsl_radius, progressive_clamp=False)
+    if pairs <= SERIAL_PAIRS:
+        settings = replace(settings, threads=1)
     return settings
 
 
 def image_contributions(accel, vpls, points, settings, scene_radius, pass_index):
     """(N,) float64 Phi of each VPL of `vpls`, in the units of its power: the luminance it
-    adds to the sum over the window's pixels."""
+    adds to the sum over the frame's pixels."""
     n = len(vpls)
     if n == 0 or len(points.lights) == 0:
         return np.zeros(n)
     receivers = SurfacePoints(vpls.position, vpls.normal, vpls.normal, vpls.incoming, vpls.params,
                               np.zeros(n, np.int32), np.full(n, -1, np.int64), np.ones((n, 3)))
-    connection = gather(accel, points.lights, receivers, _estimate_settings(settings), scene_radius, pass_index)
+    connection = gather(accel, points.lights, receivers, _estimate_settings(settings, n * len(points.lights)),
+                        scene_radius, pass_index)
     return luminance(connection.astype(np.float64) * vpls.power) * (points.pixels / points.samples)
 
 
 @dataclass
 class Pilot:
-    target: float            # Phi_v: mean Phi of the pilot VPLs, each with its path's own throughput
-    vpls_per_path: float     # VPLs a light path leaves on average
-    power_luminance: float   # mean lum(throughput) of the pilot VPLs
+    mean_contribution: float  # mean Phi of the pilot VPLs, each with its path's own throughput
+    vpls_per_path: float      # VPLs a light path leaves on average
+    power_luminance: float    # mean lum(throughput) of the pilot VPLs
     contributions: np.ndarray
 
 
 def run_pilot(scene, accel, light_sampler, settings, points, pass_index):
     """A small light-tracing set from its own stream, powers not divided by the path count
-    (so Phi_v is a per-path quantity, comparable across passes and sets of any size)."""
+    (its Phi are per-path quantities, comparable across passes and sets of any size)."""
     paths = int(np.clip(round(PILOT_SHARE * settings.num_vpls), MIN_PILOT_PATHS, MAX_PILOT_PATHS))
     stream = sampling.rng(settings.seed, sampling.STREAM_DISTRIBUTION, PILOT)
     vpls = trace_light_paths(scene, accel, light_sampler, paths, 1, settings.max_bounces, stream)

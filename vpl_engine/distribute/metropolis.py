@@ -4,8 +4,8 @@ State: a light path in primary sample space, the vector u of its random numbers 
 start it, 4 per bounce; light_tracing.walk_light_paths turns u into VPLs). Its vertices
 get f_d = Phi_d + floor_d: Phi_d the image contribution at the camera points of the VPL
 the path leaves at depth d, with the path's own throughput (contribution.py), floor_d =
-eps Phi_v lum(alpha_d) / mean lum(alpha) (eps the contribution floor, Phi_v and the mean
-from the pilot), which keeps every vertex that can light the image reachable, so the
+eps Phi_mean lum(alpha_d) / mean lum(alpha) (eps the contribution floor, Phi_mean and the
+mean throughput those of the pilot), which keeps every vertex that can light the image reachable, so the
 result stays unbiased where the camera points see nothing. The chains target
 F(u) = sum_d f_d(u); each state then yields one VPL, vertex d picked with probability
 f_d / F, so (u, d) is distributed as f_d(u) / b, b = int F du. That VPL carries
@@ -47,9 +47,10 @@ class _Target:
     def __init__(self, scene, accel, light_sampler, settings, points, pass_index, pilot):
         self.scene, self.accel, self.light_sampler = scene, accel, light_sampler
         self.settings, self.points, self.pass_index = settings, points, pass_index
-        # Vertices of average throughput get eps Phi_v; any positive scale will do when
+        self.radius = scene.radius
+        # Vertices of average throughput get eps Phi_mean; any positive scale will do when
         # the pilot saw nothing of the image.
-        scale = pilot.target if pilot.target > 0 else 1.0
+        scale = pilot.mean_contribution if pilot.mean_contribution > 0 else 1.0
         self.floor_per_luminance = settings.contribution_floor * scale / max(pilot.power_luminance, 1e-300)
 
     def vertices(self, u):
@@ -70,7 +71,7 @@ class _Target:
             parts.append((vpls, np.concatenate(paths) if paths else np.zeros(0, np.int64)))
         vpls = VPLSet.concatenate([p[0] for p in parts])
         path = np.concatenate([p[1] for p in parts])
-        phi = image_contributions(self.accel, vpls, self.points, self.settings, self.scene.radius, self.pass_index)
+        phi = image_contributions(self.accel, vpls, self.points, self.settings, self.radius, self.pass_index)
         return vpls, path, phi + self.floor_per_luminance * luminance(vpls.power), phi
 
     def __call__(self, u):
