@@ -23,6 +23,8 @@ _CHOICES = {
     "TILES": ("Tiles", "Local VPLs traced from jittered pixels, shared over a tile (Davidovic et al. 2010)"),
     "KOLLIG_KELLER": ("Kollig & Keller", "A compensation path per pixel restores the clamped energy "
                                          "(Kollig & Keller 2004)"),
+    "BLACKMAN_HARRIS": ("Blackman-Harris", "Cycles' default pixel filter: smooth, its samples reach Width pixels from the pixel centre"),
+    "BOX": ("Box", "Samples spread uniformly over the pixel"),
 }
 
 

@@ -16,8 +16,10 @@ the partial run is the peak of the full run; the full run's time is extrapolated
 the measured pair rate.
 """
 import argparse
+import json
 from pathlib import Path
 import resource
+import subprocess
 import sys
 import time
 import tracemalloc
@@ -32,7 +34,7 @@ from vpl_engine.camera import primary_rays  # noqa: E402
 from vpl_engine.distribute import make_vpls  # noqa: E402
 from vpl_engine.gather import gather  # noqa: E402
 from vpl_engine.lights import LightSampler  # noqa: E402
-from vpl_engine.surface import interaction, take_hits  # noqa: E402
+from vpl_engine.surface import SurfacePoints, interaction, take_hits  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "gather_throughput.md"
 # Recorded shadow-ray batches concatenated per raw accel call (~0.5M rays).
@@ -93,20 +95,25 @@ def cornell_box(width, height, glossy):
                                  dict(name="light", diffuse=(0.78, 0.78, 0.78), emission=(17, 12, 4),
                                       specular_tint=(0, 0, 0))])
     # Camera x = world x, camera y = world z (up), looking down camera -z = world +y.
-    world_from_camera = np.array([[1, 0, 0, size / 2], [0, 0, -1, -7.5], [0, 1, 0, size / 2], [0, 0, 0, 1]])
+    world_from_camera = np.array([[1, 0, 0, size / 2], [0, 0, -1, -4.0], [0, 1, 0, size / 2], [0, 0, 0, 1]])
     camera = Camera(world_from_camera, perspective(np.radians(37), width / height, 0.1, 100), width, height)
     return Scene(np.concatenate(vertices), np.concatenate(triangles), materials, Lights(), camera,
                  triangle_material=np.array(material))
 
 
-def gbuffer(scene, accel):
+def gbuffer(scene, accel, rows_per_chunk=64):
+    """Primary hits at the pixel centres, traced in row chunks as the pipeline does (the
+    surface temporaries of a whole 1080p frame at once would dominate the memory peak)."""
     cam = scene.camera
-    ys, xs = np.mgrid[0:cam.height, 0:cam.width]
-    origins, directions = primary_rays(cam, xs.ravel() + 0.5, ys.ravel() + 0.5)
-    hits = accel.intersect(origins, directions)
-    hit = hits.hit
-    return interaction(scene, take_hits(hits, hit), origins[hit], directions[hit],
-                       pixel=np.flatnonzero(hit))
+    parts = []
+    for y0 in range(0, cam.height, rows_per_chunk):
+        ys, xs = np.mgrid[y0:min(y0 + rows_per_chunk, cam.height), 0:cam.width]
+        origins, directions = primary_rays(cam, xs.ravel() + 0.5, ys.ravel() + 0.5)
+        hits = accel.intersect(origins, directions)
+        hit = hits.hit
+        parts.append(interaction(scene, take_hits(hits, hit), origins[hit], directions[hit],
+                                 pixel=y0 * cam.width + np.flatnonzero(hit)))
+    return SurfacePoints.concatenate(parts)
 
 
 class RecordingAccel:
@@ -136,27 +143,30 @@ def throughput(glossy, threads, width, height, num_vpls, repeats):
         # over its threads.
         replay = [[np.concatenate(column[a:a + REPLAY_BATCHES]) for column in zip(*batches)]
                   for a in range(0, len(batches), REPLAY_BATCHES)]
-        best_gather = best_raw = np.inf
+        best = dict(gather=np.inf, raw=np.inf, gather_cpu=np.inf, raw_cpu=np.inf)
+
+        def timed(name, work):
+            start, start_cpu = time.perf_counter(), time.process_time()
+            work()
+            best[name] = min(best[name], time.perf_counter() - start)
+            best[name + "_cpu"] = min(best[name + "_cpu"], time.process_time() - start_cpu)
         for _ in range(repeats):
             stats = {}
-            start = time.perf_counter()
-            gather(accel, vpls, points, settings, scene.radius, 0, stats=stats)
-            best_gather = min(best_gather, time.perf_counter() - start)
-            start = time.perf_counter()
-            for batch in replay:
-                accel.occluded(*batch)
-            best_raw = min(best_raw, time.perf_counter() - start)
+            timed("gather", lambda: gather(accel, vpls, points, settings, scene.radius, 0, stats=stats))
+            timed("raw", lambda: [accel.occluded(*batch) for batch in replay])
     rays = sum(len(b[0]) for b in batches)
     assert rays == stats["shadow_rays"]
     return dict(materials="Lambert + GGX" if glossy else "Lambert", threads=threads, points=len(points),
-                vpls=len(vpls), pairs=stats["pairs"], rays=rays, pairs_per_s=stats["pairs"] / best_gather,
-                gather_rays_per_s=rays / best_gather, raw_rays_per_s=rays / best_raw, ratio=best_raw / best_gather)
+                vpls=len(vpls), pairs=stats["pairs"], rays=rays, pairs_per_s=stats["pairs"] / best["gather"],
+                gather_rays_per_s=rays / best["gather"], raw_rays_per_s=rays / best["raw"],
+                ratio=best["raw"] / best["gather"], cpu_ratio=best["raw_cpu"] / best["gather_cpu"])
 
 
-def peak_memory(num_vpls, max_blocks, pairs_per_s):
-    """Peak Python-heap memory (tracemalloc, NumPy arrays included) of a 1920x1080
-    gather of `num_vpls` VPLs (Lambert + GGX), stopped after `max_blocks` blocks, and the
-    process RSS; the full run's time at `pairs_per_s`."""
+def peak_memory(num_vpls, max_blocks):
+    """Run in a fresh process (--memory-child): peak Python-heap memory (tracemalloc,
+    NumPy arrays included) of a 1920x1080 gather of `num_vpls` VPLs (Lambert + GGX)
+    stopped after `max_blocks` blocks, and the peak RSS of the whole process (scene,
+    G-buffer, VPLs, gather)."""
     scene = cornell_box(1920, 1080, glossy=True)
     settings = Settings(num_vpls=num_vpls, vpl_passes=1, max_bounces=4, clamp=0.1, threads=2)
     with Accel(scene.vertices, scene.triangles, 2) as accel:
@@ -184,30 +194,40 @@ def peak_memory(num_vpls, max_blocks, pairs_per_s):
                                         points.pixel, points.throughput, points.material)) / 2**20
     full_pairs = len(points) * num_vpls
     return dict(points=len(points), vpls=num_vpls, blocks=max_blocks, pairs=stats["pairs"],
-                gather_peak_mb=(peak - base) / 2**20, rss_peak_mb=rss, gbuffer_mb=gbuffer_mb,
-                full_run_hours=full_pairs / pairs_per_s / 3600)
+                gather_peak_mb=(peak - base) / 2**20, rss_peak_mb=rss, gbuffer_mb=gbuffer_mb, full_pairs=full_pairs)
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="small image, one repeat, no write-up")
+    parser.add_argument("--memory-child", type=int, metavar="BLOCKS", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.memory_child:
+        print(json.dumps(peak_memory(10_000, args.memory_child)))
+        return
     width, height, num_vpls, repeats = (64, 48, 256, 1) if args.quick else (160, 120, 1024, 3)
     rows = [throughput(glossy, threads, width, height, num_vpls, repeats)
             for glossy in (False, True) for threads in (1, 2)]
-    lines = ["| materials | threads | points x VPLs | VPL-pixel pairs/s | gather shadow rays/s | raw accel rays/s | gather / raw |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| materials | threads | points x VPLs | VPL-pixel pairs/s | gather shadow rays/s | raw accel rays/s "
+             "| gather / raw (wall) | gather / raw (CPU time) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['materials']} | {r['threads']} | {r['points']} x {r['vpls']} | {r['pairs_per_s'] / 1e6:.2f} M "
-                     f"| {r['gather_rays_per_s'] / 1e6:.2f} M | {r['raw_rays_per_s'] / 1e6:.2f} M | {100 * r['ratio']:.0f}% |")
+                     f"| {r['gather_rays_per_s'] / 1e6:.2f} M | {r['raw_rays_per_s'] / 1e6:.2f} M | {100 * r['ratio']:.0f}% "
+                     f"| {100 * r['cpu_ratio']:.0f}% |")
     table = "\n".join(lines)
     print(table)
     glossy_rate = max(r['pairs_per_s'] for r in rows if r['materials'] != 'Lambert')
-    mem = peak_memory(10_000, 6 if args.quick else 24, glossy_rate)
+    child = subprocess.run([sys.executable, __file__, "--memory-child", "6" if args.quick else "24"],
+                           check=True, capture_output=True, text=True)
+    mem = json.loads(child.stdout.strip().splitlines()[-1])
+    mem["full_run_hours"] = mem["full_pairs"] / glossy_rate / 3600
     memory = (f"1920x1080 G-buffer ({mem['points']:,} points, {mem['gbuffer_mb']:.0f} MB of surface arrays) x "
               f"{mem['vpls']:,} VPLs: gather stopped after {mem['blocks']} blocks ({mem['pairs']:,} pairs). "
               f"Peak gather heap (tracemalloc, above the G-buffer) {mem['gather_peak_mb']:.0f} MB; "
-              f"peak process RSS {mem['rss_peak_mb']:.0f} MB (everything: bpy-free core, scene, G-buffer, VPLs). "
+              f"Peak RSS of that process {mem['rss_peak_mb']:.0f} MB (Python, NumPy, Embree, scene, G-buffer, VPLs, "
+              f"gather). The gather allocates its accumulators up front and keeps at most threads + 1 blocks in "
+              f"flight, so the peak does not grow with the blocks done. "
               f"A full run would take ~{mem['full_run_hours']:.1f} h at the Lambert + GGX pair rate above.")
     print(memory)
     if not args.quick:

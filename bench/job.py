@@ -3,7 +3,8 @@
 The job names a scene, a resolution, an engine ('cycles' or 'vpl') and its settings, and
 an output EXR. The process loads the scene, renders once, writes the Combined pass (and,
 for our engine, the component passes) to the EXR, and a JSON next to it with the wall
-time of the render call and the process's resident memory before and after.
+time and CPU time (all threads) of the render call and the process's resident memory
+before and after.
 The parent (run.py) reads the process's own peak RSS from os.wait4 as well.
 """
 import json
@@ -37,6 +38,26 @@ def configure(scene, job):
         raise ValueError(f"unknown engine {job['engine']!r}")
 
 
+def capture_core_info():
+    """Wrap the core's render() as the engine calls it, to keep its `info` stats (VPL count,
+    rays traced) that Blender's render result does not carry. The wrapper only records."""
+    import sys as _sys
+    from tools.devenv import PACKAGE
+    engine = _sys.modules[f"{PACKAGE}.engine"]
+    captured = {}
+    core_render = engine.render_passes
+
+    def render_and_record(scene, settings, progress=None, cancel=None, info=None):
+        info = {} if info is None else info
+        try:
+            return core_render(scene, settings, progress, cancel, info)
+        finally:
+            captured.update({k: info[k] for k in ("vpls_total", "vpls_done", "rays") if k in info})
+            captured["pixels"] = int(scene.camera.width * scene.camera.height)
+    engine.render_passes = render_and_record
+    return captured
+
+
 def main(job_path):
     job = json.loads(Path(job_path).read_text())
     import bpy
@@ -45,16 +66,20 @@ def main(job_path):
 
     scene = scenes.load(job["scene"], job["width"], job["height"])
     configure(scene, job)
-    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    core_info = capture_core_info() if job["engine"] == "vpl" else {}
+    before = resource.getrusage(resource.RUSAGE_SELF)
     start = time.perf_counter()
     passes = render_to_exr(scene, job["output"], multilayer=True)
     seconds = time.perf_counter() - start
-    rss_after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    after = resource.getrusage(resource.RUSAGE_SELF)
+    rss_before, rss_after = before.ru_maxrss, after.ru_maxrss
+    cpu_seconds = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
     if "Combined" not in passes:
         raise RuntimeError(f"render wrote no Combined pass (got {sorted(passes)})")
-    stats = {"render_seconds": seconds, "rss_before_mb": rss_before / 1024, "rss_peak_mb": rss_after / 1024,
+    stats = {"render_seconds": seconds, "cpu_seconds": cpu_seconds, "rss_before_mb": rss_before / 1024, "rss_peak_mb": rss_after / 1024,
              "width": scene.render.resolution_x, "height": scene.render.resolution_y,
              "blender": bpy.app.version_string,
+             "core_info": core_info,
              "pass_means": {name: float(image[..., :3].mean()) for name, image in passes.items()}}
     Path(job["output"]).with_suffix(".json").write_text(json.dumps(stats, indent=1))
 

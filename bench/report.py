@@ -59,7 +59,7 @@ def plot_errors(results, out, key, label, filename):
 def plot_scaling(scaling, out):
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
     for ax, rows, key, xlabel in ((axes[0], scaling["resolution"], "pixels", "pixels"),
-                                  (axes[1], scaling["vpls"], "num_vpls", "VPLs (light paths)")):
+                                  (axes[1], scaling["vpls"], "vpls", "VPLs")):
         x = np.array([r[key] for r in rows], float)
         t = np.array([r["seconds"] for r in rows], float)
         ax.loglog(x, t, "o-", color="C3", label="ours")
@@ -68,7 +68,7 @@ def plot_scaling(scaling, out):
         ax.set_ylabel("render wall time [s]")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    axes[0].set_title(f"{scaling['plan']['resolution_vpls']} VPLs", fontsize=9)
+    axes[0].set_title(f"{scaling['plan']['resolution_vpls']} light paths", fontsize=9)
     axes[1].set_title(f"{scaling['plan']['vpl_resolution']}^2 pixels", fontsize=9)
     fig.tight_layout()
     fig.savefig(out / "scaling.png", dpi=110)
@@ -136,19 +136,22 @@ def write_crops(scene, out):
 # Tables and text
 
 def scene_table(scene):
-    lines = ["| budget [s] | ours: settings | ours: time [s] | ours rel-MSE | ours FLIP | Cycles spp | Cycles time [s] "
+    lines = ["| budget [s] | ours: settings | ours: time [s] (CPU) | ours rel-MSE | ours FLIP | Cycles spp | Cycles time [s] (CPU) "
              "| Cycles rel-MSE | Cycles FLIP | ours / Cycles at equal time | OIDN spp | OIDN time [s] | OIDN rel-MSE "
-             "| OIDN FLIP | peak RSS ours / Cycles [MB] |",
+             "| OIDN FLIP | peak RSS ours / Cycles [MB] (+ during render) |",
              "|" + "---|" * 15]
     cycles, oidn = {r["budget"]: r for r in runs_of(scene, "cycles")}, {r["budget"]: r for r in runs_of(scene, "cycles_oidn")}
     for ours in runs_of(scene, "ours"):
         b, s = ours["budget"], ours["settings"]
         cy, dn = cycles[b], oidn[b]
         lines.append(
-            f"| {b:g} | aa {s['aa_samples']}, direct {s['direct_samples']}, {s['num_vpls']} VPLs, local {s['local_per_pixel']}/px "
-            f"| {ours['seconds']:.2f} | {fmt(ours['rel_mse'])} | {ours['flip']:.4f} | {cy['samples']} | {cy['seconds']:.2f} "
+            f"| {b:g} | aa {s['aa_samples']}, direct {s['direct_samples']}, {s['num_vpls']} paths "
+            f"({ours['core_info'].get('vpls_total', '?')} VPLs), local {s['local_per_pixel']}/px "
+            f"| {ours['seconds']:.2f} ({ours['cpu_seconds']:.1f}) | {fmt(ours['rel_mse'])} | {ours['flip']:.4f} | {cy['samples']} "
+            f"| {cy['seconds']:.2f} ({cy['cpu_seconds']:.1f}) "
             f"| {fmt(cy['rel_mse'])} | {cy['flip']:.4f} | **{ours['ratio']:.2f}** | {dn['samples']} | {dn['seconds']:.2f} "
-            f"| {fmt(dn['rel_mse'])} | {dn['flip']:.4f} | {ours['peak_rss_mb']:.0f} / {cy['peak_rss_mb']:.0f} |")
+            f"| {fmt(dn['rel_mse'])} | {dn['flip']:.4f} | {ours['peak_rss_mb']:.0f} (+{max(ours['render_rss_mb'], 0):.0f}) "
+            f"/ {cy['peak_rss_mb']:.0f} (+{max(cy['render_rss_mb'], 0):.0f}) |")
     return "\n".join(lines)
 
 
@@ -179,6 +182,11 @@ def summary_paragraph(results):
                     f"{GOAL_FROM_BUDGET:g} s up) is met in {met} of {len(goal)} measured cases. ")
     else:
         text.append(f"No run in this report falls under the goal (Cornell boxes and door_ajar, budgets >= {GOAL_FROM_BUDGET:g} s). ")
+    flip_losses = [f"{scene['name']} {o['budget']:g} s" for scene in results["scenes"] for o in runs_of(scene, "ours")
+                   if next(r for r in runs_of(scene, "cycles") if r["budget"] == o["budget"])["flip"] < o["flip"]]
+    text.append("By FLIP at the same budget, undenoised Cycles is better than ours in: "
+                + (", ".join(flip_losses) if flip_losses else "no case")
+                + " (FLIP weighs our aliased edges and smooth VPL blotches more than rel-MSE does). ")
     beaten_by_oidn = []
     for scene in results["scenes"]:
         oidn = {r["budget"]: r for r in runs_of(scene, "cycles_oidn")}
@@ -214,23 +222,28 @@ def summary_paragraph(results):
 def scaling_section(scaling, out):
     if scaling is None:
         return ""
+    if "error" in scaling:
+        return f"## Throughput and scaling\n\nnot measured: {scaling['error']}\n"
     plot_scaling(scaling, out)
     lines = ["## Throughput and scaling", "",
              f"Our engine on {scaling['scene']} with the suite's settings at 1 camera sample per pixel "
              "(`aa_samples=1, direct_samples=1`, local VPLs on). Each row is a fresh process; time is the "
              "render call (export, BVH, VPLs, gather, local).", "",
-             f"### Time vs resolution ({scaling['plan']['resolution_vpls']} VPLs)", "",
+             f"### Time vs resolution ({scaling['plan']['resolution_vpls']} light paths)", "",
              "| resolution | time [s] | peak RSS [MB] | render RSS [MB] |", "|---|---|---|---|"]
     lines += [f"| {r['size']}^2 | {r['seconds']:.2f} | {r['peak_rss_mb']:.0f} | {r['render_rss_mb']:.0f} |"
               for r in scaling["resolution"]]
     lines += ["", f"log-log slope: {scaling['loglog_slope_resolution']:.2f} (1 = linear in pixels)", "",
               f"### Time vs VPL count ({scaling['plan']['vpl_resolution']}^2 pixels)", "",
-              "| VPLs | time [s] | pixel-VPL connections / s | peak RSS [MB] |", "|---|---|---|---|"]
-    lines += [f"| {r['num_vpls']} | {r['seconds']:.2f} | {r['pixels'] * r['num_vpls'] / r['seconds']:.3g} | {r['peak_rss_mb']:.0f} |"
-              for r in scaling["vpls"]]
-    lines += ["", f"log-log slope: {scaling['loglog_slope_vpls']:.2f}. Marginal rate between the two largest "
-              f"counts (fixed costs cancel): **{scaling['connections_per_second']:.3g} connections/s** "
-              "(one connection = shading + one shadow ray).", "", "![scaling](scaling.png)", "",
+              "| light paths (num_vpls) | VPLs | time [s] | rays traced | rays / s | pixel-VPL pairs / s | peak RSS [MB] |",
+              "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['num_vpls']} | {r['vpls']} | {r['seconds']:.2f} | {r['rays']:.3g} | {r['rays'] / r['seconds']:.3g} "
+              f"| {r['pixels'] * r['vpls'] / r['seconds']:.3g} | {r['peak_rss_mb']:.0f} |" for r in scaling["vpls"]]
+    lines += ["", f"log-log slope of time over light paths: {scaling['loglog_slope_vpls']:.2f}. Marginal rates between "
+              f"the two largest counts (fixed costs cancel): **{scaling['connections_per_second']:.3g} pixel-VPL "
+              f"pairs/s, {scaling['rays_per_second']:.3g} rays/s** (all Embree queries of the render, shadow rays "
+              "almost all of them), against the raw rate in the next table. "
+              "A pair is shaded, and gets a shadow ray unless its contribution is zero.", "", "![scaling](scaling.png)", "",
               "### Gather vs raw Embree (bench/gather_throughput.py)", ""]
     gt = scaling["gather_throughput"]
     if "json" in gt:
@@ -261,8 +274,9 @@ def write(results, out):
                   "its own rel-MSE (a quarter of the halves' difference) is listed per scene. "
                   "Cached in bench/refs/ by scene file hash, resolution, bounces, samples, filter and Blender version.",
                   "- Each render is a fresh `.venv/bin/python bench/job.py` process; *time* is the wall time of the "
-                  "render call (scene export / sync, BVH, rendering, EXR write), *peak RSS* the process's maximum "
-                  "resident memory (bpy itself is ~250 MB of it).",
+                  "render call (scene export / sync, BVH, rendering, EXR write); *(CPU)* the user + system time of all "
+                  f"threads in that call ({meta['threads']} x wall time = all threads busy); *peak RSS* the process's maximum "
+                  "resident memory (bpy itself is ~300 MB of it), *(+N)* how much it rose during the render call.",
                   "- Budgets are filled by calibration, not by a time limit: Cycles time = a + b x spp, ours = "
                   "a + aa x (b + c x VPLs), fitted by least squares to pilot renders and refitted after every budget. "
                   "The *ours / Cycles at equal time* column divides our rel-MSE by Cycles' interpolated (log-log) "

@@ -204,9 +204,10 @@ def bench_scene(spec, args, workdir):
 
     def measure(variant, budget, stats, image, exr, **params):
         values, _ = metrics.evaluate(image, ref_image)
-        run = dict(variant=variant, budget=budget, seconds=stats["render_seconds"],
+        run = dict(variant=variant, budget=budget, seconds=stats["render_seconds"], cpu_seconds=stats["cpu_seconds"],
                    process_seconds=stats["process_seconds"], peak_rss_mb=stats["peak_rss_mb"],
                    render_rss_mb=stats["peak_rss_mb"] - stats["rss_before_mb"], pass_means=stats["pass_means"],
+                   core_info=stats["core_info"],
                    exr=exr, **params, **values)
         result["runs"].append(run)
         log(f"  {variant:12s} budget {budget:5.1f}s  took {run['seconds']:6.2f}s  relMSE {run['rel_mse']:.5f}"
@@ -300,17 +301,26 @@ def main(argv=None):
                         "quick": args.quick, "budgets": args.budgets, "bounces": args.bounces,
                         "threads": args.threads, "ref_spp": args.ref_spp, "ours_base": OURS_BASE,
                         "cycles_pixel_filter": CYCLES_PIXEL_FILTER,
-                        "load_average": os.getloadavg()[0]},
+                        "load_average": os.getloadavg()[0], "cpu_count": os.cpu_count()},
                "scenes": [], "scaling": None}
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    def save():
+        results["meta"]["seconds"] = time.time() - started
+        (args.out / "results.json").write_text(json.dumps(results, indent=1))
+
     if not args.skip_quality:
         for spec in args.specs:
             results["scenes"].append(bench_scene(spec, args, args.work / spec.name))
+            save()
     if not args.skip_scaling:
-        results["scaling"] = scaling.run(quick=args.quick, threads=args.threads, bounces=args.bounces,
-                                         workdir=args.work / "scaling", run_job=run_job)
-    results["meta"]["seconds"] = time.time() - started
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps(results, indent=1))
+        try:
+            results["scaling"] = scaling.run(quick=args.quick, threads=args.threads, bounces=args.bounces,
+                                             workdir=args.work / "scaling", run_job=run_job)
+        except RuntimeError as exc:      # a failed render: keep the quality results, say why
+            results["scaling"] = {"error": str(exc).splitlines()[0]}
+            log(f"scaling failed: {exc}")
+    save()
     report.write(results, args.out)
     log(f"done in {results['meta']['seconds']:.0f} s: {args.out / 'README.md'}")
 

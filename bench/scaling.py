@@ -1,8 +1,10 @@
 """Throughput and scaling of our engine on the Cornell box (Original):
 
 - wall time vs resolution (64^2 .. 1024^2) at a fixed VPL count,
-- wall time vs VPL count (100 .. 100,000) at 64^2,
-- VPL connections per second from the VPL sweep, next to the raw Embree shadow-ray rate
+- wall time vs VPL count (100 .. 100,000 light paths, i.e. `num_vpls`; each leaves up to
+  max_bounces VPLs) at 64^2,
+- pixel-VPL connections and rays per second from the VPL sweep (the VPL and ray counts
+  come from the core's info dict, see job.py), next to the raw Embree shadow-ray rate
   that bench/gather_throughput.py measures (run as its own subprocess, output kept as is).
 
 Every render is a fresh subprocess (bench/job.py) with the suite's settings except the
@@ -37,7 +39,9 @@ def _render(run_job, workdir, tag, size, vpls, threads, bounces):
     job = dict(scene=str(SCENE.path), width=size, height=size, engine="vpl", bounces=bounces, threads=threads,
                settings=dict(SWEEP_SETTINGS, num_vpls=vpls))
     stats, _, _ = run_job(job, workdir, tag)
-    return {"size": size, "pixels": size * size, "num_vpls": vpls, "seconds": stats["render_seconds"],
+    info = stats["core_info"]
+    return {"size": size, "pixels": size * size, "num_vpls": vpls, "vpls": info.get("vpls_total"),
+            "rays": info.get("rays"), "seconds": stats["render_seconds"],
             "peak_rss_mb": stats["peak_rss_mb"], "render_rss_mb": stats["peak_rss_mb"] - stats["rss_before_mb"]}
 
 
@@ -67,15 +71,16 @@ def run(quick, threads, bounces, workdir, run_job):
     vpls = [_render(run_job, workdir, f"vpls{n}", plan["vpl_resolution"], n, threads, bounces)
             for n in plan["vpl_counts"]]
     for row in resolution + vpls:
-        print(f"  {row['size']}^2  {row['num_vpls']:6d} VPLs  {row['seconds']:7.2f} s", flush=True)
-    # Marginal rate over the two largest VPL counts: fixed costs (export, BVH, direct, local)
-    # cancel, leaving the cost of one pixel-VPL connection (shading + shadow ray).
+        print(f"  {row['size']}^2  {row['num_vpls']:6d} light paths ({row['vpls']} VPLs)  {row['seconds']:7.2f} s", flush=True)
+    # Marginal rates over the two largest VPL counts: fixed costs (export, BVH, direct, local)
+    # cancel, leaving the cost of pixel-VPL connections (shading + one shadow ray each).
     a, b = vpls[-2], vpls[-1]
-    connections = (b["num_vpls"] - a["num_vpls"]) * b["pixels"] * SWEEP_SETTINGS["aa_samples"]
-    marginal = connections / max(b["seconds"] - a["seconds"], 1e-9)
+    seconds = max(b["seconds"] - a["seconds"], 1e-9)
+    marginal = (b["vpls"] - a["vpls"]) * b["pixels"] * SWEEP_SETTINGS["aa_samples"] / seconds
+    marginal_rays = (b["rays"] - a["rays"]) / seconds
     fit = lambda rows, key: float(np.polyfit(np.log([r[key] for r in rows]), np.log([r["seconds"] for r in rows]), 1)[0])
     return {"scene": SCENE.name, "settings": SWEEP_SETTINGS, "plan": plan, "resolution": resolution, "vpls": vpls,
-            "connections_per_second": marginal,
+            "connections_per_second": marginal, "rays_per_second": marginal_rays,
             "loglog_slope_resolution": fit(resolution, "pixels"), "loglog_slope_vpls": fit(vpls, "num_vpls"),
             "gather_throughput": gather_throughput(quick)}
 

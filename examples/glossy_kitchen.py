@@ -165,6 +165,7 @@ def build(scene):
     window_obj = bpy.data.objects.new("Window", window)
     window_obj.location = (-depth + 0.01, (WINDOW_Y0 + WINDOW_Y1) / 2, (WINDOW_Z0 + WINDOW_Z1) / 2)
     window_obj.rotation_euler = (0.0, -math.pi / 2, 0.0)           # emit along +x (local -z); local x is world z
+    window_obj.visible_camera = True        # seen through the window (new light objects are hidden from the camera)
     scene.collection.objects.link(window_obj)
 
     ceiling = bpy.data.lights.new("Ceiling light", "AREA")

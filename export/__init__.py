@@ -59,7 +59,8 @@ def build_scene(depsgraph, cancel=None):
             index = object_index.setdefault(name, len(object_index))
             geometry.add(key, local, np.array(instance.matrix_world, np.float64), material_maps[map_key], index)
         elif obj.type == "LIGHT":
-            lights.add(obj.data, np.array(instance.matrix_world, np.float64), _display_name(instance, obj))
+            lights.add(obj.data, np.array(instance.matrix_world, np.float64), _display_name(instance, obj),
+                       visible_camera=getattr(obj, "visible_camera", True))
         elif obj.type in _UNSUPPORTED_TYPES:
             skipped.setdefault(_UNSUPPORTED_TYPES[obj.type], set()).add(obj.name)
     for what, names in sorted(skipped.items()):

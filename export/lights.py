@@ -3,9 +3,9 @@
 Emitted colour = light colour x energy x 2^exposure (x blackbody colour when "use
 temperature" is on) x the constant Emission of a light node tree.
 - Point / spot: intensity I = P / (4 pi) W/sr, `shadow_soft_size` = sphere radius.
-  Cycles' "Soft Falloff" (default on) dims a sphere light to I cos / (d^2 + r^2) instead
-  of I cos / d^2 (measured: exact to 0.1%); the core has no such flag and renders the
-  plain sphere, which differs by r^2 / d^2 (small unless lights sit close to surfaces).
+  `use_soft_falloff` (Blender 4.1+, default on; absent before: a sphere) -> the core's
+  point_soft_falloff: Cycles then renders a disk facing the lit point instead of the
+  sphere (irradiance about I cos / (d^2 + r^2) instead of I cos / d^2).
   Spot: cos_half = cos(spot_size / 2); Cycles' light.cpp passes
   spot_smooth = 1 / ((1 - cos_half) * spot_blend) to smoothstep((cos - cos_half) * spot_smooth);
   0 stands for blend 0 (hard edge).
@@ -13,6 +13,9 @@ temperature" is on) x the constant Emission of a light node tree.
   object scale (rectangle size_x * size_y, ellipse pi/4 size_x * size_y); without
   "normalize" Cycles does not divide by the area: radiance P / pi.
 - Sun: irradiance = strength, `angle` is the angular diameter.
+- The light object's Ray Visibility > Camera (`visible_camera`, off by default for lights
+  in Blender 5.0) -> *_visible_camera: Cycles' primary rays skip such lights; mirrors
+  and glass still show them.
 """
 import math
 
@@ -30,22 +33,23 @@ class LightList:
         self._points, self._areas, self._suns = [], [], []
         self._names = {"point": [], "area": [], "sun": []}
 
-    def add(self, light, matrix, name):
-        """Add Blender Light datablock `light` with world matrix (4,4) ndarray."""
+    def add(self, light, matrix, name, visible_camera=True):
+        """Add Blender Light datablock `light` with world matrix (4,4) ndarray;
+        `visible_camera` is its object's camera ray visibility."""
         color = self._emitted_color(light, name)
         kind = light.type
         if kind in {"POINT", "SPOT"}:
-            self._add_point(light, matrix, color, name)
+            self._add_point(light, matrix, color, name, visible_camera)
         elif kind == "AREA":
             if not getattr(light.cycles, "is_portal", False):
-                self._add_area(light, matrix, color, name)
+                self._add_area(light, matrix, color, name, visible_camera)
         elif kind == "SUN":
             self._suns.append((_unit(matrix[:3, 2]), color * light.energy, 0.5 * light.angle))
             self._names["sun"].append(name)
         else:
             self._note(f"light type {kind}", name)
 
-    def _add_point(self, light, matrix, color, name):
+    def _add_point(self, light, matrix, color, name, visible_camera):
         intensity = color * light.energy / (4 * math.pi)
         radius = max(light.shadow_soft_size, 0.0)
         direction, cos_half, smooth = np.array([0.0, 0.0, -1.0]), -1.0, 0.0
@@ -59,10 +63,12 @@ class LightList:
             scale = np.linalg.norm(matrix[:3, :3], axis=0)
             if not np.allclose(scale, scale[0], rtol=1e-4):
                 self._note("non-uniform spot light scale (cone not squashed)", name)
-        self._points.append((matrix[:3, 3].copy(), intensity, radius, direction, cos_half, smooth))
+        soft = bool(getattr(light, "use_soft_falloff", False))
+        self._points.append((matrix[:3, 3].copy(), intensity, radius, direction, cos_half, smooth, soft,
+                             bool(visible_camera)))
         self._names["point"].append(name)
 
-    def _add_area(self, light, matrix, color, name):
+    def _add_area(self, light, matrix, color, name, visible_camera):
         shape = light.shape
         size_x = light.size
         size_y = light.size if shape in {"SQUARE", "DISK"} else light.size_y
@@ -77,7 +83,7 @@ class LightList:
         radiance = color * light.energy / (math.pi * (area if normalize else 1.0))
         if light.spread < math.pi - 1e-4:
             self._note("area light spread (rendered 180 degrees)", name)
-        self._areas.append((matrix[:3, 3].copy(), u, v, normal, ellipse, radiance))
+        self._areas.append((matrix[:3, 3].copy(), u, v, normal, ellipse, radiance, bool(visible_camera)))
         self._names["area"].append(name)
 
     def _emitted_color(self, light, name):
@@ -108,12 +114,16 @@ class LightList:
             self._warnings.append(f"{what}: {', '.join(sorted(names))}")
         def column(rows, i, tail):
             return np.array([r[i] for r in rows], np.float64).reshape((len(rows),) + tail)
+
+        def flags(rows, i):
+            return np.array([r[i] for r in rows], bool)
         p, a, s = self._points, self._areas, self._suns
         return vscene.Lights(
             point_position=column(p, 0, (3,)), point_intensity=column(p, 1, (3,)), point_radius=column(p, 2, ()),
             point_direction=column(p, 3, (3,)), point_cos_half=column(p, 4, ()), point_spot_smooth=column(p, 5, ()),
+            point_soft_falloff=flags(p, 6), point_visible_camera=flags(p, 7),
             area_center=column(a, 0, (3,)), area_u=column(a, 1, (3,)), area_v=column(a, 2, (3,)),
-            area_normal=column(a, 3, (3,)), area_ellipse=np.array([r[4] for r in a], bool),
+            area_normal=column(a, 3, (3,)), area_ellipse=flags(a, 4), area_visible_camera=flags(a, 6),
             area_radiance=column(a, 5, (3,)), sun_direction=column(s, 0, (3,)), sun_irradiance=column(s, 1, (3,)),
             sun_half_angle=column(s, 2, ()),
             names=self._names["point"] + self._names["area"] + self._names["sun"])

@@ -8,7 +8,7 @@ ENGINE = VPLRenderEngine.bl_idname
 
 # (label, property toggled in the header or None, properties drawn, closed by default)
 LAYOUT = (
-    ("Sampling", None, ("aa_samples", "direct_samples", "seed"), False),
+    ("Sampling", None, ("aa_samples", "direct_samples", "pixel_filter", "filter_width", "seed"), False),
     ("Light Paths", None, ("max_bounces", "max_specular_depth"), False),
     ("VPLs", None, ("distribution", "num_vpls", "vpl_passes", "camera_points", "contribution_floor",
                     "metropolis_large_step", "metropolis_tries", "metropolis_step_size"), False),
@@ -19,6 +19,7 @@ LAYOUT = (
 
 # A property greyed out unless another one has one of the given values.
 ACTIVE_IF = {
+    "filter_width": ("pixel_filter", ("BLACKMAN_HARRIS",)),
     "clamp": ("use_vsl", (False,)),
     "progressive_clamp": ("use_vsl", (False,)),
     "vsl_radius": ("use_vsl", (True,)),

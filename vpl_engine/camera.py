@@ -6,8 +6,68 @@ Blender's `calc_matrix_camera`: x right, y up, z = -1 on the near plane, +1 on t
 Clipping is by planes along the view axis, as Cycles does: rays start on the
 clip_start plane and end on the clip_end plane. Matrix products are written out
 per component (no BLAS) so a pixel's ray never depends on the batch it is in.
+
+Pixel filter (film_offsets), as Cycles' film: every camera sample has weight 1 and its
+offset from the pixel centre is drawn from the normalised filter, separably in x and y
+(importance sampling through an inverse-CDF table). Cycles evaluates Blackman-Harris
+over twice the filter width (film.cpp), so the default width 1.5 spreads a pixel's
+samples over +-1.5 px; its box filter is always 1 px wide. The AA samples of a pixel
+follow a 2D R2 sequence (Roberts 2018) shifted by one random offset per pixel
+(Cranley-Patterson rotation): every sample is uniform, and together they stratify the
+pixel, so edges converge about as fast as with Cycles' own stratified patterns.
 """
+import functools
+
 import numpy as np
+
+from . import sampling
+from .settings import PIXEL_FILTERS
+
+BLACKMAN_HARRIS = (0.35875, 0.48829, 0.14128, 0.01168)
+FILTER_TABLE_SIZE = 4096
+# R2: the plastic number g, steps 1/g and 1/g^2 per sample.
+_PLASTIC = 1.32471795724474602596
+R2_STEP = (1.0 / _PLASTIC, 1.0 / _PLASTIC ** 2)
+
+
+def blackman_harris(x, width):
+    """Cycles' Blackman-Harris window over [-width/2, width/2] (peak 1 at 0)."""
+    a0, a1, a2, a3 = BLACKMAN_HARRIS
+    t = 2.0 * np.pi * (np.asarray(x, np.float64) / width + 0.5)
+    inside = np.abs(x) <= 0.5 * width
+    return np.where(inside, a0 - a1 * np.cos(t) + a2 * np.cos(2 * t) - a3 * np.cos(3 * t), 0.0)
+
+
+@functools.lru_cache(maxsize=16)
+def _blackman_harris_table(filter_width):
+    """(cdf, offset) knots of the sampled filter: offsets in [-filter_width, filter_width]."""
+    a0, a1, a2, a3 = BLACKMAN_HARRIS
+    offset = np.linspace(-filter_width, filter_width, FILTER_TABLE_SIZE + 1)
+    t = np.linspace(0.0, 1.0, FILTER_TABLE_SIZE + 1)
+    # The window's integral in closed form, normalised to 1 at t = 1.
+    cdf = (a0 * t - a1 * np.sin(2 * np.pi * t) / (2 * np.pi) + a2 * np.sin(4 * np.pi * t) / (4 * np.pi)
+           - a3 * np.sin(6 * np.pi * t) / (6 * np.pi)) / a0
+    cdf[0], cdf[-1] = 0.0, 1.0
+    return cdf, offset
+
+
+def filter_offsets(u, pixel_filter, filter_width):
+    """Uniform numbers u -> sample offsets in pixels from the pixel centre."""
+    u = np.asarray(u, np.float64)
+    if pixel_filter == "BOX":
+        return u - 0.5
+    if pixel_filter != "BLACKMAN_HARRIS":
+        raise ValueError(f"pixel filter must be one of {PIXEL_FILTERS}, got {pixel_filter!r}")
+    cdf, offset = _blackman_harris_table(float(filter_width))
+    return np.interp(u, cdf, offset)
+
+
+def film_offsets(seed, full_pixel, sample, pixel_filter, filter_width):
+    """Sample positions of AA sample `sample` in full-frame pixels `full_pixel` ->
+    (x, y) offsets from each pixel's top-left corner (the centre is at +0.5)."""
+    rotation = sampling.pixel_rng(seed, sampling.STREAM_CAMERA, full_pixel, 0)
+    u = [np.modf(rotation(dim) + sample * R2_STEP[dim])[0] for dim in (0, 1)]
+    return tuple(0.5 + filter_offsets(v, pixel_filter, filter_width) for v in u)
 
 
 def _apply(m, x, y, z, w=1.0):

@@ -46,7 +46,7 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
             if len(rows):
                 wi = ls.wi[rows]
                 origins = spawn(position[rows], geo[rows], wi, eps)
-                tmax = np.where(np.isfinite(ls.distance[rows]), ls.distance[rows] - 2 * eps, np.inf)
+                tmax = ls.shadow_length(eps)[rows]
                 visible = ~accel.occluded(origins, wi, 0.0, tmax)
                 total[rows] += contribution[rows] * visible[:, None]
         if strategy in ("mis", "bsdf") and lights.has_area_emitters:

@@ -142,17 +142,21 @@ class _Gather:
         idx, rows, cols, x, w, d2, dot_x, dot_y = self._pairs(r0, r1, v0, v1, 0.0)
         if len(idx) == 0:
             return out, 0
-        inv_d2 = 1.0 / np.maximum(d2, np.float32(1e-30))
-        geometry = np.minimum(dot_x * dot_y * inv_d2 * inv_d2, np.float32(min(self.bound, 3e38)))
-        inv_d = np.sqrt(inv_d2)
+        inv_d2 = np.reciprocal(np.maximum(d2, np.float32(1e-30), out=d2), out=d2)
+        geometry = dot_x
+        geometry *= dot_y
+        geometry *= inv_d2
+        geometry *= inv_d2
+        np.minimum(geometry, np.float32(min(self.bound, 3e38)), out=geometry)
+        inv_d = np.sqrt(inv_d2, out=inv_d2)
         visible = self._visible(x, w, inv_d)
         if self.all_lambert:
-            lit, shaded = np.flatnonzero(visible), ()
+            lit, shaded = visible, ()
         else:
             lambert = np.take(rec.lambert[r0:r1], rows) & np.take(vpl.lambert[v0:v1], cols)
-            lit, shaded = np.flatnonzero(visible & lambert), np.flatnonzero(visible & ~lambert)
+            lit, shaded = visible & lambert, np.flatnonzero(visible & ~lambert)
         weights = np.zeros((r1 - r0) * (v1 - v0), np.float32)
-        weights[idx[lit]] = geometry[lit]
+        weights[idx] = geometry * lit
         out += (weights.reshape(r1 - r0, v1 - v0) @ self.radiant[v0:v1]) * rec.lambert_f[r0:r1]
         if len(shaded):
             ws = w[shaded] * inv_d[shaded, None]
@@ -217,7 +221,8 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
 
     `cancel()` is polled between blocks: when it returns True the sum so far is returned
     (whole VPL blocks for some points, fewer for others). `progress(vpls_done)` is called
-    each time every point has received another block of VPLs. `stats`, when a dict, gets
+    each time every point has received another block of VPLs (counting the VPLs with
+    non-zero power, the ones gathered). `stats`, when a dict, gets
     "pairs" (point-VPL pairs considered) and "shadow_rays" added."""
     out = np.zeros((len(gbuffer.position), 3), np.float32)
     receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))

@@ -3,7 +3,15 @@ found by rays.
 
 Units are Cycles' (docs/BLENDER.md), as stored in scene.Lights:
 - point/spot: intensity I W/sr. Radius r > 0 makes a sphere of uniform radiance
-  I / (pi r^2) (same far field). Spots are not renormalised by their cone; the
+  I / (pi r^2) (same far field), seen from inside as well (a point inside gets that
+  radiance from every direction, without spot attenuation, as Cycles). With Cycles'
+  "Soft Falloff" (point_soft_falloff) the light is instead a disk of radius r and the
+  same radiance facing whichever point it lights (Cycles' point.h), so the irradiance
+  is about I cos / (d^2 + r^2) and stays finite at d = 0. Light tracing cannot start
+  paths on a disk that depends on the receiver: soft lights emit from their centre and
+  EmissionSample.first_hit_factor() applies d^2 / (d^2 + r^2) at the first hit (exact
+  where the disk is above the receiver's horizon, hard-edged shadows). Spots are not
+  renormalised by their cone; the
   attenuation is Cycles' smoothstep((cos_theta - cos_half) * spot_smooth) with
   spot_smooth = 1 / ((1 - cos_half) * spot_blend) (Cycles' light.cpp), a hard edge when
   spot_smooth is 0 (blend 0); cos_theta is measured between the spot axis and the
@@ -17,6 +25,8 @@ Units are Cycles' (docs/BLENDER.md), as stored in scene.Lights:
 
 Lights are transparent to rays, as in Cycles: shadow rays ignore analytic lights, and
 a ray collects the emission of every area / sphere light it passes before its hit.
+Camera rays (emitted(camera=True), the primary rays only: Cycles' camera visibility
+does not reach through mirrors or glass) skip the lights whose *_visible_camera is off.
 Emitters are chosen in proportion to their flux (mean over RGB).
 """
 from dataclasses import dataclass
@@ -34,6 +44,14 @@ class DirectSample:
     radiance_over_pdf: np.ndarray   # (N,3) Le / pdf_w, zero if the point is not lit by it
     pdf_w: np.ndarray               # (N,) solid-angle pdf incl. the emitter choice; 0 for delta emitters
     delta: np.ndarray               # (N,) bool: point light or zero-angle sun (no MIS)
+    cos_light: np.ndarray           # (N,) |cos| between wi and the emitter's surface (1 for point, sun, world)
+
+    def shadow_length(self, eps):
+        """(N,) length of the shadow ray from the receiver (its origin offset by eps) that
+        stops eps short of the emitter's surface, measured along the emitter's normal: at
+        grazing angles an offset along the ray alone would end inside a mesh emitter (or a
+        surface an area light lies on) and find it as the occluder. inf for sun / world."""
+        return np.maximum(self.distance - eps - eps / np.maximum(self.cos_light, 1e-3), 0.0)
 
 
 @dataclass
@@ -42,6 +60,16 @@ class EmissionSample:
     direction: np.ndarray  # (N,3) unit
     normal: np.ndarray     # (N,3) emitting-side normal, zero for point/spot/sun/world
     weight: np.ndarray     # (N,3) Le |cos| / (p_choose p_area p_dir): alpha_0 of ALGORITHMS.md 1.1
+    falloff_center: np.ndarray   # (N,3) soft-falloff light centre (see first_hit_factor)
+    falloff_radius2: np.ndarray  # (N,) its radius^2; 0 for every other emitter
+
+    def first_hit_factor(self, index, position):
+        """(len(index),) factor for the weight of paths `index` at their first hit
+        `position`: d^2 / (d^2 + r^2) for soft-falloff lights (d = distance to the light's
+        centre), 1 for all other emitters. Light tracers multiply it in once, at depth 1."""
+        r2 = self.falloff_radius2[index]
+        d2 = np.sum((np.asarray(position, np.float64) - self.falloff_center[index]) ** 2, axis=1)
+        return np.where(r2 > 0, d2 / np.maximum(d2 + r2, 1e-300), 1.0)
 
 
 @dataclass
@@ -75,12 +103,32 @@ def spot_attenuation(cos_theta, cos_half, smooth):
     return np.where(cos_half <= -1.0, 1.0, attenuation)
 
 
+def _one_minus_cos_from_sin2(sin2):
+    """1 - cos for sin^2 of an angle below 90 degrees, without cancellation."""
+    return sin2 / (1.0 + np.sqrt(np.maximum(0.0, 1.0 - sin2)))
+
+
 def _cone_around(axis, u1, u2, one_minus_cos_max):
     """Uniform directions in the cone around unit axes; pdf 1 / (2 pi one_minus_cos_max)."""
     z = 1.0 - u1 * one_minus_cos_max
     r = np.sqrt(np.maximum(0.0, u1 * one_minus_cos_max * (2.0 - u1 * one_minus_cos_max)))
     phi = 2.0 * np.pi * u2
     return sampling.to_world(np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1), axis)
+
+
+def _receiver_directions(normal, u1, u2):
+    """Directions cosine-weighted about the receivers' normals (uniform over the sphere
+    where the normal is zero) and their solid-angle pdfs; _receiver_pdf() is the pdf."""
+    has_normal = _dot(normal, normal) > 0
+    safe_n = np.where(has_normal[:, None], normal, np.array([0.0, 0.0, 1.0]))
+    hemi = sampling.to_world(sampling.cosine_hemisphere(u1, u2), safe_n)
+    w = np.where(has_normal[:, None], hemi, sampling.uniform_sphere(u1, u2))
+    return w, _receiver_pdf(normal, w)
+
+
+def _receiver_pdf(normal, w):
+    has_normal = _dot(normal, normal) > 0
+    return np.where(has_normal, np.maximum(_dot(w, normal), 0.0) / np.pi, 0.25 / np.pi)
 
 
 class LightSampler:
@@ -92,6 +140,7 @@ class LightSampler:
         self.center = 0.5 * (lo.astype(np.float64) + hi.astype(np.float64))
         self.radius = scene.radius
         self.point_radius = lights.point_radius.astype(np.float64)
+        self.point_soft = lights.point_soft_falloff & (self.point_radius > 0)
         half_extents = np.linalg.norm(lights.area_u, axis=1) * np.linalg.norm(lights.area_v, axis=1)
         self.area_area = np.where(lights.area_ellipse, np.pi, 4.0) * half_extents
         self.sun_one_minus_cos = _one_minus_cos(lights.sun_half_angle)
@@ -155,8 +204,9 @@ class LightSampler:
         rop = np.zeros((n, 3))
         pdf_w = np.zeros(n)
         delta = np.zeros(n, bool)
+        cos_light = np.ones(n)
         if not self.has_emitters or n == 0:
-            return DirectSample(wi, distance, rop, pdf_w, delta)
+            return DirectSample(wi, distance, rop, pdf_w, delta, cos_light)
         e = self._choose(u[:, 0])
         p_choose = self.pmf[e]
         kind = self.kind[e]
@@ -170,26 +220,31 @@ class LightSampler:
             d = np.linalg.norm(to, axis=1)
             axis = to / np.maximum(d, 1e-300)[:, None]
             r = self.point_radius[i]
-            sphere = r > 0
-            outside = d > r
-            # Sphere: uniform cone of directions subtending it.
-            ratio2 = np.minimum((r / np.maximum(d, 1e-300)) ** 2, 1.0)
-            omc = ratio2 / (1.0 + np.sqrt(1.0 - ratio2))
+            shaped = (r > 0) & (d > 0)
+            inside = shaped & ~self.point_soft[i] & (d <= r)
+            # Outside a sphere or facing a soft light's disk: the uniform cone it subtends.
+            omc = self._point_cone(i, d)
             cone_dir = _cone_around(axis, u1[rows], u2[rows], omc)
             cos_t = _dot(cone_dir, axis)
-            t_sphere = d * cos_t - np.sqrt(np.maximum(0.0, r * r - d * d * (1.0 - cos_t * cos_t)))
-            w = np.where(sphere[:, None], cone_dir, axis)
+            t_cone = np.where(self.point_soft[i], d / np.maximum(cos_t, 1e-300),
+                              d * cos_t - np.sqrt(np.maximum(0.0, r * r - d * d * (1.0 - cos_t * cos_t))))
+            # Inside a sphere its surface is everywhere: the receiver's hemisphere.
+            inner_dir, inner_pdf = _receiver_directions(normal[rows], u1[rows], u2[rows])
+            cos_i = _dot(inner_dir, axis)
+            t_inner = d * cos_i + np.sqrt(np.maximum(0.0, r * r - d * d * (1.0 - cos_i * cos_i)))
+            w = np.where(inside[:, None], inner_dir, np.where((r > 0)[:, None], cone_dir, axis))
             cos_spot = -_dot(w, L.point_direction[i].astype(np.float64))
-            att = spot_attenuation(cos_spot, L.point_cos_half[i], L.point_spot_smooth[i])
+            att = np.where(inside, 1.0, spot_attenuation(cos_spot, L.point_cos_half[i], L.point_spot_smooth[i]))
             intensity = L.point_intensity[i] * att[:, None]
-            cone_pdf = 1.0 / (2.0 * np.pi * np.where(omc > 0, omc, 1.0))
-            sphere_rop = intensity / (np.pi * r * r + (r == 0))[:, None] / (cone_pdf * p_choose[rows])[:, None]
+            pdf = np.where(inside, inner_pdf, 1.0 / (2.0 * np.pi * np.where(omc > 0, omc, 1.0)))
+            lit = shaped & (pdf > 0)
+            shaped_rop = intensity / np.where(lit, np.pi * r * r * pdf * p_choose[rows], 1.0)[:, None]
             point_rop = intensity / (d * d * p_choose[rows])[:, None]
             wi[rows] = w
-            distance[rows] = np.where(sphere, t_sphere, d)
-            rop[rows] = np.where(sphere[:, None], np.where(outside[:, None], sphere_rop, 0.0), point_rop)
-            pdf_w[rows] = np.where(sphere & outside, cone_pdf * p_choose[rows], 0.0)
-            delta[rows] = ~sphere
+            distance[rows] = np.where(inside, t_inner, np.where(r > 0, t_cone, d))
+            rop[rows] = np.where((r > 0)[:, None], np.where(lit[:, None], shaped_rop, 0.0), point_rop)
+            pdf_w[rows] = np.where(lit, pdf * p_choose[rows], 0.0)
+            delta[rows] = r <= 0
 
         rows = np.flatnonzero(kind == KIND_AREA)
         if len(rows):
@@ -197,7 +252,7 @@ class LightSampler:
             s, t = self._area_coords(i, u1[rows], u2[rows])
             y = L.area_center[i] + s[:, None] * L.area_u[i] + t[:, None] * L.area_v[i]
             self._fill_area_sample(rows, x, y, L.area_normal[i].astype(np.float64), self.area_area[i],
-                                   L.area_radiance[i], p_choose, wi, distance, rop, pdf_w, two_sided=False)
+                                   L.area_radiance[i], p_choose, wi, distance, rop, pdf_w, cos_light, two_sided=False)
 
         rows = np.flatnonzero(kind == KIND_SUN)
         if len(rows):
@@ -218,21 +273,25 @@ class LightSampler:
             self._fill_area_sample(rows, x, y, self.scene.face_normals[tri].astype(np.float64),
                                    self.scene.triangle_area[tri].astype(np.float64),
                                    self.triangle_radiance[self.index[e[rows]]], p_choose, wi, distance, rop, pdf_w,
-                                   two_sided=True)
+                                   cos_light, two_sided=True)
 
         rows = np.flatnonzero(kind == KIND_WORLD)
         if len(rows):
-            nr = normal[rows]
-            has_normal = _dot(nr, nr) > 0
-            safe_n = np.where(has_normal[:, None], nr, np.array([0.0, 0.0, 1.0]))
-            hemi = sampling.to_world(sampling.cosine_hemisphere(u1[rows], u2[rows]), safe_n)
-            sphere_dir = sampling.uniform_sphere(u1[rows], u2[rows])
-            w = np.where(has_normal[:, None], hemi, sphere_dir)
-            pdf = np.where(has_normal, np.maximum(_dot(w, safe_n), 0.0) / np.pi, 0.25 / np.pi) * p_choose[rows]
+            w, pdf = _receiver_directions(normal[rows], u1[rows], u2[rows])
+            pdf = pdf * p_choose[rows]
             wi[rows] = w
             rop[rows] = np.where((pdf > 0)[:, None], self.world / np.where(pdf > 0, pdf, 1.0)[:, None], 0.0)
             pdf_w[rows] = pdf
-        return DirectSample(wi, distance, rop, pdf_w, delta)
+        return DirectSample(wi, distance, rop, pdf_w, delta, cos_light)
+
+    def _point_cone(self, i, d):
+        """1 - cos of the cone a sphere light (seen from outside) or a soft light's facing
+        disk subtends at distance d from its centre (1 inside a sphere: unused there)."""
+        r = self.point_radius[i]
+        d2 = d * d
+        sin2 = np.where(self.point_soft[i], r * r / np.maximum(d2 + r * r, 1e-300),
+                        np.minimum(r * r / np.maximum(d2, 1e-300), 1.0))
+        return _one_minus_cos_from_sin2(sin2)
 
     def _area_coords(self, i, u1, u2):
         """Sample coordinates (s, t) in [-1,1]^2 (rectangle) or the unit disk (ellipse)."""
@@ -241,7 +300,8 @@ class LightSampler:
         return np.where(ellipse, disk[:, 0], 2 * u1 - 1), np.where(ellipse, disk[:, 1], 2 * u2 - 1)
 
     @staticmethod
-    def _fill_area_sample(rows, x, y, light_normal, area, radiance, p_choose, wi, distance, rop, pdf_w, two_sided):
+    def _fill_area_sample(rows, x, y, light_normal, area, radiance, p_choose, wi, distance, rop, pdf_w, cos_light,
+                          two_sided):
         to = y - x[rows]
         d = np.linalg.norm(to, axis=1)
         w = to / np.maximum(d, 1e-300)[:, None]
@@ -254,6 +314,7 @@ class LightSampler:
         distance[rows] = d
         rop[rows] = np.where(lit[:, None], radiance / np.where(lit, pdf, 1.0)[:, None], 0.0)
         pdf_w[rows] = pdf
+        cos_light[rows] = np.maximum(cos_l, 0.0)
 
     def pdf_direct(self, position, wi, emitter_hit: EmitterHit) -> np.ndarray:
         """Solid-angle pdf with which sample_direct() from `position` picks direction wi
@@ -274,29 +335,31 @@ class LightSampler:
         out = np.where(area_like & (cos_l > 0), dist * dist / np.maximum(area * cos_l, 1e-300), 0.0)
         rows = np.flatnonzero(kind == KIND_POINT)
         if len(rows):
-            r = self.point_radius[i[rows]]
-            d = np.linalg.norm(self.lights.point_position[i[rows]] - x[rows], axis=1)
-            ratio2 = np.minimum((r / np.maximum(d, 1e-300)) ** 2, 1.0)
-            omc = ratio2 / (1.0 + np.sqrt(1.0 - ratio2))
-            out[rows] = np.where((r > 0) & (d > r), 1.0 / (2 * np.pi * np.where(omc > 0, omc, 1.0)), 0.0)
+            k = i[rows]
+            r = self.point_radius[k]
+            d = np.linalg.norm(self.lights.point_position[k] - x[rows], axis=1)
+            omc = self._point_cone(k, d)
+            inside = ~self.point_soft[k] & (d <= r)
+            inner = _receiver_pdf(np.asarray(emitter_hit.normal, np.float64)[rows], wi[rows])
+            out[rows] = np.where((r > 0) & (d > 0),
+                                 np.where(inside, inner, 1.0 / (2 * np.pi * np.where(omc > 0, omc, 1.0))), 0.0)
         rows = np.flatnonzero(kind == KIND_SUN)
         if len(rows):
             omc = self.sun_one_minus_cos[i[rows]]
             out[rows] = np.where(omc > 0, 1.0 / (2 * np.pi * np.where(omc > 0, omc, 1.0)), 0.0)
         rows = np.flatnonzero(kind == KIND_WORLD)
         if len(rows):
-            nr = np.asarray(emitter_hit.normal, np.float64)[rows]
-            has_normal = _dot(nr, nr) > 0
-            out[rows] = np.where(has_normal, np.maximum(_dot(wi[rows], nr), 0.0) / np.pi, 0.25 / np.pi)
+            out[rows] = _receiver_pdf(np.asarray(emitter_hit.normal, np.float64)[rows], wi[rows])
         return out * p_choose
 
     # ---------------------------------------------------------------- emission along rays
-    def emitted(self, origins, directions, hits, tmax=np.inf, mis_pdf=None, mis_normal=None) -> np.ndarray:
+    def emitted(self, origins, directions, hits, tmax=np.inf, mis_pdf=None, mis_normal=None, camera=False) -> np.ndarray:
         """Radiance (N,3) arriving at the origins along the rays from emitters: the
         emissive triangle they hit, area and sphere lights before the hit (and before
         tmax), and sun disks and the world where they miss. With mis_pdf (the BSDF's
         solid-angle pdf of each direction) and mis_normal (the receivers' normals) every
-        term is weighted by the power heuristic against pdf_direct()."""
+        term is weighted by the power heuristic against pdf_direct(). camera=True: the
+        rays are primary camera rays, which do not see lights hidden from the camera."""
         o = np.asarray(origins, np.float64)
         d = np.asarray(directions, np.float64)
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -327,21 +390,34 @@ class LightSampler:
         L = self.lights
         for k in range(L.num_points):
             r = self.point_radius[k]
-            if r <= 0:
+            if r <= 0 or (camera and not L.point_visible_camera[k]):
                 continue
             oc = o - L.point_position[k]
             b = _dot(oc, d)
             c = _dot(oc, oc) - r * r
-            disc = b * b - c
-            t = -b - np.sqrt(np.maximum(disc, 0.0))
-            rows = np.flatnonzero((disc > 0) & (c > 0) & (t > 0) & (t < limit))
+            inside = np.zeros(n, bool)
+            if self.point_soft[k]:
+                # The disk faces the ray's origin: hit within the cone it subtends there.
+                dist2 = _dot(oc, oc)
+                t = dist2 / np.where(b < 0, -b, 1.0)
+                in_cone = (b < 0) & (b * b * (dist2 + r * r) >= dist2 * dist2)
+                rows = np.flatnonzero(in_cone & (dist2 > 0) & (t < limit))
+            else:
+                disc = b * b - c
+                inside = c <= 0
+                root = np.sqrt(np.maximum(disc, 0.0))
+                t = np.where(inside, -b + root, -b - root)
+                rows = np.flatnonzero((inside | ((disc > 0) & (t > 0))) & (t < limit))
             if len(rows):
                 att = spot_attenuation(-_dot(d[rows], L.point_direction[k][None, :].astype(np.float64)),
                                        L.point_cos_half[k], L.point_spot_smooth[k])
+                att = np.where(inside[rows], 1.0, att)
                 radiance = att[:, None] * (L.point_intensity[k] / (np.pi * r * r))
                 add(rows, radiance, np.full(len(rows), self.first[KIND_POINT] + k), t[rows], np.zeros(len(rows)))
 
         for k in range(L.num_areas):
+            if camera and not L.area_visible_camera[k]:
+                continue
             ln = L.area_normal[k][None, :].astype(np.float64)
             facing = -_dot(d, ln)
             t = _dot(L.area_center[k] - o, ln) / np.where(facing > 0, -facing, -1.0)
@@ -383,8 +459,10 @@ class LightSampler:
         direction[:, 2] = 1.0
         normal = np.zeros((n, 3))
         weight = np.zeros((n, 3))
+        falloff_center = np.zeros((n, 3))
+        falloff_radius2 = np.zeros(n)
         if not self.has_emitters or n == 0:
-            return EmissionSample(origin, direction, normal, weight)
+            return EmissionSample(origin, direction, normal, weight, falloff_center, falloff_radius2)
         e = self._choose(u[:, 0])
         p_choose = self.pmf[e]
         kind = self.kind[e]
@@ -399,12 +477,16 @@ class LightSampler:
             axis = L.point_direction[i].astype(np.float64)
             cos_half = L.point_cos_half[i].astype(np.float64)
             omc = np.where(cos_half <= -1, 2.0, 1.0 - cos_half)
-            # Delta point / spot: uniform over the cone (the whole sphere for point lights).
+            # Delta point / spot and soft lights: from the centre, uniform over the cone
+            # (the whole sphere for point lights).
             cone_dir = _cone_around(axis, u3[rows], u4[rows], omc)
             # Sphere light: uniform point on the sphere, cosine direction about its normal.
             m = sampling.uniform_sphere(u1[rows], u2[rows])
             cos_dir = sampling.to_world(sampling.cosine_hemisphere(u3[rows], u4[rows]), m)
-            sphere = r > 0
+            soft = self.point_soft[i]
+            sphere = (r > 0) & ~soft
+            falloff_center[rows] = L.point_position[i]
+            falloff_radius2[rows] = np.where(soft, r * r, 0.0)
             w = np.where(sphere[:, None], cos_dir, cone_dir)
             att = spot_attenuation(_dot(w, axis), cos_half, L.point_spot_smooth[i])
             intensity = L.point_intensity[i] * att[:, None]
@@ -453,7 +535,7 @@ class LightSampler:
             origin[rows] = self._upstream_disk(w, u1[rows], u2[rows])
             direction[rows] = w
             weight[rows] = self.world * (4 * np.pi * np.pi * R * R / p_choose[rows])[:, None]
-        return EmissionSample(origin, direction, normal, weight)
+        return EmissionSample(origin, direction, normal, weight, falloff_center, falloff_radius2)
 
     def _upstream_disk(self, travel, u1, u2):
         """Points on a disk of radius R facing `travel`, just outside the bounding sphere."""

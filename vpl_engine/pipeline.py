@@ -1,8 +1,9 @@
 """render(): camera paths, direct light, the global VPL component, the passes.
 
-1. For every AA sample, jittered primary rays (box filter over the pixel) follow delta
-   bounces (mirror / smooth glass, up to max_specular_depth). Emission, lights and
-   background seen along that chain go to VPL Direct. Every hit with a non-delta lobe
+1. For every AA sample, primary rays (offsets drawn from the pixel filter, camera.py's
+   film_offsets) follow delta bounces (mirror / smooth glass, up to max_specular_depth).
+   Emission, lights and background seen along that chain go to VPL Direct (lights
+   hidden from the camera are skipped by the primary rays only, as in Cycles). Every hit with a non-delta lobe
    becomes a G-buffer point (a surface with both kinds of lobes is shaded AND continued
    along its delta lobe) and gets next-event estimation with MIS (direct.py).
 2. The global component: for each VPL pass, a VPL set (distribute.make_vpls) gathered
@@ -24,7 +25,7 @@ import numpy as np
 from . import bsdf
 from . import sampling
 from .accel import Accel
-from .camera import camera_rays
+from .camera import camera_rays, film_offsets
 from .direct import direct_lighting
 from .lights import LightSampler
 from .passes import PASSES, COMBINED, DIRECT, GLOBAL, LOCAL
@@ -97,15 +98,15 @@ class _Render:
         window_index = np.arange(a, b, dtype=np.int64)
         row, col = np.divmod(window_index, self.w)
         full = (self.y0 + row) * camera.width + (self.x0 + col)
-        jitter = sampling.pixel_rng(settings.seed, sampling.STREAM_CAMERA, full, sample)
-        origins, directions, tmax = camera_rays(camera, self.x0 + col + jitter(0), self.y0 + row + jitter(1))
+        dx, dy = film_offsets(settings.seed, full, sample, settings.pixel_filter, settings.filter_width)
+        origins, directions, tmax = camera_rays(camera, self.x0 + col + dx, self.y0 + row + dy)
         pixel, throughput = window_index, np.ones((b - a, 3))
         direct = np.zeros((b - a, 3)) if with_direct else None
         parts, keys = [], []
         for depth in range(settings.max_specular_depth + 1):
             hits = self.accel.intersect(origins, directions, 0.0, tmax)
             if with_direct:
-                emitted = self.lights.emitted(origins, directions, hits, tmax)
+                emitted = self.lights.emitted(origins, directions, hits, tmax, camera=depth == 0)
                 _accumulate(direct, pixel - a, throughput * emitted)
             rows = np.flatnonzero(hits.hit)
             points = interaction(scene, take_hits(hits, rows), origins[rows], directions[rows], pixel[rows],

@@ -98,10 +98,13 @@ class Lights:
     point_position (P,3), point_intensity (P,3) W/sr (= power/(4 pi) * colour),
     point_radius (P,) sphere radius (0 = delta), point_direction (P,3) spot axis,
     point_cos_half (P,) cos(spot_size/2) (-1 for a point light), point_spot_smooth (P,)
-    (Cycles' smoothstep factor; 0 = hard edge).
+    (Cycles' smoothstep factor; 0 = hard edge), point_soft_falloff (P,) bool (Cycles'
+    "Soft Falloff" of sphere lights), point_visible_camera (P,) bool.
     area_center (A,3), area_u (A,3), area_v (A,3) half-extent axes (|u|, |v| = half
     width/height), area_normal (A,3) emitting side, area_ellipse (A,) bool,
-    area_radiance (A,3) = power/(pi * area) * colour.
+    area_radiance (A,3) = power/(pi * area) * colour, area_visible_camera (A,) bool.
+    *_visible_camera: whether primary camera rays see the light itself, as the light
+    object's Ray Visibility > Camera in Blender (Cycles: mirrors and glass still show it).
     sun_direction (S,3) unit vector towards the sun, sun_irradiance (S,3) W/m^2,
     sun_half_angle (S,) radians.
     """
@@ -111,12 +114,15 @@ class Lights:
     point_direction: np.ndarray = None
     point_cos_half: np.ndarray = None
     point_spot_smooth: np.ndarray = None
+    point_soft_falloff: np.ndarray = None
+    point_visible_camera: np.ndarray = None
     area_center: np.ndarray = None
     area_u: np.ndarray = None
     area_v: np.ndarray = None
     area_normal: np.ndarray = None
     area_ellipse: np.ndarray = None
     area_radiance: np.ndarray = None
+    area_visible_camera: np.ndarray = None
     sun_direction: np.ndarray = None
     sun_irradiance: np.ndarray = None
     sun_half_angle: np.ndarray = None
@@ -124,14 +130,21 @@ class Lights:
 
     def __post_init__(self):
         shapes = dict(point_position=(3,), point_intensity=(3,), point_radius=(), point_direction=(3,),
-                      point_cos_half=(), point_spot_smooth=(), area_center=(3,), area_u=(3,), area_v=(3,),
-                      area_normal=(3,), area_ellipse=(), area_radiance=(3,), sun_direction=(3,),
+                      point_cos_half=(), point_spot_smooth=(), point_soft_falloff=(), point_visible_camera=(),
+                      area_center=(3,), area_u=(3,), area_v=(3,),
+                      area_normal=(3,), area_ellipse=(), area_radiance=(3,), area_visible_camera=(), sun_direction=(3,),
                       sun_irradiance=(3,), sun_half_angle=())
+        flags = {"area_ellipse": False, "point_soft_falloff": False, "point_visible_camera": True,
+                 "area_visible_camera": True}
+        counts = {"point": len(self.point_position if self.point_position is not None else ()),
+                  "area": len(self.area_center if self.area_center is not None else ())}
         for name, tail in shapes.items():
             value = getattr(self, name)
-            if value is None:
+            if value is None and name in flags:
+                value = np.full(counts[name.split("_")[0]], flags[name], bool)
+            elif value is None:
                 value = np.zeros((0,) + tail, np.float32)
-            if name == "area_ellipse":
+            if name in flags:
                 value = np.asarray(value, dtype=bool).reshape(-1)
             else:
                 value = _f32(value, tail, f"lights.{name}") if tail else np.asarray(value, np.float32).reshape(-1)

@@ -38,11 +38,6 @@ class VPLSet:
                       BSDFParams.concatenate([s.params for s in sets]),
                       np.concatenate([s.depth for s in sets]))
 
-    @property
-    def total_power(self):
-        """(3,) sum of all VPL powers (flux leaving the light-path vertices, before their BSDF)."""
-        return self.power.sum(axis=0, dtype=np.float64)
-
     def to_dict(self):
         """Plain arrays (for info / export / debugging), BSDF parameters prefixed with `params_`."""
         out = {name: getattr(self, name) for name in ("position", "normal", "incoming", "power", "depth")}

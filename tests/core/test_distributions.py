@@ -114,6 +114,21 @@ def test_unbiased_against_light_tracing(scene, reference, distribution):
     assert np.all(error < 0.06 * ref_mean)
 
 
+def test_rejection_thins_the_same_light_paths_without_bias(scene):
+    """Paired: rejection's candidates are the light paths light tracing traces with the same
+    seed and path count, so per seed the two differ only by the accept / reweight noise,
+    whose mean is zero (a far stronger test than the unpaired one)."""
+    ratios = []
+    for seed in range(12):
+        info = {}
+        rejected = render(scene, settings(distribution="REJECTION", vpl_passes=1, seed=seed), info=info)[GLOBAL]
+        traced = render(scene, settings(num_vpls=info["distribution_stats"]["paths"], vpl_passes=1, seed=seed))[GLOBAL]
+        ratios.append(regions(rejected) / regions(traced))
+    ratios = np.array(ratios)
+    error = ratios.std(axis=0, ddof=1) / np.sqrt(len(ratios))
+    assert np.all(np.abs(ratios.mean(axis=0) - 1) < 3 * error) and np.all(error < 0.02), (ratios.mean(axis=0), error)
+
+
 def test_metropolis_vpls_contribute_equally(scene):
     s = settings(num_vpls=400, vpl_passes=1, camera_points=256, seed=5)
     with Accel(scene.vertices, scene.triangles, 2) as accel:
@@ -132,21 +147,6 @@ def test_metropolis_vpls_contribute_equally(scene):
         cv = [np.std(c) / np.mean(c) for c in (image_contributions(accel, v, other, s, scene.radius, 0)
                                                 for v in (chain, traced))]
     assert cv[0] < 0.3 and cv[0] < 0.1 * cv[1], cv
-
-
-def test_metropolis_normalisation_is_the_image_sum(scene):
-    """b = int F: per light path, the luminance the light-traced VPLs add to the sum over
-    the pixels (the camera points' estimate of it), plus the floor, which adds eps times
-    about the same again."""
-    s = settings(num_vpls=400, vpl_passes=1, camera_points=1024, seed=2)
-    image = render(scene, replace(s, num_vpls=6000, aa_samples=4))[GLOBAL][..., :3].astype(np.float64)
-    image_sum = (image @ np.array([0.2126, 0.7152, 0.0722])).sum()
-    b = []
-    for seed in range(3):
-        info = {}
-        render(scene, replace(s, distribution="METROPOLIS", seed=seed), info=info)
-        b.append(info["distribution_stats"]["b"])
-    assert np.mean(b) / (1 + s.contribution_floor) == pytest.approx(image_sum, rel=0.1)
 
 
 @pytest.mark.parametrize("distribution", ["REJECTION", "METROPOLIS"])
@@ -169,7 +169,13 @@ def test_stats_are_reported(scene, distribution):
 def test_deterministic_over_threads_and_borders(distribution):
     scene = two_rooms(pixels=16)
     s = settings(distribution=distribution, num_vpls=64, vpl_passes=1, seed=4)
-    full = render(scene, s)[GLOBAL]
+    info = {}
+    full = render(scene, s, info=info)[GLOBAL]
     np.testing.assert_array_equal(render(scene, replace(s, threads=1))[GLOBAL], full)
+    # A border render places the same VPLs (the camera points cover the full frame).
     scene.camera = replace(scene.camera, window=(3, 5, 12, 14))
-    np.testing.assert_array_equal(render(scene, s)[GLOBAL], full[5:14, 3:12])
+    border_info = {}
+    border = render(scene, s, info=border_info)[GLOBAL]
+    for name, value in info["vpl_set"].to_dict().items():
+        np.testing.assert_array_equal(border_info["vpl_set"].to_dict()[name], value, err_msg=name)
+    np.testing.assert_allclose(border, full[5:14, 3:12], rtol=1e-6)

@@ -4,10 +4,9 @@ Analytic anchors:
 - Sphere furnace: inside a closed, uniformly emitting (Le) Lambert (rho) enclosure the
   radiance is Le/(1-rho) everywhere. This holds for ANY closed shape (every direction sees
   radiance L, so the reflected part is rho L), so the icosphere's flat facets do not change
-  the expected value; the tolerances below are Monte Carlo noise only. Of it, the VPLs
-  carry the light with >= 2 bounces ... seen with >= 1 bounce before the camera point:
-  sum_{k>=2} rho^k Le = Le rho^2/(1-rho); emission (Le) and direct light (rho Le) are
-  the direct pass.
+  the expected value; the tolerances below are Monte Carlo noise only. Emission (Le) and
+  direct light (rho Le) are the direct pass; the VPLs carry the light that scattered at
+  least once before the camera point: sum_{k>=2} rho^k Le = Le rho^2/(1-rho).
 - Clamping caps G = cos cos/d^2 at b = 1/(clamp R)^2, so it can only act on pairs closer
   than 1/sqrt(b) = clamp R: in an empty box that is within clamp R of an edge.
 """
@@ -75,8 +74,9 @@ def furnace(radius=2.0, level=3):
     return Scene(v * radius, f, Materials.build([material]), Lights(), camera_at((0, 0, 0)))
 
 
-def box_room(size=1.0, glossy=False, floor=None):
-    """Closed cube [0, size]^3 seen from inside, lit by a point light under the ceiling."""
+def box_room(size=1.0, glossy=False, x0_wall=None):
+    """Closed cube [0, size]^3 seen from inside, lit by a point light under the ceiling;
+    `x0_wall` optionally a material dict for the wall x = 0."""
     s = size
     corners = np.array([[x, y, z] for x in (0, s) for y in (0, s) for z in (0, s)], float)
     quads = [(0, 2, 6, 4), (1, 5, 7, 3), (0, 4, 5, 1), (2, 3, 7, 6), (0, 1, 3, 2), (4, 6, 7, 5)]   # z0 z1 y0 y1 x0 x1
@@ -85,9 +85,9 @@ def box_room(size=1.0, glossy=False, floor=None):
         dict(specular_tint=(0, 0, 0))
     materials = [dict(name="wall", diffuse=(0.7, 0.6, 0.5), **spec)]
     triangle_material = np.zeros(len(tris), int)
-    if floor is not None:
-        materials.append(dict(name="floor", **floor))
-        triangle_material[[8, 9]] = 1             # quad (0, 1, 3, 2): x = 0 wall
+    if x0_wall is not None:
+        materials.append(dict(name="x0 wall", **x0_wall))
+        triangle_material[[8, 9]] = 1             # quad (0, 1, 3, 2)
     lights = Lights(point_position=[(0.5 * s, 0.5 * s, 0.9 * s)], point_intensity=[(s * s,) * 3], point_radius=[0],
                     point_direction=[(0, 0, -1)], point_cos_half=[-1], point_spot_smooth=[0])
     return Scene(corners, tris, Materials.build(materials), lights, camera_at((0.5 * s, 0.5 * s, 0.5 * s), near=0.01 * s,
@@ -185,13 +185,16 @@ def test_furnace_render_is_le_over_one_minus_rho():
         assert info["vpls_done"] == info["vpls_total"] > 0
 
 
-def test_vsl_small_radius_matches_vpls(furnace_run):
-    """Far from the sphere (d >> r) a VSL is a VPL; the MIS estimate stays unbiased."""
+def test_vsl_converge_to_vpls_as_radius_shrinks(furnace_run):
+    """Far from the sphere (d >> r) a VSL is a VPL. On the faceted sphere the VPLs see a
+    weak G singularity along shared edges that VSLs smooth out, so the gap shrinks with r
+    (measured: -0.8% at r = 0.01, -0.09% at r = 0.001 scene radii)."""
     scene, settings, sets, points = furnace_run
     points = points.take(np.arange(32))
     unclamped = gather_all(scene, sets[:1], points, settings)
-    vsl = gather_all(scene, sets[:1], points, replace(settings, use_vsl=True, vsl_radius=0.01))
-    assert vsl.mean() / unclamped.mean() == pytest.approx(1.0, rel=0.01)
+    gaps = [abs(gather_all(scene, sets[:1], points, replace(settings, use_vsl=True, vsl_radius=radius)).mean()
+                / unclamped.mean() - 1) for radius in (0.01, 0.001)]
+    assert gaps[1] < 0.003 and gaps[1] < gaps[0] < 0.02
 
 
 # ---------------------------------------------------------------------------- clamping in a box
@@ -224,10 +227,8 @@ def test_clamp_only_removes_energy_near_contact(box_run):
     reach = clamp * scene.radius
     near = edge_distance(points, 1.0) < reach
     assert np.all(np.abs(removed[~near]) <= 1e-5 * unclamped[~near].sum(axis=1))
-    # Per region (near edges / elsewhere) the clamped mean is below the unclamped one.
+    # Per region: near edges the clamped mean is below the unclamped one, elsewhere equal.
     assert clamped[near].mean() < unclamped[near].mean()
-    # And the weight the local component will use agrees with what the gather removed.
-    assert clamp_weight(np.array([0.5, 2.0, 8.0]), 2.0) == pytest.approx([1.0, 1.0, 0.25])
 
 
 def test_scale_invariance_of_the_clamp():
@@ -251,33 +252,52 @@ def test_progressive_clamp_bounds():
     assert clamp_bound(Settings(clamp=0.5, use_vsl=True), 3.0, 0) == np.inf
 
 
-def test_vsl_bounded_near_contact():
-    """One VPL on the floor at distance d from the wall x = 0, receivers on that wall at
-    height d: the VPL's contribution grows as 1/d^2, the VSL's (radius r) stays bounded
-    and equals the VPL's for d >> r (averaged over receivers a hair apart, each with its
-    own random numbers)."""
-    scene = box_room()
-    r = 0.05 * scene.radius
+def one_vpl_by_the_wall(scene, accel, d, count):
+    """A unit-power VPL on the floor at distance d from the wall x = 0 (normal up, light
+    arriving from above) and `count` receivers on that wall at height d, a hair apart
+    along y: every pair has cos = 1/sqrt(2) at both ends and G = 1/(4 d^2)."""
     params = bsdf.params_at(scene.materials, np.zeros(1, int), np.zeros((1, 2)))
     up = np.array([[0.0, 0.0, 1.0]], np.float32)
-    count = 256
+    vpl = VPLSet(np.array([[d, 0.5, 0.0]], np.float32), up, up, np.ones((1, 3), np.float32), params,
+                 np.ones(1, np.int32))
+    origin = np.tile([0.5, 0.5, d], (count, 1)) + np.outer(np.arange(count), [0, 1e-6, 0])
+    direction = np.tile([-1.0, 0, 0], (count, 1))
+    hits = accel.intersect(origin, direction)
+    return vpl, interaction(scene, take_hits(hits, hits.hit), origin, direction)
+
+
+def test_clamp_weight_is_what_the_gather_keeps():
+    scene = box_room()
+    f = 0.7 / np.pi                                          # wall red channel, Lambert
+    with Accel(scene.vertices, scene.triangles, 1) as accel:
+        for d in (0.3, 0.05, 0.01):
+            vpl, points = one_vpl_by_the_wall(scene, accel, d, 4)
+            unclamped, clamped = (gather(accel, vpl, points, Settings(clamp=clamp), scene.radius, 0)[:, 0]
+                                  for clamp in (0.0, 0.1))
+            geometry = 1 / (4 * d * d)
+            assert unclamped == pytest.approx(np.full(4, f * f * geometry), rel=1e-4)
+            weight = clamp_weight(geometry, clamp_bound(Settings(clamp=0.1), scene.radius, 0))
+            assert clamped == pytest.approx(weight * unclamped, rel=1e-4)
+    assert weight < 0.1                                      # d = 0.01 is well inside the clamp
+
+
+def test_vsl_bounded_near_contact():
+    """The VPL's contribution grows as 1/d^2; a VSL of radius r stays bounded and equals
+    the VPL for d >> r (averaged over receivers, each with its own random numbers)."""
+    scene = box_room()
+    r = 0.05 * scene.radius
+    f = 0.7 / np.pi
     results = {}
     with Accel(scene.vertices, scene.triangles, 2) as accel:
         for d in (10 * r, 0.1 * r, 0.001 * r):
-            vpl = VPLSet(np.array([[d, 0.5, 0.0]], np.float32), up, up, np.ones((1, 3), np.float32), params,
-                         np.ones(1, np.int32))
-            origin = np.tile([0.5, 0.5, d], (count, 1)) + np.outer(np.arange(count), [0, 1e-6, 0])
-            direction = np.tile([-1.0, 0, 0], (count, 1))
-            hits = accel.intersect(origin, direction)
-            points = interaction(scene, take_hits(hits, hits.hit), origin, direction)
+            vpl, points = one_vpl_by_the_wall(scene, accel, d, 256)
             results[d] = [gather(accel, vpl, points, Settings(clamp=0.0, use_vsl=use_vsl, vsl_radius=0.05),
                                  scene.radius, 0)[:, 0].mean() for use_vsl in (False, True)]
     point, sphere = results[10 * r]
-    # f_x f_y G with G = cos45 cos45 / (2 d^2)
-    assert point == pytest.approx(0.7 / np.pi * 0.7 / np.pi / (4 * (10 * r) ** 2), rel=1e-4)
+    assert point == pytest.approx(f * f / (4 * (10 * r) ** 2), rel=1e-4)
     assert sphere == pytest.approx(point, rel=0.03)
     assert results[0.001 * r][0] > 1e7 * point                  # the VPL's weak singularity
-    bound = 0.7 ** 2 / np.pi ** 2 / r ** 2                       # f_x f_y Phi / r^2 (cosines <= 1)
+    bound = f * f / r ** 2                                       # Phi f_x f_y / r^2, cosines <= 1
     assert 0 < results[0.001 * r][1] < bound and 0 < results[0.1 * r][1] < bound
 
 
@@ -337,7 +357,7 @@ def test_cancel_returns_partial_sum_and_progress(box_run):
 
 def test_no_vpls_on_delta_surfaces_and_bounce_limit():
     mirror = dict(diffuse=(0, 0, 0), specular_tint=(1, 1, 1), specular_f0=(1, 1, 1), roughness=0.0)
-    scene = box_room(floor=mirror)
+    scene = box_room(x0_wall=mirror)
     sets, _ = vpls_and_points(scene, Settings(num_vpls=2000, vpl_passes=1, max_bounces=3), 1)
     vpls = sets[0]
     assert len(vpls) > 0 and vpls.depth.max() <= 3

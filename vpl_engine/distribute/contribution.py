@@ -22,7 +22,7 @@ LUMINANCE = np.array([0.2126, 0.7152, 0.0722])     # Rec. 709, scene-linear
 # A VPL is useful when its contribution to the image is above this share of the average.
 USEFUL_SHARE = 0.01
 # The pilot traces this share of num_vpls light paths, within the bounds.
-PILOT_SHARE, MIN_PILOT_PATHS, MAX_PILOT_PATHS = 0.1, 64, 16384
+PILOT_SHARE, MIN_PILOT_PATHS, MAX_PILOT_PATHS = 0.1, 512, 16384
 # Estimates of at most this many (VPL, camera point) pairs run on the calling thread.
 SERIAL_PAIRS = 1 << 16
 # Sub-streams of sampling.STREAM_DISTRIBUTION.

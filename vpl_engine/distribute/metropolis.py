@@ -35,8 +35,9 @@ SMALL_STEP_RANGE = 16.0
 # States recorded per chain: more chains decorrelate the VPLs, longer chains let each
 # one explore from its start.
 STATES_PER_CHAIN = 16
-# At least this many independent light paths estimate b and seed the chains.
-MIN_POOL_PATHS = 256
+# Independent light paths that estimate b and seed the chains: this many times the
+# pass's light paths, at least MIN_POOL_PATHS (b's error scales the whole pass).
+POOL_FACTOR, MIN_POOL_PATHS = 4, 1024
 # Light paths walked at once when evaluating states.
 MAX_PATHS_PER_BATCH = 1 << 15
 
@@ -56,28 +57,31 @@ class _Target:
     def vertices(self, u):
         """(VPLs with their path's throughput, index of the path (row of u) of each, f_d,
         Phi_d) of the light paths of the rows of u."""
-        parts = []
-        for start in range(0, len(u), MAX_PATHS_PER_BATCH):
-            rows = u[start:start + MAX_PATHS_PER_BATCH]
-            paths = []
-
-            def keep(part, path):
-                paths.append(path + start)
-                return part
-            vpls = walk_light_paths(self.scene, self.accel, self.light_sampler, rows[:, :EMISSION_DIMS],
-                                    lambda depth, path: rows[path, EMISSION_DIMS + BOUNCE_DIMS * (depth - 1):
-                                                             EMISSION_DIMS + BOUNCE_DIMS * depth],
-                                    1, self.settings.max_bounces, keep)
-            parts.append((vpls, np.concatenate(paths) if paths else np.zeros(0, np.int64)))
-        vpls = VPLSet.concatenate([p[0] for p in parts])
-        path = np.concatenate([p[1] for p in parts])
-        phi = image_contributions(self.accel, vpls, self.points, self.settings, self.radius, self.pass_index)
-        return vpls, path, phi + self.floor_per_luminance * luminance(vpls.power), phi
+        parts = [self._batch(u[start:start + MAX_PATHS_PER_BATCH], start)
+                 for start in range(0, max(len(u), 1), MAX_PATHS_PER_BATCH)]
+        return (VPLSet.concatenate([p[0] for p in parts]),) + tuple(np.concatenate([p[i] for p in parts])
+                                                                    for i in (1, 2, 3))
 
     def __call__(self, u):
         """F(u) (len(u),) of the light paths of the rows of u."""
-        _, path, f, _ = self.vertices(u)
-        return np.bincount(path, weights=f, minlength=len(u))
+        out = np.zeros(len(u))
+        for start in range(0, len(u), MAX_PATHS_PER_BATCH):
+            _, path, f, _ = self._batch(u[start:start + MAX_PATHS_PER_BATCH], start)
+            out += np.bincount(path, weights=f, minlength=len(u))
+        return out
+
+    def _batch(self, rows, first):
+        paths = [np.zeros(0, np.int64)]
+
+        def keep(part, path):
+            paths.append(path + first)
+            return part
+        vpls = walk_light_paths(self.scene, self.accel, self.light_sampler, rows[:, :EMISSION_DIMS],
+                                lambda depth, path: rows[path, EMISSION_DIMS + BOUNCE_DIMS * (depth - 1):
+                                                         EMISSION_DIMS + BOUNCE_DIMS * depth],
+                                1, self.settings.max_bounces, keep)
+        phi = image_contributions(self.accel, vpls, self.points, self.settings, self.radius, self.pass_index)
+        return vpls, np.concatenate(paths), phi + self.floor_per_luminance * luminance(vpls.power), phi
 
 
 def _propose(rng, x, tries, large, step_size):
@@ -110,7 +114,7 @@ def metropolis_vpls(scene, accel, light_sampler, settings, pass_index, stats=Non
     target = _Target(scene, accel, light_sampler, settings, points, pass_index, pilot)
     num_states = round(paths * pilot.vpls_per_path)
     pool = sampling.rng(settings.seed, sampling.STREAM_DISTRIBUTION, METROPOLIS_POOL, pass_index) \
-        .random((max(MIN_POOL_PATHS, paths) if num_states else 0, dims))
+        .random((max(MIN_POOL_PATHS, POOL_FACTOR * paths) if num_states else 0, dims))
     pool_f = target(pool)
     b = float(pool_f.mean()) if len(pool) else 0.0
     if num_states == 0 or b <= 0:
