@@ -3,16 +3,31 @@
 Blender calls update_render_passes() then render() once per frame and view layer on a
 fresh instance. Everything that can go wrong inside render() ends as one ERROR report
 (which makes `bpy.ops.render.render` and `blender -b` fail), never as a traceback.
+
+During a render the progress bar, a stats line (stage, VPLs, acceptance, rays/s, time
+left) and the memory the render added to the process are updated at every report of the
+core, and its partial images refine the Render window. Material previews use cheap
+settings (properties.MATERIAL_PREVIEW). Viewport rendered mode is viewport.py's.
 """
+import dataclasses
+import os
+import sys
+import time
 import traceback
 
 import numpy as np
 import bpy
 
+from . import viewport
 from .export import build_scene
-from .properties import to_settings
+from .properties import MATERIAL_PREVIEW, to_settings
 from .vpl_engine import SceneError, SettingsError, render as render_passes
+from .vpl_engine.distribute.contribution import summary
 from .vpl_engine.passes import PASSES
+
+# What the last final render left for the operators (Show VPLs): "vpl_set" (the VPLSet
+# of its last VPL pass, or None), "radius" (the scene's), "scene" (its name).
+LAST_RENDER = {}
 
 
 def one_line(exc):
@@ -35,25 +50,130 @@ def write_passes(layer, images):
         target.rect.foreach_set(pixels.reshape(-1))
 
 
+def duration(seconds):
+    """'42s', '3m 05s', '1h 02m' for the stats line."""
+    seconds = int(round(seconds))
+    if seconds < 60:
+        return f"{seconds}s"
+    minutes, seconds = divmod(seconds, 60)
+    if minutes < 60:
+        return f"{minutes}m {seconds:02d}s"
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}h {minutes:02d}m"
+
+
+def stats_line(text, info, fraction, elapsed):
+    """The stats line of a render: the core's stage text, then VPLs done / total, the
+    distribution's acceptance (when it reports one and the text lacks it), rays/s and the
+    time left (extrapolated from the fraction done)."""
+    parts = [text] if text else []
+    distribution = summary(info.get("distribution_stats") or {}).lstrip(", ")
+    if distribution and distribution not in text:
+        parts.append(distribution)
+    if info.get("vpls_total"):
+        parts.append(f"VPLs {info.get('vpls_done', 0):,}/{info['vpls_total']:,}")
+    if info.get("rays") and elapsed > 0:
+        parts.append(f"{info['rays'] / elapsed / 1e6:.2f} M rays/s")
+    if 0 < fraction < 1 and elapsed > 0:
+        parts.append(f"{duration(elapsed * (1 - fraction) / fraction)} left")
+    return " | ".join(parts)
+
+
+def process_memory():
+    """Resident memory of this process in bytes, or None where it cannot be read."""
+    try:
+        if sys.platform.startswith("linux"):
+            with open("/proc/self/statm") as statm:
+                return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+        if sys.platform == "win32":
+            import ctypes
+            from ctypes import wintypes
+
+            class Counters(ctypes.Structure):
+                _fields_ = [("cb", wintypes.DWORD), ("PageFaultCount", wintypes.DWORD)] + [
+                    (name, ctypes.c_size_t) for name in (
+                        "PeakWorkingSetSize", "WorkingSetSize", "QuotaPeakPagedPoolUsage", "QuotaPagedPoolUsage",
+                        "QuotaPeakNonPagedPoolUsage", "QuotaNonPagedPoolUsage", "PagefileUsage", "PeakPagefileUsage")]
+            counters = Counters(cb=ctypes.sizeof(Counters))
+            process = ctypes.windll.kernel32.GetCurrentProcess()
+            if ctypes.windll.psapi.GetProcessMemoryInfo(process, ctypes.byref(counters), counters.cb):
+                return counters.WorkingSetSize
+            return None
+        import resource   # macOS: the peak is what getrusage offers (bytes there)
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    except (OSError, ValueError, AttributeError, ImportError):
+        return None
+
+
+class Feedback:
+    """The core's progress callback for one render: progress bar, stats line, memory
+    (what the render added to the process since it began) and the progressive image."""
+
+    def __init__(self, engine, info, clock=time.monotonic):
+        self.engine, self.info, self.clock = engine, info, clock
+        self.start = clock()
+        self.memory_at_start = process_memory()
+        self.peak_mb = 0.0
+        self.result = self.layer = None   # set once the render result exists
+
+    def stage(self, text):
+        self.engine.update_stats("", text)
+
+    def __call__(self, fraction, text, partial):
+        engine = self.engine
+        engine.update_progress(fraction)
+        engine.update_stats("", stats_line(text, self.info, fraction, self.clock() - self.start))
+        self.update_memory()
+        if partial is not None and self.layer is not None:
+            write_passes(self.layer, partial)
+            engine.update_result(self.result)
+
+    def update_memory(self):
+        now = process_memory()
+        if now is None or self.memory_at_start is None:
+            return
+        used_mb = max(0.0, (now - self.memory_at_start) / (1 << 20))
+        self.peak_mb = max(self.peak_mb, used_mb)
+        self.engine.update_memory_stats(memory_used=used_mb, memory_peak=self.peak_mb)
+
+
+def preview_settings(settings):
+    """The settings of a material / light preview: the scene's, made cheap."""
+    return dataclasses.replace(settings, **MATERIAL_PREVIEW)
+
+
 class VPLRenderEngine(bpy.types.RenderEngine):
     bl_idname = "VPL_RENDER"
     bl_label = "VPL"
     bl_use_shading_nodes_custom = False
     bl_use_postprocess = True
-    bl_use_preview = False
+    bl_use_preview = True
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
+        self.viewport = None
+        self.texture = self.texture_key = None
+
+    def __del__(self):
+        # Blender frees the engine when the view leaves rendered mode: stop its job.
+        viewport_render = getattr(self, "viewport", None)
+        if viewport_render is not None:
+            viewport_render.stop()
 
     def update_render_passes(self, scene=None, renderlayer=None):
         for spec in PASSES:
             self.register_pass(scene, renderlayer, spec.name, spec.channels, spec.chanid, spec.kind)
 
+    # ------------------------------------------------------------------ final and preview renders
     def render(self, depsgraph):
         result = None
         try:
             settings = to_settings(depsgraph.scene.vpl)
-            self.update_stats("", "Exporting scene")
+            if self.is_preview:
+                settings = preview_settings(settings)
+            info = {}
+            feedback = Feedback(self, info)
+            feedback.stage("Exporting scene")
             scene = build_scene(depsgraph, cancel=self.test_break)
             if scene is None:   # cancelled during export
                 return
@@ -62,21 +182,12 @@ class VPLRenderEngine(bpy.types.RenderEngine):
             # Blender's render result covers the border region only: the whole window at (0, 0).
             width, height = scene.camera.window_size
             result = self.begin_result(0, 0, width, height, layer=depsgraph.view_layer.name)
-            layer = result.layers[0]
-            info = {}
-
-            def progress(fraction, stats, partial):
-                self.update_progress(fraction)
-                if info.get("vpls_total"):
-                    stats = f"{stats} | VPLs {info['vpls_done']:,}/{info['vpls_total']:,}"
-                self.update_stats("", stats)
-                if partial is not None:
-                    write_passes(layer, partial)
-                    self.update_result(result)
-
-            images = render_passes(scene, settings, progress, self.test_break, info)
-            write_passes(layer, images)
+            feedback.result, feedback.layer = result, result.layers[0]
+            images = render_passes(scene, settings, None if self.is_preview else feedback, self.test_break, info)
+            write_passes(result.layers[0], images)
             self.report_warnings(info.get("warnings", ()), reported)
+            if not self.is_preview:
+                LAST_RENDER.update(vpl_set=info.get("vpl_set"), radius=scene.radius, scene=depsgraph.scene.name)
         except Exception as exc:  # noqa: BLE001 - every failure becomes a report, Blender keeps running
             if bpy.app.debug:
                 traceback.print_exc()
@@ -88,11 +199,60 @@ class VPLRenderEngine(bpy.types.RenderEngine):
                 self.end_result(result)
 
     def report_warnings(self, warnings, reported):
-        """One WARNING report per distinct message (the core repeats the scene's)."""
+        """One WARNING report per distinct message (the core repeats the scene's); none
+        for previews, whose scene is Blender's own."""
+        if self.is_preview:
+            return
         for warning in warnings:
             if warning not in reported:
                 reported.add(warning)
                 self.report({'WARNING'}, warning)
+
+    # ------------------------------------------------------------------ viewport rendered mode
+    def view_update(self, context, depsgraph):
+        if self.viewport is None:
+            self.viewport = viewport.ViewportRender()
+        try:
+            view = viewport.View.of(context.region, context.region_data)
+            scene = build_scene(depsgraph, camera=view.camera())
+            self.viewport.update(scene=scene, settings=to_settings(depsgraph.scene.vpl), view=view)
+        except Exception as exc:  # noqa: BLE001 - shown in the viewport, the previous image stays
+            self.update_stats("", one_line(exc))
+
+    def view_draw(self, context, depsgraph):
+        if self.viewport is None:
+            return
+        self.viewport.update(view=viewport.View.of(context.region, context.region_data))
+        job = self.viewport.job
+        if job is None:
+            return
+        version, image = job.latest()
+        if image is not None and (job, version) != self.texture_key:
+            self.texture = self.upload(image)
+            self.texture_key = (job, version)
+        if self.texture is not None:
+            self.draw_texture(depsgraph.scene, context.region)
+        self.update_stats("", one_line(job.error) if job.error is not None else job.status)
+        if self.viewport.busy:
+            self.tag_redraw()
+
+    @staticmethod
+    def upload(image):
+        import gpu
+        height, width = image.shape[:2]
+        pixels = np.ascontiguousarray(image[::-1], np.float32).reshape(-1)   # GPU rows are bottom-up
+        return gpu.types.GPUTexture((width, height), format='RGBA16F',
+                                    data=gpu.types.Buffer('FLOAT', pixels.size, pixels))
+
+    def draw_texture(self, scene, region):
+        """The image stretched over the region, through the scene's colour management."""
+        import gpu
+        from gpu_extras.presets import draw_texture_2d
+        gpu.state.blend_set('ALPHA_PREMULT')
+        self.bind_display_space_shader(scene)
+        draw_texture_2d(self.texture, (0, 0), region.width, region.height)
+        self.unbind_display_space_shader()
+        gpu.state.blend_set('NONE')
 
 
 def register():

@@ -28,6 +28,32 @@ _CHOICES = {
 }
 
 
+# Settings a preset leaves as they are: reproducibility and the machine, not quality.
+NOT_PRESET = ("seed", "threads", "memory_budget_mb")
+# name -> (label, description, values differing from the defaults). A preset sets every
+# other setting to its default, so the result does not depend on what was set before.
+_PRESET_CHANGES = {
+    "PREVIEW": ("Preview", "Fast look development: one camera sample, few VPLs, two bounces",
+                dict(aa_samples=1, num_vpls=256, vpl_passes=2, max_bounces=2, max_specular_depth=4)),
+    "FINAL": ("Final", "Clean frames: 16 camera samples, 4096 light paths over 8 VPL passes, 8 bounces, "
+                       "local VPLs restore what clamping removes",
+              dict(aa_samples=16, direct_samples=2, num_vpls=4096, vpl_passes=8, max_bounces=8, use_local=True)),
+    "GLOSSY_INTERIOR": ("Glossy Interior", "Rooms lit through openings, with glossy surfaces: Metropolis places "
+                                           "VPLs where the camera looks, local VPLs add the glossy detail",
+                        dict(aa_samples=8, direct_samples=2, distribution="METROPOLIS", num_vpls=4096,
+                             vpl_passes=8, camera_points=1024, max_bounces=8, max_specular_depth=12,
+                             use_local=True, local_method="TILES", local_per_pixel=2)),
+}
+PRESETS = {key: (name, description, {field: changes.get(field, FIELDS[field].default)
+                                     for field in FIELDS if field not in NOT_PRESET})
+           for key, (name, description, changes) in _PRESET_CHANGES.items()}
+
+# Material and light preview spheres (Blender's preview scene, 128 px and smaller): a
+# fraction of a second each.
+MATERIAL_PREVIEW = dict(aa_samples=4, direct_samples=1, num_vpls=64, vpl_passes=1, max_bounces=2,
+                        max_specular_depth=4, camera_points=64, use_local=False)
+
+
 def label(name):
     if name in _LABELS:
         return _LABELS[name]

@@ -14,11 +14,13 @@ about the same number of VPLs) a few seeds are rendered through the core in this
 - the useful-VPL fraction: VPLs whose image contribution, estimated at 4096 camera
   points independent of the render's, is above 1% of the set's average.
 Equal time: each method's errors are interpolated (log-log) at light tracing's render times.
-Writes bench/results/distributions.md (and .json, and an image of the door scene).
+Writes bench/results/distributions.md (and .json, and a picture per scene).
 """
 import argparse
 import json
+import shutil
 import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -64,15 +66,21 @@ def bench_scene(text, args):
     spec = scenes.parse_spec(text)
     log(f"scene {spec.name} {spec.width}x{spec.height}")
     ref_args = SimpleNamespace(bounces=BASE["max_bounces"], ref_spp=args.ref_spp, threads=BASE["threads"])
-    ref_image, ref_meta, _ = reference(spec, ref_args, args.work / spec.name)
+    ref_image, ref_meta, ref_path = reference(spec, ref_args, args.work / spec.name)
     scenes.load(spec.path, spec.width, spec.height)
     scene = export_scene()
     ve = engine()
     converged_settings = ve.Settings(**BASE, num_vpls=CONVERGED_FACTOR * max(args.counts), seed=999)
-    start = time.perf_counter()
-    converged = ve.render(scene, converged_settings)["VPL Global"]
-    log(f"  converged light tracing ({converged_settings.num_vpls} paths): {time.perf_counter() - start:.0f}s")
-    runs = []
+    # Cached next to the Cycles reference (same scene file and size), keyed by the settings.
+    cached = ref_path.with_name(f"{ref_path.stem}_converged_lt_{converged_settings.num_vpls}.npy")
+    if cached.exists():
+        converged = np.load(cached)
+    else:
+        start = time.perf_counter()
+        converged = ve.render(scene, converged_settings)["VPL Global"]
+        np.save(cached, converged)
+        log(f"  converged light tracing ({converged_settings.num_vpls} paths): {time.perf_counter() - start:.0f}s")
+    runs, pictures = [], {"Cycles": ref_image}
     for method in METHODS:
         for count in args.counts:
             for seed in range(args.seeds):
@@ -91,7 +99,8 @@ def bench_scene(text, args):
                 log(f"  {method:13s} {count:5d} seed {seed}: {seconds:6.1f}s {run['vpls']:5d} VPLs"
                     f"  relMSE {run['rel_mse']:.4f}  global {run['rel_mse_global']:.4f}  useful {run['useful']:.2f}")
                 if seed == 0 and count == args.counts[len(args.counts) // 2]:
-                    np.save(args.work / f"{spec.name}_{method}.npy", out["Combined"])
+                    pictures[f"{method}, {count} paths"] = out["Combined"]
+    save_picture(args.out / f"distributions_{spec.name}.png", pictures)
     return dict(name=spec.name, width=spec.width, height=spec.height, reference=ref_meta, runs=runs,
                 summary=summarise(runs, args.counts))
 
@@ -152,20 +161,21 @@ def write_report(results, args):
     (args.out / "distributions.json").write_text(json.dumps(results, indent=1))
 
 
-def save_picture(args, name, ref_image):
+def save_picture(path, images):
+    """The images side by side, exposed alike (the first, the reference, to a mean of 0.5)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    images = [("Cycles", ref_image)] + [(m, np.load(args.work / f"{name}_{m}.npy")) for m in METHODS]
-    scale = 0.5 / max(float(np.mean(ref_image[..., :3])), 1e-6)
+    reference_image = next(iter(images.values()))
+    scale = 0.5 / max(float(np.mean(reference_image[..., :3])), 1e-6)
     fig, axes = plt.subplots(1, len(images), figsize=(4 * len(images), 3.4))
-    for ax, (title, image) in zip(axes, images):
+    for ax, (title, image) in zip(axes, images.items()):
         ax.imshow(np.clip(np.asarray(image[..., :3]) * scale, 0, 1) ** (1 / 2.2))
-        ax.set_title(f"{title}")
+        ax.set_title(title)
         ax.axis("off")
     fig.tight_layout()
-    fig.savefig(args.out / f"distributions_{name}.png", dpi=80)
+    fig.savefig(path, dpi=80)
     plt.close(fig)
 
 
@@ -180,21 +190,18 @@ def main(argv=None):
     parser.add_argument("--ref-spp", type=int, default=4096, help="Cycles reference samples per pixel")
     parser.add_argument("--quick", action="store_true", help="counts 64 and 256, two seeds")
     parser.add_argument("--out", type=Path, default=BENCH / "results")
-    parser.add_argument("--work", type=Path, default=BENCH / "work" / "distributions")
     args = parser.parse_args(argv)
     if args.quick:
         args.counts, args.seeds = [64, 256], 2
-    args.work.mkdir(parents=True, exist_ok=True)
+    # The Cycles reference renders' scratch files (bench/work belongs to run.py, which clears it).
+    args.work = Path(tempfile.mkdtemp(prefix="vpl_distributions_"))
     args.out.mkdir(parents=True, exist_ok=True)
     results = dict(date=time.strftime("%Y-%m-%d %H:%M"), machine=f"{platform.machine()}, {os.cpu_count()} cores",
                    counts=args.counts, seeds=args.seeds, scenes=[])
     for text in args.scenes:
-        result = bench_scene(text, args)
-        results["scenes"].append(result)
-        ref_image = reference(scenes.parse_spec(text), SimpleNamespace(bounces=BASE["max_bounces"], ref_spp=args.ref_spp,
-                                                                       threads=BASE["threads"]), args.work)[0]
-        save_picture(args, result["name"], ref_image)
+        results["scenes"].append(bench_scene(text, args))
         write_report(results, args)
+    shutil.rmtree(args.work)
 
 
 if __name__ == "__main__":

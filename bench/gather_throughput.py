@@ -162,6 +162,16 @@ def throughput(glossy, threads, width, height, num_vpls, repeats):
                 ratio=best["raw"] / best["gather"], cpu_ratio=best["raw_cpu"] / best["gather_cpu"])
 
 
+def peak_rss_mb():
+    """This process's peak resident set. Linux keeps ru_maxrss across exec (a child would
+    report its parent's peak), so read the per-process high-water mark where there is one."""
+    try:
+        with open("/proc/self/status") as status:
+            return next(int(line.split()[1]) for line in status if line.startswith("VmHWM:")) / 1024
+    except (OSError, StopIteration):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def peak_memory(num_vpls, max_blocks):
     """Run in a fresh process (--memory-child): peak Python-heap memory (tracemalloc,
     NumPy arrays included) of a 1920x1080 gather of `num_vpls` VPLs (Lambert + GGX)
@@ -189,7 +199,7 @@ def peak_memory(num_vpls, max_blocks):
         gather(accel, vpls, points, settings, scene.radius, 0, cancel=cancel, stats=stats)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss = peak_rss_mb()
     gbuffer_mb = sum(a.nbytes for a in (points.position, points.normal, points.geo_normal, points.wo,
                                         points.pixel, points.throughput, points.material)) / 2**20
     full_pairs = len(points) * num_vpls

@@ -64,7 +64,7 @@ def main(job_path):
     import scenes
     from blender_util import render_to_exr
 
-    scene = scenes.load(job["scene"], job["width"], job["height"])
+    scene = scenes.load(job["scene"], job["width"], job["height"], with_addon=job["engine"] == "vpl")
     configure(scene, job)
     core_info = capture_core_info() if job["engine"] == "vpl" else {}
     before = resource.getrusage(resource.RUSAGE_SELF)

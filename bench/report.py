@@ -137,7 +137,7 @@ def write_crops(scene, out):
 
 def scene_table(scene):
     lines = ["| budget [s] | ours: settings | ours: time [s] (CPU) | ours rel-MSE | ours FLIP | Cycles spp | Cycles time [s] (CPU) "
-             "| Cycles rel-MSE | Cycles FLIP | ours / Cycles at equal time | OIDN spp | OIDN time [s] | OIDN rel-MSE "
+             "| Cycles rel-MSE | Cycles FLIP | ours / Cycles rel-MSE at equal time (CPU time) | OIDN spp | OIDN time [s] | OIDN rel-MSE "
              "| OIDN FLIP | peak RSS ours / Cycles [MB] (+ during render) |",
              "|" + "---|" * 15]
     cycles, oidn = {r["budget"]: r for r in runs_of(scene, "cycles")}, {r["budget"]: r for r in runs_of(scene, "cycles_oidn")}
@@ -149,7 +149,7 @@ def scene_table(scene):
             f"({ours['core_info'].get('vpls_total', '?')} VPLs), local {s['local_per_pixel']}/px "
             f"| {ours['seconds']:.2f} ({ours['cpu_seconds']:.1f}) | {fmt(ours['rel_mse'])} | {ours['flip']:.4f} | {cy['samples']} "
             f"| {cy['seconds']:.2f} ({cy['cpu_seconds']:.1f}) "
-            f"| {fmt(cy['rel_mse'])} | {cy['flip']:.4f} | **{ours['ratio']:.2f}** | {dn['samples']} | {dn['seconds']:.2f} "
+            f"| {fmt(cy['rel_mse'])} | {cy['flip']:.4f} | **{ours['ratio']:.2f}** ({ours['ratio_cpu']:.2f}) | {dn['samples']} | {dn['seconds']:.2f} "
             f"| {fmt(dn['rel_mse'])} | {dn['flip']:.4f} | {ours['peak_rss_mb']:.0f} (+{max(ours['render_rss_mb'], 0):.0f}) "
             f"/ {cy['peak_rss_mb']:.0f} (+{max(cy['render_rss_mb'], 0):.0f}) |")
     return "\n".join(lines)
@@ -280,19 +280,21 @@ def write(results, out):
                   "- Budgets are filled by calibration, not by a time limit: Cycles time = a + b x spp, ours = "
                   "a + aa x (b + c x VPLs), fitted by least squares to pilot renders and refitted after every budget. "
                   "The *ours / Cycles at equal time* column divides our rel-MSE by Cycles' interpolated (log-log) "
-                  "to our measured time.",
+                  "to our measured wall time; in brackets the same at equal CPU time (less sensitive to other jobs "
+                  "on a shared machine; it does not credit Cycles for using both cores better).",
                   f"- Our settings: {', '.join(f'{k}={v}' for k, v in meta['ours_base'].items())}; per budget aa_samples, "
                   "direct_samples and num_vpls as listed.",
                   "- rel-MSE = mean over pixels and RGB channels of (x - ref)^2 / (ref^2 + 0.01). "
                   "FLIP = HDR-FLIP (flip-evaluator, 'HDR' mode, exposure range from the reference, 67 ppd). "
                   "Both in bench/metrics.py.", "",
                   "## Summary", "", summary_paragraph(results), "",
-                  f"| scene | budget [s] | ours rel-MSE | Cycles rel-MSE at our time | ratio | goal (<= {GOAL_RATIO}) |",
-                  "|---|---|---|---|---|---|"]
+                  f"| scene | budget [s] | ours rel-MSE | Cycles rel-MSE at our wall time | ratio | ratio at equal CPU time "
+                  f"| goal (wall-time ratio <= {GOAL_RATIO}) |",
+                  "|---|---|---|---|---|---|---|"]
         for name, ours, in_goal, met in goal_rows(results):
             verdict = ("met" if met else "**missed**") if in_goal else "n/a"
             parts.append(f"| {name} | {ours['budget']:g} | {fmt(ours['rel_mse'])} | {fmt(ours['cycles_rel_mse_at_time'])} "
-                         f"| {ours['ratio']:.2f} | {verdict} |")
+                         f"| {ours['ratio']:.2f} | {ours['ratio_cpu']:.2f} | {verdict} |")
         plot_errors(results, out, "rel_mse", "relative MSE", "error_vs_time.png")
         plot_errors(results, out, "flip", "HDR-FLIP", "flip_vs_time.png")
         parts += ["", "![relative MSE vs time](error_vs_time.png)", "", "![FLIP vs time](flip_vs_time.png)", ""]

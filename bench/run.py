@@ -18,7 +18,8 @@ How each renderer fills a budget (calibration, not a time limit):
   likewise; per budget `our_settings()` picks aa_samples / direct_samples, and num_vpls
   fills the rest of the budget.
 The table reports the times actually measured, and compares ours against Cycles
-interpolated (log-log) to our measured time.
+interpolated (log-log) to our measured wall time (the goal's measure), and to our
+measured CPU time (robust to other jobs competing for the cores).
 """
 import argparse
 import datetime
@@ -54,6 +55,8 @@ GOAL_RATIO, GOAL_FROM_BUDGET = 0.5, 5.0
 OURS_BASE = {"distribution": "LIGHT_TRACING", "clamp": 0.1, "use_local": True, "local_per_pixel": 1,
              "local_tile_size": 16, "vpl_passes": 1, "seed": 7}
 MIN_VPLS = 64
+MAX_GROWTH = 4
+RETRY_PAUSE = 30
 
 
 def log(text):
@@ -63,9 +66,11 @@ def log(text):
 # ---------------------------------------------------------------------------------------
 # Subprocess renders
 
-def run_job(job, workdir, tag):
+def run_job(job, workdir, tag, retry=True):
     """Render one job in a fresh `.venv/bin/python bench/job.py`; returns its stats with the
-    child's peak RSS (os.wait4) and total process time, plus the loaded image."""
+    child's peak RSS (os.wait4) and total process time, plus the loaded image. A failed
+    render is retried once after a pause (the repository may be mid-edit while the suite
+    runs); a second failure raises with the log's tail."""
     from blender_util import read_exr
 
     workdir.mkdir(parents=True, exist_ok=True)
@@ -81,6 +86,10 @@ def run_job(job, workdir, tag):
         proc.returncode = os.waitstatus_to_exitcode(status)
     process_seconds = time.perf_counter() - start
     stats_path = Path(job["output"]).with_suffix(".json")
+    if (proc.returncode != 0 or not stats_path.exists()) and retry:
+        log(f"  render '{tag}' failed (exit {proc.returncode}), retrying in {RETRY_PAUSE} s")
+        time.sleep(RETRY_PAUSE)
+        return run_job(job, workdir, tag, retry=False)
     if proc.returncode != 0 or not stats_path.exists():
         tail = "".join(log_path.read_text(errors="replace").splitlines(True)[-25:])
         raise RuntimeError(f"render '{tag}' failed (exit {proc.returncode}); log {log_path}:\n{tail}")
@@ -137,9 +146,10 @@ class LinearTimeModel:
 
     def __init__(self, features):
         self.features = features
-        self.rows, self.times = [], []
+        self.params, self.rows, self.times = [], [], []
 
     def add(self, params, seconds):
+        self.params.append(params)
         self.rows.append(self.features(params))
         self.times.append(seconds)
 
@@ -151,9 +161,16 @@ class LinearTimeModel:
         return float(np.dot(self.coefficients(), self.features(params)))
 
 
+def growth_cap(model, count_of, budget):
+    """At most MAX_GROWTH x the count of the longest run measured so far, scaled by budget /
+    its time: a noisy fit (pilots dominated by fixed costs) must not ask for hours."""
+    longest = int(np.argmax(model.times))
+    return MAX_GROWTH * count_of(model.params[longest]) * budget / max(model.times[longest], 1e-3)
+
+
 def cycles_samples(model, budget):
     a, b = model.coefficients()
-    return int(max(1, (budget - a) / b))
+    return int(max(1, min((budget - a) / b, growth_cap(model, lambda spp: spp, budget))))
 
 
 def direct_for(aa):
@@ -168,10 +185,11 @@ def our_settings(model, budget):
     takes the rest of the budget."""
     aa = max(1, int(round(np.sqrt(budget / 5.0))))
     a, b, c = model.coefficients()
-    vpls = int((budget - a - aa * b) / (aa * c))
+    cap = growth_cap(model, lambda p: p["aa_samples"] * p["num_vpls"], budget)
+    vpls = int(min((budget - a - aa * b) / (aa * c), cap / aa))
     while vpls < MIN_VPLS and aa > 1:
         aa -= 1
-        vpls = int((budget - a - aa * b) / (aa * c))
+        vpls = int(min((budget - a - aa * b) / (aa * c), cap / aa))
     return dict(OURS_BASE, aa_samples=aa, direct_samples=direct_for(aa), num_vpls=max(MIN_VPLS, vpls))
 
 
@@ -253,6 +271,9 @@ def bench_scene(spec, args, workdir):
             run["cycles_rel_mse_at_time"] = interpolate_loglog(
                 [r["seconds"] for r in cycles_runs], [r["rel_mse"] for r in cycles_runs], run["seconds"])
             run["ratio"] = run["rel_mse"] / run["cycles_rel_mse_at_time"]
+            # The same at equal CPU time (all threads): less sensitive to other jobs on the machine.
+            run["ratio_cpu"] = run["rel_mse"] / interpolate_loglog(
+                [r["cpu_seconds"] for r in cycles_runs], [r["rel_mse"] for r in cycles_runs], run["cpu_seconds"])
     return result
 
 
@@ -278,8 +299,8 @@ def parse_args(argv=None):
     if args.scale is None:
         args.scale = QUICK_SCALE if args.quick else 1.0
     texts = args.scenes or (scenes.QUICK_SCENES if args.quick else scenes.DEFAULT_SCENES)
-    args.specs = [scenes.parse_spec(t).scaled(args.scale) if "@" in t else scenes.parse_spec(t, round(256 * args.scale))
-                  for t in texts]
+    args.specs = [scenes.resolve(scenes.parse_spec(t).scaled(args.scale) if "@" in t
+                                 else scenes.parse_spec(t, round(256 * args.scale))) for t in texts]
     return args
 
 

@@ -56,12 +56,21 @@ def parse_spec(text, default_width=256):
     return SceneSpec(path, default_width, 0)
 
 
-def load(path, width, height):
+def resolve(spec):
+    """A spec with height 0 gets the height from the scene's own aspect ratio (loads it
+    into this process's bpy)."""
+    if spec.height:
+        return spec
+    scene = load(spec.path, spec.width, 0, with_addon=False)
+    return SceneSpec(spec.path, spec.width, scene.render.resolution_y)
+
+
+def load(path, width, height, with_addon=True):
     """Open `path` into a fresh Blender state (a .blend as is; a .py by calling its
-    build(scene) on an empty factory scene), register the extension, set the resolution
-    (height 0 keeps the file's aspect ratio). Returns the scene."""
+    build(scene) on an empty factory scene), register the extension (unless told not to:
+    Cycles runs need nothing of ours), set the resolution (height 0 keeps the file's
+    aspect ratio). Returns the scene."""
     import bpy
-    from tools.devenv import load_addon
 
     path = Path(path)
     if path.suffix == ".blend":
@@ -74,7 +83,9 @@ def load(path, width, height):
         spec.loader.exec_module(module)
         scene = bpy.context.scene
         module.build(scene)
-    load_addon()
+    if with_addon:
+        from tools.devenv import load_addon
+        load_addon()
     render = scene.render
     if height == 0:
         height = max(1, round(width * render.resolution_y / render.resolution_x))

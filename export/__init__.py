@@ -22,15 +22,17 @@ _UNSUPPORTED_TYPES = {"CURVES": "hair curves", "POINTCLOUD": "point clouds", "VO
 _CANCEL_EVERY = 32
 
 
-def build_scene(depsgraph, cancel=None):
+def build_scene(depsgraph, cancel=None, camera=None):
     """The core's Scene of an evaluated depsgraph.
 
     `cancel()` is polled between objects; once it returns True the export stops and the
     scene exported so far is returned with a warning saying so (callers poll cancel
-    themselves before rendering it)."""
+    themselves before rendering it). `camera` (a vpl_engine Camera, e.g. the viewport's)
+    replaces the scene camera."""
     scene = depsgraph.scene_eval
     warnings = []
-    camera = export_camera(depsgraph, warnings)
+    if camera is None:
+        camera = export_camera(depsgraph, warnings)
     materials = MaterialTable(warnings)
     lights = LightList(warnings)
     geometry = GeometryBuilder()

@@ -2,7 +2,8 @@
 import bpy
 
 from ..engine import VPLRenderEngine
-from ..operators import VPL_OT_reset_settings
+from ..operators import VPL_OT_apply_preset, VPL_OT_render_comparison, VPL_OT_reset_settings, VPL_OT_show_vpls
+from ..properties import PRESETS
 
 ENGINE = VPLRenderEngine.bl_idname
 
@@ -79,7 +80,18 @@ class VPLPanel:
             row.prop(settings, name)
 
 
-def _draw_reset_button(self, context):
+class VPL_MT_presets(bpy.types.Menu):
+    """Settings presets: every quality setting at once"""
+    bl_idname = "VPL_MT_presets"
+    bl_label = "VPL Presets"
+
+    def draw(self, context):
+        for key, (name, _, _) in PRESETS.items():
+            self.layout.operator(VPL_OT_apply_preset.bl_idname, text=name).preset = key
+
+
+def _draw_presets_and_reset(self, context):
+    self.layout.menu(VPL_MT_presets.bl_idname, text="", icon='PRESET')
     self.layout.operator(VPL_OT_reset_settings.bl_idname, text="", icon='LOOP_BACK', emboss=False)
 
 
@@ -88,11 +100,26 @@ def _panel(index, label, header_property, properties, closed):
     if closed:
         attrs["bl_options"] = {'DEFAULT_CLOSED'}
     if index == 0:
-        attrs["draw_header_preset"] = _draw_reset_button
+        attrs["draw_header_preset"] = _draw_presets_and_reset
     return type("VPL_PT_" + label.lower().replace(" ", "_"), (VPLPanel, bpy.types.Panel), attrs)
 
 
 CLASSES = tuple(_panel(index, *entry) for index, entry in enumerate(LAYOUT))
+
+
+class VPL_PT_inspect(VPLPanel, bpy.types.Panel):
+    """Tools that show how the render came about"""
+    bl_label = "Inspect"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        col = self.layout.column(align=True)
+        col.operator(VPL_OT_show_vpls.bl_idname, icon='LIGHT_POINT')
+        col.operator(VPL_OT_render_comparison.bl_idname, icon='IMAGE_REFERENCE')
+
+
+# Registered besides the settings panels (which draw FIELDS only).
+EXTRA_CLASSES = (VPL_MT_presets, VPL_PT_inspect)
 
 
 def standard_panels():
@@ -101,7 +128,7 @@ def standard_panels():
 
 
 def register():
-    for cls in CLASSES:
+    for cls in (*CLASSES, *EXTRA_CLASSES):
         bpy.utils.register_class(cls)
     for panel in standard_panels():
         panel.COMPAT_ENGINES.add(ENGINE)
@@ -110,5 +137,5 @@ def register():
 def unregister():
     for panel in standard_panels():
         panel.COMPAT_ENGINES.discard(ENGINE)
-    for cls in reversed(CLASSES):
+    for cls in reversed((*CLASSES, *EXTRA_CLASSES)):
         bpy.utils.unregister_class(cls)

@@ -9,17 +9,25 @@
 2. The global component: for each VPL pass, a VPL set (distribute.make_vpls) gathered
    at the G-buffer of every AA sample (gather.gather). The sets of all passes sum to the
    estimate (their powers are divided by the total number of light paths).
-3. VPL Local is zero for now. Combined = Direct + Global + Local; alpha is 1 everywhere,
-   as Blender's Combined with Film > Transparent off (there is no transparent film yet).
+3. The local component (use_local, local.py): local_per_pixel batches of local VPLs traced
+   from the camera points of AA sample (batch mod aa_samples), over the tiles that meet
+   the window (their points outside it only generate local VPLs and count in the tiles'
+   densities), restore what the clamp removed; it needs the VPL sets of every pass.
+   Combined = Direct + Global + Local; alpha is 1 everywhere, as Blender's Combined with
+   Film > Transparent off (there is no transparent film yet).
 
-`info` gets: stage ("direct", "global", then "done" or "cancelled"), rays (traced so
-far), vpl_set (the last VPLSet), vpls_total (VPLs in the sets made so far), vpls_done
-(VPLs of the sets fully gathered), warnings (the scene's and the renderer's).
+`info` gets: stage ("direct", "global", "local", then "done" or "cancelled"), rays (traced
+so far), vpl_set (the last VPLSet), vpls_total (VPLs in the sets made so far), vpls_done
+(VPLs of the sets fully gathered), local_candidates / local_vpls (local VPLs hit / kept
+and connected, over the finished batches), local_batches (finished), warnings (the
+scene's and the renderer's).
 
 Randomness is keyed by full-frame pixel index (sampling.pixel_rng), so the image does
 not depend on the window, the chunking or the thread count. Work is chunked by pixel so
 the working set stays within settings.memory_budget_mb.
 """
+import copy
+
 import numpy as np
 
 from . import bsdf
@@ -77,13 +85,18 @@ class _Render:
         self.direct_sum = np.zeros((num_pixels, 3))
         self.direct_count = np.zeros(num_pixels)
         self.global_sum = np.zeros((num_pixels, 3))
+        self.local_sum = np.zeros((num_pixels, 3))
+        self.local_batches = 0
+        self.vpl_sets = []
         self.passes_done = 0
         self.warnings = list(scene.warnings)
         if not self.lights.has_emitters:
             self.warnings.append("the scene has no lights, emissive materials or world colour: the image is black")
         self.info.update(stage="direct", rays=0, vpls_total=0, vpls_done=0, vpl_set=None, warnings=self.warnings)
         self.use_global = settings.max_bounces > 0 and settings.num_vpls > 0
-        self.units_total = len(self.chunks) * settings.aa_samples * (1 + (settings.vpl_passes if self.use_global else 0))
+        self.use_local = settings.use_local and self.use_global
+        self.units_total = len(self.chunks) * (settings.aa_samples * (1 + (settings.vpl_passes if self.use_global else 0))
+                                               + (settings.local_per_pixel if self.use_local else 0))
         self.units_done = 0
 
     def cancel(self):
@@ -155,6 +168,8 @@ class _Render:
             self.step(f"Direct light, sample {s + 1}/{aa}", partial=True, advance=0)
         if self.use_global:
             self.global_stage(cache)
+        if self.use_local and not self.cancelled:
+            self.local_stage()
         return self.finish()
 
     def global_stage(self, cache):
@@ -169,6 +184,7 @@ class _Render:
                 return
             vpl_set = make_vpls(self.scene, self.accel, self.lights, settings, k, distribution_stats)
             self.info["vpl_set"] = vpl_set
+            self.vpl_sets.append(vpl_set)
             self.info["vpls_total"] += len(vpl_set)
             pass_sum = np.zeros_like(self.global_sum)
             for s in range(settings.aa_samples):
@@ -186,6 +202,48 @@ class _Render:
             self.passes_done += 1
             self.info["vpls_done"] += len(vpl_set)
             self.step(f"VPL pass {k + 1}/{settings.vpl_passes} done", partial=True, advance=0)
+
+    def local_stage(self):
+        """local_per_pixel batches of local VPLs; each batch is a full estimate of the local
+        component (the image shows the mean of the finished ones)."""
+        from .local import LocalComponent, tile_bands, tile_offset, tile_region
+        settings, camera = self.settings, self.scene.camera
+        self.info["stage"] = "local"
+        local = LocalComponent(self.scene, self.accel, self.lights, self.vpl_sets, settings)
+        if not local.active:
+            return
+        window = (self.x0, self.y0, self.x0 + self.w, self.y0 + self.h)
+        band_pixels = max(b - a for a, b in self.chunks)
+        for batch in range(settings.local_per_pixel):
+            offset = tile_offset(settings.seed, batch, local.tile_size)
+            region = tile_region(window, (camera.width, camera.height), local.tile_size, offset)
+            bands = tile_bands(region, local.tile_size, offset[1], band_pixels)
+            # Camera paths of the tiles' pixels: this renderer's, over the region instead of the window.
+            view = copy.copy(self)
+            view.x0, view.y0, view.w = region[0], region[1], region[2] - region[0]
+            batch_sum = np.zeros_like(self.local_sum)
+            stats = {}
+            for r0, r1 in bands:
+                if self.cancel():
+                    return
+                gbuffer, _ = view.camera_paths(r0 * view.w, r1 * view.w, batch % settings.aa_samples, with_direct=False)
+                row, col = np.divmod(gbuffer.pixel, view.w)
+                pixel_x, pixel_y = view.x0 + col, view.y0 + row
+                wx, wy = pixel_x - self.x0, pixel_y - self.y0
+                inside = (wx >= 0) & (wx < self.w) & (wy >= 0) & (wy < self.h)
+                radiance = local.shade(gbuffer, pixel_x, pixel_y, inside, batch, self.cancel, stats)
+                if radiance is None or self.cancel():
+                    return
+                rows = np.flatnonzero(inside)
+                _accumulate(batch_sum, wy[rows] * self.w + wx[rows], gbuffer.throughput[rows] * radiance[rows])
+                self.step(f"Local VPLs, batch {batch + 1}/{settings.local_per_pixel}",
+                          advance=len(self.chunks) / len(bands))
+            self.local_sum += batch_sum
+            self.local_batches += 1
+            for key, value in stats.items():
+                self.info[key] = self.info.get(key, 0) + value
+            self.info["local_batches"] = self.local_batches
+            self.step(f"Local VPLs, batch {batch + 1}/{settings.local_per_pixel} done", partial=True, advance=0)
 
     def step(self, text, partial=False, advance=1):
         self.units_done += advance
@@ -207,7 +265,8 @@ class _Render:
         direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0)
         glob = self.global_sum * (self.settings.vpl_passes / self.passes_done / self.settings.aa_samples) \
             if self.passes_done else np.zeros_like(self.global_sum)
-        components = {DIRECT: direct, GLOBAL: glob, LOCAL: np.zeros_like(direct)}
+        local = self.local_sum / self.local_batches if self.local_batches else np.zeros_like(direct)
+        components = {DIRECT: direct, GLOBAL: glob, LOCAL: local}
         out = {}
         for name, rgb in components.items():
             rgb = rgb.astype(np.float32).reshape(self.h, self.w, 3)

@@ -4,8 +4,13 @@ Everything is in world space, metres (whatever unit the scene uses), scene-linea
 Construction validates and cleans the arrays (`SceneError` names what is wrong), so the
 rest of the core can trust them: finite, correctly shaped, float32/int32.
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 import numpy as np
+
+
+# Geometry and lights farther from the origin than this are dropped: float32 keeps only
+# ~1e5 units of precision there, and products of such coordinates overflow.
+MAX_COORDINATE = 1e12
 
 
 class SceneError(ValueError):
@@ -150,6 +155,93 @@ class Lights:
                 value = _f32(value, tail, f"lights.{name}") if tail else np.asarray(value, np.float32).reshape(-1)
             setattr(self, name, value)
 
+    def cleaned(self):
+        """(a copy without the entries that cannot emit, warnings naming those lights).
+
+        Lights with non-finite positions, axes, powers or spot sizes and lights that emit
+        nothing (zero power, area, spot size or sun direction) are removed; negative
+        colours, radii and blends become 0; sun angles are clipped to [0, 90] degrees."""
+        counts = (self.num_points, self.num_areas, self.num_suns)
+        default = [f"{kind} light {i}" for kind, c in zip(("point", "area", "sun"), counts) for i in range(c)]
+        names = list(self.names[:len(default)]) + default[len(self.names):]
+        first = np.cumsum((0,) + counts)
+        v = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "names"}
+        problems = {}
+
+        def note(kind, bad, problem):
+            for i in np.flatnonzero(bad):
+                problems.setdefault(problem, []).append(names[first[kind] + i])
+
+        def placed(kind, *arrays):
+            ok = np.ones(counts[kind], bool)
+            for a in arrays:
+                ok &= np.all(np.isfinite(a) & (np.abs(a) < MAX_COORDINATE), axis=1)
+            note(kind, ~ok, "position or size is not finite, removed")
+            return ok
+
+        def colour(kind, name, alive):
+            value = v[name]
+            finite = np.all(np.isfinite(value), axis=1)
+            note(kind, alive & ~finite, "power is not finite, removed")
+            value = np.where(finite[:, None], value, 0)
+            note(kind, alive & finite & np.any(value < 0, axis=1), "negative colour set to 0")
+            v[name] = np.maximum(value, 0).astype(np.float32)
+            dark = alive & finite & ~np.any(v[name] > 0, axis=1)
+            note(kind, dark, "emits no light, removed")
+            return alive & finite & ~dark
+
+        def non_negative(kind, name, alive, problem):
+            value = v[name]
+            note(kind, alive & ~(value >= 0), problem)
+            v[name] = np.where(value >= 0, value, 0).astype(np.float32)
+
+        def unit(value):
+            value = np.asarray(value, np.float64)
+            length = np.linalg.norm(value, axis=1)
+            good = np.isfinite(length) & (length > 0)
+            return (value / np.where(good, length, 1)[:, None]).astype(np.float32), good
+
+        # Point and spot lights.
+        alive = colour(0, "point_intensity", placed(0, v["point_position"]))
+        non_negative(0, "point_radius", alive, "radius is negative or not finite, set to 0")
+        cos_half = v["point_cos_half"]
+        is_spot = ~(cos_half <= -1)
+        note(0, alive & ~np.isfinite(cos_half), "spot size is not finite, removed")
+        note(0, alive & (cos_half >= 1), "spot size is zero, removed")
+        alive &= np.isfinite(cos_half) & ~(cos_half >= 1)
+        v["point_cos_half"] = np.clip(np.nan_to_num(cos_half, nan=-1.0), -1, 1).astype(np.float32)
+        direction, good = unit(v["point_direction"])
+        note(0, alive & is_spot & ~good, "spot direction is zero or not finite, removed")
+        alive &= good | ~is_spot
+        v["point_direction"] = np.where(good[:, None], direction, np.float32([0, 0, -1]))
+        non_negative(0, "point_spot_smooth", alive, "spot blend is negative or not finite, set to 0")
+        keep = {"point": alive}
+        # Area lights: the normal may be left to u x v.
+        alive = colour(1, "area_radiance", placed(1, v["area_center"], v["area_u"], v["area_v"]))
+        u_cross_v = np.cross(np.asarray(v["area_u"], np.float64), np.asarray(v["area_v"], np.float64))
+        flat = ~(np.linalg.norm(u_cross_v, axis=1) > 0)
+        note(1, alive & flat, "has zero area, removed")
+        alive &= ~flat
+        normal, good = unit(v["area_normal"])
+        v["area_normal"] = np.where(good[:, None], normal, unit(np.where(flat[:, None], 1.0, u_cross_v))[0])
+        keep["area"] = alive
+        # Suns.
+        v["sun_direction"], alive = unit(v["sun_direction"])
+        note(2, ~alive, "direction is zero or not finite, removed")
+        alive = colour(2, "sun_irradiance", alive)
+        angle = v["sun_half_angle"]
+        note(2, alive & ~((angle >= 0) & (angle <= np.pi / 2)), "angle out of range, clipped to [0, 180] degrees")
+        v["sun_half_angle"] = np.clip(np.nan_to_num(angle, nan=0.0), 0, np.pi / 2).astype(np.float32)
+        keep["sun"] = alive
+
+        kept = np.concatenate([keep["point"], keep["area"], keep["sun"]])
+        lights = Lights(**{name: value[keep[name.split("_")[0]]] for name, value in v.items()},
+                        names=[n for n, k in zip(names, kept) if k])
+        warnings = [f"light{'s' if len(who) > 1 else ''} {', '.join(repr(n) for n in who[:5])}"
+                    f"{f' and {len(who) - 5} more' if len(who) > 5 else ''}: {problem}"
+                    for problem, who in problems.items()]
+        return lights, warnings
+
     @property
     def num_points(self):
         return len(self.point_position)
@@ -191,6 +283,12 @@ class Camera:
             raise SceneError(f"camera resolution must be at least 1x1, got {self.width}x{self.height}")
         if not (np.all(np.isfinite(self.world_from_camera)) and np.all(np.isfinite(self.projection))):
             raise SceneError("camera matrix is not finite")
+        # The rays come from the inverse projection: a zero lens, sensor or ortho scale has none.
+        for name, m in (("projection", self.projection), ("transform", self.world_from_camera)):
+            if not abs(np.linalg.det(m)) > 1e-300 or not np.all(np.isfinite(np.linalg.inv(m))):
+                raise SceneError(f"camera {name} is singular (zero lens, sensor size, ortho scale or scale?)")
+        if not (0 <= self.clip_start < self.clip_end and np.isfinite(self.clip_start)):
+            raise SceneError(f"camera clipping range [{self.clip_start}, {self.clip_end}] is empty")
         if self.window is None:
             self.window = (0, 0, self.width, self.height)
         x0, y0, x1, y1 = (int(v) for v in self.window)
@@ -229,6 +327,8 @@ class Scene:
     warnings: list = field(default_factory=list)
 
     def __post_init__(self):
+        self.lights, light_warnings = self.lights.cleaned()
+        self.warnings = list(self.warnings) + light_warnings
         self.vertices = _f32(self.vertices if len(self.vertices) else np.zeros((0, 3)), (3,), "vertices")
         tris = np.asarray(self.triangles if len(self.triangles) else np.zeros((0, 3)), dtype=np.int64)
         if tris.ndim != 2 or tris.shape[1] != 3:
@@ -244,15 +344,22 @@ class Scene:
             raise SceneError("triangle_material / triangle_object must have one entry per triangle")
         if T and (self.triangle_material.min() < 0 or self.triangle_material.max() >= len(self.materials)):
             raise SceneError("triangle_material: material index out of range")
-        corners = self.vertices[tris]
+        # float64: float32 cross products of large coordinates overflow, of tiny ones underflow.
+        corners = self.vertices[tris].astype(np.float64)
+        placed = np.all(np.isfinite(corners) & (np.abs(corners) < MAX_COORDINATE), axis=(1, 2))
+        corners[~placed] = 0
         face_n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         area2 = np.linalg.norm(face_n, axis=1)
-        finite = np.all(np.isfinite(corners), axis=(1, 2))
-        keep = finite & (area2 > 0)
-        if not np.all(keep):
-            bad_objects = sorted({self._object_name(i) for i in np.flatnonzero(~keep)})
-            self.warnings.append(f"removed {int((~keep).sum())} degenerate or non-finite triangles "
-                                 f"(in {', '.join(bad_objects[:5])}{'...' if len(bad_objects) > 5 else ''})")
+        keep = placed & (area2 > 0) & (0.5 * area2 > np.finfo(np.float32).tiny)
+        for bad, what in ((~placed, "non-finite or too distant (beyond 1e12)"), (placed & ~keep, "zero-area")):
+            if np.any(bad):
+                objects = sorted({self._object_name(i) for i in np.flatnonzero(bad)})
+                self.warnings.append(f"removed {int(bad.sum())} {what} triangles (in "
+                                     f"{', '.join(objects[:5])}{'...' if len(objects) > 5 else ''})")
+        # Vertices only removed triangles use stay out of Embree and of the bounds.
+        self._placed_vertices = np.all(np.isfinite(self.vertices) & (np.abs(self.vertices) < MAX_COORDINATE), axis=1)
+        if not np.all(self._placed_vertices):
+            self.vertices = np.where(self._placed_vertices[:, None], self.vertices, np.float32(0))
         self.face_normals = (face_n[keep] / area2[keep, None]).astype(np.float32)
         self.triangle_area = (0.5 * area2[keep]).astype(np.float32)
         self.triangles = np.ascontiguousarray(tris[keep], dtype=np.int32)
@@ -269,9 +376,14 @@ class Scene:
         self.corner_uvs = self._per_corner(self.corner_uvs, keep, 2, "corner_uvs")
         if self.corner_uvs is None:
             self.corner_uvs = np.zeros((len(self.triangles), 3, 2), np.float32)
-        self.corner_uvs = np.nan_to_num(self.corner_uvs)
-        self.world_color = np.zeros(3, np.float32) if self.world_color is None else \
-            np.maximum(np.nan_to_num(np.asarray(self.world_color, np.float32).reshape(3)), 0)
+        self.corner_uvs = np.nan_to_num(self.corner_uvs, posinf=0.0, neginf=0.0)
+        world = np.zeros(3) if self.world_color is None else np.asarray(self.world_color, np.float64).reshape(3)
+        if not np.all(np.isfinite(world) & (world >= 0)):
+            self.warnings.append("world colour is negative or not finite, set to black")
+            world = np.zeros(3)
+        self.world_color = world.astype(np.float32)
+        if len(self.triangles) == 0:
+            self.warnings.append("the scene has no geometry: only the world and lights seen directly render")
         self._clean_materials()
         self.emissive_triangles = np.flatnonzero(
             np.max(self.materials.emission[self.triangle_material], axis=1) > 0).astype(np.int32)
@@ -290,25 +402,35 @@ class Scene:
 
     def _clean_materials(self):
         m = self.materials
+        count = len(m)
         for name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission", "roughness",
                      "transmission", "metallic", "diffuse_scale", "ior"):
-            value = getattr(m, name)
+            value = np.asarray(getattr(m, name), np.float32)
+            tail = () if name in ("roughness", "transmission", "metallic", "diffuse_scale", "ior") else (3,)
+            if value.shape != (count,) + tail:
+                raise SceneError(f"materials.{name}: expected shape {(count,) + tail}, got {value.shape}")
             bad = ~np.isfinite(value) if value.ndim == 1 else ~np.all(np.isfinite(value), axis=1)
             high = 1.0 if name not in ("emission", "ior") else np.inf
             low = 1.0 if name == "ior" else 0.0
-            clipped = np.clip(np.nan_to_num(value, nan=low, posinf=high, neginf=low), low, high)
+            # Non-finite values become the low end (an infinite emission is no usable light).
+            clipped = np.clip(np.nan_to_num(value, nan=low, posinf=high if high < np.inf else low, neginf=low),
+                              low, high)
             out_of_range = bad | (np.any(clipped != value, axis=-1) if value.ndim > 1 else clipped != value)
             for i in np.flatnonzero(out_of_range):
-                self.warnings.append(f"material '{m.names[i]}': {name} out of range, clamped to [{low}, {high}]")
+                self.warnings.append(f"material '{m.names[i]}': {name} out of range or not finite, "
+                                     f"clamped to [{low}, {high}]")
             setattr(m, name, clipped.astype(np.float32))
         for name in ("base_texture", "roughness_texture", "metallic_texture"):
-            index = getattr(m, name)
+            index = np.asarray(getattr(m, name), np.int32).reshape(-1)
+            if len(index) != count:
+                raise SceneError(f"materials.{name}: expected {count} entries, got {len(index)}")
             index[(index >= len(m.textures)) | (index < -1)] = -1
+            setattr(m, name, index)
 
     @property
     def bounds(self):
         """(lo, hi) of all geometry and light positions."""
-        pts = [self.vertices.reshape(-1, 3), self.lights.point_position, self.lights.area_center]
+        pts = [self.vertices[self._placed_vertices], self.lights.point_position, self.lights.area_center]
         pts = np.concatenate([p for p in pts if len(p)]) if any(len(p) for p in pts) else np.zeros((1, 3), np.float32)
         return pts.min(axis=0), pts.max(axis=0)
 

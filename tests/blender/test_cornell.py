@@ -52,7 +52,9 @@ def assert_close_to_cycles(ours, reference, index, tolerance):
 def test_direct_only_matches_cycles(tmp_path):
     scene = open_cornell_box()
     reference, index = cycles_reference(scene, tmp_path, bounces=0, samples=512)
-    configure_vpl(scene, max_bounces=0, aa_samples=16, direct_samples=4, seed=1)
+    # The light's edge pixels (value ~14 against walls ~0.05) dominate the image and the
+    # ceiling means: many stratified camera samples, one light sample each.
+    configure_vpl(scene, max_bounces=0, aa_samples=1024, direct_samples=1, seed=1)
     passes = render_to_exr(scene, tmp_path / "vpl_direct.exr")
     assert np.abs(passes["VPL Global"]).max() == 0
     assert_close_to_cycles(passes["Combined"][..., :3], reference, index, 0.02)

@@ -111,6 +111,9 @@ class LayoutRecorder:
     def operator(self, idname, **kwargs):
         self.drawn.append(idname)
 
+    def menu(self, idname, **kwargs):
+        self.drawn.append(idname)
+
 
 def test_panels_draw_every_setting_once_for_this_engine_only(addon):
     scene = reset_blender()
@@ -125,6 +128,7 @@ def test_panels_draw_every_setting_once_for_this_engine_only(addon):
                 getattr(cls, method)(panel, context)
     assert "render.vpl_reset_settings" in drawn
     drawn.remove("render.vpl_reset_settings")
+    drawn.remove("VPL_MT_presets")
     assert sorted(drawn) == sorted(FIELDS)
 
 

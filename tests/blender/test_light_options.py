@@ -54,8 +54,9 @@ def test_sphere_light_falloff_matches_cycles(tmp_path, height, soft):
     mean_ours, mean_ref = ours.mean(), ref.mean()
     print(f"\nheight {height} soft {soft}: mean ours {mean_ours:.4f} Cycles {mean_ref:.4f}")
     assert mean_ours == pytest.approx(mean_ref, rel=0.02)
-    # Per pixel (the bright middle is noisy in both): within 4% or 0.02.
-    np.testing.assert_allclose(ours, ref, rtol=0.04, atol=0.02)
+    # The shape, in 4 x 4 pixel blocks (single pixels carry ~7% noise here).
+    blocks = lambda image: image.reshape(SIZE // 4, 4, SIZE // 4, 4, 3).mean(axis=(1, 3))
+    np.testing.assert_allclose(blocks(ours), blocks(ref), rtol=0.05, atol=0.005)
 
 
 def test_soft_falloff_is_dimmer_near_the_light(tmp_path):

@@ -1,0 +1,187 @@
+"""Viewport rendered mode: a progressive preview of the 3D view that restarts on edits.
+
+The engine's view_update (main thread) exports the scene, view_draw reads the view's
+matrices; both hand them to a ViewportRender, which restarts its job when the scene, the
+settings or the view really changed. A job renders a short schedule of steps on a
+background thread, coarse and cheap first, the last one at the region's resolution with
+the scene's own settings, so the view answers at once and then refines. The core never
+touches bpy, so it is safe off the main thread; nothing here imports bpy either.
+"""
+import copy
+import dataclasses
+import math
+import threading
+
+import numpy as np
+
+from .vpl_engine import Camera, render as render_passes
+from .vpl_engine.passes import COMBINED
+
+# (resolution divisor, upper bounds for the step's settings); the last step, divisor 1
+# and no bounds, is the scene's own settings at the region's resolution.
+STEPS = (
+    (8, dict(aa_samples=1, num_vpls=64, vpl_passes=1, max_bounces=1, local_per_pixel=1)),
+    (4, dict(aa_samples=1, num_vpls=256, vpl_passes=1, max_bounces=2, local_per_pixel=1)),
+    (2, dict(aa_samples=2, num_vpls=1024, vpl_passes=2)),
+    (1, {}),
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class View:
+    """What the 3D view shows: RegionView3D's matrices and the region's size in pixels."""
+    view_matrix: tuple          # world -> view (rigid), 4x4 nested tuples
+    window_matrix: tuple        # view -> NDC, OpenGL convention as calc_matrix_camera
+    is_perspective: bool
+    width: int
+    height: int
+
+    @classmethod
+    def of(cls, region, region_data):
+        return cls(tuple(map(tuple, region_data.view_matrix)), tuple(map(tuple, region_data.window_matrix)),
+                   bool(region_data.is_perspective), int(region.width), int(region.height))
+
+    def camera(self, width=None, height=None):
+        return viewport_camera(self.view_matrix, self.window_matrix, width or self.width, height or self.height,
+                               self.is_perspective)
+
+
+def viewport_camera(view_matrix, window_matrix, width, height, is_perspective):
+    """A core Camera seeing what a 3D view with these matrices shows, at width x height.
+
+    The clip range is read back from the projection. An orthographic view clips from
+    behind its view point (negative near plane); the camera then moves back along its
+    axis to make the near distance 0, which leaves an orthographic image unchanged."""
+    world_from_camera = np.linalg.inv(np.asarray(view_matrix, np.float64))
+    world_from_camera[:3, :3] /= np.linalg.norm(world_from_camera[:3, :3], axis=0)
+    projection = np.array(window_matrix, np.float64)
+    p22, p23 = projection[2, 2], projection[2, 3]
+    if is_perspective:
+        clip_start, clip_end = p23 / (p22 - 1.0), p23 / (p22 + 1.0)
+    else:
+        clip_start, clip_end = (p23 + 1.0) / p22, (p23 - 1.0) / p22
+        if clip_start < 0:
+            back = -clip_start
+            world_from_camera[:3, 3] += world_from_camera[:3, 2] * back
+            projection[2, 3] += p22 * back
+            clip_start, clip_end = 0.0, clip_end + back
+    return Camera(world_from_camera=world_from_camera, projection=projection, width=width, height=height,
+                  orthographic=not is_perspective, clip_start=clip_start, clip_end=clip_end)
+
+
+def plan_steps(settings, width, height):
+    """[(width, height, Settings)] of the progressive schedule for a width x height view:
+    resolutions at least 1 pixel, distinct, coarse first, the scene's settings last."""
+    plan = []
+    for divisor, bounds in STEPS:
+        size = (max(1, math.ceil(width / divisor)), max(1, math.ceil(height / divisor)))
+        cheaper = {name: min(getattr(settings, name), bound) for name, bound in bounds.items()}
+        step_settings = dataclasses.replace(settings, **cheaper)
+        if plan and plan[-1][:2] == size:
+            plan.pop()      # a tiny view: the finer step replaces the one of the same size
+        plan.append((*size, step_settings))
+    return plan
+
+
+def shows_partial(settings, info):
+    """Whether a partial image of a step may replace the previous step's finished one:
+    not before it has its first global pass (direct light alone would flash darker)."""
+    has_global = settings.max_bounces > 0 and settings.num_vpls > 0
+    return not has_global or info.get("vpls_done", 0) > 0
+
+
+def same(a, b):
+    """Deep equality of exported scenes / settings (dataclasses, arrays, lists)."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, np.ndarray):
+        return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b)
+    if dataclasses.is_dataclass(a):
+        return all(same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    return a == b
+
+
+class ViewportJob(threading.Thread):
+    """Renders the planned steps of one scene and view; `latest()` is the newest image."""
+
+    def __init__(self, scene, settings, view):
+        super().__init__(name="VPL viewport", daemon=True)
+        self.scene, self.view = scene, view
+        self.steps = plan_steps(settings, view.width, view.height)
+        self.stopping = threading.Event()
+        self.lock = threading.Lock()
+        self.image, self.version = None, 0
+        self.status, self.error = "", None
+        self.finished = threading.Event()
+
+    def stop(self):
+        self.stopping.set()
+
+    def latest(self):
+        """(version, (H, W, 4) float32 Combined, rows top-down) or (0, None) before the first."""
+        with self.lock:
+            return self.version, self.image
+
+    def publish(self, passes):
+        with self.lock:
+            self.image = passes[COMBINED]
+            self.version += 1
+
+    def run(self):
+        try:
+            for number, (width, height, settings) in enumerate(self.steps, 1):
+                if self.stopping.is_set():
+                    return
+                scene = copy.copy(self.scene)   # no re-validation: only the camera differs
+                scene.camera = self.view.camera(width, height)
+                info = {}
+
+                def progress(fraction, text, partial, number=number, settings=settings, info=info):
+                    self.status = f"Step {number}/{len(self.steps)} ({width}x{height}): {text}"
+                    if partial is not None and shows_partial(settings, info):
+                        self.publish(partial)
+
+                passes = render_passes(scene, settings, progress, self.stopping.is_set, info)
+                if self.stopping.is_set():
+                    return
+                self.publish(passes)
+            self.status = f"Done ({self.steps[-1][0]}x{self.steps[-1][1]})"
+        except Exception as exc:  # noqa: BLE001 - shown in the viewport's status, Blender keeps running
+            self.error = exc
+        finally:
+            self.finished.set()
+
+
+class ViewportRender:
+    """The render behind one 3D view: the current job, restarted when its inputs change."""
+
+    def __init__(self):
+        self.scene = self.settings = self.view = None
+        self.job = None
+
+    def update(self, scene=None, settings=None, view=None):
+        """Take new inputs (None keeps the current one); restart if any changed. -> restarted?"""
+        changed = False
+        for name, value in (("scene", scene), ("settings", settings), ("view", view)):
+            if value is not None and not same(value, getattr(self, name)):
+                setattr(self, name, value)
+                changed = True
+        if not changed or None in (self.scene, self.settings, self.view):
+            return False
+        self.stop()
+        self.job = ViewportJob(self.scene, self.settings, self.view)
+        self.job.start()
+        return True
+
+    @property
+    def busy(self):
+        return self.job is not None and not self.job.finished.is_set()
+
+    def stop(self):
+        """Ask the running job to stop; it ends within one batch of the core."""
+        if self.job is not None:
+            self.job.stop()

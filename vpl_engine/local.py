@@ -1,0 +1,410 @@
+"""Local component: the light the clamp removes, restored by local VPLs traced from the
+camera (Davidovic et al. 2010; Kollig & Keller 2004 as the baseline; ALGORITHMS.md 2, 5).
+
+The global gather keeps the share w1 = min(1, b/G) of every connection between a camera
+point x and the light-path vertex y next to it (gather.clamp_weight; with progressive
+clamping the passes' weights averaged by their light paths). The local component
+estimates the rest from the camera side,
+
+    L_local(x) = int_A f_x(x -> y) G(x, y) V(x, y) (1 - w1(G)) L_refl(y -> x) dA(y),
+
+where L_refl is the light y reflects towards x (not its emission), so that
+Global + Local is the unclamped estimate.
+
+Tiles (local_method TILES). Each camera point x_j of a batch samples w_j from its BSDF
+(non-delta lobes, above both its normals) and the ray's hit y_j (non-delta) is a local
+VPL. The points are grouped in tiles of s x s full-frame pixels, the grid shifted by an
+offset drawn from (seed, batch) and anchored at pixel (0, 0), so border renders see the
+same tiles (the pipeline renders the G-buffer of every tile that meets the window). A
+local VPL lights every point x_i of its tile with
+
+    C_ij = f_{x_i} G(x_i, y_j) (1 - w1) V~(x_i, y_j) L_refl(y_j -> x_i) / rho(y_j),
+    rho(y) = sum_{k in tile} p_k(y),  p_k(y) = pdf_w(x_k; y - x_k) cos theta_y / |y - x_k|^2,
+
+Veach's multi-sample estimator with the balance heuristic, each point of the tile one
+technique: unbiased, as every point's own density is part of the sum, and bounded, as
+G / rho <= G / p_i = cos theta_x / pdf_w. V~ is the paper's one-sample visibility: known
+for the generating point, assumed 1 for the others (the global component keeps the
+shadows); local_visibility traces it, for rho as well, which makes the estimate exact.
+A local VPL that no point of its tile weights (G <= b everywhere) is dropped before
+anything is traced from it.
+
+Kollig & Keller (local_method KOLLIG_KELLER): every point is its own tile, so
+C = f cos theta_x (1 - w1) L_refl / pdf_w, and its ray stops at sqrt(cos theta_x / b)
+(G = cos theta_x cos theta_y / d^2 > b only closer than that): one compensation path
+per point, "a lot of effort for compensating just a single pixel".
+
+L_refl at a local VPL y, for both methods:
+- Lambert part: diffuse / pi times the irradiance-like sum E(y) of the global VPLs of
+  all passes at depth <= max_bounces - 1 (gather() at a white Lambert receiver) and of
+  direct_samples light samples (next-event estimation by light sampling).
+- Glossy part, which depends on the direction to each receiving point: the same light
+  samples and GLOSSY_CONNECTIONS global VPLs resampled in proportion to power x G, each
+  kept as an incoming direction with its weight, so f_y is evaluated towards every x_i
+  (exact in expectation).
+- The connections at y are unclamped by default, so no energy is lost: this is Kollig &
+  Keller's recursion (L_refl = direct + clamped VPLs + compensation) summed up.
+  local_clamp caps their G at 1/(local_clamp R)^2, which removes the rare spikes of a
+  global VPL next to a local VPL and loses the paths short at both ends.
+"""
+from dataclasses import replace
+
+import numpy as np
+
+from . import bsdf, sampling
+from .distribute.light_tracing import paths_in_set
+from .gather import clamp_bound, clamp_weight, gather
+from .surface import SurfacePoints, interaction, ray_offset, spawn, take_hits
+from .vpls import VPLSet
+
+# Global VPLs resampled per glossy local VPL for the direction-dependent part of L_refl.
+GLOSSY_CONNECTIONS = 4
+# (local VPL, tile point) pairs evaluated per array operation: bounds the working memory
+# (~1 KB per pair with the BSDF temporaries) and amortises NumPy's call overhead.
+PAIRS_PER_CHUNK = 1 << 16
+# Uniform numbers per local VPL: 3 for the BSDF sample at x, 3 per light sample at y,
+# then one per glossy connection.
+BSDF_DIMS, LIGHT_DIMS = 3, 3
+
+
+def _dot(a, b):
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def tile_offset(seed, batch, tile_size):
+    """The tile grid's shift (ox, oy) in [0, tile_size)^2 for local VPL batch `batch`:
+    full-frame pixel (x, y) lies in tile ((x + ox) // s, (y + oy) // s)."""
+    if tile_size == 1:
+        return 0, 0
+    ox, oy = sampling.rng(seed, sampling.STREAM_LOCAL, batch).integers(0, tile_size, 2)
+    return int(ox), int(oy)
+
+
+def tile_region(window, frame, tile_size, offset):
+    """The full-frame rectangle (x0, y0, x1, y1) covered by the tiles that meet `window`
+    (x0, y0, x1, y1), clipped to the frame (width, height)."""
+    x0, y0, x1, y1 = window
+    s = tile_size
+    ox, oy = offset
+    return (max(0, (x0 + ox) // s * s - ox), max(0, (y0 + oy) // s * s - oy),
+            min(frame[0], ((x1 - 1 + ox) // s + 1) * s - ox), min(frame[1], ((y1 - 1 + oy) // s + 1) * s - oy))
+
+
+def tile_bands(region, tile_size, offset_y, max_pixels):
+    """Row ranges [r0, r1) of `region` made of whole tile rows, about max_pixels each
+    (at least one tile row): each band's points form complete tiles."""
+    x0, y0, x1, y1 = region
+    cuts = [y for y in range(y0 + 1, y1) if (y + offset_y) % tile_size == 0]
+    starts, ends = [y0] + cuts, cuts + [y1]
+    rows_per_band = max(1, max_pixels // max(1, x1 - x0))
+    bands, begin = [], y0
+    for a, b in zip(starts, ends):
+        if b - begin >= rows_per_band or b == y1:
+            bands.append((begin - y0, b - y0))
+            begin = b
+    return bands
+
+
+def _white_lambert(n):
+    """BSDF parameters with f = 1 (diffuse = pi): a gather at them returns the
+    irradiance-like sum  power f_vpl G V."""
+    z3 = np.zeros((n, 3), np.float32)
+    z1 = np.zeros(n, np.float32)
+    return bsdf.BSDFParams(np.full((n, 3), np.pi, np.float32), z3, z3.copy(), z1, z1.copy(), np.ones(n, np.float32))
+
+
+def _glossy_only(params):
+    return replace(params, diffuse=np.zeros_like(params.diffuse))
+
+
+class _Pairs:
+    """The (local VPL, point) pairs of each tile, produced in chunks of bounded size."""
+
+    def __init__(self, tile):
+        self.order = np.argsort(tile, kind="stable")
+        sorted_tile = tile[self.order]
+        self.start = np.flatnonzero(np.r_[True, sorted_tile[1:] != sorted_tile[:-1]]) if len(tile) \
+            else np.zeros(0, np.int64)
+        self.count = np.diff(np.r_[self.start, len(tile)])
+        self.group = np.searchsorted(sorted_tile[self.start], tile)     # tile group of every point
+
+    def chunks(self, vpls, generator):
+        """Yield (vpls of the chunk, pair -> index into them, pair -> point) for the local
+        VPLs `vpls` (indices into `generator`, their generating points)."""
+        if len(vpls) == 0:
+            return
+        group = self.group[generator[vpls]]
+        counts = self.count[group]
+        first = np.cumsum(counts) - counts
+        chunk = first // PAIRS_PER_CHUNK
+        bounds = np.r_[0, np.flatnonzero(np.diff(chunk)) + 1, len(vpls)]
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            c = counts[a:b]
+            local = np.repeat(np.arange(b - a), c)
+            within = np.arange(c.sum()) - np.repeat(np.cumsum(c) - c, c)
+            yield vpls[a:b], local, self.order[np.repeat(self.start[group[a:b]], c) + within]
+
+
+class LocalComponent:
+    """The local component of one render: the clamp weights of the global passes, the
+    global VPLs usable at local VPLs, and shade() for one batch of camera points."""
+
+    def __init__(self, scene, accel, lights, vpl_sets, settings):
+        self.scene, self.accel, self.lights, self.settings = scene, accel, lights, settings
+        self.eps = ray_offset(scene)
+        self.tiles = settings.local_method == "TILES"
+        self.tile_size = settings.local_tile_size if self.tiles else 1
+        passes = settings.vpl_passes
+        shares = {}
+        for k in range(passes):
+            bound = clamp_bound(settings, scene.radius, k)
+            shares[bound] = shares.get(bound, 0.0) + paths_in_set(settings.num_vpls, passes, k) / max(1, settings.num_vpls)
+        self.bound_shares = sorted(shares.items())
+        self.min_bound = self.bound_shares[0][0]
+        # Light at y reaches x over one more bounce: VPLs of depth <= max_bounces - 1.
+        usable = [s.take(np.flatnonzero((s.depth < settings.max_bounces) & (s.power.max(axis=1) > 0)))
+                  for s in vpl_sets]
+        usable = [s for s in usable if len(s)]
+        self.vpls = VPLSet.concatenate(usable) if usable else None
+        if self.vpls is not None:
+            self.vpl_position = self.vpls.position.astype(np.float64)
+            self.vpl_normal = self.vpls.normal.astype(np.float64)
+            self.vpl_luminance = self.vpls.power.astype(np.float64).mean(axis=1)
+        self.connect_settings = replace(settings, clamp=settings.local_clamp, progressive_clamp=False, use_vsl=False)
+        self.connect_bound = clamp_bound(self.connect_settings, scene.radius, 0)
+
+    @property
+    def active(self):
+        """False when the global component is not clamped: there is nothing to restore."""
+        return bool(np.isfinite(self.min_bound))
+
+    def residual_weight(self, geometry):
+        """w2 = 1 - w1: the share of a connection with geometry term G that the clamped
+        global passes do not keep (exactly 0 where G <= every pass's bound)."""
+        kept = sum(share * clamp_weight(geometry, bound) for bound, share in self.bound_shares)
+        return np.where(geometry > self.min_bound, np.maximum(0.0, 1.0 - kept), 0.0)
+
+    # ------------------------------------------------------------------ one batch
+    def shade(self, gbuffer, pixel_x, pixel_y, receives, batch, cancel=None, stats=None):
+        """Local radiance (N,3) float64 at the G-buffer points towards their wo (not
+        multiplied by their throughput) from local VPL batch `batch`, or None if
+        cancel() turned True. pixel_x, pixel_y: the points' full-frame pixels; the points
+        must form complete tiles of this batch's grid (tile_region, tile_bands).
+        `receives`: points whose radiance is wanted (the others only generate local VPLs
+        and count in rho). `stats`, when a dict, gets "local_candidates" (local VPLs hit)
+        and "local_vpls" (those kept and connected) added."""
+        settings = self.settings
+        n = len(gbuffer)
+        out = np.zeros((n, 3))
+        if n == 0 or not self.active:
+            return out
+        camera = self.scene.camera
+        full = np.asarray(pixel_y, np.int64) * camera.width + np.asarray(pixel_x, np.int64)
+        if self.tiles:
+            ox, oy = tile_offset(settings.seed, batch, self.tile_size)
+            columns = (camera.width + 2 * self.tile_size) // self.tile_size
+            tile = (np.asarray(pixel_y) + oy) // self.tile_size * columns + (np.asarray(pixel_x) + ox) // self.tile_size
+        else:
+            tile = np.arange(n)
+        draw = sampling.pixel_rng(settings.seed, sampling.STREAM_LOCAL, _point_keys(full), batch)
+
+        # Local VPLs: the hits of one BSDF sample per point (of tiles with receivers).
+        x, normal, geo = gbuffer.position, gbuffer.normal, gbuffer.geo_normal
+        u = np.stack([draw(d) for d in range(BSDF_DIMS)], axis=1)
+        wi, _, pdf, delta = bsdf.sample(gbuffer.params, normal, gbuffer.wo, u)
+        cos_x = _dot(normal, wi)
+        pairs = _Pairs(tile)
+        tile_receives = np.bincount(pairs.group, weights=receives.astype(np.float64)) > 0
+        valid = ~delta & (pdf > 0) & (cos_x > 0) & (_dot(geo, wi) > 0) & tile_receives[pairs.group]
+        generator = np.flatnonzero(valid)
+        # Kollig & Keller: beyond sqrt(cos / b) every bound exceeds G.
+        tmax = np.inf if self.tiles else np.sqrt(cos_x[generator] / self.min_bound)
+        origins = spawn(x[generator], geo[generator], wi[generator], self.eps)
+        hits = self.accel.intersect(origins, wi[generator], 0.0, tmax)
+        rows = np.flatnonzero(hits.hit)
+        y = interaction(self.scene, take_hits(hits, rows), origins[rows], wi[generator[rows]])
+        shaded = ~bsdf.is_delta(y.params)
+        y, generator = y.take(shaded), generator[rows[shaded]]
+        if stats is not None:
+            stats["local_candidates"] = stats.get("local_candidates", 0) + len(generator)
+
+        # Rejection and rho, chunk by chunk over the tiles' pairs.
+        m = len(generator)
+        kept = np.zeros(m, bool)
+        rho = np.zeros(m)
+        for vpls, local, point in pairs.chunks(np.arange(m), generator):
+            geometry, w, cos_y_over_d2 = self._pair_geometry(gbuffer, point, y, vpls[local])
+            weighted = (self.residual_weight(geometry) > 0) & receives[point]
+            kept_here = np.bincount(local, weights=weighted, minlength=len(vpls)) > 0
+            kept[vpls] = kept_here
+            sel = np.flatnonzero(kept_here[local] & (geometry > 0))
+            if len(sel) == 0:
+                continue
+            p, v = point[sel], vpls[local[sel]]
+            density = bsdf.pdf(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w[sel]) * cos_y_over_d2[sel]
+            if settings.local_visibility:
+                density *= self._visible(x[p], y.position[v], p == generator[v])
+            rho += np.bincount(v, weights=density, minlength=m)
+            if cancel is not None and cancel():
+                return None
+        connected = np.flatnonzero(kept & (rho > 0))
+        if stats is not None:
+            stats["local_vpls"] = stats.get("local_vpls", 0) + len(connected)
+        if len(connected) == 0:
+            return out
+
+        # L_refl at the kept local VPLs.
+        y_draw = sampling.pixel_rng(settings.seed, sampling.STREAM_LOCAL, _point_keys(full)[generator[connected]],
+                                    batch)
+        light = self._connect(y.take(connected), y_draw, cancel)
+        if light is None:
+            return None
+        irradiance, glossy_row, directions, weights = light
+        # Per local VPL: its row among the connected ones and among the glossy ones.
+        slot = np.full(m, -1)
+        slot[connected] = np.arange(len(connected))
+        glossy_slot = np.full(len(connected), -1)
+        glossy_slot[glossy_row] = np.arange(len(glossy_row))
+        lambert_part = y.params.diffuse[connected].astype(np.float64) / np.pi * irradiance / rho[connected, None]
+        glossy_params = _glossy_only(y.params.take(connected))
+
+        for vpls, local, point in pairs.chunks(connected, generator):
+            v = vpls[local]
+            geometry, w, _ = self._pair_geometry(gbuffer, point, y, v)
+            residual = self.residual_weight(geometry)
+            sel = np.flatnonzero((residual > 0) & receives[point])
+            if settings.local_visibility and len(sel):
+                sel = sel[self._visible(x[point[sel]], y.position[v[sel]], point[sel] == generator[v[sel]])]
+            if len(sel) == 0:
+                continue
+            p, v, w = point[sel], v[sel], w[sel]
+            c = slot[v]
+            reflected = lambert_part[c]
+            g = glossy_slot[c]
+            shiny = np.flatnonzero(g >= 0)
+            if len(shiny):
+                gi = glossy_row[g[shiny]]
+                params = glossy_params.take(gi)
+                n_y, wo_y = y.normal[v[shiny]], -w[shiny]
+                for s in range(directions.shape[1]):
+                    reflected[shiny] += bsdf.evaluate(params, n_y, wo_y, directions[g[shiny], s]) * \
+                        weights[g[shiny], s] / rho[v[shiny], None]
+            f = bsdf.evaluate(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w)
+            contribution = f * (geometry[sel] * residual[sel])[:, None] * reflected
+            for ch in range(3):
+                out[:, ch] += np.bincount(p, weights=contribution[:, ch], minlength=n)
+            if cancel is not None and cancel():
+                return None
+        return out
+
+    def _pair_geometry(self, gbuffer, point, y, vpl):
+        """G(x_point, y_vpl) (0 unless both face each other and the direction leaves above
+        x's geometric surface), unit directions x -> y and cos theta_y / d^2."""
+        w = y.position[vpl] - gbuffer.position[point]
+        d2 = _dot(w, w)
+        w /= np.sqrt(np.maximum(d2, 1e-300))[:, None]
+        cos_x = _dot(gbuffer.normal[point], w)
+        cos_y = -_dot(y.normal[vpl], w)
+        facing = (cos_x > 0) & (cos_y > 0) & (_dot(gbuffer.geo_normal[point], w) > 0)
+        cos_y_over_d2 = np.where(facing, cos_y / np.maximum(d2, 1e-300), 0.0)
+        return cos_x * cos_y_over_d2, w, cos_y_over_d2
+
+    def _visible(self, p, q, known):
+        """Visibility of segments p -> q (offset at both ends); `known` ones are not traced."""
+        visible = np.ones(len(p), bool)
+        trace = np.flatnonzero(~known)
+        visible[trace] = ~self.accel.occluded_between(p[trace], q[trace], self.eps)
+        return visible
+
+    # ------------------------------------------------------------------ light at local VPLs
+    def _connect(self, y, draw, cancel):
+        """Light arriving at the local VPLs y: (irradiance-like sum E (M,3) for the Lambert
+        part, rows of the glossy ones, their incoming directions (Mg,S,3) and weights
+        (Mg,S,3) such that the glossy radiance towards wo is sum_s f(wo, dir_s) weight_s),
+        or None if cancelled."""
+        settings = self.settings
+        m = len(y)
+        irradiance = np.zeros((m, 3))
+        glossy = np.flatnonzero(bsdf._has_glossy(y.params))
+        samples = settings.direct_samples
+        resampled = GLOSSY_CONNECTIONS if self.vpls is not None else 0
+        directions = np.zeros((len(glossy), samples + resampled, 3))
+        weights = np.zeros((len(glossy), samples + resampled, 3))
+        is_glossy = np.zeros(m, bool)
+        is_glossy[glossy] = True
+        if self.lights.has_emitters:
+            for s in range(samples):
+                dims = BSDF_DIMS + LIGHT_DIMS * s
+                u = np.stack([draw(dims + k) for k in range(LIGHT_DIMS)], axis=1)
+                ls = self.lights.sample_direct(y.position, y.normal, u)
+                cos = _dot(y.normal, ls.wi)
+                lit = np.flatnonzero((cos > 0) & (_dot(y.geo_normal, ls.wi) > 0) & np.any(ls.radiance_over_pdf > 0, axis=1))
+                origins = spawn(y.position[lit], y.geo_normal[lit], ls.wi[lit], self.eps)
+                visible = ~self.accel.occluded(origins, ls.wi[lit], 0.0, ls.shadow_length(self.eps)[lit])
+                lit = lit[visible]
+                incoming = np.zeros((m, 3))
+                incoming[lit] = ls.radiance_over_pdf[lit] * (cos[lit] / samples)[:, None]
+                irradiance += incoming
+                directions[:, s] = ls.wi[glossy]
+                weights[:, s] = incoming[glossy]
+        if self.vpls is not None:
+            receivers = SurfacePoints(y.position, y.normal, y.geo_normal, y.wo, _white_lambert(m), y.material,
+                                      y.pixel, y.throughput)
+            irradiance += gather(self.accel, self.vpls, receivers, self.connect_settings, self.scene.radius, 0, cancel)
+            if cancel is not None and cancel():
+                return None
+            if len(glossy):
+                u = np.stack([draw(BSDF_DIMS + LIGHT_DIMS * samples + k) for k in range(resampled)], axis=1)[glossy]
+                directions[:, samples:], weights[:, samples:] = self._resample_vpls(y.take(glossy), u)
+        return irradiance, glossy, directions, weights
+
+    def _resample_vpls(self, y, u):
+        """For each point y, len(u[0]) global VPLs drawn in proportion to
+        q = luminance(power) x min(G, b_local): their directions and weights
+        power f_vpl V / (q / sum q) / K, with which sum f_y(wo, dir) weight estimates the
+        VPLs' radiance reflected towards any wo (G cancels against q)."""
+        vp = self.vpls
+        m, k = u.shape
+        num = len(vp)
+        directions = np.zeros((m, k, 3))
+        weights = np.zeros((m, k, 3))
+        rows_per_chunk = max(1, PAIRS_PER_CHUNK // num)
+        chosen = np.zeros((m, k), np.int64)
+        total = np.zeros(m)
+        for a in range(0, m, rows_per_chunk):
+            b = min(m, a + rows_per_chunk)
+            w = self.vpl_position[None, :, :] - y.position[a:b, None, :]
+            d2 = np.einsum("mnc,mnc->mn", w, w)
+            cos_y = np.einsum("mnc,mc->mn", w, y.normal[a:b])
+            cos_v = -np.einsum("mnc,nc->mn", w, self.vpl_normal)
+            geometry = np.where((cos_y > 0) & (cos_v > 0), cos_y * cos_v / np.maximum(d2 * d2, 1e-300), 0.0)
+            q = self.vpl_luminance[None, :] * np.minimum(geometry, self.connect_bound)
+            cdf = np.cumsum(q, axis=1)
+            total[a:b] = cdf[:, -1]
+            target = u[a:b] * total[a:b, None]
+            chosen[a:b] = np.minimum((cdf[:, None, :] <= target[:, :, None]).sum(axis=2), num - 1)
+        rows = np.repeat(np.arange(m), k)
+        index = chosen.ravel()
+        lit = np.flatnonzero(total[rows] > 0)
+        rows, index = rows[lit], index[lit]
+        w = self.vpl_position[index] - y.position[rows]
+        w /= np.linalg.norm(w, axis=1, keepdims=True)
+        visible = ~self.accel.occluded_between(y.position[rows], self.vpl_position[index], self.eps)
+        f_vpl = bsdf.evaluate(vp.params.take(index), vp.normal[index], vp.incoming[index], -w)
+        weight = vp.power[index].astype(np.float64) * f_vpl * \
+            (visible * total[rows] / (k * self.vpl_luminance[index]))[:, None]
+        directions.reshape(-1, 3)[lit] = w
+        weights.reshape(-1, 3)[lit] = weight
+        return directions, weights
+
+
+def _point_keys(full_pixel):
+    """Stream keys of G-buffer points: full-frame pixel x DEPTH_KEYS + the point's rank
+    among its pixel's points (one per delta depth, in depth order), window-independent."""
+    from .pipeline import DEPTH_KEYS
+    order = np.argsort(full_pixel, kind="stable")
+    sorted_pixel = full_pixel[order]
+    first = np.flatnonzero(np.r_[True, sorted_pixel[1:] != sorted_pixel[:-1]]) if len(full_pixel) else np.zeros(0, int)
+    rank = np.empty(len(full_pixel), np.int64)
+    rank[order] = np.arange(len(full_pixel)) - np.repeat(first, np.diff(np.r_[first, len(full_pixel)]))
+    return full_pixel * DEPTH_KEYS + rank
