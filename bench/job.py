@@ -16,9 +16,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "tests"), str(REPO / "bench")]
 
-# Our camera jitters samples uniformly inside the pixel (a box filter one pixel wide), so
-# every Cycles render of the suite (references included) uses the same filter.
-CYCLES_PIXEL_FILTER = ("BOX", 1.0)
+# Both renderers use the same pixel filter, set explicitly: a 1-pixel box (both offer it;
+# keeping it also keeps the cached references valid).
+PIXEL_FILTER = ("BOX", 1.0)
 
 
 def configure(scene, job):
@@ -26,14 +26,15 @@ def configure(scene, job):
 
     if job["engine"] == "cycles":
         configure_cycles(scene, job["samples"], job["bounces"], threads=job["threads"], seed=job["seed"])
-        scene.cycles.pixel_filter_type, scene.cycles.filter_width = CYCLES_PIXEL_FILTER
+        scene.cycles.pixel_filter_type, scene.cycles.filter_width = PIXEL_FILTER
         if job.get("denoise"):
             scene.cycles.use_denoising = True
             scene.cycles.denoiser = "OPENIMAGEDENOISE"
             scene.cycles.denoising_input_passes = "RGB_ALBEDO_NORMAL"
             scene.cycles.denoising_prefilter = "ACCURATE"
     elif job["engine"] == "vpl":
-        configure_vpl(scene, max_bounces=job["bounces"], threads=job["threads"], **job["settings"])
+        configure_vpl(scene, max_bounces=job["bounces"], threads=job["threads"], pixel_filter=PIXEL_FILTER[0],
+                      filter_width=PIXEL_FILTER[1], **job["settings"])
     else:
         raise ValueError(f"unknown engine {job['engine']!r}")
 

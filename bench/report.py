@@ -265,11 +265,10 @@ def write(results, out):
              "This machine was shared with other jobs while measuring: single timings can be off by tens of percent.", ""]
     if results["scenes"]:
         parts += ["## Method", "",
-                  f"- Same scene, resolution, {meta['threads']} threads, max bounces {meta['bounces']} for both. Cycles: CPU, "
-                  "no adaptive sampling, no clamping, no glossy blur, light threshold 0, pixel filter "
-                  f"{meta['cycles_pixel_filter'][0].lower()} {meta['cycles_pixel_filter'][1]} px (our camera jitters in "
-                  "the pixel: the same filter), denoiser off except in the OIDN column "
-                  "(OpenImageDenoise, albedo + normal, accurate prefilter).",
+                  f"- Same scene, resolution, {meta['threads']} threads, max bounces {meta['bounces']} and pixel filter "
+                  f"({meta['pixel_filter'][0].lower()}, {meta['pixel_filter'][1]} px, set on both) for both. Cycles: CPU, "
+                  "no adaptive sampling, no clamping, no glossy blur, light threshold 0, "
+                  "denoiser off except in the OIDN column (OpenImageDenoise, albedo + normal, accurate prefilter).",
                   f"- Reference: Cycles, {meta['ref_spp']} spp as two independent halves (seeds 1001, 1002) averaged; "
                   "its own rel-MSE (a quarter of the halves' difference) is listed per scene. "
                   "Cached in bench/refs/ by scene file hash, resolution, bounces, samples, filter and Blender version.",

@@ -41,7 +41,7 @@ sys.path[:0] = [str(REPO), str(REPO / "tests"), str(BENCH)]
 
 import metrics  # noqa: E402
 import scenes  # noqa: E402
-from job import CYCLES_PIXEL_FILTER  # noqa: E402
+from job import PIXEL_FILTER  # noqa: E402
 
 PYTHON = REPO / ".venv" / "bin" / "python"
 REFS = BENCH / "refs"
@@ -116,7 +116,7 @@ def reference(spec, args, workdir):
     import bpy
 
     key_text = json.dumps([spec.file_hash(), spec.width, spec.height, args.bounces, args.ref_spp,
-                           CYCLES_PIXEL_FILTER, bpy.app.version_string])
+                           PIXEL_FILTER, bpy.app.version_string])
     key = hashlib.sha256(key_text.encode()).hexdigest()[:12]
     path = REFS / f"{spec.name}_{spec.width}x{spec.height}_{key}.exr"
     meta_path = path.with_suffix(".json")
@@ -321,7 +321,7 @@ def main(argv=None):
                         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
                         "quick": args.quick, "budgets": args.budgets, "bounces": args.bounces,
                         "threads": args.threads, "ref_spp": args.ref_spp, "ours_base": OURS_BASE,
-                        "cycles_pixel_filter": CYCLES_PIXEL_FILTER,
+                        "pixel_filter": PIXEL_FILTER,
                         "load_average": os.getloadavg()[0], "cpu_count": os.cpu_count()},
                "scenes": [], "scaling": None}
     args.out.mkdir(parents=True, exist_ok=True)

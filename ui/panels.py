@@ -9,7 +9,7 @@ ENGINE = VPLRenderEngine.bl_idname
 
 # (label, property toggled in the header or None, properties drawn, closed by default)
 LAYOUT = (
-    ("Sampling", None, ("aa_samples", "direct_samples", "pixel_filter", "filter_width", "seed"), False),
+    ("Sampling", None, ("aa_samples", "direct_samples", "global_samples", "pixel_filter", "filter_width", "seed"), False),
     ("Light Paths", None, ("max_bounces", "max_specular_depth"), False),
     ("VPLs", None, ("distribution", "num_vpls", "vpl_passes", "camera_points", "contribution_floor",
                     "metropolis_large_step", "metropolis_tries", "metropolis_step_size"), False),

@@ -3,12 +3,14 @@
 1. For every AA sample, primary rays (offsets drawn from the pixel filter, camera.py's
    film_offsets) follow delta bounces (mirror / smooth glass, up to max_specular_depth).
    Emission, lights and background seen along that chain go to VPL Direct (lights
-   hidden from the camera are skipped by the primary rays only, as in Cycles). Every hit with a non-delta lobe
-   becomes a G-buffer point (a surface with both kinds of lobes is shaded AND continued
-   along its delta lobe) and gets next-event estimation with MIS (direct.py).
+   hidden from the camera are skipped by the primary rays only, as in Cycles). Every
+   hit with a non-delta lobe becomes a G-buffer point (a surface with both kinds of
+   lobes is shaded AND continued along its delta lobe) and gets next-event estimation
+   with MIS (direct.py).
 2. The global component: for each VPL pass, a VPL set (distribute.make_vpls) gathered
-   at the G-buffer of every AA sample (gather.gather). The sets of all passes sum to the
-   estimate (their powers are divided by the total number of light paths).
+   at the G-buffer of the first global_samples AA samples (all by default; gather.gather).
+   The sets of all passes sum to the estimate (their powers are divided by the total
+   number of light paths).
 3. The local component (use_local, local.py): local_per_pixel batches of local VPLs traced
    from the camera points of AA sample (batch mod aa_samples), over the tiles that meet
    the window (their points outside it only generate local VPLs and count in the tiles'
@@ -95,7 +97,10 @@ class _Render:
         self.info.update(stage="direct", rays=0, vpls_total=0, vpls_done=0, vpl_set=None, warnings=self.warnings)
         self.use_global = settings.max_bounces > 0 and settings.num_vpls > 0
         self.use_local = settings.use_local and self.use_global
-        self.units_total = len(self.chunks) * (settings.aa_samples * (1 + (settings.vpl_passes if self.use_global else 0))
+        # The global component is gathered at the first global_samples AA samples of each pixel.
+        self.global_count = min(settings.global_samples or settings.aa_samples, settings.aa_samples)
+        self.units_total = len(self.chunks) * (settings.aa_samples
+                                               + self.global_count * (settings.vpl_passes if self.use_global else 0)
                                                + (settings.local_per_pixel if self.use_local else 0))
         self.units_done = 0
 
@@ -153,7 +158,7 @@ class _Render:
     def run(self):
         settings = self.settings
         aa = settings.aa_samples
-        cache_bytes = self.w * self.h * aa * BYTES_PER_GBUFFER_POINT
+        cache_bytes = self.w * self.h * self.global_count * BYTES_PER_GBUFFER_POINT
         cache = {} if self.use_global and cache_bytes <= settings.memory_budget_mb * (1 << 20) // 4 else None
         for s in range(aa):
             for c, (a, b) in enumerate(self.chunks):
@@ -162,7 +167,7 @@ class _Render:
                 gbuffer, direct = self.camera_paths(a, b, s, with_direct=True)
                 self.direct_sum[a:b] += direct
                 self.direct_count[a:b] += 1
-                if cache is not None:
+                if cache is not None and s < self.global_count:
                     cache[s, c] = gbuffer
                 self.step(f"Direct light, sample {s + 1}/{aa}")
             self.step(f"Direct light, sample {s + 1}/{aa}", partial=True, advance=0)
@@ -187,7 +192,7 @@ class _Render:
             self.vpl_sets.append(vpl_set)
             self.info["vpls_total"] += len(vpl_set)
             pass_sum = np.zeros_like(self.global_sum)
-            for s in range(settings.aa_samples):
+            for s in range(self.global_count):
                 for c, (a, b) in enumerate(self.chunks):
                     if self.cancel():
                         return
@@ -263,7 +268,7 @@ class _Render:
         the global component scaled up from the passes done."""
         count = self.direct_count[:, None]
         direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0)
-        glob = self.global_sum * (self.settings.vpl_passes / self.passes_done / self.settings.aa_samples) \
+        glob = self.global_sum * (self.settings.vpl_passes / self.passes_done / self.global_count) \
             if self.passes_done else np.zeros_like(self.global_sum)
         local = self.local_sum / self.local_batches if self.local_batches else np.zeros_like(direct)
         components = {DIRECT: direct, GLOBAL: glob, LOCAL: local}

@@ -31,6 +31,7 @@ FIELDS = {
     "direct_samples": Field(1, 1, 1024, "Light samples per camera sample for direct light (multiple importance sampled with BSDF sampling)"),
     "pixel_filter": Field("BLACKMAN_HARRIS", description="Pixel filter the camera samples are drawn from, as Cycles' Film > Pixel Filter: Blackman-Harris (Cycles' default) or a 1-pixel box", choices=PIXEL_FILTERS),
     "filter_width": Field(1.5, 0.01, 10.0, "Blackman-Harris filter width in pixels, as Cycles' Film > Pixel Filter > Width"),
+    "global_samples": Field(0, 0, 4096, "AA samples per pixel (the first ones) at which the global VPL component is gathered; 0 gathers at every AA sample. Global light is smooth: fewer samples save most of the gather time while direct light and edges still get every AA sample"),
     "max_bounces": Field(4, 0, 64, "Maximum number of diffuse/glossy bounces, as Cycles' Max Bounces: 0 renders direct light only"),
     "max_specular_depth": Field(8, 0, 64, "Mirror and glass bounces followed from the camera before a path is shaded"),
     "distribution": Field("LIGHT_TRACING", description="How VPLs are placed: light tracing, rejection sampling towards the camera, or Metropolis Instant Radiosity", choices=DISTRIBUTIONS),
@@ -63,6 +64,7 @@ class Settings:
     direct_samples: int = FIELDS["direct_samples"].default
     pixel_filter: str = FIELDS["pixel_filter"].default
     filter_width: float = FIELDS["filter_width"].default
+    global_samples: int = FIELDS["global_samples"].default
     max_bounces: int = FIELDS["max_bounces"].default
     max_specular_depth: int = FIELDS["max_specular_depth"].default
     distribution: str = FIELDS["distribution"].default

@@ -63,8 +63,9 @@ def test_direct_only_matches_cycles(tmp_path):
 def test_unclamped_global_matches_cycles_path_tracing(tmp_path):
     scene = open_cornell_box()
     reference, index = cycles_reference(scene, tmp_path, bounces=4, samples=1024)
-    configure_vpl(scene, max_bounces=4, aa_samples=4, direct_samples=4, num_vpls=8192, vpl_passes=2,
-                  clamp=0.0, seed=2)
+    # Camera samples as in the direct-only test, the (smooth) global component gathered at 4.
+    configure_vpl(scene, max_bounces=4, aa_samples=1024, direct_samples=1, global_samples=4, num_vpls=8192,
+                  vpl_passes=2, clamp=0.0, seed=2)
     passes = render_to_exr(scene, tmp_path / "vpl_global.exr")
     combined = passes["Combined"][..., :3]
     np.testing.assert_allclose(combined, passes["VPL Direct"] + passes["VPL Global"] + passes["VPL Local"],
