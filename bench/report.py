@@ -146,7 +146,8 @@ def scene_table(scene):
         cy, dn = cycles[b], oidn[b]
         lines.append(
             f"| {b:g} | aa {s['aa_samples']}, direct {s['direct_samples']}, {s['num_vpls']} paths "
-            f"({ours['core_info'].get('vpls_total', '?')} VPLs), local {s['local_per_pixel']}/px "
+            f"({ours['core_info'].get('vpls_total', '?')} VPLs), "
+            + (f"local {s['local_per_pixel']}/px " if s.get("use_local", True) else "local off ") +
             f"| {ours['seconds']:.2f} ({ours['cpu_seconds']:.1f}) | {fmt(ours['rel_mse'])} | {ours['flip']:.4f} | {cy['samples']} "
             f"| {cy['seconds']:.2f} ({cy['cpu_seconds']:.1f}) "
             f"| {fmt(cy['rel_mse'])} | {cy['flip']:.4f} | **{ours['ratio']:.2f}** ({ours['ratio_cpu']:.2f}) | {dn['samples']} | {dn['seconds']:.2f} "
@@ -212,10 +213,17 @@ def summary_paragraph(results):
     if slopes:
         text.append("Log-log slope of rel-MSE over time, ours vs Cycles (-1 for an unbiased estimator whose "
                     "noise dominates; near 0 when bias dominates): " + ", ".join(slopes) + ". ")
-    local = [o["pass_means"].get("VPL Local", 0.0) for s in results["scenes"] for o in runs_of(s, "ours")]
-    if local and max(local) == 0:
-        text.append("The VPL Local pass was zero in every run: this build has no local VPLs yet, so the energy the "
-                    "clamp removes is missing from our Combined image (a bias that more time does not reduce).")
+    shares = [o["pass_means"].get("VPL Local", 0.0) / max(o["pass_means"]["Combined"], 1e-12)
+              for s in results["scenes"] for o in runs_of(s, "ours")]
+    if not results["meta"]["ours_base"].get("use_local", True):
+        text.append("Local VPLs were off (`--local off`): the energy the clamp removes is missing from our Combined "
+                    "image, a bias that more time does not reduce.")
+    elif shares and max(shares) == 0:
+        text.append("The VPL Local pass was zero in every run (this build has no local VPLs), so the energy the "
+                    "clamp removes is missing from our Combined image, a bias that more time does not reduce.")
+    elif shares:
+        text.append(f"VPL Local carried {100 * min(shares):.1f}-{100 * max(shares):.1f}% of the mean Combined "
+                    "brightness in our runs.")
     return "".join(text)
 
 

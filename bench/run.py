@@ -16,7 +16,9 @@ How each renderer fills a budget (calibration, not a time limit):
 - Ours: t = a + aa * (b + c * num_vpls) (camera samples x VPLs, plus per-sample work that
   does not scale with VPLs: direct light, local VPLs), fitted to three pilots and refitted
   likewise; per budget `our_settings()` picks aa_samples / direct_samples, and num_vpls
-  fills the rest of the budget.
+  fills the rest of the budget. Local VPLs on (`--local off` to compare without).
+- Either count is capped at MAX_GROWTH x the longest run so far, scaled to the budget, so a
+  noisy fit (pilots dominated by fixed costs) cannot ask for hours.
 The table reports the times actually measured, and compares ours against Cycles
 interpolated (log-log) to our measured wall time (the goal's measure), and to our
 measured CPU time (robust to other jobs competing for the cores).
@@ -178,7 +180,7 @@ def direct_for(aa):
     return max(2, 16 // aa)
 
 
-def our_settings(model, budget):
+def our_settings(model, budget, base):
     """Settings for a budget. Tuned on the Cornell box at 128^2 and 5 s: the VPL count is the
     lever (more aa at fewer VPLs lost), so aa grows only slowly with the budget (edges,
     direct and local noise), ~16 light samples per pixel for direct light, and num_vpls
@@ -190,7 +192,7 @@ def our_settings(model, budget):
     while vpls < MIN_VPLS and aa > 1:
         aa -= 1
         vpls = int(min((budget - a - aa * b) / (aa * c), cap / aa))
-    return dict(OURS_BASE, aa_samples=aa, direct_samples=direct_for(aa), num_vpls=max(MIN_VPLS, vpls))
+    return dict(base, aa_samples=aa, direct_samples=direct_for(aa), num_vpls=max(MIN_VPLS, vpls))
 
 
 def our_features(settings):
@@ -246,18 +248,18 @@ def bench_scene(spec, args, workdir):
             model.add(pilot_spp[pilot], stats["render_seconds"])
     ours_model = LinearTimeModel(our_features)
     for pilot, (aa, vpls) in enumerate(((1, 64), (1, 512), (2, 64))):
-        settings = dict(OURS_BASE, aa_samples=aa, direct_samples=direct_for(aa), num_vpls=vpls)
+        settings = dict(args.ours_base, aa_samples=aa, direct_samples=direct_for(aa), num_vpls=vpls)
         stats, _, _ = run_job(base_job(spec, args, "vpl", settings=settings), workdir,
                               f"{spec.name}_ours_pilot{pilot}")
         ours_model.add(settings, stats["render_seconds"])
 
     for budget in args.budgets:
         tag = f"{spec.name}_{budget:g}s"
-        settings = our_settings(ours_model, budget)
+        settings = our_settings(ours_model, budget, args.ours_base)
         stats, image, exr = run_job(base_job(spec, args, "vpl", settings=settings), workdir, f"{tag}_ours")
         ours_model.add(settings, stats["render_seconds"])
         measure("ours", budget, stats, image, exr, settings={k: settings[k] for k in
-                ("aa_samples", "direct_samples", "num_vpls", "local_per_pixel", "clamp")})
+                ("aa_samples", "direct_samples", "num_vpls", "use_local", "local_per_pixel", "clamp")})
         for variant, denoise in (("cycles", False), ("cycles_oidn", True)):
             spp = cycles_samples(cycles_models[variant], budget)
             job = base_job(spec, args, "cycles", samples=spp, seed=0, denoise=denoise)
@@ -294,7 +296,9 @@ def parse_args(argv=None):
     parser.add_argument("--skip-scaling", action="store_true", help="only the quality benchmark")
     parser.add_argument("--skip-quality", action="store_true", help="only the scaling measurements")
     parser.add_argument("--refs-only", action="store_true", help="only make (and cache) the references")
+    parser.add_argument("--local", choices=("on", "off"), default="on", help="our local VPLs (default on)")
     args = parser.parse_args(argv)
+    args.ours_base = dict(OURS_BASE, use_local=args.local == "on")
     args.budgets = sorted(args.budgets or (QUICK_BUDGETS if args.quick else FULL_BUDGETS))
     if args.scale is None:
         args.scale = QUICK_SCALE if args.quick else 1.0
@@ -320,7 +324,7 @@ def main(argv=None):
     results = {"meta": {"date": datetime.datetime.now().isoformat(timespec="seconds"),
                         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
                         "quick": args.quick, "budgets": args.budgets, "bounces": args.bounces,
-                        "threads": args.threads, "ref_spp": args.ref_spp, "ours_base": OURS_BASE,
+                        "threads": args.threads, "ref_spp": args.ref_spp, "ours_base": args.ours_base,
                         "pixel_filter": PIXEL_FILTER,
                         "load_average": os.getloadavg()[0], "cpu_count": os.cpu_count()},
                "scenes": [], "scaling": None}

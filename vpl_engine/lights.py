@@ -10,9 +10,11 @@ Units are Cycles' (docs/BLENDER.md), as stored in scene.Lights:
   is about I cos / (d^2 + r^2) and stays finite at d = 0. Light tracing cannot start
   paths on a disk that depends on the receiver: soft lights emit from their centre and
   EmissionSample.first_hit_factor() applies d^2 / (d^2 + r^2) at the first hit (exact
-  where the disk is above the receiver's horizon, hard-edged shadows). Spots are not
-  renormalised by their cone; the
-  attenuation is Cycles' smoothstep((cos_theta - cos_half) * spot_smooth) with
+  where the disk is above the receiver's horizon, hard-edged shadows). Paths of (hard)
+  sphere lights leave the sphere outwards: what a sphere sheds on geometry inside it
+  reaches the direct light only, not the VPLs.
+  Spots are not renormalised by their cone; the attenuation is Cycles'
+  smoothstep((cos_theta - cos_half) * spot_smooth) with
   spot_smooth = 1 / ((1 - cos_half) * spot_blend) (Cycles' light.cpp), a hard edge when
   spot_smooth is 0 (blend 0); cos_theta is measured between the spot axis and the
   emission direction (for a sphere spot: the direction of the ray leaving the sphere).
@@ -353,7 +355,8 @@ class LightSampler:
         return out * p_choose
 
     # ---------------------------------------------------------------- emission along rays
-    def emitted(self, origins, directions, hits, tmax=np.inf, mis_pdf=None, mis_normal=None, camera=False) -> np.ndarray:
+    def emitted(self, origins, directions, hits, tmax=np.inf, mis_pdf=None, mis_normal=None,
+                camera=False) -> np.ndarray:
         """Radiance (N,3) arriving at the origins along the rays from emitters: the
         emissive triangle they hit, area and sphere lights before the hit (and before
         tmax), and sun disks and the world where they miss. With mis_pdf (the BSDF's
