@@ -70,6 +70,9 @@ def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_st
         hit = hits.hit
         origin, direction, beta, path = origin[hit], direction[hit], beta[hit], path[hit]
         points = interaction(scene, take_hits(hits, hit), origin, direction)
+        if depth == 1:
+            # Soft-falloff sphere lights start at their centre; their falloff applies here.
+            beta = beta * emitted.first_hit_factor(path, points.position)[:, None]
         store = ~bsdf.is_delta(points.params)
         part = VPLSet(points.position[store].astype(np.float32), points.normal[store].astype(np.float32),
                       points.wo[store].astype(np.float32), (beta[store] / paths_started).astype(np.float32),
