@@ -35,9 +35,10 @@ NOT_PRESET = ("seed", "threads", "memory_budget_mb")
 _PRESET_CHANGES = {
     "PREVIEW": ("Preview", "Fast look development: one camera sample, few VPLs, two bounces",
                 dict(aa_samples=1, num_vpls=256, vpl_passes=2, max_bounces=2, max_specular_depth=4)),
-    "FINAL": ("Final", "Clean frames: 16 camera samples, 4096 light paths over 8 VPL passes, 8 bounces, "
-                       "local VPLs restore what clamping removes",
-              dict(aa_samples=16, direct_samples=2, num_vpls=4096, vpl_passes=8, max_bounces=8, use_local=True)),
+    "FINAL": ("Final", "Clean frames: 16 camera samples (global light gathered at 4), 4096 light paths over 8 VPL "
+                       "passes, 8 bounces, local VPLs restore what clamping removes",
+              dict(aa_samples=16, direct_samples=2, global_samples=4, num_vpls=4096, vpl_passes=8, max_bounces=8,
+                   use_local=True)),
     "GLOSSY_INTERIOR": ("Glossy Interior", "Rooms lit through openings, with glossy surfaces: Metropolis places "
                                            "VPLs where the camera looks, local VPLs add the glossy detail",
                         dict(aa_samples=8, direct_samples=2, distribution="METROPOLIS", num_vpls=4096,
@@ -50,7 +51,7 @@ PRESETS = {key: (name, description, {field: changes.get(field, FIELDS[field].def
 
 # Material and light preview spheres (Blender's preview scene, 128 px and smaller): a
 # fraction of a second each.
-MATERIAL_PREVIEW = dict(aa_samples=4, direct_samples=1, num_vpls=64, vpl_passes=1, max_bounces=2,
+MATERIAL_PREVIEW = dict(aa_samples=4, direct_samples=1, global_samples=1, num_vpls=64, vpl_passes=1, max_bounces=2,
                         max_specular_depth=4, camera_points=64, use_local=False)
 
 

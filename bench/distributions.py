@@ -17,6 +17,7 @@ Equal time: each method's errors are interpolated (log-log) at light tracing's r
 Writes bench/results/distributions.md (and .json, and a picture per scene).
 """
 import argparse
+import hashlib
 import json
 import shutil
 import sys
@@ -39,7 +40,9 @@ from run import interpolate_loglog, log, reference  # noqa: E402
 METHODS = ("LIGHT_TRACING", "REJECTION", "METROPOLIS")
 SCENES = (f"{REPO}/examples/door_ajar.py@128x96", f"{scenes.SHARED_SCENES}/mcguire_cornellbox/"
           "CornellBox-Original_setup.blend@128x128")
-BASE = dict(aa_samples=2, direct_samples=4, max_bounces=4, clamp=0.1, vpl_passes=1, threads=2)
+# The box filter of the Cycles references (bench/job.py's CYCLES_PIXEL_FILTER).
+BASE = dict(aa_samples=2, direct_samples=4, max_bounces=4, clamp=0.1, vpl_passes=1, threads=2, pixel_filter="BOX",
+            filter_width=1.0)
 CONVERGED_FACTOR = 16
 EVALUATION_POINTS, EVALUATION_SEED = 4096, 12345
 
@@ -71,8 +74,10 @@ def bench_scene(text, args):
     scene = export_scene()
     ve = engine()
     converged_settings = ve.Settings(**BASE, num_vpls=CONVERGED_FACTOR * max(args.counts), seed=999)
-    # Cached next to the Cycles reference (same scene file and size), keyed by the settings.
-    cached = ref_path.with_name(f"{ref_path.stem}_converged_lt_{converged_settings.num_vpls}.npy")
+    # Cached next to the Cycles reference (same scene file and size), keyed by the settings
+    # (not by the renderer's code: delete bench/refs/*_converged_*.npy after changing it).
+    key = hashlib.sha256(repr(converged_settings).encode()).hexdigest()[:8]
+    cached = ref_path.with_name(f"{ref_path.stem}_converged_{key}.npy")
     if cached.exists():
         converged = np.load(cached)
     else:

@@ -11,6 +11,7 @@ import numpy as np
 import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import NullFormatter  # noqa: E402
 
 BENCH = Path(__file__).resolve().parent
 sys.path[:0] = [str(BENCH.parent), str(BENCH.parent / "tests"), str(BENCH)]
@@ -47,6 +48,7 @@ def plot_errors(results, out, key, label, filename):
         ax.set_title(f"{scene['name']} {scene['width']}x{scene['height']}", fontsize=9)
         ax.set_xlabel("render wall time [s]")
         ax.set_ylabel(label)
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.grid(True, which="both", alpha=0.3)
     for ax in axes.flat[len(scenes):]:
         ax.axis("off")
@@ -66,6 +68,7 @@ def plot_scaling(scaling, out):
         ax.loglog(x, t[-1] * x / x[-1], "--", color="0.6", label="linear")
         ax.set_xlabel(xlabel)
         ax.set_ylabel("render wall time [s]")
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     axes[0].set_title(f"{scaling['plan']['resolution_vpls']} light paths", fontsize=9)

@@ -16,22 +16,23 @@ ENGINES = ("VPL_RENDER", "CYCLES")
 
 
 class _Restore:
-    """Sets attributes for the duration of a with-block, then puts the old values back
-    (in reverse order: Blender 5's media_type resets file_format)."""
+    """Sets attributes for the duration of a with-block, then puts the old values back in
+    the same order (Blender 5's media_type resets file_format, file_format color_depth)."""
 
     def __init__(self, *changes):
         self.changes = changes   # (owner, attribute, value)
         self.saved = []
 
     def __enter__(self):
+        # Read everything before writing anything: one setting may change another.
+        self.saved = [(owner, name, getattr(owner, name)) for owner, name, _ in self.changes if hasattr(owner, name)]
         for owner, name, value in self.changes:
             if hasattr(owner, name):
-                self.saved.append((owner, name, getattr(owner, name)))
                 setattr(owner, name, value)
         return self
 
     def __exit__(self, *exc):
-        for owner, name, value in reversed(self.saved):
+        for owner, name, value in self.saved:
             setattr(owner, name, value)
 
 

@@ -67,8 +67,8 @@ def _mean(c):
 
 
 def _normalize(v):
-    length = np.sqrt(_dot(v, v))
-    return v / np.maximum(length, 1e-300)[:, None]
+    inv_length = 1.0 / np.maximum(np.sqrt(_dot(v, v)), 1e-300)
+    return np.stack([v[:, 0] * inv_length, v[:, 1] * inv_length, v[:, 2] * inv_length], axis=1)
 
 
 def _sample_texture(texture, uv):
@@ -150,20 +150,42 @@ def params_at(materials, material_ids, uv) -> BSDFParams:
                       transmission=m.transmission[ids].astype(np.float32), ior=m.ior[ids].astype(np.float32))
 
 
-def _has_glossy(params):
-    return (params.alpha >= ALPHA_DELTA) & (np.max(params.spec_tint, axis=1) > 0)
+# Floor on cosines and on (wo.h)^2 in the GGX terms: keeps them finite, in float32 too, for
+# directions at or below the horizon, whose results the callers mask or weight by zero.
+TINY = 1e-12
+
+
+def has_glossy(params) -> np.ndarray:
+    """True where the GGX lobe is rough (evaluated, not a mirror) and has weight."""
+    return (params.alpha >= ALPHA_DELTA) & _any_positive(params.spec_tint)
 
 
 def is_delta(params) -> np.ndarray:
     """True where the surface has no non-delta lobe (mirror, smooth glass, or black):
     camera paths continue through it, it holds no VPLs and VPLs do not light it."""
-    return ~((np.max(params.diffuse, axis=1) > 0) | _has_glossy(params))
+    return ~(_any_positive(params.diffuse) | has_glossy(params))
+
+
+def _any_positive(c):
+    return (c[:, 0] > 0) | (c[:, 1] > 0) | (c[:, 2] > 0)
+
+
+# (N,3) x (N,) products and selections column by column: NumPy broadcasts an (N,1) array
+# against (N,3) with a length-3 inner loop, several times slower.
+def _scale(a, s):
+    """a * s[:, None]."""
+    return np.stack([a[:, 0] * s, a[:, 1] * s, a[:, 2] * s], axis=1)
+
+
+def _where_rows(mask, a, b):
+    """np.where(mask[:, None], a, b) for (N,3) a and b."""
+    return np.stack([np.where(mask, a[:, k], b[:, k]) for k in range(3)], axis=1)
 
 
 def schlick(f0, cos):
     c = np.clip(1.0 - cos, 0.0, 1.0)
     c5 = (c * c) * (c * c) * c
-    return f0 + (1.0 - f0) * c5[:, None]
+    return np.stack([f0[:, k] + (1.0 - f0[:, k]) * c5 for k in range(3)], axis=1)
 
 
 def fresnel_dielectric(cos_i, eta):
@@ -177,20 +199,101 @@ def fresnel_dielectric(cos_i, eta):
     return np.where(tir, 1.0, 0.5 * (rs * rs + rp * rp)), cos_t
 
 
-def _smith_lambda(cos, alpha2):
-    c2 = np.maximum(cos * cos, 1e-300)
-    return 0.5 * (np.sqrt(1.0 + alpha2 * np.maximum(0.0, 1.0 - c2) / c2) - 1.0)
+@dataclass
+class View:
+    """The non-delta lobes of N points seen from fixed directions wo, reduced to per-point
+    constants so that f(wo, wi) costs a few operations per direction wi:
+
+        f(wo, wi) = diffuse + spec_base * s + spec_edge * t,
+        (s, t) = ggx_factors(cos_o, alpha2, smith_o, n.wi, wo.wi)
+
+    for wi above the horizon (0 below). The GGX lobe tint F D G2 / (4 n.wo n.wi) is split
+    along Schlick's F = f0 + (1 - f0)(1 - wo.h)^5, its per-point factor a^2 / (2 pi n.wo)
+    folded into spec_base and spec_edge. All-zero where wo is below the horizon. Colours
+    are channels-first (3, N): the arithmetic on them runs along N."""
+    diffuse: np.ndarray     # (3,N) albedo / pi
+    spec_base: np.ndarray   # (3,N) tint f0 a^2 / (2 pi n.wo); 0 without a rough glossy lobe
+    spec_edge: np.ndarray   # (3,N) tint (1 - f0) a^2 / (2 pi n.wo); 0 likewise
+    cos_o: np.ndarray       # (N,) n.wo, floored at TINY
+    alpha2: np.ndarray      # (N,) a^2, floored at ALPHA_DELTA^2 so the GGX terms stay finite
+    smith_o: np.ndarray     # (N,) sqrt(1 + a^2 tan^2 theta_o) = 1 + 2 Lambda(wo)
+    glossy: np.ndarray      # (N,) bool: spec_base and spec_edge are non-zero
 
 
-def _ggx_d(cos_h, alpha2):
-    c2 = cos_h * cos_h
-    denom = c2 * (alpha2 - 1.0) + 1.0
-    return np.where(cos_h > 0, alpha2 / (np.pi * denom * denom), 0.0)
+def view(params, n, wo, dtype=np.float64) -> View:
+    """View constants of `params` at unit normals n for directions wo, in `dtype`."""
+    cos = _dot(np.asarray(n, dtype), np.asarray(wo, dtype))
+    above = cos > 0
+    cos_o = np.clip(cos, TINY, 1.0)
+    alpha2 = np.square(np.maximum(params.alpha.astype(dtype), ALPHA_DELTA))
+    glossy = has_glossy(params) & above
+    scale = np.where(glossy, alpha2 / (2 * np.pi * cos_o), 0.0).astype(dtype)
+    lit = np.where(above, 1 / np.pi, 0.0).astype(dtype)
+    f0 = [params.spec_f0[:, k].astype(dtype) for k in range(3)]
+    tint = [params.spec_tint[:, k] * scale for k in range(3)]
+    return View(np.stack([params.diffuse[:, k] * lit for k in range(3)]), np.stack([t * f for t, f in zip(tint, f0)]),
+                np.stack([t * (1 - f) for t, f in zip(tint, f0)]), cos_o, alpha2, _smith(alpha2, cos_o), glossy)
+
+
+def _smith(alpha2, cos):
+    """sqrt(1 + a^2 tan^2 theta) = 1 + 2 Lambda: the height-correlated Smith term is
+    G2 = 1 / (1 + Lambda_o + Lambda_i) = 2 / (S_o + S_i), G1 = 2 / (1 + S)."""
+    s = np.square(cos)
+    np.reciprocal(s, out=s)
+    s -= 1.0
+    s *= alpha2
+    s += 1.0
+    return np.sqrt(s, out=s)
+
+
+def _half_vector(cos_o, alpha2, cos_i, wo_wi):
+    """(wo.h)^2 and the squared GGX denominator (1 - (n.h)^2 (1 - a^2))^2 (D = a^2 / (pi
+    that)) at h = (wo + wi) / |wo + wi|, from cosines alone: |wo + wi|^2 = 2 (1 + wo.wi)
+    = 4 (wo.h)^2 and n.h = (n.wo + n.wi) / |wo + wi|. Arguments broadcast."""
+    m = np.add(wo_wi, 1.0)
+    m *= 0.5
+    np.maximum(m, TINY, out=m)
+    d = np.add(cos_o, cos_i)
+    np.square(d, out=d)
+    d /= m
+    np.minimum(d, 4.0, out=d)           # 4 (n.h)^2 <= 4 keeps the denominator >= a^2
+    d *= (1.0 - alpha2) * 0.25
+    np.subtract(1.0, d, out=d)
+    return m, np.square(d, out=d)
+
+
+def _factors(alpha2, smith_o, cos_i, m, denom2):
+    """ggx_factors from _half_vector's terms (m is overwritten)."""
+    cos = np.maximum(cos_i, TINY)
+    s = _smith(alpha2, cos)
+    s += smith_o
+    s *= denom2
+    s *= cos
+    np.reciprocal(s, out=s)
+    c = np.sqrt(m, out=m)
+    np.subtract(1.0, c, out=c)              # 1 - wo.h
+    t = np.square(c)
+    np.square(t, out=t)
+    t *= c
+    t *= s
+    return s, t
+
+
+def ggx_factors(cos_o, alpha2, smith_o, cos_i, wo_wi):
+    """(s, t) of View.
+
+    s = 1 / ((1 - (n.h)^2 (1 - a^2))^2 (S_o + S_i) n.wi) and t = s (1 - wo.h)^5, for
+    directions given by n.wi and wo.wi; the per-point constants (View fields) broadcast
+    against them, e.g. (N,1) constants with (N,M) directions. In the dtype of the inputs,
+    finite for any input, meaningful where n.wi > 0."""
+    m, denom2 = _half_vector(cos_o, alpha2, cos_i, wo_wi)
+    return _factors(alpha2, smith_o, cos_i, m, denom2)
 
 
 @dataclass
 class _Lobes:
     """Lobe weights at wo and the probabilities with which sample() picks them."""
+    above: np.ndarray             # (N,) bool: wo above the horizon (else no non-delta value)
     glossy: np.ndarray            # (N,) bool: the GGX lobe is rough (not a mirror)
     reflect: np.ndarray           # (N,3) delta reflection weight (mirror + glass reflection)
     refract: np.ndarray           # (N,3) delta refraction weight
@@ -202,66 +305,72 @@ class _Lobes:
 
 
 def _lobes(params, n, wo) -> _Lobes:
-    cos_o = np.clip(_dot(n, wo), 0.0, 1.0)
+    cos = _dot(n, wo)
+    cos_o = np.clip(cos, 0.0, 1.0)
     diffuse = params.diffuse.astype(np.float64)
     tint = params.spec_tint.astype(np.float64)
     spec_albedo = tint * schlick(params.spec_f0.astype(np.float64), cos_o)
-    glossy = _has_glossy(params)
-    mirror = np.where(params.alpha[:, None] < ALPHA_DELTA, spec_albedo, 0.0)
+    glossy = has_glossy(params)
     eta = params.ior.astype(np.float64)
     fresnel, cos_t = fresnel_dielectric(cos_o, eta)
-    glass = np.repeat(params.transmission.astype(np.float64)[:, None], 3, axis=1)
-    reflect = mirror + glass * fresnel[:, None]
-    refract = glass * (1.0 - fresnel)[:, None]
+    glass = params.transmission.astype(np.float64)
+    mirror = np.where(params.alpha < ALPHA_DELTA, 1.0, 0.0)
+    reflect = np.stack([mirror * spec_albedo[:, k] + glass * fresnel for k in range(3)], axis=1)
+    refract = np.repeat((glass * (1.0 - fresnel))[:, None], 3, axis=1)
     w = np.stack([_mean(diffuse), np.where(glossy, _mean(spec_albedo), 0.0), _mean(reflect), _mean(refract)])
     total = w.sum(axis=0)
     p = w / np.where(total > 0, total, 1.0)
-    return _Lobes(glossy, reflect, refract, cos_t, *p)
+    return _Lobes(cos > 0, glossy, reflect, refract, cos_t, *p)
 
 
-def _glossy_terms(params, n, wo, wi):
-    """GGX pieces for directions wi (reflection about the half vector)."""
-    n, wo, wi = _f64(n, wo, wi)
-    alpha2 = np.maximum(params.alpha.astype(np.float64), ALPHA_DELTA) ** 2
-    cos_o = np.clip(_dot(n, wo), 1e-12, 1.0)
-    cos_i = _dot(n, wi)
-    h = _normalize(wo + wi)
-    cos_h = _dot(n, h)
-    wo_h = _dot(wo, h)
-    d = np.where(wo_h > 0, _ggx_d(cos_h, alpha2), 0.0)
-    lambda_o = _smith_lambda(cos_o, alpha2)
-    lambda_i = _smith_lambda(cos_i, alpha2)
-    return cos_o, cos_i, wo_h, d, lambda_o, lambda_i
+def _value(v, cos_i, wo_wi, half=None):
+    """f for directions given by n.wi and wo.wi (N,), from View v; `half` reuses
+    _half_vector's terms (consumed)."""
+    upper = cos_i > 0
+    if not v.glossy.any():
+        return np.stack([np.where(upper, d, 0.0) for d in v.diffuse], axis=1)
+    m, denom2 = _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi) if half is None else half
+    s, t = _factors(v.alpha2, v.smith_o, cos_i, m, denom2)
+    return np.stack([np.where(upper, d + b * s + e * t, 0.0) for d, b, e in zip(v.diffuse, v.spec_base, v.spec_edge)],
+                    axis=1)
+
+
+def _density(v, lobes, cos_i, wo_wi, denom2):
+    """Non-delta pdf from View v, _lobes and the squared GGX denominator. Visible-normal
+    sampling: pdf(wi) = G1(wo) D(h) / (4 n.wo), also below the horizon (sample() produces
+    those directions too, with zero weight) wherever n.h > 0 and wo.h > 0."""
+    pdf = lobes.p_diffuse * np.maximum(cos_i, 0.0) * (1.0 / np.pi)
+    if lobes.glossy.any():
+        reachable = lobes.glossy & (v.cos_o + cos_i > 0) & (wo_wi > -1.0)
+        glossy = v.alpha2 / (2 * np.pi * v.cos_o * (1.0 + v.smith_o) * denom2)
+        pdf += np.where(reachable, lobes.p_glossy * glossy, 0.0)
+    return np.where(lobes.above, pdf, 0.0)
 
 
 def evaluate(params, n, wo, wi) -> np.ndarray:
     """f(wo, wi) without the cosine, non-delta lobes only, (N,3) float64."""
     n, wo, wi = _f64(n, wo, wi)
-    cos_o, cos_i, wo_h, d, lambda_o, lambda_i = _glossy_terms(params, n, wo, wi)
-    upper = (cos_i > 0) & (_dot(n, wo) > 0)
-    f = params.diffuse.astype(np.float64) * (1.0 / np.pi)
-    g2 = 1.0 / (1.0 + lambda_o + lambda_i)
-    fresnel = schlick(params.spec_f0.astype(np.float64), np.clip(wo_h, 0.0, 1.0))
-    spec = params.spec_tint.astype(np.float64) * fresnel * (d * g2 / (4.0 * cos_o * np.maximum(cos_i, 1e-12)))[:, None]
-    f = f + np.where(_has_glossy(params)[:, None], spec, 0.0)
-    return np.where(upper[:, None], f, 0.0)
+    return _value(view(params, n, wo), _dot(n, wi), _dot(wo, wi))
 
 
-def _pdf(params, lobes, n, wo, wi):
-    cos_o, cos_i, wo_h, d, lambda_o, _ = _glossy_terms(params, n, wo, wi)
-    # Visible-normal sampling: pdf(wi) = G1(wo) D(h) / (4 n.wo), also below the horizon
-    # (sample() produces those directions too, with zero weight).
-    glossy_pdf = d / (1.0 + lambda_o) / (4.0 * cos_o)
-    diffuse_pdf = np.maximum(cos_i, 0.0) * (1.0 / np.pi)
-    pdf = lobes.p_diffuse * diffuse_pdf + np.where(lobes.glossy, lobes.p_glossy * glossy_pdf, 0.0)
-    return np.where(_dot(n, wo) > 0, pdf, 0.0)
+def evaluate_with_pdf(params, n, wo, wi):
+    """(evaluate(), pdf()) of the same directions, sharing their common terms."""
+    n, wo, wi = _f64(n, wo, wi)
+    v = view(params, n, wo)
+    cos_i, wo_wi = _dot(n, wi), _dot(wo, wi)
+    m, denom2 = _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi)
+    pdf = _density(v, _lobes(params, n, wo), cos_i, wo_wi, denom2)
+    return _value(v, cos_i, wo_wi, (m, denom2)), pdf
 
 
 def pdf(params, n, wo, wi) -> np.ndarray:
     """Solid-angle density with which sample() produces wi through its non-delta lobes
     (integrates to 1 minus the probability of picking a delta lobe)."""
     n, wo, wi = _f64(n, wo, wi)
-    return _pdf(params, _lobes(params, n, wo), n, wo, wi)
+    v = view(params, n, wo)
+    cos_i, wo_wi = _dot(n, wi), _dot(wo, wi)
+    _, denom2 = _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi)
+    return _density(v, _lobes(params, n, wo), cos_i, wo_wi, denom2)
 
 
 def _sample_vndf(wo_local, alpha, u1, u2):
@@ -269,8 +378,9 @@ def _sample_vndf(wo_local, alpha, u1, u2):
     vh = _normalize(np.stack([alpha * wo_local[:, 0], alpha * wo_local[:, 1], wo_local[:, 2]], axis=1))
     lensq = vh[:, 0] ** 2 + vh[:, 1] ** 2
     inv_len = 1.0 / np.sqrt(np.where(lensq > 0, lensq, 1.0))
-    t1 = np.where((lensq > 0)[:, None], np.stack([-vh[:, 1] * inv_len, vh[:, 0] * inv_len, np.zeros_like(lensq)], 1),
-                  np.array([1.0, 0.0, 0.0]))
+    tilted = lensq > 0
+    t1 = np.stack([np.where(tilted, -vh[:, 1] * inv_len, 1.0), np.where(tilted, vh[:, 0] * inv_len, 0.0),
+                   np.zeros_like(lensq)], axis=1)
     t2 = np.cross(vh, t1)
     r = np.sqrt(u1)
     phi = 2.0 * np.pi * u2
@@ -278,17 +388,17 @@ def _sample_vndf(wo_local, alpha, u1, u2):
     p2 = r * np.sin(phi)
     s = 0.5 * (1.0 + vh[:, 2])
     p2 = (1.0 - s) * np.sqrt(np.maximum(0.0, 1.0 - p1 * p1)) + s * p2
-    nh = p1[:, None] * t1 + p2[:, None] * t2 + np.sqrt(np.maximum(0.0, 1.0 - p1 * p1 - p2 * p2))[:, None] * vh
+    nh = _scale(t1, p1) + _scale(t2, p2) + _scale(vh, np.sqrt(np.maximum(0.0, 1.0 - p1 * p1 - p2 * p2)))
     return _normalize(np.stack([alpha * nh[:, 0], alpha * nh[:, 1], np.maximum(nh[:, 2], 0.0)], axis=1))
 
 
 def _reflect(wo, h):
-    return 2.0 * _dot(wo, h)[:, None] * h - wo
+    return _scale(h, 2.0 * _dot(wo, h)) - wo
 
 
 def _refract(wo, n, eta, cos_t):
     cos_o = _dot(n, wo)
-    return -wo / eta[:, None] + (cos_o / eta - cos_t)[:, None] * n
+    return _scale(wo, -1.0 / eta) + _scale(n, cos_o / eta - cos_t)
 
 
 def sample(params, n, wo, u):
@@ -309,28 +419,30 @@ def sample(params, n, wo, u):
     use_reflect = (pick >= c2) & (pick < c3)
     use_refract = (pick >= c3) & (lobes.p_refract > 0)
 
-    wi_diffuse = sampling.to_world(sampling.cosine_hemisphere(u[:, 1], u[:, 2]), n)
-    alpha = np.maximum(params.alpha.astype(np.float64), ALPHA_DELTA)
-    h = sampling.to_world(_sample_vndf(sampling.to_local(wo, n), alpha, u[:, 1], u[:, 2]), n)
-    wi_glossy = _reflect(wo, h)
-    wi_mirror = _reflect(wo, n)
-    wi_refract = _refract(wo, n, params.ior.astype(np.float64), lobes.cos_t)
-
-    wi = np.where(use_diffuse[:, None], wi_diffuse,
-                  np.where(use_glossy[:, None], wi_glossy, np.where(use_reflect[:, None], wi_mirror, wi_refract)))
+    # Directions of the lobes some point picked (each candidate costs a full pass).
+    wi = sampling.to_world(sampling.cosine_hemisphere(u[:, 1], u[:, 2]), n)
+    if use_glossy.any():
+        alpha = np.maximum(params.alpha.astype(np.float64), ALPHA_DELTA)
+        h = sampling.to_world(_sample_vndf(sampling.to_local(wo, n), alpha, u[:, 1], u[:, 2]), n)
+        wi = _where_rows(use_glossy, _reflect(wo, h), wi)
+    if use_reflect.any():
+        wi = _where_rows(use_reflect, _reflect(wo, n), wi)
+    if use_refract.any():
+        wi = _where_rows(use_refract, _refract(wo, n, params.ior.astype(np.float64), lobes.cos_t), wi)
     wi = _normalize(wi)
     delta = use_reflect | use_refract
-    smooth_pdf = _pdf(params, lobes, n, wo, wi)
-    f = evaluate(params, n, wo, wi)
-    cos_i = np.maximum(_dot(n, wi), 0.0)
-    smooth_weight = f * (cos_i / np.where(smooth_pdf > 0, smooth_pdf, 1.0))[:, None]
-    smooth_weight = np.where((smooth_pdf > 0)[:, None], smooth_weight, 0.0)
-    p_delta = np.where(use_reflect, lobes.p_reflect, lobes.p_refract)
-    delta_weight = np.where(use_reflect[:, None], lobes.reflect, lobes.refract) / \
-        np.where(p_delta > 0, p_delta, 1.0)[:, None]
+    v = view(params, n, wo)
+    cos_i, wo_wi = _dot(n, wi), _dot(wo, wi)
+    m, denom2 = _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi)
+    smooth_pdf = _density(v, lobes, cos_i, wo_wi, denom2)
+    f = _value(v, cos_i, wo_wi, (m, denom2))
     chosen = use_diffuse | use_glossy | delta
-    weight = np.where(delta[:, None], delta_weight, smooth_weight)
-    weight = np.where(chosen[:, None], weight, 0.0)
+    smooth = chosen & ~delta & (smooth_pdf > 0)
+    p_delta = np.where(use_reflect, lobes.p_reflect, lobes.p_refract)
+    # weight = f |cos| / pdf for smooth samples, lobe weight / pick probability for delta ones.
+    ratio = np.where(smooth, np.maximum(cos_i, 0.0) / np.where(smooth, smooth_pdf, 1.0),
+                     np.where(chosen & delta, 1.0 / np.where(p_delta > 0, p_delta, 1.0), 0.0))
+    weight = _scale(_where_rows(smooth, f, _where_rows(use_reflect, lobes.reflect, lobes.refract)), ratio)
     pdf_out = np.where(delta, p_delta, np.where(chosen, smooth_pdf, 0.0))
     return wi, weight, pdf_out, delta
 
@@ -347,8 +459,7 @@ def sample_delta(params, n, wo, u):
     valid = total > 0
     p_reflect = w_reflect / np.where(valid, total, 1.0)
     use_reflect = np.asarray(u) < p_reflect
-    wi = np.where(use_reflect[:, None], _reflect(wo, n),
-                  _refract(wo, n, params.ior.astype(np.float64), lobes.cos_t))
+    wi = _where_rows(use_reflect, _reflect(wo, n), _refract(wo, n, params.ior.astype(np.float64), lobes.cos_t))
     p = np.where(use_reflect, p_reflect, 1.0 - p_reflect)
-    weight = np.where(use_reflect[:, None], lobes.reflect, lobes.refract) / np.where(p > 0, p, 1.0)[:, None]
-    return _normalize(wi), np.where(valid[:, None], weight, 0.0), valid
+    weight = _scale(_where_rows(use_reflect, lobes.reflect, lobes.refract), np.where(valid, 1.0 / np.where(p > 0, p, 1.0), 0.0))
+    return _normalize(wi), weight, valid

@@ -2,18 +2,21 @@
 
 L(x, wo) = sum_i power_i f_y(w_in,i -> y_i->x) min(G(x, y_i), b) V(x, y_i) f_x(x->y_i -> wo)
 
-Work is a grid of blocks (G-buffer points x VPLs). A block culls the pairs that face
-away from each other with two dense matrix products, traces the survivors' shadow rays
-(offset at both ends) and sums the visible ones. Pairs where both ends are pure Lambert
-skip the BSDF code: their sum is one matrix product with the VPLs' diffuse radiant
-intensity; the others evaluate both BSDFs. Blocks run on `settings.threads` workers
-(NumPy and Embree release the GIL) and are summed in a fixed order, so the image does
-not depend on the thread count.
+Work is a grid of blocks (G-buffer points x VPLs). Both sides are sorted pure Lambert
+first, so the glossy rows and columns of a block are a contiguous tail. A block culls
+the pairs that face away from each other with dense matrix products, traces the
+survivors' shadow rays (offset at both ends) and sums the visible ones as matrix
+products: with f = diffuse + spec_base s + spec_edge t (bsdf.View), the sum over the VPLs
+splits into dense (points x VPLs) matrices W = visible clamped G, W s_x and W t_x, times
+s_y and t_y, times the VPLs' per-channel constants. The GGX factors s, t are evaluated
+on whole blocks (their glossy rows / columns), in float32: cheaper than gathering
+inputs and scattering results per surviving pair, and without per-pair Python work.
+Blocks run on `settings.threads` workers (NumPy and Embree release the GIL) and are
+summed in a fixed order, so the image does not depend on the thread count.
 """
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
-from types import SimpleNamespace
 import numpy as np
 
 from . import bsdf, sampling
@@ -21,16 +24,16 @@ from .accel import MIN_RAYS_PER_THREAD
 from .surface import ray_offset
 
 PROGRESSIVE_CLAMP_EXPONENT = 0.66
-# A block is (points x VPLs) pairs: small enough that its arrays stay in cache, big
-# enough to amortise NumPy's per-call overhead in the BSDF code (16k pairs measured best
-# between 8k and 256k). The VPL width keeps the dense products efficient.
+# A block is (points x VPLs) pairs: big enough to amortise the ~100 NumPy calls of a
+# glossy block, small enough that its dense arrays stay in the L2 / L3 caches. The VPL
+# width keeps the dense products efficient; a power of two splits flat indices by shifts.
 VPLS_PER_BLOCK = 256
-PAIRS_PER_BLOCK = 1 << 14
+PAIRS_PER_BLOCK = 1 << 15
 # Shadow rays go to accel.py in batches it traces in the calling thread (it splits bigger
 # ones over its own pool): the gather's workers are the threads.
 RAY_BATCH = 2 * MIN_RAYS_PER_THREAD - 1
-# Working memory of one pair in a block, BSDF temporaries included (tracemalloc: Lambert
-# ~0.02 KB, glossy ~0.2 KB, VSL ~0.85 KB); blocks in flight stay in a tenth of the budget.
+# Working memory of one pair in a block (tracemalloc: Lambert ~0.03 KB, glossy ~0.1 KB,
+# VSL ~0.85 KB); blocks in flight stay in a tenth of the budget.
 BYTES_PER_PAIR = 1024
 
 
@@ -57,33 +60,31 @@ def clamp_weight(geometry, bound):
 
 @dataclass
 class _Ends:
-    """One side of the pairs (receivers or VPLs) as float32 arrays for the block kernels."""
-    position: np.ndarray
-    normal: np.ndarray
-    direction: np.ndarray    # wo at receivers, incoming at VPLs
+    """One side of the pairs (receivers or VPLs) as float32 arrays, pure Lambert first."""
+    index: np.ndarray       # (N,) entry in the caller's arrays
+    position: np.ndarray    # (N,3)
+    xyz: np.ndarray         # (3,N) the positions channels-first, for per-pair gathers
+    normal: np.ndarray      # (N,3)
+    direction: np.ndarray   # (N,3) wo at receivers, incoming at VPLs
     params: bsdf.BSDFParams
-    n_dot_p: np.ndarray      # n . p, for the dense dot products
-    lambert: np.ndarray      # pure Lambert: f = diffuse / pi (no glossy lobe)
-    lambert_f: np.ndarray    # (N,3) diffuse / pi where lambert, else 0
+    view: bsdf.View         # float32, seen from `direction`
+    first_glossy: int       # entries from here on have a glossy lobe (view.glossy)
 
     @classmethod
-    def build(cls, position, normal, direction, params):
-        lambert = ~bsdf._has_glossy(params)
-        return cls(np.ascontiguousarray(position, np.float32), np.ascontiguousarray(normal, np.float32),
-                   np.ascontiguousarray(direction, np.float32), params,
-                   np.einsum("ij,ij->i", np.asarray(normal, np.float64), np.asarray(position, np.float64)).astype(np.float32),
-                   lambert, np.where(lambert[:, None], params.diffuse / np.float32(np.pi), np.float32(0)))
+    def build(cls, index, position, normal, direction, params):
+        normal = np.ascontiguousarray(normal, np.float32)
+        direction = np.ascontiguousarray(direction, np.float32)
+        glossy = bsdf.has_glossy(params) & (_dot(normal, direction) > 0)
+        order = np.argsort(glossy, kind="stable")
+        position = np.ascontiguousarray(np.take(position, order, axis=0), np.float32)
+        normal, direction = np.take(normal, order, axis=0), np.take(direction, order, axis=0)
+        params = _take_params(params, order)
+        return cls(np.take(index, order), position, np.ascontiguousarray(position.T), normal, direction, params,
+                   bsdf.view(params, normal, direction, np.float32), int(np.count_nonzero(~glossy)))
 
-    def bsdf_values(self, index, wi):
-        """f at entries `index` for directions wi (N,3): the Lambert constant, or the full
-        BSDF where there is a glossy lobe."""
-        f = np.take(self.lambert_f, index, axis=0).astype(np.float64)
-        glossy = np.flatnonzero(~np.take(self.lambert, index))
-        if len(glossy):
-            rows = index[glossy]
-            f[glossy] = bsdf.evaluate(_take_params(self.params, rows), np.take(self.normal, rows, axis=0),
-                                      np.take(self.direction, rows, axis=0), wi[glossy])
-        return f
+    def radiant(self, power):
+        """power * (diffuse, spec_base, spec_edge): three (N,3) float32 matrices."""
+        return [np.ascontiguousarray((c * power.T).T) for c in (self.view.diffuse, self.view.spec_base, self.view.spec_edge)]
 
 
 def _take_params(params, index):
@@ -95,9 +96,32 @@ def _dot(a, b):
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
+def _homogeneous(vectors, points):
+    """(N,4) [v, -v.p]: its product with [q, 1] is v.(q - p)."""
+    out = np.empty((len(vectors), 4), np.float32)
+    out[:, :3] = vectors
+    out[:, 3] = -_dot(vectors, points)
+    return out
+
+
 def _add_rows(out, rows, values):
     for c in range(3):
         out[:, c] += np.bincount(rows, weights=values[:, c], minlength=len(out))
+
+
+@dataclass
+class _Pairs:
+    """The pairs of a block that face each other (n.(y - x) > -margin at both ends)."""
+    dot_x: np.ndarray       # (R,C) dense n_x . (y - x)
+    dot_y: np.ndarray       # (R,C) dense n_y . (x - y)
+    wo_w: np.ndarray        # (R-g0, C) dense wo . (y - x) on the glossy rows g0:
+    win_w: np.ndarray       # (R, C-h0) dense w_in . (x - y) on the glossy columns h0:
+    idx: np.ndarray         # (M,) flat index of the surviving pairs, row-major
+    rows: np.ndarray        # (M,) their receiver row
+    cols: np.ndarray        # (M,) their VPL column
+    x: np.ndarray           # (M,3) receiver position
+    w: np.ndarray           # (M,3) y - x
+    d2: np.ndarray          # (M,) |w|^2
 
 
 class _Gather:
@@ -105,21 +129,43 @@ class _Gather:
         self.accel, self.rec, self.vpl, self.power = accel, receivers, vpls, power
         self.bound, self.eps, self.vsl_radius = bound, eps, vsl_radius
         self.seed, self.pass_index = seed, pass_index
-        self.radiant = (power * vpls.lambert_f).astype(np.float32)   # power * f_y of Lambert VPLs
-        self.all_lambert = bool(receivers.lambert.all() and vpls.lambert.all())
+        self.radiant = vpls.radiant(power)
 
-    def _pairs(self, r0, r1, v0, v1, margin):
-        """The block's pairs that face each other (n.(y-x) > -margin at both ends): flat
-        index, receiver row, VPL column, x, w = y - x, |w|^2 and the two dot products."""
+    def _pairs(self, r0, r1, v0, v1, margin, g0, h0):
+        """_Pairs of block (r0:r1, v0:v1), the wo / w_in products on glossy rows g0: and
+        columns h0: (block-relative)."""
         rec, vpl = self.rec, self.vpl
-        dot_x = rec.normal[r0:r1] @ vpl.position[v0:v1].T - rec.n_dot_p[r0:r1, None]     # n_x . (y - x)
-        dot_y = rec.position[r0:r1] @ vpl.normal[v0:v1].T - vpl.n_dot_p[None, v0:v1]     # n_y . (x - y)
-        idx = np.flatnonzero((dot_x > -margin) & (dot_y > -margin))
-        rows = idx // (v1 - v0)
-        cols = idx - rows * (v1 - v0)
-        x = np.take(rec.position[r0:r1], rows, axis=0)
-        w = np.take(vpl.position[v0:v1], cols, axis=0) - x
-        return idx, rows, cols, x, w, _dot(w, w), np.take(dot_x, idx), np.take(dot_y, idx)
+        R, C = r1 - r0, v1 - v0
+        # Homogeneous coordinates about the block's first point keep the products' float32
+        # cancellation small: n.(y - x) = [n, -n.(x - c)] . [y - c, 1].
+        centre = rec.position[r0]
+        x = rec.position[r0:r1] - centre
+        y = vpl.position[v0:v1] - centre
+        left = np.concatenate([_homogeneous(rec.normal[r0:r1], x), _homogeneous(rec.direction[r0 + g0:r1], x[g0:])])
+        right = np.ones((4, C), np.float32)
+        right[:3] = y.T
+        along_x = left @ right
+        right = np.concatenate([_homogeneous(vpl.normal[v0:v1], y), _homogeneous(vpl.direction[v0 + h0:v1], y[h0:])]).T
+        left = np.ones((R, 4), np.float32)
+        left[:, :3] = x
+        along_y = left @ right
+        dot_x, dot_y = along_x[:R], along_y[:, :C]
+        mask = dot_x > -margin
+        mask &= dot_y > -margin
+        idx = np.flatnonzero(mask)
+        if C & (C - 1) == 0:
+            rows, cols = idx >> (C.bit_length() - 1), idx & (C - 1)
+        else:
+            rows, cols = np.divmod(idx, C)
+        xs = [np.take(rec.xyz[k, r0:r1], rows) for k in range(3)]
+        ws = [np.take(vpl.xyz[k, v0:v1], cols) for k in range(3)]
+        for w_k, x_k in zip(ws, xs):
+            w_k -= x_k
+        d2 = ws[0] * ws[0]
+        d2 += ws[1] * ws[1]
+        d2 += ws[2] * ws[2]
+        return _Pairs(dot_x, dot_y, along_x[R:], along_y[:, C:], idx, rows, cols,
+                      np.stack(xs, axis=1), np.stack(ws, axis=1), d2)
 
     def _visible(self, origins, w, inv_d):
         """Visibility between origins and origins + w: rays along the unnormalised w
@@ -135,36 +181,61 @@ class _Gather:
         """Summed radiance (r1-r0, 3) of VPLs v0:v1 at receivers r0:r1, and shadow rays traced.
 
         Pairs facing away are culled first (zero powers and black receivers never reach
-        the blocks). BSDF evaluation costs several shadow rays, so the BSDFs of non-Lambert
-        pairs are evaluated after the shadow rays, for the visible pairs only."""
+        the blocks); the GGX factors are evaluated only on blocks with glossy entries."""
         rec, vpl = self.rec, self.vpl
-        out = np.zeros((r1 - r0, 3))
-        idx, rows, cols, x, w, d2, dot_x, dot_y = self._pairs(r0, r1, v0, v1, 0.0)
-        if len(idx) == 0:
-            return out, 0
-        inv_d2 = np.reciprocal(np.maximum(d2, np.float32(1e-30), out=d2), out=d2)
-        geometry = dot_x
-        geometry *= dot_y
+        R, C = r1 - r0, v1 - v0
+        g0, h0 = min(max(rec.first_glossy - r0, 0), R), min(max(vpl.first_glossy - v0, 0), C)
+        p = self._pairs(r0, r1, v0, v1, 0.0, g0, h0)
+        if len(p.idx) == 0:
+            return np.zeros((R, 3)), 0
+        inv_d2 = np.maximum(p.d2, np.float32(1e-30), out=p.d2)
+        np.reciprocal(inv_d2, out=inv_d2)
+        geometry = np.take(np.multiply(p.dot_x, p.dot_y), p.idx)
         geometry *= inv_d2
         geometry *= inv_d2
         np.minimum(geometry, np.float32(min(self.bound, 3e38)), out=geometry)
         inv_d = np.sqrt(inv_d2, out=inv_d2)
-        visible = self._visible(x, w, inv_d)
-        if self.all_lambert:
-            lit, shaded = visible, ()
-        else:
-            lambert = np.take(rec.lambert[r0:r1], rows) & np.take(vpl.lambert[v0:v1], cols)
-            lit, shaded = visible & lambert, np.flatnonzero(visible & ~lambert)
-        weights = np.zeros((r1 - r0) * (v1 - v0), np.float32)
-        weights[idx] = geometry * lit
-        out += (weights.reshape(r1 - r0, v1 - v0) @ self.radiant[v0:v1]) * rec.lambert_f[r0:r1]
-        if len(shaded):
-            ws = w[shaded] * inv_d[shaded, None]
-            rs, vs = rows[shaded], cols[shaded]
-            contribution = rec.bsdf_values(rs + r0, ws) * vpl.bsdf_values(vs + v0, -ws) * \
-                (np.take(self.power, vs + v0, axis=0) * geometry[shaded, None])
-            _add_rows(out, rs, contribution)
-        return out, len(idx)
+        geometry *= self._visible(p.x, p.w, inv_d)
+        weight = np.zeros(R * C, np.float32)
+        weight[p.idx] = geometry
+        weight = weight.reshape(R, C)
+        vd, vb, ve = (c[v0:v1] for c in self.radiant)
+        if g0 == R and h0 == C:
+            return (weight @ vd) * rec.view.diffuse[:, r0:r1].T, len(p.idx)
+        # Dense 1 / |y - x| (0 where culled: the GGX factors stay finite there, W is 0).
+        inv_dist = np.zeros(R * C, np.float32)
+        inv_dist[p.idx] = inv_d
+        inv_dist = inv_dist.reshape(R, C)
+        if h0 < C:
+            # Glossy VPLs: f_y = diffuse + spec_base s_y + spec_edge t_y on columns h0:.
+            v = vpl.view
+            at = slice(v0 + h0, v1)
+            cos = np.multiply(p.dot_y[:, h0:], inv_dist[:, h0:])
+            s_y, t_y = bsdf.ggx_factors(v.cos_o[at], v.alpha2[at], v.smith_o[at], cos, p.win_w * inv_dist[:, h0:])
+            vb, ve = vb[h0:], ve[h0:]
+
+        def over_vpls(w):
+            """sum_j w_ij f_y,ij power_j for weights w on some rows of the block."""
+            total = w @ vd
+            if h0 < C:
+                rows = slice(R - len(w), R)
+                glossy = w[:, h0:]
+                total += np.multiply(glossy, s_y[rows]) @ vb
+                total += np.multiply(glossy, t_y[rows]) @ ve
+            return total
+        out = over_vpls(weight) * rec.view.diffuse[:, r0:r1].T
+        if g0 < R:
+            # Glossy receivers: f_x = diffuse + spec_base s_x + spec_edge t_x on rows g0:.
+            v = rec.view
+            at = slice(r0 + g0, r1)
+            cos = np.multiply(p.dot_x[g0:], inv_dist[g0:])
+            s_x, t_x = bsdf.ggx_factors(v.cos_o[at, None], v.alpha2[at, None], v.smith_o[at, None], cos,
+                                        np.multiply(p.wo_w, inv_dist[g0:], out=p.wo_w))
+            s_x *= weight[g0:]
+            t_x *= weight[g0:]
+            out[g0:] += over_vpls(s_x) * v.spec_base[:, at].T
+            out[g0:] += over_vpls(t_x) * v.spec_edge[:, at].T
+        return out, len(p.idx)
 
     def vsl_block(self, r0, r1, v0, v1):
         """As vpl_block for virtual spherical lights of radius r (Hasan et al. 2009): the
@@ -175,16 +246,16 @@ class _Gather:
         r = self.vsl_radius
         out = np.zeros((r1 - r0, 3))
         # The cone reaches above a tangent plane iff n . (y - x) > -r.
-        idx, rows, cols, x, w, d2, _, _ = self._pairs(r0, r1, v0, v1, r)
-        if len(idx) == 0:
+        p = self._pairs(r0, r1, v0, v1, r, r1 - r0, v1 - v0)
+        if len(p.idx) == 0:
             return out, 0
-        rs, vs = rows + r0, cols + v0
-        dist = np.sqrt(d2.astype(np.float64))
-        axis = w / np.maximum(dist, 1e-30)[:, None]
-        sin2 = np.minimum(1.0, r * r / np.maximum(d2, 1e-30))
+        rs, vs = p.rows + r0, p.cols + v0
+        dist = np.sqrt(p.d2.astype(np.float64))
+        axis = p.w / np.maximum(dist, 1e-30)[:, None]
+        sin2 = np.minimum(1.0, r * r / np.maximum(p.d2, 1e-30))
         cos_max = np.sqrt(1.0 - sin2)
         solid_angle = 2 * np.pi * sin2 / (1.0 + cos_max)      # 2 pi (1 - cos), without cancellation
-        u = self._pair_uniforms(rs, vs)
+        u = self._pair_uniforms(rs, vpl.index[vs])
         px, py = _take_params(rec.params, rs), _take_params(vpl.params, vs)
         nx, wo = np.take(rec.normal, rs, axis=0), np.take(rec.direction, rs, axis=0)
         ny, w_in = np.take(vpl.normal, vs, axis=0), np.take(vpl.direction, vs, axis=0)
@@ -193,8 +264,9 @@ class _Gather:
             return bsdf.evaluate(py, ny, w_in, -wi) * np.maximum(-_dot(ny, wi), 0.0)[:, None]
 
         cone_dir = sampling.to_world(sampling.uniform_cone(u(0), u(1), cos_max), axis)
-        f_cone = bsdf.evaluate(px, nx, wo, cone_dir) * np.maximum(_dot(nx, cone_dir), 0.0)[:, None]
-        ratio = bsdf.pdf(px, nx, wo, cone_dir) * solid_angle          # p_bsdf / p_cone
+        f_cone, pdf_cone = bsdf.evaluate_with_pdf(px, nx, wo, cone_dir)
+        f_cone *= np.maximum(_dot(nx, cone_dir), 0.0)[:, None]
+        ratio = pdf_cone * solid_angle          # p_bsdf / p_cone
         contribution = f_cone * at_vsl(cone_dir) * (solid_angle / (1.0 + ratio * ratio))[:, None]
         bsdf_dir, weight, pdf, delta = bsdf.sample(px, nx, wo, np.stack([u(2), u(3), u(4)], axis=1))
         in_cone = (_dot(bsdf_dir, axis) >= cos_max) & ~delta & (pdf > 0)
@@ -202,13 +274,14 @@ class _Gather:
         contribution += weight * at_vsl(bsdf_dir) * (ratio * ratio / (1.0 + ratio * ratio))[:, None]
         contribution *= np.take(self.power, vs, axis=0) / (np.pi * r * r)
         bright = np.flatnonzero(contribution.max(axis=1) > 0)
-        visible = self._visible(x[bright], w[bright], 1.0 / dist[bright])
-        _add_rows(out, rows[bright[visible]], contribution[bright[visible]])
+        visible = self._visible(p.x[bright], p.w[bright], 1.0 / dist[bright])
+        _add_rows(out, p.rows[bright[visible]], contribution[bright[visible]])
         return out, len(bright)
 
     def _pair_uniforms(self, receiver, vpl):
         """Counter-based uniforms per (receiver point, VPL, pass), keyed by the point's
-        position bits: independent of G-buffer order, blocks and threads."""
+        position bits and the VPL's index in its set: independent of G-buffer order,
+        blocks and threads."""
         bits = np.take(self.rec.position, receiver, axis=0).view(np.uint32).astype(np.uint64)
         key = (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ \
             (bits[:, 2] * np.uint64(0x165667B19E3779F9)) ^ (vpl.astype(np.uint64) * np.uint64(0xD1B54A32D192ED03))
@@ -229,14 +302,13 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
     lit_vpls = np.flatnonzero(np.max(vpl_set.power, axis=1) > 0) if len(vpl_set) else np.zeros(0, np.int64)
     if len(receivers) == 0 or len(lit_vpls) == 0:
         return out
-    points = gbuffer if len(receivers) == len(gbuffer.position) else gbuffer.take(receivers)
-    lights = vpl_set if len(lit_vpls) == len(vpl_set) else vpl_set.take(lit_vpls)
-    rec = _Ends.build(points.position, points.normal, points.wo, points.params)
-    vpl = _Ends.build(lights.position, lights.normal, lights.incoming, lights.params)
-    # ray_offset() only reads the scene's radius.
-    job = _Gather(accel, rec, vpl, np.asarray(lights.power, np.float32), clamp_bound(settings, scene_radius, pass_index),
-                  ray_offset(SimpleNamespace(radius=scene_radius)), settings.vsl_radius * scene_radius,
-                  settings.seed, pass_index)
+    rec = _Ends.build(receivers, gbuffer.position[receivers], gbuffer.normal[receivers], gbuffer.wo[receivers],
+                      _take_params(gbuffer.params, receivers))
+    vpl = _Ends.build(lit_vpls, vpl_set.position[lit_vpls], vpl_set.normal[lit_vpls], vpl_set.incoming[lit_vpls],
+                      _take_params(vpl_set.params, lit_vpls))
+    job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),
+                  clamp_bound(settings, scene_radius, pass_index), ray_offset(scene_radius),
+                  settings.vsl_radius * scene_radius, settings.seed, pass_index)
     kernel = job.vsl_block if settings.use_vsl else job.vpl_block
 
     threads = settings.thread_count
@@ -258,7 +330,7 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
             progress(v1)
 
     _run_in_order(kernel, blocks, threads, cancel, collect)
-    out[receivers] = total
+    out[rec.index] = total
     if stats is not None:
         for key, value in counts.items():
             stats[key] = stats.get(key, 0) + value

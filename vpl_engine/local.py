@@ -151,7 +151,7 @@ class LocalComponent:
 
     def __init__(self, scene, accel, lights, vpl_sets, settings):
         self.scene, self.accel, self.lights, self.settings = scene, accel, lights, settings
-        self.eps = ray_offset(scene)
+        self.eps = ray_offset(scene.radius)
         self.tiles = settings.local_method == "TILES"
         self.tile_size = settings.local_tile_size if self.tiles else 1
         passes = settings.vpl_passes
@@ -325,7 +325,7 @@ class LocalComponent:
         settings = self.settings
         m = len(y)
         irradiance = np.zeros((m, 3))
-        glossy = np.flatnonzero(bsdf._has_glossy(y.params))
+        glossy = np.flatnonzero(bsdf.has_glossy(y.params))
         samples = settings.direct_samples
         resampled = GLOSSY_CONNECTIONS if self.vpls is not None else 0
         directions = np.zeros((len(glossy), samples + resampled, 3))

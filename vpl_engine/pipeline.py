@@ -26,13 +26,16 @@ scene's and the renderer's).
 
 Randomness is keyed by full-frame pixel index (sampling.pixel_rng), so the image does
 not depend on the window, the chunking or the thread count. Work is chunked by pixel so
-the working set stays within settings.memory_budget_mb.
+the working set stays within settings.memory_budget_mb: resources.plan() estimates the
+memory first (a render that cannot fit raises ResourceError before any work) and sizes
+the camera-ray chunks and the G-buffer cache (info["memory"]: the estimated peak bytes).
 """
 import copy
 
 import numpy as np
 
 from . import bsdf
+from . import resources
 from . import sampling
 from .accel import Accel
 from .camera import camera_rays, film_offsets
@@ -42,10 +45,6 @@ from .passes import PASSES, COMBINED, DIRECT, GLOBAL, LOCAL
 from .settings import FIELDS
 from .surface import SurfacePoints, interaction, ray_offset, spawn, take_hits
 
-# Working memory of one camera ray in a chunk (rays, hits, G-buffer, shading temporaries).
-BYTES_PER_CAMERA_RAY = 4096
-# One cached G-buffer point (SurfacePoints fields), with margin for split paths.
-BYTES_PER_GBUFFER_POINT = 256
 # Camera paths at different delta depths of one pixel draw direct-light numbers from
 # different streams: key = full-frame pixel * DEPTH_KEYS + depth.
 DEPTH_KEYS = FIELDS["max_specular_depth"].maximum + 1
@@ -53,9 +52,10 @@ DEPTH_KEYS = FIELDS["max_specular_depth"].maximum + 1
 
 def render(scene, settings, progress=None, cancel=None, info=None):
     """Render the camera window -> {pass name: float32 (H, W, 4)} (see module doc)."""
+    memory = resources.plan(scene, settings)
     accel = Accel(scene.vertices, scene.triangles, settings.thread_count)
     try:
-        return _Render(scene, settings, accel, progress, cancel, info).run()
+        return _Render(scene, settings, accel, progress, cancel, info, memory).run()
     finally:
         accel.close()
 
@@ -67,7 +67,7 @@ def _accumulate(target, index, values):
 
 
 class _Render:
-    def __init__(self, scene, settings, accel, progress, cancel, info):
+    def __init__(self, scene, settings, accel, progress, cancel, info, memory):
         self.scene = scene
         self.settings = settings
         self.accel = accel
@@ -76,13 +76,13 @@ class _Render:
         self.cancelled = False
         self.info = info if info is not None else {}
         self.lights = LightSampler(scene)
-        self.eps = ray_offset(scene)
+        self.eps = ray_offset(scene.radius)
         camera = scene.camera
         self.x0, self.y0, x1, y1 = camera.window
         self.w, self.h = x1 - self.x0, y1 - self.y0
         num_pixels = self.w * self.h
-        budget = settings.memory_budget_mb * (1 << 20)
-        chunk = int(np.clip(budget // 4 // BYTES_PER_CAMERA_RAY, 4096, 1 << 18))
+        self.memory = memory
+        chunk = memory.camera_chunk
         self.chunks = [(a, min(a + chunk, num_pixels)) for a in range(0, num_pixels, chunk)]
         self.direct_sum = np.zeros((num_pixels, 3))
         self.direct_count = np.zeros(num_pixels)
@@ -94,7 +94,8 @@ class _Render:
         self.warnings = list(scene.warnings)
         if not self.lights.has_emitters:
             self.warnings.append("the scene has no lights, emissive materials or world colour: the image is black")
-        self.info.update(stage="direct", rays=0, vpls_total=0, vpls_done=0, vpl_set=None, warnings=self.warnings)
+        self.info.update(stage="direct", rays=0, vpls_total=0, vpls_done=0, vpl_set=None, warnings=self.warnings,
+                         memory=memory.total)
         self.use_global = settings.max_bounces > 0 and settings.num_vpls > 0
         self.use_local = settings.use_local and self.use_global
         # The global component is gathered at the first global_samples AA samples of each pixel.
@@ -158,8 +159,7 @@ class _Render:
     def run(self):
         settings = self.settings
         aa = settings.aa_samples
-        cache_bytes = self.w * self.h * self.global_count * BYTES_PER_GBUFFER_POINT
-        cache = {} if self.use_global and cache_bytes <= settings.memory_budget_mb * (1 << 20) // 4 else None
+        cache = {} if self.memory.cache_gbuffer else None
         for s in range(aa):
             for c, (a, b) in enumerate(self.chunks):
                 if self.cancel():
@@ -187,7 +187,7 @@ class _Render:
         for k in range(settings.vpl_passes):
             if self.cancel():
                 return
-            vpl_set = make_vpls(self.scene, self.accel, self.lights, settings, k, distribution_stats)
+            vpl_set = make_vpls(self.scene, self.accel, self.lights, settings, k, distribution_stats, self.cancel)
             self.info["vpl_set"] = vpl_set
             self.vpl_sets.append(vpl_set)
             self.info["vpls_total"] += len(vpl_set)

@@ -37,10 +37,11 @@ def take_hits(hits, index) -> Hits:
     return Hits(hits.t[index], hits.prim[index], hits.u[index], hits.v[index])
 
 
-def ray_offset(scene) -> float:
-    """Scene-scale epsilon for shadow and continuation rays: ~170 float32 ulps of the
-    largest coordinate, small enough not to shift contact shadows or nearby lights."""
-    return 1e-5 * scene.radius
+def ray_offset(scene_radius) -> float:
+    """Scene-scale epsilon for shadow and continuation rays (scene_radius = Scene.radius):
+    ~170 float32 ulps of the largest coordinate, small enough not to shift contact
+    shadows or nearby lights."""
+    return 1e-5 * scene_radius
 
 
 def spawn(position, geo_normal, directions, eps):

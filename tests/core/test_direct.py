@@ -205,7 +205,7 @@ def test_mis_light_and_bsdf_sampling_agree_in_expectation():
     with Accel(scene.vertices, scene.triangles) as accel:
         for strategy in ("mis", "light", "bsdf"):
             u = rng.random((6, n))
-            value = direct_lighting(accel, light_sampler, points, lambda dim: u[dim], 1, ray_offset(scene), strategy)
+            value = direct_lighting(accel, light_sampler, points, lambda dim: u[dim], 1, ray_offset(scene.radius), strategy)
             per_point = value[:, 0].reshape(n_points, reps)
             estimates[strategy] = (per_point.mean(axis=1), per_point.std(axis=1) / np.sqrt(reps))
     mean_mis, se_mis = estimates["mis"]
@@ -321,7 +321,7 @@ def test_light_pdf_and_emission_agree_with_sample_direct(world):
     ok = ~ls.delta & (ls.pdf_w > 0)
     assert ok.mean() > 0.9
     with Accel(scene.vertices, scene.triangles) as accel:
-        eps = ray_offset(scene)
+        eps = ray_offset(scene.radius)
         origins = position + normal * eps
         hits = accel.intersect(origins, ls.wi)
         found = sampler.emitted(origins, ls.wi, hits)
@@ -368,7 +368,7 @@ def fake_global(monkeypatch):
     from vpl_engine import distribute
     seen = []
 
-    def make_vpls(scene, accel, light_sampler, settings, pass_index, stats=None):
+    def make_vpls(scene, accel, light_sampler, settings, pass_index, stats=None, cancel=None):
         return list(range(pass_index + 1))
 
     def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel):
@@ -380,7 +380,7 @@ def fake_global(monkeypatch):
 
 
 def test_global_stage_sums_passes_and_recomputes_gbuffers_identically(fake_global, monkeypatch):
-    import vpl_engine.pipeline as pipeline
+    import vpl_engine.resources as resources
     kw = settings(max_bounces=2, num_vpls=10, vpl_passes=3, aa_samples=2)
     info = {}
     cached = render(_busy_scene(20, 16), kw, info=info)
@@ -392,7 +392,7 @@ def test_global_stage_sums_passes_and_recomputes_gbuffers_identically(fake_globa
     np.testing.assert_array_equal(cached["Combined"][..., :3], cached["VPL Direct"][..., :3] + glob)
     first_run = [p for _, p in fake_global]
     fake_global.clear()
-    monkeypatch.setattr(pipeline, "BYTES_PER_GBUFFER_POINT", 1 << 40)   # no room: recompute G-buffers
+    monkeypatch.setattr(resources, "BYTES_PER_GBUFFER_POINT", 1 << 40)   # no room: recompute G-buffers
     recomputed = render(_busy_scene(20, 16), kw)
     for name in cached:
         np.testing.assert_array_equal(cached[name], recomputed[name])

@@ -37,7 +37,7 @@ def reflected(scene, points, strategy, n_samples=64, seed=0):
     u = rng.random((len(points), 6 * n_samples))
     with Accel(scene.vertices, scene.triangles) as accel:
         return direct_lighting(accel, LightSampler(scene), points, lambda dim: u[:, dim], n_samples,
-                               ray_offset(scene), strategy)
+                               ray_offset(scene.radius), strategy)
 
 
 def soft_irradiance(x, y, h):
@@ -82,7 +82,7 @@ def test_pdf_and_emission_agree_with_sample_direct(soft, height):
     ok = ls.pdf_w > 0
     assert ok.mean() > 0.99
     with Accel(scene.vertices, scene.triangles) as accel:
-        hits = accel.intersect(position + normal * ray_offset(scene), ls.wi)
+        hits = accel.intersect(position + normal * ray_offset(scene.radius), ls.wi)
     found = sampler.emitted(position, ls.wi, hits)
     weighted = sampler.emitted(position, ls.wi, hits, mis_pdf=ls.pdf_w, mis_normal=normal)
     le = ls.radiance_over_pdf * ls.pdf_w[:, None]

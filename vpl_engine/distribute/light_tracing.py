@@ -15,6 +15,9 @@ from ..vpls import VPLSet
 # Russian roulette never continues with more than this probability, so walks end even
 # in a furnace of white walls.
 MAX_CONTINUATION = 0.95
+# Light paths walked at once (bounds the wavefront's memory; cancel is polled between
+# batches); more are walked in batches from the same stream.
+MAX_PATHS_PER_BATCH = 1 << 17
 
 
 def paths_in_set(num_paths, num_sets, index):
@@ -23,10 +26,17 @@ def paths_in_set(num_paths, num_sets, index):
     return base + (index < extra)
 
 
-def light_tracing_vpls(scene, accel, light_sampler, settings, pass_index):
+def light_tracing_vpls(scene, accel, light_sampler, settings, pass_index, cancel=None):
+    """The pass's VPL set; once `cancel()` is True the batches walked so far."""
     count = paths_in_set(settings.num_vpls, settings.vpl_passes, pass_index)
     rng = sampling.rng(settings.seed, sampling.STREAM_LIGHT_PATHS, pass_index)
-    return trace_light_paths(scene, accel, light_sampler, count, settings.num_vpls, settings.max_bounces, rng)
+    sets = []
+    for start in range(0, count, MAX_PATHS_PER_BATCH):
+        if cancel is not None and cancel():
+            break
+        sets.append(trace_light_paths(scene, accel, light_sampler, min(MAX_PATHS_PER_BATCH, count - start),
+                                      settings.num_vpls, settings.max_bounces, rng))
+    return VPLSet.concatenate(sets) if sets else _empty_set(scene)
 
 
 def _empty_set(scene):
@@ -60,7 +70,7 @@ def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_st
     beta = np.asarray(emitted.weight, np.float64)
     path = np.flatnonzero(beta.max(axis=1) > 0)
     origin, direction, beta = origin[path], direction[path], beta[path]
-    eps = ray_offset(scene)
+    eps = ray_offset(scene.radius)
     tmin = eps      # emitters: step off along the ray; surfaces: spawn() offsets the origin
     parts = []
     for depth in range(1, max_bounces + 1):

@@ -32,12 +32,14 @@ from .light_tracing import paths_in_set, walk_light_paths
 EMISSION_DIMS, BOUNCE_DIMS = 6, 4
 # Kelemen's small step perturbs by s2 exp(-log(s2/s1) r): log-uniform in [s1, s2].
 SMALL_STEP_RANGE = 16.0
-# States recorded per chain: more chains decorrelate the VPLs, longer chains let each
-# one explore from its start.
-STATES_PER_CHAIN = 16
+# States recorded per chain: more, shorter chains decorrelate the VPLs (the states of a
+# chain cluster), longer ones let each chain spread from its start. Measured on the door
+# and Cornell scenes of bench/distributions.py, 4 to 16 states per chain: 4 erred least.
+STATES_PER_CHAIN = 4
 # Independent light paths that estimate b and seed the chains: this many times the
-# pass's light paths, at least MIN_POOL_PATHS (b's error scales the whole pass).
-POOL_FACTOR, MIN_POOL_PATHS = 4, 1024
+# pass's light paths, at least MIN_POOL_PATHS (b's error scales the whole pass, and more
+# distinct seeds decorrelate the chains).
+POOL_FACTOR, MIN_POOL_PATHS = 8, 1024
 # Light paths walked at once when evaluating states.
 MAX_PATHS_PER_BATCH = 1 << 15
 
@@ -104,9 +106,10 @@ def _pick(rng, weights):
     return np.minimum(column, weights.shape[1] - 1)
 
 
-def metropolis_vpls(scene, accel, light_sampler, settings, pass_index, stats=None):
+def metropolis_vpls(scene, accel, light_sampler, settings, pass_index, stats=None, cancel=None):
     """The VPL set of pass `pass_index`: as many VPLs, in expectation, as light tracing
-    leaves with this pass's share of num_vpls paths, and its share of the image."""
+    leaves with this pass's share of num_vpls paths, and its share of the image. Once
+    `cancel()` (polled every chain step) is True: an empty set."""
     paths = paths_in_set(settings.num_vpls, settings.vpl_passes, pass_index)
     dims = EMISSION_DIMS + BOUNCE_DIMS * max(settings.max_bounces - 1, 0)
     points = camera_points(scene, accel, settings)
@@ -131,6 +134,8 @@ def metropolis_vpls(scene, accel, light_sampler, settings, pass_index, stats=Non
     tries = settings.metropolis_tries
     accepted = 0
     for t in range(1, length):
+        if cancel is not None and cancel():
+            return target.vertices(pool[:0])[0]
         large = rng.random(chains) < settings.metropolis_large_step
         proposals = _propose(rng, x, tries, large, settings.metropolis_step_size)
         f_proposals = target(proposals.reshape(-1, dims)).reshape(chains, tries)

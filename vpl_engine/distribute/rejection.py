@@ -19,10 +19,8 @@ import numpy as np
 from .. import sampling
 from ..vpls import VPLSet
 from .contribution import REJECTION, camera_points, image_contributions, record, run_pilot
-from .light_tracing import paths_in_set, trace_light_paths
+from .light_tracing import MAX_PATHS_PER_BATCH, paths_in_set, trace_light_paths
 
-# Light paths walked at once; more are walked in batches from the same stream.
-MAX_PATHS_PER_BATCH = 1 << 17
 BISECTION_STEPS = 60
 
 
@@ -53,7 +51,7 @@ def equal_share_target(contributions, floor):
     return float(high)
 
 
-def rejection_vpls(scene, accel, light_sampler, settings, pass_index, stats=None, target=None):
+def rejection_vpls(scene, accel, light_sampler, settings, pass_index, stats=None, target=None, cancel=None):
     """The VPL set of pass `pass_index`. `target` is Phi_v in per-light-path units (as
     stats["target"]; e.g. that of the previous frame of an animation); None finds it from
     a pilot, 0 accepts every candidate."""
@@ -86,8 +84,10 @@ def rejection_vpls(scene, accel, light_sampler, settings, pass_index, stats=None
         return kept
 
     batches = [min(MAX_PATHS_PER_BATCH, count - start) for start in range(0, count, MAX_PATHS_PER_BATCH)] or [0]
+    # Once cancel() is True: the batches walked so far.
     vpls = VPLSet.concatenate([trace_light_paths(scene, accel, light_sampler, size, paths_started,
-                                                 settings.max_bounces, walk, select) for size in batches])
+                                                 settings.max_bounces, walk, select) for i, size in enumerate(batches)
+                               if i == 0 or cancel is None or not cancel()])
     contributions = np.concatenate(kept_contributions) if kept_contributions else np.zeros(0)
     record(stats, "REJECTION", contributions, candidates=candidates, accepted=len(vpls), paths=count, target=target)
     return vpls

@@ -1,0 +1,340 @@
+"""What users see: presets, render feedback, material previews, viewport rendering, the
+Show VPLs and Render Comparison operators."""
+import threading
+import time
+from types import SimpleNamespace
+
+import bpy
+import numpy as np
+import pytest
+
+from blender_util import (add_camera, add_plane, configure_cycles, configure_vpl, diffuse_material, render_to_exr,
+                          reset_blender, set_resolution)
+from tools.devenv import load_addon
+from vpl_engine.passes import COMBINED
+from vpl_engine.settings import FIELDS, Settings
+
+SIZE = 16
+
+
+@pytest.fixture
+def addon():
+    return load_addon()
+
+
+def lit_plane_scene(**settings):
+    """A white plane under a point light seen from above, with a red wall for indirect light."""
+    scene = reset_blender()
+    set_resolution(scene, SIZE, SIZE)
+    add_plane(scene, size=4.0, material=diffuse_material((0.8, 0.8, 0.8)))
+    wall = add_plane(scene, size=4.0, location=(1.5, 0.0, 1.0), material=diffuse_material((0.8, 0.1, 0.1), "Red"),
+                     name="Wall")
+    wall.rotation_euler = (0.0, 1.5708, 0.0)
+    light = bpy.data.lights.new("Lamp", "POINT")
+    light.energy = 200.0
+    lamp = bpy.data.objects.new("Lamp", light)
+    lamp.location = (0.0, 0.0, 2.0)
+    scene.collection.objects.link(lamp)
+    add_camera(scene, (0.0, 0.0, 3.0), (0.0, 0.0, 0.0), lens=50.0)
+    configure_vpl(scene, **{**dict(aa_samples=1, num_vpls=32, vpl_passes=2, max_bounces=1, seed=3), **settings})
+    return scene
+
+
+# ---------------------------------------------------------------------- presets
+def test_every_preset_is_valid_and_sets_the_same_settings(addon):
+    presets = addon.properties.PRESETS
+    assert {"PREVIEW", "FINAL", "GLOSSY_INTERIOR"} <= set(presets)
+    keys = set(FIELDS) - set(addon.properties.NOT_PRESET)
+    for key, (name, description, values) in presets.items():
+        assert name and description, key
+        assert set(values) == keys, key   # each preset says something about every quality setting
+        Settings(**values)                # raises SettingsError if a value is out of range
+    distinct = {tuple(sorted(values.items())) for _, _, values in presets.values()}
+    assert len(distinct) == len(presets)
+
+
+def test_applying_a_preset_does_not_depend_on_what_was_set_before(addon):
+    scene = reset_blender()
+    scene.vpl.seed, scene.vpl.threads = 7, 1
+    assert bpy.ops.render.vpl_apply_preset(preset="FINAL") == {'FINISHED'}
+    final = addon.properties.to_settings(scene.vpl)
+    bpy.ops.render.vpl_apply_preset(preset="GLOSSY_INTERIOR")
+    scene.vpl.use_vsl, scene.vpl.clamp = True, 3.0
+    bpy.ops.render.vpl_apply_preset(preset="FINAL")
+    assert addon.properties.to_settings(scene.vpl) == final
+    assert final == addon.vpl_engine.Settings(**addon.properties.PRESETS["FINAL"][2], seed=7, threads=1)
+
+
+def test_the_preset_menu_offers_every_preset(addon):
+    entries = []
+
+    class Layout:
+        def operator(self, idname, text=""):
+            entry = SimpleNamespace(idname=idname, text=text)
+            entries.append(entry)
+            return entry
+
+    addon.ui.panels.VPL_MT_presets.draw(SimpleNamespace(layout=Layout()), None)
+    presets = addon.properties.PRESETS
+    assert [(e.idname, e.text, e.preset) for e in entries] == [
+        ("render.vpl_apply_preset", name, key) for key, (name, _, _) in presets.items()]
+
+
+# ---------------------------------------------------------------------- feedback during a render
+def test_stats_line_has_stage_vpls_acceptance_rays_and_time_left(addon):
+    info = dict(vpls_done=1000, vpls_total=4000, rays=5_000_000,
+                distribution_stats=dict(method="REJECTION", acceptance_rate=0.125, useful_fraction=0.5))
+    line = addon.engine.stats_line("VPL pass 2/4", info, fraction=0.25, elapsed=10.0)
+    assert line == "VPL pass 2/4 | 12.5% accepted, 50% useful | VPLs 1,000/4,000 | 0.50 M rays/s | 30s left"
+    # The core's own text may already carry the distribution's summary: not repeated.
+    core_text = "VPL pass 2/4, 900 VPLs, 12.5% accepted, 50% useful"
+    assert addon.engine.stats_line(core_text, info, 0.25, 10.0).count("accepted") == 1
+    assert addon.engine.stats_line("Direct light", {}, 1.0, 0.0) == "Direct light"
+    assert [addon.engine.duration(s) for s in (4.4, 65, 3725)] == ["4s", "1m 05s", "1h 02m"]
+
+
+def test_process_memory_is_read():
+    engine = load_addon().engine
+    before = engine.process_memory()
+    block = np.ones(64 << 17)   # 64 MiB, touched
+    after = engine.process_memory()
+    assert before > 0 and after - before > 32 << 20
+    del block
+
+
+def test_a_render_reports_stats_memory_and_keeps_its_vpls(addon, tmp_path):
+    scene = lit_plane_scene(distribution="REJECTION", camera_points=16)
+    lines = []
+
+    def record(*stats):
+        lines.extend(s for s in stats if isinstance(s, str))
+
+    bpy.app.handlers.render_stats.append(record)
+    try:
+        render_to_exr(scene, tmp_path / "stats.exr")
+    finally:
+        bpy.app.handlers.render_stats.remove(record)
+    text = "\n".join(lines)
+    assert "Exporting scene" in text
+    for part in ("VPLs ", "% accepted", " M rays/s", " left"):
+        assert part in text, part
+    last = addon.engine.LAST_RENDER
+    assert last["scene"] == scene.name and len(last["vpl_set"]) > 0 and last["radius"] > 0
+
+
+# ---------------------------------------------------------------------- material previews
+def render_material_preview(addon, material, monkeypatch):
+    """Blender's own material preview job (the spheres in the Material tab) rendered by this
+    engine: -> (seconds inside render(), settings the core got, (H, W, 4) preview pixels).
+
+    ed.lib_id_generate_preview renders on a job thread; headless nothing ends that job,
+    so the test waits for this engine's render() to return and the pixels to arrive."""
+    done, seen = threading.Event(), {}
+    engine_cls, render_passes = addon.engine.VPLRenderEngine, addon.engine.render_passes
+    original = engine_cls.render
+
+    def spy_passes(scene, settings, *args):
+        seen["settings"] = settings
+        return render_passes(scene, settings, *args)
+
+    def timed(self, depsgraph):
+        start = time.perf_counter()
+        original(self, depsgraph)
+        seen.update(seconds=time.perf_counter() - start, is_preview=self.is_preview)
+        done.set()
+
+    monkeypatch.setattr(addon.engine, "render_passes", spy_passes)
+    monkeypatch.setattr(engine_cls, "render", timed)
+    with bpy.context.temp_override(id=material):
+        assert bpy.ops.ed.lib_id_generate_preview() == {'FINISHED'}
+    assert done.wait(120), "the preview render did not run"
+    preview = material.preview
+    for _ in range(200):   # Blender copies the result into the preview after render()
+        pixels = np.array(preview.image_pixels_float[:], np.float32)
+        if pixels.any():
+            break
+        time.sleep(0.05)
+    width, height = preview.image_size
+    return seen, pixels.reshape(height, width, 4)[::-1]
+
+
+def test_material_preview_renders_with_cheap_settings(addon, monkeypatch):
+    scene = reset_blender()
+    scene.render.engine = "VPL_RENDER"
+    red = diffuse_material((0.8, 0.05, 0.05), "Red")
+    seen, pixels = render_material_preview(addon, red, monkeypatch)
+    assert seen["is_preview"]
+    print(f"material preview {pixels.shape[1]}x{pixels.shape[0]}: {seen['seconds']:.2f} s in render()")
+    expected = addon.properties.MATERIAL_PREVIEW
+    assert {name: getattr(seen["settings"], name) for name in expected} == expected
+    # The sphere in the middle is red and lit (the preview is display-referred: AgX
+    # desaturates it), the checkered backdrop around it grey.
+    h, w = pixels.shape[:2]
+    centre = pixels[h // 3: 2 * h // 3, w // 3: 2 * w // 3, :3].mean(axis=(0, 1))
+    corner = pixels[: h // 8, : w // 8, :3].mean(axis=(0, 1))
+    assert centre[0] > 0.3 and centre[0] > 1.5 * max(centre[1], centre[2])
+    assert corner.max() < 1.3 * corner.min()
+
+
+# ---------------------------------------------------------------------- viewport rendered mode
+def export_camera_of(scene):
+    addon = load_addon()
+    return addon.export.camera.export_camera(bpy.context.evaluated_depsgraph_get(), [])
+
+
+@pytest.mark.parametrize("kind", ["PERSP", "ORTHO"])
+def test_viewport_camera_matches_the_scene_camera_it_is_built_from(addon, kind):
+    """A 3D view looking through the camera has the camera's matrices: the viewport camera
+    built from them must give the exported camera's rays."""
+    from vpl_engine.camera import camera_rays
+    scene = lit_plane_scene()
+    set_resolution(scene, 40, 24)
+    camera = scene.camera
+    camera.location, camera.rotation_euler = (0.3, -2.0, 1.5), (1.0, 0.1, 0.2)
+    camera.data.type = kind
+    camera.data.ortho_scale = 3.0
+    camera.data.clip_start, camera.data.clip_end = 0.25, 40.0
+    bpy.context.view_layer.update()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    window = camera.calc_matrix_camera(depsgraph, x=40, y=24)
+    view = addon.viewport.View(tuple(map(tuple, camera.matrix_world.inverted())), tuple(map(tuple, window)),
+                               kind == "PERSP", 40, 24)
+    ours, exported = view.camera(), export_camera_of(scene)
+    assert (ours.width, ours.height, ours.orthographic) == (40, 24, kind == "ORTHO")
+    assert ours.clip_start == pytest.approx(0.25, rel=1e-6) and ours.clip_end == pytest.approx(40.0, rel=1e-6)
+    x, y = np.meshgrid(np.arange(40) + 0.5, np.arange(24) + 0.5)
+    for a, b in zip(camera_rays(ours, x.ravel(), y.ravel()), camera_rays(exported, x.ravel(), y.ravel())):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_orthographic_view_with_a_near_plane_behind_it_moves_back(addon):
+    """Blender's orthographic 3D view clips from -clip_end/2: the camera steps back so its
+    near plane is at 0 and covers the same world-space rays."""
+    from vpl_engine.camera import camera_rays
+    near, far = -50.0, 50.0
+    window = np.diag([0.5, 0.5, -2.0 / (far - near), 1.0])
+    window[2, 3] = -(far + near) / (far - near)
+    view = np.eye(4)
+    view[:3, 3] = (0.0, 0.0, -10.0)   # view point at z = 10 looking down -z
+    camera = addon.viewport.viewport_camera(view, window, 8, 8, False)
+    assert camera.clip_start == 0.0 and camera.clip_end == pytest.approx(100.0)
+    origins, directions, tmax = camera_rays(camera, np.array([4.0]), np.array([4.0]))
+    np.testing.assert_allclose(origins[0], (0.0, 0.0, 60.0), atol=1e-9)     # 10 - near
+    np.testing.assert_allclose(directions[0], (0.0, 0.0, -1.0), atol=1e-12)
+    assert tmax[0] == pytest.approx(100.0)
+
+
+def test_viewport_steps_go_from_coarse_and_cheap_to_the_scene_settings(addon):
+    viewport = addon.viewport
+    settings = Settings(aa_samples=8, num_vpls=5000, vpl_passes=4, max_bounces=6)
+    steps = viewport.plan_steps(settings, 400, 300)
+    assert [(w, h) for w, h, _ in steps] == [(50, 38), (100, 75), (200, 150), (400, 300)]
+    assert steps[-1][2] == settings
+    for _, _, step in steps:
+        for name in ("aa_samples", "num_vpls", "vpl_passes", "max_bounces"):
+            assert getattr(step, name) <= getattr(settings, name)
+    costs = [w * h * s.aa_samples * s.num_vpls for w, h, s in steps]
+    assert costs == sorted(costs) and costs[0] * 1000 < costs[-1]
+    # Never above what the user asked for, and a tiny view has no duplicate sizes.
+    cheap = Settings(aa_samples=1, num_vpls=16, vpl_passes=1, max_bounces=1)
+    assert all(s.num_vpls == 16 for _, _, s in viewport.plan_steps(cheap, 400, 300))
+    tiny = viewport.plan_steps(settings, 3, 2)
+    assert [(w, h) for w, h, _ in tiny] == [(1, 1), (2, 1), (3, 2)] and tiny[-1][2] == settings
+
+
+def test_viewport_job_refines_to_the_final_render_and_restarts_on_edits(addon):
+    viewport = addon.viewport
+    scene = lit_plane_scene()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    camera = scene.camera
+    window = camera.calc_matrix_camera(depsgraph, x=24, y=16)
+    view = viewport.View(tuple(map(tuple, camera.matrix_world.inverted())), tuple(map(tuple, window)), True, 24, 16)
+    exported = addon.export.build_scene(depsgraph, camera=view.camera())
+    settings = addon.properties.to_settings(scene.vpl)
+
+    job = viewport.ViewportJob(exported, settings, view)
+    versions = []
+    publish = job.publish
+    job.publish = lambda passes: (publish(passes), versions.append(passes[COMBINED].shape[:2]))
+    job.run()   # synchronously: the same code the thread runs
+    assert job.error is None and job.finished.is_set()
+    assert versions[0] == (2, 3) and versions[-1] == (16, 24)
+    heights = [h for h, _ in versions]
+    assert heights == sorted(heights)
+    final = addon.vpl_engine.render(exported, settings)[COMBINED]
+    np.testing.assert_array_equal(job.latest()[1], final)   # the last step is the full render
+
+    render = viewport.ViewportRender()
+    try:
+        assert render.update(scene=exported, settings=settings, view=view)
+        first = render.job
+        # The same inputs again (a redraw, or view_update after a selection): no restart.
+        again = addon.export.build_scene(bpy.context.evaluated_depsgraph_get(), camera=view.camera())
+        assert not render.update(scene=again, settings=settings, view=view) and render.job is first
+        # An edit restarts; the old job stops within a batch.
+        bpy.data.objects["Lamp"].location.x = 0.5
+        bpy.context.view_layer.update()
+        edited = addon.export.build_scene(bpy.context.evaluated_depsgraph_get(), camera=view.camera())
+        assert render.update(scene=edited) and render.job is not first
+        assert first.finished.wait(60) and first.stopping.is_set()
+        moved = viewport.View(view.view_matrix, view.window_matrix, True, 30, 20)
+        second = render.job
+        assert render.update(view=moved) and render.job is not second
+        assert render.job.finished.wait(60) and render.job.error is None
+        assert render.job.latest()[1].shape == (20, 30, 4) and not render.busy
+    finally:
+        render.stop()
+
+
+# ---------------------------------------------------------------------- operators
+def test_show_vpls_makes_points_of_the_last_vpl_set(addon, tmp_path):
+    scene = lit_plane_scene(num_vpls=64, vpl_passes=1)
+    render_to_exr(scene, tmp_path / "vpls.exr")
+    vpl_set = addon.engine.LAST_RENDER["vpl_set"]
+    assert bpy.ops.render.vpl_show_vpls() == {'FINISHED'}
+    obj = bpy.data.objects["VPLs"]
+    mesh = obj.data
+    count = len(vpl_set)
+    assert count > 10 and len(mesh.vertices) == count and obj.hide_render
+    positions = np.empty(count * 3, np.float32)
+    mesh.vertices.foreach_get("co", positions)
+    np.testing.assert_array_equal(positions.reshape(-1, 3), vpl_set.position)
+    power = np.empty(count * 4, np.float32)
+    mesh.attributes["power"].data.foreach_get("color", power)
+    np.testing.assert_array_equal(power.reshape(-1, 4)[:, :3], vpl_set.power)
+    depth = np.empty(count, np.int32)
+    mesh.attributes["depth"].data.foreach_get("value", depth)
+    np.testing.assert_array_equal(depth, vpl_set.depth)
+    # The modifier turns them into a point cloud with the same number of points.
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    clouds = [i.object for i in depsgraph.object_instances if i.object.type == "POINTCLOUD"
+              and i.object.original == obj]
+    assert len(clouds) == 1 and len(clouds[0].data.points) == count
+    # Running it again replaces the points instead of adding another object.
+    bpy.ops.render.vpl_show_vpls()
+    assert len([o for o in bpy.data.objects if o.name.startswith("VPLs")]) == 1
+
+
+def test_render_comparison_puts_vpl_and_cycles_side_by_side(addon, tmp_path):
+    scene = lit_plane_scene(aa_samples=2, num_vpls=64)
+    configure_cycles(scene, samples=16, max_bounces=1)
+    scene.cycles.samples = 3
+    scene.render.engine = "VPL_RENDER"
+    image_settings = scene.render.image_settings
+    image_settings.file_format, image_settings.color_depth = "PNG", "8"
+    assert bpy.ops.render.vpl_comparison(cycles_samples=16) == {'FINISHED'}
+    # Everything the operator changed for its renders is back.
+    assert scene.render.engine == "VPL_RENDER" and scene.cycles.samples == 3
+    assert (image_settings.file_format, image_settings.color_depth) == ("PNG", "8")
+    image = bpy.data.images["VPL | Cycles"]
+    assert tuple(image.size) == (2 * SIZE, SIZE)
+    pixels = np.empty(2 * SIZE * SIZE * 4, np.float32)
+    image.pixels.foreach_get(pixels)
+    side_by_side = pixels.reshape(SIZE, 2 * SIZE, 4)[::-1]   # rows top-down
+    vpl = render_to_exr(scene, tmp_path / "vpl.exr", multilayer=False)[COMBINED]
+    np.testing.assert_array_equal(side_by_side[:, :SIZE], vpl)
+    configure_cycles(scene, samples=16, max_bounces=1)
+    cycles = render_to_exr(scene, tmp_path / "cycles.exr", multilayer=False)[COMBINED]
+    np.testing.assert_allclose(side_by_side[:, SIZE:].mean(axis=(0, 1)), cycles.mean(axis=(0, 1)), rtol=0.02)
+    # Both engines render the same light: the halves agree on average.
+    np.testing.assert_allclose(side_by_side[:, :SIZE, :3].mean(), side_by_side[:, SIZE:, :3].mean(), rtol=0.1)
