@@ -289,9 +289,11 @@ def write(results, out):
                   "resident memory (bpy itself is ~300 MB of it), *(+N)* how much it rose during the render call.",
                   "- Budgets are filled by calibration, not by a time limit: Cycles time = a + b x spp, ours = "
                   "a + aa x (b + c x VPLs), fitted by least squares to pilot renders and refitted after every budget. "
-                  "The *ours / Cycles at equal time* column divides our rel-MSE by Cycles' interpolated (log-log) "
-                  "to our measured wall time; in brackets the same at equal CPU time (less sensitive to other jobs "
-                  "on a shared machine; it does not credit Cycles for using both cores better).",
+                  "The *ours / Cycles at equal time* column divides our rel-MSE by Cycles' at our measured wall "
+                  "time: rel-MSE x spp is constant for Monte Carlo (k = geometric mean over the Cycles runs) and "
+                  "spp(t) comes from the least-squares time model of the Cycles runs. In brackets the same at equal "
+                  "CPU time (less sensitive to other jobs on a shared machine; it does not credit Cycles for using "
+                  "both cores better).",
                   f"- Our settings: {', '.join(f'{k}={v}' for k, v in meta['ours_base'].items())}; per budget aa_samples, "
                   "direct_samples and num_vpls as listed.",
                   "- rel-MSE = mean over pixels and RGB channels of (x - ref)^2 / (ref^2 + 0.01). "

@@ -19,9 +19,9 @@ How each renderer fills a budget (calibration, not a time limit):
   fills the rest of the budget. Local VPLs on (`--local off` to compare without).
 - Either count is capped at MAX_GROWTH x the longest run so far, scaled to the budget, so a
   noisy fit (pilots dominated by fixed costs) cannot ask for hours.
-The table reports the times actually measured, and compares ours against Cycles
-interpolated (log-log) to our measured wall time (the goal's measure), and to our
-measured CPU time (robust to other jobs competing for the cores).
+The table reports the times actually measured, and compares ours against Cycles at our
+measured wall time (the goal's measure) and at our CPU time (robust to other jobs
+competing for the cores): see cycles_rel_mse_at().
 """
 import argparse
 import datetime
@@ -267,16 +267,31 @@ def bench_scene(spec, args, workdir):
             cycles_models[variant].add(spp, stats["render_seconds"])
             measure(variant, budget, stats, image, exr, samples=spp)
 
+    compare_at_equal_time(result)
+    return result
+
+
+def cycles_rel_mse_at(cycles_runs, time_key, t):
+    """Undenoised Cycles' rel-MSE had it run for time t: Monte Carlo error ~ 1/samples, so
+    rel-MSE = k / spp(t), k the geometric mean of rel-MSE x spp over the measured runs and
+    spp(t) from a least-squares fit t = a + b spp to the same runs (at least 1 sample)."""
+    model = LinearTimeModel(lambda spp: [1.0, spp])
+    for r in cycles_runs:
+        model.add(r["samples"], r[time_key])
+    a, b = model.coefficients() if len(cycles_runs) > 1 else (0.0, cycles_runs[0][time_key] / cycles_runs[0]["samples"])
+    k = np.exp(np.mean([np.log(r["rel_mse"] * r["samples"]) for r in cycles_runs]))
+    return float(k / max(1.0, (t - a) / b))
+
+
+def compare_at_equal_time(result):
+    """Add to each of our runs Cycles' rel-MSE at our measured wall time and the ratio, and
+    the ratio at our CPU time (all threads; less sensitive to other jobs on the machine)."""
     cycles_runs = [r for r in result["runs"] if r["variant"] == "cycles"]
     for run in result["runs"]:
         if run["variant"] == "ours":
-            run["cycles_rel_mse_at_time"] = interpolate_loglog(
-                [r["seconds"] for r in cycles_runs], [r["rel_mse"] for r in cycles_runs], run["seconds"])
+            run["cycles_rel_mse_at_time"] = cycles_rel_mse_at(cycles_runs, "seconds", run["seconds"])
             run["ratio"] = run["rel_mse"] / run["cycles_rel_mse_at_time"]
-            # The same at equal CPU time (all threads): less sensitive to other jobs on the machine.
-            run["ratio_cpu"] = run["rel_mse"] / interpolate_loglog(
-                [r["cpu_seconds"] for r in cycles_runs], [r["rel_mse"] for r in cycles_runs], run["cpu_seconds"])
-    return result
+            run["ratio_cpu"] = run["rel_mse"] / cycles_rel_mse_at(cycles_runs, "cpu_seconds", run["cpu_seconds"])
 
 
 # ---------------------------------------------------------------------------------------

@@ -63,7 +63,6 @@ class _Ends:
     """One side of the pairs (receivers or VPLs) as float32 arrays, pure Lambert first."""
     index: np.ndarray       # (N,) entry in the caller's arrays
     position: np.ndarray    # (N,3)
-    xyz: np.ndarray         # (3,N) the positions channels-first, for per-pair gathers
     normal: np.ndarray      # (N,3)
     direction: np.ndarray   # (N,3) wo at receivers, incoming at VPLs
     params: bsdf.BSDFParams
@@ -79,7 +78,7 @@ class _Ends:
         position = np.ascontiguousarray(np.take(position, order, axis=0), np.float32)
         normal, direction = np.take(normal, order, axis=0), np.take(direction, order, axis=0)
         params = _take_params(params, order)
-        return cls(np.take(index, order), position, np.ascontiguousarray(position.T), normal, direction, params,
+        return cls(np.take(index, order), position, normal, direction, params,
                    bsdf.view(params, normal, direction, np.float32), int(np.count_nonzero(~glossy)))
 
     def radiant(self, power):
@@ -90,6 +89,15 @@ class _Ends:
 def _take_params(params, index):
     # np.take is several times faster than fancy indexing for row gathers.
     return bsdf.BSDFParams(*(np.take(getattr(params, f.name), index, axis=0) for f in fields(bsdf.BSDFParams)))
+
+
+def _take_points(points, index):
+    """points[index] for (N,3) float32 points, gathering 12-byte records (several times
+    faster than np.take along axis 0, or per channel)."""
+    return np.take(points.view(_POINT).ravel(), index).view(np.float32).reshape(-1, 3)
+
+
+_POINT = np.dtype((np.void, 12))
 
 
 def _dot(a, b):
@@ -157,15 +165,13 @@ class _Gather:
             rows, cols = idx >> (C.bit_length() - 1), idx & (C - 1)
         else:
             rows, cols = np.divmod(idx, C)
-        xs = [np.take(rec.xyz[k, r0:r1], rows) for k in range(3)]
-        ws = [np.take(vpl.xyz[k, v0:v1], cols) for k in range(3)]
-        for w_k, x_k in zip(ws, xs):
-            w_k -= x_k
-        d2 = ws[0] * ws[0]
-        d2 += ws[1] * ws[1]
-        d2 += ws[2] * ws[2]
-        return _Pairs(dot_x, dot_y, along_x[R:], along_y[:, C:], idx, rows, cols,
-                      np.stack(xs, axis=1), np.stack(ws, axis=1), d2)
+        x = _take_points(rec.position[r0:r1], rows)
+        w = _take_points(vpl.position[v0:v1], cols)
+        w -= x
+        d2 = w[:, 0] * w[:, 0]
+        d2 += w[:, 1] * w[:, 1]
+        d2 += w[:, 2] * w[:, 2]
+        return _Pairs(dot_x, dot_y, along_x[R:], along_y[:, C:], idx, rows, cols, x, w, d2)
 
     def _visible(self, origins, w, inv_d):
         """Visibility between origins and origins + w: rays along the unnormalised w
