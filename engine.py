@@ -156,7 +156,10 @@ class VPLRenderEngine(bpy.types.RenderEngine):
 
     def __del__(self):
         # Blender frees the engine when the view leaves rendered mode: stop its job.
-        viewport_render = getattr(self, "viewport", None)
+        try:
+            viewport_render = self.viewport
+        except (AttributeError, ReferenceError):   # never initialised, or the RNA side is gone
+            return
         if viewport_render is not None:
             viewport_render.stop()
 

@@ -13,7 +13,8 @@ from .vpl_engine.settings import FIELDS, Settings
 # Words that title case gets wrong in generated labels.
 _WORDS = {"aa": "AA", "vpl": "VPL", "vpls": "VPLs", "vsl": "VSL", "mb": "(MB)"}
 _LABELS = {"num_vpls": "VPLs", "use_vsl": "Virtual Spherical Lights", "use_local": "Local VPLs",
-           "local_method": "Method", "local_per_pixel": "Per Pixel", "local_tile_size": "Tile Size"}
+           "local_method": "Method", "local_per_pixel": "Per Pixel", "local_tile_size": "Tile Size",
+           "local_visibility": "Exact Visibility", "local_clamp": "Connection Clamp"}
 _CHOICES = {
     "LIGHT_TRACING": ("Light Tracing", "VPLs where paths traced from the lights hit surfaces (Instant Radiosity)"),
     "REJECTION": ("Rejection", "Light tracing that keeps VPLs in proportion to their contribution to the "

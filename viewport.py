@@ -105,6 +105,12 @@ def same(a, b):
     return a == b
 
 
+def same_scene(a, b):
+    """Exported scenes equal but for the camera (the view is compared on its own)."""
+    return (a is not None and b is not None and
+            all(same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a) if f.name != "camera"))
+
+
 class ViewportJob(threading.Thread):
     """Renders the planned steps of one scene and view; `latest()` is the newest image."""
 
@@ -166,8 +172,8 @@ class ViewportRender:
     def update(self, scene=None, settings=None, view=None):
         """Take new inputs (None keeps the current one); restart if any changed. -> restarted?"""
         changed = False
-        for name, value in (("scene", scene), ("settings", settings), ("view", view)):
-            if value is not None and not same(value, getattr(self, name)):
+        for name, value, equal in (("scene", scene, same_scene), ("settings", settings, same), ("view", view, same)):
+            if value is not None and not equal(value, getattr(self, name)):
                 setattr(self, name, value)
                 changed = True
         if not changed or None in (self.scene, self.settings, self.view):

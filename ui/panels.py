@@ -14,7 +14,8 @@ LAYOUT = (
     ("VPLs", None, ("distribution", "num_vpls", "vpl_passes", "camera_points", "contribution_floor",
                     "metropolis_large_step", "metropolis_tries", "metropolis_step_size"), False),
     ("Clamping", None, ("clamp", "progressive_clamp", "use_vsl", "vsl_radius"), False),
-    ("Local VPLs", "use_local", ("local_method", "local_per_pixel", "local_tile_size"), False),
+    ("Local VPLs", "use_local", ("local_method", "local_per_pixel", "local_tile_size", "local_visibility",
+                                 "local_clamp"), False),
     ("Performance", None, ("threads", "memory_budget_mb"), True),
 )
 
@@ -25,6 +26,7 @@ ACTIVE_IF = {
     "progressive_clamp": ("use_vsl", (False,)),
     "vsl_radius": ("use_vsl", (True,)),
     "local_tile_size": ("local_method", ("TILES",)),
+    "local_visibility": ("local_method", ("TILES",)),
     "camera_points": ("distribution", ("REJECTION", "METROPOLIS")),
     "contribution_floor": ("distribution", ("REJECTION", "METROPOLIS")),
     "metropolis_large_step": ("distribution", ("METROPOLIS",)),

@@ -228,11 +228,17 @@ class LocalComponent:
         if stats is not None:
             stats["local_candidates"] = stats.get("local_candidates", 0) + len(generator)
 
-        # Rejection and rho, chunk by chunk over the tiles' pairs.
+        # Rejection: G <= 1/d^2, so a local VPL farther than 1/sqrt(b) from its tile's
+        # bounding box weights none of its points; the others are tested pair by pair.
         m = len(generator)
         kept = np.zeros(m, bool)
         rho = np.zeros(m)
-        for vpls, local, point in pairs.chunks(np.arange(m), generator):
+        sorted_x = x[pairs.order]
+        group = pairs.group[generator]
+        lo, hi = np.minimum.reduceat(sorted_x, pairs.start)[group], np.maximum.reduceat(sorted_x, pairs.start)[group]
+        gap = np.maximum(0.0, np.maximum(lo - y.position, y.position - hi))
+        near = np.flatnonzero(np.sum(gap * gap, axis=1) * self.min_bound < 1.0)
+        for vpls, local, point in pairs.chunks(near, generator):
             geometry, w, cos_y_over_d2 = self._pair_geometry(gbuffer, point, y, vpls[local])
             weighted = (self.residual_weight(geometry) > 0) & receives[point]
             kept_here = np.bincount(local, weights=weighted, minlength=len(vpls)) > 0

@@ -19,7 +19,7 @@ sys.path[:0] = [str(REPO), str(REPO / "tests")]
 from blender_util import passes_from_exr  # noqa: E402  (the tests' EXR reader)
 
 SIZE = 192
-SETTINGS = ("aa_samples=4", "global_samples=1", "num_vpls=4096", "vpl_passes=4", "max_bounces=4",
+SETTINGS = ("aa_samples=8", "direct_samples=2", "global_samples=1", "num_vpls=4096", "vpl_passes=4", "max_bounces=4",
             "use_local=1", "clamp=0.1")
 PASS_ORDER = ("VPL Direct", "VPL Global", "VPL Local", "Combined")
 GAP = 4   # pixels between the passes

@@ -1,5 +1,6 @@
 """What users see: presets, render feedback, material previews, viewport rendering, the
 Show VPLs and Render Comparison operators."""
+import copy
 import threading
 import time
 from types import SimpleNamespace
@@ -100,6 +101,30 @@ def test_process_memory_is_read():
     after = engine.process_memory()
     assert before > 0 and after - before > 32 << 20
     del block
+
+
+def test_feedback_drives_progress_stats_memory_and_the_progressive_image(addon):
+    calls = []
+    engine = SimpleNamespace(
+        update_progress=lambda f: calls.append(("progress", f)),
+        update_stats=lambda a, b: calls.append(("stats", b)),
+        update_memory_stats=lambda memory_used, memory_peak: calls.append(("memory", memory_used, memory_peak)),
+        update_result=lambda result: calls.append(("result", result)))
+    clock = iter([100.0, 104.0, 108.0]).__next__
+    info = dict(vpls_done=0, vpls_total=100, rays=2_000_000)
+    feedback = addon.engine.Feedback(engine, info, clock=clock)
+    feedback.result = "RESULT"
+    feedback.layer = SimpleNamespace(passes=SimpleNamespace(find_by_name=lambda name, view: None))
+    feedback(0.5, "Direct light, sample 1/2", None)
+    held = np.ones(32 << 17)   # 32 MiB more for the render
+    feedback(0.75, "VPL pass 1/2 done", {COMBINED: np.zeros((2, 2, 4), np.float32)})
+    del held
+    assert calls[0] == ("progress", 0.5) and calls[1] == ("stats", "Direct light, sample 1/2 | VPLs 0/100 | "
+                                                                     "0.50 M rays/s | 4s left")
+    memory = [c for c in calls if c[0] == "memory"]
+    assert len(memory) == 2 and memory[1][1] >= 16 and memory[1][2] >= memory[0][2]
+    assert calls[-1] == ("result", "RESULT")   # a partial image refines the Render window
+    assert sum(c[0] == "result" for c in calls) == 1
 
 
 def test_a_render_reports_stats_memory_and_keeps_its_vpls(addon, tmp_path):
@@ -271,6 +296,10 @@ def test_viewport_job_refines_to_the_final_render_and_restarts_on_edits(addon):
         # The same inputs again (a redraw, or view_update after a selection): no restart.
         again = addon.export.build_scene(bpy.context.evaluated_depsgraph_get(), camera=view.camera())
         assert not render.update(scene=again, settings=settings, view=view) and render.job is first
+        # view_update exports with the view's camera: a new camera alone is the view's business.
+        other_camera = copy.copy(again)
+        other_camera.camera = view.camera(12, 8)
+        assert not render.update(scene=other_camera) and render.job is first
         # An edit restarts; the old job stops within a batch.
         bpy.data.objects["Lamp"].location.x = 0.5
         bpy.context.view_layer.update()
@@ -284,6 +313,37 @@ def test_viewport_job_refines_to_the_final_render_and_restarts_on_edits(addon):
         assert render.job.latest()[1].shape == (20, 30, 4) and not render.busy
     finally:
         render.stop()
+
+
+def test_view_update_and_view_draw_drive_the_viewport_job(addon):
+    """The engine's viewport callbacks with Blender's context stood in for (no GPU here:
+    uploading and drawing the texture are recorded instead)."""
+    scene = lit_plane_scene()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    camera = scene.camera
+    region = SimpleNamespace(width=24, height=16)
+    region_data = SimpleNamespace(view_matrix=camera.matrix_world.inverted(), is_perspective=True,
+                                  window_matrix=camera.calc_matrix_camera(depsgraph, x=24, y=16))
+    context = SimpleNamespace(region=region, region_data=region_data)
+    drawn, stats = [], []
+    engine_cls = addon.engine.VPLRenderEngine
+    fake = SimpleNamespace(viewport=None, texture=None, texture_key=None, update_stats=lambda a, b: stats.append(b),
+                           upload=lambda image: image, draw_texture=lambda scene, region: drawn.append(fake.texture),
+                           tag_redraw=lambda: None)
+    engine_cls.view_update(fake, context, depsgraph)
+    job = fake.viewport.job
+    try:
+        assert job.finished.wait(60) and job.error is None
+        engine_cls.view_draw(fake, context, depsgraph)
+        assert drawn[-1].shape == (16, 24, 4) and stats[-1].startswith("Done")
+        np.testing.assert_array_equal(drawn[-1], job.latest()[1])
+        engine_cls.view_draw(fake, context, depsgraph)   # a redraw: no restart, no new upload
+        assert fake.viewport.job is job and drawn[-1] is drawn[-2]
+        region.width = 30                                # the view changed: a new job
+        engine_cls.view_draw(fake, context, depsgraph)
+        assert fake.viewport.job is not job
+    finally:
+        fake.viewport.stop()
 
 
 # ---------------------------------------------------------------------- operators
@@ -338,3 +398,21 @@ def test_render_comparison_puts_vpl_and_cycles_side_by_side(addon, tmp_path):
     np.testing.assert_allclose(side_by_side[:, SIZE:].mean(axis=(0, 1)), cycles.mean(axis=(0, 1)), rtol=0.02)
     # Both engines render the same light: the halves agree on average.
     np.testing.assert_allclose(side_by_side[:, :SIZE, :3].mean(), side_by_side[:, SIZE:, :3].mean(), rtol=0.1)
+
+
+def test_readme_presets_table_matches_the_presets(addon):
+    from tools.devenv import REPO
+    rows = {}
+    for line in (REPO / "README.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and cells[0].startswith("**"):
+            rows[cells[0].strip("*")] = cells[2]
+    presets = addon.properties.PRESETS
+    assert list(rows) == [name for name, _, _ in presets.values()]
+    for name, _, values in presets.values():
+        shown = {}
+        for item in rows[name].split(", "):
+            key, _, text = item.strip("`").partition("=")
+            shown[key] = {"on": True, "off": False}.get(text, text)
+        changed = {k: v for k, v in values.items() if v != FIELDS[k].default}
+        assert shown == {k: v if isinstance(v, bool) else str(v) for k, v in changed.items()}, name

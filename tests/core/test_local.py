@@ -335,15 +335,18 @@ def test_raising_the_clamp_moves_energy_from_global_to_local(box_renders):
 
 
 def test_local_methods_agree(box_renders):
-    """Kollig & Keller paths and traced tile visibility estimate the same Local (the
-    box has no occluders between nearby surfaces, so one-sample visibility is exact)."""
+    """Kollig & Keller is the tile estimator with one-point tiles: cutting its rays at
+    sqrt(cos / b) only drops paths of zero weight. Traced tile visibility agrees with the
+    one-sample one here (nearby surfaces see each other; the block shadows little)."""
     scene, out = box_renders
-    reference = np.mean([rgb_mean(out[seed, 0.3][0]["VPL Local"]) for seed in SEEDS])
-    settings = replace(BOX_SETTINGS, seed=SEEDS[0], clamp=0.3)
-    kk = vpl_engine.render(scene, replace(settings, local_method="KOLLIG_KELLER"))
-    traced = vpl_engine.render(scene, replace(settings, local_visibility=True, local_per_pixel=4))
-    assert rgb_mean(kk["VPL Local"]) == pytest.approx(reference, rel=0.1)
-    assert rgb_mean(traced["VPL Local"]) == pytest.approx(reference, rel=0.1)
+    settings = replace(BOX_SETTINGS, seed=SEEDS[0], clamp=0.3, local_per_pixel=4)
+    kk = vpl_engine.render(scene, replace(settings, local_method="KOLLIG_KELLER"))["VPL Local"]
+    one_point_tiles = vpl_engine.render(scene, replace(settings, local_tile_size=1))["VPL Local"]
+    np.testing.assert_allclose(kk, one_point_tiles, rtol=1e-5, atol=1e-9)
+    tiles = out[SEEDS[0], 0.3][0]["VPL Local"]
+    traced = vpl_engine.render(scene, replace(settings, local_per_pixel=BOX_SETTINGS.local_per_pixel,
+                                              local_visibility=True))["VPL Local"]
+    assert rgb_mean(traced) == pytest.approx(rgb_mean(tiles), rel=0.02)
 
 
 @pytest.mark.parametrize("method", ["TILES", "KOLLIG_KELLER"])

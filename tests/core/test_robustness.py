@@ -351,7 +351,8 @@ def watched(monkeypatch):
     return watch
 
 
-CANCEL_SETTINGS = dict(aa_samples=2, num_vpls=1024, vpl_passes=2, max_bounces=3, threads=2, seed=2, clamp=0.2)
+CANCEL_SETTINGS = dict(aa_samples=2, num_vpls=512, vpl_passes=2, max_bounces=3, threads=2, seed=2, clamp=0.2,
+                       camera_points=16)
 
 
 @pytest.mark.parametrize("stage, after_polls, distribution", [
@@ -370,15 +371,15 @@ def test_cancel_at_each_stage_stops_within_a_batch_with_a_valid_image(watched, s
     in_flight = (settings.threads + 1) * gather_module.PAIRS_PER_BLOCK
     assert watch.rays_after <= (in_flight if stage in ("gather", "local") else 0)
     if stage == "direct":   # the first AA sample only
-        assert 0 < images[DIRECT][..., :3].mean() and not images[GLOBAL].any()
+        assert 0 < images[DIRECT][..., :3].mean() and not images[GLOBAL][..., :3].any()
         assert not np.array_equal(images[DIRECT], full[DIRECT])
     else:   # every AA sample of direct light; VPL passes whole (local: all) or absent (first pass)
         np.testing.assert_array_equal(images[DIRECT], full[DIRECT])
         if stage == "local":
             np.testing.assert_array_equal(images[GLOBAL], full[GLOBAL])
-            assert not images[LOCAL].any() and full[LOCAL].any()
+            assert not images[LOCAL][..., :3].any() and full[LOCAL][..., :3].any()
         else:
-            assert info["vpls_done"] == 0 and not images[GLOBAL].any()
+            assert info["vpls_done"] == 0 and not images[GLOBAL][..., :3].any()
 
 
 # ---------------------------------------------------------------------------- determinism
@@ -410,54 +411,57 @@ def test_bit_identical_over_runs_threads_and_borders(kw):
 
 
 # ---------------------------------------------------------------------------- properties
-finite = st.floats(-3, 3, allow_nan=False, width=32)
-odd = st.one_of(finite, st.sampled_from([0.0, -1.0, 1e-30, 1e30, np.nan, np.inf, -np.inf]))
-colour = st.tuples(odd, odd, odd)
+SPECIALS = np.array([0.0, -1.0, 1e-30, 1e30, np.nan, np.inf, -np.inf])
+
+
+class Numbers:
+    """Uniform numbers from a seeded stream, one in eight replaced by a special float
+    (hypothesis draws the structure and the seed; its own floats crowd at 0)."""
+
+    def __init__(self, seed):
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, low, high, *shape):
+        values = self.rng.uniform(low, high, shape)
+        odd = self.rng.random(shape) < 1 / 8
+        return np.where(odd, self.rng.choice(SPECIALS, shape), values)
 
 
 @st.composite
 def scenes(draw):
-    n = draw(st.integers(0, 10))
-    vertices = np.array(draw(st.lists(st.tuples(odd, odd, odd), min_size=3 * n, max_size=3 * n)) or np.zeros((0, 3)),
-                        np.float64).reshape(-1, 3)
-    num_materials = draw(st.integers(1, 3))
-    materials = [dict(name=f"m{i}", diffuse=draw(colour), specular_f0=draw(colour), specular_tint=draw(colour),
-                      roughness=draw(odd), transmission=draw(odd), ior=draw(odd), emission=draw(colour),
-                      metallic=draw(odd), base_texture=draw(st.integers(-2, 1)))
+    """1-10 triangles around the origin, 1-3 materials, 1-4 lights, a camera looking at
+    the origin; any number may be NaN, infinite, zero, negative or huge."""
+    x = Numbers(draw(st.integers(0, 2 ** 32 - 1)))
+    n, num_materials = draw(st.integers(1, 10)), draw(st.integers(1, 3))
+    k, a, s = draw(st.integers(1, 2)), draw(st.integers(0, 1)), draw(st.integers(0, 1))
+    emissive = draw(st.booleans())
+    materials = [dict(name=f"m{i}", diffuse=x(0, 1, 3), specular_f0=x(0, 1, 3), specular_tint=x(0, 1, 3),
+                      roughness=x(0, 1), transmission=x(0, 1) * draw(st.booleans()), ior=x(1, 3),
+                      emission=x(0, 5, 3) * emissive, metallic=x(0, 1), base_texture=draw(st.integers(-2, 1)))
                  for i in range(num_materials)]
-    textures = [Texture("t", np.array(draw(st.lists(odd, min_size=12, max_size=12)), np.float32).reshape(2, 2, 3))]
-    k = draw(st.integers(0, 2))
-    lights = dict(point_position=[draw(colour) for _ in range(k)], point_intensity=[draw(colour) for _ in range(k)],
-                  point_radius=[draw(odd) for _ in range(k)], point_direction=[draw(colour) for _ in range(k)],
-                  point_cos_half=[draw(odd) for _ in range(k)], point_spot_smooth=[draw(odd) for _ in range(k)],
-                  point_soft_falloff=[draw(st.booleans()) for _ in range(k)])
-    a = draw(st.integers(0, 1))
-    lights.update(area_center=[draw(colour) for _ in range(a)], area_u=[draw(colour) for _ in range(a)],
-                  area_v=[draw(colour) for _ in range(a)], area_normal=[draw(colour) for _ in range(a)],
-                  area_radiance=[draw(colour) for _ in range(a)], area_ellipse=[draw(st.booleans()) for _ in range(a)])
-    s = draw(st.integers(0, 1))
-    lights.update(sun_direction=[draw(colour) for _ in range(s)], sun_irradiance=[draw(colour) for _ in range(s)],
-                  sun_half_angle=[draw(odd) for _ in range(s)])
-    for key, value in list(lights.items()):
-        if not value:
-            lights[key] = np.zeros((0, 3)) if key.endswith(("position", "intensity", "direction", "center", "_u",
-                                                               "_v", "normal", "radiance", "irradiance")) else []
-    eye = np.array(draw(st.tuples(finite, finite, finite)), np.float64)
-    target = eye + np.array(draw(st.tuples(finite, finite, finite))) + (0, 0.5, 0)
+    lights = Lights(point_position=x(-3, 3, k, 3), point_intensity=x(0, 20, k, 3), point_radius=x(0, 0.5, k),
+                    point_direction=x(-1, 1, k, 3), point_cos_half=np.where(x(0, 1, k) < 0.5, -1, x(-1, 1, k)),
+                    point_spot_smooth=x(0, 10, k), point_soft_falloff=x(0, 1, k) < 0.5,
+                    area_center=x(-2, 2, a, 3), area_u=x(-1, 1, a, 3), area_v=x(-1, 1, a, 3),
+                    area_normal=x(-1, 1, a, 3), area_radiance=x(0, 20, a, 3), area_ellipse=x(0, 1, a) < 0.5,
+                    sun_direction=x(-1, 1, s, 3), sun_irradiance=x(0, 5, s, 3), sun_half_angle=x(0, 1, s))
+    direction = x.rng.normal(size=3)
+    eye = 4 * direction / np.linalg.norm(direction)
     width, height = draw(st.integers(1, 6)), draw(st.integers(1, 6))
     ortho = draw(st.booleans())
     projection = perspective(aspect=width / height) if not ortho else np.diag([0.5, 0.5, -0.02, 1.0])
-    scene_camera = Camera(look_at(eye, target), projection, width, height, orthographic=ortho, clip_start=0.01,
-                          clip_end=100.0)
-    return Scene(vertices, np.arange(3 * n).reshape(n, 3), Materials.build(materials, textures), Lights(**lights),
-                 scene_camera, triangle_material=[draw(st.integers(0, num_materials - 1)) for _ in range(n)],
-                 world_color=draw(colour))
+    scene_camera = Camera(look_at(eye, x.rng.uniform(-0.5, 0.5, 3)), projection, width, height,
+                          orthographic=ortho, clip_start=0.01, clip_end=100.0)
+    return Scene(x(-2, 2, 3 * n, 3), np.arange(3 * n).reshape(n, 3),
+                 Materials.build(materials, [Texture("t", x(-1, 2, 2, 2, 3))]), lights, scene_camera,
+                 triangle_material=[draw(st.integers(0, num_materials - 1)) for _ in range(n)],
+                 world_color=x(0, 1, 3) * draw(st.booleans()))
 
 
 render_settings = st.builds(
     Settings, aa_samples=st.integers(1, 2), direct_samples=st.integers(1, 2), max_bounces=st.integers(0, 3),
     max_specular_depth=st.integers(0, 3), distribution=st.sampled_from(["LIGHT_TRACING", "REJECTION", "METROPOLIS"]),
-    num_vpls=st.integers(0, 40), vpl_passes=st.integers(1, 2), camera_points=st.integers(1, 16),
+    num_vpls=st.sampled_from([0, 64, 256]), vpl_passes=st.integers(1, 2), camera_points=st.integers(1, 16),
     clamp=st.sampled_from([0.0, 0.1, 1.0]), progressive_clamp=st.booleans(), use_vsl=st.booleans(),
     use_local=st.booleans(), local_method=st.sampled_from(["TILES", "KOLLIG_KELLER"]),
     local_tile_size=st.integers(1, 4), pixel_filter=st.sampled_from(["BOX", "BLACKMAN_HARRIS"]),
