@@ -235,10 +235,10 @@ def view(params, n, wo, dtype=np.float64) -> View:
                 np.stack([t * (1 - f) for t, f in zip(tint, f0)]), cos_o, alpha2, _smith(alpha2, cos_o), glossy)
 
 
-def _smith(alpha2, cos):
+def _smith(alpha2, cos, out=None):
     """sqrt(1 + a^2 tan^2 theta) = 1 + 2 Lambda: the height-correlated Smith term is
     G2 = 1 / (1 + Lambda_o + Lambda_i) = 2 / (S_o + S_i), G1 = 2 / (1 + S)."""
-    s = np.square(cos)
+    s = np.square(cos, out=out)
     np.reciprocal(s, out=s)
     s -= 1.0
     s *= alpha2
@@ -246,48 +246,58 @@ def _smith(alpha2, cos):
     return np.sqrt(s, out=s)
 
 
-def _half_vector(cos_o, alpha2, cos_i, wo_wi):
-    """(wo.h)^2 and the squared GGX denominator (1 - (n.h)^2 (1 - a^2))^2 (D = a^2 / (pi
-    that)) at h = (wo + wi) / |wo + wi|, from cosines alone: |wo + wi|^2 = 2 (1 + wo.wi)
-    = 4 (wo.h)^2 and n.h = (n.wo + n.wi) / |wo + wi|. Arguments broadcast."""
-    m = np.add(wo_wi, 1.0)
+def _half_vector(cos_o, alpha2, cos_i, wo_wi, m, d):
+    """Writes (wo.h)^2 to m and the squared GGX denominator (1 - (n.h)^2 (1 - a^2))^2
+    (D = a^2 / (pi that)) to d, at h = (wo + wi) / |wo + wi|, from cosines alone:
+    |wo + wi|^2 = 2 (1 + wo.wi) = 4 (wo.h)^2 and n.h = (n.wo + n.wi) / |wo + wi|.
+    m may be wo_wi itself."""
+    np.add(wo_wi, 1.0, out=m)
     m *= 0.5
     np.maximum(m, TINY, out=m)
-    d = np.add(cos_o, cos_i)
+    np.add(cos_o, cos_i, out=d)
     np.square(d, out=d)
     d /= m
     np.minimum(d, 4.0, out=d)           # 4 (n.h)^2 <= 4 keeps the denominator >= a^2
     d *= (1.0 - alpha2) * 0.25
     np.subtract(1.0, d, out=d)
-    return m, np.square(d, out=d)
+    np.square(d, out=d)
 
 
-def _factors(alpha2, smith_o, cos_i, m, denom2):
-    """ggx_factors from _half_vector's terms (m is overwritten)."""
-    cos = np.maximum(cos_i, TINY)
-    s = _smith(alpha2, cos)
+def _factors(alpha2, smith_o, cos_i, m, denom2, s):
+    """(s, t) of ggx_factors from _half_vector's m and denom2: s is written to `s`, t to
+    denom2's array; cos_i and m are overwritten."""
+    cos = np.maximum(cos_i, TINY, out=cos_i)
+    _smith(alpha2, cos, out=s)
     s += smith_o
     s *= denom2
     s *= cos
     np.reciprocal(s, out=s)
     c = np.sqrt(m, out=m)
     np.subtract(1.0, c, out=c)              # 1 - wo.h
-    t = np.square(c)
+    t = np.square(c, out=denom2)
     np.square(t, out=t)
     t *= c
     t *= s
     return s, t
 
 
-def ggx_factors(cos_o, alpha2, smith_o, cos_i, wo_wi):
+def ggx_factors(cos_o, alpha2, smith_o, cos_i, wo_wi, out=None):
     """(s, t) of View.
 
     s = 1 / ((1 - (n.h)^2 (1 - a^2))^2 (S_o + S_i) n.wi) and t = s (1 - wo.h)^5, for
     directions given by n.wi and wo.wi; the per-point constants (View fields) broadcast
     against them, e.g. (N,1) constants with (N,M) directions. In the dtype of the inputs,
-    finite for any input, meaningful where n.wi > 0."""
-    m, denom2 = _half_vector(cos_o, alpha2, cos_i, wo_wi)
-    return _factors(alpha2, smith_o, cos_i, m, denom2)
+    finite for any input, meaningful where n.wi > 0. With `out` = (s, t) arrays of the
+    result shape the results go there and cos_i, wo_wi (of that shape too) serve as
+    working memory: no temporaries."""
+    if out is None:
+        shape = np.broadcast_shapes(np.shape(cos_o), np.shape(cos_i), np.shape(wo_wi))
+        dtype = np.result_type(cos_i, wo_wi)
+        out = np.empty(shape, dtype), np.empty(shape, dtype)
+        cos_i, wo_wi = np.array(np.broadcast_to(cos_i, shape)), np.array(np.broadcast_to(wo_wi, shape))
+    s, t = out
+    _half_vector(cos_o, alpha2, cos_i, wo_wi, wo_wi, t)
+    return _factors(alpha2, smith_o, cos_i, wo_wi, t, s)
 
 
 @dataclass
@@ -325,14 +335,22 @@ def _lobes(params, n, wo) -> _Lobes:
 
 def _value(v, cos_i, wo_wi, half=None):
     """f for directions given by n.wi and wo.wi (N,), from View v; `half` reuses
-    _half_vector's terms (consumed)."""
+    _half_vector's (m, denom2) (consumed)."""
     upper = cos_i > 0
     if not v.glossy.any():
         return np.stack([np.where(upper, d, 0.0) for d in v.diffuse], axis=1)
-    m, denom2 = _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi) if half is None else half
-    s, t = _factors(v.alpha2, v.smith_o, cos_i, m, denom2)
+    if half is None:
+        half = np.empty_like(cos_i), np.empty_like(cos_i)
+        _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi, *half)
+    s, t = _factors(v.alpha2, v.smith_o, cos_i.copy(), *half, np.empty_like(cos_i))
     return np.stack([np.where(upper, d + b * s + e * t, 0.0) for d, b, e in zip(v.diffuse, v.spec_base, v.spec_edge)],
                     axis=1)
+
+
+def _half_vector_of(v, cos_i, wo_wi):
+    half = np.empty_like(cos_i), np.empty_like(cos_i)
+    _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi, *half)
+    return half
 
 
 def _density(v, lobes, cos_i, wo_wi, denom2):
@@ -358,7 +376,7 @@ def evaluate_with_pdf(params, n, wo, wi):
     n, wo, wi = _f64(n, wo, wi)
     v = view(params, n, wo)
     cos_i, wo_wi = _dot(n, wi), _dot(wo, wi)
-    m, denom2 = _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi)
+    m, denom2 = _half_vector_of(v, cos_i, wo_wi)
     pdf = _density(v, _lobes(params, n, wo), cos_i, wo_wi, denom2)
     return _value(v, cos_i, wo_wi, (m, denom2)), pdf
 
@@ -369,7 +387,7 @@ def pdf(params, n, wo, wi) -> np.ndarray:
     n, wo, wi = _f64(n, wo, wi)
     v = view(params, n, wo)
     cos_i, wo_wi = _dot(n, wi), _dot(wo, wi)
-    _, denom2 = _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi)
+    _, denom2 = _half_vector_of(v, cos_i, wo_wi)
     return _density(v, _lobes(params, n, wo), cos_i, wo_wi, denom2)
 
 
@@ -433,7 +451,7 @@ def sample(params, n, wo, u):
     delta = use_reflect | use_refract
     v = view(params, n, wo)
     cos_i, wo_wi = _dot(n, wi), _dot(wo, wi)
-    m, denom2 = _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi)
+    m, denom2 = _half_vector_of(v, cos_i, wo_wi)
     smooth_pdf = _density(v, lobes, cos_i, wo_wi, denom2)
     f = _value(v, cos_i, wo_wi, (m, denom2))
     chosen = use_diffuse | use_glossy | delta

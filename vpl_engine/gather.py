@@ -17,6 +17,7 @@ summed in a fixed order, so the image does not depend on the thread count.
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
+import threading
 import numpy as np
 
 from . import bsdf, sampling
@@ -28,7 +29,7 @@ PROGRESSIVE_CLAMP_EXPONENT = 0.66
 # glossy block, small enough that its dense arrays stay in the L2 / L3 caches. The VPL
 # width keeps the dense products efficient; a power of two splits flat indices by shifts.
 VPLS_PER_BLOCK = 256
-PAIRS_PER_BLOCK = 1 << 15
+PAIRS_PER_BLOCK = 1 << 16
 # Shadow rays go to accel.py in batches it traces in the calling thread (it splits bigger
 # ones over its own pool): the gather's workers are the threads.
 RAY_BATCH = 2 * MIN_RAYS_PER_THREAD - 1
@@ -91,10 +92,10 @@ def _take_params(params, index):
     return bsdf.BSDFParams(*(np.take(getattr(params, f.name), index, axis=0) for f in fields(bsdf.BSDFParams)))
 
 
-def _take_points(points, index):
-    """points[index] for (N,3) float32 points, gathering 12-byte records (several times
-    faster than np.take along axis 0, or per channel)."""
-    return np.take(points.view(_POINT).ravel(), index).view(np.float32).reshape(-1, 3)
+def _take_points(points, index, out):
+    """points[index] for (N,3) float32 points into `out` (_POINT records): gathering
+    12-byte records is several times faster than np.take along axis 0, or per channel."""
+    return np.take(points.view(_POINT).ravel(), index, out=out, mode="clip").view(np.float32).reshape(-1, 3)
 
 
 _POINT = np.dtype((np.void, 12))
@@ -115,6 +116,20 @@ def _homogeneous(vectors, points):
 def _add_rows(out, rows, values):
     for c in range(3):
         out[:, c] += np.bincount(rows, weights=values[:, c], minlength=len(out))
+
+
+class _Scratch:
+    """Reusable arrays of one worker thread. A block's temporaries are as big as the last
+    block's, and fresh ones of that size come from mmap (page faults, ~2x slower blocks)."""
+    def __init__(self):
+        self.arrays = {}
+
+    def __call__(self, name, shape, dtype=np.float32):
+        size = int(np.prod(shape))
+        array = self.arrays.get(name)
+        if array is None or array.size < size:
+            array = self.arrays[name] = np.empty(size, dtype)
+        return array[:size].reshape(shape)
 
 
 @dataclass
@@ -138,10 +153,17 @@ class _Gather:
         self.bound, self.eps, self.vsl_radius = bound, eps, vsl_radius
         self.seed, self.pass_index = seed, pass_index
         self.radiant = vpls.radiant(power)
+        self._local = threading.local()
 
-    def _pairs(self, r0, r1, v0, v1, margin, g0, h0):
+    def _scratch(self):
+        scratch = getattr(self._local, "scratch", None)
+        if scratch is None:
+            scratch = self._local.scratch = _Scratch()
+        return scratch
+
+    def _pairs(self, r0, r1, v0, v1, margin, g0, h0, scratch):
         """_Pairs of block (r0:r1, v0:v1), the wo / w_in products on glossy rows g0: and
-        columns h0: (block-relative)."""
+        columns h0: (block-relative); arrays in `scratch`."""
         rec, vpl = self.rec, self.vpl
         R, C = r1 - r0, v1 - v0
         # Homogeneous coordinates about the block's first point keep the products' float32
@@ -152,35 +174,40 @@ class _Gather:
         left = np.concatenate([_homogeneous(rec.normal[r0:r1], x), _homogeneous(rec.direction[r0 + g0:r1], x[g0:])])
         right = np.ones((4, C), np.float32)
         right[:3] = y.T
-        along_x = left @ right
+        along_x = np.matmul(left, right, out=scratch("along_x", (len(left), C)))
         right = np.concatenate([_homogeneous(vpl.normal[v0:v1], y), _homogeneous(vpl.direction[v0 + h0:v1], y[h0:])]).T
         left = np.ones((R, 4), np.float32)
         left[:, :3] = x
-        along_y = left @ right
+        along_y = np.matmul(left, right, out=scratch("along_y", (R, right.shape[1])))
         dot_x, dot_y = along_x[:R], along_y[:, :C]
-        mask = dot_x > -margin
-        mask &= dot_y > -margin
+        mask = np.greater(dot_x, -margin, out=scratch("mask", (R, C), bool))
+        mask &= np.greater(dot_y, -margin, out=scratch("mask_y", (R, C), bool))
         idx = np.flatnonzero(mask)
+        n = len(idx)
         if C & (C - 1) == 0:
-            rows, cols = idx >> (C.bit_length() - 1), idx & (C - 1)
+            rows = np.right_shift(idx, C.bit_length() - 1, out=scratch("rows", n, np.int64))
+            cols = np.bitwise_and(idx, C - 1, out=scratch("cols", n, np.int64))
         else:
-            rows, cols = np.divmod(idx, C)
-        x = _take_points(rec.position[r0:r1], rows)
-        w = _take_points(vpl.position[v0:v1], cols)
+            rows, cols = np.divmod(idx, C, out=(scratch("rows", n, np.int64), scratch("cols", n, np.int64)))
+        x = _take_points(rec.position[r0:r1], rows, scratch("x", n, _POINT))
+        w = _take_points(vpl.position[v0:v1], cols, scratch("w", n, _POINT))
         w -= x
-        d2 = w[:, 0] * w[:, 0]
-        d2 += w[:, 1] * w[:, 1]
-        d2 += w[:, 2] * w[:, 2]
+        d2 = np.multiply(w[:, 0], w[:, 0], out=scratch("d2", n))
+        term = scratch("term", n)
+        d2 += np.multiply(w[:, 1], w[:, 1], out=term)
+        d2 += np.multiply(w[:, 2], w[:, 2], out=term)
         return _Pairs(dot_x, dot_y, along_x[R:], along_y[:, C:], idx, rows, cols, x, w, d2)
 
-    def _visible(self, origins, w, inv_d):
+    def _visible(self, origins, w, inv_d, scratch):
         """Visibility between origins and origins + w: rays along the unnormalised w
         (t = 1 at the far end), offset by eps at both ends."""
-        tmin = self.eps * inv_d
-        visible = np.empty(len(origins), bool)
-        for a in range(0, len(origins), RAY_BATCH):
+        n = len(origins)
+        tmin = np.multiply(inv_d, np.float32(self.eps), out=scratch("tmin", n))
+        tmax = np.subtract(np.float32(1), tmin, out=scratch("tmax", n))
+        visible = scratch("visible", n, bool)
+        for a in range(0, n, RAY_BATCH):
             b = a + RAY_BATCH
-            visible[a:b] = ~self.accel.occluded(origins[a:b], w[a:b], tmin[a:b], 1 - tmin[a:b])
+            np.logical_not(self.accel.occluded(origins[a:b], w[a:b], tmin[a:b], tmax[a:b]), out=visible[a:b])
         return visible
 
     def vpl_block(self, r0, r1, v0, v1):
@@ -191,57 +218,63 @@ class _Gather:
         rec, vpl = self.rec, self.vpl
         R, C = r1 - r0, v1 - v0
         g0, h0 = min(max(rec.first_glossy - r0, 0), R), min(max(vpl.first_glossy - v0, 0), C)
-        p = self._pairs(r0, r1, v0, v1, 0.0, g0, h0)
-        if len(p.idx) == 0:
+        scratch = self._scratch()
+        p = self._pairs(r0, r1, v0, v1, 0.0, g0, h0, scratch)
+        n = len(p.idx)
+        if n == 0:
             return np.zeros((R, 3)), 0
         inv_d2 = np.maximum(p.d2, np.float32(1e-30), out=p.d2)
         np.reciprocal(inv_d2, out=inv_d2)
-        geometry = np.take(np.multiply(p.dot_x, p.dot_y), p.idx)
+        geometry = np.take(np.multiply(p.dot_x, p.dot_y, out=scratch("product", (R, C))), p.idx,
+                           out=scratch("geometry", n), mode="clip")
         geometry *= inv_d2
         geometry *= inv_d2
         np.minimum(geometry, np.float32(min(self.bound, 3e38)), out=geometry)
         inv_d = np.sqrt(inv_d2, out=inv_d2)
-        geometry *= self._visible(p.x, p.w, inv_d)
-        weight = np.zeros(R * C, np.float32)
+        geometry *= self._visible(p.x, p.w, inv_d, scratch)
+        weight = scratch("weight", R * C)
+        weight.fill(0)
         weight[p.idx] = geometry
         weight = weight.reshape(R, C)
         vd, vb, ve = (c[v0:v1] for c in self.radiant)
         if g0 == R and h0 == C:
-            return (weight @ vd) * rec.view.diffuse[:, r0:r1].T, len(p.idx)
+            return (weight @ vd) * rec.view.diffuse[:, r0:r1].T, n
         # Dense 1 / |y - x| (0 where culled: the GGX factors stay finite there, W is 0).
-        inv_dist = np.zeros(R * C, np.float32)
+        inv_dist = scratch("inv_dist", R * C)
+        inv_dist.fill(0)
         inv_dist[p.idx] = inv_d
         inv_dist = inv_dist.reshape(R, C)
         if h0 < C:
             # Glossy VPLs: f_y = diffuse + spec_base s_y + spec_edge t_y on columns h0:.
-            v = vpl.view
-            at = slice(v0 + h0, v1)
-            cos = np.multiply(p.dot_y[:, h0:], inv_dist[:, h0:])
-            s_y, t_y = bsdf.ggx_factors(v.cos_o[at], v.alpha2[at], v.smith_o[at], cos, p.win_w * inv_dist[:, h0:])
+            v, at, shape = vpl.view, slice(v0 + h0, v1), (R, C - h0)
+            s_y, t_y = bsdf.ggx_factors(v.cos_o[at], v.alpha2[at], v.smith_o[at],
+                                        np.multiply(p.dot_y[:, h0:], inv_dist[:, h0:], out=scratch("cos", shape)),
+                                        np.multiply(p.win_w, inv_dist[:, h0:], out=p.win_w),
+                                        out=(scratch("s_y", shape), scratch("t_y", shape)))
             vb, ve = vb[h0:], ve[h0:]
 
         def over_vpls(w):
-            """sum_j w_ij f_y,ij power_j for weights w on some rows of the block."""
+            """sum_j w_ij f_y,ij power_j for weights w on the last rows of the block."""
             total = w @ vd
             if h0 < C:
                 rows = slice(R - len(w), R)
-                glossy = w[:, h0:]
-                total += np.multiply(glossy, s_y[rows]) @ vb
-                total += np.multiply(glossy, t_y[rows]) @ ve
+                product = scratch("over_vpls", (len(w), C - h0))
+                total += np.multiply(w[:, h0:], s_y[rows], out=product) @ vb
+                total += np.multiply(w[:, h0:], t_y[rows], out=product) @ ve
             return total
         out = over_vpls(weight) * rec.view.diffuse[:, r0:r1].T
         if g0 < R:
             # Glossy receivers: f_x = diffuse + spec_base s_x + spec_edge t_x on rows g0:.
-            v = rec.view
-            at = slice(r0 + g0, r1)
-            cos = np.multiply(p.dot_x[g0:], inv_dist[g0:])
-            s_x, t_x = bsdf.ggx_factors(v.cos_o[at, None], v.alpha2[at, None], v.smith_o[at, None], cos,
-                                        np.multiply(p.wo_w, inv_dist[g0:], out=p.wo_w))
+            v, at, shape = rec.view, slice(r0 + g0, r1), (R - g0, C)
+            s_x, t_x = bsdf.ggx_factors(v.cos_o[at, None], v.alpha2[at, None], v.smith_o[at, None],
+                                        np.multiply(p.dot_x[g0:], inv_dist[g0:], out=scratch("cos", shape)),
+                                        np.multiply(p.wo_w, inv_dist[g0:], out=p.wo_w),
+                                        out=(scratch("s_x", shape), scratch("t_x", shape)))
             s_x *= weight[g0:]
             t_x *= weight[g0:]
             out[g0:] += over_vpls(s_x) * v.spec_base[:, at].T
             out[g0:] += over_vpls(t_x) * v.spec_edge[:, at].T
-        return out, len(p.idx)
+        return out, n
 
     def vsl_block(self, r0, r1, v0, v1):
         """As vpl_block for virtual spherical lights of radius r (Hasan et al. 2009): the
@@ -252,7 +285,8 @@ class _Gather:
         r = self.vsl_radius
         out = np.zeros((r1 - r0, 3))
         # The cone reaches above a tangent plane iff n . (y - x) > -r.
-        p = self._pairs(r0, r1, v0, v1, r, r1 - r0, v1 - v0)
+        scratch = self._scratch()
+        p = self._pairs(r0, r1, v0, v1, r, r1 - r0, v1 - v0, scratch)
         if len(p.idx) == 0:
             return out, 0
         rs, vs = p.rows + r0, p.cols + v0
@@ -280,7 +314,7 @@ class _Gather:
         contribution += weight * at_vsl(bsdf_dir) * (ratio * ratio / (1.0 + ratio * ratio))[:, None]
         contribution *= np.take(self.power, vs, axis=0) / (np.pi * r * r)
         bright = np.flatnonzero(contribution.max(axis=1) > 0)
-        visible = self._visible(p.x[bright], p.w[bright], 1.0 / dist[bright])
+        visible = self._visible(p.x[bright], p.w[bright], (1.0 / dist[bright]).astype(np.float32), scratch)
         _add_rows(out, p.rows[bright[visible]], contribution[bright[visible]])
         return out, len(bright)
 

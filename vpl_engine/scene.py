@@ -8,8 +8,8 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 
-# Geometry and lights farther from the origin than this are dropped: float32 keeps only
-# ~1e5 units of precision there, and products of such coordinates overflow.
+# Geometry and lights farther from the origin than this are dropped: float32 steps there
+# are ~1e5 units, and products of such coordinates overflow.
 MAX_COORDINATE = 1e12
 
 
@@ -160,7 +160,8 @@ class Lights:
 
         Lights with non-finite positions, axes, powers or spot sizes and lights that emit
         nothing (zero power, area, spot size or sun direction) are removed; negative
-        colours, radii and blends become 0; sun angles are clipped to [0, 90] degrees."""
+        colours, radii and blends become 0; sun half-angles are clipped to [0, 90] degrees.
+        Lights without a name are called e.g. "point light 0" (their index by kind)."""
         counts = (self.num_points, self.num_areas, self.num_suns)
         default = [f"{kind} light {i}" for kind, c in zip(("point", "area", "sun"), counts) for i in range(c)]
         names = list(self.names[:len(default)]) + default[len(self.names):]
@@ -312,6 +313,11 @@ class Scene:
     shading normals per triangle corner (flat faces repeat the face normal), corner_uvs
     (T,3,2), triangle_material (T,) int32 index into materials, object_names and
     triangle_object (T,) int32 for messages, world_color (3,) background radiance.
+
+    Construction drops what cannot render and clamps what is out of range, each with one
+    line in `warnings` naming the object, material or light: non-finite, too distant and
+    zero-area triangles, lights that cannot emit (Lights.cleaned), out-of-range material
+    values, a negative or non-finite world colour, and an empty scene.
     """
     vertices: np.ndarray
     triangles: np.ndarray

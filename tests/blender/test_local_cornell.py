@@ -14,8 +14,8 @@ import bmesh  # after bpy, which provides it
 import numpy as np
 import pytest
 
-from blender_util import configure_vpl, render_to_exr
-from test_cornell import cycles_reference, open_cornell_box, region_means
+from blender_util import configure_vpl, render_to_exr, set_resolution
+from test_cornell import SIZE, cycles_reference, open_cornell_box, region_means
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 TOLERANCE = 0.03
@@ -23,8 +23,11 @@ GI = dict(max_bounces=4, aa_samples=2, direct_samples=1, num_vpls=8192, vpl_pass
           local_per_pixel=4, local_tile_size=16)
 
 
-def glossy_cornell_box():
+def glossy_cornell_box(size=SIZE):
+    """The Original box with an area light instead of the light mesh and a gold GGX metal
+    tall block (also bench/local.py's scene)."""
     scene = open_cornell_box()
+    set_resolution(scene, size, size)
     box = scene.objects["CornellBox-Original"]
     light_slot = [slot.material.name for slot in box.material_slots].index("light")
     to_world = np.array(box.matrix_world)

@@ -122,7 +122,8 @@ def only_behind_camera():
 CASES = [
     ("no camera", no_camera, ("error", ["no camera"])),
     ("panoramic camera", lambda: _set(lit_plane(), "camera.data.type", "PANO"), ("error", ["panoramic"])),
-    ("camera of zero scale", lambda: _set(lit_plane(), "camera.scale", (0.0, 0.0, 0.0)), ("error", ["camera"])),
+    ("camera of zero scale", lambda: _set(lit_plane(), "camera.scale", (0.0, 0.0, 0.0)),
+     ("error", ["camera transform is singular"])),
     ("memory budget too small", lambda: _vpl(lit_plane(), num_vpls=10_000_000, vpl_passes=1, memory_budget_mb=64),
      ("error", ["needs ~", "num_vpls", "Memory Budget"])),
     ("no lights, no emission", no_lights, ("warning", ["image is black"], "black")),
