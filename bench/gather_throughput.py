@@ -120,7 +120,7 @@ class RecordingAccel:
     """Forwards occlusion queries to an Accel and keeps the batches for the replay."""
     def __init__(self, accel):
         self.accel = accel
-        self.num_triangles = accel.num_triangles
+        self.threads, self.num_triangles = accel.threads, accel.num_triangles
         self.batches = []
 
     def occluded(self, origins, directions, tmin=0.0, tmax=np.inf):

@@ -259,8 +259,9 @@ def write_report(args, rows, ref_info, total_seconds, load_start):
     ]
     for r in aggregate(rows).values():
         local = f"{r['local_vpls']:,.0f} / {r['local_candidates']:,.0f}" if r["batches"] else "-"
+        batches = f"{r['batches']:.0f}" if r["batches"] else "-"
         lines.append(f"| {r['budget']:g} | {r['method']} | {r['seconds']:.1f} | {r['wall_seconds']:.1f} | "
-                     f"{r['paths']:,.0f} ({r['vpls']:,.0f}) | {f'{r["batches"]:.0f}' if r['batches'] else '-'} | {local} | {r['local_mean']:.5f} | "
+                     f"{r['paths']:,.0f} ({r['vpls']:,.0f}) | {batches} | {local} | {r['local_mean']:.5f} | "
                      f"{r['rel_mse']:.5f} | {r['contact_rel_mse']:.5f} | {r['mean_bias']:+.4f} | {r['contact_bias']:+.4f} |")
     lines += ["", "![crops](local_crops.png)", "",
               f"Images of seed {SEEDS[-1]} at the largest budget (the same tone mapping): reference, then each method.",

@@ -235,45 +235,43 @@ def view(params, n, wo, dtype=np.float64) -> View:
                 np.stack([t * (1 - f) for t, f in zip(tint, f0)]), cos_o, alpha2, _smith(alpha2, cos_o), glossy)
 
 
-def _smith(alpha2, cos, out=None):
+def _smith(alpha2, cos):
     """sqrt(1 + a^2 tan^2 theta) = 1 + 2 Lambda: the height-correlated Smith term is
     G2 = 1 / (1 + Lambda_o + Lambda_i) = 2 / (S_o + S_i), G1 = 2 / (1 + S)."""
-    s = np.square(cos, out=out)
-    np.reciprocal(s, out=s)
-    s -= 1.0
-    s *= alpha2
-    s += 1.0
-    return np.sqrt(s, out=s)
+    return np.sqrt(1.0 + alpha2 * (1.0 / np.square(cos) - 1.0))
 
 
-def _half_vector(cos_o, alpha2, cos_i, wo_wi, m, d):
-    """Writes (wo.h)^2 to m and the squared GGX denominator (1 - (n.h)^2 (1 - a^2))^2
+def _half_vector(cos_o, alpha2, cos_i, wo_wi, q, d):
+    """Writes 1 + wo.wi to q and the squared GGX denominator (1 - (n.h)^2 (1 - a^2))^2
     (D = a^2 / (pi that)) to d, at h = (wo + wi) / |wo + wi|, from cosines alone:
     |wo + wi|^2 = 2 (1 + wo.wi) = 4 (wo.h)^2 and n.h = (n.wo + n.wi) / |wo + wi|.
-    m may be wo_wi itself."""
-    np.add(wo_wi, 1.0, out=m)
-    m *= 0.5
-    np.maximum(m, TINY, out=m)
+    q may be wo_wi itself."""
+    np.add(wo_wi, 1.0, out=q)
+    np.maximum(q, TINY, out=q)
     np.add(cos_o, cos_i, out=d)
     np.square(d, out=d)
-    d /= m
-    np.minimum(d, 4.0, out=d)           # 4 (n.h)^2 <= 4 keeps the denominator >= a^2
-    d *= (1.0 - alpha2) * 0.25
+    d /= q                              # 2 (n.h)^2
+    np.minimum(d, 2.0, out=d)           # (n.h)^2 <= 1 keeps the denominator >= a^2
+    d *= (1.0 - alpha2) * 0.5
     np.subtract(1.0, d, out=d)
     np.square(d, out=d)
 
 
-def _factors(alpha2, smith_o, cos_i, m, denom2, s):
-    """(s, t) of ggx_factors from _half_vector's m and denom2: s is written to `s`, t to
-    denom2's array; cos_i and m are overwritten."""
-    cos = np.maximum(cos_i, TINY, out=cos_i)
-    _smith(alpha2, cos, out=s)
-    s += smith_o
+def _factors(alpha2, smith_o, cos_i, q, denom2, s):
+    """(s, t) of ggx_factors from _half_vector's q and denom2: s is written to `s`, t to
+    denom2's array; cos_i and q are overwritten. Uses n.wi S_i = sqrt(a^2 + (1 - a^2) n.wi^2),
+    finite down to n.wi = 0."""
+    cos = np.maximum(cos_i, 0.0, out=cos_i)
+    np.square(cos, out=s)
+    s *= 1.0 - alpha2
+    s += alpha2
+    np.sqrt(s, out=s)
+    s += np.multiply(cos, smith_o, out=cos)
     s *= denom2
-    s *= cos
     np.reciprocal(s, out=s)
-    c = np.sqrt(m, out=m)
-    np.subtract(1.0, c, out=c)              # 1 - wo.h
+    q *= 0.5
+    c = np.sqrt(q, out=q)                   # wo.h
+    np.subtract(1.0, c, out=c)
     t = np.square(c, out=denom2)
     np.square(t, out=t)
     t *= c
@@ -335,7 +333,7 @@ def _lobes(params, n, wo) -> _Lobes:
 
 def _value(v, cos_i, wo_wi, half=None):
     """f for directions given by n.wi and wo.wi (N,), from View v; `half` reuses
-    _half_vector's (m, denom2) (consumed)."""
+    _half_vector's (q, denom2) (consumed)."""
     upper = cos_i > 0
     if not v.glossy.any():
         return np.stack([np.where(upper, d, 0.0) for d in v.diffuse], axis=1)
@@ -376,9 +374,9 @@ def evaluate_with_pdf(params, n, wo, wi):
     n, wo, wi = _f64(n, wo, wi)
     v = view(params, n, wo)
     cos_i, wo_wi = _dot(n, wi), _dot(wo, wi)
-    m, denom2 = _half_vector_of(v, cos_i, wo_wi)
+    q, denom2 = _half_vector_of(v, cos_i, wo_wi)
     pdf = _density(v, _lobes(params, n, wo), cos_i, wo_wi, denom2)
-    return _value(v, cos_i, wo_wi, (m, denom2)), pdf
+    return _value(v, cos_i, wo_wi, (q, denom2)), pdf
 
 
 def pdf(params, n, wo, wi) -> np.ndarray:
@@ -451,9 +449,9 @@ def sample(params, n, wo, u):
     delta = use_reflect | use_refract
     v = view(params, n, wo)
     cos_i, wo_wi = _dot(n, wi), _dot(wo, wi)
-    m, denom2 = _half_vector_of(v, cos_i, wo_wi)
+    q, denom2 = _half_vector_of(v, cos_i, wo_wi)
     smooth_pdf = _density(v, lobes, cos_i, wo_wi, denom2)
-    f = _value(v, cos_i, wo_wi, (m, denom2))
+    f = _value(v, cos_i, wo_wi, (q, denom2))
     chosen = use_diffuse | use_glossy | delta
     smooth = chosen & ~delta & (smooth_pdf > 0)
     p_delta = np.where(use_reflect, lobes.p_reflect, lobes.p_refract)

@@ -289,8 +289,7 @@ class LocalComponent:
             g = glossy_slot[c]
             shiny = np.flatnonzero(g >= 0)
             if len(shiny):
-                gi = glossy_row[g[shiny]]
-                params = glossy_params.take(gi)
+                params = glossy_params.take(c[shiny])
                 n_y, wo_y = y.normal[v[shiny]], -w[shiny]
                 for s in range(directions.shape[1]):
                     reflected[shiny] += bsdf.evaluate(params, n_y, wo_y, directions[g[shiny], s]) * \

@@ -265,7 +265,8 @@ class _Render:
 
     def passes(self, report_problems):
         """The image so far: each pixel's direct light averaged over the samples it has,
-        the global component scaled up from the passes done."""
+        the global component scaled up from the passes done, the local one averaged over
+        the finished batches."""
         count = self.direct_count[:, None]
         direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0)
         glob = self.global_sum * (self.settings.vpl_passes / self.passes_done / self.global_count) \
