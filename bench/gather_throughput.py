@@ -6,8 +6,8 @@ For a Cornell box built here (no bpy): trace VPLs, shoot a G-buffer, run the gat
 recording accel, then replay exactly the recorded shadow-ray batches through the same
 `accel.occluded` and time them alone. The ratio gather rays/s : raw rays/s says how close
 the NumPy shading around the shadow rays comes to the Embree floor (target >= 70%).
-Measured for pure Lambert materials (the matrix-product path) and for Lambert + GGX
-(both BSDFs evaluated per pair), on 1 and 2 threads.
+Measured for pure Lambert materials and for Lambert + GGX (the GGX factors of both ends
+evaluated on whole blocks), on 1 and 2 threads.
 
 Then the peak memory of a 1920x1080 G-buffer with 10,000 VPLs: the real gather is run and
 cancelled after a few blocks. Its memory does not grow with the number of blocks done
@@ -37,8 +37,9 @@ from vpl_engine.lights import LightSampler  # noqa: E402
 from vpl_engine.surface import SurfacePoints, interaction, take_hits  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "gather_throughput.md"
-# Recorded shadow-ray batches concatenated per raw accel call (~0.5M rays).
+# Recorded shadow-ray batches concatenated per raw accel call (~0.5M rays or more).
 REPLAY_BATCHES = 128
+REPEATS = 5
 
 
 def quad(corner, edge_u, edge_v):
@@ -143,23 +144,26 @@ def throughput(glossy, threads, width, height, num_vpls, repeats):
         # over its threads.
         replay = [[np.concatenate(column[a:a + REPLAY_BATCHES]) for column in zip(*batches)]
                   for a in range(0, len(batches), REPLAY_BATCHES)]
-        best = dict(gather=np.inf, raw=np.inf, gather_cpu=np.inf, raw_cpu=np.inf)
+        times = {name: [] for name in ("gather", "raw", "gather_cpu", "raw_cpu")}
 
         def timed(name, work):
             start, start_cpu = time.perf_counter(), time.process_time()
             work()
-            best[name] = min(best[name], time.perf_counter() - start)
-            best[name + "_cpu"] = min(best[name + "_cpu"], time.process_time() - start_cpu)
+            times[name].append(time.perf_counter() - start)
+            times[name + "_cpu"].append(time.process_time() - start_cpu)
+        # Gather and raw alternate, so each repeat's ratio sees the same machine load.
         for _ in range(repeats):
             stats = {}
             timed("gather", lambda: gather(accel, vpls, points, settings, scene.radius, 0, stats=stats))
             timed("raw", lambda: [accel.occluded(*batch) for batch in replay])
     rays = sum(len(b[0]) for b in batches)
     assert rays == stats["shadow_rays"]
+    t = {name: np.array(value) for name, value in times.items()}
+    gather_s, raw_s = np.median(t["gather"]), np.median(t["raw"])
     return dict(materials="Lambert + GGX" if glossy else "Lambert", threads=threads, points=len(points),
-                vpls=len(vpls), pairs=stats["pairs"], rays=rays, pairs_per_s=stats["pairs"] / best["gather"],
-                gather_rays_per_s=rays / best["gather"], raw_rays_per_s=rays / best["raw"],
-                ratio=best["raw"] / best["gather"], cpu_ratio=best["raw_cpu"] / best["gather_cpu"])
+                vpls=len(vpls), pairs=stats["pairs"], rays=rays, pairs_per_s=stats["pairs"] / gather_s,
+                gather_rays_per_s=rays / gather_s, raw_rays_per_s=rays / raw_s,
+                ratio=np.median(t["raw"] / t["gather"]), cpu_ratio=np.median(t["raw_cpu"] / t["gather_cpu"]))
 
 
 def peak_rss_mb():
@@ -215,7 +219,7 @@ def main(argv=None):
     if args.memory_child:
         print(json.dumps(peak_memory(10_000, args.memory_child)))
         return
-    width, height, num_vpls, repeats = (64, 48, 256, 1) if args.quick else (160, 120, 1024, 3)
+    width, height, num_vpls, repeats = (64, 48, 256, 1) if args.quick else (160, 120, 1024, REPEATS)
     rows = [throughput(glossy, threads, width, height, num_vpls, repeats)
             for glossy in (False, True) for threads in (1, 2)]
     lines = ["| materials | threads | points x VPLs | VPL-pixel pairs/s | gather shadow rays/s | raw accel rays/s "
@@ -245,8 +249,10 @@ def main(argv=None):
         RESULTS.write_text(
             "# Gather throughput\n\n"
             "`bench/gather_throughput.py`: the global gather on a Cornell box (clamp 0.1, VPLs from light tracing, "
-            "max bounces 4), against the same shadow rays replayed alone through `accel.occluded` in the same run. "
-            "Best of 3. Machine: 2 cores shared with other jobs, so absolute rates are indicative.\n\n"
+            "max bounces 4), against the same shadow rays replayed alone through `accel.occluded` in the same run "
+            f"(in big batches, its best rate). Gather and replay alternate {REPEATS} times: rates from the median "
+            "times, ratios the median of the per-repeat ratios. Machine: 2 cores shared with other jobs, so "
+            "absolute rates are indicative.\n\n"
             + table + "\n\n## Memory\n\n" + memory + "\n")
 
 

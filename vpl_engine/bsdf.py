@@ -21,6 +21,10 @@ The model (per shading point; all functions take N points at once):
 - `ior` is the relative index of refraction seen from the wo side: surface.interaction()
   inverts it on back faces (a ray leaving the glass).
 
+Evaluation goes through View (per-point constants at fixed wo) and ggx_factors (an
+elementwise, broadcasting kernel of n.wi and wo.wi): evaluate / pdf / sample use them in
+float64, the gather in float32 on whole (points x VPLs) blocks.
+
 Convention (project-wide): f is returned WITHOUT the cosine; wo and wi point away from
 the surface; n is the unit shading normal on the wo side.
 """
@@ -150,7 +154,7 @@ def params_at(materials, material_ids, uv) -> BSDFParams:
                       transmission=m.transmission[ids].astype(np.float32), ior=m.ior[ids].astype(np.float32))
 
 
-# Floor on cosines and on (wo.h)^2 in the GGX terms: keeps them finite, in float32 too, for
+# Floor on n.wo and on 1 + wo.wi in the GGX terms: keeps them finite, in float32 too, for
 # directions at or below the horizon, whose results the callers mask or weight by zero.
 TINY = 1e-12
 

@@ -25,16 +25,20 @@ from .accel import MIN_RAYS_PER_THREAD
 from .surface import ray_offset
 
 PROGRESSIVE_CLAMP_EXPONENT = 0.66
-# A block is (points x VPLs) pairs: big enough to amortise the ~100 NumPy calls of a
-# glossy block, small enough that its dense arrays stay in the L2 / L3 caches. The VPL
-# width keeps the dense products efficient; a power of two splits flat indices by shifts.
+# A block is (points x VPLs) pairs: big enough to amortise its NumPy calls (~30, ~100
+# with glossy ends), small enough that its arrays stay in cache (measured best: 64k pairs
+# pure Lambert, 32k with the glossy arrays). The VPL width keeps the dense products
+# efficient; a power of two splits flat indices by shifts.
 VPLS_PER_BLOCK = 256
 PAIRS_PER_BLOCK = 1 << 16
+GLOSSY_PAIRS_PER_BLOCK = 1 << 15
+# Largest matrix product (multiply-adds) OpenBLAS runs single-threaded (see _matmul).
+MATMUL_CHUNK = 1 << 18
 # Shadow rays go to a multi-threaded accel.py in batches it traces in the calling thread
 # (it splits bigger ones over its own pool): the gather's workers are the threads. A
 # single-threaded one gets a block's rays at once (~8% less per-call overhead).
 RAY_BATCH = 2 * MIN_RAYS_PER_THREAD - 1
-# Working memory of one pair in a block (tracemalloc: Lambert ~0.03 KB, glossy ~0.1 KB,
+# Working memory of one pair in a block (tracemalloc: Lambert ~0.07 KB, glossy ~0.11 KB,
 # VSL ~0.85 KB); blocks in flight stay in a tenth of the budget.
 BYTES_PER_PAIR = 1024
 
@@ -106,6 +110,17 @@ def _dot(a, b):
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
+def _matmul(a, b, out=None):
+    """a @ b in row chunks of at most 2^18 multiply-adds: OpenBLAS runs bigger products on
+    its own threads, which then spin, taking CPU from the gather's workers and Embree."""
+    if out is None:
+        out = np.empty((len(a), b.shape[1]), np.result_type(a, b))
+    step = max(1, MATMUL_CHUNK // max(1, a.shape[1] * b.shape[1]))
+    for i in range(0, len(a), step):
+        np.matmul(a[i:i + step], b, out=out[i:i + step])
+    return out
+
+
 def _homogeneous(vectors, points):
     """(N,4) [v, -v.p]: its product with [q, 1] is v.(q - p)."""
     out = np.empty((len(vectors), 4), np.float32)
@@ -175,11 +190,11 @@ class _Gather:
         left = np.concatenate([_homogeneous(rec.normal[r0:r1], x), _homogeneous(rec.direction[r0 + g0:r1], x[g0:])])
         right = np.ones((4, C), np.float32)
         right[:3] = y.T
-        along_x = np.matmul(left, right, out=scratch("along_x", (len(left), C)))
+        along_x = _matmul(left, right, scratch("along_x", (len(left), C)))
         right = np.concatenate([_homogeneous(vpl.normal[v0:v1], y), _homogeneous(vpl.direction[v0 + h0:v1], y[h0:])]).T
         left = np.ones((R, 4), np.float32)
         left[:, :3] = x
-        along_y = np.matmul(left, right, out=scratch("along_y", (R, right.shape[1])))
+        along_y = _matmul(left, right, scratch("along_y", (R, right.shape[1])))
         dot_x, dot_y = along_x[:R], along_y[:, :C]
         mask = np.greater(dot_x, -margin, out=scratch("mask", (R, C), bool))
         mask &= np.greater(dot_y, -margin, out=scratch("mask_y", (R, C), bool))
@@ -240,7 +255,7 @@ class _Gather:
         weight = weight.reshape(R, C)
         vd, vb, ve = (c[v0:v1] for c in self.radiant)
         if g0 == R and h0 == C:
-            return (weight @ vd) * rec.view.diffuse[:, r0:r1].T, n
+            return _matmul(weight, vd) * rec.view.diffuse[:, r0:r1].T, n
         # Dense 1 / |y - x| (0 where culled: the GGX factors stay finite there, W is 0).
         inv_dist = scratch("inv_dist", R * C)
         inv_dist.fill(0)
@@ -257,12 +272,12 @@ class _Gather:
 
         def over_vpls(w):
             """sum_j w_ij f_y,ij power_j for weights w on the last rows of the block."""
-            total = w @ vd
+            total = _matmul(w, vd)
             if h0 < C:
                 rows = slice(R - len(w), R)
                 product = scratch("over_vpls", (len(w), C - h0))
-                total += np.multiply(w[:, h0:], s_y[rows], out=product) @ vb
-                total += np.multiply(w[:, h0:], t_y[rows], out=product) @ ve
+                total += _matmul(np.multiply(w[:, h0:], s_y[rows], out=product), vb)
+                total += _matmul(np.multiply(w[:, h0:], t_y[rows], out=product), ve)
             return total
         out = over_vpls(weight) * rec.view.diffuse[:, r0:r1].T
         if g0 < R:
@@ -357,9 +372,15 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
     budget_pairs = settings.memory_budget_mb * (1 << 20) // (10 * BYTES_PER_PAIR * (threads + 1))
     num_points, num_vpls = len(rec.position), len(vpl.position)
     width = min(num_vpls, VPLS_PER_BLOCK)
-    height = int(max(1, min(PAIRS_PER_BLOCK, budget_pairs) // width))
-    blocks = [(r0, min(r0 + height, num_points), v0, min(v0 + width, num_vpls))
-              for v0 in range(0, num_vpls, width) for r0 in range(0, num_points, height)]
+    tall, short = (int(max(1, min(pairs, budget_pairs) // width)) for pairs in (PAIRS_PER_BLOCK, GLOSSY_PAIRS_PER_BLOCK))
+
+    blocks = []
+    for v0 in range(0, num_vpls, width):
+        v1 = min(v0 + width, num_vpls)
+        # Blocks with a glossy end (and VSL blocks) are shorter.
+        lambert_rows = rec.first_glossy if v1 <= vpl.first_glossy and not settings.use_vsl else 0
+        starts = list(range(0, lambert_rows, tall)) + list(range(lambert_rows, num_points, short))
+        blocks += [(r0, r1, v0, v1) for r0, r1 in zip(starts, starts[1:] + [num_points])]
     total = np.zeros((num_points, 3))
     counts = {"pairs": 0, "shadow_rays": 0}
 

@@ -1,0 +1,93 @@
+"""The gather's float32 block kernel (dense GGX factors, matrix products) against a
+float64 brute force over every point-VPL pair with bsdf.evaluate, for mixed Lambert /
+glossy receivers and VPLs, and bsdf.ggx_factors against bsdf.evaluate."""
+from dataclasses import replace
+from pathlib import Path
+import sys
+
+import numpy as np
+import pytest
+
+from vpl_engine import bsdf
+from vpl_engine.accel import Accel
+from vpl_engine.distribute import make_vpls
+from vpl_engine.gather import clamp_bound, gather
+from vpl_engine.lights import LightSampler
+from vpl_engine.settings import Settings
+from vpl_engine.surface import ray_offset
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+from gather_throughput import cornell_box, gbuffer  # noqa: E402
+
+
+def _mix_materials(params, rng):
+    """Every third entry pure Lambert, the others GGX of random roughness and colour."""
+    n = len(params)
+    lambert = np.arange(n) % 3 == 0
+    params.spec_tint = np.where(lambert[:, None], 0, rng.uniform(0.2, 1, (n, 3))).astype(np.float32)
+    params.spec_f0 = rng.uniform(0.02, 0.9, (n, 3)).astype(np.float32)
+    params.alpha = (rng.uniform(0.1, 0.8, n) ** 2).astype(np.float32)
+    return params
+
+
+def _brute_force(accel, vpls, points, bound, eps):
+    """sum_j power_j f_y f_x min(G, b) V per point, in float64, one VPL at a time."""
+    out = np.zeros((len(points), 3))
+    x = points.position.astype(np.float64)
+    for j in range(len(vpls)):
+        y = np.broadcast_to(vpls.position[j].astype(np.float64), x.shape)
+        w = y - x
+        d = np.linalg.norm(w, axis=1)
+        wi = w / d[:, None]
+        cos_x = np.sum(points.normal * wi, axis=1)
+        cos_y = -wi @ vpls.normal[j].astype(np.float64)
+        keep = (cos_x > 0) & (cos_y > 0)
+        keep[keep] = ~accel.occluded_between(x[keep], y[keep], eps)
+        g = np.minimum(cos_x * cos_y / d ** 2, bound)
+        py = vpls.params.take(np.full(len(x), j))
+        f_y = bsdf.evaluate(py, np.broadcast_to(vpls.normal[j], x.shape), np.broadcast_to(vpls.incoming[j], x.shape), -wi)
+        f_x = bsdf.evaluate(points.params, points.normal, points.wo, wi)
+        out += np.where(keep[:, None], f_x * f_y * vpls.power[j] * g[:, None], 0.0)
+    return out
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_block_kernel_matches_float64_brute_force(threads):
+    rng = np.random.default_rng(5)
+    scene = cornell_box(16, 12, glossy=True)
+    settings = Settings(num_vpls=300, vpl_passes=1, max_bounces=3, clamp=0.1, threads=threads)
+    with Accel(scene.vertices, scene.triangles, threads) as accel:
+        vpls = make_vpls(scene, accel, LightSampler(scene), settings, 0)
+        points = gbuffer(scene, accel)
+        _mix_materials(points.params, rng)
+        _mix_materials(vpls.params, rng)
+        # Small blocks: many blocks mixing Lambert and glossy rows and columns.
+        result = gather(accel, vpls, points, replace(settings, memory_budget_mb=64), scene.radius, 0)
+        reference = _brute_force(accel, vpls, points, clamp_bound(settings, scene.radius, 0), ray_offset(scene.radius))
+    assert reference.mean() > 0
+    # float32 against float64, visibility identical up to rays grazing an edge.
+    np.testing.assert_allclose(result.sum(axis=0), reference.sum(axis=0), rtol=1e-3)
+    close = np.isclose(result, reference, rtol=2e-3, atol=1e-4 * reference.max())
+    assert close.mean() > 0.99
+
+
+def test_ggx_factors_reproduce_evaluate_in_float32():
+    rng = np.random.default_rng(6)
+    n = 4096
+    normal = np.broadcast_to([0.0, 0.0, 1.0], (n, 3))
+
+    def upper(v):
+        v = v / np.linalg.norm(v, axis=1, keepdims=True)
+        v[:, 2] = np.abs(v[:, 2])
+        return v
+    wo, wi = upper(rng.normal(size=(n, 3))), upper(rng.normal(size=(n, 3)))
+    p = bsdf.BSDFParams(diffuse=rng.random((n, 3)).astype(np.float32), spec_tint=rng.random((n, 3)).astype(np.float32),
+                        spec_f0=rng.random((n, 3)).astype(np.float32),
+                        alpha=(rng.uniform(0.1, 1, n) ** 2).astype(np.float32),
+                        transmission=np.zeros(n, np.float32), ior=np.full(n, 1.5, np.float32))
+    v = bsdf.view(p, normal, wo, np.float32)
+    s, t = bsdf.ggx_factors(v.cos_o, v.alpha2, v.smith_o, wi[:, 2].astype(np.float32),
+                            np.sum(wo * wi, axis=1).astype(np.float32))
+    assert s.dtype == np.float32
+    f = (v.diffuse + v.spec_base * s + v.spec_edge * t).T
+    np.testing.assert_allclose(f, bsdf.evaluate(p, normal, wo, wi), rtol=2e-4)
