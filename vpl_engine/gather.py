@@ -110,14 +110,28 @@ def _dot(a, b):
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
+# OpenBLAS computes the rows of a product that do not fill its micro-kernel with other
+# kernels that round differently, so a receiver's sum would depend on how many others
+# share its block (and a border render would differ from the full frame in the last
+# bit). Products are therefore always taken over a multiple of this many rows.
+ROW_GRAIN = 64
+
+
 def _matmul(a, b, out=None):
-    """a @ b in row chunks of at most 2^18 multiply-adds: OpenBLAS runs bigger products on
-    its own threads, which then spin, taking CPU from the gather's workers and Embree."""
+    """a @ b in row chunks of at most 2^18 multiply-adds (OpenBLAS runs bigger products on
+    its own threads, which then spin, taking CPU from the gather's workers and Embree),
+    each padded to ROW_GRAIN rows so every row is rounded the same way."""
     if out is None:
         out = np.empty((len(a), b.shape[1]), np.result_type(a, b))
-    step = max(1, MATMUL_CHUNK // max(1, a.shape[1] * b.shape[1]))
+    step = ROW_GRAIN * max(1, MATMUL_CHUNK // max(1, a.shape[1] * b.shape[1] * ROW_GRAIN))
     for i in range(0, len(a), step):
-        np.matmul(a[i:i + step], b, out=out[i:i + step])
+        rows = a[i:i + step]
+        short = -len(rows) % ROW_GRAIN
+        if short:
+            padded = np.concatenate([rows, np.zeros((short, a.shape[1]), a.dtype)])
+            out[i:i + step] = np.matmul(padded, b)[:len(rows)]
+        else:
+            np.matmul(rows, b, out=out[i:i + step])
     return out
 
 
@@ -182,9 +196,10 @@ class _Gather:
         columns h0: (block-relative); arrays in `scratch`."""
         rec, vpl = self.rec, self.vpl
         R, C = r1 - r0, v1 - v0
-        # Homogeneous coordinates about the block's first point keep the products' float32
-        # cancellation small: n.(y - x) = [n, -n.(x - c)] . [y - c, 1].
-        centre = rec.position[r0]
+        # Homogeneous coordinates about the block's first VPL keep the products' float32
+        # cancellation small: n.(y - x) = [n, -n.(x - c)] . [y - c, 1]. The centre must not
+        # depend on which receivers share the block, so border renders stay bit-identical.
+        centre = vpl.position[v0]
         x = rec.position[r0:r1] - centre
         y = vpl.position[v0:v1] - centre
         left = np.concatenate([_homogeneous(rec.normal[r0:r1], x), _homogeneous(rec.direction[r0 + g0:r1], x[g0:])])

@@ -170,23 +170,11 @@ def split_render(request, tmp_path_factory):
 
 
 def test_split_frame_tiles_merge_into_the_full_frame(split_render):
-    """Every pixel lands where it belongs: the passes the core renders pixel-stably are
-    equal bit for bit; the global gather to within float32 rounding (next test)."""
+    """Every pixel lands where it belongs and every pass is pixel-stable: the merged
+    tiles equal the full frame bit for bit."""
     merged, full = split_render
     for name, image in full.items():
         assert merged[name].dtype == image.dtype and merged[name].shape == image.shape
-        if name.endswith(("VPL Direct", "VPL Local")):
-            np.testing.assert_array_equal(merged[name], image, err_msg=name)
-        else:
-            np.testing.assert_array_max_ulp(merged[name], image, maxulp=4)
-
-
-@pytest.mark.xfail(strict=True, reason="vpl_engine/gather.py rounds its float32 block products (BLAS matmuls, "
-                                       "coordinates about the block's first point) differently per block, so "
-                                       "a tile's VPL Global differs from the full frame's by an ulp")
-def test_split_frame_tiles_merge_into_the_full_frame_bit_for_bit(split_render):
-    merged, full = split_render
-    for name, image in full.items():
         np.testing.assert_array_equal(merged[name], image, err_msg=name)
 
 
