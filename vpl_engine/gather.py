@@ -236,7 +236,7 @@ class _Gather:
         tmin = np.multiply(inv_d, np.float32(self.eps), out=scratch("tmin", n))
         tmax = np.subtract(np.float32(1), tmin, out=scratch("tmax", n))
         visible = scratch("visible", n, bool)
-        batch = RAY_BATCH if self.accel.threads > 1 else n
+        batch = RAY_BATCH if self.accel.threads > 1 else max(n, 1)
         for a in range(0, n, batch):
             b = a + batch
             np.logical_not(self.accel.occluded(origins[a:b], w[a:b], tmin[a:b], tmax[a:b]), out=visible[a:b])
