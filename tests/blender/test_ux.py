@@ -174,10 +174,14 @@ def render_material_preview(addon, material, monkeypatch):
         assert bpy.ops.ed.lib_id_generate_preview() == {'FINISHED'}
     assert done.wait(120), "the preview render did not run"
     preview = material.preview
-    for _ in range(200):   # Blender copies the result into the preview after render()
-        pixels = np.array(preview.image_pixels_float[:], np.float32)
-        if pixels.any():
+    # Blender copies the result into the preview after render(), on its job thread, which
+    # a loaded machine may run late; take the pixels once two reads agree.
+    pixels = None
+    for _ in range(1200):
+        latest = np.array(preview.image_pixels_float[:], np.float32)
+        if latest.any() and pixels is not None and np.array_equal(latest, pixels):
             break
+        pixels = latest
         time.sleep(0.05)
     width, height = preview.image_size
     return seen, pixels.reshape(height, width, 4)[::-1]
