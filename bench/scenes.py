@@ -6,7 +6,6 @@ hashes, the render subprocess (job.py) calls load().
 """
 from dataclasses import dataclass
 import hashlib
-import importlib.util
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -78,9 +77,8 @@ def load(path, width, height, with_addon=True):
         scene = bpy.context.scene
     else:
         bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
-        spec = importlib.util.spec_from_file_location(f"bench_scene_{path.stem}", path)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
+        from tools.devenv import load_scene_script
+        module = load_scene_script(path)
         scene = bpy.context.scene
         module.build(scene)
     if with_addon:

@@ -8,6 +8,8 @@ two blocks, an area light just under the ceiling, the original camera, 256x256.
 import math
 import bpy
 
+from scene_parts import black_world, diffuse_material, mesh_object, set_output
+
 # Cornell coordinates: x to the camera's left, y up, z away from the camera (mm).
 WALLS = {
     "Floor": ("white", [[(552.8, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 559.2), (549.6, 0.0, 559.2)]]),
@@ -43,30 +45,14 @@ def to_blender(point):
     return ((278.0 - x) / 1000.0, z / 1000.0, y / 1000.0)
 
 
-def _material(name, color):
-    mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
-    nodes = mat.node_tree.nodes
-    nodes.clear()
-    bsdf = nodes.new("ShaderNodeBsdfDiffuse")
-    bsdf.inputs["Color"].default_value = (*color, 1.0)
-    out = nodes.new("ShaderNodeOutputMaterial")
-    mat.node_tree.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
-    return mat
-
-
 def build(scene):
     """Add the Cornell box, its light and camera to `scene` and set 256x256 output."""
-    materials = {key: _material(key.capitalize(), color) for key, color in COLORS.items()}
+    materials = {key: diffuse_material(key.capitalize(), color) for key, color in COLORS.items()}
     for name, (color, quads) in WALLS.items():
         # The x mirror of to_blender() flips orientation: reverse the corners to keep normals inward.
         verts = [to_blender(p) for quad in quads for p in reversed(quad)]
         faces = [tuple(range(4 * i, 4 * i + 4)) for i in range(len(quads))]
-        mesh = bpy.data.meshes.new(name)
-        mesh.from_pydata(verts, [], faces)
-        mesh.materials.append(materials[color])
-        obj = bpy.data.objects.new(name, mesh)
-        scene.collection.objects.link(obj)
+        mesh_object(scene, name, verts, faces, materials[color])
 
     light = bpy.data.lights.new("Light", "AREA")
     light.shape = "RECTANGLE"
@@ -88,14 +74,7 @@ def build(scene):
     scene.collection.objects.link(camera_obj)
     scene.camera = camera_obj
 
-    world = bpy.data.worlds.new("World")
-    world.color = (0.0, 0.0, 0.0)
-    if world.node_tree:   # Blender 5 gives new worlds a grey Background node
-        for node in world.node_tree.nodes:
-            if node.type == "BACKGROUND":
-                node.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
-    scene.world = world
-    scene.render.resolution_x = scene.render.resolution_y = RESOLUTION
-    scene.render.resolution_percentage = 100
+    black_world(scene)
+    set_output(scene, RESOLUTION, RESOLUTION)
     scene.view_settings.view_transform = "Standard"
     return scene

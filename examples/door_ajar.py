@@ -8,35 +8,17 @@ so most light-traced VPLs land where the camera never looks.
 import math
 import bpy
 
+from scene_parts import add_camera, black_world, diffuse_material, mesh_object, set_output
+
 ROOM_DEPTH, ROOM_WIDTH, ROOM_HEIGHT = 5.0, 4.0, 3.0
 DOOR_Y0, DOOR_Y1, DOOR_HEIGHT = 1.6, 2.5, 2.2
 DOOR_OPEN_DEGREES = 20.0
 
 
-def _material(name, color):
-    mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
-    nodes = mat.node_tree.nodes
-    nodes.clear()
-    bsdf = nodes.new("ShaderNodeBsdfDiffuse")
-    bsdf.inputs["Color"].default_value = (*color, 1.0)
-    out = nodes.new("ShaderNodeOutputMaterial")
-    mat.node_tree.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
-    return mat
-
-
-def _mesh_object(scene, name, quads, material):
-    """One object from axis-aligned quads given as 4 corner points each."""
-    verts, faces = [], []
-    for quad in quads:
-        faces.append(tuple(range(len(verts), len(verts) + 4)))
-        verts.extend(quad)
-    mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(verts, [], faces)
-    mesh.materials.append(material)
-    obj = bpy.data.objects.new(name, mesh)
-    scene.collection.objects.link(obj)
-    return obj
+def _quads_object(scene, name, quads, material):
+    """One object from quads given as 4 corner points each."""
+    faces = [tuple(range(4 * i, 4 * i + 4)) for i in range(len(quads))]
+    return mesh_object(scene, name, [p for quad in quads for p in quad], faces, material)
 
 
 def _box_quads(x0, x1, y0, y1, z0, z1):
@@ -52,8 +34,8 @@ def _box_quads(x0, x1, y0, y1, z0, z1):
 
 def build(scene):
     """Add the two rooms, the door, the light and the camera to `scene`."""
-    white = _material("Walls", (0.7, 0.7, 0.7))
-    wood = _material("Door", (0.5, 0.35, 0.2))
+    white = diffuse_material("Walls", (0.7, 0.7, 0.7))
+    wood = diffuse_material("Door", (0.5, 0.35, 0.2))
     d, w, h = ROOM_DEPTH, ROOM_WIDTH, ROOM_HEIGHT
     shell = []
     for x0, x1 in ((-d, 0.0), (0.0, d)):
@@ -69,10 +51,10 @@ def build(scene):
     shell += [[(0, 0, 0), (0, DOOR_Y0, 0), (0, DOOR_Y0, h), (0, 0, h)],
               [(0, DOOR_Y1, 0), (0, w, 0), (0, w, h), (0, DOOR_Y1, h)],
               [(0, DOOR_Y0, DOOR_HEIGHT), (0, DOOR_Y1, DOOR_HEIGHT), (0, DOOR_Y1, h), (0, DOOR_Y0, h)]]
-    _mesh_object(scene, "Rooms", shell, white)
+    _quads_object(scene, "Rooms", shell, white)
 
     door_width = DOOR_Y1 - DOOR_Y0
-    door = _mesh_object(scene, "Door", _box_quads(0.0, 0.04, 0.0, door_width, 0.0, DOOR_HEIGHT - 0.01), wood)
+    door = _quads_object(scene, "Door", _box_quads(0.0, 0.04, 0.0, door_width, 0.0, DOOR_HEIGHT - 0.01), wood)
     door.location = (0.0, DOOR_Y0, 0.0)   # hinged at the door's near edge, opening into the lit room
     door.rotation_euler = (0.0, 0.0, math.radians(180.0 - DOOR_OPEN_DEGREES) - math.pi)
 
@@ -84,16 +66,7 @@ def build(scene):
     light_obj.location = (-d / 2, w / 2, h - 0.01)
     scene.collection.objects.link(light_obj)
 
-    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    cam.data.lens = 24.0
-    cam.location = (d - 0.3, 0.4, 1.6)
-    cam.rotation_euler = (math.radians(80.0), 0.0, math.radians(72.0))
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-
-    world = bpy.data.worlds.new("World")
-    world.color = (0.0, 0.0, 0.0)
-    scene.world = world
-    scene.render.resolution_x, scene.render.resolution_y = 320, 240
-    scene.render.resolution_percentage = 100
+    add_camera(scene, (d - 0.3, 0.4, 1.6), (math.radians(80.0), 0.0, math.radians(72.0)), lens=24.0)
+    black_world(scene)
+    set_output(scene, 320, 240)
     return scene

@@ -9,21 +9,11 @@ walls are where clamped VPLs lose energy and local VPLs have to put it back
 import math
 import bpy
 
+from scene_parts import add_camera, black_world, diffuse_material, mesh_object, set_output
+
 ROOM_X, ROOM_Y, ROOM_Z = 4.0, 3.2, 2.6           # room from (0, 0, 0) to (ROOM_X, ROOM_Y, ROOM_Z)
 COUNTER_DEPTH, COUNTER_HEIGHT, WORKTOP = 0.6, 0.86, 0.04
 WINDOW_Y0, WINDOW_Y1, WINDOW_Z0, WINDOW_Z1 = 0.9, 2.1, 1.05, 2.15   # in the x = 0 wall
-
-
-def _diffuse(name, color):
-    mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
-    nodes = mat.node_tree.nodes
-    nodes.clear()
-    bsdf = nodes.new("ShaderNodeBsdfDiffuse")
-    bsdf.inputs["Color"].default_value = (*color, 1.0)
-    out = nodes.new("ShaderNodeOutputMaterial")
-    mat.node_tree.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
-    return mat
 
 
 def _glossy(name, color, roughness, metallic=0.0):
@@ -38,15 +28,6 @@ def _glossy(name, color, roughness, metallic=0.0):
     out = nodes.new("ShaderNodeOutputMaterial")
     mat.node_tree.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
     return mat
-
-
-def _mesh_object(scene, name, verts, faces, material):
-    mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(verts, [], faces)
-    mesh.materials.append(material)
-    obj = bpy.data.objects.new(name, mesh)
-    scene.collection.objects.link(obj)
-    return obj
 
 
 def _grid(origin, edge_u, edge_v, nu, nv, verts, faces):
@@ -95,9 +76,9 @@ def _sphere(center, radius, rings, segments, verts, faces, squash=1.0):
 def build(scene):
     """Add the kitchen, its two lights and the camera to `scene`."""
     X, Y, Z = ROOM_X, ROOM_Y, ROOM_Z
-    walls = _diffuse("Walls", (0.75, 0.73, 0.7))
-    cabinet = _diffuse("Cabinets", (0.55, 0.42, 0.3))
-    cabinet_doors = _diffuse("Cabinet doors", (0.72, 0.7, 0.62))
+    walls = diffuse_material("Walls", (0.75, 0.73, 0.7))
+    cabinet = diffuse_material("Cabinets", (0.55, 0.42, 0.3))
+    cabinet_doors = diffuse_material("Cabinet doors", (0.72, 0.7, 0.62))
     handles = _glossy("Handles", (0.8, 0.8, 0.8), 0.3, metallic=1.0)
     worktop = _glossy("Worktop", (0.08, 0.08, 0.09), 0.2)
     floor = _glossy("Floor", (0.45, 0.3, 0.18), 0.3)
@@ -105,7 +86,7 @@ def build(scene):
 
     verts, faces = [], []
     _grid((0, 0, 0), (X, 0, 0), (0, Y, 0), 24, 18, verts, faces)
-    _mesh_object(scene, "Floor", verts, faces, floor)
+    mesh_object(scene, "Floor", verts, faces, floor)
 
     # Walls and ceiling face into the room; the x = 0 wall leaves a hole for the window.
     verts, faces = [], []
@@ -122,7 +103,7 @@ def build(scene):
     _grid((-depth, WINDOW_Y0, WINDOW_Z1), (0, WINDOW_Y1 - WINDOW_Y0, 0), (depth, 0, 0), 2, 1, verts, faces)
     _grid((-depth, WINDOW_Y0, WINDOW_Z0), (0, 0, WINDOW_Z1 - WINDOW_Z0), (depth, 0, 0), 2, 1, verts, faces)
     _grid((-depth, WINDOW_Y1, WINDOW_Z0), (depth, 0, 0), (0, 0, WINDOW_Z1 - WINDOW_Z0), 1, 2, verts, faces)
-    _mesh_object(scene, "Walls", verts, faces, walls)
+    mesh_object(scene, "Walls", verts, faces, walls)
 
     # Counter run along the back wall: carcasses, doors with handles, a worktop.
     carcass, doors, pulls = ([], []), ([], []), ([], [])
@@ -140,9 +121,9 @@ def build(scene):
         _box(x0, x0 + unit, Y - 0.35, Y, 1.5, 2.2, *carcass)
         _box(x0 + 0.01, x0 + unit - 0.01, Y - 0.37, Y - 0.35, 1.52, 2.18, *doors)
         _box(x0 + unit / 2 - 0.015, x0 + unit / 2 + 0.015, Y - 0.4, Y - 0.37, 1.55, 1.7, *pulls)
-    _mesh_object(scene, "Cabinets", *carcass, cabinet)
-    _mesh_object(scene, "Cabinet doors", *doors, cabinet_doors)
-    _mesh_object(scene, "Handles", *pulls, handles)
+    mesh_object(scene, "Cabinets", *carcass, cabinet)
+    mesh_object(scene, "Cabinet doors", *doors, cabinet_doors)
+    mesh_object(scene, "Handles", *pulls, handles)
 
     verts, faces = [], []
     top = COUNTER_HEIGHT + WORKTOP
@@ -150,12 +131,12 @@ def build(scene):
           36, 6, verts, faces)
     _grid((run_x0 - 0.02, y_front - 0.04, COUNTER_HEIGHT), (run_x1 - run_x0 + 0.02, 0, 0), (0, 0, WORKTOP),
           36, 1, verts, faces)
-    _mesh_object(scene, "Worktop", verts, faces, worktop)
+    mesh_object(scene, "Worktop", verts, faces, worktop)
 
     verts, faces = [], []
     for cx, r in ((1.6, 0.14), (2.05, 0.1), (3.1, 0.16)):
         _sphere((cx, Y - 0.3, top + 0.45 * r), r, 8, 16, verts, faces, squash=0.45)
-    _mesh_object(scene, "Bowls", verts, faces, bowls)
+    mesh_object(scene, "Bowls", verts, faces, bowls)
 
     window = bpy.data.lights.new("Window", "AREA")
     window.shape = "RECTANGLE"
@@ -176,16 +157,7 @@ def build(scene):
     ceiling_obj.location = (X / 2, Y / 2, Z - 0.01)
     scene.collection.objects.link(ceiling_obj)
 
-    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    cam.data.lens = 22.0
-    cam.location = (X - 0.35, 0.3, 1.65)
-    cam.rotation_euler = (math.radians(78.0), 0.0, math.radians(37.0))
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-
-    world = bpy.data.worlds.new("World")
-    world.color = (0.0, 0.0, 0.0)
-    scene.world = world
-    scene.render.resolution_x, scene.render.resolution_y = 320, 240
-    scene.render.resolution_percentage = 100
+    add_camera(scene, (X - 0.35, 0.3, 1.65), (math.radians(78.0), 0.0, math.radians(37.0)), lens=22.0)
+    black_world(scene)
+    set_output(scene, 320, 240)
     return scene

@@ -122,6 +122,19 @@ def add_camera(scene, location, rotation_euler, lens=50.0, ortho_scale=None):
     return obj
 
 
+def add_light(scene, kind, location, rotation=(0, 0, 0), scale=(1, 1, 1), name=None, **props):
+    """A light object of `kind` ('POINT', 'SPOT', 'AREA', 'SUN') with light-data `props`,
+    named `name` (default: the kind)."""
+    name = name or kind.title()
+    data = bpy.data.lights.new(name, kind)
+    for prop, value in props.items():
+        setattr(data, prop, value)
+    obj = bpy.data.objects.new(name, data)
+    obj.location, obj.rotation_euler, obj.scale = location, rotation, scale
+    scene.collection.objects.link(obj)
+    return obj
+
+
 def add_plane(scene, size=2.0, location=(0, 0, 0), material=None, name="Plane"):
     mesh = bpy.data.meshes.new(name)
     h = size / 2

@@ -19,14 +19,13 @@ to out/<script name> in that format. Every failure prints one `vpl-render: error
 each output file is written under a temporary name and renamed when complete.
 """
 import argparse
-import importlib.util
 import os
 import sys
 import time
 import warnings
 from pathlib import Path
 
-from tools.devenv import REPO, load_addon
+from tools.devenv import REPO, load_addon, load_scene_script
 
 PROG = "vpl-render"
 CORNELL_BOX = REPO / "examples" / "cornell_box.py"
@@ -121,9 +120,7 @@ def run_script(path, scene):
     path = Path(path)
     if not path.is_file():
         raise CLIError(f"cannot open scene script '{path}': no such file")
-    spec = importlib.util.spec_from_file_location(path.stem, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_scene_script(path)
     if not hasattr(module, "build"):
         raise CLIError(f"scene script '{path}' has no build(scene) function")
     module.build(scene)

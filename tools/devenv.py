@@ -5,6 +5,7 @@ imported under the package name it has when installed, so relative imports work.
 """
 import importlib.util
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -31,3 +32,23 @@ def unload_addon():
     if module is not None and getattr(module, "_registered", False):
         module.unregister()
         module._registered = False
+
+
+@contextmanager
+def _on_import_path(folder):
+    sys.path.insert(0, str(folder))
+    try:
+        yield
+    finally:
+        sys.path.remove(str(folder))
+
+
+def load_scene_script(path):
+    """The module of a scene script (a `build(scene)` function, as in examples/), loaded
+    with its own folder on the import path so it can import its sibling modules."""
+    path = Path(path).resolve()
+    spec = importlib.util.spec_from_file_location(f"scene_script_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    with _on_import_path(path.parent):
+        spec.loader.exec_module(module)
+    return module

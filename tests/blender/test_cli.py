@@ -110,8 +110,8 @@ def test_bad_flags_fail_with_one_line(tmp_path, flags, words):
 
 def test_render_error_reported_by_the_engine_fails_and_writes_nothing(tmp_path):
     script = tmp_path / "pano.py"
-    script.write_text(f"exec(open({str(CORNELL_BOX)!r}).read())\n"
-                      "_build = build\n"
+    script.write_text(f"import sys\nsys.path.insert(0, {str(CORNELL_BOX.parent)!r})\n"
+                      "from cornell_box import build as _build\n"
                       "def build(scene):\n"
                       "    _build(scene)\n"
                       "    scene.camera.data.type = 'PANO'\n")

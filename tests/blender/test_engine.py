@@ -5,7 +5,7 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_util import (add_camera, add_plane, configure_vpl, diffuse_material, render_to_exr, reset_blender,
+from blender_util import (add_camera, add_light, add_plane, configure_vpl, diffuse_material, render_to_exr, reset_blender,
                           set_resolution)
 from tools.devenv import REPO, load_addon, unload_addon
 from vpl_engine.passes import COMBINED, COMPONENTS
@@ -19,11 +19,7 @@ def lit_plane_scene():
     scene = reset_blender()
     set_resolution(scene, SIZE, SIZE)
     add_plane(scene, size=4.0, material=diffuse_material((0.8, 0.8, 0.8)))
-    light = bpy.data.lights.new("Lamp", "POINT")
-    light.energy = 200.0
-    lamp = bpy.data.objects.new("Lamp", light)
-    lamp.location = (0.0, 0.0, 2.0)
-    scene.collection.objects.link(lamp)
+    add_light(scene, "POINT", (0.0, 0.0, 2.0), name="Lamp", energy=200.0)
     add_camera(scene, (0.0, 0.0, 3.0), (0.0, 0.0, 0.0), lens=50.0)
     configure_vpl(scene, aa_samples=1, num_vpls=16, vpl_passes=2, max_bounces=1, seed=3)
     return scene

@@ -7,21 +7,10 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_util import (add_camera, add_plane, configure_cycles, configure_vpl, diffuse_material, export_scene,
+from blender_util import (add_camera, add_light, add_plane, configure_cycles, configure_vpl, diffuse_material, export_scene,
                           render_to_exr, reset_blender, set_resolution, set_world_color)
 
 SIZE = 16
-
-
-def add_light(scene, kind, location, rotation=(0, 0, 0), visible_camera=False, **props):
-    data = bpy.data.lights.new(kind.title(), kind)
-    for name, value in props.items():
-        setattr(data, name, value)
-    obj = bpy.data.objects.new(kind.title(), data)
-    obj.location, obj.rotation_euler = location, rotation
-    obj.visible_camera = visible_camera
-    scene.collection.objects.link(obj)
-    return obj
 
 
 def render_both(scene, tmp_path, label, bounces, cycles_samples=256, aa_samples=64):
@@ -77,7 +66,7 @@ def mirror_scene(visible_camera):
     add_camera(scene, (0, 0, 3), (0, 0, 0), ortho_scale=4.0)
     set_world_color(scene, (0, 0, 0))
     for location, rotation in (((-1, 0, 1), (math.pi, 0, 0)), ((1, 0, 2.5), (0, 0, 0))):
-        add_light(scene, "AREA", location, rotation, visible_camera=visible_camera, energy=10, size=1.0)
+        add_light(scene, "AREA", location, rotation, energy=10, size=1.0).visible_camera = visible_camera
     mirror = bpy.data.materials.new("Mirror")
     nodes = mirror.node_tree.nodes
     nodes.clear()

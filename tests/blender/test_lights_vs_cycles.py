@@ -12,20 +12,10 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_util import (add_camera, add_plane, configure_cycles, configure_vpl, diffuse_material, export_scene,
+from blender_util import (add_camera, add_light, add_plane, configure_cycles, configure_vpl, diffuse_material, export_scene,
                           render_to_exr, reset_blender, set_resolution, set_world_color)
 
 SIZE = 32
-
-
-def add_light(scene, kind, location, rotation=(0, 0, 0), scale=(1, 1, 1), **props):
-    data = bpy.data.lights.new(kind.title(), kind)
-    for name, value in props.items():
-        setattr(data, name, value)
-    obj = bpy.data.objects.new(kind.title(), data)
-    obj.location, obj.rotation_euler, obj.scale = location, rotation, scale
-    scene.collection.objects.link(obj)
-    return obj
 
 
 def facing_origin(location):

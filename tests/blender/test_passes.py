@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from blender_util import configure_vpl, read_exr, render_to_exr, reset_blender, set_resolution
-from tools.devenv import REPO
+from tools.devenv import REPO, load_scene_script
 from vpl_engine.passes import COMBINED, COMPONENTS, PASSES
 
 SIZE = 24
@@ -13,10 +13,7 @@ SIZE = 24
 @pytest.fixture
 def cornell_box():
     """The built-in Cornell box at a tiny size: every pass has light in it."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("cornell_box", REPO / "examples" / "cornell_box.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_scene_script(REPO / "examples" / "cornell_box.py")
     scene = reset_blender()
     module.build(scene)
     set_resolution(scene, SIZE, SIZE)

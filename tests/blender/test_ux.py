@@ -9,7 +9,7 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_util import (add_camera, add_plane, configure_cycles, configure_vpl, diffuse_material, render_to_exr,
+from blender_util import (add_camera, add_light, add_plane, configure_cycles, configure_vpl, diffuse_material, render_to_exr,
                           reset_blender, set_resolution)
 from tools.devenv import load_addon
 from vpl_engine.passes import COMBINED
@@ -31,11 +31,7 @@ def lit_plane_scene(**settings):
     wall = add_plane(scene, size=4.0, location=(1.5, 0.0, 1.0), material=diffuse_material((0.8, 0.1, 0.1), "Red"),
                      name="Wall")
     wall.rotation_euler = (0.0, 1.5708, 0.0)
-    light = bpy.data.lights.new("Lamp", "POINT")
-    light.energy = 200.0
-    lamp = bpy.data.objects.new("Lamp", light)
-    lamp.location = (0.0, 0.0, 2.0)
-    scene.collection.objects.link(lamp)
+    add_light(scene, "POINT", (0.0, 0.0, 2.0), name="Lamp", energy=200.0)
     add_camera(scene, (0.0, 0.0, 3.0), (0.0, 0.0, 0.0), lens=50.0)
     configure_vpl(scene, **{**dict(aa_samples=1, num_vpls=32, vpl_passes=2, max_bounces=1, seed=3), **settings})
     return scene
