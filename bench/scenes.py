@@ -36,8 +36,13 @@ class SceneSpec:
         return SceneSpec(self.path, max(8, round(self.width * factor)), max(8, round(self.height * factor)))
 
     def file_hash(self):
-        """Content hash of the scene file: references are cached under it."""
-        return hashlib.sha256(self.path.read_bytes()).hexdigest()[:16]
+        """Content hash of the scene file (and, for a build script, of the sibling
+        scene_parts.py it may import): references are cached under it."""
+        digest = hashlib.sha256(self.path.read_bytes())
+        parts = self.path.parent / "scene_parts.py"
+        if self.path.suffix == ".py" and parts.is_file():
+            digest.update(parts.read_bytes())
+        return digest.hexdigest()[:16]
 
 
 def parse_spec(text, default_width=256):
