@@ -13,7 +13,6 @@ The per-item sizes were measured with tracemalloc (NumPy) and RSS (Embree) on th
 scenes, rounded up.
 """
 from dataclasses import dataclass, field
-import os
 
 import numpy as np
 

@@ -3,7 +3,6 @@ against full path tracing with the same bounce limit, in image mean and per wall
 from pathlib import Path
 import numpy as np
 import bpy
-import pytest
 
 from blender_util import configure_cycles, configure_vpl, render_to_exr, reset_blender, set_resolution
 

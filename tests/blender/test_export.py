@@ -6,7 +6,6 @@ import time
 import bpy
 import numpy as np
 import pytest
-from mathutils import Matrix
 
 from blender_util import add_camera, diffuse_material, export_scene, reset_blender, set_world_color
 
