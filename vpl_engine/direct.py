@@ -37,10 +37,13 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
         if strategy in ("mis", "light"):
             ls = lights.sample_direct(position, normal, u[:, 0:3])
             cos = _dot(normal, ls.wi)
-            f = bsdf.evaluate(params, normal, wo, ls.wi)
+            if strategy == "mis":
+                f, pdf_bsdf = bsdf.evaluate_with_pdf(params, normal, wo, ls.wi)
+            else:
+                f = bsdf.evaluate(params, normal, wo, ls.wi)
             contribution = f * (np.maximum(cos, 0.0))[:, None] * ls.radiance_over_pdf
             if strategy == "mis":
-                mis = sampling.power_heuristic(ls.pdf_w, bsdf.pdf(params, normal, wo, ls.wi))
+                mis = sampling.power_heuristic(ls.pdf_w, pdf_bsdf)
                 contribution *= np.where(ls.delta, 1.0, mis)[:, None]
             rows = np.flatnonzero((cos > 0) & (_dot(geo, ls.wi) > 0) & np.any(contribution > 0, axis=1))
             if len(rows):
