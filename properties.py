@@ -36,15 +36,16 @@ NOT_PRESET = ("seed", "threads", "memory_budget_mb")
 _PRESET_CHANGES = {
     "PREVIEW": ("Preview", "Fast look development: one camera sample, few VPLs, two bounces",
                 dict(aa_samples=1, num_vpls=256, vpl_passes=2, max_bounces=2, max_specular_depth=4)),
-    "FINAL": ("Final", "Clean frames: 16 camera samples (global light gathered at 4), 4096 light paths over 8 VPL "
-                       "passes, 8 bounces, local VPLs restore what clamping removes",
-              dict(aa_samples=16, direct_samples=2, global_samples=4, num_vpls=4096, vpl_passes=8, max_bounces=8,
-                   use_local=True)),
+    "FINAL": ("Final", "Clean frames: 16 camera samples, 8192 light paths in 16 VPL passes interleaved over "
+                       "them, 8 bounces, local VPLs restore what clamping removes",
+              dict(aa_samples=16, direct_samples=4, num_vpls=8192, vpl_passes=16, interleave_passes=True,
+                   max_bounces=8, use_local=True, local_per_pixel=4, local_clamp=0.02)),
     "GLOSSY_INTERIOR": ("Glossy Interior", "Rooms lit through openings, with glossy surfaces: Metropolis places "
                                            "VPLs where the camera looks, local VPLs add the glossy detail",
-                        dict(aa_samples=8, direct_samples=2, distribution="METROPOLIS", num_vpls=4096,
-                             vpl_passes=8, camera_points=1024, max_bounces=8, max_specular_depth=12,
-                             use_local=True, local_method="TILES", local_per_pixel=2)),
+                        dict(aa_samples=8, direct_samples=4, distribution="METROPOLIS", num_vpls=8192,
+                             vpl_passes=8, interleave_passes=True, camera_points=1024, max_bounces=8,
+                             max_specular_depth=12, use_local=True, local_method="TILES", local_per_pixel=4,
+                             local_clamp=0.02)),
 }
 PRESETS = {key: (name, description, {field: changes.get(field, FIELDS[field].default)
                                      for field in FIELDS if field not in NOT_PRESET})

@@ -148,7 +148,8 @@ def scene_table(scene):
         b, s = ours["budget"], ours["settings"]
         cy, dn = cycles[b], oidn[b]
         lines.append(
-            f"| {b:g} | aa {s['aa_samples']}, direct {s['direct_samples']}, {s['num_vpls']} paths "
+            f"| {b:g} | aa {s['aa_samples']} ({s.get('vpl_passes', 1)} VPL passes), direct {s['direct_samples']}, "
+            f"{s['num_vpls']} paths "
             f"({ours['core_info'].get('vpls_total', '?')} VPLs), "
             + (f"local {s['local_per_pixel']}/px " if s.get("use_local", True) else "local off ") +
             f"| {ours['seconds']:.2f} ({ours['cpu_seconds']:.1f}) | {fmt(ours['rel_mse'])} | {ours['flip']:.4f} | {cy['samples']} "
@@ -288,14 +289,19 @@ def write(results, out):
                   f"threads in that call ({meta['threads']} x wall time = all threads busy); *peak RSS* the process's maximum "
                   "resident memory (bpy itself is ~300 MB of it), *(+N)* how much it rose during the render call.",
                   "- Budgets are filled by calibration, not by a time limit: Cycles time = a + b x spp, ours = "
-                  "a + aa x (b + c x VPLs), fitted by least squares to pilot renders and refitted after every budget. "
+                  "a + b x aa + c x aa x light samples + d x light paths + e x local VPL batches (interleaved passes: each "
+                  "pixel gathers every VPL once), fitted by least squares to pilot renders and refitted after every "
+                  "budget; the time after the fixed cost a is split "
+                  + ", ".join(f"{share:.0%} {part}" for part, share in meta["time_shares"].items())
+                  + " (run.TIME_SHARES). "
                   "The *ours / Cycles at equal time* column divides our rel-MSE by Cycles' at our measured wall "
-                  "time: rel-MSE x spp is constant for Monte Carlo (k = geometric mean over the Cycles runs) and "
-                  "spp(t) comes from the least-squares time model of the Cycles runs. In brackets the same at equal "
+                  "time: both are measured against the same reference, whose own rel-MSE r adds to each, so "
+                  "Cycles' is k / spp(t) + r with k = geometric mean of (rel-MSE - r) x spp over the Cycles runs "
+                  "(Monte Carlo) and spp(t) from the least-squares time model of the Cycles runs. In brackets the same at equal "
                   "CPU time (less sensitive to other jobs on a shared machine; it does not credit Cycles for using "
                   "both cores better).",
-                  f"- Our settings: {', '.join(f'{k}={v}' for k, v in meta['ours_base'].items())}; per budget aa_samples, "
-                  "direct_samples and num_vpls as listed.",
+                  f"- Our settings: {', '.join(f'{k}={v}' for k, v in meta['ours_base'].items())}; per budget aa_samples "
+                  "(= vpl_passes), direct_samples, local_per_pixel and num_vpls as listed.",
                   "- rel-MSE = mean over pixels and RGB channels of (x - ref)^2 / (ref^2 + 0.01). "
                   "FLIP = HDR-FLIP (flip-evaluator, 'HDR' mode, exposure range from the reference, 67 ppd). "
                   "Both in bench/metrics.py.", "",

@@ -13,10 +13,11 @@ How each renderer fills a budget (calibration, not a time limit):
   pilot renders (1 and ~1 s worth of samples) and refitted after each budget with every
   render measured so far; the sample count for a budget is (budget - a) / b. Separately
   for the denoised variant, whose fixed cost a includes the denoiser.
-- Ours: t = a + aa * (b + c * num_vpls) (camera samples x VPLs, plus per-sample work that
-  does not scale with VPLs: direct light, local VPLs), fitted to three pilots and refitted
-  likewise; per budget `our_settings()` picks aa_samples / direct_samples, and num_vpls
-  fills the rest of the budget. Local VPLs on (`--local off` to compare without).
+- Ours: t = a + b * aa + c * aa * direct_samples + d * num_vpls + e * local_per_pixel
+  (interleaved VPL passes: each pixel gathers every VPL once whatever aa is), fitted to
+  five pilots and refitted likewise; per budget `our_settings()` splits the time after
+  the fixed cost by TIME_SHARES into AA samples (= VPL passes), light samples, local VPL
+  batches and light paths. Local VPLs on (`--local off` to compare without).
 - Either count is capped at MAX_GROWTH x the longest run so far, scaled to the budget, so a
   noisy fit (pilots dominated by fixed costs) cannot ask for hours.
 The table reports the times actually measured, and compares ours against Cycles at our
@@ -53,9 +54,11 @@ QUICK_SCALE = 0.5                       # quick mode renders at half the scene's
 GOAL_SCENES = ("CornellBox-Original", "CornellBox-Glossy-Floor", "CornellBox-Sphere", "door_ajar")
 GOAL_RATIO, GOAL_FROM_BUDGET = 0.5, 5.0
 
-# Our settings that do not change with the budget: clamped global VPLs plus local VPLs.
-OURS_BASE = {"distribution": "LIGHT_TRACING", "clamp": 0.1, "use_local": True, "local_per_pixel": 1,
-             "local_tile_size": 16, "vpl_passes": 1, "seed": 7}
+# Our settings that do not change with the budget: clamped global VPLs, one VPL pass per AA
+# sample (interleaved), plus local VPLs whose connections to the global VPLs get a light
+# clamp of their own (unclamped, rare spikes near VPLs cost more rel-MSE than they restore).
+OURS_BASE = {"distribution": "LIGHT_TRACING", "clamp": 0.1, "interleave_passes": True, "use_local": True,
+             "local_tile_size": 16, "local_clamp": 0.02, "seed": 7}
 MIN_VPLS = 64
 MAX_GROWTH = 4
 RETRY_PAUSE = 30
@@ -175,29 +178,41 @@ def cycles_samples(model, budget):
     return int(max(1, min((budget - a) / b, growth_cap(model, lambda spp: spp, budget))))
 
 
-def direct_for(aa):
-    """Light samples per camera sample: ~16 per pixel whatever aa is (cheap next to the gather)."""
-    return max(2, 16 // aa)
+# Shares of the budget (after fixed costs) given to each part of our estimate. Error is a
+# sum of terms v_i / n_i (n_i: AA samples for edges, light samples for direct light, local
+# VPL batches, light paths for the global VPLs), each part costing c_i per unit; the
+# least total error at a given time spends on each part a share proportional to
+# sqrt(v_i c_i). v_i and c_i were measured on the Cornell box at 128^2 (two seeds, each
+# pass's variance; CPU time per unit): these are the resulting shares.
+TIME_SHARES = {"AA samples": 0.2, "light samples": 0.2, "local VPLs": 0.15, "light paths": 0.45}
 
 
 def our_settings(model, budget, base):
-    """Settings for a budget. Tuned on the Cornell box at 128^2 and 5 s: the VPL count is the
-    lever (more aa at fewer VPLs lost), so aa grows only slowly with the budget (edges,
-    direct and local noise), ~16 light samples per pixel for direct light, and num_vpls
-    takes the rest of the budget."""
-    aa = max(1, int(round(np.sqrt(budget / 5.0))))
-    a, b, c = model.coefficients()
-    cap = growth_cap(model, lambda p: p["aa_samples"] * p["num_vpls"], budget)
-    vpls = int(min((budget - a - aa * b) / (aa * c), cap / aa))
-    while vpls < MIN_VPLS and aa > 1:
-        aa -= 1
-        vpls = int(min((budget - a - aa * b) / (aa * c), cap / aa))
-    return dict(base, aa_samples=aa, direct_samples=direct_for(aa), num_vpls=max(MIN_VPLS, vpls))
+    """Settings for a budget: TIME_SHARES of the time the model leaves after its fixed cost,
+    turned into counts by the model's unit costs; one interleaved VPL pass per AA sample."""
+    fixed, per_sample, per_light_sample, per_path, per_local = model.coefficients()
+    rest = max(budget - fixed, 0.0)
+    aa = int(np.clip(round(TIME_SHARES["AA samples"] * rest / per_sample), 1, 256))
+    direct = int(np.clip(round(TIME_SHARES["light samples"] * rest / (per_light_sample * aa)), 1, 64))
+    local = int(np.clip(round(TIME_SHARES["local VPLs"] * rest / per_local), 1, 64)) if base["use_local"] else 1
+    paths = (budget - model.predict(dict(base, aa_samples=aa, direct_samples=direct, local_per_pixel=local,
+                                         num_vpls=0))) / per_path
+    cap = growth_cap(model, lambda p: p["num_vpls"], budget)
+    return dict(base, aa_samples=aa, vpl_passes=aa, direct_samples=direct, local_per_pixel=local,
+                num_vpls=int(max(MIN_VPLS, min(paths, cap))))
 
 
 def our_features(settings):
+    """t = fixed + per AA sample + per light sample + per light path + per local batch;
+    with interleaved passes each pixel gathers every VPL once whatever aa is."""
     aa = settings["aa_samples"]
-    return [1.0, aa, aa * settings["num_vpls"]]
+    return [1.0, aa, aa * settings["direct_samples"], settings["num_vpls"],
+            settings["local_per_pixel"] * settings["use_local"]]
+
+
+# Pilot renders of the time model (aa_samples, direct_samples, num_vpls, local_per_pixel):
+# a base and one more of each unit.
+OUR_PILOTS = ((4, 1, 64, 1), (4, 1, 1024, 1), (16, 1, 64, 1), (4, 8, 64, 1), (4, 1, 64, 4))
 
 
 # ---------------------------------------------------------------------------------------
@@ -247,8 +262,9 @@ def bench_scene(spec, args, workdir):
             stats, _, _ = run_job(job, workdir, f"{spec.name}_{variant}_pilot{pilot}")
             model.add(pilot_spp[pilot], stats["render_seconds"])
     ours_model = LinearTimeModel(our_features)
-    for pilot, (aa, vpls) in enumerate(((1, 64), (1, 512), (2, 64))):
-        settings = dict(args.ours_base, aa_samples=aa, direct_samples=direct_for(aa), num_vpls=vpls)
+    for pilot, (aa, direct, vpls, local) in enumerate(OUR_PILOTS):
+        settings = dict(args.ours_base, aa_samples=aa, vpl_passes=aa, direct_samples=direct, num_vpls=vpls,
+                        local_per_pixel=local)
         stats, _, _ = run_job(base_job(spec, args, "vpl", settings=settings), workdir,
                               f"{spec.name}_ours_pilot{pilot}")
         ours_model.add(settings, stats["render_seconds"])
@@ -259,7 +275,7 @@ def bench_scene(spec, args, workdir):
         stats, image, exr = run_job(base_job(spec, args, "vpl", settings=settings), workdir, f"{tag}_ours")
         ours_model.add(settings, stats["render_seconds"])
         measure("ours", budget, stats, image, exr, settings={k: settings[k] for k in
-                ("aa_samples", "direct_samples", "num_vpls", "use_local", "local_per_pixel", "clamp")})
+                ("aa_samples", "vpl_passes", "direct_samples", "num_vpls", "use_local", "local_per_pixel", "clamp")})
         for variant, denoise in (("cycles", False), ("cycles_oidn", True)):
             spp = cycles_samples(cycles_models[variant], budget)
             job = base_job(spec, args, "cycles", samples=spp, seed=0, denoise=denoise)
@@ -271,27 +287,32 @@ def bench_scene(spec, args, workdir):
     return result
 
 
-def cycles_rel_mse_at(cycles_runs, time_key, t):
-    """Undenoised Cycles' rel-MSE had it run for time t: Monte Carlo error ~ 1/samples, so
-    rel-MSE = k / spp(t), k the geometric mean of rel-MSE x spp over the measured runs and
-    spp(t) from a least-squares fit t = a + b spp to the same runs (at least 1 sample)."""
+def cycles_rel_mse_at(cycles_runs, time_key, t, reference_rel_mse):
+    """Undenoised Cycles' rel-MSE against the reference had it run for time t. Every error
+    is measured against the same noisy reference, which adds its own rel-MSE r to each:
+    measured = k / spp + r for Monte Carlo, so k is the geometric mean of (rel-MSE - r) x spp
+    over the measured runs, spp(t) comes from a least-squares fit t = a + b spp to the same
+    runs (at least 1 sample), and the result is k / spp(t) + r, comparable with ours."""
     model = LinearTimeModel(lambda spp: [1.0, spp])
     for r in cycles_runs:
         model.add(r["samples"], r[time_key])
     a, b = model.coefficients() if len(cycles_runs) > 1 else (0.0, cycles_runs[0][time_key] / cycles_runs[0]["samples"])
-    k = np.exp(np.mean([np.log(r["rel_mse"] * r["samples"]) for r in cycles_runs]))
-    return float(k / max(1.0, (t - a) / b))
+    k = np.exp(np.mean([np.log(max(r["rel_mse"] - reference_rel_mse, 0.1 * r["rel_mse"]) * r["samples"])
+                        for r in cycles_runs]))
+    return float(k / max(1.0, (t - a) / b) + reference_rel_mse)
 
 
 def compare_at_equal_time(result):
     """Add to each of our runs Cycles' rel-MSE at our measured wall time and the ratio, and
     the ratio at our CPU time (all threads; less sensitive to other jobs on the machine)."""
     cycles_runs = [r for r in result["runs"] if r["variant"] == "cycles"]
+    reference_rel_mse = result["reference"]["rel_mse_self"]
     for run in result["runs"]:
         if run["variant"] == "ours":
-            run["cycles_rel_mse_at_time"] = cycles_rel_mse_at(cycles_runs, "seconds", run["seconds"])
+            run["cycles_rel_mse_at_time"] = cycles_rel_mse_at(cycles_runs, "seconds", run["seconds"], reference_rel_mse)
             run["ratio"] = run["rel_mse"] / run["cycles_rel_mse_at_time"]
-            run["ratio_cpu"] = run["rel_mse"] / cycles_rel_mse_at(cycles_runs, "cpu_seconds", run["cpu_seconds"])
+            run["ratio_cpu"] = run["rel_mse"] / cycles_rel_mse_at(cycles_runs, "cpu_seconds", run["cpu_seconds"],
+                                                                  reference_rel_mse)
 
 
 # ---------------------------------------------------------------------------------------
@@ -340,6 +361,7 @@ def main(argv=None):
                         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
                         "quick": args.quick, "budgets": args.budgets, "bounces": args.bounces,
                         "threads": args.threads, "ref_spp": args.ref_spp, "ours_base": args.ours_base,
+                        "time_shares": TIME_SHARES,
                         "pixel_filter": PIXEL_FILTER,
                         "load_average": os.getloadavg()[0], "cpu_count": os.cpu_count()},
                "scenes": [], "scaling": None}

@@ -11,7 +11,7 @@ ENGINE = VPLRenderEngine.bl_idname
 LAYOUT = (
     ("Sampling", None, ("aa_samples", "direct_samples", "global_samples", "pixel_filter", "filter_width", "seed"), False),
     ("Light Paths", None, ("max_bounces", "max_specular_depth"), False),
-    ("VPLs", None, ("distribution", "num_vpls", "vpl_passes", "camera_points", "contribution_floor",
+    ("VPLs", None, ("distribution", "num_vpls", "vpl_passes", "interleave_passes", "camera_points", "contribution_floor",
                     "metropolis_large_step", "metropolis_tries", "metropolis_step_size"), False),
     ("Clamping", None, ("clamp", "progressive_clamp", "use_vsl", "vsl_radius"), False),
     ("Local VPLs", "use_local", ("local_method", "local_per_pixel", "local_tile_size", "local_visibility",

@@ -8,9 +8,10 @@
    lobes is shaded AND continued along its delta lobe) and gets next-event estimation
    with MIS (direct.py).
 2. The global component: for each VPL pass, a VPL set (distribute.make_vpls) gathered
-   at the G-buffer of the first global_samples AA samples (all by default; gather.gather).
-   The sets of all passes sum to the estimate (their powers are divided by the total
-   number of light paths).
+   at the G-buffer of the first global_samples AA samples (all by default; gather.gather),
+   or with interleave_passes at one of them (pass k at sample k mod global_samples). The
+   sets of all passes sum to the estimate (their powers are divided by the total number
+   of light paths), so either way each pass is an unbiased share of it.
 3. The local component (use_local, local.py): local_per_pixel batches of local VPLs traced
    from the camera points of AA sample (batch mod aa_samples), over the tiles that meet
    the window (their points outside it only generate local VPLs and count in the tiles'
@@ -100,8 +101,9 @@ class _Render:
         self.use_local = settings.use_local and self.use_global
         # The global component is gathered at the first global_samples AA samples of each pixel.
         self.global_count = min(settings.global_samples or settings.aa_samples, settings.aa_samples)
+        self.samples_per_pass = 1 if settings.interleave_passes else self.global_count
         self.units_total = len(self.chunks) * (settings.aa_samples
-                                               + self.global_count * (settings.vpl_passes if self.use_global else 0)
+                                               + self.samples_per_pass * (settings.vpl_passes if self.use_global else 0)
                                                + (settings.local_per_pixel if self.use_local else 0))
         self.units_done = 0
 
@@ -192,7 +194,8 @@ class _Render:
             self.vpl_sets.append(vpl_set)
             self.info["vpls_total"] += len(vpl_set)
             pass_sum = np.zeros_like(self.global_sum)
-            for s in range(self.global_count):
+            samples = [k % self.global_count] if settings.interleave_passes else range(self.global_count)
+            for s in samples:
                 for c, (a, b) in enumerate(self.chunks):
                     if self.cancel():
                         return
@@ -269,7 +272,7 @@ class _Render:
         the finished batches."""
         count = self.direct_count[:, None]
         direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0)
-        glob = self.global_sum * (self.settings.vpl_passes / self.passes_done / self.global_count) \
+        glob = self.global_sum * (self.settings.vpl_passes / self.passes_done / self.samples_per_pass) \
             if self.passes_done else np.zeros_like(self.global_sum)
         local = self.local_sum / self.local_batches if self.local_batches else np.zeros_like(direct)
         components = {DIRECT: direct, GLOBAL: glob, LOCAL: local}
