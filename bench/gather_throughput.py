@@ -7,7 +7,7 @@ recording accel, then replay exactly the recorded shadow-ray batches through the
 `accel.occluded` and time them alone. The ratio gather rays/s : raw rays/s says how close
 the NumPy shading around the shadow rays comes to the Embree floor (target >= 70%).
 Measured for pure Lambert materials and for Lambert + GGX (the GGX factors of both ends
-evaluated on whole blocks), on 1 and 2 threads.
+evaluated on the visible pairs), on 1 and 2 threads.
 
 Then the peak memory of a 1920x1080 G-buffer with 10,000 VPLs: the real gather is run and
 cancelled after a few blocks. Its memory does not grow with the number of blocks done
@@ -118,7 +118,8 @@ def gbuffer(scene, accel, rows_per_chunk=64):
 
 
 class RecordingAccel:
-    """Forwards occlusion queries to an Accel and keeps the batches for the replay."""
+    """Forwards occlusion queries to an Accel and keeps the batches for the replay (the
+    gather calls it from its worker threads; list.append is atomic)."""
     def __init__(self, accel):
         self.accel = accel
         self.threads, self.num_triangles = accel.threads, accel.num_triangles

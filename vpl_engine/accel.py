@@ -70,12 +70,14 @@ class Accel:
 
     @staticmethod
     def _prepare(origins, directions, tmin, tmax):
-        o = np.asarray(origins, np.float32)
         d = np.asarray(directions, np.float32)
-        n = len(o)
+        n = len(d)
         tmin = np.broadcast_to(np.asarray(tmin, np.float32), (n,))
         tmax = np.broadcast_to(np.asarray(tmax, np.float32), (n,))
-        o = np.ascontiguousarray(o + d * tmin[:, None])
+        # o + tmin d along the rays: NumPy runs (N,3) * (N,1) as N loops of length 3, ~8x slower.
+        o = np.empty((n, 3), np.float32)
+        np.multiply(d.T, tmin, out=o.T, order="C")
+        o += np.asarray(origins, np.float32)
         far = np.ascontiguousarray(np.minimum(tmax - tmin, INFINITY), np.float32)
         return o, np.ascontiguousarray(d), far, tmin
 

@@ -3,21 +3,19 @@
 L(x, wo) = sum_i power_i f_y(w_in,i -> y_i->x) min(G(x, y_i), b) V(x, y_i) f_x(x->y_i -> wo)
 
 Work is a grid of blocks (G-buffer points x VPLs). Both sides are sorted pure Lambert
-first, so the glossy rows and columns of a block are a contiguous tail. A block culls
-the pairs that face away from each other with dense matrix products, traces the
-survivors' shadow rays (offset at both ends) and sums the visible ones as matrix
-products: with f = diffuse + spec_base s + spec_edge t (bsdf.View), the sum over the VPLs
-splits into dense (points x VPLs) matrices W = visible clamped G, W s_x and W t_x, times
-s_y and t_y, times the VPLs' per-channel constants. The GGX factors s, t are evaluated
-on whole blocks (their glossy rows / columns), in float32: cheaper than gathering
-inputs and scattering results per surviving pair, and without per-pair Python work.
-Blocks run on `settings.threads` workers (NumPy and Embree release the GIL) and are
-summed in a fixed order, so the image does not depend on the thread count.
+first. A block culls the pairs that face away from each other with dense matrix
+products, traces the survivors' shadow rays (offset at both ends) and shades the visible
+ones: pure Lambert blocks as one matrix product (dense visible clamped G times the VPLs'
+diffuse power); blocks with a glossy end evaluate f = diffuse + spec_base s + spec_edge t
+(bsdf.View, the GGX factors s, t in float32) on the visible pairs only and sum them per
+receiver. The NumPy work runs in the calling thread while `settings.threads` workers
+trace the shadow rays of the blocks ahead (Embree releases the GIL); blocks are summed
+in a fixed order, so the image does not depend on the thread count.
 """
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
-import threading
+import math
 import numpy as np
 
 from . import bsdf, sampling
@@ -25,18 +23,18 @@ from .accel import MIN_RAYS_PER_THREAD
 from .surface import ray_offset
 
 PROGRESSIVE_CLAMP_EXPONENT = 0.66
-# A block is (points x VPLs) pairs: big enough to amortise its NumPy calls (~30, ~100
-# with glossy ends), small enough that its arrays stay in cache (measured best: 64k pairs
-# pure Lambert, 32k with the glossy arrays). The VPL width keeps the dense products
-# efficient; a power of two splits flat indices by shifts.
+# A block is (points x VPLs) pairs: big enough to amortise its NumPy calls (~50, ~110
+# with glossy ends, many on the visible pairs only), small enough that its dense arrays
+# stay in cache (measured: 64k pairs best, with glossy ends too; 128k no better). VSL
+# blocks, with far more working memory per pair, are half as big. The VPL width keeps the
+# dense products efficient; a power of two splits flat indices by shifts.
 VPLS_PER_BLOCK = 256
 PAIRS_PER_BLOCK = 1 << 16
-GLOSSY_PAIRS_PER_BLOCK = 1 << 15
+VSL_PAIRS_PER_BLOCK = 1 << 15
 # Largest matrix product (multiply-adds) OpenBLAS runs single-threaded (see _matmul).
 MATMUL_CHUNK = 1 << 18
-# Shadow rays go to a multi-threaded accel.py in batches it traces in the calling thread
-# (it splits bigger ones over its own pool): the gather's workers are the threads. A
-# single-threaded one gets a block's rays at once (~8% less per-call overhead).
+# Shadow-ray batch that a multi-threaded accel.py traces in the calling thread (it splits
+# bigger ones over its own pool).
 RAY_BATCH = 2 * MIN_RAYS_PER_THREAD - 1
 # Working memory of one pair in a block (tracemalloc: Lambert ~0.07 KB, glossy ~0.11 KB,
 # VSL ~0.85 KB); blocks in flight stay in a tenth of the budget.
@@ -86,7 +84,6 @@ class _Ends:
         params = _take_params(params, order)
         return cls(np.take(index, order), position, normal, direction, params,
                    bsdf.view(params, normal, direction, np.float32), int(np.count_nonzero(~glossy)))
-
     def radiant(self, power):
         """power * (diffuse, spec_base, spec_edge): three (N,3) float32 matrices."""
         return [np.ascontiguousarray((c * power.T).T) for c in (self.view.diffuse, self.view.spec_base, self.view.spec_edge)]
@@ -149,13 +146,13 @@ def _add_rows(out, rows, values):
 
 
 class _Scratch:
-    """Reusable arrays of one worker thread. A block's temporaries are as big as the last
+    """Reusable arrays of one block in flight. A block's temporaries are as big as the last
     block's, and fresh ones of that size come from mmap (page faults, ~2x slower blocks)."""
     def __init__(self):
         self.arrays = {}
 
     def __call__(self, name, shape, dtype=np.float32):
-        size = int(np.prod(shape))
+        size = math.prod(shape) if isinstance(shape, tuple) else shape      # np.prod: ~5 us a call
         array = self.arrays.get(name)
         if array is None or array.size < size:
             array = self.arrays[name] = np.empty(size, dtype)
@@ -167,8 +164,8 @@ class _Pairs:
     """The pairs of a block that face each other (n.(y - x) > -margin at both ends)."""
     dot_x: np.ndarray       # (R,C) dense n_x . (y - x)
     dot_y: np.ndarray       # (R,C) dense n_y . (x - y)
-    wo_w: np.ndarray        # (R-g0, C) dense wo . (y - x) on the glossy rows g0:
-    win_w: np.ndarray       # (R, C-h0) dense w_in . (x - y) on the glossy columns h0:
+    wo_w: np.ndarray        # (R,C) dense wo . (y - x) if asked for (glossy receivers), else empty
+    win_w: np.ndarray       # (R,C) dense w_in . (x - y) if asked for (glossy VPLs), else empty
     idx: np.ndarray         # (M,) flat index of the surviving pairs, row-major
     rows: np.ndarray        # (M,) their receiver row
     cols: np.ndarray        # (M,) their VPL column
@@ -183,17 +180,11 @@ class _Gather:
         self.bound, self.eps, self.vsl_radius = bound, eps, vsl_radius
         self.seed, self.pass_index = seed, pass_index
         self.radiant = vpls.radiant(power)
-        self._local = threading.local()
+        self.radiant_t = np.concatenate([c.T for c in self.radiant])    # (9,N) channels-first
 
-    def _scratch(self):
-        scratch = getattr(self._local, "scratch", None)
-        if scratch is None:
-            scratch = self._local.scratch = _Scratch()
-        return scratch
-
-    def _pairs(self, r0, r1, v0, v1, margin, g0, h0, scratch):
-        """_Pairs of block (r0:r1, v0:v1), the wo / w_in products on glossy rows g0: and
-        columns h0: (block-relative); arrays in `scratch`."""
+    def _pairs(self, r0, r1, v0, v1, margin, wo_w, win_w, scratch):
+        """_Pairs of block (r0:r1, v0:v1), with the wo / w_in products if `wo_w` / `win_w`;
+        arrays in `scratch`."""
         rec, vpl = self.rec, self.vpl
         R, C = r1 - r0, v1 - v0
         # Homogeneous coordinates about the block's first VPL keep the products' float32
@@ -202,11 +193,11 @@ class _Gather:
         centre = vpl.position[v0]
         x = rec.position[r0:r1] - centre
         y = vpl.position[v0:v1] - centre
-        left = np.concatenate([_homogeneous(rec.normal[r0:r1], x), _homogeneous(rec.direction[r0 + g0:r1], x[g0:])])
+        left = np.concatenate([_homogeneous(rec.normal[r0:r1], x)] + [_homogeneous(rec.direction[r0:r1], x)] * wo_w)
         right = np.ones((4, C), np.float32)
         right[:3] = y.T
         along_x = _matmul(left, right, scratch("along_x", (len(left), C)))
-        right = np.concatenate([_homogeneous(vpl.normal[v0:v1], y), _homogeneous(vpl.direction[v0 + h0:v1], y[h0:])]).T
+        right = np.concatenate([_homogeneous(vpl.normal[v0:v1], y)] + [_homogeneous(vpl.direction[v0:v1], y)] * win_w).T
         left = np.ones((R, 4), np.float32)
         left[:, :3] = x
         along_y = _matmul(left, right, scratch("along_y", (R, right.shape[1])))
@@ -229,86 +220,106 @@ class _Gather:
         d2 += np.multiply(w[:, 2], w[:, 2], out=term)
         return _Pairs(dot_x, dot_y, along_x[R:], along_y[:, C:], idx, rows, cols, x, w, d2)
 
-    def _visible(self, origins, w, inv_d, scratch):
-        """Visibility between origins and origins + w: rays along the unnormalised w
-        (t = 1 at the far end), offset by eps at both ends."""
+    def _rays(self, origins, w, inv_d, scratch):
+        """Shadow rays between origins and origins + w for accel.occluded: along the
+        unnormalised w (t = 1 at the far end), offset by eps at both ends."""
         n = len(origins)
         tmin = np.multiply(inv_d, np.float32(self.eps), out=scratch("tmin", n))
-        tmax = np.subtract(np.float32(1), tmin, out=scratch("tmax", n))
-        visible = scratch("visible", n, bool)
-        batch = RAY_BATCH if self.accel.threads > 1 else max(n, 1)
-        for a in range(0, n, batch):
-            b = a + batch
-            np.logical_not(self.accel.occluded(origins[a:b], w[a:b], tmin[a:b], tmax[a:b]), out=visible[a:b])
-        return visible
+        return origins, w, tmin, np.subtract(np.float32(1), tmin, out=scratch("tmax", n))
 
-    def vpl_block(self, r0, r1, v0, v1):
-        """Summed radiance (r1-r0, 3) of VPLs v0:v1 at receivers r0:r1, and shadow rays traced.
+    def vpl_block(self, r0, r1, v0, v1, scratch):
+        """Block (r0:r1, v0:v1) of the VPL gather as (rays, shade): the block's shadow rays
+        (accel.occluded's arguments), and shade(visible) -> (summed radiance (r1-r0, 3) of
+        VPLs v0:v1 at receivers r0:r1, shadow rays traced). Arrays in `scratch`.
 
-        Pairs facing away are culled first (zero powers and black receivers never reach
-        the blocks); the GGX factors are evaluated only on blocks with glossy entries."""
-        rec, vpl = self.rec, self.vpl
+        Pairs facing away are culled before tracing (zero powers and black receivers never
+        reach the blocks); the rest of the work is done on the visible pairs only."""
         R, C = r1 - r0, v1 - v0
-        g0, h0 = min(max(rec.first_glossy - r0, 0), R), min(max(vpl.first_glossy - v0, 0), C)
-        scratch = self._scratch()
-        p = self._pairs(r0, r1, v0, v1, 0.0, g0, h0, scratch)
+        glossy_x, glossy_y = self.rec.first_glossy < r1, self.vpl.first_glossy < v1
+        p = self._pairs(r0, r1, v0, v1, 0.0, glossy_x, glossy_y, scratch)
         n = len(p.idx)
-        if n == 0:
-            return np.zeros((R, 3)), 0
         inv_d2 = np.maximum(p.d2, np.float32(1e-30), out=p.d2)
         np.reciprocal(inv_d2, out=inv_d2)
-        geometry = np.take(np.multiply(p.dot_x, p.dot_y, out=scratch("product", (R, C))), p.idx,
-                           out=scratch("geometry", n), mode="clip")
-        geometry *= inv_d2
-        geometry *= inv_d2
-        np.minimum(geometry, np.float32(min(self.bound, 3e38)), out=geometry)
-        inv_d = np.sqrt(inv_d2, out=inv_d2)
-        geometry *= self._visible(p.x, p.w, inv_d, scratch)
-        weight = scratch("weight", R * C)
-        weight.fill(0)
-        weight[p.idx] = geometry
-        weight = weight.reshape(R, C)
-        vd, vb, ve = (c[v0:v1] for c in self.radiant)
-        if g0 == R and h0 == C:
-            return _matmul(weight, vd) * rec.view.diffuse[:, r0:r1].T, n
-        # Dense 1 / |y - x| (0 where culled: the GGX factors stay finite there, W is 0).
-        inv_dist = scratch("inv_dist", R * C)
-        inv_dist.fill(0)
-        inv_dist[p.idx] = inv_d
-        inv_dist = inv_dist.reshape(R, C)
-        if h0 < C:
-            # Glossy VPLs: f_y = diffuse + spec_base s_y + spec_edge t_y on columns h0:.
-            v, at, shape = vpl.view, slice(v0 + h0, v1), (R, C - h0)
-            s_y, t_y = bsdf.ggx_factors(v.cos_o[at], v.alpha2[at], v.smith_o[at],
-                                        np.multiply(p.dot_y[:, h0:], inv_dist[:, h0:], out=scratch("cos", shape)),
-                                        np.multiply(p.win_w, inv_dist[:, h0:], out=p.win_w),
-                                        out=(scratch("s_y", shape), scratch("t_y", shape)))
-            vb, ve = vb[h0:], ve[h0:]
+        inv_d = np.sqrt(inv_d2, out=scratch("inv_d", n))
+        return self._rays(p.x, p.w, inv_d, scratch), lambda visible: (
+            self._vpl_shade(r0, r1, v0, v1, glossy_x, glossy_y, p, inv_d2, inv_d, visible, scratch), n)
 
-        def over_vpls(w):
-            """sum_j w_ij f_y,ij power_j for weights w on the last rows of the block."""
-            total = _matmul(w, vd)
-            if h0 < C:
-                rows = slice(R - len(w), R)
-                product = scratch("over_vpls", (len(w), C - h0))
-                total += _matmul(np.multiply(w[:, h0:], s_y[rows], out=product), vb)
-                total += _matmul(np.multiply(w[:, h0:], t_y[rows], out=product), ve)
-            return total
-        out = over_vpls(weight) * rec.view.diffuse[:, r0:r1].T
-        if g0 < R:
-            # Glossy receivers: f_x = diffuse + spec_base s_x + spec_edge t_x on rows g0:.
-            v, at, shape = rec.view, slice(r0 + g0, r1), (R - g0, C)
-            s_x, t_x = bsdf.ggx_factors(v.cos_o[at, None], v.alpha2[at, None], v.smith_o[at, None],
-                                        np.multiply(p.dot_x[g0:], inv_dist[g0:], out=scratch("cos", shape)),
-                                        np.multiply(p.wo_w, inv_dist[g0:], out=p.wo_w),
-                                        out=(scratch("s_x", shape), scratch("t_x", shape)))
-            s_x *= weight[g0:]
-            t_x *= weight[g0:]
-            out[g0:] += over_vpls(s_x) * v.spec_base[:, at].T
-            out[g0:] += over_vpls(t_x) * v.spec_edge[:, at].T
-        return out, n
+    def _vpl_shade(self, r0, r1, v0, v1, glossy_x, glossy_y, p, inv_d2, inv_d, visible, scratch):
+        """vpl_block's radiance from the visibility of its pairs.
 
-    def vsl_block(self, r0, r1, v0, v1):
+        Pure Lambert: the visible clamped G scattered into a dense (points x VPLs) matrix
+        W, times the VPLs' diffuse power. With a glossy end, f = diffuse + spec_base s +
+        spec_edge t at both ends (bsdf.View), evaluated on the visible pairs only (a third
+        of those facing each other in the bench's box): per pair the VPL's f_y power
+        (3 channels), times W, W s_x, W t_x, summed per receiver over its run of pairs
+        (they are in row order), times the receiver's diffuse, spec_base, spec_edge."""
+        rec, vpl = self.rec, self.vpl
+        R, C = r1 - r0, v1 - v0
+        seen = np.flatnonzero(visible)
+        k = len(seen)
+        if k == 0:
+            return np.zeros((R, 3))
+        idx = np.take(p.idx, seen, out=scratch("seen_idx", k, np.int64))
+        inv_d2 = np.take(inv_d2, seen, out=scratch("seen_inv_d2", k))
+        bound = np.float32(min(self.bound, 3e38))
+        if not (glossy_x or glossy_y):
+            geometry = np.take(np.multiply(p.dot_x, p.dot_y, out=scratch("product", (R, C))), idx,
+                               out=scratch("geometry", k), mode="clip")
+            geometry *= inv_d2
+            geometry *= inv_d2
+            np.minimum(geometry, bound, out=geometry)
+            weight = scratch("weight", R * C)
+            weight.fill(0)
+            weight[idx] = geometry
+            return _matmul(weight.reshape(R, C), self.radiant[0][v0:v1]) * rec.view.diffuse[:, r0:r1].T
+        rows = np.take(p.rows, seen, out=scratch("seen_rows", k, np.int64))
+        cols = np.take(p.cols, seen, out=scratch("seen_cols", k, np.int64))
+        # Both ends' cosines as rows of one array, so the GGX kernel runs once for both.
+        cos = scratch("cos", (2, k))
+        np.take(p.dot_x, idx, out=cos[0], mode="clip")
+        np.take(p.dot_y, idx, out=cos[1], mode="clip")
+        inv_d = np.take(inv_d, seen, out=scratch("seen_inv_d", k))
+        cos *= inv_d
+        geometry = np.multiply(cos[0], cos[1], out=scratch("geometry", k))
+        geometry *= inv_d2
+        np.minimum(geometry, bound, out=geometry)
+        sides = slice(0 if glossy_x else 1, 2 if glossy_y else 1)
+        ends = [(rec, r0, rows, p.wo_w)] * glossy_x + [(vpl, v0, cols, p.win_w)] * glossy_y
+        wo_wi, cos_o, alpha2, smith_o = (scratch(name, (len(ends), k))
+                                         for name in ("wo_wi", "cos_o", "alpha2", "smith_o"))
+        for e, (end, start, entry, dir_w) in enumerate(ends):
+            np.take(dir_w, idx, out=wo_wi[e], mode="clip")
+            at = np.add(entry, start, out=scratch("at", k, np.int64))
+            for dest, constant in ((cos_o, end.view.cos_o), (alpha2, end.view.alpha2), (smith_o, end.view.smith_o)):
+                np.take(constant, at, out=dest[e])
+        wo_wi *= inv_d
+        factors = scratch("factors", (2, len(ends), k))     # (s, t); the kernel overwrites cos and wo_wi
+        bsdf.ggx_factors(cos_o, alpha2, smith_o, cos[sides], wo_wi, out=(factors[0], factors[1]))
+        for e, (end, start, entry, _) in enumerate(ends):
+            # Lambert entries of a mixed block: the kernel's values are finite but may be huge.
+            if end.first_glossy > start:
+                factors[:, e, entry < end.first_glossy - start] = 0
+        # Per pair: f_y power, 3 channels (channels-first, so the products run along the pairs).
+        f_y = np.take(self.radiant_t[:3 + 6 * glossy_y, v0:v1], cols, axis=1, out=scratch("f_y", (3 + 6 * glossy_y, k)))
+        if glossy_y:
+            f_y[3:6] *= factors[0, -1]
+            f_y[6:9] *= factors[1, -1]
+            f_y[:3] += f_y[3:6]
+            f_y[:3] += f_y[6:9]
+        weights = scratch("weights", (1 + 2 * glossy_x, 1, k))
+        weights[0, 0] = geometry
+        if glossy_x:
+            np.multiply(factors[:, 0], geometry, out=weights[1:, 0])
+        terms = np.multiply(weights, f_y[:3], out=scratch("terms", (len(weights), 3, k)))
+        first = np.flatnonzero(np.diff(rows, prepend=-1))
+        sums = np.add.reduceat(terms.reshape(-1, k), first, axis=1)
+        out = np.zeros((R, 3))
+        present = rows[first]
+        colours = (rec.view.diffuse, rec.view.spec_base, rec.view.spec_edge)[:len(weights)]
+        out[present] = sum(sums[3 * a:3 * a + 3].T * c[:, r0 + present].T for a, c in enumerate(colours))
+        return out
+
+    def vsl_block(self, r0, r1, v0, v1, scratch):
         """As vpl_block for virtual spherical lights of radius r (Hasan et al. 2009): the
         VPL's power spread over the cone its sphere subtends, integrated with one cone
         sample and one BSDF sample at the receiver (power heuristic); one shadow ray to
@@ -317,10 +328,9 @@ class _Gather:
         r = self.vsl_radius
         out = np.zeros((r1 - r0, 3))
         # The cone reaches above a tangent plane iff n . (y - x) > -r.
-        scratch = self._scratch()
-        p = self._pairs(r0, r1, v0, v1, r, r1 - r0, v1 - v0, scratch)
+        p = self._pairs(r0, r1, v0, v1, r, False, False, scratch)
         if len(p.idx) == 0:
-            return out, 0
+            return self._rays(p.x, p.w, np.zeros(0, np.float32), scratch), lambda visible: (out, 0)
         rs, vs = p.rows + r0, p.cols + v0
         dist = np.sqrt(p.d2.astype(np.float64))
         axis = p.w / np.maximum(dist, 1e-30)[:, None]
@@ -346,9 +356,12 @@ class _Gather:
         contribution += weight * at_vsl(bsdf_dir) * (ratio * ratio / (1.0 + ratio * ratio))[:, None]
         contribution *= np.take(self.power, vs, axis=0) / (np.pi * r * r)
         bright = np.flatnonzero(contribution.max(axis=1) > 0)
-        visible = self._visible(p.x[bright], p.w[bright], (1.0 / dist[bright]).astype(np.float32), scratch)
-        _add_rows(out, p.rows[bright[visible]], contribution[bright[visible]])
-        return out, len(bright)
+        rays = self._rays(p.x[bright], p.w[bright], (1.0 / dist[bright]).astype(np.float32), scratch)
+
+        def shade(visible):
+            _add_rows(out, p.rows[bright[visible]], contribution[bright[visible]])
+            return out, len(bright)
+        return rays, shade
 
     def _pair_uniforms(self, receiver, vpl):
         """Counter-based uniforms per (receiver point, VPL, pass), keyed by the point's
@@ -387,15 +400,9 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
     budget_pairs = settings.memory_budget_mb * (1 << 20) // (10 * BYTES_PER_PAIR * (threads + 1))
     num_points, num_vpls = len(rec.position), len(vpl.position)
     width = min(num_vpls, VPLS_PER_BLOCK)
-    tall, short = (int(max(1, min(pairs, budget_pairs) // width)) for pairs in (PAIRS_PER_BLOCK, GLOSSY_PAIRS_PER_BLOCK))
-
-    blocks = []
-    for v0 in range(0, num_vpls, width):
-        v1 = min(v0 + width, num_vpls)
-        # Blocks with a glossy end (and VSL blocks) are shorter.
-        lambert_rows = rec.first_glossy if v1 <= vpl.first_glossy and not settings.use_vsl else 0
-        starts = list(range(0, lambert_rows, tall)) + list(range(lambert_rows, num_points, short))
-        blocks += [(r0, r1, v0, v1) for r0, r1 in zip(starts, starts[1:] + [num_points])]
+    height = int(max(1, min(VSL_PAIRS_PER_BLOCK if settings.use_vsl else PAIRS_PER_BLOCK, budget_pairs) // width))
+    blocks = [(r0, min(r0 + height, num_points), v0, min(v0 + width, num_vpls))
+              for v0 in range(0, num_vpls, width) for r0 in range(0, num_points, height)]
     total = np.zeros((num_points, 3))
     counts = {"pairs": 0, "shadow_rays": 0}
 
@@ -407,7 +414,7 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
         if progress is not None and r1 == num_points:
             progress(v1)
 
-    _run_in_order(kernel, blocks, threads, cancel, collect)
+    _run_in_order(kernel, accel, blocks, threads, cancel, collect)
     out[rec.index] = total
     if stats is not None:
         for key, value in counts.items():
@@ -415,24 +422,51 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
     return out
 
 
-def _run_in_order(kernel, blocks, threads, cancel, collect):
-    """kernel(*block) for each block on `threads` workers, results collected in block
-    order (a fixed summation order); stops submitting once cancel() is True."""
+def _trace(accel, rays, scratch):
+    """Visibility (N,) of the shadow rays (origins, directions, tmin, tmax), in batches
+    that a multi-threaded accel traces in the calling thread (the gather's workers are
+    the threads); a single-threaded one gets them at once (~8% less per-call overhead)."""
+    n = len(rays[0])
+    visible = scratch("visible", n, bool)
+    batch = RAY_BATCH if accel.threads > 1 else max(n, 1)
+    for a in range(0, n, batch):
+        np.logical_not(accel.occluded(*(r[a:a + batch] for r in rays)), out=visible[a:a + batch])
+    return visible
+
+
+def _run_in_order(kernel, accel, blocks, threads, cancel, collect):
+    """For each block: rays, shade = kernel(*block, scratch), shade(visibility of rays),
+    results collected in block order (a fixed summation order); stops submitting once
+    cancel() is True.
+
+    The NumPy work (kernel and shade) runs in the calling thread, the shadow rays on
+    `threads` workers: Embree releases the GIL for a whole batch, while NumPy releases it
+    only inside each call, and two threads making many short NumPy calls hand the GIL
+    over at every call (measured: their calls run slower than one thread's, and the
+    glossy gather did not scale to 2 threads). At most threads + 1 blocks are in flight,
+    each with its own scratch arrays."""
+    scratches = [_Scratch() for _ in range(threads + 1)]
     if threads == 1:
         for block in blocks:
             if cancel is not None and cancel():
                 return
-            collect(block, kernel(*block))
+            rays, shade = kernel(*block, scratches[0])
+            collect(block, shade(_trace(accel, rays, scratches[0])))
         return
     with ThreadPoolExecutor(threads) as pool:
         pending = deque()
-        for block in blocks:
+
+        def finish():
+            block, shade, future = pending.popleft()
+            collect(block, shade(future.result()))
+        for k, block in enumerate(blocks):
             if cancel is not None and cancel():
                 break
-            pending.append((block, pool.submit(kernel, *block)))
-            if len(pending) > threads:
-                done, future = pending.popleft()
-                collect(done, future.result())
+            # Block k reuses the scratch of block k - threads - 1, collected by now.
+            scratch = scratches[k % (threads + 1)]
+            rays, shade = kernel(*block, scratch)
+            pending.append((block, shade, pool.submit(_trace, accel, rays, scratch)))
+            while len(pending) > threads or (pending and pending[0][2].done()):
+                finish()
         while pending:
-            done, future = pending.popleft()
-            collect(done, future.result())
+            finish()
