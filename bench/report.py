@@ -191,7 +191,7 @@ def summary_paragraph(results):
                    if next(r for r in runs_of(scene, "cycles") if r["budget"] == o["budget"])["flip"] < o["flip"]]
     text.append("By FLIP at the same budget, undenoised Cycles is better than ours in: "
                 + (", ".join(flip_losses) if flip_losses else "no case")
-                + " (FLIP weighs our aliased edges and smooth VPL blotches more than rel-MSE does). ")
+                + " (FLIP weighs structured errors, such as smooth VPL blotches, more than rel-MSE does). ")
     beaten_by_oidn = []
     for scene in results["scenes"]:
         oidn = {r["budget"]: r for r in runs_of(scene, "cycles_oidn")}

@@ -50,7 +50,9 @@ PYTHON = REPO / ".venv" / "bin" / "python"
 REFS = BENCH / "refs"
 FULL_BUDGETS = (2.0, 5.0, 10.0, 30.0, 60.0)
 QUICK_BUDGETS = (2.0, 5.0)
-QUICK_SCALE = 0.5                       # quick mode renders at half the scene's size (128^2 Cornell)
+# Half the scenes' sizes (128^2 Cornell): a 4096 spp reference then takes ~4 min per scene
+# on 2 cores, and 60 s of Cycles reaches ~2000 spp, so the reference still resolves it.
+DEFAULT_SCALE = 0.5
 GOAL_SCENES = ("CornellBox-Original", "CornellBox-Glossy-Floor", "CornellBox-Sphere", "door_ajar")
 GOAL_RATIO, GOAL_FROM_BUDGET = 0.5, 5.0
 
@@ -321,14 +323,14 @@ def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("scenes", nargs="*", help="scene files (.blend or examples/*.py), optionally @WxH")
-    parser.add_argument("--quick", action="store_true", help="two scenes at half size, budgets 2 and 5 s, short scaling sweeps")
+    parser.add_argument("--quick", action="store_true", help="two scenes, budgets 2 and 5 s, short scaling sweeps")
     parser.add_argument("--budgets", type=float, nargs="+", help="time budgets in seconds")
     parser.add_argument("--out", type=Path, default=BENCH / "results", help="report directory")
     parser.add_argument("--work", type=Path, default=BENCH / "work", help="directory for the renders (EXR, logs)")
     parser.add_argument("--bounces", type=int, default=4, help="max bounces for both renderers")
     parser.add_argument("--threads", type=int, default=2, help="render threads for both renderers")
     parser.add_argument("--ref-spp", type=int, default=4096, help="reference samples per pixel")
-    parser.add_argument("--scale", type=float, help="resolution factor (quick: 0.5)")
+    parser.add_argument("--scale", type=float, help=f"resolution factor (default {DEFAULT_SCALE})")
     parser.add_argument("--skip-scaling", action="store_true", help="only the quality benchmark")
     parser.add_argument("--skip-quality", action="store_true", help="only the scaling measurements")
     parser.add_argument("--refs-only", action="store_true", help="only make (and cache) the references")
@@ -337,7 +339,7 @@ def parse_args(argv=None):
     args.ours_base = dict(OURS_BASE, use_local=args.local == "on")
     args.budgets = sorted(args.budgets or (QUICK_BUDGETS if args.quick else FULL_BUDGETS))
     if args.scale is None:
-        args.scale = QUICK_SCALE if args.quick else 1.0
+        args.scale = DEFAULT_SCALE
     texts = args.scenes or (scenes.QUICK_SCENES if args.quick else scenes.DEFAULT_SCENES)
     args.specs = [scenes.resolve(scenes.parse_spec(t).scaled(args.scale) if "@" in t
                                  else scenes.parse_spec(t, round(256 * args.scale))) for t in texts]

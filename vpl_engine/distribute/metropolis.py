@@ -38,8 +38,10 @@ SMALL_STEP_RANGE = 16.0
 STATES_PER_CHAIN = 4
 # Independent light paths that estimate b and seed the chains: this many times the
 # pass's light paths, at least MIN_POOL_PATHS (b's error scales the whole pass, and more
-# distinct seeds decorrelate the chains).
-POOL_FACTOR, MIN_POOL_PATHS = 8, 1024
+# distinct seeds decorrelate the chains). Where few paths reach the image, b's error
+# dominates: on bench/distributions.py's door scene at 256 paths, 8x / 1024 erred 5x more
+# than 32x / 8192, which costs 30% more time.
+POOL_FACTOR, MIN_POOL_PATHS = 32, 8192
 # Light paths walked at once when evaluating states.
 MAX_PATHS_PER_BATCH = 1 << 15
 
