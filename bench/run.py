@@ -13,11 +13,12 @@ How each renderer fills a budget (calibration, not a time limit):
   pilot renders (1 and ~1 s worth of samples) and refitted after each budget with every
   render measured so far; the sample count for a budget is (budget - a) / b. Separately
   for the denoised variant, whose fixed cost a includes the denoiser.
-- Ours: t = a + b * aa + c * aa * direct_samples + d * num_vpls + e * local_per_pixel
-  (interleaved VPL passes: each pixel gathers every VPL once whatever aa is), fitted to
-  five pilots and refitted likewise; per budget `our_settings()` splits the time after
-  the fixed cost by TIME_SHARES into AA samples (= VPL passes), light samples, local VPL
-  batches and light paths. Local VPLs on (`--local off` to compare without).
+- Ours: t = a + b * aa + c * num_vpls + d * local_per_pixel (interleaved VPL passes: each
+  pixel gathers every VPL once whatever aa is), fitted to five pilots and refitted
+  likewise. Two of the pilots differ only in the seed and give each pass's variance; per
+  budget `our_settings()` splits the time after the fixed cost between AA samples
+  (= VPL passes), light paths and local VPL batches so as to minimise the sum of the
+  passes' errors. Local VPLs on (`--local off` to compare without).
 - Either count is capped at MAX_GROWTH x the longest run so far, scaled to the budget, so a
   noisy fit (pilots dominated by fixed costs) cannot ask for hours.
 The table reports the times actually measured, and compares ours against Cycles at our
@@ -56,11 +57,14 @@ DEFAULT_SCALE = 0.5
 GOAL_SCENES = ("CornellBox-Original", "CornellBox-Glossy-Floor", "CornellBox-Sphere", "door_ajar")
 GOAL_RATIO, GOAL_FROM_BUDGET = 0.5, 5.0
 
-# Our settings that do not change with the budget: clamped global VPLs, one VPL pass per AA
-# sample (interleaved), plus local VPLs whose connections to the global VPLs get a light
-# clamp of their own (unclamped, rare spikes near VPLs cost more rel-MSE than they restore).
-OURS_BASE = {"distribution": "LIGHT_TRACING", "clamp": 0.1, "interleave_passes": True, "use_local": True,
-             "local_tile_size": 16, "local_clamp": 0.02, "seed": 7}
+# Our settings that do not change with the budget: clamped global VPLs placed by rejection
+# sampling (at equal time about even with light tracing on the Cornell box, 2-5x lower
+# rel-MSE on door_ajar, bench/results/distributions.md), one VPL pass per AA
+# sample (interleaved), plus local VPLs whose connections to the global VPLs are clamped as
+# the gather is (unclamped, their rare spikes next to VPLs cost more rel-MSE than the paths
+# short at both ends that the clamp drops: measured on the Cornell box and door_ajar).
+OURS_BASE = {"distribution": "REJECTION", "clamp": 0.1, "interleave_passes": True, "use_local": True,
+             "local_tile_size": 16, "local_clamp": 0.1, "seed": 7}
 MIN_VPLS = 64
 MAX_GROWTH = 4
 RETRY_PAUSE = 30
@@ -180,41 +184,51 @@ def cycles_samples(model, budget):
     return int(max(1, min((budget - a) / b, growth_cap(model, lambda spp: spp, budget))))
 
 
-# Shares of the budget (after fixed costs) given to each part of our estimate. Error is a
-# sum of terms v_i / n_i (n_i: AA samples for edges, light samples for direct light, local
-# VPL batches, light paths for the global VPLs), each part costing c_i per unit; the
-# least total error at a given time spends on each part a share proportional to
-# sqrt(v_i c_i). v_i and c_i were measured on the Cornell box at 128^2 (two seeds, each
-# pass's variance; CPU time per unit): these are the resulting shares.
-TIME_SHARES = {"AA samples": 0.2, "light samples": 0.2, "local VPLs": 0.15, "light paths": 0.45}
+# Light samples per camera sample: AA samples then carry direct light's noise along with
+# the edges'.
+DIRECT_SAMPLES = 2
+# Pilot renders (aa_samples, num_vpls, local_per_pixel, seed): the first two differ only in
+# the seed and give each pass's variance; the others add one count each for the time model.
+OUR_PILOTS = ((4, 256, 1, 7), (4, 256, 1, 8), (4, 1024, 1, 7), (16, 256, 1, 7), (4, 256, 4, 7))
+# Which pass's noise each count reduces, and the pilot's count.
+UNITS = {"aa_samples": ("VPL Direct", 4), "num_vpls": ("VPL Global", 256), "local_per_pixel": ("VPL Local", 1)}
 
 
-def our_settings(model, budget, base):
-    """Settings for a budget: TIME_SHARES of the time the model leaves after its fixed cost,
-    turned into counts by the model's unit costs; one interleaved VPL pass per AA sample."""
-    fixed, per_sample, per_light_sample, per_path, per_local = model.coefficients()
-    rest = max(budget - fixed, 0.0)
-    aa = int(np.clip(round(TIME_SHARES["AA samples"] * rest / per_sample), 1, 256))
-    direct = int(np.clip(round(TIME_SHARES["light samples"] * rest / (per_light_sample * aa)), 1, 64))
-    local = int(np.clip(round(TIME_SHARES["local VPLs"] * rest / per_local), 1, 64)) if base["use_local"] else 1
-    paths = (budget - model.predict(dict(base, aa_samples=aa, direct_samples=direct, local_per_pixel=local,
-                                         num_vpls=0))) / per_path
+def unit_variances(passes_a, passes_b, ref_image):
+    """Each count's error per unit from two pilots that differ only in the seed: a pass's
+    variance in rel-MSE terms (half the mean squared difference) times the pilot's count,
+    so that its error with n units is about v / n."""
+    weight = 1.0 / (ref_image[..., :3] ** 2 + 0.01)
+    out = {}
+    for count, (name, units) in UNITS.items():
+        a, b = (next(v for k, v in p.items() if k.endswith(name))[..., :3] for p in (passes_a, passes_b))
+        out[count] = float(np.mean((a - b) ** 2 / 2 * weight)) * units
+    return out
+
+
+def our_settings(model, budget, base, variances):
+    """Settings for a budget. The error is about sum_i v_i / n_i (n_i: AA samples, light
+    paths, local VPL batches; v_i from unit_variances), each unit costing c_i (the time
+    model); the least error at a given time gives every count n_i ~ sqrt(v_i / c_i), the
+    time after the fixed cost split in proportion to sqrt(v_i c_i). One interleaved VPL
+    pass per AA sample."""
+    fixed, per_sample, per_path, per_local = model.coefficients()
+    cost = {"aa_samples": per_sample, "num_vpls": per_path, "local_per_pixel": per_local}
+    counts = [c for c in cost if base["use_local"] or c != "local_per_pixel"]
+    total = sum(np.sqrt(variances[c] * cost[c]) for c in counts)
+    share = {c: max(budget - fixed, 0.0) * np.sqrt(variances[c] / cost[c]) / total for c in counts}
+    aa = int(np.clip(round(share["aa_samples"]), 1, 256))
+    local = int(np.clip(round(share.get("local_per_pixel", 1)), 1, 64))
+    settings = dict(base, aa_samples=aa, vpl_passes=aa, direct_samples=DIRECT_SAMPLES, local_per_pixel=local)
+    paths = (budget - model.predict(dict(settings, num_vpls=0))) / per_path
     cap = growth_cap(model, lambda p: p["num_vpls"], budget)
-    return dict(base, aa_samples=aa, vpl_passes=aa, direct_samples=direct, local_per_pixel=local,
-                num_vpls=int(max(MIN_VPLS, min(paths, cap))))
+    return dict(settings, num_vpls=int(max(MIN_VPLS, min(paths, cap))))
 
 
 def our_features(settings):
-    """t = fixed + per AA sample + per light sample + per light path + per local batch;
-    with interleaved passes each pixel gathers every VPL once whatever aa is."""
-    aa = settings["aa_samples"]
-    return [1.0, aa, aa * settings["direct_samples"], settings["num_vpls"],
-            settings["local_per_pixel"] * settings["use_local"]]
-
-
-# Pilot renders of the time model (aa_samples, direct_samples, num_vpls, local_per_pixel):
-# a base and one more of each unit.
-OUR_PILOTS = ((4, 1, 64, 1), (4, 1, 1024, 1), (16, 1, 64, 1), (4, 8, 64, 1), (4, 1, 64, 4))
+    """t = fixed + per AA sample + per light path + per local batch; with interleaved
+    passes each pixel gathers every VPL once whatever aa is."""
+    return [1.0, settings["aa_samples"], settings["num_vpls"], settings["local_per_pixel"] * settings["use_local"]]
 
 
 # ---------------------------------------------------------------------------------------
@@ -234,6 +248,8 @@ def interpolate_loglog(times, errors, t):
 
 
 def bench_scene(spec, args, workdir):
+    from blender_util import read_exr
+
     log(f"scene {spec.name} {spec.width}x{spec.height}")
     ref_image, ref_meta, ref_path = reference(spec, args, workdir)
     result = {"name": spec.name, "path": str(spec.path), "width": spec.width, "height": spec.height,
@@ -264,16 +280,20 @@ def bench_scene(spec, args, workdir):
             stats, _, _ = run_job(job, workdir, f"{spec.name}_{variant}_pilot{pilot}")
             model.add(pilot_spp[pilot], stats["render_seconds"])
     ours_model = LinearTimeModel(our_features)
-    for pilot, (aa, direct, vpls, local) in enumerate(OUR_PILOTS):
-        settings = dict(args.ours_base, aa_samples=aa, vpl_passes=aa, direct_samples=direct, num_vpls=vpls,
-                        local_per_pixel=local)
-        stats, _, _ = run_job(base_job(spec, args, "vpl", settings=settings), workdir,
-                              f"{spec.name}_ours_pilot{pilot}")
+    pilot_passes = []
+    for pilot, (aa, vpls, local, seed) in enumerate(OUR_PILOTS):
+        settings = dict(args.ours_base, aa_samples=aa, vpl_passes=aa, direct_samples=DIRECT_SAMPLES, num_vpls=vpls,
+                        local_per_pixel=local, seed=seed)
+        stats, _, exr = run_job(base_job(spec, args, "vpl", settings=settings), workdir, f"{spec.name}_ours_pilot{pilot}")
         ours_model.add(settings, stats["render_seconds"])
+        if pilot < 2:
+            pilot_passes.append(read_exr(exr))
+    variances = result["unit_variances"] = unit_variances(*pilot_passes, ref_image)
+    log(f"  per-unit variances: {variances}")
 
     for budget in args.budgets:
         tag = f"{spec.name}_{budget:g}s"
-        settings = our_settings(ours_model, budget, args.ours_base)
+        settings = our_settings(ours_model, budget, args.ours_base, variances)
         stats, image, exr = run_job(base_job(spec, args, "vpl", settings=settings), workdir, f"{tag}_ours")
         ours_model.add(settings, stats["render_seconds"])
         measure("ours", budget, stats, image, exr, settings={k: settings[k] for k in
@@ -363,7 +383,7 @@ def main(argv=None):
                         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
                         "quick": args.quick, "budgets": args.budgets, "bounces": args.bounces,
                         "threads": args.threads, "ref_spp": args.ref_spp, "ours_base": args.ours_base,
-                        "time_shares": TIME_SHARES,
+
                         "pixel_filter": PIXEL_FILTER,
                         "load_average": os.getloadavg()[0], "cpu_count": os.cpu_count()},
                "scenes": [], "scaling": None}
