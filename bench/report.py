@@ -289,8 +289,8 @@ def write(results, out):
                   f"threads in that call ({meta['threads']} x wall time = all threads busy); *peak RSS* the process's maximum "
                   "resident memory (bpy itself is ~300 MB of it), *(+N)* how much it rose during the render call.",
                   "- Budgets are filled by calibration, not by a time limit: Cycles time = a + b x spp, ours = "
-                  "a + b x aa + c x light paths + d x local VPL batches (interleaved passes: each pixel gathers every "
-                  "VPL once), fitted by least squares to pilot renders and refitted after every budget. Two pilots "
+                  "a + b x aa + c x light paths + d x local VPL batches + e x local batches x light paths (interleaved "
+                  "passes: each pixel gathers every VPL once; so does every local VPL), fitted by least squares to pilot renders and refitted after every budget. Two pilots "
                   "differ only in the seed: each pass's variance there gives the error per unit v_i of AA samples "
                   "(VPL Direct), light paths (VPL Global) and local batches (VPL Local), and the time after the fixed "
                   "cost is split in proportion to sqrt(v_i c_i) (c_i: unit cost), which minimises sum v_i / n_i. "

@@ -13,8 +13,9 @@ How each renderer fills a budget (calibration, not a time limit):
   pilot renders (1 and ~1 s worth of samples) and refitted after each budget with every
   render measured so far; the sample count for a budget is (budget - a) / b. Separately
   for the denoised variant, whose fixed cost a includes the denoiser.
-- Ours: t = a + b * aa + c * num_vpls + d * local_per_pixel (interleaved VPL passes: each
-  pixel gathers every VPL once whatever aa is), fitted to five pilots and refitted
+- Ours: t = a + b * aa + c * num_vpls + d * local_per_pixel + e * local_per_pixel *
+  num_vpls (interleaved VPL passes: each pixel gathers every VPL once whatever aa is; each
+  local VPL gathers them all too), fitted to six pilots and refitted
   likewise. Two of the pilots differ only in the seed and give each pass's variance; per
   budget `our_settings()` splits the time after the fixed cost between AA samples
   (= VPL passes), light paths and local VPL batches so as to minimise the sum of the
@@ -58,9 +59,8 @@ GOAL_SCENES = ("CornellBox-Original", "CornellBox-Glossy-Floor", "CornellBox-Sph
 GOAL_RATIO, GOAL_FROM_BUDGET = 0.5, 5.0
 
 # Our settings that do not change with the budget: clamped global VPLs placed by rejection
-# sampling (at equal time about even with light tracing on the Cornell box, 2-5x lower
-# rel-MSE on door_ajar, bench/results/distributions.md), one VPL pass per AA
-# sample (interleaved), plus local VPLs whose connections to the global VPLs are clamped as
+# sampling (in 5 s renders about even with light tracing at equal time on the Cornell box,
+# 2-5x lower rel-MSE on door_ajar), one VPL pass per AA sample (interleaved), plus local VPLs whose connections to the global VPLs are clamped as
 # the gather is (unclamped, their rare spikes next to VPLs cost more rel-MSE than the paths
 # short at both ends that the clamp drops: measured on the Cornell box and door_ajar).
 OURS_BASE = {"distribution": "REJECTION", "clamp": 0.1, "interleave_passes": True, "use_local": True,
@@ -188,8 +188,8 @@ def cycles_samples(model, budget):
 # the edges'.
 DIRECT_SAMPLES = 2
 # Pilot renders (aa_samples, num_vpls, local_per_pixel, seed): the first two differ only in
-# the seed and give each pass's variance; the others add one count each for the time model.
-OUR_PILOTS = ((4, 256, 1, 7), (4, 256, 1, 8), (4, 1024, 1, 7), (16, 256, 1, 7), (4, 256, 4, 7))
+# the seed and give each pass's variance; the others vary the counts for the time model.
+OUR_PILOTS = ((4, 256, 1, 7), (4, 256, 1, 8), (4, 1024, 1, 7), (16, 256, 1, 7), (4, 256, 4, 7), (4, 1024, 4, 7))
 # Which pass's noise each count reduces, and the pilot's count.
 UNITS = {"aa_samples": ("VPL Direct", 4), "num_vpls": ("VPL Global", 256), "local_per_pixel": ("VPL Local", 1)}
 
@@ -210,25 +210,33 @@ def our_settings(model, budget, base, variances):
     """Settings for a budget. The error is about sum_i v_i / n_i (n_i: AA samples, light
     paths, local VPL batches; v_i from unit_variances), each unit costing c_i (the time
     model); the least error at a given time gives every count n_i ~ sqrt(v_i / c_i), the
-    time after the fixed cost split in proportion to sqrt(v_i c_i). One interleaved VPL
-    pass per AA sample."""
-    fixed, per_sample, per_path, per_local = model.coefficients()
-    cost = {"aa_samples": per_sample, "num_vpls": per_path, "local_per_pixel": per_local}
-    counts = [c for c in cost if base["use_local"] or c != "local_per_pixel"]
-    total = sum(np.sqrt(variances[c] * cost[c]) for c in counts)
-    share = {c: max(budget - fixed, 0.0) * np.sqrt(variances[c] / cost[c]) / total for c in counts}
-    aa = int(np.clip(round(share["aa_samples"]), 1, 256))
-    local = int(np.clip(round(share.get("local_per_pixel", 1)), 1, 64))
+    time after the fixed cost split in proportion to sqrt(v_i c_i). Every local VPL
+    gathers all global VPLs, so a local batch costs more with more light paths and vice
+    versa: the split is iterated with the costs at the counts of the last round. One
+    interleaved VPL pass per AA sample."""
+    fixed, per_sample, per_path, per_local, per_local_path = model.coefficients()
+    counts = [c for c in ("aa_samples", "num_vpls", "local_per_pixel") if base["use_local"] or c != "local_per_pixel"]
+    n = {"aa_samples": 1.0, "num_vpls": 0.0, "local_per_pixel": 1.0 if base["use_local"] else 0.0}
+    for _ in range(20):
+        cost = {"aa_samples": per_sample, "num_vpls": per_path + per_local_path * n["local_per_pixel"],
+                "local_per_pixel": per_local + per_local_path * n["num_vpls"]}
+        total = sum(np.sqrt(variances[c] * cost[c]) for c in counts)
+        n.update({c: max(budget - fixed, 0.0) * np.sqrt(variances[c] / cost[c]) / total for c in counts})
+    aa = int(np.clip(round(n["aa_samples"]), 1, 256))
+    local = int(np.clip(round(n["local_per_pixel"]), 1, 64))
     settings = dict(base, aa_samples=aa, vpl_passes=aa, direct_samples=DIRECT_SAMPLES, local_per_pixel=local)
-    paths = (budget - model.predict(dict(settings, num_vpls=0))) / per_path
+    rest = budget - model.predict(dict(settings, num_vpls=0))
+    paths = rest / (per_path + per_local_path * local * base["use_local"])
     cap = growth_cap(model, lambda p: p["num_vpls"], budget)
     return dict(settings, num_vpls=int(max(MIN_VPLS, min(paths, cap))))
 
 
 def our_features(settings):
-    """t = fixed + per AA sample + per light path + per local batch; with interleaved
-    passes each pixel gathers every VPL once whatever aa is."""
-    return [1.0, settings["aa_samples"], settings["num_vpls"], settings["local_per_pixel"] * settings["use_local"]]
+    """t = fixed + per AA sample + per light path + per local batch + per local batch and
+    light path (each local VPL gathers every global VPL); with interleaved passes each
+    pixel gathers every VPL once whatever aa is."""
+    local = settings["local_per_pixel"] * settings["use_local"]
+    return [1.0, settings["aa_samples"], settings["num_vpls"], local, local * settings["num_vpls"]]
 
 
 # ---------------------------------------------------------------------------------------
