@@ -169,6 +169,19 @@ def goal_rows(results):
     return rows
 
 
+# Causes of our losses found by looking at the images, not regenerated from the numbers:
+# update them when the renderer changes.
+KNOWN_CAUSES = (
+    "Causes found by inspecting the images (written by hand in bench/report.py, not regenerated): "
+    "CornellBox-Glossy-Floor's light is an emissive rough-glass panel; we render glass smooth and shadow rays do "
+    "not pass through it, so the light reflected by the ceiling back through the panel is missing (our image is "
+    "about 22% dark, an error more time does not reduce). bitterli_veach_mi (glossy plates lit by small sphere "
+    "lights) and glossy_kitchen are glossy scenes: clamped VPLs cannot carry sharp glossy reflections, and the "
+    "local VPLs that restore them are spiky; a path tracer with MIS is the better tool there. On the diffuse "
+    "Cornell boxes our error falls more slowly than Cycles' from 10-30 s on: the clamp's and the local links' "
+    "clamp leave a small bias that more VPLs do not remove.")
+
+
 def summary_paragraph(results):
     """Where we win and lose, stated from the numbers (regenerated with them)."""
     rows = goal_rows(results)
@@ -305,7 +318,7 @@ def write(results, out):
                   "- rel-MSE = mean over pixels and RGB channels of (x - ref)^2 / (ref^2 + 0.01). "
                   "FLIP = HDR-FLIP (flip-evaluator, 'HDR' mode, exposure range from the reference, 67 ppd). "
                   "Both in bench/metrics.py.", "",
-                  "## Summary", "", summary_paragraph(results), "",
+                  "## Summary", "", summary_paragraph(results), "", KNOWN_CAUSES, "",
                   f"| scene | budget [s] | ours rel-MSE | Cycles rel-MSE at our wall time | ratio | ratio at equal CPU time "
                   f"| goal (wall-time ratio <= {GOAL_RATIO}) |",
                   "|---|---|---|---|---|---|---|"]
