@@ -1,6 +1,7 @@
 """What users see: presets, render feedback, material previews, viewport rendering, the
 Show VPLs and Render Comparison operators."""
 import copy
+import mmap
 import threading
 import time
 from types import SimpleNamespace
@@ -112,9 +113,11 @@ def test_feedback_drives_progress_stats_memory_and_the_progressive_image(addon):
     feedback.result = "RESULT"
     feedback.layer = SimpleNamespace(passes=SimpleNamespace(find_by_name=lambda name, view: None))
     feedback(0.5, "Direct light, sample 1/2", None)
-    held = np.ones(32 << 17)   # 32 MiB more for the render
+    # 32 MiB more for the render, in fresh pages (malloc may reuse resident freed memory).
+    held = mmap.mmap(-1, 32 << 20)
+    held.write(b"\1" * (32 << 20))
     feedback(0.75, "VPL pass 1/2 done", {COMBINED: np.zeros((2, 2, 4), np.float32)})
-    del held
+    held.close()
     assert calls[0] == ("progress", 0.5) and calls[1] == ("stats", "Direct light, sample 1/2 | VPLs 0/100 | "
                                                                      "0.50 M rays/s | 4s left")
     memory = [c for c in calls if c[0] == "memory"]
