@@ -13,7 +13,7 @@ case, with the light seen through the door, that Cycles' references can resolve.
 import math
 import bpy
 
-from scene_parts import add_camera, black_world, diffuse_material, mesh_object, set_output
+from scene_parts import add_camera, black_world, box_quads, diffuse_material, quads_object, set_output, two_rooms_quads
 
 ROOM_DEPTH, ROOM_WIDTH, ROOM_HEIGHT = 5.0, 4.0, 3.0
 DOOR_Y0, DOOR_Y1 = 1.6, 2.5
@@ -24,38 +24,12 @@ LIGHT_WATTS = 30000.0
 DOOR_OPEN_DEGREES = 20.0
 
 
-def _quads_object(scene, name, quads, material):
-    """One object from quads given as 4 corner points each."""
-    faces = [tuple(range(4 * i, 4 * i + 4)) for i in range(len(quads))]
-    return mesh_object(scene, name, [p for quad in quads for p in quad], faces, material)
-
-
-def _box_quads(x0, x1, y0, y1, z0, z1):
-    return [
-        [(x0, y0, z0), (x1, y0, z0), (x1, y1, z0), (x0, y1, z0)],
-        [(x0, y0, z1), (x0, y1, z1), (x1, y1, z1), (x1, y0, z1)],
-        [(x0, y0, z0), (x0, y0, z1), (x1, y0, z1), (x1, y0, z0)],
-        [(x0, y1, z0), (x1, y1, z0), (x1, y1, z1), (x0, y1, z1)],
-        [(x0, y0, z0), (x0, y1, z0), (x0, y1, z1), (x0, y0, z1)],
-        [(x1, y0, z0), (x1, y0, z1), (x1, y1, z1), (x1, y1, z0)],
-    ]
-
-
 def build(scene):
     """Add the two rooms, the door, the light and the camera to `scene`."""
     white = diffuse_material("Walls", (0.7, 0.7, 0.7))
     wood = diffuse_material("Door", (0.5, 0.35, 0.2))
     d, w, h = ROOM_DEPTH, ROOM_WIDTH, ROOM_HEIGHT
-    shell = []
-    for x0, x1 in ((-d, 0.0), (0.0, d)):
-        shell += [
-            [(x0, 0, 0), (x1, 0, 0), (x1, w, 0), (x0, w, 0)],           # floor
-            [(x0, 0, h), (x0, w, h), (x1, w, h), (x1, 0, h)],           # ceiling
-            [(x0, 0, 0), (x0, 0, h), (x1, 0, h), (x1, 0, 0)],           # side walls
-            [(x0, w, 0), (x1, w, 0), (x1, w, h), (x0, w, h)],
-        ]
-    shell += [[(-d, 0, 0), (-d, w, 0), (-d, w, h), (-d, 0, h)],        # end walls
-              [(d, 0, 0), (d, 0, h), (d, w, h), (d, w, 0)]]
+    shell = two_rooms_quads(d, w, h)
     # The dividing wall between x = -WALL and 0 with a full-height door opening (no gap above
     # the door). Not infinitely thin: a point of the camera's room within a ray offset of such
     # a wall (in a corner) would see through it into the lit room.
@@ -66,11 +40,11 @@ def build(scene):
               [(t, DOOR_Y1, 0), (t, DOOR_Y1, h), (t, w, h), (t, w, 0)],
               [(t, DOOR_Y0, 0), (t, DOOR_Y0, h), (0, DOOR_Y0, h), (0, DOOR_Y0, 0)],     # the jambs
               [(t, DOOR_Y1, 0), (0, DOOR_Y1, 0), (0, DOOR_Y1, h), (t, DOOR_Y1, h)]]
-    _quads_object(scene, "Rooms", shell, white)
+    quads_object(scene, "Rooms", shell, white)
 
     door_width = DOOR_Y1 - DOOR_Y0
     # Its hinge end reaches into the wall, which leaves no crack at the hinge.
-    door = _quads_object(scene, "Door", _box_quads(0.0, 0.04, -0.03, door_width, 0.0, h), wood)
+    door = quads_object(scene, "Door", box_quads(0.0, 0.04, -0.03, door_width, 0.0, h), wood)
     door.location = (0.0, DOOR_Y0, 0.0)   # hinged at the door's near edge, opening into the camera's room
     door.rotation_euler = (0.0, 0.0, math.radians(180.0 - DOOR_OPEN_DEGREES) - math.pi)
 

@@ -26,6 +26,41 @@ def mesh_object(scene, name, verts, faces, material):
     return obj
 
 
+def quads_object(scene, name, quads, material):
+    """One object from quads given as 4 corner points each."""
+    faces = [tuple(range(4 * i, 4 * i + 4)) for i in range(len(quads))]
+    return mesh_object(scene, name, [p for quad in quads for p in quad], faces, material)
+
+
+def box_quads(x0, x1, y0, y1, z0, z1):
+    """The six outward-facing quads of an axis-aligned box."""
+    return [
+        [(x0, y0, z0), (x1, y0, z0), (x1, y1, z0), (x0, y1, z0)],
+        [(x0, y0, z1), (x0, y1, z1), (x1, y1, z1), (x1, y0, z1)],
+        [(x0, y0, z0), (x0, y0, z1), (x1, y0, z1), (x1, y0, z0)],
+        [(x0, y1, z0), (x1, y1, z0), (x1, y1, z1), (x0, y1, z1)],
+        [(x0, y0, z0), (x0, y1, z0), (x0, y1, z1), (x0, y0, z1)],
+        [(x1, y0, z0), (x1, y0, z1), (x1, y1, z1), (x1, y1, z0)],
+    ]
+
+
+def two_rooms_quads(depth, width, height):
+    """Inward-facing floor, ceiling and walls of two rooms side by side, x in [-depth, 0]
+    and [0, depth] (the dividing wall at x = 0 is the caller's: it has the opening)."""
+    d, w, h = depth, width, height
+    quads = []
+    for x0, x1 in ((-d, 0.0), (0.0, d)):
+        quads += [
+            [(x0, 0, 0), (x1, 0, 0), (x1, w, 0), (x0, w, 0)],           # floor
+            [(x0, 0, h), (x0, w, h), (x1, w, h), (x1, 0, h)],           # ceiling
+            [(x0, 0, 0), (x0, 0, h), (x1, 0, h), (x1, 0, 0)],           # side walls
+            [(x0, w, 0), (x1, w, 0), (x1, w, h), (x0, w, h)],
+        ]
+    quads += [[(-d, 0, 0), (-d, w, 0), (-d, w, h), (-d, 0, h)],        # end walls
+              [(d, 0, 0), (d, 0, h), (d, w, h), (d, w, 0)]]
+    return quads
+
+
 def add_camera(scene, location, rotation_euler, lens):
     """A perspective camera, made the scene's camera."""
     cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
