@@ -190,8 +190,8 @@ DIRECT_SAMPLES = 2
 # Pilot renders (aa_samples, num_vpls, local_per_pixel, seed): the first two differ only in
 # the seed and give each pass's variance; the others vary the counts for the time model.
 OUR_PILOTS = ((4, 256, 1, 7), (4, 256, 1, 8), (4, 1024, 1, 7), (16, 256, 1, 7), (4, 256, 4, 7), (4, 1024, 4, 7))
-# Which pass's noise each count reduces, and the pilot's count.
-UNITS = {"aa_samples": ("VPL Direct", 4), "num_vpls": ("VPL Global", 256), "local_per_pixel": ("VPL Local", 1)}
+# Which pass's noise each count reduces.
+UNIT_PASSES = {"aa_samples": "VPL Direct", "num_vpls": "VPL Global", "local_per_pixel": "VPL Local"}
 
 
 def unit_variances(passes_a, passes_b, ref_image):
@@ -199,8 +199,11 @@ def unit_variances(passes_a, passes_b, ref_image):
     variance in rel-MSE terms (half the mean squared difference) times the pilot's count,
     so that its error with n units is about v / n."""
     weight = 1.0 / (ref_image[..., :3] ** 2 + 0.01)
+    aa, paths, local, _ = OUR_PILOTS[0]
+    pilot_counts = {"aa_samples": aa, "num_vpls": paths, "local_per_pixel": local}
     out = {}
-    for count, (name, units) in UNITS.items():
+    for count, name in UNIT_PASSES.items():
+        units = pilot_counts[count]
         a, b = (next(v for k, v in p.items() if k.endswith(name))[..., :3] for p in (passes_a, passes_b))
         out[count] = float(np.mean((a - b) ** 2 / 2 * weight)) * units
     return out
