@@ -9,7 +9,7 @@ walls are where clamped VPLs lose energy and local VPLs have to put it back
 import math
 import bpy
 
-from scene_parts import add_camera, black_world, diffuse_material, mesh_object, set_output
+from scene_parts import add_camera, black_world, diffuse_material, mesh_object, node_material, set_output
 
 ROOM_X, ROOM_Y, ROOM_Z = 4.0, 3.2, 2.6           # room from (0, 0, 0) to (ROOM_X, ROOM_Y, ROOM_Z)
 COUNTER_DEPTH, COUNTER_HEIGHT, WORKTOP = 0.6, 0.86, 0.04
@@ -17,17 +17,8 @@ WINDOW_Y0, WINDOW_Y1, WINDOW_Z0, WINDOW_Z1 = 0.9, 2.1, 1.05, 2.15   # in the x =
 
 
 def _glossy(name, color, roughness, metallic=0.0):
-    mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
-    nodes = mat.node_tree.nodes
-    nodes.clear()
-    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
-    bsdf.inputs["Base Color"].default_value = (*color, 1.0)
-    bsdf.inputs["Roughness"].default_value = roughness
-    bsdf.inputs["Metallic"].default_value = metallic
-    out = nodes.new("ShaderNodeOutputMaterial")
-    mat.node_tree.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
-    return mat
+    return node_material(name, "ShaderNodeBsdfPrincipled", **{"Base Color": (*color, 1.0), "Roughness": roughness,
+                                                               "Metallic": metallic})
 
 
 def _grid(origin, edge_u, edge_v, nu, nv, verts, faces):

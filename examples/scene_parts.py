@@ -3,17 +3,23 @@ module by name: tools.devenv.load_scene_script puts examples/ on the import path
 import bpy
 
 
-def diffuse_material(name, color):
-    """A material with one Diffuse BSDF of `color` (RGB)."""
+def node_material(name, bsdf_type, **inputs):
+    """A material with one BSDF node of type `bsdf_type`, its inputs set by name."""
     mat = bpy.data.materials.new(name)
     mat.use_nodes = True
     nodes = mat.node_tree.nodes
     nodes.clear()
-    bsdf = nodes.new("ShaderNodeBsdfDiffuse")
-    bsdf.inputs["Color"].default_value = (*color, 1.0)
+    bsdf = nodes.new(bsdf_type)
+    for key, value in inputs.items():
+        bsdf.inputs[key].default_value = value
     out = nodes.new("ShaderNodeOutputMaterial")
     mat.node_tree.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
     return mat
+
+
+def diffuse_material(name, color):
+    """A material with one Diffuse BSDF of `color` (RGB)."""
+    return node_material(name, "ShaderNodeBsdfDiffuse", Color=(*color, 1.0))
 
 
 def mesh_object(scene, name, verts, faces, material):
