@@ -165,7 +165,7 @@ def goal_rows(results):
     for scene in results["scenes"]:
         for ours in runs_of(scene, "ours"):
             in_goal = scene["name"] in GOAL_SCENES and ours["budget"] >= GOAL_FROM_BUDGET
-            rows.append((scene["name"], ours, in_goal, ours["ratio"] <= GOAL_RATIO))
+            rows.append((scene["name"], ours, in_goal, ours["ratio_truth"] <= GOAL_RATIO))
     return rows
 
 
@@ -196,7 +196,7 @@ def summary_paragraph(results):
     text.append("Equal or higher: " + (", ".join(losses) if losses else "nowhere") + ". ")
     if goal:
         met = sum(m for _, _, m in goal)
-        text.append(f"The goal (ratio <= {GOAL_RATIO} on the Cornell boxes and the far-light scene from "
+        text.append(f"The goal (rel-MSE ratio against the true image <= {GOAL_RATIO} on the Cornell boxes and the far-light scene from "
                     f"{GOAL_FROM_BUDGET:g} s up) is met in {met} of {len(goal)} measured cases. ")
     else:
         text.append(f"No run in this report falls under the goal (Cornell boxes and door_ajar, budgets >= {GOAL_FROM_BUDGET:g} s). ")
@@ -312,7 +312,10 @@ def write(results, out):
                   "Cycles' is k / spp(t) + r with k = geometric mean of (rel-MSE - r) x spp over the Cycles runs "
                   "(Monte Carlo) and spp(t) from the least-squares time model of the Cycles runs. In brackets the same at equal "
                   "CPU time (less sensitive to other jobs on a shared machine; it does not credit Cycles for using "
-                  "both cores better).",
+                  "both cores better). The goal is judged on the ratio *against the true image*: the reference's "
+                  "error is independent of both renders and adds r to both measured rel-MSEs in expectation, so "
+                  "(ours - r) / (Cycles - r); against the noisy reference itself every ratio tends to 1 as both "
+                  "renders converge, whoever converges faster.",
                   f"- Our settings: {', '.join(f'{k}={v}' for k, v in meta['ours_base'].items())}; per budget aa_samples "
                   "(= vpl_passes), direct_samples, local_per_pixel and num_vpls as listed.",
                   "- rel-MSE = mean over pixels and RGB channels of (x - ref)^2 / (ref^2 + 0.01). "
@@ -320,12 +323,12 @@ def write(results, out):
                   "Both in bench/metrics.py.", "",
                   "## Summary", "", summary_paragraph(results), "", KNOWN_CAUSES, "",
                   f"| scene | budget [s] | ours rel-MSE | Cycles rel-MSE at our wall time | ratio | ratio at equal CPU time "
-                  f"| goal (wall-time ratio <= {GOAL_RATIO}) |",
-                  "|---|---|---|---|---|---|---|"]
+                  f"| ratio against the true image | goal (that ratio <= {GOAL_RATIO}) |",
+                  "|---|---|---|---|---|---|---|---|"]
         for name, ours, in_goal, met in goal_rows(results):
             verdict = ("met" if met else "**missed**") if in_goal else "n/a"
             parts.append(f"| {name} | {ours['budget']:g} | {fmt(ours['rel_mse'])} | {fmt(ours['cycles_rel_mse_at_time'])} "
-                         f"| {ours['ratio']:.2f} | {ours['ratio_cpu']:.2f} | {verdict} |")
+                         f"| {ours['ratio']:.2f} | {ours['ratio_cpu']:.2f} | {ours['ratio_truth']:.2f} | {verdict} |")
         plot_errors(results, out, "rel_mse", "relative MSE", "error_vs_time.png")
         plot_errors(results, out, "flip", "HDR-FLIP", "flip_vs_time.png")
         parts += ["", "![relative MSE vs time](error_vs_time.png)", "", "![FLIP vs time](flip_vs_time.png)", ""]

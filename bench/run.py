@@ -344,6 +344,10 @@ def compare_at_equal_time(result):
         if run["variant"] == "ours":
             run["cycles_rel_mse_at_time"] = cycles_rel_mse_at(cycles_runs, "seconds", run["seconds"], reference_rel_mse)
             run["ratio"] = run["rel_mse"] / run["cycles_rel_mse_at_time"]
+            # Against the true image: the reference's error is independent of both renders
+            # and adds r to each measured rel-MSE in expectation, so both lose r.
+            run["ratio_truth"] = (max(run["rel_mse"] - reference_rel_mse, 0.0)
+                                  / (run["cycles_rel_mse_at_time"] - reference_rel_mse))
             run["ratio_cpu"] = run["rel_mse"] / cycles_rel_mse_at(cycles_runs, "cpu_seconds", run["cpu_seconds"],
                                                                   reference_rel_mse)
 

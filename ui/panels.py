@@ -11,8 +11,8 @@ ENGINE = VPLRenderEngine.bl_idname
 LAYOUT = (
     ("Sampling", None, ("aa_samples", "direct_samples", "global_samples", "pixel_filter", "filter_width", "seed"), False),
     ("Light Paths", None, ("max_bounces", "max_specular_depth"), False),
-    ("VPLs", None, ("distribution", "num_vpls", "vpl_passes", "interleave_passes", "camera_points", "contribution_floor",
-                    "metropolis_large_step", "metropolis_tries", "metropolis_step_size"), False),
+    ("VPLs", None, ("distribution", "num_vpls", "vpl_passes", "interleave_passes", "camera_points",
+                    "relative_contributions", "contribution_floor", "metropolis_large_step", "metropolis_tries", "metropolis_step_size"), False),
     ("Clamping", None, ("clamp", "progressive_clamp", "use_vsl", "vsl_radius"), False),
     ("Local VPLs", "use_local", ("local_method", "local_per_pixel", "local_tile_size", "local_visibility",
                                  "local_clamp"), False),
@@ -28,6 +28,7 @@ ACTIVE_IF = {
     "local_tile_size": ("local_method", ("TILES",)),
     "local_visibility": ("local_method", ("TILES",)),
     "camera_points": ("distribution", ("REJECTION", "METROPOLIS")),
+    "relative_contributions": ("distribution", ("REJECTION", "METROPOLIS")),
     "contribution_floor": ("distribution", ("REJECTION", "METROPOLIS")),
     "metropolis_large_step": ("distribution", ("METROPOLIS",)),
     "metropolis_tries": ("distribution", ("METROPOLIS",)),

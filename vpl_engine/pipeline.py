@@ -186,10 +186,12 @@ class _Render:
         settings = self.settings
         self.info["stage"] = "global"
         distribution_stats = self.info.setdefault("distribution_stats", {})
+        shared = {}
         for k in range(settings.vpl_passes):
             if self.cancel():
                 return
-            vpl_set = make_vpls(self.scene, self.accel, self.lights, settings, k, distribution_stats, self.cancel)
+            vpl_set = make_vpls(self.scene, self.accel, self.lights, settings, k, distribution_stats, self.cancel,
+                                shared)
             self.info["vpl_set"] = vpl_set
             self.vpl_sets.append(vpl_set)
             self.info["vpls_total"] += len(vpl_set)

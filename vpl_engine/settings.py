@@ -39,6 +39,7 @@ FIELDS = {
     "vpl_passes": Field(4, 1, 4096, "VPL sets rendered one after another; the image refines after each"),
     "interleave_passes": Field(False, description="Gather each VPL pass at one AA sample in turn (pass k at sample k mod the gathering samples) instead of at all of them (interleaved sampling): with as many passes as AA samples, edges get every AA sample while each pixel still gathers every VPL only once"),
     "camera_points": Field(256, 1, 65536, "Rejection and Metropolis: camera points (primary hits of random pixels) at which each VPL's contribution to the image is estimated"),
+    "relative_contributions": Field(True, description="Rejection and Metropolis: measure each VPL's contribution relative to the brightness of the pixels it lights (estimated by the pilot), so dim parts of the image get their share of VPLs; off, the absolute contribution of the paper"),
     "contribution_floor": Field(0.02, 0.001, 1.0, "Rejection and Metropolis: the least relative weight any VPL keeps (added to the acceptance probability, or to the Metropolis target), so light the camera points miss is still sampled and the image stays unbiased"),
     "metropolis_large_step": Field(0.3, 0.0, 1.0, "Metropolis: probability that a step proposes new, independent light paths instead of perturbing the current one"),
     "metropolis_tries": Field(4, 1, 64, "Metropolis: proposals per step (multiple-try Metropolis), traced as one batch"),
@@ -73,6 +74,7 @@ class Settings:
     vpl_passes: int = FIELDS["vpl_passes"].default
     interleave_passes: bool = FIELDS["interleave_passes"].default
     camera_points: int = FIELDS["camera_points"].default
+    relative_contributions: bool = FIELDS["relative_contributions"].default
     contribution_floor: float = FIELDS["contribution_floor"].default
     metropolis_large_step: float = FIELDS["metropolis_large_step"].default
     metropolis_tries: int = FIELDS["metropolis_tries"].default

@@ -14,7 +14,10 @@ import pytest
 from vpl_engine import Camera, Lights, Materials, Scene, Settings, render
 from vpl_engine.accel import Accel
 from vpl_engine.distribute import make_vpls
-from vpl_engine.distribute.contribution import camera_points, image_contributions
+from vpl_engine.distribute.contribution import (RELATIVE_FLOOR, camera_points, image_contributions, luminance,
+                                                relative_weights, run_pilot)
+from vpl_engine.direct import direct_lighting
+from vpl_engine.gather import gather
 from vpl_engine.distribute.light_tracing import light_tracing_vpls
 from vpl_engine.distribute.rejection import acceptance_probability, equal_share_target, rejection_vpls
 from vpl_engine.lights import LightSampler
@@ -129,8 +132,11 @@ def test_rejection_thins_the_same_light_paths_without_bias(scene):
     assert np.all(np.abs(ratios.mean(axis=0) - 1) < 3 * error) and np.all(error < 0.02), (ratios.mean(axis=0), error)
 
 
-def test_metropolis_vpls_contribute_equally(scene):
-    s = settings(num_vpls=400, vpl_passes=1, camera_points=256, seed=5)
+@pytest.mark.parametrize("relative", [False, True])
+def test_metropolis_vpls_contribute_equally(scene, relative):
+    """Off, the paper's absolute contributions: every VPL brings the same light to the image.
+    On, the same holds for the contributions weighted by the camera points' brightness."""
+    s = settings(num_vpls=400, vpl_passes=1, camera_points=256, seed=5, relative_contributions=relative)
     with Accel(scene.vertices, scene.triangles, 2) as accel:
         lights = LightSampler(scene)
         stats = {}
@@ -138,15 +144,38 @@ def test_metropolis_vpls_contribute_equally(scene):
         traced = make_vpls(scene, accel, lights, s, 0)
         # On the chain's own camera points every VPL brings b/N times f_d without its floor
         # over f_d: at most b/N, and b/N where the floor is negligible.
-        own = image_contributions(accel, chain, camera_points(scene, accel, s), s, scene.radius, 0)
+        points = run_pilot(scene, accel, lights, s, camera_points(scene, accel, s), 0).points
+        own = image_contributions(accel, chain, points, s, scene.radius, 0)
         share = own * len(chain) / stats["b"]
         assert np.all(share <= 1 + 1e-5) and np.median(share) > 0.95
+        if relative:
+            return
         # On independent camera points they are equal up to the noise of the estimate,
         # unlike light tracing's.
         other = camera_points(scene, accel, replace(s, camera_points=4096, seed=99))
         cv = [np.std(c) / np.mean(c) for c in (image_contributions(accel, v, other, s, scene.radius, 0)
                                                 for v in (chain, traced))]
     assert cv[0] < 0.3 and cv[0] < 0.1 * cv[1], cv
+
+
+def test_relative_weights_favour_dim_points(scene):
+    """The relative contributions weigh a camera point by the inverse of its brightness C,
+    mean(C) / (C + RELATIVE_FLOOR mean(C)): the pilot's weights agree with those of an
+    independent estimate of C (more light paths, more direct samples) up to its noise."""
+    s = settings(num_vpls=400, camera_points=256)
+    with Accel(scene.vertices, scene.triangles, 2) as accel:
+        lights = LightSampler(scene)
+        points = camera_points(scene, accel, s)
+        pilot = light_tracing_vpls(scene, accel, lights, replace(s, vpl_passes=1), 0)
+        weights = relative_weights(scene, accel, lights, s, points, pilot, 1, 0)
+        many = light_tracing_vpls(scene, accel, lights, replace(s, vpl_passes=1, num_vpls=8000, seed=3), 0)
+        u = np.random.default_rng(4).random((6 * 16, len(points.surface)))
+        brightness = luminance(gather(accel, many, points.surface, s, scene.radius, 0)
+                               + direct_lighting(accel, lights, points.surface, lambda d: u[d], 16, 1e-4))
+    expected = brightness.mean() / (brightness + RELATIVE_FLOOR * brightness.mean())
+    error = np.abs(weights / expected - 1)
+    print(np.median(error), np.quantile(error, 0.9), expected.min(), expected.max())
+    assert np.median(error) < 0.1 and np.quantile(error, 0.9) < 0.3
 
 
 @pytest.mark.parametrize("distribution", ["REJECTION", "METROPOLIS"])
@@ -179,3 +208,16 @@ def test_deterministic_over_threads_and_borders(distribution):
     for name, value in info["vpl_set"].to_dict().items():
         np.testing.assert_array_equal(border_info["vpl_set"].to_dict()[name], value, err_msg=name)
     np.testing.assert_allclose(border, full[5:14, 3:12], rtol=1e-6)
+
+
+@pytest.mark.parametrize("distribution", ["REJECTION", "METROPOLIS"])
+def test_shared_pilot_changes_nothing(scene, distribution):
+    """The pilot a render keeps over its passes gives the VPLs each pass makes on its own."""
+    s = settings(distribution=distribution, vpl_passes=3)
+    with Accel(scene.vertices, scene.triangles, 2) as accel:
+        lights = LightSampler(scene)
+        shared = {}
+        for k in range(s.vpl_passes):
+            kept, alone = make_vpls(scene, accel, lights, s, k, cache=shared), make_vpls(scene, accel, lights, s, k)
+            assert np.array_equal(kept.power, alone.power) and np.array_equal(kept.position, alone.position)
+        assert "pilot" in shared

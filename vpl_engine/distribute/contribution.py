@@ -7,14 +7,23 @@ is symmetric in its two ends, so the gather itself evaluates it with the roles s
 the VPLs are its receivers and the camera points its lights, of unit power. Rays that miss
 or hit a delta surface count among the K with zero contribution. The estimate is rough;
 the methods stay unbiased whatever its accuracy.
+
+With `relative_contributions` (the default) the pilot weights camera point k by
+C_mean / (C_k + RELATIVE_FLOOR C_mean), C_k the luminance of its pixel's estimated value
+(emission + direct light + the pilot VPLs' global light). Phi_i then measures the VPL's
+share of the pixels it lights rather than its absolute light: relative errors are what
+the eye (and rel-MSE) sees, and an absolute Phi crowds the VPLs onto the brightly lit
+parts of the image at the expense of the dim ones. Off, Phi is the paper's absolute
+image contribution (every Metropolis VPL then brings the same light to the image).
 """
 from dataclasses import dataclass, replace
 import numpy as np
 
 from .. import bsdf, sampling
 from ..camera import camera_rays
+from ..direct import direct_lighting
 from ..gather import gather
-from ..surface import SurfacePoints, interaction, take_hits
+from ..surface import SurfacePoints, interaction, ray_offset, take_hits
 from ..vpls import VPLSet
 from .light_tracing import trace_light_paths
 
@@ -26,7 +35,11 @@ PILOT_SHARE, MIN_PILOT_PATHS, MAX_PILOT_PATHS = 0.1, 512, 16384
 # Estimates of at most this many (VPL, camera point) pairs run on the calling thread.
 SERIAL_PAIRS = 1 << 16
 # Sub-streams of sampling.STREAM_DISTRIBUTION.
-CAMERA_POINTS, PILOT, REJECTION, METROPOLIS_POOL, METROPOLIS_CHAIN = range(5)
+CAMERA_POINTS, PILOT, REJECTION, METROPOLIS_POOL, METROPOLIS_CHAIN, PIXEL_ESTIMATE = range(6)
+# Relative contributions: a camera point's weight is at most 1 / RELATIVE_FLOOR times that
+# of a point of average brightness (dark pixels, or pixels the pilot saw no light at, do
+# not take every VPL), and its direct light is estimated with this many samples.
+RELATIVE_FLOOR, PIXEL_DIRECT_SAMPLES = 0.1, 4
 
 
 def luminance(rgb):
@@ -35,9 +48,11 @@ def luminance(rgb):
 
 @dataclass
 class CameraPoints:
-    lights: VPLSet    # the non-delta primary hits as unit-power lights of the swapped gather
+    lights: VPLSet    # the non-delta primary hits as lights of the swapped gather, power = weight
     pixels: int       # P, pixels of the full frame
     samples: int      # K, camera rays traced
+    surface: SurfacePoints   # the same hits as receivers
+    rays: tuple       # (origins, directions, tmax) of their camera rays
 
 
 def camera_points(scene, accel, settings):
@@ -50,11 +65,36 @@ def camera_points(scene, accel, settings):
     hits = accel.intersect(origins, directions, 0.0, tmax)
     rows = np.flatnonzero(hits.hit)
     points = interaction(scene, take_hits(hits, rows), origins[rows], directions[rows])
-    points = points.take(np.flatnonzero(~bsdf.is_delta(points.params)))
+    shaded = np.flatnonzero(~bsdf.is_delta(points.params))
+    points, rows = points.take(shaded), rows[shaded]
     n = len(points)
     lights = VPLSet(points.position.astype(np.float32), points.normal.astype(np.float32),
                     points.wo.astype(np.float32), np.ones((n, 3), np.float32), points.params, np.zeros(n, np.int32))
-    return CameraPoints(lights, camera.width * camera.height, settings.camera_points)
+    return CameraPoints(lights, camera.width * camera.height, settings.camera_points, points,
+                        (origins[rows], directions[rows], tmax[rows]))
+
+
+def relative_weights(scene, accel, light_sampler, settings, points, vpls, paths, pass_index):
+    """(K,) weights C_mean / (C_k + RELATIVE_FLOOR C_mean) of the camera points, C_k the
+    luminance of emission + direct light + the global light of `vpls` (powers per path, of
+    `paths` light paths) there; all 1 when the points see no light."""
+    surface, (origins, directions, tmax) = points.surface, points.rays
+    n = len(surface)
+    if n == 0:
+        return np.ones(0)
+    u = sampling.rng(settings.seed, sampling.STREAM_DISTRIBUTION, PIXEL_ESTIMATE).random((6 * PIXEL_DIRECT_SAMPLES, n))
+    value = direct_lighting(accel, light_sampler, surface, lambda dim: u[dim], PIXEL_DIRECT_SAMPLES,
+                            ray_offset(scene.radius))
+    value += light_sampler.emitted(origins, directions, accel.intersect(origins, directions, 0.0, tmax), tmax,
+                                   camera=True)
+    if len(vpls) and paths:
+        per_path = replace(vpls, power=(vpls.power / paths).astype(np.float32))
+        value += gather(accel, per_path, surface, _estimate_settings(settings, n * len(vpls)), scene.radius,
+                        pass_index)
+    c = luminance(value)
+    c = np.where(np.isfinite(c), np.maximum(c, 0.0), 0.0)
+    mean = c.mean()
+    return mean / (c + RELATIVE_FLOOR * mean) if mean > 0 else np.ones(n)
 
 
 def _estimate_settings(settings, pairs):
@@ -91,18 +131,37 @@ class Pilot:
     vpls_per_path: float      # VPLs a light path leaves on average
     power_luminance: float    # mean lum(throughput) of the pilot VPLs
     contributions: np.ndarray
+    points: CameraPoints      # the camera points, weighted when contributions are relative
 
 
 def run_pilot(scene, accel, light_sampler, settings, points, pass_index):
     """A small light-tracing set from its own stream, powers not divided by the path count
-    (its Phi are per-path quantities, comparable across passes and sets of any size)."""
+    (its Phi are per-path quantities, comparable across passes and sets of any size). Its
+    `points` are the ones every later contribution of the pass is measured at."""
     paths = int(np.clip(round(PILOT_SHARE * settings.num_vpls), MIN_PILOT_PATHS, MAX_PILOT_PATHS))
     stream = sampling.rng(settings.seed, sampling.STREAM_DISTRIBUTION, PILOT)
     vpls = trace_light_paths(scene, accel, light_sampler, paths, 1, settings.max_bounces, stream)
+    if settings.relative_contributions:
+        weights = relative_weights(scene, accel, light_sampler, settings, points, vpls, paths, pass_index)
+        lights = replace(points.lights, power=np.repeat(weights[:, None], 3, axis=1).astype(np.float32))
+        points = replace(points, lights=lights)
     phi = image_contributions(accel, vpls, points, settings, scene.radius, pass_index)
     if len(vpls) == 0:
-        return Pilot(0.0, 0.0, 0.0, phi)
-    return Pilot(float(phi.mean()), len(vpls) / paths, float(luminance(vpls.power).mean()), phi)
+        return Pilot(0.0, 0.0, 0.0, phi, points)
+    return Pilot(float(phi.mean()), len(vpls) / paths, float(luminance(vpls.power).mean()), phi, points)
+
+
+def pass_pilot(scene, accel, light_sampler, settings, pass_index, cache=None):
+    """run_pilot() at the camera points, for pass `pass_index`. Both come from streams of
+    their own, the same in every pass: they differ between passes only by a progressive
+    clamp, so with `cache` (a dict kept over the passes of one render) they are made once."""
+    key = None if settings.progressive_clamp else "pilot"
+    if cache is not None and key in cache:
+        return cache[key]
+    pilot = run_pilot(scene, accel, light_sampler, settings, camera_points(scene, accel, settings), pass_index)
+    if cache is not None and key is not None:
+        cache[key] = pilot
+    return pilot
 
 
 def useful_count(contributions):

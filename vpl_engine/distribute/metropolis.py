@@ -25,8 +25,7 @@ import numpy as np
 
 from .. import sampling
 from ..vpls import VPLSet
-from .contribution import (METROPOLIS_CHAIN, METROPOLIS_POOL, camera_points, image_contributions, luminance,
-                           record, run_pilot)
+from .contribution import METROPOLIS_CHAIN, METROPOLIS_POOL, image_contributions, luminance, pass_pilot, record
 from .light_tracing import paths_in_set, walk_light_paths
 
 EMISSION_DIMS, BOUNCE_DIMS = 6, 4
@@ -108,15 +107,14 @@ def _pick(rng, weights):
     return np.minimum(column, weights.shape[1] - 1)
 
 
-def metropolis_vpls(scene, accel, light_sampler, settings, pass_index, stats=None, cancel=None):
+def metropolis_vpls(scene, accel, light_sampler, settings, pass_index, stats=None, cancel=None, cache=None):
     """The VPL set of pass `pass_index`: as many VPLs, in expectation, as light tracing
     leaves with this pass's share of num_vpls paths, and its share of the image. Once
-    `cancel()` (polled every chain step) is True: an empty set."""
+    `cancel()` (polled every chain step) is True: an empty set. `cache`: pass_pilot's."""
     paths = paths_in_set(settings.num_vpls, settings.vpl_passes, pass_index)
     dims = EMISSION_DIMS + BOUNCE_DIMS * max(settings.max_bounces - 1, 0)
-    points = camera_points(scene, accel, settings)
-    pilot = run_pilot(scene, accel, light_sampler, settings, points, pass_index)
-    target = _Target(scene, accel, light_sampler, settings, points, pass_index, pilot)
+    pilot = pass_pilot(scene, accel, light_sampler, settings, pass_index, cache)
+    target = _Target(scene, accel, light_sampler, settings, pilot.points, pass_index, pilot)
     num_states = round(paths * pilot.vpls_per_path)
     pool = sampling.rng(settings.seed, sampling.STREAM_DISTRIBUTION, METROPOLIS_POOL, pass_index) \
         .random((max(MIN_POOL_PATHS, POOL_FACTOR * paths) if num_states else 0, dims))

@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import sampling
 from ..vpls import VPLSet
-from .contribution import REJECTION, camera_points, image_contributions, record, run_pilot
+from .contribution import REJECTION, camera_points, image_contributions, pass_pilot, record
 from .light_tracing import MAX_PATHS_PER_BATCH, paths_in_set, trace_light_paths
 
 BISECTION_STEPS = 60
@@ -51,14 +51,17 @@ def equal_share_target(contributions, floor):
     return float(high)
 
 
-def rejection_vpls(scene, accel, light_sampler, settings, pass_index, stats=None, target=None, cancel=None):
+def rejection_vpls(scene, accel, light_sampler, settings, pass_index, stats=None, target=None, cancel=None,
+                   cache=None):
     """The VPL set of pass `pass_index`. `target` is Phi_v in per-light-path units (as
     stats["target"]; e.g. that of the previous frame of an animation); None finds it from
-    a pilot, 0 accepts every candidate."""
-    points = camera_points(scene, accel, settings)
+    a pilot, 0 accepts every candidate. `cache`: pass_pilot's."""
     acceptance = 1.0
-    if target is None or target > 0:
-        pilot = run_pilot(scene, accel, light_sampler, settings, points, pass_index)
+    if target is not None and target <= 0:
+        points = camera_points(scene, accel, settings)
+    else:
+        pilot = pass_pilot(scene, accel, light_sampler, settings, pass_index, cache)
+        points = pilot.points
         if target is None:
             target = equal_share_target(pilot.contributions, settings.contribution_floor)
         if len(pilot.contributions) and target > 0:
