@@ -60,11 +60,17 @@ GOAL_RATIO, GOAL_FROM_BUDGET = 0.5, 5.0
 
 # Our settings that do not change with the budget: clamped global VPLs placed by rejection
 # sampling (in 5 s renders about even with light tracing at equal time on the Cornell box,
-# 2-5x lower rel-MSE on door_ajar), one VPL pass per AA sample (interleaved), plus local VPLs whose connections to the global VPLs are clamped as
-# the gather is (unclamped, their rare spikes next to VPLs cost more rel-MSE than the paths
-# short at both ends that the clamp drops: measured on the Cornell box and door_ajar).
-OURS_BASE = {"distribution": "REJECTION", "clamp": 0.1, "interleave_passes": True, "use_local": True,
-             "local_tile_size": 16, "local_clamp": 0.1, "seed": 7}
+# 2-5x lower rel-MSE on door_ajar), one VPL pass per AA sample (interleaved), plus local
+# VPLs. The clamp: on the Cornell box at the 10 and 60 s settings, 0.15 erred 5-10% less
+# than 0.1 (the local VPLs carry what it removes) and 0.3 more.
+OURS_BASE = {"distribution": "REJECTION", "clamp": 0.15, "interleave_passes": True, "use_local": True,
+             "local_tile_size": 16, "seed": 7}
+# The local VPLs' own clamp on their connections to the global VPLs, per local batches:
+# LOCAL_CLAMP_ONE_BATCH / sqrt(batches). The energy it removes is a bias that stays, the
+# spikes it removes average out over batches. On the Cornell box the least rel-MSE was at
+# 0.02-0.05 with 3 batches (10 s) and 0.005-0.01 with 20 (60 s), where 0.1 (this suite's
+# earlier fixed value) left the image 2% dark and erred 30% more.
+LOCAL_CLAMP_ONE_BATCH = 0.05
 MIN_VPLS = 64
 MAX_GROWTH = 4
 RETRY_PAUSE = 30
@@ -227,11 +233,18 @@ def our_settings(model, budget, base, variances):
         n.update({c: max(budget - fixed, 0.0) * np.sqrt(variances[c] / cost[c]) / total for c in counts})
     aa = int(np.clip(round(n["aa_samples"]), 1, 256))
     local = int(np.clip(round(n["local_per_pixel"]), 1, 64))
-    settings = dict(base, aa_samples=aa, vpl_passes=aa, direct_samples=DIRECT_SAMPLES, local_per_pixel=local)
-    rest = budget - model.predict(dict(settings, num_vpls=0))
+    settings = with_counts(base, aa, 0, local)
+    rest = budget - model.predict(settings)
     paths = rest / (per_path + per_local_path * local * base["use_local"])
     cap = growth_cap(model, lambda p: p["num_vpls"], budget)
     return dict(settings, num_vpls=int(max(MIN_VPLS, min(paths, cap))))
+
+
+def with_counts(base, aa, paths, local, **extra):
+    """Our settings with these counts: one interleaved VPL pass per AA sample, and the local
+    clamp that goes with the local batches."""
+    return dict(base, aa_samples=aa, vpl_passes=aa, direct_samples=DIRECT_SAMPLES, num_vpls=int(paths),
+                local_per_pixel=local, local_clamp=round(LOCAL_CLAMP_ONE_BATCH / np.sqrt(local), 5), **extra)
 
 
 def our_features(settings):
@@ -293,8 +306,7 @@ def bench_scene(spec, args, workdir):
     ours_model = LinearTimeModel(our_features)
     pilot_passes = []
     for pilot, (aa, vpls, local, seed) in enumerate(OUR_PILOTS):
-        settings = dict(args.ours_base, aa_samples=aa, vpl_passes=aa, direct_samples=DIRECT_SAMPLES, num_vpls=vpls,
-                        local_per_pixel=local, seed=seed)
+        settings = with_counts(args.ours_base, aa, vpls, local, seed=seed)
         stats, _, exr = run_job(base_job(spec, args, "vpl", settings=settings), workdir, f"{spec.name}_ours_pilot{pilot}")
         ours_model.add(settings, stats["render_seconds"])
         if pilot < 2:

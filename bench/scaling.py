@@ -23,15 +23,18 @@ REPO = BENCH.parent
 sys.path[:0] = [str(REPO), str(REPO / "tests"), str(BENCH)]
 
 import scenes  # noqa: E402
+from run import OURS_BASE  # noqa: E402
 
 SCENE = scenes.parse_spec(scenes.CORNELL[0])
 FULL = {"resolutions": (64, 128, 256, 512, 1024), "resolution_vpls": 256,
         "vpl_counts": (100, 300, 1000, 3000, 10000, 30000, 100000), "vpl_resolution": 64}
 QUICK = {"resolutions": (64, 128, 256), "resolution_vpls": 256,
          "vpl_counts": (100, 300, 1000, 3000), "vpl_resolution": 64}
-# The suite's settings (run.OURS_BASE) at one camera sample and one light sample.
-SWEEP_SETTINGS = {"distribution": "LIGHT_TRACING", "clamp": 0.1, "use_local": True, "local_per_pixel": 1,
-                  "local_tile_size": 16, "vpl_passes": 1, "seed": 7, "aa_samples": 1, "direct_samples": 1}
+# The suite's clamp and local VPLs (run.OURS_BASE) at one camera sample and one light
+# sample, with light tracing: its VPL count follows the light paths without a pilot.
+SWEEP_SETTINGS = {"distribution": "LIGHT_TRACING", "clamp": OURS_BASE["clamp"], "use_local": True,
+                  "local_per_pixel": 1, "local_tile_size": 16, "vpl_passes": 1, "seed": 7, "aa_samples": 1,
+                  "direct_samples": 1}
 GATHER_THROUGHPUT = BENCH / "gather_throughput.py"
 
 
