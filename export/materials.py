@@ -2,30 +2,37 @@
 
 The surface shader reached from the active Material Output (target All or Cycles) is
 reduced to the core's BSDF (vpl_engine/bsdf.py): Lambert diffuse + one GGX lobe
-(tint x Schlick(f0)) + a smooth dielectric lobe weighted by tint x transmission (it
-holds its own Fresnel reflection) + emission.
+(tint x Schlick(f0)) + a dielectric lobe of weight `transmission` (smooth or rough GGX by
+the roughness; it holds its own exact Fresnel reflection, and tints what it refracts by
+`transmission_tint`) + emission.
 
 Supported closures: Principled BSDF, Diffuse BSDF, Glossy BSDF (Cycles' Glossy is GGX with
-a colour tint and no Fresnel: tint = colour, f0 = 1), Glass BSDF (tint = colour, f0 = 0,
-transmission 1), Emission, and Mix Shader (constant factor) / Add Shader of those,
-through reroutes and muted nodes. Inputs may be constant, an RGB / Value node, or an
-Image Texture through the UVs (Base Color / Color, Roughness, Metallic per texel;
-elsewhere its average).
+a colour tint and no Fresnel: tint = colour, f0 = 1), Glass BSDF (the dielectric lobe:
+Cycles tints its reflection and refraction by the colour; here the reflection by the
+colour's largest channel, the refraction by the colour), Emission, and Mix Shader
+(constant factor) / Add Shader of those, through reroutes and muted nodes. Inputs may be
+constant, an RGB / Value node, or an Image Texture through the UVs (Base Color / Color,
+Roughness, Metallic per texel; elsewhere its average).
 
-Principled: diffuse = base (1 - metallic)(1 - transmission); dielectric F0 =
-((ior - 1)/(ior + 1))^2 * 2 * Specular IOR Level * Specular Tint (level 0.5 = the IOR's
-own F0) on the non-transmissive part (the glass part reflects through its own Fresnel);
-f0 = lerp(dielectric F0, base, metallic), tint 1; transmission = (1 - metallic) *
-Transmission Weight. `diffuse_scale` = 1 - transmission weight (the core multiplies
-(1 - metallic) itself when it re-evaluates a textured material per texel).
+Principled (v2, as Cycles' svm_node_principled_bsdf): diffuse = base (1 - metallic)(1 -
+transmission); dielectric F0 = ((ior - 1)/(ior + 1))^2 * 2 * Specular IOR Level *
+Specular Tint (level 0.5 = the IOR's own F0) on the non-transmissive part; f0 =
+lerp(dielectric F0, base, metallic), tint 1; transmission = (1 - metallic) *
+Transmission Weight, refracting sqrt(base colour) (Cycles' transmission tint; from the
+average of a base texture), reflecting untinted with the IOR's Fresnel (Specular Tint and
+Level do not change it here). `diffuse_scale` = 1 - transmission weight (the core
+multiplies (1 - metallic) itself when it re-evaluates a textured material per texel).
+Cycles' default Multiscatter GGX adds back the energy single scattering loses at high
+roughness; the core is single-scattering (a few percent darker rough glass and glossy).
 
 Combining closures is linear in the lobe weights. Diffuse albedo, emission and the
 glass weight add exactly. Two GGX lobes with the same roughness also add exactly:
 sum_i w_i tint_i Schlick(f0_i) = tint Schlick(f0) with tint = sum_i w_i tint_i and
 tint f0 = sum_i w_i tint_i f0_i. Different roughnesses cannot be one GGX lobe: the
 roughness is averaged with the lobe weights (luminance of w_i tint_i), which keeps the
-reflected energy but not the highlight shape. The glass lobe shares the tint, so the
-transmission is set to lum(sum of glass weights) / lum(tint).
+reflected energy but not the highlight shape; the glass lobe shares that roughness.
+Glass lobes add their weights and their refracted colours (transmission_tint = sum of
+refracted colours / sum of weights).
 
 Anything else renders as a neutral diffuse 0.8 (an unsupported closure) or as 0.8 grey /
 the socket's own value (an input linked to an unsupported node), and is named once in a
@@ -75,7 +82,8 @@ class Closure:
     spec_tint_f0: np.ndarray = field(default_factory=lambda: np.zeros(3))     # sum w tint f0
     rough_sum: float = 0.0       # sum (lobe weight * roughness) over glossy and glass lobes
     rough_weight: float = 0.0
-    glass: np.ndarray = field(default_factory=lambda: np.zeros(3))            # sum w colour transmission
+    glass_weight: float = 0.0    # sum w of the glass lobes (their reflection)
+    glass: np.ndarray = field(default_factory=lambda: np.zeros(3))            # sum w refracted colour
     ior_sum: float = 0.0         # sum (weight * ior) over closures with an IOR
     ior_weight: float = 0.0
     emission: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -117,7 +125,9 @@ class Closure:
         entry = dict(
             name=name, diffuse=tuple(self.diffuse), specular_tint=tuple(tint), specular_f0=tuple(f0),
             roughness=self.rough_sum / self.rough_weight if self.rough_weight > _EPS else 0.5,
-            transmission=min(luminance(self.glass) / luminance(tint), 1.0) if luminance(tint) > _EPS else 0.0,
+            transmission=min(self.glass_weight, 1.0),
+            transmission_tint=tuple(np.clip(self.glass / self.glass_weight, 0.0, 1.0)) if self.glass_weight > _EPS
+            else (1.0, 1.0, 1.0),
             ior=self.ior_sum / self.ior_weight if self.ior_weight > _EPS else 1.5,
             emission=tuple(self.emission), metallic=m, dielectric_f0=tuple(dielectric_f0),
             diffuse_scale=self.diffuse_scale)
@@ -126,7 +136,7 @@ class Closure:
         return entry
 
 
-_LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass", "ior_sum",
+_LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass", "ior_sum",
            "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale")
 
 
@@ -221,12 +231,10 @@ class MaterialTable:
         if kind == "ShaderNodeBsdfGlass":
             color, _ = self._color(node.inputs["Color"], material)
             rough = self._scalar(node.inputs["Roughness"], material)
-            if rough > 0:
-                self._note(self._approximated, "rough glass (rendered smooth)", material)
             ior = self._scalar(node.inputs["IOR"], material)
             weight = luminance(color)
-            return Closure(spec_tint=color, glass=color, rough_sum=weight * rough, rough_weight=weight,
-                           ior_sum=ior, ior_weight=1.0)
+            return Closure(glass_weight=float(np.max(color)), glass=color, rough_sum=weight * rough,
+                           rough_weight=weight, ior_sum=ior, ior_weight=1.0)
         if kind == "ShaderNodeEmission":
             color, _ = self._color(node.inputs["Color"], material)
             return Closure(emission=color * self._scalar(node.inputs["Strength"], material))
@@ -258,8 +266,6 @@ class MaterialTable:
         for name in ("Normal", "Coat Normal"):
             if inputs[name].is_linked:
                 self._note(self._ignored, "normal / bump maps", material)
-        if transmission > 0 and rough > 0:
-            self._note(self._approximated, "rough glass (rendered smooth)", material)
         # Three lobes: metal (weight m, f0 = base), dielectric specular over the diffuse
         # (weight (1-m)(1-t)) and glass (weight (1-m)t, reflecting through its own Fresnel).
         # Blender's Specular IOR Level 0.5 leaves the IOR's F0 unchanged.
@@ -268,9 +274,9 @@ class MaterialTable:
         dielectric_tint = schlick_energy_match(f0)
         dielectric_f0 = f0 * (1 - transmission)   # what lerp(dielectric_f0, base, m) needs
         closure = Closure(
-            diffuse=base * w_dielectric, spec_tint=w_metal + w_dielectric * dielectric_tint + w_glass,
+            diffuse=base * w_dielectric, spec_tint=w_metal + w_dielectric * dielectric_tint,
             spec_tint_f0=w_metal * base + w_dielectric * dielectric_tint * f0,
-            rough_sum=rough, rough_weight=1.0, glass=np.full(3, w_glass),
+            rough_sum=rough, rough_weight=1.0, glass_weight=w_glass, glass=w_glass * np.sqrt(np.clip(base, 0, 1)),
             ior_sum=ior, ior_weight=1.0, emission=emission, metallic=metallic, dielectric_f0=dielectric_f0,
             diffuse_scale=1 - transmission)
         for kind, tex in (("base", base_tex), ("metallic", metallic_tex), ("roughness", rough_tex)):

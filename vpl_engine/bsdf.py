@@ -1,29 +1,40 @@
-"""Vectorised materials: Lambert + GGX microfacet + smooth dielectric, summed as given.
+"""Vectorised materials: Lambert + GGX microfacet + dielectric (smooth or rough), summed as given.
 
 The model (per shading point; all functions take N points at once):
 
     f = diffuse / pi                                        Lambert
       + spec_tint * F_schlick(spec_f0, wo.h) * D G2 / (4 |n.wo| |n.wi|)   GGX reflection
-      + transmission * (F_dielectric reflect | (1 - F) refract)           smooth glass
+      + transmission * glass                                dielectric (below)
 
 - The lobes are summed without further weighting: the exporter already weights
   `diffuse`, `spec_tint` and `transmission` (Principled / Diffuse / Glossy / Mix / Add),
-  so keeping the energy <= 1 is its job. The glass lobe holds its own Fresnel
-  reflection (a pure glass has spec_tint = 0) and is untinted (no colour field for it).
+  so keeping the energy <= 1 is its job. The glass lobe holds its own (exact dielectric)
+  Fresnel reflection, untinted, and tints what it refracts by `transmission_tint`.
 - D is isotropic GGX with alpha = roughness^2, G2 the height-correlated Smith term,
-  F Schlick's approximation with F0 = spec_f0 (metals: base colour).
+  F Schlick's approximation with F0 = spec_f0 (metals: base colour). Single scattering
+  only: no multiple-scattering energy compensation.
 - Delta lobes: the GGX lobe becomes a perfect mirror (weight spec_tint * F_schlick(n.wo))
-  when alpha < ALPHA_DELTA, and the glass lobe is always smooth (rough glass is rendered
-  as smooth glass). Delta lobes are excluded from evaluate() and pdf(); sample() can
-  return them (delta flag), sample_delta() returns only them.
-- The glass refraction has no 1/eta^2 radiance scaling: the BSDF stays reciprocal so
-  camera and light paths use the same code; the factors cancel for closed objects.
+  when alpha < ALPHA_DELTA, the glass lobe smooth glass (reflect F, refract
+  tint (1 - F) / eta) likewise, or when eta ~ 1. Delta lobes are excluded from evaluate()
+  and pdf(); sample() can return them (delta flag), sample_delta() returns only them.
+- Rough glass (Walter et al. 2007, "Microfacet Models for Refraction through Rough
+  Surfaces"), wi on both sides of the surface:
+      reflection   (n.wi > 0)  F(wo.h) D G2 / (4 |n.wo| |n.wi|),         h ~ wo + wi
+      refraction   (n.wi < 0)  tint (1 - F(wo.h)) D G2 eta |wo.h| |wi.h| / (|n.wo| |n.wi| |wo + eta wi|^2),
+                                                                       h ~ -(wo + eta wi)
+  Walter's BTDF divided by eta. That makes it (and the smooth refraction's (1 - F) / eta)
+  reciprocal, f(wo, wi) = f(wi, wo) with eta -> 1/eta, so camera and light paths use the
+  same code; and it is the radiance BTDF times n_wi / n_wo, factors that multiply to 1
+  along any path whose camera and lights are in the same medium (Cycles, which omits
+  the radiance scaling, gets the same total for closed objects). It is sampled as Cycles
+  does: a visible normal, then reflection with probability F(wo.h).
 - `ior` is the relative index of refraction seen from the wo side: surface.interaction()
   inverts it on back faces (a ray leaving the glass).
 
 Evaluation goes through View (per-point constants at fixed wo) and ggx_factors (an
 elementwise, broadcasting kernel of n.wi and wo.wi): evaluate / pdf / sample use them in
-float64, the gather in float32 on whole (points x VPLs) blocks.
+float64, the gather in float32 on whole (points x VPLs) blocks for points without rough
+glass (its own path evaluates those with evaluate()).
 
 Convention (project-wide): f is returned WITHOUT the cosine; wo and wi point away from
 the surface; n is the unit shading normal on the wo side.
@@ -33,8 +44,10 @@ import numpy as np
 
 from . import sampling
 
-# GGX alpha below which the glossy lobe is treated as a perfect mirror (roughness ~0.03).
+# GGX alpha below which the glossy lobe is a perfect mirror and the glass smooth (roughness ~0.03).
 ALPHA_DELTA = 1e-3
+# Relative IOR this close to 1 refracts straight through: rough refraction is then a delta lobe.
+ETA_DELTA = 1e-3
 
 
 @dataclass
@@ -44,8 +57,9 @@ class BSDFParams:
     spec_tint: np.ndarray      # (N,3) colour multiplying the GGX lobe
     spec_f0: np.ndarray        # (N,3) Schlick F0 of the GGX lobe
     alpha: np.ndarray          # (N,) GGX alpha = roughness^2
-    transmission: np.ndarray   # (N,) weight of the smooth dielectric lobe
+    transmission: np.ndarray   # (N,) weight of the dielectric lobe (smooth or rough, by alpha)
     ior: np.ndarray            # (N,) relative index of refraction seen from wo's side
+    transmission_tint: np.ndarray  # (N,3) colour of what the dielectric lobe refracts
 
     def take(self, index) -> "BSDFParams":
         return BSDFParams(*(getattr(self, f.name)[index] for f in fields(self)))
@@ -151,7 +165,8 @@ def params_at(materials, material_ids, uv) -> BSDFParams:
         spec_f0[recolour] = np.clip(new_f0[recolour], 0, 1)
     return BSDFParams(diffuse=diffuse, spec_tint=m.specular_tint[ids].astype(np.float32), spec_f0=spec_f0,
                       alpha=(roughness * roughness).astype(np.float32),
-                      transmission=m.transmission[ids].astype(np.float32), ior=m.ior[ids].astype(np.float32))
+                      transmission=m.transmission[ids].astype(np.float32), ior=m.ior[ids].astype(np.float32),
+                      transmission_tint=m.transmission_tint[ids].astype(np.float32))
 
 
 # Floor on n.wo and on 1 + wo.wi in the GGX terms: keeps them finite, in float32 too, for
@@ -164,10 +179,15 @@ def has_glossy(params) -> np.ndarray:
     return (params.alpha >= ALPHA_DELTA) & _any_positive(params.spec_tint)
 
 
+def has_rough_glass(params) -> np.ndarray:
+    """True where the glass lobe is rough (evaluated on both sides of the surface) and has weight."""
+    return (params.alpha >= ALPHA_DELTA) & (params.transmission > 0) & (np.abs(params.ior - 1) > ETA_DELTA)
+
+
 def is_delta(params) -> np.ndarray:
     """True where the surface has no non-delta lobe (mirror, smooth glass, or black):
     camera paths continue through it, it holds no VPLs and VPLs do not light it."""
-    return ~(_any_positive(params.diffuse) | has_glossy(params))
+    return ~(_any_positive(params.diffuse) | has_glossy(params) | has_rough_glass(params))
 
 
 def _any_positive(c):
@@ -307,11 +327,13 @@ class _Lobes:
     """Lobe weights at wo and the probabilities with which sample() picks them."""
     above: np.ndarray             # (N,) bool: wo above the horizon (else no non-delta value)
     glossy: np.ndarray            # (N,) bool: the GGX lobe is rough (not a mirror)
-    reflect: np.ndarray           # (N,3) delta reflection weight (mirror + glass reflection)
+    rough_glass: np.ndarray       # (N,) bool: the glass lobe is rough (non-delta) and wo above
+    reflect: np.ndarray           # (N,3) delta reflection weight (mirror + smooth glass reflection)
     refract: np.ndarray           # (N,3) delta refraction weight
     cos_t: np.ndarray             # cosine of the refracted direction
     p_diffuse: np.ndarray
     p_glossy: np.ndarray
+    p_glass: np.ndarray           # the rough glass lobe (reflection and refraction)
     p_reflect: np.ndarray
     p_refract: np.ndarray
 
@@ -323,16 +345,22 @@ def _lobes(params, n, wo) -> _Lobes:
     tint = params.spec_tint.astype(np.float64)
     spec_albedo = tint * schlick(params.spec_f0.astype(np.float64), cos_o)
     glossy = has_glossy(params)
+    rough_glass = has_rough_glass(params)
     eta = params.ior.astype(np.float64)
     fresnel, cos_t = fresnel_dielectric(cos_o, eta)
     glass = params.transmission.astype(np.float64)
+    smooth = np.where(rough_glass, 0.0, glass)
+    refracted = (1.0 - fresnel) / eta
+    glass_tint = params.transmission_tint.astype(np.float64)
     mirror = np.where(params.alpha < ALPHA_DELTA, 1.0, 0.0)
-    reflect = np.stack([mirror * spec_albedo[:, k] + glass * fresnel for k in range(3)], axis=1)
-    refract = np.repeat((glass * (1.0 - fresnel))[:, None], 3, axis=1)
-    w = np.stack([_mean(diffuse), np.where(glossy, _mean(spec_albedo), 0.0), _mean(reflect), _mean(refract)])
+    reflect = np.stack([mirror * spec_albedo[:, k] + smooth * fresnel for k in range(3)], axis=1)
+    refract = np.stack([smooth * refracted * glass_tint[:, k] for k in range(3)], axis=1)
+    # The rough glass lobe is picked by its smooth counterpart's albedo.
+    w_glass = np.where(rough_glass, glass * (fresnel + refracted * _mean(glass_tint)), 0.0)
+    w = np.stack([_mean(diffuse), np.where(glossy, _mean(spec_albedo), 0.0), w_glass, _mean(reflect), _mean(refract)])
     total = w.sum(axis=0)
     p = w / np.where(total > 0, total, 1.0)
-    return _Lobes(cos > 0, glossy, reflect, refract, cos_t, *p)
+    return _Lobes(cos > 0, glossy, rough_glass & (cos > 0), reflect, refract, cos_t, *p)
 
 
 def _value(v, cos_i, wo_wi, half=None):
@@ -356,9 +384,10 @@ def _half_vector_of(v, cos_i, wo_wi):
 
 
 def _density(v, lobes, cos_i, wo_wi, denom2):
-    """Non-delta pdf from View v, _lobes and the squared GGX denominator. Visible-normal
-    sampling: pdf(wi) = G1(wo) D(h) / (4 n.wo), also below the horizon (sample() produces
-    those directions too, with zero weight) wherever n.h > 0 and wo.h > 0."""
+    """Non-delta pdf of the diffuse and GGX lobes from View v, _lobes and the squared GGX
+    denominator. Visible-normal sampling: pdf(wi) = G1(wo) D(h) / (4 n.wo), also below the
+    horizon (sample() produces those directions too, with zero weight) wherever n.h > 0
+    and wo.h > 0. _add_rough_glass adds the glass lobe's."""
     pdf = lobes.p_diffuse * np.maximum(cos_i, 0.0) * (1.0 / np.pi)
     if lobes.glossy.any():
         reachable = lobes.glossy & (v.cos_o + cos_i > 0) & (wo_wi > -1.0)
@@ -367,20 +396,80 @@ def _density(v, lobes, cos_i, wo_wi, denom2):
     return np.where(lobes.above, pdf, 0.0)
 
 
+def rough_glass(params, cos_o, cos_i, wo_wi):
+    """The rough glass lobe of points that have one (has_rough_glass, n.wo > 0), for
+    directions given by n.wi and wo.wi: (f (M,3) float64 per unit `transmission`, its
+    sampling density (M,) once the lobe is picked). The density counts both ways sample()
+    reaches wi: reflection about h ~ wo + wi and refraction through h ~ -(wo + eta wi)
+    (either may land on the other side of the surface)."""
+    eta = params.ior.astype(np.float64)
+    alpha2 = np.square(params.alpha.astype(np.float64))
+    cos_o = np.maximum(cos_o, TINY)
+    abs_i = np.maximum(np.abs(cos_i), TINY)
+    smith_o = _smith(alpha2, cos_o)
+    g1 = 2.0 / (1.0 + smith_o)
+    g2 = 2.0 / (smith_o + _smith(alpha2, abs_i))
+
+    def ggx(cos_h2):
+        return alpha2 / (np.pi * np.square(1.0 - np.minimum(cos_h2, 1.0) * (1.0 - alpha2)))
+
+    # Reflection: |wo + wi|^2 = 2q, wo.h = sqrt(q / 2).
+    q = np.maximum(1.0 + wo_wi, TINY)
+    d = ggx(np.square(cos_o + cos_i) / (2.0 * q))
+    fresnel, _ = fresnel_dielectric(np.sqrt(0.5 * q), eta)
+    pdf = np.where(cos_o + cos_i > 0, fresnel * g1 * d / (4.0 * cos_o), 0.0)
+    f_reflect = np.where(cos_i > 0, fresnel * d * g2 / (4.0 * cos_o * abs_i), 0.0)
+    # Refraction: v = wo + eta wi, h = +-v / |v| with n.h > 0, and (wo.h + eta wi.h)^2 = |v|^2.
+    v2 = np.maximum(1.0 + eta * eta + 2.0 * eta * wo_wi, TINY)
+    side = np.where(cos_o + eta * cos_i >= 0, 1.0, -1.0) / np.sqrt(v2)
+    wo_h = side * (1.0 + eta * wo_wi)
+    wi_h = side * (wo_wi + eta)
+    through = (wo_h > 0) & (wi_h < 0)
+    d = ggx(np.square(cos_o + eta * cos_i) / v2)
+    fresnel, _ = fresnel_dielectric(np.clip(wo_h, 0.0, 1.0), eta)
+    common = np.where(through, (1.0 - fresnel) * d * np.abs(wo_h * wi_h) / (cos_o * v2), 0.0)
+    pdf += common * g1 * eta * eta
+    f_refract = np.where(cos_i < 0, common * g2 * eta / abs_i, 0.0)
+    tint = params.transmission_tint.astype(np.float64)
+    return np.stack([f_reflect + f_refract * tint[:, k] for k in range(3)], axis=1), pdf
+
+
+def _add_rough_glass(params, rows, cos_o, cos_i, wo_wi, f=None, pdf=None, p_glass=None):
+    """Adds the rough glass lobe of points `rows` to f (weighted by transmission) and to
+    pdf (weighted by its pick probability p_glass)."""
+    if len(rows) == 0:
+        return
+    value, density = rough_glass(params.take(rows), cos_o[rows], cos_i[rows], wo_wi[rows])
+    if f is not None:
+        f[rows] += value * params.transmission[rows, None].astype(np.float64)
+    if pdf is not None:
+        pdf[rows] += p_glass[rows] * density
+
+
+def _glass_rows(params, cos_o):
+    return np.flatnonzero(has_rough_glass(params) & (cos_o > 0))
+
+
 def evaluate(params, n, wo, wi) -> np.ndarray:
     """f(wo, wi) without the cosine, non-delta lobes only, (N,3) float64."""
     n, wo, wi = _f64(n, wo, wi)
-    return _value(view(params, n, wo), _dot(n, wi), _dot(wo, wi))
+    cos_o, cos_i, wo_wi = _dot(n, wo), _dot(n, wi), _dot(wo, wi)
+    f = _value(view(params, n, wo), cos_i, wo_wi)
+    _add_rough_glass(params, _glass_rows(params, cos_o), cos_o, cos_i, wo_wi, f=f)
+    return f
 
 
 def evaluate_with_pdf(params, n, wo, wi):
     """(evaluate(), pdf()) of the same directions, sharing their common terms."""
     n, wo, wi = _f64(n, wo, wi)
     v = view(params, n, wo)
-    cos_i, wo_wi = _dot(n, wi), _dot(wo, wi)
+    cos_o, cos_i, wo_wi = _dot(n, wo), _dot(n, wi), _dot(wo, wi)
     q, denom2 = _half_vector_of(v, cos_i, wo_wi)
-    pdf = _density(v, _lobes(params, n, wo), cos_i, wo_wi, denom2)
-    return _value(v, cos_i, wo_wi, (q, denom2)), pdf
+    lobes = _lobes(params, n, wo)
+    pdf = _density(v, lobes, cos_i, wo_wi, denom2)
+    f = _value(v, cos_i, wo_wi, (q, denom2))
+    _add_rough_glass(params, np.flatnonzero(lobes.rough_glass), cos_o, cos_i, wo_wi, f, pdf, lobes.p_glass)
+    return f, pdf
 
 
 def pdf(params, n, wo, wi) -> np.ndarray:
@@ -388,9 +477,12 @@ def pdf(params, n, wo, wi) -> np.ndarray:
     (integrates to 1 minus the probability of picking a delta lobe)."""
     n, wo, wi = _f64(n, wo, wi)
     v = view(params, n, wo)
-    cos_i, wo_wi = _dot(n, wi), _dot(wo, wi)
+    cos_o, cos_i, wo_wi = _dot(n, wo), _dot(n, wi), _dot(wo, wi)
     _, denom2 = _half_vector_of(v, cos_i, wo_wi)
-    return _density(v, _lobes(params, n, wo), cos_i, wo_wi, denom2)
+    lobes = _lobes(params, n, wo)
+    density = _density(v, lobes, cos_i, wo_wi, denom2)
+    _add_rough_glass(params, np.flatnonzero(lobes.rough_glass), cos_o, cos_i, wo_wi, pdf=density, p_glass=lobes.p_glass)
+    return density
 
 
 def _sample_vndf(wo_local, alpha, u1, u2):
@@ -417,13 +509,15 @@ def _reflect(wo, h):
 
 
 def _refract(wo, n, eta, cos_t):
+    """wo refracted through the plane of normal n (n.wo > 0), cos_t from fresnel_dielectric."""
     cos_o = _dot(n, wo)
     return _scale(wo, -1.0 / eta) + _scale(n, cos_o / eta - cos_t)
 
 
 def sample(params, n, wo, u):
     """Sample wi ~ the BSDF: lobe chosen by albedo estimate (u[:,0]), direction from
-    u[:,1:3]. Returns (wi (N,3), weight = f|cos|/pdf (N,3), pdf (N,), delta (N,) bool).
+    u[:,1:3] (rough glass: reflection or refraction by where u[:,0] falls in its share).
+    Returns (wi (N,3), weight = f|cos|/pdf (N,3), pdf (N,), delta (N,) bool).
     Non-delta samples use the mixture pdf of all non-delta lobes (= pdf()); delta
     samples return weight = lobe weight / pick probability and pdf = that probability.
     A point with no lobe at all gets weight 0 and pdf 0."""
@@ -431,20 +525,29 @@ def sample(params, n, wo, u):
     lobes = _lobes(params, n, wo)
     c1 = lobes.p_diffuse
     c2 = c1 + lobes.p_glossy
-    c3 = c2 + lobes.p_reflect
+    c3 = c2 + lobes.p_glass
+    c4 = c3 + lobes.p_reflect
     # Scaled by the probability sum (1, or 0 without lobes) so rounding never picks nothing.
-    pick = u[:, 0] * (c3 + lobes.p_refract)
+    pick = u[:, 0] * (c4 + lobes.p_refract)
     use_diffuse = pick < c1
     use_glossy = (pick >= c1) & (pick < c2)
-    use_reflect = (pick >= c2) & (pick < c3)
-    use_refract = (pick >= c3) & (lobes.p_refract > 0)
+    use_glass = (pick >= c2) & (pick < c3)
+    use_reflect = (pick >= c3) & (pick < c4)
+    use_refract = (pick >= c4) & (lobes.p_refract > 0)
 
     # Directions of the lobes some point picked (each candidate costs a full pass).
     wi = sampling.to_world(sampling.cosine_hemisphere(u[:, 1], u[:, 2]), n)
-    if use_glossy.any():
+    if use_glossy.any() or use_glass.any():
         alpha = np.maximum(params.alpha.astype(np.float64), ALPHA_DELTA)
         h = sampling.to_world(_sample_vndf(sampling.to_local(wo, n), alpha, u[:, 1], u[:, 2]), n)
         wi = _where_rows(use_glossy, _reflect(wo, h), wi)
+        if use_glass.any():
+            eta = params.ior.astype(np.float64)
+            fresnel, cos_t = fresnel_dielectric(np.clip(_dot(wo, h), 0.0, 1.0), eta)
+            # Where u[:,0] falls within the glass share: reflect with probability F(wo.h).
+            share = (pick - c2) / np.where(use_glass, lobes.p_glass, 1.0)
+            refracted = _where_rows(share >= fresnel, _refract(wo, h, eta, cos_t), _reflect(wo, h))
+            wi = _where_rows(use_glass, refracted, wi)
     if use_reflect.any():
         wi = _where_rows(use_reflect, _reflect(wo, n), wi)
     if use_refract.any():
@@ -452,15 +555,16 @@ def sample(params, n, wo, u):
     wi = _normalize(wi)
     delta = use_reflect | use_refract
     v = view(params, n, wo)
-    cos_i, wo_wi = _dot(n, wi), _dot(wo, wi)
+    cos_o, cos_i, wo_wi = _dot(n, wo), _dot(n, wi), _dot(wo, wi)
     q, denom2 = _half_vector_of(v, cos_i, wo_wi)
     smooth_pdf = _density(v, lobes, cos_i, wo_wi, denom2)
     f = _value(v, cos_i, wo_wi, (q, denom2))
-    chosen = use_diffuse | use_glossy | delta
+    _add_rough_glass(params, np.flatnonzero(lobes.rough_glass), cos_o, cos_i, wo_wi, f, smooth_pdf, lobes.p_glass)
+    chosen = use_diffuse | use_glossy | use_glass | delta
     smooth = chosen & ~delta & (smooth_pdf > 0)
     p_delta = np.where(use_reflect, lobes.p_reflect, lobes.p_refract)
     # weight = f |cos| / pdf for smooth samples, lobe weight / pick probability for delta ones.
-    ratio = np.where(smooth, np.maximum(cos_i, 0.0) / np.where(smooth, smooth_pdf, 1.0),
+    ratio = np.where(smooth, np.abs(cos_i) / np.where(smooth, smooth_pdf, 1.0),
                      np.where(chosen & delta, 1.0 / np.where(p_delta > 0, p_delta, 1.0), 0.0))
     weight = _scale(_where_rows(smooth, f, _where_rows(use_reflect, lobes.reflect, lobes.refract)), ratio)
     pdf_out = np.where(delta, p_delta, np.where(chosen, smooth_pdf, 0.0))

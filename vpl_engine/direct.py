@@ -6,12 +6,13 @@ LightSampler.emitted) are combined with the power heuristic (Veach 1997). Delta 
 (point lights, zero-angle suns) take the light sample with weight 1. BSDF samples of
 delta lobes are dropped: the camera path follows those lobes itself (pipeline), so
 their emission is counted there. BSDF samples are skipped when no emitter can be hit.
+Rough glass points are lit from both sides (through the surface by its refraction).
 """
 import numpy as np
 
 from . import bsdf
 from . import sampling
-from .surface import spawn
+from .surface import scatters, spawn
 
 STRATEGIES = ("mis", "light", "bsdf")
 
@@ -41,11 +42,11 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                 f, pdf_bsdf = bsdf.evaluate_with_pdf(params, normal, wo, ls.wi)
             else:
                 f = bsdf.evaluate(params, normal, wo, ls.wi)
-            contribution = f * (np.maximum(cos, 0.0))[:, None] * ls.radiance_over_pdf
+            contribution = f * np.abs(cos)[:, None] * ls.radiance_over_pdf
             if strategy == "mis":
                 mis = sampling.power_heuristic(ls.pdf_w, pdf_bsdf)
                 contribution *= np.where(ls.delta, 1.0, mis)[:, None]
-            rows = np.flatnonzero((cos > 0) & (_dot(geo, ls.wi) > 0) & np.any(contribution > 0, axis=1))
+            rows = np.flatnonzero(scatters(points, ls.wi) & np.any(contribution > 0, axis=1))
             if len(rows):
                 wi = ls.wi[rows]
                 origins = spawn(position[rows], geo[rows], wi, eps)
@@ -54,7 +55,7 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                 total[rows] += contribution[rows] * visible[:, None]
         if strategy in ("mis", "bsdf") and lights.has_area_emitters:
             wi, weight, pdf_b, delta = bsdf.sample(params, normal, wo, u[:, 3:6])
-            rows = np.flatnonzero(~delta & (_dot(geo, wi) > 0) & (_dot(normal, wi) > 0) & np.any(weight > 0, axis=1))
+            rows = np.flatnonzero(~delta & scatters(points, wi) & np.any(weight > 0, axis=1))
             if len(rows):
                 wi = wi[rows]
                 hits = accel.intersect(spawn(position[rows], geo[rows], wi, eps), wi)

@@ -3,7 +3,8 @@
 L(x, wo) = sum_i power_i f_y(w_in,i -> y_i->x) min(G(x, y_i), b) V(x, y_i) f_x(x->y_i -> wo)
 
 Work is a grid of blocks (G-buffer points x VPLs). Both sides are sorted pure Lambert
-first. A block culls the pairs that face away from each other with dense matrix
+first, then glossy, then rough glass (bsdf.has_rough_glass), and blocks do not straddle
+the glass boundary. A block without rough glass culls the pairs that face away from each other with dense matrix
 products, traces the survivors' shadow rays (offset at both ends) and shades the visible
 ones: pure Lambert blocks as one matrix product (dense visible clamped G times the VPLs'
 diffuse power); blocks with a glossy end evaluate f = diffuse + spec_base s + spec_edge t
@@ -11,6 +12,11 @@ diffuse power); blocks with a glossy end evaluate f = diffuse + spec_base s + sp
 receiver. The NumPy work runs in the calling thread while `settings.threads` workers
 trace the shadow rays of the blocks ahead (Embree releases the GIL); blocks are summed
 in a fixed order, so the image does not depend on the thread count.
+
+Blocks with a rough glass end (its light crosses the surface) take a slower path:
+pairs are culled only at the horizon of an end without rough glass, both BSDFs are
+evaluated by bsdf.evaluate on the surviving pairs (float64, both sides of the glass),
+G = |cos_x| |cos_y| / d^2 clamped as elsewhere, and only the lit pairs are traced.
 """
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -39,6 +45,8 @@ RAY_BATCH = 2 * MIN_RAYS_PER_THREAD - 1
 # Working memory of one pair in a block (tracemalloc: Lambert ~0.07 KB, glossy ~0.11 KB,
 # VSL ~0.85 KB); blocks in flight stay in a tenth of the budget.
 BYTES_PER_PAIR = 1024
+# Blocks with a rough glass end: bsdf.evaluate's float64 temporaries (~2 KB per pair).
+GLASS_PAIRS_PER_BLOCK = 1 << 13
 
 
 def clamp_bound(settings, scene_radius, pass_index):
@@ -72,18 +80,22 @@ class _Ends:
     params: bsdf.BSDFParams
     view: bsdf.View         # float32, seen from `direction`
     first_glossy: int       # entries from here on have a glossy lobe (view.glossy)
+    first_glass: int        # entries from here on have a rough glass lobe
 
     @classmethod
     def build(cls, index, position, normal, direction, params):
         normal = np.ascontiguousarray(normal, np.float32)
         direction = np.ascontiguousarray(direction, np.float32)
         glossy = bsdf.has_glossy(params) & (_dot(normal, direction) > 0)
-        order = np.argsort(glossy, kind="stable")
+        glass = bsdf.has_rough_glass(params)
+        kind = np.where(glass, 2, glossy.astype(np.int8))
+        order = np.argsort(kind, kind="stable")
         position = np.ascontiguousarray(np.take(position, order, axis=0), np.float32)
         normal, direction = np.take(normal, order, axis=0), np.take(direction, order, axis=0)
         params = _take_params(params, order)
         return cls(np.take(index, order), position, normal, direction, params,
-                   bsdf.view(params, normal, direction, np.float32), int(np.count_nonzero(~glossy)))
+                   bsdf.view(params, normal, direction, np.float32), int(np.count_nonzero(kind == 0)),
+                   int(np.count_nonzero(kind < 2)))
     def radiant(self, power):
         """power * (diffuse, spec_base, spec_edge): three (N,3) float32 matrices."""
         return [np.ascontiguousarray((c * power.T).T) for c in (self.view.diffuse, self.view.spec_base, self.view.spec_edge)]
@@ -179,6 +191,8 @@ class _Gather:
         self.accel, self.rec, self.vpl, self.power = accel, receivers, vpls, power
         self.bound, self.eps, self.vsl_radius = bound, eps, vsl_radius
         self.seed, self.pass_index = seed, pass_index
+        # VSLs (unclamped) bound rough glass connections as VPLs clamped at their own scale.
+        self.glass_bound = 1.0 / vsl_radius ** 2 if np.isinf(bound) and vsl_radius > 0 else bound
         self.radiant = vpls.radiant(power)
         self.radiant_t = np.concatenate([c.T for c in self.radiant])    # (9,N) channels-first
 
@@ -319,6 +333,33 @@ class _Gather:
         out[present] = sum(sums[3 * a:3 * a + 3].T * c[:, r0 + present].T for a, c in enumerate(colours))
         return out
 
+    def glass_block(self, r0, r1, v0, v1, scratch):
+        """As vpl_block for a block with rough glass at one end or both (see the module doc)."""
+        rec, vpl = self.rec, self.vpl
+        R, C = r1 - r0, v1 - v0
+        out = np.zeros((R, 3))
+        rows, cols = np.divmod(np.arange(R * C), C)
+        w = (vpl.position[v0:v1][None, :, :].astype(np.float64) - rec.position[r0:r1][:, None, :]).reshape(-1, 3)
+        d2 = np.maximum(_dot(w, w), 1e-30)
+        nx, ny = np.take(rec.normal[r0:r1], rows, axis=0), np.take(vpl.normal[v0:v1], cols, axis=0)
+        cos_x, cos_y = _dot(nx, w), -_dot(ny, w)
+        keep = np.flatnonzero(((cos_x > 0) | (rows >= rec.first_glass - r0)) & ((cos_y > 0) | (cols >= vpl.first_glass - v0)))
+        rows, cols, w, nx, ny = rows[keep], cols[keep], w[keep], nx[keep], ny[keep]
+        inv_d = 1.0 / np.sqrt(d2[keep])
+        unit = w * inv_d[:, None]
+        f_x = bsdf.evaluate(_take_params(rec.params, rows + r0), nx, np.take(rec.direction, rows + r0, axis=0), unit)
+        f_y = bsdf.evaluate(_take_params(vpl.params, cols + v0), ny, np.take(vpl.direction, cols + v0, axis=0), -unit)
+        geometry = np.minimum(np.abs(cos_x[keep] * cos_y[keep]) * inv_d ** 4, self.glass_bound)
+        contribution = f_x * f_y * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
+        lit = np.flatnonzero(contribution.max(axis=1) > 0)
+        rays = self._rays(np.ascontiguousarray(rec.position[r0:r1][rows[lit]]), w[lit].astype(np.float32),
+                          inv_d[lit].astype(np.float32), scratch)
+
+        def shade(visible):
+            _add_rows(out, rows[lit[visible]], contribution[lit[visible]])
+            return out, len(lit)
+        return rays, shade
+
     def vsl_block(self, r0, r1, v0, v1, scratch):
         """As vpl_block for virtual spherical lights of radius r (Hasan et al. 2009): the
         VPL's power spread over the cone its sphere subtends, integrated with one cone
@@ -393,16 +434,26 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
                       _take_params(vpl_set.params, lit_vpls))
     job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),
                   clamp_bound(settings, scene_radius, pass_index), ray_offset(scene_radius),
-                  settings.vsl_radius * scene_radius, settings.seed, pass_index)
-    kernel = job.vsl_block if settings.use_vsl else job.vpl_block
+                  settings.vsl_radius * scene_radius if settings.use_vsl else 0.0, settings.seed, pass_index)
+    plain = job.vsl_block if settings.use_vsl else job.vpl_block
+
+    def kernel(r0, r1, v0, v1, scratch):
+        glass = r0 >= rec.first_glass or v0 >= vpl.first_glass
+        return (job.glass_block if glass else plain)(r0, r1, v0, v1, scratch)
 
     threads = settings.thread_count
     budget_pairs = settings.memory_budget_mb * (1 << 20) // (10 * BYTES_PER_PAIR * (threads + 1))
     num_points, num_vpls = len(rec.position), len(vpl.position)
     width = min(num_vpls, VPLS_PER_BLOCK)
     height = int(max(1, min(VSL_PAIRS_PER_BLOCK if settings.use_vsl else PAIRS_PER_BLOCK, budget_pairs) // width))
-    blocks = [(r0, min(r0 + height, num_points), v0, min(v0 + width, num_vpls))
-              for v0 in range(0, num_vpls, width) for r0 in range(0, num_points, height)]
+    glass_height = int(max(1, min(GLASS_PAIRS_PER_BLOCK, budget_pairs) // width))
+
+    def spans(start, stop, step):
+        return [(a, min(a + step, stop)) for a in range(start, stop, step)]
+    plain_rows = spans(0, rec.first_glass, height) + spans(rec.first_glass, num_points, glass_height)
+    glass_rows = spans(0, num_points, glass_height)
+    blocks = [(r0, r1, v0, v1) for v0, v1 in spans(0, vpl.first_glass, width) + spans(vpl.first_glass, num_vpls, width)
+              for r0, r1 in (glass_rows if v0 >= vpl.first_glass else plain_rows)]
     total = np.zeros((num_points, 3))
     counts = {"pairs": 0, "shadow_rays": 0}
 

@@ -37,11 +37,17 @@ per point, "a lot of effort for compensating just a single pixel".
 L_refl at a local VPL y, for both methods:
 - Lambert part: diffuse / pi times the irradiance-like sum E(y) of the global VPLs of
   all passes at depth <= max_bounces - 1 (gather() at a white Lambert receiver) and of
-  direct_samples light samples (next-event estimation by light sampling).
+  direct light (direct_samples light and BSDF samples with MIS at that receiver).
 - Glossy part, which depends on the direction to each receiving point: the same light
   samples and GLOSSY_CONNECTIONS global VPLs resampled in proportion to power x G, each
   kept as an incoming direction with its weight, so f_y is evaluated towards every x_i
   (exact in expectation).
+- Rough glass: a camera point x with rough glass samples and weights directions on both
+  sides (cos theta_x taken as |cos|); at a local VPL y with rough glass, which is seen
+  from its own side (the side of its generating point; points of the tile on the other
+  side are not lit by it), the light arriving from the far side reaches x through its
+  refraction: its light samples and resampled global VPLs come from both sides and are
+  evaluated with the whole non-diffuse BSDF.
 - The connections at y are unclamped by default, so no energy is lost: this is Kollig &
   Keller's recursion (L_refl = direct + clamped VPLs + compensation) summed up.
   local_clamp caps their G at 1/(local_clamp R)^2, which removes the rare spikes of a
@@ -53,8 +59,9 @@ import numpy as np
 
 from . import bsdf, sampling
 from .distribute.light_tracing import paths_in_set
+from .direct import direct_lighting
 from .gather import clamp_bound, clamp_weight, gather
-from .surface import SurfacePoints, interaction, ray_offset, spawn, take_hits
+from .surface import SurfacePoints, interaction, ray_offset, scatters, spawn, take_hits
 from .vpls import VPLSet
 
 # Global VPLs resampled per glossy local VPL for the direction-dependent part of L_refl.
@@ -63,7 +70,7 @@ GLOSSY_CONNECTIONS = 4
 # (~1 KB per pair with the BSDF temporaries) and amortises NumPy's call overhead.
 PAIRS_PER_CHUNK = 1 << 16
 # Uniform numbers per local VPL: 3 for the BSDF sample at x, 3 per light sample at y,
-# then one per glossy connection.
+# then one per glossy connection, then direct_lighting's per sample of the Lambert part.
 BSDF_DIMS, LIGHT_DIMS = 3, 3
 
 
@@ -110,7 +117,8 @@ def _white_lambert(n):
     irradiance-like sum  power f_vpl G V."""
     z3 = np.zeros((n, 3), np.float32)
     z1 = np.zeros(n, np.float32)
-    return bsdf.BSDFParams(np.full((n, 3), np.pi, np.float32), z3, z3.copy(), z1, z1.copy(), np.ones(n, np.float32))
+    return bsdf.BSDFParams(np.full((n, 3), np.pi, np.float32), z3, z3.copy(), z1, z1.copy(), np.ones(n, np.float32),
+                           np.ones((n, 3), np.float32))
 
 
 def _glossy_only(params):
@@ -215,10 +223,10 @@ class LocalComponent:
         cos_x = _dot(normal, wi)
         pairs = _Pairs(tile)
         tile_receives = np.bincount(pairs.group, weights=receives.astype(np.float64)) > 0
-        valid = ~delta & (pdf > 0) & (cos_x > 0) & (_dot(geo, wi) > 0) & tile_receives[pairs.group]
+        valid = ~delta & (pdf > 0) & scatters(gbuffer, wi) & tile_receives[pairs.group]
         generator = np.flatnonzero(valid)
         # Kollig & Keller: beyond sqrt(cos / b) every bound exceeds G.
-        tmax = np.inf if self.tiles else np.sqrt(cos_x[generator] / self.min_bound)
+        tmax = np.inf if self.tiles else np.sqrt(np.abs(cos_x[generator]) / self.min_bound)
         origins = spawn(x[generator], geo[generator], wi[generator], self.eps)
         hits = self.accel.intersect(origins, wi[generator], 0.0, tmax)
         rows = np.flatnonzero(hits.hit)
@@ -303,16 +311,17 @@ class LocalComponent:
         return out
 
     def _pair_geometry(self, gbuffer, point, y, vpl):
-        """G(x_point, y_vpl) (0 unless both face each other and the direction leaves above
-        x's geometric surface), unit directions x -> y and cos theta_y / d^2."""
+        """G(x_point, y_vpl) (0 unless y faces x and x's BSDF scatters towards y: above
+        both its normals, or below both for rough glass), unit directions x -> y and
+        cos theta_y / d^2."""
         w = y.position[vpl] - gbuffer.position[point]
         d2 = _dot(w, w)
         w /= np.sqrt(np.maximum(d2, 1e-300))[:, None]
         cos_x = _dot(gbuffer.normal[point], w)
         cos_y = -_dot(y.normal[vpl], w)
-        facing = (cos_x > 0) & (cos_y > 0) & (_dot(gbuffer.geo_normal[point], w) > 0)
+        facing = (cos_y > 0) & scatters(gbuffer, w, point)
         cos_y_over_d2 = np.where(facing, cos_y / np.maximum(d2, 1e-300), 0.0)
-        return cos_x * cos_y_over_d2, w, cos_y_over_d2
+        return np.abs(cos_x) * cos_y_over_d2, w, cos_y_over_d2
 
     def _visible(self, p, q, known):
         """Visibility of segments p -> q (offset at both ends); `known` ones are not traced."""
@@ -330,7 +339,8 @@ class LocalComponent:
         settings = self.settings
         m = len(y)
         irradiance = np.zeros((m, 3))
-        glossy = np.flatnonzero(bsdf.has_glossy(y.params))
+        through = bsdf.has_rough_glass(y.params)
+        glossy = np.flatnonzero(bsdf.has_glossy(y.params) | through)
         samples = settings.direct_samples
         resampled = GLOSSY_CONNECTIONS if self.vpls is not None else 0
         directions = np.zeros((len(glossy), samples + resampled, 3))
@@ -343,15 +353,20 @@ class LocalComponent:
                 u = np.stack([draw(dims + k) for k in range(LIGHT_DIMS)], axis=1)
                 ls = self.lights.sample_direct(y.position, y.normal, u)
                 cos = _dot(y.normal, ls.wi)
-                lit = np.flatnonzero((cos > 0) & (_dot(y.geo_normal, ls.wi) > 0) & np.any(ls.radiance_over_pdf > 0, axis=1))
+                lit = np.flatnonzero(scatters(y, ls.wi) & np.any(ls.radiance_over_pdf > 0, axis=1))
                 origins = spawn(y.position[lit], y.geo_normal[lit], ls.wi[lit], self.eps)
                 visible = ~self.accel.occluded(origins, ls.wi[lit], 0.0, ls.shadow_length(self.eps)[lit])
                 lit = lit[visible]
                 incoming = np.zeros((m, 3))
-                incoming[lit] = ls.radiance_over_pdf[lit] * (cos[lit] / samples)[:, None]
-                irradiance += incoming
+                incoming[lit] = ls.radiance_over_pdf[lit] * (np.abs(cos[lit]) / samples)[:, None]
                 directions[:, s] = ls.wi[glossy]
                 weights[:, s] = incoming[glossy]
+            # The Lambert part: direct light with MIS (at a white Lambert surface), as light
+            # samples alone are heavy-tailed next to a large emitter (a ceiling over its light).
+            white = SurfacePoints(y.position, y.normal, y.geo_normal, y.wo, _white_lambert(m), y.material, y.pixel,
+                                  y.throughput)
+            offset = BSDF_DIMS + LIGHT_DIMS * samples + resampled
+            irradiance += direct_lighting(self.accel, self.lights, white, lambda d: draw(offset + d), samples, self.eps)
         if self.vpls is not None:
             receivers = SurfacePoints(y.position, y.normal, y.geo_normal, y.wo, _white_lambert(m), y.material,
                                       y.pixel, y.throughput)
@@ -381,6 +396,8 @@ class LocalComponent:
             w = self.vpl_position[None, :, :] - y.position[a:b, None, :]
             d2 = np.einsum("mnc,mnc->mn", w, w)
             cos_y = np.einsum("mnc,mc->mn", w, y.normal[a:b])
+            # Rough glass at y takes light from both sides.
+            cos_y = np.where(bsdf.has_rough_glass(y.params)[a:b, None], np.abs(cos_y), cos_y)
             cos_v = -np.einsum("mnc,nc->mn", w, self.vpl_normal)
             geometry = np.where((cos_y > 0) & (cos_v > 0), cos_y * cos_v / np.maximum(d2 * d2, 1e-300), 0.0)
             q = self.vpl_luminance[None, :] * np.minimum(geometry, self.connect_bound)

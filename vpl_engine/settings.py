@@ -40,7 +40,8 @@ FIELDS = {
     "interleave_passes": Field(False, description="Gather each VPL pass at one AA sample in turn (pass k at sample k mod the gathering samples) instead of at all of them (interleaved sampling): with as many passes as AA samples, edges get every AA sample while each pixel still gathers every VPL only once"),
     "camera_points": Field(256, 1, 65536, "Rejection and Metropolis: camera points (primary hits of random pixels) at which each VPL's contribution to the image is estimated"),
     "relative_contributions": Field(True, description="Rejection and Metropolis: measure each VPL's contribution relative to the brightness of the pixels it lights (estimated by the pilot), so dim parts of the image get their share of VPLs; off, the absolute contribution of the paper"),
-    "contribution_floor": Field(0.02, 0.001, 1.0, "Rejection and Metropolis: the least relative weight any VPL keeps (added to the acceptance probability, or to the Metropolis target), so light the camera points miss is still sampled and the image stays unbiased"),
+    "contribution_floor": Field(0.02, 0.001, 1.0, "Rejection: the least acceptance probability of any candidate VPL (added to Phi_i / Phi_v), so light the camera points miss is still sampled and the image stays unbiased"),
+    "metropolis_floor": Field(0.1, 0.001, 1.0, "Metropolis: the least target of any light-path vertex, relative to the average VPL contribution (the floor of f_d), so light the camera points miss is still sampled and the image stays unbiased; it also bounds the weight b / (N f_d) of a VPL whose contribution the camera points underestimate"),
     "metropolis_large_step": Field(0.3, 0.0, 1.0, "Metropolis: probability that a step proposes new, independent light paths instead of perturbing the current one"),
     "metropolis_tries": Field(4, 1, 64, "Metropolis: proposals per step (multiple-try Metropolis), traced as one batch"),
     "metropolis_step_size": Field(0.02, 0.0001, 0.5, "Metropolis: largest perturbation of each random number of the light path in a small step"),
@@ -76,6 +77,7 @@ class Settings:
     camera_points: int = FIELDS["camera_points"].default
     relative_contributions: bool = FIELDS["relative_contributions"].default
     contribution_floor: float = FIELDS["contribution_floor"].default
+    metropolis_floor: float = FIELDS["metropolis_floor"].default
     metropolis_large_step: float = FIELDS["metropolis_large_step"].default
     metropolis_tries: int = FIELDS["metropolis_tries"].default
     metropolis_step_size: float = FIELDS["metropolis_step_size"].default

@@ -44,6 +44,15 @@ def ray_offset(scene_radius) -> float:
     return 1e-5 * scene_radius
 
 
+def scatters(points, w, index=slice(None)):
+    """Where the BSDFs of points[index] (SurfacePoints) scatter towards unit directions w:
+    above both normals, or below both for rough glass (through the surface)."""
+    cos = np.sum(points.normal[index] * w, axis=1)
+    geo_cos = np.sum(points.geo_normal[index] * w, axis=1)
+    glass = bsdf.has_rough_glass(points.params)[index]
+    return ((cos > 0) & (geo_cos > 0)) | (glass & (cos < 0) & (geo_cos < 0))
+
+
 def spawn(position, geo_normal, directions, eps):
     """Ray origins just off the surface, on the side the directions leave to (along the
     geometric normal, so grazing rays do not re-hit their own triangle)."""

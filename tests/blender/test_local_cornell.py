@@ -20,7 +20,7 @@ from test_cornell import SIZE, cycles_reference, open_cornell_box, region_means
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 TOLERANCE = 0.03
 GI = dict(max_bounces=4, aa_samples=2, direct_samples=1, num_vpls=8192, vpl_passes=1, seed=2,
-          local_per_pixel=4, local_tile_size=16)
+          local_per_pixel=8, local_tile_size=16)
 
 
 def glossy_cornell_box(size=SIZE):

@@ -54,7 +54,7 @@ def exported(*materials):
 def row(s, index):
     m = s.materials
     return {k: getattr(m, k)[index] for k in ("diffuse", "specular_tint", "specular_f0", "roughness",
-                                             "transmission", "ior", "emission", "metallic", "dielectric_f0",
+                                             "transmission", "transmission_tint", "ior", "emission", "metallic", "dielectric_f0",
                                              "diffuse_scale", "base_texture", "roughness_texture",
                                              "metallic_texture")}
 
@@ -71,13 +71,19 @@ def test_principled_mapping():
         Specular_IOR_Level=level, Transmission_Weight=transmission, Emission_Color=(1.0, 0.5, 0.0),
         Emission_Strength=2.0).outputs[0])
     s, rows = exported(mat)
-    dielectric = ((ior - 1) / (ior + 1)) ** 2 * 2 * level * (1 - transmission)
+    # The GGX lobe: metal (weight m) + dielectric specular (weight (1-m)(1-t), its F0 ~0.047
+    # energy-matched to tint 1); the glass part (weight (1-m)t) is the dielectric lobe,
+    # refracting sqrt(base) as Cycles.
+    f0 = ((ior - 1) / (ior + 1)) ** 2 * 2 * level
+    w_dielectric = (1 - metallic) * (1 - transmission)
+    spec_f0 = (metallic * base + w_dielectric * f0) / (metallic + w_dielectric)
     assert_row(row(s, rows["Principled"]),
-               diffuse=base * (1 - metallic) * (1 - transmission), specular_tint=1.0,
-               specular_f0=dielectric * (1 - metallic) + base * metallic, roughness=0.35,
-               transmission=(1 - metallic) * transmission, ior=ior, emission=(2.0, 1.0, 0.0), metallic=metallic,
-               dielectric_f0=dielectric, diffuse_scale=1 - transmission, base_texture=-1)
-    assert s.warnings == ["approximated: rough glass (rendered smooth) (in 'Principled')"]
+               diffuse=base * (1 - metallic) * (1 - transmission), specular_tint=metallic + w_dielectric,
+               specular_f0=spec_f0, roughness=0.35, transmission=(1 - metallic) * transmission,
+               transmission_tint=np.sqrt(base), ior=ior, emission=(2.0, 1.0, 0.0), metallic=metallic,
+               dielectric_f0=(spec_f0 - metallic * base) / (1 - metallic), diffuse_scale=1 - transmission,
+               base_texture=-1)
+    assert s.warnings == []
 
 
 def test_principled_defaults():
@@ -119,8 +125,9 @@ def test_diffuse_glossy_glass_emission():
                diffuse_scale=1.0, metallic=0.0)
     # Cycles' Glossy: GGX tinted by its colour, no Fresnel.
     assert_row(row(s, rows["Glossy"]), diffuse=0.0, specular_tint=(0.9, 0.8, 0.1), specular_f0=1.0, roughness=0.3)
-    # Glass: the dielectric lobe (its own Fresnel) weighted by the colour, no Schlick F0.
-    assert_row(row(s, rows["Glass"]), diffuse=0.0, specular_tint=1.0, specular_f0=0.0, transmission=1.0, ior=1.33)
+    # Glass: the dielectric lobe alone (its own Fresnel), no GGX lobe.
+    assert_row(row(s, rows["Glass"]), diffuse=0.0, specular_tint=0.0, transmission=1.0, transmission_tint=1.0,
+               ior=1.33)
     assert_row(row(s, rows["Emission"]), diffuse=0.0, specular_tint=0.0, emission=(4.0, 2.0, 1.0))
     assert len(s.emissive_triangles) == 2
 

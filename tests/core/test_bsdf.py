@@ -6,10 +6,10 @@ from vpl_engine import bsdf
 from vpl_engine.bsdf import BSDFParams
 
 
-def params(n, diffuse=0.0, tint=0.0, f0=0.04, alpha=0.25, transmission=0.0, ior=1.5):
+def params(n, diffuse=0.0, tint=0.0, f0=0.04, alpha=0.25, transmission=0.0, ior=1.5, glass_tint=1.0):
     full = lambda v, k=3: np.broadcast_to(np.asarray(v, np.float32), (n, k) if k else (n,)).copy()
     return BSDFParams(diffuse=full(diffuse), spec_tint=full(tint), spec_f0=full(f0), alpha=full(alpha, 0),
-                      transmission=full(transmission, 0), ior=full(ior, 0))
+                      transmission=full(transmission, 0), ior=full(ior, 0), transmission_tint=full(glass_tint))
 
 
 MATERIALS = {
@@ -20,6 +20,16 @@ MATERIALS = {
     "plastic": dict(diffuse=(0.6, 0.3, 0.1), tint=1.0, f0=0.04, alpha=0.1),
     "metal-on-diffuse": dict(diffuse=0.3, tint=(0.9, 0.6, 0.3), f0=(0.95, 0.64, 0.54), alpha=0.3),
 }
+# Rough glass, seen from outside (ior 1.5) and from inside (1/1.5: total internal
+# reflection at the macro normal beyond 0.73 rad), alone and under a diffuse layer.
+GLASS = {
+    "glass a=0.05": dict(transmission=1.0, alpha=0.05, ior=1.5),
+    "glass a=0.3": dict(transmission=1.0, alpha=0.3, ior=1.5, glass_tint=(0.9, 0.5, 0.2)),
+    "glass a=0.81": dict(transmission=1.0, alpha=0.81, ior=1.5),
+    "glass inside a=0.3": dict(transmission=1.0, alpha=0.3, ior=1 / 1.5),
+    "glass ior 2.5 + diffuse": dict(diffuse=0.5, tint=1.0, f0=0.04, transmission=0.1, alpha=0.3, ior=2.5),
+}
+ALL = {**MATERIALS, **GLASS}
 WO_ANGLES = (0.2, 1.0, 1.45)
 NORMAL = np.array([0.0, 0.0, 1.0])
 
@@ -39,6 +49,7 @@ def _sphere_grid(n_theta, n_phi):
 
 
 def _pdf_on(dirs, material, theta):
+    material = ALL[material] if isinstance(material, str) else material
     p = params(len(dirs), **material)
     n = np.broadcast_to(NORMAL, dirs.shape)
     return bsdf.pdf(p, n, _wo(theta, len(dirs)), dirs)
@@ -66,19 +77,19 @@ def test_pdf_integrates_to_one(name, theta):
     assert total == pytest.approx(1.0, abs=2e-3)
 
 
-@pytest.mark.parametrize("name", MATERIALS)
+@pytest.mark.parametrize("name", ALL)
 def test_sample_consistent_with_pdf_and_evaluate(name):
     n_samples = 20000
     rng = np.random.default_rng(1)
     for theta in WO_ANGLES:
-        p = params(n_samples, **MATERIALS[name])
+        p = params(n_samples, **ALL[name])
         n = np.broadcast_to(NORMAL, (n_samples, 3))
         wo = _wo(theta, n_samples)
         wi, weight, pdf, delta = bsdf.sample(p, n, wo, rng.random((n_samples, 3)))
         assert not delta.any()
         np.testing.assert_allclose(np.linalg.norm(wi, axis=1), 1, atol=1e-9)
         np.testing.assert_allclose(pdf, bsdf.pdf(p, n, wo, wi), rtol=1e-9)
-        cos = np.maximum(wi[:, 2], 0)
+        cos = np.abs(wi[:, 2])
         expected = bsdf.evaluate(p, n, wo, wi) * (cos / np.where(pdf > 0, pdf, 1))[:, None]
         np.testing.assert_allclose(weight, np.where((pdf > 0)[:, None], expected, 0), rtol=1e-9, atol=1e-12)
         assert np.all(weight >= 0) and np.all(np.isfinite(weight))
@@ -89,13 +100,14 @@ def _chi2_quantile(df, z=4.0):
     return df * (1 - 2 / (9 * df) + z * np.sqrt(2 / (9 * df))) ** 3
 
 
-@pytest.mark.parametrize("name", ["diffuse", "glossy a=0.2", "glossy a=0.8", "plastic", "metal-on-diffuse"])
+@pytest.mark.parametrize("name", ["diffuse", "glossy a=0.2", "glossy a=0.8", "plastic", "metal-on-diffuse",
+                                  "glass a=0.3", "glass a=0.81", "glass inside a=0.3", "glass ior 2.5 + diffuse"])
 def test_chi_square_samples_follow_pdf(name):
     theta = 0.9
     n_samples = 200_000
     n_theta, n_phi = 20, 40
     rng = np.random.default_rng(2)
-    p = params(n_samples, **MATERIALS[name])
+    p = params(n_samples, **ALL[name])
     wi, _, _, _ = bsdf.sample(p, np.broadcast_to(NORMAL, (n_samples, 3)), _wo(theta, n_samples),
                               rng.random((n_samples, 3)))
     # Bins uniform in (cos theta, phi) over the sphere.
@@ -108,7 +120,7 @@ def test_chi_square_samples_follow_pdf(name):
     dirs, dw = _sphere_grid(n_theta * 20, n_phi * 20)
     expected = np.zeros(n_theta * n_phi)
     for part in np.array_split(np.arange(len(dirs)), 8):
-        np.add.at(expected, bin_of(dirs[part]), _pdf_on(dirs[part], MATERIALS[name], theta) * dw)
+        np.add.at(expected, bin_of(dirs[part]), _pdf_on(dirs[part], name, theta) * dw)
     expected *= n_samples
     # Pool bins with few expected samples (standard practice, as pbrt's chi2 test).
     order = np.argsort(expected)
@@ -170,7 +182,7 @@ def test_delta_lobes():
     np.testing.assert_allclose(wi, wo * [-1, -1, 1], atol=1e-12)
     np.testing.assert_allclose(weight, bsdf.schlick(np.full((n, 3), np.float32(0.9), np.float64), np.cos(np.full(n, 0.6))),
                                rtol=1e-9)
-    # Smooth glass: reflect + refract weights sum to 1 (energy conserving), Snell's law.
+    # Smooth glass: reflect F + refract (1 - F) / eta (the reciprocal refraction), Snell's law.
     glass = params(n, transmission=1.0, alpha=0.0, ior=1.5)
     assert bsdf.is_delta(glass).all()
     fresnel, _ = bsdf.fresnel_dielectric(np.cos(np.full(n, 0.6)), np.full(n, 1.5))
@@ -178,7 +190,8 @@ def test_delta_lobes():
     wi_t, w_t, valid_t = bsdf.sample_delta(glass, normal, wo, np.full(n, 0.999999))
     assert valid_r.all() and valid_t.all()
     p_reflect = fresnel
-    np.testing.assert_allclose(p_reflect * w_r[:, 0] + (1 - p_reflect) * w_t[:, 0], 1.0, rtol=1e-9)
+    np.testing.assert_allclose(p_reflect * w_r[:, 0] + (1 - p_reflect) * w_t[:, 0], fresnel + (1 - fresnel) / 1.5,
+                               rtol=1e-9)
     sin_t = np.hypot(wi_t[:, 0], wi_t[:, 1])
     np.testing.assert_allclose(sin_t * 1.5, np.sin(0.6), rtol=1e-9)
     assert np.all(wi_t[:, 2] < 0)
@@ -221,3 +234,88 @@ def test_params_at_textures():
     # A metal whose colour lives in f0 keeps it when only metallic is textured.
     metal = bsdf.params_at(materials, np.array([3]), np.array([[0.75, 0.25]]))   # metallic 0.8
     np.testing.assert_allclose(metal.spec_f0[0], 0.04 * 0.2 + np.array([0.9, 0.6, 0.3]) * 0.8, rtol=1e-5)
+
+
+def _random_directions(rng, n, upper):
+    v = rng.normal(size=(n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    if upper:
+        v[:, 2] = np.abs(v[:, 2])
+    return v
+
+
+@pytest.mark.parametrize("name", GLASS)
+def test_rough_glass_pdf_integrates_to_one(name):
+    # No delta lobe: the pdf integrates to 1 over the whole sphere (midpoint rule in
+    # (cos theta, phi), fine enough for the sharpest lobe tested here).
+    if name == "glass a=0.05":
+        pytest.skip("too sharp for a uniform grid (the sampling test covers it)")
+    dirs, dw = _sphere_grid(2000, 400)
+    for theta in (0.3, 1.2):
+        total = sum(np.sum(_pdf_on(dirs[part], name, theta)) * dw for part in np.array_split(np.arange(len(dirs)), 8))
+        assert total == pytest.approx(1.0, abs=3e-3)
+
+
+@pytest.mark.parametrize("ior", [1.6, 0.625, 2.0])    # 1/ior exact in float32
+def test_rough_glass_reciprocity(ior):
+    # f(wo, wi) = f(wi, wo): seen from wi the normal is on wi's side and the relative ior
+    # inverts when wi is across the surface.
+    rng = np.random.default_rng(5)
+    n = 40_000
+    wo, wi = _random_directions(rng, n, True), _random_directions(rng, n, False)
+    across = wi[:, 2] < 0
+    normal = np.broadcast_to(NORMAL, (n, 3))
+    tint = (0.9, 0.5, 0.2)
+    forward = bsdf.evaluate(params(n, transmission=1.0, alpha=0.2, ior=ior, glass_tint=tint), normal, wo, wi)
+    back_params = params(n, transmission=1.0, alpha=0.2, ior=ior, glass_tint=tint)
+    back_params.ior = np.where(across, 1 / ior, ior).astype(np.float32)
+    back_normal = np.where(across[:, None], -normal, normal)
+    backward = bsdf.evaluate(back_params, back_normal, wi, wo)
+    assert np.count_nonzero(forward[across, 0] > 0) > n // 20 and np.count_nonzero(forward[~across, 0] > 0) > n // 4
+    # (atol: the refracted side's Fresnel is ill-conditioned near the critical angle,
+    # where grazing microfacets send tiny values)
+    np.testing.assert_allclose(forward, backward, rtol=1e-6, atol=1e-5)
+
+
+@pytest.mark.parametrize("ior", [1.5, 1 / 1.5])
+def test_rough_glass_furnace(ior):
+    # Energy: reflected + eta x refracted (the 1/eta of the reciprocal BTDF undone) <= 1,
+    # all but lost when smooth, single-scattering loss growing with roughness.
+    n_samples = 100_000
+    rng = np.random.default_rng(6)
+    normal = np.broadcast_to(NORMAL, (n_samples, 3))
+    for theta in (0.0, 0.6, 1.2):
+        energies = []
+        for alpha in (0.002, 0.1, 0.4, 0.81, 1.0):
+            p = params(n_samples, transmission=1.0, alpha=alpha, ior=ior)
+            wi, weight, _, delta = bsdf.sample(p, normal, _wo(theta, n_samples), rng.random((n_samples, 3)))
+            assert not delta.any()
+            energy = np.where(wi[:, 2] < 0, ior, 1.0) * weight[:, 0]
+            assert np.all(energy <= 1 + 1e-9)
+            energies.append(energy.mean())
+        assert energies[0] > 0.995
+        assert all(a > b for a, b in zip(energies, energies[1:]))
+        if ior > 1:
+            assert 0.75 < energies[3] < 0.97      # roughness 0.9: ~10% lost to single scattering
+
+
+def test_rough_glass_smooth_limit():
+    # Just above the delta threshold the lobe is the smooth glass: reflected share F,
+    # refracted weight tint (1 - F) / eta along Snell's direction.
+    n = 200_000
+    rng = np.random.default_rng(7)
+    normal = np.broadcast_to(NORMAL, (n, 3))
+    theta = 0.6
+    tint = (0.9, 0.5, 0.2)
+    smooth = params(n, transmission=1.0, alpha=0.0, ior=1.5, glass_tint=tint)
+    rough = params(n, transmission=1.0, alpha=1.5 * bsdf.ALPHA_DELTA, ior=1.5, glass_tint=tint)
+    assert bsdf.is_delta(smooth).all() and not bsdf.is_delta(rough).any()
+    assert not bsdf.sample_delta(rough, normal, _wo(theta, n), np.zeros(n))[2].any()
+    wi_t = bsdf.sample_delta(smooth, normal, _wo(theta, n), np.full(n, 0.999999))[0]
+    fresnel, _ = bsdf.fresnel_dielectric(np.cos(np.full(1, theta)), np.full(1, 1.5))
+    wi, weight, _, _ = bsdf.sample(rough, normal, _wo(theta, n), rng.random((n, 3)))
+    down = wi[:, 2] < 0
+    assert np.mean(~down) == pytest.approx(fresnel[0], abs=3e-3)
+    np.testing.assert_allclose(weight[down].mean(axis=0) * np.mean(down), np.array(tint) * (1 - fresnel[0]) / 1.5,
+                               rtol=5e-3)
+    assert np.mean(wi[down] @ wi_t[0] > 0.999) > 0.99

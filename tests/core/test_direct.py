@@ -368,7 +368,7 @@ def fake_global(monkeypatch):
     from vpl_engine import distribute
     seen = []
 
-    def make_vpls(scene, accel, light_sampler, settings, pass_index, stats=None, cancel=None):
+    def make_vpls(scene, accel, light_sampler, settings, pass_index, stats=None, cancel=None, cache=None):
         return list(range(pass_index + 1))
 
     def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel):

@@ -84,7 +84,8 @@ def test_ggx_factors_reproduce_evaluate_in_float32():
     p = bsdf.BSDFParams(diffuse=rng.random((n, 3)).astype(np.float32), spec_tint=rng.random((n, 3)).astype(np.float32),
                         spec_f0=rng.random((n, 3)).astype(np.float32),
                         alpha=(rng.uniform(0.1, 1, n) ** 2).astype(np.float32),
-                        transmission=np.zeros(n, np.float32), ior=np.full(n, 1.5, np.float32))
+                        transmission=np.zeros(n, np.float32), ior=np.full(n, 1.5, np.float32),
+                        transmission_tint=np.ones((n, 3), np.float32))
     v = bsdf.view(p, normal, wo, np.float32)
     s, t = bsdf.ggx_factors(v.cos_o, v.alpha2, v.smith_o, wi[:, 2].astype(np.float32),
                             np.sum(wo * wi, axis=1).astype(np.float32))

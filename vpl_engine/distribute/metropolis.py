@@ -4,9 +4,13 @@ State: a light path in primary sample space, the vector u of its random numbers 
 start it, 4 per bounce; light_tracing.walk_light_paths turns u into VPLs). Its vertices
 get f_d = Phi_d + floor_d: Phi_d the image contribution at the camera points of the VPL
 the path leaves at depth d, with the path's own throughput (contribution.py), floor_d =
-eps Phi_mean lum(alpha_d) / mean lum(alpha) (eps the contribution floor, Phi_mean and the
-mean throughput those of the pilot), which keeps every vertex that can light the image reachable, so the
-result stays unbiased where the camera points see nothing. The chains target
+eps Phi_mean lum(alpha_d) / mean lum(alpha) (eps = metropolis_floor, Phi_mean and the
+mean throughput those of the pilot), which keeps every vertex that can light the image
+reachable, so the result stays unbiased where the camera points see nothing. It also
+bounds the weight of a VPL whose Phi_d the K camera points underestimate (it carries
+b / (N f_d)): at eps = 0.02 such VPLs made the Cornell box's VPL Global error 3x light
+tracing's, at 0.1 it is light tracing's (bench/distributions.py), while on the door
+scene the chains still keep 96% of their VPLs useful. The chains target
 F(u) = sum_d f_d(u); each state then yields one VPL, vertex d picked with probability
 f_d / F, so (u, d) is distributed as f_d(u) / b, b = int F du. That VPL carries
 alpha_d b / (N f_d): every VPL brings the same share b / N of the target to the image and
@@ -55,7 +59,7 @@ class _Target:
         # Vertices of average throughput get eps Phi_mean; any positive scale will do when
         # the pilot saw nothing of the image.
         scale = pilot.mean_contribution if pilot.mean_contribution > 0 else 1.0
-        self.floor_per_luminance = settings.contribution_floor * scale / max(pilot.power_luminance, 1e-300)
+        self.floor_per_luminance = settings.metropolis_floor * scale / max(pilot.power_luminance, 1e-300)
 
     def vertices(self, u):
         """(VPLs with their path's throughput, index of the path (row of u) of each, f_d,

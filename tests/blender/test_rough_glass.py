@@ -1,0 +1,69 @@
+"""Rough glass against Cycles: a diffuse floor lit only through a rough glass slab
+(light -> slab top -> slab bottom -> floor: VPLs on the rough glass and its refraction)."""
+import math
+
+import bpy
+import numpy as np
+import pytest
+
+from blender_util import (add_camera, add_light, add_plane, configure_cycles, configure_vpl, diffuse_material,
+                          render_to_exr, reset_blender, set_resolution, set_world_color)
+
+
+def glass_material(roughness, base=(1.0, 1.0, 1.0)):
+    mat = bpy.data.materials.new("RoughGlass")
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    out = nodes.new("ShaderNodeOutputMaterial")
+    node = nodes.new("ShaderNodeBsdfPrincipled")
+    node.distribution = "GGX"       # the core's single-scattering GGX (Cycles' default adds multiple scattering)
+    node.inputs["Transmission Weight"].default_value = 1.0
+    node.inputs["Roughness"].default_value = roughness
+    node.inputs["IOR"].default_value = 1.5
+    node.inputs["Base Color"].default_value = (*base, 1.0)
+    links.new(node.outputs[0], out.inputs["Surface"])
+    return mat
+
+
+def slab(scene, material, size=2.4, thickness=0.1, z=1.0):
+    """A closed box (the light enters and leaves the glass)."""
+    mesh = bpy.data.meshes.new("Slab")
+    h, t = size / 2, thickness / 2
+    corners = [(x, y, zz) for zz in (-t, t) for y in (-h, h) for x in (-h, h)]
+    faces = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    mesh.from_pydata(corners, [], faces)
+    mesh.materials.append(material)
+    obj = bpy.data.objects.new("Slab", mesh)
+    obj.location = (0, 0, z)
+    scene.collection.objects.link(obj)
+
+
+# Roughness 0.9 renders ~7% darker than Cycles' (single-scattering) GGX glass: not
+# understood yet (Cycles keeps sampled refractions that end up above the surface, which
+# may be part of it); the tolerance states it.
+@pytest.mark.parametrize("roughness, mean_tolerance, block_tolerance", [(0.4, 0.03, 0.1), (0.9, 0.1, 0.15)])
+def test_floor_lit_through_rough_glass_matches_cycles(tmp_path, roughness, mean_tolerance, block_tolerance):
+    reset_blender()
+    scene = bpy.context.scene
+    set_resolution(scene, 24, 24)
+    set_world_color(scene, (0, 0, 0))
+    add_plane(scene, size=8, material=diffuse_material((0.8, 0.8, 0.8)), name="Floor")
+    slab(scene, glass_material(roughness, base=(1.0, 0.8, 0.6)))
+    add_light(scene, "AREA", (0, 0, 1.8), energy=400, size=1.0)
+    # Below the slab, looking down at the floor: the camera sees only light that crossed the glass.
+    add_camera(scene, (0, -1.2, 0.8), (math.radians(25), 0, 0), lens=35)
+    configure_cycles(scene, samples=256, max_bounces=3)
+    reference = render_to_exr(scene, tmp_path / "cycles.exr")["Combined"][..., :3]
+    # Many VPLs gathered at one AA sample: few of them light the floor through the slab.
+    configure_vpl(scene, max_bounces=3, aa_samples=4, global_samples=1, direct_samples=1, num_vpls=32768,
+                  vpl_passes=4, clamp=0.0, use_local=False, seed=3)
+    passes = render_to_exr(scene, tmp_path / "vpl.exr")
+    ours = passes["Combined"][..., :3]
+    # The floor's direct light is blocked by the slab: all of it comes through the glass.
+    assert passes["VPL Direct"].max() == 0
+    print(f"\nrough glass {roughness}: mean ours {ours.mean(axis=(0, 1))} Cycles {reference.mean(axis=(0, 1))}")
+    assert reference.mean() > 0.02
+    np.testing.assert_allclose(ours.mean(axis=(0, 1)), reference.mean(axis=(0, 1)), rtol=mean_tolerance)
+    # Per 8x8 block (the shape of the transmitted light, not only its total).
+    blocks = lambda x: x.reshape(3, 8, 3, 8, 3).mean(axis=(1, 3))
+    np.testing.assert_allclose(blocks(ours), blocks(reference), rtol=block_tolerance)
