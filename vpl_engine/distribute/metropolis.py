@@ -10,7 +10,7 @@ reachable, so the result stays unbiased where the camera points see nothing. It 
 bounds the weight of a VPL whose Phi_d the K camera points underestimate (it carries
 b / (N f_d)): at eps = 0.02 such VPLs made the Cornell box's VPL Global error 3x light
 tracing's, at 0.1 it is light tracing's (bench/distributions.py), while on the door
-scene the chains still keep 96% of their VPLs useful. The chains target
+scene 93-95% of the chains' VPLs stay useful (98% at 0.02). The chains target
 F(u) = sum_d f_d(u); each state then yields one VPL, vertex d picked with probability
 f_d / F, so (u, d) is distributed as f_d(u) / b, b = int F du. That VPL carries
 alpha_d b / (N f_d): every VPL brings the same share b / N of the target to the image and
