@@ -173,13 +173,15 @@ def goal_rows(results):
 # update them when the renderer changes.
 KNOWN_CAUSES = (
     "Causes found by inspecting the images (written by hand in bench/report.py, not regenerated): "
-    "CornellBox-Glossy-Floor's light is an emissive rough-glass panel; we render glass smooth and shadow rays do "
-    "not pass through it, so the light reflected by the ceiling back through the panel is missing (our image is "
-    "about 22% dark, an error more time does not reduce). bitterli_veach_mi (glossy plates lit by small sphere "
-    "lights) and glossy_kitchen are glossy scenes: clamped VPLs cannot carry sharp glossy reflections, and the "
-    "local VPLs that restore them are spiky; a path tracer with MIS is the better tool there. On the diffuse "
-    "Cornell boxes our error falls more slowly than Cycles' from 10-30 s on: the clamp's and the local links' "
-    "clamp leave a small bias that more VPLs do not remove.")
+    "CornellBox-Glossy-Floor's light is an emissive rough-glass panel 1 cm below the ceiling. Rough glass is lit "
+    "through now, but the panel's own pixels come out near its emission (about 1.0 against Cycles' 1.7): the "
+    "ceiling that shines back through it is 1 cm away, where both clamps act, and our GGX is single-scattering "
+    "(Cycles' default adds multiple scattering). Those bright pixels leave our image mean 16% low and a bias "
+    "floor near 6e-4 rel-MSE that more time does not reduce. CornellBox-Sphere stays about 2% dark with a "
+    "low-frequency error (16x16-pixel blocks) about 3x the Original box's, not explained yet. "
+    "bitterli_veach_mi (glossy plates lit by small sphere lights) and glossy_kitchen are glossy scenes: clamped "
+    "VPLs cannot carry sharp glossy reflections, and the local VPLs that restore them are spiky; a path tracer "
+    "with MIS is the better tool there.")
 
 
 def summary_paragraph(results):
