@@ -339,14 +339,17 @@ class LocalComponent:
         settings = self.settings
         m = len(y)
         irradiance = np.zeros((m, 3))
-        through = bsdf.has_rough_glass(y.params)
-        glossy = np.flatnonzero(bsdf.has_glossy(y.params) | through)
+        glossy = np.flatnonzero(bsdf.has_glossy(y.params) | bsdf.has_rough_glass(y.params))
         samples = settings.direct_samples
         resampled = GLOSSY_CONNECTIONS if self.vpls is not None else 0
         directions = np.zeros((len(glossy), samples + resampled, 3))
         weights = np.zeros((len(glossy), samples + resampled, 3))
         is_glossy = np.zeros(m, bool)
         is_glossy[glossy] = True
+        # y seen as a white Lambert receiver: its direct light and gather() give the
+        # irradiance-like sums of the Lambert part.
+        white = SurfacePoints(y.position, y.normal, y.geo_normal, y.wo, _white_lambert(m), y.material, y.pixel,
+                              y.throughput)
         if self.lights.has_emitters:
             for s in range(samples):
                 dims = BSDF_DIMS + LIGHT_DIMS * s
@@ -361,16 +364,12 @@ class LocalComponent:
                 incoming[lit] = ls.radiance_over_pdf[lit] * (np.abs(cos[lit]) / samples)[:, None]
                 directions[:, s] = ls.wi[glossy]
                 weights[:, s] = incoming[glossy]
-            # The Lambert part: direct light with MIS (at a white Lambert surface), as light
-            # samples alone are heavy-tailed next to a large emitter (a ceiling over its light).
-            white = SurfacePoints(y.position, y.normal, y.geo_normal, y.wo, _white_lambert(m), y.material, y.pixel,
-                                  y.throughput)
+            # The Lambert part: direct light with MIS, as light samples alone are
+            # heavy-tailed next to a large emitter (a ceiling over its light).
             offset = BSDF_DIMS + LIGHT_DIMS * samples + resampled
             irradiance += direct_lighting(self.accel, self.lights, white, lambda d: draw(offset + d), samples, self.eps)
         if self.vpls is not None:
-            receivers = SurfacePoints(y.position, y.normal, y.geo_normal, y.wo, _white_lambert(m), y.material,
-                                      y.pixel, y.throughput)
-            irradiance += gather(self.accel, self.vpls, receivers, self.connect_settings, self.scene.radius, 0, cancel)
+            irradiance += gather(self.accel, self.vpls, white, self.connect_settings, self.scene.radius, 0, cancel)
             if cancel is not None and cancel():
                 return None
             if len(glossy):
@@ -391,13 +390,14 @@ class LocalComponent:
         rows_per_chunk = max(1, PAIRS_PER_CHUNK // num)
         chosen = np.zeros((m, k), np.int64)
         total = np.zeros(m)
+        # Rough glass at y takes light from both sides.
+        through = bsdf.has_rough_glass(y.params)
         for a in range(0, m, rows_per_chunk):
             b = min(m, a + rows_per_chunk)
             w = self.vpl_position[None, :, :] - y.position[a:b, None, :]
             d2 = np.einsum("mnc,mnc->mn", w, w)
             cos_y = np.einsum("mnc,mc->mn", w, y.normal[a:b])
-            # Rough glass at y takes light from both sides.
-            cos_y = np.where(bsdf.has_rough_glass(y.params)[a:b, None], np.abs(cos_y), cos_y)
+            cos_y = np.where(through[a:b, None], np.abs(cos_y), cos_y)
             cos_v = -np.einsum("mnc,nc->mn", w, self.vpl_normal)
             geometry = np.where((cos_y > 0) & (cos_v > 0), cos_y * cos_v / np.maximum(d2 * d2, 1e-300), 0.0)
             q = self.vpl_luminance[None, :] * np.minimum(geometry, self.connect_bound)
