@@ -15,18 +15,19 @@ The model (per shading point; all functions take N points at once):
   only: no multiple-scattering energy compensation.
 - Delta lobes: the GGX lobe becomes a perfect mirror (weight spec_tint * F_schlick(n.wo))
   when alpha < ALPHA_DELTA, the glass lobe smooth glass (reflect F, refract
-  tint (1 - F) / eta) likewise, or when eta ~ 1. Delta lobes are excluded from evaluate()
+  tint (1 - F)) likewise, or when eta ~ 1. Delta lobes are excluded from evaluate()
   and pdf(); sample() can return them (delta flag), sample_delta() returns only them.
 - Rough glass (Walter et al. 2007, "Microfacet Models for Refraction through Rough
   Surfaces"), wi on both sides of the surface:
       reflection   (n.wi > 0)  F(wo.h) D G2 / (4 |n.wo| |n.wi|),         h ~ wo + wi
-      refraction   (n.wi < 0)  tint (1 - F(wo.h)) D G2 eta |wo.h| |wi.h| / (|n.wo| |n.wi| |wo + eta wi|^2),
+      refraction   (n.wi < 0)  tint (1 - F(wo.h)) D G2 eta^2 |wo.h| |wi.h| / (|n.wo| |n.wi| |wo + eta wi|^2),
                                                                        h ~ -(wo + eta wi)
-  Walter's BTDF divided by eta. That makes it (and the smooth refraction's (1 - F) / eta)
-  reciprocal, f(wo, wi) = f(wi, wo) with eta -> 1/eta, so camera and light paths use the
-  same code; and it is the radiance BTDF times n_wi / n_wo, factors that multiply to 1
-  along any path whose camera and lights are in the same medium (Cycles, which omits
-  the radiance scaling, gets the same total for closed objects). It is sampled as Cycles
+  As Cycles, refraction omits the radiance scaling (n_wo / n_wi)^2: this is the radiance
+  BTDF times (n_wi / n_wo)^2, a throughput of at most 1 both ways, and smooth glass
+  refracts (1 - F). Such a BTDF is not reciprocal, so light paths (wo towards the light)
+  use its adjoint, f*(wo, wi) = f(wi, wo): the refraction divided by eta^2 (`adjoint`).
+  The factors cancel along closed objects, not through a single surface (a glass panel
+  in front of a lamp), where Cycles' choice is the reference. It is sampled as Cycles
   does: a visible normal, then reflection with probability F(wo.h).
 - `ior` is the relative index of refraction seen from the wo side: surface.interaction()
   inverts it on back faces (a ray leaving the glass).
@@ -338,7 +339,12 @@ class _Lobes:
     p_refract: np.ndarray
 
 
-def _lobes(params, n, wo) -> _Lobes:
+def _refraction_scale(eta, adjoint):
+    """Refraction's value in `adjoint` mode relative to the camera's (module doc)."""
+    return 1.0 / (eta * eta) if adjoint else np.ones_like(eta)
+
+
+def _lobes(params, n, wo, adjoint=False) -> _Lobes:
     cos = _dot(n, wo)
     cos_o = np.clip(cos, 0.0, 1.0)
     diffuse = params.diffuse.astype(np.float64)
@@ -350,14 +356,16 @@ def _lobes(params, n, wo) -> _Lobes:
     fresnel, cos_t = fresnel_dielectric(cos_o, eta)
     glass = params.transmission.astype(np.float64)
     smooth = np.where(rough_glass, 0.0, glass)
-    refracted = (1.0 - fresnel) / eta
+    refracted = 1.0 - fresnel
     glass_tint = params.transmission_tint.astype(np.float64)
     mirror = np.where(params.alpha < ALPHA_DELTA, 1.0, 0.0)
     reflect = np.stack([mirror * spec_albedo[:, k] + smooth * fresnel for k in range(3)], axis=1)
     refract = np.stack([smooth * refracted * glass_tint[:, k] for k in range(3)], axis=1)
-    # The rough glass lobe is picked by its smooth counterpart's albedo.
+    # The rough glass lobe is picked by its smooth counterpart's albedo. The pick
+    # probabilities are the camera's in both modes, so pdf() serves both.
     w_glass = np.where(rough_glass, glass * (fresnel + refracted * _mean(glass_tint)), 0.0)
     w = np.stack([_mean(diffuse), np.where(glossy, _mean(spec_albedo), 0.0), w_glass, _mean(reflect), _mean(refract)])
+    refract *= _refraction_scale(eta, adjoint)[:, None]
     total = w.sum(axis=0)
     p = w / np.where(total > 0, total, 1.0)
     return _Lobes(cos > 0, glossy, rough_glass & (cos > 0), reflect, refract, cos_t, *p)
@@ -396,7 +404,7 @@ def _density(v, lobes, cos_i, wo_wi, denom2):
     return np.where(lobes.above, pdf, 0.0)
 
 
-def rough_glass(params, cos_o, cos_i, wo_wi):
+def rough_glass(params, cos_o, cos_i, wo_wi, adjoint=False):
     """The rough glass lobe of points that have one (has_rough_glass, n.wo > 0), for
     directions given by n.wi and wo.wi: (f (M,3) float64 per unit `transmission`, its
     sampling density (M,) once the lobe is picked). The density counts both ways sample()
@@ -429,17 +437,17 @@ def rough_glass(params, cos_o, cos_i, wo_wi):
     fresnel, _ = fresnel_dielectric(np.clip(wo_h, 0.0, 1.0), eta)
     common = np.where(through, (1.0 - fresnel) * d * np.abs(wo_h * wi_h) / (cos_o * v2), 0.0)
     pdf += common * g1 * eta * eta
-    f_refract = np.where(cos_i < 0, common * g2 * eta / abs_i, 0.0)
+    f_refract = np.where(cos_i < 0, common * g2 * eta * eta * _refraction_scale(eta, adjoint) / abs_i, 0.0)
     tint = params.transmission_tint.astype(np.float64)
     return np.stack([f_reflect + f_refract * tint[:, k] for k in range(3)], axis=1), pdf
 
 
-def _add_rough_glass(params, rows, cos_o, cos_i, wo_wi, f=None, pdf=None, p_glass=None):
+def _add_rough_glass(params, rows, cos_o, cos_i, wo_wi, f=None, pdf=None, p_glass=None, adjoint=False):
     """Adds the rough glass lobe of points `rows` to f (weighted by transmission) and to
     pdf (weighted by its pick probability p_glass)."""
     if len(rows) == 0:
         return
-    value, density = rough_glass(params.take(rows), cos_o[rows], cos_i[rows], wo_wi[rows])
+    value, density = rough_glass(params.take(rows), cos_o[rows], cos_i[rows], wo_wi[rows], adjoint)
     if f is not None:
         f[rows] += value * params.transmission[rows, None].astype(np.float64)
     if pdf is not None:
@@ -450,12 +458,13 @@ def _glass_rows(params, cos_o):
     return np.flatnonzero(has_rough_glass(params) & (cos_o > 0))
 
 
-def evaluate(params, n, wo, wi) -> np.ndarray:
-    """f(wo, wi) without the cosine, non-delta lobes only, (N,3) float64."""
+def evaluate(params, n, wo, wi, adjoint=False) -> np.ndarray:
+    """f(wo, wi) without the cosine, non-delta lobes only, (N,3) float64; `adjoint` when
+    wo points towards the light (a VPL's incoming direction)."""
     n, wo, wi = _f64(n, wo, wi)
     cos_o, cos_i, wo_wi = _dot(n, wo), _dot(n, wi), _dot(wo, wi)
     f = _value(view(params, n, wo), cos_i, wo_wi)
-    _add_rough_glass(params, _glass_rows(params, cos_o), cos_o, cos_i, wo_wi, f=f)
+    _add_rough_glass(params, _glass_rows(params, cos_o), cos_o, cos_i, wo_wi, f=f, adjoint=adjoint)
     return f
 
 
@@ -514,15 +523,16 @@ def _refract(wo, n, eta, cos_t):
     return _scale(wo, -1.0 / eta) + _scale(n, cos_o / eta - cos_t)
 
 
-def sample(params, n, wo, u):
+def sample(params, n, wo, u, adjoint=False):
     """Sample wi ~ the BSDF: lobe chosen by albedo estimate (u[:,0]), direction from
     u[:,1:3] (rough glass: reflection or refraction by where u[:,0] falls in its share).
-    Returns (wi (N,3), weight = f|cos|/pdf (N,3), pdf (N,), delta (N,) bool).
+    Returns (wi (N,3), weight = f|cos|/pdf (N,3), pdf (N,), delta (N,) bool); `adjoint`
+    on light paths (wo towards the light).
     Non-delta samples use the mixture pdf of all non-delta lobes (= pdf()); delta
     samples return weight = lobe weight / pick probability and pdf = that probability.
     A point with no lobe at all gets weight 0 and pdf 0."""
     n, wo, u = _f64(n, wo, u)
-    lobes = _lobes(params, n, wo)
+    lobes = _lobes(params, n, wo, adjoint)
     c1 = lobes.p_diffuse
     c2 = c1 + lobes.p_glossy
     c3 = c2 + lobes.p_glass
@@ -559,7 +569,7 @@ def sample(params, n, wo, u):
     q, denom2 = _half_vector_of(v, cos_i, wo_wi)
     smooth_pdf = _density(v, lobes, cos_i, wo_wi, denom2)
     f = _value(v, cos_i, wo_wi, (q, denom2))
-    _add_rough_glass(params, np.flatnonzero(lobes.rough_glass), cos_o, cos_i, wo_wi, f, smooth_pdf, lobes.p_glass)
+    _add_rough_glass(params, np.flatnonzero(lobes.rough_glass), cos_o, cos_i, wo_wi, f, smooth_pdf, lobes.p_glass, adjoint)
     chosen = use_diffuse | use_glossy | use_glass | delta
     smooth = chosen & ~delta & (smooth_pdf > 0)
     p_delta = np.where(use_reflect, lobes.p_reflect, lobes.p_refract)

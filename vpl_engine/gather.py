@@ -348,7 +348,8 @@ class _Gather:
         inv_d = 1.0 / np.sqrt(d2[keep])
         unit = w * inv_d[:, None]
         f_x = bsdf.evaluate(_take_params(rec.params, rows + r0), nx, np.take(rec.direction, rows + r0, axis=0), unit)
-        f_y = bsdf.evaluate(_take_params(vpl.params, cols + v0), ny, np.take(vpl.direction, cols + v0, axis=0), -unit)
+        f_y = bsdf.evaluate(_take_params(vpl.params, cols + v0), ny, np.take(vpl.direction, cols + v0, axis=0), -unit,
+                            adjoint=True)
         geometry = np.minimum(np.abs(cos_x[keep] * cos_y[keep]) * inv_d ** 4, self.glass_bound)
         contribution = f_x * f_y * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
         lit = np.flatnonzero(contribution.max(axis=1) > 0)
@@ -384,7 +385,7 @@ class _Gather:
         ny, w_in = np.take(vpl.normal, vs, axis=0), np.take(vpl.direction, vs, axis=0)
 
         def at_vsl(wi):
-            return bsdf.evaluate(py, ny, w_in, -wi) * np.maximum(-_dot(ny, wi), 0.0)[:, None]
+            return bsdf.evaluate(py, ny, w_in, -wi, adjoint=True) * np.maximum(-_dot(ny, wi), 0.0)[:, None]
 
         cone_dir = sampling.to_world(sampling.uniform_cone(u(0), u(1), cos_max), axis)
         f_cone, pdf_cone = bsdf.evaluate_with_pdf(px, nx, wo, cone_dir)

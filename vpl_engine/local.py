@@ -412,7 +412,7 @@ class LocalComponent:
         w = self.vpl_position[index] - y.position[rows]
         w /= np.linalg.norm(w, axis=1, keepdims=True)
         visible = ~self.accel.occluded_between(y.position[rows], self.vpl_position[index], self.eps)
-        f_vpl = bsdf.evaluate(vp.params.take(index), vp.normal[index], vp.incoming[index], -w)
+        f_vpl = bsdf.evaluate(vp.params.take(index), vp.normal[index], vp.incoming[index], -w, adjoint=True)
         weight = vp.power[index].astype(np.float64) * f_vpl * \
             (visible * total[rows] / (k * self.vpl_luminance[index]))[:, None]
         directions.reshape(-1, 3)[lit] = w

@@ -1,5 +1,7 @@
-"""Rough glass against Cycles: a diffuse floor lit only through a rough glass slab
-(light -> slab top -> slab bottom -> floor: VPLs on the rough glass and its refraction)."""
+"""Rough glass against Cycles: a diffuse floor lit only through rough glass, a closed slab
+(light -> slab top -> slab bottom -> floor: VPLs on the rough glass and its refraction) or
+a single pane, one interface, where the light's side is inside or outside the glass (the
+camera's BTDF and the light paths' adjoint must then differ as Cycles' does)."""
 import math
 
 import bpy
@@ -38,19 +40,33 @@ def slab(scene, material, size=2.4, thickness=0.1, z=1.0):
     scene.collection.objects.link(obj)
 
 
-# Roughness 0.9 renders ~7% darker than Cycles' (single-scattering) GGX glass: not
-# understood yet (Cycles keeps sampled refractions that end up above the surface, which
-# may be part of it); the tolerance states it.
-@pytest.mark.parametrize("roughness, mean_tolerance, block_tolerance", [(0.4, 0.03, 0.1), (0.9, 0.1, 0.15)])
-def test_floor_lit_through_rough_glass_matches_cycles(tmp_path, roughness, mean_tolerance, block_tolerance):
+def pane(scene, material, light_inside, size=2.4, z=1.0):
+    """One interface; its normal points away from the light when the light is 'inside'."""
+    add_plane(scene, size=size, location=(0, 0, z), material=material, name="Pane")
+    if light_inside:
+        bpy.data.objects["Pane"].rotation_euler = (math.pi, 0, 0)
+
+
+# We render darker than Cycles' (single-scattering) GGX glass, the more so the rougher:
+# 2-5% at roughness 0.5 (pane), 7-12% at 0.9 (slab or pane); not understood yet. Cycles'
+# directional albedo of the lobe is ours within 0.5% at all angles (a furnace), but it
+# sends more of it back to the side it came from; the tolerances state it.
+@pytest.mark.parametrize("shape, roughness, mean_tolerance, block_tolerance",
+                         [("slab", 0.4, 0.03, 0.1), ("slab", 0.9, 0.1, 0.15),
+                          ("pane, light outside", 0.5, 0.03, 0.1), ("pane, light inside", 0.5, 0.08, 0.12)])
+def test_floor_lit_through_rough_glass_matches_cycles(tmp_path, shape, roughness, mean_tolerance, block_tolerance):
     reset_blender()
     scene = bpy.context.scene
     set_resolution(scene, 24, 24)
     set_world_color(scene, (0, 0, 0))
     add_plane(scene, size=8, material=diffuse_material((0.8, 0.8, 0.8)), name="Floor")
-    slab(scene, glass_material(roughness, base=(1.0, 0.8, 0.6)))
+    glass = glass_material(roughness, base=(1.0, 0.8, 0.6))
+    if shape == "slab":
+        slab(scene, glass)
+    else:
+        pane(scene, glass, light_inside=shape.endswith("inside"))
     add_light(scene, "AREA", (0, 0, 1.8), energy=400, size=1.0)
-    # Below the slab, looking down at the floor: the camera sees only light that crossed the glass.
+    # Below the glass, looking down at the floor: the camera sees only light that crossed it.
     add_camera(scene, (0, -1.2, 0.8), (math.radians(25), 0, 0), lens=35)
     configure_cycles(scene, samples=256, max_bounces=3)
     reference = render_to_exr(scene, tmp_path / "cycles.exr")["Combined"][..., :3]
@@ -61,7 +77,7 @@ def test_floor_lit_through_rough_glass_matches_cycles(tmp_path, roughness, mean_
     ours = passes["Combined"][..., :3]
     # The floor's direct light is blocked by the slab: all of it comes through the glass.
     assert passes["VPL Direct"].max() == 0
-    print(f"\nrough glass {roughness}: mean ours {ours.mean(axis=(0, 1))} Cycles {reference.mean(axis=(0, 1))}")
+    print(f"\nrough glass {shape} {roughness}: mean ours {ours.mean(axis=(0, 1))} Cycles {reference.mean(axis=(0, 1))}")
     assert reference.mean() > 0.02
     np.testing.assert_allclose(ours.mean(axis=(0, 1)), reference.mean(axis=(0, 1)), rtol=mean_tolerance)
     # Per 8x8 block (the shape of the transmitted light, not only its total).

@@ -182,7 +182,7 @@ def test_delta_lobes():
     np.testing.assert_allclose(wi, wo * [-1, -1, 1], atol=1e-12)
     np.testing.assert_allclose(weight, bsdf.schlick(np.full((n, 3), np.float32(0.9), np.float64), np.cos(np.full(n, 0.6))),
                                rtol=1e-9)
-    # Smooth glass: reflect F + refract (1 - F) / eta (the reciprocal refraction), Snell's law.
+    # Smooth glass: reflect F + refract 1 - F (as Cycles), Snell's law.
     glass = params(n, transmission=1.0, alpha=0.0, ior=1.5)
     assert bsdf.is_delta(glass).all()
     fresnel, _ = bsdf.fresnel_dielectric(np.cos(np.full(n, 0.6)), np.full(n, 1.5))
@@ -190,8 +190,10 @@ def test_delta_lobes():
     wi_t, w_t, valid_t = bsdf.sample_delta(glass, normal, wo, np.full(n, 0.999999))
     assert valid_r.all() and valid_t.all()
     p_reflect = fresnel
-    np.testing.assert_allclose(p_reflect * w_r[:, 0] + (1 - p_reflect) * w_t[:, 0], fresnel + (1 - fresnel) / 1.5,
-                               rtol=1e-9)
+    np.testing.assert_allclose(p_reflect * w_r[:, 0] + (1 - p_reflect) * w_t[:, 0], 1.0, rtol=1e-9)
+    # Light paths refract (1 - F) / eta^2 (the adjoint), picked as often as the camera's.
+    _, w_light, _, _ = bsdf.sample(glass, normal, wo, np.full((n, 3), 0.999999), adjoint=True)
+    np.testing.assert_allclose(w_light, 1 / 1.5 ** 2, rtol=1e-9)
     sin_t = np.hypot(wi_t[:, 0], wi_t[:, 1])
     np.testing.assert_allclose(sin_t * 1.5, np.sin(0.6), rtol=1e-9)
     assert np.all(wi_t[:, 2] < 0)
@@ -257,8 +259,9 @@ def test_rough_glass_pdf_integrates_to_one(name):
 
 
 @pytest.mark.parametrize("ior", [1.6, 0.625, 2.0])    # 1/ior exact in float32
-def test_rough_glass_reciprocity(ior):
-    # f(wo, wi) = f(wi, wo): seen from wi the normal is on wi's side and the relative ior
+def test_rough_glass_adjoint(ior):
+    # The adjoint (light paths) is the camera's BTDF with the directions swapped,
+    # f*(wi, wo) = f(wo, wi): seen from wi the normal is on wi's side and the relative ior
     # inverts when wi is across the surface.
     rng = np.random.default_rng(5)
     n = 40_000
@@ -270,7 +273,7 @@ def test_rough_glass_reciprocity(ior):
     back_params = params(n, transmission=1.0, alpha=0.2, ior=ior, glass_tint=tint)
     back_params.ior = np.where(across, 1 / ior, ior).astype(np.float32)
     back_normal = np.where(across[:, None], -normal, normal)
-    backward = bsdf.evaluate(back_params, back_normal, wi, wo)
+    backward = bsdf.evaluate(back_params, back_normal, wi, wo, adjoint=True)
     assert np.count_nonzero(forward[across, 0] > 0) > n // 20 and np.count_nonzero(forward[~across, 0] > 0) > n // 4
     # (atol: the refracted side's Fresnel is ill-conditioned near the critical angle,
     # where grazing microfacets send tiny values)
@@ -279,8 +282,8 @@ def test_rough_glass_reciprocity(ior):
 
 @pytest.mark.parametrize("ior", [1.5, 1 / 1.5])
 def test_rough_glass_furnace(ior):
-    # Energy: reflected + eta x refracted (the 1/eta of the reciprocal BTDF undone) <= 1,
-    # all but lost when smooth, single-scattering loss growing with roughness.
+    # Energy: reflected + refracted <= 1 (the camera's BTDF, as Cycles' a throughput),
+    # all kept when smooth, single-scattering loss growing with roughness.
     n_samples = 100_000
     rng = np.random.default_rng(6)
     normal = np.broadcast_to(NORMAL, (n_samples, 3))
@@ -290,7 +293,7 @@ def test_rough_glass_furnace(ior):
             p = params(n_samples, transmission=1.0, alpha=alpha, ior=ior)
             wi, weight, _, delta = bsdf.sample(p, normal, _wo(theta, n_samples), rng.random((n_samples, 3)))
             assert not delta.any()
-            energy = np.where(wi[:, 2] < 0, ior, 1.0) * weight[:, 0]
+            energy = weight[:, 0]
             assert np.all(energy <= 1 + 1e-9)
             energies.append(energy.mean())
         assert energies[0] > 0.995
@@ -301,7 +304,7 @@ def test_rough_glass_furnace(ior):
 
 def test_rough_glass_smooth_limit():
     # Just above the delta threshold the lobe is the smooth glass: reflected share F,
-    # refracted weight tint (1 - F) / eta along Snell's direction.
+    # refracted weight tint (1 - F) along Snell's direction.
     n = 200_000
     rng = np.random.default_rng(7)
     normal = np.broadcast_to(NORMAL, (n, 3))
@@ -316,6 +319,6 @@ def test_rough_glass_smooth_limit():
     wi, weight, _, _ = bsdf.sample(rough, normal, _wo(theta, n), rng.random((n, 3)))
     down = wi[:, 2] < 0
     assert np.mean(~down) == pytest.approx(fresnel[0], abs=3e-3)
-    np.testing.assert_allclose(weight[down].mean(axis=0) * np.mean(down), np.array(tint) * (1 - fresnel[0]) / 1.5,
+    np.testing.assert_allclose(weight[down].mean(axis=0) * np.mean(down), np.array(tint) * (1 - fresnel[0]),
                                rtol=5e-3)
     assert np.mean(wi[down] @ wi_t[0] > 0.999) > 0.99

@@ -91,7 +91,7 @@ def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_st
         if depth == max_bounces:
             break
         u = bounce_u(depth, path)
-        wi, weight, pdf, _ = bsdf.sample(points.params, points.normal, points.wo, u[:, :3])
+        wi, weight, pdf, _ = bsdf.sample(points.params, points.normal, points.wo, u[:, :3], adjoint=True)
         continue_prob = np.minimum(MAX_CONTINUATION, weight.max(axis=1))
         # Light-leak guard (Mitsuba): shading and geometric normal must agree on the side
         # the walk leaves to, else it would pass through a smoothly shaded surface.
