@@ -28,7 +28,9 @@ The model (per shading point; all functions take N points at once):
   use its adjoint, f*(wo, wi) = f(wi, wo): the refraction divided by eta^2 (`adjoint`).
   The factors cancel along closed objects, not through a single surface (a glass panel
   in front of a lamp), where Cycles' choice is the reference. It is sampled as Cycles
-  does: a visible normal, then reflection with probability F(wo.h).
+  does: a visible normal, then reflection with probability F(wo.h); and evaluated as
+  Cycles does, refraction through half vectors that sampling never refracts through
+  included (rough_glass).
 - `ior` is the relative index of refraction seen from the wo side: surface.interaction()
   inverts it on back faces (a ray leaving the glass).
 
@@ -404,12 +406,13 @@ def _density(v, lobes, cos_i, wo_wi, denom2):
     return np.where(lobes.above, pdf, 0.0)
 
 
-def rough_glass(params, cos_o, cos_i, wo_wi, adjoint=False):
+def rough_glass(params, cos_o, cos_i, wo_wi, adjoint=False, sampled=False):
     """The rough glass lobe of points that have one (has_rough_glass, n.wo > 0), for
     directions given by n.wi and wo.wi: (f (M,3) float64 per unit `transmission`, its
     sampling density (M,) once the lobe is picked). The density counts both ways sample()
     reaches wi: reflection about h ~ wo + wi and refraction through h ~ -(wo + eta wi)
-    (either may land on the other side of the surface)."""
+    (either may land on the other side of the surface). `sampled`: the value sample()
+    weights with, only the refractions it produces."""
     eta = params.ior.astype(np.float64)
     alpha2 = np.square(params.alpha.astype(np.float64))
     cos_o = np.maximum(cos_o, TINY)
@@ -432,22 +435,27 @@ def rough_glass(params, cos_o, cos_i, wo_wi, adjoint=False):
     side = np.where(cos_o + eta * cos_i >= 0, 1.0, -1.0) / np.sqrt(v2)
     wo_h = side * (1.0 + eta * wo_wi)
     wi_h = side * (wo_wi + eta)
-    through = (wo_h > 0) & (wi_h < 0)
     d = ggx(np.square(cos_o + eta * cos_i) / v2)
-    fresnel, _ = fresnel_dielectric(np.clip(wo_h, 0.0, 1.0), eta)
-    common = np.where(through, (1.0 - fresnel) * d * np.abs(wo_h * wi_h) / (cos_o * v2), 0.0)
-    pdf += common * g1 * eta * eta
-    f_refract = np.where(cos_i < 0, common * g2 * eta * eta * _refraction_scale(eta, adjoint) / abs_i, 0.0)
+    fresnel, _ = fresnel_dielectric(np.clip(np.abs(wo_h), 0.0, 1.0), eta)
+    common = (1.0 - fresnel) * d * np.abs(wo_h * wi_h) / (cos_o * v2)
+    # Sampling reaches only valid refractions (wo and wi on opposite sides of h), as in
+    # Cycles, whose evaluation takes the others too (a TODO in its bsdf_microfacet.h):
+    # rough glass is brighter in its light samples (~12% at roughness 0.9), and so it is
+    # here wherever the BSDF is evaluated.
+    valid = (wo_h > 0) & (wi_h < 0)
+    pdf += np.where(valid, common, 0.0) * g1 * eta * eta
+    lit = (cos_i < 0) & valid if sampled else cos_i < 0
+    f_refract = np.where(lit, common * g2 * eta * eta * _refraction_scale(eta, adjoint) / abs_i, 0.0)
     tint = params.transmission_tint.astype(np.float64)
     return np.stack([f_reflect + f_refract * tint[:, k] for k in range(3)], axis=1), pdf
 
 
-def _add_rough_glass(params, rows, cos_o, cos_i, wo_wi, f=None, pdf=None, p_glass=None, adjoint=False):
+def _add_rough_glass(params, rows, cos_o, cos_i, wo_wi, f=None, pdf=None, p_glass=None, adjoint=False, sampled=False):
     """Adds the rough glass lobe of points `rows` to f (weighted by transmission) and to
     pdf (weighted by its pick probability p_glass)."""
     if len(rows) == 0:
         return
-    value, density = rough_glass(params.take(rows), cos_o[rows], cos_i[rows], wo_wi[rows], adjoint)
+    value, density = rough_glass(params.take(rows), cos_o[rows], cos_i[rows], wo_wi[rows], adjoint, sampled)
     if f is not None:
         f[rows] += value * params.transmission[rows, None].astype(np.float64)
     if pdf is not None:
@@ -569,7 +577,8 @@ def sample(params, n, wo, u, adjoint=False):
     q, denom2 = _half_vector_of(v, cos_i, wo_wi)
     smooth_pdf = _density(v, lobes, cos_i, wo_wi, denom2)
     f = _value(v, cos_i, wo_wi, (q, denom2))
-    _add_rough_glass(params, np.flatnonzero(lobes.rough_glass), cos_o, cos_i, wo_wi, f, smooth_pdf, lobes.p_glass, adjoint)
+    _add_rough_glass(params, np.flatnonzero(lobes.rough_glass), cos_o, cos_i, wo_wi, f, smooth_pdf, lobes.p_glass, adjoint,
+                     sampled=True)
     chosen = use_diffuse | use_glossy | use_glass | delta
     smooth = chosen & ~delta & (smooth_pdf > 0)
     p_delta = np.where(use_reflect, lobes.p_reflect, lobes.p_refract)

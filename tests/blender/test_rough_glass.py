@@ -47,13 +47,11 @@ def pane(scene, material, light_inside, size=2.4, z=1.0):
         bpy.data.objects["Pane"].rotation_euler = (math.pi, 0, 0)
 
 
-# We render darker than Cycles' (single-scattering) GGX glass, the more so the rougher:
-# 2-5% at roughness 0.5 (pane), 7-12% at 0.9 (slab or pane); not understood yet. Cycles'
-# directional albedo of the lobe is ours within 0.5% at all angles (a furnace), but it
-# sends more of it back to the side it came from; the tolerances state it.
+# Within 1-4% of Cycles' (single-scattering) GGX glass here, as rough as 0.9, once its
+# evaluation of refractions that sampling never produces is matched (bsdf.rough_glass).
 @pytest.mark.parametrize("shape, roughness, mean_tolerance, block_tolerance",
-                         [("slab", 0.4, 0.03, 0.1), ("slab", 0.9, 0.1, 0.15),
-                          ("pane, light outside", 0.5, 0.03, 0.1), ("pane, light inside", 0.5, 0.08, 0.12)])
+                         [("slab", 0.4, 0.03, 0.1), ("slab", 0.9, 0.05, 0.15),
+                          ("pane, light outside", 0.5, 0.05, 0.1), ("pane, light inside", 0.5, 0.05, 0.12)])
 def test_floor_lit_through_rough_glass_matches_cycles(tmp_path, shape, roughness, mean_tolerance, block_tolerance):
     reset_blender()
     scene = bpy.context.scene
