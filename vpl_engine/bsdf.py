@@ -466,13 +466,14 @@ def _glass_rows(params, cos_o):
     return np.flatnonzero(has_rough_glass(params) & (cos_o > 0))
 
 
-def evaluate(params, n, wo, wi, adjoint=False) -> np.ndarray:
+def evaluate(params, n, wo, wi, adjoint=False, sampled=False) -> np.ndarray:
     """f(wo, wi) without the cosine, non-delta lobes only, (N,3) float64; `adjoint` when
-    wo points towards the light (a VPL's incoming direction)."""
+    wo points towards the light (a VPL's incoming direction); `sampled` for estimators
+    that divide by pdf(): only the refractions sample() produces (rough_glass)."""
     n, wo, wi = _f64(n, wo, wi)
     cos_o, cos_i, wo_wi = _dot(n, wo), _dot(n, wi), _dot(wo, wi)
     f = _value(view(params, n, wo), cos_i, wo_wi)
-    _add_rough_glass(params, _glass_rows(params, cos_o), cos_o, cos_i, wo_wi, f=f, adjoint=adjoint)
+    _add_rough_glass(params, _glass_rows(params, cos_o), cos_o, cos_i, wo_wi, f=f, adjoint=adjoint, sampled=sampled)
     return f
 
 

@@ -302,7 +302,8 @@ class LocalComponent:
                 for s in range(directions.shape[1]):
                     reflected[shiny] += bsdf.evaluate(params, n_y, wo_y, directions[g[shiny], s]) * \
                         weights[g[shiny], s] / rho[v[shiny], None]
-            f = bsdf.evaluate(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w)
+            # The multi-sample estimator divides by the points' densities: f only where they are non-zero.
+            f = bsdf.evaluate(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w, sampled=True)
             contribution = f * (geometry[sel] * residual[sel])[:, None] * reflected
             for ch in range(3):
                 out[:, ch] += np.bincount(p, weights=contribution[:, ch], minlength=n)
