@@ -173,12 +173,15 @@ def goal_rows(results):
 # update them when the renderer changes.
 KNOWN_CAUSES = (
     "Causes found by inspecting the images (written by hand in bench/report.py, not regenerated): "
-    "CornellBox-Glossy-Floor's light is an emissive rough-glass panel 1 cm below the ceiling. Rough glass is lit "
-    "through now, but the panel's own pixels come out near its emission (about 1.0 against Cycles' 1.7): the "
-    "ceiling that shines back through it is 1 cm away, where both clamps act, and our GGX is single-scattering "
-    "(Cycles' default adds multiple scattering). Those bright pixels leave our image mean 16% low and a bias "
-    "floor near 6e-4 rel-MSE that more time does not reduce. CornellBox-Sphere stays about 2% dark with a "
-    "low-frequency error (16x16-pixel blocks) about 3x the Original box's, not explained yet. "
+    "CornellBox-Glossy-Floor's light is an emissive rough-glass panel, a single surface, 1 cm below the ceiling. "
+    "It was 16% dark for two reasons, both fixed: refraction now follows Cycles' convention (no radiance scaling "
+    "on camera paths, its adjoint on light paths), and rough glass is evaluated as Cycles evaluates it. What is "
+    "left are the panel's own pixels (about 1.3 against Cycles' 1.7) and the ceiling around it: light bouncing "
+    "between the panel and the ceiling 1 cm above is cut by the local VPLs' own clamp (local_clamp). The lights "
+    "of CornellBox-Sphere and CornellBox-Original also hang 1 cm below their ceilings; on Sphere the same cut "
+    "leaves the strip of ceiling seen right behind the light about 20% dark and the image mean 2% low. A smaller "
+    "local_clamp removes that bias but adds spikes (Sphere at 60 s: 0.018 -> 0.005 moved the mean from 0.980 to "
+    "0.993 and rel-MSE from 0.00044 to 0.00051). "
     "bitterli_veach_mi (glossy plates lit by small sphere lights) and glossy_kitchen are glossy scenes: clamped "
     "VPLs cannot carry sharp glossy reflections, and the local VPLs that restore them are spiky; a path tracer "
     "with MIS is the better tool there.")
