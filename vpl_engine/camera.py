@@ -85,7 +85,9 @@ def camera_rays(camera, pixel_x, pixel_y):
     ndc_y = 1.0 - 2.0 * py / camera.height
     inverse = np.linalg.inv(camera.projection)
     points = []
-    for ndc_z in (-1.0, 1.0):
+    # The near plane and mid-depth, not the far plane: with clip_end / clip_start ~1e8
+    # (Blender stores the matrix in float32) the far plane unprojects to infinity.
+    for ndc_z in (-1.0, 0.0):
         x, y, z, w = _apply(inverse, ndc_x, ndc_y, ndc_z)
         points.append(np.stack([x / w, y / w, z / w], axis=1))
     d = points[1] - points[0]

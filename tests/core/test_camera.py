@@ -106,3 +106,17 @@ def test_pixel_rows_go_down_and_columns_right():
     o, _ = primary_rays(cam, np.array([0.5, 31.5, 0.5]), np.array([0.5, 0.5, 31.5]))
     assert o[0, 0] < 0 < o[1, 0] and o[0, 1] > 0 > o[2, 1]
     np.testing.assert_allclose(o[0, :2], (-1 + 1 / 32, 1 - 1 / 32), atol=1e-12)
+
+
+def test_extreme_clip_range_gives_finite_rays():
+    # clip_start 1 mm, clip_end 100 km, the projection rounded to float32 as Blender
+    # stores it: its far plane is at infinity. The rays are those of a normal range.
+    w, h = 16, 12
+    extreme = perspective(w, h, 0.8, near=0.001, far=1e5).astype(np.float32).astype(np.float64)
+    normal = perspective(w, h, 0.8, near=0.001, far=100.0)
+    px, py = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    o, d, tmax = camera_rays(Camera(look_down(5.0), extreme, w, h, clip_start=0.001, clip_end=1e5), px.ravel(), py.ravel())
+    o_ref, d_ref, _ = camera_rays(Camera(look_down(5.0), normal, w, h, clip_start=0.001, clip_end=100.0), px.ravel(), py.ravel())
+    assert np.isfinite(o).all() and np.isfinite(d).all() and np.isfinite(tmax).all()
+    np.testing.assert_allclose(d, d_ref, atol=1e-6)
+    np.testing.assert_allclose(o, o_ref, atol=1e-6)
