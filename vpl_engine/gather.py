@@ -187,8 +187,9 @@ class _Pairs:
 
 
 class _Gather:
-    def __init__(self, accel, receivers, vpls, power, bound, eps, vsl_radius, seed, pass_index):
+    def __init__(self, accel, receivers, vpls, power, bound, eps, vsl_radius, seed, pass_index, transposed):
         self.accel, self.rec, self.vpl, self.power = accel, receivers, vpls, power
+        self.transposed = transposed
         self.bound, self.eps, self.vsl_radius = bound, eps, vsl_radius
         self.seed, self.pass_index = seed, pass_index
         # VSLs (unclamped) bound rough glass connections as VPLs clamped at their own scale.
@@ -347,9 +348,10 @@ class _Gather:
         rows, cols, w, nx, ny = rows[keep], cols[keep], w[keep], nx[keep], ny[keep]
         inv_d = 1.0 / np.sqrt(d2[keep])
         unit = w * inv_d[:, None]
-        f_x = bsdf.evaluate(_take_params(rec.params, rows + r0), nx, np.take(rec.direction, rows + r0, axis=0), unit)
+        f_x = bsdf.evaluate(_take_params(rec.params, rows + r0), nx, np.take(rec.direction, rows + r0, axis=0), unit,
+                            adjoint=self.transposed)
         f_y = bsdf.evaluate(_take_params(vpl.params, cols + v0), ny, np.take(vpl.direction, cols + v0, axis=0), -unit,
-                            adjoint=True)
+                            adjoint=not self.transposed)
         geometry = np.minimum(np.abs(cos_x[keep] * cos_y[keep]) * inv_d ** 4, self.glass_bound)
         contribution = f_x * f_y * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
         lit = np.flatnonzero(contribution.max(axis=1) > 0)
@@ -415,15 +417,22 @@ class _Gather:
         return sampling.pixel_rng(self.seed, sampling.STREAM_VSL, key, self.pass_index)
 
 
-def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=None, progress=None, stats=None):
+def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=None, progress=None, stats=None,
+           transposed=False):
     """(N,3) float32 radiance leaving each G-buffer point towards gbuffer.wo, lit by the
     VPLs of `vpl_set` (not multiplied by the points' throughput).
+
+    `transposed`: the G-buffer holds light-path vertices (wo towards the light) and the
+    VPL set camera points (incoming = towards the camera), so the BSDFs' refractions
+    swap their camera and adjoint forms (bsdf module doc); not with VSLs.
 
     `cancel()` is polled between blocks: when it returns True the sum so far is returned
     (whole VPL blocks for some points, fewer for others). `progress(vpls_done)` is called
     each time every point has received another block of VPLs (counting the VPLs with
     non-zero power, the ones gathered). `stats`, when a dict, gets
     "pairs" (point-VPL pairs considered) and "shadow_rays" added."""
+    if transposed and settings.use_vsl:
+        raise ValueError("a transposed gather takes VPLs, not VSLs")
     out = np.zeros((len(gbuffer.position), 3), np.float32)
     receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
     lit_vpls = np.flatnonzero(np.max(vpl_set.power, axis=1) > 0) if len(vpl_set) else np.zeros(0, np.int64)
@@ -435,7 +444,7 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
                       _take_params(vpl_set.params, lit_vpls))
     job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),
                   clamp_bound(settings, scene_radius, pass_index), ray_offset(scene_radius),
-                  settings.vsl_radius * scene_radius if settings.use_vsl else 0.0, settings.seed, pass_index)
+                  settings.vsl_radius * scene_radius if settings.use_vsl else 0.0, settings.seed, pass_index, transposed)
     plain = job.vsl_block if settings.use_vsl else job.vpl_block
 
     def kernel(r0, r1, v0, v1, scratch):

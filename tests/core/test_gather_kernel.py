@@ -92,3 +92,45 @@ def test_ggx_factors_reproduce_evaluate_in_float32():
     assert s.dtype == np.float32
     f = (v.diffuse + v.spec_base * s + v.spec_edge * t).T
     np.testing.assert_allclose(f, bsdf.evaluate(p, normal, wo, wi), rtol=2e-4)
+
+
+@pytest.mark.parametrize("transposed", [False, True])
+def test_transposed_gather_swaps_camera_and_light_ends(transposed):
+    # Sum over pairs of power_q f_p f_q G, once gathered at points P from VPLs Q, once
+    # (transposed) at the light-path vertices Q from "VPLs" at P: the same double sum
+    # only if the refractions of both ends swap their camera and adjoint forms.
+    from test_bsdf import params
+    from vpl_engine.surface import SurfacePoints
+    from vpl_engine.vpls import VPLSet
+    rng = np.random.default_rng(8)
+
+    def ends(n):
+        normal = rng.normal(size=(n, 3))
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+        side = rng.normal(size=(n, 3))
+        side -= np.sum(side * normal, axis=1, keepdims=True) * normal
+        direction = normal + 0.8 * side / np.linalg.norm(side, axis=1, keepdims=True)
+        p = params(n, diffuse=0.2, transmission=0.8, alpha=0.3, ior=np.where(np.arange(n) % 2, 1.5, 1 / 1.5))
+        return (rng.uniform(-1, 1, (n, 3)).astype(np.float32), normal.astype(np.float32),
+                (direction / np.linalg.norm(direction, axis=1, keepdims=True)).astype(np.float32), p)
+
+    def as_points(position, normal, direction, p):
+        n = len(position)
+        return SurfacePoints(position, normal, normal, direction, p, np.zeros(n, np.int32), np.full(n, -1, np.int64),
+                             np.ones((n, 3)))
+
+    def as_vpls(position, normal, direction, p, power):
+        return VPLSet(position, normal, direction, power.astype(np.float32), p, np.ones(len(position), np.int32))
+    camera, light = ends(40), ends(30)
+    power = rng.uniform(0.5, 1.5, (30, 3))
+    settings = Settings(clamp=0.0, threads=1)
+    far = np.array([[50, 50, 50], [51, 50, 50], [50, 51, 50]], np.float32)     # nothing occludes
+    with Accel(far, np.array([[0, 1, 2]], np.int32), 1) as accel:
+        at_camera = gather(accel, as_vpls(*light, power), as_points(*camera), settings, 1.0, 0)
+        at_light = gather(accel, as_vpls(*camera, np.ones((40, 3))), as_points(*light), settings, 1.0, 0,
+                          transposed=transposed)
+    forward, backward = at_camera.astype(np.float64).sum(axis=0), (at_light * power).sum(axis=0)
+    if transposed:
+        np.testing.assert_allclose(backward, forward, rtol=1e-4)
+    else:
+        assert not np.allclose(backward, forward, rtol=1e-2)

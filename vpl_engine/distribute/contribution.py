@@ -118,7 +118,7 @@ def image_contributions(accel, vpls, points, settings, scene_radius, pass_index)
     receivers = SurfacePoints(vpls.position, vpls.normal, vpls.normal, vpls.incoming, vpls.params,
                               np.zeros(n, np.int32), np.full(n, -1, np.int64), np.ones((n, 3)))
     connection = gather(accel, points.lights, receivers, _estimate_settings(settings, n * len(points.lights)),
-                        scene_radius, pass_index)
+                        scene_radius, pass_index, transposed=True)
     phi = luminance(connection.astype(np.float64) * vpls.power) * (points.pixels / points.samples)
     # Absurd emitter strengths can overflow float32 in the gather; such a VPL gets no
     # preference (Phi 0) rather than poisoning the acceptance and chain statistics.
