@@ -118,18 +118,16 @@ def gbuffer(scene, accel, rows_per_chunk=64):
 
 
 class RecordingAccel:
-    """Forwards occlusion queries to an Accel and keeps the batches for the replay (the
-    gather calls it from its worker threads; list.append is atomic)."""
+    """Forwards the gather's occlusion queries to an Accel and keeps the batches for the
+    replay (the gather calls it from its worker threads; list.append is atomic)."""
     def __init__(self, accel):
         self.accel = accel
-        self.threads, self.num_triangles = accel.threads, accel.num_triangles
+        self.threads, self.num_triangles, self.rays_traced = accel.threads, accel.num_triangles, 0
         self.batches = []
 
-    def occluded(self, origins, directions, tmin=0.0, tmax=np.inf):
-        n = len(origins)
-        self.batches.append((np.array(origins), np.array(directions), np.broadcast_to(tmin, (n,)).copy(),
-                             np.broadcast_to(tmax, (n,)).copy()))
-        return self.accel.occluded(origins, directions, tmin, tmax)
+    def occluded_flags(self, origins, directions, lengths):
+        self.batches.append((np.array(origins), np.array(directions), np.float32(0), np.array(lengths)))
+        return self.accel.occluded_flags(origins, directions, lengths)
 
 
 def throughput(glossy, threads, width, height, num_vpls, repeats):
@@ -143,8 +141,8 @@ def throughput(glossy, threads, width, height, num_vpls, repeats):
         batches = recorder.batches
         # The raw rate at its best: the same rays in big batches, which accel.py splits
         # over its threads.
-        replay = [[np.concatenate(column[a:a + REPLAY_BATCHES]) for column in zip(*batches)]
-                  for a in range(0, len(batches), REPLAY_BATCHES)]
+        replay = [[np.concatenate(column[a:a + REPLAY_BATCHES]) if column[0].ndim else column[0]
+                   for column in zip(*batches)] for a in range(0, len(batches), REPLAY_BATCHES)]
         times = {name: [] for name in ("gather", "raw", "gather_cpu", "raw_cpu")}
 
         def timed(name, work):
@@ -241,7 +239,7 @@ def main(argv=None):
               f"{mem['vpls']:,} VPLs: gather stopped after {mem['blocks']} blocks ({mem['pairs']:,} pairs). "
               f"Peak gather heap (tracemalloc, above the G-buffer) {mem['gather_peak_mb']:.0f} MB; "
               f"Peak RSS of that process {mem['rss_peak_mb']:.0f} MB (Python, NumPy, Embree, scene, G-buffer, VPLs, "
-              f"gather). The gather allocates its accumulators up front and keeps at most threads + 1 blocks in "
+              f"gather). The gather allocates its accumulators up front and keeps at most one block per thread in "
               f"flight, so the peak does not grow with the blocks done. "
               f"A full run would take ~{mem['full_run_hours']:.1f} h at the Lambert + GGX pair rate above.")
     print(memory)

@@ -74,9 +74,11 @@ class Accel:
         n = len(d)
         tmin = np.broadcast_to(np.asarray(tmin, np.float32), (n,))
         tmax = np.broadcast_to(np.asarray(tmax, np.float32), (n,))
-        # o + tmin d along the rays: NumPy runs (N,3) * (N,1) as N loops of length 3, ~8x slower.
+        # o + tmin d column by column: NumPy runs (N,3) * (N,1) as N loops of length 3,
+        # and (3,N) strided rows (d.T) are no better (both ~3x slower).
         o = np.empty((n, 3), np.float32)
-        np.multiply(d.T, tmin, out=o.T, order="C")
+        for c in range(3):
+            np.multiply(d[:, c], tmin, out=o[:, c])
         o += np.asarray(origins, np.float32)
         far = np.ascontiguousarray(np.minimum(tmax - tmin, INFINITY), np.float32)
         return o, np.ascontiguousarray(d), far, tmin
@@ -112,10 +114,19 @@ class Accel:
         valid = far > 0
 
         def work(a, b):
-            r = self._scene.run(o[a:b], d[a:b], dists=far[a:b], query="OCCLUDED")
-            blocked[a:b] = (r != -1) & valid[a:b]
+            blocked[a:b] = (self.occluded_flags(o[a:b], d[a:b], far[a:b]) != -1) & valid[a:b]
         self._run(work, n)
         return blocked
+
+    def occluded_flags(self, origins, directions, lengths):
+        """Embree's own answer for segments origins + t directions, t in (0, lengths]:
+        (N,) int32, -1 where nothing blocks. Contiguous float32 inputs, lengths > 0 (not
+        checked), traced in the calling thread, which holds the GIL for nothing else:
+        the gather's workers call this. Not counted in rays_traced (the caller counts
+        them in one thread)."""
+        if self._scene is None:
+            return np.full(len(origins), -1, np.int32)
+        return self._scene.run(origins, directions, dists=lengths, query="OCCLUDED")
 
     def occluded_between(self, p, q, eps):
         """Visibility of point pairs p -> q, offset by eps at both ends."""

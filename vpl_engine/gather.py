@@ -9,9 +9,10 @@ products, traces the survivors' shadow rays (offset at both ends) and shades the
 ones: pure Lambert blocks as one matrix product (dense visible clamped G times the VPLs'
 diffuse power); blocks with a glossy end evaluate f = diffuse + spec_base s + spec_edge t
 (bsdf.View, the GGX factors s, t in float32) on the visible pairs only and sum them per
-receiver. The NumPy work runs in the calling thread while `settings.threads` workers
-trace the shadow rays of the blocks ahead (Embree releases the GIL); blocks are summed
-in a fixed order, so the image does not depend on the thread count.
+receiver. The NumPy work runs in the calling thread while `settings.threads` - 1
+workers trace the shadow rays of the block before (Embree releases the GIL), helped by
+the calling thread when it gets there; blocks are summed in a fixed order, so the image
+does not depend on the thread count.
 
 Blocks with a rough glass end (its light crosses the surface) take a slower path:
 pairs are culled only at the horizon of an end without rough glass, both BSDFs are
@@ -19,13 +20,13 @@ evaluated by bsdf.evaluate on the surviving pairs (float64, both sides of the gl
 G = |cos_x| |cos_y| / d^2 clamped as elsewhere, and only the lit pairs are traced.
 """
 from collections import deque
+import contextlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
 import math
 import numpy as np
 
 from . import bsdf, sampling
-from .accel import MIN_RAYS_PER_THREAD
 from .surface import ray_offset
 
 PROGRESSIVE_CLAMP_EXPONENT = 0.66
@@ -39,9 +40,10 @@ PAIRS_PER_BLOCK = 1 << 16
 VSL_PAIRS_PER_BLOCK = 1 << 15
 # Largest matrix product (multiply-adds) OpenBLAS runs single-threaded (see _matmul).
 MATMUL_CHUNK = 1 << 18
-# Shadow-ray batch that a multi-threaded accel.py traces in the calling thread (it splits
-# bigger ones over its own pool).
-RAY_BATCH = 2 * MIN_RAYS_PER_THREAD - 1
+# Shadow rays per Embree call with worker threads: small enough that the NumPy thread
+# finds batches no worker has started when it needs a block's visibility, big enough to
+# amortise the call (one thread traces a block's rays in one call).
+RAY_BATCH = 8192
 # Working memory of one pair in a block (tracemalloc: Lambert ~0.07 KB, glossy ~0.11 KB,
 # VSL ~0.85 KB); blocks in flight stay in a tenth of the budget.
 BYTES_PER_PAIR = 1024
@@ -75,6 +77,7 @@ class _Ends:
     """One side of the pairs (receivers or VPLs) as float32 arrays, pure Lambert first."""
     index: np.ndarray       # (N,) entry in the caller's arrays
     position: np.ndarray    # (N,3)
+    records: np.ndarray     # (N,) complex128: the positions padded to 4 float32 each, for _take_points
     normal: np.ndarray      # (N,3)
     direction: np.ndarray   # (N,3) wo at receivers, incoming at VPLs
     params: bsdf.BSDFParams
@@ -93,7 +96,9 @@ class _Ends:
         position = np.ascontiguousarray(np.take(position, order, axis=0), np.float32)
         normal, direction = np.take(normal, order, axis=0), np.take(direction, order, axis=0)
         params = _take_params(params, order)
-        return cls(np.take(index, order), position, normal, direction, params,
+        padded = np.zeros((len(position), 4), np.float32)
+        padded[:, :3] = position
+        return cls(np.take(index, order), position, padded.view(np.complex128).ravel(), normal, direction, params,
                    bsdf.view(params, normal, direction, np.float32), int(np.count_nonzero(kind == 0)),
                    int(np.count_nonzero(kind < 2)))
     def radiant(self, power):
@@ -106,13 +111,12 @@ def _take_params(params, index):
     return bsdf.BSDFParams(*(np.take(getattr(params, f.name), index, axis=0) for f in fields(bsdf.BSDFParams)))
 
 
-def _take_points(points, index, out):
-    """points[index] for (N,3) float32 points into `out` (_POINT records): gathering
-    12-byte records is several times faster than np.take along axis 0, or per channel."""
-    return np.take(points.view(_POINT).ravel(), index, out=out, mode="clip").view(np.float32).reshape(-1, 3)
-
-
-_POINT = np.dtype((np.void, 12))
+# np.take(..., out=...) is given mode="clip" throughout: with mode="raise" (the default)
+# NumPy writes into a buffer and copies it to `out`. Indices are in range by construction.
+def _take_points(records, index, out):
+    """(n,4) float32 view of records[index] (_Ends.records) into `out` ((n,) complex128):
+    NumPy gathers 16-byte numbers 3x faster than 12-byte records."""
+    return np.take(records, index, out=out, mode="clip").view(np.float32).reshape(-1, 4)
 
 
 def _dot(a, b):
@@ -144,6 +148,13 @@ def _matmul(a, b, out=None):
     return out
 
 
+def _split_index(idx, width, rows, cols):
+    """Row and column of flat indices into a row-major (., width) block, into rows, cols."""
+    if width & (width - 1) == 0:
+        return np.right_shift(idx, width.bit_length() - 1, out=rows), np.bitwise_and(idx, width - 1, out=cols)
+    return np.divmod(idx, width, out=(rows, cols))
+
+
 def _homogeneous(vectors, points):
     """(N,4) [v, -v.p]: its product with [q, 1] is v.(q - p)."""
     out = np.empty((len(vectors), 4), np.float32)
@@ -172,6 +183,18 @@ class _Scratch:
 
 
 @dataclass
+class _Rays:
+    """A block's shadow rays for accel.occluded_flags, and those visible without tracing."""
+    origins: np.ndarray     # (N,3), rows may be padded (Embree reads three floats a row)
+    directions: np.ndarray  # (N,3), likewise
+    lengths: np.ndarray     # (N,)
+    unblockable: np.ndarray  # indices of the rays of length <= 0
+
+    def __len__(self):
+        return len(self.lengths)
+
+
+@dataclass
 class _Pairs:
     """The pairs of a block that face each other (n.(y - x) > -margin at both ends)."""
     dot_x: np.ndarray       # (R,C) dense n_x . (y - x)
@@ -181,8 +204,8 @@ class _Pairs:
     idx: np.ndarray         # (M,) flat index of the surviving pairs, row-major
     rows: np.ndarray        # (M,) their receiver row
     cols: np.ndarray        # (M,) their VPL column
-    x: np.ndarray           # (M,3) receiver position
-    w: np.ndarray           # (M,3) y - x
+    x: np.ndarray           # (M,4) receiver position, padded with 0 (see _take_points)
+    w: np.ndarray           # (M,4) y - x, padded with 0
     d2: np.ndarray          # (M,) |w|^2
 
 
@@ -221,13 +244,9 @@ class _Gather:
         mask &= np.greater(dot_y, -margin, out=scratch("mask_y", (R, C), bool))
         idx = np.flatnonzero(mask)
         n = len(idx)
-        if C & (C - 1) == 0:
-            rows = np.right_shift(idx, C.bit_length() - 1, out=scratch("rows", n, np.int64))
-            cols = np.bitwise_and(idx, C - 1, out=scratch("cols", n, np.int64))
-        else:
-            rows, cols = np.divmod(idx, C, out=(scratch("rows", n, np.int64), scratch("cols", n, np.int64)))
-        x = _take_points(rec.position[r0:r1], rows, scratch("x", n, _POINT))
-        w = _take_points(vpl.position[v0:v1], cols, scratch("w", n, _POINT))
+        rows, cols = _split_index(idx, C, scratch("rows", n, np.int64), scratch("cols", n, np.int64))
+        x = _take_points(rec.records[r0:r1], rows, scratch("x", n, np.complex128))
+        w = _take_points(vpl.records[v0:v1], cols, scratch("w", n, np.complex128))
         w -= x
         d2 = np.multiply(w[:, 0], w[:, 0], out=scratch("d2", n))
         term = scratch("term", n)
@@ -236,11 +255,22 @@ class _Gather:
         return _Pairs(dot_x, dot_y, along_x[R:], along_y[:, C:], idx, rows, cols, x, w, d2)
 
     def _rays(self, origins, w, inv_d, scratch):
-        """Shadow rays between origins and origins + w for accel.occluded: along the
-        unnormalised w (t = 1 at the far end), offset by eps at both ends."""
+        """_Rays between origins and origins + w, offset by eps at both ends: from
+        origins + tmin w along the unnormalised w (t = 1 at the far end), tmin = eps / |w|.
+        origins and w: contiguous (n,3), or (n,4) padded (the first three columns used)."""
         n = len(origins)
         tmin = np.multiply(inv_d, np.float32(self.eps), out=scratch("tmin", n))
-        return origins, w, tmin, np.subtract(np.float32(1), tmin, out=scratch("tmax", n))
+        start = scratch("start", origins.shape)
+        # Column by column: NumPy runs (N,3) * (N,1) as N loops of length 3, and (3,N)
+        # strided rows (w.T) are no better (both ~3x slower). Then all columns at once,
+        # in the padded layout too: only equal layouts get NumPy's fast loops.
+        for c in range(start.shape[1]):
+            np.multiply(w[:, c], tmin, out=start[:, c])
+        start += origins
+        length = np.multiply(tmin, np.float32(-2), out=scratch("length", n))
+        length += np.float32(1)
+        # Ends closer than 2 eps: nothing can lie between them.
+        return _Rays(start[:, :3], w[:, :3], length, np.flatnonzero(length <= 0))
 
     def vpl_block(self, r0, r1, v0, v1, scratch):
         """Block (r0:r1, v0:v1) of the VPL gather as (rays, shade): the block's shadow rays
@@ -274,10 +304,10 @@ class _Gather:
         k = len(seen)
         if k == 0:
             return np.zeros((R, 3))
-        idx = np.take(p.idx, seen, out=scratch("seen_idx", k, np.int64))
-        inv_d2 = np.take(inv_d2, seen, out=scratch("seen_inv_d2", k))
+        idx = np.take(p.idx, seen, out=scratch("seen_idx", k, np.int64), mode="clip")
         bound = np.float32(min(self.bound, 3e38))
         if not (glossy_x or glossy_y):
+            inv_d2 = np.take(inv_d2, seen, out=scratch("seen_inv_d2", k), mode="clip")
             geometry = np.take(np.multiply(p.dot_x, p.dot_y, out=scratch("product", (R, C))), idx,
                                out=scratch("geometry", k), mode="clip")
             geometry *= inv_d2
@@ -287,16 +317,16 @@ class _Gather:
             weight.fill(0)
             weight[idx] = geometry
             return _matmul(weight.reshape(R, C), self.radiant[0][v0:v1]) * rec.view.diffuse[:, r0:r1].T
-        rows = np.take(p.rows, seen, out=scratch("seen_rows", k, np.int64))
-        cols = np.take(p.cols, seen, out=scratch("seen_cols", k, np.int64))
+        rows, cols = _split_index(idx, C, scratch("seen_rows", k, np.int64), scratch("seen_cols", k, np.int64))
         # Both ends' cosines as rows of one array, so the GGX kernel runs once for both.
         cos = scratch("cos", (2, k))
         np.take(p.dot_x, idx, out=cos[0], mode="clip")
         np.take(p.dot_y, idx, out=cos[1], mode="clip")
-        inv_d = np.take(inv_d, seen, out=scratch("seen_inv_d", k))
+        inv_d = np.take(inv_d, seen, out=scratch("seen_inv_d", k), mode="clip")
         cos *= inv_d
         geometry = np.multiply(cos[0], cos[1], out=scratch("geometry", k))
-        geometry *= inv_d2
+        geometry *= inv_d
+        geometry *= inv_d
         np.minimum(geometry, bound, out=geometry)
         sides = slice(0 if glossy_x else 1, 2 if glossy_y else 1)
         ends = [(rec, r0, rows, p.wo_w)] * glossy_x + [(vpl, v0, cols, p.win_w)] * glossy_y
@@ -304,9 +334,8 @@ class _Gather:
                                          for name in ("wo_wi", "cos_o", "alpha2", "smith_o"))
         for e, (end, start, entry, dir_w) in enumerate(ends):
             np.take(dir_w, idx, out=wo_wi[e], mode="clip")
-            at = np.add(entry, start, out=scratch("at", k, np.int64))
             for dest, constant in ((cos_o, end.view.cos_o), (alpha2, end.view.alpha2), (smith_o, end.view.smith_o)):
-                np.take(constant, at, out=dest[e])
+                np.take(constant[start:], entry, out=dest[e], mode="clip")
         wo_wi *= inv_d
         factors = scratch("factors", (2, len(ends), k))     # (s, t); the kernel overwrites cos and wo_wi
         bsdf.ggx_factors(cos_o, alpha2, smith_o, cos[sides], wo_wi, out=(factors[0], factors[1]))
@@ -315,7 +344,8 @@ class _Gather:
             if end.first_glossy > start:
                 factors[:, e, entry < end.first_glossy - start] = 0
         # Per pair: f_y power, 3 channels (channels-first, so the products run along the pairs).
-        f_y = np.take(self.radiant_t[:3 + 6 * glossy_y, v0:v1], cols, axis=1, out=scratch("f_y", (3 + 6 * glossy_y, k)))
+        f_y = np.take(self.radiant_t[:3 + 6 * glossy_y, v0:v1], cols, axis=1,
+                      out=scratch("f_y", (3 + 6 * glossy_y, k)), mode="clip")
         if glossy_y:
             f_y[3:6] *= factors[0, -1]
             f_y[6:9] *= factors[1, -1]
@@ -377,7 +407,7 @@ class _Gather:
             return self._rays(p.x, p.w, np.zeros(0, np.float32), scratch), lambda visible: (out, 0)
         rs, vs = p.rows + r0, p.cols + v0
         dist = np.sqrt(p.d2.astype(np.float64))
-        axis = p.w / np.maximum(dist, 1e-30)[:, None]
+        axis = p.w[:, :3] / np.maximum(dist, 1e-30)[:, None]
         sin2 = np.minimum(1.0, r * r / np.maximum(p.d2, 1e-30))
         cos_max = np.sqrt(1.0 - sin2)
         solid_angle = 2 * np.pi * sin2 / (1.0 + cos_max)      # 2 pi (1 - cos), without cancellation
@@ -452,7 +482,7 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
         return (job.glass_block if glass else plain)(r0, r1, v0, v1, scratch)
 
     threads = settings.thread_count
-    budget_pairs = settings.memory_budget_mb * (1 << 20) // (10 * BYTES_PER_PAIR * (threads + 1))
+    budget_pairs = settings.memory_budget_mb * (1 << 20) // (10 * BYTES_PER_PAIR * blocks_in_flight(threads))
     num_points, num_vpls = len(rec.position), len(vpl.position)
     width = min(num_vpls, VPLS_PER_BLOCK)
     height = int(max(1, min(VSL_PAIRS_PER_BLOCK if settings.use_vsl else PAIRS_PER_BLOCK, budget_pairs) // width))
@@ -483,16 +513,13 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
     return out
 
 
-def _trace(accel, rays, scratch):
-    """Visibility (N,) of the shadow rays (origins, directions, tmin, tmax), in batches
-    that a multi-threaded accel traces in the calling thread (the gather's workers are
-    the threads); a single-threaded one gets them at once (~8% less per-call overhead)."""
-    n = len(rays[0])
-    visible = scratch("visible", n, bool)
-    batch = RAY_BATCH if accel.threads > 1 else max(n, 1)
-    for a in range(0, n, batch):
-        np.logical_not(accel.occluded(*(r[a:a + batch] for r in rays)), out=visible[a:a + batch])
-    return visible
+def blocks_in_flight(threads):
+    """Blocks whose arrays are alive at once: the one being built and threads - 1 being traced."""
+    return threads
+
+
+def _trace_batch(accel, rays, visible, a, b):
+    np.equal(accel.occluded_flags(rays.origins[a:b], rays.directions[a:b], rays.lengths[a:b]), -1, out=visible[a:b])
 
 
 def _run_in_order(kernel, accel, blocks, threads, cancel, collect):
@@ -500,34 +527,45 @@ def _run_in_order(kernel, accel, blocks, threads, cancel, collect):
     results collected in block order (a fixed summation order); stops submitting once
     cancel() is True.
 
-    The NumPy work (kernel and shade) runs in the calling thread, the shadow rays on
-    `threads` workers: Embree releases the GIL for a whole batch, while NumPy releases it
-    only inside each call, and two threads making many short NumPy calls hand the GIL
-    over at every call (measured: their calls run slower than one thread's, and the
-    glossy gather did not scale to 2 threads). At most threads + 1 blocks are in flight,
-    each with its own scratch arrays."""
-    scratches = [_Scratch() for _ in range(threads + 1)]
-    if threads == 1:
-        for block in blocks:
-            if cancel is not None and cancel():
-                return
-            rays, shade = kernel(*block, scratches[0])
-            collect(block, shade(_trace(accel, rays, scratches[0])))
-        return
-    with ThreadPoolExecutor(threads) as pool:
+    The NumPy work (kernel and shade) runs in the calling thread, which is the critical
+    path: two threads making many short NumPy calls hand the GIL over at every call
+    (measured: their calls run slower than one thread's). The shadow rays go in batches
+    to threads - 1 workers (Embree releases the GIL for a whole batch), and when the
+    calling thread needs a block's visibility it traces the batches no worker has
+    started yet itself, so `threads` threads are busy and none waits for a core (with a
+    worker per core, the NumPy thread got two thirds of one). Workers only call Embree
+    (accel.occluded_flags on rays prepared here), so they hold the GIL for nothing else.
+    Blocks in flight: blocks_in_flight(threads), each with its own scratch arrays."""
+    ahead = blocks_in_flight(threads) - 1       # traced while the next block is built
+    scratches = [_Scratch() for _ in range(ahead + 1)]
+    with ThreadPoolExecutor(threads - 1) if threads > 1 else contextlib.nullcontext() as pool:
         pending = deque()
 
         def finish():
-            block, shade, future = pending.popleft()
-            collect(block, shade(future.result()))
+            block, shade, rays, visible, batches = pending.popleft()
+            # From the last batch back: the workers take them from the first on.
+            for future, a, b in reversed(batches):
+                if future is None or future.cancel():
+                    _trace_batch(accel, rays, visible, a, b)
+            for future, _, _ in batches:
+                if future is not None and not future.cancelled():
+                    future.result()
+            visible[rays.unblockable] = True
+            accel.rays_traced += len(rays)
+            collect(block, shade(visible))
         for k, block in enumerate(blocks):
             if cancel is not None and cancel():
                 break
-            # Block k reuses the scratch of block k - threads - 1, collected by now.
-            scratch = scratches[k % (threads + 1)]
+            # Block k reuses the scratch of block k - ahead - 1, collected by now.
+            scratch = scratches[k % (ahead + 1)]
             rays, shade = kernel(*block, scratch)
-            pending.append((block, shade, pool.submit(_trace, accel, rays, scratch)))
-            while len(pending) > threads or (pending and pending[0][2].done()):
+            n = len(rays)
+            step = RAY_BATCH if pool else max(n, 1)
+            visible = scratch("visible", n, bool)
+            pending.append((block, shade, rays, visible,
+                            [(pool and pool.submit(_trace_batch, accel, rays, visible, a, min(a + step, n)), a,
+                              min(a + step, n)) for a in range(0, n, step)]))
+            while len(pending) > ahead:
                 finish()
         while pending:
             finish()
