@@ -477,6 +477,22 @@ def evaluate(params, n, wo, wi, adjoint=False, sampled=False) -> np.ndarray:
     return f
 
 
+def evaluate_points(params, v, index, cos_o, cos_i, wo_wi, adjoint=False) -> np.ndarray:
+    """evaluate() at pairs whose points are entries `index` of params and of their View v
+    (computed once per point, seen from the points' wo), given the pairs' n.wo, n.wi and
+    wo.wi: a View per pair costs more than the rest of the evaluation (the gather's rough
+    glass blocks)."""
+    taken = View(*(np.take(c, index, axis=1) for c in (v.diffuse, v.spec_base, v.spec_edge)),
+                 *(np.take(c, index) for c in (v.cos_o, v.alpha2, v.smith_o, v.glossy)))
+    f = _value(taken, np.array(cos_i, np.float64), np.array(wo_wi, np.float64))
+    glass = np.flatnonzero(has_rough_glass(params)[index] & (cos_o > 0))
+    if len(glass):
+        points = index[glass]
+        value, _ = rough_glass(params.take(points), cos_o[glass], cos_i[glass], wo_wi[glass], adjoint)
+        f[glass] += value * params.transmission[points, None].astype(np.float64)
+    return f
+
+
 def evaluate_with_pdf(params, n, wo, wi):
     """(evaluate(), pdf()) of the same directions, sharing their common terms."""
     n, wo, wi = _f64(n, wo, wi)

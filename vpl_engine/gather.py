@@ -356,10 +356,11 @@ class _Gather:
         if glossy_x:
             np.multiply(factors[:, 0], geometry, out=weights[1:, 0])
         terms = np.multiply(weights, f_y[:3], out=scratch("terms", (len(weights), 3, k)))
-        first = np.flatnonzero(np.diff(rows, prepend=-1))
-        sums = np.add.reduceat(terms.reshape(-1, k), first, axis=1)
+        # Each receiver's run of pairs (rows are sorted): R binary searches, not passes over k.
+        starts = np.searchsorted(rows, np.arange(R + 1))
+        present = np.flatnonzero(starts[1:] > starts[:-1])
+        sums = np.add.reduceat(terms.reshape(-1, k), starts[present], axis=1)
         out = np.zeros((R, 3))
-        present = rows[first]
         colours = (rec.view.diffuse, rec.view.spec_base, rec.view.spec_edge)[:len(weights)]
         out[present] = sum(sums[3 * a:3 * a + 3].T * c[:, r0 + present].T for a, c in enumerate(colours))
         return out
@@ -378,10 +379,12 @@ class _Gather:
         rows, cols, w, nx, ny = rows[keep], cols[keep], w[keep], nx[keep], ny[keep]
         inv_d = 1.0 / np.sqrt(d2[keep])
         unit = w * inv_d[:, None]
-        f_x = bsdf.evaluate(_take_params(rec.params, rows + r0), nx, np.take(rec.direction, rows + r0, axis=0), unit,
-                            adjoint=self.transposed)
-        f_y = bsdf.evaluate(_take_params(vpl.params, cols + v0), ny, np.take(vpl.direction, cols + v0, axis=0), -unit,
-                            adjoint=not self.transposed)
+
+        def f(end, index, n, cos_i, towards, adjoint):
+            wo = np.take(end.direction, index, axis=0).astype(np.float64)
+            return bsdf.evaluate_points(end.params, end.view, index, _dot(n, wo), cos_i, towards * _dot(wo, unit), adjoint)
+        f_x = f(rec, rows + r0, nx, cos_x[keep] * inv_d, 1.0, self.transposed)
+        f_y = f(vpl, cols + v0, ny, cos_y[keep] * inv_d, -1.0, not self.transposed)
         geometry = np.minimum(np.abs(cos_x[keep] * cos_y[keep]) * inv_d ** 4, self.glass_bound)
         contribution = f_x * f_y * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
         lit = np.flatnonzero(contribution.max(axis=1) > 0)
@@ -484,16 +487,23 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
     threads = settings.thread_count
     budget_pairs = settings.memory_budget_mb * (1 << 20) // (10 * BYTES_PER_PAIR * blocks_in_flight(threads))
     num_points, num_vpls = len(rec.position), len(vpl.position)
-    width = min(num_vpls, VPLS_PER_BLOCK)
-    height = int(max(1, min(VSL_PAIRS_PER_BLOCK if settings.use_vsl else PAIRS_PER_BLOCK, budget_pairs) // width))
-    glass_height = int(max(1, min(GLASS_PAIRS_PER_BLOCK, budget_pairs) // width))
+    plain_pairs = min(VSL_PAIRS_PER_BLOCK if settings.use_vsl else PAIRS_PER_BLOCK, budget_pairs)
+    glass_pairs = min(GLASS_PAIRS_PER_BLOCK, budget_pairs)
 
     def spans(start, stop, step):
         return [(a, min(a + step, stop)) for a in range(start, stop, step)]
-    plain_rows = spans(0, rec.first_glass, height) + spans(rec.first_glass, num_points, glass_height)
-    glass_rows = spans(0, num_points, glass_height)
-    blocks = [(r0, r1, v0, v1) for v0, v1 in spans(0, vpl.first_glass, width) + spans(vpl.first_glass, num_vpls, width)
-              for r0, r1 in (glass_rows if v0 >= vpl.first_glass else plain_rows)]
+
+    def row_spans(v0, v1):
+        # Heights from the span's own width: the few rough glass VPLs of a set would
+        # otherwise get blocks of a few hundred pairs, each paying a block's fixed cost.
+        def height(pairs):
+            return int(max(1, pairs // (v1 - v0)))
+        if v0 >= vpl.first_glass:
+            return spans(0, num_points, height(glass_pairs))
+        return spans(0, rec.first_glass, height(plain_pairs)) + spans(rec.first_glass, num_points, height(glass_pairs))
+    blocks = [(r0, r1, v0, v1)
+              for v0, v1 in spans(0, vpl.first_glass, VPLS_PER_BLOCK) + spans(vpl.first_glass, num_vpls, VPLS_PER_BLOCK)
+              for r0, r1 in row_spans(v0, v1)]
     total = np.zeros((num_points, 3))
     counts = {"pairs": 0, "shadow_rays": 0}
 
