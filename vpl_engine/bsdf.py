@@ -65,6 +65,10 @@ class BSDFParams:
     transmission_tint: np.ndarray  # (N,3) colour of what the dielectric lobe refracts
 
     def take(self, index) -> "BSDFParams":
+        """Entries `index` (integer array, mask or slice)."""
+        if isinstance(index, np.ndarray) and index.dtype.kind in "iu":
+            # np.take is several times faster than fancy indexing for row gathers.
+            return BSDFParams(*(np.take(getattr(self, f.name), index, axis=0) for f in fields(self)))
         return BSDFParams(*(getattr(self, f.name)[index] for f in fields(self)))
 
     def __len__(self):
@@ -179,7 +183,7 @@ TINY = 1e-12
 
 def has_glossy(params) -> np.ndarray:
     """True where the GGX lobe is rough (evaluated, not a mirror) and has weight."""
-    return (params.alpha >= ALPHA_DELTA) & _any_positive(params.spec_tint)
+    return (params.alpha >= ALPHA_DELTA) & any_positive(params.spec_tint)
 
 
 def has_rough_glass(params) -> np.ndarray:
@@ -190,10 +194,12 @@ def has_rough_glass(params) -> np.ndarray:
 def is_delta(params) -> np.ndarray:
     """True where the surface has no non-delta lobe (mirror, smooth glass, or black):
     camera paths continue through it, it holds no VPLs and VPLs do not light it."""
-    return ~(_any_positive(params.diffuse) | has_glossy(params) | has_rough_glass(params))
+    return ~(any_positive(params.diffuse) | has_glossy(params) | has_rough_glass(params))
 
 
-def _any_positive(c):
+def any_positive(c):
+    """(N,) True where any of the three columns of c is positive (columns compared one by one:
+    NumPy reduces (N,3) along its rows slowly)."""
     return (c[:, 0] > 0) | (c[:, 1] > 0) | (c[:, 2] > 0)
 
 
@@ -485,11 +491,14 @@ def evaluate_points(params, v, index, cos_o, cos_i, wo_wi, adjoint=False) -> np.
     taken = View(*(np.take(c, index, axis=1) for c in (v.diffuse, v.spec_base, v.spec_edge)),
                  *(np.take(c, index) for c in (v.cos_o, v.alpha2, v.smith_o, v.glossy)))
     f = _value(taken, np.array(cos_i, np.float64), np.array(wo_wi, np.float64))
-    glass = np.flatnonzero(has_rough_glass(params)[index] & (cos_o > 0))
-    if len(glass):
-        points = index[glass]
+    glass = np.flatnonzero(np.take(has_rough_glass(params), index) & (cos_o > 0))
+    if len(glass) == len(index):        # a gather block's rough glass end
+        f += rough_glass(params.take(index), cos_o, cos_i, wo_wi, adjoint)[0] * \
+            np.take(params.transmission, index)[:, None].astype(np.float64)
+    elif len(glass):
+        points = np.take(index, glass)
         value, _ = rough_glass(params.take(points), cos_o[glass], cos_i[glass], wo_wi[glass], adjoint)
-        f[glass] += value * params.transmission[points, None].astype(np.float64)
+        f[glass] += value * np.take(params.transmission, points)[:, None].astype(np.float64)
     return f
 
 

@@ -376,7 +376,7 @@ class _Gather:
         nx, ny = np.take(rec.normal[r0:r1], rows, axis=0), np.take(vpl.normal[v0:v1], cols, axis=0)
         cos_x, cos_y = _dot(nx, w), -_dot(ny, w)
         keep = np.flatnonzero(((cos_x > 0) | (rows >= rec.first_glass - r0)) & ((cos_y > 0) | (cols >= vpl.first_glass - v0)))
-        rows, cols, w, nx, ny = rows[keep], cols[keep], w[keep], nx[keep], ny[keep]
+        rows, cols, w, nx, ny = (np.take(a, keep, axis=0) for a in (rows, cols, w, nx, ny))
         inv_d = 1.0 / np.sqrt(d2[keep])
         unit = w * inv_d[:, None]
 
@@ -387,9 +387,9 @@ class _Gather:
         f_y = f(vpl, cols + v0, ny, cos_y[keep] * inv_d, -1.0, not self.transposed)
         geometry = np.minimum(np.abs(cos_x[keep] * cos_y[keep]) * inv_d ** 4, self.glass_bound)
         contribution = f_x * f_y * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
-        lit = np.flatnonzero(contribution.max(axis=1) > 0)
-        rays = self._rays(np.ascontiguousarray(rec.position[r0:r1][rows[lit]]), w[lit].astype(np.float32),
-                          inv_d[lit].astype(np.float32), scratch)
+        lit = np.flatnonzero(bsdf.any_positive(contribution))
+        rays = self._rays(np.take(rec.position[r0:r1], np.take(rows, lit), axis=0), np.take(w, lit, axis=0).astype(np.float32),
+                          np.take(inv_d, lit).astype(np.float32), scratch)
 
         def shade(visible):
             _add_rows(out, rows[lit[visible]], contribution[lit[visible]])
