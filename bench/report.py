@@ -17,7 +17,7 @@ BENCH = Path(__file__).resolve().parent
 sys.path[:0] = [str(BENCH.parent), str(BENCH.parent / "tests"), str(BENCH)]
 
 import metrics  # noqa: E402
-from run import GOAL_FROM_BUDGET, GOAL_RATIO, GOAL_SCENES, LOCAL_CLAMP_ONE_BATCH  # noqa: E402
+from run import GOAL_FROM_BUDGET, GOAL_RATIO, GOAL_SCENES, LOCAL_CLAMP  # noqa: E402
 
 VARIANTS = {"ours": ("ours (Combined)", "C3"), "cycles": ("Cycles", "C0"), "cycles_oidn": ("Cycles + OIDN", "C2")}
 CROP_BUDGET = 10.0
@@ -322,9 +322,8 @@ def write(results, out):
                   "(ours - r) / (Cycles - r); against the noisy reference itself every ratio tends to 1 as both "
                   "renders converge, whoever converges faster.",
                   f"- Our settings: {', '.join(f'{k}={v}' for k, v in meta['ours_base'].items())}; per budget aa_samples "
-                  "(= vpl_passes), direct_samples, local_per_pixel and num_vpls as listed, and local_clamp = "
-                  f"{LOCAL_CLAMP_ONE_BATCH} / sqrt(local_per_pixel) (the clamp's bias stays, the spikes it removes "
-                  "average out over the local batches).",
+                  f"(= vpl_passes), direct_samples, local_per_pixel and num_vpls as listed, and local_clamp = {LOCAL_CLAMP} "
+                  "(what it removes, the local component's compensation paths put back).",
                   "- rel-MSE = mean over pixels and RGB channels of (x - ref)^2 / (ref^2 + 0.01). "
                   "FLIP = HDR-FLIP (flip-evaluator, 'HDR' mode, exposure range from the reference, 67 ppd). "
                   "Both in bench/metrics.py.", "",

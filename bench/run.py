@@ -65,12 +65,12 @@ GOAL_RATIO, GOAL_FROM_BUDGET = 0.5, 5.0
 # than 0.1 (the local VPLs carry what it removes) and 0.3 more.
 OURS_BASE = {"distribution": "REJECTION", "clamp": 0.15, "interleave_passes": True, "use_local": True,
              "local_tile_size": 16, "seed": 7}
-# The local VPLs' own clamp on their connections to the global VPLs, per local batches:
-# LOCAL_CLAMP_ONE_BATCH / sqrt(batches). The energy it removes is a bias that stays, the
-# spikes it removes average out over batches. On the Cornell box the least rel-MSE was at
-# 0.02-0.05 with 3 batches (10 s) and 0.005-0.01 with 20 (60 s), where 0.1 (this suite's
-# earlier fixed value) left the image 2% dark and erred 30% more.
-LOCAL_CLAMP_ONE_BATCH = 0.05
+# The local VPLs' own clamp on their connections to the global VPLs. Since a compensation
+# path one bounce further restores what it removes (local.py), the bias it leaves is small
+# and a larger clamp removes more spikes: at the 30 s and 60 s settings of CornellBox-Sphere,
+# 0.1 erred 18% and 12% less than the earlier 0.05 / sqrt(local batches) (0.018) and left
+# the image mean within 1%; on CornellBox-Original either way, on Glossy-Floor 6% more.
+LOCAL_CLAMP = 0.1
 MIN_VPLS = 64
 MAX_GROWTH = 4
 RETRY_PAUSE = 30
@@ -241,10 +241,9 @@ def our_settings(model, budget, base, variances):
 
 
 def with_counts(base, aa, paths, local, **extra):
-    """Our settings with these counts: one interleaved VPL pass per AA sample, and the local
-    clamp that goes with the local batches."""
+    """Our settings with these counts: one interleaved VPL pass per AA sample."""
     return dict(base, aa_samples=aa, vpl_passes=aa, direct_samples=DIRECT_SAMPLES, num_vpls=int(paths),
-                local_per_pixel=local, local_clamp=round(LOCAL_CLAMP_ONE_BATCH / np.sqrt(local), 5), **extra)
+                local_per_pixel=local, local_clamp=LOCAL_CLAMP, **extra)
 
 
 def our_features(settings):

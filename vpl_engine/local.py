@@ -51,7 +51,11 @@ L_refl at a local VPL y, for both methods:
 - The connections at y are unclamped by default, so no energy is lost: this is Kollig &
   Keller's recursion (L_refl = direct + clamped VPLs + compensation) summed up.
   local_clamp caps their G at 1/(local_clamp R)^2, which removes the rare spikes of a
-  global VPL next to a local VPL and loses the paths short at both ends.
+  global VPL next to a local VPL. What it removes, Kollig & Keller's compensation one
+  level down puts back (_compensate): one cosine-weighted path per local VPL to a point
+  z closer than the clamp's reach, carrying direct light and clamped global VPLs at z;
+  only paths short at three successive ends are lost (a light hung 1 cm below its
+  ceiling: the light trapped between them).
 """
 from dataclasses import replace
 
@@ -72,6 +76,7 @@ PAIRS_PER_CHUNK = 1 << 16
 # Uniform numbers per local VPL: 3 for the BSDF sample at x, 3 per light sample at y,
 # then one per glossy connection, then direct_lighting's per sample of the Lambert part.
 BSDF_DIMS, LIGHT_DIMS = 3, 3
+DIRECT_DIMS = 6         # direct_lighting's per sample
 
 
 def _dot(a, b):
@@ -180,6 +185,10 @@ class LocalComponent:
             self.vpl_luminance = self.vpls.power.astype(np.float64).mean(axis=1)
         self.connect_settings = replace(settings, clamp=settings.local_clamp, progressive_clamp=False, use_vsl=False)
         self.connect_bound = clamp_bound(self.connect_settings, scene.radius, 0)
+        # Light at a compensation vertex z reaches x over two more bounces (y, then x).
+        deeper = None if self.vpls is None else self.vpls.take(np.flatnonzero(self.vpls.depth < settings.max_bounces - 1))
+        self.deeper_vpls = deeper if deeper is not None and len(deeper) else None
+        self.compensates = bool(np.isfinite(self.connect_bound)) and settings.max_bounces >= 3
 
     @property
     def active(self):
@@ -343,8 +352,9 @@ class LocalComponent:
         glossy = np.flatnonzero(bsdf.has_glossy(y.params) | bsdf.has_rough_glass(y.params))
         samples = settings.direct_samples
         resampled = GLOSSY_CONNECTIONS if self.vpls is not None else 0
-        directions = np.zeros((len(glossy), samples + resampled, 3))
-        weights = np.zeros((len(glossy), samples + resampled, 3))
+        slots = samples + resampled + self.compensates
+        directions = np.zeros((len(glossy), slots, 3))
+        weights = np.zeros((len(glossy), slots, 3))
         is_glossy = np.zeros(m, bool)
         is_glossy[glossy] = True
         # y seen as a white Lambert receiver: its direct light and gather() give the
@@ -375,8 +385,54 @@ class LocalComponent:
                 return None
             if len(glossy):
                 u = np.stack([draw(BSDF_DIMS + LIGHT_DIMS * samples + k) for k in range(resampled)], axis=1)[glossy]
-                directions[:, samples:], weights[:, samples:] = self._resample_vpls(y.take(glossy), u)
+                directions[:, samples:samples + resampled], weights[:, samples:samples + resampled] = \
+                    self._resample_vpls(y.take(glossy), u)
+        if self.compensates:
+            offset = BSDF_DIMS + LIGHT_DIMS * samples + resampled + DIRECT_DIMS * samples
+            found = self._compensate(y, lambda d: draw(offset + d), cancel)
+            if found is None:
+                return None
+            wz, light = found
+            irradiance += light
+            directions[:, -1], weights[:, -1] = wz[glossy], light[glossy]
         return irradiance, glossy, directions, weights
+
+    def _compensate(self, y, draw, cancel):
+        """Kollig & Keller's compensation one level down: the light that the clamped
+        connections at y (local_clamp) leave out, from one cosine-weighted direction wz per
+        local VPL whose hit z is closer than the clamp's reach, weighted by
+        1 - min(1, b/G(y, z)) and carrying L_refl(z -> y) = direct light and clamped global
+        VPLs at z. Returns (wz (M,3), its irradiance-like sum pi (1 - w) L_refl (M,3)) or
+        None if cancelled: the radiance towards wo is f(wo, wz) times that sum. This is
+        what the panel-to-ceiling gap of a light hung 1 cm below its ceiling loses. Rough
+        glass y, lit from both sides, is not compensated."""
+        m = len(y)
+        wz = sampling.to_world(sampling.cosine_hemisphere(draw(0), draw(1)), y.normal)
+        light = np.zeros((m, 3))
+        rows = np.flatnonzero(~bsdf.has_rough_glass(y.params) & scatters(y, wz))
+        # G = cos_y cos_z / d^2 exceeds b only closer than sqrt(cos_y / b).
+        reach = np.sqrt(np.maximum(_dot(y.normal[rows], wz[rows]), 0.0) / self.connect_bound)
+        origins = spawn(y.position[rows], y.geo_normal[rows], wz[rows], self.eps)
+        hits = self.accel.intersect(origins, wz[rows], 0.0, reach)
+        found = np.flatnonzero(hits.hit)
+        z = interaction(self.scene, take_hits(hits, found), origins[found], wz[rows[found]])
+        rows = rows[found]
+        d2 = np.sum((z.position - y.position[rows]) ** 2, axis=1)
+        geometry = _dot(y.normal[rows], wz[rows]) * np.maximum(_dot(z.normal, -wz[rows]), 0.0) / np.maximum(d2, 1e-300)
+        residual = np.maximum(0.0, 1.0 - self.connect_bound / np.maximum(geometry, 1e-300))
+        keep = np.flatnonzero((residual > 0) & ~bsdf.is_delta(z.params))
+        if len(keep) == 0:
+            return wz, light
+        z, rows = z.take(keep), rows[keep]
+        z_draw = lambda d: draw(2 + d)[rows]       # noqa: E731 (rows of the local VPLs)
+        reflected = direct_lighting(self.accel, self.lights, z, z_draw, self.settings.direct_samples, self.eps)
+        if self.deeper_vpls is not None:
+            reflected += gather(self.accel, self.deeper_vpls, z, self.connect_settings, self.scene.radius, 0, cancel)
+            if cancel is not None and cancel():
+                return None
+        # Cosine sampling: the white Lambert f cos / pdf = pi.
+        light[rows] = np.pi * residual[keep, None] * reflected
+        return wz, light
 
     def _resample_vpls(self, y, u):
         """For each point y, len(u[0]) global VPLs drawn in proportion to

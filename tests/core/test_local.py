@@ -391,3 +391,22 @@ def test_cancel_in_the_local_stage_returns_the_finished_batches():
     assert len(partials) == 2 and np.array_equal(partials[-1]["VPL Local"], out["VPL Local"])
     fractions = [f for f, _, _ in reports]
     assert fractions == sorted(fractions) and fractions[-1] < 1
+
+
+def test_compensation_restores_what_the_connection_clamp_removes(monkeypatch):
+    """local_clamp clamps the local VPLs' connections to the global VPLs; one compensation
+    path per local VPL, one bounce further, restores what it removes: the Local pass
+    matches unclamped connections (local_clamp 0), and is clearly darker without it."""
+    scene = open_box()
+    seeds = (0, 1, 2, 3)
+
+    def local_mean(local_clamp):
+        return np.mean([rgb_mean(vpl_engine.render(scene, replace(BOX_SETTINGS, seed=seed, clamp=0.3,
+                                                                  local_clamp=local_clamp))["VPL Local"])
+                        for seed in seeds])
+    unclamped, compensated = local_mean(0.0), local_mean(0.3)
+    monkeypatch.setattr(LocalComponent, "_compensate", lambda self, y, draw, cancel: (y.normal, np.zeros((len(y), 3))))
+    cut = local_mean(0.3)
+    print(f"\nLocal: unclamped connections {unclamped:.5f}, clamped + compensated {compensated:.5f}, clamped {cut:.5f}")
+    assert cut < 0.93 * unclamped
+    assert compensated == pytest.approx(unclamped, rel=0.04)
