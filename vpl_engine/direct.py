@@ -21,10 +21,14 @@ def _dot(a, b):
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
+# Uniform numbers per sample: 3 for the light sample, 3 for the BSDF sample.
+DIMS_PER_SAMPLE = 6
+
+
 def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis"):
     """Reflected direct radiance (N,3) float64 at `points` towards their wo (not
     multiplied by their throughput). `draw(dim)` returns (N,) uniform numbers for
-    dimension dim (6 per sample). `strategy` "light" or "bsdf" keeps one technique
+    dimension dim (DIMS_PER_SAMPLE per sample). `strategy` "light" or "bsdf" keeps one technique
     only (unweighted), for validating the MIS combination."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
@@ -34,7 +38,7 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
         return total
     position, normal, geo, wo, params = points.position, points.normal, points.geo_normal, points.wo, points.params
     for j in range(num_samples):
-        u = np.stack([draw(6 * j + k) for k in range(6)], axis=1)
+        u = np.stack([draw(DIMS_PER_SAMPLE * j + k) for k in range(DIMS_PER_SAMPLE)], axis=1)
         if strategy in ("mis", "light"):
             ls = lights.sample_direct(position, normal, u[:, 0:3])
             cos = _dot(normal, ls.wi)

@@ -16,7 +16,7 @@ does not depend on the thread count.
 
 Blocks with a rough glass end (its light crosses the surface) take a slower path:
 pairs are culled only at the horizon of an end without rough glass, both BSDFs are
-evaluated by bsdf.evaluate on the surviving pairs (float64, both sides of the glass),
+evaluated by bsdf.evaluate_points on the surviving pairs (float64, both sides of the glass),
 G = |cos_x| |cos_y| / d^2 clamped as elsewhere, and only the lit pairs are traced.
 """
 from collections import deque
@@ -529,6 +529,7 @@ def blocks_in_flight(threads):
 
 
 def _trace_batch(accel, rays, visible, a, b):
+    """Visibility of rays a:b into visible[a:b] (a worker's whole job)."""
     np.equal(accel.occluded_flags(rays.origins[a:b], rays.directions[a:b], rays.lengths[a:b]), -1, out=visible[a:b])
 
 
@@ -543,7 +544,7 @@ def _run_in_order(kernel, accel, blocks, threads, cancel, collect):
     to threads - 1 workers (Embree releases the GIL for a whole batch), and when the
     calling thread needs a block's visibility it traces the batches no worker has
     started yet itself, so `threads` threads are busy and none waits for a core (with a
-    worker per core, the NumPy thread got two thirds of one). Workers only call Embree
+    worker per core as well, the NumPy thread's work took 40% longer). Workers only call Embree
     (accel.occluded_flags on rays prepared here), so they hold the GIL for nothing else.
     Blocks in flight: blocks_in_flight(threads), each with its own scratch arrays."""
     ahead = blocks_in_flight(threads) - 1       # traced while the next block is built

@@ -63,7 +63,7 @@ import numpy as np
 
 from . import bsdf, sampling
 from .distribute.light_tracing import paths_in_set
-from .direct import direct_lighting
+from .direct import DIMS_PER_SAMPLE, direct_lighting
 from .gather import clamp_bound, clamp_weight, gather
 from .surface import SurfacePoints, interaction, ray_offset, scatters, spawn, take_hits
 from .vpls import VPLSet
@@ -74,9 +74,9 @@ GLOSSY_CONNECTIONS = 4
 # (~1 KB per pair with the BSDF temporaries) and amortises NumPy's call overhead.
 PAIRS_PER_CHUNK = 1 << 16
 # Uniform numbers per local VPL: 3 for the BSDF sample at x, 3 per light sample at y,
-# then one per glossy connection, then direct_lighting's per sample of the Lambert part.
+# then one per glossy connection, then direct_lighting's per sample of the Lambert part,
+# then 2 for the compensation path's direction and direct_lighting's at its end.
 BSDF_DIMS, LIGHT_DIMS = 3, 3
-DIRECT_DIMS = 6         # direct_lighting's per sample
 
 
 def _dot(a, b):
@@ -388,7 +388,7 @@ class LocalComponent:
                 directions[:, samples:samples + resampled], weights[:, samples:samples + resampled] = \
                     self._resample_vpls(y.take(glossy), u)
         if self.compensates:
-            offset = BSDF_DIMS + LIGHT_DIMS * samples + resampled + DIRECT_DIMS * samples
+            offset = BSDF_DIMS + LIGHT_DIMS * samples + resampled + DIMS_PER_SAMPLE * samples
             found = self._compensate(y, lambda d: draw(offset + d), cancel)
             if found is None:
                 return None
@@ -424,7 +424,9 @@ class LocalComponent:
         if len(keep) == 0:
             return wz, light
         z, rows = z.take(keep), rows[keep]
-        z_draw = lambda d: draw(2 + d)[rows]       # noqa: E731 (rows of the local VPLs)
+
+        def z_draw(d):          # the numbers of the local VPLs the paths start from
+            return draw(2 + d)[rows]
         reflected = direct_lighting(self.accel, self.lights, z, z_draw, self.settings.direct_samples, self.eps)
         if self.deeper_vpls is not None:
             reflected += gather(self.accel, self.deeper_vpls, z, self.connect_settings, self.scene.radius, 0, cancel)
