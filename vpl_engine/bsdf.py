@@ -492,10 +492,7 @@ def evaluate_points(params, v, index, cos_o, cos_i, wo_wi, adjoint=False) -> np.
                  *(np.take(c, index) for c in (v.cos_o, v.alpha2, v.smith_o, v.glossy)))
     f = _value(taken, np.array(cos_i, np.float64), np.array(wo_wi, np.float64))
     glass = np.flatnonzero(np.take(has_rough_glass(params), index) & (cos_o > 0))
-    if len(glass) == len(index):        # a gather block's rough glass end
-        f += rough_glass(params.take(index), cos_o, cos_i, wo_wi, adjoint)[0] * \
-            np.take(params.transmission, index)[:, None].astype(np.float64)
-    elif len(glass):
+    if len(glass):
         points = np.take(index, glass)
         value, _ = rough_glass(params.take(points), cos_o[glass], cos_i[glass], wo_wi[glass], adjoint)
         f[glass] += value * np.take(params.transmission, points)[:, None].astype(np.float64)

@@ -408,17 +408,17 @@ class LocalComponent:
         glass y, lit from both sides, is not compensated."""
         m = len(y)
         wz = sampling.to_world(sampling.cosine_hemisphere(draw(0), draw(1)), y.normal)
+        cos_y = np.maximum(_dot(y.normal, wz), 0.0)
         light = np.zeros((m, 3))
         rows = np.flatnonzero(~bsdf.has_rough_glass(y.params) & scatters(y, wz))
         # G = cos_y cos_z / d^2 exceeds b only closer than sqrt(cos_y / b).
-        reach = np.sqrt(np.maximum(_dot(y.normal[rows], wz[rows]), 0.0) / self.connect_bound)
         origins = spawn(y.position[rows], y.geo_normal[rows], wz[rows], self.eps)
-        hits = self.accel.intersect(origins, wz[rows], 0.0, reach)
+        hits = self.accel.intersect(origins, wz[rows], 0.0, np.sqrt(cos_y[rows] / self.connect_bound))
         found = np.flatnonzero(hits.hit)
         z = interaction(self.scene, take_hits(hits, found), origins[found], wz[rows[found]])
         rows = rows[found]
         d2 = np.sum((z.position - y.position[rows]) ** 2, axis=1)
-        geometry = _dot(y.normal[rows], wz[rows]) * np.maximum(_dot(z.normal, -wz[rows]), 0.0) / np.maximum(d2, 1e-300)
+        geometry = cos_y[rows] * np.maximum(_dot(z.normal, -wz[rows]), 0.0) / np.maximum(d2, 1e-300)
         residual = np.maximum(0.0, 1.0 - self.connect_bound / np.maximum(geometry, 1e-300))
         keep = np.flatnonzero((residual > 0) & ~bsdf.is_delta(z.params))
         if len(keep) == 0:
