@@ -138,15 +138,17 @@ def check_unbiased(estimates, reference, sigmas=4.0):
 
 @pytest.fixture(scope="module")
 def accel_of():
+    # Keyed by id(scene), with the scene kept alive: a freed scene's id can be reused by
+    # the next test's scene, which then got the other scene's accel (a rare failure).
     accels = {}
 
     def get(scene):
         key = id(scene)
         if key not in accels:
-            accels[key] = Accel(scene.vertices, scene.triangles, 2)
-        return accels[key]
+            accels[key] = scene, Accel(scene.vertices, scene.triangles, 2)
+        return accels[key][1]
     yield get
-    for accel in accels.values():
+    for _, accel in accels.values():
         accel.close()
 
 
