@@ -126,7 +126,7 @@ class RecordingAccel:
         self.batches = []
 
     def occluded_flags(self, origins, directions, lengths):
-        self.batches.append((np.array(origins), np.array(directions), np.float32(0), np.array(lengths)))
+        self.batches.append((np.array(origins), np.array(directions), np.array(lengths)))
         return self.accel.occluded_flags(origins, directions, lengths)
 
 
@@ -141,8 +141,8 @@ def throughput(glossy, threads, width, height, num_vpls, repeats):
         batches = recorder.batches
         # The raw rate at its best: the same rays in big batches, which accel.py splits
         # over its threads.
-        replay = [[np.concatenate(column[a:a + REPLAY_BATCHES]) if column[0].ndim else column[0]
-                   for column in zip(*batches)] for a in range(0, len(batches), REPLAY_BATCHES)]
+        replay = [[np.concatenate(column[a:a + REPLAY_BATCHES]) for column in zip(*batches)]
+                  for a in range(0, len(batches), REPLAY_BATCHES)]
         times = {name: [] for name in ("gather", "raw", "gather_cpu", "raw_cpu")}
 
         def timed(name, work):
@@ -154,7 +154,8 @@ def throughput(glossy, threads, width, height, num_vpls, repeats):
         for _ in range(repeats):
             stats = {}
             timed("gather", lambda: gather(accel, vpls, points, settings, scene.radius, 0, stats=stats))
-            timed("raw", lambda: [accel.occluded(*batch) for batch in replay])
+            timed("raw", lambda: [accel.occluded(origins, directions, 0.0, lengths)
+                                  for origins, directions, lengths in replay])
     rays = sum(len(b[0]) for b in batches)
     assert rays == stats["shadow_rays"]
     t = {name: np.array(value) for name, value in times.items()}

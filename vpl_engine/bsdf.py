@@ -490,7 +490,7 @@ def evaluate_points(params, v, index, cos_o, cos_i, wo_wi, adjoint=False) -> np.
     glass blocks)."""
     taken = View(*(np.take(c, index, axis=1) for c in (v.diffuse, v.spec_base, v.spec_edge)),
                  *(np.take(c, index) for c in (v.cos_o, v.alpha2, v.smith_o, v.glossy)))
-    f = _value(taken, np.array(cos_i, np.float64), np.array(wo_wi, np.float64))
+    f = _value(taken, np.asarray(cos_i, np.float64), np.asarray(wo_wi, np.float64))
     glass = np.flatnonzero(np.take(has_rough_glass(params), index) & (cos_o > 0))
     if len(glass):
         points = np.take(index, glass)

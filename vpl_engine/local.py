@@ -419,7 +419,7 @@ class LocalComponent:
         rows = rows[found]
         d2 = np.sum((z.position - y.position[rows]) ** 2, axis=1)
         geometry = cos_y[rows] * np.maximum(_dot(z.normal, -wz[rows]), 0.0) / np.maximum(d2, 1e-300)
-        residual = np.maximum(0.0, 1.0 - self.connect_bound / np.maximum(geometry, 1e-300))
+        residual = 1.0 - clamp_weight(geometry, self.connect_bound)
         keep = np.flatnonzero((residual > 0) & ~bsdf.is_delta(z.params))
         if len(keep) == 0:
             return wz, light
