@@ -128,9 +128,21 @@ class Accel:
             return np.full(len(origins), -1, np.int32)
         return self._scene.run(origins, directions, dists=lengths, query="OCCLUDED")
 
-    def occluded_between(self, p, q, eps):
-        """Visibility of point pairs p -> q, offset by eps at both ends."""
-        d = q - p
-        dist = np.linalg.norm(d, axis=1)
-        dirs = d / np.maximum(dist, 1e-30)[:, None]
-        return self.occluded(p, dirs, eps, dist - eps)
+    def occluded_between(self, p, normal_p, q, normal_q, eps):
+        """True where something blocks the segment between points p and q, each moved eps
+        off its surface along its normal (spawn, to the side facing the other end; a None
+        normal: not on a surface, not moved). An offset along the segment instead would
+        leave a grazing segment within float error of the surfaces it joins, and they
+        would block it (light between a lamp and the ceiling a centimetre above)."""
+        p, q = np.asarray(p, np.float64), np.asarray(q, np.float64)
+        w = q - p
+        start = p if normal_p is None else spawn(p, normal_p, w, eps)
+        end = q if normal_q is None else spawn(q, normal_q, -w, eps)
+        return self.occluded(start, end - start, 0.0, 1.0)
+
+
+def spawn(position, normal, directions, eps):
+    """Ray origins just off the surface, on the side the directions leave to (along the
+    geometric normal where there is one, so grazing rays do not re-hit their own triangle)."""
+    side = np.where(np.sum(normal * directions, axis=1) < 0, -eps, eps)
+    return position + normal * side[:, None]

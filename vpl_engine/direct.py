@@ -12,7 +12,8 @@ import numpy as np
 
 from . import bsdf
 from . import sampling
-from .surface import scatters, spawn
+from .accel import spawn
+from .surface import scatters
 
 STRATEGIES = ("mis", "light", "bsdf")
 

@@ -78,6 +78,7 @@ class _Ends:
     index: np.ndarray       # (N,) entry in the caller's arrays
     position: np.ndarray    # (N,3)
     records: np.ndarray     # (N,) complex128: the positions padded to 4 float32 each, for _take_points
+    origins: np.ndarray     # (N,) complex128: as records, offset by eps along the normal (shadow ray ends)
     normal: np.ndarray      # (N,3)
     direction: np.ndarray   # (N,3) wo at receivers, incoming at VPLs
     params: bsdf.BSDFParams
@@ -86,7 +87,7 @@ class _Ends:
     first_glass: int        # entries from here on have a rough glass lobe
 
     @classmethod
-    def build(cls, index, position, normal, direction, params):
+    def build(cls, index, position, normal, direction, params, eps):
         normal = np.ascontiguousarray(normal, np.float32)
         direction = np.ascontiguousarray(direction, np.float32)
         glossy = bsdf.has_glossy(params) & (_dot(normal, direction) > 0)
@@ -96,11 +97,10 @@ class _Ends:
         position = np.ascontiguousarray(np.take(position, order, axis=0), np.float32)
         normal, direction = np.take(normal, order, axis=0), np.take(direction, order, axis=0)
         params = _take_params(params, order)
-        padded = np.zeros((len(position), 4), np.float32)
-        padded[:, :3] = position
-        return cls(np.take(index, order), position, padded.view(np.complex128).ravel(), normal, direction, params,
-                   bsdf.view(params, normal, direction, np.float32), int(np.count_nonzero(kind == 0)),
-                   int(np.count_nonzero(kind < 2)))
+        return cls(np.take(index, order), position, _records(position), _records(position + np.float32(eps) * normal),
+                   normal, direction, params, bsdf.view(params, normal, direction, np.float32),
+                   int(np.count_nonzero(kind == 0)), int(np.count_nonzero(kind < 2)))
+
     def radiant(self, power):
         """power * (diffuse, spec_base, spec_edge): three (N,3) float32 matrices."""
         return [np.ascontiguousarray((c * power.T).T) for c in (self.view.diffuse, self.view.spec_base, self.view.spec_edge)]
@@ -109,6 +109,13 @@ class _Ends:
 def _take_params(params, index):
     # np.take is several times faster than fancy indexing for row gathers.
     return bsdf.BSDFParams(*(np.take(getattr(params, f.name), index, axis=0) for f in fields(bsdf.BSDFParams)))
+
+
+def _records(points):
+    """(N,3) points as (N,) complex128 records of 4 float32 (the last 0), for _take_points."""
+    padded = np.zeros((len(points), 4), np.float32)
+    padded[:, :3] = points
+    return padded.view(np.complex128).ravel()
 
 
 # np.take(..., out=...) is given mode="clip" throughout: with mode="raise" (the default)
@@ -168,6 +175,12 @@ def _add_rows(out, rows, values):
         out[:, c] += np.bincount(rows, weights=values[:, c], minlength=len(out))
 
 
+def _ones(scratch, n):
+    ones = scratch("ones", n)
+    ones.fill(1)
+    return ones
+
+
 class _Scratch:
     """Reusable arrays of one block in flight. A block's temporaries are as big as the last
     block's, and fresh ones of that size come from mmap (page faults, ~2x slower blocks)."""
@@ -206,7 +219,6 @@ class _Pairs:
     cols: np.ndarray        # (M,) their VPL column
     x: np.ndarray           # (M,4) receiver position, padded with 0 (see _take_points)
     w: np.ndarray           # (M,4) y - x, padded with 0
-    d2: np.ndarray          # (M,) |w|^2
 
 
 class _Gather:
@@ -220,9 +232,10 @@ class _Gather:
         self.radiant = vpls.radiant(power)
         self.radiant_t = np.concatenate([c.T for c in self.radiant])    # (9,N) channels-first
 
-    def _pairs(self, r0, r1, v0, v1, margin, wo_w, win_w, scratch):
-        """_Pairs of block (r0:r1, v0:v1), with the wo / w_in products if `wo_w` / `win_w`;
-        arrays in `scratch`."""
+    def _pairs(self, r0, r1, v0, v1, margin, wo_w, win_w, scratch, offset):
+        """_Pairs of block (r0:r1, v0:v1), with the wo / w_in products if `wo_w` / `win_w`,
+        between the ends offset along their normals if `offset` (_Ends.origins); arrays
+        in `scratch`."""
         rec, vpl = self.rec, self.vpl
         R, C = r1 - r0, v1 - v0
         # Homogeneous coordinates about the block's first VPL keep the products' float32
@@ -245,14 +258,19 @@ class _Gather:
         idx = np.flatnonzero(mask)
         n = len(idx)
         rows, cols = _split_index(idx, C, scratch("rows", n, np.int64), scratch("cols", n, np.int64))
-        x = _take_points(rec.records[r0:r1], rows, scratch("x", n, np.complex128))
-        w = _take_points(vpl.records[v0:v1], cols, scratch("w", n, np.complex128))
+        x = _take_points((rec.origins if offset else rec.records)[r0:r1], rows, scratch("x", n, np.complex128))
+        w = _take_points((vpl.origins if offset else vpl.records)[v0:v1], cols, scratch("w", n, np.complex128))
         w -= x
-        d2 = np.multiply(w[:, 0], w[:, 0], out=scratch("d2", n))
-        term = scratch("term", n)
+        return _Pairs(dot_x, dot_y, along_x[R:], along_y[:, C:], idx, rows, cols, x, w)
+
+    @staticmethod
+    def _squared_norms(w, scratch):
+        """|w|^2 of the rows of (n,4) w (the first three columns)."""
+        d2 = np.multiply(w[:, 0], w[:, 0], out=scratch("d2", len(w)))
+        term = scratch("term", len(w))
         d2 += np.multiply(w[:, 1], w[:, 1], out=term)
         d2 += np.multiply(w[:, 2], w[:, 2], out=term)
-        return _Pairs(dot_x, dot_y, along_x[R:], along_y[:, C:], idx, rows, cols, x, w, d2)
+        return d2
 
     def _rays(self, origins, w, inv_d, scratch):
         """_Rays between origins and origins + w, offset by eps at both ends: from
@@ -279,17 +297,15 @@ class _Gather:
 
         Pairs facing away are culled before tracing (zero powers and black receivers never
         reach the blocks); the rest of the work is done on the visible pairs only."""
-        R, C = r1 - r0, v1 - v0
         glossy_x, glossy_y = self.rec.first_glossy < r1, self.vpl.first_glossy < v1
-        p = self._pairs(r0, r1, v0, v1, 0.0, glossy_x, glossy_y, scratch)
+        p = self._pairs(r0, r1, v0, v1, 0.0, glossy_x, glossy_y, scratch, offset=True)
         n = len(p.idx)
-        inv_d2 = np.maximum(p.d2, np.float32(1e-30), out=p.d2)
-        np.reciprocal(inv_d2, out=inv_d2)
-        inv_d = np.sqrt(inv_d2, out=scratch("inv_d", n))
-        return self._rays(p.x, p.w, inv_d, scratch), lambda visible: (
-            self._vpl_shade(r0, r1, v0, v1, glossy_x, glossy_y, p, inv_d2, inv_d, visible, scratch), n)
+        # Both ends face each other (cosines > 0), so ends offset along their normals leave
+        # their surfaces towards each other: the segment between them is the shadow ray.
+        rays = _Rays(p.x[:, :3], p.w[:, :3], _ones(scratch, n), np.zeros(0, np.int64))
+        return rays, lambda visible: (self._vpl_shade(r0, r1, v0, v1, glossy_x, glossy_y, p, visible, scratch), n)
 
-    def _vpl_shade(self, r0, r1, v0, v1, glossy_x, glossy_y, p, inv_d2, inv_d, visible, scratch):
+    def _vpl_shade(self, r0, r1, v0, v1, glossy_x, glossy_y, p, visible, scratch):
         """vpl_block's radiance from the visibility of its pairs.
 
         Pure Lambert: the visible clamped G scattered into a dense (points x VPLs) matrix
@@ -305,9 +321,17 @@ class _Gather:
         if k == 0:
             return np.zeros((R, 3))
         idx = np.take(p.idx, seen, out=scratch("seen_idx", k, np.int64), mode="clip")
+        rows, cols = _split_index(idx, C, scratch("seen_rows", k, np.int64), scratch("seen_cols", k, np.int64))
+        # The distance between the ends themselves, as the cosines (from the products) use:
+        # near a sharp GGX peak a relative error of 1e-4 in it changes f by 20%.
+        x = _take_points(rec.records[r0:r1], rows, scratch("seen_x", k, np.complex128))
+        w = _take_points(vpl.records[v0:v1], cols, scratch("seen_w", k, np.complex128))
+        w -= x
+        inv_d2 = self._squared_norms(w, scratch)
+        np.maximum(inv_d2, np.float32(1e-30), out=inv_d2)
+        np.reciprocal(inv_d2, out=inv_d2)
         bound = np.float32(min(self.bound, 3e38))
         if not (glossy_x or glossy_y):
-            inv_d2 = np.take(inv_d2, seen, out=scratch("seen_inv_d2", k), mode="clip")
             geometry = np.take(np.multiply(p.dot_x, p.dot_y, out=scratch("product", (R, C))), idx,
                                out=scratch("geometry", k), mode="clip")
             geometry *= inv_d2
@@ -317,12 +341,11 @@ class _Gather:
             weight.fill(0)
             weight[idx] = geometry
             return _matmul(weight.reshape(R, C), self.radiant[0][v0:v1]) * rec.view.diffuse[:, r0:r1].T
-        rows, cols = _split_index(idx, C, scratch("seen_rows", k, np.int64), scratch("seen_cols", k, np.int64))
         # Both ends' cosines as rows of one array, so the GGX kernel runs once for both.
         cos = scratch("cos", (2, k))
         np.take(p.dot_x, idx, out=cos[0], mode="clip")
         np.take(p.dot_y, idx, out=cos[1], mode="clip")
-        inv_d = np.take(inv_d, seen, out=scratch("seen_inv_d", k), mode="clip")
+        inv_d = np.sqrt(inv_d2, out=scratch("inv_d", k))
         cos *= inv_d
         geometry = np.multiply(cos[0], cos[1], out=scratch("geometry", k))
         geometry *= inv_d
@@ -405,13 +428,14 @@ class _Gather:
         r = self.vsl_radius
         out = np.zeros((r1 - r0, 3))
         # The cone reaches above a tangent plane iff n . (y - x) > -r.
-        p = self._pairs(r0, r1, v0, v1, r, False, False, scratch)
+        p = self._pairs(r0, r1, v0, v1, r, False, False, scratch, offset=False)
         if len(p.idx) == 0:
             return self._rays(p.x, p.w, np.zeros(0, np.float32), scratch), lambda visible: (out, 0)
         rs, vs = p.rows + r0, p.cols + v0
-        dist = np.sqrt(p.d2.astype(np.float64))
+        d2 = self._squared_norms(p.w, scratch)
+        dist = np.sqrt(d2.astype(np.float64))
         axis = p.w[:, :3] / np.maximum(dist, 1e-30)[:, None]
-        sin2 = np.minimum(1.0, r * r / np.maximum(p.d2, 1e-30))
+        sin2 = np.minimum(1.0, r * r / np.maximum(d2, 1e-30))
         cos_max = np.sqrt(1.0 - sin2)
         solid_angle = 2 * np.pi * sin2 / (1.0 + cos_max)      # 2 pi (1 - cos), without cancellation
         u = self._pair_uniforms(rs, vpl.index[vs])
@@ -471,12 +495,13 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
     lit_vpls = np.flatnonzero(np.max(vpl_set.power, axis=1) > 0) if len(vpl_set) else np.zeros(0, np.int64)
     if len(receivers) == 0 or len(lit_vpls) == 0:
         return out
+    eps = ray_offset(scene_radius)
     rec = _Ends.build(receivers, gbuffer.position[receivers], gbuffer.normal[receivers], gbuffer.wo[receivers],
-                      _take_params(gbuffer.params, receivers))
+                      _take_params(gbuffer.params, receivers), eps)
     vpl = _Ends.build(lit_vpls, vpl_set.position[lit_vpls], vpl_set.normal[lit_vpls], vpl_set.incoming[lit_vpls],
-                      _take_params(vpl_set.params, lit_vpls))
+                      _take_params(vpl_set.params, lit_vpls), eps)
     job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),
-                  clamp_bound(settings, scene_radius, pass_index), ray_offset(scene_radius),
+                  clamp_bound(settings, scene_radius, pass_index), eps,
                   settings.vsl_radius * scene_radius if settings.use_vsl else 0.0, settings.seed, pass_index, transposed)
     plain = job.vsl_block if settings.use_vsl else job.vpl_block
 

@@ -62,10 +62,11 @@ from dataclasses import replace
 import numpy as np
 
 from . import bsdf, sampling
+from .accel import spawn
 from .distribute.light_tracing import paths_in_set
 from .direct import DIMS_PER_SAMPLE, direct_lighting
 from .gather import clamp_bound, clamp_weight, gather
-from .surface import SurfacePoints, interaction, ray_offset, scatters, spawn, take_hits
+from .surface import SurfacePoints, interaction, ray_offset, scatters, take_hits
 from .vpls import VPLSet
 
 # Global VPLs resampled per glossy local VPL for the direction-dependent part of L_refl.
@@ -266,7 +267,7 @@ class LocalComponent:
             p, v = point[sel], vpls[local[sel]]
             density = bsdf.pdf(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w[sel]) * cos_y_over_d2[sel]
             if settings.local_visibility:
-                density *= self._visible(x[p], y.position[v], p == generator[v])
+                density *= self._visible(gbuffer, p, y, v, p == generator[v])
             rho += np.bincount(v, weights=density, minlength=m)
             if cancel is not None and cancel():
                 return None
@@ -297,7 +298,7 @@ class LocalComponent:
             residual = self.residual_weight(geometry)
             sel = np.flatnonzero((residual > 0) & receives[point])
             if settings.local_visibility and len(sel):
-                sel = sel[self._visible(x[point[sel]], y.position[v[sel]], point[sel] == generator[v[sel]])]
+                sel = sel[self._visible(gbuffer, point[sel], y, v[sel], point[sel] == generator[v[sel]])]
             if len(sel) == 0:
                 continue
             p, v, w = point[sel], v[sel], w[sel]
@@ -333,11 +334,14 @@ class LocalComponent:
         cos_y_over_d2 = np.where(facing, cos_y / np.maximum(d2, 1e-300), 0.0)
         return np.abs(cos_x) * cos_y_over_d2, w, cos_y_over_d2
 
-    def _visible(self, p, q, known):
-        """Visibility of segments p -> q (offset at both ends); `known` ones are not traced."""
-        visible = np.ones(len(p), bool)
+    def _visible(self, gbuffer, point, y, vpl, known):
+        """Visibility between G-buffer points and local VPLs (SurfacePoints at `point`,
+        `vpl`); `known` pairs are not traced."""
+        visible = np.ones(len(point), bool)
         trace = np.flatnonzero(~known)
-        visible[trace] = ~self.accel.occluded_between(p[trace], q[trace], self.eps)
+        p, v = point[trace], vpl[trace]
+        visible[trace] = ~self.accel.occluded_between(gbuffer.position[p], gbuffer.geo_normal[p], y.position[v],
+                                                      y.geo_normal[v], self.eps)
         return visible
 
     # ------------------------------------------------------------------ light at local VPLs
@@ -470,7 +474,8 @@ class LocalComponent:
         rows, index = rows[lit], index[lit]
         w = self.vpl_position[index] - y.position[rows]
         w /= np.linalg.norm(w, axis=1, keepdims=True)
-        visible = ~self.accel.occluded_between(y.position[rows], self.vpl_position[index], self.eps)
+        visible = ~self.accel.occluded_between(y.position[rows], y.geo_normal[rows], self.vpl_position[index],
+                                               vp.normal[index], self.eps)
         f_vpl = bsdf.evaluate(vp.params.take(index), vp.normal[index], vp.incoming[index], -w, adjoint=True)
         weight = vp.power[index].astype(np.float64) * f_vpl * \
             (visible * total[rows] / (k * self.vpl_luminance[index]))[:, None]

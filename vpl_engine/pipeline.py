@@ -38,13 +38,13 @@ import numpy as np
 from . import bsdf
 from . import resources
 from . import sampling
-from .accel import Accel
+from .accel import Accel, spawn
 from .camera import camera_rays, film_offsets
 from .direct import direct_lighting
 from .lights import LightSampler
 from .passes import PASSES, COMBINED, DIRECT, GLOBAL, LOCAL
 from .settings import FIELDS
-from .surface import SurfacePoints, interaction, ray_offset, spawn, take_hits
+from .surface import SurfacePoints, interaction, ray_offset, take_hits
 
 # Camera paths at different delta depths of one pixel draw direct-light numbers from
 # different streams: key = full-frame pixel * DEPTH_KEYS + depth.

@@ -53,13 +53,6 @@ def scatters(points, w, index=slice(None)):
     return ((cos > 0) & (geo_cos > 0)) | (glass & (cos < 0) & (geo_cos < 0))
 
 
-def spawn(position, geo_normal, directions, eps):
-    """Ray origins just off the surface, on the side the directions leave to (along the
-    geometric normal, so grazing rays do not re-hit their own triangle)."""
-    side = np.where(np.sum(geo_normal * directions, axis=1) < 0, -eps, eps)
-    return position + geo_normal * side[:, None]
-
-
 def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -> SurfacePoints:
     """Surface points at `hits` (all entries must be hits) of rays origins + t directions.
     Positions come from the barycentrics (more precise than origins + t directions)."""

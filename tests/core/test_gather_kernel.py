@@ -42,7 +42,8 @@ def _brute_force(accel, vpls, points, bound, eps):
         cos_x = np.sum(points.normal * wi, axis=1)
         cos_y = -wi @ vpls.normal[j].astype(np.float64)
         keep = (cos_x > 0) & (cos_y > 0)
-        keep[keep] = ~accel.occluded_between(x[keep], y[keep], eps)
+        keep[keep] = ~accel.occluded_between(x[keep], points.normal[keep], y[keep],
+                                             np.broadcast_to(vpls.normal[j], x.shape)[keep], eps)
         g = np.minimum(cos_x * cos_y / d ** 2, bound)
         py = vpls.params.take(np.full(len(x), j))
         f_y = bsdf.evaluate(py, np.broadcast_to(vpls.normal[j], x.shape), np.broadcast_to(vpls.incoming[j], x.shape), -wi)

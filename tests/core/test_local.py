@@ -93,7 +93,8 @@ def quadrature(scene, accel, points, vpls, bound, n=96):
             cos_v = np.maximum(0.0, -wi @ normal)
             f_vpl = bsdf.evaluate(params.take(np.zeros(len(rows), int)), np.tile(normal, (len(rows), 1)),
                                   np.tile(incoming, (len(rows), 1)), -wi)
-            visible = ~accel.occluded_between(y.position, np.tile(position, (len(rows), 1)), eps)
+            visible = ~accel.occluded_between(y.position, y.geo_normal, np.tile(position, (len(rows), 1)),
+                                              np.tile(normal, (len(rows), 1)), eps)
             irradiance = power * f_vpl * (np.maximum(0.0, np.sum(y.normal * wi, axis=1)) * cos_v / dist ** 2
                                           * visible)[:, None]
             reflected += bsdf.evaluate(y.params, y.normal, y.wo, wi) * irradiance
@@ -102,7 +103,7 @@ def quadrature(scene, accel, points, vpls, bound, n=96):
             to = position - y.position
             dist = np.linalg.norm(to, axis=1)
             wi = to / dist[:, None]
-            visible = ~accel.occluded_between(y.position, np.tile(position, (len(rows), 1)), eps)
+            visible = ~accel.occluded_between(y.position, y.geo_normal, np.tile(position, (len(rows), 1)), None, eps)
             reflected += bsdf.evaluate(y.params, y.normal, y.wo, wi) * intensity * \
                 (np.maximum(0.0, np.sum(y.normal * wi, axis=1)) / dist ** 2 * visible)[:, None]
         # int f cos g dw = E_cos[pi f g] for directions drawn with pdf cos / pi.

@@ -9,7 +9,8 @@ STARTED over all passes, so missed paths and terminated walks still count.
 import numpy as np
 
 from .. import bsdf, sampling
-from ..surface import interaction, ray_offset, spawn, take_hits
+from ..accel import spawn
+from ..surface import interaction, ray_offset, take_hits
 from ..vpls import VPLSet
 
 # Russian roulette never continues with more than this probability, so walks end even
