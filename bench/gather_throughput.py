@@ -37,8 +37,9 @@ from vpl_engine.lights import LightSampler  # noqa: E402
 from vpl_engine.surface import SurfacePoints, interaction, take_hits  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "gather_throughput.md"
-# Recorded shadow-ray batches concatenated per raw accel call (~0.5M rays or more).
-REPLAY_BATCHES = 128
+# Rays per raw accel call in the replay: its best rate (measured 64k-1M rays about
+# equal, 4M rays 8% slower on 1 thread, 16k 25% slower on 2).
+REPLAY_RAYS = 1 << 18
 REPEATS = 5
 
 
@@ -141,8 +142,8 @@ def throughput(glossy, threads, width, height, num_vpls, repeats):
         batches = recorder.batches
         # The raw rate at its best: the same rays in big batches, which accel.py splits
         # over its threads.
-        replay = [[np.concatenate(column[a:a + REPLAY_BATCHES]) for column in zip(*batches)]
-                  for a in range(0, len(batches), REPLAY_BATCHES)]
+        columns = [np.concatenate(column) for column in zip(*batches)]
+        replay = [[column[a:a + REPLAY_RAYS] for column in columns] for a in range(0, len(columns[0]), REPLAY_RAYS)]
         times = {name: [] for name in ("gather", "raw", "gather_cpu", "raw_cpu")}
 
         def timed(name, work):

@@ -31,24 +31,20 @@ from .surface import ray_offset
 
 PROGRESSIVE_CLAMP_EXPONENT = 0.66
 # A block is (points x VPLs) pairs: big enough to amortise its NumPy calls (~50, ~110
-# with glossy ends, many on the visible pairs only), small enough that its dense arrays
-# stay in cache (measured: 64k pairs best, with glossy ends too; 128k no better). VSL
-# blocks, with far more working memory per pair, are half as big. The VPL width keeps the
-# dense products efficient; a power of two splits flat indices by shifts.
+# with glossy ends, many on the visible pairs only; measured with the shadow rays
+# traced alongside: 256k pairs 6-10% faster than 64k, 512k no better). The VPL width
+# keeps the dense products efficient; a power of two splits flat indices by shifts.
 VPLS_PER_BLOCK = 256
-PAIRS_PER_BLOCK = 1 << 16
-VSL_PAIRS_PER_BLOCK = 1 << 15
+# Per kind of block: (pairs, working memory per pair in bytes, about twice what
+# tracemalloc measured: Lambert ~0.07 KB, glossy ~0.11 KB, VSL ~0.85 KB, rough glass's
+# float64 bsdf.evaluate temporaries ~2 KB).
+BLOCKS = {"vpl": (1 << 18, 256), "vsl": (1 << 15, 2048), "glass": (1 << 13, 4096)}
 # Largest matrix product (multiply-adds) OpenBLAS runs single-threaded (see _matmul).
 MATMUL_CHUNK = 1 << 18
 # Shadow rays per Embree call with worker threads: small enough that the NumPy thread
 # finds batches no worker has started when it needs a block's visibility, big enough to
 # amortise the call (one thread traces a block's rays in one call).
 RAY_BATCH = 8192
-# Working memory of one pair in a block (tracemalloc: Lambert ~0.07 KB, glossy ~0.11 KB,
-# VSL ~0.85 KB); blocks in flight stay in a tenth of the budget.
-BYTES_PER_PAIR = 1024
-# Blocks with a rough glass end: bsdf.evaluate's float64 temporaries (~2 KB per pair).
-GLASS_PAIRS_PER_BLOCK = 1 << 13
 
 
 def clamp_bound(settings, scene_radius, pass_index):
@@ -510,10 +506,9 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
         return (job.glass_block if glass else plain)(r0, r1, v0, v1, scratch)
 
     threads = settings.thread_count
-    budget_pairs = settings.memory_budget_mb * (1 << 20) // (10 * BYTES_PER_PAIR * blocks_in_flight(threads))
     num_points, num_vpls = len(rec.position), len(vpl.position)
-    plain_pairs = min(VSL_PAIRS_PER_BLOCK if settings.use_vsl else PAIRS_PER_BLOCK, budget_pairs)
-    glass_pairs = min(GLASS_PAIRS_PER_BLOCK, budget_pairs)
+    plain_pairs = pairs_per_block("vsl" if settings.use_vsl else "vpl", settings.memory_budget_mb, threads)
+    glass_pairs = pairs_per_block("glass", settings.memory_budget_mb, threads)
 
     def spans(start, stop, step):
         return [(a, min(a + step, stop)) for a in range(start, stop, step)]
@@ -553,6 +548,19 @@ def blocks_in_flight(threads):
     return threads
 
 
+def pairs_per_block(kind, memory_budget_mb, threads):
+    """Pairs in a block of `kind` (BLOCKS), fewer if need be for its blocks in flight to
+    stay within a tenth of the memory budget."""
+    pairs, bytes_per_pair = BLOCKS[kind]
+    return max(1, min(pairs, memory_budget_mb * (1 << 20) // (10 * bytes_per_pair * blocks_in_flight(threads))))
+
+
+def gather_bytes(use_vsl, memory_budget_mb, threads):
+    """The gather's working memory: its blocks in flight, of the biggest kind it uses."""
+    return blocks_in_flight(threads) * max(pairs_per_block(kind, memory_budget_mb, threads) * BLOCKS[kind][1]
+                                           for kind in ("vsl" if use_vsl else "vpl", "glass"))
+
+
 def _trace_batch(accel, rays, visible, a, b):
     """Visibility of rays a:b into visible[a:b] (a worker's whole job)."""
     np.equal(accel.occluded_flags(rays.origins[a:b], rays.directions[a:b], rays.lengths[a:b]), -1, out=visible[a:b])
@@ -568,24 +576,42 @@ def _run_in_order(kernel, accel, blocks, threads, cancel, collect):
     (measured: their calls run slower than one thread's). The shadow rays go in batches
     to threads - 1 workers (Embree releases the GIL for a whole batch), and when the
     calling thread needs a block's visibility it traces the batches no worker has
-    started yet itself, so `threads` threads are busy and none waits for a core (with a
-    worker per core as well, the NumPy thread's work took 40% longer). Workers only call Embree
-    (accel.occluded_flags on rays prepared here), so they hold the GIL for nothing else.
-    Blocks in flight: blocks_in_flight(threads), each with its own scratch arrays."""
+    started yet itself; while a worker still traces one of that block's batches, it
+    traces the later block's last batches rather than wait. So `threads` threads are busy
+    and none waits for a core (with a worker per core as well, the NumPy thread's work
+    took 40% longer). Workers only call Embree (accel.occluded_flags on rays prepared
+    here), so they hold the GIL for nothing else. Blocks in flight:
+    blocks_in_flight(threads), each with its own scratch arrays."""
     ahead = blocks_in_flight(threads) - 1       # traced while the next block is built
     scratches = [_Scratch() for _ in range(ahead + 1)]
     with ThreadPoolExecutor(threads - 1) if threads > 1 else contextlib.nullcontext() as pool:
-        pending = deque()
+        pending = deque()       # (block, shade, rays, visible, batches); a batch is [future, a, b, traced here]
+
+        def trace_unstarted(entry, limit):
+            """Trace here up to `limit` of the entry's batches no worker has started, from
+            the last back (the workers take them from the first on); how many were."""
+            _, _, rays, visible, batches = entry
+            count = 0
+            for batch in reversed(batches):
+                future, a, b, traced = batch
+                if count == limit:
+                    break
+                if not traced and (future is None or future.cancel()):
+                    _trace_batch(accel, rays, visible, a, b)
+                    batch[3] = True
+                    count += 1
+            return count
 
         def finish():
-            block, shade, rays, visible, batches = pending.popleft()
-            # From the last batch back: the workers take them from the first on.
-            for future, a, b in reversed(batches):
-                if future is None or future.cancel():
-                    _trace_batch(accel, rays, visible, a, b)
-            for future, _, _ in batches:
-                if future is not None and not future.cancelled():
-                    future.result()
+            entry = pending.popleft()
+            block, shade, rays, visible, batches = entry
+            trace_unstarted(entry, len(batches))
+            running = [future for future, _, _, traced in batches if not traced]
+            while not all(future.done() for future in running) and \
+                    any(trace_unstarted(later, 1) for later in reversed(pending)):
+                pass
+            for future in running:
+                future.result()
             visible[rays.unblockable] = True
             accel.rays_traced += len(rays)
             collect(block, shade(visible))
@@ -599,8 +625,8 @@ def _run_in_order(kernel, accel, blocks, threads, cancel, collect):
             step = RAY_BATCH if pool else max(n, 1)
             visible = scratch("visible", n, bool)
             pending.append((block, shade, rays, visible,
-                            [(pool and pool.submit(_trace_batch, accel, rays, visible, a, min(a + step, n)), a,
-                              min(a + step, n)) for a in range(0, n, step)]))
+                            [[pool and pool.submit(_trace_batch, accel, rays, visible, a, min(a + step, n)), a,
+                              min(a + step, n), False] for a in range(0, n, step)]))
             while len(pending) > ahead:
                 finish()
         while pending:

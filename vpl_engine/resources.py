@@ -18,7 +18,7 @@ import numpy as np
 
 from .scene import SceneError
 from .distribute.light_tracing import MAX_CONTINUATION, MAX_PATHS_PER_BATCH, paths_in_set
-from .gather import BYTES_PER_PAIR, PAIRS_PER_BLOCK, blocks_in_flight
+from .gather import gather_bytes
 
 # Scene arrays (~130 B), Embree BVH and its copies (~120 B), construction temporaries.
 BYTES_PER_TRIANGLE = 384
@@ -107,10 +107,9 @@ def plan(scene, settings):
         p.fixed["vpls"] = Part(int(in_flight * BYTES_PER_LIGHT_PATH[settings.distribution] + vpls),
                                f"{settings.vpl_passes} VPL passes x {paths:,} light paths",
                                "lower num_vpls or raise vpl_passes")
-        # As gather.py sizes its blocks: blocks_in_flight of them within a tenth of the budget.
         threads = settings.thread_count
-        pairs = min(PAIRS_PER_BLOCK, budget // (10 * BYTES_PER_PAIR * blocks_in_flight(threads)))
-        p.fixed["gather"] = Part(blocks_in_flight(threads) * pairs * BYTES_PER_PAIR, f"{threads} threads", "use fewer threads")
+        p.fixed["gather"] = Part(gather_bytes(settings.use_vsl, settings.memory_budget_mb, threads), f"{threads} threads",
+                                 "use fewer threads")
     p.working = budget - p.fixed_bytes
     smallest = min(pixels, MIN_CAMERA_CHUNK) * BYTES_PER_CAMERA_RAY
     if p.working < smallest:

@@ -367,8 +367,8 @@ def test_cancel_at_each_stage_stops_within_a_batch_with_a_valid_image(watched, s
     assert watch.pressed and info["stage"] == "cancelled"
     assert_valid(images, (16, 16))
     # At most the batch running when Esc came: the gather's blocks in flight
-    # ((threads + 1) blocks of <= PAIRS_PER_BLOCK shadow rays); no rays anywhere else.
-    in_flight = (settings.threads + 1) * gather_module.PAIRS_PER_BLOCK
+    # (blocks_in_flight of <= one block's pairs of shadow rays); no rays anywhere else.
+    in_flight = gather_module.blocks_in_flight(settings.threads) * gather_module.BLOCKS["vpl"][0]
     assert watch.rays_after <= (in_flight if stage in ("gather", "local") else 0)
     if stage == "direct":   # the first AA sample only
         assert 0 < images[DIRECT][..., :3].mean() and not images[GLOBAL][..., :3].any()
