@@ -278,12 +278,7 @@ def scaling_section(scaling, out):
               "A pair is shaded, and gets a shadow ray unless its contribution is zero.", "", "![scaling](scaling.png)", "",
               "### Gather vs raw Embree (bench/gather_throughput.py)", ""]
     gt = scaling["gather_throughput"]
-    if "json" in gt:
-        lines += ["```json", json.dumps(gt["json"], indent=1), "```"]
-    elif "text" in gt:
-        lines.append(gt["text"])        # its own markdown table and memory line
-    else:
-        lines.append(f"not measured: {gt['error']}")
+    lines.append(gt["text"] if "text" in gt else f"not measured: {gt['error']}")
     return "\n".join(lines) + "\n"
 
 

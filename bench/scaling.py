@@ -49,21 +49,13 @@ def _render(run_job, workdir, tag, size, vpls, threads, bounces):
 
 
 def gather_throughput(quick):
-    """Run bench/gather_throughput.py (written by another helper) and keep what it prints:
-    its JSON if it prints one, else its text."""
-    if not GATHER_THROUGHPUT.exists():
-        return {"error": f"{GATHER_THROUGHPUT.name} not found"}
+    """Run bench/gather_throughput.py and keep what it prints (its markdown table and
+    memory line), or the error that stopped it."""
     command = [str(REPO / ".venv" / "bin" / "python"), str(GATHER_THROUGHPUT)] + (["--quick"] if quick else [])
     proc = subprocess.run(command, cwd=REPO, capture_output=True, text=True)
-    if proc.returncode != 0 and quick:       # a script without --quick: run it plainly
-        proc = subprocess.run(command[:2], cwd=REPO, capture_output=True, text=True)
     if proc.returncode != 0:
         return {"error": f"exit {proc.returncode}: {proc.stderr.strip().splitlines()[-1:] or ''}"}
-    text = proc.stdout.strip()
-    try:
-        return {"json": json.loads(text[text.index("{"):text.rindex("}") + 1])}
-    except ValueError:
-        return {"text": text}
+    return {"text": proc.stdout.strip()}
 
 
 def run(quick, threads, bounces, workdir, run_job):

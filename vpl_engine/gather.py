@@ -4,9 +4,9 @@ L(x, wo) = sum_i power_i f_y(w_in,i -> y_i->x) min(G(x, y_i), b) V(x, y_i) f_x(x
 
 Work is a grid of blocks (G-buffer points x VPLs). Both sides are sorted pure Lambert
 first, then glossy, then rough glass (bsdf.has_rough_glass), and blocks do not straddle
-the glass boundary. A block without rough glass culls the pairs that face away from each other with dense matrix
-products, traces the survivors' shadow rays (offset at both ends) and shades the visible
-ones: pure Lambert blocks as one matrix product (dense visible clamped G times the VPLs'
+the glass boundary. A block without rough glass culls the pairs that face away from each
+other with dense matrix products, traces the survivors' shadow rays (_Rays: between the
+ends moved off their surfaces along their normals) and shades the visible ones: pure Lambert blocks as one matrix product (dense visible clamped G times the VPLs'
 diffuse power); blocks with a glossy end evaluate f = diffuse + spec_base s + spec_edge t
 (bsdf.View, the GGX factors s, t in float32) on the visible pairs only and sum them per
 receiver. The NumPy work runs in the calling thread while `settings.threads` - 1
@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from . import bsdf, sampling
+from .accel import spawn
 from .surface import ray_offset
 
 PROGRESSIVE_CLAMP_EXPONENT = 0.66
@@ -193,11 +194,12 @@ class _Scratch:
 
 @dataclass
 class _Rays:
-    """A block's shadow rays for accel.occluded_flags, and those visible without tracing."""
+    """A block's shadow rays for accel.occluded_flags: segments between the pairs' ends,
+    each moved eps off its surface along its normal to the side facing the other end
+    (as accel.occluded_between)."""
     origins: np.ndarray     # (N,3), rows may be padded (Embree reads three floats a row)
-    directions: np.ndarray  # (N,3), likewise
-    lengths: np.ndarray     # (N,)
-    unblockable: np.ndarray  # indices of the rays of length <= 0
+    directions: np.ndarray  # (N,3), likewise: the far end minus the origin
+    lengths: np.ndarray     # (N,) ones
 
     def __len__(self):
         return len(self.lengths)
@@ -268,23 +270,11 @@ class _Gather:
         d2 += np.multiply(w[:, 2], w[:, 2], out=term)
         return d2
 
-    def _rays(self, origins, w, inv_d, scratch):
-        """_Rays between origins and origins + w, offset by eps at both ends: from
-        origins + tmin w along the unnormalised w (t = 1 at the far end), tmin = eps / |w|.
-        origins and w: contiguous (n,3), or (n,4) padded (the first three columns used)."""
-        n = len(origins)
-        tmin = np.multiply(inv_d, np.float32(self.eps), out=scratch("tmin", n))
-        start = scratch("start", origins.shape)
-        # Column by column: NumPy runs (N,3) * (N,1) as N loops of length 3, and (3,N)
-        # strided rows (w.T) are no better (both ~3x slower). Then all columns at once,
-        # in the padded layout too: only equal layouts get NumPy's fast loops.
-        for c in range(start.shape[1]):
-            np.multiply(w[:, c], tmin, out=start[:, c])
-        start += origins
-        length = np.multiply(tmin, np.float32(-2), out=scratch("length", n))
-        length += np.float32(1)
-        # Ends closer than 2 eps: nothing can lie between them.
-        return _Rays(start[:, :3], w[:, :3], length, np.flatnonzero(length <= 0))
+    def _segments(self, x, normal_x, y, normal_y):
+        """_Rays between points x and y with their normals (float64 offsets)."""
+        start = spawn(x, normal_x, y - x, self.eps).astype(np.float32)
+        end = spawn(y, normal_y, x - y, self.eps).astype(np.float32)
+        return _Rays(start, end - start, np.ones(len(start), np.float32))
 
     def vpl_block(self, r0, r1, v0, v1, scratch):
         """Block (r0:r1, v0:v1) of the VPL gather as (rays, shade): the block's shadow rays
@@ -298,7 +288,7 @@ class _Gather:
         n = len(p.idx)
         # Both ends face each other (cosines > 0), so ends offset along their normals leave
         # their surfaces towards each other: the segment between them is the shadow ray.
-        rays = _Rays(p.x[:, :3], p.w[:, :3], _ones(scratch, n), np.zeros(0, np.int64))
+        rays = _Rays(p.x[:, :3], p.w[:, :3], _ones(scratch, n))
         return rays, lambda visible: (self._vpl_shade(r0, r1, v0, v1, glossy_x, glossy_y, p, visible, scratch), n)
 
     def _vpl_shade(self, r0, r1, v0, v1, glossy_x, glossy_y, p, visible, scratch):
@@ -407,8 +397,9 @@ class _Gather:
         geometry = np.minimum(np.abs(cos_x[keep] * cos_y[keep]) * inv_d ** 4, self.glass_bound)
         contribution = f_x * f_y * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
         lit = np.flatnonzero(bsdf.any_positive(contribution))
-        rays = self._rays(np.take(rec.position[r0:r1], np.take(rows, lit), axis=0), np.take(w, lit, axis=0).astype(np.float32),
-                          np.take(inv_d, lit).astype(np.float32), scratch)
+        rays = self._segments(np.take(rec.position[r0:r1], np.take(rows, lit), axis=0).astype(np.float64),
+                              np.take(nx, lit, axis=0), np.take(vpl.position[v0:v1], np.take(cols, lit), axis=0),
+                              np.take(ny, lit, axis=0))
 
         def shade(visible):
             _add_rows(out, rows[lit[visible]], contribution[lit[visible]])
@@ -426,7 +417,7 @@ class _Gather:
         # The cone reaches above a tangent plane iff n . (y - x) > -r.
         p = self._pairs(r0, r1, v0, v1, r, False, False, scratch, offset=False)
         if len(p.idx) == 0:
-            return self._rays(p.x, p.w, np.zeros(0, np.float32), scratch), lambda visible: (out, 0)
+            return self._segments(*[np.zeros((0, 3))] * 4), lambda visible: (out, 0)
         rs, vs = p.rows + r0, p.cols + v0
         d2 = self._squared_norms(p.w, scratch)
         dist = np.sqrt(d2.astype(np.float64))
@@ -453,7 +444,8 @@ class _Gather:
         contribution += weight * at_vsl(bsdf_dir) * (ratio * ratio / (1.0 + ratio * ratio))[:, None]
         contribution *= np.take(self.power, vs, axis=0) / (np.pi * r * r)
         bright = np.flatnonzero(contribution.max(axis=1) > 0)
-        rays = self._rays(p.x[bright], p.w[bright], (1.0 / dist[bright]).astype(np.float32), scratch)
+        rays = self._segments(np.take(rec.position, rs[bright], axis=0).astype(np.float64), nx[bright],
+                              np.take(vpl.position, vs[bright], axis=0), ny[bright])
 
         def shade(visible):
             _add_rows(out, p.rows[bright[visible]], contribution[bright[visible]])
@@ -612,7 +604,6 @@ def _run_in_order(kernel, accel, blocks, threads, cancel, collect):
                 pass
             for future in running:
                 future.result()
-            visible[rays.unblockable] = True
             accel.rays_traced += len(rays)
             collect(block, shade(visible))
         for k, block in enumerate(blocks):
