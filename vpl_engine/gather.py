@@ -6,8 +6,9 @@ Work is a grid of blocks (G-buffer points x VPLs). Both sides are sorted pure La
 first, then glossy, then rough glass (bsdf.has_rough_glass), and blocks do not straddle
 the glass boundary. A block without rough glass culls the pairs that face away from each
 other with dense matrix products, traces the survivors' shadow rays (_Rays: between the
-ends moved off their surfaces along their normals) and shades the visible ones: pure Lambert blocks as one matrix product (dense visible clamped G times the VPLs'
-diffuse power); blocks with a glossy end evaluate f = diffuse + spec_base s + spec_edge t
+ends moved off their surfaces along their normals) and shades the visible ones: pure
+Lambert blocks as one matrix product (dense visible clamped G times the VPLs' diffuse
+power); blocks with a glossy end evaluate f = diffuse + spec_base s + spec_edge t
 (bsdf.View, the GGX factors s, t in float32) on the visible pairs only and sum them per
 receiver. The NumPy work runs in the calling thread while `settings.threads` - 1
 workers trace the shadow rays of the block before (Embree releases the GIL), helped by

@@ -81,3 +81,29 @@ def test_one_and_two_threads_identical():
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
         np.testing.assert_array_equal(one.occluded(origins, directions, 0.0, 1.5),
                                       two.occluded(origins, directions, 0.0, 1.5))
+
+
+def test_grazing_segments_between_close_parallel_surfaces_are_visible():
+    """A plate 1 mm below a ceiling (as a lamp under it): segments from the ceiling to the
+    plate's top, a few metres away, descend 1 mm over metres and nothing blocks them.
+    Ends offset along the segment stay within float error of the surfaces and find them
+    (all of them here; the test checks that most do); ends offset along the normals
+    do not."""
+    def quad(z, half, facing_up):
+        corners = np.array([[-half, -half, z], [half, -half, z], [half, half, z], [-half, half, z]], np.float32)
+        return corners, np.array([[0, 1, 2], [0, 2, 3]] if facing_up else [[0, 2, 1], [0, 3, 2]], np.int32)
+    ceiling, plate = quad(2.75, 2.75, False), quad(2.749, 0.6, True)
+    vertices = np.concatenate([ceiling[0], plate[0]])
+    triangles = np.concatenate([ceiling[1], plate[1] + 4])
+    rng = np.random.default_rng(3)
+    n = 4000
+    p = np.column_stack([rng.uniform(-2.7, -1.5, n), rng.uniform(-2.7, 2.7, n), np.full(n, 2.75)])
+    q = np.column_stack([rng.uniform(-0.55, 0.55, n), rng.uniform(-0.55, 0.55, n), np.full(n, 2.749)])
+    down, up = np.tile([0.0, 0.0, -1.0], (n, 1)), np.tile([0.0, 0.0, 1.0], (n, 1))
+    eps = 1e-5 * 2.75 * np.sqrt(3)
+    with Accel(vertices, triangles) as accel:
+        assert not accel.occluded_between(p, down, q, up, eps).any()
+        w = q - p
+        d = np.linalg.norm(w, axis=1)
+        along = accel.occluded(p, w / d[:, None], eps, d - eps)
+    assert along.mean() > 0.5
