@@ -51,11 +51,11 @@ L_refl at a local VPL y, for both methods:
 - The connections at y are unclamped by default, so no energy is lost: this is Kollig &
   Keller's recursion (L_refl = direct + clamped VPLs + compensation) summed up.
   local_clamp caps their G at 1/(local_clamp R)^2, which removes the rare spikes of a
-  global VPL next to a local VPL. What it removes, Kollig & Keller's compensation one
-  level down puts back (_compensate): one cosine-weighted path per local VPL to a point
-  z closer than the clamp's reach, carrying direct light and clamped global VPLs at z;
-  only paths short at three successive ends are lost (a light hung 1 cm below its
-  ceiling: the light trapped between them).
+  global VPL next to a local VPL. What it removes, Kollig & Keller's compensation puts
+  back (_compensate): one cosine-weighted path per local VPL to a point z closer than
+  the clamp's reach, carrying direct light, clamped global VPLs and z's own
+  compensation at z, recursively up to the bounce limit (a light hung 1 cm below its
+  ceiling: the light going back and forth between them).
 """
 from dataclasses import replace
 
@@ -76,7 +76,8 @@ GLOSSY_CONNECTIONS = 4
 PAIRS_PER_CHUNK = 1 << 16
 # Uniform numbers per local VPL: 3 for the BSDF sample at x, 3 per light sample at y,
 # then one per glossy connection, then direct_lighting's per sample of the Lambert part,
-# then 2 for the compensation path's direction and direct_lighting's at its end.
+# then 2 for the compensation path's direction and direct_lighting's at its end, and
+# the same again for each deeper compensation level.
 BSDF_DIMS, LIGHT_DIMS = 3, 3
 
 
@@ -186,10 +187,16 @@ class LocalComponent:
             self.vpl_luminance = self.vpls.power.astype(np.float64).mean(axis=1)
         self.connect_settings = replace(settings, clamp=settings.local_clamp, progressive_clamp=False, use_vsl=False)
         self.connect_bound = clamp_bound(self.connect_settings, scene.radius, 0)
-        # Light at a compensation vertex z reaches x over two more bounces (y, then x).
-        deeper = None if self.vpls is None else self.vpls.take(np.flatnonzero(self.vpls.depth < settings.max_bounces - 1))
-        self.deeper_vpls = deeper if deeper is not None and len(deeper) else None
-        self.compensates = bool(np.isfinite(self.connect_bound)) and settings.max_bounces >= 3
+        # The VPLs that light the vertex z of compensation level k = 1, 2, ... (y is level
+        # 0): their light reaches x over k + 1 more bounces. Level k exists while direct
+        # light at z_k (k + 1 bounces, counted as Cycles does) is within max_bounces.
+        self.compensation_vpls = []
+        if np.isfinite(self.connect_bound):
+            for k in range(1, settings.max_bounces):
+                deeper = None if self.vpls is None else self.vpls.take(
+                    np.flatnonzero(self.vpls.depth < settings.max_bounces - k))
+                self.compensation_vpls.append(deeper if deeper is not None and len(deeper) else None)
+        self.compensates = bool(self.compensation_vpls)
 
     @property
     def active(self):
@@ -401,20 +408,21 @@ class LocalComponent:
             directions[:, -1], weights[:, -1] = wz[glossy], light[glossy]
         return irradiance, glossy, directions, weights
 
-    def _compensate(self, y, draw, cancel):
-        """Kollig & Keller's compensation one level down: the light that the clamped
-        connections at y (local_clamp) leave out, from one cosine-weighted direction wz per
-        local VPL whose hit z is closer than the clamp's reach, weighted by
-        1 - min(1, b/G(y, z)) and carrying L_refl(z -> y) = direct light and clamped global
-        VPLs at z. Returns (wz (M,3), its irradiance-like sum pi (1 - w) L_refl (M,3)) or
-        None if cancelled: the radiance towards wo is f(wo, wz) times that sum. This is
-        what the panel-to-ceiling gap of a light hung 1 cm below its ceiling loses. Rough
-        glass y, lit from both sides, is not compensated."""
+    def _compensate(self, y, draw, cancel, level=1):
+        """Kollig & Keller's compensation of the clamped connections at y (local_clamp):
+        the light they leave out, from one cosine-weighted direction wz per point y whose
+        hit z is closer than the clamp's reach, weighted by 1 - min(1, b/G(y, z)) and
+        carrying L_refl(z -> y) = direct light, the clamped global VPLs of its level
+        (compensation_vpls) and, while the bounce limit allows, z's own compensation
+        (level + 1). Returns (wz (M,3), its irradiance-like sum pi (1 - w) L_refl (M,3))
+        or None if cancelled: the radiance towards wo is f(wo, wz) times that sum. This
+        is what the gap of a light hung 1 cm below its ceiling loses, light going back and
+        forth between the two. At rough glass, only the side of wo is compensated."""
         m = len(y)
         wz = sampling.to_world(sampling.cosine_hemisphere(draw(0), draw(1)), y.normal)
         cos_y = np.maximum(_dot(y.normal, wz), 0.0)
         light = np.zeros((m, 3))
-        rows = np.flatnonzero(~bsdf.has_rough_glass(y.params) & scatters(y, wz))
+        rows = np.flatnonzero(scatters(y, wz))
         # G = cos_y cos_z / d^2 exceeds b only closer than sqrt(cos_y / b).
         origins = spawn(y.position[rows], y.geo_normal[rows], wz[rows], self.eps)
         hits = self.accel.intersect(origins, wz[rows], 0.0, np.sqrt(cos_y[rows] / self.connect_bound))
@@ -428,14 +436,22 @@ class LocalComponent:
         if len(keep) == 0:
             return wz, light
         z, rows = z.take(keep), rows[keep]
+        samples = self.settings.direct_samples
 
-        def z_draw(d):          # the numbers of the local VPLs the paths start from
+        def z_draw(d):          # the numbers of the points y the paths start from
             return draw(2 + d)[rows]
-        reflected = direct_lighting(self.accel, self.lights, z, z_draw, self.settings.direct_samples, self.eps)
-        if self.deeper_vpls is not None:
-            reflected += gather(self.accel, self.deeper_vpls, z, self.connect_settings, self.scene.radius, 0, cancel)
+        reflected = direct_lighting(self.accel, self.lights, z, z_draw, samples, self.eps)
+        vpls = self.compensation_vpls[level - 1]
+        if vpls is not None:
+            reflected += gather(self.accel, vpls, z, self.connect_settings, self.scene.radius, 0, cancel)
             if cancel is not None and cancel():
                 return None
+        if level < len(self.compensation_vpls):
+            deeper = self._compensate(z, lambda d: z_draw(DIMS_PER_SAMPLE * samples + d), cancel, level + 1)
+            if deeper is None:
+                return None
+            wz_z, light_z = deeper
+            reflected += bsdf.evaluate(z.params, z.normal, z.wo, wz_z) * light_z
         # Cosine sampling: the white Lambert f cos / pdf = pi.
         light[rows] = np.pi * residual[keep, None] * reflected
         return wz, light

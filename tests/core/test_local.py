@@ -397,9 +397,10 @@ def test_cancel_in_the_local_stage_returns_the_finished_batches():
 
 
 def test_compensation_restores_what_the_connection_clamp_removes(monkeypatch):
-    """local_clamp clamps the local VPLs' connections to the global VPLs; one compensation
-    path per local VPL, one bounce further, restores what it removes: the Local pass
-    matches unclamped connections (local_clamp 0), and is clearly darker without it."""
+    """local_clamp clamps the local VPLs' connections to the global VPLs; compensation
+    paths (one per local VPL, continued while the bounce limit allows) restore what it
+    removes: the Local pass matches unclamped connections (local_clamp 0), and is
+    clearly darker without them."""
     scene = open_box()
     seeds = (0, 1, 2, 3)
 
@@ -412,4 +413,4 @@ def test_compensation_restores_what_the_connection_clamp_removes(monkeypatch):
     cut = local_mean(0.3)
     print(f"\nLocal: unclamped connections {unclamped:.5f}, clamped + compensated {compensated:.5f}, clamped {cut:.5f}")
     assert cut < 0.93 * unclamped
-    assert compensated == pytest.approx(unclamped, rel=0.04)
+    assert compensated == pytest.approx(unclamped, rel=0.02)
