@@ -181,7 +181,8 @@ KNOWN_CAUSES = (
     "Cycles' light passes give the cause: on the panel, emission 0.82 + direct 0.05 + indirect 0.52, nearly all of "
     "it light from the ceiling above coming through the glass; ours has 0.87 direct (matching) and 0.43 indirect. "
     "Cycles' multiscatter GGX glass restores the energy that single-scattering GGX (ours) loses at that roughness. "
-    "The right sphere of Sphere is about 8% dark for the same reason. "
+    "The right sphere of Sphere (glossy, roughness 0.55, IOR 2.5) is also darker than Cycles', about 8%; its "
+    "cause is not pinned down (multiscatter GGX is a few percent there). "
     "bitterli_veach_mi (glossy plates lit by small sphere lights) and glossy_kitchen are glossy scenes: clamped "
     "VPLs cannot carry sharp glossy reflections, and the local VPLs that restore them are spiky; a path tracer "
     "with MIS is the better tool there.")
