@@ -134,11 +134,18 @@ class Accel:
         normal: not on a surface, not moved). An offset along the segment instead would
         leave a grazing segment within float error of the surfaces it joins, and they
         would block it (light between a lamp and the ceiling a centimetre above)."""
-        p, q = np.asarray(p, np.float64), np.asarray(q, np.float64)
-        w = q - p
-        start = p if normal_p is None else spawn(p, normal_p, w, eps)
-        end = q if normal_q is None else spawn(q, normal_q, -w, eps)
-        return self.occluded(start, end - start, 0.0, 1.0)
+        start, direction = segments(p, normal_p, q, normal_q, eps)
+        return self.occluded(start, direction, 0.0, 1.0)
+
+
+def segments(p, normal_p, q, normal_q, eps):
+    """(start, direction) float64 of occluded_between's segments: start + t direction,
+    t in (0, 1]."""
+    p, q = np.asarray(p, np.float64), np.asarray(q, np.float64)
+    w = q - p
+    start = p if normal_p is None else spawn(p, normal_p, w, eps)
+    end = q if normal_q is None else spawn(q, normal_q, -w, eps)
+    return start, end - start
 
 
 def spawn(position, normal, directions, eps):

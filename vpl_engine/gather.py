@@ -28,7 +28,7 @@ import math
 import numpy as np
 
 from . import bsdf, sampling
-from .accel import spawn
+from .accel import segments
 from .surface import ray_offset
 
 PROGRESSIVE_CLAMP_EXPONENT = 0.66
@@ -272,10 +272,9 @@ class _Gather:
         return d2
 
     def _segments(self, x, normal_x, y, normal_y):
-        """_Rays between points x and y with their normals (float64 offsets)."""
-        start = spawn(x, normal_x, y - x, self.eps).astype(np.float32)
-        end = spawn(y, normal_y, x - y, self.eps).astype(np.float32)
-        return _Rays(start, end - start, np.ones(len(start), np.float32))
+        """_Rays between points x and y with their normals (accel.segments)."""
+        start, direction = segments(x, normal_x, y, normal_y, self.eps)
+        return _Rays(start.astype(np.float32), direction.astype(np.float32), np.ones(len(start), np.float32))
 
     def vpl_block(self, r0, r1, v0, v1, scratch):
         """Block (r0:r1, v0:v1) of the VPL gather as (rays, shade): the block's shadow rays
@@ -398,9 +397,8 @@ class _Gather:
         geometry = np.minimum(np.abs(cos_x[keep] * cos_y[keep]) * inv_d ** 4, self.glass_bound)
         contribution = f_x * f_y * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
         lit = np.flatnonzero(bsdf.any_positive(contribution))
-        rays = self._segments(np.take(rec.position[r0:r1], np.take(rows, lit), axis=0).astype(np.float64),
-                              np.take(nx, lit, axis=0), np.take(vpl.position[v0:v1], np.take(cols, lit), axis=0),
-                              np.take(ny, lit, axis=0))
+        rays = self._segments(np.take(rec.position[r0:r1], np.take(rows, lit), axis=0), np.take(nx, lit, axis=0),
+                              np.take(vpl.position[v0:v1], np.take(cols, lit), axis=0), np.take(ny, lit, axis=0))
 
         def shade(visible):
             _add_rows(out, rows[lit[visible]], contribution[lit[visible]])
@@ -445,7 +443,7 @@ class _Gather:
         contribution += weight * at_vsl(bsdf_dir) * (ratio * ratio / (1.0 + ratio * ratio))[:, None]
         contribution *= np.take(self.power, vs, axis=0) / (np.pi * r * r)
         bright = np.flatnonzero(contribution.max(axis=1) > 0)
-        rays = self._segments(np.take(rec.position, rs[bright], axis=0).astype(np.float64), nx[bright],
+        rays = self._segments(np.take(rec.position, rs[bright], axis=0), nx[bright],
                               np.take(vpl.position, vs[bright], axis=0), ny[bright])
 
         def shade(visible):
