@@ -11,8 +11,11 @@ The model (per shading point; all functions take N points at once):
   so keeping the energy <= 1 is its job. The glass lobe holds its own (exact dielectric)
   Fresnel reflection, untinted, and tints what it refracts by `transmission_tint`.
 - D is isotropic GGX with alpha = roughness^2, G2 the height-correlated Smith term,
-  F Schlick's approximation with F0 = spec_f0 (metals: base colour). Single scattering
-  only: no multiple-scattering energy compensation.
+  F Schlick's approximation with F0 = spec_f0 (metals: base colour). The GGX lobe is
+  single-scattering only (no multiple-scattering energy compensation); the rough glass
+  lobe gets Cycles' Multiscatter GGX energy preservation where `multiscatter` is set: f
+  divided by its single-scattering albedo E seen from the camera side (ggx_albedo),
+  darkened for coloured tints (_multiscatter_scale).
 - Delta lobes: the GGX lobe becomes a perfect mirror (weight spec_tint * F_schlick(n.wo))
   when alpha < ALPHA_DELTA, the glass lobe smooth glass (reflect F, refract
   tint (1 - F)) likewise, or when eta ~ 1. Delta lobes are excluded from evaluate()
@@ -45,7 +48,7 @@ the surface; n is the unit shading normal on the wo side.
 from dataclasses import dataclass, fields
 import numpy as np
 
-from . import sampling
+from . import ggx_albedo, sampling
 
 # GGX alpha below which the glossy lobe is a perfect mirror and the glass smooth (roughness ~0.03).
 ALPHA_DELTA = 1e-3
@@ -63,6 +66,13 @@ class BSDFParams:
     transmission: np.ndarray   # (N,) weight of the dielectric lobe (smooth or rough, by alpha)
     ior: np.ndarray            # (N,) relative index of refraction seen from wo's side
     transmission_tint: np.ndarray  # (N,3) colour of what the dielectric lobe refracts
+    # (N,) share of the rough glass lobe with Cycles' Multiscatter GGX energy preservation
+    # (rough_glass); None = 0, single scattering.
+    multiscatter: np.ndarray = None
+
+    def __post_init__(self):
+        if self.multiscatter is None:
+            self.multiscatter = np.zeros(len(self.alpha), np.float32)
 
     def take(self, index) -> "BSDFParams":
         """Entries `index` (integer array, mask or slice)."""
@@ -173,7 +183,8 @@ def params_at(materials, material_ids, uv) -> BSDFParams:
     return BSDFParams(diffuse=diffuse, spec_tint=m.specular_tint[ids].astype(np.float32), spec_f0=spec_f0,
                       alpha=(roughness * roughness).astype(np.float32),
                       transmission=m.transmission[ids].astype(np.float32), ior=m.ior[ids].astype(np.float32),
-                      transmission_tint=m.transmission_tint[ids].astype(np.float32))
+                      transmission_tint=m.transmission_tint[ids].astype(np.float32),
+                      multiscatter=m.multiscatter[ids].astype(np.float32))
 
 
 # Floor on n.wo and on 1 + wo.wi in the GGX terms: keeps them finite, in float32 too, for
@@ -418,7 +429,9 @@ def rough_glass(params, cos_o, cos_i, wo_wi, adjoint=False, sampled=False):
     sampling density (M,) once the lobe is picked). The density counts both ways sample()
     reaches wi: reflection about h ~ wo + wi and refraction through h ~ -(wo + eta wi)
     (either may land on the other side of the surface). `sampled`: the value sample()
-    weights with, only the refractions it produces."""
+    weights with, only the refractions it produces. Points with `multiscatter` get the
+    energy preservation of Cycles' Multiscatter GGX (_multiscatter_scale) on f, not on
+    the density."""
     eta = params.ior.astype(np.float64)
     alpha2 = np.square(params.alpha.astype(np.float64))
     cos_o = np.maximum(cos_o, TINY)
@@ -453,7 +466,30 @@ def rough_glass(params, cos_o, cos_i, wo_wi, adjoint=False, sampled=False):
     lit = (cos_i < 0) & valid if sampled else cos_i < 0
     f_refract = np.where(lit, common * g2 * eta * eta * _refraction_scale(eta, adjoint) / abs_i, 0.0)
     tint = params.transmission_tint.astype(np.float64)
-    return np.stack([f_reflect + f_refract * tint[:, k] for k in range(3)], axis=1), pdf
+    f = np.stack([f_reflect + f_refract * tint[:, k] for k in range(3)], axis=1)
+    if np.any(params.multiscatter > 0):
+        # The camera side is wo, or wi on light paths (which sees 1 / eta across the surface).
+        mu, camera_eta = (np.abs(cos_i), np.where(cos_i < 0, 1.0 / eta, eta)) if adjoint else (cos_o, eta)
+        for k, scale in enumerate(_multiscatter_scale(params, tint, mu, camera_eta)):
+            f[:, k] *= scale
+    return f, pdf
+
+
+def _multiscatter_scale(params, tint, mu, eta):
+    """Cycles' Multiscatter GGX energy preservation of the glass lobe (its
+    microfacet_ggx_preserve_energy): f times 1 + Fms (1 - E) / E per channel, at the albedo
+    E of the single-scattering lobe (ggx_albedo) seen from the camera side, at n.w = mu
+    with the relative IOR eta seen from there. White, that is 1 / E; a coloured Fss darkens
+    by multi-bounce tinting, Fms = Fss E_avg / (1 - Fss (1 - E_avg)). Cycles' glass closure
+    takes Fss = its transmission tint and applies the factor to the whole closure; here
+    Fss = transmission_tint (`tint`, float64) and the (untinted) reflection is scaled too
+    (for a black tint Cycles takes the reflection's mean Fresnel; here Fss = 0 leaves the
+    lobe uncompensated).
+    `multiscatter` blends the factor with 1 (a mix of compensated and uncompensated glass
+    lobes; 1 where it is 0)."""
+    e, e_avg = ggx_albedo.glass_albedo(np.sqrt(params.alpha.astype(np.float64)), mu, eta)
+    missing = params.multiscatter * (1.0 - e) / e
+    return [1.0 + missing * tint[:, k] * e_avg / (1.0 - tint[:, k] * (1.0 - e_avg)) for k in range(3)]
 
 
 def _add_rough_glass(params, rows, cos_o, cos_i, wo_wi, f=None, pdf=None, p_glass=None, adjoint=False, sampled=False):

@@ -50,6 +50,9 @@ class Materials:
     transmission   (M,)  weight of the dielectric (glass) lobe, delta when roughness ~0
     ior            (M,)  index of refraction of the glass lobe
     transmission_tint (M,3) colour of the light the glass lobe refracts
+    multiscatter   (M,)  share of the glass lobe with Cycles' Multiscatter GGX energy
+        preservation (rough glass scaled to its lost single-scattering energy, bsdf.py);
+        0 = single scattering (the default), 1 = Multiscatter GGX
     emission       (M,3) emitted radiance (both sides, as Cycles' mesh emission)
     base_texture, roughness_texture, metallic_texture  (M,) int32 index into `textures`
         or -1. A base texture replaces `diffuse`/`specular_f0`'s colour as Principled
@@ -67,6 +70,7 @@ class Materials:
     transmission: np.ndarray
     ior: np.ndarray
     transmission_tint: np.ndarray
+    multiscatter: np.ndarray
     emission: np.ndarray
     metallic: np.ndarray
     dielectric_f0: np.ndarray
@@ -80,7 +84,8 @@ class Materials:
     def build(cls, entries, textures=()):
         """From a list of dicts with the keys above (missing keys take defaults)."""
         defaults = dict(diffuse=(0.8, 0.8, 0.8), specular_tint=(1.0, 1.0, 1.0), specular_f0=(0.0, 0.0, 0.0),
-                        roughness=0.5, transmission=0.0, ior=1.5, transmission_tint=(1.0, 1.0, 1.0), emission=(0.0, 0.0, 0.0), metallic=0.0,
+                        roughness=0.5, transmission=0.0, ior=1.5, transmission_tint=(1.0, 1.0, 1.0), multiscatter=0.0,
+                        emission=(0.0, 0.0, 0.0), metallic=0.0,
                         dielectric_f0=(0.0, 0.0, 0.0), diffuse_scale=1.0, base_texture=-1,
                         roughness_texture=-1, metallic_texture=-1)
         entries = [dict(defaults, **e) for e in entries] or [dict(defaults, name="default")]
@@ -89,7 +94,7 @@ class Materials:
         return cls(names=[e.get("name", f"material {i}") for i, e in enumerate(entries)],
                    diffuse=col("diffuse"), specular_tint=col("specular_tint"), specular_f0=col("specular_f0"),
                    roughness=col("roughness"), transmission=col("transmission"), ior=col("ior"),
-                   transmission_tint=col("transmission_tint"),
+                   transmission_tint=col("transmission_tint"), multiscatter=col("multiscatter"),
                    emission=col("emission"), metallic=col("metallic"), dielectric_f0=col("dielectric_f0"),
                    diffuse_scale=col("diffuse_scale"), base_texture=col("base_texture", np.int32),
                    roughness_texture=col("roughness_texture", np.int32),
@@ -413,9 +418,9 @@ class Scene:
         m = self.materials
         count = len(m)
         for name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission", "roughness",
-                     "transmission", "metallic", "diffuse_scale", "ior", "transmission_tint"):
+                     "transmission", "metallic", "diffuse_scale", "ior", "transmission_tint", "multiscatter"):
             value = np.asarray(getattr(m, name), np.float32)
-            tail = () if name in ("roughness", "transmission", "metallic", "diffuse_scale", "ior") else (3,)
+            tail = () if name in ("roughness", "transmission", "metallic", "diffuse_scale", "ior", "multiscatter") else (3,)
             if value.shape != (count,) + tail:
                 raise SceneError(f"materials.{name}: expected shape {(count,) + tail}, got {value.shape}")
             bad = ~np.isfinite(value) if value.ndim == 1 else ~np.all(np.isfinite(value), axis=1)

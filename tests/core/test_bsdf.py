@@ -2,14 +2,15 @@
 import numpy as np
 import pytest
 
-from vpl_engine import bsdf
+from vpl_engine import bsdf, ggx_albedo
 from vpl_engine.bsdf import BSDFParams
 
 
-def params(n, diffuse=0.0, tint=0.0, f0=0.04, alpha=0.25, transmission=0.0, ior=1.5, glass_tint=1.0):
+def params(n, diffuse=0.0, tint=0.0, f0=0.04, alpha=0.25, transmission=0.0, ior=1.5, glass_tint=1.0, multiscatter=0.0):
     full = lambda v, k=3: np.broadcast_to(np.asarray(v, np.float32), (n, k) if k else (n,)).copy()
     return BSDFParams(diffuse=full(diffuse), spec_tint=full(tint), spec_f0=full(f0), alpha=full(alpha, 0),
-                      transmission=full(transmission, 0), ior=full(ior, 0), transmission_tint=full(glass_tint))
+                      transmission=full(transmission, 0), ior=full(ior, 0), transmission_tint=full(glass_tint),
+                      multiscatter=full(multiscatter, 0))
 
 
 MATERIALS = {
@@ -265,8 +266,9 @@ def test_rough_glass_pdf_integrates_to_one(name):
         assert total == pytest.approx(1.0, abs=3e-3)
 
 
+@pytest.mark.parametrize("multiscatter", [0.0, 1.0])
 @pytest.mark.parametrize("ior", [1.6, 0.625, 2.0])    # 1/ior exact in float32
-def test_rough_glass_adjoint(ior):
+def test_rough_glass_adjoint(ior, multiscatter):
     # The adjoint (light paths) is the camera's BTDF with the directions swapped,
     # f*(wi, wo) = f(wo, wi): seen from wi the normal is on wi's side and the relative ior
     # inverts when wi is across the surface.
@@ -276,8 +278,9 @@ def test_rough_glass_adjoint(ior):
     across = wi[:, 2] < 0
     normal = np.broadcast_to(NORMAL, (n, 3))
     tint = (0.9, 0.5, 0.2)
-    forward = bsdf.evaluate(params(n, transmission=1.0, alpha=0.2, ior=ior, glass_tint=tint), normal, wo, wi)
-    back_params = params(n, transmission=1.0, alpha=0.2, ior=ior, glass_tint=tint)
+    forward = bsdf.evaluate(params(n, transmission=1.0, alpha=0.2, ior=ior, glass_tint=tint, multiscatter=multiscatter),
+                            normal, wo, wi)
+    back_params = params(n, transmission=1.0, alpha=0.2, ior=ior, glass_tint=tint, multiscatter=multiscatter)
     back_params.ior = np.where(across, 1 / ior, ior).astype(np.float32)
     back_normal = np.where(across[:, None], -normal, normal)
     backward = bsdf.evaluate(back_params, back_normal, wi, wo, adjoint=True)
@@ -307,6 +310,63 @@ def test_rough_glass_furnace(ior):
         assert all(a > b for a, b in zip(energies, energies[1:]))
         if ior > 1:
             assert 0.75 < energies[3] < 0.97      # roughness 0.9: ~10% lost to single scattering
+
+
+def _mean_weights(p, mu, samples, seed):
+    """Mean sample weight (N,3) of `samples` camera samples at each of the configurations
+    p (N entries, repeated) seen at n.wo = mu (N,)."""
+    rows = np.repeat(np.arange(len(p)), samples)
+    mus = mu[rows]
+    wo = np.stack([np.sqrt(1 - mus * mus), np.zeros_like(mus), mus], axis=1)
+    rng = np.random.default_rng(seed)
+    _, weight, _, _ = bsdf.sample(p.take(rows), np.broadcast_to(NORMAL, (len(rows), 3)), wo, rng.random((len(rows), 3)))
+    return weight.reshape(len(p), samples, 3).mean(axis=1)
+
+
+@pytest.mark.parametrize("inside", [False, True])
+def test_multiscatter_glass_furnace(inside):
+    # Multiscatter GGX: the white glass lobe keeps all the energy, seen from outside and
+    # from inside (Cycles' inside table: E there is as low as 0.4, rough, towards the
+    # normal, where rough microfacets reflect much of the light back in).
+    roughness, mu, ior = (a.ravel() for a in np.meshgrid([0.3, 0.6, 0.9, 1.0], [0.25, 0.6, 0.95], [1.33, 1.5, 2.0]))
+    eta = 1 / ior if inside else ior
+    single = params(len(mu), transmission=1.0, alpha=roughness ** 2, ior=eta)
+    compensated = params(len(mu), transmission=1.0, alpha=roughness ** 2, ior=eta, multiscatter=1.0)
+    e = _mean_weights(single, mu, 20_000, 8)[:, 0]
+    albedo = _mean_weights(compensated, mu, 20_000, 8)[:, 0]
+    assert e.min() < (0.5 if inside else 0.8)
+    np.testing.assert_allclose(albedo, 1.0, atol=0.015)
+    # Half the lobe compensated: half the energy back.
+    half = params(len(mu), transmission=1.0, alpha=roughness ** 2, ior=eta, multiscatter=0.5)
+    np.testing.assert_allclose(_mean_weights(half, mu, 20_000, 8)[:, 0], (1 + e) / 2, atol=0.01)
+
+
+def test_multiscatter_glass_tint_darkens():
+    # A coloured transmission tint: Cycles' multi-bounce tint Fms = T E_avg / (1 - T (1 - E_avg))
+    # scales what the compensation adds back, per channel (1 + Fms (1 - E) / E).
+    tint = np.array([1.0, 0.7, 0.3])
+    mu = np.array([0.8])
+    e, e_avg = ggx_albedo.glass_albedo(np.array([0.9]), mu, np.array([1.5]))
+    single = _mean_weights(params(1, transmission=1.0, alpha=0.81, glass_tint=tint), mu, 200_000, 9)[0]
+    ms = _mean_weights(params(1, transmission=1.0, alpha=0.81, glass_tint=tint, multiscatter=1.0), mu, 200_000, 9)[0]
+    fms = tint * e_avg / (1 - tint * (1 - e_avg))
+    np.testing.assert_allclose(ms / single, 1 + fms * (1 - e) / e, rtol=1e-6)
+    assert ms[0] == pytest.approx(1.0, abs=0.015) and ms[2] < single[2] / e[0]
+
+
+def test_multiscatter_table_matches_fresh_sampling():
+    # The committed table at grid points against an independent pseudo-random estimate.
+    roughness, sqrt_mu, z = ggx_albedo.grid()
+    ior = ggx_albedo.ior_of_z(z)
+    for r, m, eta in ((roughness[13], sqrt_mu[4], ior[9]), (roughness[15], sqrt_mu[12], ior[5]),
+                      (roughness[8], sqrt_mu[10], 1 / ior[9]), (roughness[15], sqrt_mu[14], 1 / ior[12])):
+        mu = np.array([m * m])
+        fresh = _mean_weights(params(1, transmission=1.0, alpha=r * r, ior=eta), mu, 200_000, 10)[0, 0]
+        e, _ = ggx_albedo.glass_albedo(np.array([r]), mu, np.array([eta]))
+        assert e[0] == pytest.approx(fresh, abs=4e-3)
+    e_avg_fresh = ggx_albedo.average_albedo(roughness[14], ior[7], seed=11)
+    assert ggx_albedo.glass_albedo(np.array([roughness[14]]), np.ones(1), np.array([ior[7]]))[1] == pytest.approx(
+        e_avg_fresh, abs=3e-3)
 
 
 def test_rough_glass_smooth_limit():

@@ -1,0 +1,144 @@
+"""Directional albedo of the single-scattering rough glass lobe: the tables behind Cycles'
+"Multiscatter GGX" energy preservation (bsdf.rough_glass).
+
+E(roughness, mu, eta) is the mean sample weight of bsdf.sample() for the glass lobe alone
+(transmission 1, white tint, camera mode, no compensation) seen at n.wo = mu with the
+relative IOR eta on wo's side: the albedo of what sampling produces (it leaves out the
+refractions through half vectors that evaluation adds, bsdf.rough_glass), as Cycles'
+tables, which it precomputes by sampling. E_avg(roughness, eta) = 2 int_0^1 E mu dmu.
+
+Two tables, as Cycles': eta >= 1 (wo outside the glass) and eta < 1 (inside), both
+indexed by z = sqrt((ior - 1) / (ior + 1)) of ior = max(eta, 1 / eta). The grid is
+uniform in roughness from just above the delta threshold (bsdf.ALPHA_DELTA) to 1, in
+sqrt(mu) from MU_MIN (E bends most at grazing angles) and in z from just above
+bsdf.ETA_DELTA to IOR_MAX; lookups interpolate linearly and clamp at the edges. The tables
+(ggx_albedo.npz, float32) are made by quasi-random sampling:
+`python -m vpl_engine.ggx_albedo` rewrites them in a few minutes.
+"""
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+TABLE_PATH = Path(__file__).with_name("ggx_albedo.npz")
+GRID_SIZE = 16             # points per axis (roughness, sqrt(mu), z)
+MU_MIN = 1e-3              # grazing limit of the mu axis
+IOR_MAX = 3.0              # the z axis ends here (denser media use its values)
+SAMPLES_E = 1 << 14        # per E entry
+SAMPLES_E_AVG = 1 << 16    # per E_avg entry (mu drawn cosine-weighted)
+
+
+def z_of_ior(ior):
+    return np.sqrt(np.abs((ior - 1.0) / (ior + 1.0)))
+
+
+def ior_of_z(z):
+    return (1.0 + z * z) / (1.0 - z * z)
+
+
+@lru_cache(maxsize=1)
+def _tables():
+    with np.load(TABLE_PATH) as data:
+        return {k: data[k] for k in data.files}
+
+
+def _cell(values, axis):
+    """Lower grid index and interpolation weight of `values` on a uniform grid `axis`, clamped."""
+    f = np.clip((values - axis[0]) * ((len(axis) - 1) / (axis[-1] - axis[0])), 0.0, len(axis) - 1)
+    i = np.minimum(f.astype(np.int64), len(axis) - 2)
+    return i, f - i
+
+
+def _lerp(table, base, stride, w):
+    """Linear interpolation between flat entries base and base + stride."""
+    low = np.take(table, base)
+    return low + w * (np.take(table, base + stride) - low)
+
+
+def glass_albedo(roughness, mu, eta):
+    """(E, E_avg) of the rough glass lobe (module doc) at (M,) roughness, mu = cos of the
+    camera-side direction and relative IOR eta seen from it; (M,) float64 each."""
+    t = _tables()
+    eta = np.asarray(eta, np.float64)
+    inside = eta < 1.0
+    r, wr = _cell(np.asarray(roughness, np.float64), t["roughness"])
+    m, wm = _cell(np.sqrt(np.clip(mu, 0.0, 1.0)), t["sqrt_mu"])
+    z, wz = _cell(z_of_ior(np.where(inside, 1.0 / eta, eta)), t["z"])
+    _, n_r, n_mu, n_z = t["E"].shape
+    # Flat indices into E (side, roughness, mu, z) and E_avg (side, roughness, z).
+    rows = inside * n_r + r
+    e_base = (rows * n_mu + m) * n_z + z
+    avg_base = rows * n_z + z
+    e_flat, avg_flat = t["E"].ravel(), t["E_avg"].ravel()
+    along_z = [_lerp(e_flat, e_base + offset, 1, wz) for offset in (0, n_z, n_mu * n_z, (n_mu + 1) * n_z)]
+    e = (along_z[0] + wm * (along_z[1] - along_z[0])) * (1 - wr) + (along_z[2] + wm * (along_z[3] - along_z[2])) * wr
+    e_avg = _lerp(avg_flat, avg_base, 1, wz) * (1 - wr) + _lerp(avg_flat, avg_base + n_z, 1, wz) * wr
+    return e, e_avg
+
+
+def _quasi_random(count, dims, seed):
+    """`count` points of Roberts' R_d sequence in [0,1)^dims, randomly shifted per `seed`."""
+    phi = 2.0
+    for _ in range(64):
+        phi = (1.0 + phi) ** (1.0 / (dims + 1))   # the root of x^(d+1) = x + 1
+    step = phi ** -np.arange(1, dims + 1)
+    shift = np.random.default_rng(seed).random(dims)
+    return np.mod(shift + np.arange(1, count + 1)[:, None] * step, 1.0)
+
+
+def _mean_weight(roughness, eta, mu, samples, seed):
+    """Mean sample weight of the glass lobe for each (roughness, eta, mu) (K,) with
+    `samples` directions each; mu None draws it cosine-weighted (E_avg)."""
+    from . import bsdf
+    k = len(roughness)
+    u = _quasi_random(samples, 3 if mu is not None else 4, seed)
+    u = np.tile(u, (k, 1))
+    mu = np.repeat(mu, samples) if mu is not None else np.sqrt(u[:, 3])
+    rows = lambda v: np.repeat(np.asarray(v, np.float32), samples)
+    n = k * samples
+    zero3 = np.zeros((n, 3), np.float32)
+    params = bsdf.BSDFParams(diffuse=zero3, spec_tint=zero3, spec_f0=zero3, alpha=rows(np.square(roughness)),
+                             transmission=np.ones(n, np.float32), ior=rows(eta),
+                             transmission_tint=np.ones((n, 3), np.float32))
+    wo = np.stack([np.sqrt(np.maximum(1.0 - mu * mu, 0.0)), np.zeros(n), mu], axis=1)
+    _, weight, _, _ = bsdf.sample(params, np.broadcast_to([0.0, 0.0, 1.0], (n, 3)), wo, u[:, :3])
+    return weight[:, 0].reshape(k, samples).mean(axis=1)
+
+
+def directional_albedo(roughness, mu, eta, samples=SAMPLES_E, seed=0):
+    """E at (K,) (roughness, mu, eta) by quasi-random sampling."""
+    roughness, mu, eta = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, np.float64)) for a in (roughness, mu, eta)))
+    return _mean_weight(roughness, eta, mu, samples, seed)
+
+
+def average_albedo(roughness, eta, samples=SAMPLES_E_AVG, seed=0):
+    """E_avg at (K,) (roughness, eta) by quasi-random sampling."""
+    roughness, eta = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, np.float64)) for a in (roughness, eta)))
+    return _mean_weight(roughness, eta, None, samples, seed)
+
+
+def grid():
+    """The table axes: roughness, sqrt(mu) and z, GRID_SIZE points each (starting just
+    above the delta thresholds, so that float32 rounding keeps the lobe rough)."""
+    from . import bsdf
+    return (np.linspace(np.sqrt(2 * bsdf.ALPHA_DELTA), 1.0, GRID_SIZE), np.linspace(np.sqrt(MU_MIN), 1.0, GRID_SIZE),
+            np.linspace(z_of_ior(1.0 + 2 * bsdf.ETA_DELTA), z_of_ior(IOR_MAX), GRID_SIZE))
+
+
+def generate(path=TABLE_PATH):
+    roughness, sqrt_mu, z = grid()
+    e = np.empty((2, GRID_SIZE, GRID_SIZE, GRID_SIZE))
+    e_avg = np.empty((2, GRID_SIZE, GRID_SIZE))
+    mu = np.square(sqrt_mu)
+    for side, eta_of_z in enumerate((ior_of_z(z), 1.0 / ior_of_z(z))):
+        for i, r in enumerate(roughness):
+            for j, eta in enumerate(eta_of_z):
+                e[side, i, :, j] = directional_albedo(r, mu, eta, seed=(side, i, j))
+                e_avg[side, i, j] = average_albedo(r, eta, seed=(side, i, j))[0]
+        print(f"{('outside', 'inside')[side]} done")
+    np.savez_compressed(path, roughness=roughness.astype(np.float32), sqrt_mu=sqrt_mu.astype(np.float32),
+                        z=z.astype(np.float32), E=e.astype(np.float32), E_avg=e_avg.astype(np.float32))
+
+
+if __name__ == "__main__":
+    generate()
