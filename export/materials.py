@@ -9,8 +9,10 @@ the roughness; it holds its own exact Fresnel reflection, and tints what it refr
 Supported closures: Principled BSDF, Diffuse BSDF, Glossy BSDF (Cycles' Glossy is GGX with
 a colour tint and no Fresnel: tint = colour, f0 = 1), Glass BSDF (the dielectric lobe:
 Cycles tints its reflection and refraction by the colour; here the reflection by the
-colour's largest channel, the refraction by the colour), Emission, and Mix Shader
-(constant factor) / Add Shader of those, through reroutes and muted nodes. Inputs may be
+colour's largest channel, the refraction by the colour; so Multiscatter GGX's
+multi-bounce tint, the colour in Cycles, is colour / largest channel here: the same when
+a channel is 1), Emission, and Mix Shader (constant factor) / Add Shader of those,
+through reroutes and muted nodes. Inputs may be
 constant, an RGB / Value node, or an Image Texture through the UVs (Base Color / Color,
 Roughness, Metallic per texel; elsewhere its average).
 
@@ -23,7 +25,10 @@ average of a base texture), reflecting untinted with the IOR's Fresnel (Specular
 Level do not change it here). `diffuse_scale` = 1 - transmission weight (the core
 multiplies (1 - metallic) itself when it re-evaluates a textured material per texel).
 Cycles' default Multiscatter GGX adds back the energy single scattering loses at high
-roughness; the core is single-scattering (a few percent darker rough glass and glossy).
+roughness: the core does so for the glass lobe (`multiscatter` = 1 for Principled and
+Glass BSDF with distribution Multiscatter GGX, 0 for GGX and Beckmann, which renders as
+GGX), not for the GGX lobe, which stays single-scattering (a few percent darker rough
+glossy and metal).
 
 Combining closures is linear in the lobe weights. Diffuse albedo, emission and the
 glass weight add exactly. Two GGX lobes with the same roughness also add exactly:
@@ -32,7 +37,9 @@ tint f0 = sum_i w_i tint_i f0_i. Different roughnesses cannot be one GGX lobe: t
 roughness is averaged with the lobe weights (luminance of w_i tint_i), which keeps the
 reflected energy but not the highlight shape; the glass lobe shares that roughness.
 Glass lobes add their weights and their refracted colours (transmission_tint = sum of
-refracted colours / sum of weights).
+refracted colours / sum of weights), and `multiscatter` is the share of the glass weight
+with Multiscatter GGX: the compensation is linear in it (bsdf._multiscatter_scale), so a
+Mix of a GGX and a Multiscatter GGX glass of equal parameters is exact.
 
 Anything else renders as a neutral diffuse 0.8 (an unsupported closure) or as 0.8 grey /
 the socket's own value (an input linked to an unsupported node), and is named once in a
@@ -84,6 +91,7 @@ class Closure:
     rough_weight: float = 0.0
     glass_weight: float = 0.0    # sum w of the glass lobes (their reflection)
     glass: np.ndarray = field(default_factory=lambda: np.zeros(3))            # sum w refracted colour
+    glass_multiscatter: float = 0.0   # sum w of the glass lobes with Multiscatter GGX
     ior_sum: float = 0.0         # sum (weight * ior) over closures with an IOR
     ior_weight: float = 0.0
     emission: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -128,6 +136,7 @@ class Closure:
             transmission=min(self.glass_weight, 1.0),
             transmission_tint=tuple(np.clip(self.glass / self.glass_weight, 0.0, 1.0)) if self.glass_weight > _EPS
             else (1.0, 1.0, 1.0),
+            multiscatter=self.glass_multiscatter / self.glass_weight if self.glass_weight > _EPS else 0.0,
             ior=self.ior_sum / self.ior_weight if self.ior_weight > _EPS else 1.5,
             emission=tuple(self.emission), metallic=m, dielectric_f0=tuple(dielectric_f0),
             diffuse_scale=self.diffuse_scale)
@@ -136,8 +145,8 @@ class Closure:
         return entry
 
 
-_LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass", "ior_sum",
-           "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale")
+_LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass",
+           "glass_multiscatter", "ior_sum", "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale")
 
 
 def neutral_closure():
@@ -233,8 +242,9 @@ class MaterialTable:
             rough = self._scalar(node.inputs["Roughness"], material)
             ior = self._scalar(node.inputs["IOR"], material)
             weight = luminance(color)
-            return Closure(glass_weight=float(np.max(color)), glass=color, rough_sum=weight * rough,
-                           rough_weight=weight, ior_sum=ior, ior_weight=1.0)
+            glass_weight = float(np.max(color))
+            return Closure(glass_weight=glass_weight, glass=color, glass_multiscatter=glass_weight * _multiscatter(node),
+                           rough_sum=weight * rough, rough_weight=weight, ior_sum=ior, ior_weight=1.0)
         if kind == "ShaderNodeEmission":
             color, _ = self._color(node.inputs["Color"], material)
             return Closure(emission=color * self._scalar(node.inputs["Strength"], material))
@@ -277,6 +287,7 @@ class MaterialTable:
             diffuse=base * w_dielectric, spec_tint=w_metal + w_dielectric * dielectric_tint,
             spec_tint_f0=w_metal * base + w_dielectric * dielectric_tint * f0,
             rough_sum=rough, rough_weight=1.0, glass_weight=w_glass, glass=w_glass * np.sqrt(np.clip(base, 0, 1)),
+            glass_multiscatter=w_glass * _multiscatter(node),
             ior_sum=ior, ior_weight=1.0, emission=emission, metallic=metallic, dielectric_f0=dielectric_f0,
             diffuse_scale=1 - transmission)
         for kind, tex in (("base", base_tex), ("metallic", metallic_tex), ("roughness", rough_tex)):
@@ -330,6 +341,11 @@ class MaterialTable:
             return convert_value(self.textures.mean(index), want)
         self._note(self._unsupported, node.bl_label, material)
         return np.array(NEUTRAL) if want == "color" else float(convert_value(socket_default(socket), want))
+
+
+def _multiscatter(node):
+    """1 if the Principled / Glass BSDF has Cycles' energy-preserving GGX (its default), else 0."""
+    return 1.0 if node.distribution == "MULTI_GGX" else 0.0
 
 
 @dataclass

@@ -54,7 +54,8 @@ def exported(*materials):
 def row(s, index):
     m = s.materials
     return {k: getattr(m, k)[index] for k in ("diffuse", "specular_tint", "specular_f0", "roughness",
-                                             "transmission", "transmission_tint", "ior", "emission", "metallic", "dielectric_f0",
+                                             "transmission", "transmission_tint", "multiscatter", "ior", "emission",
+                                             "metallic", "dielectric_f0",
                                              "diffuse_scale", "base_texture", "roughness_texture",
                                              "metallic_texture")}
 
@@ -82,7 +83,7 @@ def test_principled_mapping():
                specular_f0=spec_f0, roughness=0.35, transmission=(1 - metallic) * transmission,
                transmission_tint=np.sqrt(base), ior=ior, emission=(2.0, 1.0, 0.0), metallic=metallic,
                dielectric_f0=(spec_f0 - metallic * base) / (1 - metallic), diffuse_scale=1 - transmission,
-               base_texture=-1)
+               base_texture=-1, multiscatter=1.0)
     assert s.warnings == []
 
 
@@ -173,6 +174,36 @@ def test_mix_and_add_combine_lobes_linearly():
     assert_row(row(s, rows["Add"]), diffuse=(0.5, 0.25, 0.5), specular_tint=0.0, emission=3.0)
     assert_row(row(s, rows["Muted"]), diffuse=(0.1, 0.2, 0.3), emission=0.0)
     assert s.warnings == []
+
+
+def test_multiscatter_share_of_the_glass_lobe():
+    # Multiscatter GGX (the default) compensates the glass lobe; GGX and Beckmann do not;
+    # a mix weights the compensation by the glass lobes' weights.
+    def glass(n, distribution, **inputs):
+        node = shader(n, "ShaderNodeBsdfGlass", Roughness=0.5, **inputs)
+        node.distribution = distribution
+        return node
+
+    def principled(distribution):
+        def build(n, l):
+            node = shader(n, "ShaderNodeBsdfPrincipled", Transmission_Weight=1.0, Roughness=0.5)
+            node.distribution = distribution
+            return node.outputs[0]
+        return build
+
+    def mix(n, l):
+        node = n.new("ShaderNodeMixShader")
+        node.inputs[0].default_value = 0.25
+        l.new(glass(n, "MULTI_GGX").outputs[0], node.inputs[1])
+        l.new(glass(n, "GGX").outputs[0], node.inputs[2])
+        return node.outputs[0]
+
+    s, rows = exported(node_material("PrincipledMS", principled("MULTI_GGX")),
+                       node_material("PrincipledGGX", principled("GGX")),
+                       node_material("Beckmann", lambda n, l: glass(n, "BECKMANN").outputs[0]),
+                       node_material("Mix", mix))
+    for name, share in (("PrincipledMS", 1.0), ("PrincipledGGX", 0.0), ("Beckmann", 0.0), ("Mix", 0.75)):
+        assert_row(row(s, rows[name]), multiscatter=share, transmission=1.0)
 
 
 def write_png(path, pixels8):

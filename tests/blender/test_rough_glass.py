@@ -12,13 +12,13 @@ from blender_util import (add_camera, add_light, add_plane, configure_cycles, co
                           render_to_exr, reset_blender, set_resolution, set_world_color)
 
 
-def glass_material(roughness, base=(1.0, 1.0, 1.0)):
+def glass_material(roughness, base=(1.0, 1.0, 1.0), distribution="GGX"):
     mat = bpy.data.materials.new("RoughGlass")
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
     nodes.clear()
     out = nodes.new("ShaderNodeOutputMaterial")
     node = nodes.new("ShaderNodeBsdfPrincipled")
-    node.distribution = "GGX"       # the core's single-scattering GGX (Cycles' default adds multiple scattering)
+    node.distribution = distribution
     node.inputs["Transmission Weight"].default_value = 1.0
     node.inputs["Roughness"].default_value = roughness
     node.inputs["IOR"].default_value = 1.5
@@ -47,18 +47,22 @@ def pane(scene, material, light_inside, size=2.4, z=1.0):
         bpy.data.objects["Pane"].rotation_euler = (math.pi, 0, 0)
 
 
-# Within 1-4% of Cycles' (single-scattering) GGX glass here, as rough as 0.9, once its
-# evaluation of refractions that sampling never produces is matched (bsdf.rough_glass).
-@pytest.mark.parametrize("shape, roughness, mean_tolerance, block_tolerance",
-                         [("slab", 0.4, 0.03, 0.1), ("slab", 0.9, 0.05, 0.15),
-                          ("pane, light outside", 0.5, 0.05, 0.1), ("pane, light inside", 0.5, 0.05, 0.12)])
-def test_floor_lit_through_rough_glass_matches_cycles(tmp_path, shape, roughness, mean_tolerance, block_tolerance):
+# Within 1-4% of Cycles' single-scattering GGX glass here, as rough as 0.9, once its
+# evaluation of refractions that sampling never produces is matched (bsdf.rough_glass);
+# Multiscatter GGX (Cycles' default, 6-14% brighter at roughness 0.9) likewise.
+@pytest.mark.parametrize("distribution, shape, roughness, mean_tolerance, block_tolerance",
+                         [("GGX", "slab", 0.4, 0.03, 0.1), ("GGX", "slab", 0.9, 0.05, 0.15),
+                          ("GGX", "pane, light outside", 0.5, 0.05, 0.1), ("GGX", "pane, light inside", 0.5, 0.05, 0.12),
+                          ("MULTI_GGX", "slab", 0.9, 0.05, 0.15), ("MULTI_GGX", "pane, light outside", 0.9, 0.05, 0.12),
+                          ("MULTI_GGX", "pane, light inside", 0.9, 0.05, 0.12)])
+def test_floor_lit_through_rough_glass_matches_cycles(tmp_path, distribution, shape, roughness, mean_tolerance,
+                                                       block_tolerance):
     reset_blender()
     scene = bpy.context.scene
     set_resolution(scene, 24, 24)
     set_world_color(scene, (0, 0, 0))
     add_plane(scene, size=8, material=diffuse_material((0.8, 0.8, 0.8)), name="Floor")
-    glass = glass_material(roughness, base=(1.0, 0.8, 0.6))
+    glass = glass_material(roughness, base=(1.0, 0.8, 0.6), distribution=distribution)
     if shape == "slab":
         slab(scene, glass)
     else:
@@ -75,7 +79,7 @@ def test_floor_lit_through_rough_glass_matches_cycles(tmp_path, shape, roughness
     ours = passes["Combined"][..., :3]
     # The floor's direct light is blocked by the slab: all of it comes through the glass.
     assert passes["VPL Direct"].max() == 0
-    print(f"\nrough glass {shape} {roughness}: mean ours {ours.mean(axis=(0, 1))} Cycles {reference.mean(axis=(0, 1))}")
+    print(f"\nrough glass {distribution} {shape} {roughness}: mean ours {ours.mean(axis=(0, 1))} Cycles {reference.mean(axis=(0, 1))}")
     assert reference.mean() > 0.02
     np.testing.assert_allclose(ours.mean(axis=(0, 1)), reference.mean(axis=(0, 1)), rtol=mean_tolerance)
     # Per 8x8 block (the shape of the transmitted light, not only its total).
