@@ -221,9 +221,9 @@ class _Pairs:
 
 
 class _Gather:
-    def __init__(self, accel, receivers, vpls, power, bound, eps, vsl_radius, seed, pass_index, transposed):
+    def __init__(self, accel, receivers, vpls, power, bound, eps, vsl_radius, seed, pass_index, transposed, squared):
         self.accel, self.rec, self.vpl, self.power = accel, receivers, vpls, power
-        self.transposed = transposed
+        self.transposed, self.squared = transposed, squared
         self.bound, self.eps, self.vsl_radius = bound, eps, vsl_radius
         self.seed, self.pass_index = seed, pass_index
         # VSLs (unclamped) bound rough glass connections as VPLs clamped at their own scale.
@@ -325,6 +325,9 @@ class _Gather:
             np.minimum(geometry, bound, out=geometry)
             weight = scratch("weight", R * C)
             weight.fill(0)
+            if self.squared:
+                weight[idx] = np.square(geometry)
+                return _matmul(weight.reshape(R, C), np.square(self.radiant[0][v0:v1])) * np.square(rec.view.diffuse[:, r0:r1].T)
             weight[idx] = geometry
             return _matmul(weight.reshape(R, C), self.radiant[0][v0:v1]) * rec.view.diffuse[:, r0:r1].T
         # Both ends' cosines as rows of one array, so the GGX kernel runs once for both.
@@ -368,9 +371,13 @@ class _Gather:
         # Each receiver's run of pairs (rows are sorted): R binary searches, not passes over k.
         starts = np.searchsorted(rows, np.arange(R + 1))
         present = np.flatnonzero(starts[1:] > starts[:-1])
-        sums = np.add.reduceat(terms.reshape(-1, k), starts[present], axis=1)
         out = np.zeros((R, 3))
         colours = (rec.view.diffuse, rec.view.spec_base, rec.view.spec_edge)[:len(weights)]
+        if self.squared:
+            pairs = sum(terms[a] * np.take(c, rows + r0, axis=1) for a, c in enumerate(colours))
+            out[present] = np.add.reduceat(np.square(pairs), starts[present], axis=1).T
+            return out
+        sums = np.add.reduceat(terms.reshape(-1, k), starts[present], axis=1)
         out[present] = sum(sums[3 * a:3 * a + 3].T * c[:, r0 + present].T for a, c in enumerate(colours))
         return out
 
@@ -399,6 +406,9 @@ class _Gather:
         lit = np.flatnonzero(bsdf.any_positive(contribution))
         rays = self._segments(np.take(rec.position[r0:r1], np.take(rows, lit), axis=0), np.take(nx, lit, axis=0),
                               np.take(vpl.position[v0:v1], np.take(cols, lit), axis=0), np.take(ny, lit, axis=0))
+
+        if self.squared:
+            contribution = np.square(contribution)
 
         def shade(visible):
             _add_rows(out, rows[lit[visible]], contribution[lit[visible]])
@@ -462,7 +472,7 @@ class _Gather:
 
 
 def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=None, progress=None, stats=None,
-           transposed=False):
+           transposed=False, squared=False):
     """(N,3) float32 radiance leaving each G-buffer point towards gbuffer.wo, lit by the
     VPLs of `vpl_set` (not multiplied by the points' throughput).
 
@@ -470,13 +480,17 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
     VPL set camera points (incoming = towards the camera), so the BSDFs' refractions
     swap their camera and adjoint forms (bsdf module doc); not with VSLs.
 
+    `squared`: per point the sum over the VPLs of each connection's square (per channel),
+    not of the connections: the second moments of the VPL distributions' estimates
+    (distribute/contribution.py); not with VSLs.
+
     `cancel()` is polled between blocks: when it returns True the sum so far is returned
     (whole VPL blocks for some points, fewer for others). `progress(vpls_done)` is called
     each time every point has received another block of VPLs (counting the VPLs with
     non-zero power, the ones gathered). `stats`, when a dict, gets
     "pairs" (point-VPL pairs considered) and "shadow_rays" added."""
-    if transposed and settings.use_vsl:
-        raise ValueError("a transposed gather takes VPLs, not VSLs")
+    if (transposed or squared) and settings.use_vsl:
+        raise ValueError("a transposed or squared gather takes VPLs, not VSLs")
     out = np.zeros((len(gbuffer.position), 3), np.float32)
     receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
     lit_vpls = np.flatnonzero(np.max(vpl_set.power, axis=1) > 0) if len(vpl_set) else np.zeros(0, np.int64)
@@ -489,7 +503,8 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
                       _take_params(vpl_set.params, lit_vpls), eps)
     job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),
                   clamp_bound(settings, scene_radius, pass_index), eps,
-                  settings.vsl_radius * scene_radius if settings.use_vsl else 0.0, settings.seed, pass_index, transposed)
+                  settings.vsl_radius * scene_radius if settings.use_vsl else 0.0, settings.seed, pass_index, transposed,
+                  squared)
     plain = job.vsl_block if settings.use_vsl else job.vpl_block
 
     def kernel(r0, r1, v0, v1, scratch):

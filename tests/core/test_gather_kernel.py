@@ -30,8 +30,9 @@ def _mix_materials(params, rng):
     return params
 
 
-def _brute_force(accel, vpls, points, bound, eps):
-    """sum_j power_j f_y f_x min(G, b) V per point, in float64, one VPL at a time."""
+def _brute_force(accel, vpls, points, bound, eps, squared=False):
+    """sum_j power_j f_y f_x min(G, b) V per point (of its squares if `squared`), in float64,
+    one VPL at a time."""
     out = np.zeros((len(points), 3))
     x = points.position.astype(np.float64)
     for j in range(len(vpls)):
@@ -48,12 +49,12 @@ def _brute_force(accel, vpls, points, bound, eps):
         py = vpls.params.take(np.full(len(x), j))
         f_y = bsdf.evaluate(py, np.broadcast_to(vpls.normal[j], x.shape), np.broadcast_to(vpls.incoming[j], x.shape), -wi)
         f_x = bsdf.evaluate(points.params, points.normal, points.wo, wi)
-        out += np.where(keep[:, None], f_x * f_y * vpls.power[j] * g[:, None], 0.0)
+        out += np.where(keep[:, None], f_x * f_y * vpls.power[j] * g[:, None], 0.0) ** (1 + squared)
     return out
 
 
-@pytest.mark.parametrize("threads", [1, 2])
-def test_block_kernel_matches_float64_brute_force(threads):
+@pytest.mark.parametrize("threads, squared", [(1, False), (2, False), (2, True)])
+def test_block_kernel_matches_float64_brute_force(threads, squared):
     rng = np.random.default_rng(5)
     scene = cornell_box(16, 12, glossy=True)
     settings = Settings(num_vpls=300, vpl_passes=1, max_bounces=3, clamp=0.1, threads=threads)
@@ -63,12 +64,15 @@ def test_block_kernel_matches_float64_brute_force(threads):
         _mix_materials(points.params, rng)
         _mix_materials(vpls.params, rng)
         # Small blocks: many blocks mixing Lambert and glossy rows and columns.
-        result = gather(accel, vpls, points, replace(settings, memory_budget_mb=64), scene.radius, 0)
-        reference = _brute_force(accel, vpls, points, clamp_bound(settings, scene.radius, 0), ray_offset(scene.radius))
+        result = gather(accel, vpls, points, replace(settings, memory_budget_mb=64), scene.radius, 0, squared=squared)
+        reference = _brute_force(accel, vpls, points, clamp_bound(settings, scene.radius, 0), ray_offset(scene.radius),
+                                 squared)
     assert reference.mean() > 0
-    # float32 against float64, visibility identical up to rays grazing an edge.
-    np.testing.assert_allclose(result.sum(axis=0), reference.sum(axis=0), rtol=1e-3)
-    close = np.isclose(result, reference, rtol=2e-3, atol=1e-4 * reference.max())
+    # float32 against float64 (a square doubles the relative error), visibility identical
+    # up to rays grazing an edge.
+    rtol = 1e-3 * (1 + squared)
+    np.testing.assert_allclose(result.sum(axis=0), reference.sum(axis=0), rtol=rtol)
+    close = np.isclose(result, reference, rtol=2 * rtol, atol=1e-4 * reference.max())
     assert close.mean() > 0.99
 
 

@@ -1,20 +1,27 @@
 """The image contribution of VPLs estimated at K camera points (ALGORITHMS.md 3, step 1),
 the pilot that sets the per-VPL target of rejection sampling and Metropolis, and their stats.
 
-Phi_i = (P/K) sum_k lum(f_x f_y min(G, b) V alpha_i) over the primary hits x_k of K random
-pixels of the frame (P pixels), with the clamp of the final gather. The connection
-is symmetric in its two ends, so the gather itself evaluates it with the roles swapped:
-the VPLs are its receivers and the camera points its lights, of unit power. Rays that miss
-or hit a delta surface count among the K with zero contribution. The estimate is rough;
-the methods stay unbiased whatever its accuracy.
+Phi_i = sqrt((P/K) sum_k lum(c_ik^2)), c_ik = f_x f_y min(G, b) V alpha_i (RGB, squared
+per channel) over the primary hits x_k of K random pixels of the frame (P pixels), with
+the clamp of the final gather: the root of the VPL's summed squared pixel contributions,
+not the paper's sum (P/K) sum_k lum(c_ik). For an expected number of VPLs, the pixels'
+summed variance sum_p sum_i c_ip^2 (1/p_i - 1) is least with p_i proportional to
+sqrt(sum_p c_ip^2) (a Lagrange multiplier: c^2 / p_i^2 the same for all i), for a
+rejection's acceptance as for a Metropolis density; the sum undervalues VPLs that light
+a few pixels brightly against those that light many dimly (the Glossy-Floor box's panel,
+lit through its glass from the 1 cm gap above it: its VPL Global variance fell by a
+third at the 5 s bench settings).
+The connection is symmetric in its two ends, so the gather itself evaluates it with the
+roles swapped: the VPLs are its receivers and the camera points its lights, of unit
+power. Rays that miss or hit a delta surface count among the K with zero contribution.
+The estimate is rough; the methods stay unbiased whatever its accuracy.
 
 With `relative_contributions` (the default) the pilot weights camera point k by
 C_mean / (C_k + RELATIVE_FLOOR C_mean), C_k the luminance of its pixel's estimated value
 (emission + direct light + the pilot VPLs' global light). Phi_i then measures the VPL's
 share of the pixels it lights rather than its absolute light: relative errors are what
 the eye (and rel-MSE) sees, and an absolute Phi crowds the VPLs onto the brightly lit
-parts of the image at the expense of the dim ones. Off, Phi is the paper's absolute
-image contribution (every Metropolis VPL then brings the same light to the image).
+parts of the image at the expense of the dim ones. Off, Phi measures absolute light.
 """
 from dataclasses import dataclass, replace
 import numpy as np
@@ -110,16 +117,17 @@ def _estimate_settings(settings, pairs):
 
 
 def image_contributions(accel, vpls, points, settings, scene_radius, pass_index):
-    """(N,) float64 Phi of each VPL of `vpls`, in the units of its power: the luminance it
-    adds to the sum over the frame's pixels."""
+    """(N,) float64 Phi of each VPL of `vpls`, in the units of its power: the root of the
+    sum over the frame's pixels of the squared luminance it adds to them."""
     n = len(vpls)
     if n == 0 or len(points.lights) == 0:
         return np.zeros(n)
     receivers = SurfacePoints(vpls.position, vpls.normal, vpls.normal, vpls.incoming, vpls.params,
                               np.zeros(n, np.int32), np.full(n, -1, np.int64), np.ones((n, 3)))
-    connection = gather(accel, points.lights, receivers, _estimate_settings(settings, n * len(points.lights)),
-                        scene_radius, pass_index, transposed=True)
-    phi = luminance(connection.astype(np.float64) * vpls.power) * (points.pixels / points.samples)
+    squares = gather(accel, points.lights, receivers, _estimate_settings(settings, n * len(points.lights)),
+                     scene_radius, pass_index, transposed=True, squared=True)
+    phi = np.sqrt(luminance(squares.astype(np.float64) * np.square(vpls.power.astype(np.float64)))
+                  * (points.pixels / points.samples))
     # Absurd emitter strengths can overflow float32 in the gather; such a VPL gets no
     # preference (Phi 0) rather than poisoning the acceptance and chain statistics.
     return np.where(np.isfinite(phi), phi, 0.0)
