@@ -22,7 +22,11 @@ Units are Cycles' (docs/BLENDER.md), as stored in scene.Lights:
 - area: one-sided Lambertian rectangle or ellipse, radiance L.
 - sun: irradiance E on a facing surface, a disk of angular radius sun_half_angle with
   radiance E / (2 pi (1 - cos half)) (a delta direction when the angle is 0).
-- emissive triangles: radiance = material emission, both sides (as Cycles).
+- emissive triangles: radiance = material emission, both sides (as Cycles). Next-event
+  estimation samples a triangle uniformly in the solid angle it subtends (Arvo 1995)
+  where the receiver is nearer its plane than its longest edge is long (Cycles' choice),
+  else uniformly in area: near a big emitter (the ceiling 1 cm above a Cornell box's
+  lamp) area sampling's 1/d^2 makes the direct light the noisiest part of the image.
 - world: constant background radiance.
 
 Lights are transparent to rays, as in Cycles: shadow rays ignore analytic lights, and
@@ -126,6 +130,54 @@ def _receiver_directions(normal, u1, u2):
     hemi = sampling.to_world(sampling.cosine_hemisphere(u1, u2), safe_n)
     w = np.where(has_normal[:, None], hemi, sampling.uniform_sphere(u1, u2))
     return w, _receiver_pdf(normal, w)
+
+
+# Below this solid angle a triangle is sampled by area even near its plane (Arvo's
+# construction loses its precision as the spherical triangle degenerates).
+MIN_SOLID_ANGLE = 1e-4
+
+
+def _normalized(v):
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
+
+
+def _solid_angle_sampled(x, corners):
+    """(use, solid angle (N,)) of triangles `corners` (N,3,3) seen from x (N,3): whether
+    sample_direct samples them by solid angle (the receiver nearer the plane than the
+    longest edge is long, and a solid angle above MIN_SOLID_ANGLE), and the solid angle
+    (Van Oosterom & Strackee 1983)."""
+    edges = corners[:, [1, 2, 0]] - corners
+    longest2 = np.max(np.sum(edges * edges, axis=2), axis=1)
+    plane = np.cross(edges[:, 0], -edges[:, 2])
+    height2 = _dot(plane, corners[:, 0] - x) ** 2 / np.maximum(_dot(plane, plane), 1e-300)
+    a, b, c = (_normalized(corners[:, k] - x) for k in range(3))
+    omega = 2.0 * np.arctan2(np.abs(_dot(a, np.cross(b, c))), 1.0 + _dot(a, b) + _dot(b, c) + _dot(c, a))
+    return (longest2 > height2) & (omega > MIN_SOLID_ANGLE), omega
+
+
+def _sample_spherical_triangle(x, corners, u1, u2):
+    """Unit directions from x uniform in the solid angle of triangles `corners` (Arvo 1995,
+    "Stratified Sampling of Spherical Triangles", in PBRT v4's formulation)."""
+    a, b, c = (_normalized(corners[:, k] - x) for k in range(3))
+    n_ab, n_bc, n_ca = (_normalized(np.cross(p, q)) for p, q in ((a, b), (b, c), (c, a)))
+
+    def angle(p, q):    # between unit vectors, accurate near 0 and pi
+        return 2.0 * np.arctan2(np.linalg.norm(p - q, axis=1), np.linalg.norm(p + q, axis=1))
+    alpha, beta, gamma = angle(n_ab, -n_ca), angle(n_bc, -n_ab), angle(n_ca, -n_bc)
+    area_pi = np.pi + u1 * (alpha + beta + gamma - np.pi)       # the sub-triangle's area + pi
+    cos_alpha, sin_alpha = np.cos(alpha), np.sin(alpha)
+    sin_phi = np.sin(area_pi) * cos_alpha - np.cos(area_pi) * sin_alpha
+    cos_phi = np.cos(area_pi) * cos_alpha + np.sin(area_pi) * sin_alpha
+    k1 = cos_phi + cos_alpha
+    k2 = sin_phi - sin_alpha * _dot(a, b)
+    cos_bp = (k2 + (k2 * cos_phi - k1 * sin_phi) * cos_alpha) / np.where(
+        (denom := (k2 * sin_phi + k1 * cos_phi) * sin_alpha) != 0, denom, 1e-300)
+    cos_bp = np.clip(cos_bp, -1.0, 1.0)
+    c_prime = cos_bp[:, None] * a + np.sqrt(1.0 - cos_bp * cos_bp)[:, None] * _normalized(c - _dot(c, a)[:, None] * a)
+    cos_theta = 1.0 - u2 * (1.0 - _dot(c_prime, b))
+    sin_theta = np.sqrt(np.maximum(0.0, 1.0 - cos_theta * cos_theta))
+    return _normalized(cos_theta[:, None] * b
+                       + sin_theta[:, None] * _normalized(c_prime - _dot(c_prime, b)[:, None] * b))
 
 
 def _receiver_pdf(normal, w):
@@ -270,12 +322,26 @@ class LightSampler:
         if len(rows):
             tri = self.scene.emissive_triangles[self.index[e[rows]]]
             corners = self.scene.vertices[self.scene.triangles[tri]].astype(np.float64)
+            face_normal = self.scene.face_normals[tri].astype(np.float64)
+            radiance = self.triangle_radiance[self.index[e[rows]]]
             b = sampling.uniform_triangle(u1[rows], u2[rows])
             y = b[:, 0:1] * corners[:, 0] + b[:, 1:2] * corners[:, 1] + b[:, 2:3] * corners[:, 2]
-            self._fill_area_sample(rows, x, y, self.scene.face_normals[tri].astype(np.float64),
-                                   self.scene.triangle_area[tri].astype(np.float64),
-                                   self.triangle_radiance[self.index[e[rows]]], p_choose, wi, distance, rop, pdf_w,
-                                   cos_light, two_sided=True)
+            self._fill_area_sample(rows, x, y, face_normal, self.scene.triangle_area[tri].astype(np.float64),
+                                   radiance, p_choose, wi, distance, rop, pdf_w, cos_light, two_sided=True)
+            use, omega = _solid_angle_sampled(x[rows], corners)
+            s = np.flatnonzero(use)
+            if len(s):
+                r = rows[s]
+                w = _sample_spherical_triangle(x[r], corners[s], u1[r], u2[r])
+                along = _dot(w, face_normal[s])
+                t = _dot(face_normal[s], corners[s, 0] - x[r]) / np.where(along != 0, along, 1e-300)
+                lit = t > 0
+                pdf = p_choose[r] / omega[s]
+                wi[r] = w
+                distance[r] = np.where(lit, t, 0.0)
+                rop[r] = np.where(lit[:, None], radiance[s] / pdf[:, None], 0.0)
+                pdf_w[r] = np.where(lit, pdf, 0.0)
+                cos_light[r] = np.abs(along)
 
         rows = np.flatnonzero(kind == KIND_WORLD)
         if len(rows):
@@ -335,6 +401,11 @@ class LightSampler:
         cos_l = np.asarray(emitter_hit.cos_light, np.float64)
         dist = np.asarray(emitter_hit.distance, np.float64)
         out = np.where(area_like & (cos_l > 0), dist * dist / np.maximum(area * cos_l, 1e-300), 0.0)
+        rows = np.flatnonzero(kind == KIND_TRIANGLE)
+        if len(rows):
+            tri = self.scene.emissive_triangles[i[rows]]
+            use, omega = _solid_angle_sampled(x[rows], self.scene.vertices[self.scene.triangles[tri]].astype(np.float64))
+            out[rows] = np.where(use, 1.0 / omega, out[rows])
         rows = np.flatnonzero(kind == KIND_POINT)
         if len(rows):
             k = i[rows]

@@ -7,7 +7,7 @@ from vpl_engine import sampling
 from vpl_engine.accel import Accel
 from vpl_engine.bsdf import params_at
 from vpl_engine.direct import direct_lighting
-from vpl_engine.lights import LightSampler
+from vpl_engine.lights import EmitterHit, LightSampler
 from vpl_engine.surface import SurfacePoints, ray_offset
 
 from test_camera import look_at, look_down, orthographic, perspective
@@ -411,3 +411,64 @@ def test_cancel_during_global_stage_keeps_whole_passes(fake_global):
     assert info["stage"] == "cancelled"
     np.testing.assert_array_equal(part["VPL Direct"], full["VPL Direct"])
     np.testing.assert_allclose(part["VPL Global"][..., :3], full["VPL Global"][..., :3] * (3 * 0.1 / 0.6), rtol=1e-5)
+
+
+def _polygon_irradiance(x, normal, corners, radiance):
+    """Lambert's exact irradiance at x from a uniform Lambertian polygon wholly above x's
+    horizon: (L / 2) |sum_i theta_i n . unit(r_i x r_i+1)|, r_i = corner_i - x."""
+    r = [np.asarray(c, np.float64) - x for c in corners]
+    total = 0.0
+    for a, b in zip(r, r[1:] + r[:1]):
+        cross = np.cross(a, b)
+        theta = np.arctan2(np.linalg.norm(cross), np.dot(a, b))
+        total += theta * np.dot(normal, cross) / np.linalg.norm(cross)
+    return radiance * abs(total) / 2
+
+
+@pytest.mark.parametrize("spot", ["centre", "edge", "rim", "far"])
+def test_emissive_triangles_near_their_plane_are_sampled_by_solid_angle(spot):
+    """A receiver 1 cm from a big emissive quad (a Cornell box's ceiling above its lamp):
+    the light samples' irradiance estimate matches Lambert's polygon formula, with little
+    noise per sample where area sampling's 1/d^2 makes the ceiling around a lamp noisy."""
+    corners, triangles = quad((0, 0, 0), (0.5, 0, 0), (0, 0.5, 0))
+    scene = make_scene(down_camera(1.0, 1.0, 4), [((corners, triangles), 1)],
+                       [WHITE, dict(name="lamp", diffuse=(0, 0, 0), specular_tint=(0, 0, 0), emission=(1.0,) * 3)])
+    x = {"centre": (0.0, 0.0, 0.01), "edge": (0.49, 0.2, 0.01), "rim": (0.52, 0.1, 0.01), "far": (1.5, 0.3, 0.2)}[spot]
+    n = 20000
+    position = np.broadcast_to(np.array(x, np.float64), (n, 3))
+    normal = np.broadcast_to([0.0, 0.0, -1.0], (n, 3))
+    sampler = LightSampler(scene)
+    ls = sampler.sample_direct(position, normal, np.random.default_rng(3).random((n, 3)))
+    per_sample = ls.radiance_over_pdf[:, 0] * np.maximum(-ls.wi[:, 2], 0.0)
+    exact = _polygon_irradiance(np.array(x), np.array([0.0, 0.0, -1.0]), corners, 1.0)
+    assert per_sample.mean() == pytest.approx(exact, rel=4 * per_sample.std() / np.sqrt(n) / exact + 1e-3)
+    # Uniform in solid angle the estimate is bounded by the cosine; what noise is left
+    # comes from picking one of the quad's triangles by power (1.2 at the edge). Area
+    # sampling measured 34 (centre), 36 (edge), 23 (rim), 0.8 (far) here.
+    assert per_sample.std() / exact < {"centre": 0.8, "edge": 1.5, "rim": 1.5, "far": 0.6}[spot]
+    # pdf_direct agrees with the sampled pdf (the MIS weights rely on it).
+    with Accel(scene.vertices, scene.triangles) as accel:
+        hits = accel.intersect(position, ls.wi)
+    lit = (ls.pdf_w > 0) & (hits.prim >= 0)
+    assert lit.mean() > 0.99
+    emitter = sampler.triangle_emitter[hits.prim[lit]]
+    hit = EmitterHit(emitter, hits.t[lit], ls.cos_light[lit], normal[lit])
+    np.testing.assert_allclose(sampler.pdf_direct(position[lit], ls.wi[lit], hit), ls.pdf_w[lit], rtol=1e-4)
+
+
+@pytest.mark.parametrize("emission_samples", [0, 256])
+def test_emitter_outline_from_rays_of_its_own(emission_samples):
+    """An emissive quad whose edge crosses pixels at a third: with one AA sample a pixel
+    sees it or not; emission_samples rays of their own give the covered fraction, and the
+    shading (of the floor beside it) still comes from the AA samples."""
+    pixels, size, edge = 8, 1.0, 1.0 / 3.0 / 8.0     # the edge a third into pixel column 4
+    lamp = dict(name="lamp", diffuse=(0, 0, 0), specular_tint=(0, 0, 0), emission=(1.0,) * 3)
+    half = size / 2
+    quads = [(quad(((edge + half) / 2, 0, 0.5), ((half - edge) / 2, 0, 0), (0, half, 0)), 1)]
+    scene = make_scene(down_camera(1.0, size, pixels), quads, [WHITE, lamp])
+    image = render(scene, settings(aa_samples=1, emission_samples=emission_samples, pixel_filter="BOX"))[DIRECT]
+    column = image[:, pixels // 2, 0]
+    if emission_samples:
+        np.testing.assert_allclose(column, 2.0 / 3.0, atol=0.02)
+    else:
+        assert set(np.unique(column)) <= {0.0, 1.0}
