@@ -3,7 +3,10 @@
 1. For every AA sample, primary rays (offsets drawn from the pixel filter, camera.py's
    film_offsets) follow delta bounces (mirror / smooth glass, up to max_specular_depth).
    Emission, lights and background seen along that chain go to VPL Direct (lights
-   hidden from the camera are skipped by the primary rays only, as in Cycles). Every
+   hidden from the camera are skipped by the primary rays only, as in Cycles); those the
+   primary rays see come from emission_samples rays of their own instead when there are
+   more of those than AA samples (the outline of a bright emitter is the noisiest edge
+   of an image, and these rays are only intersected, not shaded). Every
    hit with a non-delta lobe becomes a G-buffer point (a surface with both kinds of
    lobes is shaded AND continued along its delta lobe) and gets next-event estimation
    with MIS (direct.py).
@@ -19,7 +22,7 @@
    Combined = Direct + Global + Local; alpha is 1 everywhere, as Blender's Combined with
    Film > Transparent off (there is no transparent film yet).
 
-`info` gets: stage ("direct", "global", "local", then "done" or "cancelled"), rays (traced
+`info` gets: stage ("emission", "direct", "global", "local", then "done" or "cancelled"), rays (traced
 so far), vpl_set (the last VPLSet), vpls_total (VPLs in the sets made so far), vpls_done
 (VPLs of the sets fully gathered), local_candidates / local_vpls (local VPLs hit / kept
 and connected, over the finished batches), local_batches (finished), warnings (the
@@ -87,6 +90,9 @@ class _Render:
         self.chunks = [(a, min(a + chunk, num_pixels)) for a in range(0, num_pixels, chunk)]
         self.direct_sum = np.zeros((num_pixels, 3))
         self.direct_count = np.zeros(num_pixels)
+        # Emission seen by the primary rays, from rays of its own (emission_stage) or not.
+        self.own_emission = settings.emission_samples > settings.aa_samples
+        self.emission = np.zeros((num_pixels, 3))
         self.global_sum = np.zeros((num_pixels, 3))
         self.local_sum = np.zeros((num_pixels, 3))
         self.local_batches = 0
@@ -102,7 +108,7 @@ class _Render:
         # The global component is gathered at the first global_samples AA samples of each pixel.
         self.global_count = min(settings.global_samples or settings.aa_samples, settings.aa_samples)
         self.samples_per_pass = 1 if settings.interleave_passes else self.global_count
-        self.units_total = len(self.chunks) * (settings.aa_samples
+        self.units_total = len(self.chunks) * (settings.aa_samples + self.own_emission
                                                + self.samples_per_pass * (settings.vpl_passes if self.use_global else 0)
                                                + (settings.local_per_pixel if self.use_local else 0))
         self.units_done = 0
@@ -112,21 +118,25 @@ class _Render:
         return self.cancelled
 
     # ------------------------------------------------------------------ camera paths
+    def primary_rays(self, a, b, sample):
+        """(full-frame pixel index, camera rays) of window pixels [a, b) for AA sample `sample`."""
+        settings, camera = self.settings, self.scene.camera
+        row, col = np.divmod(np.arange(a, b, dtype=np.int64), self.w)
+        full = (self.y0 + row) * camera.width + (self.x0 + col)
+        dx, dy = film_offsets(settings.seed, full, sample, settings.pixel_filter, settings.filter_width)
+        return full, camera_rays(camera, self.x0 + col + dx, self.y0 + row + dy)
+
     def camera_paths(self, a, b, sample, with_direct):
         """Trace the camera paths of window pixels [a, b) for one AA sample -> (G-buffer,
         (b-a,3) direct radiance sum of these pixels or None)."""
-        scene, settings, camera = self.scene, self.settings, self.scene.camera
-        window_index = np.arange(a, b, dtype=np.int64)
-        row, col = np.divmod(window_index, self.w)
-        full = (self.y0 + row) * camera.width + (self.x0 + col)
-        dx, dy = film_offsets(settings.seed, full, sample, settings.pixel_filter, settings.filter_width)
-        origins, directions, tmax = camera_rays(camera, self.x0 + col + dx, self.y0 + row + dy)
-        pixel, throughput = window_index, np.ones((b - a, 3))
+        scene, settings = self.scene, self.settings
+        full, (origins, directions, tmax) = self.primary_rays(a, b, sample)
+        pixel, throughput = np.arange(a, b, dtype=np.int64), np.ones((b - a, 3))
         direct = np.zeros((b - a, 3)) if with_direct else None
         parts, keys = [], []
         for depth in range(settings.max_specular_depth + 1):
             hits = self.accel.intersect(origins, directions, 0.0, tmax)
-            if with_direct:
+            if with_direct and (depth > 0 or not self.own_emission):
                 emitted = self.lights.emitted(origins, directions, hits, tmax, camera=depth == 0)
                 _accumulate(direct, pixel - a, throughput * emitted)
             rows = np.flatnonzero(hits.hit)
@@ -158,10 +168,29 @@ class _Render:
         return gbuffer, direct
 
     # ------------------------------------------------------------------ stages
+    def emission_stage(self):
+        """The emission the primary rays see, from emission_samples rays per pixel (the
+        AA samples' film positions continued)."""
+        samples = self.settings.emission_samples
+        self.info["stage"] = "emission"
+        for a, b in self.chunks:
+            if self.cancel():
+                return
+            total = np.zeros((b - a, 3))
+            for s in range(samples):
+                _, (origins, directions, tmax) = self.primary_rays(a, b, s)
+                hits = self.accel.intersect(origins, directions, 0.0, tmax)
+                total += self.lights.emitted(origins, directions, hits, tmax, camera=True)
+            self.emission[a:b] = total / samples
+            self.step("Emitters seen by the camera")
+
     def run(self):
         settings = self.settings
         aa = settings.aa_samples
         cache = {} if self.memory.cache_gbuffer else None
+        if self.own_emission:
+            self.emission_stage()
+        self.info["stage"] = "direct"
         for s in range(aa):
             for c, (a, b) in enumerate(self.chunks):
                 if self.cancel():
@@ -273,7 +302,7 @@ class _Render:
         the global component scaled up from the passes done, the local one averaged over
         the finished batches."""
         count = self.direct_count[:, None]
-        direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0)
+        direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0) + self.emission
         glob = self.global_sum * (self.settings.vpl_passes / self.passes_done / self.samples_per_pass) \
             if self.passes_done else np.zeros_like(self.global_sum)
         local = self.local_sum / self.local_batches if self.local_batches else np.zeros_like(direct)

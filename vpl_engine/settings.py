@@ -29,6 +29,7 @@ class Field:
 FIELDS = {
     "aa_samples": Field(4, 1, 4096, "Jittered camera samples per pixel"),
     "direct_samples": Field(1, 1, 1024, "Light samples per camera sample for direct light (multiple importance sampled with BSDF sampling)"),
+    "emission_samples": Field(64, 0, 65536, "Camera rays per pixel that collect the emitters and background seen directly, when more than the AA samples: an emitter's outline needs many more samples than its shading, and these rays cost no shading (lights seen through mirrors and glass stay with the AA samples)"),
     "pixel_filter": Field("BLACKMAN_HARRIS", description="Pixel filter the camera samples are drawn from, as Cycles' Film > Pixel Filter: Blackman-Harris (Cycles' default) or a 1-pixel box", choices=PIXEL_FILTERS),
     "filter_width": Field(1.5, 0.01, 10.0, "Blackman-Harris filter width in pixels, as Cycles' Film > Pixel Filter > Width"),
     "global_samples": Field(0, 0, 4096, "AA samples per pixel (the first ones) at which the global VPL component is gathered; 0 gathers at every AA sample. Global light is smooth: fewer samples save most of the gather time while direct light and edges still get every AA sample"),
@@ -65,6 +66,7 @@ FIELDS = {
 class Settings:
     aa_samples: int = FIELDS["aa_samples"].default
     direct_samples: int = FIELDS["direct_samples"].default
+    emission_samples: int = FIELDS["emission_samples"].default
     pixel_filter: str = FIELDS["pixel_filter"].default
     filter_width: float = FIELDS["filter_width"].default
     global_samples: int = FIELDS["global_samples"].default

@@ -316,7 +316,7 @@ class _Watch:
 
 @pytest.fixture
 def watched(monkeypatch):
-    """watch(stage, after_polls) -> _Watch; stages: direct, vpls, gather, local."""
+    """watch(stage, after_polls) -> _Watch; stages: emission, direct, vpls, gather, local."""
     from vpl_engine import distribute
     watches = []
 
@@ -356,7 +356,7 @@ CANCEL_SETTINGS = dict(aa_samples=2, num_vpls=512, vpl_passes=2, max_bounces=3, 
 
 
 @pytest.mark.parametrize("stage, after_polls, distribution", [
-    ("direct", 1, "LIGHT_TRACING"), ("vpls", 3, "LIGHT_TRACING"), ("vpls", 3, "REJECTION"),
+    ("emission", 0, "LIGHT_TRACING"), ("direct", 1, "LIGHT_TRACING"), ("vpls", 3, "LIGHT_TRACING"), ("vpls", 3, "REJECTION"),
     ("vpls", 2, "METROPOLIS"), ("gather", 1, "LIGHT_TRACING"), ("local", 1, "LIGHT_TRACING")])
 def test_cancel_at_each_stage_stops_within_a_batch_with_a_valid_image(watched, stage, after_polls, distribution):
     settings = Settings(**CANCEL_SETTINGS, distribution=distribution, use_local=stage == "local")
@@ -370,7 +370,9 @@ def test_cancel_at_each_stage_stops_within_a_batch_with_a_valid_image(watched, s
     # (blocks_in_flight of <= one block's pairs of shadow rays); no rays anywhere else.
     in_flight = gather_module.blocks_in_flight(settings.threads) * gather_module.BLOCKS["vpl"][0]
     assert watch.rays_after <= (in_flight if stage in ("gather", "local") else 0)
-    if stage == "direct":   # the first AA sample only
+    if stage == "emission":     # nothing yet
+        assert not any(images[name][..., :3].any() for name in (DIRECT, GLOBAL, LOCAL))
+    elif stage == "direct":     # the first AA sample only
         assert 0 < images[DIRECT][..., :3].mean() and not images[GLOBAL][..., :3].any()
         assert not np.array_equal(images[DIRECT], full[DIRECT])
     else:   # every AA sample of direct light; VPL passes whole (local: all) or absent (first pass)
