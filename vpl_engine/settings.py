@@ -29,6 +29,7 @@ class Field:
 FIELDS = {
     "aa_samples": Field(4, 1, 4096, "Jittered camera samples per pixel"),
     "direct_samples": Field(1, 1, 1024, "Light samples per camera sample for direct light (multiple importance sampled with BSDF sampling)"),
+    "emission_samples": Field(64, 0, 65536, "Camera rays per pixel that collect the emitters and background seen directly, when more than the AA samples: an emitter's outline needs many more samples than its shading, and these rays cost no shading (lights seen through mirrors and glass stay with the AA samples)"),
     "pixel_filter": Field("BLACKMAN_HARRIS", description="Pixel filter the camera samples are drawn from, as Cycles' Film > Pixel Filter: Blackman-Harris (Cycles' default) or a 1-pixel box", choices=PIXEL_FILTERS),
     "filter_width": Field(1.5, 0.01, 10.0, "Blackman-Harris filter width in pixels, as Cycles' Film > Pixel Filter > Width"),
     "global_samples": Field(0, 0, 4096, "AA samples per pixel (the first ones) at which the global VPL component is gathered; 0 gathers at every AA sample. Global light is smooth: fewer samples save most of the gather time while direct light and edges still get every AA sample"),
@@ -39,7 +40,7 @@ FIELDS = {
     "vpl_passes": Field(4, 1, 4096, "VPL sets rendered one after another; the image refines after each"),
     "interleave_passes": Field(False, description="Gather each VPL pass at one AA sample in turn (pass k at sample k mod the gathering samples) instead of at all of them (interleaved sampling): with as many passes as AA samples, edges get every AA sample while each pixel still gathers every VPL only once"),
     "camera_points": Field(256, 1, 65536, "Rejection and Metropolis: camera points (primary hits of random pixels) at which each VPL's contribution to the image is estimated"),
-    "relative_contributions": Field(True, description="Rejection and Metropolis: measure each VPL's contribution relative to the brightness of the pixels it lights (estimated by the pilot), so dim parts of the image get their share of VPLs; off, the absolute contribution of the paper"),
+    "relative_contributions": Field(True, description="Rejection and Metropolis: measure each VPL's contribution relative to the brightness of the pixels it lights (estimated by the pilot), so dim parts of the image get their share of VPLs; off, absolute contributions"),
     "contribution_floor": Field(0.02, 0.001, 1.0, "Rejection: the least acceptance probability of any candidate VPL (added to Phi_i / Phi_v), so light the camera points miss is still sampled and the image stays unbiased"),
     "metropolis_floor": Field(0.1, 0.001, 1.0, "Metropolis: the least target of any light-path vertex, relative to the average VPL contribution (the floor of f_d), so light the camera points miss is still sampled and the image stays unbiased; it also bounds the weight b / (N f_d) of a VPL whose contribution the camera points underestimate"),
     "metropolis_large_step": Field(0.3, 0.0, 1.0, "Metropolis: probability that a step proposes new, independent light paths instead of perturbing the current one"),
@@ -65,6 +66,7 @@ FIELDS = {
 class Settings:
     aa_samples: int = FIELDS["aa_samples"].default
     direct_samples: int = FIELDS["direct_samples"].default
+    emission_samples: int = FIELDS["emission_samples"].default
     pixel_filter: str = FIELDS["pixel_filter"].default
     filter_width: float = FIELDS["filter_width"].default
     global_samples: int = FIELDS["global_samples"].default
