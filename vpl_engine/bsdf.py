@@ -31,9 +31,11 @@ The model (per shading point; all functions take N points at once):
   use its adjoint, f*(wo, wi) = f(wi, wo): the refraction divided by eta^2 (`adjoint`).
   The factors cancel along closed objects, not through a single surface (a glass panel
   in front of a lamp), where Cycles' choice is the reference. It is sampled as Cycles
-  does: a visible normal, then reflection with probability F(wo.h); and evaluated as
-  Cycles does, refraction through half vectors that sampling never refracts through
-  included (rough_glass).
+  does: a visible normal, then reflection with probability F(wo.h). Cycles' evaluation
+  also refracts through half vectors that sampling never refracts through (rough_glass),
+  and it evaluates only in light samples: where a connection stands for one (an
+  emitter's light, a VPL straight from an emitter) these are included, elsewhere
+  (a VPL's light reached by BSDF sampling in Cycles) they are not (`sampled`).
 - `ior` is the relative index of refraction seen from the wo side: surface.interaction()
   inverts it on back faces (a ray leaving the glass).
 
@@ -428,8 +430,8 @@ def rough_glass(params, cos_o, cos_i, wo_wi, adjoint=False, sampled=False):
     directions given by n.wi and wo.wi: (f (M,3) float64 per unit `transmission`, its
     sampling density (M,) once the lobe is picked). The density counts both ways sample()
     reaches wi: reflection about h ~ wo + wi and refraction through h ~ -(wo + eta wi)
-    (either may land on the other side of the surface). `sampled`: the value sample()
-    weights with, only the refractions it produces. Points with `multiscatter` get the
+    (either may land on the other side of the surface). `sampled` (bool or (M,) bool):
+    the value sample() weights with, only the refractions it produces. Points with `multiscatter` get the
     energy preservation of Cycles' Multiscatter GGX (_multiscatter_scale) on f, not on
     the density."""
     eta = params.ior.astype(np.float64)
@@ -460,10 +462,10 @@ def rough_glass(params, cos_o, cos_i, wo_wi, adjoint=False, sampled=False):
     # Sampling reaches only valid refractions (wo and wi on opposite sides of h), as in
     # Cycles, whose evaluation takes the others too (a TODO in its bsdf_microfacet.h):
     # rough glass is brighter in its light samples (~12% at roughness 0.9), and so it is
-    # here wherever the BSDF is evaluated.
+    # here where a connection stands for a light sample (not `sampled`).
     valid = (wo_h > 0) & (wi_h < 0)
     pdf += np.where(valid, common, 0.0) * g1 * eta * eta
-    lit = (cos_i < 0) & valid if sampled else cos_i < 0
+    lit = (cos_i < 0) & (valid | ~np.asarray(sampled, bool))
     f_refract = np.where(lit, common * g2 * eta * eta * _refraction_scale(eta, adjoint) / abs_i, 0.0)
     tint = params.transmission_tint.astype(np.float64)
     f = np.stack([f_reflect + f_refract * tint[:, k] for k in range(3)], axis=1)
@@ -497,7 +499,8 @@ def _add_rough_glass(params, rows, cos_o, cos_i, wo_wi, f=None, pdf=None, p_glas
     pdf (weighted by its pick probability p_glass)."""
     if len(rows) == 0:
         return
-    value, density = rough_glass(params.take(rows), cos_o[rows], cos_i[rows], wo_wi[rows], adjoint, sampled)
+    value, density = rough_glass(params.take(rows), cos_o[rows], cos_i[rows], wo_wi[rows], adjoint,
+                                 sampled if np.ndim(sampled) == 0 else np.asarray(sampled)[rows])
     if f is not None:
         f[rows] += value * params.transmission[rows, None].astype(np.float64)
     if pdf is not None:
@@ -510,8 +513,9 @@ def _glass_rows(params, cos_o):
 
 def evaluate(params, n, wo, wi, adjoint=False, sampled=False) -> np.ndarray:
     """f(wo, wi) without the cosine, non-delta lobes only, (N,3) float64; `adjoint` when
-    wo points towards the light (a VPL's incoming direction); `sampled` for estimators
-    that divide by pdf(): only the refractions sample() produces (rough_glass)."""
+    wo points towards the light (a VPL's incoming direction); `sampled` (bool or (N,)) for
+    estimators that divide by pdf() and for connections that Cycles makes by BSDF
+    sampling: only the refractions sample() produces (rough_glass)."""
     n, wo, wi = _f64(n, wo, wi)
     cos_o, cos_i, wo_wi = _dot(n, wo), _dot(n, wi), _dot(wo, wi)
     f = _value(view(params, n, wo), cos_i, wo_wi)
@@ -519,18 +523,19 @@ def evaluate(params, n, wo, wi, adjoint=False, sampled=False) -> np.ndarray:
     return f
 
 
-def evaluate_points(params, v, index, cos_o, cos_i, wo_wi, adjoint=False) -> np.ndarray:
+def evaluate_points(params, v, index, cos_o, cos_i, wo_wi, adjoint=False, sampled=False) -> np.ndarray:
     """evaluate() at pairs whose points are entries `index` of params and of their View v
     (computed once per point, seen from the points' wo), given the pairs' n.wo, n.wi and
     wo.wi: a View per pair costs more than the rest of the evaluation (the gather's rough
-    glass blocks)."""
+    glass blocks); `sampled` as evaluate's, per pair if an array."""
     taken = View(*(np.take(c, index, axis=1) for c in (v.diffuse, v.spec_base, v.spec_edge)),
                  *(np.take(c, index) for c in (v.cos_o, v.alpha2, v.smith_o, v.glossy)))
     f = _value(taken, np.asarray(cos_i, np.float64), np.asarray(wo_wi, np.float64))
     glass = np.flatnonzero(np.take(has_rough_glass(params), index) & (cos_o > 0))
     if len(glass):
         points = np.take(index, glass)
-        value, _ = rough_glass(params.take(points), cos_o[glass], cos_i[glass], wo_wi[glass], adjoint)
+        value, _ = rough_glass(params.take(points), cos_o[glass], cos_i[glass], wo_wi[glass], adjoint,
+                               sampled if np.ndim(sampled) == 0 else np.asarray(sampled)[glass])
         f[glass] += value * np.take(params.transmission, points)[:, None].astype(np.float64)
     return f
 
@@ -590,16 +595,27 @@ def _refract(wo, n, eta, cos_t):
     return _scale(wo, -1.0 / eta) + _scale(n, cos_o / eta - cos_t)
 
 
-def sample(params, n, wo, u, adjoint=False):
+def sample(params, n, wo, u, adjoint=False, light_sample=None):
     """Sample wi ~ the BSDF: lobe chosen by albedo estimate (u[:,0]), direction from
     u[:,1:3] (rough glass: reflection or refraction by where u[:,0] falls in its share).
     Returns (wi (N,3), weight = f|cos|/pdf (N,3), pdf (N,), delta (N,) bool); `adjoint`
     on light paths (wo towards the light).
     Non-delta samples use the mixture pdf of all non-delta lobes (= pdf()); delta
     samples return weight = lobe weight / pick probability and pdf = that probability.
-    A point with no lobe at all gets weight 0 and pdf 0."""
+    A point with no lobe at all gets weight 0 and pdf 0.
+    `light_sample` (N,) bool: points whose estimate is of the value a light sample
+    evaluates (a light path's first vertex, which Cycles lights by next-event estimation):
+    there rough glass also refracts through the half vectors sampling never refracts
+    through (rough_glass), which a cosine lobe on the far side reaches: each such point
+    takes it or the BSDF's sampling with probability 1/2 (u[:,0]), weighted by the
+    mixture pdf (the one returned)."""
     n, wo, u = _f64(n, wo, u)
     lobes = _lobes(params, n, wo, adjoint)
+    mixed = lobes.rough_glass & (np.zeros(len(n), bool) if light_sample is None else np.asarray(light_sample, bool))
+    far_side = mixed & (u[:, 0] >= 0.5)
+    if mixed.any():
+        u = u.copy()
+        u[:, 0] = np.where(mixed, np.modf(2.0 * u[:, 0])[0], u[:, 0])
     c1 = lobes.p_diffuse
     c2 = c1 + lobes.p_glossy
     c3 = c2 + lobes.p_glass
@@ -629,6 +645,10 @@ def sample(params, n, wo, u, adjoint=False):
         wi = _where_rows(use_reflect, _reflect(wo, n), wi)
     if use_refract.any():
         wi = _where_rows(use_refract, _refract(wo, n, params.ior.astype(np.float64), lobes.cos_t), wi)
+    if far_side.any():
+        wi = _where_rows(far_side, sampling.to_world(sampling.cosine_hemisphere(u[:, 1], u[:, 2]), -n), wi)
+        use_diffuse, use_glossy, use_glass = use_diffuse | far_side, use_glossy & ~far_side, use_glass & ~far_side
+        use_reflect, use_refract = use_reflect & ~far_side, use_refract & ~far_side
     wi = _normalize(wi)
     delta = use_reflect | use_refract
     v = view(params, n, wo)
@@ -637,10 +657,11 @@ def sample(params, n, wo, u, adjoint=False):
     smooth_pdf = _density(v, lobes, cos_i, wo_wi, denom2)
     f = _value(v, cos_i, wo_wi, (q, denom2))
     _add_rough_glass(params, np.flatnonzero(lobes.rough_glass), cos_o, cos_i, wo_wi, f, smooth_pdf, lobes.p_glass, adjoint,
-                     sampled=True)
+                     sampled=~mixed)
+    smooth_pdf = np.where(mixed, 0.5 * (smooth_pdf + np.maximum(-cos_i, 0.0) / np.pi), smooth_pdf)
     chosen = use_diffuse | use_glossy | use_glass | delta
     smooth = chosen & ~delta & (smooth_pdf > 0)
-    p_delta = np.where(use_reflect, lobes.p_reflect, lobes.p_refract)
+    p_delta = np.where(use_reflect, lobes.p_reflect, lobes.p_refract) * np.where(mixed, 0.5, 1.0)
     # weight = f |cos| / pdf for smooth samples, lobe weight / pick probability for delta ones.
     ratio = np.where(smooth, np.abs(cos_i) / np.where(smooth, smooth_pdf, 1.0),
                      np.where(chosen & delta, 1.0 / np.where(p_delta > 0, p_delta, 1.0), 0.0))

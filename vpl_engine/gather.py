@@ -221,8 +221,10 @@ class _Pairs:
 
 
 class _Gather:
-    def __init__(self, accel, receivers, vpls, power, bound, eps, vsl_radius, seed, pass_index, transposed, squared):
+    def __init__(self, accel, receivers, vpls, power, bound, eps, vsl_radius, seed, pass_index, transposed, squared,
+                 rec_sampled, vpl_sampled):
         self.accel, self.rec, self.vpl, self.power = accel, receivers, vpls, power
+        self.rec_sampled, self.vpl_sampled = rec_sampled, vpl_sampled
         self.transposed, self.squared = transposed, squared
         self.bound, self.eps, self.vsl_radius = bound, eps, vsl_radius
         self.seed, self.pass_index = seed, pass_index
@@ -396,11 +398,16 @@ class _Gather:
         inv_d = 1.0 / np.sqrt(d2[keep])
         unit = w * inv_d[:, None]
 
-        def f(end, index, n, cos_i, towards, adjoint):
+        def f(end, index, n, cos_i, towards, adjoint, sampled):
             wo = np.take(end.direction, index, axis=0).astype(np.float64)
-            return bsdf.evaluate_points(end.params, end.view, index, _dot(n, wo), cos_i, towards * _dot(wo, unit), adjoint)
-        f_x = f(rec, rows + r0, nx, cos_x[keep] * inv_d, 1.0, self.transposed)
-        f_y = f(vpl, cols + v0, ny, cos_y[keep] * inv_d, -1.0, not self.transposed)
+            return bsdf.evaluate_points(end.params, end.view, index, _dot(n, wo), cos_i, towards * _dot(wo, unit), adjoint,
+                                        sampled)
+        # A receiver's connection to a VPL stands for indirect light, which Cycles reaches
+        # by BSDF sampling; the VPL's own, for a light sample when it came straight from
+        # an emitter (bsdf module doc).
+        f_x = f(rec, rows + r0, nx, cos_x[keep] * inv_d, 1.0, self.transposed, np.take(self.rec_sampled, rows + r0))
+        f_y = f(vpl, cols + v0, ny, cos_y[keep] * inv_d, -1.0, not self.transposed,
+                np.take(self.vpl_sampled, cols + v0))
         geometry = np.minimum(np.abs(cos_x[keep] * cos_y[keep]) * inv_d ** 4, self.glass_bound)
         contribution = f_x * f_y * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
         lit = np.flatnonzero(bsdf.any_positive(contribution))
@@ -439,8 +446,10 @@ class _Gather:
         nx, wo = np.take(rec.normal, rs, axis=0), np.take(rec.direction, rs, axis=0)
         ny, w_in = np.take(vpl.normal, vs, axis=0), np.take(vpl.direction, vs, axis=0)
 
+        sampled = np.take(self.vpl_sampled, vs)
+
         def at_vsl(wi):
-            return bsdf.evaluate(py, ny, w_in, -wi, adjoint=True) * np.maximum(-_dot(ny, wi), 0.0)[:, None]
+            return bsdf.evaluate(py, ny, w_in, -wi, adjoint=True, sampled=sampled) * np.maximum(-_dot(ny, wi), 0.0)[:, None]
 
         cone_dir = sampling.to_world(sampling.uniform_cone(u(0), u(1), cos_max), axis)
         f_cone, pdf_cone = bsdf.evaluate_with_pdf(px, nx, wo, cone_dir)
@@ -472,13 +481,18 @@ class _Gather:
 
 
 def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=None, progress=None, stats=None,
-           transposed=False, squared=False):
+           transposed=False, squared=False, from_emitter=None):
     """(N,3) float32 radiance leaving each G-buffer point towards gbuffer.wo, lit by the
     VPLs of `vpl_set` (not multiplied by the points' throughput).
 
     `transposed`: the G-buffer holds light-path vertices (wo towards the light) and the
     VPL set camera points (incoming = towards the camera), so the BSDFs' refractions
     swap their camera and adjoint forms (bsdf module doc); not with VSLs.
+
+    Rough glass at a VPL that came straight from an emitter is evaluated as in a light
+    sample, elsewhere as BSDF sampling reaches it (bsdf module doc); `from_emitter` (N,)
+    bool tells that of the G-buffer's points when they are light-path vertices
+    (transposed; default none).
 
     `squared`: per point the sum over the VPLs of each connection's square (per channel),
     not of the connections: the second moments of the VPL distributions' estimates
@@ -504,7 +518,8 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
     job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),
                   clamp_bound(settings, scene_radius, pass_index), eps,
                   settings.vsl_radius * scene_radius if settings.use_vsl else 0.0, settings.seed, pass_index, transposed,
-                  squared)
+                  squared, np.ones(len(receivers), bool) if from_emitter is None else ~from_emitter[rec.index],
+                  np.ones(len(lit_vpls), bool) if transposed else vpl_set.depth[vpl.index] > 1)
     plain = job.vsl_block if settings.use_vsl else job.vpl_block
 
     def kernel(r0, r1, v0, v1, scratch):

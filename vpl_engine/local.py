@@ -451,7 +451,7 @@ class LocalComponent:
             if deeper is None:
                 return None
             wz_z, light_z = deeper
-            reflected += bsdf.evaluate(z.params, z.normal, z.wo, wz_z) * light_z
+            reflected += bsdf.evaluate(z.params, z.normal, z.wo, wz_z, sampled=True) * light_z
         # Cosine sampling: the white Lambert f cos / pdf = pi.
         light[rows] = np.pi * residual[keep, None] * reflected
         return wz, light
@@ -492,7 +492,8 @@ class LocalComponent:
         w /= np.linalg.norm(w, axis=1, keepdims=True)
         visible = ~self.accel.occluded_between(y.position[rows], y.geo_normal[rows], self.vpl_position[index],
                                                vp.normal[index], self.eps)
-        f_vpl = bsdf.evaluate(vp.params.take(index), vp.normal[index], vp.incoming[index], -w, adjoint=True)
+        f_vpl = bsdf.evaluate(vp.params.take(index), vp.normal[index], vp.incoming[index], -w, adjoint=True,
+                              sampled=vp.depth[index] > 1)
         weight = vp.power[index].astype(np.float64) * f_vpl * \
             (visible * total[rows] / (k * self.vpl_luminance[index]))[:, None]
         directions.reshape(-1, 3)[lit] = w

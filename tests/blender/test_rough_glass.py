@@ -54,7 +54,9 @@ def pane(scene, material, light_inside, size=2.4, z=1.0):
                          [("GGX", "slab", 0.4, 0.03, 0.1), ("GGX", "slab", 0.9, 0.05, 0.15),
                           ("GGX", "pane, light outside", 0.5, 0.05, 0.1), ("GGX", "pane, light inside", 0.5, 0.05, 0.12),
                           ("MULTI_GGX", "slab", 0.9, 0.05, 0.15), ("MULTI_GGX", "pane, light outside", 0.9, 0.05, 0.12),
-                          ("MULTI_GGX", "pane, light inside", 0.9, 0.05, 0.12)])
+                          ("MULTI_GGX", "pane, light inside", 0.9, 0.05, 0.12),
+                          ("GGX", "seen through a pane", 0.5, 0.05, 0.12),
+                          ("MULTI_GGX", "seen through a pane", 0.9, 0.05, 0.12)])
 def test_floor_lit_through_rough_glass_matches_cycles(tmp_path, distribution, shape, roughness, mean_tolerance,
                                                        block_tolerance):
     reset_blender()
@@ -68,8 +70,14 @@ def test_floor_lit_through_rough_glass_matches_cycles(tmp_path, distribution, sh
     else:
         pane(scene, glass, light_inside=shape.endswith("inside"))
     add_light(scene, "AREA", (0, 0, 1.8), energy=400, size=1.0)
-    # Below the glass, looking down at the floor: the camera sees only light that crossed it.
-    add_camera(scene, (0, -1.2, 0.8), (math.radians(25), 0, 0), lens=35)
+    through = shape == "seen through a pane"
+    if through:
+        # Above the glass, looking down through it at the floor its light crossed: the
+        # pane's points gather the floor's VPLs, light Cycles reaches by BSDF sampling.
+        add_camera(scene, (0, 0, 1.5), (0, 0, 0), lens=35)
+    else:
+        # Below the glass, looking down at the floor: the camera sees only light that crossed it.
+        add_camera(scene, (0, -1.2, 0.8), (math.radians(25), 0, 0), lens=35)
     configure_cycles(scene, samples=256, max_bounces=3)
     reference = render_to_exr(scene, tmp_path / "cycles.exr")["Combined"][..., :3]
     # Many VPLs gathered at one AA sample: few of them light the floor through the slab.
@@ -77,8 +85,8 @@ def test_floor_lit_through_rough_glass_matches_cycles(tmp_path, distribution, sh
                   vpl_passes=4, clamp=0.0, use_local=False, seed=3)
     passes = render_to_exr(scene, tmp_path / "vpl.exr")
     ours = passes["Combined"][..., :3]
-    # The floor's direct light is blocked by the slab: all of it comes through the glass.
-    assert passes["VPL Direct"].max() == 0
+    # The floor's direct light is blocked by the glass: all of it comes through it.
+    assert through or passes["VPL Direct"].max() == 0
     print(f"\nrough glass {distribution} {shape} {roughness}: mean ours {ours.mean(axis=(0, 1))} Cycles {reference.mean(axis=(0, 1))}")
     assert reference.mean() > 0.02
     np.testing.assert_allclose(ours.mean(axis=(0, 1)), reference.mean(axis=(0, 1)), rtol=mean_tolerance)

@@ -389,3 +389,25 @@ def test_rough_glass_smooth_limit():
     np.testing.assert_allclose(weight[down].mean(axis=0) * np.mean(down), np.array(tint) * (1 - fresnel[0]),
                                rtol=5e-3)
     assert np.mean(wi[down] @ wi_t[0] > 0.999) > 0.99
+
+
+@pytest.mark.parametrize("adjoint", [False, True])
+def test_light_sample_mixture_reaches_every_refraction(adjoint):
+    """sample(light_sample=True) at rough glass estimates the integral of the value a light
+    sample evaluates (refractions through half vectors sampling never produces included,
+    rough_glass): its mean weight is the albedo of evaluate() (uniform-sphere quadrature),
+    above the sampled albedo at roughness 0.9."""
+    n = 400000
+    rng = np.random.default_rng(21)
+    p = params(n, diffuse=0.0, transmission=1.0, alpha=0.81, ior=1.5)
+    normal = np.broadcast_to([0.0, 0.0, 1.0], (n, 3))
+    wo = np.broadcast_to([0.6, 0.0, 0.8], (n, 3))
+    _, weight, pdf, _ = bsdf.sample(p, normal, wo, rng.random((n, 3)), adjoint=adjoint, light_sample=np.ones(n, bool))
+    _, sampled_weight, _, _ = bsdf.sample(p, normal, wo, rng.random((n, 3)), adjoint=adjoint)
+    z = rng.uniform(-1, 1, n)
+    phi = rng.uniform(0, 2 * np.pi, n)
+    wi = np.stack([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z], axis=1)
+    full = (bsdf.evaluate(p, normal, wo, wi, adjoint=adjoint)[:, 0] * np.abs(z)).mean() * 4 * np.pi
+    assert np.all(pdf > 0)
+    assert weight[:, 0].mean() == pytest.approx(full, rel=0.01)
+    assert sampled_weight[:, 0].mean() < 0.97 * full

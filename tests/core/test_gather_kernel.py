@@ -103,7 +103,8 @@ def test_ggx_factors_reproduce_evaluate_in_float32():
 def test_transposed_gather_swaps_camera_and_light_ends(transposed):
     # Sum over pairs of power_q f_p f_q G, once gathered at points P from VPLs Q, once
     # (transposed) at the light-path vertices Q from "VPLs" at P: the same double sum
-    # only if the refractions of both ends swap their camera and adjoint forms.
+    # only if the refractions of both ends swap their camera and adjoint forms (and the
+    # VPLs' light-sample form, as they come straight from an emitter).
     from test_bsdf import params
     from vpl_engine.surface import SurfacePoints
     from vpl_engine.vpls import VPLSet
@@ -133,7 +134,7 @@ def test_transposed_gather_swaps_camera_and_light_ends(transposed):
     with Accel(far, np.array([[0, 1, 2]], np.int32), 1) as accel:
         at_camera = gather(accel, as_vpls(*light, power), as_points(*camera), settings, 1.0, 0)
         at_light = gather(accel, as_vpls(*camera, np.ones((40, 3))), as_points(*light), settings, 1.0, 0,
-                          transposed=transposed)
+                          transposed=transposed, from_emitter=np.ones(30, bool) if transposed else None)
     forward, backward = at_camera.astype(np.float64).sum(axis=0), (at_light * power).sum(axis=0)
     if transposed:
         np.testing.assert_allclose(backward, forward, rtol=1e-4)

@@ -125,7 +125,7 @@ def image_contributions(accel, vpls, points, settings, scene_radius, pass_index)
     receivers = SurfacePoints(vpls.position, vpls.normal, vpls.normal, vpls.incoming, vpls.params,
                               np.zeros(n, np.int32), np.full(n, -1, np.int64), np.ones((n, 3)))
     squares = gather(accel, points.lights, receivers, _estimate_settings(settings, n * len(points.lights)),
-                     scene_radius, pass_index, transposed=True, squared=True)
+                     scene_radius, pass_index, transposed=True, squared=True, from_emitter=vpls.depth == 1)
     phi = np.sqrt(luminance(squares.astype(np.float64) * np.square(vpls.power.astype(np.float64)))
                   * (points.pixels / points.samples))
     # Absurd emitter strengths can overflow float32 in the gather; such a VPL gets no

@@ -92,7 +92,9 @@ def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_st
         if depth == max_bounces:
             break
         u = bounce_u(depth, path)
-        wi, weight, pdf, _ = bsdf.sample(points.params, points.normal, points.wo, u[:, :3], adjoint=True)
+        # The first hit is where Cycles' paths take the emitter's light by a light sample.
+        wi, weight, pdf, _ = bsdf.sample(points.params, points.normal, points.wo, u[:, :3], adjoint=True,
+                                         light_sample=np.full(len(path), depth == 1))
         continue_prob = np.minimum(MAX_CONTINUATION, weight.max(axis=1))
         # Light-leak guard (Mitsuba): shading and geometric normal must agree on the side
         # the walk leaves to, else it would pass through a smoothly shaded surface.
