@@ -431,9 +431,9 @@ def rough_glass(params, cos_o, cos_i, wo_wi, adjoint=False, sampled=False):
     sampling density (M,) once the lobe is picked). The density counts both ways sample()
     reaches wi: reflection about h ~ wo + wi and refraction through h ~ -(wo + eta wi)
     (either may land on the other side of the surface). `sampled` (bool or (M,) bool):
-    the value sample() weights with, only the refractions it produces. Points with `multiscatter` get the
-    energy preservation of Cycles' Multiscatter GGX (_multiscatter_scale) on f, not on
-    the density."""
+    the value sample() weights with, only the refractions it produces. Points with
+    `multiscatter` get the energy preservation of Cycles' Multiscatter GGX
+    (_multiscatter_scale) on f, not on the density."""
     eta = params.ior.astype(np.float64)
     alpha2 = np.square(params.alpha.astype(np.float64))
     cos_o = np.maximum(cos_o, TINY)
