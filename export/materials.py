@@ -24,6 +24,10 @@ Transmission Weight, refracting sqrt(base colour) (Cycles' transmission tint; fr
 average of a base texture), reflecting untinted with the IOR's Fresnel (Specular Tint and
 Level do not change it here). `diffuse_scale` = 1 - transmission weight (the core
 multiplies (1 - metallic) itself when it re-evaluates a textured material per texel).
+Cycles also dims the diffuse under the specular layer by that layer's directional
+albedo seen from the camera side (closure_layering_weight); here it is not dimmed, so a
+Principled diffuse with a specular layer is a few percent brighter than Cycles' (about
+2% over the Glossy-Floor box, whose floor has Specular IOR Level 0.3).
 Cycles' default Multiscatter GGX adds back the energy single scattering loses at high
 roughness: the core does so for the glass lobe (`multiscatter` = 1 for Principled and
 Glass BSDF with distribution Multiscatter GGX, 0 for GGX and Beckmann, which renders as
