@@ -137,8 +137,18 @@ def _receiver_directions(normal, u1, u2):
 MIN_SOLID_ANGLE = 1e-4
 
 
+def _length(v):
+    return np.sqrt(np.einsum("ij,ij->i", v, v))     # np.linalg.norm is ~3x slower on (N,3) rows
+
+
 def _normalized(v):
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-300)
+    return v / np.maximum(_length(v), 1e-300)[:, None]
+
+
+def _cross(a, b):
+    # np.cross is ~2x slower on (N,3) rows.
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
 
 
 def _solid_angle_sampled(x, corners):
@@ -148,10 +158,10 @@ def _solid_angle_sampled(x, corners):
     (Van Oosterom & Strackee 1983)."""
     edges = corners[:, [1, 2, 0]] - corners
     longest2 = np.max(np.sum(edges * edges, axis=2), axis=1)
-    plane = np.cross(edges[:, 0], -edges[:, 2])
+    plane = _cross(edges[:, 0], -edges[:, 2])
     height2 = _dot(plane, corners[:, 0] - x) ** 2 / np.maximum(_dot(plane, plane), 1e-300)
     a, b, c = (_normalized(corners[:, k] - x) for k in range(3))
-    omega = 2.0 * np.arctan2(np.abs(_dot(a, np.cross(b, c))), 1.0 + _dot(a, b) + _dot(b, c) + _dot(c, a))
+    omega = 2.0 * np.arctan2(np.abs(_dot(a, _cross(b, c))), 1.0 + _dot(a, b) + _dot(b, c) + _dot(c, a))
     return (longest2 > height2) & (omega > MIN_SOLID_ANGLE), omega
 
 
@@ -159,10 +169,10 @@ def _sample_spherical_triangle(x, corners, u1, u2):
     """Unit directions from x uniform in the solid angle of triangles `corners` (Arvo 1995,
     "Stratified Sampling of Spherical Triangles", in PBRT v4's formulation)."""
     a, b, c = (_normalized(corners[:, k] - x) for k in range(3))
-    n_ab, n_bc, n_ca = (_normalized(np.cross(p, q)) for p, q in ((a, b), (b, c), (c, a)))
+    n_ab, n_bc, n_ca = (_normalized(_cross(p, q)) for p, q in ((a, b), (b, c), (c, a)))
 
     def angle(p, q):    # between unit vectors, accurate near 0 and pi
-        return 2.0 * np.arctan2(np.linalg.norm(p - q, axis=1), np.linalg.norm(p + q, axis=1))
+        return 2.0 * np.arctan2(_length(p - q), _length(p + q))
     alpha, beta, gamma = angle(n_ab, -n_ca), angle(n_bc, -n_ab), angle(n_ca, -n_bc)
     area_pi = np.pi + u1 * (alpha + beta + gamma - np.pi)       # the sub-triangle's area + pi
     cos_alpha, sin_alpha = np.cos(alpha), np.sin(alpha)

@@ -4,9 +4,9 @@
    film_offsets) follow delta bounces (mirror / smooth glass, up to max_specular_depth).
    Emission, lights and background seen along that chain go to VPL Direct (lights
    hidden from the camera are skipped by the primary rays only, as in Cycles); those the
-   primary rays see come from emission_samples rays of their own instead when there are
-   more of those than AA samples (the outline of a bright emitter is the noisiest edge
-   of an image, and these rays are only intersected, not shaded). Every
+   primary rays see come from rays of their own instead, max(emission_samples,
+   aa_samples) per pixel, unless emission_samples is 0 (the outline of a bright emitter
+   is the noisiest edge of an image, and these rays are only intersected). Every
    hit with a non-delta lobe becomes a G-buffer point (a surface with both kinds of
    lobes is shaded AND continued along its delta lobe) and gets next-event estimation
    with MIS (direct.py).
@@ -91,7 +91,7 @@ class _Render:
         self.direct_sum = np.zeros((num_pixels, 3))
         self.direct_count = np.zeros(num_pixels)
         # Emission seen by the primary rays, from rays of its own (emission_stage) or not.
-        self.own_emission = settings.emission_samples > settings.aa_samples
+        self.own_emission = settings.emission_samples > 0
         self.emission = np.zeros((num_pixels, 3))
         self.global_sum = np.zeros((num_pixels, 3))
         self.local_sum = np.zeros((num_pixels, 3))
@@ -169,9 +169,9 @@ class _Render:
 
     # ------------------------------------------------------------------ stages
     def emission_stage(self):
-        """The emission the primary rays see, from emission_samples rays per pixel (the
-        AA samples' film positions continued)."""
-        samples = self.settings.emission_samples
+        """The emission the primary rays see, from max(emission_samples, aa_samples) rays per
+        pixel (the AA samples' film positions, continued)."""
+        samples = max(self.settings.emission_samples, self.settings.aa_samples)
         self.info["stage"] = "emission"
         for a, b in self.chunks:
             if self.cancel():

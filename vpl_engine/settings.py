@@ -29,7 +29,7 @@ class Field:
 FIELDS = {
     "aa_samples": Field(4, 1, 4096, "Jittered camera samples per pixel"),
     "direct_samples": Field(1, 1, 1024, "Light samples per camera sample for direct light (multiple importance sampled with BSDF sampling)"),
-    "emission_samples": Field(64, 0, 65536, "Camera rays per pixel that collect the emitters and background seen directly, when more than the AA samples: an emitter's outline needs many more samples than its shading, and these rays cost no shading (lights seen through mirrors and glass stay with the AA samples)"),
+    "emission_samples": Field(16, 0, 65536, "Camera rays per pixel (at least the AA samples) that collect the emitters and background seen directly: an emitter's outline needs many more samples than its shading, and these rays cost no shading (lights seen through mirrors and glass stay with the AA samples); 0 leaves it to the AA samples"),
     "pixel_filter": Field("BLACKMAN_HARRIS", description="Pixel filter the camera samples are drawn from, as Cycles' Film > Pixel Filter: Blackman-Harris (Cycles' default) or a 1-pixel box", choices=PIXEL_FILTERS),
     "filter_width": Field(1.5, 0.01, 10.0, "Blackman-Harris filter width in pixels, as Cycles' Film > Pixel Filter > Width"),
     "global_samples": Field(0, 0, 4096, "AA samples per pixel (the first ones) at which the global VPL component is gathered; 0 gathers at every AA sample. Global light is smooth: fewer samples save most of the gather time while direct light and edges still get every AA sample"),
