@@ -500,11 +500,16 @@ def _add_rough_glass(params, rows, cos_o, cos_i, wo_wi, f=None, pdf=None, p_glas
     if len(rows) == 0:
         return
     value, density = rough_glass(params.take(rows), cos_o[rows], cos_i[rows], wo_wi[rows], adjoint,
-                                 sampled if np.ndim(sampled) == 0 else np.asarray(sampled)[rows])
+                                 _take_flag(sampled, rows))
     if f is not None:
         f[rows] += value * params.transmission[rows, None].astype(np.float64)
     if pdf is not None:
         pdf[rows] += p_glass[rows] * density
+
+
+def _take_flag(flag, rows):
+    """Entries `rows` of a per-point flag that may be one bool for all points."""
+    return flag if np.ndim(flag) == 0 else np.asarray(flag)[rows]
 
 
 def _glass_rows(params, cos_o):
@@ -535,7 +540,7 @@ def evaluate_points(params, v, index, cos_o, cos_i, wo_wi, adjoint=False, sample
     if len(glass):
         points = np.take(index, glass)
         value, _ = rough_glass(params.take(points), cos_o[glass], cos_i[glass], wo_wi[glass], adjoint,
-                               sampled if np.ndim(sampled) == 0 else np.asarray(sampled)[glass])
+                               _take_flag(sampled, glass))
         f[glass] += value * np.take(params.transmission, points)[:, None].astype(np.float64)
     return f
 
