@@ -152,23 +152,23 @@ def _cross(a, b):
 
 
 def _solid_angle_sampled(x, corners):
-    """(use, solid angle (N,)) of triangles `corners` (N,3,3) seen from x (N,3): whether
-    sample_direct samples them by solid angle (the receiver nearer the plane than the
-    longest edge is long, and a solid angle above MIN_SOLID_ANGLE), and the solid angle
-    (Van Oosterom & Strackee 1983)."""
+    """(use, solid angle (N,), unit directions to the corners (3 of (N,3))) of triangles
+    `corners` (N,3,3) seen from x (N,3): whether sample_direct samples them by solid angle
+    (the receiver nearer the plane than the longest edge is long, and a solid angle above
+    MIN_SOLID_ANGLE), and the solid angle (Van Oosterom & Strackee 1983)."""
     edges = corners[:, [1, 2, 0]] - corners
     longest2 = np.max(np.sum(edges * edges, axis=2), axis=1)
     plane = _cross(edges[:, 0], -edges[:, 2])
     height2 = _dot(plane, corners[:, 0] - x) ** 2 / np.maximum(_dot(plane, plane), 1e-300)
     a, b, c = (_normalized(corners[:, k] - x) for k in range(3))
     omega = 2.0 * np.arctan2(np.abs(_dot(a, _cross(b, c))), 1.0 + _dot(a, b) + _dot(b, c) + _dot(c, a))
-    return (longest2 > height2) & (omega > MIN_SOLID_ANGLE), omega
+    return (longest2 > height2) & (omega > MIN_SOLID_ANGLE), omega, (a, b, c)
 
 
-def _sample_spherical_triangle(x, corners, u1, u2):
-    """Unit directions from x uniform in the solid angle of triangles `corners` (Arvo 1995,
-    "Stratified Sampling of Spherical Triangles", in PBRT v4's formulation)."""
-    a, b, c = (_normalized(corners[:, k] - x) for k in range(3))
+def _sample_spherical_triangle(a, b, c, u1, u2):
+    """Unit directions uniform in the solid angle of spherical triangles with unit corner
+    directions a, b, c (Arvo 1995, "Stratified Sampling of Spherical Triangles", in PBRT
+    v4's formulation)."""
     n_ab, n_bc, n_ca = (_normalized(_cross(p, q)) for p, q in ((a, b), (b, c), (c, a)))
 
     def angle(p, q):    # between unit vectors, accurate near 0 and pi
@@ -334,15 +334,18 @@ class LightSampler:
             corners = self.scene.vertices[self.scene.triangles[tri]].astype(np.float64)
             face_normal = self.scene.face_normals[tri].astype(np.float64)
             radiance = self.triangle_radiance[self.index[e[rows]]]
-            b = sampling.uniform_triangle(u1[rows], u2[rows])
-            y = b[:, 0:1] * corners[:, 0] + b[:, 1:2] * corners[:, 1] + b[:, 2:3] * corners[:, 2]
-            self._fill_area_sample(rows, x, y, face_normal, self.scene.triangle_area[tri].astype(np.float64),
-                                   radiance, p_choose, wi, distance, rop, pdf_w, cos_light, two_sided=True)
-            use, omega = _solid_angle_sampled(x[rows], corners)
+            use, omega, directions = _solid_angle_sampled(x[rows], corners)
+            a = np.flatnonzero(~use)
+            if len(a):
+                b = sampling.uniform_triangle(u1[rows[a]], u2[rows[a]])
+                y = b[:, 0:1] * corners[a, 0] + b[:, 1:2] * corners[a, 1] + b[:, 2:3] * corners[a, 2]
+                area = self.scene.triangle_area[tri[a]].astype(np.float64)
+                self._fill_area_sample(rows[a], x, y, face_normal[a], area, radiance[a], p_choose, wi, distance, rop,
+                                       pdf_w, cos_light, two_sided=True)
             s = np.flatnonzero(use)
             if len(s):
                 r = rows[s]
-                w = _sample_spherical_triangle(x[r], corners[s], u1[r], u2[r])
+                w = _sample_spherical_triangle(*(d[s] for d in directions), u1[r], u2[r])
                 along = _dot(w, face_normal[s])
                 t = _dot(face_normal[s], corners[s, 0] - x[r]) / np.where(along != 0, along, 1e-300)
                 lit = t > 0
@@ -414,7 +417,8 @@ class LightSampler:
         rows = np.flatnonzero(kind == KIND_TRIANGLE)
         if len(rows):
             tri = self.scene.emissive_triangles[i[rows]]
-            use, omega = _solid_angle_sampled(x[rows], self.scene.vertices[self.scene.triangles[tri]].astype(np.float64))
+            corners = self.scene.vertices[self.scene.triangles[tri]].astype(np.float64)
+            use, omega, _ = _solid_angle_sampled(x[rows], corners)
             out[rows] = np.where(use, 1.0 / omega, out[rows])
         rows = np.flatnonzero(kind == KIND_POINT)
         if len(rows):
