@@ -48,6 +48,12 @@ L_refl at a local VPL y, for both methods:
   side are not lit by it), the light arriving from the far side reaches x through its
   refraction: its light samples and resampled global VPLs come from both sides and are
   evaluated with the whole non-diffuse BSDF.
+- Rough glass receivers (takes_rough_glass): the global gather skips them and their
+  whole indirect light comes from local VPLs (w1 = 0): local_glass_samples replicas of
+  each point per batch, every replica its own tile (C = f cos theta_x L_refl / pdf_w,
+  a path tracer's estimate), so the spiky short connections of global VPLs through the
+  glass (a panel light 1 cm below its ceiling) are never made. The points still light
+  and weight their tiles' other points. Glass VPLs light y through their surface.
 - The connections at y are unclamped by default, so no energy is lost: this is Kollig &
   Keller's recursion (L_refl = direct + clamped VPLs + compensation) summed up.
   local_clamp caps their G at 1/(local_clamp R)^2, which removes the rare spikes of a
@@ -74,6 +80,8 @@ GLOSSY_CONNECTIONS = 4
 # (local VPL, tile point) pairs evaluated per array operation: bounds the working memory
 # (~1 KB per pair with the BSDF temporaries) and amortises NumPy's call overhead.
 PAIRS_PER_CHUNK = 1 << 16
+# Stream keys of the rough glass replicas start here, above every point's own key.
+REPLICA_KEYS = 1 << 44
 # Uniform numbers per local VPL: 3 for the BSDF sample at x, 3 per light sample at y,
 # then one per glossy connection, then direct_lighting's per sample of the Lambert part,
 # then 2 for the compensation path's direction and direct_lighting's at its end, and
@@ -160,6 +168,13 @@ class _Pairs:
             yield vpls[a:b], local, self.order[np.repeat(self.start[group[a:b]], c) + within]
 
 
+def takes_rough_glass(settings, scene_radius):
+    """Whether the local component runs and takes the rough glass receivers' indirect
+    light (the global gather skips them): local VPLs on, and the global passes clamped
+    (the first pass has the smallest bound)."""
+    return settings.use_local and bool(np.isfinite(clamp_bound(settings, scene_radius, 0)))
+
+
 class LocalComponent:
     """The local component of one render: the clamp weights of the global passes, the
     global VPLs usable at local VPLs, and shade() for one batch of camera points."""
@@ -185,6 +200,7 @@ class LocalComponent:
             self.vpl_position = self.vpls.position.astype(np.float64)
             self.vpl_normal = self.vpls.normal.astype(np.float64)
             self.vpl_luminance = self.vpls.power.astype(np.float64).mean(axis=1)
+            self.vpl_through = bsdf.has_rough_glass(self.vpls.params)   # they light both sides
         self.connect_settings = replace(settings, clamp=settings.local_clamp, progressive_clamp=False, use_vsl=False)
         self.connect_bound = clamp_bound(self.connect_settings, scene.radius, 0)
         # The VPLs that light the vertex z of compensation level k = 1, 2, ... (y is level
@@ -203,6 +219,11 @@ class LocalComponent:
         """False when the global component is not clamped: there is nothing to restore."""
         return bool(np.isfinite(self.min_bound))
 
+    def residual(self, geometry, takes_all):
+        """residual_weight, or 1 at the pairs of points that take all their indirect light
+        from local VPLs (`takes_all`: their replicas)."""
+        return np.where(takes_all, (geometry > 0).astype(np.float64), self.residual_weight(geometry))
+
     def residual_weight(self, geometry):
         """w2 = 1 - w1: the share of a connection with geometry term G that the clamped
         global passes do not keep (exactly 0 where G <= every pass's bound)."""
@@ -220,9 +241,8 @@ class LocalComponent:
         and "local_vpls" (those kept and connected) added."""
         settings = self.settings
         n = len(gbuffer)
-        out = np.zeros((n, 3))
         if n == 0 or not self.active:
-            return out
+            return np.zeros((n, 3))
         camera = self.scene.camera
         full = np.asarray(pixel_y, np.int64) * camera.width + np.asarray(pixel_x, np.int64)
         if self.tiles:
@@ -231,7 +251,34 @@ class LocalComponent:
             tile = (np.asarray(pixel_y) + oy) // self.tile_size * columns + (np.asarray(pixel_x) + ox) // self.tile_size
         else:
             tile = np.arange(n)
-        draw = sampling.pixel_rng(settings.seed, sampling.STREAM_LOCAL, _point_keys(full), batch)
+        keys = _point_keys(full)
+        # Rough glass receivers take all their indirect light from local VPLs (the global
+        # gather skips them): local_glass_samples replicas of each, every replica its own
+        # tile. The points themselves still light and weight their tiles' other points.
+        glass = np.flatnonzero(bsdf.has_rough_glass(gbuffer.params) & receives)
+        k = settings.local_glass_samples
+        source = np.repeat(glass, k)
+        replica = np.tile(np.arange(k), len(glass))
+        takes_all = np.r_[np.zeros(n, bool), np.ones(len(source), bool)]
+        receives = np.r_[receives & ~bsdf.has_rough_glass(gbuffer.params), np.ones(len(source), bool)]
+        tile = np.r_[tile, np.max(tile, initial=0) + 1 + np.arange(len(source))]
+        keys = np.r_[keys, REPLICA_KEYS + keys[source] * k + replica]
+        gbuffer = SurfacePoints.concatenate([gbuffer, gbuffer.take(source)])
+        out = self._shade(gbuffer, tile, keys, receives, takes_all, batch, cancel, stats)
+        if out is None:
+            return None
+        result = out[:n]
+        for ch in range(3):
+            result[:, ch] += np.bincount(source, weights=out[n:, ch], minlength=n) / k
+        return result
+
+    def _shade(self, gbuffer, tile, keys, receives, takes_all, batch, cancel, stats):
+        """shade() of the points with their tiles, stream keys, receivers and the points
+        that take all their indirect light from local VPLs (whose residual weight is 1)."""
+        settings = self.settings
+        n = len(gbuffer)
+        out = np.zeros((n, 3))
+        draw = sampling.pixel_rng(settings.seed, sampling.STREAM_LOCAL, keys, batch)
 
         # Local VPLs: the hits of one BSDF sample per point (of tiles with receivers).
         x, normal, geo = gbuffer.position, gbuffer.normal, gbuffer.geo_normal
@@ -243,7 +290,7 @@ class LocalComponent:
         valid = ~delta & (pdf > 0) & scatters(gbuffer, wi) & tile_receives[pairs.group]
         generator = np.flatnonzero(valid)
         # Kollig & Keller: beyond sqrt(cos / b) every bound exceeds G.
-        tmax = np.inf if self.tiles else np.sqrt(np.abs(cos_x[generator]) / self.min_bound)
+        tmax = np.where(takes_all[generator] | self.tiles, np.inf, np.sqrt(np.abs(cos_x[generator]) / self.min_bound))
         origins = spawn(x[generator], geo[generator], wi[generator], self.eps)
         hits = self.accel.intersect(origins, wi[generator], 0.0, tmax)
         rows = np.flatnonzero(hits.hit)
@@ -262,10 +309,10 @@ class LocalComponent:
         group = pairs.group[generator]
         lo, hi = np.minimum.reduceat(sorted_x, pairs.start)[group], np.maximum.reduceat(sorted_x, pairs.start)[group]
         gap = np.maximum(0.0, np.maximum(lo - y.position, y.position - hi))
-        near = np.flatnonzero(np.sum(gap * gap, axis=1) * self.min_bound < 1.0)
+        near = np.flatnonzero((np.sum(gap * gap, axis=1) * self.min_bound < 1.0) | takes_all[generator])
         for vpls, local, point in pairs.chunks(near, generator):
             geometry, w, cos_y_over_d2 = self._pair_geometry(gbuffer, point, y, vpls[local])
-            weighted = (self.residual_weight(geometry) > 0) & receives[point]
+            weighted = (self.residual(geometry, takes_all[point]) > 0) & receives[point]
             kept_here = np.bincount(local, weights=weighted, minlength=len(vpls)) > 0
             kept[vpls] = kept_here
             sel = np.flatnonzero(kept_here[local] & (geometry > 0))
@@ -285,8 +332,7 @@ class LocalComponent:
             return out
 
         # L_refl at the kept local VPLs.
-        y_draw = sampling.pixel_rng(settings.seed, sampling.STREAM_LOCAL, _point_keys(full)[generator[connected]],
-                                    batch)
+        y_draw = sampling.pixel_rng(settings.seed, sampling.STREAM_LOCAL, keys[generator[connected]], batch)
         light = self._connect(y.take(connected), y_draw, cancel)
         if light is None:
             return None
@@ -302,7 +348,7 @@ class LocalComponent:
         for vpls, local, point in pairs.chunks(connected, generator):
             v = vpls[local]
             geometry, w, _ = self._pair_geometry(gbuffer, point, y, v)
-            residual = self.residual_weight(geometry)
+            residual = self.residual(geometry, takes_all[point])
             sel = np.flatnonzero((residual > 0) & receives[point])
             if settings.local_visibility and len(sel):
                 sel = sel[self._visible(gbuffer, point[sel], y, v[sel], point[sel] == generator[v[sel]])]
@@ -316,8 +362,11 @@ class LocalComponent:
             if len(shiny):
                 params = glossy_params.take(c[shiny])
                 n_y, wo_y = y.normal[v[shiny]], -w[shiny]
+                # The first direct_samples slots are light samples, the others global
+                # VPLs and compensation (bsdf's `sampled`).
                 for s in range(directions.shape[1]):
-                    reflected[shiny] += bsdf.evaluate(params, n_y, wo_y, directions[g[shiny], s]) * \
+                    reflected[shiny] += bsdf.evaluate(params, n_y, wo_y, directions[g[shiny], s],
+                                                      sampled=s >= settings.direct_samples) * \
                         weights[g[shiny], s] / rho[v[shiny], None]
             # The multi-sample estimator divides by the points' densities: f only where they are non-zero.
             f = bsdf.evaluate(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w, sampled=True)
@@ -478,6 +527,7 @@ class LocalComponent:
             cos_y = np.einsum("mnc,mc->mn", w, y.normal[a:b])
             cos_y = np.where(through[a:b, None], np.abs(cos_y), cos_y)
             cos_v = -np.einsum("mnc,nc->mn", w, self.vpl_normal)
+            cos_v = np.where(self.vpl_through[None, :], np.abs(cos_v), cos_v)
             geometry = np.where((cos_y > 0) & (cos_v > 0), cos_y * cos_v / np.maximum(d2 * d2, 1e-300), 0.0)
             q = self.vpl_luminance[None, :] * np.minimum(geometry, self.connect_bound)
             cdf = np.cumsum(q, axis=1)

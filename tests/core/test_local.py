@@ -251,8 +251,12 @@ def test_tile_grid_is_anchored_to_the_frame():
 
 
 # ---------------------------------------------------------------------------- through render()
-def open_box(size=24, glossy=True, window=None):
-    """A Cornell-like box open towards the camera, with a glossy block on the floor."""
+ROUGH_GLASS = dict(name="rough glass", diffuse=(0, 0, 0), specular_tint=(0, 0, 0), transmission=1.0, roughness=0.5)
+
+
+def open_box(size=24, glossy=True, window=None, block_material=None):
+    """A Cornell-like box open towards the camera, with a glossy block on the floor
+    (or one of `block_material`)."""
     from test_camera import look_at, perspective
     corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
     quads = [(0, 2, 6, 4), (1, 5, 7, 3), (2, 3, 7, 6), (0, 1, 3, 2), (4, 6, 7, 5)]     # z0 z1 y1 x0 x1
@@ -265,7 +269,7 @@ def open_box(size=24, glossy=True, window=None):
     materials = [dict(name="white", diffuse=(0.7, 0.7, 0.7), specular_tint=(0, 0, 0)),
                  dict(name="red", diffuse=(0.6, 0.1, 0.1), specular_tint=(0, 0, 0)),
                  dict(name="green", diffuse=(0.1, 0.6, 0.1), specular_tint=(0, 0, 0)),
-                 dict(GLOSSY, name="block") if glossy else dict(GREY, name="block")]
+                 dict(block_material or (GLOSSY if glossy else GREY), name="block")]
     camera = vpl_engine.Camera(look_at((0.5, -1.1, 0.5), (0.5, 0.5, 0.45)), perspective(size, size, 0.9, 0.01, 100),
                                size, size, clip_start=0.01, clip_end=100, window=window)
     lights = point_light((0.5, 0.5, 0.9), (1.0, 1.0, 1.0))
@@ -316,6 +320,49 @@ def test_global_plus_local_is_the_unclamped_image(box_renders):
                                        passes["VPL Direct"][..., :3] + passes["VPL Global"][..., :3] +
                                        passes["VPL Local"][..., :3], rtol=1e-6)
     assert abs(np.mean(errors)) < 0.006
+
+
+def test_rough_glass_takes_all_its_indirect_light_from_local_vpls():
+    """Rough glass seen by the camera is not gathered (Global 0 there) when local VPLs
+    run: its own local VPLs, traced through it, give Global + Local = the unclamped
+    Global there and over the image, and local_glass_samples of them per batch lower
+    its noise."""
+    scene = open_box(32, block_material=ROUGH_GLASS)
+    settings = replace(BOX_SETTINGS, max_bounces=4, local_per_pixel=4)
+    accel = Accel(scene.vertices, scene.triangles)
+    try:
+        h, w = scene.camera.height, scene.camera.width
+        px, py = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+        origins, directions, tmax = camera_rays(scene.camera, px.ravel(), py.ravel())
+        found = accel.intersect(origins, directions, 0.0, tmax)
+        hit = (found.hit & (scene.triangle_material[np.maximum(found.prim, 0)] == 3)).reshape(h, w)
+    finally:
+        accel.close()
+    # Pixels whose whole footprint is glass: their neighbours' centres are glass too.
+    glass = hit.copy()
+    glass[1:-1, 1:-1] &= hit[:-2, 1:-1] & hit[2:, 1:-1] & hit[1:-1, :-2] & hit[1:-1, 2:]
+    glass[[0, -1], :] = glass[:, [0, -1]] = False
+    assert glass.sum() > 15
+    target, local_on, noise = [], [], {}
+    for seed in SEEDS:
+        unclamped = vpl_engine.render(scene, replace(settings, seed=seed, clamp=0.0, use_local=False))
+        for samples in (1, 8):
+            passes = vpl_engine.render(scene, replace(settings, seed=seed, clamp=0.3, local_glass_samples=samples))
+            assert np.all(passes["VPL Global"][glass][:, :3] == 0)
+            indirect = (passes["VPL Global"][..., :3].astype(np.float64) + passes["VPL Local"][..., :3]).mean(axis=2)
+            noise.setdefault(samples, []).append(indirect[glass])
+            if samples == 8:
+                local_on.append((indirect[glass].mean(), indirect.mean()))
+        reference = unclamped["VPL Global"][..., :3].astype(np.float64).mean(axis=2)
+        target.append((reference[glass].mean(), reference.mean()))
+    (glass_on, image_on), (glass_ref, image_ref) = np.mean(local_on, axis=0), np.mean(target, axis=0)
+    print(f"\nrough glass indirect: local {glass_on:.5f} vs unclamped {glass_ref:.5f}; "
+          f"image {image_on:.5f} vs {image_ref:.5f}")
+    assert glass_on == pytest.approx(glass_ref, rel=0.05)
+    assert image_on == pytest.approx(image_ref, rel=0.02)
+    spread = {k: np.mean(np.var(v, axis=0)) for k, v in noise.items()}
+    print(f"per-pixel variance over seeds, 1 vs 8 samples: {spread[1]:.3g} vs {spread[8]:.3g}")
+    assert spread[8] < 0.5 * spread[1]
 
 
 def test_raising_the_clamp_moves_energy_from_global_to_local(box_renders):
