@@ -48,7 +48,8 @@ L_refl at a local VPL y, for both methods:
   side are not lit by it), the light arriving from the far side reaches x through its
   refraction: its light samples and resampled global VPLs come from both sides and are
   evaluated with the whole non-diffuse BSDF.
-- Rough glass receivers (takes_rough_glass): the global gather skips them and their
+- Rough glass receivers (glass_receivers: transmission >= 0.5; takes_rough_glass):
+  the global gather skips them and their
   whole indirect light comes from local VPLs (w1 = 0): local_glass_samples replicas of
   each point per batch, every replica its own tile (C = f cos theta_x L_refl / pdf_w,
   a path tracer's estimate), so the spiky short connections of global VPLs through the
@@ -168,6 +169,17 @@ class _Pairs:
             yield vpls[a:b], local, self.order[np.repeat(self.start[group[a:b]], c) + within]
 
 
+# Receivers whose rough glass lobe carries at least this share of their BSDF take all
+# their indirect light from local VPLs; a mostly glossy surface with a little
+# transmission gathers as well as before and renders faster so (CornellBox-Sphere's).
+GLASS_RECEIVER_TRANSMISSION = 0.5
+
+
+def glass_receivers(params):
+    """The points (BSDFParams) whose indirect light the local component takes whole."""
+    return bsdf.has_rough_glass(params) & (params.transmission >= GLASS_RECEIVER_TRANSMISSION)
+
+
 def takes_rough_glass(settings, scene_radius):
     """Whether the local component runs and takes the rough glass receivers' indirect
     light (the global gather skips them): local VPLs on, and the global passes clamped
@@ -255,12 +267,13 @@ class LocalComponent:
         # Rough glass receivers take all their indirect light from local VPLs (the global
         # gather skips them): local_glass_samples replicas of each, every replica its own
         # tile. The points themselves still light and weight their tiles' other points.
-        glass = np.flatnonzero(bsdf.has_rough_glass(gbuffer.params) & receives)
+        takes_whole = glass_receivers(gbuffer.params)
+        glass = np.flatnonzero(takes_whole & receives)
         k = settings.local_glass_samples
         source = np.repeat(glass, k)
         replica = np.tile(np.arange(k), len(glass))
         takes_all = np.r_[np.zeros(n, bool), np.ones(len(source), bool)]
-        receives = np.r_[receives & ~bsdf.has_rough_glass(gbuffer.params), np.ones(len(source), bool)]
+        receives = np.r_[receives & ~takes_whole, np.ones(len(source), bool)]
         tile = np.r_[tile, np.max(tile, initial=0) + 1 + np.arange(len(source))]
         keys = np.r_[keys, REPLICA_KEYS + keys[source] * k + replica]
         gbuffer = SurfacePoints.concatenate([gbuffer, gbuffer.take(source)])

@@ -105,7 +105,8 @@ class _Render:
                          memory=memory.total)
         self.use_global = settings.max_bounces > 0 and settings.num_vpls > 0
         self.use_local = settings.use_local and self.use_global
-        from .local import takes_rough_glass
+        from .local import glass_receivers, takes_rough_glass
+        self.glass_receivers = glass_receivers
         # Rough glass receivers then take their indirect light from local VPLs only.
         self.gathers_rough_glass = not (self.use_local and takes_rough_glass(settings, scene.radius))
         # The global component is gathered at the first global_samples AA samples of each pixel.
@@ -235,7 +236,7 @@ class _Render:
                         return
                     gbuffer = cache[s, c] if cache is not None else self.camera_paths(a, b, s, with_direct=False)[0]
                     if not self.gathers_rough_glass:
-                        gbuffer = gbuffer.take(np.flatnonzero(~bsdf.has_rough_glass(gbuffer.params)))
+                        gbuffer = gbuffer.take(np.flatnonzero(~self.glass_receivers(gbuffer.params)))
                     radiance = gather(self.accel, vpl_set, gbuffer, settings, self.scene.radius, k, self.cancel)
                     _accumulate(pass_sum[a:b], gbuffer.pixel - a, gbuffer.throughput * radiance)
                     self.step(f"VPL pass {k + 1}/{settings.vpl_passes}, {len(vpl_set)} VPLs"

@@ -55,7 +55,7 @@ FIELDS = {
     "local_per_pixel": Field(1, 1, 1024, "Local VPLs (or compensation paths) per pixel"),
     "local_tile_size": Field(16, 1, 256, "Side of the pixel tile a local VPL is shared over"),
     "local_visibility": Field(False, description="Tiles: trace a shadow ray from every pixel of a tile to each of its local VPLs (exact) instead of assuming them visible, as the paper's one-sample visibility does (the global VPLs keep the shadows)"),
-    "local_glass_samples": Field(8, 1, 256, "Local VPLs per batch at each rough glass point the camera sees: rough glass takes all its indirect light from local VPLs of its own (traced through it, as a path tracer does), as the global VPLs' short connections through it are spiky"),
+    "local_glass_samples": Field(2, 1, 256, "Local VPLs per batch at each rough glass point the camera sees (transmission 0.5 or more): it takes all its indirect light from local VPLs of its own (traced through it, as a path tracer does), as the global VPLs' short connections through it are spiky"),
     "local_clamp": Field(0.0, 0.0, 100.0, "Scale-free clamp on the connections of local VPLs to the global VPLs, as Clamp: removes rare bright spikes near VPLs; a compensation path one bounce further puts back most of the energy it removes. 0 keeps them unclamped, so Global + Local is the unclamped image"),
     "seed": Field(0, 0, 2**31 - 1, "Random seed: the same seed gives the same image bit for bit"),
     "threads": Field(0, 0, 1024, "Worker threads for ray queries; 0 uses all cores"),
