@@ -48,13 +48,13 @@ L_refl at a local VPL y, for both methods:
   side are not lit by it), the light arriving from the far side reaches x through its
   refraction: its light samples and resampled global VPLs come from both sides and are
   evaluated with the whole non-diffuse BSDF.
-- Rough glass receivers (glass_receivers: transmission >= 0.5; takes_rough_glass):
-  the global gather skips them and their
-  whole indirect light comes from local VPLs (w1 = 0): local_glass_samples replicas of
-  each point per batch, every replica its own tile (C = f cos theta_x L_refl / pdf_w,
-  a path tracer's estimate), so the spiky short connections of global VPLs through the
-  glass (a panel light 1 cm below its ceiling) are never made. The points still light
-  and weight their tiles' other points. Glass VPLs light y through their surface.
+- Rough glass receivers (glass_receivers: transmission >= 0.5; takes_rough_glass): the
+  global gather skips them and their whole indirect light comes from local VPLs
+  (w1 = 0): local_glass_samples replicas of each point per batch, every replica its own
+  tile (C = f cos theta_x L_refl / pdf_w, a path tracer's estimate), so the spiky short
+  connections of global VPLs through the glass (a panel light 1 cm below its ceiling)
+  are never made. The points still light and weight their tiles' other points. Glass
+  VPLs light y through their surface.
 - The connections at y are unclamped by default, so no energy is lost: this is Kollig &
   Keller's recursion (L_refl = direct + clamped VPLs + compensation) summed up.
   local_clamp caps their G at 1/(local_clamp R)^2, which removes the rare spikes of a
