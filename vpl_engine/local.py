@@ -231,10 +231,10 @@ class LocalComponent:
         """False when the global component is not clamped: there is nothing to restore."""
         return bool(np.isfinite(self.min_bound))
 
-    def residual(self, geometry, takes_all):
-        """residual_weight, or 1 at the pairs of points that take all their indirect light
-        from local VPLs (`takes_all`: their replicas)."""
-        return np.where(takes_all, (geometry > 0).astype(np.float64), self.residual_weight(geometry))
+    def residual(self, geometry, is_replica):
+        """residual_weight, or 1 at the pairs of glass receivers' replicas, which take all
+        their indirect light from local VPLs."""
+        return np.where(is_replica, (geometry > 0).astype(np.float64), self.residual_weight(geometry))
 
     def residual_weight(self, geometry):
         """w2 = 1 - w1: the share of a connection with geometry term G that the clamped
@@ -267,17 +267,17 @@ class LocalComponent:
         # Rough glass receivers take all their indirect light from local VPLs (the global
         # gather skips them): local_glass_samples replicas of each, every replica its own
         # tile. The points themselves still light and weight their tiles' other points.
-        takes_whole = glass_receivers(gbuffer.params)
-        glass = np.flatnonzero(takes_whole & receives)
+        glass_receiver = glass_receivers(gbuffer.params)
+        glass = np.flatnonzero(glass_receiver & receives)
         k = settings.local_glass_samples
         source = np.repeat(glass, k)
         replica = np.tile(np.arange(k), len(glass))
-        takes_all = np.r_[np.zeros(n, bool), np.ones(len(source), bool)]
-        receives = np.r_[receives & ~takes_whole, np.ones(len(source), bool)]
+        is_replica = np.r_[np.zeros(n, bool), np.ones(len(source), bool)]
+        receives = np.r_[receives & ~glass_receiver, np.ones(len(source), bool)]
         tile = np.r_[tile, np.max(tile, initial=0) + 1 + np.arange(len(source))]
         keys = np.r_[keys, REPLICA_KEYS + keys[source] * k + replica]
         gbuffer = SurfacePoints.concatenate([gbuffer, gbuffer.take(source)])
-        out = self._shade(gbuffer, tile, keys, receives, takes_all, batch, cancel, stats)
+        out = self._shade(gbuffer, tile, keys, receives, is_replica, batch, cancel, stats)
         if out is None:
             return None
         result = out[:n]
@@ -285,9 +285,10 @@ class LocalComponent:
             result[:, ch] += np.bincount(source, weights=out[n:, ch], minlength=n) / k
         return result
 
-    def _shade(self, gbuffer, tile, keys, receives, takes_all, batch, cancel, stats):
-        """shade() of the points with their tiles, stream keys, receivers and the points
-        that take all their indirect light from local VPLs (whose residual weight is 1)."""
+    def _shade(self, gbuffer, tile, keys, receives, is_replica, batch, cancel, stats):
+        """shade() of the points with their tiles, stream keys, receivers and the
+        replicas of glass receivers (which take all their indirect light from local VPLs:
+        residual weight 1)."""
         settings = self.settings
         n = len(gbuffer)
         out = np.zeros((n, 3))
@@ -303,7 +304,7 @@ class LocalComponent:
         valid = ~delta & (pdf > 0) & scatters(gbuffer, wi) & tile_receives[pairs.group]
         generator = np.flatnonzero(valid)
         # Kollig & Keller: beyond sqrt(cos / b) every bound exceeds G.
-        tmax = np.where(takes_all[generator] | self.tiles, np.inf, np.sqrt(np.abs(cos_x[generator]) / self.min_bound))
+        tmax = np.where(is_replica[generator] | self.tiles, np.inf, np.sqrt(np.abs(cos_x[generator]) / self.min_bound))
         origins = spawn(x[generator], geo[generator], wi[generator], self.eps)
         hits = self.accel.intersect(origins, wi[generator], 0.0, tmax)
         rows = np.flatnonzero(hits.hit)
@@ -322,10 +323,10 @@ class LocalComponent:
         group = pairs.group[generator]
         lo, hi = np.minimum.reduceat(sorted_x, pairs.start)[group], np.maximum.reduceat(sorted_x, pairs.start)[group]
         gap = np.maximum(0.0, np.maximum(lo - y.position, y.position - hi))
-        near = np.flatnonzero((np.sum(gap * gap, axis=1) * self.min_bound < 1.0) | takes_all[generator])
+        near = np.flatnonzero((np.sum(gap * gap, axis=1) * self.min_bound < 1.0) | is_replica[generator])
         for vpls, local, point in pairs.chunks(near, generator):
             geometry, w, cos_y_over_d2 = self._pair_geometry(gbuffer, point, y, vpls[local])
-            weighted = (self.residual(geometry, takes_all[point]) > 0) & receives[point]
+            weighted = (self.residual(geometry, is_replica[point]) > 0) & receives[point]
             kept_here = np.bincount(local, weights=weighted, minlength=len(vpls)) > 0
             kept[vpls] = kept_here
             sel = np.flatnonzero(kept_here[local] & (geometry > 0))
@@ -361,7 +362,7 @@ class LocalComponent:
         for vpls, local, point in pairs.chunks(connected, generator):
             v = vpls[local]
             geometry, w, _ = self._pair_geometry(gbuffer, point, y, v)
-            residual = self.residual(geometry, takes_all[point])
+            residual = self.residual(geometry, is_replica[point])
             sel = np.flatnonzero((residual > 0) & receives[point])
             if settings.local_visibility and len(sel):
                 sel = sel[self._visible(gbuffer, point[sel], y, v[sel], point[sel] == generator[v[sel]])]

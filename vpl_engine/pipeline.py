@@ -105,10 +105,6 @@ class _Render:
                          memory=memory.total)
         self.use_global = settings.max_bounces > 0 and settings.num_vpls > 0
         self.use_local = settings.use_local and self.use_global
-        from .local import glass_receivers, takes_rough_glass
-        self.glass_receivers = glass_receivers
-        # Rough glass receivers then take their indirect light from local VPLs only.
-        self.gathers_rough_glass = not (self.use_local and takes_rough_glass(settings, scene.radius))
         # The global component is gathered at the first global_samples AA samples of each pixel.
         self.global_count = min(settings.global_samples or settings.aa_samples, settings.aa_samples)
         self.samples_per_pass = 1 if settings.interleave_passes else self.global_count
@@ -216,7 +212,10 @@ class _Render:
         from .distribute import make_vpls
         from .distribute.contribution import summary
         from .gather import gather
+        from .local import glass_receivers, takes_rough_glass
         settings = self.settings
+        # Rough glass receivers then take their indirect light from local VPLs only.
+        skips_glass = self.use_local and takes_rough_glass(settings, self.scene.radius)
         self.info["stage"] = "global"
         distribution_stats = self.info.setdefault("distribution_stats", {})
         shared = {}
@@ -235,8 +234,8 @@ class _Render:
                     if self.cancel():
                         return
                     gbuffer = cache[s, c] if cache is not None else self.camera_paths(a, b, s, with_direct=False)[0]
-                    if not self.gathers_rough_glass:
-                        gbuffer = gbuffer.take(np.flatnonzero(~self.glass_receivers(gbuffer.params)))
+                    if skips_glass:
+                        gbuffer = gbuffer.take(np.flatnonzero(~glass_receivers(gbuffer.params)))
                     radiance = gather(self.accel, vpl_set, gbuffer, settings, self.scene.radius, k, self.cancel)
                     _accumulate(pass_sum[a:b], gbuffer.pixel - a, gbuffer.throughput * radiance)
                     self.step(f"VPL pass {k + 1}/{settings.vpl_passes}, {len(vpl_set)} VPLs"
