@@ -24,10 +24,13 @@ Transmission Weight, refracting sqrt(base colour) (Cycles' transmission tint; fr
 average of a base texture), reflecting untinted with the IOR's Fresnel (Specular Tint and
 Level do not change it here). `diffuse_scale` = 1 - transmission weight (the core
 multiplies (1 - metallic) itself when it re-evaluates a textured material per texel).
-Cycles also dims the diffuse under the specular layer by that layer's directional
-albedo seen from the camera side (closure_layering_weight); here it is not dimmed, so a
-Principled diffuse with a specular layer is a few percent brighter than Cycles' (about
-2% over the Glossy-Floor box, whose floor has Specular IOR Level 0.3).
+As Cycles' closure_layering_weight, the diffuse is dimmed by the directional albedo of
+the dielectric specular layer above it, seen from the camera side (bsdf.layer): the
+layer's F0 x Specular Tint (layer_f0) and the IOR of that F0 (layer_ior; the IOR itself
+at level 0.5; no layer at level 0, where Cycles has no specular closure), Multiscatter
+GGX or not (layer_multiscatter). Mixed closures average the layer parameters weighted by
+the luminance of the diffuse under each layer; layer_weight is that diffuse's share of
+the whole diffuse (a Diffuse BSDF mixed in is not dimmed).
 Cycles' default Multiscatter GGX adds back the energy single scattering loses at high
 roughness: the core does so for the glass lobe (`multiscatter` = 1 for Principled and
 Glass BSDF with distribution Multiscatter GGX, 0 for GGX and Beckmann, which renders as
@@ -103,6 +106,11 @@ class Closure:
     metallic: float = 0.0
     dielectric_f0: np.ndarray = field(default_factory=lambda: np.zeros(3))
     diffuse_scale: float = 0.0
+    # Sums weighted by the luminance of the diffuse under a specular layer (see entry()).
+    layer_weight: float = 0.0
+    layer_f0: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    layer_ior: float = 0.0
+    layer_multiscatter: float = 0.0
     textures: dict = field(default_factory=dict)   # kind -> (texture index, weight)
 
     def scaled(self, w):
@@ -144,13 +152,19 @@ class Closure:
             ior=self.ior_sum / self.ior_weight if self.ior_weight > _EPS else 1.5,
             emission=tuple(self.emission), metallic=m, dielectric_f0=tuple(dielectric_f0),
             diffuse_scale=self.diffuse_scale)
+        if self.layer_weight > _EPS:
+            w = self.layer_weight
+            entry.update(layer_weight=min(w / max(luminance(self.diffuse), _EPS), 1.0),
+                         layer_f0=tuple(self.layer_f0 / w), layer_ior=self.layer_ior / w,
+                         layer_multiscatter=self.layer_multiscatter / w)
         for kind, (index, _) in self.textures.items():
             entry[f"{kind}_texture"] = index
         return entry
 
 
 _LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass",
-           "glass_multiscatter", "ior_sum", "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale")
+           "glass_multiscatter", "ior_sum", "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale",
+           "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter")
 
 
 def neutral_closure():
@@ -283,7 +297,8 @@ class MaterialTable:
         # Three lobes: metal (weight m, f0 = base), dielectric specular over the diffuse
         # (weight (1-m)(1-t)) and glass (weight (1-m)t, reflecting through its own Fresnel).
         # Blender's Specular IOR Level 0.5 leaves the IOR's F0 unchanged.
-        f0 = ((ior - 1) / (ior + 1)) ** 2 * 2 * max(level, 0.0) * spec_tint
+        level_f0 = ((ior - 1) / (ior + 1)) ** 2 * 2 * max(level, 0.0)
+        f0 = level_f0 * spec_tint
         w_metal, w_dielectric, w_glass = metallic, (1 - metallic) * (1 - transmission), (1 - metallic) * transmission
         dielectric_tint = schlick_energy_match(f0)
         dielectric_f0 = f0 * (1 - transmission)   # what lerp(dielectric_f0, base, m) needs
@@ -294,6 +309,13 @@ class MaterialTable:
             glass_multiscatter=w_glass * _multiscatter(node),
             ior_sum=ior, ior_weight=1.0, emission=emission, metallic=metallic, dielectric_f0=dielectric_f0,
             diffuse_scale=1 - transmission)
+        if level_f0 > 0:
+            # The layer's IOR is the one of its F0 (Cycles' ior_from_F0), the IOR itself at level 0.5.
+            sqrt_f0 = np.sqrt(min(level_f0, 0.999))
+            layer_ior = ior if level == 0.5 else (1 + sqrt_f0) / (1 - sqrt_f0)
+            under = luminance(closure.diffuse)
+            closure.layer_weight, closure.layer_f0 = under, under * f0
+            closure.layer_ior, closure.layer_multiscatter = under * layer_ior, under * _multiscatter(node)
         for kind, tex in (("base", base_tex), ("metallic", metallic_tex), ("roughness", rough_tex)):
             if tex is not None:
                 closure.textures[kind] = (tex, 1.0)

@@ -2,7 +2,7 @@
 
 The model (per shading point; all functions take N points at once):
 
-    f = diffuse / pi                                        Lambert
+    f = diffuse layer(camera side) / pi                     Lambert
       + spec_tint * F_schlick(spec_f0, wo.h) * D G2 / (4 |n.wo| |n.wi|)   GGX reflection
       + transmission * glass                                dielectric (below)
 
@@ -10,6 +10,16 @@ The model (per shading point; all functions take N points at once):
   `diffuse`, `spec_tint` and `transmission` (Principled / Diffuse / Glossy / Mix / Add),
   so keeping the energy <= 1 is its job. The glass lobe holds its own (exact dielectric)
   Fresnel reflection, untinted, and tints what it refracts by `transmission_tint`.
+- layer: Cycles' Principled dims its diffuse by the directional albedo of the specular
+  layer above it (closure_layering_weight), seen from the camera side: wo, or wi on light
+  paths (`adjoint`), so f is not reciprocal there. The layer is given apart from the GGX
+  lobe (which may also hold a metal's reflection): layer_f0 = F0 x specular tint and
+  layer_ior (the IOR of that F0), as Cycles' generalised Schlick Fresnel; its albedo at
+  n.w = mu is darkening x mix(f0, 1, s(roughness, mu, ior)) (ggx_albedo's tables), where
+  darkening = E_r + Fms (1 - E_r) for Multiscatter GGX (layer_multiscatter; 1 for GGX),
+  Fms = Fss E_r_avg / (1 - Fss (1 - E_r_avg)), Fss = mix(f0, 1, s_avg(ior)). The diffuse
+  is multiplied by 1 - layer_weight min(1, max over channels of that albedo)
+  (layer_weight: the share of the diffuse under a layer).
 - D is isotropic GGX with alpha = roughness^2, G2 the height-correlated Smith term,
   F Schlick's approximation with F0 = spec_f0 (metals: base colour). The GGX lobe is
   single-scattering only (no multiple-scattering energy compensation); the rough glass
@@ -48,6 +58,7 @@ Convention (project-wide): f is returned WITHOUT the cosine; wo and wi point awa
 the surface; n is the unit shading normal on the wo side.
 """
 from dataclasses import dataclass, fields
+from functools import lru_cache
 import numpy as np
 
 from . import ggx_albedo, sampling
@@ -71,10 +82,18 @@ class BSDFParams:
     # (N,) share of the rough glass lobe with Cycles' Multiscatter GGX energy preservation
     # (rough_glass); None = 0, single scattering.
     multiscatter: np.ndarray = None
+    # The specular layer over the diffuse (module doc); None = no layer.
+    layer_weight: np.ndarray = None        # (N,) share of the diffuse under the layer
+    layer_f0: np.ndarray = None            # (N,3)
+    layer_ior: np.ndarray = None           # (N,)
+    layer_multiscatter: np.ndarray = None  # (N,) share with Multiscatter GGX
 
     def __post_init__(self):
-        if self.multiscatter is None:
-            self.multiscatter = np.zeros(len(self.alpha), np.float32)
+        n = len(self.alpha)
+        for name, shape in (("multiscatter", (n,)), ("layer_weight", (n,)), ("layer_f0", (n, 3)), ("layer_ior", (n,)),
+                            ("layer_multiscatter", (n,))):
+            if getattr(self, name) is None:
+                setattr(self, name, np.ones(shape, np.float32) if name == "layer_ior" else np.zeros(shape, np.float32))
 
     def take(self, index) -> "BSDFParams":
         """Entries `index` (integer array, mask or slice)."""
@@ -186,7 +205,10 @@ def params_at(materials, material_ids, uv) -> BSDFParams:
                       alpha=(roughness * roughness).astype(np.float32),
                       transmission=m.transmission[ids].astype(np.float32), ior=m.ior[ids].astype(np.float32),
                       transmission_tint=m.transmission_tint[ids].astype(np.float32),
-                      multiscatter=m.multiscatter[ids].astype(np.float32))
+                      multiscatter=m.multiscatter[ids].astype(np.float32),
+                      layer_weight=m.layer_weight[ids].astype(np.float32), layer_f0=m.layer_f0[ids].astype(np.float32),
+                      layer_ior=m.layer_ior[ids].astype(np.float32),
+                      layer_multiscatter=m.layer_multiscatter[ids].astype(np.float32))
 
 
 # Floor on n.wo and on 1 + wo.wi in the GGX terms: keeps them finite, in float32 too, for
@@ -202,6 +224,67 @@ def has_glossy(params) -> np.ndarray:
 def has_rough_glass(params) -> np.ndarray:
     """True where the glass lobe is rough (evaluated on both sides of the surface) and has weight."""
     return (params.alpha >= ALPHA_DELTA) & (params.transmission > 0) & (np.abs(params.ior - 1) > ETA_DELTA)
+
+
+def has_layer(params) -> np.ndarray:
+    """True where a specular layer dims the diffuse (module doc)."""
+    return params.layer_weight > 0
+
+
+@lru_cache(maxsize=64)
+def _mean_fresnel(ior):
+    """Cosine-weighted hemispherical mean of the dielectric Fresnel, 2 int_0^1 F mu dmu."""
+    mu = (np.arange(256) + 0.5) / 256
+    return float(np.mean(fresnel_dielectric(mu, np.float64(ior))[0] * 2 * mu))
+
+
+def layer(params, mu) -> np.ndarray:
+    """(N,) float64 factor on the diffuse of each point for the camera side at n.w = mu
+    (module doc); 1 without a layer."""
+    out = np.ones(len(params.alpha))
+    rows = np.flatnonzero(has_layer(params))
+    if len(rows) == 0:
+        return out
+    ior = np.maximum(np.take(params.layer_ior, rows).astype(np.float64), 1.0)
+    e, e_avg, s = ggx_albedo.reflection_albedo(np.sqrt(np.take(params.alpha, rows).astype(np.float64)),
+                                               np.take(mu, rows), ior)
+    f0_ior = np.square((ior - 1) / (ior + 1))
+    unique, inverse = np.unique(ior, return_inverse=True)
+    mean_fresnel = np.array([_mean_fresnel(float(i)) for i in unique])[inverse]
+    s_avg = np.clip((mean_fresnel - f0_ior) / np.maximum(1 - f0_ior, 1e-12), 0.0, 1.0)
+    multiscatter = np.take(params.layer_multiscatter, rows).astype(np.float64)
+    f0 = np.take(params.layer_f0, rows, axis=0).astype(np.float64)
+    albedo = np.zeros(len(rows))
+    for k in range(3):
+        fss = f0[:, k] + (1 - f0[:, k]) * s_avg
+        fms = fss * e_avg / (1 - fss * (1 - e_avg))
+        darkening = 1 + multiscatter * (e + fms * (1 - e) - 1)
+        albedo = np.maximum(albedo, darkening * (f0[:, k] + (1 - f0[:, k]) * s))
+    out[rows] = 1 - np.take(params.layer_weight, rows) * np.minimum(albedo, 1.0)
+    return out
+
+
+# Points of layer_table's mu grid: a lookup between them is within ~1e-3 of layer().
+LAYER_TABLE_SIZE = 33
+
+
+def layer_table(params) -> np.ndarray:
+    """(N, LAYER_TABLE_SIZE) float32 layer() at mu = 0 .. 1 evenly, for layer_lookup."""
+    n = len(params.alpha)
+    mu = np.linspace(0.0, 1.0, LAYER_TABLE_SIZE)
+    repeated = params.take(np.repeat(np.arange(n), LAYER_TABLE_SIZE))
+    return layer(repeated, np.tile(mu, n)).astype(np.float32).reshape(n, LAYER_TABLE_SIZE)
+
+
+def layer_lookup(table, rows, mu) -> np.ndarray:
+    """layer() of points `rows` of layer_table `table` at mu (float32, linear in mu)."""
+    f = np.clip(mu, 0.0, 1.0) * np.float32(LAYER_TABLE_SIZE - 1)
+    j = np.minimum(f.astype(np.int64), LAYER_TABLE_SIZE - 2)
+    f -= j
+    flat = table.ravel()
+    j += rows * LAYER_TABLE_SIZE
+    low = np.take(flat, j)
+    return low + f * (np.take(flat, j + 1) - low)
 
 
 def is_delta(params) -> np.ndarray:
@@ -266,15 +349,20 @@ class View:
     glossy: np.ndarray      # (N,) bool: spec_base and spec_edge are non-zero
 
 
-def view(params, n, wo, dtype=np.float64) -> View:
-    """View constants of `params` at unit normals n for directions wo, in `dtype`."""
+def view(params, n, wo, dtype=np.float64, layered=True) -> View:
+    """View constants of `params` at unit normals n for directions wo, in `dtype`; the
+    diffuse under a specular layer is dimmed as seen from wo where `layered` (wo on the
+    camera side), else left to the caller (wi on the camera side: _value's diffuse_scale)."""
     cos = _dot(np.asarray(n, dtype), np.asarray(wo, dtype))
     above = cos > 0
     cos_o = np.clip(cos, TINY, 1.0)
     alpha2 = np.square(np.maximum(params.alpha.astype(dtype), ALPHA_DELTA))
     glossy = has_glossy(params) & above
     scale = np.where(glossy, alpha2 / (2 * np.pi * cos_o), 0.0).astype(dtype)
-    lit = np.where(above, 1 / np.pi, 0.0).astype(dtype)
+    lit = np.where(above, 1 / np.pi, 0.0)
+    if layered and has_layer(params).any():
+        lit = lit * layer(params, cos_o)
+    lit = lit.astype(dtype)
     f0 = [params.spec_f0[:, k].astype(dtype) for k in range(3)]
     tint = [params.spec_tint[:, k] * scale for k in range(3)]
     return View(np.stack([params.diffuse[:, k] * lit for k in range(3)]), np.stack([t * f for t, f in zip(tint, f0)]),
@@ -368,7 +456,8 @@ def _refraction_scale(eta, adjoint):
 def _lobes(params, n, wo, adjoint=False) -> _Lobes:
     cos = _dot(n, wo)
     cos_o = np.clip(cos, 0.0, 1.0)
-    diffuse = params.diffuse.astype(np.float64)
+    # Picked by the camera's layered diffuse in both modes (so pdf() serves both).
+    diffuse = _scale(params.diffuse.astype(np.float64), layer(params, cos_o))
     tint = params.spec_tint.astype(np.float64)
     spec_albedo = tint * schlick(params.spec_f0.astype(np.float64), cos_o)
     glossy = has_glossy(params)
@@ -392,17 +481,19 @@ def _lobes(params, n, wo, adjoint=False) -> _Lobes:
     return _Lobes(cos > 0, glossy, rough_glass & (cos > 0), reflect, refract, cos_t, *p)
 
 
-def _value(v, cos_i, wo_wi, half=None):
+def _value(v, cos_i, wo_wi, half=None, diffuse_scale=None):
     """f for directions given by n.wi and wo.wi (N,), from View v; `half` reuses
-    _half_vector's (q, denom2) (consumed)."""
+    _half_vector's (q, denom2) (consumed); `diffuse_scale` (N,) multiplies the diffuse
+    (the layer seen from wi, for Views not `layered`)."""
     upper = cos_i > 0
+    diffuse = v.diffuse if diffuse_scale is None else v.diffuse * diffuse_scale
     if not v.glossy.any():
-        return np.stack([np.where(upper, d, 0.0) for d in v.diffuse], axis=1)
+        return np.stack([np.where(upper, d, 0.0) for d in diffuse], axis=1)
     if half is None:
         half = np.empty_like(cos_i), np.empty_like(cos_i)
         _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi, *half)
     s, t = _factors(v.alpha2, v.smith_o, cos_i.copy(), *half, np.empty_like(cos_i))
-    return np.stack([np.where(upper, d + b * s + e * t, 0.0) for d, b, e in zip(v.diffuse, v.spec_base, v.spec_edge)],
+    return np.stack([np.where(upper, d + b * s + e * t, 0.0) for d, b, e in zip(diffuse, v.spec_base, v.spec_edge)],
                     axis=1)
 
 
@@ -523,19 +614,27 @@ def evaluate(params, n, wo, wi, adjoint=False, sampled=False) -> np.ndarray:
     sampling: only the refractions sample() produces (rough_glass)."""
     n, wo, wi = _f64(n, wo, wi)
     cos_o, cos_i, wo_wi = _dot(n, wo), _dot(n, wi), _dot(wo, wi)
-    f = _value(view(params, n, wo), cos_i, wo_wi)
+    f = _value(view(params, n, wo, layered=not adjoint), cos_i, wo_wi, diffuse_scale=_wi_layer(params, cos_i, adjoint))
     _add_rough_glass(params, _glass_rows(params, cos_o), cos_o, cos_i, wo_wi, f=f, adjoint=adjoint, sampled=sampled)
     return f
 
 
+def _wi_layer(params, cos_i, adjoint):
+    """_value's diffuse_scale: the layer seen from wi on light paths, None elsewhere."""
+    return layer(params, np.maximum(cos_i, 0.0)) if adjoint and has_layer(params).any() else None
+
+
 def evaluate_points(params, v, index, cos_o, cos_i, wo_wi, adjoint=False, sampled=False) -> np.ndarray:
     """evaluate() at pairs whose points are entries `index` of params and of their View v
-    (computed once per point, seen from the points' wo), given the pairs' n.wo, n.wi and
-    wo.wi: a View per pair costs more than the rest of the evaluation (the gather's rough
-    glass blocks); `sampled` as evaluate's, per pair if an array."""
+    (computed once per point, seen from the points' wo, `layered` unless `adjoint`), given
+    the pairs' n.wo, n.wi and wo.wi: a View per pair costs more than the rest of the
+    evaluation (the gather's rough glass blocks); `sampled` as evaluate's, per pair if an
+    array."""
     taken = View(*(np.take(c, index, axis=1) for c in (v.diffuse, v.spec_base, v.spec_edge)),
                  *(np.take(c, index) for c in (v.cos_o, v.alpha2, v.smith_o, v.glossy)))
-    f = _value(taken, np.asarray(cos_i, np.float64), np.asarray(wo_wi, np.float64))
+    cos_i = np.asarray(cos_i, np.float64)
+    scale = _wi_layer(params.take(index), cos_i, True) if adjoint and has_layer(params).any() else None
+    f = _value(taken, cos_i, np.asarray(wo_wi, np.float64), diffuse_scale=scale)
     glass = np.flatnonzero(np.take(has_rough_glass(params), index) & (cos_o > 0))
     if len(glass):
         points = np.take(index, glass)
@@ -656,11 +755,11 @@ def sample(params, n, wo, u, adjoint=False, light_sample=None):
         use_reflect, use_refract = use_reflect & ~far_side, use_refract & ~far_side
     wi = _normalize(wi)
     delta = use_reflect | use_refract
-    v = view(params, n, wo)
+    v = view(params, n, wo, layered=not adjoint)
     cos_o, cos_i, wo_wi = _dot(n, wo), _dot(n, wi), _dot(wo, wi)
     q, denom2 = _half_vector_of(v, cos_i, wo_wi)
     smooth_pdf = _density(v, lobes, cos_i, wo_wi, denom2)
-    f = _value(v, cos_i, wo_wi, (q, denom2))
+    f = _value(v, cos_i, wo_wi, (q, denom2), diffuse_scale=_wi_layer(params, cos_i, adjoint))
     _add_rough_glass(params, np.flatnonzero(lobes.rough_glass), cos_o, cos_i, wo_wi, f, smooth_pdf, lobes.p_glass, adjoint,
                      sampled=~mixed)
     smooth_pdf = np.where(mixed, 0.5 * (smooth_pdf + np.maximum(-cos_i, 0.0) / np.pi), smooth_pdf)

@@ -80,15 +80,20 @@ class _Ends:
     normal: np.ndarray      # (N,3)
     direction: np.ndarray   # (N,3) wo at receivers, incoming at VPLs
     params: bsdf.BSDFParams
-    view: bsdf.View         # float32, seen from `direction`
-    first_glossy: int       # entries from here on have a glossy lobe (view.glossy)
+    view: bsdf.View         # float32, seen from `direction`, layered if `direction` is on the camera side
+    first_glossy: int       # entries from here on have a glossy lobe (view.glossy) or a layer seen per pair
     first_glass: int        # entries from here on have a rough glass lobe
+    layers: np.ndarray      # bsdf.layer_table of the entries, or None (layered, or no layer)
 
     @classmethod
-    def build(cls, index, position, normal, direction, params, eps):
+    def build(cls, index, position, normal, direction, params, eps, layered):
+        """`layered`: the camera side is `direction` (receivers; VPLs of a transposed
+        gather); elsewhere the layer over a diffuse is seen from the other end, per pair,
+        and such entries take the glossy path."""
         normal = np.ascontiguousarray(normal, np.float32)
         direction = np.ascontiguousarray(direction, np.float32)
-        glossy = bsdf.has_glossy(params) & (_dot(normal, direction) > 0)
+        per_pair = np.zeros(len(index), bool) if layered else bsdf.has_layer(params)
+        glossy = bsdf.has_glossy(params) & (_dot(normal, direction) > 0) | per_pair
         glass = bsdf.has_rough_glass(params)
         kind = np.where(glass, 2, glossy.astype(np.int8))
         order = np.argsort(kind, kind="stable")
@@ -96,8 +101,9 @@ class _Ends:
         normal, direction = np.take(normal, order, axis=0), np.take(direction, order, axis=0)
         params = _take_params(params, order)
         return cls(np.take(index, order), position, _records(position), _records(position + np.float32(eps) * normal),
-                   normal, direction, params, bsdf.view(params, normal, direction, np.float32),
-                   int(np.count_nonzero(kind == 0)), int(np.count_nonzero(kind < 2)))
+                   normal, direction, params, bsdf.view(params, normal, direction, np.float32, layered),
+                   int(np.count_nonzero(kind == 0)), int(np.count_nonzero(kind < 2)),
+                   bsdf.layer_table(params) if per_pair.any() else None)
 
     def radiant(self, power):
         """power * (diffuse, spec_base, spec_edge): three (N,3) float32 matrices."""
@@ -342,6 +348,10 @@ class _Gather:
         geometry *= inv_d
         geometry *= inv_d
         np.minimum(geometry, bound, out=geometry)
+        # Layers seen from the other end (the kernel below overwrites cos): the VPLs', or
+        # in a transposed gather the receivers'.
+        layer_y = bsdf.layer_lookup(vpl.layers, cols + v0, cos[1]) if glossy_y and vpl.layers is not None else None
+        layer_x = bsdf.layer_lookup(rec.layers, rows + r0, cos[0]) if glossy_x and rec.layers is not None else None
         sides = slice(0 if glossy_x else 1, 2 if glossy_y else 1)
         ends = [(rec, r0, rows, p.wo_w)] * glossy_x + [(vpl, v0, cols, p.win_w)] * glossy_y
         wo_wi, cos_o, alpha2, smith_o = (scratch(name, (len(ends), k))
@@ -360,6 +370,8 @@ class _Gather:
         # Per pair: f_y power, 3 channels (channels-first, so the products run along the pairs).
         f_y = np.take(self.radiant_t[:3 + 6 * glossy_y, v0:v1], cols, axis=1,
                       out=scratch("f_y", (3 + 6 * glossy_y, k)), mode="clip")
+        if layer_y is not None:
+            f_y[:3] *= layer_y
         if glossy_y:
             f_y[3:6] *= factors[0, -1]
             f_y[6:9] *= factors[1, -1]
@@ -367,6 +379,8 @@ class _Gather:
             f_y[:3] += f_y[6:9]
         weights = scratch("weights", (1 + 2 * glossy_x, 1, k))
         weights[0, 0] = geometry
+        if layer_x is not None:
+            weights[0, 0] *= layer_x
         if glossy_x:
             np.multiply(factors[:, 0], geometry, out=weights[1:, 0])
         terms = np.multiply(weights, f_y[:3], out=scratch("terms", (len(weights), 3, k)))
@@ -512,9 +526,9 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
         return out
     eps = ray_offset(scene_radius)
     rec = _Ends.build(receivers, gbuffer.position[receivers], gbuffer.normal[receivers], gbuffer.wo[receivers],
-                      _take_params(gbuffer.params, receivers), eps)
+                      _take_params(gbuffer.params, receivers), eps, layered=not transposed)
     vpl = _Ends.build(lit_vpls, vpl_set.position[lit_vpls], vpl_set.normal[lit_vpls], vpl_set.incoming[lit_vpls],
-                      _take_params(vpl_set.params, lit_vpls), eps)
+                      _take_params(vpl_set.params, lit_vpls), eps, layered=transposed)
     job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),
                   clamp_bound(settings, scene_radius, pass_index), eps,
                   settings.vsl_radius * scene_radius if settings.use_vsl else 0.0, settings.seed, pass_index, transposed,

@@ -1,5 +1,6 @@
-"""Directional albedo of the single-scattering rough glass lobe: the tables behind Cycles'
-"Multiscatter GGX" energy preservation (bsdf.rough_glass).
+"""Directional albedos of single-scattering GGX lobes: the tables behind Cycles'
+"Multiscatter GGX" energy preservation of rough glass (bsdf.rough_glass) and behind the
+layering of a Principled diffuse under its specular layer (bsdf.layer).
 
 E(roughness, mu, eta) is the mean sample weight of bsdf.sample() for the glass lobe alone
 (transmission 1, white tint, camera mode, no compensation) seen at n.wo = mu with the
@@ -14,6 +15,15 @@ sqrt(mu) from MU_MIN (E bends most at grazing angles) and in z from just above
 bsdf.ETA_DELTA to IOR_MAX; lookups interpolate linearly and clamp at the edges. The tables
 (ggx_albedo.npz, float32) are made by quasi-random sampling:
 `python -m vpl_engine.ggx_albedo` rewrites them in a few minutes.
+
+The reflection tables, on the same roughness and sqrt(mu) grid: the albedo E_r(roughness,
+mu) of the white GGX reflection lobe (weight G2 / G1 of visible-normal sampling, 0 below
+the horizon), E_r_avg(roughness) = 2 int_0^1 E_r mu dmu, and Cycles' generalised Schlick
+factor s(roughness, mu, z): the mean over the lobe, relative to E_r, of the dielectric
+Fresnel of IOR ior_of_z(z) remapped to 0 at normal incidence and 1 at grazing,
+(F(wo.h) - F0) / (1 - F0), so that the lobe with that Fresnel remapped to [f0, 1]
+reflects E_r mix(f0, 1, s) (Cycles' ggx_gen_schlick_ior_s). SAMPLES_E visible normals
+per (roughness, mu), shared by every z.
 """
 from functools import lru_cache
 from pathlib import Path
@@ -76,6 +86,63 @@ def glass_albedo(roughness, mu, eta):
     return e, e_avg
 
 
+def reflection_albedo(roughness, mu, ior):
+    """(E_r, E_r_avg, s) of the reflection tables (module doc) at (M,) roughness, mu and
+    dielectric IOR >= 1; (M,) float64 each."""
+    t = _tables()
+    r, wr = _cell(np.asarray(roughness, np.float64), t["roughness"])
+    m, wm = _cell(np.sqrt(np.clip(mu, 0.0, 1.0)), t["sqrt_mu"])
+    z, wz = _cell(z_of_ior(np.maximum(np.asarray(ior, np.float64), 1.0)), t["z"])
+    n_mu, n_z = t["schlick_s"].shape[1:]
+    e_flat, s_flat = t["E_r"].ravel(), t["schlick_s"].ravel()
+    e_base = r * n_mu + m
+    e = _lerp(e_flat, e_base, 1, wm) * (1 - wr) + _lerp(e_flat, e_base + n_mu, 1, wm) * wr
+    e_avg = _lerp(t["E_r_avg"], r, 1, wr)
+    s_base = e_base * n_z + z
+    along_z = [_lerp(s_flat, s_base + offset, 1, wz) for offset in (0, n_z, n_mu * n_z, (n_mu + 1) * n_z)]
+    s = (along_z[0] + wm * (along_z[1] - along_z[0])) * (1 - wr) + (along_z[2] + wm * (along_z[3] - along_z[2])) * wr
+    return e, e_avg, s
+
+
+def _reflection_samples(roughness, mu, samples, seed):
+    """Visible-normal samples of the GGX reflection lobe at one (roughness, mu): (weight
+    G2 / G1 (0 below the horizon), wo.h), (samples,) each."""
+    from . import bsdf
+    u = _quasi_random(samples, 2, seed)
+    alpha = np.full(samples, roughness * roughness)
+    wo = np.broadcast_to([np.sqrt(max(1.0 - mu * mu, 0.0)), 0.0, mu], (samples, 3))
+    h = bsdf._sample_vndf(wo, alpha, u[:, 0], u[:, 1])
+    wo_h = np.clip(h @ wo[0], 0.0, 1.0)
+    cos_i = 2.0 * wo_h * h[:, 2] - mu
+    alpha2 = alpha * alpha
+    smith_o = bsdf._smith(alpha2, max(mu, bsdf.TINY))
+    smith_i = bsdf._smith(alpha2, np.maximum(cos_i, bsdf.TINY))
+    return np.where(cos_i > 0, (1.0 + smith_o) / (smith_o + smith_i), 0.0), wo_h
+
+
+def reflection_tables(samples=SAMPLES_E, seed=0):
+    """(E_r (R, MU), E_r_avg (R,), schlick_s (R, MU, Z)) on grid() by quasi-random sampling."""
+    from . import bsdf
+    roughness, sqrt_mu, z = grid()
+    ior = ior_of_z(z)
+    f0 = np.square((ior - 1) / (ior + 1))
+    e = np.empty((GRID_SIZE, GRID_SIZE))
+    e_avg = np.empty(GRID_SIZE)
+    s = np.empty((GRID_SIZE, GRID_SIZE, GRID_SIZE))
+    for i, r in enumerate(roughness):
+        for j, mu in enumerate(np.square(sqrt_mu)):
+            weight, wo_h = _reflection_samples(r, mu, samples, seed=(i, j))
+            e[i, j] = weight.mean()
+            fresnel = np.stack([bsdf.fresnel_dielectric(wo_h, eta)[0] for eta in ior])
+            remapped = np.clip((fresnel - f0[:, None]) / (1 - f0[:, None]), 0.0, 1.0)
+            s[i, j] = (remapped @ weight) / max(weight.sum(), 1e-300)
+        # E_avg: the cosine-weighted mean of E over mu (midpoint rule on a fine mu grid).
+        mu_fine = (np.arange(64) + 0.5) / 64
+        e_avg[i] = 2 * np.mean([_reflection_samples(r, mu, samples // 4, seed=(i, 99, k))[0].mean() * mu
+                                for k, mu in enumerate(mu_fine)])
+    return e, e_avg, s
+
+
 def _quasi_random(count, dims, seed):
     """`count` points of Roberts' R_d sequence in [0,1)^dims, randomly shifted per `seed`."""
     phi = 2.0
@@ -127,6 +194,7 @@ def grid():
 
 def generate(path=TABLE_PATH):
     roughness, sqrt_mu, z = grid()
+    e_r, e_r_avg, schlick_s = reflection_tables()
     e = np.empty((2, GRID_SIZE, GRID_SIZE, GRID_SIZE))
     e_avg = np.empty((2, GRID_SIZE, GRID_SIZE))
     mu = np.square(sqrt_mu)
@@ -137,7 +205,9 @@ def generate(path=TABLE_PATH):
                 e_avg[side, i, j] = average_albedo(r, eta, seed=(side, i, j))[0]
         print(f"{('outside', 'inside')[side]} done")
     np.savez_compressed(path, roughness=roughness.astype(np.float32), sqrt_mu=sqrt_mu.astype(np.float32),
-                        z=z.astype(np.float32), E=e.astype(np.float32), E_avg=e_avg.astype(np.float32))
+                        z=z.astype(np.float32), E=e.astype(np.float32), E_avg=e_avg.astype(np.float32),
+                        E_r=e_r.astype(np.float32), E_r_avg=e_r_avg.astype(np.float32),
+                        schlick_s=schlick_s.astype(np.float32))
 
 
 if __name__ == "__main__":

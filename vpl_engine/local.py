@@ -35,9 +35,10 @@ C = f cos theta_x (1 - w1) L_refl / pdf_w, and its ray stops at sqrt(cos theta_x
 per point, "a lot of effort for compensating just a single pixel".
 
 L_refl at a local VPL y, for both methods:
-- Lambert part: diffuse / pi times the irradiance-like sum E(y) of the global VPLs of
-  all passes at depth <= max_bounces - 1 (gather() at a white Lambert receiver) and of
-  direct light (direct_samples light and BSDF samples with MIS at that receiver).
+- Lambert part: diffuse / pi (dimmed by its specular layer seen from x) times the
+  irradiance-like sum E(y) of the global VPLs of all passes at depth <= max_bounces - 1
+  (gather() at a white Lambert receiver) and of direct light (direct_samples light and
+  BSDF samples with MIS at that receiver).
 - Glossy part, which depends on the direction to each receiving point: the same light
   samples and GLOSSY_CONNECTIONS global VPLs resampled in proportion to power x G, each
   kept as an incoming direction with its weight, so f_y is evaluated towards every x_i
@@ -358,6 +359,7 @@ class LocalComponent:
         glossy_slot[glossy_row] = np.arange(len(glossy_row))
         lambert_part = y.params.diffuse[connected].astype(np.float64) / np.pi * irradiance / rho[connected, None]
         glossy_params = _glossy_only(y.params.take(connected))
+        layered = bsdf.has_layer(y.params).any()
 
         for vpls, local, point in pairs.chunks(connected, generator):
             v = vpls[local]
@@ -371,6 +373,9 @@ class LocalComponent:
             p, v, w = point[sel], v[sel], w[sel]
             c = slot[v]
             reflected = lambert_part[c]
+            if layered:
+                # The diffuse at y under a specular layer, seen from x (y's camera side).
+                reflected *= bsdf.layer(y.params.take(v), np.maximum(-_dot(y.normal[v], w), 0.0))[:, None]
             g = glossy_slot[c]
             shiny = np.flatnonzero(g >= 0)
             if len(shiny):

@@ -60,6 +60,11 @@ class Materials:
     metallic       (M,)  kept for textured re-evaluation
     dielectric_f0  (M,3) f0 of the non-metal part
     diffuse_scale  (M,)  weight of the diffuse lobe, before base colour
+    layer_weight   (M,)  share of the diffuse under a specular layer that dims it by its
+        albedo seen from the camera side (Principled; bsdf.py); 0 = none (the default)
+    layer_f0       (M,3) that layer's F0 x specular tint
+    layer_ior      (M,)  the IOR of its F0
+    layer_multiscatter (M,) its share with Multiscatter GGX
     names          M material names (for messages)
     """
     names: list
@@ -75,6 +80,10 @@ class Materials:
     metallic: np.ndarray
     dielectric_f0: np.ndarray
     diffuse_scale: np.ndarray
+    layer_weight: np.ndarray
+    layer_f0: np.ndarray
+    layer_ior: np.ndarray
+    layer_multiscatter: np.ndarray
     base_texture: np.ndarray
     roughness_texture: np.ndarray
     metallic_texture: np.ndarray
@@ -86,7 +95,8 @@ class Materials:
         defaults = dict(diffuse=(0.8, 0.8, 0.8), specular_tint=(1.0, 1.0, 1.0), specular_f0=(0.0, 0.0, 0.0),
                         roughness=0.5, transmission=0.0, ior=1.5, transmission_tint=(1.0, 1.0, 1.0), multiscatter=0.0,
                         emission=(0.0, 0.0, 0.0), metallic=0.0,
-                        dielectric_f0=(0.0, 0.0, 0.0), diffuse_scale=1.0, base_texture=-1,
+                        dielectric_f0=(0.0, 0.0, 0.0), diffuse_scale=1.0, layer_weight=0.0, layer_f0=(0.0, 0.0, 0.0),
+                        layer_ior=1.0, layer_multiscatter=0.0, base_texture=-1,
                         roughness_texture=-1, metallic_texture=-1)
         entries = [dict(defaults, **e) for e in entries] or [dict(defaults, name="default")]
         def col(k, dtype=np.float32):
@@ -96,7 +106,9 @@ class Materials:
                    roughness=col("roughness"), transmission=col("transmission"), ior=col("ior"),
                    transmission_tint=col("transmission_tint"), multiscatter=col("multiscatter"),
                    emission=col("emission"), metallic=col("metallic"), dielectric_f0=col("dielectric_f0"),
-                   diffuse_scale=col("diffuse_scale"), base_texture=col("base_texture", np.int32),
+                   diffuse_scale=col("diffuse_scale"), layer_weight=col("layer_weight"), layer_f0=col("layer_f0"),
+                   layer_ior=col("layer_ior"), layer_multiscatter=col("layer_multiscatter"),
+                   base_texture=col("base_texture", np.int32),
                    roughness_texture=col("roughness_texture", np.int32),
                    metallic_texture=col("metallic_texture", np.int32), textures=list(textures))
 
@@ -418,14 +430,16 @@ class Scene:
         m = self.materials
         count = len(m)
         for name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission", "roughness",
-                     "transmission", "metallic", "diffuse_scale", "ior", "transmission_tint", "multiscatter"):
+                     "transmission", "metallic", "diffuse_scale", "ior", "transmission_tint", "multiscatter",
+                     "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter"):
             value = np.asarray(getattr(m, name), np.float32)
-            tail = () if name in ("roughness", "transmission", "metallic", "diffuse_scale", "ior", "multiscatter") else (3,)
+            tail = (3,) if name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission",
+                                    "transmission_tint", "layer_f0") else ()
             if value.shape != (count,) + tail:
                 raise SceneError(f"materials.{name}: expected shape {(count,) + tail}, got {value.shape}")
             bad = ~np.isfinite(value) if value.ndim == 1 else ~np.all(np.isfinite(value), axis=1)
-            high = 1.0 if name not in ("emission", "ior") else np.inf
-            low = 1.0 if name == "ior" else 0.0
+            high = 1.0 if name not in ("emission", "ior", "layer_ior") else np.inf
+            low = 1.0 if name in ("ior", "layer_ior") else 0.0
             # Non-finite values become the low end (an infinite emission is no usable light).
             clipped = np.clip(np.nan_to_num(value, nan=low, posinf=high if high < np.inf else low, neginf=low),
                               low, high)

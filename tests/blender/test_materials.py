@@ -390,3 +390,49 @@ def test_packed_image_is_read_from_its_bytes(tmp_path):
     texture = s.materials.textures[row(s, rows["Packed"])["base_texture"]]
     np.testing.assert_allclose(texture.pixels, TEXELS / 255.0, atol=1e-6)
     assert s.warnings == []
+
+
+@pytest.mark.parametrize("distribution", ["GGX", "MULTI_GGX"])
+def test_principled_diffuse_under_its_specular_layer_matches_cycles(tmp_path, distribution):
+    """Cycles dims a Principled diffuse by its specular layer's albedo seen from the camera
+    (closure_layering_weight): ~14% here, at a 70 degree view of a rough plastic with a
+    strong specular (IOR 1.5, level 1: F0 0.08) under a sun. The diffuse part is the
+    render minus the same with a black base colour (the specular alone)."""
+    def plastic(base):
+        def build(n, l):
+            node = shader(n, "ShaderNodeBsdfPrincipled", Base_Color=(base,) * 3, Roughness=0.6,
+                          Specular_IOR_Level=1.0)
+            node.distribution = distribution
+            return node.outputs[0]
+        return node_material(f"Plastic {base}", build)
+
+    scene = bpy.context.scene
+    set_resolution(scene, 24, 16)
+    add_camera(scene, (0, -6, 2.2), (math.radians(70), 0, 0), lens=50)
+    plane = add_plane(scene, size=40, material=plastic(0.8))
+    sun = bpy.data.lights.new("Sun", "SUN")
+    sun.energy = 3.0
+    obj = bpy.data.objects.new("Sun", sun)
+    obj.rotation_euler = (math.radians(-40), 0, 0)
+    scene.collection.objects.link(obj)
+    set_world_color(scene, (0, 0, 0))
+    scene.cycles.pixel_filter_type, scene.cycles.filter_width = "BOX", 1.0
+    s = export_scene()
+    m = s.materials.names.index("Plastic 0.8")
+    assert s.materials.layer_weight[m] == pytest.approx(1.0)
+    np.testing.assert_allclose(s.materials.layer_f0[m], 0.08, rtol=1e-4)
+    bsdf = sys.modules["vpl_render"].vpl_engine.bsdf
+    params = bsdf.params_at(s.materials, np.array([m], np.int32), np.zeros((1, 2)))
+    dimming = 1 - bsdf.layer(params, np.array([math.cos(math.radians(70))]))[0]
+
+    def diffuse_part(configure, name):
+        configure()
+        plane.data.materials[0] = bpy.data.materials["Plastic 0.8"]
+        whole = render_to_exr(scene, tmp_path / f"{name}.exr")["Combined"][..., :3].mean()
+        plane.data.materials[0] = plastic(0.0)
+        return whole - render_to_exr(scene, tmp_path / f"{name}_black.exr")["Combined"][..., :3].mean()
+    ref = diffuse_part(lambda: configure_cycles(scene, samples=256, max_bounces=0), "cycles")
+    ours = diffuse_part(lambda: configure_vpl(scene, aa_samples=16, direct_samples=4, max_bounces=0), "vpl")
+    print(f"\n{distribution}: diffuse part ours {ours:.5f} Cycles {ref:.5f}, the layer dims it by {dimming:.3f}")
+    assert ref > 0.3 and dimming > 0.1
+    assert ours == pytest.approx(ref, rel=0.015)

@@ -2,15 +2,17 @@
 import numpy as np
 import pytest
 
-from vpl_engine import bsdf, ggx_albedo
+from vpl_engine import bsdf, ggx_albedo, sampling
 from vpl_engine.bsdf import BSDFParams
 
 
-def params(n, diffuse=0.0, tint=0.0, f0=0.04, alpha=0.25, transmission=0.0, ior=1.5, glass_tint=1.0, multiscatter=0.0):
+def params(n, diffuse=0.0, tint=0.0, f0=0.04, alpha=0.25, transmission=0.0, ior=1.5, glass_tint=1.0, multiscatter=0.0,
+           layer=0.0, layer_f0=0.08, layer_ior=1.79, layer_multiscatter=1.0):
     full = lambda v, k=3: np.broadcast_to(np.asarray(v, np.float32), (n, k) if k else (n,)).copy()
     return BSDFParams(diffuse=full(diffuse), spec_tint=full(tint), spec_f0=full(f0), alpha=full(alpha, 0),
                       transmission=full(transmission, 0), ior=full(ior, 0), transmission_tint=full(glass_tint),
-                      multiscatter=full(multiscatter, 0))
+                      multiscatter=full(multiscatter, 0), layer_weight=full(layer, 0), layer_f0=full(layer_f0),
+                      layer_ior=full(layer_ior, 0), layer_multiscatter=full(layer_multiscatter, 0))
 
 
 MATERIALS = {
@@ -20,6 +22,7 @@ MATERIALS = {
     "glossy a=0.8": dict(tint=1.0, f0=0.9, alpha=0.8),
     "plastic": dict(diffuse=(0.6, 0.3, 0.1), tint=1.0, f0=0.04, alpha=0.1),
     "metal-on-diffuse": dict(diffuse=0.3, tint=(0.9, 0.6, 0.3), f0=(0.95, 0.64, 0.54), alpha=0.3),
+    "layered plastic": dict(diffuse=0.7, tint=1.0, f0=0.08, alpha=0.3, layer=1.0),
 }
 # Rough glass, seen from outside (ior 1.5) and from inside (1/1.5: total internal
 # reflection at the macro normal beyond 0.73 rad), alone and under a diffuse layer.
@@ -411,3 +414,47 @@ def test_light_sample_mixture_reaches_every_refraction(adjoint):
     assert np.all(pdf > 0)
     assert weight[:, 0].mean() == pytest.approx(full, rel=0.01)
     assert sampled_weight[:, 0].mean() < 0.97 * full
+
+
+def test_layer_dims_the_diffuse_seen_from_the_camera_side():
+    # Cycles' layering: diffuse x (1 - albedo of the specular layer seen from the camera
+    # side), here the reflection tables' E_r mix(f0, 1, s) times the multiscatter darkening.
+    # On light paths (adjoint) the camera side is wi: f*(wi, wo) = f(wo, wi).
+    rng = np.random.default_rng(3)
+    n = 2000
+    wo, wi = _random_directions(rng, n, True), _random_directions(rng, n, True)
+    normal = np.broadcast_to(NORMAL, (n, 3))
+    p = params(n, diffuse=0.7, alpha=0.36, layer=1.0, layer_multiscatter=0.0)
+    f = bsdf.evaluate(p, normal, wo, wi)
+    _, _, s = ggx_albedo.reflection_albedo(np.full(n, 0.6), wo[:, 2], np.full(n, 1.79))
+    np.testing.assert_allclose(f[:, 0], 0.7 / np.pi * (1 - (0.08 + 0.92 * s)), rtol=1e-6)
+    np.testing.assert_allclose(bsdf.evaluate(p, normal, wi, wo, adjoint=True), f, rtol=1e-6)
+    # Grazing views see more of the layer; a light-path's incoming side does not matter.
+    assert np.corrcoef(f[:, 0], wo[:, 2])[0, 1] > 0.5
+    assert abs(np.corrcoef(f[:, 0], wi[:, 2])[0, 1]) < 0.1
+    # layer_table's lookups against layer() itself.
+    mu = rng.random(n)
+    table = bsdf.layer_table(p.take(np.arange(1)))
+    np.testing.assert_allclose(bsdf.layer_lookup(table, np.zeros(n, np.int64), mu.astype(np.float32)),
+                               bsdf.layer(p, mu), atol=2e-3)
+
+
+def test_reflection_tables_match_fresh_sampling():
+    # E_r against a cosine-weighted integral of the white GGX lobe, and s against the
+    # remapped dielectric Fresnel averaged over that lobe.
+    rng = np.random.default_rng(12)
+    n = 400_000
+    roughness, sqrt_mu, z = ggx_albedo.grid()
+    for r, m, ior in ((roughness[12], sqrt_mu[5], ggx_albedo.ior_of_z(z[9])), (roughness[6], sqrt_mu[13], 1.79)):
+        mu = m * m
+        wi = sampling.to_world(sampling.cosine_hemisphere(rng.random(n), rng.random(n)), np.broadcast_to(NORMAL, (n, 3)))
+        wo = np.broadcast_to([np.sqrt(1 - mu * mu), 0.0, mu], (n, 3))
+        white = params(n, tint=1.0, f0=1.0, alpha=r * r)
+        f = bsdf.evaluate(white, np.broadcast_to(NORMAL, (n, 3)), wo, wi)[:, 0] * np.pi
+        h = wo + wi
+        h /= np.linalg.norm(h, axis=1, keepdims=True)
+        fresnel, _ = bsdf.fresnel_dielectric(np.sum(wo * h, axis=1), ior)
+        f0 = ((ior - 1) / (ior + 1)) ** 2
+        e, _, s = ggx_albedo.reflection_albedo(np.array([r]), np.array([mu]), np.array([ior]))
+        assert e[0] == pytest.approx(f.mean(), rel=5e-3)
+        assert s[0] == pytest.approx(np.mean(f * np.clip((fresnel - f0) / (1 - f0), 0, 1)) / f.mean(), abs=4e-3)

@@ -21,13 +21,23 @@ from gather_throughput import cornell_box, gbuffer  # noqa: E402
 
 
 def _mix_materials(params, rng):
-    """Every third entry pure Lambert, the others GGX of random roughness and colour."""
+    """Every third entry pure Lambert, the others GGX of random roughness and colour; every
+    other entry with a specular layer over its diffuse (so Lambert ones with one too)."""
     n = len(params)
     lambert = np.arange(n) % 3 == 0
     params.spec_tint = np.where(lambert[:, None], 0, rng.uniform(0.2, 1, (n, 3))).astype(np.float32)
     params.spec_f0 = rng.uniform(0.02, 0.9, (n, 3)).astype(np.float32)
     params.alpha = (rng.uniform(0.1, 0.8, n) ** 2).astype(np.float32)
+    _add_layers(params, rng, np.arange(n) % 2 == 0)
     return params
+
+
+def _add_layers(params, rng, rows):
+    n = len(params)
+    params.layer_weight = np.where(rows, rng.uniform(0.5, 1, n), 0).astype(np.float32)
+    params.layer_f0 = rng.uniform(0.02, 0.15, (n, 3)).astype(np.float32)
+    params.layer_ior = rng.uniform(1.3, 2.5, n).astype(np.float32)
+    params.layer_multiscatter = (rng.random(n) < 0.5).astype(np.float32)
 
 
 def _brute_force(accel, vpls, points, bound, eps, squared=False):
@@ -47,7 +57,8 @@ def _brute_force(accel, vpls, points, bound, eps, squared=False):
                                              np.broadcast_to(vpls.normal[j], x.shape)[keep], eps)
         g = np.minimum(cos_x * cos_y / d ** 2, bound)
         py = vpls.params.take(np.full(len(x), j))
-        f_y = bsdf.evaluate(py, np.broadcast_to(vpls.normal[j], x.shape), np.broadcast_to(vpls.incoming[j], x.shape), -wi)
+        f_y = bsdf.evaluate(py, np.broadcast_to(vpls.normal[j], x.shape), np.broadcast_to(vpls.incoming[j], x.shape), -wi,
+                            adjoint=True)
         f_x = bsdf.evaluate(points.params, points.normal, points.wo, wi)
         out += np.where(keep[:, None], f_x * f_y * vpls.power[j] * g[:, None], 0.0) ** (1 + squared)
     return out
@@ -117,6 +128,7 @@ def test_transposed_gather_swaps_camera_and_light_ends(transposed):
         side -= np.sum(side * normal, axis=1, keepdims=True) * normal
         direction = normal + 0.8 * side / np.linalg.norm(side, axis=1, keepdims=True)
         p = params(n, diffuse=0.2, transmission=0.8, alpha=0.3, ior=np.where(np.arange(n) % 2, 1.5, 1 / 1.5))
+        _add_layers(p, rng, np.arange(n) % 3 > 0)
         return (rng.uniform(-1, 1, (n, 3)).astype(np.float32), normal.astype(np.float32),
                 (direction / np.linalg.norm(direction, axis=1, keepdims=True)).astype(np.float32), p)
 
