@@ -17,7 +17,7 @@ LAYOUT = (
                     "metropolis_large_step", "metropolis_tries", "metropolis_step_size"), False),
     ("Clamping", None, ("clamp", "progressive_clamp", "use_vsl", "vsl_radius"), False),
     ("Local VPLs", "use_local", ("local_method", "local_per_pixel", "local_tile_size", "local_visibility",
-                                 "local_glass_samples", "local_clamp"), False),
+                                 "local_glass_samples", "local_near_samples", "local_clamp"), False),
     ("Performance", None, ("threads", "memory_budget_mb"), True),
 )
 

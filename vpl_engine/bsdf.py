@@ -238,16 +238,18 @@ def _mean_fresnel(ior):
     return float(np.mean(fresnel_dielectric(mu, np.float64(ior))[0] * 2 * mu))
 
 
-def layer(params, mu) -> np.ndarray:
-    """(N,) float64 factor on the diffuse of each point for the camera side at n.w = mu
-    (module doc); 1 without a layer."""
-    out = np.ones(len(params.alpha))
-    rows = np.flatnonzero(has_layer(params))
-    if len(rows) == 0:
+def layer(params, mu, index=None) -> np.ndarray:
+    """(N,) float64 factor on the diffuse of each point (or of entries `index` of params)
+    for the camera side at n.w = mu (module doc); 1 without a layer."""
+    weight = params.layer_weight if index is None else np.take(params.layer_weight, index)
+    out = np.ones(len(weight))
+    found = np.flatnonzero(weight > 0)
+    if len(found) == 0:
         return out
+    rows = found if index is None else np.take(index, found)
     ior = np.maximum(np.take(params.layer_ior, rows).astype(np.float64), 1.0)
     e, e_avg, s = ggx_albedo.reflection_albedo(np.sqrt(np.take(params.alpha, rows).astype(np.float64)),
-                                               np.take(mu, rows), ior)
+                                               np.take(mu, found), ior)
     f0_ior = np.square((ior - 1) / (ior + 1))
     unique, inverse = np.unique(ior, return_inverse=True)
     mean_fresnel = np.array([_mean_fresnel(float(i)) for i in unique])[inverse]
@@ -260,7 +262,7 @@ def layer(params, mu) -> np.ndarray:
         fms = fss * e_avg / (1 - fss * (1 - e_avg))
         darkening = 1 + multiscatter * (e + fms * (1 - e) - 1)
         albedo = np.maximum(albedo, darkening * (f0[:, k] + (1 - f0[:, k]) * s))
-    out[rows] = 1 - np.take(params.layer_weight, rows) * np.minimum(albedo, 1.0)
+    out[found] = 1 - np.take(weight, found) * np.minimum(albedo, 1.0)
     return out
 
 
@@ -516,6 +518,19 @@ def _density(v, lobes, cos_i, wo_wi, denom2):
     return np.where(lobes.above, pdf, 0.0)
 
 
+@dataclass
+class _GlassParams:
+    """The BSDFParams fields rough_glass reads."""
+    ior: np.ndarray
+    alpha: np.ndarray
+    transmission_tint: np.ndarray
+    multiscatter: np.ndarray
+
+    @classmethod
+    def take(cls, params, index):
+        return cls(*(np.take(getattr(params, f.name), index, axis=0) for f in fields(cls)))
+
+
 def rough_glass(params, cos_o, cos_i, wo_wi, adjoint=False, sampled=False):
     """The rough glass lobe of points that have one (has_rough_glass, n.wo > 0), for
     directions given by n.wi and wo.wi: (f (M,3) float64 per unit `transmission`, its
@@ -590,7 +605,7 @@ def _add_rough_glass(params, rows, cos_o, cos_i, wo_wi, f=None, pdf=None, p_glas
     pdf (weighted by its pick probability p_glass)."""
     if len(rows) == 0:
         return
-    value, density = rough_glass(params.take(rows), cos_o[rows], cos_i[rows], wo_wi[rows], adjoint,
+    value, density = rough_glass(_GlassParams.take(params, rows), cos_o[rows], cos_i[rows], wo_wi[rows], adjoint,
                                  _take_flag(sampled, rows))
     if f is not None:
         f[rows] += value * params.transmission[rows, None].astype(np.float64)
@@ -633,12 +648,12 @@ def evaluate_points(params, v, index, cos_o, cos_i, wo_wi, adjoint=False, sample
     taken = View(*(np.take(c, index, axis=1) for c in (v.diffuse, v.spec_base, v.spec_edge)),
                  *(np.take(c, index) for c in (v.cos_o, v.alpha2, v.smith_o, v.glossy)))
     cos_i = np.asarray(cos_i, np.float64)
-    scale = _wi_layer(params.take(index), cos_i, True) if adjoint and has_layer(params).any() else None
+    scale = layer(params, np.maximum(cos_i, 0.0), index) if adjoint else None
     f = _value(taken, cos_i, np.asarray(wo_wi, np.float64), diffuse_scale=scale)
     glass = np.flatnonzero(np.take(has_rough_glass(params), index) & (cos_o > 0))
     if len(glass):
         points = np.take(index, glass)
-        value, _ = rough_glass(params.take(points), cos_o[glass], cos_i[glass], wo_wi[glass], adjoint,
+        value, _ = rough_glass(_GlassParams.take(params, points), cos_o[glass], cos_i[glass], wo_wi[glass], adjoint,
                                _take_flag(sampled, glass))
         f[glass] += value * np.take(params.transmission, points)[:, None].astype(np.float64)
     return f

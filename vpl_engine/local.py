@@ -56,6 +56,13 @@ L_refl at a local VPL y, for both methods:
   connections of global VPLs through the glass (a panel light 1 cm below its ceiling)
   are never made. The points still light and weight their tiles' other points. Glass
   VPLs light y through their surface.
+- Near receivers (near_receivers: a surface within NEAR_FRACTION of the clamp length
+  along the normal, found by a probe ray, so without randomness): the clamp removes
+  most of their indirect light, and few of their tile's local VPLs land near them (the
+  ceiling above a light hung just below it, seen past the light's edge).
+  local_near_samples replicas of each join its tile: they trace local VPLs and count in
+  rho but do not receive, so the tile's estimate takes more samples from them (a
+  multi-sample balance heuristic, unbiased).
 - The connections at y are unclamped by default, so no energy is lost: this is Kollig &
   Keller's recursion (L_refl = direct + clamped VPLs + compensation) summed up.
   local_clamp caps their G at 1/(local_clamp R)^2, which removes the rare spikes of a
@@ -82,8 +89,13 @@ GLOSSY_CONNECTIONS = 4
 # (local VPL, tile point) pairs evaluated per array operation: bounds the working memory
 # (~1 KB per pair with the BSDF temporaries) and amortises NumPy's call overhead.
 PAIRS_PER_CHUNK = 1 << 16
-# Stream keys of the rough glass replicas start here, above every point's own key.
+# Stream keys of the rough glass replicas start here, above every point's own key, and
+# those of the near receivers' replicas above theirs.
 REPLICA_KEYS = 1 << 44
+NEAR_REPLICA_KEYS = 1 << 52
+# near_receivers: a surface this fraction of the clamp length away along the normal (G
+# there is 16 times the bound or more towards it).
+NEAR_FRACTION = 0.25
 # Uniform numbers per local VPL: 3 for the BSDF sample at x, 3 per light sample at y,
 # then one per glossy connection, then direct_lighting's per sample of the Lambert part,
 # then 2 for the compensation path's direction and direct_lighting's at its end, and
@@ -232,10 +244,21 @@ class LocalComponent:
         """False when the global component is not clamped: there is nothing to restore."""
         return bool(np.isfinite(self.min_bound))
 
-    def residual(self, geometry, is_replica):
+    def residual(self, geometry, takes_whole):
         """residual_weight, or 1 at the pairs of glass receivers' replicas, which take all
         their indirect light from local VPLs."""
-        return np.where(is_replica, (geometry > 0).astype(np.float64), self.residual_weight(geometry))
+        return np.where(takes_whole, (geometry > 0).astype(np.float64), self.residual_weight(geometry))
+
+    def near_receivers(self, gbuffer):
+        """The points that face a surface closer than the clamp length 1 / sqrt(b) along
+        their shading normal (a ceiling above a light hung just below it, a floor under
+        an object): the clamp removes most of their indirect light, which their tiles'
+        few local VPLs near them carry noisily. A probe ray per point, no randomness, so
+        giving these points more local VPLs keeps the estimate unbiased."""
+        normal = gbuffer.normal
+        origins = spawn(gbuffer.position, gbuffer.geo_normal, normal, self.eps)
+        reach = NEAR_FRACTION / np.sqrt(self.min_bound)
+        return self.accel.intersect(origins, normal, 0.0, np.full(len(normal), reach)).hit
 
     def residual_weight(self, geometry):
         """w2 = 1 - w1: the share of a connection with geometry term G that the clamped
@@ -265,31 +288,39 @@ class LocalComponent:
         else:
             tile = np.arange(n)
         keys = _point_keys(full)
-        # Rough glass receivers take all their indirect light from local VPLs (the global
-        # gather skips them): local_glass_samples replicas of each, every replica its own
-        # tile. The points themselves still light and weight their tiles' other points.
+        # Replicas (copies of points that trace local VPLs of their own; the points
+        # themselves still light and weight their tiles' other points). Rough glass
+        # receivers take all their indirect light from local VPLs (the global gather skips
+        # them): local_glass_samples replicas, each its own tile, average it. Near
+        # receivers (near_receivers) add local_near_samples replicas to their own tile,
+        # which do not receive: the tile's estimate then takes more samples from them
+        # (their densities count in rho, a multi-sample balance heuristic).
         glass_receiver = glass_receivers(gbuffer.params)
         glass = np.flatnonzero(glass_receiver & receives)
-        k = settings.local_glass_samples
-        source = np.repeat(glass, k)
-        replica = np.tile(np.arange(k), len(glass))
+        near = np.flatnonzero(self.near_receivers(gbuffer) & receives & ~glass_receiver) \
+            if settings.local_near_samples else np.zeros(0, np.int64)
+        k_glass, k_near = settings.local_glass_samples, settings.local_near_samples
+        source = np.r_[np.repeat(glass, k_glass), np.repeat(near, k_near)]
+        of_glass = np.arange(len(source)) < len(glass) * k_glass
         is_replica = np.r_[np.zeros(n, bool), np.ones(len(source), bool)]
-        receives = np.r_[receives & ~glass_receiver, np.ones(len(source), bool)]
-        tile = np.r_[tile, np.max(tile, initial=0) + 1 + np.arange(len(source))]
-        keys = np.r_[keys, REPLICA_KEYS + keys[source] * k + replica]
+        takes_whole = np.r_[np.zeros(n, bool), of_glass]
+        receives = np.r_[receives & ~glass_receiver, of_glass]
+        tile = np.r_[tile, np.where(of_glass, np.max(tile, initial=0) + 1 + np.arange(len(source)), tile[source])]
+        keys = np.r_[keys, REPLICA_KEYS + keys[glass].repeat(k_glass) * k_glass + np.tile(np.arange(k_glass), len(glass)),
+                     NEAR_REPLICA_KEYS + keys[near].repeat(k_near) * k_near + np.tile(np.arange(k_near), len(near))]
         gbuffer = SurfacePoints.concatenate([gbuffer, gbuffer.take(source)])
-        out = self._shade(gbuffer, tile, keys, receives, is_replica, batch, cancel, stats)
+        out = self._shade(gbuffer, tile, keys, receives, is_replica, takes_whole, batch, cancel, stats)
         if out is None:
             return None
         result = out[:n]
         for ch in range(3):
-            result[:, ch] += np.bincount(source, weights=out[n:, ch], minlength=n) / k
+            result[:, ch] += np.bincount(source, weights=out[n:, ch], minlength=n) / k_glass
         return result
 
-    def _shade(self, gbuffer, tile, keys, receives, is_replica, batch, cancel, stats):
-        """shade() of the points with their tiles, stream keys, receivers and the
-        replicas of glass receivers (which take all their indirect light from local VPLs:
-        residual weight 1)."""
+    def _shade(self, gbuffer, tile, keys, receives, is_replica, takes_whole, batch, cancel, stats):
+        """shade() of the points with their tiles, stream keys, receivers, replicas and
+        the replicas of glass receivers (`takes_whole`: they take all their indirect light
+        from local VPLs: residual weight 1)."""
         settings = self.settings
         n = len(gbuffer)
         out = np.zeros((n, 3))
@@ -324,10 +355,10 @@ class LocalComponent:
         group = pairs.group[generator]
         lo, hi = np.minimum.reduceat(sorted_x, pairs.start)[group], np.maximum.reduceat(sorted_x, pairs.start)[group]
         gap = np.maximum(0.0, np.maximum(lo - y.position, y.position - hi))
-        near = np.flatnonzero((np.sum(gap * gap, axis=1) * self.min_bound < 1.0) | is_replica[generator])
+        near = np.flatnonzero((np.sum(gap * gap, axis=1) * self.min_bound < 1.0) | takes_whole[generator])
         for vpls, local, point in pairs.chunks(near, generator):
             geometry, w, cos_y_over_d2 = self._pair_geometry(gbuffer, point, y, vpls[local])
-            weighted = (self.residual(geometry, is_replica[point]) > 0) & receives[point]
+            weighted = (self.residual(geometry, takes_whole[point]) > 0) & receives[point]
             kept_here = np.bincount(local, weights=weighted, minlength=len(vpls)) > 0
             kept[vpls] = kept_here
             sel = np.flatnonzero(kept_here[local] & (geometry > 0))
@@ -364,7 +395,7 @@ class LocalComponent:
         for vpls, local, point in pairs.chunks(connected, generator):
             v = vpls[local]
             geometry, w, _ = self._pair_geometry(gbuffer, point, y, v)
-            residual = self.residual(geometry, is_replica[point])
+            residual = self.residual(geometry, takes_whole[point])
             sel = np.flatnonzero((residual > 0) & receives[point])
             if settings.local_visibility and len(sel):
                 sel = sel[self._visible(gbuffer, point[sel], y, v[sel], point[sel] == generator[v[sel]])]

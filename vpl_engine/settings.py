@@ -56,6 +56,7 @@ FIELDS = {
     "local_tile_size": Field(16, 1, 256, "Side of the pixel tile a local VPL is shared over"),
     "local_visibility": Field(False, description="Tiles: trace a shadow ray from every pixel of a tile to each of its local VPLs (exact) instead of assuming them visible, as the paper's one-sample visibility does (the global VPLs keep the shadows)"),
     "local_glass_samples": Field(2, 1, 256, "Local VPLs per batch at each rough glass point the camera sees (transmission 0.5 or more): it takes all its indirect light from local VPLs of its own (traced through it, as a path tracer does), as the global VPLs' short connections through it are spiky"),
+    "local_near_samples": Field(2, 0, 256, "Extra local VPLs per batch at each camera point that faces a surface closer than the clamp distance along its normal (a ceiling above a light hung just below it, a floor under an object): the clamp removes most of their indirect light, which their tiles' few local VPLs near them carry noisily; 0 = none"),
     "local_clamp": Field(0.0, 0.0, 100.0, "Scale-free clamp on the connections of local VPLs to the global VPLs, as Clamp: removes rare bright spikes near VPLs; a compensation path one bounce further puts back most of the energy it removes. 0 keeps them unclamped, so Global + Local is the unclamped image"),
     "seed": Field(0, 0, 2**31 - 1, "Random seed: the same seed gives the same image bit for bit"),
     "threads": Field(0, 0, 1024, "Worker threads for ray queries; 0 uses all cores"),
@@ -94,6 +95,7 @@ class Settings:
     local_tile_size: int = FIELDS["local_tile_size"].default
     local_visibility: bool = FIELDS["local_visibility"].default
     local_glass_samples: int = FIELDS["local_glass_samples"].default
+    local_near_samples: int = FIELDS["local_near_samples"].default
     local_clamp: float = FIELDS["local_clamp"].default
     seed: int = FIELDS["seed"].default
     threads: int = FIELDS["threads"].default

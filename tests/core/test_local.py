@@ -21,7 +21,7 @@ from vpl_engine.accel import Accel
 from vpl_engine.camera import camera_rays
 from vpl_engine.gather import clamp_bound
 from vpl_engine.lights import LightSampler
-from vpl_engine.local import LocalComponent, tile_bands, tile_offset, tile_region
+from vpl_engine.local import NEAR_FRACTION, LocalComponent, tile_bands, tile_offset, tile_region
 from vpl_engine.surface import interaction, ray_offset, take_hits
 from vpl_engine.vpls import VPLSet
 
@@ -169,6 +169,50 @@ def test_tile_density_sum_is_unbiased(tile_size, accel_of):
     print(f"\ntiles {tile_size}: estimate / quadrature = {ratio:.4f} +- {error:.4f}")
 
 
+def test_near_receivers_add_samples_to_their_tiles_without_bias(accel_of, monkeypatch):
+    """Near receivers add local_near_samples replicas to their tiles, which trace local
+    VPLs but do not receive: the estimate still equals the quadrature, and those points'
+    variance over batches drops (here the near set is fixed by hand: half the image)."""
+    scene = corner_scene()
+    accel = accel_of(scene)
+    vpls = floor_vpls(scene, [(0.6, 0.2, 0.0)], [(1.0, 1.0, 1.0)])
+    chosen = (np.arange(SIZE * SIZE) % SIZE) < SIZE // 2          # the columns near the wall
+    monkeypatch.setattr(LocalComponent, "near_receivers", lambda self, gbuffer: chosen[gbuffer.pixel])
+    spread = {}
+    for samples in (0, 4):
+        settings = Settings(clamp=CLAMP, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=8,
+                            local_near_samples=samples)
+        estimates, gbuffer = local_estimates(scene, accel, vpls, settings, 96)
+        reference = quadrature(scene, accel, gbuffer, vpls, clamp_bound(settings, scene.radius, 0))
+        check_unbiased(estimates, reference)
+        spread[samples] = estimates.mean(axis=2).var(axis=0)
+    ratio = spread[4][chosen].mean() / spread[0][chosen].mean()
+    print(f"\nvariance of the near points with 4 replicas / without: {ratio:.3f}")
+    assert ratio < 0.4
+
+
+def test_near_receivers_face_a_surface_within_a_quarter_of_the_clamp_length():
+    from vpl_engine.surface import SurfacePoints
+    camera = vpl_engine.Camera(look_down(3.0), orthographic(SIZE, SIZE, 0.8, 0.01, 100), SIZE, SIZE,
+                               orthographic=True, clip_start=0.01, clip_end=100)
+    settings = Settings(clamp=CLAMP, num_vpls=1, vpl_passes=1)
+    for height, near in ((0.02, True), (0.5, False)):
+        scene = make_scene(camera, [(quad((0, 0, 0), (1, 0, 0), (0, 1, 0)), 1),
+                                    (quad((0, 0, height), (0, 0.3, 0), (0.3, 0, 0)), 0)],   # a plate above the floor
+                           materials=(dict(GREY, name="plate"), dict(GREY, name="floor")))
+        with Accel(scene.vertices, scene.triangles) as accel:
+            component = LocalComponent(scene, accel, LightSampler(scene), [floor_vpls(scene, [(0.6, 0.2, 0)], [(1, 1, 1)])],
+                                       settings)
+            reach = NEAR_FRACTION * CLAMP * scene.radius
+            assert NEAR_FRACTION / np.sqrt(component.min_bound) == pytest.approx(reach)
+            assert (height < reach) == near
+            up = np.tile(np.float32([0, 0, 1]), (2, 1))
+            under, beside = (0.1, 0.1, 0.0), (0.7, 0.7, 0.0)
+            points = SurfacePoints(np.float32([under, beside]), up, up, up, bsdf.params_at(scene.materials, [1, 1],
+                                   np.zeros((2, 2))), np.ones(2, np.int32), np.arange(2), np.ones((2, 3)))
+            np.testing.assert_array_equal(component.near_receivers(points), [near, False])
+
+
 def test_kollig_keller_is_unbiased(accel_of):
     """Per-pixel compensation paths, cut at sqrt(cos / b), estimate the same integral."""
     scene = corner_scene()
@@ -219,7 +263,8 @@ def test_traced_tile_visibility_is_exact_and_one_sample_visibility_is_not(accel_
 
 def test_zero_weight_local_vpls_are_rejected_before_tracing(accel_of):
     """Where every pixel is far from what its rays hit (G <= b), nothing is connected:
-    the only rays are the ones that generate the local VPLs."""
+    the only rays are the ones that generate the local VPLs and the near receivers'
+    probes (one per point)."""
     scene = corner_scene()
     accel = accel_of(scene)
     vpls = floor_vpls(scene, [(0.6, 0.2, 0.0)], [(1.0, 1.0, 1.0)])
@@ -231,7 +276,7 @@ def test_zero_weight_local_vpls_are_rejected_before_tracing(accel_of):
     before = accel.rays_traced
     out = component.shade(gbuffer.take(far), px[far], py[far], np.ones(far.sum(), bool), 0, stats=stats)
     assert np.all(out == 0) and stats["local_vpls"] == 0
-    assert stats["local_candidates"] <= accel.rays_traced - before <= far.sum()
+    assert stats["local_candidates"] <= accel.rays_traced - before <= 2 * far.sum()
     unclamped = LocalComponent(scene, accel, LightSampler(scene), [vpls], replace(tiny_clamp, clamp=0.0))
     assert not unclamped.active
 
