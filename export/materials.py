@@ -71,11 +71,14 @@ def luminance(c):
 
 def schlick_energy_match(f0):
     """Tint that gives tint * Schlick(f0) the hemispherical reflectance of the exact
-    dielectric Fresnel of the same F0 (Cycles uses the exact one), capped at 1.
+    dielectric Fresnel of the same F0 (Cycles uses the exact one).
 
     Schlick keeps a (1 - cos)^5 grazing reflection as F0 -> 0, the exact Fresnel vanishes
     (IOR 1 / Specular IOR Level 0 reflect nothing in Cycles): the tint goes 0 at F0 = 0,
-    0.84 at 0.01 and is 1 from F0 ~ 0.02 on (IOR >= 1.33)."""
+    0.84 at 0.01, 1 at ~0.02 (IOR 1.33). Beyond, the exact Fresnel reflects more than
+    Schlick's between normal incidence and grazing (up to ~20% at 55 degrees): the tint
+    peaks at 1.08 near F0 0.06 (IOR 1.65), closer to Cycles than 1 there (a GGX highlight
+    sees wo.h ~ 0.7: -9% at tint 1, -2% at 1.08 for F0 0.11) at the price of +8% head-on."""
     f0 = np.clip(np.asarray(f0, np.float64), 0.0, 0.999)
     mu = (np.arange(256) + 0.5) / 256   # cos theta, midpoint rule for the cosine-weighted mean
     sqrt_f0 = np.sqrt(f0)[..., None]
@@ -85,7 +88,7 @@ def schlick_energy_match(f0):
     rp = (eta * mu - cos_t) / (eta * mu + cos_t)
     exact = np.mean(0.5 * (rs * rs + rp * rp) * 2 * mu, axis=-1)
     schlick = f0 + (1 - f0) / 21   # cosine-weighted mean of (1 - cos)^5 is 1/21
-    return np.minimum(exact / schlick, 1.0)
+    return exact / schlick
 
 
 @dataclass

@@ -7,6 +7,11 @@ rest of the core can trust them: finite, correctly shaped, float32/int32.
 from dataclasses import dataclass, field, fields
 import numpy as np
 
+# Upper limits of the material fields that may exceed 1 (the others are clamped to
+# [0, 1]): the exporter's energy-matched dielectric specular tint reaches 1.08
+# (export/materials.py schlick_energy_match).
+MATERIAL_MAXIMA = {"emission": np.inf, "ior": np.inf, "layer_ior": np.inf, "specular_tint": 1.1}
+
 
 # Geometry and lights farther from the origin than this are dropped: float32 steps there
 # are ~1e5 units, and products of such coordinates overflow.
@@ -438,7 +443,7 @@ class Scene:
             if value.shape != (count,) + tail:
                 raise SceneError(f"materials.{name}: expected shape {(count,) + tail}, got {value.shape}")
             bad = ~np.isfinite(value) if value.ndim == 1 else ~np.all(np.isfinite(value), axis=1)
-            high = 1.0 if name not in ("emission", "ior", "layer_ior") else np.inf
+            high = MATERIAL_MAXIMA.get(name, 1.0)
             low = 1.0 if name in ("ior", "layer_ior") else 0.0
             # Non-finite values become the low end (an infinite emission is no usable light).
             clipped = np.clip(np.nan_to_num(value, nan=low, posinf=high if high < np.inf else low, neginf=low),

@@ -73,13 +73,15 @@ def test_principled_mapping():
         Emission_Strength=2.0).outputs[0])
     s, rows = exported(mat)
     # The GGX lobe: metal (weight m) + dielectric specular (weight (1-m)(1-t), its F0 ~0.047
-    # energy-matched to tint 1); the glass part (weight (1-m)t) is the dielectric lobe,
-    # refracting sqrt(base) as Cycles.
+    # energy-matched to the exact Fresnel's reflectance: tint 1.078); the glass part
+    # (weight (1-m)t) is the dielectric lobe, refracting sqrt(base) as Cycles.
     f0 = ((ior - 1) / (ior + 1)) ** 2 * 2 * level
+    tint = float(sys.modules["vpl_render"].export.materials.schlick_energy_match(f0))
+    assert tint == pytest.approx(1.078, abs=1e-3)
     w_dielectric = (1 - metallic) * (1 - transmission)
-    spec_f0 = (metallic * base + w_dielectric * f0) / (metallic + w_dielectric)
+    spec_f0 = (metallic * base + w_dielectric * tint * f0) / (metallic + w_dielectric * tint)
     assert_row(row(s, rows["Principled"]),
-               diffuse=base * (1 - metallic) * (1 - transmission), specular_tint=metallic + w_dielectric,
+               diffuse=base * (1 - metallic) * (1 - transmission), specular_tint=metallic + w_dielectric * tint,
                specular_f0=spec_f0, roughness=0.35, transmission=(1 - metallic) * transmission,
                transmission_tint=np.sqrt(base), ior=ior, emission=(2.0, 1.0, 0.0), metallic=metallic,
                dielectric_f0=(spec_f0 - metallic * base) / (1 - metallic), diffuse_scale=1 - transmission,
@@ -88,11 +90,13 @@ def test_principled_mapping():
 
 
 def test_principled_defaults():
-    # Specular IOR Level 0.5 leaves the IOR's own F0: 0.04 for IOR 1.5.
+    # Specular IOR Level 0.5 leaves the IOR's own F0: 0.04 for IOR 1.5 (its exact Fresnel
+    # reflects 7% more than Schlick's: the tint).
     plain = node_material("Plain", lambda n, l: shader(n, "ShaderNodeBsdfPrincipled").outputs[0])
     s, rows = exported(plain)
-    assert_row(row(s, rows["Plain"]), specular_f0=0.04, specular_tint=1.0, diffuse=0.8, roughness=0.5,
+    assert_row(row(s, rows["Plain"]), specular_f0=0.04, diffuse=0.8, roughness=0.5,
                emission=0.0, transmission=0.0, metallic=0.0, diffuse_scale=1.0)
+    np.testing.assert_allclose(row(s, rows["Plain"])["specular_tint"], 1.071, atol=1e-3)
     assert s.warnings == []
 
 
@@ -167,10 +171,11 @@ def test_mix_and_add_combine_lobes_linearly():
                        node_material("Muted", muted))
     assert_row(row(s, rows["Mix"]), diffuse=(0.6, 0.3, 0.15), specular_tint=(0.25, 0.25, 0.125), specular_f0=1.0,
                roughness=0.2)
-    # Half Principled (tint 1, F0 0.04) + half Glossy (tint 0.5, F0 1), same roughness: the
-    # exact sum of the two Schlick lobes.
-    assert_row(row(s, rows["TwoGGX"]), diffuse=0.4, specular_tint=0.75, specular_f0=(0.02 + 0.25) / 0.75,
-               roughness=0.2)
+    # Half Principled (F0 0.04, energy-matched tint t) + half Glossy (tint 0.5, F0 1), same
+    # roughness: the exact sum of the two Schlick lobes.
+    t = float(sys.modules["vpl_render"].export.materials.schlick_energy_match(0.04))
+    assert_row(row(s, rows["TwoGGX"]), diffuse=0.4, specular_tint=0.5 * t + 0.25,
+               specular_f0=(0.02 * t + 0.25) / (0.5 * t + 0.25), roughness=0.2)
     assert_row(row(s, rows["Add"]), diffuse=(0.5, 0.25, 0.5), specular_tint=0.0, emission=3.0)
     assert_row(row(s, rows["Muted"]), diffuse=(0.1, 0.2, 0.3), emission=0.0)
     assert s.warnings == []
