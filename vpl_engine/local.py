@@ -250,11 +250,11 @@ class LocalComponent:
         return np.where(takes_whole, (geometry > 0).astype(np.float64), self.residual_weight(geometry))
 
     def near_receivers(self, gbuffer):
-        """The points that face a surface closer than the clamp length 1 / sqrt(b) along
-        their shading normal (a ceiling above a light hung just below it, a floor under
-        an object): the clamp removes most of their indirect light, which their tiles'
-        few local VPLs near them carry noisily. A probe ray per point, no randomness, so
-        giving these points more local VPLs keeps the estimate unbiased."""
+        """The points that face a surface closer than NEAR_FRACTION of the clamp length
+        1 / sqrt(b) along their shading normal (a ceiling above a light hung just below
+        it, a floor under an object): the clamp removes most of their indirect light,
+        which their tiles' few local VPLs near them carry noisily. A probe ray per point,
+        no randomness, so giving these points more local VPLs keeps the estimate unbiased."""
         normal = gbuffer.normal
         origins = spawn(gbuffer.position, gbuffer.geo_normal, normal, self.eps)
         reach = NEAR_FRACTION / np.sqrt(self.min_bound)
@@ -302,14 +302,13 @@ class LocalComponent:
         k_glass, k_near = settings.local_glass_samples, settings.local_near_samples
         source = np.r_[np.repeat(glass, k_glass), np.repeat(near, k_near)]
         of_glass = np.arange(len(source)) < len(glass) * k_glass
-        is_replica = np.r_[np.zeros(n, bool), np.ones(len(source), bool)]
         takes_whole = np.r_[np.zeros(n, bool), of_glass]
         receives = np.r_[receives & ~glass_receiver, of_glass]
         tile = np.r_[tile, np.where(of_glass, np.max(tile, initial=0) + 1 + np.arange(len(source)), tile[source])]
         keys = np.r_[keys, REPLICA_KEYS + keys[glass].repeat(k_glass) * k_glass + np.tile(np.arange(k_glass), len(glass)),
                      NEAR_REPLICA_KEYS + keys[near].repeat(k_near) * k_near + np.tile(np.arange(k_near), len(near))]
         gbuffer = SurfacePoints.concatenate([gbuffer, gbuffer.take(source)])
-        out = self._shade(gbuffer, tile, keys, receives, is_replica, takes_whole, batch, cancel, stats)
+        out = self._shade(gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats)
         if out is None:
             return None
         result = out[:n]
@@ -317,10 +316,10 @@ class LocalComponent:
             result[:, ch] += np.bincount(source, weights=out[n:, ch], minlength=n) / k_glass
         return result
 
-    def _shade(self, gbuffer, tile, keys, receives, is_replica, takes_whole, batch, cancel, stats):
-        """shade() of the points with their tiles, stream keys, receivers, replicas and
-        the replicas of glass receivers (`takes_whole`: they take all their indirect light
-        from local VPLs: residual weight 1)."""
+    def _shade(self, gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats):
+        """shade() of the points (replicas included) with their tiles, stream keys,
+        receivers and the replicas of glass receivers (`takes_whole`: they take all their
+        indirect light from local VPLs: residual weight 1)."""
         settings = self.settings
         n = len(gbuffer)
         out = np.zeros((n, 3))
@@ -336,7 +335,7 @@ class LocalComponent:
         valid = ~delta & (pdf > 0) & scatters(gbuffer, wi) & tile_receives[pairs.group]
         generator = np.flatnonzero(valid)
         # Kollig & Keller: beyond sqrt(cos / b) every bound exceeds G.
-        tmax = np.where(is_replica[generator] | self.tiles, np.inf, np.sqrt(np.abs(cos_x[generator]) / self.min_bound))
+        tmax = np.where(takes_whole[generator] | self.tiles, np.inf, np.sqrt(np.abs(cos_x[generator]) / self.min_bound))
         origins = spawn(x[generator], geo[generator], wi[generator], self.eps)
         hits = self.accel.intersect(origins, wi[generator], 0.0, tmax)
         rows = np.flatnonzero(hits.hit)
@@ -355,8 +354,8 @@ class LocalComponent:
         group = pairs.group[generator]
         lo, hi = np.minimum.reduceat(sorted_x, pairs.start)[group], np.maximum.reduceat(sorted_x, pairs.start)[group]
         gap = np.maximum(0.0, np.maximum(lo - y.position, y.position - hi))
-        near = np.flatnonzero((np.sum(gap * gap, axis=1) * self.min_bound < 1.0) | takes_whole[generator])
-        for vpls, local, point in pairs.chunks(near, generator):
+        close = np.flatnonzero((np.sum(gap * gap, axis=1) * self.min_bound < 1.0) | takes_whole[generator])
+        for vpls, local, point in pairs.chunks(close, generator):
             geometry, w, cos_y_over_d2 = self._pair_geometry(gbuffer, point, y, vpls[local])
             weighted = (self.residual(geometry, takes_whole[point]) > 0) & receives[point]
             kept_here = np.bincount(local, weights=weighted, minlength=len(vpls)) > 0
@@ -406,7 +405,7 @@ class LocalComponent:
             reflected = lambert_part[c]
             if layered:
                 # The diffuse at y under a specular layer, seen from x (y's camera side).
-                reflected *= bsdf.layer(y.params.take(v), np.maximum(-_dot(y.normal[v], w), 0.0))[:, None]
+                reflected *= bsdf.layer(y.params, np.maximum(-_dot(y.normal[v], w), 0.0), index=v)[:, None]
             g = glossy_slot[c]
             shiny = np.flatnonzero(g >= 0)
             if len(shiny):
