@@ -77,8 +77,8 @@ def schlick_energy_match(f0):
     (IOR 1 / Specular IOR Level 0 reflect nothing in Cycles): the tint goes 0 at F0 = 0,
     0.84 at 0.01, 1 at ~0.02 (IOR 1.33). Beyond, the exact Fresnel reflects more than
     Schlick's between normal incidence and grazing (up to ~20% at 55 degrees): the tint
-    peaks at 1.08 near F0 0.06 (IOR 1.65), closer to Cycles than 1 there (a GGX highlight
-    sees wo.h ~ 0.7: -9% at tint 1, -2% at 1.08 for F0 0.11) at the price of +8% head-on."""
+    peaks at 1.08 near F0 0.06 (IOR 1.65), closer to Cycles than 1 there (F0 0.11, tint
+    1.05: at wo.h 0.7, -8% at tint 1 and -4% at 1.05) at the price of +5% head-on."""
     f0 = np.clip(np.asarray(f0, np.float64), 0.0, 0.999)
     mu = (np.arange(256) + 0.5) / 256   # cos theta, midpoint rule for the cosine-weighted mean
     sqrt_f0 = np.sqrt(f0)[..., None]
