@@ -297,16 +297,15 @@ class LocalComponent:
         # (their densities count in rho, a multi-sample balance heuristic).
         glass_receiver = glass_receivers(gbuffer.params)
         glass = np.flatnonzero(glass_receiver & receives)
-        near = np.flatnonzero(self.near_receivers(gbuffer) & receives & ~glass_receiver) \
-            if settings.local_near_samples else np.zeros(0, np.int64)
+        near = np.flatnonzero(receives & ~glass_receiver) if settings.local_near_samples else np.zeros(0, np.int64)
+        near = near[self.near_receivers(gbuffer.take(near))]
         k_glass, k_near = settings.local_glass_samples, settings.local_near_samples
         source = np.r_[np.repeat(glass, k_glass), np.repeat(near, k_near)]
         of_glass = np.arange(len(source)) < len(glass) * k_glass
         takes_whole = np.r_[np.zeros(n, bool), of_glass]
         receives = np.r_[receives & ~glass_receiver, of_glass]
         tile = np.r_[tile, np.where(of_glass, np.max(tile, initial=0) + 1 + np.arange(len(source)), tile[source])]
-        keys = np.r_[keys, REPLICA_KEYS + keys[glass].repeat(k_glass) * k_glass + np.tile(np.arange(k_glass), len(glass)),
-                     NEAR_REPLICA_KEYS + keys[near].repeat(k_near) * k_near + np.tile(np.arange(k_near), len(near))]
+        keys = np.r_[keys, _replica_keys(REPLICA_KEYS, keys[glass], k_glass), _replica_keys(NEAR_REPLICA_KEYS, keys[near], k_near)]
         gbuffer = SurfacePoints.concatenate([gbuffer, gbuffer.take(source)])
         out = self._shade(gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats)
         if out is None:
@@ -598,6 +597,11 @@ class LocalComponent:
         directions.reshape(-1, 3)[lit] = w
         weights.reshape(-1, 3)[lit] = weight
         return directions, weights
+
+
+def _replica_keys(base, keys, k):
+    """Stream keys of k replicas of each point with stream key `keys`, from `base` on."""
+    return base + np.repeat(keys, k) * k + np.tile(np.arange(k), len(keys))
 
 
 def _point_keys(full_pixel):
