@@ -151,5 +151,7 @@ def segments(p, normal_p, q, normal_q, eps):
 def spawn(position, normal, directions, eps):
     """Ray origins just off the surface, on the side the directions leave to (along the
     geometric normal where there is one, so grazing rays do not re-hit their own triangle)."""
-    side = np.where(np.sum(normal * directions, axis=1) < 0, -eps, eps)
+    # Products column by column: NumPy sums (N,3) along its rows slowly.
+    along = normal[:, 0] * directions[:, 0] + normal[:, 1] * directions[:, 1] + normal[:, 2] * directions[:, 2]
+    side = np.where(along < 0, -eps, eps)
     return position + normal * side[:, None]

@@ -543,47 +543,73 @@ def rough_glass(params, cos_o, cos_i, wo_wi, adjoint=False, sampled=False):
     eta = params.ior.astype(np.float64)
     alpha2 = np.square(params.alpha.astype(np.float64))
     cos_o = np.maximum(cos_o, TINY)
-    abs_i = np.maximum(np.abs(cos_i), TINY)
     smith_o = _smith(alpha2, cos_o)
+    abs_i = np.maximum(np.abs(cos_i), TINY)
     g1 = 2.0 / (1.0 + smith_o)
-    g2 = 2.0 / (smith_o + _smith(alpha2, abs_i))
-
-    def ggx(cos_h2):
-        return alpha2 / (np.pi * np.square(1.0 - np.minimum(cos_h2, 1.0) * (1.0 - alpha2)))
-
-    # Reflection: |wo + wi|^2 = 2q, wo.h = sqrt(q / 2).
-    q = np.maximum(1.0 + wo_wi, TINY)
-    d = ggx(np.square(cos_o + cos_i) / (2.0 * q))
-    fresnel, _ = fresnel_dielectric(np.sqrt(0.5 * q), eta)
-    pdf = np.where(cos_o + cos_i > 0, fresnel * g1 * d / (4.0 * cos_o), 0.0)
-    f_reflect = np.where(cos_i > 0, fresnel * d * g2 / (4.0 * cos_o * abs_i), 0.0)
-    # Refraction: v = wo + eta wi, h = +-v / |v| with n.h > 0, and (wo.h + eta wi.h)^2 = |v|^2.
-    v2 = np.maximum(1.0 + eta * eta + 2.0 * eta * wo_wi, TINY)
-    side = np.where(cos_o + eta * cos_i >= 0, 1.0, -1.0) / np.sqrt(v2)
-    wo_h = side * (1.0 + eta * wo_wi)
-    wi_h = side * (wo_wi + eta)
-    d = ggx(np.square(cos_o + eta * cos_i) / v2)
-    fresnel, _ = fresnel_dielectric(np.clip(np.abs(wo_h), 0.0, 1.0), eta)
-    common = (1.0 - fresnel) * d * np.abs(wo_h * wi_h) / (cos_o * v2)
-    # Sampling reaches only valid refractions (wo and wi on opposite sides of h), as in
-    # Cycles, whose evaluation takes the others too (a TODO in its bsdf_microfacet.h):
-    # rough glass is brighter in its light samples (~12% at roughness 0.9), and so it is
-    # here where a connection stands for a light sample (not `sampled`).
-    valid = (wo_h > 0) & (wi_h < 0)
-    pdf += np.where(valid, common, 0.0) * g1 * eta * eta
+    g2 = _smith_g2(alpha2, smith_o, abs_i)
+    reflected = _glass_reflection(eta, alpha2, cos_o, cos_i, wo_wi)
+    pdf = np.where(cos_o + cos_i > 0, reflected * g1 / (4.0 * cos_o), 0.0)
+    f_reflect = np.where(cos_i > 0, reflected * g2 / (4.0 * cos_o * abs_i), 0.0)
+    v2, wo_h, wi_h = _refraction_half_vector(eta, cos_o, cos_i, wo_wi)
+    refracted = _glass_refraction(eta, alpha2, cos_o, cos_i, v2, wo_h, wi_h)
+    valid = _sampled_refraction(wo_h, wi_h)
+    pdf += np.where(valid, refracted, 0.0) * g1 * eta * eta
     lit = (cos_i < 0) & (valid | ~np.asarray(sampled, bool))
-    f_refract = np.where(lit, common * g2 * eta * eta * _refraction_scale(eta, adjoint) / abs_i, 0.0)
+    f_refract = np.where(lit, refracted * g2 * _refraction_factor(eta, adjoint) / abs_i, 0.0)
     tint = params.transmission_tint.astype(np.float64)
     f = np.stack([f_reflect + f_refract * tint[:, k] for k in range(3)], axis=1)
     if np.any(params.multiscatter > 0):
         # The camera side is wo, or wi on light paths (which sees 1 / eta across the surface).
         mu, camera_eta = (np.abs(cos_i), np.where(cos_i < 0, 1.0 / eta, eta)) if adjoint else (cos_o, eta)
-        for k, scale in enumerate(_multiscatter_scale(params, tint, mu, camera_eta)):
+        e, e_avg = ggx_albedo.glass_albedo(np.sqrt(params.alpha.astype(np.float64)), mu, camera_eta)
+        for k, scale in enumerate(_multiscatter_scale(params.multiscatter, tint, e, e_avg)):
             f[:, k] *= scale
     return f, pdf
 
 
-def _multiscatter_scale(params, tint, mu, eta):
+def _smith_g2(alpha2, smith_o, abs_i):
+    return 2.0 / (smith_o + _smith(alpha2, abs_i))
+
+
+def _ggx(alpha2, cos_h2):
+    return alpha2 / (np.pi * np.square(1.0 - np.minimum(cos_h2, 1.0) * (1.0 - alpha2)))
+
+
+def _glass_reflection(eta, alpha2, cos_o, cos_i, wo_wi):
+    """F(wo.h) D(h) of the reflection about h ~ wo + wi: |wo + wi|^2 = 2q, wo.h = sqrt(q / 2)."""
+    q = np.maximum(1.0 + wo_wi, TINY)
+    fresnel, _ = fresnel_dielectric(np.sqrt(0.5 * q), eta)
+    return fresnel * _ggx(alpha2, np.square(cos_o + cos_i) / (2.0 * q))
+
+
+def _refraction_half_vector(eta, cos_o, cos_i, wo_wi):
+    """(|v|^2, wo.h, wi.h) of the refraction through h: v = wo + eta wi, h = +-v / |v|
+    with n.h > 0, and (wo.h + eta wi.h)^2 = |v|^2."""
+    v2 = np.maximum(1.0 + eta * eta + 2.0 * eta * wo_wi, TINY)
+    side = np.where(cos_o + eta * cos_i >= 0, 1.0, -1.0) / np.sqrt(v2)
+    return v2, side * (1.0 + eta * wo_wi), side * (wo_wi + eta)
+
+
+def _sampled_refraction(wo_h, wi_h):
+    """Sampling reaches only valid refractions (wo and wi on opposite sides of h), as in
+    Cycles, whose evaluation takes the others too (a TODO in its bsdf_microfacet.h):
+    rough glass is brighter in its light samples (~12% at roughness 0.9), and so it is
+    here where a connection stands for a light sample (not `sampled`)."""
+    return (wo_h > 0) & (wi_h < 0)
+
+
+def _glass_refraction(eta, alpha2, cos_o, cos_i, v2, wo_h, wi_h):
+    """(1 - F(wo.h)) D(h) |wo.h wi.h| / (n.wo |v|^2) of that refraction."""
+    fresnel, _ = fresnel_dielectric(np.clip(np.abs(wo_h), 0.0, 1.0), eta)
+    return (1.0 - fresnel) * _ggx(alpha2, np.square(cos_o + eta * cos_i) / v2) * np.abs(wo_h * wi_h) / (cos_o * v2)
+
+
+def _refraction_factor(eta, adjoint):
+    """eta^2 of the refraction's f, times its _refraction_scale."""
+    return np.ones_like(eta) if adjoint else eta * eta
+
+
+def _multiscatter_scale(multiscatter, tint, e, e_avg):
     """Cycles' Multiscatter GGX energy preservation of the glass lobe (its
     microfacet_ggx_preserve_energy): f times 1 + Fms (1 - E) / E per channel, at the albedo
     E of the single-scattering lobe (ggx_albedo) seen from the camera side, at n.w = mu
@@ -595,9 +621,100 @@ def _multiscatter_scale(params, tint, mu, eta):
     lobe uncompensated).
     `multiscatter` blends the factor with 1 (a mix of compensated and uncompensated glass
     lobes; 1 where it is 0)."""
-    e, e_avg = ggx_albedo.glass_albedo(np.sqrt(params.alpha.astype(np.float64)), mu, eta)
-    missing = params.multiscatter * (1.0 - e) / e
-    return [1.0 + missing * tint[:, k] * e_avg / (1.0 - tint[:, k] * (1.0 - e_avg)) for k in range(3)]
+    missing = multiscatter * (1.0 - e) / e
+    return [1.0 + missing * _multibounce(tint[..., k], e_avg) for k in range(3)]
+
+
+def _multibounce(fss, e_avg):
+    """Fms of _multiscatter_scale."""
+    return fss * e_avg / (1.0 - fss * (1.0 - e_avg))
+
+
+@dataclass
+class GlassView:
+    """The rough glass lobe of points first: of a set (as View, per-point constants at
+    fixed wo) for glass_value: rough_glass per pair costs about half as much given these.
+    float64; (N,) unless said."""
+    first: int
+    eta: np.ndarray
+    alpha2: np.ndarray
+    cos_o: np.ndarray               # floored at TINY
+    smith_o: np.ndarray
+    weight: np.ndarray              # transmission where the lobe applies (n.wo > 0), else 0
+    tint: np.ndarray                # (N,3) transmission tint
+    adjoint: bool
+    bare: bool                      # no point has a diffuse or glossy lobe besides
+    # Multiscatter (None without): seen from wo, the factors (N,3); seen from wi
+    # (adjoint), the albedo E along ggx_albedo's mu grid for wi on each side (2N, mu
+    # grid; rows 2i: n.wi > 0, 2i + 1: n.wi < 0) and multiscatter x Fms per side and
+    # channel (2N,3).
+    camera_scale: np.ndarray = None
+    albedo_curves: np.ndarray = None
+    channel_scale: np.ndarray = None
+
+
+def glass_view(params, n, wo, adjoint, first=0) -> GlassView:
+    """GlassView of points with `params` at unit normals n seen from wo, `adjoint` as
+    rough_glass's; `first` is where they start in the caller's set."""
+    cos = _dot(np.asarray(n, np.float64), np.asarray(wo, np.float64))
+    eta = params.ior.astype(np.float64)
+    alpha2 = np.square(params.alpha.astype(np.float64))
+    cos_o = np.clip(cos, TINY, 1.0)
+    weight = np.where(has_rough_glass(params) & (cos > 0), params.transmission, 0.0)
+    tint = params.transmission_tint.astype(np.float64)
+    bare = not np.any(any_positive(params.diffuse) | has_glossy(params))
+    g = GlassView(first, eta, alpha2, cos_o, _smith(alpha2, cos_o), weight, tint, adjoint, bare)
+    multiscatter = params.multiscatter.astype(np.float64)
+    if not np.any(multiscatter > 0):
+        return g
+    roughness = np.sqrt(params.alpha.astype(np.float64))
+    if not adjoint:
+        g.camera_scale = np.stack(_multiscatter_scale(multiscatter, tint, *ggx_albedo.glass_albedo(roughness, cos_o, eta)),
+                                  axis=1)
+        return g
+    curves, e_avg = ggx_albedo.glass_albedo_curves(np.repeat(roughness, 2), np.stack([eta, 1.0 / eta], axis=1).ravel())
+    g.albedo_curves = curves
+    g.channel_scale = np.repeat(multiscatter, 2)[:, None] * _multibounce(np.repeat(tint, 2, axis=0), e_avg[:, None])
+    return g
+
+
+def glass_value(g, index, cos_i, wo_wi, sampled=False) -> np.ndarray:
+    """transmission x rough_glass()'s f of entries `index` of GlassView g (counted from
+    g.first) at pairs given by n.wi and wo.wi, (M,3) float64: each pair only its
+    reflection or refraction, only where it is not 0 (a gather block's glass VPLs
+    refract towards half of their receivers through half vectors sampling never takes)."""
+    f = np.zeros((len(index), 3))
+    below = cos_i < 0
+    pairs = np.flatnonzero((np.take(g.weight, index) > 0) & (cos_i != 0))
+    for side in (False, True):
+        at = np.take(pairs, np.flatnonzero(np.take(below, pairs) == side))
+        points = np.take(index, at)
+        eta, cos_o, c, ww = np.take(g.eta, points), np.take(g.cos_o, points), np.take(cos_i, at), np.take(wo_wi, at)
+        if side:
+            v2, wo_h, wi_h = _refraction_half_vector(eta, cos_o, c, ww)
+            lit = np.flatnonzero(_sampled_refraction(wo_h, wi_h) | ~np.asarray(_take_flag(sampled, at), bool))
+            if len(lit) < len(at):
+                at, points, eta, cos_o, c, ww, v2, wo_h, wi_h = (np.take(a, lit)
+                                                                 for a in (at, points, eta, cos_o, c, ww, v2, wo_h, wi_h))
+        if len(at) == 0:
+            continue
+        alpha2 = np.take(g.alpha2, points)
+        abs_i = np.maximum(np.abs(c), TINY)
+        scale = np.take(g.weight, points) * _smith_g2(alpha2, np.take(g.smith_o, points), abs_i) / abs_i
+        if side:
+            scale *= _glass_refraction(eta, alpha2, cos_o, c, v2, wo_h, wi_h) * _refraction_factor(eta, g.adjoint)
+            value = np.take(g.tint, points, axis=0) * scale[:, None]
+        else:
+            scale *= _glass_reflection(eta, alpha2, cos_o, c, ww) / (4.0 * cos_o)
+            value = np.repeat(scale[:, None], 3, axis=1)
+        if g.camera_scale is not None:
+            value *= np.take(g.camera_scale, points, axis=0)
+        elif g.albedo_curves is not None:
+            rows = 2 * points + side
+            missing = 1.0 / ggx_albedo.curve_lookup(g.albedo_curves, rows, abs_i) - 1.0
+            value *= 1.0 + missing[:, None] * np.take(g.channel_scale, rows, axis=0)
+        f[at] = value
+    return f
 
 
 def _add_rough_glass(params, rows, cos_o, cos_i, wo_wi, f=None, pdf=None, p_glass=None, adjoint=False, sampled=False):
@@ -639,23 +756,29 @@ def _wi_layer(params, cos_i, adjoint):
     return layer(params, np.maximum(cos_i, 0.0)) if adjoint and has_layer(params).any() else None
 
 
-def evaluate_points(params, v, index, cos_o, cos_i, wo_wi, adjoint=False, sampled=False) -> np.ndarray:
+def evaluate_points(params, v, index, cos_i, wo_wi, adjoint=False, sampled=False, glass=None) -> np.ndarray:
     """evaluate() at pairs whose points are entries `index` of params and of their View v
     (computed once per point, seen from the points' wo, `layered` unless `adjoint`), given
-    the pairs' n.wo, n.wi and wo.wi: a View per pair costs more than the rest of the
-    evaluation (the gather's rough glass blocks); `sampled` as evaluate's, per pair if an
-    array."""
-    taken = View(*(np.take(c, index, axis=1) for c in (v.diffuse, v.spec_base, v.spec_edge)),
-                 *(np.take(c, index) for c in (v.cos_o, v.alpha2, v.smith_o, v.glossy)))
+    the pairs' n.wi and wo.wi: a View per pair costs more than the rest of the evaluation
+    (the gather's rough glass blocks); `glass`, the GlassView of the entries from
+    glass.first on (or None: no rough glass among them); `sampled` as evaluate's, per pair
+    if an array."""
+    if glass is not None and glass.bare and len(index) and index.min() >= glass.first:
+        return glass_value(glass, index - glass.first, cos_i, wo_wi, sampled)
+    glossy = np.take(v.glossy, index)
+    constants = (v.spec_base, v.spec_edge, v.cos_o, v.alpha2, v.smith_o) if glossy.any() else ()
+    taken = View(np.take(v.diffuse, index, axis=1), *(np.take(c, index, axis=-1) for c in constants),
+                 *[None] * (5 - len(constants)), glossy)
     cos_i = np.asarray(cos_i, np.float64)
     scale = layer(params, np.maximum(cos_i, 0.0), index) if adjoint else None
     f = _value(taken, cos_i, np.asarray(wo_wi, np.float64), diffuse_scale=scale)
-    glass = np.flatnonzero(np.take(has_rough_glass(params), index) & (cos_o > 0))
-    if len(glass):
-        points = np.take(index, glass)
-        value, _ = rough_glass(_GlassParams.take(params, points), cos_o[glass], cos_i[glass], wo_wi[glass], adjoint,
-                               _take_flag(sampled, glass))
-        f[glass] += value * np.take(params.transmission, points)[:, None].astype(np.float64)
+    if glass is None or len(index) == 0 or index.max() < glass.first:
+        return f
+    if index.min() >= glass.first:
+        f += glass_value(glass, index - glass.first, cos_i, wo_wi, sampled)
+        return f
+    at = np.flatnonzero(index >= glass.first)
+    f[at] += glass_value(glass, np.take(index, at) - glass.first, cos_i[at], np.take(wo_wi, at), _take_flag(sampled, at))
     return f
 
 

@@ -3,8 +3,8 @@
 L(x, wo) = sum_i power_i f_y(w_in,i -> y_i->x) min(G(x, y_i), b) V(x, y_i) f_x(x->y_i -> wo)
 
 Work is a grid of blocks (G-buffer points x VPLs). Both sides are sorted pure Lambert
-first, then glossy, then rough glass (bsdf.has_rough_glass), and blocks do not straddle
-the glass boundary. A block without rough glass culls the pairs that face away from each
+first, then glossy, then rough glass (bsdf.has_rough_glass); blocks do not straddle the
+VPLs' glass boundary, nor the points' except with rough glass VPLs. A block without rough glass culls the pairs that face away from each
 other with dense matrix products, traces the survivors' shadow rays (_Rays: between the
 ends moved off their surfaces along their normals) and shades the visible ones: pure
 Lambert blocks as one matrix product (dense visible clamped G times the VPLs' diffuse
@@ -16,9 +16,11 @@ the calling thread when it gets there; blocks are summed in a fixed order, so th
 does not depend on the thread count.
 
 Blocks with a rough glass end (its light crosses the surface) take a slower path:
-pairs are culled only at the horizon of an end without rough glass, both BSDFs are
-evaluated by bsdf.evaluate_points on the surviving pairs (float64, both sides of the glass),
-G = |cos_x| |cos_y| / d^2 clamped as elsewhere, and only the lit pairs are traced.
+pairs are culled only at the horizon of an end without rough glass, the BSDFs are
+evaluated by bsdf.evaluate_points (float64, both sides of the glass; the glass lobe from
+per-point bsdf.GlassView constants), the glass end's first and the other's only where
+that is not 0, G = |cos_x| |cos_y| / d^2 clamped as elsewhere, and only the lit pairs
+are traced.
 """
 from collections import deque
 import contextlib
@@ -39,8 +41,8 @@ PROGRESSIVE_CLAMP_EXPONENT = 0.66
 VPLS_PER_BLOCK = 256
 # Per kind of block: (pairs, working memory per pair in bytes, about twice what
 # tracemalloc measured: Lambert ~0.07 KB, glossy ~0.11 KB, VSL ~0.85 KB, rough glass's
-# float64 bsdf.evaluate temporaries ~2 KB).
-BLOCKS = {"vpl": (1 << 18, 256), "vsl": (1 << 15, 2048), "glass": (1 << 13, 4096)}
+# float64 temporaries 0.1-0.2 KB; 2^15 pairs were no faster than 2^13).
+BLOCKS = {"vpl": (1 << 18, 256), "vsl": (1 << 15, 2048), "glass": (1 << 13, 1024)}
 # Largest matrix product (multiply-adds) OpenBLAS runs single-threaded (see _matmul).
 MATMUL_CHUNK = 1 << 18
 # Shadow rays per Embree call with worker threads: small enough that the NumPy thread
@@ -84,6 +86,7 @@ class _Ends:
     first_glossy: int       # entries from here on have a glossy lobe (view.glossy) or a layer seen per pair
     first_glass: int        # entries from here on have a rough glass lobe
     layers: np.ndarray      # bsdf.layer_table of the entries, or None (layered, or no layer)
+    glass: bsdf.GlassView   # of the entries from first_glass on, or None (none there)
 
     @classmethod
     def build(cls, index, position, normal, direction, params, eps, layered):
@@ -100,10 +103,13 @@ class _Ends:
         position = np.ascontiguousarray(np.take(position, order, axis=0), np.float32)
         normal, direction = np.take(normal, order, axis=0), np.take(direction, order, axis=0)
         params = _take_params(params, order)
+        first_glass = int(np.count_nonzero(kind < 2))
+        glass = bsdf.glass_view(params.take(slice(first_glass, None)), normal[first_glass:], direction[first_glass:],
+                                adjoint=not layered, first=first_glass) if first_glass < len(index) else None
         return cls(np.take(index, order), position, _records(position), _records(position + np.float32(eps) * normal),
                    normal, direction, params, bsdf.view(params, normal, direction, np.float32, layered),
-                   int(np.count_nonzero(kind == 0)), int(np.count_nonzero(kind < 2)),
-                   bsdf.layer_table(params) if per_pair.any() else None)
+                   int(np.count_nonzero(kind == 0)), first_glass, bsdf.layer_table(params) if per_pair.any() else None,
+                   glass)
 
     def radiant(self, power):
         """power * (diffuse, spec_base, spec_edge): three (N,3) float32 matrices."""
@@ -131,7 +137,8 @@ def _take_points(records, index, out):
 
 
 def _dot(a, b):
-    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+    """Dot products along the last axis (of length 3), broadcasting the others."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 # OpenBLAS computes the rows of a product that do not fill its micro-kernel with other
@@ -164,6 +171,17 @@ def _split_index(idx, width, rows, cols):
     if width & (width - 1) == 0:
         return np.right_shift(idx, width.bit_length() - 1, out=rows), np.bitwise_and(idx, width - 1, out=cols)
     return np.divmod(idx, width, out=(rows, cols))
+
+
+def _across(vectors, points, others):
+    """(N,M) v_i . (q_j - p_i) of vectors v at points p (N,3) and others q (M,3), float64,
+    elementwise (rounded alike in every block)."""
+    v = vectors.astype(np.float64)
+    out = np.multiply.outer(v[:, 0], others[:, 0])
+    out += np.multiply.outer(v[:, 1], others[:, 1])
+    out += np.multiply.outer(v[:, 2], others[:, 2])
+    out -= _dot(v, points)[:, None]
+    return out
 
 
 def _homogeneous(vectors, points):
@@ -402,37 +420,48 @@ class _Gather:
         rec, vpl = self.rec, self.vpl
         R, C = r1 - r0, v1 - v0
         out = np.zeros((R, 3))
-        rows, cols = np.divmod(np.arange(R * C), C)
-        w = (vpl.position[v0:v1][None, :, :].astype(np.float64) - rec.position[r0:r1][:, None, :]).reshape(-1, 3)
-        d2 = np.maximum(_dot(w, w), 1e-30)
-        nx, ny = np.take(rec.normal[r0:r1], rows, axis=0), np.take(vpl.normal[v0:v1], cols, axis=0)
-        cos_x, cos_y = _dot(nx, w), -_dot(ny, w)
-        keep = np.flatnonzero(((cos_x > 0) | (rows >= rec.first_glass - r0)) & ((cos_y > 0) | (cols >= vpl.first_glass - v0)))
-        rows, cols, w, nx, ny = (np.take(a, keep, axis=0) for a in (rows, cols, w, nx, ny))
-        inv_d = 1.0 / np.sqrt(d2[keep])
-        unit = w * inv_d[:, None]
+        x, y = rec.position[r0:r1].astype(np.float64), vpl.position[v0:v1].astype(np.float64)
+        cos_x, cos_y = _across(rec.normal[r0:r1], x, y), _across(vpl.normal[v0:v1], y, x).T
+        # Rough glass ends take light from both sides, the others only above their horizon
+        # (receivers may straddle the glass boundary, VPLs do not).
+        keep = cos_x > 0
+        keep[max(rec.first_glass - r0, 0):] = True
+        if v0 < vpl.first_glass:
+            keep &= cos_y > 0
+        keep = np.flatnonzero(keep)
+        rows, cols = np.divmod(keep, C)
+        w = np.take(y, cols, axis=0) - np.take(x, rows, axis=0)
+        inv_d = 1.0 / np.sqrt(np.maximum(_dot(w, w), 1e-30))
+        cos_x, cos_y = np.take(cos_x, keep) * inv_d, np.take(cos_y, keep) * inv_d
 
-        def f(end, index, n, cos_i, towards, adjoint, sampled):
-            wo = np.take(end.direction, index, axis=0).astype(np.float64)
-            return bsdf.evaluate_points(end.params, end.view, index, _dot(n, wo), cos_i, towards * _dot(wo, unit), adjoint,
-                                        sampled)
-        # A receiver's connection to a VPL stands for indirect light, which Cycles reaches
-        # by BSDF sampling; the VPL's own, for a light sample when it came straight from
-        # an emitter (bsdf module doc).
-        f_x = f(rec, rows + r0, nx, cos_x[keep] * inv_d, 1.0, self.transposed, np.take(self.rec_sampled, rows + r0))
-        f_y = f(vpl, cols + v0, ny, cos_y[keep] * inv_d, -1.0, not self.transposed,
-                np.take(self.vpl_sampled, cols + v0))
-        geometry = np.minimum(np.abs(cos_x[keep] * cos_y[keep]) * inv_d ** 4, self.glass_bound)
-        contribution = f_x * f_y * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
+        def f(at_vpl):
+            end, start, index, cos_i, towards = (vpl, v0, cols, cos_y, -1.0) if at_vpl else (rec, r0, rows, cos_x, 1.0)
+            wo_wi = towards * _dot(np.take(end.direction[start:], index, axis=0), w) * inv_d
+            # A receiver's connection to a VPL stands for indirect light, which Cycles
+            # reaches by BSDF sampling; the VPL's own, for a light sample when it came
+            # straight from an emitter (bsdf module doc).
+            sampled = np.take(self.vpl_sampled if at_vpl else self.rec_sampled, index + start)
+            return bsdf.evaluate_points(end.params, end.view, index + start, cos_i, wo_wi, self.transposed != at_vpl,
+                                        sampled, end.glass)
+        # The glass end first (the VPLs if they have it: not all of a block's receivers
+        # may), then the other end where that is not 0.
+        glass_at_vpl = v0 >= vpl.first_glass
+        f_glass = f(glass_at_vpl)
+        nonzero = np.flatnonzero(bsdf.any_positive(f_glass))
+        f_glass, rows, cols, w, inv_d, cos_x, cos_y = (np.take(a, nonzero, axis=0)
+                                                       for a in (f_glass, rows, cols, w, inv_d, cos_x, cos_y))
+        geometry = np.minimum(np.abs(cos_x * cos_y) * np.square(inv_d), self.glass_bound)
+        contribution = f_glass * f(not glass_at_vpl) * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
         lit = np.flatnonzero(bsdf.any_positive(contribution))
-        rays = self._segments(np.take(rec.position[r0:r1], np.take(rows, lit), axis=0), np.take(nx, lit, axis=0),
-                              np.take(vpl.position[v0:v1], np.take(cols, lit), axis=0), np.take(ny, lit, axis=0))
-
+        rows, cols = np.take(rows, lit) + r0, np.take(cols, lit) + v0
+        rays = self._segments(np.take(rec.position, rows, axis=0), np.take(rec.normal, rows, axis=0),
+                              np.take(vpl.position, cols, axis=0), np.take(vpl.normal, cols, axis=0))
+        contribution = np.take(contribution, lit, axis=0)
         if self.squared:
             contribution = np.square(contribution)
 
         def shade(visible):
-            _add_rows(out, rows[lit[visible]], contribution[lit[visible]])
+            _add_rows(out, rows[visible] - r0, contribution[visible])
             return out, len(lit)
         return rays, shade
 

@@ -86,6 +86,22 @@ def glass_albedo(roughness, mu, eta):
     return e, e_avg
 
 
+def glass_albedo_curves(roughness, eta):
+    """glass_albedo of (N,) points of fixed roughness and eta at each mu of the grid:
+    (E (N, mu grid) float64, E_avg (N,)), which curve_lookup interpolates as glass_albedo
+    does (both are linear in sqrt(mu) between grid points)."""
+    mu = np.square(_tables()["sqrt_mu"].astype(np.float64))
+    n = len(roughness)
+    e, e_avg = glass_albedo(np.repeat(roughness, len(mu)), np.tile(mu, n), np.repeat(eta, len(mu)))
+    return e.reshape(n, len(mu)), e_avg[::len(mu)]
+
+
+def curve_lookup(curves, rows, mu):
+    """(M,) float64 values at mu of rows `rows` of glass_albedo_curves' E."""
+    m, wm = _cell(np.sqrt(np.clip(mu, 0.0, 1.0)), _tables()["sqrt_mu"])
+    return _lerp(curves.ravel(), rows * curves.shape[1] + m, 1, wm)
+
+
 def reflection_albedo(roughness, mu, ior):
     """(E_r, E_r_avg, s) of the reflection tables (module doc) at (M,) roughness, mu and
     dielectric IOR >= 1; (M,) float64 each."""
