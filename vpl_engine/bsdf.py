@@ -606,7 +606,7 @@ def _glass_refraction(eta, alpha2, cos_o, cos_i, v2, wo_h, wi_h):
 
 def _refraction_factor(eta, adjoint):
     """eta^2 of the refraction's f, times its _refraction_scale."""
-    return np.ones_like(eta) if adjoint else eta * eta
+    return eta * eta * _refraction_scale(eta, adjoint)
 
 
 def _multiscatter_scale(multiscatter, tint, e, e_avg):
@@ -632,9 +632,9 @@ def _multibounce(fss, e_avg):
 
 @dataclass
 class GlassView:
-    """The rough glass lobe of points first: of a set (as View, per-point constants at
-    fixed wo) for glass_value: rough_glass per pair costs about half as much given these.
-    float64; (N,) unless said."""
+    """The rough glass lobe of points first: of a set reduced to per-point constants at
+    fixed wo (as View), so that glass_value computes only each pair's own terms (the
+    gather's rough glass blocks). float64; (N,) unless said."""
     first: int
     eta: np.ndarray
     alpha2: np.ndarray
@@ -763,7 +763,8 @@ def evaluate_points(params, v, index, cos_i, wo_wi, adjoint=False, sampled=False
     (the gather's rough glass blocks); `glass`, the GlassView of the entries from
     glass.first on (or None: no rough glass among them); `sampled` as evaluate's, per pair
     if an array."""
-    if glass is not None and glass.bare and len(index) and index.min() >= glass.first:
+    all_glass = glass is not None and len(index) > 0 and index.min() >= glass.first
+    if all_glass and glass.bare:
         return glass_value(glass, index - glass.first, cos_i, wo_wi, sampled)
     glossy = np.take(v.glossy, index)
     constants = (v.spec_base, v.spec_edge, v.cos_o, v.alpha2, v.smith_o) if glossy.any() else ()
@@ -772,13 +773,12 @@ def evaluate_points(params, v, index, cos_i, wo_wi, adjoint=False, sampled=False
     cos_i = np.asarray(cos_i, np.float64)
     scale = layer(params, np.maximum(cos_i, 0.0), index) if adjoint else None
     f = _value(taken, cos_i, np.asarray(wo_wi, np.float64), diffuse_scale=scale)
-    if glass is None or len(index) == 0 or index.max() < glass.first:
-        return f
-    if index.min() >= glass.first:
+    if all_glass:
         f += glass_value(glass, index - glass.first, cos_i, wo_wi, sampled)
-        return f
-    at = np.flatnonzero(index >= glass.first)
-    f[at] += glass_value(glass, np.take(index, at) - glass.first, cos_i[at], np.take(wo_wi, at), _take_flag(sampled, at))
+    elif glass is not None and len(index) > 0 and index.max() >= glass.first:
+        at = np.flatnonzero(index >= glass.first)
+        f[at] += glass_value(glass, np.take(index, at) - glass.first, cos_i[at], np.take(wo_wi, at),
+                             _take_flag(sampled, at))
     return f
 
 

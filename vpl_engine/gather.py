@@ -4,16 +4,16 @@ L(x, wo) = sum_i power_i f_y(w_in,i -> y_i->x) min(G(x, y_i), b) V(x, y_i) f_x(x
 
 Work is a grid of blocks (G-buffer points x VPLs). Both sides are sorted pure Lambert
 first, then glossy, then rough glass (bsdf.has_rough_glass); blocks do not straddle the
-VPLs' glass boundary, nor the points' except with rough glass VPLs. A block without rough glass culls the pairs that face away from each
-other with dense matrix products, traces the survivors' shadow rays (_Rays: between the
-ends moved off their surfaces along their normals) and shades the visible ones: pure
-Lambert blocks as one matrix product (dense visible clamped G times the VPLs' diffuse
-power); blocks with a glossy end evaluate f = diffuse + spec_base s + spec_edge t
-(bsdf.View, the GGX factors s, t in float32) on the visible pairs only and sum them per
-receiver. The NumPy work runs in the calling thread while `settings.threads` - 1
-workers trace the shadow rays of the block before (Embree releases the GIL), helped by
-the calling thread when it gets there; blocks are summed in a fixed order, so the image
-does not depend on the thread count.
+VPLs' glass boundary, nor the points' except with rough glass VPLs. A block without
+rough glass culls the pairs that face away from each other with dense matrix products,
+traces the survivors' shadow rays (_Rays: between the ends moved off their surfaces
+along their normals) and shades the visible ones: pure Lambert blocks as one matrix
+product (dense visible clamped G times the VPLs' diffuse power); blocks with a glossy
+end evaluate f = diffuse + spec_base s + spec_edge t (bsdf.View, the GGX factors s, t in
+float32) on the visible pairs only and sum them per receiver. The NumPy work runs in the
+calling thread while `settings.threads` - 1 workers trace the shadow rays of the block
+before (Embree releases the GIL), helped by the calling thread when it gets there;
+blocks are summed in a fixed order, so the image does not depend on the thread count.
 
 Blocks with a rough glass end (its light crosses the surface) take a slower path:
 pairs are culled only at the horizon of an end without rough glass, the BSDFs are

@@ -1,6 +1,7 @@
 """The gather's float32 block kernel (dense GGX factors, matrix products) against a
 float64 brute force over every point-VPL pair with bsdf.evaluate, for mixed Lambert /
-glossy receivers and VPLs, and bsdf.ggx_factors against bsdf.evaluate."""
+glossy receivers and VPLs, and with rough glass among them (its float64 path), and
+bsdf.ggx_factors against bsdf.evaluate."""
 from dataclasses import replace
 from pathlib import Path
 import sys
@@ -40,11 +41,29 @@ def _add_layers(params, rng, rows):
     params.layer_multiscatter = (rng.random(n) < 0.5).astype(np.float32)
 
 
+def _add_rough_glass(params, rng, rows, bare):
+    """Rough glass at `rows` (half of it seen from inside, half with Multiscatter GGX),
+    without any other lobe if `bare`, else under a diffuse."""
+    n = len(params)
+    params.transmission = np.where(rows, rng.uniform(0.5, 1, n), 0).astype(np.float32)
+    params.ior = np.where(rng.random(n) < 0.5, 1.5, 1 / 1.5).astype(np.float32)
+    params.transmission_tint = rng.uniform(0.3, 1, (n, 3)).astype(np.float32)
+    params.multiscatter = (rng.random(n) < 0.5).astype(np.float32)
+    params.alpha = np.where(rows, rng.uniform(0.1, 0.9, n) ** 2, params.alpha).astype(np.float32)
+    if bare:
+        for lobe in (params.diffuse, params.spec_tint):
+            lobe[rows] = 0
+        params.layer_weight[rows] = 0
+    return params
+
+
 def _brute_force(accel, vpls, points, bound, eps, squared=False):
     """sum_j power_j f_y f_x min(G, b) V per point (of its squares if `squared`), in float64,
-    one VPL at a time."""
+    one VPL at a time; rough glass ends take light from both sides, the VPLs' as light
+    samples where they came straight from an emitter (bsdf `sampled`)."""
     out = np.zeros((len(points), 3))
     x = points.position.astype(np.float64)
+    glass_x, glass_y = bsdf.has_rough_glass(points.params), bsdf.has_rough_glass(vpls.params)
     for j in range(len(vpls)):
         y = np.broadcast_to(vpls.position[j].astype(np.float64), x.shape)
         w = y - x
@@ -52,14 +71,14 @@ def _brute_force(accel, vpls, points, bound, eps, squared=False):
         wi = w / d[:, None]
         cos_x = np.sum(points.normal * wi, axis=1)
         cos_y = -wi @ vpls.normal[j].astype(np.float64)
-        keep = (cos_x > 0) & (cos_y > 0)
+        keep = ((cos_x > 0) | glass_x) & ((cos_y > 0) | glass_y[j])
         keep[keep] = ~accel.occluded_between(x[keep], points.normal[keep], y[keep],
                                              np.broadcast_to(vpls.normal[j], x.shape)[keep], eps)
-        g = np.minimum(cos_x * cos_y / d ** 2, bound)
+        g = np.minimum(np.abs(cos_x * cos_y) / d ** 2, bound)
         py = vpls.params.take(np.full(len(x), j))
         f_y = bsdf.evaluate(py, np.broadcast_to(vpls.normal[j], x.shape), np.broadcast_to(vpls.incoming[j], x.shape), -wi,
-                            adjoint=True)
-        f_x = bsdf.evaluate(points.params, points.normal, points.wo, wi)
+                            adjoint=True, sampled=vpls.depth[j] > 1)
+        f_x = bsdf.evaluate(points.params, points.normal, points.wo, wi, sampled=True)
         out += np.where(keep[:, None], f_x * f_y * vpls.power[j] * g[:, None], 0.0) ** (1 + squared)
     return out
 
@@ -85,6 +104,28 @@ def test_block_kernel_matches_float64_brute_force(threads, squared):
     np.testing.assert_allclose(result.sum(axis=0), reference.sum(axis=0), rtol=rtol)
     close = np.isclose(result, reference, rtol=2 * rtol, atol=1e-4 * reference.max())
     assert close.mean() > 0.99
+
+
+@pytest.mark.parametrize("threads, bare", [(1, True), (2, False)])
+def test_rough_glass_blocks_match_float64_brute_force(threads, bare):
+    # The rough glass path (bsdf.GlassView) against bsdf.evaluate, at receivers and VPLs
+    # mixed with Lambert and glossy ones.
+    rng = np.random.default_rng(6)
+    scene = cornell_box(16, 12, glossy=True)
+    settings = Settings(num_vpls=300, vpl_passes=1, max_bounces=3, clamp=0.1, threads=threads)
+    with Accel(scene.vertices, scene.triangles, threads) as accel:
+        vpls = make_vpls(scene, accel, LightSampler(scene), settings, 0)
+        points = gbuffer(scene, accel)
+        for ends in (points, vpls):
+            _add_rough_glass(_mix_materials(ends.params, rng), rng, np.arange(len(ends.params)) % 4 == 1, bare)
+        assert np.any(vpls.depth[bsdf.has_rough_glass(vpls.params)] == 1)
+        result = gather(accel, vpls, points, replace(settings, memory_budget_mb=64), scene.radius, 0)
+        reference = _brute_force(accel, vpls, points, clamp_bound(settings, scene.radius, 0), ray_offset(scene.radius))
+    glass = bsdf.has_rough_glass(points.params)
+    assert reference[glass].mean() > 0.1 * reference.mean()
+    np.testing.assert_allclose(result.sum(axis=0), reference.sum(axis=0), rtol=1e-3)
+    np.testing.assert_allclose(result[glass].sum(axis=0), reference[glass].sum(axis=0), rtol=1e-3)
+    assert np.isclose(result, reference, rtol=2e-3, atol=1e-4 * reference.max()).mean() > 0.99
 
 
 def test_ggx_factors_reproduce_evaluate_in_float32():
