@@ -83,20 +83,27 @@ def _brute_force(accel, vpls, points, bound, eps, squared=False):
     return out
 
 
-@pytest.mark.parametrize("threads, squared", [(1, False), (2, False), (2, True)])
-def test_block_kernel_matches_float64_brute_force(threads, squared):
-    rng = np.random.default_rng(5)
+def _gather_and_brute_force(seed, threads, materials, squared=False):
+    """(gather, _brute_force, G-buffer points, VPLs) on a small glossy Cornell box whose points'
+    and VPLs' params `materials(params, rng)` changes; small blocks, so that many mix
+    Lambert, glossy and rough glass rows and columns."""
+    rng = np.random.default_rng(seed)
     scene = cornell_box(16, 12, glossy=True)
     settings = Settings(num_vpls=300, vpl_passes=1, max_bounces=3, clamp=0.1, threads=threads)
     with Accel(scene.vertices, scene.triangles, threads) as accel:
         vpls = make_vpls(scene, accel, LightSampler(scene), settings, 0)
         points = gbuffer(scene, accel)
-        _mix_materials(points.params, rng)
-        _mix_materials(vpls.params, rng)
-        # Small blocks: many blocks mixing Lambert and glossy rows and columns.
+        for ends in (points, vpls):
+            materials(ends.params, rng)
         result = gather(accel, vpls, points, replace(settings, memory_budget_mb=64), scene.radius, 0, squared=squared)
         reference = _brute_force(accel, vpls, points, clamp_bound(settings, scene.radius, 0), ray_offset(scene.radius),
                                  squared)
+    return result, reference, points, vpls
+
+
+@pytest.mark.parametrize("threads, squared", [(1, False), (2, False), (2, True)])
+def test_block_kernel_matches_float64_brute_force(threads, squared):
+    result, reference, _, _ = _gather_and_brute_force(5, threads, _mix_materials, squared)
     assert reference.mean() > 0
     # float32 against float64 (a square doubles the relative error), visibility identical
     # up to rays grazing an edge.
@@ -110,17 +117,10 @@ def test_block_kernel_matches_float64_brute_force(threads, squared):
 def test_rough_glass_blocks_match_float64_brute_force(threads, bare):
     # The rough glass path (bsdf.GlassView) against bsdf.evaluate, at receivers and VPLs
     # mixed with Lambert and glossy ones.
-    rng = np.random.default_rng(6)
-    scene = cornell_box(16, 12, glossy=True)
-    settings = Settings(num_vpls=300, vpl_passes=1, max_bounces=3, clamp=0.1, threads=threads)
-    with Accel(scene.vertices, scene.triangles, threads) as accel:
-        vpls = make_vpls(scene, accel, LightSampler(scene), settings, 0)
-        points = gbuffer(scene, accel)
-        for ends in (points, vpls):
-            _add_rough_glass(_mix_materials(ends.params, rng), rng, np.arange(len(ends.params)) % 4 == 1, bare)
-        assert np.any(vpls.depth[bsdf.has_rough_glass(vpls.params)] == 1)
-        result = gather(accel, vpls, points, replace(settings, memory_budget_mb=64), scene.radius, 0)
-        reference = _brute_force(accel, vpls, points, clamp_bound(settings, scene.radius, 0), ray_offset(scene.radius))
+    def materials(params, rng):
+        _add_rough_glass(_mix_materials(params, rng), rng, np.arange(len(params)) % 4 == 1, bare)
+    result, reference, points, vpls = _gather_and_brute_force(6, threads, materials)
+    assert np.any(vpls.depth[bsdf.has_rough_glass(vpls.params)] == 1)     # light samples too
     glass = bsdf.has_rough_glass(points.params)
     assert reference[glass].mean() > 0.1 * reference.mean()
     np.testing.assert_allclose(result.sum(axis=0), reference.sum(axis=0), rtol=1e-3)
