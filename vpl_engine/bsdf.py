@@ -258,8 +258,7 @@ def layer(params, mu, index=None) -> np.ndarray:
     f0 = np.take(params.layer_f0, rows, axis=0).astype(np.float64)
     albedo = np.zeros(len(rows))
     for k in range(3):
-        fss = f0[:, k] + (1 - f0[:, k]) * s_avg
-        fms = fss * e_avg / (1 - fss * (1 - e_avg))
+        fms = _multibounce(f0[:, k] + (1 - f0[:, k]) * s_avg, e_avg)
         darkening = 1 + multiscatter * (e + fms * (1 - e) - 1)
         albedo = np.maximum(albedo, darkening * (f0[:, k] + (1 - f0[:, k]) * s))
     out[found] = 1 - np.take(weight, found) * np.minimum(albedo, 1.0)
@@ -626,7 +625,7 @@ def _multiscatter_scale(multiscatter, tint, e, e_avg):
 
 
 def _multibounce(fss, e_avg):
-    """Fms of _multiscatter_scale."""
+    """Cycles' multi-bounce tint Fms = Fss E_avg / (1 - Fss (1 - E_avg)) (_multiscatter_scale, layer)."""
     return fss * e_avg / (1.0 - fss * (1.0 - e_avg))
 
 
@@ -669,8 +668,8 @@ def glass_view(params, n, wo, adjoint, first=0) -> GlassView:
         return g
     roughness = np.sqrt(params.alpha.astype(np.float64))
     if not adjoint:
-        g.camera_scale = np.stack(_multiscatter_scale(multiscatter, tint, *ggx_albedo.glass_albedo(roughness, cos_o, eta)),
-                                  axis=1)
+        e, e_avg = ggx_albedo.glass_albedo(roughness, cos_o, eta)
+        g.camera_scale = np.stack(_multiscatter_scale(multiscatter, tint, e, e_avg), axis=1)
         return g
     curves, e_avg = ggx_albedo.glass_albedo_curves(np.repeat(roughness, 2), np.stack([eta, 1.0 / eta], axis=1).ravel())
     g.albedo_curves = curves
@@ -694,8 +693,8 @@ def glass_value(g, index, cos_i, wo_wi, sampled=False) -> np.ndarray:
             v2, wo_h, wi_h = _refraction_half_vector(eta, cos_o, c, ww)
             lit = np.flatnonzero(_sampled_refraction(wo_h, wi_h) | ~np.asarray(_take_flag(sampled, at), bool))
             if len(lit) < len(at):
-                at, points, eta, cos_o, c, ww, v2, wo_h, wi_h = (np.take(a, lit)
-                                                                 for a in (at, points, eta, cos_o, c, ww, v2, wo_h, wi_h))
+                kept = (np.take(a, lit) for a in (at, points, eta, cos_o, c, ww, v2, wo_h, wi_h))
+                at, points, eta, cos_o, c, ww, v2, wo_h, wi_h = kept
         if len(at) == 0:
             continue
         alpha2 = np.take(g.alpha2, points)
