@@ -416,8 +416,11 @@ def socket_default(socket):
 
 
 def convert_value(value, want):
-    """Blender's implicit socket conversions: float <-> colour (luminance)."""
+    """Blender's implicit socket conversions: float <-> colour (luminance). A one-channel
+    value (an image's alpha or value average) is a float."""
     value = np.asarray(value, np.float64)
+    if value.size == 1:
+        value = value.reshape(())
     if want == "color":
         return np.full(3, float(value)) if value.ndim == 0 else value[:3].copy()
     return float(value) if value.ndim == 0 else float(np.dot(value[:3], LUMINANCE))

@@ -441,3 +441,33 @@ def test_principled_diffuse_under_its_specular_layer_matches_cycles(tmp_path, di
     print(f"\n{distribution}: diffuse part ours {ours:.5f} Cycles {ref:.5f}, the layer dims it by {dimming:.3f}")
     assert ref > 0.3 and dimming > 0.1
     assert ours == pytest.approx(ref, rel=0.015)
+
+
+def test_image_alpha_into_principled_alpha_and_a_mix_factor_renders(tmp_path):
+    """Every leaf and decal asset links an Image Texture's Alpha to the Principled Alpha
+    (and often to a Mix factor): the export takes the texture's average, names alpha as
+    rendered opaque, and the render finishes."""
+    path = tmp_path / "leaf.png"
+    texels = np.concatenate([TEXELS[..., :3], np.full(TEXELS.shape[:2] + (1,), 64, np.uint8)], axis=2)
+    write_png(path, texels)
+
+    def build(n, l):
+        bsdf = shader(n, "ShaderNodeBsdfPrincipled")
+        tex = n.new("ShaderNodeTexImage")
+        tex.image = bpy.data.images.load(str(path))
+        l.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+        l.new(tex.outputs["Alpha"], bsdf.inputs["Alpha"])
+        mix = n.new("ShaderNodeMixShader")
+        l.new(tex.outputs["Alpha"], mix.inputs[0])
+        l.new(bsdf.outputs[0], mix.inputs[1])
+        l.new(shader(n, "ShaderNodeBsdfDiffuse").outputs[0], mix.inputs[2])
+        return mix.outputs[0]
+
+    s, rows = exported(node_material("Leaf", build))
+    assert any("alpha (rendered opaque)" in w and "'Leaf'" in w for w in s.warnings)
+    scene = bpy.context.scene
+    set_resolution(scene, 8, 8)
+    set_world_color(scene, (1, 1, 1))
+    configure_vpl(scene, aa_samples=1, num_vpls=16, vpl_passes=1)
+    image = render_to_exr(scene, tmp_path / "leaf.exr")["Combined"]
+    assert np.all(np.isfinite(image)) and image[..., :3].mean() > 0
