@@ -1,0 +1,27 @@
+"""What changed in a scene between two renders of one Session (Session.update's input).
+
+The exporter knows what Blender changed (depsgraph.updates) and says it with a Changes;
+the session rebuilds only what depends on it (docs/DESIGN.md, "Session").
+"""
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Changes:
+    """`geometry`: names (Scene.object_names) of the objects whose triangles changed:
+    edited, moved, added or removed. The other fields say whether that part of the scene
+    changed at all. `everything` (a scene never seen) implies all of them."""
+    geometry: frozenset = frozenset()
+    materials: bool = False
+    lights: bool = False
+    camera: bool = False
+    world: bool = False
+    everything: bool = False
+
+    @classmethod
+    def all(cls):
+        return cls(everything=True)
+
+    @property
+    def none(self):
+        return not (self.geometry or self.materials or self.lights or self.camera or self.world or self.everything)
