@@ -45,7 +45,7 @@ import scenes  # noqa: E402
 from run import interpolate_loglog, log, reference  # noqa: E402
 
 METHODS = ("LIGHT_TRACING", "REJECTION", "METROPOLIS")
-SCENES = (f"{REPO}/examples/door_gap.py@128x96", f"{scenes.SHARED_SCENES}/mcguire_cornellbox/"
+SCENES = (f"{REPO}/examples/door_gap.py@128x96", f"{scenes.SCENES}/mcguire_cornellbox/"
           "CornellBox-Original_setup.blend@128x128")
 # The box filter of the Cycles references (bench/job.py's CYCLES_PIXEL_FILTER).
 BASE = dict(aa_samples=2, direct_samples=4, max_bounces=4, clamp=0.1, vpl_passes=1, threads=2, pixel_filter="BOX",

@@ -8,13 +8,12 @@ from dataclasses import dataclass
 import hashlib
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED_SCENES = REPO.parent / "shared" / "scenes"
+from tools.devenv import REPO, SCENES, load_addon, load_scene_script
 
-CORNELL = [f"{SHARED_SCENES}/mcguire_cornellbox/CornellBox-{name}_setup.blend@256x256"
+CORNELL = [f"{SCENES}/mcguire_cornellbox/CornellBox-{name}_setup.blend@256x256"
            for name in ("Original", "Glossy-Floor", "Sphere")]
 DEFAULT_SCENES = CORNELL + [
-    f"{SHARED_SCENES}/bitterli_veach_mi/scene.blend@288x192",
+    f"{SCENES}/bitterli_veach_mi/scene.blend@288x192",
     f"{REPO}/examples/door_ajar.py@320x240",
     f"{REPO}/examples/glossy_kitchen.py@320x240",
 ]
@@ -82,12 +81,10 @@ def load(path, width, height, with_addon=True):
         scene = bpy.context.scene
     else:
         bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
-        from tools.devenv import load_scene_script
         module = load_scene_script(path)
         scene = bpy.context.scene
         module.build(scene)
     if with_addon:
-        from tools.devenv import load_addon
         load_addon()
     render = scene.render
     if height == 0:

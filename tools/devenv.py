@@ -10,6 +10,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = "vpl_render"
+# Test and benchmark scenes made by others (scenes/README.md: authors and licences).
+SCENES = REPO / "scenes"
 
 
 def load_addon(register=True):

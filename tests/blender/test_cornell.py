@@ -1,12 +1,12 @@
 """The Cornell box against Cycles: direct light only, and Direct + Global (unclamped VPLs)
 against full path tracing with the same bounce limit, in image mean and per wall."""
-from pathlib import Path
 import numpy as np
 import bpy
 
 from blender_util import configure_cycles, configure_vpl, render_to_exr, reset_blender, set_resolution
+from tools.devenv import SCENES
 
-SCENE = Path(__file__).resolve().parents[2].parent / "shared" / "scenes" / "mcguire_cornellbox" / "CornellBox-Original_setup.blend"
+SCENE = SCENES / "mcguire_cornellbox" / "CornellBox-Original_setup.blend"
 SIZE = 32
 
 

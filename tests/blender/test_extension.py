@@ -80,8 +80,8 @@ def test_zip_holds_the_extension_and_its_linux_wheels_only(linux_zip):
     assert len(wheels) == 2 and all("manylinux" in w for w in wheels)
     assert {w.split("-")[2] for w in wheels} == {"cp311", "cp313"}
     top = {n.split("/")[0] for n in names}
-    for excluded in (".venv", ".git", ".ci", ".notes", "tests", "bench", "examples", "out", "dist", "tools",
-                     "Makefile", "requirements.txt", "vpl-render"):
+    for excluded in (".venv", ".git", ".ci", ".notes", "tests", "bench", "examples", "scenes", "out", "dist", "tools",
+                     "docs", "Makefile", "requirements.txt", "pytest.ini", "vpl-render"):
         assert excluded not in top
     assert not any(n.endswith(".pyc") or "__pycache__" in n for n in names)
 
