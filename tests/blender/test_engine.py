@@ -1,4 +1,5 @@
 """The Blender-facing shell: registration, settings properties, panels, failures, cancel."""
+import sys
 from types import SimpleNamespace
 
 import bpy
@@ -7,7 +8,8 @@ import pytest
 
 from blender_util import (add_camera, add_light, add_plane, configure_vpl, diffuse_material, render_to_exr, reset_blender,
                           set_resolution)
-from tools.devenv import REPO, load_addon, unload_addon
+from tools.devenv import PACKAGE, REPO, load_addon, unload_addon
+import vpl_engine
 from vpl_engine.passes import COMBINED, COMPONENTS
 from vpl_engine.settings import FIELDS
 
@@ -30,6 +32,16 @@ def addon():
     module = load_addon()
     yield module
     load_addon()   # leave it registered for the other tests
+
+
+def test_the_addon_runs_the_same_core_modules_the_tests_import(addon):
+    assert addon.vpl_engine is vpl_engine and vpl_engine.Scene is sys.modules[PACKAGE].vpl_engine.Scene
+    prefix = f"{PACKAGE}."
+    aliases = [name for name in sys.modules if name.startswith(f"{prefix}vpl_engine.")]
+    assert f"{prefix}vpl_engine.passes" in aliases   # engine.py imports it by that name
+    for name in aliases:
+        assert sys.modules[name] is sys.modules[name.removeprefix(prefix)], name
+    assert vpl_engine.distribute.__spec__.name == "vpl_engine.distribute"   # its lazy relative imports rely on it
 
 
 def test_register_unregister_twice(addon):
