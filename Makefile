@@ -12,7 +12,7 @@ EMBREEX := embreex==4.4.0.post1
 WHEEL_PYTHONS := 3.11 3.13
 WHEEL_PLATFORMS := manylinux_2_28_x86_64 win_amd64 macosx_13_0_arm64 macosx_13_0_x86_64
 
-.PHONY: setup test render wheels extension bench bench-quick clean
+.PHONY: setup test test-core test-blender test-parity test-packaging render wheels extension bench bench-quick clean
 
 setup: $(STAMP)
 
@@ -21,8 +21,24 @@ $(STAMP): requirements.txt
 	$(VENV)/bin/pip install --disable-pip-version-check -q -r requirements.txt
 	cp requirements.txt $(STAMP)
 
+PYTEST := $(VENV)/bin/python -m pytest -q
+
 test: setup
-	$(VENV)/bin/python -m pytest -q tests
+	$(PYTEST) tests
+
+# One tier each (markers in pytest.ini; together they are `make test`). test-core collects
+# tests/core only, as the other test modules import bpy.
+test-core: setup
+	$(PYTEST) -m core tests/core
+
+test-blender: setup
+	$(PYTEST) -m "blender and not parity and not packaging" tests
+
+test-parity: setup
+	$(PYTEST) -m parity tests
+
+test-packaging: setup
+	$(PYTEST) -m packaging tests
 
 render: setup
 	./vpl-render

@@ -2,12 +2,15 @@
 against full path tracing with the same bounce limit, in image mean and per wall."""
 import numpy as np
 import bpy
+import pytest
 
 from blender_util import configure_cycles, configure_vpl, render_to_exr, reset_blender, set_resolution
 from tools.devenv import SCENES
 
 SCENE = SCENES / "mcguire_cornellbox" / "CornellBox-Original_setup.blend"
 SIZE = 32
+
+pytestmark = pytest.mark.parity
 
 
 def open_cornell_box():

@@ -10,6 +10,8 @@ import pytest
 from blender_util import read_exr
 from tools.devenv import REPO
 
+pytestmark = pytest.mark.packaging
+
 BLENDER_EXT = (REPO / ".venv" / "lib" / "python3.11" / "site-packages" / "bpy" / "5.0" / "scripts" / "addons_core"
                / "bl_pkg" / "cli" / "blender_ext.py")
 MODULE = "bl_ext.user_default.vpl_render"

@@ -35,6 +35,7 @@ def sphere_over_plane(height, soft):
 
 @pytest.mark.parametrize("soft", [True, False])
 @pytest.mark.parametrize("height", [1.0, 0.25])
+@pytest.mark.parity
 def test_sphere_light_falloff_matches_cycles(tmp_path, height, soft):
     scene = sphere_over_plane(height, soft)
     exported = export_scene().lights
@@ -79,6 +80,7 @@ def mirror_scene(visible_camera):
 
 
 @pytest.mark.parametrize("visible_camera", [False, True])
+@pytest.mark.parity
 def test_camera_visibility_matches_cycles(tmp_path, visible_camera):
     scene = mirror_scene(visible_camera)
     exported = export_scene().lights

@@ -99,6 +99,7 @@ def assert_agree(ours, ref):
 
 
 @pytest.mark.parametrize("name", list(LIGHTS))
+@pytest.mark.parity
 def test_light_matches_cycles(name, tmp_path):
     scene = lit_plane(name)
     ref = two_renders(scene, tmp_path, lambda seed: cycles(scene, seed), "cycles")
@@ -108,6 +109,7 @@ def test_light_matches_cycles(name, tmp_path):
     assert_agree(ours, ref)
 
 
+@pytest.mark.parity
 def test_area_light_without_normalize(tmp_path):
     """Cycles does not divide by the area when `normalize` is off: radiance P / pi."""
     scene = lit_plane("area_square")

@@ -17,6 +17,8 @@ import pytest
 from blender_util import configure_vpl, render_to_exr, set_resolution
 from test_cornell import SIZE, cycles_reference, open_cornell_box, region_means
 
+pytestmark = pytest.mark.parity
+
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 TOLERANCE = 0.03
 GI = dict(max_bounces=4, aa_samples=2, direct_samples=1, num_vpls=8192, vpl_passes=1, seed=2,

@@ -258,6 +258,7 @@ def test_image_texture_through_uvs(colorspace, tmp_path):
     assert s.corner_uvs.min() == pytest.approx(0.0) and s.corner_uvs.max() == pytest.approx(1.0)
 
 
+@pytest.mark.parity
 def test_textured_plane_renders_like_cycles(tmp_path):
     """Uniform white world, no bounces: each pixel shows the texture's albedo, sRGB decoded.
 
@@ -321,6 +322,7 @@ def test_unsupported_nodes_are_neutral_and_named_once():
     assert "'Toon0'" in unsupported[0] and "'Toon1'" in unsupported[0]
 
 
+@pytest.mark.parity
 def test_ggx_metal_under_area_light_matches_cycles(tmp_path):
     def metal(n, l):
         bsdf = shader(n, "ShaderNodeBsdfPrincipled", Base_Color=(0.9, 0.6, 0.3), Metallic=1.0, Roughness=0.4)
@@ -398,6 +400,7 @@ def test_packed_image_is_read_from_its_bytes(tmp_path):
 
 
 @pytest.mark.parametrize("distribution", ["GGX", "MULTI_GGX"])
+@pytest.mark.parity
 def test_principled_diffuse_under_its_specular_layer_matches_cycles(tmp_path, distribution):
     """Cycles dims a Principled diffuse by its specular layer's albedo seen from the camera
     (closure_layering_weight): ~14% here, at a 70 degree view of a rough plastic with a

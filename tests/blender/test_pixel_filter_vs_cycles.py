@@ -63,6 +63,7 @@ def filter_cdf(name, x):
 
 
 @pytest.mark.parametrize("name", ["BLACKMAN_HARRIS", "BOX"])
+@pytest.mark.parity
 def test_cycles_filter_is_the_cores_table(renders, name):
     """Cycles' edge profile is the CDF of the filter the core samples."""
     centres = np.arange(WIDTH) + 0.5
@@ -71,6 +72,7 @@ def test_cycles_filter_is_the_cores_table(renders, name):
 
 
 @pytest.mark.parametrize("name", ["BLACKMAN_HARRIS", "BOX"])
+@pytest.mark.parity
 def test_edge_profile_matches_cycles(renders, name):
     ours, ref = renders["vpl", name], renders["cycles", name]
     print(f"\n{name}\n ours   {np.round(ours[9:15], 3)}\n Cycles {np.round(ref[9:15], 3)}")

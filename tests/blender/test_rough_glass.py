@@ -11,6 +11,8 @@ import pytest
 from blender_util import (add_camera, add_light, add_plane, configure_cycles, configure_vpl, diffuse_material,
                           render_to_exr, reset_blender, set_resolution, set_world_color)
 
+pytestmark = pytest.mark.parity
+
 
 def glass_material(roughness, base=(1.0, 1.0, 1.0), distribution="GGX"):
     mat = bpy.data.materials.new("RoughGlass")

@@ -378,6 +378,7 @@ def test_show_vpls_makes_points_of_the_last_vpl_set(addon, tmp_path):
     assert len([o for o in bpy.data.objects if o.name.startswith("VPLs")]) == 1
 
 
+@pytest.mark.parity
 def test_render_comparison_puts_vpl_and_cycles_side_by_side(addon, tmp_path):
     scene = lit_plane_scene(aa_samples=2, num_vpls=64)
     configure_cycles(scene, samples=16, max_bounces=1)
