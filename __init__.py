@@ -2,9 +2,9 @@
 
 The extension entry point: registration only. The renderer itself is `vpl_engine/`.
 """
-from . import properties, engine, operators, ui
+from . import properties, versioning, engine, operators, ui
 
-_MODULES = (properties, engine, operators, ui)
+_MODULES = (properties, versioning, engine, operators, ui)
 
 
 def register():

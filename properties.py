@@ -8,6 +8,7 @@ import math
 
 import bpy
 
+from .versioning import SETTINGS_VERSION, VERSION_PROPERTY
 from .vpl_engine.settings import FIELDS, Settings
 
 # Words that title case gets wrong in generated labels.
@@ -31,6 +32,8 @@ _CHOICES = {
 
 # Settings a preset leaves as they are: reproducibility and the machine, not quality.
 NOT_PRESET = ("seed", "threads", "memory_budget_mb")
+# What a preset (built-in or saved by the user) sets.
+PRESET_SETTINGS = tuple(name for name in FIELDS if name not in NOT_PRESET)
 # name -> (label, description, values differing from the defaults). A preset sets every
 # other setting to its default, so the result does not depend on what was set before.
 _PRESET_CHANGES = {
@@ -47,8 +50,7 @@ _PRESET_CHANGES = {
                              max_specular_depth=12, use_local=True, local_method="TILES", local_per_pixel=4,
                              local_clamp=0.02)),
 }
-PRESETS = {key: (name, description, {field: changes.get(field, FIELDS[field].default)
-                                     for field in FIELDS if field not in NOT_PRESET})
+PRESETS = {key: (name, description, {field: changes.get(field, FIELDS[field].default) for field in PRESET_SETTINGS})
            for key, (name, description, changes) in _PRESET_CHANGES.items()}
 
 # Material and light preview spheres (Blender's preview scene, 128 px and smaller): a
@@ -88,7 +90,13 @@ def _property(name, field):
 
 VPLSettings = type("VPLSettings", (bpy.types.PropertyGroup,), {
     "__doc__": "VPL Render settings of a scene (scene.vpl)",
-    "__annotations__": {name: _property(name, field) for name, field in FIELDS.items()},
+    "__annotations__": {
+        **{name: _property(name, field) for name, field in FIELDS.items()},
+        # Not a render setting: what versioning.py migrates old files by; not drawn or animated.
+        VERSION_PROPERTY: bpy.props.IntProperty(
+            name="Settings Version", description="Version of VPL Render's settings this scene was saved with",
+            default=SETTINGS_VERSION, min=0, options={'HIDDEN'}),
+    },
 })
 
 

@@ -2,7 +2,8 @@
 import bpy
 
 from ..engine import VPLRenderEngine
-from ..operators import VPL_OT_apply_preset, VPL_OT_render_comparison, VPL_OT_reset_settings, VPL_OT_show_vpls
+from ..operators import (PRESET_MENU, PRESET_SUBDIR, VPL_OT_add_preset, VPL_OT_apply_preset,
+                         VPL_OT_render_comparison, VPL_OT_reset_settings, VPL_OT_show_vpls)
 from ..properties import PRESETS
 
 ENGINE = VPLRenderEngine.bl_idname
@@ -87,17 +88,26 @@ class VPLPanel:
 
 
 class VPL_MT_presets(bpy.types.Menu):
-    """Settings presets: every quality setting at once"""
-    bl_idname = "VPL_MT_presets"
+    """Settings presets: every quality setting at once. The built-in ones, then your own
+    (Python files in the presets folder, as Blender's presets)"""
+    bl_idname = PRESET_MENU
     bl_label = "VPL Presets"
+    preset_subdir = PRESET_SUBDIR
+    preset_operator = "script.execute_preset"
 
     def draw(self, context):
         for key, (name, _, _) in PRESETS.items():
             self.layout.operator(VPL_OT_apply_preset.bl_idname, text=name).preset = key
+        if bpy.utils.preset_paths(PRESET_SUBDIR):   # once a preset of the user's is saved
+            self.layout.separator()
+            self.draw_preset(context)
 
 
 def _draw_presets_and_reset(self, context):
-    self.layout.menu(VPL_MT_presets.bl_idname, text="", icon='PRESET')
+    row = self.layout.row(align=True)
+    row.menu(VPL_MT_presets.bl_idname, text="", icon='PRESET')
+    row.operator(VPL_OT_add_preset.bl_idname, text="", icon='ADD')
+    row.operator(VPL_OT_add_preset.bl_idname, text="", icon='REMOVE').remove_active = True
     self.layout.operator(VPL_OT_reset_settings.bl_idname, text="", icon='LOOP_BACK', emboss=False)
 
 
