@@ -1,7 +1,7 @@
 """What changed in a scene between two renders of one Session (Session.update's input).
 
 The exporter knows what Blender changed (depsgraph.updates) and says it with a Changes;
-the session rebuilds only what depends on it (docs/DESIGN.md, "Session").
+the session rebuilds only what depends on it (docs/DESIGN.md 5).
 """
 from dataclasses import dataclass
 

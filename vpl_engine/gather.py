@@ -1,4 +1,4 @@
-"""Global component: the gather of a VPL set at the G-buffer (ALGORITHMS.md 1.3, 1.4, 6).
+"""Global component: the gather of a VPL set at the G-buffer (docs/ALGORITHMS.md 1.3, 1.4, 6).
 
 L(x, wo) = sum_i power_i f_y(w_in,i -> y_i->x) min(G(x, y_i), b) V(x, y_i) f_x(x->y_i -> wo)
 

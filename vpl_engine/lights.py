@@ -1,7 +1,7 @@
 """Emitters: sampling for next-event estimation and for light tracing, and emission
 found by rays.
 
-Units are Cycles' (docs/BLENDER.md), as stored in scene.Lights:
+Units are Cycles' (docs/BLENDER.md 1), as stored in scene.Lights:
 - point/spot: intensity I W/sr. Radius r > 0 makes a sphere of uniform radiance
   I / (pi r^2) (same far field), seen from inside as well (a point inside gets that
   radiance from every direction, without spot attenuation, as Cycles). With Cycles'
@@ -65,7 +65,7 @@ class EmissionSample:
     origin: np.ndarray     # (N,3) on the emitter (offset it before tracing), upstream disk for sun/world
     direction: np.ndarray  # (N,3) unit
     normal: np.ndarray     # (N,3) emitting-side normal, zero for point/spot/sun/world
-    weight: np.ndarray     # (N,3) Le |cos| / (p_choose p_area p_dir): alpha_0 of ALGORITHMS.md 1.1
+    weight: np.ndarray     # (N,3) Le |cos| / (p_choose p_area p_dir): alpha_0 of docs/ALGORITHMS.md 1.1
     falloff_center: np.ndarray   # (N,3) soft-falloff light centre (see first_hit_factor)
     falloff_radius2: np.ndarray  # (N,) its radius^2; 0 for every other emitter
 

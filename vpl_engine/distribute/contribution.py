@@ -1,4 +1,4 @@
-"""The image contribution of VPLs estimated at K camera points (ALGORITHMS.md 3, step 1),
+"""The image contribution of VPLs estimated at K camera points (docs/ALGORITHMS.md 3, step 1),
 the pilot that sets the per-VPL target of rejection sampling and Metropolis, and their stats.
 
 Phi_i = sqrt((P/K) sum_k lum(c_ik^2)), c_ik = f_x f_y min(G, b) V alpha_i (RGB, squared

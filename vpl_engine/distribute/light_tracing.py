@@ -1,4 +1,4 @@
-"""Instant Radiosity VPLs by light tracing (Keller 1997; ALGORITHMS.md 1.1-1.2).
+"""Instant Radiosity VPLs by light tracing (Keller 1997; docs/ALGORITHMS.md 1.1-1.2).
 
 Light paths start on the emitters (the light sampler picks point, spot, area, sun,
 emissive triangles and the world background proportionally to power) and random-walk

@@ -1,4 +1,4 @@
-"""Metropolis Instant Radiosity (Segovia, Iehl & Peroche 2007; ALGORITHMS.md 4).
+"""Metropolis Instant Radiosity (Segovia, Iehl & Peroche 2007; docs/ALGORITHMS.md 4).
 
 State: a light path in primary sample space, the vector u of its random numbers (6 to
 start it, 4 per bounce; light_tracing.walk_light_paths turns u into VPLs). Its vertices

@@ -1,4 +1,4 @@
-"""VPL rejection sampling (Georgiev & Slusallek 2010; ALGORITHMS.md 3).
+"""VPL rejection sampling (Georgiev & Slusallek 2010; docs/ALGORITHMS.md 3).
 
 Candidates are the VPLs of ordinary light tracing (the same stream as light_tracing.py).
 Each is accepted with p_i = min(Phi_i / Phi_v + eps, 1), Phi_i its image contribution at
