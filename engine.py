@@ -1,8 +1,13 @@
 """The Blender render engine: export the depsgraph, run the core, hand the passes back.
 
-Blender calls update_render_passes() then render() once per frame and view layer on a
-fresh instance. Everything that can go wrong inside render() ends as one ERROR report
-(which makes `bpy.ops.render.render` and `blender -b` fail), never as a traceback.
+Blender calls update_render_passes() then render() once per frame and view layer, on a
+fresh instance unless Render > Performance > Persistent Data is on: then it keeps the
+instance, and with it the engine's SceneExporter and core Session, across frames and
+renders, so a frame re-exports only what changed (depsgraph.updates) and the core keeps
+its Embree scene, light sampler and light-tracing VPL sets where nothing they depend on
+changed (vpl_engine/session.py). Everything that can go wrong inside render() ends as
+one ERROR report (which makes `bpy.ops.render.render` and `blender -b` fail), never as a
+traceback.
 
 During a render the progress bar, a stats line (stage, VPLs, acceptance, rays/s, time
 left) and the memory the render added to the process are updated at every report of the
@@ -19,15 +24,23 @@ import numpy as np
 import bpy
 
 from . import viewport
-from .export import build_scene
+from .export.incremental import SceneExporter
 from .properties import MATERIAL_PREVIEW, to_settings
-from .vpl_engine import SceneError, SettingsError, render as render_passes
-from .vpl_engine.distribute.contribution import summary
+from .vpl_engine import SceneError, Session, SettingsError
 from .vpl_engine.passes import PASSES
 
-# What the last final render left for the operators (Show VPLs): "vpl_set" (the VPLSet
-# of its last VPL pass, or None), "radius" (the scene's), "scene" (its name).
-LAST_RENDER = {}
+
+@dataclasses.dataclass
+class LastRender:
+    """The last final render, for the operators (Show VPLs): the Blender scene's name,
+    the core's RenderReport (its vpl_set) and the scene's radius."""
+    scene: str
+    report: object
+    radius: float
+
+
+# The LastRender of this Blender session, or None before the first final render.
+last_render = None
 
 
 def one_line(exc):
@@ -62,18 +75,19 @@ def duration(seconds):
     return f"{hours}h {minutes:02d}m"
 
 
-def stats_line(text, info, fraction, elapsed):
-    """The stats line of a render: the core's stage text, then VPLs done / total, the
-    distribution's acceptance (when it reports one and the text lacks it), rays/s and the
-    time left (extrapolated from the fraction done)."""
+def stats_line(text, report, fraction, elapsed):
+    """The stats line of a render: the core's stage text, then from its RenderReport (or
+    None) VPLs done / total, the distribution's acceptance (when it reports one and the
+    text lacks it) and rays/s, then the time left (extrapolated from the fraction done)."""
     parts = [text] if text else []
-    distribution = summary(info.get("distribution_stats") or {}).lstrip(", ")
-    if distribution and distribution not in text:
-        parts.append(distribution)
-    if info.get("vpls_total"):
-        parts.append(f"VPLs {info.get('vpls_done', 0):,}/{info['vpls_total']:,}")
-    if info.get("rays") and elapsed > 0:
-        parts.append(f"{info['rays'] / elapsed / 1e6:.2f} M rays/s")
+    if report is not None:
+        distribution = report.distribution_summary()
+        if distribution and distribution not in text:
+            parts.append(distribution)
+        if report.vpls_total:
+            parts.append(f"VPLs {report.vpls_done:,}/{report.vpls_total:,}")
+        if report.rays and elapsed > 0:
+            parts.append(f"{report.rays / elapsed / 1e6:.2f} M rays/s")
     if 0 < fraction < 1 and elapsed > 0:
         parts.append(f"{duration(elapsed * (1 - fraction) / fraction)} left")
     return " | ".join(parts)
@@ -106,11 +120,12 @@ def process_memory():
 
 
 class Feedback:
-    """The core's progress callback for one render: progress bar, stats line, memory
-    (what the render added to the process since it began) and the progressive image."""
+    """The core's progress callback for one render: progress bar, stats line (from the
+    session's live report), memory (what the render added to the process since it
+    began) and the progressive image."""
 
-    def __init__(self, engine, info, clock=time.monotonic):
-        self.engine, self.info, self.clock = engine, info, clock
+    def __init__(self, engine, session=None, clock=time.monotonic):
+        self.engine, self.session, self.clock = engine, session, clock
         self.start = clock()
         self.memory_at_start = process_memory()
         self.peak_mb = 0.0
@@ -122,7 +137,8 @@ class Feedback:
     def __call__(self, fraction, text, partial):
         engine = self.engine
         engine.update_progress(fraction)
-        engine.update_stats("", stats_line(text, self.info, fraction, self.clock() - self.start))
+        report = self.session.report if self.session is not None else None
+        engine.update_stats("", stats_line(text, report, fraction, self.clock() - self.start))
         self.update_memory()
         if partial is not None and self.layer is not None:
             write_passes(self.layer, partial)
@@ -153,15 +169,20 @@ class VPLRenderEngine(bpy.types.RenderEngine):
         super().__init__(*args, **kwargs)
         self.viewport = None
         self.texture = self.texture_key = None
+        # Kept across the renders of this instance with Persistent Data, else per render.
+        self.exporter = self.session = None
 
     def __del__(self):
-        # Blender frees the engine when the view leaves rendered mode: stop its job.
+        # Blender frees the engine when the view leaves rendered mode (stop its job) and
+        # at the end of a render with Persistent Data (free Embree now).
         try:
-            viewport_render = self.viewport
+            viewport_render, session = self.viewport, self.session
         except (AttributeError, ReferenceError):   # never initialised, or the RNA side is gone
             return
         if viewport_render is not None:
             viewport_render.stop()
+        if session is not None:
+            session.close()
 
     def update_render_passes(self, scene=None, renderlayer=None):
         for spec in PASSES:
@@ -169,37 +190,60 @@ class VPLRenderEngine(bpy.types.RenderEngine):
 
     # ------------------------------------------------------------------ final and preview renders
     def render(self, depsgraph):
+        global last_render
         result = None
+        persistent = depsgraph.scene.render.use_persistent_data and not self.is_preview
         try:
             settings = to_settings(depsgraph.scene.vpl)
             if self.is_preview:
                 settings = preview_settings(settings)
-            info = {}
-            feedback = Feedback(self, info)
+            feedback = Feedback(self)
             feedback.stage("Exporting scene")
-            scene = build_scene(depsgraph, cancel=self.test_break)
-            if scene is None:   # cancelled during export
+            session = self.export(depsgraph)
+            if self.test_break():   # cancelled during export
                 return
+            feedback.session = session
             reported = set()
-            self.report_warnings(scene.warnings, reported)
+            self.report_warnings(session.scene.warnings, reported)
             # Blender's render result covers the border region only: the whole window at (0, 0).
-            width, height = scene.camera.window_size
+            width, height = session.scene.camera.window_size
             result = self.begin_result(0, 0, width, height, layer=depsgraph.view_layer.name)
             feedback.result, feedback.layer = result, result.layers[0]
-            images = render_passes(scene, settings, None if self.is_preview else feedback, self.test_break, info)
-            write_passes(result.layers[0], images)
-            self.report_warnings(info.get("warnings", ()), reported)
+            rendered = session.render(settings, None if self.is_preview else feedback, self.test_break)
+            write_passes(result.layers[0], rendered.passes)
+            self.report_warnings(rendered.report.warnings, reported)
             if not self.is_preview:
-                LAST_RENDER.update(vpl_set=info.get("vpl_set"), radius=scene.radius, scene=depsgraph.scene.name)
+                last_render = LastRender(depsgraph.scene.name, rendered.report, session.scene.radius)
         except Exception as exc:  # noqa: BLE001 - every failure becomes a report, Blender keeps running
             if bpy.app.debug:
                 traceback.print_exc()
             message = one_line(exc)
             self.report({'ERROR'}, message)
             self.error_set(message)
+            self.forget()   # what failed may have left the exporter or the session half updated
         finally:
             if result is not None:
                 self.end_result(result)
+            if not persistent:
+                self.forget()
+
+    def export(self, depsgraph):
+        """The session of the depsgraph's scene: this instance's own, updated with what
+        changed since its last render, or a new one."""
+        if self.exporter is None:
+            self.exporter = SceneExporter()
+        scene, changes = self.exporter.export(depsgraph, cancel=self.test_break)
+        if self.session is None:
+            self.session = Session(scene)
+        else:
+            self.session.update(scene, changes)
+        return self.session
+
+    def forget(self):
+        """Drop the exporter's caches and the session (Embree freed now)."""
+        if self.session is not None:
+            self.session.close()
+        self.exporter = self.session = None
 
     def report_warnings(self, warnings, reported):
         """One WARNING report per distinct message (the core repeats the scene's); none
@@ -217,8 +261,8 @@ class VPLRenderEngine(bpy.types.RenderEngine):
             self.viewport = viewport.ViewportRender()
         try:
             view = viewport.View.of(context.region, context.region_data)
-            scene = build_scene(depsgraph, camera=view.camera())
-            self.viewport.update(scene=scene, settings=to_settings(depsgraph.scene.vpl), view=view)
+            scene, changes = self.viewport.exporter.export(depsgraph, camera=view.camera())
+            self.viewport.update(scene=scene, changes=changes, settings=to_settings(depsgraph.scene.vpl), view=view)
         except Exception as exc:  # noqa: BLE001 - shown in the viewport, the previous image stays
             self.update_stats("", one_line(exc))
 

@@ -1,11 +1,15 @@
 """Viewport rendered mode: a progressive preview of the 3D view that restarts on edits.
 
-The engine's view_update (main thread) exports the scene, view_draw reads the view's
-matrices; both hand them to a ViewportRender, which restarts its job when the scene, the
-settings or the view really changed. A job renders a short schedule of steps on a
-background thread, coarse and cheap first, the last one at the region's resolution with
-the scene's own settings, so the view answers at once and then refines. The core never
-touches bpy, so it is safe off the main thread; nothing here imports bpy either.
+The engine's view_update (main thread) exports what changed with the viewport's
+SceneExporter, view_draw reads the view's matrices; both hand them to a ViewportRender,
+which restarts its job when the scene, the settings or the view really changed. A job
+renders a short schedule of steps on a background thread, coarse and cheap first, the
+last one at the region's resolution with the scene's own settings, so the view answers
+at once and then refines. All jobs of a view share one core Session: an orbit or a zoom
+changes only the camera, so it keeps the Embree scene, the light sampler and the
+light-tracing VPL sets; an edit drops only what depends on it. One job uses the session
+at a time (a job waits for the one it replaced to stop). The core never touches bpy, so
+it is safe off the main thread; the exporter runs on the main thread only.
 """
 import copy
 import dataclasses
@@ -14,7 +18,8 @@ import threading
 
 import numpy as np
 
-from .vpl_engine import Camera, render as render_passes
+from .export.incremental import SceneExporter
+from .vpl_engine import Camera, Changes, Session
 from .vpl_engine.passes import COMBINED
 
 # (resolution divisor, upper bounds for the step's settings); the last step, divisor 1
@@ -83,40 +88,21 @@ def plan_steps(settings, width, height):
     return plan
 
 
-def shows_partial(settings, info):
-    """Whether a partial image of a step may replace the previous step's finished one:
-    not before it has its first global pass (direct light alone would flash darker)."""
-    has_global = settings.max_bounces > 0 and settings.num_vpls > 0
-    return not has_global or info.get("vpls_done", 0) > 0
-
-
-def same(a, b):
-    """Deep equality of exported scenes / settings (dataclasses, arrays, lists)."""
-    if type(a) is not type(b):
-        return False
-    if isinstance(a, np.ndarray):
-        return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b)
-    if dataclasses.is_dataclass(a):
-        return all(same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
-    if isinstance(a, (list, tuple)):
-        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
-    if isinstance(a, dict):
-        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
-    return a == b
-
-
-def same_scene(a, b):
-    """Exported scenes equal but for the camera (the view is compared on its own)."""
-    return (a is not None and b is not None and
-            all(same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a) if f.name != "camera"))
+def shows_partial(report):
+    """Whether a partial image of a step (its RenderReport so far) may replace the
+    previous step's finished one: not before it has its first global pass (direct light
+    alone would flash darker)."""
+    return not report.plan.runs("global") or report.vpls_done > 0
 
 
 class ViewportJob(threading.Thread):
-    """Renders the planned steps of one scene and view; `latest()` is the newest image."""
+    """Renders the planned steps of one scene and view in `session` (after applying
+    `changes` to it, once the job it replaced, `previous`, has stopped); `latest()` is
+    the newest image."""
 
-    def __init__(self, scene, settings, view):
+    def __init__(self, session, scene, changes, settings, view, previous=None):
         super().__init__(name="VPL viewport", daemon=True)
-        self.scene, self.view = scene, view
+        self.session, self.scene, self.changes, self.view, self.previous = session, scene, changes, view, previous
         self.steps = plan_steps(settings, view.width, view.height)
         self.stopping = threading.Event()
         self.lock = threading.Lock()
@@ -139,19 +125,26 @@ class ViewportJob(threading.Thread):
 
     def run(self):
         try:
+            if self.previous is not None:
+                self.previous.finished.wait()
+                self.previous = None
+            changes = self.changes
             for number, (width, height, settings) in enumerate(self.steps, 1):
-                if self.stopping.is_set():
-                    return
                 scene = copy.copy(self.scene)   # no re-validation: only the camera differs
                 scene.camera = self.view.camera(width, height)
-                info = {}
+                # Applied even by a job stopped before it renders: the next job's changes
+                # are only those since this one's.
+                self.session.update(scene, changes | Changes(camera=True))
+                changes = Changes()
+                if self.stopping.is_set():
+                    return
 
-                def progress(fraction, text, partial, number=number, settings=settings, info=info):
+                def progress(fraction, text, partial, number=number):
                     self.status = f"Step {number}/{len(self.steps)} ({width}x{height}): {text}"
-                    if partial is not None and shows_partial(settings, info):
+                    if partial is not None and shows_partial(self.session.report):
                         self.publish(partial)
 
-                passes = render_passes(scene, settings, progress, self.stopping.is_set, info)
+                passes = self.session.render(settings, progress, self.stopping.is_set).passes
                 if self.stopping.is_set():
                     return
                 self.publish(passes)
@@ -163,23 +156,39 @@ class ViewportJob(threading.Thread):
 
 
 class ViewportRender:
-    """The render behind one 3D view: the current job, restarted when its inputs change."""
+    """The render behind one 3D view: its exporter and session, and the current job,
+    restarted when its inputs change."""
 
     def __init__(self):
+        self.exporter = SceneExporter()
+        self.session = None
         self.scene = self.settings = self.view = None
+        self.pending = Changes()   # changes of the scene no job has taken yet
         self.job = None
 
-    def update(self, scene=None, settings=None, view=None):
-        """Take new inputs (None keeps the current one); restart if any changed. -> restarted?"""
+    def update(self, scene=None, changes=None, settings=None, view=None):
+        """Take new inputs (None keeps the current one; a new scene comes with its
+        Changes, the camera aside: the view is compared on its own); restart if any
+        changed. -> restarted?"""
         changed = False
-        for name, value, equal in (("scene", scene, same_scene), ("settings", settings, same), ("view", view, same)):
-            if value is not None and not equal(value, getattr(self, name)):
+        if scene is not None:
+            changes = Changes.all() if changes is None or self.scene is None else changes
+            self.scene = scene
+            # The exported camera is the view's at export time: jobs put the view's own in.
+            if not dataclasses.replace(changes, camera=False).none:
+                self.pending = self.pending | changes
+                changed = True
+        for name, value in (("settings", settings), ("view", view)):
+            if value is not None and value != getattr(self, name):
                 setattr(self, name, value)
                 changed = True
         if not changed or None in (self.scene, self.settings, self.view):
             return False
         self.stop()
-        self.job = ViewportJob(self.scene, self.settings, self.view)
+        if self.session is None:
+            self.session = Session(self.scene)
+        self.job = ViewportJob(self.session, self.scene, self.pending, self.settings, self.view, previous=self.job)
+        self.pending = Changes()
         self.job.start()
         return True
 

@@ -108,17 +108,17 @@ def bench_scene(text, args):
         for count in args.counts:
             for seed in range(args.seeds):
                 settings = ve.Settings(**BASE, **LOCAL, distribution=method, num_vpls=count, seed=seed)
-                info = {}
                 start, cpu_start = time.perf_counter(), time.process_time()
-                out = ve.render(scene, settings, info=info)
+                out = ve.render(scene, settings)
+                report = out.report
                 seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
                 run = dict(method=method, num_vpls=count, seed=seed, seconds=seconds, cpu_seconds=cpu_seconds,
-                           vpls=info["vpls_total"],
+                           vpls=report.vpls_total,
                            rel_mse_pixels=metrics.rel_mse(out["Combined"], ref_image),
                            rel_mse=metrics.rel_mse(blocks(out["Combined"]), blocks(ref_image)),
                            rel_mse_global=metrics.rel_mse(out["VPL Global"], converged),
-                           useful=useful_fraction(scene, info["vpl_set"], settings),
-                           stats={k: v for k, v in info.get("distribution_stats", {}).items()
+                           useful=useful_fraction(scene, report.vpl_set, settings),
+                           stats={k: v for k, v in report.distribution.items()
                                   if k in ("acceptance_rate", "acceptance_ratio", "b", "useful_fraction")})
                 runs.append(run)
                 log(f"  {method:13s} {count:5d} seed {seed}: {seconds:6.1f}s ({cpu_seconds:6.1f}s CPU) {run['vpls']:5d} VPLs"

@@ -32,7 +32,7 @@ from vpl_engine.scene import Scene, Materials, Lights, Camera  # noqa: E402
 from vpl_engine.accel import Accel  # noqa: E402
 from vpl_engine.camera import primary_rays  # noqa: E402
 from vpl_engine.distribute import make_vpls  # noqa: E402
-from vpl_engine.gather import gather  # noqa: E402
+from vpl_engine.gather import Connections, gather  # noqa: E402
 from vpl_engine.lights import LightSampler  # noqa: E402
 from vpl_engine.surface import SurfacePoints, interaction, take_hits  # noqa: E402
 
@@ -138,7 +138,8 @@ def throughput(glossy, threads, width, height, num_vpls, repeats):
         vpls = make_vpls(scene, accel, LightSampler(scene), settings, 0)
         points = gbuffer(scene, accel)
         recorder = RecordingAccel(accel)
-        gather(recorder, vpls, points, settings, scene.radius, 0)      # warm-up, records the rays
+        connections = Connections.of(settings, scene.radius, 0)
+        gather(recorder, vpls, points, connections, scene.radius, 0)      # warm-up, records the rays
         batches = recorder.batches
         # The raw rate at its best: the same rays in big batches, which accel.py splits
         # over its threads.
@@ -154,7 +155,7 @@ def throughput(glossy, threads, width, height, num_vpls, repeats):
         # Gather and raw alternate, so each repeat's ratio sees the same machine load.
         for _ in range(repeats):
             stats = {}
-            timed("gather", lambda: gather(accel, vpls, points, settings, scene.radius, 0, stats=stats))
+            timed("gather", lambda: gather(accel, vpls, points, connections, scene.radius, 0, stats=stats))
             timed("raw", lambda: [accel.occluded(origins, directions, 0.0, lengths)
                                   for origins, directions, lengths in replay])
     rays = sum(len(b[0]) for b in batches)
@@ -201,7 +202,7 @@ def peak_memory(num_vpls, max_blocks):
         tracemalloc.start()
         base, _ = tracemalloc.get_traced_memory()
         stats = {}
-        gather(accel, vpls, points, settings, scene.radius, 0, cancel=cancel, stats=stats)
+        gather(accel, vpls, points, Connections.of(settings, scene.radius, 0), scene.radius, 0, cancel=cancel, stats=stats)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
     rss = peak_rss_mb()

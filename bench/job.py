@@ -39,24 +39,14 @@ def configure(scene, job):
         raise ValueError(f"unknown engine {job['engine']!r}")
 
 
-def capture_core_info():
-    """Wrap the core's render() as the engine calls it, to keep its `info` stats (VPL count,
-    rays traced) that Blender's render result does not carry. The wrapper only records."""
+def core_info():
+    """What the last render's RenderReport says that Blender's render result does not
+    carry: VPL counts, rays traced, each stage's wall and CPU seconds."""
     import sys as _sys
     from tools.devenv import PACKAGE
-    engine = _sys.modules[f"{PACKAGE}.engine"]
-    captured = {}
-    core_render = engine.render_passes
-
-    def render_and_record(scene, settings, progress=None, cancel=None, info=None):
-        info = {} if info is None else info
-        try:
-            return core_render(scene, settings, progress, cancel, info)
-        finally:
-            captured.update({k: info[k] for k in ("vpls_total", "vpls_done", "rays") if k in info})
-            captured["pixels"] = int(scene.camera.width * scene.camera.height)
-    engine.render_passes = render_and_record
-    return captured
+    report = _sys.modules[f"{PACKAGE}.engine"].last_render.report
+    return {"vpls_total": report.vpls_total, "vpls_done": report.vpls_done, "rays": report.rays,
+            "stage_seconds": report.seconds, "stage_cpu_seconds": report.cpu_seconds}
 
 
 def main(job_path):
@@ -67,7 +57,6 @@ def main(job_path):
 
     scene = scenes.load(job["scene"], job["width"], job["height"], with_addon=job["engine"] == "vpl")
     configure(scene, job)
-    core_info = capture_core_info() if job["engine"] == "vpl" else {}
     before = resource.getrusage(resource.RUSAGE_SELF)
     start = time.perf_counter()
     passes = render_to_exr(scene, job["output"], multilayer=True)
@@ -80,7 +69,7 @@ def main(job_path):
     stats = {"render_seconds": seconds, "cpu_seconds": cpu_seconds, "rss_before_mb": rss_before / 1024, "rss_peak_mb": rss_after / 1024,
              "width": scene.render.resolution_x, "height": scene.render.resolution_y,
              "blender": bpy.app.version_string,
-             "core_info": core_info,
+             "core_info": core_info() if job["engine"] == "vpl" else {},
              "pass_means": {name: float(image[..., :3].mean()) for name, image in passes.items()}}
     Path(job["output"]).with_suffix(".json").write_text(json.dumps(stats, indent=1))
 

@@ -93,18 +93,17 @@ def reference(size, spp, scene_file):
 
 def timed_render(core_scene, settings):
     """(passes, CPU seconds of all threads, info): the cost measure, robust to other jobs on
-    the machine; info["wall_seconds"] too, and info["global_seconds"] = the CPU time when the
-    local stage began."""
+    the machine; info["wall_seconds"] too, and info["global_seconds"] = the CPU time until
+    the local stage began (the report's CPU seconds of the stages before it)."""
     import vpl_engine
-    info, steps = {}, []
     start, wall = time.process_time(), time.perf_counter()
-    passes = vpl_engine.render(core_scene, settings, info=info,
-                               progress=lambda fraction, text, partial: steps.append((time.process_time(), text)))
+    result = vpl_engine.render(core_scene, settings)
     end = time.process_time()
-    info["wall_seconds"] = time.perf_counter() - wall
-    before_local = [t for t, text in steps if not text.startswith("Local")]
-    info["global_seconds"] = (before_local[-1] if before_local else end) - start
-    return passes, end - start, info
+    cpu = result.report.cpu_seconds
+    info = {"wall_seconds": time.perf_counter() - wall,
+            "global_seconds": sum(seconds for stage, seconds in cpu.items() if stage != "local"),
+            "vpls_total": result.report.vpls_total}
+    return result.passes, end - start, info
 
 
 def fit_line(xs, ts):

@@ -113,13 +113,14 @@ class VPL_OT_show_vpls(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if engine.LAST_RENDER.get("vpl_set") is None:
+        if engine.last_render is None or engine.last_render.report.vpl_set is None:
             cls.poll_message_set("Render with VPL first (with Max Bounces and VPLs above 0)")
             return False
         return context.scene is not None
 
     def execute(self, context):
-        vpl_set = engine.LAST_RENDER["vpl_set"]
-        obj = show_vpls(context.scene, vpl_set, engine.LAST_RENDER["radius"] * self.point_size)
-        self.report({'INFO'}, f"{len(vpl_set):,} VPLs of scene '{engine.LAST_RENDER['scene']}' in object '{obj.name}'")
+        last = engine.last_render
+        vpl_set = last.report.vpl_set
+        obj = show_vpls(context.scene, vpl_set, last.radius * self.point_size)
+        self.report({'INFO'}, f"{len(vpl_set):,} VPLs of scene '{last.scene}' in object '{obj.name}'")
         return {'FINISHED'}

@@ -40,6 +40,15 @@ class Accel:
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self.rays_traced = 0
 
+    def use_threads(self, threads):
+        """Split later queries over `threads` threads (a render with other settings)."""
+        threads = max(1, int(threads))
+        if threads != self.threads:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
+            self.threads = threads
+            self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
+
     def close(self):
         """Free Embree and the thread pool now, not whenever the GC gets to it."""
         if self._pool is not None:

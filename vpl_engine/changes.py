@@ -22,6 +22,11 @@ class Changes:
     def all(cls):
         return cls(everything=True)
 
+    def __or__(self, other):
+        """The changes of both edits, one after the other."""
+        return Changes(self.geometry | other.geometry, self.materials or other.materials, self.lights or other.lights,
+                       self.camera or other.camera, self.world or other.world, self.everything or other.everything)
+
     @property
     def none(self):
         return not (self.geometry or self.materials or self.lights or self.camera or self.world or self.everything)

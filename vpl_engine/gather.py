@@ -11,7 +11,7 @@ along their normals) and shades the visible ones: pure Lambert blocks as one mat
 product (dense visible clamped G times the VPLs' diffuse power); blocks with a glossy
 end evaluate f = diffuse + spec_base s + spec_edge t (bsdf.View, the GGX factors s, t in
 float32) on the visible pairs only and sum them per receiver. The NumPy work runs in the
-calling thread while `settings.threads` - 1 workers trace the shadow rays of the block
+calling thread while `connections.threads` - 1 workers trace the shadow rays of the block
 before (Embree releases the GIL), helped by the calling thread when it gets there;
 blocks are summed in a fixed order, so the image does not depend on the thread count.
 
@@ -51,18 +51,48 @@ MATMUL_CHUNK = 1 << 18
 RAY_BATCH = 8192
 
 
+def scale_free_bound(clamp, scene_radius):
+    """b = 1/(clamp * scene_radius)^2, inf for clamp 0: G has units 1/length^2, so the
+    clamp is a fraction of the scene's size."""
+    return np.inf if clamp == 0 else 1.0 / (clamp * scene_radius) ** 2
+
+
 def clamp_bound(settings, scene_radius, pass_index):
     """Cap b on the geometry term for pass `pass_index` (0-based); inf = unclamped.
 
-    b = 1/(clamp * scene_radius)^2 makes the clamp scale-free: G has units 1/length^2.
-    Progressive clamping relaxes it as b_i = b * i^0.66 (i = pass_index + 1), so the
-    passes converge to the unclamped image. VSLs replace clamping, so they are unclamped."""
-    if settings.clamp == 0 or settings.use_vsl:
+    Progressive clamping relaxes scale_free_bound as b_i = b * i^0.66 (i = pass_index +
+    1), so the passes converge to the unclamped image. VSLs replace clamping, so they are
+    unclamped."""
+    if settings.use_vsl:
         return np.inf
-    bound = 1.0 / (settings.clamp * scene_radius) ** 2
+    bound = scale_free_bound(settings.clamp, scene_radius)
     if settings.progressive_clamp:
         bound *= (pass_index + 1) ** PROGRESSIVE_CLAMP_EXPONENT
     return bound
+
+
+@dataclass(frozen=True)
+class Connections:
+    """How a gather connects its points to its VPLs: the cap b on the geometry term (inf:
+    unclamped), the radius of virtual spherical lights in scene units (0: point VPLs;
+    VSLs are unclamped), the seed of the VSLs' samples, the threads and the memory budget
+    its blocks share."""
+    bound: float
+    vsl_radius: float = 0.0
+    seed: int = 0
+    threads: int = 1
+    memory_budget_mb: int = 2048
+
+    @classmethod
+    def of(cls, settings, scene_radius, pass_index):
+        """The connections of global VPL pass `pass_index` of a render with `settings`."""
+        return cls(clamp_bound(settings, scene_radius, pass_index),
+                   settings.vsl_radius * scene_radius if settings.use_vsl else 0.0, settings.seed,
+                   settings.thread_count, settings.memory_budget_mb)
+
+    @property
+    def spherical(self):
+        return self.vsl_radius > 0
 
 
 def clamp_weight(geometry, bound):
@@ -523,10 +553,12 @@ class _Gather:
         return sampling.pixel_rng(self.seed, sampling.STREAM_VSL, key, self.pass_index)
 
 
-def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=None, progress=None, stats=None,
+def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel=None, progress=None, stats=None,
            transposed=False, squared=False, from_emitter=None):
     """(N,3) float32 radiance leaving each G-buffer point towards gbuffer.wo, lit by the
-    VPLs of `vpl_set` (not multiplied by the points' throughput).
+    VPLs of `vpl_set` (not multiplied by the points' throughput), connected as
+    `connections` (a Connections) says; `scene_radius` sets the rays' offsets and
+    `pass_index` keys the VSLs' samples.
 
     `transposed`: the G-buffer holds light-path vertices (wo towards the light) and the
     VPL set camera points (incoming = towards the camera), so the BSDFs' refractions
@@ -546,7 +578,7 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
     each time every point has received another block of VPLs (counting the VPLs with
     non-zero power, the ones gathered). `stats`, when a dict, gets
     "pairs" (point-VPL pairs considered) and "shadow_rays" added."""
-    if (transposed or squared) and settings.use_vsl:
+    if (transposed or squared) and connections.spherical:
         raise ValueError("a transposed or squared gather takes VPLs, not VSLs")
     out = np.zeros((len(gbuffer.position), 3), np.float32)
     receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
@@ -559,20 +591,19 @@ def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel=N
     vpl = _Ends.build(lit_vpls, vpl_set.position[lit_vpls], vpl_set.normal[lit_vpls], vpl_set.incoming[lit_vpls],
                       _take_params(vpl_set.params, lit_vpls), eps, layered=transposed)
     job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),
-                  clamp_bound(settings, scene_radius, pass_index), eps,
-                  settings.vsl_radius * scene_radius if settings.use_vsl else 0.0, settings.seed, pass_index, transposed,
+                  connections.bound, eps, connections.vsl_radius, connections.seed, pass_index, transposed,
                   squared, np.ones(len(receivers), bool) if from_emitter is None else ~from_emitter[rec.index],
                   np.ones(len(lit_vpls), bool) if transposed else vpl_set.depth[vpl.index] > 1)
-    plain = job.vsl_block if settings.use_vsl else job.vpl_block
+    plain = job.vsl_block if connections.spherical else job.vpl_block
 
     def kernel(r0, r1, v0, v1, scratch):
         glass = r0 >= rec.first_glass or v0 >= vpl.first_glass
         return (job.glass_block if glass else plain)(r0, r1, v0, v1, scratch)
 
-    threads = settings.thread_count
+    threads = connections.threads
     num_points, num_vpls = len(rec.position), len(vpl.position)
-    plain_pairs = pairs_per_block("vsl" if settings.use_vsl else "vpl", settings.memory_budget_mb, threads)
-    glass_pairs = pairs_per_block("glass", settings.memory_budget_mb, threads)
+    plain_pairs = pairs_per_block("vsl" if connections.spherical else "vpl", connections.memory_budget_mb, threads)
+    glass_pairs = pairs_per_block("glass", connections.memory_budget_mb, threads)
 
     def spans(start, stop, step):
         return [(a, min(a + step, stop)) for a in range(start, stop, step)]

@@ -49,7 +49,7 @@ L_refl at a local VPL y, for both methods:
   side are not lit by it), the light arriving from the far side reaches x through its
   refraction: its light samples and resampled global VPLs come from both sides and are
   evaluated with the whole non-diffuse BSDF.
-- Rough glass receivers (glass_receivers: transmission >= 0.5; takes_rough_glass): the
+- Rough glass receivers (glass_receivers: transmission >= 0.5; Plan.local_takes_rough_glass): the
   global gather skips them and their whole indirect light comes from local VPLs
   (w1 = 0): local_glass_samples replicas of each point per batch, every replica its own
   tile (C = f cos theta_x L_refl / pdf_w, a path tracer's estimate), so the spiky short
@@ -80,7 +80,7 @@ from . import bsdf, sampling
 from .accel import spawn
 from .distribute.light_tracing import paths_in_set
 from .direct import DIMS_PER_SAMPLE, direct_lighting
-from .gather import clamp_bound, clamp_weight, gather
+from .gather import Connections, clamp_weight, gather, scale_free_bound
 from .surface import SurfacePoints, interaction, ray_offset, scatters, take_hits
 from .vpls import VPLSet
 
@@ -193,26 +193,20 @@ def glass_receivers(params):
     return bsdf.has_rough_glass(params) & (params.transmission >= GLASS_RECEIVER_TRANSMISSION)
 
 
-def takes_rough_glass(settings, scene_radius):
-    """Whether the local component runs and takes the rough glass receivers' indirect
-    light (the global gather skips them): local VPLs on, and the global passes clamped
-    (the first pass has the smallest bound)."""
-    return settings.use_local and bool(np.isfinite(clamp_bound(settings, scene_radius, 0)))
-
-
 class LocalComponent:
     """The local component of one render: the clamp weights of the global passes, the
     global VPLs usable at local VPLs, and shade() for one batch of camera points."""
 
-    def __init__(self, scene, accel, lights, vpl_sets, settings):
+    def __init__(self, scene, accel, lights, vpl_sets, settings, connections):
+        """`connections`: those of the global passes (Plan.connections), one per pass."""
         self.scene, self.accel, self.lights, self.settings = scene, accel, lights, settings
         self.eps = ray_offset(scene.radius)
         self.tiles = settings.local_method == "TILES"
         self.tile_size = settings.local_tile_size if self.tiles else 1
-        passes = settings.vpl_passes
+        passes = len(connections)
         shares = {}
-        for k in range(passes):
-            bound = clamp_bound(settings, scene.radius, k)
+        for k, pass_connections in enumerate(connections):
+            bound = pass_connections.bound
             shares[bound] = shares.get(bound, 0.0) + paths_in_set(settings.num_vpls, passes, k) / max(1, settings.num_vpls)
         self.bound_shares = sorted(shares.items())
         self.min_bound = self.bound_shares[0][0]
@@ -226,8 +220,9 @@ class LocalComponent:
             self.vpl_normal = self.vpls.normal.astype(np.float64)
             self.vpl_luminance = self.vpls.power.astype(np.float64).mean(axis=1)
             self.vpl_through = bsdf.has_rough_glass(self.vpls.params)   # they light both sides
-        self.connect_settings = replace(settings, clamp=settings.local_clamp, progressive_clamp=False, use_vsl=False)
-        self.connect_bound = clamp_bound(self.connect_settings, scene.radius, 0)
+        self.connect = Connections(scale_free_bound(settings.local_clamp, scene.radius), seed=settings.seed,
+                                   threads=settings.thread_count, memory_budget_mb=settings.memory_budget_mb)
+        self.connect_bound = self.connect.bound
         # The VPLs that light the vertex z of compensation level k = 1, 2, ... (y is level
         # 0): their light reaches x over k + 1 more bounces. Level k exists while direct
         # light at z_k (k + 1 bounces, counted as Cycles does) is within max_bounces.
@@ -488,7 +483,7 @@ class LocalComponent:
             offset = BSDF_DIMS + LIGHT_DIMS * samples + resampled
             irradiance += direct_lighting(self.accel, self.lights, white, lambda d: draw(offset + d), samples, self.eps)
         if self.vpls is not None:
-            irradiance += gather(self.accel, self.vpls, white, self.connect_settings, self.scene.radius, 0, cancel)
+            irradiance += gather(self.accel, self.vpls, white, self.connect, self.scene.radius, 0, cancel)
             if cancel is not None and cancel():
                 return None
             if len(glossy):
@@ -540,7 +535,7 @@ class LocalComponent:
         reflected = direct_lighting(self.accel, self.lights, z, z_draw, samples, self.eps)
         vpls = self.compensation_vpls[level - 1]
         if vpls is not None:
-            reflected += gather(self.accel, vpls, z, self.connect_settings, self.scene.radius, 0, cancel)
+            reflected += gather(self.accel, vpls, z, self.connect, self.scene.radius, 0, cancel)
             if cancel is not None and cancel():
                 return None
         if level < len(self.compensation_vpls):

@@ -1,4 +1,4 @@
-"""render(): camera paths, direct light, the global VPL component, the passes.
+"""One render of a session: camera paths, direct light, the global and local VPL components, the passes.
 
 1. For every AA sample, primary rays (offsets drawn from the pixel filter, camera.py's
    film_offsets) follow delta bounces (mirror / smooth glass, up to max_specular_depth).
@@ -22,30 +22,27 @@
    Combined = Direct + Global + Local; alpha is 1 everywhere, as Blender's Combined with
    Film > Transparent off (there is no transparent film yet).
 
-`info` gets: stage ("emission", "direct", "global", "local", then "done" or "cancelled"), rays (traced
-so far), vpl_set (the last VPLSet), vpls_total (VPLs in the sets made so far), vpls_done
-(VPLs of the sets fully gathered), local_candidates / local_vpls (local VPLs hit / kept
-and connected, over the finished batches), local_batches (finished), warnings (the
-scene's and the renderer's).
+What a render does is its Plan (plan.py), decided before any work: the stages, their
+sample, pass and batch counts, the rough glass routing, the camera-ray chunks and the
+memory estimate (a render that cannot fit raises ResourceError first). Its progress
+goes to the session's RenderReport (report.py) as it runs.
 
 Randomness is keyed by full-frame pixel index (sampling.pixel_rng), so the image does
 not depend on the window, the chunking or the thread count. Work is chunked by pixel so
-the working set stays within settings.memory_budget_mb: resources.plan() estimates the
-memory first (a render that cannot fit raises ResourceError before any work) and sizes
-the camera-ray chunks and the G-buffer cache (info["memory"]: the estimated peak bytes).
+the working set stays within settings.memory_budget_mb.
 """
-import copy
+import contextlib
+import time
 
 import numpy as np
 
 from . import bsdf
-from . import resources
 from . import sampling
-from .accel import Accel, spawn
+from .accel import spawn
 from .camera import camera_rays, film_offsets
 from .direct import direct_lighting
-from .lights import LightSampler
 from .passes import PASSES, COMBINED, DIRECT, GLOBAL, LOCAL
+from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE
 from .settings import FIELDS
 from .surface import SurfacePoints, interaction, ray_offset, take_hits
 
@@ -54,83 +51,36 @@ from .surface import SurfacePoints, interaction, ray_offset, take_hits
 DEPTH_KEYS = FIELDS["max_specular_depth"].maximum + 1
 
 
-def render(scene, settings, progress=None, cancel=None, info=None):
-    """Render the camera window -> {pass name: float32 (H, W, 4)} (see module doc)."""
-    memory = resources.plan(scene, settings)
-    accel = Accel(scene.vertices, scene.triangles, settings.thread_count)
-    try:
-        return _Render(scene, settings, accel, progress, cancel, info, memory).run()
-    finally:
-        accel.close()
-
-
 def _accumulate(target, index, values):
     """target[index] += values, summed per index in array order (deterministic)."""
     for c in range(3):
         target[:, c] += np.bincount(index, weights=values[:, c], minlength=len(target))
 
 
-class _Render:
-    def __init__(self, scene, settings, accel, progress, cancel, info, memory):
-        self.scene = scene
-        self.settings = settings
-        self.accel = accel
-        self.report = progress
-        self.poll_cancel = cancel or (lambda: False)
-        self.cancelled = False
-        self.info = info if info is not None else {}
-        self.lights = LightSampler(scene)
+class CameraPaths:
+    """The camera paths of a rectangle of pixels: primary rays through delta bounces, the
+    G-buffer of their shaded hits and, if asked, their direct light."""
+
+    def __init__(self, scene, settings, accel, lights, own_emission):
+        self.scene, self.settings, self.accel, self.lights = scene, settings, accel, lights
+        self.own_emission = own_emission   # primary rays leave the emitters they see to the emission stage
         self.eps = ray_offset(scene.radius)
-        camera = scene.camera
-        self.x0, self.y0, x1, y1 = camera.window
-        self.w, self.h = x1 - self.x0, y1 - self.y0
-        num_pixels = self.w * self.h
-        self.memory = memory
-        chunk = memory.camera_chunk
-        self.chunks = [(a, min(a + chunk, num_pixels)) for a in range(0, num_pixels, chunk)]
-        self.direct_sum = np.zeros((num_pixels, 3))
-        self.direct_count = np.zeros(num_pixels)
-        # Emission seen by the primary rays, from rays of its own (emission_stage) or not.
-        self.own_emission = settings.emission_samples > 0
-        self.emission = np.zeros((num_pixels, 3))
-        self.global_sum = np.zeros((num_pixels, 3))
-        self.local_sum = np.zeros((num_pixels, 3))
-        self.local_batches = 0
-        self.vpl_sets = []
-        self.passes_done = 0
-        self.warnings = list(scene.warnings)
-        if not self.lights.has_emitters:
-            self.warnings.append("the scene has no lights, emissive materials or world colour: the image is black")
-        self.info.update(stage="direct", rays=0, vpls_total=0, vpls_done=0, vpl_set=None, warnings=self.warnings,
-                         memory=memory.total)
-        self.use_global = settings.max_bounces > 0 and settings.num_vpls > 0
-        self.use_local = settings.use_local and self.use_global
-        # The global component is gathered at the first global_samples AA samples of each pixel.
-        self.global_count = min(settings.global_samples or settings.aa_samples, settings.aa_samples)
-        self.samples_per_pass = 1 if settings.interleave_passes else self.global_count
-        self.units_total = len(self.chunks) * (settings.aa_samples + self.own_emission
-                                               + self.samples_per_pass * (settings.vpl_passes if self.use_global else 0)
-                                               + (settings.local_per_pixel if self.use_local else 0))
-        self.units_done = 0
 
-    def cancel(self):
-        self.cancelled = self.cancelled or bool(self.poll_cancel())
-        return self.cancelled
-
-    # ------------------------------------------------------------------ camera paths
-    def primary_rays(self, a, b, sample):
-        """(full-frame pixel index, camera rays) of window pixels [a, b) for AA sample `sample`."""
+    def primary_rays(self, x0, y0, width, a, b, sample):
+        """(full-frame pixel index, camera rays) of pixels [a, b) of the rectangle at (x0,
+        y0), `width` pixels wide, rows first, for AA sample `sample`."""
         settings, camera = self.settings, self.scene.camera
-        row, col = np.divmod(np.arange(a, b, dtype=np.int64), self.w)
-        full = (self.y0 + row) * camera.width + (self.x0 + col)
+        row, col = np.divmod(np.arange(a, b, dtype=np.int64), width)
+        full = (y0 + row) * camera.width + (x0 + col)
         dx, dy = film_offsets(settings.seed, full, sample, settings.pixel_filter, settings.filter_width)
-        return full, camera_rays(camera, self.x0 + col + dx, self.y0 + row + dy)
+        return full, camera_rays(camera, x0 + col + dx, y0 + row + dy)
 
-    def camera_paths(self, a, b, sample, with_direct):
-        """Trace the camera paths of window pixels [a, b) for one AA sample -> (G-buffer,
-        (b-a,3) direct radiance sum of these pixels or None)."""
+    def trace(self, x0, y0, width, a, b, sample, with_direct):
+        """Trace the camera paths of pixels [a, b) of the rectangle for one AA sample ->
+        (G-buffer (pixel: index in the rectangle), (b-a,3) direct radiance sum of these
+        pixels or None)."""
         scene, settings = self.scene, self.settings
-        full, (origins, directions, tmax) = self.primary_rays(a, b, sample)
+        full, (origins, directions, tmax) = self.primary_rays(x0, y0, width, a, b, sample)
         pixel, throughput = np.arange(a, b, dtype=np.int64), np.ones((b - a, 3))
         direct = np.zeros((b - a, 3)) if with_direct else None
         parts, keys = [], []
@@ -167,112 +117,158 @@ class _Render:
             _accumulate(direct, gbuffer.pixel - a, gbuffer.throughput * radiance)
         return gbuffer, direct
 
+
+class Render:
+    """Runs `plan` for `session`'s scene with `settings`, filling in `report`."""
+
+    def __init__(self, session, settings, plan, report, progress, cancel):
+        self.session, self.scene, self.settings, self.plan, self.report = \
+            session, session.scene, settings, plan, report
+        self.accel = session.accel(settings.thread_count)
+        self.lights = session.lights()
+        self.rays_at_start = self.accel.rays_traced
+        self.progress = progress
+        self.poll_cancel = cancel or (lambda: False)
+        self.cancelled = False
+        camera = self.scene.camera
+        self.x0, self.y0, x1, y1 = camera.window
+        self.w, self.h = x1 - self.x0, y1 - self.y0
+        num_pixels = self.w * self.h
+        self.paths = CameraPaths(self.scene, settings, self.accel, self.lights, plan.runs(EMISSION))
+        self.direct_sum = np.zeros((num_pixels, 3))
+        self.direct_count = np.zeros(num_pixels)
+        self.emission = np.zeros((num_pixels, 3))
+        self.global_sum = np.zeros((num_pixels, 3))
+        self.local_sum = np.zeros((num_pixels, 3))
+        self.vpl_sets = []
+        self.passes_done = 0
+        if not self.lights.has_emitters:
+            report.warnings.append("the scene has no lights, emissive materials or world colour: the image is black")
+        self.units_done = 0
+
+    def cancel(self):
+        self.cancelled = self.cancelled or bool(self.poll_cancel())
+        return self.cancelled
+
+    @contextlib.contextmanager
+    def stage(self, name):
+        """Runs stage `name`, its wall and CPU time added to the report."""
+        self.report.stage = name
+        wall, cpu = time.perf_counter(), time.process_time()
+        try:
+            yield
+        finally:
+            report = self.report
+            report.seconds[name] = report.seconds.get(name, 0.0) + time.perf_counter() - wall
+            report.cpu_seconds[name] = report.cpu_seconds.get(name, 0.0) + time.process_time() - cpu
+
+    def camera_paths(self, a, b, sample, with_direct):
+        """CameraPaths.trace over the window."""
+        return self.paths.trace(self.x0, self.y0, self.w, a, b, sample, with_direct)
+
     # ------------------------------------------------------------------ stages
     def emission_stage(self):
-        """The emission the primary rays see, from max(emission_samples, aa_samples) rays per
-        pixel (the AA samples' film positions, continued)."""
-        samples = max(self.settings.emission_samples, self.settings.aa_samples)
-        self.info["stage"] = "emission"
-        for a, b in self.chunks:
+        """The emission the primary rays see, from plan.emission_samples rays per pixel (the
+        AA samples' film positions, continued)."""
+        samples = self.plan.emission_samples
+        for a, b in self.plan.chunks:
             if self.cancel():
                 return
             total = np.zeros((b - a, 3))
             for s in range(samples):
-                _, (origins, directions, tmax) = self.primary_rays(a, b, s)
+                _, (origins, directions, tmax) = self.paths.primary_rays(self.x0, self.y0, self.w, a, b, s)
                 hits = self.accel.intersect(origins, directions, 0.0, tmax)
                 total += self.lights.emitted(origins, directions, hits, tmax, camera=True)
             self.emission[a:b] = total / samples
             self.step("Emitters seen by the camera")
 
-    def run(self):
-        settings = self.settings
-        aa = settings.aa_samples
-        cache = {} if self.memory.cache_gbuffer else None
-        if self.own_emission:
-            self.emission_stage()
-        self.info["stage"] = "direct"
+    def direct_stage(self, cache):
+        aa = self.plan.aa_samples
         for s in range(aa):
-            for c, (a, b) in enumerate(self.chunks):
+            for c, (a, b) in enumerate(self.plan.chunks):
                 if self.cancel():
-                    return self.finish()
+                    return
                 gbuffer, direct = self.camera_paths(a, b, s, with_direct=True)
                 self.direct_sum[a:b] += direct
                 self.direct_count[a:b] += 1
-                if cache is not None and s < self.global_count:
+                if cache is not None and s < self.plan.global_samples:
                     cache[s, c] = gbuffer
                 self.step(f"Direct light, sample {s + 1}/{aa}")
             self.step(f"Direct light, sample {s + 1}/{aa}", partial=True, advance=0)
-        if self.use_global:
-            self.global_stage(cache)
-        if self.use_local and not self.cancelled:
-            self.local_stage()
+
+    def run(self):
+        plan = self.plan
+        cache = {} if plan.memory.cache_gbuffer else None
+        for name, run in ((EMISSION, self.emission_stage), (DIRECT_STAGE, lambda: self.direct_stage(cache)),
+                          (GLOBAL_STAGE, lambda: self.global_stage(cache)), (LOCAL_STAGE, self.local_stage)):
+            if not plan.runs(name) or self.cancel():
+                continue
+            with self.stage(name):
+                run()
         return self.finish()
 
     def global_stage(self, cache):
         from .distribute import make_vpls
-        from .distribute.contribution import summary
         from .gather import gather
-        from .local import glass_receivers, takes_rough_glass
-        settings = self.settings
-        # Rough glass receivers then take their indirect light from local VPLs only.
-        skips_glass = self.use_local and takes_rough_glass(settings, self.scene.radius)
-        self.info["stage"] = "global"
-        distribution_stats = self.info.setdefault("distribution_stats", {})
+        from .local import glass_receivers
+        settings, plan, report = self.settings, self.plan, self.report
         shared = {}
-        for k in range(settings.vpl_passes):
+        for k in range(plan.vpl_passes):
             if self.cancel():
                 return
-            vpl_set = make_vpls(self.scene, self.accel, self.lights, settings, k, distribution_stats, self.cancel,
-                                shared)
-            self.info["vpl_set"] = vpl_set
+            vpl_set = self.session.vpl_set(settings, k, lambda k=k: make_vpls(
+                self.scene, self.accel, self.lights, settings, k, report.distribution, self.cancel, shared))
+            if self.cancel():
+                self.session.forget_vpl_set(settings, k)
+                return
+            report.vpl_set = vpl_set
             self.vpl_sets.append(vpl_set)
-            self.info["vpls_total"] += len(vpl_set)
+            report.vpls_total += len(vpl_set)
             pass_sum = np.zeros_like(self.global_sum)
-            samples = [k % self.global_count] if settings.interleave_passes else range(self.global_count)
+            samples = [k % plan.global_samples] if settings.interleave_passes else range(plan.global_samples)
             for s in samples:
-                for c, (a, b) in enumerate(self.chunks):
+                for c, (a, b) in enumerate(plan.chunks):
                     if self.cancel():
                         return
                     gbuffer = cache[s, c] if cache is not None else self.camera_paths(a, b, s, with_direct=False)[0]
-                    if skips_glass:
+                    if plan.local_takes_rough_glass:
                         gbuffer = gbuffer.take(np.flatnonzero(~glass_receivers(gbuffer.params)))
-                    radiance = gather(self.accel, vpl_set, gbuffer, settings, self.scene.radius, k, self.cancel)
+                    radiance = gather(self.accel, vpl_set, gbuffer, plan.connections[k], self.scene.radius, k,
+                                      self.cancel)
                     _accumulate(pass_sum[a:b], gbuffer.pixel - a, gbuffer.throughput * radiance)
-                    self.step(f"VPL pass {k + 1}/{settings.vpl_passes}, {len(vpl_set)} VPLs"
-                              f"{summary(distribution_stats)}")
+                    distribution = report.distribution_summary()
+                    self.step(f"VPL pass {k + 1}/{plan.vpl_passes}, {len(vpl_set)} VPLs"
+                              f"{', ' + distribution if distribution else ''}")
             if self.cancel():
                 return
             self.global_sum += pass_sum
             self.passes_done += 1
-            self.info["vpls_done"] += len(vpl_set)
-            self.step(f"VPL pass {k + 1}/{settings.vpl_passes} done", partial=True, advance=0)
+            report.vpls_done += len(vpl_set)
+            self.step(f"VPL pass {k + 1}/{plan.vpl_passes} done", partial=True, advance=0)
 
     def local_stage(self):
-        """local_per_pixel batches of local VPLs; each batch is a full estimate of the local
-        component (the image shows the mean of the finished ones)."""
+        """plan.local_batches batches of local VPLs; each batch is a full estimate of the
+        local component (the image shows the mean of the finished ones)."""
         from .local import LocalComponent, tile_bands, tile_offset, tile_region
-        settings, camera = self.settings, self.scene.camera
-        self.info["stage"] = "local"
-        local = LocalComponent(self.scene, self.accel, self.lights, self.vpl_sets, settings)
-        if not local.active:
-            return
+        settings, camera, plan, report = self.settings, self.scene.camera, self.plan, self.report
+        local = LocalComponent(self.scene, self.accel, self.lights, self.vpl_sets, settings, plan.connections)
         window = (self.x0, self.y0, self.x0 + self.w, self.y0 + self.h)
-        band_pixels = max(b - a for a, b in self.chunks)
-        for batch in range(settings.local_per_pixel):
+        band_pixels = max(b - a for a, b in plan.chunks)
+        for batch in range(plan.local_batches):
             offset = tile_offset(settings.seed, batch, local.tile_size)
-            region = tile_region(window, (camera.width, camera.height), local.tile_size, offset)
+            # The tiles that meet the window: their pixels outside it only make local VPLs.
+            x0, y0, x1, _ = region = tile_region(window, (camera.width, camera.height), local.tile_size, offset)
+            width = x1 - x0
             bands = tile_bands(region, local.tile_size, offset[1], band_pixels)
-            # Camera paths of the tiles' pixels: this renderer's, over the region instead of the window.
-            view = copy.copy(self)
-            view.x0, view.y0, view.w = region[0], region[1], region[2] - region[0]
             batch_sum = np.zeros_like(self.local_sum)
             stats = {}
             for r0, r1 in bands:
                 if self.cancel():
                     return
-                gbuffer, _ = view.camera_paths(r0 * view.w, r1 * view.w, batch % settings.aa_samples, with_direct=False)
-                row, col = np.divmod(gbuffer.pixel, view.w)
-                pixel_x, pixel_y = view.x0 + col, view.y0 + row
+                gbuffer, _ = self.paths.trace(x0, y0, width, r0 * width, r1 * width, batch % plan.aa_samples,
+                                              with_direct=False)
+                row, col = np.divmod(gbuffer.pixel, width)
+                pixel_x, pixel_y = x0 + col, y0 + row
                 wx, wy = pixel_x - self.x0, pixel_y - self.y0
                 inside = (wx >= 0) & (wx < self.w) & (wy >= 0) & (wy < self.h)
                 radiance = local.shade(gbuffer, pixel_x, pixel_y, inside, batch, self.cancel, stats)
@@ -280,26 +276,25 @@ class _Render:
                     return
                 rows = np.flatnonzero(inside)
                 _accumulate(batch_sum, wy[rows] * self.w + wx[rows], gbuffer.throughput[rows] * radiance[rows])
-                self.step(f"Local VPLs, batch {batch + 1}/{settings.local_per_pixel}",
-                          advance=len(self.chunks) / len(bands))
+                self.step(f"Local VPLs, batch {batch + 1}/{plan.local_batches}",
+                          advance=len(plan.chunks) / len(bands))
             self.local_sum += batch_sum
-            self.local_batches += 1
-            for key, value in stats.items():
-                self.info[key] = self.info.get(key, 0) + value
-            self.info["local_batches"] = self.local_batches
-            self.step(f"Local VPLs, batch {batch + 1}/{settings.local_per_pixel} done", partial=True, advance=0)
+            report.local_batches += 1
+            report.local_candidates += stats.get("local_candidates", 0)
+            report.local_vpls += stats.get("local_vpls", 0)
+            self.step(f"Local VPLs, batch {batch + 1}/{plan.local_batches} done", partial=True, advance=0)
 
     def step(self, text, partial=False, advance=1):
         self.units_done += advance
-        self.info["rays"] = self.accel.rays_traced
-        if self.report is not None:
-            self.report(min(1.0, self.units_done / max(self.units_total, 1)), text,
-                        self.passes(report_problems=False) if partial else None)
+        self.report.rays = self.accel.rays_traced - self.rays_at_start
+        if self.progress is not None:
+            self.progress(min(1.0, self.units_done / max(self.plan.units, 1)), text,
+                          self.passes(report_problems=False) if partial else None)
 
     # ------------------------------------------------------------------ output
     def finish(self):
-        self.info["stage"] = "cancelled" if self.cancelled else "done"
-        self.info["rays"] = self.accel.rays_traced
+        self.report.stage = "cancelled" if self.cancelled else "done"
+        self.report.rays = self.accel.rays_traced - self.rays_at_start
         return self.passes(report_problems=True)
 
     def passes(self, report_problems):
@@ -308,9 +303,10 @@ class _Render:
         the finished batches."""
         count = self.direct_count[:, None]
         direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0) + self.emission
-        glob = self.global_sum * (self.settings.vpl_passes / self.passes_done / self.samples_per_pass) \
+        glob = self.global_sum * (self.plan.vpl_passes / self.passes_done / self.plan.samples_per_pass) \
             if self.passes_done else np.zeros_like(self.global_sum)
-        local = self.local_sum / self.local_batches if self.local_batches else np.zeros_like(direct)
+        batches = self.report.local_batches
+        local = self.local_sum / batches if batches else np.zeros_like(direct)
         components = {DIRECT: direct, GLOBAL: glob, LOCAL: local}
         out = {}
         for name, rgb in components.items():
@@ -319,7 +315,7 @@ class _Render:
             if np.any(bad):
                 rgb[bad] = 0.0
                 if report_problems:
-                    self.warnings.append(f"{name}: {int(bad.sum())} non-finite pixels set to zero")
+                    self.report.warnings.append(f"{name}: {int(bad.sum())} non-finite pixels set to zero")
             out[name] = rgb
         combined = out[DIRECT] + out[GLOBAL] + out[LOCAL]
         alpha = np.ones((self.h, self.w, 1), np.float32)

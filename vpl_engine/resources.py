@@ -1,4 +1,4 @@
-"""Memory needed by a render, estimated before it starts (pipeline.render calls plan()).
+"""Memory needed by a render, estimated before it starts (part of the render's Plan, plan.py).
 
 Some parts cannot be chunked: the geometry and its Embree BVH, the per-pixel image
 buffers, one VPL pass's light-path wavefront and VPL sets (the set being made and the
@@ -71,12 +71,6 @@ class MemoryPlan:
         return self.fixed_bytes + self.adaptive_bytes
 
 
-def gbuffer_points(scene, settings):
-    """G-buffer points the pipeline caches: the window's pixels x the AA samples that gather."""
-    x0, y0, x1, y1 = scene.camera.window
-    return (x1 - x0) * (y1 - y0) * min(settings.global_samples or settings.aa_samples, settings.aa_samples)
-
-
 def vpls_per_path(scene, settings):
     """Expected VPLs one light path leaves, bounded by the scenes' brightest material:
     a walk continues with probability <= min(albedo, MAX_CONTINUATION)."""
@@ -87,8 +81,10 @@ def vpls_per_path(scene, settings):
     return float(sum(keep_going ** k for k in range(settings.max_bounces)))
 
 
-def plan(scene, settings):
-    """The MemoryPlan of rendering `scene` with `settings`; ResourceError if it cannot fit."""
+def memory_plan(scene, settings, uses_global, global_samples):
+    """The MemoryPlan of rendering `scene` with `settings`, with or without the global
+    component (and local VPLs, which keep every pass's VPL set), caching the G-buffer of
+    the first `global_samples` AA samples; ResourceError if it cannot fit."""
     budget = settings.memory_budget_mb * MB
     x0, y0, x1, y1 = scene.camera.window
     pixels = (x1 - x0) * (y1 - y0)
@@ -97,7 +93,7 @@ def plan(scene, settings):
                                f"{len(scene.triangles):,} triangles", "simplify the scene")
     p.fixed["image"] = Part(pixels * BYTES_PER_PIXEL, f"{x1 - x0}x{y1 - y0} pixels",
                             "lower the resolution or render a border")
-    if settings.max_bounces > 0 and settings.num_vpls > 0:
+    if uses_global:
         paths = paths_in_set(settings.num_vpls, settings.vpl_passes, 0)
         in_flight = min(paths, MAX_PATHS_PER_BATCH) if settings.distribution != "METROPOLIS" else paths
         # The set being made and the last one; local VPLs connect to all sets (kept, and
@@ -116,7 +112,7 @@ def plan(scene, settings):
         raise ResourceError(_message(p, p.fixed_bytes + smallest, f"memory budget is {settings.memory_budget_mb} MB",
                                      "raise Memory Budget"))
     p.camera_chunk = int(np.clip(p.working // 4 // BYTES_PER_CAMERA_RAY, MIN_CAMERA_CHUNK, MAX_CAMERA_CHUNK))
-    cache = gbuffer_points(scene, settings) * BYTES_PER_GBUFFER_POINT
+    cache = pixels * global_samples * BYTES_PER_GBUFFER_POINT
     p.cache_gbuffer = "vpls" in p.fixed and cache <= p.working // 4
     p.adaptive_bytes = min(pixels, p.camera_chunk) * BYTES_PER_CAMERA_RAY + (cache if p.cache_gbuffer else 0)
     available = available_memory()

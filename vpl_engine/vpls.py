@@ -38,6 +38,10 @@ class VPLSet:
                       BSDFParams.concatenate([s.params for s in sets]),
                       np.concatenate([s.depth for s in sets]))
 
+    @property
+    def nbytes(self):
+        return sum(value.nbytes for value in self.to_dict().values() if isinstance(value, np.ndarray))
+
     def to_dict(self):
         """Plain arrays (for info / export / debugging), BSDF parameters prefixed with `params_`."""
         out = {name: getattr(self, name) for name in ("position", "normal", "incoming", "power", "depth")}

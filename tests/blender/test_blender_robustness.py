@@ -259,15 +259,16 @@ def test_esc_during_export_stops_before_rendering(tmp_path, monkeypatch):
     polls, exported = [], {}
     esc = lambda: polls.append(1) or len(polls) > 1   # noqa: E731 - the second poll is Esc
 
-    def build_scene(depsgraph, cancel=None):
-        exported["scene"] = build(depsgraph, cancel=esc)
-        return exported["scene"]
+    class Exporter(addon.engine.SceneExporter):
+        def export(self, depsgraph, camera=None, cancel=None):
+            exported["scene"], changes = super().export(depsgraph, camera, cancel=esc)
+            return exported["scene"], changes
 
-    def render_passes(scene_arrays, settings, progress, cancel, info):
-        return core(scene_arrays, settings, progress, esc, info)
-    build, core = addon.engine.build_scene, addon.engine.render_passes
-    monkeypatch.setattr(addon.engine, "build_scene", build_scene)
-    monkeypatch.setattr(addon.engine, "render_passes", render_passes)
+    def session_render(session, settings, progress, cancel):
+        return core(session, settings, progress, esc)
+    core = addon.vpl_engine.Session.render
+    monkeypatch.setattr(addon.engine, "SceneExporter", Exporter)
+    monkeypatch.setattr(addon.vpl_engine.Session, "render", session_render)
     rgb = render(scene, tmp_path)
     assert len(polls) == 3   # two in the export (every 32 objects), one in the core before any work
     assert "export cancelled" in " ".join(exported["scene"].warnings)

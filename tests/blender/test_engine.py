@@ -201,7 +201,7 @@ def test_an_internal_error_is_reported_without_traceback(addon, tmp_path, capfd,
     def broken(*args, **kwargs):
         raise ZeroDivisionError("division by zero\nsecond line")
 
-    monkeypatch.setattr(addon.engine, "render_passes", broken)
+    monkeypatch.setattr(addon.vpl_engine.Session, "render", broken)
     scene = lit_plane_scene()
     with pytest.raises(RuntimeError, match="ZeroDivisionError: division by zero") as failure:
         bpy.ops.render.render(scene=scene.name)
@@ -232,17 +232,17 @@ def test_cancel_returns_within_one_batch_with_a_valid_partial_image(addon, tmp_p
 
     (RenderEngine.test_break itself is an RNA function: a Python override on the class is
     not what Blender's instance calls, so the callback the engine hands the core is wrapped.)"""
-    render_passes = addon.engine.render_passes
+    session_render = addon.vpl_engine.Session.render
     reports = []
     esc_after = 2
 
-    def render_with_esc(scene, settings, progress, cancel, info):
+    def render_with_esc(session, settings, progress, cancel):
         def counting(fraction, stats, partial):
             reports.append(fraction)
             progress(fraction, stats, partial)
-        return render_passes(scene, settings, counting, lambda: cancel() or len(reports) >= esc_after, info)
+        return session_render(session, settings, counting, lambda: cancel() or len(reports) >= esc_after)
 
-    monkeypatch.setattr(addon.engine, "render_passes", render_with_esc)
+    monkeypatch.setattr(addon.vpl_engine.Session, "render", render_with_esc)
     scene = lit_plane_scene()
     configure_vpl(scene, aa_samples=4, vpl_passes=4)
     passes = render_to_exr(scene, tmp_path / "cancelled.exr")

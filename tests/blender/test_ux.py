@@ -80,14 +80,14 @@ def test_the_preset_menu_offers_every_preset(addon):
 
 # ---------------------------------------------------------------------- feedback during a render
 def test_stats_line_has_stage_vpls_acceptance_rays_and_time_left(addon):
-    info = dict(vpls_done=1000, vpls_total=4000, rays=5_000_000,
-                distribution_stats=dict(method="REJECTION", acceptance_rate=0.125, useful_fraction=0.5))
-    line = addon.engine.stats_line("VPL pass 2/4", info, fraction=0.25, elapsed=10.0)
+    report = addon.vpl_engine.RenderReport(plan=None, vpls_done=1000, vpls_total=4000, rays=5_000_000, distribution=dict(
+        method="REJECTION", acceptance_rate=0.125, useful_fraction=0.5))
+    line = addon.engine.stats_line("VPL pass 2/4", report, fraction=0.25, elapsed=10.0)
     assert line == "VPL pass 2/4 | 12.5% accepted, 50% useful | VPLs 1,000/4,000 | 0.50 M rays/s | 30s left"
     # The core's own text may already carry the distribution's summary: not repeated.
     core_text = "VPL pass 2/4, 900 VPLs, 12.5% accepted, 50% useful"
-    assert addon.engine.stats_line(core_text, info, 0.25, 10.0).count("accepted") == 1
-    assert addon.engine.stats_line("Direct light", {}, 1.0, 0.0) == "Direct light"
+    assert addon.engine.stats_line(core_text, report, 0.25, 10.0).count("accepted") == 1
+    assert addon.engine.stats_line("Direct light", None, 1.0, 0.0) == "Direct light"
     assert [addon.engine.duration(s) for s in (4.4, 65, 3725)] == ["4s", "1m 05s", "1h 02m"]
 
 
@@ -108,8 +108,9 @@ def test_feedback_drives_progress_stats_memory_and_the_progressive_image(addon):
         update_memory_stats=lambda memory_used, memory_peak: calls.append(("memory", memory_used, memory_peak)),
         update_result=lambda result: calls.append(("result", result)))
     clock = iter([100.0, 104.0, 108.0]).__next__
-    info = dict(vpls_done=0, vpls_total=100, rays=2_000_000)
-    feedback = addon.engine.Feedback(engine, info, clock=clock)
+    session = SimpleNamespace(report=addon.vpl_engine.RenderReport(plan=None, vpls_done=0, vpls_total=100,
+                                                                   rays=2_000_000))
+    feedback = addon.engine.Feedback(engine, session, clock=clock)
     feedback.result = "RESULT"
     feedback.layer = SimpleNamespace(passes=SimpleNamespace(find_by_name=lambda name, view: None))
     feedback(0.5, "Direct light, sample 1/2", None)
@@ -142,8 +143,9 @@ def test_a_render_reports_stats_memory_and_keeps_its_vpls(addon, tmp_path):
     assert "Exporting scene" in text
     for part in ("VPLs ", "% accepted", " M rays/s", " left"):
         assert part in text, part
-    last = addon.engine.LAST_RENDER
-    assert last["scene"] == scene.name and len(last["vpl_set"]) > 0 and last["radius"] > 0
+    last = addon.engine.last_render
+    assert last.scene == scene.name and len(last.report.vpl_set) > 0 and last.radius > 0
+    assert last.report.stage == "done" and set(last.report.stages_run) >= {"direct", "global"}
 
 
 # ---------------------------------------------------------------------- material previews
@@ -154,12 +156,12 @@ def render_material_preview(addon, material, monkeypatch):
     ed.lib_id_generate_preview renders on a job thread; headless nothing ends that job,
     so the test waits for this engine's render() to return and the pixels to arrive."""
     done, seen = threading.Event(), {}
-    engine_cls, render_passes = addon.engine.VPLRenderEngine, addon.engine.render_passes
+    engine_cls, session_render = addon.engine.VPLRenderEngine, addon.vpl_engine.Session.render
     original = engine_cls.render
 
-    def spy_passes(scene, settings, *args):
+    def spy_render(session, settings, *args):
         seen["settings"] = settings
-        return render_passes(scene, settings, *args)
+        return session_render(session, settings, *args)
 
     def timed(self, depsgraph):
         start = time.perf_counter()
@@ -167,7 +169,7 @@ def render_material_preview(addon, material, monkeypatch):
         seen.update(seconds=time.perf_counter() - start, is_preview=self.is_preview)
         done.set()
 
-    monkeypatch.setattr(addon.engine, "render_passes", spy_passes)
+    monkeypatch.setattr(addon.vpl_engine.Session, "render", spy_render)
     monkeypatch.setattr(engine_cls, "render", timed)
     with bpy.context.temp_override(id=material):
         assert bpy.ops.ed.lib_id_generate_preview() == {'FINISHED'}
@@ -280,7 +282,8 @@ def test_viewport_job_refines_to_the_final_render_and_restarts_on_edits(addon):
     exported = addon.export.build_scene(depsgraph, camera=view.camera())
     settings = addon.properties.to_settings(scene.vpl)
 
-    job = viewport.ViewportJob(exported, settings, view)
+    session = addon.vpl_engine.Session(exported)
+    job = viewport.ViewportJob(session, exported, addon.vpl_engine.Changes.all(), settings, view)
     versions = []
     publish = job.publish
     job.publish = lambda passes: (publish(passes), versions.append(passes[COMBINED].shape[:2]))
@@ -291,29 +294,34 @@ def test_viewport_job_refines_to_the_final_render_and_restarts_on_edits(addon):
     assert heights == sorted(heights)
     final = addon.vpl_engine.render(exported, settings)[COMBINED]
     np.testing.assert_array_equal(job.latest()[1], final)   # the last step is the full render
+    # Every step is a new camera of the same scene: one Embree scene, one light sampler.
+    assert session.builds["accel"] == session.builds["lights"] == 1
 
     render = viewport.ViewportRender()
     try:
-        assert render.update(scene=exported, settings=settings, view=view)
+        exporter = render.exporter
+        assert render.update(*exporter.export(bpy.context.evaluated_depsgraph_get(), camera=view.camera()),
+                             settings=settings, view=view)
         first = render.job
         # The same inputs again (a redraw, or view_update after a selection): no restart.
-        again = addon.export.build_scene(bpy.context.evaluated_depsgraph_get(), camera=view.camera())
-        assert not render.update(scene=again, settings=settings, view=view) and render.job is first
+        assert not render.update(*exporter.export(bpy.context.evaluated_depsgraph_get(), camera=view.camera()),
+                                 settings=settings, view=view) and render.job is first
         # view_update exports with the view's camera: a new camera alone is the view's business.
-        other_camera = copy.copy(again)
-        other_camera.camera = view.camera(12, 8)
-        assert not render.update(scene=other_camera) and render.job is first
+        assert not render.update(*exporter.export(bpy.context.evaluated_depsgraph_get(), camera=view.camera(12, 8)))
+        assert render.job is first
         # An edit restarts; the old job stops within a batch.
         bpy.data.objects["Lamp"].location.x = 0.5
         bpy.context.view_layer.update()
-        edited = addon.export.build_scene(bpy.context.evaluated_depsgraph_get(), camera=view.camera())
-        assert render.update(scene=edited) and render.job is not first
+        assert render.update(*exporter.export(bpy.context.evaluated_depsgraph_get(), camera=view.camera()))
+        assert render.job is not first
         assert first.finished.wait(60) and first.stopping.is_set()
+        # Orbiting: a new view, no export, the session keeps its Embree scene.
         moved = viewport.View(view.view_matrix, view.window_matrix, True, 30, 20)
         second = render.job
         assert render.update(view=moved) and render.job is not second
         assert render.job.finished.wait(60) and render.job.error is None
         assert render.job.latest()[1].shape == (20, 30, 4) and not render.busy
+        assert render.session.builds["accel"] == 1 and render.session.builds["lights"] == 2   # the lamp moved
     finally:
         render.stop()
 
@@ -353,7 +361,7 @@ def test_view_update_and_view_draw_drive_the_viewport_job(addon):
 def test_show_vpls_makes_points_of_the_last_vpl_set(addon, tmp_path):
     scene = lit_plane_scene(num_vpls=64, vpl_passes=1)
     render_to_exr(scene, tmp_path / "vpls.exr")
-    vpl_set = addon.engine.LAST_RENDER["vpl_set"]
+    vpl_set = addon.engine.last_render.report.vpl_set
     assert bpy.ops.render.vpl_show_vpls() == {'FINISHED'}
     obj = bpy.data.objects["VPLs"]
     mesh = obj.data

@@ -275,14 +275,14 @@ def test_one_and_two_threads_identical():
 
 def test_progress_partials_and_cancel():
     calls = []
-    info = {}
-    render(_busy_scene(16, 12), settings(aa_samples=3), progress=lambda f, text, partial: calls.append((f, partial)),
-           info=info)
+    report = render(_busy_scene(16, 12), settings(aa_samples=3),
+                    progress=lambda f, text, partial: calls.append((f, partial))).report
     fractions = [f for f, _ in calls]
     assert fractions == sorted(fractions) and fractions[-1] == pytest.approx(1.0)
     partials = [p for _, p in calls if p is not None]
     assert len(partials) == 3 and all(p["Combined"].shape == (12, 16, 4) for p in partials)
-    assert info["stage"] == "done" and info["rays"] > 16 * 12 * 3
+    assert report.stage == "done" and report.rays > 16 * 12 * 3
+    assert report.stages_run == ("emission", "direct")
     # Cancelled before anything: a valid (black) image comes back at once.
     out = render(_busy_scene(16, 12), settings(aa_samples=3), cancel=lambda: True)
     assert all(np.all(v[..., :3] == 0) for v in out.values())
@@ -368,8 +368,11 @@ def fake_global(monkeypatch):
     from vpl_engine import distribute
     seen = []
 
+    class FakeSet(list):
+        nbytes = 0      # what a session counts of the sets it keeps
+
     def make_vpls(scene, accel, light_sampler, settings, pass_index, stats=None, cancel=None, cache=None):
-        return list(range(pass_index + 1))
+        return FakeSet(range(pass_index + 1))
 
     def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel):
         seen.append((pass_index, gbuffer.position.copy()))
@@ -382,10 +385,9 @@ def fake_global(monkeypatch):
 def test_global_stage_sums_passes_and_recomputes_gbuffers_identically(fake_global, monkeypatch):
     import vpl_engine.resources as resources
     kw = settings(max_bounces=2, num_vpls=10, vpl_passes=3, aa_samples=2)
-    info = {}
-    cached = render(_busy_scene(20, 16), kw, info=info)
+    cached = render(_busy_scene(20, 16), kw)
     # Glass and mirror points are delta (not shaded); every other hit is, with its throughput.
-    assert info["vpls_total"] == info["vpls_done"] == 1 + 2 + 3 and info["stage"] == "done"
+    assert cached.report.vpls_total == cached.report.vpls_done == 1 + 2 + 3 and cached.report.stage == "done"
     expected_per_point = (0.1 + 0.2 + 0.3)
     glob = cached["VPL Global"][..., :3]
     assert glob.max() <= expected_per_point * 1.0001 and glob.max() > 0.5 * expected_per_point
@@ -406,9 +408,8 @@ def test_cancel_during_global_stage_keeps_whole_passes(fake_global):
     # Cancel as soon as pass 1 has started gathering: only pass 0 counts, scaled by 3.
     stop = lambda: any(k == 1 for k, _ in fake_global)
     fake_global.clear()
-    info = {}
-    part = render(_busy_scene(20, 16), kw, cancel=stop, info=info)
-    assert info["stage"] == "cancelled"
+    part = render(_busy_scene(20, 16), kw, cancel=stop)
+    assert part.report.stage == "cancelled"
     np.testing.assert_array_equal(part["VPL Direct"], full["VPL Direct"])
     np.testing.assert_allclose(part["VPL Global"][..., :3], full["VPL Global"][..., :3] * (3 * 0.1 / 0.6), rtol=1e-5)
 

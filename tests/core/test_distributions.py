@@ -17,7 +17,7 @@ from vpl_engine.distribute import make_vpls
 from vpl_engine.distribute.contribution import (RELATIVE_FLOOR, camera_points, image_contributions, luminance,
                                                 relative_weights, run_pilot)
 from vpl_engine.direct import direct_lighting
-from vpl_engine.gather import gather
+from vpl_engine.gather import Connections, gather
 from vpl_engine.distribute.light_tracing import light_tracing_vpls
 from vpl_engine.distribute.rejection import acceptance_probability, equal_share_target, rejection_vpls
 from vpl_engine.lights import LightSampler
@@ -123,9 +123,9 @@ def test_rejection_thins_the_same_light_paths_without_bias(scene):
     whose mean is zero (a far stronger test than the unpaired one)."""
     ratios = []
     for seed in range(12):
-        info = {}
-        rejected = render(scene, settings(distribution="REJECTION", vpl_passes=1, seed=seed), info=info)[GLOBAL]
-        traced = render(scene, settings(num_vpls=info["distribution_stats"]["paths"], vpl_passes=1, seed=seed))[GLOBAL]
+        rejection = render(scene, settings(distribution="REJECTION", vpl_passes=1, seed=seed))
+        rejected = rejection[GLOBAL]
+        traced = render(scene, settings(num_vpls=rejection.report.distribution["paths"], vpl_passes=1, seed=seed))[GLOBAL]
         ratios.append(regions(rejected) / regions(traced))
     ratios = np.array(ratios)
     error = ratios.std(axis=0, ddof=1) / np.sqrt(len(ratios))
@@ -171,7 +171,7 @@ def test_relative_weights_favour_dim_points(scene):
         weights = relative_weights(scene, accel, lights, s, points, pilot, 1, 0)
         many = light_tracing_vpls(scene, accel, lights, replace(s, vpl_passes=1, num_vpls=8000, seed=3), 0)
         u = np.random.default_rng(4).random((6 * 16, len(points.surface)))
-        brightness = luminance(gather(accel, many, points.surface, s, scene.radius, 0)
+        brightness = luminance(gather(accel, many, points.surface, Connections.of(s, scene.radius, 0), scene.radius, 0)
                                + direct_lighting(accel, lights, points.surface, lambda d: u[d], 16, 1e-4))
     expected = brightness.mean() / (brightness + RELATIVE_FLOOR * brightness.mean())
     error = np.abs(weights / expected - 1)
@@ -181,11 +181,11 @@ def test_relative_weights_favour_dim_points(scene):
 
 @pytest.mark.parametrize("distribution", ["REJECTION", "METROPOLIS"])
 def test_stats_are_reported(scene, distribution):
-    info, texts = {}, []
-    render(scene, settings(distribution=distribution, seed=1), progress=lambda f, text, partial: texts.append(text),
-           info=info)
-    stats = info["distribution_stats"]
-    assert stats["passes"] == 2 and stats["vpls"] == info["vpls_total"]
+    texts = []
+    report = render(scene, settings(distribution=distribution, seed=1),
+                    progress=lambda f, text, partial: texts.append(text)).report
+    stats = report.distribution
+    assert stats["passes"] == 2 and stats["vpls"] == report.vpls_total
     assert 0.5 < stats["useful_fraction"] <= 1
     if distribution == "REJECTION":
         assert 0 < stats["acceptance_rate"] < 1 and stats["candidates"] > stats["accepted"] == stats["vpls"]
@@ -199,15 +199,15 @@ def test_stats_are_reported(scene, distribution):
 def test_deterministic_over_threads_and_borders(distribution):
     scene = two_rooms(pixels=16)
     s = settings(distribution=distribution, num_vpls=64, vpl_passes=1, seed=4)
-    info = {}
-    full = render(scene, s, info=info)[GLOBAL]
+    full_result = render(scene, s)
+    full = full_result[GLOBAL]
     np.testing.assert_array_equal(render(scene, replace(s, threads=1))[GLOBAL], full)
     # A border render places the same VPLs (the camera points cover the full frame).
     scene.camera = replace(scene.camera, window=(3, 5, 12, 14))
-    border_info = {}
-    border = render(scene, s, info=border_info)[GLOBAL]
-    for name, value in info["vpl_set"].to_dict().items():
-        np.testing.assert_array_equal(border_info["vpl_set"].to_dict()[name], value, err_msg=name)
+    border_result = render(scene, s)
+    border = border_result[GLOBAL]
+    for name, value in full_result.report.vpl_set.to_dict().items():
+        np.testing.assert_array_equal(border_result.report.vpl_set.to_dict()[name], value, err_msg=name)
     np.testing.assert_allclose(border, full[5:14, 3:12], rtol=1e-6)
 
 

@@ -12,7 +12,7 @@ import pytest
 from vpl_engine import bsdf
 from vpl_engine.accel import Accel
 from vpl_engine.distribute import make_vpls
-from vpl_engine.gather import clamp_bound, gather
+from vpl_engine.gather import Connections, clamp_bound, gather
 from vpl_engine.lights import LightSampler
 from vpl_engine.settings import Settings
 from vpl_engine.surface import ray_offset
@@ -95,7 +95,8 @@ def _gather_and_brute_force(seed, threads, materials, squared=False):
         points = gbuffer(scene, accel)
         for ends in (points, vpls):
             materials(ends.params, rng)
-        result = gather(accel, vpls, points, replace(settings, memory_budget_mb=64), scene.radius, 0, squared=squared)
+        connections = Connections.of(replace(settings, memory_budget_mb=64), scene.radius, 0)
+        result = gather(accel, vpls, points, connections, scene.radius, 0, squared=squared)
         reference = _brute_force(accel, vpls, points, clamp_bound(settings, scene.radius, 0), ray_offset(scene.radius),
                                  squared)
     return result, reference, points, vpls
@@ -185,8 +186,9 @@ def test_transposed_gather_swaps_camera_and_light_ends(transposed):
     settings = Settings(clamp=0.0, threads=1)
     far = np.array([[50, 50, 50], [51, 50, 50], [50, 51, 50]], np.float32)     # nothing occludes
     with Accel(far, np.array([[0, 1, 2]], np.int32), 1) as accel:
-        at_camera = gather(accel, as_vpls(*light, power), as_points(*camera), settings, 1.0, 0)
-        at_light = gather(accel, as_vpls(*camera, np.ones((40, 3))), as_points(*light), settings, 1.0, 0,
+        connections = Connections.of(settings, 1.0, 0)
+        at_camera = gather(accel, as_vpls(*light, power), as_points(*camera), connections, 1.0, 0)
+        at_light = gather(accel, as_vpls(*camera, np.ones((40, 3))), as_points(*light), connections, 1.0, 0,
                           transposed=transposed, from_emitter=np.ones(30, bool) if transposed else None)
     forward, backward = at_camera.astype(np.float64).sum(axis=0), (at_light * power).sum(axis=0)
     if transposed:

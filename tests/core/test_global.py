@@ -20,7 +20,7 @@ from vpl_engine import Camera, Lights, Materials, Scene, Settings, sampling
 from vpl_engine.accel import Accel
 from vpl_engine.distribute import make_vpls
 from vpl_engine.distribute.light_tracing import paths_in_set
-from vpl_engine.gather import clamp_bound, clamp_weight, gather
+from vpl_engine.gather import Connections, clamp_bound, clamp_weight, gather
 from vpl_engine import bsdf
 from vpl_engine.lights import LightSampler
 from vpl_engine.surface import interaction, take_hits
@@ -115,7 +115,8 @@ def vpls_and_points(scene, settings, num_points, threads=2):
 
 def gather_all(scene, sets, points, settings, threads=2, **kw):
     with Accel(scene.vertices, scene.triangles, threads) as accel:
-        return sum(gather(accel, s, points, settings, scene.radius, k, **kw).astype(np.float64)
+        return sum(gather(accel, s, points, Connections.of(settings, scene.radius, k), scene.radius, k,
+                          **kw).astype(np.float64)
                    for k, s in enumerate(sets))
 
 
@@ -177,12 +178,11 @@ def test_furnace_render_is_le_over_one_minus_rho():
     """Through vpl_engine.render: emission + direct light + VPLs = Le/(1-rho) within 1%."""
     scene = furnace()
     for clamp in (0.0, 0.5 * np.linalg.norm(scene.vertices, axis=1).max() / scene.radius):
-        info = {}
         out = vpl_engine.render(scene, Settings(num_vpls=20000, vpl_passes=2, max_bounces=64, clamp=clamp,
-                                                aa_samples=1, direct_samples=2, seed=1), info=info)
+                                                aa_samples=1, direct_samples=2, seed=1))
         assert out["Combined"][..., :3].mean() == pytest.approx(LE / (1 - RHO), rel=0.01)
         assert out["VPL Global"][..., :3].mean() == pytest.approx(GLOBAL_EXPECTED, rel=0.04)
-        assert info["vpls_done"] == info["vpls_total"] > 0
+        assert out.report.vpls_done == out.report.vpls_total > 0
 
 
 def test_vsl_converge_to_vpls_as_radius_shrinks(furnace_run):
@@ -272,7 +272,8 @@ def test_clamp_weight_is_what_the_gather_keeps():
     with Accel(scene.vertices, scene.triangles, 1) as accel:
         for d in (0.3, 0.05, 0.01):
             vpl, points = one_vpl_by_the_wall(scene, accel, d, 4)
-            unclamped, clamped = (gather(accel, vpl, points, Settings(clamp=clamp), scene.radius, 0)[:, 0]
+            unclamped, clamped = (gather(accel, vpl, points, Connections.of(Settings(clamp=clamp), scene.radius, 0),
+                                         scene.radius, 0)[:, 0]
                                   for clamp in (0.0, 0.1))
             geometry = 1 / (4 * d * d)
             assert unclamped == pytest.approx(np.full(4, f * f * geometry), rel=1e-4)
@@ -291,7 +292,8 @@ def test_vsl_bounded_near_contact():
     with Accel(scene.vertices, scene.triangles, 2) as accel:
         for d in (10 * r, 0.1 * r, 0.001 * r):
             vpl, points = one_vpl_by_the_wall(scene, accel, d, 256)
-            results[d] = [gather(accel, vpl, points, Settings(clamp=0.0, use_vsl=use_vsl, vsl_radius=0.05),
+            results[d] = [gather(accel, vpl, points, Connections.of(Settings(clamp=0.0, use_vsl=use_vsl, vsl_radius=0.05),
+                                                                     scene.radius, 0),
                                  scene.radius, 0)[:, 0].mean() for use_vsl in (False, True)]
     point, sphere = results[10 * r]
     assert point == pytest.approx(f * f / (4 * (10 * r) ** 2), rel=1e-4)

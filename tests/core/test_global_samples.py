@@ -32,12 +32,11 @@ def test_global_of_the_first_samples_equals_a_render_with_that_many_samples():
 def test_interleaved_passes_gather_each_pass_at_one_sample_and_stay_unbiased():
     scene = corner_scene()
     common = dict(max_bounces=2, num_vpls=512, vpl_passes=8, aa_samples=8, clamp=0.0)
-    info_all, info_one = {}, {}
-    every = render(scene, settings(**common), info=info_all)
-    interleaved = render(scene, settings(interleave_passes=True, **common), info=info_one)
+    every = render(scene, settings(**common))
+    interleaved = render(scene, settings(interleave_passes=True, **common))
     # The same VPL sets and G-buffers, each pass gathered at one of the 8 samples: an eighth
     # of the gather's shadow rays, and the same image up to the noise of fewer pairs.
-    assert info_one["rays"] < info_all["rays"] / 4
+    assert interleaved.report.rays < every.report.rays / 4
     np.testing.assert_array_equal(interleaved[DIRECT], every[DIRECT])
     mean_every, mean_one = every[GLOBAL][..., :3].mean(), interleaved[GLOBAL][..., :3].mean()
     assert mean_every > 0.01

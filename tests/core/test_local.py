@@ -22,6 +22,7 @@ from vpl_engine.camera import camera_rays
 from vpl_engine.gather import clamp_bound
 from vpl_engine.lights import LightSampler
 from vpl_engine.local import NEAR_FRACTION, LocalComponent, tile_bands, tile_offset, tile_region
+from vpl_engine.plan import make_plan
 from vpl_engine.surface import interaction, ray_offset, take_hits
 from vpl_engine.vpls import VPLSet
 
@@ -113,10 +114,15 @@ def quadrature(scene, accel, points, vpls, bound, n=96):
     return out
 
 
+def pass_connections(scene, settings):
+    """The global passes' connections of a render of `scene` with `settings`."""
+    return make_plan(scene, settings).connections
+
+
 def local_estimates(scene, accel, vpls, settings, batches, points=None):
     """Per-batch local radiance (batches, N, 3) at the pixel-centre G-buffer."""
     gbuffer, px, py = pixel_gbuffer(scene, accel)
-    component = LocalComponent(scene, accel, LightSampler(scene), [vpls], settings)
+    component = LocalComponent(scene, accel, LightSampler(scene), [vpls], settings, pass_connections(scene, settings))
     everyone = np.ones(len(px), bool)
     return np.stack([component.shade(gbuffer, px, py, everyone, b) for b in range(batches)]), gbuffer
 
@@ -202,7 +208,7 @@ def test_near_receivers_face_a_surface_within_a_quarter_of_the_clamp_length():
                            materials=(dict(GREY, name="plate"), dict(GREY, name="floor")))
         with Accel(scene.vertices, scene.triangles) as accel:
             component = LocalComponent(scene, accel, LightSampler(scene), [floor_vpls(scene, [(0.6, 0.2, 0)], [(1, 1, 1)])],
-                                       settings)
+                                       settings, pass_connections(scene, settings))
             reach = NEAR_FRACTION * CLAMP * scene.radius
             assert NEAR_FRACTION / np.sqrt(component.min_bound) == pytest.approx(reach)
             assert (height < reach) == near
@@ -271,13 +277,16 @@ def test_zero_weight_local_vpls_are_rejected_before_tracing(accel_of):
     gbuffer, px, py = pixel_gbuffer(scene, accel)
     far = gbuffer.position[:, 0] > 0.6
     tiny_clamp = Settings(clamp=0.01, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=4)
-    component = LocalComponent(scene, accel, LightSampler(scene), [vpls], tiny_clamp)
+    component = LocalComponent(scene, accel, LightSampler(scene), [vpls], tiny_clamp,
+                               pass_connections(scene, tiny_clamp))
     stats = {}
     before = accel.rays_traced
     out = component.shade(gbuffer.take(far), px[far], py[far], np.ones(far.sum(), bool), 0, stats=stats)
     assert np.all(out == 0) and stats["local_vpls"] == 0
     assert stats["local_candidates"] <= accel.rays_traced - before <= 2 * far.sum()
-    unclamped = LocalComponent(scene, accel, LightSampler(scene), [vpls], replace(tiny_clamp, clamp=0.0))
+    unclamped_settings = replace(tiny_clamp, clamp=0.0)
+    unclamped = LocalComponent(scene, accel, LightSampler(scene), [vpls], unclamped_settings,
+                               pass_connections(scene, unclamped_settings))
     assert not unclamped.active
 
 
@@ -335,14 +344,13 @@ SEEDS = (0, 1, 2)
 
 @pytest.fixture(scope="module")
 def box_renders():
-    """{(seed, clamp): (passes, info)}: unclamped VPLs, and clamped ones plus Local."""
+    """{(seed, clamp): RenderResult}: unclamped VPLs, and clamped ones plus Local."""
     scene = open_box()
     out = {}
     for seed in SEEDS:
         for clamp in (0.0, 0.1, 0.3):
-            info = {}
             settings = replace(BOX_SETTINGS, seed=seed, clamp=clamp, use_local=clamp > 0)
-            out[seed, clamp] = vpl_engine.render(scene, settings, info=info), info
+            out[seed, clamp] = vpl_engine.render(scene, settings)
     return scene, out
 
 
@@ -352,12 +360,13 @@ def test_global_plus_local_is_the_unclamped_image(box_renders):
     _, out = box_renders
     errors = []
     for seed in SEEDS:
-        target = rgb_mean(out[seed, 0.0][0]["VPL Global"])
+        target = rgb_mean(out[seed, 0.0]["VPL Global"])
         for clamp in (0.1, 0.3):
-            passes, info = out[seed, clamp]
+            passes = out[seed, clamp]
+            report = passes.report
             glob, local = rgb_mean(passes["VPL Global"]), rgb_mean(passes["VPL Local"])
             print(f"\nseed {seed} clamp {clamp}: Global {glob:.5f} + Local {local:.5f} = {glob + local:.5f} vs "
-                  f"unclamped {target:.5f}; {info['local_vpls']} of {info['local_candidates']} local VPLs kept")
+                  f"unclamped {target:.5f}; {report.local_vpls} of {report.local_candidates} local VPLs kept")
             assert glob < target and local > 0
             assert abs((glob + local) / target - 1) < 0.015
             errors.append((glob + local) / target - 1)
@@ -416,7 +425,7 @@ def test_raising_the_clamp_moves_energy_from_global_to_local(box_renders):
     _, out = box_renders
     lost, gained = [], []
     for seed in SEEDS:
-        (weak, _), (strong, _) = out[seed, 0.1], out[seed, 0.3]
+        weak, strong = out[seed, 0.1], out[seed, 0.3]
         d_global = (weak["VPL Global"][..., :3].astype(np.float64) - strong["VPL Global"][..., :3]).mean(axis=2)
         d_local = (strong["VPL Local"][..., :3].astype(np.float64) - weak["VPL Local"][..., :3]).mean(axis=2)
         print(f"\nseed {seed}: Global loses {d_global.mean():.5f}, Local gains {d_local.mean():.5f}")
@@ -438,7 +447,7 @@ def test_local_methods_agree(box_renders):
     kk = vpl_engine.render(scene, replace(settings, local_method="KOLLIG_KELLER"))["VPL Local"]
     one_point_tiles = vpl_engine.render(scene, replace(settings, local_tile_size=1))["VPL Local"]
     np.testing.assert_allclose(kk, one_point_tiles, rtol=1e-5, atol=1e-9)
-    tiles = out[SEEDS[0], 0.3][0]["VPL Local"]
+    tiles = out[SEEDS[0], 0.3]["VPL Local"]
     traced = vpl_engine.render(scene, replace(settings, local_per_pixel=BOX_SETTINGS.local_per_pixel,
                                               local_visibility=True))["VPL Local"]
     assert rgb_mean(traced) == pytest.approx(rgb_mean(tiles), rel=0.02)
@@ -472,15 +481,17 @@ def test_deterministic_over_threads_and_memory_budget():
 
 def test_cancel_in_the_local_stage_returns_the_finished_batches():
     settings = replace(BOX_SETTINGS, clamp=0.3, local_per_pixel=4, num_vpls=1000)
-    info, reports = {}, []
+    reports = []
+    session = vpl_engine.Session(open_box(16))
 
     def progress(fraction, text, partial):
         reports.append((fraction, text, partial))
 
-    def cancel():
-        return info.get("local_batches", 0) >= 2
-    out = vpl_engine.render(open_box(16), settings, progress=progress, cancel=cancel, info=info)
-    assert info["stage"] == "cancelled" and info["local_batches"] == 2
+    def cancel():   # the session's report is filled in as the render goes
+        return session.report.local_batches >= 2
+    with session:
+        out = session.render(settings, progress=progress, cancel=cancel)
+    assert out.report.stage == "cancelled" and out.report.local_batches == 2
     assert rgb_mean(out["VPL Local"]) > 0
     partials = [p for _, t, p in reports if p is not None and t.startswith("Local")]
     assert len(partials) == 2 and np.array_equal(partials[-1]["VPL Local"], out["VPL Local"])

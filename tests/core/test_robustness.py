@@ -14,7 +14,8 @@ from hypothesis import HealthCheck, given, settings as hyp_settings, strategies 
 import vpl_engine
 from vpl_engine import (Camera, Lights, Materials, ResourceError, Scene, SceneError, Settings, SettingsError,
                         Texture, render)
-from vpl_engine import accel as accel_module, gather as gather_module, pipeline, resources
+from vpl_engine import accel as accel_module, gather as gather_module, resources, session as session_module
+from vpl_engine.plan import make_plan
 from vpl_engine.distribute import light_tracing, rejection
 from vpl_engine.passes import COMBINED, COMPONENTS, DIRECT, GLOBAL, LOCAL
 
@@ -210,12 +211,11 @@ def test_bad_input(build, expected):
         return
     kind, words, image_check = expected
     scene, settings = build()
-    info = {}
-    images = render(scene, settings or Settings(**FAST), info=info)
+    images = render(scene, settings or Settings(**FAST))
     assert_valid(images)
-    text = " | ".join(info["warnings"])
+    text = " | ".join(images.report.warnings)
     if kind == "ok":
-        assert not [w for w in info["warnings"] if "image is black" not in w], text
+        assert not [w for w in images.report.warnings if "image is black" not in w], text
     for word in words:
         assert word in text, text
     rgb = images[COMBINED][..., :3]
@@ -234,10 +234,9 @@ def test_a_non_finite_pass_is_zeroed_with_a_warning_naming_it(monkeypatch):
         out[::3] = np.nan
         return out
     monkeypatch.setattr(gather_module, "gather", poisoned)
-    info = {}
-    images = render(room(), Settings(**FAST), info=info)
+    images = render(room(), Settings(**FAST))
     assert_valid(images)
-    assert any(w.startswith(f"{GLOBAL}:") and "non-finite pixels set to zero" in w for w in info["warnings"])
+    assert any(w.startswith(f"{GLOBAL}:") and "non-finite pixels set to zero" in w for w in images.report.warnings)
     assert images[DIRECT][..., :3].mean() > 0
 
 
@@ -261,13 +260,13 @@ def test_scene_scale_does_not_change_the_image(scale):
 # ---------------------------------------------------------------------------- resources
 def test_memory_plan_adapts_chunks_to_the_budget():
     scene = room(cam=camera(size=256))
-    big = resources.plan(scene, Settings(memory_budget_mb=4096))
-    small = resources.plan(scene, Settings(memory_budget_mb=64))
+    big = make_plan(scene, Settings(memory_budget_mb=4096)).memory
+    small = make_plan(scene, Settings(memory_budget_mb=64)).memory
     assert big.cache_gbuffer and not small.cache_gbuffer
     assert small.camera_chunk == resources.MIN_CAMERA_CHUNK < big.camera_chunk
     assert small.total <= 64 * resources.MB < big.total
     # The estimate grows with what the render keeps.
-    more = resources.plan(scene, Settings(num_vpls=400_000, vpl_passes=2))
+    more = make_plan(scene, Settings(num_vpls=400_000, vpl_passes=2)).memory
     assert more.fixed["vpls"].bytes > big.fixed["vpls"].bytes * 100
 
 
@@ -277,7 +276,7 @@ def test_memory_estimate_bounds_the_measured_peak():
     import tracemalloc
     scene = room(cam=camera(size=16))
     settings = Settings(**dict(FAST, num_vpls=8_000, vpl_passes=1, max_bounces=4))
-    estimate = resources.plan(scene, settings).total
+    estimate = make_plan(scene, settings).memory.total
     tracemalloc.start()
     try:
         render(scene, settings)
@@ -289,7 +288,7 @@ def test_memory_estimate_bounds_the_measured_peak():
 
 def test_resource_error_is_raised_before_any_work(monkeypatch):
     built = []
-    monkeypatch.setattr(pipeline, "Accel", lambda *a: built.append(a))
+    monkeypatch.setattr(session_module, "Accel", lambda *a: built.append(a))
     with pytest.raises(ResourceError, match="lower num_vpls or raise vpl_passes"):
         render(room(), Settings(num_vpls=10_000_000, vpl_passes=1, memory_budget_mb=64))
     assert built == []
@@ -300,15 +299,15 @@ def test_resource_error_is_raised_before_any_work(monkeypatch):
 class _Watch:
     """Counts the rays traced after Esc and the cancel polls of each stage."""
 
-    def __init__(self, info, stage, after_polls):
-        self.info, self.stage, self.after_polls = info, stage, after_polls
+    def __init__(self, session, stage, after_polls):
+        self.session, self.stage, self.after_polls = session, stage, after_polls
         self.where = None
         self.polls = 0
         self.pressed = False
         self.rays_after = 0
 
     def cancel(self):
-        if (self.where or self.info.get("stage")) == self.stage:
+        if (self.where or self.session.report.stage) == self.stage:
             self.polls += 1
             self.pressed = self.pressed or self.polls > self.after_polls
         return self.pressed
@@ -338,15 +337,15 @@ def watched(monkeypatch):
                 watches[-1].rays_after += n
             super()._run(fn, n)
 
-    monkeypatch.setattr(pipeline, "Accel", CountingAccel)
+    monkeypatch.setattr(session_module, "Accel", CountingAccel)
     monkeypatch.setattr(distribute, "make_vpls", inside("vpls", distribute.make_vpls))
     monkeypatch.setattr(gather_module, "gather", inside("gather", gather_module.gather))
     # Small light-path batches, so a pass's light tracing has several.
     monkeypatch.setattr(light_tracing, "MAX_PATHS_PER_BATCH", 64)
     monkeypatch.setattr(rejection, "MAX_PATHS_PER_BATCH", 64)
 
-    def watch(info, stage, after_polls):
-        watches.append(_Watch(info, stage, after_polls))
+    def watch(session, stage, after_polls):
+        watches.append(_Watch(session, stage, after_polls))
         return watches[-1]
     return watch
 
@@ -361,10 +360,10 @@ CANCEL_SETTINGS = dict(aa_samples=2, num_vpls=512, vpl_passes=2, max_bounces=3, 
 def test_cancel_at_each_stage_stops_within_a_batch_with_a_valid_image(watched, stage, after_polls, distribution):
     settings = Settings(**CANCEL_SETTINGS, distribution=distribution, use_local=stage == "local")
     full = render(room(cam=camera(size=16)), settings)
-    info = {}
-    watch = watched(info, stage, after_polls)
-    images = render(room(cam=camera(size=16)), settings, cancel=watch.cancel, info=info)
-    assert watch.pressed and info["stage"] == "cancelled"
+    with vpl_engine.Session(room(cam=camera(size=16))) as session:
+        watch = watched(session, stage, after_polls)
+        images = session.render(settings, cancel=watch.cancel)
+    assert watch.pressed and images.report.stage == "cancelled"
     assert_valid(images, (16, 16))
     # At most the batch running when Esc came: the gather's blocks in flight
     # (blocks_in_flight of <= one block's pairs of shadow rays); no rays anywhere else.
@@ -381,7 +380,7 @@ def test_cancel_at_each_stage_stops_within_a_batch_with_a_valid_image(watched, s
             np.testing.assert_array_equal(images[GLOBAL], full[GLOBAL])
             assert not images[LOCAL][..., :3].any() and full[LOCAL][..., :3].any()
         else:
-            assert info["vpls_done"] == 0 and not images[GLOBAL][..., :3].any()
+            assert images.report.vpls_done == 0 and not images[GLOBAL][..., :3].any()
 
 
 # ---------------------------------------------------------------------------- determinism
@@ -478,10 +477,9 @@ def test_random_scenes_render_finite_non_negative_images(data):
     except SceneError:
         return      # documented validation error (e.g. a singular random camera)
     settings = data.draw(render_settings)
-    info = {}
-    images = render(scene, settings, info=info)
+    images = render(scene, settings)
     assert_valid(images, (scene.camera.height, scene.camera.width))
-    assert all(isinstance(w, str) and w for w in info["warnings"])
+    assert all(isinstance(w, str) and w for w in images.report.warnings)
 
 
 @hyp_settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))

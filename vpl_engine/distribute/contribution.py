@@ -29,7 +29,7 @@ import numpy as np
 from .. import bsdf, sampling
 from ..camera import camera_rays
 from ..direct import direct_lighting
-from ..gather import gather
+from ..gather import Connections, gather, scale_free_bound
 from ..surface import SurfacePoints, interaction, ray_offset, take_hits
 from ..vpls import VPLSet
 from .light_tracing import trace_light_paths
@@ -96,24 +96,25 @@ def relative_weights(scene, accel, light_sampler, settings, points, vpls, paths,
                                    camera=True)
     if len(vpls) and paths:
         per_path = replace(vpls, power=(vpls.power / paths).astype(np.float32))
-        value += gather(accel, per_path, surface, _estimate_settings(settings, n * len(vpls)), scene.radius,
-                        pass_index)
+        connections = _estimate_connections(settings, scene.radius, pass_index, n * len(vpls))
+        value += gather(accel, per_path, surface, connections, scene.radius, pass_index)
     c = luminance(value)
     c = np.where(np.isfinite(c), np.maximum(c, 0.0), 0.0)
     mean = c.mean()
     return mean / (c + RELATIVE_FLOOR * mean) if mean > 0 else np.ones(n)
 
 
-def _estimate_settings(settings, pairs):
-    """The gather settings of the estimate: those of the render, except that spherical
+def _estimate_connections(settings, scene_radius, pass_index, pairs):
+    """The connections of the estimate: those of the render's pass, except that spherical
     lights are estimated as VPLs clamped at their own scale, 1/r^2 (VSLs stay bounded
     there, unclamped VPLs would not), and that few pairs run on the calling thread
     (starting workers would cost more)."""
-    if settings.use_vsl:
-        settings = replace(settings, use_vsl=False, clamp=settings.vsl_radius, progressive_clamp=False)
+    connections = Connections.of(settings, scene_radius, pass_index)
+    if connections.spherical:
+        connections = replace(connections, bound=scale_free_bound(settings.vsl_radius, scene_radius), vsl_radius=0.0)
     if pairs <= SERIAL_PAIRS:
-        settings = replace(settings, threads=1)
-    return settings
+        connections = replace(connections, threads=1)
+    return connections
 
 
 def image_contributions(accel, vpls, points, settings, scene_radius, pass_index):
@@ -124,7 +125,8 @@ def image_contributions(accel, vpls, points, settings, scene_radius, pass_index)
         return np.zeros(n)
     receivers = SurfacePoints(vpls.position, vpls.normal, vpls.normal, vpls.incoming, vpls.params,
                               np.zeros(n, np.int32), np.full(n, -1, np.int64), np.ones((n, 3)))
-    squares = gather(accel, points.lights, receivers, _estimate_settings(settings, n * len(points.lights)),
+    squares = gather(accel, points.lights, receivers,
+                     _estimate_connections(settings, scene_radius, pass_index, n * len(points.lights)),
                      scene_radius, pass_index, transposed=True, squared=True, from_emitter=vpls.depth == 1)
     phi = np.sqrt(luminance(squares.astype(np.float64) * np.square(vpls.power.astype(np.float64)))
                   * (points.pixels / points.samples))

@@ -1,0 +1,89 @@
+"""The plan of one render: every decision about what runs and how much, made once before
+any work (docs/DESIGN.md, "Plan").
+
+The pipeline runs the plan's stages with its counts and chunks, the memory estimate is
+part of it, the progress bar counts its work units, and the viewport and the engine
+read it to know what the image will hold. Nothing else decides whether the global or
+local component runs, which receivers the global gather leaves to the local one, or how
+large the camera-ray chunks are.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import resources
+from .gather import Connections
+
+EMISSION, DIRECT, GLOBAL, LOCAL = "emission", "direct", "global", "local"
+
+
+@dataclass(frozen=True)
+class Plan:
+    """stages: the stages that run, in order (EMISSION, DIRECT, GLOBAL, LOCAL).
+    aa_samples: camera samples per pixel (direct light, and the G-buffer they shade).
+    emission_samples: rays per pixel for the emitters the camera sees (EMISSION), else 0.
+    global_samples: the first AA samples at which each VPL pass is gathered (or, with
+    interleaving, one of which per pass); samples_per_pass: the AA samples one pass gathers.
+    vpl_passes / local_batches: 0 when their stage does not run.
+    local_takes_rough_glass: rough glass receivers take their indirect light from the
+    local component alone, so the global gather skips them.
+    connections: how the global passes connect points to VPLs, one per pass.
+    memory: the MemoryPlan (camera chunk, G-buffer cache, estimated peak).
+    chunks: the window's pixel ranges [a, b) one camera-ray chunk covers.
+    units: work units of the progress bar (a chunk of one sample, emission, pass or batch).
+    """
+    stages: tuple
+    aa_samples: int
+    emission_samples: int
+    global_samples: int
+    samples_per_pass: int
+    vpl_passes: int
+    local_batches: int
+    local_takes_rough_glass: bool
+    connections: tuple
+    memory: resources.MemoryPlan
+    chunks: tuple
+    units: int
+
+    def runs(self, stage):
+        return stage in self.stages
+
+    def describe(self):
+        """'direct 4 spp, global 4 x 256 light paths at 4 spp, local 1 batch' for reports."""
+        parts = [f"{DIRECT} {self.aa_samples} spp"]
+        if self.runs(EMISSION):
+            parts.insert(0, f"{EMISSION} {self.emission_samples} spp")
+        if self.runs(GLOBAL):
+            parts.append(f"{GLOBAL} {self.vpl_passes} passes at {self.samples_per_pass} spp")
+        if self.runs(LOCAL):
+            parts.append(f"{LOCAL} {self.local_batches} batches")
+        return ", ".join(parts)
+
+
+def make_plan(scene, settings):
+    """The Plan of rendering `scene` with `settings`; ResourceError (before any work) if
+    it cannot fit the memory budget."""
+    radius = scene.radius
+    uses_global = settings.max_bounces > 0 and settings.num_vpls > 0
+    connections = tuple(Connections.of(settings, radius, k) for k in range(settings.vpl_passes)) if uses_global else ()
+    # The local component restores what the clamp removed: nothing without a clamp (the
+    # first pass has the smallest bound).
+    uses_local = settings.use_local and uses_global and bool(np.isfinite(connections[0].bound))
+    emission_samples = max(settings.emission_samples, settings.aa_samples) if settings.emission_samples > 0 else 0
+    global_samples = min(settings.global_samples or settings.aa_samples, settings.aa_samples)
+    samples_per_pass = 1 if settings.interleave_passes else global_samples
+    stages = tuple(stage for stage, runs in ((EMISSION, emission_samples > 0), (DIRECT, True),
+                                             (GLOBAL, uses_global), (LOCAL, uses_local)) if runs)
+    memory = resources.memory_plan(scene, settings, uses_global, global_samples)
+    x0, y0, x1, y1 = scene.camera.window
+    pixels = (x1 - x0) * (y1 - y0)
+    step = memory.camera_chunk
+    chunks = tuple((a, min(a + step, pixels)) for a in range(0, pixels, step))
+    vpl_passes = settings.vpl_passes if uses_global else 0
+    local_batches = settings.local_per_pixel if uses_local else 0
+    units = len(chunks) * (settings.aa_samples + (emission_samples > 0) + samples_per_pass * vpl_passes
+                           + local_batches)
+    return Plan(stages=stages, aa_samples=settings.aa_samples, emission_samples=emission_samples,
+                global_samples=global_samples, samples_per_pass=samples_per_pass, vpl_passes=vpl_passes,
+                local_batches=local_batches, local_takes_rough_glass=uses_local, connections=connections,
+                memory=memory, chunks=chunks, units=units)

@@ -1,0 +1,121 @@
+"""Session: a scene kept ready to render, across renders (docs/DESIGN.md, "Session").
+
+A session owns what a render builds from the scene and can keep: the Embree scene, the
+light sampler and the light-tracing VPL sets. `update(scene, changes)` takes the scene
+after an edit with a Changes (vpl_engine/changes.py) and drops only what depends on the
+change; `render(settings)` builds what is missing and returns a RenderResult.
+
+What depends on what:
+- Embree scene: the triangles (Changes.geometry).
+- Light sampler: emitters (lights, emissive materials, the world) and the triangles
+  emissive materials sit on.
+- Light-tracing VPL sets: everything but the camera (their light paths start at the
+  emitters and never meet the camera); they are reused by a render whose settings make
+  the same sets (seed, light paths, passes, bounces), so a camera that moves over a static
+  scene (an orbit in the viewport, a fly-through animation) re-gathers the same VPLs: no
+  flicker and no light tracing. Rejection and Metropolis place VPLs for the camera, so
+  theirs are made anew. Kept sets stay within a share of the memory budget.
+"""
+from .accel import Accel
+from .changes import Changes
+from .lights import LightSampler
+from .plan import make_plan
+from .report import RenderReport, RenderResult
+from .settings import Settings
+
+# Kept light-tracing VPL sets use at most this share of the memory budget.
+VPL_CACHE_SHARE = 8
+
+
+class Session:
+    def __init__(self, scene):
+        self.scene = scene
+        self.report = None      # the RenderReport of the render running or last run
+        self._accel = None
+        self._lights = None
+        self._vpl_sets = {}     # (seed, light paths, passes, bounces, pass) -> VPLSet
+        # What was built, for tests and benchmarks: {"accel": n, "lights": n, "vpl_sets": n}.
+        self.builds = {"accel": 0, "lights": 0, "vpl_sets": 0}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self):
+        """Free Embree and the worker threads now."""
+        if self._accel is not None:
+            self._accel.close()
+            self._accel = None
+
+    def update(self, scene, changes=None):
+        """Take `scene`, the session's scene after the edits `changes` describes (all of
+        them when None), and drop what depends on them."""
+        changes = Changes.all() if changes is None else changes
+        geometry = changes.everything or bool(changes.geometry)
+        if geometry:
+            self.close()
+        if geometry or changes.materials or changes.lights or changes.world or changes.everything:
+            self._lights = None
+            self._vpl_sets.clear()
+        self.scene = scene
+
+    # ------------------------------------------------------------------ what renders use
+    def accel(self, threads):
+        if self._accel is None:
+            self._accel = Accel(self.scene.vertices, self.scene.triangles, threads)
+            self.builds["accel"] += 1
+        else:
+            self._accel.use_threads(threads)
+        return self._accel
+
+    def lights(self):
+        if self._lights is None:
+            self._lights = LightSampler(self.scene)
+            self.builds["lights"] += 1
+        return self._lights
+
+    def vpl_set(self, settings, pass_index, make):
+        """The VPL set of pass `pass_index`: a kept light-tracing set, or `make()`'s."""
+        if settings.distribution != "LIGHT_TRACING":
+            return make()
+        key = (settings.seed, settings.num_vpls, settings.vpl_passes, settings.max_bounces, pass_index)
+        vpl_set = self._vpl_sets.get(key)
+        if vpl_set is not None:
+            self.report.reused["vpl_sets"] = self.report.reused.get("vpl_sets", 0) + 1
+            return vpl_set
+        vpl_set = make()
+        self.builds["vpl_sets"] += 1
+        kept = sum(s.nbytes for s in self._vpl_sets.values())
+        if kept + vpl_set.nbytes <= settings.memory_budget_mb * (1 << 20) // VPL_CACHE_SHARE:
+            self._vpl_sets[key] = vpl_set
+        return vpl_set
+
+    def forget_vpl_set(self, settings, pass_index):
+        """Drop a kept set (one that a cancel left incomplete)."""
+        self._vpl_sets.pop((settings.seed, settings.num_vpls, settings.vpl_passes, settings.max_bounces,
+                            pass_index), None)
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, settings=None, progress=None, cancel=None):
+        """Render the camera window with `settings` (defaults when None) -> RenderResult.
+
+        `progress(fraction, text, partial)` is called after every work unit (partial: the
+        passes so far at the end of a sample, pass or batch, else None); `cancel()` is
+        polled between batches: once True the render stops and returns what it has, at
+        full brightness. `self.report` is the report being filled in meanwhile. Raises
+        ResourceError before any work if the render cannot fit its memory budget."""
+        from .pipeline import Render
+        settings = Settings() if settings is None else settings
+        plan = make_plan(self.scene, settings)
+        reused = {"accel": self._accel is not None, "lights": self._lights is not None}
+        self.report = RenderReport(plan=plan, warnings=list(self.scene.warnings), reused=reused)
+        passes = Render(self, settings, plan, self.report, progress, cancel).run()
+        return RenderResult(passes, self.report)
+
+
+def render(scene, settings=None, progress=None, cancel=None):
+    """One render of `scene` in a session of its own -> RenderResult."""
+    with Session(scene) as session:
+        return session.render(settings, progress, cancel)
