@@ -38,7 +38,9 @@ class Migration:
     conversions: dict = field(default_factory=dict)  # setting -> function(old value) -> new value
 
 
-# version -> what changed with it: the project's real history only.
+# version -> what changed with it: the project's real history only. Users' preset files
+# (operators.PRESET_SUBDIR) name settings too and are not migrated: after a rename an old
+# one stops at the renamed setting with Blender's "Failed to execute the preset" report.
 MIGRATIONS = {
     1: Migration(),   # the first versioned settings: version 0 files need no change
 }
