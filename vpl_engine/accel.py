@@ -2,6 +2,12 @@
 
 The only module that talks to Embree. Rays are (N,3) float32 arrays; each query
 returns arrays. embreex has no tnear, so `tmin` is applied by moving the origin.
+
+The triangles may be split into layers, each an Embree scene of its own (a Layer): a
+session keeps the layer of the objects that did not change and rebuilds only the layer
+of the ones being edited (embreex has neither instances nor geometry updates). A query
+runs through every layer: a closest hit searches each further layer only up to the hit
+found so far, a shadow ray only where no layer blocked it yet.
 """
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -27,16 +33,37 @@ class Hits:
         return self.prim >= 0
 
 
+class Layer:
+    """An Embree scene of the triangles `prims` (indices into `triangles`; None: all of
+    them, in order)."""
+
+    def __init__(self, vertices, triangles, prims=None):
+        self.prims = None if prims is None else np.asarray(prims, np.int64)
+        chosen = triangles if prims is None else triangles[self.prims]
+        self.num_triangles = len(chosen)
+        self._device = EmbreeDevice()
+        self.scene = None
+        if self.num_triangles:
+            self.scene = rtcore_scene.EmbreeScene(self._device)
+            # Embree may read the buffers later: the layer keeps them.
+            self._buffers = (np.ascontiguousarray(vertices, np.float32), np.ascontiguousarray(chosen, np.int32))
+            mesh_construction.TriangleMesh(self.scene, *self._buffers)
+
+    def scene_prims(self, prim):
+        """The scene's triangle indices of this layer's primIDs (-1 stays -1)."""
+        if self.prims is None:
+            return prim
+        return np.where(prim >= 0, self.prims[np.maximum(prim, 0)], -1).astype(np.int32)
+
+
 class Accel:
-    def __init__(self, vertices, triangles, threads=1):
+    def __init__(self, vertices, triangles, threads=1, layers=None):
+        """`layers`: the Layers to query (built by the caller, e.g. a session that keeps
+        some); default one Layer of all triangles."""
         self.threads = max(1, int(threads))
         self.num_triangles = len(triangles)
-        self._device = EmbreeDevice()
-        self._scene = None
-        if self.num_triangles:
-            self._scene = rtcore_scene.EmbreeScene(self._device)
-            mesh_construction.TriangleMesh(self._scene, np.ascontiguousarray(vertices, np.float32),
-                                           np.ascontiguousarray(triangles, np.int32))
+        layers = [Layer(vertices, triangles)] if layers is None else layers
+        self.layers = [layer for layer in layers if layer.scene is not None]
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self.rays_traced = 0
 
@@ -54,8 +81,7 @@ class Accel:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
-        self._scene = None
-        self._device = None
+        self.layers = []
 
     def __enter__(self):
         return self
@@ -98,18 +124,24 @@ class Accel:
         prim = np.full(n, -1, np.int32)
         u = np.zeros(n, np.float32)
         v = np.zeros(n, np.float32)
-        if n == 0 or self._scene is None:
+        if n == 0 or not self.layers:
             return Hits(t, prim, u, v)
         o, d, far, tmin = self._prepare(origins, directions, tmin, tmax)
         valid = far > 0
 
         def work(a, b):
-            r = self._scene.run(o[a:b], d[a:b], dists=far[a:b], query="INTERSECT", output=1)
-            p = np.where(valid[a:b], r["primID"], -1)
-            prim[a:b] = p
-            t[a:b] = np.where(p >= 0, r["tfar"] + tmin[a:b], np.inf)
-            u[a:b] = r["u"]
-            v[a:b] = r["v"]
+            reach = far[a:b]
+            for layer in self.layers:
+                r = layer.scene.run(o[a:b], d[a:b], dists=reach, query="INTERSECT", output=1)
+                p = np.where(valid[a:b], r["primID"], -1)
+                nearer = np.flatnonzero(p >= 0)
+                if len(self.layers) > 1:   # later layers only search up to this hit
+                    reach = np.where(p >= 0, r["tfar"], reach).astype(np.float32)
+                rows = a + nearer
+                prim[rows] = layer.scene_prims(p[nearer])
+                t[rows] = r["tfar"][nearer] + tmin[rows]
+                u[rows] = r["u"][nearer]
+                v[rows] = r["v"][nearer]
         self._run(work, n)
         return Hits(t, prim, u, v)
 
@@ -117,7 +149,7 @@ class Accel:
         """True where something blocks the segment (tmin, tmax)."""
         n = len(origins)
         blocked = np.zeros(n, bool)
-        if n == 0 or self._scene is None:
+        if n == 0 or not self.layers:
             return blocked
         o, d, far, _ = self._prepare(origins, directions, tmin, tmax)
         valid = far > 0
@@ -133,9 +165,13 @@ class Accel:
         checked), traced in the calling thread, which holds the GIL for nothing else:
         the gather's workers call this. Not counted in rays_traced (the caller counts
         them in one thread)."""
-        if self._scene is None:
-            return np.full(len(origins), -1, np.int32)
-        return self._scene.run(origins, directions, dists=lengths, query="OCCLUDED")
+        flags = np.full(len(origins), -1, np.int32)
+        for k, layer in enumerate(self.layers):
+            rows = slice(None) if k == 0 else np.flatnonzero(flags == -1)
+            if k and len(rows) == 0:
+                break
+            flags[rows] = layer.scene.run(origins[rows], directions[rows], dists=lengths[rows], query="OCCLUDED")
+        return flags
 
     def occluded_between(self, p, normal_p, q, normal_q, eps):
         """True where something blocks the segment between points p and q, each moved eps

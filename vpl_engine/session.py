@@ -6,7 +6,12 @@ after an edit with a Changes (vpl_engine/changes.py) and drops only what depends
 change; `render(settings)` builds what is missing and returns a RenderResult.
 
 What depends on what:
-- Embree scene: the triangles (Changes.geometry).
+- Embree scene: the triangles (Changes.geometry). Objects being edited (moved, or their
+  mesh changed) get an Embree layer of their own (accel.Layer) while they hold at most
+  EDITED_SHARE of the triangles: the first edit of an object rebuilds the layer of the
+  others without it, each later edit of the same objects rebuilds only their layer
+  (dragging an object in the viewport). The unchanged layer is kept only while its
+  triangles are the same, index for index and coordinate for coordinate.
 - Light sampler: emitters (lights, emissive materials, the world) and the triangles
   emissive materials sit on.
 - Light-tracing VPL sets: everything but the camera (their light paths start at the
@@ -16,7 +21,9 @@ What depends on what:
   flicker and no light tracing. Rejection and Metropolis place VPLs for the camera, so
   theirs are made anew. Kept sets stay within a share of the memory budget.
 """
-from .accel import Accel
+import numpy as np
+
+from .accel import Accel, Layer
 from .changes import Changes
 from .lights import LightSampler
 from .plan import make_plan
@@ -25,6 +32,9 @@ from .settings import Settings
 
 # Kept light-tracing VPL sets use at most this share of the memory budget.
 VPL_CACHE_SHARE = 8
+# Edited objects get an Embree layer of their own while they hold at most this share of
+# the triangles (beyond, one layer of everything is rebuilt as fast and traces faster).
+EDITED_SHARE = 0.25
 
 
 class Session:
@@ -32,10 +42,13 @@ class Session:
         self.scene = scene
         self.report = None      # the RenderReport of the render running or last run
         self._accel = None
+        self._kept_layer = None  # (Layer of the unedited triangles, their scene's triangle corners)
+        self._edited = set()     # names of the objects in the edited layer
         self._lights = None
         self._vpl_sets = {}     # (seed, light paths, passes, bounces, pass) -> VPLSet
-        # What was built, for tests and benchmarks: {"accel": n, "lights": n, "vpl_sets": n}.
-        self.builds = {"accel": 0, "lights": 0, "vpl_sets": 0}
+        # What was built, for tests and benchmarks: Accels, layers of unedited triangles
+        # (accel.Layer), light samplers, VPL sets.
+        self.builds = {"accel": 0, "layers": 0, "lights": 0, "vpl_sets": 0}
 
     def __enter__(self):
         return self
@@ -45,6 +58,10 @@ class Session:
 
     def close(self):
         """Free Embree and the worker threads now."""
+        self._drop_accel()
+        self._kept_layer, self._edited = None, set()
+
+    def _drop_accel(self):
         if self._accel is not None:
             self._accel.close()
             self._accel = None
@@ -55,16 +72,45 @@ class Session:
         changes = Changes.all() if changes is None else changes
         geometry = changes.everything or bool(changes.geometry)
         if geometry:
-            self.close()
+            self._relayer(scene, changes)
         if geometry or changes.materials or changes.lights or changes.world or changes.everything:
             self._lights = None
             self._vpl_sets.clear()
         self.scene = scene
 
+    def _relayer(self, scene, changes):
+        """Drop the Embree scene, keeping the layer of the triangles no edit touched when
+        it still holds `scene`'s own (see the module doc)."""
+        edited = set() if changes.everything else self._edited | set(changes.geometry)
+        self._drop_accel()
+        if not edited:
+            self._kept_layer, self._edited = None, set()
+            return
+        objects = np.flatnonzero(np.isin(np.asarray(scene.object_names, object), list(edited)))
+        in_edited = np.isin(scene.triangle_object, objects)
+        if np.count_nonzero(in_edited) > EDITED_SHARE * len(scene.triangles):
+            self._kept_layer, self._edited = None, set()
+            return
+        kept = np.flatnonzero(~in_edited)
+        corners = scene.vertices[scene.triangles[kept]]
+        if self._kept_layer is not None:
+            layer, old_corners = self._kept_layer
+            if not (np.array_equal(layer.prims, kept) and np.array_equal(old_corners, corners)):
+                self._kept_layer = None
+        if self._kept_layer is None:
+            self._kept_layer = (Layer(scene.vertices, scene.triangles, kept), corners)
+            self.builds["layers"] += 1
+        self._edited = edited
+
     # ------------------------------------------------------------------ what renders use
     def accel(self, threads):
         if self._accel is None:
-            self._accel = Accel(self.scene.vertices, self.scene.triangles, threads)
+            if self._kept_layer is None:
+                layers = None
+            else:
+                edited = np.setdiff1d(np.arange(len(self.scene.triangles)), self._kept_layer[0].prims)
+                layers = [self._kept_layer[0], Layer(self.scene.vertices, self.scene.triangles, edited)]
+            self._accel = Accel(self.scene.vertices, self.scene.triangles, threads, layers)
             self.builds["accel"] += 1
         else:
             self._accel.use_threads(threads)
