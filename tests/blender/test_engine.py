@@ -118,6 +118,7 @@ class LayoutRecorder:
 
     def operator(self, idname, **kwargs):
         self.drawn.append(idname)
+        return SimpleNamespace()   # the operator's properties, which a panel may set
 
     def menu(self, idname, **kwargs):
         self.drawn.append(idname)
@@ -137,6 +138,8 @@ def test_panels_draw_every_setting_once_for_this_engine_only(addon):
     assert "render.vpl_reset_settings" in drawn
     drawn.remove("render.vpl_reset_settings")
     drawn.remove("VPL_MT_presets")
+    drawn.remove("render.vpl_preset_add")   # save a user preset
+    drawn.remove("render.vpl_preset_add")   # and remove one
     assert sorted(drawn) == sorted(FIELDS)
 
 

@@ -363,9 +363,7 @@ def test_sample_emission_carries_the_total_flux():
 def fake_global(monkeypatch):
     """Stand-ins for the global component: VPL set k is a list of k+1 items, gather
     returns (k+1)/10 at every G-buffer point and records the points it saw."""
-    import sys
-    import types
-    from vpl_engine import distribute
+    from vpl_engine import distribute, gather as gather_module
     seen = []
 
     class FakeSet(list):
@@ -378,7 +376,7 @@ def fake_global(monkeypatch):
         seen.append((pass_index, gbuffer.position.copy()))
         return np.full((len(gbuffer), 3), (pass_index + 1) / 10, np.float32)
     monkeypatch.setattr(distribute, "make_vpls", make_vpls, raising=False)
-    monkeypatch.setitem(sys.modules, "vpl_engine.gather", types.SimpleNamespace(gather=gather))
+    monkeypatch.setattr(gather_module, "gather", gather)
     return seen
 
 
