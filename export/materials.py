@@ -174,42 +174,92 @@ def neutral_closure():
     return Closure(diffuse=np.array(NEUTRAL), diffuse_scale=1.0)
 
 
+@dataclass
+class ConvertedMaterial:
+    """One material's conversion, replayable in a later export: its Materials.build entry
+    with the texture fields as positions in `textures` (the (image key, use) pairs it
+    indexed, in order) and its warning notes as (table, what)."""
+    entry: dict
+    textures: list
+    notes: list
+
+
+def material_key(material):
+    """Identity of a material across exports (its original datablock); 0 for None."""
+    return 0 if material is None else (material.original or material).as_pointer()
+
+
 class MaterialTable:
     """Global material slots of one export: `index(material)` -> row of `build()`.
 
     Materials are keyed by their original datablock, so every object using one shares a row.
-    None (empty slot or no material) is Cycles' default surface: diffuse 0.8.
+    None (empty slot or no material) is Cycles' default surface: diffuse 0.8. `converted`
+    (material key -> ConvertedMaterial) may be kept between exports: a material found
+    there is not converted again (`conversions` counts the ones that were); the caller
+    removes what changed. `textures` may likewise share an ImageCache.
     """
 
-    def __init__(self, warnings):
+    def __init__(self, warnings, textures=None, converted=None):
         self.warnings = warnings
-        self.textures = TextureTable(warnings)
+        self.textures = textures if textures is not None else TextureTable(warnings)
+        self.converted = {} if converted is None else converted
+        self.conversions = 0
         self._entries = []
         self._index = {}
-        self._unsupported = {}    # node label -> material names
-        self._ignored = {}        # "feature" -> material names
-        self._approximated = {}   # "what" -> material names
+        self._notes = {"unsupported": {}, "ignored": {}, "approximated": {}}   # what -> material names
+        self._recording = None
 
     def index(self, material):
-        key = 0 if material is None else (material.original or material).as_pointer()
+        key = material_key(material)
         if key not in self._index:
             self._index[key] = len(self._entries)
-            self._entries.append(DEFAULT_MATERIAL if material is None else self._convert(material))
+            self._entries.append(DEFAULT_MATERIAL if material is None else self._replay(key, material))
         return self._index[key]
 
+    def keys(self):
+        """The material keys of this export's rows."""
+        return self._index.keys()
+
     def build(self):
-        for what, table in (("unsupported shader nodes rendered as neutral diffuse 0.8", self._unsupported),
-                            ("ignored material features", self._ignored),
-                            ("approximated", self._approximated)):
+        for what, table in (("unsupported shader nodes rendered as neutral diffuse 0.8", self._notes["unsupported"]),
+                            ("ignored material features", self._notes["ignored"]),
+                            ("approximated", self._notes["approximated"])):
             if table:
                 parts = [f"{k} (in {', '.join(repr(n) for n in sorted(v))})" for k, v in sorted(table.items())]
                 self.warnings.append(f"{what}: {'; '.join(parts)}")
         return vscene.Materials.build(self._entries, self.textures.textures)
 
+    def _replay(self, key, material):
+        """The entry of `material` in this export, converted now or earlier."""
+        converted = self.converted.get(key)
+        if converted is None:
+            converted = self.converted[key] = self._convert_recorded(material)
+        indices = [self.textures.register(image, use) for image, use in converted.textures]
+        entry = dict(converted.entry)
+        for field_name in [k for k in entry if k.endswith("_texture")]:
+            entry[field_name] = indices[entry[field_name]]
+        for table, what in converted.notes:
+            self._notes[table].setdefault(what, set()).add(entry["name"])
+        return entry
+
+    def _convert_recorded(self, material):
+        self.conversions += 1
+        self.textures.touched, self._recording = [], []
+        try:
+            entry = self._convert(material)
+            textures = list(dict.fromkeys(self.textures.touched))
+            notes = self._recording
+        finally:
+            self.textures.touched = self._recording = None
+        position = {self.textures.register(image, use): i for i, (image, use) in enumerate(textures)}
+        for field_name in [k for k in entry if k.endswith("_texture")]:
+            entry[field_name] = position[entry[field_name]]
+        return ConvertedMaterial(entry, textures, notes)
+
     # -- conversion --------------------------------------------------------------------
 
-    def _note(self, table, key, material):
-        table.setdefault(key, set()).add(material.name)
+    def _note(self, table, what):
+        self._recording.append((table, what))
 
     def _convert(self, material):
         tree = material.node_tree
@@ -221,82 +271,82 @@ class MaterialTable:
             # Cycles renders a material without a surface shader black.
             return dict(DEFAULT_MATERIAL, name=material.name, diffuse=(0, 0, 0))
         if output.inputs["Displacement"].is_linked:
-            self._note(self._ignored, "displacement", material)
-        closure = self._shader(linked_source(output.inputs["Surface"]), material, depth=0)
+            self._note("ignored", "displacement")
+        closure = self._shader(linked_source(output.inputs["Surface"]), depth=0)
         return closure.entry(material.name)
 
-    def _shader(self, source, material, depth):
+    def _shader(self, source, depth):
         """The Closure produced by output socket `source` (None = no shader: black)."""
         if source is None:
             return Closure()
         node = source.node
         if depth > 64:
-            self._note(self._unsupported, "shader tree nested too deep", material)
+            self._note("unsupported", "shader tree nested too deep")
             return neutral_closure()
         kind = node.bl_idname
         if kind == "ShaderNodeMixShader":
-            fac = float(np.clip(self._scalar(node.inputs[0], material), 0.0, 1.0))
-            a = self._shader(linked_source(node.inputs[1]), material, depth + 1)
-            b = self._shader(linked_source(node.inputs[2]), material, depth + 1)
+            fac = float(np.clip(self._scalar(node.inputs[0]), 0.0, 1.0))
+            a = self._shader(linked_source(node.inputs[1]), depth + 1)
+            b = self._shader(linked_source(node.inputs[2]), depth + 1)
             return a.scaled(1.0 - fac) + b.scaled(fac)
         if kind == "ShaderNodeAddShader":
-            return (self._shader(linked_source(node.inputs[0]), material, depth + 1)
-                    + self._shader(linked_source(node.inputs[1]), material, depth + 1))
+            return (self._shader(linked_source(node.inputs[0]), depth + 1)
+                    + self._shader(linked_source(node.inputs[1]), depth + 1))
         if kind == "ShaderNodeBsdfPrincipled":
-            return self._principled(node, material)
+            return self._principled(node)
         if kind == "ShaderNodeBsdfDiffuse":
-            color, tex = self._color(node.inputs["Color"], material, per_texel=True)
-            if self._scalar(node.inputs["Roughness"], material) > 0:
-                self._note(self._ignored, "Diffuse BSDF roughness (rendered Lambertian)", material)
+            color, tex = self._color(node.inputs["Color"], per_texel=True)
+            if self._scalar(node.inputs["Roughness"]) > 0:
+                self._note("ignored", "Diffuse BSDF roughness (rendered Lambertian)")
             closure = Closure(diffuse=color, diffuse_scale=1.0)
             if tex is not None:
                 closure.textures["base"] = (tex, 1.0)
             return closure
         if kind in {"ShaderNodeBsdfGlossy", "ShaderNodeBsdfAnisotropic"}:   # Glossy's idname since 4.0
-            color, _ = self._color(node.inputs["Color"], material)
-            rough = self._scalar(node.inputs["Roughness"], material)
-            self._check_anisotropy(node, "Anisotropy", material)
+            color, _ = self._color(node.inputs["Color"])
+            rough = self._scalar(node.inputs["Roughness"])
+            self._check_anisotropy(node, "Anisotropy")
             weight = luminance(color)
             return Closure(spec_tint=color, spec_tint_f0=color, rough_sum=weight * rough, rough_weight=weight)
         if kind == "ShaderNodeBsdfGlass":
-            color, _ = self._color(node.inputs["Color"], material)
-            rough = self._scalar(node.inputs["Roughness"], material)
-            ior = self._scalar(node.inputs["IOR"], material)
+            color, _ = self._color(node.inputs["Color"])
+            rough = self._scalar(node.inputs["Roughness"])
+            ior = self._scalar(node.inputs["IOR"])
             weight = luminance(color)
             glass_weight = float(np.max(color))
             return Closure(glass_weight=glass_weight, glass=color, glass_multiscatter=glass_weight * _multiscatter(node),
                            rough_sum=weight * rough, rough_weight=weight, ior_sum=ior, ior_weight=1.0)
         if kind == "ShaderNodeEmission":
-            color, _ = self._color(node.inputs["Color"], material)
-            return Closure(emission=color * self._scalar(node.inputs["Strength"], material))
-        self._note(self._unsupported, node.bl_label, material)
+            color, _ = self._color(node.inputs["Color"])
+            return Closure(emission=color * self._scalar(node.inputs["Strength"]))
+        self._note("unsupported", node.bl_label)
         return neutral_closure()
 
-    def _principled(self, node, material):
+    def _principled(self, node):
         inputs = node.inputs
-        base, base_tex = self._color(inputs["Base Color"], material, per_texel=True)
-        metallic, metallic_tex = self._scalar_tex(inputs["Metallic"], material)
-        rough, rough_tex = self._scalar_tex(inputs["Roughness"], material)
-        ior = max(self._scalar(inputs["IOR"], material), 1.0)
-        level = self._scalar(inputs["Specular IOR Level"], material)
-        spec_tint, _ = self._color(inputs["Specular Tint"], material)
-        transmission = float(np.clip(self._scalar(inputs["Transmission Weight"], material), 0, 1))
+        base, base_tex = self._color(inputs["Base Color"], per_texel=True)
+        metallic, metallic_tex = self._scalar_tex(inputs["Metallic"])
+        rough, rough_tex = self._scalar_tex(inputs["Roughness"])
+        ior = max(self._scalar(inputs["IOR"]), 1.0)
+        level = self._scalar(inputs["Specular IOR Level"])
+        spec_tint, _ = self._color(inputs["Specular Tint"])
+        transmission = float(np.clip(self._scalar(inputs["Transmission Weight"]), 0, 1))
         metallic = float(np.clip(metallic, 0, 1))
-        emission, _ = self._color(inputs["Emission Color"], material)
-        emission = emission * self._scalar(inputs["Emission Strength"], material)
+        emission, _ = self._color(inputs["Emission Color"])
+        emission = emission * self._scalar(inputs["Emission Strength"])
         for name, label in (("Coat Weight", "Principled coat"), ("Sheen Weight", "Principled sheen"),
                             ("Subsurface Weight", "Principled subsurface (rendered diffuse)"),
                             ("Thin Film Thickness", "Principled thin film")):
-            if self._scalar(inputs[name], material) > 0:
-                self._note(self._ignored, label, material)
-        if self._scalar(inputs["Alpha"], material) < 1:
-            self._note(self._ignored, "alpha (rendered opaque)", material)
-        if "Diffuse Roughness" in inputs and self._scalar(inputs["Diffuse Roughness"], material) > 0:
-            self._note(self._ignored, "Principled diffuse roughness (rendered Lambertian)", material)
-        self._check_anisotropy(node, "Anisotropic", material)
+            if self._scalar(inputs[name]) > 0:
+                self._note("ignored", label)
+        if self._scalar(inputs["Alpha"]) < 1:
+            self._note("ignored", "alpha (rendered opaque)")
+        if "Diffuse Roughness" in inputs and self._scalar(inputs["Diffuse Roughness"]) > 0:
+            self._note("ignored", "Principled diffuse roughness (rendered Lambertian)")
+        self._check_anisotropy(node, "Anisotropic")
         for name in ("Normal", "Coat Normal"):
             if inputs[name].is_linked:
-                self._note(self._ignored, "normal / bump maps", material)
+                self._note("ignored", "normal / bump maps")
         # Three lobes: metal (weight m, f0 = base), dielectric specular over the diffuse
         # (weight (1-m)(1-t)) and glass (weight (1-m)t, reflecting through its own Fresnel).
         # Blender's Specular IOR Level 0.5 leaves the IOR's F0 unchanged.
@@ -324,31 +374,31 @@ class MaterialTable:
                 closure.textures[kind] = (tex, 1.0)
         return closure
 
-    def _check_anisotropy(self, node, name, material):
-        if self._scalar(node.inputs[name], material) != 0:
-            self._note(self._ignored, "anisotropy", material)
+    def _check_anisotropy(self, node, name):
+        if self._scalar(node.inputs[name]) != 0:
+            self._note("ignored", "anisotropy")
 
     # -- inputs ------------------------------------------------------------------------
 
-    def _color(self, socket, material, per_texel=False):
+    def _color(self, socket, per_texel=False):
         """(rgb (3,), texture index or None). A texture is returned only for `per_texel`
         inputs; elsewhere its average stands in."""
-        value = self._value(socket, material, want="color", texel=per_texel)
+        value = self._value(socket, want="color", texel=per_texel)
         if isinstance(value, _Tex):
             return self.textures.mean(value.index)[:3].astype(np.float64), value.index
         return value, None
 
-    def _scalar(self, socket, material):
-        value = self._value(socket, material, want="value", texel=False)
+    def _scalar(self, socket):
+        value = self._value(socket, want="value", texel=False)
         return float(value)
 
-    def _scalar_tex(self, socket, material):
-        value = self._value(socket, material, want="value", texel=True)
+    def _scalar_tex(self, socket):
+        value = self._value(socket, want="value", texel=True)
         if isinstance(value, _Tex):
             return float(self.textures.mean(value.index)[0]), value.index
         return float(value), None
 
-    def _value(self, socket, material, want, texel):
+    def _value(self, socket, want, texel):
         """Constant (rgb array for want='color', float for 'value') or a _Tex."""
         source = linked_source(socket)
         if source is None:
@@ -360,15 +410,14 @@ class MaterialTable:
         if kind == "ShaderNodeTexImage":
             vector = linked_source(node.inputs["Vector"])
             if vector is not None and not _is_uv_source(vector):
-                self._note(self._approximated, f"texture coordinates from {vector.node.bl_label} (UVs used)", material)
+                self._note("approximated", f"texture coordinates from {vector.node.bl_label} (UVs used)")
             use = "alpha" if source.name == "Alpha" else ("color" if want == "color" else "value")
             index = self.textures.index(node.image, use)
             if texel:
                 return _Tex(index)
-            self._note(self._approximated, "image texture on an input without per-texel support (average used)",
-                       material)
+            self._note("approximated", "image texture on an input without per-texel support (average used)")
             return convert_value(self.textures.mean(index), want)
-        self._note(self._unsupported, node.bl_label, material)
+        self._note("unsupported", node.bl_label)
         return np.array(NEUTRAL) if want == "color" else float(convert_value(socket_default(socket), want))
 
 

@@ -1,11 +1,12 @@
-"""Mesh instances -> world-space triangle arrays.
+"""Mesh instances -> world-space triangle arrays, kept between exports.
 
 A mesh is read once per evaluated mesh datablock (`foreach_get` into NumPy: positions,
 loop triangles, corner normals, active render UVs, material indices) and every instance
 of it is transformed in NumPy, many instances per batch: positions by the instance matrix,
 normals by its inverse transpose; a mirroring matrix (negative determinant) also swaps
 two corners so the winding-derived geometric normal stays on the outside, like the
-shading normals.
+shading normals. GeometryBuilder keeps each instance's world-space arrays, so a later
+export transforms only the instances that are new or whose mesh or matrix changed.
 """
 from dataclasses import dataclass
 
@@ -22,7 +23,6 @@ class LocalMesh:
     corner_normals: np.ndarray   # (T,3,3) float32, object space
     corner_uvs: np.ndarray       # (T,3,2) float32, or None without a UV map
     material_index: np.ndarray   # (T,) int32, mesh-local slot
-    materials: list              # the mesh's own materials (for objects without slots)
 
 
 def read_mesh(obj):
@@ -55,65 +55,106 @@ def read_mesh(obj):
             uv_layer.uv.foreach_get("vector", uvs)
             corner_uvs = uvs.reshape(L, 2)[tri_loops].reshape(T, 3, 2)
         return LocalMesh(positions.reshape(V, 3), tri_vertices.reshape(T, 3), corner_normals, corner_uvs,
-                         material_index, list(mesh.materials))
+                         material_index)
     finally:
         obj.to_mesh_clear()
 
 
+@dataclass
+class _Group:
+    """The instances of one mesh in one export, row i = instance i, world space."""
+    local: LocalMesh
+    keys: list                 # instance keys
+    matrices: np.ndarray       # (n,4,4) float64
+    usable: np.ndarray         # (n,) bool: invertible, finite matrix (zero scale renders nothing)
+    mirrored: np.ndarray       # (n,) bool: negative determinant
+    vertices: np.ndarray       # (n,V,3) float32
+    corner_normals: np.ndarray  # (n,T,3,3) float32
+    corner_uvs: np.ndarray     # (n,T,3,2) float32
+
+
 class GeometryBuilder:
-    """Collects (mesh, matrix, material map, object) instances; `finish()` -> world arrays."""
+    """World-space triangles of the mesh instances of successive exports.
+
+    Per export: `add()` every instance, then `finish()` -> the Scene's triangle arrays.
+    An instance (a stable key) whose mesh (the same LocalMesh) and matrix are those of the
+    previous export keeps its world arrays; the others are transformed (`transformed`). Rows
+    are grouped by mesh in order of first appearance, as a fresh builder orders them, and
+    a row's values do not depend on which other rows were transformed with it, so the
+    result equals a fresh export's exactly.
+    """
 
     def __init__(self):
-        self._groups = {}   # mesh key -> [LocalMesh, matrices, material maps, object indices]
+        self._previous = {}   # mesh key -> _Group of the previous export
+        self._adding = {}     # mesh key -> [LocalMesh, keys, matrices, material maps, object indices]
+        self.transformed = []   # keys of the instances the last finish() transformed
 
-    def add(self, key, local, matrix, material_map, object_index):
-        """`material_map` (S,) int32: mesh-local slot -> global material (reuse one array
-        object for instances that share it: instances are grouped by it)."""
-        group = self._groups.setdefault(key, [local, [], [], []])
-        group[1].append(matrix)
-        group[2].append(material_map)
-        group[3].append(object_index)
-
-    @property
-    def num_instances(self):
-        return sum(len(g[1]) for g in self._groups.values())
+    def add(self, instance_key, mesh_key, local, matrix, material_map, object_index):
+        """`material_map` (S,) int32: mesh-local slot -> global material row."""
+        group = self._adding.get(mesh_key)
+        if group is None:
+            group = self._adding[mesh_key] = (local, [], [], [], [])
+        group[1].append(instance_key)
+        group[2].append(matrix)
+        group[3].append(material_map)
+        group[4].append(object_index)
 
     def finish(self):
-        parts = []
-        base = 0
-        for local, matrices, maps, objects in self._groups.values():
-            for chunk in _transform_instances(local, np.asarray(matrices, np.float64), maps,
-                                              np.asarray(objects, np.int32), base):
-                base += len(chunk["vertices"])
-                parts.append(chunk)
+        """The triangle arrays of the instances added since the last finish()."""
+        groups, parts, base = {}, [], 0
+        self.transformed = []
+        for mesh_key, (local, keys, matrices, maps, objects) in self._adding.items():
+            previous = self._previous.get(mesh_key)
+            if previous is not None and previous.local is not local:   # the mesh was read again
+                previous = None
+            group = self._placed(local, keys, np.asarray(matrices, np.float64), previous)
+            groups[mesh_key] = group
+            if np.any(group.usable):
+                parts.append(_world_arrays(group, maps, np.asarray(objects, np.int32), base))
+                base += len(parts[-1]["vertices"])
+        self._previous, self._adding = groups, {}
         if not parts:
             return dict(vertices=np.zeros((0, 3), np.float32), triangles=np.zeros((0, 3), np.int32),
                         corner_normals=np.zeros((0, 3, 3), np.float32), corner_uvs=np.zeros((0, 3, 2), np.float32),
                         triangle_material=np.zeros(0, np.int32), triangle_object=np.zeros(0, np.int32))
         return {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
 
+    def _placed(self, local, keys, matrices, previous):
+        """The _Group of these instances, reusing the rows of `previous` whose matrix is unchanged."""
+        n, V, T = len(keys), len(local.positions), len(local.triangles)
+        source = np.full(n, -1, np.int64)
+        if previous is not None:
+            rows = {key: row for row, key in enumerate(previous.keys)}
+            source = np.array([rows.get(key, -1) for key in keys], np.int64)
+            known = source >= 0
+            same = np.zeros(n, bool)
+            same[known] = np.all(matrices[known] == previous.matrices[source[known]], axis=(1, 2))
+            source[~same] = -1
+            if n == len(previous.keys) and np.array_equal(source, np.arange(n)):
+                return previous   # every row as it was: nothing to copy
+        group = _Group(local, list(keys), matrices, np.zeros(n, bool), np.zeros(n, bool),
+                       np.zeros((n, V, 3), np.float32), np.zeros((n, T, 3, 3), np.float32),
+                       np.zeros((n, T, 3, 2), np.float32))
+        kept = np.flatnonzero(source >= 0)
+        if len(kept):
+            for name in ("usable", "mirrored", "vertices", "corner_normals", "corner_uvs"):
+                getattr(group, name)[kept] = getattr(previous, name)[source[kept]]
+        changed = np.flatnonzero(source < 0)
+        self.transformed.extend(keys[i] for i in changed)
+        _transform(group, changed)
+        return group
 
-def _transform_instances(local, matrices, maps, objects, base):
-    """World-space arrays of every instance of `local`, in batches; yields dicts."""
+
+def _transform(group, rows):
+    """Fill `rows` of `group` from its LocalMesh and matrices, in batches."""
+    matrices = group.matrices[rows]
     linear = matrices[:, :3, :3]
-    det = np.linalg.det(linear)
+    det = np.linalg.det(linear) if len(rows) else np.zeros(0)
     usable = np.isfinite(det) & (np.abs(det) > 1e-30) & np.all(np.isfinite(matrices), axis=(1, 2))
-    if not np.all(usable):   # zero scale: nothing to render
-        matrices, linear, det, objects = matrices[usable], linear[usable], det[usable], objects[usable]
-        maps = [m for m, ok in zip(maps, usable) if ok]
-    if len(matrices) == 0:
-        return
-    # Instances sharing a material map share a row of `map_table`.
-    unique, rows = {}, np.empty(len(maps), np.int64)
-    for i, m in enumerate(maps):
-        rows[i] = unique.setdefault(id(m), (len(unique), m))[0]
-    width = max(len(m) for _, m in unique.values())
-    map_table = np.zeros((len(unique), width), np.int32)
-    for row, m in unique.values():
-        map_table[row, :len(m)] = m
-        map_table[row, len(m):] = m[-1]   # Blender clamps indices past the last slot
-    local_slot = np.clip(local.material_index, 0, width - 1)
-
+    group.usable[rows] = usable
+    group.mirrored[rows] = usable & (det < 0)
+    rows, matrices, linear, det = rows[usable], matrices[usable], linear[usable], det[usable]
+    local = group.local
     V, T = len(local.positions), len(local.triangles)
     per_batch = max(1, _BATCH_VERTICES // max(V, 3 * T, 1))
     positions = local.positions.astype(np.float64)
@@ -124,22 +165,39 @@ def _transform_instances(local, matrices, maps, objects, base):
     normal_matrix = np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=2) * np.sign(det)[:, None, None]
     normal_matrix_t = np.ascontiguousarray(normal_matrix.transpose(0, 2, 1)).astype(np.float32)
     linear_t = np.ascontiguousarray(linear.transpose(0, 2, 1))
-    for start in range(0, len(matrices), per_batch):
+    uvs = local.corner_uvs if local.corner_uvs is not None else np.zeros((T, 3, 2), np.float32)
+    for start in range(0, len(rows), per_batch):
         sl = slice(start, start + per_batch)
-        n = len(matrices[sl])
-        vertices = positions @ linear_t[sl] + matrices[sl, None, :3, 3]
-        corner_normals = (normals @ normal_matrix_t[sl]).reshape(n, T, 3, 3)
-        triangles = local.triangles[None] + (base + V * np.arange(n, dtype=np.int64))[:, None, None]
-        uvs = np.broadcast_to(local.corner_uvs if local.corner_uvs is not None else
-                              np.zeros((T, 3, 2), np.float32), (n, T, 3, 2)).copy()
-        mirrored = det[sl] < 0
-        if np.any(mirrored):
-            for a in (triangles, corner_normals, uvs):
-                a[mirrored] = a[mirrored][:, :, [0, 2, 1]]
-        yield dict(vertices=vertices.reshape(-1, 3).astype(np.float32),
-                   triangles=triangles.reshape(-1, 3).astype(np.int32),
-                   corner_normals=corner_normals.reshape(-1, 3, 3),
-                   corner_uvs=uvs.reshape(-1, 3, 2),
-                   triangle_material=map_table[rows[sl]][:, local_slot].reshape(-1),
-                   triangle_object=np.repeat(objects[sl], T))
-        base += n * V
+        batch = rows[sl]
+        group.vertices[batch] = positions @ linear_t[sl] + matrices[sl, None, :3, 3]
+        group.corner_normals[batch] = (normals @ normal_matrix_t[sl]).reshape(len(batch), T, 3, 3)
+        group.corner_uvs[batch] = uvs
+        mirrored = batch[det[sl] < 0]
+        for a in (group.corner_normals, group.corner_uvs):
+            a[mirrored] = a[mirrored][:, :, [0, 2, 1]]
+
+
+def _world_arrays(group, maps, objects, base):
+    """The Scene arrays of the usable rows of `group`, vertex indices from `base`."""
+    local, usable = group.local, group.usable
+    V, T = len(local.positions), len(local.triangles)
+    n = int(usable.sum())
+    # Instances sharing a material map share a row of `map_table`.
+    unique, rows = {}, np.empty(len(maps), np.int64)
+    for i, m in enumerate(maps):
+        rows[i] = unique.setdefault(m.tobytes(), (len(unique), m))[0]
+    width = max(len(m) for _, m in unique.values())
+    map_table = np.zeros((len(unique), width), np.int32)
+    for row, m in unique.values():
+        map_table[row, :len(m)] = m
+        map_table[row, len(m):] = m[-1]   # Blender clamps indices past the last slot
+    local_slot = np.clip(local.material_index, 0, width - 1)
+    triangles = np.where(group.mirrored[usable, None, None], local.triangles[:, [0, 2, 1]][None], local.triangles[None])
+    triangles = triangles + (base + V * np.arange(n, dtype=np.int64))[:, None, None]
+    kept = slice(None) if n == len(usable) else usable   # a view, not a copy, when all are usable
+    return dict(vertices=group.vertices[kept].reshape(-1, 3),
+                triangles=triangles.reshape(-1, 3).astype(np.int32),
+                corner_normals=group.corner_normals[kept].reshape(-1, 3, 3),
+                corner_uvs=group.corner_uvs[kept].reshape(-1, 3, 2),
+                triangle_material=map_table[rows[usable]][:, local_slot].reshape(-1),
+                triangle_object=np.repeat(objects[usable], T))

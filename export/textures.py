@@ -4,10 +4,12 @@ Files are read with OpenImageIO (packed images from their packed bytes, generate
 from `image.pixels`); the image's colour space is honoured: sRGB is decoded with the
 exact sRGB curve, Non-Color / linear spaces are kept raw, anything else goes through
 Blender's own OCIO config. A missing or unreadable image becomes a 1x1 magenta texture,
-as Cycles shows it, and a warning names the file.
+as Cycles shows it, and a warning names the file. Decoded images are kept between
+exports (ImageCache) while the image's state is unchanged.
 """
 import os
 import tempfile
+from dataclasses import dataclass, field
 
 import bpy
 import numpy as np
@@ -34,33 +36,117 @@ def _blender_ocio_config():
     return path if os.path.isfile(path) else os.environ.get("OCIO", "")
 
 
+@dataclass
+class _Decoded:
+    """One image in scene-linear RGBA, what reading it warned, and its textures by use."""
+    state: tuple
+    rgba: np.ndarray
+    warnings: list
+    textures: dict = field(default_factory=dict)
+
+
+class ImageCache:
+    """Decoded images kept between exports, keyed by the image datablock.
+
+    An entry is read again when the image's state (file, source, colour space, size,
+    packed data, file time...) differs or after `forget()` (the depsgraph updated the
+    image). Pixels edited in place from Python change none of that: Blender does not
+    tag them either."""
+
+    def __init__(self):
+        self._images = {}
+
+    def forget(self, image_key):
+        self._images.pop(image_key, None)
+
+    def keep_only(self, image_keys):
+        """Let go of the images not in `image_keys` (those of the last export)."""
+        self._images = {key: entry for key, entry in self._images.items() if key in image_keys}
+
+    def decoded(self, image):
+        key = image_key(image)
+        state = _state(image)
+        entry = self._images.get(key)
+        if entry is None or entry.state != state:
+            warnings = []
+            try:
+                rgba, encoded = _read(image)
+                rgba = _to_linear(image, rgba, warnings) if encoded else rgba
+            except OSError as error:
+                warnings.append(f"texture missing or unreadable, rendered magenta: {error}")
+                rgba = np.array([[[*MAGENTA, 1.0]]], np.float32)
+            entry = self._images[key] = _Decoded(state, rgba, warnings)
+        return entry
+
+    def cached(self, key):
+        return self._images[key]
+
+
+def image_key(image):
+    return image.as_pointer() if image is not None else 0
+
+
+def _state(image):
+    if image is None:
+        return ()
+    path = bpy.path.abspath(image.filepath, library=image.library)
+    packed = image.packed_file
+    return (image.name, path, os.path.getmtime(path) if os.path.isfile(path) else None, image.source,
+            image.colorspace_settings.name, image.colorspace_settings.is_data, image.alpha_mode,
+            packed.size if packed is not None else None, tuple(image.size), image.is_float, image.is_dirty,
+            image.generated_type, tuple(image.generated_color), image.generated_width, image.generated_height)
+
+
 class TextureTable:
     """Textures of one export, each image read once per (colour space, channel use).
 
     `index(image, use)` -> index into `textures`; use is 'color' (RGB), 'value'
-    (colour converted to a float as Blender does) or 'alpha'.
+    (colour converted to a float as Blender does) or 'alpha'. Decoded images come from
+    `images` (an ImageCache kept between exports); what reading an image warned is
+    repeated in `warnings` when this export first uses it. While `touched` is a list,
+    every (image key, use) indexed is appended to it (materials record theirs).
     """
 
-    def __init__(self, warnings):
+    def __init__(self, warnings, images=None):
         self.textures = []
+        self.touched = None
         self._index = {}
-        self._pixels = {}
+        self.used_images = set()   # image keys this export uses
+        self._images = images if images is not None else ImageCache()
         self._warnings = warnings
 
     def index(self, image, use):
-        key = (image.as_pointer() if image is not None else 0, use)
-        if key not in self._index:
-            rgba = self.linear_rgba(image)
-            if use == "color":
-                pixels = rgba[:, :, :3]
-            elif use == "alpha":
-                pixels = rgba[:, :, 3:4]
-            else:
-                pixels = (rgba[:, :, :3] @ LUMINANCE)[:, :, None]
-            name = image.name if image is not None else "missing image"
-            self._index[key] = len(self.textures)
-            self.textures.append(vscene.Texture(f"{name} ({use})", pixels))
-        return self._index[key]
+        return self._register(image_key(image), use, lambda: self._images.decoded(image))
+
+    def register(self, key, use):
+        """index() by image key, of an image decoded in this export or an earlier one."""
+        return self._register(key, use, lambda: self._images.cached(key))
+
+    def _register(self, key, use, decoded):
+        if self.touched is not None:
+            self.touched.append((key, use))
+        if (key, use) not in self._index:
+            entry = self._use(key, decoded())
+            texture = entry.textures.get(use)
+            if texture is None:
+                rgba = entry.rgba
+                if use == "color":
+                    pixels = rgba[:, :, :3]
+                elif use == "alpha":
+                    pixels = rgba[:, :, 3:4]
+                else:
+                    pixels = (rgba[:, :, :3] @ LUMINANCE)[:, :, None]
+                name = entry.state[0] if entry.state else "missing image"
+                texture = entry.textures[use] = vscene.Texture(f"{name} ({use})", pixels)
+            self._index[(key, use)] = len(self.textures)
+            self.textures.append(texture)
+        return self._index[(key, use)]
+
+    def _use(self, key, entry):
+        if key not in self.used_images:
+            self.used_images.add(key)
+            self._warnings.extend(entry.warnings)
+        return entry
 
     def mean(self, index):
         """The texture's average (per channel), for uses that cannot vary per texel."""
@@ -68,58 +154,52 @@ class TextureTable:
 
     def linear_rgba(self, image):
         """(H, W, 4) scene-linear float32 top-down of a Blender image (magenta if unreadable)."""
-        key = image.as_pointer() if image is not None else 0
-        if key not in self._pixels:
-            try:
-                rgba, encoded = self._read(image)
-                self._pixels[key] = self._to_linear(image, rgba) if encoded else rgba
-            except OSError as error:
-                self._warnings.append(f"texture missing or unreadable, rendered magenta: {error}")
-                self._pixels[key] = np.array([[[*MAGENTA, 1.0]]], np.float32)
-        return self._pixels[key]
+        return self._use(image_key(image), self._images.decoded(image)).rgba
 
-    def _read(self, image):
-        """(H, W, 4) float32 top-down, and whether it still needs the colour space decoded."""
-        if image is None:
-            raise OSError("image texture node without an image")
-        if image.source in {"SEQUENCE", "MOVIE", "TILED"}:
-            raise OSError(f"'{image.name}': {image.source.lower()} images are not supported")
-        if image.source == "GENERATED":
-            return self._from_blender_pixels(image), not image.is_float
-        if image.packed_file is not None:
-            suffix = os.path.splitext(image.filepath)[1] or ".png"
-            with tempfile.NamedTemporaryFile(suffix=suffix, delete=False) as f:
-                f.write(image.packed_file.data)
-            try:
-                return _read_file(f.name, f"'{image.name}' (packed)"), True
-            finally:
-                os.unlink(f.name)
-        path = bpy.path.abspath(image.filepath, library=image.library)
-        return _read_file(path, path), True
 
-    @staticmethod
-    def _from_blender_pixels(image):
-        width, height = image.size
-        if width == 0 or height == 0:
-            raise OSError(f"'{image.name}' has no pixels")
-        flat = np.empty(width * height * image.channels, np.float32)
-        image.pixels.foreach_get(flat)
-        px = flat.reshape(height, width, image.channels)[::-1]
-        return _rgba(px)
+def _read(image):
+    """(H, W, 4) float32 top-down, and whether it still needs the colour space decoded."""
+    if image is None:
+        raise OSError("image texture node without an image")
+    if image.source in {"SEQUENCE", "MOVIE", "TILED"}:
+        raise OSError(f"'{image.name}': {image.source.lower()} images are not supported")
+    if image.source == "GENERATED":
+        return _from_blender_pixels(image), not image.is_float
+    if image.packed_file is not None:
+        suffix = os.path.splitext(image.filepath)[1] or ".png"
+        with tempfile.NamedTemporaryFile(suffix=suffix, delete=False) as f:
+            f.write(image.packed_file.data)
+        try:
+            return _read_file(f.name, f"'{image.name}' (packed)"), True
+        finally:
+            os.unlink(f.name)
+    path = bpy.path.abspath(image.filepath, library=image.library)
+    return _read_file(path, path), True
 
-    def _to_linear(self, image, rgba):
-        space = image.colorspace_settings.name
-        if space in _RAW_SPACES or image.colorspace_settings.is_data:
-            return rgba
-        if space in _SRGB_SPACES:
-            return np.concatenate([srgb_to_linear(rgba[:, :, :3]), rgba[:, :, 3:]], axis=2)
-        src = oiio.ImageBuf(np.ascontiguousarray(rgba))
-        out = oiio.ImageBufAlgo.colorconvert(src, space, "scene_linear", colorconfig=_blender_ocio_config())
-        if out.has_error:
-            self._warnings.append(f"texture '{image.name}': colour space '{space}' not converted "
-                                  f"({out.geterror()}), used as linear")
-            return rgba
-        return out.get_pixels(oiio.FLOAT).reshape(rgba.shape)
+
+def _from_blender_pixels(image):
+    width, height = image.size
+    if width == 0 or height == 0:
+        raise OSError(f"'{image.name}' has no pixels")
+    flat = np.empty(width * height * image.channels, np.float32)
+    image.pixels.foreach_get(flat)
+    px = flat.reshape(height, width, image.channels)[::-1]
+    return _rgba(px)
+
+
+def _to_linear(image, rgba, warnings):
+    space = image.colorspace_settings.name
+    if space in _RAW_SPACES or image.colorspace_settings.is_data:
+        return rgba
+    if space in _SRGB_SPACES:
+        return np.concatenate([srgb_to_linear(rgba[:, :, :3]), rgba[:, :, 3:]], axis=2)
+    src = oiio.ImageBuf(np.ascontiguousarray(rgba))
+    out = oiio.ImageBufAlgo.colorconvert(src, space, "scene_linear", colorconfig=_blender_ocio_config())
+    if out.has_error:
+        warnings.append(f"texture '{image.name}': colour space '{space}' not converted "
+                        f"({out.geterror()}), used as linear")
+        return rgba
+    return out.get_pixels(oiio.FLOAT).reshape(rgba.shape)
 
 
 def _read_file(path, label):

@@ -106,7 +106,7 @@ def instance_on_points(target, instance_obj):
     target.modifiers.new("Scatter", "NODES").node_group = group
 
 
-def test_geometry_nodes_instances_are_transformed_and_read_once(monkeypatch):
+def test_geometry_nodes_instances_are_transformed_and_read_once():
     scene = new_scene()
     prototype = cube("Prototype", location=(0, 0, -50), scale=(0.1, 0.1, 0.1))
     prototype.hide_render = True
@@ -119,11 +119,8 @@ def test_geometry_nodes_instances_are_transformed_and_read_once(monkeypatch):
     scene.collection.objects.link(grid)
     instance_on_points(grid, prototype)
 
-    export = sys.modules["vpl_render"].export
-    reads = []
-    original_read = export.read_mesh
-    monkeypatch.setattr(export, "read_mesh", lambda obj: reads.append(obj.name) or original_read(obj))
-    s = export_scene()
+    exporter = sys.modules["vpl_render"].export.SceneExporter()
+    s, _ = exporter.export(bpy.context.evaluated_depsgraph_get())
     assert len(s.triangles) == 1000 * 12
     # Object Info (original space) keeps no transform of the prototype: 0.2-wide cubes
     # scaled by the grid's matrix, centred on the grid's world-space points.
@@ -133,7 +130,7 @@ def test_geometry_nodes_instances_are_transformed_and_read_once(monkeypatch):
     np.testing.assert_allclose(centers[order], expected[np.lexsort(expected.T[::-1])], atol=1e-4)
     sizes = np.ptp(s.vertices[s.triangles].reshape(1000, 36, 3), axis=1)
     np.testing.assert_allclose(sizes, 4.0, atol=1e-5)   # side 2 * object scale 2 (Object Info: original)
-    assert len(reads) == 2   # the instancer itself (no faces left) and the one shared instance mesh
+    assert exporter.stats["meshes_read"] == 2   # the instancer itself (no faces left) and the one shared instance mesh
 
 
 def test_negative_scale_keeps_normals_outward():
