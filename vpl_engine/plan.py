@@ -60,9 +60,9 @@ class Plan:
         return ", ".join(parts)
 
 
-def make_plan(scene, settings):
-    """The Plan of rendering `scene` with `settings`; ResourceError (before any work) if
-    it cannot fit the memory budget."""
+def make_plan(scene, settings, kept_bytes=0):
+    """The Plan of rendering `scene` with `settings` (with `kept_bytes` of VPL sets kept
+    by the session); ResourceError (before any work) if it cannot fit the memory budget."""
     radius = scene.radius
     uses_global = settings.max_bounces > 0 and settings.num_vpls > 0
     connections = tuple(Connections.of(settings, radius, k) for k in range(settings.vpl_passes)) if uses_global else ()
@@ -74,7 +74,7 @@ def make_plan(scene, settings):
     samples_per_pass = 1 if settings.interleave_passes else global_samples
     stages = tuple(stage for stage, runs in ((EMISSION, emission_samples > 0), (DIRECT, True),
                                              (GLOBAL, uses_global), (LOCAL, uses_local)) if runs)
-    memory = resources.memory_plan(scene, settings, uses_global, global_samples)
+    memory = resources.memory_plan(scene, settings, uses_global, uses_local, global_samples, kept_bytes)
     x0, y0, x1, y1 = scene.camera.window
     pixels = (x1 - x0) * (y1 - y0)
     step = memory.camera_chunk

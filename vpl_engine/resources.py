@@ -81,10 +81,11 @@ def vpls_per_path(scene, settings):
     return float(sum(keep_going ** k for k in range(settings.max_bounces)))
 
 
-def memory_plan(scene, settings, uses_global, global_samples):
+def memory_plan(scene, settings, uses_global, uses_local, global_samples, kept_bytes=0):
     """The MemoryPlan of rendering `scene` with `settings`, with or without the global
-    component (and local VPLs, which keep every pass's VPL set), caching the G-buffer of
-    the first `global_samples` AA samples; ResourceError if it cannot fit."""
+    component and the local one (which keeps every pass's VPL set), caching the G-buffer
+    of the first `global_samples` AA samples, with `kept_bytes` of VPL sets a session
+    keeps from earlier renders; ResourceError if it cannot fit."""
     budget = settings.memory_budget_mb * MB
     x0, y0, x1, y1 = scene.camera.window
     pixels = (x1 - x0) * (y1 - y0)
@@ -98,7 +99,7 @@ def memory_plan(scene, settings, uses_global, global_samples):
         in_flight = min(paths, MAX_PATHS_PER_BATCH) if settings.distribution != "METROPOLIS" else paths
         # The set being made and the last one; local VPLs connect to all sets (kept, and
         # concatenated once).
-        kept_paths = 2 * (settings.num_vpls if settings.use_local else paths)
+        kept_paths = 2 * (settings.num_vpls if uses_local else paths)
         vpls = kept_paths * vpls_per_path(scene, settings) * BYTES_PER_VPL
         p.fixed["vpls"] = Part(int(in_flight * BYTES_PER_LIGHT_PATH[settings.distribution] + vpls),
                                f"{settings.vpl_passes} VPL passes x {paths:,} light paths",
@@ -106,6 +107,8 @@ def memory_plan(scene, settings, uses_global, global_samples):
         threads = settings.thread_count
         p.fixed["gather"] = Part(gather_bytes(settings.use_vsl, settings.memory_budget_mb, threads), f"{threads} threads",
                                  "use fewer threads")
+    if kept_bytes:
+        p.fixed["kept"] = Part(int(kept_bytes), "the VPL sets kept from earlier renders", "lower num_vpls")
     p.working = budget - p.fixed_bytes
     smallest = min(pixels, MIN_CAMERA_CHUNK) * BYTES_PER_CAMERA_RAY
     if p.working < smallest:

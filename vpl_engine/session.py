@@ -19,7 +19,8 @@ What depends on what:
   the same sets (seed, light paths, passes, bounces), so a camera that moves over a static
   scene (an orbit in the viewport, a fly-through animation) re-gathers the same VPLs: no
   flicker and no light tracing. Rejection and Metropolis place VPLs for the camera, so
-  theirs are made anew. Kept sets stay within a share of the memory budget.
+  theirs are made anew unless keep_vpls keeps those of the first camera (no flicker,
+  VPLs placed for another view). Kept sets stay within a share of the memory budget.
 """
 import numpy as np
 
@@ -32,6 +33,13 @@ from .settings import Settings
 
 # Kept light-tracing VPL sets use at most this share of the memory budget.
 VPL_CACHE_SHARE = 8
+# The settings a VPL set depends on, by distribution (rejection and Metropolis sets are
+# kept only with keep_vpls: they were placed for the camera of the render that made them).
+VPL_SET_SETTINGS = ("distribution", "seed", "num_vpls", "vpl_passes", "max_bounces")
+CAMERA_VPL_SET_SETTINGS = VPL_SET_SETTINGS + (
+    "max_specular_depth", "camera_points", "relative_contributions", "contribution_floor", "metropolis_floor",
+    "metropolis_large_step", "metropolis_tries", "metropolis_step_size", "clamp", "progressive_clamp", "use_vsl",
+    "vsl_radius")
 # Edited objects get an Embree layer of their own while they hold at most this share of
 # the triangles (beyond, one layer of everything is rebuilt as fast and traces faster).
 EDITED_SHARE = 0.25
@@ -45,7 +53,7 @@ class Session:
         self._kept_layer = None  # (Layer of the unedited triangles, their scene's triangle corners)
         self._edited = set()     # names of the objects in the edited layer
         self._lights = None
-        self._vpl_sets = {}     # (seed, light paths, passes, bounces, pass) -> VPLSet
+        self._vpl_sets = {}     # _vpl_key -> VPLSet
         # What was built, for tests and benchmarks: Accels, layers of unedited triangles
         # (accel.Layer), light samplers, VPL sets.
         self.builds = {"accel": 0, "layers": 0, "lights": 0, "vpl_sets": 0}
@@ -123,25 +131,27 @@ class Session:
         return self._lights
 
     def vpl_set(self, settings, pass_index, make):
-        """The VPL set of pass `pass_index`: a kept light-tracing set, or `make()`'s."""
-        if settings.distribution != "LIGHT_TRACING":
+        """The VPL set of pass `pass_index`: a kept one, or `make()`'s."""
+        key = _vpl_key(settings, pass_index)
+        if key is None:
             return make()
-        key = (settings.seed, settings.num_vpls, settings.vpl_passes, settings.max_bounces, pass_index)
         vpl_set = self._vpl_sets.get(key)
         if vpl_set is not None:
             self.report.reused["vpl_sets"] = self.report.reused.get("vpl_sets", 0) + 1
             return vpl_set
         vpl_set = make()
         self.builds["vpl_sets"] += 1
-        kept = sum(s.nbytes for s in self._vpl_sets.values())
-        if kept + vpl_set.nbytes <= settings.memory_budget_mb * (1 << 20) // VPL_CACHE_SHARE:
+        if self.kept_vpl_bytes + vpl_set.nbytes <= settings.memory_budget_mb * (1 << 20) // VPL_CACHE_SHARE:
             self._vpl_sets[key] = vpl_set
         return vpl_set
 
+    @property
+    def kept_vpl_bytes(self):
+        return sum(s.nbytes for s in self._vpl_sets.values())
+
     def forget_vpl_set(self, settings, pass_index):
         """Drop a kept set (one that a cancel left incomplete)."""
-        self._vpl_sets.pop((settings.seed, settings.num_vpls, settings.vpl_passes, settings.max_bounces,
-                            pass_index), None)
+        self._vpl_sets.pop(_vpl_key(settings, pass_index), None)
 
     # ------------------------------------------------------------------ rendering
     def render(self, settings=None, progress=None, cancel=None):
@@ -154,11 +164,22 @@ class Session:
         ResourceError before any work if the render cannot fit its memory budget."""
         from .pipeline import Render
         settings = Settings() if settings is None else settings
-        plan = make_plan(self.scene, settings)
+        plan = make_plan(self.scene, settings, self.kept_vpl_bytes)
         reused = {"accel": self._accel is not None, "lights": self._lights is not None}
         self.report = RenderReport(plan=plan, warnings=list(self.scene.warnings), reused=reused)
         passes = Render(self, settings, plan, self.report, progress, cancel).run()
         return RenderResult(passes, self.report)
+
+
+def _vpl_key(settings, pass_index):
+    """What a kept VPL set of this pass is found by, or None for one never kept."""
+    if settings.distribution == "LIGHT_TRACING":
+        names = VPL_SET_SETTINGS
+    elif settings.keep_vpls:
+        names = CAMERA_VPL_SET_SETTINGS
+    else:
+        return None
+    return tuple(getattr(settings, name) for name in names) + (pass_index,)
 
 
 def render(scene, settings=None, progress=None, cancel=None):

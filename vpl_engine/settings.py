@@ -46,6 +46,7 @@ FIELDS = {
     "metropolis_large_step": Field(0.3, 0.0, 1.0, "Metropolis: probability that a step proposes new, independent light paths instead of perturbing the current one"),
     "metropolis_tries": Field(4, 1, 64, "Metropolis: proposals per step (multiple-try Metropolis), traced as one batch"),
     "metropolis_step_size": Field(0.02, 0.0001, 0.5, "Metropolis: largest perturbation of each random number of the light path in a small step"),
+    "keep_vpls": Field(False, description="Rejection and Metropolis: keep the VPLs placed for the first frame while only the camera moves (an animation with Persistent Data, a viewport orbit), so frames do not flicker; they stay unbiased for any view but were placed for the first one. Light-tracing VPLs never depend on the camera and are always kept"),
     "clamp": Field(0.1, 0.0, 100.0, "Scale-free clamp: the geometry term is capped at 1/(clamp * scene radius)^2. 0 disables clamping, larger values clamp more"),
     "progressive_clamp": Field(False, description="Relax the clamp over VPL passes (bound grows as pass^0.66) so the image converges to the unclamped one"),
     "use_vsl": Field(False, description="Shade with virtual spherical lights instead of clamping, for glossy scenes"),
@@ -85,6 +86,7 @@ class Settings:
     metropolis_large_step: float = FIELDS["metropolis_large_step"].default
     metropolis_tries: int = FIELDS["metropolis_tries"].default
     metropolis_step_size: float = FIELDS["metropolis_step_size"].default
+    keep_vpls: bool = FIELDS["keep_vpls"].default
     clamp: float = FIELDS["clamp"].default
     progressive_clamp: bool = FIELDS["progressive_clamp"].default
     use_vsl: bool = FIELDS["use_vsl"].default

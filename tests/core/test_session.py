@@ -121,6 +121,14 @@ def test_camera_moves_keep_the_light_tracing_vpls_and_other_distributions_do_not
         assert session.report.reused.get("vpl_sets", 0) == 0
         session.render(replace(SETTINGS, seed=4))     # other settings make other sets
         assert session.builds["vpl_sets"] == 4
+        # keep_vpls keeps rejection's first sets over the camera moves too.
+        locked = replace(settings, keep_vpls=True)
+        first = session.render(locked).report.vpl_set
+        session.update(room(eye=(0.6, -2.4, 1.1)), Changes(camera=True))
+        again = session.render(locked)
+        assert again.report.vpl_set is first and again.report.reused["vpl_sets"] == SETTINGS.vpl_passes
+        session.update(room(eye=(0.6, -2.4, 1.1), power=40.0), Changes(lights=True))
+        assert session.render(locked).report.vpl_set is not first
 
 
 def test_a_set_cancelled_while_it_was_made_is_not_kept():
