@@ -135,8 +135,21 @@ class VPL_PT_inspect(VPLPanel, bpy.types.Panel):
         col.operator(VPL_OT_render_comparison.bl_idname, icon='IMAGE_REFERENCE')
 
 
+class VPL_PT_performance_final_render(VPLPanel, bpy.types.Panel):
+    """Blender's own render option that this engine honours, where Cycles draws it"""
+    bl_label = "Final Render"
+    bl_parent_id = "VPL_PT_performance"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        # Keeps the exported scene, Embree scene and light-tracing VPLs between frames.
+        layout.column().prop(context.scene.render, "use_persistent_data", text="Persistent Data")
+
+
 # Registered besides the settings panels (which draw FIELDS only).
-EXTRA_CLASSES = (VPL_MT_presets, VPL_PT_inspect)
+EXTRA_CLASSES = (VPL_MT_presets, VPL_PT_inspect, VPL_PT_performance_final_render)
 
 
 def standard_panels():

@@ -143,6 +143,15 @@ def test_panels_draw_every_setting_once_for_this_engine_only(addon):
     assert sorted(drawn) == sorted(FIELDS)
 
 
+def test_performance_panel_has_persistent_data(addon):
+    panel = addon.ui.panels.VPL_PT_performance_final_render
+    assert panel.bl_parent_id in {cls.__name__ for cls in addon.ui.panels.CLASSES}
+    assert getattr(bpy.types, panel.__name__).is_registered
+    drawn = []
+    panel.draw(SimpleNamespace(layout=LayoutRecorder(drawn)), SimpleNamespace(scene=reset_blender()))
+    assert drawn == ["use_persistent_data"]
+
+
 def test_standard_panels_opt_in_and_out(addon):
     panels = addon.ui.panels
     names = [name for name in panels.STANDARD_PANELS if hasattr(bpy.types, name)]
