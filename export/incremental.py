@@ -7,7 +7,10 @@ everything; later ones reuse what did not change:
   object using them, or the mesh, as a geometry update;
 - each mesh instance keeps its world-space arrays while its mesh and matrix are unchanged
   (instances are keyed by display name, which names the instancer, and persistent_id;
-  matrices are compared);
+  matrices are compared); the triangles of each mesh's instances stay cleaned (validated
+  as Scene does, vpl_engine.scene.clean_geometry) while those instances, their materials
+  and object numbers are unchanged, and the Scene is built from the joined parts, so an
+  update validates only the meshes it touched;
 - converted materials are kept until the material, a shader node group or one of its
   images is updated; decoded images while their state is unchanged (textures.ImageCache);
 - the instance walk, lights, camera and world are cheap and redone every time, and the
@@ -48,7 +51,8 @@ class SceneExporter:
     """`export(depsgraph, camera=None, cancel=None)` -> (vpl_engine.Scene, Changes).
 
     The Scene equals a fresh export's array for array. `stats` counts the work of the
-    last export: meshes_read, materials_converted, instances_transformed."""
+    last export: meshes_read, materials_converted, instances_transformed,
+    triangles_cleaned (by vpl_engine.scene.clean_geometry)."""
 
     def __init__(self):
         self.stats = {}
@@ -134,13 +138,14 @@ class SceneExporter:
                 skipped.setdefault(_UNSUPPORTED_TYPES[obj.type], set()).add(obj.name)
         for what, names in sorted(skipped.items()):
             warnings.append(f"{what} are not rendered: {', '.join(sorted(names))}")
-        arrays = self._geometry.finish()
+        geometry = self._geometry.finish()
         material_table = materials.build()
         background = world_color(depsgraph.scene_eval, materials.textures, warnings)
-        scene = vscene.Scene(materials=material_table, lights=lights.build(), camera=camera,
-                             object_names=list(object_index), world_color=background, warnings=warnings, **arrays)
+        scene = vscene.Scene.from_clean(geometry, materials=material_table, lights=lights.build(), camera=camera,
+                                        object_names=list(object_index), world_color=background, warnings=warnings)
         self.stats = dict(meshes_read=meshes_read, materials_converted=materials.conversions,
-                          instances_transformed=len(self._geometry.transformed))
+                          instances_transformed=len(self._geometry.transformed),
+                          triangles_cleaned=self._geometry.triangles_cleaned)
         changes = Changes.all() if fresh else self._changes(scene, instances)
         self._scene, self._meshes, self._instances = scene, meshes, instances
         # Keep what this export used: deleted or hidden datablocks do not pile up.

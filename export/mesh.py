@@ -6,11 +6,15 @@ of it is transformed in NumPy, many instances per batch: positions by the instan
 normals by its inverse transpose; a mirroring matrix (negative determinant) also swaps
 two corners so the winding-derived geometric normal stays on the outside, like the
 shading normals. GeometryBuilder keeps each instance's world-space arrays, so a later
-export transforms only the instances that are new or whose mesh or matrix changed.
+export transforms only the instances that are new or whose mesh or matrix changed, and
+each mesh's instances cleaned (vpl_engine.scene.clean_geometry), so a later export cleans
+only the meshes whose instances, materials or object numbers changed.
 """
 from dataclasses import dataclass
 
 import numpy as np
+
+from ..vpl_engine.scene import CleanGeometry, clean_geometry
 
 # Vertices transformed per NumPy batch (bounds the temporary (instances, V, 3) arrays).
 _BATCH_VERTICES = 1 << 21
@@ -76,18 +80,24 @@ class _Group:
 class GeometryBuilder:
     """World-space triangles of the mesh instances of successive exports.
 
-    Per export: `add()` every instance, then `finish()` -> the Scene's triangle arrays.
+    Per export: `add()` every instance, then `finish()` -> the Scene's CleanGeometry.
     An instance (a stable key) whose mesh (the same LocalMesh) and matrix are those of the
     previous export keeps its world arrays; the others are transformed (`transformed`). Rows
     are grouped by mesh in order of first appearance, as a fresh builder orders them, and
     a row's values do not depend on which other rows were transformed with it, so the
-    result equals a fresh export's exactly.
+    result equals a fresh export's exactly. Each mesh's rows are one cleaned part, kept
+    while its rows, material maps and object indices are those of the previous export
+    (cleaning is per triangle: the joined parts equal the whole cleaned at once); when every
+    part is kept, in the same order, so is the joined geometry.
     """
 
     def __init__(self):
         self._previous = {}   # mesh key -> _Group of the previous export
+        self._cleaned = {}    # mesh key -> (its _Group, material maps and objects as bytes, CleanGeometry)
+        self._joined = None   # the CleanGeometry the last finish() returned
         self._adding = {}     # mesh key -> [LocalMesh, keys, matrices, material maps, object indices]
         self.transformed = []   # keys of the instances the last finish() transformed
+        self.triangles_cleaned = 0   # by the last finish()
 
     def add(self, instance_key, mesh_key, local, matrix, material_map, object_index):
         """`material_map` (S,) int32: mesh-local slot -> global material row."""
@@ -100,24 +110,34 @@ class GeometryBuilder:
         group[4].append(object_index)
 
     def finish(self):
-        """The triangle arrays of the instances added since the last finish()."""
-        groups, parts, base = {}, [], 0
-        self.transformed = []
+        """The CleanGeometry of the instances added since the last finish()."""
+        groups, cleaned, parts, reused = {}, {}, [], 0
+        self.transformed, self.triangles_cleaned = [], 0
         for mesh_key, (local, keys, matrices, maps, objects) in self._adding.items():
             previous = self._previous.get(mesh_key)
             if previous is not None and previous.local is not local:   # the mesh was read again
                 previous = None
             group = self._placed(local, keys, np.asarray(matrices, np.float64), previous)
             groups[mesh_key] = group
-            if np.any(group.usable):
-                parts.append(_world_arrays(group, maps, np.asarray(objects, np.int32), base))
-                base += len(parts[-1]["vertices"])
+            if not np.any(group.usable):
+                continue
+            objects = np.asarray(objects, np.int32)
+            numbering = (tuple(m.tobytes() for m in maps), objects.tobytes())
+            kept = self._cleaned.get(mesh_key)
+            if kept is not None and kept[0] is group and kept[1] == numbering:
+                part = kept[2]
+                reused += 1
+            else:
+                part = clean_geometry(**_world_arrays(group, maps, objects))
+                self.triangles_cleaned += len(part.triangles)
+            cleaned[mesh_key] = (group, numbering)
+            parts.append(part)
         self._previous, self._adding = groups, {}
-        if not parts:
-            return dict(vertices=np.zeros((0, 3), np.float32), triangles=np.zeros((0, 3), np.int32),
-                        corner_normals=np.zeros((0, 3, 3), np.float32), corner_uvs=np.zeros((0, 3, 2), np.float32),
-                        triangle_material=np.zeros(0, np.int32), triangle_object=np.zeros(0, np.int32))
-        return {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+        if self._joined is None or reused < len(parts) or list(self._cleaned) != list(cleaned):
+            self._joined = CleanGeometry.concatenate(parts)
+            parts = self._joined.views(parts)   # kept as views of the whole: no second copy
+        self._cleaned = {key: entry + (part,) for (key, entry), part in zip(cleaned.items(), parts)}
+        return self._joined
 
     def _placed(self, local, keys, matrices, previous):
         """The _Group of these instances, reusing the rows of `previous` whose matrix is unchanged."""
@@ -177,8 +197,8 @@ def _transform(group, rows):
             a[mirrored] = a[mirrored][:, :, [0, 2, 1]]
 
 
-def _world_arrays(group, maps, objects, base):
-    """The Scene arrays of the usable rows of `group`, vertex indices from `base`."""
+def _world_arrays(group, maps, objects):
+    """The Scene arrays of the usable rows of `group`."""
     local, usable = group.local, group.usable
     V, T = len(local.positions), len(local.triangles)
     n = int(usable.sum())
@@ -193,7 +213,7 @@ def _world_arrays(group, maps, objects, base):
         map_table[row, len(m):] = m[-1]   # Blender clamps indices past the last slot
     local_slot = np.clip(local.material_index, 0, width - 1)
     triangles = np.where(group.mirrored[usable, None, None], local.triangles[:, [0, 2, 1]][None], local.triangles[None])
-    triangles = triangles + (base + V * np.arange(n, dtype=np.int64))[:, None, None]
+    triangles = triangles + (V * np.arange(n, dtype=np.int64))[:, None, None]
     kept = slice(None) if n == len(usable) else usable   # a view, not a copy, when all are usable
     return dict(vertices=group.vertices[kept].reshape(-1, 3),
                 triangles=triangles.reshape(-1, 3).astype(np.int32),

@@ -4,7 +4,7 @@ Everything is in world space, metres (whatever unit the scene uses), scene-linea
 Construction validates and cleans the arrays (`SceneError` names what is wrong), so the
 rest of the core can trust them: finite, correctly shaped, float32/int32.
 """
-from dataclasses import dataclass, field, fields
+from dataclasses import InitVar, dataclass, field, fields, replace
 import numpy as np
 
 # Upper limits of the material fields that may exceed 1 (the others are clamped to
@@ -330,6 +330,135 @@ class Camera:
         return x1 - x0, y1 - y0
 
 
+# CleanGeometry's arrays with a row per vertex, per kept triangle, per removed triangle.
+_PER_VERTEX = ("vertices",)
+_PER_TRIANGLE = ("corner_normals", "corner_uvs", "triangle_material", "triangle_object", "face_normals",
+                 "triangle_area")
+_PER_REMOVED = ("removed_unplaced", "removed_zero_area")
+
+
+@dataclass
+class CleanGeometry:
+    """Triangle arrays as Scene keeps them, made by clean_geometry; parts cleaned apart
+    join with `concatenate` into what cleaning them together gives.
+
+    vertices (V,3) float32 (those not finite or beyond MAX_COORDINATE set to 0),
+    triangles (T,3) int32 into `vertices`, corner_normals (T,3,3) unit, corner_uvs
+    (T,3,2) finite, triangle_material and triangle_object (T,) int32, face_normals (T,3)
+    unit and triangle_area (T,) float32, all of the kept triangles; removed_unplaced and
+    removed_zero_area: the triangle_object of each removed triangle, by why;
+    material_range: (lowest, highest) triangle_material of all the triangles given,
+    removed ones too (None without triangles); vertex_bounds: (lo, hi) (3,) float32 of
+    the vertices not set to 0 (None without any), so that Scene.bounds, asked for by
+    every render, needs no pass over the vertices.
+    """
+    vertices: np.ndarray
+    triangles: np.ndarray
+    corner_normals: np.ndarray
+    corner_uvs: np.ndarray
+    triangle_material: np.ndarray
+    triangle_object: np.ndarray
+    face_normals: np.ndarray
+    triangle_area: np.ndarray
+    removed_unplaced: np.ndarray
+    removed_zero_area: np.ndarray
+    material_range: tuple = None
+    vertex_bounds: tuple = None
+
+    @classmethod
+    def concatenate(cls, parts):
+        """One geometry of `parts` in order (vertex indices moved past the earlier parts'
+        vertices): equal to clean_geometry of the parts' input arrays concatenated."""
+        if not parts:
+            return clean_geometry(np.zeros((0, 3)), np.zeros((0, 3)))
+        offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
+        joined = {name: np.concatenate([getattr(p, name) for p in parts])
+                  for name in _PER_VERTEX + _PER_TRIANGLE + _PER_REMOVED}
+        ranges = [p.material_range for p in parts if p.material_range is not None]
+        bounds = [p.vertex_bounds for p in parts if p.vertex_bounds is not None]
+        return cls(triangles=np.concatenate([p.triangles + np.int32(offset) for p, offset in zip(parts, offsets)]),
+                   material_range=(min(r[0] for r in ranges), max(r[1] for r in ranges)) if ranges else None,
+                   vertex_bounds=(np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0))
+                   if bounds else None, **joined)
+
+    def views(self, parts):
+        """`parts`, which this geometry concatenates, with their per-vertex and per-triangle
+        arrays as views of this one's (their triangles aside, which count from their own
+        first vertex), so keeping both holds one copy."""
+        out, first_vertex, first_triangle = [], 0, 0
+        for part in parts:
+            vertices = slice(first_vertex, first_vertex + len(part.vertices))
+            triangles = slice(first_triangle, first_triangle + len(part.triangles))
+            out.append(replace(part, **{name: getattr(self, name)[vertices] for name in _PER_VERTEX},
+                               **{name: getattr(self, name)[triangles] for name in _PER_TRIANGLE}))
+            first_vertex, first_triangle = vertices.stop, triangles.stop
+        return out
+
+
+def clean_geometry(vertices, triangles, corner_normals=None, corner_uvs=None, triangle_material=None,
+                   triangle_object=None):
+    """CleanGeometry of these arrays (Scene's fields of the same names): non-finite, too
+    distant and zero-area triangles removed, corner normals renormalised (the face
+    normal where they have no length; all of it without corner normals), UVs made
+    finite. Everything is per triangle or per vertex, so parts can be cleaned apart."""
+    vertices = _f32(vertices if len(vertices) else np.zeros((0, 3)), (3,), "vertices")
+    tris = np.asarray(triangles if len(triangles) else np.zeros((0, 3)), dtype=np.int64)
+    if tris.ndim != 2 or tris.shape[1] != 3:
+        raise SceneError(f"triangles: expected shape (T, 3), got {tris.shape}")
+    if len(tris) and (tris.min() < 0 or tris.max() >= len(vertices)):
+        raise SceneError("triangles: vertex index out of range")
+    T = len(tris)
+    triangle_material = np.zeros(T, np.int32) if triangle_material is None else \
+        np.asarray(triangle_material, np.int32).reshape(-1)
+    triangle_object = np.zeros(T, np.int32) if triangle_object is None else \
+        np.asarray(triangle_object, np.int32).reshape(-1)
+    if len(triangle_material) != T or len(triangle_object) != T:
+        raise SceneError("triangle_material / triangle_object must have one entry per triangle")
+    material_range = (int(triangle_material.min()), int(triangle_material.max())) if T else None
+    # float64: float32 cross products of large coordinates overflow, of tiny ones underflow.
+    corners = vertices[tris].astype(np.float64)
+    placed = np.all(np.isfinite(corners) & (np.abs(corners) < MAX_COORDINATE), axis=(1, 2))
+    corners[~placed] = 0
+    face_n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    area2 = np.linalg.norm(face_n, axis=1)
+    keep = placed & (area2 > 0) & (0.5 * area2 > np.finfo(np.float32).tiny)
+    # Vertices only removed triangles use stay out of Embree and of the bounds.
+    placed_vertices = np.all(np.isfinite(vertices) & (np.abs(vertices) < MAX_COORDINATE), axis=1)
+    # Reduced along contiguous rows: min(axis=0) of a (V, 3) array is ~10x slower.
+    coordinates = np.ascontiguousarray((vertices if np.all(placed_vertices) else vertices[placed_vertices]).T)
+    vertex_bounds = (coordinates.min(axis=1), coordinates.max(axis=1)) if coordinates.shape[1] else None
+    if not np.all(placed_vertices):
+        vertices = np.where(placed_vertices[:, None], vertices, np.float32(0))
+    face_normals = (face_n[keep] / area2[keep, None]).astype(np.float32)
+    corner_normals = _per_corner(corner_normals, keep, 3, "corner_normals")
+    if corner_normals is None:
+        corner_normals = np.repeat(face_normals[:, None, :], 3, axis=1)
+    else:
+        n = np.nan_to_num(corner_normals)
+        length = np.linalg.norm(n, axis=2, keepdims=True)
+        good = length > 1e-12
+        corner_normals = np.where(good, n / np.where(good, length, 1), face_normals[:, None, :]).astype(np.float32)
+    corner_uvs = _per_corner(corner_uvs, keep, 2, "corner_uvs")
+    if corner_uvs is None:
+        corner_uvs = np.zeros((int(keep.sum()), 3, 2), np.float32)
+    return CleanGeometry(vertices=vertices, vertex_bounds=vertex_bounds,
+                         triangles=np.ascontiguousarray(tris[keep], dtype=np.int32),
+                         corner_normals=corner_normals, corner_uvs=np.nan_to_num(corner_uvs, posinf=0.0, neginf=0.0),
+                         triangle_material=triangle_material[keep], triangle_object=triangle_object[keep],
+                         face_normals=face_normals, triangle_area=(0.5 * area2[keep]).astype(np.float32),
+                         removed_unplaced=triangle_object[~placed], removed_zero_area=triangle_object[placed & ~keep],
+                         material_range=material_range)
+
+
+def _per_corner(values, keep, width, name):
+    if values is None:
+        return None
+    values = np.asarray(values, np.float32)
+    if values.shape != (len(keep), 3, width):
+        raise SceneError(f"{name}: expected shape ({len(keep)}, 3, {width}), got {values.shape}")
+    return np.ascontiguousarray(values[keep])
+
+
 @dataclass
 class Scene:
     """Triangles with per-corner normals and UVs, materials, lights, camera, world.
@@ -342,7 +471,8 @@ class Scene:
     Construction drops what cannot render and clamps what is out of range, each with one
     line in `warnings` naming the object, material or light: non-finite, too distant and
     zero-area triangles, lights that cannot emit (Lights.cleaned), out-of-range material
-    values, a negative or non-finite world colour, and an empty scene.
+    values, a negative or non-finite world colour, and an empty scene. `from_clean` takes
+    geometry cleaned beforehand (clean_geometry, e.g. by parts) instead.
     """
     vertices: np.ndarray
     triangles: np.ndarray
@@ -356,58 +486,35 @@ class Scene:
     object_names: list = field(default_factory=list)
     world_color: np.ndarray = None
     warnings: list = field(default_factory=list)
+    # Geometry already cleaned: replaces the triangle arrays above (from_clean).
+    clean: InitVar[CleanGeometry] = None
 
-    def __post_init__(self):
+    @classmethod
+    def from_clean(cls, geometry, materials, lights, camera, **rest):
+        """The Scene of a CleanGeometry, not cleaned again; the same Scene, warnings
+        included, as one given the arrays `geometry` was cleaned from."""
+        return cls(vertices=geometry.vertices, triangles=geometry.triangles, materials=materials, lights=lights,
+                   camera=camera, clean=geometry, **rest)
+
+    def __post_init__(self, clean):
         self.lights, light_warnings = self.lights.cleaned()
         self.warnings = list(self.warnings) + light_warnings
-        self.vertices = _f32(self.vertices if len(self.vertices) else np.zeros((0, 3)), (3,), "vertices")
-        tris = np.asarray(self.triangles if len(self.triangles) else np.zeros((0, 3)), dtype=np.int64)
-        if tris.ndim != 2 or tris.shape[1] != 3:
-            raise SceneError(f"triangles: expected shape (T, 3), got {tris.shape}")
-        if len(tris) and (tris.min() < 0 or tris.max() >= len(self.vertices)):
-            raise SceneError("triangles: vertex index out of range")
-        T = len(tris)
-        self.triangle_material = np.zeros(T, np.int32) if self.triangle_material is None else \
-            np.asarray(self.triangle_material, np.int32).reshape(-1)
-        self.triangle_object = np.zeros(T, np.int32) if self.triangle_object is None else \
-            np.asarray(self.triangle_object, np.int32).reshape(-1)
-        if len(self.triangle_material) != T or len(self.triangle_object) != T:
-            raise SceneError("triangle_material / triangle_object must have one entry per triangle")
-        if T and (self.triangle_material.min() < 0 or self.triangle_material.max() >= len(self.materials)):
+        if clean is None:
+            clean = clean_geometry(self.vertices, self.triangles, self.corner_normals, self.corner_uvs,
+                                   self.triangle_material, self.triangle_object)
+        if clean.material_range is not None and (clean.material_range[0] < 0
+                                                 or clean.material_range[1] >= len(self.materials)):
             raise SceneError("triangle_material: material index out of range")
-        # float64: float32 cross products of large coordinates overflow, of tiny ones underflow.
-        corners = self.vertices[tris].astype(np.float64)
-        placed = np.all(np.isfinite(corners) & (np.abs(corners) < MAX_COORDINATE), axis=(1, 2))
-        corners[~placed] = 0
-        face_n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        area2 = np.linalg.norm(face_n, axis=1)
-        keep = placed & (area2 > 0) & (0.5 * area2 > np.finfo(np.float32).tiny)
-        for bad, what in ((~placed, "non-finite or too distant (beyond 1e12)"), (placed & ~keep, "zero-area")):
-            if np.any(bad):
-                objects = sorted({self._object_name(i) for i in np.flatnonzero(bad)})
-                self.warnings.append(f"removed {int(bad.sum())} {what} triangles (in "
+        for removed, what in ((clean.removed_unplaced, "non-finite or too distant (beyond 1e12)"),
+                              (clean.removed_zero_area, "zero-area")):
+            if len(removed):
+                objects = sorted({self._object_name(i) for i in np.unique(removed)})
+                self.warnings.append(f"removed {len(removed)} {what} triangles (in "
                                      f"{', '.join(objects[:5])}{'...' if len(objects) > 5 else ''})")
-        # Vertices only removed triangles use stay out of Embree and of the bounds.
-        self._placed_vertices = np.all(np.isfinite(self.vertices) & (np.abs(self.vertices) < MAX_COORDINATE), axis=1)
-        if not np.all(self._placed_vertices):
-            self.vertices = np.where(self._placed_vertices[:, None], self.vertices, np.float32(0))
-        self.face_normals = (face_n[keep] / area2[keep, None]).astype(np.float32)
-        self.triangle_area = (0.5 * area2[keep]).astype(np.float32)
-        self.triangles = np.ascontiguousarray(tris[keep], dtype=np.int32)
-        self.triangle_material = self.triangle_material[keep]
-        self.triangle_object = self.triangle_object[keep]
-        self.corner_normals = self._per_corner(self.corner_normals, keep, 3, "corner_normals")
-        if self.corner_normals is None:
-            self.corner_normals = np.repeat(self.face_normals[:, None, :], 3, axis=1)
-        else:
-            n = np.nan_to_num(self.corner_normals)
-            length = np.linalg.norm(n, axis=2, keepdims=True)
-            good = length > 1e-12
-            self.corner_normals = np.where(good, n / np.where(good, length, 1), self.face_normals[:, None, :]).astype(np.float32)
-        self.corner_uvs = self._per_corner(self.corner_uvs, keep, 2, "corner_uvs")
-        if self.corner_uvs is None:
-            self.corner_uvs = np.zeros((len(self.triangles), 3, 2), np.float32)
-        self.corner_uvs = np.nan_to_num(self.corner_uvs, posinf=0.0, neginf=0.0)
+        self.vertices, self._vertex_bounds = clean.vertices, clean.vertex_bounds
+        self.triangles, self.corner_normals, self.corner_uvs = clean.triangles, clean.corner_normals, clean.corner_uvs
+        self.triangle_material, self.triangle_object = clean.triangle_material, clean.triangle_object
+        self.face_normals, self.triangle_area = clean.face_normals, clean.triangle_area
         world = np.zeros(3) if self.world_color is None else np.asarray(self.world_color, np.float64).reshape(3)
         if not np.all(np.isfinite(world) & (world >= 0)):
             self.warnings.append("world colour is negative or not finite, set to black")
@@ -416,20 +523,12 @@ class Scene:
         if len(self.triangles) == 0:
             self.warnings.append("the scene has no geometry: only the world and lights seen directly render")
         self._clean_materials()
-        self.emissive_triangles = np.flatnonzero(
-            np.max(self.materials.emission[self.triangle_material], axis=1) > 0).astype(np.int32)
+        emissive_materials = np.max(self.materials.emission, axis=1) > 0
+        self.emissive_triangles = np.flatnonzero(emissive_materials[self.triangle_material]).astype(np.int32)
 
-    def _object_name(self, tri_index):
-        i = int(self.triangle_object[tri_index])
+    def _object_name(self, object_index):
+        i = int(object_index)
         return self.object_names[i] if i < len(self.object_names) else f"object {i}"
-
-    def _per_corner(self, values, keep, width, name):
-        if values is None:
-            return None
-        values = np.asarray(values, np.float32)
-        if values.shape != (len(keep), 3, width):
-            raise SceneError(f"{name}: expected shape ({len(keep)}, 3, {width}), got {values.shape}")
-        return np.ascontiguousarray(values[keep])
 
     def _clean_materials(self):
         m = self.materials
@@ -463,7 +562,8 @@ class Scene:
     @property
     def bounds(self):
         """(lo, hi) of all geometry and light positions."""
-        pts = [self.vertices[self._placed_vertices], self.lights.point_position, self.lights.area_center]
+        pts = [np.stack(self._vertex_bounds) if self._vertex_bounds is not None else self.vertices[:0],
+               self.lights.point_position, self.lights.area_center]
         pts = np.concatenate([p for p in pts if len(p)]) if any(len(p) for p in pts) else np.zeros((1, 3), np.float32)
         return pts.min(axis=0), pts.max(axis=0)
 

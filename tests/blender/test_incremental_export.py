@@ -136,7 +136,7 @@ def test_moving_an_object_transforms_only_it(exports):
     assert_same_scene(scene, full_export())
     assert changes.geometry == {"D"}
     assert not (changes.materials or changes.lights or changes.camera or changes.world or changes.everything)
-    assert stats == dict(meshes_read=0, materials_converted=0, instances_transformed=1)
+    assert stats == dict(meshes_read=0, materials_converted=0, instances_transformed=1, triangles_cleaned=12)
 
 
 def test_moving_one_of_two_objects_sharing_a_mesh(exports):
@@ -144,6 +144,7 @@ def test_moving_one_of_two_objects_sharing_a_mesh(exports):
     scene, changes, stats = exports.take()
     assert_same_scene(scene, full_export())
     assert changes.geometry == {"B2"} and stats["instances_transformed"] == 1 and stats["meshes_read"] == 0
+    assert stats["triangles_cleaned"] == 24   # the instances of the mesh B1 and B2 share are one part
 
 
 def test_editing_a_material_converts_only_it(exports):
@@ -153,7 +154,7 @@ def test_editing_a_material_converts_only_it(exports):
     assert_same_scene(scene, full_export())
     assert changes.materials and not changes.geometry
     assert not (changes.lights or changes.camera or changes.world)
-    assert stats == dict(meshes_read=0, materials_converted=1, instances_transformed=0)
+    assert stats == dict(meshes_read=0, materials_converted=1, instances_transformed=0, triangles_cleaned=0)
 
 
 def test_textured_material_edit_keeps_its_decoded_image(exports):
@@ -183,7 +184,7 @@ def test_editing_a_light_changes_only_lights(exports):
     assert_same_scene(scene, full_export())
     assert changes.lights and not changes.geometry
     assert not (changes.materials or changes.camera or changes.world)
-    assert stats == dict(meshes_read=0, materials_converted=0, instances_transformed=0)
+    assert stats == dict(meshes_read=0, materials_converted=0, instances_transformed=0, triangles_cleaned=0)
 
 
 def test_moving_the_camera_changes_only_the_camera(exports):
@@ -191,7 +192,7 @@ def test_moving_the_camera_changes_only_the_camera(exports):
     scene, changes, stats = exports.take()
     assert_same_scene(scene, full_export())
     assert changes.camera and not (changes.geometry or changes.materials or changes.lights or changes.world)
-    assert stats == dict(meshes_read=0, materials_converted=0, instances_transformed=0)
+    assert stats == dict(meshes_read=0, materials_converted=0, instances_transformed=0, triangles_cleaned=0)
 
 
 def test_world_edit_changes_only_the_world(exports):
@@ -207,7 +208,7 @@ def test_adding_and_deleting_objects(exports):
     scene, changes, stats = exports.take()
     assert_same_scene(scene, full_export())
     assert changes.geometry == {"D", "E"}
-    assert stats["meshes_read"] == 1 and stats["instances_transformed"] == 1
+    assert stats["meshes_read"] == 1 and stats["instances_transformed"] == 1 and stats["triangles_cleaned"] == 12
 
 
 def test_deleting_renumbers_materials(exports):
@@ -217,6 +218,7 @@ def test_deleting_renumbers_materials(exports):
     # The other objects' triangle_material rows shifted: their triangles changed too.
     assert changes.materials and changes.geometry == {"A", "B1", "B2", "C", "D"}
     assert stats["meshes_read"] == 0 and stats["instances_transformed"] == 0
+    assert stats["triangles_cleaned"] == 228   # all but A's: their material rows and object numbers shifted
 
 
 def test_hiding_an_object(exports):
@@ -224,6 +226,7 @@ def test_hiding_an_object(exports):
     scene, changes, stats = exports.take()
     assert_same_scene(scene, full_export())
     assert changes.geometry == {"B1"} and stats["meshes_read"] == 0 and stats["instances_transformed"] == 0
+    assert stats["triangles_cleaned"] == 216   # B2's, and C's and D's, numbered one lower
 
 
 def test_editing_a_mesh_reads_only_it(exports):
@@ -233,7 +236,7 @@ def test_editing_a_mesh_reads_only_it(exports):
     scene, changes, stats = exports.take()
     assert_same_scene(scene, full_export())
     assert changes.geometry == {"B1", "B2"}   # they share the mesh
-    assert stats == dict(meshes_read=1, materials_converted=0, instances_transformed=2)
+    assert stats == dict(meshes_read=1, materials_converted=0, instances_transformed=2, triangles_cleaned=24)
 
 
 def test_editing_a_modifier_reads_only_its_object(exports):
@@ -241,7 +244,27 @@ def test_editing_a_modifier_reads_only_its_object(exports):
     scene, changes, stats = exports.take()
     assert_same_scene(scene, full_export())
     assert changes.geometry == {"C"}
-    assert stats == dict(meshes_read=1, materials_converted=0, instances_transformed=1)
+    assert stats == dict(meshes_read=1, materials_converted=0, instances_transformed=1, triangles_cleaned=48)
+
+
+def test_warnings_of_bad_triangles_in_a_part_kept_across_updates():
+    """A mesh with a zero-area and a far-away triangle keeps its cleaned part (and the
+    warnings naming it) while another object moves."""
+    build_scene()
+    mesh = bpy.data.meshes.new("Bad")
+    mesh.from_pydata([(0, 0, 0), (1, 0, 0), (2, 0, 0), (0, 1, 0), (1e13, 0, 0), (0, 0, 1)],
+                     [], [(0, 1, 2), (0, 3, 5), (4, 3, 5)])
+    bpy.context.scene.collection.objects.link(bpy.data.objects.new("Bad", mesh))
+    exporter = exporter_class()()
+    first, _ = exporter.export(bpy.context.evaluated_depsgraph_get())
+    removals = [w for w in first.warnings if w.startswith("removed")]
+    assert removals == ["removed 1 non-finite or too distant (beyond 1e12) triangles (in Bad)",
+                        "removed 1 zero-area triangles (in Bad)"]
+    with HandlerExports(exporter) as exports:
+        bpy.data.objects["D"].location.x += 1.5
+        scene, changes, stats = exports.take()
+    assert_same_scene(scene, full_export())   # warnings included
+    assert changes.geometry == {"D"} and stats["triangles_cleaned"] == 12
 
 
 def test_nothing_changed(exports):
@@ -250,7 +273,7 @@ def test_nothing_changed(exports):
     exports.take()
     scene, changes = exporter.export(bpy.context.evaluated_depsgraph_get())   # no updates since
     assert changes.none
-    assert exporter.stats == dict(meshes_read=0, materials_converted=0, instances_transformed=0)
+    assert exporter.stats == dict(meshes_read=0, materials_converted=0, instances_transformed=0, triangles_cleaned=0)
     assert_same_scene(scene, full_export())
 
 
@@ -271,7 +294,7 @@ def test_frame_change_with_animated_object_and_camera():
     assert_same_scene(exported, full_export())
     assert changes.geometry == {"D"} and changes.camera
     assert not (changes.materials or changes.lights or changes.world)
-    assert stats == dict(meshes_read=0, materials_converted=0, instances_transformed=1)
+    assert stats == dict(meshes_read=0, materials_converted=0, instances_transformed=1, triangles_cleaned=12)
 
 
 def test_viewport_camera_and_a_new_depsgraph():
@@ -299,7 +322,7 @@ def test_reassigning_a_material_slot(exports):
     assert_same_scene(scene, full_export())
     # Blender re-evaluates the mesh B1 and B2 share (read once); the material table is the same.
     assert changes.geometry == {"B1", "B2"} and not changes.materials
-    assert stats == dict(meshes_read=1, materials_converted=0, instances_transformed=2)
+    assert stats == dict(meshes_read=1, materials_converted=0, instances_transformed=2, triangles_cleaned=24)
 
 
 def test_geometry_nodes_instances():
