@@ -68,3 +68,9 @@ bench: setup
 
 bench-quick: setup
 	$(VENV)/bin/python bench/run.py --quick $(SCENES)
+
+# Viewport latency from an edit or an orbit to the first image, before / after Persistent
+# Data (bench/viewport.py; results in bench/results/viewport.md). About 1 min on 2 cores.
+.PHONY: bench-viewport
+bench-viewport: setup
+	$(VENV)/bin/python bench/viewport.py
