@@ -1,4 +1,4 @@
-"""Blender lights -> vpl_engine.scene.Lights, in Cycles' units (docs/BLENDER.md).
+"""Blender lights -> vpl_engine.scene.Lights, in Cycles' units (docs/BLENDER.md 1).
 
 Emitted colour = light colour x energy x 2^exposure (x blackbody colour when "use
 temperature" is on) x the constant Emission of a light node tree.

@@ -1,5 +1,5 @@
 """Local component: the light the clamp removes, restored by local VPLs traced from the
-camera (Davidovic et al. 2010; Kollig & Keller 2004 as the baseline; ALGORITHMS.md 2, 5).
+camera (Davidovic et al. 2010; Kollig & Keller 2004 as the baseline; docs/ALGORITHMS.md 2, 5).
 
 The global gather keeps the share w1 = min(1, b/G) of every connection between a camera
 point x and the light-path vertex y next to it (gather.clamp_weight; with progressive

@@ -1,5 +1,5 @@
 """The plan of one render: every decision about what runs and how much, made once before
-any work (docs/DESIGN.md, "Plan").
+any work (docs/DESIGN.md 4).
 
 The pipeline runs the plan's stages with its counts and chunks, the memory estimate is
 part of it, the progress bar counts its work units, and the viewport and the engine

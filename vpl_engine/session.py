@@ -1,4 +1,4 @@
-"""Session: a scene kept ready to render, across renders (docs/DESIGN.md, "Session").
+"""Session: a scene kept ready to render, across renders (docs/DESIGN.md 5).
 
 A session owns what a render builds from the scene and can keep: the Embree scene, the
 light sampler and the light-tracing VPL sets. `update(scene, changes)` takes the scene
