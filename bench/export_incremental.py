@@ -4,8 +4,8 @@ The scene: a 708x708 grid (1M triangles), 200 instances of a 2,000-triangle sphe
 sharing one mesh, a small cube, two lights and a camera. Times fresh full exports, then
 SceneExporter updates (run from a depsgraph_update_post handler, where Blender fills
 depsgraph.updates as in view_update) after moving the cube, moving one sphere (its mesh's
-200 instances are one cleaned part: all 400k triangles are cleaned again), moving the
-camera, editing a material and changing nothing; medians of REPEATS of each. The validation share is the
+instances are cleaned in parts of ~65k triangles: its part's 32 spheres are cleaned
+again), moving the camera, editing a material and changing nothing; medians of REPEATS of each. The validation share is the
 time in vpl_engine.scene's clean_geometry (the triangles of the parts an update
 re-cleans) and Scene.__post_init__ (the rest: lights, materials, warnings, emissive
 triangles). Standalone: `.venv/bin/python bench/export_incremental.py [repeats]` prints a

@@ -7,10 +7,10 @@ normals by its inverse transpose; a mirroring matrix (negative determinant) also
 two corners so the winding-derived geometric normal stays on the outside, like the
 shading normals. GeometryBuilder keeps each instance's world-space arrays, so a later
 export transforms only the instances that are new or whose mesh or matrix changed, and
-each mesh's instances cleaned (vpl_engine.scene.clean_geometry), so a later export cleans
-only the meshes whose instances, materials or object numbers changed.
+the instances cleaned (vpl_engine.scene.clean_geometry) in parts of _PART_TRIANGLES, so a
+later export cleans only the parts whose instances or materials changed.
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -18,6 +18,10 @@ from ..vpl_engine.scene import CleanGeometry, clean_geometry
 
 # Vertices transformed per NumPy batch (bounds the temporary (instances, V, 3) arrays).
 _BATCH_VERTICES = 1 << 21
+# A mesh's instances are cleaned in parts of whole instances, about this many triangles
+# each: moving one of many instances re-cleans its part only, and few parts keep the
+# per-part overhead off a full export.
+_PART_TRIANGLES = 1 << 16
 
 
 @dataclass
@@ -85,15 +89,16 @@ class GeometryBuilder:
     previous export keeps its world arrays; the others are transformed (`transformed`). Rows
     are grouped by mesh in order of first appearance, as a fresh builder orders them, and
     a row's values do not depend on which other rows were transformed with it, so the
-    result equals a fresh export's exactly. Each mesh's rows are one cleaned part, kept
-    while its rows, material maps and object indices are those of the previous export
-    (cleaning is per triangle: the joined parts equal the whole cleaned at once); when every
-    part is kept, in the same order, so is the joined geometry.
+    result equals a fresh export's exactly. A mesh's rows are cleaned in parts of whole
+    rows, a part kept while its rows and material maps are those of the previous export
+    (renumbered when objects before it were added or removed). Cleaning is per triangle:
+    the joined parts equal the whole cleaned at once; when every part is kept as it was,
+    in the same order, so is the joined geometry.
     """
 
     def __init__(self):
         self._previous = {}   # mesh key -> _Group of the previous export
-        self._cleaned = {}    # mesh key -> (its _Group, material maps and objects as bytes, CleanGeometry)
+        self._cleaned = {}    # (mesh key, first row) -> (material maps as bytes, object indices, CleanGeometry)
         self._joined = None   # the CleanGeometry the last finish() returned
         self._adding = {}     # mesh key -> [LocalMesh, keys, matrices, material maps, object indices]
         self.transformed = []   # keys of the instances the last finish() transformed
@@ -117,21 +122,26 @@ class GeometryBuilder:
             previous = self._previous.get(mesh_key)
             if previous is not None and previous.local is not local:   # the mesh was read again
                 previous = None
-            group = self._placed(local, keys, np.asarray(matrices, np.float64), previous)
+            group, as_before = self._placed(local, keys, np.asarray(matrices, np.float64), previous)
             groups[mesh_key] = group
-            if not np.any(group.usable):
-                continue
             objects = np.asarray(objects, np.int32)
-            numbering = (tuple(m.tobytes() for m in maps), objects.tobytes())
-            kept = self._cleaned.get(mesh_key)
-            if kept is not None and kept[0] is group and kept[1] == numbering:
-                part = kept[2]
-                reused += 1
-            else:
-                part = clean_geometry(**_world_arrays(group, maps, objects))
-                self.triangles_cleaned += len(part.triangles)
-            cleaned[mesh_key] = (group, numbering)
-            parts.append(part)
+            rows_per_part = max(1, _PART_TRIANGLES // max(len(local.triangles), 1))
+            for first in range(0, len(keys), rows_per_part):
+                rows = slice(first, first + rows_per_part)
+                if not np.any(group.usable[rows]):
+                    continue
+                materials = tuple(m.tobytes() for m in maps[rows])
+                kept = self._cleaned.get((mesh_key, first))
+                if kept is None or kept[0] != materials or not np.all(as_before[rows]):
+                    part = clean_geometry(**_world_arrays(group, maps[rows], objects[rows], rows))
+                    self.triangles_cleaned += len(part.triangles)
+                elif np.array_equal(kept[1], objects[rows]):
+                    part = kept[2]
+                    reused += 1
+                else:   # objects before these were added or removed
+                    part = _renumbered(kept[2], kept[1], objects[rows])
+                cleaned[mesh_key, first] = (materials, objects[rows])
+                parts.append(part)
         self._previous, self._adding = groups, {}
         if self._joined is None or reused < len(parts) or list(self._cleaned) != list(cleaned):
             self._joined = CleanGeometry.concatenate(parts)
@@ -140,7 +150,8 @@ class GeometryBuilder:
         return self._joined
 
     def _placed(self, local, keys, matrices, previous):
-        """The _Group of these instances, reusing the rows of `previous` whose matrix is unchanged."""
+        """(The _Group of these instances, reusing the rows of `previous` whose matrix is
+        unchanged; (n,) bool: row i holds what row i of `previous` held)."""
         n, V, T = len(keys), len(local.positions), len(local.triangles)
         source = np.full(n, -1, np.int64)
         if previous is not None:
@@ -151,7 +162,7 @@ class GeometryBuilder:
             same[known] = np.all(matrices[known] == previous.matrices[source[known]], axis=(1, 2))
             source[~same] = -1
             if n == len(previous.keys) and np.array_equal(source, np.arange(n)):
-                return previous   # every row as it was: nothing to copy
+                return previous, np.ones(n, bool)   # every row as it was: nothing to copy
         group = _Group(local, list(keys), matrices, np.zeros(n, bool), np.zeros(n, bool),
                        np.zeros((n, V, 3), np.float32), np.zeros((n, T, 3, 3), np.float32),
                        np.zeros((n, T, 3, 2), np.float32))
@@ -162,7 +173,15 @@ class GeometryBuilder:
         changed = np.flatnonzero(source < 0)
         self.transformed.extend(keys[i] for i in changed)
         _transform(group, changed)
-        return group
+        return group, source == np.arange(n)
+
+
+def _renumbered(part, old, new):
+    """`part` (a CleanGeometry) with the object indices `old` of its instances now `new`."""
+    number = np.zeros(int(old.max()) + 1, np.int32)
+    number[old] = new
+    return replace(part, triangle_object=number[part.triangle_object],
+                   removed_unplaced=number[part.removed_unplaced], removed_zero_area=number[part.removed_zero_area])
 
 
 def _transform(group, rows):
@@ -197,27 +216,29 @@ def _transform(group, rows):
             a[mirrored] = a[mirrored][:, :, [0, 2, 1]]
 
 
-def _world_arrays(group, maps, objects):
-    """The Scene arrays of the usable rows of `group`."""
-    local, usable = group.local, group.usable
+def _world_arrays(group, maps, objects, rows):
+    """The Scene arrays of the usable rows among `rows` (a slice) of `group`; `maps` and
+    `objects` are those rows'."""
+    local, usable = group.local, group.usable[rows]
     V, T = len(local.positions), len(local.triangles)
     n = int(usable.sum())
     # Instances sharing a material map share a row of `map_table`.
-    unique, rows = {}, np.empty(len(maps), np.int64)
+    unique, map_rows = {}, np.empty(len(maps), np.int64)
     for i, m in enumerate(maps):
-        rows[i] = unique.setdefault(m.tobytes(), (len(unique), m))[0]
+        map_rows[i] = unique.setdefault(m.tobytes(), (len(unique), m))[0]
     width = max(len(m) for _, m in unique.values())
     map_table = np.zeros((len(unique), width), np.int32)
     for row, m in unique.values():
         map_table[row, :len(m)] = m
         map_table[row, len(m):] = m[-1]   # Blender clamps indices past the last slot
     local_slot = np.clip(local.material_index, 0, width - 1)
-    triangles = np.where(group.mirrored[usable, None, None], local.triangles[:, [0, 2, 1]][None], local.triangles[None])
+    triangles = np.where(group.mirrored[rows][usable, None, None], local.triangles[:, [0, 2, 1]][None],
+                         local.triangles[None])
     triangles = triangles + (V * np.arange(n, dtype=np.int64))[:, None, None]
     kept = slice(None) if n == len(usable) else usable   # a view, not a copy, when all are usable
-    return dict(vertices=group.vertices[kept].reshape(-1, 3),
+    return dict(vertices=group.vertices[rows][kept].reshape(-1, 3),
                 triangles=triangles.reshape(-1, 3).astype(np.int32),
-                corner_normals=group.corner_normals[kept].reshape(-1, 3, 3),
-                corner_uvs=group.corner_uvs[kept].reshape(-1, 3, 2),
-                triangle_material=map_table[rows[usable]][:, local_slot].reshape(-1),
+                corner_normals=group.corner_normals[rows][kept].reshape(-1, 3, 3),
+                corner_uvs=group.corner_uvs[rows][kept].reshape(-1, 3, 2),
+                triangle_material=map_table[map_rows[usable]][:, local_slot].reshape(-1),
                 triangle_object=np.repeat(objects[usable], T))

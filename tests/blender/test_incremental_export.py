@@ -218,7 +218,7 @@ def test_deleting_renumbers_materials(exports):
     # The other objects' triangle_material rows shifted: their triangles changed too.
     assert changes.materials and changes.geometry == {"A", "B1", "B2", "C", "D"}
     assert stats["meshes_read"] == 0 and stats["instances_transformed"] == 0
-    assert stats["triangles_cleaned"] == 228   # all but A's: their material rows and object numbers shifted
+    assert stats["triangles_cleaned"] == 228   # all but A's: their material rows shifted
 
 
 def test_hiding_an_object(exports):
@@ -226,7 +226,7 @@ def test_hiding_an_object(exports):
     scene, changes, stats = exports.take()
     assert_same_scene(scene, full_export())
     assert changes.geometry == {"B1"} and stats["meshes_read"] == 0 and stats["instances_transformed"] == 0
-    assert stats["triangles_cleaned"] == 216   # B2's, and C's and D's, numbered one lower
+    assert stats["triangles_cleaned"] == 12   # B2's (its row moved); C's and D's only renumbered
 
 
 def test_editing_a_mesh_reads_only_it(exports):
@@ -249,7 +249,8 @@ def test_editing_a_modifier_reads_only_its_object(exports):
 
 def test_warnings_of_bad_triangles_in_a_part_kept_across_updates():
     """A mesh with a zero-area and a far-away triangle keeps its cleaned part (and the
-    warnings naming it) while another object moves."""
+    warnings naming it) while another object moves, and while one before it is hidden
+    (which renumbers its object)."""
     build_scene()
     mesh = bpy.data.meshes.new("Bad")
     mesh.from_pydata([(0, 0, 0), (1, 0, 0), (2, 0, 0), (0, 1, 0), (1e13, 0, 0), (0, 0, 1)],
@@ -263,8 +264,37 @@ def test_warnings_of_bad_triangles_in_a_part_kept_across_updates():
     with HandlerExports(exporter) as exports:
         bpy.data.objects["D"].location.x += 1.5
         scene, changes, stats = exports.take()
-    assert_same_scene(scene, full_export())   # warnings included
-    assert changes.geometry == {"D"} and stats["triangles_cleaned"] == 12
+        assert_same_scene(scene, full_export())   # warnings included
+        assert changes.geometry == {"D"} and stats["triangles_cleaned"] == 12
+        bpy.data.objects["D"].hide_render = True
+        scene, changes, stats = exports.take()
+        assert_same_scene(scene, full_export())
+        assert changes.geometry == {"D"} and stats["triangles_cleaned"] == 0
+        assert scene.object_names.index("Bad") < first.object_names.index("Bad")
+    assert [w for w in scene.warnings if w.startswith("removed")] == removals
+
+
+def test_instances_of_a_mesh_are_cleaned_in_parts(monkeypatch):
+    """Parts of two instances here (of ~65k triangles in use): moving one of the instances
+    sharing a mesh re-cleans only its part; after a deletion shifts the rows the Scene
+    still equals a fresh export."""
+    monkeypatch.setattr(sys.modules["vpl_render"].export.mesh, "_PART_TRIANGLES", 24)
+    scene = build_scene()
+    for i in range(6):
+        copy = bpy.data.objects.new(f"Copy{i}", bpy.data.objects["B1"].data)
+        copy.location = (i, 6, 0)
+        scene.collection.objects.link(copy)
+    exporter = exporter_class()()
+    exporter.export(bpy.context.evaluated_depsgraph_get())
+    with HandlerExports(exporter) as exports:
+        bpy.data.objects["Copy2"].location.z += 1
+        exported, changes, stats = exports.take()
+        assert_same_scene(exported, full_export())
+        assert changes.geometry == {"Copy2"} and stats["triangles_cleaned"] == 24
+        bpy.data.objects.remove(bpy.data.objects["Copy0"])
+        exported, changes, _ = exports.take()
+        assert_same_scene(exported, full_export())
+        assert "Copy0" in changes.geometry
 
 
 def test_nothing_changed(exports):
