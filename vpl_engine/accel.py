@@ -35,11 +35,15 @@ class Hits:
 
 class Layer:
     """An Embree scene of the triangles `prims` (indices into `triangles`; None: all of
-    them, in order)."""
+    them, in order), over their own vertices only (a small layer of a big scene builds
+    in proportion to its own size)."""
 
     def __init__(self, vertices, triangles, prims=None):
         self.prims = None if prims is None else np.asarray(prims, np.int64)
         chosen = triangles if prims is None else triangles[self.prims]
+        if prims is not None:
+            used, corners = np.unique(chosen, return_inverse=True)
+            vertices, chosen = vertices[used], corners.reshape(-1, 3)
         self.num_triangles = len(chosen)
         self._device = EmbreeDevice()
         self.scene = None

@@ -10,8 +10,9 @@ What depends on what:
   mesh changed) get an Embree layer of their own (accel.Layer) while they hold at most
   EDITED_SHARE of the triangles: the first edit of an object rebuilds the layer of the
   others without it, each later edit of the same objects rebuilds only their layer
-  (dragging an object in the viewport). The unchanged layer is kept only while its
-  triangles are the same, index for index and coordinate for coordinate.
+  (dragging an object in the viewport). The unchanged layer is kept while its triangles
+  keep their indices: their coordinates are the same by Changes' contract (the objects
+  not named in Changes.geometry did not change).
 - Light sampler: emitters (lights, emissive materials, the world) and the triangles
   emissive materials sit on.
 - Light-tracing VPL sets: everything but the camera (their light paths start at the
@@ -50,8 +51,9 @@ class Session:
         self.scene = scene
         self.report = None      # the RenderReport of the render running or last run
         self._accel = None
-        self._kept_layer = None  # (Layer of the unedited triangles, their scene's triangle corners)
-        self._edited = set()     # names of the objects in the edited layer
+        self._kept_layer = None  # Layer of the triangles of the objects not being edited
+        self._edited = set()     # names of the objects being edited
+        self._edited_prims = None   # their triangles
         self._lights = None
         self._vpl_sets = {}     # _vpl_key -> VPLSet
         # What was built, for tests and benchmarks: Accels, layers of unedited triangles
@@ -67,7 +69,7 @@ class Session:
     def close(self):
         """Free Embree and the worker threads now."""
         self._drop_accel()
-        self._kept_layer, self._edited = None, set()
+        self._kept_layer, self._edited, self._edited_prims = None, set(), None
 
     def _drop_accel(self):
         if self._accel is not None:
@@ -91,33 +93,24 @@ class Session:
         it still holds `scene`'s own (see the module doc)."""
         edited = set() if changes.everything else self._edited | set(changes.geometry)
         self._drop_accel()
-        if not edited:
-            self._kept_layer, self._edited = None, set()
-            return
         objects = np.flatnonzero(np.isin(np.asarray(scene.object_names, object), list(edited)))
         in_edited = np.isin(scene.triangle_object, objects)
-        if np.count_nonzero(in_edited) > EDITED_SHARE * len(scene.triangles):
-            self._kept_layer, self._edited = None, set()
+        if not edited or np.count_nonzero(in_edited) > EDITED_SHARE * len(scene.triangles):
+            self.close()
             return
         kept = np.flatnonzero(~in_edited)
-        corners = scene.vertices[scene.triangles[kept]]
-        if self._kept_layer is not None:
-            layer, old_corners = self._kept_layer
-            if not (np.array_equal(layer.prims, kept) and np.array_equal(old_corners, corners)):
-                self._kept_layer = None
+        if self._kept_layer is not None and not np.array_equal(self._kept_layer.prims, kept):
+            self._kept_layer = None
         if self._kept_layer is None:
-            self._kept_layer = (Layer(scene.vertices, scene.triangles, kept), corners)
+            self._kept_layer = Layer(scene.vertices, scene.triangles, kept)
             self.builds["layers"] += 1
-        self._edited = edited
+        self._edited, self._edited_prims = edited, np.flatnonzero(in_edited)
 
     # ------------------------------------------------------------------ what renders use
     def accel(self, threads):
         if self._accel is None:
-            if self._kept_layer is None:
-                layers = None
-            else:
-                edited = np.setdiff1d(np.arange(len(self.scene.triangles)), self._kept_layer[0].prims)
-                layers = [self._kept_layer[0], Layer(self.scene.vertices, self.scene.triangles, edited)]
+            layers = None if self._kept_layer is None else \
+                [self._kept_layer, Layer(self.scene.vertices, self.scene.triangles, self._edited_prims)]
             self._accel = Accel(self.scene.vertices, self.scene.triangles, threads, layers)
             self.builds["accel"] += 1
         else:
