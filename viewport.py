@@ -25,8 +25,8 @@ from .vpl_engine.passes import COMBINED
 # (resolution divisor, upper bounds for the step's settings); the last step, divisor 1
 # and no bounds, is the scene's own settings at the region's resolution.
 STEPS = (
-    (8, dict(aa_samples=1, num_vpls=64, vpl_passes=1, max_bounces=1, local_per_pixel=1)),
-    (4, dict(aa_samples=1, num_vpls=256, vpl_passes=1, max_bounces=2, local_per_pixel=1)),
+    (8, dict(aa_samples=1, emission_samples=1, num_vpls=64, vpl_passes=1, max_bounces=1, local_per_pixel=1)),
+    (4, dict(aa_samples=1, emission_samples=1, num_vpls=256, vpl_passes=1, max_bounces=2, local_per_pixel=1)),
     (2, dict(aa_samples=2, num_vpls=1024, vpl_passes=2)),
     (1, {}),
 )

@@ -170,11 +170,9 @@ class Accel:
         the gather's workers call this. Not counted in rays_traced (the caller counts
         them in one thread)."""
         flags = np.full(len(origins), -1, np.int32)
-        for k, layer in enumerate(self.layers):
-            rows = slice(None) if k == 0 else np.flatnonzero(flags == -1)
-            if k and len(rows) == 0:
-                break
-            flags[rows] = layer.scene.run(origins[rows], directions[rows], dists=lengths[rows], query="OCCLUDED")
+        for layer in self.layers:
+            # Every ray again (selecting the unblocked ones would copy them: slower).
+            flags = np.maximum(flags, layer.scene.run(origins, directions, dists=lengths, query="OCCLUDED"))
         return flags
 
     def occluded_between(self, p, normal_p, q, normal_q, eps):
