@@ -69,6 +69,13 @@ bench: setup
 bench-quick: setup
 	$(VENV)/bin/python bench/run.py --quick $(SCENES)
 
+# A 50-frame camera fly-through with Persistent Data off and on (time, memory per frame)
+# and the flicker of each VPL distribution against Cycles (bench/animation.py; results in
+# bench/results/animation.md). About 20 min on 2 cores, 5 min less once its reference is cached.
+.PHONY: bench-animation
+bench-animation: setup
+	$(VENV)/bin/python bench/animation.py
+
 # Viewport latency from an edit or an orbit to the first image, before / after Persistent
 # Data (bench/viewport.py; results in bench/results/viewport.md). About 1 min on 2 cores.
 .PHONY: bench-viewport
