@@ -54,14 +54,11 @@ PHASES = ("export", "session update", "Embree", "light sampler", "first step")
 RESULTS = REPO / "bench" / "results"
 # Written by hand from profiles of this benchmark (2026-12-18), not regenerated.
 FINDINGS = (
-    "Findings (by hand, from profiles on 2026-12-18): the first move of an object costs about a full export "
-    "because its session builds the Embree layer of every untouched triangle (embreex has no instances or "
-    "refits); only later moves of the same objects (a drag) are cheap. Two costs left in a drag are outside "
-    "this benchmark's files: the moved objects' own layer takes ~0.2-0.3 s for a few cubes because accel.Layer "
-    "hands Embree the whole scene's vertex buffer (a 120-triangle Layer over 500k vertices: 0.23 s; the same "
-    "triangles with only their own vertices: 0.0005 s), and Session._relayer gathers and compares the corners "
-    "of all kept triangles on every edit (~0.07-0.24 s). Without both, a drag would be the export (~0.03 s) and "
-    "the first step (~0.2 s), 12-20% of the full exports measured here (1.2-1.9 s on this shared machine).")
+    "Findings (by hand, from profiles on 2026-12-18): the first move of an object costs about one Embree build "
+    "of the scene, because its session builds the layer of every untouched triangle (embreex has no instances "
+    "or refits, so the layer that held the object at its old place cannot be reused); every later move of the "
+    "same objects (a drag) rebuilds only their own small layer. What a drag costs beyond the export and the "
+    "update is the first step's render itself, the same as an orbit's.")
 
 
 def build():
