@@ -33,12 +33,15 @@ Lights are transparent to rays, as in Cycles: shadow rays ignore analytic lights
 a ray collects the emission of every area / sphere light it passes before its hit.
 Camera rays (emitted(camera=True), the primary rays only: Cycles' camera visibility
 does not reach through mirrors or glass) skip the lights whose *_visible_camera is off.
-Emitters are chosen in proportion to their flux (mean over RGB).
+Light tracing chooses emitters in proportion to their flux (mean over RGB). Next-event
+estimation chooses them by a light tree (light_tree.py, docs/ALGORITHMS.md 10) for the
+receiving point; suns and the world keep their flux share of the choice.
 """
 from dataclasses import dataclass
 import numpy as np
 
 from . import sampling
+from .light_tree import LightTree
 
 KIND_POINT, KIND_AREA, KIND_SUN, KIND_TRIANGLE, KIND_WORLD = range(5)
 
@@ -84,7 +87,7 @@ class EmitterHit:
     emitter: np.ndarray    # (N,) index into the emitter table
     distance: np.ndarray   # (N,) distance to the hit point (area lights, triangles)
     cos_light: np.ndarray  # (N,) |cos| between wi and the emitter's normal (area lights, triangles)
-    normal: np.ndarray     # (N,3) receiver's normal (world sampling is cosine-weighted about it)
+    normal: np.ndarray     # (N,3) receiver's normal (the light tree's choice and world sampling depend on it)
 
 
 def _dot(a, b):
@@ -196,7 +199,9 @@ def _receiver_pdf(normal, w):
 
 
 class LightSampler:
-    def __init__(self, scene):
+    def __init__(self, scene, light_tree=True):
+        """light_tree=False: next-event estimation chooses emitters by flux alone (the
+        baseline the tree is measured against)."""
         lights = scene.lights
         self.scene = scene
         self.lights = lights
@@ -241,6 +246,90 @@ class LightSampler:
         self.triangle_emitter[tris] = np.flatnonzero(self.kind == KIND_TRIANGLE)
         self.first = {k: int(np.searchsorted(self.kind, k)) for k in range(5)}
 
+        # Next-event estimation: distant emitters (suns, world) keep their flux share,
+        # the rest is chosen by the light tree.
+        distant = (self.kind == KIND_SUN) | (self.kind == KIND_WORLD)
+        self.distant_emitters = np.flatnonzero(distant & (self.pmf > 0))
+        self.distant_cdf = np.cumsum(self.pmf[self.distant_emitters])
+        self.distant_share = float(self.distant_cdf[-1]) if len(self.distant_emitters) else 0.0
+        self.tree_emitters = np.flatnonzero(~distant & (self.pmf > 0))
+        self.light_tree = self._build_tree() if light_tree and len(self.tree_emitters) else None
+        self.tree_index = np.full(len(self.kind), -1, np.int64)
+        self.tree_index[self.tree_emitters] = np.arange(len(self.tree_emitters))
+
+    def _build_tree(self):
+        """LightTree over self.tree_emitters: boxes, peak intensities and emission cones."""
+        e = self.tree_emitters
+        kind, i = self.kind[e], self.index[e]
+        L = self.lights
+        n = len(e)
+        lo, hi, axis = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+        axis[:, 2] = 1.0
+        intensity = np.zeros(n)
+        theta_o, theta_e = np.zeros(n), np.full(n, 0.5 * np.pi)
+        two_sided, omni = np.zeros(n, bool), np.zeros(n, bool)
+
+        rows = np.flatnonzero(kind == KIND_POINT)
+        k = i[rows]
+        r = self.point_radius[k][:, None]
+        lo[rows], hi[rows] = L.point_position[k] - r, L.point_position[k] + r
+        intensity[rows] = _mean(L.point_intensity[k])
+        spot = L.point_cos_half[k] > -1
+        omni[rows] = ~spot
+        axis[rows] = np.where(spot[:, None], L.point_direction[k], axis[rows])
+        theta_o[rows] = np.where(spot, 0.0, np.pi)
+        theta_e[rows] = np.where(spot, np.arccos(np.clip(L.point_cos_half[k], -1.0, 1.0)), 0.5 * np.pi)
+
+        rows = np.flatnonzero(kind == KIND_AREA)
+        k = i[rows]
+        reach = np.abs(L.area_u[k]) + np.abs(L.area_v[k])
+        lo[rows], hi[rows] = L.area_center[k] - reach, L.area_center[k] + reach
+        intensity[rows] = _mean(L.area_radiance[k]) * self.area_area[k]
+        axis[rows] = L.area_normal[k]
+
+        rows = np.flatnonzero(kind == KIND_TRIANGLE)
+        tri = self.scene.emissive_triangles[i[rows]]
+        corners = self.scene.vertices[self.scene.triangles[tri]].astype(np.float64)
+        lo[rows], hi[rows] = corners.min(axis=1), corners.max(axis=1)
+        intensity[rows] = _mean(self.triangle_radiance[i[rows]]) * self.scene.triangle_area[tri]
+        axis[rows] = self.scene.face_normals[tri]
+        two_sided[rows] = True
+        axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-300)
+        return LightTree(lo, hi, intensity, axis, theta_o, theta_e, two_sided, omni)
+
+    def choose_emitter(self, position, normal, u):
+        """Emitters (N,) for next-event estimation at receivers (position, normal) from
+        uniform numbers u (N,), -1 where none can light the point, and their probabilities."""
+        if self.light_tree is None:
+            e = self._choose(u)
+            return e, self.pmf[e]
+        e = np.full(len(u), -1, np.int64)
+        p = np.zeros(len(u))
+        distant = u < self.distant_share
+        rows = np.flatnonzero(distant)
+        if len(rows):
+            pick = np.searchsorted(self.distant_cdf, u[rows], side="right")
+            e[rows] = self.distant_emitters[np.minimum(pick, len(self.distant_emitters) - 1)]
+            p[rows] = self.pmf[e[rows]]
+        rows = np.flatnonzero(~distant)
+        if len(rows):
+            local_u = (u[rows] - self.distant_share) / (1.0 - self.distant_share)
+            leaf, p_tree = self.light_tree.sample(position[rows], normal[rows], local_u)
+            e[rows] = np.where(leaf >= 0, self.tree_emitters[np.maximum(leaf, 0)], -1)
+            p[rows] = (1.0 - self.distant_share) * p_tree
+        return np.where(p > 0, e, -1), p
+
+    def choice_pdf(self, position, normal, e):
+        """Probability (N,) with which choose_emitter() picks emitters e at the receivers."""
+        if self.light_tree is None:
+            return self.pmf[e]
+        p = np.where(np.isin(e, self.distant_emitters), self.pmf[e], 0.0)
+        rows = np.flatnonzero(self.tree_index[e] >= 0)
+        if len(rows):
+            p[rows] = (1.0 - self.distant_share) * self.light_tree.pdf(position[rows], normal[rows],
+                                                                        self.tree_index[e[rows]])
+        return p
+
     @property
     def has_emitters(self):
         return bool(self.cdf.size) and self.cdf[-1] > 0
@@ -256,8 +345,8 @@ class LightSampler:
 
     # ---------------------------------------------------------------- next-event estimation
     def sample_direct(self, position, normal, u) -> DirectSample:
-        """Choose one emitter (flux-proportional, u[:,0]) and a point / direction on it
-        (u[:,1:3]) as seen from `position`."""
+        """Choose one emitter (u[:,0], by the light tree for the receivers at `position`
+        with `normal`) and a point / direction on it (u[:,1:3]) as seen from `position`."""
         x = np.asarray(position, np.float64)
         normal = np.asarray(normal, np.float64)
         u = np.asarray(u, np.float64)
@@ -271,9 +360,8 @@ class LightSampler:
         cos_light = np.ones(n)
         if not self.has_emitters or n == 0:
             return DirectSample(wi, distance, rop, pdf_w, delta, cos_light)
-        e = self._choose(u[:, 0])
-        p_choose = self.pmf[e]
-        kind = self.kind[e]
+        e, p_choose = self.choose_emitter(x, normal, u[:, 0])
+        kind = np.where(e >= 0, self.kind[e], -1)
         L = self.lights
         u1, u2 = u[:, 1], u[:, 2]
 
@@ -407,7 +495,7 @@ class LightSampler:
         if not self.has_emitters or len(e) == 0:
             return out
         kind = self.kind[e]
-        p_choose = self.pmf[e]
+        p_choose = self.choice_pdf(x, np.asarray(emitter_hit.normal, np.float64), e)
         i = self.index[e]
         area_like = (kind == KIND_AREA) | (kind == KIND_TRIANGLE)
         area = self.emitter_area[e]
@@ -458,12 +546,12 @@ class LightSampler:
         limit = np.minimum(hits.t.astype(np.float64), tmax)
         normal = np.zeros((n, 3)) if mis_normal is None else np.asarray(mis_normal, np.float64)
 
+        # Terms are collected and weighted in one pdf_direct() call (the light tree's
+        # descent costs per call), then summed in the order they were found.
+        found = []
+
         def add(rows, radiance, emitter, distance, cos_light):
-            if mis_pdf is not None:
-                hit = EmitterHit(emitter, distance, cos_light, normal[rows])
-                light_pdf = self.pdf_direct(o[rows], d[rows], hit)
-                radiance = radiance * sampling.power_heuristic(mis_pdf[rows], light_pdf)[:, None]
-            out[rows] += radiance
+            found.append((rows, np.broadcast_to(radiance, (len(rows), 3)), emitter, distance, cos_light))
 
         # Emissive triangles hit.
         rows = np.flatnonzero((hits.prim >= 0) & (hits.t <= tmax))
@@ -533,6 +621,13 @@ class LightSampler:
             if np.max(self.world) > 0:
                 add(miss, np.broadcast_to(self.world, (len(miss), 3)), np.full(len(miss), self.first[KIND_WORLD]),
                     np.full(len(miss), np.inf), np.zeros(len(miss)))
+        if not found:
+            return out
+        rows, radiance, emitter, distance, cos_light = (np.concatenate(part) for part in zip(*found))
+        if mis_pdf is not None:
+            light_pdf = self.pdf_direct(o[rows], d[rows], EmitterHit(emitter, distance, cos_light, normal[rows]))
+            radiance = radiance * sampling.power_heuristic(mis_pdf[rows], light_pdf)[:, None]
+        np.add.at(out, rows, radiance)
         return out
 
     # ---------------------------------------------------------------- light tracing

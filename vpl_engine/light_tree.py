@@ -1,0 +1,293 @@
+"""A light tree for choosing the emitter of next-event estimation (docs/ALGORITHMS.md 10).
+
+Cycles' light tree (kernel/light/tree.h, after Conty Estevez & Kulla 2018): a binary
+tree over the emitters that have a position (point, spot, area lights, emissive
+triangles). Every node bounds its emitters by an axis-aligned box, their summed
+intensity and an orientation cone (axis, theta_o bounding the emitters' normals or spot
+axes, theta_e the spread of emission around them). A receiving point descends from the
+root, choosing each child with a probability from that child's importance for the point
+(intensity x incidence cosine x emission cosine / distance^2, from bounds of the angles
+the box can subtend), the average of the probabilities from the most and the least
+importance, as Cycles does, except where a child has no least importance: Cycles then
+gives it a share regardless, which in a room of lamps around a mesh light sends half of
+the samples at every level to the wrong side (at surface points of
+examples/many_lights.py: 6x the variance of the most importances alone there, two
+thirds of the flux choice's). The choice probability of an emitter is the product along its
+root-to-leaf path.
+
+Importance is zero only where no emitter of the node can light the point (behind every
+emitting side, outside every spot cone), so every emitter that contributes keeps a
+positive probability and the estimator stays unbiased. The receiver's hemisphere is not
+used to cull (rough glass receives from both sides): it weights by |cos| only.
+
+The build is top-down, one level at a time: every node with more than one emitter splits
+its emitters at the middle of their centres' longest extent (at the median deeper than
+MAX_MIDPOINT_LEVELS levels, or where all centres coincide), one emitter per leaf.
+"""
+import numpy as np
+
+# Levels split at the middle of the emitters' extent; deeper ones at the median, which
+# bounds the depth of clustered emitters.
+MAX_MIDPOINT_LEVELS = 32
+# Slack (radians) of the emission-cone test: rounding must never cull a point that is lit.
+_EPS_ANGLE = 1e-7
+
+
+def _dot(a, b):
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def _sin_from_cos(c):
+    return np.sqrt(np.maximum(0.0, 1.0 - c * c))
+
+
+def _angle_between(a, b):
+    """Angles between unit vectors, accurate near 0 and pi."""
+    return 2.0 * np.arctan2(np.linalg.norm(a - b, axis=1), np.linalg.norm(a + b, axis=1))
+
+
+def _any_perpendicular(a):
+    helper = np.where((np.abs(a[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    p = np.cross(a, helper)
+    return p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+def merge_cones(axis_a, theta_o_a, theta_e_a, two_sided_a, axis_b, theta_o_b, theta_e_b, two_sided_b):
+    """The smallest cone of Conty Estevez & Kulla's union bounding cones a and b (arrays
+    of rows). A two-sided cone stands for itself and its mirror image (emissive
+    triangles); merged with a one-sided one it becomes the whole sphere."""
+    two_sided = two_sided_a & two_sided_b
+    theta_o_a = np.where(two_sided_a & ~two_sided, np.pi, theta_o_a)
+    theta_o_b = np.where(two_sided_b & ~two_sided, np.pi, theta_o_b)
+    axis_b = np.where((two_sided & (_dot(axis_a, axis_b) < 0))[:, None], -axis_b, axis_b)
+    swap = theta_o_b > theta_o_a     # a: the wider cone
+    wide_axis = np.where(swap[:, None], axis_b, axis_a)
+    narrow_axis = np.where(swap[:, None], axis_a, axis_b)
+    wide_o, narrow_o = np.maximum(theta_o_a, theta_o_b), np.minimum(theta_o_a, theta_o_b)
+    theta_d = _angle_between(wide_axis, narrow_axis)
+    contains = np.minimum(theta_d + narrow_o, np.pi) <= wide_o
+    theta_o = 0.5 * (wide_o + theta_d + narrow_o)
+    whole = ~contains & (theta_o >= np.pi)
+    # Rotate the wide axis towards the narrow one by what the union adds on that side.
+    perp = narrow_axis - _dot(wide_axis, narrow_axis)[:, None] * wide_axis
+    perp_len = np.linalg.norm(perp, axis=1)
+    perp = np.where((perp_len > 1e-12)[:, None], perp / np.maximum(perp_len, 1e-300)[:, None],
+                    _any_perpendicular(wide_axis))
+    rotate = theta_o - wide_o
+    rotated = np.cos(rotate)[:, None] * wide_axis + np.sin(rotate)[:, None] * perp
+    keep = contains | whole
+    axis = np.where(keep[:, None], wide_axis, rotated)
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    theta_o = np.where(contains, wide_o, np.where(whole, np.pi, theta_o))
+    return axis, theta_o, np.maximum(theta_e_a, theta_e_b), two_sided
+
+
+def _split(centre):
+    """The tree's topology over emitters with centres `centre` (n,3), built top-down one
+    level at a time: (left child of every node, -1 at leaves (the right child is left + 1);
+    the emitter of every leaf, -1 at inner nodes; the node ids of each level)."""
+    n = len(centre)
+    order = np.arange(n)
+    # The nodes of one level as (first position in `order`, count).
+    level_start, level_count = np.array([0]), np.array([n])
+    starts, lefts = [], []
+    first_id = 0
+    while len(level_start):
+        split = level_count > 1
+        left = np.full(len(level_start), -1, np.int64)
+        next_first = first_id + len(level_start)
+        left[split] = next_first + 2 * np.arange(int(split.sum()))
+        starts.append(level_start)
+        lefts.append(left)
+        s, c = level_start[split], level_count[split]
+        if len(s) == 0:
+            break
+        offsets = np.cumsum(c) - c
+        positions = np.repeat(s - offsets, c) + np.arange(c.sum())
+        segment = np.repeat(np.arange(len(s)), c)
+        members = order[positions]
+        pts = centre[members]
+        extent = np.maximum.reduceat(pts, offsets, axis=0) - np.minimum.reduceat(pts, offsets, axis=0)
+        longest = np.argmax(extent, axis=1)
+        key = pts[np.arange(len(pts)), longest[segment]]
+        sort = np.lexsort((key, segment))
+        order[positions], key = members[sort], key[sort]
+        if len(starts) <= MAX_MIDPOINT_LEVELS:
+            # The middle of the centres' extent: compact clusters (a mesh light's
+            # triangles) get subtrees of their own, apart from the lamps around them.
+            middle = key[offsets] + 0.5 * extent[np.arange(len(s)), longest]
+            half = np.add.reduceat((key < middle[segment]).astype(np.int64), offsets)
+            half = np.where((half > 0) & (half < c), half, c // 2)
+        else:
+            half = c // 2
+        level_start = np.stack([s, s + half], axis=1).reshape(-1)
+        level_count = np.stack([half, c - half], axis=1).reshape(-1)
+        first_id = next_first
+    left = np.concatenate(lefts)
+    leaf_emitter = np.where(left < 0, order[np.concatenate(starts)], -1)
+    bounds = np.cumsum([0] + [len(x) for x in lefts])
+    return left, leaf_emitter, [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+class LightTree:
+    """Tree over n emitters given as arrays of rows: box `lo`, `hi` (n,3); `intensity`
+    (n,) their mean-RGB radiant intensity along their axis (W/sr: I for point lights,
+    L A for planar emitters), so that intensity cos / d^2 estimates the irradiance of
+    every kind; cone `axis` (n,3), `theta_o`, `theta_e` (n,); `two_sided` (n,) emits
+    around -axis as well; `omni` (n,) emits the same in every direction (point lights:
+    the cone is ignored and the light is a disk facing the receiver, as in Cycles)."""
+
+    def __init__(self, lo, hi, intensity, axis, theta_o, theta_e, two_sided, omni):
+        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+        n = len(lo)
+        if n == 0:
+            raise ValueError("a light tree needs at least one emitter")
+        self.left, self.leaf_emitter, levels = _split(0.5 * (lo + hi))
+        self.depth = len(levels) - 1
+        m = len(self.left)
+        leaf = self.left < 0
+
+        self.lo, self.hi = np.zeros((m, 3)), np.zeros((m, 3))
+        self.intensity = np.zeros(m)
+        self.axis, self.theta_o, self.theta_e = np.zeros((m, 3)), np.zeros(m), np.zeros(m)
+        self.two_sided, self.omni = np.zeros(m, bool), np.zeros(m, bool)
+        e = self.leaf_emitter[leaf]
+        self.lo[leaf], self.hi[leaf], self.intensity[leaf] = lo[e], hi[e], np.asarray(intensity, np.float64)[e]
+        self.axis[leaf] = np.asarray(axis, np.float64)[e]
+        self.theta_o[leaf], self.theta_e[leaf] = np.asarray(theta_o)[e], np.asarray(theta_e)[e]
+        self.two_sided[leaf], self.omni[leaf] = np.asarray(two_sided)[e], np.asarray(omni)[e]
+        # Bottom-up: inner nodes of the deepest level first.
+        for level in range(self.depth - 1, -1, -1):
+            ids = levels[level]
+            ids = ids[self.left[ids] >= 0]
+            a, b = self.left[ids], self.left[ids] + 1
+            self.lo[ids] = np.minimum(self.lo[a], self.lo[b])
+            self.hi[ids] = np.maximum(self.hi[a], self.hi[b])
+            self.intensity[ids] = self.intensity[a] + self.intensity[b]
+            self.axis[ids], self.theta_o[ids], self.theta_e[ids], self.two_sided[ids] = merge_cones(
+                self.axis[a], self.theta_o[a], self.theta_e[a], self.two_sided[a],
+                self.axis[b], self.theta_o[b], self.theta_e[b], self.two_sided[b])
+            self.omni[ids] = self.omni[a] & self.omni[b]
+
+        # Per-node constants of the importance: omni nodes face the receiver (theta = 0)
+        # with theta_o = 0 and theta_e = pi / 2.
+        theta_o_eff = np.where(self.omni, 0.0, self.theta_o)
+        theta_e_eff = np.where(self.omni, 0.5 * np.pi, self.theta_e)
+        self._centre = 0.5 * (self.lo + self.hi)
+        self._radius2 = np.sum((self.hi - self._centre) ** 2, axis=1)
+        self._cos_o, self._sin_o = np.cos(theta_o_eff), np.sin(theta_o_eff)
+        reach = theta_o_eff + theta_e_eff + _EPS_ANGLE
+        self._cos_reach = np.where(reach >= np.pi, -np.inf, np.cos(np.minimum(reach, np.pi)))
+        spread = theta_e_eff - theta_o_eff
+        self._cos_spread = np.where(spread < 0, np.inf, np.cos(np.maximum(spread, 0.0)))
+
+        # Each emitter's root-to-leaf path: the inner nodes and whether it goes right there.
+        parent = np.full(m, -1, np.int64)
+        inner = np.flatnonzero(~leaf)
+        parent[self.left[inner]] = inner
+        parent[self.left[inner] + 1] = inner
+        leaf_of = np.zeros(n, np.int64)
+        leaf_of[self.leaf_emitter[leaf]] = np.flatnonzero(leaf)
+        self.path_nodes = np.full((n, self.depth), -1, np.int64)
+        self.path_right = np.zeros((n, self.depth), bool)
+        child = leaf_of
+        for k in range(self.depth):
+            up = parent[np.maximum(child, 0)]
+            up = np.where(child >= 0, up, -1)
+            self.path_nodes[:, k] = up
+            self.path_right[:, k] = (up >= 0) & (child == self.left[np.maximum(up, 0)] + 1)
+            child = up
+
+    def importance(self, position, normal, node):
+        """(most, least) importance (N,) of nodes `node` (N,) for receivers at `position`
+        with `normal` (zero: no incidence factor), Cycles' light_tree_importance with
+        has_transmission (|cos| at the receiver)."""
+        to_centre = self._centre[node] - position
+        d2 = _dot(to_centre, to_centre)
+        d = np.sqrt(d2)
+        w = to_centre / np.maximum(d, 1e-300)[:, None]
+        r2 = self._radius2[node]
+        # The cone the box's bounding sphere subtends (the whole sphere from inside).
+        cos_u = np.where(d2 <= r2, -1.0, np.sqrt(np.maximum(0.0, 1.0 - r2 / np.maximum(d2, 1e-300))))
+        sin_u = _sin_from_cos(cos_u)
+        has_normal = _dot(normal, normal) > 0
+        cos_i = np.where(has_normal, np.abs(_dot(w, normal)), 1.0)
+        sin_i = _sin_from_cos(cos_i)
+        cos_min_incidence = np.where(cos_i >= cos_u, 1.0, cos_i * cos_u + sin_i * sin_u)
+        cos_max_incidence = np.maximum(cos_i * cos_u - sin_i * sin_u, 0.0)
+
+        cos_t = -_dot(self.axis[node], w)
+        cos_t = np.where(self.omni[node], 1.0, np.where(self.two_sided[node], np.abs(cos_t), cos_t))
+        sin_t = _sin_from_cos(cos_t)
+        cos_o, sin_o = self._cos_o[node], self._sin_o[node]
+        cos_t_minus_u = cos_t * cos_u + sin_t * sin_u
+        within = (cos_t >= cos_u) | (cos_t_minus_u >= cos_o)
+        reached = cos_t_minus_u > self._cos_reach[node]
+        sin_t_minus_u = _sin_from_cos(cos_t_minus_u)
+        cos_min_outgoing = np.where(within, 1.0, np.where(
+            reached, np.maximum(cos_t_minus_u * cos_o + sin_t_minus_u * sin_o, 0.0), 0.0))
+        intensity = self.intensity[node]
+        distance = np.maximum(d, 0.5 * np.sqrt(r2))
+        most = cos_min_incidence * intensity * cos_min_outgoing / np.maximum(distance * distance, 1e-20)
+
+        cos_t_plus_u = cos_t * cos_u - sin_t * sin_u
+        sin_t_plus_u = _sin_from_cos(cos_t_plus_u)
+        no_least = (cos_t < 0) | (cos_u < 0) | (cos_t_plus_u < self._cos_spread[node])
+        cos_max_outgoing = np.maximum(cos_t_plus_u * cos_o - sin_t_plus_u * sin_o, 0.0)
+        far = d + np.sqrt(r2)
+        least = np.where(no_least, 0.0,
+                         cos_max_incidence * intensity * cos_max_outgoing / np.maximum(far * far, 1e-20))
+        return most, least
+
+    def _left_probability(self, position, normal, left):
+        """Probability (N,) of choosing child `left` over left + 1 (Cycles'
+        get_left_probability), and whether either child can light the point."""
+        most_l, least_l = self.importance(position, normal, left)
+        most_r, least_r = self.importance(position, normal, left + 1)
+        total_most = most_l + most_r
+        alive = total_most > 0
+        p_most = most_l / np.where(alive, total_most, 1.0)
+        # Cycles averages with the probability from the least importances. A child
+        # without a least importance (P inside its bounding sphere, a cone of every
+        # direction) is no evidence against it, so there the most importances decide.
+        both_least = (least_l > 0) & (least_r > 0)
+        p_least = np.where(both_least, least_l / np.where(both_least, least_l + least_r, 1.0), p_most)
+        return np.where(alive, 0.5 * (p_most + p_least), 0.0), alive
+
+    def sample(self, position, normal, u):
+        """Emitters (N,) chosen for receivers (position, normal) by uniform numbers u (N,),
+        -1 where no emitter can light the point, and their probabilities (N,)."""
+        position, normal = np.asarray(position, np.float64), np.asarray(normal, np.float64)
+        u = np.array(u, np.float64)
+        n = len(u)
+        node = np.zeros(n, np.int64)
+        probability = np.ones(n)
+        for _ in range(self.depth):
+            rows = np.flatnonzero((probability > 0) & (self.left[node] >= 0))
+            if len(rows) == 0:
+                break
+            left = self.left[node[rows]]
+            p_left, alive = self._left_probability(position[rows], normal[rows], left)
+            ur = u[rows]
+            go_left = ur < p_left
+            # The number is reused below: rescale the part of [0,1) the choice took.
+            u[rows] = np.minimum(np.where(go_left, ur / np.where(go_left, p_left, 1.0),
+                                          (ur - p_left) / np.where(go_left, 1.0, 1.0 - p_left)), 1.0 - 2 ** -53)
+            node[rows] = np.where(go_left, left, left + 1)
+            probability[rows] *= np.where(alive, np.where(go_left, p_left, 1.0 - p_left), 0.0)
+        emitter = np.where(probability > 0, self.leaf_emitter[node], -1)
+        return emitter, np.where(emitter >= 0, probability, 0.0)
+
+    def pdf(self, position, normal, emitter):
+        """Probability (N,) with which sample() chooses `emitter` (N,) for the receivers."""
+        position, normal = np.asarray(position, np.float64), np.asarray(normal, np.float64)
+        emitter = np.asarray(emitter, np.int64)
+        probability = np.ones(len(emitter))
+        for k in range(self.depth):
+            node = self.path_nodes[emitter, k]
+            rows = np.flatnonzero((node >= 0) & (probability > 0))
+            if len(rows) == 0:
+                continue
+            p_left, _ = self._left_probability(position[rows], normal[rows], self.left[node[rows]])
+            probability[rows] *= np.where(self.path_right[emitter[rows], k], 1.0 - p_left, p_left)
+        return probability
