@@ -27,7 +27,7 @@ from . import viewport
 from .export.incremental import SceneExporter
 from .properties import MATERIAL_PREVIEW, to_settings
 from .vpl_engine import SceneError, Session, SettingsError
-from .vpl_engine.passes import PASSES
+from .vpl_engine.passes import PASSES, Mist
 
 
 @dataclasses.dataclass
@@ -53,7 +53,8 @@ def one_line(exc):
 
 
 def write_passes(layer, images):
-    """Copy the core's top-down RGBA arrays into a render layer (rows bottom-up)."""
+    """Copy the core's top-down arrays (RGBA, or a data pass's own channels) into a
+    render layer (rows bottom-up)."""
     for spec in PASSES:
         image = images.get(spec.name)
         target = layer.passes.find_by_name(spec.name, "")
@@ -61,6 +62,20 @@ def write_passes(layer, images):
             continue
         pixels = np.ascontiguousarray(image[::-1, :, :spec.channels], dtype=np.float32)
         target.rect.foreach_set(pixels.reshape(-1))
+
+
+def enabled_passes(view_layer):
+    """The passes Blender gets for `view_layer`: the light passes, and the data passes
+    whose View Layer > Passes flag is on (Cycles' flags)."""
+    return [spec for spec in PASSES if not spec.is_data or getattr(view_layer, spec.view_layer_flag)]
+
+
+def world_mist(scene):
+    """The passes.Mist of the scene's World > Mist Pass (Blender's defaults without a world)."""
+    if scene.world is None:
+        return Mist()
+    mist = scene.world.mist_settings
+    return Mist(start=mist.start, depth=mist.depth, falloff=mist.falloff)
 
 
 def duration(seconds):
@@ -185,7 +200,7 @@ class VPLRenderEngine(bpy.types.RenderEngine):
             session.close()
 
     def update_render_passes(self, scene=None, renderlayer=None):
-        for spec in PASSES:
+        for spec in enabled_passes(renderlayer):
             self.register_pass(scene, renderlayer, spec.name, spec.channels, spec.chanid, spec.kind)
 
     # ------------------------------------------------------------------ final and preview renders
@@ -209,7 +224,10 @@ class VPLRenderEngine(bpy.types.RenderEngine):
             width, height = session.scene.camera.window_size
             result = self.begin_result(0, 0, width, height, layer=depsgraph.view_layer.name)
             feedback.result, feedback.layer = result, result.layers[0]
-            rendered = session.render(settings, None if self.is_preview else feedback, self.test_break)
+            data_passes = () if self.is_preview else \
+                tuple(spec.name for spec in enabled_passes(depsgraph.view_layer) if spec.is_data)
+            rendered = session.render(settings, None if self.is_preview else feedback, self.test_break,
+                                      data_passes, world_mist(depsgraph.scene))
             write_passes(result.layers[0], rendered.passes)
             self.report_warnings(rendered.report.warnings, reported)
             if not self.is_preview:

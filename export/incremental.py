@@ -96,6 +96,7 @@ class SceneExporter:
         instances = {}       # instance key -> (display name, material map bytes)
         repeats = {}         # instance key -> how many more instances had it
         object_index = {}    # display name -> index into object_names
+        object_pass_index = {}   # display name -> its object's pass index (the Object Index pass)
         skipped = {}
         cancelled = False
         for count, instance in enumerate(depsgraph.object_instances):
@@ -125,6 +126,7 @@ class SceneExporter:
                 local, rows, rows_bytes = material_maps[map_key]
                 name = _display_name(instance, obj)
                 index = object_index.setdefault(name, len(object_index))
+                object_pass_index.setdefault(name, obj.pass_index)
                 key = (name, tuple(instance.persistent_id)) if instance.is_instance else name
                 if key in instances:   # names are not unique across libraries: number the repeats
                     repeats[key] = repeats.get(key, 0) + 1
@@ -141,8 +143,10 @@ class SceneExporter:
         geometry = self._geometry.finish()
         material_table = materials.build()
         background = world_color(depsgraph.scene_eval, materials.textures, warnings)
+        pass_index = np.array([object_pass_index[name] for name in object_index], np.int32)
         scene = vscene.Scene.from_clean(geometry, materials=material_table, lights=lights.build(), camera=camera,
-                                        object_names=list(object_index), world_color=background, warnings=warnings)
+                                        object_names=list(object_index), object_pass_index=pass_index,
+                                        world_color=background, warnings=warnings)
         self.stats = dict(meshes_read=meshes_read, materials_converted=materials.conversions,
                           instances_transformed=len(self._geometry.transformed),
                           triangles_cleaned=self._geometry.triangles_cleaned)

@@ -235,7 +235,8 @@ class MaterialTable:
         if converted is None:
             converted = self.converted[key] = self._convert_recorded(material)
         indices = [self.textures.register(image, use) for image, use in converted.textures]
-        entry = dict(converted.entry)
+        # Read each export, not kept with the conversion: it is no shading input.
+        entry = dict(converted.entry, pass_index=material.pass_index)
         for field_name in [k for k in entry if k.endswith("_texture")]:
             entry[field_name] = indices[entry[field_name]]
         for table, what in converted.notes:

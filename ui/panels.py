@@ -5,6 +5,7 @@ from ..engine import VPLRenderEngine
 from ..operators import (PRESET_MENU, PRESET_SUBDIR, VPL_OT_add_preset, VPL_OT_apply_preset,
                          VPL_OT_render_comparison, VPL_OT_reset_settings, VPL_OT_show_vpls)
 from ..properties import PRESETS
+from ..vpl_engine.passes import MATERIAL_INDEX, OBJECT_INDEX, PASSES
 
 ENGINE = VPLRenderEngine.bl_idname
 
@@ -40,8 +41,9 @@ ACTIVE_IF = {
     "keep_vpls": ("distribution", ("REJECTION", "METROPOLIS")),
 }
 
-# Standard Blender panels that work for any engine (output, colour management, lights,
-# world and material node surfaces). Missing names (other Blender versions) are skipped.
+# Standard Blender panels that work for any engine (output, colour management, the View
+# Layer Passes parent, lights, world and material node surfaces). Missing names (other
+# Blender versions) are skipped.
 STANDARD_PANELS = (
     "RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_time_stretching", "RENDER_PT_stereoscopy",
     "RENDER_PT_output", "RENDER_PT_output_views", "RENDER_PT_output_color_management",
@@ -50,7 +52,7 @@ STANDARD_PANELS = (
     "RENDER_PT_stamp_burn", "RENDER_PT_color_management", "RENDER_PT_color_management_curves",
     "RENDER_PT_color_management_white_balance", "RENDER_PT_color_management_advanced",
     "RENDER_PT_color_management_working_space",
-    "VIEWLAYER_PT_context_layer", "VIEWLAYER_PT_layer",
+    "VIEWLAYER_PT_context_layer", "VIEWLAYER_PT_layer", "VIEWLAYER_PT_layer_passes",
     "DATA_PT_context_light", "DATA_PT_EEVEE_light", "DATA_PT_spot", "DATA_PT_custom_props_light",
     "WORLD_PT_context_world", "EEVEE_WORLD_PT_surface", "WORLD_PT_custom_props",
     "EEVEE_MATERIAL_PT_context_material", "EEVEE_MATERIAL_PT_surface", "MATERIAL_PT_custom_props",
@@ -148,8 +150,28 @@ class VPL_PT_performance_final_render(VPLPanel, bpy.types.Panel):
         layout.column().prop(context.scene.render, "use_persistent_data", text="Persistent Data")
 
 
+class VPL_PT_passes_data(VPLPanel, bpy.types.Panel):
+    """View Layer > Passes > Data: the data passes' flags, as Cycles draws them (Blender's
+    own Data panels are EEVEE's and Workbench's, with passes this engine has not)"""
+    bl_label = "Data"
+    bl_context = "view_layer"
+    bl_parent_id = "VIEWLAYER_PT_layer_passes"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        data = [spec for spec in PASSES if spec.is_data]
+        indexes = (OBJECT_INDEX, MATERIAL_INDEX)
+        for heading, specs in (("Include", [s for s in data if s.name not in indexes]),
+                               ("Indexes", [s for s in data if s.name in indexes])):
+            col = layout.column(heading=heading, align=True)
+            for spec in specs:
+                col.prop(context.view_layer, spec.view_layer_flag)
+
+
 # Registered besides the settings panels (which draw FIELDS only).
-EXTRA_CLASSES = (VPL_MT_presets, VPL_PT_inspect, VPL_PT_performance_final_render)
+EXTRA_CLASSES = (VPL_MT_presets, VPL_PT_inspect, VPL_PT_performance_final_render, VPL_PT_passes_data)
 
 
 def standard_panels():

@@ -1,7 +1,10 @@
 """The one table of render passes, used by the engine, the CLI and the tests.
 
-The core returns every pass as float32 HxWx4 (RGBA, rows top-down, scene-linear);
-Blender receives `channels` of them.
+The core returns the light passes as float32 HxWx4 (RGBA, rows top-down, scene-linear)
+and the data passes as float32 HxWxC with their own channel count; Blender receives
+`channels` of them. The data passes are Cycles' own (names, channels, the view layer
+flag that enables them), so a compositor tree made for Cycles works unchanged; they
+render only when asked for (Plan.data_passes).
 """
 from dataclasses import dataclass
 
@@ -12,21 +15,57 @@ class PassSpec:
     channels: int  # channels registered with Blender
     chanid: str    # Blender channel ids, at most 8 characters
     kind: str      # Blender pass type
+    view_layer_flag: str = None   # the ViewLayer property enabling a data pass; None: always rendered
+
+    @property
+    def is_data(self):
+        return self.view_layer_flag is not None
 
 
 COMBINED = "Combined"
 DIRECT = "VPL Direct"
 GLOBAL = "VPL Global"
 LOCAL = "VPL Local"
+DEPTH = "Depth"
+MIST = "Mist"
+POSITION = "Position"
+NORMAL = "Normal"
+OBJECT_INDEX = "Object Index"
+MATERIAL_INDEX = "Material Index"
 
+# Cycles' order (list_render_passes): Combined, the data passes, then the light passes.
 PASSES = (
     PassSpec(COMBINED, 4, "RGBA", "COLOR"),
+    PassSpec(DEPTH, 1, "Z", "VALUE", "use_pass_z"),
+    PassSpec(MIST, 1, "Z", "VALUE", "use_pass_mist"),
+    PassSpec(POSITION, 3, "XYZ", "VECTOR", "use_pass_position"),
+    PassSpec(NORMAL, 3, "XYZ", "VECTOR", "use_pass_normal"),
+    PassSpec(OBJECT_INDEX, 1, "X", "VALUE", "use_pass_object_index"),
+    PassSpec(MATERIAL_INDEX, 1, "X", "VALUE", "use_pass_material_index"),
     PassSpec(DIRECT, 3, "RGB", "COLOR"),
     PassSpec(GLOBAL, 3, "RGB", "COLOR"),
     PassSpec(LOCAL, 3, "RGB", "COLOR"),
 )
 
+DATA_PASSES = tuple(p.name for p in PASSES if p.is_data)
+
 # Passes whose RGB sum is Combined's RGB.
-COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED)
+COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED and not p.is_data)
 
 BY_NAME = {p.name: p for p in PASSES}
+
+# Blender's World > Mist Pass falloffs -> the exponent Cycles raises the mist to.
+MIST_FALLOFFS = {"QUADRATIC": 2.0, "LINEAR": 1.0, "INVERSE_QUADRATIC": 0.5}
+
+
+@dataclass(frozen=True)
+class Mist:
+    """World > Mist Pass: 0 at `start` from the camera to 1 at start + depth, shaped by
+    the falloff (Blender's defaults)."""
+    start: float = 5.0
+    depth: float = 25.0
+    falloff: str = "QUADRATIC"
+
+    def __post_init__(self):
+        if self.falloff not in MIST_FALLOFFS:
+            raise ValueError(f"mist falloff must be one of {tuple(MIST_FALLOFFS)}, got {self.falloff!r}")

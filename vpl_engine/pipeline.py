@@ -21,6 +21,8 @@
    densities), restore what the clamp removed; it needs the VPL sets of every pass.
    Combined = Direct + Global + Local; alpha is 1 everywhere, as Blender's Combined with
    Film > Transparent off (there is no transparent film yet).
+4. The data passes the plan asks for (Cycles' Depth, Normal, ...; data_passes.py) come
+   from the primary hits of the direct stage's camera paths.
 
 What a render does is its Plan (plan.py), decided before any work: the stages, their
 sample, pass and batch counts, the rough glass routing, the camera-ray chunks and the
@@ -40,6 +42,7 @@ from . import bsdf
 from . import sampling
 from .accel import spawn
 from .camera import camera_rays, film_offsets
+from .data_passes import DataFilm
 from .direct import direct_lighting
 from .passes import PASSES, COMBINED, DIRECT, GLOBAL, LOCAL
 from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE
@@ -75,10 +78,10 @@ class CameraPaths:
         dx, dy = film_offsets(settings.seed, full, sample, settings.pixel_filter, settings.filter_width)
         return full, camera_rays(camera, x0 + col + dx, y0 + row + dy)
 
-    def trace(self, x0, y0, width, a, b, sample, with_direct):
+    def trace(self, x0, y0, width, a, b, sample, with_direct, data_film=None):
         """Trace the camera paths of pixels [a, b) of the rectangle for one AA sample ->
         (G-buffer (pixel: index in the rectangle), (b-a,3) direct radiance sum of these
-        pixels or None)."""
+        pixels or None); the primary hits go to `data_film` (a DataFilm) if given."""
         scene, settings = self.scene, self.settings
         full, (origins, directions, tmax) = self.primary_rays(x0, y0, width, a, b, sample)
         pixel, throughput = np.arange(a, b, dtype=np.int64), np.ones((b - a, 3))
@@ -90,8 +93,10 @@ class CameraPaths:
                 emitted = self.lights.emitted(origins, directions, hits, tmax, camera=depth == 0)
                 _accumulate(direct, pixel - a, throughput * emitted)
             rows = np.flatnonzero(hits.hit)
-            points = interaction(scene, take_hits(hits, rows), origins[rows], directions[rows], pixel[rows],
-                                 throughput[rows])
+            hit_rows = take_hits(hits, rows)
+            points = interaction(scene, hit_rows, origins[rows], directions[rows], pixel[rows], throughput[rows])
+            if depth == 0 and data_film is not None:
+                data_film.record(sample, points, hit_rows.prim)
             full = full[rows]
             shaded = ~bsdf.is_delta(points.params)
             parts.append(points.take(shaded))
@@ -135,6 +140,7 @@ class Render:
         self.w, self.h = x1 - self.x0, y1 - self.y0
         num_pixels = self.w * self.h
         self.paths = CameraPaths(self.scene, settings, self.accel, self.lights, plan.runs(EMISSION))
+        self.data_film = DataFilm(self.scene, plan.data_passes, plan.mist, num_pixels) if plan.data_passes else None
         self.direct_sum = np.zeros((num_pixels, 3))
         self.direct_count = np.zeros(num_pixels)
         self.emission = np.zeros((num_pixels, 3))
@@ -162,9 +168,9 @@ class Render:
             report.seconds[name] = report.seconds.get(name, 0.0) + time.perf_counter() - wall
             report.cpu_seconds[name] = report.cpu_seconds.get(name, 0.0) + time.process_time() - cpu
 
-    def camera_paths(self, a, b, sample, with_direct):
+    def camera_paths(self, a, b, sample, with_direct, data_film=None):
         """CameraPaths.trace over the window."""
-        return self.paths.trace(self.x0, self.y0, self.w, a, b, sample, with_direct)
+        return self.paths.trace(self.x0, self.y0, self.w, a, b, sample, with_direct, data_film)
 
     # ------------------------------------------------------------------ stages
     def emission_stage(self):
@@ -188,7 +194,7 @@ class Render:
             for c, (a, b) in enumerate(self.plan.chunks):
                 if self.cancel():
                     return
-                gbuffer, direct = self.camera_paths(a, b, s, with_direct=True)
+                gbuffer, direct = self.camera_paths(a, b, s, with_direct=True, data_film=self.data_film)
                 self.direct_sum[a:b] += direct
                 self.direct_count[a:b] += 1
                 if cache is not None and s < self.plan.global_samples:
@@ -300,7 +306,7 @@ class Render:
     def passes(self, report_problems):
         """The image so far: each pixel's direct light averaged over the samples it has,
         the global component scaled up from the passes done, the local one averaged over
-        the finished batches."""
+        the finished batches, and the data passes."""
         count = self.direct_count[:, None]
         direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0) + self.emission
         glob = self.global_sum * (self.plan.vpl_passes / self.passes_done / self.plan.samples_per_pass) \
@@ -320,4 +326,7 @@ class Render:
         combined = out[DIRECT] + out[GLOBAL] + out[LOCAL]
         alpha = np.ones((self.h, self.w, 1), np.float32)
         out[COMBINED] = combined
-        return {spec.name: np.concatenate([out[spec.name], alpha], axis=2) for spec in PASSES}
+        images = {spec.name: np.concatenate([out[spec.name], alpha], axis=2) for spec in PASSES if not spec.is_data}
+        if self.data_film is not None:
+            images.update(self.data_film.images(self.direct_count, self.h, self.w))
+        return images

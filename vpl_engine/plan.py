@@ -12,7 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import resources
+from .data_passes import check_names
 from .gather import Connections
+from .passes import BY_NAME, Mist
 
 EMISSION, DIRECT, GLOBAL, LOCAL = "emission", "direct", "global", "local"
 
@@ -31,6 +33,8 @@ class Plan:
     memory: the MemoryPlan (camera chunk, G-buffer cache, estimated peak).
     chunks: the window's pixel ranges [a, b) one camera-ray chunk covers.
     units: work units of the progress bar (a chunk of one sample, emission, pass or batch).
+    data_passes: the data passes (passes.DATA_PASSES) the direct stage records, in the
+    table's order; mist: the passes.Mist of the Mist pass.
     """
     stages: tuple
     aa_samples: int
@@ -44,6 +48,8 @@ class Plan:
     memory: resources.MemoryPlan
     chunks: tuple
     units: int
+    data_passes: tuple = ()
+    mist: Mist = Mist()
 
     def runs(self, stage):
         return stage in self.stages
@@ -60,9 +66,11 @@ class Plan:
         return ", ".join(parts)
 
 
-def make_plan(scene, settings, kept_bytes=0):
+def make_plan(scene, settings, kept_bytes=0, data_passes=(), mist=None):
     """The Plan of rendering `scene` with `settings` (with `kept_bytes` of VPL sets kept
-    by the session); ResourceError (before any work) if it cannot fit the memory budget."""
+    by the session) and the data passes `data_passes` (names, with the passes.Mist `mist`
+    for the Mist pass); ResourceError (before any work) if it cannot fit the memory budget."""
+    data_passes = check_names(data_passes)
     radius = scene.radius
     uses_global = settings.max_bounces > 0 and settings.num_vpls > 0
     connections = tuple(Connections.of(settings, radius, k) for k in range(settings.vpl_passes)) if uses_global else ()
@@ -74,7 +82,8 @@ def make_plan(scene, settings, kept_bytes=0):
     samples_per_pass = 1 if settings.interleave_passes else global_samples
     stages = tuple(stage for stage, runs in ((EMISSION, emission_samples > 0), (DIRECT, True),
                                              (GLOBAL, uses_global), (LOCAL, uses_local)) if runs)
-    memory = resources.memory_plan(scene, settings, uses_global, uses_local, global_samples, kept_bytes)
+    memory = resources.memory_plan(scene, settings, uses_global, uses_local, global_samples, kept_bytes,
+                                   sum(BY_NAME[name].channels for name in data_passes))
     x0, y0, x1, y1 = scene.camera.window
     pixels = (x1 - x0) * (y1 - y0)
     step = memory.camera_chunk
@@ -86,4 +95,5 @@ def make_plan(scene, settings, kept_bytes=0):
     return Plan(stages=stages, aa_samples=settings.aa_samples, emission_samples=emission_samples,
                 global_samples=global_samples, samples_per_pass=samples_per_pass, vpl_passes=vpl_passes,
                 local_batches=local_batches, local_takes_rough_glass=uses_local, connections=connections,
-                memory=memory, chunks=chunks, units=units)
+                memory=memory, chunks=chunks, units=units, data_passes=data_passes,
+                mist=Mist() if mist is None else mist)

@@ -64,7 +64,8 @@ class RenderReport:
 
 @dataclass
 class RenderResult(Mapping):
-    """passes: {pass name: float32 (H, W, 4)} (passes.PASSES); report: a RenderReport.
+    """passes: {pass name: float32 (H, W, 4), a data pass (H, W, its channels)}
+    (passes.PASSES); report: a RenderReport.
     The result reads as its passes: result["VPL Direct"], dict(result)."""
     passes: dict
     report: RenderReport

@@ -81,11 +81,12 @@ def vpls_per_path(scene, settings):
     return float(sum(keep_going ** k for k in range(settings.max_bounces)))
 
 
-def memory_plan(scene, settings, uses_global, uses_local, global_samples, kept_bytes=0):
+def memory_plan(scene, settings, uses_global, uses_local, global_samples, kept_bytes=0, data_channels=0):
     """The MemoryPlan of rendering `scene` with `settings`, with or without the global
     component and the local one (which keeps every pass's VPL set), caching the G-buffer
     of the first `global_samples` AA samples, with `kept_bytes` of VPL sets a session
-    keeps from earlier renders; ResourceError if it cannot fit."""
+    keeps from earlier renders and `data_channels` channels of data passes;
+    ResourceError if it cannot fit."""
     budget = settings.memory_budget_mb * MB
     x0, y0, x1, y1 = scene.camera.window
     pixels = (x1 - x0) * (y1 - y0)
@@ -94,6 +95,10 @@ def memory_plan(scene, settings, uses_global, uses_local, global_samples, kept_b
                                f"{len(scene.triangles):,} triangles", "simplify the scene")
     p.fixed["image"] = Part(pixels * BYTES_PER_PIXEL, f"{x1 - x0}x{y1 - y0} pixels",
                             "lower the resolution or render a border")
+    if data_channels:
+        # float64 sums and their float32 image.
+        p.fixed["data passes"] = Part(pixels * data_channels * 12, f"{data_channels} data pass channels",
+                                      "turn off data passes")
     if uses_global:
         paths = paths_in_set(settings.num_vpls, settings.vpl_passes, 0)
         in_flight = min(paths, MAX_PATHS_PER_BATCH) if settings.distribution != "METROPOLIS" else paths

@@ -70,6 +70,7 @@ class Materials:
     layer_f0       (M,3) that layer's F0 x specular tint
     layer_ior      (M,)  the IOR of its F0
     layer_multiscatter (M,) its share with Multiscatter GGX
+    pass_index     (M,)  int32 Blender's material pass index (the Material Index pass); 0 by default
     names          M material names (for messages)
     """
     names: list
@@ -93,6 +94,7 @@ class Materials:
     roughness_texture: np.ndarray
     metallic_texture: np.ndarray
     textures: list = field(default_factory=list)
+    pass_index: np.ndarray = None
 
     @classmethod
     def build(cls, entries, textures=()):
@@ -102,7 +104,7 @@ class Materials:
                         emission=(0.0, 0.0, 0.0), metallic=0.0,
                         dielectric_f0=(0.0, 0.0, 0.0), diffuse_scale=1.0, layer_weight=0.0, layer_f0=(0.0, 0.0, 0.0),
                         layer_ior=1.0, layer_multiscatter=0.0, base_texture=-1,
-                        roughness_texture=-1, metallic_texture=-1)
+                        roughness_texture=-1, metallic_texture=-1, pass_index=0)
         entries = [dict(defaults, **e) for e in entries] or [dict(defaults, name="default")]
         def col(k, dtype=np.float32):
             return np.array([e[k] for e in entries], dtype=dtype)
@@ -115,7 +117,8 @@ class Materials:
                    layer_ior=col("layer_ior"), layer_multiscatter=col("layer_multiscatter"),
                    base_texture=col("base_texture", np.int32),
                    roughness_texture=col("roughness_texture", np.int32),
-                   metallic_texture=col("metallic_texture", np.int32), textures=list(textures))
+                   metallic_texture=col("metallic_texture", np.int32), textures=list(textures),
+                   pass_index=col("pass_index", np.int32))
 
     def __len__(self):
         return len(self.names)
@@ -459,6 +462,16 @@ def _per_corner(values, keep, width, name):
     return np.ascontiguousarray(values[keep])
 
 
+def _pass_index(values, count, name):
+    """`count` int32 pass indices (zeros for None); SceneError for another count."""
+    if values is None:
+        return np.zeros(count, np.int32)
+    index = np.asarray(values).reshape(-1)
+    if len(index) != count or (count and not np.issubdtype(index.dtype, np.integer)):
+        raise SceneError(f"{name}: expected {count} integers, got {len(index)} of {index.dtype}")
+    return index.astype(np.int32)
+
+
 @dataclass
 class Scene:
     """Triangles with per-corner normals and UVs, materials, lights, camera, world.
@@ -466,7 +479,9 @@ class Scene:
     vertices (V,3) float32, triangles (T,3) int32, corner_normals (T,3,3) float32 unit
     shading normals per triangle corner (flat faces repeat the face normal), corner_uvs
     (T,3,2), triangle_material (T,) int32 index into materials, object_names and
-    triangle_object (T,) int32 for messages, world_color (3,) background radiance.
+    triangle_object (T,) int32 for messages, object_pass_index (len(object_names),) int32
+    Blender's object pass index (the Object Index pass; 0 by default), world_color (3,)
+    background radiance.
 
     Construction drops what cannot render and clamps what is out of range, each with one
     line in `warnings` naming the object, material or light: non-finite, too distant and
@@ -484,6 +499,7 @@ class Scene:
     triangle_material: np.ndarray = None
     triangle_object: np.ndarray = None
     object_names: list = field(default_factory=list)
+    object_pass_index: np.ndarray = None
     world_color: np.ndarray = None
     warnings: list = field(default_factory=list)
     # Geometry already cleaned: replaces the triangle arrays above (from_clean).
@@ -522,6 +538,7 @@ class Scene:
         self.world_color = world.astype(np.float32)
         if len(self.triangles) == 0:
             self.warnings.append("the scene has no geometry: only the world and lights seen directly render")
+        self.object_pass_index = _pass_index(self.object_pass_index, len(self.object_names), "object_pass_index")
         self._clean_materials()
         emissive_materials = np.max(self.materials.emission, axis=1) > 0
         self.emissive_triangles = np.flatnonzero(emissive_materials[self.triangle_material]).astype(np.int32)
@@ -558,6 +575,7 @@ class Scene:
                 raise SceneError(f"materials.{name}: expected {count} entries, got {len(index)}")
             index[(index >= len(m.textures)) | (index < -1)] = -1
             setattr(m, name, index)
+        m.pass_index = _pass_index(m.pass_index, count, "materials.pass_index")
 
     @property
     def bounds(self):

@@ -147,8 +147,10 @@ class Session:
         self._vpl_sets.pop(_vpl_key(settings, pass_index), None)
 
     # ------------------------------------------------------------------ rendering
-    def render(self, settings=None, progress=None, cancel=None):
-        """Render the camera window with `settings` (defaults when None) -> RenderResult.
+    def render(self, settings=None, progress=None, cancel=None, data_passes=(), mist=None):
+        """Render the camera window with `settings` (defaults when None) -> RenderResult,
+        with the data passes named in `data_passes` (passes.DATA_PASSES; the Mist pass
+        shaped by the passes.Mist `mist`, Blender's defaults when None) besides the light passes.
 
         `progress(fraction, text, partial)` is called after every work unit (partial: the
         passes so far at the end of a sample, pass or batch, else None); `cancel()` is
@@ -157,7 +159,7 @@ class Session:
         ResourceError before any work if the render cannot fit its memory budget."""
         from .pipeline import Render
         settings = Settings() if settings is None else settings
-        plan = make_plan(self.scene, settings, self.kept_vpl_bytes)
+        plan = make_plan(self.scene, settings, self.kept_vpl_bytes, data_passes, mist)
         reused = {"accel": self._accel is not None, "lights": self._lights is not None}
         self.report = RenderReport(plan=plan, warnings=list(self.scene.warnings), reused=reused)
         passes = Render(self, settings, plan, self.report, progress, cancel).run()
@@ -175,7 +177,7 @@ def _vpl_key(settings, pass_index):
     return tuple(getattr(settings, name) for name in names) + (pass_index,)
 
 
-def render(scene, settings=None, progress=None, cancel=None):
+def render(scene, settings=None, progress=None, cancel=None, data_passes=(), mist=None):
     """One render of `scene` in a session of its own -> RenderResult."""
     with Session(scene) as session:
-        return session.render(settings, progress, cancel)
+        return session.render(settings, progress, cancel, data_passes, mist)

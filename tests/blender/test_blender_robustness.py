@@ -264,8 +264,8 @@ def test_esc_during_export_stops_before_rendering(tmp_path, monkeypatch):
             exported["scene"], changes = super().export(depsgraph, camera, cancel=esc)
             return exported["scene"], changes
 
-    def session_render(session, settings, progress, cancel):
-        return core(session, settings, progress, esc)
+    def session_render(session, settings, progress, cancel, *data_passes):
+        return core(session, settings, progress, esc, *data_passes)
     core = addon.vpl_engine.Session.render
     monkeypatch.setattr(addon.engine, "SceneExporter", Exporter)
     monkeypatch.setattr(addon.vpl_engine.Session, "render", session_render)

@@ -248,11 +248,12 @@ def test_cancel_returns_within_one_batch_with_a_valid_partial_image(addon, tmp_p
     reports = []
     esc_after = 2
 
-    def render_with_esc(session, settings, progress, cancel):
+    def render_with_esc(session, settings, progress, cancel, *data_passes):
         def counting(fraction, stats, partial):
             reports.append(fraction)
             progress(fraction, stats, partial)
-        return session_render(session, settings, counting, lambda: cancel() or len(reports) >= esc_after)
+        return session_render(session, settings, counting, lambda: cancel() or len(reports) >= esc_after,
+                              *data_passes)
 
     monkeypatch.setattr(addon.vpl_engine.Session, "render", render_with_esc)
     scene = lit_plane_scene()

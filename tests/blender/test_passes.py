@@ -8,6 +8,8 @@ from tools.devenv import REPO, load_scene_script
 from vpl_engine.passes import COMBINED, COMPONENTS, PASSES
 
 SIZE = 24
+# The passes rendered without data pass flags (test_data_passes.py has those).
+LIGHT_PASSES = [spec for spec in PASSES if not spec.is_data]
 
 
 @pytest.fixture
@@ -23,8 +25,8 @@ def cornell_box():
 
 def test_multilayer_exr_holds_every_pass_and_combined_is_their_sum(cornell_box, tmp_path):
     passes = render_to_exr(cornell_box, tmp_path / "box.exr")
-    assert set(passes) == {spec.name for spec in PASSES}
-    for spec in PASSES:
+    assert set(passes) == {spec.name for spec in LIGHT_PASSES}
+    for spec in LIGHT_PASSES:
         assert passes[spec.name].shape == (SIZE, SIZE, spec.channels)
     combined = passes[COMBINED]
     np.testing.assert_allclose(combined[..., :3], sum(passes[name] for name in COMPONENTS), rtol=1e-6, atol=1e-7)
@@ -64,4 +66,4 @@ def test_exr_part_names_follow_the_view_layer(cornell_box, tmp_path):
     cornell_box.view_layers[0].name = "Beauty"
     render_to_exr(cornell_box, tmp_path / "named.exr")
     parts = set(read_exr(tmp_path / "named.exr"))
-    assert {f"Beauty.{spec.name}" for spec in PASSES} == parts
+    assert {f"Beauty.{spec.name}" for spec in LIGHT_PASSES} == parts
