@@ -230,7 +230,8 @@ class VPLRenderEngine(bpy.types.RenderEngine):
                                       data_passes, world_mist(depsgraph.scene))
             write_passes(result.layers[0], rendered.passes)
             self.report_warnings(rendered.report.warnings, reported)
-            if not self.is_preview:
+            if not self.is_preview:   # what ran and what it took, for the console and farm logs
+                self.update_stats("", f"Done: {rendered.report.plan.describe()} | {rendered.report.stage_times()}")
                 last_render = LastRender(depsgraph.scene.name, rendered.report, session.scene.radius)
         except Exception as exc:  # noqa: BLE001 - every failure becomes a report, Blender keeps running
             if bpy.app.debug:

@@ -55,7 +55,7 @@ class Plan:
         return stage in self.stages
 
     def describe(self):
-        """'direct 4 spp, global 4 x 256 light paths at 4 spp, local 1 batch' for reports."""
+        """'emission 16 spp, direct 4 spp, global 4 passes at 4 spp, local 1 batches' for reports."""
         parts = [f"{DIRECT} {self.aa_samples} spp"]
         if self.runs(EMISSION):
             parts.insert(0, f"{EMISSION} {self.emission_samples} spp")

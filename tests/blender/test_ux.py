@@ -141,7 +141,7 @@ def test_a_render_reports_stats_memory_and_keeps_its_vpls(addon, tmp_path):
         bpy.app.handlers.render_stats.remove(record)
     text = "\n".join(lines)
     assert "Exporting scene" in text
-    for part in ("VPLs ", "% accepted", " M rays/s", " left"):
+    for part in ("VPLs ", "% accepted", " M rays/s", " left", "Done: emission", "direct 1 spp", "global 2 passes", " CPU)"):
         assert part in text, part
     last = addon.engine.last_render
     assert last.scene == scene.name and len(last.report.vpl_set) > 0 and last.radius > 0
