@@ -81,3 +81,10 @@ bench-animation: setup
 .PHONY: bench-viewport
 bench-viewport: setup
 	$(VENV)/bin/python bench/viewport.py
+
+# Each stage's wall time, CPU time and CPU/wall on 1 and 2 threads for every benchmark
+# scene, engine defaults and with local VPLs (bench/stages.py; results in
+# bench/results/stages.md). About 20 min on 2 cores.
+.PHONY: bench-stages
+bench-stages: setup
+	$(VENV)/bin/python bench/stages.py $(SCENES)
