@@ -175,7 +175,7 @@ class ViewportRender:
             changes = Changes.all() if changes is None or self.scene is None else changes
             self.scene = scene
             # The exported camera is the view's at export time: jobs put the view's own in.
-            if not dataclasses.replace(changes, camera=False).none:
+            if changes.besides_camera:
                 self.pending = self.pending | changes
                 changed = True
         for name, value in (("settings", settings), ("view", view)):

@@ -28,5 +28,10 @@ class Changes:
                        self.camera or other.camera, self.world or other.world, self.everything or other.everything)
 
     @property
+    def besides_camera(self):
+        """Whether anything but the camera changed (what a kept VPL set depends on)."""
+        return bool(self.geometry) or self.materials or self.lights or self.world or self.everything
+
+    @property
     def none(self):
         return not (self.geometry or self.materials or self.lights or self.camera or self.world or self.everything)

@@ -222,12 +222,11 @@ class LocalComponent:
             self.vpl_through = bsdf.has_rough_glass(self.vpls.params)   # they light both sides
         self.connect = Connections(scale_free_bound(settings.local_clamp, scene.radius), seed=settings.seed,
                                    threads=settings.thread_count, memory_budget_mb=settings.memory_budget_mb)
-        self.connect_bound = self.connect.bound
         # The VPLs that light the vertex z of compensation level k = 1, 2, ... (y is level
         # 0): their light reaches x over k + 1 more bounces. Level k exists while direct
         # light at z_k (k + 1 bounces, counted as Cycles does) is within max_bounces.
         self.compensation_vpls = []
-        if np.isfinite(self.connect_bound):
+        if np.isfinite(self.connect.bound):
             for k in range(1, settings.max_bounces):
                 deeper = None if self.vpls is None else self.vpls.take(
                     np.flatnonzero(self.vpls.depth < settings.max_bounces - k))
@@ -517,13 +516,13 @@ class LocalComponent:
         rows = np.flatnonzero(scatters(y, wz))
         # G = cos_y cos_z / d^2 exceeds b only closer than sqrt(cos_y / b).
         origins = spawn(y.position[rows], y.geo_normal[rows], wz[rows], self.eps)
-        hits = self.accel.intersect(origins, wz[rows], 0.0, np.sqrt(cos_y[rows] / self.connect_bound))
+        hits = self.accel.intersect(origins, wz[rows], 0.0, np.sqrt(cos_y[rows] / self.connect.bound))
         found = np.flatnonzero(hits.hit)
         z = interaction(self.scene, take_hits(hits, found), origins[found], wz[rows[found]])
         rows = rows[found]
         d2 = np.sum((z.position - y.position[rows]) ** 2, axis=1)
         geometry = cos_y[rows] * np.maximum(_dot(z.normal, -wz[rows]), 0.0) / np.maximum(d2, 1e-300)
-        residual = 1.0 - clamp_weight(geometry, self.connect_bound)
+        residual = 1.0 - clamp_weight(geometry, self.connect.bound)
         keep = np.flatnonzero((residual > 0) & ~bsdf.is_delta(z.params))
         if len(keep) == 0:
             return wz, light
@@ -572,7 +571,7 @@ class LocalComponent:
             cos_v = -np.einsum("mnc,nc->mn", w, self.vpl_normal)
             cos_v = np.where(self.vpl_through[None, :], np.abs(cos_v), cos_v)
             geometry = np.where((cos_y > 0) & (cos_v > 0), cos_y * cos_v / np.maximum(d2 * d2, 1e-300), 0.0)
-            q = self.vpl_luminance[None, :] * np.minimum(geometry, self.connect_bound)
+            q = self.vpl_luminance[None, :] * np.minimum(geometry, self.connect.bound)
             cdf = np.cumsum(q, axis=1)
             total[a:b] = cdf[:, -1]
             target = u[a:b] * total[a:b, None]

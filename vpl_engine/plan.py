@@ -27,8 +27,6 @@ class Plan:
     global_samples: the first AA samples at which each VPL pass is gathered (or, with
     interleaving, one of which per pass); samples_per_pass: the AA samples one pass gathers.
     vpl_passes / local_batches: 0 when their stage does not run.
-    local_takes_rough_glass: rough glass receivers take their indirect light from the
-    local component alone, so the global gather skips them.
     connections: how the global passes connect points to VPLs, one per pass.
     memory: the MemoryPlan (camera chunk, G-buffer cache, estimated peak).
     chunks: the window's pixel ranges [a, b) one camera-ray chunk covers.
@@ -43,7 +41,6 @@ class Plan:
     samples_per_pass: int
     vpl_passes: int
     local_batches: int
-    local_takes_rough_glass: bool
     connections: tuple
     memory: resources.MemoryPlan
     chunks: tuple
@@ -53,6 +50,12 @@ class Plan:
 
     def runs(self, stage):
         return stage in self.stages
+
+    @property
+    def local_takes_rough_glass(self):
+        """Rough glass receivers take their indirect light from the local component alone
+        whenever it runs, so the global gather skips them."""
+        return self.runs(LOCAL)
 
     def describe(self):
         """'emission 16 spp, direct 4 spp, global 4 passes at 4 spp, local 1 batches' for reports."""
@@ -94,6 +97,6 @@ def make_plan(scene, settings, kept_bytes=0, data_passes=(), mist=None):
                            + local_batches)
     return Plan(stages=stages, aa_samples=settings.aa_samples, emission_samples=emission_samples,
                 global_samples=global_samples, samples_per_pass=samples_per_pass, vpl_passes=vpl_passes,
-                local_batches=local_batches, local_takes_rough_glass=uses_local, connections=connections,
+                local_batches=local_batches, connections=connections,
                 memory=memory, chunks=chunks, units=units, data_passes=data_passes,
                 mist=Mist() if mist is None else mist)

@@ -80,10 +80,9 @@ class Session:
         """Take `scene`, the session's scene after the edits `changes` describes (all of
         them when None), and drop what depends on them."""
         changes = Changes.all() if changes is None else changes
-        geometry = changes.everything or bool(changes.geometry)
-        if geometry:
+        if changes.everything or changes.geometry:
             self._relayer(scene, changes)
-        if geometry or changes.materials or changes.lights or changes.world or changes.everything:
+        if changes.besides_camera:
             self._lights = None
             self._vpl_sets.clear()
         self.scene = scene
