@@ -88,3 +88,10 @@ bench-viewport: setup
 .PHONY: bench-stages
 bench-stages: setup
 	$(VENV)/bin/python bench/stages.py $(SCENES)
+
+# Our engine at its defaults only (no limit, then time_limit 5, 10, 30, 60 s) against Cycles
+# at equal wall time on every benchmark scene (bench/run.py --defaults; results in
+# bench/results/defaults.md). SUBSET=1: Cornell-Original, door_ajar and area_lights_room only.
+.PHONY: bench-defaults
+bench-defaults: setup
+	$(VENV)/bin/python bench/run.py --defaults $(if $(SUBSET),--subset) $(SCENES)

@@ -24,17 +24,21 @@ PIXEL_FILTER = ("BOX", 1.0)
 def configure(scene, job):
     from blender_util import configure_cycles, configure_vpl
 
+    # default_filter: both renderers keep their own default pixel filter (Blackman-Harris,
+    # 1.5 px in both), as the defaults benchmark (run.py --defaults) passes no setting.
+    default_filter = job.get("default_filter", False)
     if job["engine"] == "cycles":
         configure_cycles(scene, job["samples"], job["bounces"], threads=job["threads"], seed=job["seed"])
-        scene.cycles.pixel_filter_type, scene.cycles.filter_width = PIXEL_FILTER
+        if not default_filter:
+            scene.cycles.pixel_filter_type, scene.cycles.filter_width = PIXEL_FILTER
         if job.get("denoise"):
             scene.cycles.use_denoising = True
             scene.cycles.denoiser = "OPENIMAGEDENOISE"
             scene.cycles.denoising_input_passes = "RGB_ALBEDO_NORMAL"
             scene.cycles.denoising_prefilter = "ACCURATE"
     elif job["engine"] == "vpl":
-        configure_vpl(scene, max_bounces=job["bounces"], threads=job["threads"], pixel_filter=PIXEL_FILTER[0],
-                      filter_width=PIXEL_FILTER[1], **job["settings"])
+        film = {} if default_filter else {"pixel_filter": PIXEL_FILTER[0], "filter_width": PIXEL_FILTER[1]}
+        configure_vpl(scene, max_bounces=job["bounces"], threads=job["threads"], **film, **job["settings"])
     else:
         raise ValueError(f"unknown engine {job['engine']!r}")
 
@@ -45,8 +49,22 @@ def core_info():
     import sys as _sys
     from tools.devenv import PACKAGE
     report = _sys.modules[f"{PACKAGE}.engine"].last_render.report
-    return {"vpls_total": report.vpls_total, "vpls_done": report.vpls_done, "rays": report.rays,
-            "stage_seconds": report.seconds, "stage_cpu_seconds": report.cpu_seconds}
+    info = {"vpls_total": report.vpls_total, "vpls_done": report.vpls_done, "rays": report.rays,
+            "stage_seconds": report.seconds, "stage_cpu_seconds": report.cpu_seconds,
+            "plan": report.plan.describe(), "local_batches": getattr(report, "local_batches", None)}
+    auto = getattr(report, "auto", None)       # the automatic plan's choices, where the engine has one
+    if auto is not None:
+        info["auto"] = str(auto)
+    return info
+
+
+def vpl_settings(scene):
+    """Every setting of scene.vpl as rendered (what the defaults benchmark left alone)."""
+    from vpl_engine.settings import FIELDS
+
+    def plain(value):
+        return value if isinstance(value, (bool, int, float, str)) else str(value)
+    return {name: plain(getattr(scene.vpl, name)) for name in FIELDS if hasattr(scene.vpl, name)}
 
 
 def main(job_path):
@@ -70,6 +88,7 @@ def main(job_path):
              "width": scene.render.resolution_x, "height": scene.render.resolution_y,
              "blender": bpy.app.version_string,
              "core_info": core_info() if job["engine"] == "vpl" else {},
+             "vpl_settings": vpl_settings(scene) if job["engine"] == "vpl" else {},
              "pass_means": {name: float(image[..., :3].mean()) for name, image in passes.items()}}
     Path(job["output"]).with_suffix(".json").write_text(json.dumps(stats, indent=1))
 

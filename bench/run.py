@@ -52,9 +52,19 @@ PYTHON = REPO / ".venv" / "bin" / "python"
 REFS = BENCH / "refs"
 FULL_BUDGETS = (2.0, 5.0, 10.0, 30.0, 60.0)
 QUICK_BUDGETS = (2.0, 5.0)
-# Half the scenes' sizes (128^2 Cornell): a 4096 spp reference then takes ~4 min per scene
-# on 2 cores, and 60 s of Cycles reaches ~2000 spp, so the reference still resolves it.
-DEFAULT_SCALE = 0.5
+# The scenes at their own sizes (scenes.py: every default scene at least 320 px wide, issue
+# #20); a scale below 1 never takes a default scene below scenes.MIN_WIDTH unless --scale
+# asks for it. The quick run halves them (160 px Cornell) to stay quick.
+DEFAULT_SCALE, QUICK_SCALE = 1.0, 0.5
+# Reference samples: at 320 x 320 a 4096 spp Cycles reference takes ~25 min on 2 cores; 1024
+# spp takes ~6 min and its own rel-MSE (listed in the report) is removed from both sides
+# of the ratio against the true image.
+DEFAULT_REF_SPP = 1024
+# The defaults benchmark: one render with no time limit (the noise threshold stops it),
+# then time_limit = 5, 10, 30, 60 s. Both renderers keep their default pixel filter
+# (Blackman-Harris 1.5 px in both; the references of this benchmark are made with it).
+DEFAULTS_LIMITS = (0.0, 5.0, 10.0, 30.0, 60.0)
+DEFAULT_FILM = ("BLACKMAN_HARRIS", 1.5)
 GOAL_SCENES = ("CornellBox-Original", "CornellBox-Glossy-Floor", "CornellBox-Sphere", "door_ajar")
 GOAL_RATIO, GOAL_FROM_BUDGET = 0.5, 5.0
 
@@ -83,12 +93,18 @@ def log(text):
 # ---------------------------------------------------------------------------------------
 # Subprocess renders
 
-def run_job(job, workdir, tag, retry=True):
+class JobTimeout(RuntimeError):
+    """A render killed after its timeout."""
+
+
+def run_job(job, workdir, tag, retry=True, timeout=None):
     """Render one job in a fresh `.venv/bin/python bench/job.py`; returns its stats with the
     child's peak RSS (os.wait4) and total process time, plus the loaded image. A failed
     render is retried once after a pause (the repository may be mid-edit while the suite
-    runs); a second failure raises with the log's tail."""
+    runs); a second failure raises with the log's tail. With `timeout` (seconds) the process
+    is killed after that long and JobTimeout raised (not retried)."""
     from blender_util import read_exr
+    import threading
 
     workdir.mkdir(parents=True, exist_ok=True)
     job = dict(job, output=str(workdir / f"{tag}.exr"))
@@ -99,14 +115,21 @@ def run_job(job, workdir, tag, retry=True):
     with open(log_path, "w") as log_file:
         proc = subprocess.Popen([str(PYTHON), str(BENCH / "job.py"), str(job_path)], cwd=REPO,
                                 stdout=log_file, stderr=subprocess.STDOUT)
+        killer = threading.Timer(timeout, proc.kill) if timeout else None
+        if killer:
+            killer.start()
         _, status, usage = os.wait4(proc.pid, 0)
         proc.returncode = os.waitstatus_to_exitcode(status)
+        if killer:
+            killer.cancel()
     process_seconds = time.perf_counter() - start
+    if timeout and process_seconds >= timeout and proc.returncode != 0:
+        raise JobTimeout(f"render '{tag}' killed after {timeout:.0f} s; log {log_path}")
     stats_path = Path(job["output"]).with_suffix(".json")
     if (proc.returncode != 0 or not stats_path.exists()) and retry:
         log(f"  render '{tag}' failed (exit {proc.returncode}), retrying in {RETRY_PAUSE} s")
         time.sleep(RETRY_PAUSE)
-        return run_job(job, workdir, tag, retry=False)
+        return run_job(job, workdir, tag, retry=False, timeout=timeout)
     if proc.returncode != 0 or not stats_path.exists():
         tail = "".join(log_path.read_text(errors="replace").splitlines(True)[-25:])
         raise RuntimeError(f"render '{tag}' failed (exit {proc.returncode}); log {log_path}:\n{tail}")
@@ -126,14 +149,23 @@ def base_job(spec, args, engine, **extra):
 # ---------------------------------------------------------------------------------------
 # References
 
-def reference(spec, args, workdir):
-    """The cached Cycles reference of a scene: (RGBA image, metadata). Two independent
-    half-sample renders, averaged; their difference gives the reference's own rel-MSE."""
-    from blender_util import read_exr, write_exr
+def reference_key(spec, args, film=PIXEL_FILTER):
+    """The cache key of a scene's reference: scene file, resolution, bounces, samples,
+    pixel filter (the bench's box, or DEFAULT_FILM: both renderers' defaults) and Blender."""
     import bpy
 
-    key_text = json.dumps([spec.file_hash(), spec.width, spec.height, args.bounces, args.ref_spp,
-                           PIXEL_FILTER, bpy.app.version_string])
+    return json.dumps([spec.file_hash(), spec.width, spec.height, args.bounces, args.ref_spp,
+                       list(film), bpy.app.version_string])
+
+
+def reference(spec, args, workdir, film=PIXEL_FILTER):
+    """The cached Cycles reference of a scene: (RGBA image, metadata). Two independent
+    half-sample renders, averaged; their difference gives the reference's own rel-MSE.
+    `film`: the pixel filter, PIXEL_FILTER (the bench's) or DEFAULT_FILM (the renderers'
+    own defaults, for the defaults benchmark)."""
+    from blender_util import read_exr, write_exr
+
+    key_text = reference_key(spec, args, film)
     key = hashlib.sha256(key_text.encode()).hexdigest()[:12]
     path = REFS / f"{spec.name}_{spec.width}x{spec.height}_{key}.exr"
     meta_path = path.with_suffix(".json")
@@ -142,14 +174,15 @@ def reference(spec, args, workdir):
     log(f"  reference: {args.ref_spp} spp at {spec.width}x{spec.height} (two halves)")
     halves, seconds = [], 0.0
     for seed in (1001, 1002):
-        job = base_job(spec, args, "cycles", samples=args.ref_spp // 2, seed=seed)
+        job = base_job(spec, args, "cycles", samples=args.ref_spp // 2, seed=seed,
+                       default_filter=tuple(film) == DEFAULT_FILM)
         stats, image, _ = run_job(job, workdir, f"{spec.name}_ref_{seed}")
         halves.append(image)
         seconds += stats["render_seconds"]
     image = (halves[0] + halves[1]) / 2
     REFS.mkdir(parents=True, exist_ok=True)
     write_exr(path, image)
-    meta = {"samples": args.ref_spp, "render_seconds": seconds, "key": key_text,
+    meta = {"samples": args.ref_spp, "render_seconds": seconds, "key": key_text, "film": list(film),
             "rel_mse_self": metrics.reference_rel_mse(halves[0], halves[1], image)}
     meta_path.write_text(json.dumps(meta, indent=1))
     return image, meta, path
@@ -241,9 +274,11 @@ def our_settings(model, budget, base, variances):
 
 
 def with_counts(base, aa, paths, local, **extra):
-    """Our settings with these counts: one interleaved VPL pass per AA sample."""
+    """Our settings with these counts: one interleaved VPL pass per AA sample (rendered as
+    set: automatic samples off where the engine has them)."""
+    fixed = {"auto_samples": False} if engine_has("auto_samples") else {}
     return dict(base, aa_samples=aa, vpl_passes=aa, direct_samples=DIRECT_SAMPLES, num_vpls=int(paths),
-                local_per_pixel=local, local_clamp=LOCAL_CLAMP, **extra)
+                local_per_pixel=local, local_clamp=LOCAL_CLAMP, **fixed, **extra)
 
 
 def our_features(settings):
@@ -364,6 +399,152 @@ def compare_at_equal_time(result):
 
 
 # ---------------------------------------------------------------------------------------
+# The defaults benchmark (--defaults, make bench-defaults; issue #20 "good by default")
+
+def cached_cycles_run(spec, args, workdir, tag, spp, ref_image, ref_key):
+    """Cycles (undenoised, the renderers' default pixel filter) at `spp`, its stats and its
+    error against the reference: cached in bench/refs/ under the reference's key, the
+    samples and the seed, so the Cycles side of the defaults benchmark is rendered once
+    (it does not depend on our engine) and a later run renders only ours."""
+    key = hashlib.sha256(json.dumps([ref_key, spp, 0]).encode()).hexdigest()[:12]
+    path = REFS / f"cycles_{spec.name}_{spec.width}x{spec.height}_{spp}spp_{key}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    job = base_job(spec, args, "cycles", samples=spp, seed=0, default_filter=True)
+    stats, image, _ = run_job(job, workdir, tag)
+    values, _ = metrics.evaluate(image, ref_image)
+    run = dict(variant="cycles", samples=spp, seconds=stats["render_seconds"], cpu_seconds=stats["cpu_seconds"],
+               peak_rss_mb=stats["peak_rss_mb"], load_average=os.getloadavg()[0], **values)
+    REFS.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(run, indent=1))
+    return run
+
+
+def defaults_cycles(spec, args, workdir, ref_image, ref_key):
+    """Cycles' runs of the defaults benchmark: two pilots (1 spp and ~1 s worth) for the
+    time model t = a + b spp, then one run per time limit with the samples the model (refit
+    after each run) gives for it, as bench_scene does."""
+    model, runs, pilot_spp = LinearTimeModel(lambda spp: [1.0, spp]), [], [1]
+    for pilot in range(2):
+        if len(pilot_spp) == pilot:
+            pilot_spp.append(max(4, int(1.0 / max(model.times[0], 0.01))))
+        run = cached_cycles_run(spec, args, workdir, f"{spec.name}_cycles_pilot{pilot}", pilot_spp[pilot],
+                                ref_image, ref_key)
+        model.add(run["samples"], run["seconds"])
+        runs.append(dict(run, budget=0.0, pilot=True))
+    for budget in sorted(b for b in args.limits if b > 0):
+        spp = cycles_samples(model, budget)
+        run = cached_cycles_run(spec, args, workdir, f"{spec.name}_{budget:g}s_cycles", spp, ref_image, ref_key)
+        model.add(run["samples"], run["seconds"])
+        runs.append(dict(run, budget=budget, pilot=False))
+        log(f"  cycles       budget {budget:5.1f}s  took {run['seconds']:6.2f}s  relMSE {run['rel_mse']:.5f}"
+            f"  FLIP {run['flip']:.4f}  spp {spp}")
+    return runs
+
+
+def engine_has(setting):
+    """Whether the engine's settings have `setting` (FIELDS of vpl_engine/settings.py)."""
+    from vpl_engine.settings import FIELDS
+
+    return setting in FIELDS
+
+
+def defaults_target(name, limit, seconds):
+    """The issue's target for one run of ours (ratio ours / Cycles at equal time, against the
+    true image) or None: 0.5 on the Cornell boxes and door_ajar, 1.0 on every scene, from
+    5 s up (the no-limit run by its measured time)."""
+    if (limit or seconds) < GOAL_FROM_BUDGET:
+        return None
+    return GOAL_RATIO if name in GOAL_SCENES else 1.0
+
+
+def bench_defaults_scene(spec, args, workdir):
+    """Our engine with its defaults only (resolution, max_bounces and threads set; with
+    time_limit for each limit > 0), against Cycles at equal wall time."""
+    log(f"scene {spec.name} {spec.width}x{spec.height} (defaults)")
+    ref_image, ref_meta, ref_path = reference(spec, args, workdir, film=DEFAULT_FILM)
+    ref_key = reference_key(spec, args, DEFAULT_FILM)
+    result = {"name": spec.name, "path": str(spec.path), "width": spec.width, "height": spec.height,
+              "reference": ref_meta, "reference_exr": str(ref_path), "runs": [], "not_run": []}
+    cycles_runs = result["cycles"] = defaults_cycles(spec, args, workdir, ref_image, ref_key)
+    if args.cycles_only:
+        return result
+    r = ref_meta["rel_mse_self"]
+    measured = [c for c in cycles_runs if not c["pilot"]]      # as the main benchmark: the budget runs only
+    has_limit = engine_has("time_limit")
+    for limit in args.limits:
+        if limit > 0 and not has_limit:
+            result["not_run"].append(f"time_limit={limit:g}: the engine has no time_limit setting")
+            continue
+        settings = {"time_limit": limit} if limit > 0 else {}
+        tag = f"{spec.name}_defaults_{limit:g}s"
+        timeout = max(3 * limit, 600.0 if limit == 0 else 0.0) + 60.0
+        try:
+            stats, image, exr = run_job(base_job(spec, args, "vpl", settings=settings, default_filter=True),
+                                        workdir, tag, timeout=timeout)
+        except JobTimeout as exc:
+            result["not_run"].append(f"time_limit={limit:g}: {exc}")
+            log(f"  {exc}")
+            continue
+        values, _ = metrics.evaluate(image, ref_image)
+        seconds = stats["render_seconds"]
+        cycles_rel = cycles_rel_mse_at(measured, "seconds", seconds, r)
+        cycles_flip = interpolate_loglog([c["seconds"] for c in measured], [c["flip"] for c in measured], seconds)
+        run = dict(variant="defaults", limit=limit, settings=settings, seconds=seconds, cpu_seconds=stats["cpu_seconds"],
+                   process_seconds=stats["process_seconds"], peak_rss_mb=stats["peak_rss_mb"],
+                   within_limit=None if limit == 0 else bool(seconds <= 1.1 * limit),
+                   stopped_early=None if limit == 0 else bool(seconds < 0.9 * limit),
+                   pass_means=stats["pass_means"], core_info=stats["core_info"],
+                   vpl_settings=stats.get("vpl_settings", {}), exr=exr, **values,
+                   cycles_rel_mse_at_time=cycles_rel, cycles_flip_at_time=cycles_flip,
+                   ratio=values["rel_mse"] / cycles_rel,
+                   ratio_truth=max(values["rel_mse"] - r, 0.0) / max(cycles_rel - r, 1e-30),
+                   flip_ratio=values["flip"] / cycles_flip)
+        run["target"] = defaults_target(spec.name, limit, seconds)
+        run["target_met"] = None if run["target"] is None else bool(run["ratio_truth"] <= run["target"])
+        result["runs"].append(run)
+        log(f"  defaults     limit {limit:5.1f}s  took {seconds:6.2f}s  relMSE {values['rel_mse']:.5f}"
+            f"  FLIP {values['flip']:.4f}  Cycles {cycles_rel:.5f} / {cycles_flip:.4f}  ratio {run['ratio']:.2f}"
+            f" (truth {run['ratio_truth']:.2f})  {stats['core_info'].get('plan', '')}"
+            f"  auto: {stats['core_info'].get('auto', '-')}")
+    return result
+
+
+def main_defaults(args):
+    """--defaults: bench/results/defaults.json and defaults.md (report.write_defaults)."""
+    import report
+
+    started = time.time()
+    out_json = args.out / "defaults.json"
+    results = {"meta": {"date": datetime.datetime.now().isoformat(timespec="seconds"),
+                        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+                        "limits": args.limits, "bounces": args.bounces, "threads": args.threads,
+                        "ref_spp": args.ref_spp, "film": list(DEFAULT_FILM), "cycles_only": args.cycles_only,
+                        "scenes_requested": [str(s.path.name) + f"@{s.width}x{s.height}" for s in args.specs],
+                        "engine_has_time_limit": engine_has("time_limit"),
+                        "load_average": os.getloadavg()[0], "cpu_count": os.cpu_count(),
+                        "git_head": subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
+                                                   capture_output=True, text=True).stdout.strip()},
+               "scenes": []}
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    def save():
+        results["meta"]["seconds"] = time.time() - started
+        results["meta"]["load_average_end"] = os.getloadavg()[0]
+        out_json.write_text(json.dumps(results, indent=1))
+
+    for spec in args.specs:
+        results["scenes"].append(bench_defaults_scene(spec, args, args.work / spec.name))
+        save()
+        if not args.cycles_only:
+            report.write_defaults(results, args.out)
+    save()
+    if not args.cycles_only:
+        report.write_defaults(results, args.out)
+    log(f"done in {results['meta']['seconds']:.0f} s: {args.out / 'defaults.md'}")
+
+
+# ---------------------------------------------------------------------------------------
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
@@ -375,20 +556,41 @@ def parse_args(argv=None):
     parser.add_argument("--work", type=Path, default=BENCH / "work", help="directory for the renders (EXR, logs)")
     parser.add_argument("--bounces", type=int, default=4, help="max bounces for both renderers")
     parser.add_argument("--threads", type=int, default=2, help="render threads for both renderers")
-    parser.add_argument("--ref-spp", type=int, default=4096, help="reference samples per pixel")
+    parser.add_argument("--ref-spp", type=int, default=DEFAULT_REF_SPP, help="reference samples per pixel")
     parser.add_argument("--scale", type=float, help=f"resolution factor (default {DEFAULT_SCALE})")
     parser.add_argument("--skip-scaling", action="store_true", help="only the quality benchmark")
     parser.add_argument("--skip-quality", action="store_true", help="only the scaling measurements")
     parser.add_argument("--refs-only", action="store_true", help="only make (and cache) the references")
     parser.add_argument("--local", choices=("on", "off"), default="on", help="our local VPLs (default on)")
+    parser.add_argument("--defaults", action="store_true",
+                        help="the defaults benchmark: our engine with its defaults only (no limit, then each "
+                             "--limits time_limit) against Cycles at equal time -> defaults.md / defaults.json")
+    parser.add_argument("--limits", type=float, nargs="+", default=list(DEFAULTS_LIMITS),
+                        help="--defaults: time limits in seconds, 0 = none (default 0 5 10 30 60)")
+    parser.add_argument("--subset", action="store_true",
+                        help="--defaults: Cornell-Original, door_ajar and area_lights_room only")
+    parser.add_argument("--cycles-only", action="store_true",
+                        help="--defaults: only the references and Cycles' runs (cached in bench/refs/)")
     args = parser.parse_args(argv)
     args.ours_base = dict(OURS_BASE, use_local=args.local == "on")
     args.budgets = sorted(args.budgets or (QUICK_BUDGETS if args.quick else FULL_BUDGETS))
-    if args.scale is None:
-        args.scale = DEFAULT_SCALE
-    texts = args.scenes or (scenes.QUICK_SCENES if args.quick else scenes.DEFAULT_SCENES)
-    args.specs = [scenes.resolve(scenes.parse_spec(t).scaled(args.scale) if "@" in t
-                                 else scenes.parse_spec(t, round(256 * args.scale))) for t in texts]
+    args.limits = sorted(args.limits)
+    scale_given = args.scale is not None
+    if not scale_given:
+        args.scale = QUICK_SCALE if args.quick else DEFAULT_SCALE
+    if args.scenes:
+        texts = args.scenes
+    elif args.defaults and args.subset:
+        texts = scenes.DEFAULTS_SUBSET
+    else:
+        texts = scenes.QUICK_SCENES if args.quick else scenes.DEFAULT_SCENES
+    specs = []
+    for text in texts:
+        spec = scenes.parse_spec(text).scaled(args.scale) if "@" in text else scenes.parse_spec(text, round(256 * args.scale))
+        if not (scale_given or args.quick or args.scenes) and spec.width < scenes.MIN_WIDTH:
+            spec = scenes.parse_spec(text)      # the default run keeps every default scene >= MIN_WIDTH wide
+        specs.append(scenes.resolve(spec))
+    args.specs = specs
     return args
 
 
@@ -401,8 +603,12 @@ def main(argv=None):
         shutil.rmtree(args.work)
     if args.refs_only:
         for spec in args.specs:
-            _, meta, path = reference(spec, args, args.work / spec.name)
+            _, meta, path = reference(spec, args, args.work / spec.name,
+                                      film=DEFAULT_FILM if args.defaults else PIXEL_FILTER)
             log(f"{path.name}: {meta['samples']} spp, own rel-MSE {meta['rel_mse_self']:.3g}")
+        return
+    if args.defaults:
+        main_defaults(args)
         return
     started = time.time()
     results = {"meta": {"date": datetime.datetime.now().isoformat(timespec="seconds"),

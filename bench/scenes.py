@@ -10,14 +10,20 @@ from pathlib import Path
 
 from tools.devenv import REPO, SCENES, load_addon, load_scene_script
 
-CORNELL = [f"{SCENES}/mcguire_cornellbox/CornellBox-{name}_setup.blend@256x256"
+# Every default scene is at least MIN_WIDTH pixels wide (issue #20); the Cornell boxes square.
+MIN_WIDTH = 320
+CORNELL = [f"{SCENES}/mcguire_cornellbox/CornellBox-{name}_setup.blend@320x320"
            for name in ("Original", "Glossy-Floor", "Sphere")]
 DEFAULT_SCENES = CORNELL + [
-    f"{SCENES}/bitterli_veach_mi/scene.blend@288x192",
+    f"{SCENES}/bitterli_veach_mi/scene.blend@360x240",
     f"{REPO}/examples/door_ajar.py@320x240",
     f"{REPO}/examples/glossy_kitchen.py@320x240",
+    f"{REPO}/examples/area_lights_room.py@320x240",
 ]
 QUICK_SCENES = [CORNELL[0], f"{REPO}/examples/door_ajar.py@320x240"]
+# The subset of the defaults benchmark (run.py --defaults --subset) when the whole set does
+# not fit: the two kinds of scene the issue's 0.5 target names, and the direct-light room.
+DEFAULTS_SUBSET = [CORNELL[0], f"{REPO}/examples/door_ajar.py@320x240", f"{REPO}/examples/area_lights_room.py@320x240"]
 
 
 @dataclass(frozen=True)
