@@ -15,8 +15,11 @@ from .vpl_engine.settings import FIELDS, Settings
 _WORDS = {"aa": "AA", "vpl": "VPL", "vpls": "VPLs", "vsl": "VSL", "mb": "(MB)"}
 _LABELS = {"num_vpls": "VPLs", "use_vsl": "Virtual Spherical Lights", "use_local": "Local VPLs",
            "local_method": "Method", "local_per_pixel": "Per Pixel", "local_tile_size": "Tile Size",
-           "local_visibility": "Exact Visibility", "local_clamp": "Connection Clamp"}
+           "local_visibility": "Exact Visibility", "local_clamp": "Connection Clamp",
+           "auto_samples": "Automatic Samples"}
 _CHOICES = {
+    "AUTO": ("Automatic", "Chosen by a pilot: light tracing when most light-traced VPLs light what the camera "
+                          "sees, rejection sampling towards the camera when they do not"),
     "LIGHT_TRACING": ("Light Tracing", "VPLs where paths traced from the lights hit surfaces (Instant Radiosity)"),
     "REJECTION": ("Rejection", "Light tracing that keeps VPLs in proportion to their contribution to the "
                                "camera (Georgiev & Slusallek 2010)"),
@@ -36,26 +39,31 @@ NOT_PRESET = ("seed", "threads", "memory_budget_mb")
 PRESET_SETTINGS = tuple(name for name in FIELDS if name not in NOT_PRESET)
 # name -> (label, description, values differing from the defaults). A preset sets every
 # other setting to its default, so the result does not depend on what was set before.
+# Each is a starting point of the automatic plan: a noise threshold and a time limit (the
+# counts are what a render with Automatic Samples off gets).
 _PRESET_CHANGES = {
-    "PREVIEW": ("Preview", "Fast look development: one camera sample, few VPLs, two bounces",
-                dict(aa_samples=1, num_vpls=256, vpl_passes=2, max_bounces=2, max_specular_depth=4)),
-    "FINAL": ("Final", "Clean frames: 16 camera samples, 8192 light paths in 16 VPL passes interleaved over "
-                       "them, 8 bounces, local VPLs restore what clamping removes",
-              dict(aa_samples=16, direct_samples=4, num_vpls=8192, vpl_passes=16, interleave_passes=True,
-                   max_bounces=8, use_local=True, local_per_pixel=4, local_clamp=0.02)),
-    "GLOSSY_INTERIOR": ("Glossy Interior", "Rooms lit through openings, with glossy surfaces: Metropolis places "
-                                           "VPLs where the camera looks, local VPLs add the glossy detail",
-                        dict(aa_samples=8, direct_samples=4, distribution="METROPOLIS", num_vpls=8192,
-                             vpl_passes=8, interleave_passes=True, camera_points=1024, max_bounces=8,
-                             max_specular_depth=12, use_local=True, local_method="TILES", local_per_pixel=4,
-                             local_clamp=0.02)),
+    "PREVIEW": ("Preview", "Fast look development: stops at 10% noise or after 10 seconds, two bounces",
+                dict(noise_threshold=0.1, time_limit=10.0, aa_samples=1, num_vpls=256, vpl_passes=2, max_bounces=2,
+                     max_specular_depth=4)),
+    "FINAL": ("Final", "Clean frames: stops at 2% noise or after 10 minutes, 8 bounces, local VPLs restore "
+                       "what clamping removes",
+              dict(noise_threshold=0.02, time_limit=600.0, aa_samples=16, direct_samples=4, num_vpls=8192,
+                   vpl_passes=16, interleave_passes=True, max_bounces=8, use_local=True, local_per_pixel=4,
+                   local_clamp=0.02)),
+    "GLOSSY_INTERIOR": ("Glossy Interior", "Rooms lit through openings, with glossy surfaces: stops at 3% noise "
+                                           "or after 5 minutes; Metropolis places VPLs where the camera looks, "
+                                           "local VPLs add the glossy detail",
+                        dict(noise_threshold=0.03, time_limit=300.0, aa_samples=8, direct_samples=4,
+                             distribution="METROPOLIS", num_vpls=8192, vpl_passes=8, interleave_passes=True,
+                             camera_points=1024, max_bounces=8, max_specular_depth=12, use_local=True,
+                             local_method="TILES", local_per_pixel=4, local_clamp=0.02)),
 }
 PRESETS = {key: (name, description, {field: changes.get(field, FIELDS[field].default) for field in PRESET_SETTINGS})
            for key, (name, description, changes) in _PRESET_CHANGES.items()}
 
 # Material and light preview spheres (Blender's preview scene, 128 px and smaller): a
 # fraction of a second each.
-MATERIAL_PREVIEW = dict(aa_samples=4, direct_samples=1, global_samples=1, num_vpls=64, vpl_passes=1, max_bounces=2,
+MATERIAL_PREVIEW = dict(auto_samples=False, time_limit=0.0, distribution="LIGHT_TRACING", aa_samples=4, direct_samples=1, global_samples=1, num_vpls=64, vpl_passes=1, max_bounces=2,
                         max_specular_depth=4, camera_points=64, use_local=False)
 
 

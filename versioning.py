@@ -32,10 +32,14 @@ class EnumItems:
 @dataclass(frozen=True)
 class Migration:
     """How the settings of one version differ from those of the version before; applied
-    in this order: renames, enum items, conversions (which see the new names)."""
+    in this order: renames, enum items, conversions (which see the new names), then the
+    previous defaults."""
     renames: dict = field(default_factory=dict)      # old setting name -> new name
     enums: dict = field(default_factory=dict)        # setting -> EnumItems
     conversions: dict = field(default_factory=dict)  # setting -> function(old value) -> new value
+    # setting -> the value files of the version before render with: set where such a file
+    # stored none (a new setting, or one whose default changed), so they render as before.
+    previous_defaults: dict = field(default_factory=dict)
 
 
 # version -> what changed with it: the project's real history only. Users' preset files
@@ -43,6 +47,9 @@ class Migration:
 # one stops at the renamed setting with Blender's "Failed to execute the preset" report.
 MIGRATIONS = {
     1: Migration(),   # the first versioned settings: version 0 files need no change
+    # Automatic samples and distribution: older files keep their counts and light tracing.
+    2: Migration(enums={"distribution": EnumItems(("LIGHT_TRACING", "REJECTION", "METROPOLIS"))},
+                 previous_defaults={"auto_samples": False, "distribution": "LIGHT_TRACING"}),
 }
 SETTINGS_VERSION = max(MIGRATIONS)
 
@@ -100,6 +107,8 @@ def _migrated(scene, stored, version):
                     stored[name] = convert(stored[name])
                 except (TypeError, ValueError):
                     _warn(scene, f"setting '{name}': cannot convert {stored.pop(name)!r}, set to the default")
+        for name, value in migration.previous_defaults.items():
+            stored.setdefault(name, value)
     return stored
 
 

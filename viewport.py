@@ -31,6 +31,9 @@ STEPS = (
     (1, {}),
 )
 
+# A coarse step skips the automatic distribution's pilot.
+COARSE_DISTRIBUTION = {"AUTO": "LIGHT_TRACING"}
+
 
 @dataclasses.dataclass(frozen=True)
 class View:
@@ -81,6 +84,9 @@ def plan_steps(settings, width, height):
     for divisor, bounds in STEPS:
         size = (max(1, math.ceil(width / divisor)), max(1, math.ceil(height / divisor)))
         cheaper = {name: min(getattr(settings, name), bound) for name, bound in bounds.items()}
+        if bounds:   # a coarse step renders its counts as set, at once
+            cheaper.update(auto_samples=False, time_limit=0.0, distribution=COARSE_DISTRIBUTION.get(
+                settings.distribution, settings.distribution))
         step_settings = dataclasses.replace(settings, **cheaper)
         if plan and plan[-1][:2] == size:
             plan.pop()      # a tiny view: the finer step replaces the one of the same size

@@ -90,7 +90,7 @@ def bench_scene(text, args):
     scenes.load(spec.path, spec.width, spec.height)
     scene = export_scene()
     ve = engine()
-    converged_settings = ve.Settings(**BASE, distribution=CONVERGED_METHOD, num_vpls=CONVERGED_FACTOR * max(args.counts),
+    converged_settings = ve.Settings(auto_samples=False, **BASE, distribution=CONVERGED_METHOD, num_vpls=CONVERGED_FACTOR * max(args.counts),
                                      seed=999)
     # Cached next to the Cycles reference (same scene file and size), keyed by the settings
     # (not by the renderer's code: delete bench/refs/*_converged_*.npy after changing it).
@@ -107,7 +107,7 @@ def bench_scene(text, args):
     for method in METHODS:
         for count in args.counts:
             for seed in range(args.seeds):
-                settings = ve.Settings(**BASE, **LOCAL, distribution=method, num_vpls=count, seed=seed)
+                settings = ve.Settings(auto_samples=False, **BASE, **LOCAL, distribution=method, num_vpls=count, seed=seed)
                 start, cpu_start = time.perf_counter(), time.process_time()
                 out = ve.render(scene, settings)
                 report = out.report

@@ -44,7 +44,7 @@ import metrics  # noqa: E402
 REFS = BENCH / "refs"
 THREADS, BOUNCES, CLAMP = 2, 4, 0.3
 SEEDS = (11, 12)
-BASE = dict(max_bounces=BOUNCES, aa_samples=4, direct_samples=2, vpl_passes=1, threads=THREADS, seed=SEEDS[0],
+BASE = dict(distribution="LIGHT_TRACING", max_bounces=BOUNCES, aa_samples=4, direct_samples=2, vpl_passes=1, threads=THREADS, seed=SEEDS[0],
             local_tile_size=16)
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
@@ -180,7 +180,7 @@ def main():
     build_scene(args.size)
     core_scene = export_scene()
     contact = contact_pixels(index)
-    settings = Settings(**BASE)
+    settings = Settings(auto_samples=False, **BASE)
     a, b = vpl_time_model(core_scene, settings)
 
     rows, last_images = [], {}

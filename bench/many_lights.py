@@ -36,7 +36,7 @@ from run import base_job, interpolate_loglog, log, reference, run_job  # noqa: E
 SCENE = f"{REPO}/examples/many_lights.py@128x96"
 THREADS = 2
 # The box filter of the Cycles references (bench/job.py's).
-BASE = dict(max_bounces=0, direct_samples=1, pixel_filter="BOX", filter_width=1.0, threads=THREADS)
+BASE = dict(distribution="LIGHT_TRACING", max_bounces=0, direct_samples=1, pixel_filter="BOX", filter_width=1.0, threads=THREADS)
 TARGET_RATIO = 4.0
 
 
@@ -72,7 +72,7 @@ def main():
     runs = []
     for light_tree in (True, False):
         for seed in range(seeds):
-            image, seconds = render_direct(ve, scene, ve.Settings(**BASE, aa_samples=aa_samples, seed=seed), light_tree)
+            image, seconds = render_direct(ve, scene, ve.Settings(auto_samples=False, **BASE, aa_samples=aa_samples, seed=seed), light_tree)
             runs.append(dict(choice="tree" if light_tree else "flux", seed=seed, seconds=seconds,
                              rel_mse=metrics.rel_mse(image, ref_image)))
             log(f"  {runs[-1]['choice']} seed {seed}: rel-MSE {runs[-1]['rel_mse']:.4g} in {seconds:.1f}s")

@@ -11,7 +11,7 @@ ENGINE = VPLRenderEngine.bl_idname
 
 # (label, property toggled in the header or None, properties drawn, closed by default)
 LAYOUT = (
-    ("Sampling", None, ("aa_samples", "direct_samples", "emission_samples", "global_samples", "pixel_filter",
+    ("Sampling", None, ("noise_threshold", "time_limit", "auto_samples", "aa_samples", "direct_samples", "emission_samples", "global_samples", "pixel_filter",
                         "filter_width", "seed"), False),
     ("Light Paths", None, ("max_bounces", "max_specular_depth"), False),
     ("VPLs", None, ("distribution", "num_vpls", "vpl_passes", "interleave_passes", "camera_points",
@@ -25,6 +25,9 @@ LAYOUT = (
 
 # A property greyed out unless another one has one of the given values.
 ACTIVE_IF = {
+    "noise_threshold": ("auto_samples", (True,)),
+    **{name: ("auto_samples", (False,)) for name in ("aa_samples", "num_vpls", "vpl_passes", "interleave_passes",
+                                                      "local_per_pixel")},
     "filter_width": ("pixel_filter", ("BLACKMAN_HARRIS",)),
     "clamp": ("use_vsl", (False,)),
     "progressive_clamp": ("use_vsl", (False,)),

@@ -126,12 +126,17 @@ class CameraPaths:
 class Render:
     """Runs `plan` for `session`'s scene with `settings`, filling in `report`."""
 
-    def __init__(self, session, settings, plan, report, progress, cancel):
+    def __init__(self, session, settings, plan, report, progress, cancel, shared=None):
         self.session, self.scene, self.settings, self.plan, self.report = \
             session, session.scene, settings, plan, report
         self.accel = session.accel(settings.thread_count)
         self.lights = session.lights()
-        self.rays_at_start = self.accel.rays_traced
+        # A report may already hold earlier renders of the same image (auto.py's rounds):
+        # its counts go on from theirs.
+        self.rays_at_start = self.accel.rays_traced - report.rays
+        # What the VPL passes share (the rejection / Metropolis pilot); a caller may keep
+        # it over several renders of the same view.
+        self.shared = {} if shared is None else shared
         self.progress = progress
         self.poll_cancel = cancel or (lambda: False)
         self.cancelled = False
@@ -160,13 +165,14 @@ class Render:
     def stage(self, name):
         """Runs stage `name`, its wall and CPU time added to the report."""
         self.report.stage = name
-        wall, cpu = time.perf_counter(), time.process_time()
+        wall, cpu, rays = time.perf_counter(), time.process_time(), self.accel.rays_traced
         try:
             yield
         finally:
             report = self.report
             report.seconds[name] = report.seconds.get(name, 0.0) + time.perf_counter() - wall
             report.cpu_seconds[name] = report.cpu_seconds.get(name, 0.0) + time.process_time() - cpu
+            report.stage_rays[name] = report.stage_rays.get(name, 0) + self.accel.rays_traced - rays
 
     def camera_paths(self, a, b, sample, with_direct, data_film=None):
         """CameraPaths.trace over the window."""
@@ -180,12 +186,15 @@ class Render:
         for a, b in self.plan.chunks:
             if self.cancel():
                 return
-            total = np.zeros((b - a, 3))
+            total, done = np.zeros((b - a, 3)), 0
             for s in range(samples):
+                if s and self.cancel():   # the samples so far still make an image
+                    break
                 _, (origins, directions, tmax) = self.paths.primary_rays(self.x0, self.y0, self.w, a, b, s)
                 hits = self.accel.intersect(origins, directions, 0.0, tmax)
                 total += self.lights.emitted(origins, directions, hits, tmax, camera=True)
-            self.emission[a:b] = total / samples
+                done += 1
+            self.emission[a:b] = total / done
             self.step("Emitters seen by the camera")
 
     def direct_stage(self, cache):
@@ -217,8 +226,7 @@ class Render:
         from .distribute import make_vpls
         from .gather import gather
         from .local import glass_receivers
-        settings, plan, report = self.settings, self.plan, self.report
-        shared = {}
+        settings, plan, report, shared = self.settings, self.plan, self.report, self.shared
         for k in range(plan.vpl_passes):
             if self.cancel():
                 return

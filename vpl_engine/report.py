@@ -3,7 +3,9 @@
 The report is filled in as the render goes, so a progress callback (the engine's stats
 line, the viewport's status) reads it live; at the end it holds the stages run with
 their wall and CPU time, the rays, the VPL counts, the distribution's statistics, the
-warnings, the last VPL set (Show VPLs) and what the session reused.
+warnings, the last VPL set (Show VPLs) and what the session reused. A render with
+automatic samples (auto.py) fills one report over all its rounds, its AutoPlan as the
+plan.
 """
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -15,7 +17,8 @@ from .distribute.contribution import summary as distribution_summary
 class RenderReport:
     """plan: the render's Plan. stage: the stage running ("emission", "direct",
     "global", "local"), then "done" or "cancelled". seconds / cpu_seconds: per stage run,
-    wall time and the process's CPU time (all threads) it took. rays: rays traced.
+    wall time and the process's CPU time (all threads) it took; stage_rays: the rays
+    each traced. rays: rays traced.
     vpls_total: VPLs in the sets made so far; vpls_done: in the sets fully gathered.
     vpl_set: the last VPLSet made (or None). distribution: the rejection / Metropolis
     statistics summed over the passes (distribute.contribution.record; empty for light
@@ -27,6 +30,7 @@ class RenderReport:
     stage: str = "starting"
     seconds: dict = field(default_factory=dict)
     cpu_seconds: dict = field(default_factory=dict)
+    stage_rays: dict = field(default_factory=dict)
     rays: int = 0
     vpls_total: int = 0
     vpls_done: int = 0
@@ -41,6 +45,12 @@ class RenderReport:
     @property
     def stages_run(self):
         return tuple(self.seconds)
+
+    @property
+    def auto(self):
+        """The AutoPlan (auto.py) of a render with automatic samples or distribution, else None."""
+        from .auto import AutoPlan
+        return self.plan if isinstance(self.plan, AutoPlan) else None
 
     @property
     def memory(self):

@@ -156,13 +156,23 @@ class Session:
         polled between batches: once True the render stops and returns what it has, at
         full brightness. `self.report` is the report being filled in meanwhile. Raises
         ResourceError before any work if the render cannot fit its memory budget."""
-        from .pipeline import Render
         settings = Settings() if settings is None else settings
-        plan = make_plan(self.scene, settings, self.kept_vpl_bytes, data_passes, mist)
+        if settings.auto_samples or settings.distribution == "AUTO" or settings.time_limit > 0:
+            from .auto import AutoRender
+            return AutoRender(self, settings, progress, cancel, data_passes, mist).run()
+        self.report = self.new_report(make_plan(self.scene, settings, self.kept_vpl_bytes, data_passes, mist))
+        return RenderResult(self.render_plan(self.report.plan, settings, progress, cancel), self.report)
+
+    def new_report(self, plan):
+        """A RenderReport for a render starting now, of `plan`."""
         reused = {"accel": self._accel is not None, "lights": self._lights is not None}
-        self.report = RenderReport(plan=plan, warnings=list(self.scene.warnings), reused=reused)
-        passes = Render(self, settings, plan, self.report, progress, cancel).run()
-        return RenderResult(passes, self.report)
+        return RenderReport(plan=plan, warnings=list(self.scene.warnings), reused=reused)
+
+    def render_plan(self, plan, settings, progress=None, cancel=None, shared=None):
+        """Run `plan` (make_plan's, for `settings` with no AUTO in them) -> its passes,
+        filling in self.report; `shared`: what the VPL passes share (pipeline.Render)."""
+        from .pipeline import Render
+        return Render(self, settings, plan, self.report, progress, cancel, shared).run()
 
 
 def _vpl_key(settings, pass_index):

@@ -11,7 +11,8 @@ class SettingsError(ValueError):
     """A setting is out of range; the message names it."""
 
 
-DISTRIBUTIONS = ("LIGHT_TRACING", "REJECTION", "METROPOLIS")
+# AUTO: the plan picks one of the others from a pilot (auto.py).
+DISTRIBUTIONS = ("AUTO", "LIGHT_TRACING", "REJECTION", "METROPOLIS")
 LOCAL_METHODS = ("TILES", "KOLLIG_KELLER")
 PIXEL_FILTERS = ("BLACKMAN_HARRIS", "BOX")
 
@@ -27,6 +28,9 @@ class Field:
 
 # name -> Field. Order is the UI order.
 FIELDS = {
+    "noise_threshold": Field(0.05, 0.0, 1.0, "Automatic samples: stop once the estimated relative RMS error of the image is below this (as Cycles' Noise Threshold); 0 renders until the time limit"),
+    "time_limit": Field(0.0, 0.0, 86400.0, "Stop the render after this many seconds (as Cycles' Time Limit); 0 = no limit"),
+    "auto_samples": Field(True, description="Automatic samples: a short pilot measures each component's noise and cost, then the render refines in rounds with the camera samples, light paths and local VPL batches split where they lower the error most, until the noise threshold or the time limit; off, the counts below are rendered as set"),
     "aa_samples": Field(4, 1, 4096, "Jittered camera samples per pixel"),
     "direct_samples": Field(1, 1, 1024, "Light samples per camera sample for direct light (multiple importance sampled with BSDF sampling)"),
     "emission_samples": Field(16, 0, 65536, "Camera rays per pixel (at least the AA samples) that collect the emitters and background seen directly: an emitter's outline needs many more samples than its shading, and these rays cost no shading (lights seen through mirrors and glass stay with the AA samples); 0 leaves it to the AA samples"),
@@ -35,7 +39,7 @@ FIELDS = {
     "global_samples": Field(0, 0, 4096, "AA samples per pixel (the first ones) at which the global VPL component is gathered; 0 gathers at every AA sample. Global light is smooth: fewer samples save most of the gather time while direct light and edges still get every AA sample"),
     "max_bounces": Field(4, 0, 64, "Maximum number of diffuse/glossy bounces, as Cycles' Max Bounces: 0 renders direct light only"),
     "max_specular_depth": Field(8, 0, 64, "Mirror and glass bounces followed from the camera before a path is shaded"),
-    "distribution": Field("LIGHT_TRACING", description="How VPLs are placed: light tracing, rejection sampling towards the camera, or Metropolis Instant Radiosity", choices=DISTRIBUTIONS),
+    "distribution": Field("AUTO", description="How VPLs are placed: chosen from a pilot (light tracing when most light-traced VPLs light what the camera sees, else rejection), light tracing, rejection sampling towards the camera, or Metropolis Instant Radiosity", choices=DISTRIBUTIONS),
     "num_vpls": Field(1024, 0, 10_000_000, "Number of light paths traced to create VPLs (global component)"),
     "vpl_passes": Field(4, 1, 4096, "VPL sets rendered one after another; the image refines after each"),
     "interleave_passes": Field(False, description="Gather each VPL pass at one AA sample in turn (pass k at sample k mod the gathering samples) instead of at all of them (interleaved sampling): with as many passes as AA samples, edges get every AA sample while each pixel still gathers every VPL only once"),
@@ -67,6 +71,9 @@ FIELDS = {
 
 @dataclass(frozen=True)
 class Settings:
+    noise_threshold: float = FIELDS["noise_threshold"].default
+    time_limit: float = FIELDS["time_limit"].default
+    auto_samples: bool = FIELDS["auto_samples"].default
     aa_samples: int = FIELDS["aa_samples"].default
     direct_samples: int = FIELDS["direct_samples"].default
     emission_samples: int = FIELDS["emission_samples"].default
@@ -119,6 +126,8 @@ class Settings:
                 raise SettingsError(f"setting '{f.name}' must be >= {spec.minimum}, got {value!r}")
             if spec.maximum is not None and value > spec.maximum:
                 raise SettingsError(f"setting '{f.name}' must be <= {spec.maximum}, got {value!r}")
+        if self.auto_samples and self.noise_threshold == 0 and self.time_limit == 0:
+            raise SettingsError("automatic samples need a noise threshold or a time limit (both are 0)")
 
     @property
     def thread_count(self) -> int:

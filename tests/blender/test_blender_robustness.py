@@ -18,7 +18,7 @@ from tools.devenv import REPO, load_addon
 from vpl_engine.passes import COMBINED, COMPONENTS
 
 SIZE = 12
-TINY = dict(aa_samples=1, num_vpls=32, vpl_passes=1, max_bounces=1, seed=3, threads=1)
+TINY = dict(distribution="LIGHT_TRACING", aa_samples=1, num_vpls=32, vpl_passes=1, max_bounces=1, seed=3, threads=1)
 
 
 def lamp(scene, location=(0.0, 0.0, 2.0), energy=200.0, name="Lamp"):
@@ -39,7 +39,7 @@ def lit_plane(scale=1.0):
     lamp(scene, (0.0, 0.0, 2.0 * scale), 200.0 * scale ** 2)
     cam = add_camera(scene, (0.0, 0.0, 3.0 * scale), (0.0, 0.0, 0.0))
     cam.data.clip_start, cam.data.clip_end = 0.01 * scale, 100 * scale
-    configure_vpl(scene, **TINY)
+    configure_vpl(scene, auto_samples=False, **TINY)
     return scene
 
 
@@ -244,7 +244,7 @@ def test_camera_inside_a_closed_box_sees_the_lit_walls(tmp_path):
     box.data.materials.append(diffuse_material((0.7, 0.7, 0.7)))
     lamp(scene, (0.0, 0.0, 0.8), 20.0)
     add_camera(scene, (0.0, -0.5, 0.0), (np.pi / 2, 0.0, 0.0), lens=18.0)
-    configure_vpl(scene, **dict(TINY, max_bounces=2, num_vpls=128))
+    configure_vpl(scene, auto_samples=False, **dict(TINY, max_bounces=2, num_vpls=128))
     rgb = render(scene, tmp_path)
     assert rgb.min() > 0   # every pixel sees a wall lit directly or by bounce light
 

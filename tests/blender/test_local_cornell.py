@@ -21,7 +21,7 @@ pytestmark = pytest.mark.parity
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 TOLERANCE = 0.03
-GI = dict(max_bounces=4, aa_samples=2, direct_samples=1, num_vpls=8192, vpl_passes=1, seed=2,
+GI = dict(distribution="LIGHT_TRACING", max_bounces=4, aa_samples=2, direct_samples=1, num_vpls=8192, vpl_passes=1, seed=2,
           local_per_pixel=8, local_tile_size=16)
 
 
@@ -84,11 +84,11 @@ def renders(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("local_cornell")
     scene = glossy_cornell_box()
     reference, index = cycles_reference(scene, tmp, bounces=4, samples=1024)
-    configure_vpl(scene, max_bounces=0, aa_samples=64, direct_samples=4, seed=1)
+    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=64, direct_samples=4, seed=1)
     direct = render_to_exr(scene, tmp / "direct.exr")["VPL Direct"][..., :3]
     passes = {}
     for clamp in (0.0, 0.1, 0.3):
-        configure_vpl(scene, clamp=clamp, use_local=clamp > 0, **GI)
+        configure_vpl(scene, auto_samples=False, clamp=clamp, use_local=clamp > 0, **GI)
         passes[clamp] = render_to_exr(scene, tmp / f"clamp_{clamp}.exr")
     return reference, index, direct, passes
 

@@ -20,7 +20,7 @@ from vpl_engine.distribute import light_tracing, rejection
 from vpl_engine.passes import COMBINED, COMPONENTS, DIRECT, GLOBAL, LOCAL
 
 SIZE = 8
-FAST = dict(aa_samples=1, num_vpls=48, vpl_passes=2, max_bounces=2, threads=1, seed=1)
+FAST = dict(distribution="LIGHT_TRACING", aa_samples=1, num_vpls=48, vpl_passes=2, max_bounces=2, threads=1, seed=1)
 
 
 # ---------------------------------------------------------------------------- scene builders
@@ -102,7 +102,7 @@ def assert_valid(images, shape=(SIZE, SIZE)):
 # its message) or ("warns", words of one warning, image check) with image check one of
 # "lit" (mean > 0), "black" (all zero) or None (finite and >= 0 only).
 def case_settings(**kw):
-    return lambda: (room(), Settings(**dict(FAST, **kw)))
+    return lambda: (room(), Settings(auto_samples=False, **dict(FAST, **kw)))
 
 
 TEXTURED = dict(name="Textured", base_texture=0, diffuse=(1, 1, 1))
@@ -184,12 +184,12 @@ CASES = [
     ("everything behind the camera", lambda: (room(cam=camera(eye=(0.5, -1, 0.5), target=(0.5, -2, 0.5))), None),
      ("ok", [], "black")),
     # settings and resources
-    ("negative num_vpls", lambda: (room(), Settings(num_vpls=-1)), (SettingsError, ["num_vpls", ">= 0"])),
-    ("unknown distribution", lambda: (room(), Settings(distribution="MAGIC")), (SettingsError, ["distribution"])),
-    ("string setting", lambda: (room(), Settings(aa_samples="4")), (SettingsError, ["aa_samples"])),
+    ("negative num_vpls", lambda: (room(), Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=-1)), (SettingsError, ["num_vpls", ">= 0"])),
+    ("unknown distribution", lambda: (room(), Settings(auto_samples=False, distribution="MAGIC")), (SettingsError, ["distribution"])),
+    ("string setting", lambda: (room(), Settings(auto_samples=False, distribution="LIGHT_TRACING", aa_samples="4")), (SettingsError, ["aa_samples"])),
     ("num_vpls beyond memory", case_settings(num_vpls=10_000_000, vpl_passes=1),
      (ResourceError, ["10,000,000 light paths", "memory budget is 2048 MB", "lower num_vpls", "Memory Budget"])),
-    ("resolution beyond memory", lambda: (room(cam=camera(size=60_000)), Settings(**FAST)),
+    ("resolution beyond memory", lambda: (room(cam=camera(size=60_000)), Settings(auto_samples=False, **FAST)),
      (ResourceError, ["60000x60000 pixels", "lower the resolution"])),
     ("local VPLs keep every pass", case_settings(num_vpls=2_000_000, vpl_passes=64, use_local=True, memory_budget_mb=256),
      (ResourceError, ["64 VPL passes", "256 MB"])),
@@ -203,7 +203,7 @@ def test_bad_input(build, expected):
         error, words = expected
         with pytest.raises(error) as failure:
             scene, settings = build()
-            render(scene, settings or Settings(**FAST), progress=lambda *a: pytest.fail("work started"))
+            render(scene, settings or Settings(auto_samples=False, **FAST), progress=lambda *a: pytest.fail("work started"))
         message = str(failure.value)
         assert "\n" not in message
         for word in words:
@@ -211,7 +211,7 @@ def test_bad_input(build, expected):
         return
     kind, words, image_check = expected
     scene, settings = build()
-    images = render(scene, settings or Settings(**FAST))
+    images = render(scene, settings or Settings(auto_samples=False, **FAST))
     assert_valid(images)
     text = " | ".join(images.report.warnings)
     if kind == "ok":
@@ -234,7 +234,7 @@ def test_a_non_finite_pass_is_zeroed_with_a_warning_naming_it(monkeypatch):
         out[::3] = np.nan
         return out
     monkeypatch.setattr(gather_module, "gather", poisoned)
-    images = render(room(), Settings(**FAST))
+    images = render(room(), Settings(auto_samples=False, **FAST))
     assert_valid(images)
     assert any(w.startswith(f"{GLOBAL}:") and "non-finite pixels set to zero" in w for w in images.report.warnings)
     assert images[DIRECT][..., :3].mean() > 0
@@ -251,7 +251,7 @@ def test_cleaning_does_not_change_the_callers_lights():
 @pytest.mark.parametrize("scale", [1e-3, 1e4])
 def test_scene_scale_does_not_change_the_image(scale):
     """Offsets and clamps are relative to the scene radius; light scaled by scale^2."""
-    settings = Settings(**dict(FAST, num_vpls=64))
+    settings = Settings(auto_samples=False, **dict(FAST, num_vpls=64))
     unit = render(room(), settings)[COMBINED]
     scaled = render(room(scale=scale), settings)[COMBINED]
     np.testing.assert_allclose(scaled, unit, rtol=2e-3, atol=1e-5)
@@ -260,13 +260,13 @@ def test_scene_scale_does_not_change_the_image(scale):
 # ---------------------------------------------------------------------------- resources
 def test_memory_plan_adapts_chunks_to_the_budget():
     scene = room(cam=camera(size=256))
-    big = make_plan(scene, Settings(memory_budget_mb=4096)).memory
-    small = make_plan(scene, Settings(memory_budget_mb=64)).memory
+    big = make_plan(scene, Settings(auto_samples=False, distribution="LIGHT_TRACING", memory_budget_mb=4096)).memory
+    small = make_plan(scene, Settings(auto_samples=False, distribution="LIGHT_TRACING", memory_budget_mb=64)).memory
     assert big.cache_gbuffer and not small.cache_gbuffer
     assert small.camera_chunk == resources.MIN_CAMERA_CHUNK < big.camera_chunk
     assert small.total <= 64 * resources.MB < big.total
     # The estimate grows with what the render keeps.
-    more = make_plan(scene, Settings(num_vpls=400_000, vpl_passes=2)).memory
+    more = make_plan(scene, Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=400_000, vpl_passes=2)).memory
     assert more.fixed["vpls"].bytes > big.fixed["vpls"].bytes * 100
 
 
@@ -275,7 +275,7 @@ def test_memory_estimate_bounds_the_measured_peak():
     stays under the estimate, and the estimate is not wildly pessimistic."""
     import tracemalloc
     scene = room(cam=camera(size=16))
-    settings = Settings(**dict(FAST, num_vpls=8_000, vpl_passes=1, max_bounces=4))
+    settings = Settings(auto_samples=False, **dict(FAST, num_vpls=8_000, vpl_passes=1, max_bounces=4))
     estimate = make_plan(scene, settings).memory.total
     tracemalloc.start()
     try:
@@ -290,7 +290,7 @@ def test_resource_error_is_raised_before_any_work(monkeypatch):
     built = []
     monkeypatch.setattr(session_module, "Accel", lambda *a: built.append(a))
     with pytest.raises(ResourceError, match="lower num_vpls or raise vpl_passes"):
-        render(room(), Settings(num_vpls=10_000_000, vpl_passes=1, memory_budget_mb=64))
+        render(room(), Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=10_000_000, vpl_passes=1, memory_budget_mb=64))
     assert built == []
     assert issubclass(ResourceError, SceneError) and vpl_engine.ResourceError is ResourceError
 
@@ -358,7 +358,7 @@ CANCEL_SETTINGS = dict(aa_samples=2, num_vpls=512, vpl_passes=2, max_bounces=3, 
     ("emission", 0, "LIGHT_TRACING"), ("direct", 1, "LIGHT_TRACING"), ("vpls", 3, "LIGHT_TRACING"), ("vpls", 3, "REJECTION"),
     ("vpls", 2, "METROPOLIS"), ("gather", 1, "LIGHT_TRACING"), ("local", 1, "LIGHT_TRACING")])
 def test_cancel_at_each_stage_stops_within_a_batch_with_a_valid_image(watched, stage, after_polls, distribution):
-    settings = Settings(**CANCEL_SETTINGS, distribution=distribution, use_local=stage == "local")
+    settings = Settings(auto_samples=False, **CANCEL_SETTINGS, distribution=distribution, use_local=stage == "local")
     full = render(room(cam=camera(size=16)), settings)
     with vpl_engine.Session(room(cam=camera(size=16))) as session:
         watch = watched(session, stage, after_polls)
@@ -398,7 +398,7 @@ def busy_room(window=None, size=16):
                                 dict(distribution="METROPOLIS", progressive_clamp=True)],
                          ids=["light tracing + local", "rejection + VSL", "metropolis + progressive"])
 def test_bit_identical_over_runs_threads_and_borders(kw):
-    settings = Settings(aa_samples=2, num_vpls=128, vpl_passes=2, max_bounces=3, seed=5, threads=1, camera_points=32,
+    settings = Settings(auto_samples=False, aa_samples=2, num_vpls=128, vpl_passes=2, max_bounces=3, seed=5, threads=1, camera_points=32,
                         **kw)
     one = render(busy_room(), settings)
     again = render(busy_room(), settings)
@@ -498,7 +498,7 @@ def test_white_furnace_box_never_exceeds_the_emitted_energy(rho, glossy, roughne
                 roughness=roughness)
     scene = room(materials=[wall], lights={}, cam=camera(size=8, eye=(0.5, 0.5, 0.5), target=(0.9, 0.8, 0.3)))
     num_vpls = 400
-    settings = Settings(aa_samples=2, direct_samples=2, camera_points=32, local_tile_size=4, max_bounces=max_bounces, distribution=distribution, num_vpls=num_vpls,
+    settings = Settings(auto_samples=False, aa_samples=2, direct_samples=2, camera_points=32, local_tile_size=4, max_bounces=max_bounces, distribution=distribution, num_vpls=num_vpls,
                         vpl_passes=2, clamp=clamp, use_vsl=use_vsl, use_local=use_local, seed=seed, threads=2)
     images = render(scene, settings)
     assert_valid(images, (8, 8))

@@ -1,0 +1,425 @@
+"""Automatic samples: a render that stops at a noise threshold or a time limit, its counts
+and its VPL distribution chosen from what the render itself measures (docs/ALGORITHMS.md 11).
+
+The render runs in rounds, each a complete render of its own plan (make_plan) with a seed
+of its own: AA samples (direct light), light paths (the global component, one
+interleaved VPL pass per AA sample) and local VPL batches. Each pass of the image is the
+average of its rounds weighted by the units each round spent on it, so every round is an
+unbiased share of the estimate and the image refines after each.
+
+- Noise: the spread of a pass between rounds gives its variance per unit v_i (per pixel,
+  relative to the image, as the benchmark's rel-MSE weights it); the image's relative MSE
+  is about sum_i v_i / n_i with n_i the units spent so far.
+- Cost: the rays each stage traced per unit, c_i (deterministic, unlike wall time: with
+  a noise threshold alone the same seed makes the same rounds and the same image). A
+  local batch connects to its round's VPLs, so its cost is fitted as a + b * paths.
+- Split: the least error for a cost gives n_i ~ sqrt(v_i / c_i); the totals that reach
+  the noise threshold (or fill the time left) follow, and the next round adds what is
+  missing, at most GROWTH times what all rounds before it cost, so the estimate is refitted
+  often while rounds stay few.
+- Time: with a time limit, seconds per ray (and per round) are fitted over the rounds; a
+  round is sized to fit the time left, and one that the limit cuts is dropped (except
+  the first).
+- Distribution (distribution AUTO): a pilot of light-traced VPLs measures which share of
+  them light what the camera sees (contribution.py). Light tracing when at least
+  LIGHT_TRACING_USEFUL of them do (its VPLs depend on no camera: kept over camera moves),
+  rejection sampling towards the camera otherwise.
+With automatic samples off, the counts are rendered as set, stopped at the time limit.
+"""
+from dataclasses import dataclass, field, replace
+import time
+
+import numpy as np
+
+from .distribute.contribution import pass_pilot, useful_count
+from .passes import COMBINED, DIRECT, GLOBAL, LOCAL
+from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE, make_plan
+from .report import RenderResult
+from .settings import FIELDS
+
+# Light tracing when at least this share of its VPLs light the camera's view (0.85 on the
+# Cornell box, 0.04 on the door scene: bench/results/distributions.md).
+LIGHT_TRACING_USEFUL = 0.5
+# The first two rounds (the pilot: their spread gives the first variances).
+PILOT_COUNTS = {"aa": 1, "paths": 256, "local": 1}
+PILOT_ROUNDS = 2
+# The fewest light paths of a round that renders the global component, and of one of its passes.
+MIN_PATHS = 64
+# A round costs at most this many times all rounds before it.
+GROWTH = 1.0
+MAX_ROUNDS = 64
+# Relative error as the benchmark measures it: (x - ref)^2 / (ref^2 + REL_FLOOR).
+REL_FLOOR = 0.01
+# Radius in pixels of the blur of the image the relative error is weighted by.
+WEIGHT_BLUR = 2
+# The count of each pass, and the largest total the settings allow for it.
+COUNT_OF = {DIRECT: "aa", GLOBAL: "paths", LOCAL: "local"}
+MAX_TOTAL = {"aa": FIELDS["aa_samples"].maximum, "paths": FIELDS["num_vpls"].maximum,
+             "local": FIELDS["local_per_pixel"].maximum}
+# Stop reasons.
+NOISE, TIME, SAMPLE_LIMIT, CANCELLED, COUNTS = "noise threshold", "time limit", "sample limit", "cancelled", "counts"
+
+
+@dataclass
+class AutoPlan:
+    """What a render with automatic samples or distribution chose, filled in as it runs:
+    distribution: the one used; useful_fraction: the pilot's share of light-traced VPLs
+    that light the view (None when no pilot ran); rounds: their Plans; totals: units spent
+    so far per count ("aa", "paths", "local"); error: the estimated relative RMS error of
+    the image (None before two rounds); stop: why it stopped ("" while running)."""
+    noise_threshold: float
+    time_limit: float
+    auto_samples: bool
+    distribution: str = ""
+    useful_fraction: float = None
+    rounds: list = field(default_factory=list)
+    totals: dict = field(default_factory=lambda: {"aa": 0, "paths": 0, "local": 0})
+    error: float = None
+    stop: str = ""
+
+    @property
+    def stages(self):
+        ran = {stage for plan in self.rounds for stage in plan.stages}
+        return tuple(s for s in (EMISSION, DIRECT_STAGE, GLOBAL_STAGE, LOCAL_STAGE) if s in ran)
+
+    def runs(self, stage):
+        return stage in self.stages
+
+    @property
+    def memory(self):
+        """The MemoryPlan of the round with the largest estimated peak."""
+        return max((plan.memory for plan in self.rounds), key=lambda m: m.total)
+
+    def describe(self):
+        """'auto, 5 rounds: 24 spp, 6,144 light paths (light tracing, 86% useful), 5 local batches;
+        noise 0.048 (threshold 0.05), stopped at the noise threshold'."""
+        t = self.totals
+        method = self.distribution.replace("_", " ").lower()
+        if self.useful_fraction is not None:
+            method += f", {100 * self.useful_fraction:.0f}% useful"
+        counts = [f"{t['aa']} spp"]
+        if self.runs(GLOBAL_STAGE):
+            counts.append(f"{t['paths']:,} light paths ({method})")
+        if self.runs(LOCAL_STAGE):
+            counts.append(f"{t['local']} local batches")
+        text = f"{'auto' if self.auto_samples else 'manual'}, {len(self.rounds)} round" \
+               f"{'s' if len(self.rounds) != 1 else ''}: {', '.join(counts)}"
+        if self.error is not None:
+            text += f"; noise {self.error:.3g}"
+            if self.noise_threshold:
+                text += f" (threshold {self.noise_threshold:g})"
+        if self.stop:
+            text += f", stopped at the {self.stop}" if self.stop != COUNTS else ""
+        return text
+
+
+class _Pass:
+    """One light pass over the rounds: the unit-weighted sums of its images and squares."""
+
+    def __init__(self):
+        self.units, self.rounds, self.sum, self.squares = 0, 0, 0.0, 0.0
+
+    def add(self, image, units):
+        if units <= 0:
+            return
+        rgb = image[..., :3].astype(np.float64)
+        self.units += units
+        self.rounds += 1
+        self.sum = self.sum + units * rgb
+        self.squares = self.squares + units * rgb * rgb
+
+    def mean(self, shape):
+        return self.sum / self.units if self.units else np.zeros(shape)
+
+    def unit_variance(self, weight):
+        """Relative variance of one unit, averaged over the image (None before 2 rounds)."""
+        if self.rounds < 2:
+            return None
+        spread = np.maximum(self.squares - self.sum * self.sum / self.units, 0.0) / (self.rounds - 1)
+        return float(np.mean(spread * weight))
+
+
+@dataclass
+class _Round:
+    counts: dict      # units spent: "aa", "paths", "local"
+    rays: dict        # rays traced, by pass
+    seconds: float
+    total_rays: int
+
+
+def box_blur(image, radius):
+    """(H, W, C) mean over the (2 radius + 1)^2 pixels around each, clipped at the edges."""
+    for axis in (0, 1):
+        n = image.shape[axis]
+        padded = np.concatenate([np.zeros_like(np.take(image, [0], axis=axis)), np.cumsum(image, axis=axis)], axis=axis)
+        hi, lo = np.minimum(np.arange(n) + radius + 1, n), np.maximum(np.arange(n) - radius, 0)
+        shape = [1, 1, 1]
+        shape[axis] = n
+        image = (np.take(padded, hi, axis=axis) - np.take(padded, lo, axis=axis)) / (hi - lo).reshape(shape)
+    return image
+
+
+def round_seed(seed, index):
+    """The seed of round `index`: independent streams for every round of a render."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0] >> 1)
+
+
+class AutoRender:
+    """A render of `session` with `settings` whose auto_samples, AUTO distribution or
+    time limit need more than one plan; run() -> RenderResult (Session.render's arguments)."""
+
+    def __init__(self, session, settings, progress, cancel, data_passes, mist, clock=time.perf_counter):
+        self.session, self.settings, self.progress = session, settings, progress
+        self.poll_cancel = cancel or (lambda: False)
+        self.data_passes, self.mist, self.clock = data_passes, mist, clock
+        self.scene = session.scene
+        self.uses_global = settings.max_bounces > 0 and (settings.num_vpls > 0 or settings.auto_samples)
+        self.uses_local = self.uses_global and settings.use_local
+        self.start = clock()
+        self.user_cancelled = False
+
+    # ------------------------------------------------------------------ time and cancel
+    def elapsed(self):
+        return self.clock() - self.start
+
+    def out_of_time(self):
+        return self.settings.time_limit > 0 and self.elapsed() >= self.settings.time_limit
+
+    def cancel(self):
+        self.user_cancelled = self.user_cancelled or bool(self.poll_cancel())
+        return self.user_cancelled or self.out_of_time()
+
+    # ------------------------------------------------------------------ run
+    def run(self):
+        settings, session = self.settings, self.session
+        self.plan = AutoPlan(settings.noise_threshold, settings.time_limit, settings.auto_samples)
+        self.report = session.report = session.new_report(self.plan)
+        self.shared = {}
+        self.plan.distribution = self.choose_distribution()
+        if settings.auto_samples:
+            images = self.rounds()
+        else:
+            images = self.as_set()
+        report = self.report
+        report.stage = "cancelled" if self.user_cancelled else "done"
+        report.warnings[:] = list(dict.fromkeys(report.warnings))
+        return RenderResult(images, report)
+
+    def choose_distribution(self):
+        settings = self.settings
+        if settings.distribution != "AUTO":
+            return settings.distribution
+        if not self.uses_global:
+            return "LIGHT_TRACING"
+        session = self.session
+        self.report.stage = "pilot"
+        pilot_settings = replace(settings, distribution="REJECTION", auto_samples=False, time_limit=0.0)
+        pilot = pass_pilot(self.scene, session.accel(settings.thread_count), session.lights(), pilot_settings, 0,
+                           self.shared)
+        n = len(pilot.contributions)
+        self.plan.useful_fraction = useful_count(pilot.contributions) / n if n else 1.0
+        if self.plan.useful_fraction >= LIGHT_TRACING_USEFUL:
+            self.shared.clear()   # light tracing has no use for the pilot
+            return "LIGHT_TRACING"
+        return "REJECTION"
+
+    def as_set(self):
+        """The counts as set, in one round, stopped at the time limit."""
+        settings = replace(self.settings, distribution=self.plan.distribution, time_limit=0.0)
+        plan = make_plan(self.scene, settings, self.session.kept_vpl_bytes, self.data_passes, self.mist)
+        self.plan.rounds.append(plan)
+        self.plan.totals.update(aa=plan.aa_samples, paths=settings.num_vpls if plan.vpl_passes else 0,
+                                local=plan.local_batches)
+        images = self.session.render_plan(plan, settings, self.progress, self.cancel, self.shared)
+        self.plan.stop = CANCELLED if self.user_cancelled else TIME if self.out_of_time() else COUNTS
+        return images
+
+    def round_settings(self, index, counts):
+        settings = self.settings
+        aa, paths, local = counts["aa"], counts["paths"], counts["local"]
+        return replace(settings, auto_samples=False, time_limit=0.0, distribution=self.plan.distribution,
+                       seed=round_seed(settings.seed, index), aa_samples=aa,
+                       # The emitters' outlines get their own rays in the pilot rounds; later
+                       # rounds give them one per AA sample.
+                       emission_samples=settings.emission_samples if index < PILOT_ROUNDS
+                       else min(settings.emission_samples, 1),
+                       num_vpls=paths, vpl_passes=max(1, min(aa, paths // MIN_PATHS)), interleave_passes=True,
+                       use_local=local > 0, local_per_pixel=max(local, 1))
+
+    def rounds(self):
+        plan, report, session = self.plan, self.report, self.session
+        x0, y0, x1, y1 = self.scene.camera.window
+        shape = (y1 - y0, x1 - x0, 3)
+        light_passes = {name: _Pass() for name in COUNT_OF}
+        self.history = []
+        data_images, images = {}, None
+        while len(self.history) < MAX_ROUNDS:
+            index = len(self.history)
+            counts = dict(PILOT_COUNTS) if index < PILOT_ROUNDS else self.next_counts(light_passes)
+            if counts is None:
+                break
+            if not self.uses_global:
+                counts.update(paths=0, local=0)
+            elif not self.uses_local:
+                counts["local"] = 0
+            settings = self.round_settings(index, counts)
+            round_plan = make_plan(self.scene, settings, session.kept_vpl_bytes,
+                                   self.data_passes if index == 0 else (), self.mist)
+            plan.rounds.append(round_plan)
+            before_rays, before_stage_rays = report.rays, dict(report.stage_rays)
+            started = self.clock()
+            round_images = session.render_plan(round_plan, settings, self.round_progress(index), self.cancel,
+                                               self.shared)
+            cut = report.stage == "cancelled"
+            if cut and (index > 0 or self.user_cancelled):
+                plan.rounds.pop()
+                plan.stop = CANCELLED if self.user_cancelled else TIME
+                break
+            ran = {DIRECT: counts["aa"], GLOBAL: counts["paths"] if round_plan.runs(GLOBAL_STAGE) else 0,
+                   LOCAL: counts["local"] if round_plan.runs(LOCAL_STAGE) else 0}
+            for name, units in ran.items():
+                light_passes[name].add(round_images[name], units)
+                plan.totals[COUNT_OF[name]] += units
+            stage_rays = {s: report.stage_rays.get(s, 0) - before_stage_rays.get(s, 0) for s in report.stage_rays}
+            self.history.append(_Round(
+                counts={COUNT_OF[name]: units for name, units in ran.items()},
+                rays={DIRECT: stage_rays.get(EMISSION, 0) + stage_rays.get(DIRECT_STAGE, 0),
+                      GLOBAL: stage_rays.get(GLOBAL_STAGE, 0), LOCAL: stage_rays.get(LOCAL_STAGE, 0)},
+                seconds=self.clock() - started, total_rays=report.rays - before_rays))
+            if index == 0:
+                data_images = {name: image for name, image in round_images.items() if image.shape[-1] != 4
+                               or name not in (COMBINED, DIRECT, GLOBAL, LOCAL)}
+            images = self.images(light_passes, shape, data_images)
+            self.estimate_error(light_passes, images[COMBINED])
+            if self.progress is not None:
+                self.progress(self.fraction(), self.status(), images)
+            if cut:
+                plan.stop = TIME
+                break
+        return images if images is not None else self.images(light_passes, shape, data_images)
+
+    def images(self, light_passes, shape, data_images):
+        alpha = np.ones(shape[:2] + (1,), np.float32)
+        rgb = {name: p.mean(shape).astype(np.float32) for name, p in light_passes.items()}
+        rgb[COMBINED] = rgb[DIRECT] + rgb[GLOBAL] + rgb[LOCAL]
+        out = {name: np.concatenate([image, alpha], axis=2) for name, image in rgb.items()}
+        out.update(data_images)
+        return out
+
+    # ------------------------------------------------------------------ measuring and splitting
+    def estimate_error(self, light_passes, combined):
+        # The weights come from the image blurred: from its noisy pixels, they would be
+        # lowest where the noise made a pixel bright and underrate the noise.
+        weight = 1.0 / (box_blur(combined[..., :3].astype(np.float64), WEIGHT_BLUR) ** 2 + REL_FLOOR)
+        self.variances = {name: p.unit_variance(weight) for name, p in light_passes.items() if p.units}
+        if all(v is not None for v in self.variances.values()):
+            self.plan.error = float(np.sqrt(sum(v / light_passes[name].units for name, v in self.variances.items())))
+
+    def unit_costs(self, paths):
+        """Rays per unit of each pass, a local batch's with `paths` light paths in its round."""
+        rounds = self.history
+        costs = {}
+        for name in (DIRECT, GLOBAL):
+            units = sum(r.counts[COUNT_OF[name]] for r in rounds)
+            costs[name] = sum(r.rays[name] for r in rounds) / units if units else 0.0
+        local = [r for r in rounds if r.counts["local"]]
+        if local:
+            n = np.array([r.counts["paths"] for r in local], float)
+            per_batch = np.array([r.rays[LOCAL] / r.counts["local"] for r in local], float)
+            if len(np.unique(n)) > 1:
+                (a, b), *_ = np.linalg.lstsq(np.stack([np.ones_like(n), n], axis=1), per_batch, rcond=None)
+                a, b = max(a, 0.0), max(b, 0.0)
+            else:
+                a, b = 0.0, float(per_batch.mean() / max(n[0], 1.0))
+            costs[LOCAL] = a + b * paths
+        return {name: max(cost, 1.0) for name, cost in costs.items()}
+
+    def seconds_per_ray(self):
+        """(seconds a round costs besides its rays, seconds per ray), fitted over the rounds."""
+        rays = np.array([r.total_rays for r in self.history], float)
+        seconds = np.array([r.seconds for r in self.history], float)
+        if len(rays) > 1 and np.ptp(rays) > 0:
+            (fixed, per_ray), *_ = np.linalg.lstsq(np.stack([np.ones_like(rays), rays], axis=1), seconds, rcond=None)
+            if fixed >= 0 and per_ray > 0:
+                return fixed, per_ray
+        return 0.0, seconds.sum() / max(rays.sum(), 1.0)
+
+    def next_counts(self, light_passes):
+        """The counts of the next round, or None to stop (plan.stop says why)."""
+        settings, plan = self.settings, self.plan
+        threshold = settings.noise_threshold
+        if self.user_cancelled:
+            plan.stop = CANCELLED
+            return None
+        # The first estimate, from the pilot rounds alone, is too rough to stop on.
+        if threshold and plan.error is not None and plan.error <= threshold and len(self.history) > PILOT_ROUNDS:
+            plan.stop = NOISE
+            return None
+        variances = {name: v for name, v in self.variances.items() if v is not None and v > 0}
+        if not variances:
+            plan.stop = NOISE
+            return None
+        last_paths = self.history[-1].counts["paths"] or PILOT_COUNTS["paths"]
+        costs = self.unit_costs(last_paths)
+        spent = sum(costs[name] * light_passes[name].units for name in costs)
+        scale = sum(np.sqrt(variances[name] * costs[name]) for name in variances)
+        # Totals n_i = k sqrt(v_i / c_i): the noise threshold needs k = scale / threshold^2
+        # (sum v_i / n_i = threshold^2); a time limit affords k = cost budget / scale.
+        k = scale / threshold ** 2 if threshold else np.inf
+        cap = GROWTH * spent
+        if settings.time_limit:
+            fixed, per_ray = self.seconds_per_ray()
+            affordable = (settings.time_limit - self.elapsed() - fixed) / per_ray
+            k = min(k, (spent + affordable) / scale)
+            cap = min(cap, affordable)
+        increments = {name: max(k * np.sqrt(variances.get(name, 0.0) / costs[name]) - light_passes[name].units, 0.0)
+                      for name in COUNT_OF if name in costs}
+        cost = sum(costs[name] * units for name, units in increments.items())
+        if cost > cap > 0:
+            increments = {name: units * cap / cost for name, units in increments.items()}
+        counts = {"aa": max(1, int(round(increments.get(DIRECT, 0.0)))),
+                  "paths": max(MIN_PATHS, int(round(increments.get(GLOBAL, 0.0)))),
+                  "local": int(round(increments.get(LOCAL, 0.0)))}
+        if settings.time_limit:
+            smallest = dict(counts, aa=1, paths=MIN_PATHS if self.uses_global else 0, local=0)
+            if sum(costs[n] * smallest[COUNT_OF[n]] for n in costs) > affordable:
+                plan.stop = TIME
+                return None
+        for count, limit in MAX_TOTAL.items():
+            counts[count] = min(counts[count], limit - plan.totals[count])
+        if counts["aa"] < 1:
+            plan.stop = SAMPLE_LIMIT
+            return None
+        counts["paths"] = max(counts["paths"], 0)
+        counts["local"] = max(counts["local"], 0)
+        return counts
+
+    # ------------------------------------------------------------------ progress
+    def fraction(self):
+        """Share of the render done: the time used of the limit, or the work done of what
+        the noise threshold needs (the error falls as 1/sqrt(work))."""
+        done = 0.0
+        if self.settings.time_limit:
+            done = self.elapsed() / self.settings.time_limit
+        if self.settings.noise_threshold and self.plan.error:
+            done = max(done, (self.settings.noise_threshold / self.plan.error) ** 2)
+        return float(min(done, 1.0))
+
+    def status(self):
+        text = f"Round {len(self.plan.rounds)}"
+        if self.plan.error is not None:
+            text += f", noise {self.plan.error:.3g}"
+            if self.settings.noise_threshold:
+                text += f" of {self.settings.noise_threshold:g}"
+        return text
+
+    def round_progress(self, index):
+        """The progress callback of round `index`: its texts behind the round's, the
+        overall fraction, no partial images (the image is shown once a round is in)."""
+        if self.progress is None:
+            return None
+        before = self.fraction()
+
+        def progress(fraction, text, _partial):
+            self.progress(max(before, self.fraction()), f"Round {index + 1}: {text}", None)
+        return progress
