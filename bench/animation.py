@@ -120,7 +120,7 @@ def child(job_path):
     scene = scenes.load(SCENE, job["width"], job["height"], with_addon=vpl)
     animate_camera(scene, job["frames"])
     if vpl:
-        configure_vpl(scene, auto_samples=False, max_bounces=BOUNCES, threads=THREADS, **job["settings"])
+        configure_vpl(scene, auto_samples=False, use_local=False, max_bounces=BOUNCES, threads=THREADS, **job["settings"])
     else:
         configure_cycles(scene, job["samples"], BOUNCES, threads=THREADS, seed=job["seed"])
     scene.render.use_persistent_data = job["persistent"]

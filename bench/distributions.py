@@ -51,7 +51,7 @@ SCENES = (f"{REPO}/examples/door_gap.py@128x96", f"{scenes.SCENES}/mcguire_corne
 BASE = dict(aa_samples=2, direct_samples=4, max_bounces=4, clamp=0.1, vpl_passes=1, threads=2, pixel_filter="BOX",
             filter_width=1.0)
 # Combined (vs Cycles) gets local VPLs; VPL Global (vs converged) is the same with or without.
-LOCAL = dict(use_local=True)
+LOCAL = dict(use_local=True, local_clamp=0.0)
 CONVERGED_FACTOR, CONVERGED_METHOD = 16, "REJECTION"
 BLOCK = 8
 EVALUATION_POINTS, EVALUATION_SEED = 4096, 12345
@@ -90,7 +90,7 @@ def bench_scene(text, args):
     scenes.load(spec.path, spec.width, spec.height)
     scene = export_scene()
     ve = engine()
-    converged_settings = ve.Settings(auto_samples=False, **BASE, distribution=CONVERGED_METHOD, num_vpls=CONVERGED_FACTOR * max(args.counts),
+    converged_settings = ve.Settings(auto_samples=False, use_local=False, **BASE, distribution=CONVERGED_METHOD, num_vpls=CONVERGED_FACTOR * max(args.counts),
                                      seed=999)
     # Cached next to the Cycles reference (same scene file and size), keyed by the settings
     # (not by the renderer's code: delete bench/refs/*_converged_*.npy after changing it).

@@ -133,7 +133,7 @@ class RecordingAccel:
 
 def throughput(glossy, threads, width, height, num_vpls, repeats):
     scene = cornell_box(width, height, glossy)
-    settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=num_vpls, vpl_passes=1, max_bounces=4, clamp=0.1, threads=threads)
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=num_vpls, vpl_passes=1, max_bounces=4, clamp=0.1, threads=threads)
     with Accel(scene.vertices, scene.triangles, threads) as accel:
         vpls = make_vpls(scene, accel, LightSampler(scene), settings, 0)
         points = gbuffer(scene, accel)
@@ -184,7 +184,7 @@ def peak_memory(num_vpls, max_blocks):
     stopped after `max_blocks` blocks, and the peak RSS of the whole process (scene,
     G-buffer, VPLs, gather)."""
     scene = cornell_box(1920, 1080, glossy=True)
-    settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=num_vpls, vpl_passes=1, max_bounces=4, clamp=0.1, threads=2)
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=num_vpls, vpl_passes=1, max_bounces=4, clamp=0.1, threads=2)
     with Accel(scene.vertices, scene.triangles, 2) as accel:
         vpls = make_vpls(scene, accel, LightSampler(scene), settings, 0)
         # Light paths leave fewer VPLs than paths: top up to num_vpls with more passes' sets.

@@ -44,7 +44,7 @@ import metrics  # noqa: E402
 REFS = BENCH / "refs"
 THREADS, BOUNCES, CLAMP = 2, 4, 0.3
 SEEDS = (11, 12)
-BASE = dict(distribution="LIGHT_TRACING", max_bounces=BOUNCES, aa_samples=4, direct_samples=2, vpl_passes=1, threads=THREADS, seed=SEEDS[0],
+BASE = dict(distribution="LIGHT_TRACING", local_clamp=0.0, max_bounces=BOUNCES, aa_samples=4, direct_samples=2, vpl_passes=1, threads=THREADS, seed=SEEDS[0],
             local_tile_size=16)
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 

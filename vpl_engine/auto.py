@@ -20,10 +20,11 @@ unbiased share of the estimate and the image refines after each.
 - Time: with a time limit, seconds per ray (and per round) are fitted over the rounds; a
   round is sized to fit the time left, and one that the limit cuts is dropped (except
   the first).
-- Distribution (distribution AUTO): a pilot of light-traced VPLs measures which share of
-  them light what the camera sees (contribution.py). Light tracing when at least
-  LIGHT_TRACING_USEFUL of them do (its VPLs depend on no camera: kept over camera moves),
-  rejection sampling towards the camera otherwise.
+- Distribution (distribution AUTO): a pilot of light-traced VPLs measures each one's
+  contribution to the image (contribution.py), which predicts how much lower rejection
+  sampling's variance would be (rejection_gain). Rejection where that is at least
+  REJECTION_GAIN, light tracing otherwise (its VPLs depend on no camera: kept over camera
+  moves, no flicker).
 With automatic samples off, the counts are rendered as set, stopped at the time limit.
 """
 from dataclasses import dataclass, field, replace
@@ -32,14 +33,18 @@ import time
 import numpy as np
 
 from .distribute.contribution import pass_pilot, useful_count
+from .distribute.rejection import acceptance_probability, equal_share_target
 from .passes import COMBINED, DIRECT, GLOBAL, LOCAL
 from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE, make_plan
 from .report import RenderResult
+from .resources import ResourceError
 from .settings import FIELDS
 
-# Light tracing when at least this share of its VPLs light the camera's view (0.85 on the
-# Cornell box, 0.04 on the door scene: bench/results/distributions.md).
-LIGHT_TRACING_USEFUL = 0.5
+# Rejection sampling when its variance at equal VPL count is predicted this many times
+# lower than light tracing's (rejection_gain): 13-14 on the door scene, 2.5-4.9 on the
+# other benchmark scenes, where rejection's measured gain (bench/results/distributions.md)
+# did not pay for its cost or light tracing's VPLs, kept over camera moves.
+REJECTION_GAIN = 8.0
 # The first two rounds (the pilot: their spread gives the first variances).
 PILOT_COUNTS = {"aa": 1, "paths": 256, "local": 1}
 PILOT_ROUNDS = 2
@@ -57,14 +62,16 @@ COUNT_OF = {DIRECT: "aa", GLOBAL: "paths", LOCAL: "local"}
 MAX_TOTAL = {"aa": FIELDS["aa_samples"].maximum, "paths": FIELDS["num_vpls"].maximum,
              "local": FIELDS["local_per_pixel"].maximum}
 # Stop reasons.
-NOISE, TIME, SAMPLE_LIMIT, CANCELLED, COUNTS = "noise threshold", "time limit", "sample limit", "cancelled", "counts"
+NOISE, TIME, SAMPLE_LIMIT, MEMORY, CANCELLED, COUNTS = \
+    "noise threshold", "time limit", "sample limit", "memory budget", "cancelled", "counts"
 
 
 @dataclass
 class AutoPlan:
     """What a render with automatic samples or distribution chose, filled in as it runs:
     distribution: the one used; useful_fraction: the pilot's share of light-traced VPLs
-    that light the view (None when no pilot ran); rounds: their Plans; totals: units spent
+    that light the view and rejection_gain its prediction of rejection's variance
+    reduction (None when no pilot ran); rounds: their Plans; totals: units spent
     so far per count ("aa", "paths", "local"); error: the estimated relative RMS error of
     the image (None before two rounds); stop: why it stopped ("" while running)."""
     noise_threshold: float
@@ -72,6 +79,7 @@ class AutoPlan:
     auto_samples: bool
     distribution: str = ""
     useful_fraction: float = None
+    rejection_gain: float = None
     rounds: list = field(default_factory=list)
     totals: dict = field(default_factory=lambda: {"aa": 0, "paths": 0, "local": 0})
     error: float = None
@@ -96,7 +104,7 @@ class AutoPlan:
         t = self.totals
         method = self.distribution.replace("_", " ").lower()
         if self.useful_fraction is not None:
-            method += f", {100 * self.useful_fraction:.0f}% useful"
+            method += f", {100 * self.useful_fraction:.0f}% useful, rejection gain {self.rejection_gain:.1f}"
         counts = [f"{t['aa']} spp"]
         if self.runs(GLOBAL_STAGE):
             counts.append(f"{t['paths']:,} light paths ({method})")
@@ -145,6 +153,19 @@ class _Round:
     rays: dict        # rays traced, by pass
     seconds: float
     total_rays: int
+
+
+def rejection_gain(contributions, floor):
+    """How many times lower the variance of rejection's VPLs is than light tracing's at
+    the same number of VPLs, predicted from light-traced VPLs' contributions Phi_i: light
+    tracing's relative variance is E[Phi^2] / (N E[Phi]^2); rejection keeps a candidate with
+    p_i and weights it 1 / p_i, over N / mean(p) candidates, so its is
+    mean(p) E[Phi^2 / p] / (N E[Phi]^2)."""
+    phi = np.asarray(contributions, np.float64)
+    if len(phi) == 0 or not np.any(phi > 0):
+        return 1.0
+    p = acceptance_probability(phi, equal_share_target(phi, floor), floor)
+    return float(np.mean(phi ** 2) / (p.mean() * np.mean(phi ** 2 / p)))
 
 
 def box_blur(image, radius):
@@ -218,7 +239,8 @@ class AutoRender:
                            self.shared)
         n = len(pilot.contributions)
         self.plan.useful_fraction = useful_count(pilot.contributions) / n if n else 1.0
-        if self.plan.useful_fraction >= LIGHT_TRACING_USEFUL:
+        self.plan.rejection_gain = rejection_gain(pilot.contributions, settings.contribution_floor)
+        if self.plan.rejection_gain < REJECTION_GAIN:
             self.shared.clear()   # light tracing has no use for the pilot
             return "LIGHT_TRACING"
         return "REJECTION"
@@ -262,9 +284,11 @@ class AutoRender:
                 counts.update(paths=0, local=0)
             elif not self.uses_local:
                 counts["local"] = 0
-            settings = self.round_settings(index, counts)
-            round_plan = make_plan(self.scene, settings, session.kept_vpl_bytes,
-                                   self.data_passes if index == 0 else (), self.mist)
+            fitted = self.fitting_plan(index, counts)
+            if fitted is None:
+                plan.stop = MEMORY
+                break
+            settings, round_plan = fitted
             plan.rounds.append(round_plan)
             before_rays, before_stage_rays = report.rays, dict(report.stage_rays)
             started = self.clock()
@@ -297,6 +321,24 @@ class AutoRender:
                 plan.stop = TIME
                 break
         return images if images is not None else self.images(light_passes, shape, data_images)
+
+    def fitting_plan(self, index, counts):
+        """(settings, plan) of round `index` with `counts`, halved until the plan fits the
+        memory budget; None when even the smallest does not. The first round raises the
+        ResourceError, before any work."""
+        while True:
+            settings = self.round_settings(index, counts)
+            try:
+                return settings, make_plan(self.scene, settings, self.session.kept_vpl_bytes,
+                                           self.data_passes if index == 0 else (), self.mist)
+            except ResourceError:
+                smaller = {"aa": max(1, counts["aa"] // 2), "paths": max(MIN_PATHS, counts["paths"] // 2),
+                           "local": counts["local"] // 2}
+                if index == 0 or smaller == counts:
+                    if index == 0:
+                        raise
+                    return None
+                counts = smaller
 
     def images(self, light_passes, shape, data_images):
         alpha = np.ones(shape[:2] + (1,), np.float32)

@@ -28,7 +28,7 @@ class Field:
 
 # name -> Field. Order is the UI order.
 FIELDS = {
-    "noise_threshold": Field(0.05, 0.0, 1.0, "Automatic samples: stop once the estimated relative RMS error of the image is below this (as Cycles' Noise Threshold); 0 renders until the time limit"),
+    "noise_threshold": Field(0.03, 0.0, 1.0, "Automatic samples: stop once the estimated relative RMS error of the image is below this (as Cycles' Noise Threshold; Cycles' default 0.01 stops the Cornell box at 0.033 of it); 0 renders until the time limit"),
     "time_limit": Field(0.0, 0.0, 86400.0, "Stop the render after this many seconds (as Cycles' Time Limit); 0 = no limit"),
     "auto_samples": Field(True, description="Automatic samples: a short pilot measures each component's noise and cost, then the render refines in rounds with the camera samples, light paths and local VPL batches split where they lower the error most, until the noise threshold or the time limit; off, the counts below are rendered as set"),
     "aa_samples": Field(4, 1, 4096, "Jittered camera samples per pixel"),
@@ -55,14 +55,14 @@ FIELDS = {
     "progressive_clamp": Field(False, description="Relax the clamp over VPL passes (bound grows as pass^0.66) so the image converges to the unclamped one"),
     "use_vsl": Field(False, description="Shade with virtual spherical lights instead of clamping, for glossy scenes"),
     "vsl_radius": Field(0.05, 0.0001, 1.0, "Virtual spherical light radius as a fraction of the scene radius"),
-    "use_local": Field(False, description="Add local VPLs traced from the camera that restore the light removed by clamping"),
+    "use_local": Field(True, description="Add local VPLs traced from the camera that restore the light removed by clamping"),
     "local_method": Field("TILES", description="Local VPLs over jittered pixel tiles (Davidovic 2010) or per-pixel compensation paths (Kollig & Keller 2004)", choices=LOCAL_METHODS),
     "local_per_pixel": Field(1, 1, 1024, "Local VPLs (or compensation paths) per pixel"),
     "local_tile_size": Field(16, 1, 256, "Side of the pixel tile a local VPL is shared over"),
     "local_visibility": Field(False, description="Tiles: trace a shadow ray from every pixel of a tile to each of its local VPLs (exact) instead of assuming them visible, as the paper's one-sample visibility does (the global VPLs keep the shadows)"),
     "local_glass_samples": Field(2, 1, 256, "Local VPLs per batch at each rough glass point the camera sees (transmission 0.5 or more): it takes all its indirect light from local VPLs of its own (traced through it, as a path tracer does), as the global VPLs' short connections through it are spiky"),
     "local_near_samples": Field(2, 0, 256, "Extra local VPLs per batch at each camera point that faces a surface closer than a quarter of the clamp distance along its normal (a ceiling above a light hung just below it, a floor under an object): the clamp removes most of their indirect light, which their tiles' few local VPLs near them carry noisily; 0 = none"),
-    "local_clamp": Field(0.0, 0.0, 100.0, "Scale-free clamp on the connections of local VPLs to the global VPLs, as Clamp: removes rare bright spikes near VPLs; a compensation path one bounce further puts back most of the energy it removes. 0 keeps them unclamped, so Global + Local is the unclamped image"),
+    "local_clamp": Field(0.1, 0.0, 100.0, "Scale-free clamp on the connections of local VPLs to the global VPLs, as Clamp: removes rare bright spikes near VPLs; a compensation path one bounce further puts back most of the energy it removes. 0 keeps them unclamped, so Global + Local is the unclamped image"),
     "seed": Field(0, 0, 2**31 - 1, "Random seed: the same seed gives the same image bit for bit"),
     "threads": Field(0, 0, 1024, "Worker threads for ray queries; 0 uses all cores"),
     "memory_budget_mb": Field(2048, 64, 1 << 20, "Upper bound for the renderer's working memory; work is chunked to stay under it"),

@@ -18,7 +18,7 @@ from tools.devenv import REPO, load_addon
 from vpl_engine.passes import COMBINED, COMPONENTS
 
 SIZE = 12
-TINY = dict(distribution="LIGHT_TRACING", aa_samples=1, num_vpls=32, vpl_passes=1, max_bounces=1, seed=3, threads=1)
+TINY = dict(distribution="LIGHT_TRACING", use_local=False, aa_samples=1, num_vpls=32, vpl_passes=1, max_bounces=1, seed=3, threads=1)
 
 
 def lamp(scene, location=(0.0, 0.0, 2.0), energy=200.0, name="Lamp"):
@@ -284,7 +284,8 @@ def run_cli(args, cwd):
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--resolution", "8x8", "--", "num_vpls=10000000", "vpl_passes=1", "memory_budget_mb=64"], ["needs ~", "num_vpls"]),
+    (["--resolution", "8x8", "--", "auto_samples=0", "num_vpls=10000000", "vpl_passes=1", "memory_budget_mb=64"],
+     ["needs ~", "num_vpls"]),
     (["--resolution", "0x8"], ["--resolution"]),
     (["-s", "x"], ["-s"]),
     (["--", "num_vpls=lots"], ["num_vpls"]),

@@ -56,7 +56,7 @@ def test_direct_only_matches_cycles(tmp_path):
     reference, index = cycles_reference(scene, tmp_path, bounces=0, samples=512)
     # The light's edge pixels (value ~14 against walls ~0.05) dominate the image and the
     # ceiling means: many stratified camera samples, one light sample each.
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=1024, direct_samples=1, seed=1)
+    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=1024, direct_samples=1, seed=1)
     passes = render_to_exr(scene, tmp_path / "vpl_direct.exr")
     assert np.abs(passes["VPL Global"]).max() == 0
     assert_close_to_cycles(passes["Combined"][..., :3], reference, index, 0.02)
@@ -66,7 +66,7 @@ def test_unclamped_global_matches_cycles_path_tracing(tmp_path):
     scene = open_cornell_box()
     reference, index = cycles_reference(scene, tmp_path, bounces=4, samples=1024)
     # Camera samples as in the direct-only test, the (smooth) global component gathered at 4.
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=4, aa_samples=1024, direct_samples=1, global_samples=4, num_vpls=8192,
+    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", max_bounces=4, aa_samples=1024, direct_samples=1, global_samples=4, num_vpls=8192,
                   vpl_passes=2, clamp=0.0, seed=2)
     passes = render_to_exr(scene, tmp_path / "vpl_global.exr")
     combined = passes["Combined"][..., :3]

@@ -65,7 +65,7 @@ def render(scene, engine, tmp_path, pixel_filter):
         scene.cycles.pixel_filter_type = "GAUSSIAN" if pixel_filter == "POINT" else "BOX"
         scene.cycles.filter_width = 0.01 if pixel_filter == "POINT" else 1.0
     else:
-        configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=1, max_bounces=0, direct_samples=1,
+        configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=1, max_bounces=0, direct_samples=1,
                       pixel_filter="BLACKMAN_HARRIS" if pixel_filter == "POINT" else "BOX",
                       filter_width=0.01 if pixel_filter == "POINT" else 1.0)
     return render_to_exr(scene, tmp_path / f"{engine}_{pixel_filter}.exr")
@@ -185,7 +185,7 @@ def test_the_view_layer_passes_panel_draws_the_flags_as_cycles():
     from tools.devenv import load_addon
     panels = load_addon().ui.panels
     scene = data_scene(False)
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING")
+    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING")
     context = SimpleNamespace(engine=scene.render.engine, view_layer=scene.view_layers[0])
     assert bpy.types.VIEWLAYER_PT_layer_passes.poll(context) and panels.VPL_PT_passes_data.poll(context)
     def flags_drawn(panel, context):

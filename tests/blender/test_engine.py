@@ -23,7 +23,7 @@ def lit_plane_scene():
     add_plane(scene, size=4.0, material=diffuse_material((0.8, 0.8, 0.8)))
     add_light(scene, "POINT", (0.0, 0.0, 2.0), name="Lamp", energy=200.0)
     add_camera(scene, (0.0, 0.0, 3.0), (0.0, 0.0, 0.0), lens=50.0)
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=16, vpl_passes=2, max_bounces=1, seed=3)
+    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=16, vpl_passes=2, max_bounces=1, seed=3)
     return scene
 
 
@@ -257,7 +257,7 @@ def test_cancel_returns_within_one_batch_with_a_valid_partial_image(addon, tmp_p
 
     monkeypatch.setattr(addon.vpl_engine.Session, "render", render_with_esc)
     scene = lit_plane_scene()
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=4, vpl_passes=4)
+    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=4, vpl_passes=4)
     passes = render_to_exr(scene, tmp_path / "cancelled.exr")
     # The core polls before every batch: at most the batch running at the "Esc" reports.
     assert esc_after <= len(reports) <= esc_after + 1

@@ -111,7 +111,7 @@ def tile_scene():
     lamp.location = (-0.4, 0.5, 1.5)
     scene.collection.objects.link(lamp)
     add_camera(scene, (0.0, -2.5, 2.5), (0.8, 0.0, 0.0), lens=30.0)
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=2, num_vpls=48, vpl_passes=2, max_bounces=2, seed=5, use_local=True,
+    configure_vpl(scene, auto_samples=False, local_clamp=0.0, distribution="LIGHT_TRACING", aa_samples=2, num_vpls=48, vpl_passes=2, max_bounces=2, seed=5, use_local=True,
                   local_tile_size=4)
     image_settings = scene.render.image_settings
     if hasattr(image_settings, "media_type"):

@@ -16,7 +16,7 @@ SIZE = 16
 def render_both(scene, tmp_path, label, bounces, cycles_samples=256, aa_samples=64):
     configure_cycles(scene, samples=cycles_samples, max_bounces=bounces)
     ref = render_to_exr(scene, tmp_path / f"cycles_{label}.exr")["Combined"][..., :3].astype(np.float64)
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=bounces, aa_samples=aa_samples, direct_samples=2, num_vpls=0, seed=1)
+    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", max_bounces=bounces, aa_samples=aa_samples, direct_samples=2, num_vpls=0, seed=1)
     ours = render_to_exr(scene, tmp_path / f"vpl_{label}.exr")["Combined"][..., :3].astype(np.float64)
     return ours, ref
 
@@ -54,7 +54,7 @@ def test_soft_falloff_is_dimmer_near_the_light(tmp_path):
     images = {}
     for soft in (True, False):
         scene = sphere_over_plane(1.0, soft)
-        configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=16, direct_samples=2, seed=1)
+        configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=16, direct_samples=2, seed=1)
         images[soft] = render_to_exr(scene, tmp_path / f"vpl_{soft}.exr")["Combined"][..., 0]
     assert images[True].max() < 0.85 * images[False].max()
 

@@ -104,7 +104,7 @@ def test_light_matches_cycles(name, tmp_path):
     scene = lit_plane(name)
     ref = two_renders(scene, tmp_path, lambda seed: cycles(scene, seed), "cycles")
     ours = two_renders(scene, tmp_path, lambda seed: configure_vpl(
-        scene, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=16, direct_samples=4, max_bounces=0, seed=seed), "vpl")
+        scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=16, direct_samples=4, max_bounces=0, seed=seed), "vpl")
     print(f"\n{name}: ", end="")
     assert_agree(ours, ref)
 
@@ -118,7 +118,7 @@ def test_area_light_without_normalize(tmp_path):
     light.size = 0.5
     ref = two_renders(scene, tmp_path, lambda seed: cycles(scene, seed), "cycles")
     ours = two_renders(scene, tmp_path, lambda seed: configure_vpl(
-        scene, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=16, direct_samples=4, max_bounces=0, seed=seed), "vpl")
+        scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=16, direct_samples=4, max_bounces=0, seed=seed), "vpl")
     assert_agree(ours, ref)
 
 

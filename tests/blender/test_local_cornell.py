@@ -84,7 +84,7 @@ def renders(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("local_cornell")
     scene = glossy_cornell_box()
     reference, index = cycles_reference(scene, tmp, bounces=4, samples=1024)
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=64, direct_samples=4, seed=1)
+    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=64, direct_samples=4, seed=1)
     direct = render_to_exr(scene, tmp / "direct.exr")["VPL Direct"][..., :3]
     passes = {}
     for clamp in (0.0, 0.1, 0.3):

@@ -276,7 +276,7 @@ def test_textured_plane_renders_like_cycles(tmp_path):
     configure_cycles(scene, samples=64, max_bounces=0)
     scene.cycles.pixel_filter_type, scene.cycles.filter_width = "BOX", 1.0
     ref = render_to_exr(scene, tmp_path / "cycles.exr")["Combined"][..., :3]
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=16, direct_samples=4, max_bounces=0)
+    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=16, direct_samples=4, max_bounces=0)
     ours = render_to_exr(scene, tmp_path / "vpl.exr")["Combined"][..., :3]
     inner = np.array([1, 2])   # the 2x2 inner pixels of each 4x4-pixel texel block
     interior = np.zeros((8, 16), bool)
@@ -342,7 +342,7 @@ def test_ggx_metal_under_area_light_matches_cycles(tmp_path):
     configure_cycles(scene, samples=256, max_bounces=0)
     scene.cycles.pixel_filter_type, scene.cycles.filter_width = "BOX", 1.0
     ref = render_to_exr(scene, tmp_path / "cycles.exr")["Combined"][..., :3]
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=16, direct_samples=8, max_bounces=0)
+    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=16, direct_samples=8, max_bounces=0)
     ours = render_to_exr(scene, tmp_path / "vpl.exr")["Combined"][..., :3]
     print(f"\nGGX metal: mean ours {ours.mean(axis=(0, 1))} Cycles {ref.mean(axis=(0, 1))}")
     assert ref.mean() > 0.01
@@ -440,7 +440,7 @@ def test_principled_diffuse_under_its_specular_layer_matches_cycles(tmp_path, di
         plane.data.materials[0] = plastic(0.0)
         return whole - render_to_exr(scene, tmp_path / f"{name}_black.exr")["Combined"][..., :3].mean()
     ref = diffuse_part(lambda: configure_cycles(scene, samples=256, max_bounces=0), "cycles")
-    ours = diffuse_part(lambda: configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=16, direct_samples=4, max_bounces=0), "vpl")
+    ours = diffuse_part(lambda: configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=16, direct_samples=4, max_bounces=0), "vpl")
     print(f"\n{distribution}: diffuse part ours {ours:.5f} Cycles {ref:.5f}, the layer dims it by {dimming:.3f}")
     assert ref > 0.3 and dimming > 0.1
     assert ours == pytest.approx(ref, rel=0.015)
@@ -471,6 +471,6 @@ def test_image_alpha_into_principled_alpha_and_a_mix_factor_renders(tmp_path):
     scene = bpy.context.scene
     set_resolution(scene, 8, 8)
     set_world_color(scene, (1, 1, 1))
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=16, vpl_passes=1)
+    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=16, vpl_passes=1)
     image = render_to_exr(scene, tmp_path / "leaf.exr")["Combined"]
     assert np.all(np.isfinite(image)) and image[..., :3].mean() > 0

@@ -19,7 +19,7 @@ def cornell_box():
     scene = reset_blender()
     module.build(scene)
     set_resolution(scene, SIZE, SIZE)
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=128, vpl_passes=1, max_bounces=2, seed=5)
+    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=128, vpl_passes=1, max_bounces=2, seed=5)
     return scene
 
 

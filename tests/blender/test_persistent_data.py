@@ -44,7 +44,7 @@ def room():
     bpy.context.object.data.materials.append(diffuse_material((0.2, 0.5, 0.3), "Green"))
     add_light(scene, "POINT", (0.0, 0.0, 2.0), name="Lamp", energy=200.0)
     add_camera(scene, (0.3, -3.0, 2.0), (1.0, 0.0, 0.1), lens=30.0)
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=2, num_vpls=128, vpl_passes=2, max_bounces=2, seed=3, threads=2)
+    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=2, num_vpls=128, vpl_passes=2, max_bounces=2, seed=3, threads=2)
     return scene
 
 

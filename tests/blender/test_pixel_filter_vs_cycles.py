@@ -51,7 +51,7 @@ def renders(tmp_path_factory):
         scene.cycles.pixel_filter_type = name
         scene.cycles.filter_width = 1.5
         out["cycles", name] = profile(render_to_exr(scene, tmp / f"cycles_{name}.exr"))
-        configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=64, direct_samples=1, pixel_filter=name, filter_width=1.5)
+        configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=64, direct_samples=1, pixel_filter=name, filter_width=1.5)
         out["vpl", name] = profile(render_to_exr(scene, tmp / f"vpl_{name}.exr"))
     return out
 

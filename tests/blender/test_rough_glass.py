@@ -83,7 +83,7 @@ def test_floor_lit_through_rough_glass_matches_cycles(tmp_path, distribution, sh
     configure_cycles(scene, samples=256, max_bounces=3)
     reference = render_to_exr(scene, tmp_path / "cycles.exr")["Combined"][..., :3]
     # Many VPLs gathered at one AA sample: few of them light the floor through the slab.
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=3, aa_samples=4, global_samples=1, direct_samples=1, num_vpls=32768,
+    configure_vpl(scene, auto_samples=False, local_clamp=0.0, distribution="LIGHT_TRACING", max_bounces=3, aa_samples=4, global_samples=1, direct_samples=1, num_vpls=32768,
                   vpl_passes=4, clamp=0.0, use_local=False, seed=3)
     passes = render_to_exr(scene, tmp_path / "vpl.exr")
     ours = passes["Combined"][..., :3]

@@ -34,7 +34,7 @@ def lit_plane_scene(**settings):
     wall.rotation_euler = (0.0, 1.5708, 0.0)
     add_light(scene, "POINT", (0.0, 0.0, 2.0), name="Lamp", energy=200.0)
     add_camera(scene, (0.0, 0.0, 3.0), (0.0, 0.0, 0.0), lens=50.0)
-    configure_vpl(scene, auto_samples=False, **{**dict(distribution="LIGHT_TRACING", aa_samples=1, num_vpls=32, vpl_passes=2, max_bounces=1, seed=3), **settings})
+    configure_vpl(scene, auto_samples=False, **{**dict(distribution="LIGHT_TRACING", use_local=False, aa_samples=1, num_vpls=32, vpl_passes=2, max_bounces=1, seed=3), **settings})
     return scene
 
 
@@ -256,7 +256,7 @@ def test_orthographic_view_with_a_near_plane_behind_it_moves_back(addon):
 
 def test_viewport_steps_go_from_coarse_and_cheap_to_the_scene_settings(addon):
     viewport = addon.viewport
-    settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", aa_samples=8, num_vpls=5000, vpl_passes=4, max_bounces=6)
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=8, num_vpls=5000, vpl_passes=4, max_bounces=6)
     steps = viewport.plan_steps(settings, 400, 300)
     assert [(w, h) for w, h, _ in steps] == [(50, 38), (100, 75), (200, 150), (400, 300)]
     assert steps[-1][2] == settings
@@ -266,7 +266,7 @@ def test_viewport_steps_go_from_coarse_and_cheap_to_the_scene_settings(addon):
     costs = [w * h * s.aa_samples * s.num_vpls for w, h, s in steps]
     assert costs == sorted(costs) and costs[0] * 1000 < costs[-1]
     # Never above what the user asked for, and a tiny view has no duplicate sizes.
-    cheap = Settings(auto_samples=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=16, vpl_passes=1, max_bounces=1)
+    cheap = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=16, vpl_passes=1, max_bounces=1)
     assert all(s.num_vpls == 16 for _, _, s in viewport.plan_steps(cheap, 400, 300))
     tiny = viewport.plan_steps(settings, 3, 2)
     assert [(w, h) for w, h, _ in tiny] == [(1, 1), (2, 1), (3, 2)] and tiny[-1][2] == settings

@@ -101,12 +101,30 @@ def test_a_file_without_a_version_loads_with_every_setting_as_saved(versioning, 
     scene = reset_blender()
     for name in FIELDS:
         setattr(scene.vpl, name, another_value(name))
-    saved = {name: getattr(scene.vpl, name) for name in FIELDS}
+    # An enum is stored as its index: in a file of that time, in the item list of that time.
+    scene.vpl["distribution"] = versioning.MIGRATIONS[2].enums["distribution"].old_items.index("METROPOLIS")
+    saved = dict({name: getattr(scene.vpl, name) for name in FIELDS}, distribution="METROPOLIS")
     assert VERSION not in stored(scene)   # saved without the stamp, as before versioning
     scene = save_and_open(versioning, tmp_path / "version0.blend")["Scene"]
     assert {name: getattr(scene.vpl, name) for name in FIELDS} == saved
     assert all(saved[name] != FIELDS[name].default for name in FIELDS)
     assert stored(scene)[VERSION] == versioning.SETTINGS_VERSION
+
+
+def test_files_from_before_automatic_samples_render_their_counts_with_their_distribution(versioning, tmp_path):
+    """Version 2 made automatic samples and the automatic distribution the defaults: a
+    version 1 file keeps its counts, and its distribution (light tracing, the old default,
+    where it stored none; its stored item otherwise, from the old item list)."""
+    scene = reset_blender()
+    store(scene, 1, aa_samples=8)
+    other = bpy.data.scenes.new("Rejection")
+    store(other, 1, distribution=1)   # REJECTION in version 1's items, LIGHT_TRACING in today's
+    scenes = save_and_open(versioning, tmp_path / "version1.blend")
+    first, second = scenes["Scene"].vpl, scenes["Rejection"].vpl
+    assert (first.auto_samples, first.distribution, first.aa_samples) == (False, "LIGHT_TRACING", 8)
+    assert (second.auto_samples, second.distribution) == (False, "REJECTION")
+    new = bpy.data.scenes.new("New").vpl
+    assert new.auto_samples and new.distribution == "AUTO"
 
 
 def test_out_of_range_and_unreadable_old_values_are_clamped_or_reset_with_a_warning(versioning, tmp_path, capsys):
@@ -121,7 +139,7 @@ def test_out_of_range_and_unreadable_old_values_are_clamped_or_reset_with_a_warn
     warnings = [line for line in capsys.readouterr().out.splitlines() if line.startswith("VPL Render: ")]
     assert len(warnings) == 4
     for name, words in (("aa_samples", "clamped to 4096"), ("filter_width", "clamped to 0.01"),
-                        ("max_bounces", "set to the default 4"), ("distribution", "unknown value 7")):
+                        ("max_bounces", "set to the default 4"), ("distribution", "unknown value '7'")):
         assert any(f"scene 'Scene': setting '{name}'" in line and words in line for line in warnings), name
 
 

@@ -13,7 +13,7 @@ from vpl_engine.passes import BY_NAME, COMBINED, COMPONENTS, DATA_PASSES, Mist
 from test_camera import look_at, orthographic, perspective
 from test_session import room
 
-SETTINGS = Settings(auto_samples=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=128, vpl_passes=1, max_bounces=2, clamp=0.1, seed=5, threads=2)
+SETTINGS = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=128, vpl_passes=1, max_bounces=2, clamp=0.1, seed=5, threads=2)
 
 
 def seen_from(eye, target=(0.2, 0.2, 0.3), ortho=False):

@@ -52,7 +52,7 @@ def two_rooms(pixels=16, slit=0.3):
 
 
 def settings(**kw):
-    base = dict(distribution="LIGHT_TRACING", num_vpls=192, vpl_passes=2, aa_samples=1, max_bounces=3, camera_points=64, metropolis_tries=2,
+    base = dict(distribution="LIGHT_TRACING", use_local=False, local_clamp=0.0, num_vpls=192, vpl_passes=2, aa_samples=1, max_bounces=3, camera_points=64, metropolis_tries=2,
                 threads=2)
     return Settings(auto_samples=False, **dict(base, **kw))
 

@@ -89,7 +89,7 @@ def _gather_and_brute_force(seed, threads, materials, squared=False):
     Lambert, glossy and rough glass rows and columns."""
     rng = np.random.default_rng(seed)
     scene = cornell_box(16, 12, glossy=True)
-    settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=300, vpl_passes=1, max_bounces=3, clamp=0.1, threads=threads)
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=300, vpl_passes=1, max_bounces=3, clamp=0.1, threads=threads)
     with Accel(scene.vertices, scene.triangles, threads) as accel:
         vpls = make_vpls(scene, accel, LightSampler(scene), settings, 0)
         points = gbuffer(scene, accel)
@@ -183,7 +183,7 @@ def test_transposed_gather_swaps_camera_and_light_ends(transposed):
         return VPLSet(position, normal, direction, power.astype(np.float32), p, np.ones(len(position), np.int32))
     camera, light = ends(40), ends(30)
     power = rng.uniform(0.5, 1.5, (30, 3))
-    settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=0.0, threads=1)
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=0.0, threads=1)
     far = np.array([[50, 50, 50], [51, 50, 50], [50, 51, 50]], np.float32)     # nothing occludes
     with Accel(far, np.array([[0, 1, 2]], np.int32), 1) as accel:
         connections = Connections.of(settings, 1.0, 0)

@@ -124,7 +124,7 @@ def gather_all(scene, sets, points, settings, threads=2, **kw):
 @pytest.fixture(scope="module")
 def furnace_run():
     scene = furnace()
-    settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=20000, vpl_passes=2, max_bounces=64, clamp=0.0, seed=3)
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=20000, vpl_passes=2, max_bounces=64, clamp=0.0, seed=3)
     sets, points = vpls_and_points(scene, settings, 96)
     return scene, settings, sets, points
 
@@ -148,7 +148,7 @@ def test_furnace_clamp_that_cannot_bite_changes_nothing(furnace_run):
     # G exceeds the sphere's only for pairs next to shared edges.
     sphere_radius = np.linalg.norm(scene.vertices, axis=1).max()
     clamp = 0.5 * sphere_radius / scene.radius       # b = 4/R^2, 16 x the sphere's G
-    assert clamp_bound(Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=clamp), scene.radius, 0) == pytest.approx(4 / sphere_radius ** 2)
+    assert clamp_bound(Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=clamp), scene.radius, 0) == pytest.approx(4 / sphere_radius ** 2)
     clamped = gather_all(scene, sets, points, replace(settings, clamp=clamp))
     assert np.all(clamped <= unclamped * (1 + 1e-6))
     assert clamped.mean() / unclamped.mean() > 1 - 1e-3
@@ -178,7 +178,7 @@ def test_furnace_render_is_le_over_one_minus_rho():
     """Through vpl_engine.render: emission + direct light + VPLs = Le/(1-rho) within 1%."""
     scene = furnace()
     for clamp in (0.0, 0.5 * np.linalg.norm(scene.vertices, axis=1).max() / scene.radius):
-        out = vpl_engine.render(scene, Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=20000, vpl_passes=2, max_bounces=64, clamp=clamp,
+        out = vpl_engine.render(scene, Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=20000, vpl_passes=2, max_bounces=64, clamp=clamp,
                                                 aa_samples=1, direct_samples=2, seed=1))
         assert out["Combined"][..., :3].mean() == pytest.approx(LE / (1 - RHO), rel=0.01)
         assert out["VPL Global"][..., :3].mean() == pytest.approx(GLOBAL_EXPECTED, rel=0.04)
@@ -201,7 +201,7 @@ def test_vsl_converge_to_vpls_as_radius_shrinks(furnace_run):
 @pytest.fixture(scope="module")
 def box_run():
     scene = box_room()
-    settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=2000, vpl_passes=2, max_bounces=4, clamp=0.0, seed=5)
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=2000, vpl_passes=2, max_bounces=4, clamp=0.0, seed=5)
     sets, points = vpls_and_points(scene, settings, 1024)
     return scene, settings, sets, points
 
@@ -236,7 +236,7 @@ def test_scale_invariance_of_the_clamp():
     images = []
     for size in (1.0, 1000.0):
         scene = box_room(size)
-        out = vpl_engine.render(scene, Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=2000, vpl_passes=1, max_bounces=3, clamp=0.2,
+        out = vpl_engine.render(scene, Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=2000, vpl_passes=1, max_bounces=3, clamp=0.2,
                                                 aa_samples=1, seed=2))
         images.append(out["VPL Global"][..., :3].astype(np.float64))
     assert images[0].mean() > 0
@@ -244,12 +244,12 @@ def test_scale_invariance_of_the_clamp():
 
 
 def test_progressive_clamp_bounds():
-    s = Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=0.5, progressive_clamp=True)
+    s = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=0.5, progressive_clamp=True)
     b0 = 1 / (0.5 * 3.0) ** 2
     assert [clamp_bound(s, 3.0, i) for i in range(3)] == pytest.approx([b0, b0 * 2 ** 0.66, b0 * 3 ** 0.66])
-    assert clamp_bound(Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=0.5), 3.0, 7) == pytest.approx(b0)
-    assert clamp_bound(Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=0.0), 3.0, 0) == np.inf
-    assert clamp_bound(Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=0.5, use_vsl=True), 3.0, 0) == np.inf
+    assert clamp_bound(Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=0.5), 3.0, 7) == pytest.approx(b0)
+    assert clamp_bound(Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=0.0), 3.0, 0) == np.inf
+    assert clamp_bound(Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=0.5, use_vsl=True), 3.0, 0) == np.inf
 
 
 def one_vpl_by_the_wall(scene, accel, d, count):
@@ -272,12 +272,12 @@ def test_clamp_weight_is_what_the_gather_keeps():
     with Accel(scene.vertices, scene.triangles, 1) as accel:
         for d in (0.3, 0.05, 0.01):
             vpl, points = one_vpl_by_the_wall(scene, accel, d, 4)
-            unclamped, clamped = (gather(accel, vpl, points, Connections.of(Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=clamp), scene.radius, 0),
+            unclamped, clamped = (gather(accel, vpl, points, Connections.of(Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=clamp), scene.radius, 0),
                                          scene.radius, 0)[:, 0]
                                   for clamp in (0.0, 0.1))
             geometry = 1 / (4 * d * d)
             assert unclamped == pytest.approx(np.full(4, f * f * geometry), rel=1e-4)
-            weight = clamp_weight(geometry, clamp_bound(Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=0.1), scene.radius, 0))
+            weight = clamp_weight(geometry, clamp_bound(Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=0.1), scene.radius, 0))
             assert clamped == pytest.approx(weight * unclamped, rel=1e-4)
     assert weight < 0.1                                      # d = 0.01 is well inside the clamp
 
@@ -292,7 +292,7 @@ def test_vsl_bounded_near_contact():
     with Accel(scene.vertices, scene.triangles, 2) as accel:
         for d in (10 * r, 0.1 * r, 0.001 * r):
             vpl, points = one_vpl_by_the_wall(scene, accel, d, 256)
-            results[d] = [gather(accel, vpl, points, Connections.of(Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=0.0, use_vsl=use_vsl, vsl_radius=0.05),
+            results[d] = [gather(accel, vpl, points, Connections.of(Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=0.0, use_vsl=use_vsl, vsl_radius=0.05),
                                                                      scene.radius, 0),
                                  scene.radius, 0)[:, 0].mean() for use_vsl in (False, True)]
     point, sphere = results[10 * r]
@@ -320,7 +320,7 @@ def test_same_seed_bit_identical_across_threads_and_budgets(box_run):
 
 def test_render_same_seed_identical_other_seed_within_noise():
     scene = box_room()
-    s = Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=1000, vpl_passes=2, max_bounces=3, clamp=0.1, aa_samples=1, seed=0)
+    s = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=1000, vpl_passes=2, max_bounces=3, clamp=0.1, aa_samples=1, seed=0)
     a = vpl_engine.render(scene, s)["VPL Global"]
     b = vpl_engine.render(scene, replace(s, threads=1))["VPL Global"]
     assert np.array_equal(a, b)
@@ -360,9 +360,9 @@ def test_cancel_returns_partial_sum_and_progress(box_run):
 def test_no_vpls_on_delta_surfaces_and_bounce_limit():
     mirror = dict(diffuse=(0, 0, 0), specular_tint=(1, 1, 1), specular_f0=(1, 1, 1), roughness=0.0)
     scene = box_room(x0_wall=mirror)
-    sets, _ = vpls_and_points(scene, Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=2000, vpl_passes=1, max_bounces=3), 1)
+    sets, _ = vpls_and_points(scene, Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=2000, vpl_passes=1, max_bounces=3), 1)
     vpls = sets[0]
     assert len(vpls) > 0 and vpls.depth.max() <= 3
     assert np.all(vpls.position[:, 0] > 1e-4)            # none on the mirror wall x = 0
-    empty, _ = vpls_and_points(scene, Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=100, vpl_passes=1, max_bounces=0), 1)
+    empty, _ = vpls_and_points(scene, Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=100, vpl_passes=1, max_bounces=0), 1)
     assert len(empty[0]) == 0

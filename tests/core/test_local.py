@@ -168,7 +168,7 @@ def test_tile_density_sum_is_unbiased(tile_size, accel_of):
     scene = corner_scene()
     accel = accel_of(scene)
     vpls = floor_vpls(scene, [(0.6, 0.2, 0.0)], [(1.0, 1.0, 1.0)])
-    settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=CLAMP, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=tile_size)
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=CLAMP, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=tile_size)
     estimates, gbuffer = local_estimates(scene, accel, vpls, settings, 96)
     reference = quadrature(scene, accel, gbuffer, vpls, clamp_bound(settings, scene.radius, 0))
     ratio, error = check_unbiased(estimates, reference)
@@ -186,7 +186,7 @@ def test_near_receivers_add_samples_to_their_tiles_without_bias(accel_of, monkey
     monkeypatch.setattr(LocalComponent, "near_receivers", lambda self, gbuffer: chosen[gbuffer.pixel])
     spread = {}
     for samples in (0, 4):
-        settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=CLAMP, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=8,
+        settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=CLAMP, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=8,
                             local_near_samples=samples)
         estimates, gbuffer = local_estimates(scene, accel, vpls, settings, 96)
         reference = quadrature(scene, accel, gbuffer, vpls, clamp_bound(settings, scene.radius, 0))
@@ -201,7 +201,7 @@ def test_near_receivers_face_a_surface_within_a_quarter_of_the_clamp_length():
     from vpl_engine.surface import SurfacePoints
     camera = vpl_engine.Camera(look_down(3.0), orthographic(SIZE, SIZE, 0.8, 0.01, 100), SIZE, SIZE,
                                orthographic=True, clip_start=0.01, clip_end=100)
-    settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=CLAMP, num_vpls=1, vpl_passes=1)
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=CLAMP, num_vpls=1, vpl_passes=1)
     for height, near in ((0.02, True), (0.5, False)):
         scene = make_scene(camera, [(quad((0, 0, 0), (1, 0, 0), (0, 1, 0)), 1),
                                     (quad((0, 0, height), (0, 0.3, 0), (0.3, 0, 0)), 0)],   # a plate above the floor
@@ -224,7 +224,7 @@ def test_kollig_keller_is_unbiased(accel_of):
     scene = corner_scene()
     accel = accel_of(scene)
     vpls = floor_vpls(scene, [(0.6, 0.2, 0.0)], [(1.0, 1.0, 1.0)])
-    settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=CLAMP, max_bounces=2, num_vpls=1, vpl_passes=1, local_method="KOLLIG_KELLER")
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=CLAMP, max_bounces=2, num_vpls=1, vpl_passes=1, local_method="KOLLIG_KELLER")
     estimates, gbuffer = local_estimates(scene, accel, vpls, settings, 96)
     reference = quadrature(scene, accel, gbuffer, vpls, clamp_bound(settings, scene.radius, 0))
     check_unbiased(estimates, reference)
@@ -237,7 +237,7 @@ def test_glossy_local_vpls_and_direct_light(accel_of):
     scene = corner_scene(wall=GLOSSY, floor=GLOSSY, light=True)
     accel = accel_of(scene)
     vpls = floor_vpls(scene, [(0.6, 0.2, 0.0), (0.3, -0.4, 0.0)], [(1.0, 0.5, 0.2), (0.2, 0.4, 1.0)])
-    settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=CLAMP, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=8, direct_samples=2)
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=CLAMP, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=8, direct_samples=2)
     estimates, gbuffer = local_estimates(scene, accel, vpls, settings, 96)
     reference = quadrature(scene, accel, gbuffer, vpls, clamp_bound(settings, scene.radius, 0))
     check_unbiased(estimates, reference)
@@ -253,7 +253,7 @@ def test_traced_tile_visibility_is_exact_and_one_sample_visibility_is_not(accel_
     scene = corner_scene(fin=True)
     accel = accel_of(scene)
     vpls = floor_vpls(scene, [(0.6, 0.3, 0.0)], [(1.0, 1.0, 1.0)])
-    settings = Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=CLAMP, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=8,
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=CLAMP, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=8,
                         local_visibility=True)
     traced, gbuffer = local_estimates(scene, accel, vpls, settings, 96)
     reference = quadrature(scene, accel, gbuffer, vpls, clamp_bound(settings, scene.radius, 0))
@@ -276,7 +276,7 @@ def test_zero_weight_local_vpls_are_rejected_before_tracing(accel_of):
     vpls = floor_vpls(scene, [(0.6, 0.2, 0.0)], [(1.0, 1.0, 1.0)])
     gbuffer, px, py = pixel_gbuffer(scene, accel)
     far = gbuffer.position[:, 0] > 0.6
-    tiny_clamp = Settings(auto_samples=False, distribution="LIGHT_TRACING", clamp=0.01, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=4)
+    tiny_clamp = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=0.01, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=4)
     component = LocalComponent(scene, accel, LightSampler(scene), [vpls], tiny_clamp,
                                pass_connections(scene, tiny_clamp))
     stats = {}
@@ -331,7 +331,7 @@ def open_box(size=24, glossy=True, window=None, block_material=None):
                             camera, triangle_material=material)
 
 
-BOX_SETTINGS = Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=4000, vpl_passes=2, max_bounces=3, aa_samples=1, direct_samples=1,
+BOX_SETTINGS = Settings(auto_samples=False, local_clamp=0.0, distribution="LIGHT_TRACING", num_vpls=4000, vpl_passes=2, max_bounces=3, aa_samples=1, direct_samples=1,
                         use_local=True, local_per_pixel=8, local_tile_size=8, seed=4)
 
 

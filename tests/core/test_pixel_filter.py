@@ -79,6 +79,6 @@ def test_offsets_depend_on_the_full_frame_pixel_only():
 def test_filter_settings_are_validated():
     assert Settings().pixel_filter == "BLACKMAN_HARRIS" and Settings().filter_width == 1.5
     with pytest.raises(SettingsError, match="pixel_filter"):
-        Settings(auto_samples=False, distribution="LIGHT_TRACING", pixel_filter="GAUSSIAN")
+        Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", pixel_filter="GAUSSIAN")
     with pytest.raises(SettingsError, match="filter_width"):
-        Settings(auto_samples=False, distribution="LIGHT_TRACING", filter_width=0.0)
+        Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", filter_width=0.0)

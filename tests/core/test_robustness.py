@@ -20,7 +20,7 @@ from vpl_engine.distribute import light_tracing, rejection
 from vpl_engine.passes import COMBINED, COMPONENTS, DIRECT, GLOBAL, LOCAL
 
 SIZE = 8
-FAST = dict(distribution="LIGHT_TRACING", aa_samples=1, num_vpls=48, vpl_passes=2, max_bounces=2, threads=1, seed=1)
+FAST = dict(distribution="LIGHT_TRACING", use_local=False, local_clamp=0.0, aa_samples=1, num_vpls=48, vpl_passes=2, max_bounces=2, threads=1, seed=1)
 
 
 # ---------------------------------------------------------------------------- scene builders
@@ -184,9 +184,9 @@ CASES = [
     ("everything behind the camera", lambda: (room(cam=camera(eye=(0.5, -1, 0.5), target=(0.5, -2, 0.5))), None),
      ("ok", [], "black")),
     # settings and resources
-    ("negative num_vpls", lambda: (room(), Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=-1)), (SettingsError, ["num_vpls", ">= 0"])),
-    ("unknown distribution", lambda: (room(), Settings(auto_samples=False, distribution="MAGIC")), (SettingsError, ["distribution"])),
-    ("string setting", lambda: (room(), Settings(auto_samples=False, distribution="LIGHT_TRACING", aa_samples="4")), (SettingsError, ["aa_samples"])),
+    ("negative num_vpls", lambda: (room(), Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=-1)), (SettingsError, ["num_vpls", ">= 0"])),
+    ("unknown distribution", lambda: (room(), Settings(auto_samples=False, use_local=False, distribution="MAGIC")), (SettingsError, ["distribution"])),
+    ("string setting", lambda: (room(), Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples="4")), (SettingsError, ["aa_samples"])),
     ("num_vpls beyond memory", case_settings(num_vpls=10_000_000, vpl_passes=1),
      (ResourceError, ["10,000,000 light paths", "memory budget is 2048 MB", "lower num_vpls", "Memory Budget"])),
     ("resolution beyond memory", lambda: (room(cam=camera(size=60_000)), Settings(auto_samples=False, **FAST)),
@@ -260,13 +260,13 @@ def test_scene_scale_does_not_change_the_image(scale):
 # ---------------------------------------------------------------------------- resources
 def test_memory_plan_adapts_chunks_to_the_budget():
     scene = room(cam=camera(size=256))
-    big = make_plan(scene, Settings(auto_samples=False, distribution="LIGHT_TRACING", memory_budget_mb=4096)).memory
-    small = make_plan(scene, Settings(auto_samples=False, distribution="LIGHT_TRACING", memory_budget_mb=64)).memory
+    big = make_plan(scene, Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", memory_budget_mb=4096)).memory
+    small = make_plan(scene, Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", memory_budget_mb=64)).memory
     assert big.cache_gbuffer and not small.cache_gbuffer
     assert small.camera_chunk == resources.MIN_CAMERA_CHUNK < big.camera_chunk
     assert small.total <= 64 * resources.MB < big.total
     # The estimate grows with what the render keeps.
-    more = make_plan(scene, Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=400_000, vpl_passes=2)).memory
+    more = make_plan(scene, Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=400_000, vpl_passes=2)).memory
     assert more.fixed["vpls"].bytes > big.fixed["vpls"].bytes * 100
 
 
@@ -290,7 +290,7 @@ def test_resource_error_is_raised_before_any_work(monkeypatch):
     built = []
     monkeypatch.setattr(session_module, "Accel", lambda *a: built.append(a))
     with pytest.raises(ResourceError, match="lower num_vpls or raise vpl_passes"):
-        render(room(), Settings(auto_samples=False, distribution="LIGHT_TRACING", num_vpls=10_000_000, vpl_passes=1, memory_budget_mb=64))
+        render(room(), Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=10_000_000, vpl_passes=1, memory_budget_mb=64))
     assert built == []
     assert issubclass(ResourceError, SceneError) and vpl_engine.ResourceError is ResourceError
 
@@ -350,7 +350,7 @@ def watched(monkeypatch):
     return watch
 
 
-CANCEL_SETTINGS = dict(aa_samples=2, num_vpls=512, vpl_passes=2, max_bounces=3, threads=2, seed=2, clamp=0.2,
+CANCEL_SETTINGS = dict(local_clamp=0.0, aa_samples=2, num_vpls=512, vpl_passes=2, max_bounces=3, threads=2, seed=2, clamp=0.2,
                        camera_points=16)
 
 
@@ -398,8 +398,9 @@ def busy_room(window=None, size=16):
                                 dict(distribution="METROPOLIS", progressive_clamp=True)],
                          ids=["light tracing + local", "rejection + VSL", "metropolis + progressive"])
 def test_bit_identical_over_runs_threads_and_borders(kw):
-    settings = Settings(auto_samples=False, aa_samples=2, num_vpls=128, vpl_passes=2, max_bounces=3, seed=5, threads=1, camera_points=32,
-                        **kw)
+    settings = Settings(**dict(dict(auto_samples=False, distribution="LIGHT_TRACING", use_local=False, local_clamp=0.0,
+                                    aa_samples=2, num_vpls=128, vpl_passes=2, max_bounces=3, seed=5, threads=1,
+                                    camera_points=32), **kw))
     one = render(busy_room(), settings)
     again = render(busy_room(), settings)
     two = render(busy_room(), replace(settings, threads=2))
@@ -498,7 +499,7 @@ def test_white_furnace_box_never_exceeds_the_emitted_energy(rho, glossy, roughne
                 roughness=roughness)
     scene = room(materials=[wall], lights={}, cam=camera(size=8, eye=(0.5, 0.5, 0.5), target=(0.9, 0.8, 0.3)))
     num_vpls = 400
-    settings = Settings(auto_samples=False, aa_samples=2, direct_samples=2, camera_points=32, local_tile_size=4, max_bounces=max_bounces, distribution=distribution, num_vpls=num_vpls,
+    settings = Settings(auto_samples=False, local_clamp=0.0, aa_samples=2, direct_samples=2, camera_points=32, local_tile_size=4, max_bounces=max_bounces, distribution=distribution, num_vpls=num_vpls,
                         vpl_passes=2, clamp=clamp, use_vsl=use_vsl, use_local=use_local, seed=seed, threads=2)
     images = render(scene, settings)
     assert_valid(images, (8, 8))

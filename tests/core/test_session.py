@@ -10,7 +10,7 @@ from vpl_engine.passes import COMBINED
 
 from test_camera import look_at, perspective
 
-SETTINGS = Settings(auto_samples=False, distribution="LIGHT_TRACING", aa_samples=2, num_vpls=256, vpl_passes=2, max_bounces=3, clamp=0.1, seed=3, threads=2)
+SETTINGS = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=2, num_vpls=256, vpl_passes=2, max_bounces=3, clamp=0.1, seed=3, threads=2)
 
 
 def box(center, size):
