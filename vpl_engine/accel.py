@@ -11,6 +11,8 @@ found so far, a shadow ray only where no layer blocked it yet.
 """
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+import threading
+
 import numpy as np
 from embreex import rtcore_scene, mesh_construction
 from embreex.rtcore import EmbreeDevice
@@ -70,6 +72,7 @@ class Accel:
         self.layers = [layer for layer in layers if layer.scene is not None]
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self.rays_traced = 0
+        self._count_lock = threading.Lock()     # queries come from several threads (gather, local)
 
     def use_threads(self, threads):
         """Split later queries over `threads` threads (a render with other settings)."""
@@ -100,7 +103,8 @@ class Accel:
 
     def _run(self, fn, n):
         chunks = self._split(n)
-        self.rays_traced += n
+        with self._count_lock:
+            self.rays_traced += n
         if self._pool is None or len(chunks) == 1:
             for a, b in chunks:
                 fn(a, b)

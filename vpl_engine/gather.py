@@ -10,10 +10,10 @@ traces the survivors' shadow rays (_Rays: between the ends moved off their surfa
 along their normals) and shades the visible ones: pure Lambert blocks as one matrix
 product (dense visible clamped G times the VPLs' diffuse power); blocks with a glossy
 end evaluate f = diffuse + spec_base s + spec_edge t (bsdf.View, the GGX factors s, t in
-float32) on the visible pairs only and sum them per receiver. The NumPy work runs in the
-calling thread while `connections.threads` - 1 workers trace the shadow rays of the block
-before (Embree releases the GIL), helped by the calling thread when it gets there;
-blocks are summed in a fixed order, so the image does not depend on the thread count.
+float32) on the visible pairs only and sum them per receiver. `connections.threads`
+workers each run whole blocks, NumPy work and shadow rays (NumPy and Embree release the
+GIL on a block's arrays); blocks are summed in a fixed order, so the image does not
+depend on the thread count.
 
 Blocks with a rough glass end (its light crosses the surface) take a slower path:
 pairs are culled only at the horizon of an end without rough glass, the BSDFs are
@@ -23,10 +23,11 @@ that is not 0, G = |cos_x| |cos_y| / d^2 clamped as elsewhere, and only the lit 
 are traced.
 """
 from collections import deque
-import contextlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
 import math
+import threading
+
 import numpy as np
 
 from . import bsdf, sampling
@@ -41,14 +42,18 @@ PROGRESSIVE_CLAMP_EXPONENT = 0.66
 VPLS_PER_BLOCK = 256
 # Per kind of block: (pairs, working memory per pair in bytes, about twice what
 # tracemalloc measured: Lambert ~0.07 KB, glossy ~0.11 KB, VSL ~0.85 KB, rough glass's
-# float64 temporaries 0.1-0.2 KB; 2^15 pairs were no faster than 2^13).
-BLOCKS = {"vpl": (1 << 18, 256), "vsl": (1 << 15, 2048), "glass": (1 << 13, 1024)}
+# float64 temporaries 0.1-0.2 KB). Rough glass blocks of 2^15 pairs, not 2^13: as fast
+# on one thread, and a quarter of the Python between NumPy calls, which holds the GIL
+# (2 threads: 10% less CPU on CornellBox-Glossy-Floor).
+BLOCKS = {"vpl": (1 << 18, 256), "vsl": (1 << 15, 2048), "glass": (1 << 15, 1024)}
 # Largest matrix product (multiply-adds) OpenBLAS runs single-threaded (see _matmul).
 MATMUL_CHUNK = 1 << 18
-# Shadow rays per Embree call with worker threads: small enough that the NumPy thread
-# finds batches no worker has started when it needs a block's visibility, big enough to
-# amortise the call (one thread traces a block's rays in one call).
-RAY_BATCH = 8192
+# Each VPL span is cut into at least this many row blocks (of at least MIN_BLOCK_PAIRS
+# pairs): a gather of a few VPLs (bitterli_veach_mi's ~20 per pass) would otherwise be
+# one block, run by one worker while the others wait. Not by thread count: blocks do not
+# change a receiver's sum, but the same blocks keep that obvious.
+ROW_BLOCKS = 8
+MIN_BLOCK_PAIRS = 1 << 14
 
 
 def scale_free_bound(clamp, scene_radius):
@@ -612,7 +617,8 @@ def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cance
         # Heights from the span's own width: the few rough glass VPLs of a set would
         # otherwise get blocks of a few hundred pairs, each paying a block's fixed cost.
         def height(pairs):
-            return int(max(1, pairs // (v1 - v0)))
+            split = max(-(-num_points // ROW_BLOCKS), MIN_BLOCK_PAIRS // (v1 - v0))
+            return int(max(1, min(pairs, split * (v1 - v0)) // (v1 - v0)))
         if v0 >= vpl.first_glass:
             return spans(0, num_points, height(glass_pairs))
         return spans(0, rec.first_glass, height(plain_pairs)) + spans(rec.first_glass, num_points, height(glass_pairs))
@@ -639,7 +645,7 @@ def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cance
 
 
 def blocks_in_flight(threads):
-    """Blocks whose arrays are alive at once: the one being built and threads - 1 being traced."""
+    """Blocks whose arrays are alive at once: one per worker (_run_in_order)."""
     return threads
 
 
@@ -656,72 +662,69 @@ def gather_bytes(use_vsl, memory_budget_mb, threads):
                                            for kind in ("vsl" if use_vsl else "vpl", "glass"))
 
 
-def _trace_batch(accel, rays, visible, a, b):
-    """Visibility of rays a:b into visible[a:b] (a worker's whole job)."""
-    np.equal(accel.occluded_flags(rays.origins[a:b], rays.directions[a:b], rays.lengths[a:b]), -1, out=visible[a:b])
+def _run_block(kernel, accel, block, scratch):
+    """One block whole: its NumPy work, its shadow rays in one Embree call, its shading ->
+    (rays traced, shade's result)."""
+    rays, shade = kernel(*block, scratch)
+    n = len(rays)
+    visible = scratch("visible", n, bool)
+    if n:
+        np.equal(accel.occluded_flags(rays.origins, rays.directions, rays.lengths), -1, out=visible)
+    return n, shade(visible)
+
+
+def in_order(job, items, threads, cancel=None):
+    """(item, job(item)) for each of `items`, in their order, job run by `threads` workers
+    (in the calling thread for one). Once cancel() turns True, items not started yet are
+    dropped and those started still yielded. The queue holds twice as many items as
+    workers, so none waits for the caller; closing the generator drops the items not
+    started and waits for the others.
+
+    For NumPy work on large arrays (NumPy and Embree release the GIL on them, so the
+    workers hold it only for the Python between calls); the caller sums the results in
+    item order, so they do not depend on the thread count."""
+    if threads <= 1:
+        for item in items:
+            if cancel is not None and cancel():
+                return
+            yield item, job(item)
+        return
+    pool = ThreadPoolExecutor(threads)
+    try:
+        pending = deque()
+        for item in items:
+            if cancel is not None and cancel():
+                dropped = [future.cancel() for _, future in pending]
+                pending = deque(entry for entry, gone in zip(pending, dropped) if not gone)
+                break
+            pending.append((item, pool.submit(job, item)))
+            if len(pending) >= 2 * threads:
+                item, future = pending.popleft()
+                yield item, future.result()
+        while pending:
+            item, future = pending.popleft()
+            yield item, future.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _run_in_order(kernel, accel, blocks, threads, cancel, collect):
     """For each block: rays, shade = kernel(*block, scratch), shade(visibility of rays),
-    results collected in block order (a fixed summation order); stops submitting once
-    cancel() is True.
+    collected in block order by the calling thread (a fixed summation order, whatever the
+    thread count); blocks not started when cancel() turns True are dropped.
 
-    The NumPy work (kernel and shade) runs in the calling thread, which is the critical
-    path: two threads making many short NumPy calls hand the GIL over at every call
-    (measured: their calls run slower than one thread's). The shadow rays go in batches
-    to threads - 1 workers (Embree releases the GIL for a whole batch), and when the
-    calling thread needs a block's visibility it traces the batches no worker has
-    started yet itself; while a worker still traces one of that block's batches, it
-    traces the later block's last batches rather than wait. So `threads` threads are busy
-    and none waits for a core (with a worker per core as well, the NumPy thread's work
-    took 40% longer). Workers only call Embree (accel.occluded_flags on rays prepared
-    here), so they hold the GIL for nothing else. Blocks in flight:
-    blocks_in_flight(threads), each with its own scratch arrays."""
-    ahead = blocks_in_flight(threads) - 1       # traced while the next block is built
-    scratches = [_Scratch() for _ in range(ahead + 1)]
-    with ThreadPoolExecutor(threads - 1) if threads > 1 else contextlib.nullcontext() as pool:
-        pending = deque()       # (block, shade, rays, visible, batches); a batch is [future, a, b, traced here]
+    `threads` workers each run whole blocks, NumPy work and shadow rays alike (in_order).
+    (Leaving the NumPy work to one thread and only the shadow rays to the others kept
+    ~1.5 cores busy on glossy and rough glass scenes, whose NumPy work outweighs their
+    rays.) Blocks in flight: blocks_in_flight(threads), each with its worker's scratch
+    arrays."""
+    own = threading.local()
 
-        def trace_unstarted(entry, limit):
-            """Trace here up to `limit` of the entry's batches no worker has started, from
-            the last back (the workers take them from the first on); how many were."""
-            _, _, rays, visible, batches = entry
-            count = 0
-            for batch in reversed(batches):
-                future, a, b, traced = batch
-                if count == limit:
-                    break
-                if not traced and (future is None or future.cancel()):
-                    _trace_batch(accel, rays, visible, a, b)
-                    batch[3] = True
-                    count += 1
-            return count
-
-        def finish():
-            entry = pending.popleft()
-            block, shade, rays, visible, batches = entry
-            trace_unstarted(entry, len(batches))
-            running = [future for future, _, _, traced in batches if not traced]
-            while not all(future.done() for future in running) and \
-                    any(trace_unstarted(later, 1) for later in reversed(pending)):
-                pass
-            for future in running:
-                future.result()
-            accel.rays_traced += len(rays)
-            collect(block, shade(visible))
-        for k, block in enumerate(blocks):
-            if cancel is not None and cancel():
-                break
-            # Block k reuses the scratch of block k - ahead - 1, collected by now.
-            scratch = scratches[k % (ahead + 1)]
-            rays, shade = kernel(*block, scratch)
-            n = len(rays)
-            step = RAY_BATCH if pool else max(n, 1)
-            visible = scratch("visible", n, bool)
-            pending.append((block, shade, rays, visible,
-                            [[pool and pool.submit(_trace_batch, accel, rays, visible, a, min(a + step, n)), a,
-                              min(a + step, n), False] for a in range(0, n, step)]))
-            while len(pending) > ahead:
-                finish()
-        while pending:
-            finish()
+    def job(block):
+        scratch = getattr(own, "scratch", None)
+        if scratch is None:
+            scratch = own.scratch = _Scratch()
+        return _run_block(kernel, accel, block, scratch)
+    for block, (n, result) in in_order(job, blocks, threads, cancel):
+        accel.rays_traced += n
+        collect(block, result)

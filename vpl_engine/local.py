@@ -80,7 +80,7 @@ from . import bsdf, sampling
 from .accel import spawn
 from .distribute.light_tracing import paths_in_set
 from .direct import DIMS_PER_SAMPLE, direct_lighting
-from .gather import Connections, clamp_weight, gather, scale_free_bound
+from .gather import Connections, clamp_weight, gather, in_order, scale_free_bound
 from .surface import SurfacePoints, interaction, ray_offset, scatters, take_hits
 from .vpls import VPLSet
 
@@ -166,20 +166,23 @@ class _Pairs:
         self.group = np.searchsorted(sorted_tile[self.start], tile)     # tile group of every point
 
     def chunks(self, vpls, generator):
-        """Yield (vpls of the chunk, pair -> index into them, pair -> point) for the local
-        VPLs `vpls` (indices into `generator`, their generating points)."""
+        """One function per chunk, each returning (vpls of the chunk, pair -> index into
+        them, pair -> point), for the local VPLs `vpls` (indices into `generator`, their
+        generating points): the chunks' workers build their own index arrays."""
         if len(vpls) == 0:
-            return
+            return []
         group = self.group[generator[vpls]]
         counts = self.count[group]
         first = np.cumsum(counts) - counts
         chunk = first // PAIRS_PER_CHUNK
         bounds = np.r_[0, np.flatnonzero(np.diff(chunk)) + 1, len(vpls)]
-        for a, b in zip(bounds[:-1], bounds[1:]):
+
+        def make(a, b):
             c = counts[a:b]
             local = np.repeat(np.arange(b - a), c)
             within = np.arange(c.sum()) - np.repeat(np.cumsum(c) - c, c)
-            yield vpls[a:b], local, self.order[np.repeat(self.start[group[a:b]], c) + within]
+            return vpls[a:b], local, self.order[np.repeat(self.start[group[a:b]], c) + within]
+        return [lambda a=a, b=b: make(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
 # Receivers whose rough glass lobe carries at least this share of their BSDF take all
@@ -220,6 +223,7 @@ class LocalComponent:
             self.vpl_normal = self.vpls.normal.astype(np.float64)
             self.vpl_luminance = self.vpls.power.astype(np.float64).mean(axis=1)
             self.vpl_through = bsdf.has_rough_glass(self.vpls.params)   # they light both sides
+        self.threads = settings.thread_count
         self.connect = Connections(scale_free_bound(settings.local_clamp, scene.radius), seed=settings.seed,
                                    threads=settings.thread_count, memory_budget_mb=settings.memory_budget_mb)
         # The VPLs that light the vertex z of compensation level k = 1, 2, ... (y is level
@@ -348,21 +352,27 @@ class LocalComponent:
         lo, hi = np.minimum.reduceat(sorted_x, pairs.start)[group], np.maximum.reduceat(sorted_x, pairs.start)[group]
         gap = np.maximum(0.0, np.maximum(lo - y.position, y.position - hi))
         close = np.flatnonzero((np.sum(gap * gap, axis=1) * self.min_bound < 1.0) | takes_whole[generator])
-        for vpls, local, point in pairs.chunks(close, generator):
+        def weigh(make):
+            """A chunk's local VPLs, which of them weight a receiver, their densities' sum."""
+            vpls, local, point = make()
             geometry, w, cos_y_over_d2 = self._pair_geometry(gbuffer, point, y, vpls[local])
             weighted = (self.residual(geometry, takes_whole[point]) > 0) & receives[point]
             kept_here = np.bincount(local, weights=weighted, minlength=len(vpls)) > 0
-            kept[vpls] = kept_here
             sel = np.flatnonzero(kept_here[local] & (geometry > 0))
             if len(sel) == 0:
-                continue
+                return vpls, kept_here, None
             p, v = point[sel], vpls[local[sel]]
             density = bsdf.pdf(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w[sel]) * cos_y_over_d2[sel]
             if settings.local_visibility:
                 density *= self._visible(gbuffer, p, y, v, p == generator[v])
-            rho += np.bincount(v, weights=density, minlength=m)
-            if cancel is not None and cancel():
-                return None
+            return vpls, kept_here, np.bincount(v, weights=density, minlength=m)
+        # Chunks run on `threads` workers, summed here in chunk order (in_order).
+        for _, (vpls, kept_here, density) in in_order(weigh, pairs.chunks(close, generator), self.threads, cancel):
+            kept[vpls] = kept_here
+            if density is not None:
+                rho += density
+        if cancel is not None and cancel():
+            return None
         connected = np.flatnonzero(kept & (rho > 0))
         if stats is not None:
             stats["local_vpls"] = stats.get("local_vpls", 0) + len(connected)
@@ -384,7 +394,9 @@ class LocalComponent:
         glossy_params = _glossy_only(y.params.take(connected))
         layered = bsdf.has_layer(y.params).any()
 
-        for vpls, local, point in pairs.chunks(connected, generator):
+        def shine(make):
+            """A chunk's local light at every point, per channel, or None if it has none."""
+            vpls, local, point = make()
             v = vpls[local]
             geometry, w, _ = self._pair_geometry(gbuffer, point, y, v)
             residual = self.residual(geometry, takes_whole[point])
@@ -392,7 +404,7 @@ class LocalComponent:
             if settings.local_visibility and len(sel):
                 sel = sel[self._visible(gbuffer, point[sel], y, v[sel], point[sel] == generator[v[sel]])]
             if len(sel) == 0:
-                continue
+                return None
             p, v, w = point[sel], v[sel], w[sel]
             c = slot[v]
             reflected = lambert_part[c]
@@ -413,10 +425,13 @@ class LocalComponent:
             # The multi-sample estimator divides by the points' densities: f only where they are non-zero.
             f = bsdf.evaluate(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w, sampled=True)
             contribution = f * (geometry[sel] * residual[sel])[:, None] * reflected
-            for ch in range(3):
-                out[:, ch] += np.bincount(p, weights=contribution[:, ch], minlength=n)
-            if cancel is not None and cancel():
-                return None
+            return [np.bincount(p, weights=contribution[:, ch], minlength=n) for ch in range(3)]
+        for _, sums in in_order(shine, pairs.chunks(connected, generator), self.threads, cancel):
+            if sums is not None:
+                for ch in range(3):
+                    out[:, ch] += sums[ch]
+        if cancel is not None and cancel():
+            return None
         return out
 
     def _pair_geometry(self, gbuffer, point, y, vpl):
@@ -562,7 +577,8 @@ class LocalComponent:
         total = np.zeros(m)
         # Rough glass at y takes light from both sides.
         through = bsdf.has_rough_glass(y.params)
-        for a in range(0, m, rows_per_chunk):
+
+        def choose(a):
             b = min(m, a + rows_per_chunk)
             w = self.vpl_position[None, :, :] - y.position[a:b, None, :]
             d2 = np.einsum("mnc,mnc->mn", w, w)
@@ -576,6 +592,9 @@ class LocalComponent:
             total[a:b] = cdf[:, -1]
             target = u[a:b] * total[a:b, None]
             chosen[a:b] = np.minimum((cdf[:, None, :] <= target[:, :, None]).sum(axis=2), num - 1)
+        # Rows apart, on `threads` workers (each writes its own rows).
+        for _ in in_order(choose, range(0, m, rows_per_chunk), self.threads):
+            pass
         rows = np.repeat(np.arange(m), k)
         index = chosen.ravel()
         lit = np.flatnonzero(total[rows] > 0)
