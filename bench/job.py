@@ -19,6 +19,8 @@ sys.path[:0] = [str(REPO), str(REPO / "tests"), str(REPO / "bench")]
 # Both renderers use the same pixel filter, set explicitly: a 1-pixel box (both offer it;
 # keeping it also keeps the cached references valid).
 PIXEL_FILTER = ("BOX", 1.0)
+# The most of str(report.auto) kept in the stats.
+AUTO_CHARS = 2000
 
 
 def configure(scene, job):
@@ -53,8 +55,9 @@ def core_info():
             "stage_seconds": report.seconds, "stage_cpu_seconds": report.cpu_seconds,
             "plan": report.plan.describe(), "local_batches": getattr(report, "local_batches", None)}
     auto = getattr(report, "auto", None)       # the automatic plan's choices, where the engine has one
-    if auto is not None:
-        info["auto"] = str(auto)
+    if auto is not None:                       # (its str holds every round's Plan: cut short)
+        text = str(auto)
+        info["auto"] = text if len(text) <= AUTO_CHARS else text[:AUTO_CHARS] + " ..."
     return info
 
 
