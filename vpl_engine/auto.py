@@ -18,8 +18,8 @@ unbiased share of the estimate and the image refines after each.
   missing, at most GROWTH times what all rounds before it cost, so the estimate is refitted
   often while rounds stay few.
 - Time: with a time limit, seconds per ray (and per round) are fitted over the rounds; a
-  round is sized to fit the time left, and one that the limit cuts is dropped (except
-  the first).
+  round is sized to fit the time left, and one that the limit or a cancel cuts is
+  dropped (except the first).
 - Distribution (distribution AUTO): a pilot of light-traced VPLs measures each one's
   contribution to the image (contribution.py), which predicts how much lower rejection
   sampling's variance would be (rejection_gain). Rejection where that is at least
@@ -295,10 +295,11 @@ class AutoRender:
             round_images = session.render_plan(round_plan, settings, self.round_progress(index), self.cancel,
                                                self.shared)
             cut = report.stage == "cancelled"
-            if cut and (index > 0 or self.user_cancelled):
-                plan.rounds.pop()
+            if cut:
                 plan.stop = CANCELLED if self.user_cancelled else TIME
-                break
+                if index > 0:   # the rounds before it make the image; the first is all there is
+                    plan.rounds.pop()
+                    break
             ran = {DIRECT: counts["aa"], GLOBAL: counts["paths"] if round_plan.runs(GLOBAL_STAGE) else 0,
                    LOCAL: counts["local"] if round_plan.runs(LOCAL_STAGE) else 0}
             for name, units in ran.items():
@@ -318,7 +319,6 @@ class AutoRender:
             if self.progress is not None:
                 self.progress(self.fraction(), self.status(), images)
             if cut:
-                plan.stop = TIME
                 break
         return images if images is not None else self.images(light_passes, shape, data_images)
 

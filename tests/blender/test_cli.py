@@ -12,7 +12,7 @@ from tools.devenv import REPO
 from vpl_engine.passes import COMBINED, COMPONENTS, PASSES
 
 VPL_RENDER = str(REPO / "vpl-render")
-TINY = ["aa_samples=1", "num_vpls=32", "vpl_passes=1", "max_bounces=1"]
+TINY = ["auto_samples=0", "aa_samples=1", "num_vpls=32", "vpl_passes=1", "max_bounces=1"]
 
 
 def run(args, cwd):

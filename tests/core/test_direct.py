@@ -59,7 +59,7 @@ def point_light(position, intensity, radius=0.0, direction=(0, 0, -1), cos_half=
 
 
 def settings(**kw):
-    return Settings(auto_samples=False, **dict(dict(distribution="LIGHT_TRACING", max_bounces=0, threads=1, aa_samples=4, direct_samples=1), **kw))
+    return Settings(auto_samples=False, **dict(dict(distribution="LIGHT_TRACING", use_local=False, max_bounces=0, threads=1, aa_samples=4, direct_samples=1), **kw))
 
 
 @pytest.mark.parametrize("radius", [0.0, 0.3])

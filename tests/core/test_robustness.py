@@ -467,7 +467,8 @@ render_settings = st.builds(
     clamp=st.sampled_from([0.0, 0.1, 1.0]), progressive_clamp=st.booleans(), use_vsl=st.booleans(),
     use_local=st.booleans(), local_method=st.sampled_from(["TILES", "KOLLIG_KELLER"]),
     local_tile_size=st.integers(1, 4), pixel_filter=st.sampled_from(["BOX", "BLACKMAN_HARRIS"]),
-    seed=st.integers(0, 2 ** 31 - 1), threads=st.integers(1, 2))
+    seed=st.integers(0, 2 ** 31 - 1), threads=st.integers(1, 2), auto_samples=st.booleans(),
+    noise_threshold=st.just(0.3))
 
 
 @hyp_settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
