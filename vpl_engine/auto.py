@@ -10,14 +10,16 @@ unbiased share of the estimate and the image refines after each.
 - Noise: the spread of a pass between rounds gives its variance per unit v_i (per pixel,
   relative to the image, as the benchmark's rel-MSE weights it); the image's relative MSE
   is about sum_i v_i / n_i with n_i the units spent so far.
-- Cost: the rays each stage traced per unit, c_i (deterministic, unlike wall time: with
-  a noise threshold alone the same seed makes the same rounds and the same image). A
-  local batch connects to its round's VPLs, so its cost is fitted as a + b * paths.
+- Cost: the work each stage did per unit, c_i: its rays weighted by what a ray of that
+  stage costs with the shading and NumPy work around it (RAY_COST, measured). Unlike
+  wall time it is the same in every run: with a noise threshold alone the same seed
+  makes the same rounds and the same image. A local batch connects to its round's VPLs,
+  so its cost is fitted as a + b * paths.
 - Split: the least error for a cost gives n_i ~ sqrt(v_i / c_i); the totals that reach
   the noise threshold (or fill the time left) follow, and the next round adds what is
   missing, at most GROWTH times what all rounds before it cost, so the estimate is refitted
   often while rounds stay few.
-- Time: with a time limit, seconds per ray (and per round) are fitted over the rounds; a
+- Time: with a time limit, seconds per unit of work (and per round) are fitted over the rounds; a
   round is sized to fit the time left, and one that the limit or a cancel cuts is
   dropped (except the first).
 - Distribution (distribution AUTO): a pilot of light-traced VPLs measures each one's
@@ -45,14 +47,27 @@ from .settings import FIELDS
 # other benchmark scenes, where rejection's measured gain (bench/results/distributions.md)
 # did not pay for its cost or light tracing's VPLs, kept over camera moves.
 REJECTION_GAIN = 8.0
-# The first two rounds (the pilot: their spread gives the first variances).
-PILOT_COUNTS = {"aa": 1, "paths": 256, "local": 1}
+# The first two rounds (the pilot: their spread gives the first variances). Local VPLs,
+# whose batches cost most, join from the third round (one batch a round until their
+# variance is known), so a short time limit still gets the global component.
+PILOT_COUNTS = {"aa": 1, "paths": 64, "local": 0}
 PILOT_ROUNDS = 2
 # The fewest light paths of a round that renders the global component, and of one of its passes.
 MIN_PATHS = 64
+# With a time limit, a round is sized to this share of the time its model says is left
+# (a round the limit cuts is dropped).
+TIME_MARGIN = 0.85
 # A round costs at most this many times all rounds before it.
 GROWTH = 1.0
 MAX_ROUNDS = 64
+# Work of a ray traced by each stage, with what is computed around it (microseconds on
+# one core, the benchmark's Cornell box and area-lights room at 320 px: a direct-light
+# ray comes with a camera path and its shading, a local one with the local VPLs' tile
+# sums; the global gather's shadow rays are batched over every pair of points and VPLs).
+RAY_COST = {EMISSION: 0.6, DIRECT_STAGE: 2.0, GLOBAL_STAGE: 0.15, LOCAL_STAGE: 2.0}
+# A local batch's cost before one has run, in AA samples' (3.4-4.8 on the Cornell box and
+# the area-lights room at 320 px).
+LOCAL_PRIOR = 4.0
 # Relative error as the benchmark measures it: (x - ref)^2 / (ref^2 + REL_FLOOR).
 REL_FLOOR = 0.01
 # Radius in pixels of the blur of the image the relative error is weighted by.
@@ -150,9 +165,8 @@ class _Pass:
 @dataclass
 class _Round:
     counts: dict      # units spent: "aa", "paths", "local"
-    rays: dict        # rays traced, by pass
+    work: dict        # work done (RAY_COST), by pass
     seconds: float
-    total_rays: int
 
 
 def rejection_gain(contributions, floor):
@@ -261,10 +275,9 @@ class AutoRender:
         aa, paths, local = counts["aa"], counts["paths"], counts["local"]
         return replace(settings, auto_samples=False, time_limit=0.0, distribution=self.plan.distribution,
                        seed=round_seed(settings.seed, index), aa_samples=aa,
-                       # The emitters' outlines get their own rays in the pilot rounds; later
-                       # rounds give them one per AA sample.
-                       emission_samples=settings.emission_samples if index < PILOT_ROUNDS
-                       else min(settings.emission_samples, 1),
+                       # The emitters' outlines get one ray per AA sample, which the
+                       # automatic plan gives in plenty.
+                       emission_samples=min(settings.emission_samples, 1),
                        num_vpls=paths, vpl_passes=max(1, min(aa, paths // MIN_PATHS)), interleave_passes=True,
                        use_local=local > 0, local_per_pixel=max(local, 1))
 
@@ -290,7 +303,7 @@ class AutoRender:
                 break
             settings, round_plan = fitted
             plan.rounds.append(round_plan)
-            before_rays, before_stage_rays = report.rays, dict(report.stage_rays)
+            before_stage_rays = dict(report.stage_rays)
             started = self.clock()
             round_images = session.render_plan(round_plan, settings, self.round_progress(index), self.cancel,
                                                self.shared)
@@ -305,12 +318,12 @@ class AutoRender:
             for name, units in ran.items():
                 light_passes[name].add(round_images[name], units)
                 plan.totals[COUNT_OF[name]] += units
-            stage_rays = {s: report.stage_rays.get(s, 0) - before_stage_rays.get(s, 0) for s in report.stage_rays}
+            work = {stage: RAY_COST[stage] * (report.stage_rays.get(stage, 0) - before_stage_rays.get(stage, 0))
+                    for stage in RAY_COST}
             self.history.append(_Round(
                 counts={COUNT_OF[name]: units for name, units in ran.items()},
-                rays={DIRECT: stage_rays.get(EMISSION, 0) + stage_rays.get(DIRECT_STAGE, 0),
-                      GLOBAL: stage_rays.get(GLOBAL_STAGE, 0), LOCAL: stage_rays.get(LOCAL_STAGE, 0)},
-                seconds=self.clock() - started, total_rays=report.rays - before_rays))
+                work={DIRECT: work[EMISSION] + work[DIRECT_STAGE], GLOBAL: work[GLOBAL_STAGE], LOCAL: work[LOCAL_STAGE]},
+                seconds=self.clock() - started))
             if index == 0:
                 data_images = {name: image for name, image in round_images.items() if image.shape[-1] != 4
                                or name not in (COMBINED, DIRECT, GLOBAL, LOCAL)}
@@ -358,33 +371,35 @@ class AutoRender:
             self.plan.error = float(np.sqrt(sum(v / light_passes[name].units for name, v in self.variances.items())))
 
     def unit_costs(self, paths):
-        """Rays per unit of each pass, a local batch's with `paths` light paths in its round."""
+        """Work per unit of each pass, a local batch's with `paths` light paths in its round."""
         rounds = self.history
         costs = {}
         for name in (DIRECT, GLOBAL):
             units = sum(r.counts[COUNT_OF[name]] for r in rounds)
-            costs[name] = sum(r.rays[name] for r in rounds) / units if units else 0.0
+            costs[name] = sum(r.work[name] for r in rounds) / units if units else 0.0
         local = [r for r in rounds if r.counts["local"]]
         if local:
             n = np.array([r.counts["paths"] for r in local], float)
-            per_batch = np.array([r.rays[LOCAL] / r.counts["local"] for r in local], float)
+            per_batch = np.array([r.work[LOCAL] / r.counts["local"] for r in local], float)
             if len(np.unique(n)) > 1:
                 (a, b), *_ = np.linalg.lstsq(np.stack([np.ones_like(n), n], axis=1), per_batch, rcond=None)
                 a, b = max(a, 0.0), max(b, 0.0)
             else:
                 a, b = 0.0, float(per_batch.mean() / max(n[0], 1.0))
             costs[LOCAL] = a + b * paths
+        elif self.uses_local:   # not run yet: a prior, so that a time limit leaves room for it
+            costs[LOCAL] = LOCAL_PRIOR * costs[DIRECT]
         return {name: max(cost, 1.0) for name, cost in costs.items()}
 
-    def seconds_per_ray(self):
-        """(seconds a round costs besides its rays, seconds per ray), fitted over the rounds."""
-        rays = np.array([r.total_rays for r in self.history], float)
+    def seconds_per_work(self):
+        """(seconds a round costs besides its work, seconds per unit of work), fitted over the rounds."""
+        work = np.array([sum(r.work.values()) for r in self.history], float)
         seconds = np.array([r.seconds for r in self.history], float)
-        if len(rays) > 1 and np.ptp(rays) > 0:
-            (fixed, per_ray), *_ = np.linalg.lstsq(np.stack([np.ones_like(rays), rays], axis=1), seconds, rcond=None)
-            if fixed >= 0 and per_ray > 0:
-                return fixed, per_ray
-        return 0.0, seconds.sum() / max(rays.sum(), 1.0)
+        if len(work) > 1 and np.ptp(work) > 0:
+            (fixed, per_unit), *_ = np.linalg.lstsq(np.stack([np.ones_like(work), work], axis=1), seconds, rcond=None)
+            if fixed >= 0 and per_unit > 0:
+                return fixed, per_unit
+        return 0.0, seconds.sum() / max(work.sum(), 1.0)
 
     def next_counts(self, light_passes):
         """The counts of the next round, or None to stop (plan.stop says why)."""
@@ -410,8 +425,8 @@ class AutoRender:
         k = scale / threshold ** 2 if threshold else np.inf
         cap = GROWTH * spent
         if settings.time_limit:
-            fixed, per_ray = self.seconds_per_ray()
-            affordable = (settings.time_limit - self.elapsed() - fixed) / per_ray
+            fixed, per_unit = self.seconds_per_work()
+            affordable = TIME_MARGIN * (settings.time_limit - self.elapsed() - fixed) / per_unit
             k = min(k, (spent + affordable) / scale)
             cap = min(cap, affordable)
         increments = {name: max(k * np.sqrt(variances.get(name, 0.0) / costs[name]) - light_passes[name].units, 0.0)
@@ -419,22 +434,44 @@ class AutoRender:
         cost = sum(costs[name] * units for name, units in increments.items())
         if cost > cap > 0:
             increments = {name: units * cap / cost for name, units in increments.items()}
+        paths = int(round(increments.get(GLOBAL, 0.0)))
         counts = {"aa": max(1, int(round(increments.get(DIRECT, 0.0)))),
-                  "paths": max(MIN_PATHS, int(round(increments.get(GLOBAL, 0.0)))),
+                  # A round without light paths (nor local VPLs) refines direct light alone.
+                  "paths": max(MIN_PATHS, paths) if paths >= MIN_PATHS // 2 else 0,
                   "local": int(round(increments.get(LOCAL, 0.0)))}
+        if self.uses_local and light_passes[LOCAL].rounds < 2:
+            counts["local"] = max(counts["local"], 1)   # its variance needs two rounds
+        if counts["local"]:
+            counts["paths"] = max(counts["paths"], MIN_PATHS)   # local VPLs connect to global ones
         if settings.time_limit:
-            smallest = dict(counts, aa=1, paths=MIN_PATHS if self.uses_global else 0, local=0)
-            if sum(costs[n] * smallest[COUNT_OF[n]] for n in costs) > affordable:
+            counts = self.fit_in(counts, costs, affordable)
+            if counts is None:
                 plan.stop = TIME
                 return None
         for count, limit in MAX_TOTAL.items():
-            counts[count] = min(counts[count], limit - plan.totals[count])
+            counts[count] = max(min(counts[count], limit - plan.totals[count]), 0)
         if counts["aa"] < 1:
             plan.stop = SAMPLE_LIMIT
             return None
-        counts["paths"] = max(counts["paths"], 0)
-        counts["local"] = max(counts["local"], 0)
         return counts
+
+    @staticmethod
+    def fit_in(counts, costs, affordable):
+        """`counts` scaled down to cost at most `affordable`, dropping local batches, then
+        light paths, when the least of them does not fit; None when one AA sample does not."""
+        def cost(c):
+            return sum(costs[name] * c[COUNT_OF[name]] for name in costs)
+        if cost(counts) <= affordable:
+            return counts
+        factor = max(affordable, 0.0) / cost(counts)
+        fitted = {"aa": max(1, int(counts["aa"] * factor)),
+                  "paths": max(MIN_PATHS, int(counts["paths"] * factor)) if counts["paths"] else 0,
+                  "local": int(counts["local"] * factor)}
+        for fewer in ({"local": 0}, {"local": 0, "paths": 0}):
+            if cost(fitted) <= affordable:
+                break
+            fitted.update(fewer)
+        return fitted if cost(fitted) <= affordable else None
 
     # ------------------------------------------------------------------ progress
     def fraction(self):
