@@ -17,7 +17,7 @@ BENCH = Path(__file__).resolve().parent
 sys.path[:0] = [str(BENCH.parent), str(BENCH.parent / "tests"), str(BENCH)]
 
 import metrics  # noqa: E402
-from run import GOAL_FROM_BUDGET, GOAL_RATIO, GOAL_SCENES, LOCAL_CLAMP  # noqa: E402
+from run import DEFAULTS_LIMITS, GOAL_FROM_BUDGET, GOAL_RATIO, GOAL_SCENES, LOCAL_CLAMP  # noqa: E402
 
 VARIANTS = {"ours": ("ours (Combined)", "C3"), "cycles": ("Cycles", "C0"), "cycles_oidn": ("Cycles + OIDN", "C2")}
 CROP_BUDGET = 10.0
@@ -410,7 +410,11 @@ def defaults_observations(results):
                              f"and VPL Local are 0; Combined {100 * share:.0f}% below the brightest run): the time limit "
                              f"stopped the first round before its global stage finished ({run['core_info'].get('plan', '')}).")
         for a, b in zip(runs, runs[1:]):
-            if a["limit"] and b["limit"] and a["rel_mse"] == b["rel_mse"]:
+            if a["limit"] and b["limit"] and a["rel_mse"] == b["rel_mse"] and "noise threshold" in b["core_info"].get("plan", ""):
+                notes.append(f"- {scene['name']}: the {_limit(a)} s and {_limit(b)} s limits both stopped at the noise "
+                             f"threshold, with the same image (the same rounds from the same seed), after "
+                             f"{a['seconds']:.1f} s and {b['seconds']:.1f} s (the difference is the shared machine).")
+            elif a["limit"] and b["limit"] and a["rel_mse"] == b["rel_mse"]:
                 notes.append(f"- {scene['name']}: the {_limit(b)} s limit gave the same image as {_limit(a)} s (rel-MSE "
                              f"{fmt(a['rel_mse'])} both): what it rendered beyond that was dropped (a round the limit cuts is not kept) "
                              f"({b['core_info'].get('plan', '')}).")
@@ -469,15 +473,31 @@ def write_defaults(results, out):
              f"- **Targets** (issue #20): ratio vs truth <= {GOAL_RATIO} on {', '.join(GOAL_SCENES)}, and <= 1.0 on "
              f"every scene, for every run from {GOAL_FROM_BUDGET:g} s up (the no-limit run by its measured time).",
              "- rel-MSE and FLIP as in the main benchmark (bench/metrics.py).", ""]
+    ours_use = [r["cpu_seconds"] / r["seconds"] for s in scenes for r in s["runs"] if r["seconds"] > 0]
+    cycles_use = [c["cpu_seconds"] / c["seconds"] for s in scenes for c in s.get("cycles", []) if not c.get("pilot")]
+    if ours_use and cycles_use:
+        parts += [f"Load: CPU / wall time of the render calls, median (range): ours {np.median(ours_use):.2f} "
+                  f"({min(ours_use):.2f}-{max(ours_use):.2f}), Cycles {np.median(cycles_use):.2f} "
+                  f"({min(cycles_use):.2f}-{max(cycles_use):.2f}); 2 would be both cores busy with the render alone. "
+                  "Other jobs (test suites, profiling) ran on the machine throughout.", ""]
 
     not_run = [f"{s['name']}: {n}" for s in scenes for n in s.get("not_run", [])]
     from scenes import DEFAULT_SCENES
     missing = [Path(t.partition("@")[0]).stem.replace("_setup", "") for t in DEFAULT_SCENES]
     missing = [("bitterli_veach_mi" if m == "scene" else m) for m in missing]
     missing = [m for m in missing if m not in requested]
-    parts += ["## What was run", "",
-              "Scenes: " + (", ".join(f"{s['name']} {s['width']}x{s['height']}" for s in scenes) or "none") + ". "
-              f"Time limits: {', '.join(_limit({'limit': x}) for x in meta['limits'])}."]
+    def scene_line(scene):
+        limits = ", ".join(_limit(r) for r in scene["runs"]) or "none"
+        return (f"- {scene['name']} {scene['width']}x{scene['height']}: reference {scene['reference']['samples']} spp; "
+                "Cycles at " + ", ".join(f"{c['budget']:g}" for c in scene.get("cycles", []) if not c.get("pilot")) + " s; "
+                f"ours at limits {limits}")
+    parts += ["## What was run", ""] + [scene_line(s) for s in scenes] + [""]
+    for scene in scenes:
+        made = {r["limit"] for r in scene["runs"]}
+        skipped = [x for x in DEFAULTS_LIMITS if x not in made and not any(
+            n.startswith(f"time_limit={x:g}:") for n in scene.get("not_run", []))]
+        if skipped:
+            parts.append(f"{scene['name']}: limits {', '.join(_limit({'limit': x}) for x in skipped)} not run (time).")
     if missing:
         parts.append(f"Not run (time): the default scenes {', '.join(missing)}.")
     if not_run:
