@@ -435,6 +435,19 @@ def defaults_target_rows(results):
     return rows
 
 
+# Found by inspecting the images of the run committed with this report (written by hand,
+# not regenerated: update them when the engine changes).
+DEFAULTS_NOTES = (
+    "Notes from inspecting the images (by hand, not regenerated): on glossy_kitchen 87% (30 s) and 97% (60 s) of "
+    "our rel-MSE sits in the brightest 0.1% of pixels, spikes of VPL Global on the glossy surfaces (up to 56 against "
+    "a reference maximum of 24): the default clamp does not bound glossy VPL connections, and the automatic samples "
+    "do not see them (their noise estimate is 0.22-0.25 where the measured rel-MSE is 0.5-1.8). On area_lights_room "
+    "the error is spread (the top 1% of pixels carry 40%) and the mean is right at 30 and 60 s (+2%, +0.2%): it is "
+    "plain noise, 2 and 26 AA samples where Cycles reached 55-66 spp, because the first rounds (1 spp, 256 light "
+    "paths, a local batch) took 5-10 s each here. At 5 s (and 10 s on the room) the limit stopped the first round "
+    "inside its global stage and the image is direct light only (see Observations): a bias, not noise.")
+
+
 def write_defaults(results, out):
     """bench/results/defaults.md from run.py --defaults' results (also defaults.json)."""
     out = Path(out)
@@ -532,6 +545,7 @@ def write_defaults(results, out):
                      f"| {'-' if cross is None else f'{cross:.2f}'} | <= {run['target']:g} | {verdict} |")
     parts.append("")
     parts += ["## Observations (regenerated from the numbers)", ""] + (defaults_observations(results) or ["none"]) + [""]
+    parts += [DEFAULTS_NOTES, ""]
 
     parts += ["## All runs", "",
               "*Cycles interpolated*: Cycles' rel-MSE log-log interpolated between its measured runs at our wall time "
