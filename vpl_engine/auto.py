@@ -113,6 +113,9 @@ class AutoPlan:
         """The MemoryPlan of the round with the largest estimated peak."""
         return max((plan.memory for plan in self.rounds), key=lambda m: m.total)
 
+    def __str__(self):
+        return self.describe()
+
     def describe(self):
         """'auto, 5 rounds: 24 spp, 6,144 light paths (light tracing, 86% useful), 5 local batches;
         noise 0.048 (threshold 0.05), stopped at the noise threshold'."""
