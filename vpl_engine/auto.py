@@ -43,9 +43,10 @@ from .resources import ResourceError
 from .settings import FIELDS
 
 # Rejection sampling when its variance at equal VPL count is predicted this many times
-# lower than light tracing's (rejection_gain): 13-14 on the door scene, 2.5-4.9 on the
-# other benchmark scenes, where rejection's measured gain (bench/results/distributions.md)
-# did not pay for its cost or light tracing's VPLs, kept over camera moves.
+# lower than light tracing's (rejection_gain): 13-14 on the door scene; 2.5-4.9 on the
+# other benchmark scenes, where rejection's measured advantage (1.2-2x at equal time on
+# the Cornell box, bench/results/distributions.md) is worth less than light tracing's
+# VPLs, which are kept over camera moves (no flicker).
 REJECTION_GAIN = 8.0
 # The first two rounds (the pilot: their spread gives the first variances). Local VPLs,
 # whose batches cost most, join from the third round (one batch a round until their
@@ -117,8 +118,8 @@ class AutoPlan:
         return self.describe()
 
     def describe(self):
-        """'auto, 5 rounds: 24 spp, 6,144 light paths (light tracing, 86% useful), 5 local batches;
-        noise 0.048 (threshold 0.05), stopped at the noise threshold'."""
+        """'auto, 5 rounds: 24 spp, 6,144 light paths (light tracing, 86% useful, rejection gain
+        3.7), 5 local batches; noise 0.029 (threshold 0.03), stopped at the noise threshold'."""
         t = self.totals
         method = self.distribution.replace("_", " ").lower()
         if self.useful_fraction is not None:
