@@ -12,7 +12,7 @@ import math
 import bpy
 
 from scene_parts import (add_camera, black_world, box_quads, diffuse_material, mesh_object, node_material, quads_object,
-                         set_output)
+                         set_output, uv_sphere)
 
 ROOM_X, ROOM_Y, ROOM_Z = 5.0, 4.0, 2.7          # room from (0, 0, 0) to (ROOM_X, ROOM_Y, ROOM_Z)
 TABLE = (1.2, 2.4, 1.4, 2.4, 0.75)              # x0, x1, y0, y1, height
@@ -37,27 +37,6 @@ def _grid_quads(origin, edge_u, edge_v, nu, nv):
     def point(i, j):
         return tuple(origin[k] + edge_u[k] * i / nu + edge_v[k] * j / nv for k in range(3))
     return [[point(i, j), point(i + 1, j), point(i + 1, j + 1), point(i, j + 1)] for j in range(nv) for i in range(nu)]
-
-
-def _sphere(center, radius, rings, segments, verts, faces):
-    """A UV sphere (quads, triangles at the poles) appended to verts / faces."""
-    base = len(verts)
-    for r in range(1, rings):
-        theta = math.pi * r / rings
-        for s in range(segments):
-            phi = 2 * math.pi * s / segments
-            verts.append((center[0] + radius * math.sin(theta) * math.cos(phi),
-                          center[1] + radius * math.sin(theta) * math.sin(phi), center[2] + radius * math.cos(theta)))
-    top, bottom = len(verts), len(verts) + 1
-    verts += [(center[0], center[1], center[2] + radius), (center[0], center[1], center[2] - radius)]
-    for s in range(segments):
-        t = (s + 1) % segments
-        faces.append((top, base + s, base + t))
-        for r in range(rings - 2):
-            a, b = base + r * segments, base + (r + 1) * segments
-            faces.append((a + s, b + s, b + t, a + t))
-        last = base + (rings - 2) * segments
-        faces.append((bottom, last + t, last + s))
 
 
 def _vase_quads(center, radius, height, segments, taper):
@@ -152,8 +131,8 @@ def build(scene):
     # Objects: a glossy vase on the table, two balls (one on the table, one on the floor).
     quads_object(scene, "Vase", _vase_quads((1.6, 2.0, h), 0.08, 0.3, 24, taper=0.6), vase)
     verts, faces = [], []
-    _sphere((2.15, 1.7, h + 0.09), 0.09, 10, 20, verts, faces)
-    _sphere((3.2, 0.9, 0.15), 0.15, 12, 24, verts, faces)
+    uv_sphere((2.15, 1.7, h + 0.09), 0.09, 10, 20, verts, faces)
+    uv_sphere((3.2, 0.9, 0.15), 0.15, 12, 24, verts, faces)
     mesh_object(scene, "Balls", verts, faces, balls)
 
     for name, shape, size, size_y, watts, color, location, rotation in LIGHTS:

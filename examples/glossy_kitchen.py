@@ -9,7 +9,7 @@ walls are where clamped VPLs lose energy and local VPLs have to put it back
 import math
 import bpy
 
-from scene_parts import add_camera, black_world, diffuse_material, mesh_object, node_material, set_output
+from scene_parts import add_camera, black_world, diffuse_material, mesh_object, node_material, set_output, uv_sphere
 
 ROOM_X, ROOM_Y, ROOM_Z = 4.0, 3.2, 2.6           # room from (0, 0, 0) to (ROOM_X, ROOM_Y, ROOM_Z)
 COUNTER_DEPTH, COUNTER_HEIGHT, WORKTOP = 0.6, 0.86, 0.04
@@ -40,28 +40,6 @@ def _box(x0, x1, y0, y1, z0, z1, verts, faces):
     verts.extend(corners)
     for quad in ((0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)):
         faces.append(tuple(base + q for q in quad))
-
-
-def _sphere(center, radius, rings, segments, verts, faces, squash=1.0):
-    base = len(verts)
-    for r in range(1, rings):
-        theta = math.pi * r / rings
-        for s in range(segments):
-            phi = 2 * math.pi * s / segments
-            verts.append((center[0] + radius * math.sin(theta) * math.cos(phi),
-                          center[1] + radius * math.sin(theta) * math.sin(phi),
-                          center[2] + squash * radius * math.cos(theta)))
-    top, bottom = len(verts), len(verts) + 1
-    verts.append((center[0], center[1], center[2] + squash * radius))
-    verts.append((center[0], center[1], center[2] - squash * radius))
-    for s in range(segments):
-        t = (s + 1) % segments
-        faces.append((top, base + s, base + t))
-        for r in range(rings - 2):
-            a, b = base + r * segments, base + (r + 1) * segments
-            faces.append((a + s, b + s, b + t, a + t))
-        last = base + (rings - 2) * segments
-        faces.append((bottom, last + t, last + s))
 
 
 def build(scene):
@@ -126,7 +104,7 @@ def build(scene):
 
     verts, faces = [], []
     for cx, r in ((1.6, 0.14), (2.05, 0.1), (3.1, 0.16)):
-        _sphere((cx, Y - 0.3, top + 0.45 * r), r, 8, 16, verts, faces, squash=0.45)
+        uv_sphere((cx, Y - 0.3, top + 0.45 * r), r, 8, 16, verts, faces, squash=0.45)
     mesh_object(scene, "Bowls", verts, faces, bowls)
 
     window = bpy.data.lights.new("Window", "AREA")

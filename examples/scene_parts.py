@@ -1,5 +1,7 @@
 """Building blocks shared by the example scenes (bpy). The scene scripts import this
 module by name: tools.devenv.load_scene_script puts examples/ on the import path."""
+import math
+
 import bpy
 
 
@@ -93,3 +95,27 @@ def black_world(scene):
 def set_output(scene, width, height):
     scene.render.resolution_x, scene.render.resolution_y = width, height
     scene.render.resolution_percentage = 100
+
+
+def uv_sphere(center, radius, rings, segments, verts, faces, squash=1.0):
+    """A UV sphere (quads, triangles at the poles), its height scaled by `squash`,
+    appended to verts / faces."""
+    base = len(verts)
+    for r in range(1, rings):
+        theta = math.pi * r / rings
+        for s in range(segments):
+            phi = 2 * math.pi * s / segments
+            verts.append((center[0] + radius * math.sin(theta) * math.cos(phi),
+                          center[1] + radius * math.sin(theta) * math.sin(phi),
+                          center[2] + squash * radius * math.cos(theta)))
+    top, bottom = len(verts), len(verts) + 1
+    verts.append((center[0], center[1], center[2] + squash * radius))
+    verts.append((center[0], center[1], center[2] - squash * radius))
+    for s in range(segments):
+        t = (s + 1) % segments
+        faces.append((top, base + s, base + t))
+        for r in range(rings - 2):
+            a, b = base + r * segments, base + (r + 1) * segments
+            faces.append((a + s, b + s, b + t, a + t))
+        last = base + (rings - 2) * segments
+        faces.append((bottom, last + t, last + s))
