@@ -18,8 +18,8 @@ _LABELS = {"num_vpls": "VPLs", "use_vsl": "Virtual Spherical Lights", "use_local
            "local_visibility": "Exact Visibility", "local_clamp": "Connection Clamp",
            "auto_samples": "Automatic Samples"}
 _CHOICES = {
-    "AUTO": ("Automatic", "Chosen by a pilot: light tracing when most light-traced VPLs light what the camera "
-                          "sees, rejection sampling towards the camera when they do not"),
+    "AUTO": ("Automatic", "Chosen by a pilot: rejection sampling towards the camera where it predicts a far "
+                          "lower variance than light tracing (a room lit through a door), light tracing otherwise"),
     "LIGHT_TRACING": ("Light Tracing", "VPLs where paths traced from the lights hit surfaces (Instant Radiosity)"),
     "REJECTION": ("Rejection", "Light tracing that keeps VPLs in proportion to their contribution to the "
                                "camera (Georgiev & Slusallek 2010)"),
@@ -63,7 +63,8 @@ PRESETS = {key: (name, description, {field: changes.get(field, FIELDS[field].def
 
 # Material and light preview spheres (Blender's preview scene, 128 px and smaller): a
 # fraction of a second each.
-MATERIAL_PREVIEW = dict(auto_samples=False, time_limit=0.0, distribution="LIGHT_TRACING", aa_samples=4, direct_samples=1, global_samples=1, num_vpls=64, vpl_passes=1, max_bounces=2,
+MATERIAL_PREVIEW = dict(auto_samples=False, time_limit=0.0, distribution="LIGHT_TRACING", aa_samples=4,
+                        direct_samples=1, global_samples=1, num_vpls=64, vpl_passes=1, max_bounces=2,
                         max_specular_depth=4, camera_points=64, use_local=False)
 
 

@@ -11,8 +11,8 @@ ENGINE = VPLRenderEngine.bl_idname
 
 # (label, property toggled in the header or None, properties drawn, closed by default)
 LAYOUT = (
-    ("Sampling", None, ("noise_threshold", "time_limit", "auto_samples", "aa_samples", "direct_samples", "emission_samples", "global_samples", "pixel_filter",
-                        "filter_width", "seed"), False),
+    ("Sampling", None, ("noise_threshold", "time_limit", "auto_samples", "aa_samples", "direct_samples",
+                        "emission_samples", "global_samples", "pixel_filter", "filter_width", "seed"), False),
     ("Light Paths", None, ("max_bounces", "max_specular_depth"), False),
     ("VPLs", None, ("distribution", "num_vpls", "vpl_passes", "interleave_passes", "camera_points",
                     "relative_contributions", "contribution_floor", "metropolis_floor",

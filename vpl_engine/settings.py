@@ -39,7 +39,7 @@ FIELDS = {
     "global_samples": Field(0, 0, 4096, "AA samples per pixel (the first ones) at which the global VPL component is gathered; 0 gathers at every AA sample. Global light is smooth: fewer samples save most of the gather time while direct light and edges still get every AA sample"),
     "max_bounces": Field(4, 0, 64, "Maximum number of diffuse/glossy bounces, as Cycles' Max Bounces: 0 renders direct light only"),
     "max_specular_depth": Field(8, 0, 64, "Mirror and glass bounces followed from the camera before a path is shaded"),
-    "distribution": Field("AUTO", description="How VPLs are placed: chosen from a pilot (light tracing when most light-traced VPLs light what the camera sees, else rejection), light tracing, rejection sampling towards the camera, or Metropolis Instant Radiosity", choices=DISTRIBUTIONS),
+    "distribution": Field("AUTO", description="How VPLs are placed: chosen by a pilot (rejection where it predicts a far lower variance than light tracing, as in a room lit through a door; light tracing otherwise), light tracing, rejection sampling towards the camera, or Metropolis Instant Radiosity", choices=DISTRIBUTIONS),
     "num_vpls": Field(1024, 0, 10_000_000, "Number of light paths traced to create VPLs (global component)"),
     "vpl_passes": Field(4, 1, 4096, "VPL sets rendered one after another; the image refines after each"),
     "interleave_passes": Field(False, description="Gather each VPL pass at one AA sample in turn (pass k at sample k mod the gathering samples) instead of at all of them (interleaved sampling): with as many passes as AA samples, edges get every AA sample while each pixel still gathers every VPL only once"),
