@@ -36,7 +36,7 @@ import numpy as np
 
 from .distribute.contribution import pass_pilot, useful_count
 from .distribute.rejection import acceptance_probability, equal_share_target
-from .passes import COMBINED, DIRECT, GLOBAL, LOCAL
+from .passes import COMBINED, DATA_PASSES, DIRECT, GLOBAL, LOCAL
 from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE, make_plan
 from .report import RenderResult
 from .resources import ResourceError
@@ -329,8 +329,7 @@ class AutoRender:
                 work={DIRECT: work[EMISSION] + work[DIRECT_STAGE], GLOBAL: work[GLOBAL_STAGE], LOCAL: work[LOCAL_STAGE]},
                 seconds=self.clock() - started))
             if index == 0:
-                data_images = {name: image for name, image in round_images.items() if image.shape[-1] != 4
-                               or name not in (COMBINED, DIRECT, GLOBAL, LOCAL)}
+                data_images = {name: image for name, image in round_images.items() if name in DATA_PASSES}
             images = self.images(light_passes, shape, data_images)
             self.estimate_error(light_passes, images[COMBINED])
             if self.progress is not None:
