@@ -31,6 +31,7 @@ from .camera import export_camera
 from .lights import LightList
 from .materials import MaterialTable
 from .mesh import GeometryBuilder, read_mesh
+from .omissions import LightsInGlass, Omissions
 from .textures import ImageCache, TextureTable
 from .world import world_color
 
@@ -77,6 +78,7 @@ class SceneExporter:
         self._converted = {}         # material key -> materials.ConvertedMaterial
         self._images = ImageCache()
         self._instances = {}         # instance key -> (display name, material map bytes)
+        self._lights_in_glass = LightsInGlass()
 
     def _export(self, depsgraph, camera, cancel):
         fresh = self._scene is None or depsgraph.as_pointer() != self._depsgraph
@@ -90,6 +92,8 @@ class SceneExporter:
             camera = export_camera(depsgraph, warnings)
         materials = MaterialTable(warnings, TextureTable(warnings, self._images), self._converted)
         lights = LightList(warnings)
+        omissions = Omissions()
+        render_mode = depsgraph.mode == "RENDER"
         meshes_read = 0
         meshes = {}          # this export's part of self._meshes
         material_maps = {}   # (mesh key, object pointer) -> (LocalMesh, (S,) material rows, their bytes) or None
@@ -105,13 +109,19 @@ class SceneExporter:
                 cancelled = True
                 break
             obj = instance.object
-            if not instance.show_self or obj.original.hide_render:
+            if obj.original.hide_render:
+                continue
+            if obj.type == "MESH" and instance.show_particles:   # hair shows with the emitter hidden
+                omissions.mesh_object(obj, render_mode)
+            if not instance.show_self:
                 continue
             if obj.type == "MESH":
                 data = obj.data
                 mesh_key = (data.session_uid, data.as_pointer())
                 owner = obj.original.as_pointer()
                 map_key = (mesh_key, owner)
+                if map_key not in material_maps and _volume_only(obj, omissions):
+                    material_maps[map_key] = None   # Cycles' surface of a volume-only material is transparent
                 if map_key not in material_maps:   # first use of this mesh by this object
                     mesh = meshes.get(mesh_key) or self._meshes.get(mesh_key)
                     if mesh is None:
@@ -143,10 +153,13 @@ class SceneExporter:
         geometry = self._geometry.finish()
         material_table = materials.build()
         background = world_color(depsgraph.scene_eval, materials.textures, warnings)
+        omissions.world(depsgraph.scene_eval.world)
+        warnings.extend(omissions.warnings())
         pass_index = np.array([object_pass_index[name] for name in object_index], np.int32)
         scene = vscene.Scene.from_clean(geometry, materials=material_table, lights=lights.build(), camera=camera,
                                         object_names=list(object_index), object_pass_index=pass_index,
                                         world_color=background, warnings=warnings)
+        scene.warnings.extend(self._lights_in_glass.warnings(scene))
         self.stats = dict(meshes_read=meshes_read, materials_converted=materials.conversions,
                           instances_transformed=len(self._geometry.transformed),
                           triangles_cleaned=self._geometry.triangles_cleaned)
@@ -213,10 +226,19 @@ def _equal(a, b):
     return True
 
 
+def _slot_materials(obj):
+    return [slot.material for slot in obj.material_slots] or list(obj.data.materials) or [None]
+
+
 def _material_map(obj, materials):
     """Mesh-local material slot -> global material row, for this object's slots."""
-    slots = [slot.material for slot in obj.material_slots] or list(obj.data.materials) or [None]
-    return np.array([materials.index(m) for m in slots], np.int32)
+    return np.array([materials.index(m) for m in _slot_materials(obj)], np.int32)
+
+
+def _volume_only(obj, omissions):
+    """Whether every material of `obj` has a volume shader and no surface (Cycles renders
+    only the volume: the object is left out); `omissions` learns of the volumes."""
+    return all([omissions.material(m) == "volume only" for m in _slot_materials(obj)])
 
 
 def _display_name(instance, obj):
