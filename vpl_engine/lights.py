@@ -27,7 +27,11 @@ Units are Cycles' (docs/BLENDER.md 1), as stored in scene.Lights:
   where the receiver is nearer its plane than its longest edge is long (Cycles' choice),
   else uniformly in area: near a big emitter (the ceiling 1 cm above a Cornell box's
   lamp) area sampling's 1/d^2 makes the direct light the noisiest part of the image.
-- world: constant background radiance.
+- world: a lat-long radiance map (environment.py, docs/ALGORITHMS.md 12). Next-event
+  estimation draws directions from the cosine about the receiver's normal for a
+  constant map, else half from the map's own distribution and half from the cosine (a
+  defensive mixture: the map alone wastes samples on a bright sky below the horizon);
+  light paths start on the map's distribution. Camera rays see the map's camera version.
 
 Lights are transparent to rays, as in Cycles: shadow rays ignore analytic lights, and
 a ray collects the emission of every area / sphere light it passes before its hit.
@@ -217,7 +221,8 @@ class LightSampler:
             self.sun_one_minus_cos > 0, 2 * np.pi * self.sun_one_minus_cos, 1.0)[:, None]
         tris = scene.emissive_triangles.astype(np.int64)
         self.triangle_radiance = scene.materials.emission[scene.triangle_material[tris]].astype(np.float64)
-        self.world = scene.world_color.astype(np.float64)
+        self.environment = scene.world
+        has_world = not self.environment.is_black
 
         spot_cone = np.where(lights.point_cos_half <= -1, 2.0, 1.0 - lights.point_cos_half)
         R2 = self.radius ** 2
@@ -225,8 +230,8 @@ class LightSampler:
                   np.pi * self.area_area[:, None] * lights.area_radiance,
                   np.pi * R2 * lights.sun_irradiance,
                   2 * np.pi * scene.triangle_area[tris][:, None] * self.triangle_radiance,
-                  4 * np.pi * np.pi * R2 * self.world[None, :] * (np.max(self.world) > 0)]
-        counts = [lights.num_points, lights.num_areas, lights.num_suns, len(tris), int(np.max(self.world) > 0)]
+                  np.pi * R2 * self.environment.integral[None, :]]
+        counts = [lights.num_points, lights.num_areas, lights.num_suns, len(tris), int(has_world)]
         self.kind = np.concatenate([np.full(c, k, np.int64) for k, c in enumerate(counts)])
         self.index = np.concatenate([np.arange(c) for c in counts]).astype(np.int64)
         self.power = np.concatenate([p.reshape(-1, 3)[:c] for p, c in zip(powers, counts)]).astype(np.float64)
@@ -446,10 +451,20 @@ class LightSampler:
 
         rows = np.flatnonzero(kind == KIND_WORLD)
         if len(rows):
-            w, pdf = _receiver_directions(normal[rows], u1[rows], u2[rows])
+            env = self.environment
+            if env.is_constant:
+                w, pdf = _receiver_directions(normal[rows], u1[rows], u2[rows])
+            else:
+                # One number picks the mixture's half and, rescaled, drives that half.
+                from_map = u1[rows] < 0.5
+                v1 = np.where(from_map, 2 * u1[rows], 2 * u1[rows] - 1)
+                w_map, _ = env.sample(v1, u2[rows])
+                w_cos, _ = _receiver_directions(normal[rows], v1, u2[rows])
+                w = np.where(from_map[:, None], w_map, w_cos)
+                pdf = self._world_pdf(normal[rows], w)
             pdf = pdf * p_choose[rows]
             wi[rows] = w
-            rop[rows] = np.where((pdf > 0)[:, None], self.world / np.where(pdf > 0, pdf, 1.0)[:, None], 0.0)
+            rop[rows] = np.where((pdf > 0)[:, None], env.lookup(w) / np.where(pdf > 0, pdf, 1.0)[:, None], 0.0)
             pdf_w[rows] = pdf
         return DirectSample(wi, distance, rop, pdf_w, delta, cos_light)
 
@@ -524,8 +539,15 @@ class LightSampler:
             out[rows] = np.where(omc > 0, 1.0 / (2 * np.pi * np.where(omc > 0, omc, 1.0)), 0.0)
         rows = np.flatnonzero(kind == KIND_WORLD)
         if len(rows):
-            out[rows] = _receiver_pdf(np.asarray(emitter_hit.normal, np.float64)[rows], wi[rows])
+            out[rows] = self._world_pdf(np.asarray(emitter_hit.normal, np.float64)[rows], wi[rows])
         return out * p_choose
+
+    def _world_pdf(self, normal, w):
+        """Solid-angle pdf of the world's next-event directions w at receivers with `normal`."""
+        receiver = _receiver_pdf(normal, w)
+        if self.environment.is_constant:
+            return receiver
+        return 0.5 * receiver + 0.5 * self.environment.pdf(w)
 
     # ---------------------------------------------------------------- emission along rays
     def emitted(self, origins, directions, hits, tmax=np.inf, mis_pdf=None, mis_normal=None,
@@ -541,7 +563,8 @@ class LightSampler:
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
         n = len(o)
         out = np.zeros((n, 3))
-        if not self.has_emitters or n == 0:
+        camera_world = camera and self.environment.camera_radiance is not None
+        if not (self.has_emitters or camera_world) or n == 0:
             return out
         limit = np.minimum(hits.t.astype(np.float64), tmax)
         normal = np.zeros((n, 3)) if mis_normal is None else np.asarray(mis_normal, np.float64)
@@ -618,8 +641,12 @@ class LightSampler:
                 if len(rows):
                     add(rows, np.broadcast_to(self.sun_radiance[k], (len(rows), 3)),
                         np.full(len(rows), self.first[KIND_SUN] + k), np.full(len(rows), np.inf), np.zeros(len(rows)))
-            if np.max(self.world) > 0:
-                add(miss, np.broadcast_to(self.world, (len(miss), 3)), np.full(len(miss), self.first[KIND_WORLD]),
+            env = self.environment
+            if camera_world:
+                # Primary rays are never MIS-weighted: the camera's own map needs no emitter.
+                out[miss] += env.lookup(d[miss], camera=True)
+            elif not env.is_black:
+                add(miss, env.lookup(d[miss]), np.full(len(miss), self.first[KIND_WORLD]),
                     np.full(len(miss), np.inf), np.zeros(len(miss)))
         if not found:
             return out
@@ -714,10 +741,11 @@ class LightSampler:
 
         rows = np.flatnonzero(kind == KIND_WORLD)
         if len(rows):
-            w = sampling.uniform_sphere(u3[rows], u4[rows])
-            origin[rows] = self._upstream_disk(w, u1[rows], u2[rows])
-            direction[rows] = w
-            weight[rows] = self.world * (4 * np.pi * np.pi * R * R / p_choose[rows])[:, None]
+            # Light from the sky direction w travels along -w into the scene.
+            w, pdf = self.environment.sample(u3[rows], u4[rows])
+            origin[rows] = self._upstream_disk(-w, u1[rows], u2[rows])
+            direction[rows] = -w
+            weight[rows] = self.environment.lookup(w) * (np.pi * R * R / (pdf * p_choose[rows]))[:, None]
         return EmissionSample(origin, direction, normal, weight, falloff_center, falloff_radius2)
 
     def _upstream_disk(self, travel, u1, u2):

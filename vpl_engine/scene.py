@@ -7,6 +7,8 @@ rest of the core can trust them: finite, correctly shaped, float32/int32.
 from dataclasses import InitVar, dataclass, field, fields, replace
 import numpy as np
 
+from .environment import Environment
+
 # Upper limits of the material fields that may exceed 1 (the others are clamped to
 # [0, 1]): the exporter's energy-matched dielectric specular tint reaches 1.08
 # (export/materials.py schlick_energy_match).
@@ -480,13 +482,14 @@ class Scene:
     shading normals per triangle corner (flat faces repeat the face normal), corner_uvs
     (T,3,2), triangle_material (T,) int32 index into materials, object_names and
     triangle_object (T,) int32 for messages, object_pass_index (len(object_names),) int32
-    Blender's object pass index (the Object Index pass; 0 by default), world_color (3,)
-    background radiance.
+    Blender's object pass index (the Object Index pass; 0 by default), world an
+    Environment (the background's radiance maps) or world_color (3,) a constant
+    background radiance instead; after construction world_color is the world's mean.
 
     Construction drops what cannot render and clamps what is out of range, each with one
     line in `warnings` naming the object, material or light: non-finite, too distant and
     zero-area triangles, lights that cannot emit (Lights.cleaned), out-of-range material
-    values, a negative or non-finite world colour, and an empty scene. `from_clean` takes
+    values, negative or non-finite world radiance, and an empty scene. `from_clean` takes
     geometry cleaned beforehand (clean_geometry, e.g. by parts) instead.
     """
     vertices: np.ndarray
@@ -500,6 +503,7 @@ class Scene:
     triangle_object: np.ndarray = None
     object_names: list = field(default_factory=list)
     object_pass_index: np.ndarray = None
+    world: Environment = None
     world_color: np.ndarray = None
     warnings: list = field(default_factory=list)
     # Geometry already cleaned: replaces the triangle arrays above (from_clean).
@@ -531,17 +535,31 @@ class Scene:
         self.triangles, self.corner_normals, self.corner_uvs = clean.triangles, clean.corner_normals, clean.corner_uvs
         self.triangle_material, self.triangle_object = clean.triangle_material, clean.triangle_object
         self.face_normals, self.triangle_area = clean.face_normals, clean.triangle_area
-        world = np.zeros(3) if self.world_color is None else np.asarray(self.world_color, np.float64).reshape(3)
-        if not np.all(np.isfinite(world) & (world >= 0)):
-            self.warnings.append("world colour is negative or not finite, set to black")
-            world = np.zeros(3)
-        self.world_color = world.astype(np.float32)
+        self.world = self._clean_world()
+        self.world_color = self.world.mean.astype(np.float32)
         if len(self.triangles) == 0:
             self.warnings.append("the scene has no geometry: only the world and lights seen directly render")
         self.object_pass_index = _pass_index(self.object_pass_index, len(self.object_names), "object_pass_index")
         self._clean_materials()
         emissive_materials = np.max(self.materials.emission, axis=1) > 0
         self.emissive_triangles = np.flatnonzero(emissive_materials[self.triangle_material]).astype(np.int32)
+
+    def _clean_world(self):
+        if self.world is None:
+            color = np.zeros(3) if self.world_color is None else np.asarray(self.world_color, np.float64).reshape(3)
+            world = Environment.constant(color)
+        else:
+            world = self.world
+        maps = [world.radiance] + ([] if world.camera_radiance is None else [world.camera_radiance])
+        for image in maps:
+            if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] < 1 or image.shape[1] < 1:
+                raise SceneError(f"world: expected (H, W, 3) radiance maps, got {image.shape}")
+        if all(np.all(np.isfinite(m) & (m >= 0)) for m in maps):
+            return world
+        self.warnings.append("world colour is negative or not finite, set to black" if self.world is None else
+                             "world radiance map: negative or non-finite pixels set to black")
+        clean = [np.where(np.isfinite(m) & (m >= 0), m, 0.0) for m in maps]
+        return Environment(clean[0], clean[1] if len(clean) > 1 else None)
 
     def _object_name(self, object_index):
         i = int(object_index)
