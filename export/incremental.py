@@ -115,6 +115,8 @@ class SceneExporter:
                 omissions.mesh_object(obj, render_mode)
             if not instance.show_self:
                 continue
+            if obj.type in {"MESH", "LIGHT"}:
+                omissions.object_settings(obj)
             if obj.type == "MESH":
                 data = obj.data
                 mesh_key = (data.session_uid, data.as_pointer())

@@ -1,8 +1,9 @@
 """What a scene holds that the core does not render, named once per export.
 
-The exporter asks about every mesh object (particle hair), every material it uses
-(a shader on the Material Output's Volume socket) and the world (the World Output's
-Volume socket); `Omissions.warnings()` turns what was found into one warning line per
+The exporter asks about every mesh object (particle hair), every mesh and light object
+(ray visibility, holdout, shadow catcher, light linking: Cycles' object settings the core
+does not honour), every material it uses (a shader on the Material Output's Volume
+socket) and the world (the World Output's Volume socket); `Omissions.warnings()` turns what was found into one warning line per
 kind, naming the objects / materials / worlds, alongside the exporter's warnings for
 object types it skips (hair curves, point clouds, volume objects).
 
@@ -29,7 +30,15 @@ _WHAT = {
     "volume": "volume shaders are not rendered (the surface renders without them; objects whose materials "
               "have only a volume are left out, their surface being transparent)",
     "world volume": "world volume shaders are not rendered (the world's background renders without it)",
+    "visibility": "ray visibility is ignored (rendered as seen by every ray; only a light's Camera visibility "
+                  "is honoured)",
+    "holdout": "holdout is ignored (rendered as an ordinary object)",
+    "shadow catcher": "shadow catcher is ignored (rendered as an ordinary object)",
+    "light linking": "light and shadow linking are ignored (every light lights and shadows everything)",
 }
+# Object > Visibility > Ray Visibility flags the core does not honour (a light's Camera it does;
+# Volume Scatter does not matter without volumes).
+_RAY_VISIBILITY = ("visible_camera", "visible_diffuse", "visible_glossy", "visible_transmission", "visible_shadow")
 
 
 class Omissions:
@@ -60,6 +69,23 @@ class Omissions:
             if settings is not None and settings.type == "HAIR" and settings.render_type == "PATH":
                 self._found["hair"].add(f"'{obj.original.name}'")
                 return
+
+    def object_settings(self, obj):
+        """Settings of evaluated mesh or light object `obj` that the core ignores: ray
+        visibility, holdout, shadow catcher, light and shadow linking."""
+        if not self._first("object", obj):
+            return
+        name = f"'{obj.original.name}'"
+        flags = _RAY_VISIBILITY[1:] if obj.type == "LIGHT" else _RAY_VISIBILITY
+        if not all(getattr(obj, flag, True) for flag in flags):
+            self._found["visibility"].add(name)
+        if obj.type == "MESH" and obj.is_holdout:   # (lights say they are shadow catchers: meaningless)
+            self._found["holdout"].add(name)
+        if obj.type == "MESH" and obj.is_shadow_catcher:
+            self._found["shadow catcher"].add(name)
+        linking = getattr(obj, "light_linking", None)
+        if linking is not None and (linking.receiver_collection is not None or linking.blocker_collection is not None):
+            self._found["light linking"].add(name)
 
     def material(self, material):
         """A volume shader on `material`'s active Material Output: None (none, or no

@@ -22,6 +22,8 @@ MAGENTA = (1.0, 0.0, 1.0)
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)
 _RAW_SPACES = {"Non-Color", "Linear Rec.709", "Linear", "Raw", "Linear CIE-XYZ E", "Generic Data"}
 _SRGB_SPACES = {"sRGB", "sRGB Encoded Rec.709 (sRGB)"}
+# Values per band when an image is flipped or decoded in place (bounds the temporaries).
+_CHUNK_VALUES = 1 << 22
 
 
 def srgb_to_linear(c):
@@ -183,16 +185,31 @@ def _from_blender_pixels(image):
         raise OSError(f"'{image.name}' has no pixels")
     flat = np.empty(width * height * image.channels, np.float32)
     image.pixels.foreach_get(flat)
-    px = flat.reshape(height, width, image.channels)[::-1]
-    return _rgba(px)
+    return _rgba(_flip_rows(flat.reshape(height, width, image.channels)))
+
+
+def _flip_rows(px):
+    """`px` upside down, in place (no second copy of a large image), and returned."""
+    height = px.shape[0]
+    step = max(1, _CHUNK_VALUES // max(px[0].size, 1))
+    for top in range(0, height // 2, step):
+        rows = np.arange(top, min(top + step, height // 2))
+        px[rows], px[height - 1 - rows] = px[height - 1 - rows], px[rows].copy()
+    return px
 
 
 def _to_linear(image, rgba, warnings):
     space = image.colorspace_settings.name
     if space in _RAW_SPACES or image.colorspace_settings.is_data:
         return rgba
-    if space in _SRGB_SPACES:
-        return np.concatenate([srgb_to_linear(rgba[:, :, :3]), rgba[:, :, 3:]], axis=2)
+    if space in _SRGB_SPACES:   # decoded in place, a band of rows at a time: no copies of a large image
+        if not rgba.flags.writeable:
+            rgba = rgba.copy()
+        step = max(1, _CHUNK_VALUES // max(rgba[0].size, 1))
+        for top in range(0, rgba.shape[0], step):
+            band = rgba[top:top + step, :, :3]
+            band[...] = srgb_to_linear(band)
+        return rgba
     src = oiio.ImageBuf(np.ascontiguousarray(rgba))
     out = oiio.ImageBufAlgo.colorconvert(src, space, "scene_linear", colorconfig=_blender_ocio_config())
     if out.has_error:

@@ -416,3 +416,22 @@ def test_world_volume_is_named(tmp_path, capfd):
     rgb, warnings = render(scene, tmp_path, capfd)
     assert any("world volume shaders are not rendered" in w and "'Misty World'" in w for w in warnings), warnings
     assert rgb.mean() > 0
+
+
+def test_object_settings_the_engine_ignores_are_named(tmp_path, capfd):
+    scene = room()
+    panel = add_plane(scene, size=0.5, location=(0.0, 0.0, 1.0), material=emission_material("Glow", 5.0),
+                      name="Hidden Panel")
+    panel.visible_camera = False               # lights the room, unseen: here seen
+    link(scene, cube("Matte", location=(-1.0, 0.0, 0.3), size=0.6)).is_holdout = True
+    link(scene, cube("Catcher", location=(1.0, 0.0, 0.3), size=0.6)).is_shadow_catcher = True
+    receivers = bpy.data.collections.new("Lit by the lamp")
+    bpy.data.objects["Lamp"].light_linking.receiver_collection = receivers
+    bpy.data.objects["Lamp"].visible_shadow = False
+    _, warnings = render(scene, tmp_path, capfd)
+    expected = {"ray visibility is ignored": ["'Hidden Panel'", "'Lamp'"], "holdout is ignored": ["'Matte'"],
+                "shadow catcher is ignored": ["'Catcher'"], "light and shadow linking are ignored": ["'Lamp'"]}
+    for what, names in expected.items():
+        lines = [w for w in warnings if what in w]
+        assert len(lines) == 1 and all(name in lines[0] for name in names), warnings
+    assert not any("'Floor'" in w for w in warnings)   # a plain object is not named
