@@ -41,7 +41,8 @@ class LightList:
         if kind in {"POINT", "SPOT"}:
             self._add_point(light, matrix, color, name, visible_camera)
         elif kind == "AREA":
-            if not getattr(light.cycles, "is_portal", False):
+            # `cycles` is the Cycles add-on's: absent when it is disabled.
+            if not getattr(getattr(light, "cycles", None), "is_portal", False):
                 self._add_area(light, matrix, color, name, visible_camera)
         elif kind == "SUN":
             self._suns.append((_unit(matrix[:3, 2]), color * light.energy, 0.5 * light.angle))

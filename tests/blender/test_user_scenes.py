@@ -3,6 +3,7 @@ image without a traceback, renders what it should, and names what it does not re
 (particle hair, volume shaders) in one warning.
 """
 import math
+import subprocess
 
 import bpy
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 
 from blender_util import (add_camera, add_light, add_plane, configure_vpl, diffuse_material, export_scene,
                           render_to_exr, reset_blender, set_resolution, set_world_color)
+from tools.devenv import REPO
 from vpl_engine.passes import COMBINED, COMPONENTS
 
 SIZE = 32
@@ -435,3 +437,21 @@ def test_object_settings_the_engine_ignores_are_named(tmp_path, capfd):
         lines = [w for w in warnings if what in w]
         assert len(lines) == 1 and all(name in lines[0] for name in names), warnings
     assert not any("'Floor'" in w for w in warnings)   # a plain object is not named
+
+
+def test_the_command_line_prints_the_omissions(tmp_path):
+    """A saved .blend with hair and a volume, rendered by ./vpl-render: the warnings are
+    on its output, nothing on stderr."""
+    scene = room()
+    hair_on(add_plane(scene, size=2.0, location=(0.0, 0.0, 0.05), name="Fur Rug"))
+    link(scene, cube("Fog Box", size=3.0, material=volume_material("Fog", surface=False)))
+    blend = tmp_path / "scène ü.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+    settings = [f"{name}={int(value) if isinstance(value, bool) else value}" for name, value in TINY.items()]
+    result = subprocess.run([str(REPO / "vpl-render"), str(blend), "-o", str(tmp_path / "frame_#"),
+                             "--resolution", "8x8", "--", *settings],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0 and result.stderr == "", result.stderr
+    assert "particle hair is not rendered" in result.stdout and "'Fur Rug'" in result.stdout, result.stdout
+    assert "volume shaders are not rendered" in result.stdout and "'Fog'" in result.stdout, result.stdout
+    assert [p.name for p in tmp_path.glob("frame_*")] == ["frame_1.png"], result.stdout
