@@ -131,7 +131,7 @@ class SceneExporter:
                         meshes_read += 1
                     meshes[mesh_key] = mesh
                     mesh.owners.add(owner)
-                    rows = None if mesh.local is None else _material_map(obj, materials)
+                    rows = None if mesh.local is None else _material_map(obj, materials, omissions)
                     material_maps[map_key] = None if rows is None else (mesh.local, rows, rows.tobytes())
                 if material_maps[map_key] is None:   # an empty mesh
                     continue
@@ -232,9 +232,11 @@ def _slot_materials(obj):
     return [slot.material for slot in obj.material_slots] or list(obj.data.materials) or [None]
 
 
-def _material_map(obj, materials):
-    """Mesh-local material slot -> global material row, for this object's slots."""
-    return np.array([materials.index(m) for m in _slot_materials(obj)], np.int32)
+def _material_map(obj, materials, omissions):
+    """Mesh-local material slot -> global material row, for this object's slots; -1 for a
+    material with a volume and no surface (its faces are left out: transparent in Cycles)."""
+    return np.array([-1 if omissions.material(m) == "volume only" else materials.index(m)
+                     for m in _slot_materials(obj)], np.int32)
 
 
 def _volume_only(obj, omissions):

@@ -105,7 +105,8 @@ class GeometryBuilder:
         self.triangles_cleaned = 0   # by the last finish()
 
     def add(self, instance_key, mesh_key, local, matrix, material_map, object_index):
-        """`material_map` (S,) int32: mesh-local slot -> global material row."""
+        """`material_map` (S,) int32: mesh-local slot -> global material row, or -1 to
+        leave the slot's triangles out."""
         group = self._adding.get(mesh_key)
         if group is None:
             group = self._adding[mesh_key] = (local, [], [], [], [])
@@ -236,9 +237,14 @@ def _world_arrays(group, maps, objects, rows):
                          local.triangles[None])
     triangles = triangles + (V * np.arange(n, dtype=np.int64))[:, None, None]
     kept = slice(None) if n == len(usable) else usable   # a view, not a copy, when all are usable
-    return dict(vertices=group.vertices[rows][kept].reshape(-1, 3),
-                triangles=triangles.reshape(-1, 3).astype(np.int32),
-                corner_normals=group.corner_normals[rows][kept].reshape(-1, 3, 3),
-                corner_uvs=group.corner_uvs[rows][kept].reshape(-1, 3, 2),
-                triangle_material=map_table[map_rows[usable]][:, local_slot].reshape(-1),
-                triangle_object=np.repeat(objects[usable], T))
+    arrays = dict(vertices=group.vertices[rows][kept].reshape(-1, 3),
+                  triangles=triangles.reshape(-1, 3).astype(np.int32),
+                  corner_normals=group.corner_normals[rows][kept].reshape(-1, 3, 3),
+                  corner_uvs=group.corner_uvs[rows][kept].reshape(-1, 3, 2),
+                  triangle_material=map_table[map_rows[usable]][:, local_slot].reshape(-1),
+                  triangle_object=np.repeat(objects[usable], T))
+    left_out = arrays["triangle_material"] < 0   # slots mapped to -1
+    if np.any(left_out):
+        for name in ("triangles", "corner_normals", "corner_uvs", "triangle_material", "triangle_object"):
+            arrays[name] = arrays[name][~left_out]
+    return arrays

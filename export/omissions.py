@@ -12,7 +12,7 @@ particle system modifier is enabled for the depsgraph's mode; hair rendered as o
 or collections reaches the depsgraph as instances and renders. A volume shader counts
 when the socket is linked to a node (through reroutes and muted nodes, as the surface).
 A material with a volume and no surface shader is transparent in Cycles: the exporter
-leaves out the objects whose materials all are such.
+leaves out the faces that use one (the whole object when all its materials are such).
 
 `lights_in_smooth_glass` finds the lamps and emissive objects inside a closed object of
 smooth glass (a bulb): the core's shadow rays stop at smooth glass, so they light the
@@ -27,8 +27,8 @@ from .materials import linked_source
 # Kind -> the warning's text before the names, in the order the warnings are listed.
 _WHAT = {
     "hair": "particle hair is not rendered (the emitting mesh renders without it)",
-    "volume": "volume shaders are not rendered (the surface renders without them; objects whose materials "
-              "have only a volume are left out, their surface being transparent)",
+    "volume": "volume shaders are not rendered (the surface renders without them; faces whose material has "
+              "only a volume are left out, their surface being transparent)",
     "world volume": "world volume shaders are not rendered (the world's background renders without it)",
     "visibility": "ray visibility is ignored (rendered as seen by every ray; only a light's Camera visibility "
                   "is honoured)",

@@ -409,6 +409,19 @@ def test_volume_materials_are_named_and_volume_only_objects_left_out(tmp_path, c
     assert changed_pixels(rgb, empty) > 0.02   # its surface renders
 
 
+def test_faces_with_a_volume_only_material_are_left_out():
+    scene = room()
+    box = link(scene, cube("Half Fog", size=1.0, material=diffuse_material((0.5, 0.5, 0.5), name="Grey")))
+    box.data.materials.append(volume_material("Fog", surface=False))
+    for polygon in box.data.polygons:
+        polygon.material_index = polygon.index % 2   # three faces grey, three fog
+    s = export_scene()
+    tris = np.flatnonzero(s.triangle_object == s.object_names.index("Half Fog"))
+    assert len(tris) == 6 and set(np.array(s.materials.names)[s.triangle_material[tris]]) == {"Grey"}
+    assert "Fog" not in s.materials.names
+    assert any("volume shaders are not rendered" in w and "'Fog'" in w for w in s.warnings), s.warnings
+
+
 def test_world_volume_is_named(tmp_path, capfd):
     scene = room()
     world = set_world_color(scene, (0.05, 0.05, 0.05))
