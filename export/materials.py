@@ -69,26 +69,19 @@ def luminance(c):
     return float(np.dot(np.asarray(c, np.float32), LUMINANCE))
 
 
-def schlick_energy_match(f0):
-    """Tint that gives tint * Schlick(f0) the hemispherical reflectance of the exact
-    dielectric Fresnel of the same F0 (Cycles uses the exact one).
+def dielectric_fss(eta):
+    """Cycles' fit of the cosine-weighted mean of the dielectric Fresnel, 2 int_0^1 F mu dmu
+    (fresnel_dielectric_Fss, eta >= 1)."""
+    return (eta - 1.0) / (4.08567 + 1.00071 * eta)
 
-    Schlick keeps a (1 - cos)^5 grazing reflection as F0 -> 0, the exact Fresnel vanishes
-    (IOR 1 / Specular IOR Level 0 reflect nothing in Cycles): the tint goes 0 at F0 = 0,
-    0.84 at 0.01, 1 at ~0.02 (IOR 1.33). Beyond, the exact Fresnel reflects more than
-    Schlick's between normal incidence and grazing (up to ~20% at 55 degrees): the tint
-    peaks at 1.08 near F0 0.06 (IOR 1.65), closer to Cycles than 1 there (F0 0.11, tint
-    1.05: at wo.h 0.7, -8% at tint 1 and -4% at 1.05) at the price of +5% head-on."""
-    f0 = np.clip(np.asarray(f0, np.float64), 0.0, 0.999)
-    mu = (np.arange(256) + 0.5) / 256   # cos theta, midpoint rule for the cosine-weighted mean
-    sqrt_f0 = np.sqrt(f0)[..., None]
-    eta = (1 + sqrt_f0) / (1 - sqrt_f0)
-    cos_t = np.sqrt(np.maximum(1 - (1 - mu * mu) / (eta * eta), 0.0))
-    rs = (mu - eta * cos_t) / (mu + eta * cos_t)
-    rp = (eta * mu - cos_t) / (eta * mu + cos_t)
-    exact = np.mean(0.5 * (rs * rs + rp * rp) * 2 * mu, axis=-1)
-    schlick = f0 + (1 - f0) / 21   # cosine-weighted mean of (1 - cos)^5 is 1/21
-    return exact / schlick
+
+def f82_tint_b(f0, tint):
+    """Cycles' F82-tint factor b (fresnel_f82tint_B): F0 + (1 - F0)(1 - c)^5 - b c (1 - c)^6
+    is Schlick's value times `tint` at c = 1/7 (~82 degrees); 0 for a white tint."""
+    f0, tint = np.asarray(f0, np.float64), np.asarray(tint, np.float64)
+    f = 6.0 / 7.0
+    f5 = f ** 5
+    return (f0 + (1 - f0) * f5) * (7.0 / (f5 * f)) * (1 - tint)
 
 
 @dataclass
@@ -114,6 +107,13 @@ class Closure:
     layer_f0: np.ndarray = field(default_factory=lambda: np.zeros(3))
     layer_ior: float = 0.0
     layer_multiscatter: float = 0.0
+    # The GGX lobe's Fresnel beyond Schlick's and its Multiscatter GGX (bsdf.py):
+    spec_dielectric: np.ndarray = field(default_factory=lambda: np.zeros(3))  # sum w (1 - f0) of dielectric lobes
+    spec_ior_sum: float = 0.0          # sum w eta over dielectric lobes
+    spec_ior_weight: float = 0.0
+    spec_f82: np.ndarray = field(default_factory=lambda: np.zeros(3))         # sum w b of F82-tint lobes
+    spec_fss: np.ndarray = field(default_factory=lambda: np.zeros(3))         # sum w Fss^2 of Multiscatter lobes
+    spec_fss_weight: np.ndarray = field(default_factory=lambda: np.zeros(3))  # sum w Fss of all GGX lobes
     textures: dict = field(default_factory=dict)   # kind -> (texture index, weight)
 
     def scaled(self, w):
@@ -155,6 +155,11 @@ class Closure:
             ior=self.ior_sum / self.ior_weight if self.ior_weight > _EPS else 1.5,
             emission=tuple(self.emission), metallic=m, dielectric_f0=tuple(dielectric_f0),
             diffuse_scale=self.diffuse_scale)
+        entry.update(specular_dielectric=tuple(np.clip(self.spec_dielectric, 0.0, tint * (1 - f0))),
+                     specular_ior=self.spec_ior_sum / self.spec_ior_weight if self.spec_ior_weight > _EPS else 1.5,
+                     specular_f82=tuple(self.spec_f82),
+                     specular_multiscatter=tuple(np.where(self.spec_fss_weight > _EPS, self.spec_fss
+                                                          / np.maximum(self.spec_fss_weight, _EPS), 0.0)))
         if self.layer_weight > _EPS:
             w = self.layer_weight
             entry.update(layer_weight=min(w / max(luminance(self.diffuse), _EPS), 1.0),
@@ -167,7 +172,30 @@ class Closure:
 
 _LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass",
            "glass_multiscatter", "ior_sum", "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale",
-           "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter")
+           "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "spec_dielectric", "spec_ior_sum",
+           "spec_ior_weight", "spec_f82", "spec_fss", "spec_fss_weight")
+# Materials arrays beyond vpl_engine.scene.Materials' fields (read by bsdf.params_at): entry
+# key -> (default, channels).
+GLOSSY_FIELDS = {"specular_dielectric": ((0.0, 0.0, 0.0), 3), "specular_ior": (1.5, 1), "specular_f82": ((0.0, 0.0, 0.0), 3),
+                 "specular_multiscatter": ((0.0, 0.0, 0.0), 3)}
+
+
+def build_materials(entries, textures):
+    """vpl_engine.scene.Materials of Materials.build entries, with the GLOSSY_FIELDS arrays
+    set on it (finite; the IOR at least 1, the rest in [0, 1] but F82's b, which may be
+    larger)."""
+    materials = vscene.Materials.build(entries, textures)
+    rows = entries or [{}]
+    for key, (default, channels) in GLOSSY_FIELDS.items():
+        values = np.array([e.get(key, default) for e in rows], np.float64).reshape(len(rows), channels)
+        values = np.nan_to_num(values, nan=0.0, posinf=0.0, neginf=0.0)
+        if key == "specular_ior":
+            values = np.maximum(values, 1.0)[:, 0]
+        elif key != "specular_f82":
+            values = np.clip(values, 0.0, 1.0)
+        setattr(materials, key, np.maximum(values, 0.0).astype(np.float32) if key == "specular_f82"
+                else values.astype(np.float32))
+    return materials
 
 
 def neutral_closure():
@@ -227,7 +255,7 @@ class MaterialTable:
             if table:
                 parts = [f"{k} (in {', '.join(repr(n) for n in sorted(v))})" for k, v in sorted(table.items())]
                 self.warnings.append(f"{what}: {'; '.join(parts)}")
-        return vscene.Materials.build(self._entries, self.textures.textures)
+        return build_materials(self._entries, self.textures.textures)
 
     def _replay(self, key, material):
         """The entry of `material` in this export, converted now or earlier."""
@@ -308,7 +336,9 @@ class MaterialTable:
             rough = self._scalar(node.inputs["Roughness"])
             self._check_anisotropy(node, "Anisotropy")
             weight = luminance(color)
-            return Closure(spec_tint=color, spec_tint_f0=color, rough_sum=weight * rough, rough_weight=weight)
+            # Cycles' Multiscatter GGX Glossy: Fss = its colour (a constant Fresnel).
+            return Closure(spec_tint=color, spec_tint_f0=color, rough_sum=weight * rough, rough_weight=weight,
+                           spec_fss=color * color * _multiscatter(node), spec_fss_weight=color)
         if kind == "ShaderNodeBsdfGlass":
             color, _ = self._color(node.inputs["Color"])
             rough = self._scalar(node.inputs["Roughness"])
@@ -352,21 +382,36 @@ class MaterialTable:
         # (weight (1-m)(1-t)) and glass (weight (1-m)t, reflecting through its own Fresnel).
         # Blender's Specular IOR Level 0.5 leaves the IOR's F0 unchanged.
         level_f0 = ((ior - 1) / (ior + 1)) ** 2 * 2 * max(level, 0.0)
-        f0 = level_f0 * spec_tint
-        w_metal, w_dielectric, w_glass = metallic, (1 - metallic) * (1 - transmission), (1 - metallic) * transmission
-        dielectric_tint = schlick_energy_match(f0)
+        f0 = np.clip(level_f0 * spec_tint, 0.0, 1.0)
+        multiscatter = _multiscatter(node)
+        # The dielectric specular exists where its IOR is not 1 (Cycles: eta != 1): F =
+        # mix(f0, 1, the remapped exact Fresnel of eta), the IOR of its F0 (Cycles'
+        # ior_from_F0, F0 clamped to 0.99), the IOR itself at level 0.5.
+        w_metal, w_glass = metallic, (1 - metallic) * transmission
+        w_dielectric = (1 - metallic) * (1 - transmission) if level_f0 > 0 else 0.0
+        sqrt_f0 = np.sqrt(min(level_f0, 0.99))
+        eta = ior if level == 0.5 else (1 + sqrt_f0) / (1 - sqrt_f0)
         dielectric_f0 = f0 * (1 - transmission)   # what lerp(dielectric_f0, base, m) needs
+        metal_f0 = np.clip(base, 0.0, 1.0)
+        b = f82_tint_b(metal_f0, np.minimum(spec_tint, 1.0))
+        # Multiscatter GGX's single-scattering Fresnel per lobe (Cycles'
+        # bsdf_microfacet_setup_fresnel_generalized_schlick, fresnel_f82_Fss).
+        s = float(np.clip((dielectric_fss(eta) - level_f0) / max(1 - level_f0, _EPS), 0.0, 1.0)) if level_f0 > 0 else 0.0
+        fss_dielectric = f0 + (1 - f0) * s
+        fss_metal = metal_f0 + (1 - metal_f0) / 21 - b / 126
+        fss_weight = w_metal * fss_metal + w_dielectric * fss_dielectric
         closure = Closure(
-            diffuse=base * w_dielectric, spec_tint=w_metal + w_dielectric * dielectric_tint,
-            spec_tint_f0=w_metal * base + w_dielectric * dielectric_tint * f0,
+            diffuse=base * (1 - metallic) * (1 - transmission), spec_tint=np.full(3, w_metal + w_dielectric),
+            spec_tint_f0=w_metal * metal_f0 + w_dielectric * f0,
             rough_sum=rough, rough_weight=1.0, glass_weight=w_glass, glass=w_glass * np.sqrt(np.clip(base, 0, 1)),
-            glass_multiscatter=w_glass * _multiscatter(node),
+            glass_multiscatter=w_glass * multiscatter,
             ior_sum=ior, ior_weight=1.0, emission=emission, metallic=metallic, dielectric_f0=dielectric_f0,
-            diffuse_scale=1 - transmission)
+            diffuse_scale=1 - transmission, spec_dielectric=w_dielectric * (1 - f0),
+            spec_ior_sum=w_dielectric * eta, spec_ior_weight=w_dielectric, spec_f82=w_metal * b,
+            spec_fss=multiscatter * (w_metal * fss_metal ** 2 + w_dielectric * fss_dielectric ** 2),
+            spec_fss_weight=fss_weight)
         if level_f0 > 0:
-            # The layer's IOR is the one of its F0 (Cycles' ior_from_F0), the IOR itself at level 0.5.
-            sqrt_f0 = np.sqrt(min(level_f0, 0.999))
-            layer_ior = ior if level == 0.5 else (1 + sqrt_f0) / (1 - sqrt_f0)
+            layer_ior = eta
             under = luminance(closure.diffuse)
             closure.layer_weight, closure.layer_f0 = under, under * f0
             closure.layer_ior, closure.layer_multiscatter = under * layer_ior, under * _multiscatter(node)

@@ -87,13 +87,22 @@ class BSDFParams:
     layer_f0: np.ndarray = None            # (N,3)
     layer_ior: np.ndarray = None           # (N,)
     layer_multiscatter: np.ndarray = None  # (N,) share with Multiscatter GGX
+    # The GGX lobe's Fresnel beyond Schlick's (module doc); None = 0 (Schlick alone).
+    spec_dielectric: np.ndarray = None     # (N,3) edge weight on the exact dielectric Fresnel of spec_ior
+    spec_ior: np.ndarray = None            # (N,) that Fresnel's IOR (None = 1.5)
+    spec_f82: np.ndarray = None            # (N,3) F82-tint's b (times the lobe weight)
+    # (N,3) the single-scattering Fresnel Fss of the GGX lobe's share with Cycles'
+    # Multiscatter GGX energy preservation (multiscatter_factor); None = 0, single scattering.
+    spec_multiscatter: np.ndarray = None
 
     def __post_init__(self):
         n = len(self.alpha)
         for name, shape in (("multiscatter", (n,)), ("layer_weight", (n,)), ("layer_f0", (n, 3)), ("layer_ior", (n,)),
-                            ("layer_multiscatter", (n,))):
+                            ("layer_multiscatter", (n,)), ("spec_dielectric", (n, 3)), ("spec_ior", (n,)),
+                            ("spec_f82", (n, 3)), ("spec_multiscatter", (n, 3))):
             if getattr(self, name) is None:
-                setattr(self, name, np.ones(shape, np.float32) if name == "layer_ior" else np.zeros(shape, np.float32))
+                fill = {"layer_ior": 1.0, "spec_ior": 1.5}.get(name, 0.0)
+                setattr(self, name, np.full(shape, fill, np.float32))
 
     def take(self, index) -> "BSDFParams":
         """Entries `index` (integer array, mask or slice)."""
@@ -201,14 +210,34 @@ def params_at(materials, material_ids, uv) -> BSDFParams:
         new_f0 = m.dielectric_f0[ids] * (1 - metallic)[:, None] + base * metallic[:, None]
         diffuse[recolour] = new_diffuse[recolour]
         spec_f0[recolour] = np.clip(new_f0[recolour], 0, 1)
-    return BSDFParams(diffuse=diffuse, spec_tint=m.specular_tint[ids].astype(np.float32), spec_f0=spec_f0,
+    spec_tint = m.specular_tint[ids].astype(np.float32)
+    glossy = {name: _material_array(m, name, ids) for name in _GLOSSY_FIELDS}
+    if np.any(recolour) and glossy["spec_dielectric"] is not None and np.any(glossy["spec_dielectric"] > 0):
+        # The dielectric lobe's weight goes with 1 - metallic, within the new edge weight.
+        share = np.clip((1 - metallic) / np.maximum(1 - m.metallic[ids].astype(np.float64), 1e-12), 0.0, 1.0)
+        rescaled = np.minimum(glossy["spec_dielectric"] * share[:, None], spec_tint * (1 - spec_f0))
+        glossy["spec_dielectric"][recolour] = np.maximum(rescaled[recolour], 0.0)
+    return BSDFParams(diffuse=diffuse, spec_tint=spec_tint, spec_f0=spec_f0,
                       alpha=(roughness * roughness).astype(np.float32),
                       transmission=m.transmission[ids].astype(np.float32), ior=m.ior[ids].astype(np.float32),
                       transmission_tint=m.transmission_tint[ids].astype(np.float32),
                       multiscatter=m.multiscatter[ids].astype(np.float32),
                       layer_weight=m.layer_weight[ids].astype(np.float32), layer_f0=m.layer_f0[ids].astype(np.float32),
                       layer_ior=m.layer_ior[ids].astype(np.float32),
-                      layer_multiscatter=m.layer_multiscatter[ids].astype(np.float32))
+                      layer_multiscatter=m.layer_multiscatter[ids].astype(np.float32), **glossy)
+
+
+# BSDFParams fields of the GGX lobe's Fresnel and multiscattering -> the Materials arrays
+# they come from (materials without them: Schlick alone, single scattering).
+_GLOSSY_FIELDS = {"spec_dielectric": "specular_dielectric", "spec_ior": "specular_ior", "spec_f82": "specular_f82",
+                  "spec_multiscatter": "specular_multiscatter"}
+
+
+def _material_array(materials, name, ids):
+    """BSDFParams field `name` (_GLOSSY_FIELDS) of materials `ids`, float32 (a copy); None
+    (the field's default) where the materials do not have it."""
+    values = getattr(materials, _GLOSSY_FIELDS[name], None)
+    return None if values is None else np.asarray(values, np.float32)[ids]
 
 
 # Floor on n.wo and on 1 + wo.wi in the GGX terms: keeps them finite, in float32 too, for
@@ -329,18 +358,79 @@ def fresnel_dielectric(cos_i, eta):
     return np.where(tir, 1.0, 0.5 * (rs * rs + rp * rp)), cos_t
 
 
+def glossy_fresnel(params, cos) -> np.ndarray:
+    """(N,3) float64 spec_tint x F(wo.h) of the GGX lobe (module doc) at wo.h = `cos` (N,):
+    Schlick's, with the dielectric edge swapped in for spec_dielectric and F82-tint's term."""
+    cos = np.clip(np.asarray(cos, np.float64), 0.0, 1.0)
+    out = schlick(params.spec_f0.astype(np.float64), cos) * params.spec_tint.astype(np.float64)
+    exact = _exact_rows(params)
+    if len(exact):
+        c = cos[exact]
+        u = 1.0 - c
+        edge = dielectric_edge(c, params.spec_ior[exact].astype(np.float64)) - u ** 5
+        f82 = c * u ** 6
+        out[exact] += (params.spec_dielectric[exact].astype(np.float64) * edge[:, None]
+                       - params.spec_f82[exact].astype(np.float64) * f82[:, None])
+    return out
+
+
+def dielectric_edge(cos, eta):
+    """Cycles' Principled dielectric Fresnel remapped to 0 at normal incidence and 1 at
+    grazing: clip((F(cos, eta) - F0) / (1 - F0), 0, 1), F0 = ((eta - 1) / (eta + 1))^2, so
+    that mix(f0, 1, edge) is its Fresnel of F0 f0 (ggx_gen_schlick_ior_s's integrand)."""
+    eta = np.maximum(eta, 1.0 + 1e-6)
+    f0 = np.square((eta - 1.0) / (eta + 1.0))
+    fresnel, _ = fresnel_dielectric(cos, eta)
+    return np.clip((fresnel - f0) / (1.0 - f0), 0.0, 1.0)
+
+
+def _exact_rows(params):
+    """Points whose GGX lobe has Fresnel terms beyond Schlick's."""
+    return np.flatnonzero(any_positive(params.spec_dielectric) | any_positive(np.abs(params.spec_f82)))
+
+
+def multiscatter_factor(params, mu) -> np.ndarray:
+    """(3, N) float64 Cycles' Multiscatter GGX energy preservation of the GGX lobe
+    (microfacet_ggx_preserve_energy) seen at n.wo = mu (N,): 1 + Fms (1 - E) / E per
+    channel, E = E_r(roughness, mu) the albedo of the white single-scattering lobe and
+    Fms = Fss E_r_avg / (1 - Fss (1 - E_r_avg)) the multi-bounce Fresnel of Fss =
+    spec_multiscatter (ggx_albedo's tables); 1 where that is 0."""
+    fss = params.spec_multiscatter
+    out = np.ones((3, len(fss)))
+    found = np.flatnonzero(any_positive(fss))
+    if len(found):
+        roughness = np.sqrt(np.maximum(params.alpha[found].astype(np.float64), ALPHA_DELTA))
+        e, e_avg, _ = ggx_albedo.reflection_albedo(roughness, np.take(mu, found), np.full(len(found), 1.5))
+        missing = (1.0 - e) / np.maximum(e, 1e-6)
+        out[:, found] = 1.0 + _multibounce(fss[found].astype(np.float64).T, e_avg) * missing
+    return out
+
+
+# Largest factor on Schlick's edge by which a folded View stands in for the dielectric
+# edge (view(): energy-matched, S_mean / x_mean). Near normal incidence that ratio grows
+# without bound while the dielectric edge itself vanishes (F ~ F0): the cap keeps the
+# edge's folded value in the lobe's tails within a few times the exact one, at the price
+# of up to ~1% of a sharp lobe's F near normal incidence.
+FOLD_LIMIT = 16.0
+
+
 @dataclass
 class View:
     """The non-delta lobes of N points seen from fixed directions wo, reduced to per-point
     constants so that f(wo, wi) costs a few operations per direction wi:
 
-        f(wo, wi) = diffuse + spec_base * s + spec_edge * t,
+        f(wo, wi) = diffuse + spec_base * s + spec_edge * t  (+ the exact terms below),
         (s, t) = ggx_factors(cos_o, alpha2, smith_o, n.wi, wo.wi)
 
     for wi above the horizon (0 below). The GGX lobe tint F D G2 / (4 n.wo n.wi) is split
     along Schlick's F = f0 + (1 - f0)(1 - wo.h)^5, its per-point factor a^2 / (2 pi n.wo)
-    folded into spec_base and spec_edge. All-zero where wo is below the horizon. Colours
-    are channels-first (3, N): the arithmetic on them runs along N."""
+    and its Multiscatter GGX factor (multiscatter_factor, at wo) folded into spec_base and
+    spec_edge. An exact View (float64: evaluate(), sample()) adds the lobe's dielectric and
+    F82 terms per direction (spec_dielectric (S(wo.h) s - t), spec_f82 wo.h (1 - wo.h)^6 s
+    subtracted); a folded one (float32: the gather's kernel, whose two GGX factors cannot
+    hold them) puts them into spec_edge, energy-matched at wo (module doc). All-zero where
+    wo is below the horizon. Colours are channels-first (3, N): the arithmetic on them runs
+    along N."""
     diffuse: np.ndarray     # (3,N) albedo / pi
     spec_base: np.ndarray   # (3,N) tint f0 a^2 / (2 pi n.wo); 0 without a rough glossy lobe
     spec_edge: np.ndarray   # (3,N) tint (1 - f0) a^2 / (2 pi n.wo); 0 likewise
@@ -348,26 +438,63 @@ class View:
     alpha2: np.ndarray      # (N,) a^2, floored at ALPHA_DELTA^2 so the GGX terms stay finite
     smith_o: np.ndarray     # (N,) sqrt(1 + a^2 tan^2 theta_o) = 1 + 2 Lambda(wo)
     glossy: np.ndarray      # (N,) bool: spec_base and spec_edge are non-zero
+    # Exact Views only, None where no point has them: (3,N) spec_dielectric and spec_f82
+    # times the factors of spec_edge, and (N,) the dielectric edge's IOR.
+    spec_dielectric: np.ndarray = None
+    spec_f82: np.ndarray = None
+    eta: np.ndarray = None
+
+    def take(self, index) -> "View":
+        """Entries `index` (integer array)."""
+        def pick(a):
+            return None if a is None else np.take(a, index, axis=-1)
+        return View(*(pick(getattr(self, f.name)) for f in fields(View)))
 
 
-def view(params, n, wo, dtype=np.float64, layered=True) -> View:
+def view(params, n, wo, dtype=np.float64, layered=True, exact=None) -> View:
     """View constants of `params` at unit normals n for directions wo, in `dtype`; the
     diffuse under a specular layer is dimmed as seen from wo where `layered` (wo on the
-    camera side), else left to the caller (wi on the camera side: _value's diffuse_scale)."""
+    camera side), else left to the caller (wi on the camera side: _value's diffuse_scale).
+    `exact` (default: float64 Views) keeps the GGX lobe's dielectric and F82 terms per
+    direction, else they are folded into spec_edge."""
+    exact = np.dtype(dtype) == np.float64 if exact is None else exact
     cos = _dot(np.asarray(n, dtype), np.asarray(wo, dtype))
     above = cos > 0
     cos_o = np.clip(cos, TINY, 1.0)
     alpha2 = np.square(np.maximum(params.alpha.astype(dtype), ALPHA_DELTA))
     glossy = has_glossy(params) & above
-    scale = np.where(glossy, alpha2 / (2 * np.pi * cos_o), 0.0).astype(dtype)
+    scale = np.where(glossy, alpha2 / (2 * np.pi * cos_o), 0.0).astype(np.float64)
     lit = np.where(above, 1 / np.pi, 0.0)
     if layered and has_layer(params).any():
         lit = lit * layer(params, cos_o)
     lit = lit.astype(dtype)
-    f0 = [params.spec_f0[:, k].astype(dtype) for k in range(3)]
-    tint = [params.spec_tint[:, k] * scale for k in range(3)]
-    return View(np.stack([params.diffuse[:, k] * lit for k in range(3)]), np.stack([t * f for t, f in zip(tint, f0)]),
-                np.stack([t * (1 - f) for t, f in zip(tint, f0)]), cos_o, alpha2, _smith(alpha2, cos_o), glossy)
+    tint = params.spec_tint.astype(np.float64).T
+    f0 = params.spec_f0.astype(np.float64).T
+    base, edge = tint * f0, tint * (1 - f0)
+    dielectric = f82 = eta = None
+    rows = np.flatnonzero(glossy)
+    if len(rows):
+        scale = scale * multiscatter_factor(params, cos_o.astype(np.float64))
+        special = np.take(rows, np.flatnonzero(any_positive(params.spec_dielectric[rows])
+                                               | any_positive(np.abs(params.spec_f82[rows]))))
+        if len(special):
+            d, b = params.spec_dielectric.astype(np.float64).T, params.spec_f82.astype(np.float64).T
+            if exact:
+                dielectric, f82, eta = d, b, params.spec_ior.astype(np.float64)
+            else:
+                roughness = np.sqrt(params.alpha[special].astype(np.float64))
+                mu = cos_o[special].astype(np.float64)
+                _, _, s_mean = ggx_albedo.reflection_albedo(roughness, mu, params.spec_ior[special].astype(np.float64))
+                x_mean, y_mean = ggx_albedo.edge_albedo(roughness, mu)
+                x_mean = np.maximum(x_mean, 1e-30)
+                fold = np.minimum(s_mean / x_mean, FOLD_LIMIT) - 1.0
+                edge = edge.copy()
+                edge[:, special] += d[:, special] * fold - b[:, special] * (y_mean / x_mean)
+                # Never below -f0 (f stays >= 0 at grazing), as F82-tint's own clamp.
+                edge[:, special] = np.maximum(edge[:, special], -base[:, special])
+    cast = lambda a: None if a is None else (a * scale).astype(dtype)
+    return View(np.stack([params.diffuse[:, k] * lit for k in range(3)]), cast(base), cast(edge), cos_o, alpha2,
+                _smith(alpha2, cos_o), glossy, cast(dielectric), cast(f82), eta)
 
 
 def _smith(alpha2, cos):
@@ -459,8 +586,7 @@ def _lobes(params, n, wo, adjoint=False) -> _Lobes:
     cos_o = np.clip(cos, 0.0, 1.0)
     # Picked by the camera's layered diffuse in both modes (so pdf() serves both).
     diffuse = _scale(params.diffuse.astype(np.float64), layer(params, cos_o))
-    tint = params.spec_tint.astype(np.float64)
-    spec_albedo = tint * schlick(params.spec_f0.astype(np.float64), cos_o)
+    spec_albedo = np.maximum(glossy_fresnel(params, cos_o), 0.0)
     glossy = has_glossy(params)
     rough_glass = has_rough_glass(params)
     eta = params.ior.astype(np.float64)
@@ -494,8 +620,14 @@ def _value(v, cos_i, wo_wi, half=None, diffuse_scale=None):
         half = np.empty_like(cos_i), np.empty_like(cos_i)
         _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi, *half)
     s, t = _factors(v.alpha2, v.smith_o, cos_i.copy(), *half, np.empty_like(cos_i))
-    return np.stack([np.where(upper, d + b * s + e * t, 0.0) for d, b, e in zip(diffuse, v.spec_base, v.spec_edge)],
-                    axis=1)
+    terms = [d + b * s + e * t for d, b, e in zip(diffuse, v.spec_base, v.spec_edge)]
+    if v.spec_dielectric is not None:
+        u = np.clip(half[0], 0.0, 1.0)     # 1 - wo.h, as _factors leaves it
+        c = 1.0 - u
+        swapped = s * dielectric_edge(c, v.eta) - t
+        f82 = s * c * np.square(np.square(u) * u)
+        terms = [f + w * swapped - b * f82 for f, w, b in zip(terms, v.spec_dielectric, v.spec_f82)]
+    return np.stack([np.where(upper, f, 0.0) for f in terms], axis=1)
 
 
 def _half_vector_of(v, cos_i, wo_wi):
@@ -766,9 +898,7 @@ def evaluate_points(params, v, index, cos_i, wo_wi, adjoint=False, sampled=False
     if all_glass and glass.bare:
         return glass_value(glass, index - glass.first, cos_i, wo_wi, sampled)
     glossy = np.take(v.glossy, index)
-    constants = (v.spec_base, v.spec_edge, v.cos_o, v.alpha2, v.smith_o) if glossy.any() else ()
-    taken = View(np.take(v.diffuse, index, axis=1), *(np.take(c, index, axis=-1) for c in constants),
-                 *[None] * (5 - len(constants)), glossy)
+    taken = v.take(index) if glossy.any() else View(np.take(v.diffuse, index, axis=1), *[None] * 5, glossy)
     cos_i = np.asarray(cos_i, np.float64)
     scale = layer(params, np.maximum(cos_i, 0.0), index) if adjoint else None
     f = _value(taken, cos_i, np.asarray(wo_wi, np.float64), diffuse_scale=scale)

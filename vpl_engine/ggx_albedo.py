@@ -14,7 +14,8 @@ uniform in roughness from just above the delta threshold (bsdf.ALPHA_DELTA) to 1
 sqrt(mu) from MU_MIN (E bends most at grazing angles) and in z from just above
 bsdf.ETA_DELTA to IOR_MAX; lookups interpolate linearly and clamp at the edges. The tables
 (ggx_albedo.npz, float32) are made by quasi-random sampling:
-`python -m vpl_engine.ggx_albedo` rewrites them in a few minutes.
+`python -m vpl_engine.ggx_albedo` rewrites them in a few minutes (`--edges`: only the
+edge tables below, in seconds).
 
 The reflection tables, on the same roughness and sqrt(mu) grid: the albedo E_r(roughness,
 mu) of the white GGX reflection lobe (weight G2 / G1 of visible-normal sampling, 0 below
@@ -24,6 +25,12 @@ Fresnel of IOR ior_of_z(z) remapped to 0 at normal incidence and 1 at grazing,
 (F(wo.h) - F0) / (1 - F0), so that the lobe with that Fresnel remapped to [f0, 1]
 reflects E_r mix(f0, 1, s) (Cycles' ggx_gen_schlick_ior_s). SAMPLES_E visible normals
 per (roughness, mu), shared by every z.
+
+The edge tables, from the same samples: the means over the lobe, relative to E_r, of
+Schlick's edge (1 - wo.h)^5 (schlick5: Cycles' ggx_gen_schlick_s at exponent 5) and of
+F82-tint's wo.h (1 - wo.h)^6 (f82). bsdf.view folds the dielectric and F82 terms of the
+GGX lobe's Fresnel into Schlick's edge with them (bsdf.py's module doc); with schlick_s
+and E_r they are also the albedo of each Fresnel term (fresnel_albedo).
 """
 from functools import lru_cache
 from pathlib import Path
@@ -120,6 +127,20 @@ def reflection_albedo(roughness, mu, ior):
     return e, e_avg, s
 
 
+def edge_albedo(roughness, mu):
+    """(schlick5, f82) of the edge tables (module doc) at (M,) roughness and mu; (M,) float64 each."""
+    t = _tables()
+    r, wr = _cell(np.asarray(roughness, np.float64), t["roughness"])
+    m, wm = _cell(np.sqrt(np.clip(mu, 0.0, 1.0)), t["sqrt_mu"])
+    n_mu = t["schlick5"].shape[1]
+    base = r * n_mu + m
+    out = []
+    for name in ("schlick5", "f82"):
+        flat = t[name].ravel()
+        out.append(_lerp(flat, base, 1, wm) * (1 - wr) + _lerp(flat, base + n_mu, 1, wm) * wr)
+    return tuple(out)
+
+
 def _reflection_samples(roughness, mu, samples, seed):
     """Visible-normal samples of the GGX reflection lobe at one (roughness, mu): (weight
     G2 / G1 (0 below the horizon), wo.h), (samples,) each."""
@@ -157,6 +178,31 @@ def reflection_tables(samples=SAMPLES_E, seed=0):
         e_avg[i] = 2 * np.mean([_reflection_samples(r, mu, samples // 4, seed=(i, 99, k))[0].mean() * mu
                                 for k, mu in enumerate(mu_fine)])
     return e, e_avg, s
+
+
+def edge_tables(samples=SAMPLES_E, seed=0):
+    """(schlick5 (R, MU), f82 (R, MU)) on grid(), from reflection_tables' samples."""
+    roughness, sqrt_mu, _ = grid()
+    schlick5 = np.empty((GRID_SIZE, GRID_SIZE))
+    f82 = np.empty((GRID_SIZE, GRID_SIZE))
+    for i, r in enumerate(roughness):
+        for j, mu in enumerate(np.square(sqrt_mu)):
+            weight, wo_h = _reflection_samples(r, mu, samples, seed=(i, j))
+            total = max(weight.sum(), 1e-300)
+            edge = np.power(1.0 - wo_h, 5)
+            schlick5[i, j] = (edge @ weight) / total
+            f82[i, j] = ((wo_h * edge * (1.0 - wo_h)) @ weight) / total
+    return schlick5, f82
+
+
+def add_edge_tables(path=TABLE_PATH):
+    """Adds (rewrites) the edge tables of an existing table file, keeping the others as they are."""
+    with np.load(path) as data:
+        tables = {k: data[k] for k in data.files}
+    schlick5, f82 = edge_tables()
+    tables.update(schlick5=schlick5.astype(np.float32), f82=f82.astype(np.float32))
+    np.savez_compressed(path, **tables)
+    _tables.cache_clear()
 
 
 def _quasi_random(count, dims, seed):
@@ -224,7 +270,9 @@ def generate(path=TABLE_PATH):
                         z=z.astype(np.float32), E=e.astype(np.float32), E_avg=e_avg.astype(np.float32),
                         E_r=e_r.astype(np.float32), E_r_avg=e_r_avg.astype(np.float32),
                         schlick_s=schlick_s.astype(np.float32))
+    add_edge_tables(path)
 
 
 if __name__ == "__main__":
-    generate()
+    import sys
+    add_edge_tables() if sys.argv[1:] == ["--edges"] else generate()

@@ -57,7 +57,8 @@ def row(s, index):
                                              "transmission", "transmission_tint", "multiscatter", "ior", "emission",
                                              "metallic", "dielectric_f0",
                                              "diffuse_scale", "base_texture", "roughness_texture",
-                                             "metallic_texture")}
+                                             "metallic_texture", "specular_dielectric", "specular_ior",
+                                             "specular_f82", "specular_multiscatter")}
 
 
 def assert_row(actual, **expected):
@@ -72,37 +73,75 @@ def test_principled_mapping():
         Specular_IOR_Level=level, Transmission_Weight=transmission, Emission_Color=(1.0, 0.5, 0.0),
         Emission_Strength=2.0).outputs[0])
     s, rows = exported(mat)
-    # The GGX lobe: metal (weight m) + dielectric specular (weight (1-m)(1-t), its F0 ~0.047
-    # energy-matched to the exact Fresnel's reflectance: tint 1.078); the glass part
-    # (weight (1-m)t) is the dielectric lobe, refracting sqrt(base) as Cycles.
+    # The GGX lobe: metal (weight m, Schlick / F82-tint of F0 = base; white Specular Tint:
+    # b = 0) + dielectric specular (weight (1-m)(1-t), F0 ~0.047 of the level, whose edge
+    # is the exact Fresnel of that F0's IOR); the glass part (weight (1-m)t) is the
+    # dielectric lobe, refracting sqrt(base) as Cycles. Multiscatter GGX: the lobes' Fss
+    # (Cycles' fresnel_f82_Fss and generalised Schlick's) averaged by their albedo.
     f0 = ((ior - 1) / (ior + 1)) ** 2 * 2 * level
-    tint = float(sys.modules["vpl_render"].export.materials.schlick_energy_match(f0))
-    assert tint == pytest.approx(1.078, abs=1e-3)
+    eta = (1 + np.sqrt(f0)) / (1 - np.sqrt(f0))
     w_dielectric = (1 - metallic) * (1 - transmission)
-    spec_f0 = (metallic * base + w_dielectric * tint * f0) / (metallic + w_dielectric * tint)
+    spec_f0 = (metallic * base + w_dielectric * f0) / (metallic + w_dielectric)
+    fss_metal = base + (1 - base) / 21
+    fss_dielectric = f0 + (1 - f0) * ((eta - 1) / (4.08567 + 1.00071 * eta) - f0) / (1 - f0)
+    fss = (metallic * fss_metal ** 2 + w_dielectric * fss_dielectric ** 2) / (metallic * fss_metal
+                                                                              + w_dielectric * fss_dielectric)
     assert_row(row(s, rows["Principled"]),
-               diffuse=base * (1 - metallic) * (1 - transmission), specular_tint=metallic + w_dielectric * tint,
+               diffuse=base * (1 - metallic) * (1 - transmission), specular_tint=metallic + w_dielectric,
                specular_f0=spec_f0, roughness=0.35, transmission=(1 - metallic) * transmission,
                transmission_tint=np.sqrt(base), ior=ior, emission=(2.0, 1.0, 0.0), metallic=metallic,
                dielectric_f0=(spec_f0 - metallic * base) / (1 - metallic), diffuse_scale=1 - transmission,
-               base_texture=-1, multiscatter=1.0)
+               base_texture=-1, multiscatter=1.0, specular_dielectric=w_dielectric * (1 - f0), specular_ior=eta,
+               specular_f82=0.0, specular_multiscatter=fss)
     assert s.warnings == []
 
 
+def test_principled_metal_f82_tint_and_distribution():
+    # A Specular Tint makes the metal's Fresnel F82-tint (b of Cycles' fresnel_f82tint_B);
+    # GGX has no multiscattering (Fss 0), nor does a GGX Glossy; a Multiscatter GGX
+    # Glossy takes its colour as Fss.
+    def metal(distribution):
+        def build(n, l):
+            node = shader(n, "ShaderNodeBsdfPrincipled", Base_Color=(0.9, 0.6, 0.3), Metallic=1.0,
+                          Specular_Tint=(1.0, 0.5, 0.0))
+            node.distribution = distribution
+            return node.outputs[0]
+        return build
+
+    def glossy(distribution):
+        def build(n, l):
+            node = shader(n, "ShaderNodeBsdfGlossy", Color=(0.8, 0.5, 0.2))
+            node.distribution = distribution
+            return node.outputs[0]
+        return build
+
+    s, rows = exported(node_material("MetalMS", metal("MULTI_GGX")), node_material("MetalGGX", metal("GGX")),
+                       node_material("GlossyMS", glossy("MULTI_GGX")), node_material("GlossyGGX", glossy("GGX")))
+    f0, tint = np.array([0.9, 0.6, 0.3]), np.array([1.0, 0.5, 0.0])
+    f, f5 = 6 / 7, (6 / 7) ** 5
+    b = (f0 + (1 - f0) * f5) * (7 / (f5 * f)) * (1 - tint)
+    for name, fss in (("MetalMS", f0 + (1 - f0) / 21 - b / 126), ("MetalGGX", 0.0)):
+        assert_row(row(s, rows[name]), specular_tint=1.0, specular_f0=f0, specular_f82=b, specular_dielectric=0.0,
+                   specular_multiscatter=fss, diffuse=0.0)
+    assert_row(row(s, rows["GlossyMS"]), specular_tint=(0.8, 0.5, 0.2), specular_f0=1.0,
+               specular_multiscatter=(0.8, 0.5, 0.2), specular_dielectric=0.0)
+    assert_row(row(s, rows["GlossyGGX"]), specular_multiscatter=0.0)
+
+
 def test_principled_defaults():
-    # Specular IOR Level 0.5 leaves the IOR's own F0: 0.04 for IOR 1.5 (its exact Fresnel
-    # reflects 7% more than Schlick's: the tint).
+    # Specular IOR Level 0.5 leaves the IOR's own F0: 0.04 for IOR 1.5, the whole edge on
+    # the exact Fresnel of IOR 1.5 (Cycles' generalised Schlick with exponent -ior).
     plain = node_material("Plain", lambda n, l: shader(n, "ShaderNodeBsdfPrincipled").outputs[0])
     s, rows = exported(plain)
-    assert_row(row(s, rows["Plain"]), specular_f0=0.04, diffuse=0.8, roughness=0.5,
-               emission=0.0, transmission=0.0, metallic=0.0, diffuse_scale=1.0)
-    np.testing.assert_allclose(row(s, rows["Plain"])["specular_tint"], 1.071, atol=1e-3)
+    assert_row(row(s, rows["Plain"]), specular_f0=0.04, specular_tint=1.0, specular_dielectric=0.96,
+               specular_ior=1.5, diffuse=0.8, roughness=0.5, emission=0.0, transmission=0.0, metallic=0.0,
+               diffuse_scale=1.0)
     assert s.warnings == []
 
 
 def test_principled_without_specular_has_no_glossy_lobe():
-    """IOR 1 or Specular IOR Level 0 reflect nothing in Cycles (exact Fresnel); Schlick would
-    keep a grazing reflection, so the dielectric lobe's tint is energy-matched to 0."""
+    """IOR 1 or Specular IOR Level 0 reflect nothing in Cycles (exact Fresnel, and no
+    specular closure at all): no GGX lobe."""
     mats = [node_material("NoLevel", lambda n, l: shader(n, "ShaderNodeBsdfPrincipled",
                                                          Specular_IOR_Level=0.0).outputs[0]),
             node_material("IOR1", lambda n, l: shader(n, "ShaderNodeBsdfPrincipled", IOR=1.0).outputs[0]),
@@ -110,8 +149,8 @@ def test_principled_without_specular_has_no_glossy_lobe():
     s, rows = exported(*mats)
     for name in ("NoLevel", "IOR1"):
         assert_row(row(s, rows[name]), specular_tint=0.0, diffuse=0.8)
-    weak = row(s, rows["Weak"])   # F0 = 0.0083: the exact Fresnel reflects 19% less than Schlick
-    assert 0.75 < weak["specular_tint"][0] < 0.85
+    weak = row(s, rows["Weak"])   # F0 = 0.0083, the exact Fresnel of IOR 1.2 at its edge
+    assert_row(weak, specular_tint=1.0, specular_ior=1.2, specular_dielectric=1 - (0.2 / 2.2) ** 2)
     np.testing.assert_allclose(weak["specular_f0"], (0.2 / 2.2) ** 2, rtol=1e-4)
 
 
@@ -171,11 +210,10 @@ def test_mix_and_add_combine_lobes_linearly():
                        node_material("Muted", muted))
     assert_row(row(s, rows["Mix"]), diffuse=(0.6, 0.3, 0.15), specular_tint=(0.25, 0.25, 0.125), specular_f0=1.0,
                roughness=0.2)
-    # Half Principled (F0 0.04, energy-matched tint t) + half Glossy (tint 0.5, F0 1), same
-    # roughness: the exact sum of the two Schlick lobes.
-    t = float(sys.modules["vpl_render"].export.materials.schlick_energy_match(0.04))
-    assert_row(row(s, rows["TwoGGX"]), diffuse=0.4, specular_tint=0.5 * t + 0.25,
-               specular_f0=(0.02 * t + 0.25) / (0.5 * t + 0.25), roughness=0.2)
+    # Half Principled (F0 0.04, its edge on the exact Fresnel) + half Glossy (tint 0.5, F0
+    # 1), same roughness: the exact sum of the two lobes.
+    assert_row(row(s, rows["TwoGGX"]), diffuse=0.4, specular_tint=0.75, specular_f0=(0.02 + 0.25) / 0.75,
+               specular_dielectric=0.48, specular_ior=1.5, roughness=0.2)
     assert_row(row(s, rows["Add"]), diffuse=(0.5, 0.25, 0.5), specular_tint=0.0, emission=3.0)
     assert_row(row(s, rows["Muted"]), diffuse=(0.1, 0.2, 0.3), emission=0.0)
     assert s.warnings == []

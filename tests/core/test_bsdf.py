@@ -7,12 +7,15 @@ from vpl_engine.bsdf import BSDFParams
 
 
 def params(n, diffuse=0.0, tint=0.0, f0=0.04, alpha=0.25, transmission=0.0, ior=1.5, glass_tint=1.0, multiscatter=0.0,
-           layer=0.0, layer_f0=0.08, layer_ior=1.79, layer_multiscatter=1.0):
+           layer=0.0, layer_f0=0.08, layer_ior=1.79, layer_multiscatter=1.0, dielectric=0.0, spec_ior=1.5, f82=0.0,
+           spec_multiscatter=0.0):
     full = lambda v, k=3: np.broadcast_to(np.asarray(v, np.float32), (n, k) if k else (n,)).copy()
     return BSDFParams(diffuse=full(diffuse), spec_tint=full(tint), spec_f0=full(f0), alpha=full(alpha, 0),
                       transmission=full(transmission, 0), ior=full(ior, 0), transmission_tint=full(glass_tint),
                       multiscatter=full(multiscatter, 0), layer_weight=full(layer, 0), layer_f0=full(layer_f0),
-                      layer_ior=full(layer_ior, 0), layer_multiscatter=full(layer_multiscatter, 0))
+                      layer_ior=full(layer_ior, 0), layer_multiscatter=full(layer_multiscatter, 0),
+                      spec_dielectric=full(dielectric), spec_ior=full(spec_ior, 0), spec_f82=full(f82),
+                      spec_multiscatter=full(spec_multiscatter))
 
 
 MATERIALS = {
@@ -23,6 +26,12 @@ MATERIALS = {
     "plastic": dict(diffuse=(0.6, 0.3, 0.1), tint=1.0, f0=0.04, alpha=0.1),
     "metal-on-diffuse": dict(diffuse=0.3, tint=(0.9, 0.6, 0.3), f0=(0.95, 0.64, 0.54), alpha=0.3),
     "layered plastic": dict(diffuse=0.7, tint=1.0, f0=0.08, alpha=0.3, layer=1.0),
+    # Principled's dielectric specular (the exact Fresnel of IOR 1.5 over a diffuse) and a
+    # tinted F82 metal, both with Multiscatter GGX.
+    "exact dielectric": dict(diffuse=0.2, tint=1.0, f0=0.04, dielectric=0.96, alpha=0.5, layer=1.0, layer_f0=0.04,
+                             layer_ior=1.5, spec_multiscatter=0.05),
+    "F82 metal": dict(tint=1.0, f0=(0.9, 0.6, 0.3), f82=(0.3, 0.6, 0.9), alpha=0.4,
+                      spec_multiscatter=(0.85, 0.6, 0.35)),
 }
 # Rough glass, seen from outside (ior 1.5) and from inside (1/1.5: total internal
 # reflection at the macro normal beyond 0.73 rad), alone and under a diffuse layer.
@@ -112,7 +121,7 @@ def _chi2_quantile(df, z=4.0):
 
 
 @pytest.mark.parametrize("name", ["diffuse", "glossy a=0.2", "glossy a=0.8", "plastic", "metal-on-diffuse",
-                                  "glass a=0.3", "glass a=0.81", "glass inside a=0.3", "glass ior 2.5 + diffuse"])
+                                  "exact dielectric", "glass a=0.3", "glass a=0.81", "glass inside a=0.3", "glass ior 2.5 + diffuse"])
 def test_chi_square_samples_follow_pdf(name):
     theta = 0.9
     n_samples = 200_000
@@ -458,3 +467,105 @@ def test_reflection_tables_match_fresh_sampling():
         e, _, s = ggx_albedo.reflection_albedo(np.array([r]), np.array([mu]), np.array([ior]))
         assert e[0] == pytest.approx(f.mean(), rel=5e-3)
         assert s[0] == pytest.approx(np.mean(f * np.clip((fresnel - f0) / (1 - f0), 0, 1)) / f.mean(), abs=4e-3)
+
+
+@pytest.mark.parametrize("roughness", [0.1, 0.3, 0.5, 0.7, 0.9, 1.0])
+def test_multiscatter_ggx_white_furnace(roughness):
+    # Cycles' Multiscatter GGX: a white lobe (f0 = 1, Fss = 1) scaled by 1 / E reflects all
+    # the light at every roughness and angle (up to the table's interpolation); Fss < 1
+    # scales it by 1 + Fms (1 - E) / E, Fms = Fss E_avg / (1 - Fss (1 - E_avg)): E + Fms (1 - E).
+    n_samples = 100_000
+    rng = np.random.default_rng(13)
+    for theta in (0.0, 0.8, 1.3):
+        for fms in (1.0, 0.5):
+            p = params(n_samples, tint=1.0, f0=1.0, alpha=roughness ** 2, spec_multiscatter=fms)
+            _, weight, _, _ = bsdf.sample(p, np.broadcast_to(NORMAL, (n_samples, 3)), _wo(theta, n_samples),
+                                          rng.random((n_samples, 3)))
+            e, e_avg, _ = ggx_albedo.reflection_albedo(np.array([roughness]), np.array([np.cos(theta)]),
+                                                       np.array([1.5]))
+            expected = e[0] + fms * e_avg[0] / (1 - fms * (1 - e_avg[0])) * (1 - e[0])
+            assert weight[:, 0].mean() == pytest.approx(expected, rel=1e-2), (theta, fms)
+            if fms == 1.0:
+                assert weight[:, 0].mean() == pytest.approx(1.0, abs=1.5e-2), theta
+
+
+def test_multiscatter_ggx_is_single_scattering_without_it():
+    # GGX (spec_multiscatter 0) is the plain single-scattering lobe.
+    rng = np.random.default_rng(14)
+    n = 1000
+    wo, wi = _random_directions(rng, n, True), _random_directions(rng, n, True)
+    normal = np.broadcast_to(NORMAL, (n, 3))
+    single = bsdf.evaluate(params(n, tint=1.0, f0=0.9, alpha=0.5), normal, wo, wi)
+    multi = bsdf.evaluate(params(n, tint=1.0, f0=0.9, alpha=0.5, spec_multiscatter=1.0), normal, wo, wi)
+    e, _, _ = ggx_albedo.reflection_albedo(np.full(n, np.sqrt(0.5)), wo[:, 2], np.full(n, 1.5))
+    np.testing.assert_allclose(multi, single / e[:, None], rtol=1e-9)
+
+
+@pytest.mark.parametrize("ior, tint", [(1.5, 1.0), (1.33, (1.0, 0.5, 0.2)), (2.2, 1.0)])
+def test_dielectric_specular_has_the_exact_fresnel(ior, tint):
+    # Principled's dielectric specular: F = mix(F0 x tint, 1, (F(wo.h) - F0) / (1 - F0)),
+    # the exact dielectric Fresnel F of the IOR (its own at a white tint), as Cycles'
+    # generalised Schlick with exponent < 0; the mirror's delta weight likewise.
+    f0 = ((ior - 1) / (ior + 1)) ** 2 * np.asarray(tint, np.float64) * np.ones(3)
+    cos = np.linspace(0.0, 1.0, 101)
+    p = params(len(cos), tint=1.0, f0=f0, dielectric=1 - f0, spec_ior=ior)
+    exact, _ = bsdf.fresnel_dielectric(cos, ior)
+    remapped = (exact - f0[0] / np.broadcast_to(tint, 3)[0]) / (1 - f0[0] / np.broadcast_to(tint, 3)[0])
+    expected = f0 + (1 - f0) * np.clip(remapped, 0, 1)[:, None]
+    np.testing.assert_allclose(bsdf.glossy_fresnel(p, cos), expected, atol=1e-6)
+    if tint == 1.0:
+        np.testing.assert_allclose(bsdf.glossy_fresnel(p, cos)[:, 0], exact, atol=1e-6)
+    # evaluate(): that Fresnel times the white lobe's D G2 / (4 n.wo n.wi), at wo.h.
+    rng = np.random.default_rng(15)
+    n = 2000
+    wo, wi = _random_directions(rng, n, True), _random_directions(rng, n, True)
+    normal = np.broadcast_to(NORMAL, (n, 3))
+    h = wo + wi
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    white = bsdf.evaluate(params(n, tint=1.0, f0=1.0, alpha=0.3), normal, wo, wi)
+    lobe = bsdf.evaluate(params(n, tint=1.0, f0=f0, dielectric=1 - f0, spec_ior=ior, alpha=0.3), normal, wo, wi)
+    fresnel = bsdf.glossy_fresnel(params(n, tint=1.0, f0=f0, dielectric=1 - f0, spec_ior=ior), np.sum(wo * h, axis=1))
+    np.testing.assert_allclose(lobe, white * fresnel, rtol=1e-9)
+    # The smooth limit: a mirror reflecting that Fresnel at n.wo.
+    mirror = params(3, tint=1.0, f0=f0, dielectric=1 - f0, spec_ior=ior, alpha=1e-4)
+    cos_o = np.array([1.0, 0.5, 0.1])
+    _, weight, _ = bsdf.sample_delta(mirror, np.broadcast_to(NORMAL, (3, 3)),
+                                     np.stack([np.sqrt(1 - cos_o ** 2), 0 * cos_o, cos_o], axis=1), np.zeros(3))
+    np.testing.assert_allclose(weight, bsdf.glossy_fresnel(mirror, cos_o), rtol=1e-9)
+
+
+def test_f82_tint_matches_cycles_formula():
+    # Cycles' F82-tint: Schlick's F0 + (1 - F0)(1 - c)^5 minus b c (1 - c)^6, with b making
+    # it Schlick's value x tint at c = 1/7.
+    f0, tint = np.array([0.9, 0.6, 0.3]), np.array([1.0, 0.5, 0.0])
+    f, f5 = 6 / 7, (6 / 7) ** 5
+    b = (f0 + (1 - f0) * f5) * (7 / (f5 * f)) * (1 - tint)
+    cos = np.linspace(0, 1, 50)
+    p = params(len(cos), tint=1.0, f0=f0, f82=b)
+    expected = f0 + (1 - f0) * ((1 - cos) ** 5)[:, None] - b * (cos * (1 - cos) ** 6)[:, None]
+    np.testing.assert_allclose(bsdf.glossy_fresnel(p, cos), expected, atol=1e-6)
+    at_82 = bsdf.glossy_fresnel(params(1, tint=1.0, f0=f0, f82=b), np.array([1 / 7]))[0]
+    np.testing.assert_allclose(at_82, (f0 + (1 - f0) * f5) * tint, atol=1e-6)
+
+
+@pytest.mark.parametrize("material", ["exact dielectric", "F82 metal"])
+def test_folded_view_keeps_the_lobe_energy(material):
+    # The gather's float32 View folds the dielectric and F82 terms into Schlick's edge,
+    # energy-matched at wo: its albedo (a cosine-weighted integral over wi) is the exact
+    # lobe's, within the tables' interpolation; per direction it stays close.
+    n = 200_000
+    rng = np.random.default_rng(16)
+    spec = dict(MATERIALS[material], diffuse=0.0, layer=0.0)
+    for theta in (0.2, 1.0, 1.4):
+        p = params(n, **spec)
+        normal = np.broadcast_to(NORMAL, (n, 3))
+        wo = _wo(theta, n)
+        wi = sampling.to_world(sampling.cosine_hemisphere(rng.random(n), rng.random(n)), normal)
+        exact = bsdf.evaluate(p, normal, wo, wi)
+        folded_view = bsdf.view(p, normal, wo, np.float64, exact=False)
+        folded = bsdf._value(folded_view, wi[:, 2].copy(), np.sum(wo * wi, axis=1))
+        np.testing.assert_allclose(folded.mean(axis=0), exact.mean(axis=0), rtol=0.02)
+        # float32, as the gather builds it, against the float64 fold.
+        v32 = bsdf.view(p, normal.astype(np.float32), wo.astype(np.float32), np.float32)
+        assert v32.spec_dielectric is None
+        np.testing.assert_allclose(v32.spec_edge, folded_view.spec_edge, rtol=1e-4, atol=1e-6 * np.abs(folded_view.spec_edge).max())
