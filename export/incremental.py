@@ -109,18 +109,17 @@ class SceneExporter:
                 cancelled = True
                 break
             obj = instance.object
-            if obj.original.hide_render:
+            original = obj.original
+            if original.hide_render:
                 continue
-            if obj.type == "MESH" and instance.show_particles:   # hair shows with the emitter hidden
-                omissions.mesh_object(obj, render_mode)
+            if obj.type in {"MESH", "LIGHT"}:   # hair shows with the emitter hidden: before show_self
+                omissions.add_object(obj, original, instance.show_particles, render_mode)
             if not instance.show_self:
                 continue
-            if obj.type in {"MESH", "LIGHT"}:
-                omissions.object_settings(obj)
             if obj.type == "MESH":
                 data = obj.data
                 mesh_key = (data.session_uid, data.as_pointer())
-                owner = obj.original.as_pointer()
+                owner = original.as_pointer()
                 map_key = (mesh_key, owner)
                 if map_key not in material_maps and _volume_only(obj, omissions):
                     material_maps[map_key] = None   # Cycles' surface of a volume-only material is transparent

@@ -46,36 +46,20 @@ class Omissions:
 
     def __init__(self):
         self._found = {kind: set() for kind in _WHAT}
-        self._asked = set()   # (kind, datablock pointer)
+        self._objects = set()   # pointers of the original objects asked about
         self._materials = {}  # material pointer -> material()'s answer
 
-    def _first(self, kind, datablock):
-        key = (kind, (datablock.original or datablock).as_pointer())
-        if key in self._asked:
-            return False
-        self._asked.add(key)
-        return True
-
-    def mesh_object(self, obj, render_mode):
-        """Particle hair drawn as strands on evaluated mesh object `obj`."""
-        if not obj.particle_systems or not self._first("hair", obj):
+    def add_object(self, obj, original, show_particles, render_mode):
+        """Evaluated mesh or light object `obj` (its original datablock `original`; whether
+        the depsgraph shows its particles; a render or a viewport depsgraph), asked about
+        once per object: particle hair, and the settings the core ignores."""
+        key = original.as_pointer()
+        if key in self._objects:
             return
-        for modifier in obj.modifiers:
-            if modifier.type != "PARTICLE_SYSTEM":
-                continue
-            if not (modifier.show_render if render_mode else modifier.show_viewport):
-                continue
-            settings = modifier.particle_system.settings
-            if settings is not None and settings.type == "HAIR" and settings.render_type == "PATH":
-                self._found["hair"].add(f"'{obj.original.name}'")
-                return
-
-    def object_settings(self, obj):
-        """Settings of evaluated mesh or light object `obj` that the core ignores: ray
-        visibility, holdout, shadow catcher, light and shadow linking."""
-        if not self._first("object", obj):
-            return
-        name = f"'{obj.original.name}'"
+        self._objects.add(key)
+        name = f"'{original.name}'"
+        if obj.type == "MESH" and show_particles and self._has_hair(obj, render_mode):
+            self._found["hair"].add(name)
         flags = _RAY_VISIBILITY[1:] if obj.type == "LIGHT" else _RAY_VISIBILITY
         if not all(getattr(obj, flag, True) for flag in flags):
             self._found["visibility"].add(name)
@@ -86,6 +70,21 @@ class Omissions:
         linking = getattr(obj, "light_linking", None)
         if linking is not None and (linking.receiver_collection is not None or linking.blocker_collection is not None):
             self._found["light linking"].add(name)
+
+    @staticmethod
+    def _has_hair(obj, render_mode):
+        """Particle hair drawn as strands, its particle system modifier enabled for the mode."""
+        if not obj.particle_systems:
+            return False
+        for modifier in obj.modifiers:
+            if modifier.type != "PARTICLE_SYSTEM":
+                continue
+            if not (modifier.show_render if render_mode else modifier.show_viewport):
+                continue
+            settings = modifier.particle_system.settings
+            if settings is not None and settings.type == "HAIR" and settings.render_type == "PATH":
+                return True
+        return False
 
     def material(self, material):
         """A volume shader on `material`'s active Material Output: None (none, or no

@@ -263,9 +263,13 @@ def test_non_ascii_names(tmp_path, capfd):
     chair = link(scene, cube("Stühl 椅子", size=1.5, material=node_material("Matériau 材料", build)))
     chair.location = (0.0, 0.0, 0.75)
     bpy.data.objects["Lamp"].name = "Lämpchen ランプ"
+    sign = bpy.data.curves.new("Schild 看板", "FONT")
+    sign.body = "Grüße 椅子"   # glyphs the built-in font lacks render as nothing
+    link(scene, bpy.data.objects.new("Schild 看板", sign)).location = (-1.5, 0.5, 0.0)
     scene.camera.name = "Kämera カメラ"
     scene.camera.data.dof.use_dof = True   # a warning naming the camera
-    assert "Stühl 椅子" in export_scene().object_names
+    names = export_scene().object_names
+    assert "Stühl 椅子" in names and "Schild 看板" in names, names
     rgb, warnings = render(scene, tmp_path, capfd)
     assert any("'Matériau 材料'" in w and "Toon BSDF" in w for w in warnings), warnings
     assert any("'Kämera カメラ'" in w for w in warnings), warnings
