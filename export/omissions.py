@@ -14,9 +14,9 @@ when the socket is linked to a node (through reroutes and muted nodes, as the su
 A material with a volume and no surface shader is transparent in Cycles: the exporter
 leaves out the faces that use one (the whole object when all its materials are such).
 
-`lights_in_smooth_glass` finds the lamps and emissive objects inside a closed object of
-smooth glass (a bulb): the core's shadow rays stop at smooth glass, so they light the
-scene only by bounce light, where Cycles' caustics light it directly.
+`LightsInGlass` finds the lamps and emissive objects inside a closed object of smooth
+glass (a bulb): the core's shadow rays stop at smooth glass, so they light what is
+outside it only by bounce light, where Cycles' caustics light it directly.
 """
 import bpy
 import numpy as np
@@ -139,8 +139,8 @@ _BATCH = 1 << 16
 class LightsInGlass:
     """`warnings(scene)`: the warning naming each point, spot or area light, and each
     emissive object, inside a closed object of smooth glass (vpl_engine.Scene `scene`).
-    Shadow rays stop at smooth glass, so the core lights the scene from such an emitter
-    only by bounce light, where Cycles' caustics light it directly. The answer is kept
+    Shadow rays stop at smooth glass, so the core lights what is outside the glass from
+    such an emitter only by bounce light, where Cycles' caustics light it directly. The answer is kept
     while the glass triangles and the emitters are those of the previous call (an edit
     elsewhere in the scene does not test them again)."""
 
@@ -204,12 +204,12 @@ def _enclosed(points, names, corners, objects, object_names):
 
 
 def smooth_glass_warnings(found):
-    """The warning line of lights_in_smooth_glass's answer (none if it is empty)."""
+    """The warning line of _enclosed's answer (none if it is empty)."""
     if not found:
         return []
     pairs = ", ".join(f"'{light}' in '{glass}'" for light, glass in sorted(set(found)))
-    return [f"lights inside smooth glass light the scene only by bounce light (shadow rays stop at smooth "
-            f"glass; rough glass lets their light through): {pairs}"]
+    return [f"lights inside smooth glass light what is outside it only by bounce light (shadow rays stop at "
+            f"smooth glass; rough glass lets their light through): {pairs}"]
 
 
 def _inside(points, corners):

@@ -346,6 +346,13 @@ def test_point_lamp_inside_a_glass_bulb_is_named_and_rough_glass_lets_it_through
     assert rough[floor].mean() > 0.5 * bare[floor].mean(), (rough[floor].mean(), bare[floor].mean())
 
 
+def test_a_lamp_beside_glass_or_under_a_glass_pane_is_not_named():
+    scene = bulb_scene()
+    sphere(scene, "Marble", location=(1.0, 0.0, 2.0), radius=0.3, material=glass_material("Marble Glass"))
+    add_plane(scene, size=2.0, location=(0.0, 0.0, 2.5), material=glass_material("Pane Glass"), name="Pane")
+    assert not any("smooth glass" in w for w in export_scene().warnings)
+
+
 def test_emissive_mesh_inside_a_glass_bulb_is_named(tmp_path, capfd):
     _, warnings = render(bulb_scene(roughness=0.0, filament_mesh=True), tmp_path, capfd)
     assert any("smooth glass" in w and "'Glowing Wire' in 'Bulb'" in w for w in warnings), warnings
