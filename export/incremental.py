@@ -33,7 +33,7 @@ from .materials import MaterialTable
 from .mesh import GeometryBuilder, read_mesh
 from .omissions import LightsInGlass, Omissions
 from .textures import ImageCache, TextureTable
-from .world import world_color
+from .world import export_world
 
 # Object types whose geometry the core cannot render (curves, text, metaballs and surfaces
 # reach the depsgraph as mesh instances and are exported through those).
@@ -153,13 +153,13 @@ class SceneExporter:
             warnings.append(f"{what} are not rendered: {', '.join(sorted(names))}")
         geometry = self._geometry.finish()
         material_table = materials.build()
-        background = world_color(depsgraph.scene_eval, materials.textures, warnings)
+        background = export_world(depsgraph.scene_eval, materials.textures, warnings)
         omissions.world(depsgraph.scene_eval.world)
         warnings.extend(omissions.warnings())
         pass_index = np.array([object_pass_index[name] for name in object_index], np.int32)
         scene = vscene.Scene.from_clean(geometry, materials=material_table, lights=lights.build(), camera=camera,
                                         object_names=list(object_index), object_pass_index=pass_index,
-                                        world_color=background, warnings=warnings)
+                                        world=background, warnings=warnings)
         scene.warnings.extend(self._lights_in_glass.warnings(scene))
         self.stats = dict(meshes_read=meshes_read, materials_converted=materials.conversions,
                           instances_transformed=len(self._geometry.transformed),
@@ -208,7 +208,7 @@ class SceneExporter:
                        materials=not _equal(previous.materials, scene.materials),
                        lights=not _equal(previous.lights, scene.lights),
                        camera=not _equal(previous.camera, scene.camera),
-                       world=not np.array_equal(previous.world_color, scene.world_color))
+                       world=not previous.world.same_as(scene.world))
 
 
 def _equal(a, b):

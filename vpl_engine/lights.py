@@ -29,9 +29,9 @@ Units are Cycles' (docs/BLENDER.md 1), as stored in scene.Lights:
   lamp) area sampling's 1/d^2 makes the direct light the noisiest part of the image.
 - world: a lat-long radiance map (environment.py, docs/ALGORITHMS.md 12). Next-event
   estimation draws directions from the cosine about the receiver's normal for a
-  constant map, else half from the map's own distribution and half from the cosine (a
-  defensive mixture: the map alone wastes samples on a bright sky below the horizon);
-  light paths start on the map's distribution. Camera rays see the map's camera version.
+  constant map, else from the map's own distribution (as Cycles: MIS with the BSDF's
+  samples covers what the map's distribution puts below the receiver's horizon); light
+  paths start on the map's distribution. Camera rays see the map's camera version.
 
 Lights are transparent to rays, as in Cycles: shadow rays ignore analytic lights, and
 a ray collects the emission of every area / sphere light it passes before its hit.
@@ -455,13 +455,7 @@ class LightSampler:
             if env.is_constant:
                 w, pdf = _receiver_directions(normal[rows], u1[rows], u2[rows])
             else:
-                # One number picks the mixture's half and, rescaled, drives that half.
-                from_map = u1[rows] < 0.5
-                v1 = np.where(from_map, 2 * u1[rows], 2 * u1[rows] - 1)
-                w_map, _ = env.sample(v1, u2[rows])
-                w_cos, _ = _receiver_directions(normal[rows], v1, u2[rows])
-                w = np.where(from_map[:, None], w_map, w_cos)
-                pdf = self._world_pdf(normal[rows], w)
+                w, pdf = env.sample(u1[rows], u2[rows])
             pdf = pdf * p_choose[rows]
             wi[rows] = w
             rop[rows] = np.where((pdf > 0)[:, None], env.lookup(w) / np.where(pdf > 0, pdf, 1.0)[:, None], 0.0)
@@ -544,10 +538,9 @@ class LightSampler:
 
     def _world_pdf(self, normal, w):
         """Solid-angle pdf of the world's next-event directions w at receivers with `normal`."""
-        receiver = _receiver_pdf(normal, w)
         if self.environment.is_constant:
-            return receiver
-        return 0.5 * receiver + 0.5 * self.environment.pdf(w)
+            return _receiver_pdf(normal, w)
+        return self.environment.pdf(w)
 
     # ---------------------------------------------------------------- emission along rays
     def emitted(self, origins, directions, hits, tmax=np.inf, mis_pdf=None, mis_normal=None,

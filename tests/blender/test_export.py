@@ -274,7 +274,7 @@ def test_world_color():
     assert s.warnings == []
 
 
-def test_world_environment_texture_becomes_its_average(tmp_path):
+def test_world_environment_texture_becomes_a_map(tmp_path):
     scene = new_scene()
     world = set_world_color(scene, (0, 0, 0), strength=2.0)
     # Equirectangular map: bright upper half, dark lower half -> solid-angle mean 0.5 * (3 + 1).
@@ -286,5 +286,10 @@ def test_world_environment_texture_becomes_its_average(tmp_path):
     env.image = image
     world.node_tree.links.new(env.outputs["Color"], world.node_tree.nodes["Background"].inputs["Color"])
     s = export_scene()
-    np.testing.assert_allclose(s.world_color, 2.0 * 2.0, rtol=1e-5)
-    assert any("Sky" in w and "average" in w for w in s.warnings)
+    # At least 64 rows, bilinear between the texels: symmetric about the horizon, so the
+    # solid-angle mean stays that of the texels.
+    assert s.world.radiance.shape == (64, 128, 3)
+    np.testing.assert_allclose(s.world_color, 2.0 * 2.0, rtol=1e-3)
+    np.testing.assert_allclose(s.world.radiance[0], 2.0 * 3.0, rtol=1e-5)
+    np.testing.assert_allclose(s.world.radiance[-1], 2.0 * 1.0, rtol=1e-5)
+    assert not any("Sky" in w for w in s.warnings)

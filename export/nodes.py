@@ -1,0 +1,410 @@
+"""A NumPy evaluator of shader node graphs at many shading points at once.
+
+`Evaluator(points).socket(input_socket)` evaluates what feeds an input socket at every
+point: floats as (N,), colours and vectors as (N, 3). The formulas are Cycles' (its
+svm/ kernel nodes). Points carry what the texture-coordinate nodes read; for the world
+(export/world.py) a point is a direction D leaving the scene: Generated and Object are
+D, Normal is -D, as in Cycles' background shader setup, and an Environment Texture
+without a Vector input looks up D.
+
+A node the evaluator does not know raises Unsupported naming it, so the caller can fall
+back (the world is then baked by Cycles itself) instead of rendering it wrong.
+"""
+from dataclasses import dataclass
+
+import mathutils
+import numpy as np
+
+from .materials import linked_source
+from .textures import LUMINANCE
+
+COLOR_TYPES = {"RGBA", "VECTOR"}
+
+
+class Unsupported(Exception):
+    """A node (or a node setting) outside what the evaluator knows; str() names it."""
+
+
+@dataclass
+class Points:
+    """N shading points: `position` (N,3) is what Generated / Object coordinates read,
+    `normal` (N,3) what Normal reads; camera_ray says whether the rays are camera rays
+    (Light Path "Is Camera Ray")."""
+    position: np.ndarray
+    normal: np.ndarray
+    camera_ray: bool = False
+
+
+def _constant(value, socket_type, n):
+    """A socket's default value at every point: (N,) or (N,3)."""
+    a = np.asarray(value, np.float64)
+    if socket_type in COLOR_TYPES:
+        return np.broadcast_to(a[:3] if a.ndim else np.full(3, float(a)), (n, 3)).copy()
+    return np.full(n, float(a if a.ndim == 0 else a[:3].mean()))
+
+
+def _convert(value, from_type, to_type):
+    """Per-point values between socket types, as Cycles' implicit conversions: a colour
+    read as a float is its luminance, a vector its average, a float read as a colour or
+    vector repeats in each channel."""
+    if to_type in COLOR_TYPES:
+        return value if value.ndim == 2 else np.repeat(value[:, None], 3, axis=1)
+    if value.ndim == 1:
+        return value
+    return value @ LUMINANCE.astype(np.float64) if from_type == "RGBA" else value.mean(axis=1)
+
+
+def _default(socket):
+    value = getattr(socket, "default_value", 0.0)
+    try:
+        return np.array(value[:], np.float64)
+    except TypeError:
+        return np.float64(value)
+
+
+def _bilinear(rgba, u, v, closest):
+    """Image (H, W, C) top-down at texture coordinates (u, v) (v up), wrapped in u,
+    clamped in v; texel centres at (i + 0.5) / W as Cycles."""
+    h, w = rgba.shape[:2]
+    x = u * w - 0.5
+    y = (1.0 - v) * h - 0.5
+    if closest:
+        xi = np.floor(x + 0.5).astype(np.int64) % w
+        yi = np.clip(np.floor(y + 0.5).astype(np.int64), 0, h - 1)
+        return rgba[yi, xi]
+    x0 = np.floor(x)
+    y0 = np.floor(y)
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    x0 = x0.astype(np.int64)
+    y0 = y0.astype(np.int64)
+    xa, xb = x0 % w, (x0 + 1) % w
+    ya, yb = np.clip(y0, 0, h - 1), np.clip(y0 + 1, 0, h - 1)
+    return ((1 - fy) * ((1 - fx) * rgba[ya, xa] + fx * rgba[ya, xb])
+            + fy * ((1 - fx) * rgba[yb, xa] + fx * rgba[yb, xb]))
+
+
+def _equirectangular_uv(d):
+    """Cycles' direction_to_equirectangular (camera/projection.h)."""
+    length = np.maximum(np.linalg.norm(d, axis=1), 1e-300)
+    u = (np.arctan2(d[:, 1], d[:, 0]) - np.pi) / (-2 * np.pi)
+    v = (np.arccos(np.clip(d[:, 2] / length, -1, 1)) - np.pi) / (-np.pi)
+    return u, v
+
+
+def _mirror_ball_uv(d):
+    """Cycles' direction_to_mirrorball."""
+    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    x, y, z = d[:, 0], d[:, 1] - 1.0, d[:, 2]
+    div = 2.0 * np.sqrt(np.maximum(-0.5 * y, 0.0))
+    div = np.where(div > 0, div, 1.0)
+    return 0.5 * (x / div + 1.0), 0.5 * (z / div + 1.0)
+
+
+def _blend(kind, fac, a, b):
+    """Cycles' svm_mix (color.h) for the blend modes worlds and materials use most."""
+    f = fac[:, None]
+    if kind == "MIX":
+        return (1 - f) * a + f * b
+    if kind == "ADD":
+        return a + f * b
+    if kind == "MULTIPLY":
+        return a * ((1 - f) + f * b)
+    if kind == "SUBTRACT":
+        return a - f * b
+    if kind == "SCREEN":
+        return 1 - ((1 - f) + f * (1 - b)) * (1 - a)
+    if kind == "DIVIDE":
+        return np.where(b != 0, (1 - f) * a + f * a / np.where(b != 0, b, 1.0), a)
+    if kind == "DIFFERENCE":
+        return (1 - f) * a + f * np.abs(a - b)
+    if kind == "DARKEN":
+        return (1 - f) * a + f * np.minimum(a, b)
+    if kind == "LIGHTEN":
+        return (1 - f) * a + f * np.maximum(a, b)
+    if kind == "OVERLAY":
+        return np.where(a < 0.5, a * ((1 - f) + 2 * f * b), 1 - ((1 - f) + 2 * f * (1 - b)) * (1 - a))
+    raise Unsupported(f"Mix blend mode {kind}")
+
+
+def _math(op, a, b, c):
+    """Cycles' svm_math (math_util.h) for the common operations."""
+    safe_b = np.where(b != 0, b, 1.0)
+    table = {
+        "ADD": lambda: a + b, "SUBTRACT": lambda: a - b, "MULTIPLY": lambda: a * b,
+        "DIVIDE": lambda: np.where(b != 0, a / safe_b, 0.0),
+        "MULTIPLY_ADD": lambda: a * b + c,
+        "POWER": lambda: np.where((a >= 0) | (np.floor(b) == b),
+                                  np.power(np.where(a == 0, 0.0, np.abs(a)), b) * np.where((a < 0) & (np.mod(b, 2) == 1), -1, 1), 0.0),
+        "LOGARITHM": lambda: np.where((a > 0) & (b > 0), np.log(np.maximum(a, 1e-300)) / np.log(np.where(b > 0, b, 2.0)), 0.0),
+        "SQRT": lambda: np.where(a > 0, np.sqrt(np.maximum(a, 0)), 0.0),
+        "ABSOLUTE": lambda: np.abs(a), "MINIMUM": lambda: np.minimum(a, b), "MAXIMUM": lambda: np.maximum(a, b),
+        "LESS_THAN": lambda: (a < b).astype(np.float64), "GREATER_THAN": lambda: (a > b).astype(np.float64),
+        "SIGN": lambda: np.sign(a), "ROUND": lambda: np.floor(a + 0.5), "FLOOR": lambda: np.floor(a),
+        "CEIL": lambda: np.ceil(a), "FRACT": lambda: a - np.floor(a),
+        "MODULO": lambda: np.where(b != 0, np.fmod(a, safe_b), 0.0),
+        "SINE": lambda: np.sin(a), "COSINE": lambda: np.cos(a), "TANGENT": lambda: np.tan(a),
+        "EXPONENT": lambda: np.exp(a),
+    }
+    if op not in table:
+        raise Unsupported(f"Math operation {op}")
+    with np.errstate(all="ignore"):
+        return table[op]()
+
+
+class Evaluator:
+    """Evaluates node-graph inputs at `points` (Points). `textures.linear_rgba(image)`
+    gives images in scene-linear RGBA. `uses_points` turns True once a value depended
+    on the points (a constant world needs one pixel); `uses_light_path` once a Light
+    Path output was read."""
+
+    def __init__(self, points, textures):
+        self.points = points
+        self.n = len(points.position)
+        self.textures = textures
+        self.uses_points = False
+        self.uses_light_path = False
+        self._cache = {}
+
+    def socket(self, socket):
+        """Value of an input socket: its link's source, else its own default."""
+        source = linked_source(socket)
+        if source is None:
+            return _constant(_default(socket), socket.type, self.n)
+        return _convert(self.output(source), source.type, socket.type)
+
+    def output(self, out):
+        key = (out.node.name, out.identifier)
+        if key not in self._cache:
+            handler = _HANDLERS.get(out.node.bl_idname)
+            if handler is None:
+                raise Unsupported(out.node.bl_label or out.node.bl_idname)
+            self._cache[key] = handler(self, out.node, out)
+        return self._cache[key]
+
+    def input(self, node, name):
+        return self.socket(node.inputs[name])
+
+    # ------------------------------------------------------------ coordinates
+    def position(self):
+        self.uses_points = True
+        return self.points.position
+
+    def normal(self):
+        self.uses_points = True
+        return self.points.normal
+
+
+def _value(ev, node, out):
+    return _constant(_default(node.outputs[0]), "VALUE", ev.n)
+
+
+def _rgb(ev, node, out):
+    return _constant(_default(node.outputs[0]), "RGBA", ev.n)
+
+
+def _tex_coord(ev, node, out):
+    if out.name in ("Generated", "Object"):
+        p = ev.position()
+        if out.name == "Object" and node.object is not None:
+            inverse = np.array(node.object.matrix_world.inverted(), np.float64)
+            p = p @ inverse[:3, :3].T + inverse[:3, 3]
+        return p
+    if out.name == "Normal":
+        return ev.normal()
+    raise Unsupported(f"Texture Coordinate output {out.name}")
+
+
+def _mapping(ev, node, out):
+    v = ev.input(node, "Vector")
+    kind = node.vector_type
+    location = ev.input(node, "Location") if kind in ("POINT", "TEXTURE") else 0.0
+    rotation = ev.input(node, "Rotation")
+    scale = ev.input(node, "Scale")
+    if np.ptp(rotation, axis=0).max() > 0:
+        raise Unsupported("Mapping with a varying rotation")
+    r = np.array(mathutils.Euler(rotation[0].tolist(), "XYZ").to_matrix(), np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        safe_div = lambda a, b: np.where(b != 0, a / np.where(b != 0, b, 1.0), 0.0)   # noqa: E731
+        if kind == "POINT":
+            return (v * scale) @ r.T + location
+        if kind == "TEXTURE":
+            return safe_div((v - location) @ r, scale)
+        if kind == "VECTOR":
+            return (v * scale) @ r.T
+        w = safe_div(v, scale) @ r.T
+        return w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
+
+
+def _environment(ev, node, out):
+    if node.image is None:
+        # Cycles renders a missing image magenta.
+        return _constant([1.0, 0.0, 1.0], "RGBA", ev.n) if out.name == "Color" else np.ones(ev.n)
+    d = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.position()
+    u, v = _equirectangular_uv(d) if node.projection == "EQUIRECTANGULAR" else _mirror_ball_uv(d)
+    rgba = _bilinear(ev.textures.linear_rgba(node.image), u, v, node.interpolation == "Closest")
+    return rgba[:, :3].astype(np.float64) if out.name == "Color" else rgba[:, 3].astype(np.float64)
+
+
+def _image(ev, node, out):
+    if not node.inputs["Vector"].is_linked:
+        raise Unsupported("Image Texture without a Vector input (UVs)")
+    if node.projection != "FLAT":
+        raise Unsupported(f"Image Texture projection {node.projection}")
+    if node.image is None:
+        return _constant([1.0, 0.0, 1.0], "RGBA", ev.n) if out.name == "Color" else np.ones(ev.n)
+    uvw = ev.input(node, "Vector")
+    rgba = _bilinear(ev.textures.linear_rgba(node.image), uvw[:, 0], uvw[:, 1], node.interpolation == "Closest")
+    return rgba[:, :3].astype(np.float64) if out.name == "Color" else rgba[:, 3].astype(np.float64)
+
+
+def _gradient(ev, node, out):
+    p = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.position()
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    kind = node.gradient_type
+    if kind == "LINEAR":
+        t = x
+    elif kind == "QUADRATIC":
+        t = np.maximum(x, 0.0) ** 2
+    elif kind == "EASING":
+        r = np.clip(x, 0.0, 1.0)
+        t = 3 * r * r - 2 * r * r * r
+    elif kind == "DIAGONAL":
+        t = 0.5 * (x + y)
+    elif kind == "RADIAL":
+        t = np.arctan2(y, x) / (2 * np.pi) + 0.5
+    else:
+        r = np.maximum(0.999999 - np.sqrt(x * x + y * y + z * z), 0.0)
+        t = r * r if kind == "QUADRATIC_SPHERE" else r
+    t = np.clip(t, 0.0, 1.0)
+    return np.repeat(t[:, None], 3, axis=1) if out.name == "Color" else t
+
+
+def _mix(ev, node, out):
+    kind = node.data_type
+    fac_socket = node.inputs[0]
+    if kind == "VECTOR" and node.factor_mode == "NON_UNIFORM":
+        raise Unsupported("Mix (vector) with a non-uniform factor")
+    fac = ev.socket(fac_socket)
+    if node.clamp_factor:
+        fac = np.clip(fac, 0.0, 1.0)
+    names = {"FLOAT": ("A", "B", 2, 3), "VECTOR": ("A", "B", 4, 5), "RGBA": ("A", "B", 6, 7)}[kind]
+    a = ev.socket(node.inputs[names[2]])
+    b = ev.socket(node.inputs[names[3]])
+    if kind == "FLOAT":
+        return (1 - fac) * a + fac * b
+    if kind == "VECTOR":
+        return (1 - fac[:, None]) * a + fac[:, None] * b
+    result = _blend(node.blend_type, fac, a, b)
+    return np.clip(result, 0.0, 1.0) if node.clamp_result else result
+
+
+def _mix_rgb(ev, node, out):
+    fac = np.clip(ev.input(node, "Fac"), 0.0, 1.0)
+    result = _blend(node.blend_type, fac, ev.input(node, "Color1"), ev.input(node, "Color2"))
+    return np.clip(result, 0.0, 1.0) if node.use_clamp else result
+
+
+def _math_node(ev, node, out):
+    a, b, c = (ev.socket(s) for s in node.inputs[:3])
+    result = _math(node.operation, a, b, c)
+    return np.clip(result, 0.0, 1.0) if node.use_clamp else result
+
+
+def _vector_math(ev, node, out):
+    a, b, c = (ev.socket(node.inputs[i]) for i in range(3))
+    scale = ev.socket(node.inputs[3])
+    op = node.operation
+    length = lambda x: np.linalg.norm(x, axis=1)   # noqa: E731
+    vector = {
+        "ADD": lambda: a + b, "SUBTRACT": lambda: a - b, "MULTIPLY": lambda: a * b,
+        "DIVIDE": lambda: np.where(b != 0, a / np.where(b != 0, b, 1.0), 0.0),
+        "MULTIPLY_ADD": lambda: a * b + c, "SCALE": lambda: a * scale[:, None],
+        "NORMALIZE": lambda: a / np.where(length(a) > 0, length(a), 1.0)[:, None],
+        "ABSOLUTE": lambda: np.abs(a), "MINIMUM": lambda: np.minimum(a, b), "MAXIMUM": lambda: np.maximum(a, b),
+        "CROSS_PRODUCT": lambda: np.cross(a, b),
+    }
+    scalar = {"DOT_PRODUCT": lambda: np.sum(a * b, axis=1), "LENGTH": lambda: length(a),
+              "DISTANCE": lambda: length(a - b)}
+    if op in vector:
+        return vector[op]() if out.name == "Vector" else np.zeros(ev.n)
+    if op in scalar:
+        return scalar[op]() if out.name == "Value" else np.zeros((ev.n, 3))
+    raise Unsupported(f"Vector Math operation {op}")
+
+
+def _separate(ev, node, out):
+    if node.bl_idname == "ShaderNodeSeparateColor" and node.mode != "RGB":
+        raise Unsupported(f"Separate Color mode {node.mode}")
+    v = ev.socket(node.inputs[0])
+    return v[:, [o.identifier for o in node.outputs].index(out.identifier)]
+
+
+def _combine(ev, node, out):
+    if node.bl_idname == "ShaderNodeCombineColor" and node.mode != "RGB":
+        raise Unsupported(f"Combine Color mode {node.mode}")
+    return np.stack([ev.socket(s) for s in node.inputs[:3]], axis=1)
+
+
+def _color_ramp(ev, node, out):
+    ramp = node.color_ramp
+    if ramp.color_mode != "RGB" or ramp.interpolation not in ("LINEAR", "CONSTANT", "EASE"):
+        raise Unsupported(f"Color Ramp ({ramp.color_mode}, {ramp.interpolation})")
+    t = np.clip(ev.input(node, "Fac"), 0.0, 1.0)
+    stops = sorted(((e.position, tuple(e.color)) for e in ramp.elements), key=lambda s: s[0])
+    pos = np.array([s[0] for s in stops])
+    col = np.array([s[1] for s in stops], np.float64)
+    right = np.clip(np.searchsorted(pos, t, side="right"), 1, max(len(pos) - 1, 1))
+    left = right - 1
+    if len(pos) == 1:
+        value = np.broadcast_to(col[0], (ev.n, 4))
+    else:
+        span = np.where(pos[right] > pos[left], pos[right] - pos[left], 1.0)
+        f = np.clip((t - pos[left]) / span, 0.0, 1.0)
+        f = np.where(t < pos[0], 0.0, np.where(t > pos[-1], 1.0, f))
+        if ramp.interpolation == "CONSTANT":
+            f = np.where(t >= pos[right], 1.0, 0.0)
+        elif ramp.interpolation == "EASE":
+            f = f * f * (3 - 2 * f)
+        value = (1 - f)[:, None] * col[left] + f[:, None] * col[right]
+    return value[:, :3] if out.name == "Color" else value[:, 3]
+
+
+def _invert(ev, node, out):
+    fac = ev.input(node, "Fac")[:, None]
+    c = ev.input(node, "Color")
+    return (1 - fac) * c + fac * (1 - c)
+
+
+def _gamma(ev, node, out):
+    c = ev.input(node, "Color")
+    g = ev.input(node, "Gamma")[:, None]
+    return np.where(c > 0, np.power(np.maximum(c, 0), g), c)
+
+
+def _bright_contrast(ev, node, out):
+    c = ev.input(node, "Color")
+    bright = ev.input(node, "Bright")[:, None]
+    contrast = ev.input(node, "Contrast")[:, None]
+    a = 1 + contrast
+    b = bright - contrast * 0.5
+    return np.maximum(a * c + b, 0.0)
+
+
+def _light_path(ev, node, out):
+    ev.uses_light_path = True
+    if out.name == "Is Camera Ray":
+        return np.full(ev.n, 1.0 if ev.points.camera_ray else 0.0)
+    raise Unsupported(f"Light Path output {out.name}")
+
+
+_HANDLERS = {
+    "ShaderNodeValue": _value, "ShaderNodeRGB": _rgb, "ShaderNodeTexCoord": _tex_coord,
+    "ShaderNodeMapping": _mapping, "ShaderNodeTexEnvironment": _environment, "ShaderNodeTexImage": _image,
+    "ShaderNodeTexGradient": _gradient, "ShaderNodeMix": _mix, "ShaderNodeMixRGB": _mix_rgb,
+    "ShaderNodeMath": _math_node, "ShaderNodeVectorMath": _vector_math,
+    "ShaderNodeSeparateXYZ": _separate, "ShaderNodeSeparateColor": _separate,
+    "ShaderNodeCombineXYZ": _combine, "ShaderNodeCombineColor": _combine,
+    "ShaderNodeValToRGB": _color_ramp, "ShaderNodeInvert": _invert, "ShaderNodeGamma": _gamma,
+    "ShaderNodeBrightContrast": _bright_contrast, "ShaderNodeLightPath": _light_path,
+}
