@@ -98,14 +98,15 @@ def _gradient_sky(tree):
     return background.outputs[0]
 
 
-def test_evaluated_world_matches_cycles_rendering_of_it():
+def test_evaluated_world_matches_cycles_rendering_of_it(tmp_path, monkeypatch):
     """The evaluator's map and Cycles' panorama of the same world agree pixel by pixel
     (the panorama box-filters each pixel: compared where the map is smooth)."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     scene, world = _world(_gradient_sky)
     world_bake, world_export = _export_modules()
     env = export_scene().world
     assert env.radiance.shape == (world_export.BAKE_HEIGHT, 2 * world_export.BAKE_HEIGHT, 3)
-    baked = world_bake.bake(world, "test-" + world_export.content_key(world), env.width, env.height)
+    baked = world_bake.bake(world, world_export.content_key(world), env.width, env.height)
     np.testing.assert_allclose(env.radiance.mean(axis=(0, 1)), baked.mean(axis=(0, 1)), rtol=0.005)
     assert np.median(np.abs(env.radiance - baked)) < 2e-3
 
