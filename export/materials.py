@@ -1,13 +1,15 @@
 """Blender materials -> vpl_engine.scene.Materials entries.
 
 The surface shader reached from the active Material Output (target All or Cycles) is
-reduced to the core's BSDF (vpl_engine/bsdf.py): Lambert diffuse + one GGX lobe
-(tint x Schlick(f0)) + a dielectric lobe of weight `transmission` (smooth or rough GGX by
-the roughness; it holds its own exact Fresnel reflection, and tints what it refracts by
-`transmission_tint`) + emission.
+reduced to the core's BSDF (vpl_engine/bsdf.py): Lambert diffuse + one GGX lobe (tint x a
+Fresnel that is Schlick's, the exact dielectric one or F82-tint per merged closure, with
+Cycles' Multiscatter GGX energy preservation) + a dielectric lobe of weight
+`transmission` (smooth or rough GGX by the roughness; it holds its own exact Fresnel
+reflection, and tints what it refracts by `transmission_tint`) + emission.
 
 Supported closures: Principled BSDF, Diffuse BSDF, Glossy BSDF (Cycles' Glossy is GGX with
-a colour tint and no Fresnel: tint = colour, f0 = 1), Glass BSDF (the dielectric lobe:
+a colour tint and no Fresnel: tint = colour, f0 = 1; Multiscatter GGX with Fss = the
+colour), Glass BSDF (the dielectric lobe:
 Cycles tints its reflection and refraction by the colour; here the reflection by the
 colour's largest channel, the refraction by the colour; so Multiscatter GGX's
 multi-bounce tint, the colour in Cycles, is colour / largest channel here: the same when
@@ -17,13 +19,21 @@ constant, an RGB / Value node, or an Image Texture through the UVs (Base Color /
 Roughness, Metallic per texel; elsewhere its average).
 
 Principled (v2, as Cycles' svm_node_principled_bsdf): diffuse = base (1 - metallic)(1 -
-transmission); dielectric F0 = ((ior - 1)/(ior + 1))^2 * 2 * Specular IOR Level *
-Specular Tint (level 0.5 = the IOR's own F0) on the non-transmissive part; f0 =
-lerp(dielectric F0, base, metallic), tint 1; transmission = (1 - metallic) *
-Transmission Weight, refracting sqrt(base colour) (Cycles' transmission tint; from the
-average of a base texture), reflecting untinted with the IOR's Fresnel (Specular Tint and
-Level do not change it here). `diffuse_scale` = 1 - transmission weight (the core
-multiplies (1 - metallic) itself when it re-evaluates a textured material per texel).
+transmission). The GGX lobe holds two of its closures. The metal (weight metallic):
+F0 = base colour, Schlick's Fresnel, minus F82-tint's b c (1 - c)^6 where Specular Tint is
+not white (b of Cycles' fresnel_f82tint_B, `specular_f82`). The dielectric specular
+(weight (1 - metallic)(1 - transmission), none where its IOR is 1: IOR 1 or Specular IOR
+Level 0, as Cycles): F0 = ((ior - 1)/(ior + 1))^2 * 2 * Specular IOR Level * Specular
+Tint (level 0.5 = the IOR's own F0), its Fresnel mix(F0, 1, S) with S the exact
+dielectric Fresnel of eta remapped to [0, 1] (Cycles' generalised Schlick with exponent
+-eta; eta the IOR of the level's F0, Cycles' ior_from_F0, the IOR itself at level 0.5):
+`specular_dielectric` = its weight x (1 - F0), `specular_ior` = eta. f0 =
+lerp(dielectric F0, base, metallic) as their weighted sum, tint = the sum of their
+weights. transmission = (1 - metallic) * Transmission Weight, refracting sqrt(base
+colour) (Cycles' transmission tint; from the average of a base texture), reflecting
+untinted with the IOR's Fresnel (Specular Tint and Level do not change it here).
+`diffuse_scale` = 1 - transmission weight (the core multiplies (1 - metallic) itself when
+it re-evaluates a textured material per texel).
 As Cycles' closure_layering_weight, the diffuse is dimmed by the directional albedo of
 the dielectric specular layer above it, seen from the camera side (bsdf.layer): the
 layer's F0 x Specular Tint (layer_f0) and the IOR of that F0 (layer_ior; the IOR itself
@@ -32,15 +42,21 @@ GGX or not (layer_multiscatter). Mixed closures average the layer parameters wei
 the luminance of the diffuse under each layer; layer_weight is that diffuse's share of
 the whole diffuse (a Diffuse BSDF mixed in is not dimmed).
 Cycles' default Multiscatter GGX adds back the energy single scattering loses at high
-roughness: the core does so for the glass lobe (`multiscatter` = 1 for Principled and
-Glass BSDF with distribution Multiscatter GGX, 0 for GGX and Beckmann, which renders as
-GGX), not for the GGX lobe, which stays single-scattering (a few percent darker rough
-glossy and metal).
+roughness, per closure from its single-scattering Fresnel Fss (Cycles' values: the
+dielectric's mix(F0, 1, s) of its fresnel_dielectric_Fss fit, the metal's
+fresnel_f82_Fss, the Glossy's colour): `specular_multiscatter` is the Fss of the GGX
+lobe's Multiscatter share, the closures' Fss averaged by their albedo (weight x Fss; 0
+for GGX and Beckmann closures, which render as GGX). The glass lobe likewise
+(`multiscatter` = 1 for Principled and Glass BSDF with distribution Multiscatter GGX).
+The four `specular_*` arrays are set on the Materials built (build_materials) besides
+its own fields.
 
 Combining closures is linear in the lobe weights. Diffuse albedo, emission and the
 glass weight add exactly. Two GGX lobes with the same roughness also add exactly:
 sum_i w_i tint_i Schlick(f0_i) = tint Schlick(f0) with tint = sum_i w_i tint_i and
-tint f0 = sum_i w_i tint_i f0_i. Different roughnesses cannot be one GGX lobe: the
+tint f0 = sum_i w_i tint_i f0_i, and their dielectric and F82 terms add (one IOR for the
+dielectric edges: their weighted mean); the Multiscatter factor is exact for one closure
+and, mixed, takes the albedo-weighted mean Fss. Different roughnesses cannot be one GGX lobe: the
 roughness is averaged with the lobe weights (luminance of w_i tint_i), which keeps the
 reflected energy but not the highlight shape; the glass lobe shares that roughness.
 Glass lobes add their weights and their refracted colours (transmission_tint = sum of

@@ -3,7 +3,7 @@
 The model (per shading point; all functions take N points at once):
 
     f = diffuse layer(camera side) / pi                     Lambert
-      + spec_tint * F_schlick(spec_f0, wo.h) * D G2 / (4 |n.wo| |n.wi|)   GGX reflection
+      + F(wo.h) M(camera side) D G2 / (4 |n.wo| |n.wi|)      GGX reflection
       + transmission * glass                                dielectric (below)
 
 - The lobes are summed without further weighting: the exporter already weights
@@ -20,13 +20,41 @@ The model (per shading point; all functions take N points at once):
   Fms = Fss E_r_avg / (1 - Fss (1 - E_r_avg)), Fss = mix(f0, 1, s_avg(ior)). The diffuse
   is multiplied by 1 - layer_weight min(1, max over channels of that albedo)
   (layer_weight: the share of the diffuse under a layer).
-- D is isotropic GGX with alpha = roughness^2, G2 the height-correlated Smith term,
-  F Schlick's approximation with F0 = spec_f0 (metals: base colour). The GGX lobe is
-  single-scattering only (no multiple-scattering energy compensation); the rough glass
-  lobe gets Cycles' Multiscatter GGX energy preservation where `multiscatter` is set: f
-  divided by its single-scattering albedo E seen from the camera side (ggx_albedo),
-  darkened for coloured tints (_multiscatter_scale).
-- Delta lobes: the GGX lobe becomes a perfect mirror (weight spec_tint * F_schlick(n.wo))
+- D is isotropic GGX with alpha = roughness^2, G2 the height-correlated Smith term.
+  The GGX lobe's Fresnel (glossy_fresnel), at c = wo.h, is a sum of the lobes the
+  exporter merged into it, each linear in its weights, as Cycles' closures:
+
+      F(c) = spec_tint (f0 + (1 - f0)(1 - c)^5)             Schlick (metals: f0 = base colour; Glossy: f0 = 1)
+           + spec_dielectric (S(c, spec_ior) - (1 - c)^5)   the Principled dielectric's edge
+           - spec_f82 c (1 - c)^6                           F82-tint (a metal's Specular Tint)
+
+  with f0 = spec_f0 and S(c, eta) = clip((F_dielectric(c, eta) - F0) / (1 - F0), 0, 1)
+  the exact dielectric Fresnel remapped from [F0, 1] to [0, 1] (dielectric_edge): a
+  Principled dielectric of specular F0 x tint = f0 and IOR eta (of F0, via the Specular
+  IOR Level) has spec_dielectric = its weight x (1 - f0), so its F = mix(f0, 1, S), Cycles'
+  generalised Schlick with exponent -eta; a metal's F82-tint is Schlick's minus b c (1 - c)^6
+  (spec_f82 = weight x b, b from its Specular Tint; 0 when white).
+- M: Cycles' Multiscatter GGX energy preservation of the GGX lobe
+  (microfacet_ggx_preserve_energy, multiscatter_factor): f times 1 + Fms (1 - E) / E per
+  channel, E = E_r(roughness, mu) the albedo of the white single-scattering lobe seen at
+  n.w = mu from the camera side and Fms = Fss E_r_avg / (1 - Fss (1 - E_r_avg)) of the
+  lobe's single-scattering Fresnel Fss = spec_multiscatter (0: GGX, M = 1). A white lobe
+  (F = 1, Fss = 1) then reflects all the light at every roughness. M is a per-point
+  constant of the View, so it is taken at wo in both modes: on light paths (`adjoint`)
+  wo is the light's side, where Cycles (a camera path) takes the camera's; light paths
+  stay energy preserving. The rough glass lobe gets the same energy preservation where
+  `multiscatter` is set: f divided by its single-scattering albedo E seen from the
+  camera side (ggx_albedo), darkened for coloured tints (_multiscatter_scale).
+- Float64 Views (evaluate(), sample(), pdf(): direct light, light paths, local VPLs)
+  evaluate F exactly per direction; the gather's float32 View (its plain and its rough
+  glass blocks alike) holds the GGX lobe as two terms
+  (f0 and Schlick's edge, ggx_factors), so there the dielectric and F82 terms are folded
+  into Schlick's edge per point, energy-matched at wo: S(c) ~ k (1 - c)^5 with k =
+  s(roughness, mu, eta) / x(roughness, mu), the means of S and of (1 - c)^5 over the lobe
+  (ggx_albedo's schlick_s and schlick5; F82's likewise with its f82 table), k at most
+  FOLD_LIMIT: the folded lobe reflects what the exact one does within ~1%, per direction
+  within ~0.8-1.7x of it (the gather's indirect light only).
+- Delta lobes: the GGX lobe becomes a perfect mirror (weight F(n.wo))
   when alpha < ALPHA_DELTA, the glass lobe smooth glass (reflect F, refract
   tint (1 - F)) likewise, or when eta ~ 1. Delta lobes are excluded from evaluate()
   and pdf(); sample() can return them (delta flag), sample_delta() returns only them.
@@ -52,7 +80,8 @@ The model (per shading point; all functions take N points at once):
 Evaluation goes through View (per-point constants at fixed wo) and ggx_factors (an
 elementwise, broadcasting kernel of n.wi and wo.wi): evaluate / pdf / sample use them in
 float64, the gather in float32 on whole (points x VPLs) blocks for points without rough
-glass (its own path evaluates those with evaluate()).
+glass (its own path evaluates those with evaluate_points, from the same float32 View and
+a GlassView).
 
 Convention (project-wide): f is returned WITHOUT the cosine; wo and wi point away from
 the surface; n is the unit shading normal on the wo side.
@@ -176,7 +205,11 @@ def params_at(materials, material_ids, uv) -> BSDFParams:
     with diffuse = c * diffuse_scale * (1 - m) and spec_f0 = lerp(dielectric_f0, c, m)
     whenever a base or metallic texture is present (so diffuse_scale excludes the
     metallic factor; without a base texture c is recovered from the untextured diffuse
-    and spec_f0). Texture lookups are bilinear and wrapped, v = 0 at the image bottom.
+    and spec_f0). The GGX lobe's Fresnel and multiscattering fields (_GLOSSY_FIELDS) come
+    from the Materials arrays the exporter sets (export/materials.py; Schlick alone and
+    single scattering without them); under a base or metallic texture the dielectric
+    edge weight follows 1 - metallic, the rest stays the material's. Texture lookups are
+    bilinear and wrapped, v = 0 at the image bottom.
     """
     m = materials
     ids = np.asarray(material_ids, np.int64)

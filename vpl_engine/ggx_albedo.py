@@ -1,6 +1,7 @@
 """Directional albedos of single-scattering GGX lobes: the tables behind Cycles'
-"Multiscatter GGX" energy preservation of rough glass (bsdf.rough_glass) and behind the
-layering of a Principled diffuse under its specular layer (bsdf.layer).
+"Multiscatter GGX" energy preservation of rough glass (bsdf.rough_glass) and of the GGX
+lobe (bsdf.multiscatter_factor: E_r, E_r_avg), and behind the layering of a Principled
+diffuse under its specular layer (bsdf.layer).
 
 E(roughness, mu, eta) is the mean sample weight of bsdf.sample() for the glass lobe alone
 (transmission 1, white tint, camera mode, no compensation) seen at n.wo = mu with the
@@ -29,8 +30,7 @@ per (roughness, mu), shared by every z.
 The edge tables, from the same samples: the means over the lobe, relative to E_r, of
 Schlick's edge (1 - wo.h)^5 (schlick5: Cycles' ggx_gen_schlick_s at exponent 5) and of
 F82-tint's wo.h (1 - wo.h)^6 (f82). bsdf.view folds the dielectric and F82 terms of the
-GGX lobe's Fresnel into Schlick's edge with them (bsdf.py's module doc); with schlick_s
-and E_r they are also the albedo of each Fresnel term (fresnel_albedo).
+GGX lobe's Fresnel into Schlick's edge with them (bsdf.py's module doc).
 """
 from functools import lru_cache
 from pathlib import Path

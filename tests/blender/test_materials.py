@@ -364,7 +364,7 @@ def test_unsupported_nodes_are_neutral_and_named_once():
 def test_ggx_metal_under_area_light_matches_cycles(tmp_path):
     def metal(n, l):
         bsdf = shader(n, "ShaderNodeBsdfPrincipled", Base_Color=(0.9, 0.6, 0.3), Metallic=1.0, Roughness=0.4)
-        bsdf.distribution = "GGX"   # the core's single-scattering GGX
+        bsdf.distribution = "GGX"   # single scattering (Multiscatter GGX: test_glossy_parity.py)
         return bsdf.outputs[0]
 
     scene = bpy.context.scene
