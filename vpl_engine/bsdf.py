@@ -393,7 +393,8 @@ def fresnel_dielectric(cos_i, eta):
 
 def glossy_fresnel(params, cos) -> np.ndarray:
     """(N,3) float64 spec_tint x F(wo.h) of the GGX lobe (module doc) at wo.h = `cos` (N,):
-    Schlick's, with the dielectric edge swapped in for spec_dielectric and F82-tint's term."""
+    Schlick's, with the dielectric edge swapped in for spec_dielectric and F82-tint's term,
+    at least 0 (Cycles clamps F82-tint's)."""
     cos = np.clip(np.asarray(cos, np.float64), 0.0, 1.0)
     out = schlick(params.spec_f0.astype(np.float64), cos) * params.spec_tint.astype(np.float64)
     exact = _exact_rows(params)
@@ -404,6 +405,7 @@ def glossy_fresnel(params, cos) -> np.ndarray:
         f82 = c * u ** 6
         out[exact] += (params.spec_dielectric[exact].astype(np.float64) * edge[:, None]
                        - params.spec_f82[exact].astype(np.float64) * f82[:, None])
+        out[exact] = np.maximum(out[exact], 0.0)   # as Cycles' F82-tint
     return out
 
 
@@ -653,14 +655,15 @@ def _value(v, cos_i, wo_wi, half=None, diffuse_scale=None):
         half = np.empty_like(cos_i), np.empty_like(cos_i)
         _half_vector(v.cos_o, v.alpha2, cos_i, wo_wi, *half)
     s, t = _factors(v.alpha2, v.smith_o, cos_i.copy(), *half, np.empty_like(cos_i))
-    terms = [d + b * s + e * t for d, b, e in zip(diffuse, v.spec_base, v.spec_edge)]
+    glossy = [b * s + e * t for b, e in zip(v.spec_base, v.spec_edge)]
     if v.spec_dielectric is not None:
         u = np.clip(half[0], 0.0, 1.0)     # 1 - wo.h, as _factors leaves it
         c = 1.0 - u
         swapped = s * dielectric_edge(c, v.eta) - t
         f82 = s * c * np.square(np.square(u) * u)
-        terms = [f + w * swapped - b * f82 for f, w, b in zip(terms, v.spec_dielectric, v.spec_f82)]
-    return np.stack([np.where(upper, f, 0.0) for f in terms], axis=1)
+        # F >= 0, as Cycles' F82-tint clamps it (a dark Specular Tint dips below 0).
+        glossy = [np.maximum(g + w * swapped - b * f82, 0.0) for g, w, b in zip(glossy, v.spec_dielectric, v.spec_f82)]
+    return np.stack([np.where(upper, d + g, 0.0) for d, g in zip(diffuse, glossy)], axis=1)
 
 
 def _half_vector_of(v, cos_i, wo_wi):

@@ -536,14 +536,21 @@ def test_dielectric_specular_has_the_exact_fresnel(ior, tint):
 
 def test_f82_tint_matches_cycles_formula():
     # Cycles' F82-tint: Schlick's F0 + (1 - F0)(1 - c)^5 minus b c (1 - c)^6, with b making
-    # it Schlick's value x tint at c = 1/7.
+    # it Schlick's value x tint at c = 1/7, clamped at 0 (a black tint dips below).
     f0, tint = np.array([0.9, 0.6, 0.3]), np.array([1.0, 0.5, 0.0])
     f, f5 = 6 / 7, (6 / 7) ** 5
     b = (f0 + (1 - f0) * f5) * (7 / (f5 * f)) * (1 - tint)
     cos = np.linspace(0, 1, 50)
     p = params(len(cos), tint=1.0, f0=f0, f82=b)
     expected = f0 + (1 - f0) * ((1 - cos) ** 5)[:, None] - b * (cos * (1 - cos) ** 6)[:, None]
-    np.testing.assert_allclose(bsdf.glossy_fresnel(p, cos), expected, atol=1e-6)
+    assert expected.min() < -0.01
+    np.testing.assert_allclose(bsdf.glossy_fresnel(p, cos), np.maximum(expected, 0), atol=1e-6)
+    # evaluate() never negative.
+    rng = np.random.default_rng(17)
+    n = 2000
+    f = bsdf.evaluate(params(n, tint=1.0, f0=f0, f82=b, alpha=0.3), np.broadcast_to(NORMAL, (n, 3)),
+                      _random_directions(rng, n, True), _random_directions(rng, n, True))
+    assert f.min() >= 0 and np.any(f[:, 2] == 0)
     at_82 = bsdf.glossy_fresnel(params(1, tint=1.0, f0=f0, f82=b), np.array([1 / 7]))[0]
     np.testing.assert_allclose(at_82, (f0 + (1 - f0) * f5) * tint, atol=1e-6)
 
