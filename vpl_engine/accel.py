@@ -8,6 +8,11 @@ session keeps the layer of the objects that did not change and rebuilds only the
 of the ones being edited (embreex has neither instances nor geometry updates). A query
 runs through every layer: a closest hit searches each further layer only up to the hit
 found so far, a shadow ray only where no layer blocked it yet.
+
+With `cutouts` (cutouts.Cutouts: materials with an alpha below 1), every query passes
+through the surfaces it finds transparent there and goes on from just past them, up to
+MAX_TRANSPARENT of them (docs/ALGORITHMS.md 13); shadow rays are then traced as closest
+hits, since Embree's occlusion query cannot say which surface blocked.
 """
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -20,6 +25,9 @@ from embreex.rtcore import EmbreeDevice
 # Below this many rays a batch is not worth splitting across threads.
 MIN_RAYS_PER_THREAD = 4096
 INFINITY = np.float32(1e37)
+# Transparent surfaces a ray passes at most (Cycles' default Transparent Max Bounces);
+# the next one stops it.
+MAX_TRANSPARENT = 8
 
 
 @dataclass
@@ -63,9 +71,11 @@ class Layer:
 
 
 class Accel:
-    def __init__(self, vertices, triangles, threads=1, layers=None):
+    def __init__(self, vertices, triangles, threads=1, layers=None, cutouts=None):
         """`layers`: the Layers to query (built by the caller, e.g. a session that keeps
-        some); default one Layer of all triangles."""
+        some); default one Layer of all triangles. `cutouts`: where rays pass through
+        (settable later: a session sets its scene's)."""
+        self.cutouts = cutouts
         self.threads = max(1, int(threads))
         self.num_triangles = len(triangles)
         layers = [Layer(vertices, triangles)] if layers is None else layers
@@ -138,20 +148,53 @@ class Accel:
         valid = far > 0
 
         def work(a, b):
-            reach = far[a:b]
-            for layer in self.layers:
-                r = layer.scene.run(o[a:b], d[a:b], dists=reach, query="INTERSECT", output=1)
-                p = np.where(valid[a:b], r["primID"], -1)
-                nearer = np.flatnonzero(p >= 0)
-                if len(self.layers) > 1:   # later layers only search up to this hit
-                    reach = np.where(p >= 0, r["tfar"], reach).astype(np.float32)
-                rows = a + nearer
-                prim[rows] = layer.scene_prims(p[nearer])
-                t[rows] = r["tfar"][nearer] + tmin[rows]
-                u[rows] = r["u"][nearer]
-                v[rows] = r["v"][nearer]
+            ct, cp, cu, cv = self._closest_through(o[a:b], d[a:b], far[a:b])
+            nearer = np.flatnonzero(valid[a:b] & (cp >= 0))
+            rows = a + nearer
+            prim[rows], u[rows], v[rows] = cp[nearer], cu[nearer], cv[nearer]
+            t[rows] = ct[nearer] + tmin[rows]
         self._run(work, n)
         return Hits(t, prim, u, v)
+
+    def _closest(self, o, d, far):
+        """Closest hits of rays o + t d, t in (0, far], in the calling thread ->
+        (t, prim, u, v) with prim -1 on a miss."""
+        t = np.full(len(o), np.inf, np.float32)
+        prim = np.full(len(o), -1, np.int32)
+        u = np.zeros(len(o), np.float32)
+        v = np.zeros(len(o), np.float32)
+        reach = far.copy()   # Embree writes each hit's distance into it
+        for layer in self.layers:
+            r = layer.scene.run(o, d, dists=reach, query="INTERSECT", output=1)
+            nearer = np.flatnonzero(r["primID"] >= 0)
+            if len(self.layers) > 1:   # later layers only search up to this hit
+                reach = np.where(r["primID"] >= 0, r["tfar"], reach).astype(np.float32)
+            prim[nearer] = layer.scene_prims(r["primID"][nearer])
+            t[nearer], u[nearer], v[nearer] = r["tfar"][nearer], r["u"][nearer], r["v"][nearer]
+        return t, prim, u, v
+
+    def _closest_through(self, o, d, far):
+        """_closest, passing the surfaces the cutouts make transparent where they are hit."""
+        t, prim, u, v = self._closest(o, d, far)
+        if self.cutouts is None:
+            return t, prim, u, v
+        rows = np.arange(len(o))
+        step_length = self.cutouts.eps / np.maximum(np.linalg.norm(d, axis=1), 1e-30)
+        for _ in range(MAX_TRANSPARENT):
+            rows = rows[(prim[rows] >= 0) & self.cutouts.mask[np.maximum(prim[rows], 0)]]
+            if len(rows):
+                rows = rows[self.cutouts.passes(prim[rows], u[rows], v[rows], t[rows])]
+            if not len(rows):
+                break
+            start = (t[rows] + step_length[rows]).astype(np.float32)
+            reach = far[rows] - start
+            origin = o[rows] + d[rows] * start[:, None]
+            nt, np_, nu, nv = self._closest(origin, d[rows], np.maximum(reach, np.float32(1e-30)))
+            found = (np_ >= 0) & (reach > 0)
+            t[rows] = np.where(found, nt + start, np.inf)
+            prim[rows] = np.where(found, np_, -1)
+            u[rows], v[rows] = nu, nv
+        return t, prim, u, v
 
     def occluded(self, origins, directions, tmin=0.0, tmax=np.inf) -> np.ndarray:
         """True where something blocks the segment (tmin, tmax)."""
@@ -173,6 +216,8 @@ class Accel:
         checked), traced in the calling thread, which holds the GIL for nothing else:
         the gather's workers call this. Not counted in rays_traced (the caller counts
         them in one thread)."""
+        if self.cutouts is not None:
+            return np.where(self._closest_through(origins, directions, lengths)[1] >= 0, 0, -1).astype(np.int32)
         flags = np.full(len(origins), -1, np.int32)
         for layer in self.layers:
             # Every ray again (selecting the unblocked ones would copy them: slower).

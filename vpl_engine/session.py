@@ -27,6 +27,7 @@ import numpy as np
 
 from .accel import Accel, Layer
 from .changes import Changes
+from .cutouts import Cutouts
 from .lights import LightSampler
 from .plan import make_plan
 from .report import RenderReport, RenderResult
@@ -55,6 +56,7 @@ class Session:
         self._edited = set()     # names of the objects being edited
         self._edited_prims = None   # their triangles
         self._lights = None
+        self._cutouts_of = None   # the scene the accel's cutouts were made for
         self._vpl_sets = {}     # _vpl_key -> VPLSet
         # What was built, for tests and benchmarks: Accels, layers of unedited triangles
         # (accel.Layer), light samplers, VPL sets.
@@ -74,7 +76,7 @@ class Session:
     def _drop_accel(self):
         if self._accel is not None:
             self._accel.close()
-            self._accel = None
+            self._accel, self._cutouts_of = None, None
 
     def update(self, scene, changes=None):
         """Take `scene`, the session's scene after the edits `changes` describes (all of
@@ -114,6 +116,8 @@ class Session:
             self.builds["accel"] += 1
         else:
             self._accel.use_threads(threads)
+        if self._cutouts_of is not self.scene:   # materials decide them: any edit may change them
+            self._accel.cutouts, self._cutouts_of = Cutouts.of(self.scene), self.scene
         return self._accel
 
     def lights(self):

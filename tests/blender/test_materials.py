@@ -486,8 +486,8 @@ def test_principled_diffuse_under_its_specular_layer_matches_cycles(tmp_path, di
 
 def test_image_alpha_into_principled_alpha_and_a_mix_factor_renders(tmp_path):
     """Every leaf and decal asset links an Image Texture's Alpha to the Principled Alpha
-    (and often to a Mix factor): the export takes the texture's average, names alpha as
-    rendered opaque, and the render finishes."""
+    (and often to a Mix factor): the export takes the texture's alpha as the material's
+    cut-out (tests/blender/test_alpha.py renders it against Cycles), and the render finishes."""
     path = tmp_path / "leaf.png"
     texels = np.concatenate([TEXELS[..., :3], np.full(TEXELS.shape[:2] + (1,), 64, np.uint8)], axis=2)
     write_png(path, texels)
@@ -505,7 +505,9 @@ def test_image_alpha_into_principled_alpha_and_a_mix_factor_renders(tmp_path):
         return mix.outputs[0]
 
     s, rows = exported(node_material("Leaf", build))
-    assert any("alpha (rendered opaque)" in w and "'Leaf'" in w for w in s.warnings)
+    alpha_texture = s.materials.alpha_texture[rows["Leaf"]]
+    assert alpha_texture >= 0 and s.materials.textures[alpha_texture].name.endswith("(alpha)")
+    assert not any("alpha" in w for w in s.warnings)
     scene = bpy.context.scene
     set_resolution(scene, 8, 8)
     set_world_color(scene, (1, 1, 1))
