@@ -13,10 +13,22 @@ colour), Glass BSDF (the dielectric lobe:
 Cycles tints its reflection and refraction by the colour; here the reflection by the
 colour's largest channel, the refraction by the colour; so Multiscatter GGX's
 multi-bounce tint, the colour in Cycles, is colour / largest channel here: the same when
-a channel is 1), Emission, and Mix Shader (constant factor) / Add Shader of those,
-through reroutes and muted nodes. Inputs may be
+a channel is 1), Emission, Transparent BSDF, and Mix Shader (constant factor) / Add Shader
+of those, through reroutes and muted nodes. Inputs may be
 constant, an RGB / Value node, or an Image Texture through the UVs (Base Color / Color,
 Roughness, Metallic per texel; elsewhere its average).
+
+Alpha (vpl_engine/cutouts.py, docs/ALGORITHMS.md 13): Transparent BSDFs add up to the
+weight `transparent` of the mixture, the material's alpha is 1 - transparent, and the rest
+of the mixture, divided by alpha, is what a ray meets where it stops. Principled's Alpha
+is such a mix; an Image Texture on it, or on the factor of a Mix Shader whose first
+shader is a Transparent BSDF, gives the alpha per texel (`alpha_texture`; the texture's
+Alpha output, or its Color as a value), the surface then being the other shader whole.
+Shading normals (surface.py, docs/ALGORITHMS.md 14): the Normal input of Principled,
+Diffuse and Glossy may take a tangent-space Normal Map of an Image Texture
+(`normal_texture`, its Strength), a Bump of an Image Texture's height (`bump_texture`,
+Strength, Distance, Invert), or a Bump over such a Normal Map; anything else there is
+named and rendered flat. Mixed closures keep the normal of the one with the most weight.
 
 Principled (v2, as Cycles' svm_node_principled_bsdf): diffuse = base (1 - metallic)(1 -
 transmission). The GGX lobe holds two of its closures. The metal (weight metallic):
@@ -130,13 +142,19 @@ class Closure:
     spec_f82: np.ndarray = field(default_factory=lambda: np.zeros(3))         # sum w b of F82-tint lobes
     spec_fss: np.ndarray = field(default_factory=lambda: np.zeros(3))         # sum w Fss^2 of Multiscatter lobes
     spec_fss_weight: np.ndarray = field(default_factory=lambda: np.zeros(3))  # sum w Fss of all GGX lobes
+    # Weight of Transparent BSDFs: the material's alpha is 1 - transparent (cutouts.py).
+    transparent: float = 0.0
     textures: dict = field(default_factory=dict)   # kind -> (texture index, weight)
+    # Shading-normal settings of the normal / bump textures (normal_strength, bump_strength,
+    # bump_distance): the strongest closure's, as its texture.
+    shading: dict = field(default_factory=dict)
 
     def scaled(self, w):
         out = Closure()
         for name in _LINEAR:
             setattr(out, name, getattr(self, name) * w)
         out.textures = {k: (i, wt * w) for k, (i, wt) in self.textures.items()}
+        out.shading = dict(self.shading)
         return out
 
     def __add__(self, other):
@@ -144,13 +162,23 @@ class Closure:
         for name in _LINEAR:
             setattr(out, name, getattr(self, name) + getattr(other, name))
         out.textures = dict(self.textures)
+        out.shading = dict(self.shading)
         for kind, (index, weight) in other.textures.items():
             if kind not in out.textures or weight > out.textures[kind][1]:
                 out.textures[kind] = (index, weight)
+                out.shading.update({k: other.shading[k] for k in _SHADING.get(kind, ()) if k in other.shading})
         return out
 
     def entry(self, name):
         """The Materials.build dict of this closure."""
+        alpha = float(np.clip(1.0 - self.transparent, 0.0, 1.0))
+        if self.transparent > 0 and alpha > _EPS:
+            # Where a ray stops (probability alpha) it meets the rest of the mixture, whole.
+            opaque = self.scaled(1.0 / alpha)
+            opaque.transparent = 0.0
+            entry = opaque.entry(name)
+            entry["alpha"] = alpha
+            return entry
         tint = self.spec_tint
         f0 = np.where(tint > _EPS, self.spec_tint_f0 / np.maximum(tint, _EPS), 0.0)
         # The core re-evaluates textured materials as f0 = lerp(dielectric_f0, base, metallic)
@@ -183,13 +211,18 @@ class Closure:
                          layer_multiscatter=self.layer_multiscatter / w)
         for kind, (index, _) in self.textures.items():
             entry[f"{kind}_texture"] = index
+        entry.update(self.shading)
+        if self.transparent > 0:
+            entry["alpha"] = 0.0
         return entry
 
 
+# The settings that go with a texture kind (Closure.shading).
+_SHADING = {"normal": ("normal_strength",), "bump": ("bump_strength", "bump_distance")}
 _LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass",
            "glass_multiscatter", "ior_sum", "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale",
            "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "spec_dielectric", "spec_ior_sum",
-           "spec_ior_weight", "spec_f82", "spec_fss", "spec_fss_weight")
+           "spec_ior_weight", "spec_f82", "spec_fss", "spec_fss_weight", "transparent")
 # Materials arrays beyond vpl_engine.scene.Materials' fields (read by bsdf.params_at): entry
 # key -> (default, channels).
 GLOSSY_FIELDS = {"specular_dielectric": ((0.0, 0.0, 0.0), 3), "specular_ior": (1.5, 1), "specular_f82": ((0.0, 0.0, 0.0), 3),
@@ -318,6 +351,9 @@ class MaterialTable:
         if output.inputs["Displacement"].is_linked:
             self._note("ignored", "displacement")
         closure = self._shader(linked_source(output.inputs["Surface"]), depth=0)
+        correction = getattr(getattr(material, "cycles", None), "use_bump_map_correction", True)
+        if correction and ("normal" in closure.textures or "bump" in closure.textures):
+            self._note("ignored", "Bump Map Correction (the grazing-light shadowing of mapped normals)")
         return closure.entry(material.name)
 
     def _shader(self, source, depth):
@@ -330,6 +366,14 @@ class MaterialTable:
             return neutral_closure()
         kind = node.bl_idname
         if kind == "ShaderNodeMixShader":
+            first = linked_source(node.inputs[1])
+            if first is not None and first.node.bl_idname == "ShaderNodeBsdfTransparent":
+                # Mix(alpha, Transparent, surface): a cut-out, the alpha per texel.
+                alpha, alpha_tex = self._scalar_tex(node.inputs[0])
+                if alpha_tex is not None:
+                    closure = self._shader(linked_source(node.inputs[2]), depth + 1)
+                    closure.textures["alpha"] = (alpha_tex, 1.0)
+                    return closure
             fac = float(np.clip(self._scalar(node.inputs[0]), 0.0, 1.0))
             a = self._shader(linked_source(node.inputs[1]), depth + 1)
             b = self._shader(linked_source(node.inputs[2]), depth + 1)
@@ -346,15 +390,16 @@ class MaterialTable:
             closure = Closure(diffuse=color, diffuse_scale=1.0)
             if tex is not None:
                 closure.textures["base"] = (tex, 1.0)
-            return closure
+            return self._with_normal(closure, node.inputs["Normal"])
         if kind in {"ShaderNodeBsdfGlossy", "ShaderNodeBsdfAnisotropic"}:   # Glossy's idname since 4.0
             color, _ = self._color(node.inputs["Color"])
             rough = self._scalar(node.inputs["Roughness"])
             self._check_anisotropy(node, "Anisotropy")
             weight = luminance(color)
             # Cycles' Multiscatter GGX Glossy: Fss = its colour (a constant Fresnel).
-            return Closure(spec_tint=color, spec_tint_f0=color, rough_sum=weight * rough, rough_weight=weight,
-                           spec_fss=color * color * _multiscatter(node), spec_fss_weight=color)
+            return self._with_normal(Closure(spec_tint=color, spec_tint_f0=color, rough_sum=weight * rough,
+                                             rough_weight=weight, spec_fss=color * color * _multiscatter(node),
+                                             spec_fss_weight=color), node.inputs["Normal"])
         if kind == "ShaderNodeBsdfGlass":
             color, _ = self._color(node.inputs["Color"])
             rough = self._scalar(node.inputs["Roughness"])
@@ -363,6 +408,11 @@ class MaterialTable:
             glass_weight = float(np.max(color))
             return Closure(glass_weight=glass_weight, glass=color, glass_multiscatter=glass_weight * _multiscatter(node),
                            rough_sum=weight * rough, rough_weight=weight, ior_sum=ior, ior_weight=1.0)
+        if kind == "ShaderNodeBsdfTransparent":
+            color, _ = self._color(node.inputs["Color"])
+            if np.any(np.abs(color - 1.0) > 1e-6):
+                self._note("approximated", "Transparent BSDF colour (rendered white)")
+            return Closure(transparent=1.0)
         if kind == "ShaderNodeEmission":
             color, _ = self._color(node.inputs["Color"])
             return Closure(emission=color * self._scalar(node.inputs["Strength"]))
@@ -386,14 +436,11 @@ class MaterialTable:
                             ("Thin Film Thickness", "Principled thin film")):
             if self._scalar(inputs[name]) > 0:
                 self._note("ignored", label)
-        if self._scalar(inputs["Alpha"]) < 1:
-            self._note("ignored", "alpha (rendered opaque)")
         if "Diffuse Roughness" in inputs and self._scalar(inputs["Diffuse Roughness"]) > 0:
             self._note("ignored", "Principled diffuse roughness (rendered Lambertian)")
         self._check_anisotropy(node, "Anisotropic")
-        for name in ("Normal", "Coat Normal"):
-            if inputs[name].is_linked:
-                self._note("ignored", "normal / bump maps")
+        if inputs["Coat Normal"].is_linked and self._scalar(inputs["Coat Weight"]) > 0:
+            self._note("ignored", "Principled coat normal")
         # Three lobes: metal (weight m, f0 = base), dielectric specular over the diffuse
         # (weight (1-m)(1-t)) and glass (weight (1-m)t, reflecting through its own Fresnel).
         # Blender's Specular IOR Level 0.5 leaves the IOR's F0 unchanged.
@@ -434,6 +481,47 @@ class MaterialTable:
         for kind, tex in (("base", base_tex), ("metallic", metallic_tex), ("roughness", rough_tex)):
             if tex is not None:
                 closure.textures[kind] = (tex, 1.0)
+        closure = self._with_normal(closure, inputs["Normal"])
+        alpha, alpha_tex = self._scalar_tex(inputs["Alpha"])
+        if alpha_tex is not None:
+            closure.textures["alpha"] = (alpha_tex, 1.0)
+        elif alpha < 1:
+            alpha = max(alpha, 0.0)
+            closure = closure.scaled(alpha) + Closure(transparent=1.0 - alpha)
+        return closure
+
+    def _with_normal(self, closure, socket):
+        """`closure` with the shading normal of a BSDF's Normal input: a tangent-space Normal
+        Map of an image, a Bump of an image's height, or a Bump over such a Normal Map."""
+        source = linked_source(socket)
+        if source is None:
+            return closure
+        node = source.node
+        if node.bl_idname == "ShaderNodeBump":
+            height = self._value(node.inputs["Height"], want="value", texel=True)
+            if isinstance(height, _Tex):
+                distance = self._scalar(node.inputs["Distance"]) * (-1.0 if node.invert else 1.0)
+                closure.textures["bump"] = (height.index, 1.0)
+                closure.shading.update(bump_strength=float(np.clip(self._scalar(node.inputs["Strength"]), 0, 1)),
+                                       bump_distance=distance)
+            elif node.inputs["Height"].is_linked:
+                self._note("unsupported", "Bump height not from an image texture (flat)")
+            under = linked_source(node.inputs["Normal"])
+            if under is None:
+                return closure
+            node = under.node
+        if node.bl_idname == "ShaderNodeNormalMap":
+            if node.space != "TANGENT":
+                self._note("unsupported", f"Normal Map in {node.space.lower()} space (flat)")
+                return closure
+            color = self._value(node.inputs["Color"], want="color", texel=True)
+            if isinstance(color, _Tex):
+                closure.textures["normal"] = (color.index, 1.0)
+                closure.shading["normal_strength"] = max(self._scalar(node.inputs["Strength"]), 0.0)
+            elif node.inputs["Color"].is_linked:
+                self._note("unsupported", "Normal Map colour not from an image texture (flat)")
+            return closure
+        self._note("unsupported", f"{node.bl_label} as a normal (flat)")
         return closure
 
     def _check_anisotropy(self, node, name):

@@ -12,7 +12,8 @@ from .environment import Environment
 # Upper limits of the material fields that may exceed 1 (the others are clamped to
 # [0, 1]): the exporter's energy-matched dielectric specular tint reaches 1.08
 # (export/materials.py schlick_energy_match).
-MATERIAL_MAXIMA = {"emission": np.inf, "ior": np.inf, "layer_ior": np.inf, "specular_tint": 1.1}
+MATERIAL_MAXIMA = {"emission": np.inf, "ior": np.inf, "layer_ior": np.inf, "specular_tint": 1.1, "normal_strength": 10.0,
+                   "bump_distance": 1e3}
 
 
 # Geometry and lights farther from the origin than this are dropped: float32 steps there
@@ -73,6 +74,13 @@ class Materials:
     layer_ior      (M,)  the IOR of its F0
     layer_multiscatter (M,) its share with Multiscatter GGX
     pass_index     (M,)  int32 Blender's material pass index (the Material Index pass); 0 by default
+    alpha          (M,)  probability that a ray stops at the surface (1 = opaque, the
+        default; cutouts.py), replaced per texel by alpha_texture's channel 0 where that
+        (M,) int32 texture index is not -1
+    normal_texture (M,)  int32 texture index of a tangent-space normal map or -1 (surface.py)
+    normal_strength (M,) its strength, as the Normal Map node's (0 = the mesh's normal)
+    bump_texture   (M,)  int32 texture index of a Bump node's height (channel 0) or -1
+    bump_strength, bump_distance (M,) the Bump node's (the distance negative when inverted)
     names          M material names (for messages)
     """
     names: list
@@ -97,6 +105,13 @@ class Materials:
     metallic_texture: np.ndarray
     textures: list = field(default_factory=list)
     pass_index: np.ndarray = None
+    alpha: np.ndarray = None
+    alpha_texture: np.ndarray = None
+    normal_texture: np.ndarray = None
+    normal_strength: np.ndarray = None
+    bump_texture: np.ndarray = None
+    bump_strength: np.ndarray = None
+    bump_distance: np.ndarray = None
 
     @classmethod
     def build(cls, entries, textures=()):
@@ -106,7 +121,9 @@ class Materials:
                         emission=(0.0, 0.0, 0.0), metallic=0.0,
                         dielectric_f0=(0.0, 0.0, 0.0), diffuse_scale=1.0, layer_weight=0.0, layer_f0=(0.0, 0.0, 0.0),
                         layer_ior=1.0, layer_multiscatter=0.0, base_texture=-1,
-                        roughness_texture=-1, metallic_texture=-1, pass_index=0)
+                        roughness_texture=-1, metallic_texture=-1, pass_index=0, alpha=1.0, alpha_texture=-1,
+                        normal_texture=-1, normal_strength=1.0, bump_texture=-1, bump_strength=1.0,
+                        bump_distance=1.0)
         entries = [dict(defaults, **e) for e in entries] or [dict(defaults, name="default")]
         def col(k, dtype=np.float32):
             return np.array([e[k] for e in entries], dtype=dtype)
@@ -120,7 +137,10 @@ class Materials:
                    base_texture=col("base_texture", np.int32),
                    roughness_texture=col("roughness_texture", np.int32),
                    metallic_texture=col("metallic_texture", np.int32), textures=list(textures),
-                   pass_index=col("pass_index", np.int32))
+                   pass_index=col("pass_index", np.int32), alpha=col("alpha"),
+                   alpha_texture=col("alpha_texture", np.int32), normal_texture=col("normal_texture", np.int32),
+                   normal_strength=col("normal_strength"), bump_texture=col("bump_texture", np.int32),
+                   bump_strength=col("bump_strength"), bump_distance=col("bump_distance"))
 
     def __len__(self):
         return len(self.names)
@@ -568,9 +588,21 @@ class Scene:
     def _clean_materials(self):
         m = self.materials
         count = len(m)
+        if m.alpha is None:
+            m.alpha = np.ones(count, np.float32)
+        if m.alpha_texture is None:
+            m.alpha_texture = np.full(count, -1, np.int32)
+        if m.normal_texture is None:
+            m.normal_texture = np.full(count, -1, np.int32)
+        for name, default in (("normal_strength", 1.0), ("bump_strength", 1.0), ("bump_distance", 1.0)):
+            if getattr(m, name) is None:
+                setattr(m, name, np.full(count, default, np.float32))
+        if m.bump_texture is None:
+            m.bump_texture = np.full(count, -1, np.int32)
         for name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission", "roughness",
                      "transmission", "metallic", "diffuse_scale", "ior", "transmission_tint", "multiscatter",
-                     "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter"):
+                     "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "alpha",
+                     "normal_strength", "bump_strength", "bump_distance"):
             value = np.asarray(getattr(m, name), np.float32)
             tail = (3,) if name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission",
                                     "transmission_tint", "layer_f0") else ()
@@ -578,7 +610,7 @@ class Scene:
                 raise SceneError(f"materials.{name}: expected shape {(count,) + tail}, got {value.shape}")
             bad = ~np.isfinite(value) if value.ndim == 1 else ~np.all(np.isfinite(value), axis=1)
             high = MATERIAL_MAXIMA.get(name, 1.0)
-            low = 1.0 if name in ("ior", "layer_ior") else 0.0
+            low = 1.0 if name in ("ior", "layer_ior") else (-high if name == "bump_distance" else 0.0)
             # Non-finite values become the low end (an infinite emission is no usable light).
             clipped = np.clip(np.nan_to_num(value, nan=low, posinf=high if high < np.inf else low, neginf=low),
                               low, high)
@@ -587,7 +619,8 @@ class Scene:
                 self.warnings.append(f"material '{m.names[i]}': {name} out of range or not finite, "
                                      f"clamped to [{low}, {high}]")
             setattr(m, name, clipped.astype(np.float32))
-        for name in ("base_texture", "roughness_texture", "metallic_texture"):
+        for name in ("base_texture", "roughness_texture", "metallic_texture", "alpha_texture", "normal_texture",
+                     "bump_texture"):
             index = np.asarray(getattr(m, name), np.int32).reshape(-1)
             if len(index) != count:
                 raise SceneError(f"materials.{name}: expected {count} entries, got {len(index)}")

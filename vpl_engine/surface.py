@@ -53,6 +53,85 @@ def scatters(points, w, index=slice(None)):
     return ((cos > 0) & (geo_cos > 0)) | (glass & (cos < 0) & (geo_cos < 0))
 
 
+def triangle_tangents(corners, corner_uvs):
+    """Per-triangle tangent (N,3) (the direction of increasing u, unnormalised) and the
+    sign (N,) of the UV map's orientation, from corner positions (N,3,3) and UVs (N,3,2)."""
+    e1, e2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    du1, dv1 = corner_uvs[:, 1, 0] - corner_uvs[:, 0, 0], corner_uvs[:, 1, 1] - corner_uvs[:, 0, 1]
+    du2, dv2 = corner_uvs[:, 2, 0] - corner_uvs[:, 0, 0], corner_uvs[:, 2, 1] - corner_uvs[:, 0, 1]
+    det = du1 * dv2 - du2 * dv1
+    tangent = (e1 * dv2[:, None] - e2 * dv1[:, None]) * np.where(det != 0, 1.0 / np.where(det != 0, det, 1.0), 0.0)[:, None]
+    return tangent, np.where(det < 0, -1.0, 1.0)
+
+
+def normal_mapped(materials, material, uv, normal, corners, corner_uvs):
+    """Shading normals (N,3) of tangent-space normal maps, as Cycles' Normal Map node: the
+    texel c in [0, 1]^3 is 2c - 1 in the frame (tangent, sign * normal x tangent, normal),
+    x and y scaled by the strength s and z mixed from 1 by it; `normal` is the
+    interpolated one, before facing the ray. The tangent is the triangle's (the direction
+    of increasing u) made orthogonal to the normal: MikkTSpace's per-vertex tangents, which
+    Cycles interpolates, agree on flat and gently curved meshes (docs/ALGORITHMS.md 14)."""
+    tangent, sign = triangle_tangents(corners, corner_uvs)
+    tangent = tangent - normal * np.sum(tangent * normal, axis=1, keepdims=True)
+    length = np.linalg.norm(tangent, axis=1, keepdims=True)
+    usable = (length[:, 0] > 1e-20)
+    tangent = tangent / np.maximum(length, 1e-300)
+    bitangent = sign[:, None] * np.cross(normal, tangent)
+    texture = materials.normal_texture[material]
+    strength = materials.normal_strength[material].astype(np.float64)
+    c = np.zeros((len(material), 3))
+    for index in np.unique(texture):
+        rows = np.flatnonzero(texture == index)
+        texel = bsdf._sample_texture(materials.textures[index], uv[rows])
+        c[rows] = 2.0 * (texel[:, :3] if texel.shape[1] >= 3 else np.repeat(texel[:, :1], 3, axis=1)) - 1.0
+    c[:, 0] *= strength
+    c[:, 1] *= strength
+    c[:, 2] = 1.0 + (c[:, 2] - 1.0) * np.clip(strength, 0.0, 1.0)
+    mapped = c[:, 0:1] * tangent + c[:, 1:2] * bitangent + c[:, 2:3] * normal
+    length = np.linalg.norm(mapped, axis=1, keepdims=True)
+    ok = usable & (length[:, 0] > 1e-20) & np.all(np.isfinite(mapped), axis=1)
+    return np.where(ok[:, None], mapped / np.maximum(length, 1e-300), normal)
+
+
+def bump_mapped(materials, material, uv, normal, corners, corner_uvs):
+    """Shading normals (N,3) of Bump nodes on a height texture, as Cycles' svm_node_set_bump
+    in the limit of its small filter width: N' = normalize(N - distance grad h) with grad h
+    the height's surface gradient (its UV derivatives, by differences of a tenth of a
+    texel, through the triangle's UV parametrisation), then mixed with N by the strength."""
+    e1, e2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    du1, dv1 = corner_uvs[:, 1, 0] - corner_uvs[:, 0, 0], corner_uvs[:, 1, 1] - corner_uvs[:, 0, 1]
+    du2, dv2 = corner_uvs[:, 2, 0] - corner_uvs[:, 0, 0], corner_uvs[:, 2, 1] - corner_uvs[:, 0, 1]
+    det = du1 * dv2 - du2 * dv1
+    inv = np.where(det != 0, 1.0 / np.where(det != 0, det, 1.0), 0.0)[:, None]
+    dp_du = (e1 * dv2[:, None] - e2 * dv1[:, None]) * inv
+    dp_dv = (e2 * du1[:, None] - e1 * du2[:, None]) * inv
+    # Gradients of u and v along the surface: the dual basis of (dP/du, dP/dv) in the plane.
+    cross_vn, cross_nu = np.cross(dp_dv, normal), np.cross(normal, dp_du)
+    frame = np.sum(dp_du * cross_vn, axis=1, keepdims=True)
+    frame = np.where(np.abs(frame) > 1e-30, frame, np.inf)
+    grad_u, grad_v = cross_vn / frame, cross_nu / frame
+    texture = materials.bump_texture[material]
+    dh_du, dh_dv = np.zeros(len(material)), np.zeros(len(material))
+    for index in np.unique(texture):
+        rows = np.flatnonzero(texture == index)
+        tex = materials.textures[index]
+        h, w = tex.pixels.shape[:2]
+        du, dv = 0.1 / w, 0.1 / h
+        at = uv[rows]
+        height = lambda a, b: bsdf._sample_texture(tex, at + np.array([a, b]))[:, 0]   # noqa: E731
+        dh_du[rows] = (height(du, 0.0) - height(-du, 0.0)) / (2 * du)
+        dh_dv[rows] = (height(0.0, dv) - height(0.0, -dv)) / (2 * dv)
+    gradient = dh_du[:, None] * grad_u + dh_dv[:, None] * grad_v
+    distance = materials.bump_distance[material].astype(np.float64)[:, None]
+    strength = np.maximum(materials.bump_strength[material].astype(np.float64), 0.0)[:, None]
+    bumped = normal - distance * gradient
+    length = np.linalg.norm(bumped, axis=1, keepdims=True)
+    ok = (length[:, 0] > 1e-20) & np.all(np.isfinite(bumped), axis=1)
+    bumped = np.where(ok[:, None], bumped / np.maximum(length, 1e-300), normal)
+    mixed = strength * bumped + (1 - strength) * normal
+    return mixed / np.maximum(np.linalg.norm(mixed, axis=1, keepdims=True), 1e-300)
+
+
 def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -> SurfacePoints:
     """Surface points at `hits` (all entries must be hits) of rays origins + t directions.
     Positions come from the barycentrics (more precise than origins + t directions)."""
@@ -66,6 +145,17 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     cn = scene.corner_normals[prim].astype(np.float64)
     normal = b0 * cn[:, 0] + b1 * cn[:, 1] + b2 * cn[:, 2]
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    cuv = scene.corner_uvs[prim].astype(np.float64)
+    uv = b0 * cuv[:, 0] + b1 * cuv[:, 1] + b2 * cuv[:, 2]
+    material = scene.triangle_material[prim]
+    mapped = np.flatnonzero(scene.materials.normal_texture[material] >= 0)
+    if len(mapped):
+        normal[mapped] = normal_mapped(scene.materials, material[mapped], uv[mapped], normal[mapped],
+                                       corners[mapped], cuv[mapped])
+    bumped = np.flatnonzero(scene.materials.bump_texture[material] >= 0)
+    if len(bumped):
+        normal[bumped] = bump_mapped(scene.materials, material[bumped], uv[bumped], normal[bumped],
+                                     corners[bumped], cuv[bumped])
     geo = scene.face_normals[prim].astype(np.float64)
     d = np.asarray(directions, np.float64)
     wo = -d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -74,9 +164,6 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     geo = geo * flip
     normal = normal * flip
     normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
-    cuv = scene.corner_uvs[prim].astype(np.float64)
-    uv = b0 * cuv[:, 0] + b1 * cuv[:, 1] + b2 * cuv[:, 2]
-    material = scene.triangle_material[prim]
     params = bsdf.params_at(scene.materials, material, uv)
     # Relative IOR seen from wo: leaving a closed object through its back face inverts it.
     params.ior = np.where(front, params.ior, 1.0 / params.ior).astype(np.float32)
