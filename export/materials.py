@@ -16,7 +16,10 @@ multi-bounce tint, the colour in Cycles, is colour / largest channel here: the s
 a channel is 1), Emission, Transparent BSDF, and Mix Shader (constant factor) / Add Shader
 of those, through reroutes and muted nodes. Inputs may be
 constant, an RGB / Value node, or an Image Texture through the UVs (Base Color / Color,
-Roughness, Metallic per texel; elsewhere its average).
+Roughness, Metallic per texel; elsewhere its average). Any other node graph on an input
+is evaluated over UV space into a texture when it needs nothing but UVs (export/nodes.py:
+checkers, gradients, colour ramps, mixes, maths ... of the UVs and of images) and then
+used like an image; one that needs more is named and rendered as the socket's value.
 
 Alpha (vpl_engine/cutouts.py, docs/ALGORITHMS.md 13): Transparent BSDFs add up to the
 weight `transparent` of the mixture, the material's alpha is 1 - transparent, and the rest
@@ -557,9 +560,12 @@ class MaterialTable:
         kind = node.bl_idname
         if kind in {"ShaderNodeRGB", "ShaderNodeValue"}:
             return convert_value(socket_default(source), want)
-        if kind == "ShaderNodeTexImage":
+        if kind == "ShaderNodeTexImage" and node.projection == "FLAT":
             vector = linked_source(node.inputs["Vector"])
             if vector is not None and not _is_uv_source(vector):
+                baked = self._baked(source, want, texel)
+                if baked is not None:
+                    return baked
                 self._note("approximated", f"texture coordinates from {vector.node.bl_label} (UVs used)")
             use = "alpha" if source.name == "Alpha" else ("color" if want == "color" else "value")
             index = self.textures.index(node.image, use)
@@ -567,8 +573,43 @@ class MaterialTable:
                 return _Tex(index)
             self._note("approximated", "image texture on an input without per-texel support (average used)")
             return convert_value(self.textures.mean(index), want)
-        self._note("unsupported", node.bl_label)
+        baked = self._baked(source, want, texel)
+        if baked is not None:
+            return baked
         return np.array(NEUTRAL) if want == "color" else float(convert_value(socket_default(socket), want))
+
+    def _baked(self, source, want, texel):
+        """The node graph behind output socket `source` evaluated over UV space into a
+        texture (export/nodes.py): a constant when it does not depend on the UVs, a _Tex
+        (per texel) or its average otherwise; None, with the unsupported node named, when
+        it needs more than UVs. As fine as the largest image in the graph (256 to 2048
+        texels), else BAKE_TEXELS; wrapped outside [0, 1] like every texture."""
+        from .nodes import Evaluator, Points, Unsupported
+        size = _bake_size(source.node)
+        c = (np.arange(size) + 0.5) / size
+        u, v = np.meshgrid(c, c[::-1])          # rows top-down, v = 1 at the top
+        uv = np.stack([u.ravel(), v.ravel(), np.zeros(size * size)], axis=1)
+        evaluator = Evaluator(Points(None, None, uv=uv), self.textures)
+        try:
+            value = evaluator.output(source)
+        except Unsupported as unsupported:
+            self._note("unsupported", str(unsupported))
+            return None
+        rgb = value if value.ndim == 2 else np.repeat(value[:, None], 3, axis=1)
+        if want == "value":
+            scalar = value if value.ndim == 1 else (value @ LUMINANCE.astype(np.float64)
+                                                    if source.type == "RGBA" else value.mean(axis=1))
+            rgb = np.repeat(scalar[:, None], 3, axis=1)
+        if not evaluator.uses_points:
+            return rgb[0].copy() if want == "color" else float(rgb[0, 0])
+        rgba = np.concatenate([rgb, np.ones((len(rgb), 1))], axis=1).astype(np.float32).reshape(size, size, 4)
+        key = ("baked", source.id_data.as_pointer(), source.node.name, source.identifier, want)
+        index = self.textures.add_baked(key, rgba, "color" if want == "color" else "value",
+                                        f"{source.node.bl_label} in '{source.id_data.name}'")
+        if texel:
+            return _Tex(index)
+        self._note("approximated", f"{source.node.bl_label} on an input without per-texel support (average used)")
+        return convert_value(self.textures.mean(index), want)
 
 
 def _multiscatter(node):
@@ -579,6 +620,29 @@ def _multiscatter(node):
 @dataclass
 class _Tex:
     index: int
+
+
+# Texels per side of a baked input without images in its graph.
+BAKE_TEXELS = 512
+
+
+def _bake_size(node):
+    """Texels per side for baking the graph ending at `node`: its largest image's side."""
+    side = _largest_image(node, set())
+    return int(np.clip(side, 256, 2048)) if side else BAKE_TEXELS
+
+
+def _largest_image(node, seen):
+    if node.name in seen:
+        return 0
+    seen.add(node.name)
+    image = getattr(node, "image", None)
+    side = max(image.size) if image is not None else 0
+    for socket in node.inputs:
+        upstream = linked_source(socket)
+        if upstream is not None:
+            side = max(side, _largest_image(upstream.node, seen))
+    return side
 
 
 def linked_source(socket):

@@ -5,7 +5,9 @@ point: floats as (N,), colours and vectors as (N, 3). The formulas are Cycles' (
 svm/ kernel nodes). Points carry what the texture-coordinate nodes read; for the world
 (export/world.py) a point is a direction D leaving the scene: Generated and Object are
 D, Normal is -D, as in Cycles' background shader setup, and an Environment Texture
-without a Vector input looks up D.
+without a Vector input looks up D. For a material input baked into a texture
+(export/materials.py) a point is a texel of UV space: UV coordinates only, which an
+Image Texture without a Vector input reads too.
 
 A node the evaluator does not know raises Unsupported naming it, so the caller can fall
 back (the world is then baked by Cycles itself) instead of rendering it wrong.
@@ -28,11 +30,16 @@ class Unsupported(Exception):
 @dataclass
 class Points:
     """N shading points: `position` (N,3) is what Generated / Object coordinates read,
-    `normal` (N,3) what Normal reads; camera_ray says whether the rays are camera rays
-    (Light Path "Is Camera Ray")."""
+    `normal` (N,3) what Normal reads, `uv` (N,3) what UV reads (None where the points
+    have none of them); camera_ray says whether the rays are camera rays (Light Path
+    "Is Camera Ray")."""
     position: np.ndarray
     normal: np.ndarray
     camera_ray: bool = False
+    uv: np.ndarray = None
+
+    def __len__(self):
+        return len(self.position if self.position is not None else self.uv)
 
 
 def _constant(value, socket_type, n):
@@ -160,7 +167,7 @@ class Evaluator:
 
     def __init__(self, points, textures):
         self.points = points
-        self.n = len(points.position)
+        self.n = len(points)
         self.textures = textures
         self.uses_points = False
         self.uses_light_path = False
@@ -187,12 +194,20 @@ class Evaluator:
 
     # ------------------------------------------------------------ coordinates
     def position(self):
-        self.uses_points = True
-        return self.points.position
+        return self._attribute("position", "Generated / Object coordinates")
 
     def normal(self):
+        return self._attribute("normal", "Normal coordinates")
+
+    def uv(self):
+        return self._attribute("uv", "UV coordinates")
+
+    def _attribute(self, name, what):
+        value = getattr(self.points, name)
+        if value is None:
+            raise Unsupported(f"{what} (not known where this input is evaluated)")
         self.uses_points = True
-        return self.points.normal
+        return value
 
 
 def _value(ev, node, out):
@@ -212,7 +227,15 @@ def _tex_coord(ev, node, out):
         return p
     if out.name == "Normal":
         return ev.normal()
+    if out.name == "UV":
+        return ev.uv()
     raise Unsupported(f"Texture Coordinate output {out.name}")
+
+
+def _uv_map(ev, node, out):
+    if node.uv_map:
+        raise Unsupported(f"UV Map '{node.uv_map}' (only the active render UV map)")
+    return ev.uv()
 
 
 def _mapping(ev, node, out):
@@ -247,13 +270,11 @@ def _environment(ev, node, out):
 
 
 def _image(ev, node, out):
-    if not node.inputs["Vector"].is_linked:
-        raise Unsupported("Image Texture without a Vector input (UVs)")
     if node.projection != "FLAT":
         raise Unsupported(f"Image Texture projection {node.projection}")
     if node.image is None:
         return _constant([1.0, 0.0, 1.0], "RGBA", ev.n) if out.name == "Color" else np.ones(ev.n)
-    uvw = ev.input(node, "Vector")
+    uvw = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.uv()
     rgba = _bilinear(ev.textures.linear_rgba(node.image), uvw[:, 0], uvw[:, 1], node.interpolation == "Closest")
     return rgba[:, :3].astype(np.float64) if out.name == "Color" else rgba[:, 3].astype(np.float64)
 
@@ -391,6 +412,88 @@ def _bright_contrast(ev, node, out):
     return np.maximum(a * c + b, 0.0)
 
 
+def _checker(ev, node, out):
+    """Cycles' svm_checker."""
+    p = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.position()
+    p = (p * ev.input(node, "Scale")[:, None] + 0.000001) * 0.999999
+    i = np.abs(np.floor(p).astype(np.int64)) % 2
+    fac = ((i[:, 0] == i[:, 1]) == i[:, 2].astype(bool)).astype(np.float64)
+    if out.name == "Fac":
+        return fac
+    return np.where(fac[:, None] == 1.0, ev.input(node, "Color1"), ev.input(node, "Color2"))
+
+
+def _rgb_to_hsv(c):
+    cmax, cmin = c.max(axis=1), c.min(axis=1)
+    delta = cmax - cmin
+    s = np.where(cmax != 0, delta / np.where(cmax != 0, cmax, 1.0), 0.0)
+    safe = np.where(delta != 0, delta, 1.0)
+    r, g, b = ((cmax[:, None] - c) / safe[:, None]).T
+    h = np.where(c[:, 0] == cmax, b - g, np.where(c[:, 1] == cmax, 2.0 + r - b, 4.0 + g - r)) / 6.0
+    h = np.where(h < 0, h + 1.0, h)
+    return np.stack([np.where(s != 0, h, 0.0), s, cmax], axis=1)
+
+
+def _hsv_to_rgb(hsv):
+    h, s, v = hsv.T
+    h = np.where(h == 1.0, 0.0, h) * 6.0
+    i = np.floor(h)
+    f = h - i
+    p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
+    choices = [np.stack(c, axis=1) for c in ((v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q))]
+    rgb = np.select([i[:, None] == k for k in range(5)], choices[:5], choices[5])
+    return np.where((s != 0)[:, None], rgb, v[:, None])
+
+
+def _hue_saturation(ev, node, out):
+    """Cycles' svm_node_hsv."""
+    color = ev.input(node, "Color")
+    hsv = _rgb_to_hsv(color)
+    hsv[:, 0] = np.mod(hsv[:, 0] + ev.input(node, "Hue") + 0.5, 1.0)
+    hsv[:, 1] = np.clip(hsv[:, 1] * ev.input(node, "Saturation"), 0.0, 1.0)
+    hsv[:, 2] = hsv[:, 2] * ev.input(node, "Value")
+    fac = ev.input(node, "Fac")[:, None]
+    return np.maximum(fac * _hsv_to_rgb(hsv) + (1 - fac) * color, 0.0)
+
+
+def _map_range(ev, node, out):
+    """Cycles' svm_node_map_range for floats."""
+    if node.data_type != "FLOAT":
+        raise Unsupported(f"Map Range of {node.data_type.lower()}s")
+    value = ev.socket(node.inputs[0])
+    from_min, from_max, to_min, to_max = (ev.socket(node.inputs[i]) for i in range(1, 5))
+    span = from_max - from_min
+    f = np.where(span != 0, (value - from_min) / np.where(span != 0, span, 1.0), 0.0)
+    kind = node.interpolation_type
+    if kind == "STEPPED":
+        steps = ev.socket(node.inputs[5])
+        f = np.where(steps > 0, np.floor(f * (steps + 1)) / np.where(steps > 0, steps, 1.0), 0.0)
+    elif kind in ("SMOOTHSTEP", "SMOOTHERSTEP"):
+        f = np.clip(f, 0.0, 1.0)
+        f = f * f * (3 - 2 * f) if kind == "SMOOTHSTEP" else f * f * f * (f * (f * 6 - 15) + 10)
+    result = to_min + f * (to_max - to_min)
+    if node.clamp and kind in ("LINEAR", "STEPPED"):
+        result = np.clip(result, np.minimum(to_min, to_max), np.maximum(to_min, to_max))
+    return result
+
+
+def _rgb_curves(ev, node, out):
+    """RGB Curves through a 1024-entry table of Blender's own curve evaluation (C, then
+    R, G, B of each channel), mixed by Fac."""
+    mapping = node.mapping
+    mapping.initialize()
+    x = np.linspace(0.0, 1.0, 1024)
+    combined, *channels = [np.array([mapping.evaluate(mapping.curves[k], float(t)) for t in x])
+                           for k in (3, 0, 1, 2)]
+    color = ev.input(node, "Color")
+    out_color = np.empty_like(color)
+    for c, table in enumerate(channels):
+        after_c = np.interp(np.clip(color[:, c], 0, 1), x, combined)
+        out_color[:, c] = np.interp(np.clip(after_c, 0, 1), x, table)
+    fac = ev.input(node, "Fac")[:, None]
+    return fac * out_color + (1 - fac) * color
+
+
 def _light_path(ev, node, out):
     ev.uses_light_path = True
     if out.name == "Is Camera Ray":
@@ -407,4 +510,6 @@ _HANDLERS = {
     "ShaderNodeCombineXYZ": _combine, "ShaderNodeCombineColor": _combine,
     "ShaderNodeValToRGB": _color_ramp, "ShaderNodeInvert": _invert, "ShaderNodeGamma": _gamma,
     "ShaderNodeBrightContrast": _bright_contrast, "ShaderNodeLightPath": _light_path,
+    "ShaderNodeUVMap": _uv_map, "ShaderNodeTexChecker": _checker, "ShaderNodeHueSaturation": _hue_saturation,
+    "ShaderNodeMapRange": _map_range, "ShaderNodeRGBCurve": _rgb_curves,
 }

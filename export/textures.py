@@ -83,6 +83,11 @@ class ImageCache:
     def cached(self, key):
         return self._images[key]
 
+    def put(self, key, rgba, name):
+        """Keep computed RGBA pixels (a baked material input) under `key`, as an image."""
+        entry = self._images[key] = _Decoded((name,), rgba, [])
+        return entry
+
 
 def image_key(image):
     return image.as_pointer() if image is not None else 0
@@ -123,6 +128,13 @@ class TextureTable:
     def register(self, key, use):
         """index() by image key, of an image decoded in this export or an earlier one."""
         return self._register(key, use, lambda: self._images.cached(key))
+
+    def add_baked(self, key, rgba, use, name):
+        """index() of computed (H, W, 4) scene-linear pixels kept under `key` (not an
+        image datablock's), replacing what that key held."""
+        entry = self._images.put(key, rgba, name)
+        self._index.pop((key, use), None)
+        return self._register(key, use, lambda: entry)
 
     def _register(self, key, use, decoded):
         if self.touched is not None:
