@@ -82,6 +82,14 @@ bench-animation: setup
 bench-viewport: setup
 	$(VENV)/bin/python bench/viewport.py
 
+# Full-export time of the largest shared scene and of a 1M-triangle textured scene, with a
+# Sky Texture world baked by Cycles (cold, then from the disk and memory caches: no second
+# bake) and an HDRI world evaluated in NumPy, cold and cached (bench/export_world.py; results
+# in bench/results/export_world.md). About 2 min on 2 cores.
+.PHONY: bench-export
+bench-export: setup
+	$(VENV)/bin/python bench/export_world.py
+
 # Each stage's wall time, CPU time and CPU/wall on 1 and 2 threads for every benchmark
 # scene, engine defaults and with local VPLs (bench/stages.py; results in
 # bench/results/stages.md). About 20 min on 2 cores.
