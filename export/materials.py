@@ -63,8 +63,7 @@ fresnel_f82_Fss, the Glossy's colour): `specular_multiscatter` is the Fss of the
 lobe's Multiscatter share, the closures' Fss averaged by their albedo (weight x Fss; 0
 for GGX and Beckmann closures, which render as GGX). The glass lobe likewise
 (`multiscatter` = 1 for Principled and Glass BSDF with distribution Multiscatter GGX).
-The four `specular_*` arrays are set on the Materials built (build_materials) besides
-its own fields.
+The four `specular_*` entries are Materials fields like the others.
 
 Combining closures is linear in the lobe weights. Diffuse albedo, emission and the
 glass weight add exactly. Two GGX lobes with the same roughness also add exactly:
@@ -226,28 +225,6 @@ _LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", 
            "glass_multiscatter", "ior_sum", "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale",
            "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "spec_dielectric", "spec_ior_sum",
            "spec_ior_weight", "spec_f82", "spec_fss", "spec_fss_weight", "transparent")
-# Materials arrays beyond vpl_engine.scene.Materials' fields (read by bsdf.params_at): entry
-# key -> (default, channels).
-GLOSSY_FIELDS = {"specular_dielectric": ((0.0, 0.0, 0.0), 3), "specular_ior": (1.5, 1), "specular_f82": ((0.0, 0.0, 0.0), 3),
-                 "specular_multiscatter": ((0.0, 0.0, 0.0), 3)}
-
-
-def build_materials(entries, textures):
-    """vpl_engine.scene.Materials of Materials.build entries, with the GLOSSY_FIELDS arrays
-    set on it (finite; the IOR at least 1, the rest in [0, 1] but F82's b, which may be
-    larger)."""
-    materials = vscene.Materials.build(entries, textures)
-    rows = entries or [{}]
-    for key, (default, channels) in GLOSSY_FIELDS.items():
-        values = np.array([e.get(key, default) for e in rows], np.float64).reshape(len(rows), channels)
-        values = np.nan_to_num(values, nan=0.0, posinf=0.0, neginf=0.0)
-        if key == "specular_ior":
-            values = np.maximum(values, 1.0)[:, 0]
-        elif key != "specular_f82":
-            values = np.clip(values, 0.0, 1.0)
-        setattr(materials, key, np.maximum(values, 0.0).astype(np.float32) if key == "specular_f82"
-                else values.astype(np.float32))
-    return materials
 
 
 def neutral_closure():
@@ -307,7 +284,7 @@ class MaterialTable:
             if table:
                 parts = [f"{k} (in {', '.join(repr(n) for n in sorted(v))})" for k, v in sorted(table.items())]
                 self.warnings.append(f"{what}: {'; '.join(parts)}")
-        return build_materials(self._entries, self.textures.textures)
+        return vscene.Materials.build(self._entries, self.textures.textures)
 
     def _replay(self, key, material):
         """The entry of `material` in this export, converted now or earlier."""

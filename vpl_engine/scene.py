@@ -10,10 +10,10 @@ import numpy as np
 from .environment import Environment
 
 # Upper limits of the material fields that may exceed 1 (the others are clamped to
-# [0, 1]): the exporter's energy-matched dielectric specular tint reaches 1.08
-# (export/materials.py schlick_energy_match).
-MATERIAL_MAXIMA = {"emission": np.inf, "ior": np.inf, "layer_ior": np.inf, "specular_tint": 1.1, "normal_strength": 10.0,
-                   "bump_distance": 1e3}
+# [0, 1]): F82-tint's b grows without bound as a Specular Tint darkens; the tint of an
+# Add Shader of GGX closures may pass 1 a little.
+MATERIAL_MAXIMA = {"emission": np.inf, "ior": np.inf, "layer_ior": np.inf, "specular_ior": np.inf,
+                   "specular_f82": np.inf, "specular_tint": 1.1, "normal_strength": 10.0, "bump_distance": 1e3}
 
 
 # Geometry and lights farther from the origin than this are dropped: float32 steps there
@@ -81,6 +81,9 @@ class Materials:
     normal_strength (M,) its strength, as the Normal Map node's (0 = the mesh's normal)
     bump_texture   (M,)  int32 texture index of a Bump node's height (channel 0) or -1
     bump_strength, bump_distance (M,) the Bump node's (the distance negative when inverted)
+    specular_dielectric (M,3), specular_ior (M,), specular_f82 (M,3),
+    specular_multiscatter (M,3): the GGX lobe's Fresnel terms beyond Schlick's and its
+        Multiscatter GGX Fss (bsdf.py)
     names          M material names (for messages)
     """
     names: list
@@ -112,6 +115,10 @@ class Materials:
     bump_texture: np.ndarray = None
     bump_strength: np.ndarray = None
     bump_distance: np.ndarray = None
+    specular_dielectric: np.ndarray = None
+    specular_ior: np.ndarray = None
+    specular_f82: np.ndarray = None
+    specular_multiscatter: np.ndarray = None
 
     @classmethod
     def build(cls, entries, textures=()):
@@ -123,7 +130,8 @@ class Materials:
                         layer_ior=1.0, layer_multiscatter=0.0, base_texture=-1,
                         roughness_texture=-1, metallic_texture=-1, pass_index=0, alpha=1.0, alpha_texture=-1,
                         normal_texture=-1, normal_strength=1.0, bump_texture=-1, bump_strength=1.0,
-                        bump_distance=1.0)
+                        bump_distance=1.0, specular_dielectric=(0.0, 0.0, 0.0), specular_ior=1.5,
+                        specular_f82=(0.0, 0.0, 0.0), specular_multiscatter=(0.0, 0.0, 0.0))
         entries = [dict(defaults, **e) for e in entries] or [dict(defaults, name="default")]
         def col(k, dtype=np.float32):
             return np.array([e[k] for e in entries], dtype=dtype)
@@ -140,7 +148,9 @@ class Materials:
                    pass_index=col("pass_index", np.int32), alpha=col("alpha"),
                    alpha_texture=col("alpha_texture", np.int32), normal_texture=col("normal_texture", np.int32),
                    normal_strength=col("normal_strength"), bump_texture=col("bump_texture", np.int32),
-                   bump_strength=col("bump_strength"), bump_distance=col("bump_distance"))
+                   bump_strength=col("bump_strength"), bump_distance=col("bump_distance"),
+                   **{name: col(name) for name in ("specular_dielectric", "specular_ior", "specular_f82",
+                                                    "specular_multiscatter")})
 
     def __len__(self):
         return len(self.names)
@@ -599,18 +609,24 @@ class Scene:
                 setattr(m, name, np.full(count, default, np.float32))
         if m.bump_texture is None:
             m.bump_texture = np.full(count, -1, np.int32)
+        for name, default, tail in (("specular_dielectric", 0.0, (3,)), ("specular_ior", 1.5, ()),
+                                    ("specular_f82", 0.0, (3,)), ("specular_multiscatter", 0.0, (3,))):
+            if getattr(m, name) is None:
+                setattr(m, name, np.full((count,) + tail, default, np.float32))
         for name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission", "roughness",
                      "transmission", "metallic", "diffuse_scale", "ior", "transmission_tint", "multiscatter",
                      "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "alpha",
-                     "normal_strength", "bump_strength", "bump_distance"):
+                     "normal_strength", "bump_strength", "bump_distance", "specular_dielectric", "specular_ior",
+                     "specular_f82", "specular_multiscatter"):
             value = np.asarray(getattr(m, name), np.float32)
             tail = (3,) if name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission",
-                                    "transmission_tint", "layer_f0") else ()
+                                    "transmission_tint", "layer_f0", "specular_dielectric", "specular_f82",
+                                    "specular_multiscatter") else ()
             if value.shape != (count,) + tail:
                 raise SceneError(f"materials.{name}: expected shape {(count,) + tail}, got {value.shape}")
             bad = ~np.isfinite(value) if value.ndim == 1 else ~np.all(np.isfinite(value), axis=1)
             high = MATERIAL_MAXIMA.get(name, 1.0)
-            low = 1.0 if name in ("ior", "layer_ior") else (-high if name == "bump_distance" else 0.0)
+            low = 1.0 if name in ("ior", "layer_ior", "specular_ior") else (-high if name == "bump_distance" else 0.0)
             # Non-finite values become the low end (an infinite emission is no usable light).
             clipped = np.clip(np.nan_to_num(value, nan=low, posinf=high if high < np.inf else low, neginf=low),
                               low, high)
