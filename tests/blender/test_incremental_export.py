@@ -157,6 +157,22 @@ def test_editing_a_material_converts_only_it(exports):
     assert stats == dict(meshes_read=0, materials_converted=1, instances_transformed=0, triangles_cleaned=0)
 
 
+def test_an_edit_of_only_the_glossy_fresnel_is_a_material_change(exports):
+    """A metal's Specular Tint changes nothing but its F82-tint term (specular_f82)."""
+    blue = bpy.data.materials["Blue"]
+    tree = blue.node_tree
+    metal = tree.nodes.new("ShaderNodeBsdfPrincipled")
+    metal.inputs["Metallic"].default_value = 1.0
+    tree.links.new(metal.outputs[0], tree.nodes["Material Output"].inputs["Surface"])
+    exports.take()
+    metal.inputs["Specular Tint"].default_value = (0.5, 0.6, 0.9, 1)
+    scene, changes, _ = exports.take()
+    assert changes.materials
+    assert_same_scene(scene, full_export())
+    row = scene.materials.names.index("Blue")
+    assert scene.materials.specular_f82[row].max() > 0
+
+
 def test_textured_material_edit_keeps_its_decoded_image(exports):
     texture = exports.exporter._images
     checker = bpy.data.materials["Checker"]
