@@ -69,15 +69,17 @@ def _default(socket):
         return np.float64(value)
 
 
-def _bilinear(rgba, u, v, closest):
+def _bilinear(rgba, u, v, closest, wrap_v=False):
     """Image (H, W, C) top-down at texture coordinates (u, v) (v up), wrapped in u,
-    clamped in v; texel centres at (i + 0.5) / W as Cycles."""
+    clamped in v (or wrapped, an Image Texture's Repeat); texel centres at (i + 0.5) / W
+    as Cycles."""
     h, w = rgba.shape[:2]
     x = u * w - 0.5
     y = (1.0 - v) * h - 0.5
+    rows = (lambda i: i % h) if wrap_v else (lambda i: np.clip(i, 0, h - 1))   # noqa: E731
     if closest:
         xi = np.floor(x + 0.5).astype(np.int64) % w
-        yi = np.clip(np.floor(y + 0.5).astype(np.int64), 0, h - 1)
+        yi = rows(np.floor(y + 0.5).astype(np.int64))
         return rgba[yi, xi]
     x0 = np.floor(x)
     y0 = np.floor(y)
@@ -86,7 +88,7 @@ def _bilinear(rgba, u, v, closest):
     x0 = x0.astype(np.int64)
     y0 = y0.astype(np.int64)
     xa, xb = x0 % w, (x0 + 1) % w
-    ya, yb = np.clip(y0, 0, h - 1), np.clip(y0 + 1, 0, h - 1)
+    ya, yb = rows(y0), rows(y0 + 1)
     return ((1 - fy) * ((1 - fx) * rgba[ya, xa] + fx * rgba[ya, xb])
             + fy * ((1 - fx) * rgba[yb, xa] + fx * rgba[yb, xb]))
 
@@ -272,10 +274,13 @@ def _environment(ev, node, out):
 def _image(ev, node, out):
     if node.projection != "FLAT":
         raise Unsupported(f"Image Texture projection {node.projection}")
+    if node.extension != "REPEAT":
+        raise Unsupported(f"Image Texture extension {node.extension.title()}")
     if node.image is None:
         return _constant([1.0, 0.0, 1.0], "RGBA", ev.n) if out.name == "Color" else np.ones(ev.n)
     uvw = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.uv()
-    rgba = _bilinear(ev.textures.linear_rgba(node.image), uvw[:, 0], uvw[:, 1], node.interpolation == "Closest")
+    rgba = _bilinear(ev.textures.linear_rgba(node.image), uvw[:, 0], uvw[:, 1], node.interpolation == "Closest",
+                     wrap_v=True)
     return rgba[:, :3].astype(np.float64) if out.name == "Color" else rgba[:, 3].astype(np.float64)
 
 

@@ -53,15 +53,15 @@ def scatters(points, w, index=slice(None)):
     return ((cos > 0) & (geo_cos > 0)) | (glass & (cos < 0) & (geo_cos < 0))
 
 
-def triangle_tangents(corners, corner_uvs):
-    """Per-triangle tangent (N,3) (the direction of increasing u, unnormalised) and the
-    sign (N,) of the UV map's orientation, from corner positions (N,3,3) and UVs (N,3,2)."""
+def uv_derivatives(corners, corner_uvs):
+    """dP/du and dP/dv (N,3) of triangles (corners (N,3,3), UVs (N,3,2)), 0 where the UVs
+    are degenerate, and the UV determinant (N,) whose sign is the layout's orientation."""
     e1, e2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
     du1, dv1 = corner_uvs[:, 1, 0] - corner_uvs[:, 0, 0], corner_uvs[:, 1, 1] - corner_uvs[:, 0, 1]
     du2, dv2 = corner_uvs[:, 2, 0] - corner_uvs[:, 0, 0], corner_uvs[:, 2, 1] - corner_uvs[:, 0, 1]
     det = du1 * dv2 - du2 * dv1
-    tangent = (e1 * dv2[:, None] - e2 * dv1[:, None]) * np.where(det != 0, 1.0 / np.where(det != 0, det, 1.0), 0.0)[:, None]
-    return tangent, np.where(det < 0, -1.0, 1.0)
+    inv = np.where(det != 0, 1.0 / np.where(det != 0, det, 1.0), 0.0)[:, None]
+    return (e1 * dv2[:, None] - e2 * dv1[:, None]) * inv, (e2 * du1[:, None] - e1 * du2[:, None]) * inv, det
 
 
 def normal_mapped(materials, material, uv, normal, corners, corner_uvs):
@@ -71,7 +71,8 @@ def normal_mapped(materials, material, uv, normal, corners, corner_uvs):
     interpolated one, before facing the ray. The tangent is the triangle's (the direction
     of increasing u) made orthogonal to the normal: MikkTSpace's per-vertex tangents, which
     Cycles interpolates, agree on flat and gently curved meshes (docs/ALGORITHMS.md 14)."""
-    tangent, sign = triangle_tangents(corners, corner_uvs)
+    tangent, _, det = uv_derivatives(corners, corner_uvs)
+    sign = np.where(det < 0, -1.0, 1.0)
     tangent = tangent - normal * np.sum(tangent * normal, axis=1, keepdims=True)
     length = np.linalg.norm(tangent, axis=1, keepdims=True)
     usable = (length[:, 0] > 1e-20)
@@ -98,13 +99,7 @@ def bump_mapped(materials, material, uv, normal, corners, corner_uvs):
     in the limit of its small filter width: N' = normalize(N - distance grad h) with grad h
     the height's surface gradient (its UV derivatives, by differences of a tenth of a
     texel, through the triangle's UV parametrisation), then mixed with N by the strength."""
-    e1, e2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
-    du1, dv1 = corner_uvs[:, 1, 0] - corner_uvs[:, 0, 0], corner_uvs[:, 1, 1] - corner_uvs[:, 0, 1]
-    du2, dv2 = corner_uvs[:, 2, 0] - corner_uvs[:, 0, 0], corner_uvs[:, 2, 1] - corner_uvs[:, 0, 1]
-    det = du1 * dv2 - du2 * dv1
-    inv = np.where(det != 0, 1.0 / np.where(det != 0, det, 1.0), 0.0)[:, None]
-    dp_du = (e1 * dv2[:, None] - e2 * dv1[:, None]) * inv
-    dp_dv = (e2 * du1[:, None] - e1 * du2[:, None]) * inv
+    dp_du, dp_dv, _ = uv_derivatives(corners, corner_uvs)
     # Gradients of u and v along the surface: the dual basis of (dP/du, dP/dv) in the plane.
     cross_vn, cross_nu = np.cross(dp_dv, normal), np.cross(normal, dp_du)
     frame = np.sum(dp_du * cross_vn, axis=1, keepdims=True)
