@@ -35,18 +35,20 @@ class Environment:
         self.cos_edges = np.cos(np.pi * np.arange(h + 1) / h)
         row_solid_angle = (2 * np.pi / w) * (self.cos_edges[:-1] - self.cos_edges[1:])
         self.solid_angle = np.broadcast_to(row_solid_angle[:, None], (h, w))
-        weight = np.maximum(_mean(self.radiance), 0.0) * self.solid_angle
-        self.integral = np.einsum("hwc,hw->c", self.radiance, self.solid_angle)   # int L dw, (3,)
-        row_weight = weight.sum(axis=1)
-        total = row_weight.sum()
-        self.is_black = not total > 0
-        self.is_constant = bool(np.all(self.radiance == self.radiance[0, 0]))
-        self.row_pmf = row_weight / total if total > 0 else np.full(h, 1.0 / h)
-        self.row_cdf = np.cumsum(self.row_pmf)
-        col_pmf = np.where(row_weight[:, None] > 0, weight / np.where(row_weight > 0, row_weight, 1.0)[:, None],
-                           1.0 / w)
-        self.col_cdf = np.cumsum(col_pmf, axis=1)
-        self.pixel_pdf = self.row_pmf[:, None] * col_pmf / self.solid_angle   # solid-angle pdf inside each pixel
+        # A map with non-finite pixels is only built to be cleaned (scene.Scene): quietly.
+        with np.errstate(invalid="ignore", over="ignore"):
+            weight = np.maximum(_mean(self.radiance), 0.0) * self.solid_angle
+            self.integral = np.einsum("hwc,hw->c", self.radiance, self.solid_angle)   # int L dw, (3,)
+            row_weight = weight.sum(axis=1)
+            total = row_weight.sum()
+            self.is_black = not total > 0
+            self.is_constant = bool(np.all(self.radiance == self.radiance[0, 0]))
+            self.row_pmf = row_weight / total if total > 0 else np.full(h, 1.0 / h)
+            self.row_cdf = np.cumsum(self.row_pmf)
+            col_pmf = np.where(row_weight[:, None] > 0, weight / np.where(row_weight > 0, row_weight, 1.0)[:, None],
+                               1.0 / w)
+            self.col_cdf = np.cumsum(col_pmf, axis=1)
+            self.pixel_pdf = self.row_pmf[:, None] * col_pmf / self.solid_angle   # solid-angle pdf in each pixel
 
     @classmethod
     def constant(cls, color):

@@ -577,17 +577,18 @@ class Scene:
     def _clean_world(self):
         if self.world is None:
             color = np.zeros(3) if self.world_color is None else np.asarray(self.world_color, np.float64).reshape(3)
-            world = Environment.constant(color)
-        else:
-            world = self.world
+            if not np.all(np.isfinite(color) & (color >= 0)):
+                self.warnings.append("world colour is negative or not finite, set to black")
+                color = np.zeros(3)
+            return Environment.constant(color)
+        world = self.world
         maps = [world.radiance] + ([] if world.camera_radiance is None else [world.camera_radiance])
         for image in maps:
             if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] < 1 or image.shape[1] < 1:
                 raise SceneError(f"world: expected (H, W, 3) radiance maps, got {image.shape}")
         if all(np.all(np.isfinite(m) & (m >= 0)) for m in maps):
             return world
-        self.warnings.append("world colour is negative or not finite, set to black" if self.world is None else
-                             "world radiance map: negative or non-finite pixels set to black")
+        self.warnings.append("world radiance map: negative or non-finite pixels set to black")
         clean = [np.where(np.isfinite(m) & (m >= 0), m, 0.0) for m in maps]
         return Environment(clean[0], clean[1] if len(clean) > 1 else None)
 
