@@ -28,8 +28,8 @@ is such a mix; an Image Texture on it, or on the factor of a Mix Shader whose fi
 shader is a Transparent BSDF, gives the alpha per texel (`alpha_texture`; the texture's
 Alpha output, or its Color as a value), the surface then being the other shader whole.
 Shading normals (surface.py, docs/ALGORITHMS.md 14): the Normal input of Principled,
-Diffuse and Glossy may take a tangent-space Normal Map of an Image Texture
-(`normal_texture`, its Strength), a Bump of an Image Texture's height (`bump_texture`,
+Diffuse and Glossy may take a tangent- or world-space Normal Map of an Image Texture
+(`normal_texture`, its Strength, `normal_world`), a Bump of an Image Texture's height (`bump_texture`,
 Strength, Distance, Invert), or a Bump over such a Normal Map; anything else there is
 named and rendered flat. Mixed closures keep the normal of the one with the most weight.
 
@@ -220,7 +220,7 @@ class Closure:
 
 
 # The settings that go with a texture kind (Closure.shading).
-_SHADING = {"normal": ("normal_strength",), "bump": ("bump_strength", "bump_distance")}
+_SHADING = {"normal": ("normal_strength", "normal_world"), "bump": ("bump_strength", "bump_distance")}
 _LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass",
            "glass_multiscatter", "ior_sum", "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale",
            "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "spec_dielectric", "spec_ior_sum",
@@ -491,13 +491,17 @@ class MaterialTable:
                 return closure
             node = under.node
         if node.bl_idname == "ShaderNodeNormalMap":
-            if node.space != "TANGENT":
-                self._note("unsupported", f"Normal Map in {node.space.lower()} space (flat)")
+            world = {"TANGENT": 0, "WORLD": 1, "BLENDER_WORLD": 2}.get(node.space)
+            if world is None:
+                self._note("unsupported", f"Normal Map in {node.space.lower().replace('_', ' ')} space (flat)")
                 return closure
+            if world == 0 and node.uv_map:
+                self._note("approximated", f"Normal Map of UV map '{node.uv_map}' (the active render UV map used)")
             color = self._value(node.inputs["Color"], want="color", texel=True)
             if isinstance(color, _Tex):
                 closure.textures["normal"] = (color.index, 1.0)
-                closure.shading["normal_strength"] = max(self._scalar(node.inputs["Strength"]), 0.0)
+                closure.shading.update(normal_strength=max(self._scalar(node.inputs["Strength"]), 0.0),
+                                       normal_world=world)
             elif node.inputs["Color"].is_linked:
                 self._note("unsupported", "Normal Map colour not from an image texture (flat)")
             return closure

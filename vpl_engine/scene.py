@@ -79,6 +79,8 @@ class Materials:
         (M,) int32 texture index is not -1
     normal_texture (M,)  int32 texture index of a tangent-space normal map or -1 (surface.py)
     normal_strength (M,) its strength, as the Normal Map node's (0 = the mesh's normal)
+    normal_world   (M,)  int32: the map holds world-space normals (0 = tangent space, 1 =
+        World, 2 = Blender World: y and z negated)
     bump_texture   (M,)  int32 texture index of a Bump node's height (channel 0) or -1
     bump_strength, bump_distance (M,) the Bump node's (the distance negative when inverted)
     specular_dielectric (M,3), specular_ior (M,), specular_f82 (M,3),
@@ -112,6 +114,7 @@ class Materials:
     alpha_texture: np.ndarray = None
     normal_texture: np.ndarray = None
     normal_strength: np.ndarray = None
+    normal_world: np.ndarray = None
     bump_texture: np.ndarray = None
     bump_strength: np.ndarray = None
     bump_distance: np.ndarray = None
@@ -129,7 +132,7 @@ class Materials:
                         dielectric_f0=(0.0, 0.0, 0.0), diffuse_scale=1.0, layer_weight=0.0, layer_f0=(0.0, 0.0, 0.0),
                         layer_ior=1.0, layer_multiscatter=0.0, base_texture=-1,
                         roughness_texture=-1, metallic_texture=-1, pass_index=0, alpha=1.0, alpha_texture=-1,
-                        normal_texture=-1, normal_strength=1.0, bump_texture=-1, bump_strength=1.0,
+                        normal_texture=-1, normal_strength=1.0, normal_world=0, bump_texture=-1, bump_strength=1.0,
                         bump_distance=1.0, specular_dielectric=(0.0, 0.0, 0.0), specular_ior=1.5,
                         specular_f82=(0.0, 0.0, 0.0), specular_multiscatter=(0.0, 0.0, 0.0))
         entries = [dict(defaults, **e) for e in entries] or [dict(defaults, name="default")]
@@ -147,7 +150,8 @@ class Materials:
                    metallic_texture=col("metallic_texture", np.int32), textures=list(textures),
                    pass_index=col("pass_index", np.int32), alpha=col("alpha"),
                    alpha_texture=col("alpha_texture", np.int32), normal_texture=col("normal_texture", np.int32),
-                   normal_strength=col("normal_strength"), bump_texture=col("bump_texture", np.int32),
+                   normal_strength=col("normal_strength"), normal_world=col("normal_world", np.int32),
+                   bump_texture=col("bump_texture", np.int32),
                    bump_strength=col("bump_strength"), bump_distance=col("bump_distance"),
                    **{name: col(name) for name in ("specular_dielectric", "specular_ior", "specular_f82",
                                                     "specular_multiscatter")})
@@ -610,6 +614,7 @@ class Scene:
                 setattr(m, name, np.full(count, default, np.float32))
         if m.bump_texture is None:
             m.bump_texture = np.full(count, -1, np.int32)
+        m.normal_world = np.clip(np.zeros(count) if m.normal_world is None else m.normal_world, 0, 2).astype(np.int32)
         for name, default, tail in (("specular_dielectric", 0.0, (3,)), ("specular_ior", 1.5, ()),
                                     ("specular_f82", 0.0, (3,)), ("specular_multiscatter", 0.0, (3,))):
             if getattr(m, name) is None:

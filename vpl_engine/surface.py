@@ -65,19 +65,14 @@ def uv_derivatives(corners, corner_uvs):
 
 
 def normal_mapped(materials, material, uv, normal, corners, corner_uvs):
-    """Shading normals (N,3) of tangent-space normal maps, as Cycles' Normal Map node: the
-    texel c in [0, 1]^3 is 2c - 1 in the frame (tangent, sign * normal x tangent, normal),
-    x and y scaled by the strength s and z mixed from 1 by it; `normal` is the
-    interpolated one, before facing the ray. The tangent is the triangle's (the direction
-    of increasing u) made orthogonal to the normal: MikkTSpace's per-vertex tangents, which
-    Cycles interpolates, agree on flat and gently curved meshes (docs/ALGORITHMS.md 14)."""
-    tangent, _, det = uv_derivatives(corners, corner_uvs)
-    sign = np.where(det < 0, -1.0, 1.0)
-    tangent = tangent - normal * np.sum(tangent * normal, axis=1, keepdims=True)
-    length = np.linalg.norm(tangent, axis=1, keepdims=True)
-    usable = (length[:, 0] > 1e-20)
-    tangent = tangent / np.maximum(length, 1e-300)
-    bitangent = sign[:, None] * np.cross(normal, tangent)
+    """Shading normals (N,3) of normal maps, as Cycles' Normal Map node; `normal` is the
+    interpolated one, before facing the ray. Tangent space: the texel c in [0, 1]^3 is
+    2c - 1 in the frame (tangent, sign * normal x tangent, normal), x and y scaled by the
+    strength s and z mixed from 1 by it. The tangent is the triangle's (the direction of
+    increasing u) made orthogonal to the normal: MikkTSpace's per-vertex tangents, which
+    Cycles interpolates, agree on flat and gently curved meshes (docs/ALGORITHMS.md 14).
+    World space: 2c - 1 itself (Blender World: y and z negated), s interpolating
+    linearly from the normal."""
     texture = materials.normal_texture[material]
     strength = materials.normal_strength[material].astype(np.float64)
     c = np.zeros((len(material), 3))
@@ -85,10 +80,22 @@ def normal_mapped(materials, material, uv, normal, corners, corner_uvs):
         rows = np.flatnonzero(texture == index)
         texel = bsdf._sample_texture(materials.textures[index], uv[rows])
         c[rows] = 2.0 * (texel[:, :3] if texel.shape[1] >= 3 else np.repeat(texel[:, :1], 3, axis=1)) - 1.0
-    c[:, 0] *= strength
-    c[:, 1] *= strength
-    c[:, 2] = 1.0 + (c[:, 2] - 1.0) * np.clip(strength, 0.0, 1.0)
-    mapped = c[:, 0:1] * tangent + c[:, 1:2] * bitangent + c[:, 2:3] * normal
+    tangent, _, det = uv_derivatives(corners, corner_uvs)
+    tangent = tangent - normal * np.sum(tangent * normal, axis=1, keepdims=True)
+    length = np.linalg.norm(tangent, axis=1, keepdims=True)
+    usable = length[:, 0] > 1e-20
+    tangent = tangent / np.maximum(length, 1e-300)
+    bitangent = np.where(det < 0, -1.0, 1.0)[:, None] * np.cross(normal, tangent)
+    x, y = c[:, 0:1] * strength[:, None], c[:, 1:2] * strength[:, None]
+    z = 1.0 + (c[:, 2:3] - 1.0) * np.clip(strength, 0.0, 1.0)[:, None]
+    mapped = x * tangent + y * bitangent + z * normal
+    space = materials.normal_world[material]
+    world = np.flatnonzero(space > 0)
+    if len(world):
+        raw = c[world] * np.where((space[world] == 2)[:, None], [1.0, -1.0, -1.0], 1.0)
+        raw /= np.maximum(np.linalg.norm(raw, axis=1, keepdims=True), 1e-300)
+        mapped[world] = normal[world] + (raw - normal[world]) * np.maximum(strength[world], 0.0)[:, None]
+        usable[world] = True
     length = np.linalg.norm(mapped, axis=1, keepdims=True)
     ok = usable & (length[:, 0] > 1e-20) & np.all(np.isfinite(mapped), axis=1)
     return np.where(ok[:, None], mapped / np.maximum(length, 1e-300), normal)

@@ -67,3 +67,14 @@ def test_bump_of_a_height_ramp_tilts_the_shading(distance, strength):
     expected = shade(strength * bumped + (1 - strength) * np.array([0.0, 0.0, 1.0]))
     # The ramp wraps at the plane's edges: the middle columns only.
     np.testing.assert_allclose(image[:, 2:6], expected, rtol=1e-3)
+
+
+@pytest.mark.parametrize("blender_convention", [False, True])
+def test_world_space_normal_map(blender_convention):
+    """A world-space texel is the normal itself (Blender World: y and z stored negated)."""
+    tilt = np.array([0.5, 0.0, np.sqrt(0.75)])
+    stored = tilt * (np.array([1.0, -1.0, -1.0]) if blender_convention else 1.0)
+    scene = mapped_plane(0.5 * stored + 0.5)
+    scene.materials.normal_world[0] = 2 if blender_convention else 1
+    image = render(scene, settings(aa_samples=1))[DIRECT][..., 0]
+    np.testing.assert_allclose(image, shade(tilt), rtol=1e-4)
