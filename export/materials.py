@@ -364,7 +364,7 @@ class MaterialTable:
         if kind == "ShaderNodeBsdfPrincipled":
             return self._principled(node)
         if kind == "ShaderNodeBsdfDiffuse":
-            color, tex = self._color(node.inputs["Color"], per_texel=True)
+            color, tex = self._color(node.inputs["Color"], per_texel=True, program=True)
             if self._scalar(node.inputs["Roughness"]) > 0:
                 self._note("ignored", "Diffuse BSDF roughness (rendered Lambertian)")
             closure = Closure(diffuse=color, diffuse_scale=1.0)
@@ -401,9 +401,9 @@ class MaterialTable:
 
     def _principled(self, node):
         inputs = node.inputs
-        base, base_tex = self._color(inputs["Base Color"], per_texel=True)
-        metallic, metallic_tex = self._scalar_tex(inputs["Metallic"])
-        rough, rough_tex = self._scalar_tex(inputs["Roughness"])
+        base, base_tex = self._color(inputs["Base Color"], per_texel=True, program=True)
+        metallic, metallic_tex = self._scalar_tex(inputs["Metallic"], program=True)
+        rough, rough_tex = self._scalar_tex(inputs["Roughness"], program=True)
         ior = max(self._scalar(inputs["IOR"]), 1.0)
         level = self._scalar(inputs["Specular IOR Level"])
         spec_tint, _ = self._color(inputs["Specular Tint"])
@@ -508,16 +508,34 @@ class MaterialTable:
         self._note("unsupported", f"{node.bl_label} as a normal (flat)")
         return closure
 
+    def _program(self, source, want):
+        """A _Tex of the node graph behind `source` frozen into a nodes.Program the core
+        evaluates at its hits with their UVs and Generated coordinates, or None (the
+        graph needs more). Its average over probe points stands in where one value must."""
+        from .nodes import Evaluator, Points, Program, Unsupported
+        rng = np.random.default_rng(0)
+        probe = Points(generated=rng.random((4096, 3)), uv=np.c_[rng.random((4096, 2)), np.zeros(4096)])
+        try:
+            Evaluator(probe, self.textures).output(source)
+        except Unsupported:
+            return None
+        name = f"{source.node.bl_label} in '{source.id_data.name}'"
+        program = Program(source, self.textures, want, name)
+        program.mean = program(probe.uv, probe.generated).mean(axis=0)
+        key = ("program", source.id_data.as_pointer(), source.node.name, source.identifier, want)
+        return _Tex(self.textures.add_program(key, program, "color" if want == "color" else "value"))
+
     def _check_anisotropy(self, node, name):
         if self._scalar(node.inputs[name]) != 0:
             self._note("ignored", "anisotropy")
 
     # -- inputs ------------------------------------------------------------------------
 
-    def _color(self, socket, per_texel=False):
+    def _color(self, socket, per_texel=False, program=False):
         """(rgb (3,), texture index or None). A texture is returned only for `per_texel`
-        inputs; elsewhere its average stands in."""
-        value = self._value(socket, want="color", texel=per_texel)
+        inputs; elsewhere its average stands in. `program`: the core may evaluate the
+        input's node graph at its hits (base colour, roughness, metallic)."""
+        value = self._value(socket, want="color", texel=per_texel, program=program)
         if isinstance(value, _Tex):
             return self.textures.mean(value.index)[:3].astype(np.float64), value.index
         return value, None
@@ -526,13 +544,13 @@ class MaterialTable:
         value = self._value(socket, want="value", texel=False)
         return float(value)
 
-    def _scalar_tex(self, socket):
-        value = self._value(socket, want="value", texel=True)
+    def _scalar_tex(self, socket, program=False):
+        value = self._value(socket, want="value", texel=True, program=program)
         if isinstance(value, _Tex):
             return float(self.textures.mean(value.index)[0]), value.index
         return float(value), None
 
-    def _value(self, socket, want, texel):
+    def _value(self, socket, want, texel, program=False):
         """Constant (rgb array for want='color', float for 'value') or a _Tex."""
         source = linked_source(socket)
         if source is None:
@@ -544,7 +562,7 @@ class MaterialTable:
         if kind == "ShaderNodeTexImage" and node.projection == "FLAT":
             vector = linked_source(node.inputs["Vector"])
             if vector is not None and not _is_uv_source(vector):
-                baked = self._baked(source, want, texel)
+                baked = self._baked(source, want, texel, program)
                 if baked is not None:
                     return baked
                 self._note("approximated", f"texture coordinates from {vector.node.bl_label} (UVs used)")
@@ -554,12 +572,12 @@ class MaterialTable:
                 return _Tex(index)
             self._note("approximated", "image texture on an input without per-texel support (average used)")
             return convert_value(self.textures.mean(index), want)
-        baked = self._baked(source, want, texel)
+        baked = self._baked(source, want, texel, program)
         if baked is not None:
             return baked
         return np.array(NEUTRAL) if want == "color" else float(convert_value(socket_default(socket), want))
 
-    def _baked(self, source, want, texel):
+    def _baked(self, source, want, texel, program=False):
         """The node graph behind output socket `source` evaluated over UV space into a
         texture (export/nodes.py): a constant when it does not depend on the UVs, a _Tex
         (per texel) or its average otherwise; None, with the unsupported node named, when
@@ -570,12 +588,14 @@ class MaterialTable:
         c = (np.arange(size) + 0.5) / size
         u, v = np.meshgrid(c, c[::-1])          # rows top-down, v = 1 at the top
         uv = np.stack([u.ravel(), v.ravel(), np.zeros(size * size)], axis=1)
-        evaluator = Evaluator(Points(None, None, uv=uv), self.textures)
+        evaluator = Evaluator(Points(uv=uv), self.textures)
         try:
             value = evaluator.output(source)
         except Unsupported as unsupported:
-            self._note("unsupported", str(unsupported))
-            return None
+            made = self._program(source, want) if texel and program else None
+            if made is None:
+                self._note("unsupported", str(unsupported))
+            return made
         rgb = value if value.ndim == 2 else np.repeat(value[:, None], 3, axis=1)
         if want == "value":
             scalar = value if value.ndim == 1 else (value @ LUMINANCE.astype(np.float64)

@@ -1,7 +1,9 @@
 """Mesh instances -> world-space triangle arrays, kept between exports.
 
 A mesh is read once per evaluated mesh datablock (`foreach_get` into NumPy: positions,
-loop triangles, corner normals, active render UVs, material indices) and every instance
+loop triangles, corner normals, active render UVs, material indices; the Generated
+texture coordinates of the corners, their object-space positions in the mesh's texture
+space) and every instance
 of it is transformed in NumPy, many instances per batch: positions by the instance matrix,
 normals by its inverse transpose; a mirroring matrix (negative determinant) also swaps
 two corners so the winding-derived geometric normal stays on the outside, like the
@@ -31,6 +33,7 @@ class LocalMesh:
     corner_normals: np.ndarray   # (T,3,3) float32, object space
     corner_uvs: np.ndarray       # (T,3,2) float32, or None without a UV map
     material_index: np.ndarray   # (T,) int32, mesh-local slot
+    corner_generated: np.ndarray = None   # (T,3,3) float32, Generated coordinates
 
 
 def read_mesh(obj):
@@ -62,8 +65,14 @@ def read_mesh(obj):
             uvs = np.empty(L * 2, np.float32)
             uv_layer.uv.foreach_get("vector", uvs)
             corner_uvs = uvs.reshape(L, 2)[tri_loops].reshape(T, 3, 2)
-        return LocalMesh(positions.reshape(V, 3), tri_vertices.reshape(T, 3), corner_normals, corner_uvs,
-                         material_index)
+        positions = positions.reshape(V, 3)
+        tri_vertices = tri_vertices.reshape(T, 3)
+        # Generated: [0, 1] over the mesh's texture space (its bounding box by default).
+        low = np.array(mesh.texspace_location, np.float32) - np.array(mesh.texspace_size, np.float32)
+        size = 2 * np.array(mesh.texspace_size, np.float32)
+        generated = (positions[tri_vertices] - low) / np.where(size != 0, size, 1.0)
+        return LocalMesh(positions, tri_vertices, corner_normals, corner_uvs, material_index,
+                         generated.astype(np.float32))
     finally:
         obj.to_mesh_clear()
 
@@ -79,6 +88,7 @@ class _Group:
     vertices: np.ndarray       # (n,V,3) float32
     corner_normals: np.ndarray  # (n,T,3,3) float32
     corner_uvs: np.ndarray     # (n,T,3,2) float32
+    corner_generated: np.ndarray   # (n,T,3,3) float32
 
 
 class GeometryBuilder:
@@ -166,10 +176,10 @@ class GeometryBuilder:
                 return previous, np.ones(n, bool)   # every row as it was: nothing to copy
         group = _Group(local, list(keys), matrices, np.zeros(n, bool), np.zeros(n, bool),
                        np.zeros((n, V, 3), np.float32), np.zeros((n, T, 3, 3), np.float32),
-                       np.zeros((n, T, 3, 2), np.float32))
+                       np.zeros((n, T, 3, 2), np.float32), np.zeros((n, T, 3, 3), np.float32))
         kept = np.flatnonzero(source >= 0)
         if len(kept):
-            for name in ("usable", "mirrored", "vertices", "corner_normals", "corner_uvs"):
+            for name in ("usable", "mirrored", "vertices", "corner_normals", "corner_uvs", "corner_generated"):
                 getattr(group, name)[kept] = getattr(previous, name)[source[kept]]
         changed = np.flatnonzero(source < 0)
         self.transformed.extend(keys[i] for i in changed)
@@ -206,14 +216,16 @@ def _transform(group, rows):
     normal_matrix_t = np.ascontiguousarray(normal_matrix.transpose(0, 2, 1)).astype(np.float32)
     linear_t = np.ascontiguousarray(linear.transpose(0, 2, 1))
     uvs = local.corner_uvs if local.corner_uvs is not None else np.zeros((T, 3, 2), np.float32)
+    generated = local.corner_generated if local.corner_generated is not None else np.zeros((T, 3, 3), np.float32)
     for start in range(0, len(rows), per_batch):
         sl = slice(start, start + per_batch)
         batch = rows[sl]
         group.vertices[batch] = positions @ linear_t[sl] + matrices[sl, None, :3, 3]
         group.corner_normals[batch] = (normals @ normal_matrix_t[sl]).reshape(len(batch), T, 3, 3)
         group.corner_uvs[batch] = uvs
+        group.corner_generated[batch] = generated
         mirrored = batch[det[sl] < 0]
-        for a in (group.corner_normals, group.corner_uvs):
+        for a in (group.corner_normals, group.corner_uvs, group.corner_generated):
             a[mirrored] = a[mirrored][:, :, [0, 2, 1]]
 
 
@@ -241,10 +253,12 @@ def _world_arrays(group, maps, objects, rows):
                   triangles=triangles.reshape(-1, 3).astype(np.int32),
                   corner_normals=group.corner_normals[rows][kept].reshape(-1, 3, 3),
                   corner_uvs=group.corner_uvs[rows][kept].reshape(-1, 3, 2),
+                  corner_generated=group.corner_generated[rows][kept].reshape(-1, 3, 3),
                   triangle_material=map_table[map_rows[usable]][:, local_slot].reshape(-1),
                   triangle_object=np.repeat(objects[usable], T))
     left_out = arrays["triangle_material"] < 0   # slots mapped to -1
     if np.any(left_out):
-        for name in ("triangles", "corner_normals", "corner_uvs", "triangle_material", "triangle_object"):
+        for name in ("triangles", "corner_normals", "corner_uvs", "corner_generated", "triangle_material",
+                     "triangle_object"):
             arrays[name] = arrays[name][~left_out]
     return arrays

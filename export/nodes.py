@@ -11,10 +11,14 @@ Image Texture without a Vector input reads too.
 
 A node the evaluator does not know raises Unsupported naming it, so the caller can fall
 back (the world is then baked by Cycles itself) instead of rendering it wrong.
+
+A graph that needs the surface's Generated coordinates cannot be baked over UV space:
+`Program` freezes it (every node setting, socket value and image copied out of Blender)
+into a callable the core evaluates at its hits (vpl_engine/bsdf.py), with their UVs and
+Generated coordinates, on any thread and without Blender's data.
 """
 from dataclasses import dataclass
 
-import mathutils
 import numpy as np
 
 from .materials import linked_source
@@ -29,17 +33,17 @@ class Unsupported(Exception):
 
 @dataclass
 class Points:
-    """N shading points: `position` (N,3) is what Generated / Object coordinates read,
-    `normal` (N,3) what Normal reads, `uv` (N,3) what UV reads (None where the points
-    have none of them); camera_ray says whether the rays are camera rays (Light Path
-    "Is Camera Ray")."""
-    position: np.ndarray
-    normal: np.ndarray
-    camera_ray: bool = False
+    """N shading points: what the Generated, Object, Normal and UV coordinates read,
+    (N,3) each or None where the points have none; camera_ray says whether the rays are
+    camera rays (Light Path "Is Camera Ray")."""
+    generated: np.ndarray = None
+    object: np.ndarray = None
+    normal: np.ndarray = None
     uv: np.ndarray = None
+    camera_ray: bool = False
 
     def __len__(self):
-        return len(self.position if self.position is not None else self.uv)
+        return len(next(a for a in (self.generated, self.object, self.normal, self.uv) if a is not None))
 
 
 def _constant(value, socket_type, n):
@@ -195,8 +199,11 @@ class Evaluator:
         return self.socket(node.inputs[name])
 
     # ------------------------------------------------------------ coordinates
-    def position(self):
-        return self._attribute("position", "Generated / Object coordinates")
+    def generated(self):
+        return self._attribute("generated", "Generated coordinates")
+
+    def object_coordinates(self):
+        return self._attribute("object", "Object coordinates")
 
     def normal(self):
         return self._attribute("normal", "Normal coordinates")
@@ -221,10 +228,12 @@ def _rgb(ev, node, out):
 
 
 def _tex_coord(ev, node, out):
-    if out.name in ("Generated", "Object"):
-        p = ev.position()
-        if out.name == "Object" and node.object is not None:
-            inverse = np.array(node.object.matrix_world.inverted(), np.float64)
+    if out.name == "Generated":
+        return ev.generated()
+    if out.name == "Object":
+        p = ev.object_coordinates()
+        if node.object is not None:
+            inverse = np.linalg.inv(np.array(node.object.matrix_world, np.float64))
             p = p @ inverse[:3, :3].T + inverse[:3, 3]
         return p
     if out.name == "Normal":
@@ -248,7 +257,7 @@ def _mapping(ev, node, out):
     scale = ev.input(node, "Scale")
     if np.ptp(rotation, axis=0).max() > 0:
         raise Unsupported("Mapping with a varying rotation")
-    r = np.array(mathutils.Euler(rotation[0].tolist(), "XYZ").to_matrix(), np.float64)
+    r = _euler_xyz(rotation[0])
     with np.errstate(divide="ignore", invalid="ignore"):
         safe_div = lambda a, b: np.where(b != 0, a / np.where(b != 0, b, 1.0), 0.0)   # noqa: E731
         if kind == "POINT":
@@ -261,11 +270,20 @@ def _mapping(ev, node, out):
         return w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
 
 
+def _euler_xyz(angles):
+    """Rotation matrix of Blender's XYZ Euler angles: Rz Ry Rx."""
+    (cx, cy, cz), (sx, sy, sz) = np.cos(angles), np.sin(angles)
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
 def _environment(ev, node, out):
     if node.image is None:
         # Cycles renders a missing image magenta.
         return _constant([1.0, 0.0, 1.0], "RGBA", ev.n) if out.name == "Color" else np.ones(ev.n)
-    d = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.position()
+    d = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.generated()
     u, v = _equirectangular_uv(d) if node.projection == "EQUIRECTANGULAR" else _mirror_ball_uv(d)
     rgba = _bilinear(ev.textures.linear_rgba(node.image), u, v, node.interpolation == "Closest")
     return rgba[:, :3].astype(np.float64) if out.name == "Color" else rgba[:, 3].astype(np.float64)
@@ -285,7 +303,7 @@ def _image(ev, node, out):
 
 
 def _gradient(ev, node, out):
-    p = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.position()
+    p = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.generated()
     x, y, z = p[:, 0], p[:, 1], p[:, 2]
     kind = node.gradient_type
     if kind == "LINEAR":
@@ -419,7 +437,7 @@ def _bright_contrast(ev, node, out):
 
 def _checker(ev, node, out):
     """Cycles' svm_checker."""
-    p = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.position()
+    p = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.generated()
     p = (p * ev.input(node, "Scale")[:, None] + 0.000001) * 0.999999
     i = np.abs(np.floor(p).astype(np.int64)) % 2
     fac = ((i[:, 0] == i[:, 1]) == i[:, 2].astype(bool)).astype(np.float64)
@@ -485,11 +503,7 @@ def _map_range(ev, node, out):
 def _rgb_curves(ev, node, out):
     """RGB Curves through a 1024-entry table of Blender's own curve evaluation (C, then
     R, G, B of each channel), mixed by Fac."""
-    mapping = node.mapping
-    mapping.initialize()
-    x = np.linspace(0.0, 1.0, 1024)
-    combined, *channels = [np.array([mapping.evaluate(mapping.curves[k], float(t)) for t in x])
-                           for k in (3, 0, 1, 2)]
+    x, (combined, *channels) = _curve_tables(node)
     color = ev.input(node, "Color")
     out_color = np.empty_like(color)
     for c, table in enumerate(channels):
@@ -497,6 +511,16 @@ def _rgb_curves(ev, node, out):
         out_color[:, c] = np.interp(np.clip(after_c, 0, 1), x, table)
     fac = ev.input(node, "Fac")[:, None]
     return fac * out_color + (1 - fac) * color
+
+
+def _curve_tables(node):
+    """(x (1024,), [C, R, G, B] tables) of an RGB Curves node (a frozen one keeps its own)."""
+    if hasattr(node, "curve_tables"):
+        return node.curve_tables
+    mapping = node.mapping
+    mapping.initialize()
+    x = np.linspace(0.0, 1.0, 1024)
+    return x, [np.array([mapping.evaluate(mapping.curves[k], float(t)) for t in x]) for k in (3, 0, 1, 2)]
 
 
 def _light_path(ev, node, out):
@@ -518,3 +542,112 @@ _HANDLERS = {
     "ShaderNodeUVMap": _uv_map, "ShaderNodeTexChecker": _checker, "ShaderNodeHueSaturation": _hue_saturation,
     "ShaderNodeMapRange": _map_range, "ShaderNodeRGBCurve": _rgb_curves,
 }
+
+
+# ---------------------------------------------------------------- frozen graphs
+class _Frozen:
+    """A frozen node, socket or link: plain attributes, compared by identity (as Blender's
+    sockets are by linked_source)."""
+
+    def __init__(self, **attributes):
+        self.__dict__.update(attributes)
+
+
+class _Sockets(list):
+    """A node's frozen sockets, found by index, identifier or name as Blender's."""
+
+    def __getitem__(self, key):
+        if isinstance(key, str):
+            for socket in self:   # Blender finds sockets by identifier, then by name
+                if socket.identifier == key:
+                    return socket
+            for socket in self:
+                if socket.name == key:
+                    return socket
+            raise KeyError(key)
+        return list.__getitem__(self, key)
+
+
+class _Images:
+    """The Evaluator's `textures` for frozen graphs: images carry their own pixels."""
+
+    @staticmethod
+    def linear_rgba(image):
+        return image.rgba
+
+
+_SIMPLE_PROPERTIES = {"BOOLEAN", "INT", "FLOAT", "STRING", "ENUM"}
+
+
+def freeze(out, textures):
+    """A copy of the graph upstream of output socket `out` (its frozen twin returned) in
+    plain Python objects with the attributes the handlers read: no Blender data left."""
+    nodes, sockets = {}, {}
+
+    def socket_of(socket, node):
+        key = socket.as_pointer()
+        if key not in sockets:
+            value = getattr(socket, "default_value", None)
+            if value is not None and not isinstance(value, (int, float, str)):
+                value = tuple(value)
+            sockets[key] = _Frozen(name=socket.name, identifier=socket.identifier, type=socket.type,
+                                           default_value=value, is_linked=False, links=[], node=node)
+        return sockets[key]
+
+    def node_of(node):
+        key = node.as_pointer()
+        if key in nodes:
+            return nodes[key]
+        frozen = nodes[key] = _Frozen(bl_idname=node.bl_idname, bl_label=node.bl_label, name=node.name,
+                                              mute=node.mute)
+        for prop in node.bl_rna.properties:
+            if prop.type in _SIMPLE_PROPERTIES and prop.identifier != "rna_type":
+                value = getattr(node, prop.identifier)
+                setattr(frozen, prop.identifier, value if isinstance(value, (int, float, str, bool)) else tuple(value))
+        image = getattr(node, "image", None)
+        frozen.image = None if image is None else _Frozen(rgba=textures.linear_rgba(image), size=tuple(image.size))
+        obj = getattr(node, "object", None)
+        frozen.object = None if obj is None else _Frozen(matrix_world=np.array(obj.matrix_world, np.float64))
+        ramp = getattr(node, "color_ramp", None)
+        if ramp is not None:
+            frozen.color_ramp = _Frozen(
+                color_mode=ramp.color_mode, interpolation=ramp.interpolation,
+                elements=[_Frozen(position=e.position, color=tuple(e.color)) for e in ramp.elements])
+        if node.bl_idname == "ShaderNodeRGBCurve":
+            frozen.curve_tables = _curve_tables(node)
+        frozen.inputs = _Sockets(socket_of(socket, frozen) for socket in node.inputs)
+        frozen.outputs = _Sockets(socket_of(socket, frozen) for socket in node.outputs)
+        frozen.internal_links = [_Frozen(from_socket=socket_of(link.from_socket, frozen),
+                                                 to_socket=socket_of(link.to_socket, frozen))
+                                 for link in node.internal_links]
+        for socket, twin in zip(node.inputs, frozen.inputs):
+            twin.is_linked = socket.is_linked
+            twin.links = [_Frozen(is_muted=link.is_muted, is_valid=link.is_valid,
+                                          from_socket=socket_of(link.from_socket, node_of(link.from_node)))
+                          for link in socket.links]
+        return frozen
+
+    return socket_of(out, node_of(out.node))
+
+
+class Program:
+    """A material input's node graph, frozen, evaluated at surface points: called with
+    uv (N,2) and Generated coordinates (N,3) it gives (N,3) values (a float input
+    repeated in each channel). `pixels`-free stand-in of a vpl_engine.scene.Texture in
+    Materials.textures; `mean` (3,) is its average over the probe points it was checked
+    with, for the uses that cannot vary per point."""
+
+    def __init__(self, out, textures, want, name):
+        self.name = name
+        self._root = freeze(out, textures)
+        self._want = want
+        self.mean = None
+
+    def __call__(self, uv, generated):
+        uv = np.asarray(uv, np.float64)
+        uvw = np.concatenate([uv[:, :2], np.zeros((len(uv), 1))], axis=1)
+        ev = Evaluator(Points(generated=np.asarray(generated, np.float64), uv=uvw), _Images)
+        value = ev.output(self._root)
+        if self._want == "color":
+            return _convert(value, self._root.type, "RGBA")
+        return np.repeat(_convert(value, self._root.type, "VALUE")[:, None], 3, axis=1)

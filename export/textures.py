@@ -83,9 +83,10 @@ class ImageCache:
     def cached(self, key):
         return self._images[key]
 
-    def put(self, key, rgba, name):
-        """Keep computed RGBA pixels (a baked material input) under `key`, as an image."""
-        entry = self._images[key] = _Decoded((name,), rgba, [])
+    def put(self, key, rgba, name, textures=None):
+        """Keep computed RGBA pixels (a baked material input) under `key`, as an image, or
+        with `textures` ({use: texture}) ready-made stand-ins of its textures."""
+        entry = self._images[key] = _Decoded((name,), rgba, [], dict(textures or {}))
         return entry
 
 
@@ -136,6 +137,13 @@ class TextureTable:
         self._index.pop((key, use), None)
         return self._register(key, use, lambda: entry)
 
+    def add_program(self, key, program, use):
+        """index() of an export.nodes.Program kept under `key`: the core evaluates it at
+        its hits, in place of a texture."""
+        entry = self._images.put(key, None, program.name, {use: program})
+        self._index.pop((key, use), None)
+        return self._register(key, use, lambda: entry)
+
     def _register(self, key, use, decoded):
         if self.touched is not None:
             self.touched.append((key, use))
@@ -164,7 +172,10 @@ class TextureTable:
 
     def mean(self, index):
         """The texture's average (per channel), for uses that cannot vary per texel."""
-        return self.textures[index].pixels.reshape(-1, self.textures[index].pixels.shape[2]).mean(axis=0)
+        texture = self.textures[index]
+        if not hasattr(texture, "pixels"):   # a Program: its mean over its probe points
+            return texture.mean
+        return texture.pixels.reshape(-1, texture.pixels.shape[2]).mean(axis=0)
 
     def linear_rgba(self, image):
         """(H, W, 4) scene-linear float32 top-down of a Blender image (magenta if unreadable)."""

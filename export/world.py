@@ -94,7 +94,8 @@ def _evaluate(world, output, textures):
     """(Environment, warnings) of a world's node tree."""
     notes = []
     surface = output.inputs["Surface"]
-    probe = Evaluator(Points(np.array([[0.0, 0.0, 1.0]]), np.array([[0.0, 0.0, -1.0]])), textures)
+    up = np.array([[0.0, 0.0, 1.0]])
+    probe = Evaluator(Points(generated=up, object=up, normal=-up), textures)
     try:
         constant = _shader(probe, surface)
     except Unsupported as unsupported:
@@ -106,7 +107,8 @@ def _evaluate(world, output, textures):
     d = map_directions(height, 2 * height)
     maps = []
     for camera_ray in (False, True) if probe.uses_light_path else (False,):
-        radiance = _shader(Evaluator(Points(d, -d, camera_ray), textures), surface)
+        points = Points(generated=d, object=d, normal=-d, camera_ray=camera_ray)
+        radiance = _shader(Evaluator(points, textures), surface)
         maps.append(radiance.reshape(height, 2 * height, 3))
     camera = maps[1] if len(maps) > 1 and not np.array_equal(maps[0], maps[1]) else None
     return Environment(maps[0], camera), notes

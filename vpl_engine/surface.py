@@ -166,7 +166,9 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     geo = geo * flip
     normal = normal * flip
     normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
-    params = bsdf.params_at(scene.materials, material, uv)
+    cg = scene.corner_generated[prim].astype(np.float64)
+    generated = b0 * cg[:, 0] + b1 * cg[:, 1] + b2 * cg[:, 2]
+    params = bsdf.params_at(scene.materials, material, uv, generated)
     # Relative IOR seen from wo: leaving a closed object through its back face inverts it.
     params.ior = np.where(front, params.ior, 1.0 / params.ior).astype(np.float32)
     return SurfacePoints(

@@ -1,8 +1,10 @@
 """Procedural inputs against Cycles: a grid of UV spheres, each with a Diffuse BSDF whose
 colour comes from one node graph over the UVs (checker, gradient and colour ramp, mixes,
 maths, map range, hue/saturation, RGB curves, separate/combine, invert, gamma,
-bright/contrast on an image), which the exporter bakes into a texture: each sphere's mean
-within 3%. A node that needs more than UVs is named in a warning."""
+bright/contrast on an image), which the exporter bakes into a texture, or over the
+Generated coordinates (a checker by default, a mapped gradient), which the core
+evaluates at its hits: each sphere's mean within 3%. A node that needs more is named in
+a warning."""
 import math
 
 import bpy
@@ -127,9 +129,28 @@ def _zoo(folder):
         l.new(uv, mapping.inputs["Vector"])
         return checker(n, l, mapping.outputs[0])
 
+    def generated_checker(n, l, uv):
+        # No Vector input: Generated coordinates, Cycles' default for procedural textures.
+        return node(n, "ShaderNodeTexChecker", Scale=3.0, Color1=(0.8, 0.7, 0.1, 1),
+                    Color2=(0.1, 0.2, 0.6, 1)).outputs["Color"]
+
+    def generated_gradient(n, l, uv):
+        coords = n.new("ShaderNodeTexCoord")
+        mapping = n.new("ShaderNodeMapping")
+        mapping.inputs["Rotation"].default_value = (0, -math.pi / 2, 0)   # the gradient along z
+        l.new(coords.outputs["Generated"], mapping.inputs["Vector"])
+        g = n.new("ShaderNodeTexGradient")
+        l.new(mapping.outputs[0], g.inputs["Vector"])
+        ramp = n.new("ShaderNodeValToRGB")
+        ramp.color_ramp.elements[0].color = (0.1, 0.1, 0.9, 1)
+        ramp.color_ramp.elements[1].color = (0.9, 0.5, 0.1, 1)
+        l.new(g.outputs["Fac"], ramp.inputs["Fac"])
+        return ramp.outputs["Color"]
+
     return dict(checker=checker, gradient_ramp=gradient_ramp, mix_multiply=mix_multiply, math_power=math_power,
                 map_range=map_range, hue_saturation=hue_saturation, rgb_curves=rgb_curves,
-                invert_checker=invert_checker, gamma_contrast=gamma_contrast, mapping_checker=mapping_checker)
+                invert_checker=invert_checker, gamma_contrast=gamma_contrast, mapping_checker=mapping_checker,
+                generated_checker=generated_checker, generated_gradient=generated_gradient)
 
 
 def _material(name, build):
@@ -183,7 +204,7 @@ def test_node_zoo_matches_cycles_per_sphere(tmp_path):
     configure_cycles(scene, 64, 0)
     reference = _sphere_means(render_to_exr(scene, tmp_path / "cycles.exr")["Combined"], len(names))
     scene, _ = zoo_scene(tmp_path)
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=16)
+    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=32)
     warnings = export_scene().warnings
     assert not [w for w in warnings if "unsupported" in w or "approximated" in w], warnings
     ours = _sphere_means(render_to_exr(scene, tmp_path / "ours.exr")["Combined"], len(names))
@@ -195,9 +216,11 @@ def test_node_outside_the_evaluator_is_named(tmp_path):
     def noise(n, l, uv):
         return n.new("ShaderNodeTexNoise").outputs["Color"]
 
-    def generated_checker(n, l, uv):
-        return n.new("ShaderNodeTexChecker").outputs["Color"]   # Generated coordinates by default
+    def object_checker(n, l, uv):
+        c = n.new("ShaderNodeTexChecker")
+        l.new(n.new("ShaderNodeTexCoord").outputs["Object"], c.inputs["Vector"])
+        return c.outputs["Color"]
 
-    zoo_scene(tmp_path, dict(noise=noise, generated_checker=generated_checker))
+    zoo_scene(tmp_path, dict(noise=noise, object_checker=object_checker))
     warnings = " ".join(export_scene().warnings)
-    assert "Noise Texture" in warnings and "Generated / Object coordinates" in warnings
+    assert "Noise Texture" in warnings and "Object coordinates" in warnings
