@@ -19,7 +19,9 @@ constant, an RGB / Value node, or an Image Texture through the UVs (Base Color /
 Roughness, Metallic per texel; elsewhere its average). Any other node graph on an input
 is evaluated over UV space into a texture when it needs nothing but UVs (export/nodes.py:
 checkers, gradients, colour ramps, mixes, maths ... of the UVs and of images) and then
-used like an image; one that needs more is named and rendered as the socket's value.
+used like an image; on Base Color / Color, Roughness and Metallic one that also needs
+the Generated coordinates is frozen into a nodes.Program the core evaluates at its hits
+(docs/ALGORITHMS.md 15); anything else is named and rendered as the socket's value.
 
 Alpha (vpl_engine/cutouts.py, docs/ALGORITHMS.md 13): Transparent BSDFs add up to the
 weight `transparent` of the mixture, the material's alpha is 1 - transparent, and the rest
