@@ -33,17 +33,20 @@ class Unsupported(Exception):
 
 @dataclass
 class Points:
-    """N shading points: what the Generated, Object, Normal and UV coordinates read,
+    """N shading points: what the Generated, Object, Normal and UV coordinates and the
+    Color Attribute read,
     (N,3) each or None where the points have none; camera_ray says whether the rays are
     camera rays (Light Path "Is Camera Ray")."""
     generated: np.ndarray = None
     object: np.ndarray = None
     normal: np.ndarray = None
     uv: np.ndarray = None
+    color: np.ndarray = None       # the render colour attribute, linear RGB
     camera_ray: bool = False
 
     def __len__(self):
-        return len(next(a for a in (self.generated, self.object, self.normal, self.uv) if a is not None))
+        return len(next(a for a in (self.generated, self.object, self.normal, self.uv, self.color)
+                        if a is not None))
 
 
 def _constant(value, socket_type, n):
@@ -210,6 +213,9 @@ class Evaluator:
 
     def uv(self):
         return self._attribute("uv", "UV coordinates")
+
+    def color(self):
+        return self._attribute("color", "Color Attribute")
 
     def _attribute(self, name, what):
         value = getattr(self.points, name)
@@ -523,6 +529,13 @@ def _curve_tables(node):
     return x, [np.array([mapping.evaluate(mapping.curves[k], float(t)) for t in x]) for k in (3, 0, 1, 2)]
 
 
+def _color_attribute(ev, node, out):
+    """The render colour attribute (whatever layer the node names: the one exported)."""
+    if out.name != "Color":
+        raise Unsupported("Color Attribute alpha")
+    return ev.color()
+
+
 def _light_path(ev, node, out):
     ev.uses_light_path = True
     if out.name == "Is Camera Ray":
@@ -540,7 +553,7 @@ _HANDLERS = {
     "ShaderNodeValToRGB": _color_ramp, "ShaderNodeInvert": _invert, "ShaderNodeGamma": _gamma,
     "ShaderNodeBrightContrast": _bright_contrast, "ShaderNodeLightPath": _light_path,
     "ShaderNodeUVMap": _uv_map, "ShaderNodeTexChecker": _checker, "ShaderNodeHueSaturation": _hue_saturation,
-    "ShaderNodeMapRange": _map_range, "ShaderNodeRGBCurve": _rgb_curves,
+    "ShaderNodeMapRange": _map_range, "ShaderNodeRGBCurve": _rgb_curves, "ShaderNodeVertexColor": _color_attribute,
 }
 
 
@@ -632,8 +645,8 @@ def freeze(out, textures):
 
 class Program:
     """A material input's node graph, frozen, evaluated at surface points: called with
-    uv (N,2) and Generated coordinates (N,3) it gives (N,3) values (a float input
-    repeated in each channel). `pixels`-free stand-in of a vpl_engine.scene.Texture in
+    uv (N,2) and {"generated": Generated coordinates, "color": the colour attribute} ((N,3)
+    each) it gives (N,3) values (a float input repeated in each channel). `pixels`-free stand-in of a vpl_engine.scene.Texture in
     Materials.textures; `mean` (3,) is its average over the probe points it was checked
     with, for the uses that cannot vary per point."""
 
@@ -643,10 +656,10 @@ class Program:
         self._want = want
         self.mean = None
 
-    def __call__(self, uv, generated):
+    def __call__(self, uv, attributes):
         uv = np.asarray(uv, np.float64)
         uvw = np.concatenate([uv[:, :2], np.zeros((len(uv), 1))], axis=1)
-        ev = Evaluator(Points(generated=np.asarray(generated, np.float64), uv=uvw), _Images)
+        ev = Evaluator(Points(generated=attributes["generated"], color=attributes["color"], uv=uvw), _Images)
         value = ev.output(self._root)
         if self._want == "color":
             return _convert(value, self._root.type, "RGBA")

@@ -184,11 +184,11 @@ def _sample_texture(texture, uv):
     return top * (1 - fy) + bottom * fy
 
 
-def _texture_values(materials, texture_index, uv, rgb, generated=None):
+def _texture_values(materials, texture_index, uv, rgb, attributes=None):
     """Texture values for each point (rows where the material has no texture are NaN).
     An entry of materials.textures without pixels is a program the exporter made of a
-    node graph (export/nodes.py Program): called with the points' UVs and Generated
-    coordinates (N,3) (zeros when not given)."""
+    node graph (export/nodes.py Program): called with the points' UVs and `attributes`
+    ({"generated", "color"}: (N,3) each; zeros when not given)."""
     out = np.full((len(uv), 3 if rgb else 1), np.nan)
     for t in np.unique(texture_index[texture_index >= 0]):
         rows = texture_index == t
@@ -196,7 +196,9 @@ def _texture_values(materials, texture_index, uv, rgb, generated=None):
         if hasattr(texture, "pixels"):
             value = _sample_texture(texture, uv[rows])
         else:
-            value = texture(uv[rows], np.zeros((int(rows.sum()), 3)) if generated is None else generated[rows])
+            count = int(rows.sum())
+            value = texture(uv[rows], {name: np.zeros((count, 3)) if attributes is None else attributes[name][rows]
+                                       for name in ("generated", "color")})
         if rgb:
             out[rows] = value[:, :3] if value.shape[1] >= 3 else value[:, :1]
         else:
@@ -204,9 +206,9 @@ def _texture_values(materials, texture_index, uv, rgb, generated=None):
     return out
 
 
-def params_at(materials, material_ids, uv, generated=None) -> BSDFParams:
-    """BSDF parameters of the given materials at texture coordinates uv (and Generated
-    coordinates `generated` (N,3), which programs in place of textures read).
+def params_at(materials, material_ids, uv, attributes=None) -> BSDFParams:
+    """BSDF parameters of the given materials at texture coordinates uv (and the points'
+    `attributes`, which programs in place of textures read: _texture_values).
 
     Untextured materials use their precomputed arrays. Textures (channel 0 for the
     scalar ones) replace, as Principled does: roughness, metallic m, and base colour c,
@@ -230,14 +232,14 @@ def params_at(materials, material_ids, uv, generated=None) -> BSDFParams:
     metal_tex = m.metallic_texture[ids]
     if np.any(rough_tex >= 0):
         rows = rough_tex >= 0
-        roughness[rows] = np.clip(_texture_values(m, rough_tex, uv, False, generated)[rows, 0], 0, 1)
+        roughness[rows] = np.clip(_texture_values(m, rough_tex, uv, False, attributes)[rows, 0], 0, 1)
     recolour = (base_tex >= 0) | (metal_tex >= 0)
     if np.any(recolour):
         scale = m.diffuse_scale[ids].astype(np.float64)
         metallic = m.metallic[ids].astype(np.float64)
         if np.any(metal_tex >= 0):
             rows = metal_tex >= 0
-            metallic[rows] = np.clip(_texture_values(m, metal_tex, uv, False, generated)[rows, 0], 0, 1)
+            metallic[rows] = np.clip(_texture_values(m, metal_tex, uv, False, attributes)[rows, 0], 0, 1)
         # Base colour: the texture, else recovered from the untextured diffuse (or, for
         # a mostly metallic material, from its f0).
         material_metallic = m.metallic[ids].astype(np.float64)[:, None]
@@ -245,7 +247,7 @@ def params_at(materials, material_ids, uv, generated=None) -> BSDFParams:
         from_diffuse = m.diffuse[ids] / np.maximum(diffuse_weight, 1e-12)
         from_f0 = (m.specular_f0[ids] - m.dielectric_f0[ids] * (1 - material_metallic)) / np.maximum(material_metallic, 1e-12)
         untextured_base = np.where(diffuse_weight >= material_metallic, from_diffuse, from_f0)
-        base = np.where(base_tex[:, None] >= 0, _texture_values(m, base_tex, uv, True, generated), untextured_base)
+        base = np.where(base_tex[:, None] >= 0, _texture_values(m, base_tex, uv, True, attributes), untextured_base)
         base = np.clip(base, 0, None)
         new_diffuse = base * (scale * (1 - metallic))[:, None]
         new_f0 = m.dielectric_f0[ids] * (1 - metallic)[:, None] + base * metallic[:, None]

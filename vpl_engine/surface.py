@@ -166,9 +166,11 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     geo = geo * flip
     normal = normal * flip
     normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
-    cg = scene.corner_generated[prim].astype(np.float64)
-    generated = b0 * cg[:, 0] + b1 * cg[:, 1] + b2 * cg[:, 2]
-    params = bsdf.params_at(scene.materials, material, uv, generated)
+    # Corner attributes the node programs of materials read (export/nodes.py Program).
+    attributes = {name: b0 * corner[:, 0] + b1 * corner[:, 1] + b2 * corner[:, 2]
+                  for name, corner in (("generated", scene.corner_generated[prim].astype(np.float64)),
+                                       ("color", scene.corner_colors[prim].astype(np.float64)))}
+    params = bsdf.params_at(scene.materials, material, uv, attributes)
     # Relative IOR seen from wo: leaving a closed object through its back face inverts it.
     params.ior = np.where(front, params.ior, 1.0 / params.ior).astype(np.float32)
     return SurfacePoints(

@@ -4,7 +4,7 @@ maths, map range, hue/saturation, RGB curves, separate/combine, invert, gamma,
 bright/contrast on an image), which the exporter bakes into a texture, or over the
 Generated coordinates (a checker by default, a mapped gradient), which the core
 evaluates at its hits: each sphere's mean within 3%. A node that needs more is named in
-a warning."""
+a warning. Every sphere has a colour attribute, which one material reads."""
 import math
 
 import bpy
@@ -147,7 +147,15 @@ def _zoo(folder):
         l.new(g.outputs["Fac"], ramp.inputs["Fac"])
         return ramp.outputs["Color"]
 
-    return dict(checker=checker, gradient_ramp=gradient_ramp, mix_multiply=mix_multiply, math_power=math_power,
+    def color_attribute(n, l, uv):
+        mix = n.new("ShaderNodeMix")
+        mix.data_type, mix.blend_type = "RGBA", "MULTIPLY"
+        mix.inputs["Factor"].default_value = 0.7
+        mix.inputs["B"].default_value = (0.9, 0.8, 0.5, 1)
+        l.new(n.new("ShaderNodeVertexColor").outputs["Color"], mix.inputs["A"])
+        return mix.outputs["Result"]
+
+    return dict(color_attribute=color_attribute, checker=checker, gradient_ramp=gradient_ramp, mix_multiply=mix_multiply, math_power=math_power,
                 map_range=map_range, hue_saturation=hue_saturation, rgb_curves=rgb_curves,
                 invert_checker=invert_checker, gamma_contrast=gamma_contrast, mapping_checker=mapping_checker,
                 generated_checker=generated_checker, generated_gradient=generated_gradient)
@@ -165,6 +173,14 @@ def _material(name, build):
     return mat
 
 
+def _paint(mesh):
+    """A colour attribute on the corners: a colour from each vertex's position."""
+    colors = mesh.color_attributes.new("Col", "FLOAT_COLOR", "CORNER")
+    for loop, value in zip(mesh.loops, colors.data):
+        x, y, z = mesh.vertices[loop.vertex_index].co
+        value.color = (0.5 + 0.6 * x, 0.5 + 0.6 * y, 0.5 + 0.6 * z, 1.0)
+
+
 def _center(i):
     return ((i % GRID - (GRID - 1) / 2) * SPACING, ((GRID - 1) / 2 - i // GRID) * SPACING, 0.0)
 
@@ -179,6 +195,7 @@ def zoo_scene(folder, extra=None):
         sphere = bpy.context.active_object
         sphere.name = name
         bpy.ops.object.shade_smooth()
+        _paint(sphere.data)
         sphere.data.materials.append(_material(name, build))
     add_light(scene, "SUN", (0, 0, 5), (math.radians(25), 0, math.radians(40)), energy=3.0, angle=0.0)
     set_world_color(scene, (0.3, 0.35, 0.4))
