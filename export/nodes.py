@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import noise
 from .materials import linked_source
 from .textures import LUMINANCE
 
@@ -529,6 +530,17 @@ def _curve_tables(node):
     return x, [np.array([mapping.evaluate(mapping.curves[k], float(t)) for t in x]) for k in (3, 0, 1, 2)]
 
 
+def _noise(ev, node, out):
+    """Cycles' Noise Texture, 3D fBM (export/noise.py)."""
+    if node.noise_dimensions != "3D" or node.noise_type != "FBM":
+        raise Unsupported(f"Noise Texture ({node.noise_dimensions}, {node.noise_type.replace('_', ' ').lower()})")
+    p = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.generated()
+    value, color = noise.noise_texture(p, ev.input(node, "Scale"), ev.input(node, "Detail"),
+                                       ev.input(node, "Roughness"), ev.input(node, "Lacunarity"),
+                                       ev.input(node, "Distortion"), node.normalize)
+    return color if out.name == "Color" else value
+
+
 def _color_attribute(ev, node, out):
     """The render colour attribute (whatever layer the node names: the one exported)."""
     if out.name != "Color":
@@ -554,6 +566,7 @@ _HANDLERS = {
     "ShaderNodeBrightContrast": _bright_contrast, "ShaderNodeLightPath": _light_path,
     "ShaderNodeUVMap": _uv_map, "ShaderNodeTexChecker": _checker, "ShaderNodeHueSaturation": _hue_saturation,
     "ShaderNodeMapRange": _map_range, "ShaderNodeRGBCurve": _rgb_curves, "ShaderNodeVertexColor": _color_attribute,
+    "ShaderNodeTexNoise": _noise,
 }
 
 

@@ -18,13 +18,15 @@ from blender_util import (add_camera, add_light, configure_cycles, configure_vpl
 GRID = 4
 SPACING = 2.0
 RADIUS = 0.8
-SIZE = 96
+SIZE = 128
 
 
 def _image(folder):
-    """A 64x64 sRGB PNG of colour bands, for the nodes that work on an image."""
-    y, x = np.mgrid[0:64, 0:64] / 63.0
-    rgb = np.stack([x, 1 - y, 0.5 + 0.5 * np.sin(6 * x)], axis=-1)
+    """A 64x64 sRGB PNG of colour bands, for the nodes that work on an image: periodic
+    across u, so the UV spheres' seam is no edge (where the image would blend its first
+    and last columns over a texel, which sampling at 96 px resolves poorly)."""
+    y, x = (np.mgrid[0:64, 0:64] + 0.5) / 64.0
+    rgb = np.stack([0.5 + 0.45 * np.sin(2 * np.pi * x), 1 - y, 0.5 + 0.45 * np.sin(6 * np.pi * x)], axis=-1)
     path = str(folder / "bands.png")
     out = oiio.ImageOutput.create(path)
     out.open(path, oiio.ImageSpec(64, 64, 3, "uint8"))
@@ -155,7 +157,17 @@ def _zoo(folder):
         l.new(n.new("ShaderNodeVertexColor").outputs["Color"], mix.inputs["A"])
         return mix.outputs["Result"]
 
-    return dict(color_attribute=color_attribute, checker=checker, gradient_ramp=gradient_ramp, mix_multiply=mix_multiply, math_power=math_power,
+    def noise_ramp(n, l, uv):
+        noise = node(n, "ShaderNodeTexNoise", Scale=3.0, Detail=4.0)
+        ramp = n.new("ShaderNodeValToRGB")
+        ramp.color_ramp.elements[0].position = 0.35
+        ramp.color_ramp.elements[0].color = (0.6, 0.3, 0.1, 1)
+        ramp.color_ramp.elements[1].position = 0.65
+        ramp.color_ramp.elements[1].color = (0.9, 0.8, 0.6, 1)
+        l.new(noise.outputs["Fac"], ramp.inputs["Fac"])
+        return ramp.outputs["Color"]
+
+    return dict(noise_ramp=noise_ramp, color_attribute=color_attribute, checker=checker, gradient_ramp=gradient_ramp, mix_multiply=mix_multiply, math_power=math_power,
                 map_range=map_range, hue_saturation=hue_saturation, rgb_curves=rgb_curves,
                 invert_checker=invert_checker, gamma_contrast=gamma_contrast, mapping_checker=mapping_checker,
                 generated_checker=generated_checker, generated_gradient=generated_gradient)
@@ -230,14 +242,14 @@ def test_node_zoo_matches_cycles_per_sphere(tmp_path):
 
 
 def test_node_outside_the_evaluator_is_named(tmp_path):
-    def noise(n, l, uv):
-        return n.new("ShaderNodeTexNoise").outputs["Color"]
+    def voronoi(n, l, uv):
+        return n.new("ShaderNodeTexVoronoi").outputs["Color"]
 
     def object_checker(n, l, uv):
         c = n.new("ShaderNodeTexChecker")
         l.new(n.new("ShaderNodeTexCoord").outputs["Object"], c.inputs["Vector"])
         return c.outputs["Color"]
 
-    zoo_scene(tmp_path, dict(noise=noise, object_checker=object_checker))
+    zoo_scene(tmp_path, dict(voronoi=voronoi, object_checker=object_checker))
     warnings = " ".join(export_scene().warnings)
-    assert "Noise Texture" in warnings and "Object coordinates" in warnings
+    assert "Voronoi Texture" in warnings and "Object coordinates" in warnings

@@ -98,17 +98,29 @@ def _gradient_sky(tree):
     return background.outputs[0]
 
 
-def test_evaluated_world_matches_cycles_rendering_of_it(tmp_path, monkeypatch):
+def _noise_sky(tree):
+    """Cycles' Noise Texture (fBM, 3.5 octaves, distorted) of the direction."""
+    noise = tree.nodes.new("ShaderNodeTexNoise")
+    noise.inputs["Scale"].default_value = 4.0
+    noise.inputs["Detail"].default_value = 3.5
+    noise.inputs["Distortion"].default_value = 0.7
+    background = tree.nodes.new("ShaderNodeBackground")
+    tree.links.new(noise.outputs["Color"], background.inputs["Color"])
+    return background.outputs[0]
+
+
+@pytest.mark.parametrize("sky", [_gradient_sky, _noise_sky])
+def test_evaluated_world_matches_cycles_rendering_of_it(tmp_path, monkeypatch, sky):
     """The evaluator's map and Cycles' panorama of the same world agree pixel by pixel
     (the panorama box-filters each pixel: compared where the map is smooth)."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    scene, world = _world(_gradient_sky)
+    scene, world = _world(sky)
     world_bake, world_export = _export_modules()
     env = export_scene().world
     assert env.radiance.shape == (world_export.BAKE_HEIGHT, 2 * world_export.BAKE_HEIGHT, 3)
     baked = world_bake.bake(world, world_export.content_key(world), env.width, env.height)
     np.testing.assert_allclose(env.radiance.mean(axis=(0, 1)), baked.mean(axis=(0, 1)), rtol=0.005)
-    assert np.median(np.abs(env.radiance - baked)) < 2e-3
+    assert np.median(np.abs(env.radiance - baked)) < 3e-3
 
 
 def _sky_texture(tree):

@@ -1,0 +1,135 @@
+"""Cycles' Noise Texture in NumPy (kernel/svm/noise.h, fractal_noise.h, noisetex.h; the
+hashes of util/hash.h): 3D Perlin gradient noise, fractal Brownian motion over
+`detail` octaves (a fractional last one blended in), distortion and the colour output's
+offset copies, bit for bit the same lattice hashes (Jenkins' lookup3, on uint32)."""
+import numpy as np
+
+_U32 = np.uint32
+
+
+def _rot(x, k):
+    return (x << _U32(k)) | (x >> _U32(32 - k))
+
+
+def _final(a, b, c):
+    c ^= b
+    c -= _rot(b, 14)
+    a ^= c
+    a -= _rot(c, 11)
+    b ^= a
+    b -= _rot(a, 25)
+    c ^= b
+    c -= _rot(b, 16)
+    a ^= c
+    a -= _rot(c, 4)
+    b ^= a
+    b -= _rot(a, 14)
+    c ^= b
+    c -= _rot(b, 24)
+    return c
+
+
+def _hash(*keys):
+    """hash_uint, hash_uint2, hash_uint3 of uint32 arrays."""
+    start = _U32((0xDEADBEEF + (len(keys) << 2) + 13) & 0xFFFFFFFF)
+    shape = np.broadcast(*keys).shape
+    a, b, c = (np.full(shape, start, np.uint32) for _ in range(3))
+    with np.errstate(over="ignore"):
+        for target, key in zip((a, b, c), keys):
+            target += key
+        return _final(a, b, c)
+
+
+def _hash_float2_to_float(x, y):
+    bits = [np.asarray(v, np.float32).view(np.uint32) for v in (x, y)]
+    return _hash(*bits).astype(np.float64) * (1.0 / 0xFFFFFFFF)
+
+
+def _offset3(seed):
+    """random_float3_offset: three offsets in [100, 200] from a float seed."""
+    return np.array([100.0 + _hash_float2_to_float(np.float32(seed), np.float32(i)) * 100.0 for i in range(3)])
+
+
+def _fade(t):
+    return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
+
+
+def _grad3(h, x, y, z):
+    h = h & _U32(15)
+    u = np.where(h < 8, x, y)
+    vt = np.where((h == 12) | (h == 14), x, z)
+    v = np.where(h < 4, y, vt)
+    return np.where(h & _U32(1), -u, u) + np.where(h & _U32(2), -v, v)
+
+
+def _perlin3(p):
+    cell = np.floor(p)
+    f = p - cell
+    i = cell.astype(np.int64).astype(np.uint32)   # two's complement, as Cycles' int -> uint
+    fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+    X, Y, Z = i[:, 0], i[:, 1], i[:, 2]
+    one = _U32(1)
+    corners = {}
+    with np.errstate(over="ignore"):
+        for dz in (0, 1):
+            for dy in (0, 1):
+                for dx in (0, 1):
+                    corners[dx, dy, dz] = _grad3(_hash(X + one * dx, Y + one * dy, Z + one * dz),
+                                                 fx - dx, fy - dy, fz - dz)
+    u, v, w = _fade(fx), _fade(fy), _fade(fz)
+
+    def lerp(a, b, t):
+        return (1 - t) * a + t * b
+
+    x00 = lerp(corners[0, 0, 0], corners[1, 0, 0], u)
+    x10 = lerp(corners[0, 1, 0], corners[1, 1, 0], u)
+    x01 = lerp(corners[0, 0, 1], corners[1, 0, 1], u)
+    x11 = lerp(corners[0, 1, 1], corners[1, 1, 1], u)
+    return lerp(lerp(x00, x10, v), lerp(x01, x11, v), w)
+
+
+def snoise3(p):
+    """Signed noise in about [-1, 1] at points p (N,3) (Cycles' snoise_3d)."""
+    p = np.asarray(p, np.float64)
+    correction = 0.5 * (np.abs(p) >= 1000000.0)
+    p = np.fmod(p, 100000.0) + correction
+    return 0.9820 * _perlin3(p)
+
+
+def fbm(p, detail, roughness, lacunarity, normalize):
+    """noise_fbm of points p (N,3), per-point parameters (N,) but for `normalize`."""
+    detail = np.clip(detail, 0.0, 15.0)
+    roughness = np.maximum(roughness, 0.0)
+    octaves = int(np.floor(detail.max())) if len(detail) else 0
+    scale = np.ones(len(p))
+    amp = np.ones(len(p))
+    maxamp = np.zeros(len(p))
+    total = np.zeros(len(p))
+    whole = np.floor(detail)
+    for octave in range(octaves + 1):
+        active = octave <= whole
+        t = snoise3(scale[:, None] * p)
+        total = np.where(active, total + t * amp, total)
+        maxamp = np.where(active, maxamp + amp, maxamp)
+        amp = np.where(active, amp * roughness, amp)
+        scale = np.where(active, scale * lacunarity, scale)
+    remainder = detail - whole
+    t = snoise3(scale[:, None] * p)
+    total2 = total + t * amp
+    if normalize:
+        base = 0.5 * total / maxamp + 0.5
+        return np.where(remainder != 0, (1 - remainder) * base + remainder * (0.5 * total2 / (maxamp + amp) + 0.5),
+                        base)
+    return np.where(remainder != 0, (1 - remainder) * total + remainder * total2, total)
+
+
+def noise_texture(p, scale, detail, roughness, lacunarity, distortion, normalize):
+    """(value (N,), colour (N,3)) of a 3D FBM Noise Texture at points p (N,3)."""
+    p = np.asarray(p, np.float64) * scale[:, None]
+    if np.any(distortion != 0):
+        offsets = [snoise3(p + _offset3(k)) for k in range(3)]
+        p = p + np.stack(offsets, axis=1) * distortion[:, None]
+    value = fbm(p, detail, roughness, lacunarity, normalize)
+    color = np.stack([value] + [fbm(p + _offset3(k), detail, roughness, lacunarity, normalize) for k in (3, 4)],
+                     axis=1)
+    return value, color
