@@ -31,8 +31,8 @@ shader is a Transparent BSDF, gives the alpha per texel (`alpha_texture`; the te
 Alpha output, or its Color as a value), the surface then being the other shader whole.
 Shading normals (surface.py, docs/ALGORITHMS.md 14): the Normal input of Principled,
 Diffuse and Glossy may take a tangent- or world-space Normal Map of an Image Texture
-(`normal_texture`, its Strength, `normal_world`), a Bump of an Image Texture's height (`bump_texture`,
-Strength, Distance, Invert), or a Bump over such a Normal Map; anything else there is
+(`normal_texture`, its Strength, `normal_world`), a Bump of an Image Texture's or a node
+graph's height (`bump_texture`, Strength, Distance, Invert), or a Bump over such a Normal Map; anything else there is
 named and rendered flat. Mixed closures keep the normal of the one with the most weight.
 
 Principled (v2, as Cycles' svm_node_principled_bsdf): diffuse = base (1 - metallic)(1 -
@@ -480,7 +480,7 @@ class MaterialTable:
             return closure
         node = source.node
         if node.bl_idname == "ShaderNodeBump":
-            height = self._value(node.inputs["Height"], want="value", texel=True)
+            height = self._value(node.inputs["Height"], want="value", texel=True, program=True)
             if isinstance(height, _Tex):
                 distance = self._scalar(node.inputs["Distance"]) * (-1.0 if node.invert else 1.0)
                 closure.textures["bump"] = (height.index, 1.0)

@@ -101,11 +101,14 @@ def normal_mapped(materials, material, uv, normal, corners, corner_uvs):
     return np.where(ok[:, None], mapped / np.maximum(length, 1e-300), normal)
 
 
-def bump_mapped(materials, material, uv, normal, corners, corner_uvs):
+def bump_mapped(materials, material, uv, normal, corners, corner_uvs, attributes=None, corner_attributes=None):
     """Shading normals (N,3) of Bump nodes on a height texture, as Cycles' svm_node_set_bump
     in the limit of its small filter width: N' = normalize(N - distance grad h) with grad h
     the height's surface gradient (its UV derivatives, by differences of a tenth of a
-    texel, through the triangle's UV parametrisation), then mixed with N by the strength."""
+    texel, through the triangle's UV parametrisation), then mixed with N by the strength.
+    A height that is a node program (export/nodes.py) is differenced along the surface
+    itself: `attributes` ({name: (N,3)}) at the points and `corner_attributes` ({name:
+    (N,3,3)}) at their triangles' corners, which it reads besides the UVs."""
     dp_du, dp_dv, _ = uv_derivatives(corners, corner_uvs)
     # Gradients of u and v along the surface: the dual basis of (dP/du, dP/dv) in the plane.
     cross_vn, cross_nu = np.cross(dp_dv, normal), np.cross(normal, dp_du)
@@ -114,16 +117,21 @@ def bump_mapped(materials, material, uv, normal, corners, corner_uvs):
     grad_u, grad_v = cross_vn / frame, cross_nu / frame
     texture = materials.bump_texture[material]
     dh_du, dh_dv = np.zeros(len(material)), np.zeros(len(material))
+    gradient = np.zeros((len(material), 3))
     for index in np.unique(texture):
         rows = np.flatnonzero(texture == index)
         tex = materials.textures[index]
+        if not hasattr(tex, "pixels"):
+            gradient[rows] = _program_gradient(tex, rows, uv, normal, corners, corner_uvs, attributes,
+                                               corner_attributes)
+            continue
         h, w = tex.pixels.shape[:2]
         du, dv = 0.1 / w, 0.1 / h
         at = uv[rows]
         height = lambda a, b: bsdf._sample_texture(tex, at + np.array([a, b]))[:, 0]   # noqa: E731
         dh_du[rows] = (height(du, 0.0) - height(-du, 0.0)) / (2 * du)
         dh_dv[rows] = (height(0.0, dv) - height(0.0, -dv)) / (2 * dv)
-    gradient = dh_du[:, None] * grad_u + dh_dv[:, None] * grad_v
+    gradient += dh_du[:, None] * grad_u + dh_dv[:, None] * grad_v
     distance = materials.bump_distance[material].astype(np.float64)[:, None]
     strength = np.maximum(materials.bump_strength[material].astype(np.float64), 0.0)[:, None]
     bumped = normal - distance * gradient
@@ -132,6 +140,37 @@ def bump_mapped(materials, material, uv, normal, corners, corner_uvs):
     bumped = np.where(ok[:, None], bumped / np.maximum(length, 1e-300), normal)
     mixed = strength * bumped + (1 - strength) * normal
     return mixed / np.maximum(np.linalg.norm(mixed, axis=1, keepdims=True), 1e-300)
+
+
+def _program_gradient(program, rows, uv, normal, corners, corner_uvs, attributes, corner_attributes):
+    """Surface gradient (len(rows),3) of a height program at points `rows`: central
+    differences along two tangent directions t, a thousandth of the triangle's size
+    apart; every attribute moves with t as it does across the triangle (linearly)."""
+    c = corners[rows]
+    e1, e2 = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
+    n = normal[rows]
+    t1 = e1 - n * np.sum(e1 * n, axis=1, keepdims=True)
+    t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
+    t2 = np.cross(n, t1)
+    step = 1e-3 * np.sqrt(0.5 * np.linalg.norm(np.cross(e1, e2), axis=1))[:, None]
+    g11, g12, g22 = np.sum(e1 * e1, axis=1), np.sum(e1 * e2, axis=1), np.sum(e2 * e2, axis=1)
+    det = g11 * g22 - g12 * g12
+    det = np.where(np.abs(det) > 1e-300, det, np.inf)
+    gradient = np.zeros((len(rows), 3))
+    for t in (t1, t2):
+        # t * step = a e1 + b e2 in the triangle's plane: the barycentric steps (a, b).
+        r1, r2 = np.sum(e1 * t, axis=1) * step[:, 0], np.sum(e2 * t, axis=1) * step[:, 0]
+        a, b = (g22 * r1 - g12 * r2) / det, (g11 * r2 - g12 * r1) / det
+        cuv = corner_uvs[rows]
+        duv = a[:, None] * (cuv[:, 1] - cuv[:, 0]) + b[:, None] * (cuv[:, 2] - cuv[:, 0])
+        heights = []
+        for sign in (1.0, -1.0):
+            moved = {name: attributes[name][rows] + sign * (a[:, None] * (corner[rows, 1] - corner[rows, 0])
+                                                             + b[:, None] * (corner[rows, 2] - corner[rows, 0]))
+                     for name, corner in corner_attributes.items()}
+            heights.append(program(uv[rows] + sign * duv, moved)[:, 0])
+        gradient += ((heights[0] - heights[1]) / (2 * step[:, 0]))[:, None] * t
+    return gradient
 
 
 def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -> SurfacePoints:
@@ -150,6 +189,11 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     cuv = scene.corner_uvs[prim].astype(np.float64)
     uv = b0 * cuv[:, 0] + b1 * cuv[:, 1] + b2 * cuv[:, 2]
     material = scene.triangle_material[prim]
+    # Corner attributes the node programs of materials read (export/nodes.py Program).
+    corner_attributes = {"generated": scene.corner_generated[prim].astype(np.float64),
+                         "color": scene.corner_colors[prim].astype(np.float64)}
+    attributes = {name: b0 * corner[:, 0] + b1 * corner[:, 1] + b2 * corner[:, 2]
+                  for name, corner in corner_attributes.items()}
     mapped = np.flatnonzero(scene.materials.normal_texture[material] >= 0)
     if len(mapped):
         normal[mapped] = normal_mapped(scene.materials, material[mapped], uv[mapped], normal[mapped],
@@ -157,7 +201,8 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     bumped = np.flatnonzero(scene.materials.bump_texture[material] >= 0)
     if len(bumped):
         normal[bumped] = bump_mapped(scene.materials, material[bumped], uv[bumped], normal[bumped],
-                                     corners[bumped], cuv[bumped])
+                                     corners[bumped], cuv[bumped], {k: v[bumped] for k, v in attributes.items()},
+                                     {k: v[bumped] for k, v in corner_attributes.items()})
     geo = scene.face_normals[prim].astype(np.float64)
     d = np.asarray(directions, np.float64)
     wo = -d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -166,10 +211,6 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     geo = geo * flip
     normal = normal * flip
     normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
-    # Corner attributes the node programs of materials read (export/nodes.py Program).
-    attributes = {name: b0 * corner[:, 0] + b1 * corner[:, 1] + b2 * corner[:, 2]
-                  for name, corner in (("generated", scene.corner_generated[prim].astype(np.float64)),
-                                       ("color", scene.corner_colors[prim].astype(np.float64)))}
     params = bsdf.params_at(scene.materials, material, uv, attributes)
     # Relative IOR seen from wo: leaving a closed object through its back face inverts it.
     params.ior = np.where(front, params.ior, 1.0 / params.ior).astype(np.float32)

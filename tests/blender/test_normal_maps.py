@@ -1,6 +1,7 @@
 """Shading normals against Cycles: a plane with a tangent-space normal map and one with a
-Bump node on a height image, both of the same field of bumps, under a grazing sun: the
-image mean within 3% and every 8x8 block within 5%.
+Bump node on a height image, both of the same field of bumps, and one bumped by a Noise
+Texture over its Generated coordinates, under a grazing sun: the image mean within 3%
+and every 8x8 block within 5%.
 
 Cycles' Bump Map Correction (on by default) also dims diffuse light at grazing angles on
 mapped normals (a microfacet shadowing term, closure/bsdf.h bump_shadowing_term), which
@@ -69,7 +70,14 @@ def mapped_material(kind, folder):
     coords = tree.nodes.new("ShaderNodeTexCoord")
     tex = tree.nodes.new("ShaderNodeTexImage")
     tree.links.new(coords.outputs["UV"], tex.inputs["Vector"])
-    if kind == "normal_map":
+    if kind == "noise_bump":
+        noise = tree.nodes.new("ShaderNodeTexNoise")   # over Generated coordinates
+        noise.inputs["Scale"].default_value = 4.0
+        noise.inputs["Detail"].default_value = 2.0
+        node = tree.nodes.new("ShaderNodeBump")
+        node.inputs["Distance"].default_value = 0.3
+        tree.links.new(noise.outputs["Fac"], node.inputs["Height"])
+    elif kind == "normal_map":
         tex.image = normal_map_image(folder)
         node = tree.nodes.new("ShaderNodeNormalMap")
         tree.links.new(tex.outputs["Color"], node.inputs["Color"])
@@ -95,7 +103,7 @@ def bumpy_scene(kind, folder):
     return scene
 
 
-@pytest.mark.parametrize("kind", ["normal_map", "bump"])
+@pytest.mark.parametrize("kind", ["normal_map", "bump", "noise_bump"])
 def test_mapped_plane_matches_cycles_under_a_grazing_sun(tmp_path, kind):
     scene = bumpy_scene(kind, tmp_path)
     configure_cycles(scene, 64, 0)
