@@ -541,6 +541,19 @@ def _noise(ev, node, out):
     return color if out.name == "Color" else value
 
 
+def _voronoi(ev, node, out):
+    """Cycles' Voronoi Texture, 3D F1 (export/noise.py)."""
+    if node.voronoi_dimensions != "3D" or node.feature != "F1" or node.distance not in noise.VORONOI_METRICS:
+        raise Unsupported(f"Voronoi Texture ({node.voronoi_dimensions}, {node.feature}, {node.distance.lower()})")
+    if out.name not in ("Distance", "Color"):
+        raise Unsupported(f"Voronoi Texture {out.name} output")
+    p = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.generated()
+    distance, color = noise.voronoi_texture(
+        p, ev.input(node, "Scale"), ev.input(node, "Detail"), ev.input(node, "Roughness"),
+        ev.input(node, "Lacunarity"), ev.input(node, "Randomness"), node.distance, node.normalize)
+    return distance if out.name == "Distance" else color
+
+
 def _color_attribute(ev, node, out):
     """The render colour attribute (whatever layer the node names: the one exported)."""
     if out.name != "Color":
@@ -566,7 +579,7 @@ _HANDLERS = {
     "ShaderNodeBrightContrast": _bright_contrast, "ShaderNodeLightPath": _light_path,
     "ShaderNodeUVMap": _uv_map, "ShaderNodeTexChecker": _checker, "ShaderNodeHueSaturation": _hue_saturation,
     "ShaderNodeMapRange": _map_range, "ShaderNodeRGBCurve": _rgb_curves, "ShaderNodeVertexColor": _color_attribute,
-    "ShaderNodeTexNoise": _noise,
+    "ShaderNodeTexNoise": _noise, "ShaderNodeTexVoronoi": _voronoi,
 }
 
 

@@ -1,7 +1,8 @@
-"""Cycles' Noise Texture in NumPy (kernel/svm/noise.h, fractal_noise.h, noisetex.h; the
-hashes of util/hash.h): 3D Perlin gradient noise, fractal Brownian motion over
-`detail` octaves (a fractional last one blended in), distortion and the colour output's
-offset copies, bit for bit the same lattice hashes (Jenkins' lookup3, on uint32)."""
+"""Cycles' Noise and Voronoi Textures in NumPy (kernel/svm/noise.h, fractal_noise.h,
+noisetex.h, voronoi.h; the hashes of util/hash.h): 3D Perlin gradient noise, fractal
+Brownian motion over `detail` octaves (a fractional last one blended in), distortion and
+the colour output's offset copies; 3D F1 Voronoi cells with their fractal octaves; bit
+for bit the same lattice hashes (Jenkins' lookup3 and PCG, on uint32)."""
 import numpy as np
 
 _U32 = np.uint32
@@ -133,3 +134,85 @@ def noise_texture(p, scale, detail, roughness, lacunarity, distortion, normalize
     color = np.stack([value] + [fbm(p + _offset3(k), detail, roughness, lacunarity, normalize) for k in (3, 4)],
                      axis=1)
     return value, color
+
+
+def _pcg3d(cells):
+    """Cycles' hash_pcg3d_i of int cells (N,3) -> uint32 (N,3) in [0, 2^31)."""
+    v = cells.astype(np.int64).astype(np.uint32)
+    with np.errstate(over="ignore"):
+        v = v * _U32(1664525) + _U32(1013904223)
+        x, y, z = v[:, 0].copy(), v[:, 1].copy(), v[:, 2].copy()
+        x += y * z
+        y += z * x
+        z += x * y
+        x, y, z = (c ^ (c.view(np.int32) >> 16).view(np.uint32) for c in (x, y, z))
+        x += y * z
+        y += z * x
+        z += x * y
+    return np.stack([x, y, z], axis=1) & _U32(0x7FFFFFFF)
+
+
+def _cell_random(cells):
+    """hash_int3_to_float3: (N,3) in [0, 1]."""
+    return _pcg3d(cells).astype(np.float64) * (1.0 / 0x7FFFFFFF)
+
+
+VORONOI_METRICS = {
+    "EUCLIDEAN": (lambda d: np.sum(d * d, axis=1), lambda d: np.sqrt(np.sum(d * d, axis=1))),
+    "MANHATTAN": (lambda d: np.sum(np.abs(d), axis=1),) * 2,
+    "CHEBYCHEV": (lambda d: np.max(np.abs(d), axis=1),) * 2,
+}
+
+
+def _voronoi_f1(coord, randomness, metric):
+    """One octave of voronoi_f1: (distance (N,), colour (N,3))."""
+    bound, distance = VORONOI_METRICS[metric]
+    cell = np.floor(coord)
+    local = coord - cell
+    best = np.full(len(coord), np.inf)
+    target = np.zeros_like(coord)
+    target_offset = np.zeros_like(coord)
+    for k in (-1, 0, 1):
+        for j in (-1, 0, 1):
+            for i in (-1, 0, 1):
+                offset = np.array([i, j, k], np.float64)
+                point = offset + _cell_random(cell + offset) * randomness[:, None]
+                d = bound(point - local)
+                nearer = d < best
+                best = np.where(nearer, d, best)
+                target = np.where(nearer[:, None], point, target)
+                target_offset = np.where(nearer[:, None], offset, target_offset)
+    return distance(target - local), _cell_random(cell + target_offset)
+
+
+def voronoi_texture(p, scale, detail, roughness, lacunarity, randomness, metric, normalize):
+    """(distance (N,), colour (N,3)) of a 3D F1 Voronoi Texture (fractal_voronoi_x_fx)
+    at points p (N,3)."""
+    detail = np.clip(detail, 0.0, 15.0)
+    roughness = np.clip(roughness, 0.0, 1.0)
+    randomness = np.clip(randomness, 0.0, 1.0)
+    coord = np.asarray(p, np.float64) * scale[:, None]
+    n = len(coord)
+    max_distance = VORONOI_METRICS[metric][1](np.broadcast_to(0.5 + 0.5 * randomness[:, None], (n, 3)))
+    single = (detail == 0) | (roughness == 0)
+    amplitude, max_amplitude, octave_scale = np.ones(n), np.zeros(n), np.ones(n)
+    dist, color = np.zeros(n), np.zeros((n, 3))
+    remainder = detail - np.floor(detail)
+    for octave in range(int(np.ceil(detail.max())) + 1 if n else 1):
+        d, c = _voronoi_f1(coord * octave_scale[:, None], randomness, metric)
+        first = single & (octave == 0)
+        whole = ~single & (octave <= detail)
+        part = ~single & (octave > detail) & (octave <= np.ceil(detail)) & (remainder != 0)
+        a = amplitude[:, None]
+        dist = np.where(first, d, np.where(whole, dist + d * amplitude,
+                        np.where(part, dist + remainder * d * amplitude, dist)))
+        color = np.where(first[:, None], c, np.where(whole[:, None], color + c * a,
+                         np.where(part[:, None], color + remainder[:, None] * c * a, color)))
+        max_amplitude = np.where(first, 1.0, np.where(whole, max_amplitude + amplitude,
+                                 np.where(part, max_amplitude + remainder * amplitude, max_amplitude)))
+        octave_scale = np.where(whole, octave_scale * lacunarity, octave_scale)
+        amplitude = np.where(whole, amplitude * roughness, amplitude)
+    if normalize:
+        dist = dist / (max_amplitude * max_distance)
+        color = color / max_amplitude[:, None]
+    return dist, color

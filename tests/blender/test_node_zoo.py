@@ -167,7 +167,10 @@ def _zoo(folder):
         l.new(noise.outputs["Fac"], ramp.inputs["Fac"])
         return ramp.outputs["Color"]
 
-    return dict(noise_ramp=noise_ramp, color_attribute=color_attribute, checker=checker, gradient_ramp=gradient_ramp, mix_multiply=mix_multiply, math_power=math_power,
+    def voronoi_cells(n, l, uv):
+        return node(n, "ShaderNodeTexVoronoi", Scale=4.0).outputs["Color"]
+
+    return dict(voronoi_cells=voronoi_cells, noise_ramp=noise_ramp, color_attribute=color_attribute, checker=checker, gradient_ramp=gradient_ramp, mix_multiply=mix_multiply, math_power=math_power,
                 map_range=map_range, hue_saturation=hue_saturation, rgb_curves=rgb_curves,
                 invert_checker=invert_checker, gamma_contrast=gamma_contrast, mapping_checker=mapping_checker,
                 generated_checker=generated_checker, generated_gradient=generated_gradient)
@@ -242,14 +245,14 @@ def test_node_zoo_matches_cycles_per_sphere(tmp_path):
 
 
 def test_node_outside_the_evaluator_is_named(tmp_path):
-    def voronoi(n, l, uv):
-        return n.new("ShaderNodeTexVoronoi").outputs["Color"]
+    def wave(n, l, uv):
+        return n.new("ShaderNodeTexWave").outputs["Color"]
 
     def object_checker(n, l, uv):
         c = n.new("ShaderNodeTexChecker")
         l.new(n.new("ShaderNodeTexCoord").outputs["Object"], c.inputs["Vector"])
         return c.outputs["Color"]
 
-    zoo_scene(tmp_path, dict(voronoi=voronoi, object_checker=object_checker))
+    zoo_scene(tmp_path, dict(wave=wave, object_checker=object_checker))
     warnings = " ".join(export_scene().warnings)
-    assert "Voronoi Texture" in warnings and "Object coordinates" in warnings
+    assert "Wave Texture" in warnings and "Object coordinates" in warnings

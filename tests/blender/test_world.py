@@ -109,7 +109,18 @@ def _noise_sky(tree):
     return background.outputs[0]
 
 
-@pytest.mark.parametrize("sky", [_gradient_sky, _noise_sky])
+def _voronoi_sky(tree):
+    """Cycles' Voronoi Texture (F1, 2.5 octaves): its cell colours times its distance."""
+    voronoi = tree.nodes.new("ShaderNodeTexVoronoi")
+    voronoi.inputs["Scale"].default_value = 6.0
+    voronoi.inputs["Detail"].default_value = 2.5
+    background = tree.nodes.new("ShaderNodeBackground")
+    tree.links.new(voronoi.outputs["Color"], background.inputs["Color"])
+    tree.links.new(voronoi.outputs["Distance"], background.inputs["Strength"])
+    return background.outputs[0]
+
+
+@pytest.mark.parametrize("sky", [_gradient_sky, _noise_sky, _voronoi_sky])
 def test_evaluated_world_matches_cycles_rendering_of_it(tmp_path, monkeypatch, sky):
     """The evaluator's map and Cycles' panorama of the same world agree pixel by pixel
     (the panorama box-filters each pixel: compared where the map is smooth)."""
@@ -120,7 +131,9 @@ def test_evaluated_world_matches_cycles_rendering_of_it(tmp_path, monkeypatch, s
     assert env.radiance.shape == (world_export.BAKE_HEIGHT, 2 * world_export.BAKE_HEIGHT, 3)
     baked = world_bake.bake(world, world_export.content_key(world), env.width, env.height)
     np.testing.assert_allclose(env.radiance.mean(axis=(0, 1)), baked.mean(axis=(0, 1)), rtol=0.005)
-    assert np.median(np.abs(env.radiance - baked)) < 3e-3
+    # Cycles' panorama averages each pixel, the map holds its centre: they part where the
+    # pattern changes within a pixel (the Voronoi's finer octaves and cell edges).
+    assert np.median(np.abs(env.radiance - baked)) < 0.015 * baked.mean()
 
 
 def _sky_texture(tree):
