@@ -554,6 +554,16 @@ def _voronoi(ev, node, out):
     return distance if out.name == "Distance" else color
 
 
+def _wave(ev, node, out):
+    """Cycles' Wave Texture (export/noise.py)."""
+    p = ev.input(node, "Vector") if node.inputs["Vector"].is_linked else ev.generated()
+    fac = noise.wave_texture(p * ev.input(node, "Scale")[:, None], node.wave_type, node.bands_direction,
+                             node.rings_direction, node.wave_profile, ev.input(node, "Distortion"),
+                             ev.input(node, "Detail"), ev.input(node, "Detail Scale"),
+                             ev.input(node, "Detail Roughness"), ev.input(node, "Phase Offset"))
+    return np.repeat(fac[:, None], 3, axis=1) if out.name == "Color" else fac
+
+
 def _color_attribute(ev, node, out):
     """The render colour attribute (whatever layer the node names: the one exported)."""
     if out.name != "Color":
@@ -580,6 +590,7 @@ _HANDLERS = {
     "ShaderNodeUVMap": _uv_map, "ShaderNodeTexChecker": _checker, "ShaderNodeHueSaturation": _hue_saturation,
     "ShaderNodeMapRange": _map_range, "ShaderNodeRGBCurve": _rgb_curves, "ShaderNodeVertexColor": _color_attribute,
     "ShaderNodeTexNoise": _noise, "ShaderNodeTexVoronoi": _voronoi,
+    "ShaderNodeTexWave": _wave,
 }
 
 

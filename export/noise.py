@@ -1,7 +1,8 @@
-"""Cycles' Noise and Voronoi Textures in NumPy (kernel/svm/noise.h, fractal_noise.h,
-noisetex.h, voronoi.h; the hashes of util/hash.h): 3D Perlin gradient noise, fractal
+"""Cycles' Noise, Voronoi and Wave Textures in NumPy (kernel/svm/noise.h, fractal_noise.h,
+noisetex.h, voronoi.h, wave.h; the hashes of util/hash.h): 3D Perlin gradient noise, fractal
 Brownian motion over `detail` octaves (a fractional last one blended in), distortion and
-the colour output's offset copies; 3D F1 Voronoi cells with their fractal octaves; bit
+the colour output's offset copies; 3D F1 Voronoi cells with their fractal octaves; wave
+bands and rings with their profiles and noise distortion; bit
 for bit the same lattice hashes (Jenkins' lookup3 and PCG, on uint32)."""
 import numpy as np
 
@@ -216,3 +217,26 @@ def voronoi_texture(p, scale, detail, roughness, lacunarity, randomness, metric,
         dist = dist / (max_amplitude * max_distance)
         color = color / max_amplitude[:, None]
     return dist, color
+
+
+_WAVE_BANDS = {"X": [20.0, 0.0, 0.0], "Y": [0.0, 20.0, 0.0], "Z": [0.0, 0.0, 20.0], "DIAGONAL": [10.0, 10.0, 10.0]}
+_WAVE_RINGS = {"X": [0.0, 1.0, 1.0], "Y": [1.0, 0.0, 1.0], "Z": [1.0, 1.0, 0.0], "SPHERICAL": [1.0, 1.0, 1.0]}
+
+
+def wave_texture(p, kind, bands, rings, profile, distortion, detail, detail_scale, detail_roughness, phase):
+    """Cycles' svm_wave at points p (N,3) (already scaled), per-point parameters (N,)."""
+    p = (np.asarray(p, np.float64) + 0.000001) * 0.999999
+    if kind == "BANDS":
+        n = p @ np.array(_WAVE_BANDS[bands])
+    else:
+        n = np.linalg.norm(p * np.array(_WAVE_RINGS[rings]), axis=1) * 20.0
+    n = n + phase
+    if np.any(distortion != 0):
+        noise = fbm(p * detail_scale[:, None], detail, detail_roughness, np.full(len(p), 2.0), True)
+        n = n + distortion * (noise * 2.0 - 1.0)
+    if profile == "SIN":
+        return 0.5 + 0.5 * np.sin(n - np.pi / 2)
+    n = n / (2 * np.pi)
+    if profile == "SAW":
+        return n - np.floor(n)
+    return np.abs(n - np.floor(n + 0.5)) * 2.0

@@ -170,7 +170,17 @@ def _zoo(folder):
     def voronoi_cells(n, l, uv):
         return node(n, "ShaderNodeTexVoronoi", Scale=4.0).outputs["Color"]
 
-    return dict(voronoi_cells=voronoi_cells, noise_ramp=noise_ramp, color_attribute=color_attribute, checker=checker, gradient_ramp=gradient_ramp, mix_multiply=mix_multiply, math_power=math_power,
+    def wave_rings(n, l, uv):
+        wave = node(n, "ShaderNodeTexWave", Scale=1.5, Distortion=2.0)
+        wave.wave_type = "RINGS"
+        mix = n.new("ShaderNodeMix")
+        mix.data_type = "RGBA"
+        mix.inputs["A"].default_value = (0.1, 0.3, 0.6, 1)
+        mix.inputs["B"].default_value = (0.9, 0.8, 0.3, 1)
+        l.new(wave.outputs["Fac"], mix.inputs["Factor"])
+        return mix.outputs["Result"]
+
+    return dict(wave_rings=wave_rings, voronoi_cells=voronoi_cells, noise_ramp=noise_ramp, color_attribute=color_attribute, checker=checker, gradient_ramp=gradient_ramp, mix_multiply=mix_multiply, math_power=math_power,
                 map_range=map_range, hue_saturation=hue_saturation, rgb_curves=rgb_curves,
                 invert_checker=invert_checker, gamma_contrast=gamma_contrast, mapping_checker=mapping_checker,
                 generated_checker=generated_checker, generated_gradient=generated_gradient)
@@ -245,14 +255,14 @@ def test_node_zoo_matches_cycles_per_sphere(tmp_path):
 
 
 def test_node_outside_the_evaluator_is_named(tmp_path):
-    def wave(n, l, uv):
-        return n.new("ShaderNodeTexWave").outputs["Color"]
+    def magic(n, l, uv):
+        return n.new("ShaderNodeTexMagic").outputs["Color"]
 
     def object_checker(n, l, uv):
         c = n.new("ShaderNodeTexChecker")
         l.new(n.new("ShaderNodeTexCoord").outputs["Object"], c.inputs["Vector"])
         return c.outputs["Color"]
 
-    zoo_scene(tmp_path, dict(wave=wave, object_checker=object_checker))
+    zoo_scene(tmp_path, dict(magic=magic, object_checker=object_checker))
     warnings = " ".join(export_scene().warnings)
-    assert "Wave Texture" in warnings and "Object coordinates" in warnings
+    assert "Magic Texture" in warnings and "Object coordinates" in warnings
