@@ -19,8 +19,8 @@ constant, an RGB / Value node, or an Image Texture through the UVs (Base Color /
 Roughness, Metallic per texel; elsewhere its average). Any other node graph on an input
 is evaluated over UV space into a texture when it needs nothing but UVs (export/nodes.py:
 checkers, gradients, colour ramps, mixes, maths ... of the UVs and of images) and then
-used like an image; on Base Color / Color, Roughness and Metallic one that also needs
-the Generated coordinates is frozen into a nodes.Program the core evaluates at its hits
+used like an image; on Base Color / Color, Roughness, Metallic and a Bump's height one
+that also needs the Generated or Object coordinates or the Color Attribute is frozen into a nodes.Program the core evaluates at its hits
 (docs/ALGORITHMS.md 15); anything else is named and rendered as the socket's value.
 
 Alpha (vpl_engine/cutouts.py, docs/ALGORITHMS.md 13): Transparent BSDFs add up to the
@@ -516,15 +516,16 @@ class MaterialTable:
         or None (the graph needs more). Its average over probe points stands in where one value must."""
         from .nodes import Evaluator, Points, Program, Unsupported
         rng = np.random.default_rng(0)
-        probe = Points(generated=rng.random((4096, 3)), color=rng.random((4096, 3)),
-                       uv=np.c_[rng.random((4096, 2)), np.zeros(4096)])
+        probe = Points(generated=rng.random((4096, 3)), object=rng.random((4096, 3)) * 2 - 1,
+                       color=rng.random((4096, 3)), uv=np.c_[rng.random((4096, 2)), np.zeros(4096)])
         try:
             Evaluator(probe, self.textures).output(source)
         except Unsupported:
             return None
         name = f"{source.node.bl_label} in '{source.id_data.name}'"
         program = Program(source, self.textures, want, name)
-        program.mean = program(probe.uv, {"generated": probe.generated, "color": probe.color}).mean(axis=0)
+        program.mean = program(probe.uv, {"generated": probe.generated, "object": probe.object,
+                                          "color": probe.color}).mean(axis=0)
         key = ("program", source.id_data.as_pointer(), source.node.name, source.identifier, want)
         return _Tex(self.textures.add_program(key, program, "color" if want == "color" else "value"))
 

@@ -3,7 +3,8 @@
 A mesh is read once per evaluated mesh datablock (`foreach_get` into NumPy: positions,
 loop triangles, corner normals, active render UVs, material indices; the Generated
 texture coordinates of the corners, their object-space positions in the mesh's texture
-space; the render colour attribute per corner) and every instance
+space; the Object coordinates, those positions themselves; the render colour attribute
+per corner) and every instance
 of it is transformed in NumPy, many instances per batch: positions by the instance matrix,
 normals by its inverse transpose; a mirroring matrix (negative determinant) also swaps
 two corners so the winding-derived geometric normal stays on the outside, like the
@@ -34,6 +35,7 @@ class LocalMesh:
     corner_uvs: np.ndarray       # (T,3,2) float32, or None without a UV map
     material_index: np.ndarray   # (T,) int32, mesh-local slot
     corner_generated: np.ndarray = None   # (T,3,3) float32, Generated coordinates
+    corner_object: np.ndarray = None      # (T,3,3) float32, Object coordinates (object-space positions)
     corner_colors: np.ndarray = None      # (T,3,3) float32 linear RGB of the render colour attribute, or None
 
 
@@ -73,7 +75,8 @@ def read_mesh(obj):
         size = 2 * np.array(mesh.texspace_size, np.float32)
         generated = (positions[tri_vertices] - low) / np.where(size != 0, size, 1.0)
         return LocalMesh(positions, tri_vertices, corner_normals, corner_uvs, material_index,
-                         generated.astype(np.float32), _corner_colors(mesh, tri_vertices, tri_loops))
+                         generated.astype(np.float32), positions[tri_vertices],
+                         _corner_colors(mesh, tri_vertices, tri_loops))
     finally:
         obj.to_mesh_clear()
 
@@ -105,6 +108,7 @@ class _Group:
     corner_normals: np.ndarray  # (n,T,3,3) float32
     corner_uvs: np.ndarray     # (n,T,3,2) float32
     corner_generated: np.ndarray   # (n,T,3,3) float32
+    corner_object: np.ndarray      # (n,T,3,3) float32
     corner_colors: np.ndarray      # (n,T,3,3) float32
 
 
@@ -194,11 +198,11 @@ class GeometryBuilder:
         group = _Group(local, list(keys), matrices, np.zeros(n, bool), np.zeros(n, bool),
                        np.zeros((n, V, 3), np.float32), np.zeros((n, T, 3, 3), np.float32),
                        np.zeros((n, T, 3, 2), np.float32), np.zeros((n, T, 3, 3), np.float32),
-                       np.zeros((n, T, 3, 3), np.float32))
+                       np.zeros((n, T, 3, 3), np.float32), np.zeros((n, T, 3, 3), np.float32))
         kept = np.flatnonzero(source >= 0)
         if len(kept):
             for name in ("usable", "mirrored", "vertices", "corner_normals", "corner_uvs", "corner_generated",
-                         "corner_colors"):
+                         "corner_object", "corner_colors"):
                 getattr(group, name)[kept] = getattr(previous, name)[source[kept]]
         changed = np.flatnonzero(source < 0)
         self.transformed.extend(keys[i] for i in changed)
@@ -237,6 +241,7 @@ def _transform(group, rows):
     uvs = local.corner_uvs if local.corner_uvs is not None else np.zeros((T, 3, 2), np.float32)
     generated = local.corner_generated if local.corner_generated is not None else np.zeros((T, 3, 3), np.float32)
     colors = local.corner_colors if local.corner_colors is not None else np.zeros((T, 3, 3), np.float32)
+    object_space = local.corner_object if local.corner_object is not None else np.zeros((T, 3, 3), np.float32)
     for start in range(0, len(rows), per_batch):
         sl = slice(start, start + per_batch)
         batch = rows[sl]
@@ -245,8 +250,10 @@ def _transform(group, rows):
         group.corner_uvs[batch] = uvs
         group.corner_generated[batch] = generated
         group.corner_colors[batch] = colors
+        group.corner_object[batch] = object_space
         mirrored = batch[det[sl] < 0]
-        for a in (group.corner_normals, group.corner_uvs, group.corner_generated, group.corner_colors):
+        for a in (group.corner_normals, group.corner_uvs, group.corner_generated, group.corner_object,
+                  group.corner_colors):
             a[mirrored] = a[mirrored][:, :, [0, 2, 1]]
 
 
@@ -276,11 +283,12 @@ def _world_arrays(group, maps, objects, rows):
                   corner_uvs=group.corner_uvs[rows][kept].reshape(-1, 3, 2),
                   corner_generated=group.corner_generated[rows][kept].reshape(-1, 3, 3),
                   corner_colors=group.corner_colors[rows][kept].reshape(-1, 3, 3),
+                  corner_object=group.corner_object[rows][kept].reshape(-1, 3, 3),
                   triangle_material=map_table[map_rows[usable]][:, local_slot].reshape(-1),
                   triangle_object=np.repeat(objects[usable], T))
     left_out = arrays["triangle_material"] < 0   # slots mapped to -1
     if np.any(left_out):
-        for name in ("triangles", "corner_normals", "corner_uvs", "corner_generated", "corner_colors",
-                     "triangle_material", "triangle_object"):
+        for name in ("triangles", "corner_normals", "corner_uvs", "corner_generated", "corner_object",
+                     "corner_colors", "triangle_material", "triangle_object"):
             arrays[name] = arrays[name][~left_out]
     return arrays

@@ -682,8 +682,8 @@ def freeze(out, textures):
 
 class Program:
     """A material input's node graph, frozen, evaluated at surface points: called with
-    uv (N,2) and {"generated": Generated coordinates, "color": the colour attribute} ((N,3)
-    each) it gives (N,3) values (a float input repeated in each channel). `pixels`-free stand-in of a vpl_engine.scene.Texture in
+    uv (N,2) and {"generated", "object": Generated and Object coordinates, "color": the
+    colour attribute} ((N,3) each) it gives (N,3) values (a float input repeated in each channel). `pixels`-free stand-in of a vpl_engine.scene.Texture in
     Materials.textures; `mean` (3,) is its average over the probe points it was checked
     with, for the uses that cannot vary per point."""
 
@@ -696,7 +696,8 @@ class Program:
     def __call__(self, uv, attributes):
         uv = np.asarray(uv, np.float64)
         uvw = np.concatenate([uv[:, :2], np.zeros((len(uv), 1))], axis=1)
-        ev = Evaluator(Points(generated=attributes["generated"], color=attributes["color"], uv=uvw), _Images)
+        ev = Evaluator(Points(generated=attributes["generated"], object=attributes["object"],
+                              color=attributes["color"], uv=uvw), _Images)
         value = ev.output(self._root)
         if self._want == "color":
             return _convert(value, self._root.type, "RGBA")

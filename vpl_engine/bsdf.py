@@ -188,7 +188,7 @@ def _texture_values(materials, texture_index, uv, rgb, attributes=None):
     """Texture values for each point (rows where the material has no texture are NaN).
     An entry of materials.textures without pixels is a program the exporter made of a
     node graph (export/nodes.py Program): called with the points' UVs and `attributes`
-    ({"generated", "color"}: (N,3) each; zeros when not given)."""
+    ({"generated", "object", "color"}: (N,3) each; zeros when not given)."""
     out = np.full((len(uv), 3 if rgb else 1), np.nan)
     for t in np.unique(texture_index[texture_index >= 0]):
         rows = texture_index == t
@@ -198,7 +198,7 @@ def _texture_values(materials, texture_index, uv, rgb, attributes=None):
         else:
             count = int(rows.sum())
             value = texture(uv[rows], {name: np.zeros((count, 3)) if attributes is None else attributes[name][rows]
-                                       for name in ("generated", "color")})
+                                       for name in ("generated", "object", "color")})
         if rgb:
             out[rows] = value[:, :3] if value.shape[1] >= 3 else value[:, :1]
         else:

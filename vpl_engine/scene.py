@@ -371,8 +371,8 @@ class Camera:
 
 # CleanGeometry's arrays with a row per vertex, per kept triangle, per removed triangle.
 _PER_VERTEX = ("vertices",)
-_PER_TRIANGLE = ("corner_normals", "corner_uvs", "corner_generated", "corner_colors", "triangle_material",
-                 "triangle_object", "face_normals", "triangle_area")
+_PER_TRIANGLE = ("corner_normals", "corner_uvs", "corner_generated", "corner_colors", "corner_object",
+                 "triangle_material", "triangle_object", "face_normals", "triangle_area")
 _PER_REMOVED = ("removed_unplaced", "removed_zero_area")
 
 
@@ -383,7 +383,8 @@ class CleanGeometry:
 
     vertices (V,3) float32 (those not finite or beyond MAX_COORDINATE set to 0),
     triangles (T,3) int32 into `vertices`, corner_normals (T,3,3) unit, corner_uvs
-    (T,3,2), corner_generated and corner_colors (T,3,3) finite, triangle_material and
+    (T,3,2), corner_generated, corner_object and corner_colors (T,3,3) finite,
+    triangle_material and
     triangle_object (T,) int32, face_normals (T,3) unit and triangle_area (T,) float32, all
     of the kept triangles; removed_unplaced and removed_zero_area: the triangle_object of
     each removed triangle, by why;
@@ -398,6 +399,7 @@ class CleanGeometry:
     corner_uvs: np.ndarray
     corner_generated: np.ndarray
     corner_colors: np.ndarray
+    corner_object: np.ndarray
     triangle_material: np.ndarray
     triangle_object: np.ndarray
     face_normals: np.ndarray
@@ -438,7 +440,7 @@ class CleanGeometry:
 
 
 def clean_geometry(vertices, triangles, corner_normals=None, corner_uvs=None, triangle_material=None,
-                   triangle_object=None, corner_generated=None, corner_colors=None):
+                   triangle_object=None, corner_generated=None, corner_colors=None, corner_object=None):
     """CleanGeometry of these arrays (Scene's fields of the same names): non-finite, too
     distant and zero-area triangles removed, corner normals renormalised (the face
     normal where they have no length; all of it without corner normals), UVs made
@@ -489,11 +491,15 @@ def clean_geometry(vertices, triangles, corner_normals=None, corner_uvs=None, tr
     corner_colors = _per_corner(corner_colors, keep, 3, "corner_colors")
     if corner_colors is None:
         corner_colors = np.zeros((int(keep.sum()), 3, 3), np.float32)
+    corner_object = _per_corner(corner_object, keep, 3, "corner_object")
+    if corner_object is None:
+        corner_object = np.zeros((int(keep.sum()), 3, 3), np.float32)
     return CleanGeometry(vertices=vertices, vertex_bounds=vertex_bounds,
                          triangles=np.ascontiguousarray(tris[keep], dtype=np.int32),
                          corner_normals=corner_normals, corner_uvs=np.nan_to_num(corner_uvs, posinf=0.0, neginf=0.0),
                          corner_generated=np.nan_to_num(corner_generated, posinf=0.0, neginf=0.0),
                          corner_colors=np.nan_to_num(corner_colors, posinf=0.0, neginf=0.0),
+                         corner_object=np.nan_to_num(corner_object, posinf=0.0, neginf=0.0),
                          triangle_material=triangle_material[keep], triangle_object=triangle_object[keep],
                          face_normals=face_normals, triangle_area=(0.5 * area2[keep]).astype(np.float32),
                          removed_unplaced=triangle_object[~placed], removed_zero_area=triangle_object[placed & ~keep],
@@ -525,8 +531,9 @@ class Scene:
 
     vertices (V,3) float32, triangles (T,3) int32, corner_normals (T,3,3) float32 unit
     shading normals per triangle corner (flat faces repeat the face normal), corner_uvs
-    (T,3,2), corner_generated (T,3,3) the corners' Generated texture coordinates and
-    corner_colors (T,3,3) their colour attribute (zeros when not given), triangle_material (T,) int32 index into materials, object_names and
+    (T,3,2), corner_generated, corner_object and corner_colors (T,3,3) the corners'
+    Generated and Object coordinates and colour attribute (zeros when not given),
+    triangle_material (T,) int32 index into materials, object_names and
     triangle_object (T,) int32 for messages, object_pass_index (len(object_names),) int32
     Blender's object pass index (the Object Index pass; 0 by default), world an
     Environment (the background's radiance maps) or world_color (3,) a constant
@@ -553,6 +560,7 @@ class Scene:
     world_color: np.ndarray = None
     corner_generated: np.ndarray = None
     corner_colors: np.ndarray = None
+    corner_object: np.ndarray = None
     warnings: list = field(default_factory=list)
     # Geometry already cleaned: replaces the triangle arrays above (from_clean).
     clean: InitVar[CleanGeometry] = None
@@ -570,7 +578,7 @@ class Scene:
         if clean is None:
             clean = clean_geometry(self.vertices, self.triangles, self.corner_normals, self.corner_uvs,
                                    self.triangle_material, self.triangle_object, self.corner_generated,
-                                   self.corner_colors)
+                                   self.corner_colors, self.corner_object)
         if clean.material_range is not None and (clean.material_range[0] < 0
                                                  or clean.material_range[1] >= len(self.materials)):
             raise SceneError("triangle_material: material index out of range")
@@ -583,6 +591,7 @@ class Scene:
         self.vertices, self._vertex_bounds = clean.vertices, clean.vertex_bounds
         self.triangles, self.corner_normals, self.corner_uvs = clean.triangles, clean.corner_normals, clean.corner_uvs
         self.corner_generated, self.corner_colors = clean.corner_generated, clean.corner_colors
+        self.corner_object = clean.corner_object
         self.triangle_material, self.triangle_object = clean.triangle_material, clean.triangle_object
         self.face_normals, self.triangle_area = clean.face_normals, clean.triangle_area
         self.world = self._clean_world()

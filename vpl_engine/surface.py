@@ -191,6 +191,7 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     material = scene.triangle_material[prim]
     # Corner attributes the node programs of materials read (export/nodes.py Program).
     corner_attributes = {"generated": scene.corner_generated[prim].astype(np.float64),
+                         "object": scene.corner_object[prim].astype(np.float64),
                          "color": scene.corner_colors[prim].astype(np.float64)}
     attributes = {name: b0 * corner[:, 0] + b1 * corner[:, 1] + b2 * corner[:, 2]
                   for name, corner in corner_attributes.items()}

@@ -15,10 +15,10 @@ import pytest
 from blender_util import (add_camera, add_light, configure_cycles, configure_vpl, export_scene, render_to_exr,
                           reset_blender, set_resolution, set_world_color)
 
-GRID = 4
+GRID = 5
 SPACING = 2.0
 RADIUS = 0.8
-SIZE = 128
+SIZE = 160
 
 
 def _image(folder):
@@ -180,7 +180,12 @@ def _zoo(folder):
         l.new(wave.outputs["Fac"], mix.inputs["Factor"])
         return mix.outputs["Result"]
 
-    return dict(wave_rings=wave_rings, voronoi_cells=voronoi_cells, noise_ramp=noise_ramp, color_attribute=color_attribute, checker=checker, gradient_ramp=gradient_ramp, mix_multiply=mix_multiply, math_power=math_power,
+    def object_checker(n, l, uv):
+        c = node(n, "ShaderNodeTexChecker", Scale=2.0, Color1=(0.7, 0.2, 0.5, 1), Color2=(0.2, 0.7, 0.4, 1))
+        l.new(n.new("ShaderNodeTexCoord").outputs["Object"], c.inputs["Vector"])
+        return c.outputs["Color"]
+
+    return dict(object_checker=object_checker, wave_rings=wave_rings, voronoi_cells=voronoi_cells, noise_ramp=noise_ramp, color_attribute=color_attribute, checker=checker, gradient_ramp=gradient_ramp, mix_multiply=mix_multiply, math_power=math_power,
                 map_range=map_range, hue_saturation=hue_saturation, rgb_curves=rgb_curves,
                 invert_checker=invert_checker, gamma_contrast=gamma_contrast, mapping_checker=mapping_checker,
                 generated_checker=generated_checker, generated_gradient=generated_gradient)
@@ -258,11 +263,11 @@ def test_node_outside_the_evaluator_is_named(tmp_path):
     def magic(n, l, uv):
         return n.new("ShaderNodeTexMagic").outputs["Color"]
 
-    def object_checker(n, l, uv):
+    def normal_checker(n, l, uv):
         c = n.new("ShaderNodeTexChecker")
-        l.new(n.new("ShaderNodeTexCoord").outputs["Object"], c.inputs["Vector"])
+        l.new(n.new("ShaderNodeTexCoord").outputs["Normal"], c.inputs["Vector"])
         return c.outputs["Color"]
 
-    zoo_scene(tmp_path, dict(magic=magic, object_checker=object_checker))
+    zoo_scene(tmp_path, dict(magic=magic, normal_checker=normal_checker))
     warnings = " ".join(export_scene().warnings)
-    assert "Magic Texture" in warnings and "Object coordinates" in warnings
+    assert "Magic Texture" in warnings and "Normal coordinates" in warnings
