@@ -19,9 +19,10 @@ constant, an RGB / Value node, or an Image Texture through the UVs (Base Color /
 Roughness, Metallic per texel; elsewhere its average). Any other node graph on an input
 is evaluated over UV space into a texture when it needs nothing but UVs (export/nodes.py:
 checkers, gradients, colour ramps, mixes, maths ... of the UVs and of images) and then
-used like an image; on Base Color / Color, Roughness, Metallic and a Bump's height one
-that also needs the Generated or Object coordinates or the Color Attribute is frozen into a nodes.Program the core evaluates at its hits
-(docs/ALGORITHMS.md 15); anything else is named and rendered as the socket's value.
+used like an image; on Base Color / Color, Roughness, Metallic and a Bump's height, one
+that also needs the Generated or Object coordinates or the Color Attribute is frozen
+into a nodes.Program the core evaluates at its hits (docs/ALGORITHMS.md 15); anything
+else is named and rendered as the socket's value.
 
 Alpha (vpl_engine/cutouts.py, docs/ALGORITHMS.md 13): Transparent BSDFs add up to the
 weight `transparent` of the mixture, the material's alpha is 1 - transparent, and the rest
@@ -32,8 +33,9 @@ Alpha output, or its Color as a value), the surface then being the other shader 
 Shading normals (surface.py, docs/ALGORITHMS.md 14): the Normal input of Principled,
 Diffuse and Glossy may take a tangent- or world-space Normal Map of an Image Texture
 (`normal_texture`, its Strength, `normal_world`), a Bump of an Image Texture's or a node
-graph's height (`bump_texture`, Strength, Distance, Invert), or a Bump over such a Normal Map; anything else there is
-named and rendered flat. Mixed closures keep the normal of the one with the most weight.
+graph's height (`bump_texture`, Strength, Distance, Invert), or a Bump over such a
+Normal Map; anything else there is named and rendered flat. Mixed closures keep the
+normal of the one with the most weight.
 
 Principled (v2, as Cycles' svm_node_principled_bsdf): diffuse = base (1 - metallic)(1 -
 transmission). The GGX lobe holds two of its closures. The metal (weight metallic):

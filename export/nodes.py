@@ -683,7 +683,8 @@ def freeze(out, textures):
 class Program:
     """A material input's node graph, frozen, evaluated at surface points: called with
     uv (N,2) and {"generated", "object": Generated and Object coordinates, "color": the
-    colour attribute} ((N,3) each) it gives (N,3) values (a float input repeated in each channel). `pixels`-free stand-in of a vpl_engine.scene.Texture in
+    colour attribute} ((N,3) each) it gives (N,3) values (a float input repeated in each
+    channel). `pixels`-free stand-in of a vpl_engine.scene.Texture in
     Materials.textures; `mean` (3,) is its average over the probe points it was checked
     with, for the uses that cannot vary per point."""
 

@@ -185,10 +185,12 @@ def _zoo(folder):
         l.new(n.new("ShaderNodeTexCoord").outputs["Object"], c.inputs["Vector"])
         return c.outputs["Color"]
 
-    return dict(object_checker=object_checker, wave_rings=wave_rings, voronoi_cells=voronoi_cells, noise_ramp=noise_ramp, color_attribute=color_attribute, checker=checker, gradient_ramp=gradient_ramp, mix_multiply=mix_multiply, math_power=math_power,
-                map_range=map_range, hue_saturation=hue_saturation, rgb_curves=rgb_curves,
-                invert_checker=invert_checker, gamma_contrast=gamma_contrast, mapping_checker=mapping_checker,
-                generated_checker=generated_checker, generated_gradient=generated_gradient)
+    return dict(object_checker=object_checker, wave_rings=wave_rings, voronoi_cells=voronoi_cells,
+                noise_ramp=noise_ramp, color_attribute=color_attribute, checker=checker, gradient_ramp=gradient_ramp,
+                mix_multiply=mix_multiply, math_power=math_power, map_range=map_range, hue_saturation=hue_saturation,
+                rgb_curves=rgb_curves, invert_checker=invert_checker, gamma_contrast=gamma_contrast,
+                mapping_checker=mapping_checker, generated_checker=generated_checker,
+                generated_gradient=generated_gradient)
 
 
 def _material(name, build):
