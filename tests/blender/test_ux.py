@@ -92,12 +92,13 @@ def test_stats_line_has_stage_vpls_acceptance_rays_and_time_left(addon):
 
 
 def test_process_memory_is_read():
+    """The resident memory the engine reports is the kernel's VmRSS (a fresh allocation
+    need not raise it: Blender's allocator reuses pages earlier tests freed)."""
     engine = load_addon().engine
-    before = engine.process_memory()
-    block = np.ones(64 << 17)   # 64 MiB, touched
-    after = engine.process_memory()
-    assert before > 0 and after - before > 32 << 20
-    del block
+    resident = engine.process_memory()
+    with open("/proc/self/status") as status:
+        vm_rss = next(int(line.split()[1]) << 10 for line in status if line.startswith("VmRSS:"))
+    assert resident > 0 and abs(resident - vm_rss) < 16 << 20
 
 
 def test_feedback_drives_progress_stats_memory_and_the_progressive_image(addon):

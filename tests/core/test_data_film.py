@@ -84,9 +84,10 @@ def test_misses_and_averages():
     0 and Mist 1 there; with 4 samples Normal and Mist are their mean, Depth sample 0's."""
     scene = seen_from((0.0, -1.9, 0.3), target=(0.0, 0.0, 0.6))
     keep = scene.triangle_object != 1
-    scene = replace(scene, triangles=scene.triangles[keep], corner_normals=scene.corner_normals[keep],
-                    corner_uvs=scene.corner_uvs[keep], triangle_material=scene.triangle_material[keep],
-                    triangle_object=scene.triangle_object[keep], warnings=[])
+    per_corner = {name: getattr(scene, name)[keep] for name in ("corner_normals", "corner_uvs", "corner_generated",
+                                                                "corner_object", "corner_colors")}
+    scene = replace(scene, triangles=scene.triangles[keep], triangle_material=scene.triangle_material[keep],
+                    triangle_object=scene.triangle_object[keep], warnings=[], **per_corner)
     one = render(scene, data_passes=("Depth", "Normal", "Mist"))
     four = render(scene, replace(SETTINGS, aa_samples=4), data_passes=("Depth", "Normal", "Mist"))
     assert set(DATA_PASSES) - set(four) == {"Position", "Object Index", "Material Index"}
