@@ -482,24 +482,16 @@ def clean_geometry(vertices, triangles, corner_normals=None, corner_uvs=None, tr
         length = np.linalg.norm(n, axis=2, keepdims=True)
         good = length > 1e-12
         corner_normals = np.where(good, n / np.where(good, length, 1), face_normals[:, None, :]).astype(np.float32)
-    corner_uvs = _per_corner(corner_uvs, keep, 2, "corner_uvs")
-    if corner_uvs is None:
-        corner_uvs = np.zeros((int(keep.sum()), 3, 2), np.float32)
-    corner_generated = _per_corner(corner_generated, keep, 3, "corner_generated")
-    if corner_generated is None:
-        corner_generated = np.zeros((int(keep.sum()), 3, 3), np.float32)
-    corner_colors = _per_corner(corner_colors, keep, 3, "corner_colors")
-    if corner_colors is None:
-        corner_colors = np.zeros((int(keep.sum()), 3, 3), np.float32)
-    corner_object = _per_corner(corner_object, keep, 3, "corner_object")
-    if corner_object is None:
-        corner_object = np.zeros((int(keep.sum()), 3, 3), np.float32)
+    # The other per-corner attributes: finite, zeros where not given.
+    attributes = {}
+    for name, values, width in (("corner_uvs", corner_uvs, 2), ("corner_generated", corner_generated, 3),
+                                ("corner_colors", corner_colors, 3), ("corner_object", corner_object, 3)):
+        kept = _per_corner(values, keep, width, name)
+        attributes[name] = (np.zeros((int(keep.sum()), 3, width), np.float32) if kept is None
+                            else np.nan_to_num(kept, posinf=0.0, neginf=0.0))
     return CleanGeometry(vertices=vertices, vertex_bounds=vertex_bounds,
                          triangles=np.ascontiguousarray(tris[keep], dtype=np.int32),
-                         corner_normals=corner_normals, corner_uvs=np.nan_to_num(corner_uvs, posinf=0.0, neginf=0.0),
-                         corner_generated=np.nan_to_num(corner_generated, posinf=0.0, neginf=0.0),
-                         corner_colors=np.nan_to_num(corner_colors, posinf=0.0, neginf=0.0),
-                         corner_object=np.nan_to_num(corner_object, posinf=0.0, neginf=0.0),
+                         corner_normals=corner_normals, **attributes,
                          triangle_material=triangle_material[keep], triangle_object=triangle_object[keep],
                          face_normals=face_normals, triangle_area=(0.5 * area2[keep]).astype(np.float32),
                          removed_unplaced=triangle_object[~placed], removed_zero_area=triangle_object[placed & ~keep],
