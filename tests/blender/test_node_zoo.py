@@ -10,7 +10,6 @@ import math
 import bpy
 import numpy as np
 import OpenImageIO as oiio
-import pytest
 
 from blender_util import (add_camera, add_light, configure_cycles, configure_vpl, export_scene, render_to_exr,
                           reset_blender, set_resolution, set_world_color)

@@ -6,7 +6,7 @@ import pytest
 
 from vpl_engine import Lights, Materials, Scene, Texture, render
 
-from test_direct import DIRECT, RHO, WHITE, down_camera, point_light, quad, settings
+from test_direct import DIRECT, RHO, WHITE, down_camera, quad, settings
 
 SUN = Lights(sun_direction=[(0.0, 0.0, 1.0)], sun_irradiance=[(2.0, 2.0, 2.0)], sun_half_angle=[0.0])
 
