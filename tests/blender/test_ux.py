@@ -1,6 +1,5 @@
 """What users see: presets, render feedback, material previews, viewport rendering, the
 Show VPLs and Render Comparison operators."""
-import copy
 import mmap
 import threading
 import time
