@@ -21,8 +21,9 @@ is evaluated over UV space into a texture when it needs nothing but UVs (export/
 checkers, gradients, colour ramps, mixes, maths ... of the UVs and of images) and then
 used like an image; on Base Color / Color, Roughness, Metallic and a Bump's height, one
 that also needs the Generated or Object coordinates or the Color Attribute is frozen
-into a nodes.Program the core evaluates at its hits (docs/ALGORITHMS.md 15); anything
-else is named and rendered as the socket's value.
+into a nodes.Program the core evaluates at its hits (docs/ALGORITHMS.md 15); Fresnel and
+Layer Weight, which vary with the view, become their cosine-weighted average over it
+(named); anything else is named and rendered as the socket's value.
 
 Alpha (vpl_engine/cutouts.py, docs/ALGORITHMS.md 13): Transparent BSDFs add up to the
 weight `transparent` of the mixture, the material's alpha is 1 - transparent, and the rest
@@ -90,7 +91,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..vpl_engine import scene as vscene
+from ..vpl_engine import bsdf, scene as vscene
 from .textures import LUMINANCE, TextureTable
 
 NEUTRAL = (0.8, 0.8, 0.8)
@@ -565,6 +566,11 @@ class MaterialTable:
         kind = node.bl_idname
         if kind in {"ShaderNodeRGB", "ShaderNodeValue"}:
             return convert_value(socket_default(source), want)
+        if kind in {"ShaderNodeFresnel", "ShaderNodeLayerWeight"} and not any(s.is_linked for s in node.inputs):
+            # View-dependent: one BSDF per material holds only its average over the view.
+            value = _view_average(node, source.name)
+            self._note("approximated", f"{node.bl_label} {source.name} (its average over the view, {value:.3g})")
+            return convert_value(value, want)
         if kind == "ShaderNodeTexImage" and node.projection == "FLAT":
             vector = linked_source(node.inputs["Vector"])
             if vector is not None and not _is_uv_source(vector):
@@ -627,6 +633,24 @@ def _multiscatter(node):
 @dataclass
 class _Tex:
     index: int
+
+
+def _view_average(node, output):
+    """Cosine-weighted average over the view directions of a Fresnel or Layer Weight
+    output, 2 int_0^1 f(mu) mu dmu, with Cycles' formulas (svm/fresnel.h)."""
+    mu = (np.arange(256) + 0.5) / 256
+    if node.bl_idname == "ShaderNodeFresnel" or output == "Fresnel":
+        eta = (socket_default(node.inputs["IOR"]) if node.bl_idname == "ShaderNodeFresnel"
+               else 1.0 / max(1.0 - socket_default(node.inputs["Blend"]), 1e-5))
+        f = bsdf.fresnel_dielectric(mu, np.float64(max(eta, 1e-5)))[0]
+    else:
+        blend = socket_default(node.inputs["Blend"])
+        exponent = 1.0
+        if blend != 0.5:
+            blend = min(max(blend, 0.0), 1.0 - 1e-5)
+            exponent = 2.0 * blend if blend < 0.5 else 0.5 / (1.0 - blend)
+        f = 1.0 - mu ** exponent
+    return float(np.mean(f * 2 * mu))
 
 
 # Texels per side of a baked input without images in its graph.

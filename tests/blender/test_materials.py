@@ -345,7 +345,7 @@ def test_unsupported_nodes_are_neutral_and_named_once():
 
     def fresnel_mix(n, l):
         node = n.new("ShaderNodeMixShader")
-        l.new(n.new("ShaderNodeFresnel").outputs[0], node.inputs[0])   # factor: default 0.5 used
+        l.new(n.new("ShaderNodeTexBrick").outputs["Fac"], node.inputs[0])   # factor: default 0.5 used
         l.new(shader(n, "ShaderNodeBsdfDiffuse", Color=(1.0, 1.0, 1.0)).outputs[0], node.inputs[1])
         l.new(shader(n, "ShaderNodeEmission", Color=(1.0, 1.0, 1.0), Strength=2.0).outputs[0], node.inputs[2])
         return node.outputs[0]
@@ -356,7 +356,7 @@ def test_unsupported_nodes_are_neutral_and_named_once():
     assert_row(row(s, rows["FresnelMix"]), diffuse=0.5, emission=1.0)
     unsupported = [w for w in s.warnings if "unsupported" in w]
     assert len(unsupported) == 1
-    assert unsupported[0].count("Toon BSDF") == 1 and "Fresnel" in unsupported[0]
+    assert unsupported[0].count("Toon BSDF") == 1 and "Brick Texture" in unsupported[0]
     assert "'Toon0'" in unsupported[0] and "'Toon1'" in unsupported[0]
 
 
@@ -514,3 +514,25 @@ def test_image_alpha_into_principled_alpha_and_a_mix_factor_renders(tmp_path):
     configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=16, vpl_passes=1)
     image = render_to_exr(scene, tmp_path / "leaf.exr")["Combined"]
     assert np.all(np.isfinite(image)) and image[..., :3].mean() > 0
+
+
+@pytest.mark.parametrize("kind, output, settings, expected", [
+    ("ShaderNodeFresnel", 0, {"IOR": 1.5}, 0.0919),          # 2 int F(mu) mu dmu of IOR 1.5
+    ("ShaderNodeLayerWeight", "Facing", {"Blend": 0.5}, 1 / 3),   # 2 int (1 - mu) mu dmu
+    ("ShaderNodeLayerWeight", "Fresnel", {"Blend": 1 / 3}, 0.0919)])   # eta = 1 / (1 - blend)
+def test_view_dependent_mix_factor_takes_its_view_average(kind, output, settings, expected):
+    """Fresnel and Layer Weight feeding a Mix Shader: the one BSDF per material holds the
+    factor's cosine-weighted average over the view, named as an approximation."""
+    def build(n, l):
+        factor = shader(n, kind, **settings)
+        mix = n.new("ShaderNodeMixShader")
+        l.new(factor.outputs[output], mix.inputs[0])
+        l.new(shader(n, "ShaderNodeBsdfDiffuse", Color=(1.0, 1.0, 1.0)).outputs[0], mix.inputs[1])
+        l.new(shader(n, "ShaderNodeEmission", Color=(1.0, 1.0, 1.0)).outputs[0], mix.inputs[2])
+        return mix.outputs[0]
+
+    s, rows = exported(node_material("Coated", build))
+    r = row(s, rows["Coated"])
+    assert r["emission"][0] == pytest.approx(expected, abs=2e-3)
+    assert r["diffuse"][0] == pytest.approx(1 - expected, abs=2e-3)
+    assert any("average over the view" in w and "'Coated'" in w for w in s.warnings)
