@@ -216,9 +216,9 @@ def params_at(materials, material_ids, uv, attributes=None) -> BSDFParams:
     whenever a base or metallic texture is present (so diffuse_scale excludes the
     metallic factor; without a base texture c is recovered from the untextured diffuse
     and spec_f0). The GGX lobe's Fresnel and multiscattering fields (_GLOSSY_FIELDS) come
-    from the Materials arrays the exporter sets (export/materials.py; Schlick alone and
-    single scattering without them); under a base or metallic texture the dielectric
-    edge weight follows 1 - metallic, the rest stays the material's. Texture lookups are
+    from the Materials arrays of those names (their defaults: Schlick alone, single
+    scattering); under a base or metallic texture the dielectric edge weight follows
+    1 - metallic, the rest stays the material's. Texture lookups are
     bilinear and wrapped, v = 0 at the image bottom.
     """
     m = materials
@@ -254,8 +254,8 @@ def params_at(materials, material_ids, uv, attributes=None) -> BSDFParams:
         diffuse[recolour] = new_diffuse[recolour]
         spec_f0[recolour] = np.clip(new_f0[recolour], 0, 1)
     spec_tint = m.specular_tint[ids].astype(np.float32)
-    glossy = {name: _material_array(m, name, ids) for name in _GLOSSY_FIELDS}
-    if np.any(recolour) and glossy["spec_dielectric"] is not None and np.any(glossy["spec_dielectric"] > 0):
+    glossy = {name: getattr(m, field)[ids].astype(np.float32) for name, field in _GLOSSY_FIELDS.items()}
+    if np.any(recolour) and np.any(glossy["spec_dielectric"] > 0):
         # The dielectric lobe's weight goes with 1 - metallic, within the new edge weight.
         share = np.clip((1 - metallic) / np.maximum(1 - m.metallic[ids].astype(np.float64), 1e-12), 0.0, 1.0)
         rescaled = np.minimum(glossy["spec_dielectric"] * share[:, None], spec_tint * (1 - spec_f0))
@@ -271,16 +271,9 @@ def params_at(materials, material_ids, uv, attributes=None) -> BSDFParams:
 
 
 # BSDFParams fields of the GGX lobe's Fresnel and multiscattering -> the Materials arrays
-# they come from (materials without them: Schlick alone, single scattering).
+# they come from (their defaults: Schlick alone, single scattering).
 _GLOSSY_FIELDS = {"spec_dielectric": "specular_dielectric", "spec_ior": "specular_ior", "spec_f82": "specular_f82",
                   "spec_multiscatter": "specular_multiscatter"}
-
-
-def _material_array(materials, name, ids):
-    """BSDFParams field `name` (_GLOSSY_FIELDS) of materials `ids`, float32 (a copy); None
-    (the field's default) where the materials do not have it."""
-    values = getattr(materials, _GLOSSY_FIELDS[name], None)
-    return None if values is None else np.asarray(values, np.float32)[ids]
 
 
 # Floor on n.wo and on 1 + wo.wi in the GGX terms: keeps them finite, in float32 too, for

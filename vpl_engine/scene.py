@@ -16,6 +16,16 @@ MATERIAL_MAXIMA = {"emission": np.inf, "ior": np.inf, "layer_ior": np.inf, "spec
                    "specular_f82": np.inf, "specular_tint": 1.1, "normal_strength": 10.0, "bump_distance": 1e3}
 
 
+# Materials fields that may be left out (None): their defaults, which Materials.build
+# gives missing entry keys and Scene fills in (int32 for the texture indices and the
+# normal map's space, float32 otherwise; a tuple is one value per channel).
+_OPTIONAL_MATERIAL_FIELDS = dict(
+    alpha=1.0, alpha_texture=-1, normal_texture=-1, normal_strength=1.0, normal_world=0, bump_texture=-1,
+    bump_strength=1.0, bump_distance=1.0, specular_dielectric=(0.0, 0.0, 0.0), specular_ior=1.5,
+    specular_f82=(0.0, 0.0, 0.0), specular_multiscatter=(0.0, 0.0, 0.0))
+_INT_MATERIAL_FIELDS = {"alpha_texture", "normal_texture", "normal_world", "bump_texture"}
+
+
 # Geometry and lights farther from the origin than this are dropped: float32 steps there
 # are ~1e5 units, and products of such coordinates overflow.
 MAX_COORDINATE = 1e12
@@ -131,10 +141,7 @@ class Materials:
                         emission=(0.0, 0.0, 0.0), metallic=0.0,
                         dielectric_f0=(0.0, 0.0, 0.0), diffuse_scale=1.0, layer_weight=0.0, layer_f0=(0.0, 0.0, 0.0),
                         layer_ior=1.0, layer_multiscatter=0.0, base_texture=-1,
-                        roughness_texture=-1, metallic_texture=-1, pass_index=0, alpha=1.0, alpha_texture=-1,
-                        normal_texture=-1, normal_strength=1.0, normal_world=0, bump_texture=-1, bump_strength=1.0,
-                        bump_distance=1.0, specular_dielectric=(0.0, 0.0, 0.0), specular_ior=1.5,
-                        specular_f82=(0.0, 0.0, 0.0), specular_multiscatter=(0.0, 0.0, 0.0))
+                        roughness_texture=-1, metallic_texture=-1, pass_index=0, **_OPTIONAL_MATERIAL_FIELDS)
         entries = [dict(defaults, **e) for e in entries] or [dict(defaults, name="default")]
         def col(k, dtype=np.float32):
             return np.array([e[k] for e in entries], dtype=dtype)
@@ -148,13 +155,9 @@ class Materials:
                    base_texture=col("base_texture", np.int32),
                    roughness_texture=col("roughness_texture", np.int32),
                    metallic_texture=col("metallic_texture", np.int32), textures=list(textures),
-                   pass_index=col("pass_index", np.int32), alpha=col("alpha"),
-                   alpha_texture=col("alpha_texture", np.int32), normal_texture=col("normal_texture", np.int32),
-                   normal_strength=col("normal_strength"), normal_world=col("normal_world", np.int32),
-                   bump_texture=col("bump_texture", np.int32),
-                   bump_strength=col("bump_strength"), bump_distance=col("bump_distance"),
-                   **{name: col(name) for name in ("specular_dielectric", "specular_ior", "specular_f82",
-                                                    "specular_multiscatter")})
+                   pass_index=col("pass_index", np.int32),
+                   **{name: col(name, np.int32 if name in _INT_MATERIAL_FIELDS else np.float32)
+                      for name in _OPTIONAL_MATERIAL_FIELDS})
 
     def __len__(self):
         return len(self.names)
@@ -620,22 +623,11 @@ class Scene:
     def _clean_materials(self):
         m = self.materials
         count = len(m)
-        if m.alpha is None:
-            m.alpha = np.ones(count, np.float32)
-        if m.alpha_texture is None:
-            m.alpha_texture = np.full(count, -1, np.int32)
-        if m.normal_texture is None:
-            m.normal_texture = np.full(count, -1, np.int32)
-        for name, default in (("normal_strength", 1.0), ("bump_strength", 1.0), ("bump_distance", 1.0)):
+        for name, default in _OPTIONAL_MATERIAL_FIELDS.items():
             if getattr(m, name) is None:
-                setattr(m, name, np.full(count, default, np.float32))
-        if m.bump_texture is None:
-            m.bump_texture = np.full(count, -1, np.int32)
-        m.normal_world = np.clip(np.zeros(count) if m.normal_world is None else m.normal_world, 0, 2).astype(np.int32)
-        for name, default, tail in (("specular_dielectric", 0.0, (3,)), ("specular_ior", 1.5, ()),
-                                    ("specular_f82", 0.0, (3,)), ("specular_multiscatter", 0.0, (3,))):
-            if getattr(m, name) is None:
-                setattr(m, name, np.full((count,) + tail, default, np.float32))
+                dtype = np.int32 if name in _INT_MATERIAL_FIELDS else np.float32
+                setattr(m, name, np.full((count,) + np.shape(default), default, dtype))
+        m.normal_world = np.clip(m.normal_world, 0, 2).astype(np.int32)
         for name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission", "roughness",
                      "transmission", "metallic", "diffuse_scale", "ior", "transmission_tint", "multiscatter",
                      "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "alpha",
