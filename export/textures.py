@@ -16,6 +16,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from ..vpl_engine import scene as vscene
+from ..vpl_engine.bsdf import is_program
 
 MAGENTA = (1.0, 0.0, 1.0)
 # Blender's colour -> float conversion (scene-linear Rec.709 luminance, as Cycles' rgb_to_gray).
@@ -173,7 +174,7 @@ class TextureTable:
     def mean(self, index):
         """The texture's average (per channel), for uses that cannot vary per texel."""
         texture = self.textures[index]
-        if not hasattr(texture, "pixels"):   # a Program: its mean over its probe points
+        if is_program(texture):   # its mean over the probe points it was checked with
             return texture.mean
         return texture.pixels.reshape(-1, texture.pixels.shape[2]).mean(axis=0)
 

@@ -184,6 +184,17 @@ def _sample_texture(texture, uv):
     return top * (1 - fy) + bottom * fy
 
 
+def is_program(texture):
+    """Whether an entry of Materials.textures is a node program (export/nodes.py Program:
+    called with UVs and point attributes) rather than an image of pixels."""
+    return not hasattr(texture, "pixels")
+
+
+def has_programs(materials):
+    """Whether any material reads a node program, which needs the points' attributes."""
+    return any(is_program(texture) for texture in materials.textures)
+
+
 def _texture_values(materials, texture_index, uv, rgb, attributes=None):
     """Texture values for each point (rows where the material has no texture are NaN).
     An entry of materials.textures without pixels is a program the exporter made of a
@@ -193,7 +204,7 @@ def _texture_values(materials, texture_index, uv, rgb, attributes=None):
     for t in np.unique(texture_index[texture_index >= 0]):
         rows = texture_index == t
         texture = materials.textures[t]
-        if hasattr(texture, "pixels"):
+        if not is_program(texture):
             value = _sample_texture(texture, uv[rows])
         else:
             count = int(rows.sum())

@@ -121,7 +121,7 @@ def bump_mapped(materials, material, uv, normal, corners, corner_uvs, attributes
     for index in np.unique(texture):
         rows = np.flatnonzero(texture == index)
         tex = materials.textures[index]
-        if not hasattr(tex, "pixels"):
+        if bsdf.is_program(tex):
             gradient[rows] = _program_gradient(tex, rows, uv, normal, corners, corner_uvs, attributes,
                                                corner_attributes)
             continue
@@ -173,6 +173,10 @@ def _program_gradient(program, rows, uv, normal, corners, corner_uvs, attributes
     return gradient
 
 
+def _rows(attributes, rows):
+    return None if attributes is None else {name: value[rows] for name, value in attributes.items()}
+
+
 def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -> SurfacePoints:
     """Surface points at `hits` (all entries must be hits) of rays origins + t directions.
     Positions come from the barycentrics (more precise than origins + t directions)."""
@@ -189,12 +193,15 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     cuv = scene.corner_uvs[prim].astype(np.float64)
     uv = b0 * cuv[:, 0] + b1 * cuv[:, 1] + b2 * cuv[:, 2]
     material = scene.triangle_material[prim]
-    # Corner attributes the node programs of materials read (export/nodes.py Program).
-    corner_attributes = {"generated": scene.corner_generated[prim].astype(np.float64),
-                         "object": scene.corner_object[prim].astype(np.float64),
-                         "color": scene.corner_colors[prim].astype(np.float64)}
-    attributes = {name: b0 * corner[:, 0] + b1 * corner[:, 1] + b2 * corner[:, 2]
-                  for name, corner in corner_attributes.items()}
+    # Corner attributes the node programs of materials read (export/nodes.py Program),
+    # gathered only in scenes that have programs: every hit of every ray comes here.
+    corner_attributes = attributes = None
+    if bsdf.has_programs(scene.materials):
+        corner_attributes = {"generated": scene.corner_generated[prim].astype(np.float64),
+                             "object": scene.corner_object[prim].astype(np.float64),
+                             "color": scene.corner_colors[prim].astype(np.float64)}
+        attributes = {name: b0 * corner[:, 0] + b1 * corner[:, 1] + b2 * corner[:, 2]
+                      for name, corner in corner_attributes.items()}
     mapped = np.flatnonzero(scene.materials.normal_texture[material] >= 0)
     if len(mapped):
         normal[mapped] = normal_mapped(scene.materials, material[mapped], uv[mapped], normal[mapped],
@@ -202,8 +209,8 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     bumped = np.flatnonzero(scene.materials.bump_texture[material] >= 0)
     if len(bumped):
         normal[bumped] = bump_mapped(scene.materials, material[bumped], uv[bumped], normal[bumped],
-                                     corners[bumped], cuv[bumped], {k: v[bumped] for k, v in attributes.items()},
-                                     {k: v[bumped] for k, v in corner_attributes.items()})
+                                     corners[bumped], cuv[bumped], _rows(attributes, bumped),
+                                     _rows(corner_attributes, bumped))
     geo = scene.face_normals[prim].astype(np.float64)
     d = np.asarray(directions, np.float64)
     wo = -d / np.linalg.norm(d, axis=1, keepdims=True)
