@@ -134,15 +134,15 @@ class TextureTable:
     def add_baked(self, key, rgba, use, name):
         """index() of computed (H, W, 4) scene-linear pixels kept under `key` (not an
         image datablock's), replacing what that key held."""
-        entry = self._images.put(key, rgba, name)
-        self._index.pop((key, use), None)
-        return self._register(key, use, lambda: entry)
+        return self._add_computed(key, use, self._images.put(key, rgba, name))
 
     def add_program(self, key, program, use):
         """index() of an export.nodes.Program kept under `key`: the core evaluates it at
         its hits, in place of a texture."""
-        entry = self._images.put(key, None, program.name, {use: program})
-        self._index.pop((key, use), None)
+        return self._add_computed(key, use, self._images.put(key, None, program.name, {use: program}))
+
+    def _add_computed(self, key, use, entry):
+        self._index.pop((key, use), None)   # what `key` held earlier in this export is replaced
         return self._register(key, use, lambda: entry)
 
     def _register(self, key, use, decoded):

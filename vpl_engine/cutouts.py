@@ -20,6 +20,11 @@ from .surface import ray_offset
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 
 
+def _cut_materials(materials):
+    """(M,) bool: the materials that may let rays through."""
+    return (materials.alpha < 1) | (materials.alpha_texture >= 0)
+
+
 class Cutouts:
     """mask (T,) bool: the triangles whose material may let rays through; eps: how far
     past a transparent hit a ray goes on."""
@@ -29,17 +34,13 @@ class Cutouts:
         self.materials = m
         self.triangle_material = scene.triangle_material
         self.corner_uvs = scene.corner_uvs
-        cut = (m.alpha < 1) | (m.alpha_texture >= 0)
-        self.mask = cut[scene.triangle_material]
+        self.mask = _cut_materials(m)[scene.triangle_material]
         self.eps = ray_offset(scene.radius)
 
     @classmethod
     def of(cls, scene):
         """The scene's Cutouts, or None when every surface is opaque."""
-        m = scene.materials
-        if not np.any((m.alpha < 1) | (m.alpha_texture >= 0)):
-            return None
-        return cls(scene)
+        return cls(scene) if np.any(_cut_materials(scene.materials)) else None
 
     def alpha(self, prim, b1, b2):
         """Alpha (N,) at hits on triangles `prim` with barycentrics (b1, b2)."""
