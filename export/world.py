@@ -24,7 +24,7 @@ import hashlib
 import bpy
 import numpy as np
 
-from ..vpl_engine.environment import Environment
+from ..vpl_engine.environment import Environment, pixel_directions
 from . import world_bake
 from .materials import linked_source
 from .nodes import Evaluator, Points, Unsupported
@@ -37,16 +37,6 @@ _SHADERS = {"ShaderNodeBackground", "ShaderNodeEmission", "ShaderNodeMixShader",
 # Content key -> Environment of the worlds evaluated in this process (a few at most).
 _CACHE = {}
 _CACHE_SIZE = 4
-
-
-def map_directions(height, width):
-    """Unit directions (height * width, 3) at the pixel centres of a map, row-major."""
-    theta = (np.arange(height) + 0.5) / height * np.pi
-    phi = (0.5 - (np.arange(width) + 0.5) / width) * 2 * np.pi
-    st = np.sin(theta)[:, None]
-    d = np.stack([st * np.cos(phi)[None, :], st * np.sin(phi)[None, :], np.cos(theta)[:, None] * np.ones(width)],
-                 axis=-1)
-    return d.reshape(-1, 3)
 
 
 def export_world(scene, textures, warnings):
@@ -62,16 +52,18 @@ def export_world(scene, textures, warnings):
     if output is None or not output.inputs["Surface"].is_linked:
         return Environment.constant(np.zeros(3))
     _check_visibility(world, warnings)
-    key = content_key(world)
+    camera_visible = _camera_visible(world)
+    key = (content_key(world), camera_visible)
     cached = _CACHE.get(key)
     if cached is None:
-        cached = _CACHE[key] = _evaluate(world, output, textures)
+        environment, notes = _evaluate(world, output, textures)
+        if not camera_visible:
+            environment = Environment(environment.radiance, np.zeros((1, 1, 3)))
+        cached = _CACHE[key] = environment, notes
         while len(_CACHE) > _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
     environment, notes = cached
     warnings.extend(notes)
-    if not _camera_visible(world):
-        environment = Environment(environment.radiance, np.zeros((1, 1, 3)))
     return environment
 
 
@@ -104,7 +96,7 @@ def _evaluate(world, output, textures):
         return Environment.constant(constant[0]), notes
     # A world that only tells camera rays apart needs one pixel per ray kind.
     height = _height(world) if probe.uses_points else 1
-    d = map_directions(height, 2 * height)
+    d = pixel_directions(height, 2 * height)
     maps = []
     for camera_ray in (False, True) if probe.uses_light_path else (False,):
         points = Points(generated=d, object=d, normal=-d, camera_ray=camera_ray)

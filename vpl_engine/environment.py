@@ -16,7 +16,6 @@ between the pixel's edges), so pdf(w) = P(pixel) / solid_angle(pixel).
 import numpy as np
 
 
-
 def _mean(c):
     return np.mean(c, axis=-1)
 
@@ -102,6 +101,17 @@ class Environment:
         sin_theta = np.sqrt(np.maximum(0.0, 1 - cos_theta * cos_theta))
         d = np.stack([sin_theta * np.cos(phi), sin_theta * np.sin(phi), cos_theta], axis=1)
         return d, self.pixel_pdf[row, col]
+
+
+def pixel_directions(height, width):
+    """Unit directions (height * width, 3) at the pixel centres of a map of this layout,
+    row-major (where a map's pixels are evaluated)."""
+    theta = (np.arange(height) + 0.5) / height * np.pi
+    phi = (0.5 - (np.arange(width) + 0.5) / width) * 2 * np.pi
+    st = np.sin(theta)[:, None]
+    d = np.stack([st * np.cos(phi)[None, :], st * np.sin(phi)[None, :], np.cos(theta)[:, None] * np.ones(width)],
+                 axis=-1)
+    return d.reshape(-1, 3)
 
 
 def _pixel_of(directions, height, width):
