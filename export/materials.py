@@ -515,20 +515,18 @@ class MaterialTable:
 
     def _program(self, source, want):
         """A _Tex of the node graph behind `source` frozen into a nodes.Program the core
-        evaluates at its hits with their UVs, Generated coordinates and colour attribute,
-        or None (the graph needs more). Its average over probe points stands in where one value must."""
-        from .nodes import Evaluator, Points, Program, Unsupported
+        evaluates at its hits with their UVs, Generated and Object coordinates and colour
+        attribute, or None (the graph needs more). Its average over probe points, where it
+        is tried, stands in where one value must."""
+        from .nodes import Program, Unsupported
         rng = np.random.default_rng(0)
-        probe = Points(generated=rng.random((4096, 3)), object=rng.random((4096, 3)) * 2 - 1,
-                       color=rng.random((4096, 3)), uv=np.c_[rng.random((4096, 2)), np.zeros(4096)])
+        probe = {"generated": rng.random((4096, 3)), "object": rng.random((4096, 3)) * 2 - 1,
+                 "color": rng.random((4096, 3))}
+        program = Program(source, self.textures, want, f"{source.node.bl_label} in '{source.id_data.name}'")
         try:
-            Evaluator(probe, self.textures).output(source)
+            program.mean = program(rng.random((4096, 2)), probe).mean(axis=0)
         except Unsupported:
             return None
-        name = f"{source.node.bl_label} in '{source.id_data.name}'"
-        program = Program(source, self.textures, want, name)
-        program.mean = program(probe.uv, {"generated": probe.generated, "object": probe.object,
-                                          "color": probe.color}).mean(axis=0)
         key = ("program", source.id_data.as_pointer(), source.node.name, source.identifier, want)
         return _Tex(self.textures.add_program(key, program, "color" if want == "color" else "value"))
 
