@@ -10,7 +10,7 @@ from .accel import Hits
 class SurfacePoints:
     """N surface points. Normals are flipped to the side wo is on; `normal` is the
     interpolated shading normal (replaced by the geometric one where it faces away
-    from wo), `geo_normal` the face normal."""
+    from wo, except at light-path hits), `geo_normal` the face normal."""
     position: np.ndarray     # (N,3)
     normal: np.ndarray       # (N,3)
     geo_normal: np.ndarray   # (N,3)
@@ -177,9 +177,11 @@ def _rows(attributes, rows):
     return None if attributes is None else {name: value[rows] for name, value in attributes.items()}
 
 
-def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -> SurfacePoints:
+def interaction(scene, hits, origins, directions, pixel=None, throughput=None, from_light=False) -> SurfacePoints:
     """Surface points at `hits` (all entries must be hits) of rays origins + t directions.
-    Positions come from the barycentrics (more precise than origins + t directions)."""
+    Positions come from the barycentrics (more precise than origins + t directions).
+    `from_light`: the rays carry light (light paths), and a shading normal facing away
+    from wo is kept, as Cycles' BSDFs take no light from below it."""
     prim = hits.prim.astype(np.int64)
     n = len(prim)
     b1 = hits.u.astype(np.float64)[:, None]
@@ -218,7 +220,8 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     flip = np.where(front, 1.0, -1.0)[:, None]
     geo = geo * flip
     normal = normal * flip
-    normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
+    if not from_light:
+        normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
     params = bsdf.params_at(scene.materials, material, uv, attributes)
     # Relative IOR seen from wo: leaving a closed object through its back face inverts it.
     params.ior = np.where(front, params.ior, 1.0 / params.ior).astype(np.float32)

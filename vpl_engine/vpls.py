@@ -1,7 +1,8 @@
 """The VPL set: structure of arrays produced by every distribution method, consumed by every gather.
 
-A VPL i is a light-path vertex y_i on a non-delta surface: position, shading normal on the
-side the light arrived from, `incoming` (unit, towards the previous path vertex), `power`
+A VPL i is a light-path vertex y_i on a non-delta surface: position, normal on the side
+the light arrived from (shading normal; geometric where the BSDF is pure Lambert, see
+distribute/light_tracing.py _vpl_normal), `incoming` (unit, towards the previous path vertex), `power`
 = path throughput alpha_i already divided by the number of light paths started (so a set
 is a finished estimator: summing the gathers of several sets adds their estimates), the
 BSDF parameters at y_i (the gather evaluates the VPL's own BSDF) and `depth` (k = k-th

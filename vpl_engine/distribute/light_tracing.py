@@ -4,7 +4,8 @@ Light paths start on the emitters (the light sampler picks point, spot, area, su
 emissive triangles and the world background proportionally to power) and random-walk
 through the scene as one wavefront per bounce. Every surface hit on a non-delta
 material becomes a VPL carrying the path throughput divided by the number of paths
-STARTED over all passes, so missed paths and terminated walks still count.
+STARTED over all passes, so missed paths and terminated walks still count. The
+throughput carries the adjoint BSDF's shading-normal correction (Veach 1997, 5.3).
 """
 import numpy as np
 
@@ -19,6 +20,10 @@ MAX_CONTINUATION = 0.95
 # Light paths walked at once (bounds the wavefront's memory; cancel is polled between
 # batches); more are walked in batches from the same stream.
 MAX_PATHS_PER_BATCH = 1 << 17
+# Bound on the shading-normal correction |Ns.wo| / |Ng.wo| of light arriving at a hit: it
+# grows without bound as the light grazes the geometric surface, where few paths arrive,
+# and a single such VPL would be a bright spike (Veach's correction is unbounded there).
+MAX_SHADING_CORRECTION = 10.0
 
 
 def paths_in_set(num_paths, num_sets, index):
@@ -80,12 +85,15 @@ def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_st
         hits = accel.intersect(origin, direction, tmin=tmin)
         hit = hits.hit
         origin, direction, beta, path = origin[hit], direction[hit], beta[hit], path[hit]
-        points = interaction(scene, take_hits(hits, hit), origin, direction)
+        points = interaction(scene, take_hits(hits, hit), origin, direction, from_light=True)
         if depth == 1:
             # Soft-falloff sphere lights start at their centre; their falloff applies here.
             beta = beta * emitted.first_hit_factor(path, points.position)[:, None]
+        beta = beta * _arrival_correction(points)[:, None]
+        lit = beta.max(axis=1) > 0
+        origin, direction, beta, path, points = origin[lit], direction[lit], beta[lit], path[lit], points.take(lit)
         store = ~bsdf.is_delta(points.params)
-        part = VPLSet(points.position[store].astype(np.float32), points.normal[store].astype(np.float32),
+        part = VPLSet(points.position[store].astype(np.float32), _vpl_normal(points)[store].astype(np.float32),
                       points.wo[store].astype(np.float32), (beta[store] / paths_started).astype(np.float32),
                       points.params.take(store), np.full(int(store.sum()), depth, np.int32))
         parts.append(part if select is None else select(part, path[store]))
@@ -100,10 +108,33 @@ def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_st
         # the walk leaves to, else it would pass through a smoothly shaded surface.
         same_side = np.sum(points.geo_normal * wi, axis=1) * np.sum(points.normal * wi, axis=1) > 0
         survive = same_side & (pdf > 0) & (u[:, 3] < continue_prob)
-        beta = beta[survive] * weight[survive] / continue_prob[survive, None]
+        # The leaving half of the adjoint correction (_arrival_correction): |Ng.wi| / |Ns.wi|.
+        leaving = np.abs(np.sum(points.geo_normal * wi, axis=1)) / np.maximum(np.abs(np.sum(points.normal * wi, axis=1)), 1e-12)
+        beta = beta[survive] * (weight[survive] * leaving[survive, None]) / continue_prob[survive, None]
         path = path[survive]
         direction = wi[survive]
         origin = spawn(points.position[survive], points.geo_normal[survive], direction, eps)
         tmin = 0.0
     parts = [p for p in parts if len(p)]
     return VPLSet.concatenate(parts) if parts else _empty_set(scene)
+
+
+def _arrival_correction(points):
+    """Ns.wo / |Ng.wo| (bounded by MAX_SHADING_CORRECTION) of the light arriving from wo:
+    half of the adjoint BSDF's shading-normal factor (Veach 1997, 5.3; docs/ALGORITHMS.md
+    1.2). A path carries flux, which lands on the geometric surface (|Ng.wo| per unit
+    area), while Cycles' camera paths weigh the same light by the shading cosine, and by 0
+    where it comes from below the shading normal (rough glass takes it from both sides)."""
+    shading = np.sum(points.normal * points.wo, axis=1)
+    shading = np.where(bsdf.has_rough_glass(points.params), np.abs(shading), np.maximum(shading, 0.0))
+    geometric = np.abs(np.sum(points.geo_normal * points.wo, axis=1))
+    return np.minimum(shading / np.maximum(geometric, 1e-12), MAX_SHADING_CORRECTION)
+
+
+def _vpl_normal(points):
+    """The normal the gather uses at VPLs: the geometric one where the BSDF is pure Lambert
+    (its light leaves the surface in proportion to |Ng.w|, the other half of the adjoint
+    correction, exactly), the shading normal where the BSDF itself depends on it (glossy,
+    rough glass, a specular layer), which keeps |Ns.w| there (docs/ALGORITHMS.md 1.2)."""
+    shaped = bsdf.has_glossy(points.params) | bsdf.has_rough_glass(points.params) | bsdf.has_layer(points.params)
+    return np.where(shaped[:, None], points.normal, points.geo_normal)
