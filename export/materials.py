@@ -32,8 +32,8 @@ is such a mix; an Image Texture on it, or on the factor of a Mix Shader whose fi
 shader is a Transparent BSDF, gives the alpha per texel (`alpha_texture`; the texture's
 Alpha output, or its Color as a value), the surface then being the other shader whole.
 Shading normals (surface.py, docs/ALGORITHMS.md 14): the Normal input of Principled,
-Diffuse and Glossy may take a tangent- or world-space Normal Map of an Image Texture
-(`normal_texture`, its Strength, `normal_world`), a Bump of an Image Texture's or a node
+Diffuse, Glossy and Glass may take a Normal Map of an Image Texture in any of its spaces
+(`normal_texture`, its Strength, `normal_space`), a Bump of an Image Texture's or a node
 graph's height (`bump_texture`, Strength, Distance, Invert), or a Bump over such a
 Normal Map; anything else there is named and rendered flat. Mixed closures keep the
 normal of the one with the most weight.
@@ -225,7 +225,7 @@ class Closure:
 
 
 # The settings that go with a texture kind (Closure.shading).
-_SHADING = {"normal": ("normal_strength", "normal_world"), "bump": ("bump_strength", "bump_distance")}
+_SHADING = {"normal": ("normal_strength", "normal_space"), "bump": ("bump_strength", "bump_distance")}
 _LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass",
            "glass_multiscatter", "ior_sum", "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale",
            "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "spec_dielectric", "spec_ior_sum",
@@ -391,8 +391,10 @@ class MaterialTable:
             ior = self._scalar(node.inputs["IOR"])
             weight = luminance(color)
             glass_weight = float(np.max(color))
-            return Closure(glass_weight=glass_weight, glass=color, glass_multiscatter=glass_weight * _multiscatter(node),
-                           rough_sum=weight * rough, rough_weight=weight, ior_sum=ior, ior_weight=1.0)
+            return self._with_normal(Closure(glass_weight=glass_weight, glass=color,
+                                             glass_multiscatter=glass_weight * _multiscatter(node),
+                                             rough_sum=weight * rough, rough_weight=weight, ior_sum=ior, ior_weight=1.0),
+                                     node.inputs["Normal"])
         if kind == "ShaderNodeBsdfTransparent":
             color, _ = self._color(node.inputs["Color"])
             if np.any(np.abs(color - 1.0) > 1e-6):
@@ -476,8 +478,8 @@ class MaterialTable:
         return closure
 
     def _with_normal(self, closure, socket):
-        """`closure` with the shading normal of a BSDF's Normal input: a tangent-space Normal
-        Map of an image, a Bump of an image's height, or a Bump over such a Normal Map."""
+        """`closure` with the shading normal of a BSDF's Normal input: a Normal Map of an
+        image, a Bump of an image's height, or a Bump over such a Normal Map."""
         source = linked_source(socket)
         if source is None:
             return closure
@@ -496,17 +498,16 @@ class MaterialTable:
                 return closure
             node = under.node
         if node.bl_idname == "ShaderNodeNormalMap":
-            world = {"TANGENT": 0, "WORLD": 1, "BLENDER_WORLD": 2}.get(node.space)
-            if world is None:
+            if node.space not in vscene.NORMAL_SPACES:
                 self._note("unsupported", f"Normal Map in {node.space.lower().replace('_', ' ')} space (flat)")
                 return closure
-            if world == 0 and node.uv_map:
+            if node.space == "TANGENT" and node.uv_map:
                 self._note("approximated", f"Normal Map of UV map '{node.uv_map}' (the active render UV map used)")
             color = self._value(node.inputs["Color"], want="color", texel=True)
             if isinstance(color, _Tex):
                 closure.textures["normal"] = (color.index, 1.0)
                 closure.shading.update(normal_strength=max(self._scalar(node.inputs["Strength"]), 0.0),
-                                       normal_world=world)
+                                       normal_space=vscene.NORMAL_SPACES.index(node.space))
             elif node.inputs["Color"].is_linked:
                 self._note("unsupported", "Normal Map colour not from an image texture (flat)")
             return closure

@@ -6,7 +6,8 @@ texture coordinates of the corners, their object-space positions in the mesh's t
 space; the Object coordinates, those positions themselves; the render colour attribute
 per corner) and every instance
 of it is transformed in NumPy, many instances per batch: positions by the instance matrix,
-normals by its inverse transpose; a mirroring matrix (negative determinant) also swaps
+normals by its inverse transpose (the instance's linear part is kept for the core:
+object-space normal maps); a mirroring matrix (negative determinant) also swaps
 two corners so the winding-derived geometric normal stays on the outside, like the
 shading normals. GeometryBuilder keeps each instance's world-space arrays, so a later
 export transforms only the instances that are new or whose mesh or matrix changed, and
@@ -17,7 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..vpl_engine.scene import CleanGeometry, clean_geometry
+from ..vpl_engine.scene import CleanGeometry, clean_geometry, normal_transform
 
 # Vertices transformed per NumPy batch (bounds the temporary (instances, V, 3) arrays).
 _BATCH_VERTICES = 1 << 21
@@ -110,6 +111,7 @@ class _Group:
     corner_generated: np.ndarray   # (n,T,3,3) float32
     corner_object: np.ndarray      # (n,T,3,3) float32
     corner_colors: np.ndarray      # (n,T,3,3) float32
+    linear: np.ndarray             # (n,3,3) float32: the matrices' linear parts (Scene.instance_transform)
 
 
 class GeometryBuilder:
@@ -198,11 +200,12 @@ class GeometryBuilder:
         group = _Group(local, list(keys), matrices, np.zeros(n, bool), np.zeros(n, bool),
                        np.zeros((n, V, 3), np.float32), np.zeros((n, T, 3, 3), np.float32),
                        np.zeros((n, T, 3, 2), np.float32), np.zeros((n, T, 3, 3), np.float32),
-                       np.zeros((n, T, 3, 3), np.float32), np.zeros((n, T, 3, 3), np.float32))
+                       np.zeros((n, T, 3, 3), np.float32), np.zeros((n, T, 3, 3), np.float32),
+                       np.zeros((n, 3, 3), np.float32))
         kept = np.flatnonzero(source >= 0)
         if len(kept):
             for name in ("usable", "mirrored", "vertices", "corner_normals", "corner_uvs", "corner_generated",
-                         "corner_object", "corner_colors"):
+                         "corner_object", "corner_colors", "linear"):
                 getattr(group, name)[kept] = getattr(previous, name)[source[kept]]
         changed = np.flatnonzero(source < 0)
         self.transformed.extend(keys[i] for i in changed)
@@ -232,11 +235,8 @@ def _transform(group, rows):
     per_batch = max(1, _BATCH_VERTICES // max(V, 3 * T, 1))
     positions = local.positions.astype(np.float64)
     normals = local.corner_normals.reshape(-1, 3)
-    # Normals transform by inv(L)^T = [c1 x c2, c2 x c0, c0 x c1] / det(L) (columns c_i of L);
-    # the positive factor 1/|det| is dropped (normals are renormalised), its sign kept.
-    c0, c1, c2 = linear[:, :, 0], linear[:, :, 1], linear[:, :, 2]
-    normal_matrix = np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=2) * np.sign(det)[:, None, None]
-    normal_matrix_t = np.ascontiguousarray(normal_matrix.transpose(0, 2, 1)).astype(np.float32)
+    group.linear[rows] = linear
+    normal_matrix_t = np.ascontiguousarray(normal_transform(linear).transpose(0, 2, 1)).astype(np.float32)
     linear_t = np.ascontiguousarray(linear.transpose(0, 2, 1))
     uvs = local.corner_uvs if local.corner_uvs is not None else np.zeros((T, 3, 2), np.float32)
     generated = local.corner_generated if local.corner_generated is not None else np.zeros((T, 3, 3), np.float32)
@@ -285,10 +285,12 @@ def _world_arrays(group, maps, objects, rows):
                   corner_colors=group.corner_colors[rows][kept].reshape(-1, 3, 3),
                   corner_object=group.corner_object[rows][kept].reshape(-1, 3, 3),
                   triangle_material=map_table[map_rows[usable]][:, local_slot].reshape(-1),
-                  triangle_object=np.repeat(objects[usable], T))
+                  triangle_object=np.repeat(objects[usable], T),
+                  triangle_instance=np.repeat(np.arange(n, dtype=np.int32), T),
+                  instance_transform=group.linear[rows][kept])
     left_out = arrays["triangle_material"] < 0   # slots mapped to -1
     if np.any(left_out):
         for name in ("triangles", "corner_normals", "corner_uvs", "corner_generated", "corner_object",
-                     "corner_colors", "triangle_material", "triangle_object"):
+                     "corner_colors", "triangle_material", "triangle_object", "triangle_instance"):
             arrays[name] = arrays[name][~left_out]
     return arrays

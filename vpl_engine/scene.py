@@ -20,10 +20,13 @@ MATERIAL_MAXIMA = {"emission": np.inf, "ior": np.inf, "layer_ior": np.inf, "spec
 # gives missing entry keys and Scene fills in (int32 for the texture indices and the
 # normal map's space, float32 otherwise; a tuple is one value per channel).
 _OPTIONAL_MATERIAL_FIELDS = dict(
-    alpha=1.0, alpha_texture=-1, normal_texture=-1, normal_strength=1.0, normal_world=0, bump_texture=-1,
+    alpha=1.0, alpha_texture=-1, normal_texture=-1, normal_strength=1.0, normal_space=0, bump_texture=-1,
     bump_strength=1.0, bump_distance=1.0, specular_dielectric=(0.0, 0.0, 0.0), specular_ior=1.5,
     specular_f82=(0.0, 0.0, 0.0), specular_multiscatter=(0.0, 0.0, 0.0))
-_INT_MATERIAL_FIELDS = {"alpha_texture", "normal_texture", "normal_world", "bump_texture"}
+_INT_MATERIAL_FIELDS = {"alpha_texture", "normal_texture", "normal_space", "bump_texture"}
+# Materials.normal_space: the space of a normal map's texels, by index (Blender's Normal
+# Map node's `space` names).
+NORMAL_SPACES = ("TANGENT", "WORLD", "BLENDER_WORLD", "OBJECT", "BLENDER_OBJECT")
 
 
 # Geometry and lights farther from the origin than this are dropped: float32 steps there
@@ -87,10 +90,10 @@ class Materials:
     alpha          (M,)  probability that a ray stops at the surface (1 = opaque, the
         default; cutouts.py), replaced per texel by alpha_texture's channel 0 where that
         (M,) int32 texture index is not -1
-    normal_texture (M,)  int32 texture index of a tangent-space normal map or -1 (surface.py)
+    normal_texture (M,)  int32 texture index of a normal map or -1 (surface.py)
     normal_strength (M,) its strength, as the Normal Map node's (0 = the mesh's normal)
-    normal_world   (M,)  int32: the map holds world-space normals (0 = tangent space, 1 =
-        World, 2 = Blender World: y and z negated)
+    normal_space   (M,)  int32 the space of its texels, an index into NORMAL_SPACES
+        (0 = tangent space, the default; Blender's spaces negate y and z)
     bump_texture   (M,)  int32 texture index of a Bump node's height (channel 0) or -1
     bump_strength, bump_distance (M,) the Bump node's (the distance negative when inverted)
     specular_dielectric (M,3), specular_ior (M,), specular_f82 (M,3),
@@ -124,7 +127,7 @@ class Materials:
     alpha_texture: np.ndarray = None
     normal_texture: np.ndarray = None
     normal_strength: np.ndarray = None
-    normal_world: np.ndarray = None
+    normal_space: np.ndarray = None
     bump_texture: np.ndarray = None
     bump_strength: np.ndarray = None
     bump_distance: np.ndarray = None
@@ -372,11 +375,13 @@ class Camera:
         return x1 - x0, y1 - y0
 
 
-# CleanGeometry's arrays with a row per vertex, per kept triangle, per removed triangle.
+# CleanGeometry's arrays with a row per vertex, per kept triangle, per removed triangle,
+# per instance.
 _PER_VERTEX = ("vertices",)
 _PER_TRIANGLE = ("corner_normals", "corner_uvs", "corner_generated", "corner_colors", "corner_object",
-                 "triangle_material", "triangle_object", "face_normals", "triangle_area")
+                 "triangle_material", "triangle_object", "triangle_instance", "face_normals", "triangle_area")
 _PER_REMOVED = ("removed_unplaced", "removed_zero_area")
+_PER_INSTANCE = ("instance_transform",)
 
 
 @dataclass
@@ -387,10 +392,11 @@ class CleanGeometry:
     vertices (V,3) float32 (those not finite or beyond MAX_COORDINATE set to 0),
     triangles (T,3) int32 into `vertices`, corner_normals (T,3,3) unit, corner_uvs
     (T,3,2), corner_generated, corner_object and corner_colors (T,3,3) finite,
-    triangle_material and
-    triangle_object (T,) int32, face_normals (T,3) unit and triangle_area (T,) float32, all
-    of the kept triangles; removed_unplaced and removed_zero_area: the triangle_object of
-    each removed triangle, by why;
+    triangle_material,
+    triangle_object and triangle_instance (T,) int32, face_normals (T,3) unit and
+    triangle_area (T,) float32, all of the kept triangles; instance_transform (I,3,3)
+    float32 finite and invertible, the rows triangle_instance indexes (-1: none); removed_unplaced and
+    removed_zero_area: the triangle_object of each removed triangle, by why;
     material_range: (lowest, highest) triangle_material of all the triangles given,
     removed ones too (None without triangles); vertex_bounds: (lo, hi) (3,) float32 of
     the vertices not set to 0 (None without any), so that Scene.bounds, asked for by
@@ -405,6 +411,8 @@ class CleanGeometry:
     corner_object: np.ndarray
     triangle_material: np.ndarray
     triangle_object: np.ndarray
+    triangle_instance: np.ndarray
+    instance_transform: np.ndarray
     face_normals: np.ndarray
     triangle_area: np.ndarray
     removed_unplaced: np.ndarray
@@ -414,13 +422,17 @@ class CleanGeometry:
 
     @classmethod
     def concatenate(cls, parts):
-        """One geometry of `parts` in order (vertex indices moved past the earlier parts'
-        vertices): equal to clean_geometry of the parts' input arrays concatenated."""
+        """One geometry of `parts` in order (vertex and instance indices moved past the
+        earlier parts' vertices and instances): equal to clean_geometry of the parts'
+        input arrays concatenated."""
         if not parts:
             return clean_geometry(np.zeros((0, 3)), np.zeros((0, 3)))
         offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
         joined = {name: np.concatenate([getattr(p, name) for p in parts])
-                  for name in _PER_VERTEX + _PER_TRIANGLE + _PER_REMOVED}
+                  for name in _PER_VERTEX + _PER_TRIANGLE + _PER_REMOVED + _PER_INSTANCE}
+        first_instance = np.cumsum([0] + [len(p.instance_transform) for p in parts[:-1]])
+        joined["triangle_instance"] = np.concatenate([np.where(p.triangle_instance >= 0, p.triangle_instance + np.int32(first),
+                                                               np.int32(-1)) for p, first in zip(parts, first_instance)])
         ranges = [p.material_range for p in parts if p.material_range is not None]
         bounds = [p.vertex_bounds for p in parts if p.vertex_bounds is not None]
         return cls(triangles=np.concatenate([p.triangles + np.int32(offset) for p, offset in zip(parts, offsets)]),
@@ -429,25 +441,31 @@ class CleanGeometry:
                    if bounds else None, **joined)
 
     def views(self, parts):
-        """`parts`, which this geometry concatenates, with their per-vertex and per-triangle
-        arrays as views of this one's (their triangles aside, which count from their own
-        first vertex), so keeping both holds one copy."""
-        out, first_vertex, first_triangle = [], 0, 0
+        """`parts`, which this geometry concatenates, with their per-vertex, per-triangle
+        and per-instance arrays as views of this one's (their triangles and instance
+        indices aside, which count from their own first vertex and instance), so keeping
+        both holds one copy."""
+        out, first_vertex, first_triangle, first_instance = [], 0, 0, 0
         for part in parts:
             vertices = slice(first_vertex, first_vertex + len(part.vertices))
             triangles = slice(first_triangle, first_triangle + len(part.triangles))
+            instances = slice(first_instance, first_instance + len(part.instance_transform))
             out.append(replace(part, **{name: getattr(self, name)[vertices] for name in _PER_VERTEX},
-                               **{name: getattr(self, name)[triangles] for name in _PER_TRIANGLE}))
-            first_vertex, first_triangle = vertices.stop, triangles.stop
+                               **{name: getattr(self, name)[triangles] for name in _PER_TRIANGLE
+                                  if name != "triangle_instance"},
+                               **{name: getattr(self, name)[instances] for name in _PER_INSTANCE}))
+            first_vertex, first_triangle, first_instance = vertices.stop, triangles.stop, instances.stop
         return out
 
 
 def clean_geometry(vertices, triangles, corner_normals=None, corner_uvs=None, triangle_material=None,
-                   triangle_object=None, corner_generated=None, corner_colors=None, corner_object=None):
+                   triangle_object=None, corner_generated=None, corner_colors=None, corner_object=None,
+                   triangle_instance=None, instance_transform=None):
     """CleanGeometry of these arrays (Scene's fields of the same names): non-finite, too
     distant and zero-area triangles removed, corner normals renormalised (the face
     normal where they have no length; all of it without corner normals), UVs made
-    finite. Everything is per triangle or per vertex, so parts can be cleaned apart."""
+    finite, instance transforms not finite or not invertible the identity. Everything is per
+    triangle, per vertex or per instance, so parts can be cleaned apart."""
     vertices = _f32(vertices if len(vertices) else np.zeros((0, 3)), (3,), "vertices")
     tris = np.asarray(triangles if len(triangles) else np.zeros((0, 3)), dtype=np.int64)
     if tris.ndim != 2 or tris.shape[1] != 3:
@@ -459,8 +477,13 @@ def clean_geometry(vertices, triangles, corner_normals=None, corner_uvs=None, tr
         np.asarray(triangle_material, np.int32).reshape(-1)
     triangle_object = np.zeros(T, np.int32) if triangle_object is None else \
         np.asarray(triangle_object, np.int32).reshape(-1)
-    if len(triangle_material) != T or len(triangle_object) != T:
-        raise SceneError("triangle_material / triangle_object must have one entry per triangle")
+    triangle_instance = np.full(T, -1, np.int32) if triangle_instance is None else \
+        np.asarray(triangle_instance, np.int32).reshape(-1)
+    if len(triangle_material) != T or len(triangle_object) != T or len(triangle_instance) != T:
+        raise SceneError("triangle_material / triangle_object / triangle_instance must have one entry per triangle")
+    instance_transform = _instance_transforms(instance_transform)
+    if T and (triangle_instance.min() < -1 or triangle_instance.max() >= len(instance_transform)):
+        raise SceneError("triangle_instance: instance index out of range")
     material_range = (int(triangle_material.min()), int(triangle_material.max())) if T else None
     # float64: float32 cross products of large coordinates overflow, of tiny ones underflow.
     corners = vertices[tris].astype(np.float64)
@@ -496,9 +519,33 @@ def clean_geometry(vertices, triangles, corner_normals=None, corner_uvs=None, tr
                          triangles=np.ascontiguousarray(tris[keep], dtype=np.int32),
                          corner_normals=corner_normals, **attributes,
                          triangle_material=triangle_material[keep], triangle_object=triangle_object[keep],
+                         triangle_instance=triangle_instance[keep], instance_transform=instance_transform,
                          face_normals=face_normals, triangle_area=(0.5 * area2[keep]).astype(np.float32),
                          removed_unplaced=triangle_object[~placed], removed_zero_area=triangle_object[placed & ~keep],
                          material_range=material_range)
+
+
+def _instance_transforms(values):
+    """(I,3,3) float32 of the instances' transforms (none for None); one not finite or
+    not invertible becomes the identity."""
+    if values is None:
+        return np.zeros((0, 3, 3), np.float32)
+    values = np.asarray(values, np.float32)
+    if values.ndim != 3 or values.shape[1:] != (3, 3):
+        raise SceneError(f"instance_transform: expected shape (I, 3, 3), got {values.shape}")
+    with np.errstate(all="ignore"):
+        usable = np.all(np.isfinite(values), axis=(1, 2)) & (np.abs(np.linalg.det(values.astype(np.float64))) > 1e-30)
+    return np.ascontiguousarray(np.where(usable[:, None, None], values, np.eye(3, dtype=np.float32)))
+
+
+def normal_transform(linear):
+    """(n,3,3) matrices taking object-space normals to world space, of the linear parts
+    (n,3,3) of object-to-world matrices: their inverse transpose times |det|, the
+    cofactor matrix [c1 x c2, c2 x c0, c0 x c1] (columns c_i) times the determinant's
+    sign. Normals are renormalised after it, so the positive factor does not matter."""
+    c0, c1, c2 = linear[:, :, 0], linear[:, :, 1], linear[:, :, 2]
+    sign = np.sign(np.einsum("ni,ni->n", c0, np.cross(c1, c2)))
+    return np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=2) * sign[:, None, None]
 
 
 def _per_corner(values, keep, width, name):
@@ -530,7 +577,10 @@ class Scene:
     Generated and Object coordinates and colour attribute (zeros when not given),
     triangle_material (T,) int32 index into materials, object_names and
     triangle_object (T,) int32 for messages, object_pass_index (len(object_names),) int32
-    Blender's object pass index (the Object Index pass; 0 by default), world an
+    Blender's object pass index (the Object Index pass; 0 by default), triangle_instance
+    (T,) int32 index into instance_transform (I,3,3) float32, the linear part of the
+    object-to-world matrix of the instance the triangle belongs to (-1 = none: object
+    space is world space, the default), world an
     Environment (the background's radiance maps) or world_color (3,) a constant
     background radiance instead; after construction world_color is the world's mean.
 
@@ -556,6 +606,8 @@ class Scene:
     corner_generated: np.ndarray = None
     corner_colors: np.ndarray = None
     corner_object: np.ndarray = None
+    triangle_instance: np.ndarray = None
+    instance_transform: np.ndarray = None
     warnings: list = field(default_factory=list)
     # Geometry already cleaned: replaces the triangle arrays above (from_clean).
     clean: InitVar[CleanGeometry] = None
@@ -573,7 +625,8 @@ class Scene:
         if clean is None:
             clean = clean_geometry(self.vertices, self.triangles, self.corner_normals, self.corner_uvs,
                                    self.triangle_material, self.triangle_object, self.corner_generated,
-                                   self.corner_colors, self.corner_object)
+                                   self.corner_colors, self.corner_object, self.triangle_instance,
+                                   self.instance_transform)
         if clean.material_range is not None and (clean.material_range[0] < 0
                                                  or clean.material_range[1] >= len(self.materials)):
             raise SceneError("triangle_material: material index out of range")
@@ -588,6 +641,7 @@ class Scene:
         self.corner_generated, self.corner_colors = clean.corner_generated, clean.corner_colors
         self.corner_object = clean.corner_object
         self.triangle_material, self.triangle_object = clean.triangle_material, clean.triangle_object
+        self.triangle_instance, self.instance_transform = clean.triangle_instance, clean.instance_transform
         self.face_normals, self.triangle_area = clean.face_normals, clean.triangle_area
         self.world = self._clean_world()
         self.world_color = self.world.mean.astype(np.float32)
@@ -627,7 +681,7 @@ class Scene:
             if getattr(m, name) is None:
                 dtype = np.int32 if name in _INT_MATERIAL_FIELDS else np.float32
                 setattr(m, name, np.full((count,) + np.shape(default), default, dtype))
-        m.normal_world = np.clip(m.normal_world, 0, 2).astype(np.int32)
+        m.normal_space = np.clip(m.normal_space, 0, len(NORMAL_SPACES) - 1).astype(np.int32)
         for name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission", "roughness",
                      "transmission", "metallic", "diffuse_scale", "ior", "transmission_tint", "multiscatter",
                      "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "alpha",

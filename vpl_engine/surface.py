@@ -4,6 +4,12 @@ import numpy as np
 
 from . import bsdf
 from .accel import Hits
+from .scene import NORMAL_SPACES, normal_transform
+
+# Materials.normal_space values whose texels are stored with y and z negated, and whose
+# texels are object-space normals.
+_BLENDER_SPACES = [NORMAL_SPACES.index(name) for name in ("BLENDER_WORLD", "BLENDER_OBJECT")]
+_OBJECT_SPACES = [NORMAL_SPACES.index(name) for name in ("OBJECT", "BLENDER_OBJECT")]
 
 
 @dataclass
@@ -64,15 +70,17 @@ def uv_derivatives(corners, corner_uvs):
     return (e1 * dv2[:, None] - e2 * dv1[:, None]) * inv, (e2 * du1[:, None] - e1 * du2[:, None]) * inv, det
 
 
-def normal_mapped(materials, material, uv, normal, corners, corner_uvs):
+def normal_mapped(materials, material, uv, normal, corners, corner_uvs, instance, instance_transform):
     """Shading normals (N,3) of normal maps, as Cycles' Normal Map node; `normal` is the
-    interpolated one, before facing the ray. Tangent space: the texel c in [0, 1]^3 is
+    interpolated one, before facing the ray; `instance` (N,) the points' rows of
+    `instance_transform` (Scene's; -1: none). Tangent space: the texel c in [0, 1]^3 is
     2c - 1 in the frame (tangent, sign * normal x tangent, normal), x and y scaled by the
     strength s and z mixed from 1 by it. The tangent is the triangle's (the direction of
     increasing u) made orthogonal to the normal: MikkTSpace's per-vertex tangents, which
     Cycles interpolates, agree on flat and gently curved meshes (docs/ALGORITHMS.md 14).
     World space: 2c - 1 itself (Blender World: y and z negated), s interpolating
-    linearly from the normal."""
+    linearly from the normal. Object space (and Blender Object) likewise, 2c - 1 first
+    taken to world space by the instance's normal transform (scene.normal_transform)."""
     texture = materials.normal_texture[material]
     strength = materials.normal_strength[material].astype(np.float64)
     c = np.zeros((len(material), 3))
@@ -89,10 +97,14 @@ def normal_mapped(materials, material, uv, normal, corners, corner_uvs):
     x, y = c[:, 0:1] * strength[:, None], c[:, 1:2] * strength[:, None]
     z = 1.0 + (c[:, 2:3] - 1.0) * np.clip(strength, 0.0, 1.0)[:, None]
     mapped = x * tangent + y * bitangent + z * normal
-    space = materials.normal_world[material]
-    world = np.flatnonzero(space > 0)
+    space = materials.normal_space[material]
+    world = np.flatnonzero(space > 0)   # every space but the tangent space: the texel is the normal
     if len(world):
-        raw = c[world] * np.where((space[world] == 2)[:, None], [1.0, -1.0, -1.0], 1.0)
+        raw = c[world] * np.where(np.isin(space[world], _BLENDER_SPACES)[:, None], [1.0, -1.0, -1.0], 1.0)
+        in_object = np.flatnonzero(np.isin(space[world], _OBJECT_SPACES) & (instance[world] >= 0))
+        if len(in_object):
+            matrix = normal_transform(instance_transform[instance[world[in_object]]].astype(np.float64))
+            raw[in_object] = np.einsum("nij,nj->ni", matrix, raw[in_object])
         raw /= np.maximum(np.linalg.norm(raw, axis=1, keepdims=True), 1e-300)
         mapped[world] = normal[world] + (raw - normal[world]) * np.maximum(strength[world], 0.0)[:, None]
         usable[world] = True
@@ -205,7 +217,8 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     mapped = np.flatnonzero(scene.materials.normal_texture[material] >= 0)
     if len(mapped):
         normal[mapped] = normal_mapped(scene.materials, material[mapped], uv[mapped], normal[mapped],
-                                       corners[mapped], cuv[mapped])
+                                       corners[mapped], cuv[mapped], scene.triangle_instance[prim[mapped]],
+                                       scene.instance_transform)
     bumped = np.flatnonzero(scene.materials.bump_texture[material] >= 0)
     if len(bumped):
         normal[bumped] = bump_mapped(scene.materials, material[bumped], uv[bumped], normal[bumped],

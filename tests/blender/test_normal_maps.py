@@ -1,7 +1,9 @@
 """Shading normals against Cycles: a plane with a tangent-space normal map and one with a
-Bump node on a height image, both of the same field of bumps, and one bumped by a Noise
-Texture over its Generated coordinates, under a grazing sun: the image mean within 3%
-and every 8x8 block within 5%.
+Bump node on a height image, both of the same field of bumps, one bumped by a Noise
+Texture over its Generated coordinates, and one with the bumps' object-space normal map
+(Object and Blender Object) turned and scaled non-uniformly, under a grazing sun; a
+bumped rough glass plate (Glass BSDF, Principled transmission) lit through from below
+or from above: the image mean within 3% and every 8x8 block within 5%.
 
 Cycles' Bump Map Correction (on by default) also dims diffuse light at grazing angles on
 mapped normals (a microfacet shadowing term, closure/bsdf.h bump_shadowing_term), which
@@ -36,16 +38,19 @@ def write_png(path, rgb, bits="uint16"):
     out.close()
 
 
-def normal_map_image(folder):
-    """The height field's tangent-space normals, 0.5 n + 0.5 (16-bit PNG, Non-Color)."""
+def normal_map_image(folder, stored=(1.0, 1.0, 1.0)):
+    """The height field's tangent-space normals, 0.5 n + 0.5 (16-bit PNG, Non-Color), each
+    component times `stored` (Blender's spaces store y and z negated). They are the
+    object-space normals too of a plane of Blender's (UV u along x, v along y)."""
     u, v, _ = height_field()
     k = 2 * np.pi * BUMPS * AMPLITUDE
     dh_du = k * np.cos(2 * np.pi * BUMPS * u) * np.sin(2 * np.pi * BUMPS * v)
     dh_dv = k * np.sin(2 * np.pi * BUMPS * u) * np.cos(2 * np.pi * BUMPS * v)
     n = np.stack([-dh_du, -dh_dv, np.ones_like(u)], axis=-1)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    write_png(folder / "normals.png", 0.5 * n + 0.5)
-    image = bpy.data.images.load(str(folder / "normals.png"))
+    path = folder / f"normals{''.join('n' if c < 0 else 'p' for c in stored)}.png"
+    write_png(path, 0.5 * n * np.array(stored) + 0.5)
+    image = bpy.data.images.load(str(path))
     image.colorspace_settings.name = "Non-Color"
     return image
 
@@ -59,14 +64,23 @@ def height_image(folder):
     return image
 
 
-def mapped_material(kind, folder):
+# The Normal Map node's space of each normal-map kind.
+MAP_SPACES = {"normal_map": "TANGENT", "object_normal_map": "OBJECT", "blender_object_normal_map": "BLENDER_OBJECT"}
+
+
+def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse"):
     mat = bpy.data.materials.new(f"Bumpy {kind}")
     mat.cycles.use_bump_map_correction = False
     tree = mat.node_tree
     tree.nodes.clear()
     out = tree.nodes.new("ShaderNodeOutputMaterial")
-    bsdf = tree.nodes.new("ShaderNodeBsdfDiffuse")
-    bsdf.inputs["Color"].default_value = (0.8, 0.8, 0.8, 1)
+    bsdf = tree.nodes.new(shader)
+    if shader == "ShaderNodeBsdfDiffuse":
+        bsdf.inputs["Color"].default_value = (0.8, 0.8, 0.8, 1)
+    else:   # rough glass
+        bsdf.inputs["Roughness"].default_value = 0.4
+        if shader == "ShaderNodeBsdfPrincipled":
+            bsdf.inputs["Transmission Weight"].default_value = 1.0
     coords = tree.nodes.new("ShaderNodeTexCoord")
     tex = tree.nodes.new("ShaderNodeTexImage")
     tree.links.new(coords.outputs["UV"], tex.inputs["Vector"])
@@ -77,9 +91,10 @@ def mapped_material(kind, folder):
         node = tree.nodes.new("ShaderNodeBump")
         node.inputs["Distance"].default_value = 0.3
         tree.links.new(noise.outputs["Fac"], node.inputs["Height"])
-    elif kind == "normal_map":
-        tex.image = normal_map_image(folder)
+    elif kind in MAP_SPACES:
+        tex.image = normal_map_image(folder, (1.0, -1.0, -1.0) if kind.startswith("blender") else (1.0, 1.0, 1.0))
         node = tree.nodes.new("ShaderNodeNormalMap")
+        node.space = MAP_SPACES[kind]
         tree.links.new(tex.outputs["Color"], node.inputs["Color"])
     else:
         tex.image = height_image(folder)
@@ -96,6 +111,11 @@ def bumpy_scene(kind, folder):
     scene = reset_blender()
     plane = add_plane(scene, size=3.0, material=mapped_material(kind, folder), name="Bumpy")
     plane.data.uv_layers.new(name="UVMap")
+    if kind in ("object_normal_map", "blender_object_normal_map"):
+        # Tilted and turned, and scaled unevenly (its normal's direction too: flatter
+        # mapped normals), still filling the view.
+        plane.rotation_euler = (math.radians(20), 0.0, math.radians(35))
+        plane.scale = (1.8, 1.6, 0.6)
     # A sun 70 degrees from the zenith: the bumps' slopes towards it light, away from it darken.
     add_light(scene, "SUN", (0, 0, 5), (math.radians(70), 0, math.radians(30)), energy=3.0, angle=0.0)
     add_camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=3.0)
@@ -103,13 +123,30 @@ def bumpy_scene(kind, folder):
     return scene
 
 
-@pytest.mark.parametrize("kind", ["normal_map", "bump", "noise_bump"])
-def test_mapped_plane_matches_cycles_under_a_grazing_sun(tmp_path, kind):
-    scene = bumpy_scene(kind, tmp_path)
-    configure_cycles(scene, 64, 0)
+def glass_scene(shader, folder, below):
+    """The bumped plane of rough glass, over nothing, lit by a sun shining up through it
+    from `below` or grazing it from above: the camera sees it refracted or reflected by
+    the bumped normals."""
+    scene = reset_blender()
+    plane = add_plane(scene, size=3.0, material=mapped_material("bump", folder, shader), name="Bumpy")
+    plane.data.uv_layers.new(name="UVMap")
+    if below:
+        add_light(scene, "SUN", (0, 0, -5), (math.radians(155), 0, math.radians(30)), energy=3.0, angle=0.0)
+    else:
+        add_light(scene, "SUN", (0, 0, 5), (math.radians(-60), 0, math.radians(10)), energy=3.0, angle=0.0)
+    add_camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=3.0)
+    set_resolution(scene, SIZE, SIZE)
+    return scene
+
+
+def assert_matches_cycles(make_scene, tmp_path, cycles_samples=64, aa_samples=16):
+    """make_scene() rendered by the engine against Cycles, the engine naming nothing about
+    normals: the mean within 3%, 8x8 blocks within 5%."""
+    scene = make_scene()
+    configure_cycles(scene, cycles_samples, 0)
     reference = render_to_exr(scene, tmp_path / "cycles.exr")["Combined"][..., :3]
-    scene = bumpy_scene(kind, tmp_path)
-    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=16)
+    scene = make_scene()
+    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=aa_samples)
     assert not [w for w in export_scene().warnings if "normal" in w.lower() or "bump" in w.lower()]
     ours = render_to_exr(scene, tmp_path / "ours.exr")["Combined"][..., :3]
     # The map matters: the flat plane would be one value, the bumps spread it widely.
@@ -117,6 +154,19 @@ def test_mapped_plane_matches_cycles_under_a_grazing_sun(tmp_path, kind):
     assert ours.mean() == pytest.approx(reference.mean(), rel=0.03)
     blocks = lambda image: image.reshape(SIZE // 8, 8, SIZE // 8, 8, 3).mean(axis=(1, 3))   # noqa: E731
     np.testing.assert_allclose(blocks(ours), blocks(reference), rtol=0.05)
+
+
+@pytest.mark.parametrize("kind", ["normal_map", "bump", "noise_bump", "object_normal_map",
+                                  "blender_object_normal_map"])
+def test_mapped_plane_matches_cycles_under_a_grazing_sun(tmp_path, kind):
+    assert_matches_cycles(lambda: bumpy_scene(kind, tmp_path), tmp_path)
+
+
+@pytest.mark.parametrize("below", [True, False], ids=["refracted", "reflected"])
+@pytest.mark.parametrize("shader", ["ShaderNodeBsdfGlass", "ShaderNodeBsdfPrincipled"])
+def test_bumped_rough_glass_matches_cycles(tmp_path, shader, below):
+    # Glints off the bumps are sharp: more samples than a diffuse plane needs.
+    assert_matches_cycles(lambda: glass_scene(shader, tmp_path, below), tmp_path, cycles_samples=256, aa_samples=64)
 
 
 def test_bump_map_correction_is_named(tmp_path):

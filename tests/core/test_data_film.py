@@ -85,7 +85,8 @@ def test_misses_and_averages():
     scene = seen_from((0.0, -1.9, 0.3), target=(0.0, 0.0, 0.6))
     keep = scene.triangle_object != 1
     per_corner = {name: getattr(scene, name)[keep] for name in ("corner_normals", "corner_uvs", "corner_generated",
-                                                                "corner_object", "corner_colors")}
+                                                                "corner_object", "corner_colors",
+                                                                "triangle_instance")}
     scene = replace(scene, triangles=scene.triangles[keep], triangle_material=scene.triangle_material[keep],
                     triangle_object=scene.triangle_object[keep], warnings=[], **per_corner)
     one = render(scene, data_passes=("Depth", "Normal", "Mist"))

@@ -1,17 +1,20 @@
 """Normal maps: a constant texel tilts a plane's shading as Cycles' Normal Map node does,
-with its strength; the frame follows the UV map's orientation."""
+with its strength, in tangent, world and object space; the tangent frame follows the UV
+map's orientation, object space the instance's transform."""
 import numpy as np
 import pytest
 
 from vpl_engine import Lights, Materials, Scene, Texture, render
+from vpl_engine.scene import NORMAL_SPACES, CleanGeometry, clean_geometry
 
 from test_direct import DIRECT, RHO, WHITE, down_camera, quad, settings
 
 SUN_DIR = np.array([0.6, 0.0, 0.8])
 
 
-def mapped_plane(texel, strength=1.0, flip_u=False):
-    """A floor (size 4) with UVs u along +x (or -x), v along +y and a one-texel normal map."""
+def mapped_plane(texel, strength=1.0, flip_u=False, **geometry):
+    """A floor (size 4) with UVs u along +x (or -x), v along +y and a one-texel normal map;
+    `geometry`: more Scene arrays."""
     verts, _ = quad((0, 0, 0), (2, 0, 0), (0, 2, 0))
     u0, u1 = (1.0, 0.0) if flip_u else (0.0, 1.0)
     uvs = np.array([[(u0, 0), (u1, 0), (u1, 1)], [(u0, 0), (u1, 1), (u0, 1)]], np.float32)
@@ -19,7 +22,7 @@ def mapped_plane(texel, strength=1.0, flip_u=False):
     materials = Materials.build([dict(WHITE, normal_texture=0, normal_strength=strength)], [texture])
     lights = Lights(sun_direction=[SUN_DIR], sun_irradiance=[(2.0, 2.0, 2.0)], sun_half_angle=[0.0])
     return Scene(np.array(verts), np.array([(0, 1, 2), (0, 2, 3)]), materials, lights, down_camera(1.0, 2.0, 8),
-                 corner_uvs=uvs, triangle_material=[0, 0])
+                 corner_uvs=uvs, triangle_material=[0, 0], **geometry)
 
 
 def shade(normal):
@@ -75,6 +78,53 @@ def test_world_space_normal_map(blender_convention):
     tilt = np.array([0.5, 0.0, np.sqrt(0.75)])
     stored = tilt * (np.array([1.0, -1.0, -1.0]) if blender_convention else 1.0)
     scene = mapped_plane(0.5 * stored + 0.5)
-    scene.materials.normal_world[0] = 2 if blender_convention else 1
+    scene.materials.normal_space[0] = NORMAL_SPACES.index("BLENDER_WORLD" if blender_convention else "WORLD")
     image = render(scene, settings(aa_samples=1))[DIRECT][..., 0]
     np.testing.assert_allclose(image, shade(tilt), rtol=1e-4)
+
+
+@pytest.mark.parametrize("space, strength", [("OBJECT", 1.0), ("BLENDER_OBJECT", 1.0), ("OBJECT", 0.5)])
+def test_object_space_normal_map(space, strength):
+    """An object-space texel is taken to world space by the inverse transpose of the
+    instance's linear part (Blender Object: y and z stored negated); the
+    strength then interpolates from the mesh's normal, as in world space. The floor is
+    an object's z = 0 plane turned half round z and scaled non-uniformly (z included,
+    which tilts the mapped normal though it leaves the floor in place)."""
+    turn = np.array([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]])
+    linear = turn @ np.diag([2.0, 0.7, 0.4])
+    tilt = np.array([0.5, 0.3, np.sqrt(0.66)])   # object space
+    stored = tilt * (np.array([1.0, -1.0, -1.0]) if space == "BLENDER_OBJECT" else 1.0)
+    scene = mapped_plane(0.5 * stored + 0.5, strength, triangle_instance=[0, 0],
+                         instance_transform=linear[None])
+    scene.materials.normal_space[0] = NORMAL_SPACES.index(space)
+    image = render(scene, settings(aa_samples=1))[DIRECT][..., 0]
+    world = np.linalg.inv(linear).T @ tilt
+    world /= np.linalg.norm(world)
+    expected = shade(np.array([0.0, 0.0, 1.0]) + (world - np.array([0.0, 0.0, 1.0])) * strength)
+    assert expected < 0.8 * shade(tilt)   # the transform matters: the texel tilts towards +x, the normal towards -x
+    np.testing.assert_allclose(image, expected, rtol=1e-4)
+
+
+def test_object_space_without_an_instance_is_world_space():
+    tilt = np.array([0.5, 0.0, np.sqrt(0.75)])
+    scene = mapped_plane(0.5 * tilt + 0.5)
+    scene.materials.normal_space[0] = NORMAL_SPACES.index("OBJECT")
+    image = render(scene, settings(aa_samples=1))[DIRECT][..., 0]
+    np.testing.assert_allclose(image, shade(tilt), rtol=1e-4)
+
+
+def test_instance_indices_of_parts_joined():
+    """Parts cleaned apart (one instance each) and joined index their own transforms,
+    as vertex indices their own vertices; a part without instances keeps -1."""
+    def part(matrix):
+        verts, _ = quad((0, 0, 0), (1, 0, 0), (0, 1, 0))
+        return clean_geometry(np.array(verts), np.array([(0, 1, 2), (0, 2, 3)]),
+                              triangle_instance=None if matrix is None else [0, 0],
+                              instance_transform=None if matrix is None else [matrix])
+    parts = [part(np.eye(3)), part(None), part(np.diag([1.0, 2.0, 3.0]))]
+    whole = CleanGeometry.concatenate(parts)
+    np.testing.assert_array_equal(whole.triangle_instance, [0, 0, -1, -1, 1, 1])
+    np.testing.assert_array_equal(whole.instance_transform[whole.triangle_instance[4]], np.diag([1.0, 2.0, 3.0]))
+    for original, view in zip(parts, whole.views(parts)):
+        np.testing.assert_array_equal(view.triangle_instance, original.triangle_instance)
+        np.testing.assert_array_equal(view.instance_transform, original.instance_transform)
