@@ -35,7 +35,9 @@ Shading normals (surface.py, docs/ALGORITHMS.md 14): the Normal input of Princip
 Diffuse, Glossy and Glass may take a Normal Map of an Image Texture in any of its spaces
 (`normal_texture`, its Strength, `normal_space`), a Bump of an Image Texture's or a node
 graph's height (`bump_texture`, Strength, Distance, Invert), or a Bump over such a
-Normal Map; anything else there is named and rendered flat. Mixed closures keep the
+Normal Map; anything else there is named and rendered flat. A Displacement node on the
+Material Output is the bump Cycles' Bump Only displacement makes of it
+(`bump_object_space` for its Object space). Mixed closures keep the
 normal of the one with the most weight.
 
 Principled (v2, as Cycles' svm_node_principled_bsdf): diffuse = base (1 - metallic)(1 -
@@ -225,7 +227,8 @@ class Closure:
 
 
 # The settings that go with a texture kind (Closure.shading).
-_SHADING = {"normal": ("normal_strength", "normal_space"), "bump": ("bump_strength", "bump_distance")}
+_SHADING = {"normal": ("normal_strength", "normal_space"),
+            "bump": ("bump_strength", "bump_distance", "bump_object_space")}
 _LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass",
            "glass_multiscatter", "ior_sum", "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale",
            "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "spec_dielectric", "spec_ior_sum",
@@ -333,9 +336,8 @@ class MaterialTable:
         if output is None or not output.inputs["Surface"].is_linked:
             # Cycles renders a material without a surface shader black.
             return dict(DEFAULT_MATERIAL, name=material.name, diffuse=(0, 0, 0))
-        if output.inputs["Displacement"].is_linked:
-            self._note("ignored", "displacement")
         closure = self._shader(linked_source(output.inputs["Surface"]), depth=0)
+        closure = self._with_displacement(closure, material, output.inputs["Displacement"])
         correction = getattr(getattr(material, "cycles", None), "use_bump_map_correction", True)
         if correction and ("normal" in closure.textures or "bump" in closure.textures):
             self._note("ignored", "Bump Map Correction (the grazing-light shadowing of mapped normals)")
@@ -512,6 +514,41 @@ class MaterialTable:
                 self._note("unsupported", "Normal Map colour not from an image texture (flat)")
             return closure
         self._note("unsupported", f"{node.bl_label} as a normal (flat)")
+        return closure
+
+    def _with_displacement(self, closure, material, socket):
+        """`closure` with the shading normal of the Material Output's Displacement: with
+        Cycles' Bump Only method (the default) a Displacement node of Height h and Scale s
+        moves the surface by (h - Midlevel) s along the normal (of the object's space, in
+        Object space), which Cycles' shaders see as a Bump of that height, distance 1
+        (shader_graph.cpp bump_from_displacement): the Midlevel, a constant, does not
+        change the normal. It replaces the mesh's normal, so a Normal Map on the BSDF
+        (strength 1) overrides it, as here; a Bump on the BSDF would bump it again. True
+        displacement (the other methods) is rendered as that bump, the surface unmoved."""
+        source = linked_source(socket)
+        if source is None:
+            return closure
+        method = getattr(material, "displacement_method", None) or getattr(material.cycles, "displacement_method",
+                                                                              "BUMP")
+        node = source.node
+        if method != "BUMP":
+            self._note("approximated", "true displacement (rendered as Bump Only: the surface is not moved)")
+        if node.bl_idname != "ShaderNodeDisplacement" or linked_source(node.inputs["Normal"]) is not None:
+            what = node.bl_label if node.bl_idname != "ShaderNodeDisplacement" else "Displacement of another normal"
+            self._note("unsupported", f"{what} on the Material Output's Displacement (flat)")
+            return closure
+        if "normal" in closure.textures:
+            return closure
+        if "bump" in closure.textures:
+            self._note("unsupported", "a Bump over the displacement's bump (the Bump alone rendered)")
+            return closure
+        height = self._value(node.inputs["Height"], want="value", texel=True, program=True)
+        if isinstance(height, _Tex):
+            closure.textures["bump"] = (height.index, 1.0)
+            closure.shading.update(bump_strength=1.0, bump_distance=self._scalar(node.inputs["Scale"]),
+                                   bump_object_space=int(node.space == "OBJECT"))
+        elif node.inputs["Height"].is_linked:
+            self._note("unsupported", "displacement height not from an image texture (flat)")
         return closure
 
     def _program(self, source, want):

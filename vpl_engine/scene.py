@@ -22,8 +22,8 @@ MATERIAL_MAXIMA = {"emission": np.inf, "ior": np.inf, "layer_ior": np.inf, "spec
 _OPTIONAL_MATERIAL_FIELDS = dict(
     alpha=1.0, alpha_texture=-1, normal_texture=-1, normal_strength=1.0, normal_space=0, bump_texture=-1,
     bump_strength=1.0, bump_distance=1.0, specular_dielectric=(0.0, 0.0, 0.0), specular_ior=1.5,
-    specular_f82=(0.0, 0.0, 0.0), specular_multiscatter=(0.0, 0.0, 0.0))
-_INT_MATERIAL_FIELDS = {"alpha_texture", "normal_texture", "normal_space", "bump_texture"}
+    specular_f82=(0.0, 0.0, 0.0), specular_multiscatter=(0.0, 0.0, 0.0), bump_object_space=0)
+_INT_MATERIAL_FIELDS = {"alpha_texture", "normal_texture", "normal_space", "bump_texture", "bump_object_space"}
 # Materials.normal_space: the space of a normal map's texels, by index (Blender's Normal
 # Map node's `space` names).
 NORMAL_SPACES = ("TANGENT", "WORLD", "BLENDER_WORLD", "OBJECT", "BLENDER_OBJECT")
@@ -96,6 +96,8 @@ class Materials:
         (0 = tangent space, the default; Blender's spaces negate y and z)
     bump_texture   (M,)  int32 texture index of a Bump node's height (channel 0) or -1
     bump_strength, bump_distance (M,) the Bump node's (the distance negative when inverted)
+    bump_object_space (M,) int32 1: the distance is in object space (a Displacement node's
+        Object space), scaled at each point by the instance's stretch along the normal
     specular_dielectric (M,3), specular_ior (M,), specular_f82 (M,3),
     specular_multiscatter (M,3): the GGX lobe's Fresnel terms beyond Schlick's and its
         Multiscatter GGX Fss (bsdf.py)
@@ -131,6 +133,7 @@ class Materials:
     bump_texture: np.ndarray = None
     bump_strength: np.ndarray = None
     bump_distance: np.ndarray = None
+    bump_object_space: np.ndarray = None
     specular_dielectric: np.ndarray = None
     specular_ior: np.ndarray = None
     specular_f82: np.ndarray = None
@@ -682,6 +685,7 @@ class Scene:
                 dtype = np.int32 if name in _INT_MATERIAL_FIELDS else np.float32
                 setattr(m, name, np.full((count,) + np.shape(default), default, dtype))
         m.normal_space = np.clip(m.normal_space, 0, len(NORMAL_SPACES) - 1).astype(np.int32)
+        m.bump_object_space = (np.asarray(m.bump_object_space) != 0).astype(np.int32)
         for name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission", "roughness",
                      "transmission", "metallic", "diffuse_scale", "ior", "transmission_tint", "multiscatter",
                      "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "alpha",

@@ -113,11 +113,15 @@ def normal_mapped(materials, material, uv, normal, corners, corner_uvs, instance
     return np.where(ok[:, None], mapped / np.maximum(length, 1e-300), normal)
 
 
-def bump_mapped(materials, material, uv, normal, corners, corner_uvs, attributes=None, corner_attributes=None):
+def bump_mapped(materials, material, uv, normal, corners, corner_uvs, instance, instance_transform,
+                attributes=None, corner_attributes=None):
     """Shading normals (N,3) of Bump nodes on a height texture, as Cycles' svm_node_set_bump
     in the limit of its small filter width: N' = normalize(N - distance grad h) with grad h
     the height's surface gradient (its UV derivatives, by differences of a tenth of a
     texel, through the triangle's UV parametrisation), then mixed with N by the strength.
+    A distance in object space (bump_object_space: a Displacement node's, which moves the
+    surface by L normalize(L^T N) h, L the instance's linear part, `instance` and
+    `instance_transform` as in normal_mapped) is |L^T N| times longer along the normal.
     A height that is a node program (export/nodes.py) is differenced along the surface
     itself: `attributes` ({name: (N,3)}) at the points and `corner_attributes` ({name:
     (N,3,3)}) at their triangles' corners, which it reads besides the UVs."""
@@ -144,7 +148,12 @@ def bump_mapped(materials, material, uv, normal, corners, corner_uvs, attributes
         dh_du[rows] = (height(du, 0.0) - height(-du, 0.0)) / (2 * du)
         dh_dv[rows] = (height(0.0, dv) - height(0.0, -dv)) / (2 * dv)
     gradient += dh_du[:, None] * grad_u + dh_dv[:, None] * grad_v
-    distance = materials.bump_distance[material].astype(np.float64)[:, None]
+    distance = materials.bump_distance[material].astype(np.float64)
+    in_object = np.flatnonzero((materials.bump_object_space[material] != 0) & (instance >= 0))
+    if len(in_object):
+        linear = instance_transform[instance[in_object]].astype(np.float64)
+        distance[in_object] *= np.linalg.norm(np.einsum("nji,nj->ni", linear, normal[in_object]), axis=1)
+    distance = distance[:, None]
     strength = np.maximum(materials.bump_strength[material].astype(np.float64), 0.0)[:, None]
     bumped = normal - distance * gradient
     length = np.linalg.norm(bumped, axis=1, keepdims=True)
@@ -222,7 +231,8 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     bumped = np.flatnonzero(scene.materials.bump_texture[material] >= 0)
     if len(bumped):
         normal[bumped] = bump_mapped(scene.materials, material[bumped], uv[bumped], normal[bumped],
-                                     corners[bumped], cuv[bumped], _rows(attributes, bumped),
+                                     corners[bumped], cuv[bumped], scene.triangle_instance[prim[bumped]],
+                                     scene.instance_transform, _rows(attributes, bumped),
                                      _rows(corner_attributes, bumped))
     geo = scene.face_normals[prim].astype(np.float64)
     d = np.asarray(directions, np.float64)

@@ -1,7 +1,8 @@
 """Shading normals against Cycles: a plane with a tangent-space normal map and one with a
 Bump node on a height image, both of the same field of bumps, one bumped by a Noise
 Texture over its Generated coordinates, and one with the bumps' object-space normal map
-(Object and Blender Object) turned and scaled non-uniformly, under a grazing sun; a
+(Object and Blender Object) or a Displacement node's height (Bump Only displacement,
+Object and World space) on the plane turned and scaled non-uniformly, under a grazing sun; a
 bumped rough glass plate (Glass BSDF, Principled transmission) lit through from below
 or from above: the image mean within 3% and every 8x8 block within 5%.
 
@@ -66,6 +67,14 @@ def height_image(folder):
 
 # The Normal Map node's space of each normal-map kind.
 MAP_SPACES = {"normal_map": "TANGENT", "object_normal_map": "OBJECT", "blender_object_normal_map": "BLENDER_OBJECT"}
+# The Displacement node's space of each displacement kind.
+DISPLACEMENT_SPACES = {"displacement_object": "OBJECT", "displacement_world": "WORLD"}
+# The kinds rendered on the turned, unevenly scaled plane.
+TRANSFORMED = {"object_normal_map", "blender_object_normal_map", *DISPLACEMENT_SPACES}
+# Of that plane: the object-to-world scale, and the world-space distance of its bumps
+# (the plain plane's 2 AMPLITUDE 3 over its 3 units, for a plane ~1.7 times larger).
+STRETCH = (1.8, 1.6, 0.6)
+STRETCHED_DISTANCE = 0.5
 
 
 def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse"):
@@ -96,13 +105,23 @@ def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse"):
         node = tree.nodes.new("ShaderNodeNormalMap")
         node.space = MAP_SPACES[kind]
         tree.links.new(tex.outputs["Color"], node.inputs["Color"])
+    elif kind in DISPLACEMENT_SPACES:
+        # Bump Only (the default method): the height moves the shading normal only. In
+        # Object space the scale is along the object's normal, which STRETCH shortens.
+        tex.image = height_image(folder)
+        node = tree.nodes.new("ShaderNodeDisplacement")
+        node.space = DISPLACEMENT_SPACES[kind]
+        node.inputs["Scale"].default_value = STRETCHED_DISTANCE / (STRETCH[2] if node.space == "OBJECT" else 1.0)
+        tree.links.new(tex.outputs["Color"], node.inputs["Height"])
+        tree.links.new(node.outputs["Displacement"], out.inputs["Displacement"])
     else:
         tex.image = height_image(folder)
         node = tree.nodes.new("ShaderNodeBump")
         # Height in [0, 1] stands for h / (2 AMPLITUDE) + 1/2: the distance rescales it.
         node.inputs["Distance"].default_value = 2 * AMPLITUDE * 3.0   # the plane is 3 units wide
         tree.links.new(tex.outputs["Color"], node.inputs["Height"])
-    tree.links.new(node.outputs["Normal"], bsdf.inputs["Normal"])
+    if kind not in DISPLACEMENT_SPACES:
+        tree.links.new(node.outputs["Normal"], bsdf.inputs["Normal"])
     tree.links.new(bsdf.outputs[0], out.inputs["Surface"])
     return mat
 
@@ -111,11 +130,11 @@ def bumpy_scene(kind, folder):
     scene = reset_blender()
     plane = add_plane(scene, size=3.0, material=mapped_material(kind, folder), name="Bumpy")
     plane.data.uv_layers.new(name="UVMap")
-    if kind in ("object_normal_map", "blender_object_normal_map"):
+    if kind in TRANSFORMED:
         # Tilted and turned, and scaled unevenly (its normal's direction too: flatter
         # mapped normals), still filling the view.
         plane.rotation_euler = (math.radians(20), 0.0, math.radians(35))
-        plane.scale = (1.8, 1.6, 0.6)
+        plane.scale = STRETCH
     # A sun 70 degrees from the zenith: the bumps' slopes towards it light, away from it darken.
     add_light(scene, "SUN", (0, 0, 5), (math.radians(70), 0, math.radians(30)), energy=3.0, angle=0.0)
     add_camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=3.0)
@@ -157,7 +176,7 @@ def assert_matches_cycles(make_scene, tmp_path, cycles_samples=64, aa_samples=16
 
 
 @pytest.mark.parametrize("kind", ["normal_map", "bump", "noise_bump", "object_normal_map",
-                                  "blender_object_normal_map"])
+                                  "blender_object_normal_map", "displacement_object", "displacement_world"])
 def test_mapped_plane_matches_cycles_under_a_grazing_sun(tmp_path, kind):
     assert_matches_cycles(lambda: bumpy_scene(kind, tmp_path), tmp_path)
 
@@ -174,3 +193,10 @@ def test_bump_map_correction_is_named(tmp_path):
     bpy.data.materials["Bumpy bump"].cycles.use_bump_map_correction = True
     configure_vpl(scene)
     assert any("Bump Map Correction" in w for w in export_scene().warnings)
+
+
+def test_true_displacement_is_named(tmp_path):
+    scene = bumpy_scene("displacement_world", tmp_path)
+    bpy.data.materials["Bumpy displacement_world"].displacement_method = "BOTH"
+    configure_vpl(scene)
+    assert any("true displacement" in w for w in export_scene().warnings)

@@ -47,9 +47,9 @@ def test_normal_map_frame_follows_the_uv_orientation():
     np.testing.assert_allclose(flat, shade(np.array([0.0, 0.0, 1.0])), rtol=1e-4)
 
 
-def bumped_plane(slope, distance, strength=1.0):
+def bumped_plane(slope, distance, strength=1.0, **geometry):
     """The floor with a Bump height rising linearly along u: h = slope * u over 16 texels."""
-    scene = mapped_plane((0.5, 0.5, 1.0))
+    scene = mapped_plane((0.5, 0.5, 1.0), **geometry)
     ramp = ((np.arange(16) + 0.5) / 16 * slope).astype(np.float32)
     scene.materials.textures.append(Texture("height", np.broadcast_to(ramp[None, :, None], (16, 16, 1))))
     scene.materials.normal_texture[0] = -1
@@ -70,6 +70,19 @@ def test_bump_of_a_height_ramp_tilts_the_shading(distance, strength):
     expected = shade(strength * bumped + (1 - strength) * np.array([0.0, 0.0, 1.0]))
     # The ramp wraps at the plane's edges: the middle columns only.
     np.testing.assert_allclose(image[:, 2:6], expected, rtol=1e-3)
+
+
+def test_bump_distance_in_object_space():
+    """A distance in object space (a Displacement node's) moves the surface along the
+    object's normal: an instance scaled by 0.4 along it bumps 0.4 times as far (in
+    world space the floor is the same), one stretched within the plane as far."""
+    slope, distance = 2.0, 1.5
+    for linear, scale in ((np.diag([1.0, 1.0, 0.4]), 0.4), (np.diag([3.0, 0.5, 1.0]), 1.0)):
+        scene = bumped_plane(slope, distance, triangle_instance=[0, 0], instance_transform=linear[None])
+        scene.materials.bump_object_space[0] = 1
+        image = render(scene, settings(aa_samples=1))[DIRECT][..., 0]
+        expected = shade(np.array([-scale * distance * slope / 4, 0.0, 1.0]))
+        np.testing.assert_allclose(image[:, 2:6], expected, rtol=1e-3)
 
 
 @pytest.mark.parametrize("blender_convention", [False, True])
