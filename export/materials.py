@@ -482,7 +482,7 @@ class MaterialTable:
     def _with_normal(self, closure, socket):
         """`closure` with the shading normal of a BSDF's Normal input: a Normal Map of an
         image, a Bump of an image's height, or a Bump over such a Normal Map."""
-        source = linked_source(socket)
+        source = _mapped_normal(socket)
         if source is None:
             return closure
         node = source.node
@@ -495,7 +495,7 @@ class MaterialTable:
                                        bump_distance=distance)
             elif node.inputs["Height"].is_linked:
                 self._note("unsupported", "Bump height not from an image texture (flat)")
-            under = linked_source(node.inputs["Normal"])
+            under = _mapped_normal(node.inputs["Normal"])
             if under is None:
                 return closure
             node = under.node
@@ -732,6 +732,15 @@ def linked_source(socket):
             return out
         seen += 1
     return None
+
+
+def _mapped_normal(socket):
+    """The output socket feeding a Normal input, None where it is the shading normal
+    itself: unlinked, or the Geometry node's Normal (Cycles' sd->N, the input's default)."""
+    source = linked_source(socket)
+    if source is not None and source.node.bl_idname == "ShaderNodeNewGeometry" and source.name == "Normal":
+        return None
+    return source
 
 
 def _is_uv_source(out):

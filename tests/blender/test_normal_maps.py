@@ -200,3 +200,31 @@ def test_true_displacement_is_named(tmp_path):
     bpy.data.materials["Bumpy displacement_world"].displacement_method = "BOTH"
     configure_vpl(scene)
     assert any("true displacement" in w for w in export_scene().warnings)
+
+
+def relink(tree, link):
+    """Changes the "bump" kind's graph: the height from the image's Alpha, a Normal Map
+    of the image through a Gamma instead, or the Geometry node's Normal under the Bump."""
+    nodes = {node.bl_idname: node for node in tree.nodes}
+    image, bump, bsdf = nodes["ShaderNodeTexImage"], nodes["ShaderNodeBump"], nodes["ShaderNodeBsdfDiffuse"]
+    if link == "alpha_height":
+        tree.links.new(image.outputs["Alpha"], bump.inputs["Height"])
+    elif link == "gamma_color":
+        gamma, normal_map = tree.nodes.new("ShaderNodeGamma"), tree.nodes.new("ShaderNodeNormalMap")
+        tree.links.new(image.outputs["Color"], gamma.inputs["Color"])
+        tree.links.new(gamma.outputs["Color"], normal_map.inputs["Color"])
+        tree.links.new(normal_map.outputs["Normal"], bsdf.inputs["Normal"])
+    else:
+        tree.links.new(tree.nodes.new("ShaderNodeNewGeometry").outputs["Normal"], bump.inputs["Normal"])
+
+
+@pytest.mark.parametrize("link", ["alpha_height", "gamma_color", "geometry_normal"])
+def test_normal_inputs_export_without_warnings(tmp_path, link):
+    """An image's Alpha as the height, a colour graph baked over the UVs as the map, and
+    the Geometry node's Normal (the shading normal itself) render without a warning."""
+    bumpy_scene("bump", tmp_path)
+    relink(bpy.data.materials["Bumpy bump"].node_tree, link)
+    scene = export_scene()
+    assert not [w for w in scene.warnings if "normal" in w.lower() or "bump" in w.lower()]
+    mapped = scene.materials.normal_texture[0] if link == "gamma_color" else scene.materials.bump_texture[0]
+    assert mapped >= 0
