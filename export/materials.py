@@ -19,7 +19,8 @@ constant, an RGB / Value node, or an Image Texture through the UVs (Base Color /
 Roughness, Metallic per texel; elsewhere its average). Any other node graph on an input
 is evaluated over UV space into a texture when it needs nothing but UVs (export/nodes.py:
 checkers, gradients, colour ramps, mixes, maths ... of the UVs and of images) and then
-used like an image; on Base Color / Color, Roughness, Metallic and a Bump's height, one
+used like an image; on Base Color / Color, Roughness, Metallic, a Bump's height and a
+Normal Map's colour, one
 that also needs the Generated or Object coordinates or the Color Attribute is frozen
 into a nodes.Program the core evaluates at its hits (docs/ALGORITHMS.md 15); Fresnel and
 Layer Weight, which vary with the view, become their cosine-weighted average over it
@@ -505,7 +506,7 @@ class MaterialTable:
                 return closure
             if node.space == "TANGENT" and node.uv_map:
                 self._note("approximated", f"Normal Map of UV map '{node.uv_map}' (the active render UV map used)")
-            color = self._value(node.inputs["Color"], want="color", texel=True)
+            color = self._value(node.inputs["Color"], want="color", texel=True, program=True)
             if isinstance(color, _Tex):
                 closure.textures["normal"] = (color.index, 1.0)
                 closure.shading.update(normal_strength=max(self._scalar(node.inputs["Strength"]), 0.0),

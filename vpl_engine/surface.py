@@ -70,10 +70,12 @@ def uv_derivatives(corners, corner_uvs):
     return (e1 * dv2[:, None] - e2 * dv1[:, None]) * inv, (e2 * du1[:, None] - e1 * du2[:, None]) * inv, det
 
 
-def normal_mapped(materials, material, uv, normal, corners, corner_uvs, instance, instance_transform):
+def normal_mapped(materials, material, uv, normal, corners, corner_uvs, instance, instance_transform,
+                  attributes=None):
     """Shading normals (N,3) of normal maps, as Cycles' Normal Map node; `normal` is the
     interpolated one, before facing the ray; `instance` (N,) the points' rows of
-    `instance_transform` (Scene's; -1: none). Tangent space: the texel c in [0, 1]^3 is
+    `instance_transform` (Scene's; -1: none); `attributes` those a map that is a node
+    program reads (bsdf._texture_values). Tangent space: the texel c in [0, 1]^3 is
     2c - 1 in the frame (tangent, sign * normal x tangent, normal), x and y scaled by the
     strength s and z mixed from 1 by it. The tangent is the triangle's (the direction of
     increasing u) made orthogonal to the normal: MikkTSpace's per-vertex tangents, which
@@ -81,13 +83,8 @@ def normal_mapped(materials, material, uv, normal, corners, corner_uvs, instance
     World space: 2c - 1 itself (Blender World: y and z negated), s interpolating
     linearly from the normal. Object space (and Blender Object) likewise, 2c - 1 first
     taken to world space by the instance's normal transform (scene.normal_transform)."""
-    texture = materials.normal_texture[material]
     strength = materials.normal_strength[material].astype(np.float64)
-    c = np.zeros((len(material), 3))
-    for index in np.unique(texture):
-        rows = np.flatnonzero(texture == index)
-        texel = bsdf._sample_texture(materials.textures[index], uv[rows])
-        c[rows] = 2.0 * (texel[:, :3] if texel.shape[1] >= 3 else np.repeat(texel[:, :1], 3, axis=1)) - 1.0
+    c = 2.0 * bsdf._texture_values(materials, materials.normal_texture[material], uv, True, attributes) - 1.0
     tangent, _, det = uv_derivatives(corners, corner_uvs)
     tangent = tangent - normal * np.sum(tangent * normal, axis=1, keepdims=True)
     length = np.linalg.norm(tangent, axis=1, keepdims=True)
@@ -227,7 +224,7 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     if len(mapped):
         normal[mapped] = normal_mapped(scene.materials, material[mapped], uv[mapped], normal[mapped],
                                        corners[mapped], cuv[mapped], scene.triangle_instance[prim[mapped]],
-                                       scene.instance_transform)
+                                       scene.instance_transform, _rows(attributes, mapped))
     bumped = np.flatnonzero(scene.materials.bump_texture[material] >= 0)
     if len(bumped):
         normal[bumped] = bump_mapped(scene.materials, material[bumped], uv[bumped], normal[bumped],

@@ -1,6 +1,7 @@
 """Shading normals against Cycles: a plane with a tangent-space normal map and one with a
 Bump node on a height image, both of the same field of bumps, one bumped by a Noise
-Texture over its Generated coordinates, and one with the bumps' object-space normal map
+Texture over its Generated coordinates, one normal-mapped by Wave bands over them, and
+one with the bumps' object-space normal map
 (Object and Blender Object) or a Displacement node's height (Bump Only displacement,
 Object and World space) on the plane turned and scaled non-uniformly, under a grazing sun; a
 bumped rough glass plate (Glass BSDF, Principled transmission) lit through from below
@@ -100,6 +101,17 @@ def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse"):
         node = tree.nodes.new("ShaderNodeBump")
         node.inputs["Distance"].default_value = 0.3
         tree.links.new(noise.outputs["Fac"], node.inputs["Height"])
+    elif kind == "wave_normal_map":
+        # Tangent-space normals tilting back and forth along x: (0.6 w - 0.3, 0, 1) of the
+        # Wave's bands w over Generated coordinates, a node program.
+        wave, tilt = tree.nodes.new("ShaderNodeTexWave"), tree.nodes.new("ShaderNodeMath")
+        combine, node = tree.nodes.new("ShaderNodeCombineColor"), tree.nodes.new("ShaderNodeNormalMap")
+        tilt.operation = "MULTIPLY_ADD"
+        tilt.inputs[1].default_value, tilt.inputs[2].default_value = 0.6, 0.2
+        combine.inputs["Green"].default_value, combine.inputs["Blue"].default_value = 0.5, 1.0
+        tree.links.new(wave.outputs["Fac"], tilt.inputs[0])
+        tree.links.new(tilt.outputs["Value"], combine.inputs["Red"])
+        tree.links.new(combine.outputs["Color"], node.inputs["Color"])
     elif kind in MAP_SPACES:
         tex.image = normal_map_image(folder, (1.0, -1.0, -1.0) if kind.startswith("blender") else (1.0, 1.0, 1.0))
         node = tree.nodes.new("ShaderNodeNormalMap")
@@ -175,7 +187,7 @@ def assert_matches_cycles(make_scene, tmp_path, cycles_samples=64, aa_samples=16
     np.testing.assert_allclose(blocks(ours), blocks(reference), rtol=0.05)
 
 
-@pytest.mark.parametrize("kind", ["normal_map", "bump", "noise_bump", "object_normal_map",
+@pytest.mark.parametrize("kind", ["normal_map", "bump", "noise_bump", "wave_normal_map", "object_normal_map",
                                   "blender_object_normal_map", "displacement_object", "displacement_world"])
 def test_mapped_plane_matches_cycles_under_a_grazing_sun(tmp_path, kind):
     assert_matches_cycles(lambda: bumpy_scene(kind, tmp_path), tmp_path)
