@@ -20,9 +20,9 @@ Roughness, Metallic per texel; elsewhere its average). Any other node graph on a
 is evaluated over UV space into a texture when it needs nothing but UVs (export/nodes.py:
 checkers, gradients, colour ramps, mixes, maths ... of the UVs and of images) and then
 used like an image; on Base Color / Color, Roughness, Metallic, a Bump's height and a
-Normal Map's colour, one
-that also needs the Generated or Object coordinates or the Color Attribute is frozen
-into a nodes.Program the core evaluates at its hits (docs/ALGORITHMS.md 15); Fresnel and
+Normal Map's colour, one that also needs the Generated or Object coordinates or the
+Color Attribute is frozen into a nodes.Program the core evaluates at its hits
+(docs/ALGORITHMS.md 15); Fresnel and
 Layer Weight, which vary with the view, become their cosine-weighted average over it
 (named); anything else is named and rendered as the socket's value.
 
