@@ -394,10 +394,10 @@ class MaterialTable:
             ior = self._scalar(node.inputs["IOR"])
             weight = luminance(color)
             glass_weight = float(np.max(color))
-            return self._with_normal(Closure(glass_weight=glass_weight, glass=color,
-                                             glass_multiscatter=glass_weight * _multiscatter(node),
-                                             rough_sum=weight * rough, rough_weight=weight, ior_sum=ior, ior_weight=1.0),
-                                     node.inputs["Normal"])
+            closure = Closure(glass_weight=glass_weight, glass=color,
+                              glass_multiscatter=glass_weight * _multiscatter(node), rough_sum=weight * rough,
+                              rough_weight=weight, ior_sum=ior, ior_weight=1.0)
+            return self._with_normal(closure, node.inputs["Normal"])
         if kind == "ShaderNodeBsdfTransparent":
             color, _ = self._color(node.inputs["Color"])
             if np.any(np.abs(color - 1.0) > 1e-6):

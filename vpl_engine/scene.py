@@ -434,8 +434,9 @@ class CleanGeometry:
         joined = {name: np.concatenate([getattr(p, name) for p in parts])
                   for name in _PER_VERTEX + _PER_TRIANGLE + _PER_REMOVED + _PER_INSTANCE}
         first_instance = np.cumsum([0] + [len(p.instance_transform) for p in parts[:-1]])
-        joined["triangle_instance"] = np.concatenate([np.where(p.triangle_instance >= 0, p.triangle_instance + np.int32(first),
-                                                               np.int32(-1)) for p, first in zip(parts, first_instance)])
+        joined["triangle_instance"] = np.concatenate([
+            np.where(p.triangle_instance >= 0, p.triangle_instance + np.int32(first), np.int32(-1))
+            for p, first in zip(parts, first_instance)])
         ranges = [p.material_range for p in parts if p.material_range is not None]
         bounds = [p.vertex_bounds for p in parts if p.vertex_bounds is not None]
         return cls(triangles=np.concatenate([p.triangles + np.int32(offset) for p, offset in zip(parts, offsets)]),
