@@ -22,9 +22,9 @@ checkers, gradients, colour ramps, mixes, maths ... of the UVs and of images) an
 used like an image; on Base Color / Color, Roughness, Metallic, a Bump's height and a
 Normal Map's colour, one that also needs the Generated or Object coordinates or the
 Color Attribute is frozen into a nodes.Program the core evaluates at its hits
-(docs/ALGORITHMS.md 15); Fresnel and
-Layer Weight, which vary with the view, become their cosine-weighted average over it
-(named); anything else is named and rendered as the socket's value.
+(docs/ALGORITHMS.md 15); Fresnel and Layer Weight, which vary with the view, become their
+cosine-weighted average over it (named); anything else is named and rendered as the
+socket's value.
 
 Alpha (vpl_engine/cutouts.py, docs/ALGORITHMS.md 13): Transparent BSDFs add up to the
 weight `transparent` of the mixture, the material's alpha is 1 - transparent, and the rest
@@ -38,8 +38,8 @@ Diffuse, Glossy and Glass may take a Normal Map of an Image Texture in any of it
 graph's height (`bump_texture`, Strength, Distance, Invert), or a Bump over such a
 Normal Map; anything else there is named and rendered flat. A Displacement node on the
 Material Output is the bump Cycles' Bump Only displacement makes of it
-(`bump_object_space` for its Object space). Mixed closures keep the
-normal of the one with the most weight.
+(`bump_object_space` for its Object space). Mixed closures keep the normal of the one
+with the most weight.
 
 Principled (v2, as Cycles' svm_node_principled_bsdf): diffuse = base (1 - metallic)(1 -
 transmission). The GGX lobe holds two of its closures. The metal (weight metallic):
@@ -529,10 +529,8 @@ class MaterialTable:
         source = linked_source(socket)
         if source is None:
             return closure
-        method = getattr(material, "displacement_method", None) or getattr(material.cycles, "displacement_method",
-                                                                              "BUMP")
         node = source.node
-        if method != "BUMP":
+        if material.displacement_method != "BUMP":
             self._note("approximated", "true displacement (rendered as Bump Only: the surface is not moved)")
         if node.bl_idname != "ShaderNodeDisplacement" or linked_source(node.inputs["Normal"]) is not None:
             what = node.bl_label if node.bl_idname != "ShaderNodeDisplacement" else "Displacement of another normal"
