@@ -19,11 +19,12 @@ constant, an RGB / Value node, or an Image Texture through the UVs (Base Color /
 Roughness, Metallic per texel; elsewhere its average). Any other node graph on an input
 is evaluated over UV space into a texture when it needs nothing but UVs (export/nodes.py:
 checkers, gradients, colour ramps, mixes, maths ... of the UVs and of images) and then
-used like an image; on Base Color / Color, Roughness, Metallic and a Bump's height, one
-that also needs the Generated or Object coordinates or the Color Attribute is frozen
-into a nodes.Program the core evaluates at its hits (docs/ALGORITHMS.md 15); Fresnel and
-Layer Weight, which vary with the view, become their cosine-weighted average over it
-(named); anything else is named and rendered as the socket's value.
+used like an image; on Base Color / Color, Roughness, Metallic, a Bump's height and a
+Normal Map's colour, one that also needs the Generated or Object coordinates or the
+Color Attribute is frozen into a nodes.Program the core evaluates at its hits
+(docs/ALGORITHMS.md 15); Fresnel and Layer Weight, which vary with the view, become their
+cosine-weighted average over it (named); anything else is named and rendered as the
+socket's value.
 
 Alpha (vpl_engine/cutouts.py, docs/ALGORITHMS.md 13): Transparent BSDFs add up to the
 weight `transparent` of the mixture, the material's alpha is 1 - transparent, and the rest
@@ -32,11 +33,13 @@ is such a mix; an Image Texture on it, or on the factor of a Mix Shader whose fi
 shader is a Transparent BSDF, gives the alpha per texel (`alpha_texture`; the texture's
 Alpha output, or its Color as a value), the surface then being the other shader whole.
 Shading normals (surface.py, docs/ALGORITHMS.md 14): the Normal input of Principled,
-Diffuse and Glossy may take a tangent- or world-space Normal Map of an Image Texture
-(`normal_texture`, its Strength, `normal_world`), a Bump of an Image Texture's or a node
+Diffuse, Glossy and Glass may take a Normal Map of an Image Texture in any of its spaces
+(`normal_texture`, its Strength, `normal_space`), a Bump of an Image Texture's or a node
 graph's height (`bump_texture`, Strength, Distance, Invert), or a Bump over such a
-Normal Map; anything else there is named and rendered flat. Mixed closures keep the
-normal of the one with the most weight.
+Normal Map; anything else there is named and rendered flat. A Displacement node on the
+Material Output is the bump Cycles' Bump Only displacement makes of it
+(`bump_object_space` for its Object space). Mixed closures keep the normal of the one
+with the most weight.
 
 Principled (v2, as Cycles' svm_node_principled_bsdf): diffuse = base (1 - metallic)(1 -
 transmission). The GGX lobe holds two of its closures. The metal (weight metallic):
@@ -225,7 +228,8 @@ class Closure:
 
 
 # The settings that go with a texture kind (Closure.shading).
-_SHADING = {"normal": ("normal_strength", "normal_world"), "bump": ("bump_strength", "bump_distance")}
+_SHADING = {"normal": ("normal_strength", "normal_space"),
+            "bump": ("bump_strength", "bump_distance", "bump_object_space")}
 _LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass",
            "glass_multiscatter", "ior_sum", "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale",
            "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "spec_dielectric", "spec_ior_sum",
@@ -333,9 +337,8 @@ class MaterialTable:
         if output is None or not output.inputs["Surface"].is_linked:
             # Cycles renders a material without a surface shader black.
             return dict(DEFAULT_MATERIAL, name=material.name, diffuse=(0, 0, 0))
-        if output.inputs["Displacement"].is_linked:
-            self._note("ignored", "displacement")
         closure = self._shader(linked_source(output.inputs["Surface"]), depth=0)
+        closure = self._with_displacement(closure, material, output.inputs["Displacement"])
         correction = getattr(getattr(material, "cycles", None), "use_bump_map_correction", True)
         if correction and ("normal" in closure.textures or "bump" in closure.textures):
             self._note("ignored", "Bump Map Correction (the grazing-light shadowing of mapped normals)")
@@ -391,8 +394,10 @@ class MaterialTable:
             ior = self._scalar(node.inputs["IOR"])
             weight = luminance(color)
             glass_weight = float(np.max(color))
-            return Closure(glass_weight=glass_weight, glass=color, glass_multiscatter=glass_weight * _multiscatter(node),
-                           rough_sum=weight * rough, rough_weight=weight, ior_sum=ior, ior_weight=1.0)
+            closure = Closure(glass_weight=glass_weight, glass=color,
+                              glass_multiscatter=glass_weight * _multiscatter(node), rough_sum=weight * rough,
+                              rough_weight=weight, ior_sum=ior, ior_weight=1.0)
+            return self._with_normal(closure, node.inputs["Normal"])
         if kind == "ShaderNodeBsdfTransparent":
             color, _ = self._color(node.inputs["Color"])
             if np.any(np.abs(color - 1.0) > 1e-6):
@@ -476,9 +481,9 @@ class MaterialTable:
         return closure
 
     def _with_normal(self, closure, socket):
-        """`closure` with the shading normal of a BSDF's Normal input: a tangent-space Normal
-        Map of an image, a Bump of an image's height, or a Bump over such a Normal Map."""
-        source = linked_source(socket)
+        """`closure` with the shading normal of a BSDF's Normal input: a Normal Map of an
+        image, a Bump of an image's height, or a Bump over such a Normal Map."""
+        source = _mapped_normal(socket)
         if source is None:
             return closure
         node = source.node
@@ -491,26 +496,58 @@ class MaterialTable:
                                        bump_distance=distance)
             elif node.inputs["Height"].is_linked:
                 self._note("unsupported", "Bump height not from an image texture (flat)")
-            under = linked_source(node.inputs["Normal"])
+            under = _mapped_normal(node.inputs["Normal"])
             if under is None:
                 return closure
             node = under.node
         if node.bl_idname == "ShaderNodeNormalMap":
-            world = {"TANGENT": 0, "WORLD": 1, "BLENDER_WORLD": 2}.get(node.space)
-            if world is None:
+            if node.space not in vscene.NORMAL_SPACES:
                 self._note("unsupported", f"Normal Map in {node.space.lower().replace('_', ' ')} space (flat)")
                 return closure
-            if world == 0 and node.uv_map:
+            if node.space == "TANGENT" and node.uv_map:
                 self._note("approximated", f"Normal Map of UV map '{node.uv_map}' (the active render UV map used)")
-            color = self._value(node.inputs["Color"], want="color", texel=True)
+            color = self._value(node.inputs["Color"], want="color", texel=True, program=True)
             if isinstance(color, _Tex):
                 closure.textures["normal"] = (color.index, 1.0)
                 closure.shading.update(normal_strength=max(self._scalar(node.inputs["Strength"]), 0.0),
-                                       normal_world=world)
+                                       normal_space=vscene.NORMAL_SPACES.index(node.space))
             elif node.inputs["Color"].is_linked:
                 self._note("unsupported", "Normal Map colour not from an image texture (flat)")
             return closure
         self._note("unsupported", f"{node.bl_label} as a normal (flat)")
+        return closure
+
+    def _with_displacement(self, closure, material, socket):
+        """`closure` with the shading normal of the Material Output's Displacement: with
+        Cycles' Bump Only method (the default) a Displacement node of Height h and Scale s
+        moves the surface by (h - Midlevel) s along the normal (of the object's space, in
+        Object space), which Cycles' shaders see as a Bump of that height, distance 1
+        (shader_graph.cpp bump_from_displacement): the Midlevel, a constant, does not
+        change the normal. It replaces the mesh's normal, so a Normal Map on the BSDF
+        (strength 1) overrides it, as here; a Bump on the BSDF would bump it again. True
+        displacement (the other methods) is rendered as that bump, the surface unmoved."""
+        source = linked_source(socket)
+        if source is None:
+            return closure
+        node = source.node
+        if material.displacement_method != "BUMP":
+            self._note("approximated", "true displacement (rendered as Bump Only: the surface is not moved)")
+        if node.bl_idname != "ShaderNodeDisplacement" or linked_source(node.inputs["Normal"]) is not None:
+            what = node.bl_label if node.bl_idname != "ShaderNodeDisplacement" else "Displacement of another normal"
+            self._note("unsupported", f"{what} on the Material Output's Displacement (flat)")
+            return closure
+        if "normal" in closure.textures:
+            return closure
+        if "bump" in closure.textures:
+            self._note("unsupported", "a Bump over the displacement's bump (the Bump alone rendered)")
+            return closure
+        height = self._value(node.inputs["Height"], want="value", texel=True, program=True)
+        if isinstance(height, _Tex):
+            closure.textures["bump"] = (height.index, 1.0)
+            closure.shading.update(bump_strength=1.0, bump_distance=self._scalar(node.inputs["Scale"]),
+                                   bump_object_space=int(node.space == "OBJECT"))
+        elif node.inputs["Height"].is_linked:
+            self._note("unsupported", "displacement height not from an image texture (flat)")
         return closure
 
     def _program(self, source, want):
@@ -694,6 +731,15 @@ def linked_source(socket):
             return out
         seen += 1
     return None
+
+
+def _mapped_normal(socket):
+    """The output socket feeding a Normal input, None where it is the shading normal
+    itself: unlinked, or the Geometry node's Normal (Cycles' sd->N, the input's default)."""
+    source = linked_source(socket)
+    if source is not None and source.node.bl_idname == "ShaderNodeNewGeometry" and source.name == "Normal":
+        return None
+    return source
 
 
 def _is_uv_source(out):

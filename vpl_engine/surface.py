@@ -4,6 +4,12 @@ import numpy as np
 
 from . import bsdf
 from .accel import Hits
+from .scene import NORMAL_SPACES, normal_transform
+
+# Materials.normal_space values whose texels are stored with y and z negated, and whose
+# texels are object-space normals.
+_BLENDER_SPACES = [NORMAL_SPACES.index(name) for name in ("BLENDER_WORLD", "BLENDER_OBJECT")]
+_OBJECT_SPACES = [NORMAL_SPACES.index(name) for name in ("OBJECT", "BLENDER_OBJECT")]
 
 
 @dataclass
@@ -64,22 +70,21 @@ def uv_derivatives(corners, corner_uvs):
     return (e1 * dv2[:, None] - e2 * dv1[:, None]) * inv, (e2 * du1[:, None] - e1 * du2[:, None]) * inv, det
 
 
-def normal_mapped(materials, material, uv, normal, corners, corner_uvs):
+def normal_mapped(materials, material, uv, normal, corners, corner_uvs, instance, instance_transform,
+                  attributes=None):
     """Shading normals (N,3) of normal maps, as Cycles' Normal Map node; `normal` is the
-    interpolated one, before facing the ray. Tangent space: the texel c in [0, 1]^3 is
+    interpolated one, before facing the ray; `instance` (N,) the points' rows of
+    `instance_transform` (Scene's; -1: none); `attributes` those a map that is a node
+    program reads (bsdf._texture_values). Tangent space: the texel c in [0, 1]^3 is
     2c - 1 in the frame (tangent, sign * normal x tangent, normal), x and y scaled by the
     strength s and z mixed from 1 by it. The tangent is the triangle's (the direction of
     increasing u) made orthogonal to the normal: MikkTSpace's per-vertex tangents, which
     Cycles interpolates, agree on flat and gently curved meshes (docs/ALGORITHMS.md 14).
     World space: 2c - 1 itself (Blender World: y and z negated), s interpolating
-    linearly from the normal."""
-    texture = materials.normal_texture[material]
+    linearly from the normal. Object space (and Blender Object) likewise, 2c - 1 first
+    taken to world space by the instance's normal transform (scene.normal_transform)."""
     strength = materials.normal_strength[material].astype(np.float64)
-    c = np.zeros((len(material), 3))
-    for index in np.unique(texture):
-        rows = np.flatnonzero(texture == index)
-        texel = bsdf._sample_texture(materials.textures[index], uv[rows])
-        c[rows] = 2.0 * (texel[:, :3] if texel.shape[1] >= 3 else np.repeat(texel[:, :1], 3, axis=1)) - 1.0
+    c = 2.0 * bsdf._texture_values(materials, materials.normal_texture[material], uv, True, attributes) - 1.0
     tangent, _, det = uv_derivatives(corners, corner_uvs)
     tangent = tangent - normal * np.sum(tangent * normal, axis=1, keepdims=True)
     length = np.linalg.norm(tangent, axis=1, keepdims=True)
@@ -89,10 +94,14 @@ def normal_mapped(materials, material, uv, normal, corners, corner_uvs):
     x, y = c[:, 0:1] * strength[:, None], c[:, 1:2] * strength[:, None]
     z = 1.0 + (c[:, 2:3] - 1.0) * np.clip(strength, 0.0, 1.0)[:, None]
     mapped = x * tangent + y * bitangent + z * normal
-    space = materials.normal_world[material]
-    world = np.flatnonzero(space > 0)
+    space = materials.normal_space[material]
+    world = np.flatnonzero(space > 0)   # every space but the tangent space: the texel is the normal
     if len(world):
-        raw = c[world] * np.where((space[world] == 2)[:, None], [1.0, -1.0, -1.0], 1.0)
+        raw = c[world] * np.where(np.isin(space[world], _BLENDER_SPACES)[:, None], [1.0, -1.0, -1.0], 1.0)
+        in_object = np.flatnonzero(np.isin(space[world], _OBJECT_SPACES) & (instance[world] >= 0))
+        if len(in_object):
+            matrix = normal_transform(instance_transform[instance[world[in_object]]].astype(np.float64))
+            raw[in_object] = np.einsum("nij,nj->ni", matrix, raw[in_object])
         raw /= np.maximum(np.linalg.norm(raw, axis=1, keepdims=True), 1e-300)
         mapped[world] = normal[world] + (raw - normal[world]) * np.maximum(strength[world], 0.0)[:, None]
         usable[world] = True
@@ -101,11 +110,15 @@ def normal_mapped(materials, material, uv, normal, corners, corner_uvs):
     return np.where(ok[:, None], mapped / np.maximum(length, 1e-300), normal)
 
 
-def bump_mapped(materials, material, uv, normal, corners, corner_uvs, attributes=None, corner_attributes=None):
+def bump_mapped(materials, material, uv, normal, corners, corner_uvs, instance, instance_transform,
+                attributes=None, corner_attributes=None):
     """Shading normals (N,3) of Bump nodes on a height texture, as Cycles' svm_node_set_bump
     in the limit of its small filter width: N' = normalize(N - distance grad h) with grad h
     the height's surface gradient (its UV derivatives, by differences of a tenth of a
     texel, through the triangle's UV parametrisation), then mixed with N by the strength.
+    A distance in object space (bump_object_space: a Displacement node's, which moves the
+    surface by L normalize(L^T N) h, L the instance's linear part, `instance` and
+    `instance_transform` as in normal_mapped) is |L^T N| times longer along the normal.
     A height that is a node program (export/nodes.py) is differenced along the surface
     itself: `attributes` ({name: (N,3)}) at the points and `corner_attributes` ({name:
     (N,3,3)}) at their triangles' corners, which it reads besides the UVs."""
@@ -132,7 +145,12 @@ def bump_mapped(materials, material, uv, normal, corners, corner_uvs, attributes
         dh_du[rows] = (height(du, 0.0) - height(-du, 0.0)) / (2 * du)
         dh_dv[rows] = (height(0.0, dv) - height(0.0, -dv)) / (2 * dv)
     gradient += dh_du[:, None] * grad_u + dh_dv[:, None] * grad_v
-    distance = materials.bump_distance[material].astype(np.float64)[:, None]
+    distance = materials.bump_distance[material].astype(np.float64)
+    in_object = np.flatnonzero((materials.bump_object_space[material] != 0) & (instance >= 0))
+    if len(in_object):
+        linear = instance_transform[instance[in_object]].astype(np.float64)
+        distance[in_object] *= np.linalg.norm(np.einsum("nji,nj->ni", linear, normal[in_object]), axis=1)
+    distance = distance[:, None]
     strength = np.maximum(materials.bump_strength[material].astype(np.float64), 0.0)[:, None]
     bumped = normal - distance * gradient
     length = np.linalg.norm(bumped, axis=1, keepdims=True)
@@ -207,11 +225,13 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
     mapped = np.flatnonzero(scene.materials.normal_texture[material] >= 0)
     if len(mapped):
         normal[mapped] = normal_mapped(scene.materials, material[mapped], uv[mapped], normal[mapped],
-                                       corners[mapped], cuv[mapped])
+                                       corners[mapped], cuv[mapped], scene.triangle_instance[prim[mapped]],
+                                       scene.instance_transform, _rows(attributes, mapped))
     bumped = np.flatnonzero(scene.materials.bump_texture[material] >= 0)
     if len(bumped):
         normal[bumped] = bump_mapped(scene.materials, material[bumped], uv[bumped], normal[bumped],
-                                     corners[bumped], cuv[bumped], _rows(attributes, bumped),
+                                     corners[bumped], cuv[bumped], scene.triangle_instance[prim[bumped]],
+                                     scene.instance_transform, _rows(attributes, bumped),
                                      _rows(corner_attributes, bumped))
     geo = scene.face_normals[prim].astype(np.float64)
     d = np.asarray(directions, np.float64)
