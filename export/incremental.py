@@ -29,6 +29,7 @@ from ..vpl_engine import scene as vscene
 from ..vpl_engine.changes import Changes
 from .camera import export_camera
 from .lights import LightList
+from .material_bake import Surface
 from .materials import MaterialTable
 from .mesh import GeometryBuilder, read_mesh
 from .omissions import LightsInGlass, Omissions
@@ -130,7 +131,8 @@ class SceneExporter:
                         meshes_read += 1
                     meshes[mesh_key] = mesh
                     mesh.owners.add(owner)
-                    rows = None if mesh.local is None else _material_map(obj, materials, omissions)
+                    surface = Surface(obj, mesh.local, depsgraph.scene_eval.frame_current)
+                    rows = None if mesh.local is None else _material_map(obj, materials, omissions, surface)
                     material_maps[map_key] = None if rows is None else (mesh.local, rows, rows.tobytes())
                 if material_maps[map_key] is None:   # an empty mesh
                     continue
@@ -191,8 +193,10 @@ class SceneExporter:
         self._meshes = {key: mesh for key, mesh in self._meshes.items() if not mesh.owners & geometry}
         for image in images:
             self._images.forget(image)
+        # A material converted per object (materials.MaterialTable) is keyed (material, object).
         self._converted = {key: converted for key, converted in self._converted.items()
-                           if not (node_group or key in materials
+                           if not (node_group or (key[0] if isinstance(key, tuple) else key) in materials
+                                   or (isinstance(key, tuple) and key[1] in geometry)
                                    or any(image in images for image, _ in converted.textures))}
 
     def _changes(self, scene, instances):
@@ -231,10 +235,11 @@ def _slot_materials(obj):
     return [slot.material for slot in obj.material_slots] or list(obj.data.materials) or [None]
 
 
-def _material_map(obj, materials, omissions):
-    """Mesh-local material slot -> global material row, for this object's slots; -1 for a
-    material with a volume and no surface (its faces are left out: transparent in Cycles)."""
-    return np.array([-1 if omissions.material(m) == "volume only" else materials.index(m)
+def _material_map(obj, materials, omissions, surface):
+    """Mesh-local material slot -> global material row, for this object's slots (`surface`
+    is it, for the inputs Cycles bakes on it); -1 for a material with a volume and no
+    surface (its faces are left out: transparent in Cycles)."""
+    return np.array([-1 if omissions.material(m) == "volume only" else materials.index(m, surface)
                      for m in _slot_materials(obj)], np.int32)
 
 

@@ -240,10 +240,12 @@ def neutral_closure():
 class ConvertedMaterial:
     """One material's conversion, replayable in a later export: its Materials.build entry
     with the texture fields as positions in `textures` (the (image key, use) pairs it
-    indexed, in order) and its warning notes as (table, what)."""
+    indexed, in order) and its warning notes as (table, what). `per_surface`: an input
+    is baked by Cycles on the object (material_bake.py), so each object has its own."""
     entry: dict
     textures: list
     notes: list
+    per_surface: bool = False
 
 
 def material_key(material):
@@ -252,13 +254,16 @@ def material_key(material):
 
 
 class MaterialTable:
-    """Global material slots of one export: `index(material)` -> row of `build()`.
+    """Global material slots of one export: `index(material, surface)` -> row of `build()`.
 
-    Materials are keyed by their original datablock, so every object using one shares a row.
+    Materials are keyed by their original datablock, so every object using one shares a row,
+    but for a material with an input Cycles bakes on the object (`surface`, a
+    material_bake.Surface): its row and conversion are keyed (material key, object key).
     None (empty slot or no material) is Cycles' default surface: diffuse 0.8. `converted`
-    (material key -> ConvertedMaterial) may be kept between exports: a material found
-    there is not converted again (`conversions` counts the ones that were); the caller
-    removes what changed. `textures` may likewise share an ImageCache.
+    (material key or such pair -> ConvertedMaterial) may be kept between exports: a
+    material found there is not converted again (`conversions` counts the ones that
+    were); the caller removes what changed. `textures` may likewise share an ImageCache.
+    `cycles_bakes` counts this export's bakes: run now, or read from the disk cache.
     """
 
     def __init__(self, warnings, textures=None, converted=None):
@@ -268,34 +273,52 @@ class MaterialTable:
         self.conversions = 0
         self._entries = []
         self._index = {}
-        self._notes = {"unsupported": {}, "ignored": {}, "approximated": {}}   # what -> material names
+        self._notes = {"unsupported": {}, "ignored": {}, "approximated": {}, "baked": {}}   # what -> material names
         self._recording = None
+        self._surface = self._material = None   # of the material being converted
+        self._per_surface = False
+        self.cycles_bakes = {"run": 0, "cached": 0}
 
-    def index(self, material):
+    def index(self, material, surface=None):
         key = material_key(material)
+        if material is not None and surface is not None and self._conversion(key, material, surface).per_surface:
+            key = (key, surface.key)
         if key not in self._index:
             self._index[key] = len(self._entries)
-            self._entries.append(DEFAULT_MATERIAL if material is None else self._replay(key, material))
+            self._entries.append(DEFAULT_MATERIAL if material is None else self._replay(key, material, surface))
         return self._index[key]
 
     def keys(self):
-        """The material keys of this export's rows."""
-        return self._index.keys()
+        """The conversion keys of this export's rows (of a per-object row, also its material's)."""
+        return list(self._index) + [key[0] for key in self._index if isinstance(key, tuple)]
 
     def build(self):
         for what, table in (("unsupported shader nodes rendered as neutral diffuse 0.8", self._notes["unsupported"]),
                             ("ignored material features", self._notes["ignored"]),
-                            ("approximated", self._notes["approximated"])):
+                            ("approximated", self._notes["approximated"]),
+                            ("baked by Cycles over the object's UVs", self._notes["baked"])):
             if table:
                 parts = [f"{k} (in {', '.join(repr(n) for n in sorted(v))})" for k, v in sorted(table.items())]
                 self.warnings.append(f"{what}: {'; '.join(parts)}")
+        if any(self.cycles_bakes.values()):
+            self.warnings.append(f"Cycles bakes of material inputs: {self.cycles_bakes['run']} run now, "
+                                 f"{self.cycles_bakes['cached']} from the bake cache")
         return vscene.Materials.build(self._entries, self.textures.textures)
 
-    def _replay(self, key, material):
-        """The entry of `material` in this export, converted now or earlier."""
+    def _conversion(self, key, material, surface):
+        """The ConvertedMaterial under `key`, converted now (on `surface`) if it is not
+        there. A material converted first under its own key that turns out per object is
+        kept under its (material key, object key) too."""
         converted = self.converted.get(key)
         if converted is None:
-            converted = self.converted[key] = self._convert_recorded(material)
+            converted = self.converted[key] = self._convert_recorded(material, surface)
+            if converted.per_surface and surface is not None and not isinstance(key, tuple):
+                self.converted[(key, surface.key)] = converted
+        return converted
+
+    def _replay(self, key, material, surface):
+        """The entry of `material` in this export, converted now or earlier."""
+        converted = self._conversion(key, material, surface)
         indices = [self.textures.register(image, use) for image, use in converted.textures]
         # Read each export, not kept with the conversion: it is no shading input.
         entry = dict(converted.entry, pass_index=material.pass_index)
@@ -305,19 +328,20 @@ class MaterialTable:
             self._notes[table].setdefault(what, set()).add(entry["name"])
         return entry
 
-    def _convert_recorded(self, material):
+    def _convert_recorded(self, material, surface):
         self.conversions += 1
         self.textures.touched, self._recording = [], []
+        self._surface, self._material, self._per_surface = surface, material, False
         try:
             entry = self._convert(material)
             textures = list(dict.fromkeys(self.textures.touched))
             notes = self._recording
         finally:
-            self.textures.touched = self._recording = None
+            self.textures.touched = self._recording = self._surface = self._material = None
         position = {self.textures.register(image, use): i for i, (image, use) in enumerate(textures)}
         for field_name in [k for k in entry if k.endswith("_texture")]:
             entry[field_name] = position[entry[field_name]]
-        return ConvertedMaterial(entry, textures, notes)
+        return ConvertedMaterial(entry, textures, notes, self._per_surface)
 
     # -- conversion --------------------------------------------------------------------
 
@@ -603,20 +627,50 @@ class MaterialTable:
             value = evaluator.output(source)
         except Unsupported as unsupported:
             made = self._program(source, want) if texel and program else None
-            if made is None:
+            if made is None and texel:
+                made = self._cycles_baked(source, want, size, str(unsupported))
+            elif made is None:
                 self._note("unsupported", str(unsupported))
             return made
-        rgb = value if value.ndim == 2 else np.repeat(value[:, None], 3, axis=1)
-        if want == "value":
-            scalar = value if value.ndim == 1 else (value @ LUMINANCE.astype(np.float64)
-                                                    if source.type == "RGBA" else value.mean(axis=1))
-            rgb = np.repeat(scalar[:, None], 3, axis=1)
         if not evaluator.uses_points:
-            return rgb[0].copy() if want == "color" else float(rgb[0, 0])
-        rgba = np.concatenate([rgb, np.ones((len(rgb), 1))], axis=1).astype(np.float32).reshape(size, size, 4)
+            rgb = value if value.ndim == 2 else np.repeat(value[:, None], 3, axis=1)
+            return rgb[0].copy() if want == "color" else float(self._values(source, rgb, want)[0, 0])
         key = ("baked", source.id_data.as_pointer(), source.node.name, source.identifier, want)
-        index = self.textures.add_baked(key, rgba, "color" if want == "color" else "value",
-                                        f"{source.node.bl_label} in '{source.id_data.name}'")
+        return self._texture(source, value, size, want, texel, key, f"{source.node.bl_label} in '{source.id_data.name}'")
+
+    def _cycles_baked(self, source, want, size, unsupported):
+        """A _Tex of the input behind `source` baked by Cycles on the object being
+        converted (material_bake.py), the material then converted per object; None, with
+        the node named, when it cannot be (no UV map, the bake failed)."""
+        from . import material_bake
+        self._per_surface = True
+        try:
+            rgb, ran = material_bake.bake(source, self._material, self._surface, size)
+        except material_bake.BakeError as error:
+            self._note("unsupported", f"{unsupported} (not baked by Cycles: {error})")
+            return None
+        self.cycles_bakes["run" if ran else "cached"] += 1
+        surface = self._surface.name
+        self._note("baked", f"{unsupported} on '{surface}' ({size}x{size})")
+        key = ("cycles", self._surface.key, source.id_data.as_pointer(), source.node.name, source.identifier, want)
+        return self._texture(source, rgb.reshape(-1, 3), size, want, True, key,
+                             f"{source.node.bl_label} in '{self._material.name}' on '{surface}'")
+
+    @staticmethod
+    def _values(source, rgb, want):
+        """(N,3) colours of output `source` as the input reads them: for a value, Blender's
+        conversion of the socket's type (luminance of a colour, mean of a vector)."""
+        if want == "color":
+            return rgb
+        scalar = rgb @ LUMINANCE.astype(np.float64) if source.type == "RGBA" else rgb.mean(axis=1)
+        return np.repeat(scalar[:, None], 3, axis=1)
+
+    def _texture(self, source, value, size, want, texel, key, name):
+        """`value` ((N,) or (N,3) of output `source` over size x size texels, rows
+        top-down) as a texture kept under `key`: a _Tex, or its average off per-texel inputs."""
+        rgb = self._values(source, value if value.ndim == 2 else np.repeat(value[:, None], 3, axis=1), want)
+        rgba = np.concatenate([rgb, np.ones((len(rgb), 1))], axis=1).astype(np.float32).reshape(size, size, 4)
+        index = self.textures.add_baked(key, rgba, "color" if want == "color" else "value", name)
         if texel:
             return _Tex(index)
         self._note("approximated", f"{source.node.bl_label} on an input without per-texel support (average used)")

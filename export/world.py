@@ -155,14 +155,18 @@ def _nodes(tree, seen=None):
 
 
 def content_key(world):
-    """A digest of everything a world's radiance depends on: nodes, their settings and
+    """A digest of everything a world's radiance depends on."""
+    return node_tree_key(world.node_tree)
+
+
+def node_tree_key(tree):
+    """A digest of everything a node tree computes from: nodes, their settings and
     inputs, links, images (by file, date and settings), node groups."""
     h = hashlib.sha1()
 
     def put(*values):
         h.update(repr(values).encode())
 
-    tree = world.node_tree
     for node in _nodes(tree):
         put(node.id_data.name, node.name, node.bl_idname, node.mute)
         for prop in node.bl_rna.properties:

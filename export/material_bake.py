@@ -1,0 +1,98 @@
+"""Material inputs the node evaluator does not know, baked by Cycles over the UVs.
+
+When the node graph behind an input (Base Color, Roughness, a Bump's height ...) holds a
+node that neither the evaluator nor a frozen program knows (Magic or Brick Texture, a
+node group ...), Cycles computes it: the object the material is on is written to a
+temporary .blend with what it uses, and a separate Blender process
+(material_bake_job.py) routes the input's socket into an Emission shader of strength 1
+and bakes Emit into a float image over the object's active render UV map, the UVs the
+exporter reads. The bake evaluates the object's own mesh (modifiers applied), so the
+Generated and Object coordinates an unlinked Vector reads are the object's: the value
+Cycles shades at each texel's centre (its first bake sample is the texel centre, as the
+evaluator's texels). A margin extends each UV island, so that bilinear lookups near
+seams read the island's own values. Bakes are cached on disk under the world bakes'
+cache directory, keyed by a digest of the material's node tree, the object's mesh and
+the bake's settings, so an input is baked once per machine.
+"""
+import hashlib
+import os
+import tempfile
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import world_bake
+from .world import node_tree_key
+from .world_bake import BakeError
+
+# Texels by which a bake extends every UV island (Cycles' bake margin, 'extend').
+BAKE_MARGIN = 16
+# Part of the cache key: a change in how inputs are baked makes earlier bakes stale.
+_VERSION = 1
+_JOB = os.path.join(os.path.dirname(os.path.abspath(__file__)), "material_bake_job.py")
+# Bake processes started by this process (the tests count them).
+runs = 0
+
+
+@dataclass
+class Surface:
+    """An object a material is on, as this export reads it: what a bake of its inputs needs."""
+    obj: object     # the evaluated bpy Object
+    local: object   # its mesh.LocalMesh
+    frame: int
+
+    @property
+    def key(self):
+        return self.obj.original.as_pointer()
+
+    @property
+    def name(self):
+        return self.obj.name
+
+
+def bake(source, material, surface, size):
+    """(RGB (size, size, 3) float32, rows top-down with v = 1 at the top, whether Cycles
+    ran now) of output socket `source` of `material`'s node tree on `surface`; BakeError
+    when it cannot be baked (no object, not a mesh, no UV map, Cycles failed)."""
+    global runs
+    if surface is None:
+        raise BakeError("no object to bake it on")
+    obj = surface.obj
+    if obj.type != "MESH":
+        raise BakeError(f"'{obj.name}' is not a mesh")
+    uv_map = next((layer.name for layer in obj.data.uv_layers if layer.active_render), None)
+    if uv_map is None or surface.local.corner_uvs is None:
+        raise BakeError(f"'{obj.name}' has no UV map")
+    original = obj.original
+    material_name = (material.original or material).name
+    node = source.node.name
+    key = _digest(material, surface, uv_map, node, source.identifier, size)
+    path = os.path.join(world_bake.cache_directory("materials"), f"{key}.npy")
+    rgb = world_bake.cached(path, (size, size, 3))
+    if rgb is not None:
+        return rgb, False
+    with tempfile.TemporaryDirectory(prefix="vpl_material_") as tmp:
+        blend = os.path.join(tmp, "object.blend")
+        out = os.path.join(tmp, "input.npy")
+        world_bake.write_blend(blend, {original}, f"object '{original.name}'")
+        runs += 1
+        rgb = world_bake.run_job(_JOB, [blend, original.name, material_name, node, source.identifier, uv_map,
+                                        str(surface.frame), str(size), str(BAKE_MARGIN), out], out)
+    if rgb.shape != (size, size, 3) or not np.all(np.isfinite(rgb)):
+        raise BakeError("the bake gave no usable image")
+    world_bake.store(path, rgb)
+    return rgb, True
+
+
+def _digest(material, surface, uv_map, node, output, size):
+    """What the bake depends on: the node tree, which of the object's slots hold the
+    material, its mesh as the exporter read it (corner UVs, Generated and Object
+    coordinates, normals, colours), the UV map's name and the bake's settings."""
+    h = hashlib.sha1()
+    h.update(repr((_VERSION, node_tree_key(material.node_tree), node, output, uv_map, size, BAKE_MARGIN,
+                   [slot.material.name if slot.material else None for slot in surface.obj.material_slots])).encode())
+    local = surface.local
+    for array in (local.triangles, local.material_index, local.corner_uvs, local.corner_generated,
+                  local.corner_object, local.corner_normals, local.corner_colors):
+        h.update(b"-" if array is None else np.ascontiguousarray(array).tobytes())
+    return h.hexdigest()
