@@ -23,7 +23,9 @@ used like an image; on Base Color / Color, Roughness, Metallic and a Bump's heig
 that also needs the Generated or Object coordinates or the Color Attribute is frozen
 into a nodes.Program the core evaluates at its hits (docs/ALGORITHMS.md 15); Fresnel and
 Layer Weight, which vary with the view, become their cosine-weighted average over it
-(named); anything else is named and rendered as the socket's value.
+(named); anything else on an input used per texel is baked by Cycles over the object's
+UVs (material_bake.py; the material then has a row per object), and without UVs, or
+elsewhere, named and rendered as the socket's value.
 
 Alpha (vpl_engine/cutouts.py, docs/ALGORITHMS.md 13): Transparent BSDFs add up to the
 weight `transparent` of the mixture, the material's alpha is 1 - transparent, and the rest

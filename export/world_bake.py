@@ -49,7 +49,10 @@ def run_job(job, args, out):
     if done.returncode != 0 or not os.path.isfile(out):
         last = (done.stderr.strip().splitlines() or done.stdout.strip().splitlines() or ["no output"])[-1]
         raise BakeError(f"Cycles exited with {done.returncode}: {last[:200]}")
-    return np.load(out)
+    try:
+        return np.load(out)
+    except (OSError, ValueError) as error:
+        raise BakeError(f"unreadable result: {error}") from None
 
 
 def cached(path, shape):
@@ -76,7 +79,7 @@ def write_blend(path, datablocks, what):
     """Write `datablocks` and what they use to the .blend `path`; BakeError if it fails."""
     try:
         bpy.data.libraries.write(path, set(datablocks), path_remap="ABSOLUTE", fake_user=True)
-    except (OSError, RuntimeError) as error:
+    except (OSError, RuntimeError, TypeError, ValueError, ReferenceError) as error:
         raise BakeError(f"{what} could not be written: {error}") from None
 
 

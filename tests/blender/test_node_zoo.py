@@ -260,7 +260,10 @@ def test_node_zoo_matches_cycles_per_sphere(tmp_path):
         np.testing.assert_allclose(a, b, rtol=0.03, atol=0.003, err_msg=name)
 
 
-def test_node_outside_the_evaluator_is_named(tmp_path):
+def test_node_outside_the_evaluator_is_named(tmp_path, monkeypatch):
+    """Named, whether Cycles bakes it (the Magic Texture, over the spheres' UVs) or not."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))   # the bake's, not the user's
+
     def magic(n, l, uv):
         return n.new("ShaderNodeTexMagic").outputs["Color"]
 

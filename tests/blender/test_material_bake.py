@@ -1,0 +1,165 @@
+"""Material inputs outside the node evaluator, baked by Cycles over the object's UVs
+(export/material_bake.py): the bake in the evaluator's texture layout, a Magic Texture
+over the UVs and a Brick Texture over the Generated coordinates (unlinked Vector) of two
+objects sharing it, against Cycles, a second export from the disk cache, and a mesh
+without UVs still named and rendered."""
+import math
+import sys
+
+import bpy
+import numpy as np
+import pytest
+
+from blender_util import (add_camera, add_light, add_plane, configure_cycles, configure_vpl, export_scene,
+                          render_to_exr, reset_blender, set_resolution, set_world_color)
+
+BLOCK = 8   # pixels per side of the compared block means
+
+
+@pytest.fixture(autouse=True)
+def bake_cache(tmp_path, monkeypatch):
+    """Every test bakes into a cache of its own (never the user's)."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+
+
+def _bake_module():
+    return sys.modules["vpl_render.export.material_bake"]
+
+
+def _diffuse(name, color):
+    """A Diffuse BSDF material whose Color is `color(nodes, links)` (an output socket)."""
+    material = bpy.data.materials.new(name)
+    tree = material.node_tree
+    tree.nodes.clear()
+    out = tree.nodes.new("ShaderNodeOutputMaterial")
+    diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
+    tree.links.new(diffuse.outputs[0], out.inputs["Surface"])
+    tree.links.new(color(tree.nodes, tree.links), diffuse.inputs["Color"])
+    return material
+
+
+def _magic_over_uv(nodes, links):
+    magic = nodes.new("ShaderNodeTexMagic")
+    magic.turbulence_depth = 3
+    magic.inputs["Scale"].default_value = 3.0
+    links.new(nodes.new("ShaderNodeTexCoord").outputs["UV"], magic.inputs["Vector"])
+    return magic.outputs["Color"]
+
+
+def _bricks_over_generated(nodes, links):
+    bricks = nodes.new("ShaderNodeTexBrick")   # its Vector unlinked: the Generated coordinates
+    bricks.inputs["Scale"].default_value = 3.0
+    bricks.inputs["Color1"].default_value = (0.8, 0.3, 0.1, 1.0)
+    bricks.inputs["Color2"].default_value = (0.3, 0.6, 0.2, 1.0)
+    bricks.inputs["Mortar"].default_value = (0.9, 0.9, 0.9, 1.0)
+    return bricks.outputs["Color"]
+
+
+def _uv_plane(scene, location, material, name):
+    bpy.ops.mesh.primitive_plane_add(size=2.0, location=location)
+    obj = bpy.context.object
+    obj.name = name
+    obj.data.materials.append(material)
+    return obj
+
+
+def _scene():
+    """Three objects seen from above under a sun: a plane with a Magic Texture over its
+    UVs, and a sphere and a plane sharing a Brick Texture over their Generated coordinates."""
+    scene = reset_blender()
+    set_resolution(scene, 96, 32)
+    set_world_color(scene, (0.0, 0.0, 0.0))
+    add_camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=6.6)
+    add_light(scene, "SUN", (0, 0, 5), (math.radians(20), 0, 0), energy=3.0, angle=0.0)
+    _uv_plane(scene, (-2.2, 0, 0), _diffuse("Magic", _magic_over_uv), "MagicPlane")
+    bricks = _diffuse("Bricks", _bricks_over_generated)
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=32, ring_count=16, radius=1.0)
+    bpy.context.object.name = "BrickBall"
+    bpy.context.object.data.materials.append(bricks)
+    _uv_plane(scene, (2.2, 0, 0), bricks, "BrickPlane")
+    return scene
+
+
+def _blocks(image):
+    h, w = image.shape[0] // BLOCK, image.shape[1] // BLOCK
+    return image[:h * BLOCK, :w * BLOCK, :3].reshape(h, BLOCK, w, BLOCK, 3).mean(axis=(1, 3))
+
+
+def test_cycles_bake_is_in_the_evaluators_layout():
+    """An input the evaluator knows (a colour of u and v) baked by Cycles gives the
+    evaluator's own texture, texel for texel: rows top-down, v = 1 at the top."""
+    scene = reset_blender()
+    add_camera(scene, (0, 0, 5), (0, 0, 0))
+
+    def uv_colour(nodes, links):
+        split = nodes.new("ShaderNodeSeparateXYZ")
+        links.new(nodes.new("ShaderNodeTexCoord").outputs["UV"], split.inputs[0])
+        combine = nodes.new("ShaderNodeCombineColor")
+        links.new(split.outputs["X"], combine.inputs[0])
+        links.new(split.outputs["Y"], combine.inputs[1])
+        combine.inputs[2].default_value = 0.25
+        return combine.outputs[0]
+
+    material = _diffuse("UV colour", uv_colour)
+    obj = _uv_plane(scene, (0, 0, 0), material, "Plane")
+    evaluated = export_scene().materials.textures[0].pixels
+    bake, mesh = _bake_module(), sys.modules["vpl_render.export.mesh"]
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    obj_eval = obj.evaluated_get(depsgraph)
+    source = material.node_tree.nodes["Diffuse BSDF"].inputs["Color"].links[0].from_socket
+    surface = bake.Surface(obj_eval, mesh.read_mesh(obj_eval), scene.frame_current)
+    baked, ran = bake.bake(source, material, surface, evaluated.shape[0])
+    assert ran and baked.shape == evaluated.shape
+    np.testing.assert_allclose(baked, evaluated, atol=1e-4)
+
+
+def test_baked_inputs_match_cycles_and_come_from_the_cache(tmp_path):
+    """Direct light only: every 8x8 block mean within 3% of Cycles'. The shared Brick
+    material has a row and a texture per object; later exports bake nothing."""
+    scene = _scene()
+    configure_cycles(scene, 64, 0)
+    reference = _blocks(render_to_exr(scene, tmp_path / "cycles.exr")["Combined"])
+    bake = _bake_module()
+    runs = bake.runs
+    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=64)
+    ours = _blocks(render_to_exr(scene, tmp_path / "ours.exr")["Combined"])
+    assert bake.runs - runs == 3   # the Magic plane, and the Brick Texture on each of its objects
+    lit = reference.mean(axis=2) > 0.02
+    assert lit.sum() > 0.6 * lit.size
+    np.testing.assert_allclose(ours[lit], reference[lit], rtol=0.03, atol=0.005)
+    np.testing.assert_allclose(ours[~lit], reference[~lit], atol=0.01)
+
+    again = export_scene()
+    assert bake.runs - runs == 3
+    assert "Cycles bakes of material inputs: 0 run now, 3 from the bake cache" in again.warnings, again.warnings
+    baked = [w for w in again.warnings if w.startswith("baked by Cycles")]
+    assert len(baked) == 1 and all(name in baked[0] for name in ("Magic Texture", "Brick Texture", "'MagicPlane'",
+                                                                  "'BrickBall'", "'BrickPlane'")), baked
+    m = again.materials
+    bricks = [i for i, name in enumerate(m.names) if name == "Bricks"]
+    assert len(bricks) == 2
+    ball, plane = (m.textures[m.base_texture[i]].pixels for i in bricks)
+    assert not np.allclose(ball, plane)
+    # An exporter kept between renders converts nothing again, per-object rows included.
+    exporter = sys.modules["vpl_render.export.incremental"].SceneExporter()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    first = exporter.export(depsgraph)[0]
+    second = exporter.export(depsgraph)[0]
+    assert exporter.stats["materials_converted"] == 0 and second.materials.names == first.materials.names
+    assert bake.runs - runs == 3
+
+
+def test_mesh_without_uvs_names_the_node_and_renders(tmp_path):
+    scene = reset_blender()
+    set_resolution(scene, 16, 16)
+    add_camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=2.5)
+    add_light(scene, "SUN", (0, 0, 5), energy=3.0, angle=0.0)
+    add_plane(scene, material=_diffuse("Magic", _magic_over_uv), name="Bare")   # from_pydata: no UV map
+    runs = _bake_module().runs
+    warnings = export_scene().warnings
+    assert _bake_module().runs == runs
+    unsupported = [w for w in warnings if w.startswith("unsupported")]
+    assert len(unsupported) == 1 and "Magic Texture" in unsupported[0] and "'Bare' has no UV map" in unsupported[0]
+    configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=1)
+    image = render_to_exr(scene, tmp_path / "bare.exr")["Combined"]
+    assert np.all(np.isfinite(image)) and image[..., :3].mean() > 0
