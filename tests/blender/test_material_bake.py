@@ -163,3 +163,49 @@ def test_mesh_without_uvs_names_the_node_and_renders(tmp_path):
     configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=1)
     image = render_to_exr(scene, tmp_path / "bare.exr")["Combined"]
     assert np.all(np.isfinite(image)) and image[..., :3].mean() > 0
+
+
+def test_a_failed_bake_names_the_node(monkeypatch):
+    scene = reset_blender()
+    add_camera(scene, (0, 0, 5), (0, 0, 0))
+    _uv_plane(scene, (0, 0, 0), _diffuse("Magic", _magic_over_uv), "Plane")
+    world_bake = sys.modules["vpl_render.export.world_bake"]
+    monkeypatch.setattr(world_bake.subprocess, "run",
+                        lambda command, **k: world_bake.subprocess.CompletedProcess(command, 1, "", "no Cycles here"))
+    s = export_scene()
+    unsupported = [w for w in s.warnings if w.startswith("unsupported")]
+    assert len(unsupported) == 1 and "Magic Texture (not baked by Cycles: Cycles exited with 1: no Cycles here)" \
+        in unsupported[0], s.warnings
+    np.testing.assert_allclose(s.materials.diffuse[0], 0.8)
+
+
+def test_editing_an_object_rebakes_only_its_row():
+    """Two planes sharing the Brick material, kept by an exporter across depsgraph updates:
+    a mesh edit of one converts and bakes its row again, the other's stays."""
+    scene = reset_blender()
+    add_camera(scene, (0, 0, 5), (0, 0, 0))
+    bricks = _diffuse("Bricks", _bricks_over_generated)
+    left = _uv_plane(scene, (-1.1, 0, 0), bricks, "Left")
+    _uv_plane(scene, (1.1, 0, 0), bricks, "Right")
+    exporter = sys.modules["vpl_render.export.incremental"].SceneExporter()
+    bake = _bake_module()
+    runs = bake.runs
+    before = exporter.export(bpy.context.evaluated_depsgraph_get())[0]
+    exported = []
+
+    def on_update(scene, depsgraph):   # where depsgraph.updates lists the edit
+        exported.append((exporter.export(depsgraph)[0], dict(exporter.stats)))
+
+    bpy.app.handlers.depsgraph_update_post.append(on_update)
+    try:
+        left.data.vertices[0].co.x -= 0.5
+        left.data.update()
+        bpy.context.view_layer.update()
+    finally:
+        bpy.app.handlers.depsgraph_update_post.remove(on_update)
+    after, stats = exported[-1]
+    # Two bakes: the planes' meshes were alike (one bake, one from the cache), then the edit's.
+    assert bake.runs - runs == 2 and sum(s["materials_converted"] for _, s in exported) == 1
+    (left_before, right_before), (left_after, right_after) = (
+        [s.materials.textures[s.materials.base_texture[row]].pixels for row in range(2)] for s in (before, after))
+    assert right_after is right_before and not np.array_equal(left_after, left_before)
