@@ -50,38 +50,46 @@ class Surface:
         return self.obj.name
 
 
-def bake(source, material, surface, size):
-    """(RGB (size, size, 3) float32, rows top-down with v = 1 at the top, whether Cycles
-    ran now) of output socket `source` of `material`'s node tree on `surface`; BakeError
-    when it cannot be baked (no object, not a mesh, no UV map, Cycles failed)."""
-    global runs
-    if surface is None:
-        raise BakeError("no object to bake it on")
-    obj = surface.obj
-    if obj.type != "MESH":
-        raise BakeError(f"'{obj.name}' is not a mesh")
-    uv_map = next((layer.name for layer in obj.data.uv_layers if layer.active_render), None)
-    if uv_map is None or surface.local.corner_uvs is None:
-        raise BakeError(f"'{obj.name}' has no UV map")
-    original = obj.original
-    material_name = (material.original or material).name
-    node = source.node.name
-    key = _digest(material, surface, uv_map, node, source.identifier, size)
-    path = os.path.join(world_bake.cache_directory("materials"), f"{key}.npy")
-    rgb = world_bake.cached(path, (size, size, 3))
-    if rgb is not None:
-        return rgb, False
-    with tempfile.TemporaryDirectory(prefix="vpl_material_") as tmp:
-        blend = os.path.join(tmp, "object.blend")
-        out = os.path.join(tmp, "input.npy")
-        world_bake.write_blend(blend, {original}, f"object '{original.name}'")
-        runs += 1
-        rgb = world_bake.run_job(_JOB, [blend, original.name, material_name, node, source.identifier, uv_map,
-                                        str(surface.frame), str(size), str(BAKE_MARGIN), out], out)
-    if rgb.shape != (size, size, 3) or not np.all(np.isfinite(rgb)):
-        raise BakeError("the bake gave no usable image")
-    world_bake.store(path, rgb)
-    return rgb, True
+class Bake:
+    """A bake of output socket `source` of `material`'s node tree on `surface` at
+    `size` x `size` texels; BakeError when it cannot be (no object, not a mesh, no UV
+    map). `digest` names its result: objects with the same mesh and material slots
+    (copies, linked duplicates) share it, so one texture serves them."""
+
+    def __init__(self, source, material, surface, size):
+        if surface is None:
+            raise BakeError("no object to bake it on")
+        obj = surface.obj
+        if obj.type != "MESH":
+            raise BakeError(f"'{obj.name}' is not a mesh")
+        self.uv_map = next((layer.name for layer in obj.data.uv_layers if layer.active_render), None)
+        if self.uv_map is None or surface.local.corner_uvs is None:
+            raise BakeError(f"'{obj.name}' has no UV map")
+        self.source, self.material, self.surface, self.size = source, material, surface, size
+        self.digest = _digest(material, surface, self.uv_map, source.node.name, source.identifier, size)
+
+    def run(self):
+        """(RGB (size, size, 3) float32, rows top-down with v = 1 at the top; whether
+        Cycles ran now, or it came from the disk cache); BakeError if Cycles failed."""
+        global runs
+        size = self.size
+        path = os.path.join(world_bake.cache_directory("materials"), f"{self.digest}.npy")
+        rgb = world_bake.cached(path, (size, size, 3))
+        if rgb is not None:
+            return rgb, False
+        original = self.surface.obj.original
+        with tempfile.TemporaryDirectory(prefix="vpl_material_") as tmp:
+            blend = os.path.join(tmp, "object.blend")
+            out = os.path.join(tmp, "input.npy")
+            world_bake.write_blend(blend, {original}, f"object '{original.name}'")
+            runs += 1
+            rgb = world_bake.run_job(_JOB, [blend, original.name, (self.material.original or self.material).name,
+                                            self.source.node.name, self.source.identifier, self.uv_map,
+                                            str(self.surface.frame), str(size), str(BAKE_MARGIN), out], out)
+        if rgb.shape != (size, size, 3) or not np.all(np.isfinite(rgb)):
+            raise BakeError("the bake gave no usable image")
+        world_bake.store(path, rgb)
+        return rgb, True
 
 
 def _digest(material, surface, uv_map, node, output, size):

@@ -647,14 +647,19 @@ class MaterialTable:
         from . import material_bake
         self._per_surface = True
         try:
-            rgb, ran = material_bake.bake(source, self._material, self._surface, size)
+            bake = material_bake.Bake(source, self._material, self._surface, size)
+            key = ("cycles", bake.digest, want)   # objects alike share the texture
+            index = self.textures.computed(key, "color" if want == "color" else "value")
+            if index is None:
+                rgb, ran = bake.run()
+                self.cycles_bakes["run" if ran else "cached"] += 1
         except material_bake.BakeError as error:
             self._note("unsupported", f"{unsupported} (not baked by Cycles: {error})")
             return None
-        self.cycles_bakes["run" if ran else "cached"] += 1
         surface = self._surface.name
         self._note("baked", f"{unsupported} on '{surface}' ({size}x{size})")
-        key = ("cycles", self._surface.key, source.id_data.as_pointer(), source.node.name, source.identifier, want)
+        if index is not None:
+            return _Tex(index)
         return self._texture(source, rgb.reshape(-1, 3), size, want, True, key,
                              f"{source.node.bl_label} in '{self._material.name}' on '{surface}'")
 

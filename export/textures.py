@@ -84,6 +84,9 @@ class ImageCache:
     def cached(self, key):
         return self._images[key]
 
+    def holds(self, key):
+        return key in self._images
+
     def put(self, key, rgba, name, textures=None):
         """Keep computed RGBA pixels (a baked material input) under `key`, as an image, or
         with `textures` ({use: texture}) ready-made stand-ins of its textures."""
@@ -135,6 +138,11 @@ class TextureTable:
         """index() of computed (H, W, 4) scene-linear pixels kept under `key` (not an
         image datablock's), replacing what that key held."""
         return self._add_computed(key, use, self._images.put(key, rgba, name))
+
+    def computed(self, key, use):
+        """index() of pixels add_baked kept under `key` in this export or an earlier one
+        (while the ImageCache holds them), or None."""
+        return self.register(key, use) if self._images.holds(key) else None
 
     def add_program(self, key, program, use):
         """index() of an export.nodes.Program kept under `key`: the core evaluates it at

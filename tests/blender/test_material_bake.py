@@ -108,7 +108,7 @@ def test_cycles_bake_is_in_the_evaluators_layout():
     obj_eval = obj.evaluated_get(depsgraph)
     source = material.node_tree.nodes["Diffuse BSDF"].inputs["Color"].links[0].from_socket
     surface = bake.Surface(obj_eval, mesh.read_mesh(obj_eval), scene.frame_current)
-    baked, ran = bake.bake(source, material, surface, evaluated.shape[0])
+    baked, ran = bake.Bake(source, material, surface, evaluated.shape[0]).run()
     assert ran and baked.shape == evaluated.shape
     np.testing.assert_allclose(baked, evaluated, atol=1e-4)
 
@@ -180,8 +180,9 @@ def test_a_failed_bake_names_the_node(monkeypatch):
 
 
 def test_editing_an_object_rebakes_only_its_row():
-    """Two planes sharing the Brick material, kept by an exporter across depsgraph updates:
-    a mesh edit of one converts and bakes its row again, the other's stays."""
+    """Two alike planes sharing the Brick material (one bake, one texture), kept by an
+    exporter across depsgraph updates: a mesh edit of one converts and bakes its row
+    again, the other's stays."""
     scene = reset_blender()
     add_camera(scene, (0, 0, 5), (0, 0, 0))
     bricks = _diffuse("Bricks", _bricks_over_generated)
@@ -208,4 +209,5 @@ def test_editing_an_object_rebakes_only_its_row():
     assert bake.runs - runs == 2 and sum(s["materials_converted"] for _, s in exported) == 1
     (left_before, right_before), (left_after, right_after) = (
         [s.materials.textures[s.materials.base_texture[row]].pixels for row in range(2)] for s in (before, after))
+    assert left_before is right_before   # alike objects share one texture
     assert right_after is right_before and not np.array_equal(left_after, left_before)
