@@ -6,7 +6,9 @@ Bakes output OUTPUT (an identifier) of node NODE of material MATERIAL on object 
 of BLEND with Cycles: the socket routed into an Emission shader of strength 1, bake type
 Emit into a SIZE x SIZE float image over UV map UV_MAP, islands extended by MARGIN
 texels. The object's other materials bake black into an image of their own, so only this
-material's faces fill the image. Saves the RGB, rows top-down, as float32 (SIZE, SIZE, 3).
+material's faces fill the image. With OBJECT and UV_MAP empty, on a square whose UVs
+span [0, 1] (a graph of the UVs alone). Saves the RGB, rows top-down, as float32
+(SIZE, SIZE, 3).
 """
 import sys
 
@@ -40,11 +42,23 @@ def _routed(material, node_name, output, image):
     return material
 
 
+def _uv_square(material):
+    """An object whose one face's UVs span [0, 1], with `material`."""
+    mesh = bpy.data.meshes.new("vpl_uv_square")
+    mesh.from_pydata([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)], [], [(0, 1, 2, 3)])
+    mesh.uv_layers.new(name="UVMap").uv.foreach_set("vector", [0, 0, 1, 0, 1, 1, 0, 1])
+    mesh.materials.append(material)
+    return bpy.data.objects.new("vpl_uv_square", mesh)
+
+
 def main(blend, object_name, material_name, node_name, output, uv_map, frame, size, margin, out):
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     with bpy.data.libraries.load(blend, link=False) as (source, target):
-        target.objects = [object_name]
-    obj = target.objects[0]
+        if object_name:
+            target.objects = [object_name]
+        else:
+            target.materials = [material_name]
+    obj = target.objects[0] if object_name else _uv_square(target.materials[0])
     scene = bpy.context.scene
     scene.collection.objects.link(obj)
     scene.frame_set(frame)
@@ -66,8 +80,8 @@ def main(blend, object_name, material_name, node_name, output, uv_map, frame, si
     for other in view_layer.objects:
         other.select_set(other == obj)
     view_layer.objects.active = obj
-    bpy.ops.object.bake(type="EMIT", margin=margin, margin_type="EXTEND", use_clear=True, uv_layer=uv_map,
-                        target="IMAGE_TEXTURES")
+    bpy.ops.object.bake(type="EMIT", margin=margin, margin_type="EXTEND", use_clear=True,
+                        uv_layer=uv_map or "UVMap", target="IMAGE_TEXTURES")
     pixels = np.empty(size * size * 4, np.float32)
     image.pixels.foreach_get(pixels)
     # Blender images are bottom-up.

@@ -298,7 +298,7 @@ class MaterialTable:
         for what, table in (("unsupported shader nodes rendered as neutral diffuse 0.8", self._notes["unsupported"]),
                             ("ignored material features", self._notes["ignored"]),
                             ("approximated", self._notes["approximated"]),
-                            ("baked by Cycles over the object's UVs", self._notes["baked"])):
+                            ("material inputs baked by Cycles into textures", self._notes["baked"])):
             if table:
                 parts = [f"{k} (in {', '.join(repr(n) for n in sorted(v))})" for k, v in sorted(table.items())]
                 self.warnings.append(f"{what}: {'; '.join(parts)}")
@@ -641,27 +641,32 @@ class MaterialTable:
         return self._texture(source, value, size, want, texel, key, f"{source.node.bl_label} in '{source.id_data.name}'")
 
     def _cycles_baked(self, source, want, size, unsupported):
-        """A _Tex of the input behind `source` baked by Cycles on the object being
-        converted (material_bake.py), the material then converted per object; None, with
-        the node named, when it cannot be (no UV map, the bake failed)."""
+        """A _Tex of the input behind `source` baked by Cycles (material_bake.py): over UV
+        space when the graph reads nothing else, else on the object being converted, the
+        material then converted per object; None, with the node named, when it cannot be
+        (no UV map, the bake failed)."""
         from . import material_bake
-        self._per_surface = True
         try:
             bake = material_bake.Bake(source, self._material, self._surface, size)
-            key = ("cycles", bake.digest, want)   # objects alike share the texture
-            index = self.textures.computed(key, "color" if want == "color" else "value")
-            if index is None:
-                rgb, ran = bake.run()
-                self.cycles_bakes["run" if ran else "cached"] += 1
         except material_bake.BakeError as error:
+            self._per_surface = True
             self._note("unsupported", f"{unsupported} (not baked by Cycles: {error})")
             return None
-        surface = self._surface.name
-        self._note("baked", f"{unsupported} on '{surface}' ({size}x{size})")
-        if index is not None:
-            return _Tex(index)
-        return self._texture(source, rgb.reshape(-1, 3), size, want, True, key,
-                             f"{source.node.bl_label} in '{self._material.name}' on '{surface}'")
+        self._per_surface |= not bake.over_uv_space
+        where = "over UV space" if bake.over_uv_space else f"on '{self._surface.name}'"
+        key = ("cycles", bake.digest, want)   # objects alike share the texture
+        index = self.textures.computed(key, "color" if want == "color" else "value")
+        if index is None:
+            try:
+                rgb, ran = bake.run()
+            except material_bake.BakeError as error:
+                self._note("unsupported", f"{unsupported} (not baked by Cycles: {error})")
+                return None
+            self.cycles_bakes["run" if ran else "cached"] += 1
+            index = self._texture(source, rgb.reshape(-1, 3), size, want, True, key,
+                                  f"{source.node.bl_label} in '{self._material.name}' {where}").index
+        self._note("baked", f"{unsupported} {where} ({size}x{size})")
+        return _Tex(index)
 
     @staticmethod
     def _values(source, rgb, want):

@@ -1,8 +1,8 @@
-"""Material inputs outside the node evaluator, baked by Cycles over the object's UVs
-(export/material_bake.py): the bake in the evaluator's texture layout, a Magic Texture
-over the UVs and a Brick Texture over the Generated coordinates (unlinked Vector) of two
-objects sharing it, against Cycles, a second export from the disk cache, and a mesh
-without UVs still named and rendered."""
+"""Material inputs outside the node evaluator, baked by Cycles (export/material_bake.py):
+the bakes in the evaluator's texture layout, a Magic Texture over the UVs (one bake over
+UV space for two objects) and a Brick Texture over the Generated coordinates (unlinked
+Vector, one bake per object) against Cycles, later exports from the caches, a mesh edit,
+a failed bake and a mesh without UVs named."""
 import math
 import sys
 
@@ -63,20 +63,28 @@ def _uv_plane(scene, location, material, name):
     return obj
 
 
+def _uv_sphere(location, material, name):
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=32, ring_count=16, radius=1.0, location=location)
+    obj = bpy.context.object
+    obj.name = name
+    obj.data.materials.append(material)
+    return obj
+
+
 def _scene():
-    """Three objects seen from above under a sun: a plane with a Magic Texture over its
-    UVs, and a sphere and a plane sharing a Brick Texture over their Generated coordinates."""
+    """Four objects seen from above under a sun: a plane and a sphere sharing a Magic
+    Texture over their UVs, a sphere and a plane sharing a Brick Texture over their
+    Generated coordinates."""
     scene = reset_blender()
-    set_resolution(scene, 96, 32)
+    set_resolution(scene, 128, 32)
     set_world_color(scene, (0.0, 0.0, 0.0))
-    add_camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=6.6)
+    add_camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=8.8)
     add_light(scene, "SUN", (0, 0, 5), (math.radians(20), 0, 0), energy=3.0, angle=0.0)
-    _uv_plane(scene, (-2.2, 0, 0), _diffuse("Magic", _magic_over_uv), "MagicPlane")
-    bricks = _diffuse("Bricks", _bricks_over_generated)
-    bpy.ops.mesh.primitive_uv_sphere_add(segments=32, ring_count=16, radius=1.0)
-    bpy.context.object.name = "BrickBall"
-    bpy.context.object.data.materials.append(bricks)
-    _uv_plane(scene, (2.2, 0, 0), bricks, "BrickPlane")
+    magic, bricks = _diffuse("Magic", _magic_over_uv), _diffuse("Bricks", _bricks_over_generated)
+    _uv_plane(scene, (-3.3, 0, 0), magic, "MagicPlane")
+    _uv_sphere((-1.1, 0, 0), magic, "MagicBall")
+    _uv_sphere((1.1, 0, 0), bricks, "BrickBall")
+    _uv_plane(scene, (3.3, 0, 0), bricks, "BrickPlane")
     return scene
 
 
@@ -85,9 +93,10 @@ def _blocks(image):
     return image[:h * BLOCK, :w * BLOCK, :3].reshape(h, BLOCK, w, BLOCK, 3).mean(axis=(1, 3))
 
 
-def test_cycles_bake_is_in_the_evaluators_layout():
-    """An input the evaluator knows (a colour of u and v) baked by Cycles gives the
-    evaluator's own texture, texel for texel: rows top-down, v = 1 at the top."""
+def test_cycles_bakes_are_in_the_evaluators_layout(monkeypatch):
+    """An input the evaluator knows (a colour of u and v) baked by Cycles, over UV space
+    and on the object, gives the evaluator's own texture, texel for texel: rows top-down,
+    v = 1 at the top."""
     scene = reset_blender()
     add_camera(scene, (0, 0, 5), (0, 0, 0))
 
@@ -108,9 +117,14 @@ def test_cycles_bake_is_in_the_evaluators_layout():
     obj_eval = obj.evaluated_get(depsgraph)
     source = material.node_tree.nodes["Diffuse BSDF"].inputs["Color"].links[0].from_socket
     surface = bake.Surface(obj_eval, mesh.read_mesh(obj_eval), scene.frame_current)
-    baked, ran = bake.Bake(source, material, surface, evaluated.shape[0]).run()
-    assert ran and baked.shape == evaluated.shape
-    np.testing.assert_allclose(baked, evaluated, atol=1e-4)
+    over_uv_space = bake.Bake(source, material, surface, evaluated.shape[0])
+    assert over_uv_space.over_uv_space
+    monkeypatch.setattr(bake, "reads_only_uvs", lambda out: False)
+    on_the_plane = bake.Bake(source, material, surface, evaluated.shape[0])
+    for baking in (over_uv_space, on_the_plane):
+        baked, ran = baking.run()
+        assert ran and baked.shape == evaluated.shape
+        np.testing.assert_allclose(baked, evaluated, atol=1e-4)
 
 
 def test_baked_inputs_match_cycles_and_come_from_the_cache(tmp_path):
@@ -123,7 +137,7 @@ def test_baked_inputs_match_cycles_and_come_from_the_cache(tmp_path):
     runs = bake.runs
     configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=64)
     ours = _blocks(render_to_exr(scene, tmp_path / "ours.exr")["Combined"])
-    assert bake.runs - runs == 3   # the Magic plane, and the Brick Texture on each of its objects
+    assert bake.runs - runs == 3   # the Magic Texture over UV space, the Brick Texture on each of its objects
     lit = reference.mean(axis=2) > 0.02
     assert lit.sum() > 0.6 * lit.size
     np.testing.assert_allclose(ours[lit], reference[lit], rtol=0.03, atol=0.005)
@@ -132,10 +146,11 @@ def test_baked_inputs_match_cycles_and_come_from_the_cache(tmp_path):
     again = export_scene()
     assert bake.runs - runs == 3
     assert "Cycles bakes of material inputs: 0 run now, 3 from the bake cache" in again.warnings, again.warnings
-    baked = [w for w in again.warnings if w.startswith("baked by Cycles")]
-    assert len(baked) == 1 and all(name in baked[0] for name in ("Magic Texture", "Brick Texture", "'MagicPlane'",
-                                                                  "'BrickBall'", "'BrickPlane'")), baked
+    baked = [w for w in again.warnings if w.startswith("material inputs baked by Cycles")]
+    assert len(baked) == 1 and all(name in baked[0] for name in (
+        "Magic Texture over UV space", "Brick Texture on 'BrickBall'", "Brick Texture on 'BrickPlane'")), baked
     m = again.materials
+    assert m.names.count("Magic") == 1   # one row for both objects
     bricks = [i for i, name in enumerate(m.names) if name == "Bricks"]
     assert len(bricks) == 2
     ball, plane = (m.textures[m.base_texture[i]].pixels for i in bricks)
@@ -154,12 +169,12 @@ def test_mesh_without_uvs_names_the_node_and_renders(tmp_path):
     set_resolution(scene, 16, 16)
     add_camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=2.5)
     add_light(scene, "SUN", (0, 0, 5), energy=3.0, angle=0.0)
-    add_plane(scene, material=_diffuse("Magic", _magic_over_uv), name="Bare")   # from_pydata: no UV map
+    add_plane(scene, material=_diffuse("Bricks", _bricks_over_generated), name="Bare")   # from_pydata: no UV map
     runs = _bake_module().runs
     warnings = export_scene().warnings
     assert _bake_module().runs == runs
     unsupported = [w for w in warnings if w.startswith("unsupported")]
-    assert len(unsupported) == 1 and "Magic Texture" in unsupported[0] and "'Bare' has no UV map" in unsupported[0]
+    assert len(unsupported) == 1 and "Brick Texture (not baked by Cycles: 'Bare' has no UV map)" in unsupported[0]
     configure_vpl(scene, auto_samples=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=1)
     image = render_to_exr(scene, tmp_path / "bare.exr")["Combined"]
     assert np.all(np.isfinite(image)) and image[..., :3].mean() > 0
