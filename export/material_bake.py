@@ -58,10 +58,10 @@ def reads_only_uvs(out, seen=None):
     seen = set() if seen is None else seen
     node = out.node
     kind = node.bl_idname
-    if kind == "ShaderNodeTexCoord":
-        return out.name == "UV"
+    if kind == "ShaderNodeTexCoord":   # the instancer's UVs differ per instance
+        return out.name == "UV" and not node.from_instancer
     if kind == "ShaderNodeUVMap":
-        return not node.uv_map
+        return not node.uv_map and not node.from_instancer
     if kind in _OBJECT_NODES or (kind == "ShaderNodeTexImage" and node.projection != "FLAT"):
         return False
     if node.name in seen:
