@@ -226,3 +226,34 @@ def test_editing_an_object_rebakes_only_its_row():
         [s.materials.textures[s.materials.base_texture[row]].pixels for row in range(2)] for s in (before, after))
     assert left_before is right_before   # alike objects share one texture
     assert right_after is right_before and not np.array_equal(left_after, left_before)
+
+
+def test_value_inputs_and_bump_heights_are_baked():
+    """Roughness from a Brick Texture's colour (read as its luminance) and a Bump's height
+    from a Magic Texture's factor, both over the UVs: value textures, per texel."""
+    scene = reset_blender()
+    add_camera(scene, (0, 0, 5), (0, 0, 0))
+    material = bpy.data.materials.new("Bumpy")
+    tree = material.node_tree
+    principled = tree.nodes["Principled BSDF"]
+    uv = tree.nodes.new("ShaderNodeTexCoord").outputs["UV"]
+    bricks = tree.nodes.new("ShaderNodeTexBrick")
+    bricks.inputs["Color1"].default_value = (0.2, 0.2, 0.2, 1.0)
+    bricks.inputs["Color2"].default_value = (0.4, 0.4, 0.4, 1.0)
+    bricks.inputs["Mortar"].default_value = (0.9, 0.9, 0.9, 1.0)
+    magic, bump = tree.nodes.new("ShaderNodeTexMagic"), tree.nodes.new("ShaderNodeBump")
+    tree.links.new(uv, bricks.inputs["Vector"])
+    tree.links.new(uv, magic.inputs["Vector"])
+    tree.links.new(bricks.outputs["Color"], principled.inputs["Roughness"])
+    tree.links.new(magic.outputs["Fac"], bump.inputs["Height"])
+    tree.links.new(bump.outputs["Normal"], principled.inputs["Normal"])
+    _uv_plane(scene, (0, 0, 0), material, "Plane")
+    s = export_scene()
+    m = s.materials
+    roughness = m.textures[m.roughness_texture[0]].pixels
+    height = m.textures[m.bump_texture[0]].pixels
+    assert roughness.shape[2] == 1 and height.shape[2] == 1
+    # The three colours of the bricks and the mortar (grey: their luminance is their value).
+    np.testing.assert_allclose(np.percentile(roughness, [1, 99]), [0.2, 0.9], atol=0.02)
+    assert height.std() > 0.05
+    assert not [w for w in s.warnings if w.startswith("unsupported")], s.warnings
