@@ -87,7 +87,7 @@ Anything else renders as a neutral diffuse 0.8 (an unsupported closure) or as 0.
 the socket's own value (an input linked to an unsupported node), and is named once in a
 warning.
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -155,6 +155,11 @@ class Closure:
     # Shading-normal settings of the normal / bump textures (normal_strength, bump_strength,
     # bump_distance): the strongest closure's, as its texture.
     shading: dict = field(default_factory=dict)
+    # (factor texture index, first, second): a Mix Shader by a factor that varies, which
+    # the core merges per point (bsdf.params_at); the fields above are then its constant
+    # merge at the factor's mean. Scaling and adding act on both shaders, so the mix stays
+    # exact: w mix(f, a, b) + c = mix(f, w a + c, w b + c).
+    mix: tuple = None
 
     def scaled(self, w):
         out = Closure()
@@ -162,9 +167,23 @@ class Closure:
             setattr(out, name, getattr(self, name) * w)
         out.textures = {k: (i, wt * w) for k, (i, wt) in self.textures.items()}
         out.shading = dict(self.shading)
+        if self.mix is not None:
+            index, first, second = self.mix
+            out.mix = (index, first.scaled(w), second.scaled(w))
         return out
 
     def __add__(self, other):
+        out = self.merged(other)
+        if self.mix is not None:
+            index, first, second = self.mix
+            out.mix = (index, first + other, second + other)
+        elif other.mix is not None:
+            index, first, second = other.mix
+            out.mix = (index, self + first, self + second)
+        return out
+
+    def merged(self, other):
+        """The sum of both closures' constant fields and textures (no Mix of their own)."""
         out = Closure()
         for name in _LINEAR:
             setattr(out, name, getattr(self, name) + getattr(other, name))
@@ -176,8 +195,19 @@ class Closure:
                 out.shading.update({k: other.shading[k] for k in _SHADING.get(kind, ()) if k in other.shading})
         return out
 
+    def mix_depth(self):
+        return 0 if self.mix is None else 1 + max(self.mix[1].mix_depth(), self.mix[2].mix_depth())
+
+    def limited(self, depth):
+        """This closure with its Mixes below `depth` levels replaced by their constant merge."""
+        if self.mix is None:
+            return self
+        index, first, second = self.mix
+        return replace(self, mix=None if depth <= 0 else (index, first.limited(depth - 1), second.limited(depth - 1)))
+
     def entry(self, name):
-        """The Materials.build dict of this closure."""
+        """The Materials.build dict of this closure; with a Mix, its two shaders' dicts in
+        `mix_parts` (MaterialTable gives them rows of their own)."""
         alpha = float(np.clip(1.0 - self.transparent, 0.0, 1.0))
         if self.transparent > 0 and alpha > _EPS:
             # Where a ray stops (probability alpha) it meets the rest of the mixture, whole.
@@ -186,8 +216,8 @@ class Closure:
             entry = opaque.entry(name)
             entry["alpha"] = alpha
             return entry
-        tint = self.spec_tint
-        f0 = np.where(tint > _EPS, self.spec_tint_f0 / np.maximum(tint, _EPS), 0.0)
+        lobes = bsdf.lobe_fields({name: getattr(self, name) for name in bsdf.LOBE_SUMS})
+        f0 = lobes["spec_f0"]
         # The core re-evaluates textured materials as f0 = lerp(dielectric_f0, base, metallic)
         # with the untextured base = diffuse / (diffuse_scale (1 - metallic)): pick the
         # dielectric_f0 that gives back this f0 there, so mixed-in glossy lobes keep theirs.
@@ -196,40 +226,31 @@ class Closure:
         if m < 1 - _EPS:
             base = self.diffuse / max(self.diffuse_scale * (1 - m), _EPS)
             dielectric_f0 = np.clip((f0 - m * base) / (1 - m), 0.0, 1.0)
-        entry = dict(
-            name=name, diffuse=tuple(self.diffuse), specular_tint=tuple(tint), specular_f0=tuple(f0),
-            roughness=self.rough_sum / self.rough_weight if self.rough_weight > _EPS else 0.5,
-            transmission=min(self.glass_weight, 1.0),
-            transmission_tint=tuple(np.clip(self.glass / self.glass_weight, 0.0, 1.0)) if self.glass_weight > _EPS
-            else (1.0, 1.0, 1.0),
-            multiscatter=self.glass_multiscatter / self.glass_weight if self.glass_weight > _EPS else 0.0,
-            ior=self.ior_sum / self.ior_weight if self.ior_weight > _EPS else 1.5,
-            emission=tuple(self.emission), metallic=m, dielectric_f0=tuple(dielectric_f0),
-            diffuse_scale=self.diffuse_scale)
-        entry.update(specular_dielectric=tuple(np.clip(self.spec_dielectric, 0.0, tint * (1 - f0))),
-                     specular_ior=self.spec_ior_sum / self.spec_ior_weight if self.spec_ior_weight > _EPS else 1.5,
-                     specular_f82=tuple(self.spec_f82),
-                     specular_multiscatter=tuple(np.where(self.spec_fss_weight > _EPS, self.spec_fss
-                                                          / np.maximum(self.spec_fss_weight, _EPS), 0.0)))
-        if self.layer_weight > _EPS:
-            w = self.layer_weight
-            entry.update(layer_weight=min(w / max(luminance(self.diffuse), _EPS), 1.0),
-                         layer_f0=tuple(self.layer_f0 / w), layer_ior=self.layer_ior / w,
-                         layer_multiscatter=self.layer_multiscatter / w)
+        entry = {bsdf.MATERIAL_FIELDS.get(key, key): tuple(value) if np.ndim(value) else float(value)
+                 for key, value in lobes.items()}
+        entry.update({field_name: tuple(getattr(self, key)) if np.ndim(getattr(self, key)) else float(getattr(self, key))
+                      for key, field_name in bsdf.MIX_WEIGHTS.items()})
+        entry.update(name=name, emission=tuple(self.emission), metallic=m, dielectric_f0=tuple(dielectric_f0),
+                     diffuse_scale=self.diffuse_scale)
         for kind, (index, _) in self.textures.items():
             entry[f"{kind}_texture"] = index
         entry.update(self.shading)
         if self.transparent > 0:
             entry["alpha"] = 0.0
+        if self.mix is not None:
+            index, first, second = self.mix
+            for kind in ("base", "roughness", "metallic"):   # the core merges the shaders' own instead
+                entry.pop(f"{kind}_texture", None)
+            entry.update(mix_texture=index, mix_parts=(first.entry(f"{name}: Mix Shader's first"),
+                                                       second.entry(f"{name}: Mix Shader's second")))
         return entry
 
 
 # The settings that go with a texture kind (Closure.shading).
 _SHADING = {"normal": ("normal_strength", "normal_world"), "bump": ("bump_strength", "bump_distance")}
-_LINEAR = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass",
-           "glass_multiscatter", "ior_sum", "ior_weight", "emission", "metallic", "dielectric_f0", "diffuse_scale",
-           "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "spec_dielectric", "spec_ior_sum",
-           "spec_ior_weight", "spec_f82", "spec_fss", "spec_fss_weight", "transparent")
+_LINEAR = bsdf.LOBE_SUMS + ("emission", "metallic", "dielectric_f0", "diffuse_scale", "transparent")
+# Mix Shaders by varying factors nested deeper than this are merged at their mean factor.
+MAX_MIX_DEPTH = 4
 
 
 def neutral_closure():
@@ -274,9 +295,18 @@ class MaterialTable:
     def index(self, material):
         key = material_key(material)
         if key not in self._index:
-            self._index[key] = len(self._entries)
-            self._entries.append(DEFAULT_MATERIAL if material is None else self._replay(key, material))
+            self._index[key] = self._append(DEFAULT_MATERIAL if material is None else self._replay(key, material))
         return self._index[key]
+
+    def _append(self, entry):
+        """The row of `entry`, appended, with the rows of its Mix's shaders after it."""
+        row = len(self._entries)
+        parts = entry.get("mix_parts")
+        entry = {k: v for k, v in entry.items() if k != "mix_parts"}
+        self._entries.append(entry)
+        if parts is not None:
+            entry["mix_first"], entry["mix_second"] = self._append(parts[0]), self._append(parts[1])
+        return row
 
     def keys(self):
         """The material keys of this export's rows."""
@@ -298,9 +328,7 @@ class MaterialTable:
             converted = self.converted[key] = self._convert_recorded(material)
         indices = [self.textures.register(image, use) for image, use in converted.textures]
         # Read each export, not kept with the conversion: it is no shading input.
-        entry = dict(converted.entry, pass_index=material.pass_index)
-        for field_name in [k for k in entry if k.endswith("_texture")]:
-            entry[field_name] = indices[entry[field_name]]
+        entry = _textures_through(dict(converted.entry, pass_index=material.pass_index), indices.__getitem__)
         for table, what in converted.notes:
             self._notes[table].setdefault(what, set()).add(entry["name"])
         return entry
@@ -315,9 +343,7 @@ class MaterialTable:
         finally:
             self.textures.touched = self._recording = None
         position = {self.textures.register(image, use): i for i, (image, use) in enumerate(textures)}
-        for field_name in [k for k in entry if k.endswith("_texture")]:
-            entry[field_name] = position[entry[field_name]]
-        return ConvertedMaterial(entry, textures, notes)
+        return ConvertedMaterial(_textures_through(entry, position.__getitem__), textures, notes)
 
     # -- conversion --------------------------------------------------------------------
 
@@ -336,6 +362,10 @@ class MaterialTable:
         if output.inputs["Displacement"].is_linked:
             self._note("ignored", "displacement")
         closure = self._shader(linked_source(output.inputs["Surface"]), depth=0)
+        if closure.mix is not None and (closure.transparent > 0 or "alpha" in closure.textures):
+            # A cut-out's alpha is one per point whatever the mix: the mixture stays constant.
+            self._note("approximated", "Mix Shader factor in a material with transparency (its average)")
+            closure = closure.limited(0)
         correction = getattr(getattr(material, "cycles", None), "use_bump_map_correction", True)
         if correction and ("normal" in closure.textures or "bump" in closure.textures):
             self._note("ignored", "Bump Map Correction (the grazing-light shadowing of mapped normals)")
@@ -351,21 +381,23 @@ class MaterialTable:
             return neutral_closure()
         kind = node.bl_idname
         if kind == "ShaderNodeMixShader":
+            factor = self._value(node.inputs[0], want="value", texel=True, program=True)
             first = linked_source(node.inputs[1])
-            if first is not None and first.node.bl_idname == "ShaderNodeBsdfTransparent":
+            if (isinstance(factor, _Tex) and not bsdf.is_program(self.textures.textures[factor.index])
+                    and first is not None and first.node.bl_idname == "ShaderNodeBsdfTransparent"):
                 # Mix(alpha, Transparent, surface): a cut-out, the alpha per texel.
-                alpha, alpha_tex = self._scalar_tex(node.inputs[0])
-                if alpha_tex is not None:
-                    closure = self._shader(linked_source(node.inputs[2]), depth + 1)
-                    closure.textures["alpha"] = (alpha_tex, 1.0)
-                    return closure
-            fac = float(np.clip(self._scalar(node.inputs[0]), 0.0, 1.0))
-            a = self._shader(linked_source(node.inputs[1]), depth + 1)
+                closure = self._shader(linked_source(node.inputs[2]), depth + 1)
+                closure.textures["alpha"] = (factor.index, 1.0)
+                return closure
+            a = self._shader(first, depth + 1)
             b = self._shader(linked_source(node.inputs[2]), depth + 1)
+            if isinstance(factor, _Tex):
+                return self._mixed(factor.index, a, b, linked_source(node.inputs[0]))
+            fac = float(np.clip(factor, 0.0, 1.0))
             return a.scaled(1.0 - fac) + b.scaled(fac)
         if kind == "ShaderNodeAddShader":
-            return (self._shader(linked_source(node.inputs[0]), depth + 1)
-                    + self._shader(linked_source(node.inputs[1]), depth + 1))
+            return self._bounded(self._shader(linked_source(node.inputs[0]), depth + 1)
+                                 + self._shader(linked_source(node.inputs[1]), depth + 1))
         if kind == "ShaderNodeBsdfPrincipled":
             return self._principled(node)
         if kind == "ShaderNodeBsdfDiffuse":
@@ -403,6 +435,26 @@ class MaterialTable:
             return Closure(emission=color * self._scalar(node.inputs["Strength"]))
         self._note("unsupported", node.bl_label)
         return neutral_closure()
+
+    def _mixed(self, index, a, b, source):
+        """Mix Shader of closures a and b by the factor texture `index` (an image or a
+        program, from output socket `source`), merged per point by the core; its constant
+        merge at the factor's mean stands in for what cannot vary per point (emission)."""
+        mean = float(np.clip(self.textures.mean(index)[0], 0.0, 1.0))
+        out = a.scaled(1.0 - mean).merged(b.scaled(mean))
+        out.mix = (index, a, b)
+        if np.any(np.abs(a.emission - b.emission) > _EPS):
+            view = getattr(self.textures.textures[index], "reads_view", False)
+            self._note("approximated", f"emission mixed by {source.node.bl_label} "
+                                       f"(its average{' over the view' if view else ''}, {mean:.3g})")
+        return self._bounded(out)
+
+    def _bounded(self, closure):
+        """`closure` with Mixes nested at most MAX_MIX_DEPTH deep (their rows double per level)."""
+        if closure.mix_depth() <= MAX_MIX_DEPTH:
+            return closure
+        self._note("approximated", f"Mix Shader factors nested more than {MAX_MIX_DEPTH} deep (their average)")
+        return closure.limited(MAX_MIX_DEPTH)
 
     def _principled(self, node):
         inputs = node.inputs
@@ -484,7 +536,9 @@ class MaterialTable:
         node = source.node
         if node.bl_idname == "ShaderNodeBump":
             height = self._value(node.inputs["Height"], want="value", texel=True, program=True)
-            if isinstance(height, _Tex):
+            if isinstance(height, _Tex) and getattr(self.textures.textures[height.index], "reads_view", False):
+                self._note("unsupported", "Bump height that depends on the view (flat)")
+            elif isinstance(height, _Tex):
                 distance = self._scalar(node.inputs["Distance"]) * (-1.0 if node.invert else 1.0)
                 closure.textures["bump"] = (height.index, 1.0)
                 closure.shading.update(bump_strength=float(np.clip(self._scalar(node.inputs["Strength"]), 0, 1)),
@@ -518,13 +572,14 @@ class MaterialTable:
         evaluates at its hits with their UVs, Generated and Object coordinates and colour
         attribute, or None (the graph needs more). Its average over probe points, where it
         is tried, stands in where one value must."""
-        from .nodes import Program, Unsupported
+        from .nodes import Program, Unsupported, view_probe
         rng = np.random.default_rng(0)
         probe = {"generated": rng.random((4096, 3)), "object": rng.random((4096, 3)) * 2 - 1,
                  "color": rng.random((4096, 3))}
+        probe.update(view_probe(4096))   # front-facing views about the normal: the mean is the view average
         program = Program(source, self.textures, want, f"{source.node.bl_label} in '{source.id_data.name}'")
         try:
-            program.mean = program(rng.random((4096, 2)), probe).mean(axis=0)
+            program.probe(rng.random((4096, 2)), probe)
         except Unsupported:
             return None
         key = ("program", source.id_data.as_pointer(), source.node.name, source.identifier, want)
@@ -564,9 +619,11 @@ class MaterialTable:
         kind = node.bl_idname
         if kind in {"ShaderNodeRGB", "ShaderNodeValue"}:
             return convert_value(socket_default(source), want)
-        if kind in {"ShaderNodeFresnel", "ShaderNodeLayerWeight"} and not any(s.is_linked for s in node.inputs):
-            # View-dependent: one BSDF per material holds only its average over the view.
-            value = _view_average(node, source.name)
+        if (kind in {"ShaderNodeFresnel", "ShaderNodeLayerWeight"} and not (texel and program)
+                and not any(s.is_linked for s in node.inputs)):
+            # View-dependent, on an input that holds one value per material (or texel):
+            # its average over the view. Where the core evaluates programs, one reads the view.
+            value = _view_average(source, self.textures)
             self._note("approximated", f"{node.bl_label} {source.name} (its average over the view, {value:.3g})")
             return convert_value(value, want)
         if kind == "ShaderNodeTexImage" and node.projection == "FLAT":
@@ -623,6 +680,14 @@ class MaterialTable:
         return convert_value(self.textures.mean(index), want)
 
 
+def _textures_through(entry, index_of):
+    """A copy of a material entry with its texture fields (and its Mix shaders') mapped by `index_of`."""
+    out = {k: index_of(v) if k.endswith("_texture") else v for k, v in entry.items()}
+    if "mix_parts" in out:
+        out["mix_parts"] = tuple(_textures_through(part, index_of) for part in out["mix_parts"])
+    return out
+
+
 def _multiscatter(node):
     """1 if the Principled / Glass BSDF has Cycles' energy-preserving GGX (its default), else 0."""
     return 1.0 if node.distribution == "MULTI_GGX" else 0.0
@@ -633,22 +698,12 @@ class _Tex:
     index: int
 
 
-def _view_average(node, output):
-    """Cosine-weighted average over the view directions of a Fresnel or Layer Weight
-    output, 2 int_0^1 f(mu) mu dmu, with Cycles' formulas (svm/fresnel.h)."""
-    mu = (np.arange(256) + 0.5) / 256
-    if node.bl_idname == "ShaderNodeFresnel" or output == "Fresnel":
-        eta = (socket_default(node.inputs["IOR"]) if node.bl_idname == "ShaderNodeFresnel"
-               else 1.0 / max(1.0 - socket_default(node.inputs["Blend"]), 1e-5))
-        f = bsdf.fresnel_dielectric(mu, np.float64(max(eta, 1e-5)))[0]
-    else:
-        blend = socket_default(node.inputs["Blend"])
-        exponent = 1.0
-        if blend != 0.5:
-            blend = min(max(blend, 0.0), 1.0 - 1e-5)
-            exponent = 2.0 * blend if blend < 0.5 else 0.5 / (1.0 - blend)
-        f = 1.0 - mu ** exponent
-    return float(np.mean(f * 2 * mu))
+def _view_average(source, textures):
+    """Cosine-weighted average over the view directions, 2 int_0^1 f(mu) mu dmu, of output
+    socket `source` of a Fresnel or Layer Weight node (unlinked inputs), by the node
+    evaluator's Cycles formulas (svm/fresnel.h)."""
+    from .nodes import Evaluator, Points, view_probe
+    return float(Evaluator(Points(**view_probe(4096)), textures).output(source).mean())
 
 
 # Texels per side of a baked input without images in its graph.

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..vpl_engine import bsdf
 from . import noise
 from .materials import linked_source
 from .textures import LUMINANCE
@@ -37,16 +38,21 @@ class Points:
     """N shading points: what the Generated, Object, Normal and UV coordinates and the
     Color Attribute read,
     (N,3) each or None where the points have none; camera_ray says whether the rays are
-    camera rays (Light Path "Is Camera Ray")."""
+    camera rays (Light Path "Is Camera Ray"). The view, which Fresnel and Layer Weight
+    read (bsdf.PROGRAM_ATTRIBUTES): `incoming` (N,3) towards the viewer (Cycles' sd->wi),
+    `shading_normal` (N,3) world space on its side (sd->N), `backfacing` (N,) bool."""
     generated: np.ndarray = None
     object: np.ndarray = None
     normal: np.ndarray = None
     uv: np.ndarray = None
     color: np.ndarray = None       # the render colour attribute, linear RGB
     camera_ray: bool = False
+    incoming: np.ndarray = None
+    shading_normal: np.ndarray = None
+    backfacing: np.ndarray = None
 
     def __len__(self):
-        return len(next(a for a in (self.generated, self.object, self.normal, self.uv, self.color)
+        return len(next(a for a in (self.generated, self.object, self.normal, self.uv, self.color, self.incoming)
                         if a is not None))
 
 
@@ -181,6 +187,7 @@ class Evaluator:
         self.textures = textures
         self.uses_points = False
         self.uses_light_path = False
+        self.uses_view = False     # a Fresnel or Layer Weight read the view
         self._cache = {}
 
     def socket(self, socket):
@@ -217,6 +224,13 @@ class Evaluator:
 
     def color(self):
         return self._attribute("color", "Color Attribute")
+
+    def view(self):
+        """(cosine of the incoming direction to the shading normal (N,), backfacing (N,))."""
+        incoming = self._attribute("incoming", "the view direction")
+        normal = self._attribute("shading_normal", "the view direction")
+        self.uses_view = True
+        return np.sum(incoming * normal, axis=1), self._attribute("backfacing", "the view direction")
 
     def _attribute(self, name, what):
         value = getattr(self.points, name)
@@ -571,6 +585,50 @@ def _color_attribute(ev, node, out):
     return ev.color()
 
 
+def _view_cosine(ev, node):
+    if node.inputs["Normal"].is_linked:
+        raise Unsupported(f"{node.bl_label} with a Normal input")
+    return ev.view()
+
+
+def _fresnel_cos(cos, eta):
+    """Cycles' fresnel_dielectric_cos: the dielectric Fresnel of |cos| (1 under total
+    internal reflection)."""
+    return bsdf.fresnel_dielectric(np.abs(cos), eta)[0]
+
+
+def _fresnel(ev, node, out):
+    """Cycles' svm_node_fresnel: the IOR inverted on back faces."""
+    cos, backfacing = _view_cosine(ev, node)
+    eta = np.maximum(ev.input(node, "IOR"), 1e-5)
+    return _fresnel_cos(cos, np.where(backfacing, 1.0 / eta, eta))
+
+
+def _layer_weight(ev, node, out):
+    """Cycles' svm_node_layer_weight: Fresnel of the IOR 1 / (1 - blend) (inverted on
+    back faces), or Facing 1 - |cos|^e, e = 2 blend below 0.5, 0.5 / (1 - blend) above."""
+    cos, backfacing = _view_cosine(ev, node)
+    blend = ev.input(node, "Blend")
+    if out.name == "Fresnel":
+        eta = np.maximum(1.0 - blend, 1e-5)
+        return _fresnel_cos(cos, np.where(backfacing, eta, 1.0 / eta))
+    clamped = np.clip(blend, 0.0, 1.0 - 1e-5)
+    exponent = np.where(clamped < 0.5, 2.0 * clamped, 0.5 / (1.0 - clamped))
+    facing = np.abs(cos)
+    return 1.0 - np.where(blend != 0.5, np.power(facing, exponent), facing)
+
+
+def view_probe(n):
+    """The view attributes of `n` probe points whose incoming directions are
+    cosine-distributed about the normal +z (stratified), front-facing: their mean of a
+    view-dependent value is its cosine-weighted average over the view, 2 int f(mu) mu dmu."""
+    mu = np.sqrt((np.arange(n) + 0.5) / n)
+    phi = np.random.default_rng(1).random(n) * 2 * np.pi
+    sin = np.sqrt(1 - mu * mu)
+    return {"incoming": np.stack([sin * np.cos(phi), sin * np.sin(phi), mu], axis=1),
+            "shading_normal": np.tile([0.0, 0.0, 1.0], (n, 1)), "backfacing": np.zeros(n, bool)}
+
+
 def _light_path(ev, node, out):
     ev.uses_light_path = True
     if out.name == "Is Camera Ray":
@@ -590,7 +648,7 @@ _HANDLERS = {
     "ShaderNodeUVMap": _uv_map, "ShaderNodeTexChecker": _checker, "ShaderNodeHueSaturation": _hue_saturation,
     "ShaderNodeMapRange": _map_range, "ShaderNodeRGBCurve": _rgb_curves, "ShaderNodeVertexColor": _color_attribute,
     "ShaderNodeTexNoise": _noise, "ShaderNodeTexVoronoi": _voronoi,
-    "ShaderNodeTexWave": _wave,
+    "ShaderNodeTexWave": _wave, "ShaderNodeFresnel": _fresnel, "ShaderNodeLayerWeight": _layer_weight,
 }
 
 
@@ -682,24 +740,34 @@ def freeze(out, textures):
 
 class Program:
     """A material input's node graph, frozen, evaluated at surface points: called with
-    uv (N,2) and {"generated", "object": Generated and Object coordinates, "color": the
-    colour attribute} ((N,3) each) it gives (N,3) values (a float input repeated in each
-    channel). `pixels`-free stand-in of a vpl_engine.scene.Texture in
-    Materials.textures; `mean` (3,) is its average over the probe points it was checked
-    with, for the uses that cannot vary per point."""
+    uv (N,2) and the points' attributes (vpl_engine.bsdf.PROGRAM_ATTRIBUTES: Generated
+    and Object coordinates, the colour attribute, the view) it gives (N,3) values (a
+    float input repeated in each channel). `pixels`-free stand-in of a
+    vpl_engine.scene.Texture in Materials.textures. probe() checks it, once: `mean` (3,)
+    is then its average over the probe points, for the uses that cannot vary per point,
+    and `reads_view` whether it depends on the view (Fresnel, Layer Weight)."""
 
     def __init__(self, out, textures, want, name):
         self.name = name
         self._root = freeze(out, textures)
         self._want = want
         self.mean = None
+        self.reads_view = False
 
     def __call__(self, uv, attributes):
+        return self._run(uv, attributes)[0]
+
+    def probe(self, uv, attributes):
+        """Evaluate at probe points (Unsupported if the graph needs more), keeping `mean`
+        and `reads_view`."""
+        value, ev = self._run(uv, attributes)
+        self.mean, self.reads_view = value.mean(axis=0), ev.uses_view
+
+    def _run(self, uv, attributes):
         uv = np.asarray(uv, np.float64)
         uvw = np.concatenate([uv[:, :2], np.zeros((len(uv), 1))], axis=1)
-        ev = Evaluator(Points(generated=attributes["generated"], object=attributes["object"],
-                              color=attributes["color"], uv=uvw), _Images)
+        ev = Evaluator(Points(uv=uvw, **{name: attributes.get(name) for name in bsdf.PROGRAM_ATTRIBUTES}), _Images)
         value = ev.output(self._root)
         if self._want == "color":
-            return _convert(value, self._root.type, "RGBA")
-        return np.repeat(_convert(value, self._root.type, "VALUE")[:, None], 3, axis=1)
+            return _convert(value, self._root.type, "RGBA"), ev
+        return np.repeat(_convert(value, self._root.type, "VALUE")[:, None], 3, axis=1), ev

@@ -184,6 +184,15 @@ def _sample_texture(texture, uv):
     return top * (1 - fy) + bottom * fy
 
 
+# What surface.interaction gives node programs at each hit: name -> (shape per point,
+# dtype). Generated and Object coordinates and the colour attribute, interpolated from the
+# corners; the view as Cycles' Fresnel and Layer Weight read it: `incoming` (wo, Cycles'
+# sd->wi), `shading_normal` (the interpolated normal before normal maps and bump,
+# turned to the side the ray came from: sd->N) and `backfacing`.
+PROGRAM_ATTRIBUTES = {"generated": ((3,), np.float64), "object": ((3,), np.float64), "color": ((3,), np.float64),
+                      "incoming": ((3,), np.float64), "shading_normal": ((3,), np.float64), "backfacing": ((), bool)}
+
+
 def is_program(texture):
     """Whether an entry of Materials.textures is a node program (export/nodes.py Program:
     called with UVs and point attributes) rather than an image of pixels."""
@@ -199,7 +208,7 @@ def _texture_values(materials, texture_index, uv, rgb, attributes=None):
     """Texture values for each point (rows where the material has no texture are NaN).
     An entry of materials.textures without pixels is a program the exporter made of a
     node graph (export/nodes.py Program): called with the points' UVs and `attributes`
-    ({"generated", "object", "color"}: (N,3) each; zeros when not given)."""
+    (PROGRAM_ATTRIBUTES; zeros when not given)."""
     out = np.full((len(uv), 3 if rgb else 1), np.nan)
     for t in np.unique(texture_index[texture_index >= 0]):
         rows = texture_index == t
@@ -208,8 +217,8 @@ def _texture_values(materials, texture_index, uv, rgb, attributes=None):
             value = _sample_texture(texture, uv[rows])
         else:
             count = int(rows.sum())
-            value = texture(uv[rows], {name: np.zeros((count, 3)) if attributes is None else attributes[name][rows]
-                                       for name in ("generated", "object", "color")})
+            value = texture(uv[rows], {name: np.zeros((count,) + tail, dtype) if attributes is None
+                                       else attributes[name][rows] for name, (tail, dtype) in PROGRAM_ATTRIBUTES.items()})
         if rgb:
             out[rows] = value[:, :3] if value.shape[1] >= 3 else value[:, :1]
         else:
@@ -220,6 +229,60 @@ def _texture_values(materials, texture_index, uv, rgb, attributes=None):
 def params_at(materials, material_ids, uv, attributes=None) -> BSDFParams:
     """BSDF parameters of the given materials at texture coordinates uv (and the points'
     `attributes`, which programs in place of textures read: _texture_values).
+
+    A material that is a Mix Shader of two others by a factor that varies (mix_texture:
+    an image, or a program such as Fresnel or Layer Weight, which read the view) is
+    their merge at each point (_mixed_sums); the others are _own_params.
+    """
+    params = _own_params(materials, material_ids, uv, attributes)
+    if has_mixes(materials):
+        ids = np.asarray(material_ids, np.int64)
+        rows = np.flatnonzero(materials.mix_texture[ids] >= 0)
+        if len(rows):
+            mixed = lobe_fields(_mixed_sums(materials, ids[rows], np.asarray(uv, np.float64)[rows],
+                                            _attribute_rows(attributes, rows)))
+            for name, value in mixed.items():
+                if name == "roughness":
+                    params.alpha[rows] = np.square(value)
+                else:
+                    getattr(params, name)[rows] = value
+    return params
+
+
+def has_mixes(materials):
+    """Whether any material is a Mix Shader by a varying factor (params_at)."""
+    return bool(np.any(materials.mix_texture >= 0))
+
+
+def _attribute_rows(attributes, rows):
+    return None if attributes is None else {name: value[rows] for name, value in attributes.items()}
+
+
+def _mixed_sums(materials, ids, uv, attributes):
+    """Lobe sums at points of Mix materials `ids`: their two materials' (each its own, or
+    itself such a mix) blended by the factor texture's channel 0 there, clipped to [0, 1]."""
+    m = materials
+    factor = np.clip(_texture_values(m, m.mix_texture[ids], uv, False, attributes)[:, 0], 0.0, 1.0)
+    return mix_lobes(_sums_at(m, m.mix_first[ids], uv, attributes), _sums_at(m, m.mix_second[ids], uv, attributes),
+                     factor)
+
+
+def _sums_at(materials, ids, uv, attributes):
+    own = _own_params(materials, ids, uv, attributes)
+    fields_of = {f.name: getattr(own, f.name) for f in fields(own) if f.name != "alpha"}
+    fields_of["roughness"] = np.sqrt(own.alpha)
+    sums = lobe_sums(fields_of, {name: getattr(materials, field)[ids] for name, field in MIX_WEIGHTS.items()})
+    nested = np.flatnonzero(materials.mix_texture[ids] >= 0)
+    if len(nested):
+        inner = _mixed_sums(materials, ids[nested], uv[nested], _attribute_rows(attributes, nested))
+        for name in LOBE_SUMS:
+            sums[name][nested] = inner[name]
+    return sums
+
+
+def _own_params(materials, material_ids, uv, attributes=None) -> BSDFParams:
+    """params_at of the material's own fields and textures (a Mix material's are its
+    constant merge, which params_at replaces).
 
     Untextured materials use their precomputed arrays. Textures (channel 0 for the
     scalar ones) replace, as Principled does: roughness, metallic m, and base colour c,
@@ -281,10 +344,98 @@ def params_at(materials, material_ids, uv, attributes=None) -> BSDFParams:
                       layer_multiscatter=m.layer_multiscatter[ids].astype(np.float32), **glossy)
 
 
-# BSDFParams fields of the GGX lobe's Fresnel and multiscattering -> the Materials arrays
-# they come from (their defaults: Schlick alone, single scattering).
-_GLOSSY_FIELDS = {"spec_dielectric": "specular_dielectric", "spec_ior": "specular_ior", "spec_f82": "specular_f82",
-                  "spec_multiscatter": "specular_multiscatter"}
+# -- mixing closures -------------------------------------------------------------------
+# A mix of closures is linear in their lobe weights: these sums add under Mix and Add
+# Shaders (export/materials.py Closure for constant factors, params_at per point for
+# varying ones), and lobe_fields is the one place that turns them into a BSDF:
+# diffuse, emission and glass weights add; the GGX lobe's tint and its dielectric, F82
+# and multiscatter terms add, with f0 the tint-weighted mean (exact for one roughness);
+# roughness, IOR and the dielectric edges' IOR are means weighted by rough_weight
+# (the lobe weights: luminance of w tint), ior_weight and spec_ior_weight (the
+# dielectric lobes' weights); the layer parameters are weighted by the luminance of the
+# diffuse under the layer (layer_weight its share of the whole diffuse); the
+# Multiscatter Fss is the albedo-weighted mean (spec_fss = sum w Fss^2 of the
+# Multiscatter closures over spec_fss_weight = sum w Fss of all).
+LOBE_SUMS = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass",
+             "glass_multiscatter", "ior_sum", "ior_weight", "layer_weight", "layer_f0", "layer_ior",
+             "layer_multiscatter", "spec_dielectric", "spec_ior_sum", "spec_ior_weight", "spec_f82", "spec_fss",
+             "spec_fss_weight")
+# The sums' weights a BSDF does not hold -> the Materials fields that keep them per
+# material, so that lobe_sums can give back a material's sums from its BSDF.
+MIX_WEIGHTS = {"rough_weight": "roughness_weight", "ior_weight": "ior_weight",
+               "spec_ior_weight": "specular_ior_weight", "spec_fss_weight": "specular_fss_weight"}
+# Rec. 709 luminance of scene-linear RGB (Blender's colour -> float, Cycles' rgb_to_gray).
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+_MIX_EPS = 1e-8
+
+
+def _channel(x):
+    """A per-point (or one material's) weight broadcast over colour channels."""
+    return np.expand_dims(x, -1)
+
+
+def _ratio(num, den, default=0.0):
+    return np.where(den > _MIX_EPS, num / np.maximum(den, _MIX_EPS), default)
+
+
+def lobe_fields(s) -> dict:
+    """The BSDF (BSDFParams' fields, with `roughness` for alpha) of lobe sums `s` ({name
+    in LOBE_SUMS: value}): per point, (N,) and (N,3) arrays, or of one material, floats
+    and (3,) arrays."""
+    tint, glass, layer = np.asarray(s["spec_tint"]), np.asarray(s["glass_weight"]), np.asarray(s["layer_weight"])
+    f0 = _ratio(s["spec_tint_f0"], tint)
+    under = np.asarray(s["diffuse"]) @ LUMINANCE.astype(tint.dtype)
+    return dict(
+        diffuse=np.asarray(s["diffuse"]), spec_tint=tint, spec_f0=f0, roughness=_ratio(s["rough_sum"], s["rough_weight"], 0.5),
+        transmission=np.minimum(glass, 1.0),
+        transmission_tint=np.clip(_ratio(s["glass"], _channel(glass), 1.0), 0.0, 1.0),
+        multiscatter=_ratio(s["glass_multiscatter"], glass), ior=_ratio(s["ior_sum"], s["ior_weight"], 1.5),
+        layer_weight=np.where(layer > _MIX_EPS, np.minimum(layer / np.maximum(under, _MIX_EPS), 1.0), 0.0),
+        layer_f0=_ratio(s["layer_f0"], _channel(layer)), layer_ior=_ratio(s["layer_ior"], layer, 1.0),
+        layer_multiscatter=_ratio(s["layer_multiscatter"], layer),
+        spec_dielectric=np.clip(s["spec_dielectric"], 0.0, tint * (1 - f0)),
+        spec_ior=_ratio(s["spec_ior_sum"], s["spec_ior_weight"], 1.5), spec_f82=np.asarray(s["spec_f82"]),
+        spec_multiscatter=_ratio(s["spec_fss"], s["spec_fss_weight"]))
+
+
+def lobe_sums(p, weights) -> dict:
+    """The lobe sums of a BSDF `p` (lobe_fields' keys) whose weights the BSDF does not hold
+    are `weights` (MIX_WEIGHTS' keys): lobe_fields' inverse where it clips nothing."""
+    glass = np.asarray(p["transmission"])
+    layer = p["layer_weight"] * (np.asarray(p["diffuse"]) @ LUMINANCE.astype(glass.dtype))
+    w = weights
+    return dict(
+        diffuse=p["diffuse"], spec_tint=p["spec_tint"], spec_tint_f0=p["spec_tint"] * p["spec_f0"],
+        rough_sum=p["roughness"] * w["rough_weight"], rough_weight=w["rough_weight"], glass_weight=glass,
+        glass=p["transmission_tint"] * _channel(glass), glass_multiscatter=p["multiscatter"] * glass,
+        ior_sum=p["ior"] * w["ior_weight"], ior_weight=w["ior_weight"], layer_weight=layer,
+        layer_f0=p["layer_f0"] * _channel(layer), layer_ior=p["layer_ior"] * layer,
+        layer_multiscatter=p["layer_multiscatter"] * layer, spec_dielectric=p["spec_dielectric"],
+        spec_ior_sum=p["spec_ior"] * w["spec_ior_weight"], spec_ior_weight=w["spec_ior_weight"],
+        spec_f82=p["spec_f82"], spec_fss=p["spec_multiscatter"] * w["spec_fss_weight"],
+        spec_fss_weight=w["spec_fss_weight"])
+
+
+def mix_lobes(a, b, factor) -> dict:
+    """Lobe sums of Mix Shader(factor, a, b): (1 - factor) a + factor b, per point
+    (factor (N,)) or of one material (a float)."""
+    factor = np.asarray(factor)
+    out = {}
+    for name in LOBE_SUMS:
+        x, y = np.asarray(a[name]), np.asarray(b[name])
+        f = factor if x.ndim == factor.ndim else _channel(factor)
+        out[name] = (1 - f) * x + f * y
+    return out
+
+
+# BSDFParams' (and lobe_fields') names -> the Materials fields of the same values, where
+# they differ.
+MATERIAL_FIELDS = {"spec_tint": "specular_tint", "spec_f0": "specular_f0", "spec_dielectric": "specular_dielectric",
+                   "spec_ior": "specular_ior", "spec_f82": "specular_f82", "spec_multiscatter": "specular_multiscatter"}
+# The GGX lobe's Fresnel and multiscattering fields, which params_at takes from Materials
+# as they are (their defaults: Schlick alone, single scattering).
+_GLOSSY_FIELDS = {name: MATERIAL_FIELDS[name] for name in ("spec_dielectric", "spec_ior", "spec_f82",
+                                                           "spec_multiscatter")}
 
 
 # Floor on n.wo and on 1 + wo.wi in the GGX terms: keeps them finite, in float32 too, for

@@ -13,7 +13,9 @@ from .environment import Environment
 # [0, 1]): F82-tint's b grows without bound as a Specular Tint darkens; the tint of an
 # Add Shader of GGX closures may pass 1 a little.
 MATERIAL_MAXIMA = {"emission": np.inf, "ior": np.inf, "layer_ior": np.inf, "specular_ior": np.inf,
-                   "specular_f82": np.inf, "specular_tint": 1.1, "normal_strength": 10.0, "bump_distance": 1e3}
+                   "specular_f82": np.inf, "specular_tint": 1.1, "normal_strength": 10.0, "bump_distance": 1e3,
+                   "roughness_weight": np.inf, "ior_weight": np.inf, "specular_ior_weight": np.inf,
+                   "specular_fss_weight": np.inf}
 
 
 # Materials fields that may be left out (None): their defaults, which Materials.build
@@ -22,8 +24,11 @@ MATERIAL_MAXIMA = {"emission": np.inf, "ior": np.inf, "layer_ior": np.inf, "spec
 _OPTIONAL_MATERIAL_FIELDS = dict(
     alpha=1.0, alpha_texture=-1, normal_texture=-1, normal_strength=1.0, normal_world=0, bump_texture=-1,
     bump_strength=1.0, bump_distance=1.0, specular_dielectric=(0.0, 0.0, 0.0), specular_ior=1.5,
-    specular_f82=(0.0, 0.0, 0.0), specular_multiscatter=(0.0, 0.0, 0.0))
-_INT_MATERIAL_FIELDS = {"alpha_texture", "normal_texture", "normal_world", "bump_texture"}
+    specular_f82=(0.0, 0.0, 0.0), specular_multiscatter=(0.0, 0.0, 0.0), mix_texture=-1, mix_first=-1,
+    mix_second=-1, roughness_weight=1.0, ior_weight=1.0, specular_ior_weight=1.0,
+    specular_fss_weight=(1.0, 1.0, 1.0))
+_INT_MATERIAL_FIELDS = {"alpha_texture", "normal_texture", "normal_world", "bump_texture", "mix_texture", "mix_first",
+                        "mix_second"}
 
 
 # Geometry and lights farther from the origin than this are dropped: float32 steps there
@@ -96,6 +101,14 @@ class Materials:
     specular_dielectric (M,3), specular_ior (M,), specular_f82 (M,3),
     specular_multiscatter (M,3): the GGX lobe's Fresnel terms beyond Schlick's and its
         Multiscatter GGX Fss (bsdf.py)
+    mix_texture    (M,)  int32: the material is Mix Shader(factor, mix_first, mix_second) by
+        this texture's channel 0 (an image or a program: bsdf.params_at), -1 = not a mix;
+        its own fields are then the constant merge at the factor's mean, which stands in
+        where one value must (emission, alpha, the shading normal)
+    mix_first, mix_second (M,) int32 rows of the two materials mixed, after the mix's own row
+    roughness_weight, ior_weight, specular_ior_weight (M,), specular_fss_weight (M,3): the
+        weights of the material's roughness, IOR, dielectric-edge IOR and Multiscatter Fss
+        means, with which a Mix merges it (bsdf.lobe_sums; 1 by default)
     names          M material names (for messages)
     """
     names: list
@@ -132,6 +145,13 @@ class Materials:
     specular_ior: np.ndarray = None
     specular_f82: np.ndarray = None
     specular_multiscatter: np.ndarray = None
+    mix_texture: np.ndarray = None
+    mix_first: np.ndarray = None
+    mix_second: np.ndarray = None
+    roughness_weight: np.ndarray = None
+    ior_weight: np.ndarray = None
+    specular_ior_weight: np.ndarray = None
+    specular_fss_weight: np.ndarray = None
 
     @classmethod
     def build(cls, entries, textures=()):
@@ -632,11 +652,12 @@ class Scene:
                      "transmission", "metallic", "diffuse_scale", "ior", "transmission_tint", "multiscatter",
                      "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "alpha",
                      "normal_strength", "bump_strength", "bump_distance", "specular_dielectric", "specular_ior",
-                     "specular_f82", "specular_multiscatter"):
+                     "specular_f82", "specular_multiscatter", "roughness_weight", "ior_weight",
+                     "specular_ior_weight", "specular_fss_weight"):
             value = np.asarray(getattr(m, name), np.float32)
             tail = (3,) if name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission",
                                     "transmission_tint", "layer_f0", "specular_dielectric", "specular_f82",
-                                    "specular_multiscatter") else ()
+                                    "specular_multiscatter", "specular_fss_weight") else ()
             if value.shape != (count,) + tail:
                 raise SceneError(f"materials.{name}: expected shape {(count,) + tail}, got {value.shape}")
             bad = ~np.isfinite(value) if value.ndim == 1 else ~np.all(np.isfinite(value), axis=1)
@@ -651,12 +672,20 @@ class Scene:
                                      f"clamped to [{low}, {high}]")
             setattr(m, name, clipped.astype(np.float32))
         for name in ("base_texture", "roughness_texture", "metallic_texture", "alpha_texture", "normal_texture",
-                     "bump_texture"):
+                     "bump_texture", "mix_texture", "mix_first", "mix_second"):
             index = np.asarray(getattr(m, name), np.int32).reshape(-1)
             if len(index) != count:
                 raise SceneError(f"materials.{name}: expected {count} entries, got {len(index)}")
-            index[(index >= len(m.textures)) | (index < -1)] = -1
+            if name.endswith("_texture"):
+                index[(index >= len(m.textures)) | (index < -1)] = -1
             setattr(m, name, index)
+        # A mix's materials come after its own row (so nesting ends); else it is its constant merge.
+        own = np.arange(count)
+        mixes = m.mix_texture >= 0
+        broken = mixes & ~((m.mix_first > own) & (m.mix_first < count) & (m.mix_second > own) & (m.mix_second < count))
+        for i in np.flatnonzero(broken):
+            self.warnings.append(f"material '{m.names[i]}': Mix Shader rows out of range, rendered with its mean factor")
+        m.mix_texture[broken] = -1
         m.pass_index = _pass_index(m.pass_index, count, "materials.pass_index")
 
     @property

@@ -202,6 +202,7 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
                              "color": scene.corner_colors[prim].astype(np.float64)}
         attributes = {name: b0 * corner[:, 0] + b1 * corner[:, 1] + b2 * corner[:, 2]
                       for name, corner in corner_attributes.items()}
+        smooth_normal = normal.copy()   # what Fresnel and Layer Weight read: not normal- or bump-mapped
     mapped = np.flatnonzero(scene.materials.normal_texture[material] >= 0)
     if len(mapped):
         normal[mapped] = normal_mapped(scene.materials, material[mapped], uv[mapped], normal[mapped],
@@ -219,6 +220,8 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     geo = geo * flip
     normal = normal * flip
     normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
+    if attributes is not None:   # the view, as bsdf.PROGRAM_ATTRIBUTES says
+        attributes.update(incoming=wo, shading_normal=smooth_normal * flip, backfacing=~front)
     params = bsdf.params_at(scene.materials, material, uv, attributes)
     # Relative IOR seen from wo: leaving a closed object through its back face inverts it.
     params.ior = np.where(front, params.ior, 1.0 / params.ior).astype(np.float32)
