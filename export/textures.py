@@ -16,11 +16,12 @@ import numpy as np
 import OpenImageIO as oiio
 
 from ..vpl_engine import scene as vscene
+from ..vpl_engine import bsdf
 from ..vpl_engine.bsdf import is_program
 
 MAGENTA = (1.0, 0.0, 1.0)
 # Blender's colour -> float conversion (scene-linear Rec.709 luminance, as Cycles' rgb_to_gray).
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)
+LUMINANCE = bsdf.LUMINANCE.astype(np.float32)
 _RAW_SPACES = {"Non-Color", "Linear Rec.709", "Linear", "Raw", "Linear CIE-XYZ E", "Generic Data"}
 _SRGB_SPACES = {"sRGB", "sRGB Encoded Rec.709 (sRGB)"}
 # Values per band when an image is flipped or decoded in place (bounds the temporaries).
