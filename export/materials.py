@@ -13,17 +13,28 @@ colour), Glass BSDF (the dielectric lobe:
 Cycles tints its reflection and refraction by the colour; here the reflection by the
 colour's largest channel, the refraction by the colour; so Multiscatter GGX's
 multi-bounce tint, the colour in Cycles, is colour / largest channel here: the same when
-a channel is 1), Emission, Transparent BSDF, and Mix Shader (constant factor) / Add Shader
-of those, through reroutes and muted nodes. Inputs may be
+a channel is 1), Emission, Transparent BSDF, and Mix Shader / Add Shader of those, through
+reroutes and muted nodes. Inputs may be
 constant, an RGB / Value node, or an Image Texture through the UVs (Base Color / Color,
 Roughness, Metallic per texel; elsewhere its average). Any other node graph on an input
 is evaluated over UV space into a texture when it needs nothing but UVs (export/nodes.py:
 checkers, gradients, colour ramps, mixes, maths ... of the UVs and of images) and then
 used like an image; on Base Color / Color, Roughness, Metallic and a Bump's height, one
 that also needs the Generated or Object coordinates or the Color Attribute is frozen
-into a nodes.Program the core evaluates at its hits (docs/ALGORITHMS.md 15); Fresnel and
-Layer Weight, which vary with the view, become their cosine-weighted average over it
-(named); anything else is named and rendered as the socket's value.
+into a nodes.Program the core evaluates at its hits (docs/ALGORITHMS.md 15), as is one
+with Fresnel or Layer Weight, which read the view there; on other inputs those become
+their cosine-weighted average over the view (named); anything else is named and rendered
+as the socket's value.
+
+Mix Shader: a constant factor merges the two closures into one (below). A factor that
+varies, an image or a node graph baked over UVs or a program (Fresnel, Layer Weight, a
+noise mask ...), makes the material a mix of two Materials rows of their own (mix_first,
+mix_second, after its row; nested Mixes too, up to MAX_MIX_DEPTH levels) that the core
+merges per point by the same rules (bsdf.params_at); the material's own row is their
+constant merge at the factor's mean, which stands in for what cannot vary per point:
+emission (named where the two differ), alpha (a material with transparency is merged at
+the mean, named) and the shading normal (the strongest closure's, as for constant mixes).
+Mix(Transparent, surface) by an image is a cut-out (below).
 
 Alpha (vpl_engine/cutouts.py, docs/ALGORITHMS.md 13): Transparent BSDFs add up to the
 weight `transparent` of the mixture, the material's alpha is 1 - transparent, and the rest
@@ -70,7 +81,10 @@ for GGX and Beckmann closures, which render as GGX). The glass lobe likewise
 (`multiscatter` = 1 for Principled and Glass BSDF with distribution Multiscatter GGX).
 The four `specular_*` entries are Materials fields like the others.
 
-Combining closures is linear in the lobe weights. Diffuse albedo, emission and the
+Combining closures is linear in the lobe weights: Closure holds the sums that add
+(bsdf.LOBE_SUMS, and emission, alpha and the Principled parameters of textures), and
+bsdf.lobe_fields turns them into the BSDF, the one place of these rules, which the
+core's per-point Mix uses too. Diffuse albedo, emission and the
 glass weight add exactly. Two GGX lobes with the same roughness also add exactly:
 sum_i w_i tint_i Schlick(f0_i) = tint Schlick(f0) with tint = sum_i w_i tint_i and
 tint f0 = sum_i w_i tint_i f0_i, and their dielectric and F82 terms add (one IOR for the

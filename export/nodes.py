@@ -15,7 +15,9 @@ back (the world is then baked by Cycles itself) instead of rendering it wrong.
 A graph that needs the surface's Generated coordinates cannot be baked over UV space:
 `Program` freezes it (every node setting, socket value and image copied out of Blender)
 into a callable the core evaluates at its hits (vpl_engine/bsdf.py), with their UVs and
-Generated coordinates, on any thread and without Blender's data.
+Generated coordinates, on any thread and without Blender's data. Fresnel and Layer
+Weight read the view (Cycles' sd->wi and sd->N), which only the hits have: a graph with
+them is a Program too.
 """
 from dataclasses import dataclass
 

@@ -76,6 +76,16 @@ The model (per shading point; all functions take N points at once):
   (a VPL's light reached by BSDF sampling in Cycles) they are not (`sampled`).
 - `ior` is the relative index of refraction seen from the wo side: surface.interaction()
   inverts it on back faces (a ray leaving the glass).
+- Mix materials (params_at): a Mix Shader whose factor varies over the surface (an
+  image, a node program) is merged at each point from its two materials' parameters by
+  lobe_fields' rules, the exporter's for constant factors. A factor that reads the view
+  (Fresnel, Layer Weight) takes the hit's wo: the camera side on camera paths and at
+  local VPLs, the light's side at light-path vertices (VPLs), where a camera path
+  tracer such as Cycles has the direction of the next vertex towards the camera. As for
+  the layer and M, the factor is a per-point constant at fixed wo: for the glossy share
+  the light's side is the right angle (its reflection leaves near the mirror direction,
+  at the same angle to the normal); the diffuse share a VPL reflects is F(light) where
+  Cycles' is the cosine-weighted mean over the directions it leaves in.
 
 Evaluation goes through View (per-point constants at fixed wo) and ggx_factors (an
 elementwise, broadcasting kernel of n.wi and wo.wi): evaluate / pdf / sample use them in
