@@ -278,6 +278,8 @@ def _mixed_sums(materials, ids, uv, attributes):
 
 
 def _sums_at(materials, ids, uv, attributes):
+    """Lobe sums of materials `ids` at the points: their own BSDF there with their merge
+    weights, or, for a Mix, its blend."""
     own = _own_params(materials, ids, uv, attributes)
     fields_of = {f.name: getattr(own, f.name) for f in fields(own) if f.name != "alpha"}
     fields_of["roughness"] = np.sqrt(own.alpha)

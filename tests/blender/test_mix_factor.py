@@ -36,11 +36,14 @@ def _mix_material(name, factor):
     return mat
 
 
+VPL = dict(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", max_bounces=0, aa_samples=16,
+           direct_samples=4)
+
+
 def _render_both(scene, tmp_path, name):
     configure_cycles(scene, samples=64, max_bounces=0)
     reference = render_to_exr(scene, tmp_path / f"{name}_cycles.exr")["Combined"][..., :3]
-    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", max_bounces=0,
-                  aa_samples=16, direct_samples=4)
+    configure_vpl(scene, **VPL)
     return reference, render_to_exr(scene, tmp_path / f"{name}_vpl.exr")["Combined"][..., :3]
 
 
@@ -58,27 +61,33 @@ def _checker_mask(folder, texels=8):
 
 
 def test_image_mask_mix_matches_cycles_per_block(tmp_path):
-    scene = reset_blender()
-    mask = _checker_mask(tmp_path)
-
     def factor(nodes, links):
         tex = nodes.new("ShaderNodeTexImage")
-        tex.image = mask
+        tex.image = _checker_mask(tmp_path)
         return tex.outputs["Color"]
 
-    plane = add_plane(scene, size=2.0, material=_mix_material("Masked", factor))
-    plane.data.uv_layers.new(name="UVMap")
-    add_camera(scene, (0, 0, 3), (0, 0, 0), ortho_scale=2.0)
-    set_resolution(scene, 64, 64)
-    set_world_color(scene, (1.0, 1.0, 1.0))
-    exported = export_scene()
-    assert not [w for w in exported.warnings if "approximated" in w or "unsupported" in w]
+    def plane_scene(factor):
+        scene = reset_blender()
+        plane = add_plane(scene, size=2.0, material=_mix_material("Masked", factor))
+        plane.data.uv_layers.new(name="UVMap")
+        add_camera(scene, (0, 0, 3), (0, 0, 0), ortho_scale=2.0)
+        set_resolution(scene, 64, 64)
+        set_world_color(scene, (1.0, 1.0, 1.0))
+        return scene
+
+    scene = plane_scene(factor)
+    assert not [w for w in export_scene().warnings if "approximated" in w or "unsupported" in w]
     reference, ours = _render_both(scene, tmp_path, "mask")
+    scene = plane_scene(_constant(0.5))   # the mask's mean: what one BSDF per material held
+    configure_vpl(scene, **VPL)
+    averaged = render_to_exr(scene, tmp_path / "mask_average.exr")["Combined"][..., :3]
     blocks = lambda image: image.reshape(8, 8, 8, 8, 3).mean(axis=(1, 3))   # noqa: E731
-    ref, our = blocks(reference), blocks(ours)
-    # The glossy squares reflect the white world, the diffuse ones are red: far apart.
+    ref, our, avg = blocks(reference), blocks(ours), blocks(averaged)
+    # The glossy squares reflect the white world, the diffuse ones are red.
     assert ref[..., 1].max() > 1.4 * ref[..., 1].min()
-    print(f"\nmask blocks: worst relative difference {np.max(np.abs(our - ref) / ref):.4f}")
+    error, before = np.max(np.abs(our - ref) / ref), np.max(np.abs(avg - ref) / ref)
+    print(f"\nmask blocks: worst relative difference {error:.4f}; the mask's mean {before:.4f}")
+    assert before > 0.1
     np.testing.assert_allclose(our, ref, rtol=0.04)
 
 
@@ -151,8 +160,7 @@ def test_fresnel_and_layer_weight_mixes_match_cycles_at_centre_and_rim(tmp_path)
     reference, ours = _render_both(scene, tmp_path, "view")
     scene = _spheres([("Fresnel average", _constant(_average("fresnel"))),
                       ("Facing average", _constant(_average("facing")))])
-    configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", max_bounces=0,
-                  aa_samples=16, direct_samples=4)
+    configure_vpl(scene, **VPL)
     averaged = render_to_exr(scene, tmp_path / "average_vpl.exr")["Combined"][..., :3]
     for (sphere, region), mask in _regions().items():
         ref, our, avg = reference[mask].mean(axis=0), ours[mask].mean(axis=0), averaged[mask].mean(axis=0)
