@@ -80,12 +80,13 @@ The model (per shading point; all functions take N points at once):
   image, a node program) is merged at each point from its two materials' parameters by
   lobe_fields' rules, the exporter's for constant factors. A factor that reads the view
   (Fresnel, Layer Weight) takes the hit's wo: the camera side on camera paths and at
-  local VPLs, the light's side at light-path vertices (VPLs), where a camera path
-  tracer such as Cycles has the direction of the next vertex towards the camera. As for
-  the layer and M, the factor is a per-point constant at fixed wo: for the glossy share
-  the light's side is the right angle (its reflection leaves near the mirror direction,
-  at the same angle to the normal); the diffuse share a VPL reflects is F(light) where
-  Cycles' is the cosine-weighted mean over the directions it leaves in.
+  local VPLs. At light-path vertices (VPLs) wo is the light's side, where a camera path
+  tracer such as Cycles has the direction towards the camera (each receiver's); the
+  BSDF there is a per-point constant at fixed wo, as for the layer and M, so the GGX and
+  glass lobes are blended by the factor at the light's angle (their reflection leaves
+  near the mirror direction, at that angle to the normal) and the diffuse and its layer
+  by the factor's average over the view, which makes the diffuse's reflected flux
+  Cycles' exactly (_mixed_sums).
 
 Evaluation goes through View (per-point constants at fixed wo) and ggx_factors (an
 elementwise, broadcasting kernel of n.wi and wo.wi): evaluate / pdf / sample use them in
@@ -236,13 +237,14 @@ def _texture_values(materials, texture_index, uv, rgb, attributes=None):
     return out
 
 
-def params_at(materials, material_ids, uv, attributes=None) -> BSDFParams:
+def params_at(materials, material_ids, uv, attributes=None, from_light=False) -> BSDFParams:
     """BSDF parameters of the given materials at texture coordinates uv (and the points'
     `attributes`, which programs in place of textures read: _texture_values).
 
     A material that is a Mix Shader of two others by a factor that varies (mix_texture:
     an image, or a program such as Fresnel or Layer Weight, which read the view) is
-    their merge at each point (_mixed_sums); the others are _own_params.
+    their merge at each point (_mixed_sums); the others are _own_params. `from_light`:
+    the points are light-path vertices, whose wo is the light's side (_mixed_sums).
     """
     params = _own_params(materials, material_ids, uv, attributes)
     if has_mixes(materials):
@@ -250,7 +252,7 @@ def params_at(materials, material_ids, uv, attributes=None) -> BSDFParams:
         rows = np.flatnonzero(materials.mix_texture[ids] >= 0)
         if len(rows):
             mixed = lobe_fields(_mixed_sums(materials, ids[rows], np.asarray(uv, np.float64)[rows],
-                                            _attribute_rows(attributes, rows)))
+                                            _attribute_rows(attributes, rows), from_light))
             for name, value in mixed.items():
                 if name == "roughness":
                     params.alpha[rows] = np.square(value)
@@ -268,16 +270,58 @@ def _attribute_rows(attributes, rows):
     return None if attributes is None else {name: value[rows] for name, value in attributes.items()}
 
 
-def _mixed_sums(materials, ids, uv, attributes):
+def _mixed_sums(materials, ids, uv, attributes, from_light=False):
     """Lobe sums at points of Mix materials `ids`: their two materials' (each its own, or
-    itself such a mix) blended by the factor texture's channel 0 there, clipped to [0, 1]."""
+    itself such a mix) blended by the factor texture's channel 0 there, clipped to [0, 1].
+
+    At light-path vertices (`from_light`) wo is the light's side, where Cycles, a camera
+    path tracer, has the direction towards the camera: for a VPL each receiver's. A
+    factor that reads the view (a program with `reads_view`) then blends the GGX and
+    glass sums as at wo, the light's angle, which is the angle of their reflection (it
+    leaves near the mirror direction), and the diffuse and its layer by its average over
+    the view (_view_averaged): the diffuse's reflected flux is then Cycles' exactly."""
     m = materials
-    factor = np.clip(_texture_values(m, m.mix_texture[ids], uv, False, attributes)[:, 0], 0.0, 1.0)
-    return mix_lobes(_sums_at(m, m.mix_first[ids], uv, attributes), _sums_at(m, m.mix_second[ids], uv, attributes),
-                     factor)
+    textures = m.mix_texture[ids]
+    factor = np.clip(_texture_values(m, textures, uv, False, attributes)[:, 0], 0.0, 1.0)
+    diffuse_factor = factor
+    if from_light and attributes is not None:
+        reads_view = np.array([getattr(texture, "reads_view", False) for texture in m.textures], bool)
+        view = np.flatnonzero(reads_view[textures])
+        if len(view):
+            diffuse_factor = factor.copy()
+            diffuse_factor[view] = _view_averaged(m, textures[view], uv[view], _attribute_rows(attributes, view))
+    first = _sums_at(m, m.mix_first[ids], uv, attributes, from_light)
+    second = _sums_at(m, m.mix_second[ids], uv, attributes, from_light)
+    return mix_lobes(first, second, factor, diffuse_factor)
 
 
-def _sums_at(materials, ids, uv, attributes):
+# Views per point over which a light-path vertex averages a factor that reads the view.
+VIEW_SAMPLES = 16
+
+
+def _view_averaged(materials, textures, uv, attributes):
+    """The factor programs `textures` at the points averaged over the view, 2 int f(mu)
+    mu dmu: VIEW_SAMPLES incoming directions about the shading normal, stratified in mu^2
+    (cosine-distributed) and spread in azimuth by the golden angle."""
+    k = np.arange(VIEW_SAMPLES)
+    mu = np.sqrt((k + 0.5) / VIEW_SAMPLES)
+    phi = k * (np.pi * (3 - np.sqrt(5)))
+    normal = attributes["shading_normal"]
+    tangent = np.cross(normal, np.where(np.abs(normal[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-300)
+    bitangent = np.cross(normal, tangent)
+    n = len(uv)
+    repeated = {name: np.repeat(value, VIEW_SAMPLES, axis=0) for name, value in attributes.items()}
+    sin = np.sqrt(1 - mu * mu)
+    repeated["incoming"] = (np.repeat(tangent, VIEW_SAMPLES, axis=0) * np.tile(sin * np.cos(phi), n)[:, None]
+                            + np.repeat(bitangent, VIEW_SAMPLES, axis=0) * np.tile(sin * np.sin(phi), n)[:, None]
+                            + repeated["shading_normal"] * np.tile(mu, n)[:, None])
+    values = _texture_values(materials, np.repeat(textures, VIEW_SAMPLES), np.repeat(uv, VIEW_SAMPLES, axis=0), False,
+                             repeated)[:, 0]
+    return np.clip(values, 0.0, 1.0).reshape(n, VIEW_SAMPLES).mean(axis=1)
+
+
+def _sums_at(materials, ids, uv, attributes, from_light=False):
     """Lobe sums of materials `ids` at the points: their own BSDF there with their merge
     weights, or, for a Mix, its blend."""
     own = _own_params(materials, ids, uv, attributes)
@@ -286,7 +330,7 @@ def _sums_at(materials, ids, uv, attributes):
     sums = lobe_sums(fields_of, {name: getattr(materials, field)[ids] for name, field in MIX_WEIGHTS.items()})
     nested = np.flatnonzero(materials.mix_texture[ids] >= 0)
     if len(nested):
-        inner = _mixed_sums(materials, ids[nested], uv[nested], _attribute_rows(attributes, nested))
+        inner = _mixed_sums(materials, ids[nested], uv[nested], _attribute_rows(attributes, nested), from_light)
         for name in LOBE_SUMS:
             sums[name][nested] = inner[name]
     return sums
@@ -428,14 +472,19 @@ def lobe_sums(p, weights) -> dict:
         spec_fss_weight=w["spec_fss_weight"])
 
 
-def mix_lobes(a, b, factor) -> dict:
+# The sums of the diffuse lobe and of the specular layer over it (the rest: GGX and glass).
+_DIFFUSE_SUMS = ("diffuse", "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter")
+
+
+def mix_lobes(a, b, factor, diffuse_factor=None) -> dict:
     """Lobe sums of Mix Shader(factor, a, b): (1 - factor) a + factor b, per point
-    (factor (N,)) or of one material (a float)."""
-    factor = np.asarray(factor)
+    (factor (N,)) or of one material (a float); the diffuse and its layer by
+    `diffuse_factor` where given (light-path vertices: _mixed_sums)."""
     out = {}
     for name in LOBE_SUMS:
         x, y = np.asarray(a[name]), np.asarray(b[name])
-        f = factor if x.ndim == factor.ndim else _channel(factor)
+        f = np.asarray(factor if diffuse_factor is None or name not in _DIFFUSE_SUMS else diffuse_factor)
+        f = f if x.ndim == f.ndim else _channel(f)
         out[name] = (1 - f) * x + f * y
     return out
 

@@ -177,9 +177,11 @@ def _rows(attributes, rows):
     return None if attributes is None else {name: value[rows] for name, value in attributes.items()}
 
 
-def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -> SurfacePoints:
+def interaction(scene, hits, origins, directions, pixel=None, throughput=None, from_light=False) -> SurfacePoints:
     """Surface points at `hits` (all entries must be hits) of rays origins + t directions.
-    Positions come from the barycentrics (more precise than origins + t directions)."""
+    Positions come from the barycentrics (more precise than origins + t directions).
+    `from_light`: the rays carry light (light paths): wo is not the camera's side, which
+    a Mix factor that reads the view takes per lobe there (bsdf.params_at)."""
     prim = hits.prim.astype(np.int64)
     n = len(prim)
     b1 = hits.u.astype(np.float64)[:, None]
@@ -222,7 +224,7 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None) -
     normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
     if attributes is not None:   # the view, as bsdf.PROGRAM_ATTRIBUTES says
         attributes.update(incoming=wo, shading_normal=smooth_normal * flip, backfacing=~front)
-    params = bsdf.params_at(scene.materials, material, uv, attributes)
+    params = bsdf.params_at(scene.materials, material, uv, attributes, from_light)
     # Relative IOR seen from wo: leaving a closed object through its back face inverts it.
     params.ior = np.where(front, params.ior, 1.0 / params.ior).astype(np.float32)
     return SurfacePoints(

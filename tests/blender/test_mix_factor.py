@@ -169,3 +169,64 @@ def test_fresnel_and_layer_weight_mixes_match_cycles_at_centre_and_rim(tmp_path)
               f"the view average {avg} (error {before:.4f})")
         assert before > 0.1
         np.testing.assert_allclose(our, ref, rtol=0.03)
+
+
+def test_mixes_nested_in_mixes_and_adds_export_per_point(tmp_path):
+    """Mix(0.5, Mix(mask, red, glossy), blue): the constant Mix goes into both shaders of
+    the varying one (two rows besides the material's), exact at every point; Mixes nested
+    deeper than MAX_MIX_DEPTH and emission under a varying factor are named."""
+    from vpl_engine import bsdf
+    scene = reset_blender()
+
+    def diffuse(nodes, color):
+        node = nodes.new("ShaderNodeBsdfDiffuse")
+        node.inputs["Color"].default_value = color
+        return node.outputs[0]
+
+    def masked(nodes, links, first, second, factor=None):
+        mix = nodes.new("ShaderNodeMixShader")
+        if factor is None:
+            tex = nodes.new("ShaderNodeTexImage")
+            tex.image = _checker_mask(tmp_path)
+            factor = tex.outputs["Color"]
+        links.new(factor, mix.inputs[0])
+        links.new(first, mix.inputs[1])
+        links.new(second, mix.inputs[2])
+        return mix.outputs[0]
+
+    def nested(nodes, links):
+        glossy = nodes.new("ShaderNodeBsdfGlossy")
+        glossy.inputs["Color"].default_value = (0.9, 0.9, 0.9, 1.0)
+        half = nodes.new("ShaderNodeValue")
+        half.outputs[0].default_value = 0.5
+        return masked(nodes, links, masked(nodes, links, diffuse(nodes, RED), glossy.outputs[0]), diffuse(nodes, (0, 0, 0.8, 1)),
+                      half.outputs[0])
+
+    def deep(nodes, links):
+        out = diffuse(nodes, RED)
+        for _ in range(6):
+            out = masked(nodes, links, out, diffuse(nodes, (0, 0, 0.8, 1)))
+        return out
+
+    def glowing(nodes, links):
+        emission = nodes.new("ShaderNodeEmission")
+        return masked(nodes, links, diffuse(nodes, RED), emission.outputs[0])
+
+    for i, (name, build) in enumerate((("Nested", nested), ("Deep", deep), ("Glowing", glowing))):
+        mat = bpy.data.materials.new(name)
+        mat.node_tree.nodes.clear()
+        out = mat.node_tree.nodes.new("ShaderNodeOutputMaterial")
+        mat.node_tree.links.new(build(mat.node_tree.nodes, mat.node_tree.links), out.inputs["Surface"])
+        add_plane(scene, location=(3 * i, 0, 0), material=mat, name=name).data.uv_layers.new(name="UVMap")
+    add_camera(scene, (0, 0, 10), (0, 0, 0))
+    s = export_scene()
+    names = s.materials.names
+    row = names.index("Nested")
+    assert names[row + 1:row + 3] == ["Nested: Mix Shader's first", "Nested: Mix Shader's second"]
+    params = bsdf.params_at(s.materials, np.full(2, row), np.array([[1 / 16, 15 / 16], [3 / 16, 15 / 16]]))
+    np.testing.assert_allclose(params.diffuse, [[0.4, 0.025, 0.425], [0.0, 0.0, 0.4]], atol=1e-6)
+    np.testing.assert_allclose(params.spec_tint, [[0, 0, 0], [0.45, 0.45, 0.45]], atol=1e-6)
+    approximated = " ".join(w for w in s.warnings if w.startswith("approximated"))
+    assert "nested more than 4 deep" in approximated and "'Deep'" in approximated
+    assert "emission mixed by Image Texture" in approximated and "'Glowing'" in approximated
+    assert "'Nested'" not in approximated

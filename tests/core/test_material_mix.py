@@ -137,6 +137,7 @@ class _Program:
 
     def __init__(self, what):
         self.what = what
+        self.reads_view = what == "facing"
 
     def __call__(self, uv, attributes):
         if self.what == "backfacing":
@@ -181,3 +182,22 @@ def test_materials_without_mixes_take_no_mix_path(monkeypatch):
     monkeypatch.setattr(bsdf, "_mixed_sums", None)   # would fail if called
     assert not bsdf.has_mixes(m)
     assert len(bsdf.params_at(m, [0, 1], [LEFT, RIGHT])) == 2
+
+
+def test_at_light_path_vertices_the_diffuse_takes_the_view_average():
+    """From the light's side the GGX lobe is blended by the factor at wo (the light's
+    angle, its reflection's), the diffuse by the factor's average over the view, which
+    keeps its reflected flux Cycles': 2 int (1 - mu) mu dmu = 1/3 for Facing."""
+    glossy_blue = dict(BLUE, specular_tint=(0.5, 0.5, 0.5), specular_f0=(1, 1, 1))
+    scene = _plane_scene(Materials.build([mix("facing", 0, 1, 2), RED, glossy_blue], [_Program("facing")]))
+    angles = np.radians([0.0, 60.0, 85.0])
+    directions = -np.stack([np.sin(angles), np.zeros(3), np.cos(angles)], axis=1)
+    hits = Hits(np.ones(3, np.float32), np.zeros(3, np.int32), np.full(3, 0.25, np.float32),
+                np.full(3, 0.25, np.float32))
+    light = interaction(scene, hits, -directions, directions, from_light=True).params
+    camera = interaction(scene, hits, -directions, directions).params
+    factor = 1.0 - np.cos(angles)
+    np.testing.assert_allclose(light.spec_tint[:, 0], 0.5 * factor, atol=1e-6)
+    np.testing.assert_allclose(light.diffuse, np.tile([0.8 * 2 / 3, 0.0, 0.8 / 3], (3, 1)), atol=2e-3)
+    np.testing.assert_allclose(camera.diffuse[:, 2], 0.8 * factor, atol=1e-6)
+    np.testing.assert_allclose(camera.spec_tint, light.spec_tint, atol=1e-6)
