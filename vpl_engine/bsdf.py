@@ -219,7 +219,7 @@ def _texture_values(materials, texture_index, uv, rgb, attributes=None):
     """Texture values for each point (rows where the material has no texture are NaN).
     An entry of materials.textures without pixels is a program the exporter made of a
     node graph (export/nodes.py Program): called with the points' UVs and `attributes`
-    (PROGRAM_ATTRIBUTES; zeros when not given)."""
+    (PROGRAM_ATTRIBUTES; zeros for those not given, as the view before it is known)."""
     out = np.full((len(uv), 3 if rgb else 1), np.nan)
     for t in np.unique(texture_index[texture_index >= 0]):
         rows = texture_index == t
@@ -228,8 +228,9 @@ def _texture_values(materials, texture_index, uv, rgb, attributes=None):
             value = _sample_texture(texture, uv[rows])
         else:
             count = int(rows.sum())
-            value = texture(uv[rows], {name: np.zeros((count,) + tail, dtype) if attributes is None
-                                       else attributes[name][rows] for name, (tail, dtype) in PROGRAM_ATTRIBUTES.items()})
+            given = {} if attributes is None else attributes
+            value = texture(uv[rows], {name: given[name][rows] if name in given else np.zeros((count,) + tail, dtype)
+                                       for name, (tail, dtype) in PROGRAM_ATTRIBUTES.items()})
         if rgb:
             out[rows] = value[:, :3] if value.shape[1] >= 3 else value[:, :1]
         else:

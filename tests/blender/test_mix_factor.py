@@ -3,6 +3,8 @@ red diffuse and a white glossy mixed by an Image Texture mask agree per 8x8 bloc
 by Fresnel and by Layer Weight (Facing), spheres agree at their centre and at their rim,
 where the factor's average over the view (what one BSDF per material held) is far off."""
 import math
+import sys
+from dataclasses import fields
 
 import bpy
 import numpy as np
@@ -171,11 +173,9 @@ def test_fresnel_and_layer_weight_mixes_match_cycles_at_centre_and_rim(tmp_path)
         np.testing.assert_allclose(our, ref, rtol=0.03)
 
 
-def test_mixes_nested_in_mixes_and_adds_export_per_point(tmp_path):
-    """Mix(0.5, Mix(mask, red, glossy), blue): the constant Mix goes into both shaders of
-    the varying one (two rows besides the material's), exact at every point; Mixes nested
-    deeper than MAX_MIX_DEPTH and emission under a varying factor are named."""
-    from vpl_engine import bsdf
+def _nested_mixes_scene(tmp_path):
+    """Planes of materials Nested: Mix(0.5, Mix(mask, red, glossy), blue), Deep: six Mixes
+    by masks nested, Glowing: Mix(mask, red, an emission)."""
     scene = reset_blender()
 
     def diffuse(nodes, color):
@@ -199,8 +199,8 @@ def test_mixes_nested_in_mixes_and_adds_export_per_point(tmp_path):
         glossy.inputs["Color"].default_value = (0.9, 0.9, 0.9, 1.0)
         half = nodes.new("ShaderNodeValue")
         half.outputs[0].default_value = 0.5
-        return masked(nodes, links, masked(nodes, links, diffuse(nodes, RED), glossy.outputs[0]), diffuse(nodes, (0, 0, 0.8, 1)),
-                      half.outputs[0])
+        inner = masked(nodes, links, diffuse(nodes, RED), glossy.outputs[0])
+        return masked(nodes, links, inner, diffuse(nodes, (0, 0, 0.8, 1)), half.outputs[0])
 
     def deep(nodes, links):
         out = diffuse(nodes, RED)
@@ -219,6 +219,14 @@ def test_mixes_nested_in_mixes_and_adds_export_per_point(tmp_path):
         mat.node_tree.links.new(build(mat.node_tree.nodes, mat.node_tree.links), out.inputs["Surface"])
         add_plane(scene, location=(3 * i, 0, 0), material=mat, name=name).data.uv_layers.new(name="UVMap")
     add_camera(scene, (0, 0, 10), (0, 0, 0))
+
+
+def test_mixes_nested_in_mixes_and_adds_export_per_point(tmp_path):
+    """The constant Mix goes into both shaders of the varying one (two rows besides the
+    material's), exact at every point; Mixes nested deeper than MAX_MIX_DEPTH and emission
+    under a varying factor are named."""
+    from vpl_engine import bsdf
+    _nested_mixes_scene(tmp_path)
     s = export_scene()
     names = s.materials.names
     row = names.index("Nested")
@@ -230,3 +238,16 @@ def test_mixes_nested_in_mixes_and_adds_export_per_point(tmp_path):
     assert "nested more than 4 deep" in approximated and "'Deep'" in approximated
     assert "emission mixed by Image Texture" in approximated and "'Glowing'" in approximated
     assert "'Nested'" not in approximated
+
+
+def test_a_second_export_replays_the_mixes_from_its_conversions(tmp_path):
+    _nested_mixes_scene(tmp_path)
+    exporter = sys.modules["vpl_render"].export.SceneExporter()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    first = exporter.export(depsgraph)[0].materials
+    again = exporter.export(depsgraph)[0].materials
+    assert exporter.stats["materials_converted"] == 0 and first.names == again.names
+    assert len(first.textures) == len(again.textures)
+    for f in fields(first):
+        if isinstance(getattr(first, f.name), np.ndarray):
+            np.testing.assert_array_equal(getattr(again, f.name), getattr(first, f.name), err_msg=f.name)
