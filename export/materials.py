@@ -240,10 +240,9 @@ class Closure:
         if m < 1 - _EPS:
             base = self.diffuse / max(self.diffuse_scale * (1 - m), _EPS)
             dielectric_f0 = np.clip((f0 - m * base) / (1 - m), 0.0, 1.0)
-        entry = {bsdf.MATERIAL_FIELDS.get(key, key): tuple(value) if np.ndim(value) else float(value)
-                 for key, value in lobes.items()}
-        entry.update({field_name: tuple(getattr(self, key)) if np.ndim(getattr(self, key)) else float(getattr(self, key))
-                      for key, field_name in bsdf.MIX_WEIGHTS.items()})
+        plain = lambda value: tuple(value) if np.ndim(value) else float(value)   # noqa: E731
+        entry = {bsdf.MATERIAL_FIELDS.get(key, key): plain(value) for key, value in lobes.items()}
+        entry.update({field_name: plain(getattr(self, key)) for key, field_name in bsdf.MIX_WEIGHTS.items()})
         entry.update(name=name, emission=tuple(self.emission), metallic=m, dielectric_f0=tuple(dielectric_f0),
                      diffuse_scale=self.diffuse_scale)
         for kind, (index, _) in self.textures.items():

@@ -404,15 +404,15 @@ def _own_params(materials, material_ids, uv, attributes=None) -> BSDFParams:
 # -- mixing closures -------------------------------------------------------------------
 # A mix of closures is linear in their lobe weights: these sums add under Mix and Add
 # Shaders (export/materials.py Closure for constant factors, params_at per point for
-# varying ones), and lobe_fields is the one place that turns them into a BSDF:
-# diffuse, emission and glass weights add; the GGX lobe's tint and its dielectric, F82
-# and multiscatter terms add, with f0 the tint-weighted mean (exact for one roughness);
-# roughness, IOR and the dielectric edges' IOR are means weighted by rough_weight
-# (the lobe weights: luminance of w tint), ior_weight and spec_ior_weight (the
-# dielectric lobes' weights); the layer parameters are weighted by the luminance of the
-# diffuse under the layer (layer_weight its share of the whole diffuse); the
-# Multiscatter Fss is the albedo-weighted mean (spec_fss = sum w Fss^2 of the
-# Multiscatter closures over spec_fss_weight = sum w Fss of all).
+# varying ones), and lobe_fields is the one place that turns them into a BSDF: diffuse
+# and glass weights add (emission too, which the exporter keeps); the GGX lobe's tint
+# and its dielectric, F82 and multiscatter terms add, with f0 the tint-weighted mean
+# (exact for one roughness); roughness, IOR and the dielectric edges' IOR are means
+# weighted by rough_weight (the lobe weights: luminance of w tint), ior_weight and
+# spec_ior_weight (the dielectric lobes' weights); the layer parameters are weighted by
+# the luminance of the diffuse under the layer (layer_weight its share of the whole
+# diffuse); the Multiscatter Fss is the albedo-weighted mean (spec_fss = sum w Fss^2 of
+# the Multiscatter closures over spec_fss_weight = sum w Fss of all).
 LOBE_SUMS = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass",
              "glass_multiscatter", "ior_sum", "ior_weight", "layer_weight", "layer_f0", "layer_ior",
              "layer_multiscatter", "spec_dielectric", "spec_ior_sum", "spec_ior_weight", "spec_f82", "spec_fss",
@@ -443,7 +443,8 @@ def lobe_fields(s) -> dict:
     f0 = _ratio(s["spec_tint_f0"], tint)
     under = np.asarray(s["diffuse"]) @ LUMINANCE.astype(tint.dtype)
     return dict(
-        diffuse=np.asarray(s["diffuse"]), spec_tint=tint, spec_f0=f0, roughness=_ratio(s["rough_sum"], s["rough_weight"], 0.5),
+        diffuse=np.asarray(s["diffuse"]), spec_tint=tint, spec_f0=f0,
+        roughness=_ratio(s["rough_sum"], s["rough_weight"], 0.5),
         transmission=np.minimum(glass, 1.0),
         transmission_tint=np.clip(_ratio(s["glass"], _channel(glass), 1.0), 0.0, 1.0),
         multiscatter=_ratio(s["glass_multiscatter"], glass), ior=_ratio(s["ior_sum"], s["ior_weight"], 1.5),
