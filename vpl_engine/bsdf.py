@@ -426,12 +426,18 @@ LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 _MIX_EPS = 1e-8
 
 
-def _channel(x):
-    """A per-point (or one material's) weight broadcast over colour channels."""
-    return np.expand_dims(x, -1)
+def _times(c, w):
+    """Colours c (N,3) times per-point weights w (N,), column by column as _scale, or one
+    material's (3,) times a float."""
+    c = np.asarray(c)
+    return _scale(c, w) if c.ndim == 2 else c * w
 
 
 def _ratio(num, den, default=0.0):
+    """num / den, `default` where den is 0; colours num over per-point den column by column."""
+    num, den = np.asarray(num), np.asarray(den)
+    if num.ndim == 2 and den.ndim == 1:
+        return np.stack([_ratio(num[:, k], den, default) for k in range(3)], axis=1)
     return np.where(den > _MIX_EPS, num / np.maximum(den, _MIX_EPS), default)
 
 
@@ -446,10 +452,10 @@ def lobe_fields(s) -> dict:
         diffuse=np.asarray(s["diffuse"]), spec_tint=tint, spec_f0=f0,
         roughness=_ratio(s["rough_sum"], s["rough_weight"], 0.5),
         transmission=np.minimum(glass, 1.0),
-        transmission_tint=np.clip(_ratio(s["glass"], _channel(glass), 1.0), 0.0, 1.0),
+        transmission_tint=np.clip(_ratio(s["glass"], glass, 1.0), 0.0, 1.0),
         multiscatter=_ratio(s["glass_multiscatter"], glass), ior=_ratio(s["ior_sum"], s["ior_weight"], 1.5),
         layer_weight=np.where(layer > _MIX_EPS, np.minimum(layer / np.maximum(under, _MIX_EPS), 1.0), 0.0),
-        layer_f0=_ratio(s["layer_f0"], _channel(layer)), layer_ior=_ratio(s["layer_ior"], layer, 1.0),
+        layer_f0=_ratio(s["layer_f0"], layer), layer_ior=_ratio(s["layer_ior"], layer, 1.0),
         layer_multiscatter=_ratio(s["layer_multiscatter"], layer),
         spec_dielectric=np.clip(s["spec_dielectric"], 0.0, tint * (1 - f0)),
         spec_ior=_ratio(s["spec_ior_sum"], s["spec_ior_weight"], 1.5), spec_f82=np.asarray(s["spec_f82"]),
@@ -465,9 +471,9 @@ def lobe_sums(p, weights) -> dict:
     return dict(
         diffuse=p["diffuse"], spec_tint=p["spec_tint"], spec_tint_f0=p["spec_tint"] * p["spec_f0"],
         rough_sum=p["roughness"] * w["rough_weight"], rough_weight=w["rough_weight"], glass_weight=glass,
-        glass=p["transmission_tint"] * _channel(glass), glass_multiscatter=p["multiscatter"] * glass,
+        glass=_times(p["transmission_tint"], glass), glass_multiscatter=p["multiscatter"] * glass,
         ior_sum=p["ior"] * w["ior_weight"], ior_weight=w["ior_weight"], layer_weight=layer,
-        layer_f0=p["layer_f0"] * _channel(layer), layer_ior=p["layer_ior"] * layer,
+        layer_f0=_times(p["layer_f0"], layer), layer_ior=p["layer_ior"] * layer,
         layer_multiscatter=p["layer_multiscatter"] * layer, spec_dielectric=p["spec_dielectric"],
         spec_ior_sum=p["spec_ior"] * w["spec_ior_weight"], spec_ior_weight=w["spec_ior_weight"],
         spec_f82=p["spec_f82"], spec_fss=p["spec_multiscatter"] * w["spec_fss_weight"],
@@ -486,8 +492,8 @@ def mix_lobes(a, b, factor, diffuse_factor=None) -> dict:
     for name in LOBE_SUMS:
         x, y = np.asarray(a[name]), np.asarray(b[name])
         f = np.asarray(factor if diffuse_factor is None or name not in _DIFFUSE_SUMS else diffuse_factor)
-        f = f if x.ndim == f.ndim else _channel(f)
-        out[name] = (1 - f) * x + f * y
+        f = f.astype(x.dtype) if f.ndim else f
+        out[name] = _times(x, 1 - f) + _times(y, f) if x.ndim > f.ndim else (1 - f) * x + f * y
     return out
 
 
