@@ -1,7 +1,8 @@
 """Mix Shader factors that vary over the surface, against Cycles (direct light only): a
 red diffuse and a white glossy mixed by an Image Texture mask agree per 8x8 block; mixed
 by Fresnel and by Layer Weight (Facing), spheres agree at their centre and at their rim,
-where the factor's average over the view (what one BSDF per material held) is far off."""
+where the factor's average over the view (what one BSDF per material held) is far off.
+Mixes inside Mixes and Adds export per point, and replay from the conversion cache."""
 import math
 import sys
 from dataclasses import fields
@@ -13,8 +14,6 @@ import pytest
 
 from blender_util import (add_camera, add_plane, configure_cycles, configure_vpl, export_scene, render_to_exr,
                           reset_blender, set_resolution, set_world_color)
-
-pytestmark = pytest.mark.parity
 
 RED = (0.8, 0.05, 0.05, 1.0)
 
@@ -62,6 +61,7 @@ def _checker_mask(folder, texels=8):
     return image
 
 
+@pytest.mark.parity
 def test_image_mask_mix_matches_cycles_per_block(tmp_path):
     def factor(nodes, links):
         tex = nodes.new("ShaderNodeTexImage")
@@ -156,6 +156,7 @@ def _regions():
     return out
 
 
+@pytest.mark.parity
 def test_fresnel_and_layer_weight_mixes_match_cycles_at_centre_and_rim(tmp_path):
     scene = _spheres([("Fresnel", _fresnel), ("Facing", _facing)])
     assert not [w for w in export_scene().warnings if "approximated" in w or "unsupported" in w]
