@@ -76,6 +76,17 @@ The model (per shading point; all functions take N points at once):
   (a VPL's light reached by BSDF sampling in Cycles) they are not (`sampled`).
 - `ior` is the relative index of refraction seen from the wo side: surface.interaction()
   inverts it on back faces (a ray leaving the glass).
+- Mix materials (params_at): a Mix Shader whose factor varies over the surface (an
+  image, a node program) is merged at each point from its two materials' parameters by
+  lobe_fields' rules, the exporter's for constant factors. A factor that reads the view
+  (Fresnel, Layer Weight) takes the hit's wo: the camera side on camera paths and at
+  local VPLs. At light-path vertices (VPLs) wo is the light's side, where a camera path
+  tracer such as Cycles has the direction towards the camera (each receiver's); the
+  BSDF there is a per-point constant at fixed wo, as for the layer and M, so the GGX and
+  glass lobes are blended by the factor at the light's angle (their reflection leaves
+  near the mirror direction, at that angle to the normal) and the diffuse and its layer
+  by the factor's average over the view, which makes the diffuse's reflected flux
+  Cycles' exactly (_mixed_sums).
 
 Evaluation goes through View (per-point constants at fixed wo) and ggx_factors (an
 elementwise, broadcasting kernel of n.wi and wo.wi): evaluate / pdf / sample use them in
@@ -184,6 +195,15 @@ def _sample_texture(texture, uv):
     return top * (1 - fy) + bottom * fy
 
 
+# What surface.interaction gives node programs at each hit: name -> (shape per point,
+# dtype). Generated and Object coordinates and the colour attribute, interpolated from the
+# corners; the view as Cycles' Fresnel and Layer Weight read it: `incoming` (wo, Cycles'
+# sd->wi), `shading_normal` (the interpolated normal before normal maps and bump,
+# turned to the side the ray came from: sd->N) and `backfacing`.
+PROGRAM_ATTRIBUTES = {"generated": ((3,), np.float64), "object": ((3,), np.float64), "color": ((3,), np.float64),
+                      "incoming": ((3,), np.float64), "shading_normal": ((3,), np.float64), "backfacing": ((), bool)}
+
+
 def is_program(texture):
     """Whether an entry of Materials.textures is a node program (export/nodes.py Program:
     called with UVs and point attributes) rather than an image of pixels."""
@@ -199,7 +219,7 @@ def _texture_values(materials, texture_index, uv, rgb, attributes=None):
     """Texture values for each point (rows where the material has no texture are NaN).
     An entry of materials.textures without pixels is a program the exporter made of a
     node graph (export/nodes.py Program): called with the points' UVs and `attributes`
-    ({"generated", "object", "color"}: (N,3) each; zeros when not given)."""
+    (PROGRAM_ATTRIBUTES; zeros for those not given, as the view before it is known)."""
     out = np.full((len(uv), 3 if rgb else 1), np.nan)
     for t in np.unique(texture_index[texture_index >= 0]):
         rows = texture_index == t
@@ -208,8 +228,9 @@ def _texture_values(materials, texture_index, uv, rgb, attributes=None):
             value = _sample_texture(texture, uv[rows])
         else:
             count = int(rows.sum())
-            value = texture(uv[rows], {name: np.zeros((count, 3)) if attributes is None else attributes[name][rows]
-                                       for name in ("generated", "object", "color")})
+            given = {} if attributes is None else attributes
+            value = texture(uv[rows], {name: given[name][rows] if name in given else np.zeros((count,) + tail, dtype)
+                                       for name, (tail, dtype) in PROGRAM_ATTRIBUTES.items()})
         if rgb:
             out[rows] = value[:, :3] if value.shape[1] >= 3 else value[:, :1]
         else:
@@ -217,9 +238,108 @@ def _texture_values(materials, texture_index, uv, rgb, attributes=None):
     return out
 
 
-def params_at(materials, material_ids, uv, attributes=None) -> BSDFParams:
+def params_at(materials, material_ids, uv, attributes=None, from_light=False) -> BSDFParams:
     """BSDF parameters of the given materials at texture coordinates uv (and the points'
     `attributes`, which programs in place of textures read: _texture_values).
+
+    A material that is a Mix Shader of two others by a factor that varies (mix_texture:
+    an image, or a program such as Fresnel or Layer Weight, which read the view) is
+    their merge at each point (_mixed_sums); the others are _own_params. `from_light`:
+    the points are light-path vertices, whose wo is the light's side (_mixed_sums).
+    """
+    params = _own_params(materials, material_ids, uv, attributes)
+    if has_mixes(materials):
+        ids = np.asarray(material_ids, np.int64)
+        rows = np.flatnonzero(materials.mix_texture[ids] >= 0)
+        if len(rows):
+            mixed = lobe_fields(_mixed_sums(materials, ids[rows], np.asarray(uv, np.float64)[rows],
+                                            _attribute_rows(attributes, rows), from_light))
+            for name, value in mixed.items():
+                if name == "roughness":
+                    params.alpha[rows] = np.square(value)
+                else:
+                    getattr(params, name)[rows] = value
+    return params
+
+
+def has_mixes(materials):
+    """Whether any material is a Mix Shader by a varying factor (params_at)."""
+    return bool(np.any(materials.mix_texture >= 0))
+
+
+def _attribute_rows(attributes, rows):
+    return None if attributes is None else {name: value[rows] for name, value in attributes.items()}
+
+
+def _mixed_sums(materials, ids, uv, attributes, from_light=False):
+    """Lobe sums at points of Mix materials `ids`: their two materials' (each its own, or
+    itself such a mix) blended by the factor texture's channel 0 there, clipped to [0, 1].
+
+    At light-path vertices (`from_light`) wo is the light's side, where Cycles, a camera
+    path tracer, has the direction towards the camera: for a VPL each receiver's. A
+    factor that reads the view (a program with `reads_view`) then blends the GGX and
+    glass sums as at wo, the light's angle, which is the angle of their reflection (it
+    leaves near the mirror direction), and the diffuse and its layer by its average over
+    the view (_view_averaged): the diffuse's reflected flux is then Cycles' exactly."""
+    m = materials
+    textures = m.mix_texture[ids]
+    factor = np.clip(_texture_values(m, textures, uv, False, attributes)[:, 0], 0.0, 1.0)
+    diffuse_factor = factor
+    if from_light and attributes is not None:
+        reads_view = np.array([getattr(texture, "reads_view", False) for texture in m.textures], bool)
+        view = np.flatnonzero(reads_view[textures])
+        if len(view):
+            diffuse_factor = factor.copy()
+            diffuse_factor[view] = _view_averaged(m, textures[view], uv[view], _attribute_rows(attributes, view))
+    first = _sums_at(m, m.mix_first[ids], uv, attributes, from_light)
+    second = _sums_at(m, m.mix_second[ids], uv, attributes, from_light)
+    return mix_lobes(first, second, factor, diffuse_factor)
+
+
+# Views per point over which a light-path vertex averages a factor that reads the view.
+VIEW_SAMPLES = 16
+
+
+def _view_averaged(materials, textures, uv, attributes):
+    """The factor programs `textures` at the points averaged over the view, 2 int f(mu)
+    mu dmu: VIEW_SAMPLES incoming directions about the shading normal, stratified in mu^2
+    (cosine-distributed) and spread in azimuth by the golden angle."""
+    k = np.arange(VIEW_SAMPLES)
+    mu = np.sqrt((k + 0.5) / VIEW_SAMPLES)
+    phi = k * (np.pi * (3 - np.sqrt(5)))
+    normal = attributes["shading_normal"]
+    tangent = np.cross(normal, np.where(np.abs(normal[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-300)
+    bitangent = np.cross(normal, tangent)
+    n = len(uv)
+    repeated = {name: np.repeat(value, VIEW_SAMPLES, axis=0) for name, value in attributes.items()}
+    sin = np.sqrt(1 - mu * mu)
+    repeated["incoming"] = (np.repeat(tangent, VIEW_SAMPLES, axis=0) * np.tile(sin * np.cos(phi), n)[:, None]
+                            + np.repeat(bitangent, VIEW_SAMPLES, axis=0) * np.tile(sin * np.sin(phi), n)[:, None]
+                            + repeated["shading_normal"] * np.tile(mu, n)[:, None])
+    values = _texture_values(materials, np.repeat(textures, VIEW_SAMPLES), np.repeat(uv, VIEW_SAMPLES, axis=0), False,
+                             repeated)[:, 0]
+    return np.clip(values, 0.0, 1.0).reshape(n, VIEW_SAMPLES).mean(axis=1)
+
+
+def _sums_at(materials, ids, uv, attributes, from_light=False):
+    """Lobe sums of materials `ids` at the points: their own BSDF there with their merge
+    weights, or, for a Mix, its blend."""
+    own = _own_params(materials, ids, uv, attributes)
+    fields_of = {f.name: getattr(own, f.name) for f in fields(own) if f.name != "alpha"}
+    fields_of["roughness"] = np.sqrt(own.alpha)
+    sums = lobe_sums(fields_of, {name: getattr(materials, field)[ids] for name, field in MIX_WEIGHTS.items()})
+    nested = np.flatnonzero(materials.mix_texture[ids] >= 0)
+    if len(nested):
+        inner = _mixed_sums(materials, ids[nested], uv[nested], _attribute_rows(attributes, nested), from_light)
+        for name in LOBE_SUMS:
+            sums[name][nested] = inner[name]
+    return sums
+
+
+def _own_params(materials, material_ids, uv, attributes=None) -> BSDFParams:
+    """params_at of the material's own fields and textures (a Mix material's are its
+    constant merge, which params_at replaces).
 
     Untextured materials use their precomputed arrays. Textures (channel 0 for the
     scalar ones) replace, as Principled does: roughness, metallic m, and base colour c,
@@ -281,10 +401,110 @@ def params_at(materials, material_ids, uv, attributes=None) -> BSDFParams:
                       layer_multiscatter=m.layer_multiscatter[ids].astype(np.float32), **glossy)
 
 
-# BSDFParams fields of the GGX lobe's Fresnel and multiscattering -> the Materials arrays
-# they come from (their defaults: Schlick alone, single scattering).
-_GLOSSY_FIELDS = {"spec_dielectric": "specular_dielectric", "spec_ior": "specular_ior", "spec_f82": "specular_f82",
-                  "spec_multiscatter": "specular_multiscatter"}
+# -- mixing closures -------------------------------------------------------------------
+# A mix of closures is linear in their lobe weights: these sums add under Mix and Add
+# Shaders (export/materials.py Closure for constant factors, params_at per point for
+# varying ones), and lobe_fields is the one place that turns them into a BSDF: diffuse
+# and glass weights add (emission too, which the exporter keeps); the GGX lobe's tint
+# and its dielectric, F82 and multiscatter terms add, with f0 the tint-weighted mean
+# (exact for one roughness); roughness, IOR and the dielectric edges' IOR are means
+# weighted by rough_weight (the lobe weights: luminance of w tint), ior_weight and
+# spec_ior_weight (the dielectric lobes' weights); the layer parameters are weighted by
+# the luminance of the diffuse under the layer (layer_weight its share of the whole
+# diffuse); the Multiscatter Fss is the albedo-weighted mean (spec_fss = sum w Fss^2 of
+# the Multiscatter closures over spec_fss_weight = sum w Fss of all).
+LOBE_SUMS = ("diffuse", "spec_tint", "spec_tint_f0", "rough_sum", "rough_weight", "glass_weight", "glass",
+             "glass_multiscatter", "ior_sum", "ior_weight", "layer_weight", "layer_f0", "layer_ior",
+             "layer_multiscatter", "spec_dielectric", "spec_ior_sum", "spec_ior_weight", "spec_f82", "spec_fss",
+             "spec_fss_weight")
+# The sums' weights a BSDF does not hold -> the Materials fields that keep them per
+# material, so that lobe_sums can give back a material's sums from its BSDF.
+MIX_WEIGHTS = {"rough_weight": "roughness_weight", "ior_weight": "ior_weight",
+               "spec_ior_weight": "specular_ior_weight", "spec_fss_weight": "specular_fss_weight"}
+# Rec. 709 luminance of scene-linear RGB (Blender's colour -> float, Cycles' rgb_to_gray).
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+_MIX_EPS = 1e-8
+
+
+def _times(c, w):
+    """Colours c (N,3) times per-point weights w (N,), column by column as _scale, or one
+    material's (3,) times a float."""
+    c = np.asarray(c)
+    return _scale(c, w) if c.ndim == 2 else c * w
+
+
+def _ratio(num, den, default=0.0):
+    """num / den, `default` where den is 0; colours num over per-point den column by column."""
+    num, den = np.asarray(num), np.asarray(den)
+    if num.ndim == 2 and den.ndim == 1:
+        return np.stack([_ratio(num[:, k], den, default) for k in range(3)], axis=1)
+    return np.where(den > _MIX_EPS, num / np.maximum(den, _MIX_EPS), default)
+
+
+def lobe_fields(s) -> dict:
+    """The BSDF (BSDFParams' fields, with `roughness` for alpha) of lobe sums `s` ({name
+    in LOBE_SUMS: value}): per point, (N,) and (N,3) arrays, or of one material, floats
+    and (3,) arrays."""
+    tint, glass, layer = np.asarray(s["spec_tint"]), np.asarray(s["glass_weight"]), np.asarray(s["layer_weight"])
+    f0 = _ratio(s["spec_tint_f0"], tint)
+    under = np.asarray(s["diffuse"]) @ LUMINANCE.astype(tint.dtype)
+    return dict(
+        diffuse=np.asarray(s["diffuse"]), spec_tint=tint, spec_f0=f0,
+        roughness=_ratio(s["rough_sum"], s["rough_weight"], 0.5),
+        transmission=np.minimum(glass, 1.0),
+        transmission_tint=np.clip(_ratio(s["glass"], glass, 1.0), 0.0, 1.0),
+        multiscatter=_ratio(s["glass_multiscatter"], glass), ior=_ratio(s["ior_sum"], s["ior_weight"], 1.5),
+        layer_weight=np.where(layer > _MIX_EPS, np.minimum(layer / np.maximum(under, _MIX_EPS), 1.0), 0.0),
+        layer_f0=_ratio(s["layer_f0"], layer), layer_ior=_ratio(s["layer_ior"], layer, 1.0),
+        layer_multiscatter=_ratio(s["layer_multiscatter"], layer),
+        spec_dielectric=np.clip(s["spec_dielectric"], 0.0, tint * (1 - f0)),
+        spec_ior=_ratio(s["spec_ior_sum"], s["spec_ior_weight"], 1.5), spec_f82=np.asarray(s["spec_f82"]),
+        spec_multiscatter=_ratio(s["spec_fss"], s["spec_fss_weight"]))
+
+
+def lobe_sums(p, weights) -> dict:
+    """The lobe sums of a BSDF `p` (lobe_fields' keys) whose weights the BSDF does not hold
+    are `weights` (MIX_WEIGHTS' keys): lobe_fields' inverse where it clips nothing."""
+    glass = np.asarray(p["transmission"])
+    layer = p["layer_weight"] * (np.asarray(p["diffuse"]) @ LUMINANCE.astype(glass.dtype))
+    w = weights
+    return dict(
+        diffuse=p["diffuse"], spec_tint=p["spec_tint"], spec_tint_f0=p["spec_tint"] * p["spec_f0"],
+        rough_sum=p["roughness"] * w["rough_weight"], rough_weight=w["rough_weight"], glass_weight=glass,
+        glass=_times(p["transmission_tint"], glass), glass_multiscatter=p["multiscatter"] * glass,
+        ior_sum=p["ior"] * w["ior_weight"], ior_weight=w["ior_weight"], layer_weight=layer,
+        layer_f0=_times(p["layer_f0"], layer), layer_ior=p["layer_ior"] * layer,
+        layer_multiscatter=p["layer_multiscatter"] * layer, spec_dielectric=p["spec_dielectric"],
+        spec_ior_sum=p["spec_ior"] * w["spec_ior_weight"], spec_ior_weight=w["spec_ior_weight"],
+        spec_f82=p["spec_f82"], spec_fss=p["spec_multiscatter"] * w["spec_fss_weight"],
+        spec_fss_weight=w["spec_fss_weight"])
+
+
+# The sums of the diffuse lobe and of the specular layer over it (the rest: GGX and glass).
+_DIFFUSE_SUMS = ("diffuse", "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter")
+
+
+def mix_lobes(a, b, factor, diffuse_factor=None) -> dict:
+    """Lobe sums of Mix Shader(factor, a, b): (1 - factor) a + factor b, per point
+    (factor (N,)) or of one material (a float); the diffuse and its layer by
+    `diffuse_factor` where given (light-path vertices: _mixed_sums)."""
+    out = {}
+    for name in LOBE_SUMS:
+        x, y = np.asarray(a[name]), np.asarray(b[name])
+        f = np.asarray(factor if diffuse_factor is None or name not in _DIFFUSE_SUMS else diffuse_factor)
+        f = f.astype(x.dtype) if f.ndim else f
+        out[name] = _times(x, 1 - f) + _times(y, f) if x.ndim > f.ndim else (1 - f) * x + f * y
+    return out
+
+
+# BSDFParams' (and lobe_fields') names -> the Materials fields of the same values, where
+# they differ.
+MATERIAL_FIELDS = {"spec_tint": "specular_tint", "spec_f0": "specular_f0", "spec_dielectric": "specular_dielectric",
+                   "spec_ior": "specular_ior", "spec_f82": "specular_f82", "spec_multiscatter": "specular_multiscatter"}
+# The GGX lobe's Fresnel and multiscattering fields, which params_at takes from Materials
+# as they are (their defaults: Schlick alone, single scattering).
+_GLOSSY_FIELDS = {name: MATERIAL_FIELDS[name] for name in ("spec_dielectric", "spec_ior", "spec_f82",
+                                                           "spec_multiscatter")}
 
 
 # Floor on n.wo and on 1 + wo.wi in the GGX terms: keeps them finite, in float32 too, for

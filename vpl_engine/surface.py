@@ -199,7 +199,8 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
     """Surface points at `hits` (all entries must be hits) of rays origins + t directions.
     Positions come from the barycentrics (more precise than origins + t directions).
     `from_light`: the rays carry light (light paths), and a shading normal facing away
-    from wo is kept, as Cycles' BSDFs take no light from below it."""
+    from wo is kept, as Cycles' BSDFs take no light from below it; a Mix factor that
+    reads the view is taken per lobe there (bsdf.params_at)."""
     prim = hits.prim.astype(np.int64)
     n = len(prim)
     b1 = hits.u.astype(np.float64)[:, None]
@@ -222,6 +223,7 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
                              "color": scene.corner_colors[prim].astype(np.float64)}
         attributes = {name: b0 * corner[:, 0] + b1 * corner[:, 1] + b2 * corner[:, 2]
                       for name, corner in corner_attributes.items()}
+        smooth_normal = normal.copy()   # what Fresnel and Layer Weight read: not normal- or bump-mapped
     mapped = np.flatnonzero(scene.materials.normal_texture[material] >= 0)
     if len(mapped):
         normal[mapped] = normal_mapped(scene.materials, material[mapped], uv[mapped], normal[mapped],
@@ -242,7 +244,9 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
     normal = normal * flip
     if not from_light:
         normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
-    params = bsdf.params_at(scene.materials, material, uv, attributes)
+    if attributes is not None:   # the view, as bsdf.PROGRAM_ATTRIBUTES says
+        attributes.update(incoming=wo, shading_normal=smooth_normal * flip, backfacing=~front)
+    params = bsdf.params_at(scene.materials, material, uv, attributes, from_light)
     # Relative IOR seen from wo: leaving a closed object through its back face inverts it.
     params.ior = np.where(front, params.ior, 1.0 / params.ior).astype(np.float32)
     return SurfacePoints(

@@ -340,23 +340,26 @@ def test_missing_texture_is_magenta_and_named(tmp_path):
     assert len([w for w in s.warnings if "no_such_texture.png" in w and "magenta" in w]) == 1
 
 
-def test_unsupported_nodes_are_neutral_and_named_once():
+def test_unsupported_nodes_are_neutral_and_named_once(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))   # the Brick Texture's bake
     toon = [node_material(f"Toon{i}", lambda n, l: shader(n, "ShaderNodeBsdfToon").outputs[0]) for i in range(2)]
 
-    def fresnel_mix(n, l):
+    def brick_mix(n, l):
         node = n.new("ShaderNodeMixShader")
-        l.new(n.new("ShaderNodeTexBrick").outputs["Fac"], node.inputs[0])   # factor: default 0.5 used
+        l.new(n.new("ShaderNodeTexBrick").outputs["Fac"], node.inputs[0])
         l.new(shader(n, "ShaderNodeBsdfDiffuse", Color=(1.0, 1.0, 1.0)).outputs[0], node.inputs[1])
-        l.new(shader(n, "ShaderNodeEmission", Color=(1.0, 1.0, 1.0), Strength=2.0).outputs[0], node.inputs[2])
+        l.new(shader(n, "ShaderNodeBsdfDiffuse", Color=(0.0, 0.0, 1.0)).outputs[0], node.inputs[2])
         return node.outputs[0]
 
-    s, rows = exported(*toon, node_material("FresnelMix", fresnel_mix))
+    s, rows = exported(*toon, node_material("BrickMix", brick_mix))
     for name in ("Toon0", "Toon1"):
         assert_row(row(s, rows[name]), diffuse=0.8, specular_tint=0.0, emission=0.0)
-    assert_row(row(s, rows["FresnelMix"]), diffuse=0.5, emission=1.0)
+    # A factor the evaluator does not know is baked by Cycles: the mix varies per point.
+    assert s.materials.mix_texture[rows["BrickMix"]] >= 0
+    assert any("Brick Texture" in w and "baked by Cycles" in w for w in s.warnings)
     unsupported = [w for w in s.warnings if "unsupported" in w]
     assert len(unsupported) == 1
-    assert unsupported[0].count("Toon BSDF") == 1 and "Brick Texture" in unsupported[0]
+    assert unsupported[0].count("Toon BSDF") == 1 and "Brick Texture" not in unsupported[0]
     assert "'Toon0'" in unsupported[0] and "'Toon1'" in unsupported[0]
 
 
