@@ -524,8 +524,9 @@ def test_image_alpha_into_principled_alpha_and_a_mix_factor_renders(tmp_path):
     ("ShaderNodeLayerWeight", "Facing", {"Blend": 0.5}, 1 / 3),   # 2 int (1 - mu) mu dmu
     ("ShaderNodeLayerWeight", "Fresnel", {"Blend": 1 / 3}, 0.0919)])   # eta = 1 / (1 - blend)
 def test_view_dependent_mix_factor_takes_its_view_average(kind, output, settings, expected):
-    """Fresnel and Layer Weight feeding a Mix Shader: the one BSDF per material holds the
-    factor's cosine-weighted average over the view, named as an approximation."""
+    """Fresnel and Layer Weight feeding a Mix Shader: the mix varies per point, and the
+    material's own row, which holds what cannot (the emission), is the constant merge at
+    the factor's cosine-weighted average over the view, named as an approximation."""
     def build(n, l):
         factor = shader(n, kind, **settings)
         mix = n.new("ShaderNodeMixShader")
