@@ -39,7 +39,7 @@ graph's height (`bump_texture`, Strength, Distance, Invert), or a Bump over such
 Normal Map; anything else there is named and rendered flat. A Displacement node on the
 Material Output is the bump Cycles' Bump Only displacement makes of it
 (`bump_object_space` for its Object space). Mixed closures keep the normal of the one
-with the most weight.
+with the most weight. The material's Bump Map Correction is `bump_correction`.
 
 Principled (v2, as Cycles' svm_node_principled_bsdf): diffuse = base (1 - metallic)(1 -
 transmission). The GGX lobe holds two of its closures. The metal (weight metallic):
@@ -339,10 +339,10 @@ class MaterialTable:
             return dict(DEFAULT_MATERIAL, name=material.name, diffuse=(0, 0, 0))
         closure = self._shader(linked_source(output.inputs["Surface"]), depth=0)
         closure = self._with_displacement(closure, material, output.inputs["Displacement"])
-        correction = getattr(getattr(material, "cycles", None), "use_bump_map_correction", True)
-        if correction and ("normal" in closure.textures or "bump" in closure.textures):
-            self._note("ignored", "Bump Map Correction (the grazing-light shadowing of mapped normals)")
-        return closure.entry(material.name)
+        entry = closure.entry(material.name)
+        # Cycles' default is on; it matters only under a mapped normal (bsdf.bump_shadowing).
+        entry["bump_correction"] = int(bool(getattr(getattr(material, "cycles", None), "use_bump_map_correction", True)))
+        return entry
 
     def _shader(self, source, depth):
         """The Closure produced by output socket `source` (None = no shader: black)."""

@@ -364,6 +364,34 @@ def layer_lookup(table, rows, mu) -> np.ndarray:
     return low + f * (np.take(flat, j + 1) - low)
 
 
+def bump_shadowing(cos_smooth, cos_mapped, smooth_mapped, alpha2):
+    """Cycles' bump_shadowing_term (closure/bsdf.h) of a mapped normal N for light arriving
+    from wi, from cos_smooth = Ns.wi, cos_mapped = N.wi, smooth_mapped = Ns.N (Ns the
+    smooth normal) and alpha2 (surface.bump_alpha2; 0 without Bump Map Correction), in
+    their dtype, broadcasting: (every lobe's factor, the diffuse's). Every lobe is 0 where
+    wi and N lie on different sides of the smooth surface than they should (light leaking
+    to the back of opaque geometry); the diffuse is further dimmed by the GGX shadowing
+    G1(alpha2, |Ns.wi|), alpha2 = min(tan^2 d / 8, 1) for the deviation d of N from Ns
+    (Conty Estevez et al. 2019, "A Microfacet-Based Shadowing Function to Solve the Bump
+    Terminator Problem"). 1 and 1 where N = Ns."""
+    lobes = (cos_smooth * smooth_mapped * cos_mapped >= 0).astype(np.result_type(cos_smooth, alpha2))
+    cos_i = np.abs(cos_smooth)
+    tan2 = 1 / np.maximum(cos_i * cos_i, TINY) - 1
+    g1 = 2 / (1 + np.sqrt(1 + alpha2 * np.maximum(tan2, 0)))
+    softened = np.where(cos_i < 1e-6, 0, g1)
+    return lobes, lobes * np.where(alpha2 > 0, softened, 1).astype(lobes.dtype)
+
+
+def bump_factors(bump, n, wi):
+    """bump_shadowing (N,) of points with `bump` = (smooth normals, alpha2)
+    (SurfacePoints.bump) at their normals n for light from wi, float64; (None, None) for
+    bump None."""
+    if bump is None:
+        return None, None
+    smooth, alpha2 = _f64(*bump)
+    return bump_shadowing(_dot(smooth, wi), _dot(n, wi), _dot(smooth, n), alpha2)
+
+
 def is_delta(params) -> np.ndarray:
     """True where the surface has no non-delta lobe (mirror, smooth glass, or black):
     camera paths continue through it, it holds no VPLs and VPLs do not light it."""
@@ -920,37 +948,50 @@ def _glass_rows(params, cos_o):
     return np.flatnonzero(has_rough_glass(params) & (cos_o > 0))
 
 
-def evaluate(params, n, wo, wi, adjoint=False, sampled=False) -> np.ndarray:
+def evaluate(params, n, wo, wi, adjoint=False, sampled=False, bump=None) -> np.ndarray:
     """f(wo, wi) without the cosine, non-delta lobes only, (N,3) float64; `adjoint` when
     wo points towards the light (a VPL's incoming direction); `sampled` (bool or (N,)) for
     estimators that divide by pdf() and for connections that Cycles makes by BSDF
-    sampling: only the refractions sample() produces (rough_glass)."""
+    sampling: only the refractions sample() produces (rough_glass). `bump`: the points'
+    (smooth normals, alpha2) (SurfacePoints.bump) for bump_shadowing from wi (camera
+    side), or None."""
     n, wo, wi = _f64(n, wo, wi)
     cos_o, cos_i, wo_wi = _dot(n, wo), _dot(n, wi), _dot(wo, wi)
-    f = _value(view(params, n, wo, layered=not adjoint), cos_i, wo_wi, diffuse_scale=_wi_layer(params, cos_i, adjoint))
+    lobes, diffuse = bump_factors(bump, n, wi)
+    f = _value(view(params, n, wo, layered=not adjoint), cos_i, wo_wi,
+               diffuse_scale=_diffuse_scale(params, cos_i, adjoint, diffuse))
     _add_rough_glass(params, _glass_rows(params, cos_o), cos_o, cos_i, wo_wi, f=f, adjoint=adjoint, sampled=sampled)
-    return f
+    return _scale(f, lobes) if lobes is not None else f
 
 
-def _wi_layer(params, cos_i, adjoint):
-    """_value's diffuse_scale: the layer seen from wi on light paths, None elsewhere."""
-    return layer(params, np.maximum(cos_i, 0.0)) if adjoint and has_layer(params).any() else None
+def _diffuse_scale(params, cos_i, adjoint, bump_diffuse=None):
+    """_value's diffuse_scale: the layer seen from wi on light paths, times bump_shadowing's
+    diffuse factor where given; None where neither applies."""
+    scale = layer(params, np.maximum(cos_i, 0.0)) if adjoint and has_layer(params).any() else None
+    if bump_diffuse is None:
+        return scale
+    return bump_diffuse if scale is None else scale * bump_diffuse
 
 
-def evaluate_points(params, v, index, cos_i, wo_wi, adjoint=False, sampled=False, glass=None) -> np.ndarray:
+def evaluate_points(params, v, index, cos_i, wo_wi, adjoint=False, sampled=False, glass=None,
+                    shadowing=None) -> np.ndarray:
     """evaluate() at pairs whose points are entries `index` of params and of their View v
     (computed once per point, seen from the points' wo, `layered` unless `adjoint`), given
     the pairs' n.wi and wo.wi: a View per pair costs more than the rest of the evaluation
     (the gather's rough glass blocks); `glass`, the GlassView of the entries from
     glass.first on (or None: no rough glass among them); `sampled` as evaluate's, per pair
-    if an array."""
+    if an array; `shadowing`, bump_shadowing's (lobes, diffuse) factors per pair, or None."""
+    lobes, diffuse = (None, None) if shadowing is None else shadowing
     all_glass = glass is not None and len(index) > 0 and index.min() >= glass.first
     if all_glass and glass.bare:
-        return glass_value(glass, index - glass.first, cos_i, wo_wi, sampled)
+        f = glass_value(glass, index - glass.first, cos_i, wo_wi, sampled)
+        return f if lobes is None else _scale(f, lobes)
     glossy = np.take(v.glossy, index)
     taken = v.take(index) if glossy.any() else View(np.take(v.diffuse, index, axis=1), *[None] * 5, glossy)
     cos_i = np.asarray(cos_i, np.float64)
     scale = layer(params, np.maximum(cos_i, 0.0), index) if adjoint else None
+    if diffuse is not None:
+        scale = diffuse if scale is None else scale * diffuse
     f = _value(taken, cos_i, np.asarray(wo_wi, np.float64), diffuse_scale=scale)
     if all_glass:
         f += glass_value(glass, index - glass.first, cos_i, wo_wi, sampled)
@@ -958,20 +999,22 @@ def evaluate_points(params, v, index, cos_i, wo_wi, adjoint=False, sampled=False
         at = np.flatnonzero(index >= glass.first)
         f[at] += glass_value(glass, np.take(index, at) - glass.first, cos_i[at], np.take(wo_wi, at),
                              _take_flag(sampled, at))
-    return f
+    return f if lobes is None else _scale(f, lobes)
 
 
-def evaluate_with_pdf(params, n, wo, wi):
-    """(evaluate(), pdf()) of the same directions, sharing their common terms."""
+def evaluate_with_pdf(params, n, wo, wi, bump=None):
+    """(evaluate(), pdf()) of the same directions, sharing their common terms; `bump` as
+    evaluate's (the pdf is sampling's, without it)."""
     n, wo, wi = _f64(n, wo, wi)
     v = view(params, n, wo)
     cos_o, cos_i, wo_wi = _dot(n, wo), _dot(n, wi), _dot(wo, wi)
     q, denom2 = _half_vector_of(v, cos_i, wo_wi)
     lobes = _lobes(params, n, wo)
     pdf = _density(v, lobes, cos_i, wo_wi, denom2)
-    f = _value(v, cos_i, wo_wi, (q, denom2))
+    shadowed, diffuse = bump_factors(bump, n, wi)
+    f = _value(v, cos_i, wo_wi, (q, denom2), diffuse_scale=diffuse)
     _add_rough_glass(params, np.flatnonzero(lobes.rough_glass), cos_o, cos_i, wo_wi, f, pdf, lobes.p_glass)
-    return f, pdf
+    return (f if shadowed is None else _scale(f, shadowed)), pdf
 
 
 def pdf(params, n, wo, wi) -> np.ndarray:
@@ -1016,7 +1059,7 @@ def _refract(wo, n, eta, cos_t):
     return _scale(wo, -1.0 / eta) + _scale(n, cos_o / eta - cos_t)
 
 
-def sample(params, n, wo, u, adjoint=False, light_sample=None):
+def sample(params, n, wo, u, adjoint=False, light_sample=None, bump=None):
     """Sample wi ~ the BSDF: lobe chosen by albedo estimate (u[:,0]), direction from
     u[:,1:3] (rough glass: reflection or refraction by where u[:,0] falls in its share).
     Returns (wi (N,3), weight = f|cos|/pdf (N,3), pdf (N,), delta (N,) bool); `adjoint`
@@ -1029,7 +1072,8 @@ def sample(params, n, wo, u, adjoint=False, light_sample=None):
     there rough glass also refracts through the half vectors sampling never refracts
     through (rough_glass), which a cosine lobe on the far side reaches: each such point
     takes it or the BSDF's sampling with probability 1/2 (u[:,0]), weighted by the
-    mixture pdf (the one returned)."""
+    mixture pdf (the one returned). `bump` as evaluate's: on the weights of non-delta
+    samples (Cycles' delta closures have no bump shadowing)."""
     n, wo, u = _f64(n, wo, u)
     lobes = _lobes(params, n, wo, adjoint)
     mixed = lobes.rough_glass & (np.zeros(len(n), bool) if light_sample is None else np.asarray(light_sample, bool))
@@ -1076,9 +1120,12 @@ def sample(params, n, wo, u, adjoint=False, light_sample=None):
     cos_o, cos_i, wo_wi = _dot(n, wo), _dot(n, wi), _dot(wo, wi)
     q, denom2 = _half_vector_of(v, cos_i, wo_wi)
     smooth_pdf = _density(v, lobes, cos_i, wo_wi, denom2)
-    f = _value(v, cos_i, wo_wi, (q, denom2), diffuse_scale=_wi_layer(params, cos_i, adjoint))
+    shadowed, diffuse = bump_factors(bump, n, wi)
+    f = _value(v, cos_i, wo_wi, (q, denom2), diffuse_scale=_diffuse_scale(params, cos_i, adjoint, diffuse))
     _add_rough_glass(params, np.flatnonzero(lobes.rough_glass), cos_o, cos_i, wo_wi, f, smooth_pdf, lobes.p_glass, adjoint,
                      sampled=~mixed)
+    if shadowed is not None:
+        f = _scale(f, shadowed)
     smooth_pdf = np.where(mixed, 0.5 * (smooth_pdf + np.maximum(-cos_i, 0.0) / np.pi), smooth_pdf)
     chosen = use_diffuse | use_glossy | use_glass | delta
     smooth = chosen & ~delta & (smooth_pdf > 0)

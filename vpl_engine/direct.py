@@ -38,15 +38,16 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
     if n == 0 or not lights.has_emitters:
         return total
     position, normal, geo, wo, params = points.position, points.normal, points.geo_normal, points.wo, points.params
+    bump = points.bump()
     for j in range(num_samples):
         u = np.stack([draw(DIMS_PER_SAMPLE * j + k) for k in range(DIMS_PER_SAMPLE)], axis=1)
         if strategy in ("mis", "light"):
             ls = lights.sample_direct(position, normal, u[:, 0:3])
             cos = _dot(normal, ls.wi)
             if strategy == "mis":
-                f, pdf_bsdf = bsdf.evaluate_with_pdf(params, normal, wo, ls.wi)
+                f, pdf_bsdf = bsdf.evaluate_with_pdf(params, normal, wo, ls.wi, bump)
             else:
-                f = bsdf.evaluate(params, normal, wo, ls.wi)
+                f = bsdf.evaluate(params, normal, wo, ls.wi, bump=bump)
             contribution = f * np.abs(cos)[:, None] * ls.radiance_over_pdf
             if strategy == "mis":
                 mis = sampling.power_heuristic(ls.pdf_w, pdf_bsdf)
@@ -59,7 +60,7 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                 visible = ~accel.occluded(origins, wi, 0.0, tmax)
                 total[rows] += contribution[rows] * visible[:, None]
         if strategy in ("mis", "bsdf") and lights.has_area_emitters:
-            wi, weight, pdf_b, delta = bsdf.sample(params, normal, wo, u[:, 3:6])
+            wi, weight, pdf_b, delta = bsdf.sample(params, normal, wo, u[:, 3:6], bump=bump)
             rows = np.flatnonzero(~delta & scatters(points, wi) & np.any(weight > 0, axis=1))
             if len(rows):
                 wi = wi[rows]

@@ -22,8 +22,9 @@ MATERIAL_MAXIMA = {"emission": np.inf, "ior": np.inf, "layer_ior": np.inf, "spec
 _OPTIONAL_MATERIAL_FIELDS = dict(
     alpha=1.0, alpha_texture=-1, normal_texture=-1, normal_strength=1.0, normal_space=0, bump_texture=-1,
     bump_strength=1.0, bump_distance=1.0, specular_dielectric=(0.0, 0.0, 0.0), specular_ior=1.5,
-    specular_f82=(0.0, 0.0, 0.0), specular_multiscatter=(0.0, 0.0, 0.0), bump_object_space=0)
-_INT_MATERIAL_FIELDS = {"alpha_texture", "normal_texture", "normal_space", "bump_texture", "bump_object_space"}
+    specular_f82=(0.0, 0.0, 0.0), specular_multiscatter=(0.0, 0.0, 0.0), bump_object_space=0, bump_correction=0)
+_INT_MATERIAL_FIELDS = {"alpha_texture", "normal_texture", "normal_space", "bump_texture", "bump_object_space",
+                        "bump_correction"}
 # Materials.normal_space: the space of a normal map's texels, by index (Blender's Normal
 # Map node's `space` names).
 NORMAL_SPACES = ("TANGENT", "WORLD", "BLENDER_WORLD", "OBJECT", "BLENDER_OBJECT")
@@ -98,6 +99,9 @@ class Materials:
     bump_strength, bump_distance (M,) the Bump node's (the distance negative when inverted)
     bump_object_space (M,) int32 1: the distance is in object space (a Displacement node's
         Object space), scaled at each point by the instance's stretch along the normal
+    bump_correction (M,) int32 1: Cycles' Bump Map Correction, the grazing-light shadowing
+        of the diffuse under a mapped normal (bsdf.bump_shadowing); 0 by default (the
+        exporter sets Blender's default, on)
     specular_dielectric (M,3), specular_ior (M,), specular_f82 (M,3),
     specular_multiscatter (M,3): the GGX lobe's Fresnel terms beyond Schlick's and its
         Multiscatter GGX Fss (bsdf.py)
@@ -134,6 +138,7 @@ class Materials:
     bump_strength: np.ndarray = None
     bump_distance: np.ndarray = None
     bump_object_space: np.ndarray = None
+    bump_correction: np.ndarray = None
     specular_dielectric: np.ndarray = None
     specular_ior: np.ndarray = None
     specular_f82: np.ndarray = None
@@ -687,6 +692,7 @@ class Scene:
                 setattr(m, name, np.full((count,) + np.shape(default), default, dtype))
         m.normal_space = np.clip(m.normal_space, 0, len(NORMAL_SPACES) - 1).astype(np.int32)
         m.bump_object_space = (np.asarray(m.bump_object_space) != 0).astype(np.int32)
+        m.bump_correction = (np.asarray(m.bump_correction) != 0).astype(np.int32)
         for name in ("diffuse", "specular_tint", "specular_f0", "dielectric_f0", "emission", "roughness",
                      "transmission", "metallic", "diffuse_scale", "ior", "transmission_tint", "multiscatter",
                      "layer_weight", "layer_f0", "layer_ior", "layer_multiscatter", "alpha",

@@ -25,18 +25,39 @@ class SurfacePoints:
     material: np.ndarray     # (N,) int32
     pixel: np.ndarray        # (N,) int64 index into the camera window (row-major, top-down), -1 if none
     throughput: np.ndarray   # (N,3) camera-path weight up to here (delta bounces), excluding 1/aa_samples
+    # Cycles' bump shadowing of mapped normals (bsdf.bump_shadowing); None where no point
+    # has a mapped normal: the smooth (interpolated) normal, flipped as `normal` (equal to
+    # it where nothing is mapped), and the correction's GGX alpha^2 (bump_alpha2; 0 where
+    # it is off or nothing is mapped).
+    smooth_normal: np.ndarray = None   # (N,3)
+    bump_alpha2: np.ndarray = None     # (N,)
 
     def take(self, index) -> "SurfacePoints":
-        return SurfacePoints(*(getattr(self, f.name).take(index) if f.name == "params" else getattr(self, f.name)[index]
-                               for f in fields(self)))
+        def pick(name):
+            value = getattr(self, name)
+            return value.take(index) if name == "params" else None if value is None else value[index]
+        return SurfacePoints(*(pick(f.name) for f in fields(self)))
 
     def __len__(self):
         return len(self.position)
 
+    def bump(self, index=slice(None)):
+        """bsdf.evaluate's `bump` of points `index`: (smooth normals, alpha2), or None."""
+        return None if self.smooth_normal is None else (self.smooth_normal[index], self.bump_alpha2[index])
+
     @classmethod
     def concatenate(cls, parts) -> "SurfacePoints":
-        return cls(*(bsdf.BSDFParams.concatenate([p.params for p in parts]) if f.name == "params"
-                     else np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
+        bumped = any(p.smooth_normal is not None for p in parts)
+
+        def joined(name):
+            if name == "params":
+                return bsdf.BSDFParams.concatenate([p.params for p in parts])
+            if name in ("smooth_normal", "bump_alpha2") and not bumped:
+                return None
+            defaults = {"smooth_normal": lambda p: p.normal, "bump_alpha2": lambda p: np.zeros(len(p))}
+            return np.concatenate([defaults[name](p) if getattr(p, name) is None else getattr(p, name)
+                                   for p in parts])
+        return cls(*(joined(f.name) for f in fields(cls)))
 
 
 def take_hits(hits, index) -> Hits:
@@ -223,11 +244,12 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
         attributes = {name: b0 * corner[:, 0] + b1 * corner[:, 1] + b2 * corner[:, 2]
                       for name, corner in corner_attributes.items()}
     mapped = np.flatnonzero(scene.materials.normal_texture[material] >= 0)
+    bumped = np.flatnonzero(scene.materials.bump_texture[material] >= 0)
+    smooth = normal.copy() if len(mapped) or len(bumped) else None
     if len(mapped):
         normal[mapped] = normal_mapped(scene.materials, material[mapped], uv[mapped], normal[mapped],
                                        corners[mapped], cuv[mapped], scene.triangle_instance[prim[mapped]],
                                        scene.instance_transform, _rows(attributes, mapped))
-    bumped = np.flatnonzero(scene.materials.bump_texture[material] >= 0)
     if len(bumped):
         normal[bumped] = bump_mapped(scene.materials, material[bumped], uv[bumped], normal[bumped],
                                      corners[bumped], cuv[bumped], scene.triangle_instance[prim[bumped]],
@@ -242,10 +264,24 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
     normal = normal * flip
     if not from_light:
         normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
+    alpha2 = None
+    if smooth is not None:
+        smooth = smooth * flip
+        alpha2 = bump_alpha2(smooth, normal, scene.materials.bump_correction[material] != 0)
     params = bsdf.params_at(scene.materials, material, uv, attributes)
     # Relative IOR seen from wo: leaving a closed object through its back face inverts it.
     params.ior = np.where(front, params.ior, 1.0 / params.ior).astype(np.float32)
     return SurfacePoints(
         position=position, normal=normal, geo_normal=geo, wo=wo, params=params, material=material,
         pixel=np.full(n, -1, np.int64) if pixel is None else np.asarray(pixel, np.int64),
-        throughput=np.ones((n, 3)) if throughput is None else np.asarray(throughput, np.float64))
+        throughput=np.ones((n, 3)) if throughput is None else np.asarray(throughput, np.float64),
+        smooth_normal=smooth, bump_alpha2=alpha2)
+
+
+def bump_alpha2(smooth, normal, correction):
+    """(N,) the GGX alpha^2 of Cycles' Bump Map Correction (bump_shadowing_term) at shading
+    normals `normal` that deviate from the smooth ones by d: min(tan^2 d / 8, 1), 0 where
+    `correction` (N,) is off or they agree."""
+    cos2 = np.square(np.sum(smooth * normal, axis=1))
+    tan2 = 1 / np.maximum(cos2, 1e-300) - 1
+    return np.where(correction & (cos2 < 1), np.clip(0.125 * tan2, 0.0, 1.0), 0.0)

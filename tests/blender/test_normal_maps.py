@@ -5,11 +5,9 @@ one with the bumps' object-space normal map
 (Object and Blender Object) or a Displacement node's height (Bump Only displacement,
 Object and World space) on the plane turned and scaled non-uniformly, under a grazing sun; a
 bumped rough glass plate (Glass BSDF, Principled transmission) lit through from below
-or from above: the image mean within 3% and every 8x8 block within 5%.
-
-Cycles' Bump Map Correction (on by default) also dims diffuse light at grazing angles on
-mapped normals (a microfacet shadowing term, closure/bsdf.h bump_shadowing_term), which
-the engine does not have: the reference has it off, and the engine names it."""
+or from above: the image mean within 3% and every 8x8 block within 5%; with Cycles' Bump
+Map Correction off and on (its default: a microfacet shadowing term that dims diffuse
+light at grazing angles on mapped normals, closure/bsdf.h bump_shadowing_term)."""
 import math
 
 import bpy
@@ -78,9 +76,9 @@ STRETCH = (1.8, 1.6, 0.6)
 STRETCHED_DISTANCE = 0.5
 
 
-def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse"):
+def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse", correction=False):
     mat = bpy.data.materials.new(f"Bumpy {kind}")
-    mat.cycles.use_bump_map_correction = False
+    mat.cycles.use_bump_map_correction = correction
     tree = mat.node_tree
     tree.nodes.clear()
     out = tree.nodes.new("ShaderNodeOutputMaterial")
@@ -138,9 +136,9 @@ def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse"):
     return mat
 
 
-def bumpy_scene(kind, folder):
+def bumpy_scene(kind, folder, correction=False):
     scene = reset_blender()
-    plane = add_plane(scene, size=3.0, material=mapped_material(kind, folder), name="Bumpy")
+    plane = add_plane(scene, size=3.0, material=mapped_material(kind, folder, correction=correction), name="Bumpy")
     plane.data.uv_layers.new(name="UVMap")
     if kind in TRANSFORMED:
         # Tilted and turned, and scaled unevenly (its normal's direction too: flatter
@@ -154,12 +152,12 @@ def bumpy_scene(kind, folder):
     return scene
 
 
-def glass_scene(shader, folder, below):
+def glass_scene(shader, folder, below, correction=False):
     """The bumped plane of rough glass, over nothing, lit by a sun shining up through it
     from `below` or grazing it from above: the camera sees it refracted or reflected by
     the bumped normals."""
     scene = reset_blender()
-    plane = add_plane(scene, size=3.0, material=mapped_material("bump", folder, shader), name="Bumpy")
+    plane = add_plane(scene, size=3.0, material=mapped_material("bump", folder, shader, correction), name="Bumpy")
     plane.data.uv_layers.new(name="UVMap")
     if below:
         add_light(scene, "SUN", (0, 0, -5), (math.radians(155), 0, math.radians(30)), energy=3.0, angle=0.0)
@@ -200,11 +198,23 @@ def test_bumped_rough_glass_matches_cycles(tmp_path, shader, below):
     assert_matches_cycles(lambda: glass_scene(shader, tmp_path, below), tmp_path, cycles_samples=256, aa_samples=64)
 
 
-def test_bump_map_correction_is_named(tmp_path):
-    scene = bumpy_scene("bump", tmp_path)
-    bpy.data.materials["Bumpy bump"].cycles.use_bump_map_correction = True
-    configure_vpl(scene)
-    assert any("Bump Map Correction" in w for w in export_scene().warnings)
+@pytest.mark.parametrize("kind", ["normal_map", "bump", "noise_bump", "wave_normal_map", "displacement_object"])
+def test_bump_map_correction_matches_cycles(tmp_path, kind):
+    assert_matches_cycles(lambda: bumpy_scene(kind, tmp_path, correction=True), tmp_path)
+
+
+@pytest.mark.parametrize("below", [True, False], ids=["refracted", "reflected"])
+def test_bumped_rough_glass_with_bump_map_correction_matches_cycles(tmp_path, below):
+    assert_matches_cycles(lambda: glass_scene("ShaderNodeBsdfPrincipled", tmp_path, below, correction=True), tmp_path,
+                          cycles_samples=256, aa_samples=64)
+
+
+@pytest.mark.parametrize("correction", [False, True])
+def test_bump_map_correction_is_exported(tmp_path, correction):
+    bumpy_scene("bump", tmp_path, correction)
+    scene = export_scene()
+    assert scene.materials.bump_correction[0] == correction
+    assert not [w for w in scene.warnings if "Bump Map Correction" in w]
 
 
 def test_true_displacement_is_named(tmp_path):

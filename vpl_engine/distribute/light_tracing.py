@@ -90,6 +90,12 @@ def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_st
             # Soft-falloff sphere lights start at their centre; their falloff applies here.
             beta = beta * emitted.first_hit_factor(path, points.position)[:, None]
         beta = beta * _arrival_correction(points)[:, None]
+        # Cycles' bump shadowing sees the light from wo here: a constant of the VPL and of
+        # the bounce from it (docs/ALGORITHMS.md 14).
+        shadowed, diffuse = bsdf.bump_factors(points.bump(), points.normal, points.wo)
+        if shadowed is not None:
+            beta = beta * shadowed[:, None]
+            points.params.diffuse = (points.params.diffuse * diffuse[:, None]).astype(np.float32)
         lit = beta.max(axis=1) > 0
         origin, direction, beta, path, points = origin[lit], direction[lit], beta[lit], path[lit], points.take(lit)
         store = ~bsdf.is_delta(points.params)
