@@ -122,12 +122,20 @@ class _Ends:
     first_glass: int        # entries from here on have a rough glass lobe
     layers: np.ndarray      # bsdf.layer_table of the entries, or None (layered, or no layer)
     glass: bsdf.GlassView   # of the entries from first_glass on, or None (none there)
+    # Bump shadowing (bsdf.bump_shadowing) of receivers with mapped normals, None where
+    # none has one: the smooth normals (N,3), Ns.N (N,), alpha2 (N,), and which entries
+    # have a mapped normal (N,) bool.
+    smooth_normal: np.ndarray = None
+    smooth_dot: np.ndarray = None
+    bump_alpha2: np.ndarray = None
+    bumped: np.ndarray = None
 
     @classmethod
-    def build(cls, index, position, normal, direction, params, eps, layered):
+    def build(cls, index, position, normal, direction, params, eps, layered, bump=None):
         """`layered`: the camera side is `direction` (receivers; VPLs of a transposed
         gather); elsewhere the layer over a diffuse is seen from the other end, per pair,
-        and such entries take the glossy path."""
+        and such entries take the glossy path. `bump`: SurfacePoints.bump of receivers
+        (light from the other end), or None."""
         normal = np.ascontiguousarray(normal, np.float32)
         direction = np.ascontiguousarray(direction, np.float32)
         per_pair = np.zeros(len(index), bool) if layered else bsdf.has_layer(params)
@@ -141,10 +149,16 @@ class _Ends:
         first_glass = int(np.count_nonzero(kind < 2))
         glass = bsdf.glass_view(params.take(slice(first_glass, None)), normal[first_glass:], direction[first_glass:],
                                 adjoint=not layered, first=first_glass) if first_glass < len(index) else None
-        return cls(np.take(index, order), position, _records(position), _records(position + np.float32(eps) * normal),
+        ends = cls(np.take(index, order), position, _records(position), _records(position + np.float32(eps) * normal),
                    normal, direction, params, bsdf.view(params, normal, direction, np.float32, layered),
                    int(np.count_nonzero(kind == 0)), first_glass, bsdf.layer_table(params) if per_pair.any() else None,
                    glass)
+        if bump is not None:
+            smooth = np.ascontiguousarray(np.take(bump[0], order, axis=0), np.float32)
+            ends.smooth_normal, ends.smooth_dot = smooth, _dot(smooth, normal)
+            ends.bump_alpha2 = np.take(bump[1], order).astype(np.float32)
+            ends.bumped = (ends.bump_alpha2 > 0) | np.any(smooth != normal, axis=1)
+        return ends
 
     def radiant(self, power):
         """power * (diffuse, spec_base, spec_edge): three (N,3) float32 matrices."""
@@ -271,6 +285,7 @@ class _Pairs:
     dot_x: np.ndarray       # (R,C) dense n_x . (y - x)
     dot_y: np.ndarray       # (R,C) dense n_y . (x - y)
     wo_w: np.ndarray        # (R,C) dense wo . (y - x) if asked for (glossy receivers), else empty
+    smooth_w: np.ndarray    # (R,C) dense smooth normal . (y - x) if asked for (bumped receivers), else empty
     win_w: np.ndarray       # (R,C) dense w_in . (x - y) if asked for (glossy VPLs), else empty
     idx: np.ndarray         # (M,) flat index of the surviving pairs, row-major
     rows: np.ndarray        # (M,) their receiver row
@@ -292,8 +307,20 @@ class _Gather:
         self.radiant = vpls.radiant(power)
         self.radiant_t = np.concatenate([c.T for c in self.radiant])    # (9,N) channels-first
 
-    def _pairs(self, r0, r1, v0, v1, margin, wo_w, win_w, scratch, offset):
-        """_Pairs of block (r0:r1, v0:v1), with the wo / w_in products if `wo_w` / `win_w`,
+    def _bumped(self, r0, r1):
+        """Whether receivers r0:r1 have a mapped normal (bump shadowing)."""
+        return self.rec.bumped is not None and bool(self.rec.bumped[r0:r1].any())
+
+    def _shadowing(self, r0, rows, cos_x, smooth_x):
+        """bsdf.bump_shadowing (lobes, diffuse) of pairs of receivers r0 + rows towards
+        unit directions whose cosines with their normals and smooth normals are given."""
+        rec = self.rec
+        return bsdf.bump_shadowing(smooth_x, cos_x, np.take(rec.smooth_dot[r0:], rows),
+                                   np.take(rec.bump_alpha2[r0:], rows))
+
+    def _pairs(self, r0, r1, v0, v1, margin, wo_w, win_w, scratch, offset, smooth_w=False):
+        """_Pairs of block (r0:r1, v0:v1), with the wo / w_in / smooth normal products if
+        `wo_w` / `win_w` / `smooth_w`,
         between the ends offset along their normals if `offset` (_Ends.origins); arrays
         in `scratch`."""
         rec, vpl = self.rec, self.vpl
@@ -304,7 +331,8 @@ class _Gather:
         centre = vpl.position[v0]
         x = rec.position[r0:r1] - centre
         y = vpl.position[v0:v1] - centre
-        left = np.concatenate([_homogeneous(rec.normal[r0:r1], x)] + [_homogeneous(rec.direction[r0:r1], x)] * wo_w)
+        left = np.concatenate([_homogeneous(rec.normal[r0:r1], x)] + [_homogeneous(rec.direction[r0:r1], x)] * wo_w
+                              + ([_homogeneous(rec.smooth_normal[r0:r1], x)] if smooth_w else []))
         right = np.ones((4, C), np.float32)
         right[:3] = y.T
         along_x = _matmul(left, right, scratch("along_x", (len(left), C)))
@@ -321,7 +349,8 @@ class _Gather:
         x = _take_points((rec.origins if offset else rec.records)[r0:r1], rows, scratch("x", n, np.complex128))
         w = _take_points((vpl.origins if offset else vpl.records)[v0:v1], cols, scratch("w", n, np.complex128))
         w -= x
-        return _Pairs(dot_x, dot_y, along_x[R:], along_y[:, C:], idx, rows, cols, x, w)
+        return _Pairs(dot_x, dot_y, along_x[R:R + R * wo_w], along_x[R + R * wo_w:], along_y[:, C:], idx, rows, cols,
+                      x, w)
 
     @staticmethod
     def _squared_norms(w, scratch):
@@ -345,14 +374,16 @@ class _Gather:
         Pairs facing away are culled before tracing (zero powers and black receivers never
         reach the blocks); the rest of the work is done on the visible pairs only."""
         glossy_x, glossy_y = self.rec.first_glossy < r1, self.vpl.first_glossy < v1
-        p = self._pairs(r0, r1, v0, v1, 0.0, glossy_x, glossy_y, scratch, offset=True)
+        bumped = self._bumped(r0, r1)
+        p = self._pairs(r0, r1, v0, v1, 0.0, glossy_x, glossy_y, scratch, offset=True, smooth_w=bumped)
         n = len(p.idx)
         # Both ends face each other (cosines > 0), so ends offset along their normals leave
         # their surfaces towards each other: the segment between them is the shadow ray.
         rays = _Rays(p.x[:, :3], p.w[:, :3], _ones(scratch, n))
-        return rays, lambda visible: (self._vpl_shade(r0, r1, v0, v1, glossy_x, glossy_y, p, visible, scratch), n)
+        return rays, lambda visible: (self._vpl_shade(r0, r1, v0, v1, glossy_x, glossy_y, bumped, p, visible, scratch),
+                                      n)
 
-    def _vpl_shade(self, r0, r1, v0, v1, glossy_x, glossy_y, p, visible, scratch):
+    def _vpl_shade(self, r0, r1, v0, v1, glossy_x, glossy_y, bumped, p, visible, scratch):
         """vpl_block's radiance from the visibility of its pairs.
 
         Pure Lambert: the visible clamped G scattered into a dense (points x VPLs) matrix
@@ -360,7 +391,8 @@ class _Gather:
         spec_edge t at both ends (bsdf.View), evaluated on the visible pairs only (a third
         of those facing each other in the bench's box): per pair the VPL's f_y power
         (3 channels), times W, W s_x, W t_x, summed per receiver over its run of pairs
-        (they are in row order), times the receiver's diffuse, spec_base, spec_edge."""
+        (they are in row order), times the receiver's diffuse, spec_base, spec_edge.
+        `bumped` receivers' W and W s_x, W t_x take their bump shadowing's factors."""
         rec, vpl = self.rec, self.vpl
         R, C = r1 - r0, v1 - v0
         seen = np.flatnonzero(visible)
@@ -378,12 +410,18 @@ class _Gather:
         np.maximum(inv_d2, np.float32(1e-30), out=inv_d2)
         np.reciprocal(inv_d2, out=inv_d2)
         bound = np.float32(min(self.bound, 3e38))
+        shadowing = None
+        if bumped:
+            inv_d = np.sqrt(inv_d2)
+            shadowing = self._shadowing(r0, rows, np.take(p.dot_x, idx) * inv_d, np.take(p.smooth_w, idx) * inv_d)
         if not (glossy_x or glossy_y):
             geometry = np.take(np.multiply(p.dot_x, p.dot_y, out=scratch("product", (R, C))), idx,
                                out=scratch("geometry", k), mode="clip")
             geometry *= inv_d2
             geometry *= inv_d2
             np.minimum(geometry, bound, out=geometry)
+            if shadowing is not None:
+                geometry *= shadowing[1]
             weight = scratch("weight", R * C)
             weight.fill(0)
             if self.squared:
@@ -436,6 +474,9 @@ class _Gather:
             weights[0, 0] *= layer_x
         if glossy_x:
             np.multiply(factors[:, 0], geometry, out=weights[1:, 0])
+        if shadowing is not None:
+            weights[0, 0] *= shadowing[1]
+            weights[1:, 0] *= shadowing[0]
         terms = np.multiply(weights, f_y[:3], out=scratch("terms", (len(weights), 3, k)))
         # Each receiver's run of pairs (rows are sorted): R binary searches, not passes over k.
         starts = np.searchsorted(rows, np.arange(R + 1))
@@ -476,8 +517,12 @@ class _Gather:
             # reaches by BSDF sampling; the VPL's own, for a light sample when it came
             # straight from an emitter (bsdf module doc).
             sampled = np.take(self.vpl_sampled if at_vpl else self.rec_sampled, index + start)
+            shadowing = None
+            if not at_vpl and self._bumped(r0, r1):
+                smooth_x = _dot(np.take(rec.smooth_normal[r0:], rows, axis=0), w) * inv_d
+                shadowing = self._shadowing(r0, rows, cos_x, smooth_x)
             return bsdf.evaluate_points(end.params, end.view, index + start, cos_i, wo_wi, self.transposed != at_vpl,
-                                        sampled, end.glass)
+                                        sampled, end.glass, shadowing)
         # The glass end first (the VPLs if they have it: not all of a block's receivers
         # may), then the other end where that is not 0.
         glass_at_vpl = v0 >= vpl.first_glass
@@ -530,11 +575,13 @@ class _Gather:
             return bsdf.evaluate(py, ny, w_in, -wi, adjoint=True, sampled=sampled) * np.maximum(-_dot(ny, wi), 0.0)[:, None]
 
         cone_dir = sampling.to_world(sampling.uniform_cone(u(0), u(1), cos_max), axis)
-        f_cone, pdf_cone = bsdf.evaluate_with_pdf(px, nx, wo, cone_dir)
+        bump = None if rec.smooth_normal is None else (np.take(rec.smooth_normal, rs, axis=0),
+                                                       np.take(rec.bump_alpha2, rs))
+        f_cone, pdf_cone = bsdf.evaluate_with_pdf(px, nx, wo, cone_dir, bump)
         f_cone *= np.maximum(_dot(nx, cone_dir), 0.0)[:, None]
         ratio = pdf_cone * solid_angle          # p_bsdf / p_cone
         contribution = f_cone * at_vsl(cone_dir) * (solid_angle / (1.0 + ratio * ratio))[:, None]
-        bsdf_dir, weight, pdf, delta = bsdf.sample(px, nx, wo, np.stack([u(2), u(3), u(4)], axis=1))
+        bsdf_dir, weight, pdf, delta = bsdf.sample(px, nx, wo, np.stack([u(2), u(3), u(4)], axis=1), bump=bump)
         in_cone = (_dot(bsdf_dir, axis) >= cos_max) & ~delta & (pdf > 0)
         ratio = np.where(in_cone, pdf * solid_angle, 0.0)
         contribution += weight * at_vsl(bsdf_dir) * (ratio * ratio / (1.0 + ratio * ratio))[:, None]
@@ -592,7 +639,7 @@ def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cance
         return out
     eps = ray_offset(scene_radius)
     rec = _Ends.build(receivers, gbuffer.position[receivers], gbuffer.normal[receivers], gbuffer.wo[receivers],
-                      _take_params(gbuffer.params, receivers), eps, layered=not transposed)
+                      _take_params(gbuffer.params, receivers), eps, layered=not transposed, bump=gbuffer.bump(receivers))
     vpl = _Ends.build(lit_vpls, vpl_set.position[lit_vpls], vpl_set.normal[lit_vpls], vpl_set.incoming[lit_vpls],
                       _take_params(vpl_set.params, lit_vpls), eps, layered=transposed)
     job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),

@@ -420,10 +420,10 @@ class LocalComponent:
                 # VPLs and compensation (bsdf's `sampled`).
                 for s in range(directions.shape[1]):
                     reflected[shiny] += bsdf.evaluate(params, n_y, wo_y, directions[g[shiny], s],
-                                                      sampled=s >= settings.direct_samples) * \
+                                                      sampled=s >= settings.direct_samples, bump=y.bump(v[shiny])) * \
                         weights[g[shiny], s] / rho[v[shiny], None]
             # The multi-sample estimator divides by the points' densities: f only where they are non-zero.
-            f = bsdf.evaluate(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w, sampled=True)
+            f = bsdf.evaluate(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w, sampled=True, bump=gbuffer.bump(p))
             contribution = f * (geometry[sel] * residual[sel])[:, None] * reflected
             return [np.bincount(p, weights=contribution[:, ch], minlength=n) for ch in range(3)]
         for _, sums in in_order(shine, pairs.chunks(connected, generator), self.threads, cancel):
@@ -475,9 +475,8 @@ class LocalComponent:
         is_glossy = np.zeros(m, bool)
         is_glossy[glossy] = True
         # y seen as a white Lambert receiver: its direct light and gather() give the
-        # irradiance-like sums of the Lambert part.
-        white = SurfacePoints(y.position, y.normal, y.geo_normal, y.wo, _white_lambert(m), y.material, y.pixel,
-                              y.throughput)
+        # irradiance-like sums of the Lambert part (bump shadowing included).
+        white = replace(y, params=_white_lambert(m))
         if self.lights.has_emitters:
             for s in range(samples):
                 dims = BSDF_DIMS + LIGHT_DIMS * s
@@ -510,7 +509,8 @@ class LocalComponent:
             if found is None:
                 return None
             wz, light = found
-            irradiance += light
+            _, diffuse = bsdf.bump_factors(y.bump(), y.normal, wz)
+            irradiance += light if diffuse is None else light * diffuse[:, None]
             directions[:, -1], weights[:, -1] = wz[glossy], light[glossy]
         return irradiance, glossy, directions, weights
 
@@ -557,7 +557,7 @@ class LocalComponent:
             if deeper is None:
                 return None
             wz_z, light_z = deeper
-            reflected += bsdf.evaluate(z.params, z.normal, z.wo, wz_z, sampled=True) * light_z
+            reflected += bsdf.evaluate(z.params, z.normal, z.wo, wz_z, sampled=True, bump=z.bump()) * light_z
         # Cosine sampling: the white Lambert f cos / pdf = pi.
         light[rows] = np.pi * residual[keep, None] * reflected
         return wz, light

@@ -262,13 +262,21 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
     flip = np.where(front, 1.0, -1.0)[:, None]
     geo = geo * flip
     normal = normal * flip
-    if not from_light:
-        normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
+    params = bsdf.params_at(scene.materials, material, uv, attributes)
     alpha2 = None
     if smooth is not None:
         smooth = smooth * flip
-        alpha2 = bump_alpha2(smooth, normal, scene.materials.bump_correction[material] != 0)
-    params = bsdf.params_at(scene.materials, material, uv, attributes)
+        correction = scene.materials.bump_correction[material] != 0
+        if not from_light:
+            # Cycles' maybe_ensure_valid_specular_reflection on the normal of the specular
+            # closures; the diffuse keeps the mapped one, so only points without a diffuse
+            # lobe take it (docs/ALGORITHMS.md 14).
+            lifted = np.flatnonzero(correction & ~bsdf.any_positive(params.diffuse))
+            normal[lifted] = valid_specular_normal(geo[lifted], wo[lifted], normal[lifted])
+    if not from_light:
+        normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
+    if smooth is not None:
+        alpha2 = bump_alpha2(smooth, normal, correction)
     # Relative IOR seen from wo: leaving a closed object through its back face inverts it.
     params.ior = np.where(front, params.ior, 1.0 / params.ior).astype(np.float32)
     return SurfacePoints(
@@ -276,6 +284,34 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
         pixel=np.full(n, -1, np.int64) if pixel is None else np.asarray(pixel, np.int64),
         throughput=np.ones((n, 3)) if throughput is None else np.asarray(throughput, np.float64),
         smooth_normal=smooth, bump_alpha2=alpha2)
+
+
+def valid_specular_normal(geo, wo, normal):
+    """Cycles' ensure_valid_specular_reflection (closure/bsdf_util.h): shading normals (N,3)
+    whose mirror reflection of wo falls below the geometric surface (geo on wo's side),
+    below min(0.9 geo.wo, 0.01), are turned towards geo just enough that it lies there."""
+    cos_o = np.sum(normal * wo, axis=1, keepdims=True)
+    reflected = 2 * cos_o * normal - wo
+    iz = np.sum(wo * geo, axis=1)
+    threshold = np.minimum(0.9 * iz, 0.01)
+    low = np.flatnonzero(np.sum(geo * reflected, axis=1) < threshold)
+    if len(low) == 0:
+        return normal
+    n, g, w, t, iz = normal[low], geo[low], wo[low], threshold[low], iz[low]
+    # In the frame (X, Ng) of the plane of Ng and N, the normal N' = (Nx, Nz) solves
+    # 4 a Nz^4 - 2 b Nz^2 + c = 0 (one root is valid: Cycles' derivation).
+    x = n - np.sum(n * g, axis=1, keepdims=True) * g
+    length = np.linalg.norm(x, axis=1, keepdims=True)
+    x = np.where(length > 1e-20, x / np.maximum(length, 1e-300), n)
+    ix = np.sum(w * x, axis=1)
+    a = ix * ix + iz * iz
+    b = 2 * (a + iz * t)
+    c = np.square(t + iz)
+    root = np.sqrt(np.maximum(b * b - 4 * a * c, 0.0))
+    nz2 = 0.25 * np.where(ix < 0, b + root, b - root) / np.maximum(a, 1e-300)
+    out = normal.copy()
+    out[low] = np.sqrt(np.maximum(1 - nz2, 0.0))[:, None] * x + np.sqrt(np.maximum(nz2, 0.0))[:, None] * g
+    return out
 
 
 def bump_alpha2(smooth, normal, correction):
