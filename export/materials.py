@@ -338,10 +338,14 @@ class MaterialTable:
             # Cycles renders a material without a surface shader black.
             return dict(DEFAULT_MATERIAL, name=material.name, diffuse=(0, 0, 0))
         closure = self._shader(linked_source(output.inputs["Surface"]), depth=0)
+        surface_bump = "bump" in closure.textures
         closure = self._with_displacement(closure, material, output.inputs["Displacement"])
         entry = closure.entry(material.name)
-        # Cycles' default is on; it matters only under a mapped normal (bsdf.bump_shadowing).
-        entry["bump_correction"] = int(bool(getattr(getattr(material, "cycles", None), "use_bump_map_correction", True)))
+        # Cycles' default is on; it dims only a BSDF's normal that differs from the smooth
+        # one (bsdf.bump_shadowing), and a displacement's bump replaces the smooth normal.
+        correction = getattr(getattr(material, "cycles", None), "use_bump_map_correction", True)
+        displaced = "bump" in closure.textures and not surface_bump
+        entry["bump_correction"] = int(bool(correction) and not displaced)
         return entry
 
     def _shader(self, source, depth):

@@ -198,22 +198,28 @@ def test_bumped_rough_glass_matches_cycles(tmp_path, shader, below):
     assert_matches_cycles(lambda: glass_scene(shader, tmp_path, below), tmp_path, cycles_samples=256, aa_samples=64)
 
 
-@pytest.mark.parametrize("kind", ["normal_map", "bump", "noise_bump", "wave_normal_map", "displacement_object"])
+@pytest.mark.parametrize("kind", ["normal_map", "bump", "noise_bump", "wave_normal_map", "displacement_object",
+                                  "displacement_world"])
 def test_bump_map_correction_matches_cycles(tmp_path, kind):
     assert_matches_cycles(lambda: bumpy_scene(kind, tmp_path, correction=True), tmp_path)
 
 
 @pytest.mark.parametrize("below", [True, False], ids=["refracted", "reflected"])
-def test_bumped_rough_glass_with_bump_map_correction_matches_cycles(tmp_path, below):
-    assert_matches_cycles(lambda: glass_scene("ShaderNodeBsdfPrincipled", tmp_path, below, correction=True), tmp_path,
+@pytest.mark.parametrize("shader", ["ShaderNodeBsdfGlass", "ShaderNodeBsdfPrincipled"])
+def test_bumped_rough_glass_with_bump_map_correction_matches_cycles(tmp_path, shader, below):
+    # The glass lobe's normal is lifted where its reflection would fall below the plane
+    # (surface.valid_specular_normal): without that the refracted sun was 6% bright.
+    assert_matches_cycles(lambda: glass_scene(shader, tmp_path, below, correction=True), tmp_path,
                           cycles_samples=256, aa_samples=64)
 
 
-@pytest.mark.parametrize("correction", [False, True])
-def test_bump_map_correction_is_exported(tmp_path, correction):
-    bumpy_scene("bump", tmp_path, correction)
+@pytest.mark.parametrize("kind, correction, exported", [("bump", False, 0), ("bump", True, 1),
+                                                         ("displacement_world", True, 0)])
+def test_bump_map_correction_is_exported(tmp_path, kind, correction, exported):
+    """A Displacement's bump replaces Cycles' smooth normal: nothing is left to correct."""
+    bumpy_scene(kind, tmp_path, correction)
     scene = export_scene()
-    assert scene.materials.bump_correction[0] == correction
+    assert scene.materials.bump_correction[0] == exported
     assert not [w for w in scene.warnings if "Bump Map Correction" in w]
 
 
