@@ -85,7 +85,7 @@ def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse", correction=Fal
     bsdf = tree.nodes.new(shader)
     if shader == "ShaderNodeBsdfDiffuse":
         bsdf.inputs["Color"].default_value = (0.8, 0.8, 0.8, 1)
-    else:   # rough glass
+    else:   # rough glass or glossy
         bsdf.inputs["Roughness"].default_value = 0.4
         if shader == "ShaderNodeBsdfPrincipled":
             bsdf.inputs["Transmission Weight"].default_value = 1.0
@@ -168,6 +168,21 @@ def glass_scene(shader, folder, below, correction=False):
     return scene
 
 
+def glossy_scene(folder):
+    """The normal-mapped plane of a Glossy BSDF (roughness 0.4) seen obliquely, 53 degrees
+    from the zenith, with a sun behind the camera: many mapped normals reflect the view
+    below the plane, where Cycles' Bump Map Correction lifts them (bsdf_util.h
+    ensure_valid_specular_reflection)."""
+    scene = reset_blender()
+    plane = add_plane(scene, size=3.0, material=mapped_material("normal_map", folder, "ShaderNodeBsdfGlossy", True),
+                      name="Bumpy")
+    plane.data.uv_layers.new(name="UVMap")
+    add_light(scene, "SUN", (0, 0, 5), (math.radians(-40), 0, math.radians(30)), energy=3.0, angle=0.0)
+    add_camera(scene, (0, -4, 3), (math.radians(53), 0, 0), ortho_scale=1.5)
+    set_resolution(scene, SIZE, SIZE)
+    return scene
+
+
 def assert_matches_cycles(make_scene, tmp_path, cycles_samples=64, aa_samples=16):
     """make_scene() rendered by the engine against Cycles, the engine naming nothing about
     normals: the mean within 3%, 8x8 blocks within 5%."""
@@ -211,6 +226,11 @@ def test_bumped_rough_glass_with_bump_map_correction_matches_cycles(tmp_path, sh
     # (surface.valid_specular_normal): without that the refracted sun was 6% bright.
     assert_matches_cycles(lambda: glass_scene(shader, tmp_path, below, correction=True), tmp_path,
                           cycles_samples=256, aa_samples=64)
+
+
+def test_glossy_plane_seen_obliquely_with_bump_map_correction_matches_cycles(tmp_path):
+    # Without the lifted normals (surface.valid_specular_normal) 28% bright.
+    assert_matches_cycles(lambda: glossy_scene(tmp_path), tmp_path, cycles_samples=256, aa_samples=64)
 
 
 @pytest.mark.parametrize("kind, correction, exported", [("bump", False, 0), ("bump", True, 1),
