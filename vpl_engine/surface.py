@@ -220,7 +220,9 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
     """Surface points at `hits` (all entries must be hits) of rays origins + t directions.
     Positions come from the barycentrics (more precise than origins + t directions).
     `from_light`: the rays carry light (light paths), and a shading normal facing away
-    from wo is kept, as Cycles' BSDFs take no light from below it."""
+    from wo is kept, as Cycles' BSDFs take no light from below it. Where a normal is
+    mapped the points keep the smooth one and bump_alpha2 (bsdf.bump_shadowing); with
+    Bump Map Correction, camera points without a diffuse lobe take valid_specular_normal."""
     prim = hits.prim.astype(np.int64)
     n = len(prim)
     b1 = hits.u.astype(np.float64)[:, None]
@@ -245,7 +247,10 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
                       for name, corner in corner_attributes.items()}
     mapped = np.flatnonzero(scene.materials.normal_texture[material] >= 0)
     bumped = np.flatnonzero(scene.materials.bump_texture[material] >= 0)
-    smooth = normal.copy() if len(mapped) or len(bumped) else None
+    smooth = has_map = None
+    if len(mapped) or len(bumped):
+        smooth, has_map = normal.copy(), np.zeros(n, bool)
+        has_map[mapped] = has_map[bumped] = True
     if len(mapped):
         normal[mapped] = normal_mapped(scene.materials, material[mapped], uv[mapped], normal[mapped],
                                        corners[mapped], cuv[mapped], scene.triangle_instance[prim[mapped]],
@@ -266,7 +271,7 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
     alpha2 = None
     if smooth is not None:
         smooth = smooth * flip
-        correction = scene.materials.bump_correction[material] != 0
+        correction = has_map & (scene.materials.bump_correction[material] != 0)
         if not from_light:
             # Cycles' maybe_ensure_valid_specular_reflection on the normal of the specular
             # closures; the diffuse keeps the mapped one, so only points without a diffuse
@@ -276,6 +281,8 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
     if not from_light:
         normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
     if smooth is not None:
+        # Where nothing is mapped the smooth normal is the normal, whatever replaced it.
+        smooth = np.where(has_map[:, None], smooth, normal)
         alpha2 = bump_alpha2(smooth, normal, correction)
     # Relative IOR seen from wo: leaving a closed object through its back face inverts it.
     params.ior = np.where(front, params.ior, 1.0 / params.ior).astype(np.float32)

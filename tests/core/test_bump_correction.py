@@ -1,6 +1,9 @@
-"""Cycles' Bump Map Correction: bsdf.bump_shadowing against Cycles' bump_shadowing_term
-(closure/bsdf.h) transcribed, and a normal-mapped plane under a sun, whose direct light
-and VPLs take the shadowing term of the sun's direction."""
+"""Cycles' Bump Map Correction: bsdf.bump_shadowing and surface.valid_specular_normal
+against Cycles' bump_shadowing_term (closure/bsdf.h) and ensure_valid_specular_reflection
+(closure/bsdf_util.h) transcribed; a normal-mapped plane under a sun, whose direct light
+and VPLs take the shadowing term of the sun's direction; the smooth normals carried by
+SurfacePoints."""
+from dataclasses import replace
 import math
 
 import numpy as np
@@ -11,7 +14,7 @@ from vpl_engine import bsdf, sampling
 from vpl_engine.accel import Accel
 from vpl_engine.distribute.light_tracing import trace_light_paths
 from vpl_engine.lights import LightSampler
-from vpl_engine.surface import bump_alpha2, valid_specular_normal
+from vpl_engine.surface import SurfacePoints, bump_alpha2, interaction, valid_specular_normal
 
 from test_direct import DIRECT, RHO, WHITE, settings
 from test_normal_map import SUN_DIR, mapped_plane, shade
@@ -124,3 +127,21 @@ def test_vpls_take_the_shadowing_term_of_their_arrival():
 
 def test_materials_default_to_no_correction():
     assert Materials.build([WHITE]).bump_correction.tolist() == [0]
+
+
+def test_surface_points_keep_the_smooth_normals_through_take_and_concatenate():
+    scene = corrected_plane()
+    with Accel(scene.vertices, scene.triangles) as accel:
+        origins = np.array([[0.2, 0.3, 1.0], [-0.4, 0.1, 1.0]])
+        directions = np.broadcast_to([0.0, 0.0, -1.0], (2, 3))
+        hits = accel.intersect(origins, directions)
+    mapped = interaction(scene, hits, origins, directions)
+    np.testing.assert_allclose(mapped.smooth_normal, [[0, 0, 1]] * 2, atol=1e-12)
+    np.testing.assert_allclose(mapped.normal, [TILT] * 2, atol=1e-6)
+    assert np.all(mapped.bump_alpha2 > 0)
+    plain = replace(mapped, smooth_normal=None, bump_alpha2=None)
+    assert plain.take([1]).bump() is None and SurfacePoints.concatenate([plain, plain]).bump() is None
+    joined = SurfacePoints.concatenate([plain, mapped.take([1])])
+    # Points without their smooth normals have nothing mapped: no shadowing.
+    np.testing.assert_array_equal(joined.smooth_normal[:2], plain.normal)
+    np.testing.assert_array_equal(joined.bump_alpha2, [0, 0, mapped.bump_alpha2[1]])

@@ -5,7 +5,8 @@ emissive triangles and the world background proportionally to power) and random-
 through the scene as one wavefront per bounce. Every surface hit on a non-delta
 material becomes a VPL carrying the path throughput divided by the number of paths
 STARTED over all passes, so missed paths and terminated walks still count. The
-throughput carries the adjoint BSDF's shading-normal correction (Veach 1997, 5.3).
+throughput carries the adjoint BSDF's shading-normal correction (Veach 1997, 5.3) and,
+at mapped normals, Cycles' bump shadowing of the light's arrival (bsdf.bump_shadowing).
 """
 import numpy as np
 
