@@ -639,7 +639,8 @@ def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cance
         return out
     eps = ray_offset(scene_radius)
     rec = _Ends.build(receivers, gbuffer.position[receivers], gbuffer.normal[receivers], gbuffer.wo[receivers],
-                      _take_params(gbuffer.params, receivers), eps, layered=not transposed, bump=gbuffer.bump(receivers))
+                      _take_params(gbuffer.params, receivers), eps, layered=not transposed,
+                      bump=gbuffer.bump(receivers))
     vpl = _Ends.build(lit_vpls, vpl_set.position[lit_vpls], vpl_set.normal[lit_vpls], vpl_set.incoming[lit_vpls],
                       _take_params(vpl_set.params, lit_vpls), eps, layered=transposed)
     job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),

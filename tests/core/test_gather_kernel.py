@@ -1,7 +1,7 @@
 """The gather's float32 block kernel (dense GGX factors, matrix products) against a
 float64 brute force over every point-VPL pair with bsdf.evaluate, for mixed Lambert /
-glossy receivers and VPLs, and with rough glass among them (its float64 path), and
-bsdf.ggx_factors against bsdf.evaluate."""
+glossy receivers and VPLs, and with rough glass among them (its float64 path), with
+mapped receiver normals (Bump Map Correction), and bsdf.ggx_factors against bsdf.evaluate."""
 from dataclasses import replace
 from pathlib import Path
 import sys
@@ -15,7 +15,7 @@ from vpl_engine.distribute import make_vpls
 from vpl_engine.gather import Connections, clamp_bound, gather
 from vpl_engine.lights import LightSampler
 from vpl_engine.settings import Settings
-from vpl_engine.surface import ray_offset
+from vpl_engine.surface import bump_alpha2, ray_offset
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
 from gather_throughput import cornell_box, gbuffer  # noqa: E402
@@ -78,15 +78,34 @@ def _brute_force(accel, vpls, points, bound, eps, squared=False):
         py = vpls.params.take(np.full(len(x), j))
         f_y = bsdf.evaluate(py, np.broadcast_to(vpls.normal[j], x.shape), np.broadcast_to(vpls.incoming[j], x.shape), -wi,
                             adjoint=True, sampled=vpls.depth[j] > 1)
-        f_x = bsdf.evaluate(points.params, points.normal, points.wo, wi, sampled=True)
+        f_x = bsdf.evaluate(points.params, points.normal, points.wo, wi, sampled=True, bump=points.bump())
         out += np.where(keep[:, None], f_x * f_y * vpls.power[j] * g[:, None], 0.0) ** (1 + squared)
     return out
 
 
-def _gather_and_brute_force(seed, threads, materials, squared=False):
+def _map_normals(points, rng):
+    """Two thirds of the points' normals tilted up to ~55 degrees (kept on wo's side) as
+    if mapped, half of those with Bump Map Correction. Not on the box's edges: a normal
+    tilted there towards the other wall sees VPLs in that wall's plane, whose cosines
+    float32 cannot tell from 0 (as it cannot for any shading normal there)."""
+    n = len(points)
+    smooth = points.normal
+    tilted = smooth + rng.uniform(-0.8, 0.8, (n, 3))
+    tilted /= np.linalg.norm(tilted, axis=1, keepdims=True)
+    x = points.position
+    bounds = np.isclose(x, x.min(axis=0), atol=1e-3) | np.isclose(x, x.max(axis=0), atol=1e-3)
+    edge = np.sum(bounds, axis=1) >= 2
+    mapped = (np.arange(n) % 3 != 0) & ~edge & (np.sum(tilted * points.wo, axis=1) > 0)
+    points.normal = np.where(mapped[:, None], tilted, smooth)
+    points.smooth_normal = smooth
+    points.bump_alpha2 = bump_alpha2(smooth, points.normal, mapped & (np.arange(n) % 2 == 0))
+
+
+def _gather_and_brute_force(seed, threads, materials, squared=False, mapped=False):
     """(gather, _brute_force, G-buffer points, VPLs) on a small glossy Cornell box whose points'
-    and VPLs' params `materials(params, rng)` changes; small blocks, so that many mix
-    Lambert, glossy and rough glass rows and columns."""
+    and VPLs' params `materials(params, rng)` changes, and the points' normals
+    _map_normals if `mapped`; small blocks, so that many mix Lambert, glossy and rough
+    glass rows and columns."""
     rng = np.random.default_rng(seed)
     scene = cornell_box(16, 12, glossy=True)
     settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", num_vpls=300, vpl_passes=1, max_bounces=3, clamp=0.1, threads=threads)
@@ -95,6 +114,8 @@ def _gather_and_brute_force(seed, threads, materials, squared=False):
         points = gbuffer(scene, accel)
         for ends in (points, vpls):
             materials(ends.params, rng)
+        if mapped:
+            _map_normals(points, rng)
         connections = Connections.of(replace(settings, memory_budget_mb=64), scene.radius, 0)
         result = gather(accel, vpls, points, connections, scene.radius, 0, squared=squared)
         reference = _brute_force(accel, vpls, points, clamp_bound(settings, scene.radius, 0), ray_offset(scene.radius),
@@ -102,9 +123,10 @@ def _gather_and_brute_force(seed, threads, materials, squared=False):
     return result, reference, points, vpls
 
 
-@pytest.mark.parametrize("threads, squared", [(1, False), (2, False), (2, True)])
-def test_block_kernel_matches_float64_brute_force(threads, squared):
-    result, reference, _, _ = _gather_and_brute_force(5, threads, _mix_materials, squared)
+@pytest.mark.parametrize("threads, squared, mapped", [(1, False, False), (2, False, False), (2, True, False),
+                                                     (1, False, True)])
+def test_block_kernel_matches_float64_brute_force(threads, squared, mapped):
+    result, reference, _, _ = _gather_and_brute_force(5, threads, _mix_materials, squared, mapped)
     assert reference.mean() > 0
     # float32 against float64 (a square doubles the relative error), visibility identical
     # up to rays grazing an edge.
@@ -114,13 +136,13 @@ def test_block_kernel_matches_float64_brute_force(threads, squared):
     assert close.mean() > 0.99
 
 
-@pytest.mark.parametrize("threads, bare", [(1, True), (2, False)])
-def test_rough_glass_blocks_match_float64_brute_force(threads, bare):
+@pytest.mark.parametrize("threads, bare, mapped", [(1, True, False), (2, False, False), (1, False, True)])
+def test_rough_glass_blocks_match_float64_brute_force(threads, bare, mapped):
     # The rough glass path (bsdf.GlassView) against bsdf.evaluate, at receivers and VPLs
     # mixed with Lambert and glossy ones.
     def materials(params, rng):
         _add_rough_glass(_mix_materials(params, rng), rng, np.arange(len(params)) % 4 == 1, bare)
-    result, reference, points, vpls = _gather_and_brute_force(6, threads, materials)
+    result, reference, points, vpls = _gather_and_brute_force(6, threads, materials, mapped=mapped)
     assert np.any(vpls.depth[bsdf.has_rough_glass(vpls.params)] == 1)     # light samples too
     glass = bsdf.has_rough_glass(points.params)
     assert reference[glass].mean() > 0.1 * reference.mean()
