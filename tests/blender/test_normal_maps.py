@@ -76,7 +76,7 @@ STRETCH = (1.8, 1.6, 0.6)
 STRETCHED_DISTANCE = 0.5
 
 
-def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse", correction=False):
+def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse", correction=False, transmission=1.0):
     mat = bpy.data.materials.new(f"Bumpy {kind}")
     mat.cycles.use_bump_map_correction = correction
     tree = mat.node_tree
@@ -85,10 +85,10 @@ def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse", correction=Fal
     bsdf = tree.nodes.new(shader)
     if shader == "ShaderNodeBsdfDiffuse":
         bsdf.inputs["Color"].default_value = (0.8, 0.8, 0.8, 1)
-    else:   # rough glass or glossy
+    else:   # rough glass, glossy, or a Principled plastic without transmission
         bsdf.inputs["Roughness"].default_value = 0.4
         if shader == "ShaderNodeBsdfPrincipled":
-            bsdf.inputs["Transmission Weight"].default_value = 1.0
+            bsdf.inputs["Transmission Weight"].default_value = transmission
     coords = tree.nodes.new("ShaderNodeTexCoord")
     tex = tree.nodes.new("ShaderNodeTexImage")
     tree.links.new(coords.outputs["UV"], tex.inputs["Vector"])
@@ -136,9 +136,10 @@ def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse", correction=Fal
     return mat
 
 
-def bumpy_scene(kind, folder, correction=False):
+def bumpy_scene(kind, folder, correction=False, shader="ShaderNodeBsdfDiffuse"):
     scene = reset_blender()
-    plane = add_plane(scene, size=3.0, material=mapped_material(kind, folder, correction=correction), name="Bumpy")
+    plane = add_plane(scene, size=3.0, material=mapped_material(kind, folder, shader, correction, transmission=0.0),
+                      name="Bumpy")
     plane.data.uv_layers.new(name="UVMap")
     if kind in TRANSFORMED:
         # Tilted and turned, and scaled unevenly (its normal's direction too: flatter
@@ -213,10 +214,18 @@ def test_bumped_rough_glass_matches_cycles(tmp_path, shader, below):
     assert_matches_cycles(lambda: glass_scene(shader, tmp_path, below), tmp_path, cycles_samples=256, aa_samples=64)
 
 
-@pytest.mark.parametrize("kind", ["normal_map", "bump", "noise_bump", "wave_normal_map", "displacement_object",
-                                  "displacement_world"])
+@pytest.mark.parametrize("kind", ["normal_map", "bump", "noise_bump", "wave_normal_map", "object_normal_map",
+                                  "displacement_object", "displacement_world"])
 def test_bump_map_correction_matches_cycles(tmp_path, kind):
     assert_matches_cycles(lambda: bumpy_scene(kind, tmp_path, correction=True), tmp_path)
+
+
+def test_principled_plastic_with_bump_map_correction_matches_cycles(tmp_path):
+    # Its diffuse takes the shadowing. Cycles also lifts its specular layer's normal where
+    # the reflection of the view would fall below the plane, which the engine does not
+    # (one normal per point, the diffuse's): seen from above, only the steepest slopes.
+    assert_matches_cycles(lambda: bumpy_scene("normal_map", tmp_path, True, "ShaderNodeBsdfPrincipled"), tmp_path,
+                          cycles_samples=256, aa_samples=64)
 
 
 @pytest.mark.parametrize("below", [True, False], ids=["refracted", "reflected"])
