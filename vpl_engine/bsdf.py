@@ -76,6 +76,10 @@ The model (per shading point; all functions take N points at once):
   (a VPL's light reached by BSDF sampling in Cycles) they are not (`sampled`).
 - `ior` is the relative index of refraction seen from the wo side: surface.interaction()
   inverts it on back faces (a ray leaving the glass).
+- Mapped normals: evaluate(), evaluate_with_pdf() and sample() given the points' `bump`
+  (smooth normals and alpha2) multiply f by Cycles' bump shadowing of the light from wi
+  (bump_shadowing: Bump Map Correction on the diffuse); light paths apply it themselves,
+  for their arrival direction (distribute/light_tracing.py).
 
 Evaluation goes through View (per-point constants at fixed wo) and ggx_factors (an
 elementwise, broadcasting kernel of n.wi and wo.wi): evaluate / pdf / sample use them in
