@@ -51,7 +51,7 @@ graph's height (`bump_texture`, Strength, Distance, Invert), or a Bump over such
 Normal Map; anything else there is named and rendered flat. A Displacement node on the
 Material Output is the bump Cycles' Bump Only displacement makes of it
 (`bump_object_space` for its Object space). Mixed closures keep the normal of the one
-with the most weight.
+with the most weight. The material's Bump Map Correction is `bump_correction`.
 
 Principled (v2, as Cycles' svm_node_principled_bsdf): diffuse = base (1 - metallic)(1 -
 transmission). The GGX lobe holds two of its closures. The metal (weight metallic):
@@ -407,11 +407,15 @@ class MaterialTable:
             # A cut-out's alpha is one per point whatever the mix: the mixture stays constant.
             self._note("approximated", "Mix Shader factor in a material with transparency (its average)")
             closure = closure.limited(0)
+        surface_bump = "bump" in closure.textures
         closure = self._with_displacement(closure, material, output.inputs["Displacement"])
+        entry = closure.entry(material.name)
+        # Cycles' default is on; it dims only a BSDF's normal that differs from the smooth
+        # one (bsdf.bump_shadowing), and a displacement's bump replaces the smooth normal.
         correction = getattr(getattr(material, "cycles", None), "use_bump_map_correction", True)
-        if correction and ("normal" in closure.textures or "bump" in closure.textures):
-            self._note("ignored", "Bump Map Correction (the grazing-light shadowing of mapped normals)")
-        return closure.entry(material.name)
+        displaced = "bump" in closure.textures and not surface_bump
+        entry["bump_correction"] = int(bool(correction) and not displaced)
+        return entry
 
     def _shader(self, source, depth):
         """The Closure produced by output socket `source` (None = no shader: black)."""

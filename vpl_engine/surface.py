@@ -25,18 +25,39 @@ class SurfacePoints:
     material: np.ndarray     # (N,) int32
     pixel: np.ndarray        # (N,) int64 index into the camera window (row-major, top-down), -1 if none
     throughput: np.ndarray   # (N,3) camera-path weight up to here (delta bounces), excluding 1/aa_samples
+    # Cycles' bump shadowing of mapped normals (bsdf.bump_shadowing); None where no point
+    # has a mapped normal: the smooth (interpolated) normal, flipped as `normal` (equal to
+    # it where nothing is mapped), and the correction's GGX alpha^2 (bump_alpha2; 0 where
+    # it is off or nothing is mapped).
+    smooth_normal: np.ndarray = None   # (N,3)
+    bump_alpha2: np.ndarray = None     # (N,)
 
     def take(self, index) -> "SurfacePoints":
-        return SurfacePoints(*(getattr(self, f.name).take(index) if f.name == "params" else getattr(self, f.name)[index]
-                               for f in fields(self)))
+        def pick(name):
+            value = getattr(self, name)
+            return value.take(index) if name == "params" else None if value is None else value[index]
+        return SurfacePoints(*(pick(f.name) for f in fields(self)))
 
     def __len__(self):
         return len(self.position)
 
+    def bump(self, index=slice(None)):
+        """bsdf.evaluate's `bump` of points `index`: (smooth normals, alpha2), or None."""
+        return None if self.smooth_normal is None else (self.smooth_normal[index], self.bump_alpha2[index])
+
     @classmethod
     def concatenate(cls, parts) -> "SurfacePoints":
-        return cls(*(bsdf.BSDFParams.concatenate([p.params for p in parts]) if f.name == "params"
-                     else np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
+        bumped = any(p.smooth_normal is not None for p in parts)
+
+        def joined(name):
+            if name == "params":
+                return bsdf.BSDFParams.concatenate([p.params for p in parts])
+            if name in ("smooth_normal", "bump_alpha2") and not bumped:
+                return None
+            defaults = {"smooth_normal": lambda p: p.normal, "bump_alpha2": lambda p: np.zeros(len(p))}
+            return np.concatenate([defaults[name](p) if getattr(p, name) is None else getattr(p, name)
+                                   for p in parts])
+        return cls(*(joined(f.name) for f in fields(cls)))
 
 
 def take_hits(hits, index) -> Hits:
@@ -199,8 +220,10 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
     """Surface points at `hits` (all entries must be hits) of rays origins + t directions.
     Positions come from the barycentrics (more precise than origins + t directions).
     `from_light`: the rays carry light (light paths), and a shading normal facing away
-    from wo is kept, as Cycles' BSDFs take no light from below it; a Mix factor that
-    reads the view is taken per lobe there (bsdf.params_at)."""
+    from wo is kept, as Cycles' BSDFs take no light from below it, and a Mix factor that
+    reads the view is taken per lobe (bsdf.params_at). Where a normal is mapped the points
+    keep the smooth one and bump_alpha2 (bsdf.bump_shadowing); with Bump Map Correction,
+    camera points without a diffuse lobe take valid_specular_normal."""
     prim = hits.prim.astype(np.int64)
     n = len(prim)
     b1 = hits.u.astype(np.float64)[:, None]
@@ -223,13 +246,19 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
                              "color": scene.corner_colors[prim].astype(np.float64)}
         attributes = {name: b0 * corner[:, 0] + b1 * corner[:, 1] + b2 * corner[:, 2]
                       for name, corner in corner_attributes.items()}
-        smooth_normal = normal.copy()   # what Fresnel and Layer Weight read: not normal- or bump-mapped
     mapped = np.flatnonzero(scene.materials.normal_texture[material] >= 0)
+    bumped = np.flatnonzero(scene.materials.bump_texture[material] >= 0)
+    has_map = None
+    if len(mapped) or len(bumped):
+        has_map = np.zeros(n, bool)
+        has_map[mapped] = has_map[bumped] = True
+    # The interpolated normal before maps (Cycles' sd->N): what Fresnel and Layer Weight
+    # read and what bump shadowing compares the mapped one with.
+    smooth = normal.copy() if attributes is not None or has_map is not None else None
     if len(mapped):
         normal[mapped] = normal_mapped(scene.materials, material[mapped], uv[mapped], normal[mapped],
                                        corners[mapped], cuv[mapped], scene.triangle_instance[prim[mapped]],
                                        scene.instance_transform, _rows(attributes, mapped))
-    bumped = np.flatnonzero(scene.materials.bump_texture[material] >= 0)
     if len(bumped):
         normal[bumped] = bump_mapped(scene.materials, material[bumped], uv[bumped], normal[bumped],
                                      corners[bumped], cuv[bumped], scene.triangle_instance[prim[bumped]],
@@ -242,14 +271,69 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
     flip = np.where(front, 1.0, -1.0)[:, None]
     geo = geo * flip
     normal = normal * flip
+    if smooth is not None:
+        smooth = smooth * flip
+    if attributes is not None:   # the view, as bsdf.PROGRAM_ATTRIBUTES says
+        attributes.update(incoming=wo, shading_normal=smooth, backfacing=~front)
+    params = bsdf.params_at(scene.materials, material, uv, attributes, from_light)
+    alpha2 = None
+    if has_map is not None:
+        correction = has_map & (scene.materials.bump_correction[material] != 0)
+        if not from_light:
+            # Cycles' maybe_ensure_valid_specular_reflection on the normal of the specular
+            # closures; the diffuse keeps the mapped one, so only points without a diffuse
+            # lobe take it (docs/ALGORITHMS.md 14).
+            lifted = np.flatnonzero(correction & ~bsdf.any_positive(params.diffuse))
+            normal[lifted] = valid_specular_normal(geo[lifted], wo[lifted], normal[lifted])
     if not from_light:
         normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
-    if attributes is not None:   # the view, as bsdf.PROGRAM_ATTRIBUTES says
-        attributes.update(incoming=wo, shading_normal=smooth_normal * flip, backfacing=~front)
-    params = bsdf.params_at(scene.materials, material, uv, attributes, from_light)
+    if has_map is not None:
+        # Where nothing is mapped the smooth normal is the normal, whatever replaced it.
+        smooth = np.where(has_map[:, None], smooth, normal)
+        alpha2 = bump_alpha2(smooth, normal, correction)
+    else:
+        smooth = None   # SurfacePoints carry it only where a normal is mapped
     # Relative IOR seen from wo: leaving a closed object through its back face inverts it.
     params.ior = np.where(front, params.ior, 1.0 / params.ior).astype(np.float32)
     return SurfacePoints(
         position=position, normal=normal, geo_normal=geo, wo=wo, params=params, material=material,
         pixel=np.full(n, -1, np.int64) if pixel is None else np.asarray(pixel, np.int64),
-        throughput=np.ones((n, 3)) if throughput is None else np.asarray(throughput, np.float64))
+        throughput=np.ones((n, 3)) if throughput is None else np.asarray(throughput, np.float64),
+        smooth_normal=smooth, bump_alpha2=alpha2)
+
+
+def valid_specular_normal(geo, wo, normal):
+    """Cycles' ensure_valid_specular_reflection (closure/bsdf_util.h): shading normals (N,3)
+    whose mirror reflection of wo falls below the geometric surface (geo on wo's side),
+    below min(0.9 geo.wo, 0.01), are turned towards geo just enough that it lies there."""
+    cos_o = np.sum(normal * wo, axis=1, keepdims=True)
+    reflected = 2 * cos_o * normal - wo
+    iz = np.sum(wo * geo, axis=1)
+    threshold = np.minimum(0.9 * iz, 0.01)
+    low = np.flatnonzero(np.sum(geo * reflected, axis=1) < threshold)
+    if len(low) == 0:
+        return normal
+    n, g, w, t, iz = normal[low], geo[low], wo[low], threshold[low], iz[low]
+    # In the frame (X, Ng) of the plane of Ng and N, the normal N' = (Nx, Nz) solves
+    # 4 a Nz^4 - 2 b Nz^2 + c = 0 (one root is valid: Cycles' derivation).
+    x = n - np.sum(n * g, axis=1, keepdims=True) * g
+    length = np.linalg.norm(x, axis=1, keepdims=True)
+    x = np.where(length > 1e-20, x / np.maximum(length, 1e-300), n)
+    ix = np.sum(w * x, axis=1)
+    a = ix * ix + iz * iz
+    b = 2 * (a + iz * t)
+    c = np.square(t + iz)
+    root = np.sqrt(np.maximum(b * b - 4 * a * c, 0.0))
+    nz2 = 0.25 * np.where(ix < 0, b + root, b - root) / np.maximum(a, 1e-300)
+    out = normal.copy()
+    out[low] = np.sqrt(np.maximum(1 - nz2, 0.0))[:, None] * x + np.sqrt(np.maximum(nz2, 0.0))[:, None] * g
+    return out
+
+
+def bump_alpha2(smooth, normal, correction):
+    """(N,) the GGX alpha^2 of Cycles' Bump Map Correction (bump_shadowing_term) at shading
+    normals `normal` that deviate from the smooth ones by d: min(tan^2 d / 8, 1), 0 where
+    `correction` (N,) is off or they agree."""
+    cos2 = np.square(np.sum(smooth * normal, axis=1))
+    tan2 = 1 / np.maximum(cos2, 1e-300) - 1
+    return np.where(correction & (cos2 < 1), np.clip(0.125 * tan2, 0.0, 1.0), 0.0)

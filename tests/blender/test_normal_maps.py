@@ -5,11 +5,9 @@ one with the bumps' object-space normal map
 (Object and Blender Object) or a Displacement node's height (Bump Only displacement,
 Object and World space) on the plane turned and scaled non-uniformly, under a grazing sun; a
 bumped rough glass plate (Glass BSDF, Principled transmission) lit through from below
-or from above: the image mean within 3% and every 8x8 block within 5%.
-
-Cycles' Bump Map Correction (on by default) also dims diffuse light at grazing angles on
-mapped normals (a microfacet shadowing term, closure/bsdf.h bump_shadowing_term), which
-the engine does not have: the reference has it off, and the engine names it."""
+or from above: the image mean within 3% and every 8x8 block within 5%; with Cycles' Bump
+Map Correction off and on (its default: a microfacet shadowing term that dims diffuse
+light at grazing angles on mapped normals, closure/bsdf.h bump_shadowing_term)."""
 import math
 
 import bpy
@@ -78,19 +76,19 @@ STRETCH = (1.8, 1.6, 0.6)
 STRETCHED_DISTANCE = 0.5
 
 
-def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse"):
+def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse", correction=False, transmission=1.0):
     mat = bpy.data.materials.new(f"Bumpy {kind}")
-    mat.cycles.use_bump_map_correction = False
+    mat.cycles.use_bump_map_correction = correction
     tree = mat.node_tree
     tree.nodes.clear()
     out = tree.nodes.new("ShaderNodeOutputMaterial")
     bsdf = tree.nodes.new(shader)
     if shader == "ShaderNodeBsdfDiffuse":
         bsdf.inputs["Color"].default_value = (0.8, 0.8, 0.8, 1)
-    else:   # rough glass
+    else:   # rough glass, glossy, or a Principled plastic without transmission
         bsdf.inputs["Roughness"].default_value = 0.4
         if shader == "ShaderNodeBsdfPrincipled":
-            bsdf.inputs["Transmission Weight"].default_value = 1.0
+            bsdf.inputs["Transmission Weight"].default_value = transmission
     coords = tree.nodes.new("ShaderNodeTexCoord")
     tex = tree.nodes.new("ShaderNodeTexImage")
     tree.links.new(coords.outputs["UV"], tex.inputs["Vector"])
@@ -138,9 +136,10 @@ def mapped_material(kind, folder, shader="ShaderNodeBsdfDiffuse"):
     return mat
 
 
-def bumpy_scene(kind, folder):
+def bumpy_scene(kind, folder, correction=False, shader="ShaderNodeBsdfDiffuse"):
     scene = reset_blender()
-    plane = add_plane(scene, size=3.0, material=mapped_material(kind, folder), name="Bumpy")
+    plane = add_plane(scene, size=3.0, material=mapped_material(kind, folder, shader, correction, transmission=0.0),
+                      name="Bumpy")
     plane.data.uv_layers.new(name="UVMap")
     if kind in TRANSFORMED:
         # Tilted and turned, and scaled unevenly (its normal's direction too: flatter
@@ -154,18 +153,33 @@ def bumpy_scene(kind, folder):
     return scene
 
 
-def glass_scene(shader, folder, below):
+def glass_scene(shader, folder, below, correction=False):
     """The bumped plane of rough glass, over nothing, lit by a sun shining up through it
     from `below` or grazing it from above: the camera sees it refracted or reflected by
     the bumped normals."""
     scene = reset_blender()
-    plane = add_plane(scene, size=3.0, material=mapped_material("bump", folder, shader), name="Bumpy")
+    plane = add_plane(scene, size=3.0, material=mapped_material("bump", folder, shader, correction), name="Bumpy")
     plane.data.uv_layers.new(name="UVMap")
     if below:
         add_light(scene, "SUN", (0, 0, -5), (math.radians(155), 0, math.radians(30)), energy=3.0, angle=0.0)
     else:
         add_light(scene, "SUN", (0, 0, 5), (math.radians(-60), 0, math.radians(10)), energy=3.0, angle=0.0)
     add_camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=3.0)
+    set_resolution(scene, SIZE, SIZE)
+    return scene
+
+
+def glossy_scene(folder):
+    """The normal-mapped plane of a Glossy BSDF (roughness 0.4) seen obliquely, 53 degrees
+    from the zenith, with a sun behind the camera: many mapped normals reflect the view
+    below the plane, where Cycles' Bump Map Correction lifts them (bsdf_util.h
+    ensure_valid_specular_reflection)."""
+    scene = reset_blender()
+    plane = add_plane(scene, size=3.0, material=mapped_material("normal_map", folder, "ShaderNodeBsdfGlossy", True),
+                      name="Bumpy")
+    plane.data.uv_layers.new(name="UVMap")
+    add_light(scene, "SUN", (0, 0, 5), (math.radians(-40), 0, math.radians(30)), energy=3.0, angle=0.0)
+    add_camera(scene, (0, -4, 3), (math.radians(53), 0, 0), ortho_scale=1.5)
     set_resolution(scene, SIZE, SIZE)
     return scene
 
@@ -200,11 +214,42 @@ def test_bumped_rough_glass_matches_cycles(tmp_path, shader, below):
     assert_matches_cycles(lambda: glass_scene(shader, tmp_path, below), tmp_path, cycles_samples=256, aa_samples=64)
 
 
-def test_bump_map_correction_is_named(tmp_path):
-    scene = bumpy_scene("bump", tmp_path)
-    bpy.data.materials["Bumpy bump"].cycles.use_bump_map_correction = True
-    configure_vpl(scene)
-    assert any("Bump Map Correction" in w for w in export_scene().warnings)
+@pytest.mark.parametrize("kind", ["normal_map", "bump", "noise_bump", "wave_normal_map", "object_normal_map",
+                                  "displacement_object", "displacement_world"])
+def test_bump_map_correction_matches_cycles(tmp_path, kind):
+    assert_matches_cycles(lambda: bumpy_scene(kind, tmp_path, correction=True), tmp_path)
+
+
+def test_principled_plastic_with_bump_map_correction_matches_cycles(tmp_path):
+    # Its diffuse takes the shadowing. Cycles also lifts its specular layer's normal where
+    # the reflection of the view would fall below the plane, which the engine does not
+    # (one normal per point, the diffuse's): seen from above, only the steepest slopes.
+    assert_matches_cycles(lambda: bumpy_scene("normal_map", tmp_path, True, "ShaderNodeBsdfPrincipled"), tmp_path,
+                          cycles_samples=256, aa_samples=64)
+
+
+@pytest.mark.parametrize("below", [True, False], ids=["refracted", "reflected"])
+@pytest.mark.parametrize("shader", ["ShaderNodeBsdfGlass", "ShaderNodeBsdfPrincipled"])
+def test_bumped_rough_glass_with_bump_map_correction_matches_cycles(tmp_path, shader, below):
+    # The glass lobe's normal is lifted where its reflection would fall below the plane
+    # (surface.valid_specular_normal): without that the refracted sun was 6% bright.
+    assert_matches_cycles(lambda: glass_scene(shader, tmp_path, below, correction=True), tmp_path,
+                          cycles_samples=256, aa_samples=64)
+
+
+def test_glossy_plane_seen_obliquely_with_bump_map_correction_matches_cycles(tmp_path):
+    # Without the lifted normals (surface.valid_specular_normal) 28% bright.
+    assert_matches_cycles(lambda: glossy_scene(tmp_path), tmp_path, cycles_samples=256, aa_samples=64)
+
+
+@pytest.mark.parametrize("kind, correction, exported", [("bump", False, 0), ("bump", True, 1),
+                                                         ("displacement_world", True, 0)])
+def test_bump_map_correction_is_exported(tmp_path, kind, correction, exported):
+    """A Displacement's bump replaces Cycles' smooth normal: nothing is left to correct."""
+    bumpy_scene(kind, tmp_path, correction)
+    scene = export_scene()
+    assert scene.materials.bump_correction[0] == exported
+    assert not [w for w in scene.warnings if "Bump Map Correction" in w]
 
 
 def test_true_displacement_is_named(tmp_path):

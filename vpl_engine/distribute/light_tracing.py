@@ -5,7 +5,8 @@ emissive triangles and the world background proportionally to power) and random-
 through the scene as one wavefront per bounce. Every surface hit on a non-delta
 material becomes a VPL carrying the path throughput divided by the number of paths
 STARTED over all passes, so missed paths and terminated walks still count. The
-throughput carries the adjoint BSDF's shading-normal correction (Veach 1997, 5.3).
+throughput carries the adjoint BSDF's shading-normal correction (Veach 1997, 5.3) and,
+at mapped normals, Cycles' bump shadowing of the light's arrival (bsdf.bump_shadowing).
 """
 import numpy as np
 
@@ -90,6 +91,12 @@ def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_st
             # Soft-falloff sphere lights start at their centre; their falloff applies here.
             beta = beta * emitted.first_hit_factor(path, points.position)[:, None]
         beta = beta * _arrival_correction(points)[:, None]
+        # Cycles' bump shadowing sees the light from wo here: a constant of the VPL and of
+        # the bounce from it (docs/ALGORITHMS.md 14).
+        shadowed, diffuse = bsdf.bump_factors(points.bump(), points.normal, points.wo)
+        if shadowed is not None:
+            beta = beta * shadowed[:, None]
+            points.params.diffuse = (points.params.diffuse * diffuse[:, None]).astype(np.float32)
         lit = beta.max(axis=1) > 0
         origin, direction, beta, path, points = origin[lit], direction[lit], beta[lit], path[lit], points.take(lit)
         store = ~bsdf.is_delta(points.params)
