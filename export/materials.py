@@ -757,7 +757,8 @@ class MaterialTable:
             rgb = value if value.ndim == 2 else np.repeat(value[:, None], 3, axis=1)
             return rgb[0].copy() if want == "color" else float(self._values(source, rgb, want)[0, 0])
         key = ("baked", source.id_data.as_pointer(), source.node.name, source.identifier, want)
-        return self._texture(source, value, size, want, texel, key, f"{source.node.bl_label} in '{source.id_data.name}'")
+        return self._texture(source, value, size, want, texel, key,
+                             f"{source.node.bl_label} in '{source.id_data.name}'")
 
     def _cycles_baked(self, source, want, size, unsupported):
         """A _Tex of the input behind `source` baked by Cycles (material_bake.py): over UV

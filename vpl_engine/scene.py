@@ -748,7 +748,8 @@ class Scene:
         mixes = m.mix_texture >= 0
         broken = mixes & ~((m.mix_first > own) & (m.mix_first < count) & (m.mix_second > own) & (m.mix_second < count))
         for i in np.flatnonzero(broken):
-            self.warnings.append(f"material '{m.names[i]}': Mix Shader rows out of range, rendered with its mean factor")
+            self.warnings.append(f"material '{m.names[i]}': Mix Shader rows out of range, "
+                                 "rendered with its mean factor")
         m.mix_texture[broken] = -1
         m.pass_index = _pass_index(m.pass_index, count, "materials.pass_index")
 

@@ -116,7 +116,8 @@ def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_st
         same_side = np.sum(points.geo_normal * wi, axis=1) * np.sum(points.normal * wi, axis=1) > 0
         survive = same_side & (pdf > 0) & (u[:, 3] < continue_prob)
         # The leaving half of the adjoint correction (_arrival_correction): |Ng.wi| / |Ns.wi|.
-        leaving = np.abs(np.sum(points.geo_normal * wi, axis=1)) / np.maximum(np.abs(np.sum(points.normal * wi, axis=1)), 1e-12)
+        leaving = (np.abs(np.sum(points.geo_normal * wi, axis=1))
+                   / np.maximum(np.abs(np.sum(points.normal * wi, axis=1)), 1e-12))
         beta = beta[survive] * (weight[survive] * leaving[survive, None]) / continue_prob[survive, None]
         path = path[survive]
         direction = wi[survive]
