@@ -148,14 +148,19 @@ def add_plane(scene, size=2.0, location=(0, 0, 0), material=None, name="Plane"):
 
 
 def diffuse_material(color=(0.8, 0.8, 0.8), name="Diffuse"):
+    """A Diffuse BSDF material of RGB `color`, or of the output socket `color(nodes, links)`
+    returns (a node graph on its Color)."""
     mat = bpy.data.materials.new(name)
     mat.use_nodes = True
-    nodes = mat.node_tree.nodes
-    nodes.clear()
-    out = nodes.new("ShaderNodeOutputMaterial")
-    bsdf = nodes.new("ShaderNodeBsdfDiffuse")
-    bsdf.inputs["Color"].default_value = (*color, 1.0)
-    mat.node_tree.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    tree = mat.node_tree
+    tree.nodes.clear()
+    out = tree.nodes.new("ShaderNodeOutputMaterial")
+    bsdf = tree.nodes.new("ShaderNodeBsdfDiffuse")
+    if callable(color):
+        tree.links.new(color(tree.nodes, tree.links), bsdf.inputs["Color"])
+    else:
+        bsdf.inputs["Color"].default_value = (*color, 1.0)
+    tree.links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
     return mat
 
 

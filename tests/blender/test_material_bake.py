@@ -10,8 +10,8 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_util import (add_camera, add_light, add_plane, configure_cycles, configure_vpl, export_scene,
-                          render_to_exr, reset_blender, set_resolution, set_world_color)
+from blender_util import (add_camera, add_light, add_plane, configure_cycles, configure_vpl, diffuse_material,
+                          export_scene, render_to_exr, reset_blender, set_resolution, set_world_color)
 
 BLOCK = 8   # pixels per side of the compared block means
 
@@ -24,18 +24,6 @@ def bake_cache(tmp_path, monkeypatch):
 
 def _bake_module():
     return sys.modules["vpl_render.export.material_bake"]
-
-
-def _diffuse(name, color):
-    """A Diffuse BSDF material whose Color is `color(nodes, links)` (an output socket)."""
-    material = bpy.data.materials.new(name)
-    tree = material.node_tree
-    tree.nodes.clear()
-    out = tree.nodes.new("ShaderNodeOutputMaterial")
-    diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
-    tree.links.new(diffuse.outputs[0], out.inputs["Surface"])
-    tree.links.new(color(tree.nodes, tree.links), diffuse.inputs["Color"])
-    return material
 
 
 def _magic_over_uv(nodes, links):
@@ -80,7 +68,7 @@ def _scene():
     set_world_color(scene, (0.0, 0.0, 0.0))
     add_camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=8.8)
     add_light(scene, "SUN", (0, 0, 5), (math.radians(20), 0, 0), energy=3.0, angle=0.0)
-    magic, bricks = _diffuse("Magic", _magic_over_uv), _diffuse("Bricks", _bricks_over_generated)
+    magic, bricks = diffuse_material(_magic_over_uv, "Magic"), diffuse_material(_bricks_over_generated, "Bricks")
     _uv_plane(scene, (-3.3, 0, 0), magic, "MagicPlane")
     _uv_sphere((-1.1, 0, 0), magic, "MagicBall")
     _uv_sphere((1.1, 0, 0), bricks, "BrickBall")
@@ -109,7 +97,7 @@ def test_cycles_bakes_are_in_the_evaluators_layout(monkeypatch):
         combine.inputs[2].default_value = 0.25
         return combine.outputs[0]
 
-    material = _diffuse("UV colour", uv_colour)
+    material = diffuse_material(uv_colour, "UV colour")
     obj = _uv_plane(scene, (0, 0, 0), material, "Plane")
     evaluated = export_scene().materials.textures[0].pixels
     bake, mesh = _bake_module(), sys.modules["vpl_render.export.mesh"]
@@ -169,7 +157,8 @@ def test_mesh_without_uvs_names_the_node_and_renders(tmp_path):
     set_resolution(scene, 16, 16)
     add_camera(scene, (0, 0, 5), (0, 0, 0), ortho_scale=2.5)
     add_light(scene, "SUN", (0, 0, 5), energy=3.0, angle=0.0)
-    add_plane(scene, material=_diffuse("Bricks", _bricks_over_generated), name="Bare")   # from_pydata: no UV map
+    # add_plane makes its mesh from_pydata: no UV map.
+    add_plane(scene, material=diffuse_material(_bricks_over_generated, "Bricks"), name="Bare")
     runs = _bake_module().runs
     warnings = export_scene().warnings
     assert _bake_module().runs == runs
@@ -183,7 +172,7 @@ def test_mesh_without_uvs_names_the_node_and_renders(tmp_path):
 def test_a_failed_bake_names_the_node(monkeypatch):
     scene = reset_blender()
     add_camera(scene, (0, 0, 5), (0, 0, 0))
-    _uv_plane(scene, (0, 0, 0), _diffuse("Magic", _magic_over_uv), "Plane")
+    _uv_plane(scene, (0, 0, 0), diffuse_material(_magic_over_uv, "Magic"), "Plane")
     world_bake = sys.modules["vpl_render.export.world_bake"]
     monkeypatch.setattr(world_bake.subprocess, "run",
                         lambda command, **k: world_bake.subprocess.CompletedProcess(command, 1, "", "no Cycles here"))
@@ -200,7 +189,7 @@ def test_editing_an_object_rebakes_only_its_row():
     again, the other's stays."""
     scene = reset_blender()
     add_camera(scene, (0, 0, 5), (0, 0, 0))
-    bricks = _diffuse("Bricks", _bricks_over_generated)
+    bricks = diffuse_material(_bricks_over_generated, "Bricks")
     left = _uv_plane(scene, (-1.1, 0, 0), bricks, "Left")
     _uv_plane(scene, (1.1, 0, 0), bricks, "Right")
     exporter = sys.modules["vpl_render.export.incremental"].SceneExporter()

@@ -11,8 +11,8 @@ import bpy
 import numpy as np
 import OpenImageIO as oiio
 
-from blender_util import (add_camera, add_light, configure_cycles, configure_vpl, export_scene, render_to_exr,
-                          reset_blender, set_resolution, set_world_color)
+from blender_util import (add_camera, add_light, configure_cycles, configure_vpl, diffuse_material, export_scene,
+                          render_to_exr, reset_blender, set_resolution, set_world_color)
 
 GRID = 5
 SPACING = 2.0
@@ -193,15 +193,8 @@ def _zoo(folder):
 
 
 def _material(name, build):
-    mat = bpy.data.materials.new(name)
-    tree = mat.node_tree
-    tree.nodes.clear()
-    out = tree.nodes.new("ShaderNodeOutputMaterial")
-    bsdf = tree.nodes.new("ShaderNodeBsdfDiffuse")
-    uv = tree.nodes.new("ShaderNodeTexCoord").outputs["UV"]
-    tree.links.new(build(tree.nodes, tree.links, uv), bsdf.inputs["Color"])
-    tree.links.new(bsdf.outputs[0], out.inputs["Surface"])
-    return mat
+    """A Diffuse BSDF whose Color is `build(nodes, links, the UV output)`."""
+    return diffuse_material(lambda n, l: build(n, l, n.new("ShaderNodeTexCoord").outputs["UV"]), name)
 
 
 def _paint(mesh):
