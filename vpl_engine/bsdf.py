@@ -616,6 +616,11 @@ def bump_factors(bump, n, wi):
     return bump_shadowing(_dot(smooth, wi), _dot(n, wi), _dot(smooth, n), alpha2)
 
 
+def is_pure_diffuse(params) -> np.ndarray:
+    """True where the BSDF has no lobe but the diffuse (no GGX lobe, mirror or glass)."""
+    return ~any_positive(params.spec_tint) & (params.transmission <= 0)
+
+
 def is_delta(params) -> np.ndarray:
     """True where the surface has no non-delta lobe (mirror, smooth glass, or black):
     camera paths continue through it, it holds no VPLs and VPLs do not light it."""
@@ -765,7 +770,9 @@ def view(params, n, wo, dtype=np.float64, layered=True, exact=None) -> View:
     alpha2 = np.square(np.maximum(params.alpha.astype(dtype), ALPHA_DELTA))
     glossy = has_glossy(params) & above
     scale = np.where(glossy, alpha2 / (2 * np.pi * cos_o), 0.0).astype(np.float64)
-    lit = np.where(above, 1 / np.pi, 0.0)
+    # A pure diffuse is lit from wherever its normal faces the light, seen from any side
+    # of it (Cycles' diffuse reads only N.wi): a mapped normal may face away from wo.
+    lit = np.where(above | is_pure_diffuse(params), 1 / np.pi, 0.0)
     if layered and has_layer(params).any():
         lit = lit * layer(params, cos_o)
     lit = lit.astype(dtype)

@@ -286,7 +286,12 @@ def interaction(scene, hits, origins, directions, pixel=None, throughput=None, f
             lifted = np.flatnonzero(correction & ~bsdf.any_positive(params.diffuse))
             normal[lifted] = valid_specular_normal(geo[lifted], wo[lifted], normal[lifted])
     if not from_light:
-        normal = np.where((np.sum(normal * wo, axis=1) > 0)[:, None], normal, geo)
+        keep = np.sum(normal * wo, axis=1) > 0
+        if has_map is not None:
+            # A pure diffuse reads its normal only against the light: Cycles keeps a mapped
+            # one that faces away from the viewer (bsdf.view lights it from that side too).
+            keep |= has_map & bsdf.is_pure_diffuse(params)
+        normal = np.where(keep[:, None], normal, geo)
     if has_map is not None:
         # Where nothing is mapped the smooth normal is the normal, whatever replaced it.
         smooth = np.where(has_map[:, None], smooth, normal)

@@ -184,6 +184,21 @@ def glossy_scene(folder):
     return scene
 
 
+def oblique_diffuse_scene(folder, grazing, correction):
+    """The normal-mapped Diffuse plane seen 53 degrees from the zenith, under a sun
+    grazing it from the side or facing the camera: many mapped normals face away from
+    the camera, which Cycles' diffuse keeps (it reads N only against the light)."""
+    scene = reset_blender()
+    plane = add_plane(scene, size=3.0, material=mapped_material("normal_map", folder, correction=correction),
+                      name="Bumpy")
+    plane.data.uv_layers.new(name="UVMap")
+    sun = (math.radians(70), 0, math.radians(30)) if grazing else (math.radians(-40), 0, math.radians(30))
+    add_light(scene, "SUN", (0, 0, 5), sun, energy=3.0, angle=0.0)
+    add_camera(scene, (0, -4, 3), (math.radians(53), 0, 0), ortho_scale=1.5)
+    set_resolution(scene, SIZE, SIZE)
+    return scene
+
+
 def assert_matches_cycles(make_scene, tmp_path, cycles_samples=64, aa_samples=16):
     """make_scene() rendered by the engine against Cycles, the engine naming nothing about
     normals: the mean within 3%, 8x8 blocks within 5%."""
@@ -240,6 +255,14 @@ def test_bumped_rough_glass_with_bump_map_correction_matches_cycles(tmp_path, sh
 def test_glossy_plane_seen_obliquely_with_bump_map_correction_matches_cycles(tmp_path):
     # Without the lifted normals (surface.valid_specular_normal) 28% bright.
     assert_matches_cycles(lambda: glossy_scene(tmp_path), tmp_path, cycles_samples=256, aa_samples=64)
+
+
+@pytest.mark.parametrize("grazing", [True, False])
+@pytest.mark.parametrize("correction", [False, True])
+def test_diffuse_plane_seen_obliquely_matches_cycles(tmp_path, grazing, correction):
+    # With the normals that face away from the camera replaced by the geometric one:
+    # 15-17% bright under the grazing sun, 4% dark under the other.
+    assert_matches_cycles(lambda: oblique_diffuse_scene(tmp_path, grazing, correction), tmp_path)
 
 
 @pytest.mark.parametrize("kind, correction, exported", [("bump", False, 0), ("bump", True, 1),
