@@ -164,7 +164,7 @@ class VPL_PT_passes_data(VPLPanel, bpy.types.Panel):
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
-        data = [spec for spec in PASSES if spec.is_data]
+        data = [spec for spec in PASSES if spec.is_data and spec.panel == "Data"]
         indexes = (OBJECT_INDEX, MATERIAL_INDEX)
         for heading, specs in (("Include", [s for s in data if s.name not in indexes]),
                                ("Indexes", [s for s in data if s.name in indexes])):
@@ -173,8 +173,26 @@ class VPL_PT_passes_data(VPLPanel, bpy.types.Panel):
                 col.prop(context.view_layer, spec.view_layer_flag)
 
 
+class VPL_PT_passes_light(VPLPanel, bpy.types.Panel):
+    """View Layer > Passes > Light: Cycles' Emission and Environment flags, under Cycles'
+    heading (this engine has none of Cycles' other light passes)"""
+    bl_label = "Light"
+    bl_context = "view_layer"
+    bl_parent_id = "VIEWLAYER_PT_layer_passes"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        col = layout.column(heading="Other", align=True)
+        for spec in PASSES:
+            if spec.is_data and spec.panel == "Light":
+                col.prop(context.view_layer, spec.view_layer_flag)
+
+
 # Registered besides the settings panels (which draw FIELDS only).
-EXTRA_CLASSES = (VPL_MT_presets, VPL_PT_inspect, VPL_PT_performance_final_render, VPL_PT_passes_data)
+EXTRA_CLASSES = (VPL_MT_presets, VPL_PT_inspect, VPL_PT_performance_final_render, VPL_PT_passes_data,
+                 VPL_PT_passes_light)
 
 
 def standard_panels():

@@ -10,10 +10,17 @@ axis (orthographic), and misses count as 1; Normal is the world-space shading no
 towards the camera, Position world space, both 0 for misses. The primary hit is the
 first surface, a mirror or glass one included (only transparency, which this engine
 does not have, lets Cycles' data passes through).
+
+Emission and Environment are Cycles' light passes of those names: the emitters (surfaces,
+lamps visible to the camera, sun disks) and the world that the camera rays see directly,
+averaged over the rays VPL Direct takes them from; emission seen in a mirror or through
+glass is Cycles' Glossy or Transmission light, in neither (kernel/film/write.h,
+film_write_emission_or_background_pass: only paths without a bounce).
 """
 import numpy as np
 
-from .passes import BY_NAME, DATA_PASSES, DEPTH, MATERIAL_INDEX, MIST, MIST_FALLOFFS, NORMAL, OBJECT_INDEX, POSITION
+from .passes import (BY_NAME, DATA_PASSES, DEPTH, EMISSION, ENVIRONMENT, MATERIAL_INDEX, MIST, MIST_FALLOFFS, NORMAL,
+                     OBJECT_INDEX, POSITION)
 
 # What Cycles' Depth pass reads where sample 0 saw the background.
 MISS_DEPTH = 1e10
@@ -36,6 +43,7 @@ class DataFilm:
         self.camera_from_world = np.linalg.inv(camera.world_from_camera)
         self.camera_position = camera.world_from_camera[:3, 3].astype(np.float64)
         self.buffers = {name: np.zeros((num_pixels, BY_NAME[name].channels)) for name in names}
+        self.seen_count = np.zeros(num_pixels)   # rays record_seen() had per pixel
         # Objects beyond object_pass_index (none from the exporter) have index 0.
         self.object_pass_index = np.zeros(max(len(scene.object_pass_index),
                                               int(scene.triangle_object.max(initial=-1)) + 1))
@@ -65,6 +73,13 @@ class DataFilm:
             # Cycles sums 1 - mist over the hits, so misses read 1.
             buffers[MIST][pixel, 0] += 1.0 - fog
 
+    def record_seen(self, pixel, emission, world):
+        """Add what one ray per pixel of `pixel` saw directly: emitters `emission`, world `world`."""
+        for name, value in ((EMISSION, emission), (ENVIRONMENT, world)):
+            if name in self.buffers:
+                self.buffers[name][pixel] += value
+        self.seen_count[pixel] += 1
+
     def images(self, samples_done, height, width):
         """{name: float32 (height, width, channels)} after `samples_done` (per pixel) samples."""
         count = np.maximum(samples_done, 1)[:, None]
@@ -76,6 +91,8 @@ class DataFilm:
                 value = buffer / count
             elif name == MIST:
                 value = np.clip(1.0 - buffer / count, 0.0, 1.0)
+            elif name in (EMISSION, ENVIRONMENT):
+                value = buffer / np.maximum(self.seen_count, 1)[:, None]
             else:
                 value = buffer
             out[name] = value.astype(np.float32).reshape(height, width, -1)

@@ -544,19 +544,20 @@ class LightSampler:
 
     # ---------------------------------------------------------------- emission along rays
     def emitted(self, origins, directions, hits, tmax=np.inf, mis_pdf=None, mis_normal=None,
-                camera=False) -> np.ndarray:
+                camera=False, world=True) -> np.ndarray:
         """Radiance (N,3) arriving at the origins along the rays from emitters: the
         emissive triangle they hit, area and sphere lights before the hit (and before
         tmax), and sun disks and the world where they miss. With mis_pdf (the BSDF's
         solid-angle pdf of each direction) and mis_normal (the receivers' normals) every
         term is weighted by the power heuristic against pdf_direct(). camera=True: the
-        rays are primary camera rays, which do not see lights hidden from the camera."""
+        rays are primary camera rays, which do not see lights hidden from the camera.
+        world=False leaves the world out (world_seen() has it, for the Environment pass)."""
         o = np.asarray(origins, np.float64)
         d = np.asarray(directions, np.float64)
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
         n = len(o)
         out = np.zeros((n, 3))
-        camera_world = camera and self.environment.camera_radiance is not None
+        camera_world = world and camera and self.environment.camera_radiance is not None
         if not (self.has_emitters or camera_world) or n == 0:
             return out
         limit = np.minimum(hits.t.astype(np.float64), tmax)
@@ -635,19 +636,29 @@ class LightSampler:
                     add(rows, np.broadcast_to(self.sun_radiance[k], (len(rows), 3)),
                         np.full(len(rows), self.first[KIND_SUN] + k), np.full(len(rows), np.inf), np.zeros(len(rows)))
             env = self.environment
-            if camera_world:
-                # Primary rays are never MIS-weighted: the camera's own map needs no emitter.
-                out[miss] += env.lookup(d[miss], camera=True)
-            elif not env.is_black:
+            if world and not camera_world and not env.is_black:
                 add(miss, env.lookup(d[miss]), np.full(len(miss), self.first[KIND_WORLD]),
                     np.full(len(miss), np.inf), np.zeros(len(miss)))
-        if not found:
-            return out
-        rows, radiance, emitter, distance, cos_light = (np.concatenate(part) for part in zip(*found))
-        if mis_pdf is not None:
-            light_pdf = self.pdf_direct(o[rows], d[rows], EmitterHit(emitter, distance, cos_light, normal[rows]))
-            radiance = radiance * sampling.power_heuristic(mis_pdf[rows], light_pdf)[:, None]
-        np.add.at(out, rows, radiance)
+        if found:
+            rows, radiance, emitter, distance, cos_light = (np.concatenate(part) for part in zip(*found))
+            if mis_pdf is not None:
+                light_pdf = self.pdf_direct(o[rows], d[rows], EmitterHit(emitter, distance, cos_light, normal[rows]))
+                radiance = radiance * sampling.power_heuristic(mis_pdf[rows], light_pdf)[:, None]
+            np.add.at(out, rows, radiance)
+        if camera_world:
+            # Last, as world_seen() adds it: the Environment pass splits VPL Direct exactly.
+            out += self.world_seen(d, hits)
+        return out
+
+    def world_seen(self, directions, hits) -> np.ndarray:
+        """Radiance (N,3) of the world along primary camera rays that miss (never
+        MIS-weighted, so the camera's own map needs no emitter); Cycles' Environment pass."""
+        out = np.zeros((len(directions), 3))
+        env = self.environment
+        miss = np.flatnonzero(hits.prim < 0)
+        if len(miss) and (env.camera_radiance is not None or not env.is_black):
+            d = np.asarray(directions[miss], np.float64)
+            out[miss] = env.lookup(d / np.linalg.norm(d, axis=1, keepdims=True), camera=True)
         return out
 
     # ---------------------------------------------------------------- light tracing

@@ -2,9 +2,10 @@
 
 The core returns the light passes as float32 HxWx4 (RGBA, rows top-down, scene-linear)
 and the data passes as float32 HxWxC with their own channel count; Blender receives
-`channels` of them. The data passes are Cycles' own (names, channels, the view layer
-flag that enables them), so a compositor tree made for Cycles works unchanged; they
-render only when asked for (Plan.data_passes).
+`channels` of them. The data passes are the Cycles passes this engine renders only when
+their view layer flag is on (Plan.data_passes): Cycles' data passes, and its Emission
+and Environment light passes, with Cycles' names, channels and flags, so a compositor
+tree made for Cycles works unchanged.
 """
 from dataclasses import dataclass
 
@@ -16,6 +17,8 @@ class PassSpec:
     chanid: str    # Blender channel ids, at most 8 characters
     kind: str      # Blender pass type
     view_layer_flag: str = None   # the ViewLayer property enabling a data pass; None: always rendered
+    panel: str = "Data"           # the View Layer > Passes panel drawing the flag, Cycles' one
+    part_of: str = None           # the light pass this one is a share of (and sampled as)
 
     @property
     def is_data(self):
@@ -32,6 +35,8 @@ POSITION = "Position"
 NORMAL = "Normal"
 OBJECT_INDEX = "Object Index"
 MATERIAL_INDEX = "Material Index"
+EMISSION = "Emission"
+ENVIRONMENT = "Environment"
 
 # Cycles' order (list_render_passes): Combined, the data passes, then the light passes.
 PASSES = (
@@ -45,12 +50,17 @@ PASSES = (
     PassSpec(DIRECT, 3, "RGB", "COLOR"),
     PassSpec(GLOBAL, 3, "RGB", "COLOR"),
     PassSpec(LOCAL, 3, "RGB", "COLOR"),
+    PassSpec(EMISSION, 3, "RGB", "COLOR", "use_pass_emit", "Light", DIRECT),
+    PassSpec(ENVIRONMENT, 3, "RGB", "COLOR", "use_pass_environment", "Light", DIRECT),
 )
 
 DATA_PASSES = tuple(p.name for p in PASSES if p.is_data)
 
 # Passes whose RGB sum is Combined's RGB.
 COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED and not p.is_data)
+
+# Data passes that are shares of VPL Direct (averaged over the samples as it is).
+DIRECT_SHARES = tuple(p.name for p in PASSES if p.part_of == DIRECT)
 
 BY_NAME = {p.name: p for p in PASSES}
 

@@ -22,7 +22,9 @@
    Combined = Direct + Global + Local; alpha is 1 everywhere, as Blender's Combined with
    Film > Transparent off (there is no transparent film yet).
 4. The data passes the plan asks for (Cycles' Depth, Normal, ...; data_passes.py) come
-   from the primary hits of the direct stage's camera paths.
+   from the primary hits of the direct stage's camera paths; Emission and Environment,
+   the shares of VPL Direct that Cycles' passes of those names hold, from the rays that
+   give VPL Direct what the camera sees (the emission stage's, or the primary rays).
 
 What a render does is its Plan (plan.py), decided before any work: the stages, their
 sample, pass and batch counts, the rough glass routing, the camera-ray chunks and the
@@ -60,6 +62,16 @@ def _accumulate(target, index, values):
         target[:, c] += np.bincount(index, weights=values[:, c], minlength=len(target))
 
 
+def seen(lights, origins, directions, hits, tmax, pixel, data_film):
+    """What primary rays see of the emitters and the world, summed, shared out to the
+    Emission and Environment passes of `data_film` (if not None) at `pixel`."""
+    emission = lights.emitted(origins, directions, hits, tmax, camera=True, world=False)
+    world = lights.world_seen(directions, hits)
+    if data_film is not None:
+        data_film.record_seen(pixel, emission, world)
+    return emission + world
+
+
 class CameraPaths:
     """The camera paths of a rectangle of pixels: primary rays through delta bounces, the
     G-buffer of their shaded hits and, if asked, their direct light."""
@@ -89,9 +101,12 @@ class CameraPaths:
         parts, keys = [], []
         for depth in range(settings.max_specular_depth + 1):
             hits = self.accel.intersect(origins, directions, 0.0, tmax)
-            if with_direct and (depth > 0 or not self.own_emission):
-                emitted = self.lights.emitted(origins, directions, hits, tmax, camera=depth == 0)
+            if with_direct and depth > 0:
+                emitted = self.lights.emitted(origins, directions, hits, tmax)
                 _accumulate(direct, pixel - a, throughput * emitted)
+            elif with_direct and not self.own_emission:
+                emitted = seen(self.lights, origins, directions, hits, tmax, pixel, data_film)
+                _accumulate(direct, pixel - a, emitted)
             rows = np.flatnonzero(hits.hit)
             hit_rows = take_hits(hits, rows)
             points = interaction(scene, hit_rows, origins[rows], directions[rows], pixel[rows], throughput[rows])
@@ -192,7 +207,7 @@ class Render:
                     break
                 _, (origins, directions, tmax) = self.paths.primary_rays(self.x0, self.y0, self.w, a, b, s)
                 hits = self.accel.intersect(origins, directions, 0.0, tmax)
-                total += self.lights.emitted(origins, directions, hits, tmax, camera=True)
+                total += seen(self.lights, origins, directions, hits, tmax, np.arange(a, b), self.data_film)
                 done += 1
             self.emission[a:b] = total / done
             self.step("Emitters seen by the camera")

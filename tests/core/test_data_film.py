@@ -5,12 +5,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from vpl_engine import Camera, Session, Settings
+from vpl_engine import Camera, Lights, Materials, Scene, Session, Settings
 from vpl_engine.camera import film_offsets, project
 from vpl_engine.data_passes import MISS_DEPTH
-from vpl_engine.passes import BY_NAME, COMBINED, COMPONENTS, DATA_PASSES, Mist
+from vpl_engine.passes import BY_NAME, COMBINED, COMPONENTS, DATA_PASSES, DIRECT, EMISSION, ENVIRONMENT, Mist
 
-from test_camera import look_at, orthographic, perspective
+from test_camera import look_at, look_down, orthographic, perspective
 from test_session import room
 
 SETTINGS = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=128, vpl_passes=1, max_bounces=2, clamp=0.1, seed=5, threads=2)
@@ -91,7 +91,7 @@ def test_misses_and_averages():
                     triangle_object=scene.triangle_object[keep], warnings=[], **per_corner)
     one = render(scene, data_passes=("Depth", "Normal", "Mist"))
     four = render(scene, replace(SETTINGS, aa_samples=4), data_passes=("Depth", "Normal", "Mist"))
-    assert set(DATA_PASSES) - set(four) == {"Position", "Object Index", "Material Index"}
+    assert set(DATA_PASSES) - set(four) == {"Position", "Object Index", "Material Index", EMISSION, ENVIRONMENT}
     miss = one["Depth"][..., 0] == MISS_DEPTH
     assert 0 < miss.sum() < miss.size
     assert np.all(one["Normal"][miss] == 0) and np.all(one["Mist"][miss] == 1)
@@ -105,4 +105,62 @@ def test_misses_and_averages():
 
 def test_unknown_data_pass_is_refused():
     with pytest.raises(ValueError, match="data passes"):
-        render(room(), data_passes=("Depth", "Emission"))
+        render(room(), data_passes=("Depth", "Vector"))
+
+
+SKY = (0.3, 0.2, 0.1)
+GLOW = (1.0, 2.0, 3.0)
+
+
+def strips():
+    """Seen from above (orthographic, 8 x 6 px over 2 x 1.5 m): a diffuse strip, an
+    emissive one, a mirror facing the sky, each 0.5 m wide, then the sky; a lamp overhead."""
+    materials = Materials.build([dict(name="White", diffuse=(0.5, 0.5, 0.5)),
+                                 dict(name="Glow", diffuse=(0, 0, 0), specular_tint=(0, 0, 0), emission=GLOW),
+                                 dict(name="Mirror", diffuse=(0, 0, 0), specular_tint=(1, 1, 1),
+                                      specular_f0=(1, 1, 1), roughness=0.0)])
+    vertices, triangles = [], []
+    for x0 in (-1.0, -0.5, 0.0):
+        vertices += [(x0, -1, 0), (x0 + 0.5, -1, 0), (x0 + 0.5, 1, 0), (x0, 1, 0)]
+        triangles += [(len(vertices) - 4, len(vertices) - 3, len(vertices) - 2),
+                      (len(vertices) - 4, len(vertices) - 2, len(vertices) - 1)]
+    lights = Lights(point_position=[(0, 0, 3)], point_intensity=[(5, 5, 5)], point_radius=[0.0],
+                    point_direction=[(0, 0, -1)], point_cos_half=[-1.0], point_spot_smooth=[0.0])
+    camera = Camera(look_down(2.0), orthographic(8, 6, 2.0, 0.01, 10), 8, 6, orthographic=True, clip_start=0.01,
+                    clip_end=10)
+    return Scene(np.array(vertices, float), np.array(triangles), materials, lights, camera,
+                 triangle_material=[0, 0, 1, 1, 2, 2], world_color=SKY)
+
+
+@pytest.mark.parametrize("emission_samples", [0, 4])
+def test_emission_and_environment_are_what_the_camera_sees_directly(emission_samples):
+    """As Cycles': the emitter and the sky seen by camera rays, not the sky in the mirror;
+    both are shares of VPL Direct, from the same rays (the emission stage's, or the
+    primary rays' when it does not run), and asking for them changes no other pass."""
+    settings = replace(SETTINGS, aa_samples=2, emission_samples=emission_samples, max_bounces=0, pixel_filter="BOX",
+                       filter_width=1.0)
+    passes = render(strips(), settings, data_passes=(EMISSION, ENVIRONMENT))
+    emission, environment = passes[EMISSION], passes[ENVIRONMENT]
+    assert emission.shape == environment.shape == (6, 8, 3)
+    # Pixel columns: 0-1 diffuse, 2-3 emitter, 4-5 mirror, 6-7 sky.
+    np.testing.assert_array_equal(emission[:, 2:4], np.broadcast_to(np.float32(GLOW), (6, 2, 3)))
+    np.testing.assert_array_equal(emission[:, [0, 1, 4, 5, 6, 7]], 0.0)
+    np.testing.assert_array_equal(environment[:, 6:], np.broadcast_to(np.float32(SKY), (6, 2, 3)))
+    np.testing.assert_array_equal(environment[:, :6], 0.0)
+    direct = passes[DIRECT][..., :3]
+    np.testing.assert_allclose(direct[:, 2:4], emission[:, 2:4], rtol=1e-6)
+    np.testing.assert_allclose(direct[:, 6:], environment[:, 6:], rtol=1e-6)
+    assert np.all(direct[:, 4:6] > 0.9 * np.float32(SKY))   # the mirror shows the sky, as Cycles' Glossy
+    plain = render(strips(), settings)
+    for name in plain:
+        np.testing.assert_array_equal(plain[name], passes[name], err_msg=name)
+
+
+def test_emission_and_environment_follow_the_automatic_rounds():
+    """With Automatic Samples each round adds to them as to VPL Direct: still its shares."""
+    settings = replace(SETTINGS, auto_samples=True, time_limit=0.0, noise_threshold=0.5, max_bounces=0,
+                       pixel_filter="BOX", filter_width=1.0)
+    passes = render(strips(), settings, data_passes=(EMISSION, ENVIRONMENT))
+    np.testing.assert_allclose(passes[EMISSION][:, 2:4], np.broadcast_to(GLOW, (6, 2, 3)), rtol=1e-6)
+    np.testing.assert_allclose(passes[ENVIRONMENT][:, 6:], np.broadcast_to(SKY, (6, 2, 3)), rtol=1e-6)
+    np.testing.assert_allclose(passes[DIRECT][:, 2:4, :3], passes[EMISSION][:, 2:4], rtol=1e-6)
