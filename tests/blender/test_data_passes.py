@@ -180,19 +180,21 @@ def test_passes_are_absent_when_their_flag_is_off(tmp_path):
 
 
 def test_the_view_layer_passes_panel_draws_the_flags_as_cycles():
-    """Passes (Blender's own parent panel) opens for this engine, and its Data child
-    draws Cycles' data pass flags of the view layer (Cycles' panel draws more)."""
+    """Passes (Blender's own parent panel) opens for this engine, and its Data and Light
+    children draw Cycles' flags of the view layer as Cycles' panels of those names do
+    (which draw more)."""
     from tools.devenv import load_addon
     panels = load_addon().ui.panels
     scene = data_scene(False)
     configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING")
     context = SimpleNamespace(engine=scene.render.engine, view_layer=scene.view_layers[0])
     assert bpy.types.VIEWLAYER_PT_layer_passes.poll(context) and panels.VPL_PT_passes_data.poll(context)
+    assert panels.VPL_PT_passes_light.poll(context)
     def flags_drawn(panel, context):
         drawn = []
 
         class Layout(SimpleNamespace):
-            def column(self, heading="", align=False):
+            def column(self, heading="", align=False, **_):
                 return self
 
             row = column
@@ -203,10 +205,14 @@ def test_the_view_layer_passes_panel_draws_the_flags_as_cycles():
         panel.draw(SimpleNamespace(layout=Layout()), context)
         return drawn
 
-    drawn = flags_drawn(panels.VPL_PT_passes_data, context)
-    assert [name for _, name in drawn] == FLAGS and all(data == scene.view_layers[0] for data, _ in drawn)
-    assert panels.VPL_PT_passes_data.bl_parent_id == "VIEWLAYER_PT_layer_passes"
-    # In Cycles' own order, Cycles' other flags left out.
-    cycles_context = SimpleNamespace(scene=scene, view_layer=scene.view_layers[0])
-    cycles_drawn = [name for _, name in flags_drawn(bpy.types.CYCLES_RENDER_PT_passes_data, cycles_context)]
-    assert [name for name in cycles_drawn if name in FLAGS] == FLAGS
+    cycles_context = SimpleNamespace(scene=scene, view_layer=scene.view_layers[0], preferences=bpy.context.preferences)
+    for ours, cycles in ((panels.VPL_PT_passes_data, bpy.types.CYCLES_RENDER_PT_passes_data),
+                         (panels.VPL_PT_passes_light, bpy.types.CYCLES_RENDER_PT_passes_light)):
+        flags = [spec.view_layer_flag for spec in PASSES if spec.is_data and spec.panel == ours.bl_label]
+        drawn = flags_drawn(ours, context)
+        assert flags and [name for _, name in drawn] == flags
+        assert all(data == scene.view_layers[0] for data, _ in drawn)
+        assert ours.bl_parent_id == "VIEWLAYER_PT_layer_passes" and ours.bl_label == cycles.bl_label
+        # In Cycles' own order, Cycles' other flags left out.
+        cycles_drawn = [name for _, name in flags_drawn(cycles, cycles_context)]
+        assert [name for name in cycles_drawn if name in flags] == flags

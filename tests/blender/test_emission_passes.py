@@ -1,0 +1,109 @@
+"""Cycles' Emission and Environment passes against Cycles' own, on a diffuse floor, an
+emitter and a mirror that shows a second emitter (out of the frame) and the sky, seen
+from above with 1 sample of the 1-pixel box filter.
+
+Both hold what camera rays see directly (kernel/film/write.h: paths without a bounce):
+away from the edges, where every jittered sample sees the same thing, they agree to float
+rounding; what the mirror shows is in neither."""
+import math
+
+import bpy
+import numpy as np
+import pytest
+
+from blender_util import (add_camera, add_light, add_plane, configure_cycles, configure_vpl, diffuse_material,
+                          render_to_exr, reset_blender, set_resolution, set_world_color)
+from test_data_passes import interior
+
+WIDTH, HEIGHT = 40, 30   # test_data_passes.interior's
+GLOW = (1.0, 0.5, 0.25)
+STRENGTH = 4.0
+SKY = (0.2, 0.3, 0.4)
+MIRROR_INDEX = 3
+
+
+def emission_material(name):
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    emission = nodes.new("ShaderNodeEmission")
+    emission.inputs["Color"].default_value = (*GLOW, 1.0)
+    emission.inputs["Strength"].default_value = STRENGTH
+    links.new(emission.outputs["Emission"], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    return mat
+
+
+def mirror_material():
+    mat = bpy.data.materials.new("Mirror")
+    mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    glossy = nodes.new("ShaderNodeBsdfGlossy")
+    glossy.inputs["Roughness"].default_value = 0.0
+    glossy.inputs["Color"].default_value = (0.9, 0.9, 0.9, 1.0)
+    links.new(glossy.outputs["BSDF"], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    return mat
+
+
+def emitters_scene():
+    """An orthographic camera 5 m up looking down over 4 x 3 m: a floor on the left, an
+    emitter in the middle, on the right a mirror tilted 45 degrees towards a standing
+    emitter beyond the frame's edge; the sky around them; a point lamp out of view."""
+    scene = reset_blender()
+    set_resolution(scene, WIDTH, HEIGHT)
+    add_plane(scene, size=1.5, location=(-1.1, 0.0, 0.0), material=diffuse_material((0.7, 0.7, 0.7), "Floor"),
+              name="Floor").pass_index = 1
+    add_plane(scene, size=1.0, location=(0.2, 0.4, 0.0), material=emission_material("Glow"), name="Glow").pass_index = 2
+    mirror = add_plane(scene, size=1.0, location=(1.3, -0.4, 0.0), material=mirror_material(), name="Mirror")
+    mirror.pass_index = MIRROR_INDEX
+    mirror.rotation_euler = (0.0, math.radians(45), 0.0)
+    side = add_plane(scene, size=2.0, location=(2.6, -0.4, 0.0), material=emission_material("Side"), name="Side")
+    side.rotation_euler = (0.0, math.radians(90), 0.0)
+    add_light(scene, "POINT", (-1.0, 0.0, 3.0), energy=200.0)
+    set_world_color(scene, SKY)
+    add_camera(scene, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0), ortho_scale=4.0)
+    view_layer = scene.view_layers[0]
+    view_layer.use_pass_emit = view_layer.use_pass_environment = True
+    view_layer.use_pass_object_index = True
+    return scene
+
+
+def render(engine, tmp_path):
+    scene = emitters_scene()
+    if engine == "CYCLES":
+        configure_cycles(scene, samples=1, max_bounces=1)
+        scene.cycles.pixel_filter_type, scene.cycles.filter_width = "BOX", 1.0
+    else:
+        configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=1,
+                      max_bounces=0, direct_samples=1, pixel_filter="BOX", filter_width=1.0)
+    return render_to_exr(scene, tmp_path / f"{engine}.exr")
+
+
+@pytest.fixture(scope="module")
+def renders(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("emission_passes")
+    return render("CYCLES", tmp), render("VPL", tmp)
+
+
+@pytest.mark.parity
+def test_emission_and_environment_match_cycles(renders):
+    cycles, ours = renders
+    stable = interior(cycles["Emission"], cycles["Environment"], cycles["Object Index"])
+    assert stable.mean() > 0.4
+    for name in ("Emission", "Environment"):
+        assert ours[name].shape == cycles[name].shape == (HEIGHT, WIDTH, 3)
+        np.testing.assert_allclose(ours[name][stable], cycles[name][stable], rtol=1e-5, atol=1e-7, err_msg=name)
+    glow = np.float32(GLOW) * np.float32(STRENGTH)
+    sees_glow = np.all(cycles["Emission"] == glow, axis=2) & stable
+    sees_sky = np.all(cycles["Environment"] == np.float32(SKY), axis=2) & stable
+    assert sees_glow.sum() > 10 and sees_sky.sum() > 50
+    # The mirror shows the standing emitter: in Combined (and VPL Direct), in neither pass.
+    mirror = stable & (cycles["Object Index"][..., 0] == MIRROR_INDEX)
+    assert mirror.sum() > 10
+    for images in renders:
+        assert np.all(images["Emission"][mirror] == 0) and np.all(images["Environment"][mirror] == 0)
+        assert np.all(images["Combined"][mirror][:, :3] > 0.5 * glow)
+    direct = ours["VPL Direct"][..., :3]
+    np.testing.assert_allclose(direct[sees_glow | sees_sky], (ours["Emission"] + ours["Environment"])[sees_glow | sees_sky],
+                               rtol=1e-6)
