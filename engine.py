@@ -64,10 +64,23 @@ def write_passes(layer, images):
         target.rect.foreach_set(pixels.reshape(-1))
 
 
+def flag_owner(view_layer, flag):
+    """(the struct holding a data pass's `flag`, its property name); (None, None) where it
+    is missing (view_layer.cycles without the Cycles add-on)."""
+    *path, name = flag.split(".")
+    owner = view_layer
+    for attribute in path:
+        owner = getattr(owner, attribute, None)
+    return (owner, name) if owner is not None and hasattr(owner, name) else (None, None)
+
+
 def enabled_passes(view_layer):
     """The passes Blender gets for `view_layer`: the light passes, and the data passes
     whose View Layer > Passes flag is on (Cycles' flags)."""
-    return [spec for spec in PASSES if not spec.is_data or getattr(view_layer, spec.view_layer_flag)]
+    def on(flag):
+        owner, name = flag_owner(view_layer, flag)
+        return owner is not None and getattr(owner, name)
+    return [spec for spec in PASSES if not spec.is_data or on(spec.view_layer_flag)]
 
 
 def world_mist(scene):

@@ -1,11 +1,11 @@
 """Render properties panels for the VPL engine, and the standard panels it opts into."""
 import bpy
 
-from ..engine import VPLRenderEngine
+from ..engine import VPLRenderEngine, flag_owner
 from ..operators import (PRESET_MENU, PRESET_SUBDIR, VPL_OT_add_preset, VPL_OT_apply_preset,
                          VPL_OT_render_comparison, VPL_OT_reset_settings, VPL_OT_show_vpls)
 from ..properties import PRESETS
-from ..vpl_engine.passes import MATERIAL_INDEX, OBJECT_INDEX, PASSES
+from ..vpl_engine.passes import DENOISING_FLAG, MATERIAL_INDEX, OBJECT_INDEX, PASSES
 
 ENGINE = VPLRenderEngine.bl_idname
 
@@ -169,8 +169,10 @@ class VPL_PT_passes_data(VPLPanel, bpy.types.Panel):
         for heading, specs in (("Include", [s for s in data if s.name not in indexes]),
                                ("Indexes", [s for s in data if s.name in indexes])):
             col = layout.column(heading=heading, align=True)
-            for spec in specs:
-                col.prop(context.view_layer, spec.view_layer_flag)
+            for flag in dict.fromkeys(spec.view_layer_flag for spec in specs):   # one for the Denoising passes
+                owner, name = flag_owner(context.view_layer, flag)
+                if owner is not None:
+                    col.prop(owner, name, **({"text": "Denoising Data"} if flag == DENOISING_FLAG else {}))
 
 
 class VPL_PT_passes_light(VPLPanel, bpy.types.Panel):

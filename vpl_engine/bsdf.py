@@ -1362,6 +1362,32 @@ def sample(params, n, wo, u, adjoint=False, light_sample=None, bump=None):
     return wi, weight, pdf_out, delta
 
 
+# Cycles' denoising features count a microfacet lobe as diffuse-like above this GGX alpha
+# (film/denoising_passes.h: alpha_x * alpha_y > 0.075^2).
+FEATURE_ALPHA = 0.075
+
+
+def feature_albedos(params, n, wo):
+    """Cycles' split of the albedo at wo for its denoising features: (diffuse-like (N,3):
+    the Lambert lobe and the GGX and rough glass lobes rougher than FEATURE_ALPHA;
+    specular-like (N,3): the other lobes, the delta ones included). Each lobe's albedo is
+    the estimate sample() picks lobes by (the GGX lobe's Fresnel at wo, where Cycles reads
+    a table of the rough lobe's directional albedo); and the delta lobes' part (N,3) of
+    the specular-like albedo, the one camera paths can follow."""
+    n, wo = _f64(n, wo)
+    lobes = _lobes(params, n, wo)
+    cos_o = np.clip(_dot(n, wo), 0.0, 1.0)
+    diffuse = _scale(params.diffuse.astype(np.float64), layer(params, cos_o))
+    glossy = _scale(np.maximum(glossy_fresnel(params, cos_o), 0.0), has_glossy(params))
+    fresnel, _ = fresnel_dielectric(cos_o, params.ior.astype(np.float64))
+    glass_weight = np.where(has_rough_glass(params), params.transmission, 0.0)
+    rough_glass = glass_weight[:, None] * (fresnel[:, None] + (1.0 - fresnel)[:, None] * params.transmission_tint)
+    rough = (params.alpha > FEATURE_ALPHA)[:, None]
+    microfacet = glossy + rough_glass
+    delta = lobes.reflect + lobes.refract
+    return diffuse + np.where(rough, microfacet, 0.0), delta + np.where(rough, 0.0, microfacet), delta
+
+
 def sample_delta(params, n, wo, u):
     """Sample only the delta lobes (mirror reflection or smooth refraction, chosen by
     their weights with u (N,)). Returns (wi, weight (N,3), valid (N,) bool): the

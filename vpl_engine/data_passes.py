@@ -16,11 +16,24 @@ lamps visible to the camera, sun disks) and the world that the camera rays see d
 averaged over the rays VPL Direct takes them from; emission seen in a mirror or through
 glass is Cycles' Glossy or Transmission light, in neither (kernel/film/write.h,
 film_write_emission_or_background_pass: only paths without a bounce).
+
+The Denoising Data passes are Cycles' denoising features (film/denoising_passes.h), of
+the first hit whose albedo is at least a quarter diffuse-like (bsdf.feature_albedos):
+camera paths pass mirrors and smooth glass on the way, their feature throughput
+multiplied by the specular-like albedo there. Denoising Depth sums that throughput's
+mean times each ray's length up to and including that hit; Denoising Normal is its
+shading normal in Cycles' camera space (x right, y up, z forward); Denoising Albedo its
+diffuse-like albedo times the feature throughput, plus, as Cycles adds them, the
+emitters and the world these paths see before it (their radiance times the path and the
+feature throughputs). All three are averaged over the samples. Where Cycles would follow
+a smooth but not mirror-like GGX lobe (roughness under 0.27) to the next hit, camera
+paths here stop: such a surface is the hit.
 """
 import numpy as np
 
-from .passes import (BY_NAME, DATA_PASSES, DEPTH, EMISSION, ENVIRONMENT, MATERIAL_INDEX, MIST, MIST_FALLOFFS, NORMAL,
-                     OBJECT_INDEX, POSITION)
+from . import bsdf
+from .passes import (BY_NAME, DATA_PASSES, DENOISING_ALBEDO, DENOISING_DEPTH, DENOISING_NORMAL, DENOISING_PASSES, DEPTH,
+                     EMISSION, ENVIRONMENT, MATERIAL_INDEX, MIST, MIST_FALLOFFS, NORMAL, OBJECT_INDEX, POSITION)
 
 # What Cycles' Depth pass reads where sample 0 saw the background.
 MISS_DEPTH = 1e10
@@ -44,6 +57,9 @@ class DataFilm:
         self.camera_position = camera.world_from_camera[:3, 3].astype(np.float64)
         self.buffers = {name: np.zeros((num_pixels, BY_NAME[name].channels)) for name in names}
         self.seen_count = np.zeros(num_pixels)   # rays record_seen() had per pixel
+        self.wants_features = any(name in names for name in DENOISING_PASSES)
+        # The emitters and world the primary rays see, for Denoising Albedo (per seen ray).
+        self.albedo_seen = np.zeros((num_pixels, 3)) if DENOISING_ALBEDO in names else None
         # Objects beyond object_pass_index (none from the exporter) have index 0.
         self.object_pass_index = np.zeros(max(len(scene.object_pass_index),
                                               int(scene.triangle_object.max(initial=-1)) + 1))
@@ -79,6 +95,34 @@ class DataFilm:
             if name in self.buffers:
                 self.buffers[name][pixel] += value
         self.seen_count[pixel] += 1
+        if self.albedo_seen is not None:
+            self.albedo_seen[pixel] += emission + world
+
+    def record_features(self, points, feature_throughput, distance):
+        """Cycles' denoising features at the hits `points` (of rays `distance` long) of the
+        camera paths still looking for them, whose feature throughputs are (N,3) ->
+        (rows that go on looking: specular-like, through a delta lobe; their feature
+        throughput after the hit)."""
+        diffuse, specular, delta = bsdf.feature_albedos(points.params, points.normal, points.wo)
+        weight, nonspecular = np.mean(diffuse + specular, axis=1), np.mean(diffuse, axis=1)
+        go_on = (4.0 * nonspecular <= weight) & (weight > 0) & np.any(delta > 0, axis=1)
+        pixel, buffers = points.pixel, self.buffers
+        if DENOISING_DEPTH in buffers:
+            buffers[DENOISING_DEPTH][pixel, 0] += np.mean(feature_throughput, axis=1) * distance
+        here = ~go_on
+        if DENOISING_NORMAL in buffers:
+            # Cycles' camera space: Blender's camera frame with z forward.
+            normal = points.normal[here] @ self.camera_from_world[:3, :3].T
+            buffers[DENOISING_NORMAL][pixel[here]] += normal * (1.0, 1.0, -1.0)
+        if DENOISING_ALBEDO in buffers:
+            buffers[DENOISING_ALBEDO][pixel[here]] += feature_throughput[here] * diffuse[here]
+        return go_on, feature_throughput * specular
+
+    def record_feature_emission(self, pixel, radiance):
+        """Add emission `radiance` (times the path and feature throughputs) that camera
+        paths still looking for their denoising features see beyond the primary rays."""
+        if DENOISING_ALBEDO in self.buffers:
+            self.buffers[DENOISING_ALBEDO][pixel] += radiance
 
     def images(self, samples_done, height, width):
         """{name: float32 (height, width, channels)} after `samples_done` (per pixel) samples."""
@@ -93,6 +137,10 @@ class DataFilm:
                 value = np.clip(1.0 - buffer / count, 0.0, 1.0)
             elif name in (EMISSION, ENVIRONMENT):
                 value = buffer / np.maximum(self.seen_count, 1)[:, None]
+            elif name == DENOISING_ALBEDO:
+                value = buffer / count + self.albedo_seen / np.maximum(self.seen_count, 1)[:, None]
+            elif name in (DENOISING_NORMAL, DENOISING_DEPTH):
+                value = buffer / count
             else:
                 value = buffer
             out[name] = value.astype(np.float32).reshape(height, width, -1)

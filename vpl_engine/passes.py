@@ -16,7 +16,8 @@ class PassSpec:
     channels: int  # channels registered with Blender
     chanid: str    # Blender channel ids, at most 8 characters
     kind: str      # Blender pass type
-    view_layer_flag: str = None   # the ViewLayer property enabling a data pass; None: always rendered
+    # The ViewLayer property enabling a data pass ("a.b": view_layer.a's b); None: always rendered.
+    view_layer_flag: str = None
     panel: str = "Data"           # the View Layer > Passes panel drawing the flag, Cycles' one
     part_of: str = None           # the light pass this one is a share of (and sampled as)
 
@@ -37,6 +38,11 @@ OBJECT_INDEX = "Object Index"
 MATERIAL_INDEX = "Material Index"
 EMISSION = "Emission"
 ENVIRONMENT = "Environment"
+DENOISING_NORMAL = "Denoising Normal"
+DENOISING_ALBEDO = "Denoising Albedo"
+DENOISING_DEPTH = "Denoising Depth"
+# Cycles' Denoising Data: one flag (of the view layer's Cycles settings) for the three.
+DENOISING_FLAG = "cycles.denoising_store_passes"
 
 # Cycles' order (list_render_passes): Combined, the data passes, then the light passes.
 PASSES = (
@@ -52,9 +58,13 @@ PASSES = (
     PassSpec(LOCAL, 3, "RGB", "COLOR"),
     PassSpec(EMISSION, 3, "RGB", "COLOR", "use_pass_emit", "Light", DIRECT),
     PassSpec(ENVIRONMENT, 3, "RGB", "COLOR", "use_pass_environment", "Light", DIRECT),
+    PassSpec(DENOISING_NORMAL, 3, "XYZ", "VECTOR", DENOISING_FLAG),
+    PassSpec(DENOISING_ALBEDO, 3, "RGB", "COLOR", DENOISING_FLAG),
+    PassSpec(DENOISING_DEPTH, 1, "Z", "VALUE", DENOISING_FLAG),
 )
 
 DATA_PASSES = tuple(p.name for p in PASSES if p.is_data)
+DENOISING_PASSES = (DENOISING_NORMAL, DENOISING_ALBEDO, DENOISING_DEPTH)
 
 # Passes whose RGB sum is Combined's RGB.
 COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED and not p.is_data)

@@ -99,11 +99,17 @@ class CameraPaths:
         pixel, throughput = np.arange(a, b, dtype=np.int64), np.ones((b - a, 3))
         direct = np.zeros((b - a, 3)) if with_direct else None
         parts, keys = [], []
+        # The paths still looking for their denoising features, and their feature throughput.
+        features = data_film is not None and data_film.wants_features
+        looking, feature_throughput = (np.ones(b - a, bool), np.ones((b - a, 3))) if features else (None, None)
         for depth in range(settings.max_specular_depth + 1):
             hits = self.accel.intersect(origins, directions, 0.0, tmax)
             if with_direct and depth > 0:
                 emitted = self.lights.emitted(origins, directions, hits, tmax)
                 _accumulate(direct, pixel - a, throughput * emitted)
+                if features:
+                    data_film.record_feature_emission(
+                        pixel[looking], (feature_throughput * throughput * emitted)[looking])
             elif with_direct and not self.own_emission:
                 emitted = seen(self.lights, origins, directions, hits, tmax, pixel, data_film)
                 _accumulate(direct, pixel - a, emitted)
@@ -112,6 +118,14 @@ class CameraPaths:
             points = interaction(scene, hit_rows, origins[rows], directions[rows], pixel[rows], throughput[rows])
             if depth == 0 and data_film is not None:
                 data_film.record(sample, points, hit_rows.prim)
+            if features:
+                ask = np.flatnonzero(looking[rows])
+                go_on, after = data_film.record_features(points.take(ask), feature_throughput[rows[ask]],
+                                                         hit_rows.t[ask])
+                looking = np.zeros(len(rows), bool)
+                looking[ask] = go_on
+                feature_throughput = np.zeros((len(rows), 3))
+                feature_throughput[ask] = after
             full = full[rows]
             shaded = ~bsdf.is_delta(points.params)
             parts.append(points.take(shaded))
@@ -130,6 +144,8 @@ class CameraPaths:
             tmax = np.full(len(go), np.inf)
             pixel, full = points.pixel[go], full[go]
             throughput = points.throughput[go] * weight[go]
+            if features:
+                looking, feature_throughput = looking[go], feature_throughput[go]
         gbuffer = SurfacePoints.concatenate(parts)
         if with_direct and len(gbuffer):
             draw = sampling.pixel_rng(settings.seed, sampling.STREAM_DIRECT, np.concatenate(keys), sample)

@@ -24,7 +24,18 @@ from vpl_engine.passes import BY_NAME, COMPONENTS, DATA_PASSES, PASSES
 
 WIDTH, HEIGHT = 40, 30
 MISS_DEPTH = 1e10
-FLAGS = [spec.view_layer_flag for spec in PASSES if spec.is_data]
+FLAGS = list(dict.fromkeys(spec.view_layer_flag for spec in PASSES if spec.is_data))
+
+
+def set_flag(view_layer, flag, value):
+    """Set a data pass flag ("a.b": view_layer.a's b)."""
+    *path, name = flag.split(".")
+    for attribute in path:
+        view_layer = getattr(view_layer, attribute)
+    setattr(view_layer, name, value)
+
+
+BY_FLAG = {spec.view_layer_flag: spec for spec in PASSES if spec.is_data}
 
 
 def data_scene(ortho, flags=FLAGS):
@@ -53,7 +64,7 @@ def data_scene(ortho, flags=FLAGS):
     add_camera(scene, (7.36, -6.93, 4.96), (1.109, 0.0, 0.815), ortho_scale=9.0 if ortho else None)
     view_layer = scene.view_layers[0]
     for flag in FLAGS:
-        setattr(view_layer, flag, flag in flags)
+        set_flag(view_layer, flag, flag in flags)
     return scene
 
 
@@ -208,11 +219,11 @@ def test_the_view_layer_passes_panel_draws_the_flags_as_cycles():
     cycles_context = SimpleNamespace(scene=scene, view_layer=scene.view_layers[0], preferences=bpy.context.preferences)
     for ours, cycles in ((panels.VPL_PT_passes_data, bpy.types.CYCLES_RENDER_PT_passes_data),
                          (panels.VPL_PT_passes_light, bpy.types.CYCLES_RENDER_PT_passes_light)):
-        flags = [spec.view_layer_flag for spec in PASSES if spec.is_data and spec.panel == ours.bl_label]
+        flags = [flag.split(".")[-1] for flag in FLAGS if BY_FLAG[flag].panel == ours.bl_label]
         drawn = flags_drawn(ours, context)
-        assert flags and [name for _, name in drawn] == flags
-        assert all(data == scene.view_layers[0] for data, _ in drawn)
+        assert flags and sorted(name for _, name in drawn) == sorted(flags)
+        assert all(data in (scene.view_layers[0], scene.view_layers[0].cycles) for data, _ in drawn)
         assert ours.bl_parent_id == "VIEWLAYER_PT_layer_passes" and ours.bl_label == cycles.bl_label
         # In Cycles' own order, Cycles' other flags left out.
         cycles_drawn = [name for _, name in flags_drawn(cycles, cycles_context)]
-        assert [name for name in cycles_drawn if name in flags] == flags
+        assert [name for name in cycles_drawn if name in flags] == [name for _, name in drawn]

@@ -91,7 +91,7 @@ def test_misses_and_averages():
                     triangle_object=scene.triangle_object[keep], warnings=[], **per_corner)
     one = render(scene, data_passes=("Depth", "Normal", "Mist"))
     four = render(scene, replace(SETTINGS, aa_samples=4), data_passes=("Depth", "Normal", "Mist"))
-    assert set(DATA_PASSES) - set(four) == {"Position", "Object Index", "Material Index", EMISSION, ENVIRONMENT}
+    assert set(four) - {COMBINED, *COMPONENTS} == {"Depth", "Normal", "Mist"}
     miss = one["Depth"][..., 0] == MISS_DEPTH
     assert 0 < miss.sum() < miss.size
     assert np.all(one["Normal"][miss] == 0) and np.all(one["Mist"][miss] == 1)
