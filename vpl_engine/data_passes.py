@@ -111,9 +111,10 @@ class DataFilm:
             buffers[DENOISING_DEPTH][pixel, 0] += np.mean(feature_throughput, axis=1) * distance
         here = ~go_on
         if DENOISING_NORMAL in buffers:
-            # Cycles' camera space: Blender's camera frame with z forward.
+            # Cycles' camera space: Blender's camera frame with z forward. Cycles weighs its
+            # closures' normals by their weights: none (0) at an emitter without a BSDF.
             normal = points.normal[here] @ self.camera_from_world[:3, :3].T
-            buffers[DENOISING_NORMAL][pixel[here]] += normal * (1.0, 1.0, -1.0)
+            buffers[DENOISING_NORMAL][pixel[here]] += normal * (1.0, 1.0, -1.0) * (weight[here] > 0)[:, None]
         if DENOISING_ALBEDO in buffers:
             buffers[DENOISING_ALBEDO][pixel[here]] += feature_throughput[here] * diffuse[here]
         return go_on, feature_throughput * specular

@@ -8,7 +8,8 @@ import pytest
 from vpl_engine import Camera, Lights, Materials, Scene, Session, Settings
 from vpl_engine.camera import film_offsets, project
 from vpl_engine.data_passes import MISS_DEPTH
-from vpl_engine.passes import BY_NAME, COMBINED, COMPONENTS, DATA_PASSES, DIRECT, EMISSION, ENVIRONMENT, Mist
+from vpl_engine.passes import (BY_NAME, COMBINED, COMPONENTS, DATA_PASSES, DENOISING_PASSES, DIRECT, EMISSION, ENVIRONMENT,
+                              Mist)
 
 from test_camera import look_at, look_down, orthographic, perspective
 from test_session import room
@@ -164,3 +165,19 @@ def test_emission_and_environment_follow_the_automatic_rounds():
     np.testing.assert_allclose(passes[EMISSION][:, 2:4], np.broadcast_to(GLOW, (6, 2, 3)), rtol=1e-6)
     np.testing.assert_allclose(passes[ENVIRONMENT][:, 6:], np.broadcast_to(SKY, (6, 2, 3)), rtol=1e-6)
     np.testing.assert_allclose(passes[DIRECT][:, 2:4, :3], passes[EMISSION][:, 2:4], rtol=1e-6)
+
+
+def test_denoising_data_follows_the_mirror():
+    """Cycles' denoising features: the diffuse strip's albedo and normal (camera space, z
+    forward), the emitter's radiance without a normal, the sky seen directly and in the
+    mirror (which passes its features on), the ray lengths from the near plane."""
+    settings = replace(SETTINGS, aa_samples=2, max_bounces=0, pixel_filter="BOX", filter_width=1.0)
+    passes = render(strips(), settings, data_passes=DENOISING_PASSES)
+    albedo, normal, depth = (passes[name] for name in ("Denoising Albedo", "Denoising Normal", "Denoising Depth"))
+    np.testing.assert_allclose(albedo[:, :2], 0.5, rtol=1e-6)
+    np.testing.assert_allclose(albedo[:, 2:4], np.broadcast_to(GLOW, (6, 2, 3)), rtol=1e-6)
+    np.testing.assert_allclose(albedo[:, 4:], np.broadcast_to(SKY, (6, 4, 3)), rtol=1e-6)
+    np.testing.assert_allclose(normal[:, :2], np.broadcast_to((0, 0, -1), (6, 2, 3)), atol=1e-6)
+    np.testing.assert_array_equal(normal[:, 2:], 0.0)
+    np.testing.assert_allclose(depth[:, :6, 0], 2.0 - 0.01, rtol=1e-5)
+    np.testing.assert_array_equal(depth[:, 6:], 0.0)

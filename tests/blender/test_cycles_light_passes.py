@@ -1,10 +1,13 @@
-"""Cycles' Emission and Environment passes against Cycles' own, on a diffuse floor, an
-emitter and a mirror that shows a second emitter (out of the frame) and the sky, seen
-from above with 1 sample of the 1-pixel box filter.
+"""Cycles' Emission, Environment and Denoising Data passes against Cycles' own, on a
+diffuse floor, an emitter and a mirror that shows what stands beyond the frame's edge (an
+emitter, or a diffuse wall) and the sky, seen from above with 1 sample of the 1-pixel box
+filter.
 
-Both hold what camera rays see directly (kernel/film/write.h: paths without a bounce):
-away from the edges, where every jittered sample sees the same thing, they agree to float
-rounding; what the mirror shows is in neither."""
+Emission and Environment hold what camera rays see directly (kernel/film/write.h: paths
+without a bounce): away from the edges, where every jittered sample sees the same thing,
+they agree to float rounding; what the mirror shows is in neither. The denoising
+features follow the mirror to the wall: its normal, its albedo times the mirror's, the
+two ray lengths."""
 import math
 
 import bpy
@@ -20,6 +23,7 @@ GLOW = (1.0, 0.5, 0.25)
 STRENGTH = 4.0
 SKY = (0.2, 0.3, 0.4)
 MIRROR_INDEX = 3
+WALL = (0.2, 0.6, 0.3)
 
 
 def emission_material(name):
@@ -46,10 +50,11 @@ def mirror_material():
     return mat
 
 
-def emitters_scene():
+def emitters_scene(wall=False):
     """An orthographic camera 5 m up looking down over 4 x 3 m: a floor on the left, an
     emitter in the middle, on the right a mirror tilted 45 degrees towards a standing
-    emitter beyond the frame's edge; the sky around them; a point lamp out of view."""
+    emitter (or diffuse `wall`) beyond the frame's edge; the sky around them; a point
+    lamp out of view."""
     scene = reset_blender()
     set_resolution(scene, WIDTH, HEIGHT)
     add_plane(scene, size=1.5, location=(-1.1, 0.0, 0.0), material=diffuse_material((0.7, 0.7, 0.7), "Floor"),
@@ -58,7 +63,8 @@ def emitters_scene():
     mirror = add_plane(scene, size=1.0, location=(1.3, -0.4, 0.0), material=mirror_material(), name="Mirror")
     mirror.pass_index = MIRROR_INDEX
     mirror.rotation_euler = (0.0, math.radians(45), 0.0)
-    side = add_plane(scene, size=2.0, location=(2.6, -0.4, 0.0), material=emission_material("Side"), name="Side")
+    side = add_plane(scene, size=2.0, location=(2.6, -0.4, 0.0), name="Side",
+                     material=diffuse_material(WALL, "Wall") if wall else emission_material("Side"))
     side.rotation_euler = (0.0, math.radians(90), 0.0)
     add_light(scene, "POINT", (-1.0, 0.0, 3.0), energy=200.0)
     set_world_color(scene, SKY)
@@ -66,18 +72,19 @@ def emitters_scene():
     view_layer = scene.view_layers[0]
     view_layer.use_pass_emit = view_layer.use_pass_environment = True
     view_layer.use_pass_object_index = True
+    view_layer.cycles.denoising_store_passes = wall
     return scene
 
 
-def render(engine, tmp_path):
-    scene = emitters_scene()
+def render(engine, tmp_path, wall=False):
+    scene = emitters_scene(wall)
     if engine == "CYCLES":
         configure_cycles(scene, samples=1, max_bounces=1)
         scene.cycles.pixel_filter_type, scene.cycles.filter_width = "BOX", 1.0
     else:
         configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=1,
                       max_bounces=0, direct_samples=1, pixel_filter="BOX", filter_width=1.0)
-    return render_to_exr(scene, tmp_path / f"{engine}.exr")
+    return render_to_exr(scene, tmp_path / f"{engine}_{wall}.exr")
 
 
 @pytest.fixture(scope="module")
@@ -107,3 +114,21 @@ def test_emission_and_environment_match_cycles(renders):
     direct = ours["VPL Direct"][..., :3]
     np.testing.assert_allclose(direct[sees_glow | sees_sky], (ours["Emission"] + ours["Environment"])[sees_glow | sees_sky],
                                rtol=1e-6)
+
+
+@pytest.mark.parity
+def test_denoising_data_matches_cycles_through_a_mirror(tmp_path):
+    cycles, ours = render("CYCLES", tmp_path, wall=True), render("VPL", tmp_path, wall=True)
+    names = ("Denoising Normal", "Denoising Albedo", "Denoising Depth")
+    # (The ray lengths vary over the pixel.)
+    stable = interior(cycles["Denoising Normal"], cycles["Denoising Albedo"], cycles["Object Index"])
+    mirror = stable & (cycles["Object Index"][..., 0] == MIRROR_INDEX)
+    assert stable.mean() > 0.4 and mirror.sum() > 10
+    for name in names:
+        assert ours[name].shape == cycles[name].shape, name
+        np.testing.assert_allclose(ours[name][stable], cycles[name][stable], rtol=0.01, atol=1e-4, err_msg=name)
+    # In the mirror: the wall's albedo times the mirror's, its normal (facing -x) in camera space.
+    np.testing.assert_allclose(cycles["Denoising Albedo"][mirror], np.broadcast_to(0.9 * np.float32(WALL), (mirror.sum(), 3)),
+                               rtol=1e-3)
+    np.testing.assert_allclose(cycles["Denoising Normal"][mirror], np.broadcast_to((-1.0, 0.0, 0.0), (mirror.sum(), 3)),
+                               atol=1e-5)
