@@ -3,9 +3,9 @@
 The core returns the light passes as float32 HxWx4 (RGBA, rows top-down, scene-linear)
 and the data passes as float32 HxWxC with their own channel count; Blender receives
 `channels` of them. The data passes are the Cycles passes this engine renders only when
-their view layer flag is on (Plan.data_passes): Cycles' data passes, and its Emission
-and Environment light passes, with Cycles' names, channels and flags, so a compositor
-tree made for Cycles works unchanged.
+their view layer flag is on (Plan.data_passes): Cycles' data passes, its Emission and
+Environment light passes and its Denoising Data, with Cycles' names, channels and flags,
+so a compositor tree made for Cycles works unchanged.
 """
 from dataclasses import dataclass
 
@@ -44,7 +44,8 @@ DENOISING_DEPTH = "Denoising Depth"
 # Cycles' Denoising Data: one flag (of the view layer's Cycles settings) for the three.
 DENOISING_FLAG = "cycles.denoising_store_passes"
 
-# Cycles' order (list_render_passes): Combined, the data passes, then the light passes.
+# Cycles' order (list_render_passes): Combined, the data passes, the light passes (this
+# engine's own first), the denoising passes.
 PASSES = (
     PassSpec(COMBINED, 4, "RGBA", "COLOR"),
     PassSpec(DEPTH, 1, "Z", "VALUE", "use_pass_z"),
