@@ -7,7 +7,7 @@ Emission and Environment hold what camera rays see directly (kernel/film/write.h
 without a bounce): away from the edges, where every jittered sample sees the same thing,
 they agree to float rounding; what the mirror shows is in neither. The denoising
 features follow the mirror to the wall: its normal, its albedo times the mirror's, the
-two ray lengths."""
+two ray lengths; and smooth glass to the floor (or the sky) behind it."""
 import math
 
 import bpy
@@ -24,6 +24,7 @@ STRENGTH = 4.0
 SKY = (0.2, 0.3, 0.4)
 MIRROR_INDEX = 3
 WALL = (0.2, 0.6, 0.3)
+GLASS_INDEX = 4
 
 
 def emission_material(name):
@@ -50,7 +51,19 @@ def mirror_material():
     return mat
 
 
-def emitters_scene(wall=False):
+def glass_material():
+    mat = bpy.data.materials.new("Glass")
+    mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    glass = nodes.new("ShaderNodeBsdfGlass")
+    glass.inputs["Roughness"].default_value = 0.0
+    glass.inputs["IOR"].default_value = 1.45
+    links.new(glass.outputs["BSDF"], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    return mat
+
+
+def emitters_scene(wall=False, glass=False):
     """An orthographic camera 5 m up looking down over 4 x 3 m: a floor on the left, an
     emitter in the middle, on the right a mirror tilted 45 degrees towards a standing
     emitter (or diffuse `wall`) beyond the frame's edge; the sky around them; a point
@@ -66,6 +79,11 @@ def emitters_scene(wall=False):
     side = add_plane(scene, size=2.0, location=(2.6, -0.4, 0.0), name="Side",
                      material=diffuse_material(WALL, "Wall") if wall else emission_material("Side"))
     side.rotation_euler = (0.0, math.radians(90), 0.0)
+    if glass:
+        bpy.ops.mesh.primitive_cube_add(size=0.8, location=(-1.1, 0.0, 0.5))
+        cube = bpy.context.active_object
+        cube.data.materials.append(glass_material())
+        cube.pass_index = GLASS_INDEX
     add_light(scene, "POINT", (-1.0, 0.0, 3.0), energy=200.0)
     set_world_color(scene, SKY)
     add_camera(scene, (0.0, 0.0, 5.0), (0.0, 0.0, 0.0), ortho_scale=4.0)
@@ -76,15 +94,15 @@ def emitters_scene(wall=False):
     return scene
 
 
-def render(engine, tmp_path, wall=False):
-    scene = emitters_scene(wall)
+def render(engine, tmp_path, wall=False, glass=False, samples=1):
+    scene = emitters_scene(wall, glass)
     if engine == "CYCLES":
-        configure_cycles(scene, samples=1, max_bounces=1)
+        configure_cycles(scene, samples=samples, max_bounces=8)
         scene.cycles.pixel_filter_type, scene.cycles.filter_width = "BOX", 1.0
     else:
-        configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=1,
+        configure_vpl(scene, auto_samples=False, use_local=False, distribution="LIGHT_TRACING", aa_samples=samples,
                       max_bounces=0, direct_samples=1, pixel_filter="BOX", filter_width=1.0)
-    return render_to_exr(scene, tmp_path / f"{engine}_{wall}.exr")
+    return render_to_exr(scene, tmp_path / f"{engine}_{wall}_{glass}.exr")
 
 
 @pytest.fixture(scope="module")
@@ -132,3 +150,20 @@ def test_denoising_data_matches_cycles_through_a_mirror(tmp_path):
                                rtol=1e-3)
     np.testing.assert_allclose(cycles["Denoising Normal"][mirror], np.broadcast_to((-1.0, 0.0, 0.0), (mirror.sum(), 3)),
                                atol=1e-5)
+
+
+@pytest.mark.parity
+def test_denoising_data_matches_cycles_behind_glass(tmp_path):
+    """Through a smooth glass cube on the floor, seen from above, each sample refracts to
+    the floor (its albedo and normal, the glass passing on F + (1 - F) = 1) or reflects
+    to the sky (its radiance, no normal): 64 samples, compared over the cube's face."""
+    cycles = render("CYCLES", tmp_path, wall=True, glass=True, samples=64)
+    ours = render("VPL", tmp_path, wall=True, glass=True, samples=64)
+    face = interior(cycles["Object Index"]) & (cycles["Object Index"][..., 0] == GLASS_INDEX)
+    assert face.sum() > 20
+    for name in ("Denoising Albedo", "Denoising Normal", "Denoising Depth"):
+        np.testing.assert_allclose(ours[name][face].mean(axis=0), cycles[name][face].mean(axis=0), rtol=0.01,
+                                   atol=1e-4, err_msg=name)
+    # Mostly the floor (albedo 0.7, facing the camera), some sky (F = 3.4% at the top face).
+    assert 0.62 < cycles["Denoising Albedo"][face][:, 0].mean() < 0.69
+    assert -0.97 < cycles["Denoising Normal"][face][:, 2].mean() < -0.9
