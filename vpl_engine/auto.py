@@ -36,7 +36,7 @@ import numpy as np
 
 from .distribute.contribution import pass_pilot, useful_count
 from .distribute.rejection import acceptance_probability, equal_share_target
-from .passes import COMBINED, DATA_PASSES, DIRECT, DIRECT_SHARES, GLOBAL, LOCAL
+from .passes import ALL_ROUNDS, COMBINED, DATA_PASSES, DIRECT, GLOBAL, LOCAL
 from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE, make_plan
 from .report import RenderResult
 from .resources import ResourceError
@@ -211,7 +211,7 @@ class AutoRender:
         self.session, self.settings, self.progress = session, settings, progress
         self.poll_cancel = cancel or (lambda: False)
         self.data_passes, self.mist, self.clock = data_passes, mist, clock
-        self.direct_shares = tuple(name for name in data_passes if name in DIRECT_SHARES)
+        self.all_rounds = tuple(name for name in data_passes if name in ALL_ROUNDS)
         self.scene = session.scene
         self.uses_global = settings.max_bounces > 0 and (settings.num_vpls > 0 or settings.auto_samples)
         self.uses_local = self.uses_global and settings.use_local
@@ -291,8 +291,9 @@ class AutoRender:
         x0, y0, x1, y1 = self.scene.camera.window
         shape = (y1 - y0, x1 - x0, 3)
         light_passes = {name: _Pass() for name in COUNT_OF}
-        # Emission and Environment, shares of VPL Direct, are averaged over the rounds as it is.
-        shares = {name: _Pass() for name in self.direct_shares}
+        # The data passes averaged over all AA samples (Emission and Environment, VPL
+        # Direct's shares, as it is), weighed by the rounds' AA samples.
+        averaged = {name: _Pass() for name in self.all_rounds}
         self.history = []
         data_images, images = {}, None
         while len(self.history) < MAX_ROUNDS:
@@ -325,8 +326,8 @@ class AutoRender:
             for name, units in ran.items():
                 light_passes[name].add(round_images[name], units)
                 plan.totals[COUNT_OF[name]] += units
-            for name, share in shares.items():
-                share.add(round_images[name], ran[DIRECT])
+            for name, average in averaged.items():
+                average.add(round_images[name], ran[DIRECT])
             work = {stage: RAY_COST[stage] * (report.stage_rays.get(stage, 0) - before_stage_rays.get(stage, 0))
                     for stage in RAY_COST}
             self.history.append(_Round(
@@ -335,7 +336,7 @@ class AutoRender:
                 seconds=self.clock() - started))
             if index == 0:
                 data_images = {name: image for name, image in round_images.items() if name in DATA_PASSES}
-            data_images.update({name: share.mean(shape).astype(np.float32) for name, share in shares.items()})
+            data_images.update({name: average.mean(shape).astype(np.float32) for name, average in averaged.items()})
             images = self.images(light_passes, shape, data_images)
             self.estimate_error(light_passes, images[COMBINED])
             if self.progress is not None:
@@ -352,7 +353,7 @@ class AutoRender:
             settings = self.round_settings(index, counts)
             try:
                 return settings, make_plan(self.scene, settings, self.session.kept_vpl_bytes,
-                                           self.data_passes if index == 0 else self.direct_shares, self.mist)
+                                           self.data_passes if index == 0 else self.all_rounds, self.mist)
             except ResourceError:
                 smaller = {"aa": max(1, counts["aa"] // 2), "paths": max(MIN_PATHS, counts["paths"] // 2),
                            "local": counts["local"] // 2}

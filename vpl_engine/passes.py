@@ -19,7 +19,8 @@ class PassSpec:
     # The ViewLayer property enabling a data pass ("a.b": view_layer.a's b); None: always rendered.
     view_layer_flag: str = None
     panel: str = "Data"           # the View Layer > Passes panel drawing the flag, Cycles' one
-    part_of: str = None           # the light pass this one is a share of (and sampled as)
+    # Averaged over the AA samples of every automatic round (auto.py), else the first round's.
+    all_rounds: bool = False
 
     @property
     def is_data(self):
@@ -57,11 +58,11 @@ PASSES = (
     PassSpec(DIRECT, 3, "RGB", "COLOR"),
     PassSpec(GLOBAL, 3, "RGB", "COLOR"),
     PassSpec(LOCAL, 3, "RGB", "COLOR"),
-    PassSpec(EMISSION, 3, "RGB", "COLOR", "use_pass_emit", "Light", DIRECT),
-    PassSpec(ENVIRONMENT, 3, "RGB", "COLOR", "use_pass_environment", "Light", DIRECT),
-    PassSpec(DENOISING_NORMAL, 3, "XYZ", "VECTOR", DENOISING_FLAG),
-    PassSpec(DENOISING_ALBEDO, 3, "RGB", "COLOR", DENOISING_FLAG),
-    PassSpec(DENOISING_DEPTH, 1, "Z", "VALUE", DENOISING_FLAG),
+    PassSpec(EMISSION, 3, "RGB", "COLOR", "use_pass_emit", "Light", True),
+    PassSpec(ENVIRONMENT, 3, "RGB", "COLOR", "use_pass_environment", "Light", True),
+    PassSpec(DENOISING_NORMAL, 3, "XYZ", "VECTOR", DENOISING_FLAG, all_rounds=True),
+    PassSpec(DENOISING_ALBEDO, 3, "RGB", "COLOR", DENOISING_FLAG, all_rounds=True),
+    PassSpec(DENOISING_DEPTH, 1, "Z", "VALUE", DENOISING_FLAG, all_rounds=True),
 )
 
 DATA_PASSES = tuple(p.name for p in PASSES if p.is_data)
@@ -70,8 +71,7 @@ DENOISING_PASSES = (DENOISING_NORMAL, DENOISING_ALBEDO, DENOISING_DEPTH)
 # Passes whose RGB sum is Combined's RGB.
 COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED and not p.is_data)
 
-# Data passes that are shares of VPL Direct (averaged over the samples as it is).
-DIRECT_SHARES = tuple(p.name for p in PASSES if p.part_of == DIRECT)
+ALL_ROUNDS = tuple(p.name for p in PASSES if p.all_rounds)
 
 BY_NAME = {p.name: p for p in PASSES}
 

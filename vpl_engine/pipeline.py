@@ -24,7 +24,9 @@
 4. The data passes the plan asks for (Cycles' Depth, Normal, ...; data_passes.py) come
    from the primary hits of the direct stage's camera paths; Emission and Environment,
    the shares of VPL Direct that Cycles' passes of those names hold, from the rays that
-   give VPL Direct what the camera sees (the emission stage's, or the primary rays).
+   give VPL Direct what the camera sees (the emission stage's, or the primary rays); the
+   Denoising Data along the camera paths' delta bounces (a feature throughput they carry
+   only while it is asked for).
 
 What a render does is its Plan (plan.py), decided before any work: the stages, their
 sample, pass and batch counts, the rough glass routing, the camera-ray chunks and the

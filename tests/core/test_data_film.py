@@ -157,11 +157,13 @@ def test_emission_and_environment_are_what_the_camera_sees_directly(emission_sam
         np.testing.assert_array_equal(plain[name], passes[name], err_msg=name)
 
 
-def test_emission_and_environment_follow_the_automatic_rounds():
+def test_emission_environment_and_denoising_data_follow_the_automatic_rounds():
     """With Automatic Samples each round adds to them as to VPL Direct: still its shares."""
     settings = replace(SETTINGS, auto_samples=True, time_limit=0.0, noise_threshold=0.5, max_bounces=0,
                        pixel_filter="BOX", filter_width=1.0)
-    passes = render(strips(), settings, data_passes=(EMISSION, ENVIRONMENT))
+    passes = render(strips(), settings, data_passes=(EMISSION, ENVIRONMENT, *DENOISING_PASSES))
+    np.testing.assert_allclose(passes["Denoising Albedo"][:, :2], 0.5, rtol=1e-6)
+    np.testing.assert_allclose(passes["Denoising Depth"][:, :6], 2.0 - 0.01, rtol=1e-5)
     np.testing.assert_allclose(passes[EMISSION][:, 2:4], np.broadcast_to(GLOW, (6, 2, 3)), rtol=1e-6)
     np.testing.assert_allclose(passes[ENVIRONMENT][:, 6:], np.broadcast_to(SKY, (6, 2, 3)), rtol=1e-6)
     np.testing.assert_allclose(passes[DIRECT][:, 2:4, :3], passes[EMISSION][:, 2:4], rtol=1e-6)
