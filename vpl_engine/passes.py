@@ -2,9 +2,10 @@
 
 The core returns the light passes as float32 HxWx4 (RGBA, rows top-down, scene-linear)
 and the data passes as float32 HxWxC with their own channel count; Blender receives
-`channels` of them. The data passes are Cycles' own (names, channels, the view layer
-flag that enables them), so a compositor tree made for Cycles works unchanged; they
-render only when asked for (Plan.data_passes).
+`channels` of them. The data passes are the Cycles passes this engine renders only when
+their view layer flag is on (Plan.data_passes): Cycles' data passes, its Emission and
+Environment light passes and its Denoising Data, with Cycles' names, channels and flags,
+so a compositor tree made for Cycles works unchanged.
 """
 from dataclasses import dataclass
 
@@ -15,7 +16,11 @@ class PassSpec:
     channels: int  # channels registered with Blender
     chanid: str    # Blender channel ids, at most 8 characters
     kind: str      # Blender pass type
-    view_layer_flag: str = None   # the ViewLayer property enabling a data pass; None: always rendered
+    # The ViewLayer property enabling a data pass ("a.b": view_layer.a's b); None: always rendered.
+    view_layer_flag: str = None
+    panel: str = "Data"           # the View Layer > Passes panel drawing the flag, Cycles' one
+    # Averaged over the AA samples of every automatic round (auto.py), else the first round's.
+    all_rounds: bool = False
 
     @property
     def is_data(self):
@@ -32,8 +37,16 @@ POSITION = "Position"
 NORMAL = "Normal"
 OBJECT_INDEX = "Object Index"
 MATERIAL_INDEX = "Material Index"
+EMISSION = "Emission"
+ENVIRONMENT = "Environment"
+DENOISING_NORMAL = "Denoising Normal"
+DENOISING_ALBEDO = "Denoising Albedo"
+DENOISING_DEPTH = "Denoising Depth"
+# Cycles' Denoising Data: one flag (of the view layer's Cycles settings) for the three.
+DENOISING_FLAG = "cycles.denoising_store_passes"
 
-# Cycles' order (list_render_passes): Combined, the data passes, then the light passes.
+# Cycles' order (list_render_passes): Combined, the data passes, the light passes (this
+# engine's own first), the denoising passes.
 PASSES = (
     PassSpec(COMBINED, 4, "RGBA", "COLOR"),
     PassSpec(DEPTH, 1, "Z", "VALUE", "use_pass_z"),
@@ -45,12 +58,20 @@ PASSES = (
     PassSpec(DIRECT, 3, "RGB", "COLOR"),
     PassSpec(GLOBAL, 3, "RGB", "COLOR"),
     PassSpec(LOCAL, 3, "RGB", "COLOR"),
+    PassSpec(EMISSION, 3, "RGB", "COLOR", "use_pass_emit", "Light", True),
+    PassSpec(ENVIRONMENT, 3, "RGB", "COLOR", "use_pass_environment", "Light", True),
+    PassSpec(DENOISING_NORMAL, 3, "XYZ", "VECTOR", DENOISING_FLAG, all_rounds=True),
+    PassSpec(DENOISING_ALBEDO, 3, "RGB", "COLOR", DENOISING_FLAG, all_rounds=True),
+    PassSpec(DENOISING_DEPTH, 1, "Z", "VALUE", DENOISING_FLAG, all_rounds=True),
 )
 
 DATA_PASSES = tuple(p.name for p in PASSES if p.is_data)
+DENOISING_PASSES = (DENOISING_NORMAL, DENOISING_ALBEDO, DENOISING_DEPTH)
 
 # Passes whose RGB sum is Combined's RGB.
 COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED and not p.is_data)
+
+ALL_ROUNDS = tuple(p.name for p in PASSES if p.all_rounds)
 
 BY_NAME = {p.name: p for p in PASSES}
 

@@ -22,7 +22,11 @@
    Combined = Direct + Global + Local; alpha is 1 everywhere, as Blender's Combined with
    Film > Transparent off (there is no transparent film yet).
 4. The data passes the plan asks for (Cycles' Depth, Normal, ...; data_passes.py) come
-   from the primary hits of the direct stage's camera paths.
+   from the primary hits of the direct stage's camera paths; Emission and Environment,
+   the shares of VPL Direct that Cycles' passes of those names hold, from the rays that
+   give VPL Direct what the camera sees (the emission stage's, or the primary rays); the
+   Denoising Data along the camera paths' delta bounces (a feature throughput they carry
+   only while it is asked for).
 
 What a render does is its Plan (plan.py), decided before any work: the stages, their
 sample, pass and batch counts, the rough glass routing, the camera-ray chunks and the
@@ -60,6 +64,16 @@ def _accumulate(target, index, values):
         target[:, c] += np.bincount(index, weights=values[:, c], minlength=len(target))
 
 
+def seen(lights, origins, directions, hits, tmax, pixel, data_film):
+    """What primary rays see of the emitters and the world, summed, shared out to the
+    Emission and Environment passes of `data_film` (if not None) at `pixel`."""
+    emission = lights.emitted(origins, directions, hits, tmax, camera=True, world=False)
+    world = lights.world_seen(directions, hits)
+    if data_film is not None:
+        data_film.record_seen(pixel, emission, world)
+    return emission + world
+
+
 class CameraPaths:
     """The camera paths of a rectangle of pixels: primary rays through delta bounces, the
     G-buffer of their shaded hits and, if asked, their direct light."""
@@ -87,16 +101,33 @@ class CameraPaths:
         pixel, throughput = np.arange(a, b, dtype=np.int64), np.ones((b - a, 3))
         direct = np.zeros((b - a, 3)) if with_direct else None
         parts, keys = [], []
+        # The paths still looking for their denoising features, and their feature throughput.
+        features = data_film is not None and data_film.wants_features
+        looking, feature_throughput = (np.ones(b - a, bool), np.ones((b - a, 3))) if features else (None, None)
         for depth in range(settings.max_specular_depth + 1):
             hits = self.accel.intersect(origins, directions, 0.0, tmax)
-            if with_direct and (depth > 0 or not self.own_emission):
-                emitted = self.lights.emitted(origins, directions, hits, tmax, camera=depth == 0)
+            if with_direct and depth > 0:
+                emitted = self.lights.emitted(origins, directions, hits, tmax)
                 _accumulate(direct, pixel - a, throughput * emitted)
+                if features:
+                    data_film.record_feature_emission(
+                        pixel[looking], (feature_throughput * throughput * emitted)[looking])
+            elif with_direct and not self.own_emission:
+                emitted = seen(self.lights, origins, directions, hits, tmax, pixel, data_film)
+                _accumulate(direct, pixel - a, emitted)
             rows = np.flatnonzero(hits.hit)
             hit_rows = take_hits(hits, rows)
             points = interaction(scene, hit_rows, origins[rows], directions[rows], pixel[rows], throughput[rows])
             if depth == 0 and data_film is not None:
                 data_film.record(sample, points, hit_rows.prim)
+            if features:
+                ask = np.flatnonzero(looking[rows])
+                go_on, after = data_film.record_features(points.take(ask), feature_throughput[rows[ask]],
+                                                         hit_rows.t[ask])
+                looking = np.zeros(len(rows), bool)
+                looking[ask] = go_on
+                feature_throughput = np.zeros((len(rows), 3))
+                feature_throughput[ask] = after
             full = full[rows]
             shaded = ~bsdf.is_delta(points.params)
             parts.append(points.take(shaded))
@@ -115,6 +146,8 @@ class CameraPaths:
             tmax = np.full(len(go), np.inf)
             pixel, full = points.pixel[go], full[go]
             throughput = points.throughput[go] * weight[go]
+            if features:
+                looking, feature_throughput = looking[go], feature_throughput[go]
         gbuffer = SurfacePoints.concatenate(parts)
         if with_direct and len(gbuffer):
             draw = sampling.pixel_rng(settings.seed, sampling.STREAM_DIRECT, np.concatenate(keys), sample)
@@ -192,7 +225,7 @@ class Render:
                     break
                 _, (origins, directions, tmax) = self.paths.primary_rays(self.x0, self.y0, self.w, a, b, s)
                 hits = self.accel.intersect(origins, directions, 0.0, tmax)
-                total += self.lights.emitted(origins, directions, hits, tmax, camera=True)
+                total += seen(self.lights, origins, directions, hits, tmax, np.arange(a, b), self.data_film)
                 done += 1
             self.emission[a:b] = total / done
             self.step("Emitters seen by the camera")
