@@ -74,6 +74,11 @@ class VPLPanel:
     def poll(cls, context):
         return context.engine in cls.COMPAT_ENGINES
 
+    def split_layout(self):
+        """The panel's layout with labels left of the values, as Cycles' panels draw."""
+        layout = self.split_layout()
+        return layout
+
     def draw_header(self, context):
         if self.header_property:
             self.layout.prop(context.scene.vpl, self.header_property, text="")
@@ -146,9 +151,7 @@ class VPL_PT_performance_final_render(VPLPanel, bpy.types.Panel):
     bl_parent_id = "VPL_PT_performance"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         # Keeps the exported scene, Embree scene and light-tracing VPLs between frames.
         layout.column().prop(context.scene.render, "use_persistent_data", text="Persistent Data")
 
@@ -161,9 +164,7 @@ class VPL_PT_passes_data(VPLPanel, bpy.types.Panel):
     bl_parent_id = "VIEWLAYER_PT_layer_passes"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         data = [spec for spec in PASSES if spec.is_data and spec.panel == "Data"]
         indexes = (OBJECT_INDEX, MATERIAL_INDEX)
         for heading, specs in (("Include", [s for s in data if s.name not in indexes]),
@@ -183,9 +184,7 @@ class VPL_PT_passes_light(VPLPanel, bpy.types.Panel):
     bl_parent_id = "VIEWLAYER_PT_layer_passes"
 
     def draw(self, context):
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = self.split_layout()
         col = layout.column(heading="Other", align=True)
         for spec in PASSES:
             if spec.is_data and spec.panel == "Light":

@@ -27,40 +27,29 @@ WALL = (0.2, 0.6, 0.3)
 GLASS_INDEX = 4
 
 
-def emission_material(name):
+def shader_material(name, shader, **inputs):
+    """A material whose surface is one `shader` node with `inputs` (socket name: value)."""
     mat = bpy.data.materials.new(name)
     mat.use_nodes = True
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
     nodes.clear()
-    emission = nodes.new("ShaderNodeEmission")
-    emission.inputs["Color"].default_value = (*GLOW, 1.0)
-    emission.inputs["Strength"].default_value = STRENGTH
-    links.new(emission.outputs["Emission"], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    node = nodes.new(shader)
+    for socket, value in inputs.items():
+        node.inputs[socket].default_value = value
+    links.new(node.outputs[0], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
     return mat
+
+
+def emission_material(name):
+    return shader_material(name, "ShaderNodeEmission", Color=(*GLOW, 1.0), Strength=STRENGTH)
 
 
 def mirror_material():
-    mat = bpy.data.materials.new("Mirror")
-    mat.use_nodes = True
-    nodes, links = mat.node_tree.nodes, mat.node_tree.links
-    nodes.clear()
-    glossy = nodes.new("ShaderNodeBsdfGlossy")
-    glossy.inputs["Roughness"].default_value = 0.0
-    glossy.inputs["Color"].default_value = (0.9, 0.9, 0.9, 1.0)
-    links.new(glossy.outputs["BSDF"], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
-    return mat
+    return shader_material("Mirror", "ShaderNodeBsdfGlossy", Roughness=0.0, Color=(0.9, 0.9, 0.9, 1.0))
 
 
 def glass_material():
-    mat = bpy.data.materials.new("Glass")
-    mat.use_nodes = True
-    nodes, links = mat.node_tree.nodes, mat.node_tree.links
-    nodes.clear()
-    glass = nodes.new("ShaderNodeBsdfGlass")
-    glass.inputs["Roughness"].default_value = 0.0
-    glass.inputs["IOR"].default_value = 1.45
-    links.new(glass.outputs["BSDF"], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
-    return mat
+    return shader_material("Glass", "ShaderNodeBsdfGlass", Roughness=0.0, IOR=1.45)
 
 
 def emitters_scene(wall=False, glass=False):
