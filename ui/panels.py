@@ -62,6 +62,13 @@ STANDARD_PANELS = (
 )
 
 
+def split_layout(layout):
+    """`layout` with labels left of the values, as Cycles' panels draw."""
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    return layout
+
+
 class VPLPanel:
     bl_space_type = 'PROPERTIES'
     bl_region_type = 'WINDOW'
@@ -73,11 +80,6 @@ class VPLPanel:
     @classmethod
     def poll(cls, context):
         return context.engine in cls.COMPAT_ENGINES
-
-    def split_layout(self):
-        """The panel's layout with labels left of the values, as Cycles' panels draw."""
-        layout = self.split_layout()
-        return layout
 
     def draw_header(self, context):
         if self.header_property:
@@ -151,7 +153,7 @@ class VPL_PT_performance_final_render(VPLPanel, bpy.types.Panel):
     bl_parent_id = "VPL_PT_performance"
 
     def draw(self, context):
-        layout = self.split_layout()
+        layout = split_layout(self.layout)
         # Keeps the exported scene, Embree scene and light-tracing VPLs between frames.
         layout.column().prop(context.scene.render, "use_persistent_data", text="Persistent Data")
 
@@ -164,7 +166,7 @@ class VPL_PT_passes_data(VPLPanel, bpy.types.Panel):
     bl_parent_id = "VIEWLAYER_PT_layer_passes"
 
     def draw(self, context):
-        layout = self.split_layout()
+        layout = split_layout(self.layout)
         data = [spec for spec in PASSES if spec.is_data and spec.panel == "Data"]
         indexes = (OBJECT_INDEX, MATERIAL_INDEX)
         for heading, specs in (("Include", [s for s in data if s.name not in indexes]),
@@ -184,7 +186,7 @@ class VPL_PT_passes_light(VPLPanel, bpy.types.Panel):
     bl_parent_id = "VIEWLAYER_PT_layer_passes"
 
     def draw(self, context):
-        layout = self.split_layout()
+        layout = split_layout(self.layout)
         col = layout.column(heading="Other", align=True)
         for spec in PASSES:
             if spec.is_data and spec.panel == "Light":
