@@ -88,25 +88,14 @@ def _default(socket):
 def _bilinear(rgba, u, v, closest, wrap_v=False):
     """Image (H, W, C) top-down at texture coordinates (u, v) (v up), wrapped in u,
     clamped in v (or wrapped, an Image Texture's Repeat); texel centres at (i + 0.5) / W
-    as Cycles."""
+    as Cycles; bilinear as the core's textures, or the closest texel."""
+    if not closest:
+        return bsdf.bilinear(rgba, u, v, wrap_v)
     h, w = rgba.shape[:2]
-    x = u * w - 0.5
-    y = (1.0 - v) * h - 0.5
-    rows = (lambda i: i % h) if wrap_v else (lambda i: np.clip(i, 0, h - 1))   # noqa: E731
-    if closest:
-        xi = np.floor(x + 0.5).astype(np.int64) % w
-        yi = rows(np.floor(y + 0.5).astype(np.int64))
-        return rgba[yi, xi]
-    x0 = np.floor(x)
-    y0 = np.floor(y)
-    fx = (x - x0)[:, None]
-    fy = (y - y0)[:, None]
-    x0 = x0.astype(np.int64)
-    y0 = y0.astype(np.int64)
-    xa, xb = x0 % w, (x0 + 1) % w
-    ya, yb = rows(y0), rows(y0 + 1)
-    return ((1 - fy) * ((1 - fx) * rgba[ya, xa] + fx * rgba[ya, xb])
-            + fy * ((1 - fx) * rgba[yb, xa] + fx * rgba[yb, xb]))
+    x, y = u * w - 0.5, (1.0 - v) * h - 0.5     # the texel grid, texel centres at integers
+    xi = np.floor(x + 0.5).astype(np.int64) % w
+    yi = np.floor(y + 0.5).astype(np.int64)
+    return rgba[yi % h if wrap_v else np.clip(yi, 0, h - 1), xi]
 
 
 def _equirectangular_uv(d):

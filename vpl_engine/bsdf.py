@@ -182,20 +182,27 @@ def _normalize(v):
 
 def _sample_texture(texture, uv):
     """Bilinear, wrapped lookup: uv (N,2) with v = 0 at the image bottom -> (N,C) float64."""
-    px = texture.pixels
-    h, w = px.shape[:2]
-    x = uv[:, 0] * w - 0.5
-    y = (1.0 - uv[:, 1]) * h - 0.5
+    return bilinear(texture.pixels, uv[:, 0], uv[:, 1])
+
+
+def bilinear(pixels, u, v, wrap_v=True):
+    """Bilinear lookup of an image (H, W, C), rows top-down, at texture coordinates (u, v)
+    (v up), texel centres at (i + 0.5) / W as Cycles': wrapped in u, and in v unless
+    `wrap_v` is False (then clamped)."""
+    h, w = pixels.shape[:2]
+    x = u * w - 0.5
+    y = (1.0 - v) * h - 0.5
     x0 = np.floor(x)
     y0 = np.floor(y)
     fx = (x - x0)[:, None]
     fy = (y - y0)[:, None]
-    x0 = x0.astype(np.int64) % w
-    y0 = y0.astype(np.int64) % h
-    x1 = (x0 + 1) % w
-    y1 = (y0 + 1) % h
-    top = px[y0, x0] * (1 - fx) + px[y0, x1] * fx
-    bottom = px[y1, x0] * (1 - fx) + px[y1, x1] * fx
+    x0 = x0.astype(np.int64)
+    y0 = y0.astype(np.int64)
+    rows = (lambda i: i % h) if wrap_v else (lambda i: np.clip(i, 0, h - 1))   # noqa: E731
+    xa, xb = x0 % w, (x0 + 1) % w
+    ya, yb = rows(y0), rows(y0 + 1)
+    top = pixels[ya, xa] * (1 - fx) + pixels[ya, xb] * fx
+    bottom = pixels[yb, xa] * (1 - fx) + pixels[yb, xb] * fx
     return top * (1 - fy) + bottom * fy
 
 
@@ -311,16 +318,11 @@ def _view_averaged(materials, textures, uv, attributes):
     k = np.arange(VIEW_SAMPLES)
     mu = np.sqrt((k + 0.5) / VIEW_SAMPLES)
     phi = k * (np.pi * (3 - np.sqrt(5)))
-    normal = attributes["shading_normal"]
-    tangent = np.cross(normal, np.where(np.abs(normal[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
-    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-300)
-    bitangent = np.cross(normal, tangent)
+    sin = np.sqrt(1 - mu * mu)
+    local = np.stack([sin * np.cos(phi), sin * np.sin(phi), mu], axis=1)
     n = len(uv)
     repeated = {name: np.repeat(value, VIEW_SAMPLES, axis=0) for name, value in attributes.items()}
-    sin = np.sqrt(1 - mu * mu)
-    repeated["incoming"] = (np.repeat(tangent, VIEW_SAMPLES, axis=0) * np.tile(sin * np.cos(phi), n)[:, None]
-                            + np.repeat(bitangent, VIEW_SAMPLES, axis=0) * np.tile(sin * np.sin(phi), n)[:, None]
-                            + repeated["shading_normal"] * np.tile(mu, n)[:, None])
+    repeated["incoming"] = sampling.to_world(np.tile(local, (n, 1)), repeated["shading_normal"])
     values = _texture_values(materials, np.repeat(textures, VIEW_SAMPLES), np.repeat(uv, VIEW_SAMPLES, axis=0), False,
                              repeated)[:, 0]
     return np.clip(values, 0.0, 1.0).reshape(n, VIEW_SAMPLES).mean(axis=1)
@@ -882,6 +884,9 @@ class _Lobes:
     p_glass: np.ndarray           # the rough glass lobe (reflection and refraction)
     p_reflect: np.ndarray
     p_refract: np.ndarray
+    diffuse: np.ndarray           # (N,3) the diffuse albedo, under the layer seen from wo
+    spec_albedo: np.ndarray       # (N,3) the GGX lobe's albedo estimate (its Fresnel at wo)
+    fresnel: np.ndarray           # (N,) the glass lobe's dielectric reflectance at wo
 
 
 def _refraction_scale(eta, adjoint):
@@ -913,7 +918,7 @@ def _lobes(params, n, wo, adjoint=False) -> _Lobes:
     refract *= _refraction_scale(eta, adjoint)[:, None]
     total = w.sum(axis=0)
     p = w / np.where(total > 0, total, 1.0)
-    return _Lobes(cos > 0, glossy, rough_glass & (cos > 0), reflect, refract, cos_t, *p)
+    return _Lobes(cos > 0, glossy, rough_glass & (cos > 0), reflect, refract, cos_t, *p, diffuse, spec_albedo, fresnel)
 
 
 def _value(v, cos_i, wo_wi, half=None, diffuse_scale=None):
@@ -1381,18 +1386,15 @@ def feature_albedos(params, n, wo):
     the estimate sample() picks lobes by (the GGX lobe's Fresnel at wo, where Cycles reads
     a table of the rough lobe's directional albedo); and the delta lobes' part (N,3) of
     the specular-like albedo, the one camera paths can follow."""
-    n, wo = _f64(n, wo)
-    lobes = _lobes(params, n, wo)
-    cos_o = np.clip(_dot(n, wo), 0.0, 1.0)
-    diffuse = _scale(params.diffuse.astype(np.float64), layer(params, cos_o))
-    glossy = _scale(np.maximum(glossy_fresnel(params, cos_o), 0.0), has_glossy(params))
-    fresnel, _ = fresnel_dielectric(cos_o, params.ior.astype(np.float64))
+    lobes = _lobes(params, *_f64(n, wo))
+    glossy = _scale(lobes.spec_albedo, lobes.glossy)
+    fresnel = lobes.fresnel
     glass_weight = np.where(has_rough_glass(params), params.transmission, 0.0)
     rough_glass = glass_weight[:, None] * (fresnel[:, None] + (1.0 - fresnel)[:, None] * params.transmission_tint)
     rough = (params.alpha > FEATURE_ALPHA)[:, None]
     microfacet = glossy + rough_glass
     delta = lobes.reflect + lobes.refract
-    return diffuse + np.where(rough, microfacet, 0.0), delta + np.where(rough, 0.0, microfacet), delta
+    return lobes.diffuse + np.where(rough, microfacet, 0.0), delta + np.where(rough, 0.0, microfacet), delta
 
 
 def sample_delta(params, n, wo, u):
