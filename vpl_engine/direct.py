@@ -26,15 +26,16 @@ def _dot(a, b):
 DIMS_PER_SAMPLE = 6
 
 
-def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis"):
+def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis", by_group=False):
     """Reflected direct radiance (N,3) float64 at `points` towards their wo (not
     multiplied by their throughput). `draw(dim)` returns (N,) uniform numbers for
     dimension dim (DIMS_PER_SAMPLE per sample). `strategy` "light" or "bsdf" keeps one technique
-    only (unweighted), for validating the MIS combination."""
+    only (unweighted), for validating the MIS combination. by_group: (N, lights.group_slots, 3),
+    each sample's light in the slot of the light group of the emitter it sampled or hit."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
     n = len(points)
-    total = np.zeros((n, 3))
+    total = np.zeros((n, lights.group_slots, 3) if by_group else (n, 3))
     if n == 0 or not lights.has_emitters:
         return total
     position, normal, geo, wo, params = points.position, points.normal, points.geo_normal, points.wo, points.params
@@ -58,7 +59,10 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                 origins = spawn(position[rows], geo[rows], wi, eps)
                 tmax = ls.shadow_length(eps)[rows]
                 visible = ~accel.occluded(origins, wi, 0.0, tmax)
-                total[rows] += contribution[rows] * visible[:, None]
+                if by_group:
+                    total[rows, lights.group_slot[ls.emitter[rows]]] += contribution[rows] * visible[:, None]
+                else:
+                    total[rows] += contribution[rows] * visible[:, None]
         if strategy in ("mis", "bsdf") and lights.has_area_emitters:
             wi, weight, pdf_b, delta = bsdf.sample(params, normal, wo, u[:, 3:6], bump=bump)
             rows = np.flatnonzero(~delta & scatters(points, wi) & np.any(weight > 0, axis=1))
@@ -68,8 +72,9 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                 # Emission as seen from the point itself (analytic lights and the MIS pdfs
                 # exact); only the Embree query needs the offset origin.
                 if strategy == "mis":
-                    le = lights.emitted(position[rows], wi, hits, mis_pdf=pdf_b[rows], mis_normal=normal[rows])
+                    le = lights.emitted(position[rows], wi, hits, mis_pdf=pdf_b[rows], mis_normal=normal[rows],
+                                        by_group=by_group)
                 else:
-                    le = lights.emitted(position[rows], wi, hits)
-                total[rows] += weight[rows] * le
+                    le = lights.emitted(position[rows], wi, hits, by_group=by_group)
+                total[rows] += (weight[rows][:, None] if by_group else weight[rows]) * le
     return total / num_samples

@@ -131,18 +131,19 @@ class _Ends:
     bumped: np.ndarray = None
 
     @classmethod
-    def build(cls, index, position, normal, direction, params, eps, layered, bump=None):
+    def build(cls, index, position, normal, direction, params, eps, layered, bump=None, group=None):
         """`layered`: the camera side is `direction` (receivers; VPLs of a transposed
         gather); elsewhere the layer over a diffuse is seen from the other end, per pair,
         and such entries take the glossy path. `bump`: SurfacePoints.bump of receivers
-        (light from the other end), or None."""
+        (light from the other end), or None. `group` (N,), if given, orders the entries
+        of each kind by it (runs of one light group)."""
         normal = np.ascontiguousarray(normal, np.float32)
         direction = np.ascontiguousarray(direction, np.float32)
         per_pair = np.zeros(len(index), bool) if layered else bsdf.has_layer(params)
         glossy = bsdf.has_glossy(params) & (_dot(normal, direction) > 0) | per_pair
         glass = bsdf.has_rough_glass(params)
         kind = np.where(glass, 2, glossy.astype(np.int8))
-        order = np.argsort(kind, kind="stable")
+        order = np.argsort(kind, kind="stable") if group is None else np.lexsort((group, kind))
         position = np.ascontiguousarray(np.take(position, order, axis=0), np.float32)
         normal, direction = np.take(normal, order, axis=0), np.take(direction, order, axis=0)
         params = _take_params(params, order)
@@ -606,7 +607,7 @@ class _Gather:
 
 
 def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel=None, progress=None, stats=None,
-           transposed=False, squared=False, from_emitter=None):
+           transposed=False, squared=False, from_emitter=None, groups=0):
     """(N,3) float32 radiance leaving each G-buffer point towards gbuffer.wo, lit by the
     VPLs of `vpl_set` (not multiplied by the points' throughput), connected as
     `connections` (a Connections) says; `scene_radius` sets the rays' offsets and
@@ -629,10 +630,15 @@ def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cance
     (whole VPL blocks for some points, fewer for others). `progress(vpls_done)` is called
     each time every point has received another block of VPLs (counting the VPLs with
     non-zero power, the ones gathered). `stats`, when a dict, gets
-    "pairs" (point-VPL pairs considered) and "shadow_rays" added."""
+    "pairs" (point-VPL pairs considered) and "shadow_rays" added.
+
+    `groups` > 0: (N, groups, 3) float32, the radiance split by the VPLs' light group
+    (vpl_set.group in slot group, -1 in the last slot). The VPLs are ordered by group
+    within each kind and no block straddles two groups, so each block's sum goes whole
+    to its group's slot: no per-pair cost."""
     if (transposed or squared) and connections.spherical:
         raise ValueError("a transposed or squared gather takes VPLs, not VSLs")
-    out = np.zeros((len(gbuffer.position), 3), np.float32)
+    out = np.zeros((len(gbuffer.position), groups, 3) if groups else (len(gbuffer.position), 3), np.float32)
     receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
     lit_vpls = np.flatnonzero(np.max(vpl_set.power, axis=1) > 0) if len(vpl_set) else np.zeros(0, np.int64)
     if len(receivers) == 0 or len(lit_vpls) == 0:
@@ -641,8 +647,9 @@ def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cance
     rec = _Ends.build(receivers, gbuffer.position[receivers], gbuffer.normal[receivers], gbuffer.wo[receivers],
                       _take_params(gbuffer.params, receivers), eps, layered=not transposed,
                       bump=gbuffer.bump(receivers))
+    slot = np.where(vpl_set.group[lit_vpls] >= 0, vpl_set.group[lit_vpls], groups - 1) if groups else None
     vpl = _Ends.build(lit_vpls, vpl_set.position[lit_vpls], vpl_set.normal[lit_vpls], vpl_set.incoming[lit_vpls],
-                      _take_params(vpl_set.params, lit_vpls), eps, layered=transposed)
+                      _take_params(vpl_set.params, lit_vpls), eps, layered=transposed, group=slot)
     job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),
                   connections.bound, eps, connections.vsl_radius, connections.seed, pass_index, transposed,
                   squared, np.ones(len(receivers), bool) if from_emitter is None else ~from_emitter[rec.index],
@@ -658,8 +665,16 @@ def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cance
     plain_pairs = pairs_per_block("vsl" if connections.spherical else "vpl", connections.memory_budget_mb, threads)
     glass_pairs = pairs_per_block("glass", connections.memory_budget_mb, threads)
 
+    # The VPLs' slot in vpl order, and the ends of its runs (VPL spans stop there).
+    vpl_slot = np.zeros(num_vpls, np.int64) if slot is None else slot[np.searchsorted(lit_vpls, vpl.index)]
+    run_ends = np.flatnonzero(np.diff(vpl_slot)) + 1
+
     def spans(start, stop, step):
         return [(a, min(a + step, stop)) for a in range(start, stop, step)]
+
+    def vpl_spans(start, stop):
+        cuts = [start] + [int(c) for c in run_ends if start < c < stop] + [stop]
+        return [span for a, b in zip(cuts[:-1], cuts[1:]) for span in spans(a, b, VPLS_PER_BLOCK)]
 
     def row_spans(v0, v1):
         # Heights from the span's own width: the few rough glass VPLs of a set would
@@ -671,14 +686,17 @@ def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cance
             return spans(0, num_points, height(glass_pairs))
         return spans(0, rec.first_glass, height(plain_pairs)) + spans(rec.first_glass, num_points, height(glass_pairs))
     blocks = [(r0, r1, v0, v1)
-              for v0, v1 in spans(0, vpl.first_glass, VPLS_PER_BLOCK) + spans(vpl.first_glass, num_vpls, VPLS_PER_BLOCK)
+              for v0, v1 in vpl_spans(0, vpl.first_glass) + vpl_spans(vpl.first_glass, num_vpls)
               for r0, r1 in row_spans(v0, v1)]
-    total = np.zeros((num_points, 3))
+    total = np.zeros((num_points, groups, 3) if groups else (num_points, 3))
     counts = {"pairs": 0, "shadow_rays": 0}
 
     def collect(block, result):
         r0, r1, v0, v1 = block
-        total[r0:r1] += result[0]
+        if groups:
+            total[r0:r1, vpl_slot[v0]] += result[0]
+        else:
+            total[r0:r1] += result[0]
         counts["pairs"] += (r1 - r0) * (v1 - v0)
         counts["shadow_rays"] += result[1]
         if progress is not None and r1 == num_points:

@@ -58,6 +58,7 @@ class DirectSample:
     pdf_w: np.ndarray               # (N,) solid-angle pdf incl. the emitter choice; 0 for delta emitters
     delta: np.ndarray               # (N,) bool: point light or zero-angle sun (no MIS)
     cos_light: np.ndarray           # (N,) |cos| between wi and the emitter's surface (1 for point, sun, world)
+    emitter: np.ndarray = None      # (N,) the emitter chosen (index into the emitter table), -1 for none
 
     def shadow_length(self, eps):
         """(N,) length of the shadow ray from the receiver (its origin offset by eps) that
@@ -75,6 +76,7 @@ class EmissionSample:
     weight: np.ndarray     # (N,3) Le |cos| / (p_choose p_area p_dir): alpha_0 of docs/ALGORITHMS.md 1.1
     falloff_center: np.ndarray   # (N,3) soft-falloff light centre (see first_hit_factor)
     falloff_radius2: np.ndarray  # (N,) its radius^2; 0 for every other emitter
+    emitter: np.ndarray = None   # (N,) the emitter each path starts from (index into the emitter table)
 
     def first_hit_factor(self, index, position):
         """(len(index),) factor for the weight of paths `index` at their first hit
@@ -261,6 +263,18 @@ class LightSampler:
         self.light_tree = self._build_tree() if light_tree and len(self.tree_emitters) else None
         self.tree_index = np.full(len(self.kind), -1, np.int64)
         self.tree_index[self.tree_emitters] = np.arange(len(self.tree_emitters))
+        # Light groups: each emitter's slot in a split by group, 0 .. G-1 the groups (as
+        # scene.light_groups), G for the emitters in none.
+        self.num_groups = len(scene.light_groups)
+        group = np.concatenate([lights.point_group, lights.area_group, lights.sun_group,
+                                scene.triangle_light_group(tris), [scene.world_light_group] * counts[4]])
+        self.group_slot = np.where(group >= 0, group, self.num_groups).astype(np.int64)
+        self.world_slot = scene.world_light_group if scene.world_light_group >= 0 else self.num_groups
+
+    @property
+    def group_slots(self):
+        """Slots of a split by light group: one per group and one for the emitters in none."""
+        return self.num_groups + 1
 
     def _build_tree(self):
         """LightTree over self.tree_emitters: boxes, peak intensities and emission cones."""
@@ -364,7 +378,7 @@ class LightSampler:
         delta = np.zeros(n, bool)
         cos_light = np.ones(n)
         if not self.has_emitters or n == 0:
-            return DirectSample(wi, distance, rop, pdf_w, delta, cos_light)
+            return DirectSample(wi, distance, rop, pdf_w, delta, cos_light, np.full(n, -1, np.int64))
         e, p_choose = self.choose_emitter(x, normal, u[:, 0])
         kind = np.where(e >= 0, self.kind[e], -1)
         L = self.lights
@@ -460,7 +474,7 @@ class LightSampler:
             wi[rows] = w
             rop[rows] = np.where((pdf > 0)[:, None], env.lookup(w) / np.where(pdf > 0, pdf, 1.0)[:, None], 0.0)
             pdf_w[rows] = pdf
-        return DirectSample(wi, distance, rop, pdf_w, delta, cos_light)
+        return DirectSample(wi, distance, rop, pdf_w, delta, cos_light, e)
 
     def _point_cone(self, i, d):
         """1 - cos of the cone a sphere light (seen from outside) or a soft light's facing
@@ -544,19 +558,20 @@ class LightSampler:
 
     # ---------------------------------------------------------------- emission along rays
     def emitted(self, origins, directions, hits, tmax=np.inf, mis_pdf=None, mis_normal=None,
-                camera=False, world=True) -> np.ndarray:
+                camera=False, world=True, by_group=False) -> np.ndarray:
         """Radiance (N,3) arriving at the origins along the rays from emitters: the
         emissive triangle they hit, area and sphere lights before the hit (and before
         tmax), and sun disks and the world where they miss. With mis_pdf (the BSDF's
         solid-angle pdf of each direction) and mis_normal (the receivers' normals) every
         term is weighted by the power heuristic against pdf_direct(). camera=True: the
         rays are primary camera rays, which do not see lights hidden from the camera.
-        world=False leaves the world out (world_seen() has it, for the Environment pass)."""
+        world=False leaves the world out (world_seen() has it, for the Environment pass).
+        by_group: (N, group_slots, 3), the radiance split by the emitters' light groups."""
         o = np.asarray(origins, np.float64)
         d = np.asarray(directions, np.float64)
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
         n = len(o)
-        out = np.zeros((n, 3))
+        out = np.zeros((n, self.group_slots, 3) if by_group else (n, 3))
         camera_world = world and camera and self.environment.camera_radiance is not None
         if not (self.has_emitters or camera_world) or n == 0:
             return out
@@ -644,10 +659,13 @@ class LightSampler:
             if mis_pdf is not None:
                 light_pdf = self.pdf_direct(o[rows], d[rows], EmitterHit(emitter, distance, cos_light, normal[rows]))
                 radiance = radiance * sampling.power_heuristic(mis_pdf[rows], light_pdf)[:, None]
-            np.add.at(out, rows, radiance)
+            np.add.at(out, (rows, self.group_slot[emitter]) if by_group else rows, radiance)
         if camera_world:
             # Last, as world_seen() adds it: the Environment pass splits VPL Direct exactly.
-            out += self.world_seen(d, hits)
+            if by_group:
+                out[:, self.world_slot] += self.world_seen(d, hits)
+            else:
+                out += self.world_seen(d, hits)
         return out
 
     def world_seen(self, directions, hits) -> np.ndarray:
@@ -676,7 +694,8 @@ class LightSampler:
         falloff_center = np.zeros((n, 3))
         falloff_radius2 = np.zeros(n)
         if not self.has_emitters or n == 0:
-            return EmissionSample(origin, direction, normal, weight, falloff_center, falloff_radius2)
+            return EmissionSample(origin, direction, normal, weight, falloff_center, falloff_radius2,
+                                  np.zeros(n, np.int64))
         e = self._choose(u[:, 0])
         p_choose = self.pmf[e]
         kind = self.kind[e]
@@ -750,7 +769,7 @@ class LightSampler:
             origin[rows] = self._upstream_disk(-w, u1[rows], u2[rows])
             direction[rows] = -w
             weight[rows] = self.environment.lookup(w) * (np.pi * R * R / (pdf * p_choose[rows]))[:, None]
-        return EmissionSample(origin, direction, normal, weight, falloff_center, falloff_radius2)
+        return EmissionSample(origin, direction, normal, weight, falloff_center, falloff_radius2, e)
 
     def _upstream_disk(self, travel, u1, u2):
         """Points on a disk of radius R facing `travel`, just outside the bounding sphere."""

@@ -265,18 +265,21 @@ class LocalComponent:
         return np.where(geometry > self.min_bound, np.maximum(0.0, 1.0 - kept), 0.0)
 
     # ------------------------------------------------------------------ one batch
-    def shade(self, gbuffer, pixel_x, pixel_y, receives, batch, cancel=None, stats=None):
+    def shade(self, gbuffer, pixel_x, pixel_y, receives, batch, cancel=None, stats=None, by_group=False):
         """Local radiance (N,3) float64 at the G-buffer points towards their wo (not
         multiplied by their throughput) from local VPL batch `batch`, or None if
         cancel() turned True. pixel_x, pixel_y: the points' full-frame pixels; the points
         must form complete tiles of this batch's grid (tile_region, tile_bands).
         `receives`: points whose radiance is wanted (the others only generate local VPLs
         and count in rho). `stats`, when a dict, gets "local_candidates" (local VPLs hit)
-        and "local_vpls" (those kept and connected) added."""
+        and "local_vpls" (those kept and connected) added. by_group: (N, lights.group_slots, 3),
+        split by the light group of the emitters and global VPLs whose light the local
+        VPLs carry (the light at them is split so, and the rest is linear in it)."""
         settings = self.settings
         n = len(gbuffer)
+        slots = self.lights.group_slots if by_group else 1
         if n == 0 or not self.active:
-            return np.zeros((n, 3))
+            return np.zeros((n, slots, 3) if by_group else (n, 3))
         camera = self.scene.camera
         full = np.asarray(pixel_y, np.int64) * camera.width + np.asarray(pixel_x, np.int64)
         if self.tiles:
@@ -305,21 +308,24 @@ class LocalComponent:
         tile = np.r_[tile, np.where(of_glass, np.max(tile, initial=0) + 1 + np.arange(len(source)), tile[source])]
         keys = np.r_[keys, _replica_keys(REPLICA_KEYS, keys[glass], k_glass), _replica_keys(NEAR_REPLICA_KEYS, keys[near], k_near)]
         gbuffer = SurfacePoints.concatenate([gbuffer, gbuffer.take(source)])
-        out = self._shade(gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats)
+        out = self._shade(gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats, by_group)
         if out is None:
             return None
         result = out[:n]
-        for ch in range(3):
-            result[:, ch] += np.bincount(source, weights=out[n:, ch], minlength=n) / k_glass
-        return result
+        for slot in range(slots):
+            for ch in range(3):
+                result[:, slot, ch] += np.bincount(source, weights=out[n:, slot, ch], minlength=n) / k_glass
+        return result if by_group else result[:, 0]
 
-    def _shade(self, gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats):
+    def _shade(self, gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats, by_group):
         """shade() of the points (replicas included) with their tiles, stream keys,
         receivers and the replicas of glass receivers (`takes_whole`: they take all their
-        indirect light from local VPLs: residual weight 1)."""
+        indirect light from local VPLs: residual weight 1) -> (n, slots, 3): one slot, or
+        one per light group slot (by_group)."""
         settings = self.settings
         n = len(gbuffer)
-        out = np.zeros((n, 3))
+        slots = self.lights.group_slots if by_group else 1
+        out = np.zeros((n, slots, 3))
         draw = sampling.pixel_rng(settings.seed, sampling.STREAM_LOCAL, keys, batch)
 
         # Local VPLs: the hits of one BSDF sample per point (of tiles with receivers).
@@ -381,7 +387,7 @@ class LocalComponent:
 
         # L_refl at the kept local VPLs.
         y_draw = sampling.pixel_rng(settings.seed, sampling.STREAM_LOCAL, keys[generator[connected]], batch)
-        light = self._connect(y.take(connected), y_draw, cancel)
+        light = self._connect(y.take(connected), y_draw, cancel, by_group)
         if light is None:
             return None
         irradiance, glossy_row, directions, weights = light
@@ -390,7 +396,8 @@ class LocalComponent:
         slot[connected] = np.arange(len(connected))
         glossy_slot = np.full(len(connected), -1)
         glossy_slot[glossy_row] = np.arange(len(glossy_row))
-        lambert_part = y.params.diffuse[connected].astype(np.float64) / np.pi * irradiance / rho[connected, None]
+        lambert_part = (y.params.diffuse[connected].astype(np.float64) / np.pi)[:, None] * irradiance \
+            / rho[connected, None, None]
         glossy_params = _glossy_only(y.params.take(connected))
         layered = bsdf.has_layer(y.params).any()
 
@@ -410,7 +417,7 @@ class LocalComponent:
             reflected = lambert_part[c]
             if layered:
                 # The diffuse at y under a specular layer, seen from x (y's camera side).
-                reflected *= bsdf.layer(y.params, np.maximum(-_dot(y.normal[v], w), 0.0), index=v)[:, None]
+                reflected *= bsdf.layer(y.params, np.maximum(-_dot(y.normal[v], w), 0.0), index=v)[:, None, None]
             g = glossy_slot[c]
             shiny = np.flatnonzero(g >= 0)
             if len(shiny):
@@ -420,16 +427,19 @@ class LocalComponent:
                 # VPLs and compensation (bsdf's `sampled`).
                 for s in range(directions.shape[1]):
                     reflected[shiny] += bsdf.evaluate(params, n_y, wo_y, directions[g[shiny], s],
-                                                      sampled=s >= settings.direct_samples, bump=y.bump(v[shiny])) * \
-                        weights[g[shiny], s] / rho[v[shiny], None]
+                                                      sampled=s >= settings.direct_samples,
+                                                      bump=y.bump(v[shiny]))[:, None] * \
+                        weights[g[shiny], s] / rho[v[shiny], None, None]
             # The multi-sample estimator divides by the points' densities: f only where they are non-zero.
             f = bsdf.evaluate(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w, sampled=True, bump=gbuffer.bump(p))
-            contribution = f * (geometry[sel] * residual[sel])[:, None] * reflected
-            return [np.bincount(p, weights=contribution[:, ch], minlength=n) for ch in range(3)]
+            contribution = f[:, None] * (geometry[sel] * residual[sel])[:, None, None] * reflected
+            return [[np.bincount(p, weights=contribution[:, slot, ch], minlength=n) for ch in range(3)]
+                    for slot in range(slots)]
         for _, sums in in_order(shine, pairs.chunks(connected, generator), self.threads, cancel):
             if sums is not None:
-                for ch in range(3):
-                    out[:, ch] += sums[ch]
+                for slot in range(slots):
+                    for ch in range(3):
+                        out[:, slot, ch] += sums[slot][ch]
         if cancel is not None and cancel():
             return None
         return out
@@ -458,20 +468,34 @@ class LocalComponent:
         return visible
 
     # ------------------------------------------------------------------ light at local VPLs
-    def _connect(self, y, draw, cancel):
-        """Light arriving at the local VPLs y: (irradiance-like sum E (M,3) for the Lambert
-        part, rows of the glossy ones, their incoming directions (Mg,S,3) and weights
-        (Mg,S,3) such that the glossy radiance towards wo is sum_s f(wo, dir_s) weight_s),
-        or None if cancelled."""
+    def _direct(self, points, draw, by_group):
+        """direct_lighting at `points` as (N, slots, 3)."""
+        light = direct_lighting(self.accel, self.lights, points, draw, self.settings.direct_samples, self.eps,
+                                by_group=by_group)
+        return light if by_group else light[:, None]
+
+    def _gather(self, vpls, points, cancel, by_group):
+        """gather() of `vpls` at `points` (local connections) as (N, slots, 3)."""
+        light = gather(self.accel, vpls, points, self.connect, self.scene.radius, 0, cancel,
+                       groups=self.lights.group_slots if by_group else 0)
+        return light if by_group else light[:, None]
+
+    def _connect(self, y, draw, cancel, by_group):
+        """Light arriving at the local VPLs y: (irradiance-like sum E (M,slots,3) for the
+        Lambert part, rows of the glossy ones, their incoming directions (Mg,S,3) and
+        weights (Mg,S,slots,3) such that the glossy radiance towards wo is
+        sum_s f(wo, dir_s) weight_s), or None if cancelled. slots: 1, or by_group the
+        light group slots, the light split by the group of its emitter or global VPL."""
         settings = self.settings
         m = len(y)
-        irradiance = np.zeros((m, 3))
+        group_slots = self.lights.group_slots if by_group else 1
+        irradiance = np.zeros((m, group_slots, 3))
         glossy = np.flatnonzero(bsdf.has_glossy(y.params) | bsdf.has_rough_glass(y.params))
         samples = settings.direct_samples
         resampled = GLOSSY_CONNECTIONS if self.vpls is not None else 0
         slots = samples + resampled + self.compensates
         directions = np.zeros((len(glossy), slots, 3))
-        weights = np.zeros((len(glossy), slots, 3))
+        weights = np.zeros((len(glossy), slots, group_slots, 3))
         is_glossy = np.zeros(m, bool)
         is_glossy[glossy] = True
         # y seen as a white Lambert receiver: its direct light and gather() give the
@@ -487,47 +511,48 @@ class LocalComponent:
                 origins = spawn(y.position[lit], y.geo_normal[lit], ls.wi[lit], self.eps)
                 visible = ~self.accel.occluded(origins, ls.wi[lit], 0.0, ls.shadow_length(self.eps)[lit])
                 lit = lit[visible]
-                incoming = np.zeros((m, 3))
-                incoming[lit] = ls.radiance_over_pdf[lit] * (np.abs(cos[lit]) / samples)[:, None]
+                incoming = np.zeros((m, group_slots, 3))
+                slot = self.lights.group_slot[ls.emitter[lit]] if by_group else 0
+                incoming[lit, slot] = ls.radiance_over_pdf[lit] * (np.abs(cos[lit]) / samples)[:, None]
                 directions[:, s] = ls.wi[glossy]
                 weights[:, s] = incoming[glossy]
             # The Lambert part: direct light with MIS, as light samples alone are
             # heavy-tailed next to a large emitter (a ceiling over its light).
             offset = BSDF_DIMS + LIGHT_DIMS * samples + resampled
-            irradiance += direct_lighting(self.accel, self.lights, white, lambda d: draw(offset + d), samples, self.eps)
+            irradiance += self._direct(white, lambda d: draw(offset + d), by_group)
         if self.vpls is not None:
-            irradiance += gather(self.accel, self.vpls, white, self.connect, self.scene.radius, 0, cancel)
+            irradiance += self._gather(self.vpls, white, cancel, by_group)
             if cancel is not None and cancel():
                 return None
             if len(glossy):
                 u = np.stack([draw(BSDF_DIMS + LIGHT_DIMS * samples + k) for k in range(resampled)], axis=1)[glossy]
                 directions[:, samples:samples + resampled], weights[:, samples:samples + resampled] = \
-                    self._resample_vpls(y.take(glossy), u)
+                    self._resample_vpls(y.take(glossy), u, by_group)
         if self.compensates:
             offset = BSDF_DIMS + LIGHT_DIMS * samples + resampled + DIMS_PER_SAMPLE * samples
-            found = self._compensate(y, lambda d: draw(offset + d), cancel)
+            found = self._compensate(y, lambda d: draw(offset + d), cancel, by_group)
             if found is None:
                 return None
             wz, light = found
             _, diffuse = bsdf.bump_factors(y.bump(), y.normal, wz)
-            irradiance += light if diffuse is None else light * diffuse[:, None]
+            irradiance += light if diffuse is None else light * diffuse[:, None, None]
             directions[:, -1], weights[:, -1] = wz[glossy], light[glossy]
         return irradiance, glossy, directions, weights
 
-    def _compensate(self, y, draw, cancel, level=1):
+    def _compensate(self, y, draw, cancel, by_group, level=1):
         """Kollig & Keller's compensation of the clamped connections at y (local_clamp):
         the light they leave out, from one cosine-weighted direction wz per point y whose
         hit z is closer than the clamp's reach, weighted by 1 - min(1, b/G(y, z)) and
         carrying L_refl(z -> y) = direct light, the clamped global VPLs of its level
         (compensation_vpls) and, while the bounce limit allows, z's own compensation
-        (level + 1). Returns (wz (M,3), its irradiance-like sum pi (1 - w) L_refl (M,3))
+        (level + 1). Returns (wz (M,3), its irradiance-like sum pi (1 - w) L_refl (M,slots,3))
         or None if cancelled: the radiance towards wo is f(wo, wz) times that sum. This
         is what the gap of a light hung 1 cm below its ceiling loses, light going back and
         forth between the two. At rough glass, only the side of wo is compensated."""
         m = len(y)
         wz = sampling.to_world(sampling.cosine_hemisphere(draw(0), draw(1)), y.normal)
         cos_y = np.maximum(_dot(y.normal, wz), 0.0)
-        light = np.zeros((m, 3))
+        light = np.zeros((m, self.lights.group_slots if by_group else 1, 3))
         rows = np.flatnonzero(scatters(y, wz))
         # G = cos_y cos_z / d^2 exceeds b only closer than sqrt(cos_y / b).
         origins = spawn(y.position[rows], y.geo_normal[rows], wz[rows], self.eps)
@@ -546,32 +571,34 @@ class LocalComponent:
 
         def z_draw(d):          # the numbers of the points y the paths start from
             return draw(2 + d)[rows]
-        reflected = direct_lighting(self.accel, self.lights, z, z_draw, samples, self.eps)
+        reflected = self._direct(z, z_draw, by_group)
         vpls = self.compensation_vpls[level - 1]
         if vpls is not None:
-            reflected += gather(self.accel, vpls, z, self.connect, self.scene.radius, 0, cancel)
+            reflected += self._gather(vpls, z, cancel, by_group)
             if cancel is not None and cancel():
                 return None
         if level < len(self.compensation_vpls):
-            deeper = self._compensate(z, lambda d: z_draw(DIMS_PER_SAMPLE * samples + d), cancel, level + 1)
+            deeper = self._compensate(z, lambda d: z_draw(DIMS_PER_SAMPLE * samples + d), cancel, by_group, level + 1)
             if deeper is None:
                 return None
             wz_z, light_z = deeper
-            reflected += bsdf.evaluate(z.params, z.normal, z.wo, wz_z, sampled=True, bump=z.bump()) * light_z
+            reflected += bsdf.evaluate(z.params, z.normal, z.wo, wz_z, sampled=True, bump=z.bump())[:, None] * light_z
         # Cosine sampling: the white Lambert f cos / pdf = pi.
-        light[rows] = np.pi * residual[keep, None] * reflected
+        light[rows] = np.pi * residual[keep, None, None] * reflected
         return wz, light
 
-    def _resample_vpls(self, y, u):
+    def _resample_vpls(self, y, u, by_group):
         """For each point y, len(u[0]) global VPLs drawn in proportion to
         q = luminance(power) x min(G, b_local): their directions and weights
         power f_vpl V / (q / sum q) / K, with which sum f_y(wo, dir) weight estimates the
-        VPLs' radiance reflected towards any wo (G cancels against q)."""
+        VPLs' radiance reflected towards any wo (G cancels against q). The weights are
+        (m, k, slots, 3), in the slot of the VPL's light group (by_group) or in one."""
         vp = self.vpls
         m, k = u.shape
         num = len(vp)
+        group_slots = self.lights.group_slots if by_group else 1
         directions = np.zeros((m, k, 3))
-        weights = np.zeros((m, k, 3))
+        weights = np.zeros((m, k, group_slots, 3))
         rows_per_chunk = max(1, PAIRS_PER_CHUNK // num)
         chosen = np.zeros((m, k), np.int64)
         total = np.zeros(m)
@@ -608,7 +635,8 @@ class LocalComponent:
         weight = vp.power[index].astype(np.float64) * f_vpl * \
             (visible * total[rows] / (k * self.vpl_luminance[index]))[:, None]
         directions.reshape(-1, 3)[lit] = w
-        weights.reshape(-1, 3)[lit] = weight
+        slot = np.where(vp.group[index] >= 0, vp.group[index], group_slots - 1) if by_group else 0
+        weights.reshape(-1, group_slots, 3)[lit, slot] = weight
         return directions, weights
 
 

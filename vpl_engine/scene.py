@@ -209,6 +209,8 @@ class Lights:
     object's Ray Visibility > Camera in Blender (Cycles: mirrors and glass still show it).
     sun_direction (S,3) unit vector towards the sun, sun_irradiance (S,3) W/m^2,
     sun_half_angle (S,) radians.
+    point_group (P,), area_group (A,), sun_group (S,) int32: the light group
+    (Scene.light_groups index) of each light, -1 for none (the default).
     """
     point_position: np.ndarray = None
     point_intensity: np.ndarray = None
@@ -228,6 +230,9 @@ class Lights:
     sun_direction: np.ndarray = None
     sun_irradiance: np.ndarray = None
     sun_half_angle: np.ndarray = None
+    point_group: np.ndarray = None
+    area_group: np.ndarray = None
+    sun_group: np.ndarray = None
     names: list = field(default_factory=list)
 
     def __post_init__(self):
@@ -239,7 +244,14 @@ class Lights:
         flags = {"area_ellipse": False, "point_soft_falloff": False, "point_visible_camera": True,
                  "area_visible_camera": True}
         counts = {"point": len(self.point_position if self.point_position is not None else ()),
-                  "area": len(self.area_center if self.area_center is not None else ())}
+                  "area": len(self.area_center if self.area_center is not None else ()),
+                  "sun": len(self.sun_direction if self.sun_direction is not None else ())}
+        for kind, count in counts.items():
+            group = getattr(self, f"{kind}_group")
+            group = np.full(count, -1, np.int32) if group is None else np.asarray(group, np.int32).reshape(-1)
+            if len(group) != count:
+                raise SceneError(f"lights.{kind}_group: expected {count} entries, got {len(group)}")
+            setattr(self, f"{kind}_group", group)
         for name, tail in shapes.items():
             value = getattr(self, name)
             if value is None and name in flags:
@@ -611,6 +623,9 @@ class Scene:
     space is world space, the default), world an
     Environment (the background's radiance maps) or world_color (3,) a constant
     background radiance instead; after construction world_color is the world's mean.
+    light_groups: the names of the light groups (Blender's view layer light groups, in
+    order), one pass each; object_light_group (len(object_names),) int32 the group index
+    of each object's emissive triangles, world_light_group the world's (-1: no group).
 
     Construction drops what cannot render and clamps what is out of range, each with one
     line in `warnings` naming the object, material or light: non-finite, too distant and
@@ -636,6 +651,9 @@ class Scene:
     corner_object: np.ndarray = None
     triangle_instance: np.ndarray = None
     instance_transform: np.ndarray = None
+    light_groups: list = field(default_factory=list)
+    object_light_group: np.ndarray = None
+    world_light_group: int = -1
     warnings: list = field(default_factory=list)
     # Geometry already cleaned: replaces the triangle arrays above (from_clean).
     clean: InitVar[CleanGeometry] = None
@@ -676,9 +694,34 @@ class Scene:
         if len(self.triangles) == 0:
             self.warnings.append("the scene has no geometry: only the world and lights seen directly render")
         self.object_pass_index = _pass_index(self.object_pass_index, len(self.object_names), "object_pass_index")
+        self._check_light_groups()
         self._clean_materials()
         emissive_materials = np.max(self.materials.emission, axis=1) > 0
         self.emissive_triangles = np.flatnonzero(emissive_materials[self.triangle_material]).astype(np.int32)
+
+    def _check_light_groups(self):
+        self.light_groups = list(self.light_groups)
+        count = len(self.light_groups)
+        groups = self.object_light_group
+        groups = np.full(len(self.object_names), -1, np.int32) if groups is None \
+            else np.asarray(groups, np.int32).reshape(-1)
+        if len(groups) != len(self.object_names):
+            raise SceneError(f"object_light_group: expected {len(self.object_names)} entries, got {len(groups)}")
+        self.object_light_group = groups
+        self.world_light_group = int(self.world_light_group)
+        lights = self.lights
+        for name, values in (("object_light_group", groups), ("world_light_group", [self.world_light_group]),
+                             ("lights.point_group", lights.point_group), ("lights.area_group", lights.area_group),
+                             ("lights.sun_group", lights.sun_group)):
+            if np.any((np.asarray(values) < -1) | (np.asarray(values) >= count)):
+                raise SceneError(f"{name}: light group index out of range (-1 .. {count - 1})")
+
+    def triangle_light_group(self, triangles):
+        """The light group (-1: none) of the objects of `triangles` (indices)."""
+        objects = self.triangle_object[triangles]
+        known = (objects >= 0) & (objects < len(self.object_light_group))
+        return np.where(known, self.object_light_group[np.where(known, objects, 0)], -1) \
+            if len(self.object_light_group) else np.full(len(objects), -1, np.int32)
 
     def _clean_world(self):
         if self.world is None:

@@ -512,7 +512,8 @@ def test_compensation_restores_what_the_connection_clamp_removes(monkeypatch):
                                                                   local_clamp=local_clamp))["VPL Local"])
                         for seed in seeds])
     unclamped, compensated = local_mean(0.0), local_mean(0.3)
-    monkeypatch.setattr(LocalComponent, "_compensate", lambda self, y, draw, cancel: (y.normal, np.zeros((len(y), 3))))
+    monkeypatch.setattr(LocalComponent, "_compensate",
+                        lambda self, y, draw, cancel, by_group: (y.normal, np.zeros((len(y), 1, 3))))
     cut = local_mean(0.3)
     print(f"\nLocal: unclamped connections {unclamped:.5f}, clamped + compensated {compensated:.5f}, clamped {cut:.5f}")
     assert cut < 0.93 * unclamped

@@ -77,6 +77,9 @@ def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_st
     beta = np.asarray(emitted.weight, np.float64)
     path = np.flatnonzero(beta.max(axis=1) > 0)
     origin, direction, beta = origin[path], direction[path], beta[path]
+    # The light group of each path's emitter, -1 for none: its VPLs' tag.
+    slot = light_sampler.group_slot[emitted.emitter]
+    path_group = np.where(slot < light_sampler.num_groups, slot, -1).astype(np.int32)
     eps = ray_offset(scene.radius)
     tmin = eps      # emitters: step off along the ray; surfaces: spawn() offsets the origin
     parts = []
@@ -102,7 +105,8 @@ def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_st
         store = ~bsdf.is_delta(points.params)
         part = VPLSet(points.position[store].astype(np.float32), _vpl_normal(points)[store].astype(np.float32),
                       points.wo[store].astype(np.float32), (beta[store] / paths_started).astype(np.float32),
-                      points.params.take(store), np.full(int(store.sum()), depth, np.int32))
+                      points.params.take(store), np.full(int(store.sum()), depth, np.int32),
+                      path_group[path[store]])
         parts.append(part if select is None else select(part, path[store]))
         if depth == max_bounces:
             break
