@@ -36,7 +36,7 @@ import numpy as np
 
 from .distribute.contribution import pass_pilot, useful_count
 from .distribute.rejection import acceptance_probability, equal_share_target
-from .passes import ALL_ROUNDS, COMBINED, DATA_PASSES, DIRECT, GLOBAL, LOCAL
+from .passes import ALL_ROUNDS, COMBINED, DATA_PASSES, DIRECT, GLOBAL, LOCAL, light_group_passes
 from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE, make_plan
 from .report import RenderResult
 from .resources import ResourceError
@@ -291,6 +291,9 @@ class AutoRender:
         x0, y0, x1, y1 = self.scene.camera.window
         shape = (y1 - y0, x1 - x0, 3)
         light_passes = {name: _Pass() for name in COUNT_OF}
+        # The light group passes' components, averaged as their component is.
+        group_passes = {(spec.name, name): _Pass() for spec in light_group_passes(self.scene.light_groups)
+                        for name in COUNT_OF}
         # The data passes averaged over all AA samples (Emission and Environment, VPL
         # Direct's shares, as it is), weighed by the rounds' AA samples.
         averaged = {name: _Pass() for name in self.all_rounds}
@@ -314,7 +317,7 @@ class AutoRender:
             before_stage_rays = dict(report.stage_rays)
             started = self.clock()
             round_images = session.render_plan(round_plan, settings, self.round_progress(index), self.cancel,
-                                               self.shared)
+                                               self.shared, parts=True)
             cut = report.stage == "cancelled"
             if cut:
                 plan.stop = CANCELLED if self.user_cancelled else TIME
@@ -326,6 +329,8 @@ class AutoRender:
             for name, units in ran.items():
                 light_passes[name].add(round_images[name], units)
                 plan.totals[COUNT_OF[name]] += units
+            for key, part in group_passes.items():
+                part.add(round_images[key], ran[key[1]])
             for name, average in averaged.items():
                 average.add(round_images[name], ran[DIRECT])
             work = {stage: RAY_COST[stage] * (report.stage_rays.get(stage, 0) - before_stage_rays.get(stage, 0))
@@ -337,13 +342,13 @@ class AutoRender:
             if index == 0:
                 data_images = {name: image for name, image in round_images.items() if name in DATA_PASSES}
             data_images.update({name: average.mean(shape).astype(np.float32) for name, average in averaged.items()})
-            images = self.images(light_passes, shape, data_images)
+            images = self.images(light_passes, shape, data_images, group_passes)
             self.estimate_error(light_passes, images[COMBINED])
             if self.progress is not None:
                 self.progress(self.fraction(), self.status(), images)
             if cut:
                 break
-        return images if images is not None else self.images(light_passes, shape, data_images)
+        return images if images is not None else self.images(light_passes, shape, data_images, group_passes)
 
     def fitting_plan(self, index, counts):
         """(settings, plan) of round `index` with `counts`, halved until the plan fits the
@@ -363,10 +368,13 @@ class AutoRender:
                     return None
                 counts = smaller
 
-    def images(self, light_passes, shape, data_images):
+    def images(self, light_passes, shape, data_images, group_passes):
         alpha = np.ones(shape[:2] + (1,), np.float32)
         rgb = {name: p.mean(shape).astype(np.float32) for name, p in light_passes.items()}
         rgb[COMBINED] = rgb[DIRECT] + rgb[GLOBAL] + rgb[LOCAL]
+        parts = {key: p.mean(shape).astype(np.float32) for key, p in group_passes.items()}
+        for spec in light_group_passes(self.scene.light_groups):
+            rgb[spec.name] = parts[spec.name, DIRECT] + parts[spec.name, GLOBAL] + parts[spec.name, LOCAL]
         out = {name: np.concatenate([image, alpha], axis=2) for name, image in rgb.items()}
         out.update(data_images)
         return out

@@ -75,6 +75,21 @@ ALL_ROUNDS = tuple(p.name for p in PASSES if p.all_rounds)
 
 BY_NAME = {p.name: p for p in PASSES}
 
+# Cycles' light group passes: one per view layer light group, named after it.
+LIGHT_GROUP_PREFIX = "Combined_"
+
+
+def light_group_pass(group):
+    """The PassSpec of light group `group` (its name): the part of Combined's RGB that
+    left the group's emitters; the groups' passes and the light of emitters in no group
+    sum to Combined."""
+    return PassSpec(LIGHT_GROUP_PREFIX + group, 3, "RGB", "COLOR")
+
+
+def light_group_passes(groups):
+    """The PassSpecs of light groups `groups` (names), in order."""
+    return tuple(light_group_pass(group) for group in groups)
+
 # Blender's World > Mist Pass falloffs -> the exponent Cycles raises the mist to.
 MIST_FALLOFFS = {"QUADRATIC": 2.0, "LINEAR": 1.0, "INVERSE_QUADRATIC": 0.5}
 

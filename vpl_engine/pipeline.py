@@ -27,6 +27,8 @@
    give VPL Direct what the camera sees (the emission stage's, or the primary rays); the
    Denoising Data along the camera paths' delta bounces (a feature throughput they carry
    only while it is asked for).
+5. With light groups (scene.light_groups), every stage computes its light split by the
+   emitters' groups (light_groups.py); a GroupFilm keeps those sums and makes the passes.
 
 What a render does is its Plan (plan.py), decided before any work: the stages, their
 sample, pass and batch counts, the rough glass routing, the camera-ray chunks and the
@@ -48,6 +50,7 @@ from .accel import spawn
 from .camera import camera_rays, film_offsets
 from .data_passes import DataFilm
 from .direct import direct_lighting
+from .light_groups import EMISSION as EMISSION_LIGHT, GroupFilm
 from .passes import PASSES, COMBINED, DIRECT, GLOBAL, LOCAL
 from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE
 from .settings import FIELDS
@@ -59,18 +62,32 @@ DEPTH_KEYS = FIELDS["max_specular_depth"].maximum + 1
 
 
 def _accumulate(target, index, values):
-    """target[index] += values, summed per index in array order (deterministic)."""
+    """target[index] += values, summed per index in array order (deterministic); values
+    (n, slots, 3) split by light group go to target's slots."""
+    if values.ndim == 3:
+        slots = values.shape[1]
+        index = (index[:, None] * slots + np.arange(slots)).ravel()
+        target, values = target.reshape(-1, 3), values.reshape(-1, 3)
     for c in range(3):
         target[:, c] += np.bincount(index, weights=values[:, c], minlength=len(target))
 
 
-def seen(lights, origins, directions, hits, tmax, pixel, data_film):
-    """What primary rays see of the emitters and the world, summed, shared out to the
-    Emission and Environment passes of `data_film` (if not None) at `pixel`."""
-    emission = lights.emitted(origins, directions, hits, tmax, camera=True, world=False)
+def _weighted(throughput, light):
+    """throughput (n,3) times light (n,3), or light split by group (n, slots, 3)."""
+    return (throughput[:, None] if light.ndim == 3 else throughput) * light
+
+
+def seen(lights, origins, directions, hits, tmax, pixel, data_film, by_group=False):
+    """What primary rays see of the emitters and the world, summed (by_group: split by
+    light group, (N, slots, 3)), shared out to the Emission and Environment passes of
+    `data_film` (if not None) at `pixel`."""
+    emission = lights.emitted(origins, directions, hits, tmax, camera=True, world=False, by_group=by_group)
     world = lights.world_seen(directions, hits)
     if data_film is not None:
-        data_film.record_seen(pixel, emission, world)
+        data_film.record_seen(pixel, emission.sum(axis=1) if by_group else emission, world)
+    if by_group:
+        emission[:, lights.world_slot] += world
+        return emission
     return emission + world
 
 
@@ -92,14 +109,16 @@ class CameraPaths:
         dx, dy = film_offsets(settings.seed, full, sample, settings.pixel_filter, settings.filter_width)
         return full, camera_rays(camera, x0 + col + dx, y0 + row + dy)
 
-    def trace(self, x0, y0, width, a, b, sample, with_direct, data_film=None):
+    def trace(self, x0, y0, width, a, b, sample, with_direct, data_film=None, by_group=False):
         """Trace the camera paths of pixels [a, b) of the rectangle for one AA sample ->
         (G-buffer (pixel: index in the rectangle), (b-a,3) direct radiance sum of these
-        pixels or None); the primary hits go to `data_film` (a DataFilm) if given."""
+        pixels or None); the primary hits go to `data_film` (a DataFilm) if given.
+        by_group: the direct radiance split by light group, (b-a, slots, 3)."""
         scene, settings = self.scene, self.settings
         full, (origins, directions, tmax) = self.primary_rays(x0, y0, width, a, b, sample)
         pixel, throughput = np.arange(a, b, dtype=np.int64), np.ones((b - a, 3))
-        direct = np.zeros((b - a, 3)) if with_direct else None
+        shape = (b - a, self.lights.group_slots, 3) if by_group else (b - a, 3)
+        direct = np.zeros(shape) if with_direct else None
         parts, keys = [], []
         # The paths still looking for their denoising features, and their feature throughput.
         features = data_film is not None and data_film.wants_features
@@ -107,13 +126,14 @@ class CameraPaths:
         for depth in range(settings.max_specular_depth + 1):
             hits = self.accel.intersect(origins, directions, 0.0, tmax)
             if with_direct and depth > 0:
-                emitted = self.lights.emitted(origins, directions, hits, tmax)
-                _accumulate(direct, pixel - a, throughput * emitted)
+                emitted = self.lights.emitted(origins, directions, hits, tmax, by_group=by_group)
+                _accumulate(direct, pixel - a, _weighted(throughput, emitted))
                 if features:
+                    emitted = emitted.sum(axis=1) if by_group else emitted
                     data_film.record_feature_emission(
                         pixel[looking], (feature_throughput * throughput * emitted)[looking])
             elif with_direct and not self.own_emission:
-                emitted = seen(self.lights, origins, directions, hits, tmax, pixel, data_film)
+                emitted = seen(self.lights, origins, directions, hits, tmax, pixel, data_film, by_group)
                 _accumulate(direct, pixel - a, emitted)
             rows = np.flatnonzero(hits.hit)
             hit_rows = take_hits(hits, rows)
@@ -151,15 +171,17 @@ class CameraPaths:
         gbuffer = SurfacePoints.concatenate(parts)
         if with_direct and len(gbuffer):
             draw = sampling.pixel_rng(settings.seed, sampling.STREAM_DIRECT, np.concatenate(keys), sample)
-            radiance = direct_lighting(self.accel, self.lights, gbuffer, draw, settings.direct_samples, self.eps)
-            _accumulate(direct, gbuffer.pixel - a, gbuffer.throughput * radiance)
+            radiance = direct_lighting(self.accel, self.lights, gbuffer, draw, settings.direct_samples, self.eps,
+                                       by_group=by_group)
+            _accumulate(direct, gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))
         return gbuffer, direct
 
 
 class Render:
     """Runs `plan` for `session`'s scene with `settings`, filling in `report`."""
 
-    def __init__(self, session, settings, plan, report, progress, cancel, shared=None):
+    def __init__(self, session, settings, plan, report, progress, cancel, shared=None, parts=False):
+        """`parts`: the passes include the light group passes' components (GroupFilm.images)."""
         self.session, self.scene, self.settings, self.plan, self.report = \
             session, session.scene, settings, plan, report
         self.accel = session.accel(settings.thread_count)
@@ -186,6 +208,10 @@ class Render:
         self.local_sum = np.zeros((num_pixels, 3))
         self.vpl_sets = []
         self.passes_done = 0
+        self.groups = GroupFilm(self.scene.light_groups, self.lights.group_slots, num_pixels) \
+            if self.scene.light_groups else None
+        self.by_group = self.groups is not None
+        self.parts = parts
         if not self.lights.has_emitters:
             report.warnings.append("the scene has no lights, emissive materials or world colour: the image is black")
         self.units_done = 0
@@ -208,8 +234,18 @@ class Render:
             report.stage_rays[name] = report.stage_rays.get(name, 0) + self.accel.rays_traced - rays
 
     def camera_paths(self, a, b, sample, with_direct, data_film=None):
-        """CameraPaths.trace over the window."""
-        return self.paths.trace(self.x0, self.y0, self.w, a, b, sample, with_direct, data_film)
+        """CameraPaths.trace over the window (split by light group if the scene has them)."""
+        return self.paths.trace(self.x0, self.y0, self.w, a, b, sample, with_direct, data_film,
+                                with_direct and self.by_group)
+
+    def zeros(self, n):
+        """Sums of n pixels' light: (n, 3), or (n, slots, 3) split by light group."""
+        return np.zeros((n, self.lights.group_slots, 3) if self.by_group else (n, 3))
+
+    def unsplit(self, component, rows, light):
+        """`light` of `rows` (a slice); split by light group, its slots go to the GroupFilm
+        and their sum is returned."""
+        return self.groups.add(component, rows, light) if self.by_group else light
 
     # ------------------------------------------------------------------ stages
     def emission_stage(self):
@@ -219,15 +255,16 @@ class Render:
         for a, b in self.plan.chunks:
             if self.cancel():
                 return
-            total, done = np.zeros((b - a, 3)), 0
+            total, done = self.zeros(b - a), 0
             for s in range(samples):
                 if s and self.cancel():   # the samples so far still make an image
                     break
                 _, (origins, directions, tmax) = self.paths.primary_rays(self.x0, self.y0, self.w, a, b, s)
                 hits = self.accel.intersect(origins, directions, 0.0, tmax)
-                total += seen(self.lights, origins, directions, hits, tmax, np.arange(a, b), self.data_film)
+                total += seen(self.lights, origins, directions, hits, tmax, np.arange(a, b), self.data_film,
+                              self.by_group)
                 done += 1
-            self.emission[a:b] = total / done
+            self.emission[a:b] = self.unsplit(EMISSION_LIGHT, slice(a, b), total / done)
             self.step("Emitters seen by the camera")
 
     def direct_stage(self, cache):
@@ -237,7 +274,7 @@ class Render:
                 if self.cancel():
                     return
                 gbuffer, direct = self.camera_paths(a, b, s, with_direct=True, data_film=self.data_film)
-                self.direct_sum[a:b] += direct
+                self.direct_sum[a:b] += self.unsplit(DIRECT, slice(a, b), direct)
                 self.direct_count[a:b] += 1
                 if cache is not None and s < self.plan.global_samples:
                     cache[s, c] = gbuffer
@@ -271,7 +308,7 @@ class Render:
             report.vpl_set = vpl_set
             self.vpl_sets.append(vpl_set)
             report.vpls_total += len(vpl_set)
-            pass_sum = np.zeros_like(self.global_sum)
+            pass_sum = self.zeros(len(self.global_sum))
             samples = [k % plan.global_samples] if settings.interleave_passes else range(plan.global_samples)
             for s in samples:
                 for c, (a, b) in enumerate(plan.chunks):
@@ -281,14 +318,14 @@ class Render:
                     if plan.local_takes_rough_glass:
                         gbuffer = gbuffer.take(np.flatnonzero(~glass_receivers(gbuffer.params)))
                     radiance = gather(self.accel, vpl_set, gbuffer, plan.connections[k], self.scene.radius, k,
-                                      self.cancel)
-                    _accumulate(pass_sum[a:b], gbuffer.pixel - a, gbuffer.throughput * radiance)
+                                      self.cancel, groups=self.lights.group_slots if self.by_group else 0)
+                    _accumulate(pass_sum[a:b], gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))
                     distribution = report.distribution_summary()
                     self.step(f"VPL pass {k + 1}/{plan.vpl_passes}, {len(vpl_set)} VPLs"
                               f"{', ' + distribution if distribution else ''}")
             if self.cancel():
                 return
-            self.global_sum += pass_sum
+            self.global_sum += self.unsplit(GLOBAL, slice(None), pass_sum)
             self.passes_done += 1
             report.vpls_done += len(vpl_set)
             self.step(f"VPL pass {k + 1}/{plan.vpl_passes} done", partial=True, advance=0)
@@ -307,7 +344,7 @@ class Render:
             x0, y0, x1, _ = region = tile_region(window, (camera.width, camera.height), local.tile_size, offset)
             width = x1 - x0
             bands = tile_bands(region, local.tile_size, offset[1], band_pixels)
-            batch_sum = np.zeros_like(self.local_sum)
+            batch_sum = self.zeros(len(self.local_sum))
             stats = {}
             for r0, r1 in bands:
                 if self.cancel():
@@ -318,14 +355,14 @@ class Render:
                 pixel_x, pixel_y = x0 + col, y0 + row
                 wx, wy = pixel_x - self.x0, pixel_y - self.y0
                 inside = (wx >= 0) & (wx < self.w) & (wy >= 0) & (wy < self.h)
-                radiance = local.shade(gbuffer, pixel_x, pixel_y, inside, batch, self.cancel, stats)
+                radiance = local.shade(gbuffer, pixel_x, pixel_y, inside, batch, self.cancel, stats, self.by_group)
                 if radiance is None or self.cancel():
                     return
                 rows = np.flatnonzero(inside)
-                _accumulate(batch_sum, wy[rows] * self.w + wx[rows], gbuffer.throughput[rows] * radiance[rows])
+                _accumulate(batch_sum, wy[rows] * self.w + wx[rows], _weighted(gbuffer.throughput[rows], radiance[rows]))
                 self.step(f"Local VPLs, batch {batch + 1}/{plan.local_batches}",
                           advance=len(plan.chunks) / len(bands))
-            self.local_sum += batch_sum
+            self.local_sum += self.unsplit(LOCAL, slice(None), batch_sum)
             report.local_batches += 1
             report.local_candidates += stats.get("local_candidates", 0)
             report.local_vpls += stats.get("local_vpls", 0)
@@ -350,8 +387,8 @@ class Render:
         the finished batches, and the data passes."""
         count = self.direct_count[:, None]
         direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0) + self.emission
-        glob = self.global_sum * (self.plan.vpl_passes / self.passes_done / self.plan.samples_per_pass) \
-            if self.passes_done else np.zeros_like(self.global_sum)
+        global_scale = self.plan.vpl_passes / self.passes_done / self.plan.samples_per_pass if self.passes_done else 0.0
+        glob = self.global_sum * global_scale
         batches = self.report.local_batches
         local = self.local_sum / batches if batches else np.zeros_like(direct)
         components = {DIRECT: direct, GLOBAL: glob, LOCAL: local}
@@ -370,4 +407,6 @@ class Render:
         images = {spec.name: np.concatenate([out[spec.name], alpha], axis=2) for spec in PASSES if not spec.is_data}
         if self.data_film is not None:
             images.update(self.data_film.images(self.direct_count, self.h, self.w))
+        if self.groups is not None:
+            images.update(self.groups.images(self.direct_count, global_scale, batches, self.h, self.w, self.parts))
         return images

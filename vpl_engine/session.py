@@ -172,11 +172,12 @@ class Session:
         reused = {"accel": self._accel is not None, "lights": self._lights is not None}
         return RenderReport(plan=plan, warnings=list(self.scene.warnings), reused=reused)
 
-    def render_plan(self, plan, settings, progress=None, cancel=None, shared=None):
+    def render_plan(self, plan, settings, progress=None, cancel=None, shared=None, parts=False):
         """Run `plan` (make_plan's, for `settings` with no AUTO in them) -> its passes,
-        filling in self.report; `shared`: what the VPL passes share (pipeline.Render)."""
+        filling in self.report; `shared`: what the VPL passes share, `parts`: whether the
+        passes include the light group passes' components (pipeline.Render)."""
         from .pipeline import Render
-        return Render(self, settings, plan, self.report, progress, cancel, shared).run()
+        return Render(self, settings, plan, self.report, progress, cancel, shared, parts).run()
 
 
 def _vpl_key(settings, pass_index):
