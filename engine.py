@@ -27,7 +27,7 @@ from . import viewport
 from .export.incremental import SceneExporter
 from .properties import MATERIAL_PREVIEW, to_settings
 from .vpl_engine import SceneError, Session, SettingsError
-from .vpl_engine.passes import PASSES, Mist
+from .vpl_engine.passes import PASSES, Mist, light_group_passes
 
 
 @dataclasses.dataclass
@@ -52,10 +52,11 @@ def one_line(exc):
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def write_passes(layer, images):
+def write_passes(layer, images, light_groups=()):
     """Copy the core's top-down arrays (RGBA, or a data pass's own channels) into a
-    render layer (rows bottom-up)."""
-    for spec in PASSES:
+    render layer (rows bottom-up); `light_groups`: the names of the light groups whose
+    passes `images` has (the scene's)."""
+    for spec in PASSES + light_group_passes(light_groups):
         image = images.get(spec.name)
         target = layer.passes.find_by_name(spec.name, "")
         if image is None or target is None:
@@ -75,12 +76,13 @@ def flag_owner(view_layer, flag):
 
 
 def enabled_passes(view_layer):
-    """The passes Blender gets for `view_layer`: the light passes, and the data passes
-    whose View Layer > Passes flag is on (Cycles' flags)."""
+    """The passes Blender gets for `view_layer`: the light passes, the data passes whose
+    View Layer > Passes flag is on (Cycles' flags) and one per light group of the view layer."""
     def on(flag):
         owner, name = flag_owner(view_layer, flag)
         return owner is not None and getattr(owner, name)
-    return [spec for spec in PASSES if not spec.is_data or on(spec.view_layer_flag)]
+    return [spec for spec in PASSES if not spec.is_data or on(spec.view_layer_flag)] + \
+        list(light_group_passes(group.name for group in view_layer.lightgroups))
 
 
 def world_mist(scene):
@@ -169,7 +171,7 @@ class Feedback:
         engine.update_stats("", stats_line(text, report, fraction, self.clock() - self.start))
         self.update_memory()
         if partial is not None and self.layer is not None:
-            write_passes(self.layer, partial)
+            write_passes(self.layer, partial, self.session.scene.light_groups)
             engine.update_result(self.result)
 
     def update_memory(self):
@@ -241,7 +243,7 @@ class VPLRenderEngine(bpy.types.RenderEngine):
                 tuple(spec.name for spec in enabled_passes(depsgraph.view_layer) if spec.is_data)
             rendered = session.render(settings, None if self.is_preview else feedback, self.test_break,
                                       data_passes, world_mist(depsgraph.scene))
-            write_passes(result.layers[0], rendered.passes)
+            write_passes(result.layers[0], rendered.passes, session.scene.light_groups)
             self.report_warnings(rendered.report.warnings, reported)
             if not self.is_preview:   # what ran and what it took, for the console and farm logs
                 self.update_stats("", f"Done: {rendered.report.plan.describe()} | {rendered.report.stage_times()}")

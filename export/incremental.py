@@ -28,6 +28,7 @@ import numpy as np
 from ..vpl_engine import scene as vscene
 from ..vpl_engine.changes import Changes
 from .camera import export_camera
+from .light_groups import LightGroups
 from .lights import LightList
 from .material_bake import Surface
 from .materials import MaterialTable
@@ -93,6 +94,7 @@ class SceneExporter:
             camera = export_camera(depsgraph, warnings)
         materials = MaterialTable(warnings, TextureTable(warnings, self._images), self._converted)
         lights = LightList(warnings)
+        light_groups = LightGroups(depsgraph.view_layer, warnings)
         omissions = Omissions()
         render_mode = depsgraph.mode == "RENDER"
         meshes_read = 0
@@ -102,6 +104,7 @@ class SceneExporter:
         repeats = {}         # instance key -> how many more instances had it
         object_index = {}    # display name -> index into object_names
         object_pass_index = {}   # display name -> its object's pass index (the Object Index pass)
+        object_light_group = {}  # display name -> its object's light group index
         skipped = {}
         cancelled = False
         for count, instance in enumerate(depsgraph.object_instances):
@@ -140,6 +143,7 @@ class SceneExporter:
                 name = _display_name(instance, obj)
                 index = object_index.setdefault(name, len(object_index))
                 object_pass_index.setdefault(name, obj.pass_index)
+                object_light_group.setdefault(name, light_groups.index(obj.lightgroup, obj.name))
                 key = (name, tuple(instance.persistent_id)) if instance.is_instance else name
                 if key in instances:   # names are not unique across libraries: number the repeats
                     repeats[key] = repeats.get(key, 0) + 1
@@ -148,7 +152,8 @@ class SceneExporter:
                 self._geometry.add(key, mesh_key, local, np.array(instance.matrix_world, np.float64), rows, index)
             elif obj.type == "LIGHT":
                 lights.add(obj.data, np.array(instance.matrix_world, np.float64), _display_name(instance, obj),
-                           visible_camera=getattr(obj, "visible_camera", True))
+                           visible_camera=getattr(obj, "visible_camera", True),
+                           group=light_groups.index(obj.lightgroup, obj.name))
             elif obj.type in _UNSUPPORTED_TYPES:
                 skipped.setdefault(_UNSUPPORTED_TYPES[obj.type], set()).add(obj.name)
         for what, names in sorted(skipped.items()):
@@ -156,12 +161,18 @@ class SceneExporter:
         geometry = self._geometry.finish()
         material_table = materials.build()
         background = export_world(depsgraph.scene_eval, materials.textures, warnings)
+        world = depsgraph.scene_eval.world
+        world_group = -1 if world is None else light_groups.index(world.lightgroup, f"world {world.name}")
+        light_groups.report()
         omissions.world(depsgraph.scene_eval.world)
         warnings.extend(omissions.warnings())
         pass_index = np.array([object_pass_index[name] for name in object_index], np.int32)
+        group_index = np.array([object_light_group[name] for name in object_index], np.int32)
         scene = vscene.Scene.from_clean(geometry, materials=material_table, lights=lights.build(), camera=camera,
                                         object_names=list(object_index), object_pass_index=pass_index,
-                                        world=background, warnings=warnings)
+                                        world=background, light_groups=light_groups.names,
+                                        object_light_group=group_index, world_light_group=world_group,
+                                        warnings=warnings)
         scene.warnings.extend(self._lights_in_glass.warnings(scene))
         self.stats = dict(meshes_read=meshes_read, materials_converted=materials.conversions,
                           instances_transformed=len(self._geometry.transformed),
@@ -210,7 +221,7 @@ class SceneExporter:
                     geometry.update(entry[0] for entry in (instances.get(key), self._instances.get(key)) if entry)
         return Changes(geometry=frozenset(geometry),
                        materials=not _equal(previous.materials, scene.materials),
-                       lights=not _equal(previous.lights, scene.lights),
+                       lights=not _equal(previous.lights, scene.lights) or not _same_light_groups(previous, scene),
                        camera=not _equal(previous.camera, scene.camera),
                        world=not previous.world.same_as(scene.world))
 
@@ -229,6 +240,13 @@ def _equal(a, b):
         elif x != y:
             return False
     return True
+
+
+def _same_light_groups(a, b):
+    """Whether two scenes put their emitters in the same light groups (the light sampler's
+    and the VPLs' tags; the lights' own groups are in Lights)."""
+    return (a.light_groups == b.light_groups and a.world_light_group == b.world_light_group
+            and np.array_equal(a.object_light_group, b.object_light_group))
 
 
 def _slot_materials(obj):

@@ -33,24 +33,25 @@ class LightList:
         self._points, self._areas, self._suns = [], [], []
         self._names = {"point": [], "area": [], "sun": []}
 
-    def add(self, light, matrix, name, visible_camera=True):
+    def add(self, light, matrix, name, visible_camera=True, group=-1):
         """Add Blender Light datablock `light` with world matrix (4,4) ndarray;
-        `visible_camera` is its object's camera ray visibility."""
+        `visible_camera` is its object's camera ray visibility, `group` its light group
+        index (-1: none)."""
         color = self._emitted_color(light, name)
         kind = light.type
         if kind in {"POINT", "SPOT"}:
-            self._add_point(light, matrix, color, name, visible_camera)
+            self._add_point(light, matrix, color, name, visible_camera, group)
         elif kind == "AREA":
             # `cycles` is the Cycles add-on's: absent when it is disabled.
             if not getattr(getattr(light, "cycles", None), "is_portal", False):
-                self._add_area(light, matrix, color, name, visible_camera)
+                self._add_area(light, matrix, color, name, visible_camera, group)
         elif kind == "SUN":
-            self._suns.append((_unit(matrix[:3, 2]), color * light.energy, 0.5 * light.angle))
+            self._suns.append((_unit(matrix[:3, 2]), color * light.energy, 0.5 * light.angle, group))
             self._names["sun"].append(name)
         else:
             self._note(f"light type {kind}", name)
 
-    def _add_point(self, light, matrix, color, name, visible_camera):
+    def _add_point(self, light, matrix, color, name, visible_camera, group):
         intensity = color * light.energy / (4 * math.pi)
         radius = max(light.shadow_soft_size, 0.0)
         direction, cos_half, smooth = np.array([0.0, 0.0, -1.0]), -1.0, 0.0
@@ -66,10 +67,10 @@ class LightList:
                 self._note("non-uniform spot light scale (cone not squashed)", name)
         soft = bool(getattr(light, "use_soft_falloff", False))
         self._points.append((matrix[:3, 3].copy(), intensity, radius, direction, cos_half, smooth, soft,
-                             bool(visible_camera)))
+                             bool(visible_camera), group))
         self._names["point"].append(name)
 
-    def _add_area(self, light, matrix, color, name, visible_camera):
+    def _add_area(self, light, matrix, color, name, visible_camera, group):
         shape = light.shape
         size_x = light.size
         size_y = light.size if shape in {"SQUARE", "DISK"} else light.size_y
@@ -84,7 +85,7 @@ class LightList:
         radiance = color * light.energy / (math.pi * (area if normalize else 1.0))
         if light.spread < math.pi - 1e-4:
             self._note("area light spread (rendered 180 degrees)", name)
-        self._areas.append((matrix[:3, 3].copy(), u, v, normal, ellipse, radiance, bool(visible_camera)))
+        self._areas.append((matrix[:3, 3].copy(), u, v, normal, ellipse, radiance, bool(visible_camera), group))
         self._names["area"].append(name)
 
     def _emitted_color(self, light, name):
@@ -118,6 +119,9 @@ class LightList:
 
         def flags(rows, i):
             return np.array([r[i] for r in rows], bool)
+
+        def groups(rows, i):
+            return np.array([r[i] for r in rows], np.int32)
         p, a, s = self._points, self._areas, self._suns
         return vscene.Lights(
             point_position=column(p, 0, (3,)), point_intensity=column(p, 1, (3,)), point_radius=column(p, 2, ()),
@@ -126,7 +130,7 @@ class LightList:
             area_center=column(a, 0, (3,)), area_u=column(a, 1, (3,)), area_v=column(a, 2, (3,)),
             area_normal=column(a, 3, (3,)), area_ellipse=flags(a, 4), area_visible_camera=flags(a, 6),
             area_radiance=column(a, 5, (3,)), sun_direction=column(s, 0, (3,)), sun_irradiance=column(s, 1, (3,)),
-            sun_half_angle=column(s, 2, ()),
+            sun_half_angle=column(s, 2, ()), point_group=groups(p, 8), area_group=groups(a, 7), sun_group=groups(s, 3),
             names=self._names["point"] + self._names["area"] + self._names["sun"])
 
 

@@ -45,8 +45,8 @@ ACTIVE_IF = {
 }
 
 # Standard Blender panels that work for any engine (output, colour management, the View
-# Layer Passes parent, lights, world and material node surfaces). Missing names (other
-# Blender versions) are skipped.
+# Layer Passes parent and its Light Groups list, which Cycles draws too, lights, world and
+# material node surfaces). Missing names (other Blender versions) are skipped.
 STANDARD_PANELS = (
     "RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_time_stretching", "RENDER_PT_stereoscopy",
     "RENDER_PT_output", "RENDER_PT_output_views", "RENDER_PT_output_color_management",
@@ -56,6 +56,7 @@ STANDARD_PANELS = (
     "RENDER_PT_color_management_white_balance", "RENDER_PT_color_management_advanced",
     "RENDER_PT_color_management_working_space",
     "VIEWLAYER_PT_context_layer", "VIEWLAYER_PT_layer", "VIEWLAYER_PT_layer_passes",
+    "VIEWLAYER_PT_layer_passes_lightgroups",
     "DATA_PT_context_light", "DATA_PT_EEVEE_light", "DATA_PT_spot", "DATA_PT_custom_props_light",
     "WORLD_PT_context_world", "EEVEE_WORLD_PT_surface", "WORLD_PT_custom_props",
     "EEVEE_MATERIAL_PT_context_material", "EEVEE_MATERIAL_PT_surface", "MATERIAL_PT_custom_props",
@@ -193,9 +194,48 @@ class VPL_PT_passes_light(VPLPanel, bpy.types.Panel):
                 col.prop(context.view_layer, spec.view_layer_flag)
 
 
+def draw_light_group(layout, owner, view_layer):
+    """`owner`'s (an Object's or the World's) light group, as Cycles draws it: a search
+    among the view layer's light groups that takes any name, and a button adding the
+    name typed to the view layer's list when it is not in it."""
+    row = split_layout(layout).row(align=True)
+    sub = row.column(align=True)
+    sub.prop_search(owner, "lightgroup", view_layer, "lightgroups", text="Light Group", results_are_suggestions=True)
+    sub = row.column(align=True)
+    sub.enabled = bool(owner.lightgroup) and not any(group.name == owner.lightgroup for group in view_layer.lightgroups)
+    sub.operator("scene.view_layer_add_lightgroup", icon='ADD', text="").name = owner.lightgroup
+
+
+class VPL_PT_object_light_group(VPLPanel, bpy.types.Panel):
+    """Object > Light Group: the light group of the object's light or emission"""
+    bl_label = "Light Group"
+    bl_context = "object"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    @classmethod
+    def poll(cls, context):
+        return context.object is not None and super().poll(context)
+
+    def draw(self, context):
+        draw_light_group(self.layout, context.object, context.view_layer)
+
+
+class VPL_PT_world_light_group(VPLPanel, bpy.types.Panel):
+    """World > Light Group: the light group of the world's light"""
+    bl_label = "Light Group"
+    bl_context = "world"
+
+    @classmethod
+    def poll(cls, context):
+        return context.world is not None and super().poll(context)
+
+    def draw(self, context):
+        draw_light_group(self.layout, context.world, context.view_layer)
+
+
 # Registered besides the settings panels (which draw FIELDS only).
 EXTRA_CLASSES = (VPL_MT_presets, VPL_PT_inspect, VPL_PT_performance_final_render, VPL_PT_passes_data,
-                 VPL_PT_passes_light)
+                 VPL_PT_passes_light, VPL_PT_object_light_group, VPL_PT_world_light_group)
 
 
 def standard_panels():
