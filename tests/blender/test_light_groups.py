@@ -23,8 +23,8 @@ WIDTH, HEIGHT = 32, 24
 GROUPS = ("key", "fill", "rim", "sky")
 LAMPS = {"key": ("POINT", (1.0, -1.0, 2.0), (0, 0, 0), dict(energy=150.0, shadow_soft_size=0.1)),
          "fill": ("AREA", (-1.5, -0.5, 2.0), (math.radians(20), math.radians(-30), 0), dict(energy=120.0, size=0.8)),
-         "rim": ("SPOT", (0.0, 2.5, 2.5), (math.radians(-40), 0, 0), dict(energy=300.0, spot_size=math.radians(70)))}
-VPL = dict(auto_samples=False, aa_samples=16, num_vpls=2048, vpl_passes=2, max_bounces=3, distribution="LIGHT_TRACING",
+         "rim": ("SPOT", (0.5, 1.5, 2.5), (math.radians(-40), 0, 0), dict(energy=300.0, spot_size=math.radians(70)))}
+VPL = dict(auto_samples=False, aa_samples=64, num_vpls=4096, vpl_passes=2, max_bounces=3, distribution="LIGHT_TRACING",
            use_local=True, local_per_pixel=2, clamp=0.1, seed=7, threads=2)
 
 
@@ -116,16 +116,19 @@ def test_group_passes_and_the_ungrouped_light_sum_to_combined(renders):
 @pytest.mark.parametrize("group", GROUPS)
 def test_a_group_pass_is_the_render_of_its_emitters_alone(renders, group):
     """Same settings and seed, but switching the others off changes how emitters and light
-    paths are chosen: the noise differs, not the expectation. Tolerance: the image mean
-    within 5% (16 AA samples and 2048 light paths give ~1-2% noise in the mean), and the
-    4x4-pixel block means within 15% RMS of the block mean (where noise dominates)."""
+    paths are chosen: the noise differs, not the expectation. In the full scene a group's
+    pass gets only the light samples and light paths that chose its emitters (the dim rim
+    spot few of them), so it is the noisier image: at these settings its 4x4-pixel block
+    means differ between seeds 7 and 8 by 4-25% RMS (of the mean; the sky least, the rim
+    most) while the renders alone differ by 1-3%, and the pass and the render alone differ
+    by 2-18%. Tolerance: the image mean within 10%, the block means within 30% RMS."""
     grouped = rgb(renders["missing"], light_group_pass(group).name)
     alone = rgb(renders[group], COMBINED)
     assert alone.mean() > 0.005
-    assert grouped.mean() == pytest.approx(alone.mean(), rel=0.05)
+    assert grouped.mean() == pytest.approx(alone.mean(), rel=0.1)
     blocks = [image.reshape(HEIGHT // 4, 4, WIDTH // 4, 4, 3).mean(axis=(1, 3)) for image in (grouped, alone)]
     error = np.sqrt(np.mean((blocks[0] - blocks[1]) ** 2)) / blocks[1].mean()
-    assert error < 0.15, error
+    assert error < 0.3, error
 
 
 def test_cycles_puts_an_unknown_group_in_none_as_we_do(renders, tmp_path):
@@ -204,8 +207,7 @@ def test_the_command_line_writes_the_group_passes(tmp_path):
                       "    scene.view_layers[0].lightgroups.add(name='lamps')\n"
                       "    for obj in scene.objects:\n"
                       "        obj.lightgroup = 'lamps'\n")
-    result = run(["--scene", str(script), "-o", str(tmp_path / "out" / "groups.exr"), "--resolution", "12x12",
-                  "--", *TINY], tmp_path)
+    result = run(["--scene", str(script), "--resolution", "12x12", "--", *TINY], tmp_path)
     assert result.returncode == 0, result.stderr
     passes = passes_from_exr(tmp_path / "out" / "groups.exr")
     lamps = passes[light_group_pass("lamps").name]
