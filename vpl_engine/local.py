@@ -433,13 +433,13 @@ class LocalComponent:
             # The multi-sample estimator divides by the points' densities: f only where they are non-zero.
             f = bsdf.evaluate(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w, sampled=True, bump=gbuffer.bump(p))
             contribution = f[:, None] * (geometry[sel] * residual[sel])[:, None, None] * reflected
-            return [[np.bincount(p, weights=contribution[:, slot, ch], minlength=n) for ch in range(3)]
-                    for slot in range(slots)]
+            return [[np.bincount(p, weights=contribution[:, part, ch], minlength=n) for ch in range(3)]
+                    for part in range(slots)]
         for _, sums in in_order(shine, pairs.chunks(connected, generator), self.threads, cancel):
             if sums is not None:
-                for slot in range(slots):
+                for part in range(slots):
                     for ch in range(3):
-                        out[:, slot, ch] += sums[slot][ch]
+                        out[:, part, ch] += sums[part][ch]
         if cancel is not None and cancel():
             return None
         return out

@@ -359,7 +359,8 @@ class Render:
                 if radiance is None or self.cancel():
                     return
                 rows = np.flatnonzero(inside)
-                _accumulate(batch_sum, wy[rows] * self.w + wx[rows], _weighted(gbuffer.throughput[rows], radiance[rows]))
+                _accumulate(batch_sum, wy[rows] * self.w + wx[rows],
+                            _weighted(gbuffer.throughput[rows], radiance[rows]))
                 self.step(f"Local VPLs, batch {batch + 1}/{plan.local_batches}",
                           advance=len(plan.chunks) / len(bands))
             self.local_sum += self.unsplit(LOCAL, slice(None), batch_sum)

@@ -115,7 +115,14 @@ def test_gather_split_sums_to_the_unsplit_gather(scene, accel):
         np.testing.assert_allclose(split[:, slot], alone, rtol=1e-4, atol=1e-4 * float(whole.max()))
 
 
-def test_local_split_sums_to_the_unsplit_local(scene, accel):
+@pytest.fixture
+def small_chunks(monkeypatch):
+    """Local VPL pairs in many chunks (each chunk's sums are added per slot)."""
+    import vpl_engine.local
+    monkeypatch.setattr(vpl_engine.local, "PAIRS_PER_CHUNK", 16)
+
+
+def test_local_split_sums_to_the_unsplit_local(scene, accel, small_chunks):
     lights = LightSampler(scene)
     settings = replace(SETTINGS, local_clamp=0.0)
     vpl_sets = [make_vpls(scene, accel, lights, settings, k) for k in range(settings.vpl_passes)]
@@ -130,7 +137,7 @@ def test_local_split_sums_to_the_unsplit_local(scene, accel):
     assert_split_sums(split, whole, 1e-5)
 
 
-def test_local_split_with_compensation_sums_to_the_unsplit_local(scene, accel):
+def test_local_split_with_compensation_sums_to_the_unsplit_local(scene, accel, small_chunks):
     lights = LightSampler(scene)
     settings = replace(SETTINGS, local_clamp=0.3, max_bounces=3)
     vpl_sets = [make_vpls(scene, accel, lights, settings, k) for k in range(settings.vpl_passes)]
