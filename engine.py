@@ -27,7 +27,7 @@ from . import viewport
 from .export.incremental import SceneExporter
 from .properties import MATERIAL_PREVIEW, to_settings
 from .vpl_engine import SceneError, Session, SettingsError
-from .vpl_engine.passes import PASSES, Mist, light_group_passes
+from .vpl_engine.passes import PASSES, Mist, light_group_passes, light_groups_among
 
 
 @dataclasses.dataclass
@@ -52,11 +52,10 @@ def one_line(exc):
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def write_passes(layer, images, light_groups=()):
-    """Copy the core's top-down arrays (RGBA, or a data pass's own channels) into a
-    render layer (rows bottom-up); `light_groups`: the names of the light groups whose
-    passes `images` has (the scene's)."""
-    for spec in PASSES + light_group_passes(light_groups):
+def write_passes(layer, images):
+    """Copy the core's top-down arrays (RGBA, or a data pass's own channels, the light
+    group passes' RGB) into a render layer (rows bottom-up)."""
+    for spec in PASSES + light_group_passes(light_groups_among(images)):
         image = images.get(spec.name)
         target = layer.passes.find_by_name(spec.name, "")
         if image is None or target is None:
@@ -171,7 +170,7 @@ class Feedback:
         engine.update_stats("", stats_line(text, report, fraction, self.clock() - self.start))
         self.update_memory()
         if partial is not None and self.layer is not None:
-            write_passes(self.layer, partial, self.session.scene.light_groups)
+            write_passes(self.layer, partial)
             engine.update_result(self.result)
 
     def update_memory(self):
@@ -243,7 +242,7 @@ class VPLRenderEngine(bpy.types.RenderEngine):
                 tuple(spec.name for spec in enabled_passes(depsgraph.view_layer) if spec.is_data)
             rendered = session.render(settings, None if self.is_preview else feedback, self.test_break,
                                       data_passes, world_mist(depsgraph.scene))
-            write_passes(result.layers[0], rendered.passes, session.scene.light_groups)
+            write_passes(result.layers[0], rendered.passes)
             self.report_warnings(rendered.report.warnings, reported)
             if not self.is_preview:   # what ran and what it took, for the console and farm logs
                 self.update_stats("", f"Done: {rendered.report.plan.describe()} | {rendered.report.stage_times()}")

@@ -90,6 +90,12 @@ def light_group_passes(groups):
     """The PassSpecs of light groups `groups` (names), in order."""
     return tuple(light_group_pass(group) for group in groups)
 
+
+def light_groups_among(names):
+    """The light groups whose passes are among pass `names`, in their order."""
+    return [name[len(LIGHT_GROUP_PREFIX):] for name in names
+            if isinstance(name, str) and name.startswith(LIGHT_GROUP_PREFIX)]
+
 # Blender's World > Mist Pass falloffs -> the exponent Cycles raises the mist to.
 MIST_FALLOFFS = {"QUADRATIC": 2.0, "LINEAR": 1.0, "INVERSE_QUADRATIC": 0.5}
 
