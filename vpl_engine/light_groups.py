@@ -1,4 +1,4 @@
-"""Light group passes (Cycles' Combined_<group>, docs/ALGORITHMS.md 17): the light that
+"""Light group passes (Cycles' Combined_<group>, docs/ALGORITHMS.md 16): the light that
 left each group's emitters, in every component.
 
 The stages compute their light split by group slot (LightSampler.group_slot: one slot
