@@ -27,7 +27,7 @@ from . import viewport
 from .export.incremental import SceneExporter
 from .properties import MATERIAL_PREVIEW, to_settings
 from .vpl_engine import SceneError, Session, SettingsError
-from .vpl_engine.passes import PASSES, Mist
+from .vpl_engine.passes import PASSES, Mist, light_group_passes, light_groups_among
 
 
 @dataclasses.dataclass
@@ -53,9 +53,9 @@ def one_line(exc):
 
 
 def write_passes(layer, images):
-    """Copy the core's top-down arrays (RGBA, or a data pass's own channels) into a
-    render layer (rows bottom-up)."""
-    for spec in PASSES:
+    """Copy the core's top-down arrays (RGBA, or a data pass's own channels, the light
+    group passes' RGB) into a render layer (rows bottom-up)."""
+    for spec in PASSES + light_group_passes(light_groups_among(images)):
         image = images.get(spec.name)
         target = layer.passes.find_by_name(spec.name, "")
         if image is None or target is None:
@@ -75,12 +75,13 @@ def flag_owner(view_layer, flag):
 
 
 def enabled_passes(view_layer):
-    """The passes Blender gets for `view_layer`: the light passes, and the data passes
-    whose View Layer > Passes flag is on (Cycles' flags)."""
+    """The passes Blender gets for `view_layer`: the light passes, the data passes whose
+    View Layer > Passes flag is on (Cycles' flags) and one per light group of the view layer."""
     def on(flag):
         owner, name = flag_owner(view_layer, flag)
         return owner is not None and getattr(owner, name)
-    return [spec for spec in PASSES if not spec.is_data or on(spec.view_layer_flag)]
+    return [spec for spec in PASSES if not spec.is_data or on(spec.view_layer_flag)] + \
+        list(light_group_passes(group.name for group in view_layer.lightgroups))
 
 
 def world_mist(scene):
