@@ -13,6 +13,7 @@ import numpy as np
 from . import bsdf
 from . import sampling
 from .accel import spawn
+from .light_passes import lobe_split
 from .surface import scatters
 
 STRATEGIES = ("mis", "light", "bsdf")
@@ -26,15 +27,17 @@ def _dot(a, b):
 DIMS_PER_SAMPLE = 6
 
 
-def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis"):
+def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis", split=False):
     """Reflected direct radiance (N,3) float64 at `points` towards their wo (not
     multiplied by their throughput). `draw(dim)` returns (N,) uniform numbers for
     dimension dim (DIMS_PER_SAMPLE per sample). `strategy` "light" or "bsdf" keeps one technique
-    only (unweighted), for validating the MIS combination."""
+    only (unweighted), for validating the MIS combination. `split`: (N,3,3) instead, the
+    radiance split by the points' lobe categories (light_passes.lobe_split; it sums to
+    the (N,3) one)."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
     n = len(points)
-    total = np.zeros((n, 3))
+    total = np.zeros((n, 3, 3) if split else (n, 3))
     if n == 0 or not lights.has_emitters:
         return total
     position, normal, geo, wo, params = points.position, points.normal, points.geo_normal, points.wo, points.params
@@ -58,7 +61,11 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                 origins = spawn(position[rows], geo[rows], wi, eps)
                 tmax = ls.shadow_length(eps)[rows]
                 visible = ~accel.occluded(origins, wi, 0.0, tmax)
-                total[rows] += contribution[rows] * visible[:, None]
+                lit = contribution[rows] * visible[:, None]
+                if split:
+                    lit = lobe_split(params.take(rows), normal[rows], wo[rows], wi, lit,
+                                     bump=None if bump is None else (bump[0][rows], bump[1][rows]))
+                total[rows] += lit
         if strategy in ("mis", "bsdf") and lights.has_area_emitters:
             wi, weight, pdf_b, delta = bsdf.sample(params, normal, wo, u[:, 3:6], bump=bump)
             rows = np.flatnonzero(~delta & scatters(points, wi) & np.any(weight > 0, axis=1))
@@ -71,5 +78,9 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                     le = lights.emitted(position[rows], wi, hits, mis_pdf=pdf_b[rows], mis_normal=normal[rows])
                 else:
                     le = lights.emitted(position[rows], wi, hits)
-                total[rows] += weight[rows] * le
+                lit = weight[rows] * le
+                if split:
+                    lit = lobe_split(params.take(rows), normal[rows], wo[rows], wi, lit, sampled=True,
+                                     bump=None if bump is None else (bump[0][rows], bump[1][rows]))
+                total[rows] += lit
     return total / num_samples

@@ -32,6 +32,7 @@ import numpy as np
 
 from . import bsdf, sampling
 from .accel import segments
+from .light_passes import lobe_split
 from .surface import ray_offset
 
 PROGRESSIVE_CLAMP_EXPONENT = 0.66
@@ -242,8 +243,10 @@ def _homogeneous(vectors, points):
 
 
 def _add_rows(out, rows, values):
-    for c in range(3):
-        out[:, c] += np.bincount(rows, weights=values[:, c], minlength=len(out))
+    """out[rows] += values, per channel (of (n,3) or, split, (n,3,3) arrays)."""
+    flat, values = out.reshape(len(out), -1), values.reshape(len(values), -1)
+    for c in range(flat.shape[1]):
+        flat[:, c] += np.bincount(rows, weights=values[:, c], minlength=len(flat))
 
 
 def _ones(scratch, n):
@@ -296,8 +299,11 @@ class _Pairs:
 
 class _Gather:
     def __init__(self, accel, receivers, vpls, power, bound, eps, vsl_radius, seed, pass_index, transposed, squared,
-                 rec_sampled, vpl_sampled):
+                 rec_sampled, vpl_sampled, split=False):
         self.accel, self.rec, self.vpl, self.power = accel, receivers, vpls, power
+        # Blocks return their radiance split by the receivers' lobe categories, (R,3,3).
+        self.split = split
+        self.shape = (3, 3) if split else (3,)
         self.rec_sampled, self.vpl_sampled = rec_sampled, vpl_sampled
         self.transposed, self.squared = transposed, squared
         self.bound, self.eps, self.vsl_radius = bound, eps, vsl_radius
@@ -398,7 +404,7 @@ class _Gather:
         seen = np.flatnonzero(visible)
         k = len(seen)
         if k == 0:
-            return np.zeros((R, 3))
+            return np.zeros((R,) + self.shape)
         idx = np.take(p.idx, seen, out=scratch("seen_idx", k, np.int64), mode="clip")
         rows, cols = _split_index(idx, C, scratch("seen_rows", k, np.int64), scratch("seen_cols", k, np.int64))
         # The distance between the ends themselves, as the cosines (from the products) use:
@@ -428,7 +434,8 @@ class _Gather:
                 weight[idx] = np.square(geometry)
                 return _matmul(weight.reshape(R, C), np.square(self.radiant[0][v0:v1])) * np.square(rec.view.diffuse[:, r0:r1].T)
             weight[idx] = geometry
-            return _matmul(weight.reshape(R, C), self.radiant[0][v0:v1]) * rec.view.diffuse[:, r0:r1].T
+            lambert = _matmul(weight.reshape(R, C), self.radiant[0][v0:v1]) * rec.view.diffuse[:, r0:r1].T
+            return self._as_diffuse(lambert) if self.split else lambert
         # Both ends' cosines as rows of one array, so the GGX kernel runs once for both.
         cos = scratch("cos", (2, k))
         np.take(p.dot_x, idx, out=cos[0], mode="clip")
@@ -481,21 +488,45 @@ class _Gather:
         # Each receiver's run of pairs (rows are sorted): R binary searches, not passes over k.
         starts = np.searchsorted(rows, np.arange(R + 1))
         present = np.flatnonzero(starts[1:] > starts[:-1])
-        out = np.zeros((R, 3))
+        out = np.zeros((R,) + self.shape)
         colours = (rec.view.diffuse, rec.view.spec_base, rec.view.spec_edge)[:len(weights)]
         if self.squared:
             pairs = sum(terms[a] * np.take(c, rows + r0, axis=1) for a, c in enumerate(colours))
             out[present] = np.add.reduceat(np.square(pairs), starts[present], axis=1).T
             return out
         sums = np.add.reduceat(terms.reshape(-1, k), starts[present], axis=1)
-        out[present] = sum(sums[3 * a:3 * a + 3].T * c[:, r0 + present].T for a, c in enumerate(colours))
+        lobes = [sums[3 * a:3 * a + 3].T * c[:, r0 + present].T for a, c in enumerate(colours)]
+        if self.split:
+            # The receiver's diffuse colour is its diffuse lobe; spec_base and spec_edge its GGX lobe.
+            out[present, 0] = lobes[0]
+            out[present, 1] = sum(lobes[1:], np.zeros_like(lobes[0]))
+        else:
+            out[present] = sum(lobes)
         return out
+
+    @staticmethod
+    def _as_diffuse(radiance):
+        """(R,3) radiance of Lambert receivers as their split."""
+        out = np.zeros(radiance.shape[:1] + (3, 3))
+        out[:, 0] = radiance
+        return out
+
+    def _receiver_split(self, rows, direction, contribution, sampled):
+        """light_passes.lobe_split of pair contributions (M,3) through receivers `rows`
+        towards unit directions `direction`, `sampled` as bsdf.evaluate's."""
+        rec = self.rec
+        bump = None
+        if rec.smooth_normal is not None:
+            bump = (np.take(rec.smooth_normal, rows, axis=0), np.take(rec.bump_alpha2, rows))
+        return lobe_split(_take_params(rec.params, rows), np.take(rec.normal, rows, axis=0).astype(np.float64),
+                          np.take(rec.direction, rows, axis=0).astype(np.float64), direction, contribution,
+                          sampled=sampled, bump=bump)
 
     def glass_block(self, r0, r1, v0, v1, scratch):
         """As vpl_block for a block with rough glass at one end or both (see the module doc)."""
         rec, vpl = self.rec, self.vpl
         R, C = r1 - r0, v1 - v0
-        out = np.zeros((R, 3))
+        out = np.zeros((R,) + self.shape)
         x, y = rec.position[r0:r1].astype(np.float64), vpl.position[v0:v1].astype(np.float64)
         cos_x, cos_y = _across(rec.normal[r0:r1], x, y), _across(vpl.normal[v0:v1], y, x).T
         # Rough glass ends take light from both sides, the others only above their horizon
@@ -539,6 +570,9 @@ class _Gather:
         contribution = np.take(contribution, lit, axis=0)
         if self.squared:
             contribution = np.square(contribution)
+        if self.split:
+            unit = np.take(w, lit, axis=0) * np.take(inv_d, lit)[:, None]
+            contribution = self._receiver_split(rows, unit, contribution, np.take(self.rec_sampled, rows))
 
         def shade(visible):
             _add_rows(out, rows[visible] - r0, contribution[visible])
@@ -552,7 +586,7 @@ class _Gather:
         the centre. Far away (d >> r) it equals the VPL; near it stays bounded."""
         rec, vpl = self.rec, self.vpl
         r = self.vsl_radius
-        out = np.zeros((r1 - r0, 3))
+        out = np.zeros((r1 - r0,) + self.shape)
         # The cone reaches above a tangent plane iff n . (y - x) > -r.
         p = self._pairs(r0, r1, v0, v1, r, False, False, scratch, offset=False)
         if len(p.idx) == 0:
@@ -584,9 +618,16 @@ class _Gather:
         bsdf_dir, weight, pdf, delta = bsdf.sample(px, nx, wo, np.stack([u(2), u(3), u(4)], axis=1), bump=bump)
         in_cone = (_dot(bsdf_dir, axis) >= cos_max) & ~delta & (pdf > 0)
         ratio = np.where(in_cone, pdf * solid_angle, 0.0)
-        contribution += weight * at_vsl(bsdf_dir) * (ratio * ratio / (1.0 + ratio * ratio))[:, None]
-        contribution *= np.take(self.power, vs, axis=0) / (np.pi * r * r)
-        bright = np.flatnonzero(contribution.max(axis=1) > 0)
+        by_bsdf = weight * at_vsl(bsdf_dir) * (ratio * ratio / (1.0 + ratio * ratio))[:, None]
+        if self.split:
+            # Each technique's share split in its own direction.
+            contribution = self._receiver_split(rs, cone_dir, contribution, False) + \
+                self._receiver_split(rs, bsdf_dir, by_bsdf, True)
+        else:
+            contribution += by_bsdf
+        power = np.take(self.power, vs, axis=0) / (np.pi * r * r)
+        contribution *= power[:, None] if self.split else power
+        bright = np.flatnonzero(contribution.reshape(len(rs), -1).max(axis=1) > 0)
         rays = self._segments(np.take(rec.position, rs[bright], axis=0), nx[bright],
                               np.take(vpl.position, vs[bright], axis=0), ny[bright])
 
@@ -606,7 +647,7 @@ class _Gather:
 
 
 def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel=None, progress=None, stats=None,
-           transposed=False, squared=False, from_emitter=None):
+           transposed=False, squared=False, from_emitter=None, split=False):
     """(N,3) float32 radiance leaving each G-buffer point towards gbuffer.wo, lit by the
     VPLs of `vpl_set` (not multiplied by the points' throughput), connected as
     `connections` (a Connections) says; `scene_radius` sets the rays' offsets and
@@ -629,10 +670,16 @@ def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cance
     (whole VPL blocks for some points, fewer for others). `progress(vpls_done)` is called
     each time every point has received another block of VPLs (counting the VPLs with
     non-zero power, the ones gathered). `stats`, when a dict, gets
-    "pairs" (point-VPL pairs considered) and "shadow_rays" added."""
+    "pairs" (point-VPL pairs considered) and "shadow_rays" added.
+
+    `split`: (N,3,3) float64 instead, the radiance split by the receivers' lobe categories
+    (light_passes: the gather's sums per receiver colour, light_passes.lobe_split in its
+    rough glass and VSL blocks); it sums to the (N,3) one. Not transposed or squared."""
     if (transposed or squared) and connections.spherical:
         raise ValueError("a transposed or squared gather takes VPLs, not VSLs")
-    out = np.zeros((len(gbuffer.position), 3), np.float32)
+    if split and (transposed or squared):
+        raise ValueError("only a camera gather is split by lobes")
+    out = np.zeros((len(gbuffer.position), 3, 3)) if split else np.zeros((len(gbuffer.position), 3), np.float32)
     receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
     lit_vpls = np.flatnonzero(np.max(vpl_set.power, axis=1) > 0) if len(vpl_set) else np.zeros(0, np.int64)
     if len(receivers) == 0 or len(lit_vpls) == 0:
@@ -646,7 +693,7 @@ def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cance
     job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),
                   connections.bound, eps, connections.vsl_radius, connections.seed, pass_index, transposed,
                   squared, np.ones(len(receivers), bool) if from_emitter is None else ~from_emitter[rec.index],
-                  np.ones(len(lit_vpls), bool) if transposed else vpl_set.depth[vpl.index] > 1)
+                  np.ones(len(lit_vpls), bool) if transposed else vpl_set.depth[vpl.index] > 1, split)
     plain = job.vsl_block if connections.spherical else job.vpl_block
 
     def kernel(r0, r1, v0, v1, scratch):
@@ -673,7 +720,7 @@ def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cance
     blocks = [(r0, r1, v0, v1)
               for v0, v1 in spans(0, vpl.first_glass, VPLS_PER_BLOCK) + spans(vpl.first_glass, num_vpls, VPLS_PER_BLOCK)
               for r0, r1 in row_spans(v0, v1)]
-    total = np.zeros((num_points, 3))
+    total = np.zeros((num_points,) + job.shape)
     counts = {"pairs": 0, "shadow_rays": 0}
 
     def collect(block, result):

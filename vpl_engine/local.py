@@ -81,6 +81,7 @@ from .accel import spawn
 from .distribute.light_tracing import paths_in_set
 from .direct import DIMS_PER_SAMPLE, direct_lighting
 from .gather import Connections, clamp_weight, gather, in_order, scale_free_bound
+from .light_passes import lobe_split
 from .surface import SurfacePoints, interaction, ray_offset, scatters, take_hits
 from .vpls import VPLSet
 
@@ -265,18 +266,20 @@ class LocalComponent:
         return np.where(geometry > self.min_bound, np.maximum(0.0, 1.0 - kept), 0.0)
 
     # ------------------------------------------------------------------ one batch
-    def shade(self, gbuffer, pixel_x, pixel_y, receives, batch, cancel=None, stats=None):
+    def shade(self, gbuffer, pixel_x, pixel_y, receives, batch, cancel=None, stats=None, split=False):
         """Local radiance (N,3) float64 at the G-buffer points towards their wo (not
         multiplied by their throughput) from local VPL batch `batch`, or None if
         cancel() turned True. pixel_x, pixel_y: the points' full-frame pixels; the points
         must form complete tiles of this batch's grid (tile_region, tile_bands).
         `receives`: points whose radiance is wanted (the others only generate local VPLs
         and count in rho). `stats`, when a dict, gets "local_candidates" (local VPLs hit)
-        and "local_vpls" (those kept and connected) added."""
+        and "local_vpls" (those kept and connected) added. `split`: (N,3,3) instead, the
+        radiance split by the points' lobe categories (light_passes.lobe_split; it sums to
+        the (N,3) one)."""
         settings = self.settings
         n = len(gbuffer)
         if n == 0 or not self.active:
-            return np.zeros((n, 3))
+            return np.zeros((n, 3, 3) if split else (n, 3))
         camera = self.scene.camera
         full = np.asarray(pixel_y, np.int64) * camera.width + np.asarray(pixel_x, np.int64)
         if self.tiles:
@@ -305,21 +308,22 @@ class LocalComponent:
         tile = np.r_[tile, np.where(of_glass, np.max(tile, initial=0) + 1 + np.arange(len(source)), tile[source])]
         keys = np.r_[keys, _replica_keys(REPLICA_KEYS, keys[glass], k_glass), _replica_keys(NEAR_REPLICA_KEYS, keys[near], k_near)]
         gbuffer = SurfacePoints.concatenate([gbuffer, gbuffer.take(source)])
-        out = self._shade(gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats)
+        out = self._shade(gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats, split)
         if out is None:
             return None
         result = out[:n]
-        for ch in range(3):
-            result[:, ch] += np.bincount(source, weights=out[n:, ch], minlength=n) / k_glass
+        flat, replicas = result.reshape(n, -1), out[n:].reshape(len(source), -1)
+        for ch in range(flat.shape[1]):
+            flat[:, ch] += np.bincount(source, weights=replicas[:, ch], minlength=n) / k_glass
         return result
 
-    def _shade(self, gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats):
+    def _shade(self, gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats, split=False):
         """shade() of the points (replicas included) with their tiles, stream keys,
         receivers and the replicas of glass receivers (`takes_whole`: they take all their
-        indirect light from local VPLs: residual weight 1)."""
+        indirect light from local VPLs: residual weight 1); (n,3,3) if `split`."""
         settings = self.settings
         n = len(gbuffer)
-        out = np.zeros((n, 3))
+        out = np.zeros((n, 3, 3) if split else (n, 3))
         draw = sampling.pixel_rng(settings.seed, sampling.STREAM_LOCAL, keys, batch)
 
         # Local VPLs: the hits of one BSDF sample per point (of tiles with receivers).
@@ -423,13 +427,18 @@ class LocalComponent:
                                                       sampled=s >= settings.direct_samples, bump=y.bump(v[shiny])) * \
                         weights[g[shiny], s] / rho[v[shiny], None]
             # The multi-sample estimator divides by the points' densities: f only where they are non-zero.
-            f = bsdf.evaluate(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w, sampled=True, bump=gbuffer.bump(p))
+            params_x, bump_x = gbuffer.params.take(p), gbuffer.bump(p)
+            f = bsdf.evaluate(params_x, normal[p], gbuffer.wo[p], w, sampled=True, bump=bump_x)
             contribution = f * (geometry[sel] * residual[sel])[:, None] * reflected
-            return [np.bincount(p, weights=contribution[:, ch], minlength=n) for ch in range(3)]
+            if split:
+                contribution = lobe_split(params_x, normal[p], gbuffer.wo[p], w, contribution, sampled=True,
+                                          bump=bump_x).reshape(len(p), 9)
+            return [np.bincount(p, weights=contribution[:, ch], minlength=n) for ch in range(contribution.shape[1])]
+        flat = out.reshape(n, -1)
         for _, sums in in_order(shine, pairs.chunks(connected, generator), self.threads, cancel):
             if sums is not None:
-                for ch in range(3):
-                    out[:, ch] += sums[ch]
+                for ch in range(flat.shape[1]):
+                    flat[:, ch] += sums[ch]
         if cancel is not None and cancel():
             return None
         return out

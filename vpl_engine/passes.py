@@ -4,7 +4,8 @@ The core returns the light passes as float32 HxWx4 (RGBA, rows top-down, scene-l
 and the data passes as float32 HxWxC with their own channel count; Blender receives
 `channels` of them. The data passes are the Cycles passes this engine renders only when
 their view layer flag is on (Plan.data_passes): Cycles' data passes, its Emission and
-Environment light passes and its Denoising Data, with Cycles' names, channels and flags,
+Environment light passes, its Diffuse / Glossy / Transmission Direct,
+Indirect and Color light passes (light_passes.py) and its Denoising Data, with Cycles' names, channels and flags,
 so a compositor tree made for Cycles works unchanged.
 """
 from dataclasses import dataclass
@@ -39,6 +40,9 @@ OBJECT_INDEX = "Object Index"
 MATERIAL_INDEX = "Material Index"
 EMISSION = "Emission"
 ENVIRONMENT = "Environment"
+# Cycles' light passes by closure category (light_passes.py): Direct, Indirect, Color.
+LIGHT_CATEGORIES = ("Diffuse", "Glossy", "Transmission")
+LIGHT_KINDS = ("Direct", "Indirect", "Color")
 DENOISING_NORMAL = "Denoising Normal"
 DENOISING_ALBEDO = "Denoising Albedo"
 DENOISING_DEPTH = "Denoising Depth"
@@ -58,6 +62,8 @@ PASSES = (
     PassSpec(DIRECT, 3, "RGB", "COLOR"),
     PassSpec(GLOBAL, 3, "RGB", "COLOR"),
     PassSpec(LOCAL, 3, "RGB", "COLOR"),
+    *(PassSpec(f"{category} {kind}", 3, "RGB", "COLOR", f"use_pass_{category.lower()}_{kind.lower()}", "Light", True)
+      for category in LIGHT_CATEGORIES for kind in LIGHT_KINDS),
     PassSpec(EMISSION, 3, "RGB", "COLOR", "use_pass_emit", "Light", True),
     PassSpec(ENVIRONMENT, 3, "RGB", "COLOR", "use_pass_environment", "Light", True),
     PassSpec(DENOISING_NORMAL, 3, "XYZ", "VECTOR", DENOISING_FLAG, all_rounds=True),
@@ -67,6 +73,7 @@ PASSES = (
 
 DATA_PASSES = tuple(p.name for p in PASSES if p.is_data)
 DENOISING_PASSES = (DENOISING_NORMAL, DENOISING_ALBEDO, DENOISING_DEPTH)
+LIGHT_PASSES = tuple(f"{category} {kind}" for category in LIGHT_CATEGORIES for kind in LIGHT_KINDS)
 
 # Passes whose RGB sum is Combined's RGB.
 COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED and not p.is_data)

@@ -31,6 +31,9 @@ class SurfacePoints:
     # it is off or nothing is mapped).
     smooth_normal: np.ndarray = None   # (N,3)
     bump_alpha2: np.ndarray = None     # (N,)
+    # (N,) int8 light_passes category of the camera path's first bounce where that was a
+    # delta one (light_passes.NO_DELTA at primary hits); None unless the light passes want it.
+    delta_lobe: np.ndarray = None
 
     def take(self, index) -> "SurfacePoints":
         def pick(name):
@@ -53,6 +56,8 @@ class SurfacePoints:
             if name == "params":
                 return bsdf.BSDFParams.concatenate([p.params for p in parts])
             if name in ("smooth_normal", "bump_alpha2") and not bumped:
+                return None
+            if name == "delta_lobe" and any(p.delta_lobe is None for p in parts):
                 return None
             defaults = {"smooth_normal": lambda p: p.normal, "bump_alpha2": lambda p: np.zeros(len(p))}
             return np.concatenate([defaults[name](p) if getattr(p, name) is None else getattr(p, name)
