@@ -36,7 +36,8 @@ import numpy as np
 
 from .distribute.contribution import pass_pilot, useful_count
 from .distribute.rejection import acceptance_probability, equal_share_target
-from .passes import ALL_ROUNDS, COMBINED, DATA_PASSES, DIRECT, GLOBAL, LOCAL
+from .light_passes import SPLIT_KEY, LightRounds, wanted
+from .passes import ALL_ROUNDS, COMBINED, DATA_PASSES, DIRECT, GLOBAL, LIGHT_PASSES, LOCAL
 from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE, make_plan
 from .report import RenderResult
 from .resources import ResourceError
@@ -272,6 +273,7 @@ class AutoRender:
         self.plan.totals.update(aa=plan.aa_samples, paths=settings.num_vpls if plan.vpl_passes else 0,
                                 local=plan.local_batches)
         images = self.session.render_plan(plan, settings, self.progress, self.cancel, self.shared)
+        images.pop(SPLIT_KEY, None)
         self.plan.stop = CANCELLED if self.user_cancelled else TIME if self.out_of_time() else COUNTS
         return images
 
@@ -292,8 +294,10 @@ class AutoRender:
         shape = (y1 - y0, x1 - x0, 3)
         light_passes = {name: _Pass() for name in COUNT_OF}
         # The data passes averaged over all AA samples (Emission and Environment, VPL
-        # Direct's shares, as it is), weighed by the rounds' AA samples.
-        averaged = {name: _Pass() for name in self.all_rounds}
+        # Direct's shares, as it is), weighed by the rounds' AA samples; the light passes'
+        # split combined as the VPL passes are, then divided by its Colors.
+        averaged = {name: _Pass() for name in self.all_rounds if name not in LIGHT_PASSES}
+        light_rounds, light_names = LightRounds(), wanted(self.all_rounds)
         self.history = []
         data_images, images = {}, None
         while len(self.history) < MAX_ROUNDS:
@@ -328,6 +332,9 @@ class AutoRender:
                 plan.totals[COUNT_OF[name]] += units
             for name, average in averaged.items():
                 average.add(round_images[name], ran[DIRECT])
+            split = round_images.pop(SPLIT_KEY, None)
+            if split is not None:
+                light_rounds.add(split, ran[DIRECT], ran[GLOBAL], ran[LOCAL])
             work = {stage: RAY_COST[stage] * (report.stage_rays.get(stage, 0) - before_stage_rays.get(stage, 0))
                     for stage in RAY_COST}
             self.history.append(_Round(
@@ -337,6 +344,8 @@ class AutoRender:
             if index == 0:
                 data_images = {name: image for name, image in round_images.items() if name in DATA_PASSES}
             data_images.update({name: average.mean(shape).astype(np.float32) for name, average in averaged.items()})
+            if split is not None:
+                data_images.update(light_rounds.mean(split).images(light_names, *shape[:2]))
             images = self.images(light_passes, shape, data_images)
             self.estimate_error(light_passes, images[COMBINED])
             if self.progress is not None:

@@ -244,7 +244,8 @@ def _homogeneous(vectors, points):
 
 def _add_rows(out, rows, values):
     """out[rows] += values, per channel (of (n,3) or, split, (n,3,3) arrays)."""
-    flat, values = out.reshape(len(out), -1), values.reshape(len(values), -1)
+    flat = out.reshape(len(out), -1)
+    values = values.reshape(len(values), flat.shape[1])
     for c in range(flat.shape[1]):
         flat[:, c] += np.bincount(rows, weights=values[:, c], minlength=len(flat))
 

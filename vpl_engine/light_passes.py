@@ -142,7 +142,8 @@ def behind_delta(points, split):
 
 def _add(target, index, values):
     """target[index] += values (M, ...), summed per index in array order (deterministic)."""
-    flat, values = target.reshape(len(target), -1), values.reshape(len(values), -1)
+    flat = target.reshape(len(target), -1)
+    values = values.reshape(len(values), flat.shape[1])
     for c in range(flat.shape[1]):
         flat[:, c] += np.bincount(index, weights=values[:, c], minlength=len(flat))
 

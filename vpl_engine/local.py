@@ -312,7 +312,8 @@ class LocalComponent:
         if out is None:
             return None
         result = out[:n]
-        flat, replicas = result.reshape(n, -1), out[n:].reshape(len(source), -1)
+        flat = result.reshape(n, -1)
+        replicas = out[n:].reshape(len(source), flat.shape[1])
         for ch in range(flat.shape[1]):
             flat[:, ch] += np.bincount(source, weights=replicas[:, ch], minlength=n) / k_glass
         return result

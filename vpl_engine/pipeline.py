@@ -48,6 +48,7 @@ from .accel import spawn
 from .camera import camera_rays, film_offsets
 from .data_passes import DataFilm
 from .direct import direct_lighting
+from .light_passes import NO_DELTA, SPLIT_KEY, LightFilm, delta_category, wanted as light_passes_wanted
 from .passes import PASSES, COMBINED, DIRECT, GLOBAL, LOCAL
 from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE
 from .settings import FIELDS
@@ -92,10 +93,12 @@ class CameraPaths:
         dx, dy = film_offsets(settings.seed, full, sample, settings.pixel_filter, settings.filter_width)
         return full, camera_rays(camera, x0 + col + dx, y0 + row + dy)
 
-    def trace(self, x0, y0, width, a, b, sample, with_direct, data_film=None):
+    def trace(self, x0, y0, width, a, b, sample, with_direct, data_film=None, light_film=None):
         """Trace the camera paths of pixels [a, b) of the rectangle for one AA sample ->
         (G-buffer (pixel: index in the rectangle), (b-a,3) direct radiance sum of these
-        pixels or None); the primary hits go to `data_film` (a DataFilm) if given."""
+        pixels or None); the primary hits go to `data_film` (a DataFilm) if given. With a
+        `light_film` (light_passes.LightFilm) the G-buffer gets its delta_lobe and, with
+        direct light, the film its Colors and the direct light split by category."""
         scene, settings = self.scene, self.settings
         full, (origins, directions, tmax) = self.primary_rays(x0, y0, width, a, b, sample)
         pixel, throughput = np.arange(a, b, dtype=np.int64), np.ones((b - a, 3))
@@ -104,11 +107,16 @@ class CameraPaths:
         # The paths still looking for their denoising features, and their feature throughput.
         features = data_film is not None and data_film.wants_features
         looking, feature_throughput = (np.ones(b - a, bool), np.ones((b - a, 3))) if features else (None, None)
+        # The light-pass category of each path's first bounce once that is a delta one.
+        delta_lobe = np.full(b - a, NO_DELTA, np.int8) if light_film is not None else None
+        records_light = with_direct and light_film is not None
         for depth in range(settings.max_specular_depth + 1):
             hits = self.accel.intersect(origins, directions, 0.0, tmax)
             if with_direct and depth > 0:
                 emitted = self.lights.emitted(origins, directions, hits, tmax)
                 _accumulate(direct, pixel - a, throughput * emitted)
+                if records_light:
+                    light_film.record_emission(pixel, delta_lobe, depth, throughput * emitted)
                 if features:
                     data_film.record_feature_emission(
                         pixel[looking], (feature_throughput * throughput * emitted)[looking])
@@ -120,6 +128,10 @@ class CameraPaths:
             points = interaction(scene, hit_rows, origins[rows], directions[rows], pixel[rows], throughput[rows])
             if depth == 0 and data_film is not None:
                 data_film.record(sample, points, hit_rows.prim)
+            if light_film is not None:
+                delta_lobe = points.delta_lobe = delta_lobe[rows]
+                if depth == 0 and records_light:
+                    light_film.record_colours(points)
             if features:
                 ask = np.flatnonzero(looking[rows])
                 go_on, after = data_film.record_features(points.take(ask), feature_throughput[rows[ask]],
@@ -146,13 +158,23 @@ class CameraPaths:
             tmax = np.full(len(go), np.inf)
             pixel, full = points.pixel[go], full[go]
             throughput = points.throughput[go] * weight[go]
+            if light_film is not None:
+                delta_lobe = delta_lobe[go]
+                first = delta_lobe == NO_DELTA
+                delta_lobe[first] = delta_category(points.normal[go[first]], directions[first])
             if features:
                 looking, feature_throughput = looking[go], feature_throughput[go]
         gbuffer = SurfacePoints.concatenate(parts)
         if with_direct and len(gbuffer):
             draw = sampling.pixel_rng(settings.seed, sampling.STREAM_DIRECT, np.concatenate(keys), sample)
-            radiance = direct_lighting(self.accel, self.lights, gbuffer, draw, settings.direct_samples, self.eps)
-            _accumulate(direct, gbuffer.pixel - a, gbuffer.throughput * radiance)
+            radiance = direct_lighting(self.accel, self.lights, gbuffer, draw, settings.direct_samples, self.eps,
+                                       split=records_light)
+            if records_light:
+                split = gbuffer.throughput[:, None] * radiance
+                light_film.record_direct(gbuffer, split)
+                _accumulate(direct, gbuffer.pixel - a, split.sum(axis=1))
+            else:
+                _accumulate(direct, gbuffer.pixel - a, gbuffer.throughput * radiance)
         return gbuffer, direct
 
 
@@ -179,6 +201,8 @@ class Render:
         num_pixels = self.w * self.h
         self.paths = CameraPaths(self.scene, settings, self.accel, self.lights, plan.runs(EMISSION))
         self.data_film = DataFilm(self.scene, plan.data_passes, plan.mist, num_pixels) if plan.data_passes else None
+        light_passes = light_passes_wanted(plan.data_passes)
+        self.light_film = LightFilm(light_passes, num_pixels) if light_passes else None
         self.direct_sum = np.zeros((num_pixels, 3))
         self.direct_count = np.zeros(num_pixels)
         self.emission = np.zeros((num_pixels, 3))
@@ -209,7 +233,7 @@ class Render:
 
     def camera_paths(self, a, b, sample, with_direct, data_film=None):
         """CameraPaths.trace over the window."""
-        return self.paths.trace(self.x0, self.y0, self.w, a, b, sample, with_direct, data_film)
+        return self.paths.trace(self.x0, self.y0, self.w, a, b, sample, with_direct, data_film, self.light_film)
 
     # ------------------------------------------------------------------ stages
     def emission_stage(self):
@@ -272,6 +296,8 @@ class Render:
             self.vpl_sets.append(vpl_set)
             report.vpls_total += len(vpl_set)
             pass_sum = np.zeros_like(self.global_sum)
+            film = self.light_film
+            pass_split = np.zeros_like(film.glob) if film is not None else None
             samples = [k % plan.global_samples] if settings.interleave_passes else range(plan.global_samples)
             for s in samples:
                 for c, (a, b) in enumerate(plan.chunks):
@@ -281,7 +307,11 @@ class Render:
                     if plan.local_takes_rough_glass:
                         gbuffer = gbuffer.take(np.flatnonzero(~glass_receivers(gbuffer.params)))
                     radiance = gather(self.accel, vpl_set, gbuffer, plan.connections[k], self.scene.radius, k,
-                                      self.cancel)
+                                      self.cancel, split=film is not None)
+                    if film is not None:
+                        split = gbuffer.throughput[:, None] * radiance
+                        film.add_indirect(pass_split, gbuffer.pixel - a, gbuffer, split)
+                        radiance = radiance.sum(axis=1)
                     _accumulate(pass_sum[a:b], gbuffer.pixel - a, gbuffer.throughput * radiance)
                     distribution = report.distribution_summary()
                     self.step(f"VPL pass {k + 1}/{plan.vpl_passes}, {len(vpl_set)} VPLs"
@@ -289,6 +319,8 @@ class Render:
             if self.cancel():
                 return
             self.global_sum += pass_sum
+            if film is not None:
+                film.glob += pass_split
             self.passes_done += 1
             report.vpls_done += len(vpl_set)
             self.step(f"VPL pass {k + 1}/{plan.vpl_passes} done", partial=True, advance=0)
@@ -308,24 +340,33 @@ class Render:
             width = x1 - x0
             bands = tile_bands(region, local.tile_size, offset[1], band_pixels)
             batch_sum = np.zeros_like(self.local_sum)
+            film = self.light_film
+            batch_split = np.zeros_like(film.local) if film is not None else None
             stats = {}
             for r0, r1 in bands:
                 if self.cancel():
                     return
                 gbuffer, _ = self.paths.trace(x0, y0, width, r0 * width, r1 * width, batch % plan.aa_samples,
-                                              with_direct=False)
+                                              with_direct=False, light_film=film)
                 row, col = np.divmod(gbuffer.pixel, width)
                 pixel_x, pixel_y = x0 + col, y0 + row
                 wx, wy = pixel_x - self.x0, pixel_y - self.y0
                 inside = (wx >= 0) & (wx < self.w) & (wy >= 0) & (wy < self.h)
-                radiance = local.shade(gbuffer, pixel_x, pixel_y, inside, batch, self.cancel, stats)
+                radiance = local.shade(gbuffer, pixel_x, pixel_y, inside, batch, self.cancel, stats,
+                                       split=film is not None)
                 if radiance is None or self.cancel():
                     return
                 rows = np.flatnonzero(inside)
+                if film is not None:
+                    film.add_indirect(batch_split, wy[rows] * self.w + wx[rows], gbuffer.take(rows),
+                                      gbuffer.throughput[rows, None] * radiance[rows])
+                    radiance = radiance.sum(axis=1)
                 _accumulate(batch_sum, wy[rows] * self.w + wx[rows], gbuffer.throughput[rows] * radiance[rows])
                 self.step(f"Local VPLs, batch {batch + 1}/{plan.local_batches}",
                           advance=len(plan.chunks) / len(bands))
             self.local_sum += batch_sum
+            if film is not None:
+                film.local += batch_split
             report.local_batches += 1
             report.local_candidates += stats.get("local_candidates", 0)
             report.local_vpls += stats.get("local_vpls", 0)
@@ -350,8 +391,8 @@ class Render:
         the finished batches, and the data passes."""
         count = self.direct_count[:, None]
         direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0) + self.emission
-        glob = self.global_sum * (self.plan.vpl_passes / self.passes_done / self.plan.samples_per_pass) \
-            if self.passes_done else np.zeros_like(self.global_sum)
+        glob_scale = self.plan.vpl_passes / self.passes_done / self.plan.samples_per_pass if self.passes_done else 0.0
+        glob = self.global_sum * glob_scale
         batches = self.report.local_batches
         local = self.local_sum / batches if batches else np.zeros_like(direct)
         components = {DIRECT: direct, GLOBAL: glob, LOCAL: local}
@@ -370,4 +411,8 @@ class Render:
         images = {spec.name: np.concatenate([out[spec.name], alpha], axis=2) for spec in PASSES if not spec.is_data}
         if self.data_film is not None:
             images.update(self.data_film.images(self.direct_count, self.h, self.w))
+        if self.light_film is not None:
+            split = self.light_film.split(self.direct_count, glob_scale, batches)
+            images.update(split.images(self.light_film.names, self.h, self.w))
+            images[SPLIT_KEY] = split
         return images

@@ -28,6 +28,7 @@ import numpy as np
 from .accel import Accel, Layer
 from .changes import Changes
 from .cutouts import Cutouts
+from .light_passes import SPLIT_KEY
 from .lights import LightSampler
 from .plan import make_plan
 from .report import RenderReport, RenderResult
@@ -165,7 +166,9 @@ class Session:
             from .auto import AutoRender
             return AutoRender(self, settings, progress, cancel, data_passes, mist).run()
         self.report = self.new_report(make_plan(self.scene, settings, self.kept_vpl_bytes, data_passes, mist))
-        return RenderResult(self.render_plan(self.report.plan, settings, progress, cancel), self.report)
+        images = self.render_plan(self.report.plan, settings, progress, cancel)
+        images.pop(SPLIT_KEY, None)   # the light passes' parts, for combining rounds
+        return RenderResult(images, self.report)
 
     def new_report(self, plan):
         """A RenderReport for a render starting now, of `plan`."""
