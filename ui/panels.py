@@ -5,7 +5,7 @@ from ..engine import VPLRenderEngine, flag_owner
 from ..operators import (PRESET_MENU, PRESET_SUBDIR, VPL_OT_add_preset, VPL_OT_apply_preset,
                          VPL_OT_render_comparison, VPL_OT_reset_settings, VPL_OT_show_vpls)
 from ..properties import PRESETS
-from ..vpl_engine.passes import DENOISING_FLAG, MATERIAL_INDEX, OBJECT_INDEX, PASSES
+from ..vpl_engine.passes import DENOISING_FLAG, LIGHT_CATEGORIES, MATERIAL_INDEX, OBJECT_INDEX, PASSES
 
 ENGINE = VPLRenderEngine.bl_idname
 
@@ -179,18 +179,24 @@ class VPL_PT_passes_data(VPLPanel, bpy.types.Panel):
 
 
 class VPL_PT_passes_light(VPLPanel, bpy.types.Panel):
-    """View Layer > Passes > Light: Cycles' Emission and Environment flags, under Cycles'
-    heading (this engine has none of Cycles' other light passes)"""
+    """View Layer > Passes > Light: Cycles' Diffuse, Glossy and Transmission Direct /
+    Indirect / Color flags and its Emission and Environment ones, under Cycles' headings
+    (this engine has no Volume, Ambient Occlusion or Shadow Catcher passes)"""
     bl_label = "Light"
     bl_context = "view_layer"
     bl_parent_id = "VIEWLAYER_PT_layer_passes"
 
     def draw(self, context):
         layout = split_layout(self.layout)
-        col = layout.column(heading="Other", align=True)
-        for spec in PASSES:
-            if spec.is_data and spec.panel == "Light":
-                col.prop(context.view_layer, spec.view_layer_flag)
+        light = [spec for spec in PASSES if spec.is_data and spec.panel == "Light"]
+        for heading in (*LIGHT_CATEGORIES, "Other"):
+            col = layout.column(heading=heading, align=True)
+            for spec in light:
+                category, _, kind = spec.name.partition(" ")
+                if category == heading:
+                    col.prop(context.view_layer, spec.view_layer_flag, text=kind)
+                elif heading == "Other" and category not in LIGHT_CATEGORIES:
+                    col.prop(context.view_layer, spec.view_layer_flag)
 
 
 # Registered besides the settings panels (which draw FIELDS only).

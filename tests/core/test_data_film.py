@@ -9,7 +9,7 @@ from vpl_engine import Camera, Lights, Materials, Scene, Session, Settings
 from vpl_engine.camera import film_offsets, project
 from vpl_engine.data_passes import MISS_DEPTH
 from vpl_engine.passes import (BY_NAME, COMBINED, COMPONENTS, DATA_PASSES, DENOISING_PASSES, DIRECT, EMISSION, ENVIRONMENT,
-                              Mist)
+                              LIGHT_PASSES, Mist)
 
 from test_camera import look_at, look_down, orthographic, perspective
 from test_session import room
@@ -43,8 +43,10 @@ def test_no_data_pass_leaves_the_light_passes_as_they_were():
     assert set(plain) == {COMBINED, *COMPONENTS}
     with_data = render(scene, data_passes=DATA_PASSES)
     assert set(with_data) == {COMBINED, *COMPONENTS, *DATA_PASSES}
+    # The light passes' split sums in another order (test_light_passes); the others change nothing.
+    others = render(scene, data_passes=tuple(name for name in DATA_PASSES if name not in LIGHT_PASSES))
     for name in plain:
-        np.testing.assert_array_equal(plain[name], with_data[name], err_msg=name)
+        np.testing.assert_array_equal(plain[name], others[name], err_msg=name)
     for name in DATA_PASSES:
         assert with_data[name].shape == (16, 24, BY_NAME[name].channels) and with_data[name].dtype == np.float32
 

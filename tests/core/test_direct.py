@@ -372,7 +372,7 @@ def fake_global(monkeypatch):
     def make_vpls(scene, accel, light_sampler, settings, pass_index, stats=None, cancel=None, cache=None):
         return FakeSet(range(pass_index + 1))
 
-    def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel):
+    def gather(accel, vpl_set, gbuffer, settings, scene_radius, pass_index, cancel, split=False):
         seen.append((pass_index, gbuffer.position.copy()))
         return np.full((len(gbuffer), 3), (pass_index + 1) / 10, np.float32)
     monkeypatch.setattr(distribute, "make_vpls", make_vpls, raising=False)
