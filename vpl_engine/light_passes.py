@@ -1,5 +1,5 @@
 """Cycles' Diffuse, Glossy and Transmission Direct, Indirect and Color passes
-(kernel/film/light_passes.h, film/data_passes.h, film/read.h; docs/ALGORITHMS.md 9).
+(kernel/film/light_passes.h, film/data_passes.h, film/read.h; docs/ALGORITHMS.md 16).
 
 Cycles splits each path's light by the closures of its first scattering vertex: diffuse
 (Lambert, Oren-Nayar, translucent, sheen, subsurface), glossy (the GGX lobes and the
