@@ -9,7 +9,7 @@ import pytest
 from blender_util import passes_from_exr, read_exr, reset_blender, set_resolution
 from tools.cli import CORNELL_BOX, parse_frames, run_script
 from tools.devenv import REPO
-from vpl_engine.passes import COMBINED, COMPONENTS, PASSES
+from vpl_engine.passes import BY_NAME, COMBINED, COMPONENTS, EMISSION, ENVIRONMENT, LIGHT_CATEGORIES, LIGHT_PASSES, PASSES
 
 VPL_RENDER = str(REPO / "vpl-render")
 TINY = ["auto_samples=0", "aa_samples=1", "num_vpls=32", "vpl_passes=1", "max_bounces=1"]
@@ -128,3 +128,25 @@ def test_frame_syntax():
     assert parse_frames("1,4..6,9", scene) == [1, 4, 5, 6, 9]
     assert parse_frames("+2,-1", scene) == [12, 19]
     assert parse_frames("6..4", scene) == [6, 5, 4]
+
+
+def test_light_pass_flags_of_a_blend_file_add_their_passes(tmp_path):
+    """Cycles' Diffuse / Glossy / Transmission passes, on in the view layer, go to the
+    multilayer EXR as the data passes do, and recombine to Combined."""
+    path = tmp_path / "lit.blend"
+    scene = reset_blender()
+    run_script(CORNELL_BOX, scene)
+    set_resolution(scene, 12, 12)
+    for name in (*LIGHT_PASSES, EMISSION, ENVIRONMENT):
+        setattr(scene.view_layers[0], BY_NAME[name].view_layer_flag, True)
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True)
+    result = run([str(path), "-o", str(tmp_path / "lit_#"), "-F", "OPEN_EXR_MULTILAYER", "-f", "1", "--", *TINY],
+                 tmp_path)
+    assert result.returncode == 0, result.stderr
+    passes = passes_from_exr(tmp_path / "lit_1.exr")
+    assert set(passes) == {COMBINED, *COMPONENTS, *LIGHT_PASSES, EMISSION, ENVIRONMENT}
+    recombined = passes[EMISSION] + passes[ENVIRONMENT] + sum(
+        (passes[f"{category} Direct"] + passes[f"{category} Indirect"]) * passes[f"{category} Color"]
+        for category in LIGHT_CATEGORIES)
+    np.testing.assert_allclose(recombined, passes[COMBINED][..., :3], rtol=1e-4, atol=1e-6)
+    assert passes["Diffuse Color"].max() > 0.3

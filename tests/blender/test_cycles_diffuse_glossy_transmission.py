@@ -13,7 +13,7 @@ import pytest
 from blender_util import (add_camera, add_light, add_plane, configure_cycles, configure_vpl, diffuse_material,
                           render_to_exr, reset_blender, set_resolution, set_world_color)
 from test_cycles_light_passes import shader_material
-from vpl_engine.passes import LIGHT_CATEGORIES, LIGHT_PASSES
+from vpl_engine.passes import BY_NAME, EMISSION, ENVIRONMENT, LIGHT_CATEGORIES, LIGHT_PASSES
 
 WIDTH, HEIGHT = 32, 24
 BOUNCES = 4
@@ -66,9 +66,8 @@ def build_scene():
     location, target = Vector((0.3, -4.0, 2.2)), Vector((0.0, 0.6, 0.5))
     add_camera(scene, location, (target - location).to_track_quat("-Z", "Y").to_euler(), lens=30.0)
     view_layer = scene.view_layers[0]
-    for name in LIGHT_PASSES:
-        setattr(view_layer, f"use_pass_{name.lower().replace(' ', '_')}", True)
-    view_layer.use_pass_emit = view_layer.use_pass_environment = True
+    for name in (*LIGHT_PASSES, EMISSION, ENVIRONMENT):
+        setattr(view_layer, BY_NAME[name].view_layer_flag, True)
     return scene
 
 
