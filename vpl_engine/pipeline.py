@@ -26,7 +26,9 @@
    the shares of VPL Direct that Cycles' passes of those names hold, from the rays that
    give VPL Direct what the camera sees (the emission stage's, or the primary rays); the
    Denoising Data along the camera paths' delta bounces (a feature throughput they carry
-   only while it is asked for).
+   only while it is asked for). Cycles' Diffuse / Glossy / Transmission passes split the
+   three stages' estimates by the lobes of the camera's first bounce (light_passes.py's
+   LightFilm; the stages' `split` only while one of them is asked for).
 
 What a render does is its Plan (plan.py), decided before any work: the stages, their
 sample, pass and batch counts, the rough glass routing, the camera-ray chunks and the
@@ -310,7 +312,7 @@ class Render:
                                       self.cancel, split=film is not None)
                     if film is not None:
                         split = gbuffer.throughput[:, None] * radiance
-                        film.add_indirect(pass_split, gbuffer.pixel - a, gbuffer, split)
+                        film.add_indirect(pass_split, gbuffer.pixel, gbuffer, split)
                         radiance = radiance.sum(axis=1)
                     _accumulate(pass_sum[a:b], gbuffer.pixel - a, gbuffer.throughput * radiance)
                     distribution = report.distribution_summary()

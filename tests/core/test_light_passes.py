@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from vpl_engine import Camera, Materials, Scene, Session, Settings, bsdf, sampling
+from vpl_engine import Camera, Materials, Scene, Session, Settings, bsdf, resources, sampling
 from vpl_engine.direct import direct_lighting
 from vpl_engine.distribute import make_vpls
 from vpl_engine.gather import Connections, gather
@@ -71,9 +71,13 @@ def recombined(images):
     return total
 
 
-@pytest.mark.parametrize("settings", [SETTINGS, replace(SETTINGS, use_vsl=True, use_local=False),
-                                      replace(SETTINGS, auto_samples=True, noise_threshold=0.5, time_limit=0.0)])
-def test_the_passes_recombine_to_combined(settings):
+@pytest.mark.parametrize("settings, chunk", [(SETTINGS, None), (SETTINGS, 100),
+                                             (replace(SETTINGS, use_vsl=True, use_local=False), None),
+                                             (replace(SETTINGS, auto_samples=True, noise_threshold=0.5), None)])
+def test_the_passes_recombine_to_combined(settings, chunk, monkeypatch):
+    if chunk is not None:   # camera rays in several chunks, G-buffers recomputed per VPL pass
+        monkeypatch.setattr(resources, "MAX_CAMERA_CHUNK", chunk)
+        monkeypatch.setattr(resources, "BYTES_PER_GBUFFER_POINT", 1 << 40)
     images = render(showroom(), settings)
     combined = images[COMBINED][..., :3].astype(np.float64)
     assert combined.mean() > 0.05
