@@ -63,11 +63,17 @@ def lobe_split(params, n, wo, wi, value, adjoint=False, sampled=False, bump=None
     """(N,3,3) `value` (N,3), light that reached wo through the non-delta BSDF value
     f(wo, wi) (bsdf.evaluate's arguments), split into DIFFUSE, GLOSSY, TRANSMISSION by
     each category's share of f per channel; glossy takes the rest, so the split sums to
-    `value` to float rounding."""
+    `value` to float rounding. Only BSDFs with lobes of more than one kind are evaluated."""
     value = np.asarray(value, np.float64)
     out = np.zeros((len(value), 3, 3))
-    out[:, DIFFUSE] = value
-    rows = np.flatnonzero(~bsdf.is_pure_diffuse(params))
+    diffuse = bsdf.any_positive(params.diffuse)
+    glossy = bsdf.any_positive(params.spec_tint) | bsdf.any_positive(params.spec_dielectric)
+    glass = params.transmission > 0
+    refracted = np.sum(np.asarray(n) * np.asarray(wi), axis=1) < 0
+    # One kind of lobe: all of the light is its (glass: by the side wi leaves on).
+    alone = np.where(glass, np.where(refracted, TRANSMISSION, GLOSSY), np.where(glossy, GLOSSY, DIFFUSE))
+    out[np.arange(len(value)), alone] = value
+    rows = np.flatnonzero(diffuse.astype(int) + glossy + glass > 1)
     if len(rows) == 0:
         return out
     p, n, wo, wi = params.take(rows), n[rows], wo[rows], wi[rows]
@@ -77,12 +83,12 @@ def lobe_split(params, n, wo, wi, value, adjoint=False, sampled=False, bump=None
     f_diffuse = bsdf.evaluate(_without(p, glossy=True, glass=True), n, wo, wi, adjoint, sampled, bump)
     f_glass = bsdf.evaluate(_without(p, diffuse=True, glossy=True), n, wo, wi, adjoint, sampled, bump)
     v = value[rows]
-    diffuse = v * _ratio(f_diffuse, f)
-    refracted = (np.sum(n * wi, axis=1) < 0)[:, None]
-    transmission = np.where(refracted, v * _ratio(f_glass, f), 0.0)
-    out[rows, DIFFUSE] = diffuse
-    out[rows, TRANSMISSION] = transmission
-    out[rows, GLOSSY] = v - diffuse - transmission
+    by_diffuse = v * _ratio(f_diffuse, f)
+    by_refraction = np.where(refracted[rows, None], v * _ratio(f_glass, f), 0.0)
+    out[rows] = 0.0
+    out[rows, DIFFUSE] = by_diffuse
+    out[rows, TRANSMISSION] = by_refraction
+    out[rows, GLOSSY] = v - by_diffuse - by_refraction
     return out
 
 
