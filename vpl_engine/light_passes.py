@@ -231,14 +231,13 @@ class LightFilm:
         split[np.arange(len(pixel)), category] = radiance
         _add(self.direct[:, 0 if depth == 1 else 1], pixel, split)
 
-    def record_direct(self, points, split, offset=0):
+    def record_direct(self, points, split):
         """Add the direct light split (N,3,3) (times the throughput) of G-buffer `points`
-        (pixel - offset: index in the window): Direct at primary hits, Indirect behind a
-        delta bounce."""
+        (pixel: index in the window): Direct at primary hits, Indirect behind a delta bounce."""
         primary = points.delta_lobe == NO_DELTA
         for kind, rows in ((0, np.flatnonzero(primary)), (1, np.flatnonzero(~primary))):
             if len(rows):
-                _add(self.direct[:, kind], points.pixel[rows] - offset, behind_delta(points.take(rows), split[rows]))
+                _add(self.direct[:, kind], points.pixel[rows], behind_delta(points.take(rows), split[rows]))
 
     def add_indirect(self, target, index, points, split):
         """Add Indirect light split (N,3,3) of `points` to `target` (a (P,3,3) sum) at `index`."""
