@@ -14,6 +14,7 @@ import numpy as np
 from . import resources
 from .data_passes import check_names
 from .gather import Connections
+from .light_passes import wanted as light_passes_wanted
 from .passes import BY_NAME, Mist
 
 EMISSION, DIRECT, GLOBAL, LOCAL = "emission", "direct", "global", "local"
@@ -86,7 +87,8 @@ def make_plan(scene, settings, kept_bytes=0, data_passes=(), mist=None):
     stages = tuple(stage for stage, runs in ((EMISSION, emission_samples > 0), (DIRECT, True),
                                              (GLOBAL, uses_global), (LOCAL, uses_local)) if runs)
     memory = resources.memory_plan(scene, settings, uses_global, uses_local, global_samples, kept_bytes,
-                                   sum(BY_NAME[name].channels for name in data_passes))
+                                   sum(BY_NAME[name].channels for name in data_passes),
+                                   light_passes=bool(light_passes_wanted(data_passes)))
     x0, y0, x1, y1 = scene.camera.window
     pixels = (x1 - x0) * (y1 - y0)
     step = memory.camera_chunk

@@ -19,6 +19,7 @@ import numpy as np
 from .scene import SceneError
 from .distribute.light_tracing import MAX_CONTINUATION, MAX_PATHS_PER_BATCH, paths_in_set
 from .gather import gather_bytes
+from .light_passes import FILM_BYTES_PER_PIXEL as LIGHT_FILM_BYTES_PER_PIXEL
 
 # Scene arrays (~130 B), Embree BVH and its copies (~120 B), construction temporaries.
 BYTES_PER_TRIANGLE = 384
@@ -81,12 +82,13 @@ def vpls_per_path(scene, settings):
     return float(sum(keep_going ** k for k in range(settings.max_bounces)))
 
 
-def memory_plan(scene, settings, uses_global, uses_local, global_samples, kept_bytes=0, data_channels=0):
+def memory_plan(scene, settings, uses_global, uses_local, global_samples, kept_bytes=0, data_channels=0,
+                light_passes=False):
     """The MemoryPlan of rendering `scene` with `settings`, with or without the global
     component and the local one (which keeps every pass's VPL set), caching the G-buffer
     of the first `global_samples` AA samples, with `kept_bytes` of VPL sets a session
-    keeps from earlier renders and `data_channels` channels of data passes;
-    ResourceError if it cannot fit."""
+    keeps from earlier renders, `data_channels` channels of data passes and, if
+    `light_passes`, the light passes' film (light_passes.py); ResourceError if it cannot fit."""
     budget = settings.memory_budget_mb * MB
     x0, y0, x1, y1 = scene.camera.window
     pixels = (x1 - x0) * (y1 - y0)
@@ -99,6 +101,9 @@ def memory_plan(scene, settings, uses_global, uses_local, global_samples, kept_b
         # float64 sums and their float32 image.
         p.fixed["data passes"] = Part(pixels * data_channels * 12, f"{data_channels} data pass channels",
                                       "turn off data passes")
+    if light_passes:
+        p.fixed["light passes"] = Part(pixels * LIGHT_FILM_BYTES_PER_PIXEL, "the Diffuse / Glossy / Transmission passes",
+                                       "turn off the Diffuse, Glossy and Transmission passes")
     if uses_global:
         paths = paths_in_set(settings.num_vpls, settings.vpl_passes, 0)
         in_flight = min(paths, MAX_PATHS_PER_BATCH) if settings.distribution != "METROPOLIS" else paths

@@ -10,7 +10,7 @@ from vpl_engine import Camera, Materials, Scene, Session, Settings, bsdf, resour
 from vpl_engine.direct import direct_lighting
 from vpl_engine.distribute import make_vpls
 from vpl_engine.gather import Connections, gather
-from vpl_engine.light_passes import NO_DELTA, LightFilm
+from vpl_engine.light_passes import FILM_BYTES_PER_PIXEL, NO_DELTA, LightFilm
 from vpl_engine.local import LocalComponent
 from vpl_engine.passes import COMBINED, EMISSION, ENVIRONMENT, LIGHT_CATEGORIES, LIGHT_PASSES
 from vpl_engine.pipeline import CameraPaths
@@ -157,3 +157,11 @@ def test_the_split_local_component_sums_to_it(camera_points):
     assert whole.max() > 0.01
     for category in range(3):
         assert split[:, category].max() > 0.001, category
+
+
+def test_the_memory_plan_counts_the_light_passes_film():
+    scene = showroom()
+    pixels = scene.camera.width * scene.camera.height
+    assert "light passes" not in make_plan(scene, SETTINGS, data_passes=(EMISSION,)).memory.fixed
+    part = make_plan(scene, SETTINGS, data_passes=("Glossy Color",)).memory.fixed["light passes"]
+    assert part.bytes == pixels * FILM_BYTES_PER_PIXEL
