@@ -33,9 +33,9 @@ DIFFUSE, GLOSSY, TRANSMISSION = range(3)
 # SurfacePoints.delta_lobe of the camera's primary hits: no delta bounce before them.
 NO_DELTA = -1
 # Bytes per pixel of the light passes, however many are asked for: the LightFilm's
-# float64 sums (the direct stage's 2 x 3 x 3, the global, local and Color 3 x 3 each)
-# and the LightSplit normalised from them.
-FILM_BYTES_PER_PIXEL = 2 * (18 + 3 * 9) * 8
+# float64 sums (the direct stage's 2 x 3 x 3, the global, local and Color 3 x 3 each),
+# the LightSplit normalised from them and, over automatic rounds, LightRounds' sums.
+FILM_BYTES_PER_PIXEL = 3 * (18 + 3 * 9) * 8
 # Render's passes carry the LightSplit behind the light passes under this key, for auto.py
 # to combine rounds before dividing by the colours.
 SPLIT_KEY = "light split"
