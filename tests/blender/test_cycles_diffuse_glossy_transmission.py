@@ -1,8 +1,10 @@
 """Cycles' Diffuse, Glossy and Transmission Direct / Indirect / Color passes against
 Cycles' own (light_passes.py): a diffuse floor and wall, a glossy Principled metal
-(roughness 0.3, metallic 0.5), a smooth mirror, a smooth glass cube and an emitter
-behind a rough glass pane, lit by an area light and a point lamp; and the passes recombining to Combined
-as Cycles documents."""
+(roughness 0.3, metallic 0.5), a smooth mirror showing an emitter, a smooth glass cube
+and an emitter behind a rough glass pane, lit by an area light and a point lamp (placed
+so that little light reaches diffuse surfaces through the mirror or the glass: a
+caustic, which Cycles traces and VPLs do not); and the passes recombining to Combined as
+Cycles documents."""
 import math
 
 import bpy
