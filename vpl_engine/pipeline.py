@@ -390,7 +390,8 @@ class Render:
     def passes(self, report_problems):
         """The image so far: each pixel's direct light averaged over the samples it has,
         the global component scaled up from the passes done, the local one averaged over
-        the finished batches, and the data passes."""
+        the finished batches, the data passes and the light passes (with their LightSplit
+        under light_passes.SPLIT_KEY, for combining automatic rounds)."""
         count = self.direct_count[:, None]
         direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0) + self.emission
         glob_scale = self.plan.vpl_passes / self.passes_done / self.plan.samples_per_pass if self.passes_done else 0.0
