@@ -13,6 +13,7 @@ import numpy as np
 from . import bsdf
 from . import sampling
 from .accel import spawn
+from .light_passes import lobe_split
 from .surface import scatters
 
 STRATEGIES = ("mis", "light", "bsdf")
@@ -26,16 +27,18 @@ def _dot(a, b):
 DIMS_PER_SAMPLE = 6
 
 
-def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis", by_group=False):
+def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis", by_group=False, split=False):
     """Reflected direct radiance (N,3) float64 at `points` towards their wo (not
     multiplied by their throughput). `draw(dim)` returns (N,) uniform numbers for
     dimension dim (DIMS_PER_SAMPLE per sample). `strategy` "light" or "bsdf" keeps one technique
     only (unweighted), for validating the MIS combination. by_group: (N, lights.group_slots, 3),
-    each sample's light in the slot of the light group of the emitter it sampled or hit."""
+    each sample's light in the slot of the light group of the emitter it sampled or hit.
+    `split`: the radiance split by the points' lobe categories (light_passes.lobe_split; it
+    sums to the unsplit one), (N,3,3), or (N, slots, 3, 3) with by_group."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
     n = len(points)
-    total = np.zeros((n, lights.group_slots, 3) if by_group else (n, 3))
+    total = np.zeros((n,) + ((lights.group_slots,) if by_group else ()) + ((3, 3) if split else (3,)))
     if n == 0 or not lights.has_emitters:
         return total
     position, normal, geo, wo, params = points.position, points.normal, points.geo_normal, points.wo, points.params
@@ -59,10 +62,14 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                 origins = spawn(position[rows], geo[rows], wi, eps)
                 tmax = ls.shadow_length(eps)[rows]
                 visible = ~accel.occluded(origins, wi, 0.0, tmax)
+                lit = contribution[rows] * visible[:, None]
+                if split:
+                    lit = lobe_split(params.take(rows), normal[rows], wo[rows], wi, lit,
+                                     bump=None if bump is None else (bump[0][rows], bump[1][rows]))
                 if by_group:
-                    total[rows, lights.group_slot[ls.emitter[rows]]] += contribution[rows] * visible[:, None]
+                    total[rows, lights.group_slot[ls.emitter[rows]]] += lit
                 else:
-                    total[rows] += contribution[rows] * visible[:, None]
+                    total[rows] += lit
         if strategy in ("mis", "bsdf") and lights.has_area_emitters:
             wi, weight, pdf_b, delta = bsdf.sample(params, normal, wo, u[:, 3:6], bump=bump)
             rows = np.flatnonzero(~delta & scatters(points, wi) & np.any(weight > 0, axis=1))
@@ -76,5 +83,9 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                                         by_group=by_group)
                 else:
                     le = lights.emitted(position[rows], wi, hits, by_group=by_group)
-                total[rows] += (weight[rows][:, None] if by_group else weight[rows]) * le
+                lit = (weight[rows][:, None] if by_group else weight[rows]) * le
+                if split:
+                    lit = lobe_split(params.take(rows), normal[rows], wo[rows], wi, lit, sampled=True,
+                                     bump=None if bump is None else (bump[0][rows], bump[1][rows]))
+                total[rows] += lit
     return total / num_samples

@@ -81,6 +81,7 @@ from .accel import spawn
 from .distribute.light_tracing import paths_in_set
 from .direct import DIMS_PER_SAMPLE, direct_lighting
 from .gather import Connections, clamp_weight, gather, in_order, scale_free_bound
+from .light_passes import lobe_split
 from .surface import SurfacePoints, interaction, ray_offset, scatters, take_hits
 from .vpls import VPLSet
 
@@ -265,7 +266,8 @@ class LocalComponent:
         return np.where(geometry > self.min_bound, np.maximum(0.0, 1.0 - kept), 0.0)
 
     # ------------------------------------------------------------------ one batch
-    def shade(self, gbuffer, pixel_x, pixel_y, receives, batch, cancel=None, stats=None, by_group=False):
+    def shade(self, gbuffer, pixel_x, pixel_y, receives, batch, cancel=None, stats=None, by_group=False,
+              split=False):
         """Local radiance (N,3) float64 at the G-buffer points towards their wo (not
         multiplied by their throughput) from local VPL batch `batch`, or None if
         cancel() turned True. pixel_x, pixel_y: the points' full-frame pixels; the points
@@ -274,12 +276,14 @@ class LocalComponent:
         and count in rho). `stats`, when a dict, gets "local_candidates" (local VPLs hit)
         and "local_vpls" (those kept and connected) added. by_group: (N, lights.group_slots, 3),
         split by the light group of the emitters and global VPLs whose light the local
-        VPLs carry (the light at them is split so, and the rest is linear in it)."""
+        VPLs carry (the light at them is split so, and the rest is linear in it). `split`:
+        the radiance split by the points' lobe categories (light_passes.lobe_split; it sums
+        to the unsplit one), (N,3,3), or (N, slots, 3, 3) with by_group."""
         settings = self.settings
         n = len(gbuffer)
         slots = self.lights.group_slots if by_group else 1
         if n == 0 or not self.active:
-            return np.zeros((n, slots, 3) if by_group else (n, 3))
+            return np.zeros((n,) + ((slots,) if by_group else ()) + ((3, 3) if split else (3,)))
         camera = self.scene.camera
         full = np.asarray(pixel_y, np.int64) * camera.width + np.asarray(pixel_x, np.int64)
         if self.tiles:
@@ -308,24 +312,25 @@ class LocalComponent:
         tile = np.r_[tile, np.where(of_glass, np.max(tile, initial=0) + 1 + np.arange(len(source)), tile[source])]
         keys = np.r_[keys, _replica_keys(REPLICA_KEYS, keys[glass], k_glass), _replica_keys(NEAR_REPLICA_KEYS, keys[near], k_near)]
         gbuffer = SurfacePoints.concatenate([gbuffer, gbuffer.take(source)])
-        out = self._shade(gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats, by_group)
+        out = self._shade(gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats, by_group, split)
         if out is None:
             return None
         result = out[:n]
-        for slot in range(slots):
-            for ch in range(3):
-                result[:, slot, ch] += np.bincount(source, weights=out[n:, slot, ch], minlength=n) / k_glass
+        flat = result.reshape(n, -1)
+        replicas = out[n:].reshape(len(source), flat.shape[1])
+        for ch in range(flat.shape[1]):
+            flat[:, ch] += np.bincount(source, weights=replicas[:, ch], minlength=n) / k_glass
         return result if by_group else result[:, 0]
 
-    def _shade(self, gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats, by_group):
+    def _shade(self, gbuffer, tile, keys, receives, takes_whole, batch, cancel, stats, by_group, split):
         """shade() of the points (replicas included) with their tiles, stream keys,
         receivers and the replicas of glass receivers (`takes_whole`: they take all their
         indirect light from local VPLs: residual weight 1) -> (n, slots, 3): one slot, or
-        one per light group slot (by_group)."""
+        one per light group slot (by_group); (n, slots, 3, 3) if `split`."""
         settings = self.settings
         n = len(gbuffer)
         slots = self.lights.group_slots if by_group else 1
-        out = np.zeros((n, slots, 3))
+        out = np.zeros((n, slots) + ((3, 3) if split else (3,)))
         draw = sampling.pixel_rng(settings.seed, sampling.STREAM_LOCAL, keys, batch)
 
         # Local VPLs: the hits of one BSDF sample per point (of tiles with receivers).
@@ -431,15 +436,19 @@ class LocalComponent:
                                                       bump=y.bump(v[shiny]))[:, None] * \
                         weights[g[shiny], s] / rho[v[shiny], None, None]
             # The multi-sample estimator divides by the points' densities: f only where they are non-zero.
-            f = bsdf.evaluate(gbuffer.params.take(p), normal[p], gbuffer.wo[p], w, sampled=True, bump=gbuffer.bump(p))
+            params_x, bump_x = gbuffer.params.take(p), gbuffer.bump(p)
+            f = bsdf.evaluate(params_x, normal[p], gbuffer.wo[p], w, sampled=True, bump=bump_x)
             contribution = f[:, None] * (geometry[sel] * residual[sel])[:, None, None] * reflected
-            return [[np.bincount(p, weights=contribution[:, part, ch], minlength=n) for ch in range(3)]
-                    for part in range(slots)]
+            if split:
+                contribution = lobe_split(params_x, normal[p], gbuffer.wo[p], w, contribution, sampled=True,
+                                          bump=bump_x)
+            contribution = contribution.reshape(len(p), -1)
+            return [np.bincount(p, weights=contribution[:, ch], minlength=n) for ch in range(contribution.shape[1])]
+        flat = out.reshape(n, -1)
         for _, sums in in_order(shine, pairs.chunks(connected, generator), self.threads, cancel):
             if sums is not None:
-                for part in range(slots):
-                    for ch in range(3):
-                        out[:, part, ch] += sums[part][ch]
+                for ch in range(flat.shape[1]):
+                    flat[:, ch] += sums[ch]
         if cancel is not None and cancel():
             return None
         return out

@@ -26,9 +26,13 @@
    the shares of VPL Direct that Cycles' passes of those names hold, from the rays that
    give VPL Direct what the camera sees (the emission stage's, or the primary rays); the
    Denoising Data along the camera paths' delta bounces (a feature throughput they carry
-   only while it is asked for).
+   only while it is asked for). Cycles' Diffuse / Glossy / Transmission passes split the
+   three stages' estimates by the lobes of the camera's first bounce (light_passes.py's
+   LightFilm; the stages' `split` only while one of them is asked for).
 5. With light groups (scene.light_groups), every stage computes its light split by the
    emitters' groups (light_groups.py); a GroupFilm keeps those sums and makes the passes.
+   With light passes too, the stages' light has both splits, (n, slots, 3, 3): the
+   LightFilm takes its sum over the groups, the GroupFilm its sum over the categories.
 
 What a render does is its Plan (plan.py), decided before any work: the stages, their
 sample, pass and batch counts, the rough glass routing, the camera-ray chunks and the
@@ -51,6 +55,7 @@ from .camera import camera_rays, film_offsets
 from .data_passes import DataFilm
 from .direct import direct_lighting
 from .light_groups import EMISSION as EMISSION_LIGHT, GroupFilm
+from .light_passes import NO_DELTA, SPLIT_KEY, LightFilm, delta_category, wanted as light_passes_wanted
 from .passes import PASSES, COMBINED, DIRECT, GLOBAL, LOCAL
 from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE
 from .settings import FIELDS
@@ -73,8 +78,9 @@ def _accumulate(target, index, values):
 
 
 def _weighted(throughput, light):
-    """throughput (n,3) times light (n,3), or light split by group (n, slots, 3)."""
-    return (throughput[:, None] if light.ndim == 3 else throughput) * light
+    """throughput (n,3) times light (n,3), or light split by group and / or lobe
+    category (n, slots, 3), (n, 3, 3), (n, slots, 3, 3)."""
+    return throughput.reshape((len(throughput),) + (1,) * (light.ndim - 2) + (3,)) * light
 
 
 def seen(lights, origins, directions, hits, tmax, pixel, data_film, by_group=False):
@@ -109,11 +115,13 @@ class CameraPaths:
         dx, dy = film_offsets(settings.seed, full, sample, settings.pixel_filter, settings.filter_width)
         return full, camera_rays(camera, x0 + col + dx, y0 + row + dy)
 
-    def trace(self, x0, y0, width, a, b, sample, with_direct, data_film=None, by_group=False):
+    def trace(self, x0, y0, width, a, b, sample, with_direct, data_film=None, by_group=False, light_film=None):
         """Trace the camera paths of pixels [a, b) of the rectangle for one AA sample ->
         (G-buffer (pixel: index in the rectangle), (b-a,3) direct radiance sum of these
         pixels or None); the primary hits go to `data_film` (a DataFilm) if given.
-        by_group: the direct radiance split by light group, (b-a, slots, 3)."""
+        by_group: the direct radiance split by light group, (b-a, slots, 3). With a
+        `light_film` (light_passes.LightFilm) the G-buffer gets its delta_lobe and, with
+        direct light, the film its Colors and the direct light split by category."""
         scene, settings = self.scene, self.settings
         full, (origins, directions, tmax) = self.primary_rays(x0, y0, width, a, b, sample)
         pixel, throughput = np.arange(a, b, dtype=np.int64), np.ones((b - a, 3))
@@ -123,13 +131,18 @@ class CameraPaths:
         # The paths still looking for their denoising features, and their feature throughput.
         features = data_film is not None and data_film.wants_features
         looking, feature_throughput = (np.ones(b - a, bool), np.ones((b - a, 3))) if features else (None, None)
+        # The light-pass category of each path's first bounce once that is a delta one.
+        delta_lobe = np.full(b - a, NO_DELTA, np.int8) if light_film is not None else None
+        records_light = with_direct and light_film is not None
         for depth in range(settings.max_specular_depth + 1):
             hits = self.accel.intersect(origins, directions, 0.0, tmax)
             if with_direct and depth > 0:
                 emitted = self.lights.emitted(origins, directions, hits, tmax, by_group=by_group)
                 _accumulate(direct, pixel - a, _weighted(throughput, emitted))
+                emitted = emitted.sum(axis=1) if by_group else emitted
+                if records_light:
+                    light_film.record_emission(pixel, delta_lobe, depth, throughput * emitted)
                 if features:
-                    emitted = emitted.sum(axis=1) if by_group else emitted
                     data_film.record_feature_emission(
                         pixel[looking], (feature_throughput * throughput * emitted)[looking])
             elif with_direct and not self.own_emission:
@@ -140,6 +153,10 @@ class CameraPaths:
             points = interaction(scene, hit_rows, origins[rows], directions[rows], pixel[rows], throughput[rows])
             if depth == 0 and data_film is not None:
                 data_film.record(sample, points, hit_rows.prim)
+            if light_film is not None:
+                delta_lobe = points.delta_lobe = delta_lobe[rows]
+                if depth == 0 and records_light:
+                    light_film.record_colours(points)
             if features:
                 ask = np.flatnonzero(looking[rows])
                 go_on, after = data_film.record_features(points.take(ask), feature_throughput[rows[ask]],
@@ -166,14 +183,22 @@ class CameraPaths:
             tmax = np.full(len(go), np.inf)
             pixel, full = points.pixel[go], full[go]
             throughput = points.throughput[go] * weight[go]
+            if light_film is not None:
+                delta_lobe = delta_lobe[go]
+                first = delta_lobe == NO_DELTA
+                delta_lobe[first] = delta_category(points.normal[go[first]], directions[first])
             if features:
                 looking, feature_throughput = looking[go], feature_throughput[go]
         gbuffer = SurfacePoints.concatenate(parts)
         if with_direct and len(gbuffer):
             draw = sampling.pixel_rng(settings.seed, sampling.STREAM_DIRECT, np.concatenate(keys), sample)
             radiance = direct_lighting(self.accel, self.lights, gbuffer, draw, settings.direct_samples, self.eps,
-                                       by_group=by_group)
-            _accumulate(direct, gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))
+                                       by_group=by_group, split=records_light)
+            light = _weighted(gbuffer.throughput, radiance)
+            if records_light:
+                light_film.record_direct(gbuffer, light.sum(axis=1) if by_group else light)
+                light = light.sum(axis=-2)
+            _accumulate(direct, gbuffer.pixel - a, light)
         return gbuffer, direct
 
 
@@ -201,6 +226,8 @@ class Render:
         num_pixels = self.w * self.h
         self.paths = CameraPaths(self.scene, settings, self.accel, self.lights, plan.runs(EMISSION))
         self.data_film = DataFilm(self.scene, plan.data_passes, plan.mist, num_pixels) if plan.data_passes else None
+        light_passes = light_passes_wanted(plan.data_passes)
+        self.light_film = LightFilm(light_passes, num_pixels) if light_passes else None
         self.direct_sum = np.zeros((num_pixels, 3))
         self.direct_count = np.zeros(num_pixels)
         self.emission = np.zeros((num_pixels, 3))
@@ -236,7 +263,7 @@ class Render:
     def camera_paths(self, a, b, sample, with_direct, data_film=None):
         """CameraPaths.trace over the window (split by light group if the scene has them)."""
         return self.paths.trace(self.x0, self.y0, self.w, a, b, sample, with_direct, data_film,
-                                with_direct and self.by_group)
+                                with_direct and self.by_group, self.light_film)
 
     def zeros(self, n):
         """Sums of n pixels' light: (n, 3), or (n, slots, 3) split by light group."""
@@ -246,6 +273,13 @@ class Render:
         """`light` of `rows` (a slice); split by light group, its slots go to the GroupFilm
         and their sum is returned."""
         return self.groups.add(component, rows, light) if self.by_group else light
+
+    def split_light(self, target, index, points, radiance):
+        """Add the lobe split of `radiance` (n, [slots,] 3, 3) at `points` to the LightFilm
+        sum `target` at window pixels `index`; -> radiance summed over the categories."""
+        self.light_film.add_indirect(target, index, points,
+                                     _weighted(points.throughput, radiance.sum(axis=1) if self.by_group else radiance))
+        return radiance.sum(axis=-2)
 
     # ------------------------------------------------------------------ stages
     def emission_stage(self):
@@ -309,6 +343,8 @@ class Render:
             self.vpl_sets.append(vpl_set)
             report.vpls_total += len(vpl_set)
             pass_sum = self.zeros(len(self.global_sum))
+            film = self.light_film
+            pass_split = np.zeros_like(film.glob) if film is not None else None
             samples = [k % plan.global_samples] if settings.interleave_passes else range(plan.global_samples)
             for s in samples:
                 for c, (a, b) in enumerate(plan.chunks):
@@ -318,7 +354,10 @@ class Render:
                     if plan.local_takes_rough_glass:
                         gbuffer = gbuffer.take(np.flatnonzero(~glass_receivers(gbuffer.params)))
                     radiance = gather(self.accel, vpl_set, gbuffer, plan.connections[k], self.scene.radius, k,
-                                      self.cancel, groups=self.lights.group_slots if self.by_group else 0)
+                                      self.cancel, groups=self.lights.group_slots if self.by_group else 0,
+                                      split=film is not None)
+                    if film is not None:
+                        radiance = self.split_light(pass_split, gbuffer.pixel, gbuffer, radiance)
                     _accumulate(pass_sum[a:b], gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))
                     distribution = report.distribution_summary()
                     self.step(f"VPL pass {k + 1}/{plan.vpl_passes}, {len(vpl_set)} VPLs"
@@ -326,6 +365,8 @@ class Render:
             if self.cancel():
                 return
             self.global_sum += self.unsplit(GLOBAL, slice(None), pass_sum)
+            if film is not None:
+                film.glob += pass_split
             self.passes_done += 1
             report.vpls_done += len(vpl_set)
             self.step(f"VPL pass {k + 1}/{plan.vpl_passes} done", partial=True, advance=0)
@@ -345,25 +386,33 @@ class Render:
             width = x1 - x0
             bands = tile_bands(region, local.tile_size, offset[1], band_pixels)
             batch_sum = self.zeros(len(self.local_sum))
+            film = self.light_film
+            batch_split = np.zeros_like(film.local) if film is not None else None
             stats = {}
             for r0, r1 in bands:
                 if self.cancel():
                     return
                 gbuffer, _ = self.paths.trace(x0, y0, width, r0 * width, r1 * width, batch % plan.aa_samples,
-                                              with_direct=False)
+                                              with_direct=False, light_film=film)
                 row, col = np.divmod(gbuffer.pixel, width)
                 pixel_x, pixel_y = x0 + col, y0 + row
                 wx, wy = pixel_x - self.x0, pixel_y - self.y0
                 inside = (wx >= 0) & (wx < self.w) & (wy >= 0) & (wy < self.h)
-                radiance = local.shade(gbuffer, pixel_x, pixel_y, inside, batch, self.cancel, stats, self.by_group)
+                radiance = local.shade(gbuffer, pixel_x, pixel_y, inside, batch, self.cancel, stats, self.by_group,
+                                       split=film is not None)
                 if radiance is None or self.cancel():
                     return
                 rows = np.flatnonzero(inside)
-                _accumulate(batch_sum, wy[rows] * self.w + wx[rows],
-                            _weighted(gbuffer.throughput[rows], radiance[rows]))
+                index = wy[rows] * self.w + wx[rows]
+                radiance = radiance[rows]
+                if film is not None:
+                    radiance = self.split_light(batch_split, index, gbuffer.take(rows), radiance)
+                _accumulate(batch_sum, index, _weighted(gbuffer.throughput[rows], radiance))
                 self.step(f"Local VPLs, batch {batch + 1}/{plan.local_batches}",
                           advance=len(plan.chunks) / len(bands))
             self.local_sum += self.unsplit(LOCAL, slice(None), batch_sum)
+            if film is not None:
+                film.local += batch_split
             report.local_batches += 1
             report.local_candidates += stats.get("local_candidates", 0)
             report.local_vpls += stats.get("local_vpls", 0)
@@ -385,7 +434,8 @@ class Render:
     def passes(self, report_problems):
         """The image so far: each pixel's direct light averaged over the samples it has,
         the global component scaled up from the passes done, the local one averaged over
-        the finished batches, and the data passes."""
+        the finished batches, the data passes and the light passes (with their LightSplit
+        under light_passes.SPLIT_KEY, for combining automatic rounds)."""
         count = self.direct_count[:, None]
         direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0) + self.emission
         global_scale = self.plan.vpl_passes / self.passes_done / self.plan.samples_per_pass if self.passes_done else 0.0
@@ -410,4 +460,8 @@ class Render:
             images.update(self.data_film.images(self.direct_count, self.h, self.w))
         if self.groups is not None:
             images.update(self.groups.images(self.direct_count, global_scale, batches, self.h, self.w, self.parts))
+        if self.light_film is not None:
+            split = self.light_film.split(self.direct_count, global_scale, batches)
+            images.update(split.images(self.light_film.names, self.h, self.w))
+            images[SPLIT_KEY] = split
         return images
