@@ -12,7 +12,7 @@ from vpl_engine.distribute import make_vpls
 from vpl_engine.gather import gather
 from vpl_engine.lights import LightSampler
 from vpl_engine.local import LocalComponent
-from vpl_engine.passes import COMBINED, light_group_pass
+from vpl_engine.passes import COMBINED, EMISSION, ENVIRONMENT, LIGHT_CATEGORIES, LIGHT_PASSES, light_group_pass
 from vpl_engine.pipeline import CameraPaths
 from vpl_engine.plan import make_plan
 
@@ -207,3 +207,22 @@ def test_group_index_out_of_range_is_a_scene_error():
         Scene(np.array([(0, 0, 0), (1, 0, 0), (0, 1, 0)], float), np.array([(0, 1, 2)]),
               Materials.build([WHITE]), Lights(), camera, object_names=["a"], object_light_group=[2],
               light_groups=["one"])
+
+
+@pytest.mark.parametrize("settings", [SETTINGS, replace(SETTINGS, auto_samples=True, noise_threshold=0.5,
+                                                        time_limit=0.0, threads=1)],
+                         ids=["set", "auto"])
+def test_light_groups_and_light_passes_at_once(settings):
+    """Both splits of the same estimates: the group passes sum to Combined, Cycles' light
+    passes recombine to it, and Combined is the one rendered without the light passes."""
+    scene = box_scene(sun_group=4, groups=GROUPS + ["sun"])
+    out = render(scene, settings, data_passes=LIGHT_PASSES + (EMISSION, ENVIRONMENT)).passes
+    combined = out[COMBINED][..., :3].astype(np.float64)
+    groups = group_images(out) + [out[light_group_pass("sun").name][..., :3].astype(np.float64)]
+    np.testing.assert_allclose(sum(groups), combined, rtol=1e-4, atol=1e-4 * combined.max())
+    recombined = out[EMISSION] + out[ENVIRONMENT]
+    for category in LIGHT_CATEGORIES:
+        recombined = recombined + (out[f"{category} Direct"] + out[f"{category} Indirect"]) * out[f"{category} Color"]
+    np.testing.assert_allclose(recombined, combined, rtol=1e-4, atol=1e-4 * combined.max())
+    plain = render(scene, settings).passes[COMBINED][..., :3]
+    np.testing.assert_allclose(combined, plain, rtol=1e-5, atol=1e-6 * combined.max())
