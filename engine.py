@@ -106,7 +106,8 @@ def duration(seconds):
 def stats_line(text, report, fraction, elapsed):
     """The stats line of a render: the core's stage text, then from its RenderReport (or
     None) VPLs done / total, the distribution's acceptance (when it reports one and the
-    text lacks it) and rays/s, then the time left (extrapolated from the fraction done)."""
+    text lacks it), the lightcut gathers' mean cut size and rays/s, then the time left
+    (extrapolated from the fraction done)."""
     parts = [text] if text else []
     if report is not None:
         distribution = report.distribution_summary()
@@ -114,6 +115,8 @@ def stats_line(text, report, fraction, elapsed):
             parts.append(distribution)
         if report.vpls_total:
             parts.append(f"VPLs {report.vpls_done:,}/{report.vpls_total:,}")
+        if report.cut_points:
+            parts.append(report.cut_summary())
         if report.rays and elapsed > 0:
             parts.append(f"{report.rays / elapsed / 1e6:.2f} M rays/s")
     if 0 < fraction < 1 and elapsed > 0:

@@ -16,7 +16,8 @@ LAYOUT = (
     ("Light Paths", None, ("max_bounces", "max_specular_depth"), False),
     ("VPLs", None, ("distribution", "num_vpls", "vpl_passes", "interleave_passes", "camera_points",
                     "relative_contributions", "contribution_floor", "metropolis_floor",
-                    "metropolis_large_step", "metropolis_tries", "metropolis_step_size", "keep_vpls"), False),
+                    "metropolis_large_step", "metropolis_tries", "metropolis_step_size", "keep_vpls",
+                    "global_method", "stochastic_cut", "max_cut", "cut_error"), False),
     ("Clamping", None, ("clamp", "progressive_clamp", "use_vsl", "vsl_radius"), False),
     ("Local VPLs", "use_local", ("local_method", "local_per_pixel", "local_tile_size", "local_visibility",
                                  "local_glass_samples", "local_near_samples", "local_clamp"), False),
@@ -42,6 +43,9 @@ ACTIVE_IF = {
     "metropolis_tries": ("distribution", ("METROPOLIS",)),
     "metropolis_step_size": ("distribution", ("METROPOLIS",)),
     "keep_vpls": ("distribution", ("REJECTION", "METROPOLIS")),
+    "stochastic_cut": ("global_method", ("STOCHASTIC_LIGHTCUTS",)),
+    "max_cut": ("global_method", ("LIGHTCUTS",)),
+    "cut_error": ("global_method", ("LIGHTCUTS",)),
 }
 
 # Standard Blender panels that work for any engine (output, colour management, the View

@@ -491,6 +491,25 @@ class _Gather:
         out[present] = sum(sums[3 * a:3 * a + 3].T * c[:, r0 + present].T for a, c in enumerate(colours))
         return out
 
+    def pair_bsdf(self, at_vpl, rows, cols, w, inv_d, cos_x, cos_y, bumped):
+        """f (M,3) float64 at the VPL end (`at_vpl`) or the receiver end of pairs of
+        receivers `rows` and VPLs `cols` (entries of the _Ends), with w = y - x (M,3)
+        float64, inv_d = 1/|w| and the ends' cosines towards each other; `bumped`: some
+        of the receivers may have a mapped normal (bump shadowing)."""
+        rec, vpl = self.rec, self.vpl
+        end, index, cos_i, towards = (vpl, cols, cos_y, -1.0) if at_vpl else (rec, rows, cos_x, 1.0)
+        wo_wi = towards * _dot(np.take(end.direction, index, axis=0), w) * inv_d
+        # A receiver's connection to a VPL stands for indirect light, which Cycles
+        # reaches by BSDF sampling; the VPL's own, for a light sample when it came
+        # straight from an emitter (bsdf module doc).
+        sampled = np.take(self.vpl_sampled if at_vpl else self.rec_sampled, index)
+        shadowing = None
+        if not at_vpl and bumped:
+            smooth_x = _dot(np.take(rec.smooth_normal, rows, axis=0), w) * inv_d
+            shadowing = self._shadowing(0, rows, cos_x, smooth_x)
+        return bsdf.evaluate_points(end.params, end.view, index, cos_i, wo_wi, self.transposed != at_vpl,
+                                    sampled, end.glass, shadowing)
+
     def glass_block(self, r0, r1, v0, v1, scratch):
         """As vpl_block for a block with rough glass at one end or both (see the module doc)."""
         rec, vpl = self.rec, self.vpl
@@ -510,28 +529,17 @@ class _Gather:
         inv_d = 1.0 / np.sqrt(np.maximum(_dot(w, w), 1e-30))
         cos_x, cos_y = np.take(cos_x, keep) * inv_d, np.take(cos_y, keep) * inv_d
 
-        def f(at_vpl):
-            end, start, index, cos_i, towards = (vpl, v0, cols, cos_y, -1.0) if at_vpl else (rec, r0, rows, cos_x, 1.0)
-            wo_wi = towards * _dot(np.take(end.direction[start:], index, axis=0), w) * inv_d
-            # A receiver's connection to a VPL stands for indirect light, which Cycles
-            # reaches by BSDF sampling; the VPL's own, for a light sample when it came
-            # straight from an emitter (bsdf module doc).
-            sampled = np.take(self.vpl_sampled if at_vpl else self.rec_sampled, index + start)
-            shadowing = None
-            if not at_vpl and self._bumped(r0, r1):
-                smooth_x = _dot(np.take(rec.smooth_normal[r0:], rows, axis=0), w) * inv_d
-                shadowing = self._shadowing(r0, rows, cos_x, smooth_x)
-            return bsdf.evaluate_points(end.params, end.view, index + start, cos_i, wo_wi, self.transposed != at_vpl,
-                                        sampled, end.glass, shadowing)
+        bumped = self._bumped(r0, r1)
         # The glass end first (the VPLs if they have it: not all of a block's receivers
         # may), then the other end where that is not 0.
         glass_at_vpl = v0 >= vpl.first_glass
-        f_glass = f(glass_at_vpl)
+        f_glass = self.pair_bsdf(glass_at_vpl, rows + r0, cols + v0, w, inv_d, cos_x, cos_y, bumped)
         nonzero = np.flatnonzero(bsdf.any_positive(f_glass))
         f_glass, rows, cols, w, inv_d, cos_x, cos_y = (np.take(a, nonzero, axis=0)
                                                        for a in (f_glass, rows, cols, w, inv_d, cos_x, cos_y))
         geometry = np.minimum(np.abs(cos_x * cos_y) * np.square(inv_d), self.glass_bound)
-        contribution = f_glass * f(not glass_at_vpl) * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
+        contribution = f_glass * self.pair_bsdf(not glass_at_vpl, rows + r0, cols + v0, w, inv_d, cos_x, cos_y,
+                                                bumped) * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
         lit = np.flatnonzero(bsdf.any_positive(contribution))
         rows, cols = np.take(rows, lit) + r0, np.take(cols, lit) + v0
         rays = self._segments(np.take(rec.position, rows, axis=0), np.take(rec.normal, rows, axis=0),

@@ -142,8 +142,9 @@ class LightTree:
         n = len(lo)
         if n == 0:
             raise ValueError("a light tree needs at least one emitter")
-        self.left, self.leaf_emitter, levels = _split(0.5 * (lo + hi))
-        self.depth = len(levels) - 1
+        # levels: the node ids of each level, root first.
+        self.left, self.leaf_emitter, self.levels = _split(0.5 * (lo + hi))
+        self.depth = len(self.levels) - 1
         m = len(self.left)
         leaf = self.left < 0
 
@@ -158,7 +159,7 @@ class LightTree:
         self.two_sided[leaf], self.omni[leaf] = np.asarray(two_sided)[e], np.asarray(omni)[e]
         # Bottom-up: inner nodes of the deepest level first.
         for level in range(self.depth - 1, -1, -1):
-            ids = levels[level]
+            ids = self.levels[level]
             ids = ids[self.left[ids] >= 0]
             a, b = self.left[ids], self.left[ids] + 1
             self.lo[ids] = np.minimum(self.lo[a], self.lo[b])
@@ -254,13 +255,14 @@ class LightTree:
         p_least = np.where(both_least, least_l / np.where(both_least, least_l + least_r, 1.0), p_most)
         return np.where(alive, 0.5 * (p_most + p_least), 0.0), alive
 
-    def sample(self, position, normal, u):
+    def sample(self, position, normal, u, start=None):
         """Emitters (N,) chosen for receivers (position, normal) by uniform numbers u (N,),
-        -1 where no emitter can light the point, and their probabilities (N,)."""
+        -1 where no emitter can light the point, and their probabilities (N,): among all
+        emitters, or among those under nodes `start` (N,) if given."""
         position, normal = np.asarray(position, np.float64), np.asarray(normal, np.float64)
         u = np.array(u, np.float64)
         n = len(u)
-        node = np.zeros(n, np.int64)
+        node = np.zeros(n, np.int64) if start is None else np.array(start, np.int64)
         probability = np.ones(n)
         for _ in range(self.depth):
             rows = np.flatnonzero((probability > 0) & (self.left[node] >= 0))

@@ -11,7 +11,8 @@
    lobes is shaded AND continued along its delta lobe) and gets next-event estimation
    with MIS (direct.py).
 2. The global component: for each VPL pass, a VPL set (distribute.make_vpls) gathered
-   at the G-buffer of the first global_samples AA samples (all by default; gather.gather),
+   at the G-buffer of the first global_samples AA samples (all by default; gather.gather,
+   or the lightcut gather of settings.global_method: lightcuts.pass_gather),
    or with interleave_passes at one of them (pass k at sample k mod global_samples). The
    sets of all passes sum to the estimate (their powers are divided by the total number
    of light paths), so either way each pass is an unbiased share of it.
@@ -257,7 +258,7 @@ class Render:
 
     def global_stage(self, cache):
         from .distribute import make_vpls
-        from .gather import gather
+        from .lightcuts import pass_gather
         from .local import glass_receivers
         settings, plan, report, shared = self.settings, self.plan, self.report, self.shared
         for k in range(plan.vpl_passes):
@@ -272,6 +273,7 @@ class Render:
             self.vpl_sets.append(vpl_set)
             report.vpls_total += len(vpl_set)
             pass_sum = np.zeros_like(self.global_sum)
+            gather = pass_gather(settings, vpl_set, k, report)
             samples = [k % plan.global_samples] if settings.interleave_passes else range(plan.global_samples)
             for s in samples:
                 for c, (a, b) in enumerate(plan.chunks):

@@ -23,7 +23,9 @@ class RenderReport:
     vpl_set: the last VPLSet made (or None). distribution: the rejection / Metropolis
     statistics summed over the passes (distribute.contribution.record; empty for light
     tracing). local_candidates / local_vpls: local VPLs hit / kept and connected, over the
-    finished batches; local_batches: batches finished. warnings: the scene's and the
+    finished batches; local_batches: batches finished. cut_nodes / cut_points: the
+    lightcut gathers' (lightcuts.py) cut nodes over the points they gathered, summed
+    over the passes and samples. warnings: the scene's and the
     render's. reused: what the session kept from an earlier render ("accel", "lights":
     bool; "vpl_sets": how many VPL sets)."""
     plan: object
@@ -39,6 +41,8 @@ class RenderReport:
     local_candidates: int = 0
     local_vpls: int = 0
     local_batches: int = 0
+    cut_nodes: int = 0
+    cut_points: int = 0
     warnings: list = field(default_factory=list)
     reused: dict = field(default_factory=dict)
 
@@ -65,6 +69,10 @@ class RenderReport:
         """'12.5% accepted, 40% useful' (rejection), '...% moves accepted, b ..., ...% useful'
         (Metropolis), '' for light tracing."""
         return distribution_summary(self.distribution).lstrip(", ")
+
+    def cut_summary(self):
+        """'cut 31.2 nodes/point' (the lightcut gathers' mean cut size), '' without them."""
+        return f"cut {self.cut_nodes / self.cut_points:.1f} nodes/point" if self.cut_points else ""
 
     def stage_times(self):
         """'direct 1.2 s (1.9 CPU), global 3.4 s (3.8 CPU)'."""

@@ -7,7 +7,7 @@ import numpy as np
 
 # Purposes of the random streams; a new purpose gets a new number here.
 STREAM_CAMERA, STREAM_DIRECT, STREAM_LIGHT_PATHS, STREAM_LOCAL, STREAM_DISTRIBUTION, STREAM_PREVIEW, \
-    STREAM_VSL = range(7)
+    STREAM_VSL, STREAM_LIGHTCUTS = range(8)
 
 
 def rng(seed, purpose, *index):

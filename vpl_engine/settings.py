@@ -15,6 +15,7 @@ class SettingsError(ValueError):
 DISTRIBUTIONS = ("AUTO", "LIGHT_TRACING", "REJECTION", "METROPOLIS")
 LOCAL_METHODS = ("TILES", "KOLLIG_KELLER")
 PIXEL_FILTERS = ("BLACKMAN_HARRIS", "BOX")
+GLOBAL_METHODS = ("ALL", "STOCHASTIC_LIGHTCUTS", "LIGHTCUTS")
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,10 @@ FIELDS = {
     "metropolis_tries": Field(4, 1, 64, "Metropolis: proposals per step (multiple-try Metropolis), traced as one batch"),
     "metropolis_step_size": Field(0.02, 0.0001, 0.5, "Metropolis: largest perturbation of each random number of the light path in a small step"),
     "keep_vpls": Field(False, description="Rejection and Metropolis: keep the VPLs placed for the first frame while only the camera moves (an animation with Persistent Data, a viewport orbit), so frames do not flicker; they stay unbiased for any view but were placed for the first one. Light-tracing VPLs never depend on the camera and are always kept"),
+    "global_method": Field("ALL", description="How each point gathers a VPL set: every VPL (exact; cost points x VPLs), stochastic lightcuts (per point a cut of a tree over the VPLs, one VPL drawn per node: unbiased, cost grows with the log of the VPL count) or lightcuts (the cut refined until every node's error bound is under the cut error: biased, within it; Lambert VPLs only, the others gathered exactly). Not with virtual spherical lights", choices=GLOBAL_METHODS),
+    "stochastic_cut": Field(32, 1, 4096, "Stochastic lightcuts: nodes of each point's cut, one VPL (and one shadow ray) each"),
+    "max_cut": Field(1000, 1, 100_000, "Lightcuts: the most nodes of a point's cut (shadow rays per point)"),
+    "cut_error": Field(0.02, 0.0001, 1.0, "Lightcuts: refine a point's cut until every node's error bound is under this fraction of its estimate (Walter et al.'s 2%)"),
     "clamp": Field(0.1, 0.0, 100.0, "Scale-free clamp: the geometry term is capped at 1/(clamp * scene radius)^2. 0 disables clamping, larger values clamp more"),
     "progressive_clamp": Field(False, description="Relax the clamp over VPL passes (bound grows as pass^0.66) so the image converges to the unclamped one"),
     "use_vsl": Field(False, description="Shade with virtual spherical lights instead of clamping, for glossy scenes"),
@@ -94,6 +99,10 @@ class Settings:
     metropolis_tries: int = FIELDS["metropolis_tries"].default
     metropolis_step_size: float = FIELDS["metropolis_step_size"].default
     keep_vpls: bool = FIELDS["keep_vpls"].default
+    global_method: str = FIELDS["global_method"].default
+    stochastic_cut: int = FIELDS["stochastic_cut"].default
+    max_cut: int = FIELDS["max_cut"].default
+    cut_error: float = FIELDS["cut_error"].default
     clamp: float = FIELDS["clamp"].default
     progressive_clamp: bool = FIELDS["progressive_clamp"].default
     use_vsl: bool = FIELDS["use_vsl"].default

@@ -1,0 +1,350 @@
+"""The global gather over a VPL tree: stochastic lightcuts and lightcuts (docs/ALGORITHMS.md 16).
+
+gather.gather sums every VPL at every point (points x VPLs). These estimate the same
+clamped sum over a VPLTree (vpl_tree.py), at a cost per point that grows with the depth
+of the tree:
+
+- STOCHASTIC_LIGHTCUTS (Yuksel 2019): per point a cut of up to `stochastic_cut` nodes,
+  refined from the root by splitting the node of largest priority (its importance for
+  the point, LightTree.importance's most with its geometry term capped at the clamp's b);
+  each node of the cut is a stratum: one VPL drawn by descending its subtree with the
+  light tree's child probabilities (LightTree.sample from the node), its connection (one
+  shadow ray) divided by its probability within the node. Unbiased.
+- LIGHTCUTS (Walter et al. 2005): per point a cut refined from the root until every
+  node's error bound is under `cut_error` of the estimate, or the cut has `max_cut`
+  nodes. A node's estimate is its representative's connection (one shadow ray) times
+  the node's radiant power over the representative's, per channel; its bound is the
+  node's radiant power / pi times upper bounds over its box of the receiver's BSDF
+  (Lambert and GGX) and of the clamped G (the VPLs' cosine from the node's cone),
+  visibility 1. Each step splits every node over the threshold at once (the largest
+  first where the room left under max_cut is short); the split node's representative
+  is one child's, so only the other child needs a new connection. The bound holds for
+  Lambert VPLs only: the others (glossy, rough glass) and rough glass receivers are
+  gathered by gather.gather and added.
+
+A point and a VPL are connected exactly as the gather does (_Gather.pair_bsdf at both
+ends, the same clamp, shadow rays between the ends moved off their surfaces). Points go
+in batches, `connections.threads` workers each running whole batches (gather.in_order),
+summed in batch order. Virtual spherical lights, and the transposed and squared
+gathers of the distributions, are left to gather.gather.
+"""
+import numpy as np
+
+from . import bsdf, sampling
+from .gather import _Ends, _Gather, _add_rows, _dot, _take_params, gather, in_order
+from .surface import ray_offset
+from .vpl_tree import VPLTree
+
+ALL, STOCHASTIC_LIGHTCUTS, LIGHTCUTS = "ALL", "STOCHASTIC_LIGHTCUTS", "LIGHTCUTS"
+METHODS = (ALL, STOCHASTIC_LIGHTCUTS, LIGHTCUTS)
+# Cut entries (points x nodes) per batch: each holds a few dozen float64 temporaries.
+BATCH_ENTRIES = 1 << 15
+
+
+def pass_gather(settings, vpl_set, pass_index, report=None):
+    """The gather of global VPL pass `pass_index` of a render with `settings`, a function
+    with gather.gather's arguments and result: gather.gather itself for ALL; for a lightcut
+    method a CutGather, which builds the VPL tree of `vpl_set` on its first call. What is
+    left to ALL goes to `report`'s warnings (a RenderReport, or None)."""
+    method = settings.global_method
+    if method == ALL:
+        return gather
+    if settings.use_vsl:
+        _warn(report, f"{method} does not take virtual spherical lights: the global gather sums every VPL (ALL)")
+        return gather
+    return CutGather(method, vpl_set, settings.seed, pass_index, settings.stochastic_cut if method ==
+                     STOCHASTIC_LIGHTCUTS else settings.max_cut, settings.cut_error, report)
+
+
+def _warn(report, text):
+    if report is not None and text not in report.warnings:
+        report.warnings.append(text)
+
+
+class CutGather:
+    """gather.gather by `method` over the VPL tree of `vpl_set` (built on the first call):
+    cuts of up to `cut_size` nodes, LIGHTCUTS' relative error bound `cut_error`. Adds the
+    cut nodes and the points gathered to `report`.cut_nodes / .cut_points."""
+
+    def __init__(self, method, vpl_set, seed, pass_index, cut_size, cut_error, report=None):
+        self.method, self.vpl_set, self.seed, self.pass_index = method, vpl_set, seed, pass_index
+        self.cut_size, self.cut_error, self.report = cut_size, cut_error, report
+        self.tree = None
+        lit = np.max(vpl_set.power, axis=1) > 0
+        if method == LIGHTCUTS:
+            lambert = lit & bsdf.is_pure_diffuse(vpl_set.params)
+            self.cut_vpls, self.other_vpls = np.flatnonzero(lambert), np.flatnonzero(lit & ~lambert)
+            if len(self.other_vpls):
+                _warn(report, f"{LIGHTCUTS} bounds Lambert VPLs only: glossy and rough glass VPLs "
+                              f"({len(self.other_vpls)} of {np.count_nonzero(lit)} in pass {pass_index + 1}) "
+                              f"and rough glass receivers are gathered by ALL")
+        else:
+            self.cut_vpls, self.other_vpls = np.flatnonzero(lit), np.zeros(0, np.int64)
+
+    def _vpl_tree(self):
+        if self.tree is None:
+            vpl_set, vpls = self.vpl_set, self.cut_vpls
+            albedo = vpl_set.params.diffuse[vpls].astype(np.float64) if self.method == LIGHTCUTS else None
+            self.tree = VPLTree(vpl_set, vpls, self.seed, self.pass_index, albedo)
+        return self.tree
+
+    def __call__(self, accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel=None, progress=None,
+                 stats=None, transposed=False, squared=False, from_emitter=None):
+        if transposed or squared or connections.spherical:
+            return gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel, progress, stats,
+                          transposed, squared, from_emitter)
+        out = np.zeros((len(gbuffer.position), 3), np.float32)
+        receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
+        if self.method == LIGHTCUTS:
+            glass = bsdf.has_rough_glass(gbuffer.params)
+            receivers = np.setdiff1d(receivers, np.flatnonzero(glass))
+            if len(self.other_vpls):
+                out += gather(accel, vpl_set.take(self.other_vpls), gbuffer, connections, scene_radius, pass_index,
+                              cancel, stats=stats)
+            if glass.any() and len(self.cut_vpls):
+                index = np.flatnonzero(glass)
+                out[index] += gather(accel, vpl_set.take(self.cut_vpls), gbuffer.take(index), connections,
+                                     scene_radius, pass_index, cancel, stats=stats)
+        if len(receivers) and len(self.cut_vpls):
+            self._cuts(out, accel, vpl_set, gbuffer, receivers, connections, scene_radius, pass_index, cancel, stats)
+        if progress is not None:
+            progress(len(self.cut_vpls) + len(self.other_vpls))
+        return out
+
+    def _cuts(self, out, accel, vpl_set, gbuffer, receivers, connections, scene_radius, pass_index, cancel, stats):
+        """Adds the radiance of the tree's VPLs at G-buffer points `receivers` to `out`."""
+        tree = self._vpl_tree()
+        vpls = tree.vpls
+        eps = ray_offset(scene_radius)
+        rec = _Ends.build(receivers, gbuffer.position[receivers], gbuffer.normal[receivers], gbuffer.wo[receivers],
+                          _take_params(gbuffer.params, receivers), eps, layered=True, bump=gbuffer.bump(receivers))
+        vpl = _Ends.build(vpls, vpl_set.position[vpls], vpl_set.normal[vpls], vpl_set.incoming[vpls],
+                          _take_params(vpl_set.params, vpls), eps, layered=False)
+        job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32), connections.bound,
+                      eps, 0.0, connections.seed, pass_index, False, False, np.ones(len(receivers), bool),
+                      vpl_set.depth[vpl.index] > 1)
+        # _Ends entry of each VPL of the set.
+        entry_of = np.full(len(vpl_set), -1, np.int64)
+        entry_of[vpl.index] = np.arange(len(vpl.index))
+        estimate = _stochastic if self.method == STOCHASTIC_LIGHTCUTS else _lightcut
+        step = max(1, BATCH_ENTRIES // self.cut_size)
+        batches = [(a, min(a + step, len(receivers))) for a in range(0, len(receivers), step)]
+
+        def run(batch):
+            return estimate(self, job, tree, entry_of, np.arange(*batch))
+        total = np.zeros((len(receivers), 3))
+        counts = {"pairs": 0, "shadow_rays": 0}
+        for (a, b), (radiance, nodes, rays) in in_order(run, batches, connections.threads, cancel):
+            total[a:b] = radiance
+            counts["pairs"] += nodes
+            counts["shadow_rays"] += rays
+            accel.rays_traced += rays
+            if self.report is not None:
+                self.report.cut_nodes += nodes
+                self.report.cut_points += b - a
+        out[rec.index] += total
+        if stats is not None:
+            for key, value in counts.items():
+                stats[key] = stats.get(key, 0) + value
+
+
+def _connect(job, rows, cols):
+    """(M,3) float64 connections of receivers `rows` to VPLs `cols` (entries of the job's
+    _Ends), their visibility included, and the shadow rays traced: as the gather's."""
+    rec, vpl = job.rec, job.vpl
+    out = np.zeros((len(rows), 3))
+    x = np.take(rec.position, rows, axis=0).astype(np.float64)
+    w = np.take(vpl.position, cols, axis=0).astype(np.float64) - x
+    inv_d = 1.0 / np.sqrt(np.maximum(_dot(w, w), 1e-30))
+    cos_x = _dot(np.take(rec.normal, rows, axis=0).astype(np.float64), w) * inv_d
+    cos_y = -_dot(np.take(vpl.normal, cols, axis=0).astype(np.float64), w) * inv_d
+    # Rough glass ends take light from both sides, the others only above their horizon.
+    keep = np.flatnonzero(((cos_x > 0) | (rows >= rec.first_glass)) & ((cos_y > 0) | (cols >= vpl.first_glass)))
+    if len(keep) == 0:
+        return out, 0
+    r, c, w, inv_d, cos_x, cos_y = (np.take(a, keep, axis=0) for a in (rows, cols, w, inv_d, cos_x, cos_y))
+    bumped = rec.bumped is not None and bool(np.take(rec.bumped, r).any())
+    f = job.pair_bsdf(False, r, c, w, inv_d, cos_x, cos_y, bumped) * job.pair_bsdf(True, r, c, w, inv_d, cos_x, cos_y,
+                                                                                 bumped)
+    geometry = np.minimum(np.abs(cos_x * cos_y) * np.square(inv_d), job.bound)
+    contribution = f * np.take(job.power, c, axis=0) * geometry[:, None]
+    lit = np.flatnonzero(bsdf.any_positive(contribution))
+    r, c, keep = r[lit], c[lit], keep[lit]
+    rays = job._segments(np.take(rec.position, r, axis=0), np.take(rec.normal, r, axis=0),
+                         np.take(vpl.position, c, axis=0), np.take(vpl.normal, c, axis=0))
+    visible = job.accel.occluded_flags(rays.origins, rays.directions, rays.lengths) == -1
+    out[keep[visible]] = contribution[lit[visible]]
+    return out, len(lit)
+
+
+def _point_keys(position):
+    """(N,) uint64 keys of float32 points from their bits: their random numbers do not
+    depend on the G-buffer's order or batches (as gather._Gather._pair_uniforms)."""
+    bits = np.ascontiguousarray(position, np.float32).view(np.uint32).astype(np.uint64)
+    return (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ \
+        (bits[:, 2] * np.uint64(0x165667B19E3779F9))
+
+
+def _priority(tree, x, n, node, bound):
+    """Stochastic lightcuts' split priority of `node` at points (x, n): the most importance
+    with the geometry term at most the clamp's `bound`; 0 at leaves (they do not split)."""
+    lights = tree.lights
+    most, _ = lights.importance(x, n, node)
+    return np.where(lights.left[node] >= 0, np.minimum(most, lights.intensity[node] * bound), 0.0)
+
+
+def stochastic_cut(tree, x, n, size, bound):
+    """(P, size) node ids of each point's cut (-1 past its end): from the root, the node of
+    largest _priority split into its children until the cut has `size` nodes or none
+    has a positive priority."""
+    count = len(x)
+    cut = np.full((count, size), -1, np.int64)
+    cut[:, 0] = 0
+    priority = np.zeros((count, size))
+    priority[:, 0] = _priority(tree, x, n, cut[:, 0], bound)
+    for k in range(1, size):
+        j = np.argmax(priority, axis=1)
+        go = np.flatnonzero(priority[np.arange(count), j] > 0)
+        if len(go) == 0:
+            break
+        j = j[go]
+        left = tree.left[cut[go, j]]
+        both = _priority(tree, np.concatenate([x[go], x[go]]), np.concatenate([n[go], n[go]]),
+                         np.concatenate([left, left + 1]), bound)
+        cut[go, j], cut[go, k] = left, left + 1
+        priority[go, j], priority[go, k] = both[:len(go)], both[len(go):]
+    return cut
+
+
+def _stochastic(gatherer, job, tree, entry_of, rows):
+    """(radiance (P,3), cut nodes, shadow rays) of receivers `rows` by stochastic lightcuts."""
+    size = gatherer.cut_size
+    x, n = job.rec.position[rows].astype(np.float64), job.rec.normal[rows].astype(np.float64)
+    cut = stochastic_cut(tree, x, n, size, job.bound)
+    point, slot = np.nonzero(cut >= 0)
+    key = _point_keys(job.rec.position[rows])[point] * np.uint64(size) + slot.astype(np.uint64)
+    u = sampling.pixel_rng(gatherer.seed, sampling.STREAM_LIGHTCUTS, key, gatherer.pass_index)(0)
+    emitter, probability = tree.lights.sample(x[point], n[point], u, start=cut[point, slot])
+    drawn = np.flatnonzero(emitter >= 0)
+    value, rays = _connect(job, rows[point[drawn]], entry_of[tree.vpls[emitter[drawn]]])
+    out = np.zeros((len(rows), 3))
+    _add_rows(out, point[drawn], value / probability[drawn][:, None])
+    return out, len(point), rays
+
+
+class _ReceiverBound:
+    """Per receiver, the constants of LIGHTCUTS' bound on its BSDF (bsdf.View: f = diffuse
+    + spec_base s + spec_edge t, t <= s)."""
+
+    def __init__(self, job, rows):
+        view = job.rec.view
+        self.diffuse = np.take(view.diffuse, rows, axis=1).T.astype(np.float64)
+        self.spec = (np.take(view.spec_base, rows, axis=1).astype(np.float64)
+                     + np.maximum(np.take(view.spec_edge, rows, axis=1), 0)).T
+        self.glossy = np.take(view.glossy, rows)
+        self.alpha2 = np.take(view.alpha2, rows).astype(np.float64)
+        n = job.rec.normal[rows].astype(np.float64)
+        wo = job.rec.direction[rows].astype(np.float64)
+        self.mirror = 2 * _dot(n, wo)[:, None] * n - wo
+
+
+def _angle(a, b):
+    return np.arccos(np.clip(_dot(a, b), -1.0, 1.0))
+
+
+def node_bound(tree, receiver, x, n, point, node, clamp):
+    """(K,3) upper bound of the connections of Lambert VPLs under `node` (K,) to points
+    `point` (K,) (rows of x, n and the _ReceiverBound `receiver`), visibility 1: radiant
+    power / pi x f_x bound x min(b, cos_x bound cos_y bound / d_min^2), over the node's
+    box (its bounding sphere for the angles) and cone. 0 at leaves (their estimate is exact)."""
+    lights = tree.lights
+    xp, nx = x[point], n[point]
+    d_min2 = np.sum(np.square(np.maximum(lights.lo[node] - xp, 0) + np.maximum(xp - lights.hi[node], 0)), axis=1)
+    to_centre = lights._centre[node] - xp
+    d2 = _dot(to_centre, to_centre)
+    towards = to_centre / np.sqrt(np.maximum(d2, 1e-300))[:, None]
+    r2 = lights._radius2[node]
+    # Half-angle of the cone of directions to the box's bounding sphere (pi from inside).
+    spread = np.where(d2 <= r2, np.pi, np.arcsin(np.sqrt(np.minimum(1.0, r2 / np.maximum(d2, 1e-300)))))
+    theta_x = _angle(nx, towards)
+    cos_x = np.cos(np.clip(theta_x - spread, 0.0, 0.5 * np.pi))
+    cos_y = np.cos(np.clip(_angle(lights.axis[node], -towards) - lights.theta_o[node] - spread, 0.0, 0.5 * np.pi))
+    geometry = np.minimum(clamp, np.divide(cos_x * cos_y, d_min2, out=np.full(len(node), np.inf), where=d_min2 > 0))
+    f = receiver.diffuse[point]
+    glossy = np.flatnonzero(receiver.glossy[point])
+    if len(glossy):
+        # GGX: s = 1 / (D' (S_o + S_i) n.wi) with D' = (1 - (n.h)^2 (1 - a^2))^2 and
+        # (S_o + S_i) n.wi >= max(a, n.wi (1 + sqrt(1 - a^2))); D' is least at the largest
+        # n.h, and h is at least half the angle of wi from the mirror direction off n
+        # (wi = reflect(wo, h) turns at most twice as fast as h).
+        p = point[glossy]
+        alpha2 = receiver.alpha2[p]
+        off = np.maximum(_angle(towards[glossy], receiver.mirror[p]) - spread[glossy], 0.0)
+        cos_h2 = np.square(np.cos(0.5 * off))
+        cos_i = np.cos(np.minimum(theta_x[glossy] + spread[glossy], 0.5 * np.pi))
+        s = 1.0 / (np.square(1.0 - cos_h2 * (1.0 - alpha2))
+                   * np.maximum(np.sqrt(alpha2), cos_i * (1.0 + np.sqrt(1.0 - alpha2))))
+        f = f.copy()
+        f[glossy] += receiver.spec[p] * s[:, None]
+    bound = tree.radiant[node] / np.pi * f * geometry[:, None]
+    return np.where((lights.left[node] >= 0)[:, None], bound, 0.0)
+
+
+def _scaled(tree, node, value):
+    """Nodes' estimates from their representatives' connections `value`: times the node's
+    radiant power over the representative's, per channel."""
+    own = tree.representative_radiant[node]
+    return value * np.divide(tree.radiant[node], own, out=np.zeros_like(own), where=own > 0)
+
+
+def _lightcut(gatherer, job, tree, entry_of, rows):
+    """(radiance (P,3), cut nodes, shadow rays) of receivers `rows` by lightcuts."""
+    max_cut, cut_error = gatherer.cut_size, gatherer.cut_error
+    count = len(rows)
+    x, n = job.rec.position[rows].astype(np.float64), job.rec.normal[rows].astype(np.float64)
+    receiver = _ReceiverBound(job, rows)
+    cut = np.full((count, max_cut), -1, np.int64)
+    value, estimate = np.zeros((count, max_cut, 3)), np.zeros((count, max_cut, 3))
+    bound = np.zeros((count, max_cut))
+    size = np.ones(count, np.int64)
+    every = np.arange(count)
+    root = np.zeros(count, np.int64)
+    cut[:, 0] = 0
+    value[:, 0], rays = _connect(job, rows, entry_of[tree.representative[root]])
+    estimate[:, 0] = _scaled(tree, root, value[:, 0])
+    bound[:, 0] = node_bound(tree, receiver, x, n, every, root, job.bound).mean(axis=1)
+    active = every
+    while len(active):
+        b = bound[active]
+        violating = b > cut_error * estimate[active].sum(axis=1).mean(axis=1)[:, None]
+        room = max_cut - size[active]
+        over = np.flatnonzero(violating.sum(axis=1) > room)
+        if len(over):
+            # Not room for all: the largest bounds split.
+            order = np.argsort(np.where(violating[over], -b[over], np.inf), axis=1, kind="stable")
+            rank = np.empty_like(order)
+            np.put_along_axis(rank, order, np.arange(max_cut)[None, :], axis=1)
+            violating[over] &= rank < room[over, None]
+        splits = violating.sum(axis=1)
+        go = np.flatnonzero(splits > 0)
+        active, violating, splits = active[go], violating[go], splits[go]
+        if len(active) == 0:
+            break
+        local, j = np.nonzero(violating)
+        p = active[local]
+        node = cut[p, j]
+        left = tree.left[node]
+        same = tree.representative[left] == tree.representative[node]
+        kept, fresh = np.where(same, left, left + 1), np.where(same, left + 1, left)
+        slot = size[p] + np.arange(len(p)) - np.repeat(np.cumsum(splits) - splits, splits)
+        fresh_value, traced = _connect(job, rows[p], entry_of[tree.representative[fresh]])
+        rays += traced
+        cut[p, j], cut[p, slot] = kept, fresh
+        value[p, slot] = fresh_value
+        estimate[p, j] = _scaled(tree, kept, value[p, j])
+        estimate[p, slot] = _scaled(tree, fresh, fresh_value)
+        both = node_bound(tree, receiver, x, n, np.concatenate([p, p]), np.concatenate([kept, fresh]),
+                          job.bound).mean(axis=1)
+        bound[p, j], bound[p, slot] = both[:len(p)], both[len(p):]
+        size[active] += splits
+    return estimate.sum(axis=1), int(size.sum()), rays
