@@ -233,18 +233,18 @@ def _stochastic(gatherer, job, tree, entry_of, rows):
 
 
 class _ReceiverBound:
-    """Per receiver, the constants of LIGHTCUTS' bound on its BSDF (bsdf.View: f = diffuse
+    """Per receiver `rows` of _Ends `rec`, the constants of LIGHTCUTS' bound on its BSDF (bsdf.View: f = diffuse
     + spec_base s + spec_edge t, t <= s)."""
 
-    def __init__(self, job, rows):
-        view = job.rec.view
+    def __init__(self, rec, rows):
+        view = rec.view
         self.diffuse = np.take(view.diffuse, rows, axis=1).T.astype(np.float64)
         self.spec = (np.take(view.spec_base, rows, axis=1).astype(np.float64)
                      + np.maximum(np.take(view.spec_edge, rows, axis=1), 0)).T
         self.glossy = np.take(view.glossy, rows)
         self.alpha2 = np.take(view.alpha2, rows).astype(np.float64)
-        n = job.rec.normal[rows].astype(np.float64)
-        wo = job.rec.direction[rows].astype(np.float64)
+        n = rec.normal[rows].astype(np.float64)
+        wo = rec.direction[rows].astype(np.float64)
         self.mirror = 2 * _dot(n, wo)[:, None] * n - wo
 
 
@@ -302,7 +302,7 @@ def _lightcut(gatherer, job, tree, entry_of, rows):
     max_cut, cut_error = gatherer.cut_size, gatherer.cut_error
     count = len(rows)
     x, n = job.rec.position[rows].astype(np.float64), job.rec.normal[rows].astype(np.float64)
-    receiver = _ReceiverBound(job, rows)
+    receiver = _ReceiverBound(job.rec, rows)
     cut = np.full((count, max_cut), -1, np.int64)
     value, estimate = np.zeros((count, max_cut, 3)), np.zeros((count, max_cut, 3))
     bound = np.zeros((count, max_cut))

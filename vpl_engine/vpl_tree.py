@@ -39,6 +39,8 @@ class VPLTree:
             raise ValueError("a VPL tree needs at least one VPL")
         position = vpl_set.position[vpls].astype(np.float64)
         normal = vpl_set.normal[vpls].astype(np.float64)
+        # Unit in float64: the cones' angles are exact to rounding, not to float32's 1e-8.
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
         params = vpl_set.params.take(vpls)
         if albedo is None:
             albedo = sum(bsdf.feature_albedos(params, normal, vpl_set.incoming[vpls].astype(np.float64))[:2])
