@@ -199,10 +199,11 @@ class LightTree:
             self.path_right[:, k] = (up >= 0) & (child == self.left[np.maximum(up, 0)] + 1)
             child = up
 
-    def importance(self, position, normal, node):
+    def importance(self, position, normal, node, bound=np.inf):
         """(most, least) importance (N,) of nodes `node` (N,) for receivers at `position`
         with `normal` (zero: no incidence factor), Cycles' light_tree_importance with
-        has_transmission (|cos| at the receiver)."""
+        has_transmission (|cos| at the receiver); its geometry factor (cosines / d^2)
+        capped at `bound` (a clamped gather's b)."""
         to_centre = self._centre[node] - position
         d2 = _dot(to_centre, to_centre)
         d = np.sqrt(d2)
@@ -229,22 +230,23 @@ class LightTree:
             reached, np.maximum(cos_t_minus_u * cos_o + sin_t_minus_u * sin_o, 0.0), 0.0))
         intensity = self.intensity[node]
         distance = np.maximum(d, 0.5 * np.sqrt(r2))
-        most = cos_min_incidence * intensity * cos_min_outgoing / np.maximum(distance * distance, 1e-20)
+        most = intensity * np.minimum(cos_min_incidence * cos_min_outgoing / np.maximum(distance * distance, 1e-20),
+                                      bound)
 
         cos_t_plus_u = cos_t * cos_u - sin_t * sin_u
         sin_t_plus_u = _sin_from_cos(cos_t_plus_u)
         no_least = (cos_t < 0) | (cos_u < 0) | (cos_t_plus_u < self._cos_spread[node])
         cos_max_outgoing = np.maximum(cos_t_plus_u * cos_o - sin_t_plus_u * sin_o, 0.0)
         far = d + np.sqrt(r2)
-        least = np.where(no_least, 0.0,
-                         cos_max_incidence * intensity * cos_max_outgoing / np.maximum(far * far, 1e-20))
+        least = np.where(no_least, 0.0, intensity * np.minimum(
+            cos_max_incidence * cos_max_outgoing / np.maximum(far * far, 1e-20), bound))
         return most, least
 
-    def _left_probability(self, position, normal, left):
+    def _left_probability(self, position, normal, left, bound=np.inf):
         """Probability (N,) of choosing child `left` over left + 1 (Cycles'
         get_left_probability), and whether either child can light the point."""
-        most_l, least_l = self.importance(position, normal, left)
-        most_r, least_r = self.importance(position, normal, left + 1)
+        most_l, least_l = self.importance(position, normal, left, bound)
+        most_r, least_r = self.importance(position, normal, left + 1, bound)
         total_most = most_l + most_r
         alive = total_most > 0
         p_most = most_l / np.where(alive, total_most, 1.0)
@@ -255,10 +257,11 @@ class LightTree:
         p_least = np.where(both_least, least_l / np.where(both_least, least_l + least_r, 1.0), p_most)
         return np.where(alive, 0.5 * (p_most + p_least), 0.0), alive
 
-    def sample(self, position, normal, u, start=None):
+    def sample(self, position, normal, u, start=None, bound=np.inf):
         """Emitters (N,) chosen for receivers (position, normal) by uniform numbers u (N,),
         -1 where no emitter can light the point, and their probabilities (N,): among all
-        emitters, or among those under nodes `start` (N,) if given."""
+        emitters, or among those under nodes `start` (N,) if given; importance's
+        geometry factor capped at `bound`."""
         position, normal = np.asarray(position, np.float64), np.asarray(normal, np.float64)
         u = np.array(u, np.float64)
         n = len(u)
@@ -269,7 +272,7 @@ class LightTree:
             if len(rows) == 0:
                 break
             left = self.left[node[rows]]
-            p_left, alive = self._left_probability(position[rows], normal[rows], left)
+            p_left, alive = self._left_probability(position[rows], normal[rows], left, bound)
             ur = u[rows]
             go_left = ur < p_left
             # The number is reused below: rescale the part of [0,1) the choice took.

@@ -31,14 +31,18 @@ gathers of the distributions, are left to gather.gather.
 import numpy as np
 
 from . import bsdf, sampling
-from .gather import _Ends, _Gather, _add_rows, _dot, _take_params, gather, in_order
+# The module, not its function: gather.gather is looked up when called (tests patch it).
+from . import gather as exact
+from .gather import _Ends, _Gather, _add_rows, _dot, _take_params, in_order
 from .surface import ray_offset
 from .vpl_tree import VPLTree
 
 ALL, STOCHASTIC_LIGHTCUTS, LIGHTCUTS = "ALL", "STOCHASTIC_LIGHTCUTS", "LIGHTCUTS"
 METHODS = (ALL, STOCHASTIC_LIGHTCUTS, LIGHTCUTS)
-# Cut entries (points x nodes) per batch: each holds a few dozen float64 temporaries.
-BATCH_ENTRIES = 1 << 15
+# Cut entries (points x nodes) per batch of points: a stochastic cut's entries each hold
+# a few dozen float64 temporaries while they descend; a lightcut's ~64 bytes (only the
+# nodes split in a step take temporaries).
+BATCH_ENTRIES = {STOCHASTIC_LIGHTCUTS: 1 << 15, LIGHTCUTS: 1 << 18}
 
 
 def pass_gather(settings, vpl_set, pass_index, report=None):
@@ -48,10 +52,10 @@ def pass_gather(settings, vpl_set, pass_index, report=None):
     left to ALL goes to `report`'s warnings (a RenderReport, or None)."""
     method = settings.global_method
     if method == ALL:
-        return gather
+        return exact.gather
     if settings.use_vsl:
         _warn(report, f"{method} does not take virtual spherical lights: the global gather sums every VPL (ALL)")
-        return gather
+        return exact.gather
     return CutGather(method, vpl_set, settings.seed, pass_index, settings.stochastic_cut if method ==
                      STOCHASTIC_LIGHTCUTS else settings.max_cut, settings.cut_error, report)
 
@@ -91,7 +95,7 @@ class CutGather:
     def __call__(self, accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel=None, progress=None,
                  stats=None, transposed=False, squared=False, from_emitter=None):
         if transposed or squared or connections.spherical:
-            return gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel, progress, stats,
+            return exact.gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel, progress, stats,
                           transposed, squared, from_emitter)
         out = np.zeros((len(gbuffer.position), 3), np.float32)
         receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
@@ -99,11 +103,11 @@ class CutGather:
             glass = bsdf.has_rough_glass(gbuffer.params)
             receivers = np.setdiff1d(receivers, np.flatnonzero(glass))
             if len(self.other_vpls):
-                out += gather(accel, vpl_set.take(self.other_vpls), gbuffer, connections, scene_radius, pass_index,
+                out += exact.gather(accel, vpl_set.take(self.other_vpls), gbuffer, connections, scene_radius, pass_index,
                               cancel, stats=stats)
             if glass.any() and len(self.cut_vpls):
                 index = np.flatnonzero(glass)
-                out[index] += gather(accel, vpl_set.take(self.cut_vpls), gbuffer.take(index), connections,
+                out[index] += exact.gather(accel, vpl_set.take(self.cut_vpls), gbuffer.take(index), connections,
                                      scene_radius, pass_index, cancel, stats=stats)
         if len(receivers) and len(self.cut_vpls):
             self._cuts(out, accel, vpl_set, gbuffer, receivers, connections, scene_radius, pass_index, cancel, stats)
@@ -127,7 +131,7 @@ class CutGather:
         entry_of = np.full(len(vpl_set), -1, np.int64)
         entry_of[vpl.index] = np.arange(len(vpl.index))
         estimate = _stochastic if self.method == STOCHASTIC_LIGHTCUTS else _lightcut
-        step = max(1, BATCH_ENTRIES // self.cut_size)
+        step = max(1, BATCH_ENTRIES[self.method] // self.cut_size)
         batches = [(a, min(a + step, len(receivers))) for a in range(0, len(receivers), step)]
 
         def run(batch):
@@ -188,9 +192,8 @@ def _point_keys(position):
 def _priority(tree, x, n, node, bound):
     """Stochastic lightcuts' split priority of `node` at points (x, n): the most importance
     with the geometry term at most the clamp's `bound`; 0 at leaves (they do not split)."""
-    lights = tree.lights
-    most, _ = lights.importance(x, n, node)
-    return np.where(lights.left[node] >= 0, np.minimum(most, lights.intensity[node] * bound), 0.0)
+    most, _ = tree.lights.importance(x, n, node, bound)
+    return np.where(tree.left[node] >= 0, most, 0.0)
 
 
 def stochastic_cut(tree, x, n, size, bound):
@@ -224,7 +227,11 @@ def _stochastic(gatherer, job, tree, entry_of, rows):
     point, slot = np.nonzero(cut >= 0)
     key = _point_keys(job.rec.position[rows])[point] * np.uint64(size) + slot.astype(np.uint64)
     u = sampling.pixel_rng(gatherer.seed, sampling.STREAM_LIGHTCUTS, key, gatherer.pass_index)(0)
-    emitter, probability = tree.lights.sample(x[point], n[point], u, start=cut[point, slot])
+    # The clamped G in the child probabilities too: unclamped, the VPLs next to a point
+    # take most of them, and the far ones, which carry most of the clamped light, are
+    # drawn rarely and weigh much (bench/lightcuts.py --quick, 16x12 Cornell box: 0-13%
+    # lower rel-MSE, and no 8x outlier at 64 nodes of 10,896 VPLs).
+    emitter, probability = tree.lights.sample(x[point], n[point], u, start=cut[point, slot], bound=job.bound)
     drawn = np.flatnonzero(emitter >= 0)
     value, rays = _connect(job, rows[point[drawn]], entry_of[tree.vpls[emitter[drawn]]])
     out = np.zeros((len(rows), 3))
