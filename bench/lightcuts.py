@@ -99,13 +99,19 @@ def run(config):
                 settings = replace(SETTINGS, **changes)
                 report = RenderReport(None)
                 start = time.perf_counter()
-                radiance = pass_gather(settings, vpls, 0, report)(accel, vpls, points, connections, scene.radius, 0)
+                gather = pass_gather(settings, vpls, 0, report)
+                radiance = gather(accel, vpls, points, connections, scene.radius, 0)
                 seconds = time.perf_counter() - start
+                # Again with what the pass keeps (the VPL tree): the cost of each further
+                # G-buffer chunk or AA sample of the pass.
+                start = time.perf_counter()
+                gather(accel, vpls, points, connections, scene.radius, 0)
+                again = time.perf_counter() - start
                 image = _image(radiance.astype(np.float64), points, pixels)
                 out["runs"].append({"method": label, "paths": paths, "vpls": len(vpls), "seconds": seconds,
-                                    "rel_mse": rel_mse(image, reference),
+                                    "seconds_again": again, "rel_mse": rel_mse(image, reference),
                                     "cut": report.cut_nodes / report.cut_points if report.cut_points else None})
-                print(label, len(vpls), f"{seconds:.2f} s", report.cut_summary(), flush=True)
+                print(label, len(vpls), f"{seconds:.2f} s, again {again:.2f} s", report.cut_summary(), flush=True)
     return out
 
 
@@ -113,11 +119,13 @@ def summarise(out):
     runs = out["runs"]
     methods = [label for label, _ in METHODS]
     largest = max(r["vpls"] for r in runs)
-    slopes = {}
+    slopes, slopes_again = {}, {}
     for m in methods:
         rs = [r for r in runs if r["method"] == m and r["vpls"] >= 0.5 * 10_000]
-        slopes[m] = _slope([r["vpls"] for r in rs], [r["seconds"] for r in rs]) if len(rs) >= 2 else None
-    out["slopes"] = slopes
+        enough = len(rs) >= 2
+        slopes[m] = _slope([r["vpls"] for r in rs], [r["seconds"] for r in rs]) if enough else None
+        slopes_again[m] = _slope([r["vpls"] for r in rs], [r["seconds_again"] for r in rs]) if enough else None
+    out["slopes"], out["slopes_again"] = slopes, slopes_again
     times = sorted({round(r["seconds"], 2) for r in runs if r["method"] == "ALL"})
     out["equal_time"] = {f"{t:g}": {m: _at_time([r["seconds"] for r in runs if r["method"] == m],
                                                 [r["rel_mse"] for r in runs if r["method"] == m], t)
@@ -130,13 +138,19 @@ def summarise(out):
              f"included. rel-MSE against ALL over {out['reference']['sets']} independent sets of "
              f"{out['reference']['paths_per_set']} light paths (VPL noise included: each run gathers one set).", "",
              "## Time against the VPL count", "",
-             "| method | " + " | ".join(f"{v:,} VPLs" for v in sorted({r['vpls'] for r in runs})) + " | slope (>= 10k) |",
+             "Per cell: the first gather of the set (the VPL tree built) / a second one (the tree kept, as for "
+             "the pass's further chunks and AA samples), mean cut size.", "",
+             "| method | " + " | ".join(f"{v:,} VPLs" for v in sorted({r['vpls'] for r in runs}))
+             + " | slope (>= 10k), first / again |",
              "|---|" + "---|" * (len({r['vpls'] for r in runs}) + 1)]
+
+    def number(x):
+        return "n/a" if x is None else f"{x:.2f}"
     for m in methods:
         rs = sorted((r for r in runs if r["method"] == m), key=lambda r: r["vpls"])
-        cells = [f"{r['seconds']:.2f} s" + (f" ({r['cut']:.0f} nodes)" if r["cut"] else "") for r in rs]
-        slope = slopes[m]
-        lines.append(f"| {m} | " + " | ".join(cells) + f" | {'n/a' if slope is None else f'{slope:.2f}'} |")
+        cells = [f"{r['seconds']:.2f} / {r['seconds_again']:.2f} s" + (f" ({r['cut']:.0f} nodes)" if r["cut"] else "")
+                 for r in rs]
+        lines.append(f"| {m} | " + " | ".join(cells) + f" | {number(slopes[m])} / {number(slopes_again[m])} |")
     lines += ["", f"Log-log slope of time over VPLs between ~10k and {largest:,} VPLs (target <= 0.3 for the lightcut "
                   "methods, ~1 for ALL).", "", "## rel-MSE against the reference", "",
               "| method | " + " | ".join(f"{v:,} VPLs" for v in sorted({r['vpls'] for r in runs})) + " |",

@@ -24,6 +24,8 @@ The build is top-down, one level at a time: every node with more than one emitte
 its emitters at the middle of their centres' longest extent (at the median deeper than
 MAX_MIDPOINT_LEVELS levels, or where all centres coincide), one emitter per leaf.
 """
+from functools import cached_property
+
 import numpy as np
 
 # Levels split at the middle of the emitters' extent; deeper ones at the median, which
@@ -129,21 +131,78 @@ def _split(centre):
     return left, leaf_emitter, [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
+def _spread_bits(v):
+    """The low 21 bits of uint64 v moved to every third bit (a Morton code's one axis)."""
+    v = v & np.uint64(0x1FFFFF)
+    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
+        v = (v | (v << np.uint64(shift))) & np.uint64(mask)
+    return v
+
+
+def _highest_bit(v):
+    """The highest set bit of each uint64 (0 for 0)."""
+    for shift in (1, 2, 4, 8, 16, 32):
+        v = v | (v >> np.uint64(shift))
+    return v ^ (v >> np.uint64(1))
+
+
+def morton_split(centre):
+    """As _split, from one sort: the centres' 63-bit Morton codes (21 bits an axis, over the
+    cube bounding them) sorted once, every node splits its run of codes where their
+    highest differing bit turns on (a binary radix tree: the middle of the node's cell
+    along one axis), at the middle of the run where all codes are equal. Cheaper than
+    _split's sort per level for many emitters (VPL sets, Lin & Yuksel 2020)."""
+    n = len(centre)
+    lo = centre.min(axis=0)
+    extent = max(float(np.max(centre.max(axis=0) - lo)), 1e-300)
+    cell = np.minimum(((centre - lo) / extent * (1 << 21)).astype(np.int64), (1 << 21) - 1).astype(np.uint64)
+    codes = (_spread_bits(cell[:, 0]) << np.uint64(2)) | (_spread_bits(cell[:, 1]) << np.uint64(1)) \
+        | _spread_bits(cell[:, 2])
+    order = np.argsort(codes, kind="stable")
+    codes = codes[order]
+    level_start, level_count = np.array([0]), np.array([n])
+    starts, lefts = [], []
+    first_id = 0
+    while len(level_start):
+        split = level_count > 1
+        left = np.full(len(level_start), -1, np.int64)
+        next_first = first_id + len(level_start)
+        left[split] = next_first + 2 * np.arange(int(split.sum()))
+        starts.append(level_start)
+        lefts.append(left)
+        s, c = level_start[split], level_count[split]
+        if len(s) == 0:
+            break
+        last = codes[s + c - 1]
+        bit = _highest_bit(codes[s] ^ last)
+        # The first code of the run with that bit (the run shares every higher bit).
+        half = np.where(bit > 0, np.searchsorted(codes, last & ~(bit - np.uint64(1))) - s, c // 2)
+        level_start = np.stack([s, s + half], axis=1).reshape(-1)
+        level_count = np.stack([half, c - half], axis=1).reshape(-1)
+        first_id = next_first
+    left = np.concatenate(lefts)
+    leaf_emitter = np.where(left < 0, order[np.concatenate(starts)], -1)
+    bounds = np.cumsum([0] + [len(x) for x in lefts])
+    return left, leaf_emitter, [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
 class LightTree:
     """Tree over n emitters given as arrays of rows: box `lo`, `hi` (n,3); `intensity`
     (n,) their mean-RGB radiant intensity along their axis (W/sr: I for point lights,
     L A for planar emitters), so that intensity cos / d^2 estimates the irradiance of
     every kind; cone `axis` (n,3), `theta_o`, `theta_e` (n,); `two_sided` (n,) emits
     around -axis as well; `omni` (n,) emits the same in every direction (point lights:
-    the cone is ignored and the light is a disk facing the receiver, as in Cycles)."""
+    the cone is ignored and the light is a disk facing the receiver, as in Cycles).
+    `split`: the topology's build (_split, or morton_split)."""
 
-    def __init__(self, lo, hi, intensity, axis, theta_o, theta_e, two_sided, omni):
+    def __init__(self, lo, hi, intensity, axis, theta_o, theta_e, two_sided, omni, split=_split):
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         n = len(lo)
         if n == 0:
             raise ValueError("a light tree needs at least one emitter")
         # levels: the node ids of each level, root first.
-        self.left, self.leaf_emitter, self.levels = _split(0.5 * (lo + hi))
+        self.left, self.leaf_emitter, self.levels = split(0.5 * (lo + hi))
         self.depth = len(self.levels) - 1
         m = len(self.left)
         leaf = self.left < 0
@@ -182,22 +241,37 @@ class LightTree:
         spread = theta_e_eff - theta_o_eff
         self._cos_spread = np.where(spread < 0, np.inf, np.cos(np.maximum(spread, 0.0)))
 
-        # Each emitter's root-to-leaf path: the inner nodes and whether it goes right there.
+
+    @cached_property
+    def _paths(self):
+        """Each emitter's root-to-leaf path, made when first needed (pdf(); VPL trees never
+        ask): the inner nodes (n, depth), -1 past the root, and whether it goes right there."""
+        m, n = len(self.left), int(np.count_nonzero(self.left < 0))
+        leaf = self.left < 0
         parent = np.full(m, -1, np.int64)
         inner = np.flatnonzero(~leaf)
         parent[self.left[inner]] = inner
         parent[self.left[inner] + 1] = inner
         leaf_of = np.zeros(n, np.int64)
         leaf_of[self.leaf_emitter[leaf]] = np.flatnonzero(leaf)
-        self.path_nodes = np.full((n, self.depth), -1, np.int64)
-        self.path_right = np.zeros((n, self.depth), bool)
+        nodes = np.full((n, self.depth), -1, np.int64)
+        right = np.zeros((n, self.depth), bool)
         child = leaf_of
         for k in range(self.depth):
             up = parent[np.maximum(child, 0)]
             up = np.where(child >= 0, up, -1)
-            self.path_nodes[:, k] = up
-            self.path_right[:, k] = (up >= 0) & (child == self.left[np.maximum(up, 0)] + 1)
+            nodes[:, k] = up
+            right[:, k] = (up >= 0) & (child == self.left[np.maximum(up, 0)] + 1)
             child = up
+        return nodes, right
+
+    @property
+    def path_nodes(self):
+        return self._paths[0]
+
+    @property
+    def path_right(self):
+        return self._paths[1]
 
     def importance(self, position, normal, node, bound=np.inf):
         """(most, least) importance (N,) of nodes `node` (N,) for receivers at `position`

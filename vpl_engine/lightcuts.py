@@ -73,7 +73,7 @@ class CutGather:
     def __init__(self, method, vpl_set, seed, pass_index, cut_size, cut_error, report=None):
         self.method, self.vpl_set, self.seed, self.pass_index = method, vpl_set, seed, pass_index
         self.cut_size, self.cut_error, self.report = cut_size, cut_error, report
-        self.tree = None
+        self.tree = self.ends = None
         lit = np.max(vpl_set.power, axis=1) > 0
         if method == LIGHTCUTS:
             lambert = lit & bsdf.is_pure_diffuse(vpl_set.params)
@@ -95,41 +95,47 @@ class CutGather:
     def __call__(self, accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel=None, progress=None,
                  stats=None, transposed=False, squared=False, from_emitter=None):
         if transposed or squared or connections.spherical:
-            return exact.gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel, progress, stats,
-                          transposed, squared, from_emitter)
+            return exact.gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel, progress,
+                                stats, transposed, squared, from_emitter)
         out = np.zeros((len(gbuffer.position), 3), np.float32)
         receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
         if self.method == LIGHTCUTS:
             glass = bsdf.has_rough_glass(gbuffer.params)
             receivers = np.setdiff1d(receivers, np.flatnonzero(glass))
             if len(self.other_vpls):
-                out += exact.gather(accel, vpl_set.take(self.other_vpls), gbuffer, connections, scene_radius, pass_index,
-                              cancel, stats=stats)
+                out += exact.gather(accel, vpl_set.take(self.other_vpls), gbuffer, connections, scene_radius,
+                                    pass_index, cancel, stats=stats)
             if glass.any() and len(self.cut_vpls):
                 index = np.flatnonzero(glass)
                 out[index] += exact.gather(accel, vpl_set.take(self.cut_vpls), gbuffer.take(index), connections,
-                                     scene_radius, pass_index, cancel, stats=stats)
+                                           scene_radius, pass_index, cancel, stats=stats)
         if len(receivers) and len(self.cut_vpls):
             self._cuts(out, accel, vpl_set, gbuffer, receivers, connections, scene_radius, pass_index, cancel, stats)
         if progress is not None:
             progress(len(self.cut_vpls) + len(self.other_vpls))
         return out
 
+    def _vpl_ends(self, eps):
+        """The tree's VPLs as the gather's _Ends (with rays offset by `eps`), their power, and
+        the entry of each VPL of the set (-1: not in the tree); made once, as the tree."""
+        if self.ends is None or self.ends[0] != eps:
+            vpl_set, vpls = self.vpl_set, self._vpl_tree().vpls
+            vpl = _Ends.build(vpls, vpl_set.position[vpls], vpl_set.normal[vpls], vpl_set.incoming[vpls],
+                              _take_params(vpl_set.params, vpls), eps, layered=False)
+            entry_of = np.full(len(vpl_set), -1, np.int64)
+            entry_of[vpl.index] = np.arange(len(vpl.index))
+            self.ends = eps, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32), entry_of
+        return self.ends[1:]
+
     def _cuts(self, out, accel, vpl_set, gbuffer, receivers, connections, scene_radius, pass_index, cancel, stats):
         """Adds the radiance of the tree's VPLs at G-buffer points `receivers` to `out`."""
         tree = self._vpl_tree()
-        vpls = tree.vpls
         eps = ray_offset(scene_radius)
+        vpl, power, entry_of = self._vpl_ends(eps)
         rec = _Ends.build(receivers, gbuffer.position[receivers], gbuffer.normal[receivers], gbuffer.wo[receivers],
                           _take_params(gbuffer.params, receivers), eps, layered=True, bump=gbuffer.bump(receivers))
-        vpl = _Ends.build(vpls, vpl_set.position[vpls], vpl_set.normal[vpls], vpl_set.incoming[vpls],
-                          _take_params(vpl_set.params, vpls), eps, layered=False)
-        job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32), connections.bound,
-                      eps, 0.0, connections.seed, pass_index, False, False, np.ones(len(receivers), bool),
-                      vpl_set.depth[vpl.index] > 1)
-        # _Ends entry of each VPL of the set.
-        entry_of = np.full(len(vpl_set), -1, np.int64)
-        entry_of[vpl.index] = np.arange(len(vpl.index))
+        job = _Gather(accel, rec, vpl, power, connections.bound, eps, 0.0, connections.seed, pass_index, False, False,
+                      np.ones(len(receivers), bool), vpl_set.depth[vpl.index] > 1)
         estimate = _stochastic if self.method == STOCHASTIC_LIGHTCUTS else _lightcut
         step = max(1, BATCH_ENTRIES[self.method] // self.cut_size)
         batches = [(a, min(a + step, len(receivers))) for a in range(0, len(receivers), step)]

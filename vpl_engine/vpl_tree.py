@@ -1,8 +1,10 @@
 """A light tree over a VPL set: the clusters of the lightcut gathers (docs/ALGORITHMS.md 16).
 
-The VPLs are the emitters of a light_tree.LightTree, so they share its build (top-down,
-one level at a time), its node bounds (box, summed intensity, orientation cone) and its
-importance: each VPL a point emitter whose intensity is its weight, the channel mean of
+The VPLs are the emitters of a light_tree.LightTree, so they share its node bounds (box,
+summed intensity, orientation cone), its bottom-up merge and its importance; its
+topology comes from light_tree.morton_split (one sort of the VPLs' Morton codes, then
+top-down one level at a time: 0.1 s for 100k VPLs where the emitters' split, which
+sorts each level, takes 0.6 s). Each VPL is a point emitter whose intensity is its weight, the channel mean of
 its radiant power (its power times its albedo at its incoming direction,
 bsdf.feature_albedos), and whose cone is its normal with a cosine's spread (theta_o 0,
 theta_e pi/2); a rough glass VPL, which sends light to both sides, the whole sphere
@@ -14,7 +16,7 @@ so a VPL represents a node with probability (its weight / the node's).
 import numpy as np
 
 from . import bsdf, sampling
-from .light_tree import LightTree
+from .light_tree import LightTree, morton_split
 
 # A VPL's albedo in its weight is at least this: its weight must stay positive wherever
 # its BSDF may still reflect (the estimators' probabilities follow the weights).
@@ -49,7 +51,7 @@ class VPLTree:
         glass = bsdf.has_rough_glass(params)
         self.lights = tree = LightTree(position, position, radiant.mean(axis=1), normal,
                                        np.where(glass, np.pi, 0.0), np.full(n, 0.5 * np.pi), np.zeros(n, bool),
-                                       np.zeros(n, bool))
+                                       np.zeros(n, bool), split=morton_split)
         leaf = tree.left < 0
         m = len(tree.left)
         self.vpl = np.where(leaf, vpls[np.maximum(tree.leaf_emitter, 0)], -1)
