@@ -4,10 +4,11 @@ gather (gather.gather, the ALL method).
 - Tree: every inner node's radiant power and weight are its children's sums, its box and
   cone bound theirs, every VPL is one leaf; a node's representative is one of its VPLs,
   drawn in proportion to their weights.
-- STOCHASTIC_LIGHTCUTS is unbiased: over 64 seeds (256 with rough glass) the mean of
-  each of 8 pixel blocks' sums is within 4 standard errors (plus 2e-3 for the float32
-  kernel of ALL) of ALL's, per channel, clamped and not, at diffuse, glossy (layered,
-  bumped) and rough glass receivers (and rough glass VPLs).
+- STOCHASTIC_LIGHTCUTS is unbiased: with cuts of 16 nodes, over 64 seeds (256 at glossy
+  and rough glass receivers, whose estimates are heavy-tailed) the mean of each of 8
+  pixel blocks' sums is within 4 standard errors (plus 2e-3 for the float32 kernel of
+  ALL) of ALL's, per channel, clamped and not, at diffuse, glossy (layered, bumped) and
+  rough glass receivers (and rough glass VPLs).
 - LIGHTCUTS: its node bounds hold (every node's bound >= the exact sum of its VPLs'
   connections, at diffuse and glossy receivers); its error against ALL per point
   (quantiles: Walter et al.'s criterion bounds each node's error, not their sum); its
@@ -152,17 +153,19 @@ def test_stochastic_lightcuts_is_unbiased(case, clamp):
     vpl_materials = (lambda p, rng: _add_rough_glass(p, rng, np.arange(len(p)) % 5 == 0, bare=True)) \
         if case == "rough glass" else None
     scene, accel, vpls, points, connections = _scene_run(case == "glossy", receivers, vpl_materials, clamp)
-    # Rough glass connections are heavy-tailed (sharp lobes at both ends): more seeds, so
-    # the standard error is a fair estimate of the spread.
-    seeds = 256 if case == "rough glass" else 64
+    # Glossy and rough glass connections are heavy-tailed (the importance does not know the
+    # receiver's lobe: a VPL in a sharp highlight is drawn rarely, with a large weight):
+    # more seeds, so that the standard error is a fair estimate of the spread (at 64 seeds
+    # a glossy block was 10 standard errors low, at 256 within 1).
+    seeds = 64 if case == "diffuse" else 256
     with accel:
         exact = _block_sums(gather(accel, vpls, points, connections, scene.radius, 0).astype(np.float64), points)
-        sums = np.stack([_block_sums(CutGather(STOCHASTIC_LIGHTCUTS, vpls, seed, 0, 6, 0.02)(
+        sums = np.stack([_block_sums(CutGather(STOCHASTIC_LIGHTCUTS, vpls, seed, 0, 16, 0.02)(
             accel, vpls, points, connections, scene.radius, 0).astype(np.float64), points) for seed in range(seeds)])
     assert exact.min() > 0
     mean, error = sums.mean(axis=0), sums.std(axis=0, ddof=1) / np.sqrt(len(sums))
     assert np.all(np.abs(mean - exact) <= 4 * error + 2e-3 * exact)
-    # Not exact: the cut (6 nodes) is far smaller than the VPL set.
+    # Not exact: the cut (16 nodes) is far smaller than the VPL set.
     assert np.all(error > 1e-4 * exact)
 
 
