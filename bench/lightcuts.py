@@ -6,11 +6,11 @@ STOCHASTIC_LIGHTCUTS and LIGHTCUTS (vpl_engine/lightcuts.py).
 Core only, in this process, one thread: the Lambert Cornell box of
 bench/gather_throughput.py, its G-buffer the primary hits at the pixel centres of a
 small image, VPLs by light tracing (max_bounces 4, clamp 0.1).
-1. Time of one gather of one VPL set (the VPL tree's build included) against the VPL
-   count, and its log-log slope between ~10k VPLs and the largest set.
+1. CPU time of one gather of one VPL set (the VPL tree's build included) against the
+   VPL count, then of a second gather with the tree kept, and their log-log slopes
+   between ~10k VPLs and the largest set.
 2. rel-MSE (bench/metrics.py) of each of those gathers against a converged ALL
-   reference (REFERENCE_SETS independent VPL sets of the largest size, averaged), and at
-   equal time: each method's rel-MSE interpolated log-log in its gather time. Stochastic
+   reference (independent VPL sets of the largest size, averaged), and at equal time: each method's rel-MSE interpolated log-log in its gather time. Stochastic
    lightcuts with cuts of 16, 32, 64 and 128 nodes.
 Writes bench/results/lightcuts.md and .json.
 """
@@ -98,18 +98,20 @@ def run(config):
             for label, changes in METHODS:
                 settings = replace(SETTINGS, **changes)
                 report = RenderReport(None)
-                start = time.perf_counter()
+                # CPU time of this process (one thread): other jobs on a shared machine
+                # stretch wall times by tens of percent (bench/results/README.md).
+                start, wall = time.process_time(), time.perf_counter()
                 gather = pass_gather(settings, vpls, 0, report)
                 radiance = gather(accel, vpls, points, connections, scene.radius, 0)
-                seconds = time.perf_counter() - start
+                seconds, wall = time.process_time() - start, time.perf_counter() - wall
                 # Again with what the pass keeps (the VPL tree): the cost of each further
                 # G-buffer chunk or AA sample of the pass.
-                start = time.perf_counter()
+                start = time.process_time()
                 gather(accel, vpls, points, connections, scene.radius, 0)
-                again = time.perf_counter() - start
+                again = time.process_time() - start
                 image = _image(radiance.astype(np.float64), points, pixels)
                 out["runs"].append({"method": label, "paths": paths, "vpls": len(vpls), "seconds": seconds,
-                                    "seconds_again": again, "rel_mse": rel_mse(image, reference),
+                                    "wall_seconds": wall, "seconds_again": again, "rel_mse": rel_mse(image, reference),
                                     "cut": report.cut_nodes / report.cut_points if report.cut_points else None})
                 print(label, len(vpls), f"{seconds:.2f} s, again {again:.2f} s", report.cut_summary(), flush=True)
     return out
@@ -126,7 +128,7 @@ def summarise(out):
         slopes[m] = _slope([r["vpls"] for r in rs], [r["seconds"] for r in rs]) if enough else None
         slopes_again[m] = _slope([r["vpls"] for r in rs], [r["seconds_again"] for r in rs]) if enough else None
     out["slopes"], out["slopes_again"] = slopes, slopes_again
-    times = sorted({round(r["seconds"], 2) for r in runs if r["method"] == "ALL"})
+    times = [0.1, 0.3, 1.0, 3.0, 10.0]
     out["equal_time"] = {f"{t:g}": {m: _at_time([r["seconds"] for r in runs if r["method"] == m],
                                                 [r["rel_mse"] for r in runs if r["method"] == m], t)
                                     for m in methods} for t in times}
@@ -134,8 +136,8 @@ def summarise(out):
              f"`.venv/bin/python bench/lightcuts.py` on {out['date']} ({out['machine']}, shared machine: timings can be "
              f"off by tens of percent): the Lambert Cornell box (bench/gather_throughput.py) at "
              f"{out['size'][0]}x{out['size'][1]} (one G-buffer point per pixel centre), light-traced VPLs "
-             f"(max_bounces 4, clamp 0.1), one thread. Time of one gather of one VPL set, the VPL tree's build "
-             f"included. rel-MSE against ALL over {out['reference']['sets']} independent sets of "
+             f"(max_bounces 4, clamp 0.1), one thread. Time: CPU seconds of one gather of one VPL set (the VPL "
+             f"tree's build included; wall times in the JSON). rel-MSE against ALL over {out['reference']['sets']} independent sets of "
              f"{out['reference']['paths_per_set']} light paths (VPL noise included: each run gathers one set).", "",
              "## Time against the VPL count", "",
              "Per cell: the first gather of the set (the VPL tree built) / a second one (the tree kept, as for "

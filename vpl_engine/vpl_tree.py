@@ -3,8 +3,8 @@
 The VPLs are the emitters of a light_tree.LightTree, so they share its node bounds (box,
 summed intensity, orientation cone), its bottom-up merge and its importance; its
 topology comes from light_tree.morton_split (one sort of the VPLs' Morton codes, then
-top-down one level at a time: 0.1 s for 100k VPLs where the emitters' split, which
-sorts each level, takes 0.6 s). Each VPL is a point emitter whose intensity is its weight, the channel mean of
+top-down one level at a time: profiled at 109k VPLs, 0.06 s where the emitters' split,
+which sorts every level, takes 0.6 s). Each VPL is a point emitter whose intensity is its weight, the channel mean of
 its radiant power (its power times its albedo at its incoming direction,
 bsdf.feature_albedos), and whose cone is its normal with a cosine's spread (theta_o 0,
 theta_e pi/2); a rough glass VPL, which sends light to both sides, the whole sphere

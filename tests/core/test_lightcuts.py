@@ -240,11 +240,12 @@ def test_lightcuts_error_against_all(glossy):
     # Walter et al.'s criterion bounds each node's error by cut_error of the estimate, not
     # their sum, so a point's error may exceed cut_error (partly occluded clusters whose
     # representatives are all seen, or all hidden). Measured (24x18 Cornell box, 1926
-    # VPLs, 639 nodes per point): quantiles 50/90/99% of 1.2/3.3/6.8%; with glossy VPLs
-    # (gathered by ALL) 0.1/0.4/0.8%. Asserted with some room:
-    assert np.median(error) <= settings.cut_error
-    assert np.quantile(error, 0.9) <= 2 * settings.cut_error
-    assert np.quantile(error, 0.99) <= 4 * settings.cut_error
+    # VPLs, 644 nodes per point): quantiles 50/90/99% of 0.8/2.1/3.1%, 87% of the points
+    # within cut_error; with glossy VPLs (gathered by ALL) 0.1/0.4/0.7%, all within.
+    # Asserted with some room:
+    assert np.median(error) <= 0.5 * settings.cut_error
+    assert np.quantile(error, 0.9) <= 1.5 * settings.cut_error
+    assert np.quantile(error, 0.99) <= 2.5 * settings.cut_error
     assert report.cut_nodes <= settings.max_cut * report.cut_points
     assert report.cut_nodes < 0.5 * report.cut_points * len(vpls)
     assert any("glossy and rough glass VPLs" in w for w in report.warnings) == glossy
