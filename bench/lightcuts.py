@@ -128,7 +128,7 @@ def summarise(out):
         slopes[m] = _slope([r["vpls"] for r in rs], [r["seconds"] for r in rs]) if enough else None
         slopes_again[m] = _slope([r["vpls"] for r in rs], [r["seconds_again"] for r in rs]) if enough else None
     out["slopes"], out["slopes_again"] = slopes, slopes_again
-    times = [0.1, 0.3, 1.0, 3.0, 10.0]
+    times = [0.1, 0.2, 0.5, 1.0, 1.5, 2.0, 5.0]
     out["equal_time"] = {f"{t:g}": {m: _at_time([r["seconds"] for r in runs if r["method"] == m],
                                                 [r["rel_mse"] for r in runs if r["method"] == m], t)
                                     for m in methods} for t in times}
