@@ -607,10 +607,17 @@ class _Gather:
         """Counter-based uniforms per (receiver point, VPL, pass), keyed by the point's
         position bits and the VPL's index in its set: independent of G-buffer order,
         blocks and threads."""
-        bits = np.take(self.rec.position, receiver, axis=0).view(np.uint32).astype(np.uint64)
-        key = (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ \
-            (bits[:, 2] * np.uint64(0x165667B19E3779F9)) ^ (vpl.astype(np.uint64) * np.uint64(0xD1B54A32D192ED03))
+        key = position_keys(np.take(self.rec.position, receiver, axis=0)) ^ \
+            (vpl.astype(np.uint64) * np.uint64(0xD1B54A32D192ED03))
         return sampling.pixel_rng(self.seed, sampling.STREAM_VSL, key, self.pass_index)
+
+
+def position_keys(position):
+    """(N,) uint64 keys of float32 points (N,3) from their bits, for counter-based random
+    numbers that do not depend on the G-buffer's order, blocks or threads."""
+    bits = np.ascontiguousarray(position, np.float32).view(np.uint32).astype(np.uint64)
+    return (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ \
+        (bits[:, 2] * np.uint64(0x165667B19E3779F9))
 
 
 def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel=None, progress=None, stats=None,

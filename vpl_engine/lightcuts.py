@@ -23,8 +23,9 @@ of the tree:
   gathered by gather.gather and added.
 
 A point and a VPL are connected exactly as the gather does (_Gather.pair_bsdf at both
-ends, the same clamp, shadow rays between the ends moved off their surfaces). Points go
-in batches, `connections.threads` workers each running whole batches (gather.in_order),
+ends, the same clamp, shadow rays between the ends moved off their surfaces). The VPL
+tree and the VPLs' _Ends are made on a pass's first call and kept for its further
+G-buffer chunks and AA samples. Points go in batches, `connections.threads` workers each running whole batches (gather.in_order),
 summed in batch order. Virtual spherical lights, and the transposed and squared
 gathers of the distributions, are left to gather.gather.
 """
@@ -33,12 +34,12 @@ import numpy as np
 from . import bsdf, sampling
 # The module, not its function: gather.gather is looked up when called (tests patch it).
 from . import gather as exact
-from .gather import _Ends, _Gather, _add_rows, _dot, _take_params, in_order
+from .gather import _Ends, _Gather, _add_rows, _dot, _take_params, in_order, position_keys
 from .surface import ray_offset
 from .vpl_tree import VPLTree
 
+# The values of settings.GLOBAL_METHODS.
 ALL, STOCHASTIC_LIGHTCUTS, LIGHTCUTS = "ALL", "STOCHASTIC_LIGHTCUTS", "LIGHTCUTS"
-METHODS = (ALL, STOCHASTIC_LIGHTCUTS, LIGHTCUTS)
 # Cut entries (points x nodes) per batch of points: a stochastic cut's entries each hold
 # a few dozen float64 temporaries while they descend; a lightcut's ~64 bytes (only the
 # nodes split in a step take temporaries).
@@ -187,14 +188,6 @@ def _connect(job, rows, cols):
     return out, len(lit)
 
 
-def _point_keys(position):
-    """(N,) uint64 keys of float32 points from their bits: their random numbers do not
-    depend on the G-buffer's order or batches (as gather._Gather._pair_uniforms)."""
-    bits = np.ascontiguousarray(position, np.float32).view(np.uint32).astype(np.uint64)
-    return (bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)) ^ \
-        (bits[:, 2] * np.uint64(0x165667B19E3779F9))
-
-
 def _priority(tree, x, n, node, bound):
     """Stochastic lightcuts' split priority of `node` at points (x, n): the most importance
     with the geometry term at most the clamp's `bound`; 0 at leaves (they do not split)."""
@@ -231,7 +224,7 @@ def _stochastic(gatherer, job, tree, entry_of, rows):
     x, n = job.rec.position[rows].astype(np.float64), job.rec.normal[rows].astype(np.float64)
     cut = stochastic_cut(tree, x, n, size, job.bound)
     point, slot = np.nonzero(cut >= 0)
-    key = _point_keys(job.rec.position[rows])[point] * np.uint64(size) + slot.astype(np.uint64)
+    key = position_keys(job.rec.position[rows])[point] * np.uint64(size) + slot.astype(np.uint64)
     u = sampling.pixel_rng(gatherer.seed, sampling.STREAM_LIGHTCUTS, key, gatherer.pass_index)(0)
     # The clamped G in the child probabilities too: unclamped, the VPLs next to a point
     # take most of them, and the far ones, which carry most of the clamped light, are
