@@ -6,10 +6,11 @@ of the tree:
 
 - STOCHASTIC_LIGHTCUTS (Yuksel 2019): per point a cut of up to `stochastic_cut` nodes,
   refined from the root by splitting the node of largest priority (its importance for
-  the point, LightTree.importance's most with its geometry term capped at the clamp's b);
-  each node of the cut is a stratum: one VPL drawn by descending its subtree with the
-  light tree's child probabilities (LightTree.sample from the node), its connection (one
-  shadow ray) divided by its probability within the node. Unbiased.
+  the point, LightTree.importance's most with its geometry term capped at the clamp's b,
+  times a bound on a glossy receiver's BSDF towards the node); each node of the cut is a
+  stratum: one VPL drawn by descending its subtree with the light tree's child
+  probabilities (LightTree.sample from the node, the same cap and BSDF factor), its
+  connection (one shadow ray) divided by its probability within the node. Unbiased.
 - LIGHTCUTS (Walter et al. 2005): per point a cut refined from the root until every
   node's error bound is under `cut_error` of the estimate, or the cut has `max_cut`
   nodes. A node's estimate is its representative's connection (one shadow ray) times
@@ -188,22 +189,20 @@ def _connect(job, rows, cols):
     return out, len(lit)
 
 
-def _priority(tree, x, n, node, bound):
-    """Stochastic lightcuts' split priority of `node` at points (x, n): the most importance
-    with the geometry term at most the clamp's `bound`; 0 at leaves (they do not split)."""
-    most, _ = tree.lights.importance(x, n, node, bound)
-    return np.where(tree.left[node] >= 0, most, 0.0)
-
-
-def stochastic_cut(tree, x, n, size, bound):
+def stochastic_cut(tree, x, n, size, bound, scale):
     """(P, size) node ids of each point's cut (-1 past its end): from the root, the node of
-    largest _priority split into its children until the cut has `size` nodes or none
-    has a positive priority."""
+    largest priority (its most importance, geometry factor capped at the clamp's `bound`,
+    times scale(points, nodes) unless that is None) split into its children until the cut
+    has `size` nodes or none has a positive priority (leaves have none)."""
     count = len(x)
+
+    def priority_of(point, node):
+        most, _ = tree.lights.importance(x[point], n[point], node, bound)
+        return np.where(tree.left[node] >= 0, most if scale is None else most * scale(point, node), 0.0)
     cut = np.full((count, size), -1, np.int64)
     cut[:, 0] = 0
     priority = np.zeros((count, size))
-    priority[:, 0] = _priority(tree, x, n, cut[:, 0], bound)
+    priority[:, 0] = priority_of(np.arange(count), cut[:, 0])
     for k in range(1, size):
         j = np.argmax(priority, axis=1)
         go = np.flatnonzero(priority[np.arange(count), j] > 0)
@@ -211,18 +210,36 @@ def stochastic_cut(tree, x, n, size, bound):
             break
         j = j[go]
         left = tree.left[cut[go, j]]
-        both = _priority(tree, np.concatenate([x[go], x[go]]), np.concatenate([n[go], n[go]]),
-                         np.concatenate([left, left + 1]), bound)
+        both = priority_of(np.concatenate([go, go]), np.concatenate([left, left + 1]))
         cut[go, j], cut[go, k] = left, left + 1
         priority[go, j], priority[go, k] = both[:len(go)], both[len(go):]
     return cut
+
+
+def _bsdf_scale(tree, job, rows, x, n):
+    """scale(points, nodes) of the stochastic cut and descent at receivers `rows`: the
+    channel mean of receiver_bound (the receiver's lobe towards the node: without it a
+    VPL in a sharp highlight is drawn rarely, with a large weight: on the glossy test box
+    it cuts the rel-MSE of a 64-node gather 12x at 2.3x its time), 1 at rough glass
+    receivers (whose glass lobe it does not bound). None without glossy receivers: a
+    Lambert receiver's bound is the same towards every node."""
+    receiver = _ReceiverBound(job.rec, rows)
+    glass = rows >= job.rec.first_glass
+    if not np.any(receiver.glossy & ~glass):
+        return None
+
+    def scale(point, node):
+        towards, spread, theta_x, _ = _directions(tree.lights, x, n, point, node)
+        return np.where(glass[point], 1.0, receiver_bound(receiver, point, towards, spread, theta_x).mean(axis=1))
+    return scale
 
 
 def _stochastic(gatherer, job, tree, entry_of, rows):
     """(radiance (P,3), cut nodes, shadow rays) of receivers `rows` by stochastic lightcuts."""
     size = gatherer.cut_size
     x, n = job.rec.position[rows].astype(np.float64), job.rec.normal[rows].astype(np.float64)
-    cut = stochastic_cut(tree, x, n, size, job.bound)
+    scale = _bsdf_scale(tree, job, rows, x, n)
+    cut = stochastic_cut(tree, x, n, size, job.bound, scale)
     point, slot = np.nonzero(cut >= 0)
     key = position_keys(job.rec.position[rows])[point] * np.uint64(size) + slot.astype(np.uint64)
     u = sampling.pixel_rng(gatherer.seed, sampling.STREAM_LIGHTCUTS, key, gatherer.pass_index)(0)
@@ -230,7 +247,9 @@ def _stochastic(gatherer, job, tree, entry_of, rows):
     # take most of them, and the far ones, which carry most of the clamped light, are
     # drawn rarely and weigh much (bench/lightcuts.py --quick, 16x12 Cornell box: 0-13%
     # lower rel-MSE, and no 8x outlier at 64 nodes of 10,896 VPLs).
-    emitter, probability = tree.lights.sample(x[point], n[point], u, start=cut[point, slot], bound=job.bound)
+    emitter, probability = tree.lights.sample(x[point], n[point], u, start=cut[point, slot], bound=job.bound,
+                                              scale=None if scale is None else
+                                              lambda entries, node: scale(point[entries], node))
     drawn = np.flatnonzero(emitter >= 0)
     value, rays = _connect(job, rows[point[drawn]], entry_of[tree.vpls[emitter[drawn]]])
     out = np.zeros((len(rows), 3))
@@ -258,24 +277,24 @@ def _angle(a, b):
     return np.arccos(np.clip(_dot(a, b), -1.0, 1.0))
 
 
-def node_bound(tree, receiver, x, n, point, node, clamp):
-    """(K,3) upper bound of the connections of Lambert VPLs under `node` (K,) to points
-    `point` (K,) (rows of x, n and the _ReceiverBound `receiver`), visibility 1: radiant
-    power / pi x f_x bound x min(b, cos_x bound cos_y bound / d_min^2), over the node's
-    box (its bounding sphere for the angles) and cone. 0 at leaves (their estimate is exact)."""
-    lights = tree.lights
-    xp, nx = x[point], n[point]
-    d_min2 = np.sum(np.square(np.maximum(lights.lo[node] - xp, 0) + np.maximum(xp - lights.hi[node], 0)), axis=1)
+def _directions(lights, x, n, point, node):
+    """Towards the boxes of nodes `node` (K,) from points `point` (K,) (rows of x, n): the
+    unit direction to the box centre, the half-angle of the cone of directions to its
+    bounding sphere (pi from inside), the angle of the centre from the normal, and the
+    squared distance to the box (0 inside)."""
+    xp = x[point]
     to_centre = lights._centre[node] - xp
     d2 = _dot(to_centre, to_centre)
     towards = to_centre / np.sqrt(np.maximum(d2, 1e-300))[:, None]
     r2 = lights._radius2[node]
-    # Half-angle of the cone of directions to the box's bounding sphere (pi from inside).
     spread = np.where(d2 <= r2, np.pi, np.arcsin(np.sqrt(np.minimum(1.0, r2 / np.maximum(d2, 1e-300)))))
-    theta_x = _angle(nx, towards)
-    cos_x = np.cos(np.clip(theta_x - spread, 0.0, 0.5 * np.pi))
-    cos_y = np.cos(np.clip(_angle(lights.axis[node], -towards) - lights.theta_o[node] - spread, 0.0, 0.5 * np.pi))
-    geometry = np.minimum(clamp, np.divide(cos_x * cos_y, d_min2, out=np.full(len(node), np.inf), where=d_min2 > 0))
+    d_min2 = np.sum(np.square(np.maximum(lights.lo[node] - xp, 0) + np.maximum(xp - lights.hi[node], 0)), axis=1)
+    return towards, spread, _angle(n[point], towards), d_min2
+
+
+def receiver_bound(receiver, point, towards, spread, theta_x):
+    """(K,3) upper bound of the receivers' f_x (without the cosine) towards the boxes
+    _directions describes, for points `point` (K,) of the _ReceiverBound `receiver`."""
     f = receiver.diffuse[point]
     glossy = np.flatnonzero(receiver.glossy[point])
     if len(glossy):
@@ -292,7 +311,20 @@ def node_bound(tree, receiver, x, n, point, node, clamp):
                    * np.maximum(np.sqrt(alpha2), cos_i * (1.0 + np.sqrt(1.0 - alpha2))))
         f = f.copy()
         f[glossy] += receiver.spec[p] * s[:, None]
-    bound = tree.radiant[node] / np.pi * f * geometry[:, None]
+    return f
+
+
+def node_bound(tree, receiver, x, n, point, node, clamp):
+    """(K,3) upper bound of the connections of Lambert VPLs under `node` (K,) to points
+    `point` (K,) (rows of x, n and the _ReceiverBound `receiver`), visibility 1: radiant
+    power / pi x f_x bound x min(b, cos_x bound cos_y bound / d_min^2), over the node's
+    box (its bounding sphere for the angles) and cone. 0 at leaves (their estimate is exact)."""
+    lights = tree.lights
+    towards, spread, theta_x, d_min2 = _directions(lights, x, n, point, node)
+    cos_x = np.cos(np.clip(theta_x - spread, 0.0, 0.5 * np.pi))
+    cos_y = np.cos(np.clip(_angle(lights.axis[node], -towards) - lights.theta_o[node] - spread, 0.0, 0.5 * np.pi))
+    geometry = np.minimum(clamp, np.divide(cos_x * cos_y, d_min2, out=np.full(len(node), np.inf), where=d_min2 > 0))
+    bound = tree.radiant[node] / np.pi * receiver_bound(receiver, point, towards, spread, theta_x) * geometry[:, None]
     return np.where((lights.left[node] >= 0)[:, None], bound, 0.0)
 
 

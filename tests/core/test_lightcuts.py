@@ -4,8 +4,8 @@ gather (gather.gather, the ALL method).
 - Tree: every inner node's radiant power and weight are its children's sums, its box and
   cone bound theirs, every VPL is one leaf; a node's representative is one of its VPLs,
   drawn in proportion to their weights.
-- STOCHASTIC_LIGHTCUTS is unbiased: with cuts of 16 nodes, over 64 seeds (256 at glossy
-  and rough glass receivers, whose estimates are heavy-tailed) the mean of each of 8
+- STOCHASTIC_LIGHTCUTS is unbiased: with cuts of 16 nodes, over 64 seeds (256 at rough
+  glass receivers, whose estimates are heavy-tailed) the mean of each of 8
   pixel blocks' sums is within 4 standard errors (plus 2e-3 for the float32 kernel of
   ALL) of ALL's, per channel, clamped and not, at diffuse, glossy (layered, bumped) and
   rough glass receivers (and rough glass VPLs).
@@ -153,11 +153,11 @@ def test_stochastic_lightcuts_is_unbiased(case, clamp):
     vpl_materials = (lambda p, rng: _add_rough_glass(p, rng, np.arange(len(p)) % 5 == 0, bare=True)) \
         if case == "rough glass" else None
     scene, accel, vpls, points, connections = _scene_run(case == "glossy", receivers, vpl_materials, clamp)
-    # Glossy and rough glass connections are heavy-tailed (the importance does not know the
-    # receiver's lobe: a VPL in a sharp highlight is drawn rarely, with a large weight):
-    # more seeds, so that the standard error is a fair estimate of the spread (at 64 seeds
-    # a glossy block was 10 standard errors low, at 256 within 1).
-    seeds = 64 if case == "diffuse" else 256
+    # Rough glass connections are heavy-tailed (sharp lobes at both ends, which the
+    # importance does not know): more seeds, so that the standard error is a fair
+    # estimate of the spread. (Glossy ones were too before the receiver's lobe was in the
+    # importance: a block 10 standard errors low at 64 seeds, within 1 at 256.)
+    seeds = 256 if case == "rough glass" else 64
     with accel:
         exact = _block_sums(gather(accel, vpls, points, connections, scene.radius, 0).astype(np.float64), points)
         sums = np.stack([_block_sums(CutGather(STOCHASTIC_LIGHTCUTS, vpls, seed, 0, 16, 0.02)(
