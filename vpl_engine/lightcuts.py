@@ -95,10 +95,16 @@ class CutGather:
         return self.tree
 
     def __call__(self, accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel=None, progress=None,
-                 stats=None, transposed=False, squared=False, from_emitter=None):
-        if transposed or squared or connections.spherical:
+                 stats=None, transposed=False, squared=False, from_emitter=None, **split):
+        """gather.gather's arguments; `split`: its opt-in keywords that split the result
+        (by light group, by receiver lobe), which the cuts do not: given, gather.gather
+        runs."""
+        if transposed or squared or connections.spherical or any(split.values()):
+            if any(split.values()):
+                _warn(self.report, f"{self.method} does not split the global component "
+                                   f"({', '.join(k for k, v in split.items() if v)}): its gather sums every VPL (ALL)")
             return exact.gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel, progress,
-                                stats, transposed, squared, from_emitter)
+                                stats, transposed, squared, from_emitter, **split)
         out = np.zeros((len(gbuffer.position), 3), np.float32)
         receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
         if self.method == LIGHTCUTS:

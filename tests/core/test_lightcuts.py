@@ -279,3 +279,19 @@ def test_render_reports_the_cut_size():
     # pixels, whose noise (16 VPLs a point) is ~5% of the image mean.
     exact = vpl_engine.render(scene, replace(settings, global_method="ALL"))["VPL Global"][..., :3].mean()
     assert abs(result["VPL Global"][..., :3].mean() / exact - 1) < 0.2
+
+
+def test_split_results_fall_back_to_all(monkeypatch):
+    # gather.gather's opt-in keywords that split its result (light groups, lobes) go to it.
+    from vpl_engine import gather as gather_module
+    calls = []
+    monkeypatch.setattr(gather_module, "gather", lambda *args, **kw: calls.append(kw) or "exact")
+    report = RenderReport(None)
+    rng = np.random.default_rng(0)
+    vpls = synthetic_vpls(np.zeros((2, 3)), rng)
+    gatherer = CutGather(STOCHASTIC_LIGHTCUTS, vpls, 0, 0, 8, 0.02, report)
+    connections = Connections(bound=1.0)
+    assert gatherer(None, vpls, None, connections, 1.0, 0, groups=3) == "exact"
+    assert calls[0]["groups"] == 3
+    assert report.warnings == ["STOCHASTIC_LIGHTCUTS does not split the global component (groups): its gather "
+                               "sums every VPL (ALL)"]
