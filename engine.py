@@ -74,13 +74,26 @@ def flag_owner(view_layer, flag):
     return (owner, name) if owner is not None and hasattr(owner, name) else (None, None)
 
 
-def enabled_passes(view_layer):
-    """The passes Blender gets for `view_layer`: the light passes, and the data passes
-    whose View Layer > Passes flag is on (Cycles' flags)."""
+def enabled_passes(scene, view_layer):
+    """The passes Blender gets for `view_layer` of `scene`: the light passes, the data
+    passes whose View Layer > Passes flag is on (Cycles' flags) and those of the settings
+    on (Noisy Image with Denoise)."""
     def on(flag):
         owner, name = flag_owner(view_layer, flag)
         return owner is not None and getattr(owner, name)
-    return [spec for spec in PASSES if not spec.is_data or on(spec.view_layer_flag)]
+    return [spec for spec in PASSES if (on(spec.view_layer_flag) if spec.is_data else
+                                        spec.setting is None or getattr(scene.vpl, spec.setting))]
+
+
+def oidn_folders():
+    """Where Blender keeps its OpenImageDenoise library: `lib/` beside the version folder
+    (Linux, macOS's Contents/Resources, the bpy module), `blender.shared/` (Windows), or
+    beside the binary."""
+    top = os.path.dirname(bpy.utils.resource_path('LOCAL'))
+    folders = [os.path.join(top, "lib"), os.path.join(top, "blender.shared")]
+    if bpy.app.binary_path:
+        folders.append(os.path.dirname(bpy.app.binary_path))
+    return folders
 
 
 def world_mist(scene):
@@ -213,7 +226,7 @@ class VPLRenderEngine(bpy.types.RenderEngine):
             session.close()
 
     def update_render_passes(self, scene=None, renderlayer=None):
-        for spec in enabled_passes(renderlayer):
+        for spec in enabled_passes(scene, renderlayer):
             self.register_pass(scene, renderlayer, spec.name, spec.channels, spec.chanid, spec.kind)
 
     # ------------------------------------------------------------------ final and preview renders
@@ -238,9 +251,9 @@ class VPLRenderEngine(bpy.types.RenderEngine):
             result = self.begin_result(0, 0, width, height, layer=depsgraph.view_layer.name)
             feedback.result, feedback.layer = result, result.layers[0]
             data_passes = () if self.is_preview else \
-                tuple(spec.name for spec in enabled_passes(depsgraph.view_layer) if spec.is_data)
+                tuple(spec.name for spec in enabled_passes(depsgraph.scene, depsgraph.view_layer) if spec.is_data)
             rendered = session.render(settings, None if self.is_preview else feedback, self.test_break,
-                                      data_passes, world_mist(depsgraph.scene))
+                                      data_passes, world_mist(depsgraph.scene), oidn_folders())
             write_passes(result.layers[0], rendered.passes)
             self.report_warnings(rendered.report.warnings, reported)
             if not self.is_preview:   # what ran and what it took, for the console and farm logs

@@ -16,7 +16,7 @@ _WORDS = {"aa": "AA", "vpl": "VPL", "vpls": "VPLs", "vsl": "VSL", "mb": "(MB)"}
 _LABELS = {"num_vpls": "VPLs", "use_vsl": "Virtual Spherical Lights", "use_local": "Local VPLs",
            "local_method": "Method", "local_per_pixel": "Per Pixel", "local_tile_size": "Tile Size",
            "local_visibility": "Exact Visibility", "local_clamp": "Connection Clamp",
-           "auto_samples": "Automatic Samples"}
+           "auto_samples": "Automatic Samples", "use_denoising": "Denoise"}
 _CHOICES = {
     "AUTO": ("Automatic", "Chosen by a pilot: rejection sampling towards the camera where it predicts a far "
                           "lower variance than light tracing (a room lit through a door), light tracing otherwise"),
@@ -65,7 +65,7 @@ PRESETS = {key: (name, description, {field: changes.get(field, FIELDS[field].def
 # fraction of a second each.
 MATERIAL_PREVIEW = dict(auto_samples=False, time_limit=0.0, distribution="LIGHT_TRACING", aa_samples=4,
                         direct_samples=1, global_samples=1, num_vpls=64, vpl_passes=1, max_bounces=2,
-                        max_specular_depth=4, camera_points=64, use_local=False)
+                        max_specular_depth=4, camera_points=64, use_local=False, use_denoising=False)
 
 
 def label(name):

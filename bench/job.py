@@ -41,6 +41,9 @@ def configure(scene, job):
     elif job["engine"] == "vpl":
         film = {} if default_filter else {"pixel_filter": PIXEL_FILTER[0], "filter_width": PIXEL_FILTER[1]}
         configure_vpl(scene, max_bounces=job["bounces"], threads=job["threads"], **film, **job["settings"])
+        if job.get("denoising_data"):   # the guides, for denoisers run on the passes afterwards
+            for view_layer in scene.view_layers:
+                view_layer.cycles.denoising_store_passes = True
     else:
         raise ValueError(f"unknown engine {job['engine']!r}")
 

@@ -5,6 +5,7 @@ from bl_operators.presets import AddPresetBase
 from ..properties import PRESET_SETTINGS, PRESETS, apply_settings
 from ..vpl_engine.settings import FIELDS
 from .comparison import VPL_OT_render_comparison
+from .denoise_nodes import VPL_OT_add_denoise_nodes
 from .vpls import VPL_OT_show_vpls
 
 # The preset menu (ui.panels) and the folder of the user's presets under scripts/presets.
@@ -90,7 +91,8 @@ class VPL_OT_add_preset(AddPresetBase, bpy.types.Operator):
         return super().execute(context)
 
 
-CLASSES = (VPL_OT_reset_settings, VPL_OT_apply_preset, VPL_OT_add_preset, VPL_OT_show_vpls, VPL_OT_render_comparison)
+CLASSES = (VPL_OT_reset_settings, VPL_OT_apply_preset, VPL_OT_add_preset, VPL_OT_show_vpls, VPL_OT_render_comparison,
+           VPL_OT_add_denoise_nodes)
 
 
 def register():

@@ -2,14 +2,15 @@
 
     vpl-render [FILE.blend] [-S SCENE] [-E ENGINE] [-o PATH] [-F FORMAT] [-x 0|1]
                [-s START] [-e END] [-j STEP] (-f FRAMES | -a)
-               [--scene SCRIPT.py] [--resolution WxH] [-- name=value ...]
+               [--scene SCRIPT.py] [--resolution WxH] [--denoise] [-- name=value ...]
 
 The Blender flags mean what they mean for `blender -b` (`-o` with `#` frame padding and
 `//` relative to the blend file, `-f 1,3,5..7`, `+N`/`-N` relative to the frame range),
 except that the options take effect together rather than in order, the engine defaults
 to VPL_RENDER, and without `-f`/`-a` the current frame is rendered. Non-Blender
 additions: `--scene` builds the scene with a Python file's `build(scene)` instead of
-opening a blend file, `--resolution` overrides the output size, and `name=value`
+opening a blend file, `--resolution` overrides the output size, `--denoise` sets
+use_denoising (the EXR gets the Noisy Image pass too), and `name=value`
 settings after `--` override `scene.vpl` (see vpl_engine.settings.FIELDS).
 
 With neither FILE nor --scene it renders the built-in Cornell box
@@ -62,6 +63,8 @@ def make_parser():
     p.add_argument("--scene", dest="script", metavar="SCRIPT.py",
                    help="build the scene with the script's build(scene) instead of opening FILE (not in Blender)")
     p.add_argument("--resolution", metavar="WxH", help="output resolution in pixels (not in Blender)")
+    p.add_argument("--denoise", action="store_true",
+                   help="denoise Combined (use_denoising=1); the noisy one is the Noisy Image pass (not in Blender)")
     return p
 
 
@@ -190,6 +193,8 @@ def configure(scene, args, overrides):
         value = getattr(args, name)
         if value is not None:
             setattr(scene, "frame_" + name, value)
+    if args.denoise:
+        scene.vpl.use_denoising = True
     for name, value in overrides.items():
         setattr(scene.vpl, name, value)
 

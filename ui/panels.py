@@ -2,7 +2,7 @@
 import bpy
 
 from ..engine import VPLRenderEngine, flag_owner
-from ..operators import (PRESET_MENU, PRESET_SUBDIR, VPL_OT_add_preset, VPL_OT_apply_preset,
+from ..operators import (PRESET_MENU, PRESET_SUBDIR, VPL_OT_add_denoise_nodes, VPL_OT_add_preset, VPL_OT_apply_preset,
                          VPL_OT_render_comparison, VPL_OT_reset_settings, VPL_OT_show_vpls)
 from ..properties import PRESETS
 from ..vpl_engine.passes import DENOISING_FLAG, MATERIAL_INDEX, OBJECT_INDEX, PASSES
@@ -13,6 +13,7 @@ ENGINE = VPLRenderEngine.bl_idname
 LAYOUT = (
     ("Sampling", None, ("noise_threshold", "time_limit", "auto_samples", "aa_samples", "direct_samples",
                         "emission_samples", "global_samples", "pixel_filter", "filter_width", "seed"), False),
+    ("Denoise", "use_denoising", (), True),
     ("Light Paths", None, ("max_bounces", "max_specular_depth"), False),
     ("VPLs", None, ("distribution", "num_vpls", "vpl_passes", "interleave_passes", "camera_points",
                     "relative_contributions", "contribution_floor", "metropolis_floor",
@@ -22,6 +23,9 @@ LAYOUT = (
                                  "local_glass_samples", "local_near_samples", "local_clamp"), False),
     ("Performance", None, ("threads", "memory_budget_mb"), True),
 )
+
+# Sub-panels: label -> the label of the panel they sit in (Cycles' Sampling > Denoise).
+PARENTS = {"Denoise": "Sampling"}
 
 # A property greyed out unless another one has one of the given values.
 ACTIVE_IF = {
@@ -124,13 +128,19 @@ def _draw_presets_and_reset(self, context):
     self.layout.operator(VPL_OT_reset_settings.bl_idname, text="", icon='LOOP_BACK', emboss=False)
 
 
+def _idname(label):
+    return "VPL_PT_" + label.lower().replace(" ", "_")
+
+
 def _panel(index, label, header_property, properties, closed):
     attrs = dict(bl_label=label, header_property=header_property, properties=properties)
     if closed:
         attrs["bl_options"] = {'DEFAULT_CLOSED'}
     if index == 0:
         attrs["draw_header_preset"] = _draw_presets_and_reset
-    return type("VPL_PT_" + label.lower().replace(" ", "_"), (VPLPanel, bpy.types.Panel), attrs)
+    if label in PARENTS:
+        attrs["bl_parent_id"] = _idname(PARENTS[label])
+    return type(_idname(label), (VPLPanel, bpy.types.Panel), attrs)
 
 
 CLASSES = tuple(_panel(index, *entry) for index, entry in enumerate(LAYOUT))
@@ -178,6 +188,18 @@ class VPL_PT_passes_data(VPLPanel, bpy.types.Panel):
                     col.prop(owner, name, **({"text": "Denoising Data"} if flag == DENOISING_FLAG else {}))
 
 
+class VPL_PT_passes_denoise(VPLPanel, bpy.types.Panel):
+    """View Layer > Passes > Denoise: a compositor Denoise node tree fed by the Denoising
+    Data passes, the alternative to Render > Sampling > Denoise"""
+    bl_label = "Denoise"
+    bl_context = "view_layer"
+    bl_parent_id = "VIEWLAYER_PT_layer_passes"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        self.layout.operator(VPL_OT_add_denoise_nodes.bl_idname, icon='NODE_COMPOSITING')
+
+
 class VPL_PT_passes_light(VPLPanel, bpy.types.Panel):
     """View Layer > Passes > Light: Cycles' Emission and Environment flags, under Cycles'
     heading (this engine has none of Cycles' other light passes)"""
@@ -195,7 +217,7 @@ class VPL_PT_passes_light(VPLPanel, bpy.types.Panel):
 
 # Registered besides the settings panels (which draw FIELDS only).
 EXTRA_CLASSES = (VPL_MT_presets, VPL_PT_inspect, VPL_PT_performance_final_render, VPL_PT_passes_data,
-                 VPL_PT_passes_light)
+                 VPL_PT_passes_light, VPL_PT_passes_denoise)
 
 
 def standard_panels():

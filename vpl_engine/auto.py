@@ -37,7 +37,8 @@ import numpy as np
 from .distribute.contribution import pass_pilot, useful_count
 from .distribute.rejection import acceptance_probability, equal_share_target
 from .passes import ALL_ROUNDS, COMBINED, DATA_PASSES, DIRECT, GLOBAL, LOCAL
-from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE, make_plan
+from .plan import (DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE, make_plan,
+                   planned_data_passes)
 from .report import RenderResult
 from .resources import ResourceError
 from .settings import FIELDS
@@ -211,7 +212,7 @@ class AutoRender:
         self.session, self.settings, self.progress = session, settings, progress
         self.poll_cancel = cancel or (lambda: False)
         self.data_passes, self.mist, self.clock = data_passes, mist, clock
-        self.all_rounds = tuple(name for name in data_passes if name in ALL_ROUNDS)
+        self.all_rounds = tuple(name for name in planned_data_passes(settings, data_passes) if name in ALL_ROUNDS)
         self.scene = session.scene
         self.uses_global = settings.max_bounces > 0 and (settings.num_vpls > 0 or settings.auto_samples)
         self.uses_local = self.uses_global and settings.use_local

@@ -21,6 +21,9 @@ class PassSpec:
     panel: str = "Data"           # the View Layer > Passes panel drawing the flag, Cycles' one
     # Averaged over the AA samples of every automatic round (auto.py), else the first round's.
     all_rounds: bool = False
+    # The setting (settings.FIELDS) whose render has this pass, made after the render (not a
+    # data pass, not a component of Combined); None: not such a pass.
+    setting: str = None
 
     @property
     def is_data(self):
@@ -42,6 +45,7 @@ ENVIRONMENT = "Environment"
 DENOISING_NORMAL = "Denoising Normal"
 DENOISING_ALBEDO = "Denoising Albedo"
 DENOISING_DEPTH = "Denoising Depth"
+NOISY_IMAGE = "Noisy Image"
 # Cycles' Denoising Data: one flag (of the view layer's Cycles settings) for the three.
 DENOISING_FLAG = "cycles.denoising_store_passes"
 
@@ -63,13 +67,15 @@ PASSES = (
     PassSpec(DENOISING_NORMAL, 3, "XYZ", "VECTOR", DENOISING_FLAG, all_rounds=True),
     PassSpec(DENOISING_ALBEDO, 3, "RGB", "COLOR", DENOISING_FLAG, all_rounds=True),
     PassSpec(DENOISING_DEPTH, 1, "Z", "VALUE", DENOISING_FLAG, all_rounds=True),
+    # Cycles' Combined before its denoiser (denoise.py).
+    PassSpec(NOISY_IMAGE, 4, "RGBA", "COLOR", setting="use_denoising"),
 )
 
 DATA_PASSES = tuple(p.name for p in PASSES if p.is_data)
 DENOISING_PASSES = (DENOISING_NORMAL, DENOISING_ALBEDO, DENOISING_DEPTH)
 
 # Passes whose RGB sum is Combined's RGB.
-COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED and not p.is_data)
+COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED and not p.is_data and p.setting is None)
 
 ALL_ROUNDS = tuple(p.name for p in PASSES if p.all_rounds)
 

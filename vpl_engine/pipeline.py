@@ -367,7 +367,7 @@ class Render:
         combined = out[DIRECT] + out[GLOBAL] + out[LOCAL]
         alpha = np.ones((self.h, self.w, 1), np.float32)
         out[COMBINED] = combined
-        images = {spec.name: np.concatenate([out[spec.name], alpha], axis=2) for spec in PASSES if not spec.is_data}
+        images = {spec.name: np.concatenate([out[spec.name], alpha], axis=2) for spec in PASSES if spec.name in out}
         if self.data_film is not None:
             images.update(self.data_film.images(self.direct_count, self.h, self.w))
         return images

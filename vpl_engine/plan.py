@@ -14,7 +14,7 @@ import numpy as np
 from . import resources
 from .data_passes import check_names
 from .gather import Connections
-from .passes import BY_NAME, Mist
+from .passes import BY_NAME, DENOISING_PASSES, Mist
 
 EMISSION, DIRECT, GLOBAL, LOCAL = "emission", "direct", "global", "local"
 
@@ -69,11 +69,19 @@ class Plan:
         return ", ".join(parts)
 
 
+def planned_data_passes(settings, data_passes):
+    """The data passes a render with `settings` records: those asked for (`data_passes`,
+    checked), and the Denoising Data, the denoiser's guides (denoise.py), when it runs;
+    in the table's order."""
+    return check_names(tuple(data_passes) + (DENOISING_PASSES if settings.use_denoising else ()))
+
+
 def make_plan(scene, settings, kept_bytes=0, data_passes=(), mist=None):
     """The Plan of rendering `scene` with `settings` (with `kept_bytes` of VPL sets kept
     by the session) and the data passes `data_passes` (names, with the passes.Mist `mist`
-    for the Mist pass); ResourceError (before any work) if it cannot fit the memory budget."""
-    data_passes = check_names(data_passes)
+    for the Mist pass; the denoiser's guides are added, planned_data_passes); ResourceError
+    (before any work) if it cannot fit the memory budget."""
+    data_passes = planned_data_passes(settings, data_passes)
     radius = scene.radius
     uses_global = settings.max_bounces > 0 and settings.num_vpls > 0
     connections = tuple(Connections.of(settings, radius, k) for k in range(settings.vpl_passes)) if uses_global else ()

@@ -150,10 +150,13 @@ class Session:
         self._vpl_sets.pop(_vpl_key(settings, pass_index), None)
 
     # ------------------------------------------------------------------ rendering
-    def render(self, settings=None, progress=None, cancel=None, data_passes=(), mist=None):
+    def render(self, settings=None, progress=None, cancel=None, data_passes=(), mist=None, oidn_folders=()):
         """Render the camera window with `settings` (defaults when None) -> RenderResult,
         with the data passes named in `data_passes` (passes.DATA_PASSES; the Mist pass
         shaped by the passes.Mist `mist`, Blender's defaults when None) besides the light passes.
+        With settings.use_denoising, Combined is denoised at the end (denoise.py; the
+        OpenImageDenoise library looked for in the folders `oidn_folders`) and the noisy
+        one is the Noisy Image pass; the partial images stay noisy.
 
         `progress(fraction, text, partial)` is called after every work unit (partial: the
         passes so far at the end of a sample, pass or batch, else None); `cancel()` is
@@ -163,9 +166,14 @@ class Session:
         settings = Settings() if settings is None else settings
         if settings.auto_samples or settings.distribution == "AUTO" or settings.time_limit > 0:
             from .auto import AutoRender
-            return AutoRender(self, settings, progress, cancel, data_passes, mist).run()
-        self.report = self.new_report(make_plan(self.scene, settings, self.kept_vpl_bytes, data_passes, mist))
-        return RenderResult(self.render_plan(self.report.plan, settings, progress, cancel), self.report)
+            result = AutoRender(self, settings, progress, cancel, data_passes, mist).run()
+        else:
+            self.report = self.new_report(make_plan(self.scene, settings, self.kept_vpl_bytes, data_passes, mist))
+            result = RenderResult(self.render_plan(self.report.plan, settings, progress, cancel), self.report)
+        if settings.use_denoising:
+            from .denoise import finish
+            finish(result, data_passes, oidn_folders, settings.thread_count)
+        return result
 
     def new_report(self, plan):
         """A RenderReport for a render starting now, of `plan`."""
@@ -190,7 +198,7 @@ def _vpl_key(settings, pass_index):
     return tuple(getattr(settings, name) for name in names) + (pass_index,)
 
 
-def render(scene, settings=None, progress=None, cancel=None, data_passes=(), mist=None):
+def render(scene, settings=None, progress=None, cancel=None, data_passes=(), mist=None, oidn_folders=()):
     """One render of `scene` in a session of its own -> RenderResult."""
     with Session(scene) as session:
-        return session.render(settings, progress, cancel, data_passes, mist)
+        return session.render(settings, progress, cancel, data_passes, mist, oidn_folders)

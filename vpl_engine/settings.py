@@ -63,6 +63,7 @@ FIELDS = {
     "local_glass_samples": Field(2, 1, 256, "Local VPLs per batch at each rough glass point the camera sees (transmission 0.5 or more): it takes all its indirect light from local VPLs of its own (traced through it, as a path tracer does), as the global VPLs' short connections through it are spiky"),
     "local_near_samples": Field(2, 0, 256, "Extra local VPLs per batch at each camera point that faces a surface closer than a quarter of the clamp distance along its normal (a ceiling above a light hung just below it, a floor under an object): the clamp removes most of their indirect light, which their tiles' few local VPLs near them carry noisily; 0 = none"),
     "local_clamp": Field(0.1, 0.0, 100.0, "Scale-free clamp on the connections of local VPLs to the global VPLs, as Clamp: removes rare bright spikes near VPLs; a compensation path one bounce further puts back most of the energy it removes. 0 keeps them unclamped, so Global + Local is the unclamped image"),
+    "use_denoising": Field(False, description="Denoise the final Combined with OpenImageDenoise (the library Blender ships; the engine's own a-trous filter where none is found), guided by the Denoising Albedo and Normal it renders for it, as Cycles' Denoise; the noisy image is kept as the Noisy Image pass, the VPL passes stay noisy"),
     "seed": Field(0, 0, 2**31 - 1, "Random seed: the same seed gives the same image bit for bit"),
     "threads": Field(0, 0, 1024, "Worker threads for ray queries; 0 uses all cores"),
     "memory_budget_mb": Field(2048, 64, 1 << 20, "Upper bound for the renderer's working memory; work is chunked to stay under it"),
@@ -106,6 +107,7 @@ class Settings:
     local_glass_samples: int = FIELDS["local_glass_samples"].default
     local_near_samples: int = FIELDS["local_near_samples"].default
     local_clamp: float = FIELDS["local_clamp"].default
+    use_denoising: bool = FIELDS["use_denoising"].default
     seed: int = FIELDS["seed"].default
     threads: int = FIELDS["threads"].default
     memory_budget_mb: int = FIELDS["memory_budget_mb"].default

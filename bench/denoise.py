@@ -1,0 +1,108 @@
+"""Which denoiser route suits VPL noise: one render per scene and budget, every route
+applied to its passes afterwards, all measured against the cached Cycles reference.
+
+    .venv/bin/python bench/denoise.py [SCENE@WxH ...] [--limits 3 10] [--scale 0.5] [--out DIR]
+
+Ours renders with its defaults and a time limit (automatic samples), the Denoising Data
+passes on; the routes (vpl_engine.denoise's building blocks):
+- noisy: Combined as rendered;
+- oidn: OpenImageDenoise on Combined, albedo + normal guides prefiltered (Cycles' Accurate);
+- atrous: the a-trous filter on demodulated Global + Local and on demodulated Direct;
+- atrous_indirect: the a-trous filter on demodulated Global + Local, Direct as rendered;
+- atrous_then_oidn: OIDN on Direct + the a-trous-filtered indirect;
+- oidn_split: OIDN on Direct and on Global + Local separately, summed.
+Writes denoise.json and denoise.md to --out (bench/results/).
+"""
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+BENCH = Path(__file__).resolve().parent
+REPO = BENCH.parent
+sys.path[:0] = [str(REPO), str(REPO / "tests"), str(BENCH)]
+
+import metrics  # noqa: E402
+import scenes  # noqa: E402
+from run import base_job, reference, run_job  # noqa: E402
+from vpl_engine import denoise, oidn  # noqa: E402
+from vpl_engine.passes import COMBINED, DENOISING_ALBEDO, DENOISING_DEPTH, DENOISING_NORMAL, DIRECT, GLOBAL, LOCAL  # noqa: E402
+
+DEFAULT_SCENES = [scenes.CORNELL[0], scenes.CORNELL[1]]
+OIDN_LIBRARY = oidn.find_library([str(REPO / ".venv/lib/python3.11/site-packages/bpy/lib")])
+
+
+def routes(passes, threads):
+    """{route: RGB image} of one render's passes."""
+    albedo, normal = passes[DENOISING_ALBEDO], passes[DENOISING_NORMAL]
+    depth = passes[DENOISING_DEPTH][..., 0]
+    direct = passes[DIRECT][..., :3]
+    indirect = passes[GLOBAL][..., :3] + passes[LOCAL][..., :3]
+
+    def run_oidn(image):
+        return oidn.denoise(image, albedo, normal, OIDN_LIBRARY, threads)
+    filtered_indirect = denoise.demodulated_atrous(indirect, albedo, normal, depth)
+    out = {"noisy": passes[COMBINED][..., :3]}
+    timed = {
+        "oidn": lambda: run_oidn(passes[COMBINED]),
+        "atrous": lambda: filtered_indirect + denoise.demodulated_atrous(direct, albedo, normal, depth),
+        "atrous_indirect": lambda: filtered_indirect + direct,
+        "atrous_then_oidn": lambda: run_oidn(direct + filtered_indirect),
+        "oidn_split": lambda: run_oidn(direct) + run_oidn(indirect),
+    }
+    seconds = {}
+    for name, make in timed.items():
+        start = time.perf_counter()
+        out[name] = make()
+        seconds[name] = time.perf_counter() - start
+    return out, seconds
+
+
+def main(argv=None):
+    from blender_util import read_exr
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("scenes", nargs="*")
+    parser.add_argument("--limits", type=float, nargs="+", default=[3.0, 10.0], help="our time limits [s]")
+    parser.add_argument("--scale", type=float, default=0.5)
+    parser.add_argument("--ref-spp", type=int, default=1024)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--bounces", type=int, default=4)
+    parser.add_argument("--out", type=Path, default=BENCH / "results")
+    parser.add_argument("--work", type=Path, default=BENCH / "work" / "denoise")
+    args = parser.parse_args(argv)
+    specs = [scenes.resolve(scenes.parse_spec(text).scaled(args.scale)) for text in args.scenes or DEFAULT_SCENES]
+    results = []
+    for spec in specs:
+        workdir = args.work / spec.name
+        ref_image, ref_meta, _ = reference(spec, args, workdir)
+        for limit in args.limits:
+            job = base_job(spec, args, "vpl", settings={"time_limit": limit}, denoising_data=True)
+            stats, _, exr = run_job(job, workdir, f"{spec.name}_{limit:g}s")
+            passes = {name.rpartition(".")[2]: image for name, image in read_exr(exr).items()}
+            images, seconds = routes(passes, args.threads)
+            for route, image in images.items():
+                values, _ = metrics.evaluate(image, ref_image)
+                results.append(dict(scene=spec.name, width=spec.width, height=spec.height, limit=limit,
+                                    render_seconds=stats["render_seconds"], route=route,
+                                    denoise_seconds=seconds.get(route, 0.0), **values))
+                print(f"{spec.name} {limit:g}s {route:18s} relMSE {values['rel_mse']:.5f} FLIP {values['flip']:.4f}",
+                      flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "denoise.json").write_text(json.dumps(results, indent=1))
+    lines = ["# Denoiser routes on our passes", "",
+             f"`{' '.join(['.venv/bin/python bench/denoise.py'] + (argv or sys.argv[1:]))}`: ours with its defaults and "
+             "a time limit, Denoising Data on; every route applied to the same render, against a "
+             f"{args.ref_spp} spp Cycles reference (box filter, {args.bounces} bounces, {args.threads} threads).", "",
+             "| scene | limit [s] | route | rel-MSE | FLIP | denoise [s] |", "|---|---|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {r['scene']} {r['width']}x{r['height']} | {r['limit']:g} | {r['route']} | {r['rel_mse']:.5f} "
+                     f"| {r['flip']:.4f} | {r['denoise_seconds']:.2f} |")
+    (args.out / "denoise.md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
