@@ -3,14 +3,17 @@ applied to its passes afterwards, all measured against the cached Cycles referen
 
     .venv/bin/python bench/denoise.py [SCENE@WxH ...] [--limits 3 10] [--scale 0.5] [--out DIR]
 
-Ours renders with its defaults and a time limit (automatic samples), the Denoising Data
+Ours renders with its defaults and a time limit (automatic samples, noise threshold 0 so
+the limit ends it), the Denoising Data
 passes on; the routes (vpl_engine.denoise's building blocks):
 - noisy: Combined as rendered;
 - oidn: OpenImageDenoise on Combined, albedo + normal guides prefiltered (Cycles' Accurate);
-- atrous: the a-trous filter on demodulated Global + Local and on demodulated Direct;
 - atrous_indirect: the a-trous filter on demodulated Global + Local, Direct as rendered;
-- atrous_then_oidn: OIDN on Direct + the a-trous-filtered indirect;
+- atrous: the a-trous filter on demodulated Global + Local and on demodulated Direct;
+- atrous_then_oidn: OIDN on Direct + the a-trous-filtered Global + Local;
+- atrous_global_then_oidn: OIDN on Direct + Local + the a-trous-filtered Global;
 - oidn_split: OIDN on Direct and on Global + Local separately, summed.
+--reuse takes the renders of an earlier run (its --work EXRs) instead of rendering.
 Writes denoise.json and denoise.md to --out (bench/results/).
 """
 import argparse
@@ -36,21 +39,24 @@ OIDN_LIBRARY = oidn.find_library([str(REPO / ".venv/lib/python3.11/site-packages
 
 
 def routes(passes, threads):
-    """{route: RGB image} of one render's passes."""
+    """({route: RGB image} of one render's passes, {route: seconds its filters took})."""
     albedo, normal = passes[DENOISING_ALBEDO], passes[DENOISING_NORMAL]
     depth = passes[DENOISING_DEPTH][..., 0]
-    direct = passes[DIRECT][..., :3]
-    indirect = passes[GLOBAL][..., :3] + passes[LOCAL][..., :3]
+    direct, local = passes[DIRECT][..., :3], passes[LOCAL][..., :3]
+    indirect = passes[GLOBAL][..., :3] + local
 
     def run_oidn(image):
         return oidn.denoise(image, albedo, normal, OIDN_LIBRARY, threads)
-    filtered_indirect = denoise.demodulated_atrous(indirect, albedo, normal, depth)
+
+    def atrous(image):
+        return denoise.demodulated_atrous(image, albedo, normal, depth)
     out = {"noisy": passes[COMBINED][..., :3]}
     timed = {
         "oidn": lambda: run_oidn(passes[COMBINED]),
-        "atrous": lambda: filtered_indirect + denoise.demodulated_atrous(direct, albedo, normal, depth),
-        "atrous_indirect": lambda: filtered_indirect + direct,
-        "atrous_then_oidn": lambda: run_oidn(direct + filtered_indirect),
+        "atrous_indirect": lambda: atrous(indirect) + direct,
+        "atrous": lambda: atrous(indirect) + atrous(direct),
+        "atrous_then_oidn": lambda: run_oidn(direct + atrous(indirect)),
+        "atrous_global_then_oidn": lambda: run_oidn(direct + local + atrous(passes[GLOBAL][..., :3])),
         "oidn_split": lambda: run_oidn(direct) + run_oidn(indirect),
     }
     seconds = {}
@@ -73,6 +79,7 @@ def main(argv=None):
     parser.add_argument("--bounces", type=int, default=4)
     parser.add_argument("--out", type=Path, default=BENCH / "results")
     parser.add_argument("--work", type=Path, default=BENCH / "work" / "denoise")
+    parser.add_argument("--reuse", action="store_true", help="filter the EXRs of an earlier run in --work")
     args = parser.parse_args(argv)
     specs = [scenes.resolve(scenes.parse_spec(text).scaled(args.scale)) for text in args.scenes or DEFAULT_SCENES]
     results = []
@@ -80,8 +87,14 @@ def main(argv=None):
         workdir = args.work / spec.name
         ref_image, ref_meta, _ = reference(spec, args, workdir)
         for limit in args.limits:
-            job = base_job(spec, args, "vpl", settings={"time_limit": limit}, denoising_data=True)
-            stats, _, exr = run_job(job, workdir, f"{spec.name}_{limit:g}s")
+            tag = f"{spec.name}_{limit:g}s"
+            if args.reuse:
+                exr = workdir / f"{tag}.exr"
+                stats = json.loads(exr.with_suffix(".json").read_text())
+            else:
+                job = base_job(spec, args, "vpl", settings={"time_limit": limit, "noise_threshold": 0.0},
+                               denoising_data=True)
+                stats, _, exr = run_job(job, workdir, tag)
             passes = {name.rpartition(".")[2]: image for name, image in read_exr(exr).items()}
             images, seconds = routes(passes, args.threads)
             for route, image in images.items():
@@ -95,7 +108,7 @@ def main(argv=None):
     (args.out / "denoise.json").write_text(json.dumps(results, indent=1))
     lines = ["# Denoiser routes on our passes", "",
              f"`{' '.join(['.venv/bin/python bench/denoise.py'] + (argv or sys.argv[1:]))}`: ours with its defaults and "
-             "a time limit, Denoising Data on; every route applied to the same render, against a "
+             "a time limit (noise threshold 0), Denoising Data on; every route applied to the same render, against a "
              f"{args.ref_spp} spp Cycles reference (box filter, {args.bounces} bounces, {args.threads} threads).", "",
              "| scene | limit [s] | route | rel-MSE | FLIP | denoise [s] |", "|---|---|---|---|---|---|"]
     for r in results:

@@ -6,13 +6,14 @@ Combined becomes the denoised image, the noisy one is kept as Cycles' "Noisy Ima
 VPL passes stay noisy (so Combined no longer equals their sum exactly), and the guides
 the view layer did not ask for are dropped.
 
-Two filters:
-- OpenImageDenoise (oidn.py), the library Blender ships, on Combined with the albedo and
-  normal guides, prefiltered as Cycles' Prefilter: Accurate;
-- an edge-avoiding a-trous wavelet filter (Dammertz et al. 2010) of this engine's own,
-  for when no OIDN library can be loaded: VPL Global + VPL Local demodulated by the
-  albedo, filtered under normal, depth and luminance edge-stopping weights, remodulated,
-  plus VPL Direct, filtered the same way.
+VPL noise is of two kinds, and each filter takes one (bench/denoise.py measured the
+routes): the smooth blotches of VPL Global (and the noise of VPL Local) go to an
+edge-avoiding a-trous wavelet filter (Dammertz et al. 2010) on the indirect light
+demodulated by the albedo, whose wide, sparse kernel reaches across a blotch; the sum of
+VPL Direct and that filtered indirect light then goes to OpenImageDenoise (oidn.py, the
+library Blender ships) with the albedo and normal guides, which removes the Monte Carlo
+noise left. Without an OIDN library the a-trous-filtered sum is the result (a warning
+says so).
 """
 import time
 
@@ -24,7 +25,7 @@ from .passes import (COMBINED, DENOISING_ALBEDO, DENOISING_DEPTH, DENOISING_NORM
 
 # The B3-spline kernel of the a-trous transform, one axis.
 B3 = np.array([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
-ATROUS_ITERATIONS = 5
+ATROUS_ITERATIONS = 3
 # Edge-stopping widths: luminance differences in local standard deviations (SVGF's
 # sigma_l, Schied et al. 2017), the exponent of the normals' cosine, depth differences
 # in depth-gradient steps.
@@ -98,14 +99,6 @@ def demodulated_atrous(light, albedo, normal, depth):
     return atrous(light[..., :3] / divisor, normal, depth) * divisor
 
 
-def own_filter(images):
-    """The engine's own filter on a render's passes -> the denoised RGB (H, W, 3)."""
-    albedo, normal, depth = images[DENOISING_ALBEDO], images[DENOISING_NORMAL], images[DENOISING_DEPTH][..., 0]
-    indirect = images[GLOBAL][..., :3] + images[LOCAL][..., :3]
-    return demodulated_atrous(indirect, albedo, normal, depth) + \
-        demodulated_atrous(images[DIRECT][..., :3], albedo, normal, depth)
-
-
 def finish(result, data_passes, oidn_folders=(), threads=0):
     """Denoise the passes of `result` (a RenderResult of a render with use_denoising) in
     place: Combined denoised (alpha kept), NOISY_IMAGE the noisy one, the guides not among
@@ -115,13 +108,13 @@ def finish(result, data_passes, oidn_folders=(), threads=0):
     engine's own filter."""
     images, report = result.passes, result.report
     wall, cpu = time.perf_counter(), time.process_time()
-    combined = images[COMBINED]
+    combined, albedo, normal = images[COMBINED], images[DENOISING_ALBEDO], images[DENOISING_NORMAL]
+    indirect = images[GLOBAL][..., :3] + images[LOCAL][..., :3]
+    denoised = images[DIRECT][..., :3] + demodulated_atrous(indirect, albedo, normal, images[DENOISING_DEPTH][..., 0])
     try:
-        denoised = oidn.denoise(combined, images[DENOISING_ALBEDO], images[DENOISING_NORMAL],
-                                oidn.find_library(oidn_folders), threads)
+        denoised = oidn.denoise(denoised, albedo, normal, oidn.find_library(oidn_folders), threads)
     except oidn.OIDNError as exc:
-        report.warnings.append(f"Denoise: {exc}; the engine's own a-trous filter denoised instead")
-        denoised = own_filter(images)
+        report.warnings.append(f"Denoise: {exc}; only the engine's own a-trous filter denoised the indirect light")
     images[NOISY_IMAGE] = combined
     images[COMBINED] = np.concatenate([denoised, combined[..., 3:]], axis=2).astype(np.float32)
     for name in DENOISING_PASSES:

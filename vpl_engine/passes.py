@@ -29,6 +29,11 @@ class PassSpec:
     def is_data(self):
         return self.view_layer_flag is not None
 
+    @property
+    def always(self):
+        """Every render has it: Combined and its components."""
+        return self.view_layer_flag is None and self.setting is None
+
 
 COMBINED = "Combined"
 DIRECT = "VPL Direct"
@@ -75,7 +80,7 @@ DATA_PASSES = tuple(p.name for p in PASSES if p.is_data)
 DENOISING_PASSES = (DENOISING_NORMAL, DENOISING_ALBEDO, DENOISING_DEPTH)
 
 # Passes whose RGB sum is Combined's RGB.
-COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED and not p.is_data and p.setting is None)
+COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED and p.always)
 
 ALL_ROUNDS = tuple(p.name for p in PASSES if p.all_rounds)
 

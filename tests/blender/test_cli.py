@@ -48,7 +48,7 @@ def test_default_renders_the_cornell_box_to_exr_and_png(tmp_path):
     assert result.returncode == 0, result.stderr
     assert files_in(tmp_path) == ["out/cornell_box.exr", "out/cornell_box.png"]
     passes = passes_from_exr(tmp_path / "out" / "cornell_box.exr")
-    assert set(passes) == {spec.name for spec in PASSES if not spec.is_data}   # no data pass flag is on
+    assert set(passes) == {spec.name for spec in PASSES if spec.always}   # no data pass flag is on
     assert passes[COMBINED].shape == (16, 16, 4)
     assert passes[COMBINED][..., :3].mean() > 0.01
     np.testing.assert_allclose(passes[COMBINED][..., :3], sum(passes[n] for n in COMPONENTS), rtol=1e-6, atol=1e-7)

@@ -9,7 +9,7 @@ from vpl_engine.passes import COMBINED, COMPONENTS, PASSES
 
 SIZE = 24
 # The passes rendered without data pass flags (test_data_passes.py has those).
-LIGHT_PASSES = [spec for spec in PASSES if not spec.is_data]
+LIGHT_PASSES = [spec for spec in PASSES if spec.always]
 
 
 @pytest.fixture
