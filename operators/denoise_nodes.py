@@ -14,6 +14,8 @@ from ..engine import flag_owner
 from ..vpl_engine.passes import DENOISING_ALBEDO, DENOISING_FLAG, DENOISING_NORMAL
 
 TREE_NAME = "VPL Denoise"
+# The engines with the Denoising Data passes.
+ENGINES = ("VPL_RENDER", "CYCLES")
 RENDER_LAYERS, DENOISE, OUTPUT = "VPL Render Layers", "VPL Denoise", "VPL Output"
 
 
@@ -69,7 +71,7 @@ def add_denoise_nodes(scene, view_layer):
     set_option(denoise, "Prefilter", "Accurate", "prefilter", 'ACCURATE')
     for source, target in (("Image", "Image"), (DENOISING_ALBEDO, "Albedo"), (DENOISING_NORMAL, "Normal")):
         if source not in layers.outputs:
-            raise RuntimeError(f"Render Layers has no '{source}' output (is the render engine VPL or Cycles?)")
+            raise RuntimeError(f"Render Layers has no '{source}' output")
         tree.links.new(layers.outputs[source], denoise.inputs[target])
     tree.links.new(denoise.outputs["Image"], output_socket(tree))
     scene.render.use_compositing = True
@@ -84,7 +86,12 @@ class VPL_OT_add_denoise_nodes(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return context.scene is not None and context.view_layer is not None
+        if context.scene is None or context.view_layer is None:
+            return False
+        if context.scene.render.engine not in ENGINES:
+            cls.poll_message_set("The render engine has no Denoising Data passes: choose VPL or Cycles")
+            return False
+        return True
 
     def execute(self, context):
         try:
