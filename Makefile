@@ -69,6 +69,13 @@ bench: setup
 bench-quick: setup
 	$(VENV)/bin/python bench/run.py --quick $(SCENES)
 
+# Ours denoised (use_denoising) against Cycles + OIDN at equal wall time, 5 and 10 s, every
+# benchmark scene at half size (bench/run.py --oidn-column; results in
+# bench/results/oidn.md). About 35 min on 2 cores, 10 min less once the references are cached.
+.PHONY: bench-oidn
+bench-oidn: setup
+	$(VENV)/bin/python bench/run.py --oidn-column --budgets 5 10 --scale 0.5 $(SCENES)
+
 # A 50-frame camera fly-through with Persistent Data off and on (time, memory per frame)
 # and the flicker of each VPL distribution against Cycles (bench/animation.py; results in
 # bench/results/animation.md). About 20 min on 2 cores, 5 min less once its reference is cached.

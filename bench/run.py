@@ -330,6 +330,8 @@ def bench_scene(spec, args, workdir):
     # whose time is mostly per-sample work at 1 spp); the denoised variant at the same counts.
     cycles_models, pilot_spp = {}, [1]
     for variant, denoise in (("cycles", False), ("cycles_oidn", True)):
+        if args.oidn_column and not denoise:
+            continue
         model = cycles_models[variant] = LinearTimeModel(lambda spp: [1.0, spp])
         for pilot in range(2):
             if len(pilot_spp) == pilot:
@@ -348,21 +350,38 @@ def bench_scene(spec, args, workdir):
     variances = result["unit_variances"] = unit_variances(*pilot_passes, ref_image)
     log(f"  per-unit variances: {variances}")
 
+    # Ours denoised (use_denoising) fills the budget less its denoiser's time: measured on
+    # the first pilot's settings, then on each denoised render.
+    denoise_seconds = 0.0
+    if engine_has("use_denoising"):
+        settings = with_counts(args.ours_base, *OUR_PILOTS[0][:3], seed=OUR_PILOTS[0][3], use_denoising=True)
+        stats, _, _ = run_job(base_job(spec, args, "vpl", settings=settings), workdir, f"{spec.name}_ours_oidn_pilot")
+        denoise_seconds = stats["core_info"]["stage_seconds"]["denoise"]
     for budget in args.budgets:
         tag = f"{spec.name}_{budget:g}s"
-        settings = our_settings(ours_model, budget, args.ours_base, variances)
-        stats, image, exr = run_job(base_job(spec, args, "vpl", settings=settings), workdir, f"{tag}_ours")
-        ours_model.add(settings, stats["render_seconds"])
-        measure("ours", budget, stats, image, exr, settings={k: settings[k] for k in
-                ("aa_samples", "vpl_passes", "direct_samples", "num_vpls", "use_local", "local_per_pixel", "clamp")})
-        for variant, denoise in (("cycles", False), ("cycles_oidn", True)):
+        kept = ("aa_samples", "vpl_passes", "direct_samples", "num_vpls", "use_local", "local_per_pixel", "clamp")
+        if not args.oidn_column:
+            settings = our_settings(ours_model, budget, args.ours_base, variances)
+            stats, image, exr = run_job(base_job(spec, args, "vpl", settings=settings), workdir, f"{tag}_ours")
+            ours_model.add(settings, stats["render_seconds"])
+            measure("ours", budget, stats, image, exr, settings={k: settings[k] for k in kept})
+        if engine_has("use_denoising"):
+            settings = dict(our_settings(ours_model, budget - denoise_seconds, args.ours_base, variances),
+                            use_denoising=True)
+            stats, image, exr = run_job(base_job(spec, args, "vpl", settings=settings), workdir, f"{tag}_ours_oidn")
+            denoise_seconds = stats["core_info"]["stage_seconds"]["denoise"]
+            ours_model.add(settings, stats["render_seconds"] - denoise_seconds)
+            measure("ours_oidn", budget, stats, image, exr, settings={k: settings[k] for k in kept},
+                    denoise_seconds=denoise_seconds)
+        for variant, denoise in ((("cycles", False),) if not args.oidn_column else ()) + (("cycles_oidn", True),):
             spp = cycles_samples(cycles_models[variant], budget)
             job = base_job(spec, args, "cycles", samples=spp, seed=0, denoise=denoise)
             stats, image, exr = run_job(job, workdir, f"{tag}_{variant}")
             cycles_models[variant].add(spp, stats["render_seconds"])
             measure(variant, budget, stats, image, exr, samples=spp)
 
-    compare_at_equal_time(result)
+    if not args.oidn_column:
+        compare_at_equal_time(result)
     return result
 
 
@@ -562,6 +581,8 @@ def parse_args(argv=None):
     parser.add_argument("--skip-quality", action="store_true", help="only the scaling measurements")
     parser.add_argument("--refs-only", action="store_true", help="only make (and cache) the references")
     parser.add_argument("--local", choices=("on", "off"), default="on", help="our local VPLs (default on)")
+    parser.add_argument("--oidn-column", action="store_true",
+                        help="only ours denoised (use_denoising) and Cycles + OIDN, no scaling -> oidn.md / oidn.json")
     parser.add_argument("--defaults", action="store_true",
                         help="the defaults benchmark: our engine with its defaults only (no limit, then each "
                              "--limits time_limit) against Cycles at equal time -> defaults.md / defaults.json")
@@ -621,14 +642,21 @@ def main(argv=None):
                "scenes": [], "scaling": None}
     args.out.mkdir(parents=True, exist_ok=True)
 
+    name = "oidn" if args.oidn_column else "results"
+    results["meta"]["oidn_column"] = args.oidn_column
+
     def save():
         results["meta"]["seconds"] = time.time() - started
-        (args.out / "results.json").write_text(json.dumps(results, indent=1))
+        (args.out / f"{name}.json").write_text(json.dumps(results, indent=1))
 
     if not args.skip_quality:
         for spec in args.specs:
             results["scenes"].append(bench_scene(spec, args, args.work / spec.name))
             save()
+    if args.oidn_column:
+        report.write_oidn_column(results, args.out)
+        log(f"done in {results['meta']['seconds']:.0f} s: {args.out / 'oidn.md'}")
+        return
     if not args.skip_scaling:
         try:
             results["scaling"] = scaling.run(quick=args.quick, threads=args.threads, bounces=args.bounces,
