@@ -87,7 +87,7 @@ def plan_steps(settings, width, height):
         if bounds:   # a coarse step renders its counts as set, at once
             cheaper.update(auto_samples=False, time_limit=0.0, distribution=COARSE_DISTRIBUTION.get(
                 settings.distribution, settings.distribution))
-        step_settings = dataclasses.replace(settings, **cheaper)
+        step_settings = dataclasses.replace(settings, use_denoising=False, **cheaper)   # final renders only
         if plan and plan[-1][:2] == size:
             plan.pop()      # a tiny view: the finer step replaces the one of the same size
         plan.append((*size, step_settings))
