@@ -19,9 +19,14 @@ ENGINES = ("VPL_RENDER", "CYCLES")
 RENDER_LAYERS, DENOISE, OUTPUT = "VPL Render Layers", "VPL Denoise", "VPL Output"
 
 
+def is_node_group_compositor(scene):
+    """Blender 5: the compositor is a node group on the scene, its result a Group Output."""
+    return hasattr(scene, "compositing_node_group")
+
+
 def compositor_tree(scene):
     """The scene's compositor node tree, made (and turned on) where it has none."""
-    if hasattr(scene, "compositing_node_group"):   # Blender 5
+    if is_node_group_compositor(scene):
         if scene.compositing_node_group is None:
             scene.compositing_node_group = bpy.data.node_groups.new(TREE_NAME, "CompositorNodeTree")
         return scene.compositing_node_group
@@ -39,10 +44,10 @@ def node(tree, name, kind, location):
     return found
 
 
-def output_socket(tree):
+def output_socket(scene, tree):
     """The socket the compositor's result comes from: Blender 5's Group Output (with an
     Image output in the tree's interface), or 4.x's Composite node."""
-    if hasattr(tree, "interface"):
+    if is_node_group_compositor(scene):
         if not any(item.item_type == 'SOCKET' and item.in_out == 'OUTPUT' for item in tree.interface.items_tree):
             tree.interface.new_socket(name="Image", in_out='OUTPUT', socket_type='NodeSocketColor')
         return node(tree, OUTPUT, "NodeGroupOutput", (600, 0)).inputs[0]
@@ -73,7 +78,7 @@ def add_denoise_nodes(scene, view_layer):
         if source not in layers.outputs:
             raise RuntimeError(f"Render Layers has no '{source}' output")
         tree.links.new(layers.outputs[source], denoise.inputs[target])
-    tree.links.new(denoise.outputs["Image"], output_socket(tree))
+    tree.links.new(denoise.outputs["Image"], output_socket(scene, tree))
     scene.render.use_compositing = True
     return denoise
 
