@@ -172,3 +172,12 @@ def test_atrous_leaves_a_constant_image_as_it_is():
     normal[..., 2] = 1.0
     image = np.full((16, 16, 3), 0.37)
     np.testing.assert_allclose(atrous(image, normal, np.ones((16, 16))), image, rtol=1e-5)
+
+
+def test_automatic_samples_denoise_their_final_image():
+    settings = Settings(threads=2, seed=3, noise_threshold=0.3, use_denoising=True)
+    result = render(open_box(size=16), settings, oidn_folders=FOLDERS)
+    assert set(result.passes) == {COMBINED, NOISY_IMAGE, *COMPONENTS}
+    assert len(result.report.auto.rounds) > 1
+    np.testing.assert_allclose(result[NOISY_IMAGE][..., :3], sum(result[n][..., :3] for n in COMPONENTS),
+                               rtol=1e-6, atol=1e-7)
