@@ -105,7 +105,7 @@ def finish(result, data_passes, oidn_folders=(), threads=0):
     `data_passes` (the ones asked for) dropped; the time taken is the report's "denoise"
     stage. OpenImageDenoise from the first library in `oidn_folders` (else this process's
     symbols) on `threads` threads (0: all); when it cannot run, a warning and the
-    engine's own filter."""
+    a-trous-filtered image alone."""
     images, report = result.passes, result.report
     wall, cpu = time.perf_counter(), time.process_time()
     combined, albedo, normal = images[COMBINED], images[DENOISING_ALBEDO], images[DENOISING_NORMAL]
