@@ -8,7 +8,7 @@ import bpy
 import numpy as np
 import pytest
 
-from blender_util import configure_vpl, passes_from_exr, read_exr, render_to_exr, reset_blender, set_resolution
+from blender_util import configure_vpl, passes_from_exr, render_to_exr, reset_blender, set_resolution
 from tools.devenv import REPO, load_addon, load_scene_script
 from vpl_engine.passes import COMBINED, COMPONENTS, DENOISING_PASSES, NOISY_IMAGE, PASSES
 
