@@ -71,7 +71,7 @@ bench-quick: setup
 
 # Ours denoised (use_denoising) against Cycles + OIDN at equal wall time, 5 and 10 s, every
 # benchmark scene at half size (bench/run.py --oidn-column; results in
-# bench/results/oidn.md). 27 min on 2 cores at a load of 4-5, references included (1024 spp).
+# bench/results/oidn.md). 27 min on 2 cores at a load of 4-5, making four of its seven references.
 .PHONY: bench-oidn
 bench-oidn: setup
 	$(VENV)/bin/python bench/run.py --oidn-column --budgets 5 10 --scale 0.5 $(SCENES)
