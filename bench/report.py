@@ -417,7 +417,8 @@ def write(results, out):
                       f"Reference: {ref['samples']} spp, {ref['render_seconds']:.0f} s, own rel-MSE {ref['rel_mse_self']:.2g}.", "",
                       scene_table(scene), "",
                       f"![crops {scene['name']}]({crops})", "",
-                      f"ours | Cycles | Cycles + OIDN | reference | FLIP maps at {budget:g} s; bottom row: the window "
+                      f"ours | Cycles | Cycles + OIDN | (ours + Denoise, where measured) | reference | FLIP maps at "
+                      f"{budget:g} s; bottom row: the window "
                       "where the two FLIP maps sum highest.", ""]
     parts.append(scaling_section(results.get("scaling"), out))
     (out / "README.md").write_text("\n".join(parts))
