@@ -22,10 +22,18 @@ class PassSpec:
     panel: str = "Data"           # the View Layer > Passes panel drawing the flag, Cycles' one
     # Averaged over the AA samples of every automatic round (auto.py), else the first round's.
     all_rounds: bool = False
+    # The setting (settings.FIELDS) whose render has this pass, made after the render (not a
+    # data pass, not a component of Combined); None: not such a pass.
+    setting: str = None
 
     @property
     def is_data(self):
         return self.view_layer_flag is not None
+
+    @property
+    def always(self):
+        """Every render has it: Combined and its components."""
+        return self.view_layer_flag is None and self.setting is None
 
 
 COMBINED = "Combined"
@@ -46,6 +54,7 @@ LIGHT_KINDS = ("Direct", "Indirect", "Color")
 DENOISING_NORMAL = "Denoising Normal"
 DENOISING_ALBEDO = "Denoising Albedo"
 DENOISING_DEPTH = "Denoising Depth"
+NOISY_IMAGE = "Noisy Image"
 # Cycles' Denoising Data: one flag (of the view layer's Cycles settings) for the three.
 DENOISING_FLAG = "cycles.denoising_store_passes"
 
@@ -69,6 +78,8 @@ PASSES = (
     PassSpec(DENOISING_NORMAL, 3, "XYZ", "VECTOR", DENOISING_FLAG, all_rounds=True),
     PassSpec(DENOISING_ALBEDO, 3, "RGB", "COLOR", DENOISING_FLAG, all_rounds=True),
     PassSpec(DENOISING_DEPTH, 1, "Z", "VALUE", DENOISING_FLAG, all_rounds=True),
+    # Cycles' Combined before its denoiser (denoise.py).
+    PassSpec(NOISY_IMAGE, 4, "RGBA", "COLOR", setting="use_denoising"),
 )
 
 DATA_PASSES = tuple(p.name for p in PASSES if p.is_data)
@@ -76,7 +87,7 @@ DENOISING_PASSES = (DENOISING_NORMAL, DENOISING_ALBEDO, DENOISING_DEPTH)
 LIGHT_PASSES = tuple(f"{category} {kind}" for category in LIGHT_CATEGORIES for kind in LIGHT_KINDS)
 
 # Passes whose RGB sum is Combined's RGB.
-COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED and not p.is_data)
+COMPONENTS = tuple(p.name for p in PASSES if p.name != COMBINED and p.always)
 
 ALL_ROUNDS = tuple(p.name for p in PASSES if p.all_rounds)
 
