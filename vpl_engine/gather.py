@@ -32,7 +32,7 @@ import numpy as np
 
 from . import bsdf, sampling
 from .accel import segments
-from .light_passes import lobe_split
+from .light_passes import add_rows, lobe_split
 from .surface import ray_offset
 
 PROGRESSIVE_CLAMP_EXPONENT = 0.66
@@ -241,14 +241,6 @@ def _homogeneous(vectors, points):
     out[:, :3] = vectors
     out[:, 3] = -_dot(vectors, points)
     return out
-
-
-def _add_rows(out, rows, values):
-    """out[rows] += values, per channel (of (n,3) or, split, (n,3,3) arrays)."""
-    flat = out.reshape(len(out), -1)
-    values = values.reshape(len(values), flat.shape[1])
-    for c in range(flat.shape[1]):
-        flat[:, c] += np.bincount(rows, weights=values[:, c], minlength=len(flat))
 
 
 def _ones(scratch, n):
@@ -585,7 +577,7 @@ class _Gather:
             contribution = self._receiver_split(rows, unit, contribution, np.take(self.rec_sampled, rows))
 
         def shade(visible):
-            _add_rows(out, rows[visible] - r0, contribution[visible])
+            add_rows(out, rows[visible] - r0, contribution[visible])
             return out, len(lit)
         return rays, shade
 
@@ -642,7 +634,7 @@ class _Gather:
                               np.take(vpl.position, vs[bright], axis=0), ny[bright])
 
         def shade(visible):
-            _add_rows(out, p.rows[bright[visible]], contribution[bright[visible]])
+            add_rows(out, p.rows[bright[visible]], contribution[bright[visible]])
             return out, len(bright)
         return rays, shade
 

@@ -153,8 +153,10 @@ def behind_delta(points, split):
     return split
 
 
-def _add(target, index, values):
-    """target[index] += values (M, ...), summed per index in array order (deterministic)."""
+def add_rows(target, index, values):
+    """target[index] += values (M, ...), summed per index in array order (deterministic),
+    per entry of target's rows (RGB, or split by light group and / or lobe category).
+    `target` must be reshapeable to (rows, entries) without a copy (contiguous rows)."""
     flat = target.reshape(len(target), -1)
     values = values.reshape(len(values), flat.shape[1])
     for c in range(flat.shape[1]):
@@ -229,14 +231,14 @@ class LightFilm:
 
     def record_colours(self, points):
         """Add the Colors of the camera's primary hits `points` (pixel: index in the window)."""
-        _add(self.colour, points.pixel, colours(points.params, points.normal, points.wo))
+        add_rows(self.colour, points.pixel, colours(points.params, points.normal, points.wo))
 
     def record_emission(self, pixel, category, depth, radiance):
         """Add emission `radiance` (times the path throughput) that camera paths at delta
         depth `depth` >= 1 see, through a first delta bounce of `category` (N,)."""
         split = np.zeros((len(pixel), 3, 3))
         split[np.arange(len(pixel)), category] = radiance
-        _add(self.direct[:, 0 if depth == 1 else 1], pixel, split)
+        add_rows(self.direct[:, 0 if depth == 1 else 1], pixel, split)
 
     def record_direct(self, points, split):
         """Add the direct light split (N,3,3) (times the throughput) of G-buffer `points`
@@ -244,11 +246,11 @@ class LightFilm:
         primary = points.delta_lobe == NO_DELTA
         for kind, rows in ((0, np.flatnonzero(primary)), (1, np.flatnonzero(~primary))):
             if len(rows):
-                _add(self.direct[:, kind], points.pixel[rows], behind_delta(points.take(rows), split[rows]))
+                add_rows(self.direct[:, kind], points.pixel[rows], behind_delta(points.take(rows), split[rows]))
 
     def add_indirect(self, target, index, points, split):
         """Add Indirect light split (N,3,3) of `points` to `target` (a (P,3,3) sum) at `index`."""
-        _add(target, index, behind_delta(points, split))
+        add_rows(target, index, behind_delta(points, split))
 
     def split(self, samples_done, global_scale, local_batches):
         """The LightSplit after `samples_done` (P,) AA samples, the global sum times

@@ -84,12 +84,13 @@ def merge_cones(axis_a, theta_o_a, theta_e_a, two_sided_a, axis_b, theta_o_b, th
     return axis, theta_o, np.maximum(theta_e_a, theta_e_b), two_sided
 
 
-def _split(centre):
-    """The tree's topology over emitters with centres `centre` (n,3), built top-down one
-    level at a time: (left child of every node, -1 at leaves (the right child is left + 1);
-    the emitter of every leaf, -1 at inner nodes; the node ids of each level)."""
-    n = len(centre)
-    order = np.arange(n)
+def _levels(order, halves):
+    """The topology of a tree built top-down one level at a time over the items of
+    `order` (a permutation, rearranged in place): (left child of every node, -1 at leaves
+    (the right child is left + 1); the item of every leaf, -1 at inner nodes; the node ids
+    of each level). `halves(s, c, depth)` -> how many of each splitting node's items
+    order[s:s+c] go to its left child, which it may first reorder in `order`."""
+    n = len(order)
     # The nodes of one level as (first position in `order`, count).
     level_start, level_count = np.array([0]), np.array([n])
     starts, lefts = [], []
@@ -104,6 +105,22 @@ def _split(centre):
         s, c = level_start[split], level_count[split]
         if len(s) == 0:
             break
+        half = halves(s, c, len(starts))
+        level_start = np.stack([s, s + half], axis=1).reshape(-1)
+        level_count = np.stack([half, c - half], axis=1).reshape(-1)
+        first_id = next_first
+    left = np.concatenate(lefts)
+    leaf_item = np.where(left < 0, order[np.concatenate(starts)], -1)
+    bounds = np.cumsum([0] + [len(x) for x in lefts])
+    return left, leaf_item, [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def _split(centre):
+    """The tree's topology (_levels) over emitters with centres `centre` (n,3): every
+    node splits at the middle of its centres' longest extent."""
+    order = np.arange(len(centre))
+
+    def halves(s, c, depth):
         offsets = np.cumsum(c) - c
         positions = np.repeat(s - offsets, c) + np.arange(c.sum())
         segment = np.repeat(np.arange(len(s)), c)
@@ -114,21 +131,14 @@ def _split(centre):
         key = pts[np.arange(len(pts)), longest[segment]]
         sort = np.lexsort((key, segment))
         order[positions], key = members[sort], key[sort]
-        if len(starts) <= MAX_MIDPOINT_LEVELS:
-            # The middle of the centres' extent: compact clusters (a mesh light's
-            # triangles) get subtrees of their own, apart from the lamps around them.
-            middle = key[offsets] + 0.5 * extent[np.arange(len(s)), longest]
-            half = np.add.reduceat((key < middle[segment]).astype(np.int64), offsets)
-            half = np.where((half > 0) & (half < c), half, c // 2)
-        else:
-            half = c // 2
-        level_start = np.stack([s, s + half], axis=1).reshape(-1)
-        level_count = np.stack([half, c - half], axis=1).reshape(-1)
-        first_id = next_first
-    left = np.concatenate(lefts)
-    leaf_emitter = np.where(left < 0, order[np.concatenate(starts)], -1)
-    bounds = np.cumsum([0] + [len(x) for x in lefts])
-    return left, leaf_emitter, [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+        if depth > MAX_MIDPOINT_LEVELS:
+            return c // 2
+        # The middle of the centres' extent: compact clusters (a mesh light's
+        # triangles) get subtrees of their own, apart from the lamps around them.
+        middle = key[offsets] + 0.5 * extent[np.arange(len(s)), longest]
+        half = np.add.reduceat((key < middle[segment]).astype(np.int64), offsets)
+        return np.where((half > 0) & (half < c), half, c // 2)
+    return _levels(order, halves)
 
 
 def _spread_bits(v):
@@ -153,7 +163,6 @@ def morton_split(centre):
     highest differing bit turns on (a binary radix tree: the middle of the node's cell
     along one axis), at the middle of the run where all codes are equal. Cheaper than
     _split's sort per level for many emitters (VPL sets, Lin & Yuksel 2020)."""
-    n = len(centre)
     lo = centre.min(axis=0)
     extent = max(float(np.max(centre.max(axis=0) - lo)), 1e-300)
     cell = np.minimum(((centre - lo) / extent * (1 << 21)).astype(np.int64), (1 << 21) - 1).astype(np.uint64)
@@ -161,30 +170,13 @@ def morton_split(centre):
         | _spread_bits(cell[:, 2])
     order = np.argsort(codes, kind="stable")
     codes = codes[order]
-    level_start, level_count = np.array([0]), np.array([n])
-    starts, lefts = [], []
-    first_id = 0
-    while len(level_start):
-        split = level_count > 1
-        left = np.full(len(level_start), -1, np.int64)
-        next_first = first_id + len(level_start)
-        left[split] = next_first + 2 * np.arange(int(split.sum()))
-        starts.append(level_start)
-        lefts.append(left)
-        s, c = level_start[split], level_count[split]
-        if len(s) == 0:
-            break
+
+    def halves(s, c, depth):
         last = codes[s + c - 1]
         bit = _highest_bit(codes[s] ^ last)
         # The first code of the run with that bit (the run shares every higher bit).
-        half = np.where(bit > 0, np.searchsorted(codes, last & ~(bit - np.uint64(1))) - s, c // 2)
-        level_start = np.stack([s, s + half], axis=1).reshape(-1)
-        level_count = np.stack([half, c - half], axis=1).reshape(-1)
-        first_id = next_first
-    left = np.concatenate(lefts)
-    leaf_emitter = np.where(left < 0, order[np.concatenate(starts)], -1)
-    bounds = np.cumsum([0] + [len(x) for x in lefts])
-    return left, leaf_emitter, [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+        return np.where(bit > 0, np.searchsorted(codes, last & ~(bit - np.uint64(1))) - s, c // 2)
+    return _levels(order, halves)
 
 
 class LightTree:

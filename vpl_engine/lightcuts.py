@@ -35,7 +35,8 @@ import numpy as np
 from . import bsdf, sampling
 # The module, not its function: gather.gather is looked up when called (tests patch it).
 from . import gather as exact
-from .gather import _Ends, _Gather, _add_rows, _dot, _take_params, in_order, position_keys
+from .gather import _Ends, _Gather, _dot, _take_params, in_order, position_keys
+from .light_passes import add_rows
 from .surface import ray_offset
 from .vpl_tree import VPLTree
 
@@ -259,7 +260,7 @@ def _stochastic(gatherer, job, tree, entry_of, rows):
     drawn = np.flatnonzero(emitter >= 0)
     value, rays = _connect(job, rows[point[drawn]], entry_of[tree.vpls[emitter[drawn]]])
     out = np.zeros((len(rows), 3))
-    _add_rows(out, point[drawn], value / probability[drawn][:, None])
+    add_rows(out, point[drawn], value / probability[drawn][:, None])
     return out, len(point), rays
 
 

@@ -56,7 +56,7 @@ from .camera import camera_rays, film_offsets
 from .data_passes import DataFilm
 from .direct import direct_lighting
 from .light_groups import EMISSION as EMISSION_LIGHT, GroupFilm
-from .light_passes import NO_DELTA, SPLIT_KEY, LightFilm, delta_category, wanted as light_passes_wanted
+from .light_passes import NO_DELTA, SPLIT_KEY, LightFilm, add_rows, delta_category, wanted as light_passes_wanted
 from .passes import PASSES, COMBINED, DIRECT, GLOBAL, LOCAL
 from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE
 from .settings import FIELDS
@@ -65,17 +65,6 @@ from .surface import SurfacePoints, interaction, ray_offset, take_hits
 # Camera paths at different delta depths of one pixel draw direct-light numbers from
 # different streams: key = full-frame pixel * DEPTH_KEYS + depth.
 DEPTH_KEYS = FIELDS["max_specular_depth"].maximum + 1
-
-
-def _accumulate(target, index, values):
-    """target[index] += values, summed per index in array order (deterministic); values
-    (n, slots, 3) split by light group go to target's slots."""
-    if values.ndim == 3:
-        slots = values.shape[1]
-        index = (index[:, None] * slots + np.arange(slots)).ravel()
-        target, values = target.reshape(-1, 3), values.reshape(-1, 3)
-    for c in range(3):
-        target[:, c] += np.bincount(index, weights=values[:, c], minlength=len(target))
 
 
 def _weighted(throughput, light):
@@ -139,7 +128,7 @@ class CameraPaths:
             hits = self.accel.intersect(origins, directions, 0.0, tmax)
             if with_direct and depth > 0:
                 emitted = self.lights.emitted(origins, directions, hits, tmax, by_group=by_group)
-                _accumulate(direct, pixel - a, _weighted(throughput, emitted))
+                add_rows(direct, pixel - a, _weighted(throughput, emitted))
                 emitted = emitted.sum(axis=1) if by_group else emitted
                 if records_light:
                     light_film.record_emission(pixel, delta_lobe, depth, throughput * emitted)
@@ -148,7 +137,7 @@ class CameraPaths:
                         pixel[looking], (feature_throughput * throughput * emitted)[looking])
             elif with_direct and not self.own_emission:
                 emitted = seen(self.lights, origins, directions, hits, tmax, pixel, data_film, by_group)
-                _accumulate(direct, pixel - a, emitted)
+                add_rows(direct, pixel - a, emitted)
             rows = np.flatnonzero(hits.hit)
             hit_rows = take_hits(hits, rows)
             points = interaction(scene, hit_rows, origins[rows], directions[rows], pixel[rows], throughput[rows])
@@ -199,7 +188,7 @@ class CameraPaths:
             if records_light:
                 light_film.record_direct(gbuffer, light.sum(axis=1) if by_group else light)
                 light = light.sum(axis=-2)
-            _accumulate(direct, gbuffer.pixel - a, light)
+            add_rows(direct, gbuffer.pixel - a, light)
         return gbuffer, direct
 
 
@@ -360,7 +349,7 @@ class Render:
                                       split=film is not None)
                     if film is not None:
                         radiance = self.split_light(pass_split, gbuffer.pixel, gbuffer, radiance)
-                    _accumulate(pass_sum[a:b], gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))
+                    add_rows(pass_sum[a:b], gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))
                     distribution = report.distribution_summary()
                     self.step(f"VPL pass {k + 1}/{plan.vpl_passes}, {len(vpl_set)} VPLs"
                               f"{', ' + distribution if distribution else ''}")
@@ -409,7 +398,7 @@ class Render:
                 radiance = radiance[rows]
                 if film is not None:
                     radiance = self.split_light(batch_split, index, gbuffer.take(rows), radiance)
-                _accumulate(batch_sum, index, _weighted(gbuffer.throughput[rows], radiance))
+                add_rows(batch_sum, index, _weighted(gbuffer.throughput[rows], radiance))
                 self.step(f"Local VPLs, batch {batch + 1}/{plan.local_batches}",
                           advance=len(plan.chunks) / len(bands))
             self.local_sum += self.unsplit(LOCAL, slice(None), batch_sum)
