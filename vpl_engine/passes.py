@@ -4,9 +4,10 @@ The core returns the light passes as float32 HxWx4 (RGBA, rows top-down, scene-l
 and the data passes as float32 HxWxC with their own channel count; Blender receives
 `channels` of them. The data passes are the Cycles passes this engine renders only when
 their view layer flag is on (Plan.data_passes): Cycles' data passes, its Emission and
-Environment light passes, its Diffuse / Glossy / Transmission Direct,
-Indirect and Color light passes (light_passes.py) and its Denoising Data, with Cycles' names, channels and flags,
-so a compositor tree made for Cycles works unchanged.
+Environment light passes, its Diffuse / Glossy / Transmission Direct, Indirect and Color
+light passes (light_passes.py) and its Denoising Data, with Cycles' names, channels and
+flags, so a compositor tree made for Cycles works unchanged. Noisy Image comes with
+Denoise (denoise.py), one Combined_<group> pass per light group (light_groups.py).
 """
 from dataclasses import dataclass
 
@@ -113,6 +114,7 @@ def light_groups_among(names):
     """The light groups whose passes are among pass `names`, in their order."""
     return [name[len(LIGHT_GROUP_PREFIX):] for name in names
             if isinstance(name, str) and name.startswith(LIGHT_GROUP_PREFIX)]
+
 
 # Blender's World > Mist Pass falloffs -> the exponent Cycles raises the mist to.
 MIST_FALLOFFS = {"QUADRATIC": 2.0, "LINEAR": 1.0, "INVERSE_QUADRATIC": 0.5}
