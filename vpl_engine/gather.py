@@ -32,6 +32,7 @@ import numpy as np
 
 from . import bsdf, sampling
 from .accel import segments
+from .light_groups import slot_of
 from .light_passes import add_rows, lobe_split
 from .surface import ray_offset
 
@@ -704,7 +705,7 @@ def gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cance
     rec = _Ends.build(receivers, gbuffer.position[receivers], gbuffer.normal[receivers], gbuffer.wo[receivers],
                       _take_params(gbuffer.params, receivers), eps, layered=not transposed,
                       bump=gbuffer.bump(receivers))
-    slot = np.where(vpl_set.group[lit_vpls] >= 0, vpl_set.group[lit_vpls], groups - 1) if groups else None
+    slot = slot_of(vpl_set.group[lit_vpls], groups) if groups else None
     vpl = _Ends.build(lit_vpls, vpl_set.position[lit_vpls], vpl_set.normal[lit_vpls], vpl_set.incoming[lit_vpls],
                       _take_params(vpl_set.params, lit_vpls), eps, layered=transposed, group=slot)
     job = _Gather(accel, rec, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32),

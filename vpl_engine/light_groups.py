@@ -12,6 +12,13 @@ import numpy as np
 from .passes import DIRECT, GLOBAL, LOCAL, light_group_passes
 
 COMPONENTS = (DIRECT, GLOBAL, LOCAL)
+
+
+def slot_of(group, slots):
+    """The slots of light group indices `group` (-1: none) in a split by group with `slots`
+    slots: a group's own index, the last slot for the emitters in none."""
+    group = np.asarray(group, np.int64)
+    return np.where(group >= 0, group, slots - 1)
 # VPL Direct's share the camera sees (the emission stage), kept apart as pipeline.Render does.
 EMISSION = "emission"
 

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import sampling
+from .light_groups import slot_of
 from .light_tree import LightTree
 
 KIND_POINT, KIND_AREA, KIND_SUN, KIND_TRIANGLE, KIND_WORLD = range(5)
@@ -268,8 +269,8 @@ class LightSampler:
         self.num_groups = len(scene.light_groups)
         group = np.concatenate([lights.point_group, lights.area_group, lights.sun_group,
                                 scene.triangle_light_group(tris), [scene.world_light_group] * counts[4]])
-        self.group_slot = np.where(group >= 0, group, self.num_groups).astype(np.int64)
-        self.world_slot = scene.world_light_group if scene.world_light_group >= 0 else self.num_groups
+        self.group_slot = slot_of(group, self.group_slots)
+        self.world_slot = int(slot_of(scene.world_light_group, self.group_slots))
 
     @property
     def group_slots(self):

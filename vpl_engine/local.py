@@ -81,6 +81,7 @@ from .accel import spawn
 from .distribute.light_tracing import paths_in_set
 from .direct import DIMS_PER_SAMPLE, direct_lighting
 from .gather import Connections, clamp_weight, gather, in_order, scale_free_bound
+from .light_groups import slot_of
 from .light_passes import lobe_split
 from .surface import SurfacePoints, interaction, ray_offset, scatters, take_hits
 from .vpls import VPLSet
@@ -281,7 +282,7 @@ class LocalComponent:
         to the unsplit one), (N,3,3), or (N, slots, 3, 3) with by_group."""
         settings = self.settings
         n = len(gbuffer)
-        slots = self.lights.group_slots if by_group else 1
+        slots = self._slots(by_group)
         if n == 0 or not self.active:
             return np.zeros((n,) + ((slots,) if by_group else ()) + ((3, 3) if split else (3,)))
         camera = self.scene.camera
@@ -329,7 +330,7 @@ class LocalComponent:
         one per light group slot (by_group); (n, slots, 3, 3) if `split`."""
         settings = self.settings
         n = len(gbuffer)
-        slots = self.lights.group_slots if by_group else 1
+        slots = self._slots(by_group)
         out = np.zeros((n, slots) + ((3, 3) if split else (3,)))
         draw = sampling.pixel_rng(settings.seed, sampling.STREAM_LOCAL, keys, batch)
 
@@ -477,6 +478,10 @@ class LocalComponent:
         return visible
 
     # ------------------------------------------------------------------ light at local VPLs
+    def _slots(self, by_group):
+        """Slots of the light carried: one per light group slot (by_group), else one."""
+        return self.lights.group_slots if by_group else 1
+
     def _direct(self, points, draw, by_group):
         """direct_lighting at `points` as (N, slots, 3)."""
         light = direct_lighting(self.accel, self.lights, points, draw, self.settings.direct_samples, self.eps,
@@ -497,7 +502,7 @@ class LocalComponent:
         light group slots, the light split by the group of its emitter or global VPL."""
         settings = self.settings
         m = len(y)
-        group_slots = self.lights.group_slots if by_group else 1
+        group_slots = self._slots(by_group)
         irradiance = np.zeros((m, group_slots, 3))
         glossy = np.flatnonzero(bsdf.has_glossy(y.params) | bsdf.has_rough_glass(y.params))
         samples = settings.direct_samples
@@ -561,7 +566,7 @@ class LocalComponent:
         m = len(y)
         wz = sampling.to_world(sampling.cosine_hemisphere(draw(0), draw(1)), y.normal)
         cos_y = np.maximum(_dot(y.normal, wz), 0.0)
-        light = np.zeros((m, self.lights.group_slots if by_group else 1, 3))
+        light = np.zeros((m, self._slots(by_group), 3))
         rows = np.flatnonzero(scatters(y, wz))
         # G = cos_y cos_z / d^2 exceeds b only closer than sqrt(cos_y / b).
         origins = spawn(y.position[rows], y.geo_normal[rows], wz[rows], self.eps)
@@ -605,7 +610,7 @@ class LocalComponent:
         vp = self.vpls
         m, k = u.shape
         num = len(vp)
-        group_slots = self.lights.group_slots if by_group else 1
+        group_slots = self._slots(by_group)
         directions = np.zeros((m, k, 3))
         weights = np.zeros((m, k, group_slots, 3))
         rows_per_chunk = max(1, PAIRS_PER_CHUNK // num)
@@ -644,7 +649,7 @@ class LocalComponent:
         weight = vp.power[index].astype(np.float64) * f_vpl * \
             (visible * total[rows] / (k * self.vpl_luminance[index]))[:, None]
         directions.reshape(-1, 3)[lit] = w
-        slot = np.where(vp.group[index] >= 0, vp.group[index], group_slots - 1) if by_group else 0
+        slot = slot_of(vp.group[index], group_slots) if by_group else 0
         weights.reshape(-1, group_slots, 3)[lit, slot] = weight
         return directions, weights
 
