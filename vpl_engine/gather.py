@@ -536,6 +536,22 @@ class _Gather:
         return bsdf.evaluate_points(end.params, end.view, index, cos_i, wo_wi, self.transposed != at_vpl,
                                     sampled, end.glass, shadowing)
 
+    def lit_pairs(self, rows, cols, w, inv_d, cos_x, cos_y, bumped, first_at_vpl):
+        """The pairs of receivers `rows` and VPLs `cols` (pair_bsdf's arguments) that carry
+        light before their visibility -> (their indices among the pairs, their connections
+        f_x f_y power min(G, b) (K,3) float64). The end `first_at_vpl` says is evaluated
+        first, the other only where that is not 0 (a rough glass end first: its lobe is 0
+        in most directions)."""
+        f_first = self.pair_bsdf(first_at_vpl, rows, cols, w, inv_d, cos_x, cos_y, bumped)
+        nonzero = np.flatnonzero(bsdf.any_positive(f_first))
+        f_first, rows, cols, w, inv_d, cos_x, cos_y = (np.take(a, nonzero, axis=0)
+                                                       for a in (f_first, rows, cols, w, inv_d, cos_x, cos_y))
+        geometry = np.minimum(np.abs(cos_x * cos_y) * np.square(inv_d), self.glass_bound)
+        contribution = f_first * self.pair_bsdf(not first_at_vpl, rows, cols, w, inv_d, cos_x, cos_y, bumped) * \
+            np.take(self.power, cols, axis=0) * geometry[:, None]
+        lit = np.flatnonzero(bsdf.any_positive(contribution))
+        return nonzero[lit], np.take(contribution, lit, axis=0)
+
     def glass_block(self, r0, r1, v0, v1, scratch):
         """As vpl_block for a block with rough glass at one end or both (see the module doc)."""
         rec, vpl = self.rec, self.vpl
@@ -555,22 +571,13 @@ class _Gather:
         inv_d = 1.0 / np.sqrt(np.maximum(_dot(w, w), 1e-30))
         cos_x, cos_y = np.take(cos_x, keep) * inv_d, np.take(cos_y, keep) * inv_d
 
-        bumped = self._bumped(r0, r1)
-        # The glass end first (the VPLs if they have it: not all of a block's receivers
-        # may), then the other end where that is not 0.
-        glass_at_vpl = v0 >= vpl.first_glass
-        f_glass = self.pair_bsdf(glass_at_vpl, rows + r0, cols + v0, w, inv_d, cos_x, cos_y, bumped)
-        nonzero = np.flatnonzero(bsdf.any_positive(f_glass))
-        f_glass, rows, cols, w, inv_d, cos_x, cos_y = (np.take(a, nonzero, axis=0)
-                                                       for a in (f_glass, rows, cols, w, inv_d, cos_x, cos_y))
-        geometry = np.minimum(np.abs(cos_x * cos_y) * np.square(inv_d), self.glass_bound)
-        contribution = f_glass * self.pair_bsdf(not glass_at_vpl, rows + r0, cols + v0, w, inv_d, cos_x, cos_y,
-                                                bumped) * np.take(self.power, cols + v0, axis=0) * geometry[:, None]
-        lit = np.flatnonzero(bsdf.any_positive(contribution))
-        rows, cols = np.take(rows, lit) + r0, np.take(cols, lit) + v0
+        # The glass end first (the VPLs if they have it: not all of a block's receivers may).
+        rows, cols = rows + r0, cols + v0
+        lit, contribution = self.lit_pairs(rows, cols, w, inv_d, cos_x, cos_y, self._bumped(r0, r1),
+                                           first_at_vpl=v0 >= vpl.first_glass)
+        rows, cols = np.take(rows, lit), np.take(cols, lit)
         rays = self._segments(np.take(rec.position, rows, axis=0), np.take(rec.normal, rows, axis=0),
                               np.take(vpl.position, cols, axis=0), np.take(vpl.normal, cols, axis=0))
-        contribution = np.take(contribution, lit, axis=0)
         if self.squared:
             contribution = np.square(contribution)
         if self.split:

@@ -183,16 +183,12 @@ def _connect(job, rows, cols):
         return out, 0
     r, c, w, inv_d, cos_x, cos_y = (np.take(a, keep, axis=0) for a in (rows, cols, w, inv_d, cos_x, cos_y))
     bumped = rec.bumped is not None and bool(np.take(rec.bumped, r).any())
-    f = job.pair_bsdf(False, r, c, w, inv_d, cos_x, cos_y, bumped) * job.pair_bsdf(True, r, c, w, inv_d, cos_x, cos_y,
-                                                                                 bumped)
-    geometry = np.minimum(np.abs(cos_x * cos_y) * np.square(inv_d), job.bound)
-    contribution = f * np.take(job.power, c, axis=0) * geometry[:, None]
-    lit = np.flatnonzero(bsdf.any_positive(contribution))
+    lit, contribution = job.lit_pairs(r, c, w, inv_d, cos_x, cos_y, bumped, first_at_vpl=False)
     r, c, keep = r[lit], c[lit], keep[lit]
     rays = job._segments(np.take(rec.position, r, axis=0), np.take(rec.normal, r, axis=0),
                          np.take(vpl.position, c, axis=0), np.take(vpl.normal, c, axis=0))
     visible = job.accel.occluded_flags(rays.origins, rays.directions, rays.lengths) == -1
-    out[keep[visible]] = contribution[lit[visible]]
+    out[keep[visible]] = contribution[visible]
     return out, len(lit)
 
 
