@@ -264,12 +264,13 @@ class LightSampler:
         self.light_tree = self._build_tree() if light_tree and len(self.tree_emitters) else None
         self.tree_index = np.full(len(self.kind), -1, np.int64)
         self.tree_index[self.tree_emitters] = np.arange(len(self.tree_emitters))
-        # Light groups: each emitter's slot in a split by group, 0 .. G-1 the groups (as
-        # scene.light_groups), G for the emitters in none.
+        # Light groups: each emitter's group (scene.light_groups index, -1: none) and its
+        # slot in a split by group, 0 .. G-1 the groups, G for the emitters in none.
         self.num_groups = len(scene.light_groups)
-        group = np.concatenate([lights.point_group, lights.area_group, lights.sun_group,
-                                scene.triangle_light_group(tris), [scene.world_light_group] * counts[4]])
-        self.group_slot = slot_of(group, self.group_slots)
+        self.group = np.concatenate([lights.point_group, lights.area_group, lights.sun_group,
+                                     scene.triangle_light_group(tris), [scene.world_light_group] * counts[4]]
+                                    ).astype(np.int32)
+        self.group_slot = slot_of(self.group, self.group_slots)
         self.world_slot = int(slot_of(scene.world_light_group, self.group_slots))
 
     @property

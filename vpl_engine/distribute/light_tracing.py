@@ -78,8 +78,7 @@ def walk_light_paths(scene, accel, light_sampler, emission_u, bounce_u, paths_st
     path = np.flatnonzero(beta.max(axis=1) > 0)
     origin, direction, beta = origin[path], direction[path], beta[path]
     # The light group of each path's emitter, -1 for none: its VPLs' tag.
-    slot = light_sampler.group_slot[emitted.emitter]
-    path_group = np.where(slot < light_sampler.num_groups, slot, -1).astype(np.int32)
+    path_group = light_sampler.group[emitted.emitter]
     eps = ray_offset(scene.radius)
     tmin = eps      # emitters: step off along the ray; surfaces: spawn() offsets the origin
     parts = []
