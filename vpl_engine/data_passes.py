@@ -103,9 +103,22 @@ class DataFilm:
         camera paths still looking for them, whose feature throughputs are (N,3) ->
         (rows that go on looking: specular-like, through a delta lobe; their feature
         throughput after the hit)."""
+        go_on, after, albedos = self.feature_step(points, feature_throughput)
+        self.add_features(points, feature_throughput, distance, go_on, albedos)
+        return go_on, after
+
+    @staticmethod
+    def feature_step(points, feature_throughput):
+        """record_features' result without the recording -> (go_on, feature throughput
+        after the hit, the albedos add_features takes)."""
         diffuse, specular, delta = bsdf.feature_albedos(points.params, points.normal, points.wo)
         weight, nonspecular = np.mean(diffuse + specular, axis=1), np.mean(diffuse, axis=1)
         go_on = (4.0 * nonspecular <= weight) & (weight > 0) & np.any(delta > 0, axis=1)
+        return go_on, feature_throughput * specular, (diffuse, weight)
+
+    def add_features(self, points, feature_throughput, distance, go_on, albedos):
+        """The recording half of record_features (feature_step's go_on and albedos)."""
+        diffuse, weight = albedos
         pixel, buffers = points.pixel, self.buffers
         if DENOISING_DEPTH in buffers:
             buffers[DENOISING_DEPTH][pixel, 0] += np.mean(feature_throughput, axis=1) * distance
@@ -117,7 +130,6 @@ class DataFilm:
             buffers[DENOISING_NORMAL][pixel[here]] += normal * (1.0, 1.0, -1.0) * (weight[here] > 0)[:, None]
         if DENOISING_ALBEDO in buffers:
             buffers[DENOISING_ALBEDO][pixel[here]] += feature_throughput[here] * diffuse[here]
-        return go_on, feature_throughput * specular
 
     def record_feature_emission(self, pixel, radiance):
         """Add emission `radiance` (times the path and feature throughputs) that camera

@@ -46,6 +46,7 @@ the working set stays within settings.memory_budget_mb.
 """
 import contextlib
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -55,6 +56,8 @@ from .accel import spawn
 from .camera import camera_rays, film_offsets
 from .data_passes import DataFilm
 from .direct import direct_lighting
+from . import gather as gather_module
+from .gather import in_order
 from .light_groups import EMISSION as EMISSION_LIGHT, GroupFilm
 from .light_passes import NO_DELTA, SPLIT_KEY, LightFilm, add_rows, delta_category, wanted as light_passes_wanted
 from .passes import PASSES, COMBINED, DIRECT, GLOBAL, LOCAL
@@ -65,6 +68,11 @@ from .surface import SurfacePoints, interaction, ray_offset, take_hits
 # Camera paths at different delta depths of one pixel draw direct-light numbers from
 # different streams: key = full-frame pixel * DEPTH_KEYS + depth.
 DEPTH_KEYS = FIELDS["max_specular_depth"].maximum + 1
+# Camera paths are traced in pieces of this many pixels on the render's threads
+# (CameraPaths.trace_pieces): large enough that NumPy and Embree release the GIL most of
+# the time, small enough that a chunk gives every worker a few. Fixed, so the pieces and
+# hence the images do not depend on the thread count.
+TRACE_PIECE_PIXELS = 4096
 
 
 def _weighted(throughput, light):
@@ -85,6 +93,41 @@ def seen(lights, origins, directions, hits, tmax, pixel, data_film, by_group=Fal
         emission[:, lights.world_slot] += world
         return emission
     return emission + world
+
+
+class _Deferred:
+    """A film (DataFilm, LightFilm) as a worker tracing a piece sees it: its record* calls
+    are kept for replay(), which the calling thread makes in piece order, so no two
+    threads write a film at once and its sums do not depend on the thread count."""
+
+    def __init__(self, film):
+        self.film, self.calls = film, []
+
+    def __getattr__(self, name):
+        value = getattr(self.film, name)
+        if name == "record_features":   # its result is needed now, its recording is not
+            return self._record_features
+        if not name.startswith("record"):
+            return value
+        return lambda *args, **kwargs: self.calls.append((value, args, kwargs))
+
+    def _record_features(self, points, feature_throughput, distance):
+        go_on, after, albedos = self.film.feature_step(points, feature_throughput)
+        self.calls.append((self.film.add_features, (points, feature_throughput, distance, go_on, albedos), {}))
+        return go_on, after
+
+    def replay(self):
+        for method, args, kwargs in self.calls:
+            method(*args, **kwargs)
+
+
+def deferred(film):
+    return None if film is None else _Deferred(film)
+
+
+def pieces(a, b, size):
+    """[a, b) cut into ranges of `size` (the last one shorter)."""
+    return [(p, min(p + size, b)) for p in range(a, b, size)]
 
 
 class CameraPaths:
@@ -191,6 +234,27 @@ class CameraPaths:
             add_rows(direct, gbuffer.pixel - a, light)
         return gbuffer, direct
 
+    def trace_pieces(self, x0, y0, width, a, b, sample, with_direct, data_film=None, by_group=False,
+                     light_film=None):
+        """trace() in pieces of TRACE_PIECE_PIXELS pixels run by settings.thread_count
+        workers (gather.in_order): the pieces' G-buffers in order, their direct light; the
+        films get the pieces' records in order. The same result on any thread count."""
+        ranges = pieces(a, b, TRACE_PIECE_PIXELS)
+        if len(ranges) == 1:
+            return self.trace(x0, y0, width, a, b, sample, with_direct, data_film, by_group, light_film)
+
+        def job(piece):
+            films = deferred(data_film), deferred(light_film)
+            return films, self.trace(x0, y0, width, *piece, sample, with_direct, films[0], by_group, films[1])
+        parts, direct = [], []
+        for _, (films, (gbuffer, light)) in in_order(job, ranges, self.settings.thread_count):
+            for film in films:
+                if film is not None:
+                    film.replay()
+            parts.append(gbuffer)
+            direct.append(light)
+        return SurfacePoints.concatenate(parts), np.concatenate(direct) if with_direct else None
+
 
 class Render:
     """Runs `plan` for `session`'s scene with `settings`, filling in `report`."""
@@ -251,8 +315,8 @@ class Render:
             report.stage_rays[name] = report.stage_rays.get(name, 0) + self.accel.rays_traced - rays
 
     def camera_paths(self, a, b, sample, with_direct, data_film=None):
-        """CameraPaths.trace over the window (split by light group if the scene has them)."""
-        return self.paths.trace(self.x0, self.y0, self.w, a, b, sample, with_direct, data_film,
+        """CameraPaths.trace_pieces over the window (split by light group if the scene has them)."""
+        return self.paths.trace_pieces(self.x0, self.y0, self.w, a, b, sample, with_direct, data_film,
                                 with_direct and self.by_group, self.light_film)
 
     def zeros(self, n):
@@ -276,19 +340,25 @@ class Render:
         """The emission the primary rays see, from plan.emission_samples rays per pixel (the
         AA samples' film positions, continued)."""
         samples = self.plan.emission_samples
+
+        def piece(span):
+            # All the samples of pieces of TRACE_PIECE_PIXELS pixels, on the render's threads.
+            a, b = span
+            film, total = deferred(self.data_film), self.zeros(b - a)
+            for s in range(samples):
+                _, (origins, directions, tmax) = self.paths.primary_rays(self.x0, self.y0, self.w, a, b, s)
+                hits = self.accel.intersect(origins, directions, 0.0, tmax)
+                total += seen(self.lights, origins, directions, hits, tmax, np.arange(a, b), film, self.by_group)
+            return film, total / samples
         for a, b in self.plan.chunks:
             if self.cancel():
                 return
-            total, done = self.zeros(b - a), 0
-            for s in range(samples):
-                if s and self.cancel():   # the samples so far still make an image
-                    break
-                _, (origins, directions, tmax) = self.paths.primary_rays(self.x0, self.y0, self.w, a, b, s)
-                hits = self.accel.intersect(origins, directions, 0.0, tmax)
-                total += seen(self.lights, origins, directions, hits, tmax, np.arange(a, b), self.data_film,
-                              self.by_group)
-                done += 1
-            self.emission[a:b] = self.unsplit(EMISSION_LIGHT, slice(a, b), total / done)
+            # Once cancelled, the pieces done still make an image.
+            for (p0, p1), (film, light) in in_order(piece, pieces(a, b, TRACE_PIECE_PIXELS),
+                                                    self.settings.thread_count, self.cancel):
+                if film is not None:
+                    film.replay()
+                self.emission[p0:p1] = self.unsplit(EMISSION_LIGHT, slice(p0, p1), light)
             self.step("Emitters seen by the camera")
 
     def direct_stage(self, cache):
@@ -344,9 +414,7 @@ class Render:
                     gbuffer = cache[s, c] if cache is not None else self.camera_paths(a, b, s, with_direct=False)[0]
                     if plan.local_takes_rough_glass:
                         gbuffer = gbuffer.take(np.flatnonzero(~glass_receivers(gbuffer.params)))
-                    radiance = gather(self.accel, vpl_set, gbuffer, plan.connections[k], self.scene.radius, k,
-                                      self.cancel, groups=self.lights.group_slots if self.by_group else 0,
-                                      split=film is not None)
+                    radiance = self.gather_pieces(gather, vpl_set, gbuffer, plan.connections[k], k)
                     if film is not None:
                         radiance = self.split_light(pass_split, gbuffer.pixel, gbuffer, radiance)
                     add_rows(pass_sum[a:b], gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))
@@ -361,6 +429,32 @@ class Render:
             self.passes_done += 1
             report.vpls_done += len(vpl_set)
             self.step(f"VPL pass {k + 1}/{plan.vpl_passes} done", partial=True, advance=0)
+
+    def gather_pieces(self, gather, vpl_set, gbuffer, connections, pass_index):
+        """gather(...) of pass `pass_index` at `gbuffer` (light split as the render wants it).
+        gather.gather runs on pieces of TRACE_PIECE_PIXELS points, settings.thread_count
+        workers each gathering whole pieces on one thread (its per-call setup of the
+        receivers is NumPy work too, and a few VPLs make few blocks); the budget their
+        blocks share stays the plan's (the budget per worker, as the threads' blocks
+        share it). A lightcut gather runs as it is: it spreads its batches itself.
+        `cancel` reaches the pieces' gathers as the flag the calling thread sets."""
+        kwargs = dict(groups=self.lights.group_slots if self.by_group else 0, split=self.light_film is not None)
+        ranges = pieces(0, len(gbuffer), TRACE_PIECE_PIXELS)
+        threads = self.settings.thread_count
+        if gather is not gather_module.gather or len(ranges) == 1:
+            return gather(self.accel, vpl_set, gbuffer, connections, self.scene.radius, pass_index, self.cancel,
+                          **kwargs)
+        one = replace(connections, threads=1, memory_budget_mb=max(1, connections.memory_budget_mb // threads))
+
+        def job(piece):
+            return gather(self.accel, vpl_set, gbuffer.take(slice(*piece)), one, self.scene.radius, pass_index,
+                          lambda: self.cancelled, **kwargs)
+        # The pieces not started once cancelled stay 0, as gather's own blocks do.
+        none = job((0, 0))
+        out = np.zeros((len(gbuffer),) + none.shape[1:], none.dtype)
+        for (a, b), radiance in in_order(job, ranges, threads, self.cancel):
+            out[a:b] = radiance
+        return out
 
     def local_stage(self):
         """plan.local_batches batches of local VPLs; each batch is a full estimate of the
@@ -383,8 +477,8 @@ class Render:
             for r0, r1 in bands:
                 if self.cancel():
                     return
-                gbuffer, _ = self.paths.trace(x0, y0, width, r0 * width, r1 * width, batch % plan.aa_samples,
-                                              with_direct=False, light_film=film)
+                gbuffer, _ = self.paths.trace_pieces(x0, y0, width, r0 * width, r1 * width, batch % plan.aa_samples,
+                                                     with_direct=False, light_film=film)
                 row, col = np.divmod(gbuffer.pixel, width)
                 pixel_x, pixel_y = x0 + col, y0 + row
                 wx, wy = pixel_x - self.x0, pixel_y - self.y0
