@@ -13,6 +13,9 @@ render() (the Embree scene and the light sampler), the other stages are the repo
 (report.seconds / report.cpu_seconds: wall and process CPU seconds of "emission",
 "direct", "global", "local"). Medians over the repeats, per stage. The resolution is the
 bench's (bench/run.py: DEFAULT_SCALE of the scenes' sizes) unless --scale says otherwise.
+Each stage also gets its mean count of runnable Python threads (bench/runnable.py: not
+waiting for the GIL, a lock or a future), which unlike CPU/wall does not fall when other
+processes share the cores: what the stage would keep busy on an idle machine.
 
 Writes bench/results/stages.md and .json. A stage is flagged when it takes over
 FLAG_SHARE of a render with CPU/wall below FLAG_RATIO on 2 threads (the goal of "Good by
@@ -34,6 +37,7 @@ REPO = BENCH.parent
 sys.path[:0] = [str(REPO), str(REPO / "tests"), str(BENCH)]
 
 import scenes  # noqa: E402
+from runnable import Runnable, stage_intervals  # noqa: E402
 
 PYTHON = REPO / ".venv" / "bin" / "python"
 OUT = BENCH / "results"
@@ -66,19 +70,22 @@ def measure_scene(spec, threads_list, repeats):
             settings = ve.Settings(threads=threads, **extra)
             runs = []
             for _ in range(repeats):
-                with ve.Session(scene) as session:
-                    wall, cpu = time.perf_counter(), time.process_time()
+                with ve.Session(scene) as session, Runnable() as sampler, stage_intervals(ve) as intervals:
+                    wall, cpu, start = time.perf_counter(), time.process_time(), time.monotonic()
                     session.accel(settings.thread_count)
                     session.lights()
                     build = (time.perf_counter() - wall, time.process_time() - cpu)
+                    intervals.append(("build", start, time.monotonic()))
                     wall0 = time.perf_counter()
                     result = session.render(settings)
                     total = time.perf_counter() - wall0
                 report = result.report
-                run = {"build": {"wall": build[0], "cpu": build[1]},
+                runnable = sampler.per_stage(intervals)
+                run = {"build": {"wall": build[0], "cpu": build[1], "runnable": runnable["build"][0]},
                        "render_wall": total + build[0]}
                 for stage in report.seconds:
-                    run[stage] = {"wall": report.seconds[stage], "cpu": report.cpu_seconds[stage]}
+                    run[stage] = {"wall": report.seconds[stage], "cpu": report.cpu_seconds[stage],
+                                  "runnable": runnable.get(stage, (float("nan"),))[0]}
                 runs.append(run)
                 log(f"  {spec.name} {variant} {threads}t: {run['render_wall']:.2f} s "
                     f"(build {build[0]:.2f} s, {report.stage_times()})")
@@ -86,8 +93,7 @@ def measure_scene(spec, threads_list, repeats):
             for stage in STAGES:
                 got = [r[stage] for r in runs if stage in r]
                 if got:
-                    stages[stage] = {"wall": statistics.median(g["wall"] for g in got),
-                                     "cpu": statistics.median(g["cpu"] for g in got)}
+                    stages[stage] = {key: statistics.median(g[key] for g in got) for key in ("wall", "cpu", "runnable")}
             out["variants"].setdefault(variant, {})[str(threads)] = {
                 "runs": runs, "stages": stages, "render_wall": statistics.median(r["render_wall"] for r in runs)}
     return out
@@ -120,13 +126,18 @@ def run_scene(text, args, tmp):
     return json.loads(result_path.read_text())
 
 
+def runnable_of(stage):
+    """A stage's runnable threads (nan in results from before they were measured)."""
+    return stage.get("runnable", float("nan"))
+
+
 def sum_stages(stages):
     return sum(v["wall"] for v in stages.values())
 
 
 def flags(result):
-    """(scene, variant, stage, share, ratio) of every stage over FLAG_SHARE of a render with
-    CPU/wall below FLAG_RATIO on FLAG_THREADS threads."""
+    """(scene, variant, stage, share, ratio, runnable) of every stage over FLAG_SHARE of a
+    render with CPU/wall or runnable threads below FLAG_RATIO on FLAG_THREADS threads."""
     out = []
     for scene in result["scenes"]:
         for variant, by_threads in scene.get("variants", {}).items():
@@ -136,8 +147,8 @@ def flags(result):
             total = sum_stages(entry["stages"])
             for stage, v in entry["stages"].items():
                 share, ratio = v["wall"] / total, v["cpu"] / max(v["wall"], 1e-9)
-                if share > FLAG_SHARE and ratio < FLAG_RATIO:
-                    out.append((scene["name"], variant, stage, share, ratio))
+                if share > FLAG_SHARE and min(ratio, runnable_of(v)) < FLAG_RATIO:
+                    out.append((scene["name"], variant, stage, share, ratio, runnable_of(v)))
     return out
 
 
@@ -178,6 +189,11 @@ def one_core(result):
             parts.append(f"{stage} {cpu / max(wall, 1e-9):.2f} overall ({wall / total:.1%} of the time), below "
                          f"{FLAG_RATIO} in {len(slow)} of {len(got)} scenes" + (f" ({where}; {slow_wall / total:.1%} "
                                                                                f"of the time)" if slow else ""))
+        run = [f"{stage} " + "/".join(f"{runnable_of(e['stages'][stage]):.2f}" for _, e in entries
+                                      if stage in e["stages"]) for stage in STAGES if any(stage in e["stages"]
+                                                                                     for _, e in entries)]
+        parts_runnable = f" Runnable threads per stage (scenes in order: {', '.join(n for n, _ in entries)}): " \
+                         f"{'; '.join(run)}."
         speedups = sorted((sum_stages(s["variants"][variant]["1"]["stages"]) /
                            sum_stages(s["variants"][variant][str(FLAG_THREADS)]["stages"]), s["name"])
                           for s in result["scenes"] if "1" in s.get("variants", {}).get(variant, {})
@@ -186,7 +202,7 @@ def one_core(result):
                  f"({speedups[0][1]}) to {speedups[-1][0]:.2f}x ({speedups[-1][1]})." if speedups else "")
         lines.append(f"- **{variant}** ({len(entries)} scenes, {FLAG_THREADS} threads, {total:.1f} s of stage time "
                      f"summed): {slow_total / total:.1%} of the time is in stages below {FLAG_RATIO} CPU/wall in "
-                     f"their scene. Per stage: {'; '.join(parts)}.{speed}")
+                     f"their scene. Per stage: {'; '.join(parts)}.{parts_runnable}{speed}")
         sums1, count1 = aggregate(result, variant, 1)
         if count1:
             total1 = sum(w for w, _ in sums1.values())
@@ -211,7 +227,10 @@ def write_report(result, out):
              f"timed before `render()` (Embree scene, light sampler); the other stages are "
              f"`report.seconds` / `report.cpu_seconds` (process CPU time, all threads). Share: of "
              f"the sum of the stages' wall time (build included). **Flagged** (bold): over "
-             f"{FLAG_SHARE:.0%} of the render with CPU/wall < {FLAG_RATIO} on {FLAG_THREADS} threads.", ""]
+             f"{FLAG_SHARE:.0%} of the render with CPU/wall or runnable threads < {FLAG_RATIO} on "
+             f"{FLAG_THREADS} threads. Runnable: the mean count of the render's Python threads runnable "
+             f"(not waiting for the GIL, a lock or a future; bench/runnable.py), the cores the stage "
+             f"would keep busy on an idle machine whatever the load.", ""]
     flagged = flags(result)
     lines += ["## What runs on one core", "",
               "Summed over the scenes, each stage's CPU/wall on 2 threads (process CPU seconds / wall "
@@ -219,10 +238,11 @@ def write_report(result, out):
     lines += one_core(result) + [""]
     if result.get("findings"):
         lines += ["## Findings", ""] + result["findings"] + [""]
-    lines += ["## Flagged stages (2 threads, share > 5%, CPU/wall < 1.8)", ""]
+    lines += [f"## Flagged stages ({FLAG_THREADS} threads, share > {FLAG_SHARE:.0%}, CPU/wall or runnable < "
+              f"{FLAG_RATIO})", ""]
     if flagged:
-        lines += ["| scene | variant | stage | share | CPU/wall |", "|---|---|---|---:|---:|"]
-        lines += [f"| {s} | {v} | {st} | {sh:.0%} | {r:.2f} |" for s, v, st, sh, r in flagged]
+        lines += ["| scene | variant | stage | share | CPU/wall | runnable |", "|---|---|---|---:|---:|---:|"]
+        lines += [f"| {s} | {v} | {st} | {sh:.0%} | {r:.2f} | {n:.2f} |" for s, v, st, sh, r, n in flagged]
     else:
         lines.append("None.")
     lines.append("")
@@ -239,13 +259,15 @@ def write_report(result, out):
                 total = sum_stages(entry["stages"])
                 lines += [f"{variant}, {threads} thread{'s' if threads != '1' else ''}: "
                           f"{total:.2f} s (median stage sum)", "",
-                          "| stage | wall s | CPU s | CPU/wall | share of the render |",
-                          "|---|---:|---:|---:|---:|"]
+                          "| stage | wall s | CPU s | CPU/wall | runnable | share of the render |",
+                          "|---|---:|---:|---:|---:|---:|"]
                 for stage, v in entry["stages"].items():
                     share, ratio = v["wall"] / total, v["cpu"] / max(v["wall"], 1e-9)
-                    bold = threads == str(FLAG_THREADS) and share > FLAG_SHARE and ratio < FLAG_RATIO
+                    bold = threads == str(FLAG_THREADS) and share > FLAG_SHARE and \
+                        min(ratio, runnable_of(v)) < FLAG_RATIO
                     name = f"**{stage}**" if bold else stage
-                    lines.append(f"| {name} | {v['wall']:.3f} | {v['cpu']:.3f} | {ratio:.2f} | {share:.1%} |")
+                    lines.append(f"| {name} | {v['wall']:.3f} | {v['cpu']:.3f} | {ratio:.2f} | "
+                                 f"{runnable_of(v):.2f} | {share:.1%} |")
                 lines.append("")
     (out / "stages.md").write_text("\n".join(lines))
 

@@ -68,11 +68,14 @@ from .surface import SurfacePoints, interaction, ray_offset, take_hits
 # Camera paths at different delta depths of one pixel draw direct-light numbers from
 # different streams: key = full-frame pixel * DEPTH_KEYS + depth.
 DEPTH_KEYS = FIELDS["max_specular_depth"].maximum + 1
-# Camera paths are traced in pieces of this many pixels on the render's threads
-# (CameraPaths.trace_pieces): large enough that NumPy and Embree release the GIL most of
-# the time, small enough that a chunk gives every worker a few. Fixed, so the pieces and
-# hence the images do not depend on the thread count.
+# The emission stage, the camera paths and the exact gather run in pieces of at most this
+# many pixels / G-buffer points on the render's threads (CameraPaths.trace_pieces,
+# Render.gather_pieces), so NumPy and Embree get arrays large enough to release the GIL
+# most of the time; a chunk is cut into a multiple of PIECE_GROUPS equal pieces, which
+# keeps up to that many workers equally busy. The pieces, hence the images, do not depend
+# on the thread count.
 TRACE_PIECE_PIXELS = 4096
+PIECE_GROUPS = 8
 
 
 def _weighted(throughput, light):
@@ -126,8 +129,11 @@ def deferred(film):
 
 
 def pieces(a, b, size):
-    """[a, b) cut into ranges of `size` (the last one shorter)."""
-    return [(p, min(p + size, b)) for p in range(a, b, size)]
+    """[a, b) cut into a multiple of PIECE_GROUPS ranges of at most `size`, as equal as can
+    be (fewer, of one each, if there are fewer entries)."""
+    count = min(b - a, PIECE_GROUPS * -(-(b - a) // (PIECE_GROUPS * size)))
+    edges = [a + (b - a) * i // count for i in range(count + 1)] if count else [a, a]
+    return list(zip(edges[:-1], edges[1:]))
 
 
 class CameraPaths:
