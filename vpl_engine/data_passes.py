@@ -69,6 +69,8 @@ class DataFilm:
         """Add the primary hits `points` (SurfacePoints, pixel: index in the window) of
         triangles `prim` of AA sample `sample`."""
         pixel, position, buffers = points.pixel, points.position, self.buffers
+        if len(pixel) == 0:   # (reshape cannot infer a width from no values)
+            return
         m = self.camera_from_world
         view_z = -(m[2, 0] * position[:, 0] + m[2, 1] * position[:, 1] + m[2, 2] * position[:, 2] + m[2, 3])
         if sample == 0:

@@ -13,6 +13,7 @@ import numpy as np
 from . import bsdf
 from . import sampling
 from .accel import spawn
+from .gather import in_order, pieces
 from .light_passes import lobe_split
 from .surface import scatters
 
@@ -89,3 +90,19 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                                      bump=None if bump is None else (bump[0][rows], bump[1][rows]))
                 total[rows] += lit
     return total / num_samples
+
+
+def direct_lighting_in_pieces(accel, lights, points, draw, num_samples, eps, threads, by_group=False, split=False):
+    """direct_lighting() run on gather.pieces of `points` by `threads` workers, joined in
+    piece order: the same result on any thread count. draw's numbers are drawn once, for
+    all the points."""
+    ranges = pieces(0, len(points))
+    if len(ranges) == 1:
+        return direct_lighting(accel, lights, points, draw, num_samples, eps, by_group=by_group, split=split)
+    numbers = np.stack([draw(dim) for dim in range(DIMS_PER_SAMPLE * num_samples)])
+
+    def job(piece):
+        a, b = piece
+        return direct_lighting(accel, lights, points.take(slice(a, b)), lambda dim: numbers[dim, a:b], num_samples,
+                               eps, by_group=by_group, split=split)
+    return np.concatenate([light for _, light in in_order(job, ranges, threads)])

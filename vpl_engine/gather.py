@@ -804,6 +804,24 @@ def _run_block(kernel, accel, block, scratch):
     return n, shade(visible)
 
 
+# Work spread over the render's threads outside the gather's blocks (the emission stage,
+# camera paths, direct light, the exact gather of a G-buffer: pipeline.py) runs in pieces
+# of at most this many pixels / points, so NumPy and Embree get arrays large enough to
+# release the GIL most of the time; a range is cut into a multiple of PIECE_GROUPS equal
+# pieces, which keeps up to that many workers equally busy. The pieces, hence the images,
+# do not depend on the thread count.
+PIECE_SIZE = 4096
+PIECE_GROUPS = 8
+
+
+def pieces(a, b):
+    """[a, b) cut into a multiple of PIECE_GROUPS ranges of at most PIECE_SIZE, as equal as
+    can be (fewer, of one entry each, if there are fewer entries)."""
+    count = min(b - a, PIECE_GROUPS * -(-(b - a) // (PIECE_GROUPS * PIECE_SIZE)))
+    edges = [a + (b - a) * i // count for i in range(count + 1)] if count else [a, a]
+    return list(zip(edges[:-1], edges[1:]))
+
+
 def in_order(job, items, threads, cancel=None):
     """(item, job(item)) for each of `items`, in their order, job run by `threads` workers
     (in the calling thread for one). Once cancel() turns True, items not started yet are

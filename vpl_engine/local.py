@@ -79,7 +79,7 @@ import numpy as np
 from . import bsdf, sampling
 from .accel import spawn
 from .distribute.light_tracing import paths_in_set
-from .direct import DIMS_PER_SAMPLE, direct_lighting
+from .direct import DIMS_PER_SAMPLE, direct_lighting_in_pieces
 from .gather import Connections, clamp_weight, gather, in_order, scale_free_bound
 from .light_groups import slot_of
 from .light_passes import lobe_split
@@ -484,8 +484,8 @@ class LocalComponent:
 
     def _direct(self, points, draw, by_group):
         """direct_lighting at `points` as (N, slots, 3)."""
-        light = direct_lighting(self.accel, self.lights, points, draw, self.settings.direct_samples, self.eps,
-                                by_group=by_group)
+        light = direct_lighting_in_pieces(self.accel, self.lights, points, draw, self.settings.direct_samples,
+                                          self.eps, self.threads, by_group=by_group)
         return light if by_group else light[:, None]
 
     def _gather(self, vpls, points, cancel, by_group):

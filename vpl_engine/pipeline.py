@@ -57,7 +57,7 @@ from .camera import camera_rays, film_offsets
 from .data_passes import DataFilm
 from .direct import direct_lighting
 from . import gather as gather_module
-from .gather import in_order
+from .gather import in_order, pieces
 from .light_groups import EMISSION as EMISSION_LIGHT, GroupFilm
 from .light_passes import NO_DELTA, SPLIT_KEY, LightFilm, add_rows, delta_category, wanted as light_passes_wanted
 from .passes import PASSES, COMBINED, DIRECT, GLOBAL, LOCAL
@@ -68,14 +68,6 @@ from .surface import SurfacePoints, interaction, ray_offset, take_hits
 # Camera paths at different delta depths of one pixel draw direct-light numbers from
 # different streams: key = full-frame pixel * DEPTH_KEYS + depth.
 DEPTH_KEYS = FIELDS["max_specular_depth"].maximum + 1
-# The emission stage, the camera paths and the exact gather run in pieces of at most this
-# many pixels / G-buffer points on the render's threads (CameraPaths.trace_pieces,
-# Render.gather_pieces), so NumPy and Embree get arrays large enough to release the GIL
-# most of the time; a chunk is cut into a multiple of PIECE_GROUPS equal pieces, which
-# keeps up to that many workers equally busy. The pieces, hence the images, do not depend
-# on the thread count.
-TRACE_PIECE_PIXELS = 4096
-PIECE_GROUPS = 8
 
 
 def _weighted(throughput, light):
@@ -126,14 +118,6 @@ class _Deferred:
 
 def deferred(film):
     return None if film is None else _Deferred(film)
-
-
-def pieces(a, b, size):
-    """[a, b) cut into a multiple of PIECE_GROUPS ranges of at most `size`, as equal as can
-    be (fewer, of one each, if there are fewer entries)."""
-    count = min(b - a, PIECE_GROUPS * -(-(b - a) // (PIECE_GROUPS * size)))
-    edges = [a + (b - a) * i // count for i in range(count + 1)] if count else [a, a]
-    return list(zip(edges[:-1], edges[1:]))
 
 
 class CameraPaths:
@@ -242,10 +226,10 @@ class CameraPaths:
 
     def trace_pieces(self, x0, y0, width, a, b, sample, with_direct, data_film=None, by_group=False,
                      light_film=None):
-        """trace() in pieces of TRACE_PIECE_PIXELS pixels run by settings.thread_count
+        """trace() on gather.pieces of the pixels, run by settings.thread_count
         workers (gather.in_order): the pieces' G-buffers in order, their direct light; the
         films get the pieces' records in order. The same result on any thread count."""
-        ranges = pieces(a, b, TRACE_PIECE_PIXELS)
+        ranges = pieces(a, b)
         if len(ranges) == 1:
             return self.trace(x0, y0, width, a, b, sample, with_direct, data_film, by_group, light_film)
 
@@ -348,7 +332,7 @@ class Render:
         samples = self.plan.emission_samples
 
         def piece(span):
-            # All the samples of pieces of TRACE_PIECE_PIXELS pixels, on the render's threads.
+            # All the samples of a piece (gather.pieces), on the render's threads.
             a, b = span
             film, total = deferred(self.data_film), self.zeros(b - a)
             for s in range(samples):
@@ -360,7 +344,7 @@ class Render:
             if self.cancel():
                 return
             # Once cancelled, the pieces done still make an image.
-            for (p0, p1), (film, light) in in_order(piece, pieces(a, b, TRACE_PIECE_PIXELS),
+            for (p0, p1), (film, light) in in_order(piece, pieces(a, b),
                                                     self.settings.thread_count, self.cancel):
                 if film is not None:
                     film.replay()
@@ -438,14 +422,14 @@ class Render:
 
     def gather_pieces(self, gather, vpl_set, gbuffer, connections, pass_index):
         """gather(...) of pass `pass_index` at `gbuffer` (light split as the render wants it).
-        gather.gather runs on pieces of TRACE_PIECE_PIXELS points, settings.thread_count
+        gather.gather runs on gather.pieces of the points, settings.thread_count
         workers each gathering whole pieces on one thread (its per-call setup of the
         receivers is NumPy work too, and a few VPLs make few blocks); the budget their
         blocks share stays the plan's (the budget per worker, as the threads' blocks
         share it). A lightcut gather runs as it is: it spreads its batches itself.
         `cancel` reaches the pieces' gathers as the flag the calling thread sets."""
         kwargs = dict(groups=self.lights.group_slots if self.by_group else 0, split=self.light_film is not None)
-        ranges = pieces(0, len(gbuffer), TRACE_PIECE_PIXELS)
+        ranges = pieces(0, len(gbuffer))
         threads = self.settings.thread_count
         if gather is not gather_module.gather or len(ranges) == 1:
             return gather(self.accel, vpl_set, gbuffer, connections, self.scene.radius, pass_index, self.cancel,

@@ -274,11 +274,12 @@ def test_one_and_two_threads_identical():
 
 
 def test_stages_in_pieces_identical_on_one_and_two_threads(monkeypatch):
-    # Pieces of 64 pixels / points: the tiny image's emission, camera paths (direct,
-    # local) and gathers each run in several, with every data and light pass recorded.
-    from vpl_engine import pipeline
+    # Pieces of at most 8 pixels / points: the tiny image's emission, camera paths (direct,
+    # local), gathers and the local VPLs' direct light each run in many, with every data
+    # and light pass recorded.
+    from vpl_engine import gather
     from vpl_engine.passes import DATA_PASSES
-    monkeypatch.setattr(pipeline, "TRACE_PIECE_PIXELS", 64)
+    monkeypatch.setattr(gather, "PIECE_SIZE", 8)
     kw = dict(aa_samples=2, emission_samples=3, max_bounces=2, num_vpls=64, vpl_passes=2, use_local=True,
               local_per_pixel=1, seed=4)
     one, two = (render(_busy_scene(24, 20), settings(threads=threads, **kw), data_passes=DATA_PASSES)
