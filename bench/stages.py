@@ -2,6 +2,7 @@
 scene: which stages of a render run on one core.
 
     .venv/bin/python bench/stages.py [SCENE[@WxH] ...] [--repeats 3] [--scale 0.5] [--threads 1 2]
+                                     [--variants defaults local]
 
 Every scene (bench/scenes.py's DEFAULT_SCENES and the other examples/*.py scripts) is
 loaded and exported (export.build_scene, as the engine does) in a subprocess of its own
@@ -56,7 +57,7 @@ def log(text):
 # ---------------------------------------------------------------------------------------
 # The worker: one scene, in its own process
 
-def measure_scene(spec, threads_list, repeats):
+def measure_scene(spec, threads_list, repeats, variants):
     """{variant: {threads: {"runs": [...], "stages": {stage: medians}}}} for one scene."""
     scenes.load(spec.path, spec.width, spec.height)
     from blender_util import export_scene
@@ -65,7 +66,8 @@ def measure_scene(spec, threads_list, repeats):
     out = {"export_seconds": time.perf_counter() - start, "triangles": int(len(scene.triangles)),
            "variants": {}}
     ve = sys.modules["vpl_render"].vpl_engine
-    for variant, extra in VARIANTS.items():
+    for variant in variants:
+        extra = VARIANTS[variant]
         for threads in threads_list:
             settings = ve.Settings(threads=threads, **extra)
             runs = []
@@ -101,7 +103,7 @@ def measure_scene(spec, threads_list, repeats):
 
 def worker(args):
     spec = scenes.parse_spec(args.worker)
-    result = measure_scene(spec, args.threads, args.repeats)
+    result = measure_scene(spec, args.threads, args.repeats, args.variants)
     Path(args.result).write_text(json.dumps(result, indent=1))
 
 
@@ -113,7 +115,7 @@ def run_scene(text, args, tmp):
     result_path = tmp / (Path(text.partition("@")[0]).stem + ".json")
     result_path.unlink(missing_ok=True)
     cmd = [str(PYTHON), str(Path(__file__).resolve()), "--worker", text, "--result", str(result_path),
-           "--repeats", str(args.repeats), "--threads", *map(str, args.threads)]
+           "--repeats", str(args.repeats), "--threads", *map(str, args.threads), "--variants", *args.variants]
     proc = subprocess.run(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     for line in proc.stdout.splitlines():
         if line.startswith("  "):
@@ -278,6 +280,7 @@ def main():
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--scale", type=float, default=DEFAULT_SCALE, help="factor on the scenes' sizes")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     parser.add_argument("--out", type=Path, default=OUT)
     parser.add_argument("--report-only", action="store_true", help="rewrite stages.md from --out's stages.json")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
@@ -294,7 +297,7 @@ def main():
     result = {"meta": {"date": datetime.datetime.now().isoformat(timespec="seconds"),
                        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
                        "load_average": os.getloadavg()[0], "repeats": args.repeats, "scale": args.scale,
-                       "threads": args.threads, "variants": VARIANTS},
+                       "threads": args.threads, "variants": {v: VARIANTS[v] for v in args.variants}},
               "scenes": []}
     args.out.mkdir(parents=True, exist_ok=True)
     for text in texts:

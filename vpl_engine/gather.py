@@ -24,7 +24,7 @@ are traced.
 """
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 import math
 import threading
 
@@ -820,6 +820,34 @@ def pieces(a, b):
     count = min(b - a, PIECE_GROUPS * -(-(b - a) // (PIECE_GROUPS * PIECE_SIZE)))
     edges = [a + (b - a) * i // count for i in range(count + 1)] if count else [a, a]
     return list(zip(edges[:-1], edges[1:]))
+
+
+def gather_in_pieces(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel=None, **kwargs):
+    """gather() of pieces of the G-buffer (pieces) on connections.threads workers, each
+    gathering whole pieces on one thread, so its per-call setup of the receivers (_Ends.build,
+    NumPy work on the pieces' points) runs in parallel too, as do passes of a few VPLs,
+    which make few blocks. The blocks in flight stay those of gather() (each worker's
+    budget its share). `cancel()` is polled by the calling thread; once True, the pieces
+    not started stay 0 (as gather's own blocks do). `kwargs`: gather's groups / split.
+    The same result on any thread count."""
+    ranges, threads = pieces(0, len(gbuffer)), connections.threads
+    if len(ranges) == 1:
+        return gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel, **kwargs)
+    one = replace(connections, threads=1, memory_budget_mb=max(1, connections.memory_budget_mb // threads))
+    cancelled = [False]
+
+    def poll():
+        cancelled[0] = cancelled[0] or bool(cancel is not None and cancel())
+        return cancelled[0]
+
+    def job(piece):
+        return gather(accel, vpl_set, gbuffer.take(slice(*piece)), one, scene_radius, pass_index,
+                      lambda: cancelled[0], **kwargs)
+    none = job((0, 0))
+    out = np.zeros((len(gbuffer),) + none.shape[1:], none.dtype)
+    for (a, b), radiance in in_order(job, ranges, threads, poll):
+        out[a:b] = radiance
+    return out
 
 
 def in_order(job, items, threads, cancel=None):

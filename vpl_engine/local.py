@@ -80,7 +80,7 @@ from . import bsdf, sampling
 from .accel import spawn
 from .distribute.light_tracing import paths_in_set
 from .direct import DIMS_PER_SAMPLE, direct_lighting_in_pieces
-from .gather import Connections, clamp_weight, gather, in_order, scale_free_bound
+from .gather import Connections, clamp_weight, gather_in_pieces, in_order, scale_free_bound
 from .light_groups import slot_of
 from .light_passes import lobe_split
 from .surface import SurfacePoints, interaction, ray_offset, scatters, take_hits
@@ -490,8 +490,8 @@ class LocalComponent:
 
     def _gather(self, vpls, points, cancel, by_group):
         """gather() of `vpls` at `points` (local connections) as (N, slots, 3)."""
-        light = gather(self.accel, vpls, points, self.connect, self.scene.radius, 0, cancel,
-                       groups=self.lights.group_slots if by_group else 0)
+        light = gather_in_pieces(self.accel, vpls, points, self.connect, self.scene.radius, 0, cancel,
+                                 groups=self.lights.group_slots if by_group else 0)
         return light if by_group else light[:, None]
 
     def _connect(self, y, draw, cancel, by_group):

@@ -46,7 +46,6 @@ the working set stays within settings.memory_budget_mb.
 """
 import contextlib
 import time
-from dataclasses import replace
 
 import numpy as np
 
@@ -117,6 +116,7 @@ class _Deferred:
 
 
 def deferred(film):
+    """A _Deferred for `film`, None for none."""
     return None if film is None else _Deferred(film)
 
 
@@ -307,7 +307,7 @@ class Render:
     def camera_paths(self, a, b, sample, with_direct, data_film=None):
         """CameraPaths.trace_pieces over the window (split by light group if the scene has them)."""
         return self.paths.trace_pieces(self.x0, self.y0, self.w, a, b, sample, with_direct, data_film,
-                                with_direct and self.by_group, self.light_film)
+                                       with_direct and self.by_group, self.light_film)
 
     def zeros(self, n):
         """Sums of n pixels' light: (n, 3), or (n, slots, 3) split by light group."""
@@ -421,30 +421,11 @@ class Render:
             self.step(f"VPL pass {k + 1}/{plan.vpl_passes} done", partial=True, advance=0)
 
     def gather_pieces(self, gather, vpl_set, gbuffer, connections, pass_index):
-        """gather(...) of pass `pass_index` at `gbuffer` (light split as the render wants it).
-        gather.gather runs on gather.pieces of the points, settings.thread_count
-        workers each gathering whole pieces on one thread (its per-call setup of the
-        receivers is NumPy work too, and a few VPLs make few blocks); the budget their
-        blocks share stays the plan's (the budget per worker, as the threads' blocks
-        share it). A lightcut gather runs as it is: it spreads its batches itself.
-        `cancel` reaches the pieces' gathers as the flag the calling thread sets."""
+        """The pass's gather at `gbuffer`, its light split as the render wants it: the exact
+        gather on pieces (gather.gather_in_pieces); a lightcut gather spreads its own batches."""
         kwargs = dict(groups=self.lights.group_slots if self.by_group else 0, split=self.light_film is not None)
-        ranges = pieces(0, len(gbuffer))
-        threads = self.settings.thread_count
-        if gather is not gather_module.gather or len(ranges) == 1:
-            return gather(self.accel, vpl_set, gbuffer, connections, self.scene.radius, pass_index, self.cancel,
-                          **kwargs)
-        one = replace(connections, threads=1, memory_budget_mb=max(1, connections.memory_budget_mb // threads))
-
-        def job(piece):
-            return gather(self.accel, vpl_set, gbuffer.take(slice(*piece)), one, self.scene.radius, pass_index,
-                          lambda: self.cancelled, **kwargs)
-        # The pieces not started once cancelled stay 0, as gather's own blocks do.
-        none = job((0, 0))
-        out = np.zeros((len(gbuffer),) + none.shape[1:], none.dtype)
-        for (a, b), radiance in in_order(job, ranges, threads, self.cancel):
-            out[a:b] = radiance
-        return out
+        run = gather_module.gather_in_pieces if gather is gather_module.gather else gather
+        return run(self.accel, vpl_set, gbuffer, connections, self.scene.radius, pass_index, self.cancel, **kwargs)
 
     def local_stage(self):
         """plan.local_batches batches of local VPLs; each batch is a full estimate of the
