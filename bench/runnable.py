@@ -1,17 +1,19 @@
-"""Threads runnable per stage: a load-independent measure of how many cores a render could
-keep busy.
+"""Threads runnable per stage: how many cores a render's stages could keep busy, measured
+so that other processes on the machine matter far less than to CPU/wall.
 
 A sampler process reads the state of every thread of the render's process from
-/proc/PID/task/*/stat (Linux) RATE times a second and records how many are runnable
-("R": running, or waiting for a core). A thread waiting for the GIL, a lock or a future
+/proc/PID/task/*/stat (Linux) RATE times a second and records which are runnable ("R":
+running, or waiting for a core). A thread waiting for the GIL, a lock or a future
 sleeps, so it does not count; a thread that a busy machine keeps off its core does. The
-mean over a stage's samples is thus the cores the stage would use on an idle machine
-(2.0 = both of 2), whatever the load, unlike CPU/wall. (py-spy's idle test is the same
-state; this needs no tool.)
+mean over a stage's samples of the Python threads runnable (the main thread and those
+started by `threading`, as py-spy counts them, whose idle test is the same state; not
+OpenBLAS' or Embree's own threads, which may spin while idle) is the cores the stage
+would keep busy on an idle machine (2.0 = both of 2). Load still lowers it somewhat: a
+thread that holds the GIL while the machine keeps it off its core makes the others wait.
 
-    with Runnable(os.getpid()) as sampler, stage_intervals(vpl_engine) as intervals:
+    with Runnable() as sampler, stage_intervals(vpl_engine) as intervals:
         ... render ...
-    sampler.per_stage(intervals)   # {stage: mean runnable threads}
+    sampler.per_stage(intervals)   # {stage: (mean runnable Python threads, samples)}
 """
 import argparse
 import contextlib

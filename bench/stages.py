@@ -2,7 +2,7 @@
 scene: which stages of a render run on one core.
 
     .venv/bin/python bench/stages.py [SCENE[@WxH] ...] [--repeats 3] [--scale 0.5] [--threads 1 2]
-                                     [--variants defaults local]
+                                     [--variants defaults local] [--time-limit SECONDS]
 
 Every scene (bench/scenes.py's DEFAULT_SCENES and the other examples/*.py scripts) is
 loaded and exported (export.build_scene, as the engine does) in a subprocess of its own
@@ -57,7 +57,7 @@ def log(text):
 # ---------------------------------------------------------------------------------------
 # The worker: one scene, in its own process
 
-def measure_scene(spec, threads_list, repeats, variants):
+def measure_scene(spec, threads_list, repeats, variants, time_limit):
     """{variant: {threads: {"runs": [...], "stages": {stage: medians}}}} for one scene."""
     scenes.load(spec.path, spec.width, spec.height)
     from blender_util import export_scene
@@ -69,7 +69,7 @@ def measure_scene(spec, threads_list, repeats, variants):
     for variant in variants:
         extra = VARIANTS[variant]
         for threads in threads_list:
-            settings = ve.Settings(threads=threads, **extra)
+            settings = ve.Settings(threads=threads, **extra, **({"time_limit": time_limit} if time_limit else {}))
             runs = []
             for _ in range(repeats):
                 with ve.Session(scene) as session, Runnable() as sampler, stage_intervals(ve) as intervals:
@@ -103,7 +103,7 @@ def measure_scene(spec, threads_list, repeats, variants):
 
 def worker(args):
     spec = scenes.parse_spec(args.worker)
-    result = measure_scene(spec, args.threads, args.repeats, args.variants)
+    result = measure_scene(spec, args.threads, args.repeats, args.variants, args.time_limit)
     Path(args.result).write_text(json.dumps(result, indent=1))
 
 
@@ -115,7 +115,8 @@ def run_scene(text, args, tmp):
     result_path = tmp / (Path(text.partition("@")[0]).stem + ".json")
     result_path.unlink(missing_ok=True)
     cmd = [str(PYTHON), str(Path(__file__).resolve()), "--worker", text, "--result", str(result_path),
-           "--repeats", str(args.repeats), "--threads", *map(str, args.threads), "--variants", *args.variants]
+           "--repeats", str(args.repeats), "--threads", *map(str, args.threads), "--variants", *args.variants,
+           "--time-limit", str(args.time_limit)]
     proc = subprocess.run(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     for line in proc.stdout.splitlines():
         if line.startswith("  "):
@@ -223,7 +224,9 @@ def write_report(result, out):
              f"`make bench-stages` (`.venv/bin/python bench/stages.py`), {meta['date']}, {meta['machine']} "
              f"(load average {meta['load_average']:.2f} at the start), {meta['seconds']:.0f} s in all.",
              f"Engine defaults (`vpl_engine.Settings()`) with `threads` = 1 / 2, and again with "
-             f"`use_local=True`; each render in a fresh Session of an exported scene, medians over "
+             f"`use_local=True`"
+             + (f", each with a time limit of {meta['time_limit']:g} s" if meta.get("time_limit") else "") +
+             f"; each render in a fresh Session of an exported scene, medians over "
              f"{meta['repeats']} repeats; resolution {meta['scale']:g} x the bench's scene sizes "
              f"(bench/run.py renders at 0.5). \"build\": `Session.accel(threads)` + `Session.lights()` "
              f"timed before `render()` (Embree scene, light sampler); the other stages are "
@@ -281,6 +284,8 @@ def main():
     parser.add_argument("--scale", type=float, default=DEFAULT_SCALE, help="factor on the scenes' sizes")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    parser.add_argument("--time-limit", type=float, default=0.0,
+                        help="a time limit on each render (not the defaults: for a quick look; 0 = none)")
     parser.add_argument("--out", type=Path, default=OUT)
     parser.add_argument("--report-only", action="store_true", help="rewrite stages.md from --out's stages.json")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
@@ -297,7 +302,7 @@ def main():
     result = {"meta": {"date": datetime.datetime.now().isoformat(timespec="seconds"),
                        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
                        "load_average": os.getloadavg()[0], "repeats": args.repeats, "scale": args.scale,
-                       "threads": args.threads, "variants": {v: VARIANTS[v] for v in args.variants}},
+                       "threads": args.threads, "time_limit": args.time_limit, "variants": {v: VARIANTS[v] for v in args.variants}},
               "scenes": []}
     args.out.mkdir(parents=True, exist_ok=True)
     for text in texts:
