@@ -25,6 +25,7 @@ default" item 4).
 import argparse
 import datetime
 import json
+import math
 import os
 import platform
 import statistics
@@ -223,8 +224,8 @@ def write_report(result, out):
     lines = ["# Stage times: wall, CPU and CPU/wall on 1 and 2 threads", "",
              f"`make bench-stages` (`.venv/bin/python bench/stages.py`), {meta['date']}, {meta['machine']} "
              f"(load average {meta['load_average']:.2f} at the start), {meta['seconds']:.0f} s in all.",
-             f"Engine defaults (`vpl_engine.Settings()`) with `threads` = 1 / 2, and again with "
-             f"`use_local=True`"
+             f"Engine defaults (`vpl_engine.Settings()`) with `threads` = 1 / 2"
+             + (", and again with `use_local=True`" if "local" in meta.get("variants", VARIANTS) else "")
              + (f", each with a time limit of {meta['time_limit']:g} s" if meta.get("time_limit") else "") +
              f"; each render in a fresh Session of an exported scene, medians over "
              f"{meta['repeats']} repeats; resolution {meta['scale']:g} x the bench's scene sizes "
@@ -271,8 +272,9 @@ def write_report(result, out):
                     bold = threads == str(FLAG_THREADS) and share > FLAG_SHARE and \
                         min(ratio, runnable_of(v)) < FLAG_RATIO
                     name = f"**{stage}**" if bold else stage
+                    runnable = runnable_of(v)
                     lines.append(f"| {name} | {v['wall']:.3f} | {v['cpu']:.3f} | {ratio:.2f} | "
-                                 f"{runnable_of(v):.2f} | {share:.1%} |")
+                                 f"{'-' if math.isnan(runnable) else f'{runnable:.2f}'} | {share:.1%} |")
                 lines.append("")
     (out / "stages.md").write_text("\n".join(lines))
 
