@@ -307,7 +307,8 @@ class _Watch:
         self.rays_after = 0
 
     def cancel(self):
-        if (self.where or self.session.report.stage) == self.stage:
+        # The stage's own polls, also while a worker of it is inside a watched call.
+        if self.stage in (self.where, self.session.report.stage):
             self.polls += 1
             self.pressed = self.pressed or self.polls > self.after_polls
         return self.pressed
