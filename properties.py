@@ -15,7 +15,7 @@ from .vpl_engine.settings import FIELDS, Settings
 _WORDS = {"aa": "AA", "vpl": "VPL", "vpls": "VPLs", "vsl": "VSL", "mb": "(MB)"}
 _LABELS = {"num_vpls": "VPLs", "use_vsl": "Virtual Spherical Lights", "use_local": "Local VPLs",
            "local_method": "Method", "local_per_pixel": "Per Pixel", "local_tile_size": "Tile Size",
-           "local_visibility": "Exact Visibility", "local_clamp": "Connection Clamp",
+           "local_visibility": "Exact Visibility", "local_clamp": "Connection Clamp", "glossy_route": "Route Glossy Above",
            "auto_samples": "Automatic Samples", "use_denoising": "Denoise"}
 _CHOICES = {
     "AUTO": ("Automatic", "Chosen by a pilot: rejection sampling towards the camera where it predicts a far "

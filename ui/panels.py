@@ -19,7 +19,7 @@ LAYOUT = (
                     "relative_contributions", "contribution_floor", "metropolis_floor",
                     "metropolis_large_step", "metropolis_tries", "metropolis_step_size", "keep_vpls",
                     "global_method", "stochastic_cut", "max_cut", "cut_error"), False),
-    ("Clamping", None, ("clamp", "progressive_clamp", "use_vsl", "vsl_radius"), False),
+    ("Clamping", None, ("clamp", "progressive_clamp", "use_vsl", "vsl_radius", "glossy_route"), False),
     ("Local VPLs", "use_local", ("local_method", "local_per_pixel", "local_tile_size", "local_visibility",
                                  "local_glass_samples", "local_near_samples", "local_clamp"), False),
     ("Performance", None, ("threads", "memory_budget_mb"), True),

@@ -46,7 +46,7 @@ def wanted(names):
     return tuple(name for name in names if name in LIGHT_PASSES)
 
 
-def _without(params, diffuse=False, glossy=False, glass=False):
+def without_lobes(params, diffuse=False, glossy=False, glass=False):
     """params with the lobes named dropped (their weights zeroed)."""
     zero3 = np.zeros_like(params.diffuse)
     changes = {}
@@ -84,8 +84,8 @@ def lobe_split(params, n, wo, wi, value, adjoint=False, sampled=False, bump=None
         sampled = sampled if np.ndim(sampled) == 0 else np.asarray(sampled)[rows]
         bump = None if bump is None else (bump[0][rows], bump[1][rows])
         f = bsdf.evaluate(p, n, wo, wi, adjoint, sampled, bump)
-        f_diffuse = bsdf.evaluate(_without(p, glossy=True, glass=True), n, wo, wi, adjoint, sampled, bump)
-        f_glass = bsdf.evaluate(_without(p, diffuse=True, glossy=True), n, wo, wi, adjoint, sampled, bump)
+        f_diffuse = bsdf.evaluate(without_lobes(p, glossy=True, glass=True), n, wo, wi, adjoint, sampled, bump)
+        f_glass = bsdf.evaluate(without_lobes(p, diffuse=True, glossy=True), n, wo, wi, adjoint, sampled, bump)
 
         def per_row(a):     # (M,3) -> broadcast over value's middle axes
             return a.reshape((len(rows),) + (1,) * (value.ndim - 2) + (3,))

@@ -50,6 +50,7 @@ import time
 import numpy as np
 
 from . import bsdf
+from . import glossy_paths
 from . import sampling
 from .accel import spawn
 from .camera import camera_rays, film_offsets
@@ -344,9 +345,16 @@ class Render:
                     gbuffer = cache[s, c] if cache is not None else self.camera_paths(a, b, s, with_direct=False)[0]
                     if plan.local_takes_rough_glass:
                         gbuffer = gbuffer.take(np.flatnonzero(~glass_receivers(gbuffer.params)))
-                    radiance = gather(self.accel, vpl_set, gbuffer, plan.connections[k], self.scene.radius, k,
-                                      self.cancel, groups=self.lights.group_slots if self.by_group else 0,
+                    groups = self.lights.group_slots if self.by_group else 0
+                    routed = glossy_paths.routed(gbuffer, settings)
+                    radiance = gather(self.accel, vpl_set, glossy_paths.without_routed(gbuffer, routed),
+                                      plan.connections[k], self.scene.radius, k, self.cancel, groups=groups,
                                       split=film is not None)
+                    if routed.any():
+                        rows = np.flatnonzero(routed)
+                        radiance[rows] += glossy_paths.continuation(
+                            self.scene, self.accel, self.lights, vpl_set, gbuffer.take(rows), settings,
+                            plan.connections[k], k, plan.vpl_passes, s, self.cancel, groups, film is not None)
                     if film is not None:
                         radiance = self.split_light(pass_split, gbuffer.pixel, gbuffer, radiance)
                     add_rows(pass_sum[a:b], gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))
@@ -385,6 +393,8 @@ class Render:
                     return
                 gbuffer, _ = self.paths.trace(x0, y0, width, r0 * width, r1 * width, batch % plan.aa_samples,
                                               with_direct=False, light_film=film)
+                # The GGX lobes the global stage continues paths through are not the local VPLs'.
+                gbuffer = glossy_paths.without_routed(gbuffer, glossy_paths.routed(gbuffer, settings))
                 row, col = np.divmod(gbuffer.pixel, width)
                 pixel_x, pixel_y = x0 + col, y0 + row
                 wx, wy = pixel_x - self.x0, pixel_y - self.y0

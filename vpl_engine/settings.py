@@ -60,6 +60,7 @@ FIELDS = {
     "progressive_clamp": Field(False, description="Relax the clamp over VPL passes (bound grows as pass^0.66) so the image converges to the unclamped one"),
     "use_vsl": Field(False, description="Shade with virtual spherical lights instead of clamping, for glossy scenes"),
     "vsl_radius": Field(0.05, 0.0001, 1.0, "Virtual spherical light radius as a fraction of the scene radius"),
+    "glossy_route": Field(8.0, 0.0, 1e6, "Glossy receivers whose GGX lobe peaks above this many times a white diffuse surface's value take that lobe's indirect light from camera paths continued through the lobe (direct light and the VPLs at the next hit) instead of from the VPLs, which a sharp lobe turns into bright speckles; 0 = never"),
     "use_local": Field(True, description="Add local VPLs traced from the camera that restore the light removed by clamping"),
     "local_method": Field("TILES", description="Local VPLs over jittered pixel tiles (Davidovic 2010) or per-pixel compensation paths (Kollig & Keller 2004)", choices=LOCAL_METHODS),
     "local_per_pixel": Field(1, 1, 1024, "Local VPLs (or compensation paths) per pixel"),
@@ -108,6 +109,7 @@ class Settings:
     progressive_clamp: bool = FIELDS["progressive_clamp"].default
     use_vsl: bool = FIELDS["use_vsl"].default
     vsl_radius: float = FIELDS["vsl_radius"].default
+    glossy_route: float = FIELDS["glossy_route"].default
     use_local: bool = FIELDS["use_local"].default
     local_method: str = FIELDS["local_method"].default
     local_per_pixel: int = FIELDS["local_per_pixel"].default
