@@ -200,6 +200,49 @@ def _sample_spherical_triangle(a, b, c, u1, u2):
                        + sin_theta[:, None] * _normalized(c_prime - _dot(c_prime, b)[:, None] * b))
 
 
+class _SphericalRectangle:
+    """Rectangles (centres, half-extent axes u, v (N,3)) seen from points x (N,3) as
+    spherical rectangles, sampled uniformly in solid angle (Urena et al. 2013, "An
+    Area-Preserving Parametrization for Spherical Rectangles", with Cycles' asin form of
+    the angles, which keeps small ones precise). `solid_angle` (N,); `use`: where it is
+    above MIN_SOLID_ANGLE (elsewhere the rectangle is sampled by area, as a triangle is)."""
+
+    def __init__(self, x, center, u, v):
+        len_u, len_v = 2.0 * _length(u), 2.0 * _length(v)
+        self.ax, self.ay = u / (0.5 * len_u)[:, None], v / (0.5 * len_v)[:, None]
+        az = _cross(self.ax, self.ay)
+        to = center - x
+        z0 = _dot(to, az)
+        flip = z0 > 0                       # z points away from the rectangle
+        self.az, self.z0 = np.where(flip[:, None], -az, az), np.where(flip, -z0, z0)
+        xc, yc = _dot(to, self.ax), _dot(to, self.ay)
+        self.x0, self.x1, self.y0, self.y1 = xc - 0.5 * len_u, xc + 0.5 * len_u, yc - 0.5 * len_v, yc + 0.5 * len_v
+        nz = np.stack([-self.y0, self.x1, self.y1, -self.x0])
+        nz = nz / np.sqrt(nz * nz + self.z0 * self.z0)
+        self.b0, self.b1 = nz[0], nz[2]
+        g = [np.arcsin(np.clip(-nz[k] * nz[(k + 1) % 4], -1.0, 1.0)) for k in range(4)]
+        self.g23 = g[2] + g[3]
+        self.solid_angle = -(g[0] + g[1] + g[2] + g[3])
+        self.use = self.solid_angle > MIN_SOLID_ANGLE
+        self.x = x
+
+    def sample(self, rows, u1, u2):
+        """Points (len(rows),3) on rectangles `rows`, uniform in their solid angle."""
+        b0, b1, z0 = self.b0[rows], self.b1[rows], self.z0[rows]
+        x0, x1, y0, y1 = self.x0[rows], self.x1[rows], self.y0[rows], self.y1[rows]
+        au = u1 * self.solid_angle[rows] + self.g23[rows]
+        sin_au = np.sin(au)
+        fu = (np.cos(au) * b0 + b1) / np.where(sin_au != 0, sin_au, 1e-300)
+        cu = np.clip(np.copysign(1.0 / np.sqrt(fu * fu + b0 * b0), fu), -1.0, 1.0)
+        xu = np.clip(-(cu * z0) / np.maximum(np.sqrt(1.0 - cu * cu), 1e-12), x0, x1)
+        d2 = xu * xu + z0 * z0
+        h0, h1 = y0 / np.sqrt(d2 + y0 * y0), y1 / np.sqrt(d2 + y1 * y1)
+        hv = h0 + u2 * (h1 - h0)
+        hv2 = hv * hv
+        yv = np.where(hv2 < 1.0 - 1e-12, hv * np.sqrt(d2 / np.maximum(1.0 - hv2, 1e-300)), y1)
+        return self.x[rows] + xu[:, None] * self.ax[rows] + yv[:, None] * self.ay[rows] + z0[:, None] * self.az[rows]
+
+
 def _receiver_pdf(normal, w):
     has_normal = _dot(normal, normal) > 0
     return np.where(has_normal, np.maximum(_dot(w, normal), 0.0) / np.pi, 0.25 / np.pi)
@@ -424,8 +467,24 @@ class LightSampler:
             i = self.index[e[rows]]
             s, t = self._area_coords(i, u1[rows], u2[rows])
             y = L.area_center[i] + s[:, None] * L.area_u[i] + t[:, None] * L.area_v[i]
+            # Rectangles by solid angle, as Cycles: by area, 1/d^2 makes the light next
+            # to them (a ceiling around its panel, the walls of a window's recess) noisy.
+            by_angle = np.zeros(len(rows), bool)
+            rect = np.flatnonzero(~L.area_ellipse[i])
+            if len(rect):
+                spherical = self._rectangles(x[rows[rect]], i[rect])
+                by_angle[rect] = spherical.use
+                taken = np.flatnonzero(spherical.use)
+                y[rect[taken]] = spherical.sample(taken, u1[rows[rect[taken]]], u2[rows[rect[taken]]])
             self._fill_area_sample(rows, x, y, L.area_normal[i].astype(np.float64), self.area_area[i],
                                    L.area_radiance[i], p_choose, wi, distance, rop, pdf_w, cos_light, two_sided=False)
+            a = np.flatnonzero(by_angle)
+            if len(a):
+                r = rows[a]
+                lit = cos_light[r] > 0
+                pdf = p_choose[r] / spherical.solid_angle[spherical.use]
+                pdf_w[r] = np.where(lit, pdf, 0.0)
+                rop[r] = np.where(lit[:, None], L.area_radiance[i[a]] / pdf[:, None], 0.0)
 
         rows = np.flatnonzero(kind == KIND_SUN)
         if len(rows):
@@ -487,6 +546,12 @@ class LightSampler:
                         np.minimum(r * r / np.maximum(d2, 1e-300), 1.0))
         return _one_minus_cos_from_sin2(sin2)
 
+    def _rectangles(self, x, i):
+        """Area lights `i` (rectangles) seen from points x as _SphericalRectangles."""
+        L = self.lights
+        return _SphericalRectangle(x, L.area_center[i].astype(np.float64), L.area_u[i].astype(np.float64),
+                                   L.area_v[i].astype(np.float64))
+
     def _area_coords(self, i, u1, u2):
         """Sample coordinates (s, t) in [-1,1]^2 (rectangle) or the unit disk (ellipse)."""
         disk = sampling.concentric_disk(u1, u2)
@@ -533,6 +598,11 @@ class LightSampler:
             corners = self.scene.vertices[self.scene.triangles[tri]].astype(np.float64)
             use, omega, _ = _solid_angle_sampled(x[rows], corners)
             out[rows] = np.where(use, 1.0 / omega, out[rows])
+        rows = np.flatnonzero((kind == KIND_AREA) & (cos_l > 0))
+        rows = rows[~self.lights.area_ellipse[i[rows]]]
+        if len(rows):
+            spherical = self._rectangles(x[rows], i[rows])
+            out[rows] = np.where(spherical.use, 1.0 / np.maximum(spherical.solid_angle, 1e-300), out[rows])
         rows = np.flatnonzero(kind == KIND_POINT)
         if len(rows):
             k = i[rows]

@@ -471,3 +471,39 @@ def test_emitter_outline_from_rays_of_its_own(emission_samples):
         np.testing.assert_allclose(column, 2.0 / 3.0, atol=0.02)
     else:
         assert set(np.unique(column)) <= {0.0, 1.0}
+
+
+@pytest.mark.parametrize("spot", ["centre", "edge", "rim", "far", "behind"])
+def test_rectangle_lights_are_sampled_by_solid_angle(spot):
+    """A receiver 1 cm from a rectangle light (a ceiling around its panel, as Cycles
+    samples rectangles by solid angle): the irradiance estimate matches Lambert's polygon
+    formula with per-sample noise bounded by the cosine (area sampling's 1/d^2 gave tens
+    of times the mean here), and pdf_direct agrees with the sampled pdf."""
+    half = 0.5
+    lights = Lights(area_center=[(0, 0, 0)], area_u=[(half, 0, 0)], area_v=[(0, 0.3, 0)], area_normal=[(0, 0, 1)],
+                    area_ellipse=[False], area_radiance=[(1.0,) * 3])
+    scene = make_scene(down_camera(1.0, 1.0, 4), [floor()], [WHITE], lights)
+    x = {"centre": (0.0, 0.0, 0.01), "edge": (0.49, 0.2, 0.01), "rim": (0.52, 0.1, 0.01), "far": (1.5, 0.3, 0.2),
+         "behind": (0.1, 0.0, -0.3)}[spot]
+    n = 20000
+    position = np.broadcast_to(np.array(x, np.float64), (n, 3))
+    normal = np.broadcast_to([0.0, 0.0, -1.0 if spot != "behind" else 1.0], (n, 3))
+    sampler = LightSampler(scene)
+    ls = sampler.sample_direct(position, normal, np.random.default_rng(3).random((n, 3)))
+    per_sample = ls.radiance_over_pdf[:, 0] * np.maximum(_dot_rows(ls.wi, normal), 0.0)
+    if spot == "behind":    # one-sided: nothing reaches its back
+        assert per_sample.max() == 0
+        return
+    corners = np.array([[-half, -0.3, 0], [half, -0.3, 0], [half, 0.3, 0], [-half, 0.3, 0]])
+    exact = _polygon_irradiance(np.array(x), normal[0], corners, 1.0)
+    assert per_sample.mean() == pytest.approx(exact, rel=4 * per_sample.std() / np.sqrt(n) / exact + 1e-3)
+    assert per_sample.std() / exact < 0.8
+    lit = ls.pdf_w > 0
+    assert lit.mean() > 0.99
+    emitter = np.zeros(lit.sum(), np.int64)
+    hit = EmitterHit(emitter, ls.distance[lit], ls.cos_light[lit], normal[lit])
+    np.testing.assert_allclose(sampler.pdf_direct(position[lit], ls.wi[lit], hit), ls.pdf_w[lit], rtol=1e-6)
+
+
+def _dot_rows(a, b):
+    return np.sum(a * b, axis=1)
