@@ -22,14 +22,16 @@ from . import bsdf, sampling
 from .accel import spawn
 from .direct import direct_lighting
 from .distribute.light_tracing import paths_in_set
-from .gather import gather, position_keys
-from .light_passes import without_lobes
+from .gather import gather, position_keys, scale_free_bound
+from .light_passes import lobe_split, without_lobes
 from .surface import interaction, ray_offset, scatters, take_hits
 
 # Light-pass category of the routed light (light_passes: diffuse, glossy, transmission).
 GLOSSY = 1
 # n.wo floor of the peak estimate (grazing views).
 MIN_COS = 0.05
+# The view at which a surface's GGX peak decides whether VPLs emit through it (sharp).
+SHARP_COS = 0.5
 
 
 def _luminance(rgb):
@@ -46,68 +48,123 @@ def peak_ratio(params, normal, wo):
 
 
 def routed(points, settings):
-    """(N,) bool: the points (SurfacePoints) whose GGX lobe `continuation` estimates. Not
-    with virtual spherical lights (they stay bounded at glossy receivers) nor at rough
-    glass (its lobes share the roughness and are gathered together)."""
-    if settings.glossy_route <= 0 or settings.use_vsl or len(points) == 0:
+    """(N,) bool: the points (SurfacePoints) whose GGX lobe `continuation` estimates whole
+    (their peak towards their own wo). Not with virtual spherical lights (they stay
+    bounded at glossy receivers) nor at rough glass (its lobes share the roughness and are
+    gathered together)."""
+    if not _routes(settings) or len(points) == 0:
         return np.zeros(len(points), bool)
     params = points.params
     return (peak_ratio(params, points.normal, points.wo) > settings.glossy_route) & ~bsdf.has_rough_glass(params) \
         & ~bsdf.is_delta(params)
 
 
+def sharp(params, settings):
+    """(N,) bool: surfaces (BSDFParams) whose GGX lobe VPLs do not emit through: its peak
+    seen at n.w = SHARP_COS (a property of the surface alone, so the VPLs on it and the
+    continuations that reach it agree on it), above glossy_route."""
+    if not _routes(settings) or len(params) == 0:
+        return np.zeros(len(params), bool)
+    view = np.zeros((len(params), 3))
+    view[:, 2] = SHARP_COS
+    normal = np.zeros((len(params), 3))
+    normal[:, 2] = 1.0
+    return (peak_ratio(params, normal, view) > settings.glossy_route) & ~bsdf.has_rough_glass(params)
+
+
+def _routes(settings):
+    return settings.glossy_route > 0 and not settings.use_vsl
+
+
+def _without_glossy(params, mask):
+    """params with the GGX lobe of the `mask` entries dropped."""
+    if not mask.any():
+        return params
+    dropped = without_lobes(params, glossy=True)
+    keep = ~mask[:, None]
+    return replace(params, **{name: np.where(keep, getattr(params, name), getattr(dropped, name))
+                              for name in ("spec_tint", "spec_dielectric", "spec_f82")})
+
+
 def without_routed(points, mask):
     """`points` with the GGX lobe of the `mask` ones dropped (what the gather and the local
     component see of them)."""
-    if not mask.any():
-        return points
-    dropped = without_lobes(points.params, glossy=True)
-    keep = ~mask[:, None]
-    params = replace(points.params, **{name: np.where(keep, getattr(points.params, name), getattr(dropped, name))
-                                       for name in ("spec_tint", "spec_dielectric", "spec_f82")})
-    return replace(points, params=params)
+    return points if not mask.any() else replace(points, params=_without_glossy(points.params, mask))
+
+
+def without_sharp(vpl_set, settings):
+    """`vpl_set` with the GGX lobe of its VPLs on sharp surfaces dropped: that light reaches
+    the camera points through `continuation`."""
+    mask = sharp(vpl_set.params, settings)
+    return vpl_set if not mask.any() else replace(vpl_set, params=_without_glossy(vpl_set.params, mask))
+
+
+def sharp_dropped(points, settings):
+    """SurfacePoints (local VPLs) with the GGX lobe of sharp surfaces dropped."""
+    return without_routed(points, sharp(points.params, settings))
 
 
 def continuation(scene, accel, lights, vpl_set, points, settings, connections, pass_index, vpl_passes, sample,
                  cancel=None, groups=0, split=False):
-    """The GGX lobe's indirect light at `points` (all routed) for VPL pass `pass_index` of
-    `vpl_passes`: shaped as gather()'s result with `groups` and `split` (the light in
-    the glossy category), float64. The direct light at y is weighted by the pass's share
-    of the light paths, as its VPLs are, so the passes sum to one estimate."""
+    """The light the gather leaves to camera paths at `points` (SurfacePoints, non-delta)
+    for VPL pass `pass_index` of `vpl_passes` (`vpl_set` that pass's, whole: the light
+    that reaches y through a sharp lobe is y's as well): shaped as gather()'s result with `groups` and `split`, float64. One
+    direction per point from its whole BSDF; at the hit y, the light y reflects towards x
+    (direct light, with MIS, and the pass's VPLs of depth <= max_bounces - 1, split by
+    y's lobes): all of it through the routed GGX lobes of x, its GGX lobe's share through
+    the rest of x's BSDF where y is sharp. The direct light at y is weighted by the pass's
+    share of the light paths, as its VPLs are, so the passes sum to one estimate;
+    `connections` are the pass's (their seed and threads; at y the bound is local_clamp's)."""
     n = len(points)
     shape = ((groups,) if groups else ()) + ((3, 3) if split else (3,))
     out = np.zeros((n,) + shape)
-    if n == 0:
+    if n == 0 or not _routes(settings):
         return out
     eps = ray_offset(scene.radius)
-    lobe = without_lobes(points.params, diffuse=True, glass=True)
+    is_routed = routed(points, settings)
+    gathered = _without_glossy(points.params, is_routed)
     keys = position_keys(points.position)
     draw = sampling.pixel_rng(settings.seed, sampling.STREAM_GLOSSY, keys, pass_index * 4096 + sample)
     u = np.stack([draw(d) for d in range(3)], axis=1)
-    wi, weight, pdf, delta = bsdf.sample(lobe, points.normal, points.wo, u, bump=points.bump())
+    bump = points.bump()
+    wi, weight, pdf, delta = bsdf.sample(points.params, points.normal, points.wo, u, bump=bump)
     go = np.flatnonzero(~delta & (pdf > 0) & scatters(points, wi) & np.any(weight > 0, axis=1))
     origins = spawn(points.position[go], points.geo_normal[go], wi[go], eps)
     hits = accel.intersect(origins, wi[go], 0.0, np.full(len(go), np.inf))
     found = np.flatnonzero(hits.hit)
     y = interaction(scene, take_hits(hits, found), origins[found], wi[go[found]])
     go = go[found]
-    shaded = np.flatnonzero(~bsdf.is_delta(y.params))
-    y, go = y.take(shaded), go[shaded]
+    y_sharp = sharp(y.params, settings)
+    wanted = np.flatnonzero(~bsdf.is_delta(y.params) & (is_routed[go] | y_sharp))
+    y, go, y_sharp = y.take(wanted), go[wanted], y_sharp[wanted]
     if len(go) == 0:
         return out
+    # x's BSDF value towards y, the part the gather keeps and the routed GGX lobe's.
+    p_go = gathered.take(go)
+    cos = np.abs(np.sum(points.normal[go] * wi[go], axis=1))
+    kept = bsdf.evaluate(p_go, points.normal[go], points.wo[go], wi[go], sampled=True,
+                         bump=None if bump is None else (bump[0][go], bump[1][go])) * (cos / pdf[go])[:, None]
+    through_routed = weight[go] - kept
     by_group = groups > 0
     y_draw = sampling.pixel_rng(settings.seed, sampling.STREAM_GLOSSY, keys[go], pass_index * 4096 + sample)
     share = paths_in_set(settings.num_vpls, vpl_passes, pass_index) / max(1, settings.num_vpls)
     light = direct_lighting(accel, lights, y, lambda d: y_draw(3 + d), settings.direct_samples, eps,
-                            by_group=by_group) * share
+                            by_group=by_group, split=True) * share
     usable = vpl_set.take(np.flatnonzero(vpl_set.depth < settings.max_bounces)) if len(vpl_set) else vpl_set
     if len(usable):
-        light = light + gather(accel, usable, y, connections, scene.radius, pass_index, cancel, groups=groups)
-    w = weight[go]
-    radiance = (w[:, None] if by_group else w) * light
-    if split:
-        out[go, ..., GLOSSY, :] = radiance
-    else:
-        out[go] = radiance
-    return out
+        # Connected at y as local VPLs are (local_clamp), so that with it 0 the
+        # continuations add no clamp of their own.
+        at_y = replace(connections, bound=scale_free_bound(settings.local_clamp, scene.radius))
+        light = light + gather(accel, usable, y, at_y, scene.radius, pass_index, cancel, groups=groups, split=True)
+    every, glossy = light.sum(axis=-2), light[..., GLOSSY, :] * y_sharp.reshape((-1,) + (1,) * (light.ndim - 2))
 
+    def weighted(w, rgb):
+        return (w[:, None] if by_group else w) * rgb
+    routed_part = weighted(through_routed, every)
+    kept_part = weighted(kept, glossy)
+    if split:
+        out[go] = lobe_split(p_go, points.normal[go], points.wo[go], wi[go], kept_part, sampled=True)
+        out[go, ..., GLOSSY, :] += routed_part
+    else:
+        out[go] = routed_part + kept_part
+    return out

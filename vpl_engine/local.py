@@ -76,10 +76,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from . import bsdf, sampling
+from . import bsdf, glossy_paths, sampling
 from .accel import spawn
 from .distribute.light_tracing import paths_in_set
-from .direct import DIMS_PER_SAMPLE, direct_lighting
+from .direct import DIMS_PER_SAMPLE, direct_lighting, light_normal
 from .gather import Connections, clamp_weight, gather, in_order, scale_free_bound
 from .light_groups import slot_of
 from .light_passes import lobe_split
@@ -351,6 +351,8 @@ class LocalComponent:
         y = interaction(self.scene, take_hits(hits, rows), origins[rows], wi[generator[rows]])
         shaded = ~bsdf.is_delta(y.params)
         y, generator = y.take(shaded), generator[rows[shaded]]
+        # What a sharp GGX lobe at y reflects, continued camera paths carry (glossy_paths).
+        y = glossy_paths.sharp_dropped(y, settings)
         if stats is not None:
             stats["local_candidates"] = stats.get("local_candidates", 0) + len(generator)
 
@@ -519,7 +521,7 @@ class LocalComponent:
             for s in range(samples):
                 dims = BSDF_DIMS + LIGHT_DIMS * s
                 u = np.stack([draw(dims + k) for k in range(LIGHT_DIMS)], axis=1)
-                ls = self.lights.sample_direct(y.position, y.normal, u)
+                ls = self.lights.sample_direct(y.position, light_normal(y), u)
                 cos = _dot(y.normal, ls.wi)
                 lit = np.flatnonzero(scatters(y, ls.wi) & np.any(ls.radiance_over_pdf > 0, axis=1))
                 origins = spawn(y.position[lit], y.geo_normal[lit], ls.wi[lit], self.eps)

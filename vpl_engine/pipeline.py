@@ -336,7 +336,8 @@ class Render:
             pass_sum = self.zeros(len(self.global_sum))
             film = self.light_film
             pass_split = np.zeros_like(film.glob) if film is not None else None
-            gather = pass_gather(settings, vpl_set, k, report)
+            gathered_vpls = glossy_paths.without_sharp(vpl_set, settings)
+            gather = pass_gather(settings, gathered_vpls, k, report)
             samples = [k % plan.global_samples] if settings.interleave_passes else range(plan.global_samples)
             for s in samples:
                 for c, (a, b) in enumerate(plan.chunks):
@@ -346,15 +347,16 @@ class Render:
                     if plan.local_takes_rough_glass:
                         gbuffer = gbuffer.take(np.flatnonzero(~glass_receivers(gbuffer.params)))
                     groups = self.lights.group_slots if self.by_group else 0
+                    # Sharp GGX lobes (glossy_paths): neither the VPLs nor the points use
+                    # theirs in the gather; continued camera paths carry that light.
                     routed = glossy_paths.routed(gbuffer, settings)
-                    radiance = gather(self.accel, vpl_set, glossy_paths.without_routed(gbuffer, routed),
+                    radiance = gather(self.accel, gathered_vpls, glossy_paths.without_routed(gbuffer, routed),
                                       plan.connections[k], self.scene.radius, k, self.cancel, groups=groups,
                                       split=film is not None)
-                    if routed.any():
-                        rows = np.flatnonzero(routed)
-                        radiance[rows] += glossy_paths.continuation(
-                            self.scene, self.accel, self.lights, vpl_set, gbuffer.take(rows), settings,
-                            plan.connections[k], k, plan.vpl_passes, s, self.cancel, groups, film is not None)
+                    shaded = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
+                    radiance[shaded] += glossy_paths.continuation(
+                        self.scene, self.accel, self.lights, vpl_set, gbuffer.take(shaded), settings,
+                        plan.connections[k], k, plan.vpl_passes, s, self.cancel, groups, film is not None)
                     if film is not None:
                         radiance = self.split_light(pass_split, gbuffer.pixel, gbuffer, radiance)
                     add_rows(pass_sum[a:b], gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))

@@ -237,7 +237,10 @@ def test_glossy_local_vpls_and_direct_light(accel_of):
     scene = corner_scene(wall=GLOSSY, floor=GLOSSY, light=True)
     accel = accel_of(scene)
     vpls = floor_vpls(scene, [(0.6, 0.2, 0.0), (0.3, -0.4, 0.0)], [(1.0, 0.5, 0.2), (0.2, 0.4, 1.0)])
-    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=CLAMP, max_bounces=2, num_vpls=1, vpl_passes=1, local_tile_size=8, direct_samples=2)
+    # glossy_route 0: the local VPLs reflect through their GGX lobes, sharp or not (with
+    # routing, continued camera paths carry that light: test_global's routing tests).
+    settings = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRACING", clamp=CLAMP, max_bounces=2,
+                        num_vpls=1, vpl_passes=1, local_tile_size=8, direct_samples=2, glossy_route=0.0)
     estimates, gbuffer = local_estimates(scene, accel, vpls, settings, 96)
     reference = quadrature(scene, accel, gbuffer, vpls, clamp_bound(settings, scene.radius, 0))
     check_unbiased(estimates, reference)
