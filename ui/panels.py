@@ -37,6 +37,7 @@ ACTIVE_IF = {
     "clamp": ("use_vsl", (False,)),
     "progressive_clamp": ("use_vsl", (False,)),
     "vsl_radius": ("use_vsl", (True,)),
+    "glossy_route": ("use_vsl", (False,)),
     "local_tile_size": ("local_method", ("TILES",)),
     "local_visibility": ("local_method", ("TILES",)),
     "camera_points": ("distribution", ("REJECTION", "METROPOLIS")),
