@@ -23,12 +23,6 @@ def _dot(a, b):
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
-def light_normal(points):
-    """The normals the light sampler weighs `points` (SurfacePoints) by: theirs, or none
-    (zero) at rough glass, which takes light from both sides (light_tree's one_sided)."""
-    return np.where(bsdf.has_rough_glass(points.params)[:, None], 0.0, points.normal)
-
-
 # Uniform numbers per sample: 3 for the light sample, 3 for the BSDF sample.
 DIMS_PER_SAMPLE = 6
 
@@ -49,11 +43,10 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
         return total
     position, normal, geo, wo, params = points.position, points.normal, points.geo_normal, points.wo, points.params
     bump = points.bump()
-    toward = light_normal(points)
     for j in range(num_samples):
         u = np.stack([draw(DIMS_PER_SAMPLE * j + k) for k in range(DIMS_PER_SAMPLE)], axis=1)
         if strategy in ("mis", "light"):
-            ls = lights.sample_direct(position, toward, u[:, 0:3])
+            ls = lights.sample_direct(position, normal, u[:, 0:3])
             cos = _dot(normal, ls.wi)
             if strategy == "mis":
                 f, pdf_bsdf = bsdf.evaluate_with_pdf(params, normal, wo, ls.wi, bump)
@@ -86,7 +79,7 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                 # Emission as seen from the point itself (analytic lights and the MIS pdfs
                 # exact); only the Embree query needs the offset origin.
                 if strategy == "mis":
-                    le = lights.emitted(position[rows], wi, hits, mis_pdf=pdf_b[rows], mis_normal=toward[rows],
+                    le = lights.emitted(position[rows], wi, hits, mis_pdf=pdf_b[rows], mis_normal=normal[rows],
                                         by_group=by_group)
                 else:
                     le = lights.emitted(position[rows], wi, hits, by_group=by_group)

@@ -72,6 +72,21 @@ def sharp(params, settings):
     return (peak_ratio(params, normal, view) > settings.glossy_route) & ~bsdf.has_rough_glass(params)
 
 
+def scene_has_sharp(scene, settings):
+    """Whether any surface of `scene` may be sharp: a material whose constant inputs are
+    (at uv 0), or whose roughness comes from a texture or a node graph. Decided per scene,
+    not from a VPL set, so that the VPLs drop their sharp lobes exactly where the
+    continuations pick them up; without any, the continuations serve the routed points
+    alone, and a scene with neither pays for nothing."""
+    materials = scene.materials
+    count = len(materials.roughness)
+    if not _routes(settings) or count == 0:
+        return False
+    params = bsdf.params_at(materials, np.arange(count, dtype=np.int32), np.zeros((count, 2), np.float32))
+    varying = np.any(np.asarray(materials.roughness_texture) >= 0) or bsdf.has_programs(materials)
+    return bool(varying or sharp(params, settings).any())
+
+
 def _routes(settings):
     return settings.glossy_route > 0 and not settings.use_vsl
 
@@ -95,6 +110,8 @@ def without_routed(points, mask):
 def without_sharp(vpl_set, settings):
     """`vpl_set` with the GGX lobe of its VPLs on sharp surfaces dropped: that light reaches
     the camera points through `continuation`."""
+    if not _routes(settings):
+        return vpl_set
     mask = sharp(vpl_set.params, settings)
     return vpl_set if not mask.any() else replace(vpl_set, params=_without_glossy(vpl_set.params, mask))
 
@@ -105,16 +122,18 @@ def sharp_dropped(points, settings):
 
 
 def continuation(scene, accel, lights, vpl_set, points, settings, connections, pass_index, vpl_passes, sample,
-                 cancel=None, groups=0, split=False):
+                 cancel=None, groups=0, split=False, has_sharp=True):
     """The light the gather leaves to camera paths at `points` (SurfacePoints, non-delta)
     for VPL pass `pass_index` of `vpl_passes` (`vpl_set` that pass's, whole: the light
     that reaches y through a sharp lobe is y's as well): shaped as gather()'s result with `groups` and `split`, float64. One
     direction per point from its whole BSDF; at the hit y, the light y reflects towards x
-    (direct light, with MIS, and the pass's VPLs of depth <= max_bounces - 1, split by
-    y's lobes): all of it through the routed GGX lobes of x, its GGX lobe's share through
+    (direct light, with MIS, and the pass's VPLs of depth <= max_bounces - 1, which y
+    receives without a sharp GGX lobe: a VPL in it would spike as at x; split by y's
+    lobes): all of it through the routed GGX lobes of x, its GGX lobe's share through
     the rest of x's BSDF where y is sharp. The direct light at y is weighted by the pass's
     share of the light paths, as its VPLs are, so the passes sum to one estimate;
-    `connections` are the pass's (their seed and threads; at y the bound is local_clamp's)."""
+    `connections` are the pass's (their seed and threads; at y the bound is local_clamp's).
+    `has_sharp`: scene_has_sharp (without, no y is sharp)."""
     n = len(points)
     shape = ((groups,) if groups else ()) + ((3, 3) if split else (3,))
     out = np.zeros((n,) + shape)
@@ -134,7 +153,7 @@ def continuation(scene, accel, lights, vpl_set, points, settings, connections, p
     found = np.flatnonzero(hits.hit)
     y = interaction(scene, take_hits(hits, found), origins[found], wi[go[found]])
     go = go[found]
-    y_sharp = sharp(y.params, settings)
+    y_sharp = sharp(y.params, settings) & has_sharp
     wanted = np.flatnonzero(~bsdf.is_delta(y.params) & (is_routed[go] | y_sharp))
     y, go, y_sharp = y.take(wanted), go[wanted], y_sharp[wanted]
     if len(go) == 0:
@@ -155,7 +174,9 @@ def continuation(scene, accel, lights, vpl_set, points, settings, connections, p
         # Connected at y as local VPLs are (local_clamp), so that with it 0 the
         # continuations add no clamp of their own.
         at_y = replace(connections, bound=scale_free_bound(settings.local_clamp, scene.radius))
-        light = light + gather(accel, usable, y, at_y, scene.radius, pass_index, cancel, groups=groups, split=True)
+        receivers = sharp_dropped(y, settings) if has_sharp else y
+        light = light + gather(accel, usable, receivers, at_y, scene.radius, pass_index, cancel, groups=groups,
+                               split=True)
     every, glossy = light.sum(axis=-2), light[..., GLOSSY, :] * y_sharp.reshape((-1,) + (1,) * (light.ndim - 2))
 
     def weighted(w, rgb):

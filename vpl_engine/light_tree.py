@@ -8,21 +8,17 @@ axes, theta_e the spread of emission around them). A receiving point descends fr
 root, choosing each child with a probability from that child's importance for the point
 (intensity x incidence cosine x emission cosine / distance^2, from bounds of the angles
 the box can subtend), the average of the probabilities from the most and the least
-importance, as Cycles does, except where a child has no least importance (in the
-one_sided tree of next-event estimation: where the point is inside a child's bounding
-sphere, or neither child has one): Cycles then gives a share regardless, which in
-a room of lamps around a mesh light sends half of the samples at every level to the
-wrong side (at surface points of examples/many_lights.py: 6x the variance of the most
-importances alone there, two thirds of the flux choice's). The choice probability of an emitter is the product along its
+importance, as Cycles does, except where a child has no least importance: Cycles then
+gives it a share regardless, which in a room of lamps around a mesh light sends half of
+the samples at every level to the wrong side (at surface points of
+examples/many_lights.py: 6x the variance of the most importances alone there, two
+thirds of the flux choice's). The choice probability of an emitter is the product along its
 root-to-leaf path.
 
 Importance is zero only where no emitter of the node can light the point (behind every
-emitting side, outside every spot cone, or, in a `one_sided` tree, below the receiver's
-horizon, as Cycles' opaque receivers), so every emitter that contributes keeps a
-positive probability and the estimator stays unbiased. A `one_sided` tree weights by
-the receiver's signed cosine (the next-event tree: an emitter behind a wall's plane, a
-window light in its recess, gets no samples from the wall); otherwise, and at receivers
-given no normal (rough glass, which receives from both sides), by |cos| or not at all.
+emitting side, outside every spot cone), so every emitter that contributes keeps a
+positive probability and the estimator stays unbiased. The receiver's hemisphere is not
+used to cull (rough glass receives from both sides): it weights by |cos| only.
 
 The build is top-down, one level at a time: every node with more than one emitter splits
 its emitters at the middle of their centres' longest extent (at the median deeper than
@@ -192,8 +188,7 @@ class LightTree:
     the cone is ignored and the light is a disk facing the receiver, as in Cycles).
     `split`: the topology's build (_split, or morton_split)."""
 
-    def __init__(self, lo, hi, intensity, axis, theta_o, theta_e, two_sided, omni, split=_split, one_sided=False):
-        self.one_sided = one_sided
+    def __init__(self, lo, hi, intensity, axis, theta_o, theta_e, two_sided, omni, split=_split):
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         n = len(lo)
         if n == 0:
@@ -272,9 +267,9 @@ class LightTree:
 
     def importance(self, position, normal, node, bound=np.inf):
         """(most, least) importance (N,) of nodes `node` (N,) for receivers at `position`
-        with `normal` (zero: no incidence factor), Cycles' light_tree_importance (with
-        has_transmission, |cos| at the receiver, unless the tree is one_sided); its
-        geometry factor (cosines / d^2) capped at `bound` (a clamped gather's b)."""
+        with `normal` (zero: no incidence factor), Cycles' light_tree_importance with
+        has_transmission (|cos| at the receiver); its geometry factor (cosines / d^2)
+        capped at `bound` (a clamped gather's b)."""
         to_centre = self._centre[node] - position
         d2 = _dot(to_centre, to_centre)
         d = np.sqrt(d2)
@@ -284,11 +279,9 @@ class LightTree:
         cos_u = np.where(d2 <= r2, -1.0, np.sqrt(np.maximum(0.0, 1.0 - r2 / np.maximum(d2, 1e-300))))
         sin_u = _sin_from_cos(cos_u)
         has_normal = _dot(normal, normal) > 0
-        cos_w = _dot(w, normal)
-        cos_i = np.where(has_normal, cos_w if self.one_sided else np.abs(cos_w), 1.0)
+        cos_i = np.where(has_normal, np.abs(_dot(w, normal)), 1.0)
         sin_i = _sin_from_cos(cos_i)
-        # Below 0 only in a one_sided tree: the bounding sphere wholly below the horizon.
-        cos_min_incidence = np.maximum(np.where(cos_i >= cos_u, 1.0, cos_i * cos_u + sin_i * sin_u), 0.0)
+        cos_min_incidence = np.where(cos_i >= cos_u, 1.0, cos_i * cos_u + sin_i * sin_u)
         cos_max_incidence = np.maximum(cos_i * cos_u - sin_i * sin_u, 0.0)
 
         cos_t = -_dot(self.axis[node], w)
@@ -315,11 +308,6 @@ class LightTree:
             cos_max_incidence * cos_max_outgoing / np.maximum(far * far, 1e-20), bound))
         return most, least
 
-    def _inside(self, position, node):
-        """Whether points (N,3) are inside the bounding spheres of nodes `node` (N,)."""
-        to_centre = self._centre[node] - position
-        return _dot(to_centre, to_centre) <= self._radius2[node]
-
     def _left_probability(self, position, normal, left, bound=np.inf, factors=(1.0, 1.0)):
         """Probability (N,) of choosing child `left` over left + 1 (Cycles'
         get_left_probability), and whether either child can light the point; `factors`
@@ -330,19 +318,10 @@ class LightTree:
         alive = total_most > 0
         p_most = most_l / np.where(alive, total_most, 1.0)
         # Cycles averages with the probability from the least importances. A child
-        # without a least importance because P is inside its bounding sphere (a cone of
-        # every direction) is no evidence against it, so there, and where neither child
-        # has one, the most importances decide. Elsewhere a least importance of 0 says
-        # the child may not light P at all (its bound straddles P's horizon or its
-        # emission cone: a window light in its recess, seen from the wall around it,
-        # got 89% of the wall's samples, none of them lit, and 50% with this), in the
-        # one_sided tree of next-event estimation.
-        total_least = least_l + least_r
-        if self.one_sided:
-            informed = (total_least > 0) & ~self._inside(position, left) & ~self._inside(position, left + 1)
-        else:
-            informed = (least_l > 0) & (least_r > 0)
-        p_least = np.where(informed, least_l / np.where(informed, total_least, 1.0), p_most)
+        # without a least importance (P inside its bounding sphere, a cone of every
+        # direction) is no evidence against it, so there the most importances decide.
+        both_least = (least_l > 0) & (least_r > 0)
+        p_least = np.where(both_least, least_l / np.where(both_least, least_l + least_r, 1.0), p_most)
         return np.where(alive, 0.5 * (p_most + p_least), 0.0), alive
 
     def sample(self, position, normal, u, start=None, bound=np.inf, scale=None):
@@ -383,7 +362,6 @@ class LightTree:
             rows = np.flatnonzero((node >= 0) & (probability > 0))
             if len(rows) == 0:
                 continue
-            p_left, alive = self._left_probability(position[rows], normal[rows], self.left[node[rows]])
-            # A node neither of whose children can light the point ends sample()'s descent.
-            probability[rows] *= np.where(alive, np.where(self.path_right[emitter[rows], k], 1.0 - p_left, p_left), 0.0)
+            p_left, _ = self._left_probability(position[rows], normal[rows], self.left[node[rows]])
+            probability[rows] *= np.where(self.path_right[emitter[rows], k], 1.0 - p_left, p_left)
         return probability

@@ -359,7 +359,7 @@ class LightSampler:
         axis[rows] = self.scene.face_normals[tri]
         two_sided[rows] = True
         axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-300)
-        return LightTree(lo, hi, intensity, axis, theta_o, theta_e, two_sided, omni, one_sided=True)
+        return LightTree(lo, hi, intensity, axis, theta_o, theta_e, two_sided, omni)
 
     def choose_emitter(self, position, normal, u):
         """Emitters (N,) for next-event estimation at receivers (position, normal) from

@@ -79,7 +79,7 @@ import numpy as np
 from . import bsdf, glossy_paths, sampling
 from .accel import spawn
 from .distribute.light_tracing import paths_in_set
-from .direct import DIMS_PER_SAMPLE, direct_lighting, light_normal
+from .direct import DIMS_PER_SAMPLE, direct_lighting
 from .gather import Connections, clamp_weight, gather, in_order, scale_free_bound
 from .light_groups import slot_of
 from .light_passes import lobe_split
@@ -226,6 +226,7 @@ class LocalComponent:
             self.vpl_luminance = self.vpls.power.astype(np.float64).mean(axis=1)
             self.vpl_through = bsdf.has_rough_glass(self.vpls.params)   # they light both sides
         self.threads = settings.thread_count
+        self.has_sharp = glossy_paths.scene_has_sharp(scene, settings)
         self.connect = Connections(scale_free_bound(settings.local_clamp, scene.radius), seed=settings.seed,
                                    threads=settings.thread_count, memory_budget_mb=settings.memory_budget_mb)
         # The VPLs that light the vertex z of compensation level k = 1, 2, ... (y is level
@@ -352,7 +353,8 @@ class LocalComponent:
         shaded = ~bsdf.is_delta(y.params)
         y, generator = y.take(shaded), generator[rows[shaded]]
         # What a sharp GGX lobe at y reflects, continued camera paths carry (glossy_paths).
-        y = glossy_paths.sharp_dropped(y, settings)
+        if self.has_sharp:
+            y = glossy_paths.sharp_dropped(y, settings)
         if stats is not None:
             stats["local_candidates"] = stats.get("local_candidates", 0) + len(generator)
 
@@ -521,7 +523,7 @@ class LocalComponent:
             for s in range(samples):
                 dims = BSDF_DIMS + LIGHT_DIMS * s
                 u = np.stack([draw(dims + k) for k in range(LIGHT_DIMS)], axis=1)
-                ls = self.lights.sample_direct(y.position, light_normal(y), u)
+                ls = self.lights.sample_direct(y.position, y.normal, u)
                 cos = _dot(y.normal, ls.wi)
                 lit = np.flatnonzero(scatters(y, ls.wi) & np.any(ls.radiance_over_pdf > 0, axis=1))
                 origins = spawn(y.position[lit], y.geo_normal[lit], ls.wi[lit], self.eps)

@@ -336,7 +336,8 @@ class Render:
             pass_sum = self.zeros(len(self.global_sum))
             film = self.light_film
             pass_split = np.zeros_like(film.glob) if film is not None else None
-            gathered_vpls = glossy_paths.without_sharp(vpl_set, settings)
+            has_sharp = glossy_paths.scene_has_sharp(self.scene, settings)
+            gathered_vpls = glossy_paths.without_sharp(vpl_set, settings) if has_sharp else vpl_set
             gather = pass_gather(settings, gathered_vpls, k, report)
             samples = [k % plan.global_samples] if settings.interleave_passes else range(plan.global_samples)
             for s in samples:
@@ -353,10 +354,13 @@ class Render:
                     radiance = gather(self.accel, gathered_vpls, glossy_paths.without_routed(gbuffer, routed),
                                       plan.connections[k], self.scene.radius, k, self.cancel, groups=groups,
                                       split=film is not None)
-                    shaded = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
-                    radiance[shaded] += glossy_paths.continuation(
-                        self.scene, self.accel, self.lights, vpl_set, gbuffer.take(shaded), settings,
-                        plan.connections[k], k, plan.vpl_passes, s, self.cancel, groups, film is not None)
+                    # Every gathered point may see a sharp surface; else only the routed need paths.
+                    continued = np.flatnonzero(~bsdf.is_delta(gbuffer.params) if has_sharp else routed)
+                    if len(continued):
+                        radiance[continued] += glossy_paths.continuation(
+                            self.scene, self.accel, self.lights, vpl_set, gbuffer.take(continued), settings,
+                            plan.connections[k], k, plan.vpl_passes, s, self.cancel, groups, film is not None,
+                            has_sharp)
                     if film is not None:
                         radiance = self.split_light(pass_split, gbuffer.pixel, gbuffer, radiance)
                     add_rows(pass_sum[a:b], gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))

@@ -382,7 +382,8 @@ def fake_global(monkeypatch):
 
 def test_global_stage_sums_passes_and_recomputes_gbuffers_identically(fake_global, monkeypatch):
     import vpl_engine.resources as resources
-    kw = settings(max_bounces=2, num_vpls=10, vpl_passes=3, aa_samples=2)
+    # glossy_route 0: the stand-in VPL sets have no surfaces to continue camera paths to.
+    kw = settings(max_bounces=2, num_vpls=10, vpl_passes=3, aa_samples=2, glossy_route=0.0)
     cached = render(_busy_scene(20, 16), kw)
     # Glass and mirror points are delta (not shaded); every other hit is, with its throughput.
     assert cached.report.vpls_total == cached.report.vpls_done == 1 + 2 + 3 and cached.report.stage == "done"
@@ -401,7 +402,8 @@ def test_global_stage_sums_passes_and_recomputes_gbuffers_identically(fake_globa
 
 
 def test_cancel_during_global_stage_keeps_whole_passes(fake_global):
-    kw = settings(max_bounces=2, num_vpls=10, vpl_passes=3, aa_samples=2)
+    # glossy_route 0: the stand-in VPL sets have no surfaces to continue camera paths to.
+    kw = settings(max_bounces=2, num_vpls=10, vpl_passes=3, aa_samples=2, glossy_route=0.0)
     full = render(_busy_scene(20, 16), kw)
     # Cancel as soon as pass 1 has started gathering: only pass 0 counts, scaled by 3.
     stop = lambda: any(k == 1 for k, _ in fake_global)

@@ -90,35 +90,27 @@ def test_choice_is_a_distribution_that_sampling_follows(sun, world):
     rng = np.random.default_rng(1)
     m = len(sampler.kind)
     position, normal = receivers(50, rng)
-    # Summed over every emitter, the choice probability is 1 at points without a normal;
-    # the tree is one-sided, so at others the nodes below their horizon get none (the
-    # descent may end there: no emitter).
+    # Summed over every emitter, the choice probability is 1 at every point.
     e = np.tile(np.arange(m), len(position))
     pdf = sampler.choice_pdf(np.repeat(position, m, axis=0), np.repeat(normal, m, axis=0), e).reshape(-1, m)
-    total = pdf.sum(axis=1)
-    some = total > 0
-    assert some.mean() > 0.5
-    np.testing.assert_allclose(total[~np.any(normal, axis=1)], 1.0, rtol=1e-9)
-    assert np.all(total < 1 + 1e-9)
+    np.testing.assert_allclose(pdf.sum(axis=1), 1.0, rtol=1e-9)
     assert np.all(pdf[:, sampler.pmf == 0] == 0)
     # The probability the descent reports is the pdf of what it chose.
     n = 20000
     x, nrm = receivers(n, rng)
     chosen, p = sampler.choose_emitter(x, nrm, rng.random(n))
-    found = chosen >= 0
-    assert found.mean() > 0.5 and found[~np.any(nrm, axis=1)].all()
-    np.testing.assert_allclose(p[found], sampler.choice_pdf(x[found], nrm[found], chosen[found]), rtol=1e-9)
+    assert np.all(chosen >= 0)
+    np.testing.assert_allclose(p, sampler.choice_pdf(x, nrm, chosen), rtol=1e-9)
     # At one point the frequencies of 400,000 choices follow the pdf (chi-square).
     n = 400_000
-    k = int(np.flatnonzero(some & np.any(normal, axis=1))[0])
-    x, nrm = np.tile(position[k], (n, 1)), np.tile(normal[k], (n, 1))
+    x, nrm = np.tile(position[3], (n, 1)), np.tile(normal[3], (n, 1))
     chosen, _ = sampler.choose_emitter(x, nrm, rng.random(n))
-    expected = n * pdf[k]
-    assert np.all(np.bincount(chosen[chosen >= 0], minlength=m)[expected == 0] == 0)
+    expected = n * pdf[3]
+    assert np.all(np.bincount(chosen, minlength=m)[expected == 0] == 0)
     big = expected >= 5
-    counts = np.bincount(chosen[chosen >= 0], minlength=m)
-    observed = np.r_[counts[big], counts[~big].sum(), np.sum(chosen < 0)]
-    want = np.r_[expected[big], expected[~big].sum(), n * (1 - pdf[k].sum())]
+    counts = np.bincount(chosen, minlength=m)
+    observed = np.r_[counts[big], counts[~big].sum()]
+    want = np.r_[expected[big], expected[~big].sum()]
     keep = want > 0
     chi2 = np.sum((observed[keep] - want[keep]) ** 2 / want[keep])
     df = keep.sum() - 1
