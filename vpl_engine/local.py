@@ -76,7 +76,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from . import bsdf, sampling
+from . import bsdf, glossy_paths, sampling
 from .accel import spawn
 from .distribute.light_tracing import paths_in_set
 from .direct import DIMS_PER_SAMPLE, direct_lighting_in_pieces
@@ -226,6 +226,7 @@ class LocalComponent:
             self.vpl_luminance = self.vpls.power.astype(np.float64).mean(axis=1)
             self.vpl_through = bsdf.has_rough_glass(self.vpls.params)   # they light both sides
         self.threads = settings.thread_count
+        self.has_sharp = glossy_paths.scene_has_sharp(scene, settings)
         self.connect = Connections(scale_free_bound(settings.local_clamp, scene.radius), seed=settings.seed,
                                    threads=settings.thread_count, memory_budget_mb=settings.memory_budget_mb)
         # The VPLs that light the vertex z of compensation level k = 1, 2, ... (y is level
@@ -351,6 +352,9 @@ class LocalComponent:
         y = interaction(self.scene, take_hits(hits, rows), origins[rows], wi[generator[rows]])
         shaded = ~bsdf.is_delta(y.params)
         y, generator = y.take(shaded), generator[rows[shaded]]
+        # What a sharp GGX lobe at y reflects, continued camera paths carry (glossy_paths).
+        if self.has_sharp:
+            y = glossy_paths.sharp_dropped(y, settings)
         if stats is not None:
             stats["local_candidates"] = stats.get("local_candidates", 0) + len(generator)
 

@@ -50,6 +50,7 @@ import time
 import numpy as np
 
 from . import bsdf
+from . import glossy_paths
 from . import sampling
 from .accel import spawn
 from .camera import camera_rays, film_offsets
@@ -395,7 +396,9 @@ class Render:
             pass_sum = self.zeros(len(self.global_sum))
             film = self.light_film
             pass_split = np.zeros_like(film.glob) if film is not None else None
-            gather = pass_gather(settings, vpl_set, k, report)
+            has_sharp = glossy_paths.scene_has_sharp(self.scene, settings)
+            gathered_vpls = glossy_paths.without_sharp(vpl_set, settings) if has_sharp else vpl_set
+            gather = pass_gather(settings, gathered_vpls, k, report)
             samples = [k % plan.global_samples] if settings.interleave_passes else range(plan.global_samples)
             for s in samples:
                 for c, (a, b) in enumerate(plan.chunks):
@@ -404,7 +407,19 @@ class Render:
                     gbuffer = cache[s, c] if cache is not None else self.camera_paths(a, b, s, with_direct=False)[0]
                     if plan.local_takes_rough_glass:
                         gbuffer = gbuffer.take(np.flatnonzero(~glass_receivers(gbuffer.params)))
-                    radiance = self.gather_pieces(gather, vpl_set, gbuffer, plan.connections[k], k)
+                    # Sharp GGX lobes (glossy_paths): neither the VPLs nor the points use
+                    # theirs in the gather; continued camera paths carry that light.
+                    routed = glossy_paths.routed(gbuffer, settings)
+                    radiance = self.gather_pieces(gather, gathered_vpls, glossy_paths.without_routed(gbuffer, routed),
+                                                  plan.connections[k], k)
+                    # Every gathered point may see a sharp surface; else only the routed need paths.
+                    continued = np.flatnonzero(~bsdf.is_delta(gbuffer.params) if has_sharp else routed)
+                    if len(continued):
+                        groups = self.lights.group_slots if self.by_group else 0
+                        radiance[continued] += glossy_paths.continuation(
+                            self.scene, self.accel, self.lights, vpl_set, gbuffer.take(continued), settings,
+                            plan.connections[k], k, plan.vpl_passes, s, self.cancel, groups, film is not None,
+                            has_sharp)
                     if film is not None:
                         radiance = self.split_light(pass_split, gbuffer.pixel, gbuffer, radiance)
                     add_rows(pass_sum[a:b], gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))
@@ -450,6 +465,8 @@ class Render:
                     return
                 gbuffer, _ = self.paths.trace_pieces(x0, y0, width, r0 * width, r1 * width, batch % plan.aa_samples,
                                                      with_direct=False, light_film=film)
+                # The GGX lobes the global stage continues paths through are not the local VPLs'.
+                gbuffer = glossy_paths.without_routed(gbuffer, glossy_paths.routed(gbuffer, settings))
                 row, col = np.divmod(gbuffer.pixel, width)
                 pixel_x, pixel_y = x0 + col, y0 + row
                 wx, wy = pixel_x - self.x0, pixel_y - self.y0
