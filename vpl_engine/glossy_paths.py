@@ -20,9 +20,9 @@ import numpy as np
 
 from . import bsdf, sampling
 from .accel import spawn
-from .direct import direct_lighting
+from .direct import direct_lighting_in_pieces
 from .distribute.light_tracing import paths_in_set
-from .gather import gather, position_keys, scale_free_bound
+from .gather import gather_in_pieces, position_keys, scale_free_bound
 from .light_passes import lobe_split, without_lobes
 from .surface import interaction, ray_offset, scatters, take_hits
 
@@ -132,7 +132,8 @@ def continuation(scene, accel, lights, vpl_set, points, settings, connections, p
     lobes): all of it through the routed GGX lobes of x, its GGX lobe's share through
     the rest of x's BSDF where y is sharp. The direct light at y is weighted by the pass's
     share of the light paths, as its VPLs are, so the passes sum to one estimate;
-    `connections` are the pass's (their seed and threads; at y the bound is local_clamp's).
+    `connections` are the pass's (their seed and threads, over which y's light runs in
+    pieces; at y the bound is local_clamp's).
     `has_sharp`: scene_has_sharp (without, no y is sharp)."""
     n = len(points)
     shape = ((groups,) if groups else ()) + ((3, 3) if split else (3,))
@@ -167,16 +168,16 @@ def continuation(scene, accel, lights, vpl_set, points, settings, connections, p
     by_group = groups > 0
     y_draw = sampling.pixel_rng(settings.seed, sampling.STREAM_GLOSSY, keys[go], pass_index * 4096 + sample)
     share = paths_in_set(settings.num_vpls, vpl_passes, pass_index) / max(1, settings.num_vpls)
-    light = direct_lighting(accel, lights, y, lambda d: y_draw(3 + d), settings.direct_samples, eps,
-                            by_group=by_group, split=True) * share
+    light = direct_lighting_in_pieces(accel, lights, y, lambda d: y_draw(3 + d), settings.direct_samples, eps,
+                                      connections.threads, by_group=by_group, split=True) * share
     usable = vpl_set.take(np.flatnonzero(vpl_set.depth < settings.max_bounces)) if len(vpl_set) else vpl_set
     if len(usable):
         # Connected at y as local VPLs are (local_clamp), so that with it 0 the
         # continuations add no clamp of their own.
         at_y = replace(connections, bound=scale_free_bound(settings.local_clamp, scene.radius))
         receivers = sharp_dropped(y, settings) if has_sharp else y
-        light = light + gather(accel, usable, receivers, at_y, scene.radius, pass_index, cancel, groups=groups,
-                               split=True)
+        light = light + gather_in_pieces(accel, usable, receivers, at_y, scene.radius, pass_index, cancel,
+                                         groups=groups, split=True)
     every, glossy = light.sum(axis=-2), light[..., GLOSSY, :] * y_sharp.reshape((-1,) + (1,) * (light.ndim - 2))
 
     def weighted(w, rgb):
