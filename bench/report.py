@@ -500,14 +500,15 @@ def defaults_target_rows(results):
 # Found by inspecting the images of the run committed with this report (written by hand,
 # not regenerated: update them when the engine changes).
 DEFAULTS_NOTES = (
-    "Notes from inspecting the images (by hand, not regenerated): on glossy_kitchen 87% (30 s) and 97% (60 s) of "
-    "our rel-MSE sits in the brightest 0.1% of pixels, spikes of VPL Global on the glossy surfaces (up to 56 against "
-    "a reference maximum of 24): the default clamp does not bound glossy VPL connections, and the automatic samples "
-    "do not see them (their noise estimate is 0.22-0.25 where the measured rel-MSE is 0.5-1.8). On area_lights_room "
-    "the error is spread (the top 1% of pixels carry 40%) and the mean is right at 30 and 60 s (+2%, +0.2%): it is "
-    "plain noise, 2 and 26 AA samples where Cycles reached 55-66 spp, because the first rounds (1 spp, 256 light "
-    "paths, a local batch) took 5-10 s each here. At 5 s (and 10 s on the room) the limit stopped the first round "
-    "inside its global stage and the image is direct light only (see Observations): a bias, not noise.")
+    "Notes from inspecting the 30 s images (by hand, not regenerated): the glossy spikes are gone (glossy_kitchen's "
+    "brightest 0.1% of pixels hold 13% of its rel-MSE, 87% before the sharp-lobe routing of ALGORITHMS 21; its "
+    "maximum 24.6 against the reference's 24.2), and on bitterli_veach_mi, glossy_kitchen and area_lights_room the "
+    "mean is within 2% of the reference (-0.1%, -0.9%, +1.7%): what is left is spread noise (the top 1% of pixels "
+    "carry 31-37%), from too few samples. In 30 s we render 10-14 AA samples where Cycles path-traces 90-127 spp "
+    "(bitterli_veach_mi: VPL Direct is 94% of the image), and the 5 s runs are one pilot round of 1 spp. The "
+    "automatic plan's noise estimate is stale or low there (0.92 on bitterli from two rounds; CornellBox-Glossy-Floor "
+    "stopped at the noise threshold at 20 s with 0.65x Cycles' error). Cycles' runs were timed on a quiet machine "
+    "this time (the earlier runs, under load, gave it 2-3x more error at equal time).")
 
 
 def write_defaults(results, out):
