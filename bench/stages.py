@@ -224,7 +224,7 @@ def write_report(result, out):
     lines = ["# Stage times: wall, CPU and CPU/wall on 1 and 2 threads", "",
              f"`make bench-stages` (`.venv/bin/python bench/stages.py`), {meta['date']}, {meta['machine']} "
              f"(load average {meta['load_average']:.2f} at the start), {meta['seconds']:.0f} s in all.",
-             f"Engine defaults (`vpl_engine.Settings()`) with `threads` = 1 / 2"
+             "Engine defaults (`vpl_engine.Settings()`) with `threads` = 1 / 2"
              + (", and again with `use_local=True`" if "local" in meta.get("variants", VARIANTS) else "")
              + (f", each with a time limit of {meta['time_limit']:g} s" if meta.get("time_limit") else "") +
              f"; each render in a fresh Session of an exported scene, medians over "
