@@ -808,16 +808,21 @@ def _run_block(kernel, accel, block, scratch):
 # camera paths, direct light, the exact gather of a G-buffer: pipeline.py) runs in pieces
 # of at most this many pixels / points, so NumPy and Embree get arrays large enough to
 # release the GIL most of the time; a range is cut into a multiple of PIECE_GROUPS equal
-# pieces, which keeps up to that many workers equally busy. The pieces, hence the images,
-# do not depend on the thread count.
+# pieces, which keeps up to that many workers equally busy. A range of fewer than
+# PIECE_GROUPS * MIN_PIECE_SIZE entries is cut into fewer pieces, of at least MIN_PIECE_SIZE:
+# below that a piece's per-call Python costs more than a second worker gains (a 24 x 24
+# render in 8 pieces took 1.5x as long as in one). The pieces, hence the images, do not
+# depend on the thread count.
 PIECE_SIZE = 4096
 PIECE_GROUPS = 8
+MIN_PIECE_SIZE = 1024
 
 
 def pieces(a, b):
     """[a, b) cut into a multiple of PIECE_GROUPS ranges of at most PIECE_SIZE, as equal as
-    can be (fewer, of one entry each, if there are fewer entries)."""
-    count = min(b - a, PIECE_GROUPS * -(-(b - a) // (PIECE_GROUPS * PIECE_SIZE)))
+    can be (fewer, of at least MIN_PIECE_SIZE, in a short range; one if it is shorter)."""
+    n = b - a
+    count = min(max(1, n // MIN_PIECE_SIZE), PIECE_GROUPS * -(-n // (PIECE_GROUPS * PIECE_SIZE)))
     edges = [a + (b - a) * i // count for i in range(count + 1)] if count else [a, a]
     return list(zip(edges[:-1], edges[1:]))
 

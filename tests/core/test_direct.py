@@ -280,6 +280,7 @@ def test_stages_in_pieces_identical_on_one_and_two_threads(monkeypatch):
     from vpl_engine import gather
     from vpl_engine.passes import DATA_PASSES
     monkeypatch.setattr(gather, "PIECE_SIZE", 8)
+    monkeypatch.setattr(gather, "MIN_PIECE_SIZE", 1)
     kw = dict(aa_samples=2, emission_samples=3, max_bounces=2, num_vpls=64, vpl_passes=2, use_local=True,
               local_per_pixel=1, seed=4)
     one, two = (render(_busy_scene(24, 20), settings(threads=threads, **kw), data_passes=DATA_PASSES)
