@@ -382,6 +382,7 @@ class Render:
         from .lightcuts import pass_gather
         from .local import glass_receivers
         settings, plan, report, shared = self.settings, self.plan, self.report, self.shared
+        has_sharp = glossy_paths.scene_has_sharp(self.scene, settings)     # the scene's, not a pass's
         for k in range(plan.vpl_passes):
             if self.cancel():
                 return
@@ -396,7 +397,6 @@ class Render:
             pass_sum = self.zeros(len(self.global_sum))
             film = self.light_film
             pass_split = np.zeros_like(film.glob) if film is not None else None
-            has_sharp = glossy_paths.scene_has_sharp(self.scene, settings)
             gathered_vpls = glossy_paths.without_sharp(vpl_set, settings) if has_sharp else vpl_set
             gather = pass_gather(settings, gathered_vpls, k, report)
             samples = [k % plan.global_samples] if settings.interleave_passes else range(plan.global_samples)
