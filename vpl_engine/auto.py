@@ -2,8 +2,10 @@
 and its VPL distribution chosen from what the render itself measures (docs/ALGORITHMS.md 11).
 
 The render runs in rounds, each a complete render of its own plan (make_plan) with a seed
-of its own: AA samples (direct light), light paths (the global component, one
-interleaved VPL pass per AA sample) and local VPL batches. Each pass of the image is the
+of its own: AA samples (direct light), emission rays (the emitters the camera sees, at
+least one per AA sample), light paths (the global component, one interleaved VPL pass per
+AA sample) and local VPL batches. The AA samples of all rounds continue one sequence per
+pixel (Plan.first_sample), so together they stay stratified. Each pass of the image is the
 average of its rounds weighted by the units each round spent on it, so every round is an
 unbiased share of the estimate and the image refines after each.
 
@@ -37,7 +39,8 @@ import numpy as np
 from .distribute.contribution import pass_pilot, useful_count
 from .distribute.rejection import acceptance_probability, equal_share_target
 from .light_passes import SPLIT_KEY, LightRounds, wanted
-from .passes import ALL_ROUNDS, COMBINED, DATA_PASSES, DIRECT, GLOBAL, LIGHT_PASSES, LOCAL, light_group_passes
+from .passes import (ALL_ROUNDS, COMBINED, DATA_PASSES, DIRECT, DIRECT_EMISSION, EMISSION as EMISSION_PASS,
+                     ENVIRONMENT, GLOBAL, LIGHT_PASSES, LOCAL, light_group_passes)
 from .plan import (DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE, make_plan,
                    planned_data_passes)
 from .report import RenderResult
@@ -53,7 +56,7 @@ REJECTION_GAIN = 8.0
 # The first two rounds (the pilot: their spread gives the first variances). Local VPLs,
 # whose batches cost most, join from the third round (one batch a round until their
 # variance is known), so a short time limit still gets the global component.
-PILOT_COUNTS = {"aa": 1, "paths": 64, "local": 0}
+PILOT_COUNTS = {"aa": 1, "emission": 1, "paths": 64, "local": 0}
 PILOT_ROUNDS = 2
 # The fewest light paths of a round that renders the global component, and of one of its passes.
 MIN_PATHS = 64
@@ -75,10 +78,15 @@ LOCAL_PRIOR = 4.0
 REL_FLOOR = 0.01
 # Radius in pixels of the blur of the image the relative error is weighted by.
 WEIGHT_BLUR = 2
-# The count of each pass, and the largest total the settings allow for it.
-COUNT_OF = {DIRECT: "aa", GLOBAL: "paths", LOCAL: "local"}
-MAX_TOTAL = {"aa": FIELDS["aa_samples"].maximum, "paths": FIELDS["num_vpls"].maximum,
-             "local": FIELDS["local_per_pixel"].maximum}
+# The count of each pass, and the largest total the settings allow for it. The emitters
+# the camera sees are a pass of their own: their outlines need many more rays than the
+# shading does (light sources at 11 AA samples: 80% of the Cornell box's direct-light
+# error in 0.1% of its pixels), and their rays cost no shading.
+COUNT_OF = {DIRECT: "aa", DIRECT_EMISSION: "emission", GLOBAL: "paths", LOCAL: "local"}
+MAX_TOTAL = {"aa": FIELDS["aa_samples"].maximum, "emission": FIELDS["emission_samples"].maximum,
+             "paths": FIELDS["num_vpls"].maximum, "local": FIELDS["local_per_pixel"].maximum}
+# The data passes of what the camera sees directly, shares of the emission rays' light.
+SEEN = (EMISSION_PASS, ENVIRONMENT)
 # Stop reasons.
 NOISE, TIME, SAMPLE_LIMIT, MEMORY, CANCELLED, COUNTS = \
     "noise threshold", "time limit", "sample limit", "memory budget", "cancelled", "counts"
@@ -99,7 +107,7 @@ class AutoPlan:
     useful_fraction: float = None
     rejection_gain: float = None
     rounds: list = field(default_factory=list)
-    totals: dict = field(default_factory=lambda: {"aa": 0, "paths": 0, "local": 0})
+    totals: dict = field(default_factory=lambda: {"aa": 0, "emission": 0, "paths": 0, "local": 0})
     error: float = None
     stop: str = ""
 
@@ -127,6 +135,8 @@ class AutoPlan:
         if self.useful_fraction is not None:
             method += f", {100 * self.useful_fraction:.0f}% useful, rejection gain {self.rejection_gain:.1f}"
         counts = [f"{t['aa']} spp"]
+        if t["emission"] > t["aa"]:
+            counts.append(f"{t['emission']} emission rays per pixel")
         if self.runs(GLOBAL_STAGE):
             counts.append(f"{t['paths']:,} light paths ({method})")
         if self.runs(LOCAL_STAGE):
@@ -271,8 +281,8 @@ class AutoRender:
         settings = replace(self.settings, distribution=self.plan.distribution, time_limit=0.0)
         plan = make_plan(self.scene, settings, self.session.kept_vpl_bytes, self.data_passes, self.mist)
         self.plan.rounds.append(plan)
-        self.plan.totals.update(aa=plan.aa_samples, paths=settings.num_vpls if plan.vpl_passes else 0,
-                                local=plan.local_batches)
+        self.plan.totals.update(aa=plan.aa_samples, emission=plan.emission_samples,
+                                paths=settings.num_vpls if plan.vpl_passes else 0, local=plan.local_batches)
         images = self.session.render_plan(plan, settings, self.progress, self.cancel, self.shared)
         images.pop(SPLIT_KEY, None)
         self.plan.stop = CANCELLED if self.user_cancelled else TIME if self.out_of_time() else COUNTS
@@ -280,12 +290,11 @@ class AutoRender:
 
     def round_settings(self, index, counts):
         settings = self.settings
-        aa, paths, local = counts["aa"], counts["paths"], counts["local"]
+        aa, emission, paths, local = counts["aa"], counts["emission"], counts["paths"], counts["local"]
         return replace(settings, auto_samples=False, time_limit=0.0, distribution=self.plan.distribution,
                        seed=round_seed(settings.seed, index), aa_samples=aa,
-                       # The emitters' outlines get one ray per AA sample, which the
-                       # automatic plan gives in plenty.
-                       emission_samples=min(settings.emission_samples, 1),
+                       # make_plan gives at least one emission ray per AA sample.
+                       emission_samples=max(emission, 1) if settings.emission_samples else 0,
                        num_vpls=paths, vpl_passes=max(1, min(aa, paths // MIN_PATHS)), interleave_passes=True,
                        use_local=local > 0, local_per_pixel=max(local, 1))
 
@@ -297,9 +306,9 @@ class AutoRender:
         # The light group passes' components, averaged as their component is.
         group_passes = {(spec.name, name): _Pass() for spec in light_group_passes(self.scene.light_groups)
                         for name in COUNT_OF}
-        # The data passes averaged over all AA samples (Emission and Environment, VPL
-        # Direct's shares, as it is), weighed by the rounds' AA samples; the light passes'
-        # split combined as the VPL passes are, then divided by its Colors.
+        # The data passes averaged over all AA samples, weighed by the rounds' AA samples
+        # (Emission and Environment, VPL Direct's shares, as its emission rays are); the
+        # light passes' split combined as the VPL passes are, then divided by its Colors.
         averaged = {name: _Pass() for name in self.all_rounds if name not in LIGHT_PASSES}
         light_rounds, light_names = LightRounds(), wanted(self.all_rounds)
         self.history = []
@@ -329,7 +338,8 @@ class AutoRender:
                 if index > 0:   # the rounds before it make the image; the first is all there is
                     plan.rounds.pop()
                     break
-            ran = {DIRECT: counts["aa"], GLOBAL: counts["paths"] if round_plan.runs(GLOBAL_STAGE) else 0,
+            ran = {DIRECT: counts["aa"], DIRECT_EMISSION: round_plan.emission_samples,
+                   GLOBAL: counts["paths"] if round_plan.runs(GLOBAL_STAGE) else 0,
                    LOCAL: counts["local"] if round_plan.runs(LOCAL_STAGE) else 0}
             for name, units in ran.items():
                 light_passes[name].add(round_images[name], units)
@@ -337,7 +347,9 @@ class AutoRender:
             for key, part in group_passes.items():
                 part.add(round_images[key], ran[key[1]])
             for name, average in averaged.items():
-                average.add(round_images[name], ran[DIRECT])
+                # Emission and Environment come from the emission rays (if any).
+                seen_by = DIRECT_EMISSION if name in SEEN and ran[DIRECT_EMISSION] else DIRECT
+                average.add(round_images[name], ran[seen_by])
             split = round_images.pop(SPLIT_KEY, None)
             if split is not None:
                 light_rounds.add(split, ran[DIRECT], ran[GLOBAL], ran[LOCAL])
@@ -345,7 +357,8 @@ class AutoRender:
                     for stage in RAY_COST}
             self.history.append(_Round(
                 counts={COUNT_OF[name]: units for name, units in ran.items()},
-                work={DIRECT: work[EMISSION] + work[DIRECT_STAGE], GLOBAL: work[GLOBAL_STAGE], LOCAL: work[LOCAL_STAGE]},
+                work={DIRECT: work[DIRECT_STAGE], DIRECT_EMISSION: work[EMISSION], GLOBAL: work[GLOBAL_STAGE],
+                      LOCAL: work[LOCAL_STAGE]},
                 seconds=self.clock() - started))
             if index == 0:
                 data_images = {name: image for name, image in round_images.items() if name in DATA_PASSES}
@@ -367,11 +380,13 @@ class AutoRender:
         while True:
             settings = self.round_settings(index, counts)
             try:
-                return settings, make_plan(self.scene, settings, self.session.kept_vpl_bytes,
-                                           self.data_passes if index == 0 else self.all_rounds, self.mist)
+                plan = make_plan(self.scene, settings, self.session.kept_vpl_bytes,
+                                 self.data_passes if index == 0 else self.all_rounds, self.mist)
+                # The round's AA samples continue the render's sample sequences.
+                return settings, replace(plan, sequence_seed=self.settings.seed, first_sample=self.plan.totals["aa"])
             except ResourceError:
-                smaller = {"aa": max(1, counts["aa"] // 2), "paths": max(MIN_PATHS, counts["paths"] // 2),
-                           "local": counts["local"] // 2}
+                smaller = {"aa": max(1, counts["aa"] // 2), "emission": counts["emission"] // 2,
+                           "paths": max(MIN_PATHS, counts["paths"] // 2), "local": counts["local"] // 2}
                 if index == 0 or smaller == counts:
                     if index == 0:
                         raise
@@ -381,19 +396,24 @@ class AutoRender:
     def images(self, light_passes, shape, data_images, group_passes):
         alpha = np.ones(shape[:2] + (1,), np.float32)
         rgb = {name: p.mean(shape).astype(np.float32) for name, p in light_passes.items()}
+        rgb[DIRECT] = rgb[DIRECT] + rgb.pop(DIRECT_EMISSION)
         rgb[COMBINED] = rgb[DIRECT] + rgb[GLOBAL] + rgb[LOCAL]
         parts = {key: p.mean(shape).astype(np.float32) for key, p in group_passes.items()}
         for spec in light_group_passes(self.scene.light_groups):
-            rgb[spec.name] = parts[spec.name, DIRECT] + parts[spec.name, GLOBAL] + parts[spec.name, LOCAL]
+            rgb[spec.name] = sum(parts[spec.name, name] for name in COUNT_OF)
         out = {name: np.concatenate([image, alpha], axis=2) for name, image in rgb.items()}
         out.update(data_images)
         return out
 
     # ------------------------------------------------------------------ measuring and splitting
     def estimate_error(self, light_passes, combined):
-        # The weights come from the image blurred: from its noisy pixels, they would be
-        # lowest where the noise made a pixel bright and underrate the noise.
-        weight = 1.0 / (box_blur(combined[..., :3].astype(np.float64), WEIGHT_BLUR) ** 2 + REL_FLOOR)
+        # Each pixel is weighted by the lower of its value and its neighbourhood's mean:
+        # by its own alone, the weights would be lowest where the noise made a pixel
+        # bright; by the blurred image alone, a lamp's radiance would spread over the dark
+        # pixels around its outline (most of the Cornell box's direct-light error). Both
+        # would underrate the noise.
+        image = combined[..., :3].astype(np.float64)
+        weight = 1.0 / (np.minimum(image, box_blur(image, WEIGHT_BLUR)) ** 2 + REL_FLOOR)
         self.variances = {name: p.unit_variance(weight) for name, p in light_passes.items() if p.units}
         if all(v is not None for v in self.variances.values()):
             self.plan.error = float(np.sqrt(sum(v / light_passes[name].units for name, v in self.variances.items())))
@@ -402,7 +422,7 @@ class AutoRender:
         """Work per unit of each pass, a local batch's with `paths` light paths in its round."""
         rounds = self.history
         costs = {}
-        for name in (DIRECT, GLOBAL):
+        for name in (DIRECT, DIRECT_EMISSION, GLOBAL):
             units = sum(r.counts[COUNT_OF[name]] for r in rounds)
             costs[name] = sum(r.work[name] for r in rounds) / units if units else 0.0
         local = [r for r in rounds if r.counts["local"]]
@@ -464,6 +484,7 @@ class AutoRender:
             increments = {name: units * cap / cost for name, units in increments.items()}
         paths = int(round(increments.get(GLOBAL, 0.0)))
         counts = {"aa": max(1, int(round(increments.get(DIRECT, 0.0)))),
+                  "emission": int(round(increments.get(DIRECT_EMISSION, 0.0))),
                   # A round without light paths (nor local VPLs) refines direct light alone.
                   "paths": max(MIN_PATHS, paths) if paths >= MIN_PATHS // 2 else 0,
                   "local": int(round(increments.get(LOCAL, 0.0)))}
@@ -492,7 +513,7 @@ class AutoRender:
         if cost(counts) <= affordable:
             return counts
         factor = max(affordable, 0.0) / cost(counts)
-        fitted = {"aa": max(1, int(counts["aa"] * factor)),
+        fitted = {"aa": max(1, int(counts["aa"] * factor)), "emission": int(counts["emission"] * factor),
                   "paths": max(MIN_PATHS, int(counts["paths"] * factor)) if counts["paths"] else 0,
                   "local": int(counts["local"] * factor)}
         for fewer in ({"local": 0}, {"local": 0, "paths": 0}):

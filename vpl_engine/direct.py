@@ -24,14 +24,18 @@ def _dot(a, b):
     return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
-# Uniform numbers per sample: 3 for the light sample, 3 for the BSDF sample.
+# Uniform numbers per sample, in the order that pairs them for a stratified draw
+# (sampling.pixel_sequence): the point on the light, the BSDF direction, then the light's
+# and the lobe's choices.
 DIMS_PER_SAMPLE = 6
+_LIGHT_SAMPLE = (4, 0, 1)     # as LightSampler.sample_direct takes them: choice, point
+_BSDF_SAMPLE = (5, 2, 3)      # as bsdf.sample takes them: lobe, direction
 
 
 def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis", by_group=False, split=False):
     """Reflected direct radiance (N,3) float64 at `points` towards their wo (not
     multiplied by their throughput). `draw(dim)` returns (N,) uniform numbers for
-    dimension dim (DIMS_PER_SAMPLE per sample). `strategy` "light" or "bsdf" keeps one technique
+    dimension dim (DIMS_PER_SAMPLE per sample, in the order of _LIGHT_SAMPLE and _BSDF_SAMPLE). `strategy` "light" or "bsdf" keeps one technique
     only (unweighted), for validating the MIS combination. by_group: (N, lights.group_slots, 3),
     each sample's light in the slot of the light group of the emitter it sampled or hit.
     `split`: the radiance split by the points' lobe categories (light_passes.lobe_split; it
@@ -47,7 +51,7 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
     for j in range(num_samples):
         u = np.stack([draw(DIMS_PER_SAMPLE * j + k) for k in range(DIMS_PER_SAMPLE)], axis=1)
         if strategy in ("mis", "light"):
-            ls = lights.sample_direct(position, normal, u[:, 0:3])
+            ls = lights.sample_direct(position, normal, u[:, _LIGHT_SAMPLE])
             cos = _dot(normal, ls.wi)
             if strategy == "mis":
                 f, pdf_bsdf = bsdf.evaluate_with_pdf(params, normal, wo, ls.wi, bump)
@@ -72,7 +76,7 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                 else:
                     total[rows] += lit
         if strategy in ("mis", "bsdf") and lights.has_area_emitters:
-            wi, weight, pdf_b, delta = bsdf.sample(params, normal, wo, u[:, 3:6], bump=bump)
+            wi, weight, pdf_b, delta = bsdf.sample(params, normal, wo, u[:, _BSDF_SAMPLE], bump=bump)
             rows = np.flatnonzero(~delta & scatters(points, wi) & np.any(weight > 0, axis=1))
             if len(rows):
                 wi = wi[rows]

@@ -9,7 +9,7 @@ so the groups' passes and the last slot sum to Combined.
 """
 import numpy as np
 
-from .passes import DIRECT, GLOBAL, LOCAL, light_group_passes
+from .passes import DIRECT, DIRECT_EMISSION, GLOBAL, LOCAL, light_group_passes
 
 COMPONENTS = (DIRECT, GLOBAL, LOCAL)
 
@@ -41,14 +41,19 @@ class GroupFilm:
         """The light group passes (RGBA h x w x 4), each component normalised as
         pipeline.Render.passes does it (direct: per sample, plus the emission the camera
         sees; global: times global_scale; local: per finished batch), non-finite pixels
-        set to zero; with `parts` also the components of each, keyed (pass name, component)."""
+        set to zero; with `parts` also the components of each, keyed (pass name, component),
+        the emission the camera sees apart from the direct light (DIRECT_EMISSION), as the
+        Render's."""
         count = direct_count[:, None, None]
         sums = self.sums
+        direct = np.where(count > 0, sums[DIRECT] / np.maximum(count, 1), 0.0)
         components = {
-            DIRECT: np.where(count > 0, sums[DIRECT] / np.maximum(count, 1), 0.0) + sums[EMISSION],
+            DIRECT: direct if parts else direct + sums[EMISSION],
             GLOBAL: sums[GLOBAL] * global_scale,
             LOCAL: sums[LOCAL] / local_batches if local_batches else np.zeros_like(sums[LOCAL]),
         }
+        if parts:
+            components[DIRECT_EMISSION] = sums[EMISSION]
         alpha = np.ones((h, w, 1), np.float32)
         out = {}
         for slot, spec in enumerate(light_group_passes(self.groups)):
@@ -59,5 +64,5 @@ class GroupFilm:
                 rgb[name] = image
                 if parts:
                     out[spec.name, name] = image
-            out[spec.name] = np.concatenate([rgb[DIRECT] + rgb[GLOBAL] + rgb[LOCAL], alpha], axis=2)
+            out[spec.name] = np.concatenate([sum(rgb.values()), alpha], axis=2)
         return out

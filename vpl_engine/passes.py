@@ -41,6 +41,9 @@ COMBINED = "Combined"
 DIRECT = "VPL Direct"
 GLOBAL = "VPL Global"
 LOCAL = "VPL Local"
+# Not a pass: the share of VPL Direct that the emission stage's rays see, which the rounds
+# of an automatic render (pipeline.Render with parts) return apart, to plan its rays.
+DIRECT_EMISSION = "VPL Direct: emission"
 DEPTH = "Depth"
 MIST = "Mist"
 POSITION = "Position"

@@ -60,7 +60,7 @@ from . import gather as gather_module
 from .gather import in_order, pieces
 from .light_groups import EMISSION as EMISSION_LIGHT, GroupFilm
 from .light_passes import NO_DELTA, SPLIT_KEY, LightFilm, add_rows, delta_category, wanted as light_passes_wanted
-from .passes import PASSES, COMBINED, DIRECT, GLOBAL, LOCAL
+from .passes import PASSES, COMBINED, DIRECT, DIRECT_EMISSION, GLOBAL, LOCAL
 from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE
 from .settings import FIELDS
 from .surface import SurfacePoints, interaction, ray_offset, take_hits
@@ -125,10 +125,13 @@ class CameraPaths:
     """The camera paths of a rectangle of pixels: primary rays through delta bounces, the
     G-buffer of their shaded hits and, if asked, their direct light."""
 
-    def __init__(self, scene, settings, accel, lights, own_emission):
+    def __init__(self, scene, settings, accel, lights, own_emission, sequence_seed=None, first_sample=0):
         self.scene, self.settings, self.accel, self.lights = scene, settings, accel, lights
         self.own_emission = own_emission   # primary rays leave the emitters they see to the emission stage
         self.eps = ray_offset(scene.radius)
+        # AA sample s is sample first_sample + s of the pixels' sequences (Plan).
+        self.sequence_seed = settings.seed if sequence_seed is None else sequence_seed
+        self.first_sample = first_sample
 
     def primary_rays(self, x0, y0, width, a, b, sample):
         """(full-frame pixel index, camera rays) of pixels [a, b) of the rectangle at (x0,
@@ -136,7 +139,8 @@ class CameraPaths:
         settings, camera = self.settings, self.scene.camera
         row, col = np.divmod(np.arange(a, b, dtype=np.int64), width)
         full = (y0 + row) * camera.width + (x0 + col)
-        dx, dy = film_offsets(settings.seed, full, sample, settings.pixel_filter, settings.filter_width)
+        dx, dy = film_offsets(self.sequence_seed, full, self.first_sample + sample, settings.pixel_filter,
+                              settings.filter_width)
         return full, camera_rays(camera, x0 + col + dx, y0 + row + dy)
 
     def trace(self, x0, y0, width, a, b, sample, with_direct, data_film=None, by_group=False, light_film=None):
@@ -215,7 +219,8 @@ class CameraPaths:
                 looking, feature_throughput = looking[go], feature_throughput[go]
         gbuffer = SurfacePoints.concatenate(parts)
         if with_direct and len(gbuffer):
-            draw = sampling.pixel_rng(settings.seed, sampling.STREAM_DIRECT, np.concatenate(keys), sample)
+            draw = sampling.pixel_sequence(self.sequence_seed, sampling.STREAM_DIRECT, np.concatenate(keys),
+                                           self.first_sample + sample)
             radiance = direct_lighting(self.accel, self.lights, gbuffer, draw, settings.direct_samples, self.eps,
                                        by_group=by_group, split=records_light)
             light = _weighted(gbuffer.throughput, radiance)
@@ -251,7 +256,8 @@ class Render:
     """Runs `plan` for `session`'s scene with `settings`, filling in `report`."""
 
     def __init__(self, session, settings, plan, report, progress, cancel, shared=None, parts=False):
-        """`parts`: the passes include the light group passes' components (GroupFilm.images)."""
+        """`parts`: the passes include the light group passes' components (GroupFilm.images)
+        and VPL Direct's emission apart (DIRECT_EMISSION, not in VPL Direct), for automatic rounds."""
         self.session, self.scene, self.settings, self.plan, self.report = \
             session, session.scene, settings, plan, report
         self.accel = session.accel(settings.thread_count)
@@ -269,7 +275,8 @@ class Render:
         self.x0, self.y0, x1, y1 = camera.window
         self.w, self.h = x1 - self.x0, y1 - self.y0
         num_pixels = self.w * self.h
-        self.paths = CameraPaths(self.scene, settings, self.accel, self.lights, plan.runs(EMISSION))
+        self.paths = CameraPaths(self.scene, settings, self.accel, self.lights, plan.runs(EMISSION),
+                                 plan.sequence_seed, plan.first_sample)
         self.data_film = DataFilm(self.scene, plan.data_passes, plan.mist, num_pixels) if plan.data_passes else None
         light_passes = light_passes_wanted(plan.data_passes)
         self.light_film = LightFilm(light_passes, num_pixels) if light_passes else None
@@ -510,12 +517,16 @@ class Render:
         the finished batches, the data passes and the light passes (with their LightSplit
         under light_passes.SPLIT_KEY, for combining automatic rounds)."""
         count = self.direct_count[:, None]
-        direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0) + self.emission
+        direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0)
+        if not self.parts:
+            direct = direct + self.emission
         global_scale = self.plan.vpl_passes / self.passes_done / self.plan.samples_per_pass if self.passes_done else 0.0
         glob = self.global_sum * global_scale
         batches = self.report.local_batches
         local = self.local_sum / batches if batches else np.zeros_like(direct)
         components = {DIRECT: direct, GLOBAL: glob, LOCAL: local}
+        if self.parts:
+            components[DIRECT_EMISSION] = self.emission
         out = {}
         for name, rgb in components.items():
             rgb = rgb.astype(np.float32).reshape(self.h, self.w, 3)
@@ -525,10 +536,10 @@ class Render:
                 if report_problems:
                     self.report.warnings.append(f"{name}: {int(bad.sum())} non-finite pixels set to zero")
             out[name] = rgb
-        combined = out[DIRECT] + out[GLOBAL] + out[LOCAL]
         alpha = np.ones((self.h, self.w, 1), np.float32)
-        out[COMBINED] = combined
-        images = {spec.name: np.concatenate([out[spec.name], alpha], axis=2) for spec in PASSES if spec.name in out}
+        out[COMBINED] = sum(out.values())
+        names = [spec.name for spec in PASSES if spec.name in out] + ([DIRECT_EMISSION] if self.parts else [])
+        images = {name: np.concatenate([out[name], alpha], axis=2) for name in names}
         if self.data_film is not None:
             images.update(self.data_film.images(self.direct_count, self.h, self.w))
         if self.groups is not None:

@@ -34,6 +34,10 @@ class Plan:
     units: work units of the progress bar (a chunk of one sample, emission, pass or batch).
     data_passes: the data passes (passes.DATA_PASSES) the direct stage records, in the
     table's order; mist: the passes.Mist of the Mist pass.
+    sequence_seed, first_sample: the pixels' sample sequences the AA samples take their
+    film positions and direct-light numbers from (settings.seed's when None), and the
+    place of AA sample 0 in them: the rounds of an automatic render continue one
+    sequence, so the samples of all its rounds are stratified together.
     """
     stages: tuple
     aa_samples: int
@@ -48,6 +52,8 @@ class Plan:
     units: int
     data_passes: tuple = ()
     mist: Mist = Mist()
+    sequence_seed: int = None
+    first_sample: int = 0
 
     def runs(self, stage):
         return stage in self.stages

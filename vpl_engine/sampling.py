@@ -40,6 +40,65 @@ def pixel_rng(seed, purpose, pixel_index, sample):
     return draw
 
 
+# Owen-scrambled Sobol' (0,2)-sequences (Burley 2020, "Practical Hash-based Owen
+# Scrambling", as Cycles' Sobol-Burley; docs/ALGORITHMS.md 22), in uint32 arithmetic.
+_U32 = np.uint32
+# Direction numbers of Sobol's second dimension: m_0 = 1, m_k = m_(k-1) xor (m_(k-1) << 1).
+_SOBOL_1 = []
+for _k in range(32):
+    _SOBOL_1.append(1 if _k == 0 else _SOBOL_1[-1] ^ (_SOBOL_1[-1] << 1))
+_SOBOL_1 = np.array([(m << (31 - k)) & 0xFFFFFFFF for k, m in enumerate(_SOBOL_1)], np.uint32)
+
+
+def _reverse_bits(x):
+    x = ((x >> _U32(1)) & _U32(0x55555555)) | ((x & _U32(0x55555555)) << _U32(1))
+    x = ((x >> _U32(2)) & _U32(0x33333333)) | ((x & _U32(0x33333333)) << _U32(2))
+    x = ((x >> _U32(4)) & _U32(0x0F0F0F0F)) | ((x & _U32(0x0F0F0F0F)) << _U32(4))
+    x = ((x >> _U32(8)) & _U32(0x00FF00FF)) | ((x & _U32(0x00FF00FF)) << _U32(8))
+    return (x >> _U32(16)) | (x << _U32(16))
+
+
+def _owen_scramble(x, seed):
+    """Nested uniform scramble of the bits of x (uint32 arrays, wrapping by design):
+    Laine-Karras' permutation on the reversed bits with Burley's constants."""
+    x = _reverse_bits(x) + seed
+    x ^= x * _U32(0x6C50B47C)
+    x ^= x * _U32(0xB82F1E52)
+    x ^= x * _U32(0xC7AFE638)
+    x ^= x * _U32(0x8D22F6E6)
+    return _reverse_bits(x)
+
+
+def _sobol(index, axis):
+    """Axis 0 or 1 of Sobol's (0,2)-sequence at uint32 `index`, as uint32 fractions."""
+    if axis == 0:
+        return _reverse_bits(index)
+    out = np.zeros_like(index)
+    for bit in range(int(index.max(initial=0)).bit_length()):
+        out ^= _SOBOL_1[bit] * ((index >> _U32(bit)) & _U32(1))
+    return out
+
+
+def pixel_sequence(seed, purpose, pixel_index, sample):
+    """pixel_rng's interface, but the dimensions (2k, 2k+1) of the samples 0, 1, 2, ... of
+    a pixel are the points of an Owen-scrambled Sobol' (0,2)-sequence, scrambled (the
+    sample order shuffled and each axis permuted) per (seed, purpose, pixel, k): every
+    number is uniform, while the pixel's first 2^m samples stratify each pair of
+    dimensions into 2^m cells of every shape (light positions across a penumbra, BSDF
+    directions). Returns dim -> (N,) float64 in [0,1)."""
+    stream = np.uint64(((int(seed) * _GOLDEN) ^ (int(purpose) << 56) ^ 0x5851F42D4C957F2D) & _MASK64)
+    key = _mix64(_mix64(np.asarray(pixel_index, np.uint64) + stream) + np.uint64(_GOLDEN))
+    index = np.full(len(key), int(sample) & 0xFFFFFFFF, np.uint32)
+
+    def draw(dim):
+        pair, axis = divmod(int(dim), 2)
+        pair_key = _mix64(key + np.uint64(((pair + 1) * _GOLDEN) & _MASK64))
+        shuffled = _owen_scramble(index, (pair_key & np.uint64(0xFFFFFFFF)).astype(np.uint32))
+        axis_seed = (_mix64(pair_key + np.uint64(axis + 1)) >> np.uint64(32)).astype(np.uint32)
+        return _owen_scramble(_sobol(shuffled, axis), axis_seed).astype(np.float64) * (1.0 / (1 << 32))
+    return draw
+
+
 def orthonormal_basis(n):
     """Tangent frames (t, b) for unit normals n (N,3) (Duff et al. 2017)."""
     sign = np.where(n[:, 2] >= 0, 1.0, -1.0)

@@ -8,7 +8,7 @@ import pytest
 
 from vpl_engine import Session, Settings, SettingsError, render
 from vpl_engine.auto import COUNTS, NOISE, TIME, AutoRender
-from vpl_engine.passes import COMBINED, COMPONENTS
+from vpl_engine.passes import COMBINED, COMPONENTS, DIRECT
 
 from test_local import open_box
 
@@ -112,3 +112,22 @@ def test_cancel_keeps_the_rounds_done(box):
         out = session.render(replace(AUTO, noise_threshold=0.01), cancel=cancel)
     assert out.report.stage == "cancelled" and len(out.report.auto.rounds) == 2
     assert out[COMBINED][..., :3].mean() > 0
+
+
+def test_the_emitters_seen_get_rays_of_their_own_and_stay_in_vpl_direct():
+    """The rounds plan the emission rays as a pass of their own, at least one per AA
+    sample, and VPL Direct keeps their light: its mean is a manual render's."""
+    from vpl_engine import Lights
+    from test_light_groups import box_scene
+    # An area light and an emissive panel in view (a tiny bright lamp's outline would make
+    # the image means too noisy to compare).
+    scene = box_scene(lights=Lights(area_center=[(-0.4, 0.2, 1.5)], area_u=[(0.2, 0, 0)], area_v=[(0, 0.2, 0)],
+                                    area_normal=[(0, 0, -1)], area_radiance=[(3, 3, 4)], area_group=[1]))
+    out = render(scene, replace(AUTO, noise_threshold=0.05))
+    plan = out.report.auto
+    assert all(p.emission_samples >= p.aa_samples for p in plan.rounds)
+    assert plan.totals["emission"] == sum(p.emission_samples for p in plan.rounds) >= plan.totals["aa"]
+    manual = render(scene, Settings(threads=2, seed=3, auto_samples=False, distribution="LIGHT_TRACING",
+                                    aa_samples=64, emission_samples=256, num_vpls=4000))
+    for name in (DIRECT, COMBINED):
+        assert out[name][..., :3].mean() == pytest.approx(manual[name][..., :3].mean(), rel=0.05), name
