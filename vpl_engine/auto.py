@@ -21,9 +21,10 @@ unbiased share of the estimate and the image refines after each.
   the noise threshold (or fill the time left) follow, and the next round adds what is
   missing, at most GROWTH times what all rounds before it cost, so the estimate is refitted
   often while rounds stay few.
-- Time: with a time limit, seconds per unit of work (and per round) are fitted over the rounds; a
-  round is sized to fit the time left, and one that the limit or a cancel cuts is
-  dropped (except the first).
+- Time: with a time limit, the costs are the seconds each pass's stage took per unit,
+  measured over the rounds (plus a round's overhead besides its stages); a round is sized
+  to fit the time left, and one that the limit or a cancel cuts is dropped (except the
+  first).
 - Distribution (distribution AUTO): a pilot of light-traced VPLs measures each one's
   contribution to the image (contribution.py), which predicts how much lower rejection
   sampling's variance would be (rejection_gain). Rejection where that is at least
@@ -87,6 +88,8 @@ MAX_TOTAL = {"aa": FIELDS["aa_samples"].maximum, "emission": FIELDS["emission_sa
              "paths": FIELDS["num_vpls"].maximum, "local": FIELDS["local_per_pixel"].maximum}
 # The data passes of what the camera sees directly, shares of the emission rays' light.
 SEEN = (EMISSION_PASS, ENVIRONMENT)
+# The stage whose rays and seconds are each pass's.
+STAGE_OF = {DIRECT: DIRECT_STAGE, DIRECT_EMISSION: EMISSION, GLOBAL: GLOBAL_STAGE, LOCAL: LOCAL_STAGE}
 # Stop reasons.
 NOISE, TIME, SAMPLE_LIMIT, MEMORY, CANCELLED, COUNTS = \
     "noise threshold", "time limit", "sample limit", "memory budget", "cancelled", "counts"
@@ -180,8 +183,9 @@ class _Pass:
 
 @dataclass
 class _Round:
-    counts: dict      # units spent: "aa", "paths", "local"
+    counts: dict      # units spent: "aa", "emission", "paths", "local"
     work: dict        # work done (RAY_COST), by pass
+    stage_seconds: dict   # wall seconds of the pass's stage, by pass
     seconds: float
 
 
@@ -328,7 +332,7 @@ class AutoRender:
                 break
             settings, round_plan = fitted
             plan.rounds.append(round_plan)
-            before_stage_rays = dict(report.stage_rays)
+            before_stage_rays, before_seconds = dict(report.stage_rays), dict(report.seconds)
             started = self.clock()
             round_images = session.render_plan(round_plan, settings, self.round_progress(index), self.cancel,
                                                self.shared, parts=True)
@@ -357,8 +361,9 @@ class AutoRender:
                     for stage in RAY_COST}
             self.history.append(_Round(
                 counts={COUNT_OF[name]: units for name, units in ran.items()},
-                work={DIRECT: work[DIRECT_STAGE], DIRECT_EMISSION: work[EMISSION], GLOBAL: work[GLOBAL_STAGE],
-                      LOCAL: work[LOCAL_STAGE]},
+                work={name: work[stage] for name, stage in STAGE_OF.items()},
+                stage_seconds={name: report.seconds.get(stage, 0.0) - before_seconds.get(stage, 0.0)
+                               for name, stage in STAGE_OF.items()},
                 seconds=self.clock() - started))
             if index == 0:
                 data_images = {name: image for name, image in round_images.items() if name in DATA_PASSES}
@@ -418,17 +423,19 @@ class AutoRender:
         if all(v is not None for v in self.variances.values()):
             self.plan.error = float(np.sqrt(sum(v / light_passes[name].units for name, v in self.variances.items())))
 
-    def unit_costs(self, paths):
-        """Work per unit of each pass, a local batch's with `paths` light paths in its round."""
+    def unit_costs(self, paths, seconds=False):
+        """Work per unit of each pass (or, with `seconds`, the wall seconds of its stage),
+        a local batch's with `paths` light paths in its round."""
         rounds = self.history
+        spent = (lambda r: r.stage_seconds) if seconds else (lambda r: r.work)
         costs = {}
         for name in (DIRECT, DIRECT_EMISSION, GLOBAL):
             units = sum(r.counts[COUNT_OF[name]] for r in rounds)
-            costs[name] = sum(r.work[name] for r in rounds) / units if units else 0.0
+            costs[name] = sum(spent(r)[name] for r in rounds) / units if units else 0.0
         local = [r for r in rounds if r.counts["local"]]
         if local:
             n = np.array([r.counts["paths"] for r in local], float)
-            per_batch = np.array([r.work[LOCAL] / r.counts["local"] for r in local], float)
+            per_batch = np.array([spent(r)[LOCAL] / r.counts["local"] for r in local], float)
             if len(np.unique(n)) > 1:
                 (a, b), *_ = np.linalg.lstsq(np.stack([np.ones_like(n), n], axis=1), per_batch, rcond=None)
                 a, b = max(a, 0.0), max(b, 0.0)
@@ -437,17 +444,12 @@ class AutoRender:
             costs[LOCAL] = a + b * paths
         elif self.uses_local:   # not run yet: a prior, so that a time limit leaves room for it
             costs[LOCAL] = LOCAL_PRIOR * costs[DIRECT]
-        return {name: max(cost, 1.0) for name, cost in costs.items()}
+        floor = 1e-9 if seconds else 1.0
+        return {name: max(cost, floor) for name, cost in costs.items()}
 
-    def seconds_per_work(self):
-        """(seconds a round costs besides its work, seconds per unit of work), fitted over the rounds."""
-        work = np.array([sum(r.work.values()) for r in self.history], float)
-        seconds = np.array([r.seconds for r in self.history], float)
-        if len(work) > 1 and np.ptp(work) > 0:
-            (fixed, per_unit), *_ = np.linalg.lstsq(np.stack([np.ones_like(work), work], axis=1), seconds, rcond=None)
-            if fixed >= 0 and per_unit > 0:
-                return fixed, per_unit
-        return 0.0, seconds.sum() / max(work.sum(), 1.0)
+    def overhead(self):
+        """Seconds a round takes besides its stages (the median over the rounds)."""
+        return max(float(np.median([r.seconds - sum(r.stage_seconds.values()) for r in self.history])), 0.0)
 
     def next_counts(self, light_passes):
         """The counts of the next round, or None to stop (plan.stop says why)."""
@@ -465,7 +467,9 @@ class AutoRender:
             plan.stop = NOISE
             return None
         last_paths = self.history[-1].counts["paths"] or PILOT_COUNTS["paths"]
-        costs = self.unit_costs(last_paths)
+        # With a time limit the split is by seconds: the rays' work (RAY_COST) weighs the
+        # stages' real costs only roughly, and a round the limit cuts is lost.
+        costs = self.unit_costs(last_paths, seconds=bool(settings.time_limit))
         spent = sum(costs[name] * light_passes[name].units for name in costs)
         scale = sum(np.sqrt(variances[name] * costs[name]) for name in variances)
         # Totals n_i = k sqrt(v_i / c_i): the noise threshold needs k = scale / threshold^2
@@ -473,8 +477,7 @@ class AutoRender:
         k = scale / threshold ** 2 if threshold else np.inf
         cap = GROWTH * spent
         if settings.time_limit:
-            fixed, per_unit = self.seconds_per_work()
-            affordable = TIME_MARGIN * (settings.time_limit - self.elapsed() - fixed) / per_unit
+            affordable = TIME_MARGIN * (settings.time_limit - self.elapsed() - self.overhead())
             k = min(k, (spent + affordable) / scale)
             cap = min(cap, affordable)
         increments = {name: max(k * np.sqrt(variances.get(name, 0.0) / costs[name]) - light_passes[name].units, 0.0)

@@ -35,8 +35,9 @@ _BSDF_SAMPLE = (5, 2, 3)      # as bsdf.sample takes them: lobe, direction
 def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis", by_group=False, split=False):
     """Reflected direct radiance (N,3) float64 at `points` towards their wo (not
     multiplied by their throughput). `draw(dim)` returns (N,) uniform numbers for
-    dimension dim (DIMS_PER_SAMPLE per sample, in the order of _LIGHT_SAMPLE and _BSDF_SAMPLE). `strategy` "light" or "bsdf" keeps one technique
-    only (unweighted), for validating the MIS combination. by_group: (N, lights.group_slots, 3),
+    dimension dim (DIMS_PER_SAMPLE per sample, used as _LIGHT_SAMPLE and _BSDF_SAMPLE say).
+    `strategy` "light" or "bsdf" keeps one technique only (unweighted), for validating
+    the MIS combination. by_group: (N, lights.group_slots, 3),
     each sample's light in the slot of the light group of the emitter it sampled or hit.
     `split`: the radiance split by the points' lobe categories (light_passes.lobe_split; it
     sums to the unsplit one), (N,3,3), or (N, slots, 3, 3) with by_group."""
