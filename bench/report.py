@@ -500,15 +500,19 @@ def defaults_target_rows(results):
 # Found by inspecting the images of the run committed with this report (written by hand,
 # not regenerated: update them when the engine changes).
 DEFAULTS_NOTES = (
-    "Notes from inspecting the 30 s images (by hand, not regenerated): the glossy spikes are gone (glossy_kitchen's "
-    "brightest 0.1% of pixels hold 13% of its rel-MSE, 87% before the sharp-lobe routing of ALGORITHMS 21; its "
-    "maximum 24.6 against the reference's 24.2), and on bitterli_veach_mi, glossy_kitchen and area_lights_room the "
-    "mean is within 2% of the reference (-0.1%, -0.9%, +1.7%): what is left is spread noise (the top 1% of pixels "
-    "carry 31-37%), from too few samples. In 30 s we render 10-14 AA samples where Cycles path-traces 90-127 spp "
-    "(bitterli_veach_mi: VPL Direct is 94% of the image), and the 5 s runs are one pilot round of 1 spp. The "
-    "automatic plan's noise estimate is stale or low there (0.92 on bitterli from two rounds; CornellBox-Glossy-Floor "
-    "stopped at the noise threshold at 20 s with 0.65x Cycles' error). Cycles' runs were timed on a quiet machine "
-    "this time (the earlier runs, under load, gave it 2-3x more error at equal time).")
+    "Notes from inspecting the 30 s images (by hand, not regenerated): the Cornell boxes' and the door scene's "
+    "targets are met in 10 of their 12 runs (CornellBox-Glossy-Floor at 5 s: 0.53, one 1 spp round; "
+    "CornellBox-Sphere at 30 s: 0.59). Their direct-light error was the lamp's outline (80% of it in 0.1% of the "
+    "pixels at 11 AA samples), now a pass of the plan with rays of its own (12-17 emission rays per pixel where "
+    "the render takes 11-16 AA samples), and direct light is drawn from Owen-scrambled Sobol' sequences continued "
+    "over the rounds (docs/ALGORITHMS.md 11, 22). What is left elsewhere is spread noise from too few samples: in "
+    "30 s we render 9-16 AA samples where Cycles path-traces 80-127 spp. On area_lights_room it is mostly the "
+    "global component: replacing one pass at a time of a 30 s render by a 300 s render's, VPL Global carries "
+    "0.020-0.023 of its rel-MSE, VPL Direct 0.007-0.010, VPL Local 0.003 (the clamped bright spots of single "
+    "VPLs next to the floor's edges and the shelves; 335-373 light paths in 30 s, 33 ms each at 320 x 240, as "
+    "every path's VPLs are gathered by every pixel). On bitterli_veach_mi it is direct light (94% of the image), "
+    "60% of whose cost is the light tree's descent through the spheres' emissive triangles. The 5 s runs are one "
+    "or two pilot rounds of 1 spp (2.6 s each on the Cornell boxes at 320 x 320).")
 
 
 def write_defaults(results, out):
