@@ -682,6 +682,19 @@ def glossy_fresnel(params, cos) -> np.ndarray:
     return out
 
 
+# n.wo floor of the GGX peak estimate (grazing views).
+PEAK_MIN_COS = 0.05
+
+
+def glossy_peak_ratio(params, normal, wo):
+    """(N,) the GGX lobe's f cos at its peak over a white Lambert's cos / pi, about
+    F(wo) / (4 alpha^2 n.wo) (D peaks at 1 / (pi alpha^2)); 0 without a rough GGX lobe."""
+    cos_o = np.clip(np.sum(normal * wo, axis=1), PEAK_MIN_COS, 1.0)
+    fresnel = np.asarray(glossy_fresnel(params, cos_o)) @ LUMINANCE
+    alpha = np.maximum(params.alpha.astype(np.float64), ALPHA_DELTA)
+    return np.where(has_glossy(params), fresnel / (4.0 * alpha * alpha * cos_o), 0.0)
+
+
 def dielectric_edge(cos, eta):
     """Cycles' Principled dielectric Fresnel remapped to 0 at normal incidence and 1 at
     grazing: clip((F(cos, eta) - F0) / (1 - F0), 0, 1), F0 = ((eta - 1) / (eta + 1))^2, so

@@ -2,7 +2,10 @@
 
 Per sample, one light sample (LightSampler.sample_direct, shadow ray through
 accel.occluded) and one BSDF sample (bsdf.sample, closest-hit ray, emission found by
-LightSampler.emitted) are combined with the power heuristic (Veach 1997). Delta emitters
+LightSampler.emitted) are combined with the power heuristic (Veach 1997), at the points
+whose BSDF sample can lower the variance (mis_points); elsewhere the light sample alone
+(every emitter a ray can hit has a light-sample density) costs less for about the same
+noise. Delta emitters
 (point lights, zero-angle suns) take the light sample with weight 1. BSDF samples of
 delta lobes are dropped: the camera path follows those lobes itself (pipeline), so
 their emission is counted there. BSDF samples are skipped when no emitter can be hit.
@@ -30,6 +33,18 @@ def _dot(a, b):
 DIMS_PER_SAMPLE = 6
 _LIGHT_SAMPLE = (4, 0, 1)     # as LightSampler.sample_direct takes them: choice, point
 _BSDF_SAMPLE = (5, 2, 3)      # as bsdf.sample takes them: lobe, direction
+# Points whose GGX lobe peaks above this many times a white Lambert's value take a BSDF
+# sample too. Below it the lobe is about as wide as the lights the light sample already
+# finds: on the area-lights room (diffuse walls and furniture, 8 AA samples) the light
+# sample alone has 4% more error in 0.62 of the time.
+MIS_PEAK = 1.0
+
+
+def mis_points(points):
+    """(N,) bool: the points that combine a BSDF sample with the light sample: a GGX lobe
+    peaking above MIS_PEAK, or rough glass (light through it from the other side)."""
+    params = points.params
+    return (bsdf.glossy_peak_ratio(params, points.normal, points.wo) > MIS_PEAK) | bsdf.has_rough_glass(params)
 
 
 def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis", by_group=False, split=False):
@@ -49,6 +64,11 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
         return total
     position, normal, geo, wo, params = points.position, points.normal, points.geo_normal, points.wo, points.params
     bump = points.bump()
+    # The points that take the BSDF sample: all of them with the "bsdf" strategy alone.
+    bsdf_sampled = mis_points(points) if strategy == "mis" else np.full(n, strategy == "bsdf")
+    sampled = np.flatnonzero(bsdf_sampled)
+    sampled_params = params.take(sampled)
+    sampled_bump = None if bump is None else (bump[0][sampled], bump[1][sampled])
     for j in range(num_samples):
         u = np.stack([draw(DIMS_PER_SAMPLE * j + k) for k in range(DIMS_PER_SAMPLE)], axis=1)
         if strategy in ("mis", "light"):
@@ -61,7 +81,7 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
             contribution = f * np.abs(cos)[:, None] * ls.radiance_over_pdf
             if strategy == "mis":
                 mis = sampling.power_heuristic(ls.pdf_w, pdf_bsdf)
-                contribution *= np.where(ls.delta, 1.0, mis)[:, None]
+                contribution *= np.where(ls.delta | ~bsdf_sampled, 1.0, mis)[:, None]
             rows = np.flatnonzero(scatters(points, ls.wi) & np.any(contribution > 0, axis=1))
             if len(rows):
                 wi = ls.wi[rows]
@@ -76,20 +96,22 @@ def direct_lighting(accel, lights, points, draw, num_samples, eps, strategy="mis
                     total[rows, lights.group_slot[ls.emitter[rows]]] += lit
                 else:
                     total[rows] += lit
-        if strategy in ("mis", "bsdf") and lights.has_area_emitters:
-            wi, weight, pdf_b, delta = bsdf.sample(params, normal, wo, u[:, _BSDF_SAMPLE], bump=bump)
-            rows = np.flatnonzero(~delta & scatters(points, wi) & np.any(weight > 0, axis=1))
+        if len(sampled) and lights.has_area_emitters:
+            wi, weight, pdf_b, delta = bsdf.sample(sampled_params, normal[sampled], wo[sampled],
+                                                   u[sampled][:, _BSDF_SAMPLE], bump=sampled_bump)
+            kept = ~delta & scatters(points, wi, sampled) & np.any(weight > 0, axis=1)
+            rows = sampled[kept]
+            wi, weight, pdf_b = wi[kept], weight[kept], pdf_b[kept]
             if len(rows):
-                wi = wi[rows]
                 hits = accel.intersect(spawn(position[rows], geo[rows], wi, eps), wi)
                 # Emission as seen from the point itself (analytic lights and the MIS pdfs
                 # exact); only the Embree query needs the offset origin.
                 if strategy == "mis":
-                    le = lights.emitted(position[rows], wi, hits, mis_pdf=pdf_b[rows], mis_normal=normal[rows],
+                    le = lights.emitted(position[rows], wi, hits, mis_pdf=pdf_b, mis_normal=normal[rows],
                                         by_group=by_group)
                 else:
                     le = lights.emitted(position[rows], wi, hits, by_group=by_group)
-                lit = (weight[rows][:, None] if by_group else weight[rows]) * le
+                lit = (weight[:, None] if by_group else weight) * le
                 if split:
                     lit = lobe_split(params.take(rows), normal[rows], wo[rows], wi, lit, sampled=True,
                                      bump=None if bump is None else (bump[0][rows], bump[1][rows]))

@@ -28,23 +28,8 @@ from .surface import interaction, ray_offset, scatters, take_hits
 
 # Light-pass category of the routed light (light_passes: diffuse, glossy, transmission).
 GLOSSY = 1
-# n.wo floor of the peak estimate (grazing views).
-MIN_COS = 0.05
 # The view at which a surface's GGX peak decides whether VPLs emit through it (sharp).
 SHARP_COS = 0.5
-
-
-def _luminance(rgb):
-    return rgb[:, 0] * 0.2126 + rgb[:, 1] * 0.7152 + rgb[:, 2] * 0.0722
-
-
-def peak_ratio(params, normal, wo):
-    """(N,) the GGX lobe's f cos at its peak over a white Lambert's cos / pi, about
-    F(wo) / (4 alpha^2 n.wo) (D peaks at 1 / (pi alpha^2)); 0 without a rough GGX lobe."""
-    cos_o = np.clip(np.sum(normal * wo, axis=1), MIN_COS, 1.0)
-    fresnel = _luminance(bsdf.glossy_fresnel(params, cos_o))
-    alpha = np.maximum(params.alpha.astype(np.float64), bsdf.ALPHA_DELTA)
-    return np.where(bsdf.has_glossy(params), fresnel / (4.0 * alpha * alpha * cos_o), 0.0)
 
 
 def routed(points, settings):
@@ -55,7 +40,7 @@ def routed(points, settings):
     if not _routes(settings) or len(points) == 0:
         return np.zeros(len(points), bool)
     params = points.params
-    return (peak_ratio(params, points.normal, points.wo) > settings.glossy_route) & ~bsdf.has_rough_glass(params) \
+    return (bsdf.glossy_peak_ratio(params, points.normal, points.wo) > settings.glossy_route) & ~bsdf.has_rough_glass(params) \
         & ~bsdf.is_delta(params)
 
 
@@ -69,7 +54,7 @@ def sharp(params, settings):
     view[:, 2] = SHARP_COS
     normal = np.zeros((len(params), 3))
     normal[:, 2] = 1.0
-    return (peak_ratio(params, normal, view) > settings.glossy_route) & ~bsdf.has_rough_glass(params)
+    return (bsdf.glossy_peak_ratio(params, normal, view) > settings.glossy_route) & ~bsdf.has_rough_glass(params)
 
 
 def scene_has_sharp(scene, settings):

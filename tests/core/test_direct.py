@@ -6,7 +6,7 @@ from vpl_engine import Camera, Lights, Materials, Scene, Settings, render
 from vpl_engine import sampling
 from vpl_engine.accel import Accel
 from vpl_engine.bsdf import params_at
-from vpl_engine.direct import direct_lighting
+from vpl_engine.direct import direct_lighting, mis_points
 from vpl_engine.lights import EmitterHit, LightSampler
 from vpl_engine.surface import SurfacePoints, ray_offset
 
@@ -181,15 +181,13 @@ def test_mirror_shows_the_reflected_emitter():
     np.testing.assert_allclose(image[..., :3], emission * np.float32(f), rtol=2e-3)
 
 
-def test_mis_light_and_bsdf_sampling_agree_in_expectation():
-    """A glossy plane under an area light: each technique alone and their MIS mix are
-    unbiased estimators of the same radiance (checked per point with standard errors)."""
+def _technique_estimates(material, seed=7):
+    """{strategy: (mean, standard error) per point} of direct light at 12 points of a
+    plane of `material` under an area light, 4000 samples each, and the points."""
     lights = Lights(area_center=[(0.3, 0.0, 1.0)], area_u=[(0.4, 0, 0)], area_v=[(0, 0.3, 0)], area_normal=[(0, 0, -1)],
                     area_ellipse=[False], area_radiance=[(4.0, 4.0, 4.0)])
-    glossy = dict(name="glossy", diffuse=(0.1, 0.1, 0.1), specular_tint=(1, 1, 1), specular_f0=(0.5, 0.5, 0.5),
-                  roughness=0.3)
-    scene = make_scene(down_camera(1.0, 1.0, 4), [floor()], [glossy], lights)
-    rng = np.random.default_rng(7)
+    scene = make_scene(down_camera(1.0, 1.0, 4), [floor()], [material], lights)
+    rng = np.random.default_rng(seed)
     n_points, reps = 12, 4000
     xy = rng.uniform(-0.6, 0.6, (n_points, 2))
     position = np.repeat(np.c_[xy, np.zeros(n_points)], reps, axis=0)
@@ -208,6 +206,16 @@ def test_mis_light_and_bsdf_sampling_agree_in_expectation():
             value = direct_lighting(accel, light_sampler, points, lambda dim: u[dim], 1, ray_offset(scene.radius), strategy)
             per_point = value[:, 0].reshape(n_points, reps)
             estimates[strategy] = (per_point.mean(axis=1), per_point.std(axis=1) / np.sqrt(reps))
+    return estimates, points
+
+
+def test_mis_light_and_bsdf_sampling_agree_in_expectation():
+    """A glossy plane under an area light: each technique alone and their MIS mix are
+    unbiased estimators of the same radiance (checked per point with standard errors)."""
+    glossy = dict(name="glossy", diffuse=(0.1, 0.1, 0.1), specular_tint=(1, 1, 1), specular_f0=(0.5, 0.5, 0.5),
+                  roughness=0.3)
+    estimates, points = _technique_estimates(glossy)
+    assert np.all(mis_points(points))
     mean_mis, se_mis = estimates["mis"]
     assert np.all(mean_mis > 0.02)
     for other in ("light", "bsdf"):
@@ -216,6 +224,22 @@ def test_mis_light_and_bsdf_sampling_agree_in_expectation():
         assert np.all(np.abs(z) < 4.5), f"{other}: z = {z}"
     # MIS should not be noisier than the worse technique.
     assert np.all(se_mis <= np.maximum(estimates["light"][1], estimates["bsdf"][1]) * 1.05)
+
+
+@pytest.mark.parametrize("material", [WHITE, dict(name="rough plastic", diffuse=(0.5, 0.4, 0.3), specular_tint=(1, 1, 1),
+                                                  specular_f0=(0.04,) * 3, roughness=0.6)], ids=["diffuse", "rough"])
+def test_broad_lobes_take_the_light_sample_alone(material):
+    """Points whose lobe peaks under MIS_PEAK skip the BSDF sample: there the "mis"
+    estimate is the light sample's alone, and BSDF sampling agrees with it in expectation."""
+    estimates, points = _technique_estimates(material, seed=8)
+    assert not np.any(mis_points(points))
+    mean_light, se_light = estimates["light"]
+    mean_mis, se_mis = estimates["mis"]
+    assert np.all(mean_mis > 0.02)
+    assert se_mis == pytest.approx(se_light, rel=0.1)
+    mean, se = estimates["bsdf"]
+    z = (mean - mean_mis) / np.sqrt(se ** 2 + se_mis ** 2)
+    assert np.all(np.abs(z) < 4.5), f"bsdf: z = {z}"
 
 
 def _busy_scene(width, height, window=None):
