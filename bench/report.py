@@ -501,8 +501,8 @@ def defaults_target_rows(results):
 # not regenerated: update them when the engine changes).
 DEFAULTS_NOTES = (
     "Notes from inspecting the 30 s images (by hand, not regenerated): the Cornell boxes' and the door scene's "
-    "targets are met in 10 of their 12 runs (CornellBox-Glossy-Floor at 5 s: 0.53, one 1 spp round; "
-    "CornellBox-Sphere at 30 s: 0.59). Their direct-light error was the lamp's outline (80% of it in 0.1% of the "
+    "targets are met in 10 of their 12 runs (CornellBox-Glossy-Floor at 5 s: 0.60, one 1 spp round; "
+    "CornellBox-Sphere at 30 s: 0.60; single runs move by 0.1-0.3 between two benchmark runs). Their direct-light error was the lamp's outline (80% of it in 0.1% of the "
     "pixels at 11 AA samples), now a pass of the plan with rays of its own (12-17 emission rays per pixel where "
     "the render takes 11-16 AA samples), and direct light is drawn from Owen-scrambled Sobol' sequences continued "
     "over the rounds (docs/ALGORITHMS.md 11, 22). What is left elsewhere is spread noise from too few samples: in "
@@ -510,7 +510,8 @@ DEFAULTS_NOTES = (
     "global component: replacing one pass at a time of a 30 s render by a 300 s render's, VPL Global carries "
     "0.020-0.023 of its rel-MSE, VPL Direct 0.007-0.010, VPL Local 0.003 (the clamped bright spots of single "
     "VPLs next to the floor's edges and the shelves; 335-373 light paths in 30 s, 33 ms each at 320 x 240, as "
-    "every path's VPLs are gathered by every pixel). On bitterli_veach_mi it is direct light (94% of the image), "
+    "every path's VPLs are gathered by every pixel). Direct light skips the BSDF sample at broad lobes "
+    "(docs/ALGORITHMS.md 7): area_lights_room went from 7.7 / 3.6 / 5.8 to 2.6 / 3.0 / 4.2 with it. On bitterli_veach_mi it is direct light (94% of the image), "
     "60% of whose cost is the light tree's descent through the spheres' emissive triangles. The 5 s runs are one "
     "or two pilot rounds of 1 spp (2.6 s each on the Cornell boxes at 320 x 320).")
 
