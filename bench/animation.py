@@ -488,7 +488,7 @@ def write_report(results, path):
               f"{meta['off_on_max_abs_difference']:.3g} (0: the kept VPL sets render exactly what fresh renders do).",
               ""]
     if "vpl_sets_reused" in on:
-        lines += [f"VPL sets reused per frame (frames 2..) with Persistent Data: "
+        lines += ["VPL sets reused per frame (frames 2..) with Persistent Data: "
                   + ", ".join(f"{r['name']} {int(np.median(r['vpl_sets_reused'][1:]))}" for r in rows[1:]
                               if "vpl_sets_reused" in r) + ".", ""]
     lines += ["## Flicker and error per distribution (Persistent Data on)", "",
