@@ -5,10 +5,9 @@ accel.occluded) and one BSDF sample (bsdf.sample, closest-hit ray, emission foun
 LightSampler.emitted) are combined with the power heuristic (Veach 1997), at the points
 whose BSDF sample can lower the variance (mis_points); elsewhere the light sample alone
 (every emitter a ray can hit has a light-sample density) costs less for about the same
-noise. Delta emitters
-(point lights, zero-angle suns) take the light sample with weight 1. BSDF samples of
-delta lobes are dropped: the camera path follows those lobes itself (pipeline), so
-their emission is counted there. BSDF samples are skipped when no emitter can be hit.
+noise. Delta emitters (point lights, zero-angle suns) take the light sample with
+weight 1. BSDF samples of delta lobes are dropped: the camera path follows those lobes
+itself (pipeline), so their emission is counted there. BSDF samples are skipped when no emitter can be hit.
 Rough glass points are lit from both sides (through the surface by its refraction).
 """
 import numpy as np
@@ -36,7 +35,7 @@ _BSDF_SAMPLE = (5, 2, 3)      # as bsdf.sample takes them: lobe, direction
 # Points whose GGX lobe peaks above this many times a white Lambert's value take a BSDF
 # sample too. Below it the lobe is about as wide as the lights the light sample already
 # finds: on the area-lights room (diffuse walls and furniture, 8 AA samples) the light
-# sample alone has 4% more error in 0.62 of the time.
+# sample alone has 4% more error in 0.55-0.7 of the time.
 MIS_PEAK = 1.0
 
 

@@ -40,8 +40,8 @@ def routed(points, settings):
     if not _routes(settings) or len(points) == 0:
         return np.zeros(len(points), bool)
     params = points.params
-    return (bsdf.glossy_peak_ratio(params, points.normal, points.wo) > settings.glossy_route) & ~bsdf.has_rough_glass(params) \
-        & ~bsdf.is_delta(params)
+    peaked = bsdf.glossy_peak_ratio(params, points.normal, points.wo) > settings.glossy_route
+    return peaked & ~bsdf.has_rough_glass(params) & ~bsdf.is_delta(params)
 
 
 def sharp(params, settings):

@@ -43,11 +43,17 @@ def pixel_rng(seed, purpose, pixel_index, sample):
 # Owen-scrambled Sobol' (0,2)-sequences (Burley 2020, "Practical Hash-based Owen
 # Scrambling", as Cycles' Sobol-Burley; docs/ALGORITHMS.md 22), in uint32 arithmetic.
 _U32 = np.uint32
-# Direction numbers of Sobol's second dimension: m_0 = 1, m_k = m_(k-1) xor (m_(k-1) << 1).
-_SOBOL_1 = []
-for _k in range(32):
-    _SOBOL_1.append(1 if _k == 0 else _SOBOL_1[-1] ^ (_SOBOL_1[-1] << 1))
-_SOBOL_1 = np.array([(m << (31 - k)) & 0xFFFFFFFF for k, m in enumerate(_SOBOL_1)], np.uint32)
+
+
+def _sobol_directions():
+    """Direction numbers of Sobol's second dimension: m_0 = 1, m_k = m_(k-1) xor (m_(k-1) << 1)."""
+    m = [1]
+    for _ in range(31):
+        m.append(m[-1] ^ (m[-1] << 1))
+    return np.array([(v << (31 - k)) & 0xFFFFFFFF for k, v in enumerate(m)], np.uint32)
+
+
+_SOBOL_1 = _sobol_directions()
 
 
 def _reverse_bits(x):
