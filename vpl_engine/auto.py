@@ -333,7 +333,7 @@ class AutoRender:
             settings, round_plan = fitted
             plan.rounds.append(round_plan)
             before_stage_rays, before_seconds = dict(report.stage_rays), dict(report.seconds)
-            started = self.clock()
+            started, wall_started = self.clock(), time.perf_counter()
             round_images = session.render_plan(round_plan, settings, self.round_progress(index), self.cancel,
                                                self.shared, parts=True)
             cut = report.stage == "cancelled"
@@ -359,12 +359,15 @@ class AutoRender:
                 light_rounds.add(split, ran[DIRECT], ran[GLOBAL], ran[LOCAL])
             work = {stage: RAY_COST[stage] * (report.stage_rays.get(stage, 0) - before_stage_rays.get(stage, 0))
                     for stage in RAY_COST}
+            # The stages' wall seconds in the render's clock (the time limit's).
+            seconds, wall = self.clock() - started, time.perf_counter() - wall_started
+            in_clock = seconds / wall if wall > 0 else 1.0
             self.history.append(_Round(
                 counts={COUNT_OF[name]: units for name, units in ran.items()},
                 work={name: work[stage] for name, stage in STAGE_OF.items()},
-                stage_seconds={name: report.seconds.get(stage, 0.0) - before_seconds.get(stage, 0.0)
+                stage_seconds={name: in_clock * (report.seconds.get(stage, 0.0) - before_seconds.get(stage, 0.0))
                                for name, stage in STAGE_OF.items()},
-                seconds=self.clock() - started))
+                seconds=seconds))
             if index == 0:
                 data_images = {name: image for name, image in round_images.items() if name in DATA_PASSES}
             data_images.update({name: average.mean(shape).astype(np.float32) for name, average in averaged.items()})
