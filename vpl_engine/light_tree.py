@@ -33,6 +33,8 @@ import numpy as np
 MAX_MIDPOINT_LEVELS = 32
 # Slack (radians) of the emission-cone test: rounding must never cull a point that is lit.
 _EPS_ANGLE = 1e-7
+# Receivers per step of a descent: a chunk's arrays fit in a core's cache.
+_CHUNK = 8192
 
 
 def _dot(a, b):
@@ -227,12 +229,19 @@ class LightTree:
         theta_e_eff = np.where(self.omni, 0.5 * np.pi, self.theta_e)
         self._centre = 0.5 * (self.lo + self.hi)
         self._radius2 = np.sum((self.hi - self._centre) ** 2, axis=1)
-        self._cos_o, self._sin_o = np.cos(theta_o_eff), np.sin(theta_o_eff)
         reach = theta_o_eff + theta_e_eff + _EPS_ANGLE
-        self._cos_reach = np.where(reach >= np.pi, -np.inf, np.cos(np.minimum(reach, np.pi)))
         spread = theta_e_eff - theta_o_eff
-        self._cos_spread = np.where(spread < 0, np.inf, np.cos(np.maximum(spread, 0.0)))
-
+        # cos theta = max(c, slope c + offset) with c the cosine to the axis: c one-sided,
+        # |c| two-sided, 1 omni (its axis zeroed, so c = 0).
+        slope = np.where(self.two_sided & ~self.omni, -1.0, 0.0)
+        offset = np.where(self.omni, 1.0, np.where(self.two_sided, 0.0, -2.0))
+        self._table = np.stack([
+            *self._centre.T, self._radius2, np.sqrt(self._radius2),
+            *np.where(self.omni[:, None], 0.0, self.axis).T, slope, offset,
+            np.cos(theta_o_eff), np.sin(theta_o_eff),
+            np.where(reach >= np.pi, -np.inf, np.cos(np.minimum(reach, np.pi))),
+            np.where(spread < 0, np.inf, np.cos(np.maximum(spread, 0.0))),
+            self.intensity])
 
     @cached_property
     def _paths(self):
@@ -270,50 +279,52 @@ class LightTree:
         with `normal` (zero: no incidence factor), Cycles' light_tree_importance with
         has_transmission (|cos| at the receiver); its geometry factor (cosines / d^2)
         capped at `bound` (a clamped gather's b)."""
-        to_centre = self._centre[node] - position
-        d2 = _dot(to_centre, to_centre)
-        d = np.sqrt(d2)
-        w = to_centre / np.maximum(d, 1e-300)[:, None]
-        r2 = self._radius2[node]
+        return self._importance(_Receivers.of(position, normal), np.asarray(node, np.int64), bound)
+
+    def _importance(self, at, node, bound):
+        """importance() of nodes `node` (..., N) for the _Receivers `at` (N of them)."""
+        (cx, cy, cz, r2, r, ax, ay, az, slope, offset, cos_o, sin_o, cos_reach, cos_spread,
+         intensity) = np.take(self._table, node, axis=1)
+        dx, dy, dz = cx - at.x, cy - at.y, cz - at.z
+        d2 = dx * dx + dy * dy + dz * dz
+        inv_d = 1.0 / np.sqrt(np.maximum(d2, 1e-300))
+        inside = d2 <= r2
         # The cone the box's bounding sphere subtends (the whole sphere from inside).
-        cos_u = np.where(d2 <= r2, -1.0, np.sqrt(np.maximum(0.0, 1.0 - r2 / np.maximum(d2, 1e-300))))
+        cos_u = np.where(inside, -1.0, np.sqrt(np.maximum(0.0, 1.0 - r2 * inv_d * inv_d)))
         sin_u = _sin_from_cos(cos_u)
-        has_normal = _dot(normal, normal) > 0
-        cos_i = np.where(has_normal, np.abs(_dot(w, normal)), 1.0)
+        cos_i = np.where(at.has_normal, np.abs(dx * at.nx + dy * at.ny + dz * at.nz) * inv_d, 1.0)
         sin_i = _sin_from_cos(cos_i)
         cos_min_incidence = np.where(cos_i >= cos_u, 1.0, cos_i * cos_u + sin_i * sin_u)
         cos_max_incidence = np.maximum(cos_i * cos_u - sin_i * sin_u, 0.0)
 
-        cos_t = -_dot(self.axis[node], w)
-        cos_t = np.where(self.omni[node], 1.0, np.where(self.two_sided[node], np.abs(cos_t), cos_t))
+        c = -(ax * dx + ay * dy + az * dz) * inv_d
+        cos_t = np.maximum(c, slope * c + offset)
         sin_t = _sin_from_cos(cos_t)
-        cos_o, sin_o = self._cos_o[node], self._sin_o[node]
         cos_t_minus_u = cos_t * cos_u + sin_t * sin_u
         within = (cos_t >= cos_u) | (cos_t_minus_u >= cos_o)
-        reached = cos_t_minus_u > self._cos_reach[node]
+        reached = cos_t_minus_u > cos_reach
         sin_t_minus_u = _sin_from_cos(cos_t_minus_u)
         cos_min_outgoing = np.where(within, 1.0, np.where(
             reached, np.maximum(cos_t_minus_u * cos_o + sin_t_minus_u * sin_o, 0.0), 0.0))
-        intensity = self.intensity[node]
-        distance = np.maximum(d, 0.5 * np.sqrt(r2))
-        most = intensity * np.minimum(cos_min_incidence * cos_min_outgoing / np.maximum(distance * distance, 1e-20),
-                                      bound)
+        near2 = np.maximum(d2, 0.25 * r2)
+        most = intensity * np.minimum(cos_min_incidence * cos_min_outgoing / np.maximum(near2, 1e-20), bound)
 
         cos_t_plus_u = cos_t * cos_u - sin_t * sin_u
         sin_t_plus_u = _sin_from_cos(cos_t_plus_u)
-        no_least = (cos_t < 0) | (cos_u < 0) | (cos_t_plus_u < self._cos_spread[node])
+        no_least = (cos_t < 0) | inside | (cos_t_plus_u < cos_spread)
         cos_max_outgoing = np.maximum(cos_t_plus_u * cos_o - sin_t_plus_u * sin_o, 0.0)
-        far = d + np.sqrt(r2)
+        far = d2 * inv_d + r
         least = np.where(no_least, 0.0, intensity * np.minimum(
             cos_max_incidence * cos_max_outgoing / np.maximum(far * far, 1e-20), bound))
         return most, least
 
-    def _left_probability(self, position, normal, left, bound=np.inf, factors=(1.0, 1.0)):
-        """Probability (N,) of choosing child `left` over left + 1 (Cycles'
-        get_left_probability), and whether either child can light the point; `factors`
-        multiply the left and the right child's importances."""
-        most_l, least_l = (factors[0] * i for i in self.importance(position, normal, left, bound))
-        most_r, least_r = (factors[1] * i for i in self.importance(position, normal, left + 1, bound))
+    def _left_probability(self, at, left, bound=np.inf, factors=(1.0, 1.0)):
+        """Probability (N,) of choosing child `left` (N,) over left + 1 for the _Receivers
+        `at` (Cycles' get_left_probability), and whether either child can light the point;
+        `factors` multiply the left and the right child's importances."""
+        (most_l, most_r), (least_l, least_r) = self._importance(at, np.stack([left, left + 1]), bound)
+        most_l, least_l = factors[0] * most_l, factors[0] * least_l
+        most_r, least_r = factors[1] * most_r, factors[1] * least_r
         total_most = most_l + most_r
         alive = total_most > 0
         p_most = most_l / np.where(alive, total_most, 1.0)
@@ -335,20 +346,25 @@ class LightTree:
         n = len(u)
         node = np.zeros(n, np.int64) if start is None else np.array(start, np.int64)
         probability = np.ones(n)
-        for _ in range(self.depth):
-            rows = np.flatnonzero((probability > 0) & (self.left[node] >= 0))
-            if len(rows) == 0:
-                break
-            left = self.left[node[rows]]
-            factors = (1.0, 1.0) if scale is None else (scale(rows, left), scale(rows, left + 1))
-            p_left, alive = self._left_probability(position[rows], normal[rows], left, bound, factors)
-            ur = u[rows]
-            go_left = ur < p_left
-            # The number is reused below: rescale the part of [0,1) the choice took.
-            u[rows] = np.minimum(np.where(go_left, ur / np.where(go_left, p_left, 1.0),
-                                          (ur - p_left) / np.where(go_left, 1.0, 1.0 - p_left)), 1.0 - 2 ** -53)
-            node[rows] = np.where(go_left, left, left + 1)
-            probability[rows] *= np.where(alive, np.where(go_left, p_left, 1.0 - p_left), 0.0)
+        for first in range(0, n, _CHUNK):
+            # A chunk at a time, so that the descent's arrays stay in the cache.
+            chunk = np.arange(first, min(first + _CHUNK, n))
+            at = _Receivers.of(position[chunk], normal[chunk])
+            for _ in range(self.depth):
+                down = np.flatnonzero((probability[chunk] > 0) & (self.left[node[chunk]] >= 0))
+                if len(down) == 0:
+                    break
+                rows = chunk[down]
+                left = self.left[node[rows]]
+                factors = (1.0, 1.0) if scale is None else (scale(rows, left), scale(rows, left + 1))
+                p_left, alive = self._left_probability(at.take(down), left, bound, factors)
+                ur = u[rows]
+                go_left = ur < p_left
+                # The number is reused below: rescale the part of [0,1) the choice took.
+                u[rows] = np.minimum(np.where(go_left, ur / np.where(go_left, p_left, 1.0),
+                                              (ur - p_left) / np.where(go_left, 1.0, 1.0 - p_left)), 1.0 - 2 ** -53)
+                node[rows] = np.where(go_left, left, left + 1)
+                probability[rows] *= np.where(alive, np.where(go_left, p_left, 1.0 - p_left), 0.0)
         emitter = np.where(probability > 0, self.leaf_emitter[node], -1)
         return emitter, np.where(emitter >= 0, probability, 0.0)
 
@@ -357,11 +373,32 @@ class LightTree:
         position, normal = np.asarray(position, np.float64), np.asarray(normal, np.float64)
         emitter = np.asarray(emitter, np.int64)
         probability = np.ones(len(emitter))
-        for k in range(self.depth):
-            node = self.path_nodes[emitter, k]
-            rows = np.flatnonzero((node >= 0) & (probability > 0))
-            if len(rows) == 0:
-                continue
-            p_left, _ = self._left_probability(position[rows], normal[rows], self.left[node[rows]])
-            probability[rows] *= np.where(self.path_right[emitter[rows], k], 1.0 - p_left, p_left)
+        for first in range(0, len(emitter), _CHUNK):
+            chunk = np.arange(first, min(first + _CHUNK, len(emitter)))
+            at = _Receivers.of(position[chunk], normal[chunk])
+            for k in range(self.depth):
+                node = self.path_nodes[emitter[chunk], k]
+                up = np.flatnonzero((node >= 0) & (probability[chunk] > 0))
+                if len(up) == 0:
+                    continue
+                rows = chunk[up]
+                p_left, _ = self._left_probability(at.take(up), self.left[node[up]])
+                probability[rows] *= np.where(self.path_right[emitter[rows], k], 1.0 - p_left, p_left)
         return probability
+
+
+class _Receivers:
+    """Receiving points as the importance reads them: coordinates and normal components
+    as contiguous rows (N,), and whether a normal is given (zero: no incidence factor)."""
+
+    def __init__(self, x, y, z, nx, ny, nz, has_normal):
+        self.x, self.y, self.z, self.nx, self.ny, self.nz, self.has_normal = x, y, z, nx, ny, nz, has_normal
+
+    @classmethod
+    def of(cls, position, normal):
+        x, y, z = np.ascontiguousarray(np.asarray(position, np.float64).T)
+        nx, ny, nz = np.ascontiguousarray(np.asarray(normal, np.float64).T)
+        return cls(x, y, z, nx, ny, nz, nx * nx + ny * ny + nz * nz > 0)
+
+    def take(self, rows):
+        return _Receivers(*(a[rows] for a in (self.x, self.y, self.z, self.nx, self.ny, self.nz, self.has_normal)))
