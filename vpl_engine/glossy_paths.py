@@ -22,7 +22,7 @@ from . import bsdf, sampling
 from .accel import spawn
 from .direct import direct_lighting_in_pieces
 from .distribute.light_tracing import paths_in_set
-from .gather import gather_in_pieces, position_keys, scale_free_bound
+from .gather import position_keys, scale_free_bound
 from .light_passes import lobe_split, without_lobes
 from .surface import interaction, ray_offset, scatters, take_hits
 
@@ -106,16 +106,22 @@ def sharp_dropped(points, settings):
     return without_routed(points, sharp(points.params, settings))
 
 
-def continuation(scene, accel, lights, vpl_set, points, settings, connections, pass_index, vpl_passes, sample,
-                 cancel=None, groups=0, split=False, has_sharp=True):
+def continued_vpls(vpl_set, settings):
+    """The VPLs of a pass (whole: the light that reaches y through a sharp lobe is y's as
+    well) that the continued camera paths gather at their hits y: depth <= max_bounces - 1."""
+    return vpl_set.take(np.flatnonzero(vpl_set.depth < settings.max_bounces)) if len(vpl_set) else vpl_set
+
+
+def continuation(scene, accel, lights, y_vpls, y_gather, points, settings, connections, pass_index, vpl_passes,
+                 sample, cancel=None, groups=0, split=False, has_sharp=True):
     """The light the gather leaves to camera paths at `points` (SurfacePoints, non-delta)
-    for VPL pass `pass_index` of `vpl_passes` (`vpl_set` that pass's, whole: the light
-    that reaches y through a sharp lobe is y's as well): shaped as gather()'s result with `groups` and `split`, float64. One
-    direction per point from its whole BSDF; at the hit y, the light y reflects towards x
-    (direct light, with MIS, and the pass's VPLs of depth <= max_bounces - 1, which y
-    receives without a sharp GGX lobe: a VPL in it would spike as at x; split by y's
-    lobes): all of it through the routed GGX lobes of x, its GGX lobe's share through
-    the rest of x's BSDF where y is sharp. The direct light at y is weighted by the pass's
+    for VPL pass `pass_index` of `vpl_passes`: shaped as gather()'s result with `groups`
+    and `split`, float64. One direction per point from its whole BSDF; at the hit y, the
+    light y reflects towards x (direct light, with MIS, and the pass's `y_vpls`
+    (continued_vpls), which y receives without a sharp GGX lobe: a VPL in it would spike
+    as at x; split by y's lobes, gathered by `y_gather`, a function with
+    gather_in_pieces' arguments: the pass's method): all of it through the routed GGX
+    lobes of x, its GGX lobe's share through the rest of x's BSDF where y is sharp. The direct light at y is weighted by the pass's
     share of the light paths, as its VPLs are, so the passes sum to one estimate;
     `connections` are the pass's (their seed and threads, over which y's light runs in
     pieces; at y the bound is local_clamp's).
@@ -155,14 +161,13 @@ def continuation(scene, accel, lights, vpl_set, points, settings, connections, p
     share = paths_in_set(settings.num_vpls, vpl_passes, pass_index) / max(1, settings.num_vpls)
     light = direct_lighting_in_pieces(accel, lights, y, lambda d: y_draw(3 + d), settings.direct_samples, eps,
                                       connections.threads, by_group=by_group, split=True) * share
-    usable = vpl_set.take(np.flatnonzero(vpl_set.depth < settings.max_bounces)) if len(vpl_set) else vpl_set
-    if len(usable):
+    if len(y_vpls):
         # Connected at y as local VPLs are (local_clamp), so that with it 0 the
         # continuations add no clamp of their own.
         at_y = replace(connections, bound=scale_free_bound(settings.local_clamp, scene.radius))
         receivers = sharp_dropped(y, settings) if has_sharp else y
-        light = light + gather_in_pieces(accel, usable, receivers, at_y, scene.radius, pass_index, cancel,
-                                         groups=groups, split=True)
+        light = light + y_gather(accel, y_vpls, receivers, at_y, scene.radius, pass_index, cancel,
+                                 groups=groups, split=True)
     every, glossy = light.sum(axis=-2), light[..., GLOSSY, :] * y_sharp.reshape((-1,) + (1,) * (light.ndim - 2))
 
     def weighted(w, rgb):

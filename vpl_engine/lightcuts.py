@@ -63,6 +63,12 @@ def pass_gather(settings, vpl_set, pass_index, report=None):
                      STOCHASTIC_LIGHTCUTS else settings.max_cut, settings.cut_error, report)
 
 
+def in_pieces(gather):
+    """A pass_gather's gather as it runs on many points: gather.gather on gather.pieces
+    by the workers (gather_in_pieces); a CutGather spreads its own batches."""
+    return exact.gather_in_pieces if gather is exact.gather else gather
+
+
 def _warn(report, text):
     if report is not None and text not in report.warnings:
         report.warnings.append(text)
@@ -100,13 +106,17 @@ class CutGather:
         """gather.gather's arguments; `split`: its opt-in keywords that split the result
         (by light group, by receiver lobe), which the cuts do not: given, gather.gather
         runs."""
-        if transposed or squared or connections.spherical or any(split.values()):
-            if any(split.values()):
+        # Stochastic lightcuts split their connections by the receivers' lobes as the
+        # gather does; light groups, and a lightcut's cluster estimates, are not split.
+        lobes = bool(split.get("split")) and self.method == STOCHASTIC_LIGHTCUTS
+        unsplit = [k for k, v in split.items() if v and not (k == "split" and lobes)]
+        if transposed or squared or connections.spherical or unsplit:
+            if unsplit:
                 _warn(self.report, f"{self.method} does not split the global component "
-                                   f"({', '.join(k for k, v in split.items() if v)}): its gather sums every VPL (ALL)")
+                                   f"({', '.join(unsplit)}): its gather sums every VPL (ALL)")
             return exact.gather(accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel, progress,
                                 stats, transposed, squared, from_emitter, **split)
-        out = np.zeros((len(gbuffer.position), 3), np.float32)
+        out = np.zeros((len(gbuffer.position),) + ((3, 3) if lobes else (3,)), np.float64 if lobes else np.float32)
         receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
         if self.method == LIGHTCUTS:
             glass = bsdf.has_rough_glass(gbuffer.params)
@@ -119,7 +129,8 @@ class CutGather:
                 out[index] += exact.gather(accel, vpl_set.take(self.cut_vpls), gbuffer.take(index), connections,
                                            scene_radius, pass_index, cancel, stats=stats)
         if len(receivers) and len(self.cut_vpls):
-            self._cuts(out, accel, vpl_set, gbuffer, receivers, connections, scene_radius, pass_index, cancel, stats)
+            self._cuts(out, accel, vpl_set, gbuffer, receivers, connections, scene_radius, pass_index, cancel, stats,
+                       lobes)
         if progress is not None:
             progress(len(self.cut_vpls) + len(self.other_vpls))
         return out
@@ -136,22 +147,24 @@ class CutGather:
             self.ends = eps, vpl, np.ascontiguousarray(vpl_set.power[vpl.index], np.float32), entry_of
         return self.ends[1:]
 
-    def _cuts(self, out, accel, vpl_set, gbuffer, receivers, connections, scene_radius, pass_index, cancel, stats):
-        """Adds the radiance of the tree's VPLs at G-buffer points `receivers` to `out`."""
+    def _cuts(self, out, accel, vpl_set, gbuffer, receivers, connections, scene_radius, pass_index, cancel, stats,
+              lobes=False):
+        """Adds the radiance of the tree's VPLs at G-buffer points `receivers` to `out`,
+        split by the receivers' lobe categories if `lobes` (out (N,3,3))."""
         tree = self._vpl_tree()
         eps = ray_offset(scene_radius)
         vpl, power, entry_of = self._vpl_ends(eps)
         rec = _Ends.build(receivers, gbuffer.position[receivers], gbuffer.normal[receivers], gbuffer.wo[receivers],
                           _take_params(gbuffer.params, receivers), eps, layered=True, bump=gbuffer.bump(receivers))
         job = _Gather(accel, rec, vpl, power, connections.bound, eps, 0.0, connections.seed, pass_index, False, False,
-                      np.ones(len(receivers), bool), vpl_set.depth[vpl.index] > 1)
+                      np.ones(len(receivers), bool), vpl_set.depth[vpl.index] > 1, lobes)
         estimate = _stochastic if self.method == STOCHASTIC_LIGHTCUTS else _lightcut
         step = max(1, BATCH_ENTRIES[self.method] // self.cut_size)
         batches = [(a, min(a + step, len(receivers))) for a in range(0, len(receivers), step)]
 
         def run(batch):
             return estimate(self, job, tree, entry_of, np.arange(*batch))
-        total = np.zeros((len(receivers), 3))
+        total = np.zeros((len(receivers),) + job.shape)
         counts = {"pairs": 0, "shadow_rays": 0}
         for (a, b), (radiance, nodes, rays) in in_order(run, batches, connections.threads, cancel):
             total[a:b] = radiance
@@ -169,9 +182,10 @@ class CutGather:
 
 def _connect(job, rows, cols):
     """(M,3) float64 connections of receivers `rows` to VPLs `cols` (entries of the job's
-    _Ends), their visibility included, and the shadow rays traced: as the gather's."""
+    _Ends), their visibility included, and the shadow rays traced: as the gather's ((M,3,3)
+    split by the receivers' lobes if the job is)."""
     rec, vpl = job.rec, job.vpl
-    out = np.zeros((len(rows), 3))
+    out = np.zeros((len(rows),) + job.shape)
     x = np.take(rec.position, rows, axis=0).astype(np.float64)
     w = np.take(vpl.position, cols, axis=0).astype(np.float64) - x
     inv_d = 1.0 / np.sqrt(np.maximum(_dot(w, w), 1e-30))
@@ -187,8 +201,13 @@ def _connect(job, rows, cols):
     r, c, keep = r[lit], c[lit], keep[lit]
     rays = job._segments(np.take(rec.position, r, axis=0), np.take(rec.normal, r, axis=0),
                          np.take(vpl.position, c, axis=0), np.take(vpl.normal, c, axis=0))
-    visible = job.accel.occluded_flags(rays.origins, rays.directions, rays.lengths) == -1
-    out[keep[visible]] = contribution[visible]
+    visible = np.flatnonzero(job.accel.occluded_flags(rays.origins, rays.directions, rays.lengths) == -1)
+    contribution = np.take(contribution, visible, axis=0)
+    if job.split:
+        r, seen = np.take(r, visible), np.take(lit, visible)
+        unit = np.take(w, seen, axis=0) * np.take(inv_d, seen)[:, None]
+        contribution = job._receiver_split(r, unit, contribution, np.take(job.rec_sampled, r))
+    out[np.take(keep, visible)] = contribution
     return out, len(lit)
 
 
@@ -255,8 +274,8 @@ def _stochastic(gatherer, job, tree, entry_of, rows):
                                               lambda entries, node: scale(point[entries], node))
     drawn = np.flatnonzero(emitter >= 0)
     value, rays = _connect(job, rows[point[drawn]], entry_of[tree.vpls[emitter[drawn]]])
-    out = np.zeros((len(rows), 3))
-    add_rows(out, point[drawn], value / probability[drawn][:, None])
+    out = np.zeros((len(rows),) + job.shape)
+    add_rows(out, point[drawn], value / probability[drawn].reshape((-1,) + (1,) * (value.ndim - 1)))
     return out, len(point), rays
 
 

@@ -56,7 +56,6 @@ from .accel import spawn
 from .camera import camera_rays, film_offsets
 from .data_passes import DataFilm
 from .direct import direct_lighting
-from . import gather as gather_module
 from .gather import in_order, pieces
 from .light_groups import EMISSION as EMISSION_LIGHT, GroupFilm
 from .light_passes import NO_DELTA, SPLIT_KEY, LightFilm, add_rows, delta_category, wanted as light_passes_wanted
@@ -386,7 +385,7 @@ class Render:
 
     def global_stage(self, cache):
         from .distribute import make_vpls
-        from .lightcuts import pass_gather
+        from .lightcuts import in_pieces, pass_gather
         from .local import glass_receivers
         settings, plan, report, shared = self.settings, self.plan, self.report, self.shared
         has_sharp = glossy_paths.scene_has_sharp(self.scene, settings)     # the scene's, not a pass's
@@ -406,6 +405,8 @@ class Render:
             pass_split = np.zeros_like(film.glob) if film is not None else None
             gathered_vpls = glossy_paths.without_sharp(vpl_set, settings) if has_sharp else vpl_set
             gather = pass_gather(settings, gathered_vpls, k, report)
+            y_vpls = glossy_paths.continued_vpls(vpl_set, settings)
+            y_gather = in_pieces(pass_gather(settings, y_vpls, k, report))
             samples = [k % plan.global_samples] if settings.interleave_passes else range(plan.global_samples)
             for s in samples:
                 for c, (a, b) in enumerate(plan.chunks):
@@ -424,7 +425,7 @@ class Render:
                     if len(continued):
                         groups = self.lights.group_slots if self.by_group else 0
                         radiance[continued] += glossy_paths.continuation(
-                            self.scene, self.accel, self.lights, vpl_set, gbuffer.take(continued), settings,
+                            self.scene, self.accel, self.lights, y_vpls, y_gather, gbuffer.take(continued), settings,
                             plan.connections[k], k, plan.vpl_passes, s, self.cancel, groups, film is not None,
                             has_sharp)
                     if film is not None:
@@ -445,9 +446,10 @@ class Render:
     def gather_pieces(self, gather, vpl_set, gbuffer, connections, pass_index):
         """The pass's gather at `gbuffer`, its light split as the render wants it: the exact
         gather on pieces (gather.gather_in_pieces); a lightcut gather spreads its own batches."""
+        from .lightcuts import in_pieces
         kwargs = dict(groups=self.lights.group_slots if self.by_group else 0, split=self.light_film is not None)
-        run = gather_module.gather_in_pieces if gather is gather_module.gather else gather
-        return run(self.accel, vpl_set, gbuffer, connections, self.scene.radius, pass_index, self.cancel, **kwargs)
+        return in_pieces(gather)(self.accel, vpl_set, gbuffer, connections, self.scene.radius, pass_index,
+                                 self.cancel, **kwargs)
 
     def local_stage(self):
         """plan.local_batches batches of local VPLs; each batch is a full estimate of the

@@ -74,3 +74,30 @@ def test_routing_matches_the_unrouted_estimate_over_seeds():
     (plain, plain_error), (routed, routed_error) = means[0.0], means[SETTINGS.glossy_route]
     assert routed > 0.1
     assert routed == pytest.approx(plain, abs=4 * np.hypot(plain_error, routed_error) + 0.02 * plain)
+
+
+def test_stochastic_lightcuts_gather_the_continued_paths_too(monkeypatch):
+    """With STOCHASTIC_LIGHTCUTS the continued camera paths gather their hits' VPLs by the
+    pass's cuts too (split by the hits' lobes, as the paths need), not by summing every
+    VPL: the global light has ALL's mean over seeds, and nothing falls back to ALL."""
+    from vpl_engine import gather as gather_module
+    exact_gathers = []
+    every_vpl = gather_module.gather_in_pieces
+    monkeypatch.setattr(gather_module, "gather_in_pieces",
+                        lambda *a, **kw: exact_gathers.append(kw) or every_vpl(*a, **kw))
+    means, warnings = {}, []
+    for method in ("ALL", "STOCHASTIC_LIGHTCUTS"):
+        settings = replace(SETTINGS, global_method=method, use_local=False)
+        exact_gathers.clear()
+        globals_ = []
+        for seed in range(3):
+            with Session(showroom()) as session:
+                result = session.render(replace(settings, seed=seed))
+            globals_.append(result.passes[GLOBAL][..., :3].astype(np.float64).mean())
+            warnings += result.report.warnings
+        means[method] = np.mean(globals_), np.std(globals_, ddof=1) / np.sqrt(len(globals_))
+        # ALL: the G-buffer's gathers and the continued paths' (split by lobes).
+        assert any(kw.get("split") for kw in exact_gathers) == (method == "ALL")
+    (exact, exact_error), (cuts, cuts_error) = means["ALL"], means["STOCHASTIC_LIGHTCUTS"]
+    assert cuts == pytest.approx(exact, abs=4 * np.hypot(exact_error, cuts_error) + 0.02 * exact)
+    assert not [w for w in warnings if "does not split" in w]

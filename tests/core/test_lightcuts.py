@@ -169,6 +169,28 @@ def test_stochastic_lightcuts_is_unbiased(case, clamp):
     assert np.all(error > 1e-4 * exact)
 
 
+def test_stochastic_lightcuts_split_by_lobes():
+    # The split of Cycles' light passes and of the continued camera paths: each
+    # connection split by the receiver's lobes, summing to the unsplit estimate, and
+    # unbiased per category against the gather's own split.
+    scene, accel, vpls, points, connections = _scene_run(True, _glossy_receivers)
+    seeds = 64
+    with accel:
+        exact = gather(accel, vpls, points, connections, scene.radius, 0, split=True)
+        splits = [CutGather(STOCHASTIC_LIGHTCUTS, vpls, seed, 0, 16, 0.02)(
+            accel, vpls, points, connections, scene.radius, 0, split=True) for seed in range(seeds)]
+        unsplit = CutGather(STOCHASTIC_LIGHTCUTS, vpls, 0, 0, 16, 0.02)(accel, vpls, points, connections,
+                                                                       scene.radius, 0)
+    assert splits[0].shape == (len(points), 3, 3)
+    np.testing.assert_allclose(splits[0].sum(axis=1), unsplit, rtol=1e-5, atol=1e-7 * unsplit.max())
+    for category in (0, 1):       # diffuse, glossy (no transmission here)
+        reference = _block_sums(exact[:, category], points)
+        sums = np.stack([_block_sums(s[:, category], points) for s in splits])
+        mean, error = sums.mean(axis=0), sums.std(axis=0, ddof=1) / np.sqrt(seeds)
+        assert reference.min() > 0
+        assert np.all(np.abs(mean - reference) <= 4 * error + 2e-3 * reference)
+
+
 def test_stochastic_lightcuts_reproducible_over_threads():
     scene, accel, vpls, points, connections = _scene_run(True, _glossy_receivers)
     with accel:
@@ -282,7 +304,7 @@ def test_render_reports_the_cut_size():
 
 
 def test_split_results_fall_back_to_all(monkeypatch):
-    # gather.gather's opt-in keywords that split its result (light groups, lobes) go to it.
+    # gather.gather's opt-in keywords that split its result (light groups; lobes for LIGHTCUTS) go to it.
     from vpl_engine import gather as gather_module
     calls = []
     monkeypatch.setattr(gather_module, "gather", lambda *args, **kw: calls.append(kw) or "exact")
@@ -295,3 +317,9 @@ def test_split_results_fall_back_to_all(monkeypatch):
     assert calls[0]["groups"] == 3
     assert report.warnings == ["STOCHASTIC_LIGHTCUTS does not split the global component (groups): its gather "
                                "sums every VPL (ALL)"]
+    # A lightcut's cluster estimates are not split by lobes (stochastic lightcuts' are).
+    assert CutGather(LIGHTCUTS, vpls, 0, 0, 8, 0.02, report)(None, vpls, None, connections, 1.0, 0,
+                                                             split=True) == "exact"
+    assert calls[1]["split"]
+    assert report.warnings[1] == ("LIGHTCUTS does not split the global component (split): its gather sums "
+                                  "every VPL (ALL)")
