@@ -24,7 +24,7 @@ from . import sampling
 from .settings import PIXEL_FILTERS
 
 BLACKMAN_HARRIS = (0.35875, 0.48829, 0.14128, 0.01168)
-FILTER_TABLE_SIZE = 4096
+FILTER_TABLE_SIZE = 1 << 16
 # R2: the plastic number g, steps 1/g and 1/g^2 per sample.
 _PLASTIC = 1.32471795724474602596
 R2_STEP = (1.0 / _PLASTIC, 1.0 / _PLASTIC ** 2)
@@ -40,15 +40,17 @@ def blackman_harris(x, width):
 
 @functools.lru_cache(maxsize=16)
 def _blackman_harris_table(filter_width):
-    """(cdf, offset) knots of the sampled filter: offsets in [-filter_width, filter_width]."""
+    """The sampled filter's inverse CDF at FILTER_TABLE_SIZE + 1 evenly spaced u (offsets
+    in [-filter_width, filter_width]): a lookup per sample, not a search."""
     a0, a1, a2, a3 = BLACKMAN_HARRIS
-    offset = np.linspace(-filter_width, filter_width, FILTER_TABLE_SIZE + 1)
-    t = np.linspace(0.0, 1.0, FILTER_TABLE_SIZE + 1)
+    # The CDF on a fine grid of offsets, then inverted onto the grid of u.
+    offset = np.linspace(-filter_width, filter_width, 16 * FILTER_TABLE_SIZE + 1)
+    t = np.linspace(0.0, 1.0, len(offset))
     # The window's integral in closed form, normalised to 1 at t = 1.
     cdf = (a0 * t - a1 * np.sin(2 * np.pi * t) / (2 * np.pi) + a2 * np.sin(4 * np.pi * t) / (4 * np.pi)
            - a3 * np.sin(6 * np.pi * t) / (6 * np.pi)) / a0
     cdf[0], cdf[-1] = 0.0, 1.0
-    return cdf, offset
+    return np.interp(np.linspace(0.0, 1.0, FILTER_TABLE_SIZE + 1), cdf, offset)
 
 
 def filter_offsets(u, pixel_filter, filter_width):
@@ -58,8 +60,10 @@ def filter_offsets(u, pixel_filter, filter_width):
         return u - 0.5
     if pixel_filter != "BLACKMAN_HARRIS":
         raise ValueError(f"pixel filter must be one of {PIXEL_FILTERS}, got {pixel_filter!r}")
-    cdf, offset = _blackman_harris_table(float(filter_width))
-    return np.interp(u, cdf, offset)
+    table = _blackman_harris_table(float(filter_width))
+    x = u * FILTER_TABLE_SIZE
+    cell = np.minimum(x.astype(np.int64), FILTER_TABLE_SIZE - 1)
+    return table[cell] + (x - cell) * (table[cell + 1] - table[cell])
 
 
 def film_offsets(seed, full_pixel, sample, pixel_filter, filter_width):
