@@ -569,14 +569,20 @@ def layer(params, mu, index=None) -> np.ndarray:
 
 # Points of layer_table's mu grid: a lookup between them is within ~1e-3 of layer().
 LAYER_TABLE_SIZE = 33
+_LAYER_TABLE_CHUNK = 2048
 
 
 def layer_table(params) -> np.ndarray:
     """(N, LAYER_TABLE_SIZE) float32 layer() at mu = 0 .. 1 evenly, for layer_lookup."""
     n = len(params.alpha)
     mu = np.linspace(0.0, 1.0, LAYER_TABLE_SIZE)
-    repeated = params.take(np.repeat(np.arange(n), LAYER_TABLE_SIZE))
-    return layer(repeated, np.tile(mu, n)).astype(np.float32).reshape(n, LAYER_TABLE_SIZE)
+    table = np.empty((n, LAYER_TABLE_SIZE), np.float32)
+    # Points a chunk at a time: each is repeated per mu (100k VPLs at once took ~1.7 GB).
+    for first in range(0, n, _LAYER_TABLE_CHUNK):
+        rows = np.arange(first, min(first + _LAYER_TABLE_CHUNK, n))
+        repeated = params.take(np.repeat(rows, LAYER_TABLE_SIZE))
+        table[rows] = layer(repeated, np.tile(mu, len(rows))).reshape(len(rows), LAYER_TABLE_SIZE)
+    return table
 
 
 def layer_lookup(table, rows, mu) -> np.ndarray:

@@ -95,7 +95,7 @@ def _levels(order, halves):
     n = len(order)
     # The nodes of one level as (first position in `order`, count).
     level_start, level_count = np.array([0]), np.array([n])
-    starts, lefts = [], []
+    starts, counts, lefts = [], [], []
     first_id = 0
     while len(level_start):
         split = level_count > 1
@@ -103,6 +103,7 @@ def _levels(order, halves):
         next_first = first_id + len(level_start)
         left[split] = next_first + 2 * np.arange(int(split.sum()))
         starts.append(level_start)
+        counts.append(level_count)
         lefts.append(left)
         s, c = level_start[split], level_count[split]
         if len(s) == 0:
@@ -112,9 +113,11 @@ def _levels(order, halves):
         level_count = np.stack([half, c - half], axis=1).reshape(-1)
         first_id = next_first
     left = np.concatenate(lefts)
-    leaf_item = np.where(left < 0, order[np.concatenate(starts)], -1)
+    first = np.concatenate(starts)
+    leaf_item = np.where(left < 0, order[first], -1)
     bounds = np.cumsum([0] + [len(x) for x in lefts])
-    return left, leaf_item, [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+    return left, leaf_item, [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:])], \
+        (order, first, np.concatenate(counts))
 
 
 def _split(centre):
@@ -190,13 +193,21 @@ class LightTree:
     the cone is ignored and the light is a disk facing the receiver, as in Cycles).
     `split`: the topology's build (_split, or morton_split)."""
 
-    def __init__(self, lo, hi, intensity, axis, theta_o, theta_e, two_sided, omni, split=_split):
+    def __init__(self, lo, hi, intensity, axis, theta_o, theta_e, two_sided, omni, split=_split, flat_below=0):
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         n = len(lo)
         if n == 0:
             raise ValueError("a light tree needs at least one emitter")
         # levels: the node ids of each level, root first.
-        self.left, self.leaf_emitter, self.levels = split(0.5 * (lo + hi))
+        self.left, self.leaf_emitter, self.levels, (order, self._first, self._count) = split(0.5 * (lo + hi))
+        # A node's emitters are order[first:first + count]; below flat_below of them the
+        # choice is by intensity alone, from their running sum in that order.
+        self.flat_below = flat_below
+        self._order = order
+        self._rank = np.argsort(order)
+        self._cumulative = np.concatenate([[0.0], np.cumsum(np.asarray(intensity, np.float64)[order])])
+        self._leaf_node = np.zeros(n, np.int64)
+        self._leaf_node[self.leaf_emitter[self.left < 0]] = np.flatnonzero(self.left < 0)
         self.depth = len(self.levels) - 1
         m = len(self.left)
         leaf = self.left < 0
@@ -355,6 +366,12 @@ class LightTree:
                 if len(down) == 0:
                     break
                 rows = chunk[down]
+                flat = self._count[node[rows]] <= self.flat_below
+                if flat.any():
+                    self._choose_flat(rows[flat], node, u, probability)
+                    down, rows = down[~flat], rows[~flat]
+                    if len(down) == 0:
+                        break
                 left = self.left[node[rows]]
                 factors = (1.0, 1.0) if scale is None else (scale(rows, left), scale(rows, left + 1))
                 p_left, alive = self._left_probability(at.take(down), left, bound, factors)
@@ -368,17 +385,44 @@ class LightTree:
         emitter = np.where(probability > 0, self.leaf_emitter[node], -1)
         return emitter, np.where(emitter >= 0, probability, 0.0)
 
+    def _flat_share(self, position, node):
+        """The intensity share of the emitters at `position`s of the order among those of
+        `node`s (the flat choice's probability)."""
+        first, count = self._first[node], self._count[node]
+        total = self._cumulative[first + count] - self._cumulative[first]
+        return (self._cumulative[position + 1] - self._cumulative[position]) / np.where(total > 0, total, 1.0)
+
+    def _choose_flat(self, rows, node, u, probability):
+        """An emitter under nodes node[rows] by intensity alone (their subtrees have at
+        most flat_below emitters): node[rows] becomes its leaf, probability[rows] takes
+        its share of the node's intensity."""
+        first, count = self._first[node[rows]], self._count[node[rows]]
+        low, high = self._cumulative[first], self._cumulative[first + count]
+        position = np.searchsorted(self._cumulative, low + u[rows] * (high - low), side="right") - 1
+        position = np.clip(position, first, first + count - 1)
+        probability[rows] *= self._flat_share(position, node[rows])
+        node[rows] = self._leaf_node[self._order[position]]
+
     def pdf(self, position, normal, emitter):
         """Probability (N,) with which sample() chooses `emitter` (N,) for the receivers."""
         position, normal = np.asarray(position, np.float64), np.asarray(normal, np.float64)
         emitter = np.asarray(emitter, np.int64)
         probability = np.ones(len(emitter))
+        # The ancestors (parent first) whose subtrees sample() chooses from flat, and the
+        # flat choice's share at the highest of them.
+        flat = np.zeros(len(emitter), np.int64)
+        if self.flat_below and len(emitter):
+            path = self.path_nodes[emitter]
+            small = (path >= 0) & (self._count[np.maximum(path, 0)] <= self.flat_below)
+            flat = np.where(small.all(axis=1), self.depth, np.argmin(small, axis=1))
+            rows = np.flatnonzero(flat > 0)
+            probability[rows] = self._flat_share(self._rank[emitter[rows]], path[rows, flat[rows] - 1])
         for first in range(0, len(emitter), _CHUNK):
             chunk = np.arange(first, min(first + _CHUNK, len(emitter)))
             at = _Receivers.of(position[chunk], normal[chunk])
             for k in range(self.depth):
                 node = self.path_nodes[emitter[chunk], k]
-                up = np.flatnonzero((node >= 0) & (probability[chunk] > 0))
+                up = np.flatnonzero((node >= 0) & (probability[chunk] > 0) & (flat[chunk] <= k))
                 if len(up) == 0:
                     continue
                 rows = chunk[up]

@@ -21,6 +21,12 @@ from .light_tree import LightTree, morton_split
 # A VPL's albedo in its weight is at least this: its weight must stay positive wherever
 # its BSDF may still reflect (the estimators' probabilities follow the weights).
 ALBEDO_FLOOR = 1e-3
+# Subtrees of at most this many VPLs choose one by its radiant power alone (LightTree's
+# flat_below): below a stochastic cut's nodes the importances of such close siblings
+# differ little, and evaluating them was most of the descent (32x24 Cornell box, 64-node
+# cuts, 3.4k-116k VPLs: 1.4-2.1x faster at the same rel-MSE within the seeds' spread;
+# glossy receivers, whose BSDF bound is evaluated per level, gained most).
+FLAT_BELOW = 32
 
 
 class VPLTree:
@@ -51,7 +57,7 @@ class VPLTree:
         glass = bsdf.has_rough_glass(params)
         self.lights = tree = LightTree(position, position, radiant.mean(axis=1), normal,
                                        np.where(glass, np.pi, 0.0), np.full(n, 0.5 * np.pi), np.zeros(n, bool),
-                                       np.zeros(n, bool), split=morton_split)
+                                       np.zeros(n, bool), split=morton_split, flat_below=FLAT_BELOW)
         leaf = tree.left < 0
         m = len(tree.left)
         self.vpl = np.where(leaf, vpls[np.maximum(tree.leaf_emitter, 0)], -1)

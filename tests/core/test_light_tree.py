@@ -182,3 +182,32 @@ def test_direct_light_unbiased_with_less_noise_than_the_flux_choice():
     # Relative variance per point, averaged: the flux choice spends most samples on far lamps.
     ratio = np.mean(var[False] / mean[False] ** 2) / np.mean(var[True] / mean[True] ** 2)
     assert ratio > 8, ratio
+
+
+@pytest.mark.parametrize("flat_below", [0, 8, 400])
+def test_flat_subtrees_keep_sample_and_pdf_one_distribution(flat_below):
+    # flat_below: subtrees of that many emitters or fewer choose by intensity alone (VPL
+    # trees); 400 makes the root one of them.
+    lo, hi, intensity, axis, _, theta_e, _, omni = random_emitters(300, np.random.default_rng(5))
+    # Cones of every direction: no node is culled, so every descent lands on an emitter.
+    tree = LightTree(lo, hi, intensity, axis, np.full(300, np.pi), theta_e, np.zeros(300, bool), omni,
+                     flat_below=flat_below)
+    rng = np.random.default_rng(6)
+    position, normal = receivers(30, rng)
+    e = np.tile(np.arange(300), len(position))
+    pdf = tree.pdf(np.repeat(position, 300, axis=0), np.repeat(normal, 300, axis=0), e).reshape(-1, 300)
+    np.testing.assert_allclose(pdf.sum(axis=1), 1.0, rtol=1e-9)
+    n = 200_000
+    x, nrm = np.tile(position[2], (n, 1)), np.tile(normal[2], (n, 1))
+    chosen, p = tree.sample(x, nrm, rng.random(n))
+    np.testing.assert_allclose(p, pdf[2, chosen], rtol=1e-9)
+    counts = np.bincount(chosen, minlength=300)
+    expected = n * pdf[2]
+    assert np.all(counts[expected == 0] == 0)
+    big = expected >= 5
+    chi2 = np.sum((counts[big] - expected[big]) ** 2 / expected[big])
+    df = int(big.sum()) - 1
+    assert chi2 < df * (1 - 2 / (9 * df) + 3.72 * np.sqrt(2 / (9 * df))) ** 3
+    if flat_below == 400:           # by intensity alone
+        np.testing.assert_allclose(pdf[2], tree.intensity[tree.left < 0][np.argsort(tree.leaf_emitter[tree.left < 0])]
+                                   / tree.intensity[0], rtol=1e-9)
