@@ -48,12 +48,14 @@ class GroupFilm:
         sums = self.sums
         direct = np.where(count > 0, sums[DIRECT] / np.maximum(count, 1), 0.0)
         components = {
-            DIRECT: direct if parts else direct + sums[EMISSION],
+            DIRECT: direct,
             GLOBAL: sums[GLOBAL] * global_scale,
             LOCAL: sums[LOCAL] / local_batches if local_batches else np.zeros_like(sums[LOCAL]),
         }
         if parts:
             components[DIRECT_EMISSION] = sums[EMISSION]
+        else:
+            components[DIRECT] = direct + sums[EMISSION]
         alpha = np.ones((h, w, 1), np.float32)
         out = {}
         for slot, spec in enumerate(light_group_passes(self.groups)):

@@ -191,7 +191,9 @@ class LightTree:
     every kind; cone `axis` (n,3), `theta_o`, `theta_e` (n,); `two_sided` (n,) emits
     around -axis as well; `omni` (n,) emits the same in every direction (point lights:
     the cone is ignored and the light is a disk facing the receiver, as in Cycles).
-    `split`: the topology's build (_split, or morton_split)."""
+    `split`: the topology's build (_split, or morton_split). `flat_below`: subtrees of at
+    most that many emitters choose one by intensity alone, not by descending them (VPL
+    trees: vpl_tree.FLAT_BELOW); 0: every choice descends to a leaf."""
 
     def __init__(self, lo, hi, intensity, axis, theta_o, theta_e, two_sided, omni, split=_split, flat_below=0):
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)

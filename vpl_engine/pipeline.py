@@ -520,8 +520,6 @@ class Render:
         under light_passes.SPLIT_KEY, for combining automatic rounds)."""
         count = self.direct_count[:, None]
         direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0)
-        if not self.parts:
-            direct = direct + self.emission
         global_scale = self.plan.vpl_passes / self.passes_done / self.plan.samples_per_pass if self.passes_done else 0.0
         glob = self.global_sum * global_scale
         batches = self.report.local_batches
@@ -529,6 +527,8 @@ class Render:
         components = {DIRECT: direct, GLOBAL: glob, LOCAL: local}
         if self.parts:
             components[DIRECT_EMISSION] = self.emission
+        else:
+            components[DIRECT] = direct + self.emission
         out = {}
         for name, rgb in components.items():
             rgb = rgb.astype(np.float32).reshape(self.h, self.w, 3)
