@@ -104,6 +104,12 @@ bench-export: setup
 bench-stages: setup
 	$(VENV)/bin/python bench/stages.py $(SCENES)
 
+# A 1920x1080 interior with ~100k VPLs by stochastic lightcuts: render time and peak memory
+# (bench/hd_interior.py; results in bench/results/hd_interior.md). About 13 min on 2 cores.
+.PHONY: bench-hd
+bench-hd: setup
+	$(VENV)/bin/python bench/hd_interior.py
+
 # Our engine at its defaults only (no limit, then time_limit 5, 10, 30, 60 s) against Cycles
 # at equal wall time on every benchmark scene (bench/run.py --defaults; results in
 # bench/results/defaults.md). SUBSET=1: Cornell-Original, door_ajar and area_lights_room only.
