@@ -500,20 +500,24 @@ def defaults_target_rows(results):
 # Found by inspecting the images of the run committed with this report (written by hand,
 # not regenerated: update them when the engine changes).
 DEFAULTS_NOTES = (
-    "Notes from inspecting the 30 s images (by hand, not regenerated): the Cornell boxes' and the door scene's "
-    "targets are met in 10 of their 12 runs (CornellBox-Glossy-Floor at 5 s: 0.60, one 1 spp round; "
-    "CornellBox-Sphere at 30 s: 0.60; single runs move by 0.1-0.3 between two benchmark runs). Their direct-light error was the lamp's outline (80% of it in 0.1% of the "
-    "pixels at 11 AA samples), now a pass of the plan with rays of its own (12-17 emission rays per pixel where "
-    "the render takes 11-16 AA samples), and direct light is drawn from Owen-scrambled Sobol' sequences continued "
-    "over the rounds (docs/ALGORITHMS.md 11, 22). What is left elsewhere is spread noise from too few samples: in "
-    "30 s we render 9-16 AA samples where Cycles path-traces 80-127 spp. On area_lights_room it is mostly the "
-    "global component: replacing one pass at a time of a 30 s render by a 300 s render's, VPL Global carries "
-    "0.020-0.023 of its rel-MSE, VPL Direct 0.007-0.010, VPL Local 0.003 (the clamped bright spots of single "
-    "VPLs next to the floor's edges and the shelves; 335-373 light paths in 30 s, 33 ms each at 320 x 240, as "
-    "every path's VPLs are gathered by every pixel). Direct light skips the BSDF sample at broad lobes "
-    "(docs/ALGORITHMS.md 7): area_lights_room went from 7.7 / 3.6 / 5.8 to 2.6 / 3.0 / 4.2 with it. On bitterli_veach_mi it is direct light (94% of the image), "
-    "60% of whose cost is the light tree's descent through the spheres' emissive triangles. The 5 s runs are one "
-    "or two pilot rounds of 1 spp (2.6 s each on the Cornell boxes at 320 x 320).")
+    "Notes (by hand, not regenerated): the Cornell boxes' and the door scene's targets are met in 10 of their 12 "
+    "runs here (CornellBox-Glossy-Floor at 5 s: 0.59, one 1 spp round; CornellBox-Sphere at 30 s: 0.55); single "
+    "runs move by 0.1-0.3 between two benchmark runs. Two runs of this tree on one day: bitterli_veach_mi 31.2 / 14.5 / 12.5 and 28.2 / 13.4 / 9.1 "
+    "at 5 / 10 / 30 s, glossy_kitchen 7.5 / 2.7 / 4.0 and 7.5 / 2.7 / 3.1, area_lights_room 8.1 / 4.3 / 6.7 and "
+    "7.8 / 3.6 / 5.5 (the previous stop's run: 29.5 / 13.5 / 11.5, 7.5 / 3.2 / 2.5, 2.6 / 3.0 / 4.2). Both of "
+    "today's runs reached fewer samples in 30 s on the last three scenes than that run did (12-14 AA samples against "
+    "17-18), while the core timed at the same moment on area_lights_room at 30 s took 16 AA samples with this tree "
+    "and 14 with the previous one: the machine, shared with other jobs, was slower, and at 5 s one pilot round of "
+    "1 spp (where that run fitted two) decides the ratio. The light tree's descent is 2.2-3x faster than it was "
+    "(docs/ALGORITHMS.md 10): on bitterli_veach_mi direct light, 94% of the image, costs ~1.1 s per AA sample at "
+    "360 x 240 on 2 threads, where it took ~2 s, but its error per sample is Cycles' (rel-MSE x spp 2.4 against "
+    "3.2): in 30 s we render 13-16 AA samples where Cycles path-traces ~200 spp, which is the ratio. On "
+    "area_lights_room the error is mostly the global component's clamped spots of single VPLs (replacing one pass "
+    "at a time of a 30 s render by a 300 s render's: VPL Global 0.015-0.023 of its rel-MSE, Direct 0.006-0.010, "
+    "Local 0.003-0.006), as every pixel gathers every VPL (ALL); stochastic lightcuts make a VPL cheap at any count "
+    "but cost ~64 connections a point, which at this budget buys fewer VPLs than ALL. Emission rays are a pass of "
+    "the plan, and direct light is drawn from Owen-scrambled Sobol' sequences continued over the rounds "
+    "(docs/ALGORITHMS.md 11, 22).")
 
 
 def write_defaults(results, out):
@@ -560,7 +564,7 @@ def write_defaults(results, out):
         parts += [f"Load: CPU / wall time of the render calls, median (range): ours {np.median(ours_use):.2f} "
                   f"({min(ours_use):.2f}-{max(ours_use):.2f}), Cycles {np.median(cycles_use):.2f} "
                   f"({min(cycles_use):.2f}-{max(cycles_use):.2f}); 2 would be both cores busy with the render alone. "
-                  "Other jobs (test suites, profiling) ran on the machine throughout.", ""]
+                  "The machine is shared: other jobs may run beside the benchmark.", ""]
 
     not_run = [f"{s['name']}: {n}" for s in scenes for n in s.get("not_run", [])]
     from scenes import DEFAULT_SCENES
