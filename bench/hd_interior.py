@@ -25,22 +25,13 @@ BENCH = Path(__file__).resolve().parent
 REPO = BENCH.parent
 sys.path[:0] = [str(REPO), str(REPO / "tests"), str(BENCH)]
 
+from animation import memory as memory_mb  # noqa: E402
+
 PYTHON = REPO / ".venv" / "bin" / "python"
 SCENE = REPO / "examples" / "area_lights_room.py"
 SIZE = (1920, 1080)
 THREADS = 2
 TARGET_SECONDS, TARGET_MB = 600.0, 2048.0
-
-
-def memory_mb():
-    """VmRSS and VmHWM (peak) of this process, MB."""
-    out = {}
-    with open("/proc/self/status") as status:
-        for line in status:
-            key, _, value = line.partition(":")
-            if key in ("VmRSS", "VmHWM"):
-                out[key] = int(value.split()[0]) / 1024
-    return out
 
 
 def worker(width, height, cut, paths):
