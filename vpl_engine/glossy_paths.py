@@ -121,8 +121,9 @@ def continuation(scene, accel, lights, y_vpls, y_gather, points, settings, conne
     (continued_vpls), which y receives without a sharp GGX lobe: a VPL in it would spike
     as at x; split by y's lobes, gathered by `y_gather`, a function with
     gather_in_pieces' arguments: the pass's method): all of it through the routed GGX
-    lobes of x, its GGX lobe's share through the rest of x's BSDF where y is sharp. The direct light at y is weighted by the pass's
-    share of the light paths, as its VPLs are, so the passes sum to one estimate;
+    lobes of x, its GGX lobe's share through the rest of x's BSDF where y is sharp. The
+    direct light at y is weighted by the pass's share of the light paths, as its VPLs
+    are, so the passes sum to one estimate;
     `connections` are the pass's (their seed and threads, over which y's light runs in
     pieces; at y the bound is local_clamp's).
     `has_sharp`: scene_has_sharp (without, no y is sharp)."""

@@ -26,9 +26,12 @@ of the tree:
 A point and a VPL are connected exactly as the gather does (_Gather.pair_bsdf at both
 ends, the same clamp, shadow rays between the ends moved off their surfaces). The VPL
 tree and the VPLs' _Ends are made on a pass's first call and kept for its further
-G-buffer chunks and AA samples. Points go in batches, `connections.threads` workers each running whole batches (gather.in_order),
-summed in batch order. Virtual spherical lights, and the transposed and squared
-gathers of the distributions, are left to gather.gather.
+G-buffer chunks and AA samples. Points go in batches, `connections.threads` workers
+each running whole batches (gather.in_order), summed in batch order. Stochastic cuts
+split each connection by the receiver's lobes when asked (Cycles' light passes, the
+continued camera paths). Virtual spherical lights, the transposed and squared gathers of
+the distributions, light-group splits and lightcuts' lobe splits are left to
+gather.gather.
 """
 import numpy as np
 
@@ -104,8 +107,8 @@ class CutGather:
     def __call__(self, accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel=None, progress=None,
                  stats=None, transposed=False, squared=False, from_emitter=None, **split):
         """gather.gather's arguments; `split`: its opt-in keywords that split the result
-        (by light group, by receiver lobe), which the cuts do not: given, gather.gather
-        runs."""
+        (by light group, by receiver lobe). Stochastic cuts split by lobes themselves;
+        any other split is gathered by gather.gather, with a warning."""
         # Stochastic lightcuts split their connections by the receivers' lobes as the
         # gather does; light groups, and a lightcut's cluster estimates, are not split.
         lobes = bool(split.get("split")) and self.method == STOCHASTIC_LIGHTCUTS
