@@ -15,6 +15,7 @@ BSDF: the estimate is the unrouted one's, apart from the clamp at y (the local c
 restores the clamp at x only).
 """
 from dataclasses import replace
+from functools import cached_property
 
 import numpy as np
 
@@ -106,21 +107,35 @@ def sharp_dropped(points, settings):
     return without_routed(points, sharp(points.params, settings))
 
 
-def continued_vpls(vpl_set, settings):
-    """The VPLs of a pass (whole: the light that reaches y through a sharp lobe is y's as
-    well) that the continued camera paths gather at their hits y: depth <= max_bounces - 1."""
-    return vpl_set.take(np.flatnonzero(vpl_set.depth < settings.max_bounces)) if len(vpl_set) else vpl_set
+class HitGather:
+    """What the continued camera paths of one VPL pass gather at their hits y: the pass's
+    VPLs of depth <= max_bounces - 1 (the whole set: the light that reaches y through a
+    sharp lobe is y's as well), by the pass's global method (lightcuts.pass_gather), made
+    when first needed and kept for the pass's G-buffer chunks and AA samples."""
+
+    def __init__(self, vpl_set, settings, pass_index, report):
+        self.vpl_set, self.settings, self.pass_index, self.report = vpl_set, settings, pass_index, report
+
+    @cached_property
+    def vpls(self):
+        vpl_set = self.vpl_set
+        return vpl_set.take(np.flatnonzero(vpl_set.depth < self.settings.max_bounces)) if len(vpl_set) else vpl_set
+
+    @cached_property
+    def gather(self):
+        """A function with gather_in_pieces' arguments."""
+        from .lightcuts import in_pieces, pass_gather
+        return in_pieces(pass_gather(self.settings, self.vpls, self.pass_index, self.report))
 
 
-def continuation(scene, accel, lights, y_vpls, y_gather, points, settings, connections, pass_index, vpl_passes,
-                 sample, cancel=None, groups=0, split=False, has_sharp=True):
+def continuation(scene, accel, lights, at_hits, points, settings, connections, pass_index, vpl_passes, sample,
+                 cancel=None, groups=0, split=False, has_sharp=True):
     """The light the gather leaves to camera paths at `points` (SurfacePoints, non-delta)
     for VPL pass `pass_index` of `vpl_passes`: shaped as gather()'s result with `groups`
     and `split`, float64. One direction per point from its whole BSDF; at the hit y, the
-    light y reflects towards x (direct light, with MIS, and the pass's `y_vpls`
-    (continued_vpls), which y receives without a sharp GGX lobe: a VPL in it would spike
-    as at x; split by y's lobes, gathered by `y_gather`, a function with
-    gather_in_pieces' arguments: the pass's method): all of it through the routed GGX
+    light y reflects towards x (direct light, with MIS, and the VPLs of the pass's
+    HitGather `at_hits`, which y receives without a sharp GGX lobe: a VPL in it would
+    spike as at x; split by y's lobes): all of it through the routed GGX
     lobes of x, its GGX lobe's share through the rest of x's BSDF where y is sharp. The
     direct light at y is weighted by the pass's share of the light paths, as its VPLs
     are, so the passes sum to one estimate;
@@ -162,13 +177,13 @@ def continuation(scene, accel, lights, y_vpls, y_gather, points, settings, conne
     share = paths_in_set(settings.num_vpls, vpl_passes, pass_index) / max(1, settings.num_vpls)
     light = direct_lighting_in_pieces(accel, lights, y, lambda d: y_draw(3 + d), settings.direct_samples, eps,
                                       connections.threads, by_group=by_group, split=True) * share
-    if len(y_vpls):
+    if len(at_hits.vpls):
         # Connected at y as local VPLs are (local_clamp), so that with it 0 the
         # continuations add no clamp of their own.
         at_y = replace(connections, bound=scale_free_bound(settings.local_clamp, scene.radius))
         receivers = sharp_dropped(y, settings) if has_sharp else y
-        light = light + y_gather(accel, y_vpls, receivers, at_y, scene.radius, pass_index, cancel,
-                                 groups=groups, split=True)
+        light = light + at_hits.gather(accel, at_hits.vpls, receivers, at_y, scene.radius, pass_index, cancel,
+                                       groups=groups, split=True)
     every, glossy = light.sum(axis=-2), light[..., GLOSSY, :] * y_sharp.reshape((-1,) + (1,) * (light.ndim - 2))
 
     def weighted(w, rgb):

@@ -385,7 +385,7 @@ class Render:
 
     def global_stage(self, cache):
         from .distribute import make_vpls
-        from .lightcuts import in_pieces, pass_gather
+        from .lightcuts import pass_gather
         from .local import glass_receivers
         settings, plan, report, shared = self.settings, self.plan, self.report, self.shared
         has_sharp = glossy_paths.scene_has_sharp(self.scene, settings)     # the scene's, not a pass's
@@ -405,8 +405,7 @@ class Render:
             pass_split = np.zeros_like(film.glob) if film is not None else None
             gathered_vpls = glossy_paths.without_sharp(vpl_set, settings) if has_sharp else vpl_set
             gather = pass_gather(settings, gathered_vpls, k, report)
-            y_vpls = glossy_paths.continued_vpls(vpl_set, settings)
-            y_gather = in_pieces(pass_gather(settings, y_vpls, k, report))
+            at_hits = glossy_paths.HitGather(vpl_set, settings, k, report)
             samples = [k % plan.global_samples] if settings.interleave_passes else range(plan.global_samples)
             for s in samples:
                 for c, (a, b) in enumerate(plan.chunks):
@@ -425,7 +424,7 @@ class Render:
                     if len(continued):
                         groups = self.lights.group_slots if self.by_group else 0
                         radiance[continued] += glossy_paths.continuation(
-                            self.scene, self.accel, self.lights, y_vpls, y_gather, gbuffer.take(continued), settings,
+                            self.scene, self.accel, self.lights, at_hits, gbuffer.take(continued), settings,
                             plan.connections[k], k, plan.vpl_passes, s, self.cancel, groups, film is not None,
                             has_sharp)
                     if film is not None:
