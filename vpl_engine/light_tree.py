@@ -203,13 +203,9 @@ class LightTree:
         # levels: the node ids of each level, root first.
         self.left, self.leaf_emitter, self.levels, (order, self._first, self._count) = split(0.5 * (lo + hi))
         # A node's emitters are order[first:first + count]; below flat_below of them the
-        # choice is by intensity alone, from their running sum in that order.
+        # choice is by intensity alone, from their running sum in that order (_cumulative).
         self.flat_below = flat_below
         self._order = order
-        self._rank = np.argsort(order)
-        self._cumulative = np.concatenate([[0.0], np.cumsum(np.asarray(intensity, np.float64)[order])])
-        self._leaf_node = np.zeros(n, np.int64)
-        self._leaf_node[self.leaf_emitter[self.left < 0]] = np.flatnonzero(self.left < 0)
         self.depth = len(self.levels) - 1
         m = len(self.left)
         leaf = self.left < 0
@@ -257,20 +253,35 @@ class LightTree:
             self.intensity])
 
     @cached_property
+    def _leaf_node(self):
+        """(n,) the leaf node of each emitter."""
+        leaf = self.left < 0
+        out = np.zeros(int(np.count_nonzero(leaf)), np.int64)
+        out[self.leaf_emitter[leaf]] = np.flatnonzero(leaf)
+        return out
+
+    @cached_property
+    def _cumulative(self):
+        """(n + 1,) the running sum of the emitters' intensities in `_order`, from 0."""
+        return np.concatenate([[0.0], np.cumsum(self.intensity[self._leaf_node[self._order]])])
+
+    @cached_property
+    def _rank(self):
+        """(n,) each emitter's position in `_order`."""
+        return np.argsort(self._order)
+
+    @cached_property
     def _paths(self):
         """Each emitter's root-to-leaf path, made when first needed (pdf(); VPL trees never
         ask): the inner nodes (n, depth), -1 past the root, and whether it goes right there."""
-        m, n = len(self.left), int(np.count_nonzero(self.left < 0))
-        leaf = self.left < 0
+        m, n = len(self.left), len(self._leaf_node)
         parent = np.full(m, -1, np.int64)
-        inner = np.flatnonzero(~leaf)
+        inner = np.flatnonzero(self.left >= 0)
         parent[self.left[inner]] = inner
         parent[self.left[inner] + 1] = inner
-        leaf_of = np.zeros(n, np.int64)
-        leaf_of[self.leaf_emitter[leaf]] = np.flatnonzero(leaf)
         nodes = np.full((n, self.depth), -1, np.int64)
         right = np.zeros((n, self.depth), bool)
-        child = leaf_of
+        child = self._leaf_node
         for k in range(self.depth):
             up = parent[np.maximum(child, 0)]
             up = np.where(child >= 0, up, -1)
