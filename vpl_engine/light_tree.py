@@ -342,13 +342,10 @@ class LightTree:
             cos_max_incidence * cos_max_outgoing / np.maximum(far * far, 1e-20), bound))
         return most, least
 
-    def _left_probability(self, at, left, bound=np.inf, factors=(1.0, 1.0)):
+    def _left_probability(self, at, left, bound=np.inf):
         """Probability (N,) of choosing child `left` (N,) over left + 1 for the _Receivers
-        `at` (Cycles' get_left_probability), and whether either child can light the point;
-        `factors` multiply the left and the right child's importances."""
+        `at` (Cycles' get_left_probability), and whether either child can light the point."""
         (most_l, most_r), (least_l, least_r) = self._importance(at, np.stack([left, left + 1]), bound)
-        most_l, least_l = factors[0] * most_l, factors[0] * least_l
-        most_r, least_r = factors[1] * most_r, factors[1] * least_r
         total_most = most_l + most_r
         alive = total_most > 0
         p_most = most_l / np.where(alive, total_most, 1.0)
@@ -359,12 +356,11 @@ class LightTree:
         p_least = np.where(both_least, least_l / np.where(both_least, least_l + least_r, 1.0), p_most)
         return np.where(alive, 0.5 * (p_most + p_least), 0.0), alive
 
-    def sample(self, position, normal, u, start=None, bound=np.inf, scale=None):
+    def sample(self, position, normal, u, start=None, bound=np.inf):
         """Emitters (N,) chosen for receivers (position, normal) by uniform numbers u (N,),
         -1 where no emitter can light the point, and their probabilities (N,): among all
         emitters, or among those under nodes `start` (N,) if given; importance's
-        geometry factor capped at `bound`, and multiplied by scale(rows, nodes) (N,), if
-        given, for receivers `rows` (positive wherever a node's emitters may light them)."""
+        geometry factor capped at `bound`."""
         position, normal = np.asarray(position, np.float64), np.asarray(normal, np.float64)
         u = np.array(u, np.float64)
         n = len(u)
@@ -386,8 +382,7 @@ class LightTree:
                     if len(down) == 0:
                         break
                 left = self.left[node[rows]]
-                factors = (1.0, 1.0) if scale is None else (scale(rows, left), scale(rows, left + 1))
-                p_left, alive = self._left_probability(at.take(down), left, bound, factors)
+                p_left, alive = self._left_probability(at.take(down), left, bound)
                 ur = u[rows]
                 go_left = ur < p_left
                 # The number is reused below: rescale the part of [0,1) the choice took.

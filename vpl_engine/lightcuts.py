@@ -242,10 +242,9 @@ def stochastic_cut(tree, x, n, size, bound, scale):
 
 
 def _bsdf_scale(tree, job, rows, x, n):
-    """scale(points, nodes) of the stochastic cut and descent at receivers `rows`: the
-    channel mean of receiver_bound (the receiver's lobe towards the node: without it a
-    VPL in a sharp highlight is drawn rarely, with a large weight: on the glossy test box
-    it cuts the rel-MSE of a 64-node gather 12x at 2.3x its time), 1 at rough glass
+    """scale(points, nodes) of the stochastic cut's priorities at receivers `rows`: the
+    channel mean of receiver_bound (the receiver's lobe towards the node: the cut splits
+    the nodes in a highlight finer), 1 at rough glass
     receivers (whose glass lobe it does not bound). None without glossy receivers: a
     Lambert receiver's bound is the same towards every node."""
     receiver = _ReceiverBound(job.rec, rows)
@@ -272,9 +271,10 @@ def _stochastic(gatherer, job, tree, entry_of, rows):
     # take most of them, and the far ones, which carry most of the clamped light, are
     # drawn rarely and weigh much (bench/lightcuts.py --quick, 16x12 Cornell box: 0-13%
     # lower rel-MSE, and no 8x outlier at 64 nodes of 10,896 VPLs).
-    emitter, probability = tree.lights.sample(x[point], n[point], u, start=cut[point, slot], bound=job.bound,
-                                              scale=None if scale is None else
-                                              lambda entries, node: scale(point[entries], node))
+    # The descent below the cut goes without the BSDF factor: with it, on the glossy
+    # Cornell box (64 nodes, 3.5k-116k VPLs, 6 seeds) the rel-MSE was 1.2-1.4x higher
+    # and the gather 1.5x slower (docs/ALGORITHMS.md, section 18).
+    emitter, probability = tree.lights.sample(x[point], n[point], u, start=cut[point, slot], bound=job.bound)
     drawn = np.flatnonzero(emitter >= 0)
     value, rays = _connect(job, rows[point[drawn]], entry_of[tree.vpls[emitter[drawn]]])
     out = np.zeros((len(rows),) + job.shape)
