@@ -23,10 +23,10 @@ from .light_tree import LightTree, morton_split
 ALBEDO_FLOOR = 1e-3
 # Subtrees of at most this many VPLs choose one by its radiant power alone (LightTree's
 # flat_below): below a stochastic cut's nodes the importances of such close siblings
-# differ little, and evaluating them was most of the descent (32x24 Cornell box, 64-node
-# cuts, 3.4k-116k VPLs: 1.4-2.1x faster at the same rel-MSE within the seeds' spread;
-# glossy receivers, whose BSDF bound is evaluated per level, gained most).
-FLAT_BELOW = 32
+# differ little, and evaluating them was most of the descent (docs/ALGORITHMS.md,
+# section 18: 32 made the Cornell box's gathers 1.4-2.1x faster, 64 the area-lights
+# room's 1.1-1.2x more, at about the same rel-MSE x time).
+FLAT_BELOW = 64
 
 
 class VPLTree:
