@@ -48,7 +48,8 @@ METHODS = (("ALL", dict(global_method="ALL")),
            ("STOCHASTIC_LIGHTCUTS/64", dict(global_method="STOCHASTIC_LIGHTCUTS", stochastic_cut=64)),
            ("STOCHASTIC_LIGHTCUTS/128", dict(global_method="STOCHASTIC_LIGHTCUTS", stochastic_cut=128)),
            ("LIGHTCUTS", dict(global_method="LIGHTCUTS")))
-FULL = dict(size=(32, 24), paths=(500, 1500, 5000, 15000, 50000), reference_sets=8)
+# 1k to 1M VPLs (~2.2 VPLs per light path).
+FULL = dict(size=(32, 24), paths=(500, 1500, 5000, 15000, 50000, 150000, 450000), reference_sets=8)
 QUICK = dict(size=(16, 12), paths=(500, 1500, 5000), reference_sets=2)
 
 
@@ -128,7 +129,7 @@ def summarise(out):
         slopes[m] = _slope([r["vpls"] for r in rs], [r["seconds"] for r in rs]) if enough else None
         slopes_again[m] = _slope([r["vpls"] for r in rs], [r["seconds_again"] for r in rs]) if enough else None
     out["slopes"], out["slopes_again"] = slopes, slopes_again
-    times = [0.1, 0.2, 0.5, 1.0, 1.5, 2.0, 5.0]
+    times = [0.1, 0.2, 0.5, 1.0, 1.5, 2.0, 5.0, 10.0, 20.0, 50.0]
     out["equal_time"] = {f"{t:g}": {m: _at_time([r["seconds"] for r in runs if r["method"] == m],
                                                 [r["rel_mse"] for r in runs if r["method"] == m], t)
                                     for m in methods} for t in times}
