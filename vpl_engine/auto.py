@@ -62,7 +62,7 @@ PILOT_ROUNDS = 2
 # The fewest light paths of a round that renders the global component, and of one of its passes.
 MIN_PATHS = 64
 # With a time limit, a round is sized to this share of the time its model says is left
-# (a round the limit cuts is dropped).
+# (of a round the limit cuts only the stages it finished are kept).
 TIME_MARGIN = 0.85
 # A round costs at most this many times all rounds before it.
 GROWTH = 1.0
@@ -334,17 +334,23 @@ class AutoRender:
             plan.rounds.append(round_plan)
             before_stage_rays, before_seconds = dict(report.stage_rays), dict(report.seconds)
             started, wall_started = self.clock(), time.perf_counter()
+            completed = []
             round_images = session.render_plan(round_plan, settings, self.round_progress(index), self.cancel,
-                                               self.shared, parts=True)
+                                               self.shared, parts=True, completed=completed)
             cut = report.stage == "cancelled"
-            if cut:
-                plan.stop = CANCELLED if self.user_cancelled else TIME
-                if index > 0:   # the rounds before it make the image; the first is all there is
-                    plan.rounds.pop()
-                    break
             ran = {DIRECT: counts["aa"], DIRECT_EMISSION: round_plan.emission_samples,
                    GLOBAL: counts["paths"] if round_plan.runs(GLOBAL_STAGE) else 0,
                    LOCAL: counts["local"] if round_plan.runs(LOCAL_STAGE) else 0}
+            if cut:
+                plan.stop = CANCELLED if self.user_cancelled else TIME
+                # The rounds before it make the image, with the passes of the stages this
+                # round finished (each an unbiased round of its own); the first round is all
+                # there is.
+                if index > 0:
+                    ran = {name: units if STAGE_OF[name] in completed else 0 for name, units in ran.items()}
+                    if not any(ran.values()):
+                        plan.rounds.pop()
+                        break
             for name, units in ran.items():
                 light_passes[name].add(round_images[name], units)
                 plan.totals[COUNT_OF[name]] += units
@@ -471,7 +477,7 @@ class AutoRender:
             return None
         last_paths = self.history[-1].counts["paths"] or PILOT_COUNTS["paths"]
         # With a time limit the split is by seconds: the rays' work (RAY_COST) weighs the
-        # stages' real costs only roughly, and a round the limit cuts is lost.
+        # stages' real costs only roughly, and a round the limit cuts loses its unfinished stages.
         costs = self.unit_costs(last_paths, seconds=bool(settings.time_limit))
         spent = sum(costs[name] * light_passes[name].units for name in costs)
         scale = sum(np.sqrt(variances[name] * costs[name]) for name in variances)

@@ -254,9 +254,10 @@ class CameraPaths:
 class Render:
     """Runs `plan` for `session`'s scene with `settings`, filling in `report`."""
 
-    def __init__(self, session, settings, plan, report, progress, cancel, shared=None, parts=False):
+    def __init__(self, session, settings, plan, report, progress, cancel, shared=None, parts=False, completed=None):
         """`parts`: the passes include the light group passes' components (GroupFilm.images)
-        and VPL Direct's emission apart (DIRECT_EMISSION, not in VPL Direct), for automatic rounds."""
+        and VPL Direct's emission apart (DIRECT_EMISSION, not in VPL Direct), for automatic rounds;
+        `completed`: a list that gets the name of every stage run to its end, uncancelled."""
         self.session, self.scene, self.settings, self.plan, self.report = \
             session, session.scene, settings, plan, report
         self.accel = session.accel(settings.thread_count)
@@ -290,6 +291,7 @@ class Render:
             if self.scene.light_groups else None
         self.by_group = self.groups is not None
         self.parts = parts
+        self.completed = [] if completed is None else completed
         if not self.lights.has_emitters:
             report.warnings.append("the scene has no lights, emissive materials or world colour: the image is black")
         self.units_done = 0
@@ -381,6 +383,9 @@ class Render:
                 continue
             with self.stage(name):
                 run()
+            # Cancelling is for good, so a stage that returned uncancelled did all its work.
+            if not self.cancel():
+                self.completed.append(name)
         return self.finish()
 
     def global_stage(self, cache):

@@ -183,12 +183,13 @@ class Session:
         reused = {"accel": self._accel is not None, "lights": self._lights is not None}
         return RenderReport(plan=plan, warnings=list(self.scene.warnings), reused=reused)
 
-    def render_plan(self, plan, settings, progress=None, cancel=None, shared=None, parts=False):
+    def render_plan(self, plan, settings, progress=None, cancel=None, shared=None, parts=False, completed=None):
         """Run `plan` (make_plan's, for `settings` with no AUTO in them) -> its passes,
         filling in self.report; `shared`: what the VPL passes share, `parts`: whether the
-        passes include the light group passes' components (pipeline.Render)."""
+        passes include the light group passes' components, `completed`: a list that gets
+        the stages run to their end (pipeline.Render)."""
         from .pipeline import Render
-        return Render(self, settings, plan, self.report, progress, cancel, shared, parts).run()
+        return Render(self, settings, plan, self.report, progress, cancel, shared, parts, completed).run()
 
 
 def _vpl_key(settings, pass_index):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from vpl_engine import Session, Settings, SettingsError, render
-from vpl_engine.auto import COUNTS, NOISE, TIME, AutoRender
+from vpl_engine.auto import COUNTS, NOISE, PILOT_COUNTS, PILOT_ROUNDS, TIME, AutoRender
 from vpl_engine.passes import COMBINED, COMPONENTS, DIRECT
 
 from test_local import open_box
@@ -112,6 +112,24 @@ def test_cancel_keeps_the_rounds_done(box):
         out = session.render(replace(AUTO, noise_threshold=0.01), cancel=cancel)
     assert out.report.stage == "cancelled" and len(out.report.auto.rounds) == 2
     assert out[COMBINED][..., :3].mean() > 0
+
+
+def test_a_cut_round_keeps_the_stages_it_finished(box):
+    """Cancelled in its global stage, the third round's emission rays and AA samples
+    join the image; its light paths do not."""
+    with Session(box) as session:
+        def cancel():
+            auto = session.report.auto
+            return auto is not None and len(auto.rounds) >= 3 and session.report.stage == "global"
+        out = session.render(replace(AUTO, noise_threshold=0.01), cancel=cancel)
+    plan = out.report.auto
+    assert out.report.stage == "cancelled" and len(plan.rounds) == 3
+    assert plan.totals["aa"] == sum(p.aa_samples for p in plan.rounds)
+    assert plan.totals["emission"] == sum(p.emission_samples for p in plan.rounds)
+    # The two pilot rounds' light paths alone.
+    assert plan.rounds[2].vpl_passes > 0 and plan.totals["paths"] == PILOT_ROUNDS * PILOT_COUNTS["paths"]
+    combined = sum(out[name][..., :3] for name in COMPONENTS)
+    np.testing.assert_allclose(out[COMBINED][..., :3], combined, rtol=1e-6)
 
 
 def test_the_emitters_seen_get_rays_of_their_own_and_stay_in_vpl_direct():
