@@ -244,9 +244,9 @@ def stochastic_cut(tree, x, n, size, bound, scale):
 def _bsdf_scale(tree, job, rows, x, n):
     """scale(points, nodes) of the stochastic cut's priorities at receivers `rows`: the
     channel mean of receiver_bound (the receiver's lobe towards the node: the cut splits
-    the nodes in a highlight finer), 1 at rough glass
-    receivers (whose glass lobe it does not bound). None without glossy receivers: a
-    Lambert receiver's bound is the same towards every node."""
+    the nodes in a highlight finer), 1 at rough glass receivers (whose glass lobe it does
+    not bound). None without glossy receivers: a Lambert receiver's bound is the same
+    towards every node."""
     receiver = _ReceiverBound(job.rec, rows)
     glass = rows >= job.rec.first_glass
     if not np.any(receiver.glossy & ~glass):
