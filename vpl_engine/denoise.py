@@ -12,8 +12,9 @@ edge-avoiding a-trous wavelet filter (Dammertz et al. 2010) on the indirect ligh
 demodulated by the albedo, whose wide, sparse kernel reaches across a blotch; the sum of
 VPL Direct and that filtered indirect light then goes to OpenImageDenoise (oidn.py, the
 library Blender ships) with the albedo and normal guides, which removes the Monte Carlo
-noise left. Without an OIDN library the a-trous-filtered sum is the result (a warning
-says so).
+noise left. When the global gather is interleaved (interleave.py, as Denoise makes it by
+default) its noise is that kind too, and OpenImageDenoise alone takes the noisy Combined.
+Without an OIDN library the a-trous-filtered sum is the result (a warning says so).
 """
 import time
 
@@ -99,21 +100,28 @@ def demodulated_atrous(light, albedo, normal, depth):
     return atrous(light[..., :3] / divisor, normal, depth) * divisor
 
 
-def finish(result, data_passes, oidn_folders=(), threads=0):
+def finish(result, data_passes, oidn_folders=(), threads=0, interleaved=False):
     """Denoise the passes of `result` (a RenderResult of a render with use_denoising) in
     place: Combined denoised (alpha kept), NOISY_IMAGE the noisy one, the guides not among
     `data_passes` (the ones asked for) dropped; the time taken is the report's "denoise"
     stage. OpenImageDenoise from the first library in `oidn_folders` (else this process's
     symbols) on `threads` threads (0: all); when it cannot run, a warning and the
-    a-trous-filtered image alone."""
+    a-trous-filtered image alone. `interleaved`: the global gather was interleaved
+    (interleave.py), its noise is between neighbouring pixels and OpenImageDenoise takes
+    it alone (the a-trous step before it, made for blotches, raised the Cornell box's
+    FLIP from 0.085 to 0.091 and its rel-MSE from 0.0015 to 0.0017)."""
     images, report = result.passes, result.report
     wall, cpu = time.perf_counter(), time.process_time()
     combined, albedo, normal = images[COMBINED], images[DENOISING_ALBEDO], images[DENOISING_NORMAL]
-    indirect = images[GLOBAL][..., :3] + images[LOCAL][..., :3]
-    denoised = images[DIRECT][..., :3] + demodulated_atrous(indirect, albedo, normal, images[DENOISING_DEPTH][..., 0])
+
+    def filtered():
+        indirect = images[GLOBAL][..., :3] + images[LOCAL][..., :3]
+        return images[DIRECT][..., :3] + demodulated_atrous(indirect, albedo, normal, images[DENOISING_DEPTH][..., 0])
     try:
-        denoised = oidn.denoise(denoised, albedo, normal, oidn.find_library(oidn_folders), threads)
+        denoised = oidn.denoise(combined[..., :3] if interleaved else filtered(), albedo, normal,
+                                oidn.find_library(oidn_folders), threads)
     except oidn.OIDNError as exc:
+        denoised = filtered()
         report.warnings.append(f"Denoise: {exc}; only the engine's own a-trous filter denoised the indirect light")
     images[NOISY_IMAGE] = combined
     images[COMBINED] = np.concatenate([denoised, combined[..., 3:]], axis=2).astype(np.float32)

@@ -19,7 +19,7 @@ from functools import cached_property
 
 import numpy as np
 
-from . import bsdf, sampling
+from . import bsdf, interleave, sampling
 from .accel import spawn
 from .direct import direct_lighting_in_pieces
 from .distribute.light_tracing import paths_in_set
@@ -123,9 +123,11 @@ class HitGather:
 
     @cached_property
     def gather(self):
-        """A function with gather_in_pieces' arguments."""
+        """A function with gather_in_pieces' arguments (interleaved as the camera points' gather)."""
         from .lightcuts import in_pieces, pass_gather
-        return in_pieces(pass_gather(self.settings, self.vpls, self.pass_index, self.report))
+        settings = self.settings
+        return interleave.interleaved(in_pieces(pass_gather(settings, self.vpls, self.pass_index, self.report)),
+                                      interleave.subset_count(settings), settings.seed)
 
 
 def continuation(scene, accel, lights, at_hits, points, settings, connections, pass_index, vpl_passes, sample,

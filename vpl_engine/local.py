@@ -76,13 +76,14 @@ from dataclasses import replace
 
 import numpy as np
 
-from . import bsdf, glossy_paths, sampling
+from . import bsdf, glossy_paths, interleave, sampling
 from .accel import spawn
 from .distribute.light_tracing import paths_in_set
 from .direct import DIMS_PER_SAMPLE, direct_lighting_in_pieces
 from .gather import Connections, clamp_weight, gather_in_pieces, in_order, scale_free_bound
 from .light_groups import slot_of
 from .light_passes import lobe_split
+from .lightcuts import ALL
 from .surface import SurfacePoints, interaction, ray_offset, scatters, take_hits
 from .vpls import VPLSet
 
@@ -229,6 +230,8 @@ class LocalComponent:
         self.has_sharp = glossy_paths.scene_has_sharp(scene, settings)
         self.connect = Connections(scale_free_bound(settings.local_clamp, scene.radius), seed=settings.seed,
                                    threads=settings.thread_count, memory_budget_mb=settings.memory_budget_mb)
+        # The connections are exact gathers, interleaved as the global one (each local VPL a subset).
+        self.gather = interleave.interleaved(gather_in_pieces, interleave.subset_count(settings, ALL), settings.seed)
         # The VPLs that light the vertex z of compensation level k = 1, 2, ... (y is level
         # 0): their light reaches x over k + 1 more bounces. Level k exists while direct
         # light at z_k (k + 1 bounces, counted as Cycles does) is within max_bounces.
@@ -494,8 +497,8 @@ class LocalComponent:
 
     def _gather(self, vpls, points, cancel, by_group):
         """gather() of `vpls` at `points` (local connections) as (N, slots, 3)."""
-        light = gather_in_pieces(self.accel, vpls, points, self.connect, self.scene.radius, 0, cancel,
-                                 groups=self.lights.group_slots if by_group else 0)
+        light = self.gather(self.accel, vpls, points, self.connect, self.scene.radius, 0, cancel,
+                            groups=self.lights.group_slots if by_group else 0)
         return light if by_group else light[:, None]
 
     def _connect(self, y, draw, cancel, by_group):

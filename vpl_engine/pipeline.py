@@ -51,6 +51,7 @@ import numpy as np
 
 from . import bsdf
 from . import glossy_paths
+from . import interleave
 from . import sampling
 from .accel import spawn
 from .camera import camera_rays, film_offsets
@@ -449,11 +450,18 @@ class Render:
 
     def gather_pieces(self, gather, vpl_set, gbuffer, connections, pass_index):
         """The pass's gather at `gbuffer`, its light split as the render wants it: the exact
-        gather on pieces (gather.gather_in_pieces); a lightcut gather spreads its own batches."""
+        gather on pieces (gather.gather_in_pieces), interleaved over the pixel pattern
+        (interleave.py); a lightcut gather spreads its own batches."""
         from .lightcuts import in_pieces
+        settings = self.settings
+
+        def pixel_classes(points):
+            return interleave.pixel_classes(self.x0 + points.pixel % self.w, self.y0 + points.pixel // self.w,
+                                            settings.interleave, settings.seed, pass_index)
+        run = interleave.interleaved(in_pieces(gather), interleave.subset_count(settings), settings.seed,
+                                     pixel_classes)
         kwargs = dict(groups=self.lights.group_slots if self.by_group else 0, split=self.light_film is not None)
-        return in_pieces(gather)(self.accel, vpl_set, gbuffer, connections, self.scene.radius, pass_index,
-                                 self.cancel, **kwargs)
+        return run(self.accel, vpl_set, gbuffer, connections, self.scene.radius, pass_index, self.cancel, **kwargs)
 
     def local_stage(self):
         """plan.local_batches batches of local VPLs; each batch is a full estimate of the

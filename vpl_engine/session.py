@@ -25,6 +25,7 @@ What depends on what:
 """
 import numpy as np
 
+from . import interleave
 from .accel import Accel, Layer
 from .changes import Changes
 from .cutouts import Cutouts
@@ -175,7 +176,7 @@ class Session:
             result = RenderResult(images, self.report)
         if settings.use_denoising:
             from .denoise import finish
-            finish(result, data_passes, oidn_folders, settings.thread_count)
+            finish(result, data_passes, oidn_folders, settings.thread_count, interleave.subset_count(settings) > 1)
         return result
 
     def new_report(self, plan):

@@ -27,6 +27,10 @@ class Field:
     choices: tuple = ()
 
 
+# interleave_size 0 with Denoise: on the Cornell box at 160 px and 5 s the denoised
+# FLIP falls from 0.134 to 0.09 with it, rel-MSE from 0.0022 to 0.0017 (docs/ALGORITHMS.md 23).
+DENOISED_INTERLEAVE = 4
+
 # name -> Field. Order is the UI order.
 FIELDS = {
     "noise_threshold": Field(0.03, 0.0, 1.0, "Automatic samples: stop once the estimated relative RMS error of the image is below this (as Cycles' Noise Threshold; Cycles' default 0.01 stops the Cornell box at 0.033 of it); 0 renders until the time limit"),
@@ -44,6 +48,7 @@ FIELDS = {
     "num_vpls": Field(1024, 0, 10_000_000, "Number of light paths traced to create VPLs (global component)"),
     "vpl_passes": Field(4, 1, 4096, "VPL sets rendered one after another; the image refines after each"),
     "interleave_passes": Field(False, description="Gather each VPL pass at one AA sample in turn (pass k at sample k mod the gathering samples) instead of at all of them (interleaved sampling): with as many passes as AA samples, edges get every AA sample while each pixel still gathers every VPL only once"),
+    "interleave_size": Field(0, 0, 16, "Interleaved sampling (with the ALL method): each VPL pass's VPLs are dealt into size x size subsets and each pixel of a size x size block gathers its own subset (weighted by their number), so a pass holds that many times the VPLs at the same gather cost: few VPLs' smooth blotches, which no denoiser removes, become noise between neighbouring pixels, which it does. 1 = every point gathers every VPL (the least error undenoised); 0 = automatic: 4 with Denoise, else 1"),
     "camera_points": Field(256, 1, 65536, "Rejection and Metropolis: camera points (primary hits of random pixels) at which each VPL's contribution to the image is estimated"),
     "relative_contributions": Field(True, description="Rejection and Metropolis: measure each VPL's contribution relative to the brightness of the pixels it lights (estimated by the pilot), so dim parts of the image get their share of VPLs; off, absolute contributions"),
     "contribution_floor": Field(0.02, 0.001, 1.0, "Rejection: the least acceptance probability of any candidate VPL (added to Phi_i / Phi_v), so light the camera points miss is still sampled and the image stays unbiased"),
@@ -93,6 +98,7 @@ class Settings:
     num_vpls: int = FIELDS["num_vpls"].default
     vpl_passes: int = FIELDS["vpl_passes"].default
     interleave_passes: bool = FIELDS["interleave_passes"].default
+    interleave_size: int = FIELDS["interleave_size"].default
     camera_points: int = FIELDS["camera_points"].default
     relative_contributions: bool = FIELDS["relative_contributions"].default
     contribution_floor: float = FIELDS["contribution_floor"].default
@@ -141,6 +147,11 @@ class Settings:
                 raise SettingsError(f"setting '{f.name}' must be <= {spec.maximum}, got {value!r}")
         if self.auto_samples and self.noise_threshold == 0 and self.time_limit == 0:
             raise SettingsError("automatic samples need a noise threshold or a time limit (both are 0)")
+
+    @property
+    def interleave(self) -> int:
+        """The side of the interleaving pattern (interleave_size, 0 resolved; docs/ALGORITHMS.md 23)."""
+        return self.interleave_size or (DENOISED_INTERLEAVE if self.use_denoising else 1)
 
     @property
     def thread_count(self) -> int:
