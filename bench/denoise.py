@@ -14,7 +14,10 @@ passes on; the routes (vpl_engine.denoise's building blocks):
 - atrous_global_then_oidn: OIDN on Direct + Local + the a-trous-filtered Global;
 - oidn_split: OIDN on Direct and on Global + Local separately, summed.
 --reuse takes the renders of an earlier run (its --work EXRs) instead of rendering.
-Writes denoise.json and denoise.md to --out (bench/results/).
+--interleave-size N renders with interleave_size=N (the engine's default without Denoise
+is 1; Denoise takes 4: docs/ALGORITHMS.md 23).
+Writes denoise.json and denoise.md to --out (bench/results/), denoise_interleave<N>.*
+with --interleave-size.
 """
 import argparse
 import json
@@ -78,11 +81,14 @@ def main(argv=None):
     parser.add_argument("--out", type=Path, default=BENCH / "results")
     parser.add_argument("--work", type=Path, default=BENCH / "work" / "denoise")
     parser.add_argument("--reuse", action="store_true", help="filter the EXRs of an earlier run in --work")
+    parser.add_argument("--interleave-size", type=int, help="render with this interleave_size")
     args = parser.parse_args(argv)
+    name = "denoise" if args.interleave_size is None else f"denoise_interleave{args.interleave_size}"
+    interleave = {} if args.interleave_size is None else {"interleave_size": args.interleave_size}
     specs = [scenes.resolve(scenes.parse_spec(text).scaled(args.scale)) for text in args.scenes or DEFAULT_SCENES]
     results = []
     for spec in specs:
-        workdir = args.work / spec.name
+        workdir = args.work / name / spec.name
         ref_image, ref_meta, _ = reference(spec, args, workdir)
         for limit in args.limits:
             tag = f"{spec.name}_{limit:g}s"
@@ -90,7 +96,7 @@ def main(argv=None):
                 exr = workdir / f"{tag}.exr"
                 stats = json.loads(exr.with_suffix(".json").read_text())
             else:
-                job = base_job(spec, args, "vpl", settings={"time_limit": limit, "noise_threshold": 0.0},
+                job = base_job(spec, args, "vpl", settings={"time_limit": limit, "noise_threshold": 0.0, **interleave},
                                denoising_data=True)
                 stats, _, exr = run_job(job, workdir, tag)
             passes = {name.rpartition(".")[2]: image for name, image in read_exr(exr).items()}
@@ -103,16 +109,17 @@ def main(argv=None):
                 print(f"{spec.name} {limit:g}s {route:18s} relMSE {values['rel_mse']:.5f} FLIP {values['flip']:.4f}",
                       flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "denoise.json").write_text(json.dumps(results, indent=1))
+    (args.out / f"{name}.json").write_text(json.dumps(results, indent=1))
     lines = ["# Denoiser routes on our passes", "",
              f"`{' '.join(['.venv/bin/python bench/denoise.py'] + (argv or sys.argv[1:]))}`: ours with its defaults and "
-             "a time limit (noise threshold 0), Denoising Data on; every route applied to the same render, against a "
+             f"a time limit (noise threshold 0){', interleave_size ' + str(args.interleave_size) if interleave else ''}, "
+             "Denoising Data on; every route applied to the same render, against a "
              f"{args.ref_spp} spp Cycles reference (box filter, {args.bounces} bounces, {args.threads} threads).", "",
              "| scene | limit [s] | route | rel-MSE | FLIP | denoise [s] |", "|---|---|---|---|---|---|"]
     for r in results:
         lines.append(f"| {r['scene']} {r['width']}x{r['height']} | {r['limit']:g} | {r['route']} | {r['rel_mse']:.5f} "
                      f"| {r['flip']:.4f} | {r['denoise_seconds']:.2f} |")
-    (args.out / "denoise.md").write_text("\n".join(lines) + "\n")
+    (args.out / f"{name}.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

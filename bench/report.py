@@ -203,19 +203,19 @@ def write_oidn_column(results, out):
              f"load average {meta['load_average']:.2f} at the start, {meta['seconds'] / 60:.1f} min in all; the "
              "machine was shared with other jobs. The method of README.md (calibrated budgets, "
              f"{meta['threads']} threads, {meta['bounces']} bounces, {meta['pixel_filter'][0].lower()} filter, "
-             f"{meta['ref_spp']} spp Cycles references); ours with use_denoising (a-trous on the demodulated "
-             "indirect light, then OpenImageDenoise; vpl_engine/denoise.py), its budget less the denoiser's "
-             "measured time; Cycles with OpenImageDenoise (albedo + normal, accurate prefilter).", "",
+             f"{meta['ref_spp']} spp Cycles references); ours with its defaults and use_denoising (the global gather "
+             "interleaved over 4 x 4 pixels, then OpenImageDenoise on Combined; docs/ALGORITHMS.md 23), a time limit "
+             "of the budget less the denoiser's measured time and no noise threshold; Cycles with OpenImageDenoise "
+             "(albedo + normal, accurate prefilter).", "",
              oidn_summary(results), "",
-             "| scene | budget [s] | ours: settings | ours time [s] (denoise) | ours rel-MSE | ours FLIP "
+             "| scene | budget [s] | ours: plan | ours time [s] (denoise) | ours rel-MSE | ours FLIP "
              "| Cycles + OIDN spp | time [s] | rel-MSE | FLIP | FLIP ours <= Cycles + OIDN |",
              "|" + "---|" * 11]
     for name, ours, theirs, in_target, met in oidn_rows(results):
-        s = ours["settings"]
         scene = next(sc for sc in results["scenes"] if sc["name"] == name)
         lines.append(
-            f"| {name} {scene['width']}x{scene['height']} | {ours['budget']:g} | aa {s['aa_samples']}, {s['num_vpls']} paths, "
-            f"local {s['local_per_pixel']}/px | {ours['seconds']:.2f} ({ours['denoise_seconds']:.2f}) "
+            f"| {name} {scene['width']}x{scene['height']} | {ours['budget']:g} | {ours['core_info'].get('plan', '?')} "
+            f"({ours['core_info'].get('vpls_total', '?')} VPLs) | {ours['seconds']:.2f} ({ours['denoise_seconds']:.2f}) "
             f"| {fmt(ours['rel_mse'])} | {ours['flip']:.4f} | {theirs['samples']} | {theirs['seconds']:.2f} "
             f"| {fmt(theirs['rel_mse'])} | {theirs['flip']:.4f} | {('yes' if met else 'no') + (' (target)' if in_target else '')} |")
     (out / "oidn.md").write_text("\n".join(lines) + "\n")

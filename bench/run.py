@@ -273,6 +273,10 @@ def our_settings(model, budget, base, variances):
     return dict(settings, num_vpls=int(max(MIN_VPLS, min(paths, cap))))
 
 
+# The least time limit of a denoised render (a budget shorter than the denoiser's time).
+DENOISED_LEAST_LIMIT = 0.5
+
+
 def with_counts(base, aa, paths, local, **extra):
     """Our settings with these counts: one interleaved VPL pass per AA sample (rendered as
     set: automatic samples off where the engine has them)."""
@@ -341,17 +345,21 @@ def bench_scene(spec, args, workdir):
             model.add(pilot_spp[pilot], stats["render_seconds"])
     ours_model = LinearTimeModel(our_features)
     pilot_passes = []
-    for pilot, (aa, vpls, local, seed) in enumerate(OUR_PILOTS):
+    for pilot, (aa, vpls, local, seed) in enumerate(OUR_PILOTS if not args.oidn_column else ()):
         settings = with_counts(args.ours_base, aa, vpls, local, seed=seed)
         stats, _, exr = run_job(base_job(spec, args, "vpl", settings=settings), workdir, f"{spec.name}_ours_pilot{pilot}")
         ours_model.add(settings, stats["render_seconds"])
         if pilot < 2:
             pilot_passes.append(read_exr(exr))
-    variances = result["unit_variances"] = unit_variances(*pilot_passes, ref_image)
-    log(f"  per-unit variances: {variances}")
+    if pilot_passes:
+        variances = result["unit_variances"] = unit_variances(*pilot_passes, ref_image)
+        log(f"  per-unit variances: {variances}")
 
-    # Ours denoised (use_denoising) fills the budget less its denoiser's time: measured on
-    # the first pilot's settings, then on each denoised render.
+    # Ours denoised (use_denoising) is what a user gets: the engine's automatic plan with
+    # Denoise, its time limit the budget less the denoiser's time (which comes after it):
+    # measured on the first pilot's settings, then on each denoised render. The
+    # calibrated counts are not for it: they would take the VPLs per pass as if every
+    # point gathered every VPL, where Denoise interleaves them (docs/ALGORITHMS.md 23).
     denoise_seconds = 0.0
     if engine_has("use_denoising"):
         settings = with_counts(args.ours_base, *OUR_PILOTS[0][:3], seed=OUR_PILOTS[0][3], use_denoising=True)
@@ -366,13 +374,11 @@ def bench_scene(spec, args, workdir):
             ours_model.add(settings, stats["render_seconds"])
             measure("ours", budget, stats, image, exr, settings={k: settings[k] for k in kept})
         if engine_has("use_denoising"):
-            settings = dict(our_settings(ours_model, budget - denoise_seconds, args.ours_base, variances),
-                            use_denoising=True)
+            settings = dict(use_denoising=True, noise_threshold=0.0, seed=args.ours_base["seed"],
+                            time_limit=round(max(DENOISED_LEAST_LIMIT, budget - denoise_seconds), 2))
             stats, image, exr = run_job(base_job(spec, args, "vpl", settings=settings), workdir, f"{tag}_ours_oidn")
             denoise_seconds = stats["core_info"]["stage_seconds"]["denoise"]
-            ours_model.add(settings, stats["render_seconds"] - denoise_seconds)
-            measure("ours_oidn", budget, stats, image, exr, settings={k: settings[k] for k in kept},
-                    denoise_seconds=denoise_seconds)
+            measure("ours_oidn", budget, stats, image, exr, settings=settings, denoise_seconds=denoise_seconds)
         for variant, denoise in ((("cycles", False),) if not args.oidn_column else ()) + (("cycles_oidn", True),):
             spp = cycles_samples(cycles_models[variant], budget)
             job = base_job(spec, args, "cycles", samples=spp, seed=0, denoise=denoise)

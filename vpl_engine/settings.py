@@ -48,7 +48,6 @@ FIELDS = {
     "num_vpls": Field(1024, 0, 10_000_000, "Number of light paths traced to create VPLs (global component)"),
     "vpl_passes": Field(4, 1, 4096, "VPL sets rendered one after another; the image refines after each"),
     "interleave_passes": Field(False, description="Gather each VPL pass at one AA sample in turn (pass k at sample k mod the gathering samples) instead of at all of them (interleaved sampling): with as many passes as AA samples, edges get every AA sample while each pixel still gathers every VPL only once"),
-    "interleave_size": Field(0, 0, 16, "Interleaved sampling (with the ALL method): each VPL pass's VPLs are dealt into size x size subsets and each pixel of a size x size block gathers its own subset (weighted by their number), so a pass holds that many times the VPLs at the same gather cost: few VPLs' smooth blotches, which no denoiser removes, become noise between neighbouring pixels, which it does. 1 = every point gathers every VPL (the least error undenoised); 0 = automatic: 4 with Denoise, else 1"),
     "camera_points": Field(256, 1, 65536, "Rejection and Metropolis: camera points (primary hits of random pixels) at which each VPL's contribution to the image is estimated"),
     "relative_contributions": Field(True, description="Rejection and Metropolis: measure each VPL's contribution relative to the brightness of the pixels it lights (estimated by the pilot), so dim parts of the image get their share of VPLs; off, absolute contributions"),
     "contribution_floor": Field(0.02, 0.001, 1.0, "Rejection: the least acceptance probability of any candidate VPL (added to Phi_i / Phi_v), so light the camera points miss is still sampled and the image stays unbiased"),
@@ -58,6 +57,7 @@ FIELDS = {
     "metropolis_step_size": Field(0.02, 0.0001, 0.5, "Metropolis: largest perturbation of each random number of the light path in a small step"),
     "keep_vpls": Field(False, description="Rejection and Metropolis: keep the VPLs placed for the first frame while only the camera moves (an animation with Persistent Data, a viewport orbit), so frames do not flicker; they stay unbiased for any view but were placed for the first one. Light-tracing VPLs never depend on the camera and are always kept"),
     "global_method": Field("ALL", description="How each point gathers a VPL set: every VPL (exact; cost points x VPLs), stochastic lightcuts (per point a cut of a tree over the VPLs, one VPL drawn per node: unbiased, cost grows with the log of the VPL count) or lightcuts (the cut refined until every node's error bound is under the cut error: biased; Lambert VPLs only, the others gathered exactly). Not with virtual spherical lights", choices=GLOBAL_METHODS),
+    "interleave_size": Field(0, 0, 16, "Interleaved sampling (with the ALL method): each VPL pass's VPLs are dealt into size x size subsets and each pixel of a size x size block gathers its own subset (weighted by their number), so a pass holds that many times the VPLs at the same gather cost: few VPLs' smooth blotches, which no denoiser removes, become noise between neighbouring pixels, which it does. 1 = every point gathers every VPL (the least error undenoised); 0 = automatic: 4 with Denoise, else 1"),
     "stochastic_cut": Field(64, 1, 4096, "Stochastic lightcuts: nodes of each point's cut, one VPL (and one shadow ray) each"),
     "max_cut": Field(1000, 1, 100_000, "Lightcuts: the most nodes of a point's cut (shadow rays per point)"),
     "cut_error": Field(0.02, 0.0001, 1.0, "Lightcuts: refine a point's cut until every node's error bound is under this fraction of its estimate (Walter et al.'s 2%)"),
@@ -98,7 +98,6 @@ class Settings:
     num_vpls: int = FIELDS["num_vpls"].default
     vpl_passes: int = FIELDS["vpl_passes"].default
     interleave_passes: bool = FIELDS["interleave_passes"].default
-    interleave_size: int = FIELDS["interleave_size"].default
     camera_points: int = FIELDS["camera_points"].default
     relative_contributions: bool = FIELDS["relative_contributions"].default
     contribution_floor: float = FIELDS["contribution_floor"].default
@@ -108,6 +107,7 @@ class Settings:
     metropolis_step_size: float = FIELDS["metropolis_step_size"].default
     keep_vpls: bool = FIELDS["keep_vpls"].default
     global_method: str = FIELDS["global_method"].default
+    interleave_size: int = FIELDS["interleave_size"].default
     stochastic_cut: int = FIELDS["stochastic_cut"].default
     max_cut: int = FIELDS["max_cut"].default
     cut_error: float = FIELDS["cut_error"].default

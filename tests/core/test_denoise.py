@@ -12,6 +12,7 @@ import pytest
 from vpl_engine import Settings, SettingsError, render
 from vpl_engine import oidn
 from vpl_engine.denoise import atrous
+from vpl_engine.settings import DENOISED_INTERLEAVE
 from vpl_engine.passes import (COMBINED, COMPONENTS, DENOISING_ALBEDO, DENOISING_DEPTH, DENOISING_NORMAL,
                                DENOISING_PASSES, NOISY_IMAGE)
 
@@ -80,7 +81,8 @@ def test_without_a_library_the_own_filter_denoises_and_says_so(renders):
 
 
 def test_noisy_image_is_the_render_without_denoising():
-    plain = render(open_box(size=SIZE, glossy=False), NOISY)
+    # Denoise interleaves the global gather (interleave_size 0): the same without Denoise.
+    plain = render(open_box(size=SIZE, glossy=False), replace(NOISY, interleave_size=DENOISED_INTERLEAVE))
     denoised = render(open_box(size=SIZE, glossy=False), replace(NOISY, use_denoising=True), oidn_folders=FOLDERS)
     np.testing.assert_array_equal(denoised[NOISY_IMAGE], plain[COMBINED])
     for name in COMPONENTS:   # the VPL passes stay noisy
