@@ -71,10 +71,12 @@ bench-quick: setup
 
 # Ours denoised (use_denoising) against Cycles + OIDN at equal wall time, 5 and 10 s, every
 # benchmark scene at half size (bench/run.py --oidn-column; results in
-# bench/results/oidn.md). 27 min on 2 cores at a load of 4-5, making four of its seven references.
+# bench/results/oidn.md). 4096 spp references: a 1024 spp one differs from a 4096 spp one
+# by a FLIP of 0.057 (CornellBox-Original at 160 px), most of what the renders compared
+# differ by. About 10 min on 2 cores, plus ~5 min for each reference not yet cached.
 .PHONY: bench-oidn
 bench-oidn: setup
-	$(VENV)/bin/python bench/run.py --oidn-column --budgets 5 10 --scale 0.5 $(SCENES)
+	$(VENV)/bin/python bench/run.py --oidn-column --ref-spp 4096 --budgets 5 10 --scale 0.5 $(SCENES)
 
 # A 50-frame camera fly-through with Persistent Data off and on (time, memory per frame)
 # and the flicker of each VPL distribution against Cycles (bench/animation.py; results in
