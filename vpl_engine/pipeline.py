@@ -288,6 +288,8 @@ class Render:
         self.local_sum = np.zeros((num_pixels, 3))
         self.vpl_sets = []
         self.passes_done = 0
+        # This render's finished local batches (the report's count runs over every automatic round).
+        self.batches_done = 0
         self.groups = GroupFilm(self.scene.light_groups, self.lights.group_slots, num_pixels) \
             if self.scene.light_groups else None
         self.by_group = self.groups is not None
@@ -507,6 +509,7 @@ class Render:
             self.local_sum += self.unsplit(LOCAL, slice(None), batch_sum)
             if film is not None:
                 film.local += batch_split
+            self.batches_done += 1
             report.local_batches += 1
             report.local_candidates += stats.get("local_candidates", 0)
             report.local_vpls += stats.get("local_vpls", 0)
@@ -534,8 +537,7 @@ class Render:
         direct = np.where(count > 0, self.direct_sum / np.maximum(count, 1), 0.0)
         global_scale = self.plan.vpl_passes / self.passes_done / self.plan.samples_per_pass if self.passes_done else 0.0
         glob = self.global_sum * global_scale
-        batches = self.report.local_batches
-        local = self.local_sum / batches if batches else np.zeros_like(direct)
+        local = self.local_sum / self.batches_done if self.batches_done else np.zeros_like(direct)
         components = {DIRECT: direct, GLOBAL: glob, LOCAL: local}
         if self.parts:
             components[DIRECT_EMISSION] = self.emission
@@ -557,9 +559,10 @@ class Render:
         if self.data_film is not None:
             images.update(self.data_film.images(self.direct_count, self.h, self.w))
         if self.groups is not None:
-            images.update(self.groups.images(self.direct_count, global_scale, batches, self.h, self.w, self.parts))
+            images.update(self.groups.images(self.direct_count, global_scale, self.batches_done, self.h, self.w,
+                                             self.parts))
         if self.light_film is not None:
-            split = self.light_film.split(self.direct_count, global_scale, batches)
+            split = self.light_film.split(self.direct_count, global_scale, self.batches_done)
             images.update(split.images(self.light_film.names, self.h, self.w))
             images[SPLIT_KEY] = split
         return images

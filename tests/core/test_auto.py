@@ -8,7 +8,8 @@ import pytest
 
 from vpl_engine import Session, Settings, SettingsError, render
 from vpl_engine.auto import COUNTS, NOISE, PILOT_COUNTS, PILOT_ROUNDS, TIME, AutoRender
-from vpl_engine.passes import COMBINED, COMPONENTS, DIRECT
+from vpl_engine.passes import COMBINED, COMPONENTS, DIRECT, LOCAL
+from vpl_engine.plan import make_plan
 
 from test_local import open_box
 
@@ -46,6 +47,21 @@ def test_the_passes_sum_to_combined_and_refine_after_each_round(box):
     np.testing.assert_allclose(out[COMBINED][..., :3], combined, rtol=1e-6)
     assert len(partials) == len(out.report.auto.rounds) and out.report.auto.totals["local"] > 0
     assert all(0 <= f <= 1 for f, _ in partials) and partials[-1][0] == pytest.approx(1.0, abs=0.35)
+
+
+def test_each_round_takes_the_mean_of_its_own_local_batches(box):
+    # The rounds of an automatic render share one report, whose batch count runs over all
+    # of them: a round's VPL Local is still its own batches' mean, the same plan rendered
+    # again in the same render gives the same image.
+    settings = replace(AUTO, auto_samples=False, distribution="LIGHT_TRACING", aa_samples=1, num_vpls=64,
+                       vpl_passes=1, use_local=True, local_per_pixel=1)
+    with Session(box) as session:
+        session.report = session.new_report(make_plan(box, settings))
+        first = session.render_plan(session.report.plan, settings, parts=True)
+        second = session.render_plan(session.report.plan, settings, parts=True)
+    assert session.report.local_batches == 2 and first[LOCAL][..., :3].max() > 0
+    for name in COMPONENTS:
+        np.testing.assert_array_equal(second[name], first[name], err_msg=name)
 
 
 def test_halving_the_noise_threshold_halves_the_error(box):
