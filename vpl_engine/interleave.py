@@ -12,8 +12,8 @@ local VPLs, the hits of continued camera paths) take it from a hash of their pos
 import numpy as np
 
 from . import sampling
-from .lightcuts import ALL
 from .gather import position_keys
+from .lightcuts import ALL
 
 # sampling.rng index parts: the VPLs' subsets and the pixel pattern's labels.
 _SUBSETS, _PATTERN = 0, 1
