@@ -7,7 +7,7 @@
   of ALL's (plus 2e-3 for the float32 kernel), clamped and not, at diffuse and glossy
   receivers; a seed's image is the same on 1 and 2 threads.
 - The setting: 0 interleaves (4 x 4) with Denoise only; the lightcut methods never.
-- A render interleaved at equal VPLs per pixel keeps the image's energy.
+- A render interleaved over the same VPL sets keeps the image's mean (within 2%).
 """
 from dataclasses import replace
 
