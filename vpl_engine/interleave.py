@@ -49,19 +49,28 @@ def position_classes(position, count, seed, pass_index):
 def interleaved(gather, count, seed, classes=None):
     """`gather` (gather_in_pieces' arguments and result) interleaved over `count` subsets:
     each point gathers the VPLs of its subset, weighted `count`. classes(points) -> (N,)
-    int subsets of the points (default position_classes). count 1: `gather` itself."""
+    int subsets of the points (default position_classes). count 1: `gather` itself.
+    Each VPL set is dealt once per pass index, on the first call that gathers it (the
+    calls of a pass's chunks, AA samples and tile bands share its subsets)."""
     if count == 1:
         return gather
+    dealt_sets = {}     # (id of the VPL set, pass index) -> (the set, kept so the id stays its, its subsets)
+
+    def parts_of(vpl_set, pass_index):
+        key = (id(vpl_set), pass_index)
+        if key not in dealt_sets:
+            dealt = subsets(len(vpl_set), count, seed, pass_index)
+            dealt_sets[key] = vpl_set, [vpl_set.take(np.flatnonzero(dealt == subset)) for subset in range(count)]
+        return dealt_sets[key][1]
 
     def run(accel, vpl_set, points, connections, scene_radius, pass_index, cancel=None, **kwargs):
-        dealt = subsets(len(vpl_set), count, seed, pass_index)
+        parts = parts_of(vpl_set, pass_index)
         of_points = classes(points) if classes is not None else \
             position_classes(points.position, count, seed, pass_index)
         out = None
-        for subset in range(count):
+        for subset, part in enumerate(parts):
             rows = np.flatnonzero(of_points == subset)
-            light = gather(accel, vpl_set.take(np.flatnonzero(dealt == subset)), points.take(rows), connections,
-                           scene_radius, pass_index, cancel, **kwargs)
+            light = gather(accel, part, points.take(rows), connections, scene_radius, pass_index, cancel, **kwargs)
             if out is None:
                 out = np.zeros((len(points),) + light.shape[1:], light.dtype)
             out[rows] = light * count

@@ -412,7 +412,7 @@ class Render:
             film = self.light_film
             pass_split = np.zeros_like(film.glob) if film is not None else None
             gathered_vpls = glossy_paths.without_sharp(vpl_set, settings) if has_sharp else vpl_set
-            gather = pass_gather(settings, gathered_vpls, k, report)
+            gather = self.pass_gatherer(pass_gather(settings, gathered_vpls, k, report), k)
             at_hits = glossy_paths.HitGather(vpl_set, settings, k, report)
             samples = [k % plan.global_samples] if settings.interleave_passes else range(plan.global_samples)
             for s in samples:
@@ -450,20 +450,24 @@ class Render:
             report.vpls_done += len(vpl_set)
             self.step(f"VPL pass {k + 1}/{plan.vpl_passes} done", partial=True, advance=0)
 
-    def gather_pieces(self, gather, vpl_set, gbuffer, connections, pass_index):
-        """The pass's gather at `gbuffer`, its light split as the render wants it: the exact
-        gather on pieces (gather.gather_in_pieces), interleaved over the pixel pattern
-        (interleave.py); a lightcut gather spreads its own batches."""
+    def pass_gatherer(self, gather, pass_index):
+        """Pass `pass_index`'s gather (lightcuts.pass_gather's) as it runs on the G-buffer:
+        the exact gather on pieces (gather.gather_in_pieces), interleaved over the pixel
+        pattern (interleave.py); a lightcut gather spreads its own batches. Made once per
+        pass, so that its VPLs are dealt into subsets once."""
         from .lightcuts import in_pieces
         settings = self.settings
 
         def pixel_classes(points):
             return interleave.pixel_classes(self.x0 + points.pixel % self.w, self.y0 + points.pixel // self.w,
                                             settings.interleave, settings.seed, pass_index)
-        run = interleave.interleaved(in_pieces(gather), interleave.subset_count(settings), settings.seed,
-                                     pixel_classes)
+        return interleave.interleaved(in_pieces(gather), interleave.subset_count(settings), settings.seed,
+                                      pixel_classes)
+
+    def gather_pieces(self, gather, vpl_set, gbuffer, connections, pass_index):
+        """`gather` (pass_gatherer's) at `gbuffer`, its light split as the render wants it."""
         kwargs = dict(groups=self.lights.group_slots if self.by_group else 0, split=self.light_film is not None)
-        return run(self.accel, vpl_set, gbuffer, connections, self.scene.radius, pass_index, self.cancel, **kwargs)
+        return gather(self.accel, vpl_set, gbuffer, connections, self.scene.radius, pass_index, self.cancel, **kwargs)
 
     def local_stage(self):
         """plan.local_batches batches of local VPLs; each batch is a full estimate of the
