@@ -162,17 +162,21 @@ def _highest_bit(v):
     return v ^ (v >> np.uint64(1))
 
 
-def morton_split(centre):
-    """As _split, from one sort: the centres' 63-bit Morton codes (21 bits an axis, over the
-    cube bounding them) sorted once, every node splits its run of codes where their
-    highest differing bit turns on (a binary radix tree: the middle of the node's cell
-    along one axis), at the middle of the run where all codes are equal. Cheaper than
-    _split's sort per level for many emitters (VPL sets, Lin & Yuksel 2020)."""
+def morton_split(centre, classes=None):
+    """As _split, from one sort: the centres' Morton codes (21 bits an axis, over the cube
+    bounding them) sorted once, every node splits its run of codes where their highest
+    differing bit turns on (a binary radix tree: the middle of the node's cell along one
+    axis), at the middle of the run where all codes are equal. Cheaper than _split's sort
+    per level for many emitters (VPL sets, Lin & Yuksel 2020). `classes` (n,) in 0-7: the
+    top levels split the emitters by class first (20 bits an axis below them)."""
     lo = centre.min(axis=0)
     extent = max(float(np.max(centre.max(axis=0) - lo)), 1e-300)
-    cell = np.minimum(((centre - lo) / extent * (1 << 21)).astype(np.int64), (1 << 21) - 1).astype(np.uint64)
+    bits = 21 if classes is None else 20
+    cell = np.minimum(((centre - lo) / extent * (1 << bits)).astype(np.int64), (1 << bits) - 1).astype(np.uint64)
     codes = (_spread_bits(cell[:, 0]) << np.uint64(2)) | (_spread_bits(cell[:, 1]) << np.uint64(1)) \
         | _spread_bits(cell[:, 2])
+    if classes is not None:
+        codes |= np.asarray(classes, np.uint64) << np.uint64(60)
     order = np.argsort(codes, kind="stable")
     codes = codes[order]
 

@@ -12,12 +12,13 @@ of the tree:
   probabilities (LightTree.sample from the node, the same cap and BSDF factor), its
   connection (one shadow ray) divided by its probability within the node. Unbiased.
 - LIGHTCUTS (Walter et al. 2005): per point a cut refined from the root until every
-  node's error bound is under `cut_error` of the estimate, or the cut has `max_cut`
-  nodes. A node's estimate is its representative's connection (one shadow ray) times
-  the node's radiant power over the representative's, per channel; its bound is the
-  node's radiant power / pi times upper bounds over its box of the receiver's BSDF
-  (Lambert and GGX) and of the clamped G (the VPLs' cosine from the node's cone),
-  visibility 1. Each step splits every node over the threshold at once (the largest
+  node's error bound, and their root-sum-square, are under `cut_error` of the estimate,
+  or the cut has `max_cut` nodes. A node's estimate is its representative's connection
+  (one shadow ray) times the node's radiant power over the representative's, per
+  channel; its bound is the node's radiant power / pi times upper bounds over its box
+  of the receiver's BSDF (Lambert and GGX) and of the clamped G (the cosines from the
+  box's corners and the node's cone), visibility 1. Each step splits every node over
+  the threshold at once (the largest
   first where the room left under max_cut is short); the split node's representative
   is one child's, so only the other child needs a new connection. The bound holds for
   Lambert VPLs only: the others (glossy, rough glass) and rough glass receivers are
@@ -348,6 +349,22 @@ def node_bound(tree, receiver, x, n, point, node, clamp):
     towards, spread, theta_x, d_min2 = _directions(lights, x, n, point, node)
     cos_x = np.cos(np.clip(theta_x - spread, 0.0, 0.5 * np.pi))
     cos_y = np.cos(np.clip(_angle(lights.axis[node], -towards) - lights.theta_o[node] - spread, 0.0, 0.5 * np.pi))
+    # The cosines' bounds from the box too: a cosine is a height over a plane divided by
+    # the distance, and the height, linear, is largest at a corner of the box. Tighter
+    # than the bounding sphere's for flat clusters near the receiver's plane (the 24x18
+    # Cornell box: 2-8% fewer nodes per point, as many points within cut_error or more).
+    d_min = np.sqrt(d_min2)
+    xp, centre, half = x[point], lights._centre[node], 0.5 * (lights.hi[node] - lights.lo[node])
+    outside = d_min > 0
+    height_x = _dot(n[point], centre - xp) + _dot(np.abs(n[point]), half)
+    cos_x = np.where(outside, np.minimum(cos_x, np.maximum(height_x, 0.0) / np.where(outside, d_min, 1.0)), cos_x)
+    # The VPLs' normals are within theta_o of the cone's axis a: m.v <= a.v + |v| slack.
+    theta_o = np.minimum(lights.theta_o[node], 0.5 * np.pi)
+    slack = np.sin(theta_o) + 1.0 - np.cos(theta_o)
+    axis = lights.axis[node]
+    height_y = _dot(axis, xp - centre) + _dot(np.abs(axis), half)
+    cos_y = np.where(outside, np.minimum(cos_y, np.maximum(height_y, 0.0) / np.where(outside, d_min, 1.0) + slack),
+                     cos_y)
     geometry = np.minimum(clamp, np.divide(cos_x * cos_y, d_min2, out=np.full(len(node), np.inf), where=d_min2 > 0))
     bound = tree.radiant[node] / np.pi * receiver_bound(receiver, point, towards, spread, theta_x) * geometry[:, None]
     return np.where((lights.left[node] >= 0)[:, None], bound, 0.0)
@@ -376,10 +393,24 @@ def _lightcut(gatherer, job, tree, entry_of, rows):
     value[:, 0], rays = _connect(job, rows, entry_of[tree.representative[root]])
     estimate[:, 0] = _scaled(tree, root, value[:, 0])
     bound[:, 0] = node_bound(tree, receiver, x, n, every, root, job.bound).mean(axis=1)
+    # Walter et al. bound each node's error, not the point's: with that alone 28% of the
+    # 24x18 Cornell box's points were off by more than cut_error. The nodes' estimates are
+    # unbiased (representatives drawn by weight) and independent, each error in a range
+    # as wide as its bound, so the point's standard deviation is at most half the bounds'
+    # root-sum-square: while that is over cut_error x the estimate, the point's share of
+    # it a node's bound must be under halves (0.5% of the points off by more).
+    share = np.ones(count)
     active = every
     while len(active):
         b = bound[active]
-        violating = b > cut_error * estimate[active].sum(axis=1).mean(axis=1)[:, None]
+        target = cut_error * estimate[active].sum(axis=1).mean(axis=1)
+        spread = np.sqrt(np.sum(np.square(b), axis=1)) > target
+        violating = b > (target * share[active])[:, None]
+        tighten = np.flatnonzero(spread & ~violating.any(axis=1))
+        while len(tighten):
+            share[active[tighten]] *= 0.5
+            violating[tighten] = b[tighten] > (target * share[active])[tighten, None]
+            tighten = tighten[~violating[tighten].any(axis=1)]
         room = max_cut - size[active]
         over = np.flatnonzero(violating.sum(axis=1) > room)
         if len(over):

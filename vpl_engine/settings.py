@@ -60,7 +60,7 @@ FIELDS = {
     "interleave_size": Field(0, 0, 16, "Interleaved sampling (with the ALL method): each VPL pass's VPLs are dealt into size x size subsets and each pixel of a size x size block gathers its own subset (weighted by their number), so a pass holds that many times the VPLs at the same gather cost: few VPLs' smooth blotches, which no denoiser removes, become noise between neighbouring pixels, which it does. 1 = every point gathers every VPL (the least error undenoised); 0 = automatic: 4 with Denoise, else 1"),
     "stochastic_cut": Field(64, 1, 4096, "Stochastic lightcuts: nodes of each point's cut, one VPL (and one shadow ray) each"),
     "max_cut": Field(1000, 1, 100_000, "Lightcuts: the most nodes of a point's cut (shadow rays per point)"),
-    "cut_error": Field(0.02, 0.0001, 1.0, "Lightcuts: refine a point's cut until every node's error bound is under this fraction of its estimate (Walter et al.'s 2%)"),
+    "cut_error": Field(0.02, 0.0001, 1.0, "Lightcuts: refine a point's cut until every node's error bound, and their root-sum-square, are under this fraction of its estimate (Walter et al.'s 2%)"),
     "clamp": Field(0.1, 0.0, 100.0, "Scale-free clamp: the geometry term is capped at 1/(clamp * scene radius)^2. 0 disables clamping, larger values clamp more"),
     "progressive_clamp": Field(False, description="Relax the clamp over VPL passes (bound grows as pass^0.66) so the image converges to the unclamped one"),
     "use_vsl": Field(False, description="Shade with virtual spherical lights instead of clamping, for glossy scenes"),

@@ -4,7 +4,7 @@ The VPLs are the emitters of a light_tree.LightTree, so they share its node boun
 summed intensity, orientation cone), its bottom-up merge and its importance; its
 topology comes from light_tree.morton_split (one sort of the VPLs' Morton codes, then
 top-down one level at a time: profiled at 109k VPLs, 0.06 s where the emitters' split,
-which sorts every level, takes 0.6 s). Each VPL is a point emitter whose intensity is its weight, the channel mean of
+which sorts every level, takes 0.6 s), the VPLs parted by facing first (normal_class). Each VPL is a point emitter whose intensity is its weight, the channel mean of
 its radiant power (its power times its albedo at its incoming direction,
 bsdf.feature_albedos), and whose cone is its normal with a cosine's spread (theta_o 0,
 theta_e pi/2); a rough glass VPL, which sends light to both sides, the whole sphere
@@ -27,6 +27,13 @@ ALBEDO_FLOOR = 1e-3
 # section 18: 32 made the Cornell box's gathers 1.4-2.1x faster, 64 the area-lights
 # room's 1.1-1.2x more, at about the same rel-MSE x time).
 FLAT_BELOW = 64
+
+
+def normal_class(normal, glass):
+    """(n,) 0-5 the axis and sign nearest each unit normal, 6 for rough glass (both sides)."""
+    axis = np.argmax(np.abs(normal), axis=1)
+    negative = normal[np.arange(len(normal)), axis] < 0
+    return np.where(glass, 6, 2 * axis + negative)
 
 
 class VPLTree:
@@ -55,9 +62,11 @@ class VPLTree:
         radiant = vpl_set.power[vpls].astype(np.float64) * np.maximum(albedo, ALBEDO_FLOOR)
         n = len(vpls)
         glass = bsdf.has_rough_glass(params)
+        facing = normal_class(normal, glass)
         self.lights = tree = LightTree(position, position, radiant.mean(axis=1), normal,
                                        np.where(glass, np.pi, 0.0), np.full(n, 0.5 * np.pi), np.zeros(n, bool),
-                                       np.zeros(n, bool), split=morton_split, flat_below=FLAT_BELOW)
+                                       np.zeros(n, bool), split=lambda centre: morton_split(centre, facing),
+                                       flat_below=FLAT_BELOW)
         leaf = tree.left < 0
         m = len(tree.left)
         self.vpl = np.where(leaf, vpls[np.maximum(tree.leaf_emitter, 0)], -1)

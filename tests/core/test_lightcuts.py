@@ -2,7 +2,7 @@
 gather (gather.gather, the ALL method).
 
 - Tree: every inner node's radiant power and weight are its children's sums, its box and
-  cone bound theirs, every VPL is one leaf; a node's representative is one of its VPLs,
+  cone bound theirs, every VPL is one leaf, VPLs facing opposite ways part at the top; a node's representative is one of its VPLs,
   drawn in proportion to their weights.
 - STOCHASTIC_LIGHTCUTS is unbiased: with cuts of 16 nodes, over 64 seeds (256 at rough
   glass receivers, whose estimates are heavy-tailed) the mean of each of 8
@@ -10,9 +10,8 @@ gather (gather.gather, the ALL method).
   ALL) of ALL's, per channel, clamped and not, at diffuse, glossy (layered, bumped) and
   rough glass receivers (and rough glass VPLs).
 - LIGHTCUTS: its node bounds hold (every node's bound >= the exact sum of its VPLs'
-  connections, at diffuse and glossy receivers); its error against ALL per point
-  (quantiles: Walter et al.'s criterion bounds each node's error, not their sum); its
-  cuts stop at max_cut.
+  connections, at diffuse and glossy receivers); 99% of the points within cut_error of
+  ALL; its cuts stop at max_cut.
 """
 from dataclasses import replace
 from pathlib import Path
@@ -91,6 +90,26 @@ def test_tree_nodes_bound_their_children(n, coincident):
     # Glass VPLs light the whole sphere, the others their hemisphere.
     glass = bsdf.has_rough_glass(vpls.params)[tree.vpl[leaf]]
     np.testing.assert_array_equal(lights.theta_o[leaf], np.where(glass, np.pi, 0.0))
+
+
+def test_tree_keeps_vpls_of_opposite_facings_apart():
+    # A ceiling and the back of a lamp 1 mm below it: mixed, their nodes' cones would
+    # be the whole hemisphere sideways, and their bounds would never fall.
+    rng = np.random.default_rng(1)
+    n = 64
+    position = np.concatenate([np.c_[rng.uniform(0, 1, (n, 2)), np.full(n, 1.0)],
+                               np.c_[rng.uniform(0, 1, (n, 2)), np.full(n, 0.999)]])
+    vpls = synthetic_vpls(position, rng)
+    vpls.normal[:n], vpls.normal[n:] = (0, 0, -1), (0, 0, 1)
+    tree = VPLTree(vpls, np.arange(2 * n), seed=0, pass_index=0)
+    lights = tree.lights
+    down = np.isin(np.arange(2 * n), np.arange(n))
+    root_children = [tree.left[0], tree.left[0] + 1]
+    for child in root_children:
+        first, count = lights._first[child], lights._count[child]
+        facing = down[lights.leaf_emitter[lights._leaf_node[lights._order[first:first + count]]]]
+        assert facing.all() or not facing.any()
+        assert lights.theta_o[child] == 0.0
 
 
 def test_representative_probability_is_the_weight_share():
@@ -259,15 +278,11 @@ def test_lightcuts_error_against_all(glossy):
         estimate = pass_gather(settings, vpls, 0, report)(accel, vpls, points, connections, scene.radius, 0)
     lit = exact.mean(axis=1) > 1e-3 * exact.mean()
     error = np.abs(estimate.mean(axis=1) - exact.mean(axis=1))[lit] / exact.mean(axis=1)[lit]
-    # Walter et al.'s criterion bounds each node's error by cut_error of the estimate, not
-    # their sum, so a point's error may exceed cut_error (partly occluded clusters whose
-    # representatives are all seen, or all hidden). Measured (24x18 Cornell box, 1926
-    # VPLs, 644 nodes per point): quantiles 50/90/99% of 0.8/2.1/3.1%, 87% of the points
-    # within cut_error; with glossy VPLs (gathered by ALL) 0.1/0.4/0.7%, all within.
-    # Asserted with some room:
-    assert np.median(error) <= 0.5 * settings.cut_error
-    assert np.quantile(error, 0.9) <= 1.5 * settings.cut_error
-    assert np.quantile(error, 0.99) <= 2.5 * settings.cut_error
+    # Measured (24x18 Cornell box, 1926 VPLs): 99.5% of the points within cut_error, 797
+    # nodes per point; with glossy VPLs (gathered by ALL) all of them. Walter et al.'s
+    # criterion alone (each node's bound under cut_error, not their root-sum-square):
+    # 72% within, 327 nodes per point.
+    assert np.mean(error <= settings.cut_error) >= 0.99
     assert report.cut_nodes <= settings.max_cut * report.cut_points
     assert report.cut_nodes < 0.5 * report.cut_points * len(vpls)
     assert any("glossy and rough glass VPLs" in w for w in report.warnings) == glossy
