@@ -25,7 +25,7 @@ What depends on what:
 """
 import numpy as np
 
-from . import interleave
+from . import blas, interleave
 from .accel import Accel, Layer
 from .changes import Changes
 from .cutouts import Cutouts
@@ -166,17 +166,19 @@ class Session:
         full brightness. `self.report` is the report being filled in meanwhile. Raises
         ResourceError before any work if the render cannot fit its memory budget."""
         settings = Settings() if settings is None else settings
-        if settings.auto_samples or settings.distribution == "AUTO" or settings.time_limit > 0:
-            from .auto import AutoRender
-            result = AutoRender(self, settings, progress, cancel, data_passes, mist).run()
-        else:
-            self.report = self.new_report(make_plan(self.scene, settings, self.kept_vpl_bytes, data_passes, mist))
-            images = self.render_plan(self.report.plan, settings, progress, cancel)
-            images.pop(SPLIT_KEY, None)   # the light passes' parts, for combining rounds
-            result = RenderResult(images, self.report)
-        if settings.use_denoising:
-            from .denoise import finish
-            finish(result, data_passes, oidn_folders, settings.thread_count, interleave.subset_count(settings) > 1)
+        with blas.single_threaded():
+            if settings.auto_samples or settings.distribution == "AUTO" or settings.time_limit > 0:
+                from .auto import AutoRender
+                result = AutoRender(self, settings, progress, cancel, data_passes, mist).run()
+            else:
+                self.report = self.new_report(make_plan(self.scene, settings, self.kept_vpl_bytes, data_passes, mist))
+                images = self.render_plan(self.report.plan, settings, progress, cancel)
+                images.pop(SPLIT_KEY, None)   # the light passes' parts, for combining rounds
+                result = RenderResult(images, self.report)
+            if settings.use_denoising:
+                from .denoise import finish
+                finish(result, data_passes, oidn_folders, settings.thread_count,
+                       interleave.subset_count(settings) > 1)
         return result
 
     def new_report(self, plan):
