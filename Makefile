@@ -118,3 +118,14 @@ bench-hd: setup
 .PHONY: bench-defaults
 bench-defaults: setup
 	$(VENV)/bin/python bench/run.py --defaults $(if $(SUBSET),--subset) $(SCENES)
+
+# The global gather's methods: one gather against the VPL count, 1k to 1M VPLs
+# (bench/lightcuts.py; results in bench/results/lightcuts.md), about 15 min on 2 cores;
+# whole renders of every benchmark scene at a quarter size by each method at equal time
+# (bench/methods.py; results in bench/results/methods.md), about 40 min.
+.PHONY: bench-lightcuts bench-methods
+bench-lightcuts: setup
+	$(VENV)/bin/python bench/lightcuts.py
+
+bench-methods: setup
+	$(VENV)/bin/python bench/methods.py $(SCENES)

@@ -400,13 +400,19 @@ def _lightcut(gatherer, job, tree, entry_of, rows):
     # root-sum-square: while that is over cut_error x the estimate, the point's share of
     # it a node's bound must be under halves (0.5% of the points off by more).
     share = np.ones(count)
+    # Per point, the estimate's channel mean and the bounds' sum of squares, kept up to
+    # date split by split (summing the cut's columns every step was a third of the time).
+    total, squares = estimate[:, 0].mean(axis=1), np.square(bound[:, 0])
     active = every
     while len(active):
-        b = bound[active]
-        target = cut_error * estimate[active].sum(axis=1).mean(axis=1)
-        spread = np.sqrt(np.sum(np.square(b), axis=1)) > target
+        width = int(size[active].max())
+        b = bound[active, :width]
+        target = cut_error * total[active]
+        spread = np.sqrt(np.maximum(squares[active], 0.0)) > target
         violating = b > (target * share[active])[:, None]
-        tighten = np.flatnonzero(spread & ~violating.any(axis=1))
+        # (A point whose nodes are all leaves has nothing left to split, whatever the
+        # rounding left in its running sum of squares.)
+        tighten = np.flatnonzero(spread & ~violating.any(axis=1) & (b.max(axis=1) > 0))
         while len(tighten):
             share[active[tighten]] *= 0.5
             violating[tighten] = b[tighten] > (target * share[active])[tighten, None]
@@ -417,7 +423,7 @@ def _lightcut(gatherer, job, tree, entry_of, rows):
             # Not room for all: the largest bounds split.
             order = np.argsort(np.where(violating[over], -b[over], np.inf), axis=1, kind="stable")
             rank = np.empty_like(order)
-            np.put_along_axis(rank, order, np.arange(max_cut)[None, :], axis=1)
+            np.put_along_axis(rank, order, np.arange(width)[None, :], axis=1)
             violating[over] &= rank < room[over, None]
         splits = violating.sum(axis=1)
         go = np.flatnonzero(splits > 0)
@@ -433,6 +439,7 @@ def _lightcut(gatherer, job, tree, entry_of, rows):
         slot = size[p] + np.arange(len(p)) - np.repeat(np.cumsum(splits) - splits, splits)
         fresh_value, traced = _connect(job, rows[p], entry_of[tree.representative[fresh]])
         rays += traced
+        before, before_bound = estimate[p, j].mean(axis=1), bound[p, j]
         cut[p, j], cut[p, slot] = kept, fresh
         value[p, slot] = fresh_value
         estimate[p, j] = _scaled(tree, kept, value[p, j])
@@ -440,5 +447,7 @@ def _lightcut(gatherer, job, tree, entry_of, rows):
         both = node_bound(tree, receiver, x, n, np.concatenate([p, p]), np.concatenate([kept, fresh]),
                           job.bound).mean(axis=1)
         bound[p, j], bound[p, slot] = both[:len(p)], both[len(p):]
+        np.add.at(total, p, estimate[p, j].mean(axis=1) + estimate[p, slot].mean(axis=1) - before)
+        np.add.at(squares, p, np.square(both[:len(p)]) + np.square(both[len(p):]) - np.square(before_bound))
         size[active] += splits
     return estimate.sum(axis=1), int(size.sum()), rays

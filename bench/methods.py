@@ -1,0 +1,146 @@
+"""The global gather's methods at equal time on the benchmark scenes: ALL,
+STOCHASTIC_LIGHTCUTS and LIGHTCUTS (vpl_engine/lightcuts.py), whole renders against
+Cycles' references.
+
+    .venv/bin/python bench/methods.py [SCENE[@WxH] ...] [--scale 0.25] [--ref-spp 4096] [--quick]
+
+Each scene (bench/scenes.py's DEFAULT_SCENES at --scale of their sizes) is rendered by
+bench/job.py as run.py renders ours (run.with_counts: automatic samples off, AA_SAMPLES AA
+samples, one VPL pass per AA sample, light-traced VPLs, local VPLs on), once per method
+and light-path count of the method's ladder (PATHS: ALL's cost grows with points x VPLs,
+the cuts' with points x log VPLs, so theirs goes further; LIGHTCUTS' ladder is shorter, each of
+its renders taking half a minute at the default scale). Each render's wall time
+and rel-MSE against the scene's cached Cycles reference (run.reference, the bench's box
+filter, 4 bounces) give the method's rel-MSE at the equal times TIMES, interpolated
+log-log between its renders (none outside them), and the best lightcut method's against
+ALL's (issue #22's target: at least 2x lower).
+
+Writes bench/results/methods.md and .json.
+"""
+import argparse
+import datetime
+import json
+import os
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+BENCH = Path(__file__).resolve().parent
+sys.path.insert(0, str(BENCH))
+
+import run  # noqa: E402
+import scenes  # noqa: E402
+
+OUT = BENCH / "results"
+AA_SAMPLES = 2
+LOCAL_BATCHES = 1
+BASE = {"distribution": "LIGHT_TRACING", "use_local": True, "seed": 7}
+METHODS = ("ALL", "STOCHASTIC_LIGHTCUTS", "LIGHTCUTS")
+PATHS = {"ALL": (250, 1000, 4000, 16000, 64000),
+         "STOCHASTIC_LIGHTCUTS": (1000, 8000, 64000, 512000),
+         "LIGHTCUTS": (1000, 8000, 64000)}
+QUICK_PATHS = {"ALL": (250, 1000), "STOCHASTIC_LIGHTCUTS": (1000, 8000), "LIGHTCUTS": (1000, 8000)}
+TIMES = (2.0, 5.0, 10.0, 30.0, 60.0)
+TARGET = 2.0
+
+
+def at_time(runs, t):
+    """rel-MSE interpolated log-log at wall time t between the runs, None outside them."""
+    times = np.array([r["seconds"] for r in runs])
+    errors = np.array([r["rel_mse"] for r in runs])
+    order = np.argsort(times)
+    lt, le = np.log(times[order]), np.log(errors[order])
+    if len(lt) < 2 or not lt[0] <= np.log(t) <= lt[-1]:
+        return None
+    return float(np.exp(np.interp(np.log(t), lt, le)))
+
+
+def bench_scene(spec, args, workdir):
+    ref_image, ref_meta, ref_path = run.reference(spec, args, workdir)
+    out = {"name": spec.name, "width": spec.width, "height": spec.height, "reference": ref_meta, "runs": []}
+    for method in METHODS:
+        for paths in args.paths[method]:
+            settings = run.with_counts(BASE, AA_SAMPLES, paths, LOCAL_BATCHES, global_method=method)
+            tag = f"{spec.name}_{method}_{paths}"
+            stats, image, _ = run.run_job(run.base_job(spec, args, "vpl", settings=settings), workdir, tag)
+            values, _ = run.metrics.evaluate(image, ref_image)
+            info = stats["core_info"]
+            entry = {"method": method, "paths": paths, "vpls": info["vpls_total"], "seconds": stats["render_seconds"],
+                     "cpu_seconds": stats["cpu_seconds"], "peak_rss_mb": stats["peak_rss_mb"],
+                     "stage_seconds": info["stage_seconds"], **values}
+            out["runs"].append(entry)
+            run.log(f"  {method:22s} {paths:8d} paths {entry['vpls']:9d} VPLs  {entry['seconds']:7.2f} s  "
+                    f"rel-MSE {entry['rel_mse']:.5f}  FLIP {entry['flip']:.4f}")
+    out["at_time"] = {}
+    for t in TIMES:
+        row = {m: at_time([r for r in out["runs"] if r["method"] == m], t) for m in METHODS}
+        cuts = [row[m] for m in METHODS[1:] if row[m] is not None]
+        row["ratio"] = row["ALL"] / min(cuts) if cuts and row["ALL"] is not None else None
+        out["at_time"][str(t)] = row
+    return out
+
+
+def fmt(x, digits=3):
+    return "-" if x is None else f"{x:.{digits}g}"
+
+
+def write(results, args, started):
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "methods.json").write_text(json.dumps(results, indent=1))
+    lines = ["# Global gather methods at equal time on the benchmark scenes", "",
+             f"`.venv/bin/python bench/methods.py` on {started:%Y-%m-%dT%H:%M:%S} ({platform.machine()}, "
+             f"{os.cpu_count()} cores, shared machine: timings can be off by tens of percent; load average "
+             f"{os.getloadavg()[0]:.2f} at the end): each scene at {args.scale:g} x its benchmark size, our engine "
+             f"through bench/job.py (Blender), automatic samples off, {AA_SAMPLES} AA samples with one VPL pass each, "
+             f"light-traced VPLs, {LOCAL_BATCHES} local batch, {args.threads} threads, the method's default cut "
+             f"settings; rel-MSE against Cycles at {args.ref_spp} spp (its own rel-MSE in each heading). Each "
+             f"method renders a ladder of light-path counts; its rel-MSE at a wall time is interpolated log-log "
+             f"between them ('-' outside). *ALL / best cut*: ALL's rel-MSE over the lower of the two lightcut "
+             f"methods' (target >= {TARGET:g}).", ""]
+    met, cases = 0, 0
+    for scene in results:
+        lines += [f"## {scene['name']} ({scene['width']}x{scene['height']}, reference's own rel-MSE "
+                  f"{scene['reference']['rel_mse_self']:.2g})", "",
+                  "| method | light paths | VPLs | seconds | rel-MSE | FLIP | global stage [s] |",
+                  "|---|---:|---:|---:|---:|---:|---:|"]
+        for r in scene["runs"]:
+            lines.append(f"| {r['method']} | {r['paths']:,} | {r['vpls']:,} | {r['seconds']:.1f} | "
+                         f"{r['rel_mse']:.4g} | {r['flip']:.4f} | {r['stage_seconds'].get('global', 0.0):.1f} |")
+        lines += ["", "| seconds | " + " | ".join(METHODS) + " | ALL / best cut |",
+                  "|---:|" + "---:|" * (len(METHODS) + 1)]
+        for t, row in scene["at_time"].items():
+            lines.append(f"| {float(t):g} | " + " | ".join(fmt(row[m]) for m in METHODS) + f" | {fmt(row['ratio'])} |")
+            if row["ratio"] is not None:
+                cases += 1
+                met += row["ratio"] >= TARGET
+        lines.append("")
+    lines.insert(4, f"Target (the best lightcut method's rel-MSE at least {TARGET:g}x below ALL's at equal time) met "
+                    f"in {met} of {cases} measured cases.\n")
+    (OUT / "methods.md").write_text("\n".join(lines) + "\n")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("scenes", nargs="*", help="scene files (.blend or examples/*.py), optionally @WxH")
+    parser.add_argument("--scale", type=float, default=0.25, help="resolution factor of the scenes' sizes")
+    parser.add_argument("--ref-spp", type=int, default=4096, help="reference samples per pixel")
+    parser.add_argument("--quick", action="store_true", help="two path counts a method, results not written")
+    parser.add_argument("--work", type=Path, default=BENCH / "work" / "methods", help="renders (EXR, logs)")
+    args = parser.parse_args()
+    args.bounces, args.threads = 4, 2
+    args.paths = QUICK_PATHS if args.quick else PATHS
+    texts = args.scenes or scenes.DEFAULT_SCENES
+    specs = [scenes.resolve(scenes.parse_spec(t).scaled(args.scale)) for t in texts]
+    started = datetime.datetime.now()
+    results = []
+    for spec in specs:
+        run.log(f"scene {spec.name} {spec.width}x{spec.height}")
+        results.append(bench_scene(spec, args, args.work / spec.name))
+        if not args.quick:
+            write(results, args, started)
+
+
+if __name__ == "__main__":
+    main()
