@@ -5,15 +5,14 @@ Cycles' references.
     .venv/bin/python bench/methods.py [SCENE[@WxH] ...] [--scale 0.25] [--ref-spp 4096] [--quick]
 
 Each scene (bench/scenes.py's DEFAULT_SCENES at --scale of their sizes) is rendered by
-bench/job.py as run.py renders ours (run.with_counts: automatic samples off, AA_SAMPLES AA
-samples, one VPL pass per AA sample, light-traced VPLs, local VPLs on), once per method
-and light-path count of the method's ladder (PATHS: ALL's cost grows with points x VPLs,
-the cuts' with points x log VPLs, so theirs goes further; LIGHTCUTS' ladder is shorter, each of
-its renders taking half a minute at the default scale). Each render's wall time
-and rel-MSE against the scene's cached Cycles reference (run.reference, the bench's box
-filter, 4 bounces) give the method's rel-MSE at the equal times TIMES, interpolated
-log-log between its renders (none outside them), and the best lightcut method's against
-ALL's (issue #22's target: at least 2x lower).
+bench/job.py as run.py renders ours (run.with_counts: automatic samples off, one VPL pass
+per AA sample, gathered by that sample alone (interleave_passes), light-traced VPLs,
+local VPLs on), by each method with PATHS_PER_PASS light paths a pass, over a ladder of
+AA samples (AA_LADDER), so that direct light, the VPLs and the local VPLs all refine as
+the time grows. Each render's wall time and rel-MSE against the scene's cached Cycles
+reference (run.reference, the bench's box filter, 4 bounces) give the method's rel-MSE
+at the equal times TIMES, interpolated log-log between its renders (none outside them),
+and ALL's over the best lightcut method's (issue #22's target: at least 2).
 
 Writes bench/results/methods.md and .json.
 """
@@ -34,14 +33,16 @@ import run  # noqa: E402
 import scenes  # noqa: E402
 
 OUT = BENCH / "results"
-AA_SAMPLES = 2
 LOCAL_BATCHES = 1
-BASE = {"distribution": "LIGHT_TRACING", "use_local": True, "seed": 7}
+BASE = {"distribution": "LIGHT_TRACING", "interleave_passes": True, "use_local": True, "seed": 7}
 METHODS = ("ALL", "STOCHASTIC_LIGHTCUTS", "LIGHTCUTS")
-PATHS = {"ALL": (250, 1000, 4000, 16000, 64000),
-         "STOCHASTIC_LIGHTCUTS": (1000, 8000, 64000, 512000),
-         "LIGHTCUTS": (1000, 8000, 64000)}
-QUICK_PATHS = {"ALL": (250, 1000), "STOCHASTIC_LIGHTCUTS": (1000, 8000), "LIGHTCUTS": (1000, 8000)}
+# Light paths of each VPL pass (one an AA sample): ALL's cost grows with points x VPLs, so
+# it takes few; the cuts' grows with points x log VPLs, so theirs take many.
+PATHS_PER_PASS = {"ALL": 1000, "STOCHASTIC_LIGHTCUTS": 16000, "LIGHTCUTS": 16000}
+# Each method's renders: AA samples (and VPL passes), so that every component's error falls
+# as the time grows. LIGHTCUTS' ladder is shorter: an AA sample of it takes ~15 s here.
+AA_LADDER = {"ALL": (1, 2, 4, 8, 16), "STOCHASTIC_LIGHTCUTS": (1, 2, 4, 8, 16), "LIGHTCUTS": (1, 2, 4)}
+QUICK_LADDER = {"ALL": (1, 2), "STOCHASTIC_LIGHTCUTS": (1, 2), "LIGHTCUTS": (1,)}
 TIMES = (2.0, 5.0, 10.0, 30.0, 60.0)
 TARGET = 2.0
 
@@ -61,17 +62,19 @@ def bench_scene(spec, args, workdir):
     ref_image, ref_meta, ref_path = run.reference(spec, args, workdir)
     out = {"name": spec.name, "width": spec.width, "height": spec.height, "reference": ref_meta, "runs": []}
     for method in METHODS:
-        for paths in args.paths[method]:
-            settings = run.with_counts(BASE, AA_SAMPLES, paths, LOCAL_BATCHES, global_method=method)
-            tag = f"{spec.name}_{method}_{paths}"
+        for aa in args.ladder[method]:
+            paths = aa * PATHS_PER_PASS[method]
+            settings = run.with_counts(BASE, aa, paths, LOCAL_BATCHES, global_method=method)
+            tag = f"{spec.name}_{method}_{aa}"
             stats, image, _ = run.run_job(run.base_job(spec, args, "vpl", settings=settings), workdir, tag)
             values, _ = run.metrics.evaluate(image, ref_image)
             info = stats["core_info"]
-            entry = {"method": method, "paths": paths, "vpls": info["vpls_total"], "seconds": stats["render_seconds"],
+            entry = {"method": method, "aa_samples": aa, "paths": paths, "vpls": info["vpls_total"],
+                     "seconds": stats["render_seconds"],
                      "cpu_seconds": stats["cpu_seconds"], "peak_rss_mb": stats["peak_rss_mb"],
                      "stage_seconds": info["stage_seconds"], **values}
             out["runs"].append(entry)
-            run.log(f"  {method:22s} {paths:8d} paths {entry['vpls']:9d} VPLs  {entry['seconds']:7.2f} s  "
+            run.log(f"  {method:22s} {aa:3d} AA {paths:8d} paths {entry['vpls']:9d} VPLs  {entry['seconds']:7.2f} s  "
                     f"rel-MSE {entry['rel_mse']:.5f}  FLIP {entry['flip']:.4f}")
     out["at_time"] = {}
     for t in TIMES:
@@ -93,20 +96,21 @@ def write(results, args, started):
              f"`.venv/bin/python bench/methods.py` on {started:%Y-%m-%dT%H:%M:%S} ({platform.machine()}, "
              f"{os.cpu_count()} cores, shared machine: timings can be off by tens of percent; load average "
              f"{os.getloadavg()[0]:.2f} at the end): each scene at {args.scale:g} x its benchmark size, our engine "
-             f"through bench/job.py (Blender), automatic samples off, {AA_SAMPLES} AA samples with one VPL pass each, "
-             f"light-traced VPLs, {LOCAL_BATCHES} local batch, {args.threads} threads, the method's default cut "
-             f"settings; rel-MSE against Cycles at {args.ref_spp} spp (its own rel-MSE in each heading). Each "
-             f"method renders a ladder of light-path counts; its rel-MSE at a wall time is interpolated log-log "
-             f"between them ('-' outside). *ALL / best cut*: ALL's rel-MSE over the lower of the two lightcut "
+             f"through bench/job.py (Blender), automatic samples off, light-traced VPLs in one pass per AA sample "
+             f"of {', '.join(f'{PATHS_PER_PASS[m]:,} light paths by {m}' for m in METHODS)}, {LOCAL_BATCHES} local "
+             f"batch, {args.threads} threads, the methods' default cut settings; rel-MSE against Cycles at "
+             f"{args.ref_spp} spp (its own rel-MSE in each heading). Each method renders a ladder of AA samples "
+             f"({', '.join(f'{m} ' + '/'.join(map(str, AA_LADDER[m])) for m in METHODS)}), so every component "
+             f"refines with the time; its rel-MSE at a wall time is interpolated log-log between them ('-' outside). *ALL / best cut*: ALL's rel-MSE over the lower of the two lightcut "
              f"methods' (target >= {TARGET:g}).", ""]
     met, cases = 0, 0
     for scene in results:
         lines += [f"## {scene['name']} ({scene['width']}x{scene['height']}, reference's own rel-MSE "
                   f"{scene['reference']['rel_mse_self']:.2g})", "",
-                  "| method | light paths | VPLs | seconds | rel-MSE | FLIP | global stage [s] |",
-                  "|---|---:|---:|---:|---:|---:|---:|"]
+                  "| method | AA samples | light paths | VPLs | seconds | rel-MSE | FLIP | global stage [s] |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for r in scene["runs"]:
-            lines.append(f"| {r['method']} | {r['paths']:,} | {r['vpls']:,} | {r['seconds']:.1f} | "
+            lines.append(f"| {r['method']} | {r['aa_samples']} | {r['paths']:,} | {r['vpls']:,} | {r['seconds']:.1f} | "
                          f"{r['rel_mse']:.4g} | {r['flip']:.4f} | {r['stage_seconds'].get('global', 0.0):.1f} |")
         lines += ["", "| seconds | " + " | ".join(METHODS) + " | ALL / best cut |",
                   "|---:|" + "---:|" * (len(METHODS) + 1)]
@@ -130,7 +134,7 @@ def main():
     parser.add_argument("--work", type=Path, default=BENCH / "work" / "methods", help="renders (EXR, logs)")
     args = parser.parse_args()
     args.bounces, args.threads = 4, 2
-    args.paths = QUICK_PATHS if args.quick else PATHS
+    args.ladder = QUICK_LADDER if args.quick else AA_LADDER
     texts = args.scenes or scenes.DEFAULT_SCENES
     specs = [scenes.resolve(scenes.parse_spec(t).scaled(args.scale)) for t in texts]
     started = datetime.datetime.now()
