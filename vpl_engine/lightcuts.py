@@ -15,14 +15,13 @@ of the tree:
   node's error bound, and their root-sum-square, are under `cut_error` of the estimate,
   or the cut has `max_cut` nodes. A node's estimate is its representative's connection
   (one shadow ray) times the node's radiant power over the representative's, per
-  channel; its bound is the node's radiant power / pi times upper bounds over its box
-  of the receiver's BSDF (Lambert and GGX) and of the clamped G (the cosines from the
-  box's corners and the node's cone), visibility 1. Each step splits every node over
-  the threshold at once (the largest
-  first where the room left under max_cut is short); the split node's representative
-  is one child's, so only the other child needs a new connection. The bound holds for
-  Lambert VPLs only: the others (glossy, rough glass) and rough glass receivers are
-  gathered by gather.gather and added.
+  channel; its bound is the node's radiant power / pi times upper bounds over its box of
+  the receiver's BSDF (Lambert and GGX) and of the clamped G (the cosines from the box's
+  corners and the node's cone), visibility 1. Each step splits every node over the
+  threshold at once (the largest first where the room left under max_cut is short); the
+  split node's representative is one child's, so only the other child needs a new
+  connection. The bound holds for Lambert VPLs only: the others (glossy, rough glass)
+  and rough glass receivers are gathered by gather.gather and added.
 
 A point and a VPL are connected exactly as the gather does (_Gather.pair_bsdf at both
 ends, the same clamp, shadow rays between the ends moved off their surfaces). The VPL

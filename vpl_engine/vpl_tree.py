@@ -4,14 +4,15 @@ The VPLs are the emitters of a light_tree.LightTree, so they share its node boun
 summed intensity, orientation cone), its bottom-up merge and its importance; its
 topology comes from light_tree.morton_split (one sort of the VPLs' Morton codes, then
 top-down one level at a time: profiled at 109k VPLs, 0.06 s where the emitters' split,
-which sorts every level, takes 0.6 s), the VPLs parted by facing first (normal_class). Each VPL is a point emitter whose intensity is its weight, the channel mean of
-its radiant power (its power times its albedo at its incoming direction,
+which sorts every level, takes 0.6 s), the VPLs parted by facing first (normal_class).
+Each VPL is a point emitter whose intensity is its weight, the channel mean of its
+radiant power (its power times its albedo at its incoming direction,
 bsdf.feature_albedos), and whose cone is its normal with a cosine's spread (theta_o 0,
 theta_e pi/2); a rough glass VPL, which sends light to both sides, the whole sphere
 (theta_o pi). On top of the LightTree each node holds the per-channel radiant power of
 its VPLs and a representative VPL (Walter et al. 2005), chosen bottom-up: a node takes
-its left child's representative with probability (the left child's weight / its own),
-so a VPL represents a node with probability (its weight / the node's).
+its left child's representative with probability (the left child's weight / its own), so
+a VPL represents a node with probability (its weight / the node's).
 """
 import numpy as np
 
