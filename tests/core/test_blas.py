@@ -7,7 +7,7 @@ import pytest
 from vpl_engine import blas, render
 from vpl_engine.settings import Settings
 
-from test_lightcuts import cornell_box  # noqa: E402
+from test_lightcuts import cornell_box
 
 calls = blas.openblas_threads()
 pytestmark = pytest.mark.skipif(calls is None, reason="numpy has no bundled OpenBLAS here")

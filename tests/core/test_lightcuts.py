@@ -2,8 +2,8 @@
 gather (gather.gather, the ALL method).
 
 - Tree: every inner node's radiant power and weight are its children's sums, its box and
-  cone bound theirs, every VPL is one leaf, VPLs facing opposite ways part at the top; a node's representative is one of its VPLs,
-  drawn in proportion to their weights.
+  cone bound theirs, every VPL is one leaf, VPLs facing opposite ways part at the top; a
+  node's representative is one of its VPLs, drawn in proportion to their weights.
 - STOCHASTIC_LIGHTCUTS is unbiased: with cuts of 16 nodes, over 64 seeds (256 at rough
   glass receivers, whose estimates are heavy-tailed) the mean of each of 8
   pixel blocks' sums is within 4 standard errors (plus 2e-3 for the float32 kernel of
@@ -103,12 +103,10 @@ def test_tree_keeps_vpls_of_opposite_facings_apart():
     vpls.normal[:n], vpls.normal[n:] = (0, 0, -1), (0, 0, 1)
     tree = VPLTree(vpls, np.arange(2 * n), seed=0, pass_index=0)
     lights = tree.lights
-    down = np.isin(np.arange(2 * n), np.arange(n))
-    root_children = [tree.left[0], tree.left[0] + 1]
-    for child in root_children:
+    for child in (tree.left[0], tree.left[0] + 1):
         first, count = lights._first[child], lights._count[child]
-        facing = down[lights.leaf_emitter[lights._leaf_node[lights._order[first:first + count]]]]
-        assert facing.all() or not facing.any()
+        down = lights._order[first:first + count] < n      # the node's VPLs on the ceiling
+        assert down.all() or not down.any()
         assert lights.theta_o[child] == 0.0
 
 
