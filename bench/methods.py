@@ -59,7 +59,7 @@ def at_time(runs, t):
 
 
 def bench_scene(spec, args, workdir):
-    ref_image, ref_meta, ref_path = run.reference(spec, args, workdir)
+    ref_image, ref_meta, _ = run.reference(spec, args, workdir)
     out = {"name": spec.name, "width": spec.width, "height": spec.height, "reference": ref_meta, "runs": []}
     for method in METHODS:
         for aa in args.ladder[method]:
@@ -101,8 +101,9 @@ def write(results, args, started):
              f"batch, {args.threads} threads, the methods' default cut settings; rel-MSE against Cycles at "
              f"{args.ref_spp} spp (its own rel-MSE in each heading). Each method renders a ladder of AA samples "
              f"({', '.join(f'{m} ' + '/'.join(map(str, AA_LADDER[m])) for m in METHODS)}), so every component "
-             f"refines with the time; its rel-MSE at a wall time is interpolated log-log between them ('-' outside). *ALL / best cut*: ALL's rel-MSE over the lower of the two lightcut "
-             f"methods' (target >= {TARGET:g}).", ""]
+             f"refines with the time; its rel-MSE at a wall time is interpolated log-log between them ('-' "
+             f"outside). *ALL / best cut*: ALL's rel-MSE over the lower of the two lightcut methods' (target >= "
+             f"{TARGET:g}).", ""]
     met, cases = 0, 0
     for scene in results:
         lines += [f"## {scene['name']} ({scene['width']}x{scene['height']}, reference's own rel-MSE "
@@ -130,7 +131,7 @@ def main():
     parser.add_argument("scenes", nargs="*", help="scene files (.blend or examples/*.py), optionally @WxH")
     parser.add_argument("--scale", type=float, default=0.25, help="resolution factor of the scenes' sizes")
     parser.add_argument("--ref-spp", type=int, default=4096, help="reference samples per pixel")
-    parser.add_argument("--quick", action="store_true", help="two path counts a method, results not written")
+    parser.add_argument("--quick", action="store_true", help="the shortest renders of each ladder, results not written")
     parser.add_argument("--work", type=Path, default=BENCH / "work" / "methods", help="renders (EXR, logs)")
     args = parser.parse_args()
     args.bounces, args.threads = 4, 2
