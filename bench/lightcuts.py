@@ -64,7 +64,7 @@ def _slope(x, y):
     return float(np.polyfit(np.log(x), np.log(y), 1)[0])
 
 
-def _at_time(times, errors, t):
+def at_time(times, errors, t):
     """rel-MSE interpolated log-log at time t, None outside the measured times."""
     order = np.argsort(times)
     lt, le = np.log(np.asarray(times)[order]), np.log(np.asarray(errors)[order])
@@ -130,7 +130,7 @@ def summarise(out):
         slopes_again[m] = _slope([r["vpls"] for r in rs], [r["seconds_again"] for r in rs]) if enough else None
     out["slopes"], out["slopes_again"] = slopes, slopes_again
     times = [0.1, 0.2, 0.5, 1.0, 1.5, 2.0, 5.0, 10.0, 20.0, 50.0]
-    out["equal_time"] = {f"{t:g}": {m: _at_time([r["seconds"] for r in runs if r["method"] == m],
+    out["equal_time"] = {f"{t:g}": {m: at_time([r["seconds"] for r in runs if r["method"] == m],
                                                 [r["rel_mse"] for r in runs if r["method"] == m], t)
                                     for m in methods} for t in times}
     lines = ["# Global gather methods against the VPL count", "",

@@ -24,11 +24,11 @@ import platform
 import sys
 from pathlib import Path
 
-import numpy as np
-
 BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
 
+from lightcuts import at_time  # noqa: E402
+import metrics  # noqa: E402
 import run  # noqa: E402
 import scenes  # noqa: E402
 
@@ -47,17 +47,6 @@ TIMES = (2.0, 5.0, 10.0, 30.0, 60.0)
 TARGET = 2.0
 
 
-def at_time(runs, t):
-    """rel-MSE interpolated log-log at wall time t between the runs, None outside them."""
-    times = np.array([r["seconds"] for r in runs])
-    errors = np.array([r["rel_mse"] for r in runs])
-    order = np.argsort(times)
-    lt, le = np.log(times[order]), np.log(errors[order])
-    if len(lt) < 2 or not lt[0] <= np.log(t) <= lt[-1]:
-        return None
-    return float(np.exp(np.interp(np.log(t), lt, le)))
-
-
 def bench_scene(spec, args, workdir):
     ref_image, ref_meta, _ = run.reference(spec, args, workdir)
     out = {"name": spec.name, "width": spec.width, "height": spec.height, "reference": ref_meta, "runs": []}
@@ -67,7 +56,7 @@ def bench_scene(spec, args, workdir):
             settings = run.with_counts(BASE, aa, paths, LOCAL_BATCHES, global_method=method)
             tag = f"{spec.name}_{method}_{aa}"
             stats, image, _ = run.run_job(run.base_job(spec, args, "vpl", settings=settings), workdir, tag)
-            values, _ = run.metrics.evaluate(image, ref_image)
+            values, _ = metrics.evaluate(image, ref_image)
             info = stats["core_info"]
             entry = {"method": method, "aa_samples": aa, "paths": paths, "vpls": info["vpls_total"],
                      "seconds": stats["render_seconds"],
@@ -78,7 +67,8 @@ def bench_scene(spec, args, workdir):
                     f"rel-MSE {entry['rel_mse']:.5f}  FLIP {entry['flip']:.4f}")
     out["at_time"] = {}
     for t in TIMES:
-        row = {m: at_time([r for r in out["runs"] if r["method"] == m], t) for m in METHODS}
+        row = {m: at_time([r["seconds"] for r in out["runs"] if r["method"] == m],
+                          [r["rel_mse"] for r in out["runs"] if r["method"] == m], t) for m in METHODS}
         cuts = [row[m] for m in METHODS[1:] if row[m] is not None]
         row["ratio"] = row["ALL"] / min(cuts) if cuts and row["ALL"] is not None else None
         out["at_time"][str(t)] = row

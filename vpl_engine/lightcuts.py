@@ -352,18 +352,19 @@ def node_bound(tree, receiver, x, n, point, node, clamp):
     # the distance, and the height, linear, is largest at a corner of the box. Tighter
     # than the bounding sphere's for flat clusters near the receiver's plane (the 24x18
     # Cornell box: 2-8% fewer nodes per point, as many points within cut_error or more).
-    d_min = np.sqrt(d_min2)
     xp, centre, half = x[point], lights._centre[node], 0.5 * (lights.hi[node] - lights.lo[node])
-    outside = d_min > 0
-    height_x = _dot(n[point], centre - xp) + _dot(np.abs(n[point]), half)
-    cos_x = np.where(outside, np.minimum(cos_x, np.maximum(height_x, 0.0) / np.where(outside, d_min, 1.0)), cos_x)
+    outside = d_min2 > 0
+    d_min = np.sqrt(np.where(outside, d_min2, 1.0))
+
+    def corner_cosine(bound, normal, towards_normal):
+        """min(bound, the most height over the plane of `normal` across the box / d_min)."""
+        height = _dot(normal, towards_normal) + _dot(np.abs(normal), half)
+        return np.where(outside, np.minimum(bound, np.maximum(height, 0.0) / d_min), bound)
+    cos_x = corner_cosine(cos_x, n[point], centre - xp)
     # The VPLs' normals are within theta_o of the cone's axis a: m.v <= a.v + |v| slack.
     theta_o = np.minimum(lights.theta_o[node], 0.5 * np.pi)
     slack = np.sin(theta_o) + 1.0 - np.cos(theta_o)
-    axis = lights.axis[node]
-    height_y = _dot(axis, xp - centre) + _dot(np.abs(axis), half)
-    cos_y = np.where(outside, np.minimum(cos_y, np.maximum(height_y, 0.0) / np.where(outside, d_min, 1.0) + slack),
-                     cos_y)
+    cos_y = np.minimum(cos_y, corner_cosine(np.inf, lights.axis[node], xp - centre) + slack)
     geometry = np.minimum(clamp, np.divide(cos_x * cos_y, d_min2, out=np.full(len(node), np.inf), where=d_min2 > 0))
     bound = tree.radiant[node] / np.pi * receiver_bound(receiver, point, towards, spread, theta_x) * geometry[:, None]
     return np.where((lights.left[node] >= 0)[:, None], bound, 0.0)
@@ -414,7 +415,7 @@ def _lightcut(gatherer, job, tree, entry_of, rows):
         tighten = np.flatnonzero(spread & ~violating.any(axis=1) & (b.max(axis=1) > 0))
         while len(tighten):
             share[active[tighten]] *= 0.5
-            violating[tighten] = b[tighten] > (target * share[active])[tighten, None]
+            violating[tighten] = b[tighten] > (target[tighten] * share[active[tighten]])[:, None]
             tighten = tighten[~violating[tighten].any(axis=1)]
         room = max_cut - size[active]
         over = np.flatnonzero(violating.sum(axis=1) > room)
