@@ -1,5 +1,5 @@
 """The global gather's methods against the VPL count: ALL (every VPL at every point),
-STOCHASTIC_LIGHTCUTS and LIGHTCUTS (vpl_engine/lightcuts.py).
+TILED_STOCHASTIC_LIGHTCUTS, STOCHASTIC_LIGHTCUTS and LIGHTCUTS (vpl_engine/lightcuts.py).
 
     .venv/bin/python bench/lightcuts.py [--quick]
 
@@ -11,7 +11,8 @@ small image, VPLs by light tracing (max_bounces 4, clamp 0.1).
    between ~10k VPLs and the largest set.
 2. rel-MSE (bench/metrics.py) of each of those gathers against a converged ALL
    reference (independent VPL sets of the largest size, averaged), and at equal time: each method's rel-MSE interpolated log-log in its gather time. Stochastic
-   lightcuts with cuts of 16, 32, 64 and 128 nodes.
+   lightcuts with cuts of 16, 32, 64 and 128 nodes, the tiled ones with 512 (tiles of
+   128 points).
 Writes bench/results/lightcuts.md and .json.
 """
 import argparse
@@ -43,6 +44,7 @@ SETTINGS = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRA
                     clamp=0.1, threads=1)
 # (label, settings changes)
 METHODS = (("ALL", dict(global_method="ALL")),
+           ("TILED_STOCHASTIC_LIGHTCUTS/512", dict(global_method="TILED_STOCHASTIC_LIGHTCUTS", tile_cut=512)),
            ("STOCHASTIC_LIGHTCUTS/16", dict(global_method="STOCHASTIC_LIGHTCUTS", stochastic_cut=16)),
            ("STOCHASTIC_LIGHTCUTS/32", dict(global_method="STOCHASTIC_LIGHTCUTS", stochastic_cut=32)),
            ("STOCHASTIC_LIGHTCUTS/64", dict(global_method="STOCHASTIC_LIGHTCUTS", stochastic_cut=64)),

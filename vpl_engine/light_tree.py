@@ -162,13 +162,9 @@ def _highest_bit(v):
     return v ^ (v >> np.uint64(1))
 
 
-def morton_split(centre, classes=None):
-    """As _split, from one sort: the centres' Morton codes (21 bits an axis, over the cube
-    bounding them) sorted once, every node splits its run of codes where their highest
-    differing bit turns on (a binary radix tree: the middle of the node's cell along one
-    axis), at the middle of the run where all codes are equal. Cheaper than _split's sort
-    per level for many emitters (VPL sets, Lin & Yuksel 2020). `classes` (n,) in 0-7: the
-    top levels split the emitters by class first (20 bits an axis below them)."""
+def morton_codes(centre, classes=None):
+    """(n,) uint64 Morton codes of points `centre` (n,3): 21 bits an axis over the cube
+    bounding them; with `classes` (n,) in 0-7, those in the top 3 bits and 20 bits an axis."""
     lo = centre.min(axis=0)
     extent = max(float(np.max(centre.max(axis=0) - lo)), 1e-300)
     bits = 21 if classes is None else 20
@@ -177,6 +173,17 @@ def morton_split(centre, classes=None):
         | _spread_bits(cell[:, 2])
     if classes is not None:
         codes |= np.asarray(classes, np.uint64) << np.uint64(60)
+    return codes
+
+
+def morton_split(centre, classes=None):
+    """As _split, from one sort: the centres' Morton codes (morton_codes) sorted once, every
+    node splits its run of codes where their highest differing bit turns on (a binary
+    radix tree: the middle of the node's cell along one axis), at the middle of the run
+    where all codes are equal. Cheaper than _split's sort per level for many emitters (VPL
+    sets, Lin & Yuksel 2020). `classes` (n,) in 0-7: the top levels split the emitters by
+    class first."""
+    codes = morton_codes(centre, classes)
     order = np.argsort(codes, kind="stable")
     codes = codes[order]
 
@@ -408,12 +415,18 @@ class LightTree:
         """An emitter under nodes node[rows] by intensity alone (their subtrees have at
         most flat_below emitters): node[rows] becomes its leaf, probability[rows] takes
         its share of the node's intensity."""
-        first, count = self._first[node[rows]], self._count[node[rows]]
+        emitter, share = self.choose_by_intensity(node[rows], u[rows])
+        probability[rows] *= share
+        node[rows] = self._leaf_node[emitter]
+
+    def choose_by_intensity(self, node, u):
+        """Emitters (N,) under nodes `node` (N,) chosen by uniform numbers u (N,) in
+        proportion to their intensity alone, and their share of the node's intensity."""
+        first, count = self._first[node], self._count[node]
         low, high = self._cumulative[first], self._cumulative[first + count]
-        position = np.searchsorted(self._cumulative, low + u[rows] * (high - low), side="right") - 1
+        position = np.searchsorted(self._cumulative, low + u * (high - low), side="right") - 1
         position = np.clip(position, first, first + count - 1)
-        probability[rows] *= self._flat_share(position, node[rows])
-        node[rows] = self._leaf_node[self._order[position]]
+        return self._order[position], self._flat_share(position, node)
 
     def pdf(self, position, normal, emitter):
         """Probability (N,) with which sample() chooses `emitter` (N,) for the receivers."""

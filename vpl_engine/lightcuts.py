@@ -1,9 +1,16 @@
-"""The global gather over a VPL tree: stochastic lightcuts and lightcuts (docs/ALGORITHMS.md 18).
+"""The global gather over a VPL tree: stochastic lightcuts, tiled and per point, and
+lightcuts (docs/ALGORITHMS.md 18).
 
 gather.gather sums every VPL at every point (points x VPLs). These estimate the same
 clamped sum over a VPLTree (vpl_tree.py), at a cost per point that grows with the depth
-of the tree:
+of the tree, or not at all:
 
+- TILED_STOCHASTIC_LIGHTCUTS: the points in tiles of `tile_points` nearby points facing
+  alike (runs of their Morton order); per tile a cut of up to `tile_cut` nodes, refined
+  as the stochastic cut below by the most importance at TILE_PROBES of its points, and
+  per node one VPL drawn by weight, its power times the node's weight over its own;
+  gather.gather of those VPLs at the tile's points. Unbiased, its noise shared by a
+  tile; every gather.gather split (light groups, lobes) works.
 - STOCHASTIC_LIGHTCUTS (Yuksel 2019): per point a cut of up to `stochastic_cut` nodes,
   refined from the root by splitting the node of largest priority (its importance for
   the point, LightTree.importance's most with its geometry term capped at the clamp's b,
@@ -30,9 +37,11 @@ G-buffer chunks and AA samples. Points go in batches, `connections.threads` work
 each running whole batches (gather.in_order), summed in batch order. Stochastic cuts
 split each connection by the receiver's lobes when asked (Cycles' light passes, the
 continued camera paths). Virtual spherical lights, the transposed and squared gathers of
-the distributions, light-group splits and lightcuts' lobe splits are left to
-gather.gather.
+the distributions, and the per-point cuts' light-group splits and lightcuts' lobe
+splits are left to gather.gather.
 """
+from dataclasses import replace
+
 import numpy as np
 
 from . import bsdf, sampling
@@ -40,11 +49,27 @@ from . import bsdf, sampling
 from . import gather as exact
 from .gather import _Ends, _Gather, _dot, _take_params, in_order, position_keys
 from .light_passes import add_rows
+from .light_tree import morton_codes
 from .surface import ray_offset
-from .vpl_tree import VPLTree
+from .vpl_tree import VPLTree, normal_class
 
 # The values of settings.GLOBAL_METHODS.
-ALL, STOCHASTIC_LIGHTCUTS, LIGHTCUTS = "ALL", "STOCHASTIC_LIGHTCUTS", "LIGHTCUTS"
+ALL, TILED_STOCHASTIC_LIGHTCUTS, STOCHASTIC_LIGHTCUTS, LIGHTCUTS = \
+    "ALL", "TILED_STOCHASTIC_LIGHTCUTS", "STOCHASTIC_LIGHTCUTS", "LIGHTCUTS"
+# A tile's cut splits the node most important at any of this many of its points, spread
+# along its run of the Morton order (the 64x48 Cornell box, tiles of 128-512 points:
+# 8 no better than 4).
+TILE_PROBES = 4
+# Each step of a tile's cut splits this share of its nodes, those of largest priority:
+# on the 64x48 Cornell box (4k and 16k light paths, 4 seeds) the gather took 0.13-0.14 s
+# at 0.125-0.5, 0.29-0.33 s splitting one node a step, at the same rel-MSE within 6%.
+TILE_CUT_GROWTH = 0.25
+# A tile cut's priority is at least this times the node's intensity: above 0, and far
+# below any importance a probe sees (an intensity times a geometry factor).
+TILE_PRIORITY_FLOOR = 1e-290
+# Tiles whose cuts are refined together (in lockstep, on one worker): enough to amortise
+# the refinement's NumPy calls, few enough to keep both workers busy on small images.
+TILES_PER_BATCH = 32
 # Cut entries (points x nodes) per batch of points: a stochastic cut's entries each hold
 # a few dozen float64 temporaries while they descend; a lightcut's ~64 bytes (only the
 # nodes split in a step take temporaries).
@@ -62,8 +87,10 @@ def pass_gather(settings, vpl_set, pass_index, report=None):
     if settings.use_vsl:
         _warn(report, f"{method} does not take virtual spherical lights: the global gather sums every VPL (ALL)")
         return exact.gather
-    return CutGather(method, vpl_set, settings.seed, pass_index, settings.stochastic_cut if method ==
-                     STOCHASTIC_LIGHTCUTS else settings.max_cut, settings.cut_error, report)
+    cut_size = {TILED_STOCHASTIC_LIGHTCUTS: settings.tile_cut, STOCHASTIC_LIGHTCUTS: settings.stochastic_cut,
+                LIGHTCUTS: settings.max_cut}[method]
+    return CutGather(method, vpl_set, settings.seed, pass_index, cut_size, settings.cut_error, report,
+                     settings.tile_points)
 
 
 def in_pieces(gather):
@@ -79,12 +106,13 @@ def _warn(report, text):
 
 class CutGather:
     """gather.gather by `method` over the VPL tree of `vpl_set` (built on the first call):
-    cuts of up to `cut_size` nodes, LIGHTCUTS' relative error bound `cut_error`. Adds the
-    cut nodes and the points gathered to `report`.cut_nodes / .cut_points."""
+    cuts of up to `cut_size` nodes, LIGHTCUTS' relative error bound `cut_error`, the tiles
+    of TILED_STOCHASTIC_LIGHTCUTS `tile_points` points each. Adds the cut nodes and the
+    points gathered to `report`.cut_nodes / .cut_points."""
 
-    def __init__(self, method, vpl_set, seed, pass_index, cut_size, cut_error, report=None):
+    def __init__(self, method, vpl_set, seed, pass_index, cut_size, cut_error, report=None, tile_points=1):
         self.method, self.vpl_set, self.seed, self.pass_index = method, vpl_set, seed, pass_index
-        self.cut_size, self.cut_error, self.report = cut_size, cut_error, report
+        self.cut_size, self.cut_error, self.report, self.tile_points = cut_size, cut_error, report, tile_points
         self.tree = self.ends = None
         lit = np.max(vpl_set.power, axis=1) > 0
         if method == LIGHTCUTS:
@@ -109,6 +137,8 @@ class CutGather:
         """gather.gather's arguments; `split`: its opt-in keywords that split the result
         (by light group, by receiver lobe). Stochastic cuts split by lobes themselves;
         any other split is gathered by gather.gather, with a warning."""
+        if self.method == TILED_STOCHASTIC_LIGHTCUTS and not (transposed or squared or connections.spherical):
+            return self._tiles(accel, gbuffer, connections, scene_radius, pass_index, cancel, progress, stats, split)
         # Stochastic lightcuts split their connections by the receivers' lobes as the
         # gather does; light groups, and a lightcut's cluster estimates, are not split.
         lobes = bool(split.get("split")) and self.method == STOCHASTIC_LIGHTCUTS
@@ -137,6 +167,70 @@ class CutGather:
         if progress is not None:
             progress(len(self.cut_vpls) + len(self.other_vpls))
         return out
+
+    def _tiles(self, accel, gbuffer, connections, scene_radius, pass_index, cancel, progress, stats, split):
+        """TILED_STOCHASTIC_LIGHTCUTS: the G-buffer's points in tiles of `tile_points`
+        (runs of their Morton order, parted by facing first); per tile a cut of up to
+        `cut_size` nodes (stochastic_cut at TILE_PROBES of its points) and per node one VPL
+        drawn by weight, its power times the node's weight over its own: gather.gather of
+        those VPLs at the tile's points, with gather's `split` keywords (light groups,
+        lobes). An unbiased estimate of every point's sum (the draws are independent of
+        the point); its noise is shared by a tile's points."""
+        vpl_set, tree = self.vpl_set, self._vpl_tree()
+        nothing = vpl_set.take(np.zeros(0, np.int64))
+        out = exact.gather(accel, nothing, gbuffer, connections, scene_radius, pass_index, **split)
+        receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
+        if len(receivers):
+            position = gbuffer.position[receivers].astype(np.float64)
+            normal = gbuffer.normal[receivers].astype(np.float64)
+            facing = normal_class(normal, bsdf.has_rough_glass(gbuffer.params.take(receivers)))
+            receivers = receivers[np.argsort(morton_codes(position, facing), kind="stable")]
+            starts = range(0, len(receivers), self.tile_points)
+            tiles = [receivers[a:a + self.tile_points] for a in starts]
+            batches = [tiles[a:a + TILES_PER_BATCH] for a in range(0, len(tiles), TILES_PER_BATCH)]
+            one = replace(connections, threads=1,
+                          memory_budget_mb=max(1, connections.memory_budget_mb // connections.threads))
+
+            def run(batch):
+                counts = {}
+                vpls = self._tile_vpls(tree, gbuffer, batch, connections.bound, ray_offset(scene_radius))
+                return [exact.gather(accel, v, gbuffer.take(t), one, scene_radius, pass_index, stats=counts, **split)
+                        for t, v in zip(batch, vpls)], [len(v) for v in vpls], counts
+            for batch, (lights, nodes, counts) in in_order(run, batches, connections.threads, cancel):
+                for tile, light in zip(batch, lights):
+                    out[tile] = light
+                if self.report is not None:
+                    self.report.cut_nodes += sum(len(t) * k for t, k in zip(batch, nodes))
+                    self.report.cut_points += sum(len(t) for t in batch)
+                accel.rays_traced += counts.get("shadow_rays", 0)
+                if stats is not None:
+                    for key, value in counts.items():
+                        stats[key] = stats.get(key, 0) + value
+        if progress is not None:
+            progress(len(self.cut_vpls))
+        return out
+
+    def _tile_vpls(self, tree, gbuffer, tiles, bound, eps):
+        """Per tile of G-buffer points (arrays of rows), the VPL set its points gather: one
+        VPL per node of its cut, its power times the node's weight over its own. The cut's
+        priorities take the probes' BSDF bounds (_bsdf_scale): without them, glossy
+        receivers' tiles, whose highlights a few VPLs of a node light, were heavy-tailed."""
+        probes = np.stack([t[(np.arange(TILE_PROBES) * (len(t) - 1)) // max(TILE_PROBES - 1, 1)] for t in tiles])
+        flat = probes.ravel()
+        x, n = gbuffer.position[flat].astype(np.float64), gbuffer.normal[flat].astype(np.float64)
+        rec = _Ends.build(np.arange(len(flat)), gbuffer.position[flat], gbuffer.normal[flat], gbuffer.wo[flat],
+                          _take_params(gbuffer.params, flat), eps, layered=True, bump=gbuffer.bump(flat))
+        scale = _bsdf_scale(tree, rec, np.argsort(rec.index), x, n)
+        cut = tile_cut(tree, x.reshape(probes.shape + (3,)), n.reshape(probes.shape + (3,)), self.cut_size, bound,
+                       scale)
+        tile, slot = np.nonzero(cut >= 0)
+        key = position_keys(gbuffer.position[probes[:, 0]])[tile] * np.uint64(self.cut_size) + slot.astype(np.uint64)
+        u = sampling.pixel_rng(self.seed, sampling.STREAM_LIGHTCUTS, key, self.pass_index)(0)
+        emitter, share = tree.lights.choose_by_intensity(cut[tile, slot], u)
+        chosen = self.vpl_set.take(tree.vpls[emitter])
+        chosen = replace(chosen, power=(chosen.power / share[:, None]).astype(np.float32))
+        ends = np.cumsum(np.bincount(tile, minlength=len(tiles)))
+        return [chosen.take(slice(a, b)) for a, b in zip(np.concatenate([[0], ends[:-1]]), ends)]
 
     def _vpl_ends(self, eps):
         """The tree's VPLs as the gather's _Ends (with rays offset by `eps`), their power, and
@@ -214,16 +308,31 @@ def _connect(job, rows, cols):
     return out, len(lit)
 
 
-def stochastic_cut(tree, x, n, size, bound, scale):
-    """(P, size) node ids of each point's cut (-1 past its end): from the root, the node of
-    largest priority (its most importance, geometry factor capped at the clamp's `bound`,
-    times scale(points, nodes) unless that is None) split into its children until the cut
-    has `size` nodes or none has a positive priority (leaves have none)."""
-    count = len(x)
+def _priority(tree, x, n, bound, scale=None, floor=0.0):
+    """priority(points, nodes) of cut nodes for points x, n (P,K,3), K probes each: the
+    nodes' most importance (geometry factor capped at the clamp's `bound`) times
+    scale(probes, nodes) unless that is None (probes: rows p K + k of the probes), the
+    most over a point's probes, and at least `floor` x the node's intensity; 0 at leaves."""
+    probes = x.shape[1]
+    x, n = x.reshape(-1, 3), n.reshape(-1, 3)
 
     def priority_of(point, node):
-        most, _ = tree.lights.importance(x[point], n[point], node, bound)
-        return np.where(tree.left[node] >= 0, most if scale is None else most * scale(point, node), 0.0)
+        probe = (point[:, None] * probes + np.arange(probes)).ravel()
+        nodes = np.repeat(node, probes)
+        most, _ = tree.lights.importance(x[probe], n[probe], nodes, bound)
+        if scale is not None:
+            most = most * scale(probe, nodes)
+        most = np.maximum(most.reshape(-1, probes).max(axis=1), floor * tree.lights.intensity[node])
+        return np.where(tree.left[node] >= 0, most, 0.0)
+    return priority_of
+
+
+def stochastic_cut(tree, x, n, size, bound, scale):
+    """(P, size) node ids of each point's cut (-1 past its end): from the root, the node of
+    largest priority (_priority at points x, n (P,3)) split into its children until the
+    cut has `size` nodes or none has a positive priority (leaves have none)."""
+    count = len(x)
+    priority_of = _priority(tree, x[:, None], n[:, None], bound, scale)
     cut = np.full((count, size), -1, np.int64)
     cut[:, 0] = 0
     priority = np.zeros((count, size))
@@ -241,14 +350,53 @@ def stochastic_cut(tree, x, n, size, bound, scale):
     return cut
 
 
-def _bsdf_scale(tree, job, rows, x, n):
-    """scale(points, nodes) of the stochastic cut's priorities at receivers `rows`: the
+def tile_cut(tree, x, n, size, bound, scale):
+    """(T, size) node ids of each tile's cut (-1 past its end), its probes x, n (T,K,3):
+    from the root, each step splits the TILE_CUT_GROWTH share (at least one) of a cut's
+    nodes of largest priority (_priority, with `scale`) into their children, until the
+    cut has `size` nodes or none has a positive priority. A few dozen steps where one
+    split a step takes `size` (each step's NumPy calls are most of a small image's cut).
+    A node none of the probes can see may light the tile's other points: its priority is
+    floored (TILE_PRIORITY_FLOOR), so it splits after the others, not never."""
+    count = len(x)
+    priority_of = _priority(tree, x, n, bound, scale, TILE_PRIORITY_FLOOR)
+    cut = np.full((count, size), -1, np.int64)
+    cut[:, 0] = 0
+    priority = np.zeros((count, size))
+    priority[:, 0] = priority_of(np.arange(count), cut[:, 0])
+    filled = np.ones(count, np.int64)
+    while True:
+        wanted = np.minimum(np.maximum(1, (filled * TILE_CUT_GROWTH).astype(np.int64)), size - filled)
+        most = int(wanted.max())
+        if most <= 0:
+            break
+        width = int(filled.max())
+        top = np.argsort(-priority[:, :width], axis=1, kind="stable")[:, :most]
+        chosen = (np.arange(top.shape[1])[None, :] < wanted[:, None]) & \
+            (np.take_along_axis(priority[:, :width], top, axis=1) > 0)
+        tile, rank = np.nonzero(chosen)
+        if len(tile) == 0:
+            break
+        j = top[tile, rank]
+        splits = np.count_nonzero(chosen, axis=1)
+        slot = filled[tile] + np.arange(len(tile)) - np.repeat(np.cumsum(splits) - splits, splits)
+        left = tree.left[cut[tile, j]]
+        both = priority_of(np.concatenate([tile, tile]), np.concatenate([left, left + 1]))
+        cut[tile, j], cut[tile, slot] = left, left + 1
+        priority[tile, j], priority[tile, slot] = both[:len(tile)], both[len(tile):]
+        filled += splits
+    return cut
+
+
+def _bsdf_scale(tree, rec, rows, x, n):
+    """scale(points, nodes) of the stochastic cuts' priorities at receivers `rows` of the
+    _Ends `rec` (points: indices into rows and x, n, their positions and normals): the
     channel mean of receiver_bound (the receiver's lobe towards the node: the cut splits
     the nodes in a highlight finer), 1 at rough glass receivers (whose glass lobe it does
     not bound). None without glossy receivers: a Lambert receiver's bound is the same
     towards every node."""
-    receiver = _ReceiverBound(job.rec, rows)
-    glass = rows >= job.rec.first_glass
+    receiver = _ReceiverBound(rec, rows)
+    glass = rows >= rec.first_glass
     if not np.any(receiver.glossy & ~glass):
         return None
 
@@ -262,7 +410,7 @@ def _stochastic(gatherer, job, tree, entry_of, rows):
     """(radiance (P,3), cut nodes, shadow rays) of receivers `rows` by stochastic lightcuts."""
     size = gatherer.cut_size
     x, n = job.rec.position[rows].astype(np.float64), job.rec.normal[rows].astype(np.float64)
-    scale = _bsdf_scale(tree, job, rows, x, n)
+    scale = _bsdf_scale(tree, job.rec, rows, x, n)
     cut = stochastic_cut(tree, x, n, size, job.bound, scale)
     point, slot = np.nonzero(cut >= 0)
     key = position_keys(job.rec.position[rows])[point] * np.uint64(size) + slot.astype(np.uint64)

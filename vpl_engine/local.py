@@ -83,7 +83,7 @@ from .direct import DIMS_PER_SAMPLE, direct_lighting_in_pieces
 from .gather import Connections, clamp_weight, gather_in_pieces, in_order, scale_free_bound
 from .light_groups import slot_of
 from .light_passes import lobe_split
-from .lightcuts import ALL
+from .lightcuts import ALL, in_pieces, pass_gather
 from .surface import SurfacePoints, interaction, ray_offset, scatters, take_hits
 from .vpls import VPLSet
 
@@ -230,8 +230,11 @@ class LocalComponent:
         self.has_sharp = glossy_paths.scene_has_sharp(scene, settings)
         self.connect = Connections(scale_free_bound(settings.local_clamp, scene.radius), seed=settings.seed,
                                    threads=settings.thread_count, memory_budget_mb=settings.memory_budget_mb)
-        # The connections are exact gathers, interleaved as the global one (each local VPL a subset).
+        # The connections go by the global method: ALL's exact gathers interleaved as the
+        # global one (each local VPL a subset); a lightcut method's over a VPL tree of each
+        # VPL set gathered, made on its first gather (_gathers, by the set's id).
         self.gather = interleave.interleaved(gather_in_pieces, interleave.subset_count(settings, ALL), settings.seed)
+        self._gathers = {}
         # The VPLs that light the vertex z of compensation level k = 1, 2, ... (y is level
         # 0): their light reaches x over k + 1 more bounces. Level k exists while direct
         # light at z_k (k + 1 bounces, counted as Cycles does) is within max_bounces.
@@ -496,9 +499,16 @@ class LocalComponent:
         return light if by_group else light[:, None]
 
     def _gather(self, vpls, points, cancel, by_group):
-        """gather() of `vpls` at `points` (local connections) as (N, slots, 3)."""
-        light = self.gather(self.accel, vpls, points, self.connect, self.scene.radius, 0, cancel,
-                            groups=self.lights.group_slots if by_group else 0)
+        """gather() of `vpls` (self.vpls or one of compensation_vpls) at `points` (local
+        connections) as (N, slots, 3), by the global method."""
+        if self.settings.global_method == ALL:
+            gather = self.gather
+        else:
+            if id(vpls) not in self._gathers:
+                self._gathers[id(vpls)] = in_pieces(pass_gather(self.settings, vpls, 0))
+            gather = self._gathers[id(vpls)]
+        light = gather(self.accel, vpls, points, self.connect, self.scene.radius, 0, cancel,
+                       groups=self.lights.group_slots if by_group else 0)
         return light if by_group else light[:, None]
 
     def _connect(self, y, draw, cancel, by_group):

@@ -15,7 +15,7 @@ class SettingsError(ValueError):
 DISTRIBUTIONS = ("AUTO", "LIGHT_TRACING", "REJECTION", "METROPOLIS")
 LOCAL_METHODS = ("TILES", "KOLLIG_KELLER")
 PIXEL_FILTERS = ("BLACKMAN_HARRIS", "BOX")
-GLOBAL_METHODS = ("ALL", "STOCHASTIC_LIGHTCUTS", "LIGHTCUTS")
+GLOBAL_METHODS = ("ALL", "TILED_STOCHASTIC_LIGHTCUTS", "STOCHASTIC_LIGHTCUTS", "LIGHTCUTS")
 
 
 @dataclass(frozen=True)
@@ -56,8 +56,10 @@ FIELDS = {
     "metropolis_tries": Field(4, 1, 64, "Metropolis: proposals per step (multiple-try Metropolis), traced as one batch"),
     "metropolis_step_size": Field(0.02, 0.0001, 0.5, "Metropolis: largest perturbation of each random number of the light path in a small step"),
     "keep_vpls": Field(False, description="Rejection and Metropolis: keep the VPLs placed for the first frame while only the camera moves (an animation with Persistent Data, a viewport orbit), so frames do not flicker; they stay unbiased for any view but were placed for the first one. Light-tracing VPLs never depend on the camera and are always kept"),
-    "global_method": Field("ALL", description="How each point gathers a VPL set: every VPL (exact; cost points x VPLs), stochastic lightcuts (per point a cut of a tree over the VPLs, one VPL drawn per node: unbiased, cost grows with the log of the VPL count) or lightcuts (the cut refined until every node's error bound is under the cut error: biased; Lambert VPLs only, the others gathered exactly). Not with virtual spherical lights", choices=GLOBAL_METHODS),
+    "global_method": Field("ALL", description="How each point gathers a VPL set: every VPL (exact; cost points x VPLs), tiled stochastic lightcuts (per tile of nearby points a cut of a tree over the VPLs, one VPL drawn per node and gathered by every point of the tile: unbiased, cost points x tile cut), stochastic lightcuts (per point a cut of a tree over the VPLs, one VPL drawn per node: unbiased, cost grows with the log of the VPL count) or lightcuts (the cut refined until every node's error bound is under the cut error: biased; Lambert VPLs only, the others gathered exactly). Not with virtual spherical lights", choices=GLOBAL_METHODS),
     "interleave_size": Field(0, 0, 16, "Interleaved sampling (with the ALL method): each VPL pass's VPLs are dealt into size x size subsets and each pixel of a size x size block gathers its own subset (weighted by their number), so a pass holds that many times the VPLs at the same gather cost: few VPLs' smooth blotches, which no denoiser removes, become noise between neighbouring pixels, which it does. 1 = every point gathers every VPL (the least error undenoised); 0 = automatic: 4 with Denoise, else 1"),
+    "tile_cut": Field(512, 1, 65_536, "Tiled stochastic lightcuts: nodes of each tile's cut, one VPL each, which every point of the tile gathers (connections per point)"),
+    "tile_points": Field(128, 1, 65_536, "Tiled stochastic lightcuts: G-buffer points of a tile (nearby and facing alike), which share its cut and its VPLs: fewer make the cut fit each point better, more cost less per point"),
     "stochastic_cut": Field(64, 1, 4096, "Stochastic lightcuts: nodes of each point's cut, one VPL (and one shadow ray) each"),
     "max_cut": Field(1000, 1, 100_000, "Lightcuts: the most nodes of a point's cut (shadow rays per point)"),
     "cut_error": Field(0.02, 0.0001, 1.0, "Lightcuts: refine a point's cut until every node's error bound, and their root-sum-square, are under this fraction of its estimate (Walter et al.'s 2%)"),
@@ -108,6 +110,8 @@ class Settings:
     keep_vpls: bool = FIELDS["keep_vpls"].default
     global_method: str = FIELDS["global_method"].default
     interleave_size: int = FIELDS["interleave_size"].default
+    tile_cut: int = FIELDS["tile_cut"].default
+    tile_points: int = FIELDS["tile_points"].default
     stochastic_cut: int = FIELDS["stochastic_cut"].default
     max_cut: int = FIELDS["max_cut"].default
     cut_error: float = FIELDS["cut_error"].default

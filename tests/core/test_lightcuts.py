@@ -9,6 +9,9 @@ gather (gather.gather, the ALL method).
   pixel blocks' sums is within 4 standard errors (plus 2e-3 for the float32 kernel of
   ALL) of ALL's, per channel, clamped and not, at diffuse, glossy (layered, bumped) and
   rough glass receivers (and rough glass VPLs).
+- TILED_STOCHASTIC_LIGHTCUTS is unbiased in the same way (cuts of 16 nodes shared by
+  tiles of 8 points); with a cut as large as the VPL set it is ALL; its light-group and
+  lobe splits sum to its unsplit result; it does not depend on the thread count.
 - LIGHTCUTS: its node bounds hold (every node's bound >= the exact sum of its VPLs'
   connections, at diffuse and glossy receivers); 99% of the points within cut_error of
   ALL; its cuts stop at max_cut.
@@ -25,7 +28,7 @@ from vpl_engine import bsdf
 from vpl_engine.accel import Accel
 from vpl_engine.distribute import make_vpls
 from vpl_engine.gather import Connections, _Ends, _take_params, gather
-from vpl_engine.lightcuts import LIGHTCUTS, STOCHASTIC_LIGHTCUTS, CutGather, _ReceiverBound, node_bound, pass_gather
+from vpl_engine.lightcuts import LIGHTCUTS, STOCHASTIC_LIGHTCUTS, TILED_STOCHASTIC_LIGHTCUTS, CutGather, _ReceiverBound, node_bound, pass_gather
 from vpl_engine.lights import LightSampler
 from vpl_engine.report import RenderReport
 from vpl_engine.settings import Settings
@@ -219,6 +222,66 @@ def test_stochastic_lightcuts_reproducible_over_threads():
     assert not np.array_equal(one, other)
 
 
+def _tiled_gather(vpls, seed, cut=16, tile_points=8, report=None):
+    return CutGather(TILED_STOCHASTIC_LIGHTCUTS, vpls, seed, 0, cut, 0.02, report, tile_points)
+
+
+@pytest.mark.parametrize("case, clamp", [("diffuse", 0.1), ("diffuse", 0.0), ("glossy", 0.1), ("glossy", 0.0),
+                                         ("rough glass", 0.1), ("rough glass", 0.0)])
+def test_tiled_stochastic_lightcuts_is_unbiased(case, clamp):
+    receivers = {"diffuse": None, "glossy": _glossy_receivers, "rough glass": _glass_receivers}[case]
+    vpl_materials = (lambda p, rng: _add_rough_glass(p, rng, np.arange(len(p)) % 5 == 0, bare=True)) \
+        if case == "rough glass" else None
+    scene, accel, vpls, points, connections = _scene_run(case == "glossy", receivers, vpl_materials, clamp)
+    # A node's VPL is drawn by weight alone, blind to the receivers' lobes and to the
+    # VPLs hidden above the light: glossy, rough glass and unclamped connections are
+    # heavy-tailed (64 seeds: a glossy block 6 standard errors off; 1024: within 2.6).
+    seeds = 64 if case == "diffuse" and clamp > 0 else 256
+    with accel:
+        exact = _block_sums(gather(accel, vpls, points, connections, scene.radius, 0).astype(np.float64), points)
+        sums = np.stack([_block_sums(_tiled_gather(vpls, seed)(accel, vpls, points, connections, scene.radius, 0)
+                                     .astype(np.float64), points) for seed in range(seeds)])
+    assert exact.min() > 0
+    mean, error = sums.mean(axis=0), sums.std(axis=0, ddof=1) / np.sqrt(len(sums))
+    assert np.all(np.abs(mean - exact) <= 4 * error + 2e-3 * exact)
+    assert np.all(error > 1e-4 * exact)
+
+
+def test_tiled_cut_of_every_vpl_is_all():
+    # A cut as large as the VPL set holds every VPL as a leaf, drawn with probability 1
+    # at its own power: the exact gather, up to float32 rounding in other blocks (the
+    # blocks' products are taken about their first VPL: 0.2% at a few grazing pairs).
+    scene, accel, vpls, points, connections = _scene_run(True, _glossy_receivers)
+    report = RenderReport(None)
+    with accel:
+        exact = gather(accel, vpls, points, connections, scene.radius, 0)
+        tiled = _tiled_gather(vpls, 0, cut=len(vpls), report=report)(accel, vpls, points, connections,
+                                                                       scene.radius, 0)
+    np.testing.assert_allclose(tiled, exact, rtol=3e-3, atol=1e-6 * exact.max())
+    lit = np.count_nonzero(np.max(vpls.power, axis=1) > 0)
+    assert report.cut_nodes == lit * report.cut_points
+    assert report.cut_points == np.count_nonzero(~bsdf.is_delta(points.params))
+
+
+def test_tiled_stochastic_lightcuts_split_and_reproducible():
+    scene, accel, vpls, points, connections = _scene_run(True, _glossy_receivers)
+    vpls.group[:] = np.arange(len(vpls)) % 3
+    with accel:
+        unsplit = _tiled_gather(vpls, 1)(accel, vpls, points, connections, scene.radius, 0)
+        by_group = _tiled_gather(vpls, 1)(accel, vpls, points, connections, scene.radius, 0, groups=3)
+        by_lobe = _tiled_gather(vpls, 1)(accel, vpls, points, connections, scene.radius, 0, split=True)
+        two = _tiled_gather(vpls, 1)(accel, vpls, points, replace(connections, threads=2), scene.radius, 0)
+        other = _tiled_gather(vpls, 2)(accel, vpls, points, connections, scene.radius, 0)
+    assert by_group.shape == (len(points), 3, 3) and by_lobe.shape == (len(points), 3, 3)
+    # The same draws; float32 sums in another order (the groups' blocks).
+    scale = 1e-6 * unsplit.max()
+    np.testing.assert_allclose(by_group.sum(axis=1), unsplit, rtol=1e-3, atol=scale)
+    np.testing.assert_allclose(by_lobe.sum(axis=1), unsplit, rtol=1e-3, atol=scale)
+    assert all(by_group[:, g].max() > 0 for g in range(3))
+    assert np.array_equal(unsplit, two)
+    assert not np.array_equal(unsplit, other)
+
+
 def _exact_node_sums(tree, vpls, points, connections, scene):
     """(points, nodes, 3) the exact sum of each node's VPLs' connections at each point,
     without visibility (an accel of one far triangle)."""
@@ -303,9 +366,10 @@ def test_vsl_fall_back_to_all_and_say_so():
                                "every VPL (ALL)"]
 
 
-def test_render_reports_the_cut_size():
+@pytest.mark.parametrize("method", [STOCHASTIC_LIGHTCUTS, TILED_STOCHASTIC_LIGHTCUTS])
+def test_render_reports_the_cut_size(method):
     scene = cornell_box(12, 9, glossy=False)
-    settings = replace(SETTINGS, global_method=STOCHASTIC_LIGHTCUTS, stochastic_cut=16, aa_samples=1)
+    settings = replace(SETTINGS, global_method=method, stochastic_cut=16, tile_cut=16, tile_points=8, aa_samples=1)
     result = vpl_engine.render(scene, settings)
     report = result.report
     assert report.cut_points > 0 and report.cut_summary() == f"cut {report.cut_nodes / report.cut_points:.1f} nodes/point"
