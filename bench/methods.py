@@ -42,7 +42,7 @@ METHODS = ("ALL", "TILED_STOCHASTIC_LIGHTCUTS", "STOCHASTIC_LIGHTCUTS", "LIGHTCU
 # Light paths of each VPL pass (one an AA sample): ALL's cost grows with points x VPLs, so
 # it takes few; the cuts' grows with points x log VPLs (the tiled one's with points x its
 # tile cut alone), so theirs take many.
-PATHS_PER_PASS = {"ALL": 1000, "TILED_STOCHASTIC_LIGHTCUTS": 8000, "STOCHASTIC_LIGHTCUTS": 16000,
+PATHS_PER_PASS = {"ALL": 1000, "TILED_STOCHASTIC_LIGHTCUTS": 4000, "STOCHASTIC_LIGHTCUTS": 16000,
                   "LIGHTCUTS": 16000}
 # Each method's renders: AA samples (and VPL passes), so that every component's error falls
 # as the time grows. LIGHTCUTS' ladder is shorter: an AA sample of it takes ~15 s here.
