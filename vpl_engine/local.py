@@ -37,8 +37,9 @@ per point, "a lot of effort for compensating just a single pixel".
 L_refl at a local VPL y, for both methods:
 - Lambert part: diffuse / pi (dimmed by its specular layer seen from x) times the
   irradiance-like sum E(y) of the global VPLs of all passes at depth <= max_bounces - 1
-  (gather() at a white Lambert receiver) and of direct light (direct_samples light and
-  BSDF samples with MIS at that receiver).
+  (gather() at a white Lambert receiver, by the global method: a lightcut method's over
+  a VPL tree of those VPLs) and of direct light (direct_samples light and BSDF samples
+  with MIS at that receiver).
 - Glossy part, which depends on the direction to each receiving point: the same light
   samples and GLOSSY_CONNECTIONS global VPLs resampled in proportion to power x G, each
   kept as an incoming direction with its weight, so f_y is evaluated towards every x_i
