@@ -171,16 +171,16 @@ class CutGather:
     def _tiles(self, accel, gbuffer, connections, scene_radius, pass_index, cancel, progress, stats, split):
         """TILED_STOCHASTIC_LIGHTCUTS: the G-buffer's points in tiles of `tile_points`
         (runs of their Morton order, parted by facing first); per tile a cut of up to
-        `cut_size` nodes (stochastic_cut at TILE_PROBES of its points) and per node one VPL
+        `cut_size` nodes (tile_cut at TILE_PROBES of its points) and per node one VPL
         drawn by weight, its power times the node's weight over its own: gather.gather of
         those VPLs at the tile's points, with gather's `split` keywords (light groups,
         lobes). An unbiased estimate of every point's sum (the draws are independent of
         the point); its noise is shared by a tile's points."""
-        vpl_set, tree = self.vpl_set, self._vpl_tree()
-        nothing = vpl_set.take(np.zeros(0, np.int64))
+        nothing = self.vpl_set.take(np.zeros(0, np.int64))
         out = exact.gather(accel, nothing, gbuffer, connections, scene_radius, pass_index, **split)
         receivers = np.flatnonzero(~bsdf.is_delta(gbuffer.params))
-        if len(receivers):
+        if len(receivers) and len(self.cut_vpls):
+            tree = self._vpl_tree()
             position = gbuffer.position[receivers].astype(np.float64)
             normal = gbuffer.normal[receivers].astype(np.float64)
             facing = normal_class(normal, bsdf.has_rough_glass(gbuffer.params.take(receivers)))

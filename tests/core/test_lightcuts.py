@@ -282,6 +282,15 @@ def test_tiled_stochastic_lightcuts_split_and_reproducible():
     assert not np.array_equal(unsplit, other)
 
 
+@pytest.mark.parametrize("method", [TILED_STOCHASTIC_LIGHTCUTS, STOCHASTIC_LIGHTCUTS, LIGHTCUTS])
+def test_cuts_of_unlit_vpls_are_black(method):
+    scene, accel, vpls, points, connections = _scene_run(False)
+    vpls.power[:] = 0
+    with accel:
+        out = CutGather(method, vpls, 0, 0, 16, 0.02, None, 8)(accel, vpls, points, connections, scene.radius, 0)
+    assert out.shape == (len(points), 3) and not out.any()
+
+
 def _exact_node_sums(tree, vpls, points, connections, scene):
     """(points, nodes, 3) the exact sum of each node's VPLs' connections at each point,
     without visibility (an accel of one far triangle)."""
