@@ -120,7 +120,7 @@ def write(results, args, started):
         lines += ["", "| seconds | " + " | ".join(METHODS) + " | ALL / best cut |",
                   "|---:|" + "---:|" * (len(METHODS) + 1)]
         for t, row in scene["at_time"].items():
-            lines.append(f"| {float(t):g} | " + " | ".join(fmt(row[m]) for m in METHODS) + f" | {fmt(row['ratio'])} |")
+            lines.append(f"| {float(t):g} | " + " | ".join(fmt(row.get(m)) for m in METHODS) + f" | {fmt(row['ratio'])} |")
             if row["ratio"] is not None:
                 cases += 1
                 met += row["ratio"] >= TARGET
