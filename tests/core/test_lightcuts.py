@@ -10,8 +10,9 @@ gather (gather.gather, the ALL method).
   ALL) of ALL's, per channel, clamped and not, at diffuse, glossy (layered, bumped) and
   rough glass receivers (and rough glass VPLs).
 - TILED_STOCHASTIC_LIGHTCUTS is unbiased in the same way (cuts of 16 nodes shared by
-  tiles of 8 points); with a cut as large as the VPL set it is ALL; its light-group and
-  lobe splits sum to its unsplit result; it does not depend on the thread count.
+  tiles of 8 points; 256 seeds where its estimates are heavy-tailed); with a cut as
+  large as the VPL set it is ALL; its light-group and lobe splits sum to its unsplit
+  result; it does not depend on the thread count.
 - LIGHTCUTS: its node bounds hold (every node's bound >= the exact sum of its VPLs'
   connections, at diffuse and glossy receivers); 99% of the points within cut_error of
   ALL; its cuts stop at max_cut.
@@ -165,22 +166,29 @@ def _block_sums(radiance, points, blocks=8):
     return np.stack([np.bincount(block, weights=radiance[:, c], minlength=blocks) for c in range(3)], axis=1)
 
 
+@pytest.mark.parametrize("method", [STOCHASTIC_LIGHTCUTS, TILED_STOCHASTIC_LIGHTCUTS])
 @pytest.mark.parametrize("case, clamp", [("diffuse", 0.1), ("diffuse", 0.0), ("glossy", 0.1), ("glossy", 0.0),
                                          ("rough glass", 0.1), ("rough glass", 0.0)])
-def test_stochastic_lightcuts_is_unbiased(case, clamp):
+def test_stochastic_lightcuts_are_unbiased(method, case, clamp):
     receivers = {"diffuse": None, "glossy": _glossy_receivers, "rough glass": _glass_receivers}[case]
     # Rough glass at some VPLs too (their cones are the whole sphere).
     vpl_materials = (lambda p, rng: _add_rough_glass(p, rng, np.arange(len(p)) % 5 == 0, bare=True)) \
         if case == "rough glass" else None
     scene, accel, vpls, points, connections = _scene_run(case == "glossy", receivers, vpl_materials, clamp)
-    # Rough glass connections are heavy-tailed (sharp lobes at both ends, which the
-    # importance does not know): more seeds, so that the standard error is a fair
-    # estimate of the spread. (Glossy ones were too before the receiver's lobe was in the
-    # importance: a block 10 standard errors low at 64 seeds, within 1 at 256.)
-    seeds = 256 if case == "rough glass" else 64
+    # Heavy-tailed connections get more seeds, so that the standard error is a fair
+    # estimate of the spread. Per point: rough glass ones (sharp lobes at both ends,
+    # which the importance does not know; glossy ones were too before the receiver's lobe
+    # was in the importance: a block 10 standard errors low at 64 seeds, within 1 at 256).
+    # Tiled: a node's VPL is drawn by weight alone, blind to the receivers' lobes and to
+    # the VPLs hidden above the light, so glossy, rough glass and unclamped ones (64
+    # seeds: a glossy block 6 standard errors off; 1024: within 2.6).
+    if method == STOCHASTIC_LIGHTCUTS:
+        seeds = 256 if case == "rough glass" else 64
+    else:
+        seeds = 64 if case == "diffuse" and clamp > 0 else 256
     with accel:
         exact = _block_sums(gather(accel, vpls, points, connections, scene.radius, 0).astype(np.float64), points)
-        sums = np.stack([_block_sums(CutGather(STOCHASTIC_LIGHTCUTS, vpls, seed, 0, 16, 0.02)(
+        sums = np.stack([_block_sums(CutGather(method, vpls, seed, 0, 16, 0.02, None, 8)(
             accel, vpls, points, connections, scene.radius, 0).astype(np.float64), points) for seed in range(seeds)])
     assert exact.min() > 0
     mean, error = sums.mean(axis=0), sums.std(axis=0, ddof=1) / np.sqrt(len(sums))
@@ -224,27 +232,6 @@ def test_stochastic_lightcuts_reproducible_over_threads():
 
 def _tiled_gather(vpls, seed, cut=16, tile_points=8, report=None):
     return CutGather(TILED_STOCHASTIC_LIGHTCUTS, vpls, seed, 0, cut, 0.02, report, tile_points)
-
-
-@pytest.mark.parametrize("case, clamp", [("diffuse", 0.1), ("diffuse", 0.0), ("glossy", 0.1), ("glossy", 0.0),
-                                         ("rough glass", 0.1), ("rough glass", 0.0)])
-def test_tiled_stochastic_lightcuts_is_unbiased(case, clamp):
-    receivers = {"diffuse": None, "glossy": _glossy_receivers, "rough glass": _glass_receivers}[case]
-    vpl_materials = (lambda p, rng: _add_rough_glass(p, rng, np.arange(len(p)) % 5 == 0, bare=True)) \
-        if case == "rough glass" else None
-    scene, accel, vpls, points, connections = _scene_run(case == "glossy", receivers, vpl_materials, clamp)
-    # A node's VPL is drawn by weight alone, blind to the receivers' lobes and to the
-    # VPLs hidden above the light: glossy, rough glass and unclamped connections are
-    # heavy-tailed (64 seeds: a glossy block 6 standard errors off; 1024: within 2.6).
-    seeds = 64 if case == "diffuse" and clamp > 0 else 256
-    with accel:
-        exact = _block_sums(gather(accel, vpls, points, connections, scene.radius, 0).astype(np.float64), points)
-        sums = np.stack([_block_sums(_tiled_gather(vpls, seed)(accel, vpls, points, connections, scene.radius, 0)
-                                     .astype(np.float64), points) for seed in range(seeds)])
-    assert exact.min() > 0
-    mean, error = sums.mean(axis=0), sums.std(axis=0, ddof=1) / np.sqrt(len(sums))
-    assert np.all(np.abs(mean - exact) <= 4 * error + 2e-3 * exact)
-    assert np.all(error > 1e-4 * exact)
 
 
 def test_tiled_cut_of_every_vpl_is_all():
