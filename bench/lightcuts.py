@@ -12,7 +12,7 @@ small image, VPLs by light tracing (max_bounces 4, clamp 0.1).
 2. rel-MSE (bench/metrics.py) of each of those gathers against a converged ALL
    reference (independent VPL sets of the largest size, averaged), and at equal time: each method's rel-MSE interpolated log-log in its gather time. Stochastic
    lightcuts with cuts of 16, 32, 64 and 128 nodes, the tiled ones with 512 (tiles of
-   128 points).
+   128 and 16 points).
 Writes bench/results/lightcuts.md and .json.
 """
 import argparse
@@ -44,7 +44,11 @@ SETTINGS = Settings(auto_samples=False, use_local=False, distribution="LIGHT_TRA
                     clamp=0.1, threads=1)
 # (label, settings changes)
 METHODS = (("ALL", dict(global_method="ALL")),
+           # Tiles of 128 points (the default) are a sixth of this small image; of 16, as
+           # much of it as 128 points are of bench/methods.py's 80x80 renders.
            ("TILED_STOCHASTIC_LIGHTCUTS/512", dict(global_method="TILED_STOCHASTIC_LIGHTCUTS", tile_cut=512)),
+           ("TILED_STOCHASTIC_LIGHTCUTS/512/16 points",
+            dict(global_method="TILED_STOCHASTIC_LIGHTCUTS", tile_cut=512, tile_points=16)),
            ("STOCHASTIC_LIGHTCUTS/16", dict(global_method="STOCHASTIC_LIGHTCUTS", stochastic_cut=16)),
            ("STOCHASTIC_LIGHTCUTS/32", dict(global_method="STOCHASTIC_LIGHTCUTS", stochastic_cut=32)),
            ("STOCHASTIC_LIGHTCUTS/64", dict(global_method="STOCHASTIC_LIGHTCUTS", stochastic_cut=64)),
