@@ -31,7 +31,9 @@ _CHOICES = {
     "BLACKMAN_HARRIS": ("Blackman-Harris", "Cycles' default pixel filter: smooth, its samples reach Width pixels from the pixel centre"),
     "BOX": ("Box", "Samples spread uniformly over the pixel"),
     "ALL": ("All VPLs", "Every point gathers every VPL (exact)"),
-    "TILED_STOCHASTIC_LIGHTCUTS": ("Tiled Stochastic Lightcuts", "Per tile of nearby points a cut of the VPL tree, one VPL drawn per node, gathered by the whole tile (unbiased)"),
+    "TILED_STOCHASTIC_LIGHTCUTS": ("Tiled Stochastic Lightcuts", "Per tile of nearby points a cut of the VPL tree, "
+                                                                 "one VPL drawn per node, gathered by the whole tile "
+                                                                 "(unbiased)"),
     "STOCHASTIC_LIGHTCUTS": ("Stochastic Lightcuts", "Per point a cut of the VPL tree, one VPL drawn per node "
                                                      "(unbiased; Yuksel 2019)"),
     "LIGHTCUTS": ("Lightcuts", "Per point a cut of the VPL tree refined until its error bound is under the cut "

@@ -7,7 +7,7 @@ of the tree, or not at all:
 
 - TILED_STOCHASTIC_LIGHTCUTS: the points in tiles of `tile_points` nearby points facing
   alike (runs of their Morton order); per tile a cut of up to `tile_cut` nodes, refined
-  as the stochastic cut below by the most importance at TILE_PROBES of its points, and
+  by the most importance at TILE_PROBES of its points (tile_cut), and
   per node one VPL drawn by weight, its power times the node's weight over its own;
   gather.gather of those VPLs at the tile's points. Unbiased, its noise shared by a
   tile; every gather.gather split (light groups, lobes) works.
@@ -56,9 +56,9 @@ from .vpl_tree import VPLTree, normal_class
 # The values of settings.GLOBAL_METHODS.
 ALL, TILED_STOCHASTIC_LIGHTCUTS, STOCHASTIC_LIGHTCUTS, LIGHTCUTS = \
     "ALL", "TILED_STOCHASTIC_LIGHTCUTS", "STOCHASTIC_LIGHTCUTS", "LIGHTCUTS"
-# A tile's cut splits the node most important at any of this many of its points, spread
-# along its run of the Morton order (the 64x48 Cornell box, tiles of 128-512 points:
-# 8 no better than 4).
+# A tile's cut splits the nodes most important at any of this many of its points, spread
+# along its run of the Morton order (the 64x48 Cornell box, tiles of 256 points: 8 no
+# better than 4).
 TILE_PROBES = 4
 # Each step of a tile's cut splits this share of its nodes, those of largest priority:
 # on the 64x48 Cornell box (4k and 16k light paths, 4 seeds) the gather took 0.13-0.14 s
@@ -135,8 +135,9 @@ class CutGather:
     def __call__(self, accel, vpl_set, gbuffer, connections, scene_radius, pass_index, cancel=None, progress=None,
                  stats=None, transposed=False, squared=False, from_emitter=None, **split):
         """gather.gather's arguments; `split`: its opt-in keywords that split the result
-        (by light group, by receiver lobe). Stochastic cuts split by lobes themselves;
-        any other split is gathered by gather.gather, with a warning."""
+        (by light group, by receiver lobe). Tiled cuts split both ways (gather.gather
+        gathers their tiles); stochastic cuts split by lobes themselves; any other split
+        is gathered by gather.gather, with a warning."""
         if self.method == TILED_STOCHASTIC_LIGHTCUTS and not (transposed or squared or connections.spherical):
             return self._tiles(accel, gbuffer, connections, scene_radius, pass_index, cancel, progress, stats, split)
         # Stochastic lightcuts split their connections by the receivers' lobes as the
