@@ -104,7 +104,7 @@ def write(results, args, started):
              f"{args.ref_spp} spp (its own rel-MSE in each heading). Each method renders a ladder of AA samples "
              f"({', '.join(f'{m} ' + '/'.join(map(str, AA_LADDER[m])) for m in METHODS)}), so every component "
              f"refines with the time; its rel-MSE at a wall time is interpolated log-log between them ('-' "
-             f"outside). *ALL / best cut*: ALL's rel-MSE over the lower of the two lightcut methods' (target >= "
+             f"outside). *ALL / best cut*: ALL's rel-MSE over the lowest of the lightcut methods' (target >= "
              f"{TARGET:g}). Rendered on: " + "; ".join(
                  f"{m} {', '.join(sorted({r.get('date', '?') for s in results for r in s['runs'] if r['method'] == m}))}"
                  for m in METHODS) + ".", ""]
@@ -149,7 +149,7 @@ def main():
     texts = args.scenes or scenes.DEFAULT_SCENES
     specs = [scenes.resolve(scenes.parse_spec(t).scaled(args.scale)) for t in texts]
     started = datetime.datetime.now()
-    args.started = f"{started:%Y-%m-%d}"
+    args.started = f"{started:%Y-%m-%dT%H:%M}"
     last = OUT / "methods.json"
     previous = json.loads(last.read_text()) if last.exists() else []
     kept = {scene["name"]: scene["runs"] for scene in previous}
