@@ -7,7 +7,7 @@ of the tree, or not at all:
 
 - TILED_STOCHASTIC_LIGHTCUTS: the points in tiles of `tile_points` nearby points facing
   alike (runs of their Morton order); per tile a cut of up to `tile_cut` nodes, refined
-  by the most importance at TILE_PROBES of its points (tile_cut), and
+  by the most importance at TILE_PROBES of its points (stochastic_cut), and
   per node one VPL drawn by weight, its power times the node's weight over its own;
   gather.gather of those VPLs at the tile's points. Unbiased, its noise shared by a
   tile; every gather.gather split (light groups, lobes) works.
@@ -172,7 +172,7 @@ class CutGather:
     def _tiles(self, accel, gbuffer, connections, scene_radius, pass_index, cancel, progress, stats, split):
         """TILED_STOCHASTIC_LIGHTCUTS: the G-buffer's points in tiles of `tile_points`
         (runs of their Morton order, parted by facing first); per tile a cut of up to
-        `cut_size` nodes (tile_cut at TILE_PROBES of its points) and per node one VPL
+        `cut_size` nodes (stochastic_cut at TILE_PROBES of its points) and per node one VPL
         drawn by weight, its power times the node's weight over its own: gather.gather of
         those VPLs at the tile's points, with gather's `split` keywords (light groups,
         lobes). An unbiased estimate of every point's sum (the draws are independent of
@@ -192,9 +192,11 @@ class CutGather:
             one = replace(connections, threads=1,
                           memory_budget_mb=max(1, connections.memory_budget_mb // connections.threads))
 
+            eps = ray_offset(scene_radius)
+
             def run(batch):
                 counts = {}
-                vpls = self._tile_vpls(tree, gbuffer, batch, connections.bound, ray_offset(scene_radius))
+                vpls = self._tile_vpls(tree, gbuffer, batch, connections.bound, eps)
                 return [exact.gather(accel, v, gbuffer.take(t), one, scene_radius, pass_index, stats=counts, **split)
                         for t, v in zip(batch, vpls)], [len(v) for v in vpls], counts
             for batch, (lights, nodes, counts) in in_order(run, batches, connections.threads, cancel):
@@ -222,8 +224,10 @@ class CutGather:
         rec = _Ends.build(np.arange(len(flat)), gbuffer.position[flat], gbuffer.normal[flat], gbuffer.wo[flat],
                           _take_params(gbuffer.params, flat), eps, layered=True, bump=gbuffer.bump(flat))
         scale = _bsdf_scale(tree, rec, np.argsort(rec.index), x, n)
-        cut = tile_cut(tree, x.reshape(probes.shape + (3,)), n.reshape(probes.shape + (3,)), self.cut_size, bound,
-                       scale)
+        # A node none of the probes can see may light the tile's other points: its
+        # priority is floored, so it splits after the others, not never.
+        cut = stochastic_cut(tree, x.reshape(probes.shape + (3,)), n.reshape(probes.shape + (3,)), self.cut_size,
+                             bound, scale, TILE_CUT_GROWTH, TILE_PRIORITY_FLOOR)
         tile, slot = np.nonzero(cut >= 0)
         key = position_keys(gbuffer.position[probes[:, 0]])[tile] * np.uint64(self.cut_size) + slot.astype(np.uint64)
         u = sampling.pixel_rng(self.seed, sampling.STREAM_LIGHTCUTS, key, self.pass_index)(0)
@@ -328,63 +332,42 @@ def _priority(tree, x, n, bound, scale=None, floor=0.0):
     return priority_of
 
 
-def stochastic_cut(tree, x, n, size, bound, scale):
-    """(P, size) node ids of each point's cut (-1 past its end): from the root, the node of
-    largest priority (_priority at points x, n (P,3)) split into its children until the
-    cut has `size` nodes or none has a positive priority (leaves have none)."""
+def stochastic_cut(tree, x, n, size, bound, scale, growth=0.0, floor=0.0):
+    """(P, size) node ids of each cut (-1 past its end), its probes x, n (P,K,3) (K = 1:
+    a point's own cut): from the root, each step splits the `growth` share (at least one)
+    of a cut's nodes of largest priority (_priority, with `scale` and `floor`) into their
+    children, until the cut has `size` nodes or none has a positive priority (leaves have
+    none). growth 0: one node a step (Yuksel's refinement); tiles take TILE_CUT_GROWTH, a
+    few dozen steps where one a step takes `size` (each step's NumPy calls are most of a
+    small image's cut)."""
     count = len(x)
-    priority_of = _priority(tree, x[:, None], n[:, None], bound, scale)
-    cut = np.full((count, size), -1, np.int64)
-    cut[:, 0] = 0
-    priority = np.zeros((count, size))
-    priority[:, 0] = priority_of(np.arange(count), cut[:, 0])
-    for k in range(1, size):
-        j = np.argmax(priority, axis=1)
-        go = np.flatnonzero(priority[np.arange(count), j] > 0)
-        if len(go) == 0:
-            break
-        j = j[go]
-        left = tree.left[cut[go, j]]
-        both = priority_of(np.concatenate([go, go]), np.concatenate([left, left + 1]))
-        cut[go, j], cut[go, k] = left, left + 1
-        priority[go, j], priority[go, k] = both[:len(go)], both[len(go):]
-    return cut
-
-
-def tile_cut(tree, x, n, size, bound, scale):
-    """(T, size) node ids of each tile's cut (-1 past its end), its probes x, n (T,K,3):
-    from the root, each step splits the TILE_CUT_GROWTH share (at least one) of a cut's
-    nodes of largest priority (_priority, with `scale`) into their children, until the
-    cut has `size` nodes or none has a positive priority. A few dozen steps where one
-    split a step takes `size` (each step's NumPy calls are most of a small image's cut).
-    A node none of the probes can see may light the tile's other points: its priority is
-    floored (TILE_PRIORITY_FLOOR), so it splits after the others, not never."""
-    count = len(x)
-    priority_of = _priority(tree, x, n, bound, scale, TILE_PRIORITY_FLOOR)
+    priority_of = _priority(tree, x, n, bound, scale, floor)
     cut = np.full((count, size), -1, np.int64)
     cut[:, 0] = 0
     priority = np.zeros((count, size))
     priority[:, 0] = priority_of(np.arange(count), cut[:, 0])
     filled = np.ones(count, np.int64)
     while True:
-        wanted = np.minimum(np.maximum(1, (filled * TILE_CUT_GROWTH).astype(np.int64)), size - filled)
+        wanted = np.minimum(np.maximum(1, (filled * growth).astype(np.int64)), size - filled)
         most = int(wanted.max())
         if most <= 0:
             break
-        width = int(filled.max())
-        top = np.argsort(-priority[:, :width], axis=1, kind="stable")[:, :most]
+        open_part = priority[:, :int(filled.max())]
+        # (argmax where one node splits: the first largest, as the stable sort's.)
+        top = np.argmax(open_part, axis=1)[:, None] if most == 1 else \
+            np.argsort(-open_part, axis=1, kind="stable")[:, :most]
         chosen = (np.arange(top.shape[1])[None, :] < wanted[:, None]) & \
-            (np.take_along_axis(priority[:, :width], top, axis=1) > 0)
-        tile, rank = np.nonzero(chosen)
-        if len(tile) == 0:
+            (np.take_along_axis(open_part, top, axis=1) > 0)
+        row, rank = np.nonzero(chosen)
+        if len(row) == 0:
             break
-        j = top[tile, rank]
+        j = top[row, rank]
         splits = np.count_nonzero(chosen, axis=1)
-        slot = filled[tile] + np.arange(len(tile)) - np.repeat(np.cumsum(splits) - splits, splits)
-        left = tree.left[cut[tile, j]]
-        both = priority_of(np.concatenate([tile, tile]), np.concatenate([left, left + 1]))
-        cut[tile, j], cut[tile, slot] = left, left + 1
-        priority[tile, j], priority[tile, slot] = both[:len(tile)], both[len(tile):]
+        slot = filled[row] + np.arange(len(row)) - np.repeat(np.cumsum(splits) - splits, splits)
+        left = tree.left[cut[row, j]]
+        both = priority_of(np.concatenate([row, row]), np.concatenate([left, left + 1]))
+        cut[row, j], cut[row, slot] = left, left + 1
+        priority[row, j], priority[row, slot] = both[:len(row)], both[len(row):]
         filled += splits
     return cut
 
@@ -412,7 +395,7 @@ def _stochastic(gatherer, job, tree, entry_of, rows):
     size = gatherer.cut_size
     x, n = job.rec.position[rows].astype(np.float64), job.rec.normal[rows].astype(np.float64)
     scale = _bsdf_scale(tree, job.rec, rows, x, n)
-    cut = stochastic_cut(tree, x, n, size, job.bound, scale)
+    cut = stochastic_cut(tree, x[:, None], n[:, None], size, job.bound, scale)
     point, slot = np.nonzero(cut >= 0)
     key = position_keys(job.rec.position[rows])[point] * np.uint64(size) + slot.astype(np.uint64)
     u = sampling.pixel_rng(gatherer.seed, sampling.STREAM_LIGHTCUTS, key, gatherer.pass_index)(0)
