@@ -635,6 +635,13 @@ def is_delta(params) -> np.ndarray:
     return ~(any_positive(params.diffuse) | has_glossy(params) | has_rough_glass(params))
 
 
+def has_delta_lobe(params) -> np.ndarray:
+    """True where the surface has a mirror reflection or smooth refraction with weight
+    (sample_delta follows it), whatever its other lobes."""
+    smooth = params.alpha < ALPHA_DELTA
+    return smooth & (any_positive(params.spec_tint) | any_positive(params.spec_dielectric) | (params.transmission > 0))
+
+
 def any_positive(c):
     """(N,) True where any of the three columns of c is positive (columns compared one by one:
     NumPy reduces (N,3) along its rows slowly)."""

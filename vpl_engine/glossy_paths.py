@@ -25,7 +25,7 @@ from .direct import direct_lighting_in_pieces
 from .distribute.light_tracing import paths_in_set
 from .gather import position_keys, scale_free_bound
 from .light_passes import lobe_split, without_lobes
-from .surface import interaction, ray_offset, scatters, take_hits
+from .surface import SurfacePoints, interaction, ray_offset, scatters, take_hits
 
 # Light-pass category of the routed light (light_passes: diffuse, glossy, transmission).
 GLOSSY = 1
@@ -73,6 +73,19 @@ def scene_has_sharp(scene, settings):
     return bool(varying or sharp(params, settings).any())
 
 
+def scene_has_delta(scene):
+    """Whether any surface of `scene` may have a delta lobe (a mirror, smooth glass): a
+    material whose constant inputs give one (at uv 0), or whose roughness comes from a
+    texture or a node graph. Only then do continued paths look for delta chains."""
+    materials = scene.materials
+    count = len(materials.roughness)
+    if count == 0:
+        return False
+    params = bsdf.params_at(materials, np.arange(count, dtype=np.int32), np.zeros((count, 2), np.float32))
+    varying = np.any(np.asarray(materials.roughness_texture) >= 0) or bsdf.has_programs(materials)
+    return bool(varying or bsdf.has_delta_lobe(params).any())
+
+
 def _routes(settings):
     return settings.glossy_route > 0 and not settings.use_vsl
 
@@ -111,27 +124,41 @@ class HitGather:
     """What the continued camera paths of one VPL pass gather at their hits y: the pass's
     VPLs of depth <= max_bounces - 1 (the whole set: the light that reaches y through a
     sharp lobe is y's as well), by the pass's global method (lightcuts.pass_gather), made
-    when first needed and kept for the pass's G-buffer chunks and AA samples."""
+    when first needed and kept for the pass's G-buffer chunks and AA samples; up_to() has
+    the shallower ones that the later hits of delta chains gather (through_delta)."""
 
     def __init__(self, vpl_set, settings, pass_index, report):
         self.vpl_set, self.settings, self.pass_index, self.report = vpl_set, settings, pass_index, report
+        self._up_to = {}
 
     @cached_property
     def vpls(self):
         vpl_set = self.vpl_set
         return vpl_set.take(np.flatnonzero(vpl_set.depth < self.settings.max_bounces)) if len(vpl_set) else vpl_set
 
+    def up_to(self, depth):
+        """(VPLs of `vpls` of depth <= `depth`, a gather of theirs as `gather`), made once
+        per depth (a lightcut gather builds its tree over the set it is made for)."""
+        if depth not in self._up_to:
+            vpls = self.vpls
+            vpls = vpls.take(np.flatnonzero(vpls.depth <= depth)) if len(vpls) else vpls
+            self._up_to[depth] = vpls, self._gather_of(vpls) if len(vpls) else None
+        return self._up_to[depth]
+
     @cached_property
     def gather(self):
         """A function with gather_in_pieces' arguments (interleaved as the camera points' gather)."""
+        return self._gather_of(self.vpls)
+
+    def _gather_of(self, vpls):
         from .lightcuts import in_pieces, pass_gather
         settings = self.settings
-        return interleave.interleaved(in_pieces(pass_gather(settings, self.vpls, self.pass_index, self.report)),
+        return interleave.interleaved(in_pieces(pass_gather(settings, vpls, self.pass_index, self.report)),
                                       interleave.subset_count(settings), settings.seed)
 
 
 def continuation(scene, accel, lights, at_hits, points, settings, connections, pass_index, vpl_passes, sample,
-                 cancel=None, groups=0, split=False, has_sharp=True):
+                 cancel=None, groups=0, split=False, has_sharp=True, has_delta=False):
     """The light the gather leaves to camera paths at `points` (SurfacePoints, non-delta)
     for VPL pass `pass_index` of `vpl_passes`: shaped as gather()'s result with `groups`
     and `split`, float64. One direction per point from its whole BSDF; at the hit y, the
@@ -143,11 +170,12 @@ def continuation(scene, accel, lights, at_hits, points, settings, connections, p
     are, so the passes sum to one estimate;
     `connections` are the pass's (their seed and threads, over which y's light runs in
     pieces; at y the bound is local_clamp's).
-    `has_sharp`: scene_has_sharp (without, no y is sharp)."""
+    `has_sharp`: scene_has_sharp (without, no y is sharp). `has_delta`: scene_has_delta;
+    with it, where y has a delta lobe the path follows it (through_delta)."""
     n = len(points)
     shape = ((groups,) if groups else ()) + ((3, 3) if split else (3,))
     out = np.zeros((n,) + shape)
-    if n == 0 or not _routes(settings):
+    if n == 0 or not (_routes(settings) or has_delta):
         return out
     eps = ray_offset(scene.radius)
     is_routed = routed(points, settings)
@@ -163,6 +191,17 @@ def continuation(scene, accel, lights, at_hits, points, settings, connections, p
     found = np.flatnonzero(hits.hit)
     y = interaction(scene, take_hits(hits, found), origins[found], wi[go[found]])
     go = go[found]
+    share = paths_in_set(settings.num_vpls, vpl_passes, pass_index) / max(1, settings.num_vpls)
+    if has_delta:
+        chain = np.flatnonzero(bsdf.has_delta_lobe(y.params))
+        if len(chain):
+            rows = go[chain]
+            light = through_delta(scene, accel, lights, at_hits, y.take(chain), weight[rows], keys[rows], settings,
+                                  connections, pass_index, sample, share, cancel, groups, has_sharp)
+            if split:
+                light = lobe_split(points.params.take(rows), points.normal[rows], points.wo[rows], wi[rows], light,
+                                   sampled=True, bump=None if bump is None else (bump[0][rows], bump[1][rows]))
+            out[rows] += light
     y_sharp = sharp(y.params, settings) & has_sharp
     wanted = np.flatnonzero(~bsdf.is_delta(y.params) & (is_routed[go] | y_sharp))
     y, go, y_sharp = y.take(wanted), go[wanted], y_sharp[wanted]
@@ -176,7 +215,6 @@ def continuation(scene, accel, lights, at_hits, points, settings, connections, p
     through_routed = weight[go] - kept
     by_group = groups > 0
     y_draw = sampling.pixel_rng(settings.seed, sampling.STREAM_GLOSSY, keys[go], pass_index * 4096 + sample)
-    share = paths_in_set(settings.num_vpls, vpl_passes, pass_index) / max(1, settings.num_vpls)
     light = direct_lighting_in_pieces(accel, lights, y, lambda d: y_draw(3 + d), settings.direct_samples, eps,
                                       connections.threads, by_group=by_group, split=True) * share
     if len(at_hits.vpls):
@@ -198,3 +236,87 @@ def continuation(scene, accel, lights, at_hits, points, settings, connections, p
     else:
         out[go] = routed_part + kept_part
     return out
+
+
+def through_delta(scene, accel, lights, at_hits, y, throughput, keys, settings, connections, pass_index, sample,
+                  share, cancel=None, groups=0, has_sharp=True):
+    """The light reaching the continued paths' first hits `y` (SurfacePoints with a delta
+    lobe) through their delta lobes, towards where the paths came from, times
+    `throughput` (N,3): float64 (N,3) or (N, groups, 3). The VPLs' straight connections
+    never reach through a delta lobe, so this is light no other estimate has (caustics:
+    a lamp's light off a mirror onto a wall). The paths follow mirrors and smooth glass
+    (bsdf.sample_delta) and count the emission each delta bounce sees; at a non-delta
+    surface z they take its direct light and the pass's VPLs of the depths the bounce
+    limit leaves (gathered as at continued hits, without a sharp GGX lobe), and sample
+    z's BSDF once more, going on where that reaches a delta lobe (the light z itself
+    receives through one). Direct light and emission are weighted by `share`, the pass's
+    share of the light paths, as continuation()'s. `keys`: the paths' sample keys
+    (gather.position_keys of their camera points)."""
+    by_group = groups > 0
+    eps = ray_offset(scene.radius)
+    limit = settings.max_bounces
+    light = np.zeros((len(y),) + ((groups,) if by_group else ()) + (3,))
+
+    def weighted(w, rgb):
+        return (w[:, None] if by_group else w) * rgb
+    # The paths at a delta lobe: their rows of `light`, throughput and the vertex's
+    # number from the camera point (its first hit is 1; light leaving vertex v towards
+    # the camera point has bounced v times, at most `limit`).
+    index, vertex = np.arange(len(y)), np.ones(len(y), np.int64)
+    at_z = replace(connections, bound=scale_free_bound(settings.local_clamp, scene.radius))
+    for step in range(2 * limit):
+        if len(index) == 0:
+            break
+        counter = (pass_index * 4096 + sample) * 64 + step
+        u = sampling.pixel_rng(settings.seed, sampling.STREAM_DELTA_CHAIN, keys[index], counter)(0)
+        wi, weight, valid = bsdf.sample_delta(y.params, y.normal, y.wo, u)
+        # Reflections leave above the geometric surface, refractions below it (as the camera's).
+        same_side = (np.sum(y.geo_normal * wi, axis=1) > 0) == (np.sum(y.normal * wi, axis=1) > 0)
+        go = np.flatnonzero(valid & same_side & bsdf.any_positive(weight))
+        index, vertex, throughput, wi = index[go], vertex[go] + 1, throughput[go] * weight[go], wi[go]
+        origins = spawn(y.position[go], y.geo_normal[go], wi, eps)
+        hits = accel.intersect(origins, wi, 0.0, np.full(len(go), np.inf))
+        light[index] += weighted(throughput, lights.emitted(origins, wi, hits, by_group=by_group)) * share
+        found = np.flatnonzero(hits.hit & (vertex <= limit))
+        z = interaction(scene, take_hits(hits, found), origins[found], wi[found])
+        index, vertex, throughput = index[found], vertex[found], throughput[found]
+        on = np.flatnonzero(bsdf.has_delta_lobe(z.params))
+        chains = [(z.take(on), index[on], vertex[on], throughput[on])]
+        shaded = np.flatnonzero(~bsdf.is_delta(z.params))
+        if len(shaded):
+            z, index, vertex, throughput = z.take(shaded), index[shaded], vertex[shaded], throughput[shaded]
+            z_draw = sampling.pixel_rng(settings.seed, sampling.STREAM_DELTA_CHAIN, keys[index], counter)
+            reflected = direct_lighting_in_pieces(accel, lights, z, lambda dim: z_draw(4 + dim),
+                                                  settings.direct_samples, eps, connections.threads,
+                                                  by_group=by_group) * share
+            receivers = sharp_dropped(z, settings) if has_sharp else z
+            for v in np.unique(vertex):
+                # A VPL of depth d lights z with d bounces; the camera point sees them after v more.
+                vpls, gather = at_hits.up_to(limit - v)
+                rows = np.flatnonzero(vertex == v)
+                if len(vpls):
+                    reflected[rows] += gather(accel, vpls, receivers.take(rows), at_z, scene.radius, pass_index,
+                                              cancel, groups=groups)
+            light[index] += weighted(throughput, reflected)
+            chains.append(_into_delta(scene, accel, z, index, vertex, throughput, z_draw, limit, eps))
+        y = SurfacePoints.concatenate([chain[0] for chain in chains])
+        index, vertex, throughput = (np.concatenate([chain[k] for chain in chains]) for k in (1, 2, 3))
+    return light
+
+
+def _into_delta(scene, accel, z, index, vertex, throughput, draw, limit, eps):
+    """One sample of the BSDFs of `z` (non-delta SurfacePoints, vertex numbers `vertex`),
+    kept where it reaches a delta lobe within the bounce limit: (those hits, their paths'
+    index, vertex and throughput)."""
+    again = np.flatnonzero(vertex < limit)
+    z = z.take(again)
+    u = np.stack([draw(1 + dim)[again] for dim in range(3)], axis=1)
+    wi, weight, pdf, delta = bsdf.sample(z.params, z.normal, z.wo, u, bump=z.bump())
+    go = np.flatnonzero(~delta & (pdf > 0) & scatters(z, wi) & bsdf.any_positive(weight))
+    origins = spawn(z.position[go], z.geo_normal[go], wi[go], eps)
+    hits = accel.intersect(origins, wi[go], 0.0, np.full(len(go), np.inf))
+    found = np.flatnonzero(hits.hit)
+    w = interaction(scene, take_hits(hits, found), origins[found], wi[go[found]])
+    on = np.flatnonzero(bsdf.has_delta_lobe(w.params))
+    rows = go[found[on]]
+    return w.take(on), index[again[rows]], vertex[again[rows]] + 1, throughput[again[rows]] * weight[rows]

@@ -397,6 +397,7 @@ class Render:
         from .local import glass_receivers
         settings, plan, report, shared = self.settings, self.plan, self.report, self.shared
         has_sharp = glossy_paths.scene_has_sharp(self.scene, settings)     # the scene's, not a pass's
+        has_delta = glossy_paths.scene_has_delta(self.scene)
         for k in range(plan.vpl_passes):
             if self.cancel():
                 return
@@ -427,14 +428,15 @@ class Render:
                     routed = glossy_paths.routed(gbuffer, settings)
                     radiance = self.gather_pieces(gather, gathered_vpls, glossy_paths.without_routed(gbuffer, routed),
                                                   plan.connections[k], k)
-                    # Every gathered point may see a sharp surface; else only the routed need paths.
-                    continued = np.flatnonzero(~bsdf.is_delta(gbuffer.params) if has_sharp else routed)
+                    # Every gathered point may see a sharp surface or a delta lobe; else only
+                    # the routed need paths.
+                    continued = np.flatnonzero(~bsdf.is_delta(gbuffer.params) if has_sharp or has_delta else routed)
                     if len(continued):
                         groups = self.lights.group_slots if self.by_group else 0
                         radiance[continued] += glossy_paths.continuation(
                             self.scene, self.accel, self.lights, at_hits, gbuffer.take(continued), settings,
                             plan.connections[k], k, plan.vpl_passes, s, self.cancel, groups, film is not None,
-                            has_sharp)
+                            has_sharp, has_delta)
                     if film is not None:
                         radiance = self.split_light(pass_split, gbuffer.pixel, gbuffer, radiance)
                     add_rows(pass_sum[a:b], gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))

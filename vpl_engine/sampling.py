@@ -7,7 +7,7 @@ import numpy as np
 
 # Purposes of the random streams; a new purpose gets a new number here.
 STREAM_CAMERA, STREAM_DIRECT, STREAM_LIGHT_PATHS, STREAM_LOCAL, STREAM_DISTRIBUTION, STREAM_PREVIEW, \
-    STREAM_VSL, STREAM_LIGHTCUTS, STREAM_GLOSSY, STREAM_INTERLEAVE = range(10)
+    STREAM_VSL, STREAM_LIGHTCUTS, STREAM_GLOSSY, STREAM_INTERLEAVE, STREAM_DELTA_CHAIN = range(11)
 
 
 def rng(seed, purpose, *index):
