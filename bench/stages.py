@@ -85,7 +85,7 @@ def measure_scene(spec, threads_list, repeats, variants, time_limit):
                 report = result.report
                 runnable = sampler.per_stage(intervals)
                 run = {"build": {"wall": build[0], "cpu": build[1], "runnable": runnable["build"][0]},
-                       "render_wall": total + build[0]}
+                       "render_wall": total + build[0], "rays": report.rays}
                 for stage in report.seconds:
                     run[stage] = {"wall": report.seconds[stage], "cpu": report.cpu_seconds[stage],
                                   "runnable": runnable.get(stage, (float("nan"),))[0]}
@@ -98,7 +98,8 @@ def measure_scene(spec, threads_list, repeats, variants, time_limit):
                 if got:
                     stages[stage] = {key: statistics.median(g[key] for g in got) for key in ("wall", "cpu", "runnable")}
             out["variants"].setdefault(variant, {})[str(threads)] = {
-                "runs": runs, "stages": stages, "render_wall": statistics.median(r["render_wall"] for r in runs)}
+                "runs": runs, "stages": stages, "render_wall": statistics.median(r["render_wall"] for r in runs),
+                "rays_per_second": statistics.median(r["rays"] / r["render_wall"] for r in runs)}
     return out
 
 
@@ -198,12 +199,15 @@ def one_core(result):
                                                                                      for _, e in entries)]
         parts_runnable = f" Runnable threads per stage (scenes in order: {', '.join(n for n, _ in entries)}): " \
                          f"{'; '.join(run)}."
-        speedups = sorted((sum_stages(s["variants"][variant]["1"]["stages"]) /
-                           sum_stages(s["variants"][variant][str(FLAG_THREADS)]["stages"]), s["name"])
+        # The renders stop at the time limit, so the work they do in it is what speeds up: rays per second.
+        speedups = sorted((s["variants"][variant][str(FLAG_THREADS)]["rays_per_second"] /
+                           s["variants"][variant]["1"]["rays_per_second"], s["name"])
                           for s in result["scenes"] if "1" in s.get("variants", {}).get(variant, {})
-                          and str(FLAG_THREADS) in s["variants"][variant])
-        speed = (f" Speed-up of the whole render from 1 to {FLAG_THREADS} threads: {speedups[0][0]:.2f}x "
-                 f"({speedups[0][1]}) to {speedups[-1][0]:.2f}x ({speedups[-1][1]})." if speedups else "")
+                          and str(FLAG_THREADS) in s["variants"][variant]
+                          and "rays_per_second" in s["variants"][variant]["1"])
+        speed = (f" Speed-up of the whole render from 1 to {FLAG_THREADS} threads (rays traced per second of "
+                 f"render): {speedups[0][0]:.2f}x ({speedups[0][1]}) to {speedups[-1][0]:.2f}x ({speedups[-1][1]})."
+                 if speedups else "")
         lines.append(f"- **{variant}** ({len(entries)} scenes, {FLAG_THREADS} threads, {total:.1f} s of stage time "
                      f"summed): {slow_total / total:.1%} of the time is in stages below {FLAG_RATIO} CPU/wall in "
                      f"their scene. Per stage: {'; '.join(parts)}.{parts_runnable}{speed}")

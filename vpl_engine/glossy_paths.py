@@ -64,26 +64,25 @@ def scene_has_sharp(scene, settings):
     not from a VPL set, so that the VPLs drop their sharp lobes exactly where the
     continuations pick them up; without any, the continuations serve the routed points
     alone, and a scene with neither pays for nothing."""
-    materials = scene.materials
-    count = len(materials.roughness)
-    if not _routes(settings) or count == 0:
-        return False
-    params = bsdf.params_at(materials, np.arange(count, dtype=np.int32), np.zeros((count, 2), np.float32))
-    varying = np.any(np.asarray(materials.roughness_texture) >= 0) or bsdf.has_programs(materials)
-    return bool(varying or sharp(params, settings).any())
+    return _routes(settings) and _any_material(scene, lambda params: sharp(params, settings))
 
 
 def scene_has_delta(scene):
-    """Whether any surface of `scene` may have a delta lobe (a mirror, smooth glass): a
-    material whose constant inputs give one (at uv 0), or whose roughness comes from a
-    texture or a node graph. Only then do continued paths look for delta chains."""
+    """Whether any surface of `scene` may have a delta lobe (a mirror, smooth glass), as
+    scene_has_sharp decides it: only then do continued paths look for delta chains."""
+    return _any_material(scene, bsdf.has_delta_lobe)
+
+
+def _any_material(scene, test):
+    """Whether test(BSDFParams) -> (N,) bool holds for a material of `scene` at uv 0, or
+    one's roughness comes from a texture or a node graph (it may hold somewhere)."""
     materials = scene.materials
     count = len(materials.roughness)
     if count == 0:
         return False
     params = bsdf.params_at(materials, np.arange(count, dtype=np.int32), np.zeros((count, 2), np.float32))
     varying = np.any(np.asarray(materials.roughness_texture) >= 0) or bsdf.has_programs(materials)
-    return bool(varying or bsdf.has_delta_lobe(params).any())
+    return bool(varying or test(params).any())
 
 
 def _routes(settings):
@@ -264,7 +263,8 @@ def through_delta(scene, accel, lights, at_hits, y, throughput, keys, settings, 
     # the camera point has bounced v times, at most `limit`).
     index, vertex = np.arange(len(y)), np.ones(len(y), np.int64)
     at_z = replace(connections, bound=scale_free_bound(settings.local_clamp, scene.radius))
-    for step in range(2 * limit):
+    # Every step raises each path's vertex number by one at least.
+    for step in range(limit):
         if len(index) == 0:
             break
         counter = (pass_index * 4096 + sample) * 64 + step
@@ -276,7 +276,8 @@ def through_delta(scene, accel, lights, at_hits, y, throughput, keys, settings, 
         index, vertex, throughput, wi = index[go], vertex[go] + 1, throughput[go] * weight[go], wi[go]
         origins = spawn(y.position[go], y.geo_normal[go], wi, eps)
         hits = accel.intersect(origins, wi, 0.0, np.full(len(go), np.inf))
-        light[index] += weighted(throughput, lights.emitted(origins, wi, hits, by_group=by_group)) * share
+        # A path whose z has both kinds of lobe goes on twice (add.at: its rows repeat).
+        np.add.at(light, index, weighted(throughput, lights.emitted(origins, wi, hits, by_group=by_group)) * share)
         found = np.flatnonzero(hits.hit & (vertex <= limit))
         z = interaction(scene, take_hits(hits, found), origins[found], wi[found])
         index, vertex, throughput = index[found], vertex[found], throughput[found]
@@ -297,7 +298,7 @@ def through_delta(scene, accel, lights, at_hits, y, throughput, keys, settings, 
                 if len(vpls):
                     reflected[rows] += gather(accel, vpls, receivers.take(rows), at_z, scene.radius, pass_index,
                                               cancel, groups=groups)
-            light[index] += weighted(throughput, reflected)
+            np.add.at(light, index, weighted(throughput, reflected))
             chains.append(_into_delta(scene, accel, z, index, vertex, throughput, z_draw, limit, eps))
         y = SurfacePoints.concatenate([chain[0] for chain in chains])
         index, vertex, throughput = (np.concatenate([chain[k] for chain in chains]) for k in (1, 2, 3))
