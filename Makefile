@@ -104,7 +104,7 @@ bench-export: setup
 # bench/results/stages.md). About 20 min on 2 cores.
 .PHONY: bench-stages
 bench-stages: setup
-	$(VENV)/bin/python bench/stages.py $(SCENES)
+	$(VENV)/bin/python bench/stages.py --time-limit 10 $(SCENES)
 
 # A 1920x1080 interior with ~100k VPLs by stochastic lightcuts: render time and peak memory
 # (bench/hd_interior.py; results in bench/results/hd_interior.md). About 13 min on 2 cores.

@@ -226,7 +226,9 @@ def write_report(result, out):
     (out / "stages.json").write_text(json.dumps(result, indent=1))
     meta = result["meta"]
     lines = ["# Stage times: wall, CPU and CPU/wall on 1 and 2 threads", "",
-             f"`make bench-stages` (`.venv/bin/python bench/stages.py`), {meta['date']}, {meta['machine']} "
+             f"`make bench-stages` (`.venv/bin/python bench/stages.py"
+             + (f" --time-limit {meta['time_limit']:g}" if meta.get("time_limit") else "") +
+             f"`), {meta['date']}, {meta['machine']} "
              f"(load average {meta['load_average']:.2f} at the start), {meta['seconds']:.0f} s in all.",
              "Engine defaults (`vpl_engine.Settings()`) with `threads` = 1 / 2"
              + (", and again with `use_local=True`" if "local" in meta.get("variants", VARIANTS) else "")
@@ -291,7 +293,8 @@ def main():
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     parser.add_argument("--time-limit", type=float, default=0.0,
-                        help="a time limit on each render (not the defaults: for a quick look; 0 = none)")
+                        help="a time limit on each render (make bench-stages: 10; 0 = none: each render ends at "
+                             "the noise threshold, minutes on some scenes)")
     parser.add_argument("--out", type=Path, default=OUT)
     parser.add_argument("--report-only", action="store_true", help="rewrite stages.md from --out's stages.json")
     parser.add_argument("--worker", help=argparse.SUPPRESS)

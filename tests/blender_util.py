@@ -164,6 +164,18 @@ def diffuse_material(color=(0.8, 0.8, 0.8), name="Diffuse"):
     return mat
 
 
+def mirror_material(color=(1.0, 1.0, 1.0), name="Mirror"):
+    """A Glossy BSDF material of roughness 0 (a perfect mirror) of RGB `color`."""
+    mat = bpy.data.materials.new(name)
+    nodes = mat.node_tree.nodes
+    nodes.clear()
+    glossy = nodes.new("ShaderNodeBsdfGlossy")
+    glossy.inputs["Roughness"].default_value = 0.0
+    glossy.inputs["Color"].default_value = (*color, 1.0)
+    mat.node_tree.links.new(glossy.outputs[0], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    return mat
+
+
 def set_world_color(scene, color, strength=1.0):
     world = scene.world or bpy.data.worlds.new("World")
     scene.world = world

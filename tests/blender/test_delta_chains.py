@@ -4,12 +4,11 @@ so all of the floor's light is a caustic, which the VPLs' straight connections n
 carry and continued camera paths follow (glossy_paths.through_delta)."""
 import math
 
-import bpy
 import numpy as np
 import pytest
 
 from blender_util import (add_camera, add_light, add_plane, configure_cycles, configure_vpl, diffuse_material,
-                          render_to_exr, reset_blender, set_resolution, set_world_color)
+                          mirror_material, render_to_exr, reset_blender, set_resolution, set_world_color)
 
 SIZE = 32
 
@@ -24,14 +23,7 @@ def mirror_ceiling_scene():
     add_camera(scene, (0, 0, 1.5), (0, 0, 0), ortho_scale=3.0)
     set_world_color(scene, (0, 0, 0))
     add_plane(scene, size=12, material=diffuse_material((0.8, 0.8, 0.8), name="Floor"), name="Floor")
-    mirror = bpy.data.materials.new("Mirror")
-    nodes = mirror.node_tree.nodes
-    nodes.clear()
-    glossy = nodes.new("ShaderNodeBsdfGlossy")
-    glossy.inputs["Roughness"].default_value = 0.0
-    glossy.inputs["Color"].default_value = (0.9, 0.9, 0.9, 1)
-    mirror.node_tree.links.new(glossy.outputs[0], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
-    add_plane(scene, size=12, location=(0, 0, 2), material=mirror, name="Mirror")
+    add_plane(scene, size=12, location=(0, 0, 2), material=mirror_material((0.9, 0.9, 0.9)), name="Mirror")
     add_light(scene, "AREA", (0.3, 0, 1), (math.pi, 0, 0), energy=40, size=1.0)   # emits along +Z
     return scene
 

@@ -3,12 +3,11 @@ facing the lit point instead of the sphere), lights hidden from the camera (prim
 only: mirrors still show them), and their export."""
 import math
 
-import bpy
 import numpy as np
 import pytest
 
 from blender_util import (add_camera, add_light, add_plane, configure_cycles, configure_vpl, diffuse_material, export_scene,
-                          render_to_exr, reset_blender, set_resolution, set_world_color)
+                          mirror_material, render_to_exr, reset_blender, set_resolution, set_world_color)
 
 SIZE = 16
 
@@ -68,14 +67,7 @@ def mirror_scene(visible_camera):
     set_world_color(scene, (0, 0, 0))
     for location, rotation in (((-1, 0, 1), (math.pi, 0, 0)), ((1, 0, 2.5), (0, 0, 0))):
         add_light(scene, "AREA", location, rotation, energy=10, size=1.0).visible_camera = visible_camera
-    mirror = bpy.data.materials.new("Mirror")
-    nodes = mirror.node_tree.nodes
-    nodes.clear()
-    glossy = nodes.new("ShaderNodeBsdfGlossy")
-    glossy.inputs["Roughness"].default_value = 0.0
-    glossy.inputs["Color"].default_value = (1, 1, 1, 1)
-    mirror.node_tree.links.new(glossy.outputs[0], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
-    add_plane(scene, size=1.6, location=(1, 0, 0), material=mirror, name="Mirror")
+    add_plane(scene, size=1.6, location=(1, 0, 0), material=mirror_material((1, 1, 1)), name="Mirror")
     return scene
 
 
