@@ -403,8 +403,10 @@ def test_sample_emission_carries_the_total_flux():
 @pytest.fixture
 def fake_global(monkeypatch):
     """Stand-ins for the global component: VPL set k is a list of k+1 items, gather
-    returns (k+1)/10 at every G-buffer point and records the points it saw."""
-    from vpl_engine import distribute, gather as gather_module
+    returns (k+1)/10 at every G-buffer point and records the points it saw. The stand-in
+    sets have no surfaces to continue camera paths to: no delta chains (and glossy_route
+    0 in the tests: no routed lobes)."""
+    from vpl_engine import distribute, glossy_paths, gather as gather_module
     seen = []
 
     class FakeSet(list):
@@ -418,12 +420,12 @@ def fake_global(monkeypatch):
         return np.full((len(gbuffer), 3), (pass_index + 1) / 10, np.float32)
     monkeypatch.setattr(distribute, "make_vpls", make_vpls, raising=False)
     monkeypatch.setattr(gather_module, "gather", gather)
+    monkeypatch.setattr(glossy_paths, "scene_has_delta", lambda scene: False)
     return seen
 
 
 def test_global_stage_sums_passes_and_recomputes_gbuffers_identically(fake_global, monkeypatch):
     import vpl_engine.resources as resources
-    # glossy_route 0: the stand-in VPL sets have no surfaces to continue camera paths to.
     kw = settings(max_bounces=2, num_vpls=10, vpl_passes=3, aa_samples=2, glossy_route=0.0)
     cached = render(_busy_scene(20, 16), kw)
     # Glass and mirror points are delta (not shaded); every other hit is, with its throughput.
@@ -443,7 +445,6 @@ def test_global_stage_sums_passes_and_recomputes_gbuffers_identically(fake_globa
 
 
 def test_cancel_during_global_stage_keeps_whole_passes(fake_global):
-    # glossy_route 0: the stand-in VPL sets have no surfaces to continue camera paths to.
     kw = settings(max_bounces=2, num_vpls=10, vpl_passes=3, aa_samples=2, glossy_route=0.0)
     full = render(_busy_scene(20, 16), kw)
     # Cancel as soon as pass 1 has started gathering: only pass 0 counts, scaled by 3.
