@@ -226,7 +226,7 @@ def write_report(result, out):
     (out / "stages.json").write_text(json.dumps(result, indent=1))
     meta = result["meta"]
     lines = ["# Stage times: wall, CPU and CPU/wall on 1 and 2 threads", "",
-             f"`make bench-stages` (`.venv/bin/python bench/stages.py"
+             "`make bench-stages` (`.venv/bin/python bench/stages.py"
              + (f" --time-limit {meta['time_limit']:g}" if meta.get("time_limit") else "") +
              f"`), {meta['date']}, {meta['machine']} "
              f"(load average {meta['load_average']:.2f} at the start), {meta['seconds']:.0f} s in all.",

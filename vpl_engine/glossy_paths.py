@@ -24,6 +24,7 @@ from .accel import spawn
 from .direct import direct_lighting_in_pieces
 from .distribute.light_tracing import paths_in_set
 from .gather import position_keys, scale_free_bound
+from .light_groups import weighted
 from .light_passes import lobe_split, without_lobes
 from .surface import SurfacePoints, interaction, ray_offset, scatters, take_hits
 
@@ -146,14 +147,11 @@ class HitGather:
 
     @cached_property
     def gather(self):
-        """A function with gather_in_pieces' arguments (interleaved as the camera points' gather)."""
+        """A function with gather_in_pieces' arguments (interleaved by the hits' positions)."""
         return self._gather_of(self.vpls)
 
     def _gather_of(self, vpls):
-        from .lightcuts import in_pieces, pass_gather
-        settings = self.settings
-        return interleave.interleaved(in_pieces(pass_gather(settings, vpls, self.pass_index, self.report)),
-                                      interleave.subset_count(settings), settings.seed)
+        return interleave.hit_gather(self.settings, vpls, self.pass_index, self.report)
 
 
 def continuation(scene, accel, lights, at_hits, points, settings, connections, pass_index, vpl_passes, sample,
@@ -191,12 +189,15 @@ def continuation(scene, accel, lights, at_hits, points, settings, connections, p
     y = interaction(scene, take_hits(hits, found), origins[found], wi[go[found]])
     go = go[found]
     share = paths_in_set(settings.num_vpls, vpl_passes, pass_index) / max(1, settings.num_vpls)
+    # Hits are connected as local VPLs are (local_clamp), so that with it 0 the
+    # continuations add no clamp of their own.
+    at_y = replace(connections, bound=scale_free_bound(settings.local_clamp, scene.radius))
     if has_delta:
         chain = np.flatnonzero(bsdf.has_delta_lobe(y.params))
         if len(chain):
             rows = go[chain]
             light = through_delta(scene, accel, lights, at_hits, y.take(chain), weight[rows], keys[rows], settings,
-                                  connections, pass_index, sample, share, cancel, groups, has_sharp)
+                                  at_y, pass_index, sample, share, cancel, groups, has_sharp)
             if split:
                 light = lobe_split(points.params.take(rows), points.normal[rows], points.wo[rows], wi[rows], light,
                                    sampled=True, bump=None if bump is None else (bump[0][rows], bump[1][rows]))
@@ -217,16 +218,10 @@ def continuation(scene, accel, lights, at_hits, points, settings, connections, p
     light = direct_lighting_in_pieces(accel, lights, y, lambda d: y_draw(3 + d), settings.direct_samples, eps,
                                       connections.threads, by_group=by_group, split=True) * share
     if len(at_hits.vpls):
-        # Connected at y as local VPLs are (local_clamp), so that with it 0 the
-        # continuations add no clamp of their own.
-        at_y = replace(connections, bound=scale_free_bound(settings.local_clamp, scene.radius))
         receivers = sharp_dropped(y, settings) if has_sharp else y
         light = light + at_hits.gather(accel, at_hits.vpls, receivers, at_y, scene.radius, pass_index, cancel,
                                        groups=groups, split=True)
     every, glossy = light.sum(axis=-2), light[..., GLOSSY, :] * y_sharp.reshape((-1,) + (1,) * (light.ndim - 2))
-
-    def weighted(w, rgb):
-        return (w[:, None] if by_group else w) * rgb
     routed_part = weighted(through_routed, every)
     kept_part = weighted(kept, glossy)
     if split:
@@ -237,8 +232,8 @@ def continuation(scene, accel, lights, at_hits, points, settings, connections, p
     return out
 
 
-def through_delta(scene, accel, lights, at_hits, y, throughput, keys, settings, connections, pass_index, sample,
-                  share, cancel=None, groups=0, has_sharp=True):
+def through_delta(scene, accel, lights, at_hits, y, throughput, keys, settings, hit_connections, pass_index,
+                  sample, share, cancel=None, groups=0, has_sharp=True):
     """The light reaching the continued paths' first hits `y` (SurfacePoints with a delta
     lobe) through their delta lobes, towards where the paths came from, times
     `throughput` (N,3): float64 (N,3) or (N, groups, 3). The VPLs' straight connections
@@ -250,19 +245,16 @@ def through_delta(scene, accel, lights, at_hits, y, throughput, keys, settings, 
     z's BSDF once more, going on where that reaches a delta lobe (the light z itself
     receives through one). Direct light and emission are weighted by `share`, the pass's
     share of the light paths, as continuation()'s. `keys`: the paths' sample keys
-    (gather.position_keys of their camera points)."""
+    (gather.position_keys of their camera points); `hit_connections`: how the hits
+    connect to VPLs (continuation()'s, with local_clamp's bound) and the threads."""
     by_group = groups > 0
     eps = ray_offset(scene.radius)
     limit = settings.max_bounces
     light = np.zeros((len(y),) + ((groups,) if by_group else ()) + (3,))
-
-    def weighted(w, rgb):
-        return (w[:, None] if by_group else w) * rgb
     # The paths at a delta lobe: their rows of `light`, throughput and the vertex's
     # number from the camera point (its first hit is 1; light leaving vertex v towards
     # the camera point has bounced v times, at most `limit`).
     index, vertex = np.arange(len(y)), np.ones(len(y), np.int64)
-    at_z = replace(connections, bound=scale_free_bound(settings.local_clamp, scene.radius))
     # Every step raises each path's vertex number by one at least.
     for step in range(limit):
         if len(index) == 0:
@@ -288,7 +280,7 @@ def through_delta(scene, accel, lights, at_hits, y, throughput, keys, settings, 
             z, index, vertex, throughput = z.take(shaded), index[shaded], vertex[shaded], throughput[shaded]
             z_draw = sampling.pixel_rng(settings.seed, sampling.STREAM_DELTA_CHAIN, keys[index], counter)
             reflected = direct_lighting_in_pieces(accel, lights, z, lambda dim: z_draw(4 + dim),
-                                                  settings.direct_samples, eps, connections.threads,
+                                                  settings.direct_samples, eps, hit_connections.threads,
                                                   by_group=by_group) * share
             receivers = sharp_dropped(z, settings) if has_sharp else z
             for v in np.unique(vertex):
@@ -296,8 +288,8 @@ def through_delta(scene, accel, lights, at_hits, y, throughput, keys, settings, 
                 vpls, gather = at_hits.up_to(limit - v)
                 rows = np.flatnonzero(vertex == v)
                 if len(vpls):
-                    reflected[rows] += gather(accel, vpls, receivers.take(rows), at_z, scene.radius, pass_index,
-                                              cancel, groups=groups)
+                    reflected[rows] += gather(accel, vpls, receivers.take(rows), hit_connections, scene.radius,
+                                              pass_index, cancel, groups=groups)
             np.add.at(light, index, weighted(throughput, reflected))
             chains.append(_into_delta(scene, accel, z, index, vertex, throughput, z_draw, limit, eps))
         y = SurfacePoints.concatenate([chain[0] for chain in chains])

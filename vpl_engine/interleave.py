@@ -13,7 +13,7 @@ import numpy as np
 
 from . import sampling
 from .gather import position_keys
-from .lightcuts import ALL
+from .lightcuts import ALL, in_pieces, pass_gather
 
 # sampling.rng index parts: the VPLs' subsets and the pixel pattern's labels.
 _SUBSETS, _PATTERN = 0, 1
@@ -76,3 +76,11 @@ def interleaved(gather, count, seed, classes=None):
             out[rows] = light * count
         return out
     return run
+
+
+def hit_gather(settings, vpl_set, pass_index, report=None):
+    """The gather of `vpl_set` by settings' global method (lightcuts.pass_gather, on pieces)
+    interleaved by the points' positions: for points that are not camera pixels (the
+    local VPLs' connections, continued camera paths' hits)."""
+    return interleaved(in_pieces(pass_gather(settings, vpl_set, pass_index, report)), subset_count(settings),
+                       settings.seed)

@@ -14,6 +14,12 @@ from .passes import DIRECT, DIRECT_EMISSION, GLOBAL, LOCAL, light_group_passes
 COMPONENTS = (DIRECT, GLOBAL, LOCAL)
 
 
+def weighted(throughput, light):
+    """throughput (n,3) times light (n,3), or light split by group and / or lobe
+    category (n, slots, 3), (n, 3, 3), (n, slots, 3, 3)."""
+    return throughput.reshape((len(throughput),) + (1,) * (light.ndim - 2) + (3,)) * light
+
+
 def slot_of(group, slots):
     """The slots of light group indices `group` (-1: none) in a split by group with `slots`
     slots: a group's own index, the last slot for the emitters in none."""

@@ -84,7 +84,6 @@ from .direct import DIMS_PER_SAMPLE, direct_lighting_in_pieces
 from .gather import Connections, clamp_weight, in_order, scale_free_bound
 from .light_groups import slot_of
 from .light_passes import lobe_split
-from .lightcuts import in_pieces, pass_gather
 from .surface import SurfacePoints, interaction, ray_offset, scatters, take_hits
 from .vpls import VPLSet
 
@@ -231,9 +230,9 @@ class LocalComponent:
         self.has_sharp = glossy_paths.scene_has_sharp(scene, settings)
         self.connect = Connections(scale_free_bound(settings.local_clamp, scene.radius), seed=settings.seed,
                                    threads=settings.thread_count, memory_budget_mb=settings.memory_budget_mb)
-        # The connections go by the global method (lightcuts.pass_gather: ALL's exact
-        # gathers interleaved as the global one, each local VPL a subset; a lightcut
-        # method's over a VPL tree of each VPL set), made on a set's first gather (by its id).
+        # The connections go by the global method (interleave.hit_gather: ALL's exact
+        # gathers interleaved, each local VPL a subset; a lightcut method's over a VPL
+        # tree of each VPL set), made on a set's first gather (by its id).
         self._gathers = {}
         # The VPLs that light the vertex z of compensation level k = 1, 2, ... (y is level
         # 0): their light reaches x over k + 1 more bounces. Level k exists while direct
@@ -502,11 +501,9 @@ class LocalComponent:
         """gather() of `vpls` (self.vpls or one of compensation_vpls) at `points` (local
         connections) as (N, slots, 3), by the global method."""
         if id(vpls) not in self._gathers:
-            settings = self.settings
-            self._gathers[id(vpls)] = interleave.interleaved(in_pieces(pass_gather(settings, vpls, 0)),
-                                                             interleave.subset_count(settings), settings.seed)
+            self._gathers[id(vpls)] = interleave.hit_gather(self.settings, vpls, 0)
         light = self._gathers[id(vpls)](self.accel, vpls, points, self.connect, self.scene.radius, 0, cancel,
-                       groups=self.lights.group_slots if by_group else 0)
+                                        groups=self.lights.group_slots if by_group else 0)
         return light if by_group else light[:, None]
 
     def _connect(self, y, draw, cancel, by_group):

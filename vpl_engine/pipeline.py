@@ -58,7 +58,7 @@ from .camera import camera_rays, film_offsets
 from .data_passes import DataFilm
 from .direct import direct_lighting
 from .gather import in_order, pieces
-from .light_groups import EMISSION as EMISSION_LIGHT, GroupFilm
+from .light_groups import EMISSION as EMISSION_LIGHT, GroupFilm, weighted
 from .light_passes import NO_DELTA, SPLIT_KEY, LightFilm, add_rows, delta_category, wanted as light_passes_wanted
 from .passes import PASSES, COMBINED, DIRECT, DIRECT_EMISSION, GLOBAL, LOCAL
 from .plan import DIRECT as DIRECT_STAGE, EMISSION, GLOBAL as GLOBAL_STAGE, LOCAL as LOCAL_STAGE
@@ -68,12 +68,6 @@ from .surface import SurfacePoints, interaction, ray_offset, take_hits
 # Camera paths at different delta depths of one pixel draw direct-light numbers from
 # different streams: key = full-frame pixel * DEPTH_KEYS + depth.
 DEPTH_KEYS = FIELDS["max_specular_depth"].maximum + 1
-
-
-def _weighted(throughput, light):
-    """throughput (n,3) times light (n,3), or light split by group and / or lobe
-    category (n, slots, 3), (n, 3, 3), (n, slots, 3, 3)."""
-    return throughput.reshape((len(throughput),) + (1,) * (light.ndim - 2) + (3,)) * light
 
 
 def seen(lights, origins, directions, hits, tmax, pixel, data_film, by_group=False):
@@ -166,7 +160,7 @@ class CameraPaths:
             hits = self.accel.intersect(origins, directions, 0.0, tmax)
             if with_direct and depth > 0:
                 emitted = self.lights.emitted(origins, directions, hits, tmax, by_group=by_group)
-                add_rows(direct, pixel - a, _weighted(throughput, emitted))
+                add_rows(direct, pixel - a, weighted(throughput, emitted))
                 emitted = emitted.sum(axis=1) if by_group else emitted
                 if records_light:
                     light_film.record_emission(pixel, delta_lobe, depth, throughput * emitted)
@@ -223,7 +217,7 @@ class CameraPaths:
                                            self.first_sample + sample)
             radiance = direct_lighting(self.accel, self.lights, gbuffer, draw, settings.direct_samples, self.eps,
                                        by_group=by_group, split=records_light)
-            light = _weighted(gbuffer.throughput, radiance)
+            light = weighted(gbuffer.throughput, radiance)
             if records_light:
                 light_film.record_direct(gbuffer, light.sum(axis=1) if by_group else light)
                 light = light.sum(axis=-2)
@@ -334,7 +328,7 @@ class Render:
         """Add the lobe split of `radiance` (n, [slots,] 3, 3) at `points` to the LightFilm
         sum `target` at window pixels `index`; -> radiance summed over the categories."""
         self.light_film.add_indirect(target, index, points,
-                                     _weighted(points.throughput, radiance.sum(axis=1) if self.by_group else radiance))
+                                     weighted(points.throughput, radiance.sum(axis=1) if self.by_group else radiance))
         return radiance.sum(axis=-2)
 
     # ------------------------------------------------------------------ stages
@@ -439,7 +433,7 @@ class Render:
                             has_sharp, has_delta)
                     if film is not None:
                         radiance = self.split_light(pass_split, gbuffer.pixel, gbuffer, radiance)
-                    add_rows(pass_sum[a:b], gbuffer.pixel - a, _weighted(gbuffer.throughput, radiance))
+                    add_rows(pass_sum[a:b], gbuffer.pixel - a, weighted(gbuffer.throughput, radiance))
                     distribution = report.distribution_summary()
                     self.step(f"VPL pass {k + 1}/{plan.vpl_passes}, {len(vpl_set)} VPLs"
                               f"{', ' + distribution if distribution else ''}")
@@ -509,7 +503,7 @@ class Render:
                 radiance = radiance[rows]
                 if film is not None:
                     radiance = self.split_light(batch_split, index, gbuffer.take(rows), radiance)
-                add_rows(batch_sum, index, _weighted(gbuffer.throughput[rows], radiance))
+                add_rows(batch_sum, index, weighted(gbuffer.throughput[rows], radiance))
                 self.step(f"Local VPLs, batch {batch + 1}/{plan.local_batches}",
                           advance=len(plan.chunks) / len(bands))
             self.local_sum += self.unsplit(LOCAL, slice(None), batch_sum)
